@@ -1,0 +1,1016 @@
+//! The TOML configuration: every field optional, defaults = the paper's Section 4
+//! plus the documented defaults where the paper is silent; unknown fields are
+//! rejected; every bad value is an error naming the field and its allowed range.
+//!
+//! `--set KEY=VALUE` overrides are applied to the TOML tree before it is typed,
+//! so an override is checked exactly like a value in a file.
+
+use serde::{Deserialize, Serialize};
+
+use crate::lyapunov::{check_gains, is_hurwitz, mat3, GainCheck, GainError};
+
+/// A bad configuration: the field (dotted path) and what is allowed.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The config file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Io {
+        /// Path of the file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The text is not valid TOML.
+    #[error("config is not valid TOML: {0}")]
+    Syntax(String),
+    /// A field is unknown, of the wrong type, or out of its range.
+    #[error("config field `{field}`: {message}")]
+    Field {
+        /// Dotted path of the field, e.g. `plant.m`.
+        field: String,
+        /// What is wrong and what is allowed.
+        message: String,
+    },
+    /// A `--set` argument is not of the form KEY=VALUE.
+    #[error("--set `{arg}`: {message}")]
+    Override {
+        /// The argument as given.
+        arg: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+fn field(field: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Field {
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+/// The whole configuration of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Duration, step and seed.
+    pub sim: SimConfig,
+    /// Table 2 parameters and rotor limits.
+    pub plant: PlantParams,
+    /// The pre-filtered step (Section 4).
+    pub trajectory: TrajectoryConfig,
+    /// Sensor noise (Section 4).
+    pub noise: NoiseConfig,
+    /// Disturbances (8).
+    pub disturbance: DisturbanceConfig,
+    /// Which controller and its gains.
+    pub controller: ControllerConfig,
+    /// The two-process loop: pace, wait strategy, budget.
+    pub lockstep: LockstepConfig,
+    /// Real-time set-up of both processes.
+    pub realtime: RealtimeConfig,
+}
+
+/// Duration, integration step and seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// Flight duration (s); samples at t = 0, h, …, duration.
+    pub duration: f64,
+    /// RK4 step and tick period h (s).
+    pub h: f64,
+    /// Seed of the sensor-noise RNG.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            duration: 10.0,
+            h: 0.001,
+            seed: 1,
+        }
+    }
+}
+
+impl SimConfig {
+    /// Number of ticks (samples) of the flight: duration/h + 1, so t = 0 … duration.
+    pub fn ticks(&self) -> u64 {
+        (self.duration / self.h).round() as u64 + 1
+    }
+}
+
+/// Table 2 parameters and the rotor-speed limits (12).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantParams {
+    /// Mass m (kg).
+    pub m: f64,
+    /// Arm length L (m).
+    pub l: f64,
+    /// Moment of inertia J (kg·m²).
+    pub j: f64,
+    /// Thrust coefficient C_T (N/(rad/s)²).
+    pub c_t: f64,
+    /// Gravity g (m/s²).
+    pub g: f64,
+    /// Viscous drag C_dx (N/(m/s)).
+    pub c_dx: f64,
+    /// Viscous drag C_dz (N/(m/s)).
+    pub c_dz: f64,
+    /// Viscous drag C_dθ (N·m/(rad/s)).
+    pub c_dtheta: f64,
+    /// Idle speed Ω_idle = Ω_min (rad/s).
+    pub omega_idle: f64,
+    /// Maximum rotor speed (rad/s); default sqrt(F_max/C_T) with F_max = 3mg.
+    pub omega_max: Option<f64>,
+}
+
+impl Default for PlantParams {
+    fn default() -> Self {
+        Self {
+            m: 0.6,
+            l: 0.25,
+            j: 3.544e-3,
+            c_t: 1.339e-6,
+            g: 9.8,
+            c_dx: 1e-3,
+            c_dz: 1e-3,
+            c_dtheta: 1.2e-4,
+            omega_idle: 400.0,
+            omega_max: None,
+        }
+    }
+}
+
+impl PlantParams {
+    /// Ω_max: the configured value, or sqrt(3mg/C_T).
+    pub fn omega_max(&self) -> f64 {
+        self.omega_max
+            .unwrap_or_else(|| (3.0 * self.m * self.g / self.c_t).sqrt())
+    }
+}
+
+/// The desired trajectory: pre-filtered steps from (0, 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrajectoryConfig {
+    /// Target x (m).
+    pub x_final: f64,
+    /// Target z (m).
+    pub z_final: f64,
+    /// Pre-filter natural frequency ωn (rad/s).
+    pub omega_n: f64,
+}
+
+impl Default for TrajectoryConfig {
+    fn default() -> Self {
+        Self {
+            x_final: 1.0,
+            z_final: 1.0,
+            omega_n: 2.0,
+        }
+    }
+}
+
+/// Zero-mean Gaussian sensor noise, a fresh draw every tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NoiseConfig {
+    /// Noise on or off.
+    pub enabled: bool,
+    /// Variance on x, ẋ, z, ż (m², (m/s)²).
+    pub var_translation: f64,
+    /// Variance on θ, θ̇ (rad², (rad/s)²).
+    pub var_attitude: f64,
+}
+
+impl Default for NoiseConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            var_translation: 1e-3,
+            var_attitude: 1e-5,
+        }
+    }
+}
+
+/// One sinusoid a·sin(w·t + p).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sinusoid {
+    /// Amplitude (N or N·m).
+    pub a: f64,
+    /// Angular frequency (rad/s).
+    pub w: f64,
+    /// Phase (rad).
+    pub p: f64,
+}
+
+impl Sinusoid {
+    /// Value at t.
+    pub fn at(&self, t: f64) -> f64 {
+        self.a * (self.w * t + self.p).sin()
+    }
+}
+
+/// Disturbances (8): time-varying f(t) per axis plus viscous drag.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisturbanceConfig {
+    /// The time-varying f(t) on or off.
+    pub enabled: bool,
+    /// The viscous drag −C_d·(velocity) on or off.
+    pub drag: bool,
+    /// f_x(t) as a sum of two sinusoids (N).
+    pub fx: [Sinusoid; 2],
+    /// f_z(t) (N).
+    pub fz: [Sinusoid; 2],
+    /// f_θ(t) (N·m).
+    pub ftheta: [Sinusoid; 2],
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        let s = |a, w, p| Sinusoid { a, w, p };
+        Self {
+            enabled: true,
+            drag: true,
+            fx: [
+                s(0.155957395, 0.916438237, 0.3),
+                s(0.077978697, 2.474383239, 1.1),
+            ],
+            fz: [
+                s(0.186572335, 0.855121666, 1.0),
+                s(0.074628934, 2.650877165, -0.5),
+            ],
+            ftheta: [
+                s(0.041313245, 0.666101700, -0.6),
+                s(0.018590960, 1.532033909, 0.8),
+            ],
+        }
+    }
+}
+
+/// Which position/attitude controller runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, Hash)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// Cascade PID (Appendix A).
+    Cpid,
+    /// Integral backstepping with APD derivatives (Theorem 2).
+    Ibc,
+    /// Analytic integral backstepping (Theorem 3).
+    #[default]
+    Aibc,
+}
+
+impl ControllerKind {
+    /// All three, in the paper's Table 3 order.
+    pub const ALL: [ControllerKind; 3] = [Self::Cpid, Self::Ibc, Self::Aibc];
+
+    /// Lower-case name as in the config and CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Cpid => "cpid",
+            Self::Ibc => "ibc",
+            Self::Aibc => "aibc",
+        }
+    }
+
+    /// Index in Table 3 (CPID, IBC, AIBC).
+    pub fn table3_index(self) -> usize {
+        self as usize
+    }
+
+    /// Parses a CLI name.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == s)
+    }
+}
+
+/// The switching term of (54)/(94).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Switching {
+    /// w·sign(z₂), as printed; sign(0) = 0.
+    #[default]
+    Sign,
+    /// w·sat(z₂/Φ), the boundary layer the paper suggests in Appendix B.
+    Sat,
+}
+
+/// Which P_3x the backstepping controllers use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum P3xSource {
+    /// The printed (138)/(140).
+    #[default]
+    Printed,
+    /// Solved from the gains and Q_x by the Lyapunov solver.
+    Computed,
+}
+
+/// Altitude PID gains (37)–(38), shared by all three controllers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AltitudeGains {
+    /// k_pz.
+    pub kp: f64,
+    /// k_iz.
+    pub ki: f64,
+    /// k_dz.
+    pub kd: f64,
+}
+
+impl Default for AltitudeGains {
+    fn default() -> Self {
+        Self {
+            kp: 24.0,
+            ki: 18.0,
+            kd: 9.5,
+        }
+    }
+}
+
+/// CPID gains (Appendix A, Section 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CpidGains {
+    /// k_px.
+    pub kpx: f64,
+    /// k_ix.
+    pub kix: f64,
+    /// k_dx.
+    pub kdx: f64,
+    /// k_pθ.
+    pub kp_theta: f64,
+    /// k_iθ.
+    pub ki_theta: f64,
+    /// k_dθ.
+    pub kd_theta: f64,
+    /// θ⁺ of (109) used to clamp θ_d (A3), degrees.
+    pub theta_max_deg: f64,
+}
+
+impl Default for CpidGains {
+    fn default() -> Self {
+        Self {
+            kpx: 24.0,
+            kix: 18.0,
+            kdx: 9.5,
+            kp_theta: 36.0,
+            ki_theta: 42.0,
+            kd_theta: 10.5,
+            theta_max_deg: 45.0,
+        }
+    }
+}
+
+/// Gains of a backstepping controller (IBC or AIBC), as the control laws use them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BacksteppingGains {
+    /// k_px.
+    pub kpx: f64,
+    /// k_ix.
+    pub kix: f64,
+    /// k_dx.
+    pub kdx: f64,
+    /// k_z1.
+    pub kz1: f64,
+    /// k_z2.
+    pub kz2: f64,
+    /// Switching gain w (60)/(106), rad/s².
+    pub w: f64,
+    /// Q_x used for the LMI check (50)–(51) and for `p3x = "computed"`.
+    pub q_x: [[f64; 3]; 3],
+}
+
+/// One TOML table of backstepping gains with its own defaults (IBC and AIBC differ).
+macro_rules! backstepping_table {
+    ($(#[$doc:meta])* $name:ident { $kpx:expr, $kix:expr, $kdx:expr, $w:expr, $q:expr }) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(deny_unknown_fields, default)]
+        pub struct $name {
+            /// k_px.
+            pub kpx: f64,
+            /// k_ix.
+            pub kix: f64,
+            /// k_dx.
+            pub kdx: f64,
+            /// k_z1.
+            pub kz1: f64,
+            /// k_z2.
+            pub kz2: f64,
+            /// Switching gain w (60)/(106), rad/s².
+            pub w: f64,
+            /// M⁺ of (106)/(130), the assumed bound of the non-compensable terms (AIBC);
+            /// documentation only: the check is that w exceeds it.
+            pub m_plus: f64,
+            /// Q_x for the LMI check (50)–(51) and for `p3x = "computed"`.
+            pub q_x: [[f64; 3]; 3],
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Self { kpx: $kpx, kix: $kix, kdx: $kdx, kz1: 10.0, kz2: 5.0, w: $w, m_plus: 2.5, q_x: $q }
+            }
+        }
+
+        impl $name {
+            /// The gains as the control law uses them.
+            pub fn gains(&self) -> BacksteppingGains {
+                BacksteppingGains {
+                    kpx: self.kpx,
+                    kix: self.kix,
+                    kdx: self.kdx,
+                    kz1: self.kz1,
+                    kz2: self.kz2,
+                    w: self.w,
+                    q_x: self.q_x,
+                }
+            }
+        }
+    };
+}
+
+backstepping_table!(
+    /// IBC gains (Section 4): k_px = 24, k_ix = 18, k_dx = 9.5, w = 18, Q_x (137).
+    IbcGains { 24.0, 18.0, 9.5, 18.0, crate::paper::Q_X_137 }
+);
+backstepping_table!(
+    /// AIBC gains (Section 4): k_px = 242, k_ix = 720, k_dx = 27, w = 20, Q_x (139), M⁺ = 2.5.
+    AibcGains { 242.0, 720.0, 27.0, 20.0, crate::paper::Q_X_139 }
+);
+
+/// The controller: kind, switching, differentiator and gains.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerConfig {
+    /// Which controller runs.
+    pub kind: ControllerKind,
+    /// sign or sat switching in IBC/AIBC.
+    pub switching: Switching,
+    /// Boundary layer Φ of sat(z₂/Φ) (rad/s).
+    pub boundary_layer: f64,
+    /// Cut-off f_c of the approximated differentiator (A4) (Hz).
+    pub apd_fc: f64,
+    /// Printed or computed P_3x.
+    pub p3x: P3xSource,
+    /// Altitude PID gains.
+    pub altitude: AltitudeGains,
+    /// CPID gains.
+    pub cpid: CpidGains,
+    /// IBC gains.
+    pub ibc: IbcGains,
+    /// AIBC gains.
+    pub aibc: AibcGains,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            kind: ControllerKind::Aibc,
+            switching: Switching::Sign,
+            boundary_layer: 0.5,
+            apd_fc: 10.0,
+            p3x: P3xSource::Printed,
+            altitude: AltitudeGains::default(),
+            cpid: CpidGains::default(),
+            ibc: IbcGains::default(),
+            aibc: AibcGains::default(),
+        }
+    }
+}
+
+/// How the plant paces ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Pace {
+    /// As fast as both processes allow; never times out; deterministic.
+    #[default]
+    Free,
+    /// One tick per h on CLOCK_MONOTONIC absolute deadlines.
+    Realtime,
+}
+
+impl Pace {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Free => "free",
+            Self::Realtime => "realtime",
+        }
+    }
+}
+
+/// How a process waits for its peer's message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum WaitStrategy {
+    /// Busy-poll the subscriber.
+    #[default]
+    Spin,
+    /// Sleep on an iceoryx2 event through a WaitSet with a deadline.
+    Block,
+}
+
+impl WaitStrategy {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Spin => "spin",
+            Self::Block => "block",
+        }
+    }
+}
+
+/// The lockstep loop between the two processes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LockstepConfig {
+    /// Free or real-time pace.
+    pub pace: Pace,
+    /// Wait strategy of the plant.
+    pub plant_wait: WaitStrategy,
+    /// Wait strategy of the controller.
+    pub ctrl_wait: WaitStrategy,
+    /// Real-time pace: how long after t_k the plant waits for command k (µs).
+    pub budget_us: u64,
+    /// How long each side waits for its peer at start-up (ms).
+    pub startup_timeout_ms: u64,
+    /// The controller declares the plant dead after this long without a sample (ms).
+    pub peer_timeout_ms: u64,
+}
+
+impl Default for LockstepConfig {
+    fn default() -> Self {
+        Self {
+            pace: Pace::Free,
+            plant_wait: WaitStrategy::Spin,
+            ctrl_wait: WaitStrategy::Spin,
+            budget_us: 500,
+            startup_timeout_ms: 10_000,
+            peer_timeout_ms: 100,
+        }
+    }
+}
+
+/// Real-time set-up; each step is tried and reported, fatal only when `required`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Pin each process to its core.
+    pub pin: bool,
+    /// Core of the plant.
+    pub plant_core: usize,
+    /// Core of the controller.
+    pub ctrl_core: usize,
+    /// Ask for SCHED_FIFO.
+    pub sched_fifo: bool,
+    /// SCHED_FIFO priority (1–99).
+    pub priority: i32,
+    /// Lock all memory (mlockall).
+    pub mlockall: bool,
+    /// Fail the start-up when a requested step is refused.
+    pub required: bool,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            pin: true,
+            plant_core: 0,
+            ctrl_core: 1,
+            sched_fifo: true,
+            priority: 80,
+            mlockall: true,
+            required: false,
+        }
+    }
+}
+
+/// Results of the gain checks, computed during validation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainChecks {
+    /// IBC's Theorem 2 check.
+    pub ibc: GainCheck,
+    /// AIBC's check with its gains.
+    pub aibc: GainCheck,
+}
+
+impl Config {
+    /// Parses TOML text, applies `--set` overrides and validates.
+    pub fn from_toml_str_with(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+        for arg in overrides {
+            apply_override(&mut table, arg)?;
+        }
+        let cfg: Config =
+            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+                let path = e.path().to_string();
+                let inner = e.into_inner().to_string();
+                field(if path == "." { "(top level)" } else { &path }, inner)
+            })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Parses TOML text and validates.
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        Self::from_toml_str_with(text, &[])
+    }
+
+    /// Reads an optional file, applies overrides and validates.
+    pub fn load(path: Option<&std::path::Path>, overrides: &[String]) -> Result<Self, ConfigError> {
+        let text = match path {
+            Some(p) => std::fs::read_to_string(p).map_err(|source| ConfigError::Io {
+                path: p.display().to_string(),
+                source,
+            })?,
+            None => String::new(),
+        };
+        Self::from_toml_str_with(&text, overrides)
+    }
+
+    /// The config as TOML with every default written out.
+    pub fn to_toml(&self) -> String {
+        // Invariant: every field is a TOML-representable value (no maps with non-string keys).
+        toml::to_string(self).expect("config serialises to TOML")
+    }
+
+    /// Checks every value against its allowed range, and the gains against Theorem 2.
+    pub fn validate(&self) -> Result<GainChecks, ConfigError> {
+        let s = &self.sim;
+        range("sim.duration", s.duration, 1e-3, 86_400.0)?;
+        range("sim.h", s.h, 1e-5, 0.1)?;
+        if s.duration / s.h > 1e9 {
+            return Err(field(
+                "sim.duration",
+                "duration/h must be at most 1e9 ticks",
+            ));
+        }
+        let p = &self.plant;
+        range("plant.m", p.m, 1e-3, 1e3)?;
+        range("plant.l", p.l, 1e-3, 10.0)?;
+        range("plant.j", p.j, 1e-7, 1e3)?;
+        range("plant.c_t", p.c_t, 1e-12, 1.0)?;
+        range("plant.g", p.g, 0.1, 100.0)?;
+        range("plant.c_dx", p.c_dx, 0.0, 10.0)?;
+        range("plant.c_dz", p.c_dz, 0.0, 10.0)?;
+        range("plant.c_dtheta", p.c_dtheta, 0.0, 10.0)?;
+        range("plant.omega_idle", p.omega_idle, 0.0, 1e6)?;
+        if let Some(w) = p.omega_max {
+            range("plant.omega_max", w, 1.0, 1e6)?;
+        }
+        let w_max = p.omega_max();
+        let f_min = 0.5 * p.m * p.g;
+        if 2.0 * p.c_t * p.omega_idle * p.omega_idle >= f_min {
+            return Err(field(
+                "plant.omega_idle",
+                format!(
+                    "must satisfy 2·C_T·Ω_idle² < F_min = mg/2 = {f_min:.4} N so that (13) leaves torque; \
+                     allowed: 0 ≤ omega_idle < {:.1}",
+                    (f_min / (2.0 * p.c_t)).sqrt()
+                ),
+            ));
+        }
+        if p.omega_idle >= w_max {
+            return Err(field(
+                "plant.omega_idle",
+                format!("must be below Ω_max = {w_max:.1} rad/s"),
+            ));
+        }
+        if p.c_t * w_max * w_max * 2.0 <= 3.0 * p.m * p.g {
+            // Both rotors at Ω_max must reach F_max = 3mg (12), or (16) cannot be met.
+            return Err(field(
+                "plant.omega_max",
+                format!(
+                    "2·C_T·Ω_max² must exceed F_max = 3mg = {:.3} N",
+                    3.0 * p.m * p.g
+                ),
+            ));
+        }
+        let t = &self.trajectory;
+        range("trajectory.x_final", t.x_final, -1e3, 1e3)?;
+        range("trajectory.z_final", t.z_final, -1e3, 1e3)?;
+        range("trajectory.omega_n", t.omega_n, 1e-3, 100.0)?;
+        let n = &self.noise;
+        range("noise.var_translation", n.var_translation, 0.0, 1.0)?;
+        range("noise.var_attitude", n.var_attitude, 0.0, 1.0)?;
+        let d = &self.disturbance;
+        for (name, pair) in [("fx", &d.fx), ("fz", &d.fz), ("ftheta", &d.ftheta)] {
+            for (i, sn) in pair.iter().enumerate() {
+                range(&format!("disturbance.{name}[{i}].a"), sn.a, -100.0, 100.0)?;
+                range(&format!("disturbance.{name}[{i}].w"), sn.w, 0.0, 1e4)?;
+                range(&format!("disturbance.{name}[{i}].p"), sn.p, -1e3, 1e3)?;
+            }
+        }
+        let c = &self.controller;
+        range("controller.boundary_layer", c.boundary_layer, 1e-6, 1e3)?;
+        let nyquist = 0.5 / s.h;
+        if !(c.apd_fc > 0.0 && c.apd_fc < nyquist) {
+            return Err(field(
+                "controller.apd_fc",
+                format!(
+                    "must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {}",
+                    c.apd_fc
+                ),
+            ));
+        }
+        pid3(
+            "controller.altitude",
+            c.altitude.kp,
+            c.altitude.ki,
+            c.altitude.kd,
+            ("kp", "ki", "kd"),
+        )?;
+        let cp = &c.cpid;
+        pid3(
+            "controller.cpid",
+            cp.kpx,
+            cp.kix,
+            cp.kdx,
+            ("kpx", "kix", "kdx"),
+        )?;
+        pid3(
+            "controller.cpid",
+            cp.kp_theta,
+            cp.ki_theta,
+            cp.kd_theta,
+            ("kp_theta", "ki_theta", "kd_theta"),
+        )?;
+        range("controller.cpid.theta_max_deg", cp.theta_max_deg, 0.1, 89.9)?;
+        let f_max = 3.0 * p.m * p.g;
+        let ibc = backstepping("controller.ibc", &c.ibc.gains(), p.m, f_max)?;
+        let aibc = backstepping("controller.aibc", &c.aibc.gains(), p.m, f_max)?;
+        range("controller.ibc.m_plus", c.ibc.m_plus, 0.0, 1e6)?;
+        range("controller.aibc.m_plus", c.aibc.m_plus, 0.0, 1e6)?;
+        let l = &self.lockstep;
+        let period_us = (s.h * 1e6).round() as u64;
+        if l.budget_us == 0 || l.budget_us > period_us {
+            return Err(field(
+                "lockstep.budget_us",
+                format!(
+                    "must be in [1, {period_us}] µs (one tick period h), got {}",
+                    l.budget_us
+                ),
+            ));
+        }
+        urange(
+            "lockstep.startup_timeout_ms",
+            l.startup_timeout_ms,
+            1,
+            600_000,
+        )?;
+        urange("lockstep.peer_timeout_ms", l.peer_timeout_ms, 1, 600_000)?;
+        let r = &self.realtime;
+        if !(1..=99).contains(&r.priority) {
+            return Err(field(
+                "realtime.priority",
+                format!("must be in [1, 99], got {}", r.priority),
+            ));
+        }
+        urange("realtime.plant_core", r.plant_core as u64, 0, 4095)?;
+        urange("realtime.ctrl_core", r.ctrl_core as u64, 0, 4095)?;
+        Ok(GainChecks { ibc, aibc })
+    }
+}
+
+fn range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(field(
+            name,
+            format!("must be a finite number in [{lo}, {hi}], got {v}"),
+        ))
+    }
+}
+
+fn urange(name: &str, v: u64, lo: u64, hi: u64) -> Result<(), ConfigError> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(field(name, format!("must be in [{lo}, {hi}], got {v}")))
+    }
+}
+
+/// PID gains of a loop with closed-loop matrix (52): each in (0, 1e6] and Hurwitz.
+fn pid3(
+    prefix: &str,
+    kp: f64,
+    ki: f64,
+    kd: f64,
+    names: (&str, &str, &str),
+) -> Result<(), ConfigError> {
+    for (n, v) in [(names.0, kp), (names.1, ki), (names.2, kd)] {
+        if !(v.is_finite() && v > 0.0 && v <= 1e6) {
+            return Err(field(
+                &format!("{prefix}.{n}"),
+                format!("must be in (0, 1e6], got {v}"),
+            ));
+        }
+    }
+    if !is_hurwitz(kp, ki, kd) {
+        return Err(field(
+            &format!("{prefix}.{}", names.1),
+            format!(
+                "the closed loop (52) is not Hurwitz: needs {}·{} > {} (here {kp}·{kd} = {} ≤ {ki}); \
+                 allowed: 0 < {} < {}",
+                names.0,
+                names.2,
+                names.1,
+                kp * kd,
+                names.1,
+                kp * kd
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn backstepping(
+    prefix: &str,
+    g: &BacksteppingGains,
+    m: f64,
+    f_max: f64,
+) -> Result<GainCheck, ConfigError> {
+    pid3(prefix, g.kpx, g.kix, g.kdx, ("kpx", "kix", "kdx"))?;
+    for (n, v) in [("kz1", g.kz1), ("kz2", g.kz2)] {
+        if !(v.is_finite() && v > 0.0 && v <= 1e6) {
+            return Err(field(
+                &format!("{prefix}.{n}"),
+                format!("must be in (0, 1e6], got {v}"),
+            ));
+        }
+    }
+    range(&format!("{prefix}.w"), g.w, 0.0, 1e6)?;
+    let q = mat3(&g.q_x);
+    let sym = (0..3).all(|r| (0..3).all(|c| g.q_x[r][c].is_finite() && g.q_x[r][c] == g.q_x[c][r]));
+    if !sym || !(crate::lyapunov::min_eigenvalue(&q) > 0.0) {
+        return Err(field(
+            &format!("{prefix}.q_x"),
+            "must be a symmetric positive definite 3×3 matrix",
+        ));
+    }
+    check_gains(g.kpx, g.kix, g.kdx, g.kz1, &q, m, f_max).map_err(|e| match e {
+        GainError::NotHurwitz => field(&format!("{prefix}.kix"), e.to_string()),
+        GainError::NoPositiveP(_) => field(&format!("{prefix}.q_x"), e.to_string()),
+        GainError::Lmi51(_) => field(
+            &format!("{prefix}.kz1"),
+            format!("{e}; raise kz1 or change kpx/kix/kdx or q_x"),
+        ),
+    })
+}
+
+/// Applies one `KEY=VALUE` to the TOML tree; VALUE is TOML (a bare word is taken as a string).
+fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
+    let bad = |m: &str| ConfigError::Override {
+        arg: arg.to_string(),
+        message: m.to_string(),
+    };
+    let (key, value) = arg
+        .split_once('=')
+        .ok_or_else(|| bad("expected KEY=VALUE"))?;
+    let key = key.trim();
+    if key.is_empty() || key.split('.').any(|k| k.is_empty()) {
+        return Err(bad("KEY must be a dotted path like plant.m"));
+    }
+    let value = value.trim();
+    let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").ok_or_else(|| bad("empty VALUE"))?,
+        Err(_) => toml::Value::String(value.to_string()),
+    };
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut cur = table;
+    for (i, part) in parts.iter().enumerate() {
+        if i + 1 == parts.len() {
+            cur.insert(part.to_string(), parsed);
+            return Ok(());
+        }
+        let entry = cur
+            .entry(part.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = entry
+            .as_table_mut()
+            .ok_or_else(|| bad(&format!("`{}` is not a table", parts[..=i].join("."))))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str) -> String {
+        Config::from_toml_str(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn empty_text_gives_the_paper_defaults() {
+        let c = Config::from_toml_str("").unwrap();
+        assert_eq!(c, Config::default());
+        assert_eq!(c.sim.ticks(), 10_001);
+        assert_eq!(c.controller.aibc.kix, 720.0);
+        // Round trip through the written-out form.
+        let again = Config::from_toml_str(&c.to_toml()).unwrap();
+        assert_eq!(again, c);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = err("[plant]\nmas = 1.0\n");
+        assert!(e.contains("plant") && e.contains("mas"), "{e}");
+        let e = err("bogus = 1\n");
+        assert!(e.contains("bogus"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = err("[plant]\nm = \"heavy\"\n");
+        assert!(e.contains("plant.m"), "{e}");
+        let e = err("[controller]\nkind = \"lqr\"\n");
+        assert!(e.contains("controller.kind") && e.contains("lqr"), "{e}");
+    }
+
+    #[test]
+    fn negative_mass_names_field_and_range() {
+        let e = err("[plant]\nm = -0.6\n");
+        assert!(
+            e.contains("`plant.m`") && e.contains("[0.001, 1000]"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn non_hurwitz_gains_name_the_field() {
+        // kpx·kdx = 24 < kix = 100: one root in the right half-plane.
+        let e = err("[controller.aibc]\nkpx = 2.0\nkix = 100.0\nkdx = 12.0\n");
+        assert!(
+            e.contains("controller.aibc.kix") && e.contains("Hurwitz"),
+            "{e}"
+        );
+        let e = err("[controller.cpid]\nkp_theta = 1.0\nki_theta = 42.0\n");
+        assert!(e.contains("controller.cpid.ki_theta"), "{e}");
+    }
+
+    #[test]
+    fn lmi51_failure_names_kz1() {
+        let e = err("[controller.ibc]\nkz1 = 0.5\n");
+        assert!(
+            e.contains("controller.ibc.kz1") && e.contains("(51)"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn overrides_are_typed_and_checked_like_the_file() {
+        let sets = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let c = Config::from_toml_str_with(
+            "",
+            &sets(&[
+                "noise.enabled=false",
+                "controller.switching=sat",
+                "plant.m=0.7",
+                "controller.kind=ibc",
+            ]),
+        )
+        .unwrap();
+        assert!(!c.noise.enabled);
+        assert_eq!(c.controller.switching, Switching::Sat);
+        assert_eq!(c.plant.m, 0.7);
+        assert_eq!(c.controller.kind, ControllerKind::Ibc);
+        let e = Config::from_toml_str_with("", &sets(&["plant.m=-1"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("plant.m"), "{e}");
+        let e = Config::from_toml_str_with("", &sets(&["plant.m"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("KEY=VALUE"), "{e}");
+        let e = Config::from_toml_str_with("", &sets(&["sim.h.x=1"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sim.h"), "{e}");
+    }
+
+    #[test]
+    fn budget_must_fit_in_the_period() {
+        let e = err("[lockstep]\nbudget_us = 5000\n");
+        assert!(
+            e.contains("lockstep.budget_us") && e.contains("[1, 1000]"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn non_finite_values_are_refused() {
+        let e = err("[sim]\nh = nan\n");
+        assert!(e.contains("sim.h"), "{e}");
+        let e = err("[plant]\nj = inf\n");
+        assert!(e.contains("plant.j"), "{e}");
+    }
+}

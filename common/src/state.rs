@@ -1,0 +1,36 @@
+//! The planar quadrotor's state vector, used for both the truth and a measurement.
+
+use serde::{Deserialize, Serialize};
+
+/// Position, attitude and their rates of the 3-DoF model (9)–(11).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct State {
+    /// x (m).
+    pub x: f64,
+    /// z (m), up.
+    pub z: f64,
+    /// θ (rad).
+    pub theta: f64,
+    /// ẋ (m/s).
+    pub xdot: f64,
+    /// ż (m/s).
+    pub zdot: f64,
+    /// θ̇ (rad/s).
+    pub thetadot: f64,
+}
+
+impl State {
+    /// True when every component is finite.
+    pub fn is_finite(&self) -> bool {
+        [
+            self.x,
+            self.z,
+            self.theta,
+            self.xdot,
+            self.zdot,
+            self.thetadot,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+    }
+}
