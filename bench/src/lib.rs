@@ -1,1 +1,6 @@
-//! stub
+//! `bench` is the test bench in the hardware sense: the `quadstep` launcher
+//! (the front door users run), the in-process simulation it compares against,
+//! the instruments (reports, tables) and the benchmarks.
+
+pub mod report;
+pub mod sim;

@@ -1,0 +1,149 @@
+//! Reports of flights: the Table 3 analogue as text and JSON.
+
+use common::config::ControllerKind;
+use common::metrics::{Divergence, FlightMetrics, Stats};
+use common::paper::{TABLE3_RMSE_X, TABLE3_RMSE_Z};
+use serde::Serialize;
+
+/// The metrics of one controller over several seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct SeedSummary {
+    /// Controller name.
+    pub controller: &'static str,
+    /// Number of seeds flown.
+    pub seeds: usize,
+    /// Mean x-RMSE (m).
+    pub rmse_x: f64,
+    /// Mean z-RMSE (m).
+    pub rmse_z: f64,
+    /// Mean share of ticks with a rotor at a speed limit.
+    pub saturation_share: f64,
+    /// Mean torque roughness (N·m/s).
+    pub torque_roughness: f64,
+    /// Mean max |θ| (degrees).
+    pub max_abs_theta_deg: f64,
+    /// True when any seed diverged.
+    pub diverged: bool,
+    /// How many seeds diverged.
+    pub diverged_seeds: usize,
+    /// The paper's Table 3 x-RMSE of this controller (m).
+    pub paper_rmse_x: f64,
+    /// The paper's Table 3 z-RMSE (m).
+    pub paper_rmse_z: f64,
+    /// Mean, std, min, max of each metric.
+    pub stats: SummaryStats,
+    /// Per-seed metrics, in seed order.
+    pub per_seed: Vec<FlightMetrics>,
+}
+
+/// Statistics of each metric over seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct SummaryStats {
+    /// x-RMSE.
+    pub rmse_x: Stats,
+    /// z-RMSE.
+    pub rmse_z: Stats,
+    /// Saturation share.
+    pub saturation_share: Stats,
+    /// Torque roughness.
+    pub torque_roughness: Stats,
+    /// max |θ| in degrees.
+    pub max_abs_theta_deg: Stats,
+}
+
+impl SeedSummary {
+    /// Summarises the flights of one controller.
+    pub fn new(kind: ControllerKind, flights: &[FlightMetrics]) -> Self {
+        let col =
+            |f: fn(&FlightMetrics) -> f64| Stats::of(&flights.iter().map(f).collect::<Vec<_>>());
+        let stats = SummaryStats {
+            rmse_x: col(|m| m.rmse_x),
+            rmse_z: col(|m| m.rmse_z),
+            saturation_share: col(|m| m.saturation_share),
+            torque_roughness: col(|m| m.torque_roughness),
+            max_abs_theta_deg: col(|m| m.max_abs_theta_deg),
+        };
+        let diverged_seeds = flights.iter().filter(|m| m.diverged.is_some()).count();
+        let i = kind.table3_index();
+        Self {
+            controller: kind.name(),
+            seeds: flights.len(),
+            rmse_x: stats.rmse_x.mean,
+            rmse_z: stats.rmse_z.mean,
+            saturation_share: stats.saturation_share.mean,
+            torque_roughness: stats.torque_roughness.mean,
+            max_abs_theta_deg: stats.max_abs_theta_deg.mean,
+            diverged: diverged_seeds > 0,
+            diverged_seeds,
+            paper_rmse_x: TABLE3_RMSE_X[i],
+            paper_rmse_z: TABLE3_RMSE_Z[i],
+            stats,
+            per_seed: flights.to_vec(),
+        }
+    }
+}
+
+fn stat_cell(s: &Stats, n: usize, digits: usize) -> String {
+    if n > 1 {
+        format!(
+            "{:.d$} ± {:.d$} [{:.d$}, {:.d$}]",
+            s.mean,
+            s.std,
+            s.min,
+            s.max,
+            d = digits
+        )
+    } else {
+        format!("{:.d$}", s.mean, d = digits)
+    }
+}
+
+/// The Table 3 analogue as a text table, the paper's numbers beside ours.
+pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
+    let mut out = String::new();
+    let n = rows.first().map_or(1, |r| r.seeds);
+    out.push_str(&format!(
+        "{:<6} {:>10} {:>10}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
+        "ctrl",
+        "paper x",
+        "paper z",
+        "rmse_x [m]",
+        "rmse_z [m]",
+        "rotor saturation share",
+        "torque roughness [N·m/s]",
+        "max |θ| [deg]",
+        "diverged"
+    ));
+    for r in rows {
+        let div = if r.diverged_seeds == 0 {
+            "no".to_string()
+        } else {
+            let first = r.per_seed.iter().find(|m| m.diverged.is_some());
+            let why = match first.and_then(|m| m.diverged) {
+                Some(Divergence::AltitudeError) => "|z − z_d| > 1 m",
+                Some(Divergence::NonFinite) => "non-finite state",
+                None => "",
+            };
+            let at = first
+                .and_then(|m| m.diverged_at_tick)
+                .map_or(0.0, |k| k as f64 * h);
+            format!(
+                "{}/{} seeds (first: {why} at t = {at:.3} s; metrics up to there)",
+                r.diverged_seeds, r.seeds
+            )
+        };
+        out.push_str(&format!(
+            "{:<6} {:>10.4} {:>10.4}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
+            r.controller,
+            r.paper_rmse_x,
+            r.paper_rmse_z,
+            stat_cell(&r.stats.rmse_x, n, 5),
+            stat_cell(&r.stats.rmse_z, n, 5),
+            stat_cell(&r.stats.saturation_share, n, 4),
+            stat_cell(&r.stats.torque_roughness, n, 2),
+            stat_cell(&r.stats.max_abs_theta_deg, n, 2),
+            div
+        ));
+    }
+    out
+}

@@ -1,0 +1,73 @@
+//! The altitude PID (37)–(38), shared by all three position controllers.
+
+use crate::Trapezoid;
+use common::config::AltitudeGains;
+
+/// Altitude PID state: the integral of e_z1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AltitudePid {
+    kp: f64,
+    ki: f64,
+    kd: f64,
+    m: f64,
+    g: f64,
+    integral: Trapezoid,
+}
+
+/// One altitude update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AltitudeOut {
+    /// e_z1 = z − z_d (35).
+    pub ez1: f64,
+    /// e_z2 = ż − ż_d (35).
+    pub ez2: f64,
+    /// u_z (38) (m/s²).
+    pub u_z: f64,
+    /// F = m·u_z/c_θ (37), before the (16) clamp (N).
+    pub f: f64,
+}
+
+impl AltitudePid {
+    /// With gains (k_pz, k_iz, k_dz), mass `m` (kg), gravity `g` and sample period `h`.
+    pub fn new(gains: &AltitudeGains, m: f64, g: f64, h: f64) -> Self {
+        Self {
+            kp: gains.kp,
+            ki: gains.ki,
+            kd: gains.kd,
+            m,
+            g,
+            integral: Trapezoid::new(h),
+        }
+    }
+
+    /// (38) and (37) for the measured z, ż, cos θ and the reference z_d, ż_d, z̈_d.
+    #[inline]
+    pub fn update(
+        &mut self,
+        z: f64,
+        zdot: f64,
+        cos_theta: f64,
+        zd: &common::prefilter::Reference1,
+    ) -> AltitudeOut {
+        let ez1 = z - zd.p;
+        let ez2 = zdot - zd.d1;
+        let iz = self.integral.update(ez1);
+        let u_z = zd.d2 - self.kp * ez1 - self.ki * iz - self.kd * ez2 + self.g; // (38)
+        let f = self.m * u_z / cos_theta; // (37)
+        AltitudeOut { ez1, ez2, u_z, f }
+    }
+
+    /// Sets ∫e_z1 (tests that evaluate the law at a chosen point).
+    #[cfg(test)]
+    pub(crate) fn set_integral(&mut self, value: f64) {
+        self.integral = Trapezoid {
+            sum: value,
+            ..Trapezoid::new(self.integral.h)
+        };
+    }
+
+    /// k_pz, k_iz, k_dz.
+    pub fn gains(&self) -> (f64, f64, f64) {
+        (self.kp, self.ki, self.kd)
+    }
+}
