@@ -38,10 +38,7 @@ fn aibc_analytic_derivatives_match_the_zoh_consistent_difference() {
     assert_eq!(tel.len(), 10_001);
     let peak1 = tel.iter().map(|t| t.phi1_dot.abs()).fold(0.0, f64::max);
     let peak2 = tel.iter().map(|t| t.phi2_dot.abs()).fold(0.0, f64::max);
-    assert!(
-        peak1 > 0.05 && peak2 > 0.05,
-        "the flight must move: {peak1} {peak2}"
-    );
+    assert!(peak1 > 0.05 && peak2 > 0.05, "the flight must move: {peak1} {peak2}");
     let (mut worst1, mut worst2) = (0.0f64, 0.0f64);
     for k in 0..tel.len() - 1 {
         let (a, b) = (&tel[k], &tel[k + 1]);
@@ -58,31 +55,17 @@ fn aibc_analytic_derivatives_match_the_zoh_consistent_difference() {
     // Measured here: ~1.2e-3 and ~2.5e-3 of the peaks (the rest is F held over the tick).
     // Dropping κ or the s·θ̇·N/c² term of (95) breaks this bound; the sharper check of
     // every term is the unit test `aibc::tests` at an arbitrary state (1e-4).
-    eprintln!(
-        "worst/peak: φ̇₁ {:.2e}, φ̇₂ {:.2e}",
-        worst1 / peak1,
-        worst2 / peak2
-    );
-    assert!(
-        worst1 < 0.005 * peak1,
-        "φ̇₁: worst {worst1:.3e} vs peak {peak1:.3e}"
-    );
-    assert!(
-        worst2 < 0.005 * peak2,
-        "φ̇₂: worst {worst2:.3e} vs peak {peak2:.3e}"
-    );
+    eprintln!("worst/peak: φ̇₁ {:.2e}, φ̇₂ {:.2e}", worst1 / peak1, worst2 / peak2);
+    assert!(worst1 < 0.005 * peak1, "φ̇₁: worst {worst1:.3e} vs peak {peak1:.3e}");
+    assert!(worst2 < 0.005 * peak2, "φ̇₂: worst {worst2:.3e} vs peak {peak2:.3e}");
 }
 
 #[test]
 fn nominal_flights_track_to_the_issue_bounds() {
     let c = nominal();
-    let a = fly(&c, ControllerKind::Aibc, Keep::Nothing)
-        .unwrap()
-        .metrics;
+    let a = fly(&c, ControllerKind::Aibc, Keep::Nothing).unwrap().metrics;
     let i = fly(&c, ControllerKind::Ibc, Keep::Nothing).unwrap().metrics;
-    let p = fly(&c, ControllerKind::Cpid, Keep::Nothing)
-        .unwrap()
-        .metrics;
+    let p = fly(&c, ControllerKind::Cpid, Keep::Nothing).unwrap().metrics;
     for m in [&a, &i, &p] {
         assert_eq!(m.diverged, None);
         assert_eq!(m.ticks, 10_001);
@@ -105,19 +88,10 @@ fn noisy_statistics_over_ten_seeds_reproduce_the_ordering_of_table_3() {
             .collect();
         let n = ms.len() as f64;
         let avg = |f: fn(&common::metrics::FlightMetrics) -> f64| ms.iter().map(f).sum::<f64>() / n;
-        (
-            avg(|m| m.rmse_x),
-            avg(|m| m.rmse_z),
-            avg(|m| m.saturation_share),
-            avg(|m| m.torque_roughness),
-            ms,
-        )
+        (avg(|m| m.rmse_x), avg(|m| m.rmse_z), avg(|m| m.saturation_share), avg(|m| m.torque_roughness), ms)
     };
     let (ax, az, asat, arough, ams) = mean(ControllerKind::Aibc);
-    assert!(
-        ams.iter().all(|m| m.diverged.is_none()),
-        "AIBC must not diverge"
-    );
+    assert!(ams.iter().all(|m| m.diverged.is_none()), "AIBC must not diverge");
     assert!((0.0025..=0.0070).contains(&ax), "AIBC x-RMSE {ax}");
     assert!((0.002..=0.012).contains(&az), "AIBC z-RMSE {az}");
     assert!(asat < 0.01, "AIBC saturation share {asat}");
@@ -125,10 +99,7 @@ fn noisy_statistics_over_ten_seeds_reproduce_the_ordering_of_table_3() {
     let (cx, _, _, crough, cms) = mean(ControllerKind::Cpid);
     assert!(ax < ix / 2.5, "AIBC {ax} vs IBC {ix}");
     assert!(ax < cx / 4.0, "AIBC {ax} vs CPID {cx}");
-    assert!(
-        arough < 0.3 * irough && arough < 0.3 * crough,
-        "{arough} {irough} {crough}"
-    );
+    assert!(arough < 0.3 * irough && arough < 0.3 * crough, "{arough} {irough} {crough}");
     // CPID and IBC may lose altitude here; then the run is cut and reported, never NaN.
     for m in ims.iter().chain(cms.iter()) {
         assert!(m.rmse_x.is_finite() && m.rmse_z.is_finite() && m.torque_roughness.is_finite());
@@ -158,19 +129,9 @@ fn same_seed_same_bits_other_seed_other_noise() {
 #[test]
 fn computed_p3x_flies_like_the_printed_one() {
     let mut c = Config::default();
-    let printed = fly(&c, ControllerKind::Aibc, Keep::Nothing)
-        .unwrap()
-        .metrics;
+    let printed = fly(&c, ControllerKind::Aibc, Keep::Nothing).unwrap().metrics;
     c.controller.p3x = common::config::P3xSource::Computed;
-    let computed = fly(&c, ControllerKind::Aibc, Keep::Nothing)
-        .unwrap()
-        .metrics;
-    assert_ne!(
-        printed.rmse_x, computed.rmse_x,
-        "the option must change something"
-    );
-    assert!(
-        (computed.rmse_x / printed.rmse_x - 1.0).abs() < 0.1,
-        "{printed:?} {computed:?}"
-    );
+    let computed = fly(&c, ControllerKind::Aibc, Keep::Nothing).unwrap().metrics;
+    assert_ne!(printed.rmse_x, computed.rmse_x, "the option must change something");
+    assert!((computed.rmse_x / printed.rmse_x - 1.0).abs() < 0.1, "{printed:?} {computed:?}");
 }

@@ -2,5 +2,6 @@
 //! (the front door users run), the in-process simulation it compares against,
 //! the instruments (reports, tables) and the benchmarks.
 
+pub mod launcher;
 pub mod report;
 pub mod sim;

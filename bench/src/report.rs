@@ -54,8 +54,7 @@ pub struct SummaryStats {
 impl SeedSummary {
     /// Summarises the flights of one controller.
     pub fn new(kind: ControllerKind, flights: &[FlightMetrics]) -> Self {
-        let col =
-            |f: fn(&FlightMetrics) -> f64| Stats::of(&flights.iter().map(f).collect::<Vec<_>>());
+        let col = |f: fn(&FlightMetrics) -> f64| Stats::of(&flights.iter().map(f).collect::<Vec<_>>());
         let stats = SummaryStats {
             rmse_x: col(|m| m.rmse_x),
             rmse_z: col(|m| m.rmse_z),
@@ -85,14 +84,7 @@ impl SeedSummary {
 
 fn stat_cell(s: &Stats, n: usize, digits: usize) -> String {
     if n > 1 {
-        format!(
-            "{:.d$} ± {:.d$} [{:.d$}, {:.d$}]",
-            s.mean,
-            s.std,
-            s.min,
-            s.max,
-            d = digits
-        )
+        format!("{:.d$} ± {:.d$} [{:.d$}, {:.d$}]", s.mean, s.std, s.min, s.max, d = digits)
     } else {
         format!("{:.d$}", s.mean, d = digits)
     }
@@ -124,13 +116,8 @@ pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
                 Some(Divergence::NonFinite) => "non-finite state",
                 None => "",
             };
-            let at = first
-                .and_then(|m| m.diverged_at_tick)
-                .map_or(0.0, |k| k as f64 * h);
-            format!(
-                "{}/{} seeds (first: {why} at t = {at:.3} s; metrics up to there)",
-                r.diverged_seeds, r.seeds
-            )
+            let at = first.and_then(|m| m.diverged_at_tick).map_or(0.0, |k| k as f64 * h);
+            format!("{}/{} seeds (first: {why} at t = {at:.3} s; metrics up to there)", r.diverged_seeds, r.seeds)
         };
         out.push_str(&format!(
             "{:<6} {:>10.4} {:>10.4}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",

@@ -42,17 +42,9 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
     let traj = Trajectory::from_config(&cfg.trajectory);
     let h = cfg.sim.h;
     let ticks = cfg.sim.ticks();
-    let cap = if keep == Keep::Nothing {
-        0
-    } else {
-        ticks as usize
-    };
+    let cap = if keep == Keep::Nothing { 0 } else { ticks as usize };
     let mut trace = Vec::with_capacity(cap);
-    let mut telemetry = Vec::with_capacity(if keep == Keep::TraceAndTelemetry {
-        cap
-    } else {
-        0
-    });
+    let mut telemetry = Vec::with_capacity(if keep == Keep::TraceAndTelemetry { cap } else { 0 });
     let mut acc = MetricsAccumulator::new(h);
     for k in 0..ticks {
         let t = k as f64 * h;
@@ -88,10 +80,5 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
         }
         plant.step(t, h, w);
     }
-    Ok(Flight {
-        controller: kind,
-        metrics: acc.finish(),
-        trace,
-        telemetry,
-    })
+    Ok(Flight { controller: kind, metrics: acc.finish(), trace, telemetry })
 }

@@ -54,14 +54,7 @@ impl Actuator {
     /// The actuator of the given plant parameters, with F limits (12).
     pub fn new(p: &PlantParams) -> Self {
         let mg = p.m * p.g;
-        Self {
-            c_t: p.c_t,
-            l: p.l,
-            f_min: 0.5 * mg,
-            f_max: 3.0 * mg,
-            omega_min: p.omega_idle,
-            omega_max: p.omega_max(),
-        }
+        Self { c_t: p.c_t, l: p.l, f_min: 0.5 * mg, f_max: 3.0 * mg, omega_min: p.omega_idle, omega_max: p.omega_max() }
     }
 
     /// Computed (F, M) → rotor speeds: clamp F (16), invert by (4)–(5), clamp each Ω² (17).
@@ -71,10 +64,7 @@ impl Actuator {
         let a = fc / (2.0 * self.c_t);
         let b = m / (2.0 * self.c_t * self.l);
         let (w1, w2) = (a + b, a - b);
-        let (lo, hi) = (
-            self.omega_min * self.omega_min,
-            self.omega_max * self.omega_max,
-        );
+        let (lo, hi) = (self.omega_min * self.omega_min, self.omega_max * self.omega_max);
         // NaN compares false everywhere: treat a non-finite request as saturated at idle.
         let clamp = |w: f64| if w.is_nan() { lo } else { w.clamp(lo, hi) };
         let (c1, c2) = (clamp(w1), clamp(w2));
@@ -89,10 +79,7 @@ impl Actuator {
     /// Rotor speeds → applied force and torque, by (2)–(3).
     pub fn wrench(&self, omega1: f64, omega2: f64) -> Wrench {
         let (w1, w2) = (omega1 * omega1, omega2 * omega2);
-        Wrench {
-            f: self.c_t * (w1 + w2),
-            m: self.l * self.c_t * (w1 - w2),
-        }
+        Wrench { f: self.c_t * (w1 + w2), m: self.l * self.c_t * (w1 - w2) }
     }
 
     /// True when a rotor speed lies in [Ω_min, Ω_max] (17), with a relative tolerance

@@ -42,10 +42,7 @@ pub enum ConfigError {
 }
 
 fn field(field: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError::Field {
-        field: field.to_string(),
-        message: message.into(),
-    }
+    ConfigError::Field { field: field.to_string(), message: message.into() }
 }
 
 /// The whole configuration of a run.
@@ -84,11 +81,7 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self {
-            duration: 10.0,
-            h: 0.001,
-            seed: 1,
-        }
+        Self { duration: 10.0, h: 0.001, seed: 1 }
     }
 }
 
@@ -145,8 +138,7 @@ impl Default for PlantParams {
 impl PlantParams {
     /// Ω_max: the configured value, or sqrt(3mg/C_T).
     pub fn omega_max(&self) -> f64 {
-        self.omega_max
-            .unwrap_or_else(|| (3.0 * self.m * self.g / self.c_t).sqrt())
+        self.omega_max.unwrap_or_else(|| (3.0 * self.m * self.g / self.c_t).sqrt())
     }
 }
 
@@ -164,11 +156,7 @@ pub struct TrajectoryConfig {
 
 impl Default for TrajectoryConfig {
     fn default() -> Self {
-        Self {
-            x_final: 1.0,
-            z_final: 1.0,
-            omega_n: 2.0,
-        }
+        Self { x_final: 1.0, z_final: 1.0, omega_n: 2.0 }
     }
 }
 
@@ -186,11 +174,7 @@ pub struct NoiseConfig {
 
 impl Default for NoiseConfig {
     fn default() -> Self {
-        Self {
-            enabled: true,
-            var_translation: 1e-3,
-            var_attitude: 1e-5,
-        }
+        Self { enabled: true, var_translation: 1e-3, var_attitude: 1e-5 }
     }
 }
 
@@ -235,18 +219,9 @@ impl Default for DisturbanceConfig {
         Self {
             enabled: true,
             drag: true,
-            fx: [
-                s(0.155957395, 0.916438237, 0.3),
-                s(0.077978697, 2.474383239, 1.1),
-            ],
-            fz: [
-                s(0.186572335, 0.855121666, 1.0),
-                s(0.074628934, 2.650877165, -0.5),
-            ],
-            ftheta: [
-                s(0.041313245, 0.666101700, -0.6),
-                s(0.018590960, 1.532033909, 0.8),
-            ],
+            fx: [s(0.155957395, 0.916438237, 0.3), s(0.077978697, 2.474383239, 1.1)],
+            fz: [s(0.186572335, 0.855121666, 1.0), s(0.074628934, 2.650877165, -0.5)],
+            ftheta: [s(0.041313245, 0.666101700, -0.6), s(0.018590960, 1.532033909, 0.8)],
         }
     }
 }
@@ -324,11 +299,7 @@ pub struct AltitudeGains {
 
 impl Default for AltitudeGains {
     fn default() -> Self {
-        Self {
-            kp: 24.0,
-            ki: 18.0,
-            kd: 9.5,
-        }
+        Self { kp: 24.0, ki: 18.0, kd: 9.5 }
     }
 }
 
@@ -354,15 +325,7 @@ pub struct CpidGains {
 
 impl Default for CpidGains {
     fn default() -> Self {
-        Self {
-            kpx: 24.0,
-            kix: 18.0,
-            kdx: 9.5,
-            kp_theta: 36.0,
-            ki_theta: 42.0,
-            kd_theta: 10.5,
-            theta_max_deg: 45.0,
-        }
+        Self { kpx: 24.0, kix: 18.0, kdx: 9.5, kp_theta: 36.0, ki_theta: 42.0, kd_theta: 10.5, theta_max_deg: 45.0 }
     }
 }
 
@@ -488,9 +451,9 @@ impl Default for ControllerConfig {
 #[serde(rename_all = "lowercase")]
 pub enum Pace {
     /// As fast as both processes allow; never times out; deterministic.
-    #[default]
     Free,
-    /// One tick per h on CLOCK_MONOTONIC absolute deadlines.
+    /// One tick per h on CLOCK_MONOTONIC absolute deadlines (the HIL default).
+    #[default]
     Realtime,
 }
 
@@ -546,9 +509,12 @@ pub struct LockstepConfig {
 impl Default for LockstepConfig {
     fn default() -> Self {
         Self {
-            pace: Pace::Free,
+            pace: Pace::Realtime,
             plant_wait: WaitStrategy::Spin,
-            ctrl_wait: WaitStrategy::Spin,
+            // A controller busy-polling for a whole run at SCHED_FIFO is throttled by the
+            // kernel (sched_rt_runtime_us: 50 ms of every second); measured: 485 of 10 001
+            // ticks missed. Blocking on the event costs ~25 µs of wake-up and misses none.
+            ctrl_wait: WaitStrategy::Block,
             budget_us: 500,
             startup_timeout_ms: 10_000,
             peer_timeout_ms: 100,
@@ -578,15 +544,7 @@ pub struct RealtimeConfig {
 
 impl Default for RealtimeConfig {
     fn default() -> Self {
-        Self {
-            pin: true,
-            plant_core: 0,
-            ctrl_core: 1,
-            sched_fifo: true,
-            priority: 80,
-            mlockall: true,
-            required: false,
-        }
+        Self { pin: true, plant_core: 0, ctrl_core: 1, sched_fifo: true, priority: 80, mlockall: true, required: false }
     }
 }
 
@@ -602,18 +560,15 @@ pub struct GainChecks {
 impl Config {
     /// Parses TOML text, applies `--set` overrides and validates.
     pub fn from_toml_str_with(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut table: toml::Table = text
-            .parse()
-            .map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
         for arg in overrides {
             apply_override(&mut table, arg)?;
         }
-        let cfg: Config =
-            serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
-                let path = e.path().to_string();
-                let inner = e.into_inner().to_string();
-                field(if path == "." { "(top level)" } else { &path }, inner)
-            })?;
+        let cfg: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner().to_string();
+            field(if path == "." { "(top level)" } else { &path }, inner)
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
@@ -626,10 +581,8 @@ impl Config {
     /// Reads an optional file, applies overrides and validates.
     pub fn load(path: Option<&std::path::Path>, overrides: &[String]) -> Result<Self, ConfigError> {
         let text = match path {
-            Some(p) => std::fs::read_to_string(p).map_err(|source| ConfigError::Io {
-                path: p.display().to_string(),
-                source,
-            })?,
+            Some(p) => std::fs::read_to_string(p)
+                .map_err(|source| ConfigError::Io { path: p.display().to_string(), source })?,
             None => String::new(),
         };
         Self::from_toml_str_with(&text, overrides)
@@ -647,10 +600,7 @@ impl Config {
         range("sim.duration", s.duration, 1e-3, 86_400.0)?;
         range("sim.h", s.h, 1e-5, 0.1)?;
         if s.duration / s.h > 1e9 {
-            return Err(field(
-                "sim.duration",
-                "duration/h must be at most 1e9 ticks",
-            ));
+            return Err(field("sim.duration", "duration/h must be at most 1e9 ticks"));
         }
         let p = &self.plant;
         range("plant.m", p.m, 1e-3, 1e3)?;
@@ -678,19 +628,13 @@ impl Config {
             ));
         }
         if p.omega_idle >= w_max {
-            return Err(field(
-                "plant.omega_idle",
-                format!("must be below Ω_max = {w_max:.1} rad/s"),
-            ));
+            return Err(field("plant.omega_idle", format!("must be below Ω_max = {w_max:.1} rad/s")));
         }
         if p.c_t * w_max * w_max * 2.0 <= 3.0 * p.m * p.g {
             // Both rotors at Ω_max must reach F_max = 3mg (12), or (16) cannot be met.
             return Err(field(
                 "plant.omega_max",
-                format!(
-                    "2·C_T·Ω_max² must exceed F_max = 3mg = {:.3} N",
-                    3.0 * p.m * p.g
-                ),
+                format!("2·C_T·Ω_max² must exceed F_max = 3mg = {:.3} N", 3.0 * p.m * p.g),
             ));
         }
         let t = &self.trajectory;
@@ -714,34 +658,13 @@ impl Config {
         if !(c.apd_fc > 0.0 && c.apd_fc < nyquist) {
             return Err(field(
                 "controller.apd_fc",
-                format!(
-                    "must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {}",
-                    c.apd_fc
-                ),
+                format!("must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {}", c.apd_fc),
             ));
         }
-        pid3(
-            "controller.altitude",
-            c.altitude.kp,
-            c.altitude.ki,
-            c.altitude.kd,
-            ("kp", "ki", "kd"),
-        )?;
+        pid3("controller.altitude", c.altitude.kp, c.altitude.ki, c.altitude.kd, ("kp", "ki", "kd"))?;
         let cp = &c.cpid;
-        pid3(
-            "controller.cpid",
-            cp.kpx,
-            cp.kix,
-            cp.kdx,
-            ("kpx", "kix", "kdx"),
-        )?;
-        pid3(
-            "controller.cpid",
-            cp.kp_theta,
-            cp.ki_theta,
-            cp.kd_theta,
-            ("kp_theta", "ki_theta", "kd_theta"),
-        )?;
+        pid3("controller.cpid", cp.kpx, cp.kix, cp.kdx, ("kpx", "kix", "kdx"))?;
+        pid3("controller.cpid", cp.kp_theta, cp.ki_theta, cp.kd_theta, ("kp_theta", "ki_theta", "kd_theta"))?;
         range("controller.cpid.theta_max_deg", cp.theta_max_deg, 0.1, 89.9)?;
         let f_max = 3.0 * p.m * p.g;
         let ibc = backstepping("controller.ibc", &c.ibc.gains(), p.m, f_max)?;
@@ -753,25 +676,14 @@ impl Config {
         if l.budget_us == 0 || l.budget_us > period_us {
             return Err(field(
                 "lockstep.budget_us",
-                format!(
-                    "must be in [1, {period_us}] µs (one tick period h), got {}",
-                    l.budget_us
-                ),
+                format!("must be in [1, {period_us}] µs (one tick period h), got {}", l.budget_us),
             ));
         }
-        urange(
-            "lockstep.startup_timeout_ms",
-            l.startup_timeout_ms,
-            1,
-            600_000,
-        )?;
+        urange("lockstep.startup_timeout_ms", l.startup_timeout_ms, 1, 600_000)?;
         urange("lockstep.peer_timeout_ms", l.peer_timeout_ms, 1, 600_000)?;
         let r = &self.realtime;
         if !(1..=99).contains(&r.priority) {
-            return Err(field(
-                "realtime.priority",
-                format!("must be in [1, 99], got {}", r.priority),
-            ));
+            return Err(field("realtime.priority", format!("must be in [1, 99], got {}", r.priority)));
         }
         urange("realtime.plant_core", r.plant_core as u64, 0, 4095)?;
         urange("realtime.ctrl_core", r.ctrl_core as u64, 0, 4095)?;
@@ -783,10 +695,7 @@ fn range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(field(
-            name,
-            format!("must be a finite number in [{lo}, {hi}], got {v}"),
-        ))
+        Err(field(name, format!("must be a finite number in [{lo}, {hi}], got {v}")))
     }
 }
 
@@ -799,19 +708,10 @@ fn urange(name: &str, v: u64, lo: u64, hi: u64) -> Result<(), ConfigError> {
 }
 
 /// PID gains of a loop with closed-loop matrix (52): each in (0, 1e6] and Hurwitz.
-fn pid3(
-    prefix: &str,
-    kp: f64,
-    ki: f64,
-    kd: f64,
-    names: (&str, &str, &str),
-) -> Result<(), ConfigError> {
+fn pid3(prefix: &str, kp: f64, ki: f64, kd: f64, names: (&str, &str, &str)) -> Result<(), ConfigError> {
     for (n, v) in [(names.0, kp), (names.1, ki), (names.2, kd)] {
         if !(v.is_finite() && v > 0.0 && v <= 1e6) {
-            return Err(field(
-                &format!("{prefix}.{n}"),
-                format!("must be in (0, 1e6], got {v}"),
-            ));
+            return Err(field(&format!("{prefix}.{n}"), format!("must be in (0, 1e6], got {v}")));
         }
     }
     if !is_hurwitz(kp, ki, kd) {
@@ -832,49 +732,30 @@ fn pid3(
     Ok(())
 }
 
-fn backstepping(
-    prefix: &str,
-    g: &BacksteppingGains,
-    m: f64,
-    f_max: f64,
-) -> Result<GainCheck, ConfigError> {
+fn backstepping(prefix: &str, g: &BacksteppingGains, m: f64, f_max: f64) -> Result<GainCheck, ConfigError> {
     pid3(prefix, g.kpx, g.kix, g.kdx, ("kpx", "kix", "kdx"))?;
     for (n, v) in [("kz1", g.kz1), ("kz2", g.kz2)] {
         if !(v.is_finite() && v > 0.0 && v <= 1e6) {
-            return Err(field(
-                &format!("{prefix}.{n}"),
-                format!("must be in (0, 1e6], got {v}"),
-            ));
+            return Err(field(&format!("{prefix}.{n}"), format!("must be in (0, 1e6], got {v}")));
         }
     }
     range(&format!("{prefix}.w"), g.w, 0.0, 1e6)?;
     let q = mat3(&g.q_x);
     let sym = (0..3).all(|r| (0..3).all(|c| g.q_x[r][c].is_finite() && g.q_x[r][c] == g.q_x[c][r]));
     if !sym || !(crate::lyapunov::min_eigenvalue(&q) > 0.0) {
-        return Err(field(
-            &format!("{prefix}.q_x"),
-            "must be a symmetric positive definite 3×3 matrix",
-        ));
+        return Err(field(&format!("{prefix}.q_x"), "must be a symmetric positive definite 3×3 matrix"));
     }
     check_gains(g.kpx, g.kix, g.kdx, g.kz1, &q, m, f_max).map_err(|e| match e {
         GainError::NotHurwitz => field(&format!("{prefix}.kix"), e.to_string()),
         GainError::NoPositiveP(_) => field(&format!("{prefix}.q_x"), e.to_string()),
-        GainError::Lmi51(_) => field(
-            &format!("{prefix}.kz1"),
-            format!("{e}; raise kz1 or change kpx/kix/kdx or q_x"),
-        ),
+        GainError::Lmi51(_) => field(&format!("{prefix}.kz1"), format!("{e}; raise kz1 or change kpx/kix/kdx or q_x")),
     })
 }
 
 /// Applies one `KEY=VALUE` to the TOML tree; VALUE is TOML (a bare word is taken as a string).
 fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
-    let bad = |m: &str| ConfigError::Override {
-        arg: arg.to_string(),
-        message: m.to_string(),
-    };
-    let (key, value) = arg
-        .split_once('=')
-        .ok_or_else(|| bad("expected KEY=VALUE"))?;
+    let bad = |m: &str| ConfigError::Override { arg: arg.to_string(), message: m.to_string() };
+    let (key, value) = arg.split_once('=').ok_or_else(|| bad("expected KEY=VALUE"))?;
     let key = key.trim();
     if key.is_empty() || key.split('.').any(|k| k.is_empty()) {
         return Err(bad("KEY must be a dotted path like plant.m"));
@@ -891,12 +772,8 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError>
             cur.insert(part.to_string(), parsed);
             return Ok(());
         }
-        let entry = cur
-            .entry(part.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        cur = entry
-            .as_table_mut()
-            .ok_or_else(|| bad(&format!("`{}` is not a table", parts[..=i].join("."))))?;
+        let entry = cur.entry(part.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = entry.as_table_mut().ok_or_else(|| bad(&format!("`{}` is not a table", parts[..=i].join("."))))?;
     }
     Ok(())
 }
@@ -939,20 +816,14 @@ mod tests {
     #[test]
     fn negative_mass_names_field_and_range() {
         let e = err("[plant]\nm = -0.6\n");
-        assert!(
-            e.contains("`plant.m`") && e.contains("[0.001, 1000]"),
-            "{e}"
-        );
+        assert!(e.contains("`plant.m`") && e.contains("[0.001, 1000]"), "{e}");
     }
 
     #[test]
     fn non_hurwitz_gains_name_the_field() {
         // kpx·kdx = 24 < kix = 100: one root in the right half-plane.
         let e = err("[controller.aibc]\nkpx = 2.0\nkix = 100.0\nkdx = 12.0\n");
-        assert!(
-            e.contains("controller.aibc.kix") && e.contains("Hurwitz"),
-            "{e}"
-        );
+        assert!(e.contains("controller.aibc.kix") && e.contains("Hurwitz"), "{e}");
         let e = err("[controller.cpid]\nkp_theta = 1.0\nki_theta = 42.0\n");
         assert!(e.contains("controller.cpid.ki_theta"), "{e}");
     }
@@ -960,10 +831,7 @@ mod tests {
     #[test]
     fn lmi51_failure_names_kz1() {
         let e = err("[controller.ibc]\nkz1 = 0.5\n");
-        assert!(
-            e.contains("controller.ibc.kz1") && e.contains("(51)"),
-            "{e}"
-        );
+        assert!(e.contains("controller.ibc.kz1") && e.contains("(51)"), "{e}");
     }
 
     #[test]
@@ -971,39 +839,25 @@ mod tests {
         let sets = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
         let c = Config::from_toml_str_with(
             "",
-            &sets(&[
-                "noise.enabled=false",
-                "controller.switching=sat",
-                "plant.m=0.7",
-                "controller.kind=ibc",
-            ]),
+            &sets(&["noise.enabled=false", "controller.switching=sat", "plant.m=0.7", "controller.kind=ibc"]),
         )
         .unwrap();
         assert!(!c.noise.enabled);
         assert_eq!(c.controller.switching, Switching::Sat);
         assert_eq!(c.plant.m, 0.7);
         assert_eq!(c.controller.kind, ControllerKind::Ibc);
-        let e = Config::from_toml_str_with("", &sets(&["plant.m=-1"]))
-            .unwrap_err()
-            .to_string();
+        let e = Config::from_toml_str_with("", &sets(&["plant.m=-1"])).unwrap_err().to_string();
         assert!(e.contains("plant.m"), "{e}");
-        let e = Config::from_toml_str_with("", &sets(&["plant.m"]))
-            .unwrap_err()
-            .to_string();
+        let e = Config::from_toml_str_with("", &sets(&["plant.m"])).unwrap_err().to_string();
         assert!(e.contains("KEY=VALUE"), "{e}");
-        let e = Config::from_toml_str_with("", &sets(&["sim.h.x=1"]))
-            .unwrap_err()
-            .to_string();
+        let e = Config::from_toml_str_with("", &sets(&["sim.h.x=1"])).unwrap_err().to_string();
         assert!(e.contains("sim.h"), "{e}");
     }
 
     #[test]
     fn budget_must_fit_in_the_period() {
         let e = err("[lockstep]\nbudget_us = 5000\n");
-        assert!(
-            e.contains("lockstep.budget_us") && e.contains("[1, 1000]"),
-            "{e}"
-        );
+        assert!(e.contains("lockstep.budget_us") && e.contains("[1, 1000]"), "{e}");
     }
 
     #[test]

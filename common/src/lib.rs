@@ -8,12 +8,18 @@
 //! loaded), the per-run metrics, and the wire messages.
 
 pub mod actuator;
+pub mod alloc_count;
 pub mod config;
 pub mod lyapunov;
 pub mod metrics;
 pub mod paper;
 pub mod prefilter;
+pub mod rt;
+pub mod run;
+pub mod signals;
 pub mod state;
+pub mod transport;
+pub mod wire;
 
 pub use actuator::{Actuator, Allocation, Wrench};
 pub use config::{Config, ConfigError, ControllerKind};

@@ -65,10 +65,7 @@ pub struct GainCheck {
 impl GainCheck {
     /// The lower-right 2×2 block P_3x of P_x (53).
     pub fn p3x(&self) -> [[f64; 2]; 2] {
-        [
-            [self.p_x[(1, 1)], self.p_x[(1, 2)]],
-            [self.p_x[(2, 1)], self.p_x[(2, 2)]],
-        ]
+        [[self.p_x[(1, 1)], self.p_x[(1, 2)]], [self.p_x[(2, 1)], self.p_x[(2, 2)]]]
     }
 }
 
@@ -82,9 +79,7 @@ pub enum GainError {
     #[error("the Lyapunov equation (50) has no positive definite solution for this Q_x (min eig of P = {0:.3e})")]
     NoPositiveP(f64),
     /// Condition (51) fails.
-    #[error(
-        "condition (51) fails: min eig of Q_x − diag(F_max²p23x²/(m²k_z1), 0, 0) = {0:.4e} ≤ 0"
-    )]
+    #[error("condition (51) fails: min eig of Q_x − diag(F_max²p23x²/(m²k_z1), 0, 0) = {0:.4e} ≤ 0")]
     Lmi51(f64),
 }
 
@@ -114,11 +109,7 @@ pub fn check_gains(
     if !(lmi > 0.0) {
         return Err(GainError::Lmi51(lmi));
     }
-    Ok(GainCheck {
-        p_x: p,
-        p_min_eig: p_min,
-        lmi51_min_eig: lmi,
-    })
+    Ok(GainCheck { p_x: p, p_min_eig: p_min, lmi51_min_eig: lmi })
 }
 
 /// A 3×3 array as a nalgebra matrix (row-major input).
@@ -145,10 +136,7 @@ mod tests {
     fn solver_gives_back_the_printed_p_x_of_ibc_137() {
         let p = solve_lyapunov(&closed_loop_matrix(24.0, 18.0, 9.5), &mat3(&Q_X_137)).unwrap();
         let e = rel_err(&p, &P_X_137);
-        assert!(
-            e < 5e-4,
-            "P_x (137) off by {e:.2e} of its largest element: {p}"
-        );
+        assert!(e < 5e-4, "P_x (137) off by {e:.2e} of its largest element: {p}");
     }
 
     #[test]
@@ -187,40 +175,22 @@ mod tests {
     fn lmi51_margins_match_the_paper_notes() {
         let f_max = 3.0 * 0.6 * 9.8;
         let ibc = check_gains(24.0, 18.0, 9.5, 10.0, &mat3(&Q_X_137), 0.6, f_max).unwrap();
-        assert!(
-            ibc.lmi51_min_eig > 0.0 && ibc.lmi51_min_eig < 0.02,
-            "{}",
-            ibc.lmi51_min_eig
-        );
+        assert!(ibc.lmi51_min_eig > 0.0 && ibc.lmi51_min_eig < 0.02, "{}", ibc.lmi51_min_eig);
         let aibc = check_gains(242.0, 720.0, 27.0, 10.0, &mat3(&Q_X_139), 0.6, f_max).unwrap();
         assert!(aibc.lmi51_min_eig > 0.05, "{}", aibc.lmi51_min_eig);
         // Poles of A_x with the AIBC gains are −8, −9, −10 (PAPER-NOTES).
-        let mut ev: Vec<f64> = closed_loop_matrix(242.0, 720.0, 27.0)
-            .complex_eigenvalues()
-            .iter()
-            .map(|c| c.re)
-            .collect();
+        let mut ev: Vec<f64> =
+            closed_loop_matrix(242.0, 720.0, 27.0).complex_eigenvalues().iter().map(|c| c.re).collect();
         ev.sort_by(f64::total_cmp);
-        assert!(
-            (ev[0] + 10.0).abs() < 1e-6 && (ev[1] + 9.0).abs() < 1e-6 && (ev[2] + 8.0).abs() < 1e-6
-        );
+        assert!((ev[0] + 10.0).abs() < 1e-6 && (ev[1] + 9.0).abs() < 1e-6 && (ev[2] + 8.0).abs() < 1e-6);
     }
 
     #[test]
     fn non_hurwitz_gains_are_refused() {
         let f_max = 17.64;
         let q = mat3(&Q_X_139);
-        assert_eq!(
-            check_gains(1.0, 50.0, 1.0, 10.0, &q, 0.6, f_max),
-            Err(GainError::NotHurwitz)
-        );
-        assert_eq!(
-            check_gains(-1.0, 1.0, 1.0, 10.0, &q, 0.6, f_max),
-            Err(GainError::NotHurwitz)
-        );
-        assert!(matches!(
-            check_gains(24.0, 18.0, 9.5, 0.01, &q, 0.6, f_max),
-            Err(GainError::Lmi51(_))
-        ));
+        assert_eq!(check_gains(1.0, 50.0, 1.0, 10.0, &q, 0.6, f_max), Err(GainError::NotHurwitz));
+        assert_eq!(check_gains(-1.0, 1.0, 1.0, 10.0, &q, 0.6, f_max), Err(GainError::NotHurwitz));
+        assert!(matches!(check_gains(24.0, 18.0, 9.5, 0.01, &q, 0.6, f_max), Err(GainError::Lmi51(_))));
     }
 }

@@ -46,16 +46,7 @@ impl TraceRow {
         writeln!(
             out,
             "{},{},{},{},{},{},{},{},{},{}",
-            self.t,
-            self.x,
-            self.z,
-            self.theta,
-            self.x_d,
-            self.z_d,
-            self.f,
-            self.m,
-            self.omega1,
-            self.omega2
+            self.t, self.x, self.z, self.theta, self.x_d, self.z_d, self.f, self.m, self.omega1, self.omega2
         )
     }
 }
@@ -151,11 +142,7 @@ impl MetricsAccumulator {
             rmse_x: (self.sum_ex2 / n).sqrt(),
             rmse_z: (self.sum_ez2 / n).sqrt(),
             saturation_share: self.saturated as f64 / n,
-            torque_roughness: if self.n_dm > 0 {
-                (self.sum_dm2 / self.n_dm as f64).sqrt()
-            } else {
-                0.0
-            },
+            torque_roughness: if self.n_dm > 0 { (self.sum_dm2 / self.n_dm as f64).sqrt() } else { 0.0 },
             max_abs_theta_deg: self.max_abs_theta.to_degrees(),
             diverged: self.diverged.map(|(_, d)| d),
             diverged_at_tick: self.diverged.map(|(k, _)| k),
@@ -202,11 +189,7 @@ impl Stats {
     pub fn of(v: &[f64]) -> Self {
         let n = v.len().max(1) as f64;
         let mean = v.iter().sum::<f64>() / n;
-        let var = if v.len() > 1 {
-            v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
-        } else {
-            0.0
-        };
+        let var = if v.len() > 1 { v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
         Self {
             mean,
             std: var.sqrt(),
@@ -223,24 +206,14 @@ mod tests {
     #[test]
     fn rmse_roughness_and_divergence() {
         let mut a = MetricsAccumulator::new(0.001);
-        let mut r = TraceRow {
-            x: 0.1,
-            x_d: 0.0,
-            z: 0.0,
-            z_d: 0.2,
-            ..Default::default()
-        };
+        let mut r = TraceRow { x: 0.1, x_d: 0.0, z: 0.0, z_d: 0.2, ..Default::default() };
         assert_eq!(a.push(&r), None);
         r.m_computed = 0.001;
         r.saturated = true;
         assert_eq!(a.push(&r), None);
         let m = a.finish();
         assert!((m.rmse_x - 0.1).abs() < 1e-12 && (m.rmse_z - 0.2).abs() < 1e-12);
-        assert!(
-            (m.torque_roughness - 1.0).abs() < 1e-9,
-            "{}",
-            m.torque_roughness
-        );
+        assert!((m.torque_roughness - 1.0).abs() < 1e-9, "{}", m.torque_roughness);
         assert_eq!(m.saturation_share, 0.5);
         r.z = 5.0;
         assert_eq!(a.push(&r), Some(Divergence::AltitudeError));

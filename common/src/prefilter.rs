@@ -63,11 +63,7 @@ impl StepPrefilter {
             }
             poly[j] = next;
         }
-        Self {
-            target,
-            omega_n,
-            poly,
-        }
+        Self { target, omega_n, poly }
     }
 
     /// The reference and its four derivatives at time `t` (s); zero before the step.
@@ -109,10 +105,7 @@ pub struct Trajectory {
 impl Trajectory {
     /// Steps to (`x_final`, `z_final`) (m), each through the pre-filter with `omega_n` (rad/s).
     pub fn new(x_final: f64, z_final: f64, omega_n: f64) -> Self {
-        Self {
-            x: StepPrefilter::new(x_final, omega_n),
-            z: StepPrefilter::new(z_final, omega_n),
-        }
+        Self { x: StepPrefilter::new(x_final, omega_n), z: StepPrefilter::new(z_final, omega_n) }
     }
 
     /// The trajectory of a config.
@@ -122,10 +115,7 @@ impl Trajectory {
 
     /// The desired trajectory at time `t` (s).
     pub fn at(&self, t: f64) -> Reference {
-        Reference {
-            x: self.x.at(t),
-            z: self.z.at(t),
-        }
+        Reference { x: self.x.at(t), z: self.z.at(t) }
     }
 }
 

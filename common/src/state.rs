@@ -22,15 +22,6 @@ pub struct State {
 impl State {
     /// True when every component is finite.
     pub fn is_finite(&self) -> bool {
-        [
-            self.x,
-            self.z,
-            self.theta,
-            self.xdot,
-            self.zdot,
-            self.thetadot,
-        ]
-        .iter()
-        .all(|v| v.is_finite())
+        [self.x, self.z, self.theta, self.xdot, self.zdot, self.thetadot].iter().all(|v| v.is_finite())
     }
 }

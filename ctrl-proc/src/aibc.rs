@@ -108,15 +108,11 @@ impl Controller for Aibc {
         let uz_ddot = zd.d4 - kpz * a_z - kiz * ez2 - kdz * ((f_dot * c - f * s * td) / m - zd.d3); // (102)
         let c2 = c * c;
         let c3 = c2 * c;
-        let f_ddot = m
-            * (uz_ddot / c
-                + td * td * u_z / c
-                + 2.0 * td * td * s * s * u_z / c3
-                + 2.0 * td * s * uz_dot / c2); // (100)
+        let f_ddot =
+            m * (uz_ddot / c + td * td * u_z / c + 2.0 * td * td * s * s * u_z / c3 + 2.0 * td * s * uz_dot / c2); // (100)
         let f2 = f * f;
-        let phi1_ddot = m
-            * (ux_ddot / f - 2.0 * ux_dot * f_dot / f2 - u_x * f_ddot / f2
-                + 2.0 * u_x * f_dot * f_dot / (f2 * f)); // (98), corrected
+        let phi1_ddot =
+            m * (ux_ddot / f - 2.0 * ux_dot * f_dot / f2 - u_x * f_ddot / f2 + 2.0 * u_x * f_dot * f_dot / (f2 * f)); // (98), corrected
 
         let g1 = f / m; // (58)
         let e_p3 = p12 * ex1 + p22 * ex2; // second entry of P_3x·e_x12
@@ -167,19 +163,9 @@ mod tests {
         let cfg = Config::default();
         let p3 = common::paper::P3X_140;
         let (m, j, g) = (cfg.plant.m, cfg.plant.j, cfg.plant.g);
-        let y0 = State {
-            x: 0.13,
-            z: 0.42,
-            theta: 0.21,
-            xdot: 0.35,
-            zdot: -0.12,
-            thetadot: 0.4,
-        };
+        let y0 = State { x: 0.13, z: 0.42, theta: 0.21, xdot: 0.35, zdot: -0.12, thetadot: 0.4 };
         let r1 = |p, d1, d2, d3, d4| Reference1 { p, d1, d2, d3, d4 };
-        let r0 = Reference {
-            x: r1(0.2, 0.4, 0.3, -0.5, 0.7),
-            z: r1(0.5, 0.1, -0.2, 0.3, -0.4),
-        };
+        let r0 = Reference { x: r1(0.2, 0.4, 0.3, -0.5, 0.7), z: r1(0.5, 0.1, -0.2, 0.3, -0.4) };
         let (ix0, iz0) = (0.011, -0.02);
         let torque = 0.0123;
         // Evaluate the law at (state, reference, integrals) shifted along the flow by dt.
@@ -189,11 +175,7 @@ mod tests {
             let mut r = r0;
             // Flow of the reference (Taylor to 4th order; 5th derivative taken as 0).
             for (q, d) in [(&mut r.x, r0.x), (&mut r.z, r0.z)] {
-                q.p = d.p
-                    + d.d1 * dt
-                    + d.d2 * dt * dt / 2.0
-                    + d.d3 * dt.powi(3) / 6.0
-                    + d.d4 * dt.powi(4) / 24.0;
+                q.p = d.p + d.d1 * dt + d.d2 * dt * dt / 2.0 + d.d3 * dt.powi(3) / 6.0 + d.d4 * dt.powi(4) / 24.0;
                 q.d1 = d.d1 + d.d2 * dt + d.d3 * dt * dt / 2.0 + d.d4 * dt.powi(3) / 6.0;
                 q.d2 = d.d2 + d.d3 * dt + d.d4 * dt * dt / 2.0;
                 q.d3 = d.d3 + d.d4 * dt;
@@ -231,9 +213,6 @@ mod tests {
             "φ̇₁ {num_phi1} vs {}",
             base.phi1_dot
         );
-        assert!(
-            (num_phi2 - ana_phi2).abs() < 1e-4 * (1.0 + ana_phi2.abs()),
-            "φ̇₂ {num_phi2} vs {ana_phi2}"
-        );
+        assert!((num_phi2 - ana_phi2).abs() < 1e-4 * (1.0 + ana_phi2.abs()), "φ̇₂ {num_phi2} vs {ana_phi2}");
     }
 }

@@ -30,25 +30,12 @@ pub struct AltitudeOut {
 impl AltitudePid {
     /// With gains (k_pz, k_iz, k_dz), mass `m` (kg), gravity `g` and sample period `h`.
     pub fn new(gains: &AltitudeGains, m: f64, g: f64, h: f64) -> Self {
-        Self {
-            kp: gains.kp,
-            ki: gains.ki,
-            kd: gains.kd,
-            m,
-            g,
-            integral: Trapezoid::new(h),
-        }
+        Self { kp: gains.kp, ki: gains.ki, kd: gains.kd, m, g, integral: Trapezoid::new(h) }
     }
 
     /// (38) and (37) for the measured z, ż, cos θ and the reference z_d, ż_d, z̈_d.
     #[inline]
-    pub fn update(
-        &mut self,
-        z: f64,
-        zdot: f64,
-        cos_theta: f64,
-        zd: &common::prefilter::Reference1,
-    ) -> AltitudeOut {
+    pub fn update(&mut self, z: f64, zdot: f64, cos_theta: f64, zd: &common::prefilter::Reference1) -> AltitudeOut {
         let ez1 = z - zd.p;
         let ez2 = zdot - zd.d1;
         let iz = self.integral.update(ez1);
@@ -60,10 +47,7 @@ impl AltitudePid {
     /// Sets ∫e_z1 (tests that evaluate the law at a chosen point).
     #[cfg(test)]
     pub(crate) fn set_integral(&mut self, value: f64) {
-        self.integral = Trapezoid {
-            sum: value,
-            ..Trapezoid::new(self.integral.h)
-        };
+        self.integral = Trapezoid { sum: value, ..Trapezoid::new(self.integral.h) };
     }
 
     /// k_pz, k_iz, k_dz.

@@ -14,12 +14,7 @@ pub struct Apd {
 impl Apd {
     /// An APD with cut-off `fc` (Hz) at sample period `h` (s).
     pub fn new(fc: f64, h: f64) -> Self {
-        Self {
-            eps: 1.0 / (2.0 * std::f64::consts::PI * fc),
-            h,
-            y: 0.0,
-            u_prev: None,
-        }
+        Self { eps: 1.0 / (2.0 * std::f64::consts::PI * fc), h, y: 0.0, u_prev: None }
     }
 
     /// Feeds u_k, returns the derivative estimate y_k.

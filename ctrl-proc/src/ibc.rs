@@ -71,20 +71,7 @@ impl Controller for Ibc {
         let phi2_dot = self.apd_phi2.update(phi2);
         let z2 = y.thetadot - phi2; // (84)
         let m = self.j * (phi2_dot - c * z1 - self.kz2 * z2 - self.w * self.sw.eval(z2)); // (54)
-        output(
-            &self.act,
-            Telemetry {
-                f,
-                m,
-                phi1,
-                phi2,
-                z1,
-                z2,
-                phi1_dot,
-                phi2_dot,
-                phi2_dot_theta_ddot_gain: 0.0,
-            },
-        )
+        output(&self.act, Telemetry { f, m, phi1, phi2, z1, z2, phi1_dot, phi2_dot, phi2_dot_theta_ddot_gain: 0.0 })
     }
 
     fn kind(&self) -> ControllerKind {

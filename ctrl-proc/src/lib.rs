@@ -20,8 +20,10 @@
 pub mod aibc;
 pub mod altitude;
 pub mod apd;
+pub mod cli;
 pub mod cpid;
 pub mod ibc;
+pub mod lockstep;
 
 use common::config::{Config, ControllerKind, P3xSource, Switching};
 use common::{Actuator, ConfigError, Reference, State};
@@ -117,11 +119,7 @@ pub struct Trapezoid {
 impl Trapezoid {
     /// An empty integral with sample period `h` (s).
     pub fn new(h: f64) -> Self {
-        Self {
-            h,
-            sum: 0.0,
-            prev: None,
-        }
+        Self { h, sum: 0.0, prev: None }
     }
 
     /// Adds sample e_k and returns ∫₀^{t_k} e.

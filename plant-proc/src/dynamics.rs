@@ -49,14 +49,7 @@ fn axpy(s: &State, k: &State, a: f64) -> State {
 
 /// One classical RK4 step of `h` from (t, s), the wrench held, f evaluated at t, t+h/2, t+h.
 #[inline]
-pub fn rk4_step(
-    p: &PlantParams,
-    d: &DisturbanceConfig,
-    t: f64,
-    h: f64,
-    s: &State,
-    w: Wrench,
-) -> State {
+pub fn rk4_step(p: &PlantParams, d: &DisturbanceConfig, t: f64, h: f64, s: &State, w: Wrench) -> State {
     let k1 = derivative(p, d, t, s, w);
     let k2 = derivative(p, d, t + 0.5 * h, &axpy(s, &k1, 0.5 * h), w);
     let k3 = derivative(p, d, t + 0.5 * h, &axpy(s, &k2, 0.5 * h), w);
@@ -68,8 +61,7 @@ pub fn rk4_step(
         theta: s.theta + c * (k1.theta + 2.0 * k2.theta + 2.0 * k3.theta + k4.theta),
         xdot: s.xdot + c * (k1.xdot + 2.0 * k2.xdot + 2.0 * k3.xdot + k4.xdot),
         zdot: s.zdot + c * (k1.zdot + 2.0 * k2.zdot + 2.0 * k3.zdot + k4.zdot),
-        thetadot: s.thetadot
-            + c * (k1.thetadot + 2.0 * k2.thetadot + 2.0 * k3.thetadot + k4.thetadot),
+        thetadot: s.thetadot + c * (k1.thetadot + 2.0 * k2.thetadot + 2.0 * k3.thetadot + k4.thetadot),
     }
 }
 
@@ -83,10 +75,7 @@ mod tests {
         let c = Config::default();
         let mut d = c.disturbance.clone();
         d.enabled = false;
-        let w = Wrench {
-            f: c.plant.m * c.plant.g,
-            m: 0.0,
-        };
+        let w = Wrench { f: c.plant.m * c.plant.g, m: 0.0 };
         let mut s = State::default();
         for k in 0..1000 {
             s = rk4_step(&c.plant, &d, k as f64 * 1e-3, 1e-3, &s, w);

@@ -13,7 +13,9 @@
 //!
 //! [`Plant`] ties them together: `sample` (truth + noise) then `step`.
 
+pub mod cli;
 pub mod dynamics;
+pub mod lockstep;
 pub mod noise;
 
 use common::config::{Config, DisturbanceConfig, PlantParams};

@@ -44,14 +44,7 @@ impl SensorNoise {
         let zdot = s.zdot + self.draw(a);
         let theta = s.theta + self.draw(b);
         let thetadot = s.thetadot + self.draw(b);
-        State {
-            x,
-            z,
-            theta,
-            xdot,
-            zdot,
-            thetadot,
-        }
+        State { x, z, theta, xdot, zdot, thetadot }
     }
 }
 
@@ -63,11 +56,7 @@ mod tests {
     fn same_seed_same_noise_other_seed_other_noise() {
         let c = NoiseConfig::default();
         let s = State::default();
-        let (mut a, mut b, mut o) = (
-            SensorNoise::new(&c, 7),
-            SensorNoise::new(&c, 7),
-            SensorNoise::new(&c, 8),
-        );
+        let (mut a, mut b, mut o) = (SensorNoise::new(&c, 7), SensorNoise::new(&c, 7), SensorNoise::new(&c, 8));
         for _ in 0..100 {
             let (ma, mb, mo) = (a.measure(&s), b.measure(&s), o.measure(&s));
             assert_eq!(ma, mb);

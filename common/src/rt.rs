@@ -1,0 +1,211 @@
+//! Real-time set-up and clocks shared by both processes: CLOCK_MONOTONIC,
+//! absolute-deadline sleeping, core pinning, SCHED_FIFO, mlockall, timer
+//! slack, pre-faulting; and the preallocated latency histograms.
+
+use serde::{Deserialize, Serialize};
+
+/// CLOCK_MONOTONIC in ns.
+#[inline]
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` (TIMER_ABSTIME: no drift).
+#[inline]
+pub fn sleep_until(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let r = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        if r != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// One step of the real-time set-up and whether it was granted.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct Granted {
+    /// Pinned to the requested core.
+    pub pinned: bool,
+    /// SCHED_FIFO granted.
+    pub sched_fifo: bool,
+    /// mlockall granted.
+    pub mlockall: bool,
+    /// Timer slack set to 1 ns.
+    pub timer_slack: bool,
+    /// The core asked for, if pinning was requested.
+    pub core: Option<usize>,
+    /// One line per step: what was asked and what happened.
+    pub notes: Vec<String>,
+}
+
+/// Error when a `required` real-time step is refused.
+#[derive(Debug, thiserror::Error)]
+#[error("real-time set-up refused and realtime.required = true: {0}")]
+pub struct RealtimeRefused(pub String);
+
+/// Applies the real-time set-up for `core`, reporting each step; fails only when `required`.
+pub fn setup(cfg: &crate::config::RealtimeConfig, core: usize) -> Result<Granted, RealtimeRefused> {
+    let mut g = Granted::default();
+    let mut refused = Vec::new();
+    if cfg.pin {
+        g.core = Some(core);
+        let ids = core_affinity::get_core_ids().unwrap_or_default();
+        match ids.iter().find(|c| c.id == core) {
+            Some(id) if core_affinity::set_for_current(*id) => {
+                g.pinned = true;
+                g.notes.push(format!("pinned to core {core}: granted"));
+            }
+            Some(_) => refused.push(format!("pin to core {core}: refused by the OS")),
+            None => refused.push(format!("pin to core {core}: no such core (have {})", ids.len())),
+        }
+    }
+    // SAFETY: plain syscalls on the current thread/process with valid arguments.
+    unsafe {
+        if libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 {
+            g.timer_slack = true;
+            g.notes.push("timer slack 1 ns: granted".into());
+        } else {
+            g.notes.push("timer slack 1 ns: refused".into());
+        }
+        if cfg.mlockall {
+            if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
+                g.mlockall = true;
+                g.notes.push("mlockall: granted".into());
+            } else {
+                refused.push(format!("mlockall: refused ({})", std::io::Error::last_os_error()));
+            }
+        }
+        if cfg.sched_fifo {
+            let p = libc::sched_param { sched_priority: cfg.priority };
+            if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 {
+                g.sched_fifo = true;
+                g.notes.push(format!("SCHED_FIFO priority {}: granted", cfg.priority));
+            } else {
+                refused.push(format!(
+                    "SCHED_FIFO priority {}: refused ({})",
+                    cfg.priority,
+                    std::io::Error::last_os_error()
+                ));
+            }
+        }
+    }
+    prefault_stack();
+    g.notes.extend(refused.iter().cloned());
+    if cfg.required && !refused.is_empty() {
+        return Err(RealtimeRefused(refused.join("; ")));
+    }
+    Ok(g)
+}
+
+/// Touches 256 KiB of stack so the tick never page-faults on it.
+#[inline(never)]
+pub fn prefault_stack() {
+    let mut buf = [0u8; 256 * 1024];
+    for i in (0..buf.len()).step_by(4096) {
+        // SAFETY: in-bounds volatile write to a local buffer.
+        unsafe { std::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
+    }
+    std::hint::black_box(&buf);
+}
+
+/// A latency histogram: ns resolution, 3 significant digits, 1 ns – 100 s, preallocated.
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    h: hdrhistogram::Histogram<u64>,
+}
+
+/// Percentiles of one histogram (ns).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct Percentiles {
+    /// Number of values recorded.
+    pub count: u64,
+    /// Median.
+    pub p50: u64,
+    /// 90th percentile.
+    pub p90: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// 99.9th percentile.
+    pub p999: u64,
+    /// Maximum.
+    pub max: u64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl LatencyHistogram {
+    /// A preallocated histogram; recording never allocates.
+    pub fn new() -> Self {
+        // Invariant: these bounds (1 ≤ low, high ≥ 2·low, sigfig 3) are always valid.
+        let h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
+        Self { h }
+    }
+
+    /// Records one value in ns (clamped into the histogram's range).
+    #[inline]
+    pub fn record(&mut self, ns: u64) {
+        self.h.saturating_record(ns.max(1));
+    }
+
+    /// The percentiles.
+    pub fn percentiles(&self) -> Percentiles {
+        let q = |p: f64| if self.h.is_empty() { 0 } else { self.h.value_at_quantile(p) };
+        Percentiles {
+            count: self.h.len(),
+            p50: q(0.5),
+            p90: q(0.9),
+            p99: q(0.99),
+            p999: q(0.999),
+            max: if self.h.is_empty() { 0 } else { self.h.max() },
+        }
+    }
+
+    /// The underlying histogram.
+    pub fn inner(&self) -> &hdrhistogram::Histogram<u64> {
+        &self.h
+    }
+}
+
+/// Peak resident set size of this process (VmHWM), KiB.
+pub fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clock_is_monotonic_and_sleep_reaches_the_deadline() {
+        let a = now_ns();
+        let d = a + 2_000_000;
+        sleep_until(d);
+        assert!(now_ns() >= d);
+    }
+
+    #[test]
+    fn histogram_percentiles() {
+        let mut h = LatencyHistogram::new();
+        for v in 1..=1000u64 {
+            h.record(v * 1000);
+        }
+        let p = h.percentiles();
+        assert_eq!(p.count, 1000);
+        assert!((p.p50 as f64 / 500_000.0 - 1.0).abs() < 0.01, "{p:?}");
+        assert!(p.max >= 1_000_000 && p.max < 1_002_000);
+    }
+}

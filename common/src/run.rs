@@ -1,0 +1,125 @@
+//! What each process reports at the end of a run, read back by the launcher.
+
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::FlightMetrics;
+use crate::rt::{Granted, Percentiles};
+
+/// How a process's run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// All ticks ran.
+    Completed,
+    /// The flight diverged and was stopped.
+    Diverged,
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// The peer process died.
+    PeerDead,
+    /// The plant said the run is over (controller side).
+    PlantStopped,
+}
+
+impl Ending {
+    /// The process exit code of this ending.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Ending::Completed | Ending::Diverged | Ending::PlantStopped => 0,
+            Ending::PeerDead => EXIT_PEER_DEAD,
+            Ending::Signal => EXIT_SIGNAL,
+        }
+    }
+}
+
+/// Exit code: bad config or arguments.
+pub const EXIT_CONFIG: u8 = 2;
+/// Exit code: the peer died.
+pub const EXIT_PEER_DEAD: u8 = 3;
+/// Exit code: start-up refused (protocol mismatch, peer never came, role taken).
+pub const EXIT_STARTUP: u8 = 4;
+/// Exit code: stopped by SIGINT/SIGTERM after writing the results.
+pub const EXIT_SIGNAL: u8 = 5;
+/// Exit code: any other failure.
+pub const EXIT_OTHER: u8 = 1;
+
+/// Commands the plant refused, by reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct Rejections {
+    /// A rotor speed was NaN or infinite.
+    pub non_finite: u64,
+    /// A rotor speed outside [Ω_min, Ω_max].
+    pub out_of_range: u64,
+    /// A tick later than the current one.
+    pub future_tick: u64,
+    /// Another protocol version in the header.
+    pub wrong_version: u64,
+}
+
+/// The plant's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantResult {
+    /// How the run ended.
+    pub ending: Ending,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks whose command arrived in time.
+    pub on_time: u64,
+    /// Ticks whose command did not arrive in time (the last valid command was held).
+    pub deadline_misses: u64,
+    /// Commands for an earlier tick, dropped.
+    pub stale_commands: u64,
+    /// Commands refused before reaching the dynamics.
+    pub rejected: Rejections,
+    /// Table 3 metrics of the true flight.
+    pub metrics: FlightMetrics,
+    /// Sample published → command received (ns).
+    pub round_trip: Percentiles,
+    /// Actual wake − t_k (real-time pace) (ns).
+    pub wake_lateness: Percentiles,
+    /// Command deadline − command arrival (real-time pace) (ns).
+    pub slack: Percentiles,
+    /// Real-time set-up granted.
+    pub realtime: Granted,
+    /// Allocations inside the tick loop after the first 100 ticks (iceoryx2 0.10 makes one per loan).
+    pub allocations_in_loop: u64,
+    /// iceoryx2 loans (sample and truth sends) in the same stretch of the loop.
+    pub loans_in_loop: u64,
+    /// Peak RSS (VmHWM) at exit, KiB.
+    pub peak_rss_kib: Option<u64>,
+    /// Wall time of the tick loop (ns).
+    pub loop_ns: u64,
+}
+
+/// The controller's results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CtrlResult {
+    /// How the run ended.
+    pub ending: Ending,
+    /// Samples answered.
+    pub answered: u64,
+    /// Samples refused (other protocol version).
+    pub rejected_samples: u64,
+    /// Sample received → command published (ns).
+    pub compute: Percentiles,
+    /// Sample stamp → receipt (ns).
+    pub one_way: Percentiles,
+    /// Real-time set-up granted.
+    pub realtime: Granted,
+    /// Allocations inside the loop after the first 100 samples (iceoryx2 0.10 makes one per loan).
+    pub allocations_in_loop: u64,
+    /// iceoryx2 loans (command sends) in the same stretch.
+    pub loans_in_loop: u64,
+    /// Peak RSS (VmHWM) at exit, KiB.
+    pub peak_rss_kib: Option<u64>,
+    /// Last tick answered.
+    pub last_tick: Option<u64>,
+}
+
+/// Writes a result as pretty JSON to `path` (via a temporary file, so a reader never sees half).
+pub fn write_json<T: Serialize>(path: &std::path::Path, v: &T) -> std::io::Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    let text = serde_json::to_string_pretty(v).map_err(std::io::Error::other)?;
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)
+}

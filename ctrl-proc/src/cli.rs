@@ -1,0 +1,75 @@
+//! The controller process's arguments and entry point, shared by the
+//! `ctrl-proc` binary and the launcher's `quadstep ctrl` role.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Args;
+use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use common::Config;
+
+use crate::lockstep::{run, CtrlError, CtrlOptions};
+
+/// Arguments of the controller process.
+#[derive(Debug, Clone, Args)]
+pub struct CtrlArgs {
+    /// iceoryx2 instance shared with the plant (services quadstep/<instance>/…).
+    #[arg(long)]
+    pub instance: String,
+    /// TOML config file.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override one config field, e.g. --set controller.kind=ibc (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Folder for ctrl.json.
+    #[arg(long, default_value = ".")]
+    pub out: PathBuf,
+    /// Protocol version to announce (for tests of the refusal; default: this build's).
+    #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
+    pub protocol_version: u32,
+}
+
+/// Runs the controller process; prints errors to stderr and returns the exit code.
+pub fn main(args: CtrlArgs) -> ExitCode {
+    common::signals::install();
+    let cfg = match Config::load(args.config.as_deref(), &args.sets) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("ctrl-proc: {e}");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    let granted = match common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core) {
+        Ok(g) => g,
+        Err(e) => {
+            eprintln!("ctrl-proc: {e}");
+            return ExitCode::from(EXIT_STARTUP);
+        }
+    };
+    let opts = CtrlOptions { instance: args.instance.clone(), version: args.protocol_version };
+    match run(&cfg, &opts, granted) {
+        Ok(r) => {
+            let path = args.out.join("ctrl.json");
+            if let Err(e) = common::run::write_json(&path, &r) {
+                eprintln!("ctrl-proc: writing {}: {e}", path.display());
+                return ExitCode::from(EXIT_OTHER);
+            }
+            if r.ending == common::run::Ending::PeerDead {
+                eprintln!(
+                    "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its node is not alive); results written",
+                    args.instance, cfg.lockstep.peer_timeout_ms
+                );
+            }
+            ExitCode::from(r.ending.exit_code())
+        }
+        Err(CtrlError::Config(e)) => {
+            eprintln!("ctrl-proc: {e}");
+            ExitCode::from(EXIT_CONFIG)
+        }
+        Err(CtrlError::Transport(e)) => {
+            eprintln!("ctrl-proc: {e}");
+            ExitCode::from(EXIT_STARTUP)
+        }
+    }
+}

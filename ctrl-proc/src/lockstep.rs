@@ -1,0 +1,149 @@
+//! The controller's side of the lockstep loop: wait for sample k, compute,
+//! publish command k. It never reads the truth, and it notices a dead plant
+//! within `lockstep.peer_timeout_ms` of silence.
+
+use std::time::Duration;
+
+use common::config::{Config, WaitStrategy};
+use common::rt::{now_ns, LatencyHistogram};
+use common::run::{CtrlResult, Ending};
+use common::transport::{CtrlLink, PeerLiveness, TransportError};
+use common::wire::{Command, Header, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
+use common::{ConfigError, Trajectory};
+use iceoryx2::prelude::*;
+
+use crate::{AnyController, Controller};
+
+/// Why the controller could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum CtrlError {
+    /// Transport or start-up failure.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// Bad config.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+/// Options of one controller run beyond the config.
+#[derive(Debug, Clone)]
+pub struct CtrlOptions {
+    /// iceoryx2 instance.
+    pub instance: String,
+    /// Protocol version announced at start-up.
+    pub version: u32,
+}
+
+/// Runs the controller until the plant stops, dies, or a signal arrives.
+pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlResult, CtrlError> {
+    let mut ctrl = AnyController::from_config(cfg)?;
+    let link = CtrlLink::open_ctrl(&opts.instance)?;
+    let stop = || common::signals::received().is_some();
+    link.handshake(opts.version, Duration::from_millis(cfg.lockstep.startup_timeout_ms), &stop)?;
+    let traj = Trajectory::from_config(&cfg.trajectory);
+    let h = cfg.sim.h;
+    let block = cfg.lockstep.ctrl_wait == WaitStrategy::Block;
+    let peer_timeout_ns = cfg.lockstep.peer_timeout_ms * 1_000_000;
+    let (mut compute, mut one_way) = (LatencyHistogram::new(), LatencyHistogram::new());
+    let (mut answered, mut rejected) = (0u64, 0u64);
+    let mut last_tick = None;
+    let mut ending = Ending::PlantStopped;
+
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<common::transport::Ipc>()
+        .map_err(|e| TransportError::Iceoryx {
+            what: "create waitset",
+            service: "ctrl".into(),
+            detail: format!("{e:?}"),
+        })?;
+    let guard = waitset.attach_notification(&link.listener).map_err(|e| TransportError::Iceoryx {
+        what: "attach listener",
+        service: "sample".into(),
+        detail: format!("{e:?}"),
+    })?;
+
+    let mut alloc_mark = common::alloc_count::allocations();
+    let mut last_seen = now_ns();
+    'run: loop {
+        if answered == 100 {
+            alloc_mark = common::alloc_count::allocations();
+        }
+        // Wait for the next sample.
+        let sample = loop {
+            if let Some(s) = link.try_receive()? {
+                break s;
+            }
+            if stop() {
+                ending = Ending::Signal;
+                break 'run;
+            }
+            let now = now_ns();
+            if now - last_seen > peer_timeout_ns {
+                if link.peer_liveness() != PeerLiveness::Alive {
+                    ending = Ending::PeerDead;
+                    break 'run;
+                }
+                last_seen = now;
+            }
+            if block {
+                let _ = waitset.wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_event_from(&guard) {
+                            link.drain_events();
+                        }
+                        CallbackProgression::Continue
+                    },
+                    Duration::from_nanos(peer_timeout_ns),
+                );
+            } else {
+                std::hint::spin_loop();
+            }
+        };
+        let received = now_ns();
+        last_seen = received;
+        if sample.header.version != PROTOCOL_VERSION {
+            rejected += 1;
+            continue;
+        }
+        if sample.header.flags & FLAG_STOP != 0 {
+            break;
+        }
+        one_way.record(received.saturating_sub(sample.header.stamp_ns));
+        let k = sample.header.tick;
+        let r = traj.at(k as f64 * h);
+        let out = ctrl.update(&sample.state(), &r);
+        let tel = out.telemetry;
+        let flags = if out.rotor_saturated { FLAG_SATURATED } else { 0 };
+        let cmd = Command {
+            header: Header::new(k, flags, now_ns()),
+            omega1: out.omega1,
+            omega2: out.omega2,
+            f: tel.f,
+            m: tel.m,
+            phi1: tel.phi1,
+            phi2: tel.phi2,
+            z1: tel.z1,
+            z2: tel.z2,
+            x_d: r.x.p,
+            z_d: r.z.p,
+            compute_ns: now_ns() - received,
+        };
+        link.send(cmd)?;
+        compute.record(now_ns() - received);
+        answered += 1;
+        last_tick = Some(k);
+    }
+    Ok(CtrlResult {
+        ending,
+        answered,
+        rejected_samples: rejected,
+        compute: compute.percentiles(),
+        one_way: one_way.percentiles(),
+        realtime: granted,
+        allocations_in_loop: if answered > 100 { common::alloc_count::allocations() - alloc_mark } else { 0 },
+        loans_in_loop: answered.saturating_sub(100),
+        peak_rss_kib: common::rt::peak_rss_kib(),
+        last_tick,
+    })
+}

@@ -1,0 +1,307 @@
+//! The plant's side of the lockstep loop: the clock master.
+//!
+//! For tick k: (real-time pace) sleep until t_k on an absolute CLOCK_MONOTONIC
+//! deadline; publish the sample; wait for `Command{tick: k}` (free pace: for
+//! as long as it takes; real-time pace: until t_k + budget); validate it;
+//! apply it or hold the last valid one and count a miss; integrate one RK4
+//! step. Everything the loop records goes to preallocated buffers; files are
+//! written after the loop.
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::config::{Config, Pace, WaitStrategy};
+use common::metrics::{MetricsAccumulator, TraceRow};
+use common::rt::{now_ns, sleep_until, LatencyHistogram};
+use common::run::{Ending, PlantResult, Rejections};
+use common::transport::{PeerLiveness, PlantLink, TransportError};
+use common::wire::{Command, Header, Sample, Truth, FLAG_HELD, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
+use common::{Actuator, Trajectory};
+use iceoryx2::prelude::*;
+
+use crate::Plant;
+
+/// Options of one plant run beyond the config.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// iceoryx2 instance.
+    pub instance: String,
+    /// Protocol version announced at start-up (tests of the refusal use another).
+    pub version: u32,
+}
+
+/// Why the plant could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// Transport or start-up failure.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+    /// Real-time set-up refused while required.
+    #[error(transparent)]
+    Realtime(#[from] common::rt::RealtimeRefused),
+}
+
+/// How a command is judged before anything reaches the dynamics.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// The answer to this tick, valid.
+    Accept,
+    /// An answer to an earlier tick: drop.
+    Stale,
+    /// A rotor speed is NaN or infinite.
+    NonFinite,
+    /// A rotor speed is outside [Ω_min, Ω_max].
+    OutOfRange,
+    /// A tick from the future.
+    FutureTick,
+    /// Another protocol version.
+    WrongVersion,
+}
+
+/// Judges a command for tick `k`.
+#[inline]
+pub fn judge(c: &Command, k: u64, act: &Actuator) -> Verdict {
+    if c.header.version != PROTOCOL_VERSION {
+        Verdict::WrongVersion
+    } else if c.header.tick < k {
+        Verdict::Stale
+    } else if c.header.tick > k {
+        Verdict::FutureTick
+    } else if !c.omega1.is_finite() || !c.omega2.is_finite() {
+        Verdict::NonFinite
+    } else if !act.speed_in_range(c.omega1) || !act.speed_in_range(c.omega2) {
+        Verdict::OutOfRange
+    } else {
+        Verdict::Accept
+    }
+}
+
+/// Outputs of a plant run: the result and the trace (written by the caller).
+pub struct PlantRun {
+    /// Counts, metrics, latencies.
+    pub result: PlantResult,
+    /// One row per tick run.
+    pub trace: Vec<TraceRow>,
+    /// Round-trip histogram.
+    pub round_trip: LatencyHistogram,
+    /// Wake-up lateness histogram.
+    pub wake_lateness: LatencyHistogram,
+    /// Slack histogram.
+    pub slack: LatencyHistogram,
+}
+
+/// Liveness is checked after this long without an answer (a node scan costs ~0.3 ms).
+const LIVENESS_CHECK_NS: u64 = 100_000_000;
+
+/// Runs the plant for the config's ticks on `opts.instance`.
+pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> Result<PlantRun, PlantError> {
+    let link = PlantLink::open_plant(&opts.instance)?;
+    let stop = || common::signals::received().is_some();
+    link.handshake(opts.version, Duration::from_millis(cfg.lockstep.startup_timeout_ms), &stop)?;
+
+    let ticks = cfg.sim.ticks();
+    let h = cfg.sim.h;
+    let period_ns = (h * 1e9).round() as u64;
+    let budget_ns = cfg.lockstep.budget_us * 1000;
+    let realtime = cfg.lockstep.pace == Pace::Realtime;
+    let block = cfg.lockstep.plant_wait == WaitStrategy::Block;
+
+    let mut plant = Plant::new(cfg);
+    let act = *plant.actuator();
+    let traj = Trajectory::from_config(&cfg.trajectory);
+    let mut trace: Vec<TraceRow> = Vec::with_capacity(ticks as usize);
+    let mut acc = MetricsAccumulator::new(h);
+    let (mut rtt, mut wake, mut slack) = (LatencyHistogram::new(), LatencyHistogram::new(), LatencyHistogram::new());
+    let mut rej = Rejections::default();
+    let (mut on_time, mut misses, mut stale) = (0u64, 0u64, 0u64);
+    // Before the first valid command the rotors idle, the safe state of a real ESC.
+    let mut held = (act.omega_min, act.omega_min);
+    let mut ending = Ending::Completed;
+    let mut ticks_run = 0u64;
+
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<common::transport::Ipc>()
+        .map_err(|e| TransportError::Iceoryx {
+            what: "create waitset",
+            service: "plant".into(),
+            detail: format!("{e:?}"),
+        })?;
+    let guard = waitset.attach_notification(&link.listener).map_err(|e| TransportError::Iceoryx {
+        what: "attach listener",
+        service: "command".into(),
+        detail: format!("{e:?}"),
+    })?;
+
+    let mut alloc_mark = common::alloc_count::allocations();
+    let mut loans = 0u64;
+    let t0 = now_ns() + if realtime { 2 * period_ns } else { 0 };
+    let loop_start = now_ns();
+    'ticks: for k in 0..ticks {
+        if k == 100.min(ticks - 1) {
+            alloc_mark = common::alloc_count::allocations();
+        }
+        if stop() {
+            ending = Ending::Signal;
+            break;
+        }
+        let t_k = t0 + k * period_ns;
+        if realtime {
+            sleep_until(t_k);
+            wake.record(now_ns().saturating_sub(t_k));
+        }
+        let t = k as f64 * h;
+        let r = traj.at(t);
+        let y = plant.sample();
+        let sent = now_ns();
+        link.send(Sample::of(Header::new(k, 0, sent), &y))?;
+        loans += 2; // this sample and this tick's truth
+        if k == 100.min(ticks - 1) {
+            loans = 2;
+        }
+
+        // Wait for command k.
+        let deadline = if realtime { t_k + budget_ns } else { u64::MAX };
+        let mut got: Option<(Command, u64)> = None;
+        let mut last_check = sent;
+        while got.is_none() {
+            while let Some(c) = link.try_receive()? {
+                match judge(&c, k, &act) {
+                    Verdict::Accept => {
+                        got = Some((c, now_ns()));
+                        break;
+                    }
+                    Verdict::Stale => stale += 1,
+                    Verdict::NonFinite => rej.non_finite += 1,
+                    Verdict::OutOfRange => rej.out_of_range += 1,
+                    Verdict::FutureTick => rej.future_tick += 1,
+                    Verdict::WrongVersion => rej.wrong_version += 1,
+                }
+            }
+            if got.is_some() {
+                break;
+            }
+            let now = now_ns();
+            if now >= deadline {
+                break;
+            }
+            if stop() {
+                ending = Ending::Signal;
+                break 'ticks;
+            }
+            if now - last_check > LIVENESS_CHECK_NS {
+                last_check = now;
+                if link.peer_liveness() != PeerLiveness::Alive {
+                    ending = Ending::PeerDead;
+                    break 'ticks;
+                }
+            }
+            if block {
+                let timeout = Duration::from_nanos(deadline.saturating_sub(now).min(LIVENESS_CHECK_NS));
+                let _ = waitset.wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_event_from(&guard) {
+                            link.drain_events();
+                        }
+                        CallbackProgression::Continue
+                    },
+                    timeout,
+                );
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+        let mut flags = 0;
+        match got {
+            Some((c, at)) => {
+                on_time += 1;
+                rtt.record(at - sent);
+                if realtime {
+                    slack.record(deadline.saturating_sub(at));
+                }
+                held = (c.omega1, c.omega2);
+            }
+            None => {
+                misses += 1;
+                flags |= FLAG_HELD;
+            }
+        }
+        let w = act.wrench(held.0, held.1);
+        let truth = *plant.state();
+        let saturated = is_at_limit(&act, held.0) || is_at_limit(&act, held.1);
+        if saturated {
+            flags |= FLAG_SATURATED;
+        }
+        let m_computed = got.map_or(f64::NAN, |(c, _)| c.m);
+        let row = TraceRow {
+            tick: k,
+            t,
+            x: truth.x,
+            z: truth.z,
+            theta: truth.theta,
+            x_d: r.x.p,
+            z_d: r.z.p,
+            f: w.f,
+            m: w.m,
+            omega1: held.0,
+            omega2: held.1,
+            m_computed,
+            saturated: got.is_some_and(|(c, _)| c.header.flags & FLAG_SATURATED != 0),
+        };
+        trace.push(row);
+        ticks_run += 1;
+        link.send_truth(Truth {
+            header: Header::new(k, flags, now_ns()),
+            x: truth.x,
+            z: truth.z,
+            theta: truth.theta,
+            xdot: truth.xdot,
+            zdot: truth.zdot,
+            thetadot: truth.thetadot,
+            f: w.f,
+            m: w.m,
+            omega1: held.0,
+            omega2: held.1,
+        });
+        if acc.push(&row).is_some() {
+            ending = Ending::Diverged;
+            break;
+        }
+        plant.step(t, h, w);
+    }
+    let loop_ns = now_ns() - loop_start;
+    let allocations_in_loop = if ticks_run > 100 { common::alloc_count::allocations() - alloc_mark } else { 0 };
+    // Tell the controller the run is over.
+    let _ = link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
+    let result = PlantResult {
+        ending,
+        ticks: ticks_run,
+        on_time,
+        deadline_misses: misses,
+        stale_commands: stale,
+        rejected: rej,
+        metrics: acc.finish(),
+        round_trip: rtt.percentiles(),
+        wake_lateness: wake.percentiles(),
+        slack: slack.percentiles(),
+        realtime: granted,
+        allocations_in_loop,
+        loans_in_loop: if ticks_run > 100 { loans } else { 0 },
+        peak_rss_kib: common::rt::peak_rss_kib(),
+        loop_ns,
+    };
+    Ok(PlantRun { result, trace, round_trip: rtt, wake_lateness: wake, slack })
+}
+
+/// Whether a rotor speed sits at one of its limits (17).
+#[inline]
+fn is_at_limit(act: &Actuator, w: f64) -> bool {
+    let tol = 1e-9 * act.omega_max;
+    (w - act.omega_min).abs() <= tol || (w - act.omega_max).abs() <= tol
+}
+
+/// Writes `plant.json` and `trace.csv` into `dir`.
+pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
+    common::run::write_json(&dir.join("plant.json"), &run.result)?;
+    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace)
+}
