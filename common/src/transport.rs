@@ -389,6 +389,16 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         }
     }
 
+    /// Sleeps on the receive event until a notification or `timeout`, then drains all pending ones.
+    ///
+    /// This is `Listener::timed_wait` rather than a `WaitSet`: with one attachment they do the
+    /// same, and iceoryx2 0.10's `WaitSet::wait_and_process_once_with_timeout` allocates twice
+    /// per call (measured with the counting allocator), which the tick path must not.
+    #[inline]
+    pub fn wait_event(&self, timeout: Duration) {
+        let _ = self.listener.timed_wait(|_| {}, timeout);
+    }
+
     /// Drains pending event notifications without blocking.
     #[inline]
     pub fn drain_events(&self) {

@@ -10,7 +10,6 @@ use common::run::{CtrlResult, Ending};
 use common::transport::{CtrlLink, PeerLiveness, TransportError};
 use common::wire::{Command, Header, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
 use common::{ConfigError, Trajectory};
-use iceoryx2::prelude::*;
 
 use crate::{AnyController, Controller};
 
@@ -49,20 +48,6 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
     let mut last_tick = None;
     let mut ending = Ending::PlantStopped;
 
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<common::transport::Ipc>()
-        .map_err(|e| TransportError::Iceoryx {
-            what: "create waitset",
-            service: "ctrl".into(),
-            detail: format!("{e:?}"),
-        })?;
-    let guard = waitset.attach_notification(&link.listener).map_err(|e| TransportError::Iceoryx {
-        what: "attach listener",
-        service: "sample".into(),
-        detail: format!("{e:?}"),
-    })?;
-
     let mut alloc_mark = common::alloc_count::allocations();
     let mut last_seen = now_ns();
     'run: loop {
@@ -87,15 +72,7 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
                 last_seen = now;
             }
             if block {
-                let _ = waitset.wait_and_process_once_with_timeout(
-                    |id| {
-                        if id.has_event_from(&guard) {
-                            link.drain_events();
-                        }
-                        CallbackProgression::Continue
-                    },
-                    Duration::from_nanos(peer_timeout_ns),
-                );
+                link.wait_event(Duration::from_nanos(peer_timeout_ns));
             } else {
                 std::hint::spin_loop();
             }

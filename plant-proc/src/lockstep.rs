@@ -17,7 +17,6 @@ use common::run::{Ending, PlantResult, Rejections};
 use common::transport::{PeerLiveness, PlantLink, TransportError};
 use common::wire::{Command, Header, Sample, Truth, FLAG_HELD, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
 use common::{Actuator, Trajectory};
-use iceoryx2::prelude::*;
 
 use crate::Plant;
 
@@ -119,20 +118,6 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let mut ending = Ending::Completed;
     let mut ticks_run = 0u64;
 
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<common::transport::Ipc>()
-        .map_err(|e| TransportError::Iceoryx {
-            what: "create waitset",
-            service: "plant".into(),
-            detail: format!("{e:?}"),
-        })?;
-    let guard = waitset.attach_notification(&link.listener).map_err(|e| TransportError::Iceoryx {
-        what: "attach listener",
-        service: "command".into(),
-        detail: format!("{e:?}"),
-    })?;
-
     let mut alloc_mark = common::alloc_count::allocations();
     let mut loans = 0u64;
     let t0 = now_ns() + if realtime { 2 * period_ns } else { 0 };
@@ -198,15 +183,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             }
             if block {
                 let timeout = Duration::from_nanos(deadline.saturating_sub(now).min(LIVENESS_CHECK_NS));
-                let _ = waitset.wait_and_process_once_with_timeout(
-                    |id| {
-                        if id.has_event_from(&guard) {
-                            link.drain_events();
-                        }
-                        CallbackProgression::Continue
-                    },
-                    timeout,
-                );
+                link.wait_event(timeout);
             } else {
                 std::hint::spin_loop();
             }

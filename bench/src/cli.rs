@@ -1,0 +1,232 @@
+//! The `quadstep` command line: `sim` flies in-process; `fly` launches the two processes;
+//! `plant` and `ctrl` are the roles `fly` re-executes this binary in.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use crate::launcher::{fly, summary_text, FlyOptions};
+use crate::report::{table3_text, SeedSummary};
+use crate::sim::Keep;
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use common::config::{Config, ControllerKind};
+
+#[derive(Parser)]
+#[command(name = "quadstep", version, about = "Planar quadrotor plant and AIBC controller in lockstep")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Args, Clone)]
+struct ConfigArgs {
+    /// TOML config file (every field optional; defaults are the paper's).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one config field, e.g. --set noise.enabled=false (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Launch plant and controller as two processes for one flight and print the results.
+    Fly {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// cpid, ibc or aibc (default: the config's controller.kind, aibc).
+        #[arg(long)]
+        controller: Option<String>,
+        /// free (as fast as possible, deterministic) or realtime (1 tick per h).
+        #[arg(long)]
+        pace: Option<String>,
+        /// spin (busy-poll) or block (iceoryx2 event + WaitSet), for both processes.
+        #[arg(long)]
+        wait: Option<String>,
+        /// Flight duration in seconds (default: the config's sim.duration, 10 s).
+        #[arg(long, conflicts_with = "ticks")]
+        duration: Option<f64>,
+        /// Number of ticks instead of a duration.
+        #[arg(long)]
+        ticks: Option<u64>,
+        /// Run folder (default runs/<UTC time>-<controller>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// iceoryx2 instance (default: a fresh one per run).
+        #[arg(long)]
+        instance: Option<String>,
+        /// Watchdog in seconds: kill both processes after this long.
+        #[arg(long)]
+        timeout: Option<f64>,
+        /// Print report.json instead of the summary.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The plant role (what `plant-proc` runs); used by `fly`.
+    #[command(hide = true)]
+    Plant(plant_proc::cli::PlantArgs),
+    /// The controller role (what `ctrl-proc` runs); used by `fly`.
+    #[command(hide = true)]
+    Ctrl(ctrl_proc::cli::CtrlArgs),
+    /// Fly in-process and print the Table 3 analogue beside the paper's numbers.
+    Sim {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// cpid, ibc, aibc or all.
+        #[arg(long, default_value = "all")]
+        controller: String,
+        /// Fly seeds seed, seed+1, … and report mean, std, min, max.
+        #[arg(long, default_value_t = 1)]
+        seeds: u32,
+        /// Print JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Write the per-tick trace as CSV (one controller, first seed).
+        #[arg(long, value_name = "FILE.csv")]
+        trace: Option<PathBuf>,
+    },
+}
+
+fn controllers(name: &str, cfg: &Config) -> Result<Vec<ControllerKind>> {
+    if name == "all" {
+        return Ok(ControllerKind::ALL.to_vec());
+    }
+    if name.is_empty() {
+        return Ok(vec![cfg.controller.kind]);
+    }
+    match ControllerKind::parse(name) {
+        Some(k) => Ok(vec![k]),
+        None => bail!("--controller `{name}`: allowed values are cpid, ibc, aibc, all"),
+    }
+}
+
+fn sim(cfg: ConfigArgs, controller: &str, seeds: u32, json: bool, trace: Option<PathBuf>) -> Result<()> {
+    let base = Config::load(cfg.config.as_deref(), &cfg.sets)?;
+    if !(1..=10_000).contains(&seeds) {
+        bail!("--seeds {seeds}: allowed range is 1 to 10000");
+    }
+    let kinds = controllers(controller, &base)?;
+    if trace.is_some() && kinds.len() != 1 {
+        bail!("--trace needs exactly one controller (--controller cpid|ibc|aibc)");
+    }
+    let mut rows = Vec::new();
+    for &kind in &kinds {
+        let mut metrics = Vec::new();
+        for i in 0..seeds as u64 {
+            let mut c = base.clone();
+            c.sim.seed = base.sim.seed.wrapping_add(i);
+            let keep = if i == 0 && trace.is_some() { Keep::Trace } else { Keep::Nothing };
+            let f = crate::sim::fly(&c, kind, keep)?;
+            if let (0, Some(path)) = (i, &trace) {
+                common::metrics::write_trace_csv(path, &f.trace)
+                    .with_context(|| format!("writing trace {}", path.display()))?;
+            }
+            metrics.push(f.metrics);
+        }
+        rows.push(SeedSummary::new(kind, &metrics));
+    }
+    if json {
+        let v = if rows.len() == 1 { serde_json::to_value(&rows[0])? } else { serde_json::to_value(&rows)? };
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "quadstep sim: {} s at h = {} s, seeds {}..{}, noise {}, disturbance {}, drag {}, switching {:?}",
+            base.sim.duration,
+            base.sim.h,
+            base.sim.seed,
+            base.sim.seed + seeds as u64 - 1,
+            on(base.noise.enabled),
+            on(base.disturbance.enabled),
+            on(base.disturbance.drag),
+            base.controller.switching
+        );
+        print!("{}", table3_text(&rows, base.sim.h));
+    }
+    Ok(())
+}
+
+fn on(b: bool) -> &'static str {
+    if b {
+        "on"
+    } else {
+        "off"
+    }
+}
+
+fn parse_opt<T>(flag: &str, v: Option<String>, allowed: &str, f: impl Fn(&str) -> Option<T>) -> Result<Option<T>> {
+    match v {
+        None => Ok(None),
+        Some(s) => match f(&s) {
+            Some(t) => Ok(Some(t)),
+            None => bail!("--{flag} `{s}`: allowed values are {allowed}"),
+        },
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn fly_cmd(
+    cfg: ConfigArgs,
+    controller: Option<String>,
+    pace: Option<String>,
+    wait: Option<String>,
+    duration: Option<f64>,
+    ticks: Option<u64>,
+    out: Option<PathBuf>,
+    instance: Option<String>,
+    timeout: Option<f64>,
+    json: bool,
+) -> Result<ExitCode> {
+    use common::config::{Pace, WaitStrategy};
+    let opts = FlyOptions {
+        config: cfg.config,
+        sets: cfg.sets,
+        controller: parse_opt("controller", controller, "cpid, ibc, aibc", ControllerKind::parse)?,
+        pace: parse_opt("pace", pace, "free, realtime", |s| match s {
+            "free" => Some(Pace::Free),
+            "realtime" => Some(Pace::Realtime),
+            _ => None,
+        })?,
+        wait: parse_opt("wait", wait, "spin, block", |s| match s {
+            "spin" => Some(WaitStrategy::Spin),
+            "block" => Some(WaitStrategy::Block),
+            _ => None,
+        })?,
+        duration,
+        ticks,
+        out,
+        instance,
+        timeout_s: timeout,
+    };
+    let r = fly(&opts)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", summary_text(&r));
+    }
+    let code = |c: Option<i32>| c.unwrap_or(1);
+    let worst = code(r.plant_exit).max(code(r.ctrl_exit));
+    Ok(ExitCode::from(worst.clamp(0, 255) as u8))
+}
+
+/// Parses the command line and runs it; returns the process exit code.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.cmd {
+        Cmd::Sim { cfg, controller, seeds, json, trace } => {
+            sim(cfg, &controller, seeds, json, trace).map(|_| ExitCode::SUCCESS)
+        }
+        Cmd::Fly { cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json } => {
+            fly_cmd(cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json)
+        }
+        Cmd::Plant(a) => return plant_proc::cli::main(a),
+        Cmd::Ctrl(a) => return ctrl_proc::cli::main(a),
+    };
+    match r {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("quadstep: {e:#}");
+            let config_error = e.chain().any(|c| c.downcast_ref::<common::ConfigError>().is_some());
+            ExitCode::from(if config_error { common::run::EXIT_CONFIG } else { common::run::EXIT_OTHER })
+        }
+    }
+}
