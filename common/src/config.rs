@@ -742,7 +742,7 @@ fn backstepping(prefix: &str, g: &BacksteppingGains, m: f64, f_max: f64) -> Resu
     range(&format!("{prefix}.w"), g.w, 0.0, 1e6)?;
     let q = mat3(&g.q_x);
     let sym = (0..3).all(|r| (0..3).all(|c| g.q_x[r][c].is_finite() && g.q_x[r][c] == g.q_x[c][r]));
-    if !sym || !(crate::lyapunov::min_eigenvalue(&q) > 0.0) {
+    if !sym || crate::lyapunov::min_eigenvalue(&q).partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Err(field(&format!("{prefix}.q_x"), "must be a symmetric positive definite 3×3 matrix"));
     }
     check_gains(g.kpx, g.kix, g.kdx, g.kz1, &q, m, f_max).map_err(|e| match e {

@@ -99,14 +99,14 @@ pub fn check_gains(
     let a = closed_loop_matrix(kp, ki, kd);
     let p = solve_lyapunov(&a, q_x).ok_or(GainError::NoPositiveP(f64::NAN))?;
     let p_min = min_eigenvalue(&p);
-    if !(p_min > 0.0) {
+    if p_min.is_nan() || p_min <= 0.0 {
         return Err(GainError::NoPositiveP(p_min));
     }
     let p23 = p[(0, 2)];
     let mut q51 = *q_x;
     q51[(0, 0)] -= f_max * f_max / (m * m * kz1) * p23 * p23;
     let lmi = min_eigenvalue(&q51);
-    if !(lmi > 0.0) {
+    if lmi.is_nan() || lmi <= 0.0 {
         return Err(GainError::Lmi51(lmi));
     }
     Ok(GainCheck { p_x: p, p_min_eig: p_min, lmi51_min_eig: lmi })
