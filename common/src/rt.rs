@@ -172,6 +172,45 @@ impl LatencyHistogram {
         }
     }
 
+    /// Writes HdrHistogram's percentile-distribution text (the 4-column `.hgrm` format its
+    /// plotter reads), values in µs.
+    pub fn write_hgrm(&self, path: &std::path::Path) -> std::io::Result<()> {
+        std::fs::write(path, self.hgrm_text())
+    }
+
+    /// The `.hgrm` text, values in µs (ns / 1000).
+    pub fn hgrm_text(&self) -> String {
+        let mut s = String::from("       Value     Percentile TotalCount 1/(1-Percentile)\n\n");
+        let mut total = 0u64;
+        if !self.h.is_empty() {
+            for v in self.h.iter_quantiles(5) {
+                total += v.count_since_last_iteration();
+                let q = v.quantile_iterated_to();
+                let inv = if q < 1.0 { format!("{:14.2}", 1.0 / (1.0 - q)) } else { String::new() };
+                s.push_str(&format!(
+                    "{:12.3} {:2.12} {:10} {}\n",
+                    v.value_iterated_to() as f64 / 1000.0,
+                    q,
+                    total,
+                    inv
+                ));
+            }
+        }
+        let (mean, sd, max) = if self.h.is_empty() {
+            (0.0, 0.0, 0.0)
+        } else {
+            (self.h.mean() / 1000.0, self.h.stdev() / 1000.0, self.h.max() as f64 / 1000.0)
+        };
+        s.push_str(&format!("#[Mean    = {mean:12.3}, StdDeviation   = {sd:12.3}]\n"));
+        s.push_str(&format!("#[Max     = {max:12.3}, Total count    = {:12}]\n", self.h.len()));
+        s.push_str(&format!(
+            "#[Buckets = {:12}, SubBuckets     = {:12}]\n",
+            self.h.buckets(),
+            self.h.distinct_values()
+        ));
+        s
+    }
+
     /// The underlying histogram.
     pub fn inner(&self) -> &hdrhistogram::Histogram<u64> {
         &self.h
@@ -207,5 +246,15 @@ mod tests {
         assert_eq!(p.count, 1000);
         assert!((p.p50 as f64 / 500_000.0 - 1.0).abs() < 0.01, "{p:?}");
         assert!(p.max >= 1_000_000 && p.max < 1_002_000);
+        let t = h.hgrm_text();
+        let rows: Vec<Vec<f64>> = t
+            .lines()
+            .skip(2)
+            .take_while(|l| !l.starts_with('#'))
+            .map(|l| l.split_whitespace().map(|x| x.parse().unwrap()).collect())
+            .collect();
+        assert!(rows.len() > 10 && rows.iter().all(|r| r.len() >= 3));
+        assert_eq!(rows.last().unwrap()[2], 1000.0);
+        assert!(t.contains("Total count    =         1000"));
     }
 }

@@ -49,12 +49,12 @@ pub fn main(args: CtrlArgs) -> ExitCode {
     };
     let opts = CtrlOptions { instance: args.instance.clone(), version: args.protocol_version };
     match run(&cfg, &opts, granted) {
-        Ok(r) => {
-            let path = args.out.join("ctrl.json");
-            if let Err(e) = common::run::write_json(&path, &r) {
-                eprintln!("ctrl-proc: writing {}: {e}", path.display());
+        Ok(run) => {
+            if let Err(e) = run.write_outputs(&args.out) {
+                eprintln!("ctrl-proc: writing results into {}: {e}", args.out.display());
                 return ExitCode::from(EXIT_OTHER);
             }
+            let r = run.result;
             if r.ending == common::run::Ending::PeerDead {
                 eprintln!(
                     "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its node is not alive); results written",

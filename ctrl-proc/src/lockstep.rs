@@ -33,8 +33,27 @@ pub struct CtrlOptions {
     pub version: u32,
 }
 
+/// Outputs of a controller run.
+pub struct CtrlRun {
+    /// Counts and percentiles.
+    pub result: CtrlResult,
+    /// Compute-time histogram.
+    pub compute: LatencyHistogram,
+    /// One-way sample latency histogram.
+    pub one_way: LatencyHistogram,
+}
+
+impl CtrlRun {
+    /// Writes `ctrl.json`, `compute.hgrm` and `one_way.hgrm` into `dir`.
+    pub fn write_outputs(&self, dir: &std::path::Path) -> std::io::Result<()> {
+        common::run::write_json(&dir.join("ctrl.json"), &self.result)?;
+        self.compute.write_hgrm(&dir.join("compute.hgrm"))?;
+        self.one_way.write_hgrm(&dir.join("one_way.hgrm"))
+    }
+}
+
 /// Runs the controller until the plant stops, dies, or a signal arrives.
-pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlResult, CtrlError> {
+pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlRun, CtrlError> {
     let mut ctrl = AnyController::from_config(cfg)?;
     let link = CtrlLink::open_ctrl(&opts.instance)?;
     let stop = || common::signals::received().is_some();
@@ -111,7 +130,7 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         answered += 1;
         last_tick = Some(k);
     }
-    Ok(CtrlResult {
+    let result = CtrlResult {
         ending,
         answered,
         rejected_samples: rejected,
@@ -122,5 +141,6 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         loans_in_loop: answered.saturating_sub(100),
         peak_rss_kib: common::rt::peak_rss_kib(),
         last_tick,
-    })
+    };
+    Ok(CtrlRun { result, compute, one_way })
 }

@@ -277,8 +277,11 @@ fn is_at_limit(act: &Actuator, w: f64) -> bool {
     (w - act.omega_min).abs() <= tol || (w - act.omega_max).abs() <= tol
 }
 
-/// Writes `plant.json` and `trace.csv` into `dir`.
+/// Writes `plant.json`, `trace.csv` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     common::run::write_json(&dir.join("plant.json"), &run.result)?;
-    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace)
+    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace)?;
+    run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;
+    run.wake_lateness.write_hgrm(&dir.join("wake_lateness.hgrm"))?;
+    run.slack.write_hgrm(&dir.join("slack.hgrm"))
 }
