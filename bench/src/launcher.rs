@@ -110,6 +110,8 @@ pub struct FlyReport {
     pub ctrl_exit: Option<i32>,
     /// The run folder.
     pub out: PathBuf,
+    /// The launcher was stopped by SIGINT/SIGTERM (and told both processes).
+    pub interrupted: bool,
 }
 
 /// Resolves the config of a `fly`: file, `--set`s, then the flags.
@@ -283,6 +285,7 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
         plant_exit: ps,
         ctrl_exit: cs,
         out: out.clone(),
+        interrupted: forwarded,
     };
     common::run::write_json(&out.join("report.json"), &report)?;
     Ok(report)

@@ -65,6 +65,39 @@ pub struct Config {
     pub lockstep: LockstepConfig,
     /// Real-time set-up of both processes.
     pub realtime: RealtimeConfig,
+    /// What the plant does when commands stop coming.
+    pub failsafe: FailsafeConfig,
+}
+
+/// The plant's fallback when commands stop arriving in time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum FailsafePolicy {
+    /// Keep applying the last valid command.
+    Hold,
+    /// All rotors at Ω_idle.
+    Idle,
+    /// Level the attitude and descend at a bounded rate, idle on touchdown (z ≤ 0).
+    #[default]
+    Descend,
+}
+
+/// Failsafe settings of the plant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafeConfig {
+    /// Consecutive deadline misses after which the plant enters failsafe.
+    pub after_misses: u64,
+    /// hold, idle or descend.
+    pub policy: FailsafePolicy,
+    /// Descent rate of the `descend` policy (m/s).
+    pub descent_rate: f64,
+}
+
+impl Default for FailsafeConfig {
+    fn default() -> Self {
+        Self { after_misses: 20, policy: FailsafePolicy::Descend, descent_rate: 0.5 }
+    }
 }
 
 /// Duration, integration step and seed.
@@ -686,6 +719,8 @@ impl Config {
             return Err(field("realtime.priority", format!("must be in [1, 99], got {}", r.priority)));
         }
         urange("realtime.plant_core", r.plant_core as u64, 0, 4095)?;
+        urange("failsafe.after_misses", self.failsafe.after_misses, 1, 1_000_000)?;
+        range("failsafe.descent_rate", self.failsafe.descent_rate, 0.01, 5.0)?;
         urange("realtime.ctrl_core", r.ctrl_core as u64, 0, 4095)?;
         Ok(GainChecks { ibc, aibc })
     }

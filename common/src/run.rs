@@ -19,6 +19,8 @@ pub enum Ending {
     PeerDead,
     /// The plant said the run is over (controller side).
     PlantStopped,
+    /// The controller said it stops (plant side), e.g. on its SIGTERM.
+    PeerStopped,
 }
 
 impl Ending {
@@ -26,6 +28,7 @@ impl Ending {
     pub fn exit_code(self) -> u8 {
         match self {
             Ending::Completed | Ending::Diverged | Ending::PlantStopped => 0,
+            Ending::PeerStopped => EXIT_PEER_STOPPED,
             Ending::PeerDead => EXIT_PEER_DEAD,
             Ending::Signal => EXIT_SIGNAL,
         }
@@ -40,6 +43,8 @@ pub const EXIT_PEER_DEAD: u8 = 3;
 pub const EXIT_STARTUP: u8 = 4;
 /// Exit code: stopped by SIGINT/SIGTERM after writing the results.
 pub const EXIT_SIGNAL: u8 = 5;
+/// Exit code: the peer stopped the run early (it was told to stop).
+pub const EXIT_PEER_STOPPED: u8 = 6;
 /// Exit code: any other failure.
 pub const EXIT_OTHER: u8 = 1;
 
@@ -71,6 +76,20 @@ pub struct PlantResult {
     pub stale_commands: u64,
     /// Commands refused before reaching the dynamics.
     pub rejected: Rejections,
+    /// Ticks flown under the failsafe policy.
+    pub failsafe_ticks: u64,
+    /// Times the plant entered failsafe.
+    pub failsafe_entries: u64,
+    /// Times valid commands came back and the plant left failsafe (a controller took over).
+    pub failsafe_exits: u64,
+    /// Whether the run ended in failsafe.
+    pub in_failsafe_at_end: bool,
+    /// Liveness scans that found the controller not alive.
+    pub controller_seen_dead: u64,
+    /// First tick of each failsafe entry (up to 64).
+    pub failsafe_entered_at: Vec<u64>,
+    /// First tick of each failsafe exit (up to 64).
+    pub failsafe_left_at: Vec<u64>,
     /// Table 3 metrics of the true flight.
     pub metrics: FlightMetrics,
     /// Sample published → command received (ns).

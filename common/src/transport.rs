@@ -118,6 +118,20 @@ pub enum TransportError {
         /// Peer message sizes.
         their_sizes: [u32; 3],
     },
+    /// iceoryx2's shared directory belongs to another user: the loop would be reachable by, or
+    /// unreachable to, someone else.
+    #[error(
+        "{path} belongs to uid {owner}, this process runs as uid {me}: iceoryx2 resources of another user; \
+         run both processes as uid {owner}, or (if that user's runs are over) remove {path} and /dev/shm/iox2_*"
+    )]
+    ForeignOwner {
+        /// The path checked.
+        path: String,
+        /// Its owner.
+        owner: u32,
+        /// Our effective uid.
+        me: u32,
+    },
     /// A termination signal arrived while waiting.
     #[error("interrupted by a signal")]
     Interrupted,
@@ -137,6 +151,7 @@ pub fn create_node(role: Role, instance: &str) -> Result<Node<Ipc>, TransportErr
     if !crate::wire::valid_instance(instance) {
         return Err(TransportError::BadInstance(instance.to_string()));
     }
+    check_ownership(ICEORYX_ROOT)?;
     set_log_level(LogLevel::Error);
     let cfg = iceoryx_config();
     let name = role.node_name(instance);
@@ -150,6 +165,22 @@ pub fn create_node(role: Role, instance: &str) -> Result<Node<Ipc>, TransportErr
         .map_err(|e| iox("create node", &name)(format!("{e:?}")))?;
     remove_dead_nodes(&node);
     Ok(node)
+}
+
+/// iceoryx2's root directory with the default config.
+pub const ICEORYX_ROOT: &str = "/tmp/iceoryx2";
+
+/// Refuses to start when `path` (iceoryx2's root) exists and belongs to another user.
+pub fn check_ownership(path: &str) -> Result<(), TransportError> {
+    use std::os::unix::fs::MetadataExt;
+    if let Ok(m) = std::fs::metadata(path) {
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        if m.uid() != me {
+            return Err(TransportError::ForeignOwner { path: path.to_string(), owner: m.uid(), me });
+        }
+    }
+    Ok(())
 }
 
 /// Removes the resources of every dead iceoryx2 node (a crashed earlier run); returns how many.
@@ -387,6 +418,12 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             Ok(None) => Ok(None),
             Err(e) => Err(iox("receive", "rx")(format!("{e:?}"))),
         }
+    }
+
+    /// Delivers our start-up greeting (kept as history) to a peer that subscribed since.
+    #[inline]
+    pub fn refresh_greeting(&self) {
+        let _ = self.hello_pub.update_connections();
     }
 
     /// Sleeps on the receive event until a notification or `timeout`, then drains all pending ones.

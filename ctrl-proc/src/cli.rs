@@ -8,7 +8,7 @@ use clap::Args;
 use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use common::Config;
 
-use crate::lockstep::{run, CtrlError, CtrlOptions};
+use crate::lockstep::{run, CtrlError, CtrlOptions, Inject};
 
 /// Arguments of the controller process.
 #[derive(Debug, Clone, Args)]
@@ -28,6 +28,9 @@ pub struct CtrlArgs {
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
+    /// Fault injection for tests: nan, over, future or version (a bad command before every 10th).
+    #[arg(long, hide = true)]
+    pub inject: Option<String>,
 }
 
 /// Runs the controller process; prints errors to stderr and returns the exit code.
@@ -47,7 +50,15 @@ pub fn main(args: CtrlArgs) -> ExitCode {
             return ExitCode::from(EXIT_STARTUP);
         }
     };
-    let opts = CtrlOptions { instance: args.instance.clone(), version: args.protocol_version };
+    let inject = match args.inject.as_deref().map(|s| (s, Inject::parse(s))) {
+        None => None,
+        Some((_, Some(i))) => Some(i),
+        Some((s, None)) => {
+            eprintln!("ctrl-proc: --inject `{s}`: allowed values are nan, over, future, version");
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    let opts = CtrlOptions { instance: args.instance.clone(), version: args.protocol_version, inject };
     match run(&cfg, &opts, granted) {
         Ok(run) => {
             if let Err(e) = run.write_outputs(&args.out) {

@@ -31,6 +31,45 @@ pub struct CtrlOptions {
     pub instance: String,
     /// Protocol version announced at start-up.
     pub version: u32,
+    /// Fault injection for tests: before every 10th good command, send a bad one.
+    pub inject: Option<Inject>,
+}
+
+/// A hostile command to inject (tests of the plant's validation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inject {
+    /// Ω₁ = NaN.
+    Nan,
+    /// Ω₁ above Ω_max.
+    Over,
+    /// A tick 1000 ahead.
+    Future,
+    /// Protocol version + 1.
+    Version,
+}
+
+impl Inject {
+    /// Parses `nan`, `over`, `future`, `version`.
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "nan" => Self::Nan,
+            "over" => Self::Over,
+            "future" => Self::Future,
+            "version" => Self::Version,
+            _ => return None,
+        })
+    }
+
+    /// The corrupted copy of a good command.
+    pub fn corrupt(self, mut c: Command) -> Command {
+        match self {
+            Self::Nan => c.omega1 = f64::NAN,
+            Self::Over => c.omega1 = 1e5,
+            Self::Future => c.header.tick += 1000,
+            Self::Version => c.header.version += 1,
+        }
+        c
+    }
 }
 
 /// Outputs of a controller run.
@@ -125,10 +164,18 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
             z_d: r.z.p,
             compute_ns: now_ns() - received,
         };
+        if let (Some(inj), 5) = (opts.inject, k % 10) {
+            link.send(inj.corrupt(cmd))?;
+        }
         link.send(cmd)?;
         compute.record(now_ns() - received);
         answered += 1;
         last_tick = Some(k);
+    }
+    if ending == Ending::Signal {
+        // Tell the plant we stop, so it ends its run instead of flying on in failsafe.
+        let next = last_tick.map_or(0, |k| k + 1);
+        let _ = link.send(Command { header: Header::new(next, FLAG_STOP, now_ns()), ..Default::default() });
     }
     let result = CtrlResult {
         ending,

@@ -15,6 +15,7 @@
 
 pub mod cli;
 pub mod dynamics;
+pub mod failsafe;
 pub mod lockstep;
 pub mod noise;
 

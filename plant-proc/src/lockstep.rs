@@ -15,9 +15,12 @@ use common::metrics::{MetricsAccumulator, TraceRow};
 use common::rt::{now_ns, sleep_until, LatencyHistogram};
 use common::run::{Ending, PlantResult, Rejections};
 use common::transport::{PeerLiveness, PlantLink, TransportError};
-use common::wire::{Command, Header, Sample, Truth, FLAG_HELD, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
+use common::wire::{
+    Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION,
+};
 use common::{Actuator, Trajectory};
 
+use crate::failsafe::Failsafe;
 use crate::Plant;
 
 /// Options of one plant run beyond the config.
@@ -55,6 +58,8 @@ pub enum Verdict {
     FutureTick,
     /// Another protocol version.
     WrongVersion,
+    /// The controller says it stops.
+    PeerStop,
 }
 
 /// Judges a command for tick `k`.
@@ -62,6 +67,8 @@ pub enum Verdict {
 pub fn judge(c: &Command, k: u64, act: &Actuator) -> Verdict {
     if c.header.version != PROTOCOL_VERSION {
         Verdict::WrongVersion
+    } else if c.header.flags & FLAG_STOP != 0 {
+        Verdict::PeerStop
     } else if c.header.tick < k {
         Verdict::Stale
     } else if c.header.tick > k {
@@ -118,6 +125,14 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let mut ending = Ending::Completed;
     let mut ticks_run = 0u64;
 
+    let mut fs = Failsafe::new(&cfg.failsafe);
+    let mut in_failsafe = false;
+    let mut consecutive_misses = 0u64;
+    let (mut fs_ticks, mut fs_entries, mut fs_exits, mut seen_dead) = (0u64, 0u64, 0u64, 0u64);
+    let mut entered_at: Vec<u64> = Vec::with_capacity(64);
+    let mut left_at: Vec<u64> = Vec::with_capacity(64);
+    let mut last_liveness = 0u64;
+
     let mut alloc_mark = common::alloc_count::allocations();
     let mut loans = 0u64;
     let t0 = now_ns() + if realtime { 2 * period_ns } else { 0 };
@@ -139,7 +154,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         let r = traj.at(t);
         let y = plant.sample();
         let sent = now_ns();
-        link.send(Sample::of(Header::new(k, 0, sent), &y))?;
+        let sample_flags = if in_failsafe { FLAG_FAILSAFE } else { 0 };
+        link.send(Sample::of(Header::new(k, sample_flags, sent), &y))?;
         loans += 2; // this sample and this tick's truth
         if k == 100.min(ticks - 1) {
             loans = 2;
@@ -155,6 +171,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                     Verdict::Accept => {
                         got = Some((c, now_ns()));
                         break;
+                    }
+                    Verdict::PeerStop => {
+                        // Told by the controller; if we were signalled too, say so.
+                        ending = if stop() { Ending::Signal } else { Ending::PeerStopped };
+                        break 'ticks;
                     }
                     Verdict::Stale => stale += 1,
                     Verdict::NonFinite => rej.non_finite += 1,
@@ -174,9 +195,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                 ending = Ending::Signal;
                 break 'ticks;
             }
-            if now - last_check > LIVENESS_CHECK_NS {
+            // Free pace never times out, but a dead controller ends the run.
+            if !realtime && now - last_check > LIVENESS_CHECK_NS {
                 last_check = now;
                 if link.peer_liveness() != PeerLiveness::Alive {
+                    seen_dead += 1;
                     ending = Ending::PeerDead;
                     break 'ticks;
                 }
@@ -197,16 +220,52 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                     slack.record(deadline.saturating_sub(at));
                 }
                 held = (c.omega1, c.omega2);
+                consecutive_misses = 0;
+                if in_failsafe {
+                    in_failsafe = false;
+                    fs_exits += 1;
+                    if left_at.len() < 64 {
+                        left_at.push(k);
+                    }
+                }
             }
             None => {
                 misses += 1;
+                consecutive_misses += 1;
                 flags |= FLAG_HELD;
+                if consecutive_misses >= cfg.failsafe.after_misses && !in_failsafe {
+                    in_failsafe = true;
+                    fs_entries += 1;
+                    fs.enter();
+                    if entered_at.len() < 64 {
+                        entered_at.push(k);
+                    }
+                }
+                // A quiet controller: check its node now and then (a scan costs ~0.3 ms, so
+                // never per tick), and keep our greeting deliverable for a controller that
+                // starts again on this instance and takes over.
+                let now = now_ns();
+                if consecutive_misses == 5 || (in_failsafe && now - last_liveness > LIVENESS_CHECK_NS) {
+                    last_liveness = now;
+                    if link.peer_liveness() != PeerLiveness::Alive {
+                        seen_dead += 1;
+                    }
+                }
+                if in_failsafe {
+                    link.refresh_greeting();
+                }
             }
         }
-        let w = act.wrench(held.0, held.1);
+        let applied = if in_failsafe {
+            fs_ticks += 1;
+            flags |= FLAG_FAILSAFE;
+            fs.rotors(&y, held, &cfg.plant, &act)
+        } else {
+            held
+        };
+        let w = act.wrench(applied.0, applied.1);
         let truth = *plant.state();
-        let saturated = is_at_limit(&act, held.0) || is_at_limit(&act, held.1);
-        if saturated {
+        if is_at_limit(&act, applied.0) || is_at_limit(&act, applied.1) {
             flags |= FLAG_SATURATED;
         }
         let m_computed = got.map_or(f64::NAN, |(c, _)| c.m);
@@ -220,8 +279,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             z_d: r.z.p,
             f: w.f,
             m: w.m,
-            omega1: held.0,
-            omega2: held.1,
+            omega1: applied.0,
+            omega2: applied.1,
             m_computed,
             saturated: got.is_some_and(|(c, _)| c.header.flags & FLAG_SATURATED != 0),
         };
@@ -237,12 +296,15 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             thetadot: truth.thetadot,
             f: w.f,
             m: w.m,
-            omega1: held.0,
-            omega2: held.1,
+            omega1: applied.0,
+            omega2: applied.1,
         });
-        if acc.push(&row).is_some() {
-            ending = Ending::Diverged;
-            break;
+        if let Some(d) = acc.push(&row) {
+            // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
+            if d == common::metrics::Divergence::NonFinite || fs_entries == 0 {
+                ending = Ending::Diverged;
+                break;
+            }
         }
         plant.step(t, h, w);
     }
@@ -257,6 +319,13 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         deadline_misses: misses,
         stale_commands: stale,
         rejected: rej,
+        failsafe_ticks: fs_ticks,
+        failsafe_entries: fs_entries,
+        failsafe_exits: fs_exits,
+        in_failsafe_at_end: in_failsafe,
+        controller_seen_dead: seen_dead,
+        failsafe_entered_at: entered_at,
+        failsafe_left_at: left_at,
         metrics: acc.finish(),
         round_trip: rtt.percentiles(),
         wake_lateness: wake.percentiles(),

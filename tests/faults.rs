@@ -1,0 +1,277 @@
+//! Faults and bad input with the processes for real: a killed, stopped or
+//! restarted controller, a killed plant, kill -9 of both, hostile commands,
+//! SIGINT, and fuzzing of command bytes and config text.
+
+use std::path::Path;
+use std::process::{Child, Stdio};
+use std::time::Duration;
+
+use bench::launcher::{resolve_config, FlyOptions};
+use bench::sim::{fly, Keep};
+use common::config::ControllerKind;
+use common::metrics::TRACE_HEADER;
+use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_with_watchdog};
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+fn spawn_role(role: &str, inst: &str, out: &Path, extra: &[&str]) -> Child {
+    let mut c = quadstep!();
+    c.args([role, "--instance", inst, "--out"]).arg(out).args(gentle()).args(extra);
+    c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: signalling our own child by pid.
+    unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+}
+
+fn trace_rows(out: &Path) -> Vec<Vec<f64>> {
+    let t = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let mut lines = t.lines();
+    assert_eq!(lines.next().unwrap(), TRACE_HEADER);
+    lines.map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap()).collect()).collect()
+}
+
+fn assert_finite(rows: &[Vec<f64>]) {
+    for r in rows {
+        assert!(r.iter().all(|v| v.is_finite()), "non-finite row {r:?}");
+    }
+}
+
+const RT_3S: [&str; 4] = ["--set", "lockstep.pace=realtime", "--set", "sim.duration=3.0"];
+
+#[test]
+fn killed_controller_failsafe_then_a_new_controller_takes_over() {
+    let _g = serial();
+    let (inst, out) = (instance("kill-ctrl"), scratch("kill-ctrl"));
+    let plant = spawn_role("plant", &inst, &out, &RT_3S);
+    let mut ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
+    std::thread::sleep(Duration::from_millis(700));
+    signal(&ctrl, libc::SIGKILL);
+    let _ = ctrl.wait();
+    std::thread::sleep(Duration::from_millis(300));
+    let ctrl2 = spawn_role("ctrl", &inst, &out, &RT_3S);
+    let p = wait_with_watchdog(plant, LIMIT);
+    let c2 = wait_with_watchdog(ctrl2, LIMIT);
+    assert!(p.status.success(), "plant: {}", String::from_utf8_lossy(&p.stderr));
+    assert!(c2.status.success(), "new controller: {}", String::from_utf8_lossy(&c2.stderr));
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(r["ending"], "completed");
+    assert_eq!(n("ticks"), 3001);
+    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
+    assert!(n("failsafe_entries") >= 1 && n("failsafe_ticks") > 0, "{r}");
+    assert!(n("failsafe_exits") >= 1, "the new controller took over: {r}");
+    assert_eq!(r["in_failsafe_at_end"], false);
+    assert!(n("controller_seen_dead") >= 1, "the dead controller was noticed: {r}");
+    let rows = trace_rows(&out);
+    assert_eq!(rows.len(), 3001);
+    assert_finite(&rows);
+    let c = json(&out.join("ctrl.json"));
+    assert!(c["answered"].as_u64().unwrap() > 100, "the second controller answered: {c}");
+}
+
+#[test]
+fn stopped_controller_misses_are_counted_stale_commands_dropped_and_tracking_recovers() {
+    let _g = serial();
+    let (inst, out) = (instance("stop-ctrl"), scratch("stop-ctrl"));
+    let plant = spawn_role("plant", &inst, &out, &RT_3S);
+    let ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
+    std::thread::sleep(Duration::from_millis(900));
+    signal(&ctrl, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(50));
+    signal(&ctrl, libc::SIGCONT);
+    let p = wait_with_watchdog(plant, LIMIT);
+    let c = wait_with_watchdog(ctrl, LIMIT);
+    assert!(p.status.success() && c.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(n("on_time") + n("deadline_misses"), n("ticks"));
+    assert!(n("deadline_misses") >= 20, "a 50 ms stop misses ticks: {r}");
+    assert!(n("stale_commands") >= 1, "answers to old samples are dropped: {r}");
+    let rows = trace_rows(&out);
+    assert_finite(&rows);
+    // Columns: t,x,z,theta,x_d,z_d,…; the last 0.5 s track again.
+    for row in &rows[rows.len() - 500..] {
+        assert!((row[1] - row[4]).abs() < 0.05 && (row[2] - row[5]).abs() < 0.05, "not recovered: {row:?}");
+    }
+}
+
+#[test]
+fn killed_plant_makes_the_controller_exit_non_zero_with_its_outputs() {
+    let _g = serial();
+    let (inst, out) = (instance("kill-plant"), scratch("kill-plant"));
+    let mut plant = spawn_role("plant", &inst, &out, &RT_3S);
+    let ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
+    std::thread::sleep(Duration::from_millis(700));
+    signal(&plant, libc::SIGKILL);
+    let _ = plant.wait();
+    let c = wait_with_watchdog(ctrl, LIMIT);
+    let e = String::from_utf8_lossy(&c.stderr);
+    assert_eq!(c.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "{e}");
+    assert!(e.contains("plant") && e.contains("died"), "{e}");
+    let r = json(&out.join("ctrl.json"));
+    assert_eq!(r["ending"], "peer_dead");
+    assert!(r["answered"].as_u64().unwrap() > 0);
+    assert!(out.join("compute.hgrm").exists() && out.join("one_way.hgrm").exists());
+}
+
+#[test]
+fn after_kill_9_of_both_a_fresh_run_on_the_same_instance_starts_cleanly() {
+    let _g = serial();
+    let (inst, out) = (instance("kill-both"), scratch("kill-both"));
+    let mut plant = spawn_role("plant", &inst, &out, &RT_3S);
+    let mut ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
+    std::thread::sleep(Duration::from_millis(600));
+    signal(&plant, libc::SIGKILL);
+    signal(&ctrl, libc::SIGKILL);
+    let _ = (plant.wait(), ctrl.wait());
+    let out2 = scratch("kill-both-again");
+    let mut c = quadstep!();
+    c.args(["fly", "--instance", &inst, "--pace", "free", "--ticks", "500", "--out"]).arg(&out2).args(gentle());
+    let o = run(c, LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = json(&out2.join("report.json"));
+    assert_eq!(r["on_time"], 500);
+}
+
+#[test]
+fn a_second_plant_on_a_live_instance_is_refused() {
+    let _g = serial();
+    let (inst, out) = (instance("two-plants"), scratch("two-plants"));
+    let first = spawn_role("plant", &inst, &out, &["--set", "lockstep.startup_timeout_ms=3000"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let second = spawn_role("plant", &inst, &scratch("two-plants-2"), &[]);
+    let s = wait_with_watchdog(second, LIMIT);
+    let e = String::from_utf8_lossy(&s.stderr);
+    assert_eq!(s.status.code(), Some(common::run::EXIT_STARTUP as i32), "{e}");
+    assert!(e.contains("another plant is already running"), "{e}");
+    let _ = wait_with_watchdog(first, LIMIT);
+}
+
+#[test]
+fn hostile_commands_are_rejected_by_reason_and_the_flight_is_untouched() {
+    let _g = serial();
+    for (kind, reason) in
+        [("nan", "non_finite"), ("over", "out_of_range"), ("future", "future_tick"), ("version", "wrong_version")]
+    {
+        let (inst, out) = (instance(kind), scratch(kind));
+        let free = ["--set", "lockstep.pace=free", "--set", "sim.duration=0.999"];
+        let plant = spawn_role("plant", &inst, &out, &free);
+        let mut args = free.to_vec();
+        args.extend(["--inject", kind]);
+        let ctrl = spawn_role("ctrl", &inst, &out, &args);
+        let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
+        assert!(p.status.success() && c.status.success(), "{kind}: {}", String::from_utf8_lossy(&p.stderr));
+        let r = json(&out.join("plant.json"));
+        assert_eq!(r["ticks"], 1000);
+        for other in ["non_finite", "out_of_range", "future_tick", "wrong_version"] {
+            let want = if other == reason { 100 } else { 0 };
+            assert_eq!(r["rejected"][other], want, "{kind}: rejected.{other} in {r}");
+        }
+        assert_eq!(r["on_time"], 1000);
+        // The good commands still flew the very same flight as the in-process simulation.
+        let opts = FlyOptions {
+            pace: Some(common::config::Pace::Free),
+            sets: vec!["sim.duration=0.999".into()],
+            ..Default::default()
+        };
+        let sim = fly(&resolve_config(&opts).unwrap(), ControllerKind::Aibc, Keep::Trace).unwrap();
+        let rows = trace_rows(&out);
+        assert_finite(&rows);
+        assert_eq!(rows.len(), sim.trace.len());
+        for (a, b) in rows.iter().zip(&sim.trace) {
+            assert_eq!(a[1], b.x, "{kind}: the flight changed at t = {}", a[0]);
+        }
+    }
+}
+
+#[test]
+fn sigint_to_the_launcher_stops_cleanly_with_complete_outputs() {
+    let _g = serial();
+    let out = scratch("sigint");
+    let mut c = quadstep!();
+    c.args(["fly", "--instance", &instance("sigint"), "--ticks", "8000", "--out"]).arg(&out).args(gentle());
+    let child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    signal(&child, libc::SIGINT);
+    let o = wait_with_watchdog(child, LIMIT);
+    assert_eq!(o.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = json(&out.join("report.json"));
+    let ticks = r["ticks"].as_u64().unwrap();
+    assert!(ticks > 0 && ticks < 8000, "stopped mid-run: {ticks}");
+    assert_eq!(r["plant"]["ending"], "signal");
+    assert_eq!(r["on_time"].as_u64().unwrap() + r["deadline_misses"].as_u64().unwrap(), ticks);
+    let rows = trace_rows(&out);
+    assert_eq!(rows.len() as u64, ticks, "trace complete up to the last tick");
+    assert_finite(&rows);
+}
+
+#[test]
+fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() {
+    use common::wire::Command;
+    use rand::{RngCore, SeedableRng};
+    let cfg = common::Config::default();
+    let act = common::Actuator::new(&cfg.plant);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut plant = plant_proc::Plant::new(&cfg);
+    let mut accepted = 0;
+    for i in 0..200_000u64 {
+        let mut bytes = [0u8; std::mem::size_of::<Command>()];
+        rng.fill_bytes(&mut bytes);
+        if i % 3 == 0 {
+            // Keep header fields plausible so the range checks are exercised too.
+            bytes[0..4].copy_from_slice(&1u32.to_ne_bytes());
+            bytes[4..8].copy_from_slice(&0u32.to_ne_bytes());
+            bytes[8..16].copy_from_slice(&5u64.to_ne_bytes());
+        }
+        if i % 9 == 0 {
+            let w = act.omega_min + (rng.next_u32() as f64 / u32::MAX as f64) * (act.omega_max - act.omega_min);
+            bytes[24..32].copy_from_slice(&w.to_ne_bytes());
+            bytes[32..40].copy_from_slice(&w.to_ne_bytes());
+        }
+        // SAFETY: Command is repr(C) of integers and f64s; every bit pattern is a valid value.
+        let c: Command = unsafe { std::ptr::read_unaligned(bytes.as_ptr() as *const Command) };
+        if plant_proc::lockstep::judge(&c, 5, &act) == plant_proc::lockstep::Verdict::Accept {
+            accepted += 1;
+            assert!(act.speed_in_range(c.omega1) && act.speed_in_range(c.omega2));
+            plant.step_rotors(0.0, 1e-3, c.omega1, c.omega2);
+            plant.set_state(common::State::default());
+        }
+    }
+    assert!(accepted > 1000, "the generator must reach the valid region too: {accepted}");
+    assert!(plant.state().is_finite());
+}
+
+#[test]
+fn fuzzed_config_text_never_panics() {
+    use rand::{Rng, SeedableRng};
+    let base = common::Config::default().to_toml();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let alphabet: Vec<char> = "[]=\"'.,-+0123456789eEinfa_ \n#{}abcdxyz".chars().collect();
+    let mut errors = 0;
+    for _ in 0..3000 {
+        let mut t: Vec<char> = base.chars().collect();
+        for _ in 0..rng.random_range(1..6) {
+            let at = rng.random_range(0..t.len());
+            match rng.random_range(0..3) {
+                0 => {
+                    t.remove(at);
+                }
+                1 => t.insert(at, alphabet[rng.random_range(0..alphabet.len())]),
+                _ => t[at] = alphabet[rng.random_range(0..alphabet.len())],
+            }
+        }
+        let text: String = t.into_iter().collect();
+        let r = std::panic::catch_unwind(|| common::Config::from_toml_str(&text).map(|c| c.validate().is_ok()));
+        match r {
+            Ok(Ok(_)) => {}
+            Ok(Err(e)) => {
+                errors += 1;
+                assert!(!e.to_string().is_empty());
+            }
+            Err(_) => panic!("config parsing panicked on:\n{text}"),
+        }
+    }
+    assert!(errors > 100, "mutations must hit errors: {errors}");
+}
