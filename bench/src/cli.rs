@@ -1,5 +1,6 @@
 //! The `quadstep` command line: `sim` flies in-process; `fly` launches the two processes;
-//! `plant` and `ctrl` are the roles `fly` re-executes this binary in.
+//! `plant` and `ctrl` are the roles `fly` re-executes this binary in; `bench` measures every
+//! transport variant, with its hidden helper roles `shm-echo`, `iox-echo` and `sock-ctrl`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -62,6 +63,17 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Benchmark every transport variant of the lockstep tick and print one table.
+    Bench(crate::benchmarks::BenchArgs),
+    /// Echo helper of `bench` over a raw shared page.
+    #[command(hide = true)]
+    ShmEcho(crate::benchmarks::ShmEchoArgs),
+    /// Echo helper of `bench` over iceoryx2.
+    #[command(hide = true)]
+    IoxEcho(crate::benchmarks::IoxEchoArgs),
+    /// Socket controller helper of `bench` (UDS or UDP).
+    #[command(hide = true)]
+    SockCtrl(crate::benchmarks::SockCtrlArgs),
     /// The plant role (what `plant-proc` runs); used by `fly`.
     #[command(hide = true)]
     Plant(plant_proc::cli::PlantArgs),
@@ -204,7 +216,7 @@ fn fly_cmd(
         print!("{}", summary_text(&r));
     }
     let code = |c: Option<i32>| c.unwrap_or(1);
-    let worst = code(r.plant_exit).max(code(r.ctrl_exit));
+    let worst = if r.interrupted { common::run::EXIT_SIGNAL as i32 } else { code(r.plant_exit).max(code(r.ctrl_exit)) };
     Ok(ExitCode::from(worst.clamp(0, 255) as u8))
 }
 
@@ -218,6 +230,10 @@ pub fn main() -> ExitCode {
         Cmd::Fly { cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json } => {
             fly_cmd(cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json)
         }
+        Cmd::Bench(a) => crate::benchmarks::main(&a),
+        Cmd::ShmEcho(a) => crate::benchmarks::shm::echo_main(&a).map(|_| ExitCode::SUCCESS),
+        Cmd::IoxEcho(a) => crate::benchmarks::iox::echo_main(&a).map(|_| ExitCode::SUCCESS),
+        Cmd::SockCtrl(a) => crate::benchmarks::sock::ctrl_main(&a).map(|_| ExitCode::SUCCESS),
         Cmd::Plant(a) => return plant_proc::cli::main(a),
         Cmd::Ctrl(a) => return ctrl_proc::cli::main(a),
     };

@@ -2,6 +2,7 @@
 //! (the front door users run), the in-process simulation it compares against,
 //! the instruments (reports, tables) and the benchmarks.
 
+pub mod benchmarks;
 pub mod cli;
 pub mod launcher;
 pub mod report;

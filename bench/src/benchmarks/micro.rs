@@ -1,0 +1,88 @@
+//! In-process measurements: the AIBC update and the RK4 step (batches of 64 calls, as
+//! `benches/core.rs`), the in-process flight's throughput, and a cyclictest-style loop.
+
+use common::config::{Config, ControllerKind, RealtimeConfig};
+use common::rt::{now_ns, sleep_until, LatencyHistogram, Percentiles};
+use common::Trajectory;
+use ctrl_proc::{AnyController, Controller};
+use plant_proc::Plant;
+
+/// Calls per timed batch (a clock read costs ~20 ns, too much to time one call alone).
+pub const BATCH: u64 = 64;
+
+/// Per-call times of the core: (AIBC update, RK4 step), over `batches` batches each.
+pub fn core_calls(batches: usize) -> anyhow::Result<(Percentiles, Percentiles)> {
+    let cfg = Config::default();
+    let traj = Trajectory::from_config(&cfg.trajectory);
+    let mut plant = Plant::new(&cfg);
+    let mut aibc = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
+    let n = cfg.sim.ticks() as usize;
+    // A real flight's inputs, recorded before anything is timed.
+    let mut samples = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 * cfg.sim.h;
+        let y = plant.sample();
+        let r = traj.at(t);
+        let out = aibc.update(&y, &r);
+        let w = plant.actuator().wrench(out.omega1, out.omega2);
+        samples.push((t, y, r, *plant.state(), w));
+        plant.step(t, cfg.sim.h, w);
+    }
+    let mut c = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
+    let mut upd = LatencyHistogram::new();
+    let mut i = 0;
+    for _ in 0..batches {
+        let t0 = now_ns();
+        for _ in 0..BATCH {
+            let (_, y, r, _, _) = &samples[i % n];
+            std::hint::black_box(c.update(std::hint::black_box(y), r));
+            i += 1;
+        }
+        upd.record((now_ns() - t0 + BATCH / 2) / BATCH);
+    }
+    let mut p = Plant::new(&cfg);
+    let mut rk4 = LatencyHistogram::new();
+    let mut i = 0;
+    for _ in 0..batches {
+        let t0 = now_ns();
+        for _ in 0..BATCH {
+            let (t, _, _, s, w) = &samples[i % n];
+            p.set_state(*s);
+            p.step(*t, cfg.sim.h, std::hint::black_box(*w));
+            std::hint::black_box(p.state());
+            i += 1;
+        }
+        rk4.record((now_ns() - t0 + BATCH / 2) / BATCH);
+    }
+    Ok((upd.percentiles(), rk4.percentiles()))
+}
+
+/// The in-process flight of `cfg` (AIBC): (ticks flown, wall ns).
+pub fn in_process(cfg: &Config) -> anyhow::Result<(u64, u64)> {
+    let t0 = now_ns();
+    let f = crate::sim::fly(cfg, ControllerKind::Aibc, crate::sim::Keep::Nothing)?;
+    let wall = now_ns() - t0;
+    let ticks = f.metrics.diverged_at_tick.map_or(cfg.sim.ticks(), |k| k + 1);
+    Ok((ticks, wall))
+}
+
+/// A cyclictest-style loop on `rt.plant_core` with `rt`'s priority: sleep to each absolute
+/// deadline t_k = t0 + k·period on CLOCK_MONOTONIC and record the wake-up lateness.
+///
+/// Restores SCHED_OTHER afterwards if SCHED_FIFO was granted. Returns the lateness and the grants.
+pub fn cyclic(rt: &RealtimeConfig, ticks: u64, period_ns: u64) -> (LatencyHistogram, common::rt::Granted) {
+    let g = common::rt::setup(rt, rt.plant_core).unwrap_or_default();
+    let mut wake = LatencyHistogram::new();
+    let t0 = now_ns() + 2 * period_ns;
+    for k in 0..ticks {
+        let t_k = t0 + k * period_ns;
+        sleep_until(t_k);
+        wake.record(now_ns().saturating_sub(t_k));
+    }
+    if g.sched_fifo {
+        let p = libc::sched_param { sched_priority: 0 };
+        // SAFETY: plain syscall on this thread with a valid parameter.
+        unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
+    }
+    (wake, g)
+}

@@ -1,0 +1,505 @@
+//! `quadstep bench`: every transport variant of the lockstep tick in one invocation, with
+//! the same message sizes and pinning (plant side on core 0, controller or echo on core 1),
+//! one table, `bench.json` and one `.hgrm` per variant.
+//!
+//! Variants: `shm_limit` (a raw shared page, the physical limit), `iceoryx2_pingpong`
+//! (the bare transport), `lockstep_spin`/`lockstep_block` (the real launcher at free pace),
+//! `lockstep_uds`/`lockstep_udp` (the same tick over sockets), and at the 1 kHz real-time
+//! pace the plant's wake-up lateness, a cyclictest-style loop and the round trip.
+
+pub mod bytes;
+pub mod child;
+pub mod iox;
+pub mod micro;
+pub mod shm;
+pub mod sock;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use common::config::{ControllerKind, Pace, RealtimeConfig, WaitStrategy};
+use common::rt::{LatencyHistogram, Percentiles};
+use serde::Serialize;
+
+use crate::launcher::{fly, FlyOptions, FlyReport};
+
+pub use iox::IoxEchoArgs;
+pub use shm::ShmEchoArgs;
+pub use sock::SockCtrlArgs;
+
+/// The real-time variants run at most this many ticks (5 s at 1 kHz).
+pub const REALTIME_TICKS_MAX: u64 = 5000;
+/// Batches of 64 calls timed for the AIBC update and the RK4 step.
+pub const CORE_BATCHES: usize = 10_000;
+
+/// Arguments of `quadstep bench`.
+#[derive(Debug, Clone, Args)]
+pub struct BenchArgs {
+    /// Ticks (round trips) per variant; the real-time variants run min(ticks, 5000).
+    #[arg(long, default_value_t = 20_000)]
+    pub ticks: u64,
+    /// Output folder (default runs/bench-<UTC time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print bench.json instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The real-time set-up of the free-running variants: pinned, mlockall, no SCHED_FIFO
+/// (busy-spinning at SCHED_FIFO is throttled by the kernel; see the README).
+pub fn free_realtime() -> RealtimeConfig {
+    RealtimeConfig { sched_fifo: false, ..RealtimeConfig::default() }
+}
+
+/// One variant's latency distribution.
+#[derive(Debug, Clone, Serialize)]
+pub struct Variant {
+    /// Variant name.
+    pub name: &'static str,
+    /// What is measured.
+    pub what: &'static str,
+    /// Values recorded.
+    pub count: u64,
+    /// Median (ns).
+    pub p50_ns: u64,
+    /// 90th percentile (ns).
+    pub p90_ns: u64,
+    /// 99th percentile (ns).
+    pub p99_ns: u64,
+    /// 99.9th percentile (ns).
+    pub p999_ns: u64,
+    /// Maximum (ns).
+    pub max_ns: u64,
+    /// p50 / shm_limit's p50.
+    pub p50_vs_shm_limit: Option<f64>,
+    /// p99 / shm_limit's p99.
+    pub p99_vs_shm_limit: Option<f64>,
+    /// p50 / lockstep_spin's p50.
+    pub p50_vs_lockstep_spin: Option<f64>,
+    /// p99 / lockstep_spin's p99.
+    pub p99_vs_lockstep_spin: Option<f64>,
+    /// The histogram file (in the output folder).
+    pub hgrm: String,
+}
+
+/// Ticks per second of the free-running loops.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Throughput {
+    /// `bench::sim::fly`, one process.
+    pub in_process: f64,
+    /// `quadstep fly --pace free --wait spin`.
+    pub iceoryx2_spin: f64,
+    /// `quadstep fly --pace free --wait block`.
+    pub iceoryx2_block: f64,
+    /// The lockstep over a Unix datagram socket.
+    pub uds: f64,
+    /// The lockstep over UDP on 127.0.0.1.
+    pub udp: f64,
+}
+
+/// p50, p99, p99.9 of a per-call time (ns).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct CallTimes {
+    /// Median.
+    pub p50: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// 99.9th percentile.
+    pub p999: u64,
+}
+
+impl From<Percentiles> for CallTimes {
+    fn from(p: Percentiles) -> Self {
+        Self { p50: p.p50, p99: p.p99, p999: p.p999 }
+    }
+}
+
+/// Peak RSS of the two lockstep processes (KiB).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct PeakRss {
+    /// The plant.
+    pub plant: Option<u64>,
+    /// The controller.
+    pub ctrl: Option<u64>,
+}
+
+/// One target and whether this run meets it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Target {
+    /// The target.
+    pub target: &'static str,
+    /// What was measured, in words.
+    pub measured: String,
+    /// Met in this run.
+    pub met: bool,
+}
+
+/// `bench.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Ticks per free-running variant.
+    pub ticks: u64,
+    /// Ticks of the real-time variants.
+    pub realtime_ticks: u64,
+    /// The latency variants.
+    pub variants: Vec<Variant>,
+    /// Free-running ticks per second.
+    pub throughput_ticks_per_s: Throughput,
+    /// Free-running real-time factor (ticks·h / wall).
+    pub realtime_factor: Throughput,
+    /// AIBC update, ns per call.
+    pub aibc_update_ns: CallTimes,
+    /// RK4 step, ns per call.
+    pub rk4_step_ns: CallTimes,
+    /// Peak RSS of the lockstep_spin processes.
+    pub peak_rss_kib: PeakRss,
+    /// Deadline misses of the real-time run.
+    pub realtime_deadline_misses: u64,
+    /// Whether the real-time run and the cyclic loop got SCHED_FIFO.
+    pub realtime_sched_fifo: RtGrants,
+    /// x-RMSE of the socket flights (m), to show the controller really flew.
+    pub socket_rmse_x: [f64; 2],
+    /// The targets.
+    pub targets: Vec<Target>,
+    /// The output folder.
+    pub out: PathBuf,
+}
+
+/// SCHED_FIFO grants of the real-time variants.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct RtGrants {
+    /// The plant of the real-time run.
+    pub plant: bool,
+    /// The cyclic loop.
+    pub cyclic: bool,
+}
+
+/// `runs/bench-<UTC timestamp>`, the timestamp as `launcher::default_out_dir`.
+pub fn default_out_dir() -> PathBuf {
+    let d = crate::launcher::default_out_dir(ControllerKind::Aibc);
+    let name = d.file_name().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let stamp = name.strip_suffix("-aibc").unwrap_or(&name);
+    PathBuf::from(format!("runs/bench-{stamp}"))
+}
+
+fn check_exit(what: &str, r: &FlyReport) -> Result<()> {
+    if r.plant_exit != Some(0) || r.ctrl_exit != Some(0) {
+        bail!("{what}: plant exit {:?}, controller exit {:?} (see {})", r.plant_exit, r.ctrl_exit, r.out.display());
+    }
+    Ok(())
+}
+
+fn copy_hgrm(from: &Path, to: &Path) -> Result<()> {
+    std::fs::copy(from, to).with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
+    Ok(())
+}
+
+struct Measured {
+    name: &'static str,
+    what: &'static str,
+    p: Percentiles,
+}
+
+fn ratio(a: u64, b: u64) -> Option<f64> {
+    (b > 0).then(|| a as f64 / b as f64)
+}
+
+/// Runs every variant and writes `bench.json` and the `.hgrm` files into the output folder.
+pub fn run(a: &BenchArgs) -> Result<BenchReport> {
+    if !(1..=100_000_000).contains(&a.ticks) {
+        bail!("--ticks {}: allowed range is 1 to 100000000", a.ticks);
+    }
+    let ticks = a.ticks;
+    let rt_ticks = ticks.min(REALTIME_TICKS_MAX);
+    let out = a.out.clone().unwrap_or_else(default_out_dir);
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let hg = |name: &str| out.join(format!("{name}.hgrm"));
+    common::signals::install();
+    // This process is the plant side of the variants it runs itself: core 0, no SCHED_FIFO.
+    let _ = common::rt::setup(&free_realtime(), 0);
+    let progress = |s: &str| {
+        if !a.json {
+            eprintln!("quadstep bench: {s}");
+        }
+    };
+    let mut m: Vec<Measured> = Vec::new();
+    let mut record = |name: &'static str, what: &'static str, h: &LatencyHistogram| -> Result<()> {
+        h.write_hgrm(&hg(name)).with_context(|| format!("writing {}", hg(name).display()))?;
+        m.push(Measured { name, what, p: h.percentiles() });
+        Ok(())
+    };
+
+    progress("shm_limit");
+    record("shm_limit", "raw shared page, AtomicU64 per direction, spin", &shm::run(ticks)?)?;
+    progress("iceoryx2_pingpong");
+    record("iceoryx2_pingpong", "iceoryx2 Sample→Command echo, spin", &iox::run(ticks)?)?;
+
+    let fly_run = |name: &str, pace: Pace, wait: Option<WaitStrategy>, n: u64, sets: Vec<String>| {
+        progress(name);
+        let o = FlyOptions {
+            pace: Some(pace),
+            wait,
+            ticks: Some(n),
+            out: Some(out.join(name)),
+            sets,
+            ..Default::default()
+        };
+        // Unpinned while it runs, so that its processes can pin themselves to both cores.
+        let r = child::with_all_cpus(|| fly(&o)).with_context(|| format!("{name}: quadstep fly"))?;
+        check_exit(name, &r)?;
+        Ok::<_, anyhow::Error>(r)
+    };
+    let no_fifo = || vec!["realtime.sched_fifo=false".to_string()];
+    let spin = fly_run("lockstep_spin", Pace::Free, Some(WaitStrategy::Spin), ticks, no_fifo())?;
+    let block = fly_run("lockstep_block", Pace::Free, Some(WaitStrategy::Block), ticks, no_fifo())?;
+    for (name, r) in [("lockstep_spin", &spin), ("lockstep_block", &block)] {
+        copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(name))?;
+        let what = if name == "lockstep_spin" { "full tick over iceoryx2, spin" } else { "full tick, event wait" };
+        m.push(Measured { name, what, p: r.latency_ns.round_trip });
+    }
+
+    let cfg = crate::launcher::resolve_config(&FlyOptions {
+        pace: Some(Pace::Free),
+        ticks: Some(ticks),
+        sets: no_fifo(),
+        ..Default::default()
+    })?;
+    progress("lockstep_uds");
+    let uds = sock::run(sock::Kind::Uds, &cfg, &out)?;
+    progress("lockstep_udp");
+    let udp = sock::run(sock::Kind::Udp, &cfg, &out)?;
+    let mut record = |name: &'static str, what: &'static str, h: &LatencyHistogram| -> Result<()> {
+        h.write_hgrm(&hg(name)).with_context(|| format!("writing {}", hg(name).display()))?;
+        m.push(Measured { name, what, p: h.percentiles() });
+        Ok(())
+    };
+    record("lockstep_uds", "full tick over a Unix datagram socket, blocking", &uds.round_trip)?;
+    record("lockstep_udp", "full tick over UDP 127.0.0.1, blocking", &udp.round_trip)?;
+
+    progress("in-process throughput");
+    let (ip_ticks, ip_ns) = micro::in_process(&cfg)?;
+    progress("aibc_update / rk4_step");
+    let (aibc, rk4) = micro::core_calls(CORE_BATCHES)?;
+
+    // The 1 kHz real-time pace with the default real-time config (SCHED_FIFO asked for).
+    let rtr = fly_run("realtime", Pace::Realtime, None, rt_ticks, Vec::new())?;
+    copy_hgrm(&rtr.out.join("wake_lateness.hgrm"), &hg("realtime_plant_wake"))?;
+    copy_hgrm(&rtr.out.join("round_trip.hgrm"), &hg("realtime_round_trip"))?;
+    progress("realtime_cyclic_wake");
+    let rt_cfg = crate::launcher::resolve_config(&FlyOptions { ticks: Some(rt_ticks), ..Default::default() })?;
+    let period_ns = (rt_cfg.sim.h * 1e9).round() as u64;
+    let (cyc, cyc_g) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns);
+    m.push(Measured {
+        name: "realtime_plant_wake",
+        what: "plant wake-up lateness at 1 kHz",
+        p: rtr.latency_ns.wake_lateness,
+    });
+    let mut record = |name: &'static str, what: &'static str, h: &LatencyHistogram| -> Result<()> {
+        h.write_hgrm(&hg(name)).with_context(|| format!("writing {}", hg(name).display()))?;
+        m.push(Measured { name, what, p: h.percentiles() });
+        Ok(())
+    };
+    record("realtime_cyclic_wake", "cyclictest-style loop, core 0, same priority", &cyc)?;
+    m.push(Measured {
+        name: "realtime_round_trip",
+        what: "round trip at 1 kHz (plant spin, ctrl block)",
+        p: rtr.latency_ns.round_trip,
+    });
+
+    let find = |n: &str| m.iter().find(|v| v.name == n).map(|v| v.p).unwrap_or_default();
+    let (shm_p, spin_p) = (find("shm_limit"), find("lockstep_spin"));
+    let variants: Vec<Variant> = m
+        .iter()
+        .map(|v| Variant {
+            name: v.name,
+            what: v.what,
+            count: v.p.count,
+            p50_ns: v.p.p50,
+            p90_ns: v.p.p90,
+            p99_ns: v.p.p99,
+            p999_ns: v.p.p999,
+            max_ns: v.p.max,
+            p50_vs_shm_limit: ratio(v.p.p50, shm_p.p50),
+            p99_vs_shm_limit: ratio(v.p.p99, shm_p.p99),
+            p50_vs_lockstep_spin: ratio(v.p.p50, spin_p.p50),
+            p99_vs_lockstep_spin: ratio(v.p.p99, spin_p.p99),
+            hgrm: format!("{}.hgrm", v.name),
+        })
+        .collect();
+    let per_s = |n: u64, ns: u64| if ns > 0 { n as f64 * 1e9 / ns as f64 } else { 0.0 };
+    let thr = Throughput {
+        in_process: per_s(ip_ticks, ip_ns),
+        iceoryx2_spin: spin.ticks_per_s,
+        iceoryx2_block: block.ticks_per_s,
+        uds: per_s(uds.ticks, uds.loop_ns),
+        udp: per_s(udp.ticks, udp.loop_ns),
+    };
+    let h = cfg.sim.h;
+    let rtf = Throughput {
+        in_process: thr.in_process * h,
+        iceoryx2_spin: thr.iceoryx2_spin * h,
+        iceoryx2_block: thr.iceoryx2_block * h,
+        uds: thr.uds * h,
+        udp: thr.udp * h,
+    };
+    let rss = PeakRss { plant: spin.plant.peak_rss_kib, ctrl: spin.ctrl.peak_rss_kib };
+    let mut report = BenchReport {
+        ticks,
+        realtime_ticks: rt_ticks,
+        targets: Vec::new(),
+        variants,
+        throughput_ticks_per_s: thr,
+        realtime_factor: rtf,
+        aibc_update_ns: aibc.into(),
+        rk4_step_ns: rk4.into(),
+        peak_rss_kib: rss,
+        realtime_deadline_misses: rtr.deadline_misses,
+        realtime_sched_fifo: RtGrants { plant: rtr.realtime.plant.sched_fifo, cyclic: cyc_g.sched_fifo },
+        socket_rmse_x: [uds.rmse_x, udp.rmse_x],
+        out: out.clone(),
+    };
+    report.targets = targets(&report);
+    common::run::write_json(&out.join("bench.json"), &report)?;
+    Ok(report)
+}
+
+/// The targets of issue 4, judged on a report.
+pub fn targets(r: &BenchReport) -> Vec<Target> {
+    let v = |n: &str| r.variants.iter().find(|v| v.name == n);
+    let p50 = |n: &str| v(n).map_or(0, |v| v.p50_ns) as f64;
+    let p99 = |n: &str| v(n).map_or(0, |v| v.p99_ns) as f64;
+    let us = |ns: f64| ns / 1000.0;
+    let mut t = Vec::new();
+    let (spin, iox, shm) = (p50("lockstep_spin"), p50("iceoryx2_pingpong"), p50("shm_limit"));
+    t.push(Target {
+        target: "lockstep spin p50 <= 1.2 x iceoryx2 ping-pong p50",
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(iox), spin / iox),
+        met: spin <= 1.2 * iox,
+    });
+    t.push(Target {
+        target: "lockstep spin p50 <= 4 x shm limit p50",
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(shm), spin / shm),
+        met: spin <= 4.0 * shm,
+    });
+    let udp = p50("lockstep_udp");
+    t.push(Target {
+        target: "lockstep spin p50 >= 30x lower than UDP p50",
+        measured: format!("UDP {:.2} us = {:.1}x spin", us(udp), udp / spin),
+        met: udp >= 30.0 * spin,
+    });
+    let (b50, u50, b99, u99) = (p50("lockstep_block"), p50("lockstep_uds"), p99("lockstep_block"), p99("lockstep_uds"));
+    t.push(Target {
+        target: "lockstep block no worse than UDS (p50 and p99)",
+        measured: format!(
+            "block {:.2} / {:.2} us vs UDS {:.2} / {:.2} us (p50 / p99)",
+            us(b50),
+            us(b99),
+            us(u50),
+            us(u99)
+        ),
+        met: b50 <= u50 && b99 <= u99,
+    });
+    let th = &r.throughput_ticks_per_s;
+    t.push(Target {
+        target: "free-running iceoryx2 (spin) >= 300 000 ticks/s",
+        measured: format!("{:.0} ticks/s", th.iceoryx2_spin),
+        met: th.iceoryx2_spin >= 300_000.0,
+    });
+    t.push(Target {
+        target: "in-process >= 3 000 000 ticks/s",
+        measured: format!("{:.0} ticks/s", th.in_process),
+        met: th.in_process >= 3_000_000.0,
+    });
+    let a = r.aibc_update_ns;
+    t.push(Target { target: "AIBC update p50 <= 200 ns", measured: format!("{} ns", a.p50), met: a.p50 <= 200 });
+    t.push(Target { target: "AIBC update p99.9 <= 1 us", measured: format!("{} ns", a.p999), met: a.p999 <= 1000 });
+    let (pw, cw) = (p99("realtime_plant_wake"), p99("realtime_cyclic_wake"));
+    t.push(Target {
+        target: "realtime plant wake p99 <= 1.2 x cyclic loop p99",
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(pw), us(cw), pw / cw),
+        met: pw <= 1.2 * cw,
+    });
+    for (side, kib) in [("plant", r.peak_rss_kib.plant), ("ctrl", r.peak_rss_kib.ctrl)] {
+        t.push(Target {
+            target: if side == "plant" { "peak RSS plant <= 16 MiB" } else { "peak RSS ctrl <= 16 MiB" },
+            measured: kib.map_or("not reported".into(), |k| format!("{:.1} MiB", k as f64 / 1024.0)),
+            met: kib.is_some_and(|k| k <= 16 * 1024),
+        });
+    }
+    t
+}
+
+/// The human table of a report.
+pub fn table_text(r: &BenchReport) -> String {
+    let us = |v: u64| v as f64 / 1000.0;
+    let x = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    let mut s = format!(
+        "quadstep bench: {} ticks per variant ({} at real-time pace); plant side core 0, peer core 1\n",
+        r.ticks, r.realtime_ticks
+    );
+    s.push_str(&format!(
+        "{:<22} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} | {:>8} {:>8} {:>8} {:>8}\n",
+        "latency [us]", "count", "p50", "p90", "p99", "p99.9", "max", "p50/shm", "p99/shm", "p50/spin", "p99/spin"
+    ));
+    for v in &r.variants {
+        s.push_str(&format!(
+            "{:<22} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>10.2} | {:>8} {:>8} {:>8} {:>8}\n",
+            v.name,
+            v.count,
+            us(v.p50_ns),
+            us(v.p90_ns),
+            us(v.p99_ns),
+            us(v.p999_ns),
+            us(v.max_ns),
+            x(v.p50_vs_shm_limit),
+            x(v.p99_vs_shm_limit),
+            x(v.p50_vs_lockstep_spin),
+            x(v.p99_vs_lockstep_spin)
+        ));
+    }
+    let (t, f) = (&r.throughput_ticks_per_s, &r.realtime_factor);
+    s.push_str("throughput (free-running)  ticks/s  real-time factor\n");
+    for (n, a, b) in [
+        ("in_process", t.in_process, f.in_process),
+        ("iceoryx2_spin", t.iceoryx2_spin, f.iceoryx2_spin),
+        ("iceoryx2_block", t.iceoryx2_block, f.iceoryx2_block),
+        ("uds", t.uds, f.uds),
+        ("udp", t.udp, f.udp),
+    ] {
+        s.push_str(&format!("  {n:<22} {a:>10.0} {b:>10.1}x\n"));
+    }
+    let (a, k) = (r.aibc_update_ns, r.rk4_step_ns);
+    s.push_str(&format!(
+        "per call [ns] p50/p99/p99.9: aibc_update {}/{}/{}, rk4_step {}/{}/{}\n",
+        a.p50, a.p99, a.p999, k.p50, k.p99, k.p999
+    ));
+    let kib = |v: Option<u64>| v.map_or("-".into(), |v| v.to_string());
+    s.push_str(&format!(
+        "peak RSS (lockstep_spin): plant {} KiB, ctrl {} KiB; real-time run: {} deadline misses, SCHED_FIFO plant {}, cyclic {}\n",
+        kib(r.peak_rss_kib.plant),
+        kib(r.peak_rss_kib.ctrl),
+        r.realtime_deadline_misses,
+        r.realtime_sched_fifo.plant,
+        r.realtime_sched_fifo.cyclic
+    ));
+    s.push_str("targets:\n");
+    for t in &r.targets {
+        s.push_str(&format!("  [{}] {} — {}\n", if t.met { "met " } else { "MISS" }, t.target, t.measured));
+    }
+    s.push_str(&format!("outputs: {}/{{bench.json,<variant>.hgrm}}\n", r.out.display()));
+    s
+}
+
+/// `quadstep bench`: runs, prints the table (or bench.json with `--json`).
+pub fn main(a: &BenchArgs) -> Result<ExitCode> {
+    let r = run(a)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", table_text(&r));
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,111 @@
+//! `quadstep bench` end to end on a short run: every variant reported, counts match the
+//! ticks asked for, bench.json and every .hgrm parse. No timing assertions.
+
+use std::path::Path;
+use std::time::Duration;
+
+use integration::{json, quadstep, run, scratch, serial};
+
+const LIMIT: Duration = Duration::from_secs(240);
+const TICKS: u64 = 300;
+
+const VARIANTS: [&str; 9] = [
+    "shm_limit",
+    "iceoryx2_pingpong",
+    "lockstep_spin",
+    "lockstep_block",
+    "lockstep_uds",
+    "lockstep_udp",
+    "realtime_plant_wake",
+    "realtime_cyclic_wake",
+    "realtime_round_trip",
+];
+
+/// Rows of numbers of an .hgrm file; returns the last row's TotalCount.
+fn hgrm_total(path: &Path) -> u64 {
+    let t = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = t.lines();
+    assert!(lines.next().unwrap().contains("TotalCount"), "{}: header", path.display());
+    let rows: Vec<Vec<f64>> = lines
+        .filter(|l| !l.trim().is_empty())
+        .take_while(|l| !l.starts_with('#'))
+        .map(|l| {
+            l.split_whitespace()
+                .map(|x| x.parse().unwrap_or_else(|_| panic!("{}: `{l}` is not numbers", path.display())))
+                .collect()
+        })
+        .collect();
+    assert!(!rows.is_empty(), "{}: no rows", path.display());
+    assert!(rows.iter().all(|r| r.len() >= 3), "{}: short row", path.display());
+    assert!(t.contains("#[Max"), "{}: footer", path.display());
+    rows.last().unwrap()[2] as u64
+}
+
+#[test]
+fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
+    let _g = serial();
+    let out = scratch("bench");
+    let mut c = quadstep!();
+    c.args(["bench", "--ticks", &TICKS.to_string(), "--json", "--out"]).arg(&out);
+    let o = run(c, LIMIT);
+    assert!(o.status.success(), "stderr: {}", String::from_utf8_lossy(&o.stderr));
+    let printed: serde_json::Value = serde_json::from_slice(&o.stdout).expect("--json prints bench.json");
+    let r = json(&out.join("bench.json"));
+    assert_eq!(printed, r, "--json prints what bench.json holds");
+
+    let rt_ticks = r["realtime_ticks"].as_u64().unwrap();
+    assert_eq!(rt_ticks, TICKS.min(5000));
+    let variants = r["variants"].as_array().unwrap();
+    let names: Vec<&str> = variants.iter().map(|v| v["name"].as_str().unwrap()).collect();
+    assert_eq!(names, VARIANTS);
+    for v in variants {
+        let name = v["name"].as_str().unwrap();
+        let count = v["count"].as_u64().unwrap();
+        assert!(count > 0, "{name}: empty");
+        for k in ["p50_ns", "p90_ns", "p99_ns", "p999_ns", "max_ns"] {
+            assert!(v[k].is_u64(), "{name}.{k}");
+        }
+        let p = |k: &str| v[k].as_u64().unwrap();
+        assert!(p("p50_ns") <= p("p90_ns") && p("p90_ns") <= p("p99_ns") && p("p99_ns") <= p("p999_ns"), "{name}");
+        assert!(p("p999_ns") <= p("max_ns"), "{name}");
+        let expected = match name {
+            "realtime_plant_wake" | "realtime_cyclic_wake" => Some(rt_ticks),
+            "realtime_round_trip" => None, // the ticks on time
+            _ => Some(TICKS),
+        };
+        if let Some(n) = expected {
+            assert_eq!(count, n, "{name}: count");
+        } else {
+            assert!(count <= rt_ticks, "{name}: {count} > {rt_ticks}");
+        }
+        assert_eq!(hgrm_total(&out.join(format!("{name}.hgrm"))), count, "{name}.hgrm: last TotalCount");
+        for k in ["p50_vs_shm_limit", "p99_vs_shm_limit", "p50_vs_lockstep_spin", "p99_vs_lockstep_spin"] {
+            assert!(v[k].is_number(), "{name}.{k}");
+        }
+    }
+    let rt_round_trip = variants.iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
+    let misses = r["realtime_deadline_misses"].as_u64().unwrap();
+    assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");
+
+    for k in ["in_process", "iceoryx2_spin", "iceoryx2_block", "uds"] {
+        assert!(r["throughput_ticks_per_s"][k].as_f64().unwrap() > 0.0, "throughput.{k}");
+    }
+    for c in ["aibc_update_ns", "rk4_step_ns"] {
+        for k in ["p50", "p99", "p999"] {
+            assert!(r[c][k].as_u64().unwrap() > 0, "{c}.{k}");
+        }
+    }
+    for side in ["plant", "ctrl"] {
+        assert!(r["peak_rss_kib"][side].as_u64().unwrap() > 0, "peak_rss_kib.{side}");
+    }
+    assert!(!r["targets"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn bench_refuses_zero_ticks() {
+    let mut c = quadstep!();
+    c.args(["bench", "--ticks", "0", "--out"]).arg(scratch("bench0"));
+    let o = run(c, Duration::from_secs(30));
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--ticks 0"));
+}
