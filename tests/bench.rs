@@ -83,6 +83,12 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
             assert!(v[k].is_number(), "{name}.{k}");
         }
     }
+    // The measuring loops of our own variants allocate nothing; iceoryx2 0.10 at most one per loan.
+    let allocs = |n: &str| variants.iter().find(|v| v["name"] == n).unwrap()["allocations_in_loop"].as_u64().unwrap();
+    for n in ["shm_limit", "lockstep_uds", "lockstep_udp", "realtime_cyclic_wake"] {
+        assert_eq!(allocs(n), 0, "{n}: allocations in the loop");
+    }
+    assert!(allocs("iceoryx2_pingpong") <= TICKS, "one allocation per loan at most");
     let rt_round_trip = variants.iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
     let misses = r["realtime_deadline_misses"].as_u64().unwrap();
     assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");

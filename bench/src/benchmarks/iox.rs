@@ -54,15 +54,21 @@ pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
     }
 }
 
-/// Runs `ticks` ping-pongs against an `iox-echo` helper on core 1; returns the round trips.
-pub fn run(ticks: u64) -> Result<LatencyHistogram> {
+/// Runs `ticks` ping-pongs against an `iox-echo` helper on core 1; returns the round trips
+/// and the allocations of this side's loop from tick 100 on (iceoryx2 0.10 makes one per loan).
+pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
     let instance = format!("{}-iox", common::transport::fresh_instance());
     let mut helper = Helper::spawn("iox-echo", &[arg("--instance"), arg(&instance), arg("--core"), arg("1")])?;
     let link = PlantLink::open_plant(&instance)?;
     link.handshake(VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
     let mut rtt = LatencyHistogram::new();
     let state = common::State::default();
+    let mut mark = common::alloc_count::allocations();
     for k in 0..ticks {
+        // Counted from tick 100 on, as the lockstep plant does: the first sends set up connections.
+        if k == 100.min(ticks - 1) {
+            mark = common::alloc_count::allocations();
+        }
         let sent = now_ns();
         link.send(Sample::of(Header::new(k, 0, sent), &state))?;
         let mut spins = 0u32;
@@ -82,7 +88,8 @@ pub fn run(ticks: u64) -> Result<LatencyHistogram> {
         }
         rtt.record(now_ns() - sent);
     }
+    let allocs = common::alloc_count::allocations() - mark;
     link.send(Sample::of(Header::new(ticks, FLAG_STOP, now_ns()), &state))?;
     helper.wait(Duration::from_secs(10))?;
-    Ok(rtt)
+    Ok((rtt, allocs))
 }

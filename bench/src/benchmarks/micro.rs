@@ -69,20 +69,23 @@ pub fn in_process(cfg: &Config) -> anyhow::Result<(u64, u64)> {
 /// A cyclictest-style loop on `rt.plant_core` with `rt`'s priority: sleep to each absolute
 /// deadline t_k = t0 + k·period on CLOCK_MONOTONIC and record the wake-up lateness.
 ///
-/// Restores SCHED_OTHER afterwards if SCHED_FIFO was granted. Returns the lateness and the grants.
-pub fn cyclic(rt: &RealtimeConfig, ticks: u64, period_ns: u64) -> (LatencyHistogram, common::rt::Granted) {
+/// Restores SCHED_OTHER afterwards if SCHED_FIFO was granted. Returns the lateness, the
+/// allocations of the loop and the grants.
+pub fn cyclic(rt: &RealtimeConfig, ticks: u64, period_ns: u64) -> (LatencyHistogram, u64, common::rt::Granted) {
     let g = common::rt::setup(rt, rt.plant_core).unwrap_or_default();
     let mut wake = LatencyHistogram::new();
     let t0 = now_ns() + 2 * period_ns;
+    let mark = common::alloc_count::allocations();
     for k in 0..ticks {
         let t_k = t0 + k * period_ns;
         sleep_until(t_k);
         wake.record(now_ns().saturating_sub(t_k));
     }
+    let allocs = common::alloc_count::allocations() - mark;
     if g.sched_fifo {
         let p = libc::sched_param { sched_priority: 0 };
         // SAFETY: plain syscall on this thread with a valid parameter.
         unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
     }
-    (wake, g)
+    (wake, allocs, g)
 }

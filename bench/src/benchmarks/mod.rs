@@ -83,6 +83,9 @@ pub struct Variant {
     pub p99_vs_lockstep_spin: Option<f64>,
     /// The histogram file (in the output folder).
     pub hgrm: String,
+    /// Allocations in the measuring side's loop (iceoryx2 0.10 makes one per loan; the
+    /// lockstep plants count from tick 100 on).
+    pub allocations_in_loop: Option<u64>,
 }
 
 /// Ticks per second of the free-running loops.
@@ -201,6 +204,7 @@ struct Measured {
     name: &'static str,
     what: &'static str,
     p: Percentiles,
+    allocs: Option<u64>,
 }
 
 fn ratio(a: u64, b: u64) -> Option<f64> {
@@ -226,16 +230,18 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         }
     };
     let mut m: Vec<Measured> = Vec::new();
-    let mut record = |name: &'static str, what: &'static str, h: &LatencyHistogram| -> Result<()> {
+    let own = |m: &mut Vec<Measured>, name: &'static str, what: &'static str, h: &LatencyHistogram, allocs: u64| {
         h.write_hgrm(&hg(name)).with_context(|| format!("writing {}", hg(name).display()))?;
-        m.push(Measured { name, what, p: h.percentiles() });
-        Ok(())
+        m.push(Measured { name, what, p: h.percentiles(), allocs: Some(allocs) });
+        Ok::<_, anyhow::Error>(())
     };
 
     progress("shm_limit");
-    record("shm_limit", "raw shared page, AtomicU64 per direction, spin", &shm::run(ticks)?)?;
+    let (h, a) = shm::run(ticks)?;
+    own(&mut m, "shm_limit", "raw shared page, AtomicU64 per direction, spin", &h, a)?;
     progress("iceoryx2_pingpong");
-    record("iceoryx2_pingpong", "iceoryx2 Sample→Command echo, spin", &iox::run(ticks)?)?;
+    let (h, a) = iox::run(ticks)?;
+    own(&mut m, "iceoryx2_pingpong", "iceoryx2 Sample→Command echo, spin", &h, a)?;
 
     let fly_run = |name: &str, pace: Pace, wait: Option<WaitStrategy>, n: u64, sets: Vec<String>| {
         progress(name);
@@ -255,10 +261,12 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     let no_fifo = || vec!["realtime.sched_fifo=false".to_string()];
     let spin = fly_run("lockstep_spin", Pace::Free, Some(WaitStrategy::Spin), ticks, no_fifo())?;
     let block = fly_run("lockstep_block", Pace::Free, Some(WaitStrategy::Block), ticks, no_fifo())?;
-    for (name, r) in [("lockstep_spin", &spin), ("lockstep_block", &block)] {
+    for (name, what, r) in [
+        ("lockstep_spin", "full tick over iceoryx2, spin", &spin),
+        ("lockstep_block", "full tick over iceoryx2, event wait", &block),
+    ] {
         copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(name))?;
-        let what = if name == "lockstep_spin" { "full tick over iceoryx2, spin" } else { "full tick, event wait" };
-        m.push(Measured { name, what, p: r.latency_ns.round_trip });
+        m.push(Measured { name, what, p: r.latency_ns.round_trip, allocs: Some(r.plant.allocations_in_loop) });
     }
 
     let cfg = crate::launcher::resolve_config(&FlyOptions {
@@ -269,44 +277,38 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     })?;
     progress("lockstep_uds");
     let uds = sock::run(sock::Kind::Uds, &cfg, &out)?;
+    own(&mut m, "lockstep_uds", "full tick over a Unix datagram socket, blocking", &uds.round_trip, uds.allocations)?;
     progress("lockstep_udp");
     let udp = sock::run(sock::Kind::Udp, &cfg, &out)?;
-    let mut record = |name: &'static str, what: &'static str, h: &LatencyHistogram| -> Result<()> {
-        h.write_hgrm(&hg(name)).with_context(|| format!("writing {}", hg(name).display()))?;
-        m.push(Measured { name, what, p: h.percentiles() });
-        Ok(())
-    };
-    record("lockstep_uds", "full tick over a Unix datagram socket, blocking", &uds.round_trip)?;
-    record("lockstep_udp", "full tick over UDP 127.0.0.1, blocking", &udp.round_trip)?;
+    own(&mut m, "lockstep_udp", "full tick over UDP 127.0.0.1, blocking", &udp.round_trip, udp.allocations)?;
 
     progress("in-process throughput");
     let (ip_ticks, ip_ns) = micro::in_process(&cfg)?;
     progress("aibc_update / rk4_step");
     let (aibc, rk4) = micro::core_calls(CORE_BATCHES)?;
 
-    // The 1 kHz real-time pace with the default real-time config (SCHED_FIFO asked for).
+    // The 1 kHz real-time pace with the default real-time config (SCHED_FIFO asked for),
+    // the cyclic loop right before the flight so that both see the same machine.
+    let rt_cfg = crate::launcher::resolve_config(&FlyOptions { ticks: Some(rt_ticks), ..Default::default() })?;
+    let period_ns = (rt_cfg.sim.h * 1e9).round() as u64;
+    progress("realtime_cyclic_wake");
+    let (cyc, cyc_allocs, cyc_g) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns);
     let rtr = fly_run("realtime", Pace::Realtime, None, rt_ticks, Vec::new())?;
     copy_hgrm(&rtr.out.join("wake_lateness.hgrm"), &hg("realtime_plant_wake"))?;
     copy_hgrm(&rtr.out.join("round_trip.hgrm"), &hg("realtime_round_trip"))?;
-    progress("realtime_cyclic_wake");
-    let rt_cfg = crate::launcher::resolve_config(&FlyOptions { ticks: Some(rt_ticks), ..Default::default() })?;
-    let period_ns = (rt_cfg.sim.h * 1e9).round() as u64;
-    let (cyc, cyc_g) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns);
+    let rt_allocs = Some(rtr.plant.allocations_in_loop);
     m.push(Measured {
         name: "realtime_plant_wake",
         what: "plant wake-up lateness at 1 kHz",
         p: rtr.latency_ns.wake_lateness,
+        allocs: rt_allocs,
     });
-    let mut record = |name: &'static str, what: &'static str, h: &LatencyHistogram| -> Result<()> {
-        h.write_hgrm(&hg(name)).with_context(|| format!("writing {}", hg(name).display()))?;
-        m.push(Measured { name, what, p: h.percentiles() });
-        Ok(())
-    };
-    record("realtime_cyclic_wake", "cyclictest-style loop, core 0, same priority", &cyc)?;
+    own(&mut m, "realtime_cyclic_wake", "cyclictest-style loop, core 0, same priority", &cyc, cyc_allocs)?;
     m.push(Measured {
         name: "realtime_round_trip",
         what: "round trip at 1 kHz (plant spin, ctrl block)",
         p: rtr.latency_ns.round_trip,
+        allocs: rt_allocs,
     });
 
     let find = |n: &str| m.iter().find(|v| v.name == n).map(|v| v.p).unwrap_or_default();
@@ -327,6 +329,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
             p50_vs_lockstep_spin: ratio(v.p.p50, spin_p.p50),
             p99_vs_lockstep_spin: ratio(v.p.p99, spin_p.p99),
             hgrm: format!("{}.hgrm", v.name),
+            allocations_in_loop: v.allocs,
         })
         .collect();
     let per_s = |n: u64, ns: u64| if ns > 0 { n as f64 * 1e9 / ns as f64 } else { 0.0 };
@@ -485,6 +488,12 @@ pub fn table_text(r: &BenchReport) -> String {
         r.realtime_sched_fifo.plant,
         r.realtime_sched_fifo.cyclic
     ));
+    let allocs: Vec<String> = r
+        .variants
+        .iter()
+        .map(|v| format!("{} {}", v.name, v.allocations_in_loop.map_or("-".into(), |a| a.to_string())))
+        .collect();
+    s.push_str(&format!("allocations in the measuring loops: {}\n", allocs.join(", ")));
     s.push_str("targets:\n");
     for t in &r.targets {
         s.push_str(&format!("  [{}] {} — {}\n", if t.met { "met " } else { "MISS" }, t.target, t.measured));

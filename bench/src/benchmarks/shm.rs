@@ -135,14 +135,16 @@ pub fn echo_main(a: &ShmEchoArgs) -> Result<()> {
     }
 }
 
-/// Runs `ticks` ping-pongs against an `shm-echo` helper on core 1; returns the round trips.
-pub fn run(ticks: u64) -> Result<LatencyHistogram> {
+/// Runs `ticks` ping-pongs against an `shm-echo` helper on core 1; returns the round trips
+/// and the allocations of this side's loop.
+pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
     let name = format!("/{}", unique("shm"));
     let page = ShmPage::open(&name, true)?;
     let mut helper = Helper::spawn("shm-echo", &[arg("--name"), arg(&name), arg("--core"), arg("1")])?;
     let (ping, pong) = (page.word(PING), page.word(PONG));
     let mut rtt = LatencyHistogram::new();
     let mut sample = Sample::default();
+    let mark = common::alloc_count::allocations();
     for k in 0..ticks {
         let seq = k + 1;
         let t0 = now_ns();
@@ -163,7 +165,8 @@ pub fn run(ticks: u64) -> Result<LatencyHistogram> {
             bail!("shm_limit: answer for tick {} to tick {k}", c.header.tick);
         }
     }
+    let allocs = common::alloc_count::allocations() - mark;
     ping.store(STOP, Ordering::Release);
     helper.wait(Duration::from_secs(10))?;
-    Ok(rtt)
+    Ok((rtt, allocs))
 }

@@ -93,6 +93,8 @@ pub struct SockRun {
     pub loop_ns: u64,
     /// x-RMSE of the true flight (m): the controller really flew.
     pub rmse_x: f64,
+    /// Allocations of this side's tick loop.
+    pub allocations: u64,
 }
 
 /// The controller helper: connect, greet, then answer samples until a stop sample.
@@ -216,6 +218,7 @@ fn plant_loop(s: &impl Dgram, cfg: &Config, helper: Helper) -> Result<SockRun> {
     let mut rtt = LatencyHistogram::new();
     let mut buf = [0u8; 256];
     let mut ticks_run = 0;
+    let mark = common::alloc_count::allocations();
     let loop_start = now_ns();
     for k in 0..ticks {
         let t = k as f64 * h;
@@ -257,7 +260,8 @@ fn plant_loop(s: &impl Dgram, cfg: &Config, helper: Helper) -> Result<SockRun> {
         plant.step(t, h, w);
     }
     let loop_ns = now_ns() - loop_start;
+    let allocations = common::alloc_count::allocations() - mark;
     s.send_all(as_bytes(&Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default())))?;
     helper.wait(Duration::from_secs(10))?;
-    Ok(SockRun { round_trip: rtt, ticks: ticks_run, loop_ns, rmse_x: acc.finish().rmse_x })
+    Ok(SockRun { round_trip: rtt, ticks: ticks_run, loop_ns, rmse_x: acc.finish().rmse_x, allocations })
 }
