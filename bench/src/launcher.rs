@@ -288,6 +288,10 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
         interrupted: forwarded,
     };
     common::run::write_json(&out.join("report.json"), &report)?;
+    // After the report is safe on disk: MCAP and plots (slow, and never on the tick path).
+    if let Err(e) = crate::outputs::write_run_outputs(&out, &cfg) {
+        eprintln!("quadstep: warning: trace.mcap/plots not written: {e:#}");
+    }
     Ok(report)
 }
 
@@ -362,6 +366,9 @@ pub fn summary_text(r: &FlyReport) -> String {
         r.plant.peak_rss_kib.unwrap_or(0),
         r.ctrl.peak_rss_kib.unwrap_or(0)
     ));
-    s.push_str(&format!("outputs: {}/{{report.json,trace.csv,config.toml,plant.json,ctrl.json}}\n", r.out.display()));
+    s.push_str(&format!(
+        "outputs: {}/{{report.json, config.toml, trace.csv, trace.mcap, *.hgrm, fig*.png|svg, latency_*.png|svg}}\n",
+        r.out.display()
+    ));
     s
 }

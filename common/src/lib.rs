@@ -14,6 +14,7 @@ pub mod lyapunov;
 pub mod metrics;
 pub mod paper;
 pub mod prefilter;
+pub mod record;
 pub mod rt;
 pub mod run;
 pub mod signals;

@@ -5,6 +5,7 @@
 use std::time::Duration;
 
 use common::config::{Config, WaitStrategy};
+use common::record::CtrlRecord;
 use common::rt::{now_ns, LatencyHistogram};
 use common::run::{CtrlResult, Ending};
 use common::transport::{CtrlLink, PeerLiveness, TransportError};
@@ -80,12 +81,15 @@ pub struct CtrlRun {
     pub compute: LatencyHistogram,
     /// One-way sample latency histogram.
     pub one_way: LatencyHistogram,
+    /// Every sample processed and the command answered (up to the preallocated capacity).
+    pub record: Vec<CtrlRecord>,
 }
 
 impl CtrlRun {
     /// Writes `ctrl.json`, `compute.hgrm` and `one_way.hgrm` into `dir`.
     pub fn write_outputs(&self, dir: &std::path::Path) -> std::io::Result<()> {
         common::run::write_json(&dir.join("ctrl.json"), &self.result)?;
+        common::record::write(&dir.join("ctrl_record.bin"), &self.record)?;
         self.compute.write_hgrm(&dir.join("compute.hgrm"))?;
         self.one_way.write_hgrm(&dir.join("one_way.hgrm"))
     }
@@ -106,6 +110,8 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
     let mut last_tick = None;
     let mut ending = Ending::PlantStopped;
 
+    // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
+    let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks() as usize + 16);
     let mut alloc_mark = common::alloc_count::allocations();
     let mut last_seen = now_ns();
     'run: loop {
@@ -168,6 +174,9 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
             link.send(inj.corrupt(cmd))?;
         }
         link.send(cmd)?;
+        if record.len() < record.capacity() {
+            record.push(CtrlRecord { sample, command: cmd });
+        }
         compute.record(now_ns() - received);
         answered += 1;
         last_tick = Some(k);
@@ -189,5 +198,5 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         peak_rss_kib: common::rt::peak_rss_kib(),
         last_tick,
     };
-    Ok(CtrlRun { result, compute, one_way })
+    Ok(CtrlRun { result, compute, one_way, record })
 }

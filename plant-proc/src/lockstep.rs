@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use common::config::{Config, Pace, WaitStrategy};
 use common::metrics::{MetricsAccumulator, TraceRow};
+use common::record::PlantRecord;
 use common::rt::{now_ns, sleep_until, LatencyHistogram};
 use common::run::{Ending, PlantResult, Rejections};
 use common::transport::{PeerLiveness, PlantLink, TransportError};
@@ -82,18 +83,45 @@ pub fn judge(c: &Command, k: u64, act: &Actuator) -> Verdict {
     }
 }
 
-/// Outputs of a plant run: the result and the trace (written by the caller).
+/// Outputs of a plant run: the result, histograms and per-tick records (written by the caller).
 pub struct PlantRun {
     /// Counts, metrics, latencies.
     pub result: PlantResult,
-    /// One row per tick run.
-    pub trace: Vec<TraceRow>,
     /// Round-trip histogram.
     pub round_trip: LatencyHistogram,
     /// Wake-up lateness histogram.
     pub wake_lateness: LatencyHistogram,
     /// Slack histogram.
     pub slack: LatencyHistogram,
+    /// Per-tick records (sample, applied command, truth, latencies).
+    pub record: Vec<PlantRecord>,
+    /// Tick period (s).
+    pub h: f64,
+}
+
+impl PlantRun {
+    /// The trace rows (`trace.csv`), derived from the records: true state at t,
+    /// applied F, M and Ω held over [t, t+h).
+    pub fn trace_rows(&self) -> Vec<TraceRow> {
+        self.record
+            .iter()
+            .map(|r| TraceRow {
+                tick: r.sample.header.tick,
+                t: r.truth.header.tick as f64 * self.h,
+                x: r.truth.x,
+                z: r.truth.z,
+                theta: r.truth.theta,
+                x_d: r.x_d,
+                z_d: r.z_d,
+                f: r.truth.f,
+                m: r.truth.m,
+                omega1: r.truth.omega1,
+                omega2: r.truth.omega2,
+                m_computed: r.command.m,
+                saturated: r.command.header.flags & FLAG_SATURATED != 0,
+            })
+            .collect()
+    }
 }
 
 /// Liveness is checked after this long without an answer (a node scan costs ~0.3 ms).
@@ -115,7 +143,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let mut plant = Plant::new(cfg);
     let act = *plant.actuator();
     let traj = Trajectory::from_config(&cfg.trajectory);
-    let mut trace: Vec<TraceRow> = Vec::with_capacity(ticks as usize);
+    let mut record: Vec<PlantRecord> = Vec::with_capacity(ticks as usize);
     let mut acc = MetricsAccumulator::new(h);
     let (mut rtt, mut wake, mut slack) = (LatencyHistogram::new(), LatencyHistogram::new(), LatencyHistogram::new());
     let mut rej = Rejections::default();
@@ -146,16 +174,19 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             break;
         }
         let t_k = t0 + k * period_ns;
+        let mut woke_late = 0;
         if realtime {
             sleep_until(t_k);
-            wake.record(now_ns().saturating_sub(t_k));
+            woke_late = now_ns().saturating_sub(t_k);
+            wake.record(woke_late);
         }
         let t = k as f64 * h;
         let r = traj.at(t);
         let y = plant.sample();
         let sent = now_ns();
         let sample_flags = if in_failsafe { FLAG_FAILSAFE } else { 0 };
-        link.send(Sample::of(Header::new(k, sample_flags, sent), &y))?;
+        let sample = Sample::of(Header::new(k, sample_flags, sent), &y);
+        link.send(sample)?;
         loans += 2; // this sample and this tick's truth
         if k == 100.min(ticks - 1) {
             loans = 2;
@@ -284,9 +315,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             m_computed,
             saturated: got.is_some_and(|(c, _)| c.header.flags & FLAG_SATURATED != 0),
         };
-        trace.push(row);
         ticks_run += 1;
-        link.send_truth(Truth {
+        let truth_msg = Truth {
             header: Header::new(k, flags, now_ns()),
             x: truth.x,
             z: truth.z,
@@ -298,6 +328,16 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             m: w.m,
             omega1: applied.0,
             omega2: applied.1,
+        };
+        link.send_truth(truth_msg);
+        record.push(PlantRecord {
+            sample,
+            command: got.map_or(Command::default(), |(c, _)| c),
+            truth: truth_msg,
+            round_trip_ns: got.map_or(0, |(_, at)| at - sent),
+            wake_lateness_ns: woke_late,
+            x_d: r.x.p,
+            z_d: r.z.p,
         });
         if let Some(d) = acc.push(&row) {
             // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
@@ -336,7 +376,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         peak_rss_kib: common::rt::peak_rss_kib(),
         loop_ns,
     };
-    Ok(PlantRun { result, trace, round_trip: rtt, wake_lateness: wake, slack })
+    Ok(PlantRun { result, round_trip: rtt, wake_lateness: wake, slack, record, h })
 }
 
 /// Whether a rotor speed sits at one of its limits (17).
@@ -349,7 +389,8 @@ fn is_at_limit(act: &Actuator, w: f64) -> bool {
 /// Writes `plant.json`, `trace.csv` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     common::run::write_json(&dir.join("plant.json"), &run.result)?;
-    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace)?;
+    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?;
+    common::record::write(&dir.join("plant_record.bin"), &run.record)?;
     run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;
     run.wake_lateness.write_hgrm(&dir.join("wake_lateness.hgrm"))?;
     run.slack.write_hgrm(&dir.join("slack.hgrm"))

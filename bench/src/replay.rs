@@ -1,0 +1,91 @@
+//! `quadstep replay DIR`: feeds the samples the controller recorded to the
+//! recorded controller in-process and checks that every command comes out bit
+//! for bit the same; reports the first divergent tick if not. This is how a
+//! user debugs a run that happened against a real ESC bridge.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use common::record::CtrlRecord;
+use common::{Config, Trajectory};
+use ctrl_proc::{AnyController, Controller};
+use serde::Serialize;
+
+/// The first command that came out different.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Divergence {
+    /// Index in the record.
+    pub index: usize,
+    /// Tick of that sample.
+    pub tick: u64,
+    /// The first field that differs.
+    pub field: &'static str,
+    /// Recorded value.
+    pub recorded: f64,
+    /// Replayed value.
+    pub replayed: f64,
+}
+
+/// Result of a replay.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReplayReport {
+    /// Controller replayed.
+    pub controller: &'static str,
+    /// Commands compared.
+    pub commands: usize,
+    /// Whether all were identical to the bit.
+    pub identical: bool,
+    /// The first divergence, if any.
+    pub first_divergence: Option<Divergence>,
+}
+
+/// Replays a run folder (`config.toml` and `ctrl_record.bin`).
+pub fn replay(dir: &Path) -> Result<ReplayReport> {
+    let cfg = Config::load(Some(&dir.join("config.toml")), &[])?;
+    let recs: Vec<CtrlRecord> = common::record::read(&dir.join("ctrl_record.bin"))
+        .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
+    let mut ctrl = AnyController::from_config(&cfg)?;
+    let traj = Trajectory::from_config(&cfg.trajectory);
+    let h = cfg.sim.h;
+    for (i, r) in recs.iter().enumerate() {
+        let k = r.sample.header.tick;
+        let out = ctrl.update(&r.sample.state(), &traj.at(k as f64 * h));
+        let tel = out.telemetry;
+        let pairs = [
+            ("omega1", r.command.omega1, out.omega1),
+            ("omega2", r.command.omega2, out.omega2),
+            ("f", r.command.f, tel.f),
+            ("m", r.command.m, tel.m),
+            ("phi1", r.command.phi1, tel.phi1),
+            ("phi2", r.command.phi2, tel.phi2),
+        ];
+        if r.command.header.tick != k {
+            return Ok(ReplayReport {
+                controller: cfg.controller.kind.name(),
+                commands: i,
+                identical: false,
+                first_divergence: Some(Divergence {
+                    index: i,
+                    tick: k,
+                    field: "tick",
+                    recorded: r.command.header.tick as f64,
+                    replayed: k as f64,
+                }),
+            });
+        }
+        if let Some(&(field, recorded, replayed)) = pairs.iter().find(|(_, a, b)| a.to_bits() != b.to_bits()) {
+            return Ok(ReplayReport {
+                controller: cfg.controller.kind.name(),
+                commands: i,
+                identical: false,
+                first_divergence: Some(Divergence { index: i, tick: k, field, recorded, replayed }),
+            });
+        }
+    }
+    Ok(ReplayReport {
+        controller: cfg.controller.kind.name(),
+        commands: recs.len(),
+        identical: true,
+        first_divergence: None,
+    })
+}

@@ -1,0 +1,112 @@
+//! Per-tick records of a run, kept in preallocated memory during the loop and
+//! written after it as raw `#[repr(C)]` records: exact bits, so a replay can
+//! reproduce every command bit for bit.
+//!
+//! File layout: 8-byte magic `QSREC1\0\0`, u64 record size, u64 count (native
+//! endian), then `count` records.
+
+use std::io::{Read, Write};
+use std::path::Path;
+
+use crate::wire::{Command, Sample, Truth};
+
+const MAGIC: &[u8; 8] = b"QSREC1\0\0";
+
+/// What the controller saw and answered, one per sample it processed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct CtrlRecord {
+    /// The sample as received.
+    pub sample: Sample,
+    /// The command as sent.
+    pub command: Command,
+}
+
+/// What the plant sent, received and did in one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct PlantRecord {
+    /// The sample published.
+    pub sample: Sample,
+    /// The command applied this tick (zeroed when it missed its deadline).
+    pub command: Command,
+    /// The truth and applied wrench of the tick.
+    pub truth: Truth,
+    /// Round trip of this tick's command (ns; 0 when missed).
+    pub round_trip_ns: u64,
+    /// Wake-up lateness of this tick (ns; 0 at free pace).
+    pub wake_lateness_ns: u64,
+    /// Reference x_d at t (m), as the plant computed it for the metrics.
+    pub x_d: f64,
+    /// Reference z_d at t (m).
+    pub z_d: f64,
+}
+
+/// Marker for the plain-old-data records this module writes.
+///
+/// # Safety
+/// Implementors are `#[repr(C)]` and consist of integers and floats only, so
+/// every bit pattern is a valid value and there are no pointers.
+pub unsafe trait Pod: Copy + Default {}
+// SAFETY: repr(C) structs of u32/u64/f64 fields only.
+unsafe impl Pod for CtrlRecord {}
+// SAFETY: as above.
+unsafe impl Pod for PlantRecord {}
+
+/// Writes records to `path`.
+pub fn write<T: Pod>(path: &Path, records: &[T]) -> std::io::Result<()> {
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    w.write_all(MAGIC)?;
+    w.write_all(&(std::mem::size_of::<T>() as u64).to_ne_bytes())?;
+    w.write_all(&(records.len() as u64).to_ne_bytes())?;
+    // SAFETY: T is Pod (see the trait), so its bytes are plain data.
+    let bytes = unsafe { std::slice::from_raw_parts(records.as_ptr() as *const u8, std::mem::size_of_val(records)) };
+    w.write_all(bytes)?;
+    w.flush()
+}
+
+/// Reads records written by [`write`]; refuses a file of another record type or a truncated one.
+pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
+    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
+    let mut f = std::io::BufReader::new(std::fs::File::open(path)?);
+    let mut head = [0u8; 24];
+    f.read_exact(&mut head)?;
+    if &head[..8] != MAGIC {
+        return Err(bad("not a quadstep record file".into()));
+    }
+    let size = u64::from_ne_bytes(head[8..16].try_into().expect("8 bytes"));
+    let count = u64::from_ne_bytes(head[16..24].try_into().expect("8 bytes"));
+    if size != std::mem::size_of::<T>() as u64 {
+        return Err(bad(format!("record size {size}, expected {}", std::mem::size_of::<T>())));
+    }
+    let mut bytes = Vec::new();
+    f.read_to_end(&mut bytes)?;
+    if bytes.len() as u64 != size * count {
+        return Err(bad(format!("{} bytes for {count} records of {size}", bytes.len())));
+    }
+    let mut out = vec![T::default(); count as usize];
+    // SAFETY: T is Pod; the destination has exactly size·count bytes.
+    unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), out.as_mut_ptr() as *mut u8, bytes.len()) };
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_and_refusals() {
+        let dir = std::env::temp_dir().join(format!("qsrec-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("r.bin");
+        let mut recs = vec![CtrlRecord::default(); 3];
+        recs[1].command.omega1 = 1234.5;
+        recs[2].sample.header.tick = 7;
+        write(&p, &recs).unwrap();
+        assert_eq!(read::<CtrlRecord>(&p).unwrap(), recs);
+        assert!(read::<PlantRecord>(&p).is_err(), "other record type");
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 1]).unwrap();
+        assert!(read::<CtrlRecord>(&p).is_err(), "truncated");
+    }
+}
