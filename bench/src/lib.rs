@@ -5,5 +5,7 @@
 pub mod benchmarks;
 pub mod cli;
 pub mod launcher;
+pub mod outputs;
+pub mod replay;
 pub mod report;
 pub mod sim;
