@@ -62,6 +62,51 @@ enum Cmd {
         /// Print report.json instead of the summary.
         #[arg(long)]
         json: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Replay a run folder's recorded samples through its controller and check every command bit for bit.
+    Replay {
+        /// The run folder (with config.toml and ctrl_record.bin).
+        dir: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Fly all three controllers as two processes each and print the Table 3 analogue and latencies.
+    Compare {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// free or realtime.
+        #[arg(long, default_value = "free")]
+        pace: String,
+        /// Seeds per controller.
+        #[arg(long, default_value_t = 1)]
+        seeds: u32,
+        /// Output folder (default runs/<UTC time>-compare).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// No progress output.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// A long real-time run that prints ticks, misses and RSS every minute.
+    Soak {
+        #[command(flatten)]
+        cfg: ConfigArgs,
+        /// Duration in seconds.
+        #[arg(long, default_value_t = 600.0)]
+        duration: f64,
+        /// Status line period in seconds.
+        #[arg(long, default_value_t = 60.0)]
+        every: f64,
+        /// Output folder.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the final report as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Benchmark every transport variant of the lockstep tick and print one table.
     Bench(crate::benchmarks::BenchArgs),
@@ -187,6 +232,7 @@ fn fly_cmd(
     instance: Option<String>,
     timeout: Option<f64>,
     json: bool,
+    quiet: bool,
 ) -> Result<ExitCode> {
     use common::config::{Pace, WaitStrategy};
     let opts = FlyOptions {
@@ -208,12 +254,114 @@ fn fly_cmd(
         out,
         instance,
         timeout_s: timeout,
+        progress: !json && !quiet,
+        report_every: None,
     };
     let r = fly(&opts)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         print!("{}", summary_text(&r));
+    }
+    let code = |c: Option<i32>| c.unwrap_or(1);
+    let worst = if r.interrupted { common::run::EXIT_SIGNAL as i32 } else { code(r.plant_exit).max(code(r.ctrl_exit)) };
+    Ok(ExitCode::from(worst.clamp(0, 255) as u8))
+}
+
+fn replay_cmd(dir: &std::path::Path, json: bool) -> Result<ExitCode> {
+    let r = crate::replay::replay(dir)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else if let Some(d) = &r.first_divergence {
+        println!(
+            "replay {}: DIVERGED at tick {} (record {}): {} recorded {:e}, replayed {:e}; {} commands matched before it",
+            dir.display(),
+            d.tick,
+            d.index,
+            d.field,
+            d.recorded,
+            d.replayed,
+            r.commands
+        );
+    } else {
+        println!("replay {}: all {} commands of {} reproduced bit for bit", dir.display(), r.commands, r.controller);
+    }
+    Ok(if r.identical { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn compare_cmd(cfg: ConfigArgs, pace: &str, seeds: u32, out: Option<PathBuf>, quiet: bool) -> Result<ExitCode> {
+    use common::config::Pace;
+    let pace = parse_opt("pace", Some(pace.to_string()), "free, realtime", |s| match s {
+        "free" => Some(Pace::Free),
+        "realtime" => Some(Pace::Realtime),
+        _ => None,
+    })?
+    .unwrap_or(Pace::Free);
+    if !(1..=100).contains(&seeds) {
+        bail!("--seeds {seeds}: allowed range is 1 to 100");
+    }
+    let out = out.unwrap_or_else(|| {
+        let d = crate::launcher::default_out_dir(ControllerKind::Aibc);
+        PathBuf::from(d.to_string_lossy().replace("-aibc", "-compare"))
+    });
+    let o = crate::compare::CompareOptions {
+        config: cfg.config,
+        sets: cfg.sets,
+        pace,
+        seeds,
+        out: out.clone(),
+        timeout_s: None,
+    };
+    use std::io::IsTerminal;
+    let show = !quiet && std::io::stderr().is_terminal();
+    let c = crate::compare::compare(&o, &mut |m| {
+        if show {
+            eprint!("\rcompare: {m}        ");
+        }
+    })?;
+    if show {
+        eprintln!();
+    }
+    print!("{}", c.text);
+    println!(
+        "outputs: {}/{{compare.md, fig10_force.png|svg, fig10_torque.png|svg, <controller>-seed<N>/}}",
+        out.display()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn soak_cmd(cfg: ConfigArgs, duration: f64, every: f64, out: Option<PathBuf>, json: bool) -> Result<ExitCode> {
+    if !(duration.is_finite() && duration > 0.0 && duration <= 7.0 * 86_400.0) {
+        bail!("--duration {duration}: allowed range is (0, 604800] s");
+    }
+    if !(every.is_finite() && every >= 1.0) {
+        bail!("--every {every}: allowed range is at least 1 s");
+    }
+    let mut sets = cfg.sets;
+    // Records cover the first minute; the rest of a soak is accounted, not recorded.
+    sets.push("lockstep.record_ticks=60000".into());
+    let opts = FlyOptions {
+        config: cfg.config,
+        sets,
+        pace: Some(common::config::Pace::Realtime),
+        duration: Some(duration),
+        out,
+        report_every: Some(std::time::Duration::from_secs_f64(every)),
+        ..Default::default()
+    };
+    let r = fly(&opts)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", summary_text(&r));
+        if let (Some(a), Some(b)) = (r.status.first(), r.status.last()) {
+            let d = |x: Option<u64>, y: Option<u64>| y.unwrap_or(0) as i64 - x.unwrap_or(0) as i64;
+            println!(
+                "soak: RSS change from the first to the last status line: plant {:+} KiB, ctrl {:+} KiB",
+                d(a.rss_plant_kib, b.rss_plant_kib),
+                d(a.rss_ctrl_kib, b.rss_ctrl_kib)
+            );
+        }
     }
     let code = |c: Option<i32>| c.unwrap_or(1);
     let worst = if r.interrupted { common::run::EXIT_SIGNAL as i32 } else { code(r.plant_exit).max(code(r.ctrl_exit)) };
@@ -227,9 +375,12 @@ pub fn main() -> ExitCode {
         Cmd::Sim { cfg, controller, seeds, json, trace } => {
             sim(cfg, &controller, seeds, json, trace).map(|_| ExitCode::SUCCESS)
         }
-        Cmd::Fly { cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json } => {
-            fly_cmd(cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json)
+        Cmd::Fly { cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json, quiet } => {
+            fly_cmd(cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json, quiet)
         }
+        Cmd::Replay { dir, json } => replay_cmd(&dir, json),
+        Cmd::Compare { cfg, pace, seeds, out, quiet } => compare_cmd(cfg, &pace, seeds, out, quiet),
+        Cmd::Soak { cfg, duration, every, out, json } => soak_cmd(cfg, duration, every, out, json),
         Cmd::Bench(a) => crate::benchmarks::main(&a),
         Cmd::ShmEcho(a) => crate::benchmarks::shm::echo_main(&a).map(|_| ExitCode::SUCCESS),
         Cmd::IoxEcho(a) => crate::benchmarks::iox::echo_main(&a).map(|_| ExitCode::SUCCESS),

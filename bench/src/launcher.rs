@@ -37,6 +37,31 @@ pub struct FlyOptions {
     pub instance: Option<String>,
     /// Watchdog: kill both processes after this long (s).
     pub timeout_s: Option<f64>,
+    /// Show a progress bar (only when stderr is a terminal).
+    pub progress: bool,
+    /// Print a status line (ticks, misses, RSS) this often, and keep them in the report.
+    pub report_every: Option<Duration>,
+}
+
+/// One periodic status line of a long run.
+#[derive(Debug, Clone, Serialize)]
+pub struct StatusLine {
+    /// Seconds since the launch.
+    pub t_s: f64,
+    /// Ticks run so far.
+    pub ticks: u64,
+    /// Deadline misses so far.
+    pub deadline_misses: u64,
+    /// Resident set size of the plant (KiB).
+    pub rss_plant_kib: Option<u64>,
+    /// Resident set size of the controller (KiB).
+    pub rss_ctrl_kib: Option<u64>,
+}
+
+/// VmRSS of a process (KiB).
+pub fn rss_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// The latency histograms of a run, percentiles in ns.
@@ -112,6 +137,8 @@ pub struct FlyReport {
     pub out: PathBuf,
     /// The launcher was stopped by SIGINT/SIGTERM (and told both processes).
     pub interrupted: bool,
+    /// Periodic status lines (`report_every`).
+    pub status: Vec<StatusLine>,
 }
 
 /// Resolves the config of a `fly`: file, `--set`s, then the flags.
@@ -221,7 +248,51 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
     let start = Instant::now();
     let (mut ps, mut cs): (Option<ExitStatus>, Option<ExitStatus>) = (None, None);
     let mut forwarded = false;
+    use std::io::IsTerminal;
+    let bar = (o.progress && std::io::stderr().is_terminal()).then(|| {
+        let b = indicatif::ProgressBar::new(ticks);
+        if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} {bar:40} {pos}/{len} ticks {msg}") {
+            b.set_style(style);
+        }
+        b
+    });
+    // The monitor is a third iceoryx2 node reading the truth stream; it never touches the loop.
+    let mut monitor = if bar.is_some() || o.report_every.is_some() {
+        common::transport::TruthMonitor::open(&instance).ok()
+    } else {
+        None
+    };
+    let mut status: Vec<StatusLine> = Vec::new();
+    let mut next_status = o.report_every.map(|d| start + d);
     while ps.is_none() || cs.is_none() {
+        if let Some(m) = monitor.as_mut() {
+            let latest = m.latest();
+            if let (Some(b), Some(t)) = (&bar, latest) {
+                b.set_position(t.header.tick + 1);
+                b.set_message(format!("misses {}", t.deadline_misses));
+            }
+            if let (Some(due), Some(every)) = (next_status, o.report_every) {
+                if Instant::now() >= due {
+                    next_status = Some(due + every);
+                    let line = StatusLine {
+                        t_s: start.elapsed().as_secs_f64(),
+                        ticks: latest.map_or(0, |t| t.header.tick + 1),
+                        deadline_misses: latest.map_or(0, |t| t.deadline_misses),
+                        rss_plant_kib: rss_kib(plant.id()),
+                        rss_ctrl_kib: rss_kib(ctrl.id()),
+                    };
+                    println!(
+                        "[{:>7.0} s] ticks {:>10}  misses {:>6}  RSS plant {:>7} KiB  ctrl {:>7} KiB",
+                        line.t_s,
+                        line.ticks,
+                        line.deadline_misses,
+                        line.rss_plant_kib.unwrap_or(0),
+                        line.rss_ctrl_kib.unwrap_or(0)
+                    );
+                    status.push(line);
+                }
+            }
+        }
         if ps.is_none() {
             ps = plant.try_wait()?;
         }
@@ -242,6 +313,9 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
             bail!("watchdog: the run took longer than {timeout:.0} s; both processes were killed");
         }
         std::thread::sleep(Duration::from_millis(5));
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
     }
     let (ps, cs) = (ps.map(|s| s.code()).unwrap_or(None), cs.map(|s| s.code()).unwrap_or(None));
     let read = |name: &str| -> Result<String> {
@@ -286,6 +360,7 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
         ctrl_exit: cs,
         out: out.clone(),
         interrupted: forwarded,
+        status,
     };
     common::run::write_json(&out.join("report.json"), &report)?;
     // After the report is safe on disk: MCAP and plots (slow, and never on the tick path).

@@ -4,6 +4,7 @@
 
 pub mod benchmarks;
 pub mod cli;
+pub mod compare;
 pub mod launcher;
 pub mod outputs;
 pub mod replay;

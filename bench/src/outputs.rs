@@ -366,3 +366,43 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> Result<Vec<PathBuf
     files.extend(write_plots(dir, &plant, &ctrl, cfg)?);
     Ok(files)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The title is drawn with the bundled font: pixels in the title band turn dark.
+    /// (plotters is built without its `ttf` feature, so no system font is ever looked up.)
+    #[test]
+    fn text_renders_with_the_bundled_font() {
+        register_font();
+        let (w, h) = (400u32, 200u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            let p = LinePlot {
+                title: "Figure 5",
+                x_label: "t",
+                y_label: "x",
+                series: vec![Series { label: "a", points: vec![(0.0, 0.0), (1.0, 1.0)], color: BLUE }],
+                limits: vec![],
+                log_x: false,
+            };
+            draw(root, &p).unwrap();
+        }
+        let title_band = &buf[..(w * 30 * 3) as usize];
+        let dark = title_band.chunks(3).filter(|px| px.iter().all(|&c| c < 128)).count();
+        assert!(dark > 30, "no text pixels in the title band ({dark})");
+    }
+
+    #[test]
+    fn hgrm_points_parse_the_four_column_rows() {
+        let mut hist = common::rt::LatencyHistogram::new();
+        for v in 1..=100u64 {
+            hist.record(v * 1000);
+        }
+        let pts = hgrm_points(&hist.hgrm_text());
+        assert!(pts.len() > 5);
+        assert!(pts.windows(2).all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1), "monotonic");
+    }
+}

@@ -537,6 +537,8 @@ pub struct LockstepConfig {
     pub startup_timeout_ms: u64,
     /// The controller declares the plant dead after this long without a sample (ms).
     pub peer_timeout_ms: u64,
+    /// Per-tick records (trace.csv, trace.mcap, replay) cover at most this many ticks.
+    pub record_ticks: u64,
 }
 
 impl Default for LockstepConfig {
@@ -551,6 +553,7 @@ impl Default for LockstepConfig {
             budget_us: 500,
             startup_timeout_ms: 10_000,
             peer_timeout_ms: 100,
+            record_ticks: 1_000_000,
         }
     }
 }
@@ -714,6 +717,7 @@ impl Config {
         }
         urange("lockstep.startup_timeout_ms", l.startup_timeout_ms, 1, 600_000)?;
         urange("lockstep.peer_timeout_ms", l.peer_timeout_ms, 1, 600_000)?;
+        urange("lockstep.record_ticks", l.record_ticks, 1, 10_000_000)?;
         let r = &self.realtime;
         if !(1..=99).contains(&r.priority) {
             return Err(field("realtime.priority", format!("must be in [1, 99], got {}", r.priority)));

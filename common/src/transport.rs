@@ -148,13 +148,17 @@ pub fn iceoryx_config() -> Config {
 
 /// Creates this process's node, after removing stale resources of dead nodes.
 pub fn create_node(role: Role, instance: &str) -> Result<Node<Ipc>, TransportError> {
+    create_named_node(&role.node_name(instance), instance)
+}
+
+fn create_named_node(name: &str, instance: &str) -> Result<Node<Ipc>, TransportError> {
     if !crate::wire::valid_instance(instance) {
         return Err(TransportError::BadInstance(instance.to_string()));
     }
     check_ownership(ICEORYX_ROOT)?;
     set_log_level(LogLevel::Error);
     let cfg = iceoryx_config();
-    let name = role.node_name(instance);
+    let name = name.to_string();
     let node_name = NodeName::new(&name).map_err(|e| iox("node name", &name)(format!("{e:?}")))?;
     let node = NodeBuilder::new()
         .name(&node_name)
@@ -469,6 +473,34 @@ impl CtrlLink {
     pub fn open_ctrl(instance: &str) -> Result<Self, TransportError> {
         let n = ServiceNames::new(instance);
         Self::open(Role::Ctrl, instance, &n.command, &n.sample)
+    }
+}
+
+/// A read-only observer of an instance's truth stream (progress bars, soak reports).
+pub struct TruthMonitor {
+    _node: Node<Ipc>,
+    sub: Subscriber<Ipc, Truth, ()>,
+    latest: Option<Truth>,
+}
+
+impl TruthMonitor {
+    /// Subscribes to `quadstep/<instance>/truth` from a node of its own.
+    pub fn open(instance: &str) -> Result<Self, TransportError> {
+        let node = create_named_node(&format!("quadstep-monitor-{instance}"), instance)?;
+        let name = ServiceNames::new(instance).truth;
+        let sub = pubsub::<Truth>(&node, &name, 0)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| iox("create subscriber", &name)(format!("{e:?}")))?;
+        Ok(Self { _node: node, sub, latest: None })
+    }
+
+    /// The newest truth message seen so far (drains what is pending).
+    pub fn latest(&mut self) -> Option<Truth> {
+        while let Ok(Some(s)) = self.sub.receive() {
+            self.latest = Some(*s);
+        }
+        self.latest
     }
 }
 

@@ -142,6 +142,10 @@ pub struct Truth {
     pub omega1: f64,
     /// Applied Ω₂ (rad/s).
     pub omega2: f64,
+    /// Ticks so far whose command arrived in time (a monitor's progress counter).
+    pub on_time: u64,
+    /// Deadline misses so far.
+    pub deadline_misses: u64,
 }
 
 /// Start-up greeting of each side, kept in the service history for a late peer.
@@ -218,7 +222,7 @@ mod tests {
         assert_eq!(std::mem::size_of::<Header>(), 24);
         assert_eq!(std::mem::size_of::<Sample>(), 24 + 6 * 8);
         assert_eq!(std::mem::size_of::<Command>(), 24 + 10 * 8 + 8);
-        assert_eq!(std::mem::size_of::<Truth>(), 24 + 10 * 8);
+        assert_eq!(std::mem::size_of::<Truth>(), 24 + 10 * 8 + 2 * 8);
         assert_eq!(std::mem::align_of::<Command>(), 8);
     }
 

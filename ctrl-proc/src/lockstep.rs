@@ -111,7 +111,7 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
     let mut ending = Ending::PlantStopped;
 
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
-    let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks() as usize + 16);
+    let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
     let mut alloc_mark = common::alloc_count::allocations();
     let mut last_seen = now_ns();
     'run: loop {

@@ -143,7 +143,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let mut plant = Plant::new(cfg);
     let act = *plant.actuator();
     let traj = Trajectory::from_config(&cfg.trajectory);
-    let mut record: Vec<PlantRecord> = Vec::with_capacity(ticks as usize);
+    // Records cover the first `lockstep.record_ticks` ticks; a longer run (a soak) keeps flying.
+    let mut record: Vec<PlantRecord> = Vec::with_capacity(ticks.min(cfg.lockstep.record_ticks) as usize);
     let mut acc = MetricsAccumulator::new(h);
     let (mut rtt, mut wake, mut slack) = (LatencyHistogram::new(), LatencyHistogram::new(), LatencyHistogram::new());
     let mut rej = Rejections::default();
@@ -328,17 +329,21 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             m: w.m,
             omega1: applied.0,
             omega2: applied.1,
+            on_time,
+            deadline_misses: misses,
         };
         link.send_truth(truth_msg);
-        record.push(PlantRecord {
-            sample,
-            command: got.map_or(Command::default(), |(c, _)| c),
-            truth: truth_msg,
-            round_trip_ns: got.map_or(0, |(_, at)| at - sent),
-            wake_lateness_ns: woke_late,
-            x_d: r.x.p,
-            z_d: r.z.p,
-        });
+        if record.len() < record.capacity() {
+            record.push(PlantRecord {
+                sample,
+                command: got.map_or(Command::default(), |(c, _)| c),
+                truth: truth_msg,
+                round_trip_ns: got.map_or(0, |(_, at)| at - sent),
+                wake_lateness_ns: woke_late,
+                x_d: r.x.p,
+                z_d: r.z.p,
+            });
+        }
         if let Some(d) = acc.push(&row) {
             // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
             if d == common::metrics::Divergence::NonFinite || fs_entries == 0 {

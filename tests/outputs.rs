@@ -1,0 +1,113 @@
+//! What a run leaves behind: every file, MCAP channels and counts, .hgrm,
+//! PNG/SVG, and replay bit for bit (and a divergence when a sample is altered).
+
+use std::path::Path;
+use std::time::Duration;
+
+use integration::{gentle, instance, json, quadstep, run, scratch, serial};
+
+const LIMIT: Duration = Duration::from_secs(180);
+
+fn fly(test: &str, extra: &[&str]) -> std::path::PathBuf {
+    let out = scratch(test);
+    let mut c = quadstep!();
+    c.args(["fly", "--instance", &instance(test), "--out"]).arg(&out).args(gentle()).args(extra);
+    let o = run(c, LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+fn check_png(p: &Path) {
+    let b = std::fs::read(p).unwrap();
+    assert_eq!(&b[..8], b"\x89PNG\r\n\x1a\n", "{}", p.display());
+    assert_eq!(&b[12..16], b"IHDR");
+    let w = u32::from_be_bytes(b[16..20].try_into().unwrap());
+    let h = u32::from_be_bytes(b[20..24].try_into().unwrap());
+    assert_eq!((w, h), (1000, 600), "{}", p.display());
+    assert!(b.len() > 5000, "{} suspiciously small", p.display());
+}
+
+fn check_svg(p: &Path) {
+    let t = std::fs::read_to_string(p).unwrap();
+    assert!(t.contains("<svg") && t.trim_end().ends_with("</svg>") && t.contains("<text"), "{}", p.display());
+}
+
+#[test]
+fn a_run_writes_every_file_and_the_mcap_reads_back() {
+    let _g = serial();
+    let out = fly("files", &["--pace", "realtime", "--ticks", "1000"]);
+    for f in ["config.toml", "report.json", "trace.csv", "trace.mcap", "plant.json", "ctrl.json"] {
+        assert!(out.join(f).metadata().map(|m| m.len() > 0).unwrap_or(false), "missing {f}");
+    }
+    // config.toml is the resolved config, every default written out, and loads back.
+    let cfg = common::Config::load(Some(&out.join("config.toml")), &[]).unwrap();
+    assert_eq!(cfg.sim.ticks(), 1000);
+    assert!(std::fs::read_to_string(out.join("config.toml")).unwrap().contains("[controller.aibc]"));
+    for h in ["compute", "round_trip", "one_way", "wake_lateness", "slack"] {
+        let t = std::fs::read_to_string(out.join(format!("{h}.hgrm"))).unwrap();
+        let rows = bench::outputs::hgrm_points(&t);
+        assert!(rows.len() > 5, "{h}.hgrm has {} rows", rows.len());
+        let total = t
+            .lines()
+            .filter(|l| !l.starts_with('#'))
+            .filter_map(|l| l.split_whitespace().nth(2)?.parse::<u64>().ok())
+            .last();
+        let count = json(&out.join("report.json"))["latency_ns"][h]["count"].as_u64().unwrap();
+        assert_eq!(total, Some(count), "{h}: last TotalCount");
+    }
+    for stem in [
+        "fig5_x",
+        "fig6_z",
+        "fig7_9_force",
+        "fig7_9_torque",
+        "fig7_9_rotors",
+        "fig11_virtual",
+        "latency_round_trip",
+        "latency_wake_lateness",
+    ] {
+        check_png(&out.join(format!("{stem}.png")));
+        check_svg(&out.join(format!("{stem}.svg")));
+    }
+    let bytes = std::fs::read(out.join("trace.mcap")).unwrap();
+    let mut counts = std::collections::BTreeMap::<String, u64>::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        assert_eq!(m.channel.message_encoding, "json");
+        assert_eq!(m.channel.schema.as_ref().unwrap().encoding, "jsonschema");
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        assert!(v["t"].is_f64() || v["t"].is_u64());
+        *counts.entry(m.channel.topic.clone()).or_default() += 1;
+    }
+    let r = json(&out.join("report.json"));
+    let on_time = r["on_time"].as_u64().unwrap();
+    assert_eq!(counts["/sample"], 1000);
+    assert_eq!(counts["/truth"], 1000);
+    assert_eq!(counts["/latency"], 1000);
+    assert_eq!(counts["/command"], on_time, "one command per tick that had one");
+}
+
+#[test]
+fn replay_reproduces_free_and_realtime_runs_and_reports_an_altered_sample() {
+    let _g = serial();
+    for pace in ["free", "realtime"] {
+        let out = fly(&format!("replay-{pace}"), &["--pace", pace, "--ticks", "1500"]);
+        let mut c = quadstep!();
+        c.args(["replay"]).arg(&out).arg("--json");
+        let o = run(c, LIMIT);
+        assert!(o.status.success(), "{pace}: {}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["identical"], true, "{pace}: {v}");
+        assert_eq!(v["commands"], 1500);
+        // Alter one recorded sample: replay must name the first divergent tick.
+        let path = out.join("ctrl_record.bin");
+        let mut recs: Vec<common::record::CtrlRecord> = common::record::read(&path).unwrap();
+        recs[700].sample.x += 1e-3;
+        common::record::write(&path, &recs).unwrap();
+        let mut c = quadstep!();
+        c.args(["replay"]).arg(&out);
+        let o = run(c, LIMIT);
+        let s = String::from_utf8_lossy(&o.stdout);
+        assert_eq!(o.status.code(), Some(1), "{pace}: divergence must fail: {s}");
+        assert!(s.contains("tick 700"), "{pace}: {s}");
+    }
+}
