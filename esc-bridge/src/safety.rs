@@ -1,0 +1,226 @@
+//! The safety layer between the controller's rotor speeds and the wire:
+//! arming (motor-stop frames for a set time before the first throttle), the
+//! throttle rate limit, and disarm (motor stop, latched). Throttle leaves only
+//! through [`Safety::output`], which gives [`Motor::Stop`] unless armed, so no
+//! throttle frame can go out while arming or disarmed.
+
+use serde::{Deserialize, Serialize};
+
+use crate::encoding::{Encoder, Motor, MAX_FRAME, MOTORS};
+use crate::serial::ByteSink;
+
+/// Where the safety state machine is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Sending motor stop until the arming time is over.
+    Arming,
+    /// Throttle allowed.
+    Armed,
+    /// Motor stop until the bridge exits (latched).
+    Disarmed,
+}
+
+impl Phase {
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Arming => "arming",
+            Self::Armed => "armed",
+            Self::Disarmed => "disarmed",
+        }
+    }
+}
+
+/// Why the bridge disarmed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisarmReason {
+    /// `failsafe.after_misses` consecutive deadline misses.
+    Failsafe,
+    /// The controller's node is dead or gone.
+    DeadController,
+    /// The controller said it stops.
+    ControllerStopped,
+    /// SIGINT or SIGTERM.
+    Signal,
+    /// The run is over (all ticks, or the replay ran out).
+    Exit,
+}
+
+/// Arming, rate limit and disarm.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Safety {
+    phase: Phase,
+    arm_left: u64,
+    max_step: f64,
+    last: [f64; MOTORS],
+}
+
+impl Safety {
+    /// Arms after `arm_frames` motor-stop frames; throttle moves at most `max_step` per frame.
+    pub fn new(arm_frames: u64, max_step: f64) -> Self {
+        let phase = if arm_frames == 0 { Phase::Armed } else { Phase::Arming };
+        Self { phase, arm_left: arm_frames, max_step, last: [0.0; MOTORS] }
+    }
+
+    /// The phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// One arming frame: motor stop; arms once the arming frames are done.
+    #[inline]
+    pub fn arming_frame(&mut self) -> [Motor; MOTORS] {
+        if self.phase == Phase::Arming {
+            self.arm_left = self.arm_left.saturating_sub(1);
+            if self.arm_left == 0 {
+                self.phase = Phase::Armed;
+            }
+        }
+        [Motor::Stop; MOTORS]
+    }
+
+    /// The motor commands of one frame for target throttles: rate-limited when armed, stop otherwise.
+    #[inline]
+    pub fn output(&mut self, target: [f64; MOTORS]) -> [Motor; MOTORS] {
+        if self.phase != Phase::Armed {
+            return [Motor::Stop; MOTORS];
+        }
+        let mut out = [Motor::Stop; MOTORS];
+        for i in 0..MOTORS {
+            let t = if target[i].is_nan() { 0.0 } else { target[i].clamp(0.0, 1.0) };
+            // The step starts from 0 (motor stop) at the first armed frame: a soft start.
+            let v = t.clamp(self.last[i] - self.max_step, self.last[i] + self.max_step);
+            self.last[i] = v;
+            out[i] = Motor::Throttle(v);
+        }
+        out
+    }
+
+    /// Disarms for good: every later frame is motor stop.
+    pub fn disarm(&mut self) {
+        self.phase = Phase::Disarmed;
+        self.last = [0.0; MOTORS];
+    }
+}
+
+/// The ESC line: an encoder and a sink, with a preallocated frame buffer.
+///
+/// Dropping it (early return, error, panic unwinding) sends `stop_frames` motor-stop frames.
+pub struct EscWriter<S: ByteSink> {
+    enc: Box<dyn Encoder>,
+    sink: S,
+    buf: [u8; MAX_FRAME],
+    stop_frames: u32,
+    stopped: bool,
+    /// Frames written.
+    pub frames: u64,
+    /// Bytes written.
+    pub bytes: u64,
+}
+
+impl<S: ByteSink> EscWriter<S> {
+    /// A writer of `enc` frames to `sink`; `stop_frames` on disarm and drop.
+    pub fn new(enc: Box<dyn Encoder>, sink: S, stop_frames: u32) -> Self {
+        Self { enc, sink, buf: [0; MAX_FRAME], stop_frames, stopped: false, frames: 0, bytes: 0 }
+    }
+
+    /// The encoder.
+    pub fn encoder(&self) -> &dyn Encoder {
+        &*self.enc
+    }
+
+    /// Encodes and writes one frame; returns the protocol values sent. Allocation-free.
+    #[inline]
+    pub fn send(&mut self, m: [Motor; MOTORS]) -> std::io::Result<[u32; MOTORS]> {
+        let values = [self.enc.value(m[0]), self.enc.value(m[1])];
+        let n = self.enc.encode(values, &mut self.buf);
+        self.sink.write_frame(&self.buf[..n])?;
+        self.frames += 1;
+        self.bytes += n as u64;
+        Ok(values)
+    }
+
+    /// Writes the motor-stop frames, each after `pace` (called with the frame index), then drains the line.
+    pub fn stop(&mut self, mut pace: impl FnMut(u32)) -> std::io::Result<()> {
+        self.stopped = true;
+        for i in 0..self.stop_frames {
+            pace(i);
+            self.send([Motor::Stop; MOTORS])?;
+        }
+        self.sink.drain()
+    }
+
+    /// The sink (tests).
+    pub fn sink(&self) -> &S {
+        &self.sink
+    }
+}
+
+impl<S: ByteSink> Drop for EscWriter<S> {
+    fn drop(&mut self) {
+        if !self.stopped {
+            let _ = self.stop(|_| {});
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encoding::{decode_stream, Protocol};
+
+    #[test]
+    fn arming_precedes_throttle_and_the_rate_limit_holds() {
+        let mut s = Safety::new(3, 0.1);
+        assert_eq!(s.output([0.5, 0.5]), [Motor::Stop; 2], "no throttle before arming");
+        for _ in 0..3 {
+            assert_eq!(s.phase(), Phase::Arming);
+            assert_eq!(s.arming_frame(), [Motor::Stop; 2]);
+        }
+        assert_eq!(s.phase(), Phase::Armed);
+        let a = s.output([0.5, 0.05]);
+        assert_eq!(a, [Motor::Throttle(0.1), Motor::Throttle(0.05)]);
+        let b = s.output([0.5, 0.0]);
+        assert!(matches!(b[0], Motor::Throttle(v) if (v - 0.2).abs() < 1e-12));
+        let mut last = 0.2;
+        for _ in 0..10 {
+            if let [Motor::Throttle(v), _] = s.output([0.0, 1.0]) {
+                assert!((last - v) <= 0.1 + 1e-12);
+                last = v;
+            }
+        }
+        assert_eq!(last, 0.0);
+        s.disarm();
+        assert_eq!(s.output([1.0, 1.0]), [Motor::Stop; 2]);
+        assert_eq!(s.arming_frame(), [Motor::Stop; 2]);
+        assert_eq!(s.phase(), Phase::Disarmed, "disarm is latched");
+        assert_eq!(Safety::new(2, 1.0).output([f64::NAN, 2.0]), [Motor::Stop; 2]);
+    }
+
+    struct Shared(std::rc::Rc<std::cell::RefCell<Vec<u8>>>);
+    impl ByteSink for Shared {
+        fn write_frame(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+            self.0.borrow_mut().extend_from_slice(bytes);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn dropping_the_writer_sends_motor_stop_frames() {
+        let dec = Protocol::Dshot300.encoder(false);
+        let buf = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
+        let mut w = EscWriter::new(Protocol::Dshot300.encoder(false), Shared(buf.clone()), 4);
+        w.send([Motor::Throttle(1.0), Motor::Throttle(0.0)]).unwrap();
+        drop(w);
+        let frames = decode_stream(&*dec, &buf.borrow()).unwrap();
+        assert_eq!(frames, vec![[2047, 48], [0, 0], [0, 0], [0, 0], [0, 0]]);
+        // An explicit stop is not repeated on drop.
+        let buf = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
+        let mut w = EscWriter::new(Protocol::Dshot300.encoder(false), Shared(buf.clone()), 2);
+        w.stop(|_| {}).unwrap();
+        drop(w);
+        assert_eq!(decode_stream(&*dec, &buf.borrow()).unwrap().len(), 2);
+    }
+}
