@@ -301,6 +301,48 @@ fn a_killed_controller_leads_to_motor_stop_within_the_failsafe_ticks() {
 }
 
 #[test]
+fn consecutive_misses_disarm_for_good_even_when_the_controller_comes_back() {
+    let _g = serial();
+    let (inst, out) = (instance("esc-stop"), scratch("esc-stop"));
+    let toml = write_esc_toml(&out, "[esc]\narm_ms = 200\n");
+    let pty = Pty::open();
+    let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=3.0", "--set", "failsafe.after_misses=20"]);
+    let c = ctrl(&inst, &out);
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(&c, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_millis(150));
+    signal(&c, libc::SIGCONT);
+    let (bo, co) = (wait_with_watchdog(b, LIMIT), wait_with_watchdog(c, LIMIT));
+    let bytes = pty.bytes();
+    assert!(bo.status.success(), "bridge: {}", String::from_utf8_lossy(&bo.stderr));
+    assert!(co.status.success(), "controller: {}", String::from_utf8_lossy(&co.stderr));
+    let r = json(&out.join("esc.json"));
+    assert_eq!(r["disarm_reason"], "failsafe", "{r}");
+    let rows = esc_rows(&out);
+    let frames = frames_match_rows(&bytes, &rows, Protocol::Dshot600);
+    // The first run of 20 misses in a row: motor stop on its 20th tick exactly.
+    let ticks: Vec<(usize, &Row)> = rows.iter().enumerate().filter(|(_, r)| r.tick.is_some()).collect();
+    let mut run = 0;
+    let mut disarm_at = None;
+    for (i, row) in &ticks {
+        run = if row.fresh { 0 } else { run + 1 };
+        if run == 20 {
+            disarm_at = Some(*i);
+            break;
+        }
+        if !row.omega[0].is_nan() {
+            assert_ne!(frames[*i], [0, 0], "throttle until the failsafe: {row:?}");
+        }
+    }
+    let at = disarm_at.expect("a run of 20 misses");
+    assert_eq!(rows[at].tick.unwrap(), r["disarmed_at_tick"].as_u64().unwrap());
+    assert!(frames[at..].iter().all(|f| *f == [0, 0]), "motor stop from the 20th miss on");
+    // The controller came back (fresh commands again), yet the bridge stayed disarmed.
+    assert!(rows[at..].iter().filter(|r| r.fresh).count() > 500, "the controller answered again");
+    assert!(rows[at..].iter().filter(|r| r.tick.is_some()).all(|r| r.phase == "disarmed"));
+}
+
+#[test]
 fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
     let _g = serial();
     let rec = scratch("esc-rec");

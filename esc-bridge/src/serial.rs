@@ -161,3 +161,47 @@ impl ByteSink for SerialPort {
 pub fn fits(baud: u32, frame_len: usize, rate_hz: f64) -> bool {
     frame_len as f64 * 10.0 * rate_hz <= baud as f64
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_pty_slave_opens_raw_at_the_baud_rate_and_other_files_are_refused() {
+        // SAFETY: plain libc calls on descriptors we own; ptsname_r NUL-terminates within `buf`.
+        let (master, slave) = unsafe {
+            let m = libc::posix_openpt(libc::O_RDWR | libc::O_NOCTTY);
+            assert!(m >= 0);
+            assert_eq!(libc::grantpt(m) | libc::unlockpt(m), 0);
+            let mut buf = [0 as libc::c_char; 128];
+            assert_eq!(libc::ptsname_r(m, buf.as_mut_ptr(), buf.len()), 0);
+            (m, std::ffi::CStr::from_ptr(buf.as_ptr()).to_string_lossy().into_owned())
+        };
+        let mut port = SerialPort::open(Path::new(&slave), 230_400).unwrap();
+        // SAFETY: reading the termios of the port's own descriptor.
+        unsafe {
+            let mut t: libc::termios = std::mem::zeroed();
+            assert_eq!(libc::tcgetattr(port.file.as_raw_fd(), &mut t), 0);
+            assert_eq!(libc::cfgetospeed(&t), libc::B230400);
+            assert_eq!(libc::cfgetispeed(&t), libc::B230400);
+            assert_eq!(t.c_lflag & (libc::ICANON | libc::ECHO), 0, "raw: no line discipline, no echo");
+            assert_eq!(t.c_oflag & libc::OPOST, 0, "raw: no output processing (no \\n → \\r\\n)");
+        }
+        // Bytes arrive unchanged at the master, 0x0A included.
+        port.write_frame(&[0x44, 0x0A, 0x00, 0xFF]).unwrap();
+        port.drain().unwrap();
+        let mut got = [0u8; 8];
+        // SAFETY: reading into a local buffer of its length.
+        let n = unsafe { libc::read(master, got.as_mut_ptr() as *mut libc::c_void, got.len()) };
+        assert_eq!(&got[..n as usize], &[0x44, 0x0A, 0x00, 0xFF]);
+        let e = SerialPort::open(Path::new("/dev/null"), 115_200).unwrap_err().to_string();
+        assert!(e.contains("not a serial device"), "{e}");
+        let e = SerialPort::open(Path::new(&slave), 12_345).unwrap_err().to_string();
+        assert!(e.contains("--baud 12345"), "{e}");
+        let e = SerialPort::open(Path::new("/nonexistent/tty"), 115_200).unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/tty") && e.contains("cannot open"), "{e}");
+        assert!(fits(115_200, 7, 1000.0) && !fits(115_200, 22, 1000.0) && fits(230_400, 22, 1000.0));
+        // SAFETY: closing the master we opened.
+        unsafe { libc::close(master) };
+    }
+}
