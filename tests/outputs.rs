@@ -111,3 +111,30 @@ fn replay_reproduces_free_and_realtime_runs_and_reports_an_altered_sample() {
         assert!(s.contains("tick 700"), "{pace}: {s}");
     }
 }
+
+#[test]
+fn compare_with_three_seeds_prints_the_three_controllers_and_the_paper() {
+    let _g = serial();
+    let out = scratch("compare");
+    let mut c = quadstep!();
+    c.args(["compare", "--seeds", "3", "--quiet", "--out"]).arg(&out).args(gentle());
+    let o = run(c, LIMIT);
+    let s = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}\n{s}", String::from_utf8_lossy(&o.stderr));
+    for needle in ["cpid", "ibc", "aibc", "0.0314", "0.0229", "0.0037", "0.0055", "0.0145", "0.0043", "round trip"] {
+        assert!(s.contains(needle), "`{needle}` missing in:\n{s}");
+    }
+    let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+    assert_eq!(
+        md.lines().filter(|l| l.starts_with("| aibc") || l.starts_with("| ibc") || l.starts_with("| cpid")).count(),
+        3
+    );
+    for f in ["fig10_force.png", "fig10_force.svg", "fig10_torque.png", "fig10_torque.svg"] {
+        assert!(out.join(f).metadata().unwrap().len() > 1000, "{f}");
+    }
+    for k in ["cpid", "ibc", "aibc"] {
+        for s in 0..3 {
+            assert!(out.join(format!("{k}-seed{s}")).join("report.json").exists());
+        }
+    }
+}

@@ -57,14 +57,24 @@ pub fn setup(cfg: &crate::config::RealtimeConfig, core: usize) -> Result<Granted
     let mut refused = Vec::new();
     if cfg.pin {
         g.core = Some(core);
-        let ids = core_affinity::get_core_ids().unwrap_or_default();
-        match ids.iter().find(|c| c.id == core) {
-            Some(id) if core_affinity::set_for_current(*id) => {
+        // sched_setaffinity with just this core, not core_affinity's lookup: that one lists only
+        // the cores of the current mask, so a child of a pinned parent could never move.
+        let n = core_affinity::get_core_ids().map_or(0, |v| v.len()).max(num_cpus_online());
+        if core >= n.max(1) {
+            refused.push(format!("pin to core {core}: no such core (have {n})"));
+        } else {
+            // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays in bounds (core < CPU_SETSIZE checked by n).
+            let ok = unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+            };
+            if ok {
                 g.pinned = true;
                 g.notes.push(format!("pinned to core {core}: granted"));
+            } else {
+                refused.push(format!("pin to core {core}: refused ({})", std::io::Error::last_os_error()));
             }
-            Some(_) => refused.push(format!("pin to core {core}: refused by the OS")),
-            None => refused.push(format!("pin to core {core}: no such core (have {})", ids.len())),
         }
     }
     // SAFETY: plain syscalls on the current thread/process with valid arguments.
@@ -103,6 +113,17 @@ pub fn setup(cfg: &crate::config::RealtimeConfig, core: usize) -> Result<Granted
         return Err(RealtimeRefused(refused.join("; ")));
     }
     Ok(g)
+}
+
+/// Number of online CPUs.
+fn num_cpus_online() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n > 0 {
+        (n as usize).min(libc::CPU_SETSIZE as usize)
+    } else {
+        1
+    }
 }
 
 /// Touches 256 KiB of stack so the tick never page-faults on it.

@@ -6,13 +6,14 @@ use common::{State, Wrench};
 /// Disturbances (d_x, d_z, d_θ) of (8) at time t and state s.
 #[inline]
 pub fn disturbance(p: &PlantParams, d: &DisturbanceConfig, t: f64, s: &State) -> (f64, f64, f64) {
-    let (mut dx, mut dz, mut dth) = (0.0, 0.0, 0.0);
-    if d.enabled {
-        dx += d.fx[0].at(t) + d.fx[1].at(t);
-        dz += d.fz[0].at(t) + d.fz[1].at(t);
-        dth += d.ftheta[0].at(t) + d.ftheta[1].at(t);
-    }
-    if d.drag {
+    with_drag(p, d.drag, forcing(d, t), s)
+}
+
+/// f(t) plus the viscous drag −C_d·(velocity) of (8) when `drag` is on.
+#[inline]
+fn with_drag(p: &PlantParams, drag: bool, f: (f64, f64, f64), s: &State) -> (f64, f64, f64) {
+    let (mut dx, mut dz, mut dth) = f;
+    if drag {
         dx -= p.c_dx * s.xdot;
         dz -= p.c_dz * s.zdot;
         dth -= p.c_dtheta * s.thetadot;
@@ -20,10 +21,26 @@ pub fn disturbance(p: &PlantParams, d: &DisturbanceConfig, t: f64, s: &State) ->
     (dx, dz, dth)
 }
 
+/// The time-varying part f(t) of (8) per axis (zero when disabled).
+#[inline]
+pub fn forcing(d: &DisturbanceConfig, t: f64) -> (f64, f64, f64) {
+    if d.enabled {
+        (d.fx[0].at(t) + d.fx[1].at(t), d.fz[0].at(t) + d.fz[1].at(t), d.ftheta[0].at(t) + d.ftheta[1].at(t))
+    } else {
+        (0.0, 0.0, 0.0)
+    }
+}
+
 /// Time derivative of the state by (9)–(11) under the wrench (F, M).
 #[inline]
 pub fn derivative(p: &PlantParams, d: &DisturbanceConfig, t: f64, s: &State, w: Wrench) -> State {
-    let (dx, dz, dth) = disturbance(p, d, t, s);
+    derivative_with(p, d.drag, forcing(d, t), s, w)
+}
+
+/// (9)–(11) with f(t) already evaluated: RK4's two mid-point stages share one f(t + h/2).
+#[inline]
+fn derivative_with(p: &PlantParams, drag: bool, f: (f64, f64, f64), s: &State, w: Wrench) -> State {
+    let (dx, dz, dth) = with_drag(p, drag, f, s);
     let (sn, cs) = s.theta.sin_cos();
     State {
         x: s.xdot,
@@ -50,10 +67,11 @@ fn axpy(s: &State, k: &State, a: f64) -> State {
 /// One classical RK4 step of `h` from (t, s), the wrench held, f evaluated at t, t+h/2, t+h.
 #[inline]
 pub fn rk4_step(p: &PlantParams, d: &DisturbanceConfig, t: f64, h: f64, s: &State, w: Wrench) -> State {
-    let k1 = derivative(p, d, t, s, w);
-    let k2 = derivative(p, d, t + 0.5 * h, &axpy(s, &k1, 0.5 * h), w);
-    let k3 = derivative(p, d, t + 0.5 * h, &axpy(s, &k2, 0.5 * h), w);
-    let k4 = derivative(p, d, t + h, &axpy(s, &k3, h), w);
+    let (f0, f_mid, f1) = (forcing(d, t), forcing(d, t + 0.5 * h), forcing(d, t + h));
+    let k1 = derivative_with(p, d.drag, f0, s, w);
+    let k2 = derivative_with(p, d.drag, f_mid, &axpy(s, &k1, 0.5 * h), w);
+    let k3 = derivative_with(p, d.drag, f_mid, &axpy(s, &k2, 0.5 * h), w);
+    let k4 = derivative_with(p, d.drag, f1, &axpy(s, &k3, h), w);
     let c = h / 6.0;
     State {
         x: s.x + c * (k1.x + 2.0 * k2.x + 2.0 * k3.x + k4.x),
