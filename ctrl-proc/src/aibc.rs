@@ -30,71 +30,45 @@
 //! F is the force (37) clamped to [F_min, F_max] (16); the derivatives assume
 //! the clamp is inactive, which holds in every flight of the paper's set-up.
 
-use crate::altitude::AltitudePid;
-use crate::{output, ControlOutput, Controller, SwitchingTerm, Telemetry, Trapezoid};
-use common::config::{Config, ControllerKind};
-use common::{Actuator, Reference, State};
+use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
+use common::config::{BacksteppingGains, Config, ControllerKind};
+use common::{Reference, State};
 
 /// AIBC state: the two integrals (of e_x1 here, of e_z1 in the altitude PID).
 #[derive(Debug, Clone)]
 pub struct Aibc {
-    act: Actuator,
-    alt: AltitudePid,
-    m: f64,
-    j: f64,
-    g: f64,
-    kpx: f64,
-    kix: f64,
-    kdx: f64,
-    kz1: f64,
-    kz2: f64,
-    w: f64,
+    base: PositionLoop,
+    k: BacksteppingGains,
     p3: [[f64; 2]; 2],
     sw: SwitchingTerm,
-    int_x: Trapezoid,
 }
 
 impl Aibc {
     /// From a validated config and the P_3x to use.
     pub fn new(cfg: &Config, p3: [[f64; 2]; 2]) -> Self {
-        let (p, c, h) = (&cfg.plant, &cfg.controller, cfg.sim.h);
-        let g = &c.aibc;
+        let c = &cfg.controller;
         Self {
-            act: Actuator::new(p),
-            alt: AltitudePid::new(&c.altitude, p.m, p.g, h),
-            m: p.m,
-            j: p.j,
-            g: p.g,
-            kpx: g.kpx,
-            kix: g.kix,
-            kdx: g.kdx,
-            kz1: g.kz1,
-            kz2: g.kz2,
-            w: g.w,
+            base: PositionLoop::new(cfg),
+            k: c.aibc.gains(),
             p3,
             sw: SwitchingTerm::new(c.switching, c.boundary_layer),
-            int_x: Trapezoid::new(h),
         }
     }
 }
 
 impl Controller for Aibc {
     fn update(&mut self, y: &State, r: &Reference) -> ControlOutput {
-        let (m, j, g) = (self.m, self.j, self.g);
-        let (kpx, kix, kdx) = (self.kpx, self.kix, self.kdx);
-        let (kpz, kiz, kdz) = self.alt.gains();
+        let (m, j, g) = (self.base.m, self.base.j, self.base.g);
+        let k = self.k;
+        let (kpx, kix, kdx) = (k.kpx, k.kix, k.kdx);
+        let (kpz, kiz, kdz) = self.base.alt.gains();
         let (p12, p22) = (self.p3[0][1], self.p3[1][1]);
         let (xd, zd) = (&r.x, &r.z);
-        let (s, c) = y.theta.sin_cos();
         let td = y.thetadot;
 
-        let alt = self.alt.update(y.z, y.zdot, c, zd);
+        // (38), (37), (16), (46), (57)
+        let LoopOut { s, c, alt, f, ex1, ex2, u_x } = self.base.update(y, r, kpx, kix, kdx);
         let (ez1, ez2, u_z) = (alt.ez1, alt.ez2, alt.u_z);
-        let f = alt.f.clamp(self.act.f_min, self.act.f_max); // (37), (16)
-        let ex1 = y.x - xd.p; // (46)
-        let ex2 = y.xdot - xd.d1;
-        let ix = self.int_x.update(ex1);
-        let u_x = xd.d2 - kpx * ex1 - kix * ix - kdx * ex2; // (57)
         let phi1 = m * u_x / f; // (97)
         let z1 = s - phi1; // (73)
 
@@ -116,19 +90,19 @@ impl Controller for Aibc {
 
         let g1 = f / m; // (58)
         let e_p3 = p12 * ex1 + p22 * ex2; // second entry of P_3x·e_x12
-        let n = phi1_dot - 2.0 * g1 * e_p3 - self.kz1 * z1;
+        let n = phi1_dot - 2.0 * g1 * e_p3 - k.kz1 * z1;
         let phi2 = n / c; // (96)
         let z2 = td - phi2; // (84)
         let n_dot = phi1_ddot
             - 2.0 * (f_dot / m) * e_p3 // −2 e_x12ᵀ P_3x [0, Ḟ₀/m]ᵀ
             - 2.0 * g1 * (p12 * ex2 + p22 * a_x) // −2 g_x1ᵀ P_3x [e_x2, a_x]ᵀ
-            - self.kz1 * (c * td - phi1_dot);
+            - k.kz1 * (c * td - phi1_dot);
         let phi2_dot0 = n_dot / c + s * td * n / c2; // (95)
         let kappa = -m * m * s * u_x * u_z / (c3 * f2); // φ̇₂ = φ̇₂,₀ + κ θ̈, from (122)–(125)
         let gain = j * c3 * f2 / (c3 * f2 + m * m * s * u_x * u_z); // (94)
-        let torque = gain * (phi2_dot0 - c * z1 - self.kz2 * z2 - self.w * self.sw.eval(z2)); // (94)
+        let torque = gain * (phi2_dot0 - c * z1 - k.kz2 * z2 - k.w * self.sw.eval(z2)); // (94)
         output(
-            &self.act,
+            &self.base.act,
             Telemetry {
                 f,
                 m: torque,
@@ -194,10 +168,9 @@ mod tests {
             // Integrals: seed the trapezoid so that ∫ = I₀ + e·dt.
             let ex = y0.x - r0.x.p;
             let ez = y0.z - r0.z.p;
-            a.int_x.sum = ix0 + ex * dt;
-            a.int_x.prev = None;
-            a.alt = AltitudePid::new(&cfg.controller.altitude, m, g, cfg.sim.h);
-            a.alt.set_integral(iz0 + ez * dt);
+            a.base.int_x.sum = ix0 + ex * dt;
+            a.base.int_x.prev = None;
+            a.base.alt.set_integral(iz0 + ez * dt);
             a.update(&y, &r).telemetry
         };
         let base = eval(0.0, None);

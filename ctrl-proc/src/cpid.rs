@@ -3,19 +3,15 @@
 //!
 //! Errata applied: (A1)/(A2) mean ẍ and d_x; (A7) integrates e_θ1, not e_z1.
 
-use crate::altitude::AltitudePid;
 use crate::apd::Apd;
-use crate::{output, ControlOutput, Controller, Telemetry, Trapezoid};
+use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, Telemetry, Trapezoid};
 use common::config::{Config, ControllerKind};
-use common::{Actuator, Reference, State};
+use common::{Reference, State};
 
 /// Cascade PID state.
 #[derive(Debug, Clone)]
 pub struct Cpid {
-    act: Actuator,
-    alt: AltitudePid,
-    m: f64,
-    j: f64,
+    base: PositionLoop,
     kpx: f64,
     kix: f64,
     kdx: f64,
@@ -23,7 +19,6 @@ pub struct Cpid {
     ki_t: f64,
     kd_t: f64,
     sin_max: f64,
-    int_x: Trapezoid,
     int_theta: Trapezoid,
     apd1: Apd,
     apd2: Apd,
@@ -32,13 +27,10 @@ pub struct Cpid {
 impl Cpid {
     /// From a validated config.
     pub fn new(cfg: &Config) -> Self {
-        let (p, c, h) = (&cfg.plant, &cfg.controller, cfg.sim.h);
+        let (c, h) = (&cfg.controller, cfg.sim.h);
         let g = &c.cpid;
         Self {
-            act: Actuator::new(p),
-            alt: AltitudePid::new(&c.altitude, p.m, p.g, h),
-            m: p.m,
-            j: p.j,
+            base: PositionLoop::new(cfg),
             kpx: g.kpx,
             kix: g.kix,
             kdx: g.kdx,
@@ -46,7 +38,6 @@ impl Cpid {
             ki_t: g.ki_theta,
             kd_t: g.kd_theta,
             sin_max: g.theta_max_deg.to_radians().sin(),
-            int_x: Trapezoid::new(h),
             int_theta: Trapezoid::new(h),
             apd1: Apd::new(c.apd_fc, h),
             apd2: Apd::new(c.apd_fc, h),
@@ -56,22 +47,16 @@ impl Cpid {
 
 impl Controller for Cpid {
     fn update(&mut self, y: &State, r: &Reference) -> ControlOutput {
-        let (_, c) = y.theta.sin_cos();
-        let alt = self.alt.update(y.z, y.zdot, c, &r.z);
-        let f = alt.f.clamp(self.act.f_min, self.act.f_max); // (16)
-        let ex1 = y.x - r.x.p;
-        let ex2 = y.xdot - r.x.d1;
-        let ix = self.int_x.update(ex1);
-        let u_x = r.x.d2 - self.kpx * ex1 - self.kix * ix - self.kdx * ex2; // (57)
-        let theta_d = (self.m * u_x / f).clamp(-self.sin_max, self.sin_max).asin(); // (A3), |θ_d| ≤ θ⁺
+        let LoopOut { f, u_x, .. } = self.base.update(y, r, self.kpx, self.kix, self.kdx); // (37), (57)
+        let theta_d = (self.base.m * u_x / f).clamp(-self.sin_max, self.sin_max).asin(); // (A3), |θ_d| ≤ θ⁺
         let theta_d_dot = self.apd1.update(theta_d); // (A4)
         let theta_d_ddot = self.apd2.update(theta_d_dot); // (A4) twice
         let e1 = y.theta - theta_d; // (A5)
         let e2 = y.thetadot - theta_d_dot;
         let ie = self.int_theta.update(e1);
-        let m = self.j * (theta_d_ddot - self.ki_t * ie - self.kp_t * e1 - self.kd_t * e2); // (A7)
+        let m = self.base.j * (theta_d_ddot - self.ki_t * ie - self.kp_t * e1 - self.kd_t * e2); // (A7)
         output(
-            &self.act,
+            &self.base.act,
             Telemetry {
                 f,
                 m,

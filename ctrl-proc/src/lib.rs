@@ -133,6 +133,62 @@ impl Trapezoid {
     }
 }
 
+/// The front of every position controller: the altitude PID (37)–(38) with the
+/// (16) clamp, the x errors (46) and u_x (57) with its integral.
+#[derive(Debug, Clone)]
+pub(crate) struct PositionLoop {
+    pub act: Actuator,
+    pub alt: altitude::AltitudePid,
+    pub m: f64,
+    pub j: f64,
+    pub g: f64,
+    pub int_x: Trapezoid,
+}
+
+/// What [`PositionLoop::update`] computed for one sample.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LoopOut {
+    /// sin θ, cos θ of the measured attitude.
+    pub s: f64,
+    pub c: f64,
+    /// The altitude PID's errors and u_z.
+    pub alt: altitude::AltitudeOut,
+    /// F after the (16) clamp (N).
+    pub f: f64,
+    /// e_x1, e_x2 (46).
+    pub ex1: f64,
+    pub ex2: f64,
+    /// u_x (57).
+    pub u_x: f64,
+}
+
+impl PositionLoop {
+    pub fn new(cfg: &Config) -> Self {
+        let (p, h) = (&cfg.plant, cfg.sim.h);
+        Self {
+            act: Actuator::new(p),
+            alt: altitude::AltitudePid::new(&cfg.controller.altitude, p.m, p.g, h),
+            m: p.m,
+            j: p.j,
+            g: p.g,
+            int_x: Trapezoid::new(h),
+        }
+    }
+
+    /// (38), (37), (16), (46), (57) with x gains (k_px, k_ix, k_dx).
+    #[inline]
+    pub fn update(&mut self, y: &State, r: &Reference, kpx: f64, kix: f64, kdx: f64) -> LoopOut {
+        let (s, c) = y.theta.sin_cos();
+        let alt = self.alt.update(y.z, y.zdot, c, &r.z);
+        let f = alt.f.clamp(self.act.f_min, self.act.f_max); // (37), (16)
+        let ex1 = y.x - r.x.p; // (46)
+        let ex2 = y.xdot - r.x.d1;
+        let ix = self.int_x.update(ex1);
+        let u_x = r.x.d2 - kpx * ex1 - kix * ix - kdx * ex2; // (57)
+        LoopOut { s, c, alt, f, ex1, ex2, u_x }
+    }
+}
+
 /// Allocates a computed (F, M) and packs the output.
 #[inline]
 pub(crate) fn output(act: &Actuator, telemetry: Telemetry) -> ControlOutput {
