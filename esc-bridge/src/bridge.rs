@@ -21,7 +21,7 @@ use common::config::{Config, WaitStrategy};
 use common::rt::{now_ns, sleep_until, LatencyHistogram, Percentiles};
 use common::run::{Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
 use common::transport::{PeerLiveness, PlantLink, TransportError};
-use common::wire::{Header, Sample, FLAG_FAILSAFE, FLAG_STOP};
+use common::wire::{Header, Sample, Truth, FLAG_FAILSAFE, FLAG_STOP};
 use common::Actuator;
 use plant_proc::lockstep::{judge, Verdict};
 use serde::{Deserialize, Serialize};
@@ -371,6 +371,27 @@ pub fn run<S: ByteSink>(
             Motor::Throttle(f) => cal.omega(f),
             Motor::Stop => 0.0,
         });
+        if let Some(s) = source.truth() {
+            // For loggers and monitors, as the plant publishes it; the controller never reads it.
+            let w = act.wrench(applied[0], applied[1]);
+            let flags = if safety.phase() == Phase::Disarmed { FLAG_FAILSAFE } else { 0 };
+            link.send_truth(Truth {
+                header: Header::new(k, flags, now_ns()),
+                x: s.x,
+                z: s.z,
+                theta: s.theta,
+                xdot: s.xdot,
+                zdot: s.zdot,
+                thetadot: s.thetadot,
+                f: w.f,
+                m: w.m,
+                omega1: applied[0],
+                omega2: applied[1],
+                on_time,
+                deadline_misses: misses,
+            });
+            loans += 1;
+        }
         source.actuate(k, t, h, applied);
         if peer_dead {
             ending = EscEnding::PeerDead;

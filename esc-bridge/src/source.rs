@@ -22,6 +22,10 @@ pub trait SensorSource {
     fn sample(&mut self, k: u64, t: f64) -> State;
     /// The rotor speeds the ESCs were told over [t, t + h) (rad/s; 0 = stopped). Must not allocate.
     fn actuate(&mut self, k: u64, t: f64, h: f64, omega: [f64; 2]);
+    /// The true state at the current tick, if the source knows it (published on the truth stream).
+    fn truth(&self) -> Option<State> {
+        None
+    }
 }
 
 /// The simulated plant as the sensor: samples are its noisy measurements.
@@ -53,6 +57,9 @@ impl SensorSource for PlantSource {
     }
     fn actuate(&mut self, _k: u64, t: f64, h: f64, omega: [f64; 2]) {
         self.plant.step_rotors(t, h, omega[0], omega[1]);
+    }
+    fn truth(&self) -> Option<State> {
+        Some(*self.plant.state())
     }
 }
 
