@@ -150,6 +150,40 @@ fn a_second_plant_on_a_live_instance_is_refused() {
 }
 
 #[test]
+fn a_second_controller_on_a_live_instance_is_refused() {
+    let _g = serial();
+    let (inst, out) = (instance("two-ctrls"), scratch("two-ctrls"));
+    let first = spawn_role("ctrl", &inst, &out, &["--set", "lockstep.startup_timeout_ms=3000"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let second = spawn_role("ctrl", &inst, &scratch("two-ctrls-2"), &[]);
+    let s = wait_with_watchdog(second, LIMIT);
+    let e = String::from_utf8_lossy(&s.stderr);
+    assert_eq!(s.status.code(), Some(common::run::EXIT_STARTUP as i32), "{e}");
+    assert!(e.contains("another ctrl is already running"), "{e}");
+    let _ = wait_with_watchdog(first, LIMIT);
+}
+
+#[test]
+fn sigterm_to_the_controller_stops_both_with_their_outputs() {
+    let _g = serial();
+    let (inst, out) = (instance("term-ctrl"), scratch("term-ctrl"));
+    let plant = spawn_role("plant", &inst, &out, &RT_3S);
+    let ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
+    std::thread::sleep(Duration::from_millis(900));
+    signal(&ctrl, libc::SIGTERM);
+    let c = wait_with_watchdog(ctrl, LIMIT);
+    let p = wait_with_watchdog(plant, LIMIT);
+    assert_eq!(c.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&c.stderr));
+    assert_eq!(p.status.code(), Some(common::run::EXIT_PEER_STOPPED as i32), "{}", String::from_utf8_lossy(&p.stderr));
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ending"], "peer_stopped");
+    let ticks = r["ticks"].as_u64().unwrap();
+    assert!(ticks > 0 && ticks < 3001, "{ticks}");
+    assert_eq!(trace_rows(&out).len() as u64, ticks);
+    assert_eq!(json(&out.join("ctrl.json"))["ending"], "signal");
+}
+
+#[test]
 fn hostile_commands_are_rejected_by_reason_and_the_flight_is_untouched() {
     let _g = serial();
     for (kind, reason) in

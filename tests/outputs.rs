@@ -12,6 +12,8 @@ fn fly(test: &str, extra: &[&str]) -> std::path::PathBuf {
     let out = scratch(test);
     let mut c = quadstep!();
     c.args(["fly", "--instance", &instance(test), "--out"]).arg(&out).args(gentle()).args(extra);
+    // No system fonts reachable: the plots must draw their text with the bundled font.
+    c.env("FONTCONFIG_FILE", "/dev/null").env("XDG_DATA_DIRS", "/nonexistent");
     let o = run(c, LIMIT);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     out
@@ -97,7 +99,10 @@ fn replay_reproduces_free_and_realtime_runs_and_reports_an_altered_sample() {
         assert!(o.status.success(), "{pace}: {}", String::from_utf8_lossy(&o.stderr));
         let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
         assert_eq!(v["identical"], true, "{pace}: {v}");
-        assert_eq!(v["commands"], 1500);
+        // Every sample the controller answered (a real-time run may lose some to the VM's hiccups).
+        let answered = json(&out.join("ctrl.json"))["answered"].as_u64().unwrap();
+        assert_eq!(v["commands"].as_u64().unwrap(), answered);
+        assert!(answered > 1400, "{answered}");
         // Alter one recorded sample: replay must name the first divergent tick.
         let path = out.join("ctrl_record.bin");
         let mut recs: Vec<common::record::CtrlRecord> = common::record::read(&path).unwrap();

@@ -338,8 +338,8 @@ fn soak_cmd(cfg: ConfigArgs, duration: f64, every: f64, out: Option<PathBuf>, js
         bail!("--every {every}: allowed range is at least 1 s");
     }
     let mut sets = cfg.sets;
-    // Records cover the first minute; the rest of a soak is accounted, not recorded.
-    sets.push("lockstep.record_ticks=60000".into());
+    // Records cover the first 10 s (3.4 MB, inside the RSS budget); the rest is accounted, not recorded.
+    sets.push("lockstep.record_ticks=10000".into());
     let opts = FlyOptions {
         config: cfg.config,
         sets,

@@ -160,10 +160,10 @@ pub fn resolve_config(o: &FlyOptions) -> Result<Config> {
         (Some(_), Some(_)) => bail!("give either --duration or --ticks, not both"),
         (Some(d), None) => extra.push(format!("sim.duration={d:?}")),
         (None, Some(n)) => {
-            if n < 1 {
+            if !(1..=1_000_000_000).contains(&n) {
                 bail!("--ticks {n}: allowed range is 1 to 1e9");
             }
-            extra.push(format!("sim.duration={:?}", (n - 1).max(1) as f64 * base.sim.h));
+            extra.push(format!("sim.duration={:?}", (n - 1) as f64 * base.sim.h));
         }
         (None, None) => {}
     }

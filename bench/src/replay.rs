@@ -58,6 +58,15 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
             ("m", r.command.m, tel.m),
             ("phi1", r.command.phi1, tel.phi1),
             ("phi2", r.command.phi2, tel.phi2),
+            ("z1", r.command.z1, tel.z1),
+            ("z2", r.command.z2, tel.z2),
+            ("x_d", r.command.x_d, traj.at(k as f64 * h).x.p),
+            ("z_d", r.command.z_d, traj.at(k as f64 * h).z.p),
+            (
+                "saturated",
+                f64::from(r.command.header.flags & common::wire::FLAG_SATURATED),
+                if out.rotor_saturated { f64::from(common::wire::FLAG_SATURATED) } else { 0.0 },
+            ),
         ];
         if r.command.header.tick != k {
             return Ok(ReplayReport {

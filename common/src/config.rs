@@ -633,7 +633,7 @@ impl Config {
     /// Checks every value against its allowed range, and the gains against Theorem 2.
     pub fn validate(&self) -> Result<GainChecks, ConfigError> {
         let s = &self.sim;
-        range("sim.duration", s.duration, 1e-3, 86_400.0)?;
+        range("sim.duration", s.duration, 0.0, 86_400.0)?;
         range("sim.h", s.h, 1e-5, 0.1)?;
         if s.duration / s.h > 1e9 {
             return Err(field("sim.duration", "duration/h must be at most 1e9 ticks"));

@@ -125,6 +125,9 @@ impl MetricsAccumulator {
                 self.n_dm += 1;
             }
             self.prev_m = Some(r.m_computed);
+        } else {
+            // A tick without a command (a miss): the next difference would span two ticks.
+            self.prev_m = None;
         }
         self.max_abs_theta = self.max_abs_theta.max(r.theta.abs());
         if (r.z - r.z_d).abs() > DIVERGENCE_Z_ERROR {

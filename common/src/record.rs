@@ -81,7 +81,7 @@ pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
     }
     let mut bytes = Vec::new();
     f.read_to_end(&mut bytes)?;
-    if bytes.len() as u64 != size * count {
+    if size.checked_mul(count) != Some(bytes.len() as u64) {
         return Err(bad(format!("{} bytes for {count} records of {size}", bytes.len())));
     }
     let mut out = vec![T::default(); count as usize];

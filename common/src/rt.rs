@@ -115,6 +115,14 @@ pub fn setup(cfg: &crate::config::RealtimeConfig, core: usize) -> Result<Granted
     Ok(g)
 }
 
+/// Touches every page of a vector's spare capacity so that filling it in the tick loop
+/// never page-faults (mlockall covers this too, but is not always granted).
+pub fn prefault<T: Copy + Default>(v: &mut Vec<T>) {
+    let cap = v.capacity();
+    v.resize(cap, T::default());
+    v.clear();
+}
+
 /// Number of online CPUs.
 fn num_cpus_online() -> usize {
     // SAFETY: sysconf has no preconditions.

@@ -21,6 +21,8 @@ pub enum Ending {
     PlantStopped,
     /// The controller said it stops (plant side), e.g. on its SIGTERM.
     PeerStopped,
+    /// iceoryx2 failed mid-run; everything recorded up to there is written.
+    TransportFailed,
 }
 
 impl Ending {
@@ -29,6 +31,7 @@ impl Ending {
         match self {
             Ending::Completed | Ending::Diverged | Ending::PlantStopped => 0,
             Ending::PeerStopped => EXIT_PEER_STOPPED,
+            Ending::TransportFailed => EXIT_OTHER,
             Ending::PeerDead => EXIT_PEER_DEAD,
             Ending::Signal => EXIT_SIGNAL,
         }
@@ -90,6 +93,8 @@ pub struct PlantResult {
     pub failsafe_entered_at: Vec<u64>,
     /// First tick of each failsafe exit (up to 64).
     pub failsafe_left_at: Vec<u64>,
+    /// The transport error that ended the run, if one did.
+    pub transport_error: Option<String>,
     /// Table 3 metrics of the true flight.
     pub metrics: FlightMetrics,
     /// Sample published → command received (ns).
@@ -133,6 +138,8 @@ pub struct CtrlResult {
     pub peak_rss_kib: Option<u64>,
     /// Last tick answered.
     pub last_tick: Option<u64>,
+    /// The transport error that ended the run, if one did.
+    pub transport_error: Option<String>,
 }
 
 /// Writes a result as pretty JSON to `path` (via a temporary file, so a reader never sees half).

@@ -109,9 +109,11 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
     let (mut answered, mut rejected) = (0u64, 0u64);
     let mut last_tick = None;
     let mut ending = Ending::PlantStopped;
+    let mut transport_error: Option<String> = None;
 
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
     let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
+    common::rt::prefault(&mut record);
     let mut alloc_mark = common::alloc_count::allocations();
     let mut last_seen = now_ns();
     'run: loop {
@@ -120,8 +122,14 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         }
         // Wait for the next sample.
         let sample = loop {
-            if let Some(s) = link.try_receive()? {
-                break s;
+            match link.try_receive() {
+                Ok(Some(s)) => break s,
+                Ok(None) => {}
+                Err(e) => {
+                    transport_error = Some(e.to_string());
+                    ending = Ending::TransportFailed;
+                    break 'run;
+                }
             }
             if stop() {
                 ending = Ending::Signal;
@@ -171,9 +179,13 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
             compute_ns: now_ns() - received,
         };
         if let (Some(inj), 5) = (opts.inject, k % 10) {
-            link.send(inj.corrupt(cmd))?;
+            let _ = link.send(inj.corrupt(cmd));
         }
-        link.send(cmd)?;
+        if let Err(e) = link.send(cmd) {
+            transport_error = Some(e.to_string());
+            ending = Ending::TransportFailed;
+            break;
+        }
         if record.len() < record.capacity() {
             record.push(CtrlRecord { sample, command: cmd });
         }
@@ -197,6 +209,7 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         loans_in_loop: answered.saturating_sub(100),
         peak_rss_kib: common::rt::peak_rss_kib(),
         last_tick,
+        transport_error,
     };
     Ok(CtrlRun { result, compute, one_way, record })
 }

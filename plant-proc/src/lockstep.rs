@@ -145,6 +145,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let traj = Trajectory::from_config(&cfg.trajectory);
     // Records cover the first `lockstep.record_ticks` ticks; a longer run (a soak) keeps flying.
     let mut record: Vec<PlantRecord> = Vec::with_capacity(ticks.min(cfg.lockstep.record_ticks) as usize);
+    common::rt::prefault(&mut record);
     let mut acc = MetricsAccumulator::new(h);
     let (mut rtt, mut wake, mut slack) = (LatencyHistogram::new(), LatencyHistogram::new(), LatencyHistogram::new());
     let mut rej = Rejections::default();
@@ -152,6 +153,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     // Before the first valid command the rotors idle, the safe state of a real ESC.
     let mut held = (act.omega_min, act.omega_min);
     let mut ending = Ending::Completed;
+    let mut transport_error: Option<String> = None;
     let mut ticks_run = 0u64;
 
     let mut fs = Failsafe::new(&cfg.failsafe);
@@ -187,7 +189,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         let sent = now_ns();
         let sample_flags = if in_failsafe { FLAG_FAILSAFE } else { 0 };
         let sample = Sample::of(Header::new(k, sample_flags, sent), &y);
-        link.send(sample)?;
+        if let Err(e) = link.send(sample) {
+            transport_error = Some(e.to_string());
+            ending = Ending::TransportFailed;
+            break;
+        }
         loans += 2; // this sample and this tick's truth
         if k == 100.min(ticks - 1) {
             loans = 2;
@@ -198,7 +204,16 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         let mut got: Option<(Command, u64)> = None;
         let mut last_check = sent;
         while got.is_none() {
-            while let Some(c) = link.try_receive()? {
+            loop {
+                let c = match link.try_receive() {
+                    Ok(Some(c)) => c,
+                    Ok(None) => break,
+                    Err(e) => {
+                        transport_error = Some(e.to_string());
+                        ending = Ending::TransportFailed;
+                        break 'ticks;
+                    }
+                };
                 match judge(&c, k, &act) {
                     Verdict::Accept => {
                         got = Some((c, now_ns()));
@@ -354,6 +369,10 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         plant.step(t, h, w);
     }
     let loop_ns = now_ns() - loop_start;
+    if ending == Ending::Completed && in_failsafe && seen_dead > 0 {
+        // The run flew to its end, but without a controller since it died.
+        ending = Ending::PeerDead;
+    }
     let allocations_in_loop = if ticks_run > 100 { common::alloc_count::allocations() - alloc_mark } else { 0 };
     // Tell the controller the run is over.
     let _ = link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
@@ -371,6 +390,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         controller_seen_dead: seen_dead,
         failsafe_entered_at: entered_at,
         failsafe_left_at: left_at,
+        transport_error,
         metrics: acc.finish(),
         round_trip: rtt.percentiles(),
         wake_lateness: wake.percentiles(),
