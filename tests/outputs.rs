@@ -51,9 +51,9 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
         assert!(rows.len() > 5, "{h}.hgrm has {} rows", rows.len());
         let total = t
             .lines()
+            .rev()
             .filter(|l| !l.starts_with('#'))
-            .filter_map(|l| l.split_whitespace().nth(2)?.parse::<u64>().ok())
-            .last();
+            .find_map(|l| l.split_whitespace().nth(2)?.parse::<u64>().ok());
         let count = json(&out.join("report.json"))["latency_ns"][h]["count"].as_u64().unwrap();
         assert_eq!(total, Some(count), "{h}: last TotalCount");
     }
