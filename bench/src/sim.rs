@@ -53,21 +53,7 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
         let out = ctrl.update(&y, &r);
         let truth = *plant.state();
         let w = plant.actuator().wrench(out.omega1, out.omega2);
-        let row = TraceRow {
-            tick: k,
-            t,
-            x: truth.x,
-            z: truth.z,
-            theta: truth.theta,
-            x_d: r.x.p,
-            z_d: r.z.p,
-            f: w.f,
-            m: w.m,
-            omega1: out.omega1,
-            omega2: out.omega2,
-            m_computed: out.telemetry.m,
-            saturated: out.rotor_saturated,
-        };
+        let row = TraceRow::of(k, t, &truth, &r, w, (out.omega1, out.omega2), out.telemetry.m, out.rotor_saturated);
         let stop = acc.push(&row);
         if keep != Keep::Nothing {
             trace.push(row);

@@ -37,6 +37,39 @@ pub struct TraceRow {
     pub saturated: bool,
 }
 
+impl TraceRow {
+    /// The row of tick `k` at `t`: true state, reference, applied wrench and rotor speeds,
+    /// the computed torque and whether a rotor was at a limit.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn of(
+        k: u64,
+        t: f64,
+        truth: &crate::State,
+        r: &crate::Reference,
+        w: crate::Wrench,
+        omega: (f64, f64),
+        m_computed: f64,
+        saturated: bool,
+    ) -> Self {
+        Self {
+            tick: k,
+            t,
+            x: truth.x,
+            z: truth.z,
+            theta: truth.theta,
+            x_d: r.x.p,
+            z_d: r.z.p,
+            f: w.f,
+            m: w.m,
+            omega1: omega.0,
+            omega2: omega.1,
+            m_computed,
+            saturated,
+        }
+    }
+}
+
 /// The CSV header of `--trace` and `trace.csv`.
 pub const TRACE_HEADER: &str = "t,x,z,theta,x_d,z_d,F,M,omega1,omega2";
 

@@ -69,6 +69,29 @@ pub struct ControlOutput {
     pub telemetry: Telemetry,
 }
 
+impl ControlOutput {
+    /// The wire command answering tick `k` (reference `r`), stamped `stamp_ns`, with its compute time.
+    #[inline]
+    pub fn command(&self, k: u64, r: &Reference, stamp_ns: u64, compute_ns: u64) -> common::wire::Command {
+        let tel = &self.telemetry;
+        let flags = if self.rotor_saturated { common::wire::FLAG_SATURATED } else { 0 };
+        common::wire::Command {
+            header: common::wire::Header::new(k, flags, stamp_ns),
+            omega1: self.omega1,
+            omega2: self.omega2,
+            f: tel.f,
+            m: tel.m,
+            phi1: tel.phi1,
+            phi2: tel.phi2,
+            z1: tel.z1,
+            z2: tel.z2,
+            x_d: r.x.p,
+            z_d: r.z.p,
+            compute_ns,
+        }
+    }
+}
+
 /// The seam between the loop and a control law.
 pub trait Controller {
     /// One control update from a measured sample and the reference at the sample's time.

@@ -9,7 +9,7 @@ use common::record::CtrlRecord;
 use common::rt::{now_ns, LatencyHistogram};
 use common::run::{CtrlResult, Ending};
 use common::transport::{CtrlLink, PeerLiveness, TransportError};
-use common::wire::{Command, Header, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
+use common::wire::{Command, Header, FLAG_STOP, PROTOCOL_VERSION};
 use common::{ConfigError, Trajectory};
 
 use crate::{AnyController, Controller};
@@ -162,22 +162,8 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         let k = sample.header.tick;
         let r = traj.at(k as f64 * h);
         let out = ctrl.update(&sample.state(), &r);
-        let tel = out.telemetry;
-        let flags = if out.rotor_saturated { FLAG_SATURATED } else { 0 };
-        let cmd = Command {
-            header: Header::new(k, flags, now_ns()),
-            omega1: out.omega1,
-            omega2: out.omega2,
-            f: tel.f,
-            m: tel.m,
-            phi1: tel.phi1,
-            phi2: tel.phi2,
-            z1: tel.z1,
-            z2: tel.z2,
-            x_d: r.x.p,
-            z_d: r.z.p,
-            compute_ns: now_ns() - received,
-        };
+        let now = now_ns();
+        let cmd = out.command(k, &r, now, now - received);
         if let (Some(inj), 5) = (opts.inject, k % 10) {
             let _ = link.send(inj.corrupt(cmd));
         }

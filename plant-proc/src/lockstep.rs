@@ -316,21 +316,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             flags |= FLAG_SATURATED;
         }
         let m_computed = got.map_or(f64::NAN, |(c, _)| c.m);
-        let row = TraceRow {
-            tick: k,
-            t,
-            x: truth.x,
-            z: truth.z,
-            theta: truth.theta,
-            x_d: r.x.p,
-            z_d: r.z.p,
-            f: w.f,
-            m: w.m,
-            omega1: applied.0,
-            omega2: applied.1,
-            m_computed,
-            saturated: got.is_some_and(|(c, _)| c.header.flags & FLAG_SATURATED != 0),
-        };
+        let saturated = got.is_some_and(|(c, _)| c.header.flags & FLAG_SATURATED != 0);
+        let row = TraceRow::of(k, t, &truth, &r, w, applied, m_computed, saturated);
         ticks_run += 1;
         let truth_msg = Truth {
             header: Header::new(k, flags, now_ns()),

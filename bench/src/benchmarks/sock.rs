@@ -142,21 +142,8 @@ fn ctrl_loop(s: &impl Dgram, cfg: &Config) -> Result<()> {
         let k = sample.header.tick;
         let r = traj.at(k as f64 * h);
         let out = ctrl.update(&sample.state(), &r);
-        let tel = out.telemetry;
-        let cmd = Command {
-            header: Header::new(k, if out.rotor_saturated { FLAG_SATURATED } else { 0 }, now_ns()),
-            omega1: out.omega1,
-            omega2: out.omega2,
-            f: tel.f,
-            m: tel.m,
-            phi1: tel.phi1,
-            phi2: tel.phi2,
-            z1: tel.z1,
-            z2: tel.z2,
-            x_d: r.x.p,
-            z_d: r.z.p,
-            compute_ns: now_ns() - received,
-        };
+        let now = now_ns();
+        let cmd = out.command(k, &r, now, now - received);
         s.send_all(as_bytes(&cmd))?;
     }
 }
@@ -238,21 +225,7 @@ fn plant_loop(s: &impl Dgram, cfg: &Config, helper: Helper) -> Result<SockRun> {
         rtt.record(now_ns() - sent);
         let w = act.wrench(c.omega1, c.omega2);
         let truth = *plant.state();
-        let row = TraceRow {
-            tick: k,
-            t,
-            x: truth.x,
-            z: truth.z,
-            theta: truth.theta,
-            x_d: r.x.p,
-            z_d: r.z.p,
-            f: w.f,
-            m: w.m,
-            omega1: c.omega1,
-            omega2: c.omega2,
-            m_computed: c.m,
-            saturated: c.header.flags & FLAG_SATURATED != 0,
-        };
+        let row = TraceRow::of(k, t, &truth, &r, w, (c.omega1, c.omega2), c.m, c.header.flags & FLAG_SATURATED != 0);
         ticks_run += 1;
         if acc.push(&row).is_some() {
             break;
