@@ -89,6 +89,9 @@ fn stopped_controller_misses_are_counted_stale_commands_dropped_and_tracking_rec
     assert_eq!(n("on_time") + n("deadline_misses"), n("ticks"));
     assert!(n("deadline_misses") >= 20, "a 50 ms stop misses ticks: {r}");
     assert!(n("stale_commands") >= 1, "answers to old samples are dropped: {r}");
+    assert!(n("failsafe_entries") >= 1, "50 ms of silence is more than 20 misses: {r}");
+    assert_eq!(n("failsafe_exits"), n("failsafe_entries"), "and the plant left failsafe again: {r}");
+    assert_eq!(r["in_failsafe_at_end"], false);
     let rows = trace_rows(&out);
     assert_finite(&rows);
     // Columns: t,x,z,theta,x_d,z_d,…; the last 0.5 s track again.

@@ -116,6 +116,10 @@ fn both_wait_strategies_complete_a_free_run() {
         assert_eq!(r["ticks"], 1500);
         assert_eq!(r["on_time"], 1500, "free pace never misses");
         assert_eq!(r["ctrl"]["answered"], 1500);
+        // Either strategy flies the very same flight as the in-process simulation.
+        let opts = FlyOptions { pace: Some(common::config::Pace::Free), ticks: Some(1500), ..Default::default() };
+        let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+        assert!(two == in_process_csv(&opts, ControllerKind::Aibc), "{wait}: trace differs from the in-process flight");
     }
 }
 

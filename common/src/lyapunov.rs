@@ -84,6 +84,10 @@ pub enum GainError {
 }
 
 /// Checks Theorem 2 for gains (kp, ki, kd), k_z1 and Q_x with mass `m` and `f_max` (N).
+///
+/// (51) is checked as printed, with Q_x. Under the −2Q convention of the printed pairs,
+/// V̇_x = −2eᵀQ_x e, so the exact Schur condition would be on 2Q_x: checking Q_x is the
+/// stricter (conservative) reading, and the one that reproduces PAPER-NOTES' margins.
 pub fn check_gains(
     kp: f64,
     ki: f64,
