@@ -189,9 +189,15 @@ fn sigterm_to_the_controller_stops_both_with_their_outputs() {
 #[test]
 fn hostile_commands_are_rejected_by_reason_and_the_flight_is_untouched() {
     let _g = serial();
-    for (kind, reason) in
-        [("nan", "non_finite"), ("over", "out_of_range"), ("future", "future_tick"), ("version", "wrong_version")]
-    {
+    const REASONS: [&str; 5] = ["non_finite", "out_of_range", "future_tick", "wrong_version", "before_sample"];
+    for (kind, reason) in [
+        ("nan", "non_finite"),
+        ("over", "out_of_range"),
+        ("future", "future_tick"),
+        ("version", "wrong_version"),
+        // An answer published before its sample (labelled with the next tick) is never applied.
+        ("ahead", "before_sample"),
+    ] {
         let (inst, out) = (instance(kind), scratch(kind));
         let free = ["--set", "lockstep.pace=free", "--set", "sim.duration=0.999"];
         let plant = spawn_role("plant", &inst, &out, &free);
@@ -202,7 +208,7 @@ fn hostile_commands_are_rejected_by_reason_and_the_flight_is_untouched() {
         assert!(p.status.success() && c.status.success(), "{kind}: {}", String::from_utf8_lossy(&p.stderr));
         let r = json(&out.join("plant.json"));
         assert_eq!(r["ticks"], 1000);
-        for other in ["non_finite", "out_of_range", "future_tick", "wrong_version"] {
+        for other in REASONS {
             let want = if other == reason { 100 } else { 0 };
             assert_eq!(r["rejected"][other], want, "{kind}: rejected.{other} in {r}");
         }
@@ -246,6 +252,7 @@ fn sigint_to_the_launcher_stops_cleanly_with_complete_outputs() {
 
 #[test]
 fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() {
+    let _g = serial();
     use common::wire::Command;
     use rand::{RngCore, SeedableRng};
     let cfg = common::Config::default();
@@ -269,9 +276,10 @@ fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() 
         }
         // SAFETY: Command is repr(C) of integers and f64s; every bit pattern is a valid value.
         let c: Command = unsafe { std::ptr::read_unaligned(bytes.as_ptr() as *const Command) };
-        if plant_proc::lockstep::judge(&c, 5, &act) == plant_proc::lockstep::Verdict::Accept {
+        if common::judge::judge(&c, 5, 1000, &act) == common::judge::Verdict::Accept {
             accepted += 1;
             assert!(act.speed_in_range(c.omega1) && act.speed_in_range(c.omega2));
+            assert!(c.header.tick == 5 && c.header.stamp_ns >= 1000 && c.header.version == 1, "{c:?}");
             plant.step_rotors(0.0, 1e-3, c.omega1, c.omega2);
             plant.set_state(common::State::default());
         }
@@ -282,6 +290,7 @@ fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() 
 
 #[test]
 fn fuzzed_config_text_never_panics() {
+    let _g = serial();
     use rand::{Rng, SeedableRng};
     let base = common::Config::default().to_toml();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
@@ -311,4 +320,183 @@ fn fuzzed_config_text_never_panics() {
         }
     }
     assert!(errors > 100, "mutations must hit errors: {errors}");
+}
+
+const FREE_1S: [&str; 4] = ["--set", "lockstep.pace=free", "--set", "sim.duration=0.999"];
+
+#[test]
+fn a_free_pace_plant_whose_every_command_is_rejected_says_so_and_ends_with_its_results() {
+    let _g = serial();
+    let (inst, out) = (instance("rpm"), scratch("rpm"));
+    let mut args = FREE_1S.to_vec();
+    args.extend(["--set", "lockstep.startup_timeout_ms=1500"]);
+    let plant = spawn_role("plant", &inst, &out, &args);
+    args.extend(["--inject", "rpm"]);
+    let ctrl = spawn_role("ctrl", &inst, &out, &args);
+    let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(common::run::EXIT_OTHER as i32), "plant: {e}");
+    // Said on stderr while it happened (the watcher), naming the reason, and at the end.
+    assert!(e.contains("no valid command") && e.contains("out_of_range"), "{e}");
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ending"], "commands_rejected", "{r}");
+    assert_eq!(r["ticks"], 0, "no tick completes without a valid command: {r}");
+    assert!(r["rejected"]["out_of_range"].as_u64().unwrap() >= 1, "{r}");
+    assert_eq!(r["on_time"], 0);
+    assert!(c.status.success(), "the controller was told to stop: {}", String::from_utf8_lossy(&c.stderr));
+    assert_eq!(json(&out.join("ctrl.json"))["ending"], "plant_stopped");
+}
+
+#[test]
+fn a_live_controller_with_a_foreign_node_name_and_a_slow_first_answer_is_not_declared_dead() {
+    let _g = serial();
+    let (inst, out) = (instance("foreign"), scratch("foreign"));
+    let plant = spawn_role("plant", &inst, &out, &FREE_1S);
+    let mut args = FREE_1S.to_vec();
+    let name = format!("my-own-controller-{inst}");
+    args.extend(["--inject", "slowstart", "--node-name", &name]);
+    let ctrl = spawn_role("ctrl", &inst, &out, &args);
+    let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
+    assert!(p.status.success(), "plant: {}", String::from_utf8_lossy(&p.stderr));
+    assert!(c.status.success(), "controller: {}", String::from_utf8_lossy(&c.stderr));
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ending"], "completed", "{r}");
+    assert_eq!(r["ticks"], 1000);
+    assert_eq!(r["on_time"], 1000);
+    assert_eq!(r["controller_seen_dead"], 0, "{r}");
+}
+
+/// Rows of trace.csv whose applied rotor speed sits at a limit.
+fn saturated_rows(rows: &[Vec<f64>]) -> usize {
+    let act = common::Actuator::new(&common::Config::default().plant);
+    rows.iter().filter(|r| act.at_limit(r[8]) || act.at_limit(r[9])).count()
+}
+
+#[test]
+fn saturation_share_comes_from_the_applied_speeds_not_from_the_controllers_flag() {
+    let _g = serial();
+    let (inst, out) = (instance("noflags"), scratch("noflags"));
+    let args = ["--set", "lockstep.pace=free", "--set", "sim.duration=1.999", "--set", "controller.kind=cpid"];
+    let plant = spawn_role("plant", &inst, &out, &args);
+    let mut cargs = args.to_vec();
+    cargs.extend(["--inject", "noflags"]);
+    let ctrl = spawn_role("ctrl", &inst, &out, &cargs);
+    let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
+    assert!(p.status.success() && c.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let rows = trace_rows(&out);
+    let at_limit = saturated_rows(&rows);
+    assert!(at_limit > 100, "CPID saturates its rotors: {at_limit} of {} rows", rows.len());
+    let r = json(&out.join("plant.json"));
+    let share = r["metrics"]["saturation_share"].as_f64().unwrap();
+    assert_eq!(share, at_limit as f64 / rows.len() as f64, "share {share}, trace {at_limit}/{}", rows.len());
+}
+
+/// A stand-in for a controller written elsewhere: an iceoryx2 node of the test process that
+/// creates the instance's services first, as a foreign program would.
+mod foreign {
+    use common::wire::{Header, Hello, ServiceNames};
+    use iceoryx2::prelude::*;
+
+    /// A `Command` of another layout (120 bytes instead of 112) under the same type name.
+    #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+    #[type_name("quadstep::Command")]
+    #[repr(C)]
+    pub struct WideCommand {
+        pub header: Header,
+        pub w: [f64; 12],
+    }
+
+    pub fn node(inst: &str) -> Node<ipc::Service> {
+        set_log_level(LogLevel::Error);
+        NodeBuilder::new()
+            .name(&NodeName::new(&format!("foreign-{inst}")).unwrap())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap()
+    }
+
+    pub fn names(inst: &str) -> ServiceNames {
+        ServiceNames::new(inst)
+    }
+
+    pub fn sn(s: &str) -> ServiceName {
+        ServiceName::new(s).unwrap()
+    }
+
+    pub fn hello(sizes: [u32; 3]) -> Hello {
+        Hello { sizes, ..Hello::ours(common::wire::PROTOCOL_VERSION) }
+    }
+}
+
+#[test]
+fn a_command_of_another_size_is_refused_by_the_greeting_naming_both_layouts() {
+    use iceoryx2::port::update_connections::UpdateConnections;
+    let _g = serial();
+    let (inst, out) = (instance("wide"), scratch("wide"));
+    let node = foreign::node(&inst);
+    let n = foreign::names(&inst);
+    // The foreign controller: the greeting services with our settings, then its (wider) command
+    // service, created first; its greeting announces the sizes it was built with.
+    let hello_pub = node
+        .service_builder(&foreign::sn(&n.hello_ctrl))
+        .publish_subscribe::<common::wire::Hello>()
+        .history_size(1)
+        .subscriber_max_buffer_size(4)
+        .subscriber_max_borrowed_samples(2)
+        .enable_safe_overflow(true)
+        .max_publishers(1)
+        .max_subscribers(4)
+        .max_nodes(8)
+        .open_or_create()
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let wide = std::mem::size_of::<foreign::WideCommand>() as u32;
+    hello_pub.send_copy(foreign::hello([72, wide, 120])).unwrap();
+    let _cmd = node
+        .service_builder(&foreign::sn(&n.command))
+        .publish_subscribe::<foreign::WideCommand>()
+        .open_or_create()
+        .unwrap();
+    let plant = spawn_role("plant", &inst, &out, &["--set", "lockstep.startup_timeout_ms=20000"]);
+    let t0 = std::time::Instant::now();
+    let mut child = plant;
+    // Keep delivering the greeting (history) to the plant's subscriber until the plant exits.
+    let p = loop {
+        let _ = hello_pub.update_connections();
+        if let Ok(Some(_)) = child.try_wait() {
+            break child.wait_with_output().unwrap();
+        }
+        if t0.elapsed() > LIMIT {
+            let _ = child.kill();
+            panic!("watchdog: the plant did not refuse");
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(common::run::EXIT_STARTUP as i32), "{e}");
+    assert!(e.contains("protocol mismatch") && e.contains(&format!("{wide}")) && e.contains("112"), "{e}");
+    assert!(!e.contains("IncompatibleTypes"), "the greeting decides, not an opaque type error: {e}");
+}
+
+#[test]
+fn services_created_by_a_foreign_program_with_other_settings_are_named_with_the_setting() {
+    let _g = serial();
+    let (inst, out) = (instance("qos"), scratch("qos"));
+    let node = foreign::node(&inst);
+    let n = foreign::names(&inst);
+    // iceoryx2's defaults: history 0, which cannot hold a greeting for a late peer.
+    let _hello = node
+        .service_builder(&foreign::sn(&n.hello_ctrl))
+        .publish_subscribe::<common::wire::Hello>()
+        .history_size(0)
+        .open_or_create()
+        .unwrap();
+    let plant = spawn_role("plant", &inst, &out, &["--set", "lockstep.startup_timeout_ms=20000"]);
+    let p = wait_with_watchdog(plant, LIMIT);
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(common::run::EXIT_STARTUP as i32), "{e}");
+    assert!(e.contains(&n.hello_ctrl), "names the service: {e}");
+    assert!(e.contains("history") && e.contains("we need"), "names the setting in words: {e}");
 }

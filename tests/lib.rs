@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 
-use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 /// The `quadstep` front door built for the tests (each test file passes
@@ -16,11 +15,72 @@ macro_rules! quadstep {
     };
 }
 
-static SERIAL: Mutex<()> = Mutex::new(());
+/// Held while a test that spawns processes (or is CPU-heavy) runs; released on drop.
+pub struct SerialGuard {
+    _file: std::fs::File,
+}
 
-/// Serialises the process tests of one test binary (they compete for the two cores).
-pub fn serial() -> MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+/// Serialises the process and CPU-heavy tests across every test binary and runner on this host
+/// (an exclusive `flock` on one file in the temp dir: threads of one binary, binaries run side by
+/// side, and nextest's one-process-per-test all take the same lock).
+pub fn serial() -> SerialGuard {
+    use std::os::fd::AsRawFd;
+    let path = std::env::temp_dir().join("quadstep-tests.lock");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    loop {
+        // SAFETY: flock on a descriptor we own.
+        let r = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) };
+        if r == 0 {
+            break;
+        }
+        let e = std::io::Error::last_os_error();
+        assert_eq!(e.kind(), std::io::ErrorKind::Interrupted, "flock {}: {e}", path.display());
+    }
+    SerialGuard { _file: file }
+}
+
+/// Waits until the truth stream of `instance` shows tick `tick` (or later), i.e. the clock master
+/// has run that far; panics after `limit`. The synchronisation point of the process tests.
+pub fn wait_for_tick(instance: &str, tick: u64, limit: Duration) -> common::wire::Truth {
+    let start = Instant::now();
+    let mut m =
+        common::transport::TruthMonitor::open(instance).unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
+    loop {
+        if let Some(t) = m.latest() {
+            if t.header.tick >= tick {
+                return t;
+            }
+        }
+        assert!(start.elapsed() < limit, "tick {tick} not seen on {instance}'s truth stream within {limit:?}");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Waits until the truth stream of `instance` satisfies `pred` on its newest message; panics after `limit`.
+pub fn wait_for_truth(
+    instance: &str,
+    limit: Duration,
+    what: &str,
+    mut pred: impl FnMut(&common::wire::Truth) -> bool,
+) -> common::wire::Truth {
+    let start = Instant::now();
+    let mut m =
+        common::transport::TruthMonitor::open(instance).unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
+    loop {
+        if let Some(t) = m.latest() {
+            if pred(&t) {
+                return t;
+            }
+        }
+        assert!(start.elapsed() < limit, "{what}: not seen on {instance}'s truth stream within {limit:?}");
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 /// A unique iceoryx2 instance for one test.

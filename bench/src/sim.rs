@@ -53,7 +53,10 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
         let out = ctrl.update(&y, &r);
         let truth = *plant.state();
         let w = plant.actuator().wrench(out.omega1, out.omega2);
-        let row = TraceRow::of(k, t, &truth, &r, w, (out.omega1, out.omega2), out.telemetry.m, out.rotor_saturated);
+        // Saturation as applied (a rotor at a limit), as the plant process measures it.
+        let act = plant.actuator();
+        let sat = act.at_limit(out.omega1) || act.at_limit(out.omega2);
+        let row = TraceRow::of(k, t, &truth, &r, w, (out.omega1, out.omega2), out.telemetry.m, sat);
         let stop = acc.push(&row);
         if keep != Keep::Nothing {
             trace.push(row);

@@ -82,8 +82,17 @@ impl Actuator {
         Wrench { f: self.c_t * (w1 + w2), m: self.l * self.c_t * (w1 - w2) }
     }
 
+    /// True when a rotor speed sits at Ω_min or Ω_max (17), to a relative 1e-9: a saturated
+    /// rotor as applied, whatever the controller claims.
+    #[inline]
+    pub fn at_limit(&self, omega: f64) -> bool {
+        let tol = 1e-9 * self.omega_max;
+        (omega - self.omega_min).abs() <= tol || (omega - self.omega_max).abs() <= tol
+    }
+
     /// True when a rotor speed lies in [Ω_min, Ω_max] (17), with a relative tolerance
     /// for the rounding of a square root.
+    #[inline]
     pub fn speed_in_range(&self, omega: f64) -> bool {
         let tol = 1e-9 * self.omega_max;
         omega.is_finite() && omega >= self.omega_min - tol && omega <= self.omega_max + tol

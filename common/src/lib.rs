@@ -10,6 +10,7 @@
 pub mod actuator;
 pub mod alloc_count;
 pub mod config;
+pub mod judge;
 pub mod lyapunov;
 pub mod metrics;
 pub mod paper;
@@ -20,6 +21,7 @@ pub mod run;
 pub mod signals;
 pub mod state;
 pub mod transport;
+pub mod watch;
 pub mod wire;
 
 pub use actuator::{Actuator, Allocation, Wrench};

@@ -23,6 +23,9 @@ pub enum Ending {
     PeerStopped,
     /// iceoryx2 failed mid-run; everything recorded up to there is written.
     TransportFailed,
+    /// Free pace: the controller answered, but no command was valid for
+    /// `lockstep.startup_timeout_ms` (every one rejected, counted by reason).
+    CommandsRejected,
 }
 
 impl Ending {
@@ -31,7 +34,7 @@ impl Ending {
         match self {
             Ending::Completed | Ending::Diverged | Ending::PlantStopped => 0,
             Ending::PeerStopped => EXIT_PEER_STOPPED,
-            Ending::TransportFailed => EXIT_OTHER,
+            Ending::TransportFailed | Ending::CommandsRejected => EXIT_OTHER,
             Ending::PeerDead => EXIT_PEER_DEAD,
             Ending::Signal => EXIT_SIGNAL,
         }
@@ -62,6 +65,32 @@ pub struct Rejections {
     pub future_tick: u64,
     /// Another protocol version in the header.
     pub wrong_version: u64,
+    /// The right tick, stamped before its sample was published (answered ahead of the sample).
+    #[serde(default)]
+    pub before_sample: u64,
+}
+
+impl Rejections {
+    /// Counts one rejected verdict; false for the verdicts that are not rejections
+    /// (accept, stale, the peer's stop), which the caller handles.
+    #[inline]
+    pub fn count(&mut self, v: crate::judge::Verdict) -> bool {
+        use crate::judge::Verdict as V;
+        match v {
+            V::NonFinite => self.non_finite += 1,
+            V::OutOfRange => self.out_of_range += 1,
+            V::FutureTick => self.future_tick += 1,
+            V::WrongVersion => self.wrong_version += 1,
+            V::BeforeSample => self.before_sample += 1,
+            V::Accept | V::Stale | V::PeerStop => return false,
+        }
+        true
+    }
+
+    /// All rejections.
+    pub fn total(&self) -> u64 {
+        self.non_finite + self.out_of_range + self.future_tick + self.wrong_version + self.before_sample
+    }
 }
 
 /// The plant's results.

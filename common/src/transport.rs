@@ -11,13 +11,13 @@
 use std::fmt::Debug;
 use std::time::Duration;
 
-use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use crate::wire::{Command, Hello, Sample, ServiceNames, Truth, PROTOCOL_VERSION};
@@ -201,54 +201,168 @@ pub fn remove_dead_nodes(node: &Node<Ipc>) -> usize {
     n
 }
 
-/// State of a peer node as seen by a liveness scan (~0.3 ms: call on timeouts, not per tick).
+/// Whether the peer process is alive, judged by its identity from the handshake.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PeerLiveness {
-    /// The peer's node exists and its process is alive.
+    /// The peer's process exists.
     Alive,
-    /// The peer's node exists but its process died.
+    /// The peer's process has exited (or was killed).
     Dead,
-    /// No node of the peer exists.
-    Absent,
 }
 
-/// Scans the nodes for `role` on `instance`.
-pub fn peer_liveness(node: &Node<Ipc>, role: Role, instance: &str) -> PeerLiveness {
-    let want = role.node_name(instance);
-    let mut state = PeerLiveness::Absent;
-    let _ = Node::<Ipc>::list(node.config(), |s| {
-        let hit = |d: &Option<iceoryx2::node::NodeDetails>| d.as_ref().is_some_and(|d| d.name().as_str() == want);
-        match &s {
-            NodeState::Alive(v) if hit(v.details()) => {
-                state = PeerLiveness::Alive;
-                return CallbackProgression::Stop;
+/// The peer process, known by the pid in its [`Hello`]: a pidfd when the kernel gives one
+/// (exit is seen even while the process is an unreaped zombie, and a recycled pid can never
+/// be mistaken for it), else `kill(pid, 0)`. Checking it is one system call: no allocation,
+/// no file I/O, no node scan, so the tick path may ask on every miss.
+#[derive(Debug)]
+struct PeerIdentity {
+    pid: u32,
+    pidfd: Option<std::os::fd::OwnedFd>,
+}
+
+impl PeerIdentity {
+    fn of(pid: u32) -> Self {
+        use std::os::fd::FromRawFd;
+        // SAFETY: pidfd_open takes a pid and flags 0 and returns a new descriptor or -1.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid as libc::pid_t, 0) };
+        // SAFETY: a non-negative return is a fresh descriptor that we now own.
+        let pidfd = (fd >= 0).then(|| unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as i32) });
+        Self { pid, pidfd }
+    }
+
+    fn liveness(&self) -> PeerLiveness {
+        use std::os::fd::AsRawFd;
+        let alive = match &self.pidfd {
+            Some(fd) => {
+                let mut p = libc::pollfd { fd: fd.as_raw_fd(), events: libc::POLLIN, revents: 0 };
+                // SAFETY: one valid pollfd, zero timeout; a pidfd polls readable once the process exits.
+                unsafe { libc::poll(&mut p, 1, 0) == 0 }
             }
-            NodeState::Dead(v) if hit(v.details()) => state = PeerLiveness::Dead,
-            _ => {}
+            // SAFETY: signal 0 only checks for existence; EPERM means it exists under another user.
+            None => unsafe {
+                libc::kill(self.pid as libc::pid_t, 0) == 0
+                    || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+            },
+        };
+        if alive {
+            PeerLiveness::Alive
+        } else {
+            PeerLiveness::Dead
         }
-        CallbackProgression::Continue
-    });
-    state
+    }
 }
 
-/// A direction of the loop: a pub/sub service and its event service.
+/// The quality of service of one publish–subscribe service of an instance: what whoever opens
+/// it first creates it with, and what a later opener requires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PubSubQos {
+    /// Samples kept for a late subscriber.
+    pub history: usize,
+    /// Subscriber buffer (samples queued before the oldest is overwritten).
+    pub buffer: usize,
+    /// Samples a subscriber may hold at once.
+    pub borrowed: usize,
+    /// Publishers at most.
+    pub publishers: usize,
+    /// Subscribers at most.
+    pub subscribers: usize,
+    /// Nodes at most.
+    pub nodes: usize,
+}
+
+impl PubSubQos {
+    /// The settings of a data direction (history 0) or of a greeting (history 1).
+    pub const fn with_history(history: usize) -> Self {
+        Self {
+            history,
+            buffer: if history > 4 { history } else { 4 },
+            borrowed: 2,
+            publishers: 1,
+            subscribers: 4,
+            nodes: 8,
+        }
+    }
+}
+
+impl std::fmt::Display for PubSubQos {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "history {}, subscriber buffer {}, {} borrowed samples, safe overflow, {} publisher(s), \
+             {} subscribers, {} nodes",
+            self.history, self.buffer, self.borrowed, self.publishers, self.subscribers, self.nodes
+        )
+    }
+}
+
+/// Explains an iceoryx2 open-or-create failure of a pub/sub service in words: which setting of
+/// the existing service disagrees with what we need, and what to do.
+fn explain_pubsub(q: &PubSubQos, e: &PublishSubscribeOpenOrCreateError) -> String {
+    use PublishSubscribeOpenError as O;
+    let other = format!(
+        "it was created by another program with other settings: create it with {q}, or start the \
+         quadstep side first so that it creates the service"
+    );
+    let why = match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => match o {
+            O::IncompatibleTypes => format!(
+                "the existing service carries another payload type or size than this build's (type names \
+                 quadstep::Sample/Command/Truth/Hello of 72/112/120/24 bytes); {other}"
+            ),
+            O::DoesNotSupportRequestedMinBufferSize => {
+                format!("its subscriber buffer is smaller than the {} samples we need; {other}", q.buffer)
+            }
+            O::DoesNotSupportRequestedMinHistorySize => {
+                format!("its history is shorter than the {} samples we need; {other}", q.history)
+            }
+            O::DoesNotSupportRequestedMinSubscriberBorrowedSamples => {
+                format!("it lets a subscriber borrow fewer than the {} samples we need; {other}", q.borrowed)
+            }
+            O::DoesNotSupportRequestedAmountOfPublishers => {
+                format!("it allows fewer than the {} publishers we need; {other}", q.publishers)
+            }
+            O::DoesNotSupportRequestedAmountOfSubscribers => {
+                format!("it allows fewer than the {} subscribers we need; {other}", q.subscribers)
+            }
+            O::DoesNotSupportRequestedAmountOfNodes => {
+                format!("it allows fewer than the {} nodes we need; {other}", q.nodes)
+            }
+            O::IncompatibleOverflowBehavior => {
+                format!("it was created without safe overflow (the newest sample must overwrite the oldest); {other}")
+            }
+            O::IncompatibleMessagingPattern => {
+                format!("a service of this name exists with another messaging pattern (not publish-subscribe); {other}")
+            }
+            O::ExceedsMaxNumberOfNodes => "the service has as many nodes attached as it allows".to_string(),
+            O::InsufficientPermissions => "this user may not open it (it belongs to another user)".to_string(),
+            other_err => format!("{other_err:?}"),
+        },
+        PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(c) => format!("creating it: {c:?}"),
+        PublishSubscribeOpenOrCreateError::SystemInFlux => {
+            "another process creates and removes it repeatedly".to_string()
+        }
+    };
+    format!("{why} [iceoryx2: {e:?}]")
+}
+
+/// A direction of the loop (or a greeting): a pub/sub service with the settings `q`.
 fn pubsub<T: Debug + ZeroCopySend>(
     node: &Node<Ipc>,
     name: &str,
-    history: usize,
+    q: PubSubQos,
 ) -> Result<PubSubFactory<Ipc, T, ()>, TransportError> {
     let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(format!("{e:?}")))?;
     node.service_builder(&sn)
         .publish_subscribe::<T>()
-        .history_size(history)
-        .subscriber_max_buffer_size(history.max(4))
-        .subscriber_max_borrowed_samples(2)
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        .subscriber_max_borrowed_samples(q.borrowed)
         .enable_safe_overflow(true)
-        .max_publishers(1)
-        .max_subscribers(4)
-        .max_nodes(8)
+        .max_publishers(q.publishers)
+        .max_subscribers(q.subscribers)
+        .max_nodes(q.nodes)
         .open_or_create()
-        .map_err(|e| iox("open pub/sub service", name)(format!("{e:?}")))
+        .map_err(|e| iox("open pub/sub service", name)(explain_pubsub(&q, &e)))
 }
 
 fn event(
@@ -256,33 +370,31 @@ fn event(
     name: &str,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, TransportError> {
     let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(format!("{e:?}")))?;
-    node.service_builder(&sn)
-        .event()
-        .max_notifiers(2)
-        .max_listeners(2)
-        .max_nodes(8)
-        .open_or_create()
-        .map_err(|e| iox("open event service", name)(format!("{e:?}")))
+    node.service_builder(&sn).event().max_notifiers(2).max_listeners(2).max_nodes(8).open_or_create().map_err(|e| {
+        iox("open event service", name)(format!(
+            "an event service of this name exists with other limits (we need 2 notifiers, 2 listeners, \
+             8 nodes) or cannot be opened [iceoryx2: {e:?}]"
+        ))
+    })
 }
 
 /// One process's end of the loop: sends `Tx`, receives `Rx`.
 pub struct Link<Tx: Debug + ZeroCopySend + 'static, Rx: Debug + ZeroCopySend + 'static> {
-    /// This process's node.
-    pub node: Node<Ipc>,
+    node: Node<Ipc>,
     /// The instance.
     pub instance: String,
     /// This side's role.
     pub role: Role,
-    tx_service: PubSubFactory<Ipc, Tx, ()>,
-    tx_event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
     publisher: Publisher<Ipc, Tx, ()>,
     notifier: Notifier<Ipc>,
     subscriber: Subscriber<Ipc, Rx, ()>,
-    /// The event listener of the receive direction (for the block strategy).
-    pub listener: Listener<Ipc>,
+    listener: Listener<Ipc>,
     hello_pub: Publisher<Ipc, Hello, ()>,
     hello_sub: Subscriber<Ipc, Hello, ()>,
     truth: Option<Publisher<Ipc, Truth, ()>>,
+    ours: Hello,
+    peer: Hello,
+    identity: PeerIdentity,
 }
 
 /// The plant's end: sends samples, receives commands.
@@ -290,15 +402,86 @@ pub type PlantLink = Link<Sample, Command>;
 /// The controller's end: sends commands, receives samples.
 pub type CtrlLink = Link<Command, Sample>;
 
+/// Waits with a 1 ms poll until `ready` gives a value, the deadline passes, or `stop` says so.
+fn poll_until<T>(
+    deadline: std::time::Instant,
+    stop: &dyn Fn() -> bool,
+    mut ready: impl FnMut() -> Result<Option<T>, TransportError>,
+) -> Result<Option<T>, TransportError> {
+    loop {
+        if stop() {
+            return Err(TransportError::Interrupted);
+        }
+        if let Some(v) = ready()? {
+            return Ok(Some(v));
+        }
+        if std::time::Instant::now() > deadline {
+            return Ok(None);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
 impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> Link<Tx, Rx> {
-    fn open(role: Role, instance: &str, tx_name: &str, rx_name: &str) -> Result<Self, TransportError> {
-        let node = create_node(role, instance)?;
+    /// Connects one side: greets the peer, compares its greeting (version and message sizes)
+    /// before any data service is opened, then opens the data services and waits until the
+    /// peer's receive ports are there.
+    ///
+    /// `version` is this build's [`PROTOCOL_VERSION`] except in tests of the refusal.
+    fn connect(
+        role: Role,
+        node_name: &str,
+        instance: &str,
+        (tx_name, rx_name): (&str, &str),
+        version: u32,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
+        let deadline = std::time::Instant::now() + timeout;
+        let node = create_named_node(node_name, instance)?;
         let names = ServiceNames::new(instance);
-        let tx_service = pubsub::<Tx>(&node, tx_name, 0)?;
+        let (our_hello, their_hello) = match role {
+            Role::Plant => (&names.hello_plant, &names.hello_ctrl),
+            Role::Ctrl => (&names.hello_ctrl, &names.hello_plant),
+        };
+        let greeting = PubSubQos::with_history(1);
+        let hello_sub = pubsub::<Hello>(&node, their_hello, greeting)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| iox("create subscriber", their_hello)(format!("{e:?}")))?;
+        let hello_pub = pubsub::<Hello>(&node, our_hello, greeting)?.publisher_builder().create().map_err(|e| {
+            TransportError::RoleTaken {
+                role: role.name(),
+                instance: instance.to_string(),
+                detail: format!("publisher on `{our_hello}`: {e:?}"),
+            }
+        })?;
+        let ours = Hello::ours(version);
+        hello_pub.send_copy(ours).map_err(|e| iox("send hello", our_hello)(format!("{e:?}")))?;
+        let timed_out = || TransportError::PeerTimeout {
+            peer: role.peer().name(),
+            instance: instance.to_string(),
+            timeout_ms: timeout.as_millis() as u64,
+        };
+        // 1. The greetings, compared before any data service exists: a peer of another version
+        // or layout is refused by name here, never by an opaque type error of the data services.
+        let peer = poll_until(deadline, stop, || {
+            // Delivers our history (the hello) to a peer that subscribed after we sent it.
+            let _ = hello_pub.update_connections();
+            match hello_sub.receive() {
+                Ok(Some(h)) => Ok(Some(*h)),
+                Ok(None) => Ok(None),
+                Err(e) => Err(iox("receive hello", their_hello)(format!("{e:?}"))),
+            }
+        })?
+        .ok_or_else(timed_out)?;
+        check_greeting(instance, role, &ours, &peer)?;
+        // 2. The data services and our ports, receive side first so the peer sees our subscriber.
+        let data = PubSubQos::with_history(0);
+        let tx_service = pubsub::<Tx>(&node, tx_name, data)?;
         let tx_event = event(&node, tx_name)?;
-        let rx_service = pubsub::<Rx>(&node, rx_name, 0)?;
+        let rx_service = pubsub::<Rx>(&node, rx_name, data)?;
         let rx_event = event(&node, rx_name)?;
-        // Receive side first, so the peer's handshake sees our subscriber.
         let listener =
             rx_event.listener_builder().create().map_err(|e| iox("create listener", rx_name)(format!("{e:?}")))?;
         let subscriber = rx_service
@@ -312,24 +495,9 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         })?;
         let notifier =
             tx_event.notifier_builder().create().map_err(|e| iox("create notifier", tx_name)(format!("{e:?}")))?;
-        let (our_hello, their_hello) = match role {
-            Role::Plant => (&names.hello_plant, &names.hello_ctrl),
-            Role::Ctrl => (&names.hello_ctrl, &names.hello_plant),
-        };
-        let hello_pub = pubsub::<Hello>(&node, our_hello, 1)?.publisher_builder().create().map_err(|e| {
-            TransportError::RoleTaken {
-                role: role.name(),
-                instance: instance.to_string(),
-                detail: format!("publisher on `{our_hello}`: {e:?}"),
-            }
-        })?;
-        let hello_sub = pubsub::<Hello>(&node, their_hello, 1)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| iox("create subscriber", their_hello)(format!("{e:?}")))?;
         let truth = if role == Role::Plant {
             Some(
-                pubsub::<Truth>(&node, &names.truth, 0)?
+                pubsub::<Truth>(&node, &names.truth, data)?
                     .publisher_builder()
                     .create()
                     .map_err(|e| iox("create publisher", &names.truth)(format!("{e:?}")))?,
@@ -337,12 +505,19 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         } else {
             None
         };
+        // 3. The peer's receive ports on our send direction.
+        poll_until(deadline, stop, || {
+            let _ = hello_pub.update_connections();
+            let ready = tx_service.dynamic_config().number_of_subscribers() >= 1
+                && tx_event.dynamic_config().number_of_listeners() >= 1;
+            Ok(ready.then_some(()))
+        })?
+        .ok_or_else(timed_out)?;
+        let _ = publisher.update_connections();
         Ok(Self {
             node,
             instance: instance.to_string(),
             role,
-            tx_service,
-            tx_event,
             publisher,
             notifier,
             subscriber,
@@ -350,56 +525,20 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             hello_pub,
             hello_sub,
             truth,
+            ours,
+            identity: PeerIdentity::of(peer.pid),
+            peer,
         })
     }
 
-    /// Greets the peer and waits for its greeting and its receive ports; checks the version.
-    ///
-    /// `version` is this build's [`PROTOCOL_VERSION`] except in tests of the refusal.
-    pub fn handshake(&self, version: u32, timeout: Duration, stop: &dyn Fn() -> bool) -> Result<Hello, TransportError> {
-        let ours = Hello::ours(version);
-        self.hello_pub.send_copy(ours).map_err(|e| iox("send hello", "hello")(format!("{e:?}")))?;
-        let start = std::time::Instant::now();
-        let mut peer: Option<Hello> = None;
-        loop {
-            if stop() {
-                return Err(TransportError::Interrupted);
-            }
-            // Delivers our history (the hello) to a peer that subscribed after we sent it.
-            let _ = self.hello_pub.update_connections();
-            if peer.is_none() {
-                if let Ok(Some(h)) = self.hello_sub.receive() {
-                    let h = *h;
-                    if h.version != ours.version || h.sizes != ours.sizes {
-                        return Err(TransportError::VersionMismatch {
-                            instance: self.instance.clone(),
-                            ours_role: self.role.name(),
-                            ours: ours.version,
-                            our_sizes: ours.sizes,
-                            peer: self.role.peer().name(),
-                            peer_pid: h.pid,
-                            theirs: h.version,
-                            their_sizes: h.sizes,
-                        });
-                    }
-                    peer = Some(h);
-                }
-            }
-            let ports_ready = self.tx_service.dynamic_config().number_of_subscribers() >= 1
-                && self.tx_event.dynamic_config().number_of_listeners() >= 1;
-            if let (Some(h), true) = (peer, ports_ready) {
-                let _ = self.publisher.update_connections();
-                return Ok(h);
-            }
-            if start.elapsed() > timeout {
-                return Err(TransportError::PeerTimeout {
-                    peer: self.role.peer().name(),
-                    instance: self.instance.clone(),
-                    timeout_ms: timeout.as_millis() as u64,
-                });
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
+    /// The peer's greeting (its version, pid and message sizes).
+    pub fn peer_hello(&self) -> Hello {
+        self.peer
+    }
+
+    /// This process's iceoryx2 node.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
     }
 
     /// Sends one message and notifies the peer's listener (zero-copy loan, write, send).
@@ -430,6 +569,25 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let _ = self.hello_pub.update_connections();
     }
 
+    /// Takes a new peer's greeting, if one arrived (a controller started again on this
+    /// instance): when its version and sizes match, liveness follows the new peer from now on.
+    /// Returns the accepted greeting. One non-blocking receive and, on a new peer, one
+    /// `pidfd_open`: no allocation.
+    #[inline]
+    pub fn accept_new_peer(&mut self) -> Option<Hello> {
+        let h = match self.hello_sub.receive() {
+            Ok(Some(h)) => *h,
+            _ => return None,
+        };
+        if h.version != self.ours.version || h.sizes != self.ours.sizes || h.pid == self.peer.pid {
+            // A peer of another version refuses itself on our greeting; the same pid is no news.
+            return None;
+        }
+        self.identity = PeerIdentity::of(h.pid);
+        self.peer = h;
+        Some(h)
+    }
+
     /// Sleeps on the receive event until a notification or `timeout`, then drains all pending ones.
     ///
     /// This is `Listener::timed_wait` rather than a `WaitSet`: with one attachment they do the
@@ -446,17 +604,49 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let _ = self.listener.try_wait(|_| {});
     }
 
-    /// Whether the peer node is alive (a node scan, ~0.3 ms).
+    /// Whether the peer process (by the pid of its greeting) is alive: one system call, no
+    /// allocation, safe on the tick path.
+    #[inline]
     pub fn peer_liveness(&self) -> PeerLiveness {
-        peer_liveness(&self.node, self.role.peer(), &self.instance)
+        self.identity.liveness()
     }
 }
 
+/// Refuses a peer whose greeting has another version or other message sizes, naming both.
+fn check_greeting(instance: &str, role: Role, ours: &Hello, h: &Hello) -> Result<(), TransportError> {
+    if h.version != ours.version || h.sizes != ours.sizes {
+        return Err(TransportError::VersionMismatch {
+            instance: instance.to_string(),
+            ours_role: role.name(),
+            ours: ours.version,
+            our_sizes: ours.sizes,
+            peer: role.peer().name(),
+            peer_pid: h.pid,
+            theirs: h.version,
+            their_sizes: h.sizes,
+        });
+    }
+    Ok(())
+}
+
 impl PlantLink {
-    /// Opens the plant's end of `instance`.
-    pub fn open_plant(instance: &str) -> Result<Self, TransportError> {
+    /// Connects the plant's end of `instance` (greeting, version check, data services).
+    pub fn connect_plant(
+        instance: &str,
+        version: u32,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
         let n = ServiceNames::new(instance);
-        Self::open(Role::Plant, instance, &n.sample, &n.command)
+        Self::connect(
+            Role::Plant,
+            &Role::Plant.node_name(instance),
+            instance,
+            (&n.sample, &n.command),
+            version,
+            timeout,
+            stop,
+        )
     }
 
     /// Publishes the truth of a tick (for loggers; the controller never subscribes).
@@ -469,10 +659,36 @@ impl PlantLink {
 }
 
 impl CtrlLink {
-    /// Opens the controller's end of `instance`.
-    pub fn open_ctrl(instance: &str) -> Result<Self, TransportError> {
+    /// Connects the controller's end of `instance` (greeting, version check, data services).
+    pub fn connect_ctrl(
+        instance: &str,
+        version: u32,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
         let n = ServiceNames::new(instance);
-        Self::open(Role::Ctrl, instance, &n.command, &n.sample)
+        Self::connect(
+            Role::Ctrl,
+            &Role::Ctrl.node_name(instance),
+            instance,
+            (&n.command, &n.sample),
+            version,
+            timeout,
+            stop,
+        )
+    }
+
+    /// As [`CtrlLink::connect_ctrl`] with another node name (a foreign controller names its node
+    /// as it likes; nothing may depend on the name).
+    pub fn connect_ctrl_as(
+        instance: &str,
+        node_name: &str,
+        version: u32,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
+        let n = ServiceNames::new(instance);
+        Self::connect(Role::Ctrl, node_name, instance, (&n.command, &n.sample), version, timeout, stop)
     }
 }
 
@@ -488,7 +704,7 @@ impl TruthMonitor {
     pub fn open(instance: &str) -> Result<Self, TransportError> {
         let node = create_named_node(&format!("quadstep-monitor-{instance}"), instance)?;
         let name = ServiceNames::new(instance).truth;
-        let sub = pubsub::<Truth>(&node, &name, 0)?
+        let sub = pubsub::<Truth>(&node, &name, PubSubQos::with_history(0))?
             .subscriber_builder()
             .create()
             .map_err(|e| iox("create subscriber", &name)(format!("{e:?}")))?;

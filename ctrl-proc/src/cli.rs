@@ -28,9 +28,13 @@ pub struct CtrlArgs {
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
-    /// Fault injection for tests: nan, over, future or version (a bad command before every 10th).
+    /// Fault injection for tests: nan, over, future or version (a bad command before every 10th),
+    /// ahead, rpm, noflags, slowstart (see `Inject`).
     #[arg(long, hide = true)]
     pub inject: Option<String>,
+    /// iceoryx2 node name to use instead of `quadstep-ctrl-<instance>` (tests of liveness).
+    #[arg(long, hide = true)]
+    pub node_name: Option<String>,
 }
 
 /// Runs the controller process; prints errors to stderr and returns the exit code.
@@ -54,11 +58,16 @@ pub fn main(args: CtrlArgs) -> ExitCode {
         None => None,
         Some((_, Some(i))) => Some(i),
         Some((s, None)) => {
-            eprintln!("ctrl-proc: --inject `{s}`: allowed values are nan, over, future, version");
+            eprintln!("ctrl-proc: --inject `{s}`: allowed values are {}", Inject::NAMES);
             return ExitCode::from(EXIT_CONFIG);
         }
     };
-    let opts = CtrlOptions { instance: args.instance.clone(), version: args.protocol_version, inject };
+    let opts = CtrlOptions {
+        instance: args.instance.clone(),
+        version: args.protocol_version,
+        inject,
+        node_name: args.node_name.clone(),
+    };
     match run(&cfg, &opts, granted) {
         Ok(run) => {
             if let Err(e) = run.write_outputs(&args.out) {
@@ -68,7 +77,7 @@ pub fn main(args: CtrlArgs) -> ExitCode {
             let r = run.result;
             if r.ending == common::run::Ending::PeerDead {
                 eprintln!(
-                    "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its node is not alive); results written",
+                    "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its process is gone); results written",
                     args.instance, cfg.lockstep.peer_timeout_ms
                 );
             }

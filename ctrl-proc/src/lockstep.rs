@@ -34,6 +34,9 @@ pub struct CtrlOptions {
     pub version: u32,
     /// Fault injection for tests: before every 10th good command, send a bad one.
     pub inject: Option<Inject>,
+    /// iceoryx2 node name instead of `quadstep-ctrl-<instance>` (a foreign controller's stand-in:
+    /// the plant must judge liveness by the pid of the greeting, never by a node name).
+    pub node_name: Option<String>,
 }
 
 /// A hostile command to inject (tests of the plant's validation).
@@ -47,6 +50,16 @@ pub enum Inject {
     Future,
     /// Protocol version + 1.
     Version,
+    /// After every 10th good command, the same command labelled with the next tick (an answer
+    /// published before its sample): the plant must reject it as `before_sample`.
+    Ahead,
+    /// Every command in rpm instead of rad/s (×60/2π), and no good one: all out of range.
+    Rpm,
+    /// Every command without the SATURATED flag, whatever the rotors do (a controller that
+    /// claims nothing): metrics must not depend on it.
+    NoFlags,
+    /// The first answer 150 ms late (a slow start), then normal.
+    SlowStart,
 }
 
 impl Inject {
@@ -57,6 +70,10 @@ impl Inject {
             "over" => Self::Over,
             "future" => Self::Future,
             "version" => Self::Version,
+            "ahead" => Self::Ahead,
+            "rpm" => Self::Rpm,
+            "noflags" => Self::NoFlags,
+            "slowstart" => Self::SlowStart,
             _ => return None,
         })
     }
@@ -68,9 +85,19 @@ impl Inject {
             Self::Over => c.omega1 = 1e5,
             Self::Future => c.header.tick += 1000,
             Self::Version => c.header.version += 1,
+            Self::Ahead => c.header.tick += 1,
+            Self::Rpm => {
+                c.omega1 *= 60.0 / std::f64::consts::TAU;
+                c.omega2 *= 60.0 / std::f64::consts::TAU;
+            }
+            Self::NoFlags => c.header.flags = 0,
+            Self::SlowStart => {}
         }
         c
     }
+
+    /// All allowed names, for the error message.
+    pub const NAMES: &'static str = "nan, over, future, version, ahead, rpm, noflags, slowstart";
 }
 
 /// Outputs of a controller run.
@@ -98,9 +125,12 @@ impl CtrlRun {
 /// Runs the controller until the plant stops, dies, or a signal arrives.
 pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlRun, CtrlError> {
     let mut ctrl = AnyController::from_config(cfg)?;
-    let link = CtrlLink::open_ctrl(&opts.instance)?;
     let stop = || common::signals::received().is_some();
-    link.handshake(opts.version, Duration::from_millis(cfg.lockstep.startup_timeout_ms), &stop)?;
+    let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
+    let link = match &opts.node_name {
+        Some(n) => CtrlLink::connect_ctrl_as(&opts.instance, n, opts.version, startup, &stop)?,
+        None => CtrlLink::connect_ctrl(&opts.instance, opts.version, startup, &stop)?,
+    };
     let traj = Trajectory::from_config(&cfg.trajectory);
     let h = cfg.sim.h;
     let block = cfg.lockstep.ctrl_wait == WaitStrategy::Block;
@@ -163,14 +193,22 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
         let r = traj.at(k as f64 * h);
         let out = ctrl.update(&sample.state(), &r);
         let now = now_ns();
-        let cmd = out.command(k, &r, now, now - received);
-        if let (Some(inj), 5) = (opts.inject, k % 10) {
-            let _ = link.send(inj.corrupt(cmd));
+        let mut cmd = out.command(k, &r, now, now - received);
+        match opts.inject {
+            Some(i @ (Inject::Nan | Inject::Over | Inject::Future | Inject::Version)) if k % 10 == 5 => {
+                let _ = link.send(i.corrupt(cmd));
+            }
+            Some(i @ (Inject::Rpm | Inject::NoFlags)) => cmd = i.corrupt(cmd),
+            Some(Inject::SlowStart) if answered == 0 => std::thread::sleep(Duration::from_millis(150)),
+            _ => {}
         }
         if let Err(e) = link.send(cmd) {
             transport_error = Some(e.to_string());
             ending = Ending::TransportFailed;
             break;
+        }
+        if let (Some(i @ Inject::Ahead), 5) = (opts.inject, k % 10) {
+            let _ = link.send(i.corrupt(cmd));
         }
         if record.len() < record.capacity() {
             record.push(CtrlRecord { sample, command: cmd });

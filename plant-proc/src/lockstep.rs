@@ -16,9 +16,7 @@ use common::record::PlantRecord;
 use common::rt::{now_ns, sleep_until, LatencyHistogram};
 use common::run::{Ending, PlantResult, Rejections};
 use common::transport::{PeerLiveness, PlantLink, TransportError};
-use common::wire::{
-    Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION,
-};
+use common::wire::{Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_STOP};
 use common::{Actuator, Trajectory};
 
 use crate::failsafe::Failsafe;
@@ -44,44 +42,7 @@ pub enum PlantError {
     Realtime(#[from] common::rt::RealtimeRefused),
 }
 
-/// How a command is judged before anything reaches the dynamics.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verdict {
-    /// The answer to this tick, valid.
-    Accept,
-    /// An answer to an earlier tick: drop.
-    Stale,
-    /// A rotor speed is NaN or infinite.
-    NonFinite,
-    /// A rotor speed is outside [Ω_min, Ω_max].
-    OutOfRange,
-    /// A tick from the future.
-    FutureTick,
-    /// Another protocol version.
-    WrongVersion,
-    /// The controller says it stops.
-    PeerStop,
-}
-
-/// Judges a command for tick `k`.
-#[inline]
-pub fn judge(c: &Command, k: u64, act: &Actuator) -> Verdict {
-    if c.header.version != PROTOCOL_VERSION {
-        Verdict::WrongVersion
-    } else if c.header.flags & FLAG_STOP != 0 {
-        Verdict::PeerStop
-    } else if c.header.tick < k {
-        Verdict::Stale
-    } else if c.header.tick > k {
-        Verdict::FutureTick
-    } else if !c.omega1.is_finite() || !c.omega2.is_finite() {
-        Verdict::NonFinite
-    } else if !act.speed_in_range(c.omega1) || !act.speed_in_range(c.omega2) {
-        Verdict::OutOfRange
-    } else {
-        Verdict::Accept
-    }
-}
+pub use common::judge::{judge, Verdict};
 
 /// Outputs of a plant run: the result, histograms and per-tick records (written by the caller).
 pub struct PlantRun {
@@ -118,20 +79,22 @@ impl PlantRun {
                 omega1: r.truth.omega1,
                 omega2: r.truth.omega2,
                 m_computed: r.command.m,
-                saturated: r.command.header.flags & FLAG_SATURATED != 0,
+                saturated: r.truth.header.flags & FLAG_SATURATED != 0,
             })
             .collect()
     }
 }
 
-/// Liveness is checked after this long without an answer (a node scan costs ~0.3 ms).
-const LIVENESS_CHECK_NS: u64 = 100_000_000;
+/// Longest single wait on the command event before the loop looks at signals and liveness again.
+const WAIT_SLICE_NS: u64 = 10_000_000;
 
 /// Runs the plant for the config's ticks on `opts.instance`.
 pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> Result<PlantRun, PlantError> {
-    let link = PlantLink::open_plant(&opts.instance)?;
     let stop = || common::signals::received().is_some();
-    link.handshake(opts.version, Duration::from_millis(cfg.lockstep.startup_timeout_ms), &stop)?;
+    let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
+    let mut link = PlantLink::connect_plant(&opts.instance, opts.version, startup, &stop)?;
+    let gauges = std::sync::Arc::new(common::watch::LoopGauges::default());
+    let _watcher = common::watch::Watcher::start("plant-proc", gauges.clone(), cfg.lockstep.peer_timeout_ms);
 
     let ticks = cfg.sim.ticks();
     let h = cfg.sim.h;
@@ -162,7 +125,14 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let (mut fs_ticks, mut fs_entries, mut fs_exits, mut seen_dead) = (0u64, 0u64, 0u64, 0u64);
     let mut entered_at: Vec<u64> = Vec::with_capacity(64);
     let mut left_at: Vec<u64> = Vec::with_capacity(64);
-    let mut last_liveness = 0u64;
+    // Whether the death of the current controller has been counted (reset by a new one).
+    let mut peer_dead_noted = false;
+    let peer_timeout_ns = cfg.lockstep.peer_timeout_ms * 1_000_000;
+    let rejected_timeout_ns = cfg.lockstep.startup_timeout_ms * 1_000_000;
+    // Free pace: the last accepted command and the rejections since, to end a run in which the
+    // controller answers but nothing it sends can be applied.
+    let mut last_valid = now_ns();
+    let mut rejected_since_valid = 0u64;
 
     let mut alloc_mark = common::alloc_count::allocations();
     let mut loans = 0u64;
@@ -200,6 +170,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         }
 
         // Wait for command k.
+        gauges.tick.store(k, std::sync::atomic::Ordering::Relaxed);
         let deadline = if realtime { t_k + budget_ns } else { u64::MAX };
         let mut got: Option<(Command, u64)> = None;
         let mut last_check = sent;
@@ -214,9 +185,14 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                         break 'ticks;
                     }
                 };
-                match judge(&c, k, &act) {
+                let v = judge(&c, k, sent, &act);
+                match v {
                     Verdict::Accept => {
-                        got = Some((c, now_ns()));
+                        let at = now_ns();
+                        got = Some((c, at));
+                        gauges.accepted(at);
+                        last_valid = at;
+                        rejected_since_valid = 0;
                         break;
                     }
                     Verdict::PeerStop => {
@@ -225,10 +201,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                         break 'ticks;
                     }
                     Verdict::Stale => stale += 1,
-                    Verdict::NonFinite => rej.non_finite += 1,
-                    Verdict::OutOfRange => rej.out_of_range += 1,
-                    Verdict::FutureTick => rej.future_tick += 1,
-                    Verdict::WrongVersion => rej.wrong_version += 1,
+                    _ => {
+                        rej.count(v);
+                        gauges.rejected(v);
+                        rejected_since_valid += 1;
+                    }
                 }
             }
             if got.is_some() {
@@ -242,8 +219,9 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                 ending = Ending::Signal;
                 break 'ticks;
             }
-            // Free pace never times out, but a dead controller ends the run.
-            if !realtime && now - last_check > LIVENESS_CHECK_NS {
+            // Free pace never times out, but a dead controller ends the run, and so does one whose
+            // every answer is rejected for the start-up timeout (the watcher has said so by then).
+            if !realtime && now - last_check > peer_timeout_ns {
                 last_check = now;
                 if link.peer_liveness() != PeerLiveness::Alive {
                     seen_dead += 1;
@@ -251,8 +229,12 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                     break 'ticks;
                 }
             }
+            if !realtime && rejected_since_valid > 0 && now - last_valid > rejected_timeout_ns {
+                ending = Ending::CommandsRejected;
+                break 'ticks;
+            }
             if block {
-                let timeout = Duration::from_nanos(deadline.saturating_sub(now).min(LIVENESS_CHECK_NS));
+                let timeout = Duration::from_nanos(deadline.saturating_sub(now).min(WAIT_SLICE_NS));
                 link.wait_event(timeout);
             } else {
                 std::hint::spin_loop();
@@ -288,15 +270,15 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                         entered_at.push(k);
                     }
                 }
-                // A quiet controller: check its node now and then (a scan costs ~0.3 ms, so
-                // never per tick), and keep our greeting deliverable for a controller that
-                // starts again on this instance and takes over.
-                let now = now_ns();
-                if consecutive_misses == 5 || (in_failsafe && now - last_liveness > LIVENESS_CHECK_NS) {
-                    last_liveness = now;
-                    if link.peer_liveness() != PeerLiveness::Alive {
-                        seen_dead += 1;
-                    }
+                // A quiet controller: is its process still there (one system call by the pid of
+                // its greeting, no allocation)? A controller started again on this instance
+                // greets us; take it as the new peer, and keep our greeting deliverable for it.
+                if link.accept_new_peer().is_some() {
+                    peer_dead_noted = false;
+                }
+                if !peer_dead_noted && link.peer_liveness() != PeerLiveness::Alive {
+                    peer_dead_noted = true;
+                    seen_dead += 1;
                 }
                 if in_failsafe {
                     link.refresh_greeting();
@@ -316,8 +298,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             flags |= FLAG_SATURATED;
         }
         let m_computed = got.map_or(f64::NAN, |(c, _)| c.m);
-        let saturated = got.is_some_and(|(c, _)| c.header.flags & FLAG_SATURATED != 0);
-        let row = TraceRow::of(k, t, &truth, &r, w, applied, m_computed, saturated);
+        // Saturation as applied and measured here, never the controller's own flag.
+        let row = TraceRow::of(k, t, &truth, &r, w, applied, m_computed, flags & FLAG_SATURATED != 0);
         ticks_run += 1;
         let truth_msg = Truth {
             header: Header::new(k, flags, now_ns()),
@@ -394,8 +376,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
 /// Whether a rotor speed sits at one of its limits (17).
 #[inline]
 fn is_at_limit(act: &Actuator, w: f64) -> bool {
-    let tol = 1e-9 * act.omega_max;
-    (w - act.omega_min).abs() <= tol || (w - act.omega_max).abs() <= tol
+    act.at_limit(w)
 }
 
 /// Writes `plant.json`, `trace.csv` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.

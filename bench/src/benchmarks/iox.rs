@@ -30,8 +30,7 @@ pub struct IoxEchoArgs {
 pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
     common::signals::install();
     let _ = common::rt::setup(&super::free_realtime(), a.core);
-    let link = CtrlLink::open_ctrl(&a.instance)?;
-    link.handshake(VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
+    let link = CtrlLink::connect_ctrl(&a.instance, VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
     let mut since = now_ns();
     let mut idle = 0u32;
     loop {
@@ -59,8 +58,7 @@ pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
 pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
     let instance = format!("{}-iox", common::transport::fresh_instance());
     let mut helper = Helper::spawn("iox-echo", &[arg("--instance"), arg(&instance), arg("--core"), arg("1")])?;
-    let link = PlantLink::open_plant(&instance)?;
-    link.handshake(VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
+    let link = PlantLink::connect_plant(&instance, VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
     let mut rtt = LatencyHistogram::new();
     let state = common::State::default();
     let mut mark = common::alloc_count::allocations();

@@ -12,7 +12,7 @@ use clap::Args;
 use common::config::Config;
 use common::metrics::{MetricsAccumulator, TraceRow};
 use common::rt::{now_ns, LatencyHistogram};
-use common::wire::{Command, Header, Sample, FLAG_SATURATED, FLAG_STOP, PROTOCOL_VERSION};
+use common::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
 use common::Trajectory;
 use ctrl_proc::{AnyController, Controller};
 use plant_proc::lockstep::{judge, Verdict};
@@ -216,7 +216,7 @@ fn plant_loop(s: &impl Dgram, cfg: &Config, helper: Helper) -> Result<SockRun> {
         let c = loop {
             let n = s.recv_one(&mut buf).with_context(|| format!("no command for tick {k}"))?;
             let Some(c) = from_bytes::<Command>(&buf[..n]) else { bail!("datagram of {n} bytes for tick {k}") };
-            match judge(&c, k, &act) {
+            match judge(&c, k, sent, &act) {
                 Verdict::Accept => break c,
                 Verdict::Stale => {}
                 v => bail!("command for tick {k} refused: {v:?}"),
@@ -225,7 +225,8 @@ fn plant_loop(s: &impl Dgram, cfg: &Config, helper: Helper) -> Result<SockRun> {
         rtt.record(now_ns() - sent);
         let w = act.wrench(c.omega1, c.omega2);
         let truth = *plant.state();
-        let row = TraceRow::of(k, t, &truth, &r, w, (c.omega1, c.omega2), c.m, c.header.flags & FLAG_SATURATED != 0);
+        let sat = act.at_limit(c.omega1) || act.at_limit(c.omega2);
+        let row = TraceRow::of(k, t, &truth, &r, w, (c.omega1, c.omega2), c.m, sat);
         ticks_run += 1;
         if acc.push(&row).is_some() {
             break;

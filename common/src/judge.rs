@@ -1,0 +1,84 @@
+//! How the clock master judges a command before anything reaches the dynamics (or an ESC).
+//!
+//! One function for every clock master (the simulated plant, the ESC bridge, the socket
+//! baselines), so the rules cannot drift: a command is applied only when it answers the tick
+//! whose sample was published, was stamped no earlier than that sample, speaks our protocol
+//! version, and carries finite rotor speeds inside [Ω_idle, Ω_max]. Everything else is a
+//! [`Verdict`] that is counted by reason ([`crate::run::Rejections`]) and never applied.
+
+use crate::wire::{Command, FLAG_STOP, PROTOCOL_VERSION};
+use crate::Actuator;
+
+/// How a command is judged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// The answer to this tick, valid.
+    Accept,
+    /// An answer to an earlier tick: drop (counted as stale, not as rejected).
+    Stale,
+    /// A rotor speed is NaN or infinite.
+    NonFinite,
+    /// A rotor speed is outside [Ω_min, Ω_max].
+    OutOfRange,
+    /// A tick from the future.
+    FutureTick,
+    /// The right tick, but stamped before that tick's sample was published: it cannot answer it
+    /// (a controller labelling its answers one tick ahead, or a command queued in advance).
+    BeforeSample,
+    /// Another protocol version.
+    WrongVersion,
+    /// The controller says it stops.
+    PeerStop,
+}
+
+/// Judges command `c` against tick `k`, whose sample was published at `sample_stamp_ns`
+/// (CLOCK_MONOTONIC, the clock both processes stamp with).
+#[inline]
+pub fn judge(c: &Command, k: u64, sample_stamp_ns: u64, act: &Actuator) -> Verdict {
+    if c.header.version != PROTOCOL_VERSION {
+        Verdict::WrongVersion
+    } else if c.header.flags & FLAG_STOP != 0 {
+        Verdict::PeerStop
+    } else if c.header.tick < k {
+        Verdict::Stale
+    } else if c.header.tick > k {
+        Verdict::FutureTick
+    } else if c.header.stamp_ns < sample_stamp_ns {
+        Verdict::BeforeSample
+    } else if !c.omega1.is_finite() || !c.omega2.is_finite() {
+        Verdict::NonFinite
+    } else if !act.speed_in_range(c.omega1) || !act.speed_in_range(c.omega2) {
+        Verdict::OutOfRange
+    } else {
+        Verdict::Accept
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::wire::Header;
+
+    fn cmd(tick: u64, stamp: u64, w: f64) -> Command {
+        Command { header: Header::new(tick, 0, stamp), omega1: w, omega2: w, ..Default::default() }
+    }
+
+    #[test]
+    fn every_reason_is_told_apart() {
+        let act = Actuator::new(&crate::Config::default().plant);
+        let ok = 1500.0;
+        assert_eq!(judge(&cmd(5, 100, ok), 5, 100, &act), Verdict::Accept);
+        assert_eq!(judge(&cmd(4, 100, ok), 5, 100, &act), Verdict::Stale);
+        assert_eq!(judge(&cmd(6, 100, ok), 5, 100, &act), Verdict::FutureTick);
+        assert_eq!(judge(&cmd(5, 99, ok), 5, 100, &act), Verdict::BeforeSample);
+        assert_eq!(judge(&cmd(5, 100, f64::NAN), 5, 100, &act), Verdict::NonFinite);
+        assert_eq!(judge(&cmd(5, 100, 1e5), 5, 100, &act), Verdict::OutOfRange);
+        assert_eq!(judge(&cmd(5, 100, 10.0), 5, 100, &act), Verdict::OutOfRange);
+        let mut v = cmd(5, 100, ok);
+        v.header.version += 1;
+        assert_eq!(judge(&v, 5, 100, &act), Verdict::WrongVersion);
+        let mut s = cmd(5, 100, ok);
+        s.header.flags = FLAG_STOP;
+        assert_eq!(judge(&s, 5, 100, &act), Verdict::PeerStop);
+    }
+}
