@@ -10,7 +10,12 @@ use bench::launcher::{resolve_config, FlyOptions};
 use bench::sim::{fly, Keep};
 use common::config::ControllerKind;
 use common::metrics::TRACE_HEADER;
-use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_with_watchdog};
+use common::transport::Role;
+use common::wire::FLAG_FAILSAFE;
+use integration::{
+    gentle, instance, json, quadstep, run, scratch, serial, wait_for_greeting, wait_for_tick, wait_with_watchdog,
+    TruthWatch,
+};
 
 const LIMIT: Duration = Duration::from_secs(120);
 
@@ -44,12 +49,14 @@ const RT_3S: [&str; 4] = ["--set", "lockstep.pace=realtime", "--set", "sim.durat
 fn killed_controller_failsafe_then_a_new_controller_takes_over() {
     let _g = serial();
     let (inst, out) = (instance("kill-ctrl"), scratch("kill-ctrl"));
+    let mut watch = TruthWatch::open(&inst);
     let plant = spawn_role("plant", &inst, &out, &RT_3S);
     let mut ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
-    std::thread::sleep(Duration::from_millis(700));
+    watch.tick(700, LIMIT);
     signal(&ctrl, libc::SIGKILL);
     let _ = ctrl.wait();
-    std::thread::sleep(Duration::from_millis(300));
+    // The plant has noticed: its truth says failsafe.
+    watch.until(LIMIT, "failsafe", |t| t.header.flags & FLAG_FAILSAFE != 0);
     let ctrl2 = spawn_role("ctrl", &inst, &out, &RT_3S);
     let p = wait_with_watchdog(plant, LIMIT);
     let c2 = wait_with_watchdog(ctrl2, LIMIT);
@@ -62,8 +69,12 @@ fn killed_controller_failsafe_then_a_new_controller_takes_over() {
     assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
     assert!(n("failsafe_entries") >= 1 && n("failsafe_ticks") > 0, "{r}");
     assert!(n("failsafe_exits") >= 1, "the new controller took over: {r}");
-    assert_eq!(r["in_failsafe_at_end"], false);
-    assert!(n("controller_seen_dead") >= 1, "the dead controller was noticed: {r}");
+    assert_eq!(n("controller_seen_dead"), 1, "the dead controller was noticed, once: {r}");
+    // Misses, failsafe and a dead peer allocate nothing of ours; the new controller's ports cost
+    // iceoryx2 a connection set-up once (~200 allocations: shared-memory names and segments,
+    // measured with a backtrace per allocation). Node scans per miss cost ~20 per missed tick.
+    let extra = n("allocations_in_loop") - n("loans_in_loop");
+    assert!(extra < 1000, "{extra} allocations beyond the loans: {r}");
     let rows = trace_rows(&out);
     assert_eq!(rows.len(), 3001);
     assert_finite(&rows);
@@ -72,14 +83,41 @@ fn killed_controller_failsafe_then_a_new_controller_takes_over() {
 }
 
 #[test]
+fn killed_controller_without_a_successor_failsafe_to_the_end_allocates_nothing_of_ours() {
+    let _g = serial();
+    let (inst, out) = (instance("kill-alone"), scratch("kill-alone"));
+    let mut watch = TruthWatch::open(&inst);
+    let plant = spawn_role("plant", &inst, &out, &RT_3S);
+    let mut ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
+    watch.tick(700, LIMIT);
+    signal(&ctrl, libc::SIGKILL);
+    let _ = ctrl.wait();
+    let p = wait_with_watchdog(plant, LIMIT);
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "{e}");
+    assert!(e.contains("controller") && e.contains("died"), "{e}");
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(r["ending"], "peer_dead", "flew to the end in failsafe without a controller: {r}");
+    assert_eq!(n("ticks"), 3001);
+    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
+    assert_eq!(r["in_failsafe_at_end"], true);
+    assert_eq!(n("controller_seen_dead"), 1, "{r}");
+    assert_eq!(n("allocations_in_loop"), n("loans_in_loop"), "misses, failsafe and a dead peer: {r}");
+    assert_eq!(trace_rows(&out).len(), 3001);
+}
+
+#[test]
 fn stopped_controller_misses_are_counted_stale_commands_dropped_and_tracking_recovers() {
     let _g = serial();
     let (inst, out) = (instance("stop-ctrl"), scratch("stop-ctrl"));
+    let mut watch = TruthWatch::open(&inst);
     let plant = spawn_role("plant", &inst, &out, &RT_3S);
     let ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
-    std::thread::sleep(Duration::from_millis(900));
+    watch.tick(900, LIMIT);
     signal(&ctrl, libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(50));
+    // Stopped until the plant has gone into failsafe (≥ 20 misses in a row), however long that takes.
+    watch.until(LIMIT, "failsafe", |t| t.header.flags & FLAG_FAILSAFE != 0);
     signal(&ctrl, libc::SIGCONT);
     let p = wait_with_watchdog(plant, LIMIT);
     let c = wait_with_watchdog(ctrl, LIMIT);
@@ -87,11 +125,12 @@ fn stopped_controller_misses_are_counted_stale_commands_dropped_and_tracking_rec
     let r = json(&out.join("plant.json"));
     let n = |k: &str| r[k].as_u64().unwrap();
     assert_eq!(n("on_time") + n("deadline_misses"), n("ticks"));
-    assert!(n("deadline_misses") >= 20, "a 50 ms stop misses ticks: {r}");
+    assert!(n("deadline_misses") >= 20, "a stop until failsafe misses ≥ 20 ticks: {r}");
     assert!(n("stale_commands") >= 1, "answers to old samples are dropped: {r}");
-    assert!(n("failsafe_entries") >= 1, "50 ms of silence is more than 20 misses: {r}");
-    assert_eq!(n("failsafe_exits"), n("failsafe_entries"), "and the plant left failsafe again: {r}");
-    assert_eq!(r["in_failsafe_at_end"], false);
+    assert!(n("failsafe_entries") >= 1, "{r}");
+    assert!(n("failsafe_exits") >= 1, "and the plant left failsafe again: {r}");
+    assert_eq!(n("controller_seen_dead"), 0, "a stopped controller is alive: {r}");
+    assert_eq!(n("allocations_in_loop"), n("loans_in_loop"), "misses and failsafe allocate nothing: {r}");
     let rows = trace_rows(&out);
     assert_finite(&rows);
     // Columns: t,x,z,theta,x_d,z_d,…; the last 0.5 s track again.
@@ -104,9 +143,10 @@ fn stopped_controller_misses_are_counted_stale_commands_dropped_and_tracking_rec
 fn killed_plant_makes_the_controller_exit_non_zero_with_its_outputs() {
     let _g = serial();
     let (inst, out) = (instance("kill-plant"), scratch("kill-plant"));
+    let mut watch = TruthWatch::open(&inst);
     let mut plant = spawn_role("plant", &inst, &out, &RT_3S);
     let ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
-    std::thread::sleep(Duration::from_millis(700));
+    watch.tick(700, LIMIT);
     signal(&plant, libc::SIGKILL);
     let _ = plant.wait();
     let c = wait_with_watchdog(ctrl, LIMIT);
@@ -116,6 +156,7 @@ fn killed_plant_makes_the_controller_exit_non_zero_with_its_outputs() {
     let r = json(&out.join("ctrl.json"));
     assert_eq!(r["ending"], "peer_dead");
     assert!(r["answered"].as_u64().unwrap() > 0);
+    assert_eq!(r["allocations_in_loop"], r["loans_in_loop"], "a dead plant costs no allocation: {r}");
     assert!(out.join("compute.hgrm").exists() && out.join("one_way.hgrm").exists());
 }
 
@@ -125,7 +166,7 @@ fn after_kill_9_of_both_a_fresh_run_on_the_same_instance_starts_cleanly() {
     let (inst, out) = (instance("kill-both"), scratch("kill-both"));
     let mut plant = spawn_role("plant", &inst, &out, &RT_3S);
     let mut ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
-    std::thread::sleep(Duration::from_millis(600));
+    wait_for_tick(&inst, 600, LIMIT);
     signal(&plant, libc::SIGKILL);
     signal(&ctrl, libc::SIGKILL);
     let _ = (plant.wait(), ctrl.wait());
@@ -143,7 +184,7 @@ fn a_second_plant_on_a_live_instance_is_refused() {
     let _g = serial();
     let (inst, out) = (instance("two-plants"), scratch("two-plants"));
     let first = spawn_role("plant", &inst, &out, &["--set", "lockstep.startup_timeout_ms=3000"]);
-    std::thread::sleep(Duration::from_millis(300));
+    wait_for_greeting(&inst, Role::Plant, LIMIT);
     let second = spawn_role("plant", &inst, &scratch("two-plants-2"), &[]);
     let s = wait_with_watchdog(second, LIMIT);
     let e = String::from_utf8_lossy(&s.stderr);
@@ -157,7 +198,7 @@ fn a_second_controller_on_a_live_instance_is_refused() {
     let _g = serial();
     let (inst, out) = (instance("two-ctrls"), scratch("two-ctrls"));
     let first = spawn_role("ctrl", &inst, &out, &["--set", "lockstep.startup_timeout_ms=3000"]);
-    std::thread::sleep(Duration::from_millis(300));
+    wait_for_greeting(&inst, Role::Ctrl, LIMIT);
     let second = spawn_role("ctrl", &inst, &scratch("two-ctrls-2"), &[]);
     let s = wait_with_watchdog(second, LIMIT);
     let e = String::from_utf8_lossy(&s.stderr);
@@ -172,7 +213,7 @@ fn sigterm_to_the_controller_stops_both_with_their_outputs() {
     let (inst, out) = (instance("term-ctrl"), scratch("term-ctrl"));
     let plant = spawn_role("plant", &inst, &out, &RT_3S);
     let ctrl = spawn_role("ctrl", &inst, &out, &RT_3S);
-    std::thread::sleep(Duration::from_millis(900));
+    wait_for_tick(&inst, 900, LIMIT);
     signal(&ctrl, libc::SIGTERM);
     let c = wait_with_watchdog(ctrl, LIMIT);
     let p = wait_with_watchdog(plant, LIMIT);
@@ -234,9 +275,10 @@ fn sigint_to_the_launcher_stops_cleanly_with_complete_outputs() {
     let _g = serial();
     let out = scratch("sigint");
     let mut c = quadstep!();
-    c.args(["fly", "--instance", &instance("sigint"), "--ticks", "8000", "--out"]).arg(&out).args(gentle());
+    let inst = instance("sigint");
+    c.args(["fly", "--instance", &inst, "--ticks", "8000", "--out"]).arg(&out).args(gentle());
     let child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    std::thread::sleep(Duration::from_millis(2500));
+    wait_for_tick(&inst, 2000, LIMIT);
     signal(&child, libc::SIGINT);
     let o = wait_with_watchdog(child, LIMIT);
     assert_eq!(o.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&o.stderr));

@@ -45,8 +45,51 @@ pub fn serial() -> SerialGuard {
     SerialGuard { _file: file }
 }
 
+/// A subscriber to an instance's truth stream, opened *before* the clock master starts so that
+/// its connection is set up before the loop (a subscriber that joins mid-run makes iceoryx2 set
+/// up a connection, with allocations, inside the plant's tick). The synchronisation point of the
+/// process tests: wait for a tick seen, never for a time.
+pub struct TruthWatch {
+    instance: String,
+    monitor: common::transport::TruthMonitor,
+}
+
+impl TruthWatch {
+    /// Subscribes to `quadstep/<instance>/truth` (creating the service if no one has yet).
+    pub fn open(instance: &str) -> Self {
+        let monitor = common::transport::TruthMonitor::open(instance)
+            .unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
+        Self { instance: instance.to_string(), monitor }
+    }
+
+    /// Waits until the newest truth message satisfies `pred`; panics after `limit`.
+    pub fn until(
+        &mut self,
+        limit: Duration,
+        what: &str,
+        mut pred: impl FnMut(&common::wire::Truth) -> bool,
+    ) -> common::wire::Truth {
+        let start = Instant::now();
+        loop {
+            if let Some(t) = self.monitor.latest() {
+                if pred(&t) {
+                    return t;
+                }
+            }
+            assert!(start.elapsed() < limit, "{what}: not seen on {}'s truth stream within {limit:?}", self.instance);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// Waits until tick `tick` (or a later one) has been seen; panics after `limit`.
+    pub fn tick(&mut self, tick: u64, limit: Duration) -> common::wire::Truth {
+        self.until(limit, &format!("tick {tick}"), |t| t.header.tick >= tick)
+    }
+}
+
 /// Waits until the truth stream of `instance` shows tick `tick` (or later), i.e. the clock master
-/// has run that far; panics after `limit`. The synchronisation point of the process tests.
+/// has run that far; panics after `limit`. Joins mid-run: prefer [`TruthWatch`] opened before the
+/// processes start where the test counts allocations.
 pub fn wait_for_tick(instance: &str, tick: u64, limit: Duration) -> common::wire::Truth {
     let start = Instant::now();
     let mut m =
@@ -60,6 +103,12 @@ pub fn wait_for_tick(instance: &str, tick: u64, limit: Duration) -> common::wire
         assert!(start.elapsed() < limit, "tick {tick} not seen on {instance}'s truth stream within {limit:?}");
         std::thread::sleep(Duration::from_millis(1));
     }
+}
+
+/// Waits until the `role` process on `instance` has greeted (it is up and holds its role).
+pub fn wait_for_greeting(instance: &str, role: common::transport::Role, limit: Duration) -> common::wire::Hello {
+    common::transport::wait_for_greeting(instance, role, limit)
+        .unwrap_or_else(|e| panic!("no greeting of the {} on {instance}: {e}", role.name()))
 }
 
 /// Waits until the truth stream of `instance` satisfies `pred` on its newest message; panics after `limit`.

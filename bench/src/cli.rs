@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::launcher::{fly, summary_text, FlyOptions};
+use crate::launcher::{launch, summary_text, FlyOptions};
 use crate::report::{table3_text, SeedSummary};
 use crate::sim::Keep;
 use anyhow::{bail, Context, Result};
@@ -257,15 +257,14 @@ fn fly_cmd(
         progress: !json && !quiet,
         report_every: None,
     };
-    let r = fly(&opts)?;
+    // Whatever died, the report is written and printed; the exit code says what happened.
+    let r = launch(&opts)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         print!("{}", summary_text(&r));
     }
-    let code = |c: Option<i32>| c.unwrap_or(1);
-    let worst = if r.interrupted { common::run::EXIT_SIGNAL as i32 } else { code(r.plant_exit).max(code(r.ctrl_exit)) };
-    Ok(ExitCode::from(worst.clamp(0, 255) as u8))
+    Ok(ExitCode::from(r.exit_code()))
 }
 
 fn replay_cmd(dir: &std::path::Path, json: bool) -> Result<ExitCode> {
@@ -349,23 +348,25 @@ fn soak_cmd(cfg: ConfigArgs, duration: f64, every: f64, out: Option<PathBuf>, js
         report_every: Some(std::time::Duration::from_secs_f64(every)),
         ..Default::default()
     };
-    let r = fly(&opts)?;
+    let r = launch(&opts)?;
     if json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
         print!("{}", summary_text(&r));
         if let (Some(a), Some(b)) = (r.status.first(), r.status.last()) {
-            let d = |x: Option<u64>, y: Option<u64>| y.unwrap_or(0) as i64 - x.unwrap_or(0) as i64;
+            // A process that died has no RSS in the later lines: no number is made up for it.
+            let d = |x: Option<u64>, y: Option<u64>| match (x, y) {
+                (Some(x), Some(y)) => format!("{:+}", y as i64 - x as i64),
+                _ => "unknown".to_string(),
+            };
             println!(
-                "soak: RSS change from the first to the last status line: plant {:+} KiB, ctrl {:+} KiB",
+                "soak: RSS change from the first to the last status line: plant {} KiB, ctrl {} KiB",
                 d(a.rss_plant_kib, b.rss_plant_kib),
                 d(a.rss_ctrl_kib, b.rss_ctrl_kib)
             );
         }
     }
-    let code = |c: Option<i32>| c.unwrap_or(1);
-    let worst = if r.interrupted { common::run::EXIT_SIGNAL as i32 } else { code(r.plant_exit).max(code(r.ctrl_exit)) };
-    Ok(ExitCode::from(worst.clamp(0, 255) as u8))
+    Ok(ExitCode::from(r.exit_code()))
 }
 
 /// Parses the command line and runs it; returns the process exit code.
@@ -392,6 +393,10 @@ pub fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => {
             eprintln!("quadstep: {e:#}");
+            // A process that refused to start (4), refused its config (2) or died (3) passes its code through.
+            if let Some(x) = e.chain().find_map(|c| c.downcast_ref::<crate::launcher::ExitError>()) {
+                return ExitCode::from(x.code);
+            }
             let config_error = e.chain().any(|c| c.downcast_ref::<common::ConfigError>().is_some());
             ExitCode::from(if config_error { common::run::EXIT_CONFIG } else { common::run::EXIT_OTHER })
         }

@@ -1,18 +1,30 @@
 //! The launcher behind `quadstep fly`: resolves the config, starts the plant
 //! and the controller as two processes (re-executing this binary in its
 //! `plant` and `ctrl` roles, which call the same library entry points as the
-//! `plant-proc` and `ctrl-proc` binaries), waits for both under a watchdog,
-//! and merges what both wrote into one report.
+//! `plant-proc` and `ctrl-proc` binaries), forwards their stderr, waits for
+//! both under a watchdog, and merges what both wrote into one report.
+//!
+//! Whatever died, the report is written: a process killed by a signal or that
+//! ended without its result is marked dead in `report.json`, its figures are
+//! null, and the outputs of the side that lived are drawn. A process that
+//! refused to start (exit 4, or 2 for its config) makes the launcher stop the
+//! other and exit with the same code and the refusing process's reason.
 
+use std::collections::VecDeque;
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::ExitStatusExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus};
+use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use common::config::{Config, ControllerKind, Pace, WaitStrategy};
 use common::rt::{Granted, Percentiles};
-use common::run::{CtrlResult, PlantResult};
+use common::run::{CtrlResult, PlantResult, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_SIGNAL};
 use serde::Serialize;
+
+use crate::outputs::RunOutputs;
 
 /// What `quadstep fly` was asked to do.
 #[derive(Debug, Clone, Default)]
@@ -64,37 +76,40 @@ pub fn rss_kib(pid: u32) -> Option<u64> {
     s.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// The latency histograms of a run, percentiles in ns.
+/// The latency histograms of a run, percentiles in ns (`T = Option<Percentiles>` in `report.json`,
+/// where a histogram of a process that died is absent).
 #[derive(Debug, Clone, Serialize)]
-pub struct Latencies {
+pub struct Latencies<T = Percentiles> {
     /// Controller: sample received → command published.
-    pub compute: Percentiles,
+    pub compute: T,
     /// Plant: sample published → command received.
-    pub round_trip: Percentiles,
+    pub round_trip: T,
     /// Controller: sample stamp → receipt.
-    pub one_way: Percentiles,
+    pub one_way: T,
     /// Plant: wake − t_k (real-time pace).
-    pub wake_lateness: Percentiles,
+    pub wake_lateness: T,
     /// Plant: deadline − command arrival (real-time pace).
-    pub slack: Percentiles,
+    pub slack: T,
 }
 
-/// The real-time set-up of both processes.
+/// The real-time set-up of both processes (`B = Option<bool>`, `G = Option<Granted>` in
+/// `report.json`, where the set-up of a process that died is unknown).
 #[derive(Debug, Clone, Serialize)]
-pub struct RealtimeReport {
+pub struct RealtimeReport<B = bool, G = Granted> {
     /// Both processes pinned.
-    pub pinned: bool,
+    pub pinned: B,
     /// Both granted SCHED_FIFO.
-    pub sched_fifo: bool,
+    pub sched_fifo: B,
     /// Both granted mlockall.
-    pub mlockall: bool,
+    pub mlockall: B,
     /// The plant's steps.
-    pub plant: Granted,
+    pub plant: G,
     /// The controller's steps.
-    pub ctrl: Granted,
+    pub ctrl: G,
 }
 
-/// `report.json`: one run of both processes.
+/// One run in which both processes lived and wrote their results: what `compare` and `bench`
+/// read ([`fly`]). `report.json` is a [`RunReport`], which also represents a side that died.
 #[derive(Debug, Clone, Serialize)]
 pub struct FlyReport {
     /// Controller name.
@@ -140,6 +155,247 @@ pub struct FlyReport {
     /// Periodic status lines (`report_every`).
     pub status: Vec<StatusLine>,
 }
+
+/// How one child process ended, as the launcher saw it.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessReport {
+    /// Its pid.
+    pub pid: u32,
+    /// Its exit code, when it exited (rather than being killed by a signal).
+    pub exit_code: Option<i32>,
+    /// The signal that killed it, by name (e.g. "SIGKILL"), when one did.
+    pub signal: Option<String>,
+    /// That signal was sent by the launcher (its watchdog, forwarding SIGINT/SIGTERM, or stopping
+    /// the peer of a process that refused to start).
+    pub killed_by_launcher: bool,
+    /// Its result file (`plant.json` or `ctrl.json`).
+    pub result_file: String,
+    /// It left no readable result file.
+    pub result_missing: bool,
+    /// Why its result file could not be read, when it exists but did not read back.
+    pub result_error: Option<String>,
+    /// It died: killed by a signal the launcher did not send, or ended without its result.
+    pub died: bool,
+    /// Its last lines on stderr (forwarded to the launcher's stderr as they came).
+    pub stderr_tail: Vec<String>,
+}
+
+impl ProcessReport {
+    /// "DIED (SIGKILL)", "KILLED by the launcher (SIGKILL)", "DIED (exit 1)", or "exit 0".
+    pub fn state(&self) -> String {
+        match (&self.signal, self.exit_code) {
+            (Some(s), _) if self.killed_by_launcher => format!("KILLED by the launcher ({s})"),
+            (Some(s), _) => format!("DIED ({s})"),
+            (None, Some(c)) if self.died => format!("DIED (exit {c})"),
+            (None, Some(c)) => format!("exit {c}"),
+            (None, None) => "DIED".to_string(),
+        }
+    }
+
+    fn killed_by_foreign_signal(&self) -> bool {
+        self.signal.is_some() && !self.killed_by_launcher
+    }
+}
+
+/// Both children of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct Processes {
+    /// The plant process.
+    pub plant: ProcessReport,
+    /// The controller process.
+    pub ctrl: ProcessReport,
+}
+
+/// `report.json`: one run of both processes. A process that died without its results has
+/// `null` results (`plant`/`ctrl`) and `null` in every figure that only it measured: the flight
+/// metrics and tick accounting come from what the plant applied and measured, never from the
+/// controller's telemetry. `processes` says how each process ended.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunReport {
+    /// Controller name.
+    pub controller: &'static str,
+    /// free or realtime.
+    pub pace: &'static str,
+    /// Wait strategy (plant/ctrl when they differ, else one word).
+    pub wait: String,
+    /// The iceoryx2 instance.
+    pub instance: String,
+    /// Ticks run (plant).
+    pub ticks: Option<u64>,
+    /// x-RMSE of the true flight (m) (plant).
+    pub rmse_x: Option<f64>,
+    /// z-RMSE (m) (plant).
+    pub rmse_z: Option<f64>,
+    /// Commands that arrived in time (plant).
+    pub on_time: Option<u64>,
+    /// Deadline misses, command held (plant).
+    pub deadline_misses: Option<u64>,
+    /// Stale commands dropped (plant).
+    pub stale_commands: Option<u64>,
+    /// Latency percentiles (ns), each from the process that measured it.
+    pub latency_ns: Latencies<Option<Percentiles>>,
+    /// Real-time set-up (`pinned` etc. are null when unknown).
+    pub realtime: RealtimeReport<Option<bool>, Option<Granted>>,
+    /// Ticks per second of the loop (plant).
+    pub ticks_per_s: Option<f64>,
+    /// Simulated time over wall time (plant).
+    pub realtime_factor: Option<f64>,
+    /// The plant's full result; null when it left none.
+    pub plant: Option<PlantResult>,
+    /// The controller's full result; null when it left none.
+    pub ctrl: Option<CtrlResult>,
+    /// Exit code of the plant (null when a signal killed it).
+    pub plant_exit: Option<i32>,
+    /// Exit code of the controller (null when a signal killed it).
+    pub ctrl_exit: Option<i32>,
+    /// How each process ended.
+    pub processes: Processes,
+    /// What the launcher drew from the records (null until written).
+    pub outputs: Option<RunOutputs>,
+    /// The run folder.
+    pub out: PathBuf,
+    /// The launcher was stopped by SIGINT/SIGTERM (and told both processes).
+    pub interrupted: bool,
+    /// Periodic status lines (`report_every`).
+    pub status: Vec<StatusLine>,
+}
+
+/// Both of a three-valued "and": false when either is known false, unknown when one is unknown.
+fn and3(a: Option<bool>, b: Option<bool>) -> Option<bool> {
+    match (a, b) {
+        (Some(false), _) | (_, Some(false)) => Some(false),
+        (Some(true), Some(true)) => Some(true),
+        _ => None,
+    }
+}
+
+impl RunReport {
+    /// The exit code of `quadstep fly` for this run: 5 when the launcher was interrupted, 3 when a
+    /// process died by a signal the launcher did not send, else the worst exit code of the two
+    /// (0 done, 3 peer died, 5 signal, 6 peer stopped; 1 for an unknown code or a missing result).
+    pub fn exit_code(&self) -> u8 {
+        if self.interrupted {
+            return EXIT_SIGNAL;
+        }
+        let procs = [&self.processes.plant, &self.processes.ctrl];
+        if procs.iter().any(|p| p.killed_by_foreign_signal()) {
+            return EXIT_PEER_DEAD;
+        }
+        procs
+            .iter()
+            .map(|p| {
+                let c = match p.exit_code {
+                    Some(c) if (0..=6).contains(&c) => c as u8,
+                    _ => EXIT_OTHER,
+                };
+                if p.result_missing {
+                    c.max(EXIT_OTHER)
+                } else {
+                    c
+                }
+            })
+            .max()
+            .unwrap_or(EXIT_OTHER)
+    }
+
+    /// "the plant DIED (SIGKILL), no results" for each process without results; empty when both wrote theirs.
+    pub fn dead_sides(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        for (name, p) in [("the plant", &self.processes.plant), ("the controller", &self.processes.ctrl)] {
+            if p.died {
+                let what = if p.result_missing { "no results" } else { "after writing its results" };
+                v.push(format!("{name} {}, {what}", p.state()));
+            }
+        }
+        v
+    }
+
+    /// The run as a [`FlyReport`] when both processes wrote their results; otherwise an
+    /// [`ExitError`] with this run's exit code (3 when a process died by a signal) naming the dead side.
+    pub fn complete(self) -> Result<FlyReport, ExitError> {
+        let code = self.exit_code().max(EXIT_OTHER);
+        let dead = self.dead_sides();
+        let RunReport {
+            controller,
+            pace,
+            wait,
+            instance,
+            ticks_per_s,
+            realtime_factor,
+            plant,
+            ctrl,
+            plant_exit,
+            ctrl_exit,
+            out,
+            interrupted,
+            status,
+            ..
+        } = self;
+        let (Some(p), Some(c)) = (plant, ctrl) else {
+            return Err(ExitError {
+                code,
+                message: format!(
+                    "{controller} flight in {}: {}; report.json and what the other side wrote are there",
+                    out.display(),
+                    if dead.is_empty() { "a process left no results".to_string() } else { dead.join("; ") }
+                ),
+            });
+        };
+        Ok(FlyReport {
+            controller,
+            pace,
+            wait,
+            instance,
+            ticks: p.ticks,
+            rmse_x: p.metrics.rmse_x,
+            rmse_z: p.metrics.rmse_z,
+            on_time: p.on_time,
+            deadline_misses: p.deadline_misses,
+            stale_commands: p.stale_commands,
+            latency_ns: Latencies {
+                compute: c.compute,
+                round_trip: p.round_trip,
+                one_way: c.one_way,
+                wake_lateness: p.wake_lateness,
+                slack: p.slack,
+            },
+            realtime: RealtimeReport {
+                pinned: p.realtime.pinned && c.realtime.pinned,
+                sched_fifo: p.realtime.sched_fifo && c.realtime.sched_fifo,
+                mlockall: p.realtime.mlockall && c.realtime.mlockall,
+                plant: p.realtime.clone(),
+                ctrl: c.realtime.clone(),
+            },
+            ticks_per_s: ticks_per_s.unwrap_or(0.0),
+            realtime_factor: realtime_factor.unwrap_or(0.0),
+            plant: p,
+            ctrl: c,
+            plant_exit,
+            ctrl_exit,
+            out,
+            interrupted,
+            status,
+        })
+    }
+}
+
+/// An error that ends `quadstep` with its own exit code: a process refused to start (4, with its
+/// reason), a process refused its config (2), a process died (3).
+#[derive(Debug, Clone)]
+pub struct ExitError {
+    /// The exit code.
+    pub code: u8,
+    /// What happened.
+    pub message: String,
+}
+
+impl std::fmt::Display for ExitError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for ExitError {}
 
 /// Resolves the config of a `fly`: file, `--set`s, then the flags.
 pub fn resolve_config(o: &FlyOptions) -> Result<Config> {
@@ -197,35 +453,281 @@ pub fn default_out_dir(kind: ControllerKind) -> PathBuf {
     ))
 }
 
-fn spawn_role(role: &str, instance: &str, config: &Path, out: &Path) -> Result<Child> {
-    let exe = std::env::current_exe().context("locating the quadstep binary")?;
-    Command::new(exe)
-        .arg(role)
-        .args(["--instance", instance])
-        .arg("--config")
-        .arg(config)
-        .arg("--out")
-        .arg(out)
-        .spawn()
-        .with_context(|| format!("starting the {role} process"))
+/// Lines of each child's stderr kept for the report and for a refusal's reason.
+const STDERR_TAIL: usize = 20;
+
+/// How long a process is given to stop on SIGTERM (when its peer refused to start) before SIGKILL.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// The name of a signal ("SIGKILL"), or "signal N".
+pub fn signal_name(sig: i32) -> String {
+    let name = match sig {
+        libc::SIGHUP => "SIGHUP",
+        libc::SIGINT => "SIGINT",
+        libc::SIGQUIT => "SIGQUIT",
+        libc::SIGILL => "SIGILL",
+        libc::SIGTRAP => "SIGTRAP",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGFPE => "SIGFPE",
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGUSR1 => "SIGUSR1",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGUSR2 => "SIGUSR2",
+        libc::SIGPIPE => "SIGPIPE",
+        libc::SIGALRM => "SIGALRM",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGXCPU => "SIGXCPU",
+        libc::SIGXFSZ => "SIGXFSZ",
+        libc::SIGSYS => "SIGSYS",
+        _ => return format!("signal {sig}"),
+    };
+    name.to_string()
 }
 
-fn kill(child: &mut Child) {
-    let _ = child.kill();
-    let _ = child.wait();
+/// One child process of the launcher: its stderr forwarded line by line (the last lines kept),
+/// the signals the launcher sent it, and its exit status once reaped.
+struct Proc {
+    role: &'static str,
+    /// "the plant" / "the controller".
+    name: &'static str,
+    child: Child,
+    status: Option<ExitStatus>,
+    sent: Vec<i32>,
+    tail: Arc<Mutex<VecDeque<String>>>,
+    reader: Option<std::thread::JoinHandle<()>>,
 }
 
-/// Launches both processes for one flight and returns the merged report.
-pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
+/// Copies a child's stderr to ours line by line and keeps its last [`STDERR_TAIL`] lines.
+fn forward_stderr(pipe: ChildStderr, tail: &Mutex<VecDeque<String>>) {
+    let mut r = BufReader::new(pipe);
+    let mut buf = Vec::new();
+    loop {
+        buf.clear();
+        match r.read_until(b'\n', &mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(_) => {
+                {
+                    let mut e = std::io::stderr().lock();
+                    let _ = e.write_all(&buf);
+                    if !buf.ends_with(b"\n") {
+                        let _ = e.write_all(b"\n");
+                    }
+                }
+                let line = String::from_utf8_lossy(&buf).trim_end().to_string();
+                if !line.is_empty() {
+                    let mut t = tail.lock().unwrap_or_else(|e| e.into_inner());
+                    if t.len() == STDERR_TAIL {
+                        t.pop_front();
+                    }
+                    t.push_back(line);
+                }
+            }
+        }
+    }
+}
+
+impl Proc {
+    fn spawn(role: &'static str, instance: &str, config: &Path, out: &Path) -> Result<Self> {
+        let exe = std::env::current_exe().context("locating the quadstep binary")?;
+        let mut child = Command::new(exe)
+            .arg(role)
+            .args(["--instance", instance])
+            .arg("--config")
+            .arg(config)
+            .arg("--out")
+            .arg(out)
+            .stderr(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("starting the {role} process"))?;
+        let tail = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL)));
+        let reader = match child.stderr.take() {
+            Some(pipe) => {
+                let t = Arc::clone(&tail);
+                match std::thread::Builder::new().name(format!("{role}-stderr")).spawn(move || forward_stderr(pipe, &t))
+                {
+                    Ok(h) => Some(h),
+                    Err(e) => {
+                        let _ = child.kill();
+                        let _ = child.wait();
+                        return Err(e).with_context(|| format!("forwarding the {role} process's stderr"));
+                    }
+                }
+            }
+            None => None,
+        };
+        let name = if role == "plant" { "the plant" } else { "the controller" };
+        Ok(Self { role, name, child, status: None, sent: Vec::new(), tail, reader })
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    fn result_file(&self) -> String {
+        format!("{}.json", self.role)
+    }
+
+    fn poll(&mut self) -> Result<Option<ExitStatus>> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().with_context(|| format!("waiting for the {} process", self.role))?;
+        }
+        Ok(self.status)
+    }
+
+    fn running(&self) -> bool {
+        self.status.is_none()
+    }
+
+    /// Sends `sig` unless the process was already reaped (so its pid cannot have been reused).
+    fn signal(&mut self, sig: i32) {
+        if self.running() {
+            // SAFETY: signalling our own child by pid; it is not reaped yet, so the pid is still ours.
+            unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+            self.sent.push(sig);
+        }
+    }
+
+    fn kill(&mut self) {
+        self.signal(libc::SIGKILL);
+        if self.running() {
+            self.status = self.child.wait().ok();
+        }
+    }
+
+    /// SIGTERM, then SIGKILL when it has not stopped within `grace`.
+    fn stop(&mut self, grace: Duration) {
+        self.signal(libc::SIGTERM);
+        let t = Instant::now();
+        while self.running() && t.elapsed() < grace {
+            if self.poll().is_err() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.kill();
+    }
+
+    /// Exited with 2 (config) or 4 (start-up refused) by itself, without its result: it refused to start.
+    fn refused(&self, out: &Path) -> Option<u8> {
+        let code = self.status?.code()?;
+        let startup = [common::run::EXIT_CONFIG, common::run::EXIT_STARTUP];
+        let c = startup.into_iter().find(|&c| i32::from(c) == code)?;
+        (self.sent.is_empty() && !out.join(self.result_file()).exists()).then_some(c)
+    }
+
+    fn died_by_foreign_signal(&self) -> bool {
+        self.status.and_then(|s| s.signal()).is_some_and(|sig| !self.sent.contains(&sig))
+    }
+
+    /// Its last lines on stderr (waits for the forwarding thread, which ends with the process).
+    fn stderr_tail(&mut self) -> Vec<String> {
+        if !self.running() {
+            if let Some(h) = self.reader.take() {
+                let _ = h.join();
+            }
+        }
+        self.tail.lock().unwrap_or_else(|e| e.into_inner()).iter().cloned().collect()
+    }
+
+    /// Its last line on stderr, or what it did without one.
+    fn reason(&mut self) -> String {
+        let code = self.status.and_then(|s| s.code()).map_or("?".to_string(), |c| c.to_string());
+        match self.stderr_tail().pop() {
+            Some(line) => line,
+            None => format!("{} exited {code} at start-up and said nothing on stderr", self.name),
+        }
+    }
+
+    fn report(&mut self, result_missing: bool, result_error: Option<String>) -> ProcessReport {
+        let signal = self.status.and_then(|s| s.signal());
+        let killed_by_launcher = signal.is_some_and(|s| self.sent.contains(&s));
+        ProcessReport {
+            pid: self.pid(),
+            exit_code: self.status.and_then(|s| s.code()),
+            signal: signal.map(signal_name),
+            killed_by_launcher,
+            result_file: self.result_file(),
+            result_missing,
+            result_error,
+            died: result_missing || (signal.is_some() && !killed_by_launcher),
+            stderr_tail: self.stderr_tail(),
+        }
+    }
+}
+
+impl Drop for Proc {
+    /// A child is never left behind, whatever error ended the launcher early.
+    fn drop(&mut self) {
+        if self.running() {
+            self.kill();
+        }
+    }
+}
+
+/// Reads a process's result file: the result, or none and why (none without a reason when it is absent).
+fn read_result<T: serde::de::DeserializeOwned>(path: &Path) -> (Option<T>, Option<String>) {
+    match std::fs::read_to_string(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => (None, None),
+        Err(e) => (None, Some(format!("reading {}: {e}", path.display()))),
+        Ok(t) => match serde_json::from_str(&t) {
+            Ok(v) => (Some(v), None),
+            Err(e) => (None, Some(format!("parsing {}: {e}", path.display()))),
+        },
+    }
+}
+
+/// The start-up refusal of one or both processes as the launcher's error: the refusing process's
+/// reason, exit code 4 (or 2 for a config error), after stopping the other one.
+fn refusal(plant: &mut Proc, ctrl: &mut Proc, out: &Path) -> ExitError {
+    let first = [plant.refused(out), ctrl.refused(out)];
+    // The other one would wait for its peer until its start-up timeout.
+    for p in [&mut *plant, &mut *ctrl] {
+        if p.running() {
+            p.stop(STOP_GRACE);
+        }
+    }
+    let mut parts = Vec::new();
+    let mut code = common::run::EXIT_STARTUP;
+    for (p, refused) in [(plant, first[0]), (ctrl, first[1])] {
+        match refused {
+            Some(c) => {
+                code = code.min(c);
+                let what = if c == common::run::EXIT_CONFIG { "refused its config" } else { "refused to start" };
+                let (name, reason) = (p.name, p.reason());
+                parts.push(format!("{name} {what} (exit {c}): {reason}"));
+            }
+            None if !p.sent.is_empty() => {
+                let said = match p.stderr_tail().pop() {
+                    Some(l) => format!(" (it said: {l})"),
+                    None => String::new(),
+                };
+                parts.push(format!("{} was stopped by the launcher{said}", p.name));
+            }
+            None => {
+                let state = p.report(!out.join(p.result_file()).exists(), None).state();
+                parts.push(format!("{} ended: {state}", p.name));
+            }
+        }
+    }
+    ExitError { code, message: parts.join("; ") }
+}
+
+/// Launches both processes for one flight and returns the run, whatever died: `report.json` and
+/// every output that can honestly be drawn from what exists are written first. Errors: a
+/// start-up refusal (an [`ExitError`] with exit code 4, or 2 for a config error, and the refusing
+/// process's reason), the watchdog (after writing what exists), or the launcher's own failures.
+pub fn launch(o: &FlyOptions) -> Result<RunReport> {
     let cfg = resolve_config(o)?;
     let kind = cfg.controller.kind;
     let out = o.out.clone().unwrap_or_else(|| default_out_dir(kind));
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let cfg_path = out.join("config.toml");
-    std::fs::write(&cfg_path, cfg.to_toml()).with_context(|| format!("writing {}", cfg_path.display()))?;
-    for f in ["plant.json", "ctrl.json"] {
+    // A file of an earlier run in this folder must never pass for one of this run.
+    for f in crate::outputs::run_files() {
         let _ = std::fs::remove_file(out.join(f));
     }
+    let cfg_path = out.join("config.toml");
+    std::fs::write(&cfg_path, cfg.to_toml()).with_context(|| format!("writing {}", cfg_path.display()))?;
     let instance = o.instance.clone().unwrap_or_else(common::transport::fresh_instance);
     let ticks = cfg.sim.ticks();
     let realtime = cfg.lockstep.pace == Pace::Realtime;
@@ -237,17 +739,17 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
         bail!("--timeout {timeout}: must be a positive number of seconds");
     }
     common::signals::install();
-    let mut ctrl = spawn_role("ctrl", &instance, &cfg_path, &out)?;
-    let mut plant = match spawn_role("plant", &instance, &cfg_path, &out) {
+    let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out)?;
+    let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out) {
         Ok(p) => p,
         Err(e) => {
-            kill(&mut ctrl);
+            ctrl.kill();
             return Err(e);
         }
     };
     let start = Instant::now();
-    let (mut ps, mut cs): (Option<ExitStatus>, Option<ExitStatus>) = (None, None);
     let mut forwarded = false;
+    let mut watchdog = false;
     use std::io::IsTerminal;
     let bar = (o.progress && std::io::stderr().is_terminal()).then(|| {
         let b = indicatif::ProgressBar::new(ticks);
@@ -264,7 +766,7 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
     };
     let mut status: Vec<StatusLine> = Vec::new();
     let mut next_status = o.report_every.map(|d| start + d);
-    while ps.is_none() || cs.is_none() {
+    loop {
         if let Some(m) = monitor.as_mut() {
             let latest = m.latest();
             if let (Some(b), Some(t)) = (&bar, latest) {
@@ -278,96 +780,132 @@ pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
                         t_s: start.elapsed().as_secs_f64(),
                         ticks: latest.map_or(0, |t| t.header.tick + 1),
                         deadline_misses: latest.map_or(0, |t| t.deadline_misses),
-                        rss_plant_kib: rss_kib(plant.id()),
-                        rss_ctrl_kib: rss_kib(ctrl.id()),
+                        rss_plant_kib: plant.running().then(|| rss_kib(plant.pid())).flatten(),
+                        rss_ctrl_kib: ctrl.running().then(|| rss_kib(ctrl.pid())).flatten(),
                     };
+                    let kib = |k: Option<u64>| k.map_or("-".to_string(), |k| k.to_string());
                     println!(
                         "[{:>7.0} s] ticks {:>10}  misses {:>6}  RSS plant {:>7} KiB  ctrl {:>7} KiB",
                         line.t_s,
                         line.ticks,
                         line.deadline_misses,
-                        line.rss_plant_kib.unwrap_or(0),
-                        line.rss_ctrl_kib.unwrap_or(0)
+                        kib(line.rss_plant_kib),
+                        kib(line.rss_ctrl_kib)
                     );
                     status.push(line);
                 }
             }
         }
-        if ps.is_none() {
-            ps = plant.try_wait()?;
-        }
-        if cs.is_none() {
-            cs = ctrl.try_wait()?;
-        }
+        plant.poll()?;
+        ctrl.poll()?;
         if let (Some(_), false) = (common::signals::received(), forwarded) {
-            // Ask both to stop cleanly; they write what they recorded.
-            for c in [&plant, &ctrl] {
-                // SAFETY: sending SIGTERM to our own child's pid.
-                unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
-            }
+            // Ask both to stop cleanly; they write what they recorded. (Checked before a refusal:
+            // a Ctrl-C in a terminal also reaches both processes, which may end during start-up.)
+            plant.signal(libc::SIGTERM);
+            ctrl.signal(libc::SIGTERM);
             forwarded = true;
         }
+        if !plant.running() && !ctrl.running() {
+            break;
+        }
+        // One side refused to start: do not let the other wait for it until its start-up timeout.
+        let refused = plant.refused(&out).is_some() || ctrl.refused(&out).is_some();
+        if refused && !forwarded && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal() {
+            break;
+        }
         if start.elapsed().as_secs_f64() > timeout {
-            kill(&mut plant);
-            kill(&mut ctrl);
-            bail!("watchdog: the run took longer than {timeout:.0} s; both processes were killed");
+            plant.kill();
+            ctrl.kill();
+            watchdog = true;
+            break;
         }
         std::thread::sleep(Duration::from_millis(5));
     }
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let (ps, cs) = (ps.map(|s| s.code()).unwrap_or(None), cs.map(|s| s.code()).unwrap_or(None));
-    let read = |name: &str| -> Result<String> {
-        std::fs::read_to_string(out.join(name)).with_context(|| {
-            format!("reading {name} from {} (plant exit {ps:?}, controller exit {cs:?})", out.display())
-        })
-    };
-    let p: PlantResult = serde_json::from_str(&read("plant.json")?)?;
-    let c: CtrlResult = serde_json::from_str(&read("ctrl.json")?)?;
+    drop(monitor);
+    let refused = plant.refused(&out).is_some() || ctrl.refused(&out).is_some();
+    if refused && !forwarded && !watchdog && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal() {
+        return Err(refusal(&mut plant, &mut ctrl, &out).into());
+    }
+
+    let (p, p_err) = read_result::<PlantResult>(&out.join("plant.json"));
+    let (c, c_err) = read_result::<CtrlResult>(&out.join("ctrl.json"));
+    let processes = Processes { plant: plant.report(p.is_none(), p_err), ctrl: ctrl.report(c.is_none(), c_err) };
     let (pw, cw) = (cfg.lockstep.plant_wait.name(), cfg.lockstep.ctrl_wait.name());
-    let secs = p.loop_ns as f64 / 1e9;
-    let report = FlyReport {
+    let secs = p.as_ref().map(|p| p.loop_ns as f64 / 1e9);
+    let per_s = |x: f64| secs.map(|s| if s > 0.0 { x / s } else { 0.0 });
+    let mut report = RunReport {
         controller: kind.name(),
         pace: cfg.lockstep.pace.name(),
         wait: if pw == cw { pw.to_string() } else { format!("plant {pw}, ctrl {cw}") },
         instance,
-        ticks: p.ticks,
-        rmse_x: p.metrics.rmse_x,
-        rmse_z: p.metrics.rmse_z,
-        on_time: p.on_time,
-        deadline_misses: p.deadline_misses,
-        stale_commands: p.stale_commands,
+        ticks: p.as_ref().map(|p| p.ticks),
+        rmse_x: p.as_ref().map(|p| p.metrics.rmse_x),
+        rmse_z: p.as_ref().map(|p| p.metrics.rmse_z),
+        on_time: p.as_ref().map(|p| p.on_time),
+        deadline_misses: p.as_ref().map(|p| p.deadline_misses),
+        stale_commands: p.as_ref().map(|p| p.stale_commands),
         latency_ns: Latencies {
-            compute: c.compute,
-            round_trip: p.round_trip,
-            one_way: c.one_way,
-            wake_lateness: p.wake_lateness,
-            slack: p.slack,
+            compute: c.as_ref().map(|c| c.compute),
+            round_trip: p.as_ref().map(|p| p.round_trip),
+            one_way: c.as_ref().map(|c| c.one_way),
+            wake_lateness: p.as_ref().map(|p| p.wake_lateness),
+            slack: p.as_ref().map(|p| p.slack),
         },
         realtime: RealtimeReport {
-            pinned: p.realtime.pinned && c.realtime.pinned,
-            sched_fifo: p.realtime.sched_fifo && c.realtime.sched_fifo,
-            mlockall: p.realtime.mlockall && c.realtime.mlockall,
-            plant: p.realtime.clone(),
-            ctrl: c.realtime.clone(),
+            pinned: and3(p.as_ref().map(|p| p.realtime.pinned), c.as_ref().map(|c| c.realtime.pinned)),
+            sched_fifo: and3(p.as_ref().map(|p| p.realtime.sched_fifo), c.as_ref().map(|c| c.realtime.sched_fifo)),
+            mlockall: and3(p.as_ref().map(|p| p.realtime.mlockall), c.as_ref().map(|c| c.realtime.mlockall)),
+            plant: p.as_ref().map(|p| p.realtime.clone()),
+            ctrl: c.as_ref().map(|c| c.realtime.clone()),
         },
-        ticks_per_s: if secs > 0.0 { p.ticks as f64 / secs } else { 0.0 },
-        realtime_factor: if secs > 0.0 { p.ticks as f64 * cfg.sim.h / secs } else { 0.0 },
+        ticks_per_s: p.as_ref().and_then(|p| per_s(p.ticks as f64)),
+        realtime_factor: p.as_ref().and_then(|p| per_s(p.ticks as f64 * cfg.sim.h)),
         plant: p,
         ctrl: c,
-        plant_exit: ps,
-        ctrl_exit: cs,
+        plant_exit: plant.status.and_then(|s| s.code()),
+        ctrl_exit: ctrl.status.and_then(|s| s.code()),
+        processes,
+        outputs: None,
         out: out.clone(),
         interrupted: forwarded,
         status,
     };
     common::run::write_json(&out.join("report.json"), &report)?;
+    for d in report.dead_sides() {
+        eprintln!("quadstep: {d}; report.json marks it and holds what the other side wrote");
+    }
     // After the report is safe on disk: MCAP and plots (slow, and never on the tick path).
-    if let Err(e) = crate::outputs::write_run_outputs(&out, &cfg) {
-        eprintln!("quadstep: warning: trace.mcap/plots not written: {e:#}");
+    let outputs = crate::outputs::write_run_outputs(&out, &cfg);
+    for f in &outputs.failed {
+        eprintln!("quadstep: warning: {} not written: {}", f.what, f.reason);
+    }
+    report.outputs = Some(outputs);
+    common::run::write_json(&out.join("report.json"), &report)?;
+    if watchdog {
+        let killed: Vec<&str> = [&report.processes.plant, &report.processes.ctrl]
+            .iter()
+            .filter(|p| p.killed_by_launcher)
+            .map(|p| p.result_file.trim_end_matches(".json"))
+            .collect();
+        if killed.len() == 2 {
+            bail!("watchdog: the run took longer than {timeout:.0} s; both processes were killed");
+        }
+        bail!(
+            "watchdog: the run took longer than {timeout:.0} s; the {} process was killed; report.json written",
+            killed.join(", ")
+        );
     }
     Ok(report)
+}
+
+/// Launches both processes for one flight and returns the merged report of a run in which both
+/// wrote their results; a run in which one died is an [`ExitError`] (exit code 3 when a signal
+/// killed it) after `report.json` and the outputs of the other side are written (see [`launch`]).
+pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
+    Ok(launch(o)?.complete()?)
 }
 
 fn pct_row(name: &str, p: &Percentiles) -> String {
@@ -386,64 +924,121 @@ fn pct_row(name: &str, p: &Percentiles) -> String {
     )
 }
 
-/// The human summary of a `fly`.
-pub fn summary_text(r: &FlyReport) -> String {
-    let m = &r.plant.metrics;
+fn pct_row_of(name: &str, p: &Option<Percentiles>, side: &ProcessReport, who: &str) -> String {
+    match p {
+        Some(p) => pct_row(name, p),
+        None => format!("  {name:<14} (no results: {who} {})\n", side.state()),
+    }
+}
+
+/// The human summary of a `fly` (a side that died is named, never given numbers).
+pub fn summary_text(r: &RunReport) -> String {
+    let (pp, cp) = (&r.processes.plant, &r.processes.ctrl);
     let mut s =
         format!("quadstep fly: {} | pace {} | wait {} | instance {}\n", r.controller, r.pace, r.wait, r.instance);
-    s.push_str(&format!(
-        "flight: {} ticks, rmse_x {:.5} m, rmse_z {:.5} m, saturation share {:.4}, torque roughness {:.1} N·m/s, max |θ| {:.2}°{}\n",
-        r.ticks,
-        r.rmse_x,
-        r.rmse_z,
-        m.saturation_share,
-        m.torque_roughness,
-        m.max_abs_theta_deg,
-        match m.diverged {
-            Some(d) => format!(", DIVERGED ({d:?}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
-            None => String::new(),
+    match &r.plant {
+        Some(p) => {
+            let m = &p.metrics;
+            s.push_str(&format!(
+                "flight: {} ticks, rmse_x {:.5} m, rmse_z {:.5} m, saturation share {:.4}, torque roughness {:.1} N·m/s, max |θ| {:.2}°{}\n",
+                p.ticks,
+                m.rmse_x,
+                m.rmse_z,
+                m.saturation_share,
+                m.torque_roughness,
+                m.max_abs_theta_deg,
+                match m.diverged {
+                    Some(d) => format!(", DIVERGED ({d:?}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
+                    None => String::new(),
+                }
+            ));
         }
-    ));
-    s.push_str(&format!(
-        "ticks: {} on time + {} missed = {}; stale commands {}; rejected {:?}; ending plant {:?} (exit {:?}), ctrl {:?} (exit {:?})\n",
-        r.on_time,
-        r.deadline_misses,
-        r.on_time + r.deadline_misses,
-        r.stale_commands,
-        r.plant.rejected,
-        r.plant.ending,
-        r.plant_exit,
-        r.ctrl.ending,
-        r.ctrl_exit
-    ));
-    s.push_str(&format!("throughput: {:.0} ticks/s, real-time factor {:.2}\n", r.ticks_per_s, r.realtime_factor));
+        None => s.push_str(&format!(
+            "plant: {}, no results (no flight metrics, no tick accounting, no trace)\n",
+            pp.state()
+        )),
+    }
+    let ctrl_end = match &r.ctrl {
+        Some(c) => format!("{:?} (exit {:?})", c.ending, r.ctrl_exit),
+        None => format!("{}, no results", cp.state()),
+    };
+    match &r.plant {
+        Some(p) => s.push_str(&format!(
+            "ticks: {} on time + {} missed = {}; stale commands {}; rejected {:?}; ending plant {:?} (exit {:?}), ctrl {}\n",
+            p.on_time,
+            p.deadline_misses,
+            p.on_time + p.deadline_misses,
+            p.stale_commands,
+            p.rejected,
+            p.ending,
+            r.plant_exit,
+            ctrl_end
+        )),
+        None => s.push_str(&format!("ticks: unknown (the plant left no results); ending ctrl {ctrl_end}\n")),
+    }
+    if r.ctrl.is_none() {
+        s.push_str(&format!("ctrl: {}, no results (no compute or one-way latencies)\n", cp.state()));
+    }
+    match (r.ticks_per_s, r.realtime_factor) {
+        (Some(t), Some(f)) => {
+            s.push_str(&format!("throughput: {t:.0} ticks/s, real-time factor {f:.2}\n"));
+        }
+        _ => s.push_str("throughput: unknown (the plant left no results)\n"),
+    }
     s.push_str("latency [µs]         p50       p90       p99     p99.9        max    count\n");
     let l = &r.latency_ns;
-    s.push_str(&pct_row("compute", &l.compute));
-    s.push_str(&pct_row("round_trip", &l.round_trip));
-    s.push_str(&pct_row("one_way", &l.one_way));
-    s.push_str(&pct_row("wake_lateness", &l.wake_lateness));
-    s.push_str(&pct_row("slack", &l.slack));
-    let g = |x: &Granted| {
-        format!(
+    s.push_str(&pct_row_of("compute", &l.compute, cp, "ctrl"));
+    s.push_str(&pct_row_of("round_trip", &l.round_trip, pp, "plant"));
+    s.push_str(&pct_row_of("one_way", &l.one_way, cp, "ctrl"));
+    s.push_str(&pct_row_of("wake_lateness", &l.wake_lateness, pp, "plant"));
+    s.push_str(&pct_row_of("slack", &l.slack, pp, "plant"));
+    let g = |x: &Option<Granted>, side: &ProcessReport| match x {
+        Some(x) => format!(
             "core {} pinned {}, SCHED_FIFO {}, mlockall {}, timer slack {}",
             x.core.map_or("-".to_string(), |c| c.to_string()),
             x.pinned,
             x.sched_fifo,
             x.mlockall,
             x.timer_slack
-        )
+        ),
+        None => format!("unknown ({}, no results)", side.state()),
     };
-    s.push_str(&format!("real-time plant: {}\n", g(&r.realtime.plant)));
-    s.push_str(&format!("real-time ctrl:  {}\n", g(&r.realtime.ctrl)));
+    s.push_str(&format!("real-time plant: {}\n", g(&r.realtime.plant, pp)));
+    s.push_str(&format!("real-time ctrl:  {}\n", g(&r.realtime.ctrl, cp)));
+    let rss = |v: Option<Option<u64>>| match v {
+        Some(k) => k.unwrap_or(0).to_string(),
+        None => "-".to_string(),
+    };
     s.push_str(&format!(
         "peak RSS: plant {} KiB, ctrl {} KiB\n",
-        r.plant.peak_rss_kib.unwrap_or(0),
-        r.ctrl.peak_rss_kib.unwrap_or(0)
+        rss(r.plant.as_ref().map(|p| p.peak_rss_kib)),
+        rss(r.ctrl.as_ref().map(|c| c.peak_rss_kib))
     ));
     s.push_str(&format!(
         "outputs: {}/{{report.json, config.toml, trace.csv, trace.mcap, *.hgrm, fig*.png|svg, latency_*.png|svg}}\n",
         r.out.display()
     ));
+    if let Some(o) = &r.outputs {
+        for (label, list) in [("skipped", &o.skipped), ("failed", &o.failed)] {
+            if !list.is_empty() {
+                // One group per reason, in order: "fig5_x, fig6_z (needs the true flight: …)".
+                let mut groups: Vec<(&str, Vec<&str>)> = Vec::new();
+                for x in list {
+                    match groups.iter_mut().find(|(r, _)| *r == x.reason) {
+                        Some((_, w)) => w.push(&x.what),
+                        None => groups.push((&x.reason, vec![&x.what])),
+                    }
+                }
+                let items: Vec<String> = groups.iter().map(|(r, w)| format!("{} ({r})", w.join(", "))).collect();
+                s.push_str(&format!("{label}: {}\n", items.join("; ")));
+            }
+        }
+        if o.written.iter().any(|f| f == crate::outputs::CTRL_VIEW_MCAP) {
+            s.push_str(&format!(
+                "written instead: {} (the controller's /sample and /command; no /truth)\n",
+                crate::outputs::CTRL_VIEW_MCAP
+            ));
+        }
+    }
     s
 }

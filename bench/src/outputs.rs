@@ -1,18 +1,103 @@
 //! What a run leaves behind besides its report: `trace.mcap` for Foxglove,
 //! the paper's figures as PNG and SVG, and a latency percentile plot per
 //! histogram. All of it is made after the run from the processes' records,
-//! never on the tick path.
+//! never on the tick path. When a process died without its records, only what
+//! the other side's records honestly show is drawn, and the rest is listed as
+//! skipped.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use common::record::{CtrlRecord, PlantRecord};
+use common::wire::{Command, Sample};
 use plotters::prelude::*;
+use serde::Serialize;
 use serde_json::json;
 
 /// MCAP topics written for a run, with the JSON schema of each.
 pub const MCAP_TOPICS: [&str; 4] = ["/sample", "/command", "/truth", "/latency"];
+
+/// The MCAP of a run whose plant died: the controller's view (`/sample` as received, `/command` as sent).
+pub const CTRL_VIEW_MCAP: &str = "ctrl_view.mcap";
+
+/// The histograms of a run, each written as `<name>.hgrm` (plant: round_trip, wake_lateness, slack;
+/// controller: compute, one_way) and plotted as `latency_<name>`.
+pub const HISTOGRAMS: [&str; 5] = ["compute", "round_trip", "one_way", "wake_lateness", "slack"];
+
+/// The figures drawn from the plant's records (the true flight).
+pub const TRUTH_FIGURES: [&str; 5] = ["fig5_x", "fig6_z", "fig7_9_force", "fig7_9_torque", "fig7_9_rotors"];
+
+/// The figure drawn from the controller's records (its own telemetry).
+pub const CTRL_FIGURE: &str = "fig11_virtual";
+
+/// Every file the processes and the launcher leave in a run folder (except `config.toml`), so a
+/// launcher can clear them before a new run: a file of an earlier run must never pass for this one's.
+pub fn run_files() -> Vec<String> {
+    let mut v: Vec<String> = [
+        "report.json",
+        "plant.json",
+        "ctrl.json",
+        "trace.csv",
+        "trace.mcap",
+        CTRL_VIEW_MCAP,
+        "plant_record.bin",
+        "ctrl_record.bin",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    v.extend(HISTOGRAMS.iter().map(|h| format!("{h}.hgrm")));
+    let stems = TRUTH_FIGURES
+        .iter()
+        .map(|s| s.to_string())
+        .chain([CTRL_FIGURE.to_string()])
+        .chain(HISTOGRAMS.iter().map(|h| format!("latency_{h}")));
+    for stem in stems {
+        v.push(format!("{stem}.png"));
+        v.push(format!("{stem}.svg"));
+    }
+    v
+}
+
+/// An output that was not written, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Skipped {
+    /// The file or plot stem (e.g. `trace.mcap`, `fig5_x`).
+    pub what: String,
+    /// Why.
+    pub reason: String,
+}
+
+/// What [`write_run_outputs`] wrote and what it could not.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize)]
+pub struct RunOutputs {
+    /// File names written into the run folder.
+    pub written: Vec<String>,
+    /// Outputs not written because their input is missing (a process died without its records).
+    pub skipped: Vec<Skipped>,
+    /// Outputs whose writing failed.
+    pub failed: Vec<Skipped>,
+}
+
+impl RunOutputs {
+    fn wrote(&mut self, files: impl IntoIterator<Item = PathBuf>) {
+        for f in files {
+            self.written.push(f.file_name().map_or_else(|| f.display().to_string(), |n| n.to_string_lossy().into()));
+        }
+    }
+
+    fn skip(&mut self, what: impl Into<String>, reason: impl Into<String>) {
+        self.skipped.push(Skipped { what: what.into(), reason: reason.into() });
+    }
+
+    fn outcome(&mut self, what: &str, r: Result<Vec<PathBuf>>) {
+        match r {
+            Ok(files) => self.wrote(files),
+            Err(e) => self.failed.push(Skipped { what: what.to_string(), reason: format!("{e:#}") }),
+        }
+    }
+}
 
 fn schema(props: &[(&str, &str)]) -> Vec<u8> {
     let p: serde_json::Map<String, serde_json::Value> =
@@ -20,44 +105,80 @@ fn schema(props: &[(&str, &str)]) -> Vec<u8> {
     serde_json::to_vec(&json!({ "type": "object", "properties": p })).unwrap_or_default()
 }
 
+const STATE_PROPS: [(&str, &str); 9] = [
+    ("tick", "integer"),
+    ("t", "number"),
+    ("flags", "integer"),
+    ("x", "number"),
+    ("z", "number"),
+    ("theta", "number"),
+    ("xdot", "number"),
+    ("zdot", "number"),
+    ("thetadot", "number"),
+];
+
+const COMMAND_PROPS: [(&str, &str); 13] = [
+    ("tick", "integer"),
+    ("t", "number"),
+    ("omega1", "number"),
+    ("omega2", "number"),
+    ("f", "number"),
+    ("m", "number"),
+    ("phi1", "number"),
+    ("phi2", "number"),
+    ("z1", "number"),
+    ("z2", "number"),
+    ("x_d", "number"),
+    ("z_d", "number"),
+    ("compute_ns", "integer"),
+];
+
+fn sample_json(s: &Sample, t: f64) -> serde_json::Value {
+    json!({"tick": s.header.tick, "t": t, "flags": s.header.flags, "x": s.x, "z": s.z, "theta": s.theta,
+           "xdot": s.xdot, "zdot": s.zdot, "thetadot": s.thetadot})
+}
+
+fn command_json(c: &Command, t: f64) -> serde_json::Value {
+    json!({"tick": c.header.tick, "t": t, "omega1": c.omega1, "omega2": c.omega2, "f": c.f, "m": c.m,
+           "phi1": c.phi1, "phi2": c.phi2, "z1": c.z1, "z2": c.z2, "x_d": c.x_d, "z_d": c.z_d,
+           "compute_ns": c.compute_ns})
+}
+
+type McapWriter = mcap::Writer<std::io::BufWriter<std::fs::File>>;
+
+fn mcap_writer(path: &Path) -> Result<McapWriter> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| path.display().to_string())?);
+    Ok(mcap::Writer::new(file)?)
+}
+
+/// Adds the `/sample` and `/command` channels; returns their ids.
+fn sample_command_channels(w: &mut McapWriter) -> Result<[u16; 2]> {
+    let s_sample = w.add_schema("quadstep.Sample", "jsonschema", &schema(&STATE_PROPS))?;
+    let s_cmd = w.add_schema("quadstep.Command", "jsonschema", &schema(&COMMAND_PROPS))?;
+    let meta = BTreeMap::new();
+    Ok([w.add_channel(s_sample, MCAP_TOPICS[0], "json", &meta)?, w.add_channel(s_cmd, MCAP_TOPICS[1], "json", &meta)?])
+}
+
+fn write_message(
+    w: &mut McapWriter,
+    channel_id: u16,
+    seq: usize,
+    log_time: u64,
+    stamp: u64,
+    m: &serde_json::Value,
+) -> Result<()> {
+    let header = mcap::records::MessageHeader { channel_id, sequence: seq as u32, log_time, publish_time: stamp };
+    w.write_to_known_channel(&header, &serde_json::to_vec(m)?)?;
+    Ok(())
+}
+
 /// Writes `trace.mcap` (JSON messages with jsonschema schemas, log time = simulated time) from the plant's records.
 pub fn write_mcap(path: &Path, records: &[PlantRecord], h: f64) -> Result<()> {
-    let file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| path.display().to_string())?);
-    let mut w = mcap::Writer::new(file)?;
+    let mut w = mcap_writer(path)?;
+    let [sample_id, cmd_id] = sample_command_channels(&mut w)?;
     let n = "number";
     let i = "integer";
-    let state = [
-        ("tick", i),
-        ("t", n),
-        ("flags", i),
-        ("x", n),
-        ("z", n),
-        ("theta", n),
-        ("xdot", n),
-        ("zdot", n),
-        ("thetadot", n),
-    ];
-    let s_sample = w.add_schema("quadstep.Sample", "jsonschema", &schema(&state))?;
-    let s_cmd = w.add_schema(
-        "quadstep.Command",
-        "jsonschema",
-        &schema(&[
-            ("tick", i),
-            ("t", n),
-            ("omega1", n),
-            ("omega2", n),
-            ("f", n),
-            ("m", n),
-            ("phi1", n),
-            ("phi2", n),
-            ("z1", n),
-            ("z2", n),
-            ("x_d", n),
-            ("z_d", n),
-            ("compute_ns", i),
-        ]),
-    )?;
-    let mut truth_props = state.to_vec();
+    let mut truth_props = STATE_PROPS.to_vec();
     truth_props.extend([("f", n), ("m", n), ("omega1", n), ("omega2", n)]);
     let s_truth = w.add_schema("quadstep.Truth", "jsonschema", &schema(&truth_props))?;
     let s_lat = w.add_schema(
@@ -67,8 +188,8 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], h: f64) -> Result<()> {
     )?;
     let meta = BTreeMap::new();
     let ids = [
-        w.add_channel(s_sample, MCAP_TOPICS[0], "json", &meta)?,
-        w.add_channel(s_cmd, MCAP_TOPICS[1], "json", &meta)?,
+        sample_id,
+        cmd_id,
         w.add_channel(s_truth, MCAP_TOPICS[2], "json", &meta)?,
         w.add_channel(s_lat, MCAP_TOPICS[3], "json", &meta)?,
     ];
@@ -80,11 +201,8 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], h: f64) -> Result<()> {
         let c = &r.command;
         let tr = &r.truth;
         let msgs = [
-            json!({"tick": k, "t": t, "flags": s.header.flags, "x": s.x, "z": s.z, "theta": s.theta,
-                   "xdot": s.xdot, "zdot": s.zdot, "thetadot": s.thetadot}),
-            json!({"tick": c.header.tick, "t": t, "omega1": c.omega1, "omega2": c.omega2, "f": c.f, "m": c.m,
-                   "phi1": c.phi1, "phi2": c.phi2, "z1": c.z1, "z2": c.z2, "x_d": c.x_d, "z_d": c.z_d,
-                   "compute_ns": c.compute_ns}),
+            sample_json(s, t),
+            command_json(c, t),
             json!({"tick": k, "t": t, "flags": tr.header.flags, "x": tr.x, "z": tr.z, "theta": tr.theta,
                    "xdot": tr.xdot, "zdot": tr.zdot, "thetadot": tr.thetadot, "f": tr.f, "m": tr.m,
                    "omega1": tr.omega1, "omega2": tr.omega2}),
@@ -96,15 +214,35 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], h: f64) -> Result<()> {
             if j == 1 && c.header.version == 0 {
                 continue;
             }
-            let header = mcap::records::MessageHeader {
-                channel_id: ids[j],
-                sequence: seq as u32,
-                log_time,
-                publish_time: stamps[j],
-            };
-            w.write_to_known_channel(&header, &serde_json::to_vec(m)?)?;
+            write_message(&mut w, ids[j], seq, log_time, stamps[j], m)?;
         }
     }
+    w.finish()?;
+    Ok(())
+}
+
+/// Writes the controller's view of a run as MCAP: `/sample` as the controller received it and
+/// `/command` as it sent it, from its own records, for a run whose plant died. There is no
+/// `/truth` and no `/latency`: those only the plant knows. A metadata record `quadstep` says so.
+pub fn write_ctrl_mcap(path: &Path, records: &[CtrlRecord], h: f64) -> Result<()> {
+    let mut w = mcap_writer(path)?;
+    let [sample_id, cmd_id] = sample_command_channels(&mut w)?;
+    for (seq, r) in records.iter().enumerate() {
+        let t = r.sample.header.tick as f64 * h;
+        let log_time = (t * 1e9).round() as u64;
+        write_message(&mut w, sample_id, seq, log_time, r.sample.header.stamp_ns, &sample_json(&r.sample, t))?;
+        write_message(&mut w, cmd_id, seq, log_time, r.command.header.stamp_ns, &command_json(&r.command, t))?;
+    }
+    let metadata = BTreeMap::from([
+        ("source".to_string(), "ctrl_record.bin (the controller's records)".to_string()),
+        (
+            "note".to_string(),
+            "the plant left no records: /sample is what the controller received, /command what it sent; \
+             no /truth, no /latency"
+                .to_string(),
+        ),
+    ]);
+    w.write_metadata(&mcap::records::Metadata { name: "quadstep".to_string(), metadata })?;
     w.finish()?;
     Ok(())
 }
@@ -238,13 +376,8 @@ pub fn hgrm_points(text: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
-/// Writes every plot of one run into `dir` from its records; returns the files written.
-pub fn write_plots(
-    dir: &Path,
-    plant: &[PlantRecord],
-    ctrl: &[CtrlRecord],
-    cfg: &common::Config,
-) -> Result<Vec<PathBuf>> {
+/// Writes the figures of the true flight ([`TRUTH_FIGURES`]) from the plant's records; returns the files written.
+pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config) -> Result<Vec<PathBuf>> {
     let h = cfg.sim.h;
     let act = common::Actuator::new(&cfg.plant);
     let t = |r: &PlantRecord| r.sample.header.tick as f64 * h;
@@ -320,51 +453,119 @@ pub fn write_plots(
         log_x: false,
     };
     files.extend(render(&dir.join("fig7_9_rotors"), &p)?);
-    if !ctrl.is_empty() {
-        let tc = |r: &CtrlRecord| r.sample.header.tick as f64 * h;
-        let p = LinePlot {
-            title: "Figure 11: virtual controls",
-            x_label: "t [s]",
-            y_label: "φ1 [-], φ2 [rad/s]",
-            series: vec![
-                Series { label: "φ1", points: ctrl.iter().map(|r| (tc(r), r.command.phi1)).collect(), color: blue },
-                Series { label: "φ2", points: ctrl.iter().map(|r| (tc(r), r.command.phi2)).collect(), color: orange },
-            ],
-            limits: vec![],
-            log_x: false,
-        };
-        files.extend(render(&dir.join("fig11_virtual"), &p)?);
+    Ok(files)
+}
+
+/// Writes Figure 11 (the controller's virtual controls φ1, φ2) from its records; nothing when it answered nothing.
+pub fn write_virtual_plot(dir: &Path, ctrl: &[CtrlRecord], h: f64) -> Result<Vec<PathBuf>> {
+    if ctrl.is_empty() {
+        return Ok(Vec::new());
     }
-    for name in ["compute", "round_trip", "one_way", "wake_lateness", "slack"] {
+    let blue = RGBColor(31, 119, 180);
+    let orange = RGBColor(255, 127, 14);
+    let tc = |r: &CtrlRecord| r.sample.header.tick as f64 * h;
+    let p = LinePlot {
+        title: "Figure 11: virtual controls",
+        x_label: "t [s]",
+        y_label: "φ1 [-], φ2 [rad/s]",
+        series: vec![
+            Series { label: "φ1", points: ctrl.iter().map(|r| (tc(r), r.command.phi1)).collect(), color: blue },
+            Series { label: "φ2", points: ctrl.iter().map(|r| (tc(r), r.command.phi2)).collect(), color: orange },
+        ],
+        limits: vec![],
+        log_x: false,
+    };
+    Ok(render(&dir.join(CTRL_FIGURE), &p)?.to_vec())
+}
+
+/// Writes `latency_<name>` from the `.hgrm` text of one histogram; nothing when it holds fewer
+/// than two points (a histogram not measured at this pace).
+pub fn write_latency_plot(dir: &Path, name: &str, hgrm: &str) -> Result<Vec<PathBuf>> {
+    let pts = hgrm_points(hgrm);
+    if pts.len() < 2 {
+        return Ok(Vec::new());
+    }
+    let title = format!("{name} latency by percentile");
+    let p = LinePlot {
+        title: &title,
+        x_label: "1/(1−p)  (10 = p90, 100 = p99, 1000 = p99.9)",
+        y_label: "latency [µs]",
+        series: vec![Series { label: name, points: pts, color: RGBColor(31, 119, 180) }],
+        limits: vec![],
+        log_x: true,
+    };
+    Ok(render(&dir.join(format!("latency_{name}")), &p)?.to_vec())
+}
+
+/// Writes every plot of one run into `dir` from its records and `.hgrm` files; returns the files written.
+pub fn write_plots(
+    dir: &Path,
+    plant: &[PlantRecord],
+    ctrl: &[CtrlRecord],
+    cfg: &common::Config,
+) -> Result<Vec<PathBuf>> {
+    let mut files = write_truth_plots(dir, plant, cfg)?;
+    files.extend(write_virtual_plot(dir, ctrl, cfg.sim.h)?);
+    for name in HISTOGRAMS {
         let Ok(text) = std::fs::read_to_string(dir.join(format!("{name}.hgrm"))) else { continue };
-        let pts = hgrm_points(&text);
-        if pts.len() < 2 {
-            continue;
-        }
-        let title = format!("{name} latency by percentile");
-        let p = LinePlot {
-            title: &title,
-            x_label: "1/(1−p)  (10 = p90, 100 = p99, 1000 = p99.9)",
-            y_label: "latency [µs]",
-            series: vec![Series { label: name, points: pts, color: blue }],
-            limits: vec![],
-            log_x: true,
-        };
-        files.extend(render(&dir.join(format!("latency_{name}")), &p)?);
+        files.extend(write_latency_plot(dir, name, &text)?);
     }
     Ok(files)
 }
 
-/// Makes `trace.mcap` and the plots of a finished run folder.
-pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> Result<Vec<PathBuf>> {
-    let plant: Vec<PlantRecord> = common::record::read(&dir.join("plant_record.bin"))
-        .with_context(|| format!("reading {}", dir.join("plant_record.bin").display()))?;
-    let ctrl: Vec<CtrlRecord> = common::record::read(&dir.join("ctrl_record.bin")).unwrap_or_default();
-    let mcap = dir.join("trace.mcap");
-    write_mcap(&mcap, &plant, cfg.sim.h)?;
-    let mut files = vec![mcap];
-    files.extend(write_plots(dir, &plant, &ctrl, cfg)?);
-    Ok(files)
+fn read_records<T: common::record::Pod>(dir: &Path, name: &str) -> Result<Vec<T>, String> {
+    common::record::read(&dir.join(name)).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => format!("{name} missing"),
+        _ => format!("{name}: {e}"),
+    })
+}
+
+/// Makes `trace.mcap` and the plots of a finished run folder from whatever records exist, and
+/// says what it wrote, what it skipped (its input is missing: a process died without its records)
+/// and what failed. Never fails as a whole.
+///
+/// With the plant's records: `trace.mcap` (all four topics) and the figures of the true flight.
+/// Without them but with the controller's: [`CTRL_VIEW_MCAP`] (`/sample` and `/command` as the
+/// controller saw and sent them) instead, and no figure that needs the truth. Figure 11 needs the
+/// controller's records; each latency plot its `.hgrm`.
+pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
+    let h = cfg.sim.h;
+    let mut out = RunOutputs::default();
+    let plant = read_records::<PlantRecord>(dir, "plant_record.bin");
+    let ctrl = read_records::<CtrlRecord>(dir, "ctrl_record.bin");
+    match (&plant, &ctrl) {
+        (Ok(p), _) => {
+            let path = dir.join("trace.mcap");
+            out.outcome("trace.mcap", write_mcap(&path, p, h).map(|_| vec![path]));
+        }
+        (Err(pe), Ok(c)) => {
+            out.skip("trace.mcap", format!("{pe}: no /truth or /latency; {CTRL_VIEW_MCAP} has the controller's view"));
+            let path = dir.join(CTRL_VIEW_MCAP);
+            out.outcome(CTRL_VIEW_MCAP, write_ctrl_mcap(&path, c, h).map(|_| vec![path]));
+        }
+        (Err(pe), Err(ce)) => out.skip("trace.mcap", format!("{pe}, {ce}")),
+    }
+    match &plant {
+        Ok(p) => out.outcome(&TRUTH_FIGURES.join(", "), write_truth_plots(dir, p, cfg)),
+        Err(pe) => {
+            for f in TRUTH_FIGURES {
+                out.skip(f, format!("needs the true flight: {pe}"));
+            }
+        }
+    }
+    match &ctrl {
+        Ok(c) => out.outcome(CTRL_FIGURE, write_virtual_plot(dir, c, h)),
+        Err(ce) => out.skip(CTRL_FIGURE, ce.clone()),
+    }
+    for name in HISTOGRAMS {
+        let stem = format!("latency_{name}");
+        match std::fs::read_to_string(dir.join(format!("{name}.hgrm"))) {
+            Ok(text) => out.outcome(&stem, write_latency_plot(dir, name, &text)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => out.skip(stem, format!("{name}.hgrm missing")),
+            Err(e) => out.skip(stem, format!("{name}.hgrm: {e}")),
+        }
+    }
+    out
 }
 
 #[cfg(test)]

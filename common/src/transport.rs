@@ -475,7 +475,18 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             }
         })?
         .ok_or_else(timed_out)?;
-        check_greeting(instance, role, &ours, &peer)?;
+        if let Err(e) = check_greeting(instance, role, &ours, &peer) {
+            // Stay until the refused peer has read our greeting and left (at most 2 s): our
+            // greeting lives only as long as our publisher, and the peer must be able to refuse
+            // us by name too instead of waiting for its start-up timeout.
+            let peer_process = PeerIdentity::of(peer.pid);
+            let until = std::time::Instant::now() + Duration::from_secs(2);
+            let _ = poll_until(until, stop, || {
+                let _ = hello_pub.update_connections();
+                Ok((peer_process.liveness() == PeerLiveness::Dead).then_some(()))
+            });
+            return Err(e);
+        }
         // 2. The data services and our ports, receive side first so the peer sees our subscriber.
         let data = PubSubQos::with_history(0);
         let tx_service = pubsub::<Tx>(&node, tx_name, data)?;
@@ -718,6 +729,33 @@ impl TruthMonitor {
         }
         self.latest
     }
+}
+
+/// Waits until the process of `role` on `instance` has greeted (its `Hello` is in the greeting's
+/// history), from a node of our own; returns the greeting. For tools and tests that must know a
+/// side is up before they act, instead of sleeping.
+pub fn wait_for_greeting(instance: &str, role: Role, timeout: Duration) -> Result<Hello, TransportError> {
+    let node = create_named_node(&format!("quadstep-watch-{}-{instance}", std::process::id()), instance)?;
+    let n = ServiceNames::new(instance);
+    let name = match role {
+        Role::Plant => n.hello_plant,
+        Role::Ctrl => n.hello_ctrl,
+    };
+    let sub = pubsub::<Hello>(&node, &name, PubSubQos::with_history(1))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| iox("create subscriber", &name)(format!("{e:?}")))?;
+    let deadline = std::time::Instant::now() + timeout;
+    poll_until(deadline, &|| false, || match sub.receive() {
+        Ok(Some(h)) => Ok(Some(*h)),
+        Ok(None) => Ok(None),
+        Err(e) => Err(iox("receive hello", &name)(format!("{e:?}"))),
+    })?
+    .ok_or(TransportError::PeerTimeout {
+        peer: role.name(),
+        instance: instance.to_string(),
+        timeout_ms: timeout.as_millis() as u64,
+    })
 }
 
 /// This build's protocol version (re-exported for callers of `handshake`).

@@ -22,6 +22,7 @@ pub struct LoopGauges {
     /// Rejections by reason: non-finite, out of range, future tick, wrong version, before sample.
     pub rejected: [AtomicU64; 5],
     stop: AtomicBool,
+    ready: AtomicBool,
 }
 
 impl LoopGauges {
@@ -82,6 +83,11 @@ impl Watcher {
             .spawn(move || {
                 let mut said_at = 0u64;
                 let mut said = Rejections::default();
+                // Whatever the thread's first steps allocate (thread-locals, the first sleep) is
+                // done before the loop starts counting: start() waits for this.
+                std::thread::sleep(Duration::from_millis(1));
+                let _ = (now_ns(), g.snapshot());
+                g.ready.store(true, Relaxed);
                 while !g.stop.load(Relaxed) {
                     std::thread::sleep(Duration::from_millis(10));
                     let now = now_ns();
@@ -101,6 +107,12 @@ impl Watcher {
                 }
             })
             .ok();
+        if thread.is_some() {
+            let t0 = std::time::Instant::now();
+            while !gauges.ready.load(Relaxed) && t0.elapsed() < Duration::from_secs(2) {
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        }
         Self { gauges, thread }
     }
 }

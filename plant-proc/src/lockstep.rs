@@ -338,8 +338,8 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
         plant.step(t, h, w);
     }
     let loop_ns = now_ns() - loop_start;
-    if ending == Ending::Completed && in_failsafe && seen_dead > 0 {
-        // The run flew to its end, but without a controller since it died.
+    if ending == Ending::Completed && in_failsafe && peer_dead_noted {
+        // The run flew to its end, but without a controller since the current one died.
         ending = Ending::PeerDead;
     }
     let allocations_in_loop = if ticks_run > 100 { common::alloc_count::allocations() - alloc_mark } else { 0 };
