@@ -3,20 +3,32 @@
 //! serial line to the ESCs. The frames read back from the pty master are decoded
 //! and checked against the calibration, the arming sequence, the rate limit and
 //! the motor stop on SIGTERM and on a killed controller.
+//!
+//! The scheduler decides none of them: every test but one runs the bridge at free
+//! pace (`--set lockstep.pace=free`: no sleeping to t_k, no deadline, so the counts
+//! are exact), and every test that acts on a running flight waits for an event on
+//! the instance's truth stream (a tick seen, the disarm flag, the misses grown),
+//! never for a sleep. The one real-time test asserts only what holds whatever the
+//! scheduler does: every tick accounted for, every frame on the line, the disarm
+//! latched.
 
 use std::fs::File;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd};
 use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use common::record::{CtrlRecord, PlantRecord};
+use common::transport::TruthMonitor;
+use common::wire::FLAG_FAILSAFE;
 use esc_bridge::encoding::{decode_stream, Motor, Protocol};
-use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_with_watchdog};
+use integration::{
+    gentle, instance, json, quadstep, run, scratch, serial, wait_for_tick, wait_for_truth, wait_with_watchdog,
+};
 
 const LIMIT: Duration = Duration::from_secs(120);
 
@@ -80,6 +92,9 @@ impl Pty {
     }
 }
 
+/// The bridge at free pace: deterministic, whatever the scheduler does.
+const FREE: [&str; 2] = ["--set", "lockstep.pace=free"];
+
 fn bridge(inst: &str, out: &Path, pty: &Pty, esc_toml: &Path, extra: &[&str]) -> Child {
     let mut c = Command::new(env!("CARGO_BIN_EXE_quadstep-esc-under-test"));
     c.args(["--instance", inst, "--serial", &pty.slave, "--baud", "115200", "--esc-config"]).arg(esc_toml);
@@ -88,10 +103,68 @@ fn bridge(inst: &str, out: &Path, pty: &Pty, esc_toml: &Path, extra: &[&str]) ->
 }
 
 /// The unchanged controller role, exactly as against the plant.
-fn ctrl(inst: &str, out: &Path) -> Child {
+fn ctrl(inst: &str, out: &Path, extra: &[&str]) -> Child {
     let mut c = quadstep!();
-    c.args(["ctrl", "--instance", inst, "--out"]).arg(out).args(gentle());
+    c.args(["ctrl", "--instance", inst, "--out"]).arg(out).args(gentle()).args(extra);
     c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+/// The processes of one test: waited for under the watchdog; killed (and continued, should one
+/// be stopped) if the test fails before that, so no child outlives a failed test.
+#[derive(Default)]
+struct Flight {
+    bridge: Option<Child>,
+    ctrl: Option<Child>,
+}
+
+impl Flight {
+    fn start(bridge: Child, ctrl: Child) -> Self {
+        Self { bridge: Some(bridge), ctrl: Some(ctrl) }
+    }
+
+    fn bridge(&self) -> &Child {
+        self.bridge.as_ref().unwrap()
+    }
+
+    fn ctrl(&self) -> &Child {
+        self.ctrl.as_ref().unwrap()
+    }
+
+    /// Waits for the bridge and then the controller, each under the watchdog.
+    fn finish(mut self) -> (Output, Output) {
+        let b = wait_with_watchdog(self.bridge.take().unwrap(), LIMIT);
+        let c = wait_with_watchdog(self.ctrl.take().unwrap(), LIMIT);
+        (b, c)
+    }
+
+    /// Waits for the bridge alone (the controller was killed and is reaped here).
+    fn finish_bridge(mut self) -> Output {
+        if let Some(mut c) = self.ctrl.take() {
+            let _ = c.wait();
+        }
+        wait_with_watchdog(self.bridge.take().unwrap(), LIMIT)
+    }
+}
+
+impl Drop for Flight {
+    fn drop(&mut self) {
+        for c in [self.bridge.as_mut(), self.ctrl.as_mut()].into_iter().flatten() {
+            signal(c, libc::SIGCONT);
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn stderr(o: &Output) -> std::borrow::Cow<'_, str> {
+    String::from_utf8_lossy(&o.stderr)
+}
+
+/// Whether a child is in the stopped state (`T` in /proc/PID/stat): SIGSTOP has taken effect.
+fn is_stopped(child: &Child) -> bool {
+    let stat = std::fs::read_to_string(format!("/proc/{}/stat", child.id())).unwrap_or_default();
+    // The state follows the parenthesised command name.
+    stat.rsplit_once(')').is_some_and(|(_, rest)| rest.trim_start().starts_with('T'))
 }
 
 fn signal(child: &Child, sig: i32) {
@@ -156,6 +229,65 @@ fn predicted_throttle(pts: &[[f64; 2]], w: f64) -> f64 {
     pts[pts.len() - 1][1]
 }
 
+/// Index of the last throttle frame and checks that everything after it is motor stop.
+fn last_throttle_then_only_stop(frames: &[[u32; 2]]) -> usize {
+    let last = frames.iter().rposition(|f| f[0] != 0 || f[1] != 0).expect("some throttle was sent");
+    assert!(frames[last + 1..].iter().all(|f| *f == [0, 0]));
+    last
+}
+
+/// The truth stream of an instance, subscribed before the bridge starts: iceoryx2 allocates in
+/// the bridge's publisher when it connects a subscriber, so a monitor opened mid-run (as
+/// `wait_for_tick` does) would add allocations to the loop's count; this one is connected by the
+/// bridge's first truth message, before the count starts.
+struct Truths {
+    inst: String,
+    monitor: TruthMonitor,
+}
+
+impl Truths {
+    fn open(inst: &str) -> Self {
+        Self { inst: inst.to_string(), monitor: TruthMonitor::open(inst).unwrap() }
+    }
+
+    /// Waits until the bridge has published the truth of tick `tick` (it has run that far).
+    fn wait_for_tick(&mut self, tick: u64) -> common::wire::Truth {
+        let start = std::time::Instant::now();
+        loop {
+            if let Some(t) = self.monitor.latest().filter(|t| t.header.tick >= tick) {
+                return t;
+            }
+            assert!(start.elapsed() < LIMIT, "tick {tick} not seen on {}'s truth stream within {LIMIT:?}", self.inst);
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    fn latest(&mut self) -> Option<common::wire::Truth> {
+        self.monitor.latest()
+    }
+}
+
+/// The counts of `esc.json` a free-pace run must show exactly: every tick run answered in time,
+/// one frame per arming frame, tick and stop frame.
+fn assert_free_pace_accounting(r: &serde_json::Value, arm: u64, stop: u64, frame_len: u64) -> u64 {
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} in {r}"));
+    assert_eq!(r["pace"], "free", "{r}");
+    let ticks = n("ticks");
+    assert_eq!(n("on_time"), ticks, "free pace: every tick on time: {r}");
+    assert_eq!(n("deadline_misses"), 0, "free pace has no deadline: {r}");
+    assert_eq!(n("stale_commands"), 0, "{r}");
+    assert_eq!(n("arm_frames"), arm);
+    assert_eq!(n("frames"), arm + ticks + stop, "{r}");
+    assert_eq!(n("bytes"), frame_len * n("frames"));
+    assert_eq!(r["wake_lateness"]["count"], 0, "free pace sleeps to no t_k: {r}");
+    assert_eq!(r["round_trip"]["count"].as_u64(), Some(ticks));
+    if ticks > 100 {
+        assert_eq!(n("allocations_in_loop"), n("loans_in_loop"), "one allocation per iceoryx2 loan, no other: {r}");
+    }
+    assert!(r["transport_error"].is_null(), "{r}");
+    ticks
+}
+
 #[test]
 fn frames_on_a_pty_decode_to_the_calibrated_throttles_of_the_unchanged_controllers_commands() {
     let _g = serial();
@@ -167,50 +299,36 @@ fn frames_on_a_pty_decode_to_the_calibrated_throttles_of_the_unchanged_controlle
          [esc.calibration]\npoints = [[400.0, 0.02], [1500.0, 0.40], [2500.0, 0.70], [3700.0, 1.0]]\n",
     );
     let pty = Pty::open();
-    let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=1.5"]);
-    let c = ctrl(&inst, &out);
-    let (bo, co) = (wait_with_watchdog(b, LIMIT), wait_with_watchdog(c, LIMIT));
+    let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=1.5"]].concat());
+    let (bo, co) = Flight::start(b, ctrl(&inst, &out, &[])).finish();
     let bytes = pty.bytes();
-    assert!(bo.status.success(), "bridge: {}", String::from_utf8_lossy(&bo.stderr));
-    assert!(co.status.success(), "controller: {}", String::from_utf8_lossy(&co.stderr));
+    assert!(bo.status.success(), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "controller: {}", stderr(&co));
 
     let r = json(&out.join("esc.json"));
-    let n = |k: &str| r[k].as_u64().unwrap();
     assert_eq!(r["ending"], "completed");
     assert_eq!(r["protocol"], "dshot600");
-    assert_eq!(n("ticks"), 1501);
-    assert_eq!(n("on_time") + n("deadline_misses"), 1501, "every tick accounted for: {r}");
-    assert!(n("on_time") > 1400, "the controller answered in time: {r}");
-    assert_eq!(n("frames"), 300 + 1501 + 20);
-    assert_eq!(n("bytes") as usize, bytes.len());
-    assert_eq!(n("bytes"), 7 * n("frames"));
-    let (a, l) = (n("allocations_in_loop"), n("loans_in_loop"));
-    assert!(a == l || n("deadline_misses") >= 5, "{a} allocations for {l} iceoryx2 loans: {r}");
+    assert_eq!(assert_free_pace_accounting(&r, 300, 20, 7), 1501);
+    assert_eq!(r["bytes"].as_u64().unwrap() as usize, bytes.len());
+    assert_eq!(r["disarm_reason"], "exit");
+    assert_eq!(r["disarmed_at_tick"], 1501);
     let c = json(&out.join("ctrl.json"));
     assert_eq!(c["ending"], "plant_stopped", "the controller saw the bridge as its plant: {c}");
-    // Every command the bridge took in time was answered; on a loaded machine the controller may
-    // lose a sample or two from its 4-deep buffer, never more than the ticks.
-    let answered = c["answered"].as_u64().unwrap();
-    assert!(answered >= n("on_time") && answered <= 1501, "answered {answered}: {c}");
+    assert_eq!(c["answered"], 1501, "one answer per sample, none lost: {c}");
 
     let rows = esc_rows(&out);
     let frames = frames_match_rows(&bytes, &rows, Protocol::Dshot600);
-    // Arming: 300 motor-stop frames before anything else, and the first throttle only after them.
+    assert_eq!(frames.len(), 300 + 1501 + 20);
+    // Arming: 300 motor-stop frames before anything else; the first command (tick 0) is the first throttle.
     assert!(rows[..300].iter().all(|r| r.phase == "arming" && r.tick.is_none()));
     assert!(frames[..300].iter().all(|f| *f == [0, 0]), "arming frames are motor stop");
-    let first_throttle = frames.iter().position(|f| f[0] >= 48 || f[1] >= 48).unwrap();
-    assert!(first_throttle >= 300, "arming precedes throttle: first throttle at frame {first_throttle}");
-    assert_eq!(r["first_throttle_frame"].as_u64().unwrap() as usize, first_throttle);
-    // Every armed frame is the calibration's throttle of the commanded Ω (max_step = 1: no rate limit).
+    assert_eq!(r["first_throttle_frame"], 300);
+    assert!(frames[300][0] >= 48 && frames[300][1] >= 48);
+    // Every tick's frame is the calibration's throttle of the commanded Ω (max_step = 1: no rate limit).
     let enc = Protocol::Dshot600.encoder(false);
     let (act_lo, act_hi) = (400.0, common::Config::default().plant.omega_max());
-    let mut checked = 0;
-    for (f, row) in frames.iter().zip(&rows).filter(|(_, r)| r.tick.is_some()) {
-        assert_eq!(row.phase, "armed", "{row:?}");
-        if row.omega[0].is_nan() {
-            assert_eq!(*f, [0, 0], "no throttle before the first command: {row:?}");
-            continue;
-        }
+    for (k, (f, row)) in frames[300..1801].iter().zip(&rows[300..1801]).enumerate() {
+        assert_eq!((row.tick, row.phase.as_str(), row.fresh), (Some(k as u64), "armed", true), "{row:?}");
         for (m, (&w, &sent)) in row.omega.iter().zip(f).enumerate() {
             assert!(w >= act_lo - 1e-6 && w <= act_hi + 1e-6, "commanded Ω in range: {row:?}");
             let thr = predicted_throttle(&pts, w);
@@ -218,22 +336,52 @@ fn frames_on_a_pty_decode_to_the_calibrated_throttles_of_the_unchanged_controlle
             assert_eq!(sent, want, "motor {}: Ω {w} → throttle {thr} → DShot {want}, line has {sent}", m + 1);
             assert_eq!(enc.value(Motor::Throttle(thr)), want);
         }
-        checked += 1;
     }
-    assert!(checked > 1400, "{checked} frames checked");
     // The controller flew the simulated bench plant to hover: Ω near sqrt(mg / 2C_T) ≈ 1482 rad/s at the end.
-    let last = rows.iter().rev().find(|r| r.tick.is_some() && r.fresh).unwrap();
-    assert!(last.tick.unwrap() > 1400 && (last.omega[0] - 1482.0).abs() < 300.0, "{last:?}");
+    assert!((rows[1800].omega[0] - 1482.0).abs() < 300.0, "{:?}", rows[1800]);
     // And the run ends with the motor-stop frames.
-    assert!(rows[rows.len() - 20..].iter().all(|r| r.phase == "stop"));
-    assert!(frames[frames.len() - 20..].iter().all(|f| *f == [0, 0]));
+    assert!(rows[1801..].iter().all(|r| r.phase == "stop" && r.tick.is_none()));
+    assert!(frames[1801..].iter().all(|f| *f == [0, 0]));
 }
 
-/// Index of the last throttle frame and checks that everything after it is motor stop.
-fn last_throttle_then_only_stop(frames: &[[u32; 2]]) -> usize {
-    let last = frames.iter().rposition(|f| f[0] != 0 || f[1] != 0).expect("some throttle was sent");
-    assert!(frames[last + 1..].iter().all(|f| *f == [0, 0]));
-    last
+#[test]
+fn free_pace_flights_repeat_frame_for_frame_and_hostile_commands_change_none() {
+    let _g = serial();
+    let toml_dir = scratch("esc-det");
+    let toml = write_esc_toml(&toml_dir, "[esc]\nprotocol = \"dshot300\"\narm_ms = 50\nstop_frames = 5\n");
+    let fly = |name: &str, inject: &[&str]| {
+        let (inst, out) = (instance(name), scratch(name));
+        let pty = Pty::open();
+        let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=0.999"]].concat());
+        let (bo, co) = Flight::start(b, ctrl(&inst, &out, inject)).finish();
+        let bytes = pty.bytes();
+        assert!(bo.status.success(), "{name} bridge: {}", stderr(&bo));
+        assert!(co.status.success(), "{name} controller: {}", stderr(&co));
+        let r = json(&out.join("esc.json"));
+        assert_eq!(r["ending"], "completed", "{name}: {r}");
+        assert_eq!(assert_free_pace_accounting(&r, 50, 5, 7), 1000, "{name}");
+        let csv = std::fs::read_to_string(out.join("esc.csv")).unwrap();
+        (bytes, csv, r)
+    };
+    let (bytes, csv, clean) = fly("esc-det-a", &[]);
+    assert_eq!(clean["rejected"]["non_finite"], 0);
+    assert_eq!(bytes.len(), 7 * (50 + 1000 + 5));
+    // The same flight again, in new processes: the same bytes on the line.
+    let (again, again_csv, _) = fly("esc-det-b", &[]);
+    assert!(again == bytes, "a second free-pace flight sent other frames");
+    assert_eq!(again_csv, csv);
+    // A controller that sends a NaN command before every 10th good one, or answers every 10th
+    // tick once more ahead of its sample: each refused by reason, exactly as the plant refuses it,
+    // and not one frame differs.
+    for (kind, reason) in [("nan", "non_finite"), ("ahead", "before_sample")] {
+        let (hostile, hostile_csv, r) = fly(&format!("esc-det-{kind}"), &["--inject", kind]);
+        for other in ["non_finite", "out_of_range", "future_tick", "wrong_version", "before_sample"] {
+            let want = if other == reason { 100 } else { 0 };
+            assert_eq!(r["rejected"][other], want, "{kind}: rejected.{other} in {r}");
+        }
+        assert!(hostile == bytes, "{kind}: the hostile commands changed the frames on the line");
+        assert_eq!(hostile_csv, csv, "{kind}");
+    }
 }
 
 #[test]
@@ -242,108 +390,213 @@ fn sigterm_ends_with_motor_stop_frames_and_steps_respect_the_rate_limit() {
     let (inst, out) = (instance("esc-term"), scratch("esc-term"));
     let toml = write_esc_toml(&out, "[esc]\nmax_step = 0.02\n");
     let pty = Pty::open();
-    let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=30"]);
-    let c = ctrl(&inst, &out);
-    std::thread::sleep(Duration::from_millis(2000));
-    signal(&b, libc::SIGTERM);
-    let (bo, co) = (wait_with_watchdog(b, LIMIT), wait_with_watchdog(c, LIMIT));
+    let mut truth = Truths::open(&inst);
+    let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=120"]].concat());
+    let flight = Flight::start(b, ctrl(&inst, &out, &[]));
+    truth.wait_for_tick(1000);
+    signal(flight.bridge(), libc::SIGTERM);
+    let (bo, co) = flight.finish();
     let bytes = pty.bytes();
-    assert_eq!(bo.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&bo.stderr));
-    assert!(co.status.success(), "the controller ends cleanly: {}", String::from_utf8_lossy(&co.stderr));
+    assert_eq!(bo.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{}", stderr(&bo));
+    assert!(co.status.success(), "the controller ends cleanly: {}", stderr(&co));
+    let c = json(&out.join("ctrl.json"));
+    assert_eq!(c["ending"], "plant_stopped", "{c}");
     let r = json(&out.join("esc.json"));
     assert_eq!(r["ending"], "signal");
     assert_eq!(r["disarm_reason"], "signal");
+    let ticks = assert_free_pace_accounting(&r, 500, 50, 7);
+    assert!(ticks > 1000 && ticks < 120_001, "the signal came after tick 1000 was seen, before the end: {r}");
+    assert_eq!(r["disarmed_at_tick"], ticks, "disarmed at the tick it was waiting for");
+    // The controller answered every tick the bridge ran, and perhaps the one it was waiting for.
+    let answered = c["answered"].as_u64().unwrap();
+    assert!(answered == ticks || answered == ticks + 1, "answered {answered} of {ticks}");
     let rows = esc_rows(&out);
     let frames = frames_match_rows(&bytes, &rows, Protocol::Dshot600);
-    let last = last_throttle_then_only_stop(&frames);
-    assert!(frames.len() - 1 - last >= 50, "at least stop_frames = 50 motor-stop frames after the last throttle");
-    assert!(rows[rows.len() - 50..].iter().all(|r| r.phase == "stop"));
-    // Default arming: 500 motor-stop frames first.
+    // Default arming: 500 motor-stop frames first; then one frame per tick, all armed and fresh;
+    // then exactly stop_frames = 50 motor-stop frames, and nothing after the last throttle but those.
     assert!(frames[..500].iter().all(|f| *f == [0, 0]));
+    let tick_rows = &rows[500..500 + ticks as usize];
+    assert!(tick_rows.iter().all(|r| r.phase == "armed" && r.fresh && r.tick.is_some()));
+    assert!(frames[500..500 + ticks as usize].iter().all(|f| f[0] >= 48 && f[1] >= 48), "throttle every tick");
+    assert_eq!(last_throttle_then_only_stop(&frames), 500 + ticks as usize - 1);
+    assert!(rows[rows.len() - 50..].iter().all(|r| r.phase == "stop"));
     // Rate limit: 0.02 of the range per tick = 39.98 DShot steps, the first from motor stop (48).
-    let throttles: Vec<[u32; 2]> = frames.iter().copied().filter(|f| f[0] >= 48).collect();
-    assert!(throttles.len() > 1000, "{} throttle frames", throttles.len());
+    let throttles = &frames[500..500 + ticks as usize];
     assert!(throttles[0].iter().all(|&v| v <= 48 + 40), "soft start from zero throttle: {:?}", throttles[0]);
+    let mut largest = 0;
     for w in throttles.windows(2) {
         for m in 0..2 {
-            assert!(w[1][m].abs_diff(w[0][m]) <= 41, "step {:?} → {:?} beyond the rate limit", w[0], w[1]);
+            let step = w[1][m].abs_diff(w[0][m]);
+            assert!(step <= 40, "step {:?} → {:?} beyond the rate limit", w[0], w[1]);
+            largest = largest.max(step);
         }
     }
+    assert!(largest >= 39, "the spin-up ran into the rate limit (largest step {largest})");
 }
 
 #[test]
-fn a_killed_controller_leads_to_motor_stop_within_the_failsafe_ticks() {
+fn a_killed_controller_leads_to_motor_stop_at_the_tick_it_was_waiting_for() {
     let _g = serial();
     let (inst, out) = (instance("esc-kill"), scratch("esc-kill"));
     let toml = write_esc_toml(&out, "[esc]\nprotocol = \"dshot300\"\n");
     let pty = Pty::open();
-    let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=30", "--set", "failsafe.after_misses=20"]);
-    let mut c = ctrl(&inst, &out);
-    std::thread::sleep(Duration::from_millis(2000));
-    signal(&c, libc::SIGKILL);
-    let _ = c.wait();
-    let bo = wait_with_watchdog(b, LIMIT);
+    let mut truth = Truths::open(&inst);
+    let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=120"]].concat());
+    let flight = Flight::start(b, ctrl(&inst, &out, &[]));
+    truth.wait_for_tick(500);
+    signal(flight.ctrl(), libc::SIGKILL);
+    let bo = flight.finish_bridge();
     let bytes = pty.bytes();
-    let e = String::from_utf8_lossy(&bo.stderr);
+    let e = stderr(&bo);
     assert_eq!(bo.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "{e}");
     assert!(e.contains("controller") && e.contains("died"), "{e}");
     let r = json(&out.join("esc.json"));
     assert_eq!(r["ending"], "peer_dead");
+    assert_eq!(r["disarm_reason"], "dead_controller", "{r}");
+    assert_eq!(r["controller_seen_dead"], 1, "{r}");
+    let ticks = assert_free_pace_accounting(&r, 500, 50, 7);
+    assert!(ticks > 500 && ticks < 120_001, "{r}");
+    assert_eq!(r["disarmed_at_tick"], ticks, "disarmed at the tick whose command never came");
     let rows = esc_rows(&out);
     let frames = frames_match_rows(&bytes, &rows, Protocol::Dshot300);
-    let last_fresh = rows.iter().rposition(|r| r.fresh).unwrap();
-    let first_stop = last_fresh + frames[last_fresh..].iter().position(|f| *f == [0, 0]).unwrap();
-    assert!(
-        first_stop - last_fresh <= 20,
-        "motor stop {} ticks after the last command; failsafe.after_misses = 20",
-        first_stop - last_fresh
-    );
-    let last = last_throttle_then_only_stop(&frames);
-    assert!(last < first_stop);
-    assert!(matches!(r["disarm_reason"].as_str(), Some("dead_controller" | "failsafe")), "{r}");
-    assert!(r["controller_seen_dead"].as_u64().unwrap() >= 1);
+    // Every tick run had its command; the next frame after the last one is motor stop.
+    let last_tick = 500 + ticks as usize - 1;
+    assert!(rows[500..=last_tick].iter().all(|r| r.fresh && r.phase == "armed"));
+    assert_eq!(last_throttle_then_only_stop(&frames), last_tick);
+    assert!(rows[last_tick + 1..].iter().all(|r| r.phase == "stop"));
+    assert_eq!(rows.len(), last_tick + 1 + 50);
 }
 
+#[test]
+fn a_stopped_controller_holds_a_free_pace_bridge_without_a_miss() {
+    let _g = serial();
+    let (inst, out) = (instance("esc-hold"), scratch("esc-hold"));
+    let toml = write_esc_toml(&out, "[esc]\narm_ms = 100\n");
+    let pty = Pty::open();
+    let mut truth = Truths::open(&inst);
+    let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=120"]].concat());
+    let flight = Flight::start(b, ctrl(&inst, &out, &[]));
+    truth.wait_for_tick(500);
+    signal(flight.ctrl(), libc::SIGSTOP);
+    let start = std::time::Instant::now();
+    while !is_stopped(flight.ctrl()) {
+        assert!(start.elapsed() < LIMIT, "the controller never stopped");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    // The controller is stopped: it answered at most the sample after the newest truth published
+    // by now, so the bridge can run at most one more tick, then it waits (however long we look).
+    let at_stop = truth.latest().expect("truth messages of the flight");
+    std::thread::sleep(Duration::from_millis(500));
+    let held = truth.latest().unwrap();
+    assert!(held.header.tick <= at_stop.header.tick + 1, "the bridge ran on without its controller: {held:?}");
+    assert_eq!((held.deadline_misses, held.header.flags & FLAG_FAILSAFE), (0, 0), "no miss, no disarm: {held:?}");
+    assert_eq!(held.on_time, held.header.tick + 1);
+    signal(flight.ctrl(), libc::SIGCONT);
+    // It goes on where it stopped, and a signal ends it.
+    truth.wait_for_tick(held.header.tick + 1000);
+    signal(flight.bridge(), libc::SIGTERM);
+    let (bo, co) = flight.finish();
+    let bytes = pty.bytes();
+    assert_eq!(bo.status.code(), Some(common::run::EXIT_SIGNAL as i32), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "controller: {}", stderr(&co));
+    let r = json(&out.join("esc.json"));
+    assert_eq!(r["ending"], "signal", "{r}");
+    let ticks = assert_free_pace_accounting(&r, 100, 50, 7);
+    assert!(ticks > held.header.tick + 1000, "{r}");
+    let rows = esc_rows(&out);
+    frames_match_rows(&bytes, &rows, Protocol::Dshot600);
+    assert!(rows.iter().filter(|r| r.tick.is_some()).all(|r| r.fresh && r.phase == "armed"));
+}
+
+#[test]
+fn a_controller_whose_every_answer_is_refused_ends_a_free_pace_run_with_motor_stop() {
+    let _g = serial();
+    let (inst, out) = (instance("esc-rpm"), scratch("esc-rpm"));
+    let toml = write_esc_toml(&out, "[esc]\narm_ms = 20\nstop_frames = 5\n");
+    let pty = Pty::open();
+    let extra = [&FREE[..], &["--set", "lockstep.startup_timeout_ms=3000"]].concat();
+    let b = bridge(&inst, &out, &pty, &toml, &extra);
+    // Every command in rpm instead of rad/s: all out of range.
+    let (bo, co) = Flight::start(b, ctrl(&inst, &out, &["--inject", "rpm"])).finish();
+    let bytes = pty.bytes();
+    let e = stderr(&bo);
+    assert_eq!(bo.status.code(), Some(common::run::EXIT_OTHER as i32), "{e}");
+    assert!(e.contains("no valid command") && e.contains("out_of_range"), "{e}");
+    assert!(co.status.success(), "controller: {}", stderr(&co));
+    let r = json(&out.join("esc.json"));
+    assert_eq!(r["ending"], "commands_rejected", "{r}");
+    assert_eq!(r["disarm_reason"], "commands_rejected", "{r}");
+    assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(0), Some(0)), "{r}");
+    assert_eq!(r["rejected"]["out_of_range"], 1, "the one answer to tick 0: {r}");
+    assert!(r["first_throttle_frame"].is_null(), "{r}");
+    let rows = esc_rows(&out);
+    let frames = frames_match_rows(&bytes, &rows, Protocol::Dshot600);
+    assert_eq!(frames, vec![[0, 0]; 20 + 5], "arming and motor stop, never a throttle");
+}
+
+/// The one real-time test: the controller stopped long enough for the bridge to count
+/// `failsafe.after_misses` misses in a row, then continued. Whatever the scheduler does, every
+/// tick is accounted for, every frame is on the line, the first run of 20 misses disarms on its
+/// 20th tick, and from there on nothing but motor stop goes out although the controller answers again.
 #[test]
 fn consecutive_misses_disarm_for_good_even_when_the_controller_comes_back() {
     let _g = serial();
     let (inst, out) = (instance("esc-stop"), scratch("esc-stop"));
     let toml = write_esc_toml(&out, "[esc]\narm_ms = 200\n");
     let pty = Pty::open();
-    let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=3.0", "--set", "failsafe.after_misses=20"]);
-    let c = ctrl(&inst, &out);
-    std::thread::sleep(Duration::from_millis(1500));
-    signal(&c, libc::SIGSTOP);
-    std::thread::sleep(Duration::from_millis(150));
-    signal(&c, libc::SIGCONT);
-    let (bo, co) = (wait_with_watchdog(b, LIMIT), wait_with_watchdog(c, LIMIT));
+    let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=60", "--set", "failsafe.after_misses=20"]);
+    let flight = Flight::start(b, ctrl(&inst, &out, &[]));
+    let before = wait_for_tick(&inst, 300, LIMIT);
+    signal(flight.ctrl(), libc::SIGSTOP);
+    // The stall lasts until the bridge has counted the misses and disarmed (its truth says failsafe).
+    let disarmed = wait_for_truth(&inst, LIMIT, "disarm after 20 misses", |t| {
+        t.deadline_misses >= before.deadline_misses + 20 && t.header.flags & FLAG_FAILSAFE != 0
+    });
+    signal(flight.ctrl(), libc::SIGCONT);
+    // The controller answers in time again, 200 times, while the bridge stays disarmed.
+    wait_for_truth(&inst, LIMIT, "the controller back", |t| t.on_time >= disarmed.on_time + 200);
+    signal(flight.bridge(), libc::SIGTERM);
+    let (bo, co) = flight.finish();
     let bytes = pty.bytes();
-    assert!(bo.status.success(), "bridge: {}", String::from_utf8_lossy(&bo.stderr));
-    assert!(co.status.success(), "controller: {}", String::from_utf8_lossy(&co.stderr));
+    assert_eq!(bo.status.code(), Some(common::run::EXIT_SIGNAL as i32), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
-    assert_eq!(r["disarm_reason"], "failsafe", "{r}");
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(r["pace"], "realtime");
+    assert_eq!(r["ending"], "signal");
+    assert_eq!(r["disarm_reason"], "failsafe", "latched: the first reason stays: {r}");
+    let ticks = n("ticks");
+    assert_eq!(n("on_time") + n("deadline_misses"), ticks, "every tick accounted for: {r}");
+    assert!(n("deadline_misses") >= 20, "{r}");
+    assert_eq!(n("frames"), 200 + ticks + 50, "arming + one per tick + stop frames: {r}");
+    assert_eq!(n("bytes"), 7 * n("frames"));
+    assert_eq!(n("bytes") as usize, bytes.len());
     let rows = esc_rows(&out);
     let frames = frames_match_rows(&bytes, &rows, Protocol::Dshot600);
+    assert!(frames[..200].iter().all(|f| *f == [0, 0]), "arming frames are motor stop");
     // The first run of 20 misses in a row: motor stop on its 20th tick exactly.
-    let ticks: Vec<(usize, &Row)> = rows.iter().enumerate().filter(|(_, r)| r.tick.is_some()).collect();
+    let ticks_rows: Vec<(usize, &Row)> = rows.iter().enumerate().filter(|(_, r)| r.tick.is_some()).collect();
+    assert_eq!(ticks_rows.len() as u64, ticks);
     let mut run = 0;
     let mut disarm_at = None;
-    for (i, row) in &ticks {
+    for (i, row) in &ticks_rows {
         run = if row.fresh { 0 } else { run + 1 };
         if run == 20 {
             disarm_at = Some(*i);
             break;
         }
+        assert_eq!(row.phase, "armed", "{row:?}");
         if !row.omega[0].is_nan() {
             assert_ne!(frames[*i], [0, 0], "throttle until the failsafe: {row:?}");
         }
     }
     let at = disarm_at.expect("a run of 20 misses");
-    assert_eq!(rows[at].tick.unwrap(), r["disarmed_at_tick"].as_u64().unwrap());
+    assert_eq!(rows[at].tick.unwrap(), n("disarmed_at_tick"));
     assert!(frames[at..].iter().all(|f| *f == [0, 0]), "motor stop from the 20th miss on");
-    // The controller came back (fresh commands again), yet the bridge stayed disarmed.
-    assert!(rows[at..].iter().filter(|r| r.fresh).count() > 500, "the controller answered again");
     assert!(rows[at..].iter().filter(|r| r.tick.is_some()).all(|r| r.phase == "disarmed"));
+    // The controller came back (fresh commands again), yet the bridge stayed disarmed.
+    assert!(rows[at..].iter().filter(|r| r.fresh).count() >= 200, "the controller answered again");
+    assert!(rows[rows.len() - 50..].iter().all(|r| r.phase == "stop"));
 }
 
 #[test]
@@ -360,45 +613,38 @@ fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
     let pty = Pty::open();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_quadstep-esc-under-test"));
     cmd.args(["--instance", &inst, "--serial", &pty.slave, "--baud", "1000000", "--source", "replay", "--replay"]);
-    cmd.arg(&rec).arg("--esc-config").arg(&toml).arg("--out").arg(&out).args(gentle());
+    cmd.arg(&rec).arg("--esc-config").arg(&toml).arg("--out").arg(&out).args(gentle()).args(FREE);
     let b = cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
-    let c = ctrl(&inst, &out);
-    let (bo, co) = (wait_with_watchdog(b, LIMIT), wait_with_watchdog(c, LIMIT));
+    let (bo, co) = Flight::start(b, ctrl(&inst, &out, &[])).finish();
     let bytes = pty.bytes();
-    assert!(bo.status.success(), "bridge: {}", String::from_utf8_lossy(&bo.stderr));
-    assert!(co.status.success(), "controller: {}", String::from_utf8_lossy(&co.stderr));
+    assert!(bo.status.success(), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
     assert_eq!(r["source"], "replay");
-    assert_eq!(r["ticks"], 800, "the replay's 800 rows, one per tick");
-    let answered = json(&out.join("ctrl.json"))["answered"].as_u64().unwrap();
-    assert!(answered >= r["on_time"].as_u64().unwrap() && answered <= 800, "answered {answered}: {r}");
-    let rows = esc_rows(&out);
-    // The replay gives the controller the very samples of the recorded run (plant_record.bin), so
-    // the unchanged controller answers with the recorded commands, bit for bit, for as long as it
-    // has seen every sample in order (a loaded machine may make it lose one from its buffer;
-    // from there its integrators differ from the recorded run's).
+    assert_eq!(r["ending"], "completed");
+    assert_eq!(assert_free_pace_accounting(&r, 100, 50, 22), 800, "the replay's 800 rows, one per tick");
+    assert_eq!(json(&out.join("ctrl.json"))["answered"], 800);
+    // The replay gives the controller the very samples of the recorded run (plant_record.bin), in
+    // order, so the unchanged controller answers every one with the recorded command, bit for bit.
     let recorded: Vec<PlantRecord> = common::record::read(&rec.join("plant_record.bin")).unwrap();
     assert_eq!(recorded.len(), 800);
     let seen: Vec<CtrlRecord> = common::record::read(&out.join("ctrl_record.bin")).unwrap();
-    assert_eq!(seen.len() as u64, answered);
-    for s in &seen {
-        let k = s.sample.header.tick as usize;
-        assert_eq!(s.sample.state(), recorded[k].sample.state(), "tick {k}: the controller got the recorded sample");
-    }
-    let intact = seen.iter().enumerate().take_while(|(i, s)| s.sample.header.tick == *i as u64).count();
-    assert!(intact >= 100, "only the first {intact} samples arrived in order");
-    for s in &seen[..intact] {
-        let (k, c) = (s.sample.header.tick as usize, &recorded[s.sample.header.tick as usize].command);
+    assert_eq!(seen.len(), 800);
+    for (k, (s, rec)) in seen.iter().zip(&recorded).enumerate() {
+        assert_eq!(s.sample.header.tick, k as u64);
+        assert_eq!(s.sample.state(), rec.sample.state(), "tick {k}: the controller got the recorded sample");
+        let c = &rec.command;
         assert_eq!([s.command.omega1, s.command.omega2], [c.omega1, c.omega2], "tick {k}: commanded otherwise");
     }
-    let mut same = 0;
-    for row in rows.iter().filter(|r| r.fresh && r.tick.unwrap() < intact as u64) {
-        let k = row.tick.unwrap() as usize;
+    let rows = esc_rows(&out);
+    let tick_rows: Vec<&Row> = rows.iter().filter(|r| r.tick.is_some()).collect();
+    assert_eq!(tick_rows.len(), 800);
+    for (k, row) in tick_rows.iter().enumerate() {
         let c = &recorded[k].command;
+        assert_eq!(row.tick, Some(k as u64));
+        assert!(row.fresh, "{row:?}");
         assert_eq!(row.omega, [c.omega1, c.omega2], "tick {k}: the bridge got another command than recorded");
-        same += 1;
     }
-    assert!(same >= intact / 2, "{same} of {intact} ticks compared on the bridge's side");
     let frames = frames_match_rows(&bytes, &rows, Protocol::Msp);
     assert_eq!(bytes.len(), 22 * frames.len());
     assert!(frames[..100].iter().all(|f| *f == [1000, 1000]), "MSP arming frames at 1000");

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
+use common::config::Pace;
 use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use common::Config;
 
@@ -61,10 +62,18 @@ fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
 /// Runs the bridge process; prints errors to stderr and returns the exit code.
 pub fn main(args: EscArgs) -> ExitCode {
     common::signals::install();
-    let cfg = match Config::load(args.config.as_deref(), &args.sets) {
+    let mut cfg = match Config::load(args.config.as_deref(), &args.sets) {
         Ok(c) => c,
         Err(e) => return fail(EXIT_CONFIG, e),
     };
+    cfg.lockstep.pace = pace(&cfg, &args);
+    if cfg.lockstep.pace == Pace::Free {
+        eprintln!(
+            "quadstep-esc: free pace: frames as fast as the controller answers, not one every {} s \
+             (for tests and bench-top checks of the encoders, not for ESCs on a vehicle)",
+            cfg.sim.h
+        );
+    }
     let mut esc = match EscFile::load(args.esc_config.as_deref()) {
         Ok(f) => f.esc,
         Err(e) => return fail(EXIT_CONFIG, e),
@@ -142,11 +151,41 @@ pub fn main(args: EscArgs) -> ExitCode {
             if end == crate::bridge::EscEnding::SerialError {
                 eprintln!("quadstep-esc: writing to {} failed; results written", args.serial.display());
             }
+            if let Some(e) = &r.result.transport_error {
+                eprintln!("quadstep-esc: the transport failed mid-run: {e}; motors stopped, results written");
+            }
+            if end == crate::bridge::EscEnding::CommandsRejected {
+                eprintln!(
+                    "quadstep-esc: no valid command for {} ms, every answer rejected ({}); motors stopped, results written",
+                    cfg.lockstep.startup_timeout_ms,
+                    common::watch::reasons(&r.result.rejected)
+                );
+            }
             ExitCode::from(end.exit_code())
         }
         Err(BridgeError::Transport(e)) => fail(EXIT_STARTUP, e),
         Err(e) => fail(EXIT_OTHER, e),
     }
+}
+
+/// The pace of the bridge: `lockstep.pace`, but free only when the bridge's own command line asks
+/// for it (`--set lockstep.pace=free`). Real ESCs need the real-time pace, and a run folder's
+/// `config.toml` from `quadstep fly --pace free` says `pace = "free"`: given as `--config`, it
+/// keeps the real-time pace the bridge always had (with a note on stderr).
+pub fn pace(cfg: &Config, args: &EscArgs) -> Pace {
+    let asked = args
+        .sets
+        .iter()
+        .any(|s| s.split_once('=').is_some_and(|(k, _)| matches!(k.trim(), "lockstep.pace" | "lockstep")));
+    if cfg.lockstep.pace == Pace::Free && !asked {
+        eprintln!(
+            "quadstep-esc: lockstep.pace = \"free\" of {} ignored: the bridge runs at real-time pace unless its \
+             command line says --set lockstep.pace=free",
+            args.config.as_deref().map_or("the config".into(), |p| p.display().to_string())
+        );
+        return Pace::Realtime;
+    }
+    cfg.lockstep.pace
 }
 
 #[derive(clap::Parser)]
@@ -164,4 +203,32 @@ struct Cli {
 pub fn main_from_env() -> ExitCode {
     use clap::Parser;
     main(Cli::parse().args)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    fn pace_of(extra: &[&str]) -> Pace {
+        let mut argv = vec!["quadstep-esc", "--instance", "i", "--serial", "/dev/null"];
+        argv.extend(extra);
+        let args = Cli::try_parse_from(argv).unwrap().args;
+        let cfg = Config::load(args.config.as_deref(), &args.sets).unwrap();
+        pace(&cfg, &args)
+    }
+
+    #[test]
+    fn the_pace_is_real_time_unless_the_command_line_asks_for_free() {
+        assert_eq!(pace_of(&[]), Pace::Realtime, "the default, what real ESCs need");
+        assert_eq!(pace_of(&["--set", "lockstep.pace=free"]), Pace::Free);
+        assert_eq!(pace_of(&["--set", "lockstep.pace=realtime"]), Pace::Realtime);
+        // A run folder's config.toml of a free-pace flight does not make the bridge run free.
+        let p = std::env::temp_dir().join(format!("esc-pace-{}.toml", std::process::id()));
+        std::fs::write(&p, "[lockstep]\npace = \"free\"\n").unwrap();
+        let file = p.to_str().unwrap();
+        assert_eq!(pace_of(&["--config", file]), Pace::Realtime);
+        assert_eq!(pace_of(&["--config", file, "--set", "lockstep.pace=free"]), Pace::Free);
+        let _ = std::fs::remove_file(&p);
+    }
 }

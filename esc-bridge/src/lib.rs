@@ -2,7 +2,8 @@
 //! real ESCs, without any change to the controller.
 //!
 //! It speaks the plant's side of the contract (`common::wire` v1 through
-//! `common::transport::PlantLink`), is the clock master at real-time pace, and
+//! `common::transport::PlantLink`), is the clock master at real-time pace (or,
+//! when its command line asks, at free pace: for tests and bench-top checks), and
 //! turns each accepted `Command` into one ESC frame:
 //! - [`encoding`]: DShot, MSP `MSP_SET_MOTOR`, PWM/OneShot125 behind [`encoding::Encoder`];
 //! - [`calibration`]: rotor speed → throttle table;

@@ -44,6 +44,10 @@ pub enum DisarmReason {
     ControllerStopped,
     /// SIGINT or SIGTERM.
     Signal,
+    /// iceoryx2 failed mid-run.
+    TransportFailed,
+    /// Free pace: every answer of the controller was refused for `lockstep.startup_timeout_ms`.
+    CommandsRejected,
     /// The run is over (all ticks, or the replay ran out).
     Exit,
 }
