@@ -107,13 +107,15 @@ fn replay_reproduces_free_and_realtime_runs_and_reports_an_altered_sample() {
         let path = out.join("ctrl_record.bin");
         let mut recs: Vec<common::record::CtrlRecord> = common::record::read(&path).unwrap();
         recs[700].sample.x += 1e-3;
+        // Under load a real-time controller may lose samples: record 700 is not always tick 700.
+        let altered_tick = recs[700].sample.header.tick;
         common::record::write(&path, &recs).unwrap();
         let mut c = quadstep!();
         c.args(["replay"]).arg(&out);
         let o = run(c, LIMIT);
         let s = String::from_utf8_lossy(&o.stdout);
         assert_eq!(o.status.code(), Some(1), "{pace}: divergence must fail: {s}");
-        assert!(s.contains("tick 700"), "{pace}: {s}");
+        assert!(s.contains(&format!("tick {altered_tick} (record 700)")), "{pace}: {s}");
     }
 }
 
