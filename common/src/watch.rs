@@ -80,6 +80,8 @@ impl Watcher {
         let g = gauges.clone();
         let thread = std::thread::Builder::new()
             .name("quadstep-watch".into())
+            // Small: under mlockall(MCL_FUTURE) a thread's whole stack is locked and resident.
+            .stack_size(128 * 1024)
             .spawn(move || {
                 let mut said_at = 0u64;
                 let mut said = Rejections::default();
