@@ -468,11 +468,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let peer = poll_until(deadline, stop, || {
             // Delivers our history (the hello) to a peer that subscribed after we sent it.
             let _ = hello_pub.update_connections();
-            match hello_sub.receive() {
-                Ok(Some(h)) => Ok(Some(*h)),
-                Ok(None) => Ok(None),
-                Err(e) => Err(iox("receive hello", their_hello)(format!("{e:?}"))),
-            }
+            receive_greeting(&hello_sub, their_hello)
         })?
         .ok_or_else(timed_out)?;
         if let Err(e) = check_greeting(instance, role, &ours, &peer) {
@@ -623,6 +619,15 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     }
 }
 
+/// Takes one greeting from `sub` (service `name`), if one is there.
+fn receive_greeting(sub: &Subscriber<Ipc, Hello, ()>, name: &str) -> Result<Option<Hello>, TransportError> {
+    match sub.receive() {
+        Ok(Some(h)) => Ok(Some(*h)),
+        Ok(None) => Ok(None),
+        Err(e) => Err(iox("receive hello", name)(format!("{e:?}"))),
+    }
+}
+
 /// Refuses a peer whose greeting has another version or other message sizes, naming both.
 fn check_greeting(instance: &str, role: Role, ours: &Hello, h: &Hello) -> Result<(), TransportError> {
     if h.version != ours.version || h.sizes != ours.sizes {
@@ -746,12 +751,7 @@ pub fn wait_for_greeting(instance: &str, role: Role, timeout: Duration) -> Resul
         .create()
         .map_err(|e| iox("create subscriber", &name)(format!("{e:?}")))?;
     let deadline = std::time::Instant::now() + timeout;
-    poll_until(deadline, &|| false, || match sub.receive() {
-        Ok(Some(h)) => Ok(Some(*h)),
-        Ok(None) => Ok(None),
-        Err(e) => Err(iox("receive hello", &name)(format!("{e:?}"))),
-    })?
-    .ok_or(TransportError::PeerTimeout {
+    poll_until(deadline, &|| false, || receive_greeting(&sub, &name))?.ok_or(TransportError::PeerTimeout {
         peer: role.name(),
         instance: instance.to_string(),
         timeout_ms: timeout.as_millis() as u64,
