@@ -35,37 +35,39 @@ fn in_process_csv(opts: &FlyOptions, kind: ControllerKind) -> String {
 fn free_pace_two_process_trace_equals_the_in_process_simulation_bit_for_bit() {
     let _g = serial();
     for kind in ControllerKind::ALL {
-        let out = scratch(&format!("det-{}", kind.name()));
-        let o = run(
-            fly_cmd(
-                "det",
-                &out,
-                &["--pace", "free", "--wait", "block", "--ticks", "2000", "--controller", kind.name()],
-            ),
-            LIMIT,
-        );
-        assert!(o.status.success(), "{kind:?}: {}", String::from_utf8_lossy(&o.stderr));
-        let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
-        let opts = FlyOptions {
-            pace: Some(common::config::Pace::Free),
-            ticks: Some(2000),
-            controller: Some(kind),
-            ..Default::default()
-        };
-        let one = in_process_csv(&opts, kind);
-        assert_eq!(two.lines().count(), 2001, "{kind:?}");
-        if two != one {
-            let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
-            panic!("{kind:?}: traces differ first at line {first:?}");
-        }
-        // The tick loops allocate nothing of their own: every allocation in steady
-        // state is iceoryx2 0.10's one per loan (see common::transport::Link::send).
-        let r = json(&out.join("report.json"));
-        for side in ["plant", "ctrl"] {
-            let a = r[side]["allocations_in_loop"].as_u64().unwrap();
-            let l = r[side]["loans_in_loop"].as_u64().unwrap();
-            assert!(l > 1000, "{side}: {l}");
-            assert_eq!(a, l, "{side}: {a} allocations for {l} iceoryx2 loans");
+        for wait in ["block", "spin"] {
+            let out = scratch(&format!("det-{}-{wait}", kind.name()));
+            let o = run(
+                fly_cmd(
+                    "det",
+                    &out,
+                    &["--pace", "free", "--wait", wait, "--ticks", "2000", "--controller", kind.name()],
+                ),
+                LIMIT,
+            );
+            assert!(o.status.success(), "{kind:?} {wait}: {}", String::from_utf8_lossy(&o.stderr));
+            let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+            let opts = FlyOptions {
+                pace: Some(common::config::Pace::Free),
+                ticks: Some(2000),
+                controller: Some(kind),
+                ..Default::default()
+            };
+            let one = in_process_csv(&opts, kind);
+            assert_eq!(two.lines().count(), 2001, "{kind:?} {wait}");
+            if two != one {
+                let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
+                panic!("{kind:?} {wait}: traces differ first at line {first:?}");
+            }
+            // The tick loops allocate nothing of their own: every allocation in steady
+            // state is iceoryx2 0.10's one per loan (see common::transport::IoxLink::send).
+            let r = json(&out.join("report.json"));
+            for side in ["plant", "ctrl"] {
+                let a = r[side]["allocations_in_loop"].as_u64().unwrap();
+                let l = r[side]["loans_in_loop"].as_u64().unwrap();
+                assert!(l > 1000, "{side}: {l}");
+                assert_eq!(a, l, "{side}: {a} allocations for {l} iceoryx2 loans");
+            }
         }
     }
 }

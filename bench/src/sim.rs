@@ -5,11 +5,14 @@
 //! RK4), with the same library calls in the same order, so it is the
 //! reference the two-process loop is held to bit for bit.
 
+use common::clock_master::{self, Params};
 use common::config::{Config, ControllerKind};
-use common::metrics::{FlightMetrics, MetricsAccumulator, TraceRow};
-use common::{ConfigError, Trajectory};
-use ctrl_proc::{AnyController, Controller, Telemetry};
-use plant_proc::Plant;
+use common::link::InProcess;
+use common::metrics::{FlightMetrics, TraceRow};
+use common::watch::LoopGauges;
+use common::ConfigError;
+use ctrl_proc::{AnyController, Telemetry};
+use plant_proc::lockstep::SimVehicle;
 
 /// What to keep of a flight besides its metrics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,38 +39,22 @@ pub struct Flight {
 }
 
 /// Flies the config's trajectory with controller `kind`; stops early on divergence.
+///
+/// This is the clock master of the plant process (`common::clock_master::run`) with
+/// the simulated plant as its vehicle, at free pace, over the in-process link (the
+/// controller answers inside the link's `send`): the same loop, the same calls.
 pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, ConfigError> {
-    let mut ctrl = AnyController::of_kind(cfg, kind)?;
-    let mut plant = Plant::new(cfg);
-    let traj = Trajectory::from_config(&cfg.trajectory);
-    let h = cfg.sim.h;
-    let ticks = cfg.sim.ticks();
-    let cap = if keep == Keep::Nothing { 0 } else { ticks as usize };
-    let mut trace = Vec::with_capacity(cap);
-    let mut telemetry = Vec::with_capacity(if keep == Keep::TraceAndTelemetry { cap } else { 0 });
-    let mut acc = MetricsAccumulator::new(h);
-    for k in 0..ticks {
-        let t = k as f64 * h;
-        let r = traj.at(t);
-        let y = plant.sample();
-        let out = ctrl.update(&y, &r);
-        let truth = *plant.state();
-        let w = plant.actuator().wrench(out.omega1, out.omega2);
-        // Saturation as applied (a rotor at a limit), as the plant process measures it.
-        let act = plant.actuator();
-        let sat = act.at_limit(out.omega1) || act.at_limit(out.omega2);
-        let row = TraceRow::of(k, t, &truth, &r, w, (out.omega1, out.omega2), out.telemetry.m, sat);
-        let stop = acc.push(&row);
-        if keep != Keep::Nothing {
-            trace.push(row);
-        }
-        if keep == Keep::TraceAndTelemetry {
-            telemetry.push(out.telemetry);
-        }
-        if stop.is_some() {
-            break;
-        }
-        plant.step(t, h, w);
-    }
-    Ok(Flight { controller: kind, metrics: acc.finish(), trace, telemetry })
+    let ctrl = AnyController::of_kind(cfg, kind)?;
+    let ticks = cfg.sim.ticks() as usize;
+    let keep_telemetry = if keep == Keep::TraceAndTelemetry { ticks } else { 0 };
+    let mut link = InProcess::new(ctrl, cfg, keep_telemetry);
+    let mut vehicle = SimVehicle::new(cfg);
+    let mut p = Params::from_config(cfg);
+    p.realtime = false;
+    p.record_ticks = if keep == Keep::Nothing { 0 } else { p.ticks };
+    let gauges = LoopGauges::default();
+    let run =
+        clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
+    let trace = run.trace_rows();
+    Ok(Flight { controller: kind, metrics: run.result.metrics, trace, telemetry: link.into_telemetry() })
 }

@@ -9,8 +9,12 @@
 
 pub mod actuator;
 pub mod alloc_count;
+pub mod clock_master;
 pub mod config;
+pub mod control;
+pub mod controller_loop;
 pub mod judge;
+pub mod link;
 pub mod lyapunov;
 pub mod metrics;
 pub mod paper;

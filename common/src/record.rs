@@ -22,10 +22,13 @@ pub struct CtrlRecord {
     pub command: Command,
 }
 
-/// What the plant sent, received and did in one tick.
+/// What the clock master sent, received and did in one tick: the one record of a tick,
+/// from which `trace.csv`, the MCAP, the metrics, `esc.csv` and a replay are derived.
+/// `F` is what the vehicle adds (the ESC bridge: the frame on the line; the simulated plant:
+/// nothing, so a plant record is exactly the sample, command and truth).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-pub struct PlantRecord {
+pub struct TickRecord<F = ()> {
     /// The sample published.
     pub sample: Sample,
     /// The command applied this tick (zeroed when it missed its deadline).
@@ -36,10 +39,42 @@ pub struct PlantRecord {
     pub round_trip_ns: u64,
     /// Wake-up lateness of this tick (ns; 0 at free pace).
     pub wake_lateness_ns: u64,
-    /// Reference x_d at t (m), as the plant computed it for the metrics.
+    /// Reference x_d at t (m), as the clock master computed it for the metrics.
     pub x_d: f64,
     /// Reference z_d at t (m).
     pub z_d: f64,
+    /// What the vehicle adds.
+    pub vehicle: F,
+}
+
+/// The simulated plant's record of a tick (`plant_record.bin`).
+pub type PlantRecord = TickRecord<()>;
+
+impl<F> TickRecord<F> {
+    /// Whether this tick's command arrived in time (a missed tick records a zeroed command).
+    pub fn fresh(&self) -> bool {
+        self.truth.header.flags & crate::wire::FLAG_HELD == 0
+    }
+
+    /// The trace row of this tick (`trace.csv`): true state at t, applied F, M and Ω held over [t, t+h).
+    pub fn trace_row(&self, h: f64) -> crate::metrics::TraceRow {
+        let r = self;
+        crate::metrics::TraceRow {
+            tick: r.sample.header.tick,
+            t: r.truth.header.tick as f64 * h,
+            x: r.truth.x,
+            z: r.truth.z,
+            theta: r.truth.theta,
+            x_d: r.x_d,
+            z_d: r.z_d,
+            f: r.truth.f,
+            m: r.truth.m,
+            omega1: r.truth.omega1,
+            omega2: r.truth.omega2,
+            m_computed: r.command.m,
+            saturated: r.truth.header.flags & crate::wire::FLAG_SATURATED != 0,
+        }
+    }
 }
 
 /// Marker for the plain-old-data records this module writes.
@@ -50,8 +85,10 @@ pub struct PlantRecord {
 pub unsafe trait Pod: Copy + Default {}
 // SAFETY: repr(C) structs of u32/u64/f64 fields only.
 unsafe impl Pod for CtrlRecord {}
-// SAFETY: as above.
-unsafe impl Pod for PlantRecord {}
+// SAFETY: repr(C) of the records above plus a vehicle part that is itself Pod.
+unsafe impl<F: Pod> Pod for TickRecord<F> {}
+// SAFETY: a zero-sized type has no bytes at all.
+unsafe impl Pod for () {}
 
 /// Writes records to `path`.
 pub fn write<T: Pod>(path: &Path, records: &[T]) -> std::io::Result<()> {

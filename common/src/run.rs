@@ -26,6 +26,9 @@ pub enum Ending {
     /// Free pace: the controller answered, but no command was valid for
     /// `lockstep.startup_timeout_ms` (every one rejected, counted by reason).
     CommandsRejected,
+    /// The vehicle failed mid-run (the ESC bridge: its serial line); motors stopped where they
+    /// could be, everything recorded written.
+    VehicleFailed,
 }
 
 impl Ending {
@@ -34,7 +37,7 @@ impl Ending {
         match self {
             Ending::Completed | Ending::Diverged | Ending::PlantStopped => 0,
             Ending::PeerStopped => EXIT_PEER_STOPPED,
-            Ending::TransportFailed | Ending::CommandsRejected => EXIT_OTHER,
+            Ending::TransportFailed | Ending::CommandsRejected | Ending::VehicleFailed => EXIT_OTHER,
             Ending::PeerDead => EXIT_PEER_DEAD,
             Ending::Signal => EXIT_SIGNAL,
         }
@@ -177,4 +180,16 @@ pub fn write_json<T: Serialize>(path: &std::path::Path, v: &T) -> std::io::Resul
     let text = serde_json::to_string_pretty(v).map_err(std::io::Error::other)?;
     std::fs::write(&tmp, text)?;
     std::fs::rename(&tmp, path)
+}
+
+/// An error and its sources, `outer: inner: …` (what a report says of an error that ended a run).
+pub fn error_chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(inner) = src {
+        s.push_str(": ");
+        s.push_str(&inner.to_string());
+        src = inner.source();
+    }
+    s
 }

@@ -132,6 +132,21 @@ pub enum TransportError {
         /// Our effective uid.
         me: u32,
     },
+    /// A socket call failed (the datagram links of the benchmarks).
+    #[error("socket {what} failed")]
+    Socket {
+        /// What was being done.
+        what: &'static str,
+        /// The system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A datagram too short for the message expected.
+    #[error("a datagram of {bytes} bytes, shorter than the message expected")]
+    ShortDatagram {
+        /// Its length.
+        bytes: usize,
+    },
     /// A termination signal arrived while waiting.
     #[error("interrupted by a signal")]
     Interrupted,
@@ -379,7 +394,7 @@ fn event(
 }
 
 /// One process's end of the loop: sends `Tx`, receives `Rx`.
-pub struct Link<Tx: Debug + ZeroCopySend + 'static, Rx: Debug + ZeroCopySend + 'static> {
+pub struct IoxLink<Tx: Debug + ZeroCopySend + 'static, Rx: Debug + ZeroCopySend + 'static> {
     node: Node<Ipc>,
     /// The instance.
     pub instance: String,
@@ -398,9 +413,9 @@ pub struct Link<Tx: Debug + ZeroCopySend + 'static, Rx: Debug + ZeroCopySend + '
 }
 
 /// The plant's end: sends samples, receives commands.
-pub type PlantLink = Link<Sample, Command>;
+pub type PlantLink = IoxLink<Sample, Command>;
 /// The controller's end: sends commands, receives samples.
-pub type CtrlLink = Link<Command, Sample>;
+pub type CtrlLink = IoxLink<Command, Sample>;
 
 /// Waits with a 1 ms poll until `ready` gives a value, the deadline passes, or `stop` says so.
 fn poll_until<T>(
@@ -422,7 +437,7 @@ fn poll_until<T>(
     }
 }
 
-impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> Link<Tx, Rx> {
+impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> IoxLink<Tx, Rx> {
     /// Connects one side: greets the peer, compares its greeting (version and message sizes)
     /// before any data service is opened, then opens the data services and waits until the
     /// peer's receive ports are there.
@@ -705,6 +720,47 @@ impl CtrlLink {
     ) -> Result<Self, TransportError> {
         let n = ServiceNames::new(instance);
         Self::connect(Role::Ctrl, node_name, instance, (&n.command, &n.sample), version, timeout, stop)
+    }
+}
+
+impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> crate::link::Link
+    for IoxLink<Tx, Rx>
+{
+    type Out = Tx;
+    type In = Rx;
+    const ALLOCS_PER_SEND: u64 = 1;
+
+    #[inline]
+    fn send(&mut self, m: Tx) -> Result<(), TransportError> {
+        IoxLink::send(self, m)
+    }
+    #[inline]
+    fn try_receive(&mut self) -> Result<Option<Rx>, TransportError> {
+        IoxLink::try_receive(self)
+    }
+    #[inline]
+    fn wait(&mut self, timeout: Duration) {
+        self.wait_event(timeout)
+    }
+    #[inline]
+    fn peer_liveness(&mut self) -> PeerLiveness {
+        IoxLink::peer_liveness(self)
+    }
+}
+
+impl crate::link::PlantEnd for PlantLink {
+    #[inline]
+    fn send_truth(&mut self, t: Truth) -> bool {
+        PlantLink::send_truth(self, t);
+        self.truth.is_some()
+    }
+    #[inline]
+    fn accept_new_peer(&mut self) -> bool {
+        IoxLink::accept_new_peer(self).is_some()
+    }
+    #[inline]
+    fn refresh_greeting(&mut self) {
+        IoxLink::refresh_greeting(self)
     }
 }
 

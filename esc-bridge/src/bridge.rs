@@ -1,20 +1,17 @@
-//! The bridge's loop: the plant's side of the lockstep contract, with two ESCs
-//! at the end of it.
+//! The ESC line as the clock master's vehicle: the plant's side of the lockstep
+//! contract, with two ESCs at the end of it.
 //!
-//! Start-up: connect the plant's end of the instance (`PlantLink::connect_plant`:
-//! greeting, version check, data services), then arm: `esc.arm_ms` of
-//! motor-stop frames before tick 0. Tick k: (real-time pace) sleep until t_k on
-//! an absolute CLOCK_MONOTONIC deadline; take the sample of the source and
-//! publish it; wait for `Command{k}` (real-time pace: until t_k +
-//! `lockstep.budget_us`; free pace: for as long as it takes, watching signals
-//! and the controller's liveness); judge it exactly as the plant does
-//! (`common::judge::judge`); map Ω₁, Ω₂ through the calibration, the rate limit
-//! and the arming state into one frame and write it; let the source act on the
-//! speeds the frame stands for. A miss holds the last valid command;
-//! `failsafe.after_misses` consecutive misses, a dead controller, the
-//! controller's STOP, a signal, a transport failure or the end of the run disarm
-//! (motor-stop frames, latched). Every row goes to a preallocated buffer; files
-//! are written after the loop.
+//! The loop is `common::clock_master::run`, the very loop of the simulated plant:
+//! it takes the sample, publishes it, waits for `Command{k}` (real-time pace: until
+//! t_k + `lockstep.budget_us`; free pace: for as long as it takes), judges it
+//! (`common::judge::judge`), counts and records. What is the bridge's is the
+//! [`EscVehicle`]: start = arming (`esc.arm_ms` of motor-stop frames before tick 0);
+//! each tick maps Ω₁, Ω₂ through the calibration, the rate limit and the arming state
+//! into one frame and writes it, and lets the source act on the speeds the frame
+//! stands for; its failsafe is a latched disarm (after `failsafe.after_misses`
+//! consecutive misses, or a dead controller, which also ends the run); stop = the
+//! motor-stop frames, on every exit path (and the writer's `Drop`). esc.csv is derived
+//! from the tick records plus the arming and stop frames.
 //!
 //! The pace is `lockstep.pace` of the config given to [`run`]: real time (the
 //! default, what real ESCs need: one frame every h) or free (no sleeping, no
@@ -24,13 +21,14 @@
 use std::path::Path;
 use std::time::Duration;
 
-use common::config::{Config, Pace, WaitStrategy};
-use common::judge::{judge, Verdict};
-use common::rt::{now_ns, sleep_until, LatencyHistogram, Percentiles};
-use common::run::{Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
-use common::transport::{PeerLiveness, PlantLink, TransportError};
-use common::wire::{Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_STOP};
-use common::Actuator;
+use common::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, Params, Policy, Vehicle};
+use common::config::{Config, Pace};
+use common::link::PlantEnd;
+use common::record::TickRecord;
+use common::rt::{sleep_until, Percentiles};
+use common::run::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
+use common::transport::{PlantLink, TransportError};
+use common::{Actuator, State};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::Calibration;
@@ -62,6 +60,19 @@ pub enum EscEnding {
 }
 
 impl EscEnding {
+    /// The bridge's name for how the loop ended.
+    pub fn of(e: Ending) -> Self {
+        match e {
+            Ending::Completed | Ending::Diverged | Ending::PlantStopped => Self::Completed,
+            Ending::Signal => Self::Signal,
+            Ending::PeerDead => Self::PeerDead,
+            Ending::PeerStopped => Self::PeerStopped,
+            Ending::TransportFailed => Self::TransportFailed,
+            Ending::CommandsRejected => Self::CommandsRejected,
+            Ending::VehicleFailed => Self::SerialError,
+        }
+    }
+
     /// The process exit code (the plant's codes; a serial or transport failure is 1).
     pub fn exit_code(self) -> u8 {
         match self {
@@ -80,9 +91,9 @@ pub enum BridgeError {
     /// Transport or start-up failure.
     #[error(transparent)]
     Transport(#[from] TransportError),
-    /// The serial line failed before the loop.
-    #[error("serial write failed while arming: {0}")]
-    Serial(std::io::Error),
+    /// The serial line failed before the loop (while arming).
+    #[error(transparent)]
+    Serial(SerialFailed),
 }
 
 /// Options of one bridge run beyond the configs.
@@ -209,54 +220,223 @@ impl BridgeRun {
     }
 }
 
-/// The plant's end of the loop as the bridge uses it: [`PlantLink`] in the process, a stand-in in
-/// the unit tests (which is how a transport failure mid-run is provoked there). Every method is
-/// called on the tick path and must not allocate beyond the loan of a send.
-pub trait BridgeLink {
-    /// Publishes a sample and notifies the controller.
-    fn send(&self, s: Sample) -> Result<(), TransportError>;
-    /// The next command, if one is pending.
-    fn try_receive(&self) -> Result<Option<Command>, TransportError>;
-    /// Sleeps on the command event until a notification or `timeout`.
-    fn wait_event(&self, timeout: Duration);
-    /// Whether the controller's process is alive (one system call).
-    fn peer_liveness(&self) -> PeerLiveness;
-    /// Takes a restarted controller's greeting; true when a new one was accepted.
-    fn accept_new_peer(&mut self) -> bool;
-    /// Publishes the truth of a tick (for loggers and monitors).
-    fn send_truth(&self, t: Truth);
+/// What the bridge adds to a tick's record: the frame it wrote.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EscFrame {
+    /// Frame index on the line.
+    pub frame: u64,
+    /// Safety phase when the frame was made.
+    pub phase: Option<Phase>,
+    /// Commanded (or held) Ω₁, Ω₂ (rad/s); NaN before the first command.
+    pub omega: [f64; MOTORS],
+    /// Throttle fraction sent (NaN: motor stop).
+    pub throttle: [f64; MOTORS],
+    /// Protocol values sent.
+    pub value: [u32; MOTORS],
 }
 
-impl BridgeLink for PlantLink {
-    #[inline]
-    fn send(&self, s: Sample) -> Result<(), TransportError> {
-        PlantLink::send(self, s)
-    }
-    #[inline]
-    fn try_receive(&self) -> Result<Option<Command>, TransportError> {
-        PlantLink::try_receive(self)
-    }
-    #[inline]
-    fn wait_event(&self, timeout: Duration) {
-        PlantLink::wait_event(self, timeout)
-    }
-    #[inline]
-    fn peer_liveness(&self) -> PeerLiveness {
-        PlantLink::peer_liveness(self)
-    }
-    #[inline]
-    fn accept_new_peer(&mut self) -> bool {
-        PlantLink::accept_new_peer(self).is_some()
-    }
-    #[inline]
-    fn send_truth(&self, t: Truth) {
-        PlantLink::send_truth(self, t)
+impl EscRow {
+    /// The row of a tick's frame.
+    pub fn of_tick(r: &TickRecord<EscFrame>) -> Self {
+        let f = &r.vehicle;
+        Self {
+            frame: f.frame,
+            tick: Some(r.sample.header.tick),
+            phase: f.phase,
+            fresh: r.fresh(),
+            omega: f.omega,
+            throttle: f.throttle,
+            value: f.value,
+        }
     }
 }
 
-/// Free pace: the longest single wait on the command event, and how often the controller's
-/// liveness is asked while the bridge waits (one system call each).
-const FREE_WAIT_SLICE_NS: u64 = 1_000_000;
+/// Why the ESC line failed.
+#[derive(Debug, thiserror::Error)]
+#[error("serial write failed {when}")]
+pub struct SerialFailed {
+    /// While arming, mid-run or at motor stop.
+    when: &'static str,
+    /// The system's error.
+    #[source]
+    source: std::io::Error,
+}
+
+/// The ESC line as a vehicle: the source of samples, the calibration, the safety state and the writer.
+pub struct EscVehicle<'a, S: ByteSink> {
+    source: &'a mut dyn SensorSource,
+    writer: EscWriter<S>,
+    cal: &'a Calibration,
+    safety: Safety,
+    act: Actuator,
+    arm_frames: u64,
+    /// Arming and final motor-stop frames (the tick frames are in the tick records).
+    arm_rows: Vec<EscRow>,
+    stop_rows: Vec<EscRow>,
+    disarm: Option<(u64, DisarmReason)>,
+    first_throttle: Option<u64>,
+    serial_failed: bool,
+}
+
+const NAN2: [f64; MOTORS] = [f64::NAN; MOTORS];
+
+impl<'a, S: ByteSink> EscVehicle<'a, S> {
+    /// A vehicle writing to `writer`, `esc.arm_ms` of arming first.
+    pub fn new(
+        cfg: &Config,
+        esc: &EscConfig,
+        cal: &'a Calibration,
+        source: &'a mut dyn SensorSource,
+        writer: EscWriter<S>,
+    ) -> Self {
+        let arm_frames = esc.arm_frames(cfg.sim.h);
+        Self {
+            source,
+            writer,
+            cal,
+            safety: Safety::new(arm_frames, esc.max_step),
+            act: Actuator::new(&cfg.plant),
+            arm_frames,
+            arm_rows: Vec::with_capacity(arm_frames as usize),
+            stop_rows: Vec::with_capacity(esc.stop_frames as usize),
+            disarm: None,
+            first_throttle: None,
+            serial_failed: false,
+        }
+    }
+
+    fn disarm(&mut self, k: u64, why: DisarmReason) {
+        self.disarm.get_or_insert((k, why));
+        self.safety.disarm();
+    }
+
+    /// The frame of one tick, written: what the ESCs were told, as rotor speeds the source feels
+    /// (the inverse calibration, 0 for a stopped motor).
+    #[inline]
+    fn write_tick(&mut self, held: [f64; MOTORS]) -> Result<(EscFrame, [f64; MOTORS]), SerialFailed> {
+        let phase = self.safety.phase();
+        let target = [self.cal.throttle(held[0]), self.cal.throttle(held[1])];
+        // No throttle before the first valid command, armed or not.
+        let m = if held[0].is_nan() { [Motor::Stop; MOTORS] } else { self.safety.output(target) };
+        let value = self.writer.send(m).map_err(|source| {
+            self.serial_failed = true;
+            SerialFailed { when: "mid-run", source }
+        })?;
+        let frame = self.writer.frames - 1;
+        if self.first_throttle.is_none() && matches!(m[0], Motor::Throttle(_)) {
+            self.first_throttle = Some(frame);
+        }
+        let throttle = m.map(|x| match x {
+            Motor::Throttle(f) => f,
+            Motor::Stop => f64::NAN,
+        });
+        let applied = m.map(|x| match x {
+            Motor::Throttle(f) => self.cal.omega(f),
+            Motor::Stop => 0.0,
+        });
+        Ok((EscFrame { frame, phase: Some(phase), omega: held, throttle, value }, applied))
+    }
+}
+
+impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
+    type Frame = EscFrame;
+    type Error = SerialFailed;
+
+    fn policy(&self) -> Policy {
+        Policy { failsafe: FailsafeKind::Latch, dead_peer_ends_run: true, stop_on_divergence: false }
+    }
+
+    fn ticks(&self) -> Option<u64> {
+        self.source.ticks()
+    }
+
+    /// Arming: motor stop before tick 0, one every h at real-time pace, back to back at free pace.
+    fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, SerialFailed> {
+        let arm0 = common::rt::now_ns() + period_ns;
+        for i in 0..self.arm_frames {
+            if stop() {
+                return Ok(false);
+            }
+            if realtime {
+                sleep_until(arm0 + i * period_ns);
+            }
+            let m = self.safety.arming_frame();
+            let value = self.writer.send(m).map_err(|source| SerialFailed { when: "while arming", source })?;
+            let row = EscRow {
+                frame: i,
+                tick: None,
+                phase: Some(Phase::Arming),
+                fresh: false,
+                omega: NAN2,
+                throttle: NAN2,
+                value,
+            };
+            self.arm_rows.push(row);
+        }
+        Ok(true)
+    }
+
+    #[inline]
+    fn sample(&mut self, k: u64, t: f64) -> State {
+        self.source.sample(k, t)
+    }
+
+    fn failsafe(&mut self, k: u64, cause: Cause) {
+        let why = match cause {
+            Cause::Misses => DisarmReason::Failsafe,
+            Cause::PeerDead => DisarmReason::DeadController,
+        };
+        self.disarm(k, why);
+    }
+
+    #[inline]
+    fn actuate(&mut self, k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<EscFrame>, SerialFailed> {
+        let (frame, applied) = self.write_tick(a.held.unwrap_or(NAN2))?;
+        let truth = self.source.truth();
+        let wrench = self.act.wrench(applied[0], applied[1]);
+        self.source.actuate(k, t, h, applied);
+        Ok(Applied { omega: applied, wrench, truth, frame })
+    }
+
+    /// Disarm, then motor stop (paced at h at real-time pace); none after a failed line.
+    fn finish(&mut self, ticks: u64, ending: Ending, realtime: bool, period_ns: u64) -> Result<(), SerialFailed> {
+        let why = match ending {
+            Ending::Signal => DisarmReason::Signal,
+            Ending::TransportFailed => DisarmReason::TransportFailed,
+            Ending::CommandsRejected => DisarmReason::CommandsRejected,
+            Ending::PeerStopped => DisarmReason::ControllerStopped,
+            Ending::PeerDead => DisarmReason::DeadController,
+            _ => DisarmReason::Exit,
+        };
+        self.disarm(ticks, why);
+        if self.serial_failed {
+            return Ok(());
+        }
+        let s0 = common::rt::now_ns() + period_ns;
+        let first = self.writer.frames;
+        let res = self.writer.stop(|i| {
+            if realtime {
+                sleep_until(s0 + i as u64 * period_ns)
+            }
+        });
+        let value = [self.writer.encoder().value(Motor::Stop); MOTORS];
+        for frame in first..self.writer.frames {
+            self.stop_rows.push(EscRow {
+                frame,
+                tick: None,
+                phase: None,
+                fresh: false,
+                omega: NAN2,
+                throttle: NAN2,
+                value,
+            });
+        }
+        res.map_err(|source| {
+            self.serial_failed = true;
+            SerialFailed { when: "at motor stop", source }
+        })
+    }
+}
 
 /// Runs the bridge: handshake, arming, the ticks, disarm; the writer sends motor stop on every exit path.
 pub fn run<S: ByteSink>(
@@ -276,313 +456,51 @@ pub fn run<S: ByteSink>(
 
 /// The loop of [`run`] on a connected link: arming, the ticks at `cfg.lockstep.pace`, disarm,
 /// motor stop. Ends with outputs on every path but a serial failure while arming.
-pub fn run_on<L: BridgeLink, S: ByteSink>(
+pub fn run_on<L: PlantEnd, S: ByteSink>(
     link: &mut L,
     cfg: &Config,
     esc: &EscConfig,
     cal: &Calibration,
     source: &mut dyn SensorSource,
-    mut writer: EscWriter<S>,
+    writer: EscWriter<S>,
     granted: common::rt::Granted,
 ) -> Result<BridgeRun, BridgeError> {
-    let stop = || common::signals::received().is_some();
-    let pace = cfg.lockstep.pace;
-    let realtime = pace == Pace::Realtime;
-    let h = cfg.sim.h;
-    let period_ns = (h * 1e9).round() as u64;
-    let ticks = source.ticks().map_or(cfg.sim.ticks(), |n| n.min(cfg.sim.ticks()));
-    let budget_ns = cfg.lockstep.budget_us * 1000;
-    let block = cfg.lockstep.plant_wait == WaitStrategy::Block;
-    let rejected_timeout_ns = cfg.lockstep.startup_timeout_ms * 1_000_000;
-    let act = Actuator::new(&cfg.plant);
-    let arm_frames = esc.arm_frames(h);
-    let mut safety = Safety::new(arm_frames, esc.max_step);
-    let mut rows: Vec<EscRow> = Vec::with_capacity((arm_frames + ticks + esc.stop_frames as u64) as usize);
-    let (mut rtt, mut wake) = (LatencyHistogram::new(), LatencyHistogram::new());
-    let mut rej = Rejections::default();
-    let (mut on_time, mut misses, mut stale, mut seen_dead) = (0u64, 0u64, 0u64, 0u64);
-    let mut ending = EscEnding::Completed;
-    let mut transport_error: Option<String> = None;
-    let mut disarm: Option<(u64, DisarmReason)> = None;
-    let mut first_throttle: Option<u64> = None;
-    let nan2 = [f64::NAN; MOTORS];
-    // Arming: motor stop before tick 0, one every h at real-time pace, back to back at free pace.
-    let arm0 = now_ns() + period_ns;
-    for i in 0..arm_frames {
-        if stop() {
-            ending = EscEnding::Signal;
-            disarm = Some((0, DisarmReason::Signal));
-            break;
-        }
-        if realtime {
-            sleep_until(arm0 + i * period_ns);
-        }
-        let m = safety.arming_frame();
-        let value = writer.send(m).map_err(BridgeError::Serial)?;
-        rows.push(EscRow {
-            frame: i,
-            tick: None,
-            phase: Some(Phase::Arming),
-            fresh: false,
-            omega: nan2,
-            throttle: nan2,
-            value,
-        });
-    }
-
-    let mut held = nan2;
-    let mut consecutive = 0u64;
-    let mut peer_dead_noted = false;
-    let mut ticks_run = 0u64;
-    let mut alloc_mark = common::alloc_count::allocations();
-    let mut loans = 0u64;
-    let mark_at = 100.min(ticks.saturating_sub(1));
-    // Free pace: the last accepted command and the rejections since, to end a run in which the
-    // controller answers but nothing it sends can be applied (it would otherwise wait forever).
-    // The reasons are told on stderr at the end (`cli`). No `common::watch::Watcher` meanwhile:
-    // its thread's start-up allocation (std's stack-overflow handler copies the thread name)
-    // can land inside the loop's allocation count when the machine is loaded.
-    let mut last_valid = now_ns();
-    let mut rejected_since_valid = 0u64;
-    let t0 = now_ns() + period_ns;
-    'ticks: for k in 0..if disarm.is_some() { 0 } else { ticks } {
-        if k == mark_at {
-            alloc_mark = common::alloc_count::allocations();
-            loans = 0;
-        }
-        if stop() {
-            ending = EscEnding::Signal;
-            disarm.get_or_insert((k, DisarmReason::Signal));
-            break;
-        }
-        let t_k = t0 + k * period_ns;
-        if realtime {
-            sleep_until(t_k);
-            wake.record(now_ns().saturating_sub(t_k));
-        }
-        let t = k as f64 * h;
-        let y = source.sample(k, t);
-        let sent = now_ns();
-        let flags = if disarm.is_some() { FLAG_FAILSAFE } else { 0 };
-        if let Err(e) = link.send(Sample::of(Header::new(k, flags, sent), &y)) {
-            transport_error = Some(e.to_string());
-            ending = EscEnding::TransportFailed;
-            disarm.get_or_insert((k, DisarmReason::TransportFailed));
-            break;
-        }
-        loans += 1;
-
-        // Wait for command k: until the deadline at real-time pace, for as long as it takes at free pace.
-        let deadline = if realtime { t_k + budget_ns } else { u64::MAX };
-        let mut got = None;
-        let mut last_check = sent;
-        'wait: loop {
-            loop {
-                let c = match link.try_receive() {
-                    Ok(Some(c)) => c,
-                    Ok(None) => break,
-                    Err(e) => {
-                        transport_error = Some(e.to_string());
-                        ending = EscEnding::TransportFailed;
-                        disarm.get_or_insert((k, DisarmReason::TransportFailed));
-                        break 'ticks;
-                    }
-                };
-                let v = judge(&c, k, sent, &act);
-                match v {
-                    Verdict::Accept => {
-                        let at = now_ns();
-                        got = Some(c);
-                        rtt.record(at - sent);
-                        last_valid = at;
-                        rejected_since_valid = 0;
-                        break 'wait;
-                    }
-                    Verdict::PeerStop => {
-                        ending = if stop() { EscEnding::Signal } else { EscEnding::PeerStopped };
-                        let why = if stop() { DisarmReason::Signal } else { DisarmReason::ControllerStopped };
-                        disarm.get_or_insert((k, why));
-                        break 'ticks;
-                    }
-                    Verdict::Stale => stale += 1,
-                    _ => {
-                        rej.count(v);
-                        rejected_since_valid += 1;
-                    }
-                }
-            }
-            let now = now_ns();
-            if now >= deadline {
-                break;
-            }
-            if !realtime {
-                // No deadline, but a signal, a dead controller, or a controller whose every answer
-                // is refused ends the run (the ticks run so far are all on time).
-                if stop() {
-                    ending = EscEnding::Signal;
-                    disarm.get_or_insert((k, DisarmReason::Signal));
-                    break 'ticks;
-                }
-                if now - last_check >= FREE_WAIT_SLICE_NS {
-                    last_check = now;
-                    if link.peer_liveness() != PeerLiveness::Alive {
-                        seen_dead += 1;
-                        ending = EscEnding::PeerDead;
-                        disarm.get_or_insert((k, DisarmReason::DeadController));
-                        break 'ticks;
-                    }
-                }
-                if rejected_since_valid > 0 && now - last_valid > rejected_timeout_ns {
-                    ending = EscEnding::CommandsRejected;
-                    disarm.get_or_insert((k, DisarmReason::CommandsRejected));
-                    break 'ticks;
-                }
-            }
-            if block {
-                let slice = if realtime { deadline - now } else { FREE_WAIT_SLICE_NS };
-                link.wait_event(Duration::from_nanos(slice));
-            } else {
-                std::hint::spin_loop();
-            }
-        }
-        let mut peer_dead = false;
-        match got {
-            Some(c) => {
-                on_time += 1;
-                consecutive = 0;
-                held = [c.omega1, c.omega2];
-            }
-            None => {
-                misses += 1;
-                consecutive += 1;
-                // The controller's process, by the pid of its greeting: one system call, no scan.
-                if link.accept_new_peer() {
-                    peer_dead_noted = false;
-                }
-                if link.peer_liveness() != PeerLiveness::Alive {
-                    if !peer_dead_noted {
-                        seen_dead += 1;
-                        peer_dead_noted = true;
-                    }
-                    peer_dead = true;
-                }
-                if consecutive >= cfg.failsafe.after_misses && disarm.is_none() {
-                    disarm = Some((k, DisarmReason::Failsafe));
-                    safety.disarm();
-                }
-                if peer_dead {
-                    disarm.get_or_insert((k, DisarmReason::DeadController));
-                    safety.disarm();
-                }
-            }
-        }
-        let phase = safety.phase();
-        let target = [cal.throttle(held[0]), cal.throttle(held[1])];
-        // No throttle before the first valid command, armed or not.
-        let m = if held[0].is_nan() { [Motor::Stop; MOTORS] } else { safety.output(target) };
-        let value = match writer.send(m) {
-            Ok(v) => v,
-            Err(_) => {
-                ending = EscEnding::SerialError;
-                break 'ticks;
-            }
-        };
-        let throttle = m.map(|x| match x {
-            Motor::Throttle(f) => f,
-            Motor::Stop => f64::NAN,
-        });
-        if first_throttle.is_none() && matches!(m[0], Motor::Throttle(_)) {
-            first_throttle = Some(writer.frames - 1);
-        }
-        rows.push(EscRow {
-            frame: writer.frames - 1,
-            tick: Some(k),
-            phase: Some(phase),
-            fresh: got.is_some(),
-            omega: held,
-            throttle,
-            value,
-        });
-        ticks_run += 1;
-        // The source feels what the ESCs were told: the inverse calibration, 0 for a stopped motor.
-        let applied = m.map(|x| match x {
-            Motor::Throttle(f) => cal.omega(f),
-            Motor::Stop => 0.0,
-        });
-        if let Some(s) = source.truth() {
-            // For loggers and monitors, as the plant publishes it; the controller never reads it.
-            let w = act.wrench(applied[0], applied[1]);
-            let flags = if safety.phase() == Phase::Disarmed { FLAG_FAILSAFE } else { 0 };
-            link.send_truth(Truth {
-                header: Header::new(k, flags, now_ns()),
-                x: s.x,
-                z: s.z,
-                theta: s.theta,
-                xdot: s.xdot,
-                zdot: s.zdot,
-                thetadot: s.thetadot,
-                f: w.f,
-                m: w.m,
-                omega1: applied[0],
-                omega2: applied[1],
-                on_time,
-                deadline_misses: misses,
-            });
-            loans += 1;
-        }
-        source.actuate(k, t, h, applied);
-        if peer_dead {
-            ending = EscEnding::PeerDead;
-            break;
-        }
-    }
-    let allocations_in_loop = if ticks_run > 100 { common::alloc_count::allocations() - alloc_mark } else { 0 };
-    if disarm.is_none() {
-        disarm = Some((ticks_run, DisarmReason::Exit));
-    }
-    safety.disarm();
-    // Motor stop first (paced at h at real-time pace), then tell the controller the run is over.
-    if ending != EscEnding::SerialError {
-        let s0 = now_ns() + period_ns;
-        let first = writer.frames;
-        let res = writer.stop(|i| {
-            if realtime {
-                sleep_until(s0 + i as u64 * period_ns)
-            }
-        });
-        for i in first..writer.frames {
-            let value = [writer.encoder().value(Motor::Stop); MOTORS];
-            rows.push(EscRow { frame: i, tick: None, phase: None, fresh: false, omega: nan2, throttle: nan2, value });
-        }
-        if res.is_err() {
-            ending = EscEnding::SerialError;
-        }
-    }
-    let _ = link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
+    let source_name = source.name();
+    let mut v = EscVehicle::new(cfg, esc, cal, source, writer);
+    // No `common::watch::Watcher` here: its thread's start-up allocation (std's stack-overflow
+    // handler copies the thread name) can land inside the loop's allocation count when the
+    // machine is loaded. The reasons of a rejected run are told on stderr at the end (`cli`).
+    let gauges = common::watch::LoopGauges::default();
+    let run = clock_master::run(link, &mut v, Params::from_config(cfg), cfg, &gauges, granted)
+        .map_err(BridgeError::Serial)?;
+    let p = &run.result;
+    let mut rows = std::mem::take(&mut v.arm_rows);
+    rows.extend(run.record.iter().map(EscRow::of_tick));
+    rows.append(&mut v.stop_rows);
     let result = EscResult {
-        ending,
-        pace,
-        protocol: writer.encoder().protocol().name().to_string(),
-        source: source.name().to_string(),
-        ticks: ticks_run,
-        on_time,
-        deadline_misses: misses,
-        stale_commands: stale,
-        rejected: rej,
-        frames: writer.frames,
-        bytes: writer.bytes,
-        arm_frames,
-        first_throttle_frame: first_throttle,
-        disarmed_at_tick: disarm.map(|d| d.0),
-        disarm_reason: disarm.map(|d| d.1),
+        ending: if v.serial_failed { EscEnding::SerialError } else { EscEnding::of(p.ending) },
+        pace: cfg.lockstep.pace,
+        protocol: v.writer.encoder().protocol().name().to_string(),
+        source: source_name.to_string(),
+        ticks: p.ticks,
+        on_time: p.on_time,
+        deadline_misses: p.deadline_misses,
+        stale_commands: p.stale_commands,
+        rejected: p.rejected,
+        frames: v.writer.frames,
+        bytes: v.writer.bytes,
+        arm_frames: v.arm_frames,
+        first_throttle_frame: v.first_throttle,
+        disarmed_at_tick: v.disarm.map(|d| d.0),
+        disarm_reason: v.disarm.map(|d| d.1),
         stop_frames: esc.stop_frames,
-        controller_seen_dead: seen_dead,
-        transport_error,
-        round_trip: rtt.percentiles(),
-        wake_lateness: wake.percentiles(),
-        realtime: granted,
-        allocations_in_loop,
-        loans_in_loop: if ticks_run > 100 { loans } else { 0 },
+        controller_seen_dead: p.controller_seen_dead,
+        transport_error: p.transport_error.clone(),
+        round_trip: p.round_trip,
+        wake_lateness: p.wake_lateness,
+        realtime: p.realtime.clone(),
+        allocations_in_loop: p.allocations_in_loop,
+        loans_in_loop: p.loans_in_loop,
     };
     Ok(BridgeRun { result, rows })
 }
@@ -592,6 +510,8 @@ mod tests {
     use super::*;
     use crate::encoding::{decode_stream, Protocol};
     use crate::source::PlantSource;
+    use common::rt::now_ns;
+    use common::wire::{Command, Header, Sample, Truth, FLAG_STOP};
     use std::cell::{Cell, RefCell};
     use std::collections::VecDeque;
     use std::rc::Rc;
@@ -623,8 +543,10 @@ mod tests {
         TransportError::Iceoryx { what, service: "quadstep/fake/command".into(), detail: "injected failure".into() }
     }
 
-    impl BridgeLink for FakeLink {
-        fn send(&self, s: Sample) -> Result<(), TransportError> {
+    impl common::link::Link for FakeLink {
+        type Out = Sample;
+        type In = Command;
+        fn send(&mut self, s: Sample) -> Result<(), TransportError> {
             if s.header.flags & FLAG_STOP != 0 {
                 self.stop_samples.set(self.stop_samples.get() + 1);
                 return Ok(());
@@ -643,21 +565,19 @@ mod tests {
             self.pending.borrow_mut().push_back(c);
             Ok(())
         }
-        fn try_receive(&self) -> Result<Option<Command>, TransportError> {
+        fn try_receive(&mut self) -> Result<Option<Command>, TransportError> {
             if matches!((self.fail_receive_at, self.last_tick.get()), (Some(f), Some(k)) if k >= f) {
                 return Err(injected("receive"));
             }
             Ok(self.pending.borrow_mut().pop_front())
         }
-        fn wait_event(&self, _timeout: Duration) {}
-        fn peer_liveness(&self) -> PeerLiveness {
-            PeerLiveness::Alive
-        }
-        fn accept_new_peer(&mut self) -> bool {
-            false
-        }
-        fn send_truth(&self, _t: Truth) {
+        fn wait(&mut self, _timeout: Duration) {}
+    }
+
+    impl PlantEnd for FakeLink {
+        fn send_truth(&mut self, _t: Truth) -> bool {
             self.truths.set(self.truths.get() + 1);
+            true
         }
     }
 

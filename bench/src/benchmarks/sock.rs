@@ -1,6 +1,8 @@
-//! `lockstep_uds` and `lockstep_udp`: the lockstep tick (plant RK4 + noise in this
-//! process, AIBC in a `sock-ctrl` helper) over a Unix datagram socket or UDP on
-//! 127.0.0.1, blocking receive on both sides, the `Sample`/`Command` bytes as on iceoryx2.
+//! `lockstep_uds` and `lockstep_udp`: the lockstep tick over a Unix datagram socket or
+//! UDP on 127.0.0.1: the very clock master of the plant process (`common::clock_master`
+//! with the simulated plant) in this process, the very controller loop
+//! (`common::controller_loop` with AIBC) in a `sock-ctrl` helper, both over
+//! `common::link::dgram` with blocking waits, the `Sample`/`Command` bytes as on iceoryx2.
 
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
@@ -9,50 +11,21 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use common::config::Config;
-use common::metrics::{MetricsAccumulator, TraceRow};
-use common::rt::{now_ns, LatencyHistogram};
-use common::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
-use common::Trajectory;
-use ctrl_proc::{AnyController, Controller};
-use plant_proc::lockstep::{judge, Verdict};
-use plant_proc::Plant;
+use common::clock_master::{self, Params};
+use common::config::{Config, WaitStrategy};
+use common::link::dgram::{Dgram, DgramLink};
+use common::rt::LatencyHistogram;
+use common::watch::LoopGauges;
+use common::wire::{Command, Sample};
+use ctrl_proc::AnyController;
+use plant_proc::lockstep::SimVehicle;
 
-use super::bytes::{as_bytes, from_bytes};
 use super::child::{arg, unique, Helper};
 
 /// A blocking receive gives up after this long.
 const RECV_TIMEOUT: Duration = Duration::from_secs(10);
 /// The greeting the helper sends once its socket is connected.
 const HELLO: &[u8] = b"quadstep-sock-ctrl";
-
-/// A connected datagram socket.
-trait Dgram {
-    fn send_all(&self, b: &[u8]) -> std::io::Result<usize>;
-    fn recv_one(&self, b: &mut [u8]) -> std::io::Result<usize>;
-}
-
-impl Dgram for UnixDatagram {
-    #[inline]
-    fn send_all(&self, b: &[u8]) -> std::io::Result<usize> {
-        self.send(b)
-    }
-    #[inline]
-    fn recv_one(&self, b: &mut [u8]) -> std::io::Result<usize> {
-        self.recv(b)
-    }
-}
-
-impl Dgram for UdpSocket {
-    #[inline]
-    fn send_all(&self, b: &[u8]) -> std::io::Result<usize> {
-        self.send(b)
-    }
-    #[inline]
-    fn recv_one(&self, b: &mut [u8]) -> std::io::Result<usize> {
-        self.recv(b)
-    }
-}
 
 /// Which socket.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -108,7 +81,7 @@ pub fn ctrl_main(a: &SockCtrlArgs) -> Result<()> {
             let r = (|| {
                 s.connect(peer).with_context(|| format!("connecting to {}", peer.display()))?;
                 s.set_read_timeout(Some(RECV_TIMEOUT))?;
-                ctrl_loop(&s, &cfg)
+                ctrl_loop(s, &cfg)
             })();
             let _ = std::fs::remove_file(path);
             r
@@ -117,34 +90,30 @@ pub fn ctrl_main(a: &SockCtrlArgs) -> Result<()> {
             let s = UdpSocket::bind("127.0.0.1:0")?;
             s.connect(("127.0.0.1", port))?;
             s.set_read_timeout(Some(RECV_TIMEOUT))?;
-            ctrl_loop(&s, &cfg)
+            ctrl_loop(s, &cfg)
         }
         _ => bail!("sock-ctrl: give --uds PATH --path PATH, or --udp-port PORT"),
     }
 }
 
-fn ctrl_loop(s: &impl Dgram, cfg: &Config) -> Result<()> {
-    let mut ctrl = AnyController::from_config(cfg)?;
-    let traj = Trajectory::from_config(&cfg.trajectory);
-    let h = cfg.sim.h;
-    s.send_all(HELLO)?;
-    let mut buf = [0u8; 256];
-    loop {
-        let n = s.recv_one(&mut buf).context("sock-ctrl: waiting for a sample")?;
-        let received = now_ns();
-        let Some(sample) = from_bytes::<Sample>(&buf[..n]) else { bail!("sock-ctrl: datagram of {n} bytes") };
-        if sample.header.version != PROTOCOL_VERSION {
-            bail!("sock-ctrl: sample of protocol v{}", sample.header.version);
-        }
-        if sample.header.flags & FLAG_STOP != 0 {
-            return Ok(());
-        }
-        let k = sample.header.tick;
-        let r = traj.at(k as f64 * h);
-        let out = ctrl.update(&sample.state(), &r);
-        let now = now_ns();
-        let cmd = out.command(k, &r, now, now - received);
-        s.send_all(as_bytes(&cmd))?;
+/// Both sides wait blocking on the socket (what a socket user does).
+fn blocking(cfg: &Config) -> Config {
+    let mut c = cfg.clone();
+    c.lockstep.plant_wait = WaitStrategy::Block;
+    c.lockstep.ctrl_wait = WaitStrategy::Block;
+    c.lockstep.peer_timeout_ms = RECV_TIMEOUT.as_millis() as u64;
+    c
+}
+
+fn ctrl_loop<S: Dgram>(s: S, cfg: &Config) -> Result<()> {
+    let cfg = blocking(cfg);
+    let ctrl = AnyController::from_config(&cfg)?;
+    s.send_one(HELLO)?;
+    let mut link = DgramLink::<S, Command, Sample>::new(s, RECV_TIMEOUT);
+    let run = common::controller_loop::run(&mut link, ctrl, &cfg, None, Default::default());
+    match run.result.ending {
+        common::run::Ending::PlantStopped => Ok(()),
+        e => bail!("sock-ctrl: the loop ended {e:?}: {}", run.result.transport_error.unwrap_or_default()),
     }
 }
 
@@ -170,7 +139,7 @@ pub fn run(kind: Kind, cfg: &Config, dir: &Path) -> Result<SockRun> {
                 let (_, from) = s.recv_from(&mut buf).context("lockstep_uds: no greeting from sock-ctrl")?;
                 let Some(p) = from.as_pathname() else { bail!("lockstep_uds: greeting from an unnamed socket") };
                 s.connect(p)?;
-                plant_loop(&s, cfg, helper)
+                plant_loop(s, cfg, helper)
             })();
             let _ = std::fs::remove_file(&ours);
             r
@@ -189,53 +158,38 @@ pub fn run(kind: Kind, cfg: &Config, dir: &Path) -> Result<SockRun> {
                 bail!("lockstep_udp: greeting from {from}, not loopback");
             }
             s.connect(from)?;
-            plant_loop(&s, cfg, helper)
+            plant_loop(s, cfg, helper)
         }
     }
 }
 
-/// The plant side of the socket lockstep: the tick of `plant_proc::lockstep` at free pace.
-fn plant_loop(s: &impl Dgram, cfg: &Config, helper: Helper) -> Result<SockRun> {
-    let ticks = cfg.sim.ticks();
-    let h = cfg.sim.h;
-    let mut plant = Plant::new(cfg);
-    let act = *plant.actuator();
-    let traj = Trajectory::from_config(&cfg.trajectory);
-    let mut acc = MetricsAccumulator::new(h);
-    let mut rtt = LatencyHistogram::new();
-    let mut buf = [0u8; 256];
-    let mut ticks_run = 0;
-    let mark = common::alloc_count::allocations();
-    let loop_start = now_ns();
-    for k in 0..ticks {
-        let t = k as f64 * h;
-        let r = traj.at(t);
-        let y = plant.sample();
-        let sent = now_ns();
-        s.send_all(as_bytes(&Sample::of(Header::new(k, 0, sent), &y)))?;
-        let c = loop {
-            let n = s.recv_one(&mut buf).with_context(|| format!("no command for tick {k}"))?;
-            let Some(c) = from_bytes::<Command>(&buf[..n]) else { bail!("datagram of {n} bytes for tick {k}") };
-            match judge(&c, k, sent, &act) {
-                Verdict::Accept => break c,
-                Verdict::Stale => {}
-                v => bail!("command for tick {k} refused: {v:?}"),
-            }
-        };
-        rtt.record(now_ns() - sent);
-        let w = act.wrench(c.omega1, c.omega2);
-        let truth = *plant.state();
-        let sat = act.at_limit(c.omega1) || act.at_limit(c.omega2);
-        let row = TraceRow::of(k, t, &truth, &r, w, (c.omega1, c.omega2), c.m, sat);
-        ticks_run += 1;
-        if acc.push(&row).is_some() {
-            break;
-        }
-        plant.step(t, h, w);
-    }
-    let loop_ns = now_ns() - loop_start;
-    let allocations = common::alloc_count::allocations() - mark;
-    s.send_all(as_bytes(&Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default())))?;
+/// The plant side of the socket lockstep: the clock master of the plant process at free pace.
+fn plant_loop<S: Dgram>(s: S, cfg: &Config, helper: Helper) -> Result<SockRun> {
+    let cfg = blocking(cfg);
+    let mut p = Params::from_config(&cfg);
+    p.realtime = false;
+    p.record_ticks = 0;
+    let mut link = DgramLink::<S, Sample, Command>::new(s, RECV_TIMEOUT);
+    let mut vehicle = SimVehicle::new(&cfg);
+    let gauges = LoopGauges::default();
+    let run =
+        clock_master::run(&mut link, &mut vehicle, p, &cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
     helper.wait(Duration::from_secs(10))?;
-    Ok(SockRun { round_trip: rtt, ticks: ticks_run, loop_ns, rmse_x: acc.finish().rmse_x, allocations })
+    let r = &run.result;
+    if !matches!(r.ending, common::run::Ending::Completed | common::run::Ending::Diverged) || r.rejected.total() > 0 {
+        bail!(
+            "the socket flight ended {:?} after {} ticks ({} rejected): {}",
+            r.ending,
+            r.ticks,
+            r.rejected.total(),
+            r.transport_error.clone().unwrap_or_default()
+        );
+    }
+    Ok(SockRun {
+        ticks: r.ticks,
+        loop_ns: r.loop_ns,
+        rmse_x: r.metrics.rmse_x,
+        allocations: r.allocations_in_loop,
+        round_trip: run.round_trip,
+    })
 }

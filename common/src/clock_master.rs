@@ -1,0 +1,620 @@
+//! The one clock-master loop: the plant's side of every tick, for every vehicle and link.
+//!
+//! For tick k: (real-time pace) sleep until t_k on an absolute CLOCK_MONOTONIC
+//! deadline; take the vehicle's sample and publish it; wait for `Command{k}` (free
+//! pace: for as long as it takes; real-time pace: until t_k + budget); judge it
+//! ([`crate::judge`]); hand the vehicle the command (or the held one, counted as a
+//! miss) and let it act over [t, t+h); publish the truth; record the tick in one
+//! preallocated [`TickRecord`]. Files are written after the loop.
+//!
+//! Deadlines, judging, accounting and histograms belong to this loop; start
+//! (arming), stop (motor stop) and what a failsafe does belong to the [`Vehicle`]:
+//! the simulated plant (`plant-proc`), the ESC line (`esc-bridge`). The link is any
+//! [`PlantEnd`]: iceoryx2 between processes, the in-process link of `quadstep sim`,
+//! sockets in the benchmarks, so "two processes == in-process" holds by construction.
+
+use std::time::Duration;
+
+use crate::config::{Config, Pace, WaitStrategy};
+use crate::judge::{judge, Verdict};
+use crate::link::{Link, PlantEnd};
+use crate::metrics::{Divergence, MetricsAccumulator, TraceRow};
+use crate::record::TickRecord;
+use crate::rt::{now_ns, sleep_until, Granted, LatencyHistogram};
+use crate::run::{Ending, PlantResult, Rejections};
+use crate::transport::PeerLiveness;
+use crate::watch::LoopGauges;
+use crate::wire::{Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_STOP};
+use crate::{Actuator, State, Trajectory, Wrench};
+
+/// Longest single wait on the command event before the loop looks at signals and liveness again.
+const WAIT_SLICE_NS: u64 = 10_000_000;
+/// Failsafe entries and exits whose ticks are kept (the counts go on).
+const EPISODES: usize = 64;
+
+/// The loop's settings, resolved once from the config.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Params {
+    /// Ticks to run (the vehicle may have fewer).
+    pub ticks: u64,
+    /// Tick period h (s).
+    pub h: f64,
+    /// Real-time pace (false: free pace, no sleeping, no deadline).
+    pub realtime: bool,
+    /// Wait for commands on the link's event (false: spin).
+    pub block: bool,
+    /// Command budget after t_k (ns), real-time pace.
+    pub budget_ns: u64,
+    /// Consecutive misses before the vehicle's failsafe.
+    pub after_misses: u64,
+    /// Free pace: how often a silent controller's liveness is asked (ns).
+    pub peer_timeout_ns: u64,
+    /// Free pace: how long every answer may be rejected before the run ends (ns).
+    pub rejected_timeout_ns: u64,
+    /// Ticks recorded (a longer run keeps flying).
+    pub record_ticks: u64,
+}
+
+impl Params {
+    /// The settings of `cfg`.
+    pub fn from_config(cfg: &Config) -> Self {
+        let l = &cfg.lockstep;
+        Self {
+            ticks: cfg.sim.ticks(),
+            h: cfg.sim.h,
+            realtime: l.pace == Pace::Realtime,
+            block: l.plant_wait == WaitStrategy::Block,
+            budget_ns: l.budget_us * 1000,
+            after_misses: cfg.failsafe.after_misses,
+            peer_timeout_ns: l.peer_timeout_ms * 1_000_000,
+            rejected_timeout_ns: l.startup_timeout_ms * 1_000_000,
+            record_ticks: l.record_ticks,
+        }
+    }
+
+    /// The tick period (ns).
+    pub fn period_ns(&self) -> u64 {
+        (self.h * 1e9).round() as u64
+    }
+}
+
+/// What a vehicle's failsafe does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailsafeKind {
+    /// Fly the vehicle's own fallback and give control back when valid commands return
+    /// (the simulated plant: descend, a controller may take over).
+    Recover,
+    /// Disarm and stay disarmed (real ESCs).
+    Latch,
+}
+
+/// A vehicle's policy towards the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Policy {
+    /// What the failsafe does.
+    pub failsafe: FailsafeKind,
+    /// A dead controller ends the run (after the failsafe has acted on that tick).
+    pub dead_peer_ends_run: bool,
+    /// A diverged flight ends the run (the metrics say so).
+    pub stop_on_divergence: bool,
+}
+
+/// Why a failsafe starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cause {
+    /// `failsafe.after_misses` consecutive misses.
+    Misses,
+    /// The controller's process died (vehicles whose dead peer ends the run).
+    PeerDead,
+}
+
+/// What the loop hands the vehicle for one tick.
+#[derive(Debug, Clone, Copy)]
+pub struct Actuation<'a> {
+    /// The sample published this tick.
+    pub y: &'a State,
+    /// The last valid command's rotor speeds (this tick's if it came in time); `None` before the first.
+    pub held: Option<[f64; 2]>,
+    /// Whether the failsafe is on.
+    pub failsafe: bool,
+}
+
+/// What a vehicle did over one tick.
+#[derive(Debug, Clone, Copy)]
+pub struct Applied<F> {
+    /// Rotor speeds applied over [t, t+h) (rad/s).
+    pub omega: [f64; 2],
+    /// The wrench they give (2).
+    pub wrench: Wrench,
+    /// The true state at t, before acting (None: the vehicle cannot know it).
+    pub truth: Option<State>,
+    /// What the vehicle adds to the tick's record.
+    pub frame: F,
+}
+
+/// Whatever the clock master drives: the simulated plant, the ESC line, a recorded run.
+pub trait Vehicle {
+    /// What the vehicle adds to each tick's record.
+    type Frame: Copy + Default;
+    /// Why it failed.
+    type Error: std::error::Error + 'static;
+    /// Its policy.
+    fn policy(&self) -> Policy;
+    /// Ticks it has (a replay runs out); `None`: as many as configured.
+    fn ticks(&self) -> Option<u64> {
+        None
+    }
+    /// Start (arming); false when `stop` said so before it was done.
+    fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error>;
+    /// The measurement of tick k at t.
+    fn sample(&mut self, k: u64, t: f64) -> State;
+    /// The failsafe starts at tick k.
+    fn failsafe(&mut self, k: u64, cause: Cause);
+    /// Acts over [t, t+h) on what the loop hands it (actuators, ESC frame, RK4 step).
+    fn actuate(&mut self, k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<Self::Frame>, Self::Error>;
+    /// Stop (motor stop) after `ticks_run` ticks, the run ending `ending`.
+    fn finish(&mut self, ticks_run: u64, ending: Ending, realtime: bool, period_ns: u64) -> Result<(), Self::Error>;
+}
+
+/// Outputs of one clock-master run: the result, histograms and the tick records (written by the caller).
+pub struct MasterRun<F = ()> {
+    /// Counts, metrics, latencies.
+    pub result: PlantResult,
+    /// Round-trip histogram.
+    pub round_trip: LatencyHistogram,
+    /// Wake-up lateness histogram.
+    pub wake_lateness: LatencyHistogram,
+    /// Slack histogram.
+    pub slack: LatencyHistogram,
+    /// One record per tick (up to `lockstep.record_ticks`).
+    pub record: Vec<TickRecord<F>>,
+    /// Tick period (s).
+    pub h: f64,
+    /// The vehicle's error that ended the run, if one did.
+    pub vehicle_error: Option<String>,
+}
+
+impl<F> MasterRun<F> {
+    /// The trace rows (`trace.csv`), derived from the records.
+    pub fn trace_rows(&self) -> Vec<TraceRow> {
+        self.record.iter().map(|r| r.trace_row(self.h)).collect()
+    }
+}
+
+/// The loop's counters.
+#[derive(Default)]
+struct Counts {
+    on_time: u64,
+    misses: u64,
+    stale: u64,
+    rej: Rejections,
+    fs_ticks: u64,
+    fs_entries: u64,
+    fs_exits: u64,
+    seen_dead: u64,
+    entered_at: Vec<u64>,
+    left_at: Vec<u64>,
+    loans: u64,
+}
+
+/// The clock of a link: the wall clock, or 0 for an untimed (in-process) link.
+#[inline]
+fn stamp<L: Link>() -> u64 {
+    if L::TIMED {
+        now_ns()
+    } else {
+        0
+    }
+}
+
+/// One run's loop state.
+struct Master<'a, L, V: Vehicle> {
+    p: Params,
+    link: &'a mut L,
+    v: &'a mut V,
+    policy: Policy,
+    act: Actuator,
+    gauges: &'a LoopGauges,
+    c: Counts,
+    acc: MetricsAccumulator,
+    rtt: LatencyHistogram,
+    wake: LatencyHistogram,
+    slack: LatencyHistogram,
+    record: Vec<TickRecord<V::Frame>>,
+    held: Option<[f64; 2]>,
+    in_failsafe: bool,
+    consecutive: u64,
+    /// Whether the death of the current controller has been counted (reset by a new one).
+    peer_dead_noted: bool,
+    /// Free pace: the last accepted command and the rejections since.
+    last_valid: u64,
+    rejected_since_valid: u64,
+    transport_error: Option<String>,
+    vehicle_error: Option<String>,
+}
+
+fn stop_asked() -> bool {
+    crate::signals::received().is_some()
+}
+
+/// Runs the clock master for `p.ticks` ticks of `vehicle` over `link`; fails only if the vehicle cannot start.
+pub fn run<L: PlantEnd, V: Vehicle>(
+    link: &mut L,
+    vehicle: &mut V,
+    p: Params,
+    cfg: &Config,
+    gauges: &LoopGauges,
+    granted: Granted,
+) -> Result<MasterRun<V::Frame>, V::Error> {
+    let ticks = vehicle.ticks().map_or(p.ticks, |n| n.min(p.ticks));
+    let mut record = Vec::with_capacity(ticks.min(p.record_ticks) as usize);
+    crate::rt::prefault(&mut record);
+    let c = Counts {
+        entered_at: Vec::with_capacity(EPISODES),
+        left_at: Vec::with_capacity(EPISODES),
+        ..Default::default()
+    };
+    let mut m = Master {
+        p,
+        policy: vehicle.policy(),
+        link,
+        v: vehicle,
+        act: Actuator::new(&cfg.plant),
+        gauges,
+        c,
+        acc: MetricsAccumulator::new(p.h),
+        rtt: LatencyHistogram::new(),
+        wake: LatencyHistogram::new(),
+        slack: LatencyHistogram::new(),
+        record,
+        held: None,
+        in_failsafe: false,
+        consecutive: 0,
+        peer_dead_noted: false,
+        last_valid: stamp::<L>(),
+        rejected_since_valid: 0,
+        transport_error: None,
+        vehicle_error: None,
+    };
+    let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
+    let traj = Trajectory::from_config(&cfg.trajectory);
+    let loop_start = now_ns();
+    let (ending, ticks_run, allocations) = if started { m.ticks(ticks, &traj) } else { (Ending::Signal, 0, 0) };
+    let loop_ns = now_ns() - loop_start;
+    Ok(m.finish(ending, ticks_run, allocations, loop_ns, granted))
+}
+
+impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
+    /// The ticks: returns how the run ended, the ticks run and the allocations after tick 100.
+    fn ticks(&mut self, ticks: u64, traj: &Trajectory) -> (Ending, u64, u64) {
+        let period_ns = self.p.period_ns();
+        let mark_at = 100.min(ticks.saturating_sub(1));
+        let mut alloc_mark = crate::alloc_count::allocations();
+        let t0 = now_ns() + if self.p.realtime { 2 * period_ns } else { 0 };
+        let mut ending = Ending::Completed;
+        let mut ticks_run = 0;
+        for k in 0..ticks {
+            if k == mark_at {
+                alloc_mark = crate::alloc_count::allocations();
+                self.c.loans = 0;
+            }
+            if stop_asked() {
+                ending = Ending::Signal;
+                break;
+            }
+            match self.tick(k, t0 + k * period_ns, traj) {
+                Ok(()) => ticks_run += 1,
+                Err((e, ran)) => {
+                    ticks_run += ran as u64;
+                    ending = e;
+                    break;
+                }
+            }
+        }
+        let allocations = if ticks_run > 100 { crate::alloc_count::allocations() - alloc_mark } else { 0 };
+        (ending, ticks_run, allocations)
+    }
+
+    /// Tick k, due at `t_k`. `Err((ending, ran))` ends the run; `ran` says whether the tick counts.
+    #[inline]
+    fn tick(&mut self, k: u64, t_k: u64, traj: &Trajectory) -> Result<(), (Ending, bool)> {
+        let mut woke_late = 0;
+        if self.p.realtime {
+            sleep_until(t_k);
+            woke_late = now_ns().saturating_sub(t_k);
+            self.wake.record(woke_late);
+        }
+        let t = k as f64 * self.p.h;
+        let r = traj.at(t);
+        let y = self.v.sample(k, t);
+        let sent = stamp::<L>();
+        let sample = Sample::of(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y);
+        if let Err(e) = self.link.send(sample) {
+            self.transport_error = Some(crate::run::error_chain(&e));
+            return Err((Ending::TransportFailed, false));
+        }
+        self.c.loans += L::ALLOCS_PER_SEND;
+        self.gauges.tick.store(k, std::sync::atomic::Ordering::Relaxed);
+        let deadline = if self.p.realtime { t_k + self.p.budget_ns } else { u64::MAX };
+        let got = self.wait_command(k, sent, deadline).map_err(|e| (e, false))?;
+        let mut flags = 0;
+        let peer_dead = match got {
+            Some((c, at)) => {
+                self.fresh(k, &c, sent, at, deadline);
+                false
+            }
+            None => {
+                flags |= FLAG_HELD;
+                self.missed(k)
+            }
+        };
+        if self.in_failsafe {
+            self.c.fs_ticks += 1;
+            flags |= FLAG_FAILSAFE;
+        }
+        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe };
+        let applied = match self.v.actuate(k, t, self.p.h, &a) {
+            Ok(x) => x,
+            Err(e) => {
+                self.vehicle_error = Some(crate::run::error_chain(&e));
+                return Err((Ending::VehicleFailed, false));
+            }
+        };
+        let [w1, w2] = applied.omega;
+        if self.act.at_limit(w1) || self.act.at_limit(w2) {
+            flags |= FLAG_SATURATED;
+        }
+        let cmd = got.map(|(c, _)| c);
+        let rtt = got.map_or(0, |(_, at)| at - sent);
+        let diverged = self.publish(k, t, flags, sample, cmd, rtt, woke_late, &r, &applied);
+        if diverged {
+            return Err((Ending::Diverged, true));
+        }
+        if peer_dead && self.policy.dead_peer_ends_run {
+            return Err((Ending::PeerDead, true));
+        }
+        Ok(())
+    }
+
+    /// Waits for command k until `deadline`: the accepted command and when it came, `None` at
+    /// the deadline, `Err` when the run must end.
+    #[inline]
+    fn wait_command(&mut self, k: u64, sent: u64, deadline: u64) -> Result<Option<(Command, u64)>, Ending> {
+        let mut last_check = now_ns();
+        loop {
+            if let Some(got) = self.drain(k, sent)? {
+                return Ok(Some(got));
+            }
+            let now = now_ns();
+            if now >= deadline {
+                return Ok(None);
+            }
+            if stop_asked() {
+                return Err(Ending::Signal);
+            }
+            if !self.p.realtime {
+                // Free pace never times out, but a dead controller ends the run, and so does one
+                // whose every answer is rejected for the start-up timeout (the watcher said so).
+                if now - last_check > self.p.peer_timeout_ns {
+                    last_check = now;
+                    if self.link.peer_liveness() != PeerLiveness::Alive {
+                        self.c.seen_dead += 1;
+                        return Err(Ending::PeerDead);
+                    }
+                }
+                if self.rejected_since_valid > 0 && now.saturating_sub(self.last_valid) > self.p.rejected_timeout_ns {
+                    return Err(Ending::CommandsRejected);
+                }
+            }
+            if self.p.block {
+                self.link.wait(Duration::from_nanos(deadline.saturating_sub(now).min(WAIT_SLICE_NS)));
+            } else {
+                std::hint::spin_loop();
+            }
+        }
+    }
+
+    /// Judges every pending command; the first valid answer to tick k and when it came.
+    #[inline]
+    fn drain(&mut self, k: u64, sent: u64) -> Result<Option<(Command, u64)>, Ending> {
+        loop {
+            let c = match self.link.try_receive() {
+                Ok(Some(c)) => c,
+                Ok(None) => return Ok(None),
+                Err(e) => {
+                    self.transport_error = Some(crate::run::error_chain(&e));
+                    return Err(Ending::TransportFailed);
+                }
+            };
+            let v = judge(&c, k, sent, &self.act);
+            match v {
+                Verdict::Accept => {
+                    let at = stamp::<L>();
+                    self.gauges.accepted(at);
+                    self.last_valid = at;
+                    self.rejected_since_valid = 0;
+                    return Ok(Some((c, at)));
+                }
+                // Told by the controller; if we were signalled too, say so.
+                Verdict::PeerStop => return Err(if stop_asked() { Ending::Signal } else { Ending::PeerStopped }),
+                Verdict::Stale => self.c.stale += 1,
+                _ => {
+                    self.c.rej.count(v);
+                    self.gauges.rejected(v);
+                    self.rejected_since_valid += 1;
+                }
+            }
+        }
+    }
+
+    /// Command k came in time.
+    #[inline]
+    fn fresh(&mut self, k: u64, c: &Command, sent: u64, at: u64, deadline: u64) {
+        self.c.on_time += 1;
+        if L::TIMED {
+            self.rtt.record(at - sent);
+            if self.p.realtime {
+                self.slack.record(deadline.saturating_sub(at));
+            }
+        }
+        self.held = Some([c.omega1, c.omega2]);
+        self.consecutive = 0;
+        if self.in_failsafe && self.policy.failsafe == FailsafeKind::Recover {
+            self.in_failsafe = false;
+            self.c.fs_exits += 1;
+            if self.c.left_at.len() < EPISODES {
+                self.c.left_at.push(k);
+            }
+        }
+    }
+
+    /// Command k missed its deadline; true when the controller's process is found dead.
+    #[inline]
+    fn missed(&mut self, k: u64) -> bool {
+        self.c.misses += 1;
+        self.consecutive += 1;
+        if self.consecutive >= self.p.after_misses && !self.in_failsafe {
+            self.enter_failsafe(k, Cause::Misses);
+        }
+        // A quiet controller: is its process still there (one system call by the pid of its
+        // greeting, no allocation)? A controller started again on this instance greets us;
+        // take it as the new peer, and keep our greeting deliverable for it.
+        if self.link.accept_new_peer() {
+            self.peer_dead_noted = false;
+        }
+        let dead = self.link.peer_liveness() != PeerLiveness::Alive;
+        if dead && !self.peer_dead_noted {
+            self.peer_dead_noted = true;
+            self.c.seen_dead += 1;
+        }
+        if dead && self.policy.dead_peer_ends_run && !self.in_failsafe {
+            self.enter_failsafe(k, Cause::PeerDead);
+        }
+        if self.in_failsafe {
+            self.link.refresh_greeting();
+        }
+        dead
+    }
+
+    fn enter_failsafe(&mut self, k: u64, cause: Cause) {
+        self.in_failsafe = true;
+        self.c.fs_entries += 1;
+        self.v.failsafe(k, cause);
+        if self.c.entered_at.len() < EPISODES {
+            self.c.entered_at.push(k);
+        }
+    }
+
+    /// Publishes tick k's truth, records it and adds it to the metrics; true when it diverged.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn publish(
+        &mut self,
+        k: u64,
+        t: f64,
+        flags: u32,
+        sample: Sample,
+        cmd: Option<Command>,
+        round_trip_ns: u64,
+        wake_lateness_ns: u64,
+        r: &crate::Reference,
+        a: &Applied<V::Frame>,
+    ) -> bool {
+        let w = a.wrench;
+        let s = a.truth.unwrap_or(State { x: f64::NAN, z: f64::NAN, theta: f64::NAN, ..State::default() });
+        let truth = Truth {
+            header: Header::new(k, flags, stamp::<L>()),
+            x: s.x,
+            z: s.z,
+            theta: s.theta,
+            xdot: s.xdot,
+            zdot: s.zdot,
+            thetadot: s.thetadot,
+            f: w.f,
+            m: w.m,
+            omega1: a.omega[0],
+            omega2: a.omega[1],
+            on_time: self.c.on_time,
+            deadline_misses: self.c.misses,
+        };
+        if a.truth.is_some() && self.link.send_truth(truth) {
+            self.c.loans += L::ALLOCS_PER_SEND;
+        }
+        if self.record.len() < self.record.capacity() {
+            self.record.push(TickRecord {
+                sample,
+                command: cmd.unwrap_or_default(),
+                truth,
+                round_trip_ns,
+                wake_lateness_ns,
+                x_d: r.x.p,
+                z_d: r.z.p,
+                vehicle: a.frame,
+            });
+        }
+        let Some(s) = a.truth else { return false };
+        // Saturation as applied and measured here, never the controller's own flag.
+        let m_computed = cmd.map_or(f64::NAN, |c| c.m);
+        let row = TraceRow::of(k, t, &s, r, w, (a.omega[0], a.omega[1]), m_computed, flags & FLAG_SATURATED != 0);
+        match self.acc.push(&row) {
+            // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
+            Some(d) => self.policy.stop_on_divergence && (d == Divergence::NonFinite || self.c.fs_entries == 0),
+            None => false,
+        }
+    }
+
+    /// Stops the vehicle, tells the controller the run is over, and sums up.
+    fn finish(
+        mut self,
+        mut ending: Ending,
+        ticks_run: u64,
+        allocations: u64,
+        loop_ns: u64,
+        granted: Granted,
+    ) -> MasterRun<V::Frame> {
+        if ending == Ending::Completed && self.in_failsafe && self.peer_dead_noted {
+            // The run flew to its end, but without a controller since the current one died.
+            ending = Ending::PeerDead;
+        }
+        if let Err(e) = self.v.finish(ticks_run, ending, self.p.realtime, self.p.period_ns()) {
+            self.vehicle_error.get_or_insert(crate::run::error_chain(&e));
+            ending = Ending::VehicleFailed;
+        }
+        let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
+        let c = self.c;
+        let result = PlantResult {
+            ending,
+            ticks: ticks_run,
+            on_time: c.on_time,
+            deadline_misses: c.misses,
+            stale_commands: c.stale,
+            rejected: c.rej,
+            failsafe_ticks: c.fs_ticks,
+            failsafe_entries: c.fs_entries,
+            failsafe_exits: c.fs_exits,
+            in_failsafe_at_end: self.in_failsafe,
+            controller_seen_dead: c.seen_dead,
+            failsafe_entered_at: c.entered_at,
+            failsafe_left_at: c.left_at,
+            transport_error: self.transport_error,
+            metrics: self.acc.finish(),
+            round_trip: self.rtt.percentiles(),
+            wake_lateness: self.wake.percentiles(),
+            slack: self.slack.percentiles(),
+            realtime: granted,
+            allocations_in_loop: allocations,
+            loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
+            peak_rss_kib: crate::rt::peak_rss_kib(),
+            loop_ns,
+        };
+        MasterRun {
+            result,
+            round_trip: self.rtt,
+            wake_lateness: self.wake,
+            slack: self.slack,
+            record: self.record,
+            h: self.p.h,
+            vehicle_error: self.vehicle_error,
+        }
+    }
+}

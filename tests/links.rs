@@ -1,0 +1,157 @@
+//! The one clock-master loop and the one controller loop over the links other than
+//! iceoryx2: the in-process link (no allocation per tick, on the fault paths too) and
+//! Unix datagram and UDP sockets (the flight of the in-process simulation, bit for bit).
+
+use std::sync::Mutex;
+use std::time::Duration;
+
+use bench::sim::{fly, Keep};
+use common::clock_master::{self, Params};
+use common::config::{Config, ControllerKind, WaitStrategy};
+use common::link::dgram::{Dgram, DgramLink};
+use common::link::{InProcess, Link, PlantEnd};
+use common::run::Ending;
+use common::transport::{PeerLiveness, TransportError};
+use common::watch::LoopGauges;
+use common::wire::{Command, Sample};
+use ctrl_proc::AnyController;
+use plant_proc::lockstep::SimVehicle;
+
+#[global_allocator]
+static ALLOC: common::alloc_count::Counting = common::alloc_count::Counting;
+
+/// The allocation counter is process-wide: tests that read it run one at a time.
+static COUNTING: Mutex<()> = Mutex::new(());
+
+fn cfg(sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Config::from_toml_str_with("", &sets).unwrap()
+}
+
+/// The in-process link with a controller that goes quiet (and whose process is gone) for the
+/// ticks in `mute`: every command of those ticks is dropped.
+struct Muted<C> {
+    inner: InProcess<C>,
+    mute: std::ops::Range<u64>,
+    tick: u64,
+}
+
+impl<C: common::control::Controller> Link for Muted<C> {
+    type Out = Sample;
+    type In = Command;
+    const TIMED: bool = false;
+    fn send(&mut self, s: Sample) -> Result<(), TransportError> {
+        self.tick = s.header.tick;
+        self.inner.send(s)
+    }
+    fn try_receive(&mut self) -> Result<Option<Command>, TransportError> {
+        let c = self.inner.try_receive()?;
+        Ok(if self.mute.contains(&self.tick) { None } else { c })
+    }
+    fn wait(&mut self, _timeout: Duration) {}
+    fn peer_liveness(&mut self) -> PeerLiveness {
+        if self.mute.contains(&self.tick) {
+            PeerLiveness::Dead
+        } else {
+            PeerLiveness::Alive
+        }
+    }
+}
+
+impl<C: common::control::Controller> PlantEnd for Muted<C> {}
+
+#[test]
+fn the_clock_master_allocates_nothing_per_tick_through_misses_failsafe_and_a_dead_peer() {
+    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = cfg(&["sim.duration=2.0", "lockstep.pace=realtime", "lockstep.budget_us=200"]);
+    let ctrl = AnyController::from_config(&cfg).unwrap();
+    let mut link = Muted { inner: InProcess::new(ctrl, &cfg, 0), mute: 500..1500, tick: 0 };
+    let mut vehicle = SimVehicle::new(&cfg);
+    let gauges = LoopGauges::default();
+    let p = Params::from_config(&cfg);
+    assert!(p.realtime);
+    let run = clock_master::run(&mut link, &mut vehicle, p, &cfg, &gauges, Default::default()).unwrap();
+    let r = &run.result;
+    assert_eq!(r.ending, Ending::Completed, "a controller that comes back flies to the end: {r:?}");
+    assert_eq!(r.ticks, 2001);
+    // Outside the mute a command is pending when the loop first looks: it cannot miss, load or not.
+    assert_eq!((r.on_time, r.deadline_misses), (1001, 1000));
+    assert_eq!((r.failsafe_entries, r.failsafe_exits), (1, 1));
+    assert_eq!(r.failsafe_entered_at, vec![500 + cfg.failsafe.after_misses - 1]);
+    assert_eq!(r.failsafe_left_at, vec![1500]);
+    assert_eq!(r.controller_seen_dead, 1, "one death noted per controller");
+    assert_eq!(r.allocations_in_loop, 0, "the tick allocated on a fault path");
+    assert_eq!(run.record.len(), 2001);
+    assert!(run.record[600].truth.header.flags & common::wire::FLAG_FAILSAFE != 0);
+    assert!(!run.record[600].fresh() && run.record[1500].fresh());
+}
+
+#[test]
+fn the_in_process_flight_allocates_nothing_per_tick() {
+    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = cfg(&["sim.duration=3.0"]);
+    for kind in ControllerKind::ALL {
+        let ctrl = AnyController::of_kind(&cfg, kind).unwrap();
+        let mut link = InProcess::new(ctrl, &cfg, cfg.sim.ticks() as usize);
+        let mut vehicle = SimVehicle::new(&cfg);
+        let mut p = Params::from_config(&cfg);
+        p.realtime = false;
+        let run =
+            clock_master::run(&mut link, &mut vehicle, p, &cfg, &LoopGauges::default(), Default::default()).unwrap();
+        let r = &run.result;
+        // IBC with the paper's printed P3x leaves the tube of Section 4 in the noisy flight (see
+        // PAPER-NOTES.md); the loop stops it there, and that path must not allocate either.
+        assert!(
+            r.ending == Ending::Completed || r.ending == Ending::Diverged && kind == ControllerKind::Ibc,
+            "{kind:?}: {r:?}"
+        );
+        assert!(r.ticks > 2000, "{kind:?}: {}", r.ticks);
+        assert_eq!(r.allocations_in_loop, 0, "{kind:?}");
+        assert_eq!(r.round_trip.count, 0, "an untimed link records no latency");
+        assert_eq!(link.into_telemetry().len() as u64, r.ticks);
+    }
+}
+
+/// Flies `cfg` with the clock master on this thread and the controller loop on another, over
+/// the two ends of a datagram socket; returns the trace.
+fn fly_over<S: Dgram + Send + 'static>(plant: S, ctrl: S, cfg: &Config) -> Vec<common::metrics::TraceRow> {
+    let mut cfg = cfg.clone();
+    cfg.lockstep.plant_wait = WaitStrategy::Block;
+    cfg.lockstep.ctrl_wait = WaitStrategy::Block;
+    let c2 = cfg.clone();
+    let t = std::thread::spawn(move || {
+        let mut link = DgramLink::<S, Command, Sample>::new(ctrl, Duration::from_secs(20));
+        let law = AnyController::from_config(&c2).unwrap();
+        common::controller_loop::run(&mut link, law, &c2, None, Default::default()).result
+    });
+    let mut link = DgramLink::<S, Sample, Command>::new(plant, Duration::from_secs(20));
+    let mut vehicle = SimVehicle::new(&cfg);
+    let mut p = Params::from_config(&cfg);
+    p.realtime = false;
+    let run = clock_master::run(&mut link, &mut vehicle, p, &cfg, &LoopGauges::default(), Default::default()).unwrap();
+    let ctrl = t.join().unwrap();
+    assert_eq!(run.result.ending, Ending::Completed, "{:?}", run.result.transport_error);
+    assert_eq!(ctrl.ending, Ending::PlantStopped, "the controller loop ends on the plant's stop");
+    assert_eq!(ctrl.answered, run.result.ticks);
+    assert_eq!(run.result.round_trip.count, run.result.ticks, "a socket is timed");
+    run.trace_rows()
+}
+
+#[test]
+fn the_same_loops_over_unix_datagrams_and_udp_fly_the_in_process_flight_bit_for_bit() {
+    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = cfg(&["sim.duration=1.5"]);
+    for kind in ControllerKind::ALL {
+        let mut c = cfg.clone();
+        c.controller.kind = kind;
+        let want = fly(&c, kind, Keep::Trace).unwrap().trace;
+        assert_eq!(want.len(), 1501);
+        let (a, b) = std::os::unix::net::UnixDatagram::pair().unwrap();
+        assert!(fly_over(a, b, &c) == want, "{kind:?}: UDS flight differs from the in-process one");
+        let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        a.connect(b.local_addr().unwrap()).unwrap();
+        b.connect(a.local_addr().unwrap()).unwrap();
+        assert!(fly_over(a, b, &c) == want, "{kind:?}: UDP flight differs from the in-process one");
+    }
+}
