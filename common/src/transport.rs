@@ -20,7 +20,31 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::wire::{Command, Hello, Sample, ServiceNames, Truth, PROTOCOL_VERSION};
+use crate::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, PROTOCOL_VERSION};
+
+/// Declares the wire messages shareable through iceoryx2 under their explicit type names (the
+/// names are part of the contract: without them iceoryx2 derives one from the Rust path, and two
+/// separately built binaries fail with `IncompatibleTypes`).
+macro_rules! zero_copy_send {
+    ($($t:ty => $name:literal),* $(,)?) => {$(
+        // SAFETY: every wire message is `#[repr(C)]`, fixed-size, of integers and floats only
+        // (no pointers, no padding: the layout test in `wire` pins the sizes), the same bytes in
+        // every process and language that maps the page.
+        unsafe impl ZeroCopySend for $t {
+            unsafe fn type_name() -> &'static str {
+                $name
+            }
+        }
+    )*};
+}
+
+zero_copy_send!(
+    Header => "quadstep::Header",
+    Sample => "quadstep::Sample",
+    Command => "quadstep::Command",
+    Truth => "quadstep::Truth",
+    Hello => "quadstep::Hello",
+);
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;
@@ -60,29 +84,33 @@ impl Role {
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
     /// An iceoryx2 call failed.
-    #[error("iceoryx2: {what} on `{service}`: {detail}")]
+    #[error("iceoryx2: {what} on `{service}`{}", why.as_deref().map(|w| format!(": {w}")).unwrap_or_default())]
     Iceoryx {
         /// What was being done.
         what: &'static str,
         /// The service name.
         service: String,
+        /// What it means for the loop, where we know.
+        why: Option<String>,
         /// iceoryx2's error.
-        detail: String,
+        #[source]
+        source: IoxError,
     },
     /// The instance name is not allowed.
     #[error("instance `{0}`: allowed are 1–64 characters of A–Z, a–z, 0–9, _ and -")]
     BadInstance(String),
     /// Another process of the same role is live on this instance.
-    #[error(
-        "another {role} is already running on instance `{instance}` ({detail}); stop it or pick another --instance"
-    )]
+    #[error("another {role} is already running on instance `{instance}` (its {port} is taken); stop it or pick another --instance")]
     RoleTaken {
         /// The role.
         role: &'static str,
         /// The instance.
         instance: String,
+        /// The port that could not be had.
+        port: String,
         /// iceoryx2's error.
-        detail: String,
+        #[source]
+        source: IoxError,
     },
     /// The peer did not appear in time.
     #[error("no {peer} appeared on instance `{instance}` within {timeout_ms} ms")]
@@ -152,8 +180,22 @@ pub enum TransportError {
     Interrupted,
 }
 
-fn iox<'a>(what: &'static str, service: &'a str) -> impl FnOnce(String) -> TransportError + 'a {
-    move |detail| TransportError::Iceoryx { what, service: service.to_string(), detail }
+/// An iceoryx2 error as the source of a [`TransportError`].
+pub type IoxError = Box<dyn std::error::Error + Send + Sync>;
+
+fn iox<'a, E: std::error::Error + Send + Sync + 'static>(
+    what: &'static str,
+    service: &'a str,
+) -> impl FnOnce(E) -> TransportError + 'a {
+    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: None, source: Box::new(e) }
+}
+
+fn iox_why<'a, E: std::error::Error + Send + Sync + 'static>(
+    what: &'static str,
+    service: &'a str,
+    why: String,
+) -> impl FnOnce(E) -> TransportError + 'a {
+    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: Some(why), source: Box::new(e) }
 }
 
 /// The iceoryx2 config built in code: defaults, nothing read from disk.
@@ -174,14 +216,14 @@ fn create_named_node(name: &str, instance: &str) -> Result<Node<Ipc>, TransportE
     set_log_level(LogLevel::Error);
     let cfg = iceoryx_config();
     let name = name.to_string();
-    let node_name = NodeName::new(&name).map_err(|e| iox("node name", &name)(format!("{e:?}")))?;
+    let node_name = NodeName::new(&name).map_err(|e| iox("node name", &name)(e))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(&cfg)
         // We handle SIGINT/SIGTERM ourselves so the run ends cleanly with its outputs.
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| iox("create node", &name)(format!("{e:?}")))?;
+        .map_err(|e| iox("create node", &name)(e))?;
     remove_dead_nodes(&node);
     Ok(node)
 }
@@ -350,14 +392,14 @@ fn explain_pubsub(q: &PubSubQos, e: &PublishSubscribeOpenOrCreateError) -> Strin
             }
             O::ExceedsMaxNumberOfNodes => "the service has as many nodes attached as it allows".to_string(),
             O::InsufficientPermissions => "this user may not open it (it belongs to another user)".to_string(),
-            other_err => format!("{other_err:?}"),
+            _ => "it cannot be opened".to_string(),
         },
-        PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(c) => format!("creating it: {c:?}"),
+        PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(_) => "it cannot be created".to_string(),
         PublishSubscribeOpenOrCreateError::SystemInFlux => {
             "another process creates and removes it repeatedly".to_string()
         }
     };
-    format!("{why} [iceoryx2: {e:?}]")
+    why
 }
 
 /// A direction of the loop (or a greeting): a pub/sub service with the settings `q`.
@@ -366,7 +408,7 @@ fn pubsub<T: Debug + ZeroCopySend>(
     name: &str,
     q: PubSubQos,
 ) -> Result<PubSubFactory<Ipc, T, ()>, TransportError> {
-    let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(format!("{e:?}")))?;
+    let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(e))?;
     node.service_builder(&sn)
         .publish_subscribe::<T>()
         .history_size(q.history)
@@ -377,20 +419,24 @@ fn pubsub<T: Debug + ZeroCopySend>(
         .max_subscribers(q.subscribers)
         .max_nodes(q.nodes)
         .open_or_create()
-        .map_err(|e| iox("open pub/sub service", name)(explain_pubsub(&q, &e)))
+        .map_err(|e| {
+            let why = explain_pubsub(&q, &e);
+            iox_why("open pub/sub service", name, why)(e)
+        })
 }
 
 fn event(
     node: &Node<Ipc>,
     name: &str,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, TransportError> {
-    let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(format!("{e:?}")))?;
-    node.service_builder(&sn).event().max_notifiers(2).max_listeners(2).max_nodes(8).open_or_create().map_err(|e| {
-        iox("open event service", name)(format!(
-            "an event service of this name exists with other limits (we need 2 notifiers, 2 listeners, \
-             8 nodes) or cannot be opened [iceoryx2: {e:?}]"
-        ))
-    })
+    let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(e))?;
+    let why = "an event service of this name exists with other limits (we need 2 notifiers, 2 listeners, \
+               8 nodes) or cannot be opened";
+    node.service_builder(&sn).event().max_notifiers(2).max_listeners(2).max_nodes(8).open_or_create().map_err(iox_why(
+        "open event service",
+        name,
+        why.to_string(),
+    ))
 }
 
 /// One process's end of the loop: sends `Tx`, receives `Rx`.
@@ -463,16 +509,17 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let hello_sub = pubsub::<Hello>(&node, their_hello, greeting)?
             .subscriber_builder()
             .create()
-            .map_err(|e| iox("create subscriber", their_hello)(format!("{e:?}")))?;
+            .map_err(|e| iox("create subscriber", their_hello)(e))?;
         let hello_pub = pubsub::<Hello>(&node, our_hello, greeting)?.publisher_builder().create().map_err(|e| {
             TransportError::RoleTaken {
                 role: role.name(),
                 instance: instance.to_string(),
-                detail: format!("publisher on `{our_hello}`: {e:?}"),
+                port: format!("publisher on `{our_hello}`"),
+                source: Box::new(e),
             }
         })?;
         let ours = Hello::ours(version);
-        hello_pub.send_copy(ours).map_err(|e| iox("send hello", our_hello)(format!("{e:?}")))?;
+        hello_pub.send_copy(ours).map_err(|e| iox("send hello", our_hello)(e))?;
         let timed_out = || TransportError::PeerTimeout {
             peer: role.peer().name(),
             instance: instance.to_string(),
@@ -504,25 +551,21 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let tx_event = event(&node, tx_name)?;
         let rx_service = pubsub::<Rx>(&node, rx_name, data)?;
         let rx_event = event(&node, rx_name)?;
-        let listener =
-            rx_event.listener_builder().create().map_err(|e| iox("create listener", rx_name)(format!("{e:?}")))?;
-        let subscriber = rx_service
-            .subscriber_builder()
-            .create()
-            .map_err(|e| iox("create subscriber", rx_name)(format!("{e:?}")))?;
+        let listener = rx_event.listener_builder().create().map_err(|e| iox("create listener", rx_name)(e))?;
+        let subscriber = rx_service.subscriber_builder().create().map_err(|e| iox("create subscriber", rx_name)(e))?;
         let publisher = tx_service.publisher_builder().create().map_err(|e| TransportError::RoleTaken {
             role: role.name(),
             instance: instance.to_string(),
-            detail: format!("publisher on `{tx_name}`: {e:?}"),
+            port: format!("publisher on `{tx_name}`"),
+            source: Box::new(e),
         })?;
-        let notifier =
-            tx_event.notifier_builder().create().map_err(|e| iox("create notifier", tx_name)(format!("{e:?}")))?;
+        let notifier = tx_event.notifier_builder().create().map_err(|e| iox("create notifier", tx_name)(e))?;
         let truth = if role == Role::Plant {
             Some(
                 pubsub::<Truth>(&node, &names.truth, data)?
                     .publisher_builder()
                     .create()
-                    .map_err(|e| iox("create publisher", &names.truth)(format!("{e:?}")))?,
+                    .map_err(|e| iox("create publisher", &names.truth)(e))?,
             )
         } else {
             None
@@ -569,9 +612,9 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     /// (`ChunkMutSharedState::new` → `SingleThreaded::new`); nothing else here allocates.
     #[inline]
     pub fn send(&self, msg: Tx) -> Result<(), TransportError> {
-        let s = self.publisher.loan_uninit().map_err(|e| iox("loan", "tx")(format!("{e:?}")))?;
-        s.write_payload(msg).send().map_err(|e| iox("send", "tx")(format!("{e:?}")))?;
-        self.notifier.notify().map_err(|e| iox("notify", "tx")(format!("{e:?}")))?;
+        let s = self.publisher.loan_uninit().map_err(|e| iox("loan", "tx")(e))?;
+        s.write_payload(msg).send().map_err(|e| iox("send", "tx")(e))?;
+        self.notifier.notify().map_err(|e| iox("notify", "tx")(e))?;
         Ok(())
     }
 
@@ -581,7 +624,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         match self.subscriber.receive() {
             Ok(Some(s)) => Ok(Some(*s)),
             Ok(None) => Ok(None),
-            Err(e) => Err(iox("receive", "rx")(format!("{e:?}"))),
+            Err(e) => Err(iox("receive", "rx")(e)),
         }
     }
 
@@ -639,7 +682,7 @@ fn receive_greeting(sub: &Subscriber<Ipc, Hello, ()>, name: &str) -> Result<Opti
     match sub.receive() {
         Ok(Some(h)) => Ok(Some(*h)),
         Ok(None) => Ok(None),
-        Err(e) => Err(iox("receive hello", name)(format!("{e:?}"))),
+        Err(e) => Err(iox("receive hello", name)(e)),
     }
 }
 
@@ -779,7 +822,7 @@ impl TruthMonitor {
         let sub = pubsub::<Truth>(&node, &name, PubSubQos::with_history(0))?
             .subscriber_builder()
             .create()
-            .map_err(|e| iox("create subscriber", &name)(format!("{e:?}")))?;
+            .map_err(|e| iox("create subscriber", &name)(e))?;
         Ok(Self { _node: node, sub, latest: None })
     }
 
@@ -805,7 +848,7 @@ pub fn wait_for_greeting(instance: &str, role: Role, timeout: Duration) -> Resul
     let sub = pubsub::<Hello>(&node, &name, PubSubQos::with_history(1))?
         .subscriber_builder()
         .create()
-        .map_err(|e| iox("create subscriber", &name)(format!("{e:?}")))?;
+        .map_err(|e| iox("create subscriber", &name)(e))?;
     let deadline = std::time::Instant::now() + timeout;
     poll_until(deadline, &|| false, || receive_greeting(&sub, &name))?.ok_or(TransportError::PeerTimeout {
         peer: role.name(),
@@ -820,4 +863,27 @@ pub const VERSION: u32 = PROTOCOL_VERSION;
 /// A fresh instance id: pid and clock, unique per run on this host.
 pub fn fresh_instance() -> String {
     format!("run-{}-{:x}", std::process::id(), crate::rt::now_ns() & 0xffff_ffff)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_wire_messages_carry_the_contract_type_names() {
+        // SAFETY: `type_name` only returns a static string.
+        let names = unsafe {
+            [
+                <Header as ZeroCopySend>::type_name(),
+                <Sample as ZeroCopySend>::type_name(),
+                <Command as ZeroCopySend>::type_name(),
+                <Truth as ZeroCopySend>::type_name(),
+                <Hello as ZeroCopySend>::type_name(),
+            ]
+        };
+        assert_eq!(
+            names,
+            ["quadstep::Header", "quadstep::Sample", "quadstep::Command", "quadstep::Truth", "quadstep::Hello"]
+        );
+    }
 }

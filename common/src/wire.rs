@@ -1,14 +1,13 @@
 //! Wire contract v1: the messages both processes (and any ESC bridge) exchange.
 //!
-//! Every message is `#[repr(C)]`, fixed-size, pointer-free and `ZeroCopySend`
-//! with an explicit iceoryx2 type name, so two separately built binaries agree
+//! Every message is `#[repr(C)]`, fixed-size and pointer-free; `transport` (the one
+//! module that knows iceoryx2) declares each one `ZeroCopySend` under an explicit
+//! type name (`quadstep::Sample`, …), so two separately built binaries agree
 //! on the type (without the name, iceoryx2 derives it from the Rust path and two
 //! binaries fail with `IncompatibleTypes`). The type names carry no version: the
 //! version travels in the [`Header`] and in the start-up [`Hello`], so that a
 //! peer of another version is refused with a message naming both versions
 //! instead of an opaque type error.
-
-use iceoryx2::prelude::ZeroCopySend;
 
 /// The protocol version of this build.
 pub const PROTOCOL_VERSION: u32 = 1;
@@ -23,8 +22,7 @@ pub const FLAG_STOP: u32 = 1 << 2;
 pub const FLAG_HELD: u32 = 1 << 3;
 
 /// Common header of every message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("quadstep::Header")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(C)]
 pub struct Header {
     /// Protocol version of the sender.
@@ -45,8 +43,7 @@ impl Header {
 }
 
 /// Plant → controller: the measured state of tick k, what a real sensor gives.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("quadstep::Sample")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
 pub struct Sample {
     /// Header.
@@ -85,8 +82,7 @@ impl Sample {
 }
 
 /// Controller → plant: rotor speeds as sent to the ESCs, plus telemetry the plant does not act on.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("quadstep::Command")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
 pub struct Command {
     /// Header; `tick` answers the sample of that tick.
@@ -116,8 +112,7 @@ pub struct Command {
 }
 
 /// Plant-side truth of tick k, for logs and RMSE; the controller never reads it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("quadstep::Truth")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
 pub struct Truth {
     /// Header.
@@ -149,8 +144,7 @@ pub struct Truth {
 }
 
 /// Start-up greeting of each side, kept in the service history for a late peer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("quadstep::Hello")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(C)]
 pub struct Hello {
     /// Protocol version of the sender.

@@ -540,7 +540,8 @@ mod tests {
     }
 
     fn injected(what: &'static str) -> TransportError {
-        TransportError::Iceoryx { what, service: "quadstep/fake/command".into(), detail: "injected failure".into() }
+        let source = Box::new(std::io::Error::other("injected failure"));
+        TransportError::Iceoryx { what, service: "quadstep/fake/command".into(), why: None, source }
     }
 
     impl common::link::Link for FakeLink {
