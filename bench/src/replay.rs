@@ -7,8 +7,9 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use common::record::CtrlRecord;
-use common::{Config, Trajectory};
-use ctrl_proc::{AnyController, Controller};
+use common::controller_loop::Responder;
+use common::Config;
+use ctrl_proc::AnyController;
 use serde::Serialize;
 
 /// The first command that came out different.
@@ -44,29 +45,24 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
     let cfg = Config::load(Some(&dir.join("config.toml")), &[])?;
     let recs: Vec<CtrlRecord> = common::record::read(&dir.join("ctrl_record.bin"))
         .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
-    let mut ctrl = AnyController::from_config(&cfg)?;
-    let traj = Trajectory::from_config(&cfg.trajectory);
-    let h = cfg.sim.h;
+    // The per-sample step of the controller loop itself, as the controller process ran it.
+    let mut resp = Responder::new(AnyController::from_config(&cfg)?, &cfg);
     for (i, r) in recs.iter().enumerate() {
         let k = r.sample.header.tick;
-        let out = ctrl.update(&r.sample.state(), &traj.at(k as f64 * h));
-        let tel = out.telemetry;
+        let (c, _) = resp.answer(&r.sample, 0, || 0);
+        let sat = |c: &common::wire::Command| f64::from(c.header.flags & common::wire::FLAG_SATURATED);
         let pairs = [
-            ("omega1", r.command.omega1, out.omega1),
-            ("omega2", r.command.omega2, out.omega2),
-            ("f", r.command.f, tel.f),
-            ("m", r.command.m, tel.m),
-            ("phi1", r.command.phi1, tel.phi1),
-            ("phi2", r.command.phi2, tel.phi2),
-            ("z1", r.command.z1, tel.z1),
-            ("z2", r.command.z2, tel.z2),
-            ("x_d", r.command.x_d, traj.at(k as f64 * h).x.p),
-            ("z_d", r.command.z_d, traj.at(k as f64 * h).z.p),
-            (
-                "saturated",
-                f64::from(r.command.header.flags & common::wire::FLAG_SATURATED),
-                if out.rotor_saturated { f64::from(common::wire::FLAG_SATURATED) } else { 0.0 },
-            ),
+            ("omega1", r.command.omega1, c.omega1),
+            ("omega2", r.command.omega2, c.omega2),
+            ("f", r.command.f, c.f),
+            ("m", r.command.m, c.m),
+            ("phi1", r.command.phi1, c.phi1),
+            ("phi2", r.command.phi2, c.phi2),
+            ("z1", r.command.z1, c.z1),
+            ("z2", r.command.z2, c.z2),
+            ("x_d", r.command.x_d, c.x_d),
+            ("z_d", r.command.z_d, c.z_d),
+            ("saturated", sat(&r.command), sat(&c)),
         ];
         if r.command.header.tick != k {
             return Ok(ReplayReport {

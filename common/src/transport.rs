@@ -505,21 +505,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             Role::Plant => (&names.hello_plant, &names.hello_ctrl),
             Role::Ctrl => (&names.hello_ctrl, &names.hello_plant),
         };
-        let greeting = PubSubQos::with_history(1);
-        let hello_sub = pubsub::<Hello>(&node, their_hello, greeting)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| iox("create subscriber", their_hello)(e))?;
-        let hello_pub = pubsub::<Hello>(&node, our_hello, greeting)?.publisher_builder().create().map_err(|e| {
-            TransportError::RoleTaken {
-                role: role.name(),
-                instance: instance.to_string(),
-                port: format!("publisher on `{our_hello}`"),
-                source: Box::new(e),
-            }
-        })?;
-        let ours = Hello::ours(version);
-        hello_pub.send_copy(ours).map_err(|e| iox("send hello", our_hello)(e))?;
+        let (hello_pub, hello_sub, ours) = greet(&node, role, instance, (our_hello, their_hello), version)?;
         let timed_out = || TransportError::PeerTimeout {
             peer: role.peer().name(),
             instance: instance.to_string(),
@@ -534,15 +520,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         })?
         .ok_or_else(timed_out)?;
         if let Err(e) = check_greeting(instance, role, &ours, &peer) {
-            // Stay until the refused peer has read our greeting and left (at most 2 s): our
-            // greeting lives only as long as our publisher, and the peer must be able to refuse
-            // us by name too instead of waiting for its start-up timeout.
-            let peer_process = PeerIdentity::of(peer.pid);
-            let until = std::time::Instant::now() + Duration::from_secs(2);
-            let _ = poll_until(until, stop, || {
-                let _ = hello_pub.update_connections();
-                Ok((peer_process.liveness() == PeerLiveness::Dead).then_some(()))
-            });
+            linger_until_gone(&hello_pub, peer.pid, stop);
             return Err(e);
         }
         // 2. The data services and our ports, receive side first so the peer sees our subscriber.
@@ -551,15 +529,15 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let tx_event = event(&node, tx_name)?;
         let rx_service = pubsub::<Rx>(&node, rx_name, data)?;
         let rx_event = event(&node, rx_name)?;
-        let listener = rx_event.listener_builder().create().map_err(|e| iox("create listener", rx_name)(e))?;
-        let subscriber = rx_service.subscriber_builder().create().map_err(|e| iox("create subscriber", rx_name)(e))?;
+        let listener = rx_event.listener_builder().create().map_err(iox("create listener", rx_name))?;
+        let subscriber = rx_service.subscriber_builder().create().map_err(iox("create subscriber", rx_name))?;
         let publisher = tx_service.publisher_builder().create().map_err(|e| TransportError::RoleTaken {
             role: role.name(),
             instance: instance.to_string(),
             port: format!("publisher on `{tx_name}`"),
             source: Box::new(e),
         })?;
-        let notifier = tx_event.notifier_builder().create().map_err(|e| iox("create notifier", tx_name)(e))?;
+        let notifier = tx_event.notifier_builder().create().map_err(iox("create notifier", tx_name))?;
         let truth = if role == Role::Plant {
             Some(
                 pubsub::<Truth>(&node, &names.truth, data)?
@@ -675,6 +653,50 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     pub fn peer_liveness(&self) -> PeerLiveness {
         self.identity.liveness()
     }
+}
+
+/// Our greeting's publisher.
+type HelloPub = Publisher<Ipc, Hello, ()>;
+/// The peer's greeting's subscriber.
+type HelloSub = Subscriber<Ipc, Hello, ()>;
+
+/// Opens the greeting services of `role` and publishes our greeting: (our publisher, the
+/// peer's subscriber, our greeting). A second process of the same role is refused here.
+fn greet(
+    node: &Node<Ipc>,
+    role: Role,
+    instance: &str,
+    (our_hello, their_hello): (&str, &str),
+    version: u32,
+) -> Result<(HelloPub, HelloSub, Hello), TransportError> {
+    let greeting = PubSubQos::with_history(1);
+    let hello_sub = pubsub::<Hello>(node, their_hello, greeting)?
+        .subscriber_builder()
+        .create()
+        .map_err(iox("create subscriber", their_hello))?;
+    let hello_pub = pubsub::<Hello>(node, our_hello, greeting)?.publisher_builder().create().map_err(|e| {
+        TransportError::RoleTaken {
+            role: role.name(),
+            instance: instance.to_string(),
+            port: format!("publisher on `{our_hello}`"),
+            source: Box::new(e),
+        }
+    })?;
+    let ours = Hello::ours(version);
+    hello_pub.send_copy(ours).map_err(iox("send hello", our_hello))?;
+    Ok((hello_pub, hello_sub, ours))
+}
+
+/// Stays until a refused peer has read our greeting and left (at most 2 s): our greeting lives
+/// only as long as our publisher, and the peer must be able to refuse us by name too instead
+/// of waiting for its start-up timeout.
+fn linger_until_gone(hello_pub: &Publisher<Ipc, Hello, ()>, pid: u32, stop: &dyn Fn() -> bool) {
+    let peer_process = PeerIdentity::of(pid);
+    let until = std::time::Instant::now() + Duration::from_secs(2);
+    let _ = poll_until(until, stop, || {
+        let _ = hello_pub.update_connections();
+        Ok((peer_process.liveness() == PeerLiveness::Dead).then_some(()))
+    });
 }
 
 /// Takes one greeting from `sub` (service `name`), if one is there.
