@@ -1,16 +1,23 @@
 //! The `quadstep` command line: `sim` flies in-process; `fly` launches the two processes;
 //! `plant` and `ctrl` are the roles `fly` re-executes this binary in; `bench` measures every
 //! transport variant, with its hidden helper roles `shm-echo`, `iox-echo` and `sock-ctrl`.
+//!
+//! The flags are typed: a choice is the config's own enum (`--controller`, `--pace`, `--wait`
+//! take `ControllerKind`, `Pace`, `WaitStrategy`), so clap names the flag and lists the allowed
+//! values on bad input. Each command resolves its config once (`fly` and `soak` through
+//! [`crate::launcher::resolve_config`]) and passes that one value down.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use crate::launcher::{launch, summary_text, FlyOptions};
+use crate::launcher::{launch, summary_text, ExitError, FlyOptions, RunReport};
 use crate::report::{table3_text, SeedSummary};
 use crate::sim::Keep;
-use anyhow::{bail, Context, Result};
-use clap::{Args, Parser, Subcommand};
-use common::config::{Config, ControllerKind};
+use anyhow::{Context, Result};
+use clap::builder::PossibleValue;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use common::config::{Config, ControllerKind, Pace, WaitStrategy};
+use common::run::{EXIT_CONFIG, EXIT_OTHER};
 
 #[derive(Parser)]
 #[command(name = "quadstep", version, about = "Planar quadrotor plant and AIBC controller in lockstep")]
@@ -29,43 +36,17 @@ struct ConfigArgs {
     sets: Vec<String>,
 }
 
+impl ConfigArgs {
+    /// Loads the file and applies the overrides (once per command).
+    fn load(&self) -> Result<Config, common::ConfigError> {
+        Config::load(self.config.as_deref(), &self.sets)
+    }
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Launch plant and controller as two processes for one flight and print the results.
-    Fly {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        /// cpid, ibc or aibc (default: the config's controller.kind, aibc).
-        #[arg(long)]
-        controller: Option<String>,
-        /// free (as fast as possible, deterministic) or realtime (1 tick per h).
-        #[arg(long)]
-        pace: Option<String>,
-        /// spin (busy-poll) or block (iceoryx2 event + WaitSet), for both processes.
-        #[arg(long)]
-        wait: Option<String>,
-        /// Flight duration in seconds (default: the config's sim.duration, 10 s).
-        #[arg(long, conflicts_with = "ticks")]
-        duration: Option<f64>,
-        /// Number of ticks instead of a duration.
-        #[arg(long)]
-        ticks: Option<u64>,
-        /// Run folder (default runs/<UTC time>-<controller>).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// iceoryx2 instance (default: a fresh one per run).
-        #[arg(long)]
-        instance: Option<String>,
-        /// Watchdog in seconds: kill both processes after this long.
-        #[arg(long)]
-        timeout: Option<f64>,
-        /// Print report.json instead of the summary.
-        #[arg(long)]
-        json: bool,
-        /// No progress bar.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Fly(FlyArgs),
     /// Replay a run folder's recorded samples through its controller and check every command bit for bit.
     Replay {
         /// The run folder (with config.toml and ctrl_record.bin).
@@ -75,39 +56,9 @@ enum Cmd {
         json: bool,
     },
     /// Fly all three controllers as two processes each and print the Table 3 analogue and latencies.
-    Compare {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        /// free or realtime.
-        #[arg(long, default_value = "free")]
-        pace: String,
-        /// Seeds per controller.
-        #[arg(long, default_value_t = 1)]
-        seeds: u32,
-        /// Output folder (default runs/<UTC time>-compare).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// No progress output.
-        #[arg(long)]
-        quiet: bool,
-    },
+    Compare(CompareArgs),
     /// A long real-time run that prints ticks, misses and RSS every minute.
-    Soak {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        /// Duration in seconds.
-        #[arg(long, default_value_t = 600.0)]
-        duration: f64,
-        /// Status line period in seconds.
-        #[arg(long, default_value_t = 60.0)]
-        every: f64,
-        /// Output folder.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Print the final report as JSON.
-        #[arg(long)]
-        json: bool,
-    },
+    Soak(SoakArgs),
     /// Benchmark every transport variant of the lockstep tick and print one table.
     Bench(crate::benchmarks::BenchArgs),
     /// Echo helper of `bench` over a raw shared page.
@@ -126,55 +77,199 @@ enum Cmd {
     #[command(hide = true)]
     Ctrl(ctrl_proc::cli::CtrlArgs),
     /// Fly in-process and print the Table 3 analogue beside the paper's numbers.
-    Sim {
-        #[command(flatten)]
-        cfg: ConfigArgs,
-        /// cpid, ibc, aibc or all.
-        #[arg(long, default_value = "all")]
-        controller: String,
-        /// Fly seeds seed, seed+1, … and report mean, std, min, max.
-        #[arg(long, default_value_t = 1)]
-        seeds: u32,
-        /// Print JSON instead of the table.
-        #[arg(long)]
-        json: bool,
-        /// Write the per-tick trace as CSV (one controller, first seed).
-        #[arg(long, value_name = "FILE.csv")]
-        trace: Option<PathBuf>,
-    },
+    Sim(SimArgs),
 }
 
-fn controllers(name: &str, cfg: &Config) -> Result<Vec<ControllerKind>> {
-    if name == "all" {
-        return Ok(ControllerKind::ALL.to_vec());
-    }
-    if name.is_empty() {
-        return Ok(vec![cfg.controller.kind]);
-    }
-    match ControllerKind::parse(name) {
-        Some(k) => Ok(vec![k]),
-        None => bail!("--controller `{name}`: allowed values are cpid, ibc, aibc, all"),
+#[derive(Args)]
+struct FlyArgs {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    /// Controller (default: the config's controller.kind, aibc).
+    #[arg(long)]
+    controller: Option<ControllerKind>,
+    /// free (as fast as possible, deterministic) or realtime (1 tick per h).
+    #[arg(long)]
+    pace: Option<Pace>,
+    /// spin (busy-poll) or block (iceoryx2 event + WaitSet), for both processes.
+    #[arg(long)]
+    wait: Option<WaitStrategy>,
+    /// Flight duration in seconds (default: the config's sim.duration, 10 s).
+    #[arg(long, conflicts_with = "ticks")]
+    duration: Option<f64>,
+    /// Number of ticks instead of a duration.
+    #[arg(long)]
+    ticks: Option<u64>,
+    /// Run folder (default runs/<UTC time>-<controller>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// iceoryx2 instance (default: a fresh one per run).
+    #[arg(long)]
+    instance: Option<String>,
+    /// Watchdog in seconds: kill both processes after this long.
+    #[arg(long)]
+    timeout: Option<f64>,
+    /// Print report.json instead of the summary.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+impl FlyArgs {
+    /// The typed options of the launcher, which resolves the config from them once.
+    fn options(self) -> FlyOptions {
+        FlyOptions {
+            config: self.cfg.config,
+            sets: self.cfg.sets,
+            controller: self.controller,
+            pace: self.pace,
+            wait: self.wait,
+            duration: self.duration,
+            ticks: self.ticks,
+            out: self.out,
+            instance: self.instance,
+            timeout_s: self.timeout,
+            progress: !self.json && !self.quiet,
+            report_every: None,
+        }
     }
 }
 
-fn sim(cfg: ConfigArgs, controller: &str, seeds: u32, json: bool, trace: Option<PathBuf>) -> Result<()> {
-    let base = Config::load(cfg.config.as_deref(), &cfg.sets)?;
-    if !(1..=10_000).contains(&seeds) {
-        bail!("--seeds {seeds}: allowed range is 1 to 10000");
+#[derive(Args)]
+struct CompareArgs {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    /// Pace of every flight.
+    #[arg(long, value_enum, default_value_t = Pace::Free)]
+    pace: Pace,
+    /// Seeds per controller.
+    #[arg(long, default_value_t = 1)]
+    seeds: u32,
+    /// Output folder (default runs/<UTC time>-compare).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// No progress output.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct SoakArgs {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    /// Duration in seconds.
+    #[arg(long, default_value_t = 600.0)]
+    duration: f64,
+    /// Status line period in seconds.
+    #[arg(long, default_value_t = 60.0)]
+    every: f64,
+    /// Output folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the final report as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct SimArgs {
+    #[command(flatten)]
+    cfg: ConfigArgs,
+    /// One controller or all three.
+    #[arg(long, value_enum, default_value_t = Controllers::All)]
+    controller: Controllers,
+    /// Fly seeds seed, seed+1, … and report mean, std, min, max.
+    #[arg(long, default_value_t = 1)]
+    seeds: u32,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Write the per-tick trace as CSV (one controller, first seed).
+    #[arg(long, value_name = "FILE.csv")]
+    trace: Option<PathBuf>,
+}
+
+/// `sim --controller`: one of the [`ControllerKind`]s (spelled as they are), `all`, or the empty
+/// word (hidden) for the config's `controller.kind`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Controllers {
+    One(ControllerKind),
+    All,
+    Configured,
+}
+
+impl Controllers {
+    const CHOICES: [Controllers; 5] = {
+        let [a, b, c] = ControllerKind::ALL;
+        [Self::One(a), Self::One(b), Self::One(c), Self::All, Self::Configured]
+    };
+
+    /// The controllers to fly.
+    fn kinds(self, cfg: &Config) -> Vec<ControllerKind> {
+        match self {
+            Self::One(k) => vec![k],
+            Self::All => ControllerKind::ALL.to_vec(),
+            Self::Configured => vec![cfg.controller.kind],
+        }
     }
-    let kinds = controllers(controller, &base)?;
-    if trace.is_some() && kinds.len() != 1 {
-        bail!("--trace needs exactly one controller (--controller cpid|ibc|aibc)");
+}
+
+impl ValueEnum for Controllers {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::CHOICES
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        match self {
+            Self::One(k) => k.to_possible_value(),
+            Self::All => Some(PossibleValue::new("all").help("All three, in Table 3 order")),
+            Self::Configured => Some(PossibleValue::new("").hide(true)),
+        }
+    }
+}
+
+/// A command-line value of the right type outside its range (clap checks names and types).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum ArgError {
+    /// `--seeds` of `sim` or `compare`.
+    #[error("--seeds {seeds}: allowed range is 1 to {max}")]
+    Seeds { seeds: u32, max: u32 },
+    /// `--trace` with more than one controller.
+    #[error("--trace needs exactly one controller (--controller cpid|ibc|aibc)")]
+    TraceNeedsOne,
+    /// `--duration` of `soak`.
+    #[error("--duration {0}: allowed range is (0, 604800] s")]
+    SoakDuration(f64),
+    /// `--every` of `soak`.
+    #[error("--every {0}: allowed range is at least 1 s")]
+    Every(f64),
+}
+
+fn seeds_in(seeds: u32, max: u32) -> Result<(), ArgError> {
+    if (1..=max).contains(&seeds) {
+        Ok(())
+    } else {
+        Err(ArgError::Seeds { seeds, max })
+    }
+}
+
+fn sim(a: SimArgs) -> Result<()> {
+    let base = a.cfg.load()?;
+    seeds_in(a.seeds, 10_000)?;
+    let kinds = a.controller.kinds(&base);
+    if a.trace.is_some() && kinds.len() != 1 {
+        return Err(ArgError::TraceNeedsOne.into());
     }
     let mut rows = Vec::new();
     for &kind in &kinds {
         let mut metrics = Vec::new();
-        for i in 0..seeds as u64 {
+        for i in 0..a.seeds as u64 {
             let mut c = base.clone();
             c.sim.seed = base.sim.seed.wrapping_add(i);
-            let keep = if i == 0 && trace.is_some() { Keep::Trace } else { Keep::Nothing };
+            let keep = if i == 0 && a.trace.is_some() { Keep::Trace } else { Keep::Nothing };
             let f = crate::sim::fly(&c, kind, keep)?;
-            if let (0, Some(path)) = (i, &trace) {
+            if let (0, Some(path)) = (i, &a.trace) {
                 common::metrics::write_trace_csv(path, &f.trace)
                     .with_context(|| format!("writing trace {}", path.display()))?;
             }
@@ -182,7 +277,7 @@ fn sim(cfg: ConfigArgs, controller: &str, seeds: u32, json: bool, trace: Option<
         }
         rows.push(SeedSummary::new(kind, &metrics));
     }
-    if json {
+    if a.json {
         let v = if rows.len() == 1 { serde_json::to_value(&rows[0])? } else { serde_json::to_value(&rows)? };
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
@@ -191,7 +286,7 @@ fn sim(cfg: ConfigArgs, controller: &str, seeds: u32, json: bool, trace: Option<
             base.sim.duration,
             base.sim.h,
             base.sim.seed,
-            base.sim.seed + seeds as u64 - 1,
+            base.sim.seed + a.seeds as u64 - 1,
             on(base.noise.enabled),
             on(base.disturbance.enabled),
             on(base.disturbance.drag),
@@ -210,60 +305,21 @@ fn on(b: bool) -> &'static str {
     }
 }
 
-fn parse_opt<T>(flag: &str, v: Option<String>, allowed: &str, f: impl Fn(&str) -> Option<T>) -> Result<Option<T>> {
-    match v {
-        None => Ok(None),
-        Some(s) => match f(&s) {
-            Some(t) => Ok(Some(t)),
-            None => bail!("--{flag} `{s}`: allowed values are {allowed}"),
-        },
+/// Prints a run: `report.json` as JSON, or the summary.
+fn print_run(r: &RunReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(r)?);
+    } else {
+        print!("{}", summary_text(r));
     }
+    Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn fly_cmd(
-    cfg: ConfigArgs,
-    controller: Option<String>,
-    pace: Option<String>,
-    wait: Option<String>,
-    duration: Option<f64>,
-    ticks: Option<u64>,
-    out: Option<PathBuf>,
-    instance: Option<String>,
-    timeout: Option<f64>,
-    json: bool,
-    quiet: bool,
-) -> Result<ExitCode> {
-    use common::config::{Pace, WaitStrategy};
-    let opts = FlyOptions {
-        config: cfg.config,
-        sets: cfg.sets,
-        controller: parse_opt("controller", controller, "cpid, ibc, aibc", ControllerKind::parse)?,
-        pace: parse_opt("pace", pace, "free, realtime", |s| match s {
-            "free" => Some(Pace::Free),
-            "realtime" => Some(Pace::Realtime),
-            _ => None,
-        })?,
-        wait: parse_opt("wait", wait, "spin, block", |s| match s {
-            "spin" => Some(WaitStrategy::Spin),
-            "block" => Some(WaitStrategy::Block),
-            _ => None,
-        })?,
-        duration,
-        ticks,
-        out,
-        instance,
-        timeout_s: timeout,
-        progress: !json && !quiet,
-        report_every: None,
-    };
+fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
+    let json = a.json;
     // Whatever died, the report is written and printed; the exit code says what happened.
-    let r = launch(&opts)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
-    } else {
-        print!("{}", summary_text(&r));
-    }
+    let r = launch(&a.options())?;
+    print_run(&r, json)?;
     Ok(ExitCode::from(r.exit_code()))
 }
 
@@ -288,31 +344,22 @@ fn replay_cmd(dir: &std::path::Path, json: bool) -> Result<ExitCode> {
     Ok(if r.identical { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
-fn compare_cmd(cfg: ConfigArgs, pace: &str, seeds: u32, out: Option<PathBuf>, quiet: bool) -> Result<ExitCode> {
-    use common::config::Pace;
-    let pace = parse_opt("pace", Some(pace.to_string()), "free, realtime", |s| match s {
-        "free" => Some(Pace::Free),
-        "realtime" => Some(Pace::Realtime),
-        _ => None,
-    })?
-    .unwrap_or(Pace::Free);
-    if !(1..=100).contains(&seeds) {
-        bail!("--seeds {seeds}: allowed range is 1 to 100");
-    }
-    let out = out.unwrap_or_else(|| {
+fn compare_cmd(a: CompareArgs) -> Result<ExitCode> {
+    seeds_in(a.seeds, 100)?;
+    let out = a.out.unwrap_or_else(|| {
         let d = crate::launcher::default_out_dir(ControllerKind::Aibc);
         PathBuf::from(d.to_string_lossy().replace("-aibc", "-compare"))
     });
     let o = crate::compare::CompareOptions {
-        config: cfg.config,
-        sets: cfg.sets,
-        pace,
-        seeds,
+        config: a.cfg.config,
+        sets: a.cfg.sets,
+        pace: a.pace,
+        seeds: a.seeds,
         out: out.clone(),
         timeout_s: None,
     };
     use std::io::IsTerminal;
-    let show = !quiet && std::io::stderr().is_terminal();
+    let show = !a.quiet && std::io::stderr().is_terminal();
     let c = crate::compare::compare(&o, &mut |m| {
         if show {
             eprint!("\rcompare: {m}        ");
@@ -329,31 +376,30 @@ fn compare_cmd(cfg: ConfigArgs, pace: &str, seeds: u32, out: Option<PathBuf>, qu
     Ok(ExitCode::SUCCESS)
 }
 
-fn soak_cmd(cfg: ConfigArgs, duration: f64, every: f64, out: Option<PathBuf>, json: bool) -> Result<ExitCode> {
+fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
+    let (duration, every) = (a.duration, a.every);
     if !(duration.is_finite() && duration > 0.0 && duration <= 7.0 * 86_400.0) {
-        bail!("--duration {duration}: allowed range is (0, 604800] s");
+        return Err(ArgError::SoakDuration(duration).into());
     }
     if !(every.is_finite() && every >= 1.0) {
-        bail!("--every {every}: allowed range is at least 1 s");
+        return Err(ArgError::Every(every).into());
     }
-    let mut sets = cfg.sets;
+    let mut sets = a.cfg.sets;
     // Records cover the first 10 s (3.4 MB, inside the RSS budget); the rest is accounted, not recorded.
     sets.push("lockstep.record_ticks=10000".into());
     let opts = FlyOptions {
-        config: cfg.config,
+        config: a.cfg.config,
         sets,
-        pace: Some(common::config::Pace::Realtime),
+        pace: Some(Pace::Realtime),
         duration: Some(duration),
-        out,
+        out: a.out,
         report_every: Some(std::time::Duration::from_secs_f64(every)),
         ..Default::default()
     };
     let r = launch(&opts)?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
-    } else {
-        print!("{}", summary_text(&r));
-        if let (Some(a), Some(b)) = (r.status.first(), r.status.last()) {
+    print_run(&r, a.json)?;
+    if !a.json {
+        if let (Some(first), Some(last)) = (r.status.first(), r.status.last()) {
             // A process that died has no RSS in the later lines: no number is made up for it.
             let d = |x: Option<u64>, y: Option<u64>| match (x, y) {
                 (Some(x), Some(y)) => format!("{:+}", y as i64 - x as i64),
@@ -361,27 +407,42 @@ fn soak_cmd(cfg: ConfigArgs, duration: f64, every: f64, out: Option<PathBuf>, js
             };
             println!(
                 "soak: RSS change from the first to the last status line: plant {} KiB, ctrl {} KiB",
-                d(a.rss_plant_kib, b.rss_plant_kib),
-                d(a.rss_ctrl_kib, b.rss_ctrl_kib)
+                d(first.rss_plant_kib, last.rss_plant_kib),
+                d(first.rss_ctrl_kib, last.rss_ctrl_kib)
             );
         }
     }
     Ok(ExitCode::from(r.exit_code()))
 }
 
+/// The exit code of a failed command, from the type of its error: a process's refusal or death
+/// passes its code through ([`ExitError`]: 4 refused to start, 2 refused its config, 3 died), a
+/// bad config or an argument out of its range ([`ArgError`], [`crate::launcher::LaunchError`]
+/// but its watchdog) is 2, anything else 1. Values clap refuses (a bad name, a wrong type) exit 2 before.
+fn exit_code_of(e: &anyhow::Error) -> u8 {
+    if let Some(x) = e.chain().find_map(|c| c.downcast_ref::<ExitError>()) {
+        return x.code;
+    }
+    let bad_argument = |c: &(dyn std::error::Error + 'static)| {
+        c.is::<ArgError>()
+            || matches!(c.downcast_ref::<crate::launcher::LaunchError>(), Some(l) if !matches!(l, crate::launcher::LaunchError::Watchdog { .. }))
+    };
+    if e.chain().any(|c| c.is::<common::ConfigError>() || bad_argument(c)) {
+        EXIT_CONFIG
+    } else {
+        EXIT_OTHER
+    }
+}
+
 /// Parses the command line and runs it; returns the process exit code.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.cmd {
-        Cmd::Sim { cfg, controller, seeds, json, trace } => {
-            sim(cfg, &controller, seeds, json, trace).map(|_| ExitCode::SUCCESS)
-        }
-        Cmd::Fly { cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json, quiet } => {
-            fly_cmd(cfg, controller, pace, wait, duration, ticks, out, instance, timeout, json, quiet)
-        }
+        Cmd::Sim(a) => sim(a).map(|_| ExitCode::SUCCESS),
+        Cmd::Fly(a) => fly_cmd(a),
         Cmd::Replay { dir, json } => replay_cmd(&dir, json),
-        Cmd::Compare { cfg, pace, seeds, out, quiet } => compare_cmd(cfg, &pace, seeds, out, quiet),
-        Cmd::Soak { cfg, duration, every, out, json } => soak_cmd(cfg, duration, every, out, json),
+        Cmd::Compare(a) => compare_cmd(a),
+        Cmd::Soak(a) => soak_cmd(a),
         Cmd::Bench(a) => crate::benchmarks::main(&a),
         Cmd::ShmEcho(a) => crate::benchmarks::shm::echo_main(&a).map(|_| ExitCode::SUCCESS),
         Cmd::IoxEcho(a) => crate::benchmarks::iox::echo_main(&a).map(|_| ExitCode::SUCCESS),
@@ -389,16 +450,84 @@ pub fn main() -> ExitCode {
         Cmd::Plant(a) => return plant_proc::cli::main(a),
         Cmd::Ctrl(a) => return ctrl_proc::cli::main(a),
     };
-    match r {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("quadstep: {e:#}");
-            // A process that refused to start (4), refused its config (2) or died (3) passes its code through.
-            if let Some(x) = e.chain().find_map(|c| c.downcast_ref::<crate::launcher::ExitError>()) {
-                return ExitCode::from(x.code);
-            }
-            let config_error = e.chain().any(|c| c.downcast_ref::<common::ConfigError>().is_some());
-            ExitCode::from(if config_error { common::run::EXIT_CONFIG } else { common::run::EXIT_OTHER })
+    r.unwrap_or_else(|e| {
+        eprintln!("quadstep: {e:#}");
+        ExitCode::from(exit_code_of(&e))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(argv: &[&str]) -> Result<Cmd, clap::Error> {
+        Cli::try_parse_from(std::iter::once("quadstep").chain(argv.iter().copied())).map(|c| c.cmd)
+    }
+
+    #[test]
+    fn fly_flags_are_the_config_enums() {
+        let Ok(Cmd::Fly(a)) =
+            parse(&["fly", "--controller", "ibc", "--pace", "free", "--wait", "block", "--ticks", "9"])
+        else {
+            panic!("not a fly");
+        };
+        let o = a.options();
+        assert_eq!(
+            (o.controller, o.pace, o.wait),
+            (Some(ControllerKind::Ibc), Some(Pace::Free), Some(WaitStrategy::Block))
+        );
+        assert_eq!((o.ticks, o.progress), (Some(9), true));
+        let Ok(Cmd::Fly(a)) = parse(&["fly", "--json"]) else { panic!("not a fly") };
+        let o = a.options();
+        assert_eq!((o.controller, o.pace, o.wait, o.progress), (None, None, None, false));
+    }
+
+    #[test]
+    fn a_bad_choice_names_the_flag_and_the_allowed_values() {
+        for (argv, flag, allowed) in [
+            (&["fly", "--controller", "lqr"][..], "--controller", "cpid, ibc, aibc"),
+            (&["fly", "--pace", "fast"][..], "--pace", "free, realtime"),
+            (&["fly", "--wait", "sleep"][..], "--wait", "spin, block"),
+            (&["compare", "--pace", "fast"][..], "--pace", "free, realtime"),
+            (&["sim", "--controller", "lqr"][..], "--controller", "cpid, ibc, aibc, all"),
+        ] {
+            let e = parse(argv).err().unwrap();
+            assert_eq!(e.kind(), clap::error::ErrorKind::InvalidValue, "{argv:?}");
+            assert_eq!(e.exit_code(), i32::from(EXIT_CONFIG));
+            let e = e.to_string();
+            assert!(e.contains(flag) && e.contains(allowed), "{argv:?}: {e}");
         }
+    }
+
+    #[test]
+    fn sim_flies_one_all_or_the_configured_controller() {
+        let sim = |argv: &[&str]| match parse(argv) {
+            Ok(Cmd::Sim(a)) => a.controller,
+            _ => panic!("not a sim"),
+        };
+        let cfg = Config {
+            controller: common::config::ControllerConfig { kind: ControllerKind::Ibc, ..Default::default() },
+            ..Default::default()
+        };
+        assert_eq!(sim(&["sim"]).kinds(&cfg), ControllerKind::ALL);
+        assert_eq!(sim(&["sim", "--controller", "all"]).kinds(&cfg), ControllerKind::ALL);
+        assert_eq!(sim(&["sim", "--controller", "cpid"]).kinds(&cfg), [ControllerKind::Cpid]);
+        assert_eq!(sim(&["sim", "--controller", ""]).kinds(&cfg), [ControllerKind::Ibc]);
+        let Ok(Cmd::Compare(a)) = parse(&["compare"]) else { panic!("not a compare") };
+        assert_eq!(a.pace, Pace::Free);
+    }
+
+    #[test]
+    fn the_exit_code_follows_from_the_error() {
+        let cfg = anyhow::Error::from(Config::from_toml_str("[plant]\nm = -1\n").unwrap_err());
+        assert_eq!(exit_code_of(&cfg), EXIT_CONFIG);
+        assert_eq!(exit_code_of(&cfg.context("loading")), EXIT_CONFIG);
+        let refused = anyhow::Error::from(ExitError { code: common::run::EXIT_STARTUP, message: "no".into() });
+        assert_eq!(exit_code_of(&refused), common::run::EXIT_STARTUP);
+        assert_eq!(exit_code_of(&ArgError::Seeds { seeds: 0, max: 100 }.into()), EXIT_CONFIG);
+        assert_eq!(exit_code_of(&crate::launcher::LaunchError::Ticks(0).into()), EXIT_CONFIG);
+        let dog = crate::launcher::LaunchError::Watchdog { timeout_s: 1.0, killed: vec!["ctrl".into()] };
+        assert_eq!(exit_code_of(&dog.into()), EXIT_OTHER);
+        assert_eq!(ArgError::Seeds { seeds: 0, max: 10_000 }.to_string(), "--seeds 0: allowed range is 1 to 10000");
     }
 }

@@ -18,7 +18,7 @@ use std::process::{Child, ChildStderr, Command, ExitStatus, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use common::config::{Config, ControllerKind, Pace, WaitStrategy};
 use common::rt::{Granted, Percentiles};
 use common::run::{CtrlResult, PlantResult, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_SIGNAL};
@@ -53,6 +53,67 @@ pub struct FlyOptions {
     pub progress: bool,
     /// Print a status line (ticks, misses, RSS) this often, and keep them in the report.
     pub report_every: Option<Duration>,
+}
+
+impl FlyOptions {
+    /// What is left of these options once the config is resolved ([`resolve_config`]).
+    pub fn run_options(&self) -> RunOptions {
+        RunOptions {
+            out: self.out.clone(),
+            instance: self.instance.clone(),
+            timeout_s: self.timeout_s,
+            progress: self.progress,
+            report_every: self.report_every,
+        }
+    }
+}
+
+/// How a flight with a resolved config is run ([`launch_config`], [`fly_config`]).
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Output folder (default `runs/<UTC time>-<controller>`).
+    pub out: Option<PathBuf>,
+    /// iceoryx2 instance (default: a fresh one).
+    pub instance: Option<String>,
+    /// Watchdog: kill both processes after this long (s).
+    pub timeout_s: Option<f64>,
+    /// Show a progress bar (only when stderr is a terminal).
+    pub progress: bool,
+    /// Print a status line (ticks, misses, RSS) this often, and keep them in the report.
+    pub report_every: Option<Duration>,
+}
+
+/// The launcher's own refusals and failures (exit code 1, as any error that is neither a
+/// [`ExitError`] nor a config error).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LaunchError {
+    /// Both a duration and a tick count.
+    #[error("give either --duration or --ticks, not both")]
+    DurationAndTicks,
+    /// A tick count out of range.
+    #[error("--ticks {0}: allowed range is 1 to 1e9")]
+    Ticks(u64),
+    /// A watchdog that is not a positive number of seconds.
+    #[error("--timeout {0}: must be a positive number of seconds")]
+    Timeout(f64),
+    /// The watchdog fired; `report.json` and what exists were written.
+    #[error("{}", watchdog_message(*timeout_s, killed))]
+    Watchdog {
+        /// The watchdog (s).
+        timeout_s: f64,
+        /// The processes it killed ("plant", "ctrl").
+        killed: Vec<String>,
+    },
+}
+
+fn watchdog_message(timeout: f64, killed: &[String]) -> String {
+    if killed.len() == 2 {
+        return format!("watchdog: the run took longer than {timeout:.0} s; both processes were killed");
+    }
+    format!(
+        "watchdog: the run took longer than {timeout:.0} s; the {} process was killed; report.json written",
+        killed.join(", ")
+    )
 }
 
 /// One periodic status line of a long run.
@@ -397,7 +458,8 @@ impl std::fmt::Display for ExitError {
 
 impl std::error::Error for ExitError {}
 
-/// Resolves the config of a `fly`: file, `--set`s, then the flags.
+/// Resolves the config of a `fly` once: the file, the `--set`s, then the flags (which win, as
+/// `--set`s given last), then `--duration` or `--ticks`; the result is checked like a file.
 pub fn resolve_config(o: &FlyOptions) -> Result<Config> {
     let mut sets = o.sets.clone();
     if let Some(k) = o.controller {
@@ -410,24 +472,20 @@ pub fn resolve_config(o: &FlyOptions) -> Result<Config> {
         sets.push(format!("lockstep.plant_wait={}", w.name()));
         sets.push(format!("lockstep.ctrl_wait={}", w.name()));
     }
-    let base = Config::load(o.config.as_deref(), &sets)?;
-    let mut extra = Vec::new();
-    match (o.duration, o.ticks) {
-        (Some(_), Some(_)) => bail!("give either --duration or --ticks, not both"),
-        (Some(d), None) => extra.push(format!("sim.duration={d:?}")),
-        (None, Some(n)) => {
-            if !(1..=1_000_000_000).contains(&n) {
-                bail!("--ticks {n}: allowed range is 1 to 1e9");
-            }
-            extra.push(format!("sim.duration={:?}", (n - 1) as f64 * base.sim.h));
-        }
-        (None, None) => {}
+    let mut cfg = Config::load(o.config.as_deref(), &sets)?;
+    let duration = match (o.duration, o.ticks) {
+        (Some(_), Some(_)) => return Err(LaunchError::DurationAndTicks.into()),
+        (Some(d), None) => Some(d),
+        (None, Some(n)) if !(1..=1_000_000_000).contains(&n) => return Err(LaunchError::Ticks(n).into()),
+        (None, Some(n)) => Some((n - 1) as f64 * cfg.sim.h),
+        (None, None) => None,
+    };
+    if let Some(d) = duration {
+        // Checked as `--set sim.duration=…` would be: only the `[sim]` ranges depend on it.
+        cfg.sim.duration = d;
+        cfg.sim.validate()?;
     }
-    if extra.is_empty() {
-        return Ok(base);
-    }
-    sets.extend(extra);
-    Ok(Config::load(o.config.as_deref(), &sets)?)
+    Ok(cfg)
 }
 
 /// `runs/<UTC timestamp>-<controller>`.
@@ -718,26 +776,15 @@ fn refusal(plant: &mut Proc, ctrl: &mut Proc, out: &Path) -> ExitError {
 /// start-up refusal (an [`ExitError`] with exit code 4, or 2 for a config error, and the refusing
 /// process's reason), the watchdog (after writing what exists), or the launcher's own failures.
 pub fn launch(o: &FlyOptions) -> Result<RunReport> {
-    let cfg = resolve_config(o)?;
-    let kind = cfg.controller.kind;
-    let out = o.out.clone().unwrap_or_else(|| default_out_dir(kind));
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    // A file of an earlier run in this folder must never pass for one of this run.
-    for f in crate::outputs::run_files() {
-        let _ = std::fs::remove_file(out.join(f));
-    }
-    let cfg_path = out.join("config.toml");
-    std::fs::write(&cfg_path, cfg.to_toml()).with_context(|| format!("writing {}", cfg_path.display()))?;
+    launch_config(&resolve_config(o)?, &o.run_options())
+}
+
+/// [`launch`] with the config already resolved (see [`resolve_config`]).
+pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
+    let out = o.out.clone().unwrap_or_else(|| default_out_dir(cfg.controller.kind));
+    let cfg_path = prepare_run_folder(&out, cfg)?;
     let instance = o.instance.clone().unwrap_or_else(common::transport::fresh_instance);
-    let ticks = cfg.sim.ticks();
-    let realtime = cfg.lockstep.pace == Pace::Realtime;
-    let timeout = o.timeout_s.unwrap_or_else(|| {
-        let flight = if realtime { ticks as f64 * cfg.sim.h } else { 0.0 };
-        60.0 + flight * 1.5 + ticks as f64 / 5_000.0 + cfg.lockstep.startup_timeout_ms as f64 / 1000.0
-    });
-    if !(timeout.is_finite() && timeout > 0.0) {
-        bail!("--timeout {timeout}: must be a positive number of seconds");
-    }
+    let timeout = watchdog_timeout(cfg, o.timeout_s)?;
     common::signals::install();
     let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out)?;
     let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out) {
@@ -747,25 +794,92 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
             return Err(e);
         }
     };
-    let start = Instant::now();
-    let mut forwarded = false;
-    let mut watchdog = false;
-    use std::io::IsTerminal;
-    let bar = (o.progress && std::io::stderr().is_terminal()).then(|| {
-        let b = indicatif::ProgressBar::new(ticks);
-        if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} {bar:40} {pos}/{len} ticks {msg}") {
-            b.set_style(style);
-        }
-        b
+    let watch = Supervisor { instance: &instance, out: &out, ticks: cfg.sim.ticks(), timeout, o };
+    let seen = supervise(&mut plant, &mut ctrl, &watch)?;
+    let watchdog = seen.watchdog;
+    if !seen.forwarded && !watchdog && start_refused(&plant, &ctrl, &out) {
+        return Err(refusal(&mut plant, &mut ctrl, &out).into());
+    }
+    let mut report = run_report(cfg, instance, &out, &mut plant, &mut ctrl, seen);
+    write_report(&mut report, cfg)?;
+    if watchdog {
+        let killed = [&report.processes.plant, &report.processes.ctrl]
+            .iter()
+            .filter(|p| p.killed_by_launcher)
+            .map(|p| p.result_file.trim_end_matches(".json").to_string())
+            .collect();
+        return Err(LaunchError::Watchdog { timeout_s: timeout, killed }.into());
+    }
+    Ok(report)
+}
+
+/// Creates the run folder, removes the files of an earlier run in it, writes `config.toml`;
+/// returns its path.
+fn prepare_run_folder(out: &Path, cfg: &Config) -> Result<PathBuf> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    // A file of an earlier run in this folder must never pass for one of this run.
+    for f in crate::outputs::run_files() {
+        let _ = std::fs::remove_file(out.join(f));
+    }
+    let cfg_path = out.join("config.toml");
+    std::fs::write(&cfg_path, cfg.to_toml()).with_context(|| format!("writing {}", cfg_path.display()))?;
+    Ok(cfg_path)
+}
+
+/// The watchdog (s): the one asked for, or a minute plus 1.5 × the flight at real-time pace, a
+/// margin per tick and the start-up timeout.
+fn watchdog_timeout(cfg: &Config, asked: Option<f64>) -> Result<f64, LaunchError> {
+    let ticks = cfg.sim.ticks();
+    let timeout = asked.unwrap_or_else(|| {
+        let flight = if cfg.lockstep.pace == Pace::Realtime { ticks as f64 * cfg.sim.h } else { 0.0 };
+        60.0 + flight * 1.5 + ticks as f64 / 5_000.0 + cfg.lockstep.startup_timeout_ms as f64 / 1000.0
     });
+    if !(timeout.is_finite() && timeout > 0.0) {
+        return Err(LaunchError::Timeout(timeout));
+    }
+    Ok(timeout)
+}
+
+/// What [`supervise`] watches for.
+struct Supervisor<'a> {
+    instance: &'a str,
+    out: &'a Path,
+    ticks: u64,
+    timeout: f64,
+    o: &'a RunOptions,
+}
+
+/// What the launcher saw while both processes ran.
+#[derive(Default)]
+struct Seen {
+    /// A SIGINT/SIGTERM reached the launcher and was forwarded to both.
+    forwarded: bool,
+    /// The watchdog killed what still ran.
+    watchdog: bool,
+    /// The periodic status lines.
+    status: Vec<StatusLine>,
+}
+
+/// One side refused to start (exit 2 or 4 by itself, without its result), and neither was killed
+/// by a signal the launcher did not send.
+fn start_refused(plant: &Proc, ctrl: &Proc, out: &Path) -> bool {
+    let refused = plant.refused(out).is_some() || ctrl.refused(out).is_some();
+    refused && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal()
+}
+
+/// Waits for both processes under the watchdog, forwarding SIGINT/SIGTERM, showing progress and
+/// status lines; stops waiting when both ended, one refused to start, or the watchdog fired.
+fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> {
+    let start = Instant::now();
+    let mut seen = Seen::default();
+    let bar = progress_bar(s.o.progress, s.ticks);
     // The monitor is a third iceoryx2 node reading the truth stream; it never touches the loop.
-    let mut monitor = if bar.is_some() || o.report_every.is_some() {
-        common::transport::TruthMonitor::open(&instance).ok()
+    let mut monitor = if bar.is_some() || s.o.report_every.is_some() {
+        common::transport::TruthMonitor::open(s.instance).ok()
     } else {
         None
     };
-    let mut status: Vec<StatusLine> = Vec::new();
-    let mut next_status = o.report_every.map(|d| start + d);
+    let mut next_status = s.o.report_every.map(|d| start + d);
     loop {
         if let Some(m) = monitor.as_mut() {
             let latest = m.latest();
@@ -773,50 +887,33 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
                 b.set_position(t.header.tick + 1);
                 b.set_message(format!("misses {}", t.deadline_misses));
             }
-            if let (Some(due), Some(every)) = (next_status, o.report_every) {
+            if let (Some(due), Some(every)) = (next_status, s.o.report_every) {
                 if Instant::now() >= due {
                     next_status = Some(due + every);
-                    let line = StatusLine {
-                        t_s: start.elapsed().as_secs_f64(),
-                        ticks: latest.map_or(0, |t| t.header.tick + 1),
-                        deadline_misses: latest.map_or(0, |t| t.deadline_misses),
-                        rss_plant_kib: plant.running().then(|| rss_kib(plant.pid())).flatten(),
-                        rss_ctrl_kib: ctrl.running().then(|| rss_kib(ctrl.pid())).flatten(),
-                    };
-                    let kib = |k: Option<u64>| k.map_or("-".to_string(), |k| k.to_string());
-                    println!(
-                        "[{:>7.0} s] ticks {:>10}  misses {:>6}  RSS plant {:>7} KiB  ctrl {:>7} KiB",
-                        line.t_s,
-                        line.ticks,
-                        line.deadline_misses,
-                        kib(line.rss_plant_kib),
-                        kib(line.rss_ctrl_kib)
-                    );
-                    status.push(line);
+                    seen.status.push(status_line(start, latest, plant, ctrl));
                 }
             }
         }
         plant.poll()?;
         ctrl.poll()?;
-        if let (Some(_), false) = (common::signals::received(), forwarded) {
+        if let (Some(_), false) = (common::signals::received(), seen.forwarded) {
             // Ask both to stop cleanly; they write what they recorded. (Checked before a refusal:
             // a Ctrl-C in a terminal also reaches both processes, which may end during start-up.)
             plant.signal(libc::SIGTERM);
             ctrl.signal(libc::SIGTERM);
-            forwarded = true;
+            seen.forwarded = true;
         }
         if !plant.running() && !ctrl.running() {
             break;
         }
         // One side refused to start: do not let the other wait for it until its start-up timeout.
-        let refused = plant.refused(&out).is_some() || ctrl.refused(&out).is_some();
-        if refused && !forwarded && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal() {
+        if !seen.forwarded && start_refused(plant, ctrl, s.out) {
             break;
         }
-        if start.elapsed().as_secs_f64() > timeout {
+        if start.elapsed().as_secs_f64() > s.timeout {
             plant.kill();
             ctrl.kill();
-            watchdog = true;
+            seen.watchdog = true;
             break;
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -825,19 +922,52 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
         b.finish_and_clear();
     }
     drop(monitor);
-    let refused = plant.refused(&out).is_some() || ctrl.refused(&out).is_some();
-    if refused && !forwarded && !watchdog && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal() {
-        return Err(refusal(&mut plant, &mut ctrl, &out).into());
-    }
+    Ok(seen)
+}
 
+/// A progress bar of `ticks`, when asked for and stderr is a terminal.
+fn progress_bar(asked: bool, ticks: u64) -> Option<indicatif::ProgressBar> {
+    use std::io::IsTerminal;
+    (asked && std::io::stderr().is_terminal()).then(|| {
+        let b = indicatif::ProgressBar::new(ticks);
+        if let Ok(style) = indicatif::ProgressStyle::with_template("{spinner} {bar:40} {pos}/{len} ticks {msg}") {
+            b.set_style(style);
+        }
+        b
+    })
+}
+
+/// The status line of now, printed to stdout.
+fn status_line(start: Instant, latest: Option<common::wire::Truth>, plant: &Proc, ctrl: &Proc) -> StatusLine {
+    let line = StatusLine {
+        t_s: start.elapsed().as_secs_f64(),
+        ticks: latest.map_or(0, |t| t.header.tick + 1),
+        deadline_misses: latest.map_or(0, |t| t.deadline_misses),
+        rss_plant_kib: plant.running().then(|| rss_kib(plant.pid())).flatten(),
+        rss_ctrl_kib: ctrl.running().then(|| rss_kib(ctrl.pid())).flatten(),
+    };
+    let kib = |k: Option<u64>| k.map_or("-".to_string(), |k| k.to_string());
+    println!(
+        "[{:>7.0} s] ticks {:>10}  misses {:>6}  RSS plant {:>7} KiB  ctrl {:>7} KiB",
+        line.t_s,
+        line.ticks,
+        line.deadline_misses,
+        kib(line.rss_plant_kib),
+        kib(line.rss_ctrl_kib)
+    );
+    line
+}
+
+/// The run as both processes left it: their result files read back, how each ended.
+fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl: &mut Proc, seen: Seen) -> RunReport {
     let (p, p_err) = read_result::<PlantResult>(&out.join("plant.json"));
     let (c, c_err) = read_result::<CtrlResult>(&out.join("ctrl.json"));
     let processes = Processes { plant: plant.report(p.is_none(), p_err), ctrl: ctrl.report(c.is_none(), c_err) };
     let (pw, cw) = (cfg.lockstep.plant_wait.name(), cfg.lockstep.ctrl_wait.name());
     let secs = p.as_ref().map(|p| p.loop_ns as f64 / 1e9);
     let per_s = |x: f64| secs.map(|s| if s > 0.0 { x / s } else { 0.0 });
-    let mut report = RunReport {
-        controller: kind.name(),
+    RunReport {
+        controller: cfg.controller.kind.name(),
         pace: cfg.lockstep.pace.name(),
         wait: if pw == cw { pw.to_string() } else { format!("plant {pw}, ctrl {cw}") },
         instance,
@@ -869,36 +999,27 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
         ctrl_exit: ctrl.status.and_then(|s| s.code()),
         processes,
         outputs: None,
-        out: out.clone(),
-        interrupted: forwarded,
-        status,
-    };
-    common::run::write_json(&out.join("report.json"), &report)?;
+        out: out.to_path_buf(),
+        interrupted: seen.forwarded,
+        status: seen.status,
+    }
+}
+
+/// Writes `report.json`, names the dead sides, then draws the outputs (slow, and never on the
+/// tick path) and writes `report.json` again with what was drawn.
+fn write_report(report: &mut RunReport, cfg: &Config) -> Result<()> {
+    let out = report.out.clone();
+    common::run::write_json(&out.join("report.json"), report)?;
     for d in report.dead_sides() {
         eprintln!("quadstep: {d}; report.json marks it and holds what the other side wrote");
     }
-    // After the report is safe on disk: MCAP and plots (slow, and never on the tick path).
-    let outputs = crate::outputs::write_run_outputs(&out, &cfg);
+    let outputs = crate::outputs::write_run_outputs(&out, cfg);
     for f in &outputs.failed {
         eprintln!("quadstep: warning: {} not written: {}", f.what, f.reason);
     }
     report.outputs = Some(outputs);
-    common::run::write_json(&out.join("report.json"), &report)?;
-    if watchdog {
-        let killed: Vec<&str> = [&report.processes.plant, &report.processes.ctrl]
-            .iter()
-            .filter(|p| p.killed_by_launcher)
-            .map(|p| p.result_file.trim_end_matches(".json"))
-            .collect();
-        if killed.len() == 2 {
-            bail!("watchdog: the run took longer than {timeout:.0} s; both processes were killed");
-        }
-        bail!(
-            "watchdog: the run took longer than {timeout:.0} s; the {} process was killed; report.json written",
-            killed.join(", ")
-        );
-    }
-    Ok(report)
+    common::run::write_json(&out.join("report.json"), report)?;
+    Ok(())
 }
 
 /// Launches both processes for one flight and returns the merged report of a run in which both
@@ -906,6 +1027,11 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
 /// killed it) after `report.json` and the outputs of the other side are written (see [`launch`]).
 pub fn fly(o: &FlyOptions) -> Result<FlyReport> {
     Ok(launch(o)?.complete()?)
+}
+
+/// [`fly`] with the config already resolved (see [`resolve_config`]).
+pub fn fly_config(cfg: &Config, o: &RunOptions) -> Result<FlyReport> {
+    Ok(launch_config(cfg, o)?.complete()?)
 }
 
 fn pct_row(name: &str, p: &Percentiles) -> String {
@@ -933,51 +1059,12 @@ fn pct_row_of(name: &str, p: &Option<Percentiles>, side: &ProcessReport, who: &s
 
 /// The human summary of a `fly` (a side that died is named, never given numbers).
 pub fn summary_text(r: &RunReport) -> String {
-    let (pp, cp) = (&r.processes.plant, &r.processes.ctrl);
     let mut s =
         format!("quadstep fly: {} | pace {} | wait {} | instance {}\n", r.controller, r.pace, r.wait, r.instance);
-    match &r.plant {
-        Some(p) => {
-            let m = &p.metrics;
-            s.push_str(&format!(
-                "flight: {} ticks, rmse_x {:.5} m, rmse_z {:.5} m, saturation share {:.4}, torque roughness {:.1} N·m/s, max |θ| {:.2}°{}\n",
-                p.ticks,
-                m.rmse_x,
-                m.rmse_z,
-                m.saturation_share,
-                m.torque_roughness,
-                m.max_abs_theta_deg,
-                match m.diverged {
-                    Some(d) => format!(", DIVERGED ({d:?}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
-                    None => String::new(),
-                }
-            ));
-        }
-        None => s.push_str(&format!(
-            "plant: {}, no results (no flight metrics, no tick accounting, no trace)\n",
-            pp.state()
-        )),
-    }
-    let ctrl_end = match &r.ctrl {
-        Some(c) => format!("{:?} (exit {:?})", c.ending, r.ctrl_exit),
-        None => format!("{}, no results", cp.state()),
-    };
-    match &r.plant {
-        Some(p) => s.push_str(&format!(
-            "ticks: {} on time + {} missed = {}; stale commands {}; rejected {:?}; ending plant {:?} (exit {:?}), ctrl {}\n",
-            p.on_time,
-            p.deadline_misses,
-            p.on_time + p.deadline_misses,
-            p.stale_commands,
-            p.rejected,
-            p.ending,
-            r.plant_exit,
-            ctrl_end
-        )),
-        None => s.push_str(&format!("ticks: unknown (the plant left no results); ending ctrl {ctrl_end}\n")),
-    }
+    s.push_str(&flight_line(r));
+    s.push_str(&ticks_line(r));
     if r.ctrl.is_none() {
-        s.push_str(&format!("ctrl: {}, no results (no compute or one-way latencies)\n", cp.state()));
+        s.push_str(&format!("ctrl: {}, no results (no compute or one-way latencies)\n", r.processes.ctrl.state()));
     }
     match (r.ticks_per_s, r.realtime_factor) {
         (Some(t), Some(f)) => {
@@ -985,26 +1072,8 @@ pub fn summary_text(r: &RunReport) -> String {
         }
         _ => s.push_str("throughput: unknown (the plant left no results)\n"),
     }
-    s.push_str("latency [µs]         p50       p90       p99     p99.9        max    count\n");
-    let l = &r.latency_ns;
-    s.push_str(&pct_row_of("compute", &l.compute, cp, "ctrl"));
-    s.push_str(&pct_row_of("round_trip", &l.round_trip, pp, "plant"));
-    s.push_str(&pct_row_of("one_way", &l.one_way, cp, "ctrl"));
-    s.push_str(&pct_row_of("wake_lateness", &l.wake_lateness, pp, "plant"));
-    s.push_str(&pct_row_of("slack", &l.slack, pp, "plant"));
-    let g = |x: &Option<Granted>, side: &ProcessReport| match x {
-        Some(x) => format!(
-            "core {} pinned {}, SCHED_FIFO {}, mlockall {}, timer slack {}",
-            x.core.map_or("-".to_string(), |c| c.to_string()),
-            x.pinned,
-            x.sched_fifo,
-            x.mlockall,
-            x.timer_slack
-        ),
-        None => format!("unknown ({}, no results)", side.state()),
-    };
-    s.push_str(&format!("real-time plant: {}\n", g(&r.realtime.plant, pp)));
-    s.push_str(&format!("real-time ctrl:  {}\n", g(&r.realtime.ctrl, cp)));
+    s.push_str(&latency_table(r));
+    s.push_str(&realtime_lines(r));
     let rss = |v: Option<Option<u64>>| match v {
         Some(k) => k.unwrap_or(0).to_string(),
         None => "-".to_string(),
@@ -1019,26 +1088,202 @@ pub fn summary_text(r: &RunReport) -> String {
         r.out.display()
     ));
     if let Some(o) = &r.outputs {
-        for (label, list) in [("skipped", &o.skipped), ("failed", &o.failed)] {
-            if !list.is_empty() {
-                // One group per reason, in order: "fig5_x, fig6_z (needs the true flight: …)".
-                let mut groups: Vec<(&str, Vec<&str>)> = Vec::new();
-                for x in list {
-                    match groups.iter_mut().find(|(r, _)| *r == x.reason) {
-                        Some((_, w)) => w.push(&x.what),
-                        None => groups.push((&x.reason, vec![&x.what])),
-                    }
-                }
-                let items: Vec<String> = groups.iter().map(|(r, w)| format!("{} ({r})", w.join(", "))).collect();
-                s.push_str(&format!("{label}: {}\n", items.join("; ")));
-            }
-        }
-        if o.written.iter().any(|f| f == crate::outputs::CTRL_VIEW_MCAP) {
-            s.push_str(&format!(
-                "written instead: {} (the controller's /sample and /command; no /truth)\n",
-                crate::outputs::CTRL_VIEW_MCAP
-            ));
-        }
+        s.push_str(&outputs_lines(o));
     }
     s
+}
+
+/// "flight: …" with the plant's metrics, or why there are none.
+fn flight_line(r: &RunReport) -> String {
+    let Some(p) = &r.plant else {
+        return format!(
+            "plant: {}, no results (no flight metrics, no tick accounting, no trace)\n",
+            r.processes.plant.state()
+        );
+    };
+    let m = &p.metrics;
+    format!(
+        "flight: {} ticks, rmse_x {:.5} m, rmse_z {:.5} m, saturation share {:.4}, torque roughness {:.1} N·m/s, max |θ| {:.2}°{}\n",
+        p.ticks,
+        m.rmse_x,
+        m.rmse_z,
+        m.saturation_share,
+        m.torque_roughness,
+        m.max_abs_theta_deg,
+        match m.diverged {
+            Some(d) => format!(", DIVERGED ({d:?}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
+            None => String::new(),
+        }
+    )
+}
+
+/// "ticks: …": the plant's tick accounting and how both ended.
+fn ticks_line(r: &RunReport) -> String {
+    let ctrl_end = match &r.ctrl {
+        Some(c) => format!("{:?} (exit {:?})", c.ending, r.ctrl_exit),
+        None => format!("{}, no results", r.processes.ctrl.state()),
+    };
+    match &r.plant {
+        Some(p) => format!(
+            "ticks: {} on time + {} missed = {}; stale commands {}; rejected {:?}; ending plant {:?} (exit {:?}), ctrl {}\n",
+            p.on_time,
+            p.deadline_misses,
+            p.on_time + p.deadline_misses,
+            p.stale_commands,
+            p.rejected,
+            p.ending,
+            r.plant_exit,
+            ctrl_end
+        ),
+        None => format!("ticks: unknown (the plant left no results); ending ctrl {ctrl_end}\n"),
+    }
+}
+
+/// The latency table, each row from the process that measured it.
+fn latency_table(r: &RunReport) -> String {
+    let (pp, cp) = (&r.processes.plant, &r.processes.ctrl);
+    let l = &r.latency_ns;
+    let mut s = String::from("latency [µs]         p50       p90       p99     p99.9        max    count\n");
+    s.push_str(&pct_row_of("compute", &l.compute, cp, "ctrl"));
+    s.push_str(&pct_row_of("round_trip", &l.round_trip, pp, "plant"));
+    s.push_str(&pct_row_of("one_way", &l.one_way, cp, "ctrl"));
+    s.push_str(&pct_row_of("wake_lateness", &l.wake_lateness, pp, "plant"));
+    s.push_str(&pct_row_of("slack", &l.slack, pp, "plant"));
+    s
+}
+
+/// "real-time plant: …" and "real-time ctrl: …".
+fn realtime_lines(r: &RunReport) -> String {
+    let g = |x: &Option<Granted>, side: &ProcessReport| match x {
+        Some(x) => format!(
+            "core {} pinned {}, SCHED_FIFO {}, mlockall {}, timer slack {}",
+            x.core.map_or("-".to_string(), |c| c.to_string()),
+            x.pinned,
+            x.sched_fifo,
+            x.mlockall,
+            x.timer_slack
+        ),
+        None => format!("unknown ({}, no results)", side.state()),
+    };
+    format!(
+        "real-time plant: {}\nreal-time ctrl:  {}\n",
+        g(&r.realtime.plant, &r.processes.plant),
+        g(&r.realtime.ctrl, &r.processes.ctrl)
+    )
+}
+
+/// The outputs skipped or failed, grouped by reason, and the stand-in MCAP when one was written.
+fn outputs_lines(o: &RunOutputs) -> String {
+    let mut s = String::new();
+    for (label, list) in [("skipped", &o.skipped), ("failed", &o.failed)] {
+        if !list.is_empty() {
+            // One group per reason, in order: "fig5_x, fig6_z (needs the true flight: …)".
+            let mut groups: Vec<(&str, Vec<&str>)> = Vec::new();
+            for x in list {
+                match groups.iter_mut().find(|(r, _)| *r == x.reason) {
+                    Some((_, w)) => w.push(&x.what),
+                    None => groups.push((&x.reason, vec![&x.what])),
+                }
+            }
+            let items: Vec<String> = groups.iter().map(|(r, w)| format!("{} ({r})", w.join(", "))).collect();
+            s.push_str(&format!("{label}: {}\n", items.join("; ")));
+        }
+    }
+    if o.written.iter().any(|f| f == crate::outputs::CTRL_VIEW_MCAP) {
+        s.push_str(&format!(
+            "written instead: {} (the controller's /sample and /command; no /truth)\n",
+            crate::outputs::CTRL_VIEW_MCAP
+        ));
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The config as the launcher once built it: a second load with `sim.duration` as one more `--set`.
+    fn loaded_twice(o: &FlyOptions, duration: impl Fn(&Config) -> f64) -> Config {
+        let mut sets = o.sets.clone();
+        let once = resolve_config(&FlyOptions { duration: None, ticks: None, ..o.clone() }).unwrap();
+        sets.extend(o.controller.map(|k| format!("controller.kind={}", k.name())));
+        sets.extend(o.pace.map(|p| format!("lockstep.pace={}", p.name())));
+        if let Some(w) = o.wait {
+            sets.push(format!("lockstep.plant_wait={}", w.name()));
+            sets.push(format!("lockstep.ctrl_wait={}", w.name()));
+        }
+        sets.push(format!("sim.duration={:?}", duration(&once)));
+        Config::load(None, &sets).unwrap()
+    }
+
+    #[test]
+    fn the_config_is_resolved_once_and_as_a_set_of_the_duration_would_be() {
+        for n in [1, 2, 1500, 2000, 10_001, 86_400_001] {
+            let o = FlyOptions { ticks: Some(n), sets: vec!["sim.h=0.0005".into()], ..Default::default() };
+            let c = resolve_config(&o).unwrap();
+            assert_eq!(c, loaded_twice(&o, |c| (n - 1) as f64 * c.sim.h), "{n}");
+            assert_eq!(c.sim.ticks(), n);
+        }
+        for d in [0.0, 0.999, 3.0, 1e-3, 86_400.0] {
+            let o = FlyOptions { duration: Some(d), pace: Some(Pace::Free), ..Default::default() };
+            assert_eq!(resolve_config(&o).unwrap(), loaded_twice(&o, |_| d), "{d}");
+        }
+        // The flags win over the `--set`s, as `--set`s given after them.
+        let o = FlyOptions {
+            sets: vec!["controller.kind=cpid".into(), "lockstep.pace=realtime".into()],
+            controller: Some(ControllerKind::Ibc),
+            pace: Some(Pace::Free),
+            wait: Some(WaitStrategy::Spin),
+            ..Default::default()
+        };
+        let c = resolve_config(&o).unwrap();
+        assert_eq!((c.controller.kind, c.lockstep.pace), (ControllerKind::Ibc, Pace::Free));
+        assert_eq!((c.lockstep.plant_wait, c.lockstep.ctrl_wait), (WaitStrategy::Spin, WaitStrategy::Spin));
+    }
+
+    #[test]
+    fn a_bad_duration_or_tick_count_is_refused_by_type() {
+        let err = |o: FlyOptions| resolve_config(&o).unwrap_err();
+        let e = err(FlyOptions { duration: Some(1e6), ..Default::default() });
+        let c = e.downcast_ref::<common::ConfigError>().unwrap().to_string();
+        assert!(c.contains("`sim.duration`") && c.contains("[0, 86400]"), "{c}");
+        let e = err(FlyOptions { duration: Some(f64::NAN), ..Default::default() });
+        assert!(e.downcast_ref::<common::ConfigError>().unwrap().to_string().contains("`sim.duration`"));
+        // More than 1e9 ticks of h = 1e-5 s.
+        let e = err(FlyOptions {
+            duration: Some(20_000.0),
+            sets: vec!["sim.h=1e-5".into(), "lockstep.budget_us=5".into()],
+            ..Default::default()
+        });
+        assert!(e.to_string().contains("at most 1e9 ticks"), "{e}");
+        let e = err(FlyOptions { ticks: Some(0), ..Default::default() });
+        assert_eq!(e.downcast_ref::<LaunchError>(), Some(&LaunchError::Ticks(0)));
+        assert_eq!(e.to_string(), "--ticks 0: allowed range is 1 to 1e9");
+        let e = err(FlyOptions { ticks: Some(5), duration: Some(1.0), ..Default::default() });
+        assert_eq!(e.downcast_ref::<LaunchError>(), Some(&LaunchError::DurationAndTicks));
+        // A bad config is reported before a bad flag, as the file is read first.
+        let e = err(FlyOptions { ticks: Some(0), sets: vec!["plant.m=-1".into()], ..Default::default() });
+        assert!(e.downcast_ref::<common::ConfigError>().is_some(), "{e}");
+    }
+
+    #[test]
+    fn the_watchdog_is_the_one_asked_for_or_grows_with_the_flight() {
+        let mut cfg = Config::default();
+        assert_eq!(watchdog_timeout(&cfg, Some(3.0)), Ok(3.0));
+        assert_eq!(watchdog_timeout(&cfg, Some(0.0)), Err(LaunchError::Timeout(0.0)));
+        assert!(watchdog_timeout(&cfg, Some(f64::NAN)).is_err());
+        let rt = watchdog_timeout(&cfg, None).unwrap();
+        cfg.lockstep.pace = Pace::Free;
+        let free = watchdog_timeout(&cfg, None).unwrap();
+        assert!((rt - free - 1.5 * 10_001.0 * 0.001).abs() < 1e-9, "{rt} {free}");
+        let w = |killed: &[&str]| {
+            LaunchError::Watchdog { timeout_s: 12.4, killed: killed.iter().map(|s| s.to_string()).collect() }
+                .to_string()
+        };
+        assert_eq!(w(&["plant", "ctrl"]), "watchdog: the run took longer than 12 s; both processes were killed");
+        assert_eq!(
+            w(&["ctrl"]),
+            "watchdog: the run took longer than 12 s; the ctrl process was killed; report.json written"
+        );
+    }
 }

@@ -6,8 +6,8 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use common::record::CtrlRecord;
 use common::controller_loop::Responder;
+use common::record::CtrlRecord;
 use common::Config;
 use ctrl_proc::AnyController;
 use serde::Serialize;

@@ -4,7 +4,13 @@
 //!
 //! `--set KEY=VALUE` overrides are applied to the TOML tree before it is typed,
 //! so an override is checked exactly like a value in a file.
+//!
+//! Every section checks its own values (`SimConfig::validate`, `PlantParams::validate`,
+//! …); [`Config::validate`] calls them in turn. The choices (controller kind, pace, wait
+//! strategy, …) are enums that serde reads from TOML and clap reads from a command line
+//! (`clap::ValueEnum`), with the same lower-case spellings in both.
 
+use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
 use crate::lyapunov::{check_gains, is_hurwitz, mat3, GainCheck, GainError};
@@ -13,16 +19,17 @@ use crate::lyapunov::{check_gains, is_hurwitz, mat3, GainCheck, GainError};
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The config file could not be read.
-    #[error("cannot read config file {path}: {source}")]
+    #[error("cannot read config file {path}")]
     Io {
         /// Path of the file.
         path: String,
         /// The I/O error.
+        #[source]
         source: std::io::Error,
     },
     /// The text is not valid TOML.
-    #[error("config is not valid TOML: {0}")]
-    Syntax(String),
+    #[error("config is not valid TOML")]
+    Syntax(#[source] toml::de::Error),
     /// A field is unknown, of the wrong type, or out of its range.
     #[error("config field `{field}`: {message}")]
     Field {
@@ -70,8 +77,9 @@ pub struct Config {
 }
 
 /// The plant's fallback when commands stop arriving in time.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum FailsafePolicy {
     /// Keep applying the last valid command.
     Hold,
@@ -100,6 +108,14 @@ impl Default for FailsafeConfig {
     }
 }
 
+impl FailsafeConfig {
+    /// Checks the miss count and the descent rate.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        urange("failsafe.after_misses", self.after_misses, 1, 1_000_000)?;
+        range("failsafe.descent_rate", self.descent_rate, 0.01, 5.0)
+    }
+}
+
 /// Duration, integration step and seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -122,6 +138,16 @@ impl SimConfig {
     /// Number of ticks (samples) of the flight: duration/h + 1, so t = 0 … duration.
     pub fn ticks(&self) -> u64 {
         (self.duration / self.h).round() as u64 + 1
+    }
+
+    /// Checks duration and h, and that the flight is at most 1e9 ticks.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        range("sim.duration", self.duration, 0.0, 86_400.0)?;
+        range("sim.h", self.h, 1e-5, 0.1)?;
+        if self.duration / self.h > 1e9 {
+            return Err(field("sim.duration", "duration/h must be at most 1e9 ticks"));
+        }
+        Ok(())
     }
 }
 
@@ -173,6 +199,55 @@ impl PlantParams {
     pub fn omega_max(&self) -> f64 {
         self.omega_max.unwrap_or_else(|| (3.0 * self.m * self.g / self.c_t).sqrt())
     }
+
+    /// F_max = 3mg (12), the largest total thrust.
+    fn f_max(&self) -> f64 {
+        3.0 * self.m * self.g
+    }
+
+    /// Checks every parameter against its range, then the rotor limits against each other.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        range("plant.m", self.m, 1e-3, 1e3)?;
+        range("plant.l", self.l, 1e-3, 10.0)?;
+        range("plant.j", self.j, 1e-7, 1e3)?;
+        range("plant.c_t", self.c_t, 1e-12, 1.0)?;
+        range("plant.g", self.g, 0.1, 100.0)?;
+        range("plant.c_dx", self.c_dx, 0.0, 10.0)?;
+        range("plant.c_dz", self.c_dz, 0.0, 10.0)?;
+        range("plant.c_dtheta", self.c_dtheta, 0.0, 10.0)?;
+        range("plant.omega_idle", self.omega_idle, 0.0, 1e6)?;
+        if let Some(w) = self.omega_max {
+            range("plant.omega_max", w, 1.0, 1e6)?;
+        }
+        self.validate_rotor_limits()
+    }
+
+    /// Ω_idle leaves torque at F_min (13), lies below Ω_max, and both rotors at Ω_max reach F_max (16).
+    fn validate_rotor_limits(&self) -> Result<(), ConfigError> {
+        let w_max = self.omega_max();
+        let f_min = 0.5 * self.m * self.g;
+        if 2.0 * self.c_t * self.omega_idle * self.omega_idle >= f_min {
+            return Err(field(
+                "plant.omega_idle",
+                format!(
+                    "must satisfy 2·C_T·Ω_idle² < F_min = mg/2 = {f_min:.4} N so that (13) leaves torque; \
+                     allowed: 0 ≤ omega_idle < {:.1}",
+                    (f_min / (2.0 * self.c_t)).sqrt()
+                ),
+            ));
+        }
+        if self.omega_idle >= w_max {
+            return Err(field("plant.omega_idle", format!("must be below Ω_max = {w_max:.1} rad/s")));
+        }
+        if self.c_t * w_max * w_max * 2.0 <= self.f_max() {
+            // Both rotors at Ω_max must reach F_max = 3mg (12), or (16) cannot be met.
+            return Err(field(
+                "plant.omega_max",
+                format!("2·C_T·Ω_max² must exceed F_max = 3mg = {:.3} N", self.f_max()),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The desired trajectory: pre-filtered steps from (0, 0).
@@ -193,6 +268,15 @@ impl Default for TrajectoryConfig {
     }
 }
 
+impl TrajectoryConfig {
+    /// Checks the targets and ωn.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        range("trajectory.x_final", self.x_final, -1e3, 1e3)?;
+        range("trajectory.z_final", self.z_final, -1e3, 1e3)?;
+        range("trajectory.omega_n", self.omega_n, 1e-3, 100.0)
+    }
+}
+
 /// Zero-mean Gaussian sensor noise, a fresh draw every tick.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -208,6 +292,14 @@ pub struct NoiseConfig {
 impl Default for NoiseConfig {
     fn default() -> Self {
         Self { enabled: true, var_translation: 1e-3, var_attitude: 1e-5 }
+    }
+}
+
+impl NoiseConfig {
+    /// Checks both variances.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        range("noise.var_translation", self.var_translation, 0.0, 1.0)?;
+        range("noise.var_attitude", self.var_attitude, 0.0, 1.0)
     }
 }
 
@@ -259,9 +351,24 @@ impl Default for DisturbanceConfig {
     }
 }
 
+impl DisturbanceConfig {
+    /// Checks amplitude, frequency and phase of every sinusoid.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (name, pair) in [("fx", &self.fx), ("fz", &self.fz), ("ftheta", &self.ftheta)] {
+            for (i, sn) in pair.iter().enumerate() {
+                range(&format!("disturbance.{name}[{i}].a"), sn.a, -100.0, 100.0)?;
+                range(&format!("disturbance.{name}[{i}].w"), sn.w, 0.0, 1e4)?;
+                range(&format!("disturbance.{name}[{i}].p"), sn.p, -1e3, 1e3)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Which position/attitude controller runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, Hash, ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum ControllerKind {
     /// Cascade PID (Appendix A).
     Cpid,
@@ -289,16 +396,12 @@ impl ControllerKind {
     pub fn table3_index(self) -> usize {
         self as usize
     }
-
-    /// Parses a CLI name.
-    pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == s)
-    }
 }
 
 /// The switching term of (54)/(94).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum Switching {
     /// w·sign(z₂), as printed; sign(0) = 0.
     #[default]
@@ -308,8 +411,9 @@ pub enum Switching {
 }
 
 /// Which P_3x the backstepping controllers use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum P3xSource {
     /// The printed (138)/(140).
     #[default]
@@ -333,6 +437,13 @@ pub struct AltitudeGains {
 impl Default for AltitudeGains {
     fn default() -> Self {
         Self { kp: 24.0, ki: 18.0, kd: 9.5 }
+    }
+}
+
+impl AltitudeGains {
+    /// Each gain in (0, 1e6] and the loop (52) Hurwitz.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        pid3("controller.altitude", self.kp, self.ki, self.kd, ("kp", "ki", "kd"))
     }
 }
 
@@ -362,6 +473,15 @@ impl Default for CpidGains {
     }
 }
 
+impl CpidGains {
+    /// Both loops' gains in (0, 1e6] and Hurwitz, and θ⁺ in [0.1, 89.9]°.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        pid3("controller.cpid", self.kpx, self.kix, self.kdx, ("kpx", "kix", "kdx"))?;
+        pid3("controller.cpid", self.kp_theta, self.ki_theta, self.kd_theta, ("kp_theta", "ki_theta", "kd_theta"))?;
+        range("controller.cpid.theta_max_deg", self.theta_max_deg, 0.1, 89.9)
+    }
+}
+
 /// Gains of a backstepping controller (IBC or AIBC), as the control laws use them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BacksteppingGains {
@@ -383,7 +503,7 @@ pub struct BacksteppingGains {
 
 /// One TOML table of backstepping gains with its own defaults (IBC and AIBC differ).
 macro_rules! backstepping_table {
-    ($(#[$doc:meta])* $name:ident { $kpx:expr, $kix:expr, $kdx:expr, $w:expr, $q:expr }) => {
+    ($(#[$doc:meta])* $name:ident at $prefix:literal { $kpx:expr, $kix:expr, $kdx:expr, $w:expr, $q:expr }) => {
         $(#[$doc])*
         #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
         #[serde(deny_unknown_fields, default)]
@@ -426,17 +546,23 @@ macro_rules! backstepping_table {
                     q_x: self.q_x,
                 }
             }
+
+            /// Checks the gains (each in range, Q_x positive definite) against Theorem 2 with
+            /// the plant's m and F_max; M⁺ is checked by [`ControllerConfig::validate`].
+            pub fn validate(&self, plant: &PlantParams) -> Result<GainCheck, ConfigError> {
+                backstepping($prefix, &self.gains(), plant.m, plant.f_max())
+            }
         }
     };
 }
 
 backstepping_table!(
     /// IBC gains (Section 4): k_px = 24, k_ix = 18, k_dx = 9.5, w = 18, Q_x (137).
-    IbcGains { 24.0, 18.0, 9.5, 18.0, crate::paper::Q_X_137 }
+    IbcGains at "controller.ibc" { 24.0, 18.0, 9.5, 18.0, crate::paper::Q_X_137 }
 );
 backstepping_table!(
     /// AIBC gains (Section 4): k_px = 242, k_ix = 720, k_dx = 27, w = 20, Q_x (139), M⁺ = 2.5.
-    AibcGains { 242.0, 720.0, 27.0, 20.0, crate::paper::Q_X_139 }
+    AibcGains at "controller.aibc" { 242.0, 720.0, 27.0, 20.0, crate::paper::Q_X_139 }
 );
 
 /// The controller: kind, switching, differentiator and gains.
@@ -479,9 +605,32 @@ impl Default for ControllerConfig {
     }
 }
 
+impl ControllerConfig {
+    /// Checks Φ, f_c (below the Nyquist frequency of the tick period `h`) and every gain table,
+    /// IBC and AIBC against Theorem 2 with the plant's m and F_max.
+    pub fn validate(&self, h: f64, plant: &PlantParams) -> Result<GainChecks, ConfigError> {
+        range("controller.boundary_layer", self.boundary_layer, 1e-6, 1e3)?;
+        let nyquist = 0.5 / h;
+        if !(self.apd_fc > 0.0 && self.apd_fc < nyquist) {
+            return Err(field(
+                "controller.apd_fc",
+                format!("must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {}", self.apd_fc),
+            ));
+        }
+        self.altitude.validate()?;
+        self.cpid.validate()?;
+        let ibc = self.ibc.validate(plant)?;
+        let aibc = self.aibc.validate(plant)?;
+        range("controller.ibc.m_plus", self.ibc.m_plus, 0.0, 1e6)?;
+        range("controller.aibc.m_plus", self.aibc.m_plus, 0.0, 1e6)?;
+        Ok(GainChecks { ibc, aibc })
+    }
+}
+
 /// How the plant paces ticks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum Pace {
     /// As fast as both processes allow; never times out; deterministic.
     Free,
@@ -501,8 +650,9 @@ impl Pace {
 }
 
 /// How a process waits for its peer's message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum WaitStrategy {
     /// Busy-poll the subscriber.
     #[default]
@@ -558,6 +708,22 @@ impl Default for LockstepConfig {
     }
 }
 
+impl LockstepConfig {
+    /// Checks the budget against one tick period `h` (s) and the time-outs and record length.
+    pub fn validate(&self, h: f64) -> Result<(), ConfigError> {
+        let period_us = (h * 1e6).round() as u64;
+        if self.budget_us == 0 || self.budget_us > period_us {
+            return Err(field(
+                "lockstep.budget_us",
+                format!("must be in [1, {period_us}] µs (one tick period h), got {}", self.budget_us),
+            ));
+        }
+        urange("lockstep.startup_timeout_ms", self.startup_timeout_ms, 1, 600_000)?;
+        urange("lockstep.peer_timeout_ms", self.peer_timeout_ms, 1, 600_000)?;
+        urange("lockstep.record_ticks", self.record_ticks, 1, 10_000_000)
+    }
+}
+
 /// Real-time set-up; each step is tried and reported, fatal only when `required`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -584,6 +750,17 @@ impl Default for RealtimeConfig {
     }
 }
 
+impl RealtimeConfig {
+    /// Checks the SCHED_FIFO priority and both cores.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(1..=99).contains(&self.priority) {
+            return Err(field("realtime.priority", format!("must be in [1, 99], got {}", self.priority)));
+        }
+        urange("realtime.plant_core", self.plant_core as u64, 0, 4095)?;
+        urange("realtime.ctrl_core", self.ctrl_core as u64, 0, 4095)
+    }
+}
+
 /// Results of the gain checks, computed during validation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainChecks {
@@ -596,7 +773,7 @@ pub struct GainChecks {
 impl Config {
     /// Parses TOML text, applies `--set` overrides and validates.
     pub fn from_toml_str_with(text: &str, overrides: &[String]) -> Result<Self, ConfigError> {
-        let mut table: toml::Table = text.parse().map_err(|e: toml::de::Error| ConfigError::Syntax(e.to_string()))?;
+        let mut table: toml::Table = text.parse().map_err(ConfigError::Syntax)?;
         for arg in overrides {
             apply_override(&mut table, arg)?;
         }
@@ -630,103 +807,19 @@ impl Config {
         toml::to_string(self).expect("config serialises to TOML")
     }
 
-    /// Checks every value against its allowed range, and the gains against Theorem 2.
+    /// Checks every value against its allowed range, and the gains against Theorem 2: each
+    /// section in turn (a section whose ranges depend on another's values is given them).
     pub fn validate(&self) -> Result<GainChecks, ConfigError> {
-        let s = &self.sim;
-        range("sim.duration", s.duration, 0.0, 86_400.0)?;
-        range("sim.h", s.h, 1e-5, 0.1)?;
-        if s.duration / s.h > 1e9 {
-            return Err(field("sim.duration", "duration/h must be at most 1e9 ticks"));
-        }
-        let p = &self.plant;
-        range("plant.m", p.m, 1e-3, 1e3)?;
-        range("plant.l", p.l, 1e-3, 10.0)?;
-        range("plant.j", p.j, 1e-7, 1e3)?;
-        range("plant.c_t", p.c_t, 1e-12, 1.0)?;
-        range("plant.g", p.g, 0.1, 100.0)?;
-        range("plant.c_dx", p.c_dx, 0.0, 10.0)?;
-        range("plant.c_dz", p.c_dz, 0.0, 10.0)?;
-        range("plant.c_dtheta", p.c_dtheta, 0.0, 10.0)?;
-        range("plant.omega_idle", p.omega_idle, 0.0, 1e6)?;
-        if let Some(w) = p.omega_max {
-            range("plant.omega_max", w, 1.0, 1e6)?;
-        }
-        let w_max = p.omega_max();
-        let f_min = 0.5 * p.m * p.g;
-        if 2.0 * p.c_t * p.omega_idle * p.omega_idle >= f_min {
-            return Err(field(
-                "plant.omega_idle",
-                format!(
-                    "must satisfy 2·C_T·Ω_idle² < F_min = mg/2 = {f_min:.4} N so that (13) leaves torque; \
-                     allowed: 0 ≤ omega_idle < {:.1}",
-                    (f_min / (2.0 * p.c_t)).sqrt()
-                ),
-            ));
-        }
-        if p.omega_idle >= w_max {
-            return Err(field("plant.omega_idle", format!("must be below Ω_max = {w_max:.1} rad/s")));
-        }
-        if p.c_t * w_max * w_max * 2.0 <= 3.0 * p.m * p.g {
-            // Both rotors at Ω_max must reach F_max = 3mg (12), or (16) cannot be met.
-            return Err(field(
-                "plant.omega_max",
-                format!("2·C_T·Ω_max² must exceed F_max = 3mg = {:.3} N", 3.0 * p.m * p.g),
-            ));
-        }
-        let t = &self.trajectory;
-        range("trajectory.x_final", t.x_final, -1e3, 1e3)?;
-        range("trajectory.z_final", t.z_final, -1e3, 1e3)?;
-        range("trajectory.omega_n", t.omega_n, 1e-3, 100.0)?;
-        let n = &self.noise;
-        range("noise.var_translation", n.var_translation, 0.0, 1.0)?;
-        range("noise.var_attitude", n.var_attitude, 0.0, 1.0)?;
-        let d = &self.disturbance;
-        for (name, pair) in [("fx", &d.fx), ("fz", &d.fz), ("ftheta", &d.ftheta)] {
-            for (i, sn) in pair.iter().enumerate() {
-                range(&format!("disturbance.{name}[{i}].a"), sn.a, -100.0, 100.0)?;
-                range(&format!("disturbance.{name}[{i}].w"), sn.w, 0.0, 1e4)?;
-                range(&format!("disturbance.{name}[{i}].p"), sn.p, -1e3, 1e3)?;
-            }
-        }
-        let c = &self.controller;
-        range("controller.boundary_layer", c.boundary_layer, 1e-6, 1e3)?;
-        let nyquist = 0.5 / s.h;
-        if !(c.apd_fc > 0.0 && c.apd_fc < nyquist) {
-            return Err(field(
-                "controller.apd_fc",
-                format!("must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {}", c.apd_fc),
-            ));
-        }
-        pid3("controller.altitude", c.altitude.kp, c.altitude.ki, c.altitude.kd, ("kp", "ki", "kd"))?;
-        let cp = &c.cpid;
-        pid3("controller.cpid", cp.kpx, cp.kix, cp.kdx, ("kpx", "kix", "kdx"))?;
-        pid3("controller.cpid", cp.kp_theta, cp.ki_theta, cp.kd_theta, ("kp_theta", "ki_theta", "kd_theta"))?;
-        range("controller.cpid.theta_max_deg", cp.theta_max_deg, 0.1, 89.9)?;
-        let f_max = 3.0 * p.m * p.g;
-        let ibc = backstepping("controller.ibc", &c.ibc.gains(), p.m, f_max)?;
-        let aibc = backstepping("controller.aibc", &c.aibc.gains(), p.m, f_max)?;
-        range("controller.ibc.m_plus", c.ibc.m_plus, 0.0, 1e6)?;
-        range("controller.aibc.m_plus", c.aibc.m_plus, 0.0, 1e6)?;
-        let l = &self.lockstep;
-        let period_us = (s.h * 1e6).round() as u64;
-        if l.budget_us == 0 || l.budget_us > period_us {
-            return Err(field(
-                "lockstep.budget_us",
-                format!("must be in [1, {period_us}] µs (one tick period h), got {}", l.budget_us),
-            ));
-        }
-        urange("lockstep.startup_timeout_ms", l.startup_timeout_ms, 1, 600_000)?;
-        urange("lockstep.peer_timeout_ms", l.peer_timeout_ms, 1, 600_000)?;
-        urange("lockstep.record_ticks", l.record_ticks, 1, 10_000_000)?;
-        let r = &self.realtime;
-        if !(1..=99).contains(&r.priority) {
-            return Err(field("realtime.priority", format!("must be in [1, 99], got {}", r.priority)));
-        }
-        urange("realtime.plant_core", r.plant_core as u64, 0, 4095)?;
-        urange("failsafe.after_misses", self.failsafe.after_misses, 1, 1_000_000)?;
-        range("failsafe.descent_rate", self.failsafe.descent_rate, 0.01, 5.0)?;
-        urange("realtime.ctrl_core", r.ctrl_core as u64, 0, 4095)?;
-        Ok(GainChecks { ibc, aibc })
+        self.sim.validate()?;
+        self.plant.validate()?;
+        self.trajectory.validate()?;
+        self.noise.validate()?;
+        self.disturbance.validate()?;
+        let checks = self.controller.validate(self.sim.h, &self.plant)?;
+        self.lockstep.validate(self.sim.h)?;
+        self.realtime.validate()?;
+        self.failsafe.validate()?;
+        Ok(checks)
     }
 }
 
@@ -897,6 +990,66 @@ mod tests {
     fn budget_must_fit_in_the_period() {
         let e = err("[lockstep]\nbudget_us = 5000\n");
         assert!(e.contains("lockstep.budget_us") && e.contains("[1, 1000]"), "{e}");
+    }
+
+    /// Each choice is spelled the same in TOML, on the command line and by `name()`.
+    fn spellings<T: ValueEnum + Serialize + std::fmt::Debug>(names: &[&str], name: impl Fn(&T) -> Option<&str>) {
+        let got: Vec<String> =
+            T::value_variants().iter().map(|v| v.to_possible_value().unwrap().get_name().to_string()).collect();
+        assert_eq!(got, names);
+        for v in T::value_variants() {
+            let cli = v.to_possible_value().unwrap().get_name().to_string();
+            let toml = toml::Value::try_from(v).unwrap();
+            assert_eq!(toml.as_str(), Some(cli.as_str()), "{v:?}");
+            assert_eq!(T::from_str(&cli, false).ok().map(|x| format!("{x:?}")), Some(format!("{v:?}")));
+            if let Some(n) = name(v) {
+                assert_eq!(n, cli, "{v:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn choices_are_spelled_alike_in_toml_cli_and_name() {
+        spellings::<ControllerKind>(&["cpid", "ibc", "aibc"], |k| Some(k.name()));
+        assert_eq!(ControllerKind::value_variants(), &ControllerKind::ALL);
+        spellings::<Pace>(&["free", "realtime"], |p| Some(p.name()));
+        spellings::<WaitStrategy>(&["spin", "block"], |w| Some(w.name()));
+        spellings::<Switching>(&["sign", "sat"], |_| None);
+        spellings::<P3xSource>(&["printed", "computed"], |_| None);
+        spellings::<FailsafePolicy>(&["hold", "idle", "descend"], |_| None);
+        let e = err("[lockstep]\npace = \"fast\"\n");
+        assert!(e.contains("lockstep.pace") && e.contains("free") && e.contains("realtime"), "{e}");
+    }
+
+    #[test]
+    fn syntax_and_io_errors_keep_their_cause_as_source() {
+        use std::error::Error;
+        let e = Config::from_toml_str("[plant\n").unwrap_err();
+        assert!(matches!(e, ConfigError::Syntax(_)), "{e:?}");
+        assert_eq!(e.to_string(), "config is not valid TOML");
+        assert!(!e.source().unwrap().to_string().is_empty());
+        let e = Config::load(Some(std::path::Path::new("/nonexistent/quadstep.toml")), &[]).unwrap_err();
+        assert_eq!(e.to_string(), "cannot read config file /nonexistent/quadstep.toml");
+        assert!(e.source().unwrap().downcast_ref::<std::io::Error>().is_some());
+    }
+
+    #[test]
+    fn each_section_checks_its_own_fields() {
+        let c = Config::default();
+        assert!(c.sim.validate().is_ok() && c.plant.validate().is_ok() && c.failsafe.validate().is_ok());
+        let sim = SimConfig { h: 0.5, ..SimConfig::default() };
+        assert!(sim.validate().unwrap_err().to_string().contains("`sim.h`"));
+        let l = LockstepConfig { budget_us: 900, ..LockstepConfig::default() };
+        assert!(l.validate(0.001).is_ok());
+        assert!(l.validate(0.0005).unwrap_err().to_string().contains("[1, 500]"));
+        let r = RealtimeConfig { priority: 0, ..RealtimeConfig::default() };
+        assert!(r.validate().unwrap_err().to_string().contains("realtime.priority"));
+        let f = FailsafeConfig { descent_rate: 9.0, ..FailsafeConfig::default() };
+        assert!(f.validate().unwrap_err().to_string().contains("[0.01, 5]"));
+        let checks = c.controller.validate(c.sim.h, &c.plant).unwrap();
+        assert_eq!(checks, c.validate().unwrap());
+        let e = c.controller.validate(0.1, &c.plant).unwrap_err().to_string();
+        assert!(e.contains("controller.apd_fc") && e.contains("(0, 5)"), "{e}");
     }
 
     #[test]

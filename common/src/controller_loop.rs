@@ -44,8 +44,9 @@ impl<C: Controller> Responder<C> {
     }
 }
 
-/// A hostile command to inject (tests of the clock master's judge).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// A hostile command to inject (tests of the clock master's judge); `--inject` of `ctrl-proc`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "lower")]
 pub enum Inject {
     /// Ω₁ = NaN.
     Nan,
@@ -68,21 +69,6 @@ pub enum Inject {
 }
 
 impl Inject {
-    /// Parses one of [`Inject::NAMES`].
-    pub fn parse(s: &str) -> Option<Self> {
-        Some(match s {
-            "nan" => Self::Nan,
-            "over" => Self::Over,
-            "future" => Self::Future,
-            "version" => Self::Version,
-            "ahead" => Self::Ahead,
-            "rpm" => Self::Rpm,
-            "noflags" => Self::NoFlags,
-            "slowstart" => Self::SlowStart,
-            _ => return None,
-        })
-    }
-
     /// The corrupted copy of a good command.
     pub fn corrupt(self, mut c: Command) -> Command {
         match self {
@@ -100,9 +86,6 @@ impl Inject {
         }
         c
     }
-
-    /// All allowed names, for the error message.
-    pub const NAMES: &'static str = "nan, over, future, version, ahead, rpm, noflags, slowstart";
 }
 
 /// Outputs of a controller run.
@@ -273,4 +256,17 @@ pub fn run<L: CtrlEnd, C: Controller>(
         transport_error: lp.transport_error,
     };
     CtrlRun { result, compute, one_way, record }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::ValueEnum;
+
+    #[test]
+    fn inject_names_are_the_ones_the_tests_pass() {
+        let names: Vec<String> =
+            Inject::value_variants().iter().map(|v| v.to_possible_value().unwrap().get_name().to_string()).collect();
+        assert_eq!(names, ["nan", "over", "future", "version", "ahead", "rpm", "noflags", "slowstart"]);
+    }
 }

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
-use common::Config;
+use common::rt::RealtimeRefused;
+use common::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use common::{Config, ConfigError};
 
 use crate::lockstep::{run, CtrlError, CtrlOptions, Inject};
 
@@ -30,66 +31,79 @@ pub struct CtrlArgs {
     pub protocol_version: u32,
     /// Fault injection for tests: nan, over, future or version (a bad command before every 10th),
     /// ahead, rpm, noflags, slowstart (see `Inject`).
-    #[arg(long, hide = true)]
-    pub inject: Option<String>,
+    #[arg(long, hide = true, value_enum)]
+    pub inject: Option<Inject>,
     /// iceoryx2 node name to use instead of `quadstep-ctrl-<instance>` (tests of liveness).
     #[arg(long, hide = true)]
     pub node_name: Option<String>,
 }
 
+/// Why the controller process stops before or after its run; [`CtrlProcError::exit_code`] is its
+/// exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum CtrlProcError {
+    /// The config is refused.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The real-time set-up was refused while `realtime.required`.
+    #[error(transparent)]
+    RealtimeSetup(RealtimeRefused),
+    /// The controller refused the config, or the loop failed to start (the transport).
+    #[error(transparent)]
+    Run(#[from] CtrlError),
+    /// The results could not be written.
+    #[error("writing results into {}", dir.display())]
+    Outputs {
+        /// The folder.
+        dir: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl CtrlProcError {
+    /// 2 for the config, 4 for a start-up refusal (real-time set-up, transport), else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Config(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
+            Self::RealtimeSetup(_) | Self::Run(CtrlError::Transport(_)) => EXIT_STARTUP,
+            Self::Outputs { .. } => EXIT_OTHER,
+        }
+    }
+}
+
 /// Runs the controller process; prints errors to stderr and returns the exit code.
 pub fn main(args: CtrlArgs) -> ExitCode {
     common::signals::install();
-    let cfg = match Config::load(args.config.as_deref(), &args.sets) {
-        Ok(c) => c,
+    match run_process(&args) {
+        Ok(ending) => ExitCode::from(ending.exit_code()),
         Err(e) => {
-            eprintln!("ctrl-proc: {e}");
-            return ExitCode::from(EXIT_CONFIG);
+            eprintln!("ctrl-proc: {}", common::run::error_chain(&e));
+            ExitCode::from(e.exit_code())
         }
-    };
-    let granted = match common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core) {
-        Ok(g) => g,
-        Err(e) => {
-            eprintln!("ctrl-proc: {e}");
-            return ExitCode::from(EXIT_STARTUP);
-        }
-    };
-    let inject = match args.inject.as_deref().map(|s| (s, Inject::parse(s))) {
-        None => None,
-        Some((_, Some(i))) => Some(i),
-        Some((s, None)) => {
-            eprintln!("ctrl-proc: --inject `{s}`: allowed values are {}", Inject::NAMES);
-            return ExitCode::from(EXIT_CONFIG);
-        }
-    };
+    }
+}
+
+/// Loads the config once, sets up real time, runs the loop and writes the results; returns how
+/// the run ended.
+fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
+    let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
     let opts = CtrlOptions {
         instance: args.instance.clone(),
         version: args.protocol_version,
-        inject,
+        inject: args.inject,
         node_name: args.node_name.clone(),
     };
-    match run(&cfg, &opts, granted) {
-        Ok(run) => {
-            if let Err(e) = run.write_outputs(&args.out) {
-                eprintln!("ctrl-proc: writing results into {}: {e}", args.out.display());
-                return ExitCode::from(EXIT_OTHER);
-            }
-            let r = run.result;
-            if r.ending == common::run::Ending::PeerDead {
-                eprintln!(
-                    "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its process is gone); results written",
-                    args.instance, cfg.lockstep.peer_timeout_ms
-                );
-            }
-            ExitCode::from(r.ending.exit_code())
-        }
-        Err(CtrlError::Config(e)) => {
-            eprintln!("ctrl-proc: {e}");
-            ExitCode::from(EXIT_CONFIG)
-        }
-        Err(CtrlError::Transport(e)) => {
-            eprintln!("ctrl-proc: {e}");
-            ExitCode::from(EXIT_STARTUP)
-        }
+    let run = run(&cfg, &opts, granted)?;
+    run.write_outputs(&args.out).map_err(|source| CtrlProcError::Outputs { dir: args.out.clone(), source })?;
+    let r = run.result;
+    if r.ending == Ending::PeerDead {
+        eprintln!(
+            "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its process is gone); results written",
+            args.instance, cfg.lockstep.peer_timeout_ms
+        );
     }
+    Ok(r.ending)
 }

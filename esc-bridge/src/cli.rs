@@ -4,17 +4,19 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::Args;
+use clap::{Args, ValueEnum};
 use common::config::Pace;
+use common::rt::RealtimeRefused;
 use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
-use common::Config;
+use common::{Config, ConfigError};
 
-use crate::bridge::{run, BridgeError, BridgeOptions};
-use crate::config::EscFile;
-use crate::encoding::Protocol;
+use crate::bridge::{run, BridgeError, BridgeOptions, BridgeRun, EscEnding};
+use crate::calibration::{Calibration, CalibrationError};
+use crate::config::{EscConfig, EscConfigError, EscFile};
+use crate::encoding::{Encoder, Protocol};
 use crate::safety::EscWriter;
-use crate::serial::{fits, SerialPort};
-use crate::source::{PlantSource, ReplaySource, SensorSource};
+use crate::serial::{fits, SerialError, SerialPort};
+use crate::source::{PlantSource, ReplayError, ReplaySource, SensorSource};
 
 /// Arguments of the bridge process.
 #[derive(Debug, Clone, Args)]
@@ -31,12 +33,12 @@ pub struct EscArgs {
     /// The bridge's own TOML file (`[esc]`, `[esc.calibration]`).
     #[arg(long)]
     pub esc_config: Option<PathBuf>,
-    /// Protocol, overriding esc.protocol: dshot150, dshot300, dshot600, msp, pwm, oneshot125.
+    /// Protocol, overriding esc.protocol.
     #[arg(long)]
-    pub protocol: Option<String>,
-    /// Sensor source: plant (simulated, bench test with props off) or replay (needs --replay DIR).
-    #[arg(long, default_value = "plant")]
-    pub source: String,
+    pub protocol: Option<Protocol>,
+    /// Sensor source.
+    #[arg(long, value_enum, default_value_t = SourceKind::Plant)]
+    pub source: SourceKind,
     /// Recorded run folder for --source replay (samples.csv, else trace.csv).
     #[arg(long)]
     pub replay: Option<PathBuf>,
@@ -54,19 +56,130 @@ pub struct EscArgs {
     pub protocol_version: u32,
 }
 
-fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
-    eprintln!("quadstep-esc: {msg}");
-    ExitCode::from(code)
+/// Where the samples the controller sees come from (`--source`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[value(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// The simulated plant (bench test with props off).
+    Plant,
+    /// A recorded run (needs --replay DIR).
+    Replay,
+}
+
+/// Why the bridge stops before or after its run; [`EscProcError::exit_code`] is its exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum EscProcError {
+    /// The quadstep config is refused.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// `esc.toml` is refused.
+    #[error(transparent)]
+    EscConfig(#[from] EscConfigError),
+    /// The calibration table is refused.
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
+    /// The serial line: an unknown baud rate, or the device cannot be opened or set up. (Its
+    /// message already names its cause, so it is shown, not chained.)
+    #[error("{0}")]
+    Serial(SerialError),
+    /// The line is too slow for one frame per tick.
+    #[error(
+        "--baud {baud}: carries {} bytes/s (8N1), but {} needs {frame_len} bytes × {:.0} Hz = {:.0} bytes/s; raise --baud",
+        baud / 10,
+        protocol.name(),
+        1.0 / h,
+        *frame_len as f64 / h
+    )]
+    BaudTooSlow {
+        /// The baud rate.
+        baud: u32,
+        /// The protocol.
+        protocol: Protocol,
+        /// Bytes of one frame.
+        frame_len: usize,
+        /// The tick period (s).
+        h: f64,
+    },
+    /// The recorded run cannot be replayed. (Its message already names its cause.)
+    #[error("{0}")]
+    Replay(ReplayError),
+    /// `--source replay` without a folder.
+    #[error("--source replay needs --replay DIR")]
+    ReplayNeedsDir,
+    /// A folder without `--source replay`.
+    #[error("--replay DIR needs --source replay")]
+    ReplayNeedsSource,
+    /// The real-time set-up was refused while `realtime.required`.
+    #[error(transparent)]
+    RealtimeSetup(RealtimeRefused),
+    /// The loop failed to start (the transport) or the line failed while arming.
+    #[error(transparent)]
+    Run(#[from] BridgeError),
+    /// The results could not be written.
+    #[error("writing results into {}", dir.display())]
+    Outputs {
+        /// The folder.
+        dir: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl EscProcError {
+    /// 2 for a bad config, esc.toml, calibration or argument; 4 for a start-up refusal (the
+    /// serial device, the real-time set-up, the transport); else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Config(_)
+            | Self::EscConfig(_)
+            | Self::Calibration(_)
+            | Self::Serial(SerialError::Baud(_))
+            | Self::BaudTooSlow { .. }
+            | Self::Replay(_)
+            | Self::ReplayNeedsDir
+            | Self::ReplayNeedsSource => EXIT_CONFIG,
+            Self::Serial(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => EXIT_STARTUP,
+            Self::Run(_) | Self::Outputs { .. } => EXIT_OTHER,
+        }
+    }
 }
 
 /// Runs the bridge process; prints errors to stderr and returns the exit code.
 pub fn main(args: EscArgs) -> ExitCode {
     common::signals::install();
-    let mut cfg = match Config::load(args.config.as_deref(), &args.sets) {
-        Ok(c) => c,
-        Err(e) => return fail(EXIT_CONFIG, e),
-    };
-    cfg.lockstep.pace = pace(&cfg, &args);
+    match run_process(&args) {
+        Ok(end) => ExitCode::from(end.exit_code()),
+        Err(e) => {
+            eprintln!("quadstep-esc: {}", common::run::error_chain(&e));
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+/// Checks everything that can be checked before the line is opened (configs, calibration, baud
+/// rate, source), opens the line, sets up real time, runs the loop and writes the results.
+fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
+    let cfg = load_config(args)?;
+    let (esc, cal) = load_esc(args, &cfg)?;
+    let enc = line_encoder(args, &esc, cfg.sim.h)?;
+    let mut source = open_source(args, &cfg)?;
+    // The line first: a bad device fails before anything else, and from here on every exit
+    // path sends motor stop (the writer's Drop).
+    let port = SerialPort::open(&args.serial, args.baud).map_err(EscProcError::Serial)?;
+    let writer = EscWriter::new(enc, port, esc.stop_frames);
+    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
+    let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version };
+    let r = run(&cfg, &esc, &cal, &opts, &mut *source, writer, granted)?;
+    r.write_outputs(&args.out).map_err(|source| EscProcError::Outputs { dir: args.out.clone(), source })?;
+    report_ending(args, &cfg, &r);
+    Ok(r.result.ending)
+}
+
+/// The quadstep config, loaded once, at the bridge's pace ([`pace`]).
+fn load_config(args: &EscArgs) -> Result<Config, EscProcError> {
+    let mut cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    cfg.lockstep.pace = pace(&cfg, args);
     if cfg.lockstep.pace == Pace::Free {
         eprintln!(
             "quadstep-esc: free pace: frames as fast as the controller answers, not one every {} s \
@@ -74,97 +187,67 @@ pub fn main(args: EscArgs) -> ExitCode {
             cfg.sim.h
         );
     }
-    let mut esc = match EscFile::load(args.esc_config.as_deref()) {
-        Ok(f) => f.esc,
-        Err(e) => return fail(EXIT_CONFIG, e),
-    };
-    if let Some(p) = &args.protocol {
-        match Protocol::parse(p) {
-            Some(p) => esc.protocol = p,
-            None => {
-                return fail(
-                    EXIT_CONFIG,
-                    format!("--protocol `{p}`: allowed are dshot150, dshot300, dshot600, msp, pwm, oneshot125"),
-                )
-            }
-        }
-        if let Err(e) = esc.validate() {
-            return fail(EXIT_CONFIG, e);
-        }
+    Ok(cfg)
+}
+
+/// `esc.toml` with `--protocol` applied (and checked again), and its calibration for the plant.
+fn load_esc(args: &EscArgs, cfg: &Config) -> Result<(EscConfig, Calibration), EscProcError> {
+    let mut esc = EscFile::load(args.esc_config.as_deref())?.esc;
+    if let Some(p) = args.protocol {
+        esc.protocol = p;
+        esc.validate()?;
     }
-    let cal = match esc.calibration(&cfg.plant) {
-        Ok(c) => c,
-        Err(e) => return fail(EXIT_CONFIG, e),
-    };
+    let cal = esc.calibration(&cfg.plant)?;
+    Ok((esc, cal))
+}
+
+/// The protocol's encoder, once the baud rate is known to termios and carries a frame per tick.
+fn line_encoder(args: &EscArgs, esc: &EscConfig, h: f64) -> Result<Box<dyn Encoder>, EscProcError> {
     if crate::serial::speed_of(args.baud).is_none() {
-        return fail(EXIT_CONFIG, crate::serial::SerialError::Baud(args.baud));
+        return Err(EscProcError::Serial(SerialError::Baud(args.baud)));
     }
     let enc = esc.protocol.encoder(esc.bidirectional);
-    if !fits(args.baud, enc.frame_len(), 1.0 / cfg.sim.h) {
-        return fail(
-            EXIT_CONFIG,
-            format!(
-                "--baud {}: carries {} bytes/s (8N1), but {} needs {} bytes × {:.0} Hz = {:.0} bytes/s; raise --baud",
-                args.baud,
-                args.baud / 10,
-                esc.protocol.name(),
-                enc.frame_len(),
-                1.0 / cfg.sim.h,
-                enc.frame_len() as f64 / cfg.sim.h
-            ),
-        );
+    if !fits(args.baud, enc.frame_len(), 1.0 / h) {
+        return Err(EscProcError::BaudTooSlow {
+            baud: args.baud,
+            protocol: esc.protocol,
+            frame_len: enc.frame_len(),
+            h,
+        });
     }
-    let mut source: Box<dyn SensorSource> = match (args.source.as_str(), &args.replay) {
-        ("plant", None) => Box::new(PlantSource::new(&cfg)),
-        ("replay", Some(dir)) => match ReplaySource::load(dir, cfg.sim.h) {
-            Ok(r) => Box::new(r),
-            Err(e) => return fail(EXIT_CONFIG, e),
-        },
-        ("replay", None) => return fail(EXIT_CONFIG, "--source replay needs --replay DIR"),
-        ("plant", Some(_)) => return fail(EXIT_CONFIG, "--replay DIR needs --source replay"),
-        (s, _) => return fail(EXIT_CONFIG, format!("--source `{s}`: allowed are plant, replay")),
-    };
-    // The line first: a bad device fails before anything else, and from here on every exit
-    // path sends motor stop (the writer's Drop).
-    let port = match SerialPort::open(&args.serial, args.baud) {
-        Ok(p) => p,
-        Err(e) => return fail(EXIT_STARTUP, e),
-    };
-    let writer = EscWriter::new(enc, port, esc.stop_frames);
-    let granted = match common::rt::setup(&cfg.realtime, cfg.realtime.plant_core) {
-        Ok(g) => g,
-        Err(e) => return fail(EXIT_STARTUP, e),
-    };
-    let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version };
-    match run(&cfg, &esc, &cal, &opts, &mut *source, writer, granted) {
-        Ok(r) => {
-            if let Err(e) = r.write_outputs(&args.out) {
-                return fail(EXIT_OTHER, format!("writing results into {}: {e}", args.out.display()));
-            }
-            let end = r.result.ending;
-            if end == crate::bridge::EscEnding::PeerDead {
-                eprintln!(
-                    "quadstep-esc: the controller on instance `{}` died; motors stopped, results written",
-                    args.instance
-                );
-            }
-            if end == crate::bridge::EscEnding::SerialError {
-                eprintln!("quadstep-esc: writing to {} failed; results written", args.serial.display());
-            }
-            if let Some(e) = &r.result.transport_error {
-                eprintln!("quadstep-esc: the transport failed mid-run: {e}; motors stopped, results written");
-            }
-            if end == crate::bridge::EscEnding::CommandsRejected {
-                eprintln!(
-                    "quadstep-esc: no valid command for {} ms, every answer rejected ({}); motors stopped, results written",
-                    cfg.lockstep.startup_timeout_ms,
-                    common::watch::reasons(&r.result.rejected)
-                );
-            }
-            ExitCode::from(end.exit_code())
+    Ok(enc)
+}
+
+/// The samples the controller sees: the simulated plant, or a recorded run.
+fn open_source(args: &EscArgs, cfg: &Config) -> Result<Box<dyn SensorSource>, EscProcError> {
+    match (args.source, &args.replay) {
+        (SourceKind::Plant, None) => Ok(Box::new(PlantSource::new(cfg))),
+        (SourceKind::Replay, Some(dir)) => {
+            Ok(Box::new(ReplaySource::load(dir, cfg.sim.h).map_err(EscProcError::Replay)?))
         }
-        Err(BridgeError::Transport(e)) => fail(EXIT_STARTUP, e),
-        Err(e) => fail(EXIT_OTHER, e),
+        (SourceKind::Replay, None) => Err(EscProcError::ReplayNeedsDir),
+        (SourceKind::Plant, Some(_)) => Err(EscProcError::ReplayNeedsSource),
+    }
+}
+
+/// Says on stderr how a run that wrote its results ended, when not by completing.
+fn report_ending(args: &EscArgs, cfg: &Config, r: &BridgeRun) {
+    let end = r.result.ending;
+    if end == EscEnding::PeerDead {
+        eprintln!("quadstep-esc: the controller on instance `{}` died; motors stopped, results written", args.instance);
+    }
+    if end == EscEnding::SerialError {
+        eprintln!("quadstep-esc: writing to {} failed; results written", args.serial.display());
+    }
+    if let Some(e) = &r.result.transport_error {
+        eprintln!("quadstep-esc: the transport failed mid-run: {e}; motors stopped, results written");
+    }
+    if end == EscEnding::CommandsRejected {
+        eprintln!(
+            "quadstep-esc: no valid command for {} ms, every answer rejected ({}); motors stopped, results written",
+            cfg.lockstep.startup_timeout_ms,
+            common::watch::reasons(&r.result.rejected)
+        );
     }
 }
 
@@ -216,6 +299,53 @@ mod tests {
         let args = Cli::try_parse_from(argv).unwrap().args;
         let cfg = Config::load(args.config.as_deref(), &args.sets).unwrap();
         pace(&cfg, &args)
+    }
+
+    #[test]
+    fn protocol_and_source_are_typed_and_a_bad_one_is_named_with_the_allowed_values() {
+        let parse = |extra: &[&str]| {
+            let mut argv = vec!["quadstep-esc", "--instance", "i", "--serial", "/dev/null"];
+            argv.extend(extra);
+            Cli::try_parse_from(argv).map(|c| c.args)
+        };
+        let a = parse(&["--protocol", "oneshot125", "--source", "replay"]).unwrap();
+        assert_eq!((a.protocol, a.source), (Some(Protocol::Oneshot125), SourceKind::Replay));
+        assert_eq!(parse(&[]).unwrap().source, SourceKind::Plant);
+        for p in Protocol::ALL {
+            assert_eq!(parse(&["--protocol", p.name()]).unwrap().protocol, Some(p));
+        }
+        let e = parse(&["--protocol", "dshot1200"]).unwrap_err();
+        assert_eq!(e.exit_code(), i32::from(EXIT_CONFIG));
+        let e = e.to_string();
+        assert!(e.contains("--protocol") && e.contains("dshot150, dshot300, dshot600, msp, pwm, oneshot125"), "{e}");
+        let e = parse(&["--source", "sim"]).unwrap_err().to_string();
+        assert!(e.contains("--source") && e.contains("plant, replay"), "{e}");
+    }
+
+    #[test]
+    fn the_exit_code_follows_from_the_error() {
+        let baud = EscProcError::Serial(SerialError::Baud(12345));
+        assert_eq!(baud.exit_code(), EXIT_CONFIG);
+        let tty = EscProcError::Serial(SerialError::NotATty { path: "/dev/null".into() });
+        assert_eq!(tty.exit_code(), EXIT_STARTUP);
+        let slow = EscProcError::BaudTooSlow { baud: 115_200, protocol: Protocol::Msp, frame_len: 22, h: 0.001 };
+        assert_eq!(slow.exit_code(), EXIT_CONFIG);
+        assert_eq!(
+            slow.to_string(),
+            "--baud 115200: carries 11520 bytes/s (8N1), but msp needs 22 bytes × 1000 Hz = 22000 bytes/s; raise --baud"
+        );
+        let out = EscProcError::Outputs { dir: "/x".into(), source: std::io::Error::other("disk full") };
+        assert_eq!(
+            (out.exit_code(), common::run::error_chain(&out).as_str()),
+            (EXIT_OTHER, "writing results into /x: disk full")
+        );
+        let cfg = EscProcError::from(Config::load(Some(std::path::Path::new("/nonexistent.toml")), &[]).unwrap_err());
+        assert_eq!(cfg.exit_code(), EXIT_CONFIG);
+        assert!(
+            common::run::error_chain(&cfg).starts_with("cannot read config file /nonexistent.toml: "),
+            "{}",
+            common::run::error_chain(&cfg)
+        );
     }
 
     #[test]

@@ -25,16 +25,17 @@ use crate::encoding::Protocol;
 #[derive(Debug, thiserror::Error)]
 pub enum EscConfigError {
     /// The file could not be read.
-    #[error("cannot read esc config {path}: {source}")]
+    #[error("cannot read esc config {path}")]
     Io {
         /// The path.
         path: String,
         /// The I/O error.
+        #[source]
         source: std::io::Error,
     },
     /// Not TOML.
-    #[error("esc config is not valid TOML: {0}")]
-    Syntax(String),
+    #[error("esc config is not valid TOML")]
+    Syntax(#[source] toml::de::Error),
     /// A field is unknown, mistyped or out of range.
     #[error("esc config field `{field}`: {message}")]
     Field {
@@ -102,7 +103,7 @@ fn field(f: &str, m: impl Into<String>) -> EscConfigError {
 impl EscFile {
     /// Parses and validates `esc.toml` text (the calibration is checked by [`EscConfig::calibration`]).
     pub fn from_toml_str(text: &str) -> Result<Self, EscConfigError> {
-        let table: toml::Table = text.parse().map_err(|e: toml::de::Error| EscConfigError::Syntax(e.to_string()))?;
+        let table: toml::Table = text.parse().map_err(EscConfigError::Syntax)?;
         let f: EscFile = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
             let path = e.path().to_string();
             let inner = e.into_inner().to_string();
@@ -205,5 +206,16 @@ mod tests {
         assert!(e.contains("esc.calibration") && e.contains("omega"), "{e}");
         let e = err("[esc\n");
         assert!(!e.is_empty());
+    }
+
+    #[test]
+    fn syntax_and_io_errors_keep_their_cause_as_source() {
+        use std::error::Error;
+        let e = EscFile::from_toml_str("[esc\n").unwrap_err();
+        assert!(matches!(e, EscConfigError::Syntax(_)), "{e:?}");
+        assert!(!e.source().unwrap().to_string().is_empty());
+        let e = EscFile::load(Some(std::path::Path::new("/nonexistent/esc.toml"))).unwrap_err();
+        assert_eq!(e.to_string(), "cannot read esc config /nonexistent/esc.toml");
+        assert!(e.source().unwrap().downcast_ref::<std::io::Error>().is_some());
     }
 }

@@ -61,8 +61,9 @@ pub enum FrameError {
 }
 
 /// Which protocol the ESCs speak.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lower")]
 pub enum Protocol {
     /// DShot150.
     Dshot150,
@@ -95,11 +96,6 @@ impl Protocol {
     /// All protocols.
     pub const ALL: [Protocol; 6] =
         [Self::Dshot150, Self::Dshot300, Self::Dshot600, Self::Msp, Self::Pwm, Self::Oneshot125];
-
-    /// Parses a name.
-    pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|p| p.name() == s)
-    }
 
     /// The encoder of this protocol (`bidirectional` applies to DShot only).
     pub fn encoder(self, bidirectional: bool) -> Box<dyn Encoder> {
@@ -418,6 +414,15 @@ pub fn decode_stream(enc: &dyn Encoder, bytes: &[u8]) -> Result<Vec<[u32; MOTORS
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cli_names_are_the_esc_toml_names() {
+        use clap::ValueEnum;
+        for p in Protocol::ALL {
+            assert_eq!(p.to_possible_value().unwrap().get_name(), p.name());
+        }
+        assert_eq!(Protocol::value_variants(), &Protocol::ALL);
+    }
 
     #[test]
     fn dshot_known_vectors_computed_by_hand() {

@@ -5,8 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
-use common::Config;
+use common::rt::RealtimeRefused;
+use common::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use common::{Config, ConfigError};
 
 use crate::lockstep::{run, write_outputs, PlantError, PlantOptions};
 
@@ -30,42 +31,62 @@ pub struct PlantArgs {
     pub protocol_version: u32,
 }
 
+/// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantProcError {
+    /// The config is refused.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The real-time set-up was refused while `realtime.required`.
+    #[error(transparent)]
+    RealtimeSetup(RealtimeRefused),
+    /// The loop failed to start (the transport) or to run.
+    #[error(transparent)]
+    Run(#[from] PlantError),
+    /// The results could not be written.
+    #[error("writing results into {}", dir.display())]
+    Outputs {
+        /// The folder.
+        dir: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl PlantProcError {
+    /// 2 for the config, 4 for a start-up refusal (real-time set-up, transport), else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Config(_) => EXIT_CONFIG,
+            Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
+            Self::Run(_) | Self::Outputs { .. } => EXIT_OTHER,
+        }
+    }
+}
+
 /// Runs the plant process; prints errors to stderr and returns the exit code.
 pub fn main(args: PlantArgs) -> ExitCode {
     common::signals::install();
-    let cfg = match Config::load(args.config.as_deref(), &args.sets) {
-        Ok(c) => c,
+    match run_process(&args) {
+        Ok(ending) => ExitCode::from(ending.exit_code()),
         Err(e) => {
-            eprintln!("plant-proc: {e}");
-            return ExitCode::from(EXIT_CONFIG);
-        }
-    };
-    let granted = match common::rt::setup(&cfg.realtime, cfg.realtime.plant_core) {
-        Ok(g) => g,
-        Err(e) => {
-            eprintln!("plant-proc: {e}");
-            return ExitCode::from(EXIT_STARTUP);
-        }
-    };
-    let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version };
-    match run(&cfg, &opts, granted) {
-        Ok(r) => {
-            if let Err(e) = write_outputs(&args.out, &r) {
-                eprintln!("plant-proc: writing results into {}: {e}", args.out.display());
-                return ExitCode::from(EXIT_OTHER);
-            }
-            if r.result.ending == common::run::Ending::PeerDead {
-                eprintln!("plant-proc: the controller on instance `{}` died; results written", args.instance);
-            }
-            ExitCode::from(r.result.ending.exit_code())
-        }
-        Err(PlantError::Transport(e)) => {
-            eprintln!("plant-proc: {e}");
-            ExitCode::from(EXIT_STARTUP)
-        }
-        Err(e) => {
-            eprintln!("plant-proc: {e}");
-            ExitCode::from(EXIT_OTHER)
+            eprintln!("plant-proc: {}", common::run::error_chain(&e));
+            ExitCode::from(e.exit_code())
         }
     }
+}
+
+/// Loads the config once, sets up real time, runs the loop and writes the results; returns how
+/// the run ended.
+fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
+    let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
+    let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version };
+    let r = run(&cfg, &opts, granted)?;
+    write_outputs(&args.out, &r).map_err(|source| PlantProcError::Outputs { dir: args.out.clone(), source })?;
+    if r.result.ending == Ending::PeerDead {
+        eprintln!("plant-proc: the controller on instance `{}` died; results written", args.instance);
+    }
+    Ok(r.result.ending)
 }

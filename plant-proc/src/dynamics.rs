@@ -64,14 +64,96 @@ fn axpy(s: &State, k: &State, a: f64) -> State {
     }
 }
 
-/// One classical RK4 step of `h` from (t, s), the wrench held, f evaluated at t, t+h/2, t+h.
+/// One classical RK4 step of `h` from (t, s), the wrench held, f evaluated at t, t+h/2, t+h
+/// (18 `sin`: the reference for [`Forcing`], which the plant steps with).
 #[inline]
 pub fn rk4_step(p: &PlantParams, d: &DisturbanceConfig, t: f64, h: f64, s: &State, w: Wrench) -> State {
-    let (f0, f_mid, f1) = (forcing(d, t), forcing(d, t + 0.5 * h), forcing(d, t + h));
-    let k1 = derivative_with(p, d.drag, f0, s, w);
-    let k2 = derivative_with(p, d.drag, f_mid, &axpy(s, &k1, 0.5 * h), w);
-    let k3 = derivative_with(p, d.drag, f_mid, &axpy(s, &k2, 0.5 * h), w);
-    let k4 = derivative_with(p, d.drag, f1, &axpy(s, &k3, h), w);
+    rk4_step_with(p, d.drag, [forcing(d, t), forcing(d, t + 0.5 * h), forcing(d, t + h)], h, s, w)
+}
+
+/// One sinusoid a·sin(w·t + p) of f(t) with the rotations by w·h/2 and w·h of one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Term {
+    a: f64,
+    w: f64,
+    p: f64,
+    /// sin, cos of w·h/2.
+    half: (f64, f64),
+    /// sin, cos of w·h.
+    full: (f64, f64),
+}
+
+impl Term {
+    /// a·sin at t, t+h/2, t+h from one `sin_cos` at t and angle addition:
+    /// sin(θ + δ) = sin θ cos δ + cos θ sin δ.
+    #[inline]
+    fn at3(&self, t: f64) -> [f64; 3] {
+        let (s, c) = (self.w * t + self.p).sin_cos();
+        let rot = |(sd, cd): (f64, f64)| self.a * (s * cd + c * sd);
+        [self.a * s, rot(self.half), rot(self.full)]
+    }
+}
+
+/// f(t) of (8) at the three instants one RK4 step of `h` needs (t, t+h/2, t+h), with one
+/// `sin_cos` per sinusoid instead of three `sin` (the sinusoids were 59 % of a tick); within
+/// 1e-12 of [`forcing`] for t up to 1000 s (tested).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Forcing {
+    enabled: bool,
+    drag: bool,
+    h: f64,
+    /// x, z, θ: two sinusoids each.
+    terms: [[Term; 2]; 3],
+}
+
+impl Forcing {
+    /// The forcing of `d` for steps of `h`.
+    pub fn new(d: &DisturbanceConfig, h: f64) -> Self {
+        let term = |s: &common::config::Sinusoid| Term {
+            a: s.a,
+            w: s.w,
+            p: s.p,
+            half: (0.5 * s.w * h).sin_cos(),
+            full: (s.w * h).sin_cos(),
+        };
+        let axis = |a: &[common::config::Sinusoid; 2]| [term(&a[0]), term(&a[1])];
+        Self { enabled: d.enabled, drag: d.drag, h, terms: [axis(&d.fx), axis(&d.fz), axis(&d.ftheta)] }
+    }
+
+    /// The step length these rotations are for.
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+
+    /// f at t, t+h/2, t+h, per axis.
+    #[inline]
+    pub fn step_values(&self, t: f64) -> [(f64, f64, f64); 3] {
+        if !self.enabled {
+            return [(0.0, 0.0, 0.0); 3];
+        }
+        let sum = |ax: &[Term; 2]| {
+            let (a, b) = (ax[0].at3(t), ax[1].at3(t));
+            [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+        };
+        let (x, z, th) = (sum(&self.terms[0]), sum(&self.terms[1]), sum(&self.terms[2]));
+        [(x[0], z[0], th[0]), (x[1], z[1], th[1]), (x[2], z[2], th[2])]
+    }
+
+    /// One RK4 step of [`Forcing::h`] from (t, s), the wrench held.
+    #[inline]
+    pub fn rk4_step(&self, p: &PlantParams, t: f64, s: &State, w: Wrench) -> State {
+        rk4_step_with(p, self.drag, self.step_values(t), self.h, s, w)
+    }
+}
+
+/// One RK4 step with f already evaluated at t, t+h/2, t+h.
+#[inline]
+fn rk4_step_with(p: &PlantParams, drag: bool, f: [(f64, f64, f64); 3], h: f64, s: &State, w: Wrench) -> State {
+    let [f0, f_mid, f1] = f;
+    let k1 = derivative_with(p, drag, f0, s, w);
+    let k2 = derivative_with(p, drag, f_mid, &axpy(s, &k1, 0.5 * h), w);
+    let k3 = derivative_with(p, drag, f_mid, &axpy(s, &k2, 0.5 * h), w);
+    let k4 = derivative_with(p, drag, f1, &axpy(s, &k3, h), w);
     let c = h / 6.0;
     State {
         x: s.x + c * (k1.x + 2.0 * k2.x + 2.0 * k3.x + k4.x),
@@ -119,6 +201,40 @@ mod tests {
         assert!((s.theta - exact).abs() < 1e-12, "{} vs {exact}", s.theta);
         // Free fall in z under F = 0: z = −g t²/2.
         assert!((s.z + c.plant.g * t * t / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn forcing_by_angle_addition_is_within_1e12_of_the_sines_for_1000_s() {
+        let c = Config::default();
+        let h = 1e-3;
+        let f = Forcing::new(&c.disturbance, h);
+        let mut worst = 0.0f64;
+        for k in (0..1_000_000u64).step_by(997) {
+            let t = k as f64 * h;
+            let got = f.step_values(t);
+            for (i, at) in [t, t + 0.5 * h, t + h].into_iter().enumerate() {
+                let want = forcing(&c.disturbance, at);
+                let e = [(got[i].0 - want.0).abs(), (got[i].1 - want.1).abs(), (got[i].2 - want.2).abs()];
+                worst = worst.max(e[0]).max(e[1]).max(e[2]);
+            }
+        }
+        assert!(worst < 1e-12, "{worst:e}");
+        assert!(worst > 0.0 || c.disturbance.fx[0].a == 0.0, "the comparison compared something");
+        // And the step: 10 s of hover thrust with the disturbances, both ways.
+        let w = Wrench { f: c.plant.m * c.plant.g, m: 0.0 };
+        let (mut a, mut b) = (State::default(), State::default());
+        for k in 0..10_000 {
+            let t = k as f64 * h;
+            a = rk4_step(&c.plant, &c.disturbance, t, h, &a, w);
+            b = f.rk4_step(&c.plant, t, &b, w);
+        }
+        for (x, y) in
+            [(a.x, b.x), (a.z, b.z), (a.theta, b.theta), (a.xdot, b.xdot), (a.zdot, b.zdot), (a.thetadot, b.thetadot)]
+        {
+            assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+        }
+        let off = Forcing::new(&DisturbanceConfig { enabled: false, ..c.disturbance.clone() }, h);
+        assert_eq!(off.step_values(1.0), [(0.0, 0.0, 0.0); 3]);
     }
 
     #[test]

@@ -30,6 +30,8 @@ pub struct Plant {
     actuator: Actuator,
     state: State,
     sensor: noise::SensorNoise,
+    /// f(t) of (8) for steps of `sim.h` (one `sin_cos` per sinusoid a step).
+    forcing: dynamics::Forcing,
 }
 
 impl Plant {
@@ -41,6 +43,7 @@ impl Plant {
             actuator: Actuator::new(&cfg.plant),
             state: State::default(),
             sensor: noise::SensorNoise::new(&cfg.noise, cfg.sim.seed),
+            forcing: dynamics::Forcing::new(&cfg.disturbance, cfg.sim.h),
         }
     }
 
@@ -61,7 +64,11 @@ impl Plant {
 
     /// Integrates one RK4 step of `h` from time `t` with `wrench` held over the step.
     pub fn step(&mut self, t: f64, h: f64, wrench: Wrench) {
-        self.state = dynamics::rk4_step(&self.params, &self.disturbance, t, h, &self.state, wrench);
+        self.state = if h == self.forcing.h() {
+            self.forcing.rk4_step(&self.params, t, &self.state, wrench)
+        } else {
+            dynamics::rk4_step(&self.params, &self.disturbance, t, h, &self.state, wrench)
+        };
     }
 
     /// Integrates one step with the rotor speeds held, returning the applied wrench (2).
