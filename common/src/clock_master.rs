@@ -325,7 +325,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.wake.record(woke_late);
         }
         let t = k as f64 * self.p.h;
-        let r = traj.at(t);
+        let xz_d = traj.position_at(t);
         let y = self.v.sample(k, t);
         let sent = stamp::<L>();
         let sample = Sample::of(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y);
@@ -366,7 +366,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         let cmd = got.map(|(c, _)| c);
         let rtt = got.map_or(0, |(_, at)| at - sent);
-        let diverged = self.publish(k, t, flags, sample, cmd, rtt, woke_late, &r, &applied);
+        let diverged = self.publish(k, t, flags, sample, cmd, rtt, woke_late, xz_d, &applied);
         if diverged {
             return Err((Ending::Diverged, true));
         }
@@ -380,11 +380,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// the deadline, `Err` when the run must end.
     #[inline]
     fn wait_command(&mut self, k: u64, sent: u64, deadline: u64) -> Result<Option<(Command, u64)>, Ending> {
+        // A command already there costs no clock read (the in-process link answers inside `send`).
+        if let Some(got) = self.drain(k, sent)? {
+            return Ok(Some(got));
+        }
         let mut last_check = now_ns();
         loop {
-            if let Some(got) = self.drain(k, sent)? {
-                return Ok(Some(got));
-            }
             let now = now_ns();
             if now >= deadline {
                 return Ok(None);
@@ -410,6 +411,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 self.link.wait(Duration::from_nanos(deadline.saturating_sub(now).min(WAIT_SLICE_NS)));
             } else {
                 std::hint::spin_loop();
+            }
+            if let Some(got) = self.drain(k, sent)? {
+                return Ok(Some(got));
             }
         }
     }
@@ -517,7 +521,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         cmd: Option<Command>,
         round_trip_ns: u64,
         wake_lateness_ns: u64,
-        r: &crate::Reference,
+        (x_d, z_d): (f64, f64),
         a: &Applied<V::Frame>,
     ) -> bool {
         let w = a.wrench;
@@ -547,15 +551,29 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 truth,
                 round_trip_ns,
                 wake_lateness_ns,
-                x_d: r.x.p,
-                z_d: r.z.p,
+                x_d,
+                z_d,
                 vehicle: a.frame,
             });
         }
         let Some(s) = a.truth else { return false };
         // Saturation as applied and measured here, never the controller's own flag.
         let m_computed = cmd.map_or(f64::NAN, |c| c.m);
-        let row = TraceRow::of(k, t, &s, r, w, (a.omega[0], a.omega[1]), m_computed, flags & FLAG_SATURATED != 0);
+        let row = TraceRow {
+            tick: k,
+            t,
+            x: s.x,
+            z: s.z,
+            theta: s.theta,
+            x_d,
+            z_d,
+            f: w.f,
+            m: w.m,
+            omega1: a.omega[0],
+            omega2: a.omega[1],
+            m_computed,
+            saturated: flags & FLAG_SATURATED != 0,
+        };
         match self.acc.push(&row) {
             // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
             Some(d) => self.policy.stop_on_divergence && (d == Divergence::NonFinite || self.c.fs_entries == 0),

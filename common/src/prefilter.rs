@@ -66,6 +66,22 @@ impl StepPrefilter {
         Self { target, omega_n, poly }
     }
 
+    /// 1 − e^{−τ} Σ_{k<5} τᵏ/k! at τ = ω_n·t: the step response, shared by every target of one ω_n.
+    #[inline]
+    fn unit_step(omega_n: f64, t: f64) -> f64 {
+        let tau = omega_n * t;
+        let e = (-tau).exp();
+        let mut sum = 0.0;
+        let mut term = 1.0;
+        for k in 0..ORDER {
+            if k > 0 {
+                term *= tau / k as f64;
+            }
+            sum += term;
+        }
+        1.0 - e * sum
+    }
+
     /// The reference and its four derivatives at time `t` (s); zero before the step.
     pub fn at(&self, t: f64) -> Reference1 {
         if t <= 0.0 {
@@ -113,6 +129,21 @@ impl Trajectory {
         Self::new(c.x_final, c.z_final, c.omega_n)
     }
 
+    /// The desired position (x_d, z_d) at `t` (s), bit for bit `at(t).x.p`, `at(t).z.p`, with one
+    /// `exp` when both axes share ω_n (what the clock master needs for the metrics).
+    #[inline]
+    pub fn position_at(&self, t: f64) -> (f64, f64) {
+        if t <= 0.0 {
+            return (0.0, 0.0);
+        }
+        if self.x.omega_n == self.z.omega_n {
+            let u = StepPrefilter::unit_step(self.x.omega_n, t);
+            (self.x.target * u, self.z.target * u)
+        } else {
+            (self.x.at(t).p, self.z.at(t).p)
+        }
+    }
+
     /// The desired trajectory at time `t` (s).
     pub fn at(&self, t: f64) -> Reference {
         Reference { x: self.x.at(t), z: self.z.at(t) }
@@ -122,6 +153,17 @@ impl Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn position_is_bit_for_bit_that_of_the_full_reference() {
+        let t = Trajectory::new(1.0, 0.6, 3.0);
+        for k in 0..20_000 {
+            let s = k as f64 * 1e-3 - 0.5;
+            let r = t.at(s);
+            assert_eq!(t.position_at(s), (r.x.p, r.z.p), "t = {s}");
+        }
+        assert!(t.at(2.0).x.p > 0.5, "the comparison compared a moving reference");
+    }
 
     #[test]
     fn derivatives_match_finite_differences() {
