@@ -242,6 +242,9 @@ impl LatencyHistogram {
 
     /// HdrHistogram's `getMaxValue`: the highest value equivalent to the largest recorded one.
     fn max_value(&self) -> u64 {
+        if self.h.is_empty() {
+            return 0;
+        }
         self.h.iter_recorded().last().map_or(0, |v| v.value_iterated_to())
     }
 
