@@ -63,7 +63,13 @@ impl<C: common::control::Controller> PlantEnd for Muted<C> {}
 #[test]
 fn the_clock_master_allocates_nothing_per_tick_through_misses_failsafe_and_a_dead_peer() {
     let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
-    let cfg = cfg(&["sim.duration=2.0", "lockstep.pace=realtime", "lockstep.budget_us=200"]);
+    // No skipping here (a loaded host could make the plant lag): this test counts misses exactly.
+    let cfg = cfg(&[
+        "sim.duration=2.0",
+        "lockstep.pace=realtime",
+        "lockstep.budget_us=200",
+        "lockstep.max_lag_ticks=1000000",
+    ]);
     let ctrl = AnyController::from_config(&cfg).unwrap();
     let mut link = Muted { inner: InProcess::new(ctrl, &cfg, 0), mute: 500..1500, tick: 0 };
     let mut vehicle = SimVehicle::new(&cfg);
@@ -154,4 +160,76 @@ fn the_same_loops_over_unix_datagrams_and_udp_fly_the_in_process_flight_bit_for_
         b.connect(a.local_addr().unwrap()).unwrap();
         assert!(fly_over(a, b, &c) == want, "{kind:?}: UDP flight differs from the in-process one");
     }
+}
+
+/// The simulated plant, stalled once for `stall` at tick `at` (a host that takes the CPU away).
+struct Stalling {
+    inner: SimVehicle,
+    at: u64,
+    stall: Duration,
+}
+
+impl common::clock_master::Vehicle for Stalling {
+    type Frame = ();
+    type Error = std::convert::Infallible;
+    fn policy(&self) -> common::clock_master::Policy {
+        self.inner.policy()
+    }
+    fn start(&mut self, rt: bool, period: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error> {
+        self.inner.start(rt, period, stop)
+    }
+    fn sample(&mut self, k: u64, t: f64) -> common::State {
+        self.inner.sample(k, t)
+    }
+    fn failsafe(&mut self, k: u64, cause: common::clock_master::Cause) {
+        self.inner.failsafe(k, cause)
+    }
+    fn actuate(
+        &mut self,
+        k: u64,
+        t: f64,
+        h: f64,
+        a: &common::clock_master::Actuation,
+    ) -> Result<common::clock_master::Applied<()>, Self::Error> {
+        if k == self.at {
+            std::thread::sleep(self.stall);
+        }
+        self.inner.actuate(k, t, h, a)
+    }
+    fn finish(&mut self, n: u64, e: Ending, rt: bool, period: u64) -> Result<(), Self::Error> {
+        self.inner.finish(n, e, rt, period)
+    }
+}
+
+#[test]
+fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames_itself() {
+    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let cfg = cfg(&["sim.duration=1.0", "lockstep.pace=realtime", "lockstep.max_lag_ticks=5"]);
+    let ctrl = AnyController::from_config(&cfg).unwrap();
+    let mut link = InProcess::new(ctrl, &cfg, 0);
+    let mut vehicle = Stalling { inner: SimVehicle::new(&cfg), at: 300, stall: Duration::from_millis(40) };
+    let run = clock_master::run(
+        &mut link,
+        &mut vehicle,
+        Params::from_config(&cfg),
+        &cfg,
+        &LoopGauges::default(),
+        Default::default(),
+    )
+    .unwrap();
+    let r = &run.result;
+    assert_eq!((r.ending, r.ticks), (Ending::Completed, 1001), "simulated time runs to the end: {r:?}");
+    assert_eq!(r.on_time + r.deadline_misses, r.ticks, "every tick on time or held");
+    // 40 ms lost, at most 5 ticks of lag kept (more when the host stalls the test itself too).
+    assert!(r.skipped_ticks >= 40 - 5 - 1, "skipped {}", r.skipped_ticks);
+    assert!(r.deadline_misses >= r.skipped_ticks, "a skipped tick applied nothing fresh");
+    assert!(r.plant_overruns >= r.skipped_ticks, "the plant's own lateness is the plant's");
+    let flagged = run.record.iter().filter(|t| t.truth.header.flags & common::wire::FLAG_SKIPPED != 0).count() as u64;
+    assert_eq!(flagged, r.skipped_ticks, "each skipped tick is in the record, flagged");
+    let first = run.record.iter().position(|t| t.truth.header.flags & common::wire::FLAG_SKIPPED != 0).unwrap();
+    assert!(first > 300, "nothing skipped before the stall (first at {first})");
+    assert!(run.record.iter().all(|t| t.truth.x.is_finite()), "the held command flies on");
+    assert_eq!(r.failsafe_entries, 0, "skipped ticks are not the controller's misses");
+    assert_eq!(r.allocations_in_loop, 0, "skipping allocates nothing");
+    assert_eq!(r.publish_lateness.count, r.ticks - r.skipped_ticks, "one publication per tick not skipped");
 }

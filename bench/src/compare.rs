@@ -9,7 +9,7 @@ use common::config::{ControllerKind, Pace};
 use common::record::PlantRecord;
 use plotters::style::RGBColor;
 
-use crate::launcher::{fly, FlyOptions, FlyReport};
+use crate::launcher::{fly_config, FlyOptions, FlyReport, RunOptions};
 use crate::outputs::{render, LinePlot, Series};
 use crate::report::{table3_text, SeedSummary};
 
@@ -45,28 +45,27 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
     std::fs::create_dir_all(&o.out)?;
     let mut rows = Vec::new();
     let mut first = Vec::new();
-    let mut h = 0.001;
+    // The config is resolved once; each flight is that config with its controller, pace and seed.
+    let base = crate::launcher::resolve_config(&FlyOptions {
+        config: o.config.clone(),
+        sets: o.sets.clone(),
+        ..Default::default()
+    })?;
+    let h = base.sim.h;
     for kind in ControllerKind::ALL {
         let mut metrics = Vec::new();
         for s in 0..o.seeds {
             progress(&format!("{} seed {}/{}", kind.name(), s + 1, o.seeds));
-            let mut sets = o.sets.clone();
-            let base = crate::launcher::resolve_config(&FlyOptions {
-                config: o.config.clone(),
-                sets: sets.clone(),
-                ..Default::default()
-            })?;
-            h = base.sim.h;
-            sets.push(format!("sim.seed={}", base.sim.seed + s as u64));
-            let r = fly(&FlyOptions {
-                config: o.config.clone(),
-                sets,
-                controller: Some(kind),
-                pace: Some(o.pace),
+            let mut cfg = base.clone();
+            cfg.controller.kind = kind;
+            cfg.lockstep.pace = o.pace;
+            cfg.sim.seed = base.sim.seed + s as u64;
+            let run = RunOptions {
                 out: Some(o.out.join(format!("{}-seed{}", kind.name(), s))),
                 timeout_s: o.timeout_s,
                 ..Default::default()
-            })?;
+            };
+            let r = fly_config(&cfg, &run)?;
             metrics.push(r.plant.metrics);
             if s == 0 {
                 first.push(r);

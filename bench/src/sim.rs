@@ -8,7 +8,8 @@
 use common::clock_master::{self, Params};
 use common::config::{Config, ControllerKind};
 use common::link::InProcess;
-use common::metrics::{FlightMetrics, TraceRow};
+use common::metrics::{Divergence, FlightMetrics, TraceRow};
+use common::run::Ending;
 use common::watch::LoopGauges;
 use common::ConfigError;
 use ctrl_proc::{AnyController, Telemetry};
@@ -56,5 +57,12 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
     let run =
         clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
     let trace = run.trace_rows();
-    Ok(Flight { controller: kind, metrics: run.result.metrics, trace, telemetry: link.into_telemetry() })
+    let mut metrics = run.result.metrics;
+    if run.result.ending == Ending::CommandsRejected {
+        // The law answered what no clock master applies (a non-finite speed: its allocation clamps
+        // every finite one): the flight ends there, as a non-finite divergence.
+        metrics.diverged.get_or_insert(Divergence::NonFinite);
+        metrics.diverged_at_tick.get_or_insert(run.result.ticks);
+    }
+    Ok(Flight { controller: kind, metrics, trace, telemetry: link.into_telemetry() })
 }

@@ -20,11 +20,11 @@ use crate::judge::{judge, Verdict};
 use crate::link::{Link, PlantEnd};
 use crate::metrics::{Divergence, MetricsAccumulator, TraceRow};
 use crate::record::TickRecord;
-use crate::rt::{now_ns, sleep_until, Granted, LatencyHistogram};
+use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
 use crate::run::{Ending, PlantResult, Rejections};
 use crate::transport::PeerLiveness;
 use crate::watch::LoopGauges;
-use crate::wire::{Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_STOP};
+use crate::wire::{Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP};
 use crate::{Actuator, State, Trajectory, Wrench};
 
 /// Longest single wait on the command event before the loop looks at signals and liveness again.
@@ -41,8 +41,8 @@ pub struct Params {
     pub h: f64,
     /// Real-time pace (false: free pace, no sleeping, no deadline).
     pub realtime: bool,
-    /// Wait for commands on the link's event (false: spin).
-    pub block: bool,
+    /// How the loop waits: until t_k and for the command.
+    pub wait: WaitStrategy,
     /// Command budget after t_k (ns), real-time pace.
     pub budget_ns: u64,
     /// Consecutive misses before the vehicle's failsafe.
@@ -53,6 +53,14 @@ pub struct Params {
     pub rejected_timeout_ns: u64,
     /// Ticks recorded (a longer run keeps flying).
     pub record_ticks: u64,
+    /// `deadline` wait: the margin's bounds (ns).
+    pub margin_ns: (u64, u64),
+    /// `deadline` wait: spin this long after publication before sleeping on the event (ns).
+    pub spin_ns: u64,
+    /// Real-time pace: the most ticks the plant may run behind wall time before it skips.
+    pub max_lag_ticks: u64,
+    /// Real-time pace: a sample published later than this after t_k is a plant overrun (ns).
+    pub publish_slack_ns: u64,
 }
 
 impl Params {
@@ -63,12 +71,16 @@ impl Params {
             ticks: cfg.sim.ticks(),
             h: cfg.sim.h,
             realtime: l.pace == Pace::Realtime,
-            block: l.plant_wait == WaitStrategy::Block,
+            wait: l.plant_wait,
             budget_ns: l.budget_us * 1000,
             after_misses: cfg.failsafe.after_misses,
             peer_timeout_ns: l.peer_timeout_ms * 1_000_000,
             rejected_timeout_ns: l.startup_timeout_ms * 1_000_000,
             record_ticks: l.record_ticks,
+            margin_ns: (l.margin_min_us * 1000, l.margin_max_us * 1000),
+            spin_ns: l.spin_us * 1000,
+            max_lag_ticks: l.max_lag_ticks,
+            publish_slack_ns: l.publish_slack_us * 1000,
         }
     }
 
@@ -97,6 +109,9 @@ pub struct Policy {
     pub dead_peer_ends_run: bool,
     /// A diverged flight ends the run (the metrics say so).
     pub stop_on_divergence: bool,
+    /// Real-time pace: past `max_lag_ticks` behind wall time, integrate the lost ticks with the
+    /// held command instead of publishing them late (a simulation can; real ESCs cannot).
+    pub skip_when_behind: bool,
 }
 
 /// Why a failsafe starts.
@@ -195,6 +210,8 @@ struct Counts {
     entered_at: Vec<u64>,
     left_at: Vec<u64>,
     loans: u64,
+    overruns: u64,
+    skipped: u64,
 }
 
 /// The clock of a link: the wall clock, or 0 for an untimed (in-process) link.
@@ -220,6 +237,8 @@ struct Master<'a, L, V: Vehicle> {
     rtt: LatencyHistogram,
     wake: LatencyHistogram,
     slack: LatencyHistogram,
+    publish_late: LatencyHistogram,
+    margin: WakeMargin,
     record: Vec<TickRecord<V::Frame>>,
     held: Option<[f64; 2]>,
     in_failsafe: bool,
@@ -266,6 +285,8 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         rtt: LatencyHistogram::new(),
         wake: LatencyHistogram::new(),
         slack: LatencyHistogram::new(),
+        publish_late: LatencyHistogram::new(),
+        margin: WakeMargin::new(p.margin_ns.0, p.margin_ns.1),
         record,
         held: None,
         in_failsafe: false,
@@ -277,11 +298,14 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         vehicle_error: None,
     };
     let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
+    // The free-pace rejection timer starts with the ticks, not before the arming.
+    m.last_valid = stamp::<L>();
     let traj = Trajectory::from_config(&cfg.trajectory);
-    let loop_start = now_ns();
+    let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
     let (ending, ticks_run, allocations) = if started { m.ticks(ticks, &traj) } else { (Ending::Signal, 0, 0) };
     let loop_ns = now_ns() - loop_start;
-    Ok(m.finish(ending, ticks_run, allocations, loop_ns, granted))
+    let cpu_share = (thread_cpu_ns() - cpu_start) as f64 / loop_ns.max(1) as f64;
+    Ok(m.finish(ending, ticks_run, allocations, (loop_ns, cpu_share), granted))
 }
 
 impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
@@ -293,7 +317,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let t0 = now_ns() + if self.p.realtime { 2 * period_ns } else { 0 };
         let mut ending = Ending::Completed;
         let mut ticks_run = 0;
-        for k in 0..ticks {
+        let mut k = 0;
+        while k < ticks {
             if k == mark_at {
                 alloc_mark = crate::alloc_count::allocations();
                 self.c.loans = 0;
@@ -302,7 +327,24 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 ending = Ending::Signal;
                 break;
             }
-            match self.tick(k, t0 + k * period_ns, traj) {
+            let t_k = t0 + k * period_ns;
+            let behind = self.ticks_behind(t_k, period_ns).min(ticks - k);
+            if behind > 0 {
+                // Simulated time keeps to wall time: the lost ticks, integrated with the held command.
+                for j in k..k + behind {
+                    if let Err(e) = self.skip(j, traj) {
+                        ending = e;
+                        break;
+                    }
+                    ticks_run += 1;
+                }
+                k += behind;
+                if ending != Ending::Completed {
+                    break;
+                }
+                continue;
+            }
+            match self.tick(k, t_k, traj) {
                 Ok(()) => ticks_run += 1,
                 Err((e, ran)) => {
                     ticks_run += ran as u64;
@@ -310,6 +352,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                     break;
                 }
             }
+            k += 1;
         }
         let allocations = if ticks_run > 100 { crate::alloc_count::allocations() - alloc_mark } else { 0 };
         (ending, ticks_run, allocations)
@@ -320,8 +363,13 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     fn tick(&mut self, k: u64, t_k: u64, traj: &Trajectory) -> Result<(), (Ending, bool)> {
         let mut woke_late = 0;
         if self.p.realtime {
-            sleep_until(t_k);
-            woke_late = now_ns().saturating_sub(t_k);
+            let woke = if self.p.wait == WaitStrategy::Deadline {
+                self.margin.sleep_then_spin(t_k)
+            } else {
+                sleep_until(t_k);
+                now_ns()
+            };
+            woke_late = woke.saturating_sub(t_k);
             self.wake.record(woke_late);
         }
         let t = k as f64 * self.p.h;
@@ -335,7 +383,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         self.c.loans += L::ALLOCS_PER_SEND;
         self.gauges.tick.store(k, std::sync::atomic::Ordering::Relaxed);
-        let deadline = if self.p.realtime { t_k + self.p.budget_ns } else { u64::MAX };
+        // The controller's deadline runs from the sample's publication: a late sample is the
+        // plant's overrun, never the controller's miss.
+        let deadline = if self.p.realtime { self.published(t_k, sent) + self.p.budget_ns } else { u64::MAX };
         let got = self.wait_command(k, sent, deadline).map_err(|e| (e, false))?;
         let mut flags = 0;
         let peer_dead = match got {
@@ -366,7 +416,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         let cmd = got.map(|(c, _)| c);
         let rtt = got.map_or(0, |(_, at)| at - sent);
-        let diverged = self.publish(k, t, flags, sample, cmd, rtt, woke_late, xz_d, &applied);
+        let diverged = self.publish(k, flags, sample, cmd, rtt, woke_late, xz_d, &applied);
         if diverged {
             return Err((Ending::Diverged, true));
         }
@@ -385,6 +435,11 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             return Ok(Some(got));
         }
         let mut last_check = now_ns();
+        let spin_until = match self.p.wait {
+            WaitStrategy::Spin => u64::MAX,
+            WaitStrategy::Block => 0,
+            WaitStrategy::Deadline => last_check + self.p.spin_ns,
+        };
         loop {
             let now = now_ns();
             if now >= deadline {
@@ -407,7 +462,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                     return Err(Ending::CommandsRejected);
                 }
             }
-            if self.p.block {
+            if now >= spin_until {
                 self.link.wait(Duration::from_nanos(deadline.saturating_sub(now).min(WAIT_SLICE_NS)));
             } else {
                 std::hint::spin_loop();
@@ -449,6 +504,62 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 }
             }
         }
+    }
+
+    /// When tick k's sample was published (the wall clock also for an untimed link), its
+    /// lateness after t_k recorded, and a plant overrun counted past `publish_slack_ns`.
+    #[inline]
+    fn published(&mut self, t_k: u64, sent: u64) -> u64 {
+        let at = if L::TIMED { sent } else { now_ns() };
+        let late = at.saturating_sub(t_k);
+        self.publish_late.record(late);
+        if late > self.p.publish_slack_ns {
+            self.c.overruns += 1;
+        }
+        at
+    }
+
+    /// Real-time pace: how many ticks to skip at t_k (0 unless the plant is more than
+    /// `max_lag_ticks` behind wall time and its vehicle may skip).
+    #[inline]
+    fn ticks_behind(&self, t_k: u64, period_ns: u64) -> u64 {
+        if !self.p.realtime || !self.policy.skip_when_behind {
+            return 0;
+        }
+        let behind = now_ns().saturating_sub(t_k) / period_ns.max(1);
+        if behind > self.p.max_lag_ticks {
+            behind
+        } else {
+            0
+        }
+    }
+
+    /// Skips tick j: no sample, the held command integrated over it, the truth published and
+    /// recorded as held and skipped, counted as a miss that is the plant's (an overrun).
+    fn skip(&mut self, j: u64, traj: &Trajectory) -> Result<(), Ending> {
+        let t = j as f64 * self.p.h;
+        let y = self.v.sample(j, t);
+        self.c.misses += 1;
+        self.c.skipped += 1;
+        self.c.overruns += 1;
+        let mut flags = FLAG_HELD | FLAG_SKIPPED;
+        if self.in_failsafe {
+            self.c.fs_ticks += 1;
+            flags |= FLAG_FAILSAFE;
+        }
+        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe };
+        let applied = self.v.actuate(j, t, self.p.h, &a).map_err(|e| {
+            self.vehicle_error = Some(crate::run::error_chain(&e));
+            Ending::VehicleFailed
+        })?;
+        if self.act.at_limit(applied.omega[0]) || self.act.at_limit(applied.omega[1]) {
+            flags |= FLAG_SATURATED;
+        }
+        let sample = Sample::of(Header::new(j, flags, 0), &y);
+        if self.publish(j, flags, sample, None, 0, 0, traj.position_at(t), &applied) {
+            return Err(Ending::Diverged);
+        }
+        Ok(())
     }
 
     /// Command k came in time.
@@ -515,7 +626,6 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     fn publish(
         &mut self,
         k: u64,
-        t: f64,
         flags: u32,
         sample: Sample,
         cmd: Option<Command>,
@@ -544,36 +654,25 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         if a.truth.is_some() && self.link.send_truth(truth) {
             self.c.loans += L::ALLOCS_PER_SEND;
         }
-        if self.record.len() < self.record.capacity() {
-            self.record.push(TickRecord {
-                sample,
-                command: cmd.unwrap_or_default(),
-                truth,
-                round_trip_ns,
-                wake_lateness_ns,
-                x_d,
-                z_d,
-                vehicle: a.frame,
-            });
-        }
-        let Some(s) = a.truth else { return false };
-        // Saturation as applied and measured here, never the controller's own flag.
-        let m_computed = cmd.map_or(f64::NAN, |c| c.m);
-        let row = TraceRow {
-            tick: k,
-            t,
-            x: s.x,
-            z: s.z,
-            theta: s.theta,
+        let rec = TickRecord {
+            sample,
+            command: cmd.unwrap_or_default(),
+            truth,
+            round_trip_ns,
+            wake_lateness_ns,
             x_d,
             z_d,
-            f: w.f,
-            m: w.m,
-            omega1: a.omega[0],
-            omega2: a.omega[1],
-            m_computed,
-            saturated: flags & FLAG_SATURATED != 0,
+            vehicle: a.frame,
         };
+        if self.record.len() < self.record.capacity() {
+            self.record.push(rec);
+        }
+        if a.truth.is_none() {
+            return false;
+        }
+        // The metrics take the very row trace.csv is written from (saturation as applied and
+        // measured here, never the controller's own flag).
+        let row = rec.trace_row(self.p.h);
         match self.acc.push(&row) {
             // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
             Some(d) => self.policy.stop_on_divergence && (d == Divergence::NonFinite || self.c.fs_entries == 0),
@@ -587,7 +686,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         mut ending: Ending,
         ticks_run: u64,
         allocations: u64,
-        loop_ns: u64,
+        (loop_ns, cpu_share): (u64, f64),
         granted: Granted,
     ) -> MasterRun<V::Frame> {
         if ending == Ending::Completed && self.in_failsafe && self.peer_dead_noted {
@@ -624,6 +723,11 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
             peak_rss_kib: crate::rt::peak_rss_kib(),
             loop_ns,
+            cpu_share,
+            plant_overruns: c.overruns,
+            skipped_ticks: c.skipped,
+            publish_lateness: self.publish_late.percentiles(),
+            wake_margin_ns: if self.p.wait == WaitStrategy::Deadline { self.margin.ns() } else { 0 },
         };
         MasterRun {
             result,

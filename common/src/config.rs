@@ -657,8 +657,12 @@ pub enum WaitStrategy {
     /// Busy-poll the subscriber.
     #[default]
     Spin,
-    /// Sleep on an iceoryx2 event through a WaitSet with a deadline.
+    /// Sleep on the link's event (iceoryx2: the listener) with a timeout.
     Block,
+    /// Deadline-aware: sleep until the message is due − an adaptive margin, spin a bounded
+    /// window (`lockstep.spin_us`), then sleep on the event (real-time pace; at free pace the
+    /// bounded spin and the event).
+    Deadline,
 }
 
 impl WaitStrategy {
@@ -667,6 +671,7 @@ impl WaitStrategy {
         match self {
             Self::Spin => "spin",
             Self::Block => "block",
+            Self::Deadline => "deadline",
         }
     }
 }
@@ -689,21 +694,38 @@ pub struct LockstepConfig {
     pub peer_timeout_ms: u64,
     /// Per-tick records (trace.csv, trace.mcap, replay) cover at most this many ticks.
     pub record_ticks: u64,
+    /// `deadline` wait: the least margin before a due time at which a sleep ends (µs).
+    pub margin_min_us: u64,
+    /// `deadline` wait: the most margin; the margin adapts to the wake-up lateness between them (µs).
+    pub margin_max_us: u64,
+    /// `deadline` wait: how long past the due time a side spins before it sleeps on the event (µs).
+    pub spin_us: u64,
+    /// Real-time pace: the plant never runs more than this many ticks behind wall time; past it,
+    /// the lost interval is integrated with the held command and its ticks counted as skipped.
+    pub max_lag_ticks: u64,
+    /// Real-time pace: a sample published later than this after t_k is a plant overrun (µs).
+    pub publish_slack_us: u64,
 }
 
 impl Default for LockstepConfig {
     fn default() -> Self {
         Self {
             pace: Pace::Realtime,
-            plant_wait: WaitStrategy::Spin,
-            // A controller busy-polling for a whole run at SCHED_FIFO is throttled by the
-            // kernel (sched_rt_runtime_us: 50 ms of every second); measured: 485 of 10 001
-            // ticks missed. Blocking on the event costs ~25 µs of wake-up and misses none.
-            ctrl_wait: WaitStrategy::Block,
+            // Both sides sleep until their message is due − a margin, spin a bounded window, then
+            // sleep on the event: a whole-run busy poll at SCHED_FIFO is throttled by the kernel
+            // (sched_rt_runtime_us: 50 ms of every second; measured 485 of 10 001 ticks missed),
+            // and a blocked side pays a cross-core wake-up (~25 µs here) on every message.
+            plant_wait: WaitStrategy::Deadline,
+            ctrl_wait: WaitStrategy::Deadline,
             budget_us: 500,
             startup_timeout_ms: 10_000,
             peer_timeout_ms: 100,
             record_ticks: 1_000_000,
+            margin_min_us: 30,
+            margin_max_us: 300,
+            spin_us: 100,
+            max_lag_ticks: 5,
+            publish_slack_us: 100,
         }
     }
 }
@@ -720,7 +742,12 @@ impl LockstepConfig {
         }
         urange("lockstep.startup_timeout_ms", self.startup_timeout_ms, 1, 600_000)?;
         urange("lockstep.peer_timeout_ms", self.peer_timeout_ms, 1, 600_000)?;
-        urange("lockstep.record_ticks", self.record_ticks, 1, 10_000_000)
+        urange("lockstep.record_ticks", self.record_ticks, 1, 10_000_000)?;
+        urange("lockstep.margin_min_us", self.margin_min_us, 0, period_us)?;
+        urange("lockstep.margin_max_us", self.margin_max_us, self.margin_min_us, period_us)?;
+        urange("lockstep.spin_us", self.spin_us, 0, period_us)?;
+        urange("lockstep.max_lag_ticks", self.max_lag_ticks, 1, 1_000_000)?;
+        urange("lockstep.publish_slack_us", self.publish_slack_us, 1, period_us)
     }
 }
 

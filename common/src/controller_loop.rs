@@ -12,7 +12,7 @@ use crate::config::{Config, WaitStrategy};
 use crate::control::{ControlOutput, Controller};
 use crate::link::CtrlEnd;
 use crate::record::CtrlRecord;
-use crate::rt::{now_ns, Granted, LatencyHistogram};
+use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
 use crate::run::{CtrlResult, Ending};
 use crate::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
 use crate::Trajectory;
@@ -118,24 +118,69 @@ enum Waited {
 
 /// The loop's state between samples.
 struct Loop {
-    block: bool,
+    wait: WaitStrategy,
     peer_timeout_ns: u64,
     last_seen: u64,
     transport_error: Option<String>,
+    /// Real-time pace: the tick period (ns); 0 at free pace (no sample is due at a known time).
+    period_ns: u64,
+    /// The earliest publication phase seen, stamp_k − k·period: the plant publishes at t_k plus
+    /// a little, so the next sample is due at phase + (k + 1)·period (a late sample moves nothing).
+    phase: Option<u64>,
+    next_tick: u64,
+    margin: WakeMargin,
+    spin_ns: u64,
 }
 
 impl Loop {
+    /// Notes sample k, stamped `stamp_ns`, for the due time of the next.
+    #[inline]
+    fn seen(&mut self, k: u64, stamp_ns: u64) {
+        if self.period_ns > 0 {
+            let p = stamp_ns.saturating_sub(k.saturating_mul(self.period_ns));
+            self.phase = Some(self.phase.map_or(p, |q| q.min(p)));
+        }
+        self.next_tick = k + 1;
+    }
+
+    /// The `deadline` wait before the spin: sleep until the next sample is due − the margin
+    /// (at most one period); returns until when to spin before sleeping on the event.
+    #[inline]
+    fn sleep_to_due(&mut self) -> u64 {
+        let now = now_ns();
+        let Some(phase) = self.phase else { return now + self.spin_ns };
+        let due = phase.saturating_add(self.next_tick.saturating_mul(self.period_ns));
+        let wake = due.saturating_sub(self.margin.ns()).min(now + self.period_ns);
+        if now < wake {
+            sleep_until(wake);
+            self.margin.observe(now_ns().saturating_sub(wake));
+        }
+        due.max(now) + self.spin_ns
+    }
+
     /// Waits for the next sample: a signal, a dead plant or a transport failure end the wait.
     #[inline]
     fn next_sample<L: CtrlEnd>(&mut self, link: &mut L) -> Waited {
+        let mut spin_until = match self.wait {
+            WaitStrategy::Spin => u64::MAX,
+            WaitStrategy::Block => 0,
+            // Decided after the first look: a sample already there is taken at once.
+            WaitStrategy::Deadline => u64::MAX,
+        };
+        let mut first = true;
         loop {
             match link.try_receive() {
                 Ok(Some(s)) => return Waited::Sample(s),
                 Ok(None) => {}
                 Err(e) => {
-                    self.transport_error = Some(e.to_string());
+                    self.transport_error = Some(crate::run::error_chain(&e));
                     return Waited::End(Ending::TransportFailed);
                 }
+            }
+            if first && self.wait == WaitStrategy::Deadline {
+                first = false;
+                spin_until = self.sleep_to_due();
+                continue;
             }
             if crate::signals::received().is_some() {
                 return Waited::End(Ending::Signal);
@@ -147,7 +192,7 @@ impl Loop {
                 }
                 self.last_seen = now;
             }
-            if self.block {
+            if now >= spin_until {
                 link.wait(Duration::from_nanos(self.peer_timeout_ns));
             } else {
                 std::hint::spin_loop();
@@ -189,9 +234,19 @@ pub fn run<L: CtrlEnd, C: Controller>(
     granted: Granted,
 ) -> CtrlRun {
     let mut resp = Responder::new(ctrl, cfg);
-    let peer_timeout_ns = cfg.lockstep.peer_timeout_ms * 1_000_000;
-    let block = cfg.lockstep.ctrl_wait == WaitStrategy::Block;
-    let mut lp = Loop { block, peer_timeout_ns, last_seen: now_ns(), transport_error: None };
+    let l = &cfg.lockstep;
+    let realtime = l.pace == crate::config::Pace::Realtime;
+    let mut lp = Loop {
+        wait: l.ctrl_wait,
+        peer_timeout_ns: l.peer_timeout_ms * 1_000_000,
+        last_seen: now_ns(),
+        transport_error: None,
+        period_ns: if realtime { (cfg.sim.h * 1e9).round() as u64 } else { 0 },
+        phase: None,
+        next_tick: 0,
+        margin: WakeMargin::new(l.margin_min_us * 1000, l.margin_max_us * 1000),
+        spin_ns: l.spin_us * 1000,
+    };
     let (mut compute, mut one_way) = (LatencyHistogram::new(), LatencyHistogram::new());
     let (mut answered, mut rejected) = (0u64, 0u64);
     let mut last_tick = None;
@@ -200,6 +255,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
     let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
     crate::rt::prefault(&mut record);
     let mut alloc_mark = crate::alloc_count::allocations();
+    let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
     loop {
         if answered == 100 {
             alloc_mark = crate::alloc_count::allocations();
@@ -221,11 +277,12 @@ pub fn run<L: CtrlEnd, C: Controller>(
             break;
         }
         one_way.record(received.saturating_sub(sample.header.stamp_ns));
+        lp.seen(sample.header.tick, sample.header.stamp_ns);
         let (cmd, _) = resp.answer(&sample, received, now_ns);
         let cmd = match send_injected(link, inject, cmd, answered) {
             Ok(c) => c,
             Err(e) => {
-                lp.transport_error = Some(e.to_string());
+                lp.transport_error = Some(crate::run::error_chain(&e));
                 ending = Ending::TransportFailed;
                 break;
             }
@@ -237,6 +294,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
         answered += 1;
         last_tick = Some(sample.header.tick);
     }
+    let cpu_share = (thread_cpu_ns() - cpu_start) as f64 / (now_ns() - loop_start).max(1) as f64;
     if ending == Ending::Signal {
         // Tell the plant we stop, so it ends its run instead of flying on in failsafe.
         let next = last_tick.map_or(0, |k| k + 1);
@@ -254,6 +312,8 @@ pub fn run<L: CtrlEnd, C: Controller>(
         peak_rss_kib: crate::rt::peak_rss_kib(),
         last_tick,
         transport_error: lp.transport_error,
+        cpu_share,
+        wake_margin_ns: if lp.wait == WaitStrategy::Deadline { lp.margin.ns() } else { 0 },
     };
     CtrlRun { result, compute, one_way, record }
 }
@@ -268,5 +328,80 @@ mod tests {
         let names: Vec<String> =
             Inject::value_variants().iter().map(|v| v.to_possible_value().unwrap().get_name().to_string()).collect();
         assert_eq!(names, ["nan", "over", "future", "version", "ahead", "rpm", "noflags", "slowstart"]);
+    }
+}
+
+#[cfg(test)]
+mod wait_tests {
+    use super::*;
+    use crate::control::ControlOutput;
+    use crate::link::Link;
+    use crate::transport::TransportError;
+    use std::collections::VecDeque;
+
+    /// A law that answers hover speeds.
+    struct Hover;
+    impl Controller for Hover {
+        fn update(&mut self, _y: &crate::State, _r: &crate::Reference) -> ControlOutput {
+            ControlOutput { omega1: 1500.0, omega2: 1500.0, ..Default::default() }
+        }
+        fn kind(&self) -> crate::config::ControllerKind {
+            crate::config::ControllerKind::Aibc
+        }
+    }
+
+    /// A plant's end that releases each sample at its time and counts the event waits.
+    struct Schedule {
+        pending: VecDeque<(u64, Sample)>,
+        waits: u64,
+        answers: u64,
+    }
+
+    impl Link for Schedule {
+        type Out = Command;
+        type In = Sample;
+        fn send(&mut self, _c: Command) -> Result<(), TransportError> {
+            self.answers += 1;
+            Ok(())
+        }
+        fn try_receive(&mut self) -> Result<Option<Sample>, TransportError> {
+            match self.pending.front() {
+                Some(&(at, s)) if now_ns() >= at => {
+                    self.pending.pop_front();
+                    Ok(Some(s))
+                }
+                _ => Ok(None),
+            }
+        }
+        fn wait(&mut self, timeout: Duration) {
+            self.waits += 1;
+            let next = self.pending.front().map_or(u64::MAX, |&(at, _)| at);
+            sleep_until(next.min(now_ns() + timeout.as_nanos() as u64));
+        }
+    }
+
+    #[test]
+    fn the_deadline_wait_falls_back_to_the_event_when_a_sample_is_late_and_answers_every_one() {
+        let cfg = crate::Config::from_toml_str_with("", &["lockstep.ctrl_wait=deadline".into()]).unwrap();
+        assert_eq!(cfg.lockstep.pace, crate::config::Pace::Realtime);
+        let period = 1_000_000;
+        let t0 = now_ns() + 2 * period;
+        let mut pending = VecDeque::new();
+        for k in 0..50u64 {
+            // Tick 30 comes 40 ms late (a stalled plant): the controller must not spin through it.
+            let at = t0 + k * period + if k >= 30 { 40 * period } else { 0 };
+            pending.push_back((at, Sample::of(Header::new(k, 0, at), &Default::default())));
+        }
+        let end = t0 + 95 * period;
+        pending.push_back((end, Sample::of(Header::new(50, FLAG_STOP, end), &Default::default())));
+        let mut link = Schedule { pending, waits: 0, answers: 0 };
+        let run = run(&mut link, Hover, &cfg, None, Default::default());
+        let r = &run.result;
+        assert_eq!(r.ending, Ending::PlantStopped);
+        assert_eq!((r.answered, link.answers), (50, 50), "every sample answered once");
+        assert!(link.waits >= 1, "the late sample is waited for on the event");
+        assert!(r.cpu_share < 0.5, "a run that waits mostly sleeps: {}", r.cpu_share);
+        let (lo, hi) = (cfg.lockstep.margin_min_us * 1000, cfg.lockstep.margin_max_us * 1000);
+        assert!((lo..=hi).contains(&r.wake_margin_ns), "{}", r.wake_margin_ns);
     }
 }

@@ -71,7 +71,8 @@ impl<F> TickRecord<F> {
             m: r.truth.m,
             omega1: r.truth.omega1,
             omega2: r.truth.omega2,
-            m_computed: r.command.m,
+            // What the controller computed for this tick; none when its command missed.
+            m_computed: if self.fresh() { r.command.m } else { f64::NAN },
             saturated: r.truth.header.flags & crate::wire::FLAG_SATURATED != 0,
         }
     }

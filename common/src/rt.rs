@@ -29,6 +29,65 @@ pub fn sleep_until(deadline_ns: u64) {
     }
 }
 
+/// CPU time of the calling thread in ns (CLOCK_THREAD_CPUTIME_ID).
+#[inline]
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer; the thread CPU clock always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// The margin of a deadline-aware wait: a sleep ends this long before the due time and the
+/// rest is spun. It adapts to the measured wake-up lateness of the sleeps, inside
+/// [`min_ns`, `max_ns`]: up at once to twice a late wake, down by 1/64 a wake.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WakeMargin {
+    cur_ns: u64,
+    min_ns: u64,
+    max_ns: u64,
+}
+
+impl WakeMargin {
+    /// A margin between `min_ns` and `max_ns` (swapped if given the wrong way round), starting at the top.
+    pub fn new(min_ns: u64, max_ns: u64) -> Self {
+        let (min_ns, max_ns) = (min_ns.min(max_ns), min_ns.max(max_ns));
+        Self { cur_ns: max_ns, min_ns, max_ns }
+    }
+
+    /// The margin now (ns).
+    #[inline]
+    pub fn ns(&self) -> u64 {
+        self.cur_ns
+    }
+
+    /// Takes the lateness of one sleep's wake-up (ns past the time it asked for).
+    #[inline]
+    pub fn observe(&mut self, late_ns: u64) {
+        let up = late_ns.saturating_mul(2);
+        let down = self.cur_ns - self.cur_ns / 64;
+        self.cur_ns = up.max(down).clamp(self.min_ns, self.max_ns);
+    }
+
+    /// Sleeps until `due` − margin, adapts, then spins to `due`; returns the time it returned
+    /// (never before `due`).
+    #[inline]
+    pub fn sleep_then_spin(&mut self, due: u64) -> u64 {
+        let wake_at = due.saturating_sub(self.cur_ns);
+        let mut now = now_ns();
+        if now < wake_at {
+            sleep_until(wake_at);
+            now = now_ns();
+            self.observe(now.saturating_sub(wake_at));
+        }
+        while now < due {
+            std::hint::spin_loop();
+            now = now_ns();
+        }
+        now
+    }
+}
+
 /// One step of the real-time set-up and whether it was granted.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
 pub struct Granted {
@@ -461,6 +520,54 @@ pub fn peak_rss_kib() -> Option<u64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_wake_margin_stays_in_its_bounds_grows_at_once_and_shrinks_slowly() {
+        let mut m = WakeMargin::new(30_000, 300_000);
+        assert_eq!(m.ns(), 300_000, "starts cautious");
+        for _ in 0..10_000 {
+            m.observe(0);
+        }
+        assert_eq!(m.ns(), 30_000, "on time for long: the floor");
+        m.observe(70_000);
+        assert_eq!(m.ns(), 140_000, "a late wake: twice it, at once");
+        m.observe(0);
+        assert_eq!(m.ns(), 140_000 - 140_000 / 64, "then down by 1/64 a wake");
+        m.observe(u64::MAX);
+        assert_eq!(m.ns(), 300_000, "never above the ceiling");
+        let mut r = WakeMargin::new(9, 3);
+        r.observe(1);
+        assert_eq!(r.ns(), 3, "bounds given the wrong way round still bound it");
+    }
+
+    #[test]
+    fn sleep_then_spin_never_returns_before_the_due_time() {
+        let mut m = WakeMargin::new(20_000, 200_000);
+        for i in 0..50 {
+            let due = now_ns() + 300_000 + i * 1000;
+            let back = m.sleep_then_spin(due);
+            assert!(back >= due && now_ns() >= due, "returned {back} before {due}");
+        }
+        // A due time in the past returns at once, without sleeping.
+        let past = now_ns() - 1;
+        assert!(m.sleep_then_spin(past) >= past);
+        assert!((20_000..=200_000).contains(&m.ns()));
+    }
+
+    #[test]
+    fn thread_cpu_time_advances_with_work_and_not_with_sleep() {
+        let a = thread_cpu_ns();
+        let mut x = 0u64;
+        for i in 0..2_000_000u64 {
+            x = x.wrapping_add(std::hint::black_box(i));
+        }
+        std::hint::black_box(x);
+        let b = thread_cpu_ns();
+        assert!(b > a, "work costs CPU time");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let c = thread_cpu_ns();
+        assert!(c - b < 20_000_000, "a sleep of 20 ms is not 20 ms of CPU: {} ns", c - b);
+    }
 
     #[test]
     fn clock_is_monotonic_and_sleep_reaches_the_deadline() {

@@ -145,6 +145,24 @@ pub struct PlantResult {
     pub peak_rss_kib: Option<u64>,
     /// Wall time of the tick loop (ns).
     pub loop_ns: u64,
+    /// CPU time of the loop's thread over the loop's wall time (1.0: a core busy all the time).
+    #[serde(default)]
+    pub cpu_share: f64,
+    /// Ticks the plant itself was late for: skipped ticks plus samples published more than
+    /// `lockstep.publish_slack_us` after t_k (real-time pace).
+    #[serde(default)]
+    pub plant_overruns: u64,
+    /// Ticks integrated with the held command without a sample, because the plant ran more than
+    /// `lockstep.max_lag_ticks` behind wall time (also counted in `deadline_misses`: nothing fresh
+    /// was applied; the controller's own misses are `deadline_misses − skipped_ticks`).
+    #[serde(default)]
+    pub skipped_ticks: u64,
+    /// Sample published − t_k (ns), real-time pace: the plant's own lateness.
+    #[serde(default)]
+    pub publish_lateness: Percentiles,
+    /// The deadline wait's margin at the end (ns; 0 for the other waits).
+    #[serde(default)]
+    pub wake_margin_ns: u64,
 }
 
 /// The controller's results.
@@ -172,6 +190,12 @@ pub struct CtrlResult {
     pub last_tick: Option<u64>,
     /// The transport error that ended the run, if one did.
     pub transport_error: Option<String>,
+    /// CPU time of the loop's thread over the loop's wall time.
+    #[serde(default)]
+    pub cpu_share: f64,
+    /// The deadline wait's margin at the end (ns; 0 for the other waits).
+    #[serde(default)]
+    pub wake_margin_ns: u64,
 }
 
 /// Writes a result as pretty JSON to `path` (via a temporary file, so a reader never sees half).

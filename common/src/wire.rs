@@ -20,6 +20,9 @@ pub const FLAG_SATURATED: u32 = 1 << 1;
 pub const FLAG_STOP: u32 = 1 << 2;
 /// Header flag: the command was held from an earlier tick (deadline miss).
 pub const FLAG_HELD: u32 = 1 << 3;
+/// Header flag (truth): the tick was skipped: the plant ran more than `lockstep.max_lag_ticks`
+/// behind wall time and integrated it with the held command, publishing no sample.
+pub const FLAG_SKIPPED: u32 = 1 << 4;
 
 /// Common header of every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

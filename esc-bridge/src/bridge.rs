@@ -186,6 +186,9 @@ pub struct EscResult {
     pub controller_seen_dead: u64,
     /// The transport error that ended the run, if one did.
     pub transport_error: Option<String>,
+    /// The serial-line error that ended the run, if one did (with its cause).
+    #[serde(default)]
+    pub serial_error: Option<String>,
     /// Sample published → command received (ns).
     pub round_trip: Percentiles,
     /// Actual wake − t_k (ns); real-time pace only (count 0 at free pace).
@@ -343,7 +346,13 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
     type Error = SerialFailed;
 
     fn policy(&self) -> Policy {
-        Policy { failsafe: FailsafeKind::Latch, dead_peer_ends_run: true, stop_on_divergence: false }
+        Policy {
+            failsafe: FailsafeKind::Latch,
+            dead_peer_ends_run: true,
+            stop_on_divergence: false,
+            // Real ESCs hold their last frame; a stalled bridge catches up frame by frame.
+            skip_when_behind: false,
+        }
     }
 
     fn ticks(&self) -> Option<u64> {
@@ -496,6 +505,7 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
         stop_frames: esc.stop_frames,
         controller_seen_dead: p.controller_seen_dead,
         transport_error: p.transport_error.clone(),
+        serial_error: run.vehicle_error.clone(),
         round_trip: p.round_trip,
         wake_lateness: p.wake_lateness,
         realtime: p.realtime.clone(),

@@ -60,7 +60,7 @@ impl PlantProcError {
         match self {
             Self::Config(_) => EXIT_CONFIG,
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
-            Self::Run(_) | Self::Outputs { .. } => EXIT_OTHER,
+            Self::Outputs { .. } => EXIT_OTHER,
         }
     }
 }

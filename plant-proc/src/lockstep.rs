@@ -35,9 +35,6 @@ pub enum PlantError {
     /// Transport or start-up failure.
     #[error(transparent)]
     Transport(#[from] TransportError),
-    /// Real-time set-up refused while required.
-    #[error(transparent)]
-    Realtime(#[from] common::rt::RealtimeRefused),
 }
 
 pub use common::judge::{judge, Verdict};
@@ -71,7 +68,12 @@ impl Vehicle for SimVehicle {
     type Error = Infallible;
 
     fn policy(&self) -> Policy {
-        Policy { failsafe: FailsafeKind::Recover, dead_peer_ends_run: false, stop_on_divergence: true }
+        Policy {
+            failsafe: FailsafeKind::Recover,
+            dead_peer_ends_run: false,
+            stop_on_divergence: true,
+            skip_when_behind: true,
+        }
     }
 
     fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
