@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 9] = [
+const VARIANTS: [&str; 15] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -17,8 +17,14 @@ const VARIANTS: [&str; 9] = [
     "lockstep_uds",
     "lockstep_udp",
     "realtime_plant_wake",
-    "realtime_cyclic_wake",
     "realtime_round_trip",
+    "realtime_cyclic_wake",
+    "realtime_cyclic_spin_wake",
+    "realtime_block_plant_wake",
+    "realtime_block_round_trip",
+    "realtime_load_cyclic_wake",
+    "realtime_load_plant_wake",
+    "realtime_load_round_trip",
 ];
 
 /// Rows of numbers of an .hgrm file; returns the last row's TotalCount.
@@ -69,8 +75,9 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         assert!(p("p50_ns") <= p("p90_ns") && p("p90_ns") <= p("p99_ns") && p("p99_ns") <= p("p999_ns"), "{name}");
         assert!(p("p999_ns") <= p("max_ns"), "{name}");
         let expected = match name {
-            "realtime_plant_wake" | "realtime_cyclic_wake" => Some(rt_ticks),
-            "realtime_round_trip" => None, // the ticks on time
+            "realtime_cyclic_wake" | "realtime_cyclic_spin_wake" | "realtime_load_cyclic_wake" => Some(rt_ticks),
+            // A flight's wake-ups: the ticks not skipped; its round trips: the ticks on time.
+            n if n.starts_with("realtime_") => None,
             _ => Some(TICKS),
         };
         if let Some(n) = expected {
@@ -85,13 +92,20 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
     }
     // The measuring loops of our own variants allocate nothing; iceoryx2 0.10 at most one per loan.
     let allocs = |n: &str| variants.iter().find(|v| v["name"] == n).unwrap()["allocations_in_loop"].as_u64().unwrap();
-    for n in ["shm_limit", "lockstep_uds", "lockstep_udp", "realtime_cyclic_wake"] {
+    for n in ["shm_limit", "lockstep_uds", "lockstep_udp", "realtime_cyclic_wake", "realtime_cyclic_spin_wake"] {
         assert_eq!(allocs(n), 0, "{n}: allocations in the loop");
     }
     assert!(allocs("iceoryx2_pingpong") <= TICKS, "one allocation per loan at most");
     let rt_round_trip = variants.iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
     let misses = r["realtime_deadline_misses"].as_u64().unwrap();
     assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");
+    for (flight, shares) in r["cpu_share"].as_object().unwrap() {
+        let s: Vec<f64> = shares.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
+        assert!(s.len() == 2 && s.iter().all(|x| (0.0..=1.05).contains(x)), "cpu_share.{flight}: {s:?}");
+    }
+    let load = &r["realtime_load"];
+    assert_eq!(load["ticks"].as_u64().unwrap(), rt_ticks, "the loaded flight runs every tick");
+    assert!(load["skipped_ticks"].as_u64().unwrap() <= load["deadline_misses"].as_u64().unwrap());
 
     for k in ["in_process", "iceoryx2_spin", "iceoryx2_block", "uds"] {
         assert!(r["throughput_ticks_per_s"][k].as_f64().unwrap() > 0.0, "throughput.{k}");

@@ -71,15 +71,30 @@ pub fn in_process(cfg: &Config) -> anyhow::Result<(u64, u64)> {
 ///
 /// Restores SCHED_OTHER afterwards if SCHED_FIFO was granted. Returns the lateness, the
 /// allocations of the loop and the grants.
-pub fn cyclic(rt: &RealtimeConfig, ticks: u64, period_ns: u64) -> (LatencyHistogram, u64, common::rt::Granted) {
+///
+/// With `spin`, each deadline is reached as the plant's `deadline` wait reaches t_k: sleep to
+/// t_k − an adaptive margin (`lockstep.margin_*_us` defaults), spin the rest.
+pub fn cyclic(
+    rt: &RealtimeConfig,
+    ticks: u64,
+    period_ns: u64,
+    spin: bool,
+) -> (LatencyHistogram, u64, common::rt::Granted) {
     let g = common::rt::setup(rt, rt.plant_core).unwrap_or_default();
+    let l = common::config::LockstepConfig::default();
+    let mut margin = common::rt::WakeMargin::new(l.margin_min_us * 1000, l.margin_max_us * 1000);
     let mut wake = LatencyHistogram::new();
     let t0 = now_ns() + 2 * period_ns;
     let mark = common::alloc_count::allocations();
     for k in 0..ticks {
         let t_k = t0 + k * period_ns;
-        sleep_until(t_k);
-        wake.record(now_ns().saturating_sub(t_k));
+        let woke = if spin {
+            margin.sleep_then_spin(t_k)
+        } else {
+            sleep_until(t_k);
+            now_ns()
+        };
+        wake.record(woke.saturating_sub(t_k));
     }
     let allocs = common::alloc_count::allocations() - mark;
     if g.sched_fifo {
@@ -88,4 +103,58 @@ pub fn cyclic(rt: &RealtimeConfig, ticks: u64, period_ns: u64) -> (LatencyHistog
         unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
     }
     (wake, allocs, g)
+}
+
+/// A normal-priority busy loop pinned to each core, for as long as this value lives (the load
+/// of `realtime_load_*`, as `.ci/test-under-load` puts on the test suite).
+pub struct BusyLoops {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl BusyLoops {
+    /// Starts one busy thread per core.
+    pub fn start() -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let cores = core_ids();
+        let threads = cores
+            .into_iter()
+            .map(|core| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    pin_to(core);
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        std::hint::spin_loop();
+                    }
+                })
+            })
+            .collect();
+        Self { stop, threads }
+    }
+}
+
+impl Drop for BusyLoops {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The machine's online cores (not this thread's mask: the bench pins itself to core 0).
+fn core_ids() -> Vec<usize> {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    (0..n.clamp(1, 1024) as usize).collect()
+}
+
+/// Pins the calling thread to `core` (best effort: unpinned if refused).
+fn pin_to(core: usize) {
+    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET writes one bit of it.
+    let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+    // SAFETY: as above; `core` < 1024 = CPU_SETSIZE (from `core_ids`).
+    unsafe { libc::CPU_SET(core, &mut set) };
+    // SAFETY: valid pointer and size for this thread.
+    let _ = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
 }

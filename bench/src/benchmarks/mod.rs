@@ -161,6 +161,12 @@ pub struct BenchReport {
     pub peak_rss_kib: PeakRss,
     /// Deadline misses of the real-time run.
     pub realtime_deadline_misses: u64,
+    /// Deadline misses of the blocking real-time flight (plant spin, controller block).
+    pub realtime_block_deadline_misses: u64,
+    /// The deadline flight with a busy loop on each core.
+    pub realtime_load: LoadRun,
+    /// Thread CPU time / wall time of the loops, `[plant, ctrl]`, per real-time flight.
+    pub cpu_share: CpuShares,
     /// Whether the real-time run and the cyclic loop got SCHED_FIFO.
     pub realtime_sched_fifo: RtGrants,
     /// x-RMSE of the socket flights (m), to show the controller really flew.
@@ -169,6 +175,30 @@ pub struct BenchReport {
     pub targets: Vec<Target>,
     /// The output folder.
     pub out: PathBuf,
+}
+
+/// The real-time flight under load, accounted.
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadRun {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks without a fresh command (including the skipped).
+    pub deadline_misses: u64,
+    /// Ticks the plant skipped (its own lateness).
+    pub skipped_ticks: u64,
+    /// Ticks the plant was late for.
+    pub plant_overruns: u64,
+}
+
+/// CPU shares `[plant, ctrl]` of the real-time flights.
+#[derive(Debug, Clone, Serialize)]
+pub struct CpuShares {
+    /// The deadline-wait flight (the default).
+    pub deadline: [f64; 2],
+    /// The blocking flight (plant spin, controller block).
+    pub block: [f64; 2],
+    /// The deadline flight under load.
+    pub load: [f64; 2],
 }
 
 /// SCHED_FIFO grants of the real-time variants.
@@ -287,29 +317,66 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     progress("aibc_update / rk4_step");
     let (aibc, rk4) = micro::core_calls(CORE_BATCHES)?;
 
-    // The 1 kHz real-time pace with the default real-time config (SCHED_FIFO asked for),
-    // the cyclic loop right before the flight so that both see the same machine.
+    // The 1 kHz real-time pace with the default real-time config (SCHED_FIFO asked for). Loops and
+    // flights alternate (plain-sleep loop, blocking flight, sleep-then-spin loop, deadline flight)
+    // so that the VM's moods hit each alike; then the loop and the deadline flight again with a
+    // normal-priority busy loop on each core.
     let rt_cfg = crate::launcher::resolve_config(&FlyOptions { ticks: Some(rt_ticks), ..Default::default() })?;
     let period_ns = (rt_cfg.sim.h * 1e9).round() as u64;
     progress("realtime_cyclic_wake");
-    let (cyc, cyc_allocs, cyc_g) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns);
+    let (cyc, cyc_allocs, cyc_g) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, false);
+    let blocking = vec!["lockstep.plant_wait=spin".to_string(), "lockstep.ctrl_wait=block".to_string()];
+    let rtb = fly_run("realtime_block", Pace::Realtime, None, rt_ticks, blocking)?;
+    progress("realtime_cyclic_spin_wake");
+    let (cyc_spin, cyc_spin_allocs, _) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, true);
     let rtr = fly_run("realtime", Pace::Realtime, None, rt_ticks, Vec::new())?;
-    copy_hgrm(&rtr.out.join("wake_lateness.hgrm"), &hg("realtime_plant_wake"))?;
-    copy_hgrm(&rtr.out.join("round_trip.hgrm"), &hg("realtime_round_trip"))?;
-    let rt_allocs = Some(rtr.plant.allocations_in_loop);
-    m.push(Measured {
-        name: "realtime_plant_wake",
-        what: "plant wake-up lateness at 1 kHz",
-        p: rtr.latency_ns.wake_lateness,
-        allocs: rt_allocs,
-    });
-    own(&mut m, "realtime_cyclic_wake", "cyclictest-style loop, core 0, same priority", &cyc, cyc_allocs)?;
-    m.push(Measured {
-        name: "realtime_round_trip",
-        what: "round trip at 1 kHz (plant spin, ctrl block)",
-        p: rtr.latency_ns.round_trip,
-        allocs: rt_allocs,
-    });
+    let (load_cyc, load_cyc_allocs, load_rtr) = {
+        let _load = micro::BusyLoops::start();
+        progress("realtime_load_cyclic_wake");
+        let (c, a, _) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, true);
+        (c, a, fly_run("realtime_load", Pace::Realtime, None, rt_ticks, Vec::new())?)
+    };
+    let flight = |m: &mut Vec<Measured>, names: [&'static str; 2], whats: [&'static str; 2], r: &FlyReport| {
+        copy_hgrm(&r.out.join("wake_lateness.hgrm"), &hg(names[0]))?;
+        copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(names[1]))?;
+        let allocs = Some(r.plant.allocations_in_loop);
+        m.push(Measured { name: names[0], what: whats[0], p: r.latency_ns.wake_lateness, allocs });
+        m.push(Measured { name: names[1], what: whats[1], p: r.latency_ns.round_trip, allocs });
+        Ok::<_, anyhow::Error>(())
+    };
+    flight(
+        &mut m,
+        ["realtime_plant_wake", "realtime_round_trip"],
+        ["plant wake-up lateness at 1 kHz (deadline wait)", "round trip at 1 kHz (deadline wait, both sides)"],
+        &rtr,
+    )?;
+    own(&mut m, "realtime_cyclic_wake", "cyclictest-style loop, plain sleep, core 0, same priority", &cyc, cyc_allocs)?;
+    own(
+        &mut m,
+        "realtime_cyclic_spin_wake",
+        "the same loop, sleep to t_k − margin then spin",
+        &cyc_spin,
+        cyc_spin_allocs,
+    )?;
+    flight(
+        &mut m,
+        ["realtime_block_plant_wake", "realtime_block_round_trip"],
+        ["plant wake-up lateness at 1 kHz (plant spin, ctrl block)", "round trip at 1 kHz (plant spin, ctrl block)"],
+        &rtb,
+    )?;
+    own(
+        &mut m,
+        "realtime_load_cyclic_wake",
+        "sleep-then-spin loop, busy loop on each core",
+        &load_cyc,
+        load_cyc_allocs,
+    )?;
+    flight(
+        &mut m,
+        ["realtime_load_plant_wake", "realtime_load_round_trip"],
+        ["plant wake-up lateness, busy loop on each core", "round trip, deadline wait, busy loop on each core"],
+        &load_rtr,
+    )?;
 
     let find = |n: &str| m.iter().find(|v| v.name == n).map(|v| v.p).unwrap_or_default();
     let (shm_p, spin_p) = (find("shm_limit"), find("lockstep_spin"));
@@ -360,6 +427,18 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         rk4_step_ns: rk4.into(),
         peak_rss_kib: rss,
         realtime_deadline_misses: rtr.deadline_misses,
+        realtime_block_deadline_misses: rtb.deadline_misses,
+        realtime_load: LoadRun {
+            ticks: load_rtr.ticks,
+            deadline_misses: load_rtr.deadline_misses,
+            skipped_ticks: load_rtr.plant.skipped_ticks,
+            plant_overruns: load_rtr.plant.plant_overruns,
+        },
+        cpu_share: CpuShares {
+            deadline: [rtr.plant.cpu_share, rtr.ctrl.cpu_share],
+            block: [rtb.plant.cpu_share, rtb.ctrl.cpu_share],
+            load: [load_rtr.plant.cpu_share, load_rtr.ctrl.cpu_share],
+        },
         realtime_sched_fifo: RtGrants { plant: rtr.realtime.plant.sched_fifo, cyclic: cyc_g.sched_fifo },
         socket_rmse_x: [uds.rmse_x, udp.rmse_x],
         out: out.clone(),
@@ -424,6 +503,55 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
         target: "realtime plant wake p99 <= 1.2 x cyclic loop p99",
         measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(pw), us(cw), pw / cw),
         met: pw <= 1.2 * cw,
+    });
+    let (rt50, rt99, sp50, sp99) =
+        (p50("realtime_round_trip"), p99("realtime_round_trip"), p50("lockstep_spin"), p99("lockstep_spin"));
+    t.push(Target {
+        target: "real-time round trip p50 <= 1.5 x free-pace spin p50, p99 <= 3 x",
+        measured: format!(
+            "p50 {:.2} vs {:.2} us ({:.2}x), p99 {:.2} vs {:.2} us ({:.2}x)",
+            us(rt50),
+            us(sp50),
+            rt50 / sp50,
+            us(rt99),
+            us(sp99),
+            rt99 / sp99
+        ),
+        met: rt50 <= 1.5 * sp50 && rt99 <= 3.0 * sp99,
+    });
+    let (dw, sw) = (p99("realtime_plant_wake"), p99("realtime_cyclic_wake"));
+    t.push(Target {
+        target: "deadline-wait plant wake p99 <= 0.5 x plain-sleep cyclic loop p99",
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(dw), us(sw), dw / sw),
+        met: dw <= 0.5 * sw,
+    });
+    let [cp, cc] = r.cpu_share.deadline;
+    t.push(Target {
+        target: "CPU share of each process <= 0.25 at 1 kHz (deadline wait)",
+        measured: format!(
+            "plant {cp:.3}, ctrl {cc:.3} (blocking flight: {:.3}, {:.3})",
+            r.cpu_share.block[0], r.cpu_share.block[1]
+        ),
+        met: cp <= 0.25 && cc <= 0.25,
+    });
+    let l = &r.realtime_load;
+    let own_misses = l.deadline_misses.saturating_sub(l.skipped_ticks);
+    let budget_ns = common::config::LockstepConfig::default().budget_us * 1000;
+    let cyc999 = v("realtime_load_cyclic_wake").map_or(u64::MAX, |v| v.p999_ns);
+    let judged = cyc999 <= budget_ns;
+    t.push(Target {
+        target: "under load: controller misses <= 0.1 % of ticks when the loaded cyclic loop p99.9 <= budget",
+        measured: format!(
+            "{own_misses} of {} ({:.3} %; {} skipped by the plant, {} plant overruns); loaded cyclic p99.9 {:.1} us {} the {:.0} us budget",
+            l.ticks,
+            100.0 * own_misses as f64 / l.ticks.max(1) as f64,
+            l.skipped_ticks,
+            l.plant_overruns,
+            us(cyc999 as f64),
+            if judged { "within" } else { "over, so not judged:" },
+            us(budget_ns as f64)
+        ),
+        met: !judged || own_misses as f64 <= 0.001 * l.ticks as f64,
     });
     for (side, kib) in [("plant", r.peak_rss_kib.plant), ("ctrl", r.peak_rss_kib.ctrl)] {
         t.push(Target {
