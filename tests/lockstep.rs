@@ -109,7 +109,7 @@ fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
 #[test]
 fn both_wait_strategies_complete_a_free_run() {
     let _g = serial();
-    for wait in ["spin", "block"] {
+    for wait in ["spin", "block", "deadline"] {
         let out = scratch(&format!("wait-{wait}"));
         let o = run(fly_cmd("wait", &out, &["--pace", "free", "--wait", wait, "--ticks", "1500"]), LIMIT);
         assert!(o.status.success(), "{wait}: {}", String::from_utf8_lossy(&o.stderr));

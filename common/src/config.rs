@@ -743,11 +743,13 @@ impl LockstepConfig {
         urange("lockstep.startup_timeout_ms", self.startup_timeout_ms, 1, 600_000)?;
         urange("lockstep.peer_timeout_ms", self.peer_timeout_ms, 1, 600_000)?;
         urange("lockstep.record_ticks", self.record_ticks, 1, 10_000_000)?;
-        urange("lockstep.margin_min_us", self.margin_min_us, 0, period_us)?;
-        urange("lockstep.margin_max_us", self.margin_max_us, self.margin_min_us, period_us)?;
-        urange("lockstep.spin_us", self.spin_us, 0, period_us)?;
+        // Absolute bounds, not the period's: the defaults hold for every allowed h (a margin longer
+        // than a period only means the wait never sleeps).
+        urange("lockstep.margin_min_us", self.margin_min_us, 0, 1_000_000)?;
+        urange("lockstep.margin_max_us", self.margin_max_us, self.margin_min_us, 1_000_000)?;
+        urange("lockstep.spin_us", self.spin_us, 0, 1_000_000)?;
         urange("lockstep.max_lag_ticks", self.max_lag_ticks, 1, 1_000_000)?;
-        urange("lockstep.publish_slack_us", self.publish_slack_us, 1, period_us)
+        urange("lockstep.publish_slack_us", self.publish_slack_us, 1, 1_000_000)
     }
 }
 
@@ -1040,7 +1042,7 @@ mod tests {
         spellings::<ControllerKind>(&["cpid", "ibc", "aibc"], |k| Some(k.name()));
         assert_eq!(ControllerKind::value_variants(), &ControllerKind::ALL);
         spellings::<Pace>(&["free", "realtime"], |p| Some(p.name()));
-        spellings::<WaitStrategy>(&["spin", "block"], |w| Some(w.name()));
+        spellings::<WaitStrategy>(&["spin", "block", "deadline"], |w| Some(w.name()));
         spellings::<Switching>(&["sign", "sat"], |_| None);
         spellings::<P3xSource>(&["printed", "computed"], |_| None);
         spellings::<FailsafePolicy>(&["hold", "idle", "descend"], |_| None);

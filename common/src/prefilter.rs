@@ -66,10 +66,9 @@ impl StepPrefilter {
         Self { target, omega_n, poly }
     }
 
-    /// 1 − e^{−τ} Σ_{k<5} τᵏ/k! at τ = ω_n·t: the step response, shared by every target of one ω_n.
+    /// e^{−τ} and Σ_{k<5} τᵏ/k! at τ = ω_n·t.
     #[inline]
-    fn unit_step(omega_n: f64, t: f64) -> f64 {
-        let tau = omega_n * t;
+    fn exp_and_sum(tau: f64) -> (f64, f64) {
         let e = (-tau).exp();
         let mut sum = 0.0;
         let mut term = 1.0;
@@ -79,6 +78,13 @@ impl StepPrefilter {
             }
             sum += term;
         }
+        (e, sum)
+    }
+
+    /// 1 − e^{−τ} Σ_{k<5} τᵏ/k! at τ = ω_n·t: the step response, shared by every target of one ω_n.
+    #[inline]
+    fn unit_step(omega_n: f64, t: f64) -> f64 {
+        let (e, sum) = Self::exp_and_sum(omega_n * t);
         1.0 - e * sum
     }
 
@@ -89,16 +95,8 @@ impl StepPrefilter {
         }
         let a = self.omega_n;
         let tau = a * t;
-        let e = (-tau).exp();
         // y = 1 − e^{−τ} Σ_{k<5} τᵏ/k!
-        let mut sum = 0.0;
-        let mut term = 1.0;
-        for k in 0..ORDER {
-            if k > 0 {
-                term *= tau / k as f64;
-            }
-            sum += term;
-        }
+        let (e, sum) = Self::exp_and_sum(tau);
         let eval = |c: &[f64; ORDER]| c.iter().rev().fold(0.0, |acc, ci| acc * tau + ci);
         let s = self.target;
         Reference1 {

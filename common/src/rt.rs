@@ -65,7 +65,7 @@ impl WakeMargin {
     #[inline]
     pub fn observe(&mut self, late_ns: u64) {
         let up = late_ns.saturating_mul(2);
-        let down = self.cur_ns - self.cur_ns / 64;
+        let down = self.cur_ns.saturating_sub((self.cur_ns / 64).max(1));
         self.cur_ns = up.max(down).clamp(self.min_ns, self.max_ns);
     }
 
@@ -536,8 +536,11 @@ mod tests {
         m.observe(u64::MAX);
         assert_eq!(m.ns(), 300_000, "never above the ceiling");
         let mut r = WakeMargin::new(9, 3);
-        r.observe(1);
-        assert_eq!(r.ns(), 3, "bounds given the wrong way round still bound it");
+        assert_eq!(r.ns(), 9, "bounds given the wrong way round: 3 to 9, starting at 9");
+        for _ in 0..100 {
+            r.observe(1);
+        }
+        assert_eq!(r.ns(), 3, "and down to 3, even in steps smaller than 1/64");
     }
 
     #[test]
