@@ -171,6 +171,8 @@ fn fly_with_its_controller_killed_writes_the_report_the_trace_and_the_plants_out
         "fig7_9_force",
         "fig7_9_torque",
         "fig7_9_rotors",
+        "timing_latency",
+        "timing_accounting",
         "latency_round_trip",
         "latency_wake_lateness",
         "latency_slack",

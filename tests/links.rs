@@ -229,7 +229,11 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
     let first = run.record.iter().position(|t| t.truth.header.flags & common::wire::FLAG_SKIPPED != 0).unwrap();
     assert!(first > 300, "nothing skipped before the stall (first at {first})");
     assert!(run.record.iter().all(|t| t.truth.x.is_finite()), "the held command flies on");
-    assert_eq!(r.failsafe_entries, 0, "skipped ticks are not the controller's misses");
+    // Not the controller's fault, but 20 ticks without a fresh command are 20 ticks: the failsafe
+    // flies the stall, and the controller takes over again after it.
+    // (One entry per stall: a loaded host may stall the test once more.)
+    assert!(r.failsafe_entries >= 1 && r.failsafe_exits == r.failsafe_entries, "{r:?}");
+    assert!(r.failsafe_entered_at[0] > 300 && r.failsafe_left_at[0] > r.failsafe_entered_at[0]);
     assert_eq!(r.allocations_in_loop, 0, "skipping allocates nothing");
     assert_eq!(r.publish_lateness.count, r.ticks - r.skipped_ticks, "one publication per tick not skipped");
 }

@@ -63,6 +63,8 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
         "fig7_9_force",
         "fig7_9_torque",
         "fig7_9_rotors",
+        "timing_latency",
+        "timing_accounting",
         "fig11_virtual",
         "latency_round_trip",
         "latency_wake_lateness",

@@ -26,7 +26,8 @@ pub const CTRL_VIEW_MCAP: &str = "ctrl_view.mcap";
 pub const HISTOGRAMS: [&str; 5] = ["compute", "round_trip", "one_way", "wake_lateness", "slack"];
 
 /// The figures drawn from the plant's records (the true flight).
-pub const TRUTH_FIGURES: [&str; 5] = ["fig5_x", "fig6_z", "fig7_9_force", "fig7_9_torque", "fig7_9_rotors"];
+pub const TRUTH_FIGURES: [&str; 7] =
+    ["fig5_x", "fig6_z", "fig7_9_force", "fig7_9_torque", "fig7_9_rotors", "timing_latency", "timing_accounting"];
 
 /// The figure drawn from the controller's records (its own telemetry).
 pub const CTRL_FIGURE: &str = "fig11_virtual";
@@ -453,6 +454,71 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
         log_x: false,
     };
     files.extend(render(&dir.join("fig7_9_rotors"), &p)?);
+    files.extend(write_timing_plots(dir, plant, h)?);
+    Ok(files)
+}
+
+/// The timing of every tick from the plant's records: wake-up lateness and round trip over time
+/// (`timing_latency`), and the running counts of the controller's misses and of the ticks the
+/// plant skipped (`timing_accounting`): who was late, and when.
+pub fn write_timing_plots(dir: &Path, plant: &[PlantRecord], h: f64) -> Result<Vec<PathBuf>> {
+    use common::wire::{FLAG_HELD, FLAG_SKIPPED};
+    let t = |r: &PlantRecord| r.sample.header.tick as f64 * h;
+    let flags = |r: &PlantRecord| r.truth.header.flags;
+    let p = LinePlot {
+        title: "Timing per tick: wake-up lateness and round trip",
+        x_label: "t [s]",
+        y_label: "[µs]",
+        series: vec![
+            Series {
+                label: "wake-up lateness",
+                points: plant
+                    .iter()
+                    .filter(|r| flags(r) & FLAG_SKIPPED == 0)
+                    .map(|r| (t(r), r.wake_lateness_ns as f64 / 1e3))
+                    .collect(),
+                color: RGBColor(31, 119, 180),
+            },
+            Series {
+                label: "round trip",
+                points: plant.iter().filter(|r| r.fresh()).map(|r| (t(r), r.round_trip_ns as f64 / 1e3)).collect(),
+                color: RGBColor(255, 127, 14),
+            },
+        ],
+        limits: vec![],
+        log_x: false,
+    };
+    let mut files = render(&dir.join("timing_latency"), &p)?.to_vec();
+    let running = |pick: &dyn Fn(u32) -> bool| {
+        let mut n = 0u64;
+        plant
+            .iter()
+            .map(|r| {
+                n += pick(flags(r)) as u64;
+                (t(r), n as f64)
+            })
+            .collect::<Vec<_>>()
+    };
+    let p = LinePlot {
+        title: "Running counts: the controller's misses, the ticks the plant skipped",
+        x_label: "t [s]",
+        y_label: "ticks",
+        series: vec![
+            Series {
+                label: "controller misses",
+                points: running(&|f| f & FLAG_HELD != 0 && f & FLAG_SKIPPED == 0),
+                color: RGBColor(214, 39, 40),
+            },
+            Series {
+                label: "skipped by the plant",
+                points: running(&|f| f & FLAG_SKIPPED != 0),
+                color: RGBColor(148, 103, 189),
+            },
+        ],
+        limits: vec![],
+        log_x: false,
+    };
+    files.extend(render(&dir.join("timing_accounting"), &p)?);
     Ok(files)
 }
 

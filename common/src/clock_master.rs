@@ -534,14 +534,21 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
     }
 
-    /// Skips tick j: no sample, the held command integrated over it, the truth published and
-    /// recorded as held and skipped, counted as a miss that is the plant's (an overrun).
+    /// Skips tick j: no sample, the held command (or the failsafe, after `after_misses` ticks
+    /// without a fresh command) integrated over it, the truth published and recorded as held and
+    /// skipped, counted as a miss that is the plant's (an overrun).
     fn skip(&mut self, j: u64, traj: &Trajectory) -> Result<(), Ending> {
         let t = j as f64 * self.p.h;
         let y = self.v.sample(j, t);
         self.c.misses += 1;
         self.c.skipped += 1;
         self.c.overruns += 1;
+        // Blame is the plant's, but safety counts every tick without a fresh command: a held
+        // torque flown through a long stall would flip the vehicle before any failsafe.
+        self.consecutive += 1;
+        if self.consecutive >= self.p.after_misses && !self.in_failsafe {
+            self.enter_failsafe(j, Cause::Misses);
+        }
         let mut flags = FLAG_HELD | FLAG_SKIPPED;
         if self.in_failsafe {
             self.c.fs_ticks += 1;
