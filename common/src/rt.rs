@@ -40,7 +40,8 @@ pub fn thread_cpu_ns() -> u64 {
 
 /// The margin of a deadline-aware wait: a sleep ends this long before the due time and the
 /// rest is spun. It adapts to the measured wake-up lateness of the sleeps, inside
-/// [`min_ns`, `max_ns`]: up at once to twice a late wake, down by 1/64 a wake.
+/// [`min_ns`, `max_ns`]: up at once to twice a late wake, down by 1/256 a wake (halved in
+/// ~180 wakes: a VM whose wake-ups are late one tick in ten keeps its margin).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WakeMargin {
     cur_ns: u64,
@@ -65,7 +66,7 @@ impl WakeMargin {
     #[inline]
     pub fn observe(&mut self, late_ns: u64) {
         let up = late_ns.saturating_mul(2);
-        let down = self.cur_ns.saturating_sub((self.cur_ns / 64).max(1));
+        let down = self.cur_ns.saturating_sub((self.cur_ns / 256).max(1));
         self.cur_ns = up.max(down).clamp(self.min_ns, self.max_ns);
     }
 
@@ -525,14 +526,14 @@ mod tests {
     fn the_wake_margin_stays_in_its_bounds_grows_at_once_and_shrinks_slowly() {
         let mut m = WakeMargin::new(30_000, 300_000);
         assert_eq!(m.ns(), 300_000, "starts cautious");
-        for _ in 0..10_000 {
+        for _ in 0..100_000 {
             m.observe(0);
         }
         assert_eq!(m.ns(), 30_000, "on time for long: the floor");
         m.observe(70_000);
         assert_eq!(m.ns(), 140_000, "a late wake: twice it, at once");
         m.observe(0);
-        assert_eq!(m.ns(), 140_000 - 140_000 / 64, "then down by 1/64 a wake");
+        assert_eq!(m.ns(), 140_000 - 140_000 / 256, "then down by 1/256 a wake");
         m.observe(u64::MAX);
         assert_eq!(m.ns(), 300_000, "never above the ceiling");
         let mut r = WakeMargin::new(9, 3);
@@ -540,7 +541,7 @@ mod tests {
         for _ in 0..100 {
             r.observe(1);
         }
-        assert_eq!(r.ns(), 3, "and down to 3, even in steps smaller than 1/64");
+        assert_eq!(r.ns(), 3, "and down to 3, even in steps smaller than 1/256");
     }
 
     #[test]
