@@ -164,7 +164,9 @@ fn fly_with_its_controller_killed_writes_the_report_the_trace_and_the_plants_out
     assert_eq!(trace.lines().count(), 4001 + 1, "one row per tick, after the header");
     let counts = mcap_counts(&out.join("trace.mcap"));
     assert_eq!(counts.get("/truth"), Some(&4001), "{counts:?}");
-    assert_eq!(counts.get("/sample"), Some(&4001), "{counts:?}");
+    // A tick the plant skipped (its own stall, bounded lag) published no sample.
+    let skipped = json(&out.join("report.json"))["plant"]["skipped_ticks"].as_u64().unwrap();
+    assert_eq!(counts.get("/sample"), Some(&(4001 - skipped)), "{counts:?}");
     for stem in [
         "fig5_x",
         "fig6_z",

@@ -237,3 +237,42 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
     assert_eq!(r.allocations_in_loop, 0, "skipping allocates nothing");
     assert_eq!(r.publish_lateness.count, r.ticks - r.skipped_ticks, "one publication per tick not skipped");
 }
+
+#[test]
+fn a_recorded_run_is_a_vehicle_a_controller_replays_against_command_for_command() {
+    let cfg = cfg(&["sim.duration=2.0"]);
+    let fly_on = |vehicle: &mut dyn FnMut(&mut InProcess<AnyController>) -> clock_master::MasterRun, kind| {
+        let mut link = InProcess::new(AnyController::of_kind(&cfg, kind).unwrap(), &cfg, 0);
+        vehicle(&mut link)
+    };
+    let mut p = Params::from_config(&cfg);
+    p.realtime = false;
+    let gauges = LoopGauges::default();
+    let live = fly_on(
+        &mut |l| clock_master::run(l, &mut SimVehicle::new(&cfg), p, &cfg, &gauges, Default::default()).unwrap(),
+        ControllerKind::Aibc,
+    );
+    assert_eq!(live.record.len(), 2001);
+    let replay = |kind| {
+        fly_on(
+            &mut |l| {
+                let mut v = plant_proc::lockstep::RecordedVehicle::new(live.record.clone());
+                clock_master::run(l, &mut v, p, &cfg, &gauges, Default::default()).unwrap()
+            },
+            kind,
+        )
+    };
+    let same = replay(ControllerKind::Aibc);
+    assert_eq!(same.result.ticks, 2001);
+    let bits = |c: &Command| [c.omega1, c.omega2, c.f, c.m, c.phi1, c.phi2, c.z1, c.z2].map(f64::to_bits);
+    for (a, b) in live.record.iter().zip(&same.record) {
+        assert_eq!(a.command.header.tick, b.command.header.tick);
+        assert_eq!(bits(&a.command), bits(&b.command), "tick {}", a.command.header.tick);
+        assert_eq!(a.truth.x.to_bits(), b.truth.x.to_bits(), "the truth is the record's");
+    }
+    assert_eq!(same.result.metrics, live.result.metrics, "and so are the metrics");
+    // Another law against the same record answers otherwise, and the replay says where.
+    let other = replay(ControllerKind::Cpid);
+    let first = live.record.iter().zip(&other.record).position(|(a, b)| bits(&a.command) != bits(&b.command));
+    assert!(first.is_some(), "CPID answers a recorded AIBC flight differently");
+}

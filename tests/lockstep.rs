@@ -92,7 +92,9 @@ fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
             assert!(r["latency_ns"][h][p].is_u64(), "{h}.{p}");
         }
     }
-    assert_eq!(r["latency_ns"]["wake_lateness"]["count"].as_u64().unwrap(), ticks);
+    // One wake-up per tick the plant did not skip (its own stalls under load: bounded lag).
+    let skipped = r["plant"]["skipped_ticks"].as_u64().unwrap();
+    assert_eq!(r["latency_ns"]["wake_lateness"]["count"].as_u64().unwrap(), ticks - skipped);
     assert_eq!(r["latency_ns"]["round_trip"]["count"].as_u64().unwrap(), on_time);
     for k in ["controller", "pace", "wait", "rmse_x", "rmse_z", "stale_commands"] {
         assert!(!r[k].is_null(), "{k}");

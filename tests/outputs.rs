@@ -84,9 +84,11 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
     }
     let r = json(&out.join("report.json"));
     let on_time = r["on_time"].as_u64().unwrap();
-    assert_eq!(counts["/sample"], 1000);
+    // A tick the plant skipped (its own stall, bounded lag) published no sample: only its truth.
+    let skipped = r["plant"]["skipped_ticks"].as_u64().unwrap();
+    assert_eq!(counts["/sample"], 1000 - skipped);
     assert_eq!(counts["/truth"], 1000);
-    assert_eq!(counts["/latency"], 1000);
+    assert_eq!(counts["/latency"], 1000 - skipped);
     assert_eq!(counts["/command"], on_time, "one command per tick that had one");
 }
 

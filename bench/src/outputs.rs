@@ -211,8 +211,10 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], h: f64) -> Result<()> {
         ];
         let stamps = [s.header.stamp_ns, c.header.stamp_ns, tr.header.stamp_ns, s.header.stamp_ns];
         for (j, m) in msgs.iter().enumerate() {
-            // A missed tick has no command: skip the empty record rather than log zeros.
-            if j == 1 && c.header.version == 0 {
+            // A missed tick has no command: skip the empty record rather than log zeros. A skipped
+            // tick published no sample (and has no latencies): only its truth is logged.
+            let skipped = tr.header.flags & common::wire::FLAG_SKIPPED != 0;
+            if (j == 1 && c.header.version == 0) || (skipped && j != 2) {
                 continue;
             }
             write_message(&mut w, ids[j], seq, log_time, stamps[j], m)?;

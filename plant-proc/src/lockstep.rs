@@ -105,6 +105,68 @@ impl Vehicle for SimVehicle {
     }
 }
 
+/// A recorded run as the clock master's vehicle: the samples a plant published, tick by tick,
+/// with the truth it recorded. Whatever the controller answers is judged, counted and recorded
+/// as in a live run, so a controller can be replayed against a run and compared command by
+/// command (the truth does not react: it is the record's).
+pub struct RecordedVehicle {
+    records: Vec<common::record::PlantRecord>,
+}
+
+impl RecordedVehicle {
+    /// Replays `records` (e.g. `plant_record.bin` of a run folder).
+    pub fn new(records: Vec<common::record::PlantRecord>) -> Self {
+        Self { records }
+    }
+}
+
+impl Vehicle for RecordedVehicle {
+    type Frame = ();
+    type Error = Infallible;
+
+    fn policy(&self) -> Policy {
+        // The record flew its own failsafe; a replay never skips and never stops early.
+        Policy {
+            failsafe: FailsafeKind::Recover,
+            dead_peer_ends_run: false,
+            stop_on_divergence: false,
+            skip_when_behind: false,
+        }
+    }
+
+    fn ticks(&self) -> Option<u64> {
+        Some(self.records.len() as u64)
+    }
+
+    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
+        Ok(true)
+    }
+
+    fn sample(&mut self, k: u64, _t: f64) -> State {
+        self.records.get(k as usize).map_or_else(State::default, |r| r.sample.state())
+    }
+
+    fn failsafe(&mut self, _k: u64, _cause: Cause) {}
+
+    fn actuate(&mut self, k: u64, _t: f64, _h: f64, _a: &Actuation) -> Result<Applied<()>, Infallible> {
+        let Some(r) = self.records.get(k as usize) else {
+            return Ok(Applied { omega: [0.0; 2], wrench: common::Wrench { f: 0.0, m: 0.0 }, truth: None, frame: () });
+        };
+        let t = &r.truth;
+        let truth = State { x: t.x, z: t.z, theta: t.theta, xdot: t.xdot, zdot: t.zdot, thetadot: t.thetadot };
+        Ok(Applied {
+            omega: [t.omega1, t.omega2],
+            wrench: common::Wrench { f: t.f, m: t.m },
+            truth: Some(truth),
+            frame: (),
+        })
+    }
+
+    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
+        Ok(())
+    }
+}
+
 /// Runs the plant for the config's ticks on `opts.instance` (iceoryx2).
 pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> Result<PlantRun, PlantError> {
     let stop = || common::signals::received().is_some();
