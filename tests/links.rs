@@ -17,15 +17,73 @@ use common::wire::{Command, Sample};
 use ctrl_proc::AnyController;
 use plant_proc::lockstep::SimVehicle;
 
-#[global_allocator]
-static ALLOC: common::alloc_count::Counting = common::alloc_count::Counting;
+/// Counts (into `common::alloc_count`, which the loop reads) only the allocations of a thread
+/// that measures: the test harness's own threads print and allocate while a loaded machine
+/// runs the tests, and must not be booked to the loop.
+struct MeasuredThreads;
 
-/// The allocation counter is process-wide: tests that read it run one at a time.
+thread_local! {
+    static MEASURED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn measured() -> bool {
+    MEASURED.try_with(|m| m.get()).unwrap_or(false)
+}
+
+// SAFETY: every call goes to the system allocator, through the counting one when measured.
+unsafe impl std::alloc::GlobalAlloc for MeasuredThreads {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        if measured() {
+            common::alloc_count::Counting.alloc(l)
+        } else {
+            std::alloc::System.alloc(l)
+        }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        std::alloc::System.dealloc(p, l)
+    }
+    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
+        if measured() {
+            common::alloc_count::Counting.alloc_zeroed(l)
+        } else {
+            std::alloc::System.alloc_zeroed(l)
+        }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, n: usize) -> *mut u8 {
+        if measured() {
+            common::alloc_count::Counting.realloc(p, l, n)
+        } else {
+            std::alloc::System.realloc(p, l, n)
+        }
+    }
+}
+
+#[global_allocator]
+static ALLOC: MeasuredThreads = MeasuredThreads;
+
+/// Tests that read the counter run one at a time, each on a thread that measures.
 static COUNTING: Mutex<()> = Mutex::new(());
+
+/// Takes the counter for this test and counts this thread's allocations.
+fn counting() -> std::sync::MutexGuard<'static, ()> {
+    let g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    MEASURED.with(|m| m.set(true));
+    g
+}
 
 fn cfg(sets: &[&str]) -> Config {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     Config::from_toml_str_with("", &sets).unwrap()
+}
+
+#[test]
+fn the_counter_sees_an_allocation_of_a_measuring_thread() {
+    // The instrument itself must work, or the zero counts below prove nothing.
+    let _g = counting();
+    let before = common::alloc_count::allocations();
+    let v: Vec<u8> = Vec::with_capacity(16);
+    std::hint::black_box(&v);
+    assert!(common::alloc_count::allocations() > before);
 }
 
 /// The in-process link with a controller that goes quiet (and whose process is gone) for the
@@ -62,7 +120,7 @@ impl<C: common::control::Controller> PlantEnd for Muted<C> {}
 
 #[test]
 fn the_clock_master_allocates_nothing_per_tick_through_misses_failsafe_and_a_dead_peer() {
-    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = counting();
     // No skipping here (a loaded host could make the plant lag): this test counts misses exactly.
     let cfg = cfg(&[
         "sim.duration=2.0",
@@ -94,7 +152,7 @@ fn the_clock_master_allocates_nothing_per_tick_through_misses_failsafe_and_a_dea
 
 #[test]
 fn the_in_process_flight_allocates_nothing_per_tick() {
-    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = counting();
     let cfg = cfg(&["sim.duration=3.0"]);
     for kind in ControllerKind::ALL {
         let ctrl = AnyController::of_kind(&cfg, kind).unwrap();
@@ -145,7 +203,7 @@ fn fly_over<S: Dgram + Send + 'static>(plant: S, ctrl: S, cfg: &Config) -> Vec<c
 
 #[test]
 fn the_same_loops_over_unix_datagrams_and_udp_fly_the_in_process_flight_bit_for_bit() {
-    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = counting();
     let cfg = cfg(&["sim.duration=1.5"]);
     for kind in ControllerKind::ALL {
         let mut c = cfg.clone();
@@ -203,7 +261,7 @@ impl common::clock_master::Vehicle for Stalling {
 
 #[test]
 fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames_itself() {
-    let _g = COUNTING.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = counting();
     let cfg = cfg(&["sim.duration=1.0", "lockstep.pace=realtime", "lockstep.max_lag_ticks=5"]);
     let ctrl = AnyController::from_config(&cfg).unwrap();
     let mut link = InProcess::new(ctrl, &cfg, 0);
