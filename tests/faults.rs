@@ -450,8 +450,11 @@ mod foreign {
 
     pub fn node(inst: &str) -> Node<ipc::Service> {
         set_log_level(LogLevel::Error);
+        // A foreign program in quadstep's domain (this user's root and prefix, as PROTOCOL.md says).
+        common::domain::Domain::of_this_user().prepare().unwrap();
         NodeBuilder::new()
             .name(&NodeName::new(&format!("foreign-{inst}")).unwrap())
+            .config(&common::transport::iceoryx_config().unwrap())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .unwrap()

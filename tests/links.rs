@@ -129,7 +129,7 @@ fn the_clock_master_allocates_nothing_per_tick_through_misses_failsafe_and_a_dea
         "lockstep.max_lag_ticks=1000000",
     ]);
     let ctrl = AnyController::from_config(&cfg).unwrap();
-    let mut link = Muted { inner: InProcess::new(ctrl, &cfg, 0), mute: 500..1500, tick: 0 };
+    let mut link = Muted { inner: InProcess::new(ctrl, 0), mute: 500..1500, tick: 0 };
     let mut vehicle = SimVehicle::new(&cfg);
     let gauges = LoopGauges::default();
     let p = Params::from_config(&cfg);
@@ -156,7 +156,7 @@ fn the_in_process_flight_allocates_nothing_per_tick() {
     let cfg = cfg(&["sim.duration=3.0"]);
     for kind in ControllerKind::ALL {
         let ctrl = AnyController::of_kind(&cfg, kind).unwrap();
-        let mut link = InProcess::new(ctrl, &cfg, cfg.sim.ticks() as usize);
+        let mut link = InProcess::new(ctrl, cfg.sim.ticks() as usize);
         let mut vehicle = SimVehicle::new(&cfg);
         let mut p = Params::from_config(&cfg);
         p.realtime = false;
@@ -264,7 +264,7 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
     let _g = counting();
     let cfg = cfg(&["sim.duration=1.0", "lockstep.pace=realtime", "lockstep.max_lag_ticks=5"]);
     let ctrl = AnyController::from_config(&cfg).unwrap();
-    let mut link = InProcess::new(ctrl, &cfg, 0);
+    let mut link = InProcess::new(ctrl, 0);
     let mut vehicle = Stalling { inner: SimVehicle::new(&cfg), at: 300, stall: Duration::from_millis(40) };
     let run = clock_master::run(
         &mut link,
@@ -300,7 +300,7 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
 fn a_recorded_run_is_a_vehicle_a_controller_replays_against_command_for_command() {
     let cfg = cfg(&["sim.duration=2.0"]);
     let fly_on = |vehicle: &mut dyn FnMut(&mut InProcess<AnyController>) -> clock_master::MasterRun, kind| {
-        let mut link = InProcess::new(AnyController::of_kind(&cfg, kind).unwrap(), &cfg, 0);
+        let mut link = InProcess::new(AnyController::of_kind(&cfg, kind).unwrap(), 0);
         vehicle(&mut link)
     };
     let mut p = Params::from_config(&cfg);

@@ -78,6 +78,49 @@ enum Cmd {
     Ctrl(ctrl_proc::cli::CtrlArgs),
     /// Fly in-process and print the Table 3 analogue beside the paper's numbers.
     Sim(SimArgs),
+    /// Play the plant against the controller that joins INSTANCE and check every rule of PROTOCOL.md.
+    Conform(ConformArgs),
+}
+
+#[derive(Args)]
+struct ConformArgs {
+    /// The iceoryx2 instance your controller joins (services quadstep/<instance>/…).
+    #[arg(long)]
+    instance: String,
+    /// Free pace (every tick waited for) or real-time pace (the budget judged too).
+    #[arg(long, value_enum, default_value_t = Pace::Free)]
+    pace: Pace,
+    /// Ticks to fly.
+    #[arg(long, default_value_t = 2001, value_parser = clap::value_parser!(u64).range(20..=10_000_000))]
+    ticks: u64,
+    /// Seconds to wait for a controller to join.
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=600))]
+    wait: u64,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
+    let o = crate::conform::ConformOptions {
+        instance: a.instance,
+        pace: a.pace,
+        ticks: a.ticks,
+        startup: std::time::Duration::from_secs(a.wait),
+    };
+    eprintln!(
+        "quadstep conform: playing the plant on instance `{}` ({} pace, {} ticks); start your controller on it",
+        o.instance,
+        if o.pace == Pace::Free { "free" } else { "real-time" },
+        o.ticks
+    );
+    let r = crate::conform::conform(&o)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", r.table());
+    }
+    Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(common::run::EXIT_OTHER) })
 }
 
 #[derive(Args)]
@@ -441,6 +484,7 @@ pub fn main() -> ExitCode {
         Cmd::Sim(a) => sim(a).map(|_| ExitCode::SUCCESS),
         Cmd::Fly(a) => fly_cmd(a),
         Cmd::Replay { dir, json } => replay_cmd(&dir, json),
+        Cmd::Conform(a) => conform_cmd(a),
         Cmd::Compare(a) => compare_cmd(a),
         Cmd::Soak(a) => soak_cmd(a),
         Cmd::Bench(a) => crate::benchmarks::main(&a),

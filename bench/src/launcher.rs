@@ -595,6 +595,7 @@ impl Proc {
             .arg(config)
             .arg("--out")
             .arg(out)
+            .arg("--quiet")
             .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting the {role} process"))?;

@@ -46,7 +46,7 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
     let recs: Vec<CtrlRecord> = common::record::read(&dir.join("ctrl_record.bin"))
         .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
     // The per-sample step of the controller loop itself, as the controller process ran it.
-    let mut resp = Responder::new(AnyController::from_config(&cfg)?, &cfg);
+    let mut resp = Responder::new(AnyController::from_config(&cfg)?);
     for (i, r) in recs.iter().enumerate() {
         let k = r.sample.header.tick;
         let (c, _) = resp.answer(&r.sample, 0, || 0);

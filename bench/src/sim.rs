@@ -48,7 +48,7 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
     let ctrl = AnyController::of_kind(cfg, kind)?;
     let ticks = cfg.sim.ticks() as usize;
     let keep_telemetry = if keep == Keep::TraceAndTelemetry { ticks } else { 0 };
-    let mut link = InProcess::new(ctrl, cfg, keep_telemetry);
+    let mut link = InProcess::new(ctrl, keep_telemetry);
     let mut vehicle = SimVehicle::new(cfg);
     let mut p = Params::from_config(cfg);
     p.realtime = false;

@@ -373,10 +373,13 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.wake.record(woke_late);
         }
         let t = k as f64 * self.p.h;
-        let xz_d = traj.position_at(t);
+        // The reference the harness flies travels in the sample (PROTOCOL.md §3): no controller
+        // re-implements the pre-filter; the metrics use the very same numbers.
+        let r = traj.at(t);
+        let xz_d = (r.x.p, r.z.p);
         let y = self.v.sample(k, t);
         let sent = stamp::<L>();
-        let sample = Sample::of(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y);
+        let sample = Sample::new(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y, &r);
         if let Err(e) = self.link.send(sample) {
             self.transport_error = Some(crate::run::error_chain(&e));
             return Err((Ending::TransportFailed, false));
@@ -562,8 +565,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         if self.act.at_limit(applied.omega[0]) || self.act.at_limit(applied.omega[1]) {
             flags |= FLAG_SATURATED;
         }
-        let sample = Sample::of(Header::new(j, flags, 0), &y);
-        if self.publish(j, flags, sample, None, 0, 0, traj.position_at(t), &applied) {
+        let r = traj.at(t);
+        let sample = Sample::new(Header::new(j, flags, 0), &y, &r);
+        if self.publish(j, flags, sample, None, 0, 0, (r.x.p, r.z.p), &applied) {
             return Err(Ending::Diverged);
         }
         Ok(())

@@ -4,7 +4,6 @@
 //! It lives in `common` so that the one controller loop (`controller_loop`) and the
 //! in-process link can drive any law; the laws themselves are in `ctrl-proc`.
 
-use crate::config::ControllerKind;
 use crate::wire::{Command, Header, FLAG_SATURATED};
 use crate::{Reference, State};
 
@@ -76,6 +75,8 @@ impl ControlOutput {
 pub trait Controller {
     /// One control update from a measured sample and the reference at the sample's time.
     fn update(&mut self, y: &State, r: &Reference) -> ControlOutput;
-    /// Which law this is.
-    fn kind(&self) -> ControllerKind;
+    /// The law's name in results and logs (the paper's laws: `cpid`, `ibc`, `aibc`).
+    fn name(&self) -> &'static str {
+        "custom"
+    }
 }

@@ -15,21 +15,18 @@ use crate::record::CtrlRecord;
 use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
 use crate::run::{CtrlResult, Ending};
 use crate::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
-use crate::Trajectory;
 
-/// The per-sample step of every controller end: reference at the sample's time, control
-/// update, the wire command.
+/// The per-sample step of every controller end: the sample's state and reference in, control
+/// update, the wire command out.
 #[derive(Debug, Clone)]
 pub struct Responder<C> {
     ctrl: C,
-    traj: Trajectory,
-    h: f64,
 }
 
 impl<C: Controller> Responder<C> {
-    /// A controller flying the config's trajectory at the config's h.
-    pub fn new(ctrl: C, cfg: &Config) -> Self {
-        Self { ctrl, traj: Trajectory::from_config(&cfg.trajectory), h: cfg.sim.h }
+    /// A controller answering samples (the reference comes with each one, PROTOCOL.md §3).
+    pub fn new(ctrl: C) -> Self {
+        Self { ctrl }
     }
 
     /// The command answering `sample` (received at `received_ns`), stamped by `clock` after
@@ -37,7 +34,7 @@ impl<C: Controller> Responder<C> {
     #[inline]
     pub fn answer(&mut self, sample: &Sample, received_ns: u64, clock: impl Fn() -> u64) -> (Command, ControlOutput) {
         let k = sample.header.tick;
-        let r = self.traj.at(k as f64 * self.h);
+        let r = sample.reference();
         let out = self.ctrl.update(&sample.state(), &r);
         let now = clock();
         (out.command(k, &r, now, now.saturating_sub(received_ns)), out)
@@ -103,6 +100,7 @@ pub struct CtrlRun {
 impl CtrlRun {
     /// Writes `ctrl.json`, `ctrl_record.bin`, `compute.hgrm` and `one_way.hgrm` into `dir`.
     pub fn write_outputs(&self, dir: &std::path::Path) -> std::io::Result<()> {
+        std::fs::create_dir_all(dir)?;
         crate::run::write_json(&dir.join("ctrl.json"), &self.result)?;
         crate::record::write(&dir.join("ctrl_record.bin"), &self.record)?;
         self.compute.write_hgrm(&dir.join("compute.hgrm"))?;
@@ -233,7 +231,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
     inject: Option<Inject>,
     granted: Granted,
 ) -> CtrlRun {
-    let mut resp = Responder::new(ctrl, cfg);
+    let mut resp = Responder::new(ctrl);
     let l = &cfg.lockstep;
     let realtime = l.pace == crate::config::Pace::Realtime;
     let mut lp = Loop {
@@ -344,9 +342,6 @@ mod wait_tests {
     impl Controller for Hover {
         fn update(&mut self, _y: &crate::State, _r: &crate::Reference) -> ControlOutput {
             ControlOutput { omega1: 1500.0, omega2: 1500.0, ..Default::default() }
-        }
-        fn kind(&self) -> crate::config::ControllerKind {
-            crate::config::ControllerKind::Aibc
         }
     }
 

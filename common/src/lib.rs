@@ -13,6 +13,7 @@ pub mod clock_master;
 pub mod config;
 pub mod control;
 pub mod controller_loop;
+pub mod domain;
 pub mod judge;
 pub mod link;
 pub mod lyapunov;

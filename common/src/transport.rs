@@ -16,11 +16,13 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::Path as IoxPath;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, PROTOCOL_VERSION};
+use crate::domain::Domain;
+use crate::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, VehicleInfo, PROTOCOL_VERSION};
 
 /// Declares the wire messages shareable through iceoryx2 under their explicit type names (the
 /// names are part of the contract: without them iceoryx2 derives one from the Rust path, and two
@@ -44,6 +46,7 @@ zero_copy_send!(
     Command => "quadstep::Command",
     Truth => "quadstep::Truth",
     Hello => "quadstep::Hello",
+    VehicleInfo => "quadstep::Vehicle",
 );
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
@@ -146,19 +149,24 @@ pub enum TransportError {
         /// Peer message sizes.
         their_sizes: [u32; 3],
     },
-    /// iceoryx2's shared directory belongs to another user: the loop would be reachable by, or
-    /// unreachable to, someone else.
+    /// This user's iceoryx2 domain is not safe to use (another user owns or can write part of it).
+    #[error(transparent)]
+    Domain(#[from] crate::domain::DomainError),
+    /// The plant greeted but published no vehicle description in time.
     #[error(
-        "{path} belongs to uid {owner}, this process runs as uid {me}: iceoryx2 resources of another user; \
-         run both processes as uid {owner}, or (if that user's runs are over) remove {path} and /dev/shm/iox2_*"
+        "the plant on instance `{instance}` greeted but published no vehicle description (quadstep/{instance}/vehicle)"
     )]
-    ForeignOwner {
-        /// The path checked.
-        path: String,
-        /// Its owner.
-        owner: u32,
-        /// Our effective uid.
-        me: u32,
+    NoVehicle {
+        /// The instance.
+        instance: String,
+    },
+    /// The plant's vehicle description is of another protocol version.
+    #[error("the plant's vehicle description on instance `{instance}` is of protocol v{theirs}, this build speaks v2")]
+    VehicleVersion {
+        /// The instance.
+        instance: String,
+        /// Its version.
+        theirs: u32,
     },
     /// A socket call failed (the datagram links of the benchmarks).
     #[error("socket {what} failed")]
@@ -198,9 +206,20 @@ fn iox_why<'a, E: std::error::Error + Send + Sync + 'static>(
     move |e| TransportError::Iceoryx { what, service: service.to_string(), why: Some(why), source: Box::new(e) }
 }
 
-/// The iceoryx2 config built in code: defaults, nothing read from disk.
-pub fn iceoryx_config() -> Config {
-    Config::default()
+/// The iceoryx2 config built in code, nothing read from disk: iceoryx2's defaults but for the
+/// root directory and the prefix, which are this user's own ([`crate::domain`]).
+pub fn iceoryx_config() -> Result<Config, TransportError> {
+    iceoryx_config_for(&Domain::of_this_user())
+}
+
+/// The iceoryx2 config of a [`Domain`]: its root directory and its prefix.
+pub fn iceoryx_config_for(d: &Domain) -> Result<Config, TransportError> {
+    let root = d.root.display().to_string();
+    let mut cfg = Config::default();
+    let path = IoxPath::new(root.as_bytes()).map_err(|e| iox("root directory", &root)(e))?;
+    cfg.global.set_root_path(&path);
+    cfg.global.prefix = FileName::new(d.prefix.as_bytes()).map_err(|e| iox("prefix", &d.prefix)(e))?;
+    Ok(cfg)
 }
 
 /// Creates this process's node, after removing stale resources of dead nodes.
@@ -208,13 +227,17 @@ pub fn create_node(role: Role, instance: &str) -> Result<Node<Ipc>, TransportErr
     create_named_node(&role.node_name(instance), instance)
 }
 
+/// Creates a node in this user's domain: the domain is made safe first (directories 0700, the
+/// management segment owner-only, no segment of another user under our prefix) and checked again
+/// once iceoryx2 has created what it needs.
 fn create_named_node(name: &str, instance: &str) -> Result<Node<Ipc>, TransportError> {
     if !crate::wire::valid_instance(instance) {
         return Err(TransportError::BadInstance(instance.to_string()));
     }
-    check_ownership(ICEORYX_ROOT)?;
+    let domain = Domain::of_this_user();
+    domain.prepare()?;
     set_log_level(LogLevel::Error);
-    let cfg = iceoryx_config();
+    let cfg = iceoryx_config_for(&domain)?;
     let name = name.to_string();
     let node_name = NodeName::new(&name).map_err(|e| iox("node name", &name)(e))?;
     let node = NodeBuilder::new()
@@ -224,24 +247,9 @@ fn create_named_node(name: &str, instance: &str) -> Result<Node<Ipc>, TransportE
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| iox("create node", &name)(e))?;
+    domain.seal()?;
     remove_dead_nodes(&node);
     Ok(node)
-}
-
-/// iceoryx2's root directory with the default config.
-pub const ICEORYX_ROOT: &str = "/tmp/iceoryx2";
-
-/// Refuses to start when `path` (iceoryx2's root) exists and belongs to another user.
-pub fn check_ownership(path: &str) -> Result<(), TransportError> {
-    use std::os::unix::fs::MetadataExt;
-    if let Ok(m) = std::fs::metadata(path) {
-        // SAFETY: geteuid has no preconditions.
-        let me = unsafe { libc::geteuid() };
-        if m.uid() != me {
-            return Err(TransportError::ForeignOwner { path: path.to_string(), owner: m.uid(), me });
-        }
-    }
-    Ok(())
 }
 
 /// Removes the resources of every dead iceoryx2 node (a crashed earlier run); returns how many.
@@ -364,7 +372,7 @@ fn explain_pubsub(q: &PubSubQos, e: &PublishSubscribeOpenOrCreateError) -> Strin
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => match o {
             O::IncompatibleTypes => format!(
                 "the existing service carries another payload type or size than this build's (type names \
-                 quadstep::Sample/Command/Truth/Hello of 72/112/120/24 bytes); {other}"
+                 quadstep::Sample/Command/Truth/Hello/Vehicle of 152/112/120/24/176 bytes); {other}"
             ),
             O::DoesNotSupportRequestedMinBufferSize => {
                 format!("its subscriber buffer is smaller than the {} samples we need; {other}", q.buffer)
@@ -453,6 +461,12 @@ pub struct IoxLink<Tx: Debug + ZeroCopySend + 'static, Rx: Debug + ZeroCopySend 
     hello_pub: Publisher<Ipc, Hello, ()>,
     hello_sub: Subscriber<Ipc, Hello, ()>,
     truth: Option<Publisher<Ipc, Truth, ()>>,
+    /// The plant's publisher of its vehicle description (history 1); none on the controller.
+    vehicle_pub: Option<Publisher<Ipc, VehicleInfo, ()>>,
+    /// The vehicle description: the plant's own, or what the controller received.
+    vehicle: VehicleInfo,
+    /// The controller's subscriber of the description, kept for the run (the plant counts it).
+    _vehicle_sub: Option<Subscriber<Ipc, VehicleInfo, ()>>,
     ours: Hello,
     peer: Hello,
     identity: PeerIdentity,
@@ -489,18 +503,32 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     /// peer's receive ports are there.
     ///
     /// `version` is this build's [`PROTOCOL_VERSION`] except in tests of the refusal.
+    #[allow(clippy::too_many_arguments)]
     fn connect(
         role: Role,
         node_name: &str,
         instance: &str,
         (tx_name, rx_name): (&str, &str),
         version: u32,
+        vehicle: Option<&VehicleInfo>,
         timeout: Duration,
         stop: &dyn Fn() -> bool,
     ) -> Result<Self, TransportError> {
         let deadline = std::time::Instant::now() + timeout;
         let node = create_named_node(node_name, instance)?;
         let names = ServiceNames::new(instance);
+        // 0. The plant's vehicle description, published before its greeting: a controller that
+        // sees the greeting finds the description in the service's history.
+        let vehicle_pub = match vehicle {
+            Some(v) => Some(publish_vehicle(&node, &names.vehicle, v)?),
+            None => None,
+        };
+        let refresh = |hello_pub: &Publisher<Ipc, Hello, ()>| {
+            let _ = hello_pub.update_connections();
+            if let Some(p) = &vehicle_pub {
+                let _ = p.update_connections();
+            }
+        };
         let (our_hello, their_hello) = match role {
             Role::Plant => (&names.hello_plant, &names.hello_ctrl),
             Role::Ctrl => (&names.hello_ctrl, &names.hello_plant),
@@ -515,7 +543,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         // or layout is refused by name here, never by an opaque type error of the data services.
         let peer = poll_until(deadline, stop, || {
             // Delivers our history (the hello) to a peer that subscribed after we sent it.
-            let _ = hello_pub.update_connections();
+            refresh(&hello_pub);
             receive_greeting(&hello_sub, their_hello)
         })?
         .ok_or_else(timed_out)?;
@@ -523,6 +551,15 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             linger_until_gone(&hello_pub, peer.pid, stop);
             return Err(e);
         }
+        // 1b. The controller reads the vehicle it flies (only after the greetings matched: a
+        // peer of version 1 has no such service).
+        let (vehicle, vehicle_sub) = match vehicle {
+            Some(v) => (*v, None),
+            None => {
+                let (v, sub) = receive_vehicle(&node, instance, &names.vehicle, deadline, stop)?;
+                (v, Some(sub))
+            }
+        };
         // 2. The data services and our ports, receive side first so the peer sees our subscriber.
         let data = PubSubQos::with_history(0);
         let tx_service = pubsub::<Tx>(&node, tx_name, data)?;
@@ -550,7 +587,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         };
         // 3. The peer's receive ports on our send direction.
         poll_until(deadline, stop, || {
-            let _ = hello_pub.update_connections();
+            refresh(&hello_pub);
             let ready = tx_service.dynamic_config().number_of_subscribers() >= 1
                 && tx_event.dynamic_config().number_of_listeners() >= 1;
             Ok(ready.then_some(()))
@@ -568,6 +605,9 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             hello_pub,
             hello_sub,
             truth,
+            vehicle_pub,
+            vehicle,
+            _vehicle_sub: vehicle_sub,
             ours,
             identity: PeerIdentity::of(peer.pid),
             peer,
@@ -577,6 +617,22 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     /// The peer's greeting (its version, pid and message sizes).
     pub fn peer_hello(&self) -> Hello {
         self.peer
+    }
+
+    /// How many subscribers the plant's vehicle description has (0 on the controller's end).
+    pub fn vehicle_readers(&self) -> usize {
+        // The service of our own publisher: its dynamic config counts the subscribers.
+        if self.vehicle_pub.is_none() {
+            return 0;
+        }
+        let name = ServiceNames::new(&self.instance).vehicle;
+        pubsub::<VehicleInfo>(&self.node, &name, PubSubQos::with_history(1))
+            .map_or(0, |s| s.dynamic_config().number_of_subscribers())
+    }
+
+    /// The vehicle description: the one the plant published, or the one the controller received.
+    pub fn vehicle(&self) -> VehicleInfo {
+        self.vehicle
     }
 
     /// This process's iceoryx2 node.
@@ -610,6 +666,9 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     #[inline]
     pub fn refresh_greeting(&self) {
         let _ = self.hello_pub.update_connections();
+        if let Some(p) = &self.vehicle_pub {
+            let _ = p.update_connections();
+        }
     }
 
     /// Takes a new peer's greeting, if one arrived (a controller started again on this
@@ -687,6 +746,45 @@ fn greet(
     Ok((hello_pub, hello_sub, ours))
 }
 
+/// The plant's vehicle description on `name` (history 1, the greeting's settings), sent once.
+fn publish_vehicle(
+    node: &Node<Ipc>,
+    name: &str,
+    v: &VehicleInfo,
+) -> Result<Publisher<Ipc, VehicleInfo, ()>, TransportError> {
+    let p = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?
+        .publisher_builder()
+        .create()
+        .map_err(iox("create publisher", name))?;
+    p.send_copy(*v).map_err(iox("send vehicle", name))?;
+    Ok(p)
+}
+
+/// Waits for the plant's vehicle description on `name`; refuses one of another version. Returns
+/// the subscriber too: it is kept for the run.
+fn receive_vehicle(
+    node: &Node<Ipc>,
+    instance: &str,
+    name: &str,
+    deadline: std::time::Instant,
+    stop: &dyn Fn() -> bool,
+) -> Result<(VehicleInfo, Subscriber<Ipc, VehicleInfo, ()>), TransportError> {
+    let sub = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?
+        .subscriber_builder()
+        .create()
+        .map_err(iox("create subscriber", name))?;
+    let got = poll_until(deadline, stop, || match sub.receive() {
+        Ok(Some(v)) => Ok(Some(*v)),
+        Ok(None) => Ok(None),
+        Err(e) => Err(iox("receive vehicle", name)(e)),
+    })?
+    .ok_or_else(|| TransportError::NoVehicle { instance: instance.to_string() })?;
+    if got.version != PROTOCOL_VERSION {
+        return Err(TransportError::VehicleVersion { instance: instance.to_string(), theirs: got.version });
+    }
+    Ok((got, sub))
+}
+
 /// Stays until a refused peer has read our greeting and left (at most 2 s): our greeting lives
 /// only as long as our publisher, and the peer must be able to refuse us by name too instead
 /// of waiting for its start-up timeout.
@@ -710,7 +808,7 @@ fn receive_greeting(sub: &Subscriber<Ipc, Hello, ()>, name: &str) -> Result<Opti
 
 /// Refuses a peer whose greeting has another version or other message sizes, naming both.
 fn check_greeting(instance: &str, role: Role, ours: &Hello, h: &Hello) -> Result<(), TransportError> {
-    if h.version != ours.version || h.sizes != ours.sizes {
+    if h.version != ours.version || h.sizes != ours.sizes || h.vehicle_size != ours.vehicle_size {
         return Err(TransportError::VersionMismatch {
             instance: instance.to_string(),
             ours_role: role.name(),
@@ -726,10 +824,12 @@ fn check_greeting(instance: &str, role: Role, ours: &Hello, h: &Hello) -> Result
 }
 
 impl PlantLink {
-    /// Connects the plant's end of `instance` (greeting, version check, data services).
+    /// Connects the plant's end of `instance` (vehicle description, greeting, version check,
+    /// data services).
     pub fn connect_plant(
         instance: &str,
         version: u32,
+        vehicle: &VehicleInfo,
         timeout: Duration,
         stop: &dyn Fn() -> bool,
     ) -> Result<Self, TransportError> {
@@ -740,6 +840,7 @@ impl PlantLink {
             instance,
             (&n.sample, &n.command),
             version,
+            Some(vehicle),
             timeout,
             stop,
         )
@@ -769,6 +870,7 @@ impl CtrlLink {
             instance,
             (&n.command, &n.sample),
             version,
+            None,
             timeout,
             stop,
         )
@@ -784,7 +886,7 @@ impl CtrlLink {
         stop: &dyn Fn() -> bool,
     ) -> Result<Self, TransportError> {
         let n = ServiceNames::new(instance);
-        Self::connect(Role::Ctrl, node_name, instance, (&n.command, &n.sample), version, timeout, stop)
+        Self::connect(Role::Ctrl, node_name, instance, (&n.command, &n.sample), version, None, timeout, stop)
     }
 }
 
@@ -892,6 +994,22 @@ mod tests {
     use super::*;
 
     #[test]
+    fn iceoryx2_counts_nodes_in_the_management_segment_quadstep_made_owner_only() {
+        use std::os::unix::fs::MetadataExt;
+        let d = Domain::of_this_user();
+        d.prepare().unwrap();
+        let seg = d.mgmt_segment();
+        let counter = || u32::from_ne_bytes(std::fs::read(&seg).unwrap()[8..12].try_into().unwrap());
+        let before = counter();
+        let node = create_node(Role::Ctrl, &format!("t-mgmt-{}", std::process::id())).unwrap();
+        // Other tests may create nodes meanwhile: at least ours was counted, in this very file.
+        assert!(counter().wrapping_sub(before) >= 1, "iceoryx2 did not use {}", seg.display());
+        let m = std::fs::metadata(&seg).unwrap();
+        assert_eq!((m.uid(), m.mode() & 0o777), (crate::domain::euid(), 0o600));
+        drop(node);
+    }
+
+    #[test]
     fn the_wire_messages_carry_the_contract_type_names() {
         // SAFETY: `type_name` only returns a static string.
         let names = unsafe {
@@ -901,11 +1019,19 @@ mod tests {
                 <Command as ZeroCopySend>::type_name(),
                 <Truth as ZeroCopySend>::type_name(),
                 <Hello as ZeroCopySend>::type_name(),
+                <VehicleInfo as ZeroCopySend>::type_name(),
             ]
         };
         assert_eq!(
             names,
-            ["quadstep::Header", "quadstep::Sample", "quadstep::Command", "quadstep::Truth", "quadstep::Hello"]
+            [
+                "quadstep::Header",
+                "quadstep::Sample",
+                "quadstep::Command",
+                "quadstep::Truth",
+                "quadstep::Hello",
+                "quadstep::Vehicle"
+            ]
         );
     }
 }

@@ -76,6 +76,14 @@ impl Watcher {
     /// prints one line on stderr naming the tick, the reasons and the counts, then again at most
     /// once a second while it lasts. `who` prefixes the line (the process name).
     pub fn start(who: &'static str, gauges: Arc<LoopGauges>, quiet_ms: u64) -> Self {
+        Self::start_with_progress(who, gauges, quiet_ms, None)
+    }
+
+    /// As [`Watcher::start`], and when stderr is a terminal, a progress line (tick of `total`)
+    /// redrawn twice a second.
+    pub fn start_with_progress(who: &'static str, gauges: Arc<LoopGauges>, quiet_ms: u64, total: Option<u64>) -> Self {
+        use std::io::IsTerminal;
+        let progress = total.filter(|_| std::io::stderr().is_terminal());
         gauges.last_valid_ns.store(now_ns(), Relaxed);
         let g = gauges.clone();
         let thread = std::thread::Builder::new()
@@ -85,6 +93,7 @@ impl Watcher {
             .spawn(move || {
                 let mut said_at = 0u64;
                 let mut said = Rejections::default();
+                let mut drawn_at = 0u64;
                 // Whatever the thread's first steps allocate (thread-locals, the first sleep) is
                 // done before the loop starts counting: start() waits for this.
                 std::thread::sleep(Duration::from_millis(1));
@@ -106,6 +115,15 @@ impl Watcher {
                         said_at = now;
                         said = r;
                     }
+                    if let Some(total) = progress {
+                        if now - drawn_at > 500_000_000 {
+                            eprint!("\r{who}: tick {} of {total}, {} rejected   ", g.tick.load(Relaxed), r.total());
+                            drawn_at = now;
+                        }
+                    }
+                }
+                if progress.is_some() {
+                    eprintln!();
                 }
             })
             .ok();

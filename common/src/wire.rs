@@ -1,4 +1,4 @@
-//! Wire contract v1: the messages both processes (and any ESC bridge) exchange.
+//! Wire contract v2 (PROTOCOL.md): the messages both processes (and any ESC bridge) exchange.
 //!
 //! Every message is `#[repr(C)]`, fixed-size and pointer-free; `transport` (the one
 //! module that knows iceoryx2) declares each one `ZeroCopySend` under an explicit
@@ -10,7 +10,7 @@
 //! instead of an opaque type error.
 
 /// The protocol version of this build.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Header flag: the plant is in failsafe (commands are not being applied).
 pub const FLAG_FAILSAFE: u32 = 1 << 0;
@@ -63,6 +63,10 @@ pub struct Sample {
     pub zdot: f64,
     /// Measured θ̇ (rad/s).
     pub thetadot: f64,
+    /// The reference x_d at t = k·h and its first four time derivatives (m, m/s, …, m/s⁴).
+    pub x_ref: [f64; 5],
+    /// The reference z_d and its first four time derivatives.
+    pub z_ref: [f64; 5],
 }
 
 impl Sample {
@@ -78,9 +82,142 @@ impl Sample {
         }
     }
 
-    /// A sample of a measured state.
+    /// A sample of a measured state without a reference (STOP samples, benchmarks).
     pub fn of(header: Header, s: &crate::State) -> Self {
-        Self { header, x: s.x, z: s.z, theta: s.theta, xdot: s.xdot, zdot: s.zdot, thetadot: s.thetadot }
+        Self::new(header, s, &crate::Reference::default())
+    }
+
+    /// A sample of a measured state and the reference the plant's harness flies.
+    #[inline]
+    pub fn new(header: Header, s: &crate::State, r: &crate::Reference) -> Self {
+        let d = |a: &crate::prefilter::Reference1| [a.p, a.d1, a.d2, a.d3, a.d4];
+        Self {
+            header,
+            x: s.x,
+            z: s.z,
+            theta: s.theta,
+            xdot: s.xdot,
+            zdot: s.zdot,
+            thetadot: s.thetadot,
+            x_ref: d(&r.x),
+            z_ref: d(&r.z),
+        }
+    }
+
+    /// The reference it carries.
+    #[inline]
+    pub fn reference(&self) -> crate::Reference {
+        let d = |a: &[f64; 5]| crate::prefilter::Reference1 { p: a[0], d1: a[1], d2: a[2], d3: a[3], d4: a[4] };
+        crate::Reference { x: d(&self.x_ref), z: d(&self.z_ref) }
+    }
+}
+
+/// Vehicle flag: the plant runs at real-time pace (else free pace).
+pub const VEHICLE_REALTIME: u32 = 1 << 0;
+
+/// Plant → controller, once at start-up (history 1): the vehicle the controller is flying, so
+/// that it builds its law from the wire, not from a copy of the plant's configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+pub struct VehicleInfo {
+    /// Protocol version of the plant.
+    pub version: u32,
+    /// `VEHICLE_*` bits.
+    pub flags: u32,
+    /// Ticks the plant plans to run (0: until stopped).
+    pub ticks: u64,
+    /// Real-time pace: the answer is due this long after the sample's publication (ns); 0 at free pace.
+    pub budget_ns: u64,
+    /// Tick period h (s).
+    pub h: f64,
+    /// Mass m (kg).
+    pub m: f64,
+    /// Arm length L (m).
+    pub l: f64,
+    /// Moment of inertia J (kg·m²).
+    pub j: f64,
+    /// Thrust coefficient C_T (N/(rad/s)²).
+    pub c_t: f64,
+    /// Gravity g (m/s²).
+    pub g: f64,
+    /// Viscous drag C_dx (N/(m/s)).
+    pub c_dx: f64,
+    /// Viscous drag C_dz (N/(m/s)).
+    pub c_dz: f64,
+    /// Viscous drag C_dθ (N·m/(rad/s)).
+    pub c_dtheta: f64,
+    /// Lowest rotor speed accepted, Ω_idle (rad/s).
+    pub omega_min: f64,
+    /// Highest rotor speed accepted (rad/s).
+    pub omega_max: f64,
+    /// Least total thrust of the paper's law, (16) (N).
+    pub f_min: f64,
+    /// Most total thrust, (16) (N).
+    pub f_max: f64,
+    /// Sensor noise variance of x, z, θ, ẋ, ż, θ̇ in each sample.
+    pub noise_var: [f64; 6],
+}
+
+impl VehicleInfo {
+    /// The description of the vehicle a config flies.
+    pub fn from_config(cfg: &crate::Config) -> Self {
+        let p = &cfg.plant;
+        let act = crate::Actuator::new(p);
+        let realtime = cfg.lockstep.pace == crate::config::Pace::Realtime;
+        let n = &cfg.noise;
+        let (vt, va) = if n.enabled { (n.var_translation, n.var_attitude) } else { (0.0, 0.0) };
+        Self {
+            version: PROTOCOL_VERSION,
+            flags: if realtime { VEHICLE_REALTIME } else { 0 },
+            ticks: cfg.sim.ticks(),
+            budget_ns: if realtime { cfg.lockstep.budget_us * 1000 } else { 0 },
+            h: cfg.sim.h,
+            m: p.m,
+            l: p.l,
+            j: p.j,
+            c_t: p.c_t,
+            g: p.g,
+            c_dx: p.c_dx,
+            c_dz: p.c_dz,
+            c_dtheta: p.c_dtheta,
+            omega_min: act.omega_min,
+            omega_max: act.omega_max,
+            f_min: act.f_min,
+            f_max: act.f_max,
+            noise_var: [vt, vt, va, vt, vt, va],
+        }
+    }
+
+    /// `cfg` with what the wire says of the vehicle, the step, the pace and the budget (the
+    /// controller's own gains, waits and real-time set-up stay its own). Every value is then
+    /// checked as the plant's config would be, so garbage on the wire is refused by field.
+    pub fn apply_to(&self, cfg: &crate::Config) -> Result<crate::Config, crate::ConfigError> {
+        let mut c = cfg.clone();
+        c.plant.m = self.m;
+        c.plant.l = self.l;
+        c.plant.j = self.j;
+        c.plant.c_t = self.c_t;
+        c.plant.g = self.g;
+        c.plant.c_dx = self.c_dx;
+        c.plant.c_dz = self.c_dz;
+        c.plant.c_dtheta = self.c_dtheta;
+        c.plant.omega_idle = self.omega_min;
+        c.plant.omega_max = Some(self.omega_max);
+        c.sim.h = self.h;
+        if self.ticks > 0 {
+            c.sim.duration = (self.ticks - 1) as f64 * self.h;
+        }
+        c.noise.enabled = self.noise_var.iter().any(|&v| v != 0.0);
+        c.noise.var_translation = self.noise_var[0];
+        c.noise.var_attitude = self.noise_var[2];
+        if self.flags & VEHICLE_REALTIME != 0 {
+            c.lockstep.pace = crate::config::Pace::Realtime;
+            c.lockstep.budget_us = self.budget_ns / 1000;
+        } else {
+            c.lockstep.pace = crate::config::Pace::Free;
+        }
+        c.validate()?;
+        Ok(c)
     }
 }
 
@@ -156,8 +293,8 @@ pub struct Hello {
     pub pid: u32,
     /// Size of `Sample`, `Command`, `Truth` as the sender was built, for a layout check.
     pub sizes: [u32; 3],
-    /// Reserved.
-    pub reserved: u32,
+    /// Size of [`VehicleInfo`] as the sender was built (the `reserved` 0 of version 1).
+    pub vehicle_size: u32,
 }
 
 impl Hello {
@@ -171,7 +308,7 @@ impl Hello {
                 std::mem::size_of::<Command>() as u32,
                 std::mem::size_of::<Truth>() as u32,
             ],
-            reserved: 0,
+            vehicle_size: std::mem::size_of::<VehicleInfo>() as u32,
         }
     }
 }
@@ -189,6 +326,8 @@ pub struct ServiceNames {
     pub hello_plant: String,
     /// `quadstep/<instance>/hello/ctrl`.
     pub hello_ctrl: String,
+    /// `quadstep/<instance>/vehicle`.
+    pub vehicle: String,
 }
 
 impl ServiceNames {
@@ -201,6 +340,7 @@ impl ServiceNames {
             truth: format!("{p}/truth"),
             hello_plant: format!("{p}/hello/plant"),
             hello_ctrl: format!("{p}/hello/ctrl"),
+            vehicle: format!("{p}/vehicle"),
         }
     }
 }
@@ -217,10 +357,49 @@ mod tests {
     #[test]
     fn layouts_are_fixed() {
         assert_eq!(std::mem::size_of::<Header>(), 24);
-        assert_eq!(std::mem::size_of::<Sample>(), 24 + 6 * 8);
+        // The sizes and offsets of PROTOCOL.md.
+        assert_eq!(std::mem::size_of::<Sample>(), 152);
+        assert_eq!(std::mem::size_of::<Hello>(), 24);
+        assert_eq!(std::mem::size_of::<VehicleInfo>(), 176);
+        assert_eq!(std::mem::offset_of!(Sample, x_ref), 72);
+        assert_eq!(std::mem::offset_of!(Sample, z_ref), 112);
+        assert_eq!(std::mem::offset_of!(Command, compute_ns), 104);
+        assert_eq!(std::mem::offset_of!(Hello, vehicle_size), 20);
+        assert_eq!(std::mem::offset_of!(VehicleInfo, h), 24);
+        assert_eq!(std::mem::offset_of!(VehicleInfo, omega_min), 96);
+        assert_eq!(std::mem::offset_of!(VehicleInfo, noise_var), 128);
         assert_eq!(std::mem::size_of::<Command>(), 24 + 10 * 8 + 8);
         assert_eq!(std::mem::size_of::<Truth>(), 24 + 10 * 8 + 2 * 8);
         assert_eq!(std::mem::align_of::<Command>(), 8);
+    }
+
+    #[test]
+    fn the_reference_travels_bit_for_bit() {
+        let traj = crate::Trajectory::from_config(&crate::Config::default().trajectory);
+        let r = traj.at(1.234);
+        let s = Sample::new(Header::new(7, 0, 1), &crate::State::default(), &r);
+        assert_eq!(s.reference(), r);
+        assert_eq!(s.x_ref[4], r.x.d4);
+    }
+
+    #[test]
+    fn the_vehicle_description_gives_back_the_plants_config() {
+        let mut cfg = crate::Config::default();
+        cfg.plant.m = 0.7;
+        cfg.lockstep.pace = crate::config::Pace::Free;
+        cfg.noise.var_attitude = 2e-5;
+        let v = VehicleInfo::from_config(&cfg);
+        // A controller with the defaults learns the plant's vehicle from the wire.
+        let got = v.apply_to(&crate::Config::default()).unwrap();
+        assert_eq!(got.plant.m, 0.7);
+        assert_eq!(got.noise, cfg.noise);
+        assert_eq!(got.lockstep.pace, crate::config::Pace::Free);
+        assert_eq!(got.sim.ticks(), cfg.sim.ticks());
+        assert_eq!(crate::Actuator::new(&got.plant), crate::Actuator::new(&cfg.plant));
+        // Garbage on the wire is refused by field, never flown.
+        let bad = VehicleInfo { m: f64::NAN, ..v };
+        let e = bad.apply_to(&crate::Config::default()).unwrap_err();
+        assert!(e.to_string().contains("plant.m"), "{e}");
     }
 
     #[test]

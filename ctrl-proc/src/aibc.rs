@@ -31,7 +31,7 @@
 //! the clamp is inactive, which holds in every flight of the paper's set-up.
 
 use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
-use common::config::{BacksteppingGains, Config, ControllerKind};
+use common::config::{BacksteppingGains, Config};
 use common::{Reference, State};
 
 /// AIBC state: the two integrals (of e_x1 here, of e_z1 in the altitude PID).
@@ -117,8 +117,8 @@ impl Controller for Aibc {
         )
     }
 
-    fn kind(&self) -> ControllerKind {
-        ControllerKind::Aibc
+    fn name(&self) -> &'static str {
+        "aibc"
     }
 }
 

@@ -36,6 +36,9 @@ pub struct CtrlArgs {
     /// iceoryx2 node name to use instead of `quadstep-ctrl-<instance>` (tests of liveness).
     #[arg(long, hide = true)]
     pub node_name: Option<String>,
+    /// Print only errors: no start line or summary (what the launcher's roles do).
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Why the controller process stops before or after its run; [`CtrlProcError::exit_code`] is its
@@ -67,7 +70,8 @@ impl CtrlProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
-            Self::RealtimeSetup(_) | Self::Run(CtrlError::Transport(_)) => EXIT_STARTUP,
+            Self::RealtimeSetup(_)
+            | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
             Self::Outputs { .. } => EXIT_OTHER,
         }
     }
@@ -96,9 +100,34 @@ fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
         inject: args.inject,
         node_name: args.node_name.clone(),
     };
+    if !args.quiet {
+        eprintln!(
+            "ctrl-proc: waiting for a plant on instance `{}` (ctrl role, protocol v{}, {})",
+            args.instance,
+            args.protocol_version,
+            cfg.controller.kind.name()
+        );
+    }
     let run = run(&cfg, &opts, granted)?;
     run.write_outputs(&args.out).map_err(|source| CtrlProcError::Outputs { dir: args.out.clone(), source })?;
     let r = run.result;
+    if !args.quiet {
+        let us = |ns: u64| ns as f64 / 1000.0;
+        eprintln!(
+            "ctrl-proc: ended {:?}: answered {} samples (last tick {:?}), {} rejected\n\
+             \x20 compute p50 {:.1} µs, p99 {:.1} µs; sample one-way p50 {:.1} µs, p99 {:.1} µs\n\
+             \x20 results: {}/{{ctrl.json, ctrl_record.bin, compute.hgrm, one_way.hgrm}}",
+            r.ending,
+            r.answered,
+            r.last_tick,
+            r.rejected_samples,
+            us(r.compute.p50),
+            us(r.compute.p99),
+            us(r.one_way.p50),
+            us(r.one_way.p99),
+            args.out.display()
+        );
+    }
     if r.ending == Ending::PeerDead {
         eprintln!(
             "ctrl-proc: the plant on instance `{}` died (no sample for {} ms and its process is gone); results written",

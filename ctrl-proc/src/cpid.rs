@@ -5,7 +5,7 @@
 
 use crate::apd::Apd;
 use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, Telemetry, Trapezoid};
-use common::config::{Config, ControllerKind};
+use common::config::Config;
 use common::{Reference, State};
 
 /// Cascade PID state.
@@ -71,7 +71,7 @@ impl Controller for Cpid {
         )
     }
 
-    fn kind(&self) -> ControllerKind {
-        ControllerKind::Cpid
+    fn name(&self) -> &'static str {
+        "cpid"
     }
 }

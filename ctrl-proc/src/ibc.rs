@@ -3,7 +3,7 @@
 
 use crate::apd::Apd;
 use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
-use common::config::{BacksteppingGains, Config, ControllerKind};
+use common::config::{BacksteppingGains, Config};
 use common::{Reference, State};
 
 /// IBC state.
@@ -51,7 +51,7 @@ impl Controller for Ibc {
         output(&self.base.act, tel)
     }
 
-    fn kind(&self) -> ControllerKind {
-        ControllerKind::Ibc
+    fn name(&self) -> &'static str {
+        "ibc"
     }
 }

@@ -26,9 +26,12 @@ pub mod ibc;
 pub mod lockstep;
 
 use common::config::{Config, ControllerKind, P3xSource, Switching};
-use common::{Actuator, ConfigError, Reference, State};
+use common::{Actuator, ConfigError};
 
 pub use common::control::{ControlOutput, Controller, Telemetry};
+pub use common::wire::{Sample, VehicleInfo};
+pub use common::{Reference, State};
+pub use lockstep::{serve, ServeOptions};
 
 /// The switching term of (54)/(94): sign with sign(0) = 0, or the boundary layer sat(z₂/Φ).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -206,11 +209,11 @@ impl Controller for AnyController {
         }
     }
 
-    fn kind(&self) -> ControllerKind {
+    fn name(&self) -> &'static str {
         match self {
-            Self::Cpid(_) => ControllerKind::Cpid,
-            Self::Ibc(_) => ControllerKind::Ibc,
-            Self::Aibc(_) => ControllerKind::Aibc,
+            Self::Cpid(c) => c.name(),
+            Self::Ibc(c) => c.name(),
+            Self::Aibc(c) => c.name(),
         }
     }
 }

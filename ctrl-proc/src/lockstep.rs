@@ -9,6 +9,9 @@ use common::ConfigError;
 
 pub use common::controller_loop::{CtrlRun, Inject};
 
+use common::control::Controller;
+use common::wire::{VehicleInfo, PROTOCOL_VERSION};
+
 use crate::AnyController;
 
 /// Why the controller could not start.
@@ -20,6 +23,12 @@ pub enum CtrlError {
     /// Bad config.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The plant's vehicle description does not make a valid config.
+    #[error("the plant's vehicle description is refused")]
+    Vehicle(#[source] ConfigError),
+    /// The real-time set-up was refused while `realtime.required`.
+    #[error(transparent)]
+    Realtime(common::rt::RealtimeRefused),
 }
 
 /// Options of one controller run beyond the config.
@@ -36,14 +45,62 @@ pub struct CtrlOptions {
     pub node_name: Option<String>,
 }
 
-/// Runs the controller until the plant stops, dies, or a signal arrives.
+/// Runs the config's law until the plant stops, dies, or a signal arrives. The vehicle, the
+/// step, the pace and the budget come from the plant's description on the wire (PROTOCOL.md §3),
+/// the gains and waits from `cfg`; the law is built once the description is in.
 pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlRun, CtrlError> {
-    let ctrl = AnyController::from_config(cfg)?;
+    // A config the law refuses is refused before anyone is waited for.
+    AnyController::from_config(cfg)?;
+    let mut link = connect(cfg, opts)?;
+    let flown = link.vehicle().apply_to(cfg).map_err(CtrlError::Vehicle)?;
+    let ctrl = AnyController::from_config(&flown)?;
+    Ok(common::controller_loop::run(&mut link, ctrl, &flown, opts.inject, granted))
+}
+
+fn connect(cfg: &Config, opts: &CtrlOptions) -> Result<CtrlLink, CtrlError> {
     let stop = || common::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    let mut link = match &opts.node_name {
+    Ok(match &opts.node_name {
         Some(n) => CtrlLink::connect_ctrl_as(&opts.instance, n, opts.version, startup, &stop)?,
         None => CtrlLink::connect_ctrl(&opts.instance, opts.version, startup, &stop)?,
-    };
-    Ok(common::controller_loop::run(&mut link, ctrl, cfg, opts.inject, granted))
+    })
+}
+
+/// Options of [`serve`]: the instance to join and the controller side's own settings.
+#[derive(Debug, Clone)]
+pub struct ServeOptions {
+    /// The iceoryx2 instance the plant runs on.
+    pub instance: String,
+    /// The controller side's waits, time-outs and real-time set-up (`lockstep.ctrl_wait`,
+    /// `lockstep.startup_timeout_ms`, `realtime.*`); its vehicle, step and pace are replaced by
+    /// the plant's description.
+    pub config: Config,
+}
+
+impl ServeOptions {
+    /// Joins `instance` with the default settings.
+    pub fn new(instance: &str) -> Self {
+        Self { instance: instance.to_string(), config: Config::default() }
+    }
+}
+
+/// The Rust SDK: serves the controller `make` builds from the plant's vehicle description on
+/// `opts.instance`, in the one controller loop of quadstep's own controllers (same waits, STOP
+/// handling, liveness and histograms), until the plant stops, dies, or SIGINT/SIGTERM arrives
+/// (then the plant is told, by a STOP command). `make` gets the description and the config
+/// that results from it. Sets up real time as `opts.config.realtime` asks (fatal only when
+/// `realtime.required`).
+pub fn serve<C: Controller>(
+    opts: &ServeOptions,
+    make: impl FnOnce(&VehicleInfo, &Config) -> C,
+) -> Result<CtrlRun, CtrlError> {
+    common::signals::install();
+    let cfg = &opts.config;
+    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
+    let o = CtrlOptions { instance: opts.instance.clone(), version: PROTOCOL_VERSION, inject: None, node_name: None };
+    let mut link = connect(cfg, &o)?;
+    let vehicle = link.vehicle();
+    let flown = vehicle.apply_to(cfg).map_err(CtrlError::Vehicle)?;
+    let ctrl = make(&vehicle, &flown);
+    Ok(common::controller_loop::run(&mut link, ctrl, &flown, None, granted))
 }

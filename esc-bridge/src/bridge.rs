@@ -18,6 +18,7 @@
 //! deadline: the same frames, as fast as the controller answers; for tests and
 //! bench-top checks of the encoders). `cli` decides which one a process uses.
 
+use common::wire::VehicleInfo;
 use std::path::Path;
 use std::time::Duration;
 
@@ -459,7 +460,8 @@ pub fn run<S: ByteSink>(
 ) -> Result<BridgeRun, BridgeError> {
     let stop = || common::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    let mut link = PlantLink::connect_plant(&opts.instance, opts.version, startup, &stop)?;
+    let mut link =
+        PlantLink::connect_plant(&opts.instance, opts.version, &VehicleInfo::from_config(cfg), startup, &stop)?;
     run_on(&mut link, cfg, esc, cal, source, writer, granted)
 }
 

@@ -29,6 +29,9 @@ pub struct PlantArgs {
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
+    /// Print only errors: no start line, progress or summary (what the launcher's roles do).
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
@@ -82,11 +85,42 @@ pub fn main(args: PlantArgs) -> ExitCode {
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
-    let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version };
+    let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version, progress: !args.quiet };
     let r = run(&cfg, &opts, granted)?;
     write_outputs(&args.out, &r).map_err(|source| PlantProcError::Outputs { dir: args.out.clone(), source })?;
+    if !args.quiet {
+        eprint!("{}", summary(&r.result, &args.out));
+    }
     if r.result.ending == Ending::PeerDead {
         eprintln!("plant-proc: the controller on instance `{}` died; results written", args.instance);
     }
     Ok(r.result.ending)
+}
+
+/// The one-screen summary of a plant run by hand: how it ended, every tick accounted for, the
+/// round trip, the flight's RMSE and where the files are.
+pub fn summary(r: &common::run::PlantResult, out: &std::path::Path) -> String {
+    let us = |ns: u64| ns as f64 / 1000.0;
+    let rj = &r.rejected;
+    format!(
+        "plant-proc: ended {:?} after {} ticks: {} on time, {} missed ({} skipped), {} stale, {} rejected\n\
+         \x20 round trip p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; wake-up lateness p99 {:.1} µs\n\
+         \x20 RMSE x {:.4} m, z {:.4} m (true states against the reference); failsafe entered {} time(s)\n\
+         \x20 results: {}/{{plant.json, trace.csv, plant_record.bin, round_trip.hgrm, wake_lateness.hgrm, slack.hgrm}}\n",
+        r.ending,
+        r.ticks,
+        r.on_time,
+        r.deadline_misses,
+        r.skipped_ticks,
+        r.stale_commands,
+        rj.non_finite + rj.out_of_range + rj.future_tick + rj.wrong_version + rj.before_sample,
+        us(r.round_trip.p50),
+        us(r.round_trip.p99),
+        us(r.round_trip.max),
+        us(r.wake_lateness.p99),
+        r.metrics.rmse_x,
+        r.metrics.rmse_z,
+        r.failsafe_entries,
+        out.display()
+    )
 }

@@ -7,6 +7,7 @@
 //! (truth plus sensor noise), the RK4 step with the applied rotor speeds held over
 //! the tick, and the failsafe (descend and recover: a controller may take over).
 
+use common::wire::VehicleInfo;
 use std::convert::Infallible;
 use std::path::Path;
 use std::time::Duration;
@@ -27,6 +28,9 @@ pub struct PlantOptions {
     pub instance: String,
     /// Protocol version announced at start-up (tests of the refusal use another).
     pub version: u32,
+    /// Say on stderr what is waited for and, on a terminal, show progress (a process run by
+    /// hand; the launcher's roles are quiet).
+    pub progress: bool,
 }
 
 /// Why the plant could not start (a run that started always ends with its results).
@@ -171,9 +175,24 @@ impl Vehicle for RecordedVehicle {
 pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> Result<PlantRun, PlantError> {
     let stop = || common::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    let mut link = PlantLink::connect_plant(&opts.instance, opts.version, startup, &stop)?;
+    if opts.progress {
+        eprintln!(
+            "plant-proc: waiting for a controller on instance `{}` (plant role, protocol v{}, {} pace, {} ticks)",
+            opts.instance,
+            opts.version,
+            if cfg.lockstep.pace == common::config::Pace::Realtime { "real-time" } else { "free" },
+            cfg.sim.ticks()
+        );
+    }
+    let mut link =
+        PlantLink::connect_plant(&opts.instance, opts.version, &VehicleInfo::from_config(cfg), startup, &stop)?;
     let gauges = std::sync::Arc::new(common::watch::LoopGauges::default());
-    let _watcher = common::watch::Watcher::start("plant-proc", gauges.clone(), cfg.lockstep.peer_timeout_ms);
+    let _watcher = common::watch::Watcher::start_with_progress(
+        "plant-proc",
+        gauges.clone(),
+        cfg.lockstep.peer_timeout_ms,
+        opts.progress.then(|| cfg.sim.ticks()),
+    );
     let mut vehicle = SimVehicle::new(cfg);
     let run = clock_master::run(&mut link, &mut vehicle, Params::from_config(cfg), cfg, &gauges, granted);
     Ok(run.unwrap_or_else(|e| match e {}))
@@ -181,6 +200,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
 
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
     common::run::write_json(&dir.join("plant.json"), &run.result)?;
     common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?;
     common::record::write(&dir.join("plant_record.bin"), &run.record)?;

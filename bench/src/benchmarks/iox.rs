@@ -2,6 +2,7 @@
 //! back over `common::transport` (publish + notify, busy-polled `try_receive`), against an
 //! echo that answers every sample with a command of the same tick and does nothing else.
 
+use common::wire::VehicleInfo;
 use std::time::Duration;
 
 use anyhow::{bail, Result};
@@ -58,7 +59,13 @@ pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
 pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
     let instance = format!("{}-iox", common::transport::fresh_instance());
     let mut helper = Helper::spawn("iox-echo", &[arg("--instance"), arg(&instance), arg("--core"), arg("1")])?;
-    let link = PlantLink::connect_plant(&instance, VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
+    let link = PlantLink::connect_plant(
+        &instance,
+        VERSION,
+        &VehicleInfo::from_config(&Default::default()),
+        HANDSHAKE,
+        &|| common::signals::received().is_some(),
+    )?;
     let mut rtt = LatencyHistogram::new();
     let state = common::State::default();
     let mut mark = common::alloc_count::allocations();

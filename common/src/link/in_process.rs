@@ -13,7 +13,6 @@ use crate::control::{Controller, Telemetry};
 use crate::controller_loop::Responder;
 use crate::transport::TransportError;
 use crate::wire::{Command, Sample, FLAG_STOP};
-use crate::Config;
 
 /// The plant's end of an in-process loop, with the controller inside.
 pub struct InProcess<C> {
@@ -24,8 +23,8 @@ pub struct InProcess<C> {
 
 impl<C: Controller> InProcess<C> {
     /// A link whose far end is `ctrl`; keeps the telemetry of the first `keep_telemetry` ticks.
-    pub fn new(ctrl: C, cfg: &Config, keep_telemetry: usize) -> Self {
-        Self { resp: Responder::new(ctrl, cfg), pending: None, telemetry: Vec::with_capacity(keep_telemetry) }
+    pub fn new(ctrl: C, keep_telemetry: usize) -> Self {
+        Self { resp: Responder::new(ctrl), pending: None, telemetry: Vec::with_capacity(keep_telemetry) }
     }
 
     /// The telemetry kept, one per answered sample.

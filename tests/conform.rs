@@ -1,0 +1,125 @@
+//! `quadstep conform` against real controllers: quadstep's own (`ctrl-proc`), the Rust SDK's
+//! example written against `ctrl_proc::serve` (built here with cargo, as a user builds it), and a
+//! controller that labels answers with the next tick, which must fail R4 and make the command
+//! exit non-zero. The Python example is checked in `tests/python.rs`.
+//!
+//! Each test owns its instance; every child runs under a watchdog; the controller may start
+//! before or after conform (the handshake waits), so nothing waits on a sleep.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::Duration;
+
+use integration::{gentle, instance, quadstep, scratch, serial, wait_with_watchdog};
+
+const LIMIT: Duration = Duration::from_secs(300);
+
+fn conform(inst: &str, extra: &[&str]) -> Child {
+    let mut c = quadstep!();
+    c.args(["conform", "--instance", inst, "--ticks", "1001"]).args(extra);
+    c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+fn ctrl(inst: &str, out: &Path, extra: &[&str]) -> Child {
+    let mut c = quadstep!();
+    c.args(["ctrl", "--instance", inst, "--out"]).arg(out).args(gentle()).args(extra);
+    c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+fn text(o: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+/// The verdict of rule `r` in conform's table (`pass`, `FAIL`, `n/a`).
+fn verdict<'a>(table: &'a str, r: &str) -> &'a str {
+    let line =
+        table.lines().find(|l| l.split_whitespace().next() == Some(r)).unwrap_or_else(|| panic!("no {r}: {table}"));
+    line.split_whitespace().nth(1).unwrap()
+}
+
+#[test]
+fn quadstep_s_own_controller_passes_every_rule() {
+    let _g = serial();
+    let (inst, out) = (instance("conf-own"), scratch("conf-own"));
+    let c = conform(&inst, &[]);
+    let k = ctrl(&inst, &out, &[]);
+    let o = wait_with_watchdog(c, LIMIT);
+    let ko = wait_with_watchdog(k, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}");
+    for r in ["R1", "R2", "R3", "R4", "R5", "R6", "R7", "R9", "R10"] {
+        assert_eq!(verdict(&so, r), "pass", "{r}: {so}");
+    }
+    assert_eq!(verdict(&so, "R8"), "n/a", "free pace: {so}");
+    assert!(so.contains("all rules pass"), "{so}");
+    // The controller ended as the plant told it (exit 0).
+    assert_eq!(ko.status.code(), Some(0), "{}", text(&ko).1);
+}
+
+#[test]
+fn a_controller_answering_tick_k_plus_1_fails_r4_and_conform_exits_non_zero() {
+    let _g = serial();
+    let (inst, out) = (instance("conf-ahead"), scratch("conf-ahead"));
+    let c = conform(&inst, &[]);
+    let k = ctrl(&inst, &out, &["--inject", "ahead"]);
+    let o = wait_with_watchdog(c, LIMIT);
+    let _ = wait_with_watchdog(k, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(common::run::EXIT_OTHER as i32), "{so}\n{se}");
+    assert_eq!(verdict(&so, "R4"), "FAIL", "{so}");
+    let r4 = so.lines().find(|l| l.starts_with("R4")).unwrap();
+    let n: u64 = r4.split_whitespace().rev().nth(1).unwrap().parse().unwrap();
+    assert!(n >= 50, "every 10th of ~1000 answers is ahead: {r4}");
+    // The good answers still count: the rest of the rules hold.
+    for r in ["R1", "R2", "R5", "R6", "R7", "R10"] {
+        assert_eq!(verdict(&so, r), "pass", "{r}: {so}");
+    }
+    assert!(so.contains("1 rule(s) failed"), "{so}");
+}
+
+#[test]
+fn a_controller_of_protocol_v1_fails_r1_with_both_versions_named() {
+    let _g = serial();
+    let (inst, out) = (instance("conf-v1"), scratch("conf-v1"));
+    let c = conform(&inst, &[]);
+    let k = ctrl(&inst, &out, &["--protocol-version", "1"]);
+    let o = wait_with_watchdog(c, LIMIT);
+    let ko = wait_with_watchdog(k, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(common::run::EXIT_OTHER as i32), "{so}\n{se}");
+    assert_eq!(verdict(&so, "R1"), "FAIL", "{so}");
+    let r1 = so.lines().find(|l| l.starts_with("R1")).unwrap();
+    assert!(r1.contains("v2") && r1.contains("v1"), "{r1}");
+    assert_eq!(ko.status.code(), Some(common::run::EXIT_STARTUP as i32), "{}", text(&ko).1);
+}
+
+/// Builds the SDK example the way its user would (`cargo build --example`).
+fn built_example() -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let o = Command::new(env!("CARGO"))
+        .args(["build", "--release", "-p", "ctrl-proc", "--example", "pd"])
+        .current_dir(&root)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or(root.join("target"), PathBuf::from);
+    target.join("release/examples/pd")
+}
+
+#[test]
+fn the_rust_sdk_example_flies_and_passes_every_rule() {
+    let exe = built_example();
+    let src =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../ctrl-proc/examples/pd.rs")).unwrap();
+    assert!(src.lines().count() < 40, "the example must stay under 40 lines");
+    let _g = serial();
+    let inst = instance("conf-sdk");
+    let c = conform(&inst, &[]);
+    let k = Command::new(&exe).arg(&inst).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let o = wait_with_watchdog(c, LIMIT);
+    let ko = wait_with_watchdog(k, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}\nexample: {}", text(&ko).1);
+    assert!(so.contains("all rules pass"), "{so}");
+    assert!(text(&ko).1.contains("answered 1001 samples"), "{}", text(&ko).1);
+}
