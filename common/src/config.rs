@@ -68,6 +68,8 @@ pub struct Config {
     pub disturbance: DisturbanceConfig,
     /// Which controller and its gains.
     pub controller: ControllerConfig,
+    /// How the controller maps its (F, M) to rotor speeds when a rotor saturates.
+    pub actuator: ActuatorConfig,
     /// The two-process loop: pace, wait strategy, budget.
     pub lockstep: LockstepConfig,
     /// Real-time set-up of both processes.
@@ -587,6 +589,10 @@ pub struct ControllerConfig {
     pub ibc: IbcGains,
     /// AIBC gains.
     pub aibc: AibcGains,
+    /// State estimate the law flies on: the raw sample (the paper) or a Kalman filter's.
+    pub observer: ObserverKind,
+    /// Tuning of the Kalman observer (used when `observer = "kalman"`).
+    pub kalman: KalmanConfig,
 }
 
 impl Default for ControllerConfig {
@@ -601,6 +607,8 @@ impl Default for ControllerConfig {
             cpid: CpidGains::default(),
             ibc: IbcGains::default(),
             aibc: AibcGains::default(),
+            observer: ObserverKind::None,
+            kalman: KalmanConfig::default(),
         }
     }
 }
@@ -625,6 +633,109 @@ impl ControllerConfig {
         range("controller.aibc.m_plus", self.aibc.m_plus, 0.0, 1e6)?;
         Ok(GainChecks { ibc, aibc })
     }
+}
+
+/// Which state estimate the control law flies on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
+#[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
+pub enum ObserverKind {
+    /// The raw measured sample, as in the paper.
+    #[default]
+    None,
+    /// A discrete Kalman filter on the 3-DoF model driven by the commanded F and M (beyond the paper).
+    Kalman,
+}
+
+impl ObserverKind {
+    /// Lower-case name as in the config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Kalman => "kalman",
+        }
+    }
+}
+
+/// Tuning of the Kalman observer beyond the measurement variances, which it takes from `noise`.
+///
+/// Each axis (x, z, θ) carries an unknown input d (the disturbance (8) over m or J) modelled as a
+/// random walk; its intensity follows from how large the disturbance may be and how fast it may
+/// change (see `ctrl_proc::observer`). The defaults are the bounds the paper states in Section 4
+/// (max|f_x| = 0.2243 N, max|ḟ_x| = 0.3321 N/s, …), the figures it uses to choose w.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct KalmanConfig {
+    /// Bound on |f| of (8) per axis [x (N), z (N), θ (N·m)].
+    pub f_max: [f64; 3],
+    /// Bound on |ḟ| per axis [x (N/s), z (N/s), θ (N·m/s)].
+    pub f_rate_max: [f64; 3],
+    /// Also subtract the estimated disturbances from u_x (57), u_z (38) and M (a disturbance-observer
+    /// feedforward, beyond a state estimate); false: the laws fly on the estimated state only.
+    pub compensate: bool,
+}
+
+impl Default for KalmanConfig {
+    fn default() -> Self {
+        Self { f_max: [0.2243, 0.2612, 0.049], f_rate_max: [0.3321, 0.2938, 0.056], compensate: false }
+    }
+}
+
+impl KalmanConfig {
+    /// Checks the bounds; with `observer = "kalman"` the measurement variances must be positive.
+    pub fn validate_with(&self, observer: ObserverKind, noise: &NoiseConfig) -> Result<(), ConfigError> {
+        for i in 0..3 {
+            range(&format!("controller.kalman.f_max[{i}]"), self.f_max[i], 1e-9, 1e3)?;
+            range(&format!("controller.kalman.f_rate_max[{i}]"), self.f_rate_max[i], 1e-9, 1e4)?;
+        }
+        if observer == ObserverKind::Kalman {
+            for (name, v) in
+                [("noise.var_translation", noise.var_translation), ("noise.var_attitude", noise.var_attitude)]
+            {
+                if v <= 0.0 || !v.is_finite() {
+                    return Err(field(
+                        name,
+                        format!(
+                            "must be in (0, 1] with controller.observer = \"kalman\" (the filter weighs each \
+                             measurement by its variance), got {v}"
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How a computed (F, M) becomes rotor speeds when a rotor would leave [Ω_min, Ω_max].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum AllocationPolicy {
+    /// Clamp F (16), invert by (5), clamp each Ω² (17): the paper's Section 4 narrative.
+    #[default]
+    PerRotor,
+    /// Clamp F (16), then M to what the rotors give at that F, (13)–(14), and hold the
+    /// integrators that would wind up (beyond the paper).
+    AntiWindup,
+}
+
+impl AllocationPolicy {
+    /// Name as in the config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::PerRotor => "per_rotor",
+            Self::AntiWindup => "anti_windup",
+        }
+    }
+}
+
+/// The controller's actuator allocation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActuatorConfig {
+    /// per_rotor (the paper) or anti_windup.
+    pub allocation: AllocationPolicy,
 }
 
 /// How the plant paces ticks.
@@ -845,6 +956,7 @@ impl Config {
         self.noise.validate()?;
         self.disturbance.validate()?;
         let checks = self.controller.validate(self.sim.h, &self.plant)?;
+        self.controller.kalman.validate_with(self.controller.observer, &self.noise)?;
         self.lockstep.validate(self.sim.h)?;
         self.realtime.validate()?;
         self.failsafe.validate()?;
@@ -1046,6 +1158,8 @@ mod tests {
         spellings::<Switching>(&["sign", "sat"], |_| None);
         spellings::<P3xSource>(&["printed", "computed"], |_| None);
         spellings::<FailsafePolicy>(&["hold", "idle", "descend"], |_| None);
+        spellings::<ObserverKind>(&["none", "kalman"], |o| Some(o.name()));
+        spellings::<AllocationPolicy>(&["per_rotor", "anti_windup"], |a| Some(a.name()));
         let e = err("[lockstep]\npace = \"fast\"\n");
         assert!(e.contains("lockstep.pace") && e.contains("free") && e.contains("realtime"), "{e}");
     }
@@ -1079,6 +1193,30 @@ mod tests {
         assert_eq!(checks, c.validate().unwrap());
         let e = c.controller.validate(0.1, &c.plant).unwrap_err().to_string();
         assert!(e.contains("controller.apd_fc") && e.contains("(0, 5)"), "{e}");
+    }
+
+    #[test]
+    fn observer_and_allocation_are_checked_like_every_field() {
+        let c =
+            Config::from_toml_str("[controller]\nobserver = \"kalman\"\n[actuator]\nallocation = \"anti_windup\"\n")
+                .unwrap();
+        assert_eq!(
+            (c.controller.observer, c.actuator.allocation),
+            (ObserverKind::Kalman, AllocationPolicy::AntiWindup)
+        );
+        assert_eq!(Config::default().controller.observer, ObserverKind::None);
+        assert_eq!(Config::default().actuator.allocation, AllocationPolicy::PerRotor);
+        let e = err("[actuator]\nallocation = \"greedy\"\n");
+        assert!(e.contains("actuator.allocation") && e.contains("per_rotor") && e.contains("anti_windup"), "{e}");
+        let e = err("[controller]\nobserver = \"luenberger\"\n");
+        assert!(e.contains("controller.observer") && e.contains("kalman"), "{e}");
+        // The filter weighs samples by their variance: a zero variance is refused, naming it …
+        let e = err("[controller]\nobserver = \"kalman\"\n[noise]\nvar_attitude = 0.0\n");
+        assert!(e.contains("`noise.var_attitude`") && e.contains("(0, 1]"), "{e}");
+        // … but only with the filter on.
+        assert!(Config::from_toml_str("[noise]\nvar_attitude = 0.0\n").is_ok());
+        let e = err("[controller.kalman]\nf_rate_max = [0.3, -1.0, 0.05]\n");
+        assert!(e.contains("controller.kalman.f_rate_max[1]") && e.contains("[0.000000001, 10000]"), "{e}");
     }
 
     #[test]

@@ -28,7 +28,7 @@ pub mod transport;
 pub mod watch;
 pub mod wire;
 
-pub use actuator::{Actuator, Allocation, Wrench};
+pub use actuator::{Actuator, Allocation, Clamp, ThrustFirst, Wrench};
 pub use config::{Config, ConfigError, ControllerKind};
 pub use prefilter::{Reference, Trajectory};
 pub use state::State;
