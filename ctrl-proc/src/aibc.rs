@@ -29,15 +29,20 @@
 //!
 //! F is the force (37) clamped to [F_min, F_max] (16); the derivatives assume
 //! the clamp is inactive, which holds in every flight of the paper's set-up.
+//!
+//! With `controller.kalman.compensate` (beyond the paper) u_x and u_z carry −d̂_x, −d̂_z and
+//! M carries −J d̂_θ, the observer's disturbance estimates (see `PositionLoop`); then a_x, a_z
+//! above include d̂_x, d̂_z, and d̂ is held constant in every derivative: its rate joins the
+//! disturbance-dependent, non-compensable terms Δ of the paper's split.
 
-use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
+use crate::{ControlOutput, Controller, Integrals, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
 use common::config::{BacksteppingGains, Config, ControllerKind};
 use common::{Reference, State};
 
 /// AIBC state: the two integrals (of e_x1 here, of e_z1 in the altitude PID).
 #[derive(Debug, Clone)]
 pub struct Aibc {
-    base: PositionLoop,
+    pub(crate) base: PositionLoop,
     k: BacksteppingGains,
     p3: [[f64; 2]; 2],
     sw: SwitchingTerm,
@@ -53,6 +58,12 @@ impl Aibc {
             p3,
             sw: SwitchingTerm::new(c.switching, c.boundary_layer),
         }
+    }
+
+    /// ∫e_z1 and ∫e_x1 so far.
+    pub fn integrals(&self) -> Integrals {
+        let (z, x) = self.base.integrals();
+        Integrals { z, x, theta: 0.0 }
     }
 }
 
@@ -72,8 +83,11 @@ impl Controller for Aibc {
         let phi1 = m * u_x / f; // (97)
         let z1 = s - phi1; // (73)
 
-        let a_x = f * s / m - xd.d2; // nominal ë_x1
-        let a_z = f * c / m - g - zd.d2; // nominal ë_z1
+        let (a_x, a_z) = match self.base.d_accel() {
+            None => (f * s / m - xd.d2, f * c / m - g - zd.d2), // nominal ë_x1, ë_z1
+            // With the observer's d̂ (held constant: its rate is the non-compensable part).
+            Some((dx, dz)) => (f * s / m + dx - xd.d2, f * c / m - g + dz - zd.d2),
+        };
         let ux_dot = xd.d3 - kpx * ex2 - kix * ex1 - kdx * a_x; // (105)
         let uz_dot = zd.d3 - kpz * ez2 - kiz * ez1 - kdz * a_z; // (104)
         let f_dot = m * (c * uz_dot + u_z * s * td) / (c * c); // (103)
@@ -101,20 +115,18 @@ impl Controller for Aibc {
         let kappa = -m * m * s * u_x * u_z / (c3 * f2); // φ̇₂ = φ̇₂,₀ + κ θ̈, from (122)–(125)
         let gain = j * c3 * f2 / (c3 * f2 + m * m * s * u_x * u_z); // (94)
         let torque = gain * (phi2_dot0 - c * z1 - k.kz2 * z2 - k.w * self.sw.eval(z2)); // (94)
-        output(
-            &self.base.act,
-            Telemetry {
-                f,
-                m: torque,
-                phi1,
-                phi2,
-                z1,
-                z2,
-                phi1_dot,
-                phi2_dot: phi2_dot0,
-                phi2_dot_theta_ddot_gain: kappa,
-            },
-        )
+        let torque = self.base.compensated_torque(torque); // − J d̂_θ with the observer's feedforward
+        self.base.output(Telemetry {
+            f,
+            m: torque,
+            phi1,
+            phi2,
+            z1,
+            z2,
+            phi1_dot,
+            phi2_dot: phi2_dot0,
+            phi2_dot_theta_ddot_gain: kappa,
+        })
     }
 
     fn kind(&self) -> ControllerKind {

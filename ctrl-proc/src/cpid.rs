@@ -4,14 +4,15 @@
 //! Errata applied: (A1)/(A2) mean ẍ and d_x; (A7) integrates e_θ1, not e_z1.
 
 use crate::apd::Apd;
-use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, Telemetry, Trapezoid};
-use common::config::{Config, ControllerKind};
+use crate::{ControlOutput, Controller, Integrals, LoopOut, PositionLoop, Telemetry, Trapezoid};
+use common::config::{AllocationPolicy, Config, ControllerKind};
+use common::Clamp;
 use common::{Reference, State};
 
 /// Cascade PID state.
 #[derive(Debug, Clone)]
 pub struct Cpid {
-    base: PositionLoop,
+    pub(crate) base: PositionLoop,
     kpx: f64,
     kix: f64,
     kdx: f64,
@@ -43,32 +44,42 @@ impl Cpid {
             apd2: Apd::new(c.apd_fc, h),
         }
     }
+
+    /// ∫e_z1, ∫e_x1 and ∫e_θ1 so far.
+    pub fn integrals(&self) -> Integrals {
+        let (z, x) = self.base.integrals();
+        Integrals { z, x, theta: self.int_theta.value() }
+    }
 }
 
 impl Controller for Cpid {
     fn update(&mut self, y: &State, r: &Reference) -> ControlOutput {
         let LoopOut { f, u_x, .. } = self.base.update(y, r, self.kpx, self.kix, self.kdx); // (37), (57)
-        let theta_d = (self.base.m * u_x / f).clamp(-self.sin_max, self.sin_max).asin(); // (A3), |θ_d| ≤ θ⁺
+        let sin_d = self.base.m * u_x / f;
+        let theta_d = sin_d.clamp(-self.sin_max, self.sin_max).asin(); // (A3), |θ_d| ≤ θ⁺
         let theta_d_dot = self.apd1.update(theta_d); // (A4)
         let theta_d_ddot = self.apd2.update(theta_d_dot); // (A4) twice
         let e1 = y.theta - theta_d; // (A5)
         let e2 = y.thetadot - theta_d_dot;
-        let ie = self.int_theta.update(e1);
+        if self.base.policy == AllocationPolicy::AntiWindup {
+            // The x integrator is also held against the θ_d clamp, next tick (crate doc).
+            self.base.x_output = Clamp::of(sin_d, -self.sin_max, self.sin_max);
+        }
+        // (A7) subtracts k_iθ·∫e_θ1: its push on M is −e_θ1 (Free under per_rotor).
+        let ie = self.int_theta.update_unless(e1, self.base.last.torque.resists(-e1));
         let m = self.base.j * (theta_d_ddot - self.ki_t * ie - self.kp_t * e1 - self.kd_t * e2); // (A7)
-        output(
-            &self.base.act,
-            Telemetry {
-                f,
-                m,
-                phi1: theta_d,
-                phi2: theta_d_dot,
-                z1: e1,
-                z2: e2,
-                phi1_dot: theta_d_dot,
-                phi2_dot: theta_d_ddot,
-                phi2_dot_theta_ddot_gain: 0.0,
-            },
-        )
+        let m = self.base.compensated_torque(m); // − J d̂_θ with the observer's feedforward
+        self.base.output(Telemetry {
+            f,
+            m,
+            phi1: theta_d,
+            phi2: theta_d_dot,
+            z1: e1,
+            z2: e2,
+            phi1_dot: theta_d_dot,
+            phi2_dot: theta_d_ddot,
+            phi2_dot_theta_ddot_gain: 0.0,
+        })
     }
 
     fn kind(&self) -> ControllerKind {

@@ -2,14 +2,14 @@
 //! φ̇₂ estimated by the approximated differentiator (A4) as in Section 4.
 
 use crate::apd::Apd;
-use crate::{output, ControlOutput, Controller, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
+use crate::{ControlOutput, Controller, Integrals, LoopOut, PositionLoop, SwitchingTerm, Telemetry};
 use common::config::{BacksteppingGains, Config, ControllerKind};
 use common::{Reference, State};
 
 /// IBC state.
 #[derive(Debug, Clone)]
 pub struct Ibc {
-    base: PositionLoop,
+    pub(crate) base: PositionLoop,
     k: BacksteppingGains,
     p3: [[f64; 2]; 2],
     sw: SwitchingTerm,
@@ -30,6 +30,12 @@ impl Ibc {
             apd_phi2: Apd::new(c.apd_fc, h),
         }
     }
+
+    /// ∫e_z1 and ∫e_x1 so far.
+    pub fn integrals(&self) -> Integrals {
+        let (z, x) = self.base.integrals();
+        Integrals { z, x, theta: 0.0 }
+    }
 }
 
 impl Controller for Ibc {
@@ -47,8 +53,9 @@ impl Controller for Ibc {
         let phi2_dot = self.apd_phi2.update(phi2);
         let z2 = y.thetadot - phi2; // (84)
         let torque = j * (phi2_dot - c * z1 - k.kz2 * z2 - k.w * self.sw.eval(z2)); // (54)
+        let torque = self.base.compensated_torque(torque); // − J d̂_θ with the observer's feedforward
         let tel = Telemetry { f, m: torque, phi1, phi2, z1, z2, phi1_dot, phi2_dot, phi2_dot_theta_ddot_gain: 0.0 };
-        output(&self.base.act, tel)
+        self.base.output(tel)
     }
 
     fn kind(&self) -> ControllerKind {
