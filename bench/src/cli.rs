@@ -188,6 +188,24 @@ struct SimArgs {
     /// Write the per-tick trace as CSV (one controller, first seed).
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
+    /// Beside each controller's row, also fly it beyond the paper: +aw (actuator.allocation =
+    /// anti_windup), +kf (controller.observer = kalman) and +kf+ff (with
+    /// controller.kalman.compensate = true).
+    #[arg(long, conflicts_with = "trace")]
+    beyond: bool,
+}
+
+/// The configs `sim --beyond` flies for each controller: the given one, then each option beyond the paper.
+fn beyond_variants(base: &Config) -> Vec<Config> {
+    use common::config::{AllocationPolicy, ObserverKind};
+    let mut aw = base.clone();
+    aw.actuator.allocation = AllocationPolicy::AntiWindup;
+    let mut kf = base.clone();
+    kf.controller.observer = ObserverKind::Kalman;
+    kf.controller.kalman.compensate = false;
+    let mut ff = kf.clone();
+    ff.controller.kalman.compensate = true;
+    vec![base.clone(), aw, kf, ff]
 }
 
 /// `sim --controller`: one of the [`ControllerKind`]s (spelled as they are), `all`, or the empty
@@ -261,21 +279,24 @@ fn sim(a: SimArgs) -> Result<()> {
     if a.trace.is_some() && kinds.len() != 1 {
         return Err(ArgError::TraceNeedsOne.into());
     }
+    let variants = if a.beyond { beyond_variants(&base) } else { vec![base.clone()] };
     let mut rows = Vec::new();
     for &kind in &kinds {
-        let mut metrics = Vec::new();
-        for i in 0..a.seeds as u64 {
-            let mut c = base.clone();
-            c.sim.seed = base.sim.seed.wrapping_add(i);
-            let keep = if i == 0 && a.trace.is_some() { Keep::Trace } else { Keep::Nothing };
-            let f = crate::sim::fly(&c, kind, keep)?;
-            if let (0, Some(path)) = (i, &a.trace) {
-                common::metrics::write_trace_csv(path, &f.trace)
-                    .with_context(|| format!("writing trace {}", path.display()))?;
+        for variant in &variants {
+            let mut metrics = Vec::new();
+            for i in 0..a.seeds as u64 {
+                let mut c = variant.clone();
+                c.sim.seed = base.sim.seed.wrapping_add(i);
+                let keep = if i == 0 && a.trace.is_some() { Keep::Trace } else { Keep::Nothing };
+                let f = crate::sim::fly(&c, kind, keep)?;
+                if let (0, Some(path)) = (i, &a.trace) {
+                    common::metrics::write_trace_csv(path, &f.trace)
+                        .with_context(|| format!("writing trace {}", path.display()))?;
+                }
+                metrics.push(f.metrics);
             }
-            metrics.push(f.metrics);
+            rows.push(SeedSummary::new(kind, &metrics).labelled(variant));
         }
-        rows.push(SeedSummary::new(kind, &metrics));
     }
     if a.json {
         let v = if rows.len() == 1 { serde_json::to_value(&rows[0])? } else { serde_json::to_value(&rows)? };
@@ -292,6 +313,12 @@ fn sim(a: SimArgs) -> Result<()> {
             on(base.disturbance.drag),
             base.controller.switching
         );
+        if a.beyond {
+            println!(
+                "beyond the paper: +aw actuator.allocation = anti_windup; +kf controller.observer = kalman; \
+                 +kf+ff and controller.kalman.compensate = true"
+            );
+        }
         print!("{}", table3_text(&rows, base.sim.h));
     }
     Ok(())
@@ -513,6 +540,11 @@ mod tests {
         assert_eq!(sim(&["sim", "--controller", "all"]).kinds(&cfg), ControllerKind::ALL);
         assert_eq!(sim(&["sim", "--controller", "cpid"]).kinds(&cfg), [ControllerKind::Cpid]);
         assert_eq!(sim(&["sim", "--controller", ""]).kinds(&cfg), [ControllerKind::Ibc]);
+        let Ok(Cmd::Sim(a)) = parse(&["sim", "--beyond"]) else { panic!("not a sim") };
+        assert!(a.beyond);
+        let labels: Vec<String> = beyond_variants(&cfg).iter().map(crate::report::variant_label).collect();
+        assert_eq!(labels, ["", "+aw", "+kf", "+kf+ff"]);
+        assert!(parse(&["sim", "--beyond", "--trace", "t.csv"]).is_err(), "--trace is one flight");
         let Ok(Cmd::Compare(a)) = parse(&["compare"]) else { panic!("not a compare") };
         assert_eq!(a.pace, Pace::Free);
     }

@@ -1,6 +1,6 @@
 //! Reports of flights: the Table 3 analogue as text and JSON.
 
-use common::config::ControllerKind;
+use common::config::{AllocationPolicy, Config, ControllerKind, ObserverKind};
 use common::metrics::{Divergence, FlightMetrics, Stats};
 use common::paper::{TABLE3_RMSE_X, TABLE3_RMSE_Z};
 use serde::Serialize;
@@ -10,6 +10,10 @@ use serde::Serialize;
 pub struct SeedSummary {
     /// Controller name.
     pub controller: &'static str,
+    /// What the flights changed beyond the paper (`+kf`, `+kf+ff`, `+aw`, see [`variant_label`]);
+    /// empty for the paper's observer and allocation.
+    #[serde(skip_serializing_if = "String::is_empty")]
+    pub variant: String,
     /// Number of seeds flown.
     pub seeds: usize,
     /// Mean x-RMSE (m).
@@ -66,6 +70,7 @@ impl SeedSummary {
         let i = kind.table3_index();
         Self {
             controller: kind.name(),
+            variant: String::new(),
             seeds: flights.len(),
             rmse_x: stats.rmse_x.mean,
             rmse_z: stats.rmse_z.mean,
@@ -82,6 +87,33 @@ impl SeedSummary {
     }
 }
 
+/// The beyond-the-paper settings of a config as a row label: `+kf` for the Kalman observer
+/// (`+kf+ff` with its disturbance feedforward), `+aw` for the anti-windup allocation; empty for
+/// the paper's settings.
+pub fn variant_label(cfg: &Config) -> String {
+    let mut s = String::new();
+    if cfg.controller.observer == ObserverKind::Kalman {
+        s.push_str(if cfg.controller.kalman.compensate { "+kf+ff" } else { "+kf" });
+    }
+    if cfg.actuator.allocation == AllocationPolicy::AntiWindup {
+        s.push_str("+aw");
+    }
+    s
+}
+
+impl SeedSummary {
+    /// The same summary labelled with the variant of `cfg` (see [`variant_label`]).
+    pub fn labelled(mut self, cfg: &Config) -> Self {
+        self.variant = variant_label(cfg);
+        self
+    }
+
+    /// Controller name and variant, as the table's first column shows them.
+    pub fn label(&self) -> String {
+        format!("{}{}", self.controller, self.variant)
+    }
+}
+
 fn stat_cell(s: &Stats, n: usize, digits: usize) -> String {
     if n > 1 {
         format!("{:.d$} ± {:.d$} [{:.d$}, {:.d$}]", s.mean, s.std, s.min, s.max, d = digits)
@@ -94,8 +126,10 @@ fn stat_cell(s: &Stats, n: usize, digits: usize) -> String {
 pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
     let mut out = String::new();
     let n = rows.first().map_or(1, |r| r.seeds);
+    // The first column fits the longest label (6 wide for the paper's rows, as it always was).
+    let w = rows.iter().map(|r| r.label().chars().count()).max().unwrap_or(0).max(6);
     out.push_str(&format!(
-        "{:<6} {:>10} {:>10}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
+        "{:<w$} {:>10} {:>10}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
         "ctrl",
         "paper x",
         "paper z",
@@ -120,8 +154,8 @@ pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
             format!("{}/{} seeds (first: {why} at t = {at:.3} s; metrics up to there)", r.diverged_seeds, r.seeds)
         };
         out.push_str(&format!(
-            "{:<6} {:>10.4} {:>10.4}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
-            r.controller,
+            "{:<w$} {:>10.4} {:>10.4}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
+            r.label(),
             r.paper_rmse_x,
             r.paper_rmse_z,
             stat_cell(&r.stats.rmse_x, n, 5),
