@@ -45,20 +45,37 @@ fn counter_sees_an_allocation() {
     assert!(allocs() > before);
 }
 
+/// The paper's settings and every option beyond it: the Kalman observer (with and without its
+/// feedforward) and the anti-windup allocation.
+fn configs() -> Vec<Config> {
+    let sets = [
+        &[][..],
+        &["controller.observer=kalman"][..],
+        &["controller.observer=kalman", "controller.kalman.compensate=true"][..],
+        &["actuator.allocation=anti_windup"][..],
+        &["controller.observer=kalman", "controller.kalman.compensate=true", "actuator.allocation=anti_windup"][..],
+    ];
+    sets.iter()
+        .map(|s| Config::from_toml_str_with("", &s.iter().map(|x| x.to_string()).collect::<Vec<_>>()).unwrap())
+        .collect()
+}
+
 #[test]
 fn one_tick_of_each_controller_and_of_the_plant_allocates_nothing() {
-    let cfg = Config::default();
-    let traj = Trajectory::from_config(&cfg.trajectory);
-    for kind in ControllerKind::ALL {
-        let mut ctrl = AnyController::of_kind(&cfg, kind).unwrap();
-        let mut plant = Plant::new(&cfg);
-        let before = allocs();
-        for k in 0..2000u64 {
-            let t = k as f64 * cfg.sim.h;
-            let y = plant.sample();
-            let out = ctrl.update(&y, &traj.at(t));
-            plant.step_rotors(t, cfg.sim.h, out.omega1, out.omega2);
+    for cfg in configs() {
+        let traj = Trajectory::from_config(&cfg.trajectory);
+        for kind in ControllerKind::ALL {
+            let mut ctrl = AnyController::of_kind(&cfg, kind).unwrap();
+            let mut plant = Plant::new(&cfg);
+            let before = allocs();
+            for k in 0..2000u64 {
+                let t = k as f64 * cfg.sim.h;
+                let y = plant.sample();
+                let out = ctrl.update(&y, &traj.at(t));
+                plant.step_rotors(t, cfg.sim.h, out.omega1, out.omega2);
+            }
+            let (obs, alloc) = (cfg.controller.observer.name(), cfg.actuator.allocation.name());
+            assert_eq!(allocs() - before, 0, "{kind:?} observer {obs}, allocation {alloc}: the tick allocated");
         }
-        assert_eq!(allocs() - before, 0, "{kind:?}: the tick allocated");
     }
 }

@@ -153,7 +153,15 @@ fn the_clock_master_allocates_nothing_per_tick_through_misses_failsafe_and_a_dea
 #[test]
 fn the_in_process_flight_allocates_nothing_per_tick() {
     let _g = counting();
-    let cfg = cfg(&["sim.duration=3.0"]);
+    for extra in [
+        &[][..],
+        &["controller.observer=kalman", "controller.kalman.compensate=true", "actuator.allocation=anti_windup"][..],
+    ] {
+        in_process_flight_allocates_nothing(cfg(&[&["sim.duration=3.0"][..], extra].concat()));
+    }
+}
+
+fn in_process_flight_allocates_nothing(cfg: Config) {
     for kind in ControllerKind::ALL {
         let ctrl = AnyController::of_kind(&cfg, kind).unwrap();
         let mut link = InProcess::new(ctrl, &cfg, cfg.sim.ticks() as usize);
@@ -170,7 +178,8 @@ fn the_in_process_flight_allocates_nothing_per_tick() {
             "{kind:?}: {r:?}"
         );
         assert!(r.ticks > 2000, "{kind:?}: {}", r.ticks);
-        assert_eq!(r.allocations_in_loop, 0, "{kind:?}");
+        let (obs, alloc) = (cfg.controller.observer.name(), cfg.actuator.allocation.name());
+        assert_eq!(r.allocations_in_loop, 0, "{kind:?} observer {obs}, allocation {alloc}");
         assert_eq!(r.round_trip.count, 0, "an untimed link records no latency");
         assert_eq!(link.into_telemetry().len() as u64, r.ticks);
     }

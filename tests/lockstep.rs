@@ -72,6 +72,43 @@ fn free_pace_two_process_trace_equals_the_in_process_simulation_bit_for_bit() {
     }
 }
 
+/// The options beyond the paper run inside the controller process from its own resolved config
+/// (the observer on the samples only): two processes still equal the in-process flight bit for
+/// bit, and the controller's loop still allocates nothing but iceoryx2's loans.
+#[test]
+fn observer_and_anti_windup_fly_the_same_bits_in_two_processes() {
+    let _g = serial();
+    let sets = ["controller.observer=kalman", "controller.kalman.compensate=true", "actuator.allocation=anti_windup"];
+    for kind in [ControllerKind::Ibc, ControllerKind::Aibc] {
+        let out = scratch(&format!("det-beyond-{}", kind.name()));
+        let mut args = vec!["--pace", "free", "--wait", "block", "--ticks", "2000", "--controller", kind.name()];
+        for s in &sets {
+            args.extend(["--set", s]);
+        }
+        let o = run(fly_cmd("det-beyond", &out, &args), LIMIT);
+        assert!(o.status.success(), "{kind:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+        let opts = FlyOptions {
+            pace: Some(common::config::Pace::Free),
+            ticks: Some(2000),
+            controller: Some(kind),
+            sets: sets.iter().map(|s| s.to_string()).collect(),
+            ..Default::default()
+        };
+        let cfg = resolve_config(&opts).unwrap();
+        assert_eq!(cfg.controller.observer, common::config::ObserverKind::Kalman);
+        let one = in_process_csv(&opts, kind);
+        assert_eq!(two.lines().count(), 2001, "{kind:?}");
+        if two != one {
+            let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
+            panic!("{kind:?}: traces differ first at line {first:?}");
+        }
+        let r = json(&out.join("report.json"));
+        let (a, l) = (r["ctrl"]["allocations_in_loop"].as_u64().unwrap(), r["ctrl"]["loans_in_loop"].as_u64().unwrap());
+        assert_eq!(a, l, "ctrl: {a} allocations for {l} iceoryx2 loans");
+    }
+}
+
 #[test]
 fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
     let _g = serial();
