@@ -855,6 +855,14 @@ impl TruthMonitor {
         }
         self.latest
     }
+
+    /// The oldest pending truth message, if any (a reader that wants every message it can get;
+    /// the subscriber's buffer keeps 4, older ones were overwritten).
+    pub fn next(&mut self) -> Option<Truth> {
+        let t = *self.sub.receive().ok()??;
+        self.latest = Some(t);
+        Some(t)
+    }
 }
 
 /// Waits until the process of `role` on `instance` has greeted (its `Hello` is in the greeting's
