@@ -74,12 +74,24 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
     }
     let bytes = std::fs::read(out.join("trace.mcap")).unwrap();
     let mut counts = std::collections::BTreeMap::<String, u64>::new();
+    let mut spans = Vec::new();
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        assert_eq!(m.channel.message_encoding, "json");
-        assert_eq!(m.channel.schema.as_ref().unwrap().encoding, "jsonschema");
-        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-        assert!(v["t"].is_f64() || v["t"].is_u64());
+        let schema = m.channel.schema.as_ref().unwrap();
+        // The controller's side and quadstep's own topics in JSON with a JSON schema; the
+        // well-known Foxglove ones in protobuf, with the SDK's descriptors.
+        if schema.name.starts_with("foxglove.") {
+            assert_eq!((m.channel.message_encoding.as_str(), schema.encoding.as_str()), ("protobuf", "protobuf"));
+            assert!(!m.data.is_empty() || m.channel.topic == "/events", "{}", m.channel.topic);
+        } else {
+            assert_eq!((m.channel.message_encoding.as_str(), schema.encoding.as_str()), ("json", "jsonschema"));
+            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+            assert!(v["t"].is_f64() || v["t"].is_u64());
+            assert_eq!(m.log_time, (v["t"].as_f64().unwrap() * 1e9).round() as u64, "log time = simulated time");
+        }
+        if m.channel.topic == "/events" {
+            spans.push(m.log_time);
+        }
         *counts.entry(m.channel.topic.clone()).or_default() += 1;
     }
     let r = json(&out.join("report.json"));
@@ -87,9 +99,14 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
     // A tick the plant skipped (its own stall, bounded lag) published no sample: only its truth.
     let skipped = r["plant"]["skipped_ticks"].as_u64().unwrap();
     assert_eq!(counts["/sample"], 1000 - skipped);
-    assert_eq!(counts["/truth"], 1000);
-    assert_eq!(counts["/latency"], 1000 - skipped);
     assert_eq!(counts["/command"], on_time, "one command per tick that had one");
+    for topic in ["/truth", "/reference", "/command/applied", "/latency", "/tf", "/scene"] {
+        assert_eq!(counts[topic], 1000, "{topic}: one per tick");
+    }
+    // Each run of misses starts one /log line and ends one more with its /events span.
+    let misses = r["deadline_misses"].as_u64().unwrap();
+    assert_eq!(misses == 0, !counts.contains_key("/log"), "{counts:?}");
+    assert!(spans.len() as u64 <= misses, "{} spans for {misses} misses", spans.len());
 }
 
 #[test]

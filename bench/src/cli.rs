@@ -114,6 +114,8 @@ struct FlyArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    live: live::LiveArgs,
 }
 
 impl FlyArgs {
@@ -132,6 +134,7 @@ impl FlyArgs {
             timeout_s: self.timeout,
             progress: !self.json && !self.quiet,
             report_every: None,
+            live: self.live,
         }
     }
 }

@@ -146,6 +146,7 @@ fn figure10(dir: &Path, first: &[FlyReport], h: f64) -> Result<()> {
             series: f_series,
             limits: vec![],
             log_x: false,
+            markers: vec![],
         },
     )?;
     render(
@@ -157,6 +158,7 @@ fn figure10(dir: &Path, first: &[FlyReport], h: f64) -> Result<()> {
             series: m_series,
             limits: vec![],
             log_x: false,
+            markers: vec![],
         },
     )?;
     Ok(())

@@ -53,6 +53,8 @@ pub struct FlyOptions {
     pub progress: bool,
     /// Print a status line (ticks, misses, RSS) this often, and keep them in the report.
     pub report_every: Option<Duration>,
+    /// The live view (`--live`), served by the launcher (never by the real-time processes).
+    pub live: live::LiveArgs,
 }
 
 impl FlyOptions {
@@ -64,6 +66,7 @@ impl FlyOptions {
             timeout_s: self.timeout_s,
             progress: self.progress,
             report_every: self.report_every,
+            live: self.live.clone(),
         }
     }
 }
@@ -81,6 +84,8 @@ pub struct RunOptions {
     pub progress: bool,
     /// Print a status line (ticks, misses, RSS) this often, and keep them in the report.
     pub report_every: Option<Duration>,
+    /// The live view (`--live`), served by the launcher (never by the real-time processes).
+    pub live: live::LiveArgs,
 }
 
 /// The launcher's own refusals and failures (exit code 1, as any error that is neither a
@@ -786,6 +791,9 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     let instance = o.instance.clone().unwrap_or_else(common::transport::fresh_instance);
     let timeout = watchdog_timeout(cfg, o.timeout_s)?;
     common::signals::install();
+    // The launcher serves the live view: it is not real-time, so the plant and the controller
+    // run as they do without it. Subscribed before either starts (no connection set up mid-loop).
+    let live = o.live.start("quadstep", &instance, cfg)?;
     let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out)?;
     let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out) {
         Ok(p) => p,
@@ -796,6 +804,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     };
     let watch = Supervisor { instance: &instance, out: &out, ticks: cfg.sim.ticks(), timeout, o };
     let seen = supervise(&mut plant, &mut ctrl, &watch)?;
+    drop(live);
     let watchdog = seen.watchdog;
     if !seen.forwarded && !watchdog && start_refused(&plant, &ctrl, &out) {
         return Err(refusal(&mut plant, &mut ctrl, &out).into());

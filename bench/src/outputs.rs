@@ -15,8 +15,9 @@ use plotters::prelude::*;
 use serde::Serialize;
 use serde_json::json;
 
-/// MCAP topics written for a run, with the JSON schema of each.
-pub const MCAP_TOPICS: [&str; 4] = ["/sample", "/command", "/truth", "/latency"];
+/// The MCAP topics of the controller's side, JSON with a JSON schema each (the others are
+/// [`live::topics::Topic::ALL`], the live view's).
+pub const MCAP_TOPICS: [&str; 2] = ["/sample", "/command"];
 
 /// The MCAP of a run whose plant died: the controller's view (`/sample` as received, `/command` as sent).
 pub const CTRL_VIEW_MCAP: &str = "ctrl_view.mcap";
@@ -173,52 +174,94 @@ fn write_message(
     Ok(())
 }
 
-/// Writes `trace.mcap` (JSON messages with jsonschema schemas, log time = simulated time) from the plant's records.
-pub fn write_mcap(path: &Path, records: &[PlantRecord], h: f64) -> Result<()> {
+/// The timing of one recorded tick as the Foxglove topics carry it (`/latency`): the round
+/// trip and wake-up the plant measured, and the same publication jitter the live view derives
+/// from the truth stream (offsets from the tick grid, here against the whole flight's best).
+fn recorded_timing(r: &PlantRecord, grid_min: Option<i128>, cfg: &common::Config) -> live::topics::TickTiming {
+    let skipped = r.truth.header.flags & common::wire::FLAG_SKIPPED != 0;
+    let realtime = cfg.lockstep.pace == common::config::Pace::Realtime;
+    let jitter = grid_min.map(|min| {
+        let off = live::topics::grid_offset_ns(r.truth.header.stamp_ns, r.truth.header.tick, period_ns(cfg));
+        (off - min) as f64 / 1e3
+    });
+    live::topics::TickTiming {
+        publish_jitter_us: jitter,
+        round_trip_us: r.fresh().then(|| r.round_trip_ns as f64 / 1e3),
+        wake_lateness_us: (realtime && !skipped).then(|| r.wake_lateness_ns as f64 / 1e3),
+        budget_us: cfg.lockstep.budget_us as f64,
+        misses: u64::from(!r.fresh()),
+        window_ticks: 1,
+    }
+}
+
+fn period_ns(cfg: &common::Config) -> u64 {
+    (cfg.sim.h * 1e9).round() as u64
+}
+
+/// Writes `trace.mcap` from the plant's records (log time = simulated time): `/sample` and
+/// `/command` (JSON, as the controller got and sent them), and every topic of the live view
+/// ([`live::topics`]: `/truth`, `/reference`, `/command/applied`, `/latency` in JSON, and the
+/// well-known Foxglove `/tf` (FrameTransforms), `/scene` (SceneUpdate), `/log` (Log) and
+/// `/events` (Event), protobuf), built by the same code as the live view's.
+pub fn write_mcap(path: &Path, records: &[PlantRecord], cfg: &common::Config) -> Result<()> {
+    use live::topics::{state_messages, EventTracker, Geometry, Topic};
+    let h = cfg.sim.h;
     let mut w = mcap_writer(path)?;
     let [sample_id, cmd_id] = sample_command_channels(&mut w)?;
-    let n = "number";
-    let i = "integer";
-    let mut truth_props = STATE_PROPS.to_vec();
-    truth_props.extend([("f", n), ("m", n), ("omega1", n), ("omega2", n)]);
-    let s_truth = w.add_schema("quadstep.Truth", "jsonschema", &schema(&truth_props))?;
-    let s_lat = w.add_schema(
-        "quadstep.Latency",
-        "jsonschema",
-        &schema(&[("tick", i), ("t", n), ("round_trip_ns", i), ("wake_lateness_ns", i)]),
-    )?;
     let meta = BTreeMap::new();
-    let ids = [
-        sample_id,
-        cmd_id,
-        w.add_channel(s_truth, MCAP_TOPICS[2], "json", &meta)?,
-        w.add_channel(s_lat, MCAP_TOPICS[3], "json", &meta)?,
-    ];
+    let mut ids = Vec::with_capacity(Topic::ALL.len());
+    for t in Topic::ALL {
+        let s = t.schema();
+        let schema = w.add_schema(&s.schema_name, &s.schema_encoding, &s.schema)?;
+        ids.push(w.add_channel(schema, s.topic, s.message_encoding, &meta)?);
+    }
+    let mut seqs = vec![0u32; ids.len()];
+    let mut write = |w: &mut McapWriter, m: &live::topics::Message, stamp: u64| -> Result<()> {
+        let i = m.topic.index();
+        let header = mcap::records::MessageHeader {
+            channel_id: ids[i],
+            sequence: seqs[i],
+            log_time: m.log_time_ns,
+            publish_time: stamp,
+        };
+        seqs[i] += 1;
+        w.write_to_known_channel(&header, &m.data)?;
+        Ok(())
+    };
+    let realtime = cfg.lockstep.pace == common::config::Pace::Realtime;
+    let grid_min = records
+        .iter()
+        .filter(|_| realtime)
+        .map(|r| live::topics::grid_offset_ns(r.truth.header.stamp_ns, r.truth.header.tick, period_ns(cfg)))
+        .min();
+    let geometry = Geometry::of(&cfg.plant);
+    let mut events = EventTracker::new();
+    let mut out = Vec::new();
     for (seq, r) in records.iter().enumerate() {
         let k = r.sample.header.tick;
         let t = k as f64 * h;
         let log_time = (t * 1e9).round() as u64;
         let s = &r.sample;
         let c = &r.command;
-        let tr = &r.truth;
-        let msgs = [
-            sample_json(s, t),
-            command_json(c, t),
-            json!({"tick": k, "t": t, "flags": tr.header.flags, "x": tr.x, "z": tr.z, "theta": tr.theta,
-                   "xdot": tr.xdot, "zdot": tr.zdot, "thetadot": tr.thetadot, "f": tr.f, "m": tr.m,
-                   "omega1": tr.omega1, "omega2": tr.omega2}),
-            json!({"tick": k, "t": t, "round_trip_ns": r.round_trip_ns, "wake_lateness_ns": r.wake_lateness_ns}),
-        ];
-        let stamps = [s.header.stamp_ns, c.header.stamp_ns, tr.header.stamp_ns, s.header.stamp_ns];
-        for (j, m) in msgs.iter().enumerate() {
-            // A missed tick has no command: skip the empty record rather than log zeros. A skipped
-            // tick published no sample (and has no latencies): only its truth is logged.
-            let skipped = tr.header.flags & common::wire::FLAG_SKIPPED != 0;
-            if (j == 1 && c.header.version == 0) || (skipped && j != 2) {
-                continue;
+        // A skipped tick published no sample (and had no command); a missed tick has no command:
+        // skip the empty record rather than log zeros.
+        let skipped = r.truth.header.flags & common::wire::FLAG_SKIPPED != 0;
+        if !skipped {
+            write_message(&mut w, sample_id, seq, log_time, s.header.stamp_ns, &sample_json(s, t))?;
+            if c.header.version != 0 {
+                write_message(&mut w, cmd_id, seq, log_time, c.header.stamp_ns, &command_json(c, t))?;
             }
-            write_message(&mut w, ids[j], seq, log_time, stamps[j], m)?;
         }
+        events.observe(&r.truth, t, &mut out);
+        state_messages(&r.truth, t, (r.x_d, r.z_d), &recorded_timing(r, grid_min, cfg), &geometry, &mut out);
+        for m in out.drain(..) {
+            write(&mut w, &m, r.truth.header.stamp_ns)?;
+        }
+    }
+    events.finish(&mut out);
+    let last_stamp = records.last().map_or(0, |r| r.truth.header.stamp_ns);
+    for m in out.drain(..) {
+        write(&mut w, &m, last_stamp)?;
     }
     w.finish()?;
     Ok(())
@@ -283,10 +326,12 @@ pub struct LinePlot<'a> {
     pub limits: Vec<(&'a str, f64)>,
     /// Logarithmic x axis.
     pub log_x: bool,
+    /// Point series drawn as dots (events at a time, e.g. deadline misses).
+    pub markers: Vec<Series<'a>>,
 }
 
 fn bounds(p: &LinePlot) -> (f64, f64, f64, f64) {
-    let pts = p.series.iter().flat_map(|s| s.points.iter());
+    let pts = p.series.iter().chain(&p.markers).flat_map(|s| s.points.iter());
     let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     for &(x, y) in pts.filter(|(x, y)| x.is_finite() && y.is_finite()) {
         x0 = x0.min(x);
@@ -330,6 +375,14 @@ where
                     .map_err(|e| anyhow::anyhow!("{e:?}"))?
                     .label(s.label)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+            }
+            for s in &p.markers {
+                let c = s.color;
+                chart
+                    .draw_series(s.points.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                    .label(s.label)
+                    .legend(move |(x, y)| Circle::new((x + 9, y), 3, c.filled()));
             }
             for &(label, y) in &p.limits {
                 chart
@@ -409,6 +462,7 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
             ],
             limits: vec![],
             log_x: false,
+            markers: vec![],
         };
         files.extend(render(&dir.join(name), &p)?);
     }
@@ -426,6 +480,7 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
         ],
         limits: vec![("F_min", act.f_min), ("F_max", act.f_max)],
         log_x: false,
+        markers: vec![],
     };
     files.extend(render(&dir.join("fig7_9_force"), &p)?);
     let p = LinePlot {
@@ -442,6 +497,7 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
         ],
         limits: vec![],
         log_x: false,
+        markers: vec![],
     };
     files.extend(render(&dir.join("fig7_9_torque"), &p)?);
     let p = LinePlot {
@@ -454,21 +510,26 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
         ],
         limits: vec![("Ω_idle", act.omega_min), ("Ω_max", act.omega_max)],
         log_x: false,
+        markers: vec![],
     };
     files.extend(render(&dir.join("fig7_9_rotors"), &p)?);
-    files.extend(write_timing_plots(dir, plant, h)?);
+    files.extend(write_timing_plots(dir, plant, h, cfg.lockstep.budget_us as f64)?);
     Ok(files)
 }
 
-/// The timing of every tick from the plant's records: wake-up lateness and round trip over time
-/// (`timing_latency`), and the running counts of the controller's misses and of the ticks the
-/// plant skipped (`timing_accounting`): who was late, and when.
-pub fn write_timing_plots(dir: &Path, plant: &[PlantRecord], h: f64) -> Result<Vec<PathBuf>> {
+/// The timing of every tick from the plant's records: the latency over time (`timing_latency`:
+/// round trip and wake-up lateness per tick, the controller's budget drawn, each tick without a
+/// fresh command marked on the budget line, the controller's misses apart from the ticks the
+/// plant skipped), and the running counts of both (`timing_accounting`): who was late, and when.
+pub fn write_timing_plots(dir: &Path, plant: &[PlantRecord], h: f64, budget_us: f64) -> Result<Vec<PathBuf>> {
     use common::wire::{FLAG_HELD, FLAG_SKIPPED};
     let t = |r: &PlantRecord| r.sample.header.tick as f64 * h;
     let flags = |r: &PlantRecord| r.truth.header.flags;
+    let marks = |pick: &dyn Fn(u32) -> bool| {
+        plant.iter().filter(|r| pick(flags(r))).map(|r| (t(r), budget_us)).collect::<Vec<_>>()
+    };
     let p = LinePlot {
-        title: "Timing per tick: wake-up lateness and round trip",
+        title: "Latency over time: round trip and wake-up per tick, misses marked",
         x_label: "t [s]",
         y_label: "[µs]",
         series: vec![
@@ -487,8 +548,20 @@ pub fn write_timing_plots(dir: &Path, plant: &[PlantRecord], h: f64) -> Result<V
                 color: RGBColor(255, 127, 14),
             },
         ],
-        limits: vec![],
+        limits: vec![("budget (lockstep.budget_us)", budget_us)],
         log_x: false,
+        markers: vec![
+            Series {
+                label: "controller miss",
+                points: marks(&|f| f & FLAG_HELD != 0 && f & FLAG_SKIPPED == 0),
+                color: RGBColor(214, 39, 40),
+            },
+            Series {
+                label: "skipped by the plant",
+                points: marks(&|f| f & FLAG_SKIPPED != 0),
+                color: RGBColor(148, 103, 189),
+            },
+        ],
     };
     let mut files = render(&dir.join("timing_latency"), &p)?.to_vec();
     let running = |pick: &dyn Fn(u32) -> bool| {
@@ -519,6 +592,7 @@ pub fn write_timing_plots(dir: &Path, plant: &[PlantRecord], h: f64) -> Result<V
         ],
         limits: vec![],
         log_x: false,
+        markers: vec![],
     };
     files.extend(render(&dir.join("timing_accounting"), &p)?);
     Ok(files)
@@ -542,6 +616,7 @@ pub fn write_virtual_plot(dir: &Path, ctrl: &[CtrlRecord], h: f64) -> Result<Vec
         ],
         limits: vec![],
         log_x: false,
+        markers: vec![],
     };
     Ok(render(&dir.join(CTRL_FIGURE), &p)?.to_vec())
 }
@@ -561,6 +636,7 @@ pub fn write_latency_plot(dir: &Path, name: &str, hgrm: &str) -> Result<Vec<Path
         series: vec![Series { label: name, points: pts, color: RGBColor(31, 119, 180) }],
         limits: vec![],
         log_x: true,
+        markers: vec![],
     };
     Ok(render(&dir.join(format!("latency_{name}")), &p)?.to_vec())
 }
@@ -604,7 +680,7 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
     match (&plant, &ctrl) {
         (Ok(p), _) => {
             let path = dir.join("trace.mcap");
-            out.outcome("trace.mcap", write_mcap(&path, p, h).map(|_| vec![path]));
+            out.outcome("trace.mcap", write_mcap(&path, p, cfg).map(|_| vec![path]));
         }
         (Err(pe), Ok(c)) => {
             out.skip("trace.mcap", format!("{pe}: no /truth or /latency; {CTRL_VIEW_MCAP} has the controller's view"));
@@ -656,6 +732,7 @@ mod tests {
                 series: vec![Series { label: "a", points: vec![(0.0, 0.0), (1.0, 1.0)], color: BLUE }],
                 limits: vec![],
                 log_x: false,
+                markers: vec![],
             };
             draw(root, &p).unwrap();
         }

@@ -54,6 +54,9 @@ pub struct EscArgs {
     /// Protocol version to announce (tests of the refusal).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
+    /// The live view (`--live HOST:PORT`, `--live-rate HZ`).
+    #[command(flatten)]
+    pub live: live::LiveArgs,
 }
 
 /// Where the samples the controller sees come from (`--source`).
@@ -115,6 +118,9 @@ pub enum EscProcError {
     /// The loop failed to start (the transport) or the line failed while arming.
     #[error(transparent)]
     Run(#[from] BridgeError),
+    /// The live view was asked for and could not start.
+    #[error(transparent)]
+    Live(#[from] live::LiveError),
     /// The results could not be written.
     #[error("writing results into {}", dir.display())]
     Outputs {
@@ -140,7 +146,7 @@ impl EscProcError {
             | Self::ReplayNeedsDir
             | Self::ReplayNeedsSource => EXIT_CONFIG,
             Self::Serial(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => EXIT_STARTUP,
-            Self::Run(_) | Self::Outputs { .. } => EXIT_OTHER,
+            Self::Run(_) | Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
         }
     }
 }
@@ -168,6 +174,8 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     // path sends motor stop (the writer's Drop).
     let port = SerialPort::open(&args.serial, args.baud).map_err(EscProcError::Serial)?;
     let writer = EscWriter::new(enc, port, esc.stop_frames);
+    // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
+    let _live = args.live.start("quadstep-esc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
     let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version };
     let r = run(&cfg, &esc, &cal, &opts, &mut *source, writer, granted)?;

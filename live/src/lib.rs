@@ -138,4 +138,58 @@ mod tests {
         let e = Cli::try_parse_from(["x", "--live-rate", "100"]).err().unwrap().to_string();
         assert!(e.contains("--live"), "{e}");
     }
+
+    /// Collects the panel ids of a layout tree (a panel id, or a split of `first` and `second`).
+    fn panels(node: &serde_json::Value, out: &mut Vec<String>) {
+        match node {
+            serde_json::Value::String(id) => out.push(id.clone()),
+            serde_json::Value::Object(split) => {
+                assert!(["row", "column"].contains(&split["direction"].as_str().unwrap_or("")), "{node}");
+                panels(&split["first"], out);
+                panels(&split["second"], out);
+            }
+            other => panic!("not a layout node: {other}"),
+        }
+    }
+
+    /// `docs/foxglove-layout.json` is a layout as Foxglove exports and imports them (`configById`,
+    /// `layout`, `globalVariables`, `userNodes`, `playbackConfig`), each panel of the tree has its
+    /// config, and every message path a plot reads names a topic and a field that we publish.
+    #[test]
+    fn the_foxglove_layout_shows_only_what_the_topics_carry() {
+        let text = include_str!("../../docs/foxglove-layout.json");
+        let v: serde_json::Value = serde_json::from_str(text).unwrap();
+        for k in ["configById", "layout", "globalVariables", "userNodes", "playbackConfig"] {
+            assert!(v.get(k).is_some(), "layout without {k}");
+        }
+        let mut ids = Vec::new();
+        panels(&v["layout"], &mut ids);
+        let configs = v["configById"].as_object().unwrap();
+        assert_eq!(ids.len(), configs.len(), "{ids:?}");
+        for id in &ids {
+            assert!(configs.contains_key(id), "{id} has no config");
+        }
+        for kind in ["3D!", "Plot!", "RosOut!"] {
+            assert!(ids.iter().any(|id| id.starts_with(kind)), "no {kind} panel");
+        }
+        let mut plotted = 0;
+        for (id, cfg) in configs.iter().filter(|(id, _)| id.starts_with("Plot!")) {
+            for p in cfg["paths"].as_array().unwrap() {
+                let path = p["value"].as_str().unwrap();
+                let (topic, field) = path.rsplit_once('.').unwrap();
+                let t = topics::Topic::ALL
+                    .into_iter()
+                    .find(|t| t.name() == topic)
+                    .unwrap_or_else(|| panic!("{id}: {path}: no topic {topic}"));
+                let schema: serde_json::Value = serde_json::from_slice(&t.schema().schema).unwrap();
+                assert!(schema["properties"].get(field).is_some(), "{id}: {path}: {topic} has no field {field}");
+                plotted += 1;
+            }
+        }
+        assert!(plotted >= 10, "{plotted}");
+        let three_d = &configs["3D!quadstep"];
+        assert_eq!(three_d["topics"]["/tf"]["visible"], true);
+        assert_eq!(three_d["topics"]["/scene"]["visible"], true);
+        assert_eq!(configs["RosOut!events"]["topicToRender"], topics::Topic::Log.name());
+    }
 }

@@ -125,7 +125,13 @@ fn run(opts: LiveOptions, stop: &AtomicBool, ready: mpsc::SyncSender<Result<Sock
             return;
         }
     };
-    let rt = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+    // Current-thread: the server's tasks run on this thread. A blocking-pool thread (tokio's
+    // address lookup) is counted apart too.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .on_thread_start(common::alloc_count::exclude_this_thread)
+        .build();
+    let rt = match rt {
         Ok(rt) => rt,
         Err(e) => {
             let _ = ready.send(Err(LiveError::Runtime(e)));

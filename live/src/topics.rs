@@ -19,8 +19,8 @@
 use common::config::PlantParams;
 use common::wire::{Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED};
 use foxglove::messages::{
-    ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Event, FrameTransform, FrameTransforms, KeyValuePair,
-    Log, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Event, FrameTransform, FrameTransforms, KeyValuePair, Log,
+    Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use foxglove::Encode;
 use serde_json::{json, Map, Value};
@@ -120,13 +120,7 @@ fn json_schema(title: &str, fields: &[(&str, &str)]) -> Vec<u8> {
 fn protobuf_schema<T: Encode>(topic: &'static str) -> TopicSchema {
     // The well-known types of the SDK always carry their schema.
     let s = T::get_schema().map(|s| (s.name, s.encoding, s.data.into_owned())).unwrap_or_default();
-    TopicSchema {
-        topic,
-        message_encoding: "protobuf",
-        schema_name: s.0,
-        schema_encoding: s.1,
-        schema: s.2,
-    }
+    TopicSchema { topic, message_encoding: "protobuf", schema_name: s.0, schema_encoding: s.1, schema: s.2 }
 }
 
 impl Topic {
@@ -483,8 +477,11 @@ fn log(t: f64, level: foxglove::messages::log::Level, message: String) -> Messag
 
 fn span_event(kind: &str, start: &Span, end_tick: u64, end_t: f64, extra: &[(&str, String)]) -> Message {
     let kv = |k: &str, v: String| KeyValuePair { key: k.to_string(), value: v };
-    let mut metadata =
-        vec![kv("kind", kind.to_string()), kv("first_tick", start.tick.to_string()), kv("last_tick", end_tick.to_string())];
+    let mut metadata = vec![
+        kv("kind", kind.to_string()),
+        kv("first_tick", start.tick.to_string()),
+        kv("last_tick", end_tick.to_string()),
+    ];
     metadata.extend(extra.iter().map(|(k, v)| kv(k, v.clone())));
     let e = Event {
         start_time: Some(timestamp(log_time_ns(start.t))),
@@ -516,7 +513,10 @@ impl EventTracker {
                 out.push(log(
                     t,
                     Level::Info,
-                    format!("deadline misses over at tick {k}: {n} ticks without a fresh command since tick {}", s.tick),
+                    format!(
+                        "deadline misses over at tick {k}: {n} ticks without a fresh command since tick {}",
+                        s.tick
+                    ),
                 ));
                 out.push(span_event("deadline_misses", &s, self.last_tick, self.last_t, &[("ticks", n.to_string())]));
                 self.misses = None;
@@ -630,7 +630,13 @@ mod tests {
     #[test]
     fn latency_leaves_out_what_the_sink_does_not_know() {
         let tr = truth(3, FLAG_HELD, 1);
-        let timing = TickTiming { publish_jitter_us: Some(2.5), budget_us: 500.0, misses: 1, window_ticks: 4, ..Default::default() };
+        let timing = TickTiming {
+            publish_jitter_us: Some(2.5),
+            budget_us: 500.0,
+            misses: 1,
+            window_ticks: 4,
+            ..Default::default()
+        };
         let v: Value = serde_json::from_slice(&latency_json(&tr, 0.003, &timing)).unwrap();
         assert_eq!(v["publish_jitter_us"], 2.5);
         assert!(v.get("round_trip_us").is_none());

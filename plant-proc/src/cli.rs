@@ -29,6 +29,9 @@ pub struct PlantArgs {
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
+    /// The live view (`--live HOST:PORT`, `--live-rate HZ`).
+    #[command(flatten)]
+    pub live: live::LiveArgs,
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
@@ -43,6 +46,9 @@ pub enum PlantProcError {
     /// The loop failed to start (the transport) or to run.
     #[error(transparent)]
     Run(#[from] PlantError),
+    /// The live view was asked for and could not start.
+    #[error(transparent)]
+    Live(#[from] live::LiveError),
     /// The results could not be written.
     #[error("writing results into {}", dir.display())]
     Outputs {
@@ -60,7 +66,7 @@ impl PlantProcError {
         match self {
             Self::Config(_) => EXIT_CONFIG,
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
-            Self::Outputs { .. } => EXIT_OTHER,
+            Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
         }
     }
 }
@@ -81,6 +87,8 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
+    let _live = args.live.start("plant-proc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
     let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version };
     let r = run(&cfg, &opts, granted)?;
