@@ -858,7 +858,7 @@ impl TruthMonitor {
 
     /// The oldest pending truth message, if any (a reader that wants every message it can get;
     /// the subscriber's buffer keeps 4, older ones were overwritten).
-    pub fn next(&mut self) -> Option<Truth> {
+    pub fn next_pending(&mut self) -> Option<Truth> {
         let t = *self.sub.receive().ok()??;
         self.latest = Some(t);
         Some(t)

@@ -198,13 +198,13 @@ async fn serve(
         }
     };
     while !stop.load(Ordering::Relaxed) {
-        while let Some(tr) = monitor.next() {
+        while let Some(tr) = monitor.next_pending() {
             feed.observe(&tr, Instant::now(), &mut out);
         }
         publish(&mut out);
         tokio::time::sleep(POLL).await;
     }
-    while let Some(tr) = monitor.next() {
+    while let Some(tr) = monitor.next_pending() {
         feed.observe(&tr, Instant::now(), &mut out);
     }
     feed.finish(&mut out);
