@@ -157,6 +157,8 @@ struct FlyArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    #[command(flatten)]
+    live: live::LiveArgs,
 }
 
 impl FlyArgs {
@@ -175,6 +177,7 @@ impl FlyArgs {
             timeout_s: self.timeout,
             progress: !self.json && !self.quiet,
             report_every: None,
+            live: self.live,
         }
     }
 }

@@ -32,6 +32,9 @@ pub struct PlantArgs {
     /// Print only errors: no start line, progress or summary (what the launcher's roles do).
     #[arg(long)]
     pub quiet: bool,
+    /// The live view (`--live HOST:PORT`, `--live-rate HZ`).
+    #[command(flatten)]
+    pub live: live::LiveArgs,
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
@@ -46,6 +49,9 @@ pub enum PlantProcError {
     /// The loop failed to start (the transport) or to run.
     #[error(transparent)]
     Run(#[from] PlantError),
+    /// The live view was asked for and could not start.
+    #[error(transparent)]
+    Live(#[from] live::LiveError),
     /// The results could not be written.
     #[error("writing results into {}", dir.display())]
     Outputs {
@@ -63,7 +69,7 @@ impl PlantProcError {
         match self {
             Self::Config(_) => EXIT_CONFIG,
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
-            Self::Outputs { .. } => EXIT_OTHER,
+            Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
         }
     }
 }
@@ -84,6 +90,8 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
+    let _live = args.live.start("plant-proc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
     let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version, progress: !args.quiet };
     let r = run(&cfg, &opts, granted)?;
