@@ -520,7 +520,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         // 0. The plant's vehicle description, published before its greeting: a controller that
         // sees the greeting finds the description in the service's history.
         let vehicle_pub = match vehicle {
-            Some(v) => Some(publish_vehicle(&node, &names.vehicle, v)?),
+            Some(v) => Some(publish_vehicle(&node, instance, &names.vehicle, v)?),
             None => None,
         };
         let refresh = |hello_pub: &Publisher<Ipc, Hello, ()>| {
@@ -749,13 +749,19 @@ fn greet(
 /// The plant's vehicle description on `name` (history 1, the greeting's settings), sent once.
 fn publish_vehicle(
     node: &Node<Ipc>,
+    instance: &str,
     name: &str,
     v: &VehicleInfo,
 ) -> Result<Publisher<Ipc, VehicleInfo, ()>, TransportError> {
-    let p = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?
-        .publisher_builder()
-        .create()
-        .map_err(iox("create publisher", name))?;
+    // One publisher at most: a second plant on a live instance is refused here, first.
+    let p = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?.publisher_builder().create().map_err(
+        |e| TransportError::RoleTaken {
+            role: Role::Plant.name(),
+            instance: instance.to_string(),
+            port: format!("publisher on `{name}`"),
+            source: Box::new(e),
+        },
+    )?;
     p.send_copy(*v).map_err(iox("send vehicle", name))?;
     Ok(p)
 }

@@ -7,11 +7,11 @@ struct Pd(VehicleInfo);
 impl Controller for Pd {
     fn update(&mut self, y: &State, r: &Reference) -> ControlOutput {
         let v = &self.0;
-        // Altitude: F cos θ = m (g + z̈_d + k_p e_z + k_d ė_z); lateral: m ẍ = −F sin θ.
+        // Altitude: F cos θ = m (g + z̈_d + k_p e_z + k_d ė_z); lateral: m ẍ = F sin θ (PROTOCOL.md).
         let az = r.z.d2 + 16.0 * (r.z.p - y.z) + 8.0 * (r.z.d1 - y.zdot);
         let f = v.m * (v.g + az) / y.theta.cos().max(0.5);
         let ax = r.x.d2 + 4.0 * (r.x.p - y.x) + 4.0 * (r.x.d1 - y.xdot);
-        let theta_d = (-ax / v.g).clamp(-0.5, 0.5);
+        let theta_d = (ax / v.g).clamp(-0.5, 0.5);
         let m = v.j * (400.0 * (theta_d - y.theta) - 40.0 * y.thetadot);
         // Rotor speeds from (F, M): Ω₁² − Ω₂² = M/(L C_T), Ω₁² + Ω₂² = F/C_T, each inside the limits.
         let (lo, hi) = (v.omega_min * v.omega_min, v.omega_max * v.omega_max);
