@@ -1,0 +1,1 @@
+"""Example controllers: ``python -m quadstep.examples.pd --instance I``."""

@@ -1,0 +1,123 @@
+//! The Python package (`python/`, written from PROTOCOL.md alone) flown against the plant: its PD
+//! example flies the default trajectory at free pace with every tick on time and nothing rejected,
+//! and a SIGTERM makes it send one STOP command that ends the plant's run.
+//!
+//! Needs a Python with the package installed: `QUADSTEP_PYTHON` names it (`.ci/python` makes a
+//! venv and prints its python). Without it every test says so and passes.
+
+use std::ffi::OsString;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+use integration::{gentle, instance, json, quadstep, scratch, serial, wait_with_watchdog, TruthWatch};
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+/// A child killed when the test ends before it was waited for (a failed assertion, a watchdog).
+struct Guard(Option<Child>);
+
+impl Guard {
+    fn take(&mut self) -> Child {
+        self.0.take().expect("child already taken")
+    }
+
+    fn pid(&self) -> libc::pid_t {
+        self.0.as_ref().map_or(0, |c| c.id() as libc::pid_t)
+    }
+}
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn python() -> Option<OsString> {
+    let p = std::env::var_os("QUADSTEP_PYTHON").filter(|p| !p.is_empty());
+    if p.is_none() {
+        println!("skipped: QUADSTEP_PYTHON not set");
+    }
+    p
+}
+
+fn plant(inst: &str, out: &Path, extra: &[&str]) -> Guard {
+    let mut c = quadstep!();
+    c.args(["plant", "--instance", inst, "--out"]).arg(out).args(gentle()).args(extra);
+    Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
+}
+
+/// `python -m quadstep.examples.pd`, from the scratch folder so that the installed package runs.
+fn pd(python: &OsString, inst: &str, out: &Path) -> Guard {
+    let mut c = Command::new(python);
+    c.args(["-m", "quadstep.examples.pd", "--instance", inst]).current_dir(out);
+    Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn python_pd_flies_the_default_trajectory_at_free_pace() {
+    let Some(py) = python() else { return };
+    let _g = serial();
+    let (inst, out) = (instance("python-pd"), scratch("python-pd"));
+    let mut plant = plant(&inst, &out, &["--set", "lockstep.pace=free", "--set", "sim.duration=2"]);
+    let mut ctrl = pd(&py, &inst, &out);
+
+    let c = wait_with_watchdog(ctrl.take(), LIMIT);
+    let p = wait_with_watchdog(plant.take(), LIMIT);
+    let (ce, pe) = (text(&c.stderr), text(&p.stderr));
+    assert_eq!(c.status.code(), Some(0), "python pd: {ce}\nplant: {pe}");
+    assert_eq!(p.status.code(), Some(0), "plant: {pe}\npython pd: {ce}");
+    assert!(ce.contains(&format!("instance {inst}, role ctrl, protocol 2")), "start line: {ce}");
+    assert!(ce.contains("answered 2001 samples"), "summary line: {ce}");
+
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} in {r}"));
+    assert_eq!(r["ending"], "completed", "{r}");
+    assert_eq!(n("ticks"), 2001, "2 s at h = 1 ms: {r}");
+    assert_eq!(n("on_time"), n("ticks"), "free pace: every tick on time: {r}");
+    assert_eq!(n("deadline_misses"), 0, "{r}");
+    assert_eq!(n("stale_commands"), 0, "{r}");
+    for kind in ["non_finite", "out_of_range", "future_tick", "wrong_version", "before_sample"] {
+        assert_eq!(r["rejected"][kind], 0, "rejected.{kind}: {r}");
+    }
+    for axis in ["rmse_x", "rmse_z"] {
+        let e = r["metrics"][axis].as_f64().unwrap_or_else(|| panic!("metrics.{axis} in {r}"));
+        assert!(e.is_finite() && e < 0.1, "metrics.{axis} = {e}: {r}");
+    }
+    assert!(r["metrics"]["diverged"].is_null(), "{r}");
+}
+
+#[test]
+fn python_sigterm_sends_one_stop_that_ends_the_run() {
+    let Some(py) = python() else { return };
+    let _g = serial();
+    let (inst, out) = (instance("python-term"), scratch("python-term"));
+    let mut watch = TruthWatch::open(&inst);
+    let mut plant = plant(&inst, &out, &["--set", "lockstep.pace=free", "--set", "sim.duration=60"]);
+    let mut ctrl = pd(&py, &inst, &out);
+    watch.tick(500, LIMIT);
+    // SAFETY: signalling our own child by pid.
+    unsafe { libc::kill(ctrl.pid(), libc::SIGTERM) };
+
+    let c = wait_with_watchdog(ctrl.take(), LIMIT);
+    let p = wait_with_watchdog(plant.take(), LIMIT);
+    let (ce, pe) = (text(&c.stderr), text(&p.stderr));
+    assert_eq!(c.status.code(), Some(5), "python pd: {ce}\nplant: {pe}");
+    assert!(ce.contains("SIGTERM") && ce.contains("STOP sent"), "{ce}");
+    assert_eq!(p.status.code(), Some(6), "the controller stopped: {pe}\npython pd: {ce}");
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ending"], "peer_stopped", "{r}");
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} in {r}"));
+    assert!(n("ticks") >= 500, "{r}");
+    assert_eq!(n("on_time"), n("ticks"), "every tick flown was answered on time: {r}");
+    for kind in ["non_finite", "out_of_range", "future_tick", "wrong_version", "before_sample"] {
+        assert_eq!(r["rejected"][kind], 0, "rejected.{kind} (the STOP command is never applied): {r}");
+    }
+}
