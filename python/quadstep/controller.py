@@ -390,14 +390,24 @@ class _Loop:
                 f"this controller speaks version {PROTOCOL_VERSION}",
             )
         self.vehicle = vehicle
+        self.hello_pub = hello_pub
+        self.deadline = deadline
 
-        # 4: receive side first, then the send side.
+    def open_data(self) -> None:
+        """Steps 4-5: the data services, then wait for the plant's receive side. The plant may
+        publish sample 0 as soon as our receive side exists; the loop follows at once."""
+        s = self.session
+        iox2 = s.iox2
+        hello_pub = self.hello_pub
+        deadline = self.deadline
+        # 4: receive side first, then the send side. The services are opened before any port, so
+        # that the send side follows the receive side closely.
         sample_svc = s.pubsub("sample", Sample, 0)
         sample_ev = s.event("sample")
-        self.sample_sub = s.port(sample_svc.subscriber_builder().create())
-        self.sample_listener = s.port(sample_ev.listener_builder().create())
         command_svc = s.pubsub("command", Command, 0)
         command_ev = s.event("command")
+        self.sample_sub = s.port(sample_svc.subscriber_builder().create())
+        self.sample_listener = s.port(sample_ev.listener_builder().create())
         try:
             self.cmd_pub = s.port(command_svc.publisher_builder().create())
         except iox2.PublisherCreateError as e:
@@ -423,8 +433,7 @@ class _Loop:
                     f"the plant on instance `{self.instance}` did not subscribe to its commands "
                     f"within {self.startup_timeout * 1000:.0f} ms",
                 )
-            time.sleep(0.001)
-        self.hello_pub = hello_pub
+            time.sleep(0.0002)
 
     # -- the loop ------------------------------------------------------------------------------
 
@@ -606,11 +615,13 @@ def run(
                 f"{loop.plant.pid}, {'real-time' if v.realtime else 'free'} pace, h {v.h} s, "
                 f"{v.ticks} ticks planned"
             )
+            # Before the data services: the plant publishes sample 0 once our receive side is there.
             controller.on_start(v)
             started = True
             if disable_gc:
                 gc.collect()
                 gc.disable()
+            loop.open_data()
             loop.loop()
         except _End as e:
             code = e.code

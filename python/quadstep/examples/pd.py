@@ -29,6 +29,9 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 class PD(Controller):
     """Cascade PD: altitude and lateral position (outer), attitude (inner)."""
 
+    #: The sign of the lateral force: m*xddot = SIGN_X * F*sin(theta) (PROTOCOL.md: -1).
+    SIGN_X = -1.0
+
     def __init__(
         self,
         omega_z: float = 4.0,
@@ -66,10 +69,11 @@ class PD(Controller):
         a_z = zr[2] + self.kp_z * (zr[0] - s.z) + self.kd_z * (zr[1] - s.zdot) + v.c_dz * s.zdot / v.m
         a_x = xr[2] + self.kp_x * (xr[0] - s.x) + self.kd_x * (xr[1] - s.xdot) + v.c_dx * s.xdot / v.m
         g_z = max(v.g + a_z, 0.2 * v.g)  # never ask for a free fall to steer
-        theta_d = _clamp(math.atan2(-a_x, g_z), -self.theta_max, self.theta_max)
+        sx = self.SIGN_X
+        theta_d = _clamp(math.atan2(sx * a_x, g_z), -self.theta_max, self.theta_max)
         # Feed-forward of theta_d's rate and acceleration from the reference (small angles).
-        thetadot_d = -xr[3] / v.g
-        thetaddot_d = -xr[4] / v.g
+        thetadot_d = sx * xr[3] / v.g
+        thetaddot_d = sx * xr[4] / v.g
         c = max(math.cos(s.theta), 0.5)
         f = v.m * (v.g + a_z) / c
         m = v.j * (
