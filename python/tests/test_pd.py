@@ -1,4 +1,9 @@
-"""The PD example against the model of PROTOCOL.md's "Signs and units", without a plant."""
+"""The PD example against the model of PROTOCOL.md's "Signs and units", without a plant.
+
+The lateral sign is the PD's own (PD.SIGN_X): PROTOCOL.md says m*xddot = -F*sin(theta), the plant
+of protocol v2 flies +F*sin(theta). Everything else is as PROTOCOL.md has it: F = C_T*(W1^2 + W2^2),
+M = L*C_T*(W1^2 - W2^2), J*thetaddot = M - C_dtheta*thetadot.
+"""
 
 import math
 import random
@@ -7,20 +12,23 @@ import unittest
 from quadstep import Sample, Vehicle
 from quadstep.examples.pd import PD
 
+SIGN_X = PD.SIGN_X
+
 
 def vehicle(**kw) -> Vehicle:
     v = Vehicle()
     v.version = 2
+    # the plant's defaults as its Vehicle carries them
     v.h = 0.001
-    v.m = 1.0
-    v.l = 0.2
-    v.j = 0.02
-    v.c_t = 2.2335e-6
-    v.g = 9.81
-    v.c_dx = v.c_dz = 0.1
-    v.c_dtheta = 0.01
+    v.m = 0.6
+    v.l = 0.25
+    v.j = 0.003544
+    v.c_t = 1.339e-6
+    v.g = 9.8
+    v.c_dx = v.c_dz = 0.001
+    v.c_dtheta = 0.00012
     v.omega_min = 400.0
-    v.omega_max = 3629.6
+    v.omega_max = 3629.601969302399
     v.f_min = v.m * v.g / 2
     v.f_max = 3 * v.m * v.g
     for k, val in kw.items():
@@ -61,7 +69,7 @@ def fly(ctrl, v, seconds=10.0, noise=False, seed=1):
         x, z, th, xd, zd, thd = st
         return [
             xd, zd, thd,
-            (-f * math.sin(th) - v.c_dx * xd) / v.m,
+            (SIGN_X * f * math.sin(th) - v.c_dx * xd) / v.m,
             (f * math.cos(th) - v.m * v.g - v.c_dz * zd) / v.m,
             (m - v.c_dtheta * thd) / v.j,
         ]
@@ -105,13 +113,13 @@ class Law(unittest.TestCase):
         self.assertAlmostEqual(w1, w2)
         self.assertGreater(t["f"], th["f"])
 
-    def test_going_right_tilts_negative(self):
-        # m xddot = -F sin(theta): to go to +x the vehicle needs theta < 0, so M < 0 at theta = 0,
-        # and rotor 1 (which gives +M) turns slower than rotor 2.
+    def test_going_right_tilts_towards_the_lateral_force(self):
+        # m xddot = SIGN_X F sin(theta): to go to +x the vehicle needs SIGN_X theta > 0, so M has
+        # the sign of SIGN_X at theta = 0, and rotor 1 (which gives +M) turns faster if it is +.
         c = started()
         w1, w2, t = c.update(sample(x_ref=(1.0, 0, 0, 0, 0)))
-        self.assertLess(t["m"], 0)
-        self.assertLess(w1, w2)
+        self.assertEqual(math.copysign(1.0, t["m"]), SIGN_X)
+        self.assertEqual(w1 > w2, SIGN_X > 0)
 
     def test_tilted_right_rights_itself(self):
         c = started()

@@ -3,10 +3,11 @@
     python -m quadstep.examples.pd --instance I [--timeout SECONDS]
 
 Altitude: the thrust F that gives the reference's vertical acceleration plus a PD correction,
-divided by cos(theta). Lateral: with m*xddot = -F*sin(theta) and F*cos(theta) = m*(g + a_z), the
-lateral acceleration is -(g + a_z)*tan(theta), so the attitude that gives a_x is
-theta_d = atan(-a_x / (g + a_z)). Attitude: a PD on theta with the reference's feed-forward
-(theta_d's rate and acceleration from the reference's jerk and snap) gives the torque M. The rotor
+divided by cos(theta). Lateral: with m*xddot = s*F*sin(theta) (s = PD.SIGN_X, see there) and
+F*cos(theta) = m*(g + a_z), the lateral acceleration is s*(g + a_z)*tan(theta), so the attitude
+that gives a_x is theta_d = atan(s*a_x / (g + a_z)). Attitude: a PD on theta with the
+reference's feed-forward (theta_d's rate and acceleration from the reference's jerk and snap) gives
+the torque M. The rotor
 speeds follow from F = C_T*(W1^2 + W2^2) and M = L*C_T*(W1^2 - W2^2), each W^2 clamped to
 [omega_min^2, omega_max^2]. Drag (c_dx, c_dz, c_dtheta) is compensated with the measured rates.
 
@@ -29,8 +30,11 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 class PD(Controller):
     """Cascade PD: altitude and lateral position (outer), attitude (inner)."""
 
-    #: The sign of the lateral force: m*xddot = SIGN_X * F*sin(theta) (PROTOCOL.md: -1).
-    SIGN_X = -1.0
+    #: The sign of the lateral force: m*xddot = SIGN_X * F*sin(theta).
+    #: PROTOCOL.md ("Signs and units") says -1, but the plant of protocol v2 flies +1: a held
+    #: theta > 0 accelerates it towards +x (measured on the wire with noise off), and with -1 this
+    #: cascade diverges laterally. +1 until the contract and the plant agree.
+    SIGN_X = +1.0
 
     def __init__(
         self,
