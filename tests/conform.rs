@@ -1,7 +1,8 @@
 //! `quadstep conform` against real controllers: quadstep's own (`ctrl-proc`), the Rust SDK's
 //! example written against `ctrl_proc::serve` (built here with cargo, as a user builds it), and a
 //! controller that labels answers with the next tick, which must fail R4 and make the command
-//! exit non-zero. The Python example is checked in `tests/python.rs`.
+//! exit non-zero; and the Python example (`python/`, written from PROTOCOL.md alone) when
+//! `QUADSTEP_PYTHON` names a venv with it installed.
 //!
 //! Each test owns its instance; every child runs under a watchdog; the controller may start
 //! before or after conform (the handshake waits), so nothing waits on a sleep.
@@ -122,4 +123,27 @@ fn the_rust_sdk_example_flies_and_passes_every_rule() {
     assert_eq!(o.status.code(), Some(0), "{so}\n{se}\nexample: {}", text(&ko).1);
     assert!(so.contains("all rules pass"), "{so}");
     assert!(text(&ko).1.contains("answered 1001 samples"), "{}", text(&ko).1);
+}
+
+#[test]
+fn the_python_example_written_from_protocol_md_passes_every_rule() {
+    let Some(py) = std::env::var_os("QUADSTEP_PYTHON") else {
+        eprintln!("skipped: QUADSTEP_PYTHON not set (a venv with python/ installed; .ci/run makes one)");
+        return;
+    };
+    let _g = serial();
+    let inst = instance("conf-py");
+    let c = conform(&inst, &[]);
+    let k = Command::new(py)
+        .args(["-m", "quadstep.examples.pd", "--instance", &inst])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = wait_with_watchdog(c, LIMIT);
+    let ko = wait_with_watchdog(k, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}\npython: {}", text(&ko).1);
+    assert!(so.contains("all rules pass"), "{so}");
+    assert_eq!(ko.status.code(), Some(0), "{}", text(&ko).1);
 }
