@@ -754,14 +754,15 @@ fn publish_vehicle(
     v: &VehicleInfo,
 ) -> Result<Publisher<Ipc, VehicleInfo, ()>, TransportError> {
     // One publisher at most: a second plant on a live instance is refused here, first.
-    let p = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?.publisher_builder().create().map_err(
-        |e| TransportError::RoleTaken {
-            role: Role::Plant.name(),
-            instance: instance.to_string(),
-            port: format!("publisher on `{name}`"),
-            source: Box::new(e),
-        },
-    )?;
+    let p =
+        pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?.publisher_builder().create().map_err(|e| {
+            TransportError::RoleTaken {
+                role: Role::Plant.name(),
+                instance: instance.to_string(),
+                port: format!("publisher on `{name}`"),
+                source: Box::new(e),
+            }
+        })?;
     p.send_copy(*v).map_err(iox("send vehicle", name))?;
     Ok(p)
 }
