@@ -307,7 +307,7 @@ fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() 
         rng.fill_bytes(&mut bytes);
         if i % 3 == 0 {
             // Keep header fields plausible so the range checks are exercised too.
-            bytes[0..4].copy_from_slice(&1u32.to_ne_bytes());
+            bytes[0..4].copy_from_slice(&common::wire::PROTOCOL_VERSION.to_ne_bytes());
             bytes[4..8].copy_from_slice(&0u32.to_ne_bytes());
             bytes[8..16].copy_from_slice(&5u64.to_ne_bytes());
         }
@@ -321,7 +321,7 @@ fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() 
         if common::judge::judge(&c, 5, 1000, &act) == common::judge::Verdict::Accept {
             accepted += 1;
             assert!(act.speed_in_range(c.omega1) && act.speed_in_range(c.omega2));
-            assert!(c.header.tick == 5 && c.header.stamp_ns >= 1000 && c.header.version == 1, "{c:?}");
+            assert!(c.header.tick == 5 && c.header.stamp_ns >= 1000 && c.header.version == common::wire::PROTOCOL_VERSION, "{c:?}");
             plant.step_rotors(0.0, 1e-3, c.omega1, c.omega2);
             plant.set_state(common::State::default());
         }
