@@ -161,6 +161,45 @@ fn the_in_process_flight_allocates_nothing_per_tick() {
     }
 }
 
+#[test]
+fn every_fault_of_a_scenario_allocates_nothing_per_tick() {
+    use common::faults::{FaultConfig, FaultKind as K, StateField};
+    let _g = counting();
+    let f = |kind, at: f64| FaultConfig::new(kind, at, Some(0.1));
+    let s = |kind, state, value: Option<f64>, at: f64| FaultConfig { state: Some(state), value, ..f(kind, at) };
+    let mut c = cfg(&["sim.duration=3.0"]);
+    // Every kind, each well after tick 100 (where the count starts), some of them overlapping.
+    c.faults = vec![
+        s(K::SensorStuck, StateField::X, None, 0.2),
+        s(K::SensorDrift, StateField::Z, Some(0.1), 0.3),
+        s(K::SensorBias, StateField::Theta, Some(0.01), 0.4),
+        s(K::SensorDropout, StateField::Position, None, 0.5),
+        s(K::SensorNoise, StateField::All, Some(2.0), 0.6),
+        FaultConfig { rotor: Some(1), value: Some(0.3), ..f(K::RotorLoss, 0.7) },
+        FaultConfig { rotor: Some(2), ..f(K::RotorStop, 0.85) },
+        f(K::DropSamples, 1.0),
+        f(K::DropCommands, 1.2),
+        FaultConfig { ticks: Some(7), ..f(K::DelaySamples, 1.4) },
+        FaultConfig { ticks: Some(3), ..f(K::DelayCommands, 1.6) },
+        f(K::ControllerStall, 1.8),
+        FaultConfig { force: Some([0.5, 0.5, 0.01]), ..f(K::Gust, 2.0) },
+        FaultConfig::new(K::ControllerKill, 2.5, None),
+    ];
+    c.validate().unwrap();
+    let ctrl = AnyController::from_config(&c).unwrap();
+    let mut link = InProcess::new(ctrl, 0);
+    let mut vehicle = SimVehicle::new(&c);
+    let mut p = Params::from_config(&c);
+    p.realtime = false;
+    let run = clock_master::run(&mut link, &mut vehicle, p, &c, &LoopGauges::default(), Default::default()).unwrap();
+    let r = &run.result;
+    assert_eq!(r.ticks, 3001, "{r:?}");
+    // The faults acted (misses, failsafe after the kill, stale late commands) ...
+    assert!(r.deadline_misses > 500 && r.failsafe_entries >= 1 && r.stale_commands == 100, "{r:?}");
+    // ... and none of it allocated.
+    assert_eq!(r.allocations_in_loop, 0, "a fault path allocated: {:?}", r.faults);
+}
+
 fn in_process_flight_allocates_nothing(cfg: Config) {
     for kind in ControllerKind::ALL {
         let ctrl = AnyController::of_kind(&cfg, kind).unwrap();

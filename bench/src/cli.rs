@@ -80,6 +80,71 @@ enum Cmd {
     Sim(SimArgs),
     /// Play the plant against the controller that joins INSTANCE and check every rule of PROTOCOL.md.
     Conform(ConformArgs),
+    /// Run scenario files (faults and pass criteria) over seeds and repeats; a table, JUnit XML.
+    Test(TestArgs),
+}
+
+/// `--seeds` of `test`: N, A..B (B excluded) or A..=B.
+#[derive(Debug, Clone)]
+struct SeedList(Vec<u64>);
+
+fn seed_list(s: &str) -> Result<SeedList, String> {
+    crate::scenario::parse_seeds(s).map(SeedList)
+}
+
+#[derive(Args)]
+struct TestArgs {
+    /// Scenario files, or folders of them (every *.toml inside, by name).
+    #[arg(required = true, value_name = "FILE|DIR")]
+    paths: Vec<PathBuf>,
+    /// Runs of each scenario per seed (at free pace they must be the same flight bit for bit).
+    #[arg(long, default_value_t = 1)]
+    repeat: u32,
+    /// Seeds: N, A..B (B excluded) or A..=B (default: each scenario's sim.seed).
+    #[arg(long, value_parser = seed_list)]
+    seeds: Option<SeedList>,
+    /// Flights at once (free pace; real-time flights run one at a time).
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// free: in-process, deterministic; realtime: plant and controller as two processes.
+    #[arg(long, value_enum, default_value_t = Pace::Free)]
+    pace: Pace,
+    /// Real-time pace: run the loop SPEED times faster (0.5: half speed); every deadline scaled.
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Write JUnit XML here (a testcase per scenario, seed and repeat).
+    #[arg(long, value_name = "OUT.xml")]
+    junit: Option<PathBuf>,
+    /// Folder of the run folders (default runs/<UTC time>-test).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Override one config field in every scenario (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Print the report as JSON instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn test_cmd(a: TestArgs) -> Result<ExitCode> {
+    let o = crate::scenario::TestOptions {
+        paths: a.paths,
+        repeat: a.repeat,
+        seeds: a.seeds.map(|s| s.0),
+        jobs: a.jobs,
+        pace: a.pace,
+        speed: a.speed,
+        sets: a.sets,
+        out: a.out.unwrap_or_else(|| crate::launcher::stamped_dir("test")),
+        junit: a.junit,
+    };
+    let r = crate::scenario::run_tests(&o)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", r.table());
+    }
+    Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(EXIT_OTHER) })
 }
 
 #[derive(Args)]
@@ -500,7 +565,7 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
         c.is::<ArgError>()
             || matches!(c.downcast_ref::<crate::launcher::LaunchError>(), Some(l) if !matches!(l, crate::launcher::LaunchError::Watchdog { .. }))
     };
-    if e.chain().any(|c| c.is::<common::ConfigError>() || bad_argument(c)) {
+    if e.chain().any(|c| c.is::<common::ConfigError>() || c.is::<crate::scenario::ScenarioError>() || bad_argument(c)) {
         EXIT_CONFIG
     } else {
         EXIT_OTHER
@@ -515,6 +580,7 @@ pub fn main() -> ExitCode {
         Cmd::Fly(a) => fly_cmd(a),
         Cmd::Replay { dir, json } => replay_cmd(&dir, json),
         Cmd::Conform(a) => conform_cmd(a),
+        Cmd::Test(a) => test_cmd(a),
         Cmd::Compare(a) => compare_cmd(a),
         Cmd::Soak(a) => soak_cmd(a),
         Cmd::Bench(a) => crate::benchmarks::main(&a),

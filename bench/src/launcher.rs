@@ -495,6 +495,11 @@ pub fn resolve_config(o: &FlyOptions) -> Result<Config> {
 
 /// `runs/<UTC timestamp>-<controller>`.
 pub fn default_out_dir(kind: ControllerKind) -> PathBuf {
+    stamped_dir(kind.name())
+}
+
+/// `runs/<UTC timestamp>-<suffix>`.
+pub fn stamped_dir(suffix: &str) -> PathBuf {
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
     let (days, rem) = (secs / 86_400, secs % 86_400);
     // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
@@ -512,7 +517,7 @@ pub fn default_out_dir(kind: ControllerKind) -> PathBuf {
         rem / 3600,
         rem % 3600 / 60,
         rem % 60,
-        kind.name()
+        suffix
     ))
 }
 
@@ -841,7 +846,8 @@ fn prepare_run_folder(out: &Path, cfg: &Config) -> Result<PathBuf> {
 fn watchdog_timeout(cfg: &Config, asked: Option<f64>) -> Result<f64, LaunchError> {
     let ticks = cfg.sim.ticks();
     let timeout = asked.unwrap_or_else(|| {
-        let flight = if cfg.lockstep.pace == Pace::Realtime { ticks as f64 * cfg.sim.h } else { 0.0 };
+        let flight =
+            if cfg.lockstep.pace == Pace::Realtime { ticks as f64 * cfg.sim.h / cfg.lockstep.speed } else { 0.0 };
         60.0 + flight * 1.5 + ticks as f64 / 5_000.0 + cfg.lockstep.startup_timeout_ms as f64 / 1000.0
     });
     if !(timeout.is_finite() && timeout > 0.0) {

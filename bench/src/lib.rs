@@ -10,4 +10,5 @@ pub mod launcher;
 pub mod outputs;
 pub mod replay;
 pub mod report;
+pub mod scenario;
 pub mod sim;

@@ -5,7 +5,7 @@
 //! RK4), with the same library calls in the same order, so it is the
 //! reference the two-process loop is held to bit for bit.
 
-use common::clock_master::{self, Params};
+use common::clock_master::{self, MasterRun, Params};
 use common::config::{Config, ControllerKind};
 use common::link::InProcess;
 use common::metrics::{Divergence, FlightMetrics, TraceRow};
@@ -45,6 +45,12 @@ pub struct Flight {
 /// the simulated plant as its vehicle, at free pace, over the in-process link (the
 /// controller answers inside the link's `send`): the same loop, the same calls.
 pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, ConfigError> {
+    let (run, telemetry) = fly_run(cfg, kind, keep)?;
+    Ok(Flight { controller: kind, metrics: flight_metrics(&run), trace: run.trace_rows(), telemetry })
+}
+
+/// [`fly`]'s whole clock-master run (accounting, faults, per-tick records) and telemetry.
+pub fn fly_run(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<(MasterRun, Vec<Telemetry>), ConfigError> {
     let ctrl = AnyController::of_kind(cfg, kind)?;
     let ticks = cfg.sim.ticks() as usize;
     let keep_telemetry = if keep == Keep::TraceAndTelemetry { ticks } else { 0 };
@@ -56,7 +62,11 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
     let gauges = LoopGauges::default();
     let run =
         clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
-    let trace = run.trace_rows();
+    Ok((run, link.into_telemetry()))
+}
+
+/// The metrics of an in-process run: a law whose every answer is rejected ends it as diverged.
+pub fn flight_metrics(run: &MasterRun) -> FlightMetrics {
     let mut metrics = run.result.metrics;
     if run.result.ending == Ending::CommandsRejected {
         // The law answered what no clock master applies (a non-finite speed: its allocation clamps
@@ -64,5 +74,5 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
         metrics.diverged.get_or_insert(Divergence::NonFinite);
         metrics.diverged_at_tick.get_or_insert(run.result.ticks);
     }
-    Ok(Flight { controller: kind, metrics, trace, telemetry: link.into_telemetry() })
+    metrics
 }

@@ -173,6 +173,14 @@ impl Actuator {
         Wrench { f: self.c_t * (w1 + w2), m: self.l * self.c_t * (w1 - w2) }
     }
 
+    /// The wrench (2) of the rotor speeds when rotor i gives only the share `thrust[i]` of its
+    /// thrust (a scenario's `rotor_loss`/`rotor_stop`).
+    #[inline]
+    pub fn wrench_with_thrust(&self, omega1: f64, omega2: f64, thrust: [f64; 2]) -> Wrench {
+        let (w1, w2) = (omega1 * omega1 * thrust[0], omega2 * omega2 * thrust[1]);
+        Wrench { f: self.c_t * (w1 + w2), m: self.l * self.c_t * (w1 - w2) }
+    }
+
     /// True when a rotor speed sits at Ω_min or Ω_max (17), to a relative 1e-9: a saturated
     /// rotor as applied, whatever the controller claims.
     #[inline]

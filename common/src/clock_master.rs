@@ -24,7 +24,10 @@ use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, W
 use crate::run::{Ending, PlantResult, Rejections};
 use crate::transport::PeerLiveness;
 use crate::watch::LoopGauges;
-use crate::wire::{Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP};
+use crate::faults::{Effects, Faults};
+use crate::wire::{
+    Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_FAULT, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP,
+};
 use crate::{Actuator, State, Trajectory, Wrench};
 
 /// Longest single wait on the command event before the loop looks at signals and liveness again.
@@ -61,32 +64,37 @@ pub struct Params {
     pub max_lag_ticks: u64,
     /// Real-time pace: a sample published later than this after t_k is a plant overrun (ns).
     pub publish_slack_ns: u64,
+    /// Real-time pace: the wall-clock tick period (ns), h / `lockstep.speed`.
+    pub wall_period_ns: u64,
 }
 
 impl Params {
     /// The settings of `cfg`.
     pub fn from_config(cfg: &Config) -> Self {
         let l = &cfg.lockstep;
+        // Every deadline and time-out is simulated time, run `speed` times faster on the wall
+        // clock; the wake-up margins are the machine's, not the flight's, and stay as they are.
         Self {
             ticks: cfg.sim.ticks(),
             h: cfg.sim.h,
             realtime: l.pace == Pace::Realtime,
             wait: l.plant_wait,
-            budget_ns: l.budget_us * 1000,
+            budget_ns: l.wall_ns(l.budget_us * 1000),
             after_misses: cfg.failsafe.after_misses,
-            peer_timeout_ns: l.peer_timeout_ms * 1_000_000,
-            rejected_timeout_ns: l.startup_timeout_ms * 1_000_000,
+            peer_timeout_ns: l.wall_ns(l.peer_timeout_ms * 1_000_000),
+            rejected_timeout_ns: l.wall_ns(l.startup_timeout_ms * 1_000_000),
             record_ticks: l.record_ticks,
             margin_ns: (l.margin_min_us * 1000, l.margin_max_us * 1000),
             spin_ns: l.spin_us * 1000,
             max_lag_ticks: l.max_lag_ticks,
-            publish_slack_ns: l.publish_slack_us * 1000,
+            publish_slack_ns: l.wall_ns(l.publish_slack_us * 1000),
+            wall_period_ns: l.period_ns(cfg.sim.h),
         }
     }
 
-    /// The tick period (ns).
+    /// The wall-clock tick period (ns): h at `lockstep.speed`.
     pub fn period_ns(&self) -> u64 {
-        (self.h * 1e9).round() as u64
+        self.wall_period_ns
     }
 }
 
@@ -132,6 +140,8 @@ pub struct Actuation<'a> {
     pub held: Option<[f64; 2]>,
     /// Whether the failsafe is on.
     pub failsafe: bool,
+    /// What a scenario's faults do to the vehicle this tick (rotor thrust, gust).
+    pub effects: Effects,
 }
 
 /// What a vehicle did over one tick.
@@ -163,6 +173,10 @@ pub trait Vehicle {
     fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error>;
     /// The measurement of tick k at t.
     fn sample(&mut self, k: u64, t: f64) -> State;
+    /// The true state now, if the vehicle knows it (a scenario's `sensor_noise` fault needs it).
+    fn truth_now(&self) -> Option<State> {
+        None
+    }
     /// The failsafe starts at tick k.
     fn failsafe(&mut self, k: u64, cause: Cause);
     /// Acts over [t, t+h) on what the loop hands it (actuators, ESC frame, RK4 step).
@@ -250,6 +264,8 @@ struct Master<'a, L, V: Vehicle> {
     rejected_since_valid: u64,
     transport_error: Option<String>,
     vehicle_error: Option<String>,
+    /// The scenario's faults (none in a plain flight).
+    faults: Faults,
 }
 
 fn stop_asked() -> bool {
@@ -296,6 +312,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         rejected_since_valid: 0,
         transport_error: None,
         vehicle_error: None,
+        faults: Faults::new(&cfg.faults, p.h, p.realtime),
     };
     let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
     // The free-pace rejection timer starts with the ticks, not before the arming.
@@ -372,25 +389,49 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             woke_late = woke.saturating_sub(t_k);
             self.wake.record(woke_late);
         }
+        let faults = !self.faults.is_empty();
+        let faulty = faults && self.faults.begin(k, self.link.peer_pid());
         let t = k as f64 * self.p.h;
         // The reference the harness flies travels in the sample (PROTOCOL.md §3): no controller
         // re-implements the pre-filter; the metrics use the very same numbers.
         let r = traj.at(t);
         let xz_d = (r.x.p, r.z.p);
-        let y = self.v.sample(k, t);
+        let mut y = self.v.sample(k, t);
+        if faults {
+            // Sensor faults act on the reading; a delay keeps feeding its ring outside its window.
+            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
+            self.faults.measure(k, t, truth.as_ref(), &mut y);
+        }
         let sent = stamp::<L>();
         let sample = Sample::new(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y, &r);
-        if let Err(e) = self.link.send(sample) {
-            self.transport_error = Some(crate::run::error_chain(&e));
-            return Err((Ending::TransportFailed, false));
-        }
-        self.c.loans += L::ALLOCS_PER_SEND;
         self.gauges.tick.store(k, std::sync::atomic::Ordering::Relaxed);
-        // The controller's deadline runs from the sample's publication: a late sample is the
-        // plant's overrun, never the controller's miss.
-        let deadline = if self.p.realtime { self.published(t_k, sent) + self.p.budget_ns } else { u64::MAX };
-        let got = self.wait_command(k, sent, deadline).map_err(|e| (e, false))?;
-        let mut flags = 0;
+        let mut deadline = u64::MAX;
+        let got = if faulty && self.faults.drop_sample(k) {
+            // Not published: no command can answer it; the tick is a miss.
+            None
+        } else {
+            if let Err(e) = self.link.send(sample) {
+                self.transport_error = Some(crate::run::error_chain(&e));
+                return Err((Ending::TransportFailed, false));
+            }
+            self.c.loans += L::ALLOCS_PER_SEND;
+            // The controller's deadline runs from the sample's publication: a late sample is the
+            // plant's overrun, never the controller's miss.
+            if self.p.realtime {
+                deadline = self.published(t_k, sent) + self.p.budget_ns;
+            }
+            let got = self.wait_command(k, sent, deadline).map_err(|e| (e, false))?;
+            if faults {
+                let (got, released) = self.faults.command(k, got);
+                if let Some(late) = released {
+                    self.judge_released(k, sent, &late);
+                }
+                got
+            } else {
+                got
+            }
+        };
+        let mut flags = if faulty { FLAG_FAULT } else { 0 };
         let peer_dead = match got {
             Some((c, at)) => {
                 self.fresh(k, &c, sent, at, deadline);
@@ -405,7 +446,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.c.fs_ticks += 1;
             flags |= FLAG_FAILSAFE;
         }
-        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe };
+        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(k) };
         let applied = match self.v.actuate(k, t, self.p.h, &a) {
             Ok(x) => x,
             Err(e) => {
@@ -542,6 +583,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// skipped, counted as a miss that is the plant's (an overrun).
     fn skip(&mut self, j: u64, traj: &Trajectory) -> Result<(), Ending> {
         let t = j as f64 * self.p.h;
+        let faulty = !self.faults.is_empty() && self.faults.begin(j, self.link.peer_pid());
         let y = self.v.sample(j, t);
         self.c.misses += 1;
         self.c.skipped += 1;
@@ -552,12 +594,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         if self.consecutive >= self.p.after_misses && !self.in_failsafe {
             self.enter_failsafe(j, Cause::Misses);
         }
-        let mut flags = FLAG_HELD | FLAG_SKIPPED;
+        let mut flags = FLAG_HELD | FLAG_SKIPPED | if faulty { FLAG_FAULT } else { 0 };
         if self.in_failsafe {
             self.c.fs_ticks += 1;
             flags |= FLAG_FAILSAFE;
         }
-        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe };
+        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(j) };
         let applied = self.v.actuate(j, t, self.p.h, &a).map_err(|e| {
             self.vehicle_error = Some(crate::run::error_chain(&e));
             Ending::VehicleFailed
@@ -571,6 +613,20 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             return Err(Ending::Diverged);
         }
         Ok(())
+    }
+
+    /// A command a `delay_commands` fault withheld, reaching the judge at tick k: judged and
+    /// counted like any late command (stale: it answers an earlier tick).
+    #[inline]
+    fn judge_released(&mut self, k: u64, sent: u64, c: &Command) {
+        match judge(c, k, sent, &self.act) {
+            Verdict::Stale => self.c.stale += 1,
+            // Not reachable for an answer to an earlier tick; counted by reason all the same.
+            v => {
+                self.c.rej.count(v);
+                self.gauges.rejected(v);
+            }
+        }
     }
 
     /// Command k came in time.
@@ -704,6 +760,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             // The run flew to its end, but without a controller since the current one died.
             ending = Ending::PeerDead;
         }
+        // A controller a stall stopped is let go before anything else.
+        let pid = self.link.peer_pid();
+        self.faults.release(pid);
         if let Err(e) = self.v.finish(ticks_run, ending, self.p.realtime, self.p.period_ns()) {
             self.vehicle_error.get_or_insert(crate::run::error_chain(&e));
             ending = Ending::VehicleFailed;
@@ -739,6 +798,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             skipped_ticks: c.skipped,
             publish_lateness: self.publish_late.percentiles(),
             wake_margin_ns: if self.p.wait == WaitStrategy::Deadline { self.margin.ns() } else { 0 },
+            faults: self.faults.counts(),
         };
         MasterRun {
             result,

@@ -76,6 +76,9 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// What the plant does when commands stop coming.
     pub failsafe: FailsafeConfig,
+    /// Timed faults the clock master injects (`[[faults]]`, see `common::faults`).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<crate::faults::FaultConfig>,
 }
 
 /// The plant's fallback when commands stop arriving in time.
@@ -816,6 +819,9 @@ pub struct LockstepConfig {
     pub max_lag_ticks: u64,
     /// Real-time pace: a sample published later than this after t_k is a plant overrun (µs).
     pub publish_slack_us: u64,
+    /// Real-time pace: wall-clock speed factor; the loop runs `speed` times faster than simulated
+    /// time (0.5: half speed), every deadline and time-out divided by it. The flight is the same.
+    pub speed: f64,
 }
 
 impl Default for LockstepConfig {
@@ -837,6 +843,7 @@ impl Default for LockstepConfig {
             spin_us: 100,
             max_lag_ticks: 5,
             publish_slack_us: 100,
+            speed: 1.0,
         }
     }
 }
@@ -860,7 +867,18 @@ impl LockstepConfig {
         urange("lockstep.margin_max_us", self.margin_max_us, self.margin_min_us, 1_000_000)?;
         urange("lockstep.spin_us", self.spin_us, 0, 1_000_000)?;
         urange("lockstep.max_lag_ticks", self.max_lag_ticks, 1, 1_000_000)?;
-        urange("lockstep.publish_slack_us", self.publish_slack_us, 1, 1_000_000)
+        urange("lockstep.publish_slack_us", self.publish_slack_us, 1, 1_000_000)?;
+        range("lockstep.speed", self.speed, 0.05, 20.0)
+    }
+
+    /// A simulated interval (ns) as wall-clock time at this `speed` (ns).
+    pub fn wall_ns(&self, sim_ns: u64) -> u64 {
+        (sim_ns as f64 / self.speed).round() as u64
+    }
+
+    /// The wall-clock tick period (ns) of steps of `h` (s) at this `speed`.
+    pub fn period_ns(&self, h: f64) -> u64 {
+        (h * 1e9 / self.speed).round() as u64
     }
 }
 
@@ -960,6 +978,7 @@ impl Config {
         self.lockstep.validate(self.sim.h)?;
         self.realtime.validate()?;
         self.failsafe.validate()?;
+        crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks())?;
         Ok(checks)
     }
 }

@@ -21,12 +21,14 @@ use crate::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
 #[derive(Debug, Clone)]
 pub struct Responder<C> {
     ctrl: C,
+    /// The last reading of each state component (a dropped-out one, NaN, is held from here).
+    last: crate::State,
 }
 
 impl<C: Controller> Responder<C> {
     /// A controller answering samples (the reference comes with each one, PROTOCOL.md §3).
     pub fn new(ctrl: C) -> Self {
-        Self { ctrl }
+        Self { ctrl, last: crate::State::default() }
     }
 
     /// The command answering `sample` (received at `received_ns`), stamped by `clock` after
@@ -35,9 +37,32 @@ impl<C: Controller> Responder<C> {
     pub fn answer(&mut self, sample: &Sample, received_ns: u64, clock: impl Fn() -> u64) -> (Command, ControlOutput) {
         let k = sample.header.tick;
         let r = sample.reference();
-        let out = self.ctrl.update(&sample.state(), &r);
+        let y = hold_missing(&mut self.last, sample.state());
+        let out = self.ctrl.update(&y, &r);
         let now = clock();
         (out.command(k, &r, now, now.saturating_sub(received_ns)), out)
+    }
+}
+
+/// A sensor dropout reads NaN (PROTOCOL.md R11): each missing component is taken from the last
+/// reading that had it (0 before the first), so the law never sees a NaN; the rest is this tick's.
+#[inline]
+fn hold_missing(last: &mut crate::State, y: crate::State) -> crate::State {
+    let keep = |v: f64, l: &mut f64| {
+        if v.is_nan() {
+            *l
+        } else {
+            *l = v;
+            v
+        }
+    };
+    crate::State {
+        x: keep(y.x, &mut last.x),
+        z: keep(y.z, &mut last.z),
+        theta: keep(y.theta, &mut last.theta),
+        xdot: keep(y.xdot, &mut last.xdot),
+        zdot: keep(y.zdot, &mut last.zdot),
+        thetadot: keep(y.thetadot, &mut last.thetadot),
     }
 }
 
@@ -236,10 +261,10 @@ pub fn run<L: CtrlEnd, C: Controller>(
     let realtime = l.pace == crate::config::Pace::Realtime;
     let mut lp = Loop {
         wait: l.ctrl_wait,
-        peer_timeout_ns: l.peer_timeout_ms * 1_000_000,
+        peer_timeout_ns: l.wall_ns(l.peer_timeout_ms * 1_000_000),
         last_seen: now_ns(),
         transport_error: None,
-        period_ns: if realtime { (cfg.sim.h * 1e9).round() as u64 } else { 0 },
+        period_ns: if realtime { l.period_ns(cfg.sim.h) } else { 0 },
         phase: None,
         next_tick: 0,
         margin: WakeMargin::new(l.margin_min_us * 1000, l.margin_max_us * 1000),

@@ -14,6 +14,7 @@ pub mod config;
 pub mod control;
 pub mod controller_loop;
 pub mod domain;
+pub mod faults;
 pub mod judge;
 pub mod link;
 pub mod lyapunov;

@@ -163,6 +163,9 @@ pub struct PlantResult {
     /// The deadline wait's margin at the end (ns; 0 for the other waits).
     #[serde(default)]
     pub wake_margin_ns: u64,
+    /// What a scenario's faults did, counted where they acted (all 0 without faults).
+    #[serde(default)]
+    pub faults: crate::faults::FaultCounts,
 }
 
 /// The controller's results.

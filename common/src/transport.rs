@@ -920,6 +920,10 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     fn peer_liveness(&mut self) -> PeerLiveness {
         IoxLink::peer_liveness(self)
     }
+    #[inline]
+    fn peer_pid(&self) -> Option<u32> {
+        Some(self.identity.pid)
+    }
 }
 
 impl crate::link::PlantEnd for PlantLink {

@@ -23,6 +23,8 @@ pub const FLAG_HELD: u32 = 1 << 3;
 /// Header flag (truth): the tick was skipped: the plant ran more than `lockstep.max_lag_ticks`
 /// behind wall time and integrated it with the held command, publishing no sample.
 pub const FLAG_SKIPPED: u32 = 1 << 4;
+/// Header flag (truth): a scenario's fault was active this tick (`common::faults`).
+pub const FLAG_FAULT: u32 = 1 << 5;
 
 /// Common header of every message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

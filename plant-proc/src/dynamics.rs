@@ -71,6 +71,27 @@ pub fn rk4_step(p: &PlantParams, d: &DisturbanceConfig, t: f64, h: f64, s: &Stat
     rk4_step_with(p, d.drag, [forcing(d, t), forcing(d, t + 0.5 * h), forcing(d, t + h)], h, s, w)
 }
 
+/// Adds a constant `g` = [f_x, f_z, f_θ] (a gust) to f at the three instants of a step.
+#[inline]
+fn plus(f: [(f64, f64, f64); 3], g: [f64; 3]) -> [(f64, f64, f64); 3] {
+    f.map(|(x, z, th)| (x + g[0], z + g[1], th + g[2]))
+}
+
+/// [`rk4_step`] with a constant extra force and torque `gust` over the step, added to f(t) of (8).
+#[inline]
+pub fn rk4_step_with_extra(
+    p: &PlantParams,
+    d: &DisturbanceConfig,
+    t: f64,
+    h: f64,
+    s: &State,
+    w: Wrench,
+    gust: [f64; 3],
+) -> State {
+    let f = [forcing(d, t), forcing(d, t + 0.5 * h), forcing(d, t + h)];
+    rk4_step_with(p, d.drag, plus(f, gust), h, s, w)
+}
+
 /// One sinusoid a·sin(w·t + p) of f(t) with the rotations by w·h/2 and w·h of one step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Term {
@@ -143,6 +164,12 @@ impl Forcing {
     #[inline]
     pub fn rk4_step(&self, p: &PlantParams, t: f64, s: &State, w: Wrench) -> State {
         rk4_step_with(p, self.drag, self.step_values(t), self.h, s, w)
+    }
+
+    /// [`Forcing::rk4_step`] with a constant extra force and torque `gust` added to f(t).
+    #[inline]
+    pub fn rk4_step_with_extra(&self, p: &PlantParams, t: f64, s: &State, w: Wrench, gust: [f64; 3]) -> State {
+        rk4_step_with(p, self.drag, plus(self.step_values(t), gust), self.h, s, w)
     }
 }
 

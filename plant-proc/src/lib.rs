@@ -71,6 +71,16 @@ impl Plant {
         };
     }
 
+    /// [`Plant::step`] with an extra constant [f_x, f_z, f_θ] over the step added to the
+    /// disturbances (8) (a scenario's gust).
+    pub fn step_with_gust(&mut self, t: f64, h: f64, wrench: Wrench, gust: [f64; 3]) {
+        self.state = if h == self.forcing.h() {
+            self.forcing.rk4_step_with_extra(&self.params, t, &self.state, wrench, gust)
+        } else {
+            dynamics::rk4_step_with_extra(&self.params, &self.disturbance, t, h, &self.state, wrench, gust)
+        };
+    }
+
     /// Integrates one step with the rotor speeds held, returning the applied wrench (2).
     pub fn step_rotors(&mut self, t: f64, h: f64, omega1: f64, omega2: f64) -> Wrench {
         let w = self.actuator.wrench(omega1, omega2);

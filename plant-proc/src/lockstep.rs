@@ -89,6 +89,10 @@ impl Vehicle for SimVehicle {
         self.plant.sample()
     }
 
+    fn truth_now(&self) -> Option<State> {
+        Some(*self.plant.state())
+    }
+
     fn failsafe(&mut self, _k: u64, _cause: Cause) {
         self.fs.enter();
     }
@@ -98,9 +102,20 @@ impl Vehicle for SimVehicle {
         // Before the first valid command the rotors idle, the safe state of a real ESC.
         let held = a.held.map_or((self.act.omega_min, self.act.omega_min), |w| (w[0], w[1]));
         let applied = if a.failsafe { self.fs.rotors(a.y, held, &self.params, &self.act) } else { held };
-        let wrench = self.act.wrench(applied.0, applied.1);
         let truth = *self.plant.state();
-        self.plant.step(t, h, wrench);
+        // A scenario's faults: a rotor giving less thrust than its speed would, a gust. The speeds
+        // recorded are the rotors' own; the wrench recorded is what they truly gave.
+        let e = &a.effects;
+        let wrench = if e.thrust == [1.0, 1.0] {
+            self.act.wrench(applied.0, applied.1)
+        } else {
+            self.act.wrench_with_thrust(applied.0, applied.1, e.thrust)
+        };
+        if e.gust == [0.0; 3] {
+            self.plant.step(t, h, wrench);
+        } else {
+            self.plant.step_with_gust(t, h, wrench, e.gust);
+        }
         Ok(Applied { omega: [applied.0, applied.1], wrench, truth: Some(truth), frame: () })
     }
 

@@ -42,6 +42,11 @@ pub trait Link {
     fn peer_liveness(&mut self) -> PeerLiveness {
         PeerLiveness::Alive
     }
+    /// The peer's process id, when it is another process known by its greeting (a scenario's
+    /// `controller_stall`/`controller_kill` signal it); `None` in-process.
+    fn peer_pid(&self) -> Option<u32> {
+        None
+    }
 }
 
 /// The clock master's end (the plant, an ESC bridge): sends samples, receives commands.

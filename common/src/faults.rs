@@ -1,0 +1,729 @@
+//! Timed faults of a scenario, injected by the clock master: once, for every vehicle and link.
+//!
+//! A fault starts at a time (`at`, s) or a tick (`tick`) and lasts `duration` seconds (to the end
+//! when absent). What each kind does, at the point of the tick where it acts:
+//!
+//! | kind | where | what |
+//! |---|---|---|
+//! | `sensor_stuck` | the sample | the state reads `value`, or the reading at onset when absent |
+//! | `sensor_drift` | the sample | `value`·(t − onset) is added (units of the state per second) |
+//! | `sensor_bias` | the sample | `value` is added |
+//! | `sensor_dropout` | the sample | the state reads NaN: no reading (PROTOCOL.md R11) |
+//! | `sensor_noise` | the sample | the noise (measurement − truth) is scaled by `value` |
+//! | `rotor_loss` | the vehicle | rotor `rotor` gives only (1 − `value`) of its thrust |
+//! | `rotor_stop` | the vehicle | rotor `rotor` gives no thrust |
+//! | `drop_samples` | the link | no sample is published: the tick is a miss |
+//! | `drop_commands` | the link | the command is lost: the tick is a miss |
+//! | `delay_samples` | the link | the sample published at tick k carries the reading of tick k − `ticks` |
+//! | `delay_commands` | the link | command k reaches the judge at tick k + `ticks`, where it is stale |
+//! | `controller_stall` | the peer | real-time pace with a controller process: SIGSTOP, SIGCONT at the end; otherwise its commands are lost for the duration |
+//! | `controller_kill` | the peer | real-time pace with a controller process: SIGKILL; otherwise its commands are lost to the end |
+//! | `gust` | the vehicle | `force` = [f_x (N), f_z (N), f_θ (N·m)] is added to the disturbances (8) |
+//!
+//! At free pace a stall or a kill of the controller cannot be seen (the plant waits for every
+//! command), so it is flown as lost commands; so a scenario flies the same bit for bit in-process
+//! and over two processes. Every decision is by tick, from the config: deterministic.
+//!
+//! The tick path ([`Faults`]'s methods) allocates nothing: windows and rings are made in
+//! [`Faults::new`].
+
+use clap::ValueEnum;
+use serde::{Deserialize, Serialize};
+
+use crate::config::ConfigError;
+use crate::wire::Command;
+use crate::State;
+
+/// The most ticks a delay fault may delay by.
+pub const MAX_DELAY_TICKS: u64 = 1000;
+
+/// What a fault does (see the module's table).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// The state reads a constant.
+    SensorStuck,
+    /// The state's reading drifts at `value` per second.
+    SensorDrift,
+    /// The state's reading is offset by `value`.
+    SensorBias,
+    /// The state reads NaN (no reading).
+    SensorDropout,
+    /// The state's noise is scaled by `value`.
+    SensorNoise,
+    /// A rotor loses the share `value` of its thrust.
+    RotorLoss,
+    /// A rotor gives no thrust.
+    RotorStop,
+    /// Samples are not published.
+    DropSamples,
+    /// Commands are lost.
+    DropCommands,
+    /// Samples carry the reading of `ticks` ticks before.
+    DelaySamples,
+    /// Commands arrive `ticks` ticks late (and are judged stale).
+    DelayCommands,
+    /// The controller stops answering for the duration.
+    ControllerStall,
+    /// The controller is killed.
+    ControllerKill,
+    /// An extra force and torque on the vehicle.
+    Gust,
+}
+
+impl FaultKind {
+    /// The spelling in a scenario file.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SensorStuck => "sensor_stuck",
+            Self::SensorDrift => "sensor_drift",
+            Self::SensorBias => "sensor_bias",
+            Self::SensorDropout => "sensor_dropout",
+            Self::SensorNoise => "sensor_noise",
+            Self::RotorLoss => "rotor_loss",
+            Self::RotorStop => "rotor_stop",
+            Self::DropSamples => "drop_samples",
+            Self::DropCommands => "drop_commands",
+            Self::DelaySamples => "delay_samples",
+            Self::DelayCommands => "delay_commands",
+            Self::ControllerStall => "controller_stall",
+            Self::ControllerKill => "controller_kill",
+            Self::Gust => "gust",
+        }
+    }
+
+    fn is_sensor(self) -> bool {
+        matches!(
+            self,
+            Self::SensorStuck | Self::SensorDrift | Self::SensorBias | Self::SensorDropout | Self::SensorNoise
+        )
+    }
+}
+
+/// Which component of the measured state a sensor fault acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
+pub enum StateField {
+    /// x (m).
+    X,
+    /// z (m).
+    Z,
+    /// θ (rad).
+    Theta,
+    /// ẋ (m/s).
+    Xdot,
+    /// ż (m/s).
+    Zdot,
+    /// θ̇ (rad/s).
+    Thetadot,
+    /// x and z (the position fix).
+    Position,
+    /// Every component.
+    All,
+}
+
+impl StateField {
+    /// Whether component `i` (x, z, θ, ẋ, ż, θ̇) is one of this field's.
+    #[inline]
+    fn covers(self, i: usize) -> bool {
+        match self {
+            Self::All => true,
+            Self::Position => i < 2,
+            f => f as usize == i,
+        }
+    }
+}
+
+/// One fault of a scenario, as written in the config's `[[faults]]` array.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultConfig {
+    /// What it does.
+    pub kind: FaultKind,
+    /// Onset time (s); give this or `tick`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at: Option<f64>,
+    /// Onset tick; give this or `at`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tick: Option<u64>,
+    /// How long it lasts (s); absent: to the end of the flight.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub duration: Option<f64>,
+    /// Sensor faults: the state component.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<StateField>,
+    /// Stuck value, drift rate, bias, noise scale or thrust share lost, by kind.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub value: Option<f64>,
+    /// Rotor faults: 1 (the rotor giving +M) or 2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotor: Option<u8>,
+    /// Delay faults: ticks of delay.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ticks: Option<u64>,
+    /// Gust: [f_x (N), f_z (N), f_θ (N·m)].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub force: Option<[f64; 3]>,
+}
+
+fn err(i: usize, name: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Field { field: format!("faults[{i}].{name}"), message: message.into() }
+}
+
+fn in_range(i: usize, name: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(err(i, name, format!("must be a finite number in [{lo}, {hi}], got {v}")))
+    }
+}
+
+impl FaultConfig {
+    /// A fault of `kind` at `at` seconds for `duration` seconds, with nothing else set.
+    pub fn new(kind: FaultKind, at: f64, duration: Option<f64>) -> Self {
+        Self { kind, at: Some(at), tick: None, duration, state: None, value: None, rotor: None, ticks: None, force: None }
+    }
+
+    /// Checks fault `i` of a flight of `ticks` ticks of `h` seconds: onset, duration and exactly
+    /// the parameters its kind takes, each in its range.
+    pub fn validate(&self, i: usize, h: f64, ticks: u64) -> Result<(), ConfigError> {
+        let end = (ticks.saturating_sub(1)) as f64 * h;
+        match (self.at, self.tick) {
+            (Some(_), Some(_)) => return Err(err(i, "tick", "give either `at` (s) or `tick`, not both")),
+            (None, None) => return Err(err(i, "at", "the onset is missing: give `at` (s) or `tick`")),
+            (Some(a), None) => in_range(i, "at", a, 0.0, end)?,
+            (None, Some(k)) if k >= ticks => {
+                return Err(err(i, "tick", format!("must be in [0, {}], got {k}", ticks.saturating_sub(1))))
+            }
+            _ => {}
+        }
+        if let Some(d) = self.duration {
+            if self.kind == FaultKind::ControllerKill {
+                return Err(err(i, "duration", "a controller_kill lasts to the end: remove `duration`"));
+            }
+            if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+                return Err(err(i, "duration", format!("must be a finite number of seconds in (0, 86400], got {d}")));
+            }
+        }
+        use FaultKind as K;
+        let k = self.kind;
+        let needs_value = matches!(k, K::SensorDrift | K::SensorBias | K::SensorNoise | K::RotorLoss);
+        let takes_value = needs_value || k == K::SensorStuck;
+        let unused = |name: &str| err(i, name, format!("is not a parameter of {}", k.name()));
+        match (self.value, takes_value) {
+            (Some(_), false) => return Err(unused("value")),
+            (None, true) if needs_value => return Err(err(i, "value", format!("{} needs a `value`", k.name()))),
+            (Some(v), true) => match k {
+                K::SensorNoise => in_range(i, "value", v, 0.0, 1000.0)?,
+                K::RotorLoss => {
+                    if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                        return Err(err(i, "value", format!("the share of thrust lost must be in (0, 1], got {v}")));
+                    }
+                }
+                _ => in_range(i, "value", v, -1e6, 1e6)?,
+            },
+            _ => {}
+        }
+        match (self.state, k.is_sensor()) {
+            (Some(_), false) => return Err(unused("state")),
+            (None, true) => {
+                return Err(err(
+                    i,
+                    "state",
+                    format!("{} needs a `state`: x, z, theta, xdot, zdot, thetadot, position or all", k.name()),
+                ))
+            }
+            _ => {}
+        }
+        match (self.rotor, matches!(k, K::RotorLoss | K::RotorStop)) {
+            (Some(_), false) => return Err(unused("rotor")),
+            (None, true) => return Err(err(i, "rotor", format!("{} needs a `rotor`: 1 or 2", k.name()))),
+            (Some(r), true) if !(1..=2).contains(&r) => return Err(err(i, "rotor", format!("must be 1 or 2, got {r}"))),
+            _ => {}
+        }
+        match (self.ticks, matches!(k, K::DelaySamples | K::DelayCommands)) {
+            (Some(_), false) => return Err(unused("ticks")),
+            (None, true) => return Err(err(i, "ticks", format!("{} needs `ticks` of delay", k.name()))),
+            (Some(n), true) if !(1..=MAX_DELAY_TICKS).contains(&n) => {
+                return Err(err(i, "ticks", format!("must be in [1, {MAX_DELAY_TICKS}], got {n}")))
+            }
+            _ => {}
+        }
+        match (self.force, k == K::Gust) {
+            (Some(_), false) => return Err(unused("force")),
+            (None, true) => return Err(err(i, "force", "gust needs `force` = [f_x, f_z, f_theta]")),
+            (Some(f), true) => {
+                for (j, v) in f.iter().enumerate() {
+                    in_range(i, &format!("force[{j}]"), *v, -100.0, 100.0)?;
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// The first tick and the tick after the last, for steps of `h` (to the end: `u64::MAX`).
+    pub fn window(&self, h: f64) -> (u64, u64) {
+        let k0 = self.tick.unwrap_or_else(|| (self.at.unwrap_or(0.0) / h).round() as u64);
+        let k1 = self.duration.map_or(u64::MAX, |d| k0 + ((d / h).round() as u64).max(1));
+        (k0, k1)
+    }
+}
+
+/// Checks every fault of a flight.
+pub fn validate_all(faults: &[FaultConfig], h: f64, ticks: u64) -> Result<(), ConfigError> {
+    if faults.len() > 256 {
+        return Err(ConfigError::Field {
+            field: "faults".into(),
+            message: format!("at most 256 faults, got {}", faults.len()),
+        });
+    }
+    faults.iter().enumerate().try_for_each(|(i, f)| f.validate(i, h, ticks))
+}
+
+/// What the faults of a tick do to the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Effects {
+    /// Share of each rotor's thrust that it gives (1: all).
+    pub thrust: [f64; 2],
+    /// Extra [f_x (N), f_z (N), f_θ (N·m)] added to the disturbances (8).
+    pub gust: [f64; 3],
+}
+
+impl Effects {
+    /// No fault.
+    pub const NONE: Effects = Effects { thrust: [1.0, 1.0], gust: [0.0; 3] };
+
+    /// Whether anything acts.
+    #[inline]
+    pub fn any(&self) -> bool {
+        *self != Self::NONE
+    }
+}
+
+impl Default for Effects {
+    fn default() -> Self {
+        Self::NONE
+    }
+}
+
+/// What the faults did over a run, counted where they acted.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FaultCounts {
+    /// Ticks with at least one fault active.
+    pub fault_ticks: u64,
+    /// Samples not published (`drop_samples`).
+    pub samples_dropped: u64,
+    /// Accepted commands lost (`drop_commands`, a stall or kill flown as lost commands).
+    pub commands_lost: u64,
+    /// Commands withheld by `delay_commands`.
+    pub commands_delayed: u64,
+    /// Signals sent to the controller's process (SIGSTOP, SIGCONT, SIGKILL).
+    pub signals_sent: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Active {
+    kind: FaultKind,
+    k0: u64,
+    k1: u64,
+    t0: f64,
+    state: Option<StateField>,
+    value: Option<f64>,
+    rotor: usize,
+    ticks: u64,
+    force: [f64; 3],
+    /// `sensor_stuck` without a value: the reading at onset, per component.
+    stuck: Option<[f64; 6]>,
+    /// A real signal was sent at onset (SIGCONT is owed at the end of a stall).
+    signalled: bool,
+}
+
+impl Active {
+    #[inline]
+    fn on(&self, k: u64) -> bool {
+        k >= self.k0 && k < self.k1
+    }
+}
+
+/// The faults of one run, resolved to ticks, with the rings the delays need.
+#[derive(Debug, Clone)]
+pub struct Faults {
+    items: Vec<Active>,
+    /// Real-time pace: a stall or kill of a controller process is done with signals.
+    realtime: bool,
+    h: f64,
+    /// `delay_samples`: the last readings, by tick modulo the length.
+    readings: Vec<State>,
+    /// `delay_commands`: the withheld commands, by tick modulo the length.
+    withheld: Vec<Option<Command>>,
+    counts: FaultCounts,
+}
+
+fn get(s: &State, i: usize) -> f64 {
+    [s.x, s.z, s.theta, s.xdot, s.zdot, s.thetadot][i]
+}
+
+fn set(s: &mut State, i: usize, v: f64) {
+    match i {
+        0 => s.x = v,
+        1 => s.z = v,
+        2 => s.theta = v,
+        3 => s.xdot = v,
+        4 => s.zdot = v,
+        _ => s.thetadot = v,
+    }
+}
+
+impl Faults {
+    /// The faults of `faults` (validated) for steps of `h`; `realtime`: real-time pace.
+    pub fn new(faults: &[FaultConfig], h: f64, realtime: bool) -> Self {
+        let items: Vec<Active> = faults
+            .iter()
+            .map(|f| {
+                let (k0, k1) = f.window(h);
+                Active {
+                    kind: f.kind,
+                    k0,
+                    k1,
+                    t0: k0 as f64 * h,
+                    state: f.state,
+                    value: f.value,
+                    rotor: f.rotor.unwrap_or(1).clamp(1, 2) as usize - 1,
+                    ticks: f.ticks.unwrap_or(0),
+                    force: f.force.unwrap_or([0.0; 3]),
+                    stuck: None,
+                    signalled: false,
+                }
+            })
+            .collect();
+        let delay = |kind| items.iter().filter(|a| a.kind == kind).map(|a| a.ticks).max().unwrap_or(0);
+        let (ds, dc) = (delay(FaultKind::DelaySamples), delay(FaultKind::DelayCommands));
+        Self {
+            realtime,
+            h,
+            readings: vec![State::default(); if ds > 0 { ds as usize + 1 } else { 0 }],
+            withheld: vec![None; if dc > 0 { dc as usize + 1 } else { 0 }],
+            items,
+            counts: FaultCounts::default(),
+        }
+    }
+
+    /// No faults.
+    pub fn none() -> Self {
+        Self::new(&[], 1e-3, false)
+    }
+
+    /// Whether there are any.
+    pub fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+
+    /// What they did so far.
+    pub fn counts(&self) -> FaultCounts {
+        self.counts
+    }
+
+    /// Whether a fault is active at tick k (counted once per tick by [`Faults::begin`]).
+    #[inline]
+    pub fn active(&self, k: u64) -> bool {
+        self.items.iter().any(|a| a.on(k))
+    }
+
+    /// Starts tick k: counts it, and at real-time pace with a controller process `peer_pid`,
+    /// sends the signals of a stall or kill starting or ending now. True when a fault is active.
+    #[inline]
+    pub fn begin(&mut self, k: u64, peer_pid: Option<u32>) -> bool {
+        let mut any = false;
+        for a in self.items.iter_mut() {
+            let on = a.on(k);
+            any |= on;
+            if !matches!(a.kind, FaultKind::ControllerStall | FaultKind::ControllerKill) {
+                continue;
+            }
+            if on && !a.signalled && self.realtime {
+                if let Some(pid) = peer_pid {
+                    let sig = if a.kind == FaultKind::ControllerStall { libc::SIGSTOP } else { libc::SIGKILL };
+                    // SAFETY: kill(2) with a pid from the controller's greeting and a constant signal.
+                    if unsafe { libc::kill(pid as libc::pid_t, sig) } == 0 {
+                        a.signalled = true;
+                        self.counts.signals_sent += 1;
+                    }
+                }
+            } else if !on && a.signalled && a.kind == FaultKind::ControllerStall {
+                a.signalled = false;
+                if let Some(pid) = peer_pid {
+                    // SAFETY: as above.
+                    if unsafe { libc::kill(pid as libc::pid_t, libc::SIGCONT) } == 0 {
+                        self.counts.signals_sent += 1;
+                    }
+                }
+            }
+        }
+        if any {
+            self.counts.fault_ticks += 1;
+        }
+        any
+    }
+
+    /// The run ends: a controller stopped by a stall is let go (SIGCONT).
+    pub fn release(&mut self, peer_pid: Option<u32>) {
+        for a in self.items.iter_mut().filter(|a| a.signalled && a.kind == FaultKind::ControllerStall) {
+            a.signalled = false;
+            if let Some(pid) = peer_pid {
+                // SAFETY: kill(2) with a pid from the controller's greeting and a constant signal.
+                if unsafe { libc::kill(pid as libc::pid_t, libc::SIGCONT) } == 0 {
+                    self.counts.signals_sent += 1;
+                }
+            }
+        }
+    }
+
+    /// Whether the faults need the vehicle's truth at sample time (`sensor_noise`).
+    pub fn needs_truth(&self) -> bool {
+        self.items.iter().any(|a| a.kind == FaultKind::SensorNoise)
+    }
+
+    /// The sensor faults and `delay_samples` of tick k at t on the reading `y`; `truth` is the
+    /// true state at t when the vehicle knows it (`sensor_noise` needs it).
+    #[inline]
+    pub fn measure(&mut self, k: u64, t: f64, truth: Option<&State>, y: &mut State) {
+        for a in self.items.iter_mut() {
+            if !a.kind.is_sensor() {
+                continue;
+            }
+            if !a.on(k) {
+                if k >= a.k1 {
+                    a.stuck = None;
+                }
+                continue;
+            }
+            let Some(field) = a.state else { continue };
+            if a.kind == FaultKind::SensorStuck && a.value.is_none() && a.stuck.is_none() {
+                a.stuck = Some([y.x, y.z, y.theta, y.xdot, y.zdot, y.thetadot]);
+            }
+            for i in (0..6).filter(|&i| field.covers(i)) {
+                let v = get(y, i);
+                let w = match a.kind {
+                    FaultKind::SensorStuck => a.value.unwrap_or_else(|| a.stuck.map_or(v, |s| s[i])),
+                    FaultKind::SensorDrift => v + a.value.unwrap_or(0.0) * (t - a.t0),
+                    FaultKind::SensorBias => v + a.value.unwrap_or(0.0),
+                    FaultKind::SensorDropout => f64::NAN,
+                    // Without the truth (a vehicle that cannot know it) the reading is left as it is.
+                    _ => truth.map_or(v, |x| get(x, i) + a.value.unwrap_or(1.0) * (v - get(x, i))),
+                };
+                set(y, i, w);
+            }
+        }
+        if !self.readings.is_empty() {
+            let n = self.readings.len() as u64;
+            self.readings[(k % n) as usize] = *y;
+            if let Some(d) = self.items.iter().filter(|a| a.kind == FaultKind::DelaySamples && a.on(k)).map(|a| a.ticks).max() {
+                // Before tick `d` there is no older reading than tick 0's.
+                let j = k.saturating_sub(d);
+                *y = self.readings[(j % n) as usize];
+            }
+        }
+    }
+
+    /// Whether tick k's sample is not published (`drop_samples`), counted.
+    #[inline]
+    pub fn drop_sample(&mut self, k: u64) -> bool {
+        let drop = self.items.iter().any(|a| a.kind == FaultKind::DropSamples && a.on(k));
+        if drop {
+            self.counts.samples_dropped += 1;
+        }
+        drop
+    }
+
+    /// The link and peer faults of tick k on the accepted command `got`: `None` when it is lost or
+    /// withheld. Also returns the command withheld `ticks` before, released now (to be judged).
+    #[inline]
+    pub fn command<T: Copy>(&mut self, k: u64, got: Option<(Command, T)>) -> (Option<(Command, T)>, Option<Command>) {
+        let mut released = None;
+        if !self.withheld.is_empty() {
+            let n = self.withheld.len() as u64;
+            // What was withheld n − 1.. ticks ago by the longest delay is released at its time.
+            for a in self.items.iter().filter(|a| a.kind == FaultKind::DelayCommands) {
+                if let Some(j) = k.checked_sub(a.ticks) {
+                    if a.on(j) {
+                        released = self.withheld[(j % n) as usize].take();
+                    }
+                }
+            }
+        }
+        let Some((c, at)) = got else { return (None, released) };
+        let mut lost = false;
+        let mut delayed = false;
+        for a in self.items.iter().filter(|a| a.on(k)) {
+            match a.kind {
+                FaultKind::DropCommands => lost = true,
+                // A stall or kill done with a signal needs no help; otherwise it is flown as
+                // lost commands (free pace, or a link with no controller process).
+                FaultKind::ControllerStall | FaultKind::ControllerKill if !a.signalled => lost = true,
+                FaultKind::DelayCommands => delayed = true,
+                _ => {}
+            }
+        }
+        if lost {
+            self.counts.commands_lost += 1;
+            return (None, released);
+        }
+        if delayed {
+            let n = self.withheld.len() as u64;
+            self.withheld[(k % n) as usize] = Some(c);
+            self.counts.commands_delayed += 1;
+            return (None, released);
+        }
+        (Some((c, at)), released)
+    }
+
+    /// What the faults of tick k do to the vehicle.
+    #[inline]
+    pub fn effects(&self, k: u64) -> Effects {
+        let mut e = Effects::NONE;
+        for a in self.items.iter().filter(|a| a.on(k)) {
+            match a.kind {
+                FaultKind::RotorLoss => e.thrust[a.rotor] *= 1.0 - a.value.unwrap_or(0.0),
+                FaultKind::RotorStop => e.thrust[a.rotor] = 0.0,
+                FaultKind::Gust => {
+                    for (g, f) in e.gust.iter_mut().zip(a.force) {
+                        *g += f;
+                    }
+                }
+                _ => {}
+            }
+        }
+        e
+    }
+
+    /// The step these faults were resolved for (s).
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fault(kind: FaultKind) -> FaultConfig {
+        FaultConfig::new(kind, 1.0, Some(0.5))
+    }
+
+    #[test]
+    fn every_missing_or_foreign_parameter_is_named_with_what_is_allowed() {
+        let check = |f: &FaultConfig| f.validate(3, 1e-3, 10_001).map_err(|e| e.to_string());
+        let e = check(&fault(FaultKind::SensorBias)).unwrap_err();
+        assert!(e.contains("faults[3].value") && e.contains("needs"), "{e}");
+        let e = check(&FaultConfig { value: Some(0.1), ..fault(FaultKind::SensorBias) }).unwrap_err();
+        assert!(e.contains("faults[3].state") && e.contains("position"), "{e}");
+        let e = check(&FaultConfig { rotor: Some(3), value: Some(0.3), ..fault(FaultKind::RotorLoss) }).unwrap_err();
+        assert!(e.contains("faults[3].rotor") && e.contains("1 or 2"), "{e}");
+        let e = check(&FaultConfig { rotor: Some(1), value: Some(1.5), ..fault(FaultKind::RotorLoss) }).unwrap_err();
+        assert!(e.contains("faults[3].value") && e.contains("(0, 1]"), "{e}");
+        let e = check(&FaultConfig { ticks: Some(0), ..fault(FaultKind::DelaySamples) }).unwrap_err();
+        assert!(e.contains("faults[3].ticks") && e.contains("[1, 1000]"), "{e}");
+        let e = check(&FaultConfig { value: Some(1.0), ..fault(FaultKind::DropSamples) }).unwrap_err();
+        assert!(e.contains("faults[3].value") && e.contains("not a parameter of drop_samples"), "{e}");
+        let e = check(&FaultConfig { at: Some(11.0), ..fault(FaultKind::DropSamples) }).unwrap_err();
+        assert!(e.contains("faults[3].at") && e.contains("[0, 10]"), "{e}");
+        let e = check(&FaultConfig { tick: Some(5), ..fault(FaultKind::DropSamples) }).unwrap_err();
+        assert!(e.contains("not both"), "{e}");
+        let e = check(&FaultConfig { force: Some([0.0, f64::NAN, 0.0]), ..fault(FaultKind::Gust) }).unwrap_err();
+        assert!(e.contains("faults[3].force[1]"), "{e}");
+        let e = check(&fault(FaultKind::ControllerKill)).unwrap_err();
+        assert!(e.contains("faults[3].duration"), "{e}");
+        assert!(check(&FaultConfig { force: Some([1.0, 0.0, 0.0]), ..fault(FaultKind::Gust) }).is_ok());
+    }
+
+    #[test]
+    fn windows_are_by_tick_and_sensor_faults_do_what_they_say() {
+        let h = 1e-3;
+        let f = |kind, state, value| FaultConfig { state: Some(state), value, ..FaultConfig::new(kind, 0.010, Some(0.005)) };
+        let mut fs = Faults::new(
+            &[
+                f(FaultKind::SensorStuck, StateField::X, None),
+                f(FaultKind::SensorBias, StateField::Z, Some(0.5)),
+                f(FaultKind::SensorDropout, StateField::Theta, None),
+                f(FaultKind::SensorNoise, StateField::Xdot, Some(0.0)),
+            ],
+            h,
+            false,
+        );
+        let truth = State { xdot: 7.0, ..State::default() };
+        let mut stuck_at = None;
+        for k in 0..30u64 {
+            let mut y = State { x: k as f64, z: 1.0, theta: 0.1, xdot: 7.5, ..State::default() };
+            let on = fs.begin(k, None);
+            fs.measure(k, k as f64 * h, Some(&truth), &mut y);
+            assert_eq!(on, (10..15).contains(&k), "tick {k}");
+            if on {
+                let s = *stuck_at.get_or_insert(y.x);
+                assert_eq!((y.x, y.z, y.xdot), (s, 1.5, 7.0), "tick {k}");
+                assert!(y.theta.is_nan());
+            } else {
+                assert_eq!((y.x, y.z, y.theta, y.xdot), (k as f64, 1.0, 0.1, 7.5), "tick {k}");
+            }
+        }
+        assert_eq!(stuck_at, Some(10.0));
+        assert_eq!(fs.counts().fault_ticks, 5);
+    }
+
+    #[test]
+    fn delayed_samples_carry_old_readings_and_delayed_commands_come_back_stale() {
+        let h = 1e-3;
+        let mut fs = Faults::new(
+            &[
+                FaultConfig { ticks: Some(3), ..FaultConfig::new(FaultKind::DelaySamples, 0.005, Some(0.010)) },
+                FaultConfig { ticks: Some(2), ..FaultConfig::new(FaultKind::DelayCommands, 0.020, Some(0.004)) },
+            ],
+            h,
+            false,
+        );
+        let mut released = Vec::new();
+        for k in 0..40u64 {
+            let mut y = State { x: k as f64, ..State::default() };
+            fs.begin(k, None);
+            fs.measure(k, k as f64 * h, None, &mut y);
+            let want = if (5..15).contains(&k) { k - 3 } else { k };
+            assert_eq!(y.x, want as f64, "tick {k}");
+            let c = Command { header: crate::wire::Header::new(k, 0, 0), ..Command::default() };
+            let (got, back) = fs.command(k, Some((c, ())));
+            assert_eq!(got.is_none(), (20..24).contains(&k), "tick {k}");
+            if let Some(b) = back {
+                released.push((k, b.header.tick));
+            }
+        }
+        assert_eq!(released, vec![(22, 20), (23, 21), (24, 22), (25, 23)]);
+        assert_eq!(fs.counts().commands_delayed, 4);
+    }
+
+    #[test]
+    fn rotor_faults_and_gusts_add_up_only_inside_their_windows() {
+        let mut fs = Faults::new(
+            &[
+                FaultConfig { rotor: Some(2), value: Some(0.3), ..FaultConfig::new(FaultKind::RotorLoss, 0.0, None) },
+                FaultConfig { force: Some([1.0, -2.0, 0.1]), ..FaultConfig::new(FaultKind::Gust, 0.002, Some(0.001)) },
+            ],
+            1e-3,
+            false,
+        );
+        assert_eq!(fs.effects(0), Effects { thrust: [1.0, 0.7], gust: [0.0; 3] });
+        assert_eq!(fs.effects(2), Effects { thrust: [1.0, 0.7], gust: [1.0, -2.0, 0.1] });
+        assert_eq!(fs.effects(3).gust, [0.0; 3]);
+        // A stall at free pace is flown as lost commands.
+        let mut st = Faults::new(&[FaultConfig::new(FaultKind::ControllerStall, 0.001, Some(0.002))], 1e-3, false);
+        let lost: Vec<u64> = (0..5)
+            .filter(|&k| {
+                st.begin(k, Some(1));
+                st.command(k, Some((Command::default(), ()))).0.is_none()
+            })
+            .collect();
+        assert_eq!(lost, vec![1, 2]);
+        assert_eq!(st.counts().signals_sent, 0, "no signal at free pace");
+        fs.release(None);
+    }
+}
