@@ -103,7 +103,10 @@ fn sensor_noise_is_scaled_around_the_truth() {
     for (k, (t, t0)) in rec.iter().zip(&b).enumerate() {
         let (y, x) = (t.sample.state(), &t.truth);
         if (300..400).contains(&k) {
-            assert_eq!((y.x, y.z, y.theta, y.xdot, y.zdot, y.thetadot), (x.x, x.z, x.theta, x.xdot, x.zdot, x.thetadot));
+            assert_eq!(
+                (y.x, y.z, y.theta, y.xdot, y.zdot, y.thetadot),
+                (x.x, x.z, x.theta, x.xdot, x.zdot, x.thetadot)
+            );
         } else if (600..700).contains(&k) {
             // The same draw of the noise (the same seed), three times as large.
             assert!((noise(t) - 3.0 * noise(t0)).abs() < 1e-9, "tick {k}: {} vs 3·{}", noise(t), noise(t0));
@@ -145,7 +148,9 @@ fn rotor_faults_take_thrust_and_a_gust_pushes_the_vehicle_as_the_truth_shows() {
         }
     }
     // The truth is the fault-free flight's up to the first fault and leaves it after one tick.
-    let same = |a: &PlantRecord, z: &PlantRecord| (a.truth.x, a.truth.z, a.truth.theta) == (z.truth.x, z.truth.z, z.truth.theta);
+    let same = |a: &PlantRecord, z: &PlantRecord| {
+        (a.truth.x, a.truth.z, a.truth.theta) == (z.truth.x, z.truth.z, z.truth.theta)
+    };
     let first = rec.iter().zip(&b).position(|(a, z)| !same(a, z));
     assert_eq!(first, Some(501));
 
@@ -260,10 +265,7 @@ fn a_scenario_flies_the_same_bit_for_bit_in_process_and_over_two_processes() {
 #[test]
 fn a_controller_stall_at_real_time_pace_is_a_real_sigstop_and_the_controller_comes_back() {
     let _g = serial();
-    let c = cfg(
-        &["sim.duration=1.499", "lockstep.pace=realtime"],
-        vec![fault(FaultKind::ControllerStall, 0.5, 0.1)],
-    );
+    let c = cfg(&["sim.duration=1.499", "lockstep.pace=realtime"], vec![fault(FaultKind::ControllerStall, 0.5, 0.1)]);
     let out = scratch("scen-stall");
     let file = write_config(&out, &c);
     let mut cmd = quadstep!();
@@ -311,7 +313,11 @@ fn at_speed_two_the_flight_is_the_free_pace_flight_until_a_tick_is_missed() {
         let first_miss = rec.iter().position(|t| t.truth.header.flags & FLAG_HELD != 0).unwrap_or(rec.len());
         for k in 0..first_miss {
             let (a, b) = (&rec[k].truth, &want[k].truth);
-            assert_eq!((a.x, a.z, a.theta, a.omega1, a.omega2), (b.x, b.z, b.theta, b.omega1, b.omega2), "speed {speed} tick {k}");
+            assert_eq!(
+                (a.x, a.z, a.theta, a.omega1, a.omega2),
+                (b.x, b.z, b.theta, b.omega1, b.omega2),
+                "speed {speed} tick {k}"
+            );
         }
         // The samples are published on the scaled clock: their median spacing is h / speed.
         // (A skipped tick publishes no sample: its stamp is 0.)
@@ -333,19 +339,35 @@ fn scenario_dir() -> PathBuf {
 }
 
 #[test]
-fn quadstep_test_passes_the_shipped_scenarios() {
+fn quadstep_test_runs_the_shipped_scenarios_and_only_the_papers_cpid_and_ibc_fail() {
     let _g = serial();
     let out = scratch("scen-shipped");
     let mut cmd = quadstep!();
     cmd.arg("test").arg(scenario_dir()).args(["--jobs", "2", "--out"]).arg(&out).arg("--junit").arg(out.join("j.xml"));
     let o = run(cmd, LIMIT);
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    // CPID and IBC lose altitude in the paper's noisy flight here (README, "Table 3 analogue"):
+    // their scenarios say so, and the command fails for them.
+    assert_eq!(o.status.code(), Some(1), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     let shipped = std::fs::read_dir(scenario_dir()).unwrap().count();
     assert!(shipped >= 7, "the paper's three and the four faults");
-    assert!(stdout.contains(&format!("{shipped} of {shipped} runs passed")), "{stdout}");
+    assert!(stdout.contains(&format!("{} of {shipped} runs passed", shipped - 2)), "{stdout}");
     let report = json(&out.join("test.json"));
-    assert_eq!(report["runs"].as_array().unwrap().len(), shipped);
+    let runs = report["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), shipped);
+    for r in runs {
+        let failed: Vec<&str> = r["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| c["pass"] == false)
+            .map(|c| c["name"].as_str().unwrap())
+            .collect();
+        match r["scenario"].as_str().unwrap() {
+            "table3_cpid" | "table3_ibc" => assert!(failed.contains(&"diverged"), "{r}"),
+            _ => assert!(failed.is_empty() && r["error"].is_null(), "{r}"),
+        }
+    }
 }
 
 #[test]
@@ -388,14 +410,16 @@ print(json.dumps({"tests": xml.tests, "failures": xml.failures, "errors": xml.er
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!((j["tests"].as_u64(), j["failures"].as_u64(), j["errors"].as_u64()), (Some(8), Some(4), Some(0)), "{j}");
     let cases = j["cases"].as_array().unwrap();
-    let failing: Vec<&serde_json::Value> = cases.iter().filter(|c| !c["results"].as_array().unwrap().is_empty()).collect();
+    let failing: Vec<&serde_json::Value> =
+        cases.iter().filter(|c| !c["results"].as_array().unwrap().is_empty()).collect();
     assert_eq!(failing.len(), 4);
     for c in failing {
         assert_eq!(c["suite"], "too_strict");
         let m = c["results"][0]["message"].as_str().unwrap();
         assert!(m.contains("rmse_x = ") && m.contains("≤ 0.000001") && m.contains("failsafe_entries"), "{m}");
     }
-    let names: Vec<&str> = cases.iter().filter(|c| c["suite"] == "hover_ok").map(|c| c["name"].as_str().unwrap()).collect();
+    let names: Vec<&str> =
+        cases.iter().filter(|c| c["suite"] == "hover_ok").map(|c| c["name"].as_str().unwrap()).collect();
     assert_eq!(names, ["seed 3 run 0", "seed 3 run 1", "seed 4 run 0", "seed 4 run 1"]);
 }
 

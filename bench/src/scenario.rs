@@ -202,9 +202,10 @@ impl Scenario {
         let description = string(&top, "description")?.unwrap_or_default();
         let controller = match string(&top, "controller")? {
             None => None,
-            Some(c) => Some(<ControllerKind as clap::ValueEnum>::from_str(&c, false).map_err(|_| {
-                bad("controller", format!("must be one of cpid, ibc, aibc, got {c:?}"))
-            })?),
+            Some(c) => Some(
+                <ControllerKind as clap::ValueEnum>::from_str(&c, false)
+                    .map_err(|_| bad("controller", format!("must be one of cpid, ibc, aibc, got {c:?}")))?,
+            ),
         };
         let mut all_sets: Vec<String> = match top.remove("sets") {
             None => Vec::new(),
@@ -297,7 +298,10 @@ impl Criteria {
         }
         if let Some(n) = self.deadline_misses_max {
             if n > cfg.sim.ticks() {
-                return Err((f("deadline_misses_max"), format!("must be in [0, {}] (the ticks), got {n}", cfg.sim.ticks())));
+                return Err((
+                    f("deadline_misses_max"),
+                    format!("must be in [0, {}] (the ticks), got {n}", cfg.sim.ticks()),
+                ));
             }
         }
         Ok(())
@@ -317,24 +321,24 @@ impl Criteria {
             let after: Vec<f64> = rows.iter().filter(|w| w.t >= t - 0.5 * h).map(error).collect();
             // A flight that ended before the settling time is not settled (NaN fails).
             let worst = if after.is_empty() { f64::NAN } else { after.iter().fold(0.0, |a: f64, &e| a.max(e)) };
-            out.push(Check::new("error_after_settle", worst, format!("≤ {b} from t = {t} s"), le(worst, b)));
+            out.push(Check::new("error_after_settle", worst, format!("≤ {b} m from {t} s"), le(worst, b)));
         }
         if let Some(b) = self.deadline_misses_max {
             out.push(Check::new("deadline_misses", r.deadline_misses as f64, format!("≤ {b}"), r.deadline_misses <= b));
         }
         if let Some(want) = self.failsafe {
             let entered = r.failsafe_entries > 0;
-            let bound = if want { "entered" } else { "never entered" };
+            let bound = if want { "want ≥ 1" } else { "want 0" };
             out.push(Check::new("failsafe_entries", r.failsafe_entries as f64, bound.into(), entered == want));
         }
         if let (Some(within), Some(band)) = (self.recover_within, self.recover_band) {
             let end = faults.iter().map(|f| f.window(h).1).max().unwrap_or(0) as f64 * h;
             let v = recovery_time(rows, end, band, h);
-            out.push(Check::new("recovery_s", v, format!("≤ {within} s to within {band} m"), le(v, within)));
+            out.push(Check::new("recovery_s", v, format!("≤ {within} s, band {band} m"), le(v, within)));
         }
         if self.no_divergence {
             let diverged = r.metrics.diverged.is_some() || r.ending == Ending::Diverged;
-            out.push(Check::new("diverged", f64::from(u8::from(diverged)), "0 (no divergence)".into(), !diverged));
+            out.push(Check::new("diverged", f64::from(u8::from(diverged)), "want 0".into(), !diverged));
         }
         out
     }
@@ -449,7 +453,12 @@ impl TestReport {
 
     /// The table: per scenario, runs passed and failed, each criterion's worst value, the folder.
     pub fn table(&self) -> String {
-        let mut s = format!("quadstep test: {} scenarios, {} runs, {} pace\n", self.scenarios.len(), self.runs.len(), self.pace);
+        let mut s = format!(
+            "quadstep test: {} scenarios, {} runs, {} pace\n",
+            self.scenarios.len(),
+            self.runs.len(),
+            self.pace
+        );
         s.push_str(&format!("{:<22} {:>5} {:>5} {:>5}  worst of each criterion\n", "scenario", "runs", "pass", "fail"));
         for (name, _) in &self.scenarios {
             let runs: Vec<&RunOutcome> = self.runs.iter().filter(|r| &r.scenario == name).collect();
@@ -474,7 +483,13 @@ impl TestReport {
                 if w.is_empty() { "(no criteria)".into() } else { w.join(", ") }
             ));
             for r in runs.iter().filter(|r| r.error.is_some()) {
-                s.push_str(&format!("{:<22} seed {} run {}: {}\n", "", r.seed, r.repeat, r.error.as_deref().unwrap_or("")));
+                s.push_str(&format!(
+                    "{:<22} seed {} run {}: {}\n",
+                    "",
+                    r.seed,
+                    r.repeat,
+                    r.error.as_deref().unwrap_or("")
+                ));
             }
         }
         let failed = self.runs.iter().filter(|r| !r.passed()).count();
@@ -538,7 +553,11 @@ impl TestReport {
                     xml(&case),
                     r.wall_s
                 ));
-                let detail: String = r.checks.iter().map(|c| format!("{} {}\n", if c.pass { "ok  " } else { "FAIL" }, c.line())).collect();
+                let detail: String = r
+                    .checks
+                    .iter()
+                    .map(|c| format!("{} {}\n", if c.pass { "ok  " } else { "FAIL" }, c.line()))
+                    .collect();
                 let detail = format!("{detail}folder: {}\n", r.dir.display());
                 match (&r.error, r.failure()) {
                     (Some(e), _) => s.push_str(&format!(
@@ -551,7 +570,9 @@ impl TestReport {
                         xml(&m),
                         xml(&detail)
                     )),
-                    (None, None) => s.push_str(&format!(">\n      <system-out>{}</system-out>\n    </testcase>\n", xml(&detail))),
+                    (None, None) => {
+                        s.push_str(&format!(">\n      <system-out>{}</system-out>\n    </testcase>\n", xml(&detail)))
+                    }
                 }
             }
             s.push_str("  </testsuite>\n");
@@ -716,12 +737,16 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
         arg(o.pace == Pace::Realtime, format!("--speed {s}: a speed factor needs --pace realtime"))?;
     }
     let files = scenario_files(&o.paths)?;
-    let scenarios: Vec<Scenario> =
-        files.iter().map(|f| Scenario::load(f, &o.sets)).collect::<Result<_, _>>()?;
+    let scenarios: Vec<Scenario> = files.iter().map(|f| Scenario::load(f, &o.sets)).collect::<Result<_, _>>()?;
     let mut names = std::collections::HashSet::new();
     for s in &scenarios {
         if !names.insert(s.name.clone()) {
-            return Err(ScenarioError::Argument(format!("two scenarios are named `{}` (one is {})", s.name, s.path.display())).into());
+            return Err(ScenarioError::Argument(format!(
+                "two scenarios are named `{}` (one is {})",
+                s.name,
+                s.path.display()
+            ))
+            .into());
         }
     }
     let mut work = Vec::new();
@@ -742,7 +767,11 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
                 let Some(&(i, seed, r)) = work.get(n) else { break };
                 let out = run_one(&scenarios[i], seed, r, o);
                 if !out.passed() {
-                    eprintln!("quadstep test: FAILED {} seed {seed} run {r}: {}", out.scenario, out.failure().unwrap_or_default());
+                    eprintln!(
+                        "quadstep test: FAILED {} seed {seed} run {r}: {}",
+                        out.scenario,
+                        out.failure().unwrap_or_default()
+                    );
                 }
                 // Invariant: no thread panics while holding the lock (it only stores a value).
                 done.lock().expect("results lock")[n] = Some(out);
@@ -758,7 +787,7 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
         let first = runs.iter().find(|f| f.scenario == runs[i].scenario && f.seed == runs[i].seed && f.repeat == 0);
         if let Some(h0) = first.filter(|f| f.error.is_none()).map(|f| f.trace_hash) {
             let same = runs[i].trace_hash == h0;
-            runs[i].checks.push(Check::new("deterministic", f64::from(u8::from(!same)), "0 (repeat 0's trace)".into(), same));
+            runs[i].checks.push(Check::new("differs_from_repeat_0", f64::from(u8::from(!same)), "want 0".into(), same));
         }
     }
     let report = TestReport {

@@ -16,6 +16,7 @@
 use std::time::Duration;
 
 use crate::config::{Config, Pace, WaitStrategy};
+use crate::faults::{Effects, Faults};
 use crate::judge::{judge, Verdict};
 use crate::link::{Link, PlantEnd};
 use crate::metrics::{Divergence, MetricsAccumulator, TraceRow};
@@ -24,7 +25,6 @@ use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, W
 use crate::run::{Ending, PlantResult, Rejections};
 use crate::transport::PeerLiveness;
 use crate::watch::LoopGauges;
-use crate::faults::{Effects, Faults};
 use crate::wire::{
     Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_FAULT, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP,
 };

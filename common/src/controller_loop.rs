@@ -44,7 +44,7 @@ impl<C: Controller> Responder<C> {
     }
 }
 
-/// A sensor dropout reads NaN (PROTOCOL.md R11): each missing component is taken from the last
+/// A sensor dropout reads NaN (PROTOCOL.md §5, item 12): each missing component is taken from the last
 /// reading that had it (0 before the first), so the law never sees a NaN; the rest is this tick's.
 #[inline]
 fn hold_missing(last: &mut crate::State, y: crate::State) -> crate::State {

@@ -8,7 +8,7 @@
 //! | `sensor_stuck` | the sample | the state reads `value`, or the reading at onset when absent |
 //! | `sensor_drift` | the sample | `value`·(t − onset) is added (units of the state per second) |
 //! | `sensor_bias` | the sample | `value` is added |
-//! | `sensor_dropout` | the sample | the state reads NaN: no reading (PROTOCOL.md R11) |
+//! | `sensor_dropout` | the sample | the state reads NaN: no reading (PROTOCOL.md §5, item 12) |
 //! | `sensor_noise` | the sample | the noise (measurement − truth) is scaled by `value` |
 //! | `rotor_loss` | the vehicle | rotor `rotor` gives only (1 − `value`) of its thrust |
 //! | `rotor_stop` | the vehicle | rotor `rotor` gives no thrust |
@@ -183,7 +183,17 @@ fn in_range(i: usize, name: &str, v: f64, lo: f64, hi: f64) -> Result<(), Config
 impl FaultConfig {
     /// A fault of `kind` at `at` seconds for `duration` seconds, with nothing else set.
     pub fn new(kind: FaultKind, at: f64, duration: Option<f64>) -> Self {
-        Self { kind, at: Some(at), tick: None, duration, state: None, value: None, rotor: None, ticks: None, force: None }
+        Self {
+            kind,
+            at: Some(at),
+            tick: None,
+            duration,
+            state: None,
+            value: None,
+            rotor: None,
+            ticks: None,
+            force: None,
+        }
     }
 
     /// Checks fault `i` of a flight of `ticks` ticks of `h` seconds: onset, duration and exactly
@@ -240,7 +250,9 @@ impl FaultConfig {
         match (self.rotor, matches!(k, K::RotorLoss | K::RotorStop)) {
             (Some(_), false) => return Err(unused("rotor")),
             (None, true) => return Err(err(i, "rotor", format!("{} needs a `rotor`: 1 or 2", k.name()))),
-            (Some(r), true) if !(1..=2).contains(&r) => return Err(err(i, "rotor", format!("must be 1 or 2, got {r}"))),
+            (Some(r), true) if !(1..=2).contains(&r) => {
+                return Err(err(i, "rotor", format!("must be 1 or 2, got {r}")))
+            }
             _ => {}
         }
         match (self.ticks, matches!(k, K::DelaySamples | K::DelayCommands)) {
@@ -520,7 +532,9 @@ impl Faults {
         if !self.readings.is_empty() {
             let n = self.readings.len() as u64;
             self.readings[(k % n) as usize] = *y;
-            if let Some(d) = self.items.iter().filter(|a| a.kind == FaultKind::DelaySamples && a.on(k)).map(|a| a.ticks).max() {
+            if let Some(d) =
+                self.items.iter().filter(|a| a.kind == FaultKind::DelaySamples && a.on(k)).map(|a| a.ticks).max()
+            {
                 // Before tick `d` there is no older reading than tick 0's.
                 let j = k.saturating_sub(d);
                 *y = self.readings[(j % n) as usize];
@@ -642,7 +656,11 @@ mod tests {
     #[test]
     fn windows_are_by_tick_and_sensor_faults_do_what_they_say() {
         let h = 1e-3;
-        let f = |kind, state, value| FaultConfig { state: Some(state), value, ..FaultConfig::new(kind, 0.010, Some(0.005)) };
+        let f = |kind, state, value| FaultConfig {
+            state: Some(state),
+            value,
+            ..FaultConfig::new(kind, 0.010, Some(0.005))
+        };
         let mut fs = Faults::new(
             &[
                 f(FaultKind::SensorStuck, StateField::X, None),

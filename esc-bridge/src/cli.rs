@@ -187,6 +187,19 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
 /// The quadstep config, loaded once, at the bridge's pace ([`pace`]).
 fn load_config(args: &EscArgs) -> Result<Config, EscProcError> {
     let mut cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    // A rotor fault or a gust acts on the simulated vehicle; here it would be silently ignored.
+    use common::faults::FaultKind as K;
+    if let Some((i, f)) =
+        cfg.faults.iter().enumerate().find(|(_, f)| matches!(f.kind, K::RotorLoss | K::RotorStop | K::Gust))
+    {
+        return Err(EscProcError::Config(ConfigError::Field {
+            field: format!("faults[{i}].kind"),
+            message: format!(
+                "{} acts on the simulated plant only; quadstep-esc takes the sensor, link and controller faults",
+                f.kind.name()
+            ),
+        }));
+    }
     cfg.lockstep.pace = pace(&cfg, args);
     if cfg.lockstep.pace == Pace::Free {
         eprintln!(
