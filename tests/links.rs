@@ -195,7 +195,7 @@ fn every_fault_of_a_scenario_allocates_nothing_per_tick() {
     let r = &run.result;
     assert_eq!(r.ticks, 3001, "{r:?}");
     // The faults acted (misses, failsafe after the kill, stale late commands) ...
-    assert!(r.deadline_misses > 500 && r.failsafe_entries >= 1 && r.stale_commands == 100, "{r:?}");
+    assert!(r.deadline_misses > 500 && r.failsafe_entries >= 1 && r.faults.commands_applied_late == 100, "{r:?}");
     // ... and none of it allocated.
     assert_eq!(r.allocations_in_loop, 0, "a fault path allocated: {:?}", r.faults);
 }
@@ -332,14 +332,15 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
     assert!(r.plant_overruns >= r.skipped_ticks, "the plant's own lateness is the plant's");
     let flagged = run.record.iter().filter(|t| t.truth.header.flags & common::wire::FLAG_SKIPPED != 0).count() as u64;
     assert_eq!(flagged, r.skipped_ticks, "each skipped tick is in the record, flagged");
-    let first = run.record.iter().position(|t| t.truth.header.flags & common::wire::FLAG_SKIPPED != 0).unwrap();
-    assert!(first > 300, "nothing skipped before the stall (first at {first})");
+    // What holds whatever else stalls the test on a loaded host: the 40 ms lost after tick 300
+    // are skipped from tick 301 on (the host may add skips anywhere, never remove these).
+    let skipped = |k: usize| run.record[k].truth.header.flags & common::wire::FLAG_SKIPPED != 0;
+    assert!((301..301 + 30).all(skipped), "the stall's ticks are skipped");
     assert!(run.record.iter().all(|t| t.truth.x.is_finite()), "the held command flies on");
     // Not the controller's fault, but 20 ticks without a fresh command are 20 ticks: the failsafe
     // flies the stall, and the controller takes over again after it.
-    // (One entry per stall: a loaded host may stall the test once more.)
-    assert!(r.failsafe_entries >= 1 && r.failsafe_exits == r.failsafe_entries, "{r:?}");
-    assert!(r.failsafe_entered_at[0] > 300 && r.failsafe_left_at[0] > r.failsafe_entered_at[0]);
+    assert!(run.record[330].truth.header.flags & common::wire::FLAG_FAILSAFE != 0, "failsafe in the stall");
+    assert!(r.failsafe_exits >= 1 && r.failsafe_left_at.iter().any(|&k| k > 330), "{r:?}");
     assert_eq!(r.allocations_in_loop, 0, "skipping allocates nothing");
     assert_eq!(r.publish_lateness.count, r.ticks - r.skipped_ticks, "one publication per tick not skipped");
 }

@@ -140,9 +140,12 @@ fn rotor_faults_take_thrust_and_a_gust_pushes_the_vehicle_as_the_truth_shows() {
             1000..1010 => [1.0, 0.0],
             _ => [1.0, 1.0],
         };
-        // What the plant applied: the rotors' speeds, and the wrench they truly gave.
-        let want = act.wrench_with_thrust(w1, w2, share);
-        assert_eq!((t.truth.f, t.truth.m), (want.f, want.m), "tick {k}");
+        // What the plant applied: the rotors' speeds, and the wrench they truly gave, (2) with
+        // each rotor's thrust c_T·Ω² scaled by its share.
+        let (c_t, l) = (base.plant.c_t, base.plant.l);
+        let (t1, t2) = (c_t * w1 * w1 * share[0], c_t * w2 * w2 * share[1]);
+        assert!((t.truth.f - (t1 + t2)).abs() <= 1e-12 * t.truth.f.abs().max(1.0), "tick {k}: F {}", t.truth.f);
+        assert!((t.truth.m - l * (t1 - t2)).abs() <= 1e-12 * t.truth.f.abs().max(1.0), "tick {k}: M {}", t.truth.m);
         if share != [1.0, 1.0] {
             assert!(t.truth.f < act.wrench(w1, w2).f, "tick {k}: less thrust than the speeds give");
         }
@@ -174,18 +177,32 @@ fn link_faults_cost_exactly_their_ticks_and_the_truth_says_which() {
         ],
     );
     let (r, rec) = records(&c);
+    // The same flight without the command delay, to tell what the delay did.
+    let mut base = c.clone();
+    base.faults.pop();
+    let (_, b) = records(&base);
     assert_eq!(held_ticks(&rec), ticks_in(&[500..510, 1000..1010, 2000..2010]));
     assert_eq!((r.deadline_misses, r.on_time), (30, 3001 - 30), "{r:?}");
-    // Each delayed command reached the judge three ticks late, and the judge found it stale.
-    assert_eq!(r.stale_commands, 10);
     assert_eq!(r.failsafe_entries, 0, "10 misses in a row are fewer than failsafe.after_misses");
+    // A delayed command is flown when it arrives: up to the delay the flight is the one without
+    // it, so what the rotors turned at 2003 is what the controller answered at 2000 there.
+    assert_eq!(rec[1999].truth.x, b[1999].truth.x);
+    for k in 2000..2003usize {
+        assert_eq!(
+            (rec[k].truth.omega1, rec[k].truth.omega2),
+            (rec[1999].truth.omega1, rec[1999].truth.omega2),
+            "tick {k}: held"
+        );
+    }
+    assert_eq!((rec[2003].truth.omega1, rec[2003].truth.omega2), (b[2000].truth.omega1, b[2000].truth.omega2));
+    assert_eq!(r.stale_commands, 0, "a late command is applied, not dropped");
     for k in 1500..1600usize {
         assert_eq!(rec[k].sample.header.tick, k as u64);
         assert_eq!(rec[k].sample.state().x, rec[k - 5].truth.x, "tick {k}: the reading of tick {}", k - 5);
     }
     assert_eq!(rec[1600].sample.state().x, rec[1600].truth.x);
     let f = r.faults;
-    assert_eq!((f.samples_dropped, f.commands_lost, f.commands_delayed), (10, 10, 10));
+    assert_eq!((f.samples_dropped, f.commands_lost, f.commands_delayed, f.commands_applied_late), (10, 10, 10, 10));
 }
 
 #[test]
@@ -201,8 +218,30 @@ fn a_stalled_or_killed_controller_at_free_pace_misses_its_ticks_and_the_failsafe
     assert_eq!(r.failsafe_entered_at, vec![519, 1519]);
     assert_eq!(r.failsafe_left_at, vec![550]);
     assert!(r.in_failsafe_at_end);
-    assert_eq!(r.faults.signals_sent, 0, "at free pace a stall is flown as lost commands, no signal");
+    assert_eq!(r.faults.signals_sent, 0, "at free pace a stall is flown as samples not sent, no signal");
+    assert_eq!(r.faults.samples_dropped, 50 + 501);
     assert!(rec.iter().all(|t| t.truth.z.is_finite()));
+}
+
+#[test]
+fn the_plants_own_failsafe_flies_on_the_last_reading_through_a_dropout() {
+    // Commands lost for 0.3 s (the failsafe descends on the readings) and θ read as NaN inside.
+    let c = cfg(
+        &["sim.duration=4.0"],
+        vec![
+            fault(FaultKind::DropCommands, 3.0, 0.3),
+            sensor(FaultKind::SensorDropout, StateField::Theta, None, 3.05, 0.2),
+        ],
+    );
+    let act = common::Actuator::new(&c.plant);
+    let (r, rec) = records(&c);
+    assert_eq!(r.failsafe_entries, 1, "{r:?}");
+    for t in &rec[3050..3250] {
+        assert!(t.sample.state().theta.is_nan());
+        let idle = t.truth.omega1 <= act.omega_min + 1e-9 && t.truth.omega2 <= act.omega_min + 1e-9;
+        assert!(!idle, "tick {}: the failsafe cut the rotors on a NaN reading", t.truth.header.tick);
+        assert!(t.truth.f > 0.5 * c.plant.m * c.plant.g, "tick {}: F = {}", t.truth.header.tick, t.truth.f);
+    }
 }
 
 fn write_config(dir: &Path, c: &Config) -> PathBuf {
@@ -259,7 +298,8 @@ fn a_scenario_flies_the_same_bit_for_bit_in_process_and_over_two_processes() {
     assert_eq!(plant["faults"]["samples_dropped"], f.samples_dropped);
     assert_eq!(plant["deadline_misses"], one.deadline_misses);
     assert_eq!(plant["stale_commands"], one.stale_commands);
-    assert!(f.commands_lost >= 30 && f.samples_dropped == 5 && one.stale_commands == 5, "{f:?}");
+    assert_eq!((f.samples_dropped, f.commands_delayed, f.commands_applied_late), (5 + 30, 5, 5), "{f:?}");
+    assert_eq!(plant["faults"]["commands_applied_late"], f.commands_applied_late);
 }
 
 #[test]
@@ -278,16 +318,16 @@ fn a_controller_stall_at_real_time_pace_is_a_real_sigstop_and_the_controller_com
     assert!(o.status.success(), "both processes end well: {}", String::from_utf8_lossy(&o.stderr));
     let plant = json(&out.join("plant.json"));
     assert_eq!(plant["faults"]["signals_sent"], 2, "SIGSTOP at 0.5 s, SIGCONT at 0.6 s: {plant}");
-    assert_eq!(plant["faults"]["commands_lost"], 0, "a real stall needs no emulation");
+    assert_eq!(plant["faults"]["samples_dropped"], 0, "a real stall needs no emulation");
     let rec: Vec<PlantRecord> = common::record::read(&out.join("plant_record.bin")).unwrap();
     // What holds whatever else the machine does: a stopped controller answers nothing (the
     // signal lands before its sample, bar a tick of race), so the window's ticks are held, the
     // failsafe starts within it, and the controller, let go, takes over again.
     let held_in = held_ticks(&rec).iter().filter(|k| (500..600).contains(*k)).count();
     assert!(held_in >= 98, "held in the stall: {held_in} of 100");
-    let entered: Vec<u64> = serde_json::from_value(plant["failsafe_entered_at"].clone()).unwrap();
     let left: Vec<u64> = serde_json::from_value(plant["failsafe_left_at"].clone()).unwrap();
-    assert!(entered.iter().any(|k| (500..=521).contains(k)), "failsafe in the stall: {entered:?}");
+    // Twenty ticks without a command put the plant in failsafe, whenever the misses began.
+    assert!(rec[525].truth.header.flags & common::wire::FLAG_FAILSAFE != 0, "failsafe in the stall");
     assert!(left.iter().any(|k| *k >= 600), "the controller took over after SIGCONT: {left:?}");
     let report = json(&out.join("report.json"));
     assert_eq!(report["ctrl_exit"], 0, "the controller ended well: {}", report["processes"]);
@@ -311,6 +351,9 @@ fn at_speed_two_the_flight_is_the_free_pace_flight_until_a_tick_is_missed() {
         assert_eq!(rec.len(), 1000);
         // Until the first tick without a fresh command, the very same flight, bit for bit.
         let first_miss = rec.iter().position(|t| t.truth.header.flags & FLAG_HELD != 0).unwrap_or(rec.len());
+        if first_miss < 100 {
+            eprintln!("speed {speed}: a tick was missed at {first_miss}: only that prefix is compared");
+        }
         for k in 0..first_miss {
             let (a, b) = (&rec[k].truth, &want[k].truth);
             assert_eq!(
@@ -349,7 +392,10 @@ fn quadstep_test_runs_the_shipped_scenarios_and_only_the_papers_cpid_and_ibc_fai
     // CPID and IBC lose altitude in the paper's noisy flight here (README, "Table 3 analogue"):
     // their scenarios say so, and the command fails for them.
     assert_eq!(o.status.code(), Some(1), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
-    let shipped = std::fs::read_dir(scenario_dir()).unwrap().count();
+    let shipped = std::fs::read_dir(scenario_dir())
+        .unwrap()
+        .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "toml"))
+        .count();
     assert!(shipped >= 7, "the paper's three and the four faults");
     assert!(stdout.contains(&format!("{} of {shipped} runs passed", shipped - 2)), "{stdout}");
     let report = json(&out.join("test.json"));

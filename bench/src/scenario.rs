@@ -238,7 +238,8 @@ impl Scenario {
                 bad(&field, e.into_inner().to_string())
             })?,
         };
-        let config = Config::from_toml_str_with(&toml::to_string(&cfg_table).unwrap_or_default(), &all_sets)
+        let text = toml::to_string(&cfg_table).map_err(|e| bad("config", e.to_string()))?;
+        let config = Config::from_toml_str_with(&text, &all_sets)
             .map_err(|source| ScenarioError::Config { path: p.clone(), source })?;
         criteria.validate(&config).map_err(|(field, message)| bad(&field, message))?;
         let controller = controller.unwrap_or(config.controller.kind);
@@ -250,6 +251,10 @@ impl Scenario {
         let mut c = self.config.clone();
         c.sim.seed = seed;
         c.lockstep.pace = pace;
+        if pace == Pace::Free {
+            // Free pace has no clock to speed up: a scenario's `lockstep.speed` is for its real-time runs.
+            c.lockstep.speed = 1.0;
+        }
         c.controller.kind = self.controller;
         if let Some(s) = speed {
             c.lockstep.speed = s;
@@ -290,7 +295,8 @@ impl Criteria {
                 if cfg.faults.is_empty() {
                     return Err((f("recover_within"), "there is no fault to recover from".into()));
                 }
-                if cfg.faults.iter().any(|x| x.duration.is_none()) {
+                let last = cfg.sim.ticks().saturating_sub(1);
+                if cfg.faults.iter().any(|x| x.duration.is_none() || x.window(cfg.sim.h).1 > last) {
                     return Err((f("recover_within"), "a fault lasts to the end: nothing to recover after".into()));
                 }
             }
@@ -632,7 +638,7 @@ pub fn parse_seeds(s: &str) -> Result<Vec<u64>, String> {
         (num(a)?, num(b)?)
     } else {
         let n = num(s)?;
-        (n, n + 1)
+        (n, n.checked_add(1).ok_or_else(|| format!("--seeds {s}: too large"))?)
     };
     if b <= a || b - a > 100_000 {
         return Err(format!("--seeds {s}: give N, A..B (B excluded) or A..=B, with 1 to 100000 seeds"));
@@ -681,15 +687,27 @@ fn run_one(s: &Scenario, seed: u64, repeat: u32, o: &TestOptions) -> RunOutcome 
             out.ending = Some(result.ending);
             if !out.checks.iter().all(|c| c.pass) && cfg.lockstep.pace == Pace::Free {
                 // A failing run keeps its trace for a person to look at.
-                let _ = common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows);
+                if let Err(e) = common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows) {
+                    out.error = Some(format!("writing {}: {e}", dir.join("trace.csv").display()));
+                }
             }
         }
         Err(e) => out.error = Some(format!("{e:#}")),
     }
     out.wall_s = started.elapsed().as_secs_f64();
-    let _ = std::fs::create_dir_all(&dir)
-        .and_then(|_| std::fs::write(dir.join("checks.json"), serde_json::to_string_pretty(&out).unwrap_or_default()));
+    write_checks(&mut out);
     out
+}
+
+/// Writes a run's `checks.json`; a folder that cannot be written is the run's error.
+fn write_checks(r: &mut RunOutcome) {
+    let written = std::fs::create_dir_all(&r.dir).and_then(|_| {
+        let text = serde_json::to_string_pretty(&*r).map_err(std::io::Error::other)?;
+        std::fs::write(r.dir.join("checks.json"), text)
+    });
+    if let Err(e) = written {
+        r.error.get_or_insert(format!("writing {}: {e}", r.dir.join("checks.json").display()));
+    }
 }
 
 /// Flies one run's config: free pace in-process (with `config.toml`, `plant.json`, and
@@ -749,6 +767,9 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
             .into());
         }
     }
+    let seeds_each = o.seeds.as_ref().map_or(1, Vec::len) as u64;
+    let total = seeds_each * u64::from(o.repeat) * scenarios.len() as u64;
+    arg(total <= 1_000_000, format!("{total} runs (scenarios × seeds × --repeat): at most 1000000 in one command"))?;
     let mut work = Vec::new();
     for (i, s) in scenarios.iter().enumerate() {
         let seeds = o.seeds.clone().unwrap_or_else(|| vec![s.config.sim.seed]);
@@ -787,7 +808,15 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
         let first = runs.iter().find(|f| f.scenario == runs[i].scenario && f.seed == runs[i].seed && f.repeat == 0);
         if let Some(h0) = first.filter(|f| f.error.is_none()).map(|f| f.trace_hash) {
             let same = runs[i].trace_hash == h0;
-            runs[i].checks.push(Check::new("differs_from_repeat_0", f64::from(u8::from(!same)), "want 0".into(), same));
+            let r = &mut runs[i];
+            r.checks.push(Check::new("differs_from_repeat_0", f64::from(u8::from(!same)), "want 0".into(), same));
+            if !same {
+                eprintln!(
+                    "quadstep test: FAILED {} seed {} run {}: not the flight of repeat 0",
+                    r.scenario, r.seed, r.repeat
+                );
+            }
+            write_checks(r);
         }
     }
     let report = TestReport {

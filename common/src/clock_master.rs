@@ -32,6 +32,14 @@ use crate::{Actuator, State, Trajectory, Wrench};
 
 /// Longest single wait on the command event before the loop looks at signals and liveness again.
 const WAIT_SLICE_NS: u64 = 10_000_000;
+/// The kernel rounds a socket's receive timeout (iceoryx2's event wait) up to whole jiffies, up
+/// to 10 ms at HZ = 100: an event wait that ends by its timeout can overshoot a sub-millisecond
+/// deadline by that much, so a silent controller would make the plant itself fall behind (seen: 4
+/// to 12 ms per missed tick while a controller was stopped). Closer to the deadline than this,
+/// the loop sleeps on CLOCK_MONOTONIC instead, in slices of [`POLL_SLICE_NS`].
+const EVENT_WAIT_GUARD_NS: u64 = 12_000_000;
+/// Real-time pace: one precise sleep between looks for the command near its deadline.
+const POLL_SLICE_NS: u64 = 20_000;
 /// Failsafe entries and exits whose ticks are kept (the counts go on).
 const EPISODES: usize = 64;
 
@@ -72,8 +80,9 @@ impl Params {
     /// The settings of `cfg`.
     pub fn from_config(cfg: &Config) -> Self {
         let l = &cfg.lockstep;
-        // Every deadline and time-out is simulated time, run `speed` times faster on the wall
-        // clock; the wake-up margins are the machine's, not the flight's, and stay as they are.
+        // The tick and its budget are the flight's, run `speed` times faster on the wall clock;
+        // the wake-up margins and the publication slack are the machine's, and the time-outs
+        // below only matter at free pace, where there is no speed.
         Self {
             ticks: cfg.sim.ticks(),
             h: cfg.sim.h,
@@ -81,13 +90,13 @@ impl Params {
             wait: l.plant_wait,
             budget_ns: l.wall_ns(l.budget_us * 1000),
             after_misses: cfg.failsafe.after_misses,
-            peer_timeout_ns: l.wall_ns(l.peer_timeout_ms * 1_000_000),
-            rejected_timeout_ns: l.wall_ns(l.startup_timeout_ms * 1_000_000),
+            peer_timeout_ns: l.peer_timeout_ms * 1_000_000,
+            rejected_timeout_ns: l.startup_timeout_ms * 1_000_000,
             record_ticks: l.record_ticks,
             margin_ns: (l.margin_min_us * 1000, l.margin_max_us * 1000),
             spin_ns: l.spin_us * 1000,
             max_lag_ticks: l.max_lag_ticks,
-            publish_slack_ns: l.wall_ns(l.publish_slack_us * 1000),
+            publish_slack_ns: l.publish_slack_us * 1000,
             wall_period_ns: l.period_ns(cfg.sim.h),
         }
     }
@@ -266,6 +275,8 @@ struct Master<'a, L, V: Vehicle> {
     vehicle_error: Option<String>,
     /// The scenario's faults (none in a plain flight).
     faults: Faults,
+    /// The last reading of each state component (what a dropped-out one is taken as).
+    last_reading: State,
 }
 
 fn stop_asked() -> bool {
@@ -313,6 +324,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         transport_error: None,
         vehicle_error: None,
         faults: Faults::new(&cfg.faults, p.h, p.realtime),
+        last_reading: State::default(),
     };
     let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
     // The free-pace rejection timer starts with the ticks, not before the arming.
@@ -422,11 +434,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             }
             let got = self.wait_command(k, sent, deadline).map_err(|e| (e, false))?;
             if faults {
-                let (got, released) = self.faults.command(k, got);
-                if let Some(late) = released {
-                    self.judge_released(k, sent, &late);
-                }
-                got
+                self.link_faults(k, got)
             } else {
                 got
             }
@@ -446,6 +454,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.c.fs_ticks += 1;
             flags |= FLAG_FAILSAFE;
         }
+        // The vehicle's own failsafe flies on the reading too: a dropped-out component (NaN) is
+        // its last reading, as for the controller.
+        let y = if faults { y.or_last(&mut self.last_reading) } else { y };
         let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(k) };
         let applied = match self.v.actuate(k, t, self.p.h, &a) {
             Ok(x) => x,
@@ -507,7 +518,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 }
             }
             if now >= spin_until {
-                self.link.wait(Duration::from_nanos(deadline.saturating_sub(now).min(WAIT_SLICE_NS)));
+                let left = deadline.saturating_sub(now);
+                if left > EVENT_WAIT_GUARD_NS {
+                    self.link.wait(Duration::from_nanos((left - EVENT_WAIT_GUARD_NS).min(WAIT_SLICE_NS)));
+                } else {
+                    sleep_until((now + POLL_SLICE_NS).min(deadline));
+                }
             } else {
                 std::hint::spin_loop();
             }
@@ -583,8 +599,17 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// skipped, counted as a miss that is the plant's (an overrun).
     fn skip(&mut self, j: u64, traj: &Trajectory) -> Result<(), Ending> {
         let t = j as f64 * self.p.h;
-        let faulty = !self.faults.is_empty() && self.faults.begin(j, self.link.peer_pid());
-        let y = self.v.sample(j, t);
+        let faults = !self.faults.is_empty();
+        let faulty = faults && self.faults.begin(j, self.link.peer_pid());
+        let mut y = self.v.sample(j, t);
+        if faults {
+            // No sample goes out, but the faults' clocks go on: the delay ring is fed, a command
+            // due now arrives, and the failsafe flies on the faulty reading as it would have.
+            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
+            self.faults.measure(j, t, truth.as_ref(), &mut y);
+            self.link_faults(j, None);
+        }
+        let y = y.or_last(&mut self.last_reading);
         self.c.misses += 1;
         self.c.skipped += 1;
         self.c.overruns += 1;
@@ -615,18 +640,15 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         Ok(())
     }
 
-    /// A command a `delay_commands` fault withheld, reaching the judge at tick k: judged and
-    /// counted like any late command (stale: it answers an earlier tick).
+    /// The link faults of tick k on the accepted command `got`; a command a `delay_commands`
+    /// fault held back (judged valid at its own tick) arriving now is applied from this tick on.
     #[inline]
-    fn judge_released(&mut self, k: u64, sent: u64, c: &Command) {
-        match judge(c, k, sent, &self.act) {
-            Verdict::Stale => self.c.stale += 1,
-            // Not reachable for an answer to an earlier tick; counted by reason all the same.
-            v => {
-                self.c.rej.count(v);
-                self.gauges.rejected(v);
-            }
+    fn link_faults(&mut self, k: u64, got: Option<(Command, u64)>) -> Option<(Command, u64)> {
+        let (got, late) = self.faults.command(k, got);
+        if let Some(c) = late {
+            self.held = Some([c.omega1, c.omega2]);
         }
+        got
     }
 
     /// Command k came in time.

@@ -868,7 +868,17 @@ impl LockstepConfig {
         urange("lockstep.spin_us", self.spin_us, 0, 1_000_000)?;
         urange("lockstep.max_lag_ticks", self.max_lag_ticks, 1, 1_000_000)?;
         urange("lockstep.publish_slack_us", self.publish_slack_us, 1, 1_000_000)?;
-        range("lockstep.speed", self.speed, 0.05, 20.0)
+        range("lockstep.speed", self.speed, 0.05, 20.0)?;
+        if self.pace == Pace::Free && self.speed != 1.0 {
+            return Err(field(
+                "lockstep.speed",
+                format!(
+                    "a speed factor needs lockstep.pace = realtime (free pace has no clock to speed up), got {}",
+                    self.speed
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// A simulated interval (ns) as wall-clock time at this `speed` (ns).

@@ -37,32 +37,11 @@ impl<C: Controller> Responder<C> {
     pub fn answer(&mut self, sample: &Sample, received_ns: u64, clock: impl Fn() -> u64) -> (Command, ControlOutput) {
         let k = sample.header.tick;
         let r = sample.reference();
-        let y = hold_missing(&mut self.last, sample.state());
+        // A sensor dropout reads NaN (PROTOCOL.md §5, item 12): the law gets the last reading.
+        let y = sample.state().or_last(&mut self.last);
         let out = self.ctrl.update(&y, &r);
         let now = clock();
         (out.command(k, &r, now, now.saturating_sub(received_ns)), out)
-    }
-}
-
-/// A sensor dropout reads NaN (PROTOCOL.md §5, item 12): each missing component is taken from the last
-/// reading that had it (0 before the first), so the law never sees a NaN; the rest is this tick's.
-#[inline]
-fn hold_missing(last: &mut crate::State, y: crate::State) -> crate::State {
-    let keep = |v: f64, l: &mut f64| {
-        if v.is_nan() {
-            *l
-        } else {
-            *l = v;
-            v
-        }
-    };
-    crate::State {
-        x: keep(y.x, &mut last.x),
-        z: keep(y.z, &mut last.z),
-        theta: keep(y.theta, &mut last.theta),
-        xdot: keep(y.xdot, &mut last.xdot),
-        zdot: keep(y.zdot, &mut last.zdot),
-        thetadot: keep(y.thetadot, &mut last.thetadot),
     }
 }
 

@@ -15,14 +15,19 @@
 //! | `drop_samples` | the link | no sample is published: the tick is a miss |
 //! | `drop_commands` | the link | the command is lost: the tick is a miss |
 //! | `delay_samples` | the link | the sample published at tick k carries the reading of tick k − `ticks` |
-//! | `delay_commands` | the link | command k reaches the judge at tick k + `ticks`, where it is stale |
-//! | `controller_stall` | the peer | real-time pace with a controller process: SIGSTOP, SIGCONT at the end; otherwise its commands are lost for the duration |
-//! | `controller_kill` | the peer | real-time pace with a controller process: SIGKILL; otherwise its commands are lost to the end |
+//! | `delay_commands` | the link | command k reaches the plant at tick k + `ticks` and is applied then (the ticks between are misses) |
+//! | `controller_stall` | the peer | real-time pace with a controller process: SIGSTOP, SIGCONT at the end; otherwise no sample reaches it for the duration |
+//! | `controller_kill` | the peer | real-time pace with a controller process: SIGKILL; otherwise no sample reaches it to the end |
 //! | `gust` | the vehicle | `force` = [f_x (N), f_z (N), f_θ (N·m)] is added to the disturbances (8) |
 //!
 //! At free pace a stall or a kill of the controller cannot be seen (the plant waits for every
-//! command), so it is flown as lost commands; so a scenario flies the same bit for bit in-process
-//! and over two processes. Every decision is by tick, from the config: deterministic.
+//! command), so it is flown as samples the controller never gets: like a stopped process, it
+//! computes nothing meanwhile and sees a gap in the ticks when it resumes. So a scenario flies the
+//! same bit for bit in-process and over two processes. Every decision is by tick, from the config.
+//!
+//! A command that `delay_commands` held back is applied when it arrives, N ticks late: it was
+//! judged valid for its own tick, and the plant flies the old command (a transport delay). The
+//! ticks in between have no fresh command and count as misses, so a long delay ends in failsafe.
 //!
 //! The tick path ([`Faults`]'s methods) allocates nothing: windows and rings are made in
 //! [`Faults::new`].
@@ -62,7 +67,7 @@ pub enum FaultKind {
     DropCommands,
     /// Samples carry the reading of `ticks` ticks before.
     DelaySamples,
-    /// Commands arrive `ticks` ticks late (and are judged stale).
+    /// Commands arrive `ticks` ticks late and are applied then.
     DelayCommands,
     /// The controller stops answering for the duration.
     ControllerStall,
@@ -326,12 +331,15 @@ impl Default for Effects {
 pub struct FaultCounts {
     /// Ticks with at least one fault active.
     pub fault_ticks: u64,
-    /// Samples not published (`drop_samples`).
+    /// Samples not published (`drop_samples`, and a stall or kill flown at free pace).
     pub samples_dropped: u64,
-    /// Accepted commands lost (`drop_commands`, a stall or kill flown as lost commands).
+    /// Accepted commands lost (`drop_commands`).
     pub commands_lost: u64,
     /// Commands withheld by `delay_commands`.
     pub commands_delayed: u64,
+    /// Withheld commands applied when they arrived, `ticks` late.
+    #[serde(default)]
+    pub commands_applied_late: u64,
     /// Signals sent to the controller's process (SIGSTOP, SIGCONT, SIGKILL).
     pub signals_sent: u64,
 }
@@ -403,7 +411,8 @@ impl Faults {
                     t0: k0 as f64 * h,
                     state: f.state,
                     value: f.value,
-                    rotor: f.rotor.unwrap_or(1).clamp(1, 2) as usize - 1,
+                    // Validated (`FaultConfig::validate`): 1 or 2 for the rotor faults, absent for the rest.
+                    rotor: usize::from(f.rotor == Some(2)),
                     ticks: f.ticks.unwrap_or(0),
                     force: f.force.unwrap_or([0.0; 3]),
                     stuck: None,
@@ -542,18 +551,26 @@ impl Faults {
         }
     }
 
-    /// Whether tick k's sample is not published (`drop_samples`), counted.
+    /// Whether tick k's sample is not published (`drop_samples`; a stall or kill not done with a
+    /// signal: free pace, or a link with no controller process), counted.
     #[inline]
     pub fn drop_sample(&mut self, k: u64) -> bool {
-        let drop = self.items.iter().any(|a| a.kind == FaultKind::DropSamples && a.on(k));
+        let drop = self.items.iter().any(|a| {
+            a.on(k)
+                && match a.kind {
+                    FaultKind::DropSamples => true,
+                    FaultKind::ControllerStall | FaultKind::ControllerKill => !a.signalled,
+                    _ => false,
+                }
+        });
         if drop {
             self.counts.samples_dropped += 1;
         }
         drop
     }
 
-    /// The link and peer faults of tick k on the accepted command `got`: `None` when it is lost or
-    /// withheld. Also returns the command withheld `ticks` before, released now (to be judged).
+    /// The link faults of tick k on the accepted command `got`: `None` when it is lost or withheld.
+    /// Also returns the command withheld `ticks` before, arriving now (to be applied late).
     #[inline]
     pub fn command<T: Copy>(&mut self, k: u64, got: Option<(Command, T)>) -> (Option<(Command, T)>, Option<Command>) {
         let mut released = None;
@@ -574,12 +591,12 @@ impl Faults {
         for a in self.items.iter().filter(|a| a.on(k)) {
             match a.kind {
                 FaultKind::DropCommands => lost = true,
-                // A stall or kill done with a signal needs no help; otherwise it is flown as
-                // lost commands (free pace, or a link with no controller process).
-                FaultKind::ControllerStall | FaultKind::ControllerKill if !a.signalled => lost = true,
                 FaultKind::DelayCommands => delayed = true,
                 _ => {}
             }
+        }
+        if released.is_some() {
+            self.counts.commands_applied_late += 1;
         }
         if lost {
             self.counts.commands_lost += 1;
@@ -732,12 +749,12 @@ mod tests {
         assert_eq!(fs.effects(0), Effects { thrust: [1.0, 0.7], gust: [0.0; 3] });
         assert_eq!(fs.effects(2), Effects { thrust: [1.0, 0.7], gust: [1.0, -2.0, 0.1] });
         assert_eq!(fs.effects(3).gust, [0.0; 3]);
-        // A stall at free pace is flown as lost commands.
+        // A stall at free pace is flown as samples the controller never gets.
         let mut st = Faults::new(&[FaultConfig::new(FaultKind::ControllerStall, 0.001, Some(0.002))], 1e-3, false);
         let lost: Vec<u64> = (0..5)
             .filter(|&k| {
                 st.begin(k, Some(1));
-                st.command(k, Some((Command::default(), ()))).0.is_none()
+                st.drop_sample(k)
             })
             .collect();
         assert_eq!(lost, vec![1, 2]);

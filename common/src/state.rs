@@ -24,4 +24,26 @@ impl State {
     pub fn is_finite(&self) -> bool {
         [self.x, self.z, self.theta, self.xdot, self.zdot, self.thetadot].iter().all(|v| v.is_finite())
     }
+
+    /// This reading with each NaN component (a sensor dropout: no reading) taken from `last`, the
+    /// last reading that had it (0 before the first); `last` is updated with the rest.
+    #[inline]
+    pub fn or_last(self, last: &mut State) -> State {
+        let keep = |v: f64, l: &mut f64| {
+            if v.is_nan() {
+                *l
+            } else {
+                *l = v;
+                v
+            }
+        };
+        State {
+            x: keep(self.x, &mut last.x),
+            z: keep(self.z, &mut last.z),
+            theta: keep(self.theta, &mut last.theta),
+            xdot: keep(self.xdot, &mut last.xdot),
+            zdot: keep(self.zdot, &mut last.zdot),
+            thetadot: keep(self.thetadot, &mut last.thetadot),
+        }
+    }
 }

@@ -187,17 +187,28 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
 /// The quadstep config, loaded once, at the bridge's pace ([`pace`]).
 fn load_config(args: &EscArgs) -> Result<Config, EscProcError> {
     let mut cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    // A rotor fault or a gust acts on the simulated vehicle; here it would be silently ignored.
+    // A rotor fault or a gust acts on the simulated vehicle, and scaled noise needs its truth: here
+    // they would be silently ignored.
     use common::faults::FaultKind as K;
-    if let Some((i, f)) =
-        cfg.faults.iter().enumerate().find(|(_, f)| matches!(f.kind, K::RotorLoss | K::RotorStop | K::Gust))
+    if let Some((i, f)) = cfg
+        .faults
+        .iter()
+        .enumerate()
+        .find(|(_, f)| matches!(f.kind, K::RotorLoss | K::RotorStop | K::Gust | K::SensorNoise))
     {
         return Err(EscProcError::Config(ConfigError::Field {
             field: format!("faults[{i}].kind"),
             message: format!(
-                "{} acts on the simulated plant only; quadstep-esc takes the sensor, link and controller faults",
+                "{} acts on the simulated plant only; quadstep-esc takes sensor_stuck, sensor_drift, \
+                 sensor_bias, sensor_dropout, the link and the controller faults",
                 f.kind.name()
             ),
+        }));
+    }
+    if cfg.lockstep.speed != 1.0 {
+        return Err(EscProcError::Config(ConfigError::Field {
+            field: "lockstep.speed".into(),
+            message: format!("real ESCs run at speed 1 only, got {}", cfg.lockstep.speed),
         }));
     }
     cfg.lockstep.pace = pace(&cfg, args);
