@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::Duration;
 
-use integration::{gentle, instance, json, quadstep, scratch, serial, wait_for_tick, wait_with_watchdog};
+use integration::{children_of, gentle, instance, json, quadstep, scratch, serial, wait_for_tick, wait_with_watchdog};
 
 const LIMIT: Duration = Duration::from_secs(180);
 
@@ -56,19 +56,6 @@ fn cmdline(pid: u32) -> Vec<String> {
             b.split(|&c| c == 0).filter(|a| !a.is_empty()).map(|a| String::from_utf8_lossy(a).into_owned()).collect()
         })
         .unwrap_or_default()
-}
-
-/// Pids whose parent is `parent` (from /proc/<pid>/stat: the ppid follows the `)` of the name).
-fn children_of(parent: u32) -> Vec<u32> {
-    let Ok(dir) = std::fs::read_dir("/proc") else { return Vec::new() };
-    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
-        .filter(|pid| {
-            std::fs::read_to_string(format!("/proc/{pid}/stat"))
-                .ok()
-                .and_then(|s| s.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse::<u32>().ok())
-                == Some(parent)
-        })
-        .collect()
 }
 
 /// The launcher's child in `role` (`plant` or `ctrl`): its pid and its `--instance`.

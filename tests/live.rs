@@ -16,7 +16,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use integration::{gentle, instance, json, quadstep, scratch, serial, wait_with_watchdog};
+use integration::{children_of, gentle, instance, json, quadstep, scratch, serial, wait_with_watchdog};
 
 const LIMIT: Duration = Duration::from_secs(180);
 
@@ -70,18 +70,6 @@ impl Drop for Guard {
             let _ = c.wait();
         }
     }
-}
-
-fn children_of(parent: u32) -> Vec<u32> {
-    let Ok(dir) = std::fs::read_dir("/proc") else { return Vec::new() };
-    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
-        .filter(|pid| {
-            std::fs::read_to_string(format!("/proc/{pid}/stat"))
-                .ok()
-                .and_then(|s| s.rsplit_once(')')?.1.split_whitespace().nth(1)?.parse::<u32>().ok())
-                == Some(parent)
-        })
-        .collect()
 }
 
 /// Forwards a child's lines to a channel from a thread of their own.

@@ -244,10 +244,18 @@ fn the_plants_own_failsafe_flies_on_the_last_reading_through_a_dropout() {
     }
 }
 
-fn write_config(dir: &Path, c: &Config) -> PathBuf {
-    let p = dir.join("scenario-config.toml");
-    std::fs::write(&p, c.to_toml()).unwrap();
-    p
+/// `quadstep fly --config` with `c` written to a scratch folder for `test`: the folder and the output.
+fn fly_config(test: &str, c: &Config) -> (PathBuf, std::process::Output) {
+    let out = scratch(test);
+    let file = out.join("scenario-config.toml");
+    std::fs::write(&file, c.to_toml()).unwrap();
+    let mut cmd = quadstep!();
+    cmd.args(["fly", "--instance", &instance(test), "--timeout", "200", "--quiet", "--config"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&out)
+        .args(gentle());
+    (out, run(cmd, LIMIT))
 }
 
 #[test]
@@ -267,15 +275,7 @@ fn a_scenario_flies_the_same_bit_for_bit_in_process_and_over_two_processes() {
             FaultConfig { force: Some([0.5, -0.5, 0.01]), ..fault(FaultKind::Gust, 1.5, 0.1) },
         ],
     );
-    let out = scratch("scen-det");
-    let file = write_config(&out, &c);
-    let mut cmd = quadstep!();
-    cmd.args(["fly", "--instance", &instance("scen-det"), "--timeout", "200", "--quiet", "--config"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .args(gentle());
-    let o = run(cmd, LIMIT);
+    let (out, o) = fly_config("scen-det", &c);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (one, rec) = records(&c);
     let two: Vec<PlantRecord> = common::record::read(&out.join("plant_record.bin")).unwrap();
@@ -306,15 +306,7 @@ fn a_scenario_flies_the_same_bit_for_bit_in_process_and_over_two_processes() {
 fn a_controller_stall_at_real_time_pace_is_a_real_sigstop_and_the_controller_comes_back() {
     let _g = serial();
     let c = cfg(&["sim.duration=1.499", "lockstep.pace=realtime"], vec![fault(FaultKind::ControllerStall, 0.5, 0.1)]);
-    let out = scratch("scen-stall");
-    let file = write_config(&out, &c);
-    let mut cmd = quadstep!();
-    cmd.args(["fly", "--instance", &instance("scen-stall"), "--timeout", "200", "--quiet", "--config"])
-        .arg(&file)
-        .arg("--out")
-        .arg(&out)
-        .args(gentle());
-    let o = run(cmd, LIMIT);
+    let (out, o) = fly_config("scen-stall", &c);
     assert!(o.status.success(), "both processes end well: {}", String::from_utf8_lossy(&o.stderr));
     let plant = json(&out.join("plant.json"));
     assert_eq!(plant["faults"]["signals_sent"], 2, "SIGSTOP at 0.5 s, SIGCONT at 0.6 s: {plant}");
