@@ -9,13 +9,14 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 15] = [
+const VARIANTS: [&str; 16] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
     "lockstep_block",
     "lockstep_uds",
     "lockstep_udp",
+    "lockstep_zenoh",
     "realtime_plant_wake",
     "realtime_round_trip",
     "realtime_cyclic_wake",

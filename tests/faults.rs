@@ -321,7 +321,10 @@ fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() 
         if common::judge::judge(&c, 5, 1000, &act) == common::judge::Verdict::Accept {
             accepted += 1;
             assert!(act.speed_in_range(c.omega1) && act.speed_in_range(c.omega2));
-            assert!(c.header.tick == 5 && c.header.stamp_ns >= 1000 && c.header.version == common::wire::PROTOCOL_VERSION, "{c:?}");
+            assert!(
+                c.header.tick == 5 && c.header.stamp_ns >= 1000 && c.header.version == common::wire::PROTOCOL_VERSION,
+                "{c:?}"
+            );
             plant.step_rotors(0.0, 1e-3, c.omega1, c.omega2);
             plant.set_state(common::State::default());
         }

@@ -80,6 +80,8 @@ enum Cmd {
     Sim(SimArgs),
     /// Play the plant against the controller that joins INSTANCE and check every rule of PROTOCOL.md.
     Conform(ConformArgs),
+    /// Combine the shards of `sim --shard i/n --out DIR` into the table of one run.
+    Merge(MergeArgs),
 }
 
 #[derive(Args)]
@@ -159,6 +161,14 @@ struct FlyArgs {
     quiet: bool,
     #[command(flatten)]
     live: live::LiveArgs,
+    /// Transport of the two processes: iceoryx2 (shared memory) or zenoh (TCP over loopback,
+    /// on a free port: the plant listens, the controller connects).
+    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_transport)]
+    transport: common::transport::TransportKind,
+}
+
+fn parse_transport(s: &str) -> Result<common::transport::TransportKind, String> {
+    common::transport::parse_kind(s)
 }
 
 impl FlyArgs {
@@ -178,6 +188,7 @@ impl FlyArgs {
             progress: !self.json && !self.quiet,
             report_every: None,
             live: self.live,
+            transport: self.transport,
         }
     }
 }
@@ -239,6 +250,26 @@ struct SimArgs {
     /// controller.kalman.compensate = true).
     #[arg(long, conflicts_with = "trace")]
     beyond: bool,
+    /// Fly this many flights at once, one thread each (1 to 256).
+    #[arg(long, default_value_t = 1, conflicts_with = "trace")]
+    jobs: usize,
+    /// Fly one slice i/n of the sweep (0 <= i < n: flights j with j mod n = i) and write its
+    /// metrics to --out DIR/shard.json for `quadstep merge`.
+    #[arg(long, value_name = "i/n", requires = "out", conflicts_with = "trace")]
+    shard: Option<String>,
+    /// Folder of a shard's shard.json (with --shard).
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct MergeArgs {
+    /// The shards' --out folders (or their shard.json files), every slice of one sweep once.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
+    /// Print JSON instead of the table (what `sim --json` prints).
+    #[arg(long)]
+    json: bool,
 }
 
 /// The configs `sim --beyond` flies for each controller: the given one, then each option beyond the paper.
@@ -326,9 +357,47 @@ fn sim(a: SimArgs) -> Result<()> {
         return Err(ArgError::TraceNeedsOne.into());
     }
     let variants = if a.beyond { beyond_variants(&base) } else { vec![base.clone()] };
+    let rows = if a.trace.is_some() {
+        sim_traced(&a, &base, &kinds, &variants)?
+    } else {
+        let plan = crate::sweep::Plan { kinds: kinds.clone(), variants, seeds: a.seeds };
+        let jobs = crate::sweep::check_jobs(a.jobs)?;
+        if let Some(shard) = &a.shard {
+            let shard = crate::sweep::Shard::parse(shard)?;
+            let dir = a.out.clone().unwrap_or_default();
+            let flights = plan.fly(shard, jobs)?;
+            let n = flights.len();
+            let file = crate::sweep::ShardFile {
+                format: crate::sweep::SHARD_FORMAT.to_string(),
+                config: base.to_toml(),
+                controllers: kinds.iter().map(|k| k.name().to_string()).collect(),
+                beyond: a.beyond,
+                seeds: a.seeds,
+                flights_total: plan.len(),
+                shard,
+                flights,
+            };
+            let path = file.write(&dir)?;
+            eprintln!(
+                "quadstep sim: shard {}/{}: {n} of {} flights written to {}",
+                shard.index,
+                shard.count,
+                plan.len(),
+                path.display()
+            );
+            return Ok(());
+        }
+        let metrics: Vec<_> = plan.fly(crate::sweep::Shard::ALL, jobs)?.into_iter().map(|(_, m)| m).collect();
+        plan.rows(&metrics)
+    };
+    print_sim(&rows, &base, a.seeds, a.beyond, a.json)
+}
+
+/// `sim --trace`: one controller, its first seed's trace written, one flight at a time.
+fn sim_traced(a: &SimArgs, base: &Config, kinds: &[ControllerKind], variants: &[Config]) -> Result<Vec<SeedSummary>> {
     let mut rows = Vec::new();
-    for &kind in &kinds {
-        for variant in &variants {
+    for &kind in kinds {
+        for variant in variants {
             let mut metrics = Vec::new();
             for i in 0..a.seeds as u64 {
                 let mut c = variant.clone();
@@ -344,8 +413,22 @@ fn sim(a: SimArgs) -> Result<()> {
             rows.push(SeedSummary::new(kind, &metrics).labelled(variant));
         }
     }
-    if a.json {
-        let v = if rows.len() == 1 { serde_json::to_value(&rows[0])? } else { serde_json::to_value(&rows)? };
+    Ok(rows)
+}
+
+/// `quadstep merge`: the shards' flights back into the table of one run.
+fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
+    let m = crate::sweep::merge(&a.dirs)?;
+    let variants = if m.beyond { beyond_variants(&m.base) } else { vec![m.base.clone()] };
+    let plan = crate::sweep::Plan { kinds: m.kinds, variants, seeds: m.seeds };
+    print_sim(&plan.rows(&m.metrics), &m.base, m.seeds, m.beyond, a.json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Prints the rows of a sweep as `sim` does: JSON, or the header line and the Table 3 analogue.
+fn print_sim(rows: &[SeedSummary], base: &Config, seeds: u32, beyond: bool, json: bool) -> Result<()> {
+    if json {
+        let v = if rows.len() == 1 { serde_json::to_value(&rows[0])? } else { serde_json::to_value(rows)? };
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
@@ -353,19 +436,19 @@ fn sim(a: SimArgs) -> Result<()> {
             base.sim.duration,
             base.sim.h,
             base.sim.seed,
-            base.sim.seed + a.seeds as u64 - 1,
+            base.sim.seed + seeds as u64 - 1,
             on(base.noise.enabled),
             on(base.disturbance.enabled),
             on(base.disturbance.drag),
             base.controller.switching
         );
-        if a.beyond {
+        if beyond {
             println!(
                 "beyond the paper: +aw actuator.allocation = anti_windup; +kf controller.observer = kalman; \
                  +kf+ff and controller.kalman.compensate = true"
             );
         }
-        print!("{}", table3_text(&rows, base.sim.h));
+        print!("{}", table3_text(rows, base.sim.h));
     }
     Ok(())
 }
@@ -498,6 +581,10 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     }
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
+            || matches!(
+                c.downcast_ref::<crate::sweep::SweepError>(),
+                Some(crate::sweep::SweepError::Jobs(_) | crate::sweep::SweepError::Shard(_))
+            )
             || matches!(c.downcast_ref::<crate::launcher::LaunchError>(), Some(l) if !matches!(l, crate::launcher::LaunchError::Watchdog { .. }))
     };
     if e.chain().any(|c| c.is::<common::ConfigError>() || bad_argument(c)) {
@@ -515,6 +602,7 @@ pub fn main() -> ExitCode {
         Cmd::Fly(a) => fly_cmd(a),
         Cmd::Replay { dir, json } => replay_cmd(&dir, json),
         Cmd::Conform(a) => conform_cmd(a),
+        Cmd::Merge(a) => merge_cmd(a),
         Cmd::Compare(a) => compare_cmd(a),
         Cmd::Soak(a) => soak_cmd(a),
         Cmd::Bench(a) => crate::benchmarks::main(&a),

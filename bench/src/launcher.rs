@@ -55,6 +55,8 @@ pub struct FlyOptions {
     pub report_every: Option<Duration>,
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
+    /// The transport of the two processes (Zenoh: over loopback on a free port).
+    pub transport: common::transport::TransportKind,
 }
 
 impl FlyOptions {
@@ -67,6 +69,7 @@ impl FlyOptions {
             progress: self.progress,
             report_every: self.report_every,
             live: self.live.clone(),
+            transport: self.transport,
         }
     }
 }
@@ -86,6 +89,25 @@ pub struct RunOptions {
     pub report_every: Option<Duration>,
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
+    /// The transport of the two processes (Zenoh: over loopback on a free port).
+    pub transport: common::transport::TransportKind,
+}
+
+/// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
+/// launcher picked and the controller connects to it.
+fn transport_flags(kind: common::transport::TransportKind) -> Result<(Vec<String>, Vec<String>)> {
+    match kind {
+        common::transport::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
+        common::transport::TransportKind::Zenoh => {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .context("picking a free loopback port for zenoh")?
+                .port();
+            let ep = format!("tcp/127.0.0.1:{port}");
+            let z = |flag: &str| vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
+            Ok((z("--listen"), z("--connect")))
+        }
+    }
 }
 
 /// The launcher's own refusals and failures (exit code 1, as any error that is neither a
@@ -591,11 +613,12 @@ fn forward_stderr(pipe: ChildStderr, tail: &Mutex<VecDeque<String>>) {
 }
 
 impl Proc {
-    fn spawn(role: &'static str, instance: &str, config: &Path, out: &Path) -> Result<Self> {
+    fn spawn(role: &'static str, instance: &str, config: &Path, out: &Path, extra: &[String]) -> Result<Self> {
         let exe = std::env::current_exe().context("locating the quadstep binary")?;
         let mut child = Command::new(exe)
             .arg(role)
             .args(["--instance", instance])
+            .args(extra)
             .arg("--config")
             .arg(config)
             .arg("--out")
@@ -794,9 +817,17 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     common::signals::install();
     // The launcher serves the live view: it is not real-time, so the plant and the controller
     // run as they do without it. Subscribed before either starts (no connection set up mid-loop).
+    if o.transport == common::transport::TransportKind::Zenoh && o.live.live.is_some() {
+        return Err(ExitError {
+            code: common::run::EXIT_CONFIG,
+            message: "--live reads the truth stream over iceoryx2: it needs --transport iceoryx2".into(),
+        }
+        .into());
+    }
     let live = o.live.start("quadstep", &instance, cfg)?;
-    let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out)?;
-    let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out) {
+    let (plant_flags, ctrl_flags) = transport_flags(o.transport)?;
+    let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags)?;
+    let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out, &plant_flags) {
         Ok(p) => p,
         Err(e) => {
             ctrl.kill();

@@ -11,3 +11,4 @@ pub mod outputs;
 pub mod replay;
 pub mod report;
 pub mod sim;
+pub mod sweep;

@@ -15,10 +15,13 @@ thread_local! {
     // A const-initialised `Cell<bool>` needs no lazy initialisation and no destructor, so the
     // allocator may read it at any time, even while a thread is being torn down.
     static EXCLUDED_THREAD: Cell<bool> = const { Cell::new(false) };
+    // This thread's own allocations (const-initialised for the same reason).
+    static THREAD_ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
 }
 
 #[inline]
 fn count() {
+    let _ = THREAD_ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
     if EXCLUDED_THREAD.try_with(Cell::get).unwrap_or(false) {
         EXCLUDED.fetch_add(1, Ordering::Relaxed);
     } else {
@@ -53,6 +56,13 @@ unsafe impl GlobalAlloc for Counting {
 #[inline]
 pub fn allocations() -> u64 {
     ALLOCATIONS.load(Ordering::Relaxed)
+}
+
+/// Allocations so far on the calling thread (0 forever when [`Counting`] is not installed): for a
+/// loop beside a transport's own threads that allocate per message by design (Zenoh's runtime).
+#[inline]
+pub fn this_thread_allocations() -> u64 {
+    THREAD_ALLOCATIONS.try_with(Cell::get).unwrap_or(0)
 }
 
 /// Counts the calling thread's allocations apart from [`allocations`] from now on: for a thread

@@ -313,14 +313,14 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     fn ticks(&mut self, ticks: u64, traj: &Trajectory) -> (Ending, u64, u64) {
         let period_ns = self.p.period_ns();
         let mark_at = 100.min(ticks.saturating_sub(1));
-        let mut alloc_mark = crate::alloc_count::allocations();
+        let mut alloc_mark = L::allocations();
         let t0 = now_ns() + if self.p.realtime { 2 * period_ns } else { 0 };
         let mut ending = Ending::Completed;
         let mut ticks_run = 0;
         let mut k = 0;
         while k < ticks {
             if k == mark_at {
-                alloc_mark = crate::alloc_count::allocations();
+                alloc_mark = L::allocations();
                 self.c.loans = 0;
             }
             if stop_asked() {
@@ -354,7 +354,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             }
             k += 1;
         }
-        let allocations = if ticks_run > 100 { crate::alloc_count::allocations() - alloc_mark } else { 0 };
+        let allocations = if ticks_run > 100 { L::allocations() - alloc_mark } else { 0 };
         (ending, ticks_run, allocations)
     }
 

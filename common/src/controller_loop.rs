@@ -252,11 +252,11 @@ pub fn run<L: CtrlEnd, C: Controller>(
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
     let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
     crate::rt::prefault(&mut record);
-    let mut alloc_mark = crate::alloc_count::allocations();
+    let mut alloc_mark = L::allocations();
     let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
     loop {
         if answered == 100 {
-            alloc_mark = crate::alloc_count::allocations();
+            alloc_mark = L::allocations();
         }
         let sample = match lp.next_sample(link) {
             Waited::Sample(s) => s,
@@ -305,7 +305,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
         compute: compute.percentiles(),
         one_way: one_way.percentiles(),
         realtime: granted,
-        allocations_in_loop: if answered > 100 { crate::alloc_count::allocations() - alloc_mark } else { 0 },
+        allocations_in_loop: if answered > 100 { L::allocations() - alloc_mark } else { 0 },
         loans_in_loop: answered.saturating_sub(100) * L::ALLOCS_PER_SEND,
         peak_rss_kib: crate::rt::peak_rss_kib(),
         last_tick,

@@ -183,6 +183,25 @@ pub enum TransportError {
         /// Its length.
         bytes: usize,
     },
+    /// A Zenoh call failed (the link between hosts).
+    #[error("zenoh: {what} on `{key}`")]
+    Zenoh {
+        /// What was being done.
+        what: &'static str,
+        /// The key expression (or setting) involved.
+        key: String,
+        /// Zenoh's error.
+        #[source]
+        source: IoxError,
+    },
+    /// Another plant's liveliness token is up on this instance (Zenoh).
+    #[error("another plant is already running on instance `{instance}` (its liveliness token `{key}` is up); stop it or pick another --instance")]
+    ZenohRoleTaken {
+        /// The instance.
+        instance: String,
+        /// The key expression of the tokens.
+        key: String,
+    },
     /// A termination signal arrived while waiting.
     #[error("interrupted by a signal")]
     Interrupted,
@@ -994,6 +1013,134 @@ pub fn wait_for_greeting(instance: &str, role: Role, timeout: Duration) -> Resul
         instance: instance.to_string(),
         timeout_ms: timeout.as_millis() as u64,
     })
+}
+
+/// Which transport a process's loop runs over.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum Transport {
+    /// iceoryx2 shared memory on this host (the default).
+    #[default]
+    Iceoryx2,
+    /// Zenoh between hosts ([`crate::link::zenoh_link`]).
+    Zenoh(crate::link::zenoh_link::ZenohOptions),
+}
+
+impl Transport {
+    /// Its name as `--transport` takes it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Transport::Iceoryx2 => "iceoryx2",
+            Transport::Zenoh(_) => "zenoh",
+        }
+    }
+}
+
+/// The name of a transport as `--transport` takes it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TransportKind {
+    /// iceoryx2.
+    #[default]
+    Iceoryx2,
+    /// Zenoh.
+    Zenoh,
+}
+
+/// A bad transport argument, naming the flag and what it allows.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportArgError {
+    /// `--listen`, `--connect` or `--scout` without `--transport zenoh`.
+    #[error("{flag} needs --transport zenoh (iceoryx2 is shared memory on this host: it has no endpoints)")]
+    NeedsZenoh {
+        /// The flag.
+        flag: &'static str,
+    },
+}
+
+/// Parses `--transport`: iceoryx2 or zenoh, else an error listing both.
+pub fn parse_kind(s: &str) -> Result<TransportKind, String> {
+    match s {
+        "iceoryx2" => Ok(TransportKind::Iceoryx2),
+        "zenoh" => Ok(TransportKind::Zenoh),
+        _ => Err(format!("`{s}`: allowed are iceoryx2 (shared memory, one host) and zenoh (TCP, two hosts)")),
+    }
+}
+
+fn parse_endpoint(s: &str) -> Result<String, String> {
+    crate::link::zenoh_link::check_endpoint(s).map(|()| s.to_string())
+}
+
+/// The transport flags of every process that runs a loop (`plant-proc`, `ctrl-proc`, `quadstep-esc`,
+/// the launcher's roles): `--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct TransportArgs {
+    /// The loop's transport: iceoryx2 (shared memory, one host) or zenoh (TCP, two hosts).
+    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_kind)]
+    pub transport: TransportKind,
+    /// Zenoh: an endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; plant default tcp/0.0.0.0:7447).
+    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
+    pub listen: Vec<String>,
+    /// Zenoh: an endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable; controller default tcp/127.0.0.1:7447).
+    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
+    pub connect: Vec<String>,
+    /// Zenoh: find peers by multicast scouting too (off: only the endpoints given).
+    #[arg(long)]
+    pub scout: bool,
+}
+
+impl TransportArgs {
+    /// The transport of a process of `role`: Zenoh's default endpoints are the plant listening on
+    /// port 7447 of every address and the controller connecting to it on this host.
+    pub fn choice(&self, role: Role) -> Result<Transport, TransportArgError> {
+        match self.transport {
+            TransportKind::Iceoryx2 => {
+                for (given, flag) in [
+                    (!self.listen.is_empty(), "--listen"),
+                    (!self.connect.is_empty(), "--connect"),
+                    (self.scout, "--scout"),
+                ] {
+                    if given {
+                        return Err(TransportArgError::NeedsZenoh { flag });
+                    }
+                }
+                Ok(Transport::Iceoryx2)
+            }
+            TransportKind::Zenoh => {
+                let port = crate::link::zenoh_link::DEFAULT_PORT;
+                let mut o = crate::link::zenoh_link::ZenohOptions {
+                    listen: self.listen.clone(),
+                    connect: self.connect.clone(),
+                    scout: self.scout,
+                };
+                if o.listen.is_empty() && o.connect.is_empty() {
+                    match role {
+                        Role::Plant => o.listen.push(format!("tcp/0.0.0.0:{port}")),
+                        Role::Ctrl => o.connect.push(format!("tcp/127.0.0.1:{port}")),
+                    }
+                }
+                Ok(Transport::Zenoh(o))
+            }
+        }
+    }
+
+    /// The flags that give `t` back (the launcher passes them to its roles).
+    pub fn to_flags(t: &Transport) -> Vec<String> {
+        match t {
+            Transport::Iceoryx2 => vec![],
+            Transport::Zenoh(o) => {
+                let mut v = vec!["--transport".to_string(), "zenoh".to_string()];
+                for e in &o.listen {
+                    v.extend(["--listen".to_string(), e.clone()]);
+                }
+                for e in &o.connect {
+                    v.extend(["--connect".to_string(), e.clone()]);
+                }
+                if o.scout {
+                    v.push("--scout".to_string());
+                }
+                v
+            }
+        }
+    }
 }
 
 /// This build's protocol version (re-exported for callers of `handshake`).

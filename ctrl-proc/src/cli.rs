@@ -39,6 +39,9 @@ pub struct CtrlArgs {
     /// Print only errors: no start line or summary (what the launcher's roles do).
     #[arg(long)]
     pub quiet: bool,
+    /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
+    #[command(flatten)]
+    pub transport: common::transport::TransportArgs,
 }
 
 /// Why the controller process stops before or after its run; [`CtrlProcError::exit_code`] is its
@@ -48,6 +51,9 @@ pub enum CtrlProcError {
     /// The config is refused.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The transport flags are refused.
+    #[error(transparent)]
+    Transport(#[from] common::transport::TransportArgError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     RealtimeSetup(RealtimeRefused),
@@ -69,7 +75,7 @@ impl CtrlProcError {
     /// 2 for the config, 4 for a start-up refusal (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Config(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
+            Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
             Self::Outputs { .. } => EXIT_OTHER,
@@ -93,12 +99,14 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let transport = args.transport.choice(common::transport::Role::Ctrl)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
     let opts = CtrlOptions {
         instance: args.instance.clone(),
         version: args.protocol_version,
         inject: args.inject,
         node_name: args.node_name.clone(),
+        transport,
     };
     if !args.quiet {
         eprintln!(

@@ -4,7 +4,8 @@
 use std::time::Duration;
 
 use common::config::Config;
-use common::transport::{CtrlLink, TransportError};
+use common::link::zenoh_link::ZenohCtrl;
+use common::transport::{CtrlLink, Transport, TransportError};
 use common::ConfigError;
 
 pub use common::controller_loop::{CtrlRun, Inject};
@@ -43,6 +44,8 @@ pub struct CtrlOptions {
     /// iceoryx2 node name instead of `quadstep-ctrl-<instance>` (a foreign controller's stand-in:
     /// the plant must judge liveness by the pid of the greeting, never by a node name).
     pub node_name: Option<String>,
+    /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
+    pub transport: Transport,
 }
 
 /// Runs the config's law until the plant stops, dies, or a signal arrives. The vehicle, the
@@ -51,19 +54,64 @@ pub struct CtrlOptions {
 pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlRun, CtrlError> {
     // A config the law refuses is refused before anyone is waited for.
     AnyController::from_config(cfg)?;
-    let mut link = connect(cfg, opts)?;
-    let flown = link.vehicle().apply_to(cfg).map_err(CtrlError::Vehicle)?;
-    let ctrl = AnyController::from_config(&flown)?;
-    Ok(common::controller_loop::run(&mut link, ctrl, &flown, opts.inject, granted))
+    with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted })
 }
 
-fn connect(cfg: &Config, opts: &CtrlOptions) -> Result<CtrlLink, CtrlError> {
+/// What runs on a connected controller's link, whichever transport it is (generic, so the loop
+/// is monomorphised per link as before).
+trait OnLink {
+    fn go<L: common::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError>;
+}
+
+/// quadstep's own laws, from the config and the plant's vehicle.
+struct Fly<'a> {
+    cfg: &'a Config,
+    inject: Option<Inject>,
+    granted: common::rt::Granted,
+}
+
+impl OnLink for Fly<'_> {
+    fn go<L: common::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
+        let flown = vehicle.apply_to(self.cfg).map_err(CtrlError::Vehicle)?;
+        let ctrl = AnyController::from_config(&flown)?;
+        Ok(common::controller_loop::run(link, ctrl, &flown, self.inject, self.granted))
+    }
+}
+
+/// A user's law, built by `make` from the plant's vehicle (the SDK).
+struct Serve<'a, M> {
+    cfg: &'a Config,
+    make: M,
+    granted: common::rt::Granted,
+}
+
+impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnLink for Serve<'_, M> {
+    fn go<L: common::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
+        let flown = vehicle.apply_to(self.cfg).map_err(CtrlError::Vehicle)?;
+        let ctrl = (self.make)(&vehicle, &flown);
+        Ok(common::controller_loop::run(link, ctrl, &flown, None, self.granted))
+    }
+}
+
+/// Connects over the chosen transport and hands the link and the plant's vehicle to `f`.
+fn with_link(cfg: &Config, opts: &CtrlOptions, f: impl OnLink) -> Result<CtrlRun, CtrlError> {
     let stop = || common::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    Ok(match &opts.node_name {
-        Some(n) => CtrlLink::connect_ctrl_as(&opts.instance, n, opts.version, startup, &stop)?,
-        None => CtrlLink::connect_ctrl(&opts.instance, opts.version, startup, &stop)?,
-    })
+    match &opts.transport {
+        Transport::Iceoryx2 => {
+            let mut link = match &opts.node_name {
+                Some(n) => CtrlLink::connect_ctrl_as(&opts.instance, n, opts.version, startup, &stop)?,
+                None => CtrlLink::connect_ctrl(&opts.instance, opts.version, startup, &stop)?,
+            };
+            let v = link.vehicle();
+            f.go(&mut link, v)
+        }
+        Transport::Zenoh(z) => {
+            let mut link = ZenohCtrl::connect_ctrl(&opts.instance, z, opts.version, startup, &stop)?;
+            let v = link.vehicle();
+            f.go(&mut link, v)
+        }
+    }
 }
 
 /// Options of [`serve`]: the instance to join and the controller side's own settings.
@@ -75,12 +123,14 @@ pub struct ServeOptions {
     /// `lockstep.startup_timeout_ms`, `realtime.*`); its vehicle, step and pace are replaced by
     /// the plant's description.
     pub config: Config,
+    /// The loop's transport (iceoryx2 by default).
+    pub transport: Transport,
 }
 
 impl ServeOptions {
     /// Joins `instance` with the default settings.
     pub fn new(instance: &str) -> Self {
-        Self { instance: instance.to_string(), config: Config::default() }
+        Self { instance: instance.to_string(), config: Config::default(), transport: Transport::Iceoryx2 }
     }
 }
 
@@ -97,10 +147,12 @@ pub fn serve<C: Controller>(
     common::signals::install();
     let cfg = &opts.config;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
-    let o = CtrlOptions { instance: opts.instance.clone(), version: PROTOCOL_VERSION, inject: None, node_name: None };
-    let mut link = connect(cfg, &o)?;
-    let vehicle = link.vehicle();
-    let flown = vehicle.apply_to(cfg).map_err(CtrlError::Vehicle)?;
-    let ctrl = make(&vehicle, &flown);
-    Ok(common::controller_loop::run(&mut link, ctrl, &flown, None, granted))
+    let o = CtrlOptions {
+        instance: opts.instance.clone(),
+        version: PROTOCOL_VERSION,
+        inject: None,
+        node_name: None,
+        transport: opts.transport.clone(),
+    };
+    with_link(cfg, &o, Serve { cfg, make, granted })
 }

@@ -104,6 +104,8 @@ pub struct BridgeOptions {
     pub instance: String,
     /// Protocol version announced at start-up.
     pub version: u32,
+    /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
+    pub transport: common::transport::Transport,
 }
 
 /// One frame on the wire, as recorded.
@@ -460,9 +462,24 @@ pub fn run<S: ByteSink>(
 ) -> Result<BridgeRun, BridgeError> {
     let stop = || common::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    let mut link =
-        PlantLink::connect_plant(&opts.instance, opts.version, &VehicleInfo::from_config(cfg), startup, &stop)?;
-    run_on(&mut link, cfg, esc, cal, source, writer, granted)
+    let vehicle = VehicleInfo::from_config(cfg);
+    match &opts.transport {
+        common::transport::Transport::Iceoryx2 => {
+            let mut link = PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?;
+            run_on(&mut link, cfg, esc, cal, source, writer, granted)
+        }
+        common::transport::Transport::Zenoh(z) => {
+            let mut link = common::link::zenoh_link::ZenohPlant::connect_plant(
+                &opts.instance,
+                z,
+                opts.version,
+                &vehicle,
+                startup,
+                &stop,
+            )?;
+            run_on(&mut link, cfg, esc, cal, source, writer, granted)
+        }
+    }
 }
 
 /// The loop of [`run`] on a connected link: arming, the ticks at `cfg.lockstep.pace`, disarm,

@@ -57,6 +57,9 @@ pub struct EscArgs {
     /// The live view (`--live HOST:PORT`, `--live-rate HZ`).
     #[command(flatten)]
     pub live: live::LiveArgs,
+    /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
+    #[command(flatten)]
+    pub transport: common::transport::TransportArgs,
 }
 
 /// Where the samples the controller sees come from (`--source`).
@@ -75,6 +78,9 @@ pub enum EscProcError {
     /// The quadstep config is refused.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The transport flags are refused.
+    #[error(transparent)]
+    Transport(#[from] common::transport::TransportArgError),
     /// `esc.toml` is refused.
     #[error(transparent)]
     EscConfig(#[from] EscConfigError),
@@ -138,6 +144,7 @@ impl EscProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_)
+            | Self::Transport(_)
             | Self::EscConfig(_)
             | Self::Calibration(_)
             | Self::Serial(SerialError::Baud(_))
@@ -167,6 +174,7 @@ pub fn main(args: EscArgs) -> ExitCode {
 /// rate, source), opens the line, sets up real time, runs the loop and writes the results.
 fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let cfg = load_config(args)?;
+    let transport = args.transport.choice(common::transport::Role::Plant)?;
     let (esc, cal) = load_esc(args, &cfg)?;
     let enc = line_encoder(args, &esc, cfg.sim.h)?;
     let mut source = open_source(args, &cfg)?;
@@ -177,7 +185,7 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("quadstep-esc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
-    let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version };
+    let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version, transport };
     let r = run(&cfg, &esc, &cal, &opts, &mut *source, writer, granted)?;
     r.write_outputs(&args.out).map_err(|source| EscProcError::Outputs { dir: args.out.clone(), source })?;
     report_ending(args, &cfg, &r);

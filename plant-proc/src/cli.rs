@@ -35,6 +35,9 @@ pub struct PlantArgs {
     /// The live view (`--live HOST:PORT`, `--live-rate HZ`).
     #[command(flatten)]
     pub live: live::LiveArgs,
+    /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
+    #[command(flatten)]
+    pub transport: common::transport::TransportArgs,
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
@@ -43,6 +46,9 @@ pub enum PlantProcError {
     /// The config is refused.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// The transport flags are refused.
+    #[error(transparent)]
+    Transport(#[from] common::transport::TransportArgError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     RealtimeSetup(RealtimeRefused),
@@ -67,7 +73,7 @@ impl PlantProcError {
     /// 2 for the config, 4 for a start-up refusal (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Config(_) => EXIT_CONFIG,
+            Self::Config(_) | Self::Transport(_) => EXIT_CONFIG,
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
         }
@@ -90,10 +96,16 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let transport = args.transport.choice(common::transport::Role::Plant)?;
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("plant-proc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
-    let opts = PlantOptions { instance: args.instance.clone(), version: args.protocol_version, progress: !args.quiet };
+    let opts = PlantOptions {
+        instance: args.instance.clone(),
+        version: args.protocol_version,
+        progress: !args.quiet,
+        transport,
+    };
     let r = run(&cfg, &opts, granted)?;
     write_outputs(&args.out, &r).map_err(|source| PlantProcError::Outputs { dir: args.out.clone(), source })?;
     if !args.quiet {

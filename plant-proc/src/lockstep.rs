@@ -14,8 +14,9 @@ use std::time::Duration;
 
 use common::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, MasterRun, Params, Policy, Vehicle};
 use common::config::Config;
+use common::link::zenoh_link::ZenohPlant;
 use common::run::Ending;
-use common::transport::{PlantLink, TransportError};
+use common::transport::{PlantLink, Transport, TransportError};
 use common::{Actuator, State};
 
 use crate::failsafe::Failsafe;
@@ -28,6 +29,8 @@ pub struct PlantOptions {
     pub instance: String,
     /// Protocol version announced at start-up (tests of the refusal use another).
     pub version: u32,
+    /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
+    pub transport: common::transport::Transport,
     /// Say on stderr what is waited for and, on a terminal, show progress (a process run by
     /// hand; the launcher's roles are quiet).
     pub progress: bool,
@@ -177,15 +180,38 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
     if opts.progress {
         eprintln!(
-            "plant-proc: waiting for a controller on instance `{}` (plant role, protocol v{}, {} pace, {} ticks)",
+            "plant-proc: waiting for a controller on instance `{}` over {} (plant role, protocol v{}, {} pace, {} ticks)",
             opts.instance,
+            match &opts.transport {
+                Transport::Iceoryx2 => "iceoryx2".to_string(),
+                Transport::Zenoh(z) => format!("zenoh (listen {:?}, connect {:?})", z.listen, z.connect),
+            },
             opts.version,
             if cfg.lockstep.pace == common::config::Pace::Realtime { "real-time" } else { "free" },
             cfg.sim.ticks()
         );
     }
-    let mut link =
-        PlantLink::connect_plant(&opts.instance, opts.version, &VehicleInfo::from_config(cfg), startup, &stop)?;
+    let vehicle = VehicleInfo::from_config(cfg);
+    match &opts.transport {
+        Transport::Iceoryx2 => {
+            fly(cfg, opts, granted, PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?)
+        }
+        Transport::Zenoh(z) => fly(
+            cfg,
+            opts,
+            granted,
+            ZenohPlant::connect_plant(&opts.instance, z, opts.version, &vehicle, startup, &stop)?,
+        ),
+    }
+}
+
+/// The plant's flight over a connected link.
+fn fly<L: common::link::PlantEnd>(
+    cfg: &Config,
+    opts: &PlantOptions,
+    granted: common::rt::Granted,
+    mut link: L,
+) -> Result<PlantRun, PlantError> {
     let gauges = std::sync::Arc::new(common::watch::LoopGauges::default());
     let _watcher = common::watch::Watcher::start_with_progress(
         "plant-proc",

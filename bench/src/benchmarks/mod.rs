@@ -4,7 +4,8 @@
 //!
 //! Variants: `shm_limit` (a raw shared page, the physical limit), `iceoryx2_pingpong`
 //! (the bare transport), `lockstep_spin`/`lockstep_block` (the real launcher at free pace),
-//! `lockstep_uds`/`lockstep_udp` (the same tick over sockets), and at the 1 kHz real-time
+//! `lockstep_uds`/`lockstep_udp` (the same tick over sockets), `lockstep_zenoh` (the launcher over
+//! Zenoh on loopback), and at the 1 kHz real-time
 //! pace the plant's wake-up lateness, a cyclictest-style loop and the round trip.
 
 pub mod bytes;
@@ -311,6 +312,31 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     progress("lockstep_udp");
     let udp = sock::run(sock::Kind::Udp, &cfg, &out)?;
     own(&mut m, "lockstep_udp", "full tick over UDP 127.0.0.1, blocking", &udp.round_trip, udp.allocations)?;
+    // The real launcher over Zenoh (TCP on loopback), both sides blocking on the channel Zenoh's
+    // callback fills. Its loop allocations are the loop thread's, all inside Zenoh's `put`.
+    let zen = {
+        let name = "lockstep_zenoh";
+        progress(name);
+        let o = FlyOptions {
+            pace: Some(Pace::Free),
+            wait: Some(WaitStrategy::Block),
+            ticks: Some(ticks),
+            out: Some(out.join(name)),
+            sets: no_fifo(),
+            transport: common::transport::TransportKind::Zenoh,
+            ..Default::default()
+        };
+        let r = child::with_all_cpus(|| fly(&o)).with_context(|| format!("{name}: quadstep fly --transport zenoh"))?;
+        check_exit(name, &r)?;
+        r
+    };
+    copy_hgrm(&zen.out.join("round_trip.hgrm"), &hg("lockstep_zenoh"))?;
+    m.push(Measured {
+        name: "lockstep_zenoh",
+        what: "full tick over Zenoh (TCP 127.0.0.1), blocking",
+        p: zen.latency_ns.round_trip,
+        allocs: Some(zen.plant.allocations_in_loop),
+    });
 
     progress("in-process throughput");
     let (ip_ticks, ip_ns) = micro::in_process(&cfg)?;
@@ -471,6 +497,12 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
         target: "lockstep spin p50 >= 30x lower than UDP p50",
         measured: format!("UDP {:.2} us = {:.1}x spin", us(udp), udp / spin),
         met: udp >= 30.0 * spin,
+    });
+    let zen = p50("lockstep_zenoh");
+    t.push(Target {
+        target: "lockstep zenoh p50 <= 1.5 x UDP lockstep p50",
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(zen), us(udp), zen / udp),
+        met: zen <= 1.5 * udp,
     });
     let (b50, u50, b99, u99) = (p50("lockstep_block"), p50("lockstep_uds"), p99("lockstep_block"), p99("lockstep_uds"));
     t.push(Target {

@@ -2,7 +2,8 @@
 //!
 //! One clock-master loop (`clock_master`) and one controller loop
 //! (`controller_loop`) run over any [`Link`]: iceoryx2 between processes
-//! (`transport`, the only module that knows iceoryx2), the in-process link of
+//! (`transport`, the only module that knows iceoryx2), Zenoh between hosts ([`zenoh_link`],
+//! the only module that knows Zenoh), the in-process link of
 //! `quadstep sim` ([`InProcess`]: the controller answers inside `send`), and Unix
 //! datagram and UDP sockets ([`dgram`], the baselines of `quadstep bench`).
 //! Every method is called on the tick path: none may allocate, lock or log beyond
@@ -11,6 +12,7 @@
 pub mod bytes;
 pub mod dgram;
 mod in_process;
+pub mod zenoh_link;
 
 use std::time::Duration;
 
@@ -38,6 +40,13 @@ pub trait Link {
     fn try_receive(&mut self) -> Result<Option<Self::In>, TransportError>;
     /// Sleeps until a message may be pending or `timeout` has passed (a spurious wake-up is allowed).
     fn wait(&mut self, timeout: Duration);
+    /// Allocations counted for this link's loop so far: the whole process's (but for threads that
+    /// opted out), or only the calling thread's for a transport whose own threads allocate per
+    /// message by design (Zenoh's runtime).
+    #[inline]
+    fn allocations() -> u64 {
+        crate::alloc_count::allocations()
+    }
     /// Whether the peer's process is alive (one system call at most).
     fn peer_liveness(&mut self) -> PeerLiveness {
         PeerLiveness::Alive

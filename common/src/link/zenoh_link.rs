@@ -1,0 +1,602 @@
+//! The loop over Zenoh (crate `zenoh` 1.x, peer mode, TCP): plant and controller on two hosts.
+//!
+//! The only module that names Zenoh. It carries the same wire messages as iceoryx2, as their bytes
+//! ([`super::bytes`]), with the same handshake and the same rules (PROTOCOL.md §10):
+//! - **Data**: `quadstep/<I>/sample`, `…/command` and `…/truth` are Zenoh publications of the
+//!   message's bytes (express, real-time priority, reliable, congestion control `Drop` so a
+//!   dead peer never blocks the tick).
+//! - **Greetings and the vehicle**: each side answers queries on `quadstep/<I>/hello/<role>/<tag>`
+//!   with its `Hello`, and the plant on `quadstep/<I>/vehicle` with its `Vehicle`; the peer asks
+//!   until it gets an answer or the start-up deadline passes (Zenoh has no history: a queryable is
+//!   the greeting a late peer can still read). The controller also publishes its `Hello` once on
+//!   its key, so a restarted controller is seen by the running plant without a query.
+//! - **Liveness**: each side declares a liveliness token `quadstep/<I>/alive/<role>/<tag>`, `<tag>`
+//!   a random 64-bit id of this session in hex. Zenoh drops a token when its session ends or its
+//!   link breaks (a killed process closes its TCP connection at once), so a dead peer is the
+//!   deletion of its token, noted by a callback into an atomic; a pid means nothing on another host.
+//!
+//! What runs where: Zenoh's own runtime threads receive, and a subscriber callback copies each
+//! message into a bounded channel; the loop's thread only takes from it (`try_recv`,
+//! `recv_timeout`). `put` runs on the loop's thread and allocates inside Zenoh (its payload buffer
+//! and sample), which [`Link::ALLOCS_PER_SEND`] counts; allocations over this link are counted on
+//! the loop's thread ([`Link::allocations`]), since Zenoh's runtime threads allocate per message by
+//! design.
+
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TryRecvError};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Queryable;
+use zenoh::sample::{Sample as ZSample, SampleKind};
+use zenoh::{Session, Wait};
+
+use super::bytes::{as_bytes, from_bytes, WireBytes};
+use super::{Link, PlantEnd};
+use crate::transport::{PeerLiveness, Role, TransportError};
+use crate::wire::{Command, Hello, Sample, Truth, VehicleInfo, PROTOCOL_VERSION};
+
+// SAFETY: padding-free repr(C) structs of u32/u64/f64 (layout test in `wire`).
+unsafe impl WireBytes for Truth {}
+// SAFETY: as above (u32 fields only).
+unsafe impl WireBytes for Hello {}
+// SAFETY: as above.
+unsafe impl WireBytes for VehicleInfo {}
+
+/// The default TCP port of a Zenoh endpoint (Zenoh's own default).
+pub const DEFAULT_PORT: u16 = 7447;
+
+/// How a process joins a Zenoh loop: peer mode, explicit endpoints, multicast scouting off unless asked.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ZenohOptions {
+    /// Endpoints to listen on (e.g. `tcp/0.0.0.0:7447`).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (e.g. `tcp/10.0.0.2:7447`).
+    pub connect: Vec<String>,
+    /// Multicast scouting on (off by default: only the endpoints given are used).
+    pub scout: bool,
+}
+
+/// Checks one endpoint as Zenoh parses it (`tcp/HOST:PORT`); the error says what is wrong.
+pub fn check_endpoint(s: &str) -> Result<(), String> {
+    let e: zenoh::config::EndPoint = s.parse().map_err(|e| format!("{e}"))?;
+    let proto = e.protocol();
+    if proto.as_str() != "tcp" {
+        return Err(format!("protocol `{}`: this build speaks tcp only (e.g. tcp/10.0.0.2:7447)", proto.as_str()));
+    }
+    Ok(())
+}
+
+impl ZenohOptions {
+    /// The Zenoh config: peer mode, these endpoints, scouting as asked, fast reconnection.
+    pub fn config(&self) -> Result<zenoh::Config, TransportError> {
+        let mut c = zenoh::Config::default();
+        let json = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","));
+        let set = |c: &mut zenoh::Config, k: &'static str, v: String| {
+            c.insert_json5(k, &v).map_err(|e| TransportError::Zenoh { what: "config", key: k.to_string(), source: e })
+        };
+        set(&mut c, "mode", "\"peer\"".into())?;
+        set(&mut c, "listen/endpoints", json(&self.listen))?;
+        set(&mut c, "connect/endpoints", json(&self.connect))?;
+        set(&mut c, "scouting/multicast/enabled", self.scout.to_string())?;
+        // A controller started before its plant retries every 50 ms at first (Zenoh: 1 s).
+        set(
+            &mut c,
+            "connect/retry",
+            r#"{"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}"#.into(),
+        )?;
+        // Zenoh logs nothing unless RUST_LOG asks; timestamps are not needed.
+        set(&mut c, "timestamping/enabled", "false".into())?;
+        Ok(c)
+    }
+}
+
+fn z<'a, E: Into<zenoh::Error>>(what: &'static str, key: &'a str) -> impl FnOnce(E) -> TransportError + 'a {
+    move |e| TransportError::Zenoh { what, key: key.to_string(), source: e.into() }
+}
+
+/// What Zenoh's callbacks write and the loop reads: tokens that went away.
+struct Liveness {
+    /// Tags of peers whose liveliness token was deleted (a ring, newest overwriting oldest).
+    gone: [AtomicU64; 16],
+    next: AtomicUsize,
+}
+
+impl Liveness {
+    fn note_gone(&self, tag: u64) {
+        let i = self.next.fetch_add(1, Ordering::AcqRel) % self.gone.len();
+        self.gone[i].store(tag, Ordering::Release);
+    }
+    fn is_gone(&self, tag: u64) -> bool {
+        self.gone.iter().any(|g| g.load(Ordering::Acquire) == tag)
+    }
+}
+
+/// The tag at the end of a key `…/<tag>`, hex.
+fn tag_of(key: &str) -> Option<u64> {
+    u64::from_str_radix(key.rsplit('/').next()?, 16).ok()
+}
+
+/// A random 64-bit session tag (never 0).
+fn fresh_tag() -> u64 {
+    let mut x = crate::rt::now_ns() ^ ((std::process::id() as u64) << 40) ^ 0x9e37_79b9_7f4a_7c15;
+    // splitmix64 finaliser
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    (x ^ (x >> 31)) | 1
+}
+
+/// What a message's direction does with stamps. Across two hosts the controller's
+/// CLOCK_MONOTONIC is not the plant's, so the controller's end states each command's stamp in the
+/// plant's timebase: the stamp of the newest sample received plus the time since it was received
+/// (the compute time). R4 (a command stamped before its sample is refused) then means on two hosts
+/// what it means on one; on one host the stamps differ from the raw clock by the transit only.
+pub trait Stamps: WireBytes {
+    /// Called on receipt of `m`; `now` is this host's clock.
+    fn on_receive(_m: &Self, _now: u64, _seen: &mut (u64, u64)) {}
+    /// Called before sending `m`.
+    fn on_send(_m: &mut Self, _seen: &(u64, u64)) {}
+}
+
+impl Stamps for Sample {
+    #[inline]
+    fn on_receive(m: &Self, now: u64, seen: &mut (u64, u64)) {
+        *seen = (m.header.stamp_ns, now);
+    }
+}
+
+impl Stamps for Command {
+    #[inline]
+    fn on_send(m: &mut Self, &(plant, local): &(u64, u64)) {
+        if local == 0 {
+            return;
+        }
+        let s = m.header.stamp_ns;
+        m.header.stamp_ns = if s >= local { plant + (s - local) } else { plant.saturating_sub(local - s) };
+    }
+}
+
+/// A message or the length of one too short.
+type Rx<T> = Result<T, usize>;
+
+fn forward<T: WireBytes + Send + 'static>(tx: SyncSender<Rx<T>>) -> impl Fn(ZSample) + Send + Sync + 'static {
+    move |s: ZSample| {
+        let b = s.payload().to_bytes();
+        let _ = tx.try_send(from_bytes::<T>(&b).ok_or(b.len()));
+    }
+}
+
+/// One process's end of a loop over Zenoh: sends `Out`, receives `In`.
+pub struct ZenohLink<Out: Stamps, In: Stamps> {
+    instance: String,
+    tx: Publisher<'static>,
+    truth: Option<Publisher<'static>>,
+    rx: Receiver<Rx<In>>,
+    kept: Option<Rx<In>>,
+    _rx_sub: Subscriber<()>,
+    _token: LivelinessToken,
+    _alive_sub: Subscriber<()>,
+    _hello_q: Queryable<()>,
+    _vehicle_q: Option<Queryable<()>>,
+    /// New controllers' greetings (the plant's end), from a subscriber callback.
+    hellos: Option<(Receiver<(u64, Hello)>, Subscriber<()>)>,
+    liveness: Arc<Liveness>,
+    ours: Hello,
+    peer: Hello,
+    peer_tag: u64,
+    vehicle: VehicleInfo,
+    sent_stop: bool,
+    /// The newest sample's plant stamp and when it came, on this host's clock ([`Stamps`]).
+    seen: (u64, u64),
+    role: Role,
+    // Last: dropped after every port, so the session closes once they are undeclared.
+    session: Session,
+    _out: std::marker::PhantomData<Out>,
+}
+
+/// The plant's end over Zenoh.
+pub type ZenohPlant = ZenohLink<Sample, Command>;
+/// The controller's end over Zenoh.
+pub type ZenohCtrl = ZenohLink<Command, Sample>;
+
+/// Asks `selector` until one reply parses as `T` (with the tag of its key), the deadline passes, or `stop`.
+fn ask<T: WireBytes>(
+    session: &Session,
+    selector: &str,
+    deadline: Instant,
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<(u64, T)>, TransportError> {
+    loop {
+        if stop() {
+            return Err(TransportError::Interrupted);
+        }
+        let replies = session.get(selector).timeout(Duration::from_millis(200)).wait().map_err(z("query", selector))?;
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                if let Some(v) = from_bytes::<T>(&s.payload().to_bytes()) {
+                    return Ok(Some((tag_of(s.key_expr().as_str()).unwrap_or(0), v)));
+                }
+            }
+        }
+        if Instant::now() > deadline {
+            return Ok(None);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn queryable(session: &Session, key: &str, bytes: Vec<u8>) -> Result<Queryable<()>, TransportError> {
+    let own = key.to_string();
+    session
+        .declare_queryable(key.to_string())
+        .callback(move |q| {
+            let _ = q.reply(own.clone(), bytes.clone()).wait();
+        })
+        .wait()
+        .map_err(z("declare queryable", key))
+}
+
+fn publisher(session: &Session, key: &str) -> Result<Publisher<'static>, TransportError> {
+    session
+        .declare_publisher(key.to_string())
+        .congestion_control(CongestionControl::Drop)
+        .priority(Priority::RealTime)
+        .express(true)
+        .wait()
+        .map_err(z("declare publisher", key))
+}
+
+/// Polls every 2 ms until `ready`, the deadline, or `stop`.
+fn until(deadline: Instant, stop: &dyn Fn() -> bool, mut ready: impl FnMut() -> bool) -> Result<bool, TransportError> {
+    loop {
+        if stop() {
+            return Err(TransportError::Interrupted);
+        }
+        if ready() {
+            return Ok(true);
+        }
+        if Instant::now() > deadline {
+            return Ok(false);
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
+    /// Connects one side (PROTOCOL.md §4 over Zenoh): session, liveliness, greeting, version check,
+    /// the vehicle (read by the controller), data ports, and the peer's receive side matched.
+    #[allow(clippy::too_many_arguments)]
+    fn connect(
+        role: Role,
+        instance: &str,
+        opts: &ZenohOptions,
+        version: u32,
+        vehicle: Option<&VehicleInfo>,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
+        if !crate::wire::valid_instance(instance) {
+            return Err(TransportError::BadInstance(instance.to_string()));
+        }
+        let deadline = Instant::now() + timeout;
+        let session = zenoh::open(opts.config()?).wait().map_err(z("open session", "-"))?;
+        let p = format!("quadstep/{instance}");
+        let (me, peer_role) = (role.name(), if role == Role::Plant { "ctrl" } else { "plant" });
+        let tag = fresh_tag();
+        let (tx_key, rx_key) = match role {
+            Role::Plant => (format!("{p}/sample"), format!("{p}/command")),
+            Role::Ctrl => (format!("{p}/command"), format!("{p}/sample")),
+        };
+        // Liveness first, so that no deletion of the peer's token is missed.
+        let liveness = Arc::new(Liveness { gone: Default::default(), next: AtomicUsize::new(0) });
+        let alive_key = format!("{p}/alive/{peer_role}/*");
+        let l = liveness.clone();
+        let alive_sub = session
+            .liveliness()
+            .declare_subscriber(alive_key.clone())
+            .callback(move |s: ZSample| {
+                if s.kind() == SampleKind::Delete {
+                    if let Some(t) = tag_of(s.key_expr().as_str()) {
+                        l.note_gone(t);
+                    }
+                }
+            })
+            .wait()
+            .map_err(z("declare liveliness subscriber", &alive_key))?;
+        // A second plant on an instance is refused when it sees the first one's token.
+        if role == Role::Plant {
+            let others = format!("{p}/alive/plant/*");
+            let replies = session
+                .liveliness()
+                .get(others.clone())
+                .timeout(Duration::from_millis(300))
+                .wait()
+                .map_err(z("liveliness query", &others))?;
+            if replies.recv().is_ok_and(|r| r.result().is_ok()) {
+                return Err(TransportError::ZenohRoleTaken { instance: instance.to_string(), key: others });
+            }
+        }
+        let token_key = format!("{p}/alive/{me}/{tag:016x}");
+        let token =
+            session.liveliness().declare_token(token_key.clone()).wait().map_err(z("declare token", &token_key))?;
+        // The receive side before anything else of ours is visible.
+        let (rx_tx, rx) = sync_channel::<Rx<In>>(64);
+        let rx_sub = session
+            .declare_subscriber(rx_key.clone())
+            .callback(forward::<In>(rx_tx))
+            .wait()
+            .map_err(z("declare subscriber", &rx_key))?;
+        let hellos = if role == Role::Plant {
+            let (htx, hrx) = sync_channel::<(u64, Hello)>(8);
+            let key = format!("{p}/hello/ctrl/*");
+            let sub = session
+                .declare_subscriber(key.clone())
+                .callback(move |s: ZSample| {
+                    if let (Some(t), Some(h)) =
+                        (tag_of(s.key_expr().as_str()), from_bytes::<Hello>(&s.payload().to_bytes()))
+                    {
+                        let _ = htx.try_send((t, h));
+                    }
+                })
+                .wait()
+                .map_err(z("declare subscriber", &key))?;
+            Some((hrx, sub))
+        } else {
+            None
+        };
+        let ours = Hello::ours(version);
+        let vehicle_q = match vehicle {
+            Some(v) => Some(queryable(&session, &format!("{p}/vehicle"), as_bytes(v).to_vec())?),
+            None => None,
+        };
+        let hello_key = format!("{p}/hello/{me}/{tag:016x}");
+        let hello_q = queryable(&session, &hello_key, as_bytes(&ours).to_vec())?;
+        let timed_out = || TransportError::PeerTimeout {
+            peer: peer_role,
+            instance: instance.to_string(),
+            timeout_ms: timeout.as_millis() as u64,
+        };
+        // 1. The peer's greeting, compared before any data flows.
+        let peer_sel = format!("{p}/hello/{peer_role}/*");
+        let (peer_tag, peer) = ask::<Hello>(&session, &peer_sel, deadline, stop)?.ok_or_else(timed_out)?;
+        if peer.version != ours.version || peer.sizes != ours.sizes || peer.vehicle_size != ours.vehicle_size {
+            let e = TransportError::VersionMismatch {
+                instance: instance.to_string(),
+                ours_role: me,
+                ours: ours.version,
+                our_sizes: ours.sizes,
+                peer: peer_role,
+                peer_pid: peer.pid,
+                theirs: peer.version,
+                their_sizes: peer.sizes,
+            };
+            // Stay until the peer has read our greeting and left (at most 2 s), so it refuses by name too.
+            let _ = until(Instant::now() + Duration::from_secs(2), stop, || liveness.is_gone(peer_tag));
+            return Err(e);
+        }
+        // 1b. The controller reads the vehicle it flies.
+        let vehicle = match vehicle {
+            Some(v) => *v,
+            None => {
+                let (_, v) = ask::<VehicleInfo>(&session, &format!("{p}/vehicle"), deadline, stop)?
+                    .ok_or_else(|| TransportError::NoVehicle { instance: instance.to_string() })?;
+                if v.version != PROTOCOL_VERSION {
+                    return Err(TransportError::VehicleVersion { instance: instance.to_string(), theirs: v.version });
+                }
+                v
+            }
+        };
+        // 2. Our send side; 3. the peer's receive side matched on it.
+        let tx = publisher(&session, &tx_key)?;
+        let truth = if role == Role::Plant { Some(publisher(&session, &format!("{p}/truth"))?) } else { None };
+        let matched = until(deadline, stop, || tx.matching_status().wait().is_ok_and(|m| m.matching()))?;
+        if !matched {
+            return Err(timed_out());
+        }
+        if role == Role::Ctrl {
+            // The running plant learns of a (restarted) controller by this publication.
+            let hp = publisher(&session, &hello_key)?;
+            let seen = until(deadline, stop, || hp.matching_status().wait().is_ok_and(|m| m.matching()))?;
+            if seen {
+                hp.put(as_bytes(&ours).to_vec()).wait().map_err(z("put hello", &hello_key))?;
+            }
+        }
+        Ok(Self {
+            instance: instance.to_string(),
+            tx,
+            truth,
+            rx,
+            kept: None,
+            _rx_sub: rx_sub,
+            _token: token,
+            _alive_sub: alive_sub,
+            _hello_q: hello_q,
+            _vehicle_q: vehicle_q,
+            hellos,
+            liveness,
+            ours,
+            peer,
+            peer_tag,
+            vehicle,
+            sent_stop: false,
+            seen: (0, 0),
+            role,
+            session,
+            _out: std::marker::PhantomData,
+        })
+    }
+
+    /// The peer's greeting (its version, pid and message sizes).
+    pub fn peer_hello(&self) -> Hello {
+        self.peer
+    }
+
+    /// The vehicle description: the plant's own, or the one the controller received.
+    pub fn vehicle(&self) -> VehicleInfo {
+        self.vehicle
+    }
+
+    /// The instance.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+}
+
+impl ZenohPlant {
+    /// Connects the plant's end of `instance` over Zenoh (vehicle description, greeting, version check).
+    pub fn connect_plant(
+        instance: &str,
+        opts: &ZenohOptions,
+        version: u32,
+        vehicle: &VehicleInfo,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
+        Self::connect(Role::Plant, instance, opts, version, Some(vehicle), timeout, stop)
+    }
+}
+
+impl ZenohCtrl {
+    /// Connects the controller's end of `instance` over Zenoh (greeting, version check, vehicle).
+    pub fn connect_ctrl(
+        instance: &str,
+        opts: &ZenohOptions,
+        version: u32,
+        timeout: Duration,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self, TransportError> {
+        Self::connect(Role::Ctrl, instance, opts, version, None, timeout, stop)
+    }
+}
+
+impl<Out: Stamps, In: Stamps> Drop for ZenohLink<Out, In> {
+    fn drop(&mut self) {
+        // After the plant's STOP, stay until the controller has left (at most 2 s): a session closed
+        // at once may lose the STOP still in its queue, and the controller would see a dead plant.
+        if self.sent_stop && self.role == Role::Plant {
+            let _ = until(Instant::now() + Duration::from_secs(2), &|| false, || self.liveness.is_gone(self.peer_tag));
+        }
+        let _ = self.session.close().wait();
+    }
+}
+
+impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
+    type Out = Out;
+    type In = In;
+    /// Zenoh 1.10's `put` of a 112–152-byte payload allocates on the caller's thread (counted with
+    /// the counting allocator: the payload's buffer and its shared handle, the network message).
+    const ALLOCS_PER_SEND: u64 = ZENOH_ALLOCS_PER_PUT;
+
+    #[inline]
+    fn send(&mut self, mut m: Out) -> Result<(), TransportError> {
+        Out::on_send(&mut m, &self.seen);
+        // A STOP message is the header's flag, at the same offset in Sample and Command.
+        let flags = u32::from_ne_bytes([as_bytes(&m)[4], as_bytes(&m)[5], as_bytes(&m)[6], as_bytes(&m)[7]]);
+        self.sent_stop |= flags & crate::wire::FLAG_STOP != 0;
+        self.tx.put(as_bytes(&m)).wait().map_err(|e| TransportError::Zenoh {
+            what: "put",
+            key: "data".into(),
+            source: e,
+        })
+    }
+
+    #[inline]
+    fn try_receive(&mut self) -> Result<Option<In>, TransportError> {
+        let got = match self.kept.take() {
+            Some(m) => m,
+            None => match self.rx.try_recv() {
+                Ok(m) => m,
+                Err(TryRecvError::Empty | TryRecvError::Disconnected) => return Ok(None),
+            },
+        };
+        let m = got.map_err(|bytes| TransportError::ShortDatagram { bytes })?;
+        In::on_receive(&m, crate::rt::now_ns(), &mut self.seen);
+        Ok(Some(m))
+    }
+
+    #[inline]
+    fn wait(&mut self, timeout: Duration) {
+        if self.kept.is_some() {
+            return;
+        }
+        match self.rx.recv_timeout(timeout) {
+            Ok(m) => self.kept = Some(m),
+            Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => {}
+        }
+    }
+
+    #[inline]
+    fn peer_liveness(&mut self) -> PeerLiveness {
+        if self.liveness.is_gone(self.peer_tag) {
+            PeerLiveness::Dead
+        } else {
+            PeerLiveness::Alive
+        }
+    }
+
+    #[inline]
+    fn allocations() -> u64 {
+        crate::alloc_count::this_thread_allocations()
+    }
+}
+
+/// Allocations of one Zenoh `put` on the caller's thread (measured, see [`ZenohLink`]'s `Link`).
+pub const ZENOH_ALLOCS_PER_PUT: u64 = 2;
+
+impl PlantEnd for ZenohPlant {
+    #[inline]
+    fn send_truth(&mut self, t: Truth) -> bool {
+        match &self.truth {
+            Some(p) => p.put(as_bytes(&t)).wait().is_ok(),
+            None => false,
+        }
+    }
+
+    #[inline]
+    fn accept_new_peer(&mut self) -> bool {
+        let Some((rx, _)) = &self.hellos else { return false };
+        let Ok((tag, h)) = rx.try_recv() else { return false };
+        if tag == self.peer_tag || h.version != self.ours.version || h.sizes != self.ours.sizes {
+            return false;
+        }
+        self.peer_tag = tag;
+        self.peer = h;
+        true
+    }
+}
+
+/// A read-only observer of an instance's truth stream over Zenoh (tests and tools that must know
+/// how far a plant on another process or host has flown): a session of its own, one subscriber.
+pub struct ZenohTruthMonitor {
+    latest: Arc<std::sync::Mutex<Option<Truth>>>,
+    _sub: Subscriber<()>,
+    _session: Session,
+}
+
+impl ZenohTruthMonitor {
+    /// Subscribes to `quadstep/<instance>/truth` through a session with `opts` (e.g. connecting to the plant).
+    pub fn open(instance: &str, opts: &ZenohOptions) -> Result<Self, TransportError> {
+        let session = zenoh::open(opts.config()?).wait().map_err(z("open session", "-"))?;
+        let key = format!("quadstep/{instance}/truth");
+        let latest = Arc::new(std::sync::Mutex::new(None));
+        let l = latest.clone();
+        let sub = session
+            .declare_subscriber(key.clone())
+            .callback(move |s: ZSample| {
+                if let (Some(t), Ok(mut g)) = (from_bytes::<Truth>(&s.payload().to_bytes()), l.lock()) {
+                    *g = Some(t);
+                }
+            })
+            .wait()
+            .map_err(z("declare subscriber", &key))?;
+        Ok(Self { latest, _sub: sub, _session: session })
+    }
+
+    /// The newest truth message seen so far.
+    pub fn latest(&self) -> Option<Truth> {
+        self.latest.lock().ok().and_then(|g| *g)
+    }
+}

@@ -1,0 +1,286 @@
+//! The two processes for real over Zenoh (issue 14): a free-pace flight bit-identical to the
+//! in-process run, a killed and a restarted controller handled as over iceoryx2, and a flight
+//! across two network namespaces joined by a veth pair (root only; skipped with the reason).
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bench::launcher::{resolve_config, FlyOptions};
+use bench::sim::{fly, Keep};
+use common::config::ControllerKind;
+use common::link::zenoh_link::{ZenohOptions, ZenohTruthMonitor};
+use common::metrics::TRACE_HEADER;
+use common::wire::{Truth, FLAG_FAILSAFE};
+use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_with_watchdog};
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+fn in_process_csv(opts: &FlyOptions, kind: ControllerKind) -> String {
+    let cfg = resolve_config(opts).unwrap();
+    let f = fly(&cfg, kind, Keep::Trace).unwrap();
+    let mut s = Vec::new();
+    use std::io::Write;
+    writeln!(s, "{TRACE_HEADER}").unwrap();
+    for r in &f.trace {
+        r.write_csv(&mut s).unwrap();
+    }
+    String::from_utf8(s).unwrap()
+}
+
+/// A free TCP port on loopback (the kernel's pick, released for the plant to listen on).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: signalling our own child by pid.
+    unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+}
+
+/// Kills a child still running when the test ends, however it ends.
+struct Reap(Option<Child>);
+
+impl Drop for Reap {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Reap {
+    fn take(&mut self) -> Child {
+        self.0.take().unwrap()
+    }
+}
+
+fn spawn_role(role: &str, inst: &str, out: &Path, transport: &[String], extra: &[&str]) -> Reap {
+    let mut c = quadstep!();
+    c.args([role, "--instance", inst, "--out"]).arg(out).args(gentle()).args(transport).args(extra);
+    Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
+}
+
+/// Waits until the truth seen by `m` satisfies `pred`; panics after `limit`.
+fn until(m: &ZenohTruthMonitor, limit: Duration, what: &str, pred: impl Fn(&Truth) -> bool) -> Truth {
+    let start = Instant::now();
+    loop {
+        if let Some(t) = m.latest() {
+            if pred(&t) {
+                return t;
+            }
+        }
+        assert!(start.elapsed() < limit, "{what}: not seen on the zenoh truth stream within {limit:?}");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn trace_rows(out: &Path) -> usize {
+    let t = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    t.lines().count() - 1
+}
+
+#[test]
+fn free_pace_flight_over_zenoh_equals_the_in_process_simulation_bit_for_bit() {
+    let _g = serial();
+    for kind in [ControllerKind::Aibc, ControllerKind::Cpid] {
+        let out = scratch(&format!("zdet-{}", kind.name()));
+        let mut c = quadstep!();
+        c.args(["fly", "--transport", "zenoh", "--instance", &instance("zdet"), "--out"]).arg(&out).args(gentle());
+        c.args(["--pace", "free", "--ticks", "2000", "--controller", kind.name(), "--timeout", "100"]);
+        let o = run(c, LIMIT);
+        assert!(o.status.success(), "{kind:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+        let opts = FlyOptions {
+            pace: Some(common::config::Pace::Free),
+            ticks: Some(2000),
+            controller: Some(kind),
+            ..Default::default()
+        };
+        let one = in_process_csv(&opts, kind);
+        assert_eq!(two.lines().count(), 2001, "{kind:?}");
+        if two != one {
+            let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
+            panic!("{kind:?}: traces differ first at line {first:?}");
+        }
+        // Accounting per transport: over Zenoh the loop's thread allocates inside Zenoh's `put`
+        // (ALLOCS_PER_SEND = 2 per message, counted as loans) and a constant few beyond them (2
+        // measured at 2 000 and at 20 000 ticks: not per tick), which are not traced to their source.
+        let r = json(&out.join("report.json"));
+        assert_eq!(r["on_time"], 2000, "{r}");
+        for side in ["plant", "ctrl"] {
+            let a = r[side]["allocations_in_loop"].as_u64().unwrap();
+            let l = r[side]["loans_in_loop"].as_u64().unwrap();
+            assert!(l > 1000, "{side}: {l}");
+            assert!(a >= l && a - l <= 8, "{side}: {a} allocations on the loop thread for {l} counted in zenoh's puts");
+        }
+    }
+}
+
+#[test]
+fn over_zenoh_a_killed_controller_is_noticed_and_a_restarted_one_takes_over() {
+    let _g = serial();
+    let (inst, out) = (instance("zkill"), scratch("zkill"));
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let z = |flag: &str| vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
+    let rt = ["--set", "lockstep.pace=realtime", "--set", "sim.duration=3.0"];
+    let monitor = ZenohTruthMonitor::open(&inst, &ZenohOptions { connect: vec![ep.clone()], ..Default::default() })
+        .expect("zenoh truth monitor");
+    let mut plant = spawn_role("plant", &inst, &out, &z("--listen"), &rt);
+    let mut ctrl = spawn_role("ctrl", &inst, &out, &z("--connect"), &rt);
+    until(&monitor, LIMIT, "tick 700", |t| t.header.tick >= 700);
+    let mut c = ctrl.take();
+    signal(&c, libc::SIGKILL);
+    let _ = c.wait();
+    // The plant noticed (misses, then its liveliness subscriber saw the token go): failsafe.
+    until(&monitor, LIMIT, "failsafe", |t| t.header.flags & FLAG_FAILSAFE != 0);
+    let mut ctrl2 = spawn_role("ctrl", &inst, &out, &z("--connect"), &rt);
+    let p = wait_with_watchdog(plant.take(), LIMIT);
+    let c2 = wait_with_watchdog(ctrl2.take(), LIMIT);
+    assert!(p.status.success(), "plant: {}", String::from_utf8_lossy(&p.stderr));
+    assert!(c2.status.success(), "new controller: {}", String::from_utf8_lossy(&c2.stderr));
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(r["ending"], "completed");
+    assert_eq!(n("ticks"), 3001);
+    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
+    assert!(n("failsafe_entries") >= 1 && n("failsafe_ticks") > 0, "{r}");
+    assert!(n("failsafe_exits") >= 1, "the new controller took over: {r}");
+    assert_eq!(n("controller_seen_dead"), 1, "the dead controller was noticed, once: {r}");
+    assert_eq!(trace_rows(&out), 3001);
+    let c = json(&out.join("ctrl.json"));
+    assert!(c["answered"].as_u64().unwrap() > 100, "the second controller answered: {c}");
+}
+
+#[test]
+fn over_zenoh_a_killed_controller_without_a_successor_ends_the_plant_as_peer_dead() {
+    let _g = serial();
+    let (inst, out) = (instance("zalone"), scratch("zalone"));
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let z = |flag: &str| vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
+    let rt = ["--set", "lockstep.pace=realtime", "--set", "sim.duration=3.0"];
+    let monitor = ZenohTruthMonitor::open(&inst, &ZenohOptions { connect: vec![ep.clone()], ..Default::default() })
+        .expect("zenoh truth monitor");
+    let mut plant = spawn_role("plant", &inst, &out, &z("--listen"), &rt);
+    let mut ctrl = spawn_role("ctrl", &inst, &out, &z("--connect"), &rt);
+    until(&monitor, LIMIT, "tick 700", |t| t.header.tick >= 700);
+    let mut c = ctrl.take();
+    signal(&c, libc::SIGKILL);
+    let _ = c.wait();
+    let p = wait_with_watchdog(plant.take(), LIMIT);
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "{e}");
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(r["ending"], "peer_dead", "{r}");
+    assert_eq!(n("ticks"), 3001);
+    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
+    assert_eq!(r["in_failsafe_at_end"], true);
+    assert_eq!(n("controller_seen_dead"), 1, "{r}");
+}
+
+/// Two network namespaces joined by a veth pair, removed on drop whatever happens.
+struct Netns {
+    names: [String; 2],
+}
+
+impl Netns {
+    fn ip(args: &[&str]) -> Result<(), String> {
+        let o = Command::new("ip").args(args).output().map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+        if o.status.success() {
+            Ok(())
+        } else {
+            Err(format!("ip {}: {}", args.join(" "), String::from_utf8_lossy(&o.stderr).trim()))
+        }
+    }
+
+    /// Creates `qs-a-<tag>` (10.77.0.1/30) and `qs-b-<tag>` (10.77.0.2/30), linked by a veth pair.
+    fn create(tag: &str) -> Result<Self, String> {
+        let n = Self { names: [format!("qs-a-{tag}"), format!("qs-b-{tag}")] };
+        let [a, b] = [n.names[0].as_str(), n.names[1].as_str()];
+        Self::ip(&["netns", "add", a])?;
+        Self::ip(&["netns", "add", b])?;
+        Self::ip(&["-n", a, "link", "add", "veth-a", "type", "veth", "peer", "name", "veth-b", "netns", b])?;
+        Self::ip(&["-n", a, "addr", "add", "10.77.0.1/30", "dev", "veth-a"])?;
+        Self::ip(&["-n", b, "addr", "add", "10.77.0.2/30", "dev", "veth-b"])?;
+        for (ns, dev) in [(a, "veth-a"), (b, "veth-b")] {
+            Self::ip(&["-n", ns, "link", "set", dev, "up"])?;
+            Self::ip(&["-n", ns, "link", "set", "lo", "up"])?;
+        }
+        Ok(n)
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for n in &self.names {
+            let _ = Self::ip(&["netns", "del", n]);
+        }
+    }
+}
+
+#[test]
+fn a_flight_across_two_network_namespaces_over_a_veth_pair() {
+    let _g = serial();
+    let tag = format!("{:x}", common::rt::now_ns() & 0xffffff);
+    let ns = match Netns::create(&tag) {
+        Ok(ns) => ns,
+        Err(why) => {
+            println!(
+                "SKIPPED a_flight_across_two_network_namespaces_over_a_veth_pair: cannot create namespaces ({why})"
+            );
+            return;
+        }
+    };
+    let (inst, out) = (instance("znetns"), scratch("znetns"));
+    let exe = env!("CARGO_BIN_EXE_quadstep-under-test");
+    let role = |netns: &str, role: &str, flag: &str, ep: &str| {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", netns, exe, role, "--instance", &inst, "--out"]).arg(&out).args(gentle());
+        c.args(["--transport", "zenoh", flag, ep, "--set", "lockstep.pace=free", "--set", "sim.duration=2.0"]);
+        Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
+    };
+    // The plant listens on its namespace's address only; the controller reaches it across the veth.
+    let mut plant = role(&ns.names[0], "plant", "--listen", "tcp/10.77.0.1:7447");
+    let mut ctrl = role(&ns.names[1], "ctrl", "--connect", "tcp/10.77.0.1:7447");
+    let p = wait_with_watchdog(plant.take(), LIMIT);
+    let c = wait_with_watchdog(ctrl.take(), LIMIT);
+    assert!(p.status.success(), "plant: {}", String::from_utf8_lossy(&p.stderr));
+    assert!(c.status.success(), "controller: {}", String::from_utf8_lossy(&c.stderr));
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ending"], "completed", "{r}");
+    assert_eq!(r["on_time"], 2001, "{r}");
+    let opts = FlyOptions {
+        pace: Some(common::config::Pace::Free),
+        duration: Some(2.0),
+        controller: Some(ControllerKind::Aibc),
+        ..Default::default()
+    };
+    let one = in_process_csv(&opts, ControllerKind::Aibc);
+    let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    assert!(two == one, "the flight across namespaces differs from the in-process one");
+    drop(ns);
+}
+
+#[test]
+fn bad_transport_flags_name_the_flag_and_the_allowed_values() {
+    for (args, says) in [
+        (&["fly", "--transport", "tcp"][..], ["--transport", "allowed are iceoryx2"]),
+        (&["plant", "--instance", "x", "--transport", "dds"][..], ["--transport", "allowed are iceoryx2"]),
+        (
+            &["ctrl", "--instance", "x", "--transport", "zenoh", "--connect", "udp/1.2.3.4:7447"][..],
+            ["--connect", "tcp only"],
+        ),
+        (&["plant", "--instance", "x", "--transport", "zenoh", "--listen", "nonsense"][..], ["--listen", "nonsense"]),
+        (&["plant", "--instance", "x", "--listen", "tcp/127.0.0.1:7447"][..], ["--listen needs --transport zenoh", ""]),
+        (&["ctrl", "--instance", "x", "--scout"][..], ["--scout needs --transport zenoh", ""]),
+    ] {
+        let mut c = quadstep!();
+        c.args(args);
+        let o = run(c, LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(common::run::EXIT_CONFIG as i32), "{args:?}: {e}");
+        assert!(says.iter().all(|s| e.contains(s)), "{args:?}: {e}");
+    }
+}
