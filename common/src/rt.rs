@@ -175,6 +175,24 @@ pub fn setup(cfg: &crate::config::RealtimeConfig, core: usize) -> Result<Granted
     Ok(g)
 }
 
+/// Puts the calling thread back on the normal policy (SCHED_OTHER) and every online core: for a
+/// thread beside the loop (the watcher, a transport's runtime) started after [`setup`], which would
+/// otherwise inherit the loop's SCHED_FIFO and its one core and compete with the tick there (or,
+/// under a spinning loop of equal priority, never run). Returns whether both calls were granted.
+pub fn leave_real_time() -> bool {
+    let n = num_cpus_online().clamp(1, libc::CPU_SETSIZE as usize);
+    // SAFETY: a zeroed cpu_set_t and sched_param are valid; CPU_SET stays below CPU_SETSIZE (clamped).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for c in 0..n {
+            libc::CPU_SET(c, &mut set);
+        }
+        let pinned = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0;
+        let p = libc::sched_param { sched_priority: 0 };
+        pinned & (libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) == 0)
+    }
+}
+
 /// Touches every page of a vector's spare capacity so that filling it in the tick loop
 /// never page-faults (mlockall covers this too, but is not always granted).
 pub fn prefault<T: Copy + Default>(v: &mut Vec<T>) {

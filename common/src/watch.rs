@@ -91,6 +91,8 @@ impl Watcher {
             // Small: under mlockall(MCL_FUTURE) a thread's whole stack is locked and resident.
             .stack_size(128 * 1024)
             .spawn(move || {
+                // Off the loop's core and policy: it watches the loop, it must not compete with it.
+                crate::rt::leave_real_time();
                 let mut said_at = 0u64;
                 let mut said = Rejections::default();
                 let mut drawn_at = 0u64;
