@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 16] = [
+const VARIANTS: [&str; 17] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -17,6 +17,7 @@ const VARIANTS: [&str; 16] = [
     "lockstep_uds",
     "lockstep_udp",
     "lockstep_zenoh",
+    "lockstep_zenoh_lowlatency",
     "realtime_plant_wake",
     "realtime_round_trip",
     "realtime_cyclic_wake",

@@ -13,8 +13,8 @@ use common::metrics::TRACE_HEADER;
 use common::transport::Role;
 use common::wire::FLAG_FAILSAFE;
 use integration::{
-    gentle, instance, json, quadstep, run, scratch, serial, wait_for_greeting, wait_for_tick, wait_with_watchdog,
-    TruthWatch,
+    assert_a_second_controller_took_over, gentle, instance, json, quadstep, run, scratch, serial, wait_for_greeting,
+    wait_for_tick, wait_with_watchdog, TruthWatch,
 };
 
 const LIMIT: Duration = Duration::from_secs(120);
@@ -62,14 +62,9 @@ fn killed_controller_failsafe_then_a_new_controller_takes_over() {
     let c2 = wait_with_watchdog(ctrl2, LIMIT);
     assert!(p.status.success(), "plant: {}", String::from_utf8_lossy(&p.stderr));
     assert!(c2.status.success(), "new controller: {}", String::from_utf8_lossy(&c2.stderr));
+    assert_a_second_controller_took_over(&out);
     let r = json(&out.join("plant.json"));
     let n = |k: &str| r[k].as_u64().unwrap();
-    assert_eq!(r["ending"], "completed");
-    assert_eq!(n("ticks"), 3001);
-    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
-    assert!(n("failsafe_entries") >= 1 && n("failsafe_ticks") > 0, "{r}");
-    assert!(n("failsafe_exits") >= 1, "the new controller took over: {r}");
-    assert_eq!(n("controller_seen_dead"), 1, "the dead controller was noticed, once: {r}");
     // Misses, failsafe and a dead peer allocate nothing of ours; the new controller's ports cost
     // iceoryx2 a connection set-up once (~200 allocations: shared-memory names and segments,
     // measured with a backtrace per allocation). Node scans per miss cost ~20 per missed tick.

@@ -94,12 +94,14 @@ async def main():
     p.add_argument("--count", type=int, default=20, help="messages to receive per subscribed topic")
     p.add_argument("--timeout", type=float, default=60.0)
     p.add_argument("--stall", action="store_true", help="subscribe to every channel, then never read")
+    p.add_argument("--subprotocols", default=",".join(SUBPROTOCOLS),
+                   help="comma-separated subprotocols to offer (Lichtblick offers only foxglove.websocket.v1)")
     a = p.parse_args()
     wanted = [t for t in a.subscribe.split(",") if t]
 
     # --stall: a receive queue of one message, so the library stops reading the socket at once.
     async with websockets.connect(
-        a.url, subprotocols=SUBPROTOCOLS, max_queue=1 if a.stall else 64, open_timeout=a.timeout
+        a.url, subprotocols=a.subprotocols.split(","), max_queue=1 if a.stall else 64, open_timeout=a.timeout
     ) as ws:
         say(event="connected", subprotocol=ws.subprotocol)
         info = json.loads(await ws.recv())

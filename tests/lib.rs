@@ -197,3 +197,47 @@ pub fn children_of(parent: u32) -> Vec<u32> {
         })
         .collect()
 }
+
+/// The trace.csv the in-process simulation of `opts` with `kind` writes.
+pub fn in_process_csv(opts: &bench::launcher::FlyOptions, kind: common::config::ControllerKind) -> String {
+    let cfg = bench::launcher::resolve_config(opts).unwrap();
+    let f = bench::sim::fly(&cfg, kind, bench::sim::Keep::Trace).unwrap();
+    let mut s = Vec::new();
+    use std::io::Write;
+    writeln!(s, "{}", common::metrics::TRACE_HEADER).unwrap();
+    for r in &f.trace {
+        r.write_csv(&mut s).unwrap();
+    }
+    String::from_utf8(s).unwrap()
+}
+
+/// Asserts that the two-process free-pace flight of `kind` in `out` (`ticks` ticks) wrote the
+/// in-process simulation's trace bit for bit (`what` names the flight in a failure).
+pub fn assert_trace_is_the_in_process_flight(out: &Path, kind: common::config::ControllerKind, ticks: u64, what: &str) {
+    let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let opts = bench::launcher::FlyOptions {
+        pace: Some(common::config::Pace::Free),
+        ticks: Some(ticks),
+        controller: Some(kind),
+        ..Default::default()
+    };
+    let one = in_process_csv(&opts, kind);
+    assert_eq!(two.lines().count() as u64, ticks + 1, "{what}");
+    if two != one {
+        let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
+        panic!("{what}: traces differ first at line {first:?}");
+    }
+}
+
+/// Asserts the plant's accounting of a 3 s real-time flight (3 001 ticks) in `out` whose
+/// controller was killed and whose second controller took over.
+pub fn assert_a_second_controller_took_over(out: &Path) {
+    let r = json(&out.join("plant.json"));
+    let n = |k: &str| r[k].as_u64().unwrap();
+    assert_eq!(r["ending"], "completed");
+    assert_eq!(n("ticks"), 3001);
+    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
+    assert!(n("failsafe_entries") >= 1 && n("failsafe_ticks") > 0, "{r}");
+    assert!(n("failsafe_exits") >= 1, "the new controller took over: {r}");
+    assert_eq!(n("controller_seen_dead"), 1, "the dead controller was noticed, once: {r}");
+}

@@ -170,6 +170,19 @@ fn a_foxglove_client_sees_the_channels_and_receives_the_truth_and_the_transforms
     assert_eq!(done["truth"]["increasing"], true, "{done}");
     assert_eq!(done["tf_frames"], serde_json::json!(["body", "rotor1", "rotor2", "world"]), "{done}");
 
+    // A viewer that offers only the specification's subprotocol name, as Lichtblick does, gets it
+    // back and the same data (the front renames it for the SDK, `live::server::compat`).
+    let mut client = Command::new(&py);
+    client.arg(client_script()).args(["--url", &url, "--subscribe", "/truth", "--count", "10"]);
+    client.args(["--subprotocols", "foxglove.websocket.v1"]);
+    let o = integration::run(client, LIMIT);
+    let said = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "spec-named client: {said}\n{}", String::from_utf8_lossy(&o.stderr));
+    let connected = said.lines().find_map(|l| event(l, "connected")).expect(&said);
+    assert_eq!(connected["subprotocol"], "foxglove.websocket.v1");
+    let done = said.lines().find_map(|l| event(l, "done")).expect(&said);
+    assert!(done["received"]["/truth"].as_u64().unwrap() >= 10, "{done}");
+
     // Interrupted: both stop cleanly, every tick is accounted for.
     // SAFETY: signalling the launcher this test started.
     unsafe { libc::kill(fly.pid() as libc::pid_t, libc::SIGINT) };

@@ -5,10 +5,12 @@
 use std::time::Duration;
 
 use bench::launcher::{resolve_config, FlyOptions};
-use bench::sim::{fly, Keep};
 use common::config::ControllerKind;
 use common::metrics::TRACE_HEADER;
-use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_with_watchdog};
+use integration::{
+    assert_trace_is_the_in_process_flight, gentle, in_process_csv, instance, json, quadstep, run, scratch, serial,
+    wait_with_watchdog,
+};
 
 const LIMIT: Duration = Duration::from_secs(180);
 
@@ -17,18 +19,6 @@ fn fly_cmd(test: &str, out: &std::path::Path, extra: &[&str]) -> std::process::C
     c.args(["fly", "--instance", &instance(test), "--out"]).arg(out).args(gentle()).args(extra);
     c.args(["--timeout", "150"]);
     c
-}
-
-fn in_process_csv(opts: &FlyOptions, kind: ControllerKind) -> String {
-    let cfg = resolve_config(opts).unwrap();
-    let f = fly(&cfg, kind, Keep::Trace).unwrap();
-    let mut s = Vec::new();
-    use std::io::Write;
-    writeln!(s, "{TRACE_HEADER}").unwrap();
-    for r in &f.trace {
-        r.write_csv(&mut s).unwrap();
-    }
-    String::from_utf8(s).unwrap()
 }
 
 #[test]
@@ -46,19 +36,7 @@ fn free_pace_two_process_trace_equals_the_in_process_simulation_bit_for_bit() {
                 LIMIT,
             );
             assert!(o.status.success(), "{kind:?} {wait}: {}", String::from_utf8_lossy(&o.stderr));
-            let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
-            let opts = FlyOptions {
-                pace: Some(common::config::Pace::Free),
-                ticks: Some(2000),
-                controller: Some(kind),
-                ..Default::default()
-            };
-            let one = in_process_csv(&opts, kind);
-            assert_eq!(two.lines().count(), 2001, "{kind:?} {wait}");
-            if two != one {
-                let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
-                panic!("{kind:?} {wait}: traces differ first at line {first:?}");
-            }
+            assert_trace_is_the_in_process_flight(&out, kind, 2000, &format!("{kind:?} {wait}"));
             // The tick loops allocate nothing of their own: every allocation in steady
             // state is iceoryx2 0.10's one per loan (see common::transport::IoxLink::send).
             let r = json(&out.join("report.json"));

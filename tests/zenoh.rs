@@ -6,27 +6,16 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use bench::launcher::{resolve_config, FlyOptions};
-use bench::sim::{fly, Keep};
+use bench::launcher::FlyOptions;
 use common::config::ControllerKind;
 use common::link::zenoh_link::{ZenohOptions, ZenohTruthMonitor};
-use common::metrics::TRACE_HEADER;
 use common::wire::{Truth, FLAG_FAILSAFE};
-use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_with_watchdog};
+use integration::{
+    assert_a_second_controller_took_over, assert_trace_is_the_in_process_flight, gentle, in_process_csv, instance,
+    json, quadstep, run, scratch, serial, wait_with_watchdog,
+};
 
 const LIMIT: Duration = Duration::from_secs(120);
-
-fn in_process_csv(opts: &FlyOptions, kind: ControllerKind) -> String {
-    let cfg = resolve_config(opts).unwrap();
-    let f = fly(&cfg, kind, Keep::Trace).unwrap();
-    let mut s = Vec::new();
-    use std::io::Write;
-    writeln!(s, "{TRACE_HEADER}").unwrap();
-    for r in &f.trace {
-        r.write_csv(&mut s).unwrap();
-    }
-    String::from_utf8(s).unwrap()
-}
 
 /// A free TCP port on loopback (the kernel's pick, released for the plant to listen on).
 fn free_port() -> u16 {
@@ -84,26 +73,20 @@ fn trace_rows(out: &Path) -> usize {
 #[test]
 fn free_pace_flight_over_zenoh_equals_the_in_process_simulation_bit_for_bit() {
     let _g = serial();
-    for kind in [ControllerKind::Aibc, ControllerKind::Cpid] {
+    // The second flight runs Zenoh's low-latency transport, set by a Zenoh config file.
+    let lowlatency = scratch("zdet-config").join("lowlatency.json5");
+    std::fs::write(&lowlatency, "{ transport: { unicast: { lowlatency: true, qos: { enabled: false } } } }").unwrap();
+    for (kind, config) in [(ControllerKind::Aibc, None), (ControllerKind::Cpid, Some(&lowlatency))] {
         let out = scratch(&format!("zdet-{}", kind.name()));
         let mut c = quadstep!();
         c.args(["fly", "--transport", "zenoh", "--instance", &instance("zdet"), "--out"]).arg(&out).args(gentle());
         c.args(["--pace", "free", "--ticks", "2000", "--controller", kind.name(), "--timeout", "100"]);
+        if let Some(f) = config {
+            c.arg("--zenoh-config").arg(f);
+        }
         let o = run(c, LIMIT);
         assert!(o.status.success(), "{kind:?}: {}", String::from_utf8_lossy(&o.stderr));
-        let two = std::fs::read_to_string(out.join("trace.csv")).unwrap();
-        let opts = FlyOptions {
-            pace: Some(common::config::Pace::Free),
-            ticks: Some(2000),
-            controller: Some(kind),
-            ..Default::default()
-        };
-        let one = in_process_csv(&opts, kind);
-        assert_eq!(two.lines().count(), 2001, "{kind:?}");
-        if two != one {
-            let first = two.lines().zip(one.lines()).position(|(a, b)| a != b);
-            panic!("{kind:?}: traces differ first at line {first:?}");
-        }
+        assert_trace_is_the_in_process_flight(&out, kind, 2000, &format!("{kind:?}"));
         // Accounting per transport: over Zenoh the loop's thread allocates inside Zenoh's `put`
         // (ALLOCS_PER_SEND = 2 per message, counted as loans) and a constant few beyond them (2
         // measured at 2 000 and at 20 000 ticks: not per tick), which are not traced to their source.
@@ -113,41 +96,90 @@ fn free_pace_flight_over_zenoh_equals_the_in_process_simulation_bit_for_bit() {
             let a = r[side]["allocations_in_loop"].as_u64().unwrap();
             let l = r[side]["loans_in_loop"].as_u64().unwrap();
             assert!(l > 1000, "{side}: {l}");
-            assert!(a >= l && a - l <= 8, "{side}: {a} allocations on the loop thread for {l} counted in zenoh's puts");
+            if config.is_none() {
+                assert!(
+                    a >= l && a - l <= 8,
+                    "{side}: {a} allocations on the loop thread for {l} counted in zenoh's puts"
+                );
+            } else {
+                // Zenoh's low-latency transport writes on the caller's thread: 8 allocations per
+                // message that goes on the wire instead of 2 (measured: plant 19 000 and ctrl 15 200
+                // at 2 000 ticks, 39 000 and 31 200 at 4 000; the truth has no subscriber here and
+                // stays at 2). Still a constant per message, never growing with the run.
+                assert!(a >= l && a <= 4 * l + 8, "{side}: {a} allocations on the loop thread for {l} loans");
+            }
         }
+    }
+}
+
+#[test]
+fn a_zenoh_config_file_that_zenoh_cannot_read_is_refused_by_name_before_any_loop() {
+    let bad = scratch("zconf-bad").join("bad.json5");
+    std::fs::write(&bad, "{ transport: { unicast: { lowlatency: \"yes please\" } } }").unwrap();
+    let out = scratch("zconf-bad-run");
+    let mut c = quadstep!();
+    c.args(["plant", "--instance", &instance("zconf"), "--transport", "zenoh", "--zenoh-config"]).arg(&bad);
+    c.arg("--out").arg(&out);
+    let o = run(c, LIMIT);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--zenoh-config") && err.contains("bad.json5"), "{err}");
+    // Over iceoryx2 the flag means nothing and is refused as such.
+    let mut c = quadstep!();
+    c.args(["plant", "--instance", &instance("zconf"), "--zenoh-config"]).arg(&bad).arg("--out").arg(&out);
+    let o = run(c, LIMIT);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--zenoh-config needs --transport zenoh"), "{err}");
+}
+
+/// The config of the kill tests: 3 s at real-time pace.
+const RT: [&str; 4] = ["--set", "lockstep.pace=realtime", "--set", "sim.duration=3.0"];
+
+/// A real-time flight over Zenoh on loopback whose controller was SIGKILLed at tick 700 (seen on
+/// the truth stream); the plant still runs.
+struct KilledController {
+    inst: String,
+    out: std::path::PathBuf,
+    monitor: ZenohTruthMonitor,
+    plant: Reap,
+    /// This flight's endpoint.
+    ep: String,
+}
+
+/// The transport flags of a role on endpoint `ep` (`flag`: `--listen` or `--connect`).
+fn zenoh_flags(ep: &str, flag: &str) -> Vec<String> {
+    vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.to_string()]
+}
+
+impl KilledController {
+    fn fly(name: &str) -> Self {
+        let (inst, out) = (instance(name), scratch(name));
+        let ep = format!("tcp/127.0.0.1:{}", free_port());
+        let monitor = ZenohTruthMonitor::open(&inst, &ZenohOptions { connect: vec![ep.clone()], ..Default::default() })
+            .expect("zenoh truth monitor");
+        let plant = spawn_role("plant", &inst, &out, &zenoh_flags(&ep, "--listen"), &RT);
+        let mut ctrl = spawn_role("ctrl", &inst, &out, &zenoh_flags(&ep, "--connect"), &RT);
+        until(&monitor, LIMIT, "tick 700", |t| t.header.tick >= 700);
+        let mut c = ctrl.take();
+        signal(&c, libc::SIGKILL);
+        let _ = c.wait();
+        Self { inst, out, monitor, plant, ep }
     }
 }
 
 #[test]
 fn over_zenoh_a_killed_controller_is_noticed_and_a_restarted_one_takes_over() {
     let _g = serial();
-    let (inst, out) = (instance("zkill"), scratch("zkill"));
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let z = |flag: &str| vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
-    let rt = ["--set", "lockstep.pace=realtime", "--set", "sim.duration=3.0"];
-    let monitor = ZenohTruthMonitor::open(&inst, &ZenohOptions { connect: vec![ep.clone()], ..Default::default() })
-        .expect("zenoh truth monitor");
-    let mut plant = spawn_role("plant", &inst, &out, &z("--listen"), &rt);
-    let mut ctrl = spawn_role("ctrl", &inst, &out, &z("--connect"), &rt);
-    until(&monitor, LIMIT, "tick 700", |t| t.header.tick >= 700);
-    let mut c = ctrl.take();
-    signal(&c, libc::SIGKILL);
-    let _ = c.wait();
+    let KilledController { inst, out, monitor, mut plant, ep } = KilledController::fly("zkill");
     // The plant noticed (misses, then its liveliness subscriber saw the token go): failsafe.
     until(&monitor, LIMIT, "failsafe", |t| t.header.flags & FLAG_FAILSAFE != 0);
-    let mut ctrl2 = spawn_role("ctrl", &inst, &out, &z("--connect"), &rt);
+    let mut ctrl2 = spawn_role("ctrl", &inst, &out, &zenoh_flags(&ep, "--connect"), &RT);
     let p = wait_with_watchdog(plant.take(), LIMIT);
     let c2 = wait_with_watchdog(ctrl2.take(), LIMIT);
     assert!(p.status.success(), "plant: {}", String::from_utf8_lossy(&p.stderr));
     assert!(c2.status.success(), "new controller: {}", String::from_utf8_lossy(&c2.stderr));
-    let r = json(&out.join("plant.json"));
-    let n = |k: &str| r[k].as_u64().unwrap();
-    assert_eq!(r["ending"], "completed");
-    assert_eq!(n("ticks"), 3001);
-    assert_eq!(n("on_time") + n("deadline_misses"), 3001, "every tick accounted for");
-    assert!(n("failsafe_entries") >= 1 && n("failsafe_ticks") > 0, "{r}");
-    assert!(n("failsafe_exits") >= 1, "the new controller took over: {r}");
-    assert_eq!(n("controller_seen_dead"), 1, "the dead controller was noticed, once: {r}");
+    assert_a_second_controller_took_over(&out);
     assert_eq!(trace_rows(&out), 3001);
     let c = json(&out.join("ctrl.json"));
     assert!(c["answered"].as_u64().unwrap() > 100, "the second controller answered: {c}");
@@ -156,18 +188,7 @@ fn over_zenoh_a_killed_controller_is_noticed_and_a_restarted_one_takes_over() {
 #[test]
 fn over_zenoh_a_killed_controller_without_a_successor_ends_the_plant_as_peer_dead() {
     let _g = serial();
-    let (inst, out) = (instance("zalone"), scratch("zalone"));
-    let ep = format!("tcp/127.0.0.1:{}", free_port());
-    let z = |flag: &str| vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
-    let rt = ["--set", "lockstep.pace=realtime", "--set", "sim.duration=3.0"];
-    let monitor = ZenohTruthMonitor::open(&inst, &ZenohOptions { connect: vec![ep.clone()], ..Default::default() })
-        .expect("zenoh truth monitor");
-    let mut plant = spawn_role("plant", &inst, &out, &z("--listen"), &rt);
-    let mut ctrl = spawn_role("ctrl", &inst, &out, &z("--connect"), &rt);
-    until(&monitor, LIMIT, "tick 700", |t| t.header.tick >= 700);
-    let mut c = ctrl.take();
-    signal(&c, libc::SIGKILL);
-    let _ = c.wait();
+    let KilledController { out, mut plant, .. } = KilledController::fly("zalone");
     let p = wait_with_watchdog(plant.take(), LIMIT);
     let e = String::from_utf8_lossy(&p.stderr);
     assert_eq!(p.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "{e}");

@@ -230,6 +230,9 @@ struct FlyArgs {
     /// on a free port: the plant listens, the controller connects).
     #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_transport)]
     transport: common::transport::TransportKind,
+    /// Zenoh: a Zenoh config file (JSON5) both processes start from, e.g. for transport.unicast.lowlatency.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
 }
 
 fn parse_transport(s: &str) -> Result<common::transport::TransportKind, String> {
@@ -254,6 +257,7 @@ impl FlyArgs {
             report_every: None,
             live: self.live,
             transport: self.transport,
+            zenoh_config: self.zenoh_config,
         }
     }
 }

@@ -57,6 +57,8 @@ pub struct FlyOptions {
     pub live: live::LiveArgs,
     /// The transport of the two processes (Zenoh: over loopback on a free port).
     pub transport: common::transport::TransportKind,
+    /// Zenoh: the config file both processes start from (`--zenoh-config`).
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl FlyOptions {
@@ -70,6 +72,7 @@ impl FlyOptions {
             report_every: self.report_every,
             live: self.live.clone(),
             transport: self.transport,
+            zenoh_config: self.zenoh_config.clone(),
         }
     }
 }
@@ -91,11 +94,16 @@ pub struct RunOptions {
     pub live: live::LiveArgs,
     /// The transport of the two processes (Zenoh: over loopback on a free port).
     pub transport: common::transport::TransportKind,
+    /// Zenoh: the config file both processes start from (`--zenoh-config`).
+    pub zenoh_config: Option<PathBuf>,
 }
 
 /// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
 /// launcher picked and the controller connects to it.
-fn transport_flags(kind: common::transport::TransportKind) -> Result<(Vec<String>, Vec<String>)> {
+fn transport_flags(
+    kind: common::transport::TransportKind,
+    zenoh_config: Option<&Path>,
+) -> Result<(Vec<String>, Vec<String>)> {
     match kind {
         common::transport::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
         common::transport::TransportKind::Zenoh => {
@@ -104,7 +112,13 @@ fn transport_flags(kind: common::transport::TransportKind) -> Result<(Vec<String
                 .context("picking a free loopback port for zenoh")?
                 .port();
             let ep = format!("tcp/127.0.0.1:{port}");
-            let z = |flag: &str| vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
+            let z = |flag: &str| {
+                let mut v = vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
+                if let Some(f) = zenoh_config {
+                    v.extend(["--zenoh-config".to_string(), f.display().to_string()]);
+                }
+                v
+            };
             Ok((z("--listen"), z("--connect")))
         }
     }
@@ -851,7 +865,14 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     }
     check_zenoh_spin(cfg, o.transport)?;
     let live = o.live.start("quadstep", &instance, cfg)?;
-    let (plant_flags, ctrl_flags) = transport_flags(o.transport)?;
+    if o.zenoh_config.is_some() && o.transport != common::transport::TransportKind::Zenoh {
+        return Err(ExitError {
+            code: common::run::EXIT_CONFIG,
+            message: "--zenoh-config needs --transport zenoh".into(),
+        }
+        .into());
+    }
+    let (plant_flags, ctrl_flags) = transport_flags(o.transport, o.zenoh_config.as_deref())?;
     let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags)?;
     let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out, &plant_flags) {
         Ok(p) => p,

@@ -1080,6 +1080,14 @@ pub enum TransportArgError {
         /// The flag.
         flag: &'static str,
     },
+    /// `--zenoh-config FILE` that Zenoh cannot read as its config.
+    #[error("--zenoh-config {}: not a Zenoh config file (JSON5): {why}", path.display())]
+    ZenohConfig {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What Zenoh said.
+        why: String,
+    },
 }
 
 /// Parses `--transport`: iceoryx2 or zenoh, else an error listing both.
@@ -1111,6 +1119,10 @@ pub struct TransportArgs {
     /// Zenoh: find peers by multicast scouting too (off: only the endpoints given).
     #[arg(long)]
     pub scout: bool,
+    /// Zenoh: a Zenoh config file (JSON5) as the base, e.g. for TLS or `transport.unicast.lowlatency`
+    /// (default: the file of ZENOH_CONFIG, else Zenoh's defaults); the flags above are set over it.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
 }
 
 impl TransportArgs {
@@ -1123,6 +1135,7 @@ impl TransportArgs {
                     (!self.listen.is_empty(), "--listen"),
                     (!self.connect.is_empty(), "--connect"),
                     (self.scout, "--scout"),
+                    (self.zenoh_config.is_some(), "--zenoh-config"),
                 ] {
                     if given {
                         return Err(TransportArgError::NeedsZenoh { flag });
@@ -1136,7 +1149,12 @@ impl TransportArgs {
                     listen: self.listen.clone(),
                     connect: self.connect.clone(),
                     scout: self.scout,
+                    config_file: self.zenoh_config.clone(),
                 };
+                if let Some(path) = &o.config_file {
+                    crate::link::zenoh_link::check_config_file(path)
+                        .map_err(|why| TransportArgError::ZenohConfig { path: path.clone(), why })?;
+                }
                 if o.listen.is_empty() && o.connect.is_empty() {
                     match role {
                         Role::Plant => o.listen.push(format!("tcp/0.0.0.0:{port}")),
@@ -1162,6 +1180,9 @@ impl TransportArgs {
                 }
                 if o.scout {
                     v.push("--scout".to_string());
+                }
+                if let Some(f) = &o.config_file {
+                    v.extend(["--zenoh-config".to_string(), f.display().to_string()]);
                 }
                 v
             }

@@ -174,6 +174,10 @@ mod tests {
         }
         let mut plotted = 0;
         for (id, cfg) in configs.iter().filter(|(id, _)| id.starts_with("Plot!")) {
+            // The key Foxglove and Lichtblick read a panel's title from (a `title` is ignored: every
+            // plot header said just "Plot" in Lichtblick 1.10.8).
+            assert!(cfg["foxglovePanelTitle"].as_str().is_some_and(|t| !t.is_empty()), "{id}: no foxglovePanelTitle");
+            assert!(cfg.get("title").is_none(), "{id}: `title` is not read by the viewers");
             for p in cfg["paths"].as_array().unwrap() {
                 let path = p["value"].as_str().unwrap();
                 let (topic, field) = path.rsplit_once('.').unwrap();

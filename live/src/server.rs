@@ -11,6 +11,10 @@
 //!   overwritten) and hands at most `--live-rate` messages a second per topic to the server.
 //! - The SDK's server queues each viewer's messages in a bounded backlog and drops the oldest
 //!   when a viewer is slow or stalled ([`BACKLOG`]); `log` never waits on a socket.
+//! - Viewers connect to a front on the asked address, which relays each connection byte for byte
+//!   to the SDK's server on a loopback port ([`compat`]): the SDK 0.30 accepts only the
+//!   subprotocol names `foxglove.sdk.v1`/`v1.1`, and the front lets a viewer that offers the
+//!   specification's `foxglove.websocket.v1` (Lichtblick, Foxglove Studio 1.x) in under that name.
 //! - It drops SCHED_FIFO if it inherited it, and its allocations are counted apart
 //!   (`common::alloc_count::exclude_this_thread`), so the loop's allocation count is the loop's.
 
@@ -172,9 +176,17 @@ async fn serve(
             return;
         }
     };
+    // Viewers reach the SDK's server through the front (`compat`), which listens where asked.
+    let front = match tokio::net::TcpListener::bind(format!("{}:{}", opts.addr.host, opts.addr.port)).await {
+        Ok(l) => l,
+        Err(e) => {
+            let _ = ready.send(Err(LiveError::Listen(opts.addr.to_string(), e.to_string())));
+            return;
+        }
+    };
     let server = foxglove::WebSocketServer::new()
         .name(format!("quadstep {}", opts.instance))
-        .bind(opts.addr.host.clone(), opts.addr.port)
+        .bind("127.0.0.1", 0)
         .message_backlog_size(BACKLOG)
         .context(&ctx)
         .start()
@@ -186,10 +198,18 @@ async fn serve(
             return;
         }
     };
-    let addr = resolve(&opts.addr, server.port());
+    let inner = SocketAddr::new([127, 0, 0, 1].into(), server.port());
+    let addr = match front.local_addr() {
+        Ok(a) => resolve(&opts.addr, a.port()),
+        Err(e) => {
+            let _ = ready.send(Err(LiveError::Listen(opts.addr.to_string(), e.to_string())));
+            return;
+        }
+    };
     if ready.send(Ok(addr)).is_err() {
         return;
     }
+    let front = tokio::spawn(compat::serve(front, inner));
     let mut feed = Feed::new(&opts);
     let mut out = Vec::with_capacity(64);
     let publish = |out: &mut Vec<Message>| {
@@ -210,6 +230,7 @@ async fn serve(
     feed.finish(&mut out);
     publish(&mut out);
     let _ = server.stop();
+    front.abort();
 }
 
 fn resolve(asked: &LiveAddr, port: u16) -> SocketAddr {
@@ -342,5 +363,152 @@ mod tests {
         assert_eq!(lat.iter().map(|v| v["window_ticks"].as_u64().unwrap()).sum::<u64>(), 1000 - 3);
         assert_eq!(out.iter().filter(|m| m.topic == Topic::Tf).count(), 250);
         assert_eq!(out.iter().filter(|m| m.topic == Topic::Log).count(), 2, "a miss starts and ends");
+    }
+}
+
+/// The front viewers connect to: each connection is relayed to the SDK's server unchanged, but
+/// for the one header of the WebSocket upgrade that names the subprotocol.
+///
+/// The SDK 0.30 negotiates only `foxglove.sdk.v1` and `foxglove.sdk.v1.1`, the names it gives the
+/// message set of the specification's `foxglove.websocket.v1`, and answers a viewer offering only
+/// the latter with 400. Lichtblick 1.10 (and Foxglove Studio 1.x, through `@foxglove/ws-protocol`
+/// 0.7) offer only `foxglove.websocket.v1`; with that offer renamed, Lichtblick took all eight
+/// channels with no complaint about a schema or a field (README, "Seen in a real viewer").
+pub mod compat {
+    use std::net::SocketAddr;
+
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::net::{TcpListener, TcpStream};
+
+    /// The subprotocol of the Foxglove WebSocket specification (and of the viewers that speak it).
+    pub const SPEC: &str = "foxglove.websocket.v1";
+    /// The SDK's name for the same message set.
+    pub const SDK: &str = "foxglove.sdk.v1";
+    /// The longest upgrade request or answer read (a browser's is under 2 KiB).
+    const MAX_HEAD: usize = 16 * 1024;
+
+    /// Accepts viewers until the task is aborted; a relay that fails ends only its connection.
+    pub async fn serve(front: TcpListener, inner: SocketAddr) {
+        loop {
+            if let Ok((viewer, _)) = front.accept().await {
+                let _ = viewer.set_nodelay(true);
+                tokio::spawn(async move {
+                    let _ = relay(viewer, inner).await;
+                });
+            }
+        }
+    }
+
+    async fn relay(mut viewer: TcpStream, inner: SocketAddr) -> std::io::Result<()> {
+        let (head, rest) = read_head(&mut viewer).await?;
+        let (head, renamed) = rename_offer(&head);
+        let mut sdk = TcpStream::connect(inner).await?;
+        sdk.set_nodelay(true)?;
+        sdk.write_all(&head).await?;
+        sdk.write_all(&rest).await?;
+        let (answer, rest) = read_head(&mut sdk).await?;
+        let answer = if renamed { rename_answer(&answer) } else { answer };
+        viewer.write_all(&answer).await?;
+        viewer.write_all(&rest).await?;
+        tokio::io::copy_bidirectional(&mut viewer, &mut sdk).await?;
+        Ok(())
+    }
+
+    /// Reads an HTTP head (through the blank line); returns it and whatever came after it.
+    async fn read_head(s: &mut TcpStream) -> std::io::Result<(Vec<u8>, Vec<u8>)> {
+        let mut buf = Vec::with_capacity(2048);
+        let mut chunk = [0u8; 2048];
+        loop {
+            if let Some(end) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+                let rest = buf.split_off(end + 4);
+                return Ok((buf, rest));
+            }
+            if buf.len() > MAX_HEAD {
+                return Err(std::io::Error::new(std::io::ErrorKind::InvalidData, "HTTP head over 16 KiB"));
+            }
+            let n = s.read(&mut chunk).await?;
+            if n == 0 {
+                return Err(std::io::ErrorKind::UnexpectedEof.into());
+            }
+            buf.extend_from_slice(&chunk[..n]);
+        }
+    }
+
+    fn is_protocol_header(line: &str) -> Option<(&str, &str)> {
+        let (name, value) = line.split_once(':')?;
+        name.trim().eq_ignore_ascii_case("sec-websocket-protocol").then_some((name, value))
+    }
+
+    /// Renames an offer of [`SPEC`] to [`SDK`] when the viewer offers none of the SDK's names;
+    /// returns the request and whether it renamed. Any other request passes unchanged.
+    pub fn rename_offer(head: &[u8]) -> (Vec<u8>, bool) {
+        let Ok(text) = std::str::from_utf8(head) else { return (head.to_vec(), false) };
+        let offered: Vec<&str> =
+            text.split("\r\n").filter_map(is_protocol_header).flat_map(|(_, v)| v.split(',')).map(str::trim).collect();
+        if !offered.contains(&SPEC) || offered.iter().any(|p| p.starts_with("foxglove.sdk.")) {
+            return (head.to_vec(), false);
+        }
+        (rewrite(text, SPEC, SDK).into_bytes(), true)
+    }
+
+    /// Renames [`SDK`] in the server's answer back to [`SPEC`], the name the viewer offered.
+    pub fn rename_answer(head: &[u8]) -> Vec<u8> {
+        match std::str::from_utf8(head) {
+            Ok(text) => rewrite(text, SDK, SPEC).into_bytes(),
+            Err(_) => head.to_vec(),
+        }
+    }
+
+    /// `from` → `to` as a whole value in the subprotocol header lines only.
+    fn rewrite(text: &str, from: &str, to: &str) -> String {
+        text.split("\r\n")
+            .map(|line| match is_protocol_header(line) {
+                Some((name, value)) => {
+                    let values: Vec<&str> =
+                        value.split(',').map(str::trim).map(|v| if v == from { to } else { v }).collect();
+                    format!("{name}: {}", values.join(", "))
+                }
+                None => line.to_string(),
+            })
+            .collect::<Vec<_>>()
+            .join("\r\n")
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        const OFFER: &str =
+            "GET / HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nSec-WebSocket-Protocol: foxglove.websocket.v1\r\n\r\n";
+
+        #[test]
+        fn a_spec_only_offer_is_renamed_and_the_answer_renamed_back() {
+            let (req, renamed) = rename_offer(OFFER.as_bytes());
+            assert!(renamed);
+            assert_eq!(
+                String::from_utf8(req).unwrap(),
+                OFFER.replace("foxglove.websocket.v1", "foxglove.sdk.v1"),
+                "only the header's value changes"
+            );
+            let answer = "HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.sdk.v1\r\n\r\n";
+            assert_eq!(
+                String::from_utf8(rename_answer(answer.as_bytes())).unwrap(),
+                "HTTP/1.1 101 Switching Protocols\r\nsec-websocket-protocol: foxglove.websocket.v1\r\n\r\n"
+            );
+        }
+
+        #[test]
+        fn an_offer_the_sdk_takes_or_no_offer_passes_unchanged() {
+            for head in [
+                OFFER.replace("foxglove.websocket.v1", "foxglove.sdk.v1, foxglove.websocket.v1"),
+                OFFER.replace("foxglove.websocket.v1", "foxglove.sdk.v1.1"),
+                OFFER.replace("Sec-WebSocket-Protocol: foxglove.websocket.v1\r\n", ""),
+                OFFER.replace("foxglove.websocket.v1", "foxglove.websocket.v10"),
+            ] {
+                let (req, renamed) = rename_offer(head.as_bytes());
+                assert!(!renamed, "{head}");
+                assert_eq!(req, head.as_bytes());
+            }
+        }
     }
 }

@@ -4,7 +4,8 @@
 //!
 //! Variants: `shm_limit` (a raw shared page, the physical limit), `iceoryx2_pingpong`
 //! (the bare transport), `lockstep_spin`/`lockstep_block` (the real launcher at free pace),
-//! `lockstep_uds`/`lockstep_udp` (the same tick over sockets), `lockstep_zenoh` (the launcher over
+//! `lockstep_uds`/`lockstep_udp` (the same tick over sockets), `lockstep_zenoh` and
+//! `lockstep_zenoh_lowlatency` (the launcher over
 //! Zenoh on loopback), and at the 1 kHz real-time
 //! pace the plant's wake-up lateness, a cyclictest-style loop and the round trip.
 
@@ -314,8 +315,19 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     own(&mut m, "lockstep_udp", "full tick over UDP 127.0.0.1, blocking", &udp.round_trip, udp.allocations)?;
     // The real launcher over Zenoh (TCP on loopback), both sides blocking on the channel Zenoh's
     // callback fills. Its loop allocations are the loop thread's, all inside Zenoh's `put`.
-    let zen = {
-        let name = "lockstep_zenoh";
+    // The same with Zenoh's low-latency unicast transport (no TX queue, batching or QoS: `put`
+    // writes the socket on the loop's thread), set by a Zenoh config file as a user would.
+    let lowlatency = out.join("zenoh-lowlatency.json5");
+    std::fs::write(&lowlatency, "{ transport: { unicast: { lowlatency: true, qos: { enabled: false } } } }\n")
+        .with_context(|| format!("writing {}", lowlatency.display()))?;
+    for (name, what, file) in [
+        ("lockstep_zenoh", "full tick over Zenoh (TCP 127.0.0.1), blocking", None),
+        (
+            "lockstep_zenoh_lowlatency",
+            "the same, Zenoh's transport.unicast.lowlatency (--zenoh-config)",
+            Some(lowlatency.clone()),
+        ),
+    ] {
         progress(name);
         let o = FlyOptions {
             pace: Some(Pace::Free),
@@ -324,19 +336,14 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
             out: Some(out.join(name)),
             sets: no_fifo(),
             transport: common::transport::TransportKind::Zenoh,
+            zenoh_config: file,
             ..Default::default()
         };
         let r = child::with_all_cpus(|| fly(&o)).with_context(|| format!("{name}: quadstep fly --transport zenoh"))?;
         check_exit(name, &r)?;
-        r
-    };
-    copy_hgrm(&zen.out.join("round_trip.hgrm"), &hg("lockstep_zenoh"))?;
-    m.push(Measured {
-        name: "lockstep_zenoh",
-        what: "full tick over Zenoh (TCP 127.0.0.1), blocking",
-        p: zen.latency_ns.round_trip,
-        allocs: Some(zen.plant.allocations_in_loop),
-    });
+        copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(name))?;
+        m.push(Measured { name, what, p: r.latency_ns.round_trip, allocs: Some(r.plant.allocations_in_loop) });
+    }
 
     progress("in-process throughput");
     let (ip_ticks, ip_ns) = micro::in_process(&cfg)?;
@@ -498,12 +505,17 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
         measured: format!("UDP {:.2} us = {:.1}x spin", us(udp), udp / spin),
         met: udp >= 30.0 * spin,
     });
-    let zen = p50("lockstep_zenoh");
-    t.push(Target {
-        target: "lockstep zenoh p50 <= 1.5 x UDP lockstep p50",
-        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(zen), us(udp), zen / udp),
-        met: zen <= 1.5 * udp,
-    });
+    for (name, target) in [
+        ("lockstep_zenoh", "lockstep zenoh p50 <= 1.5 x UDP lockstep p50"),
+        ("lockstep_zenoh_lowlatency", "lockstep zenoh (lowlatency) p50 <= 1.5 x UDP lockstep p50"),
+    ] {
+        let zen = p50(name);
+        t.push(Target {
+            target,
+            measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(zen), us(udp), zen / udp),
+            met: zen <= 1.5 * udp,
+        });
+    }
     let (b50, u50, b99, u99) = (p50("lockstep_block"), p50("lockstep_uds"), p99("lockstep_block"), p99("lockstep_uds"));
     t.push(Target {
         target: "lockstep block no worse than UDS (p50 and p99)",

@@ -58,6 +58,8 @@ pub struct ZenohOptions {
     pub connect: Vec<String>,
     /// Multicast scouting on (off by default: only the endpoints given are used).
     pub scout: bool,
+    /// A Zenoh config file (JSON5) as the base (`--zenoh-config`; else `ZENOH_CONFIG`, else Zenoh's defaults).
+    pub config_file: Option<std::path::PathBuf>,
 }
 
 /// Checks one endpoint as Zenoh parses it (`tcp/HOST:PORT`); the error says what is wrong.
@@ -70,17 +72,26 @@ pub fn check_endpoint(s: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// Checks that Zenoh reads `path` as its config file (JSON5); the error is Zenoh's.
+pub fn check_config_file(path: &std::path::Path) -> Result<(), String> {
+    zenoh::Config::from_file(path).map(drop).map_err(|e| e.to_string())
+}
+
 impl ZenohOptions {
-    /// The Zenoh config: the file of `ZENOH_CONFIG` if set (else Zenoh's defaults), then peer mode, these
-    /// endpoints, scouting as asked, fast reconnection.
+    /// The Zenoh config: the file of `--zenoh-config` or `ZENOH_CONFIG` if given (else Zenoh's defaults),
+    /// then peer mode, these endpoints, scouting as asked, fast reconnection.
     pub fn config(&self) -> Result<zenoh::Config, TransportError> {
-        // A Zenoh config file of the user's (Zenoh's own `ZENOH_CONFIG`, JSON5) is the base: TLS,
+        // A Zenoh config file of the user's (JSON5, as Zenoh's own tools take it) is the base: TLS,
         // timeouts, `transport/unicast/lowlatency` and the rest of Zenoh's settings. What follows
         // (mode, endpoints, scouting, retry) is set over it from our flags.
-        let mut c = match std::env::var_os(zenoh::Config::DEFAULT_CONFIG_PATH_ENV) {
+        let file = self
+            .config_file
+            .clone()
+            .or_else(|| std::env::var_os(zenoh::Config::DEFAULT_CONFIG_PATH_ENV).map(Into::into));
+        let mut c = match file {
             Some(path) => zenoh::Config::from_file(&path).map_err(|e| TransportError::Zenoh {
-                what: "read the config file of ZENOH_CONFIG",
-                key: std::path::Path::new(&path).display().to_string(),
+                what: "read the Zenoh config file (--zenoh-config or ZENOH_CONFIG)",
+                key: path.display().to_string(),
                 source: e,
             })?,
             None => zenoh::Config::default(),
