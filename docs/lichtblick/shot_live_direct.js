@@ -1,6 +1,6 @@
 // Lichtblick connected DIRECTLY (no subproto_proxy.py) to a live `quadstep fly --live` (Foxglove WebSocket),
 // layout imported; saves the Problems tab text (-problems.txt) while the flight runs.
-// usage: node shot_live.js WS_URL OUT_PNG [WAIT_S] [LAYOUT_JSON]
+// usage: node shot_live_direct.js WS_URL OUT_PNG [WAIT_S] [LAYOUT_JSON]
 const fs = require("fs");
 const { launch, stubFilePicker, importLayoutViaMenu, collectPanelErrors } = require("./lib");
 const APP = process.env.APP ?? "http://127.0.0.1:8080/";

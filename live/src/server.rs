@@ -390,11 +390,15 @@ pub mod compat {
     /// Accepts viewers until the task is aborted; a relay that fails ends only its connection.
     pub async fn serve(front: TcpListener, inner: SocketAddr) {
         loop {
-            if let Ok((viewer, _)) = front.accept().await {
-                let _ = viewer.set_nodelay(true);
-                tokio::spawn(async move {
-                    let _ = relay(viewer, inner).await;
-                });
+            match front.accept().await {
+                Ok((viewer, _)) => {
+                    let _ = viewer.set_nodelay(true);
+                    tokio::spawn(async move {
+                        let _ = relay(viewer, inner).await;
+                    });
+                }
+                // Out of descriptors, say: try again later rather than spin on the error.
+                Err(_) => tokio::time::sleep(std::time::Duration::from_millis(50)).await,
             }
         }
     }
