@@ -98,7 +98,9 @@ fn a_controller_of_protocol_v1_fails_r1_with_both_versions_named() {
 fn built_example() -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
     let o = Command::new(env!("CARGO"))
-        .args(["build", "--release", "-p", "ctrl-proc", "--example", "pd"])
+        // `--workspace`: the features of the suite's own build, which has built the example already
+        // (`-p ctrl-proc` alone resolves other features and rebuilt the dependencies: 256 s of CI).
+        .args(["build", "--release", "--workspace", "--example", "pd"])
         .current_dir(&root)
         .output()
         .unwrap();
