@@ -388,7 +388,7 @@ fn free_pace_flights_repeat_frame_for_frame_and_hostile_commands_change_none() {
 fn sigterm_ends_with_motor_stop_frames_and_steps_respect_the_rate_limit() {
     let _g = serial();
     let (inst, out) = (instance("esc-term"), scratch("esc-term"));
-    let toml = write_esc_toml(&out, "[esc]\nmax_step = 0.02\n");
+    let toml = write_esc_toml(&out, "[esc]\nprotocol = \"dshot600\"\nmax_step = 0.02\n");
     let pty = Pty::open();
     let mut truth = Truths::open(&inst);
     let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=120"]].concat());
@@ -471,7 +471,7 @@ fn a_killed_controller_leads_to_motor_stop_at_the_tick_it_was_waiting_for() {
 fn a_stopped_controller_holds_a_free_pace_bridge_without_a_miss() {
     let _g = serial();
     let (inst, out) = (instance("esc-hold"), scratch("esc-hold"));
-    let toml = write_esc_toml(&out, "[esc]\narm_ms = 100\n");
+    let toml = write_esc_toml(&out, "[esc]\nprotocol = \"dshot600\"\narm_ms = 100\n");
     let pty = Pty::open();
     let mut truth = Truths::open(&inst);
     let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=120"]].concat());
@@ -512,7 +512,7 @@ fn a_stopped_controller_holds_a_free_pace_bridge_without_a_miss() {
 fn a_controller_whose_every_answer_is_refused_ends_a_free_pace_run_with_motor_stop() {
     let _g = serial();
     let (inst, out) = (instance("esc-rpm"), scratch("esc-rpm"));
-    let toml = write_esc_toml(&out, "[esc]\narm_ms = 20\nstop_frames = 5\n");
+    let toml = write_esc_toml(&out, "[esc]\nprotocol = \"dshot600\"\narm_ms = 20\nstop_frames = 5\n");
     let pty = Pty::open();
     let extra = [&FREE[..], &["--set", "lockstep.startup_timeout_ms=3000"]].concat();
     let b = bridge(&inst, &out, &pty, &toml, &extra);
@@ -542,7 +542,7 @@ fn a_controller_whose_every_answer_is_refused_ends_a_free_pace_run_with_motor_st
 fn consecutive_misses_disarm_for_good_even_when_the_controller_comes_back() {
     let _g = serial();
     let (inst, out) = (instance("esc-stop"), scratch("esc-stop"));
-    let toml = write_esc_toml(&out, "[esc]\narm_ms = 200\n");
+    let toml = write_esc_toml(&out, "[esc]\nprotocol = \"dshot600\"\narm_ms = 200\n");
     let pty = Pty::open();
     let b = bridge(&inst, &out, &pty, &toml, &["--set", "sim.duration=60", "--set", "failsafe.after_misses=20"]);
     let flight = Flight::start(b, ctrl(&inst, &out, &[]));
@@ -609,7 +609,7 @@ fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
     let o = run(f, LIMIT);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (inst, out) = (instance("esc-replay"), scratch("esc-replay"));
-    let toml = write_esc_toml(&out, "[esc]\nprotocol = \"msp\"\narm_ms = 100\n");
+    let toml = write_esc_toml(&out, "[esc]\nprotocol = \"pwm\"\narm_ms = 100\n");
     let pty = Pty::open();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_quadstep-esc-under-test"));
     cmd.args(["--instance", &inst, "--serial", &pty.slave, "--baud", "1000000", "--source", "replay", "--replay"]);
@@ -622,7 +622,7 @@ fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
     let r = json(&out.join("esc.json"));
     assert_eq!(r["source"], "replay");
     assert_eq!(r["ending"], "completed");
-    assert_eq!(assert_free_pace_accounting(&r, 100, 50, 22), 800, "the replay's 800 rows, one per tick");
+    assert_eq!(assert_free_pace_accounting(&r, 100, 50, 11), 800, "the replay's 800 rows, one per tick");
     assert_eq!(json(&out.join("ctrl.json"))["answered"], 800);
     // The replay gives the controller the very samples of the recorded run (plant_record.bin), in
     // order, so the unchanged controller answers every one with the recorded command, bit for bit.
@@ -645,10 +645,10 @@ fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
         assert!(row.fresh, "{row:?}");
         assert_eq!(row.omega, [c.omega1, c.omega2], "tick {k}: the bridge got another command than recorded");
     }
-    let frames = frames_match_rows(&bytes, &rows, Protocol::Msp);
-    assert_eq!(bytes.len(), 22 * frames.len());
-    assert!(frames[..100].iter().all(|f| *f == [1000, 1000]), "MSP arming frames at 1000");
-    assert!(frames.iter().all(|f| f.iter().all(|v| (1000..=2000).contains(v))));
+    let frames = frames_match_rows(&bytes, &rows, Protocol::Pwm);
+    assert_eq!(bytes.len(), 11 * frames.len());
+    assert!(frames[..100].iter().all(|f| *f == [1_000_000, 1_000_000]), "PWM arming frames at 1000 µs");
+    assert!(frames.iter().all(|f| f.iter().all(|v| (1_000_000..=2_000_000).contains(v))));
 }
 
 #[test]
@@ -665,7 +665,7 @@ fn bad_esc_config_serial_and_baud_are_refused_by_name() {
         ),
         ("[esc]\narm_mss = 3\n", "115200", 2, &["arm_mss"]),
         ("[esc]\nmax_step = 2.0\n", "115200", 2, &["esc.max_step", "(0, 1]"]),
-        ("[esc]\nprotocol = \"msp\"\n", "115200", 2, &["--baud 115200", "msp", "22000"]),
+        ("[esc]\nprotocol = \"dshot600\"\n", "57600", 2, &["--baud 57600", "dshot600", "7000"]),
         ("", "12345", 2, &["--baud 12345", "115200"]),
     ];
     for (body, baud, code, needles) in cases {

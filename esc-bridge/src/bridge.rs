@@ -34,10 +34,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::calibration::Calibration;
 use crate::config::EscConfig;
-use crate::encoding::{Motor, MOTORS};
+use crate::encoding::{Encoder, Motor, Msp, MOTORS};
+use crate::flight_controller::{LineEvents, MspCounts, MspFailure, MspLine};
 use crate::safety::{DisarmReason, EscWriter, Phase, Safety};
 use crate::serial::ByteSink;
 use crate::source::SensorSource;
+use common::rt::{now_ns, LatencyHistogram};
 
 /// How a bridge run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,8 +53,10 @@ pub enum EscEnding {
     PeerDead,
     /// The controller said it stops.
     PeerStopped,
-    /// Writing to the serial line failed.
+    /// Writing to or reading from the line failed, or the flight controller closed it.
     SerialError,
+    /// The flight controller stopped answering for `esc.msp.timeout_ms`.
+    DeviceSilent,
     /// iceoryx2 failed mid-run (`transport_error` says how); motors stopped, everything recorded written.
     TransportFailed,
     /// Free pace: the controller answered, but no command was valid for
@@ -74,6 +78,20 @@ impl EscEnding {
         }
     }
 
+    /// What a person reads: how the run ended.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Completed => "completed",
+            Self::Signal => "stopped by a signal",
+            Self::PeerDead => "the controller died",
+            Self::PeerStopped => "the controller stopped",
+            Self::SerialError => "the line failed",
+            Self::DeviceSilent => "the flight controller stopped answering",
+            Self::TransportFailed => "the transport failed",
+            Self::CommandsRejected => "every command rejected",
+        }
+    }
+
     /// The process exit code (the plant's codes; a serial or transport failure is 1).
     pub fn exit_code(self) -> u8 {
         match self {
@@ -81,7 +99,7 @@ impl EscEnding {
             Self::Signal => EXIT_SIGNAL,
             Self::PeerDead => EXIT_PEER_DEAD,
             Self::PeerStopped => EXIT_PEER_STOPPED,
-            Self::SerialError | Self::TransportFailed | Self::CommandsRejected => EXIT_OTHER,
+            Self::SerialError | Self::DeviceSilent | Self::TransportFailed | Self::CommandsRejected => EXIT_OTHER,
         }
     }
 }
@@ -108,11 +126,12 @@ pub struct BridgeOptions {
     pub transport: common::transport::Transport,
 }
 
-/// One frame on the wire, as recorded.
+/// One row of `esc.csv`: a tick, an arming period or a final motor stop, and the frame it wrote.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EscRow {
-    /// Frame index on the line (0 = first arming frame).
-    pub frame: u64,
+    /// Frame index on the line (0 = first arming frame); `None`: nothing written (MSP: the
+    /// window was full, the values wait or were superseded).
+    pub frame: Option<u64>,
     /// Tick k, or `None` for arming and final motor-stop frames.
     pub tick: Option<u64>,
     /// Safety phase when the frame was made (`None`: a final motor-stop frame).
@@ -123,31 +142,69 @@ pub struct EscRow {
     pub omega: [f64; MOTORS],
     /// Throttle fraction sent (NaN: motor stop).
     pub throttle: [f64; MOTORS],
-    /// Protocol values sent.
+    /// Protocol values of this row's motor commands (MSP: what was offered).
     pub value: [u32; MOTORS],
+    /// MSP: whether this row's frame was acknowledged; `None` for the framings nothing answers.
+    pub acked: Option<bool>,
+    /// MSP: motor values read back (`MSP_MOTOR`) in this row.
+    pub readback: Option<[u16; MOTORS]>,
+    /// Rotor speeds the sensor source flew on after this row (rad/s): MSP: what the firmware
+    /// said it drives; the framings: what was written.
+    pub applied: [f64; MOTORS],
 }
 
 /// The CSV header of `esc.csv`.
-pub const ESC_CSV_HEADER: &str = "frame,tick,phase,fresh,omega1,omega2,throttle1,throttle2,value1,value2";
+pub const ESC_CSV_HEADER: &str =
+    "frame,tick,phase,fresh,omega1,omega2,throttle1,throttle2,value1,value2,acked,readback1,readback2,applied1,applied2";
 
 impl EscRow {
-    /// One CSV line (empty tick for arming and final frames).
+    /// One CSV line (empty tick for arming and final frames, empty frame when none was written).
     pub fn write_csv(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
-        let tick = self.tick.map_or(String::new(), |k| k.to_string());
+        let opt = |v: Option<u64>| v.map_or(String::new(), |k| k.to_string());
         let phase = self.phase.map_or("stop", Phase::name);
+        let acked = self.acked.map_or("", |a| if a { "1" } else { "0" });
+        let (r1, r2) = self.readback.map_or((String::new(), String::new()), |r| (r[0].to_string(), r[1].to_string()));
         writeln!(
             out,
-            "{},{tick},{phase},{},{},{},{},{},{},{}",
-            self.frame,
+            "{},{},{phase},{},{},{},{},{},{},{},{acked},{r1},{r2},{},{}",
+            opt(self.frame),
+            opt(self.tick),
             self.fresh as u8,
             self.omega[0],
             self.omega[1],
             self.throttle[0],
             self.throttle[1],
             self.value[0],
-            self.value[1]
+            self.value[1],
+            self.applied[0],
+            self.applied[1]
         )
     }
+}
+
+/// What the flight controller took, for `esc.json` (MSP only).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MspReport {
+    /// The framing (1 or 2).
+    pub version: u8,
+    /// Requests outstanding at most.
+    pub window: usize,
+    /// Ticks whose motor values were offered to the line.
+    pub offered: u64,
+    /// Offers per second of the run's wall time (the sending rate).
+    pub sending_rate_hz: f64,
+    /// Acknowledged `MSP_SET_MOTOR` per second of the run's wall time: the rate at which the
+    /// motors were really updated.
+    pub effective_rate_hz: f64,
+    /// Wall time from the first tick to the last (s).
+    pub wall_s: f64,
+    /// What the flight controller did with the requests.
+    #[serde(flatten)]
+    pub counts: MspCounts,
+    /// `MSP_SET_MOTOR` written → acknowledgement seen (ns; tick resolution: the line is looked at once a tick).
+    pub ack_round_trip: Percentiles,
+    /// Whether the final motor stop was acknowledged.
+    pub stop_acknowledged: bool,
 }
 
 /// What the bridge reports (`esc.json`).
@@ -159,6 +216,18 @@ pub struct EscResult {
     pub pace: Pace,
     /// Protocol name.
     pub protocol: String,
+    /// The line: a device path or `tcp:HOST:PORT`.
+    #[serde(default)]
+    pub endpoint: String,
+    /// What the line is (a flight controller that answers, or a framing for your own MCU).
+    #[serde(default)]
+    pub line: String,
+    /// What the flight controller said at start-up (MSP).
+    #[serde(default)]
+    pub board: Option<crate::board::BoardInfo>,
+    /// MSP: what the flight controller took.
+    #[serde(default)]
+    pub msp: Option<MspReport>,
     /// Sensor source name.
     pub source: String,
     /// Ticks run.
@@ -171,7 +240,7 @@ pub struct EscResult {
     pub stale_commands: u64,
     /// Commands refused, by reason.
     pub rejected: Rejections,
-    /// Frames written (arming + ticks + final motor stop).
+    /// Frames written (arming + ticks + final motor stop; MSP: every request).
     pub frames: u64,
     /// Bytes written.
     pub bytes: u64,
@@ -183,7 +252,7 @@ pub struct EscResult {
     pub disarmed_at_tick: Option<u64>,
     /// Why it disarmed.
     pub disarm_reason: Option<DisarmReason>,
-    /// Motor-stop frames at the end.
+    /// Motor-stop frames at the end (the framings; MSP sends one and waits for its acknowledgement).
     pub stop_frames: u32,
     /// Liveness checks that found the controller not alive (once per controller).
     pub controller_seen_dead: u64,
@@ -208,14 +277,19 @@ pub struct EscResult {
 pub struct BridgeRun {
     /// Counts and latencies.
     pub result: EscResult,
-    /// One row per frame.
+    /// One row per arming period, tick and final stop frame.
     pub rows: Vec<EscRow>,
+    /// MSP: the acknowledgement round trips.
+    pub ack_rtt: Option<LatencyHistogram>,
 }
 
 impl BridgeRun {
-    /// Writes `esc.json` and `esc.csv` into `dir`.
+    /// Writes `esc.json`, `esc.csv` and (MSP) `esc_ack.hgrm` into `dir`.
     pub fn write_outputs(&self, dir: &Path) -> std::io::Result<()> {
         common::run::write_json(&dir.join("esc.json"), &self.result)?;
+        if let Some(h) = &self.ack_rtt {
+            h.write_hgrm(&dir.join("esc_ack.hgrm"))?;
+        }
         let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join("esc.csv"))?);
         use std::io::Write;
         writeln!(w, "{ESC_CSV_HEADER}")?;
@@ -226,23 +300,29 @@ impl BridgeRun {
     }
 }
 
-/// What the bridge adds to a tick's record: the frame it wrote.
+/// What the bridge adds to a tick's record: the frame it wrote, and what the line said.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EscFrame {
-    /// Frame index on the line.
-    pub frame: u64,
+    /// Frame index on the line (`None`: nothing written this tick).
+    pub frame: Option<u64>,
     /// Safety phase when the frame was made.
     pub phase: Option<Phase>,
     /// Commanded (or held) Ω₁, Ω₂ (rad/s); NaN before the first command.
     pub omega: [f64; MOTORS],
     /// Throttle fraction sent (NaN: motor stop).
     pub throttle: [f64; MOTORS],
-    /// Protocol values sent.
+    /// Protocol values of the motor commands.
     pub value: [u32; MOTORS],
+    /// MSP: the frame acknowledged during this tick.
+    pub acked: Option<u64>,
+    /// MSP: motor values read back during this tick.
+    pub readback: Option<[u16; MOTORS]>,
+    /// Rotor speeds the source flew on (rad/s).
+    pub applied: [f64; MOTORS],
 }
 
 impl EscRow {
-    /// The row of a tick's frame.
+    /// The row of a tick's frame (`acked` is filled in once the run is over).
     pub fn of_tick(r: &TickRecord<EscFrame>) -> Self {
         let f = &r.vehicle;
         Self {
@@ -253,25 +333,74 @@ impl EscRow {
             omega: f.omega,
             throttle: f.throttle,
             value: f.value,
+            acked: None,
+            readback: f.readback,
+            applied: f.applied,
         }
     }
 }
 
 /// Why the ESC line failed.
 #[derive(Debug, thiserror::Error)]
-#[error("serial write failed {when}")]
+#[error("the line failed {when}")]
 pub struct SerialFailed {
     /// While arming, mid-run or at motor stop.
     when: &'static str,
-    /// The system's error.
+    /// The system's error, or the flight controller's silence.
     #[source]
-    source: std::io::Error,
+    source: MspFailure,
+}
+
+impl SerialFailed {
+    fn io(when: &'static str, e: std::io::Error) -> Self {
+        Self { when, source: MspFailure::Line(e) }
+    }
+}
+
+/// The line the frames go on: written only (the 'D'/'P' framings for your own MCU), or
+/// request and answer with a flight controller (MSP).
+pub enum EscOut<S: ByteSink> {
+    /// Fire and forget: one frame per tick, nothing answers.
+    Framed(EscWriter<S>),
+    /// MSP: flow-controlled, acknowledged, read back.
+    Msp {
+        /// The line.
+        line: MspLine<S>,
+        /// The throttle range.
+        enc: Msp,
+        /// Offer every this many ticks.
+        send_every: u32,
+    },
+}
+
+impl<S: ByteSink> EscOut<S> {
+    /// Frames written.
+    pub fn frames(&self) -> u64 {
+        match self {
+            Self::Framed(w) => w.frames,
+            Self::Msp { line, .. } => line.frames,
+        }
+    }
+    /// Bytes written.
+    pub fn bytes(&self) -> u64 {
+        match self {
+            Self::Framed(w) => w.bytes,
+            Self::Msp { line, .. } => line.bytes,
+        }
+    }
+    /// The encoder (protocol values).
+    pub fn encoder(&self) -> &dyn Encoder {
+        match self {
+            Self::Framed(w) => w.encoder(),
+            Self::Msp { enc, .. } => enc,
+        }
+    }
 }
 
 /// The ESC line as a vehicle: the source of samples, the calibration, the safety state and the writer.
 pub struct EscVehicle<'a, S: ByteSink> {
     source: &'a mut dyn SensorSource,
-    writer: EscWriter<S>,
+    out: EscOut<S>,
     cal: &'a Calibration,
     safety: Safety,
     act: Actuator,
@@ -281,7 +410,14 @@ pub struct EscVehicle<'a, S: ByteSink> {
     stop_rows: Vec<EscRow>,
     disarm: Option<(u64, DisarmReason)>,
     first_throttle: Option<u64>,
+    /// MSP: arming frames acknowledged.
+    arm_acked: Vec<u64>,
     serial_failed: bool,
+    silent: bool,
+    offered: u64,
+    first_tick_ns: Option<u64>,
+    last_tick_ns: u64,
+    stop_acked: bool,
 }
 
 const NAN2: [f64; MOTORS] = [f64::NAN; MOTORS];
@@ -293,12 +429,12 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
         esc: &EscConfig,
         cal: &'a Calibration,
         source: &'a mut dyn SensorSource,
-        writer: EscWriter<S>,
+        out: EscOut<S>,
     ) -> Self {
         let arm_frames = esc.arm_frames(cfg.sim.h);
         Self {
             source,
-            writer,
+            out,
             cal,
             safety: Safety::new(arm_frames, esc.max_step),
             act: Actuator::new(&cfg.plant),
@@ -307,8 +443,48 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             stop_rows: Vec::with_capacity(esc.stop_frames as usize),
             disarm: None,
             first_throttle: None,
+            arm_acked: Vec::with_capacity(arm_frames as usize + 1),
             serial_failed: false,
+            silent: false,
+            offered: 0,
+            first_tick_ns: None,
+            last_tick_ns: 0,
+            stop_acked: false,
         }
+    }
+
+    fn line_failed(&mut self, when: &'static str, e: MspFailure) -> SerialFailed {
+        self.serial_failed = true;
+        self.silent = matches!(e, MspFailure::Silent { .. });
+        SerialFailed { when, source: e }
+    }
+
+    /// The rotor speed a protocol value stands for: 0 for a stopped motor, else the inverse calibration.
+    fn omega_of_value(&self, v: u32) -> f64 {
+        match &self.out {
+            EscOut::Msp { enc, .. } if v > enc.lo as u32 => {
+                self.cal.omega((v - enc.lo as u32) as f64 / (enc.hi - enc.lo) as f64)
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// MSP: looks at the line and offers `value` (when `offer`); what the device drives now.
+    #[inline]
+    fn msp_step(&mut self, value: [u32; MOTORS], offer: bool) -> Result<(LineEvents, [f64; MOTORS]), MspFailure> {
+        let EscOut::Msp { line, .. } = &mut self.out else {
+            return Ok((LineEvents::default(), [0.0; MOTORS]));
+        };
+        let now = now_ns();
+        let mut ev = line.poll(now)?;
+        ev = ev.merge(if offer {
+            line.offer([value[0] as u16, value[1] as u16], now)?
+        } else {
+            line.flush(now)?
+        });
+        let device = line.device();
+        let applied = device.map_or([0.0; MOTORS], |d| [self.omega_of_value(d[0] as u32), self.omega_of_value(d[1] as u32)]);
+        Ok((ev, applied))
     }
 
     fn disarm(&mut self, k: u64, why: DisarmReason) {
@@ -316,31 +492,83 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
         self.safety.disarm();
     }
 
-    /// The frame of one tick, written: what the ESCs were told, as rotor speeds the source feels
-    /// (the inverse calibration, 0 for a stopped motor).
+    /// The frame of one tick, written: what the ESCs were told, and the rotor speeds the source
+    /// feels (the framings: the inverse calibration of what was written, 0 for a stopped motor;
+    /// MSP: of what the flight controller said it drives).
     #[inline]
-    fn write_tick(&mut self, held: [f64; MOTORS]) -> Result<(EscFrame, [f64; MOTORS]), SerialFailed> {
+    fn write_tick(&mut self, k: u64, held: [f64; MOTORS]) -> Result<EscFrame, SerialFailed> {
         let phase = self.safety.phase();
         let target = [self.cal.throttle(held[0]), self.cal.throttle(held[1])];
         // No throttle before the first valid command, armed or not.
         let m = if held[0].is_nan() { [Motor::Stop; MOTORS] } else { self.safety.output(target) };
-        let value = self.writer.send(m).map_err(|source| {
-            self.serial_failed = true;
-            SerialFailed { when: "mid-run", source }
-        })?;
-        let frame = self.writer.frames - 1;
-        if self.first_throttle.is_none() && matches!(m[0], Motor::Throttle(_)) {
-            self.first_throttle = Some(frame);
-        }
         let throttle = m.map(|x| match x {
             Motor::Throttle(f) => f,
             Motor::Stop => f64::NAN,
         });
-        let applied = m.map(|x| match x {
-            Motor::Throttle(f) => self.cal.omega(f),
-            Motor::Stop => 0.0,
-        });
-        Ok((EscFrame { frame, phase: Some(phase), omega: held, throttle, value }, applied))
+        let is_throttle = matches!(m[0], Motor::Throttle(_));
+        let mut f = EscFrame { phase: Some(phase), omega: held, throttle, ..Default::default() };
+        match &mut self.out {
+            EscOut::Framed(w) => {
+                f.value = w.send(m).map_err(|e| {
+                    self.serial_failed = true;
+                    SerialFailed::io("mid-run", e)
+                })?;
+                f.frame = Some(w.frames - 1);
+                f.applied = m.map(|x| match x {
+                    Motor::Throttle(t) => self.cal.omega(t),
+                    Motor::Stop => 0.0,
+                });
+            }
+            EscOut::Msp { enc, send_every, .. } => {
+                f.value = [enc.value(m[0]), enc.value(m[1])];
+                let offer = k % *send_every as u64 == 0;
+                self.offered += offer as u64;
+                let (ev, applied) = self.msp_step(f.value, offer).map_err(|e| self.line_failed("mid-run", e))?;
+                f.frame = ev.wrote;
+                f.acked = ev.acked;
+                f.readback = ev.readback;
+                f.applied = applied;
+            }
+        }
+        if self.first_throttle.is_none() && is_throttle {
+            self.first_throttle = f.frame;
+        }
+        Ok(f)
+    }
+
+    /// The row of one arming period (MSP: offered through the window like a tick).
+    fn arming_row(&mut self, i: u64) -> Result<EscRow, SerialFailed> {
+        let m = self.safety.arming_frame();
+        let mut row = EscRow {
+            frame: None,
+            tick: None,
+            phase: Some(Phase::Arming),
+            fresh: false,
+            omega: NAN2,
+            throttle: NAN2,
+            value: [0; MOTORS],
+            acked: None,
+            readback: None,
+            applied: [0.0; MOTORS],
+        };
+        match &mut self.out {
+            EscOut::Framed(w) => {
+                row.value = w.send(m).map_err(|e| SerialFailed::io("while arming", e))?;
+                row.frame = Some(i);
+            }
+            EscOut::Msp { enc, .. } => {
+                row.value = [enc.value(m[0]), enc.value(m[1])];
+                let (ev, applied) = self.msp_step(row.value, true).map_err(|e| self.line_failed("while arming", e))?;
+                row.frame = ev.wrote;
+                row.readback = ev.readback;
+                row.applied = applied;
+                // Which arming frames were acknowledged is known once the run is over.
+                if let Some(a) = ev.acked {
+                    self.arm_acked.push(a);
+                }
+            }
+        }
+        Ok(row)
     }
 }
 
@@ -362,7 +590,9 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         self.source.ticks()
     }
 
-    /// Arming: motor stop before tick 0, one every h at real-time pace, back to back at free pace.
+    /// Arming: motor stop before tick 0, one every h at real-time pace, back to back at free
+    /// pace; MSP: then wait until the flight controller has answered them all (up to
+    /// `esc.msp.timeout_ms`), so tick 0 starts on an acknowledged motor stop.
     fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, SerialFailed> {
         let arm0 = common::rt::now_ns() + period_ns;
         for i in 0..self.arm_frames {
@@ -372,18 +602,23 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             if realtime {
                 sleep_until(arm0 + i * period_ns);
             }
-            let m = self.safety.arming_frame();
-            let value = self.writer.send(m).map_err(|source| SerialFailed { when: "while arming", source })?;
-            let row = EscRow {
-                frame: i,
-                tick: None,
-                phase: Some(Phase::Arming),
-                fresh: false,
-                omega: NAN2,
-                throttle: NAN2,
-                value,
-            };
+            let row = self.arming_row(i)?;
             self.arm_rows.push(row);
+        }
+        if let EscOut::Msp { line, .. } = &mut self.out {
+            let answered = line.settle(now_ns).map_err(|e| {
+                self.serial_failed = true;
+                SerialFailed { when: "while arming", source: e }
+            })?;
+            if !answered {
+                self.serial_failed = true;
+                self.silent = true;
+                let ms = line.settings().timeout_ns / 1_000_000;
+                return Err(SerialFailed { when: "while arming", source: MspFailure::Silent { ms } });
+            }
+            if let Some(last) = self.arm_rows.iter().rev().find_map(|r| r.frame) {
+                self.arm_acked.push(last);
+            }
         }
         Ok(true)
     }
@@ -403,14 +638,19 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
 
     #[inline]
     fn actuate(&mut self, k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<EscFrame>, SerialFailed> {
-        let (frame, applied) = self.write_tick(a.held.unwrap_or(NAN2))?;
+        let now = now_ns();
+        self.first_tick_ns.get_or_insert(now);
+        self.last_tick_ns = now;
+        let frame = self.write_tick(k, a.held.unwrap_or(NAN2))?;
         let truth = self.source.truth();
+        let applied = frame.applied;
         let wrench = self.act.wrench(applied[0], applied[1]);
         self.source.actuate(k, t, h, applied);
         Ok(Applied { omega: applied, wrench, truth, frame })
     }
 
-    /// Disarm, then motor stop (paced at h at real-time pace); none after a failed line.
+    /// Disarm, then motor stop (the framings: `stop_frames`, paced at h at real-time pace;
+    /// MSP: one stop frame, waited for); none after a failed line.
     fn finish(&mut self, ticks: u64, ending: Ending, realtime: bool, period_ns: u64) -> Result<(), SerialFailed> {
         let why = match ending {
             Ending::Signal => DisarmReason::Signal,
@@ -418,35 +658,60 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             Ending::CommandsRejected => DisarmReason::CommandsRejected,
             Ending::PeerStopped => DisarmReason::ControllerStopped,
             Ending::PeerDead => DisarmReason::DeadController,
+            Ending::VehicleFailed if self.silent => DisarmReason::DeviceSilent,
+            Ending::VehicleFailed => DisarmReason::LineFailed,
             _ => DisarmReason::Exit,
         };
         self.disarm(ticks, why);
         if self.serial_failed {
+            // A dead line takes nothing more; a silent flight controller gets one motor-stop frame
+            // from the line's Drop, without waiting for an answer that does not come.
             return Ok(());
         }
-        let s0 = common::rt::now_ns() + period_ns;
-        let first = self.writer.frames;
-        let res = self.writer.stop(|i| {
-            if realtime {
-                sleep_until(s0 + i as u64 * period_ns)
+        let first = self.out.frames();
+        let stop_value = [self.out.encoder().value(Motor::Stop); MOTORS];
+        let stop_row = |frame, acked| EscRow {
+            frame: Some(frame),
+            tick: None,
+            phase: None,
+            fresh: false,
+            omega: NAN2,
+            throttle: NAN2,
+            value: stop_value,
+            acked,
+            readback: None,
+            applied: [0.0; MOTORS],
+        };
+        match &mut self.out {
+            EscOut::Framed(w) => {
+                let s0 = common::rt::now_ns() + period_ns;
+                let res = w.stop(|i| {
+                    if realtime {
+                        sleep_until(s0 + i as u64 * period_ns)
+                    }
+                });
+                for frame in first..w.frames {
+                    self.stop_rows.push(stop_row(frame, None));
+                }
+                res.map_err(|e| {
+                    self.serial_failed = true;
+                    SerialFailed::io("at motor stop", e)
+                })
             }
-        });
-        let value = [self.writer.encoder().value(Motor::Stop); MOTORS];
-        for frame in first..self.writer.frames {
-            self.stop_rows.push(EscRow {
-                frame,
-                tick: None,
-                phase: None,
-                fresh: false,
-                omega: NAN2,
-                throttle: NAN2,
-                value,
-            });
+            EscOut::Msp { line, .. } => {
+                let res = line.stop(now_ns);
+                if line.frames > first {
+                    self.stop_rows.push(stop_row(line.frames - 1, Some(matches!(res, Ok(true)))));
+                }
+                match res {
+                    Ok(acked) => {
+                        self.stop_acked = acked;
+                        Ok(())
+                    }
+                    Err(e) => Err(self.line_failed("at motor stop", e)),
+                }
+            }
         }
-        res.map_err(|source| {
-            self.serial_failed = true;
-            SerialFailed { when: "at motor stop", source }
-        })
     }
 }
 
@@ -457,7 +722,7 @@ pub fn run<S: ByteSink>(
     cal: &Calibration,
     opts: &BridgeOptions,
     source: &mut dyn SensorSource,
-    writer: EscWriter<S>,
+    out: EscOut<S>,
     granted: common::rt::Granted,
 ) -> Result<BridgeRun, BridgeError> {
     let stop = || common::signals::received().is_some();
@@ -466,7 +731,7 @@ pub fn run<S: ByteSink>(
     match &opts.transport {
         common::transport::Transport::Iceoryx2 => {
             let mut link = PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?;
-            run_on(&mut link, cfg, esc, cal, source, writer, granted)
+            run_on(&mut link, cfg, esc, cal, source, out, granted)
         }
         common::transport::Transport::Zenoh(z) => {
             let mut link = common::link::zenoh_link::ZenohPlant::connect_plant(
@@ -477,7 +742,7 @@ pub fn run<S: ByteSink>(
                 startup,
                 &stop,
             )?;
-            run_on(&mut link, cfg, esc, cal, source, writer, granted)
+            run_on(&mut link, cfg, esc, cal, source, out, granted)
         }
     }
 }
@@ -490,11 +755,11 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     esc: &EscConfig,
     cal: &Calibration,
     source: &mut dyn SensorSource,
-    writer: EscWriter<S>,
+    out: EscOut<S>,
     granted: common::rt::Granted,
 ) -> Result<BridgeRun, BridgeError> {
     let source_name = source.name();
-    let mut v = EscVehicle::new(cfg, esc, cal, source, writer);
+    let mut v = EscVehicle::new(cfg, esc, cal, source, out);
     // No `common::watch::Watcher` here: its thread's start-up allocation (std's stack-overflow
     // handler copies the thread name) can land inside the loop's allocation count when the
     // machine is loaded. The reasons of a rejected run are told on stderr at the end (`cli`).
@@ -505,18 +770,29 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     let mut rows = std::mem::take(&mut v.arm_rows);
     rows.extend(run.record.iter().map(EscRow::of_tick));
     rows.append(&mut v.stop_rows);
+    let msp = msp_report(&v, &run.record, &mut rows, esc);
+    let protocol = v.out.encoder().protocol();
+    let ending = match (v.serial_failed, v.silent) {
+        (true, true) => EscEnding::DeviceSilent,
+        (true, false) => EscEnding::SerialError,
+        _ => EscEnding::of(p.ending),
+    };
     let result = EscResult {
-        ending: if v.serial_failed { EscEnding::SerialError } else { EscEnding::of(p.ending) },
+        ending,
         pace: cfg.lockstep.pace,
-        protocol: v.writer.encoder().protocol().name().to_string(),
+        protocol: protocol.name().to_string(),
+        endpoint: String::new(),
+        line: protocol.line_note().to_string(),
+        board: None,
+        msp,
         source: source_name.to_string(),
         ticks: p.ticks,
         on_time: p.on_time,
         deadline_misses: p.deadline_misses,
         stale_commands: p.stale_commands,
         rejected: p.rejected,
-        frames: v.writer.frames,
-        bytes: v.writer.bytes,
+        frames: v.out.frames(),
+        bytes: v.out.bytes(),
         arm_frames: v.arm_frames,
         first_throttle_frame: v.first_throttle,
         disarmed_at_tick: v.disarm.map(|d| d.0),
@@ -531,7 +807,44 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
         allocations_in_loop: p.allocations_in_loop,
         loans_in_loop: p.loans_in_loop,
     };
-    Ok(BridgeRun { result, rows })
+    let ack_rtt = match &v.out {
+        EscOut::Msp { line, .. } => Some(line.ack_rtt.clone()),
+        EscOut::Framed(_) => None,
+    };
+    Ok(BridgeRun { result, rows, ack_rtt })
+}
+
+/// MSP: marks every row whose frame was acknowledged, and sums up what the flight controller took.
+fn msp_report<S: ByteSink>(
+    v: &EscVehicle<'_, S>,
+    record: &[TickRecord<EscFrame>],
+    rows: &mut [EscRow],
+    esc: &EscConfig,
+) -> Option<MspReport> {
+    let EscOut::Msp { line, .. } = &v.out else {
+        return None;
+    };
+    let acked: std::collections::HashSet<u64> =
+        v.arm_acked.iter().copied().chain(record.iter().filter_map(|r| r.vehicle.acked)).collect();
+    for r in rows.iter_mut() {
+        if let (Some(f), None) = (r.frame, r.acked) {
+            r.acked = Some(acked.contains(&f));
+        }
+    }
+    let wall_s = v.first_tick_ns.map_or(0.0, |t0| v.last_tick_ns.saturating_sub(t0) as f64 * 1e-9);
+    let per_s = |n: u64| if wall_s > 0.0 { n as f64 / wall_s } else { 0.0 };
+    let acked_in_ticks = record.iter().filter(|r| r.vehicle.acked.is_some()).count() as u64;
+    Some(MspReport {
+        version: esc.msp.version,
+        window: esc.msp.window,
+        offered: v.offered,
+        sending_rate_hz: per_s(v.offered),
+        effective_rate_hz: per_s(acked_in_ticks),
+        wall_s,
+        counts: line.counts,
+        ack_round_trip: line.ack_percentiles(),
+        stop_acknowledged: v.stop_acked,
+    })
 }
 
 #[cfg(test)]
@@ -617,7 +930,7 @@ mod tests {
     }
 
     fn esc(arm_ms: u64, stop_frames: u32) -> EscConfig {
-        EscConfig { arm_ms, stop_frames, max_step: 1.0, ..EscConfig::default() }
+        EscConfig { arm_ms, stop_frames, max_step: 1.0, protocol: Protocol::Dshot600, ..EscConfig::default() }
     }
 
     /// One bridge loop on `link`: the result and the bytes on the line.
@@ -626,7 +939,7 @@ mod tests {
         let bytes = Rc::new(RefCell::new(Vec::new()));
         let writer = EscWriter::new(esc.protocol.encoder(false), Line(bytes.clone()), esc.stop_frames);
         let mut source = PlantSource::new(cfg);
-        let run = run_on(link, cfg, esc, &cal, &mut source, writer, Default::default()).unwrap();
+        let run = run_on(link, cfg, esc, &cal, &mut source, EscOut::Framed(writer), Default::default()).unwrap();
         let b = bytes.borrow().clone();
         (run, b)
     }

@@ -10,12 +10,14 @@ use common::rt::RealtimeRefused;
 use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use common::{Config, ConfigError};
 
-use crate::bridge::{run, BridgeError, BridgeOptions, BridgeRun, EscEnding};
+use crate::board::{BoardError, BoardInfo};
+use crate::bridge::{run, BridgeError, BridgeOptions, BridgeRun, EscEnding, EscOut};
 use crate::calibration::{Calibration, CalibrationError};
 use crate::config::{EscConfig, EscConfigError, EscFile};
-use crate::encoding::{Encoder, Protocol};
+use crate::encoding::{Encoder, Msp, Protocol, MOTORS};
+use crate::flight_controller::MspLine;
 use crate::safety::EscWriter;
-use crate::serial::{fits, SerialError, SerialPort};
+use crate::serial::{fits, Endpoint, Port, SerialError, DEFAULT_BAUD};
 use crate::source::{PlantSource, ReplayError, ReplaySource, SensorSource};
 
 /// Arguments of the bridge process.
@@ -24,16 +26,18 @@ pub struct EscArgs {
     /// iceoryx2 instance shared with the controller (the plant's side of quadstep/<instance>/…).
     #[arg(long)]
     pub instance: String,
-    /// Serial device of the ESC link, e.g. /dev/ttyUSB0 (or a pseudo-terminal's slave).
+    /// The line: a serial device (/dev/ttyACM0, a pseudo-terminal's slave) or tcp:HOST:PORT
+    /// (Betaflight SITL's UART1 is tcp:127.0.0.1:5761; ser2net; a Wi-Fi serial bridge).
+    #[arg(long, value_name = "PATH|tcp:HOST:PORT")]
+    pub serial: String,
+    /// Baud rate of a serial device (default 115200; not for tcp:).
     #[arg(long)]
-    pub serial: PathBuf,
-    /// Baud rate of the serial line.
-    #[arg(long, default_value_t = 115_200)]
-    pub baud: u32,
+    pub baud: Option<u32>,
     /// The bridge's own TOML file (`[esc]`, `[esc.calibration]`).
     #[arg(long)]
     pub esc_config: Option<PathBuf>,
-    /// Protocol, overriding esc.protocol.
+    /// Protocol, overriding esc.protocol: msp (the default: a flight controller, request and
+    /// answer); dshot150/300/600, pwm, oneshot125 are framings for your own MCU that nothing answers.
     #[arg(long)]
     pub protocol: Option<Protocol>,
     /// Sensor source.
@@ -48,7 +52,7 @@ pub struct EscArgs {
     /// Override one quadstep config field (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Folder for esc.json and esc.csv.
+    /// Folder for esc.json, esc.csv and esc_ack.hgrm (created if missing).
     #[arg(long, default_value = ".")]
     pub out: PathBuf,
     /// Protocol version to announce (tests of the refusal).
@@ -109,6 +113,18 @@ pub enum EscProcError {
         /// The tick period (s).
         h: f64,
     },
+    /// The flight controller was refused at start-up.
+    #[error(transparent)]
+    Board(#[from] BoardError),
+    /// The output folder cannot be created.
+    #[error("--out {}: cannot create the folder", dir.display())]
+    OutDir {
+        /// The folder.
+        dir: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
     /// The recorded run cannot be replayed. (Its message already names its cause.)
     #[error("{0}")]
     Replay(ReplayError),
@@ -147,13 +163,15 @@ impl EscProcError {
             | Self::Transport(_)
             | Self::EscConfig(_)
             | Self::Calibration(_)
-            | Self::Serial(SerialError::Baud(_))
+            | Self::Serial(SerialError::Baud(_) | SerialError::Endpoint(_) | SerialError::BaudOnTcp { .. })
             | Self::BaudTooSlow { .. }
             | Self::Replay(_)
             | Self::ReplayNeedsDir
             | Self::ReplayNeedsSource => EXIT_CONFIG,
-            Self::Serial(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => EXIT_STARTUP,
-            Self::Run(_) | Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
+            Self::Serial(_) | Self::Board(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => {
+                EXIT_STARTUP
+            }
+            Self::Run(_) | Self::Outputs { .. } | Self::OutDir { .. } | Self::Live(_) => EXIT_OTHER,
         }
     }
 }
@@ -177,20 +195,112 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let transport = args.transport.choice(common::transport::Role::Plant)?;
     common::transport::check_faults(&cfg, &transport).map_err(EscProcError::Config)?;
     let (esc, cal) = load_esc(args, &cfg)?;
-    let enc = line_encoder(args, &esc, cfg.sim.h)?;
+    let endpoint = Endpoint::parse(&args.serial).map_err(EscProcError::Serial)?;
+    let enc = line_encoder(args, &endpoint, &esc, cfg.sim.h)?;
     let mut source = open_source(args, &cfg)?;
+    // The folder before the flight: a run is never lost to a missing --out.
+    std::fs::create_dir_all(&args.out).map_err(|source| EscProcError::OutDir { dir: args.out.clone(), source })?;
     // The line first: a bad device fails before anything else, and from here on every exit
     // path sends motor stop (the writer's Drop).
-    let port = SerialPort::open(&args.serial, args.baud).map_err(EscProcError::Serial)?;
-    let writer = EscWriter::new(enc, port, esc.stop_frames);
+    let baud = if endpoint.is_tcp() { args.baud } else { Some(args.baud.unwrap_or(DEFAULT_BAUD)) };
+    let mut port = Port::open(&endpoint, baud).map_err(EscProcError::Serial)?;
+    let (out, board) = if esc.protocol == Protocol::Msp {
+        let set = esc.msp.settings();
+        let timeout = std::time::Duration::from_millis(cfg.lockstep.startup_timeout_ms);
+        let board =
+            crate::board::probe(&mut port, set.version, timeout, &endpoint.to_string(), MOTORS, esc.msp.range)?;
+        let enc = Msp { lo: board.range[0], hi: board.range[1] };
+        let line = MspLine::new(port, set, enc.lo);
+        (EscOut::Msp { line, enc, send_every: esc.msp.send_every }, Some(board))
+    } else {
+        (EscOut::Framed(EscWriter::new(enc, port, esc.stop_frames)), None)
+    };
+    print_start(args, &cfg, &esc, &endpoint, board.as_ref());
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("quadstep-esc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
     let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version, transport };
-    let r = run(&cfg, &esc, &cal, &opts, &mut *source, writer, granted)?;
+    let mut r = run(&cfg, &esc, &cal, &opts, &mut *source, out, granted)?;
+    r.result.endpoint = endpoint.to_string();
+    r.result.board = board;
     r.write_outputs(&args.out).map_err(|source| EscProcError::Outputs { dir: args.out.clone(), source })?;
     report_ending(args, &cfg, &r);
+    print_summary(args, &r);
     Ok(r.result.ending)
+}
+
+/// The start line on stderr: the line, the board, the pace.
+fn print_start(args: &EscArgs, cfg: &Config, esc: &EscConfig, endpoint: &Endpoint, board: Option<&BoardInfo>) {
+    let pace = match cfg.lockstep.pace {
+        Pace::Realtime => "real time",
+        Pace::Free => "free pace",
+    };
+    let line = match board {
+        Some(b) => format!(
+            "{} {} (MSP API {}, {} motors, throttle {}–{} from the {}, disarmed), MSP v{}, window {}",
+            endpoint,
+            b.variant,
+            b.api_version,
+            b.motor_count.map_or("?".into(), |n| n.to_string()),
+            b.range[0],
+            b.range[1],
+            if b.range_from == "board" { "board" } else { "esc.toml" },
+            esc.msp.version,
+            esc.msp.window
+        ),
+        None => format!("{endpoint} {} (a framing for your own MCU: nothing acknowledges it)", esc.protocol.name()),
+    };
+    eprintln!(
+        "quadstep-esc: instance {}, line {line}; {pace}, h = {} s, source {}; waiting for the controller",
+        args.instance,
+        cfg.sim.h,
+        match args.source {
+            SourceKind::Plant => "plant",
+            SourceKind::Replay => "replay",
+        }
+    );
+}
+
+/// The end-of-run summary on stderr: ticks, and what the device took.
+fn print_summary(args: &EscArgs, r: &BridgeRun) {
+    let x = &r.result;
+    let ms = |ns: u64| ns as f64 / 1e6;
+    let mut s = format!(
+        "quadstep-esc: {}: {} ticks, {} on time, {} missed; {} frames ({} bytes) on the line",
+        x.ending.name(),
+        x.ticks,
+        x.on_time,
+        x.deadline_misses,
+        x.frames,
+        x.bytes
+    );
+    if let Some(m) = &x.msp {
+        s += &format!(
+            "\n  flight controller: {} MSP_SET_MOTOR sent, {} acknowledged, {} refused, {} superseded, {} unanswered; \
+             motors updated at {:.1} Hz (offered at {:.1} Hz); acknowledgement p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms\n  \
+             read-back: {} of {} read, {} equal, {} lagging one frame, {} differing; {} garbage bytes, {} bad checksums; \
+             final motor stop {}",
+            m.counts.set_motor_sent,
+            m.counts.acknowledged,
+            m.counts.refused,
+            m.counts.superseded,
+            m.counts.unanswered,
+            m.effective_rate_hz,
+            m.sending_rate_hz,
+            ms(m.ack_round_trip.p50),
+            ms(m.ack_round_trip.p99),
+            ms(m.ack_round_trip.max),
+            m.counts.readbacks,
+            m.counts.readbacks_sent,
+            m.counts.readback_equal,
+            m.counts.readback_lagging,
+            m.counts.readback_differs,
+            m.counts.garbage_bytes,
+            m.counts.bad_checksums,
+            if m.stop_acknowledged { "acknowledged" } else { "NOT acknowledged" }
+        );
+    }
+    eprintln!("{s}\n  results in {}", args.out.display());
 }
 
 /// The quadstep config, loaded once, at the bridge's pace ([`pace`]).
@@ -242,15 +352,23 @@ fn load_esc(args: &EscArgs, cfg: &Config) -> Result<(EscConfig, Calibration), Es
     Ok((esc, cal))
 }
 
-/// The protocol's encoder, once the baud rate is known to termios and carries a frame per tick.
-fn line_encoder(args: &EscArgs, esc: &EscConfig, h: f64) -> Result<Box<dyn Encoder>, EscProcError> {
-    if crate::serial::speed_of(args.baud).is_none() {
-        return Err(EscProcError::Serial(SerialError::Baud(args.baud)));
-    }
+/// The protocol's encoder, once the baud rate is known to termios and carries a frame per tick
+/// (the fire-and-forget framings only: MSP waits for each answer, so the line paces itself).
+fn line_encoder(args: &EscArgs, endpoint: &Endpoint, esc: &EscConfig, h: f64) -> Result<Box<dyn Encoder>, EscProcError> {
     let enc = esc.protocol.encoder(esc.bidirectional);
-    if !fits(args.baud, enc.frame_len(), 1.0 / h) {
+    if endpoint.is_tcp() {
+        if let Some(baud) = args.baud {
+            return Err(EscProcError::Serial(SerialError::BaudOnTcp { baud, endpoint: endpoint.to_string() }));
+        }
+        return Ok(enc);
+    }
+    let baud = args.baud.unwrap_or(DEFAULT_BAUD);
+    if crate::serial::speed_of(baud).is_none() {
+        return Err(EscProcError::Serial(SerialError::Baud(baud)));
+    }
+    if !esc.protocol.answers() && !fits(baud, enc.frame_len(), 1.0 / h) {
         return Err(EscProcError::BaudTooSlow {
-            baud: args.baud,
+            baud,
             protocol: esc.protocol,
             frame_len: enc.frame_len(),
             h,
@@ -278,7 +396,12 @@ fn report_ending(args: &EscArgs, cfg: &Config, r: &BridgeRun) {
         eprintln!("quadstep-esc: the controller on instance `{}` died; motors stopped, results written", args.instance);
     }
     if end == EscEnding::SerialError {
-        eprintln!("quadstep-esc: writing to {} failed; results written", args.serial.display());
+        let why = r.result.serial_error.as_deref().unwrap_or("the line failed");
+        eprintln!("quadstep-esc: {}: {why}; motors stopped where the line still took it, results written", args.serial);
+    }
+    if end == EscEnding::DeviceSilent {
+        let why = r.result.serial_error.as_deref().unwrap_or("the flight controller stopped answering");
+        eprintln!("quadstep-esc: {}: {why}; disarmed, results written", args.serial);
     }
     if let Some(e) = &r.result.transport_error {
         eprintln!("quadstep-esc: the transport failed mid-run: {e}; motors stopped, results written");

@@ -6,7 +6,7 @@
 //!
 //! ```toml
 //! [esc]
-//! protocol = "dshot600"      # dshot150 | dshot300 | dshot600 | msp | pwm | oneshot125
+//! protocol = "msp"           # msp | dshot150 | dshot300 | dshot600 | pwm | oneshot125
 //! bidirectional = false      # DShot only: inverted CRC
 //! arm_ms = 500               # motor-stop frames before the first throttle
 //! max_step = 0.05            # largest throttle change per tick (fraction of the range)
@@ -14,6 +14,15 @@
 //!
 //! [esc.calibration]          # rotor speed (rad/s) → throttle fraction, strictly increasing
 //! points = [[400.0, 0.0], [3629.6, 1.0]]
+//!
+//! [esc.msp]                  # MSP only: request and answer with the flight controller
+//! version = 1                # 1 | 2 (framing)
+//! window = 1                 # requests outstanding at most, [1, 8]
+//! timeout_ms = 250           # no answer this long: disarm, [10, 60000]
+//! retry_ms = 50              # a request unanswered this long is given up, [1, timeout_ms]
+//! readback_every = 10        # an MSP_MOTOR read every this many acknowledgements, [0, 10000] (0: never)
+//! send_every = 1             # offer the controller's speeds every this many ticks, [1, 1000]
+//! # range = [1000, 2000]     # throttle range; default: the board's MSP_MOTOR_CONFIG
 //! ```
 
 use serde::{Deserialize, Serialize};
@@ -73,17 +82,94 @@ pub struct EscConfig {
     pub stop_frames: u32,
     /// Rotor speed → throttle table.
     pub calibration: CalibrationConfig,
+    /// MSP request and answer (`[esc.msp]`).
+    pub msp: MspConfig,
+}
+
+/// The `[esc.msp]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MspConfig {
+    /// Framing: 1 (`$M`) or 2 (`$X`, CRC8 DVB-S2).
+    pub version: u8,
+    /// Requests outstanding at most.
+    pub window: usize,
+    /// No answer for this long while a request is outstanding: the flight controller is silent (ms).
+    pub timeout_ms: u64,
+    /// A request unanswered this long is given up and counted (ms).
+    pub retry_ms: u64,
+    /// An `MSP_MOTOR` read every this many acknowledgements (0: never).
+    pub readback_every: u32,
+    /// Offer the controller's speeds every this many ticks (the sending rate is 1/(h·send_every)).
+    pub send_every: u32,
+    /// Throttle range `[motor stop = 0 %, 100 %]` in MSP units; default: the board's
+    /// `MSP_MOTOR_CONFIG` (mincommand, maxthrottle).
+    pub range: Option<[u16; 2]>,
+}
+
+impl Default for MspConfig {
+    fn default() -> Self {
+        Self { version: 1, window: 1, timeout_ms: 250, retry_ms: 50, readback_every: 10, send_every: 1, range: None }
+    }
+}
+
+impl MspConfig {
+    /// The settings of the line.
+    pub fn settings(&self) -> crate::flight_controller::MspSettings {
+        crate::flight_controller::MspSettings {
+            version: if self.version == 2 { crate::msp::MspVersion::V2 } else { crate::msp::MspVersion::V1 },
+            window: self.window,
+            timeout_ns: self.timeout_ms * 1_000_000,
+            retry_ns: self.retry_ms * 1_000_000,
+            readback_every: self.readback_every,
+        }
+    }
+
+    fn validate(&self) -> Result<(), EscConfigError> {
+        if !matches!(self.version, 1 | 2) {
+            return Err(field("esc.msp.version", format!("must be 1 or 2, got {}", self.version)));
+        }
+        let w = crate::flight_controller::MAX_WINDOW;
+        if !(1..=w).contains(&self.window) {
+            return Err(field("esc.msp.window", format!("must be in [1, {w}], got {}", self.window)));
+        }
+        if !(10..=60_000).contains(&self.timeout_ms) {
+            return Err(field("esc.msp.timeout_ms", format!("must be in [10, 60000] ms, got {}", self.timeout_ms)));
+        }
+        if !(1..=self.timeout_ms).contains(&self.retry_ms) {
+            return Err(field(
+                "esc.msp.retry_ms",
+                format!("must be in [1, esc.msp.timeout_ms = {}] ms, got {}", self.timeout_ms, self.retry_ms),
+            ));
+        }
+        if self.readback_every > 10_000 {
+            return Err(field("esc.msp.readback_every", format!("must be in [0, 10000], got {}", self.readback_every)));
+        }
+        if !(1..=1000).contains(&self.send_every) {
+            return Err(field("esc.msp.send_every", format!("must be in [1, 1000] ticks, got {}", self.send_every)));
+        }
+        if let Some([lo, hi]) = self.range {
+            if !(lo < hi && hi <= 2500) {
+                return Err(field(
+                    "esc.msp.range",
+                    format!("must be [low, high] with low < high <= 2500 (MSP motor units), got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for EscConfig {
     fn default() -> Self {
         Self {
-            protocol: Protocol::Dshot600,
+            protocol: Protocol::Msp,
             bidirectional: false,
             arm_ms: 500,
             max_step: 0.05,
             stop_frames: 50,
             calibration: CalibrationConfig::default(),
+            msp: MspConfig::default(),
         }
     }
 }
@@ -151,7 +237,7 @@ impl EscConfig {
         if let Some(p) = &self.calibration.points {
             Calibration::new(p)?;
         }
-        Ok(())
+        self.msp.validate()
     }
 
     /// The calibration table: the configured one, or linear from Ω_idle to Ω_max of `plant`.
@@ -180,6 +266,7 @@ mod tests {
     fn empty_file_gives_the_defaults() {
         let f = EscFile::from_toml_str("").unwrap();
         assert_eq!(f, EscFile::default());
+        assert_eq!(f.esc.protocol, Protocol::Msp, "MSP, the one protocol a real device answers, is the default");
         assert_eq!(f.esc.arm_frames(1e-3), 500);
         let f = EscFile::from_toml_str("[esc]\nprotocol = \"msp\"\narm_ms = 200\n").unwrap();
         assert_eq!(f.esc.protocol, Protocol::Msp);
@@ -206,6 +293,23 @@ mod tests {
         assert!(e.contains("esc.calibration") && e.contains("omega"), "{e}");
         let e = err("[esc\n");
         assert!(!e.is_empty());
+        for (body, name, range) in [
+            ("version = 3", "esc.msp.version", "1 or 2"),
+            ("window = 0", "esc.msp.window", "[1, 8]"),
+            ("window = 9", "esc.msp.window", "[1, 8]"),
+            ("timeout_ms = 5", "esc.msp.timeout_ms", "[10, 60000]"),
+            ("retry_ms = 300", "esc.msp.retry_ms", "[1, esc.msp.timeout_ms = 250]"),
+            ("readback_every = 20000", "esc.msp.readback_every", "[0, 10000]"),
+            ("send_every = 0", "esc.msp.send_every", "[1, 1000]"),
+            ("range = [2000, 1000]", "esc.msp.range", "low < high"),
+        ] {
+            let e = err(&format!("[esc.msp]\n{body}\n"));
+            assert!(e.contains(name) && e.contains(range), "{body}: {e}");
+        }
+        let e = err("[esc.msp]\nwindows = 2\n");
+        assert!(e.contains("esc.msp") && e.contains("windows"), "{e}");
+        let f = EscFile::from_toml_str("[esc.msp]\nversion = 2\nwindow = 2\nrange = [1100, 1900]\n").unwrap();
+        assert_eq!((f.esc.msp.version, f.esc.msp.window, f.esc.msp.range), (2, 2, Some([1100, 1900])));
     }
 
     #[test]

@@ -65,18 +65,18 @@ pub enum FrameError {
 #[serde(rename_all = "lowercase")]
 #[value(rename_all = "lower")]
 pub enum Protocol {
-    /// DShot150.
+    /// DShot150 ('D' framing for your own MCU: no device answers it).
     Dshot150,
-    /// DShot300.
+    /// DShot300 ('D' framing for your own MCU: no device answers it).
     Dshot300,
-    /// DShot600.
-    #[default]
+    /// DShot600 ('D' framing for your own MCU: no device answers it).
     Dshot600,
-    /// MSP_SET_MOTOR to a Betaflight-style flight controller.
+    /// MSP_SET_MOTOR to a flight controller (Betaflight), request and answer: the default.
+    #[default]
     Msp,
-    /// Standard PWM, 1000–2000 µs.
+    /// PWM 1000–2000 µs ('P' framing for your own MCU: no device answers it).
     Pwm,
-    /// OneShot125, 125–250 µs.
+    /// OneShot125, 125–250 µs ('P' framing for your own MCU: no device answers it).
     Oneshot125,
 }
 
@@ -93,6 +93,20 @@ impl Protocol {
         }
     }
 
+    /// What the line is: a flight controller that answers, or a framing for your own MCU.
+    pub fn line_note(self) -> &'static str {
+        match self {
+            Self::Msp => "MSP request and answer with a flight controller: a frame counts as applied when acknowledged",
+            _ => "a framing for your own MCU: no device shipped with quadstep reads it and nothing acknowledges \
+                  these frames, so written is all that is known",
+        }
+    }
+
+    /// Whether the device at the other end answers (MSP).
+    pub fn answers(self) -> bool {
+        self == Self::Msp
+    }
+
     /// All protocols.
     pub const ALL: [Protocol; 6] =
         [Self::Dshot150, Self::Dshot300, Self::Dshot600, Self::Msp, Self::Pwm, Self::Oneshot125];
@@ -103,7 +117,7 @@ impl Protocol {
             Self::Dshot150 => Box::new(Dshot { rate: 150, bidirectional }),
             Self::Dshot300 => Box::new(Dshot { rate: 300, bidirectional }),
             Self::Dshot600 => Box::new(Dshot { rate: 600, bidirectional }),
-            Self::Msp => Box::new(Msp),
+            Self::Msp => Box::new(Msp::default()),
             Self::Pwm => Box::new(Pulse::Pwm),
             Self::Oneshot125 => Box::new(Pulse::Oneshot125),
         }
@@ -281,9 +295,23 @@ pub fn msp_parse_set_motor(b: &[u8]) -> Result<[u16; MSP_MOTORS], FrameError> {
     Ok(v)
 }
 
-/// MSP_SET_MOTOR to a Betaflight-style flight controller: motors 1 and 2, the rest at 1000.
+/// MSP_SET_MOTOR to a Betaflight-style flight controller: motors 1 and 2, the rest at motor stop.
+///
+/// The throttle range is the board's (`MSP_MOTOR_CONFIG`: mincommand = motor stop = 0 %,
+/// maxthrottle = 100 %), 1000–2000 by default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Msp;
+pub struct Msp {
+    /// Motor stop and 0 % throttle.
+    pub lo: u16,
+    /// 100 % throttle.
+    pub hi: u16,
+}
+
+impl Default for Msp {
+    fn default() -> Self {
+        Self { lo: MSP_STOP, hi: MSP_MAX }
+    }
+}
 
 impl Encoder for Msp {
     fn protocol(&self) -> Protocol {
@@ -294,24 +322,24 @@ impl Encoder for Msp {
     }
     fn value(&self, m: Motor) -> u32 {
         match m {
-            Motor::Stop => MSP_STOP as u32,
-            Motor::Throttle(f) => scale(f, MSP_STOP as u32, MSP_MAX as u32),
+            Motor::Stop => self.lo as u32,
+            Motor::Throttle(f) => scale(f, self.lo as u32, self.hi as u32),
         }
     }
     fn is_stop(&self, v: u32) -> bool {
-        v == MSP_STOP as u32
+        v == self.lo as u32
     }
     fn encode(&self, values: [u32; MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
-        let mut all = [MSP_STOP; MSP_MOTORS];
+        let mut all = [self.lo; MSP_MOTORS];
         for (slot, v) in all.iter_mut().zip(values) {
-            *slot = v.clamp(MSP_STOP as u32, MSP_MAX as u32) as u16;
+            *slot = v.clamp(self.lo as u32, self.hi as u32) as u16;
         }
         msp_set_motor(&all, out);
         22
     }
     fn decode(&self, b: &[u8]) -> Result<[u32; MOTORS], FrameError> {
         let v = msp_parse_set_motor(b)?;
-        if let Some(bad) = v.iter().find(|&&x| !(MSP_STOP..=MSP_MAX).contains(&x)) {
+        if let Some(bad) = v.iter().find(|&&x| !(self.lo..=self.hi).contains(&x)) {
             return Err(FrameError::Range(*bad as u32));
         }
         Ok([v[0] as u32, v[1] as u32])
@@ -508,14 +536,14 @@ mod tests {
         assert_eq!(&b[..], &want[..]);
         // Motors 1500 (DC 05), 1200 (B0 04), rest 1000: payload XOR = D9 ^ B4 = 6D;
         // checksum = 10 ^ D6 ^ 6D = C6 ^ 6D = AB.
-        Msp.encode([1500, 1200], &mut b);
+        Msp::default().encode([1500, 1200], &mut b);
         assert_eq!(&b[5..9], &[0xDC, 0x05, 0xB0, 0x04]);
         assert_eq!(b[21], 0xAB);
-        assert_eq!(Msp.decode(&b), Ok([1500, 1200]));
-        assert_eq!(Msp.value(Motor::Throttle(0.25)), 1250);
-        assert_eq!(Msp.value(Motor::Stop), 1000);
+        assert_eq!(Msp::default().decode(&b), Ok([1500, 1200]));
+        assert_eq!(Msp::default().value(Motor::Throttle(0.25)), 1250);
+        assert_eq!(Msp::default().value(Motor::Stop), 1000);
         b[21] ^= 0xFF;
-        assert!(matches!(Msp.decode(&b), Err(FrameError::Checksum { .. })));
+        assert!(matches!(Msp::default().decode(&b), Err(FrameError::Checksum { .. })));
     }
 
     #[test]
@@ -523,8 +551,8 @@ mod tests {
         let mut b = [0u8; MAX_FRAME];
         for v in 1000..=2000u32 {
             let w = 3000 - v;
-            Msp.encode([v, w], &mut b);
-            assert_eq!(Msp.decode(&b), Ok([v, w]));
+            Msp::default().encode([v, w], &mut b);
+            assert_eq!(Msp::default().decode(&b), Ok([v, w]));
             let all = msp_parse_set_motor(&b).unwrap();
             assert_eq!(&all[2..], &[1000; 6], "unused motors stay at 1000");
         }

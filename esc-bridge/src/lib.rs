@@ -12,11 +12,14 @@
 //! - [`source`]: the samples the controller sees, behind [`source::SensorSource`];
 //! - [`bridge`]: the loop; [`cli`]: the process.
 
+pub mod board;
 pub mod bridge;
 pub mod calibration;
 pub mod cli;
 pub mod config;
 pub mod encoding;
+pub mod flight_controller;
+pub mod msp;
 pub mod safety;
 pub mod serial;
 pub mod source;

@@ -48,6 +48,10 @@ pub enum DisarmReason {
     TransportFailed,
     /// Free pace: every answer of the controller was refused for `lockstep.startup_timeout_ms`.
     CommandsRejected,
+    /// The line failed (a write or read error, or the flight controller closed the connection).
+    LineFailed,
+    /// The flight controller stopped answering for `esc.msp.timeout_ms`.
+    DeviceSilent,
     /// The run is over (all ticks, or the replay ran out).
     Exit,
 }

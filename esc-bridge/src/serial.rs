@@ -1,15 +1,22 @@
-//! The byte sink the frames go to: a real serial device (or a pseudo-terminal)
-//! opened `O_RDWR | O_NOCTTY`, put in raw mode with `cfmakeraw` and the baud
-//! rate set with `cfsetispeed`/`cfsetospeed`, through libc termios (no system
-//! library beyond libc).
+//! The line to the ESCs or the flight controller: a real serial device (or a
+//! pseudo-terminal) opened `O_RDWR | O_NOCTTY`, put in raw mode with `cfmakeraw`
+//! and the baud rate set with `cfsetispeed`/`cfsetospeed`, through libc termios
+//! (no system library beyond libc); or a TCP connection (`tcp:HOST:PORT`:
+//! Betaflight SITL's UARTs, ser2net, a Wi-Fi serial bridge) with Nagle off.
+//!
+//! Both are written blocking (a frame is a few bytes; the kernel takes it at once)
+//! and read without ever waiting: [`ByteSink::read_available`] returns what has
+//! arrived, or nothing, so the tick never blocks on the line.
 
 use std::fs::File;
 use std::io::Write;
+use std::net::{TcpStream, ToSocketAddrs};
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::OpenOptionsExt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
 
-/// Where encoded frames are written.
+/// Where encoded frames are written, and (for request/answer protocols) answers read.
 pub trait ByteSink {
     /// Writes all of `bytes` (blocking until the kernel has taken them).
     fn write_frame(&mut self, bytes: &[u8]) -> std::io::Result<()>;
@@ -17,6 +24,56 @@ pub trait ByteSink {
     fn drain(&mut self) -> std::io::Result<()> {
         Ok(())
     }
+    /// Reads what has arrived into `buf` without waiting: `Ok(0)` when nothing has; an
+    /// `UnexpectedEof` error when the peer closed the line. Allocation-free.
+    fn read_available(&mut self, _buf: &mut [u8]) -> std::io::Result<usize> {
+        Ok(0)
+    }
+    /// Waits up to `timeout` for bytes to read (poll(2)); true when some are there. Not for the tick.
+    fn wait_readable(&mut self, timeout: Duration) -> std::io::Result<bool> {
+        std::thread::sleep(timeout);
+        Ok(false)
+    }
+}
+
+/// Reads without waiting from a descriptor: `recv(MSG_DONTWAIT)` on a socket, `read` on a
+/// terminal in raw mode with VMIN = VTIME = 0.
+fn read_now(fd: i32, buf: &mut [u8], socket: bool) -> std::io::Result<usize> {
+    // SAFETY: `buf` is a valid, writable buffer of its length; `fd` is an open descriptor.
+    let n = unsafe {
+        if socket {
+            libc::recv(fd, buf.as_mut_ptr() as *mut libc::c_void, buf.len(), libc::MSG_DONTWAIT)
+        } else {
+            libc::read(fd, buf.as_mut_ptr() as *mut libc::c_void, buf.len())
+        }
+    };
+    if n > 0 {
+        return Ok(n as usize);
+    }
+    if n == 0 {
+        if socket && !buf.is_empty() {
+            return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "the peer closed the connection"));
+        }
+        return Ok(0);
+    }
+    let e = std::io::Error::last_os_error();
+    match e.kind() {
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted => Ok(0),
+        _ => Err(e),
+    }
+}
+
+/// Waits up to `timeout` for `fd` to be readable.
+fn poll_readable(fd: i32, timeout: Duration) -> std::io::Result<bool> {
+    let mut p = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+    let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
+    // SAFETY: one valid pollfd.
+    let r = unsafe { libc::poll(&mut p, 1, ms) };
+    if r < 0 {
+        let e = std::io::Error::last_os_error();
+        return if e.kind() == std::io::ErrorKind::Interrupted { Ok(false) } else { Err(e) };
+    }
+    Ok(r > 0)
 }
 
 impl ByteSink for Vec<u8> {
@@ -46,6 +103,25 @@ pub enum SerialError {
     /// The baud rate has no termios constant.
     #[error("--baud {0}: allowed are 9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 921600, 1000000, 1500000, 2000000, 3000000")]
     Baud(u32),
+    /// `--serial tcp:…` is not `tcp:HOST:PORT`.
+    #[error("--serial {0}: expected a device path or tcp:HOST:PORT (e.g. tcp:127.0.0.1:5761)")]
+    Endpoint(String),
+    /// The TCP endpoint could not be reached.
+    #[error("--serial {endpoint}: cannot connect: {source}")]
+    Connect {
+        /// The endpoint as given.
+        endpoint: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// `--baud` with a TCP endpoint.
+    #[error("--baud {baud}: applies to a serial device, not to {endpoint} (a TCP connection has no baud rate)")]
+    BaudOnTcp {
+        /// The rate given.
+        baud: u32,
+        /// The endpoint.
+        endpoint: String,
+    },
     /// A termios call failed.
     #[error("--serial {path}: {call} failed: {source}")]
     Termios {
@@ -148,12 +224,171 @@ impl ByteSink for SerialPort {
         self.file.write_all(bytes)
     }
 
+    #[inline]
+    fn read_available(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        read_now(self.file.as_raw_fd(), buf, false)
+    }
+
+    fn wait_readable(&mut self, timeout: Duration) -> std::io::Result<bool> {
+        poll_readable(self.file.as_raw_fd(), timeout)
+    }
+
     fn drain(&mut self) -> std::io::Result<()> {
         // SAFETY: an open descriptor owned by `self.file`.
         if unsafe { libc::tcdrain(self.file.as_raw_fd()) } != 0 {
             return Err(std::io::Error::last_os_error());
         }
         Ok(())
+    }
+}
+
+/// Where the line goes: `--serial PATH` or `--serial tcp:HOST:PORT`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Endpoint {
+    /// A serial device (or a pseudo-terminal's slave).
+    Device(PathBuf),
+    /// A TCP connection (Betaflight SITL's UART1 is tcp:127.0.0.1:5761).
+    Tcp {
+        /// Host name or address.
+        host: String,
+        /// Port.
+        port: u16,
+    },
+}
+
+impl Endpoint {
+    /// Parses `tcp:HOST:PORT` (IPv6 in brackets: `tcp:[::1]:5761`), else a device path.
+    pub fn parse(s: &str) -> Result<Self, SerialError> {
+        let Some(rest) = s.strip_prefix("tcp:") else {
+            return Ok(Self::Device(PathBuf::from(s)));
+        };
+        let bad = || SerialError::Endpoint(s.to_string());
+        let (host, port) = rest.rsplit_once(':').ok_or_else(bad)?;
+        let host = host.strip_prefix('[').and_then(|h| h.strip_suffix(']')).unwrap_or(host);
+        let port: u16 = port.parse().map_err(|_| bad())?;
+        if host.is_empty() || port == 0 {
+            return Err(bad());
+        }
+        Ok(Self::Tcp { host: host.to_string(), port })
+    }
+
+    /// Whether the line answers over a byte stream a baud rate does not pace.
+    pub fn is_tcp(&self) -> bool {
+        matches!(self, Self::Tcp { .. })
+    }
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Device(p) => write!(f, "{}", p.display()),
+            Self::Tcp { host, port } if host.contains(':') => write!(f, "tcp:[{host}]:{port}"),
+            Self::Tcp { host, port } => write!(f, "tcp:{host}:{port}"),
+        }
+    }
+}
+
+/// A TCP line: Nagle off (a frame leaves at once), blocking writes with a time-out, reads that never wait.
+#[derive(Debug)]
+pub struct TcpLine {
+    stream: TcpStream,
+    /// The endpoint as given.
+    pub endpoint: String,
+}
+
+/// How long a TCP connect or a blocked write may take before the line is called dead.
+const TCP_TIMEOUT: Duration = Duration::from_secs(2);
+
+impl TcpLine {
+    /// Connects to `host:port` (each resolved address in turn, [`TCP_TIMEOUT`] each).
+    pub fn connect(host: &str, port: u16) -> Result<Self, SerialError> {
+        let endpoint = Endpoint::Tcp { host: host.to_string(), port }.to_string();
+        let fail = |source| SerialError::Connect { endpoint: endpoint.clone(), source };
+        let addrs = (host, port).to_socket_addrs().map_err(fail)?;
+        let mut last = std::io::Error::new(std::io::ErrorKind::NotFound, "the host has no address");
+        for a in addrs {
+            match TcpStream::connect_timeout(&a, TCP_TIMEOUT) {
+                Ok(stream) => {
+                    stream.set_nodelay(true).map_err(fail)?;
+                    stream.set_write_timeout(Some(TCP_TIMEOUT)).map_err(fail)?;
+                    return Ok(Self { stream, endpoint });
+                }
+                Err(e) => last = e,
+            }
+        }
+        Err(fail(last))
+    }
+}
+
+impl ByteSink for TcpLine {
+    #[inline]
+    fn write_frame(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        self.stream.write_all(bytes)
+    }
+
+    #[inline]
+    fn read_available(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        read_now(self.stream.as_raw_fd(), buf, true)
+    }
+
+    fn wait_readable(&mut self, timeout: Duration) -> std::io::Result<bool> {
+        poll_readable(self.stream.as_raw_fd(), timeout)
+    }
+}
+
+/// An open line of either kind.
+#[derive(Debug)]
+pub enum Port {
+    /// A serial device.
+    Serial(SerialPort),
+    /// A TCP connection.
+    Tcp(TcpLine),
+}
+
+impl Port {
+    /// Opens `endpoint`: a device at `baud`, or a TCP connection (a baud rate given for one is refused).
+    pub fn open(endpoint: &Endpoint, baud: Option<u32>) -> Result<Self, SerialError> {
+        match endpoint {
+            Endpoint::Device(p) => Ok(Self::Serial(SerialPort::open(p, baud.unwrap_or(DEFAULT_BAUD))?)),
+            Endpoint::Tcp { host, port } => {
+                if let Some(baud) = baud {
+                    return Err(SerialError::BaudOnTcp { baud, endpoint: endpoint.to_string() });
+                }
+                Ok(Self::Tcp(TcpLine::connect(host, *port)?))
+            }
+        }
+    }
+}
+
+/// The baud rate of a serial device when `--baud` is not given.
+pub const DEFAULT_BAUD: u32 = 115_200;
+
+impl ByteSink for Port {
+    #[inline]
+    fn write_frame(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        match self {
+            Self::Serial(s) => s.write_frame(bytes),
+            Self::Tcp(t) => t.write_frame(bytes),
+        }
+    }
+    fn drain(&mut self) -> std::io::Result<()> {
+        match self {
+            Self::Serial(s) => s.drain(),
+            Self::Tcp(t) => t.drain(),
+        }
+    }
+    #[inline]
+    fn read_available(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        match self {
+            Self::Serial(s) => s.read_available(buf),
+            Self::Tcp(t) => t.read_available(buf),
+        }
+    }
+    fn wait_readable(&mut self, timeout: Duration) -> std::io::Result<bool> {
+        match self {
+            Self::Serial(s) => s.wait_readable(timeout),
+            Self::Tcp(t) => t.wait_readable(timeout),
+        }
     }
 }
 
@@ -201,7 +436,58 @@ mod tests {
         let e = SerialPort::open(Path::new("/nonexistent/tty"), 115_200).unwrap_err().to_string();
         assert!(e.contains("/nonexistent/tty") && e.contains("cannot open"), "{e}");
         assert!(fits(115_200, 7, 1000.0) && !fits(115_200, 22, 1000.0) && fits(230_400, 22, 1000.0));
+        // Answers written at the master are read by the port without waiting; nothing there is Ok(0).
+        let mut buf = [0u8; 16];
+        assert_eq!(port.read_available(&mut buf).unwrap(), 0);
+        // SAFETY: writing a local buffer of its length to the master we own.
+        assert_eq!(unsafe { libc::write(master, b"$M>".as_ptr() as *const libc::c_void, 3) }, 3);
+        assert!(port.wait_readable(Duration::from_secs(5)).unwrap());
+        assert_eq!(port.read_available(&mut buf).unwrap(), 3);
+        assert_eq!(&buf[..3], b"$M>");
         // SAFETY: closing the master we opened.
         unsafe { libc::close(master) };
+    }
+
+    #[test]
+    fn endpoints_parse_as_device_paths_or_tcp_host_port() {
+        assert_eq!(Endpoint::parse("/dev/ttyACM0").unwrap(), Endpoint::Device("/dev/ttyACM0".into()));
+        let t = Endpoint::parse("tcp:127.0.0.1:5761").unwrap();
+        assert_eq!(t, Endpoint::Tcp { host: "127.0.0.1".into(), port: 5761 });
+        assert_eq!(t.to_string(), "tcp:127.0.0.1:5761");
+        let v6 = Endpoint::parse("tcp:[::1]:5762").unwrap();
+        assert_eq!(v6, Endpoint::Tcp { host: "::1".into(), port: 5762 });
+        assert_eq!(v6.to_string(), "tcp:[::1]:5762");
+        for bad in ["tcp:", "tcp:host", "tcp::5761", "tcp:host:0", "tcp:host:99999", "tcp:host:x"] {
+            let e = Endpoint::parse(bad).unwrap_err().to_string();
+            assert!(e.contains(bad) && e.contains("tcp:HOST:PORT"), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_tcp_line_writes_reads_without_waiting_and_sees_the_peer_close() {
+        let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = server.local_addr().unwrap().port();
+        let e = Port::open(&Endpoint::parse(&format!("tcp:127.0.0.1:{port}")).unwrap(), Some(115_200)).unwrap_err();
+        assert!(e.to_string().contains("--baud 115200: applies to a serial device"), "{e}");
+        let (mut peer, mut line) = {
+            let l = Port::open(&Endpoint::Tcp { host: "127.0.0.1".into(), port }, None).unwrap();
+            (server.accept().unwrap().0, l)
+        };
+        let mut buf = [0u8; 8];
+        assert_eq!(line.read_available(&mut buf).unwrap(), 0, "nothing has arrived: no wait");
+        line.write_frame(b"ping").unwrap();
+        let mut got = [0u8; 4];
+        std::io::Read::read_exact(&mut peer, &mut got).unwrap();
+        assert_eq!(&got, b"ping");
+        peer.write_all(b"pong").unwrap();
+        assert!(line.wait_readable(Duration::from_secs(5)).unwrap());
+        assert_eq!(line.read_available(&mut buf).unwrap(), 4);
+        drop(peer);
+        assert!(line.wait_readable(Duration::from_secs(5)).unwrap());
+        let e = line.read_available(&mut buf).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::UnexpectedEof);
+        drop(server);
+        let e = Port::open(&Endpoint::Tcp { host: "127.0.0.1".into(), port }, None).unwrap_err().to_string();
+        assert!(e.contains(&format!("--serial tcp:127.0.0.1:{port}: cannot connect")), "{e}");
     }
 }

@@ -1,0 +1,661 @@
+//! MSP with a flight controller is request and answer, and this module keeps it so.
+//!
+//! Betaflight (and every MSP flight controller) handles MSP in a scheduler task of
+//! about 100 Hz, not at the 1 kHz of the loop: `MSP_SET_MOTOR` frames written faster
+//! than it answers overflow its receive buffer and are lost without a word (measured
+//! against Betaflight 4.6 SITL: 177 of 2000 answered at 1 kHz). So [`MspLine`]:
+//! - reads and parses every answer ([`crate::msp::MspParser`]: v1 and v2, checksums
+//!   checked, garbage between frames skipped and counted);
+//! - keeps at most `esc.msp.window` requests outstanding; while the flight
+//!   controller has not answered, the newest motor values wait in one slot and replace
+//!   the ones waiting there (counted as superseded), so the motors always get the
+//!   latest speeds and nothing piles up on the line;
+//! - counts a frame as applied only when it is acknowledged (`$M>`/`$X>` 214), and a
+//!   refusal (`$M!`/`$X!`) as refused; a request unanswered for `esc.msp.retry_ms` is
+//!   given up (counted unanswered), and no answer at all for `esc.msp.timeout_ms` is a
+//!   silent flight controller: the bridge disarms as for a dead line;
+//! - interleaves an `MSP_MOTOR` read every `esc.msp.readback_every` acknowledgements:
+//!   what the firmware drives, compared with what it acknowledged (equal; lagging = an
+//!   earlier acknowledged frame, the firmware's mixer has not run since; differs =
+//!   neither: the board is armed, or something else drives the motors);
+//! - knows what the device drives ([`MspLine::device`]): the latest acknowledged or
+//!   read-back values, which is what a simulated vehicle then flies on.
+//!
+//! The line is looked at once per tick (and while arming or stopping), without waiting:
+//! an acknowledgement's round trip is measured from the write to the tick that finds
+//! it, so it has the tick's resolution (an upper bound by less than h).
+//!
+//! Nothing here allocates after [`MspLine::new`]: the in-flight requests are a fixed
+//! ring, the receive and send buffers are arrays, the histogram is preallocated.
+
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::encoding::MOTORS;
+use crate::msp::{self, Direction, MspParser, MspVersion, MAX_REQUEST, MSP_MOTOR, MSP_SET_MOTOR};
+use crate::serial::ByteSink;
+use common::rt::{LatencyHistogram, Percentiles};
+
+/// Most requests that may be outstanding at once.
+pub const MAX_WINDOW: usize = 8;
+/// Bytes read from the line per read call.
+const RX_CHUNK: usize = 1024;
+
+/// How the bridge talks MSP (from `[esc.msp]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MspSettings {
+    /// MSP v1 or v2 framing.
+    pub version: MspVersion,
+    /// Requests outstanding at most, [1, MAX_WINDOW].
+    pub window: usize,
+    /// No answer for this long: the flight controller is silent (ns).
+    pub timeout_ns: u64,
+    /// A request unanswered this long is given up (ns).
+    pub retry_ns: u64,
+    /// An `MSP_MOTOR` read every this many acknowledgements (0: never).
+    pub readback_every: u32,
+}
+
+/// What the flight controller did with the bridge's requests (`esc.json`'s `msp`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MspCounts {
+    /// `MSP_SET_MOTOR` frames written.
+    pub set_motor_sent: u64,
+    /// Of those, acknowledged: taken by the flight controller.
+    pub acknowledged: u64,
+    /// Of those, refused (`$M!`/`$X!`).
+    pub refused: u64,
+    /// Of those, given up after `esc.msp.retry_ms` without an answer, or never answered by the end.
+    pub unanswered: u64,
+    /// Motor values that waited for a free window slot and were replaced by newer ones, never written.
+    pub superseded: u64,
+    /// `MSP_MOTOR` reads written.
+    pub readbacks_sent: u64,
+    /// `MSP_MOTOR` answers.
+    pub readbacks: u64,
+    /// Read-backs equal to the latest acknowledged frame.
+    pub readback_equal: u64,
+    /// Read-backs equal to the acknowledged frame before it (the firmware had not yet written the new one).
+    pub readback_lagging: u64,
+    /// Read-backs equal to neither: the firmware drives something else.
+    pub readback_differs: u64,
+    /// Answers to nothing outstanding (or to another command than the next one).
+    pub unexpected_answers: u64,
+    /// Bytes between frames that belong to no frame.
+    pub garbage_bytes: u64,
+    /// Frames whose checksum failed.
+    pub bad_checksums: u64,
+    /// Frames too long to keep, skipped.
+    pub oversize: u64,
+}
+
+/// What one look at the line (or one offer) did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LineEvents {
+    /// The last `MSP_SET_MOTOR` written (its frame index on the line).
+    pub wrote: Option<u64>,
+    /// The last `MSP_SET_MOTOR` acknowledged (its frame index).
+    pub acked: Option<u64>,
+    /// The motor values read back (motors 1 and 2).
+    pub readback: Option<[u16; MOTORS]>,
+}
+
+impl LineEvents {
+    /// Both, the later one's events winning.
+    pub fn merge(self, later: LineEvents) -> LineEvents {
+        LineEvents {
+            wrote: later.wrote.or(self.wrote),
+            acked: later.acked.or(self.acked),
+            readback: later.readback.or(self.readback),
+        }
+    }
+}
+
+/// Why the line to the flight controller failed.
+#[derive(Debug, thiserror::Error)]
+pub enum MspFailure {
+    /// Requests outstanding and no answer for `esc.msp.timeout_ms`.
+    #[error("the flight controller stopped answering: no MSP answer for {ms} ms (esc.msp.timeout_ms)")]
+    Silent {
+        /// The time-out (ms).
+        ms: u64,
+    },
+    /// Writing or reading the line failed (or the peer closed it).
+    #[error(transparent)]
+    Line(#[from] std::io::Error),
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct InFlight {
+    cmd: u16,
+    frame: u64,
+    values: [u16; MOTORS],
+    sent_ns: u64,
+}
+
+/// The MSP line to a flight controller: flow control, answers, read-back.
+pub struct MspLine<S: ByteSink> {
+    sink: S,
+    parser: MspParser,
+    set: MspSettings,
+    /// The value of a stopped (or unused) motor: the bottom of the throttle range.
+    stop_value: u16,
+    tx: [u8; MAX_REQUEST],
+    rx: [u8; RX_CHUNK],
+    ring: [InFlight; MAX_WINDOW],
+    head: usize,
+    len: usize,
+    pending: Option<[u16; MOTORS]>,
+    unanswered_since: Option<u64>,
+    acks_since_readback: u32,
+    acked_values: Option<[u16; MOTORS]>,
+    prev_acked: Option<[u16; MOTORS]>,
+    device: Option<[u16; MOTORS]>,
+    /// What the flight controller did with the requests.
+    pub counts: MspCounts,
+    /// `MSP_SET_MOTOR` written → its acknowledgement seen (ns).
+    pub ack_rtt: LatencyHistogram,
+    /// Requests written (`MSP_SET_MOTOR` and `MSP_MOTOR`).
+    pub frames: u64,
+    /// Bytes written.
+    pub bytes: u64,
+    stopped: bool,
+}
+
+impl<S: ByteSink> MspLine<S> {
+    /// A line over `sink`; `stop_value` is motor stop (and the value of motors 3–8).
+    pub fn new(sink: S, set: MspSettings, stop_value: u16) -> Self {
+        Self {
+            sink,
+            parser: MspParser::new(),
+            set,
+            stop_value,
+            tx: [0; MAX_REQUEST],
+            rx: [0; RX_CHUNK],
+            ring: [InFlight::default(); MAX_WINDOW],
+            head: 0,
+            len: 0,
+            pending: None,
+            unanswered_since: None,
+            acks_since_readback: 0,
+            acked_values: None,
+            prev_acked: None,
+            device: None,
+            counts: MspCounts::default(),
+            ack_rtt: LatencyHistogram::new(),
+            frames: 0,
+            bytes: 0,
+            stopped: false,
+        }
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &MspSettings {
+        &self.set
+    }
+
+    /// What the firmware drives on motors 1 and 2, as far as it has said: the latest
+    /// acknowledged or read-back values; `None` before its first answer.
+    pub fn device(&self) -> Option<[u16; MOTORS]> {
+        self.device
+    }
+
+    /// Requests written and not yet answered.
+    pub fn outstanding(&self) -> usize {
+        self.len
+    }
+
+    /// Whether motor values wait for a free slot.
+    pub fn has_pending(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// The line (tests).
+    pub fn sink(&self) -> &S {
+        &self.sink
+    }
+
+    /// Offers this tick's motor values: written at once if the window has room, else
+    /// waiting in the slot (replacing, and counting as superseded, what waited there).
+    #[inline]
+    pub fn offer(&mut self, values: [u16; MOTORS], now_ns: u64) -> Result<LineEvents, MspFailure> {
+        if self.pending.replace(values).is_some() {
+            self.counts.superseded += 1;
+        }
+        self.fill(now_ns)
+    }
+
+    /// Writes what waits if the window has room (a tick that offers nothing new).
+    #[inline]
+    pub fn flush(&mut self, now_ns: u64) -> Result<LineEvents, MspFailure> {
+        self.fill(now_ns)
+    }
+
+    /// Reads and handles every answer that has arrived and gives up requests older than
+    /// `retry_ms` (writing nothing: [`MspLine::offer`] or [`MspLine::flush`] next); an
+    /// error when the line failed or the flight controller has been silent for `timeout_ms`.
+    #[inline]
+    pub fn poll(&mut self, now_ns: u64) -> Result<LineEvents, MspFailure> {
+        let mut ev = LineEvents::default();
+        loop {
+            let n = self.sink.read_available(&mut self.rx)?;
+            if n == 0 {
+                break;
+            }
+            for i in 0..n {
+                let b = self.rx[i];
+                let got = self.parser.push(b).map(|f| {
+                    let motors =
+                        if f.cmd == MSP_MOTOR && f.direction == Direction::Answer { msp::parse_motor(f.payload) } else { None };
+                    (f.direction, f.cmd, motors)
+                });
+                if let Some((dir, cmd, motors)) = got {
+                    self.answer(dir, cmd, motors, now_ns, &mut ev);
+                }
+            }
+            self.counts.garbage_bytes = self.parser.garbage_bytes;
+            self.counts.bad_checksums = self.parser.bad_checksums;
+            self.counts.oversize = self.parser.oversize;
+            if n < self.rx.len() {
+                break;
+            }
+        }
+        // Give up requests that were not answered in time: the window opens again.
+        while self.len > 0 && now_ns.saturating_sub(self.ring[self.head].sent_ns) > self.set.retry_ns {
+            self.pop_unanswered();
+        }
+        if let Some(t) = self.unanswered_since {
+            if now_ns.saturating_sub(t) > self.set.timeout_ns {
+                return Err(MspFailure::Silent { ms: self.set.timeout_ns / 1_000_000 });
+            }
+        }
+        Ok(ev)
+    }
+
+    /// Writes what the window has room for: a due read-back first, then the waiting values.
+    fn fill(&mut self, now_ns: u64) -> Result<LineEvents, MspFailure> {
+        let mut ev = LineEvents::default();
+        while self.len < self.set.window {
+            let readback_due = self.set.readback_every > 0
+                && self.acks_since_readback >= self.set.readback_every
+                && !self.in_flight(MSP_MOTOR);
+            if readback_due {
+                self.acks_since_readback = 0;
+                self.write(MSP_MOTOR, [0; MOTORS], now_ns)?;
+                self.counts.readbacks_sent += 1;
+            } else if let Some(v) = self.pending.take() {
+                ev.wrote = Some(self.write(MSP_SET_MOTOR, v, now_ns)?);
+                self.counts.set_motor_sent += 1;
+            } else {
+                break;
+            }
+        }
+        Ok(ev)
+    }
+
+    fn in_flight(&self, cmd: u16) -> bool {
+        (0..self.len).any(|i| self.ring[(self.head + i) % MAX_WINDOW].cmd == cmd)
+    }
+
+    /// Writes one request; returns its frame index.
+    fn write(&mut self, cmd: u16, values: [u16; MOTORS], now_ns: u64) -> Result<u64, MspFailure> {
+        let n = if cmd == MSP_SET_MOTOR {
+            let mut all = [self.stop_value; 8];
+            all[..MOTORS].copy_from_slice(&values);
+            let payload = msp::set_motor_payload(&all);
+            msp::encode_request(self.set.version, cmd, &payload, &mut self.tx)
+        } else {
+            msp::encode_request(self.set.version, cmd, &[], &mut self.tx)
+        }
+        .map_err(|e| MspFailure::Line(std::io::Error::other(e)))?;
+        self.sink.write_frame(&self.tx[..n])?;
+        let frame = self.frames;
+        self.frames += 1;
+        self.bytes += n as u64;
+        let slot = (self.head + self.len) % MAX_WINDOW;
+        self.ring[slot] = InFlight { cmd, frame, values, sent_ns: now_ns };
+        self.len += 1;
+        self.unanswered_since.get_or_insert(now_ns);
+        Ok(frame)
+    }
+
+    fn pop_unanswered(&mut self) {
+        let f = self.ring[self.head];
+        self.head = (self.head + 1) % MAX_WINDOW;
+        self.len -= 1;
+        if f.cmd == MSP_SET_MOTOR {
+            self.counts.unanswered += 1;
+        }
+    }
+
+    /// One answer (or error answer) from the flight controller, matched to the oldest
+    /// outstanding request of its command; the older ones before it were lost.
+    fn answer(&mut self, dir: Direction, cmd: u16, motors: Option<[u16; 8]>, now_ns: u64, ev: &mut LineEvents) {
+        let found = (0..self.len).find(|&i| self.ring[(self.head + i) % MAX_WINDOW].cmd == cmd);
+        let (Some(pos), false) = (found, dir == Direction::Request) else {
+            self.counts.unexpected_answers += 1;
+            return;
+        };
+        for _ in 0..pos {
+            self.pop_unanswered();
+        }
+        let f = self.ring[self.head];
+        self.head = (self.head + 1) % MAX_WINDOW;
+        self.len -= 1;
+        self.unanswered_since = if self.len == 0 { None } else { Some(now_ns) };
+        match (cmd, dir) {
+            (MSP_SET_MOTOR, Direction::Answer) => {
+                self.counts.acknowledged += 1;
+                self.ack_rtt.record(now_ns.saturating_sub(f.sent_ns));
+                self.prev_acked = self.acked_values;
+                self.acked_values = Some(f.values);
+                self.device = Some(f.values);
+                self.acks_since_readback += 1;
+                ev.acked = Some(f.frame);
+            }
+            (MSP_SET_MOTOR, _) => self.counts.refused += 1,
+            (MSP_MOTOR, Direction::Answer) => {
+                let Some(m) = motors else {
+                    self.counts.unexpected_answers += 1;
+                    return;
+                };
+                self.counts.readbacks += 1;
+                let got = [m[0], m[1]];
+                if Some(got) == self.acked_values {
+                    self.counts.readback_equal += 1;
+                } else if Some(got) == self.prev_acked {
+                    self.counts.readback_lagging += 1;
+                } else {
+                    self.counts.readback_differs += 1;
+                }
+                self.device = Some(got);
+                ev.readback = Some(got);
+            }
+            _ => self.counts.unexpected_answers += 1,
+        }
+    }
+
+    /// Waits (not on the tick: arming, stopping) until nothing is outstanding or waiting, up
+    /// to `timeout_ms`; true when the flight controller answered everything.
+    pub fn settle(&mut self, now: impl Fn() -> u64) -> Result<bool, MspFailure> {
+        let t0 = now();
+        loop {
+            match self.poll(now()).and_then(|_| self.flush(now())) {
+                Ok(_) => {}
+                Err(MspFailure::Silent { .. }) => return Ok(false),
+                Err(e) => return Err(e),
+            }
+            if self.len == 0 && self.pending.is_none() {
+                return Ok(true);
+            }
+            if now().saturating_sub(t0) > self.set.timeout_ns {
+                return Ok(false);
+            }
+            self.sink.wait_readable(Duration::from_millis(1))?;
+        }
+    }
+
+    /// Motor stop: what waits is replaced by stop values, which are written and waited
+    /// for (up to `timeout_ms`); true when the flight controller acknowledged them.
+    pub fn stop(&mut self, now: impl Fn() -> u64) -> Result<bool, MspFailure> {
+        self.stopped = true;
+        let stop = [self.stop_value; MOTORS];
+        // What waits is superseded by the stop values, which go out after what is in flight.
+        self.offer(stop, now())?;
+        let ok = self.settle(&now)?;
+        let acked_stop = ok && self.acked_values == Some(stop);
+        // Whatever is still outstanding now will never be answered within the run.
+        while self.len > 0 {
+            self.pop_unanswered();
+        }
+        self.sink.drain()?;
+        Ok(acked_stop)
+    }
+
+    /// The acknowledgement round trips.
+    pub fn ack_percentiles(&self) -> Percentiles {
+        self.ack_rtt.percentiles()
+    }
+}
+
+impl<S: ByteSink> Drop for MspLine<S> {
+    /// An error or a panic unwinding out of the loop still tells the motors to stop (one frame, no wait).
+    fn drop(&mut self) {
+        if !self.stopped {
+            let stop = [self.stop_value; MOTORS];
+            let mut all = [self.stop_value; 8];
+            all[..MOTORS].copy_from_slice(&stop);
+            let payload = msp::set_motor_payload(&all);
+            if let Ok(n) = msp::encode_request(self.set.version, MSP_SET_MOTOR, &payload, &mut self.tx) {
+                let _ = self.sink.write_frame(&self.tx[..n]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::{Cell, RefCell};
+    use std::collections::VecDeque;
+    use std::rc::Rc;
+
+    const MS: u64 = 1_000_000;
+
+    /// What the in-process flight controller does with a request.
+    #[derive(Clone, Copy, PartialEq)]
+    enum Reply {
+        /// Answers after the delay.
+        Answer,
+        /// Answers `$M!`.
+        Refuse,
+        /// Never answers.
+        Drop,
+    }
+
+    /// A flight controller on the other side of an in-process line: it parses the requests
+    /// with a parser of its own, answers each `delay` after it was written (on the shared
+    /// clock), drives the motors it acknowledged (after `mixer_lag` ns), and can put garbage
+    /// before its answers.
+    struct Fc {
+        clock: Rc<Cell<u64>>,
+        delay: u64,
+        parser: MspParser,
+        version: MspVersion,
+        queue: VecDeque<(u64, Vec<u8>)>,
+        taken: Rc<RefCell<Vec<[u16; 8]>>>,
+        motors: [u16; 8],
+        script: Rc<RefCell<VecDeque<Reply>>>,
+        garbage: &'static [u8],
+    }
+
+    impl Fc {
+        fn new(clock: &Rc<Cell<u64>>, delay: u64, version: MspVersion) -> Self {
+            Self {
+                clock: clock.clone(),
+                delay,
+                parser: MspParser::new(),
+                version,
+                queue: VecDeque::new(),
+                taken: Rc::default(),
+                motors: [1000; 8],
+                script: Rc::default(),
+                garbage: b"",
+            }
+        }
+        fn frame(&self, dir: Direction, cmd: u16, payload: &[u8]) -> Vec<u8> {
+            let mut out = [0u8; 300];
+            let n = msp::encode_frame(self.version, dir, cmd, payload, &mut out).unwrap();
+            let mut v = self.garbage.to_vec();
+            v.extend_from_slice(&out[..n]);
+            v
+        }
+    }
+
+    impl ByteSink for Fc {
+        fn write_frame(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+            for &b in bytes {
+                let Some(f) = self.parser.push(b) else { continue };
+                assert_eq!(f.direction, Direction::Request);
+                let (cmd, payload) = (f.cmd, f.payload.to_vec());
+                let reply = self.script.borrow_mut().pop_front().unwrap_or(Reply::Answer);
+                let at = self.clock.get() + self.delay;
+                match (reply, cmd) {
+                    (Reply::Drop, _) => {}
+                    (Reply::Refuse, _) => {
+                        let a = self.frame(Direction::Error, cmd, &[]);
+                        self.queue.push_back((at, a));
+                    }
+                    (Reply::Answer, MSP_SET_MOTOR) => {
+                        let mut m = [0u16; 8];
+                        for (i, v) in m.iter_mut().enumerate() {
+                            *v = u16::from_le_bytes([payload[2 * i], payload[2 * i + 1]]);
+                        }
+                        self.taken.borrow_mut().push(m);
+                        self.motors = m;
+                        let a = self.frame(Direction::Answer, cmd, &[]);
+                        self.queue.push_back((at, a));
+                    }
+                    (Reply::Answer, MSP_MOTOR) => {
+                        let a = self.frame(Direction::Answer, cmd, &msp::set_motor_payload(&self.motors));
+                        self.queue.push_back((at, a));
+                    }
+                    (Reply::Answer, _) => {
+                        let a = self.frame(Direction::Error, cmd, &[]);
+                        self.queue.push_back((at, a));
+                    }
+                }
+            }
+            Ok(())
+        }
+        fn read_available(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let now = self.clock.get();
+            let mut n = 0;
+            while let Some((at, bytes)) = self.queue.front() {
+                if *at > now || n + bytes.len() > buf.len() {
+                    break;
+                }
+                buf[n..n + bytes.len()].copy_from_slice(bytes);
+                n += bytes.len();
+                self.queue.pop_front();
+            }
+            Ok(n)
+        }
+    }
+
+    fn settings(window: usize, readback_every: u32) -> MspSettings {
+        MspSettings { version: MspVersion::V1, window, timeout_ns: 250 * MS, retry_ns: 50 * MS, readback_every }
+    }
+
+    /// Ticks 1 ms apart, each offering new values; the line's accounting after each.
+    fn fly(line: &mut MspLine<Fc>, clock: &Rc<Cell<u64>>, ticks: u64) -> Vec<LineEvents> {
+        let mut evs = Vec::new();
+        for k in 0..ticks {
+            clock.set(clock.get() + MS);
+            let v = [1000 + (k % 1000) as u16, 2000 - (k % 1000) as u16];
+            let ev = line.poll(clock.get()).unwrap().merge(line.offer(v, clock.get()).unwrap());
+            evs.push(ev);
+            let c = &line.counts;
+            // Every offer was written, superseded, or waits; every write answered, lost, or outstanding.
+            assert_eq!(k + 1, c.set_motor_sent + c.superseded + line.has_pending() as u64);
+            let set_outstanding = (0..line.len).filter(|&i| line.ring[(line.head + i) % MAX_WINDOW].cmd == MSP_SET_MOTOR);
+            assert_eq!(c.set_motor_sent, c.acknowledged + c.refused + c.unanswered + set_outstanding.count() as u64);
+            assert!(line.outstanding() <= line.settings().window);
+        }
+        evs
+    }
+
+    #[test]
+    fn a_slow_flight_controller_gets_the_newest_values_and_the_rest_is_superseded() {
+        let clock = Rc::new(Cell::new(0));
+        let fc = Fc::new(&clock, 10 * MS, MspVersion::V1);
+        let taken = fc.taken.clone();
+        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        let evs = fly(&mut line, &clock, 200);
+        let c = line.counts;
+        // One request every 10 ms answered at once by the next tick: 200 ticks → 20 writes.
+        assert_eq!((c.set_motor_sent, c.acknowledged, c.refused, c.unanswered), (20, 19, 0, 0));
+        assert_eq!(c.superseded, 200 - 20 - line.has_pending() as u64);
+        // Each write carried the values of its own tick: the newest, never a stale one.
+        for (k, ev) in evs.iter().enumerate() {
+            if ev.wrote.is_some() {
+                let k = k as u16;
+                let last = *taken.borrow().iter().find(|m| m[0] == 1000 + k).unwrap();
+                assert_eq!(&last[..3], &[1000 + k, 2000 - k, 1000], "tick {k}: motors 3-8 at motor stop");
+            }
+        }
+        // What the device drives is the last acknowledged frame, as the flight controller took it.
+        let last = taken.borrow()[18];
+        assert_eq!(line.device(), Some([last[0], last[1]]));
+        let rtt = line.ack_percentiles();
+        assert_eq!((rtt.count, rtt.p50 / MS, rtt.max / MS), (19, 10, 10), "tick resolution: 10 ms exactly here");
+    }
+
+    #[test]
+    fn a_window_of_two_doubles_the_rate() {
+        let clock = Rc::new(Cell::new(0));
+        let mut line = MspLine::new(Fc::new(&clock, 10 * MS, MspVersion::V2), settings(2, 0), 1000);
+        fly(&mut line, &clock, 200);
+        assert_eq!((line.counts.set_motor_sent, line.counts.acknowledged), (40, 38));
+    }
+
+    #[test]
+    fn refusals_losses_and_silence_are_counted_and_named() {
+        let clock = Rc::new(Cell::new(0));
+        let fc = Fc::new(&clock, 2 * MS, MspVersion::V1);
+        let script = fc.script.clone();
+        script.borrow_mut().extend([Reply::Refuse, Reply::Drop, Reply::Answer]);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        fly(&mut line, &clock, 100);
+        let c = line.counts;
+        assert_eq!((c.refused, c.unanswered), (1, 1), "one refusal, one request given up after retry_ms");
+        assert!(c.acknowledged > 10);
+        // From now on it never answers: 250 ms later the line says the flight controller is silent.
+        script.borrow_mut().extend(std::iter::repeat(Reply::Drop).take(1000));
+        let mut err = None;
+        for _ in 0..400 {
+            clock.set(clock.get() + MS);
+            match line.poll(clock.get()).and_then(|_| line.offer([1500, 1500], clock.get())) {
+                Ok(_) => {}
+                Err(e) => {
+                    err = Some(e);
+                    break;
+                }
+            }
+        }
+        let e = err.expect("silence is an error").to_string();
+        assert!(e.contains("stopped answering") && e.contains("250 ms") && e.contains("esc.msp.timeout_ms"), "{e}");
+    }
+
+    #[test]
+    fn read_backs_are_interleaved_and_compared_with_what_was_acknowledged() {
+        let clock = Rc::new(Cell::new(0));
+        let mut fc = Fc::new(&clock, 3 * MS, MspVersion::V1);
+        fc.garbage = b"$M\x00junk$"; // 8 bytes: `$M` and a bad direction byte, "junk", a lone `$`
+        let mut line = MspLine::new(fc, settings(1, 2), 1000);
+        let evs = fly(&mut line, &clock, 300);
+        let c = line.counts;
+        assert!(c.readbacks_sent > 10 && c.readbacks + 1 >= c.readbacks_sent, "{c:?}");
+        assert_eq!((c.readback_equal, c.readback_lagging, c.readback_differs), (c.readbacks, 0, 0));
+        // One read for every two acknowledgements.
+        assert!(c.acknowledged / 2 >= c.readbacks_sent - 1 && c.acknowledged / 2 <= c.readbacks_sent + 1, "{c:?}");
+        assert!(evs.iter().any(|e| e.readback.is_some()));
+        // Every answer had 8 garbage bytes before it: counted, and no answer lost to them.
+        let answers = c.acknowledged + c.readbacks;
+        assert_eq!(c.garbage_bytes, 8 * answers, "{c:?}");
+        assert_eq!((c.bad_checksums, c.unanswered, c.unexpected_answers), (0, 0, 0));
+    }
+
+    #[test]
+    fn stop_waits_for_the_acknowledged_motor_stop() {
+        let clock = Rc::new(Cell::new(0));
+        let fc = Fc::new(&clock, 0, MspVersion::V1);
+        let taken = fc.taken.clone();
+        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        fly(&mut line, &clock, 20);
+        assert!(line.stop(|| clock.get()).unwrap());
+        assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000]);
+        assert_eq!(line.device(), Some([1000, 1000]));
+    }
+}
