@@ -6,6 +6,8 @@ use std::process::{Child, Command, Output, Stdio};
 
 use std::time::{Duration, Instant};
 
+pub mod fc;
+
 /// The `quadstep` front door built for the tests (each test file passes
 /// `env!("CARGO_BIN_EXE_quadstep-under-test")`, which Cargo sets only there).
 #[macro_export]

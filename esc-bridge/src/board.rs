@@ -154,8 +154,8 @@ pub fn probe<S: ByteSink>(
 ) -> Result<BoardInfo, BoardError> {
     // Whatever the board sent before we asked (a boot banner, a half frame) is not an answer.
     let mut junk = [0u8; 512];
-    while line.read_available(&mut junk).map_err(|source| BoardError::Line { endpoint: endpoint.into(), source })? > 0
-    {}
+    while line.read_available(&mut junk).map_err(|source| BoardError::Line { endpoint: endpoint.into(), source })? > 0 {
+    }
     let malformed = |request, len| BoardError::Malformed { endpoint: endpoint.to_string(), request, len };
     let p = ask(line, version, msp::MSP_API_VERSION, "MSP_API_VERSION", timeout, endpoint)?;
     let api = msp::parse_api_version(&p).ok_or_else(|| malformed("MSP_API_VERSION", p.len()))?;

@@ -313,8 +313,8 @@ pub struct EscFrame {
     pub throttle: [f64; MOTORS],
     /// Protocol values of the motor commands.
     pub value: [u32; MOTORS],
-    /// MSP: the frame acknowledged during this tick.
-    pub acked: Option<u64>,
+    /// MSP: the frames acknowledged during this tick.
+    pub acked: crate::flight_controller::Acked,
     /// MSP: motor values read back during this tick.
     pub readback: Option<[u16; MOTORS]>,
     /// Rotor speeds the source flew on (rad/s).
@@ -364,8 +364,8 @@ pub enum EscOut<S: ByteSink> {
     Framed(EscWriter<S>),
     /// MSP: flow-controlled, acknowledged, read back.
     Msp {
-        /// The line.
-        line: MspLine<S>,
+        /// The line (boxed: its parser's buffers make it large).
+        line: Box<MspLine<S>>,
         /// The throttle range.
         enc: Msp,
         /// Offer every this many ticks.
@@ -410,7 +410,7 @@ pub struct EscVehicle<'a, S: ByteSink> {
     stop_rows: Vec<EscRow>,
     disarm: Option<(u64, DisarmReason)>,
     first_throttle: Option<u64>,
-    /// MSP: arming frames acknowledged.
+    /// MSP: frames acknowledged outside the ticks (while arming and stopping).
     arm_acked: Vec<u64>,
     serial_failed: bool,
     silent: bool,
@@ -443,7 +443,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             stop_rows: Vec::with_capacity(esc.stop_frames as usize),
             disarm: None,
             first_throttle: None,
-            arm_acked: Vec::with_capacity(arm_frames as usize + 1),
+            arm_acked: Vec::with_capacity(arm_frames as usize + 2 * crate::flight_controller::MAX_WINDOW + 2),
             serial_failed: false,
             silent: false,
             offered: 0,
@@ -477,13 +477,10 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
         };
         let now = now_ns();
         let mut ev = line.poll(now)?;
-        ev = ev.merge(if offer {
-            line.offer([value[0] as u16, value[1] as u16], now)?
-        } else {
-            line.flush(now)?
-        });
+        ev = ev.merge(if offer { line.offer([value[0] as u16, value[1] as u16], now)? } else { line.flush(now)? });
         let device = line.device();
-        let applied = device.map_or([0.0; MOTORS], |d| [self.omega_of_value(d[0] as u32), self.omega_of_value(d[1] as u32)]);
+        let applied =
+            device.map_or([0.0; MOTORS], |d| [self.omega_of_value(d[0] as u32), self.omega_of_value(d[1] as u32)]);
         Ok((ev, applied))
     }
 
@@ -521,7 +518,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             }
             EscOut::Msp { enc, send_every, .. } => {
                 f.value = [enc.value(m[0]), enc.value(m[1])];
-                let offer = k % *send_every as u64 == 0;
+                let offer = k.is_multiple_of(*send_every as u64);
                 self.offered += offer as u64;
                 let (ev, applied) = self.msp_step(f.value, offer).map_err(|e| self.line_failed("mid-run", e))?;
                 f.frame = ev.wrote;
@@ -537,20 +534,9 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
     }
 
     /// The row of one arming period (MSP: offered through the window like a tick).
-    fn arming_row(&mut self, i: u64) -> Result<EscRow, SerialFailed> {
+    fn arming_period(&mut self, i: u64) -> Result<EscRow, SerialFailed> {
         let m = self.safety.arming_frame();
-        let mut row = EscRow {
-            frame: None,
-            tick: None,
-            phase: Some(Phase::Arming),
-            fresh: false,
-            omega: NAN2,
-            throttle: NAN2,
-            value: [0; MOTORS],
-            acked: None,
-            readback: None,
-            applied: [0.0; MOTORS],
-        };
+        let mut row = arming_row([0; MOTORS]);
         match &mut self.out {
             EscOut::Framed(w) => {
                 row.value = w.send(m).map_err(|e| SerialFailed::io("while arming", e))?;
@@ -563,12 +549,26 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
                 row.readback = ev.readback;
                 row.applied = applied;
                 // Which arming frames were acknowledged is known once the run is over.
-                if let Some(a) = ev.acked {
-                    self.arm_acked.push(a);
-                }
+                self.arm_acked.extend(ev.acked.iter());
             }
         }
         Ok(row)
+    }
+}
+
+/// A row of the arming phase with nothing written yet.
+fn arming_row(value: [u32; MOTORS]) -> EscRow {
+    EscRow {
+        frame: None,
+        tick: None,
+        phase: Some(Phase::Arming),
+        fresh: false,
+        omega: NAN2,
+        throttle: NAN2,
+        value,
+        acked: None,
+        readback: None,
+        applied: [0.0; MOTORS],
     }
 }
 
@@ -602,11 +602,20 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             if realtime {
                 sleep_until(arm0 + i * period_ns);
             }
-            let row = self.arming_row(i)?;
+            let row = self.arming_period(i)?;
             self.arm_rows.push(row);
         }
-        if let EscOut::Msp { line, .. } = &mut self.out {
-            let answered = line.settle(now_ns).map_err(|e| {
+        if let EscOut::Msp { line, enc, .. } = &mut self.out {
+            let (acked, rows) = (&mut self.arm_acked, &mut self.arm_rows);
+            let value = [enc.value(Motor::Stop); MOTORS];
+            // The arming values that waited are written now: each write gets its row.
+            let seen = |ev: LineEvents| {
+                acked.extend(ev.acked.iter());
+                if let Some(frame) = ev.wrote {
+                    rows.push(EscRow { frame: Some(frame), ..arming_row(value) });
+                }
+            };
+            let answered = line.settle(now_ns, seen).map_err(|e| {
                 self.serial_failed = true;
                 SerialFailed { when: "while arming", source: e }
             })?;
@@ -615,9 +624,6 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
                 self.silent = true;
                 let ms = line.settings().timeout_ns / 1_000_000;
                 return Err(SerialFailed { when: "while arming", source: MspFailure::Silent { ms } });
-            }
-            if let Some(last) = self.arm_rows.iter().rev().find_map(|r| r.frame) {
-                self.arm_acked.push(last);
             }
         }
         Ok(true)
@@ -668,7 +674,6 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             // from the line's Drop, without waiting for an answer that does not come.
             return Ok(());
         }
-        let first = self.out.frames();
         let stop_value = [self.out.encoder().value(Motor::Stop); MOTORS];
         let stop_row = |frame, acked| EscRow {
             frame: Some(frame),
@@ -684,6 +689,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         };
         match &mut self.out {
             EscOut::Framed(w) => {
+                let first = w.frames;
                 let s0 = common::rt::now_ns() + period_ns;
                 let res = w.stop(|i| {
                     if realtime {
@@ -699,10 +705,15 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
                 })
             }
             EscOut::Msp { line, .. } => {
-                let res = line.stop(now_ns);
-                if line.frames > first {
-                    self.stop_rows.push(stop_row(line.frames - 1, Some(matches!(res, Ok(true)))));
-                }
+                let (acked, rows) = (&mut self.arm_acked, &mut self.stop_rows);
+                // Each write of the stop values gets its row, marked acknowledged (or not) with the
+                // others once the run is over.
+                let res = line.stop(now_ns, |ev| {
+                    acked.extend(ev.acked.iter());
+                    if let Some(frame) = ev.wrote {
+                        rows.push(stop_row(frame, None));
+                    }
+                });
                 match res {
                     Ok(acked) => {
                         self.stop_acked = acked;
@@ -824,8 +835,12 @@ fn msp_report<S: ByteSink>(
     let EscOut::Msp { line, .. } = &v.out else {
         return None;
     };
-    let acked: std::collections::HashSet<u64> =
-        v.arm_acked.iter().copied().chain(record.iter().filter_map(|r| r.vehicle.acked)).collect();
+    let acked: std::collections::HashSet<u64> = v
+        .arm_acked
+        .iter()
+        .copied()
+        .chain(record.iter().flat_map(|r| r.vehicle.acked.iter().collect::<Vec<_>>()))
+        .collect();
     for r in rows.iter_mut() {
         if let (Some(f), None) = (r.frame, r.acked) {
             r.acked = Some(acked.contains(&f));
@@ -833,7 +848,7 @@ fn msp_report<S: ByteSink>(
     }
     let wall_s = v.first_tick_ns.map_or(0.0, |t0| v.last_tick_ns.saturating_sub(t0) as f64 * 1e-9);
     let per_s = |n: u64| if wall_s > 0.0 { n as f64 / wall_s } else { 0.0 };
-    let acked_in_ticks = record.iter().filter(|r| r.vehicle.acked.is_some()).count() as u64;
+    let acked_in_ticks: u64 = record.iter().map(|r| r.vehicle.acked.iter().count() as u64).sum();
     Some(MspReport {
         version: esc.msp.version,
         window: esc.msp.window,

@@ -207,11 +207,10 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let (out, board) = if esc.protocol == Protocol::Msp {
         let set = esc.msp.settings();
         let timeout = std::time::Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-        let board =
-            crate::board::probe(&mut port, set.version, timeout, &endpoint.to_string(), MOTORS, esc.msp.range)?;
+        let board = crate::board::probe(&mut port, set.version, timeout, &endpoint.to_string(), MOTORS, esc.msp.range)?;
         let enc = Msp { lo: board.range[0], hi: board.range[1] };
         let line = MspLine::new(port, set, enc.lo);
-        (EscOut::Msp { line, enc, send_every: esc.msp.send_every }, Some(board))
+        (EscOut::Msp { line: Box::new(line), enc, send_every: esc.msp.send_every }, Some(board))
     } else {
         (EscOut::Framed(EscWriter::new(enc, port, esc.stop_frames)), None)
     };
@@ -354,7 +353,12 @@ fn load_esc(args: &EscArgs, cfg: &Config) -> Result<(EscConfig, Calibration), Es
 
 /// The protocol's encoder, once the baud rate is known to termios and carries a frame per tick
 /// (the fire-and-forget framings only: MSP waits for each answer, so the line paces itself).
-fn line_encoder(args: &EscArgs, endpoint: &Endpoint, esc: &EscConfig, h: f64) -> Result<Box<dyn Encoder>, EscProcError> {
+fn line_encoder(
+    args: &EscArgs,
+    endpoint: &Endpoint,
+    esc: &EscConfig,
+    h: f64,
+) -> Result<Box<dyn Encoder>, EscProcError> {
     let enc = esc.protocol.encoder(esc.bidirectional);
     if endpoint.is_tcp() {
         if let Some(baud) = args.baud {
@@ -367,12 +371,7 @@ fn line_encoder(args: &EscArgs, endpoint: &Endpoint, esc: &EscConfig, h: f64) ->
         return Err(EscProcError::Serial(SerialError::Baud(baud)));
     }
     if !esc.protocol.answers() && !fits(baud, enc.frame_len(), 1.0 / h) {
-        return Err(EscProcError::BaudTooSlow {
-            baud,
-            protocol: esc.protocol,
-            frame_len: enc.frame_len(),
-            h,
-        });
+        return Err(EscProcError::BaudTooSlow { baud, protocol: esc.protocol, frame_len: enc.frame_len(), h });
     }
     Ok(enc)
 }

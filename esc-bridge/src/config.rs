@@ -18,8 +18,8 @@
 //! [esc.msp]                  # MSP only: request and answer with the flight controller
 //! version = 1                # 1 | 2 (framing)
 //! window = 1                 # requests outstanding at most, [1, 8]
-//! timeout_ms = 250           # no answer this long: disarm, [10, 60000]
-//! retry_ms = 50              # a request unanswered this long is given up, [1, timeout_ms]
+//! timeout_ms = 500           # no answer this long: disarm, [10, 60000]
+//! retry_ms = 200             # a request unanswered this long is given up, [1, timeout_ms]
 //! readback_every = 10        # an MSP_MOTOR read every this many acknowledgements, [0, 10000] (0: never)
 //! send_every = 1             # offer the controller's speeds every this many ticks, [1, 1000]
 //! # range = [1000, 2000]     # throttle range; default: the board's MSP_MOTOR_CONFIG
@@ -109,7 +109,7 @@ pub struct MspConfig {
 
 impl Default for MspConfig {
     fn default() -> Self {
-        Self { version: 1, window: 1, timeout_ms: 250, retry_ms: 50, readback_every: 10, send_every: 1, range: None }
+        Self { version: 1, window: 1, timeout_ms: 500, retry_ms: 200, readback_every: 10, send_every: 1, range: None }
     }
 }
 
@@ -298,7 +298,7 @@ mod tests {
             ("window = 0", "esc.msp.window", "[1, 8]"),
             ("window = 9", "esc.msp.window", "[1, 8]"),
             ("timeout_ms = 5", "esc.msp.timeout_ms", "[10, 60000]"),
-            ("retry_ms = 300", "esc.msp.retry_ms", "[1, esc.msp.timeout_ms = 250]"),
+            ("retry_ms = 600", "esc.msp.retry_ms", "[1, esc.msp.timeout_ms = 500]"),
             ("readback_every = 20000", "esc.msp.readback_every", "[0, 10000]"),
             ("send_every = 0", "esc.msp.send_every", "[1, 1000]"),
             ("range = [2000, 1000]", "esc.msp.range", "low < high"),

@@ -97,8 +97,10 @@ impl Protocol {
     pub fn line_note(self) -> &'static str {
         match self {
             Self::Msp => "MSP request and answer with a flight controller: a frame counts as applied when acknowledged",
-            _ => "a framing for your own MCU: no device shipped with quadstep reads it and nothing acknowledges \
-                  these frames, so written is all that is known",
+            _ => {
+                "a framing for your own MCU: no device shipped with quadstep reads it and nothing acknowledges \
+                  these frames, so written is all that is known"
+            }
         }
     }
 

@@ -11,9 +11,16 @@
 //!   the ones waiting there (counted as superseded), so the motors always get the
 //!   latest speeds and nothing piles up on the line;
 //! - counts a frame as applied only when it is acknowledged (`$M>`/`$X>` 214), and a
-//!   refusal (`$M!`/`$X!`) as refused; a request unanswered for `esc.msp.retry_ms` is
-//!   given up (counted unanswered), and no answer at all for `esc.msp.timeout_ms` is a
+//!   refusal (`$M!`/`$X!`) as refused; no answer at all for `esc.msp.timeout_ms` is a
 //!   silent flight controller: the bridge disarms as for a dead line;
+//! - MSP answers carry no sequence number, only their command, and come in the order of
+//!   the requests. A request unanswered for `esc.msp.retry_ms` is given up: it leaves the
+//!   window but keeps its place in the queue, and the next request is a barrier of
+//!   another command (an `MSP_MOTOR` read) with nothing else written until its answer:
+//!   a late answer before the barrier's belongs to the oldest given-up request (counted
+//!   acknowledged, late), and the given-up requests still unanswered when the barrier's
+//!   answer comes were lost (counted unanswered). So an answer is never credited to the
+//!   wrong frame;
 //! - interleaves an `MSP_MOTOR` read every `esc.msp.readback_every` acknowledgements:
 //!   what the firmware drives, compared with what it acknowledged (equal; lagging = an
 //!   earlier acknowledged frame, the firmware's mixer has not run since; differs =
@@ -66,8 +73,10 @@ pub struct MspCounts {
     pub acknowledged: u64,
     /// Of those, refused (`$M!`/`$X!`).
     pub refused: u64,
-    /// Of those, given up after `esc.msp.retry_ms` without an answer, or never answered by the end.
+    /// Of those, never answered (lost, found by a barrier, or outstanding at the end).
     pub unanswered: u64,
+    /// Of the acknowledged, those answered after `esc.msp.retry_ms` (given up, then answered late).
+    pub late: u64,
     /// Motor values that waited for a free window slot and were replaced by newer ones, never written.
     pub superseded: u64,
     /// `MSP_MOTOR` reads written.
@@ -90,25 +99,54 @@ pub struct MspCounts {
     pub oversize: u64,
 }
 
+/// Frame indices of the `MSP_SET_MOTOR` acknowledged in one look at the line (at most a window's).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Acked {
+    len: u8,
+    frames: [u64; MAX_WINDOW],
+}
+
+impl Acked {
+    /// Adds one (a full list keeps its first MAX_WINDOW: a look acknowledges at most the window).
+    pub fn push(&mut self, frame: u64) {
+        if (self.len as usize) < MAX_WINDOW {
+            self.frames[self.len as usize] = frame;
+            self.len += 1;
+        }
+    }
+    /// The frames, in the order acknowledged.
+    pub fn iter(&self) -> impl Iterator<Item = u64> + '_ {
+        self.frames[..self.len as usize].iter().copied()
+    }
+    /// The last one acknowledged.
+    pub fn last(&self) -> Option<u64> {
+        self.iter().last()
+    }
+    /// None acknowledged.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
 /// What one look at the line (or one offer) did.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LineEvents {
     /// The last `MSP_SET_MOTOR` written (its frame index on the line).
     pub wrote: Option<u64>,
-    /// The last `MSP_SET_MOTOR` acknowledged (its frame index).
-    pub acked: Option<u64>,
+    /// The `MSP_SET_MOTOR` acknowledged (their frame indices).
+    pub acked: Acked,
     /// The motor values read back (motors 1 and 2).
     pub readback: Option<[u16; MOTORS]>,
 }
 
 impl LineEvents {
-    /// Both, the later one's events winning.
+    /// Both: the later write and read-back win, the acknowledgements add up.
     pub fn merge(self, later: LineEvents) -> LineEvents {
-        LineEvents {
-            wrote: later.wrote.or(self.wrote),
-            acked: later.acked.or(self.acked),
-            readback: later.readback.or(self.readback),
+        let mut acked = self.acked;
+        for f in later.acked.iter() {
+            acked.push(f);
         }
+        LineEvents { wrote: later.wrote.or(self.wrote), acked, readback: later.readback.or(self.readback) }
     }
 }
 
@@ -132,7 +170,12 @@ struct InFlight {
     frame: u64,
     values: [u16; MOTORS],
     sent_ns: u64,
+    /// Out of the window after `retry_ms`, still in the queue (a late answer is its).
+    given_up: bool,
 }
+
+/// Requests in the queue at most: a window of them given up, and as many in the window.
+const RING: usize = 2 * MAX_WINDOW + 1;
 
 /// The MSP line to a flight controller: flow control, answers, read-back.
 pub struct MspLine<S: ByteSink> {
@@ -143,9 +186,14 @@ pub struct MspLine<S: ByteSink> {
     stop_value: u16,
     tx: [u8; MAX_REQUEST],
     rx: [u8; RX_CHUNK],
-    ring: [InFlight; MAX_WINDOW],
+    ring: [InFlight; RING],
     head: usize,
+    /// Requests in the queue (in the window or given up).
     len: usize,
+    /// Requests in the window (not given up).
+    active: usize,
+    /// A request was given up: the next is a barrier, and nothing else until its answer.
+    resync: bool,
     pending: Option<[u16; MOTORS]>,
     unanswered_since: Option<u64>,
     acks_since_readback: u32,
@@ -173,9 +221,11 @@ impl<S: ByteSink> MspLine<S> {
             stop_value,
             tx: [0; MAX_REQUEST],
             rx: [0; RX_CHUNK],
-            ring: [InFlight::default(); MAX_WINDOW],
+            ring: [InFlight::default(); RING],
             head: 0,
             len: 0,
+            active: 0,
+            resync: false,
             pending: None,
             unanswered_since: None,
             acks_since_readback: 0,
@@ -201,9 +251,9 @@ impl<S: ByteSink> MspLine<S> {
         self.device
     }
 
-    /// Requests written and not yet answered.
+    /// Requests in the window: written, not answered, not given up.
     pub fn outstanding(&self) -> usize {
-        self.len
+        self.active
     }
 
     /// Whether motor values wait for a free slot.
@@ -246,8 +296,11 @@ impl<S: ByteSink> MspLine<S> {
             for i in 0..n {
                 let b = self.rx[i];
                 let got = self.parser.push(b).map(|f| {
-                    let motors =
-                        if f.cmd == MSP_MOTOR && f.direction == Direction::Answer { msp::parse_motor(f.payload) } else { None };
+                    let motors = if f.cmd == MSP_MOTOR && f.direction == Direction::Answer {
+                        msp::parse_motor(f.payload)
+                    } else {
+                        None
+                    };
                     (f.direction, f.cmd, motors)
                 });
                 if let Some((dir, cmd, motors)) = got {
@@ -261,12 +314,21 @@ impl<S: ByteSink> MspLine<S> {
                 break;
             }
         }
-        // Give up requests that were not answered in time: the window opens again.
-        while self.len > 0 && now_ns.saturating_sub(self.ring[self.head].sent_ns) > self.set.retry_ns {
-            self.pop_unanswered();
+        // Give up requests that were not answered in time: out of the window, kept in the queue.
+        for i in 0..self.len {
+            let f = &mut self.ring[(self.head + i) % RING];
+            if !f.given_up && now_ns.saturating_sub(f.sent_ns) > self.set.retry_ns {
+                f.given_up = true;
+                self.active -= 1;
+                self.resync = true;
+            }
         }
         if let Some(t) = self.unanswered_since {
             if now_ns.saturating_sub(t) > self.set.timeout_ns {
+                // The line is given up: whatever is in the queue was never answered.
+                while self.len > 0 {
+                    self.pop_unanswered();
+                }
                 return Err(MspFailure::Silent { ms: self.set.timeout_ns / 1_000_000 });
             }
         }
@@ -276,7 +338,15 @@ impl<S: ByteSink> MspLine<S> {
     /// Writes what the window has room for: a due read-back first, then the waiting values.
     fn fill(&mut self, now_ns: u64) -> Result<LineEvents, MspFailure> {
         let mut ev = LineEvents::default();
-        while self.len < self.set.window {
+        while self.active < self.set.window && self.len < RING {
+            if self.resync {
+                // A barrier after a give-up, and nothing else until it is answered.
+                if !self.in_flight(MSP_MOTOR) {
+                    self.write(MSP_MOTOR, [0; MOTORS], now_ns)?;
+                    self.counts.readbacks_sent += 1;
+                }
+                break;
+            }
             let readback_due = self.set.readback_every > 0
                 && self.acks_since_readback >= self.set.readback_every
                 && !self.in_flight(MSP_MOTOR);
@@ -294,8 +364,12 @@ impl<S: ByteSink> MspLine<S> {
         Ok(ev)
     }
 
+    /// Whether a request of `cmd` is in the window.
     fn in_flight(&self, cmd: u16) -> bool {
-        (0..self.len).any(|i| self.ring[(self.head + i) % MAX_WINDOW].cmd == cmd)
+        (0..self.len).any(|i| {
+            let f = &self.ring[(self.head + i) % RING];
+            f.cmd == cmd && !f.given_up
+        })
     }
 
     /// Writes one request; returns its frame index.
@@ -313,18 +387,28 @@ impl<S: ByteSink> MspLine<S> {
         let frame = self.frames;
         self.frames += 1;
         self.bytes += n as u64;
-        let slot = (self.head + self.len) % MAX_WINDOW;
-        self.ring[slot] = InFlight { cmd, frame, values, sent_ns: now_ns };
+        let slot = (self.head + self.len) % RING;
+        self.ring[slot] = InFlight { cmd, frame, values, sent_ns: now_ns, given_up: false };
         self.len += 1;
+        self.active += 1;
         self.unanswered_since.get_or_insert(now_ns);
         Ok(frame)
     }
 
-    fn pop_unanswered(&mut self) {
+    /// Takes the oldest request off the queue.
+    fn pop(&mut self) -> InFlight {
         let f = self.ring[self.head];
-        self.head = (self.head + 1) % MAX_WINDOW;
+        self.head = (self.head + 1) % RING;
         self.len -= 1;
-        if f.cmd == MSP_SET_MOTOR {
+        if !f.given_up {
+            self.active -= 1;
+        }
+        f
+    }
+
+    /// Takes the oldest request off the queue as never answered.
+    fn pop_unanswered(&mut self) {
+        if self.pop().cmd == MSP_SET_MOTOR {
             self.counts.unanswered += 1;
         }
     }
@@ -332,27 +416,30 @@ impl<S: ByteSink> MspLine<S> {
     /// One answer (or error answer) from the flight controller, matched to the oldest
     /// outstanding request of its command; the older ones before it were lost.
     fn answer(&mut self, dir: Direction, cmd: u16, motors: Option<[u16; 8]>, now_ns: u64, ev: &mut LineEvents) {
-        let found = (0..self.len).find(|&i| self.ring[(self.head + i) % MAX_WINDOW].cmd == cmd);
+        let found = (0..self.len).find(|&i| self.ring[(self.head + i) % RING].cmd == cmd);
         let (Some(pos), false) = (found, dir == Direction::Request) else {
             self.counts.unexpected_answers += 1;
             return;
         };
+        // Answers come in the order of the requests: the ones before this were lost.
         for _ in 0..pos {
             self.pop_unanswered();
         }
-        let f = self.ring[self.head];
-        self.head = (self.head + 1) % MAX_WINDOW;
-        self.len -= 1;
-        self.unanswered_since = if self.len == 0 { None } else { Some(now_ns) };
+        let f = self.pop();
+        self.unanswered_since = if self.active == 0 { None } else { Some(now_ns) };
+        if cmd == MSP_MOTOR && !(0..self.len).any(|i| self.ring[(self.head + i) % RING].given_up) {
+            self.resync = false;
+        }
         match (cmd, dir) {
             (MSP_SET_MOTOR, Direction::Answer) => {
                 self.counts.acknowledged += 1;
+                self.counts.late += f.given_up as u64;
                 self.ack_rtt.record(now_ns.saturating_sub(f.sent_ns));
                 self.prev_acked = self.acked_values;
                 self.acked_values = Some(f.values);
                 self.device = Some(f.values);
                 self.acks_since_readback += 1;
-                ev.acked = Some(f.frame);
+                ev.acked.push(f.frame);
             }
             (MSP_SET_MOTOR, _) => self.counts.refused += 1,
             (MSP_MOTOR, Direction::Answer) => {
@@ -377,16 +464,18 @@ impl<S: ByteSink> MspLine<S> {
     }
 
     /// Waits (not on the tick: arming, stopping) until nothing is outstanding or waiting, up
-    /// to `timeout_ms`; true when the flight controller answered everything.
-    pub fn settle(&mut self, now: impl Fn() -> u64) -> Result<bool, MspFailure> {
+    /// to `timeout_ms`; true when the flight controller answered everything. `seen` is told
+    /// what each look at the line did (acknowledgements, writes of what waited).
+    pub fn settle(&mut self, now: impl Fn() -> u64, mut seen: impl FnMut(LineEvents)) -> Result<bool, MspFailure> {
         let t0 = now();
         loop {
-            match self.poll(now()).and_then(|_| self.flush(now())) {
-                Ok(_) => {}
+            let ev = match self.poll(now()) {
+                Ok(ev) => ev,
                 Err(MspFailure::Silent { .. }) => return Ok(false),
                 Err(e) => return Err(e),
-            }
-            if self.len == 0 && self.pending.is_none() {
+            };
+            seen(ev.merge(self.flush(now())?));
+            if self.active == 0 && self.pending.is_none() && !self.resync {
                 return Ok(true);
             }
             if now().saturating_sub(t0) > self.set.timeout_ns {
@@ -397,13 +486,15 @@ impl<S: ByteSink> MspLine<S> {
     }
 
     /// Motor stop: what waits is replaced by stop values, which are written and waited
-    /// for (up to `timeout_ms`); true when the flight controller acknowledged them.
-    pub fn stop(&mut self, now: impl Fn() -> u64) -> Result<bool, MspFailure> {
+    /// for (up to `timeout_ms`); true when the flight controller acknowledged them. `seen` is
+    /// told what each look at the line did, the write of the stop values first.
+    pub fn stop(&mut self, now: impl Fn() -> u64, seen: impl FnMut(LineEvents)) -> Result<bool, MspFailure> {
         self.stopped = true;
         let stop = [self.stop_value; MOTORS];
         // What waits is superseded by the stop values, which go out after what is in flight.
-        self.offer(stop, now())?;
-        let ok = self.settle(&now)?;
+        let mut seen = seen;
+        seen(self.offer(stop, now())?);
+        let ok = self.settle(&now, &mut seen)?;
         let acked_stop = ok && self.acked_values == Some(stop);
         // Whatever is still outstanding now will never be answered within the run.
         while self.len > 0 {
@@ -452,6 +543,8 @@ mod tests {
         Refuse,
         /// Never answers.
         Drop,
+        /// Answers after this many ns instead of the delay (answers still leave in order).
+        Late(u64),
     }
 
     /// A flight controller on the other side of an in-process line: it parses the requests
@@ -499,10 +592,13 @@ mod tests {
                 let Some(f) = self.parser.push(b) else { continue };
                 assert_eq!(f.direction, Direction::Request);
                 let (cmd, payload) = (f.cmd, f.payload.to_vec());
-                let reply = self.script.borrow_mut().pop_front().unwrap_or(Reply::Answer);
-                let at = self.clock.get() + self.delay;
+                let mut reply = self.script.borrow_mut().pop_front().unwrap_or(Reply::Answer);
+                let mut at = self.clock.get() + self.delay;
+                if let Reply::Late(d) = reply {
+                    (reply, at) = (Reply::Answer, self.clock.get() + d);
+                }
                 match (reply, cmd) {
-                    (Reply::Drop, _) => {}
+                    (Reply::Drop | Reply::Late(_), _) => {}
                     (Reply::Refuse, _) => {
                         let a = self.frame(Direction::Error, cmd, &[]);
                         self.queue.push_back((at, a));
@@ -559,7 +655,7 @@ mod tests {
             let c = &line.counts;
             // Every offer was written, superseded, or waits; every write answered, lost, or outstanding.
             assert_eq!(k + 1, c.set_motor_sent + c.superseded + line.has_pending() as u64);
-            let set_outstanding = (0..line.len).filter(|&i| line.ring[(line.head + i) % MAX_WINDOW].cmd == MSP_SET_MOTOR);
+            let set_outstanding = (0..line.len).filter(|&i| line.ring[(line.head + i) % RING].cmd == MSP_SET_MOTOR);
             assert_eq!(c.set_motor_sent, c.acknowledged + c.refused + c.unanswered + set_outstanding.count() as u64);
             assert!(line.outstanding() <= line.settings().window);
         }
@@ -612,7 +708,7 @@ mod tests {
         assert_eq!((c.refused, c.unanswered), (1, 1), "one refusal, one request given up after retry_ms");
         assert!(c.acknowledged > 10);
         // From now on it never answers: 250 ms later the line says the flight controller is silent.
-        script.borrow_mut().extend(std::iter::repeat(Reply::Drop).take(1000));
+        script.borrow_mut().extend(std::iter::repeat_n(Reply::Drop, 1000));
         let mut err = None;
         for _ in 0..400 {
             clock.set(clock.get() + MS);
@@ -626,6 +722,24 @@ mod tests {
         }
         let e = err.expect("silence is an error").to_string();
         assert!(e.contains("stopped answering") && e.contains("250 ms") && e.contains("esc.msp.timeout_ms"), "{e}");
+    }
+
+    #[test]
+    fn a_late_answer_is_credited_to_its_own_frame_through_the_barrier() {
+        let clock = Rc::new(Cell::new(0));
+        let fc = Fc::new(&clock, 2 * MS, MspVersion::V1);
+        let (script, taken) = (fc.script.clone(), fc.taken.clone());
+        // The third request is answered after 80 ms, past retry_ms = 50.
+        script.borrow_mut().extend([Reply::Answer, Reply::Answer, Reply::Late(80 * MS)]);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        fly(&mut line, &clock, 200);
+        let c = line.counts;
+        assert_eq!((c.late, c.unanswered, c.unexpected_answers, c.refused), (1, 0, 0, 0), "{c:?}");
+        assert_eq!(c.readbacks_sent, 1, "one barrier after the give-up");
+        assert_eq!((c.readback_equal, c.readback_differs), (1, 0), "the barrier reads the late frame back: {c:?}");
+        // The flight controller took every frame written but the one still in flight, and the
+        // bridge acknowledged exactly those: no credit went astray.
+        assert_eq!(c.acknowledged, taken.borrow().len() as u64 - line.outstanding() as u64);
     }
 
     #[test]
@@ -654,7 +768,18 @@ mod tests {
         let taken = fc.taken.clone();
         let mut line = MspLine::new(fc, settings(1, 0), 1000);
         fly(&mut line, &clock, 20);
-        assert!(line.stop(|| clock.get()).unwrap());
+        let (mut acked, mut wrote) = (Vec::new(), Vec::new());
+        assert!(line
+            .stop(
+                || clock.get(),
+                |ev| {
+                    acked.extend(ev.acked.iter());
+                    wrote.extend(ev.wrote);
+                }
+            )
+            .unwrap());
+        assert_eq!(wrote, [line.frames - 1], "one stop frame, the last written");
+        assert_eq!(acked, [line.frames - 2, line.frames - 1], "the last tick's frame, then the stop frame");
         assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000]);
         assert_eq!(line.device(), Some([1000, 1000]));
     }

@@ -1230,6 +1230,36 @@ mod tests {
         assert_eq!(counters(&p), (8, 0, 0, 1));
     }
 
+    #[test]
+    fn a_bad_start_inside_an_open_frame_is_not_counted() {
+        // The payload holds "$M>" size 0, cmd 5, checksum 0 (should be 5): that start completes with a
+        // bad checksum while the real frame is still open, so it is not counted.
+        let payload = [&b"ab$M>\x00\x05\x00"[..], &[7; 20]].concat();
+        let outer = frame(MspVersion::V1, Direction::Answer, MSP_MOTOR, &payload);
+        let mut p = MspParser::new();
+        let got = feed(&mut p, &outer);
+        assert_eq!(got.len(), 1);
+        assert_eq!((got[0].at, got[0].payload.as_slice()), (outer.len() - 1, payload.as_slice()));
+        assert_eq!(counters(&p), (0, 0, 0, 1));
+    }
+
+    #[test]
+    fn when_all_slots_are_taken_an_oversize_start_is_given_up_first() {
+        // A real frame whose payload holds 20 v2 headers declaring 60000 bytes each: 21 starts open
+        // at once; the real (oldest) one must survive.
+        let mut payload = Vec::new();
+        for _ in 0..20 {
+            payload.extend_from_slice(&[b'$', b'X', b'>', 0, 1, 0, 0x60, 0xea]);
+        }
+        payload.extend_from_slice(&[9; 40]);
+        let outer = frame(MspVersion::V1, Direction::Answer, 0x70, &payload);
+        let mut p = MspParser::new();
+        let got = feed(&mut p, &outer);
+        assert_eq!(got.len(), 1);
+        assert_eq!((got[0].at, got[0].payload.as_slice()), (outer.len() - 1, payload.as_slice()));
+        assert_eq!(counters(&p), (0, 0, 0, 1));
+    }
+
     // ------------------------------------------------------------ random streams
 
     /// xorshift64* (deterministic noise for the tests).
@@ -1358,7 +1388,7 @@ mod tests {
     }
 
     #[test]
-    fn pure_noise_never_panics_and_counts_every_byte() {
+    fn pure_noise_never_panics_and_closes_every_start() {
         let mut rng = Rng(12345);
         let mut p = MspParser::new();
         let mut n = 0u64;
