@@ -238,7 +238,7 @@ impl Sitl {
         let deadline = Instant::now() + SITL_READY_LIMIT;
         let fail = |sitl: &mut Sitl, why: String| -> ! {
             sitl.kill();
-            panic!("Betaflight SITL not ready: {why}\nlog tail:\n{}", tail(&sitl.log(), 4000));
+            panic!("Betaflight SITL not ready: {why}\nlog tail (flash writes left out):\n{}", sitl.log_tail(4000));
         };
         loop {
             if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
@@ -293,6 +293,13 @@ impl Sitl {
     /// The firmware's stdout and stderr so far (line-buffered, in order).
     pub fn log(&self) -> String {
         read_lossy(&self.log)
+    }
+
+    /// The last `max` bytes of the log without its `[FLASH_ProgramWord]` lines (a thousand at boot).
+    pub fn log_tail(&self, max: usize) -> String {
+        let log = self.log();
+        let kept: Vec<&str> = log.lines().filter(|l| !l.starts_with("[FLASH_ProgramWord]")).collect();
+        tail(&kept.join("\n"), max).to_string()
     }
 
     /// The simulator-state packets sent so far (one per ms while the feeder keeps up).
@@ -845,7 +852,7 @@ impl Junk {
         self.state ^= self.state << 5;
         let mut b = match self.i % 5 {
             0 => b'$',
-            1 if self.i % 2 == 0 => b'X',
+            1 if self.i.is_multiple_of(2) => b'X',
             1 => b'M',
             _ => (self.state >> 24) as u8,
         };

@@ -22,9 +22,10 @@
 //!   answer comes were lost (counted unanswered). So an answer is never credited to the
 //!   wrong frame;
 //! - interleaves an `MSP_MOTOR` read every `esc.msp.readback_every` acknowledgements:
-//!   what the firmware drives, compared with what it acknowledged (equal; lagging = an
-//!   earlier acknowledged frame, the firmware's mixer has not run since; differs =
-//!   neither: the board is armed, or something else drives the motors);
+//!   what the firmware drives, compared with what it acknowledged (equal; lagging = one of
+//!   the `window + 1` acknowledged frames before, the firmware's mixer has not written the
+//!   newer ones yet; differs = none of them: the board is armed, or something else drives
+//!   the motors);
 //! - knows what the device drives ([`MspLine::device`]): the latest acknowledged or
 //!   read-back values, which is what a simulated vehicle then flies on.
 //!
@@ -85,7 +86,8 @@ pub struct MspCounts {
     pub readbacks: u64,
     /// Read-backs equal to the latest acknowledged frame.
     pub readback_equal: u64,
-    /// Read-backs equal to the acknowledged frame before it (the firmware had not yet written the new one).
+    /// Read-backs equal to one of the `window + 1` acknowledged frames before it (the firmware had
+    /// not yet written the newer ones to its motors).
     pub readback_lagging: u64,
     /// Read-backs equal to neither: the firmware drives something else.
     pub readback_differs: u64,
@@ -198,7 +200,10 @@ pub struct MspLine<S: ByteSink> {
     unanswered_since: Option<u64>,
     acks_since_readback: u32,
     acked_values: Option<[u16; MOTORS]>,
-    prev_acked: Option<[u16; MOTORS]>,
+    /// The acknowledged values before the latest, newest first (a read-back may lag by as many
+    /// frames as the window holds: the firmware takes queued frames in one serial task run, and
+    /// its mixer writes the motors later).
+    earlier_acked: [Option<[u16; MOTORS]>; MAX_WINDOW + 1],
     device: Option<[u16; MOTORS]>,
     /// What the flight controller did with the requests.
     pub counts: MspCounts,
@@ -230,7 +235,7 @@ impl<S: ByteSink> MspLine<S> {
             unanswered_since: None,
             acks_since_readback: 0,
             acked_values: None,
-            prev_acked: None,
+            earlier_acked: [None; MAX_WINDOW + 1],
             device: None,
             counts: MspCounts::default(),
             ack_rtt: LatencyHistogram::new(),
@@ -435,7 +440,8 @@ impl<S: ByteSink> MspLine<S> {
                 self.counts.acknowledged += 1;
                 self.counts.late += f.given_up as u64;
                 self.ack_rtt.record(now_ns.saturating_sub(f.sent_ns));
-                self.prev_acked = self.acked_values;
+                self.earlier_acked.rotate_right(1);
+                self.earlier_acked[0] = self.acked_values;
                 self.acked_values = Some(f.values);
                 self.device = Some(f.values);
                 self.acks_since_readback += 1;
@@ -451,7 +457,7 @@ impl<S: ByteSink> MspLine<S> {
                 let got = [m[0], m[1]];
                 if Some(got) == self.acked_values {
                     self.counts.readback_equal += 1;
-                } else if Some(got) == self.prev_acked {
+                } else if self.earlier_acked[..=self.set.window].contains(&Some(got)) {
                     self.counts.readback_lagging += 1;
                 } else {
                     self.counts.readback_differs += 1;
