@@ -66,6 +66,33 @@ for window in $WINDOWS; do for rate in $RATES; do
   target/release/quadstep ctrl --instance "$inst" --out "$out" 2>"$out/ctrl.log" || true
   wait "$b" || { echo "esc-sitl: the bridge failed at $rate Hz, window $window:" >&2; cat "$out/bridge.log" >&2; exit 1; }
 done; done
+# The baseline, side by side: MSP_SET_MOTOR written every 1 ms without waiting for answers (what the
+# bridge did before it read the line), the answers counted as they come.
+python3 - "$DUR" >"$work/baseline.json" <<'PY'
+import json, socket, struct, sys, time
+dur = float(sys.argv[1])
+s = socket.create_connection(("127.0.0.1", 5761)); s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+s.setblocking(False)
+def frame(vals):
+    p = struct.pack("<8H", *vals); b = bytes([len(p), 214]) + p; c = 0
+    for x in b: c ^= x
+    return b"$M<" + b + bytes([c])
+ack = b"$M>\x00\xd6\xd6"; sent = 0; buf = b""; t0 = time.monotonic()
+while time.monotonic() - t0 < dur:
+    v = 1000 + sent % 1000
+    s.send(frame([v, v, 1000, 1000, 1000, 1000, 1000, 1000])); sent += 1
+    try:
+        buf += s.recv(65536)
+    except BlockingIOError:
+        pass
+    d = t0 + sent * 1e-3 - time.monotonic()
+    if d > 0: time.sleep(d)
+end = time.monotonic() + 0.5
+while time.monotonic() < end:
+    try: buf += s.recv(65536)
+    except BlockingIOError: time.sleep(0.01)
+print(json.dumps({"sent": sent, "acknowledged": buf.count(ack), "wall_s": dur}))
+PY
 touch "$work/feed.stop"
 
 python3 - "$work" "${runs[@]}" <<'PY'
@@ -80,6 +107,9 @@ for run in runs:
     print(f"| {w} | {r} Hz | {m['offered']} | {m['set_motor_sent']} | {m['acknowledged']} | {m['superseded']} | {m['unanswered']} | "
           f"{m['refused']} | {ms(a['p50'])} | {ms(a['p99'])} | {ms(a['max'])} | {m['effective_rate_hz']:.1f} Hz | "
           f"{m['readback_equal']} / {m['readback_lagging']} / {m['readback_differs']} | {j['deadline_misses']} of {j['ticks']} |")
+base = json.load(open(f"{work}/baseline.json"))
+print(f"| none (baseline) | 1000 Hz | {base['sent']} | {base['sent']} | {base['acknowledged']} | — | "
+      f"{base['sent'] - base['acknowledged']} lost | — | — | — | — | {base['acknowledged'] / base['wall_s']:.1f} Hz | — | — |")
 b = json.load(open(f"{work}/{runs[0]}/esc.json"))["board"]
 print(f"\nboard: {b['variant']} MSP API {b['api_version']}, {b['motor_count']} motors, range {b['range'][0]}–{b['range'][1]}; "
       f"runs in {work}")

@@ -183,8 +183,8 @@ impl Sitl {
             assert!(
                 waiting.elapsed() < SITL_FOREIGN_LIMIT,
                 "127.0.0.1:{SITL_MSP_PORT} has accepted connections for {SITL_FOREIGN_LIMIT:?} while this harness \
-                 holds the SITL lock: a SITL (or something else) not started by tests/fc.rs is running \
-                 (`ss -ltnp 'sport = {SITL_MSP_PORT}'`)"
+                 holds the SITL lock: a SITL (or something else) not started by tests/fc.rs is running:\n{}",
+                who_listens()
             );
             std::thread::sleep(Duration::from_millis(100));
         }
@@ -236,17 +236,23 @@ impl Sitl {
     /// the log tail on failure.
     fn wait_ready(&mut self, addr: SocketAddr) {
         let deadline = Instant::now() + SITL_READY_LIMIT;
-        let fail = |sitl: &mut Sitl, why: String| -> ! {
-            sitl.kill();
-            panic!("Betaflight SITL not ready: {why}\nlog tail (flash writes left out):\n{}", sitl.log_tail(4000));
-        };
+        // Our firmware's own word that it holds the port (stderr, unbuffered), so that the probe
+        // cannot be answered by another SITL that took 5761 after the check in `start`.
+        let bound = format!("bind port {SITL_MSP_PORT} for UART1\n");
+        let refused = format!("bind port {SITL_MSP_PORT} for UART1 failed");
         loop {
-            if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
-                fail(self, format!("the firmware exited ({status})"));
+            self.check_alive(deadline);
+            let log = self.log();
+            if log.contains(&refused) {
+                self.fail(format!("another process holds TCP {SITL_MSP_PORT}:\n{}", who_listens()));
             }
-            if Instant::now() > deadline {
-                fail(self, format!("no MSP answer on {addr} within {SITL_READY_LIMIT:?}"));
+            if log.contains(&bound) {
+                break;
             }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        loop {
+            self.check_alive(deadline);
             if let Ok(mut s) = TcpStream::connect_timeout(&addr, Duration::from_millis(100)) {
                 if probe(&mut s, deadline) {
                     // The scheduler runs, so the (virtual) sensors exist: the state may flow.
@@ -261,13 +267,29 @@ impl Sitl {
         }
         while !self.log().contains("[CLS]UART1") {
             if Instant::now() > deadline {
-                fail(self, "the probe client's close was not logged".into());
+                self.fail("the probe client's close was not logged".into());
             }
             std::thread::sleep(Duration::from_millis(2));
         }
         let log = self.log();
         if !log.contains(&format!("start UDP server @{SITL_STATE_PORT}...0")) {
-            fail(self, format!("the firmware could not bind UDP {SITL_STATE_PORT} (taken?)"));
+            self.fail(format!("the firmware could not bind UDP {SITL_STATE_PORT} (taken?)"));
+        }
+    }
+
+    /// Kills the firmware and panics with `why` and the log tail.
+    fn fail(&mut self, why: String) -> ! {
+        self.kill();
+        panic!("Betaflight SITL not ready: {why}\nlog tail (flash writes left out):\n{}", self.log_tail(4000));
+    }
+
+    /// Fails if the firmware has exited or `deadline` has passed.
+    fn check_alive(&mut self, deadline: Instant) {
+        if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
+            self.fail(format!("the firmware exited ({status})"));
+        }
+        if Instant::now() > deadline {
+            self.fail(format!("no MSP answer on 127.0.0.1:{SITL_MSP_PORT} within {SITL_READY_LIMIT:?}"));
         }
     }
 
@@ -322,6 +344,14 @@ impl Drop for Sitl {
             let _ = f.join();
         }
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// Who listens on TCP 5761, for a failure message (`ss -ltnp`).
+fn who_listens() -> String {
+    match Command::new("ss").args(["-ltnp", &format!("sport = :{SITL_MSP_PORT}")]).output() {
+        Ok(o) => String::from_utf8_lossy(&o.stdout).into_owned(),
+        Err(e) => format!("(ss: {e})"),
     }
 }
 

@@ -33,7 +33,7 @@ pub struct EscArgs {
     /// Baud rate of a serial device (default 115200; not for tcp:).
     #[arg(long)]
     pub baud: Option<u32>,
-    /// The bridge's own TOML file (`[esc]`, `[esc.calibration]`).
+    /// The bridge's own TOML file (`[esc]`, `[esc.calibration]`, `[esc.msp]`).
     #[arg(long)]
     pub esc_config: Option<PathBuf>,
     /// Protocol, overriding esc.protocol: msp (the default: a flight controller, request and
@@ -438,7 +438,7 @@ pub fn pace(cfg: &Config, args: &EscArgs) -> Pace {
 #[command(
     name = "quadstep-esc",
     version,
-    about = "quadstep ESC bridge: the plant's side of the loop, driving real ESCs"
+    about = "quadstep ESC bridge: the plant's side of the loop, driving the motors through a flight controller (MSP) or a framing for your own MCU"
 )]
 struct Cli {
     #[command(flatten)]
