@@ -104,7 +104,7 @@ for run in runs:
     w, r = run[1:].split("-")
     j = json.load(open(f"{work}/{run}/esc.json")); m = j["msp"]; a = m["ack_round_trip"]
     ms = lambda ns: f"{ns / 1e6:.1f} ms"
-    print(f"| {w} | {r} Hz | {m['offered']} | {m['set_motor_sent']} | {m['acknowledged']} | {m['superseded']} | {m['unanswered']} | "
+    print(f"| {w} | {r} Hz | {m['offered_in_ticks']} | {m['set_motor_sent']} | {m['acknowledged']} | {m['superseded']} | {m['unanswered']} | "
           f"{m['refused']} | {ms(a['p50'])} | {ms(a['p99'])} | {ms(a['max'])} | {m['effective_rate_hz']:.1f} Hz | "
           f"{m['readback_equal']} / {m['readback_lagging']} / {m['readback_differs']} | {j['deadline_misses']} of {j['ticks']} |")
 base = json.load(open(f"{work}/baseline.json"))

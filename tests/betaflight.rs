@@ -112,14 +112,13 @@ fn assert_msp_accounting(r: &serde_json::Value, out: &Path) -> serde_json::Value
     // nothing outstanding: the final stop waits for every answer).
     assert_eq!(sent, n(&m, "acknowledged") + n(&m, "refused") + n(&m, "unanswered"), "{m}");
     // Every offer (one per arming frame, per tick, and the final stop) was written or superseded.
-    if m["stop_acknowledged"].as_bool() == Some(true) {
-        assert_eq!(n(&m, "offered") + n(r, "arm_frames") + 1, sent + n(&m, "superseded"), "{m}");
-    }
+    assert_eq!(n(&m, "offered"), sent + n(&m, "superseded"), "{m}");
     // Betaflight refuses no MSP_SET_MOTOR and its read-back is the acknowledged frame (or, before
     // its mixer ran, the one before): nothing else drives the motors.
     assert_eq!(n(&m, "refused"), 0, "{m}");
     assert_eq!(n(&m, "readback_differs"), 0, "{m}");
-    assert_eq!(n(&m, "readbacks"), n(&m, "readback_equal") + n(&m, "readback_lagging"), "{m}");
+    let rb = ["readback_equal", "readback_lagging", "readback_off"].map(|k| n(&m, k));
+    assert_eq!(n(&m, "readbacks"), rb.iter().sum::<u64>(), "{m}");
     assert_eq!((n(&m, "bad_checksums"), n(&m, "unexpected_answers")), (0, 0), "{m}");
     assert_eq!(m["ack_round_trip"]["count"].as_u64(), Some(n(&m, "acknowledged")), "{m}");
     // esc.csv says the same: one acked row per acknowledged frame, a read-back equal to an
@@ -129,7 +128,7 @@ fn assert_msp_accounting(r: &serde_json::Value, out: &Path) -> serde_json::Value
     assert_eq!(acked.len() as u64, n(&m, "acknowledged"), "acked rows");
     assert!(rs.iter().all(|r| r.frame.is_some() || r.acked.is_none()), "acked only where a frame was written");
     let values: std::collections::HashSet<[u32; 2]> = acked.iter().map(|r| r.value).collect();
-    for r in rs.iter().filter_map(|r| r.readback) {
+    for r in rs.iter().filter_map(|r| r.readback).filter(|r| !r.contains(&0)) {
         assert!(values.contains(&r), "read-back {r:?} is a frame Betaflight acknowledged");
     }
     assert!(out.join("esc_ack.hgrm").exists());
@@ -159,7 +158,7 @@ fn the_unchanged_controller_drives_betaflight_at_real_time_and_only_acknowledged
     assert_eq!(n(&r, "ticks"), 2001);
     assert_eq!(n(&r, "on_time") + n(&r, "deadline_misses"), 2001);
     let m = assert_msp_accounting(&r, &out);
-    assert_eq!(n(&m, "offered"), 2001, "one offer per tick at send_every = 1");
+    assert_eq!(n(&m, "offered_in_ticks"), 2001, "one offer per tick at send_every = 1");
     assert!(n(&m, "acknowledged") > 0 && n(&m, "readbacks") > 0, "{m}");
     assert!(m["stop_acknowledged"].as_bool().unwrap(), "the final motor stop was taken: {m}");
     assert!(m["effective_rate_hz"].as_f64().unwrap() > 0.0, "{m}");
@@ -183,7 +182,7 @@ fn at_free_pace_against_betaflight_over_msp_v2_every_offer_is_accounted_for() {
     assert_eq!((n(&r, "ticks"), n(&r, "on_time"), n(&r, "deadline_misses")), (1001, 1001, 0));
     let m = assert_msp_accounting(&r, &out);
     assert_eq!(m["version"], 2);
-    assert_eq!(n(&m, "offered"), 1001);
+    assert_eq!(n(&m, "offered_in_ticks"), 1001);
     // The controller answers in microseconds, Betaflight in milliseconds: most offers wait and
     // are superseded by newer ones, and every write carried the newest values.
     assert!(n(&m, "superseded") > 0, "{m}");

@@ -30,8 +30,6 @@ pub struct BoardInfo {
     pub max_throttle: u16,
     /// Whether the board runs bidirectional DShot telemetry (rpm), if it says.
     pub dshot_telemetry: Option<bool>,
-    /// Whether it was armed (a run only starts disarmed, so false in every `esc.json`).
-    pub armed: bool,
     /// The throttle range the bridge uses `[motor stop = 0 %, 100 %]`.
     pub range: [u16; 2],
     /// Where the range came from: `board` or `esc.toml`.
@@ -55,12 +53,12 @@ pub enum BoardError {
         ms: u64,
     },
     /// The line failed during start-up.
-    #[error("the line to {endpoint} failed during start-up: {source}")]
+    #[error("the line to {endpoint} failed during start-up: {}", describe(.cause))]
     Line {
         /// The line.
         endpoint: String,
-        /// What failed.
-        source: std::io::Error,
+        /// What failed (said in the message, so not chained as a source).
+        cause: std::io::Error,
     },
     /// The board answered with an MSP error.
     #[error("the flight controller at {endpoint} refused {request} (an MSP error answer)")]
@@ -104,6 +102,17 @@ pub enum BoardError {
     },
 }
 
+/// The words for a start-up line error: a peer that closes the connection at once is usually a
+/// port another client holds (Betaflight serves one MSP client per UART).
+fn describe(e: &std::io::Error) -> String {
+    match e.kind() {
+        std::io::ErrorKind::UnexpectedEof => "the flight controller closed the connection (does another client, \
+             a configurator or a second bridge, hold its MSP port? Betaflight serves one client per UART)"
+            .into(),
+        _ => e.to_string(),
+    }
+}
+
 /// Sends one request and waits for its answer (or error answer), up to `timeout`.
 fn ask<S: ByteSink>(
     line: &mut S,
@@ -113,7 +122,7 @@ fn ask<S: ByteSink>(
     timeout: Duration,
     endpoint: &str,
 ) -> Result<Vec<u8>, BoardError> {
-    let io = |source| BoardError::Line { endpoint: endpoint.to_string(), source };
+    let io = |cause| BoardError::Line { endpoint: endpoint.to_string(), cause };
     let mut tx = [0u8; MAX_REQUEST];
     let n = msp::encode_request(version, cmd, &[], &mut tx).map_err(|e| io(std::io::Error::other(e)))?;
     line.write_frame(&tx[..n]).map_err(io)?;
@@ -124,7 +133,8 @@ fn ask<S: ByteSink>(
         let n = line.read_available(&mut rx).map_err(io)?;
         for &b in &rx[..n] {
             if let Some(f) = parser.push(b) {
-                if f.cmd != cmd {
+                // Another command's answer, or our own request echoed by a loopback line.
+                if f.cmd != cmd || f.direction == Direction::Request {
                     continue;
                 }
                 return match f.direction {
@@ -154,8 +164,7 @@ pub fn probe<S: ByteSink>(
 ) -> Result<BoardInfo, BoardError> {
     // Whatever the board sent before we asked (a boot banner, a half frame) is not an answer.
     let mut junk = [0u8; 512];
-    while line.read_available(&mut junk).map_err(|source| BoardError::Line { endpoint: endpoint.into(), source })? > 0 {
-    }
+    while line.read_available(&mut junk).map_err(|cause| BoardError::Line { endpoint: endpoint.into(), cause })? > 0 {}
     let malformed = |request, len| BoardError::Malformed { endpoint: endpoint.to_string(), request, len };
     let p = ask(line, version, msp::MSP_API_VERSION, "MSP_API_VERSION", timeout, endpoint)?;
     let api = msp::parse_api_version(&p).ok_or_else(|| malformed("MSP_API_VERSION", p.len()))?;
@@ -185,7 +194,6 @@ pub fn probe<S: ByteSink>(
         min_command: mc.min_command,
         max_throttle: mc.max_throttle,
         dshot_telemetry: mc.dshot_telemetry,
-        armed: status.armed,
         range,
         range_from: range_from.to_string(),
     })

@@ -189,9 +189,9 @@ pub struct MspReport {
     pub version: u8,
     /// Requests outstanding at most.
     pub window: usize,
-    /// Ticks whose motor values were offered to the line.
-    pub offered: u64,
-    /// Offers per second of the run's wall time (the sending rate).
+    /// Ticks whose motor values were offered to the line (`offered` counts arming and stop too).
+    pub offered_in_ticks: u64,
+    /// Tick offers per second of the run's wall time (the sending rate).
     pub sending_rate_hz: f64,
     /// Acknowledged `MSP_SET_MOTOR` per second of the run's wall time: the rate at which the
     /// motors were really updated.
@@ -414,6 +414,8 @@ pub struct EscVehicle<'a, S: ByteSink> {
     arm_acked: Vec<u64>,
     serial_failed: bool,
     silent: bool,
+    /// The line's failure outside a tick (while arming, at the final stop), named.
+    line_error: Option<String>,
     offered: u64,
     first_tick_ns: Option<u64>,
     last_tick_ns: u64,
@@ -446,6 +448,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             arm_acked: Vec::with_capacity(arm_frames as usize + 2 * crate::flight_controller::MAX_WINDOW + 2),
             serial_failed: false,
             silent: false,
+            line_error: None,
             offered: 0,
             first_tick_ns: None,
             last_tick_ns: 0,
@@ -556,6 +559,42 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
     }
 }
 
+impl<S: ByteSink> EscVehicle<'_, S> {
+    /// Arming: motor stop before tick 0, one every h at real-time pace, back to back at free
+    /// pace; MSP: then wait until the flight controller has answered them all (up to
+    /// `esc.msp.timeout_ms`), so tick 0 starts on an acknowledged motor stop.
+    fn arm(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, SerialFailed> {
+        let arm0 = common::rt::now_ns() + period_ns;
+        for i in 0..self.arm_frames {
+            if stop() {
+                return Ok(false);
+            }
+            if realtime {
+                sleep_until(arm0 + i * period_ns);
+            }
+            let row = self.arming_period(i)?;
+            self.arm_rows.push(row);
+        }
+        if let EscOut::Msp { line, enc, .. } = &mut self.out {
+            let (acked, rows) = (&mut self.arm_acked, &mut self.arm_rows);
+            let value = [enc.value(Motor::Stop); MOTORS];
+            // The arming values that waited are written now: each write gets its row.
+            let seen = |ev: LineEvents| {
+                acked.extend(ev.acked.iter());
+                if let Some(frame) = ev.wrote {
+                    rows.push(EscRow { frame: Some(frame), ..arming_row(value) });
+                }
+            };
+            let answered = line.settle(now_ns, seen).map_err(|e| SerialFailed { when: "while arming", source: e })?;
+            if !answered {
+                let ms = line.settings().timeout_ns / 1_000_000;
+                return Err(SerialFailed { when: "while arming", source: MspFailure::Silent { ms } });
+            }
+        }
+        Ok(true)
+    }
+}
+
 /// A row of the arming phase with nothing written yet.
 fn arming_row(value: [u32; MOTORS]) -> EscRow {
     EscRow {
@@ -590,43 +629,20 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         self.source.ticks()
     }
 
-    /// Arming: motor stop before tick 0, one every h at real-time pace, back to back at free
-    /// pace; MSP: then wait until the flight controller has answered them all (up to
-    /// `esc.msp.timeout_ms`), so tick 0 starts on an acknowledged motor stop.
+    /// Arming ([`EscVehicle::arm`]); a line that fails while arming ends the run before tick 0.
     fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, SerialFailed> {
-        let arm0 = common::rt::now_ns() + period_ns;
-        for i in 0..self.arm_frames {
-            if stop() {
-                return Ok(false);
-            }
-            if realtime {
-                sleep_until(arm0 + i * period_ns);
-            }
-            let row = self.arming_period(i)?;
-            self.arm_rows.push(row);
-        }
-        if let EscOut::Msp { line, enc, .. } = &mut self.out {
-            let (acked, rows) = (&mut self.arm_acked, &mut self.arm_rows);
-            let value = [enc.value(Motor::Stop); MOTORS];
-            // The arming values that waited are written now: each write gets its row.
-            let seen = |ev: LineEvents| {
-                acked.extend(ev.acked.iter());
-                if let Some(frame) = ev.wrote {
-                    rows.push(EscRow { frame: Some(frame), ..arming_row(value) });
-                }
-            };
-            let answered = line.settle(now_ns, seen).map_err(|e| {
+        // A line that fails while arming ends the run before tick 0, but as a run: the loop's
+        // finish (motor stop where the line still takes it, STOP to the controller) and every
+        // output follow, with the error named (`line_error`).
+        match self.arm(realtime, period_ns, stop) {
+            Ok(started) => Ok(started),
+            Err(e) => {
                 self.serial_failed = true;
-                SerialFailed { when: "while arming", source: e }
-            })?;
-            if !answered {
-                self.serial_failed = true;
-                self.silent = true;
-                let ms = line.settings().timeout_ns / 1_000_000;
-                return Err(SerialFailed { when: "while arming", source: MspFailure::Silent { ms } });
+                self.silent = matches!(e.source, MspFailure::Silent { .. });
+                self.line_error = Some(common::run::error_chain(&e));
+                Ok(false)
             }
         }
-        Ok(true)
     }
 
     #[inline]
@@ -659,6 +675,8 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
     /// MSP: one stop frame, waited for); none after a failed line.
     fn finish(&mut self, ticks: u64, ending: Ending, realtime: bool, period_ns: u64) -> Result<(), SerialFailed> {
         let why = match ending {
+            _ if self.serial_failed && self.silent => DisarmReason::DeviceSilent,
+            _ if self.serial_failed => DisarmReason::LineFailed,
             Ending::Signal => DisarmReason::Signal,
             Ending::TransportFailed => DisarmReason::TransportFailed,
             Ending::CommandsRejected => DisarmReason::CommandsRejected,
@@ -715,8 +733,18 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
                     }
                 });
                 match res {
-                    Ok(acked) => {
-                        self.stop_acked = acked;
+                    Ok(true) => {
+                        self.stop_acked = true;
+                        Ok(())
+                    }
+                    Ok(false) => {
+                        // The run is over, but the board did not take the motor stop: that is
+                        // said by name and ends the bridge with exit code 1.
+                        let ms = line.settings().timeout_ns / 1_000_000;
+                        let e = SerialFailed { when: "at motor stop", source: MspFailure::Silent { ms } };
+                        self.line_error = Some(common::run::error_chain(&e));
+                        self.serial_failed = true;
+                        self.silent = true;
                         Ok(())
                     }
                     Err(e) => Err(self.line_failed("at motor stop", e)),
@@ -782,6 +810,7 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     rows.extend(run.record.iter().map(EscRow::of_tick));
     rows.append(&mut v.stop_rows);
     let msp = msp_report(&v, &run.record, &mut rows, esc);
+    let is_msp = msp.is_some();
     let protocol = v.out.encoder().protocol();
     let ending = match (v.serial_failed, v.silent) {
         (true, true) => EscEnding::DeviceSilent,
@@ -808,10 +837,10 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
         first_throttle_frame: v.first_throttle,
         disarmed_at_tick: v.disarm.map(|d| d.0),
         disarm_reason: v.disarm.map(|d| d.1),
-        stop_frames: esc.stop_frames,
+        stop_frames: if is_msp { 1 } else { esc.stop_frames },
         controller_seen_dead: p.controller_seen_dead,
         transport_error: p.transport_error.clone(),
-        serial_error: run.vehicle_error.clone(),
+        serial_error: run.vehicle_error.clone().or(v.line_error.clone()),
         round_trip: p.round_trip,
         wake_lateness: p.wake_lateness,
         realtime: p.realtime.clone(),
@@ -852,7 +881,7 @@ fn msp_report<S: ByteSink>(
     Some(MspReport {
         version: esc.msp.version,
         window: esc.msp.window,
-        offered: v.offered,
+        offered_in_ticks: v.offered,
         sending_rate_hz: per_s(v.offered),
         effective_rate_hz: per_s(acked_in_ticks),
         wall_s,

@@ -277,7 +277,7 @@ fn print_summary(args: &EscArgs, r: &BridgeRun) {
         s += &format!(
             "\n  flight controller: {} MSP_SET_MOTOR sent, {} acknowledged, {} refused, {} superseded, {} unanswered; \
              motors updated at {:.1} Hz (offered at {:.1} Hz); acknowledgement p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms\n  \
-             read-back: {} of {} read, {} equal, {} lagging one frame, {} differing; {} garbage bytes, {} bad checksums; \
+             read-back: {} answered of {} asked, {} equal, {} lagging, {} off, {} differing; {} garbage bytes, {} bad checksums; \
              final motor stop {}",
             m.counts.set_motor_sent,
             m.counts.acknowledged,
@@ -293,6 +293,7 @@ fn print_summary(args: &EscArgs, r: &BridgeRun) {
             m.counts.readbacks_sent,
             m.counts.readback_equal,
             m.counts.readback_lagging,
+            m.counts.readback_off,
             m.counts.readback_differs,
             m.counts.garbage_bytes,
             m.counts.bad_checksums,

@@ -19,12 +19,15 @@
 //!   another command (an `MSP_MOTOR` read) with nothing else written until its answer:
 //!   a late answer before the barrier's belongs to the oldest given-up request (counted
 //!   acknowledged, late), and the given-up requests still unanswered when the barrier's
-//!   answer comes were lost (counted unanswered). So an answer is never credited to the
-//!   wrong frame;
+//!   answer comes were lost (counted unanswered). With a window of 1 (the default) an answer
+//!   is so never credited to the wrong frame. With a larger window, a request lost inside the
+//!   window (not late: never answered) shifts the credit of the next answer of its command
+//!   onto it, until the barrier: the totals stay right, a frame's `acked` and round trip may not;
 //! - interleaves an `MSP_MOTOR` read every `esc.msp.readback_every` acknowledgements:
-//!   what the firmware drives, compared with what it acknowledged (equal; lagging = one of
-//!   the `window + 1` acknowledged frames before, the firmware's mixer has not written the
-//!   newer ones yet; differs = none of them: the board is armed, or something else drives
+//!   what the firmware drives, compared with what it acknowledged (equal; lagging = an
+//!   earlier frame acknowledged within `timeout_ms`, the firmware's mixer has not written the
+//!   newer ones yet; off = 0, the firmware does not drive that motor (yet: its mixer has not
+//!   run since boot); differs = none of them: the board is armed, or something else drives
 //!   the motors);
 //! - knows what the device drives ([`MspLine::device`]): the latest acknowledged or
 //!   read-back values, which is what a simulated vehicle then flies on.
@@ -49,6 +52,11 @@ use common::rt::{LatencyHistogram, Percentiles};
 pub const MAX_WINDOW: usize = 8;
 /// Bytes read from the line per read call.
 const RX_CHUNK: usize = 1024;
+/// Read calls per look at the line: a peer that never stops sending (a spewing line) costs a
+/// tick at most this many chunks; the rest waits for the next tick.
+const RX_CHUNKS_PER_POLL: usize = 4;
+/// Acknowledged frames remembered for the read-back comparison.
+const ACK_HISTORY: usize = 64;
 
 /// How the bridge talks MSP (from `[esc.msp]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -67,7 +75,11 @@ pub struct MspSettings {
 
 /// What the flight controller did with the bridge's requests (`esc.json`'s `msp`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct MspCounts {
+    /// Motor values offered to the line (arming, ticks, the final stop): each is written or
+    /// superseded.
+    pub offered: u64,
     /// `MSP_SET_MOTOR` frames written.
     pub set_motor_sent: u64,
     /// Of those, acknowledged: taken by the flight controller.
@@ -86,11 +98,16 @@ pub struct MspCounts {
     pub readbacks: u64,
     /// Read-backs equal to the latest acknowledged frame.
     pub readback_equal: u64,
-    /// Read-backs equal to one of the `window + 1` acknowledged frames before it (the firmware had
+    /// Read-backs equal to an earlier frame acknowledged within `timeout_ms` (the firmware had
     /// not yet written the newer ones to its motors).
     pub readback_lagging: u64,
-    /// Read-backs equal to neither: the firmware drives something else.
+    /// Read-backs of 0: the firmware's motor output is off (Betaflight answers 0 for a motor it
+    /// does not drive, and its motors read 0 until its mixer first ran, just after boot).
+    pub readback_off: u64,
+    /// Read-backs equal to none of those: the firmware drives something else.
     pub readback_differs: u64,
+    /// The first read-back that differed: what the firmware drove, and the latest acknowledged values.
+    pub first_difference: Option<([u16; MOTORS], Option<[u16; MOTORS]>)>,
     /// Answers to nothing outstanding (or to another command than the next one).
     pub unexpected_answers: u64,
     /// Bytes between frames that belong to no frame.
@@ -105,13 +122,13 @@ pub struct MspCounts {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Acked {
     len: u8,
-    frames: [u64; MAX_WINDOW],
+    frames: [u64; RING],
 }
 
 impl Acked {
-    /// Adds one (a full list keeps its first MAX_WINDOW: a look acknowledges at most the window).
+    /// Adds one (a look at the line answers at most the queue: [`RING`] requests).
     pub fn push(&mut self, frame: u64) {
-        if (self.len as usize) < MAX_WINDOW {
+        if (self.len as usize) < RING {
             self.frames[self.len as usize] = frame;
             self.len += 1;
         }
@@ -162,8 +179,22 @@ pub enum MspFailure {
         ms: u64,
     },
     /// Writing or reading the line failed (or the peer closed it).
-    #[error(transparent)]
+    #[error("{}", describe(.0))]
     Line(#[from] std::io::Error),
+}
+
+/// The words for a line's error: the line's own errors carry a kind only (they are made on the
+/// tick, where nothing allocates), so they are said here.
+fn describe(e: &std::io::Error) -> String {
+    use std::io::ErrorKind as K;
+    match e.kind() {
+        K::UnexpectedEof => "the peer closed the connection".into(),
+        K::TimedOut => {
+            format!("the device took nothing for {} s (a write time-out)", crate::serial::WRITE_TIMEOUT.as_secs())
+        }
+        K::WriteZero => "the device took no byte".into(),
+        _ => e.to_string(),
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -200,10 +231,12 @@ pub struct MspLine<S: ByteSink> {
     unanswered_since: Option<u64>,
     acks_since_readback: u32,
     acked_values: Option<[u16; MOTORS]>,
-    /// The acknowledged values before the latest, newest first (a read-back may lag by as many
-    /// frames as the window holds: the firmware takes queued frames in one serial task run, and
-    /// its mixer writes the motors later).
-    earlier_acked: [Option<[u16; MOTORS]>; MAX_WINDOW + 1],
+    /// Acknowledged values with the time of their acknowledgement, a ring, for the read-back
+    /// comparison (the firmware's mixer writes the motors later than it acknowledges, by time:
+    /// a starved firmware lags by many frames).
+    ack_history: [([u16; MOTORS], u64); ACK_HISTORY],
+    ack_history_len: usize,
+    ack_history_next: usize,
     device: Option<[u16; MOTORS]>,
     /// What the flight controller did with the requests.
     pub counts: MspCounts,
@@ -235,7 +268,9 @@ impl<S: ByteSink> MspLine<S> {
             unanswered_since: None,
             acks_since_readback: 0,
             acked_values: None,
-            earlier_acked: [None; MAX_WINDOW + 1],
+            ack_history: [([0; MOTORS], 0); ACK_HISTORY],
+            ack_history_len: 0,
+            ack_history_next: 0,
             device: None,
             counts: MspCounts::default(),
             ack_rtt: LatencyHistogram::new(),
@@ -275,6 +310,7 @@ impl<S: ByteSink> MspLine<S> {
     /// waiting in the slot (replacing, and counting as superseded, what waited there).
     #[inline]
     pub fn offer(&mut self, values: [u16; MOTORS], now_ns: u64) -> Result<LineEvents, MspFailure> {
+        self.counts.offered += 1;
         if self.pending.replace(values).is_some() {
             self.counts.superseded += 1;
         }
@@ -293,6 +329,7 @@ impl<S: ByteSink> MspLine<S> {
     #[inline]
     pub fn poll(&mut self, now_ns: u64) -> Result<LineEvents, MspFailure> {
         let mut ev = LineEvents::default();
+        let mut chunks = 0;
         loop {
             let n = self.sink.read_available(&mut self.rx)?;
             if n == 0 {
@@ -315,7 +352,8 @@ impl<S: ByteSink> MspLine<S> {
             self.counts.garbage_bytes = self.parser.garbage_bytes;
             self.counts.bad_checksums = self.parser.bad_checksums;
             self.counts.oversize = self.parser.oversize;
-            if n < self.rx.len() {
+            chunks += 1;
+            if n < self.rx.len() || chunks == RX_CHUNKS_PER_POLL {
                 break;
             }
         }
@@ -440,8 +478,9 @@ impl<S: ByteSink> MspLine<S> {
                 self.counts.acknowledged += 1;
                 self.counts.late += f.given_up as u64;
                 self.ack_rtt.record(now_ns.saturating_sub(f.sent_ns));
-                self.earlier_acked.rotate_right(1);
-                self.earlier_acked[0] = self.acked_values;
+                self.ack_history[self.ack_history_next] = (f.values, now_ns);
+                self.ack_history_next = (self.ack_history_next + 1) % ACK_HISTORY;
+                self.ack_history_len = (self.ack_history_len + 1).min(ACK_HISTORY);
                 self.acked_values = Some(f.values);
                 self.device = Some(f.values);
                 self.acks_since_readback += 1;
@@ -455,12 +494,18 @@ impl<S: ByteSink> MspLine<S> {
                 };
                 self.counts.readbacks += 1;
                 let got = [m[0], m[1]];
-                if Some(got) == self.acked_values {
+                if got.contains(&0) {
+                    self.counts.readback_off += 1;
+                } else if Some(got) == self.acked_values {
                     self.counts.readback_equal += 1;
-                } else if self.earlier_acked[..=self.set.window].contains(&Some(got)) {
+                } else if self.ack_history[..self.ack_history_len]
+                    .iter()
+                    .any(|(v, t)| *v == got && now_ns.saturating_sub(*t) <= self.set.timeout_ns)
+                {
                     self.counts.readback_lagging += 1;
                 } else {
                     self.counts.readback_differs += 1;
+                    self.counts.first_difference.get_or_insert((got, self.acked_values));
                 }
                 self.device = Some(got);
                 ev.readback = Some(got);
@@ -495,7 +540,6 @@ impl<S: ByteSink> MspLine<S> {
     /// for (up to `timeout_ms`); true when the flight controller acknowledged them. `seen` is
     /// told what each look at the line did, the write of the stop values first.
     pub fn stop(&mut self, now: impl Fn() -> u64, seen: impl FnMut(LineEvents)) -> Result<bool, MspFailure> {
-        self.stopped = true;
         let stop = [self.stop_value; MOTORS];
         // What waits is superseded by the stop values, which go out after what is in flight.
         let mut seen = seen;
@@ -506,8 +550,35 @@ impl<S: ByteSink> MspLine<S> {
         while self.len > 0 {
             self.pop_unanswered();
         }
+        // Stop values that never got a window slot are dropped (counted superseded) ...
+        if self.pending.take().is_some() {
+            self.counts.superseded += 1;
+        }
+        self.stopped = true;
+        if !acked_stop {
+            // ... and, not taken (the board went silent, or no slot came), one more motor stop
+            // goes out, outside the window and unwaited: counted written and unanswered.
+            if self.write_stop_unwaited() {
+                self.counts.set_motor_sent += 1;
+                self.counts.unanswered += 1;
+            }
+        }
         self.sink.drain()?;
         Ok(acked_stop)
+    }
+
+    /// One motor-stop frame, written outside the window, nothing waited for; true when written.
+    fn write_stop_unwaited(&mut self) -> bool {
+        let payload = msp::set_motor_payload(&[self.stop_value; 8]);
+        let Ok(n) = msp::encode_request(self.set.version, MSP_SET_MOTOR, &payload, &mut self.tx) else {
+            return false;
+        };
+        let ok = self.sink.write_frame(&self.tx[..n]).is_ok();
+        if ok {
+            self.frames += 1;
+            self.bytes += n as u64;
+        }
+        ok
     }
 
     /// The acknowledgement round trips.
@@ -520,13 +591,7 @@ impl<S: ByteSink> Drop for MspLine<S> {
     /// An error or a panic unwinding out of the loop still tells the motors to stop (one frame, no wait).
     fn drop(&mut self) {
         if !self.stopped {
-            let stop = [self.stop_value; MOTORS];
-            let mut all = [self.stop_value; 8];
-            all[..MOTORS].copy_from_slice(&stop);
-            let payload = msp::set_motor_payload(&all);
-            if let Ok(n) = msp::encode_request(self.set.version, MSP_SET_MOTOR, &payload, &mut self.tx) {
-                let _ = self.sink.write_frame(&self.tx[..n]);
-            }
+            let _ = self.write_stop_unwaited();
         }
     }
 }
@@ -660,7 +725,7 @@ mod tests {
             evs.push(ev);
             let c = &line.counts;
             // Every offer was written, superseded, or waits; every write answered, lost, or outstanding.
-            assert_eq!(k + 1, c.set_motor_sent + c.superseded + line.has_pending() as u64);
+            assert_eq!((c.offered, k + 1), (c.set_motor_sent + c.superseded + line.has_pending() as u64, c.offered));
             let set_outstanding = (0..line.len).filter(|&i| line.ring[(line.head + i) % RING].cmd == MSP_SET_MOTOR);
             assert_eq!(c.set_motor_sent, c.acknowledged + c.refused + c.unanswered + set_outstanding.count() as u64);
             assert!(line.outstanding() <= line.settings().window);

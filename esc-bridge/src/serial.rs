@@ -52,7 +52,9 @@ fn read_now(fd: i32, buf: &mut [u8], socket: bool) -> std::io::Result<usize> {
     }
     if n == 0 {
         if socket && !buf.is_empty() {
-            return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "the peer closed the connection"));
+            // A kind only, no message: nothing allocates on the tick, not even when the line dies
+            // (`flight_controller::MspFailure` says it in words).
+            return Err(std::io::ErrorKind::UnexpectedEof.into());
         }
         return Ok(0);
     }
@@ -213,15 +215,48 @@ impl SerialPort {
                 });
             }
             libc::tcflush(fd, libc::TCIOFLUSH);
+            // Writes never block the tick for ever: a device that takes nothing (a board that
+            // stopped reading its USB port) is waited for up to WRITE_TIMEOUT, then an error.
+            let flags = libc::fcntl(fd, libc::F_GETFL);
+            if flags < 0 || libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK) != 0 {
+                return Err(fail("fcntl(O_NONBLOCK)"));
+            }
         }
         Ok(Self { file, path: p, baud })
     }
 }
 
+/// How long a write may wait for a serial device (or a TCP peer) to take a frame.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Writes all of `bytes` to a non-blocking descriptor, waiting with poll(POLLOUT) while it takes
+/// nothing, up to [`WRITE_TIMEOUT`] in all.
+fn write_all_within(file: &mut File, mut bytes: &[u8]) -> std::io::Result<()> {
+    let deadline = std::time::Instant::now() + WRITE_TIMEOUT;
+    while !bytes.is_empty() {
+        match file.write(bytes) {
+            Ok(0) => return Err(std::io::ErrorKind::WriteZero.into()),
+            Ok(n) => bytes = &bytes[n..],
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                let left = deadline.saturating_duration_since(std::time::Instant::now());
+                let mut p = libc::pollfd { fd: file.as_raw_fd(), events: libc::POLLOUT, revents: 0 };
+                // SAFETY: one valid pollfd.
+                let r = unsafe { libc::poll(&mut p, 1, left.as_millis().min(i32::MAX as u128) as i32) };
+                if r == 0 || left.is_zero() {
+                    return Err(std::io::ErrorKind::TimedOut.into());
+                }
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
+}
+
 impl ByteSink for SerialPort {
     #[inline]
     fn write_frame(&mut self, bytes: &[u8]) -> std::io::Result<()> {
-        self.file.write_all(bytes)
+        write_all_within(&mut self.file, bytes)
     }
 
     #[inline]
@@ -296,7 +331,7 @@ pub struct TcpLine {
     pub endpoint: String,
 }
 
-/// How long a TCP connect or a blocked write may take before the line is called dead.
+/// How long a TCP connect may take before the endpoint is called unreachable.
 const TCP_TIMEOUT: Duration = Duration::from_secs(2);
 
 impl TcpLine {
@@ -310,7 +345,7 @@ impl TcpLine {
             match TcpStream::connect_timeout(&a, TCP_TIMEOUT) {
                 Ok(stream) => {
                     stream.set_nodelay(true).map_err(fail)?;
-                    stream.set_write_timeout(Some(TCP_TIMEOUT)).map_err(fail)?;
+                    stream.set_write_timeout(Some(WRITE_TIMEOUT)).map_err(fail)?;
                     return Ok(Self { stream, endpoint });
                 }
                 Err(e) => last = e,
