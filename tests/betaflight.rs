@@ -117,7 +117,7 @@ fn assert_msp_accounting(r: &serde_json::Value, out: &Path) -> serde_json::Value
     // its mixer ran, the one before): nothing else drives the motors.
     assert_eq!(n(&m, "refused"), 0, "{m}");
     assert_eq!(n(&m, "readback_differs"), 0, "{m}");
-    let rb = ["readback_equal", "readback_lagging", "readback_off"].map(|k| n(&m, k));
+    let rb = ["readback_equal", "readback_lagging", "readback_unacknowledged", "readback_off"].map(|k| n(&m, k));
     assert_eq!(n(&m, "readbacks"), rb.iter().sum::<u64>(), "{m}");
     assert_eq!((n(&m, "bad_checksums"), n(&m, "unexpected_answers")), (0, 0), "{m}");
     assert_eq!(m["ack_round_trip"]["count"].as_u64(), Some(n(&m, "acknowledged")), "{m}");
@@ -233,6 +233,91 @@ fn garbage_between_answers_is_skipped_and_counted_never_a_crash() {
     assert!(g > 0 && g <= fc.garbage_sent(), "{g} of {}", fc.garbage_sent());
     assert_eq!(g % 13, 0, "whole junk runs only: {m}");
     assert!(n(&m, "acknowledged") > 0, "{m}");
+    // What the bridge says it wrote is what the peer received, request for request.
+    assert_eq!(n(&m, "set_motor_sent"), fc.requests(esc_bridge::msp::MSP_SET_MOTOR), "{m}");
+    assert_eq!(n(&m, "readbacks_sent"), fc.requests(esc_bridge::msp::MSP_MOTOR), "{m}");
+}
+
+#[test]
+fn answers_with_a_bad_checksum_are_counted_never_taken_and_the_flow_goes_on() {
+    let fc = FakeFc::start(Behaviour::CorruptEvery(7));
+    let (inst, out) = (instance("bf-corrupt"), scratch("bf-corrupt"));
+    let toml = esc_toml(&out, "[esc]\narm_ms = 10\n[esc.msp]\nretry_ms = 20\ntimeout_ms = 400\nreadback_every = 4\n");
+    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=2"]);
+    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    assert!(bo.status.success(), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "controller: {}", stderr(&co));
+    let r = json(&out.join("esc.json"));
+    let m = &r["msp"];
+    // The start-up's own answers (4) were not corrupted: 7, 14, … are the run's.
+    let corrupted = fc.corrupted();
+    assert!(corrupted > 0, "{m}");
+    assert_eq!(n(m, "bad_checksums"), corrupted, "every corrupted answer seen and refused: {m}");
+    // A corrupted acknowledgement is no acknowledgement: its frame was given up, found lost by
+    // the barrier, and the flow went on.
+    let sent = n(m, "set_motor_sent");
+    assert_eq!(sent, n(m, "acknowledged") + n(m, "refused") + n(m, "unanswered"), "{m}");
+    assert!(n(m, "unanswered") > 0 && n(m, "acknowledged") > n(m, "unanswered"), "{m}");
+    assert_eq!(sent, fc.requests(esc_bridge::msp::MSP_SET_MOTOR), "{m}");
+    // A read-back may show a frame whose acknowledgement was the corrupted answer: the board took
+    // it. Said so, never "differs".
+    assert_eq!(n(m, "readback_differs"), 0, "{m}");
+}
+
+#[test]
+fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written() {
+    // 4 start-up answers, 2 arming acknowledgements, then nothing.
+    let fc = FakeFc::start(Behaviour::StopAnsweringAfter(6));
+    let (inst, out) = (instance("bf-armsilent"), scratch("bf-armsilent"));
+    let toml = esc_toml(&out, "[esc]\narm_ms = 2000\n[esc.msp]\ntimeout_ms = 200\nretry_ms = 50\n");
+    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free"]);
+    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    assert_eq!(bo.status.code(), Some(1), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "the controller is told the run is over: {}", stderr(&co));
+    let r = json(&out.join("esc.json"));
+    assert_eq!(
+        (r["ending"].as_str(), r["disarm_reason"].as_str()),
+        (Some("device_silent"), Some("device_silent")),
+        "{r}"
+    );
+    assert_eq!(n(&r, "ticks"), 0, "{r}");
+    let e = r["serial_error"].as_str().unwrap();
+    assert!(e.contains("while arming") && e.contains("no MSP answer for 200 ms"), "{e}");
+    assert!(rows(&out).iter().filter(|r| r.acked == Some(true)).count() == 2, "the two arming frames taken");
+    assert!(stderr(&bo).contains("stopped answering"), "{}", stderr(&bo));
+}
+
+#[test]
+fn a_board_with_rpm_telemetry_reports_rotor_speeds_in_esc_csv() {
+    let fc = FakeFc::start(Behaviour::Telemetry);
+    let (inst, out) = (instance("bf-rpm"), scratch("bf-rpm"));
+    let toml = esc_toml(&out, "[esc]\narm_ms = 10\n[esc.msp]\nreadback_every = 2\n");
+    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
+    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    assert!(bo.status.success(), "bridge: {}", stderr(&bo));
+    assert!(co.status.success(), "controller: {}", stderr(&co));
+    assert!(stderr(&bo).contains("rpm telemetry"), "{}", stderr(&bo));
+    let r = json(&out.join("esc.json"));
+    let m = assert_msp_accounting(&r, &out);
+    assert!(n(&m, "telemetry_reads") > 0, "{m}");
+    assert_eq!(n(&m, "telemetry_sent"), fc.requests(esc_bridge::msp::MSP_MOTOR_TELEMETRY), "{m}");
+    // The peer reports 10 rpm per MSP unit above 1000: each speed is that of a value it took.
+    let taken: std::collections::HashSet<u16> = fc.set_motor_values().iter().map(|v| v[0]).collect();
+    let t = std::fs::read_to_string(out.join("esc.csv")).unwrap();
+    let mut seen = 0;
+    for l in t.lines().skip(1) {
+        let c: Vec<&str> = l.split(',').collect();
+        let w: f64 = c[15].parse().unwrap();
+        if w.is_nan() {
+            continue;
+        }
+        seen += 1;
+        let v = 1000.0 + w * 30.0 / std::f64::consts::PI / 10.0;
+        assert!(taken.contains(&(v.round() as u16)) && (v - v.round()).abs() < 1e-6, "{l}");
+    }
+    // One row with speeds per telemetry answer found in a tick or an arming period (an answer
+    // found while the run waits for its final stop has no row of its own).
+    assert!(seen > 0 && seen <= n(&m, "telemetry_reads"), "{seen} rows of {m}");
 }
 
 #[test]
@@ -240,6 +325,8 @@ fn an_armed_or_silent_board_is_refused_at_start_up_by_name() {
     for (behaviour, code, needle) in [
         (Behaviour::Armed, 4, "the flight controller is armed: MSP_SET_MOTOR only acts disarmed"),
         (Behaviour::Silent, 4, "did not answer MSP_API_VERSION within 300 ms"),
+        (Behaviour::Motors(1), 4, "has 1 motor output(s) (MSP_MOTOR_CONFIG), the vehicle needs 2"),
+        (Behaviour::EmptyRange, 4, "mincommand 1000 .. maxthrottle 1000 is empty; set esc.msp.range"),
     ] {
         let fc = FakeFc::start(behaviour);
         let (inst, out) = (instance("bf-refused"), scratch("bf-refused"));

@@ -43,6 +43,9 @@ pub const MSP_MOTOR: u16 = 104;
 pub const MSP_MOTOR_CONFIG: u16 = 131;
 /// MSP_SET_MOTOR: the motor values to output while disarmed (u16 each; Betaflight reads its motor count).
 pub const MSP_SET_MOTOR: u16 = 214;
+/// MSP_MOTOR_TELEMETRY: count u8, then per motor rpm u32, invalid % (0.01 %) u16, temperature u8,
+/// voltage u16, current u16, consumption u16.
+pub const MSP_MOTOR_TELEMETRY: u16 = 139;
 
 /// The MSP_STATUS payload of a disarmed Betaflight 4.6.0 SITL, from a real capture
 /// (`$M>` 0x19 0x65 <these 25 bytes> 0xdf): [`FakeFc`] answers it, with the armed bit set if asked.
@@ -510,6 +513,16 @@ pub enum Behaviour {
     CloseAfter(u64),
     /// Waits this long before each answer.
     AnswerDelay(Duration),
+    /// As `Normal`, but every n-th answer goes out with its checksum flipped (counted in
+    /// [`FakeFc::corrupted`]).
+    CorruptEvery(u64),
+    /// As `Normal`, with this motor count in MSP_MOTOR_CONFIG.
+    Motors(u8),
+    /// As `Normal`, with mincommand = maxthrottle = 1000 in MSP_MOTOR_CONFIG (an empty range).
+    EmptyRange,
+    /// As `Normal`, a board with bidirectional DShot: MSP_MOTOR_CONFIG says so and
+    /// MSP_MOTOR_TELEMETRY reports rpm = 10 × (motor value − 1000) for each motor, 0 % invalid.
+    Telemetry,
 }
 
 /// What a [`FakeFc`] saw and did, shared with its thread: hold the Arc ([`FakeFc::record`]) to
@@ -526,6 +539,8 @@ pub struct FakeFcRecord {
     pub answers: AtomicU64,
     /// Frames dropped for a bad checksum or an oversized length.
     pub bad_frames: AtomicU64,
+    /// Answers sent with a flipped checksum.
+    pub corrupted: AtomicU64,
     /// Set when the connection has been accepted.
     pub accepted: AtomicBool,
     /// Set when the connection has ended (peer closed, `CloseAfter`, or the FakeFc stopped).
@@ -602,6 +617,11 @@ impl FakeFc {
     /// The first four values of every MSP_SET_MOTOR received so far, in order.
     pub fn set_motor_values(&self) -> Vec<[u16; 4]> {
         self.record.set_motor.lock().expect("fake FC record").clone()
+    }
+
+    /// Answers sent with a flipped checksum ([`Behaviour::CorruptEvery`]).
+    pub fn corrupted(&self) -> u64 {
+        self.record.corrupted.load(Ordering::SeqCst)
     }
 
     /// Frames dropped for a bad checksum or length.
@@ -716,12 +736,20 @@ fn serve(
                     break;
                 }
             }
-            let (ok, payload) = answer_to(&req, behaviour == Behaviour::Armed, &motors);
+            let (ok, payload) = answer_to(&req, behaviour, &motors);
             let dir = if ok { b'>' } else { b'!' };
-            let frame = match req.version {
+            let mut frame = match req.version {
                 Version::V1 => msp_v1_frame(dir, req.cmd as u8, &payload),
                 Version::V2 => msp_v2_frame(dir, req.cmd, &payload),
             };
+            if let Behaviour::CorruptEvery(n) = behaviour {
+                if n > 0 && (answered + 1) % n == 0 {
+                    if let Some(last) = frame.last_mut() {
+                        *last ^= 0xFF;
+                    }
+                    record.corrupted.fetch_add(1, Ordering::SeqCst);
+                }
+            }
             record.answers.fetch_add(1, Ordering::SeqCst);
             if stream.write_all(&frame).is_err() {
                 record.answers.fetch_sub(1, Ordering::SeqCst);
@@ -737,8 +765,9 @@ fn serve(
     close(&stream);
 }
 
-/// Betaflight's answer to `req`: (known command, payload).
-fn answer_to(req: &Request, armed: bool, motors: &[u16; 4]) -> (bool, Vec<u8>) {
+/// Betaflight's answer to `req` from a board that behaves as `behaviour` says: (known command, payload).
+fn answer_to(req: &Request, behaviour: Behaviour, motors: &[u16; 4]) -> (bool, Vec<u8>) {
+    let armed = behaviour == Behaviour::Armed;
     match req.cmd {
         MSP_API_VERSION => (true, vec![0, 1, 47]),
         MSP_FC_VARIANT => (true, b"BTFL".to_vec()),
@@ -749,7 +778,26 @@ fn answer_to(req: &Request, armed: bool, motors: &[u16; 4]) -> (bool, Vec<u8>) {
             }
             (true, p)
         }
-        MSP_MOTOR_CONFIG => (true, BETAFLIGHT_MOTOR_CONFIG.to_vec()),
+        MSP_MOTOR_CONFIG => {
+            let mut p = BETAFLIGHT_MOTOR_CONFIG.to_vec();
+            match behaviour {
+                Behaviour::Motors(n) => p[6] = n,
+                Behaviour::EmptyRange => p[2..4].copy_from_slice(&1000u16.to_le_bytes()),
+                Behaviour::Telemetry => p[8] = 1,
+                _ => {}
+            }
+            (true, p)
+        }
+        MSP_MOTOR_TELEMETRY if behaviour == Behaviour::Telemetry => {
+            let mut p = vec![4u8];
+            for m in motors {
+                p.extend_from_slice(&(10 * u32::from(m.saturating_sub(1000))).to_le_bytes());
+                p.extend_from_slice(&0u16.to_le_bytes()); // invalid %
+                p.push(30); // °C
+                p.extend_from_slice(&[0; 6]); // voltage, current, consumption
+            }
+            (true, p)
+        }
         MSP_SET_MOTOR => (true, Vec::new()),
         MSP_MOTOR => {
             let mut p = Vec::with_capacity(16);

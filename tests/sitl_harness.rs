@@ -533,3 +533,31 @@ fn fake_fc_drop_stops_it_before_and_during_a_connection() {
         assert!(c.sees_close());
     });
 }
+
+#[test]
+#[ignore]
+fn diag_startup() {
+    sitl_test(|| {
+        for round in 0..4 {
+            let t = Instant::now();
+            let sitl = Sitl::start();
+            let mut c = Client::connect(sitl.port());
+            let mut last = String::new();
+            while t.elapsed() < Duration::from_secs(6) {
+                let s = c.ask_v1(MSP_STATUS, &[]).payload;
+                let m = u16s(&c.ask_v1(MSP_MOTOR, &[]).payload);
+                let now = format!(
+                    "cyc {} flags {:#x} armdis {:#x} motors {:?}",
+                    u16::from_le_bytes([s[0], s[1]]),
+                    u32_at(&s, 6),
+                    u32_at(&s, 17),
+                    &m[..4]
+                );
+                if now != last {
+                    eprintln!("round {round} {:>6} ms fdm {} {now}", t.elapsed().as_millis(), sitl.fdm_packets_sent());
+                    last = now;
+                }
+            }
+        }
+    });
+}

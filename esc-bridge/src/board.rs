@@ -82,7 +82,7 @@ pub enum BoardError {
     #[error("the flight controller is armed: MSP_SET_MOTOR only acts disarmed; disarm it and start again")]
     Armed,
     /// Fewer motors than the vehicle.
-    #[error("the flight controller drives {have} motors (MSP_MOTOR_CONFIG), the vehicle needs {need}")]
+    #[error("the flight controller has {have} motor output(s) (MSP_MOTOR_CONFIG), the vehicle needs {need}")]
     TooFewMotors {
         /// Motors on the board.
         have: u8,

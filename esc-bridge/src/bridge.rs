@@ -151,11 +151,13 @@ pub struct EscRow {
     /// Rotor speeds the sensor source flew on after this row (rad/s): MSP: what the firmware
     /// said it drives; the framings: what was written.
     pub applied: [f64; MOTORS],
+    /// Rotor speeds the board measured (`MSP_MOTOR_TELEMETRY`, rad/s) in this row; NaN where absent.
+    pub speed: [f64; MOTORS],
 }
 
 /// The CSV header of `esc.csv`.
 pub const ESC_CSV_HEADER: &str =
-    "frame,tick,phase,fresh,omega1,omega2,throttle1,throttle2,value1,value2,acked,readback1,readback2,applied1,applied2";
+    "frame,tick,phase,fresh,omega1,omega2,throttle1,throttle2,value1,value2,acked,readback1,readback2,applied1,applied2,speed1,speed2";
 
 impl EscRow {
     /// One CSV line (empty tick for arming and final frames, empty frame when none was written).
@@ -166,7 +168,7 @@ impl EscRow {
         let (r1, r2) = self.readback.map_or((String::new(), String::new()), |r| (r[0].to_string(), r[1].to_string()));
         writeln!(
             out,
-            "{},{},{phase},{},{},{},{},{},{},{},{acked},{r1},{r2},{},{}",
+            "{},{},{phase},{},{},{},{},{},{},{},{acked},{r1},{r2},{},{},{},{}",
             opt(self.frame),
             opt(self.tick),
             self.fresh as u8,
@@ -177,7 +179,9 @@ impl EscRow {
             self.value[0],
             self.value[1],
             self.applied[0],
-            self.applied[1]
+            self.applied[1],
+            self.speed[0],
+            self.speed[1]
         )
     }
 }
@@ -319,6 +323,8 @@ pub struct EscFrame {
     pub readback: Option<[u16; MOTORS]>,
     /// Rotor speeds the source flew on (rad/s).
     pub applied: [f64; MOTORS],
+    /// Rotor speeds the board measured this tick (rad/s), NaN where absent.
+    pub speed: [f64; MOTORS],
 }
 
 impl EscRow {
@@ -336,6 +342,7 @@ impl EscRow {
             acked: None,
             readback: f.readback,
             applied: f.applied,
+            speed: f.speed,
         }
     }
 }
@@ -506,7 +513,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             Motor::Stop => f64::NAN,
         });
         let is_throttle = matches!(m[0], Motor::Throttle(_));
-        let mut f = EscFrame { phase: Some(phase), omega: held, throttle, ..Default::default() };
+        let mut f = EscFrame { phase: Some(phase), omega: held, throttle, speed: NAN2, ..Default::default() };
         match &mut self.out {
             EscOut::Framed(w) => {
                 f.value = w.send(m).map_err(|e| {
@@ -528,6 +535,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
                 f.acked = ev.acked;
                 f.readback = ev.readback;
                 f.applied = applied;
+                f.speed = rad_per_s(ev.rpm);
             }
         }
         if self.first_throttle.is_none() && is_throttle {
@@ -551,6 +559,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
                 row.frame = ev.wrote;
                 row.readback = ev.readback;
                 row.applied = applied;
+                row.speed = rad_per_s(ev.rpm);
                 // Which arming frames were acknowledged is known once the run is over.
                 self.arm_acked.extend(ev.acked.iter());
             }
@@ -608,7 +617,15 @@ fn arming_row(value: [u32; MOTORS]) -> EscRow {
         acked: None,
         readback: None,
         applied: [0.0; MOTORS],
+        speed: NAN2,
     }
+}
+
+/// Rotor speeds (rad/s) of the board's rpm telemetry; NaN where absent.
+#[inline]
+fn rad_per_s(rpm: Option<[Option<u32>; MOTORS]>) -> [f64; MOTORS] {
+    let w = |r: Option<u32>| r.map_or(f64::NAN, |r| r as f64 * std::f64::consts::PI / 30.0);
+    rpm.map_or(NAN2, |r| [w(r[0]), w(r[1])])
 }
 
 impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
@@ -704,6 +721,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             acked,
             readback: None,
             applied: [0.0; MOTORS],
+            speed: NAN2,
         };
         match &mut self.out {
             EscOut::Framed(w) => {

@@ -205,9 +205,10 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let baud = if endpoint.is_tcp() { args.baud } else { Some(args.baud.unwrap_or(DEFAULT_BAUD)) };
     let mut port = Port::open(&endpoint, baud).map_err(EscProcError::Serial)?;
     let (out, board) = if esc.protocol == Protocol::Msp {
-        let set = esc.msp.settings();
+        let mut set = esc.msp.settings();
         let timeout = std::time::Duration::from_millis(cfg.lockstep.startup_timeout_ms);
         let board = crate::board::probe(&mut port, set.version, timeout, &endpoint.to_string(), MOTORS, esc.msp.range)?;
+        set.telemetry = board.dshot_telemetry == Some(true);
         let enc = Msp { lo: board.range[0], hi: board.range[1] };
         let line = MspLine::new(port, set, enc.lo);
         (EscOut::Msp { line: Box::new(line), enc, send_every: esc.msp.send_every }, Some(board))
@@ -236,7 +237,7 @@ fn print_start(args: &EscArgs, cfg: &Config, esc: &EscConfig, endpoint: &Endpoin
     };
     let line = match board {
         Some(b) => format!(
-            "{} {} (MSP API {}, {} motors, throttle {}–{} from the {}, disarmed), MSP v{}, window {}",
+            "{} {} (MSP API {}, {} motors, throttle {}–{} from the {}, {}, disarmed), MSP v{}, window {}",
             endpoint,
             b.variant,
             b.api_version,
@@ -244,6 +245,7 @@ fn print_start(args: &EscArgs, cfg: &Config, esc: &EscConfig, endpoint: &Endpoin
             b.range[0],
             b.range[1],
             if b.range_from == "board" { "board" } else { "esc.toml" },
+            if b.dshot_telemetry == Some(true) { "rpm telemetry" } else { "no rpm telemetry" },
             esc.msp.version,
             esc.msp.window
         ),
@@ -277,7 +279,7 @@ fn print_summary(args: &EscArgs, r: &BridgeRun) {
         s += &format!(
             "\n  flight controller: {} MSP_SET_MOTOR sent, {} acknowledged, {} refused, {} superseded, {} unanswered; \
              motors updated at {:.1} Hz (offered at {:.1} Hz); acknowledgement p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms\n  \
-             read-back: {} answered of {} asked, {} equal, {} lagging, {} off, {} differing; {} garbage bytes, {} bad checksums; \
+             read-back: {} answered of {} asked, {} equal, {} lagging, {} unacknowledged, {} off, {} differing; {} garbage bytes, {} bad checksums; \
              final motor stop {}",
             m.counts.set_motor_sent,
             m.counts.acknowledged,
@@ -293,6 +295,7 @@ fn print_summary(args: &EscArgs, r: &BridgeRun) {
             m.counts.readbacks_sent,
             m.counts.readback_equal,
             m.counts.readback_lagging,
+            m.counts.readback_unacknowledged,
             m.counts.readback_off,
             m.counts.readback_differs,
             m.counts.garbage_bytes,

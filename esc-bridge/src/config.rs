@@ -122,6 +122,7 @@ impl MspConfig {
             timeout_ns: self.timeout_ms * 1_000_000,
             retry_ns: self.retry_ms * 1_000_000,
             readback_every: self.readback_every,
+            telemetry: false,
         }
     }
 

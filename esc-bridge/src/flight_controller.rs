@@ -27,7 +27,8 @@
 //!   what the firmware drives, compared with what it acknowledged (equal; lagging = an
 //!   earlier frame acknowledged within `timeout_ms`, the firmware's mixer has not written the
 //!   newer ones yet; off = 0, the firmware does not drive that motor (yet: its mixer has not
-//!   run since boot); differs = none of them: the board is armed, or something else drives
+//!   run since boot); unacknowledged = a frame written whose answer never came whole (the
+//!   board took it); differs = none of them: the board is armed, or something else drives
 //!   the motors);
 //! - knows what the device drives ([`MspLine::device`]): the latest acknowledged or
 //!   read-back values, which is what a simulated vehicle then flies on.
@@ -44,7 +45,7 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use crate::encoding::MOTORS;
-use crate::msp::{self, Direction, MspParser, MspVersion, MAX_REQUEST, MSP_MOTOR, MSP_SET_MOTOR};
+use crate::msp::{self, Direction, MspParser, MspVersion, MAX_REQUEST, MSP_MOTOR, MSP_MOTOR_TELEMETRY, MSP_SET_MOTOR};
 use crate::serial::ByteSink;
 use common::rt::{LatencyHistogram, Percentiles};
 
@@ -71,6 +72,9 @@ pub struct MspSettings {
     pub retry_ns: u64,
     /// An `MSP_MOTOR` read every this many acknowledgements (0: never).
     pub readback_every: u32,
+    /// The board reports rotor speeds (bidirectional DShot telemetry): every other read is an
+    /// `MSP_MOTOR_TELEMETRY`.
+    pub telemetry: bool,
 }
 
 /// What the flight controller did with the bridge's requests (`esc.json`'s `msp`).
@@ -101,6 +105,13 @@ pub struct MspCounts {
     /// Read-backs equal to an earlier frame acknowledged within `timeout_ms` (the firmware had
     /// not yet written the newer ones to its motors).
     pub readback_lagging: u64,
+    /// `MSP_MOTOR_TELEMETRY` reads written (a board that reports rpm).
+    pub telemetry_sent: u64,
+    /// `MSP_MOTOR_TELEMETRY` answers.
+    pub telemetry_reads: u64,
+    /// Read-backs equal to a frame written within `timeout_ms` whose acknowledgement never came
+    /// (lost or corrupted on the way back): the board took it all the same.
+    pub readback_unacknowledged: u64,
     /// Read-backs of 0: the firmware's motor output is off (Betaflight answers 0 for a motor it
     /// does not drive, and its motors read 0 until its mixer first ran, just after boot).
     pub readback_off: u64,
@@ -156,6 +167,9 @@ pub struct LineEvents {
     pub acked: Acked,
     /// The motor values read back (motors 1 and 2).
     pub readback: Option<[u16; MOTORS]>,
+    /// Rotor speeds the board reported (motors 1 and 2, rpm; `None` for a motor whose
+    /// telemetry is invalid).
+    pub rpm: Option<[Option<u32>; MOTORS]>,
 }
 
 impl LineEvents {
@@ -165,7 +179,12 @@ impl LineEvents {
         for f in later.acked.iter() {
             acked.push(f);
         }
-        LineEvents { wrote: later.wrote.or(self.wrote), acked, readback: later.readback.or(self.readback) }
+        LineEvents {
+            wrote: later.wrote.or(self.wrote),
+            acked,
+            readback: later.readback.or(self.readback),
+            rpm: later.rpm.or(self.rpm),
+        }
     }
 }
 
@@ -210,6 +229,32 @@ struct InFlight {
 /// Requests in the queue at most: a window of them given up, and as many in the window.
 const RING: usize = 2 * MAX_WINDOW + 1;
 
+/// Motor values with a time each, the newest [`ACK_HISTORY`], for the read-back comparison.
+#[derive(Debug, Clone, Copy)]
+struct History {
+    items: [([u16; MOTORS], u64); ACK_HISTORY],
+    len: usize,
+    next: usize,
+}
+
+impl Default for History {
+    fn default() -> Self {
+        Self { items: [([0; MOTORS], 0); ACK_HISTORY], len: 0, next: 0 }
+    }
+}
+
+impl History {
+    fn push(&mut self, v: [u16; MOTORS], t: u64) {
+        self.items[self.next] = (v, t);
+        self.next = (self.next + 1) % ACK_HISTORY;
+        self.len = (self.len + 1).min(ACK_HISTORY);
+    }
+    /// Whether `v` is among them, no older than `within` ns at `now`.
+    fn has(&self, v: [u16; MOTORS], now: u64, within: u64) -> bool {
+        self.items[..self.len].iter().any(|(x, t)| *x == v && now.saturating_sub(*t) <= within)
+    }
+}
+
 /// The MSP line to a flight controller: flow control, answers, read-back.
 pub struct MspLine<S: ByteSink> {
     sink: S,
@@ -234,9 +279,10 @@ pub struct MspLine<S: ByteSink> {
     /// Acknowledged values with the time of their acknowledgement, a ring, for the read-back
     /// comparison (the firmware's mixer writes the motors later than it acknowledges, by time:
     /// a starved firmware lags by many frames).
-    ack_history: [([u16; MOTORS], u64); ACK_HISTORY],
-    ack_history_len: usize,
-    ack_history_next: usize,
+    ack_history: History,
+    /// Written values with the time of their write (a read-back may show a frame whose
+    /// acknowledgement was lost: the board took it, the answer never came whole).
+    write_history: History,
     device: Option<[u16; MOTORS]>,
     /// What the flight controller did with the requests.
     pub counts: MspCounts,
@@ -268,9 +314,8 @@ impl<S: ByteSink> MspLine<S> {
             unanswered_since: None,
             acks_since_readback: 0,
             acked_values: None,
-            ack_history: [([0; MOTORS], 0); ACK_HISTORY],
-            ack_history_len: 0,
-            ack_history_next: 0,
+            ack_history: History::default(),
+            write_history: History::default(),
             device: None,
             counts: MspCounts::default(),
             ack_rtt: LatencyHistogram::new(),
@@ -338,15 +383,24 @@ impl<S: ByteSink> MspLine<S> {
             for i in 0..n {
                 let b = self.rx[i];
                 let got = self.parser.push(b).map(|f| {
-                    let motors = if f.cmd == MSP_MOTOR && f.direction == Direction::Answer {
-                        msp::parse_motor(f.payload)
+                    let answer = f.direction == Direction::Answer;
+                    let motors = if f.cmd == MSP_MOTOR && answer { msp::parse_motor(f.payload) } else { None };
+                    let rpm = if f.cmd == MSP_MOTOR_TELEMETRY && answer {
+                        msp::parse_motor_telemetry(f.payload).map(|t| {
+                            // 10000 (100.00 %) invalid: no telemetry from that motor.
+                            [0, 1].map(|i| (i < t.count as usize && t.invalid_pct[i] < 10_000).then_some(t.rpm[i]))
+                        })
                     } else {
                         None
                     };
-                    (f.direction, f.cmd, motors)
+                    (f.direction, f.cmd, motors, rpm)
                 });
-                if let Some((dir, cmd, motors)) = got {
-                    self.answer(dir, cmd, motors, now_ns, &mut ev);
+                if let Some((dir, cmd, motors, rpm)) = got {
+                    if cmd == MSP_MOTOR_TELEMETRY && dir == Direction::Answer {
+                        self.telemetry_answer(rpm, now_ns, &mut ev);
+                    } else {
+                        self.answer(dir, cmd, motors, now_ns, &mut ev);
+                    }
                 }
             }
             self.counts.garbage_bytes = self.parser.garbage_bytes;
@@ -392,11 +446,18 @@ impl<S: ByteSink> MspLine<S> {
             }
             let readback_due = self.set.readback_every > 0
                 && self.acks_since_readback >= self.set.readback_every
-                && !self.in_flight(MSP_MOTOR);
+                && !self.in_flight(MSP_MOTOR)
+                && !self.in_flight(MSP_MOTOR_TELEMETRY);
             if readback_due {
                 self.acks_since_readback = 0;
-                self.write(MSP_MOTOR, [0; MOTORS], now_ns)?;
-                self.counts.readbacks_sent += 1;
+                // A board that reports rpm: motor values and rotor speeds read in turn.
+                if self.set.telemetry && self.counts.telemetry_sent < self.counts.readbacks_sent {
+                    self.write(MSP_MOTOR_TELEMETRY, [0; MOTORS], now_ns)?;
+                    self.counts.telemetry_sent += 1;
+                } else {
+                    self.write(MSP_MOTOR, [0; MOTORS], now_ns)?;
+                    self.counts.readbacks_sent += 1;
+                }
             } else if let Some(v) = self.pending.take() {
                 ev.wrote = Some(self.write(MSP_SET_MOTOR, v, now_ns)?);
                 self.counts.set_motor_sent += 1;
@@ -430,6 +491,9 @@ impl<S: ByteSink> MspLine<S> {
         let frame = self.frames;
         self.frames += 1;
         self.bytes += n as u64;
+        if cmd == MSP_SET_MOTOR {
+            self.write_history.push(values, now_ns);
+        }
         let slot = (self.head + self.len) % RING;
         self.ring[slot] = InFlight { cmd, frame, values, sent_ns: now_ns, given_up: false };
         self.len += 1;
@@ -456,6 +520,16 @@ impl<S: ByteSink> MspLine<S> {
         }
     }
 
+    /// An `MSP_MOTOR_TELEMETRY` answer: matched as any answer, its rotor speeds told.
+    fn telemetry_answer(&mut self, rpm: Option<[Option<u32>; MOTORS]>, now_ns: u64, ev: &mut LineEvents) {
+        let before = self.counts.unexpected_answers;
+        self.answer(Direction::Answer, MSP_MOTOR_TELEMETRY, None, now_ns, ev);
+        if self.counts.unexpected_answers == before {
+            self.counts.telemetry_reads += 1;
+            ev.rpm = rpm;
+        }
+    }
+
     /// One answer (or error answer) from the flight controller, matched to the oldest
     /// outstanding request of its command; the older ones before it were lost.
     fn answer(&mut self, dir: Direction, cmd: u16, motors: Option<[u16; 8]>, now_ns: u64, ev: &mut LineEvents) {
@@ -478,15 +552,14 @@ impl<S: ByteSink> MspLine<S> {
                 self.counts.acknowledged += 1;
                 self.counts.late += f.given_up as u64;
                 self.ack_rtt.record(now_ns.saturating_sub(f.sent_ns));
-                self.ack_history[self.ack_history_next] = (f.values, now_ns);
-                self.ack_history_next = (self.ack_history_next + 1) % ACK_HISTORY;
-                self.ack_history_len = (self.ack_history_len + 1).min(ACK_HISTORY);
+                self.ack_history.push(f.values, now_ns);
                 self.acked_values = Some(f.values);
                 self.device = Some(f.values);
                 self.acks_since_readback += 1;
                 ev.acked.push(f.frame);
             }
             (MSP_SET_MOTOR, _) => self.counts.refused += 1,
+            (MSP_MOTOR_TELEMETRY, Direction::Answer) => {}
             (MSP_MOTOR, Direction::Answer) => {
                 let Some(m) = motors else {
                     self.counts.unexpected_answers += 1;
@@ -498,11 +571,10 @@ impl<S: ByteSink> MspLine<S> {
                     self.counts.readback_off += 1;
                 } else if Some(got) == self.acked_values {
                     self.counts.readback_equal += 1;
-                } else if self.ack_history[..self.ack_history_len]
-                    .iter()
-                    .any(|(v, t)| *v == got && now_ns.saturating_sub(*t) <= self.set.timeout_ns)
-                {
+                } else if self.ack_history.has(got, now_ns, self.set.timeout_ns) {
                     self.counts.readback_lagging += 1;
+                } else if self.write_history.has(got, now_ns, self.set.timeout_ns) {
+                    self.counts.readback_unacknowledged += 1;
                 } else {
                     self.counts.readback_differs += 1;
                     self.counts.first_difference.get_or_insert((got, self.acked_values));
@@ -712,7 +784,14 @@ mod tests {
     }
 
     fn settings(window: usize, readback_every: u32) -> MspSettings {
-        MspSettings { version: MspVersion::V1, window, timeout_ns: 250 * MS, retry_ns: 50 * MS, readback_every }
+        MspSettings {
+            version: MspVersion::V1,
+            window,
+            timeout_ns: 250 * MS,
+            retry_ns: 50 * MS,
+            readback_every,
+            telemetry: false,
+        }
     }
 
     /// Ticks 1 ms apart, each offering new values; the line's accounting after each.
