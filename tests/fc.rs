@@ -743,7 +743,7 @@ fn serve(
                 Version::V2 => msp_v2_frame(dir, req.cmd, &payload),
             };
             if let Behaviour::CorruptEvery(n) = behaviour {
-                if n > 0 && (answered + 1) % n == 0 {
+                if n > 0 && (answered + 1).is_multiple_of(n) {
                     if let Some(last) = frame.last_mut() {
                         *last ^= 0xFF;
                     }
