@@ -34,9 +34,35 @@ if (exec 3<>/dev/tcp/127.0.0.1/5761) 2>/dev/null; then
   exit 1
 fi
 mkdir -p "$work/sitl"
-(cd "$work/sitl" && exec "$sitl" >"$work/sitl/sitl.log" 2>&1) &
+# Line-buffered log: the firmware's [NEW]/[CLS]UART1 lines say when a client came and went.
+(cd "$work/sitl" && exec stdbuf -oL "$sitl" >"$work/sitl/sitl.log" 2>&1) &
 pids+=($!)
-for _ in $(seq 200); do (exec 3<>/dev/tcp/127.0.0.1/5761) 2>/dev/null && break; sleep 0.05; done
+# Ready when MSP answers (state packets before the firmware's sensors exist crash it: the
+# feeder starts after this), one client at a time: each waits for the last to be seen gone.
+python3 - <<'PY' || { echo "esc-sitl: the SITL did not answer MSP within 20 s" >&2; exit 1; }
+import socket, sys, time
+t0 = time.time()
+while time.time() - t0 < 20:
+    try:
+        s = socket.create_connection(("127.0.0.1", 5761), timeout=1)
+        s.send(b"$M<\x00\x01\x01")
+        if s.recv(64).startswith(b"$M>"):
+            s.close(); sys.exit(0)
+        s.close()
+    except OSError:
+        pass
+    time.sleep(0.05)
+sys.exit(1)
+PY
+clients=1
+wait_gone() {
+  for _ in $(seq 400); do
+    [ "$(grep -c 'CLS\]UART1' "$work/sitl/sitl.log" || true)" -ge "$clients" ] && return 0
+    sleep 0.05
+  done
+  echo "esc-sitl: the SITL did not see its client $clients leave" >&2; exit 1
+}
+wait_gone
 
 python3 - "$work/feed.stop" <<'PY' &
 import os, socket, struct, sys, time
@@ -56,7 +82,8 @@ pids+=($!)
 
 runs=()
 for window in $WINDOWS; do for rate in $RATES; do
-  every=$((1000 / rate))
+  every=$((1000 / rate)) # ticks of h = 1 ms (the default sim.h)
+  wait_gone
   out="$work/w$window-$rate"; mkdir -p "$out"; runs+=("w$window-$rate")
   printf '[esc]\narm_ms = 200\n[esc.msp]\nsend_every = %d\nwindow = %d\nreadback_every = 10\n' "$every" "$window" >"$out/esc.toml"
   inst="escsitl$window$rate$$"
@@ -65,7 +92,9 @@ for window in $WINDOWS; do for rate in $RATES; do
   b=$!
   target/release/quadstep ctrl --instance "$inst" --out "$out" 2>"$out/ctrl.log" || true
   wait "$b" || { echo "esc-sitl: the bridge failed at $rate Hz, window $window:" >&2; cat "$out/bridge.log" >&2; exit 1; }
+  clients=$((clients + 1))
 done; done
+wait_gone
 # The baseline, side by side: MSP_SET_MOTOR written every 1 ms without waiting for answers (what the
 # bridge did before it read the line), the answers counted as they come.
 python3 - "$DUR" >"$work/baseline.json" <<'PY'

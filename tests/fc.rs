@@ -11,6 +11,8 @@
 //!   `[NEW]UART1` / `[CLS]UART1`). An idle client is dropped after 120 s (dyad timeout, from the source).
 //! - MSP is served by the 100 Hz serial task (`serial_update_rate_hz`, default 100): one request per
 //!   task run, about 10 ms per round trip; its 1400-byte receive ring has no overflow check.
+//! - about one boot in five (loaded or not) comes up with its PID loop stopped for good: MSP
+//!   answers, but MSP_STATUS shows cycle time 0 and MSP_MOTOR zeros; [`Sitl::start`] boots again.
 //! - `eeprom.bin` goes to the working directory: a fresh directory per start = factory defaults.
 //! - without state packets the scheduler still runs on wall time (SIMULATOR_GYROPID_SYNC is off in
 //!   this target), but the gyro never finishes calibrating and the attitude is unset (arming disabled
@@ -66,8 +68,12 @@ pub const SITL_MSP_PORT: u16 = 5761;
 /// The UDP port on which the SITL takes simulator state (`fdm_packet`), fixed by the firmware.
 pub const SITL_STATE_PORT: u16 = 9003;
 
-/// How long [`Sitl::start`] waits for the firmware to answer MSP before it kills it and fails.
+/// How long one boot of the firmware may take to answer MSP with its PID loop running.
 const SITL_READY_LIMIT: Duration = Duration::from_secs(20);
+/// How long after its first MSP answer a boot may show cycle time 0 before it counts as stuck.
+const SITL_PID_LIMIT: Duration = Duration::from_secs(3);
+/// How many boots [`Sitl::start`] tries.
+const SITL_BOOTS: u32 = 5;
 /// How long [`Sitl::start`] waits for the host-wide SITL lock (held by another SITL's whole life).
 const SITL_LOCK_LIMIT: Duration = Duration::from_secs(300);
 /// How long [`Sitl::start`] waits for a SITL that is not ours (it holds port 5761) to go away.
@@ -160,21 +166,42 @@ pub struct Sitl {
     child: Option<Child>,
     dir: PathBuf,
     log: PathBuf,
+    boots: u32,
     stop: Arc<AtomicBool>,
     fdm_sent: Arc<AtomicU64>,
-    // Sent once the firmware answers MSP: state packets before its sensors exist crash it.
-    go: Option<mpsc::Sender<()>>,
+    // To the feeder thread, which spawns every boot of the firmware and then feeds it.
+    orders: Option<mpsc::Sender<Order>>,
+    spawned: mpsc::Receiver<std::io::Result<Child>>,
     feeder: Option<JoinHandle<()>>,
     // Declared last: released after everything above is gone (the ports are free by then).
     _lock: File,
 }
 
+/// What [`Sitl`] asks of its feeder thread.
+enum Order {
+    /// Spawn the firmware (in the Sitl's dir) and send the Child back.
+    Spawn,
+    /// Feed simulator state until the Sitl stops.
+    Feed,
+}
+
+/// How one boot of the firmware went.
+enum Boot {
+    /// Answers MSP, PID loop running.
+    Ready,
+    /// Worth another boot (the reason, for the log).
+    Retry(String),
+}
+
 impl Sitl {
-    /// Starts the firmware (building it first if need be) and returns once it has answered an
-    /// MSP_API_VERSION on 127.0.0.1:5761 and seen that probe client close; panics with the log tail
-    /// after 20 s. Waits (up to 300 s) for any other SITL on the host to go first (and up to 120 s
-    /// for one not started by this harness to free port 5761). Lock order: take
-    /// `integration::serial()` before a Sitl, never while holding one.
+    /// Starts the firmware (building it first if need be) and returns once it answers MSP on
+    /// 127.0.0.1:5761 with its PID loop running and has seen that probe client close; the feeder
+    /// starts then. A boot whose PID loop never starts (a start-up race of the firmware, about one
+    /// boot in five, loaded or not: MSP answers but MSP_STATUS shows cycle time 0 and MSP_MOTOR
+    /// zeros for good) or that dies is killed and retried in a fresh dir, up to 5 boots of 20 s
+    /// each; then it panics with the log tail. Waits (up to 300 s) for any other SITL on the host
+    /// to go first (and up to 120 s for one not started by this harness to free port 5761). Lock
+    /// order: take `integration::serial()` before a Sitl, never while holding one.
     pub fn start() -> Sitl {
         let binary = sitl_binary();
         let lock = lock_sitl();
@@ -198,53 +225,82 @@ impl Sitl {
             COUNTER.fetch_add(1, Ordering::Relaxed),
             common::rt::now_ns() & 0xff_ffff
         ));
-        std::fs::create_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
         let log = dir.join("sitl.log");
         let stop = Arc::new(AtomicBool::new(false));
         let fdm_sent = Arc::new(AtomicU64::new(0));
-        let (tx, rx) = mpsc::channel();
-        let (go, go_rx) = mpsc::channel();
+        let (orders, orders_rx) = mpsc::channel();
+        let (spawned_tx, spawned) = mpsc::channel();
         let feeder = {
             let (dir, log, stop, sent) = (dir.clone(), log.clone(), stop.clone(), fdm_sent.clone());
-            // The firmware is spawned by the feeder thread, which lives as long as the Sitl: its
-            // parent-death signal (SIGKILL) then fires if this test process dies, not before.
+            // The firmware is spawned by this thread, which lives as long as the Sitl: its
+            // parent-death signal (SIGKILL) then fires if the test process dies, not before.
             std::thread::Builder::new()
                 .name("sitl-feeder".into())
                 .spawn(move || {
-                    let child = spawn_firmware(&binary, &dir, &log);
-                    let ok = child.is_ok();
-                    let _ = tx.send(child);
-                    if ok && go_rx.recv().is_ok() {
-                        feed(&stop, &sent);
+                    for order in orders_rx {
+                        match order {
+                            Order::Spawn => {
+                                if spawned_tx.send(spawn_firmware(&binary, &dir, &log)).is_err() {
+                                    return;
+                                }
+                            }
+                            Order::Feed => return feed(&stop, &sent),
+                        }
                     }
                 })
                 .expect("spawn the SITL feeder thread")
         };
-        let child = match rx.recv().expect("the feeder thread reports the spawn") {
-            Ok(c) => c,
-            Err(e) => {
-                let _ = feeder.join();
-                let _ = std::fs::remove_dir_all(&dir);
-                panic!("spawning the Betaflight SITL: {e}");
-            }
+        let mut sitl = Sitl {
+            child: None,
+            dir,
+            log,
+            boots: 0,
+            stop,
+            fdm_sent,
+            orders: Some(orders),
+            spawned,
+            feeder: Some(feeder),
+            _lock: lock,
         };
-        let mut sitl =
-            Sitl { child: Some(child), dir, log, stop, fdm_sent, go: Some(go), feeder: Some(feeder), _lock: lock };
-        sitl.wait_ready(addr);
+        loop {
+            sitl.boots += 1;
+            match sitl.boot(addr) {
+                Boot::Ready => break,
+                Boot::Retry(why) if sitl.boots < SITL_BOOTS => {
+                    eprintln!("Betaflight SITL: boot {} {why}; booting again", sitl.boots);
+                    sitl.kill();
+                }
+                Boot::Retry(why) => sitl.fail(format!("boot {} {why} (the last of {SITL_BOOTS})", sitl.boots)),
+            }
+        }
+        if let Some(o) = &sitl.orders {
+            let _ = o.send(Order::Feed);
+        }
         sitl
     }
 
-    /// Waits for the first MSP answer, starts the feeder, then waits for the firmware to log the
-    /// probe client's close (it serves one client at a time); kills the firmware and panics with
-    /// the log tail on failure.
-    fn wait_ready(&mut self, addr: SocketAddr) {
+    /// One boot in a fresh dir: spawn, wait for our firmware to log that it holds the port, probe
+    /// MSP until the PID loop runs, close the probe and wait for the firmware to log that close (it
+    /// serves one client at a time). Fails (panics) outright on what another boot would not fix.
+    fn boot(&mut self, addr: SocketAddr) -> Boot {
+        let _ = std::fs::remove_dir_all(&self.dir);
+        std::fs::create_dir(&self.dir).unwrap_or_else(|e| panic!("{}: {e}", self.dir.display()));
+        let spawned = self.orders.as_ref().map(|o| o.send(Order::Spawn).is_ok()) == Some(true);
+        let child = if spawned { self.spawned.recv().ok() } else { None };
+        match child {
+            Some(Ok(c)) => self.child = Some(c),
+            Some(Err(e)) => panic!("spawning the Betaflight SITL (stdbuf -oL {}): {e}", sitl_binary().display()),
+            None => panic!("the SITL feeder thread is gone"),
+        }
         let deadline = Instant::now() + SITL_READY_LIMIT;
         // Our firmware's own word that it holds the port (stderr, unbuffered), so that the probe
         // cannot be answered by another SITL that took 5761 after the check in `start`.
         let bound = format!("bind port {SITL_MSP_PORT} for UART1\n");
         let refused = format!("bind port {SITL_MSP_PORT} for UART1 failed");
         loop {
-            self.check_alive(deadline);
+            if let Some(why) = self.gone(deadline) {
+                return Boot::Retry(why);
+            }
             let log = self.log();
             if log.contains(&refused) {
                 self.fail(format!("another process holds TCP {SITL_MSP_PORT}:\n{}", who_listens()));
@@ -255,45 +311,46 @@ impl Sitl {
             std::thread::sleep(Duration::from_millis(2));
         }
         loop {
-            self.check_alive(deadline);
-            if let Ok(mut s) = TcpStream::connect_timeout(&addr, Duration::from_millis(100)) {
-                if probe(&mut s, deadline) {
-                    // The scheduler runs, so the (virtual) sensors exist: the state may flow.
-                    if let Some(go) = self.go.take() {
-                        let _ = go.send(());
-                    }
-                    break;
-                }
-            } else {
+            if let Some(why) = self.gone(deadline) {
+                return Boot::Retry(why);
+            }
+            let Ok(mut s) = TcpStream::connect_timeout(&addr, Duration::from_millis(100)) else {
                 std::thread::sleep(Duration::from_millis(5));
+                continue;
+            };
+            match probe(&mut s, deadline) {
+                Probe::Ready => break,
+                Probe::Stuck => return Boot::Retry("came up with its PID loop stopped (cycle time 0)".into()),
+                Probe::NoAnswer => continue,
             }
         }
         while !self.log().contains("[CLS]UART1") {
-            if Instant::now() > deadline {
-                self.fail("the probe client's close was not logged".into());
+            if let Some(why) = self.gone(deadline) {
+                return Boot::Retry(why);
             }
             std::thread::sleep(Duration::from_millis(2));
         }
-        let log = self.log();
-        if !log.contains(&format!("start UDP server @{SITL_STATE_PORT}...0")) {
+        if !self.log().contains(&format!("start UDP server @{SITL_STATE_PORT}...0")) {
             self.fail(format!("the firmware could not bind UDP {SITL_STATE_PORT} (taken?)"));
         }
+        Boot::Ready
+    }
+
+    /// Why this boot is over, if it is: the firmware exited, or `deadline` passed.
+    fn gone(&mut self, deadline: Instant) -> Option<String> {
+        if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
+            return Some(format!("exited ({status}); log tail:\n{}\n", self.log_tail(2000)));
+        }
+        if Instant::now() > deadline {
+            return Some(format!("was not ready within {SITL_READY_LIMIT:?}; log tail:\n{}\n", self.log_tail(2000)));
+        }
+        None
     }
 
     /// Kills the firmware and panics with `why` and the log tail.
     fn fail(&mut self, why: String) -> ! {
         self.kill();
         panic!("Betaflight SITL not ready: {why}\nlog tail (flash writes left out):\n{}", self.log_tail(4000));
-    }
-
-    /// Fails if the firmware has exited or `deadline` has passed.
-    fn check_alive(&mut self, deadline: Instant) {
-        if let Some(status) = self.child.as_mut().and_then(|c| c.try_wait().ok().flatten()) {
-            self.fail(format!("the firmware exited ({status})"));
-        }
-        if Instant::now() > deadline {
-            self.fail(format!("no MSP answer on 127.0.0.1:{SITL_MSP_PORT} within {SITL_READY_LIMIT:?}"));
-        }
     }
 
     /// The MSP TCP port (5761: fixed by the firmware).
@@ -315,7 +372,7 @@ impl Sitl {
         }
     }
 
-    /// The firmware's stdout and stderr so far (line-buffered, in order).
+    /// The firmware's stdout and stderr so far (line-buffered, in order), of the boot that took.
     pub fn log(&self) -> String {
         read_lossy(&self.log)
     }
@@ -325,6 +382,11 @@ impl Sitl {
         let log = self.log();
         let kept: Vec<&str> = log.lines().filter(|l| !l.starts_with("[FLASH_ProgramWord]")).collect();
         tail(&kept.join("\n"), max).to_string()
+    }
+
+    /// How many boots it took to get a firmware with its PID loop running (1 mostly).
+    pub fn boots(&self) -> u32 {
+        self.boots
     }
 
     /// The simulator-state packets sent so far (one per ms while the feeder keeps up).
@@ -342,7 +404,7 @@ impl Drop for Sitl {
     fn drop(&mut self) {
         self.kill();
         self.stop.store(true, Ordering::Relaxed);
-        self.go = None;
+        self.orders = None;
         if let Some(f) = self.feeder.take() {
             let _ = f.join();
         }
@@ -407,21 +469,49 @@ fn spawn_firmware(binary: &Path, dir: &Path, log: &Path) -> std::io::Result<Chil
     cmd.spawn()
 }
 
-/// Sends one MSP_API_VERSION on `s` and reads the answer: true if it is a valid one.
-fn probe(s: &mut TcpStream, deadline: Instant) -> bool {
+/// What a probe connection found.
+enum Probe {
+    /// MSP answers and the PID loop runs (MSP_STATUS cycle time non-zero).
+    Ready,
+    /// MSP answers, the PID loop has not run within [`SITL_PID_LIMIT`] of the first answer.
+    Stuck,
+    /// No valid answer (closed, reset, timed out, or junk): try another connection.
+    NoAnswer,
+}
+
+/// Asks MSP_API_VERSION on `s`, then MSP_STATUS until its cycle time (the PID task's period) is
+/// non-zero: a booted firmware shows it at the first read, a stuck one never.
+fn probe(s: &mut TcpStream, deadline: Instant) -> Probe {
     let left = deadline.saturating_duration_since(Instant::now()).max(Duration::from_millis(10));
-    if s.set_read_timeout(Some(left)).is_err() || s.write_all(&msp_v1_frame(b'<', 1, &[])).is_err() {
-        return false;
+    if s.set_read_timeout(Some(left)).is_err() {
+        return Probe::NoAnswer;
     }
-    let mut got = Vec::new();
-    let mut buf = [0u8; 64];
-    while got.len() < 9 {
-        match s.read(&mut buf) {
-            Ok(0) | Err(_) => return false,
-            Ok(n) => got.extend_from_slice(&buf[..n]),
+    match ask_v1(s, MSP_API_VERSION as u8) {
+        Some(p) if p.len() == 3 => {}
+        _ => return Probe::NoAnswer,
+    }
+    let first = Instant::now();
+    loop {
+        match ask_v1(s, MSP_STATUS as u8) {
+            Some(p) if p.len() >= 2 && (p[0] != 0 || p[1] != 0) => return Probe::Ready,
+            Some(_) if first.elapsed() > SITL_PID_LIMIT => return Probe::Stuck,
+            Some(_) => {}
+            None => return Probe::NoAnswer,
         }
     }
-    got.starts_with(b"$M>\x03\x01") && got[8] == got[3..8].iter().fold(0, |a, b| a ^ b)
+}
+
+/// Writes a v1 request for `cmd` and reads its answer's payload (None on an error, a mismatch,
+/// a bad checksum, EOF or the read timeout).
+fn ask_v1(s: &mut TcpStream, cmd: u8) -> Option<Vec<u8>> {
+    s.write_all(&msp_v1_frame(b'<', cmd, &[])).ok()?;
+    let mut head = [0u8; 5];
+    s.read_exact(&mut head).ok()?;
+    let mut rest = vec![0u8; head[3] as usize + 1];
+    s.read_exact(&mut rest).ok()?;
+    let sum = head[3..].iter().chain(&rest[..rest.len() - 1]).fold(0, |a, b| a ^ b);
+    let ok = head[..3] == *b"$M>" && head[4] == cmd && sum == rest[rest.len() - 1];
+    ok.then(|| rest[..rest.len() - 1].to_vec())
 }
 
 /// Sends a level, still `fdm_packet` every ms on absolute deadlines (timestamp k·0.001 s); when

@@ -206,7 +206,7 @@ fn sitl_answers_msp_v1_and_v2_and_reads_back_set_motor() {
     sitl_test(|| {
         let t = Instant::now();
         let sitl = Sitl::start();
-        eprintln!("SITL answered MSP {:?} after the spawn", t.elapsed());
+        eprintln!("SITL ready {:?} after the spawn, in {} boot(s)", t.elapsed(), sitl.boots());
         assert_eq!(sitl.port(), 5761);
         assert_eq!(sitl.endpoint(), "tcp:127.0.0.1:5761");
         let log = sitl.log();
@@ -242,7 +242,7 @@ fn sitl_answers_msp_v1_and_v2_and_reads_back_set_motor() {
             reads += 1;
             assert!(reads < 2000, "still calibrating or not level after {reads} reads: {disabled:#x}");
         }
-        eprintln!("calibrated and level {:?} after the spawn ({reads} status reads)", t.elapsed());
+        eprintln!("calibrated and level {:?} after the start ({reads} status reads)", t.elapsed());
 
         // Round trips (for the report: the firmware serves MSP from its 100 Hz serial task).
         let mut rtt: Vec<Duration> = (0..20)
@@ -531,33 +531,5 @@ fn fake_fc_drop_stops_it_before_and_during_a_connection() {
         fake.wait_for_requests(1, Duration::from_secs(10));
         drop(fake);
         assert!(c.sees_close());
-    });
-}
-
-#[test]
-#[ignore]
-fn diag_startup() {
-    sitl_test(|| {
-        for round in 0..4 {
-            let t = Instant::now();
-            let sitl = Sitl::start();
-            let mut c = Client::connect(sitl.port());
-            let mut last = String::new();
-            while t.elapsed() < Duration::from_secs(6) {
-                let s = c.ask_v1(MSP_STATUS, &[]).payload;
-                let m = u16s(&c.ask_v1(MSP_MOTOR, &[]).payload);
-                let now = format!(
-                    "cyc {} flags {:#x} armdis {:#x} motors {:?}",
-                    u16::from_le_bytes([s[0], s[1]]),
-                    u32_at(&s, 6),
-                    u32_at(&s, 17),
-                    &m[..4]
-                );
-                if now != last {
-                    eprintln!("round {round} {:>6} ms fdm {} {now}", t.elapsed().as_millis(), sitl.fdm_packets_sent());
-                    last = now;
-                }
-            }
-        }
     });
 }

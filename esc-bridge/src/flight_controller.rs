@@ -684,7 +684,7 @@ mod tests {
         Answer,
         /// Answers `$M!`.
         Refuse,
-        /// Never answers.
+        /// Never answers (a motor frame is taken all the same: the answer is lost on the way back).
         Drop,
         /// Answers after this many ns instead of the delay (answers still leave in order).
         Late(u64),
@@ -739,6 +739,15 @@ mod tests {
                 let mut at = self.clock.get() + self.delay;
                 if let Reply::Late(d) = reply {
                     (reply, at) = (Reply::Answer, self.clock.get() + d);
+                }
+                if cmd == MSP_SET_MOTOR && reply == Reply::Drop {
+                    // Taken, never answered (the answer lost on the way back).
+                    let mut m = [0u16; 8];
+                    for (i, v) in m.iter_mut().enumerate() {
+                        *v = u16::from_le_bytes([payload[2 * i], payload[2 * i + 1]]);
+                    }
+                    self.taken.borrow_mut().push(m);
+                    self.motors = m;
                 }
                 match (reply, cmd) {
                     (Reply::Drop | Reply::Late(_), _) => {}
@@ -909,6 +918,32 @@ mod tests {
         let answers = c.acknowledged + c.readbacks;
         assert_eq!(c.garbage_bytes, 8 * answers, "{c:?}");
         assert_eq!((c.bad_checksums, c.unanswered, c.unexpected_answers), (0, 0, 0));
+    }
+
+    #[test]
+    fn a_silent_board_at_the_end_still_gets_a_motor_stop_frame() {
+        let clock = Rc::new(Cell::new(0));
+        let fc = Fc::new(&clock, 0, MspVersion::V1);
+        let (script, taken) = (fc.script.clone(), fc.taken.clone());
+        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        fly(&mut line, &clock, 20);
+        // From now on it takes what it is sent but answers nothing.
+        script.borrow_mut().extend(std::iter::repeat_n(Reply::Drop, 100));
+        let sent = line.counts.set_motor_sent;
+        // The clock moves on while the line waits for answers that do not come.
+        let t = std::cell::Cell::new(clock.get());
+        let now = || {
+            t.set(t.get() + MS);
+            t.get()
+        };
+        assert!(!line.stop(now, |_| {}).unwrap(), "not acknowledged");
+        assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000], "the last frame the board took is motor stop");
+        let c = line.counts;
+        assert!(c.set_motor_sent > sent, "{c:?}");
+        assert_eq!(c.set_motor_sent, c.acknowledged + c.refused + c.unanswered, "{c:?}");
+        assert_eq!(c.offered, c.set_motor_sent + c.superseded - 1, "the unwaited stop frame is no offer: {c:?}");
+        drop(line);
+        assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000]);
     }
 
     #[test]
