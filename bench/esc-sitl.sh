@@ -127,7 +127,7 @@ touch "$work/feed.stop"
 python3 - "$work" "${runs[@]}" <<'PY'
 import json, sys
 work, runs = sys.argv[1], sys.argv[2:]
-print("| window | sending rate | offered | sent | acknowledged | superseded | unanswered | refused | ack p50 | ack p99 | ack max | motor updates | read-back equal / lagging / differing | misses |")
+print("| window | sending rate | offered | sent | acknowledged | superseded | unanswered | refused | ack p50 | ack p99 | ack max | motor updates | read-back equal / lagging / unacknowledged / off / differing | deadline misses |")
 print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for run in runs:
     w, r = run[1:].split("-")
@@ -135,7 +135,8 @@ for run in runs:
     ms = lambda ns: f"{ns / 1e6:.1f} ms"
     print(f"| {w} | {r} Hz | {m['offered_in_ticks']} | {m['set_motor_sent']} | {m['acknowledged']} | {m['superseded']} | {m['unanswered']} | "
           f"{m['refused']} | {ms(a['p50'])} | {ms(a['p99'])} | {ms(a['max'])} | {m['effective_rate_hz']:.1f} Hz | "
-          f"{m['readback_equal']} / {m['readback_lagging']} / {m['readback_differs']} | {j['deadline_misses']} of {j['ticks']} |")
+          f"{m['readback_equal']} / {m['readback_lagging']} / {m['readback_unacknowledged']} / {m['readback_off']} / "
+          f"{m['readback_differs']} | {j['deadline_misses']} of {j['ticks']} |")
 base = json.load(open(f"{work}/baseline.json"))
 print(f"| none (baseline) | 1000 Hz | {base['sent']} | {base['sent']} | {base['acknowledged']} | — | "
       f"{base['sent'] - base['acknowledged']} lost | — | — | — | — | {base['acknowledged'] / base['wall_s']:.1f} Hz | — | — |")
