@@ -17,7 +17,7 @@ DUR=${DUR:-5}
 RATES=${RATES:-"1000 500 250 100"}
 WINDOWS=${WINDOWS:-"1 2"}
 
-cargo build --release --quiet -p esc-bridge -p bench --bins
+cargo build --release --quiet -p esc-bridge -p bench -p plant-proc --bins
 sitl=$(.ci/betaflight-sitl)
 work=$(mktemp -d /tmp/quadstep-esc-sitl.XXXXXX)
 pids=()
@@ -95,6 +95,14 @@ for window in $WINDOWS; do for rate in $RATES; do
   clients=$((clients + 1))
 done; done
 wait_gone
+# The loop's own misses, side by side: the same flight against the simulated plant (no line),
+# with the SITL and its feeder still running beside it.
+out="$work/plant"; mkdir -p "$out"
+target/release/plant-proc --instance "escsitlplant$$" --set sim.duration="$DUR" --quiet --out "$out" &
+b=$!
+target/release/quadstep ctrl --instance "escsitlplant$$" --out "$out" 2>"$out/ctrl.log" || true
+wait "$b" || { echo "esc-sitl: the plant failed" >&2; exit 1; }
+
 # The baseline, side by side: MSP_SET_MOTOR written every 1 ms without waiting for answers (what the
 # bridge did before it read the line), the answers counted as they come.
 python3 - "$DUR" >"$work/baseline.json" <<'PY'
@@ -140,6 +148,8 @@ for run in runs:
 base = json.load(open(f"{work}/baseline.json"))
 print(f"| none (baseline) | 1000 Hz | {base['sent']} | {base['sent']} | {base['acknowledged']} | — | "
       f"{base['sent'] - base['acknowledged']} lost | — | — | — | — | {base['acknowledged'] / base['wall_s']:.1f} Hz | — | — |")
+p = json.load(open(f"{work}/plant/plant.json"))
+print(f"| plant-proc (no line) | — | — | — | — | — | — | — | — | — | — | — | — | {p['deadline_misses']} of {p['ticks']} |")
 b = json.load(open(f"{work}/{runs[0]}/esc.json"))["board"]
 print(f"\nboard: {b['variant']} MSP API {b['api_version']}, {b['motor_count']} motors, range {b['range'][0]}–{b['range'][1]}; "
       f"runs in {work}")

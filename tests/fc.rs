@@ -13,6 +13,11 @@
 //!   task run, about 10 ms per round trip; its 1400-byte receive ring has no overflow check.
 //! - about one boot in five (loaded or not) comes up with its PID loop stopped for good: MSP
 //!   answers, but MSP_STATUS shows cycle time 0 and MSP_MOTOR zeros; [`Sitl::start`] boots again.
+//!   (scheduler.c: in SITL a cycle is a µs, so the gyro task's start window `schedLoopStartCycles`
+//!   begins at 1 and grows only on a pass that finds the task due within it; if the first pass
+//!   after `tasksInit` comes more than one gyro period (125 µs) late, the catch-up leaves the task
+//!   1..125 µs from due on every later pass, never < 1, and it never runs. Seen in gdb on a stuck
+//!   boot: gyroEnabled 1, desiredPeriodCycles 125, schedLoopStartCycles 1, lastTargetCycles frozen.)
 //! - `eeprom.bin` goes to the working directory: a fresh directory per start = factory defaults.
 //! - without state packets the scheduler still runs on wall time (SIMULATOR_GYROPID_SYNC is off in
 //!   this target), but the gyro never finishes calibrating and the attitude is unset (arming disabled
@@ -71,9 +76,11 @@ pub const SITL_STATE_PORT: u16 = 9003;
 /// How long one boot of the firmware may take to answer MSP with its PID loop running.
 const SITL_READY_LIMIT: Duration = Duration::from_secs(20);
 /// How long after its first MSP answer a boot may show cycle time 0 before it counts as stuck.
-const SITL_PID_LIMIT: Duration = Duration::from_secs(3);
-/// How many boots [`Sitl::start`] tries.
-const SITL_BOOTS: u32 = 5;
+const SITL_PID_LIMIT: Duration = Duration::from_millis(1500);
+/// How many boots [`Sitl::start`] tries (about one in five is stuck: ten all stuck, 1e-7).
+const SITL_BOOTS: u32 = 10;
+/// How long all the boots of one [`Sitl::start`] may take together.
+const SITL_BOOTS_LIMIT: Duration = Duration::from_secs(60);
 /// How long [`Sitl::start`] waits for the host-wide SITL lock (held by another SITL's whole life).
 const SITL_LOCK_LIMIT: Duration = Duration::from_secs(300);
 /// How long [`Sitl::start`] waits for a SITL that is not ours (it holds port 5761) to go away.
@@ -198,10 +205,11 @@ impl Sitl {
     /// 127.0.0.1:5761 with its PID loop running and has seen that probe client close; the feeder
     /// starts then. A boot whose PID loop never starts (a start-up race of the firmware, about one
     /// boot in five, loaded or not: MSP answers but MSP_STATUS shows cycle time 0 and MSP_MOTOR
-    /// zeros for good) or that dies is killed and retried in a fresh dir, up to 5 boots of 20 s
-    /// each; then it panics with the log tail. Waits (up to 300 s) for any other SITL on the host
-    /// to go first (and up to 120 s for one not started by this harness to free port 5761). Lock
-    /// order: take `integration::serial()` before a Sitl, never while holding one.
+    /// zeros for good) or that dies is killed and retried in a fresh dir: up to 10 boots of at
+    /// most 20 s each, 60 s in all; then it panics with the log tail. Waits (up to 300 s) for any
+    /// other SITL on the host to go first (and up to 120 s for one not started by this harness to
+    /// free port 5761). Lock order: take `integration::serial()` before a Sitl, never while holding
+    /// one.
     pub fn start() -> Sitl {
         let binary = sitl_binary();
         let lock = lock_sitl();
@@ -262,15 +270,19 @@ impl Sitl {
             feeder: Some(feeder),
             _lock: lock,
         };
+        let booting = Instant::now();
         loop {
             sitl.boots += 1;
-            match sitl.boot(addr) {
+            match sitl.boot(addr, booting + SITL_BOOTS_LIMIT) {
                 Boot::Ready => break,
-                Boot::Retry(why) if sitl.boots < SITL_BOOTS => {
+                Boot::Retry(why) if sitl.boots < SITL_BOOTS && booting.elapsed() < SITL_BOOTS_LIMIT => {
                     eprintln!("Betaflight SITL: boot {} {why}; booting again", sitl.boots);
                     sitl.kill();
                 }
-                Boot::Retry(why) => sitl.fail(format!("boot {} {why} (the last of {SITL_BOOTS})", sitl.boots)),
+                Boot::Retry(why) => sitl.fail(format!(
+                    "boot {} {why} (the last: at most {SITL_BOOTS} boots in {SITL_BOOTS_LIMIT:?})",
+                    sitl.boots
+                )),
             }
         }
         if let Some(o) = &sitl.orders {
@@ -282,17 +294,17 @@ impl Sitl {
     /// One boot in a fresh dir: spawn, wait for our firmware to log that it holds the port, probe
     /// MSP until the PID loop runs, close the probe and wait for the firmware to log that close (it
     /// serves one client at a time). Fails (panics) outright on what another boot would not fix.
-    fn boot(&mut self, addr: SocketAddr) -> Boot {
+    fn boot(&mut self, addr: SocketAddr, limit: Instant) -> Boot {
         let _ = std::fs::remove_dir_all(&self.dir);
         std::fs::create_dir(&self.dir).unwrap_or_else(|e| panic!("{}: {e}", self.dir.display()));
         let spawned = self.orders.as_ref().map(|o| o.send(Order::Spawn).is_ok()) == Some(true);
         let child = if spawned { self.spawned.recv().ok() } else { None };
         match child {
             Some(Ok(c)) => self.child = Some(c),
-            Some(Err(e)) => panic!("spawning the Betaflight SITL (stdbuf -oL {}): {e}", sitl_binary().display()),
+            Some(Err(e)) => panic!("spawning the Betaflight SITL {}: {e}", sitl_binary().display()),
             None => panic!("the SITL feeder thread is gone"),
         }
-        let deadline = Instant::now() + SITL_READY_LIMIT;
+        let deadline = (Instant::now() + SITL_READY_LIMIT).min(limit);
         // Our firmware's own word that it holds the port (stderr, unbuffered), so that the probe
         // cannot be answered by another SITL that took 5761 after the check in `start`.
         let bound = format!("bind port {SITL_MSP_PORT} for UART1\n");
@@ -330,6 +342,8 @@ impl Sitl {
             }
             std::thread::sleep(Duration::from_millis(2));
         }
+        // A stdout line, but written out in the first 4 KiB block, before the boot's ~40 KB of
+        // flash-write lines and so before the stderr line `bound` waited for.
         if !self.log().contains(&format!("start UDP server @{SITL_STATE_PORT}...0")) {
             self.fail(format!("the firmware could not bind UDP {SITL_STATE_PORT} (taken?)"));
         }
@@ -342,7 +356,11 @@ impl Sitl {
             return Some(format!("exited ({status}); log tail:\n{}\n", self.log_tail(2000)));
         }
         if Instant::now() > deadline {
-            return Some(format!("was not ready within {SITL_READY_LIMIT:?}; log tail:\n{}\n", self.log_tail(2000)));
+            let threads = self.child.as_ref().map(|c| threads_of(c.id())).unwrap_or_default();
+            return Some(format!(
+                "was not ready within {SITL_READY_LIMIT:?}; its threads (state, wait channel):\n{threads}log tail:\n{}\n",
+                self.log_tail(2000)
+            ));
         }
         None
     }
@@ -372,7 +390,8 @@ impl Sitl {
         }
     }
 
-    /// The firmware's stdout and stderr so far (line-buffered, in order), of the boot that took.
+    /// The firmware's output so far, of the boot that took: stderr (the UART lines) as written,
+    /// stdout (printf) in the firmware's 4 KiB blocks, so its last lines may be missing.
     pub fn log(&self) -> String {
         read_lossy(&self.log)
     }
@@ -412,6 +431,21 @@ impl Drop for Sitl {
     }
 }
 
+/// The threads of process `pid`, one line each: name, state, kernel wait channel (from /proc).
+fn threads_of(pid: u32) -> String {
+    let Ok(dir) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return String::new() };
+    let mut out = String::new();
+    for t in dir.flatten() {
+        let p = t.path();
+        let stat = std::fs::read_to_string(p.join("stat")).unwrap_or_default();
+        let state = stat.rsplit_once(')').and_then(|(_, r)| r.split_whitespace().next()).unwrap_or("?");
+        let comm = std::fs::read_to_string(p.join("comm")).unwrap_or_default();
+        let wchan = std::fs::read_to_string(p.join("wchan")).unwrap_or_default();
+        out.push_str(&format!("  {} {} {state} {wchan}\n", t.file_name().to_string_lossy(), comm.trim()));
+    }
+    out
+}
+
 /// Who listens on TCP 5761, for a failure message (`ss -ltnp`).
 fn who_listens() -> String {
     match Command::new("ss").args(["-ltnp", &format!("sport = :{SITL_MSP_PORT}")]).output() {
@@ -445,15 +479,16 @@ fn lock_sitl() -> File {
     }
 }
 
-/// Spawns the firmware in `dir` (line-buffered stdout through stdbuf, both streams to `log`), to
-/// be SIGKILLed by the kernel when the calling thread ends.
+/// Spawns the firmware in `dir` (stdout and stderr to `log`), to be SIGKILLed by the kernel when
+/// the calling thread ends. Not under `stdbuf -oL`: line-buffered stdout made the firmware's
+/// start-up race worse (30 % of boots stuck instead of 20 %, and some never answering MSP).
 fn spawn_firmware(binary: &Path, dir: &Path, log: &Path) -> std::io::Result<Child> {
     let out = File::create(log)?;
     let err = out.try_clone()?;
     // SAFETY: getpid is async-signal-safe; called before the fork.
     let parent = unsafe { libc::getpid() };
-    let mut cmd = Command::new("stdbuf");
-    cmd.arg("-oL").arg(binary).current_dir(dir).stdin(Stdio::null()).stdout(out).stderr(err);
+    let mut cmd = Command::new(binary);
+    cmd.current_dir(dir).stdin(Stdio::null()).stdout(out).stderr(err);
     // SAFETY: only async-signal-safe calls (prctl, getppid, _exit) between fork and exec.
     unsafe {
         cmd.pre_exec(move || {

@@ -185,15 +185,6 @@ fn u32_at(p: &[u8], at: usize) -> u32 {
     u32::from_le_bytes(p[at..at + 4].try_into().unwrap())
 }
 
-/// Waits until the SITL log contains `needle`; panics after `limit`.
-fn wait_for_log(sitl: &Sitl, needle: &str, limit: Duration) {
-    let start = Instant::now();
-    while !sitl.log().contains(needle) {
-        assert!(start.elapsed() < limit, "{needle:?} not in the SITL log within {limit:?}:\n{}", sitl.log());
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
 /// Runs a SITL test body: the process lock first, the firmware built outside the watchdog.
 fn sitl_test(body: impl FnOnce() + Send + 'static) {
     let _g = serial();
@@ -212,9 +203,6 @@ fn sitl_answers_msp_v1_and_v2_and_reads_back_set_motor() {
         let log = sitl.log();
         assert!(log.contains("[FLASH_Unlock] created 'eeprom.bin'"), "a fresh eeprom, factory defaults:\n{log}");
         assert!(sitl.dir().join("eeprom.bin").is_file());
-        // The feeder's packets arrive (the firmware logs the first one).
-        wait_for_log(&sitl, "[SITL] new fdm 144", Duration::from_secs(10));
-        assert!(sitl.fdm_packets_sent() > 0);
 
         let mut c = Client::connect(sitl.port());
         assert_eq!(c.ask_v1(MSP_API_VERSION, &[]).payload, [0, 1, 47]);
@@ -230,8 +218,8 @@ fn sitl_answers_msp_v1_and_v2_and_reads_back_set_motor() {
         let e = c.ask_v2(UNKNOWN_V2, &[]);
         assert_eq!((e.dir, e.payload.len()), (b'!', 0));
 
-        // The simulator state is sane: the gyro calibrates and the attitude is level (the two
-        // arming-disable reasons it clears), within a bounded number of status reads.
+        // The simulator state arrives and is sane: the gyro calibrates and the attitude is level
+        // (the two arming-disable reasons only the state clears), within a bounded number of reads.
         let mut reads = 0;
         loop {
             let s = c.ask_v1(MSP_STATUS, &[]).payload;
@@ -243,6 +231,7 @@ fn sitl_answers_msp_v1_and_v2_and_reads_back_set_motor() {
             assert!(reads < 2000, "still calibrating or not level after {reads} reads: {disabled:#x}");
         }
         eprintln!("calibrated and level {:?} after the start ({reads} status reads)", t.elapsed());
+        assert!(sitl.fdm_packets_sent() > 0);
 
         // Round trips (for the report: the firmware serves MSP from its 100 Hz serial task).
         let mut rtt: Vec<Duration> = (0..20)
