@@ -33,27 +33,44 @@ if (exec 3<>/dev/tcp/127.0.0.1/5761) 2>/dev/null; then
   echo "esc-sitl: something already listens on 127.0.0.1:5761 (another SITL?); stop it first" >&2
   exit 1
 fi
-mkdir -p "$work/sitl"
-# Line-buffered log: the firmware's [NEW]/[CLS]UART1 lines say when a client came and went.
-(cd "$work/sitl" && exec stdbuf -oL "$sitl" >"$work/sitl/sitl.log" 2>&1) &
-pids+=($!)
-# Ready when MSP answers (state packets before the firmware's sensors exist crash it: the
-# feeder starts after this), one client at a time: each waits for the last to be seen gone.
-python3 - <<'PY' || { echo "esc-sitl: the SITL did not answer MSP within 20 s" >&2; exit 1; }
-import socket, sys, time
+# Ready when MSP answers and the firmware's PID loop runs (MSP_STATUS cycle time > 0): about one
+# boot in five comes up with the loop stopped for good (tests/fc.rs), and is booted again. State
+# packets before the firmware's sensors exist crash it: the feeder starts after this. The UART
+# lines ([NEW]/[CLS]UART1, on stderr) say when an MSP client came and went: one at a time.
+boot_ok=0
+for boot in $(seq 10); do
+  rm -rf "$work/sitl"; mkdir -p "$work/sitl"
+  (cd "$work/sitl" && exec "$sitl" >"$work/sitl/sitl.log" 2>&1) &
+  sitl_pid=$!
+  if python3 - <<'PY'
+import socket, struct, sys, time
 t0 = time.time()
+def ask(s, cmd):
+    s.send(b"$M<\x00" + bytes([cmd, cmd]))
+    d = b""
+    while len(d) < 6 or len(d) < 6 + d[3]:
+        d += s.recv(256)
+    return d[5:5 + d[3]]
 while time.time() - t0 < 20:
     try:
         s = socket.create_connection(("127.0.0.1", 5761), timeout=1)
-        s.send(b"$M<\x00\x01\x01")
-        if s.recv(64).startswith(b"$M>"):
-            s.close(); sys.exit(0)
-        s.close()
+        ask(s, 1)
+        t1 = time.time()
+        while time.time() - t1 < 1.5:
+            if struct.unpack("<H", ask(s, 101)[:2])[0] > 0:
+                s.close(); sys.exit(0)
+            time.sleep(0.05)
+        s.close(); sys.exit(1)  # MSP answers, the PID loop does not run: boot again
     except OSError:
-        pass
-    time.sleep(0.05)
+        time.sleep(0.05)
 sys.exit(1)
 PY
+  then boot_ok=1; break; fi
+  kill "$sitl_pid" 2>/dev/null || true; wait "$sitl_pid" 2>/dev/null || true
+  echo "esc-sitl: boot $boot came up with its PID loop stopped; booting again" >&2
+done
+[ "$boot_ok" = 1 ] || { echo "esc-sitl: the SITL never came up with a running PID loop" >&2; exit 1; }
+pids+=("$sitl_pid")
 clients=1
 wait_gone() {
   for _ in $(seq 400); do
