@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 use crate::calibration::Calibration;
 use crate::config::EscConfig;
 use crate::encoding::{Encoder, Motor, Msp, MOTORS};
-use crate::flight_controller::{LineEvents, MspCounts, MspFailure, MspLine};
+use crate::flight_controller::{LineEvents, MspCounts, MspFailure, MspLine, StopOutcome};
 use crate::safety::{DisarmReason, EscWriter, Phase, Safety};
 use crate::serial::ByteSink;
 use crate::source::SensorSource;
@@ -750,23 +750,22 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
                         rows.push(stop_row(frame, None));
                     }
                 });
-                match res {
-                    Ok(true) => {
+                // The run is over, but a board that did not take the motor stop is said by name
+                // and ends the bridge with exit code 1.
+                let failure = match res {
+                    Ok(StopOutcome::Acknowledged) => {
                         self.stop_acked = true;
-                        Ok(())
+                        return Ok(());
                     }
-                    Ok(false) => {
-                        // The run is over, but the board did not take the motor stop: that is
-                        // said by name and ends the bridge with exit code 1.
-                        let ms = line.settings().timeout_ns / 1_000_000;
-                        let e = SerialFailed { when: "at motor stop", source: MspFailure::Silent { ms } };
-                        self.line_error = Some(common::run::error_chain(&e));
-                        self.serial_failed = true;
-                        self.silent = true;
-                        Ok(())
-                    }
-                    Err(e) => Err(self.line_failed("at motor stop", e)),
-                }
+                    Ok(StopOutcome::Silent) => MspFailure::Silent { ms: line.settings().timeout_ns / 1_000_000 },
+                    Ok(StopOutcome::NotAcknowledged { tries }) => MspFailure::StopNotTaken { tries },
+                    Err(e) => return Err(self.line_failed("at motor stop", e)),
+                };
+                self.silent = matches!(failure, MspFailure::Silent { .. });
+                let e = SerialFailed { when: "at motor stop", source: failure };
+                self.line_error = Some(common::run::error_chain(&e));
+                self.serial_failed = true;
+                Ok(())
             }
         }
     }

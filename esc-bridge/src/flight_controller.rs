@@ -191,6 +191,12 @@ impl LineEvents {
 /// Why the line to the flight controller failed.
 #[derive(Debug, thiserror::Error)]
 pub enum MspFailure {
+    /// The board answers, but did not acknowledge the final motor stop.
+    #[error("the flight controller answered but did not acknowledge the motor stop in {tries} tries")]
+    StopNotTaken {
+        /// Sends of the stop values.
+        tries: u32,
+    },
     /// Requests outstanding and no answer for `esc.msp.timeout_ms`.
     #[error("the flight controller stopped answering: no MSP answer for {ms} ms (esc.msp.timeout_ms)")]
     Silent {
@@ -253,6 +259,23 @@ impl History {
     fn has(&self, v: [u16; MOTORS], now: u64, within: u64) -> bool {
         self.items[..self.len].iter().any(|(x, t)| *x == v && now.saturating_sub(*t) <= within)
     }
+}
+
+/// Times the final motor stop is sent when the board answers but its acknowledgement is lost.
+pub const STOP_TRIES: u32 = 3;
+
+/// How the final motor stop went.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopOutcome {
+    /// The board acknowledged the stop values.
+    Acknowledged,
+    /// The board answered, but no acknowledgement of the stop values came whole, in `tries` sends.
+    NotAcknowledged {
+        /// Sends of the stop values.
+        tries: u32,
+    },
+    /// The board stopped answering (for `timeout_ms`).
+    Silent,
 }
 
 /// The MSP line to a flight controller: flow control, answers, read-back.
@@ -608,16 +631,26 @@ impl<S: ByteSink> MspLine<S> {
         }
     }
 
-    /// Motor stop: what waits is replaced by stop values, which are written and waited
-    /// for (up to `timeout_ms`); true when the flight controller acknowledged them. `seen` is
-    /// told what each look at the line did, the write of the stop values first.
-    pub fn stop(&mut self, now: impl Fn() -> u64, seen: impl FnMut(LineEvents)) -> Result<bool, MspFailure> {
+    /// Motor stop: what waits is replaced by stop values, which are written and waited for (up
+    /// to `timeout_ms`); a board that answers everything but whose acknowledgement of them was
+    /// lost (a corrupted answer) is sent them again, [`STOP_TRIES`] times in all. `seen` is told
+    /// what each look at the line did, the write of the stop values first.
+    pub fn stop(&mut self, now: impl Fn() -> u64, seen: impl FnMut(LineEvents)) -> Result<StopOutcome, MspFailure> {
         let stop = [self.stop_value; MOTORS];
-        // What waits is superseded by the stop values, which go out after what is in flight.
         let mut seen = seen;
-        seen(self.offer(stop, now())?);
-        let ok = self.settle(&now, &mut seen)?;
-        let acked_stop = ok && self.acked_values == Some(stop);
+        let mut outcome = StopOutcome::NotAcknowledged { tries: STOP_TRIES };
+        for _ in 0..STOP_TRIES {
+            // What waits is superseded by the stop values, which go out after what is in flight.
+            seen(self.offer(stop, now())?);
+            if !self.settle(&now, &mut seen)? {
+                outcome = StopOutcome::Silent;
+                break;
+            }
+            if self.acked_values == Some(stop) {
+                outcome = StopOutcome::Acknowledged;
+                break;
+            }
+        }
         // Whatever is still outstanding now will never be answered within the run.
         while self.len > 0 {
             self.pop_unanswered();
@@ -627,7 +660,7 @@ impl<S: ByteSink> MspLine<S> {
             self.counts.superseded += 1;
         }
         self.stopped = true;
-        if !acked_stop {
+        if outcome != StopOutcome::Acknowledged {
             // ... and, not taken (the board went silent, or no slot came), one more motor stop
             // goes out, outside the window and unwaited: counted written and unanswered.
             if self.write_stop_unwaited() {
@@ -636,7 +669,7 @@ impl<S: ByteSink> MspLine<S> {
             }
         }
         self.sink.drain()?;
-        Ok(acked_stop)
+        Ok(outcome)
     }
 
     /// One motor-stop frame, written outside the window, nothing waited for; true when written.
@@ -936,7 +969,7 @@ mod tests {
             t.set(t.get() + MS);
             t.get()
         };
-        assert!(!line.stop(now, |_| {}).unwrap(), "not acknowledged");
+        assert_eq!(line.stop(now, |_| {}).unwrap(), StopOutcome::Silent);
         assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000], "the last frame the board took is motor stop");
         let c = line.counts;
         assert!(c.set_motor_sent > sent, "{c:?}");
@@ -954,15 +987,16 @@ mod tests {
         let mut line = MspLine::new(fc, settings(1, 0), 1000);
         fly(&mut line, &clock, 20);
         let (mut acked, mut wrote) = (Vec::new(), Vec::new());
-        assert!(line
+        let outcome = line
             .stop(
                 || clock.get(),
                 |ev| {
                     acked.extend(ev.acked.iter());
                     wrote.extend(ev.wrote);
-                }
+                },
             )
-            .unwrap());
+            .unwrap();
+        assert_eq!(outcome, StopOutcome::Acknowledged);
         assert_eq!(wrote, [line.frames - 1], "one stop frame, the last written");
         assert_eq!(acked, [line.frames - 2, line.frames - 1], "the last tick's frame, then the stop frame");
         assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000]);
