@@ -29,7 +29,6 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::{Read, Write};
 use std::net::{Ipv4Addr, Shutdown, SocketAddr, TcpListener, TcpStream, UdpSocket};
-use std::os::fd::AsRawFd;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -457,26 +456,7 @@ fn who_listens() -> String {
 /// Takes the host-wide SITL lock (`$TMPDIR/quadstep-sitl.lock`, an exclusive flock: every thread
 /// and test binary opens its own description of it); panics after [`SITL_LOCK_LIMIT`].
 fn lock_sitl() -> File {
-    let path = std::env::temp_dir().join("quadstep-sitl.lock");
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .truncate(false)
-        .read(true)
-        .write(true)
-        .open(&path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let start = Instant::now();
-    loop {
-        // SAFETY: flock on a descriptor we own.
-        if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
-            return file;
-        }
-        let e = std::io::Error::last_os_error();
-        let busy = e.kind() == std::io::ErrorKind::WouldBlock || e.kind() == std::io::ErrorKind::Interrupted;
-        assert!(busy, "flock {}: {e}", path.display());
-        assert!(start.elapsed() < SITL_LOCK_LIMIT, "another SITL has held {} for {SITL_LOCK_LIMIT:?}", path.display());
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    crate::flock_exclusive(&std::env::temp_dir().join("quadstep-sitl.lock"), Some(SITL_LOCK_LIMIT))
 }
 
 /// Spawns the firmware in `dir` (stdout and stderr to `log`), to be SIGKILLed by the kernel when

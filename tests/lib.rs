@@ -26,25 +26,36 @@ pub struct SerialGuard {
 /// (an exclusive `flock` on one file in the temp dir: threads of one binary, binaries run side by
 /// side, and nextest's one-process-per-test all take the same lock).
 pub fn serial() -> SerialGuard {
-    use std::os::fd::AsRawFd;
     let path = std::env::temp_dir().join("quadstep-tests.lock");
+    SerialGuard { _file: flock_exclusive(&path, None) }
+}
+
+/// An exclusive `flock` on `path` (created if missing), held while the file lives; waits for it
+/// for ever, or panics after `limit`.
+pub fn flock_exclusive(path: &Path, limit: Option<Duration>) -> std::fs::File {
+    use std::os::fd::AsRawFd;
     let file = std::fs::OpenOptions::new()
         .create(true)
         .truncate(false)
         .read(true)
         .write(true)
-        .open(&path)
+        .open(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let start = Instant::now();
     loop {
+        let how = if limit.is_some() { libc::LOCK_EX | libc::LOCK_NB } else { libc::LOCK_EX };
         // SAFETY: flock on a descriptor we own.
-        let r = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX) };
-        if r == 0 {
-            break;
+        if unsafe { libc::flock(file.as_raw_fd(), how) } == 0 {
+            return file;
         }
         let e = std::io::Error::last_os_error();
-        assert_eq!(e.kind(), std::io::ErrorKind::Interrupted, "flock {}: {e}", path.display());
+        let busy = e.kind() == std::io::ErrorKind::WouldBlock || e.kind() == std::io::ErrorKind::Interrupted;
+        assert!(busy, "flock {}: {e}", path.display());
+        if let Some(limit) = limit {
+            assert!(start.elapsed() < limit, "{} has been held by another for {limit:?}", path.display());
+            std::thread::sleep(Duration::from_millis(10));
+        }
     }
-    SerialGuard { _file: file }
 }
 
 /// A subscriber to an instance's truth stream, opened *before* the clock master starts so that
