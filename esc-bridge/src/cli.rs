@@ -70,7 +70,8 @@ pub struct EscArgs {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 #[value(rename_all = "lowercase")]
 pub enum SourceKind {
-    /// The simulated plant (bench test with props off).
+    /// The simulated plant, flown on what the board acknowledged or read back (MSP) or on what was
+    /// written (the framings): a bench test with props off.
     Plant,
     /// A recorded run (needs --replay DIR).
     Replay,
