@@ -64,6 +64,16 @@ impl Drop for Flight {
     }
 }
 
+/// One flight of the bridge on `endpoint` with `esc_toml` and the unchanged controller, waited for
+/// under the watchdog: the run folder and both processes' outputs.
+fn fly(name: &str, endpoint: &str, esc_toml_body: &str, extra: &[&str]) -> (PathBuf, Output, Output) {
+    let (inst, out) = (instance(name), scratch(name));
+    let toml = esc_toml(&out, esc_toml_body);
+    let b = bridge(&inst, &out, endpoint, &toml, extra);
+    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    (out, bo, co)
+}
+
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
@@ -141,10 +151,12 @@ fn assert_msp_accounting(r: &serde_json::Value, out: &Path) -> serde_json::Value
 #[test]
 fn the_unchanged_controller_drives_betaflight_at_real_time_and_only_acknowledged_frames_count() {
     let sitl = Sitl::start();
-    let (inst, out) = (instance("bf-rt"), scratch("bf-rt"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 100\n[esc.msp]\nreadback_every = 5\n");
-    let b = bridge(&inst, &out, &sitl.endpoint(), &toml, &["--set", "sim.duration=2"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-rt",
+        &sitl.endpoint(),
+        "[esc]\narm_ms = 100\n[esc.msp]\nreadback_every = 5\n",
+        &["--set", "sim.duration=2"],
+    );
     assert!(bo.status.success(), "bridge: {}\n{}", stderr(&bo), sitl.log());
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
@@ -171,10 +183,12 @@ fn the_unchanged_controller_drives_betaflight_at_real_time_and_only_acknowledged
 #[test]
 fn at_free_pace_against_betaflight_over_msp_v2_every_offer_is_accounted_for() {
     let sitl = Sitl::start();
-    let (inst, out) = (instance("bf-free"), scratch("bf-free"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 20\n[esc.msp]\nversion = 2\nreadback_every = 3\n");
-    let b = bridge(&inst, &out, &sitl.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-free",
+        &sitl.endpoint(),
+        "[esc]\narm_ms = 20\n[esc.msp]\nversion = 2\nreadback_every = 3\n",
+        &["--set", "lockstep.pace=free", "--set", "sim.duration=1"],
+    );
     assert!(bo.status.success(), "bridge: {}\n{}", stderr(&bo), sitl.log());
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
@@ -219,10 +233,12 @@ fn a_killed_flight_controller_disarms_the_bridge_and_keeps_every_result() {
 #[test]
 fn garbage_between_answers_is_skipped_and_counted_never_a_crash() {
     let fc = FakeFc::start(Behaviour::GarbageBetween { bytes_per_answer: 13 });
-    let (inst, out) = (instance("bf-garbage"), scratch("bf-garbage"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 10\n[esc.msp]\nreadback_every = 4\n");
-    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=0.5"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-garbage",
+        &fc.endpoint(),
+        "[esc]\narm_ms = 10\n[esc.msp]\nreadback_every = 4\n",
+        &["--set", "lockstep.pace=free", "--set", "sim.duration=0.5"],
+    );
     assert!(bo.status.success(), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
@@ -241,10 +257,12 @@ fn garbage_between_answers_is_skipped_and_counted_never_a_crash() {
 #[test]
 fn answers_with_a_bad_checksum_are_counted_never_taken_and_the_flow_goes_on() {
     let fc = FakeFc::start(Behaviour::CorruptEvery(7));
-    let (inst, out) = (instance("bf-corrupt"), scratch("bf-corrupt"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 10\n[esc.msp]\nretry_ms = 20\ntimeout_ms = 400\nreadback_every = 4\n");
-    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=2"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-corrupt",
+        &fc.endpoint(),
+        "[esc]\narm_ms = 10\n[esc.msp]\nretry_ms = 20\ntimeout_ms = 400\nreadback_every = 4\n",
+        &["--set", "lockstep.pace=free", "--set", "sim.duration=2"],
+    );
     assert!(bo.status.success(), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
@@ -268,10 +286,12 @@ fn answers_with_a_bad_checksum_are_counted_never_taken_and_the_flow_goes_on() {
 fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written() {
     // 4 start-up answers, 2 arming acknowledgements, then nothing.
     let fc = FakeFc::start(Behaviour::StopAnsweringAfter(6));
-    let (inst, out) = (instance("bf-armsilent"), scratch("bf-armsilent"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 2000\n[esc.msp]\ntimeout_ms = 200\nretry_ms = 50\n");
-    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-armsilent",
+        &fc.endpoint(),
+        "[esc]\narm_ms = 2000\n[esc.msp]\ntimeout_ms = 200\nretry_ms = 50\n",
+        &["--set", "lockstep.pace=free"],
+    );
     assert_eq!(bo.status.code(), Some(1), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "the controller is told the run is over: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
@@ -290,10 +310,12 @@ fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written(
 #[test]
 fn a_board_with_rpm_telemetry_reports_rotor_speeds_in_esc_csv() {
     let fc = FakeFc::start(Behaviour::Telemetry);
-    let (inst, out) = (instance("bf-rpm"), scratch("bf-rpm"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 10\n[esc.msp]\nreadback_every = 2\n");
-    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-rpm",
+        &fc.endpoint(),
+        "[esc]\narm_ms = 10\n[esc.msp]\nreadback_every = 2\n",
+        &["--set", "lockstep.pace=free", "--set", "sim.duration=1"],
+    );
     assert!(bo.status.success(), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
     assert!(stderr(&bo).contains("rpm telemetry"), "{}", stderr(&bo));
@@ -347,10 +369,12 @@ fn an_armed_or_silent_board_is_refused_at_start_up_by_name() {
 #[test]
 fn a_board_that_stops_answering_mid_run_disarms_by_name_and_keeps_the_results() {
     let fc = FakeFc::start(Behaviour::StopAnsweringAfter(60));
-    let (inst, out) = (instance("bf-silent"), scratch("bf-silent"));
-    let toml = esc_toml(&out, "[esc]\narm_ms = 5\n[esc.msp]\ntimeout_ms = 100\nretry_ms = 20\n");
-    let b = bridge(&inst, &out, &fc.endpoint(), &toml, &["--set", "lockstep.pace=free", "--set", "sim.duration=60"]);
-    let (bo, co) = Flight { bridge: Some(b), ctrl: Some(ctrl(&inst, &out)) }.finish();
+    let (out, bo, co) = fly(
+        "bf-silent",
+        &fc.endpoint(),
+        "[esc]\narm_ms = 5\n[esc.msp]\ntimeout_ms = 100\nretry_ms = 20\n",
+        &["--set", "lockstep.pace=free", "--set", "sim.duration=60"],
+    );
     assert_eq!(bo.status.code(), Some(1), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
