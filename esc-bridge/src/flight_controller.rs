@@ -735,6 +735,8 @@ mod tests {
         queue: VecDeque<(u64, Vec<u8>)>,
         taken: Rc<RefCell<Vec<[u16; 8]>>>,
         motors: [u16; 8],
+        /// What MSP_MOTOR answers instead of the taken values (an armed board's mixer output).
+        drives: Option<[u16; 8]>,
         script: Rc<RefCell<VecDeque<Reply>>>,
         garbage: &'static [u8],
     }
@@ -749,6 +751,7 @@ mod tests {
                 queue: VecDeque::new(),
                 taken: Rc::default(),
                 motors: [1000; 8],
+                drives: None,
                 script: Rc::default(),
                 garbage: b"",
             }
@@ -799,7 +802,8 @@ mod tests {
                         self.queue.push_back((at, a));
                     }
                     (Reply::Answer, MSP_MOTOR) => {
-                        let a = self.frame(Direction::Answer, cmd, &msp::set_motor_payload(&self.motors));
+                        let m = self.drives.unwrap_or(self.motors);
+                        let a = self.frame(Direction::Answer, cmd, &msp::set_motor_payload(&m));
                         self.queue.push_back((at, a));
                     }
                     (Reply::Answer, _) => {
@@ -839,6 +843,7 @@ mod tests {
     /// Ticks 1 ms apart, each offering new values; the line's accounting after each.
     fn fly(line: &mut MspLine<Fc>, clock: &Rc<Cell<u64>>, ticks: u64) -> Vec<LineEvents> {
         let mut evs = Vec::new();
+        let offered0 = line.counts.offered;
         for k in 0..ticks {
             clock.set(clock.get() + MS);
             let v = [1000 + (k % 1000) as u16, 2000 - (k % 1000) as u16];
@@ -846,7 +851,8 @@ mod tests {
             evs.push(ev);
             let c = &line.counts;
             // Every offer was written, superseded, or waits; every write answered, lost, or outstanding.
-            assert_eq!((c.offered, k + 1), (c.set_motor_sent + c.superseded + line.has_pending() as u64, c.offered));
+            assert_eq!(c.offered, c.set_motor_sent + c.superseded + line.has_pending() as u64);
+            assert_eq!(c.offered, offered0 + k + 1);
             let set_outstanding = (0..line.len).filter(|&i| line.ring[(line.head + i) % RING].cmd == MSP_SET_MOTOR);
             assert_eq!(c.set_motor_sent, c.acknowledged + c.refused + c.unanswered + set_outstanding.count() as u64);
             assert!(line.outstanding() <= line.settings().window);
@@ -914,6 +920,44 @@ mod tests {
         }
         let e = err.expect("silence is an error").to_string();
         assert!(e.contains("stopped answering") && e.contains("250 ms") && e.contains("esc.msp.timeout_ms"), "{e}");
+    }
+
+    #[test]
+    fn read_backs_of_what_was_not_acknowledged_are_told_apart() {
+        // A board whose motors show an earlier acknowledged frame (its mixer not yet run), a frame
+        // whose acknowledgement was lost, zero, or something never sent (armed: its mixer drives).
+        let clock = Rc::new(Cell::new(0));
+        let mut line = MspLine::new(Fc::new(&clock, 2 * MS, MspVersion::V1), settings(1, 2), 1000);
+        fly(&mut line, &clock, 40);
+        let first = line.sink().taken.borrow()[3];
+        line.sink.drives = Some(first);
+        fly(&mut line, &clock, 20);
+        assert!(line.counts.readback_lagging > 0, "{:?}", line.counts);
+        // A frame of its own values, taken, its acknowledgement lost.
+        line.set.readback_every = 0;
+        while line.outstanding() > 0 || line.has_pending() {
+            clock.set(clock.get() + MS);
+            line.poll(clock.get()).unwrap();
+            line.flush(clock.get()).unwrap();
+        }
+        line.sink.script.borrow_mut().push_back(Reply::Drop);
+        assert!(line.offer([1777, 1222], clock.get()).unwrap().wrote.is_some());
+        line.set.readback_every = 2;
+        line.sink.drives = Some([1777, 1222, 1000, 1000, 1000, 1000, 1000, 1000]);
+        fly(&mut line, &clock, 120);
+        assert!(line.counts.readback_unacknowledged > 0, "{:?}", line.counts);
+        line.sink.drives = Some([0; 8]);
+        fly(&mut line, &clock, 20);
+        assert!(line.counts.readback_off > 0, "{:?}", line.counts);
+        line.sink.drives = Some([1234, 1567, 0, 0, 0, 0, 0, 0]);
+        fly(&mut line, &clock, 20);
+        let c = line.counts;
+        assert!(c.readback_differs > 0, "{c:?}");
+        assert_eq!(c.first_difference.map(|d| d.0), Some([1234, 1567]), "{c:?}");
+        assert_eq!(
+            c.readbacks,
+            c.readback_equal + c.readback_lagging + c.readback_unacknowledged + c.readback_off + c.readback_differs
+        );
     }
 
     #[test]
