@@ -60,6 +60,9 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
     let printed: serde_json::Value = serde_json::from_slice(&o.stdout).expect("--json prints bench.json");
     let r = json(&out.join("bench.json"));
     assert_eq!(printed, r, "--json prints what bench.json holds");
+    let host = &r["host"];
+    assert!(host["kernel"]["release"].is_string() && host["kernel"]["preemption"]["model"].is_string(), "{host}");
+    assert!(!host["cores"]["online"].as_array().unwrap().is_empty(), "{host}");
 
     let rt_ticks = r["realtime_ticks"].as_u64().unwrap();
     assert_eq!(rt_ticks, TICKS.min(5000));

@@ -75,3 +75,141 @@ fn bad_input_is_refused_with_the_field_and_range_and_exit_code_2() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("cpid, ibc, aibc"));
 }
+
+/// Every check `quadstep doctor` prints, in order (the probe's three come last).
+const DOCTOR_CHECKS: [&str; 19] = [
+    "kernel",
+    "sched_fifo",
+    "mlockall",
+    "rt_throttling",
+    "cores",
+    "smt",
+    "isolation",
+    "governor",
+    "idle_states",
+    "interrupts",
+    "cgroup",
+    "swap",
+    "thp",
+    "shm",
+    "iox_domain",
+    "iox_nodes",
+    "probe_sleep",
+    "probe_deadline",
+    "budget",
+];
+
+#[test]
+fn doctor_reports_every_check_and_its_exit_code_follows_the_verdict() {
+    let mut c = quadstep!();
+    c.args(["doctor", "--duration", "0.1", "--cores", "0,1", "--json"]);
+    let o = run(c, LIMIT);
+    let e = String::from_utf8_lossy(&o.stderr);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|x| panic!("{x}: {e}"));
+    let ids: Vec<&str> = v["checks"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, DOCTOR_CHECKS);
+    for c in v["checks"].as_array().unwrap() {
+        let verdict = c["verdict"].as_str().unwrap();
+        assert!(["ok", "warn", "fail"].contains(&verdict), "{c}");
+        assert!(!c["found"].as_str().unwrap().is_empty(), "{c}");
+        assert_eq!(c["remedy"].is_null(), verdict == "ok", "a remedy exactly when not ok: {c}");
+    }
+    let worst = v["verdict"].as_str().unwrap();
+    assert_eq!(o.status.code(), Some(if worst == "fail" { 1 } else { 0 }), "{worst}: {e}");
+    // 0.1 s at 1 kHz: 100 wakes a wait on each core, each counted.
+    for mode in ["sleep", "deadline"] {
+        let cores = v["probe"][mode]["cores"].as_array().unwrap();
+        assert_eq!(cores.iter().map(|c| c["core"].as_u64().unwrap()).collect::<Vec<_>>(), [0, 1], "{mode}");
+        for c in cores {
+            assert_eq!(c["wakes"], 100, "{mode}: {c}");
+            assert!(c["past_budget"].as_u64().unwrap() <= 100);
+        }
+    }
+    assert!(v["host"]["kernel"]["release"].is_string() && !v["host"]["cores"]["online"].as_array().unwrap().is_empty());
+
+    // The same as text: one check a line, its fix under it, no debug format.
+    let mut c = quadstep!();
+    c.args(["doctor", "--duration", "0.05"]);
+    let o = run(c, LIMIT);
+    let text = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    assert!(lines[0].starts_with("quadstep doctor: Linux "), "{text}");
+    assert!(lines.last().unwrap().starts_with("verdict: "), "{text}");
+    let checks: Vec<&str> = lines[1..lines.len() - 1]
+        .iter()
+        .filter(|l| !l.trim_start().starts_with("fix: "))
+        .map(|l| l.split_whitespace().nth(1).unwrap_or(""))
+        .collect();
+    assert_eq!(checks, DOCTOR_CHECKS, "{text}");
+    for bad in ["Some(", "None", "{ ", "::"] {
+        assert!(!text.contains(bad), "debug format `{bad}` in:\n{text}");
+    }
+}
+
+#[test]
+fn doctor_refuses_bad_flags_by_name() {
+    for (args, needle) in [
+        (["doctor", "--duration", "0"], "--duration"),
+        (["doctor", "--duration", "1e9"], "at most 3600 seconds"),
+        (["doctor", "--cores", "1"], "--cores"),
+        (["doctor", "--cores", "0,99999"], "each 0 to 4095"),
+    ] {
+        let mut c = quadstep!();
+        c.args(args);
+        let o = run(c, LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
+
+/// A plant killed with SIGKILL leaves a dead iceoryx2 node; `doctor` reports it and `--clean`
+/// removes it. In a domain of its own (`QUADSTEP_IOX_ROOT`), so no other test's node creation
+/// (which removes dead nodes too) can take it first.
+#[test]
+fn doctor_finds_a_dead_node_and_clean_removes_it() {
+    let base = integration::scratch("doctor-dead").join("iox");
+    let domain = common::domain::Domain::at(base.clone(), common::domain::euid());
+    let census = || common::transport::node_census(&domain, false).unwrap();
+    let inst = integration::instance("doctor-dead");
+    let mut plant = quadstep!()
+        .args(["plant", "--instance", &inst, "--quiet", "--out"])
+        .arg(base.with_file_name("plant"))
+        .args(integration::gentle())
+        .env(common::domain::ROOT_ENV, &base)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    // The plant has made all its services once it greets (the event). One killed half-way
+    // through making a service cannot be cleaned by iceoryx2 at all, which is another case.
+    let greeting = common::transport::wait_for_greeting_in(&domain, &inst, common::transport::Role::Plant, LIMIT);
+    if greeting.is_err() {
+        let _ = plant.kill();
+    }
+    assert_eq!(greeting.map(|h| h.pid).ok(), Some(plant.id()), "the plant greeted");
+    plant.kill().unwrap();
+    plant.wait().unwrap();
+    assert_eq!(census().dead, 1, "{:?}", census());
+
+    let doctor = |clean: bool| {
+        let mut c = quadstep!();
+        c.args(["doctor", "--duration", "0.02", "--json"]).env(common::domain::ROOT_ENV, &base);
+        if clean {
+            c.arg("--clean");
+        }
+        let o = run(c, LIMIT);
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let nodes = v["checks"].as_array().unwrap().iter().find(|c| c["id"] == "iox_nodes").unwrap().clone();
+        (v["iceoryx2"].clone(), nodes)
+    };
+    let (d, line) = doctor(false);
+    assert_eq!((d["dead"].as_u64(), d["cleaned"].as_u64()), (Some(1), Some(0)), "{d}");
+    assert_eq!(line["verdict"], "warn", "{line}");
+    assert!(line["remedy"].as_str().unwrap().contains("--clean"), "{line}");
+    let (d, line) = doctor(true);
+    assert_eq!((d["dead"].as_u64(), d["cleaned"].as_u64()), (Some(0), Some(1)), "{d}");
+    assert_eq!(line["verdict"], "ok", "{line}");
+    let after = census();
+    assert_eq!((after.dead, after.alive.len()), (0, 0), "{after:?}");
+}

@@ -112,6 +112,9 @@ fn exists(out: &Path, f: &str) -> bool {
 /// A report of a run whose controller was SIGKILLed mid-flight and whose plant flew on to the end.
 fn assert_dead_controller_report(out: &Path, ticks: u64) -> serde_json::Value {
     let r = json(&out.join("report.json"));
+    let host = &r["host"];
+    assert!(host["kernel"]["release"].is_string(), "the host is known whatever died: {r:#}");
+    assert!(host["rt_throttling"]["period_us"].is_i64() && host["rights"]["euid"].is_u64(), "{host}");
     let ctrl = &r["processes"]["ctrl"];
     assert_eq!(ctrl["signal"], "SIGKILL", "{r:#}");
     assert_eq!(ctrl["killed_by_launcher"], false, "{r:#}");

@@ -84,6 +84,13 @@ enum Cmd {
     Test(TestArgs),
     /// Combine the shards of `sim --shard i/n --out DIR` into the table of one run.
     Merge(MergeArgs),
+    /// Check whether this computer can hold the loop's deadline, and what to change if not.
+    Doctor {
+        #[command(flatten)]
+        config: ConfigArgs,
+        #[command(flatten)]
+        args: crate::doctor::DoctorArgs,
+    },
 }
 
 /// `--seeds` of `test`: N, A..B (B excluded) or A..=B.
@@ -673,6 +680,9 @@ pub fn main() -> ExitCode {
         Cmd::Conform(a) => conform_cmd(a),
         Cmd::Test(a) => test_cmd(a),
         Cmd::Merge(a) => merge_cmd(a),
+        Cmd::Doctor { config, args } => {
+            config.load().map_err(anyhow::Error::from).and_then(|c| crate::doctor::main(&c, &args))
+        }
         Cmd::Compare(a) => compare_cmd(a),
         Cmd::Soak(a) => soak_cmd(a),
         Cmd::Bench(a) => crate::benchmarks::main(&a),

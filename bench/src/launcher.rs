@@ -322,6 +322,8 @@ pub struct RunReport {
     pub wait: String,
     /// The iceoryx2 instance.
     pub instance: String,
+    /// The host the run was taken on (what `quadstep doctor` reads), to compare two runs' figures.
+    pub host: crate::doctor::host::HostProfile,
     /// Ticks run (plant).
     pub ticks: Option<u64>,
     /// x-RMSE of the true flight (m) (plant).
@@ -1060,6 +1062,7 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
         pace: cfg.lockstep.pace.name(),
         wait: if pw == cw { pw.to_string() } else { format!("plant {pw}, ctrl {cw}") },
         instance,
+        host: crate::doctor::host_profile(),
         ticks: p.as_ref().map(|p| p.ticks),
         rmse_x: p.as_ref().map(|p| p.metrics.rmse_x),
         rmse_z: p.as_ref().map(|p| p.metrics.rmse_z),

@@ -6,6 +6,7 @@ pub mod benchmarks;
 pub mod cli;
 pub mod compare;
 pub mod conform;
+pub mod doctor;
 pub mod launcher;
 pub mod outputs;
 pub mod replay;

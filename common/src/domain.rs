@@ -110,6 +110,17 @@ pub struct Domain {
     pub uid: u32,
 }
 
+/// What [`Domain::inspect`] found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct DomainState {
+    /// Both directories exist (else the first run makes them).
+    pub exists: bool,
+    /// This user's segments in `/dev/shm`.
+    pub segments: usize,
+    /// Their total size (bytes).
+    pub segment_bytes: u64,
+}
+
 /// This process's effective uid.
 pub fn euid() -> u32 {
     // SAFETY: geteuid has no preconditions and cannot fail.
@@ -135,6 +146,41 @@ impl Domain {
     /// The management segment's path in `/dev/shm`.
     pub fn mgmt_segment(&self) -> PathBuf {
         Path::new(SHM_DIR).join(format!("{}{MGMT_SEGMENT_STEM}", self.prefix))
+    }
+
+    /// Looks at the domain without changing anything (`quadstep doctor`): whether it exists, is
+    /// safe as [`Domain::prepare`] would leave it, and what this user's segments in `/dev/shm` hold.
+    pub fn inspect(&self) -> Result<DomainState, DomainError> {
+        let mut st = DomainState::default();
+        for dir in [&self.base, &self.root] {
+            match fs::symlink_metadata(dir) {
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(st),
+                Err(source) => return Err(DomainError::Io { what: "reading", path: show(dir), source }),
+                Ok(_) => check_private_dir(dir, self.uid)?,
+            }
+        }
+        st.exists = true;
+        let io = |source| DomainError::Io { what: "listing", path: SHM_DIR.into(), source };
+        for e in fs::read_dir(SHM_DIR).map_err(io)? {
+            let e = e.map_err(io)?;
+            if !e.file_name().to_string_lossy().starts_with(&self.prefix) {
+                continue;
+            }
+            let Ok(m) = fs::symlink_metadata(e.path()) else { continue };
+            if m.uid() != self.uid {
+                return Err(DomainError::ForeignOwner {
+                    path: show(&e.path()),
+                    owner: m.uid(),
+                    me: self.uid,
+                    fix: "it was planted in /dev/shm under this user's prefix; only root can remove it (`sudo rm` \
+                          it), or set QUADSTEP_IOX_ROOT and run as another user"
+                        .into(),
+                });
+            }
+            st.segments += 1;
+            st.segment_bytes += m.len();
+        }
+        Ok(st)
     }
 
     /// Makes the domain safe to use before a node is created: both directories exist, are this
@@ -248,6 +294,11 @@ fn private_dir(path: &Path, uid: u32) -> Result<(), DomainError> {
         Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
         Err(source) => return Err(DomainError::Io { what: "creating", path: show(path), source }),
     }
+    check_private_dir(path, uid)
+}
+
+/// A directory that is a real directory, is `uid`'s and 0700 (nothing is changed).
+fn check_private_dir(path: &Path, uid: u32) -> Result<(), DomainError> {
     let m =
         fs::symlink_metadata(path).map_err(|source| DomainError::Io { what: "reading", path: show(path), source })?;
     if !m.file_type().is_dir() {

@@ -11,6 +11,7 @@
 use std::fmt::Debug;
 use std::time::Duration;
 
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -250,13 +251,17 @@ pub fn create_node(role: Role, instance: &str) -> Result<Node<Ipc>, TransportErr
 /// management segment owner-only, no segment of another user under our prefix) and checked again
 /// once iceoryx2 has created what it needs.
 fn create_named_node(name: &str, instance: &str) -> Result<Node<Ipc>, TransportError> {
+    create_named_node_in(&Domain::of_this_user(), name, instance)
+}
+
+/// [`create_named_node`] in `domain`.
+fn create_named_node_in(domain: &Domain, name: &str, instance: &str) -> Result<Node<Ipc>, TransportError> {
     if !crate::wire::valid_instance(instance) {
         return Err(TransportError::BadInstance(instance.to_string()));
     }
-    let domain = Domain::of_this_user();
     domain.prepare()?;
     set_log_level(LogLevel::Error);
-    let cfg = iceoryx_config_for(&domain)?;
+    let cfg = iceoryx_config_for(domain)?;
     let name = name.to_string();
     let node_name = NodeName::new(&name).map_err(|e| iox("node name", &name)(e))?;
     let node = NodeBuilder::new()
@@ -283,6 +288,62 @@ pub fn remove_dead_nodes(node: &Node<Ipc>) -> usize {
         CallbackProgression::Continue
     });
     n
+}
+
+/// The iceoryx2 nodes of a domain, as `quadstep doctor` reports them.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct NodeCensus {
+    /// Nodes whose process is alive: "name (pid N)".
+    pub alive: Vec<String>,
+    /// Nodes whose process died without removing its resources (after `clean`: those left).
+    pub dead: usize,
+    /// Dead nodes whose resources were removed.
+    pub cleaned: usize,
+    /// Nodes this user may not inspect (or left half-made).
+    pub unknown: usize,
+    /// Why a dead node's resources could not be removed, in words.
+    pub clean_failures: Vec<String>,
+}
+
+/// iceoryx2's reason a dead node could not be cleaned, in words.
+fn cleanup_failure(e: iceoryx2::node::NodeCleanupFailure) -> &'static str {
+    use iceoryx2::node::NodeCleanupFailure as F;
+    match e {
+        F::Interrupt => "interrupted by a signal",
+        F::InternalError => "iceoryx2 failed internally (a half-written node or an unreadable root)",
+        F::InsufficientPermissions => "no permission to remove its files",
+        F::VersionMismatch => "the node was made by another iceoryx2 version",
+        F::ResourcesAlreadyCleanedUp => "already removed",
+        F::AnotherInstanceIsCleaningUpTheNode => "another process is removing it",
+    }
+}
+
+/// Lists the nodes of domain `d` without creating one; with `clean`, removes the resources of
+/// every dead node (only `d`'s: its root and prefix are this user's). Start-up only.
+pub fn node_census(d: &Domain, clean: bool) -> Result<NodeCensus, TransportError> {
+    set_log_level(LogLevel::Error);
+    let cfg = iceoryx_config_for(d)?;
+    let mut c = NodeCensus::default();
+    Node::<Ipc>::list(&cfg, |s| {
+        match s {
+            NodeState::Alive(v) => c.alive.push(match v.details() {
+                Some(det) => format!("{} (pid {})", det.name(), det.process_id().value()),
+                None => "a node without details".to_string(),
+            }),
+            NodeState::Dead(dead) if clean => match dead.try_remove_stale_resources() {
+                Ok(()) => c.cleaned += 1,
+                Err(e) => {
+                    c.dead += 1;
+                    c.clean_failures.push(cleanup_failure(e).to_string());
+                }
+            },
+            NodeState::Dead(_) => c.dead += 1,
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => c.unknown += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| iox("list nodes", &d.root.display().to_string())(e))?;
+    Ok(c)
 }
 
 /// Whether the peer process is alive, judged by its identity from the handshake.
@@ -1001,7 +1062,17 @@ impl TruthMonitor {
 /// history), from a node of our own; returns the greeting. For tools and tests that must know a
 /// side is up before they act, instead of sleeping.
 pub fn wait_for_greeting(instance: &str, role: Role, timeout: Duration) -> Result<Hello, TransportError> {
-    let node = create_named_node(&format!("quadstep-watch-{}-{instance}", std::process::id()), instance)?;
+    wait_for_greeting_in(&Domain::of_this_user(), instance, role, timeout)
+}
+
+/// [`wait_for_greeting`] in `domain` (a test's own `QUADSTEP_IOX_ROOT`).
+pub fn wait_for_greeting_in(
+    domain: &Domain,
+    instance: &str,
+    role: Role,
+    timeout: Duration,
+) -> Result<Hello, TransportError> {
+    let node = create_named_node_in(domain, &format!("quadstep-watch-{}-{instance}", std::process::id()), instance)?;
     let n = ServiceNames::new(instance);
     let name = match role {
         Role::Plant => n.hello_plant,

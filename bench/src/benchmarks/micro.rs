@@ -80,9 +80,24 @@ pub fn cyclic(
     period_ns: u64,
     spin: bool,
 ) -> (LatencyHistogram, u64, common::rt::Granted) {
-    let g = common::rt::setup(rt, rt.plant_core).unwrap_or_default();
     let l = common::config::LockstepConfig::default();
-    let mut margin = common::rt::WakeMargin::new(l.margin_min_us * 1000, l.margin_max_us * 1000);
+    let margins = spin.then_some((l.margin_min_us * 1000, l.margin_max_us * 1000));
+    cyclic_on(rt, rt.plant_core, ticks, period_ns, margins)
+}
+
+/// [`cyclic`] on `core`; with `margins` (ns, least and most), each deadline is reached by a
+/// sleep to t_k − an adaptive margin between them and a spin for the rest.
+pub fn cyclic_on(
+    rt: &RealtimeConfig,
+    core: usize,
+    ticks: u64,
+    period_ns: u64,
+    margins: Option<(u64, u64)>,
+) -> (LatencyHistogram, u64, common::rt::Granted) {
+    let g = common::rt::setup(rt, core).unwrap_or_default();
+    let spin = margins.is_some();
+    let (lo, hi) = margins.unwrap_or((0, 0));
+    let mut margin = common::rt::WakeMargin::new(lo, hi);
     let mut wake = LatencyHistogram::new();
     let t0 = now_ns() + 2 * period_ns;
     let mark = common::alloc_count::allocations();

@@ -177,6 +177,8 @@ pub struct BenchReport {
     pub targets: Vec<Target>,
     /// The output folder.
     pub out: PathBuf,
+    /// The host the figures were taken on (what `quadstep doctor` reads).
+    pub host: crate::doctor::host::HostProfile,
 }
 
 /// The real-time flight under load, accounted.
@@ -475,6 +477,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         realtime_sched_fifo: RtGrants { plant: rtr.realtime.plant.sched_fifo, cyclic: cyc_g.sched_fifo },
         socket_rmse_x: [uds.rmse_x, udp.rmse_x],
         out: out.clone(),
+        host: crate::doctor::host_profile(),
     };
     report.targets = targets(&report);
     common::run::write_json(&out.join("bench.json"), &report)?;
@@ -670,6 +673,7 @@ pub fn table_text(r: &BenchReport) -> String {
     for t in &r.targets {
         s.push_str(&format!("  [{}] {} — {}\n", if t.met { "met " } else { "MISS" }, t.target, t.measured));
     }
+    s.push_str(&format!("host: {}\n", r.host.summary()));
     s.push_str(&format!("outputs: {}/{{bench.json,<variant>.hgrm}}\n", r.out.display()));
     s
 }
