@@ -206,8 +206,8 @@ pub fn kernel(p: &HostProfile) -> Check {
         found.push_str(&format!(", HZ {hz} (timers are high-resolution: the tick rate does not limit a 1 kHz loop)"));
     }
     let rt_kernel = "install a PREEMPT_RT kernel (Debian and Raspberry Pi OS: `sudo apt install linux-image-rt-arm64` \
-                     or `linux-image-rt-amd64`; Ubuntu: `sudo pro enable realtime-kernel`; Jetson: NVIDIA's real-time \
-                     L4T kernel packages)";
+                     or `linux-image-rt-amd64`; Ubuntu: `sudo pro enable realtime-kernel`; Jetson: the L4T kernel \
+                     rebuilt with the PREEMPT_RT patches its sources carry; see docs/doctor.md)";
     let mode = k.preemption.mode.as_deref();
     let (verdict, remedy) = match (k.preemption.model.as_str(), mode) {
         ("rt", _) | ("full", _) | ("dynamic", Some("full" | "lazy")) => (Verdict::Ok, None),
