@@ -205,9 +205,9 @@ pub fn kernel(p: &HostProfile) -> Check {
     if let Some(hz) = k.hz {
         found.push_str(&format!(", HZ {hz} (timers are high-resolution: the tick rate does not limit a 1 kHz loop)"));
     }
-    let rt_kernel = "install a PREEMPT_RT kernel (Debian and Raspberry Pi OS: `sudo apt install linux-image-rt-arm64` \
-                     or `linux-image-rt-amd64`; Ubuntu: `sudo pro enable realtime-kernel`; Jetson: the L4T kernel \
-                     rebuilt with the PREEMPT_RT patches its sources carry; see docs/doctor.md)";
+    let rt_kernel = "install a PREEMPT_RT kernel (Debian: `sudo apt install linux-image-rt-amd64` or \
+                     `linux-image-rt-arm64`; Ubuntu: `sudo pro enable realtime-kernel`; Raspberry Pi OS and Jetson: \
+                     the board's kernel rebuilt with CONFIG_PREEMPT_RT, see docs/doctor.md)";
     let mode = k.preemption.mode.as_deref();
     let (verdict, remedy) = match (k.preemption.model.as_str(), mode) {
         ("rt", _) | ("full", _) | ("dynamic", Some("full" | "lazy")) => (Verdict::Ok, None),
@@ -710,12 +710,12 @@ pub fn domain(d: &DomainFacts) -> Vec<Check> {
         None => check("iox_domain", Verdict::Ok, format!("{}, owner-only; prefix {}", d.root, d.prefix), None),
     };
     let mut found = format!(
-        "{} node(s) alive{}, {} dead, {} segment(s) of {:.0} KiB in /dev/shm",
+        "{} node(s) alive{}, {} dead, {} segment(s) of {} in /dev/shm",
         d.alive.len(),
         if d.alive.is_empty() { String::new() } else { format!(" ({})", d.alive.join(", ")) },
         d.dead,
         d.segments.0,
-        d.segments.1 as f64 / 1024.0
+        bytes(d.segments.1)
     );
     if d.cleaned > 0 {
         found.push_str(&format!("; removed the resources of {} dead node(s)", d.cleaned));
@@ -800,6 +800,15 @@ pub fn probe(r: &ProbeResult, need: &LoopNeeds) -> Vec<Check> {
         ),
     ));
     v
+}
+
+/// Bytes as "16 B", "40.3 KiB", "2.0 MiB".
+fn bytes(b: u64) -> String {
+    match b {
+        0..1024 => format!("{b} B"),
+        1024..1_048_576 => format!("{:.1} KiB", b as f64 / 1024.0),
+        _ => format!("{:.1} MiB", b as f64 / 1_048_576.0),
+    }
 }
 
 /// Nanoseconds as "12.3 µs".
