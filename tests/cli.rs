@@ -213,3 +213,36 @@ fn doctor_finds_a_dead_node_and_clean_removes_it() {
     let after = census();
     assert_eq!((after.dead, after.alive.len()), (0, 0), "{after:?}");
 }
+
+/// What a person reads never shows Rust's debug format or type names: the summary of a flight,
+/// and the CLI's error paths.
+#[test]
+fn what_a_person_reads_has_no_debug_format() {
+    let mut cases: Vec<Vec<String>> = [
+        &["fly", "--pace", "free", "--ticks", "300"][..],
+        &["fly", "--ticks", "1"],
+        &["sim", "--set", "noise=false"],
+        &["sim", "--set", "noise.enabeld=false"],
+        &["sim", "--set", "sim.duration=0"],
+        &["sim", "--set", "lockstep.pace=fast"],
+        &["ctr"],
+        &["doctr"],
+        &["replay", "/nonexistent-run-folder"],
+    ]
+    .iter()
+    .map(|a| a.iter().map(|s| s.to_string()).collect())
+    .collect();
+    let out = integration::scratch("plain-words");
+    cases[0].extend(["--out".to_string(), out.join("fly").display().to_string()]);
+    cases[0].extend(integration::gentle());
+    for args in cases {
+        let mut c = quadstep!();
+        c.args(&args);
+        let o = run(c, LIMIT);
+        let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(!text.trim().is_empty(), "{args:?} said nothing");
+        for bad in ["Some(", "None", " { ", "::", "Error", "struct "] {
+            assert!(!text.contains(bad), "{args:?}: debug format `{bad}` in:\n{text}");
+        }
+    }
+}

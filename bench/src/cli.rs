@@ -508,7 +508,7 @@ fn print_sim(rows: &[SeedSummary], base: &Config, seeds: u32, beyond: bool, json
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
-            "quadstep sim: {} s at h = {} s, seeds {}..{}, noise {}, disturbance {}, drag {}, switching {:?}",
+            "quadstep sim: {} s at h = {} s, seeds {}..{}, noise {}, disturbance {}, drag {}, switching {}",
             base.sim.duration,
             base.sim.h,
             base.sim.seed,
@@ -516,7 +516,7 @@ fn print_sim(rows: &[SeedSummary], base: &Config, seeds: u32, beyond: bool, json
             on(base.noise.enabled),
             on(base.disturbance.enabled),
             on(base.disturbance.drag),
-            base.controller.switching
+            base.controller.switching.name()
         );
         if beyond {
             println!(
@@ -670,9 +670,34 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     }
 }
 
+/// An unknown subcommand, answered from the visible commands only: clap's own tip also offers
+/// the hidden roles (`ctrl`, `sock-ctrl`), which are not for people to type.
+fn unknown_command(e: &clap::Error) -> String {
+    use clap::CommandFactory;
+    let given = match e.get(clap::error::ContextKind::InvalidSubcommand) {
+        Some(clap::error::ContextValue::String(s)) => s.clone(),
+        _ => String::new(),
+    };
+    let cmd = Cli::command();
+    let visible: Vec<&str> = cmd.get_subcommands().filter(|c| !c.is_hide_set()).map(|c| c.get_name()).collect();
+    let mut s = format!("quadstep: unknown command `{given}`");
+    if let Some(best) = common::config::closest(&given, &visible) {
+        s.push_str(&format!("; did you mean `{best}`?"));
+    }
+    s.push_str(&format!("\nthe commands are: {} (`quadstep --help` says what each does)", visible.join(", ")));
+    s
+}
+
 /// Parses the command line and runs it; returns the process exit code.
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) if e.kind() == clap::error::ErrorKind::InvalidSubcommand => {
+            eprintln!("{}", unknown_command(&e));
+            return ExitCode::from(EXIT_CONFIG);
+        }
+        Err(e) => e.exit(),
+    };
     let r = match cli.cmd {
         Cmd::Sim(a) => sim(a).map(|_| ExitCode::SUCCESS),
         Cmd::Fly(a) => fly_cmd(a),
@@ -762,6 +787,23 @@ mod tests {
         assert!(parse(&["sim", "--beyond", "--trace", "t.csv"]).is_err(), "--trace is one flight");
         let Ok(Cmd::Compare(a)) = parse(&["compare"]) else { panic!("not a compare") };
         assert_eq!(a.pace, Pace::Free);
+    }
+
+    #[test]
+    fn an_unknown_command_suggests_only_visible_ones() {
+        for (typed, hint) in [("ctr", None), ("doctr", Some("doctor")), ("sock-ctrl2", None), ("flyy", Some("fly"))] {
+            let e = parse(&[typed]).err().unwrap();
+            assert_eq!(e.kind(), clap::error::ErrorKind::InvalidSubcommand);
+            let m = unknown_command(&e);
+            assert!(m.starts_with(&format!("quadstep: unknown command `{typed}`")), "{m}");
+            match hint {
+                Some(h) => assert!(m.contains(&format!("did you mean `{h}`?")), "{m}"),
+                None => assert!(!m.contains("did you mean"), "{m}"),
+            }
+            for hidden in ["`ctrl`", "sock-ctrl,", "shm-echo", "plant,"] {
+                assert!(!m.contains(hidden), "{hidden} offered: {m}");
+            }
+        }
     }
 
     #[test]

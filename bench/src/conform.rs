@@ -159,7 +159,13 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
         "R1",
         "greeting: version and message sizes",
         true,
-        format!("v{} sizes {:?} vehicle {} B, pid {}", peer.version, peer.sizes, peer.vehicle_size, peer.pid),
+        format!(
+            "v{}, {}, vehicle {} B, pid {}",
+            peer.version,
+            common::wire::sizes_text(peer.sizes),
+            peer.vehicle_size,
+            peer.pid
+        ),
     ));
     let readers = link.vehicle_readers();
     rules.push(rule(
@@ -254,7 +260,7 @@ fn judge_run(cfg: &Config, run: &clock_master::MasterRun<()>, stall_at: u64, a: 
         answered && r.stale_commands <= r.deadline_misses && r.on_time > 0
     };
     let flight = format!("RMSE x {:.4} m, z {:.4} m", r.metrics.rmse_x, r.metrics.rmse_z);
-    v.push(rule("R3", RULES[2].1, r3, format!("{counts}; ending: {:?}; {flight}", r.ending)));
+    v.push(rule("R3", RULES[2].1, r3, format!("{counts}; ending: {}; {flight}", r.ending)));
     v.push(rule("R4", RULES[3].1, rj.before_sample == 0, format!("{} before_sample", rj.before_sample)));
     let bad = rj.non_finite + rj.out_of_range;
     v.push(rule("R5", RULES[4].1, bad == 0, format!("{} non_finite, {} out_of_range", rj.non_finite, rj.out_of_range)));

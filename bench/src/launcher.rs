@@ -132,7 +132,7 @@ pub enum LaunchError {
     #[error("give either --duration or --ticks, not both")]
     DurationAndTicks,
     /// A tick count out of range.
-    #[error("--ticks {0}: allowed range is 1 to 1e9")]
+    #[error("--ticks {0}: allowed range is 2 (one step) to 1e9")]
     Ticks(u64),
     /// A watchdog that is not a positive number of seconds.
     #[error("--timeout {0}: must be a positive number of seconds")]
@@ -519,7 +519,7 @@ pub fn resolve_config(o: &FlyOptions) -> Result<Config> {
     let duration = match (o.duration, o.ticks) {
         (Some(_), Some(_)) => return Err(LaunchError::DurationAndTicks.into()),
         (Some(d), None) => Some(d),
-        (None, Some(n)) if !(1..=1_000_000_000).contains(&n) => return Err(LaunchError::Ticks(n).into()),
+        (None, Some(n)) if !(2..=1_000_000_000).contains(&n) => return Err(LaunchError::Ticks(n).into()),
         (None, Some(n)) => Some((n - 1) as f64 * cfg.sim.h),
         (None, None) => None,
     };
@@ -1203,31 +1203,36 @@ fn flight_line(r: &RunReport) -> String {
         m.torque_roughness,
         m.max_abs_theta_deg,
         match m.diverged {
-            Some(d) => format!(", DIVERGED ({d:?}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
+            Some(d) => format!(", DIVERGED ({d}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
             None => String::new(),
         }
     )
 }
 
+/// "exit 0", or "killed by a signal" when there is no exit code.
+fn exit_words(code: Option<i32>) -> String {
+    code.map_or("killed by a signal".to_string(), |c| format!("exit {c}"))
+}
+
 /// "ticks: …": the plant's tick accounting and how both ended.
 fn ticks_line(r: &RunReport) -> String {
     let ctrl_end = match &r.ctrl {
-        Some(c) => format!("{:?} (exit {:?})", c.ending, r.ctrl_exit),
+        Some(c) => format!("{} ({})", c.ending, exit_words(r.ctrl_exit)),
         None => format!("{}, no results", r.processes.ctrl.state()),
     };
     match &r.plant {
         Some(p) => format!(
-            "ticks: {} on time + {} missed = {}; stale commands {}; rejected {:?}; ending plant {:?} (exit {:?}), ctrl {}\n",
+            "ticks: {} on time + {} missed = {}; stale commands {}; rejected {}\nending: plant: {} ({}); controller: {}\n",
             p.on_time,
             p.deadline_misses,
             p.on_time + p.deadline_misses,
             p.stale_commands,
             p.rejected,
             p.ending,
-            r.plant_exit,
+            exit_words(r.plant_exit),
             ctrl_end
         ),
-        None => format!("ticks: unknown (the plant left no results); ending ctrl {ctrl_end}\n"),
+        None => format!("ticks: unknown (the plant left no results)\nending: controller: {ctrl_end}\n"),
     }
 }
 
@@ -1247,18 +1252,24 @@ fn latency_table(r: &RunReport) -> String {
 /// "real-time plant: …" and "real-time ctrl: …".
 fn realtime_lines(r: &RunReport) -> String {
     let g = |x: &Option<Granted>, side: &ProcessReport| match x {
-        Some(x) => format!(
-            "core {} pinned {}, SCHED_FIFO {}, mlockall {}, timer slack {}",
-            x.core.map_or("-".to_string(), |c| c.to_string()),
-            x.pinned,
-            x.sched_fifo,
-            x.mlockall,
-            x.timer_slack
-        ),
+        Some(x) => {
+            let yes = |b: bool| if b { "granted" } else { "refused" };
+            format!(
+                "{}, SCHED_FIFO {}, mlockall {}, timer slack {}",
+                match (x.core, x.pinned) {
+                    (Some(c), true) => format!("pinned to core {c}"),
+                    (Some(c), false) => format!("pinning to core {c} refused"),
+                    (None, _) => "not pinned".to_string(),
+                },
+                yes(x.sched_fifo),
+                yes(x.mlockall),
+                yes(x.timer_slack)
+            )
+        }
         None => format!("unknown ({}, no results)", side.state()),
     };
     format!(
-        "real-time plant: {}\nreal-time ctrl:  {}\n",
+        "real-time plant:      {}\nreal-time controller: {}\n",
         g(&r.realtime.plant, &r.processes.plant),
         g(&r.realtime.ctrl, &r.processes.ctrl)
     )

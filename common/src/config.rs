@@ -147,8 +147,18 @@ impl SimConfig {
 
     /// Checks duration and h, and that the flight is at most 1e9 ticks.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        range("sim.duration", self.duration, 0.0, 86_400.0)?;
         range("sim.h", self.h, 1e-5, 0.1)?;
+        // A flight of no step flies nothing and would report all-zero metrics as a pass.
+        if !(self.duration.is_finite() && self.duration >= self.h && self.duration <= 86_400.0) {
+            return Err(field(
+                "sim.duration",
+                format!(
+                    "must be a finite number in [{h}, 86400] s (at least one step h = {h} s), got {d}",
+                    h = self.h,
+                    d = self.duration
+                ),
+            ));
+        }
         if self.duration / self.h > 1e9 {
             return Err(field("sim.duration", "duration/h must be at most 1e9 ticks"));
         }
@@ -413,6 +423,16 @@ pub enum Switching {
     Sign,
     /// w·sat(z₂/Φ), the boundary layer the paper suggests in Appendix B.
     Sat,
+}
+
+impl Switching {
+    /// Lower-case name as in the config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Switching::Sign => "sign",
+            Switching::Sat => "sat",
+        }
+    }
 }
 
 /// Which P_3x the backstepping controllers use.
@@ -947,7 +967,7 @@ impl Config {
         }
         let cfg: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
             let path = e.path().to_string();
-            let inner = e.into_inner().to_string();
+            let inner = plain_message(&e.into_inner().to_string());
             field(if path == "." { "(top level)" } else { &path }, inner)
         })?;
         cfg.validate()?;
@@ -991,6 +1011,49 @@ impl Config {
         crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks())?;
         Ok(checks)
     }
+}
+
+/// A deserializer's message as a person reads it: without the TOML library's trailing
+/// "in `section`" line and Rust type names, with "did you mean" for a misspelt key or choice.
+fn plain_message(msg: &str) -> String {
+    let first = msg.lines().map(str::trim).find(|l| !l.is_empty()).unwrap_or("").trim_end_matches(',');
+    let mut out = first.to_string();
+    // "invalid type: boolean `false`, expected struct NoiseConfig"
+    if let Some(i) = out.find("expected struct ") {
+        out.truncate(i);
+        out.push_str("expected a table of settings (`[section]` in a file, or `--set section.field=value`)");
+    }
+    // "unknown field `enabeld`, expected one of `enabled`, …" and "unknown variant `fast`, expected …"
+    for lead in ["unknown field `", "unknown variant `"] {
+        if let Some(rest) = out.strip_prefix(lead) {
+            let Some((given, tail)) = rest.split_once('`') else { continue };
+            let allowed: Vec<&str> = tail.split('`').skip(1).step_by(2).collect();
+            if let Some(best) = closest(given, &allowed) {
+                out.push_str(&format!("; did you mean `{best}`?"));
+            }
+        }
+    }
+    out
+}
+
+/// The allowed word nearest to `given` by edit distance, when it is near enough to be a typo.
+pub fn closest<'a>(given: &str, allowed: &[&'a str]) -> Option<&'a str> {
+    let d = |a: &str, b: &str| {
+        let b: Vec<char> = b.chars().collect();
+        let mut row: Vec<usize> = (0..=b.len()).collect();
+        for (i, ca) in a.chars().enumerate() {
+            let mut prev = row[0];
+            row[0] = i + 1;
+            for (j, &cb) in b.iter().enumerate() {
+                let cur = row[j + 1];
+                row[j + 1] = (prev + usize::from(ca != cb)).min(row[j] + 1).min(cur + 1);
+                prev = cur;
+            }
+        }
+        row[b.len()]
+    };
+    let (best, dist) = allowed.iter().map(|a| (*a, d(given, a))).min_by_key(|x| x.1)?;
+    (dist <= (given.chars().count() / 3).max(1) + 1 && dist < given.chars().count()).then_some(best)
 }
 
 fn range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
@@ -1154,6 +1217,21 @@ mod tests {
         assert!(e.contains("KEY=VALUE"), "{e}");
         let e = Config::from_toml_str_with("", &sets(&["sim.h.x=1"])).unwrap_err().to_string();
         assert!(e.contains("sim.h"), "{e}");
+    }
+
+    #[test]
+    fn typos_and_wrong_shapes_read_plainly_with_a_suggestion() {
+        let e = Config::from_toml_str_with("", &["noise.enabeld=false".into()]).unwrap_err().to_string();
+        assert!(e.contains("unknown field `enabeld`") && e.ends_with("did you mean `enabled`?"), "{e}");
+        assert!(!e.contains('\n'), "one line: {e}");
+        let e = Config::from_toml_str_with("", &["noise=false".into()]).unwrap_err().to_string();
+        assert!(e.contains("expected a table of settings") && !e.contains("NoiseConfig"), "{e}");
+        let e = Config::from_toml_str_with("", &["lockstep.pace=realtim".into()]).unwrap_err().to_string();
+        assert!(e.ends_with("did you mean `realtime`?"), "{e}");
+        let e = Config::from_toml_str_with("", &["plant.mass=1".into()]).unwrap_err().to_string();
+        assert!(!e.contains("did you mean"), "nothing is near `mass`: {e}");
+        let e = Config::from_toml_str_with("", &["sim.duration=0".into()]).unwrap_err().to_string();
+        assert!(e.contains("sim.duration") && e.contains("at least one step"), "{e}");
     }
 
     #[test]

@@ -106,6 +106,16 @@ pub enum Divergence {
     NonFinite,
 }
 
+impl std::fmt::Display for Divergence {
+    /// In words: "altitude error over 1 m", "a state became non-finite".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Divergence::AltitudeError => "altitude error over 1 m",
+            Divergence::NonFinite => "a state became non-finite",
+        })
+    }
+}
+
 /// Online accumulator of one flight's metrics.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MetricsAccumulator {

@@ -44,6 +44,23 @@ impl Ending {
     }
 }
 
+impl std::fmt::Display for Ending {
+    /// In words, as a person reads it ("completed", "the peer died").
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Ending::Completed => "completed",
+            Ending::Diverged => "diverged",
+            Ending::Signal => "stopped by a signal",
+            Ending::PeerDead => "the peer died",
+            Ending::PlantStopped => "the plant ended the run",
+            Ending::PeerStopped => "the controller stopped the run",
+            Ending::TransportFailed => "the transport failed",
+            Ending::CommandsRejected => "every command was rejected",
+            Ending::VehicleFailed => "the vehicle failed",
+        })
+    }
+}
+
 /// Exit code: bad config or arguments.
 pub const EXIT_CONFIG: u8 = 2;
 /// Exit code: the peer died.
@@ -93,6 +110,28 @@ impl Rejections {
     /// All rejections.
     pub fn total(&self) -> u64 {
         self.non_finite + self.out_of_range + self.future_tick + self.wrong_version + self.before_sample
+    }
+}
+
+impl std::fmt::Display for Rejections {
+    /// "0", or "3 (2 non-finite, 1 out of range)": the total, then each reason that occurred.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.total())?;
+        let parts: Vec<String> = [
+            (self.non_finite, "non-finite"),
+            (self.out_of_range, "out of range"),
+            (self.future_tick, "for a future tick"),
+            (self.wrong_version, "of another protocol version"),
+            (self.before_sample, "sent before their sample"),
+        ]
+        .iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, what)| format!("{n} {what}"))
+        .collect();
+        if !parts.is_empty() {
+            write!(f, " ({})", parts.join(", "))?;
+        }
+        Ok(())
     }
 }
 

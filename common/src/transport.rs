@@ -129,8 +129,10 @@ pub enum TransportError {
     /// The peer speaks another protocol version or was built with other message layouts.
     #[error(
         "protocol mismatch on instance `{instance}`: this {ours_role} speaks protocol v{ours} \
-         (message sizes {our_sizes:?}), the {peer} (pid {peer_pid}) speaks v{theirs} (sizes {their_sizes:?}); \
-         rebuild both from the same version"
+         (message sizes {}), the {peer} (pid {peer_pid}) speaks v{theirs} (message sizes {}); \
+         rebuild both from the same version",
+        crate::wire::sizes_text(*our_sizes),
+        crate::wire::sizes_text(*their_sizes)
     )]
     VersionMismatch {
         /// The instance.
@@ -215,7 +217,7 @@ fn iox<'a, E: std::error::Error + Send + Sync + 'static>(
     what: &'static str,
     service: &'a str,
 ) -> impl FnOnce(E) -> TransportError + 'a {
-    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: None, source: Box::new(e) }
+    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: None, source: in_words(&e) }
 }
 
 fn iox_why<'a, E: std::error::Error + Send + Sync + 'static>(
@@ -223,8 +225,43 @@ fn iox_why<'a, E: std::error::Error + Send + Sync + 'static>(
     service: &'a str,
     why: String,
 ) -> impl FnOnce(E) -> TransportError + 'a {
-    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: Some(why), source: Box::new(e) }
+    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: Some(why), source: in_words(&e) }
 }
+
+/// An iceoryx2 error as a person reads it. iceoryx2 0.10 displays its errors as
+/// `TypeName::Variant` (`PublisherCreateError::ExceedsMaxSupportedPublishers`); that becomes the
+/// variant in words ("exceeds max supported publishers"). Any other text is kept as it is.
+fn in_words(e: &dyn std::error::Error) -> IoxError {
+    Box::new(IoxWords(iceoryx_words(&e.to_string())))
+}
+
+/// [`in_words`]'s text.
+pub fn iceoryx_words(text: &str) -> String {
+    let variant = match text.split_once("::") {
+        Some((ty, v)) if !ty.is_empty() && [ty, v].iter().all(|p| p.chars().all(|c| c.is_ascii_alphanumeric())) => v,
+        _ => return text.to_string(),
+    };
+    let mut out = String::new();
+    for (i, c) in variant.chars().enumerate() {
+        if c.is_ascii_uppercase() && i > 0 {
+            out.push(' ');
+        }
+        out.push(c.to_ascii_lowercase());
+    }
+    out
+}
+
+/// An iceoryx2 error, in words ([`in_words`]).
+#[derive(Debug)]
+struct IoxWords(String);
+
+impl std::fmt::Display for IoxWords {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for IoxWords {}
 
 /// The iceoryx2 config built in code, nothing read from disk: iceoryx2's defaults but for the
 /// root directory and the prefix, which are this user's own ([`crate::domain`]).
@@ -652,7 +689,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             role: role.name(),
             instance: instance.to_string(),
             port: format!("publisher on `{tx_name}`"),
-            source: Box::new(e),
+            source: in_words(&e),
         })?;
         let notifier = tx_event.notifier_builder().create().map_err(iox("create notifier", tx_name))?;
         let truth = if role == Role::Plant {
@@ -818,7 +855,7 @@ fn greet(
             role: role.name(),
             instance: instance.to_string(),
             port: format!("publisher on `{our_hello}`"),
-            source: Box::new(e),
+            source: in_words(&e),
         }
     })?;
     let ours = Hello::ours(version);
@@ -840,7 +877,7 @@ fn publish_vehicle(
                 role: Role::Plant.name(),
                 instance: instance.to_string(),
                 port: format!("publisher on `{name}`"),
-                source: Box::new(e),
+                source: in_words(&e),
             }
         })?;
     p.send_copy(*v).map_err(iox("send vehicle", name))?;
@@ -1271,6 +1308,18 @@ pub fn fresh_instance() -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn iceoryx_errors_read_as_words() {
+        assert_eq!(
+            super::iceoryx_words("PublisherCreateError::ExceedsMaxSupportedPublishers"),
+            "exceeds max supported publishers"
+        );
+        assert_eq!(super::iceoryx_words("NodeCleanupFailure::Interrupt"), "interrupt");
+        let prose = "Unable to open the service: it does not exist.";
+        assert_eq!(super::iceoryx_words(prose), prose, "prose is kept");
+        assert_eq!(super::iceoryx_words("a::b c"), "a::b c");
+    }
+
     use super::*;
 
     #[test]

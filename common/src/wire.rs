@@ -411,3 +411,8 @@ mod tests {
         assert!(valid_instance("run-1_a") && !valid_instance("a/b") && !valid_instance(""));
     }
 }
+
+/// Message sizes of a greeting in words: "Sample 120 B, Command 64 B, Truth 96 B".
+pub fn sizes_text(sizes: [u32; 3]) -> String {
+    format!("Sample {} B, Command {} B, Truth {} B", sizes[0], sizes[1], sizes[2])
+}

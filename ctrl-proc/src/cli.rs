@@ -122,12 +122,12 @@ fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     if !args.quiet {
         let us = |ns: u64| ns as f64 / 1000.0;
         eprintln!(
-            "ctrl-proc: ended {:?}: answered {} samples (last tick {:?}), {} rejected\n\
+            "ctrl-proc: {}: answered {} samples (last tick {}), {} rejected\n\
              \x20 compute p50 {:.1} µs, p99 {:.1} µs; sample one-way p50 {:.1} µs, p99 {:.1} µs\n\
              \x20 results: {}/{{ctrl.json, ctrl_record.bin, compute.hgrm, one_way.hgrm}}",
             r.ending,
             r.answered,
-            r.last_tick,
+            r.last_tick.map_or("none".to_string(), |t| t.to_string()),
             r.rejected_samples,
             us(r.compute.p50),
             us(r.compute.p99),

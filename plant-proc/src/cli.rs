@@ -124,7 +124,7 @@ pub fn summary(r: &common::run::PlantResult, out: &std::path::Path) -> String {
     let us = |ns: u64| ns as f64 / 1000.0;
     let rj = &r.rejected;
     format!(
-        "plant-proc: ended {:?} after {} ticks: {} on time, {} missed ({} skipped), {} stale, {} rejected\n\
+        "plant-proc: {} after {} ticks: {} on time, {} missed ({} skipped), {} stale, {} rejected\n\
          \x20 round trip p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; wake-up lateness p99 {:.1} µs\n\
          \x20 RMSE x {:.4} m, z {:.4} m (true states against the reference); failsafe entered {} time(s)\n\
          \x20 results: {}/{{plant.json, trace.csv, plant_record.bin, round_trip.hgrm, wake_lateness.hgrm, slack.hgrm}}\n",

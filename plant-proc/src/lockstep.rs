@@ -199,7 +199,10 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             opts.instance,
             match &opts.transport {
                 Transport::Iceoryx2 => "iceoryx2".to_string(),
-                Transport::Zenoh(z) => format!("zenoh (listen {:?}, connect {:?})", z.listen, z.connect),
+                Transport::Zenoh(z) => {
+                    let list = |v: &[String]| if v.is_empty() { "none".to_string() } else { v.join(", ") };
+                    format!("zenoh (listen {}, connect {})", list(&z.listen), list(&z.connect))
+                }
             },
             opts.version,
             if cfg.lockstep.pace == common::config::Pace::Realtime { "real-time" } else { "free" },

@@ -113,7 +113,7 @@ fn ctrl_loop<S: Dgram>(s: S, cfg: &Config) -> Result<()> {
     let run = common::controller_loop::run(&mut link, ctrl, &cfg, None, Default::default());
     match run.result.ending {
         common::run::Ending::PlantStopped => Ok(()),
-        e => bail!("sock-ctrl: the loop ended {e:?}: {}", run.result.transport_error.unwrap_or_default()),
+        e => bail!("sock-ctrl: the loop ended: {e}: {}", run.result.transport_error.unwrap_or_default()),
     }
 }
 
@@ -178,7 +178,7 @@ fn plant_loop<S: Dgram>(s: S, cfg: &Config, helper: Helper) -> Result<SockRun> {
     let r = &run.result;
     if !matches!(r.ending, common::run::Ending::Completed | common::run::Ending::Diverged) || r.rejected.total() > 0 {
         bail!(
-            "the socket flight ended {:?} after {} ticks ({} rejected): {}",
+            "the socket flight ended ({}) after {} ticks ({} rejected): {}",
             r.ending,
             r.ticks,
             r.rejected.total(),
