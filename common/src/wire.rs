@@ -352,6 +352,11 @@ pub fn valid_instance(s: &str) -> bool {
     !s.is_empty() && s.len() <= 64 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
+/// Message sizes of a greeting in words: "Sample 120 B, Command 64 B, Truth 96 B".
+pub fn sizes_text(sizes: [u32; 3]) -> String {
+    format!("Sample {} B, Command {} B, Truth {} B", sizes[0], sizes[1], sizes[2])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -410,9 +415,4 @@ mod tests {
         assert_eq!(n.sample, "quadstep/abc/sample");
         assert!(valid_instance("run-1_a") && !valid_instance("a/b") && !valid_instance(""));
     }
-}
-
-/// Message sizes of a greeting in words: "Sample 120 B, Command 64 B, Truth 96 B".
-pub fn sizes_text(sizes: [u32; 3]) -> String {
-    format!("Sample {} B, Command {} B, Truth {} B", sizes[0], sizes[1], sizes[2])
 }

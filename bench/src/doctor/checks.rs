@@ -143,8 +143,12 @@ pub struct DomainFacts {
     pub cleaned: usize,
     /// Why `--clean` could not remove a dead node's resources, in words.
     pub clean_failures: Vec<String>,
-    /// This user's segments in `/dev/shm`: count and bytes.
-    pub segments: (usize, u64),
+    /// Nodes this user may not inspect, or left half-made.
+    pub unknown: usize,
+    /// This user's segments in `/dev/shm`.
+    pub segments: usize,
+    /// Their total size (bytes).
+    pub segment_bytes: u64,
 }
 
 /// Everything the checks read besides the profile.
@@ -228,12 +232,14 @@ pub fn sched_fifo(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
         return check("sched_fifo", Verdict::Ok, "not asked for (realtime.sched_fifo = false)", None);
     };
     let r = &p.rights;
-    let why = if r.euid == Some(0) {
-        "root".to_string()
-    } else if r.cap_sys_nice {
+    let why = if r.cap_sys_nice {
         "CAP_SYS_NICE".to_string()
     } else {
-        format!("RLIMIT_RTPRIO {}", r.rtprio_limit.map_or("unknown".to_string(), |l| l.to_string()))
+        format!(
+            "RLIMIT_RTPRIO {}{}",
+            r.rtprio_limit.map_or("unknown".to_string(), |l| l.to_string()),
+            if r.euid == Some(0) { ", root without CAP_SYS_NICE (a container that dropped it)" } else { "" }
+        )
     };
     let cg_zero = p.cgroup.v1_rt_runtime_us == Some(0) && p.cgroup.v1_cpu_path.as_deref().is_some_and(|x| x != "/");
     let predicted = r.sched_fifo(prio) && !cg_zero;
@@ -256,14 +262,17 @@ pub fn sched_fifo(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
     let remedy = if cg_zero {
         format!(
             "give the cgroup real-time time: `echo 950000 | sudo tee /sys/fs/cgroup/cpu{}/cpu.rt_runtime_us` \
-             (Docker: `--cpu-rt-runtime=950000 --ulimit rtprio=99`)",
+             (Docker: `--cap-add=sys_nice --cpu-rt-runtime=950000 --ulimit rtprio=99`)",
             p.cgroup.v1_cpu_path.as_deref().unwrap_or("")
         )
+    } else if r.euid == Some(0) {
+        "give the container the capability: `--cap-add=sys_nice` (Docker, Podman)".to_string()
     } else {
         format!(
-            "add the line `{} - rtprio 99` to /etc/security/limits.conf and log in again, or give the binary the \
-             capability: `sudo setcap cap_sys_nice,cap_ipc_lock+ep target/release/quadstep`",
-            f.user
+            "add the line `{} - rtprio 99` to /etc/security/limits.conf and log in again (systemd services: \
+             `LimitRTPRIO=99`), or give the binary the capability: `sudo setcap cap_sys_nice,cap_ipc_lock+ep {}`",
+            f.user,
+            exe()
         )
     };
     check("sched_fifo", if granted { Verdict::Ok } else { need.refused() }, found, Some(remedy))
@@ -296,8 +305,9 @@ pub fn mlockall(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
     );
     let remedy = format!(
         "add the line `{} - memlock unlimited` to /etc/security/limits.conf and log in again (systemd services: \
-         `LimitMEMLOCK=infinity`), or `sudo setcap cap_sys_nice,cap_ipc_lock+ep target/release/quadstep`",
-        f.user
+         `LimitMEMLOCK=infinity`), or `sudo setcap cap_sys_nice,cap_ipc_lock+ep {}`",
+        f.user,
+        exe()
     );
     check("mlockall", if granted { Verdict::Ok } else { need.refused() }, found, Some(remedy))
 }
@@ -305,29 +315,46 @@ pub fn mlockall(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
 /// The kernel's real-time bandwidth limit, and what it does to a loop that never sleeps.
 pub fn rt_throttling(p: &HostProfile, need: &LoopNeeds) -> Check {
     let t = &p.rt_throttling;
-    let (Some(runtime), Some(stopped)) = (t.runtime_us, t.stopped_us()) else {
-        return check("rt_throttling", Verdict::Ok, "sched_rt_runtime_us not readable", None);
-    };
-    if runtime < 0 {
-        return check("rt_throttling", Verdict::Ok, "off (sched_rt_runtime_us = -1)", None);
+    let fair = t.fair_server_ns.filter(|&n| n > 0);
+    let mut parts = Vec::new();
+    let mut fixes = Vec::new();
+    match (t.runtime_us, t.stopped_us()) {
+        (Some(r), Some(stopped)) if r >= 0 => {
+            let period = t.period_us.unwrap_or(1_000_000).max(1);
+            let ticks = stopped as f64 * 1e3 / need.period_ns.max(1) as f64;
+            parts.push(format!(
+                "sched_rt_runtime_us {r} of {period}: a SCHED_FIFO thread that never sleeps is stopped {:.0} ms of \
+                 every {:.0} ms (about {ticks:.0} ticks missed each time)",
+                stopped as f64 / 1e3,
+                period as f64 / 1e3
+            ));
+            fixes.push(
+                "`sudo sysctl -w kernel.sched_rt_runtime_us=-1` (keep it: `kernel.sched_rt_runtime_us = -1` in \
+                 /etc/sysctl.d/90-quadstep.conf)",
+            );
+        }
+        (Some(_), _) => parts.push("sched_rt_runtime_us = -1 (off)".to_string()),
+        _ => parts.push("sched_rt_runtime_us not readable".to_string()),
     }
-    let period = t.period_us.unwrap_or(1_000_000).max(1);
-    let ticks = stopped as f64 * 1e3 / need.period_ns.max(1) as f64;
-    let what = format!(
-        "sched_rt_runtime_us {runtime} of {period}: a SCHED_FIFO thread that never sleeps is stopped {:.0} ms of \
-         every {:.0} ms (about {ticks:.0} ticks missed each time)",
-        stopped as f64 / 1e3,
-        period as f64 / 1e3
-    );
+    if let Some(n) = fair {
+        parts.push(format!(
+            "the fair server reserves {:.0} ms of each period on each core for normal tasks, which stops a spinning \
+             real-time thread as well",
+            n as f64 / 1e6
+        ));
+        fixes.push("`echo 0 | sudo tee /sys/kernel/debug/sched/fair_server/cpu*/runtime`");
+    }
+    let what = parts.join("; ");
+    if fixes.is_empty() {
+        return check("rt_throttling", Verdict::Ok, what, None);
+    }
     let spinning: Vec<&str> = ["plant", "controller"]
         .iter()
         .zip(need.waits)
         .filter(|(_, w)| *w == WaitStrategy::Spin)
         .map(|(s, _)| *s)
         .collect();
-    let fix = "`sudo sysctl -w kernel.sched_rt_runtime_us=-1` (keep it: `kernel.sched_rt_runtime_us = -1` in \
-               /etc/sysctl.d/90-quadstep.conf), or use the `deadline` wait, which sleeps most of each tick"
-        .to_string();
+    let fix = format!("{}, or use the `deadline` wait, which sleeps most of each tick", fixes.join(" and "));
     if !spinning.is_empty() && need.sched_fifo.is_some() {
         let found = format!("{what}; the {} waits by spinning at SCHED_FIFO", spinning.join(" and "));
         return check("rt_throttling", Verdict::Fail, found, Some(fix));
@@ -335,7 +362,7 @@ pub fn rt_throttling(p: &HostProfile, need: &LoopNeeds) -> Check {
     let found = format!(
         "{what}; the configured waits sleep, so this costs the loop nothing (a busy-polling controller of your own \
          would be stopped: {})",
-        "`sudo sysctl -w kernel.sched_rt_runtime_us=-1`"
+        fixes.join(" and ")
     );
     check("rt_throttling", Verdict::Ok, found, None)
 }
@@ -419,23 +446,29 @@ pub fn smt(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
         found.push(format!("core {s}, the SMT sibling of loop core {c}, {state}"));
     }
     let siblings: Vec<usize> = others.iter().map(|x| x.1).collect();
+    let isolate = if siblings.is_empty() {
+        String::new()
+    } else {
+        format!(", isolate the siblings too (`isolcpus=` with {})", cpu_list_text(&siblings))
+    };
     let fix = format!(
-        "put the loop on cores of distinct physical cores (`--set realtime.plant_core=A --set realtime.ctrl_core=B`), \
-         isolate the siblings too (`isolcpus=` with {}), or turn SMT off: `echo off | sudo tee \
-         /sys/devices/system/cpu/smt/control`",
-        cpu_list_text(&siblings)
+        "put the loop on cores of distinct physical cores (`--set realtime.plant_core=A --set realtime.ctrl_core=B`)\
+         {isolate}, or turn SMT off: `echo off | sudo tee /sys/devices/system/cpu/smt/control`"
     );
     check("smt", if warn { Verdict::Warn } else { Verdict::Ok }, found.join("; "), Some(fix))
 }
 
 /// `isolcpus`, `nohz_full` and `rcu_nocbs` for the loop's cores.
 pub fn isolation(p: &HostProfile, need: &LoopNeeds) -> Check {
-    let loop_cores = need.distinct_cores();
     let c = &p.cores;
+    let loop_cores: Vec<usize> = need.distinct_cores().into_iter().filter(|x| c.online.contains(x)).collect();
+    if loop_cores.is_empty() {
+        return check("isolation", Verdict::Ok, "none of the loop's cores is online (see cores)", None);
+    }
     let has = |set: &[usize]| loop_cores.iter().all(|x| set.contains(x));
     let word = |b: bool| if b { "yes" } else { "no" };
     let mut found = format!(
-        "loop cores {}: isolated {}, nohz_full {}, rcu_nocbs {}",
+        "loop core(s) {}: isolated {}, nohz_full {}, rcu_nocbs {}",
         cpu_list_text(&loop_cores),
         word(has(&c.isolated)),
         word(has(&c.nohz_full)),
@@ -448,6 +481,8 @@ pub fn isolation(p: &HostProfile, need: &LoopNeeds) -> Check {
         return check("isolation", Verdict::Ok, found, None);
     }
     let list = cpu_list_text(&loop_cores);
+    // nohz_full= needs CONFIG_NO_HZ_FULL; advise it only where it can take effect.
+    let nohz = if p.kernel.no_hz_full == Some(false) { String::new() } else { format!(" nohz_full={list}") };
     let rest: Vec<usize> = c.online.iter().copied().filter(|x| !loop_cores.contains(x)).collect();
     let remedy = if rest.is_empty() {
         found.push_str(&format!(
@@ -455,13 +490,13 @@ pub fn isolation(p: &HostProfile, need: &LoopNeeds) -> Check {
             c.online.len()
         ));
         format!(
-            "on a host with at least {} cores, boot with `isolcpus=managed_irq,domain,{list} nohz_full={list} \
+            "on a host with at least {} cores, boot with `isolcpus=managed_irq,domain,{list}{nohz} \
              rcu_nocbs={list}`; here, run nothing else beside the loop",
             loop_cores.len() + 1
         )
     } else {
         format!(
-            "add `isolcpus=managed_irq,domain,{list} nohz_full={list} rcu_nocbs={list} irqaffinity={}` to the kernel \
+            "add `isolcpus=managed_irq,domain,{list}{nohz} rcu_nocbs={list} irqaffinity={}` to the kernel \
              command line (Raspberry Pi: /boot/firmware/cmdline.txt; Jetson: the APPEND line of \
              /boot/extlinux/extlinux.conf; GRUB: GRUB_CMDLINE_LINUX in /etc/default/grub, then `sudo update-grub`)",
             cpu_list_text(&rest)
@@ -531,9 +566,10 @@ pub fn idle_states(p: &HostProfile, need: &LoopNeeds) -> Check {
         deep.iter().map(|d| format!("{} on core {} ({} µs)", d.2, d.0, d.3)).collect::<Vec<_>>().join(", ")
     ));
     let fix = format!(
-        "`sudo cpupower -c {} idle-set -D {limit_us}`, or per state {}; at boot: `processor.max_cstate=1 \
+        "`sudo cpupower -c {} idle-set -D {}`, or per state {}; at boot: `processor.max_cstate=1 \
          intel_idle.max_cstate=1` (x86) or `cpuidle.off=1` (Arm)",
         cpu_list_text(&need.distinct_cores()),
+        limit_us + 1,
         deep.iter()
             .map(|d| format!("`echo 1 | sudo tee /sys/devices/system/cpu/cpu{}/cpuidle/state{}/disable`", d.0, d.1))
             .collect::<Vec<_>>()
@@ -549,11 +585,16 @@ pub fn irqs(need: &LoopNeeds, f: &Facts) -> Check {
     };
     let loop_cores = need.distinct_cores();
     let table = interrupts(text);
-    let all_cores: Vec<usize> = table.first().map(|i| i.per_core.iter().map(|x| x.0).collect()).unwrap_or_default();
-    // Only numbered interrupts can be moved; LOC, RES, CAL … are per-core by nature.
+    let all_cores = super::host::interrupt_cores(text);
+    // Only numbered interrupts can be moved; LOC, RES, CAL … are per-core by nature, and so are
+    // numbered per-CPU timers (Arm's arch_timer) and IPIs.
+    let per_cpu = |i: &super::host::Irq| {
+        let w = i.what.to_ascii_lowercase();
+        ["timer", "ipi"].iter().any(|k| w.contains(k))
+    };
     let mut busy: Vec<(f64, &super::host::Irq)> = table
         .iter()
-        .filter(|i| i.irq.parse::<u32>().is_ok())
+        .filter(|i| i.irq.parse::<u32>().is_ok() && !per_cpu(i))
         .map(|i| {
             let n: u64 = i.per_core.iter().filter(|x| loop_cores.contains(&x.0)).map(|x| x.1).sum();
             (n as f64 / up, i)
@@ -570,9 +611,10 @@ pub fn irqs(need: &LoopNeeds, f: &Facts) -> Check {
         "busiest on the loop's cores (average since boot): {}",
         busy.iter()
             .map(|(r, i)| format!(
-                "irq {} {} {r:.0}/s (may run on {})",
+                "irq {} {} {}/s (may run on {})",
                 i.irq,
                 i.what.split_whitespace().last().unwrap_or(""),
+                if *r < 10.0 { format!("{r:.1}") } else { format!("{r:.0}") },
                 affinity(&i.irq).unwrap_or_else(|| "?".into())
             ))
             .collect::<Vec<_>>()
@@ -700,7 +742,15 @@ pub fn shm(p: &HostProfile) -> Check {
 /// This user's iceoryx2 domain: safe, and free of dead nodes.
 pub fn domain(d: &DomainFacts) -> Vec<Check> {
     let first = match &d.problem {
-        Some(why) => check("iox_domain", Verdict::Fail, why.clone(), Some("see the message".into())),
+        Some(why) => check(
+            "iox_domain",
+            Verdict::Fail,
+            why.clone(),
+            Some(format!(
+                "make the path named above yours and owner-only (`chmod 700`), or point {} at a directory of your own",
+                common::domain::ROOT_ENV
+            )),
+        ),
         None if !d.exists => check(
             "iox_domain",
             Verdict::Ok,
@@ -714,9 +764,12 @@ pub fn domain(d: &DomainFacts) -> Vec<Check> {
         d.alive.len(),
         if d.alive.is_empty() { String::new() } else { format!(" ({})", d.alive.join(", ")) },
         d.dead,
-        d.segments.0,
-        bytes(d.segments.1)
+        d.segments,
+        bytes(d.segment_bytes)
     );
+    if d.unknown > 0 {
+        found.push_str(&format!(", {} this user may not inspect", d.unknown));
+    }
     if d.cleaned > 0 {
         found.push_str(&format!("; removed the resources of {} dead node(s)", d.cleaned));
     }
@@ -744,8 +797,9 @@ pub fn probe(r: &ProbeResult, need: &LoopNeeds) -> Vec<Check> {
             .iter()
             .map(|c| {
                 format!(
-                    "core {}: p50 {} p99 {} p99.9 {} max {}, {} of {} past the budget",
+                    "core {}{}: p50 {} p99 {} p99.9 {} max {}, {} of {} past the budget",
                     c.core,
+                    if c.pinned { "" } else { " (not pinned: it ran wherever the kernel put it)" },
                     us(c.wake.p50),
                     us(c.wake.p99),
                     us(c.wake.p999),
@@ -760,16 +814,24 @@ pub fn probe(r: &ProbeResult, need: &LoopNeeds) -> Vec<Check> {
     };
     let mut v =
         vec![line("probe_sleep", "plain sleep", &r.sleep), line("probe_deadline", "sleep-then-spin", &r.deadline)];
-    // Each side wakes as its wait does; a tick is on time when both are, so the shares add.
+    // Each side wakes as its wait does; a tick is on time when both are, so the shares add (once
+    // for two sides on one core: one thread measured it). A core without figures fails.
     let mut share = 0.0;
     let mut modes = Vec::new();
+    let mut missing = Vec::new();
+    let mut counted = Vec::new();
     for (side, (&core, &wait)) in ["plant", "controller"].iter().zip(need.cores.iter().zip(need.waits.iter())) {
         let (m, name) = match wait {
             WaitStrategy::Block => (&r.sleep, "block"),
             _ => (&r.deadline, wait.name()),
         };
-        if let Some(c) = m.cores.iter().find(|c| c.core == core) {
-            share += c.past_budget as f64 / c.wakes.max(1) as f64;
+        match m.cores.iter().find(|c| c.core == core && c.wakes > 0) {
+            Some(c) if !counted.contains(&core) => {
+                share += c.past_budget as f64 / c.wakes as f64;
+                counted.push(core);
+            }
+            Some(_) => {}
+            None => missing.push(core),
         }
         modes.push(format!("{side} {name}"));
     }
@@ -782,7 +844,9 @@ pub fn probe(r: &ProbeResult, need: &LoopNeeds) -> Vec<Check> {
         modes.join(", "),
         r.duration_s
     );
-    let (verdict, found) = if share <= OK_MISS_SHARE {
+    let (verdict, found) = if !missing.is_empty() {
+        (Verdict::Fail, format!("no measurement on core {}: the probe could not run there", cpu_list_text(&missing)))
+    } else if share <= OK_MISS_SHARE {
         (Verdict::Ok, format!("meets the budget: {what}"))
     } else if share <= FAIL_MISS_SHARE {
         (Verdict::Warn, format!("meets the budget, with misses: {what}"))
@@ -800,6 +864,11 @@ pub fn probe(r: &ProbeResult, need: &LoopNeeds) -> Vec<Check> {
         ),
     ));
     v
+}
+
+/// This binary's path, for `setcap` (the relative build path when it cannot be read).
+fn exe() -> String {
+    std::env::current_exe().map_or_else(|_| "target/release/quadstep".to_string(), |p| p.display().to_string())
 }
 
 /// Bytes as "16 B", "40.3 KiB", "2.0 MiB".
@@ -972,7 +1041,16 @@ mod tests {
         let off = Tree::new("thr-off").file("proc/sys/kernel/sched_rt_runtime_us", "-1\n").profile();
         assert_eq!(off.rt_throttling.stopped_us(), Some(0));
         let c = rt_throttling(&off, &spin);
-        assert_eq!((c.verdict, c.found.as_str()), (Verdict::Ok, "off (sched_rt_runtime_us = -1)"));
+        assert_eq!((c.verdict, c.found.as_str()), (Verdict::Ok, "sched_rt_runtime_us = -1 (off)"));
+        // A kernel with the fair server stops a spinning real-time thread even with the RT limit off.
+        let fair = Tree::new("thr-fair")
+            .file("proc/sys/kernel/sched_rt_runtime_us", "-1\n")
+            .file("sys/kernel/debug/sched/fair_server/cpu0/runtime", "50000000\n")
+            .profile();
+        let c = rt_throttling(&fair, &spin);
+        assert_eq!(c.verdict, Verdict::Fail, "{c:?}");
+        assert!(c.found.contains("the fair server reserves 50 ms"), "{}", c.found);
+        assert!(c.remedy.unwrap().contains("fair_server/cpu*/runtime"));
     }
 
     #[test]
@@ -1044,6 +1122,10 @@ mod tests {
             .file("sys/fs/cgroup/cpu,cpuacct/docker/abc/cpu.rt_runtime_us", "0\n");
         let p = docker.profile();
         let c = sched_fifo(&p, &need([0, 1]), &facts());
+        let nocap = Tree::new("docker-nocap").file("proc/self/status", "Uid:\t0\t0\t0\t0\nCapEff:\t00000000a80425fb\n");
+        let c2 = sched_fifo(&nocap.profile(), &need([0, 1]), &facts());
+        assert_eq!(c2.verdict, Verdict::Warn, "root is not enough without CAP_SYS_NICE: {c2:?}");
+        assert!(c2.found.contains("root without CAP_SYS_NICE") && c2.remedy.unwrap().contains("--cap-add=sys_nice"));
         assert_eq!(c.verdict, Verdict::Warn, "{c:?}");
         assert!(c.found.contains("cpu.rt_runtime_us = 0") && c.remedy.unwrap().contains("--cpu-rt-runtime=950000"));
     }
@@ -1122,10 +1204,62 @@ mod tests {
         assert!(c.found.contains("irq 45 eth0 10000/s (may run on 0-2)"), "{}", c.found);
         assert!(!c.found.contains("LOC"), "per-core interrupts cannot move");
         assert!(c.remedy.unwrap().contains("`echo 2 | sudo tee /proc/irq/45/smp_affinity_list`"));
+
+        // Arm (a Raspberry Pi's shape): the numbered per-CPU timer and IPIs cannot move; the
+        // short ERR row first does not hide a core.
+        f.interrupts = Some(
+            "           CPU0       CPU1       CPU2       CPU3\n  9:  0  0  0  0  GICv2  25 Level  vgic\n\
+             11:  9000000  9000000  9000000  9000000  GICv2  30 Level  arch_timer\n\
+             33:  5000000  0  0  0  GICv2  189 Level  eth0\nIPI0:  10  10  10  10  Rescheduling interrupts\n"
+                .into(),
+        );
+        f.irq_affinity = vec![("33".into(), vec![0, 1, 2, 3]), ("11".into(), vec![0, 1, 2, 3])];
+        let c = irqs(&need([0, 1]), &f);
+        assert!(!c.found.contains("arch_timer") && c.found.contains("irq 33 eth0 5000/s"), "{}", c.found);
+        assert!(c.remedy.unwrap().contains("`echo 2-3 | sudo tee /proc/irq/33/smp_affinity_list`"));
+    }
+
+    #[test]
+    fn isolcpus_without_domain_and_cgroup_v1_limits_are_read_as_the_kernel_means_them() {
+        let t = Tree::new("iso-nohz")
+            .file("sys/devices/system/cpu/online", "0-3\n")
+            .file("proc/cmdline", "isolcpus=nohz,2-3\n");
+        assert!(t.profile().cores.isolated.is_empty(), "nohz alone does not take cores out of the scheduler");
+        let t = Tree::new("iso-plain")
+            .file("sys/devices/system/cpu/online", "0-3\n")
+            .file("proc/cmdline", "isolcpus=2-3\n");
+        assert_eq!(t.profile().cores.isolated, [2, 3]);
+        // A kernel without CONFIG_NO_HZ_FULL is not told to use nohz_full=.
+        let t = Tree::new("no-nohz")
+            .file("sys/devices/system/cpu/online", "0-3\n")
+            .file("boot/config-6.1.0", "CONFIG_HZ=250\n");
+        let c = isolation(&t.profile(), &need([2, 3]));
+        assert!(!c.remedy.unwrap().contains("nohz_full"), "{}", c.found);
+
+        let v1 = Tree::new("cg1")
+            .file("proc/self/cgroup", "5:memory:/job\n4:cpu,cpuacct:/job\n")
+            .file("sys/fs/cgroup/cpu,cpuacct/job/cpu.cfs_quota_us", "50000\n")
+            .file("sys/fs/cgroup/cpu,cpuacct/job/cpu.cfs_period_us", "100000\n")
+            .file("sys/fs/cgroup/memory/job/memory.limit_in_bytes", "104857600\n");
+        let p = v1.profile();
+        assert_eq!(
+            (p.cgroup.cpu_max.as_deref(), p.cgroup.memory_max.as_deref()),
+            (Some("50000 100000"), Some("104857600"))
+        );
+        assert_eq!(cgroup(&p, &need([0, 1])).verdict, Verdict::Warn);
+        let unlimited = Tree::new("cg1-none")
+            .file("proc/self/cgroup", "5:memory:/\n4:cpu,cpuacct:/\n")
+            .file("sys/fs/cgroup/cpu,cpuacct/cpu.cfs_quota_us", "-1\n")
+            .file("sys/fs/cgroup/cpu,cpuacct/cpu.cfs_period_us", "100000\n")
+            .file("sys/fs/cgroup/memory/memory.limit_in_bytes", "9223372036854771712\n");
+        let p = unlimited.profile();
+        assert_eq!((p.cgroup.cpu_max.clone(), p.cgroup.memory_max.clone()), (None, None));
+        assert_eq!(cgroup(&p, &need([0, 1])).verdict, Verdict::Ok);
     }
 
     fn probe_with(past_plant: u64, past_ctrl: u64, granted: bool) -> ProbeResult {
-        let wake = |core, past| CoreWake { core, wakes: 10_000, past_budget: past, wake: Default::default() };
+        let wake =
+            |core, past| CoreWake { core, pinned: true, wakes: 10_000, past_budget: past, wake: Default::default() };
         let mode = ModeResult { cores: vec![wake(0, past_plant), wake(1, past_ctrl)] };
         ProbeResult { duration_s: 10.0, sched_fifo: granted, mlockall: granted, sleep: mode.clone(), deadline: mode }
     }
@@ -1141,6 +1275,15 @@ mod tests {
         let last = c.last().unwrap();
         assert!(last.found.starts_with("cannot meet the budget: 1.100 % of ticks"), "{}", last.found);
         assert_eq!(c.iter().map(|c| c.id).collect::<Vec<_>>(), ["probe_sleep", "probe_deadline", "budget"]);
+        // Two sides on one core: one thread measured it, counted once.
+        let one = probe(&probe_with(60, 0, true), &need([0, 0]));
+        assert!(one.last().unwrap().found.contains("0.600 %"), "{:?}", one.last());
+        // A core the probe has no figures for is no evidence of meeting the budget.
+        let mut r = probe_with(0, 0, true);
+        r.deadline.cores.truncate(1);
+        let c = probe(&r, &n);
+        assert_eq!(c.last().unwrap().verdict, Verdict::Fail, "{:?}", c.last());
+        assert!(c.last().unwrap().found.contains("no measurement on core 1"));
     }
 
     #[test]
@@ -1154,7 +1297,9 @@ mod tests {
             dead: 2,
             cleaned: 0,
             clean_failures: vec![],
-            segments: (3, 3 << 20),
+            unknown: 0,
+            segments: 3,
+            segment_bytes: 3 << 20,
         };
         let c = domain(&d);
         assert_eq!((c[0].verdict, c[1].verdict), (Verdict::Ok, Verdict::Warn));

@@ -140,13 +140,17 @@ pub struct IdleState {
     pub disabled: bool,
 }
 
-/// `/proc/sys/kernel/sched_rt_runtime_us` of `sched_rt_period_us`.
+/// `/proc/sys/kernel/sched_rt_runtime_us` of `sched_rt_period_us`, and the fair server.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct RtThrottling {
     /// Real-time tasks may run this long in each period (µs); −1: no limit.
     pub runtime_us: Option<i64>,
     /// The period (µs).
     pub period_us: Option<i64>,
+    /// Kernels with the deadline "fair server" (6.12 and later): its runtime on core 0 (ns of
+    /// each period reserved for normal tasks, which stops a spinning real-time thread as the
+    /// RT limit does); `None` when debugfs does not show it.
+    pub fair_server_ns: Option<u64>,
 }
 
 impl RtThrottling {
@@ -206,10 +210,11 @@ impl std::fmt::Display for Limit {
 }
 
 impl Rights {
-    /// Whether SCHED_FIFO at `priority` would be granted: root, `CAP_SYS_NICE`, or an rtprio limit
-    /// at or above it. (A cgroup without real-time runtime can still refuse it: [`Cgroup`].)
+    /// Whether SCHED_FIFO at `priority` would be granted: `CAP_SYS_NICE` (which root has, unless
+    /// a container dropped it) or an rtprio limit at or above it. (A cgroup without real-time
+    /// runtime can still refuse it: [`Cgroup`].)
     pub fn sched_fifo(&self, priority: i32) -> bool {
-        self.euid == Some(0) || self.cap_sys_nice || self.rtprio_limit.is_some_and(|l| l.allows(priority.max(0) as u64))
+        self.cap_sys_nice || self.rtprio_limit.is_some_and(|l| l.allows(priority.max(0) as u64))
     }
 
     /// Whether locking `need` bytes would be granted: `CAP_IPC_LOCK` (root has it) or a memlock
@@ -224,11 +229,12 @@ impl Rights {
 pub struct Cgroup {
     /// The cgroup v2 path (`0::/…` of `/proc/self/cgroup`), when there is one.
     pub v2_path: Option<String>,
-    /// Its `cpu.max` ("max 100000", or a quota and period in µs).
+    /// Its `cpu.max` ("max 100000", or a quota and period in µs); on cgroup v1, the cpu group's
+    /// `cpu.cfs_quota_us` and `cpu.cfs_period_us` written the same way.
     pub cpu_max: Option<String>,
     /// Its `cpuset.cpus.effective`: the cores this process may run on.
     pub cpuset: Option<Vec<usize>>,
-    /// Its `memory.max`.
+    /// Its `memory.max` (cgroup v1: the memory group's `memory.limit_in_bytes`, when it limits).
     pub memory_max: Option<String>,
     /// cgroup v1 with real-time group scheduling: the group's `cpu.rt_runtime_us` (0 refuses
     /// SCHED_FIFO even to root, as in a container started without `--cpu-rt-runtime`).
@@ -272,7 +278,7 @@ impl HostProfile {
         let isolated = {
             let mut v = root.read("sys/devices/system/cpu/isolated").map(|s| cpu_list(&s)).unwrap_or_default();
             if v.is_empty() {
-                v = kernel_arg(&cmdline, "isolcpus").map(|s| cpu_list(&s)).unwrap_or_default();
+                v = kernel_arg(&cmdline, "isolcpus").map(|s| isolcpus_domain(&s)).unwrap_or_default();
             }
             v
         };
@@ -316,6 +322,9 @@ impl HostProfile {
             rt_throttling: RtThrottling {
                 runtime_us: root.read("proc/sys/kernel/sched_rt_runtime_us").and_then(|s| s.parse().ok()),
                 period_us: root.read("proc/sys/kernel/sched_rt_period_us").and_then(|s| s.parse().ok()),
+                fair_server_ns: root
+                    .read("sys/kernel/debug/sched/fair_server/cpu0/runtime")
+                    .and_then(|s| s.parse().ok()),
             },
             rights: Rights {
                 euid: status_field(&status, "Uid")
@@ -530,6 +539,18 @@ pub fn cpu_list(s: &str) -> Vec<usize> {
     v
 }
 
+/// The cores `isolcpus=` takes out of the scheduler's domains: its list when it has no flags or
+/// the `domain` flag; none for `isolcpus=nohz,…` or `managed_irq,…` alone.
+pub fn isolcpus_domain(arg: &str) -> Vec<usize> {
+    let flags: Vec<&str> =
+        arg.split(',').filter(|p| p.chars().next().is_some_and(|c| c.is_ascii_alphabetic())).collect();
+    if flags.is_empty() || flags.contains(&"domain") {
+        cpu_list(arg)
+    } else {
+        Vec::new()
+    }
+}
+
 /// Writes a core list the way the kernel takes it ("0-3,8").
 pub fn cpu_list_text(cores: &[usize]) -> String {
     let mut v = cores.to_vec();
@@ -613,15 +634,32 @@ fn cgroup(root: &Root) -> Cgroup {
         let (_, ctrls, path) = (it.next()?, it.next()?, it.next()?);
         ctrls.split(',').any(|c| c == "cpu").then(|| path.to_string())
     });
-    let v1_rt_runtime_us = v1_cpu_path.as_ref().and_then(|p| {
-        ["sys/fs/cgroup/cpu", "sys/fs/cgroup/cpu,cpuacct"].iter().find_map(|base| {
-            root.read(&format!("{base}/{}/cpu.rt_runtime_us", p.trim_start_matches('/'))).and_then(|s| s.parse().ok())
-        })
+    let v1 = |path: Option<&String>, bases: &[&str], file: &str| -> Option<String> {
+        let p = path?;
+        bases.iter().find_map(|base| root.read(&format!("{base}/{}/{file}", p.trim_start_matches('/'))))
+    };
+    let cpu_bases = ["sys/fs/cgroup/cpu", "sys/fs/cgroup/cpu,cpuacct"];
+    let v1_rt_runtime_us = v1(v1_cpu_path.as_ref(), &cpu_bases, "cpu.rt_runtime_us").and_then(|s| s.parse().ok());
+    // cgroup v1's CPU quota as v2 writes it ("max 100000" or "QUOTA PERIOD").
+    let v1_cpu_max = match (
+        v1(v1_cpu_path.as_ref(), &cpu_bases, "cpu.cfs_quota_us").and_then(|s| s.parse::<i64>().ok()),
+        v1(v1_cpu_path.as_ref(), &cpu_bases, "cpu.cfs_period_us"),
+    ) {
+        (Some(q), Some(p)) if q > 0 => Some(format!("{q} {p}")),
+        _ => None,
+    };
+    let v1_memory_path = text.lines().find_map(|l| {
+        let mut it = l.splitn(3, ':');
+        let (_, ctrls, path) = (it.next()?, it.next()?, it.next()?);
+        ctrls.split(',').any(|c| c == "memory").then(|| path.to_string())
     });
+    // v1 writes "no limit" as the largest page-aligned number.
+    let v1_memory_max = v1(v1_memory_path.as_ref(), &["sys/fs/cgroup/memory"], "memory.limit_in_bytes")
+        .filter(|s| s.parse::<u64>().is_ok_and(|b| b < 1 << 60));
     Cgroup {
-        cpu_max: v2("cpu.max"),
+        cpu_max: v2("cpu.max").or(v1_cpu_max),
         cpuset: v2("cpuset.cpus.effective").map(|s| cpu_list(&s)).filter(|v| !v.is_empty()),
-        memory_max: v2("memory.max"),
+        memory_max: v2("memory.max").or(v1_memory_max),
         v2_path,
         v1_rt_runtime_us,
         v1_cpu_path,
@@ -663,6 +701,14 @@ pub struct Irq {
     pub per_core: Vec<(usize, u64)>,
     /// The device or kind.
     pub what: String,
+}
+
+/// The cores of `/proc/interrupts`' header ("CPU0 CPU1 …").
+pub fn interrupt_cores(text: &str) -> Vec<usize> {
+    text.lines()
+        .next()
+        .map(|h| h.split_whitespace().filter_map(|c| c.strip_prefix("CPU")?.parse().ok()).collect())
+        .unwrap_or_default()
 }
 
 /// Parses `/proc/interrupts`.

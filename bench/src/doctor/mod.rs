@@ -97,13 +97,16 @@ fn domain_facts(clean: bool) -> DomainFacts {
         dead: 0,
         cleaned: 0,
         clean_failures: Vec::new(),
-        segments: (0, 0),
+        unknown: 0,
+        segments: 0,
+        segment_bytes: 0,
     };
     match d.inspect() {
-        Err(e) => f.problem = Some(e.to_string()),
+        Err(e) => f.problem = Some(common::run::error_chain(&e)),
         Ok(st) => {
             f.exists = st.exists;
-            f.segments = (st.segments, st.segment_bytes);
+            f.segments = st.segments;
+            f.segment_bytes = st.segment_bytes;
             if st.exists {
                 match common::transport::node_census(&d, clean) {
                     Ok(c) => {
@@ -111,8 +114,9 @@ fn domain_facts(clean: bool) -> DomainFacts {
                         f.dead = c.dead;
                         f.cleaned = c.cleaned;
                         f.clean_failures = c.clean_failures;
+                        f.unknown = c.unknown;
                     }
-                    Err(e) => f.problem = Some(format!("listing the nodes: {e}")),
+                    Err(e) => f.problem = Some(format!("listing the nodes: {}", common::run::error_chain(&e))),
                 }
             }
         }

@@ -35,12 +35,20 @@ pub struct ModeResult {
 pub struct CoreWake {
     /// The core.
     pub core: usize,
+    /// The thread was pinned to it (else pinning was refused: no such core, or the cpuset).
+    pub pinned: bool,
     /// Wakes recorded.
     pub wakes: u64,
     /// Wakes later than the budget.
     pub past_budget: u64,
     /// Wake-up lateness percentiles (ns).
     pub wake: Percentiles,
+}
+
+/// Wakes later than `budget_ns` in `h` (the histogram's 3 significant digits: a wake within
+/// 0.1 % of the budget may land on either side).
+pub fn past(h: &common::rt::LatencyHistogram, budget_ns: u64) -> u64 {
+    h.inner().count_between(budget_ns.saturating_add(1), u64::MAX)
 }
 
 /// Runs the probe for `duration_s` per wait on the loop's cores, with `cfg`'s real-time set-up
@@ -61,8 +69,7 @@ pub fn run(cfg: &Config, need: &LoopNeeds, duration_s: f64) -> ProbeResult {
                 let (spin, _, _) = crate::benchmarks::micro::cyclic_on(&rt, core, ticks, period_ns, Some(margins));
                 let wake = |h: &common::rt::LatencyHistogram| {
                     let p = h.percentiles();
-                    let past = h.inner().count_between(budget_ns.saturating_add(1), u64::MAX);
-                    CoreWake { core, wakes: p.count, past_budget: past, wake: p }
+                    CoreWake { core, pinned: g.pinned, wakes: p.count, past_budget: past(h, budget_ns), wake: p }
                 };
                 (wake(&sleep), wake(&spin), g)
             })
@@ -98,6 +105,17 @@ mod tests {
     use super::*;
 
     #[test]
+    fn wakes_past_the_budget_are_counted_from_the_histogram() {
+        let mut h = common::rt::LatencyHistogram::new();
+        for ns in [10, 1_000, 400_000, 499_000, 501_000, 600_000, 2_000_000, 30_000_000] {
+            h.record(ns);
+        }
+        assert_eq!(past(&h, 500_000), 4);
+        assert_eq!(past(&h, 1_000), 6);
+        assert_eq!(past(&h, 50_000_000), 0);
+    }
+
+    #[test]
     fn the_probe_accounts_for_every_wake_on_each_core() {
         let mut cfg = Config::default();
         // Unprivileged settings, so the test changes nothing of the process it shares.
@@ -111,6 +129,7 @@ mod tests {
             assert_eq!(m.cores.len(), 1, "one core asked for");
             let c = &m.cores[0];
             assert_eq!(c.core, 0);
+            assert!(c.pinned, "core 0 always exists");
             assert_eq!(c.wakes, ticks, "every deadline is one wake");
             assert!(c.past_budget <= c.wakes);
             let w = c.wake;
