@@ -246,3 +246,56 @@ fn what_a_person_reads_has_no_debug_format() {
         }
     }
 }
+
+#[test]
+fn config_prints_what_a_run_would_use_and_the_defaults_read_back() {
+    let mut c = quadstep!();
+    c.args(["config", "--defaults"]);
+    let o = run(c, LIMIT);
+    assert!(o.status.success());
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(common::config::Config::from_toml_str(&text).unwrap(), common::config::Config::default());
+    let mut c = quadstep!();
+    c.args(["config", "--set", "sim.duration=3"]);
+    let o = run(c, LIMIT);
+    let cfg = common::config::Config::from_toml_str(&String::from_utf8_lossy(&o.stdout)).unwrap();
+    assert_eq!(cfg.sim.duration, 3.0);
+    let mut c = quadstep!();
+    c.args(["config", "--set", "sim.duraton=3"]);
+    let o = run(c, LIMIT);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("did you mean `duration`?"));
+}
+
+/// `quadstep ls` finds a plant run by hand, with its pid, before any controller joined; the
+/// plant's run folder holds its config before the run ends.
+#[test]
+fn ls_lists_a_running_plant_and_a_plant_by_hand_writes_its_config_first() {
+    let inst = integration::instance("ls");
+    let out = integration::scratch("ls").join("plant");
+    let plant = quadstep!()
+        .args(["plant", "--instance", &inst, "--quiet", "--out"])
+        .arg(&out)
+        .args(integration::gentle())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let hello = common::transport::wait_for_greeting(&inst, common::transport::Role::Plant, LIMIT);
+    let listed = hello.is_ok().then(|| {
+        let mut c = quadstep!();
+        c.args(["ls", "--json"]);
+        let o = run(c, LIMIT);
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()
+    });
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(plant.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = integration::wait_with_watchdog(plant, LIMIT);
+    let v = listed.expect("the plant greeted");
+    let me = v.as_array().unwrap().iter().find(|x| x["instance"] == inst.as_str()).unwrap_or_else(|| panic!("{v:#}"));
+    assert_eq!(me["plant"], hello.unwrap().pid, "{me}");
+    assert!(me["ctrl"].is_null(), "{me}");
+    assert!(me["age_s"].as_f64().unwrap() >= 0.0, "{me}");
+    let cfg = std::fs::read_to_string(out.join("config.toml")).expect("config.toml in the plant's folder");
+    assert!(common::config::Config::from_toml_str(&cfg).is_ok());
+}

@@ -84,6 +84,20 @@ enum Cmd {
     Test(TestArgs),
     /// Combine the shards of `sim --shard i/n --out DIR` into the table of one run.
     Merge(MergeArgs),
+    /// Print the config a run would use, as TOML (every field, with its value).
+    Config {
+        #[command(flatten)]
+        config: ConfigArgs,
+        /// Print the built-in defaults, ignoring --config and --set.
+        #[arg(long)]
+        defaults: bool,
+    },
+    /// List this user's instances running now: who is in, since when, how far they are.
+    Ls {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Check whether this computer can hold the loop's deadline, and what to change if not.
     Doctor {
         #[command(flatten)]
@@ -628,8 +642,18 @@ fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
         report_every: Some(std::time::Duration::from_secs_f64(every)),
         ..Default::default()
     };
+    if !a.json {
+        println!(
+            "quadstep soak: {duration} s at real-time pace; a status line after {:.0} s, then every {every} s",
+            every.min(crate::launcher::FIRST_STATUS.as_secs_f64())
+        );
+    }
     let r = launch(&opts)?;
-    print_run(&r, a.json)?;
+    if a.json {
+        print_run(&r, true)?;
+    } else {
+        print!("{}", crate::launcher::summary_text_of("soak", &r));
+    }
     if !a.json {
         if let (Some(first), Some(last)) = (r.status.first(), r.status.last()) {
             // A process that died has no RSS in the later lines: no number is made up for it.
@@ -688,6 +712,13 @@ fn unknown_command(e: &clap::Error) -> String {
     s
 }
 
+/// `quadstep config`: the resolved config (or the defaults) as TOML on stdout.
+fn config_cmd(a: &ConfigArgs, defaults: bool) -> Result<ExitCode> {
+    let cfg = if defaults { Config::default() } else { a.load()? };
+    print!("{}", cfg.to_toml());
+    Ok(ExitCode::SUCCESS)
+}
+
 /// Parses the command line and runs it; returns the process exit code.
 pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
@@ -705,6 +736,8 @@ pub fn main() -> ExitCode {
         Cmd::Conform(a) => conform_cmd(a),
         Cmd::Test(a) => test_cmd(a),
         Cmd::Merge(a) => merge_cmd(a),
+        Cmd::Config { config, defaults } => config_cmd(&config, defaults),
+        Cmd::Ls { json } => crate::ls::main(json),
         Cmd::Doctor { config, args } => {
             config.load().map_err(anyhow::Error::from).and_then(|c| crate::doctor::main(&c, &args))
         }

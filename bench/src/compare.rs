@@ -94,7 +94,7 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
 
 fn markdown(rows: &[SeedSummary], first: &[FlyReport]) -> String {
     let mut s = String::from(
-        "| controller | paper x | paper z | x-RMSE [m] | z-RMSE [m] | saturation share | torque roughness [N·m/s] | max |θ| [°] | diverged seeds | compute p50/p99 [µs] | round trip p50/p99 [µs] |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| controller | paper x | paper z | x-RMSE [m] | z-RMSE [m] | saturation share | torque roughness [N·m/s] | max \\|θ\\| [°] | diverged seeds | compute p50/p99 [µs] | round trip p50/p99 [µs] |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for (r, f) in rows.iter().zip(first) {
         let l = &f.latency_ns;
@@ -162,4 +162,23 @@ fn figure10(dir: &Path, first: &[FlyReport], h: f64) -> Result<()> {
         },
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    /// The cells of a Markdown table row: split on `|` that is not escaped.
+    fn cells(line: &str) -> usize {
+        let unescaped = line.replace("\\|", "");
+        unescaped.trim().trim_matches('|').split('|').count()
+    }
+
+    #[test]
+    fn compare_md_is_a_table_with_as_many_header_cells_as_columns() {
+        let md = super::markdown(&[], &[]);
+        let lines: Vec<&str> = md.lines().collect();
+        assert_eq!(lines.len(), 2, "{md}");
+        assert_eq!(cells(lines[0]), cells(lines[1]), "header over separator:\n{md}");
+        assert_eq!(cells(lines[1]), 11);
+        assert!(lines[0].contains("max \\|θ\\| [°]"), "the bars of |θ| are escaped: {md}");
+    }
 }

@@ -538,19 +538,7 @@ pub fn default_out_dir(kind: ControllerKind) -> PathBuf {
 
 /// `runs/<UTC timestamp>-<suffix>`.
 pub fn stamped_dir(suffix: &str) -> PathBuf {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-    let (days, rem) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    PathBuf::from(format!("runs/{y:04}{m:02}{d:02}-{:02}{:02}{:02}-{}", rem / 3600, rem % 3600 / 60, rem % 60, suffix))
+    common::run::stamped_dir(suffix)
 }
 
 /// Lines of each child's stderr kept for the report and for a refusal's reason.
@@ -958,6 +946,9 @@ fn start_refused(plant: &Proc, ctrl: &Proc, out: &Path) -> bool {
     refused && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal()
 }
 
+/// The longest wait for the first status line of a run with `report_every`.
+pub const FIRST_STATUS: Duration = Duration::from_secs(10);
+
 /// Waits for both processes under the watchdog, forwarding SIGINT/SIGTERM, showing progress and
 /// status lines; stops waiting when both ended, one refused to start, or the watchdog fired.
 fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> {
@@ -970,7 +961,9 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     } else {
         None
     };
-    let mut next_status = s.o.report_every.map(|d| start + d);
+    // The first status line comes after at most FIRST_STATUS, then one every `report_every`: a
+    // soak of a minute or less says how it goes before it ends.
+    let mut next_status = s.o.report_every.map(|d| start + d.min(FIRST_STATUS));
     loop {
         if let Some(m) = monitor.as_mut() {
             let latest = m.latest();
@@ -1151,8 +1144,13 @@ fn pct_row_of(name: &str, p: &Option<Percentiles>, side: &ProcessReport, who: &s
 
 /// The human summary of a `fly` (a side that died is named, never given numbers).
 pub fn summary_text(r: &RunReport) -> String {
+    summary_text_of("fly", r)
+}
+
+/// [`summary_text`] headed by the command that flew it (`fly`, `soak`).
+pub fn summary_text_of(command: &str, r: &RunReport) -> String {
     let mut s =
-        format!("quadstep fly: {} | pace {} | wait {} | instance {}\n", r.controller, r.pace, r.wait, r.instance);
+        format!("quadstep {command}: {} | pace {} | wait {} | instance {}\n", r.controller, r.pace, r.wait, r.instance);
     s.push_str(&flight_line(r));
     s.push_str(&ticks_line(r));
     if r.ctrl.is_none() {

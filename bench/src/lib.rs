@@ -8,6 +8,7 @@ pub mod compare;
 pub mod conform;
 pub mod doctor;
 pub mod launcher;
+pub mod ls;
 pub mod outputs;
 pub mod replay;
 pub mod report;

@@ -61,6 +61,41 @@ impl std::fmt::Display for Ending {
     }
 }
 
+/// `runs/<UTC timestamp>-<suffix>`.
+pub fn stamped_dir(suffix: &str) -> std::path::PathBuf {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    std::path::PathBuf::from(format!(
+        "runs/{y:04}{m:02}{d:02}-{:02}{:02}{:02}-{}",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60,
+        suffix
+    ))
+}
+
+/// Writes the resolved config to `dir/config.toml` unless one is there (the launcher's own, or the
+/// other side's run by hand): a run folder can be replayed whoever made it. Start-up only.
+pub fn write_config_once(dir: &std::path::Path, cfg: &crate::config::Config) -> std::io::Result<()> {
+    use std::io::Write as _;
+    std::fs::create_dir_all(dir)?;
+    match std::fs::OpenOptions::new().write(true).create_new(true).open(dir.join("config.toml")) {
+        Ok(mut f) => f.write_all(cfg.to_toml().as_bytes()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(e) => Err(e),
+    }
+}
+
 /// Exit code: bad config or arguments.
 pub const EXIT_CONFIG: u8 = 2;
 /// Exit code: the peer died.

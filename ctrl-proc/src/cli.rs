@@ -23,9 +23,9 @@ pub struct CtrlArgs {
     /// Override one config field, e.g. --set controller.kind=ibc (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Folder for ctrl.json.
-    #[arg(long, default_value = ".")]
-    pub out: PathBuf,
+    /// Folder for ctrl.json and config.toml (default: runs/<UTC time>-ctrl-<instance>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
@@ -99,6 +99,9 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("ctrl-{}", args.instance)));
+    // Before the loop: a run folder holds its config whatever dies later (replayable by hand too).
+    common::run::write_config_once(&out, &cfg).map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
     let transport = args.transport.choice(common::transport::Role::Ctrl)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
     let opts = CtrlOptions {
@@ -117,7 +120,7 @@ fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
         );
     }
     let run = run(&cfg, &opts, granted)?;
-    run.write_outputs(&args.out).map_err(|source| CtrlProcError::Outputs { dir: args.out.clone(), source })?;
+    run.write_outputs(&out).map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
     let r = run.result;
     if !args.quiet {
         let us = |ns: u64| ns as f64 / 1000.0;
@@ -133,7 +136,7 @@ fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
             us(r.compute.p99),
             us(r.one_way.p50),
             us(r.one_way.p99),
-            args.out.display()
+            out.display()
         );
     }
     if r.ending == Ending::PeerDead {

@@ -23,9 +23,9 @@ pub struct PlantArgs {
     /// Override one config field, e.g. --set lockstep.pace=realtime (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Folder for plant.json and trace.csv.
-    #[arg(long, default_value = ".")]
-    pub out: PathBuf,
+    /// Folder for plant.json, trace.csv and config.toml (default: runs/<UTC time>-plant-<instance>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
@@ -96,6 +96,10 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("plant-{}", args.instance)));
+    // Before the loop: a run folder holds its config whatever dies later (replayable by hand too).
+    common::run::write_config_once(&out, &cfg)
+        .map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
     let transport = args.transport.choice(common::transport::Role::Plant)?;
     common::transport::check_faults(&cfg, &transport)?;
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
@@ -108,9 +112,9 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
         transport,
     };
     let r = run(&cfg, &opts, granted)?;
-    write_outputs(&args.out, &r).map_err(|source| PlantProcError::Outputs { dir: args.out.clone(), source })?;
+    write_outputs(&out, &r).map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
     if !args.quiet {
-        eprint!("{}", summary(&r.result, &args.out));
+        eprint!("{}", summary(&r.result, &out));
     }
     if r.result.ending == Ending::PeerDead {
         eprintln!("plant-proc: the controller on instance `{}` died; results written", args.instance);
