@@ -149,3 +149,73 @@ fn the_python_example_written_from_protocol_md_passes_every_rule() {
     assert!(so.contains("all rules pass"), "{so}");
     assert_eq!(ko.status.code(), Some(0), "{}", text(&ko).1);
 }
+
+/// `quadstep fly --controller-cmd`: the launcher starts the plant and *your* controller (here the
+/// SDK's example, as its user builds it), which joins late: the plant's start-up timeout is 2 s in
+/// the config, the controller starts after 3 s, and the launcher lets the plant wait for it.
+#[test]
+fn fly_starts_your_controller_and_waits_for_it() {
+    let pd = built_example();
+    let _g = serial();
+    let out = scratch("ctrl-cmd");
+    let mut c = quadstep!();
+    c.args(["fly", "--pace", "free", "--ticks", "400", "--json", "--out"])
+        .arg(&out)
+        .args(["--set", "lockstep.startup_timeout_ms=2000"])
+        .args(gentle())
+        .arg("--controller-cmd")
+        .arg(format!("sleep 3; exec '{}' {{instance}}", pd.display()));
+    let o = integration::run(c, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}");
+    let r: serde_json::Value = serde_json::from_str(&so).unwrap();
+    assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(400), Some(400)), "{r:#}");
+    assert!(r["controller_cmd"].as_str().unwrap().contains(&*r["instance"].as_str().unwrap()), "{r:#}");
+    let ctrl = &r["processes"]["ctrl"];
+    assert_eq!((ctrl["died"].as_bool(), ctrl["result_missing"].as_bool()), (Some(false), Some(false)), "{ctrl}");
+    assert!(r["ctrl"].is_null(), "no controller telemetry is made up: {r:#}");
+    assert!(se.contains("started your controller (pid ") && se.contains("waiting for it to join"), "{se}");
+    assert!(se.contains("pd: answered 400 samples"), "your controller's stderr is forwarded: {se}");
+    let cfg =
+        common::config::Config::from_toml_str(&std::fs::read_to_string(out.join("config.toml")).unwrap()).unwrap();
+    assert_eq!(cfg.lockstep.startup_timeout_ms, 600_000, "the run folder says what the plant waited");
+}
+
+/// A controller command that ends before it joins stops the flight at once: exit 4, said plainly,
+/// the report written (not after the plant's 600 s wait for it).
+#[test]
+fn fly_stops_when_your_controller_ends_before_joining() {
+    let out = scratch("ctrl-cmd-false");
+    let mut c = quadstep!();
+    c.args(["fly", "--pace", "free", "--ticks", "300", "--out"]).arg(&out).args(gentle());
+    c.args(["--controller-cmd", "echo my controller failed to build >&2; exit 3"]);
+    let o = integration::run(c, LIMIT);
+    let (_, se) = text(&o);
+    assert_eq!(o.status.code(), Some(common::run::EXIT_STARTUP as i32), "{se}");
+    assert!(se.contains("my controller failed to build"), "its stderr is forwarded: {se}");
+    assert!(se.contains("your controller ended (exit 3) before it joined instance"), "{se}");
+    assert!(!se.contains("DIED"), "the plant was stopped, not dead: {se}");
+    let r = integration::json(&out.join("report.json"));
+    assert_eq!(r["processes"]["ctrl"]["exit_code"], 3, "{r:#}");
+}
+
+/// The Python package's controller, started by the launcher in the same way.
+#[test]
+fn fly_starts_a_python_controller() {
+    let Some(py) = std::env::var_os("QUADSTEP_PYTHON") else {
+        eprintln!("skipped: QUADSTEP_PYTHON not set (a venv with python/ installed; .ci/run makes one)");
+        return;
+    };
+    let _g = serial();
+    let mut c = quadstep!();
+    c.args(["fly", "--pace", "free", "--ticks", "300", "--json", "--out"])
+        .arg(scratch("ctrl-cmd-py"))
+        .args(gentle())
+        .arg("--controller-cmd")
+        .arg(format!("exec '{}' -m quadstep.examples.pd --instance {{instance}}", py.to_string_lossy()));
+    let o = integration::run(c, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}");
+    let r: serde_json::Value = serde_json::from_str(&so).unwrap();
+    assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(300), Some(300)), "{r:#}");
+}

@@ -254,6 +254,10 @@ struct FlyArgs {
     /// Zenoh: a Zenoh config file (JSON5) both processes start from, e.g. for transport.unicast.lowlatency.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
+    /// Your controller instead of quadstep's: a shell command; `{instance}` (and `{out}`, `{config}`)
+    /// are replaced, QUADSTEP_INSTANCE is set; the plant waits up to 600 s for it to join.
+    #[arg(long, value_name = "CMD")]
+    controller_cmd: Option<String>,
 }
 
 fn parse_transport(s: &str) -> Result<common::transport::TransportKind, String> {
@@ -279,6 +283,7 @@ impl FlyArgs {
             live: self.live,
             transport: self.transport,
             zenoh_config: self.zenoh_config,
+            controller_cmd: self.controller_cmd,
         }
     }
 }

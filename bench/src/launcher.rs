@@ -59,6 +59,8 @@ pub struct FlyOptions {
     pub transport: common::transport::TransportKind,
     /// Zenoh: the config file both processes start from (`--zenoh-config`).
     pub zenoh_config: Option<PathBuf>,
+    /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
+    pub controller_cmd: Option<String>,
 }
 
 impl FlyOptions {
@@ -73,6 +75,7 @@ impl FlyOptions {
             live: self.live.clone(),
             transport: self.transport,
             zenoh_config: self.zenoh_config.clone(),
+            controller_cmd: self.controller_cmd.clone(),
         }
     }
 }
@@ -96,6 +99,8 @@ pub struct RunOptions {
     pub transport: common::transport::TransportKind,
     /// Zenoh: the config file both processes start from (`--zenoh-config`).
     pub zenoh_config: Option<PathBuf>,
+    /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
+    pub controller_cmd: Option<String>,
 }
 
 /// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
@@ -360,6 +365,8 @@ pub struct RunReport {
     pub out: PathBuf,
     /// The launcher was stopped by SIGINT/SIGTERM (and told both processes).
     pub interrupted: bool,
+    /// Your controller's command (`--controller-cmd`), as it was run; null for quadstep's own.
+    pub controller_cmd: Option<String>,
     /// Periodic status lines (`report_every`).
     pub status: Vec<StatusLine>,
 }
@@ -584,6 +591,8 @@ struct Proc {
     sent: Vec<i32>,
     tail: Arc<Mutex<VecDeque<String>>>,
     reader: Option<std::thread::JoinHandle<()>>,
+    /// Your controller (`--controller-cmd`): it writes no result file, and none is missed.
+    foreign: bool,
 }
 
 /// Copies a child's stderr to ours line by line and keeps its last [`STDERR_TAIL`] lines.
@@ -615,10 +624,56 @@ fn forward_stderr(pipe: ChildStderr, tail: &Mutex<VecDeque<String>>) {
     }
 }
 
+/// How long the plant waits for a controller started with `--controller-cmd` (ms).
+pub const CONTROLLER_CMD_STARTUP_MS: u64 = 600_000;
+
+/// `cmd` with `{instance}`, `{out}` and `{config}` replaced, each value single-quoted for `sh`.
+pub fn expand_controller_cmd(cmd: &str, instance: &str, out: &Path, config: &Path) -> String {
+    let q = |v: &str| format!("'{}'", v.replace('\'', "'\\''"));
+    cmd.replace("{instance}", &q(instance))
+        .replace("{out}", &q(&out.display().to_string()))
+        .replace("{config}", &q(&config.display().to_string()))
+}
+
 impl Proc {
+    /// Starts your controller: `sh -c CMD` with the instance in its arguments (`{instance}`) and
+    /// environment (`QUADSTEP_INSTANCE`, `QUADSTEP_OUT`, `QUADSTEP_CONFIG`), pinned to
+    /// `realtime.ctrl_core` and at the controller's SCHED_FIFO priority when the config asks and the
+    /// host grants it (set before `exec`, so its threads inherit them).
+    fn spawn_command(cmd: &str, instance: &str, config: &Path, out: &Path, cfg: &Config) -> Result<Self> {
+        use std::os::unix::process::CommandExt;
+        let text = expand_controller_cmd(cmd, instance, out, config);
+        let rt = cfg.realtime.clone();
+        let mut c = Command::new("sh");
+        c.arg("-c")
+            .arg(&text)
+            .env("QUADSTEP_INSTANCE", instance)
+            .env("QUADSTEP_OUT", out)
+            .env("QUADSTEP_CONFIG", config)
+            .stderr(Stdio::piped());
+        // SAFETY: between fork and exec only async-signal-safe system calls on this process, with
+        // valid arguments; failures are ignored (the controller then runs unpinned, at normal priority).
+        unsafe {
+            c.pre_exec(move || {
+                if rt.pin && rt.ctrl_core < libc::CPU_SETSIZE as usize {
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    libc::CPU_SET(rt.ctrl_core, &mut set);
+                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+                }
+                if rt.sched_fifo {
+                    let p = libc::sched_param { sched_priority: rt.priority };
+                    libc::sched_setscheduler(0, libc::SCHED_FIFO, &p);
+                }
+                Ok(())
+            });
+        }
+        let child = c.spawn().with_context(|| format!("starting your controller: sh -c {text}"))?;
+        Self::with_child("ctrl", child, true)
+    }
+
     fn spawn(role: &'static str, instance: &str, config: &Path, out: &Path, extra: &[String]) -> Result<Self> {
         let exe = std::env::current_exe().context("locating the quadstep binary")?;
-        let mut child = Command::new(exe)
+        let child = Command::new(exe)
             .arg(role)
             .args(["--instance", instance])
             .args(extra)
@@ -630,6 +685,11 @@ impl Proc {
             .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting the {role} process"))?;
+        Self::with_child(role, child, false)
+    }
+
+    /// A started child: its stderr forwarded (and its tail kept) by a thread of its own.
+    fn with_child(role: &'static str, mut child: std::process::Child, foreign: bool) -> Result<Self> {
         let tail = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL)));
         let reader = match child.stderr.take() {
             Some(pipe) => {
@@ -646,8 +706,12 @@ impl Proc {
             }
             None => None,
         };
-        let name = if role == "plant" { "the plant" } else { "the controller" };
-        Ok(Self { role, name, child, status: None, sent: Vec::new(), tail, reader })
+        let name = match (role, foreign) {
+            ("plant", _) => "the plant",
+            (_, true) => "your controller",
+            _ => "the controller",
+        };
+        Ok(Self { role, name, child, status: None, sent: Vec::new(), tail, reader, foreign })
     }
 
     fn pid(&self) -> u32 {
@@ -840,6 +904,17 @@ fn check_zenoh_spin(cfg: &Config, transport: common::transport::TransportKind) -
 /// [`launch`] with the config already resolved (see [`resolve_config`]).
 pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     let out = o.out.clone().unwrap_or_else(|| default_out_dir(cfg.controller.kind));
+    // Your controller may build before it joins (a `cargo run`): the plant waits as long as the
+    // config allows, 600 s, and the launcher says every few seconds what it waits for.
+    let own;
+    let cfg = if o.controller_cmd.is_some() {
+        let mut c = cfg.clone();
+        c.lockstep.startup_timeout_ms = c.lockstep.startup_timeout_ms.max(CONTROLLER_CMD_STARTUP_MS);
+        own = c;
+        &own
+    } else {
+        cfg
+    };
     let cfg_path = prepare_run_folder(&out, cfg)?;
     let instance = o.instance.clone().unwrap_or_else(common::transport::fresh_instance);
     let timeout = watchdog_timeout(cfg, o.timeout_s)?;
@@ -863,7 +938,17 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         .into());
     }
     let (plant_flags, ctrl_flags) = transport_flags(o.transport, o.zenoh_config.as_deref())?;
-    let mut ctrl = Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags)?;
+    if o.controller_cmd.is_some() && o.transport != common::transport::TransportKind::Iceoryx2 {
+        return Err(ExitError {
+            code: common::run::EXIT_CONFIG,
+            message: "--controller-cmd: your controller joins over iceoryx2; drop --transport zenoh".into(),
+        }
+        .into());
+    }
+    let mut ctrl = match &o.controller_cmd {
+        Some(cmd) => Proc::spawn_command(cmd, &instance, &cfg_path, &out, cfg)?,
+        None => Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags)?,
+    };
     let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out, &plant_flags) {
         Ok(p) => p,
         Err(e) => {
@@ -878,8 +963,25 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     if !seen.forwarded && !watchdog && start_refused(&plant, &ctrl, &out) {
         return Err(refusal(&mut plant, &mut ctrl, &out).into());
     }
-    let mut report = run_report(cfg, instance, &out, &mut plant, &mut ctrl, seen);
+    let quit_early = seen.yours_quit_early.clone();
+    let mut report = run_report(cfg, instance.clone(), &out, &mut plant, &mut ctrl, seen);
+    report.controller_cmd = o.controller_cmd.as_ref().map(|c| expand_controller_cmd(c, &instance, &out, &cfg_path));
+    if quit_early.is_some() {
+        // The launcher stopped the plant in its start-up: it did not die.
+        report.processes.plant.died = false;
+    }
     write_report(&mut report, cfg)?;
+    if let Some(how) = quit_early {
+        return Err(ExitError {
+            code: common::run::EXIT_STARTUP,
+            message: format!(
+                "your controller ended ({how}) before it joined instance `{instance}`: its own messages are above; \
+                 the plant was stopped and report.json written in {}",
+                out.display()
+            ),
+        }
+        .into());
+    }
     if watchdog {
         let killed = [&report.processes.plant, &report.processes.ctrl]
             .iter()
@@ -937,6 +1039,8 @@ struct Seen {
     watchdog: bool,
     /// The periodic status lines.
     status: Vec<StatusLine>,
+    /// Your controller (`--controller-cmd`) ended before it joined: how (the plant was stopped).
+    yours_quit_early: Option<String>,
 }
 
 /// One side refused to start (exit 2 or 4 by itself, without its result), and neither was killed
@@ -945,6 +1049,9 @@ fn start_refused(plant: &Proc, ctrl: &Proc, out: &Path) -> bool {
     let refused = plant.refused(out).is_some() || ctrl.refused(out).is_some();
     refused && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal()
 }
+
+/// How often the launcher says it still waits for your controller to join.
+const WAIT_LINE: Duration = Duration::from_secs(5);
 
 /// The longest wait for the first status line of a run with `report_every`.
 pub const FIRST_STATUS: Duration = Duration::from_secs(10);
@@ -956,7 +1063,8 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     let mut seen = Seen::default();
     let bar = progress_bar(s.o.progress, s.ticks);
     // The monitor is a third iceoryx2 node reading the truth stream; it never touches the loop.
-    let mut monitor = if bar.is_some() || s.o.report_every.is_some() {
+    let waiting_for_yours = s.o.controller_cmd.is_some();
+    let mut monitor = if bar.is_some() || s.o.report_every.is_some() || waiting_for_yours {
         common::transport::TruthMonitor::open(s.instance).ok()
     } else {
         None
@@ -964,9 +1072,43 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     // The first status line comes after at most FIRST_STATUS, then one every `report_every`: a
     // soak of a minute or less says how it goes before it ends.
     let mut next_status = s.o.report_every.map(|d| start + d.min(FIRST_STATUS));
+    let mut joined = !waiting_for_yours;
+    let mut next_wait_line = start + WAIT_LINE;
+    if waiting_for_yours {
+        eprintln!(
+            "quadstep fly: started your controller (pid {}); waiting for it to join instance `{}` (the plant waits up \
+             to {:.0} s)",
+            ctrl.pid(),
+            s.instance,
+            CONTROLLER_CMD_STARTUP_MS as f64 / 1e3
+        );
+    }
     loop {
         if let Some(m) = monitor.as_mut() {
             let latest = m.latest();
+            // Your controller may take minutes to start (a build): say what we wait for until
+            // the first tick is on the truth stream.
+            joined |= latest.is_some();
+            if !joined && !ctrl.running() && plant.running() && seen.yours_quit_early.is_none() {
+                // It will never join: stop the plant now rather than after its 600 s wait.
+                let how = ctrl.status.map_or("ended".to_string(), |st| match st.code() {
+                    Some(c) => format!("exit {c}"),
+                    None => "killed by a signal".to_string(),
+                });
+                seen.yours_quit_early = Some(how);
+                plant.signal(libc::SIGTERM);
+            }
+            if !joined && ctrl.running() && Instant::now() >= next_wait_line {
+                next_wait_line += WAIT_LINE;
+                eprintln!(
+                    "quadstep fly: still waiting for your controller (pid {}) to join instance `{}`: {:.0} s so far, \
+                     the plant waits up to {:.0} s",
+                    ctrl.pid(),
+                    s.instance,
+                    start.elapsed().as_secs_f64(),
+                    CONTROLLER_CMD_STARTUP_MS as f64 / 1e3
+                );
+            }
             if let (Some(b), Some(t)) = (&bar, latest) {
                 b.set_position(t.header.tick + 1);
                 b.set_message(format!("misses {}", t.deadline_misses));
@@ -1046,7 +1188,8 @@ fn status_line(start: Instant, latest: Option<common::wire::Truth>, plant: &Proc
 fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl: &mut Proc, seen: Seen) -> RunReport {
     let (p, p_err) = read_result::<PlantResult>(&out.join("plant.json"));
     let (c, c_err) = read_result::<CtrlResult>(&out.join("ctrl.json"));
-    let processes = Processes { plant: plant.report(p.is_none(), p_err), ctrl: ctrl.report(c.is_none(), c_err) };
+    let ctrl_missing = c.is_none() && !ctrl.foreign;
+    let processes = Processes { plant: plant.report(p.is_none(), p_err), ctrl: ctrl.report(ctrl_missing, c_err) };
     let (pw, cw) = (cfg.lockstep.plant_wait.name(), cfg.lockstep.ctrl_wait.name());
     let secs = p.as_ref().map(|p| p.loop_ns as f64 / 1e9);
     let per_s = |x: f64| secs.map(|s| if s > 0.0 { x / s } else { 0.0 });
@@ -1086,6 +1229,7 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
         outputs: None,
         out: out.to_path_buf(),
         interrupted: seen.forwarded,
+        controller_cmd: None,
         status: seen.status,
     }
 }
@@ -1149,12 +1293,22 @@ pub fn summary_text(r: &RunReport) -> String {
 
 /// [`summary_text`] headed by the command that flew it (`fly`, `soak`).
 pub fn summary_text_of(command: &str, r: &RunReport) -> String {
+    let controller = if r.controller_cmd.is_some() { "your controller" } else { r.controller };
     let mut s =
-        format!("quadstep {command}: {} | pace {} | wait {} | instance {}\n", r.controller, r.pace, r.wait, r.instance);
+        format!("quadstep {command}: {controller} | pace {} | wait {} | instance {}\n", r.pace, r.wait, r.instance);
     s.push_str(&flight_line(r));
     s.push_str(&ticks_line(r));
-    if r.ctrl.is_none() {
-        s.push_str(&format!("ctrl: {}, no results (no compute or one-way latencies)\n", r.processes.ctrl.state()));
+    match (&r.ctrl, &r.controller_cmd) {
+        (None, Some(cmd)) => s.push_str(&format!(
+            "controller: your command `{cmd}` (pid {}), {}; it writes no ctrl.json, so compute and one-way latencies \
+             are its own to measure\n",
+            r.processes.ctrl.pid,
+            r.processes.ctrl.state()
+        )),
+        (None, None) => {
+            s.push_str(&format!("ctrl: {}, no results (no compute or one-way latencies)\n", r.processes.ctrl.state()))
+        }
+        _ => {}
     }
     match (r.ticks_per_s, r.realtime_factor) {
         (Some(t), Some(f)) => {
@@ -1216,6 +1370,7 @@ fn exit_words(code: Option<i32>) -> String {
 fn ticks_line(r: &RunReport) -> String {
     let ctrl_end = match &r.ctrl {
         Some(c) => format!("{} ({})", c.ending, exit_words(r.ctrl_exit)),
+        None if r.controller_cmd.is_some() => format!("your command, {}", r.processes.ctrl.state()),
         None => format!("{}, no results", r.processes.ctrl.state()),
     };
     match &r.plant {

@@ -24,6 +24,6 @@ fn main() -> anyhow::Result<()> {
     let instance = std::env::args().nth(1).unwrap_or_else(|| "default".into());
     let run = serve(&ServeOptions::new(&instance), |v, _| Pd(*v))?;
     let r = &run.result;
-    eprintln!("pd: answered {} samples, ending {:?}, compute p50 {} ns", r.answered, r.ending, r.compute.p50);
+    eprintln!("pd: answered {} samples, {}, compute p50 {} ns", r.answered, r.ending, r.compute.p50);
     Ok(())
 }
