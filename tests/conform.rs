@@ -170,7 +170,7 @@ fn fly_starts_your_controller_and_waits_for_it() {
     assert_eq!(o.status.code(), Some(0), "{so}\n{se}");
     let r: serde_json::Value = serde_json::from_str(&so).unwrap();
     assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(400), Some(400)), "{r:#}");
-    assert!(r["controller_cmd"].as_str().unwrap().contains(&*r["instance"].as_str().unwrap()), "{r:#}");
+    assert!(r["controller_cmd"].as_str().unwrap().contains(r["instance"].as_str().unwrap()), "{r:#}");
     let ctrl = &r["processes"]["ctrl"];
     assert_eq!((ctrl["died"].as_bool(), ctrl["result_missing"].as_bool()), (Some(false), Some(false)), "{ctrl}");
     assert!(r["ctrl"].is_null(), "no controller telemetry is made up: {r:#}");
