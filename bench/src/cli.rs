@@ -284,6 +284,7 @@ impl FlyArgs {
             transport: self.transport,
             zenoh_config: self.zenoh_config,
             controller_cmd: self.controller_cmd,
+            events: !self.json,
         }
     }
 }
@@ -645,6 +646,7 @@ fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
         duration: Some(duration),
         out: a.out,
         report_every: Some(std::time::Duration::from_secs_f64(every)),
+        events: !a.json,
         ..Default::default()
     };
     if !a.json {

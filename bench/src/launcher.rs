@@ -61,6 +61,8 @@ pub struct FlyOptions {
     pub zenoh_config: Option<PathBuf>,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
     pub controller_cmd: Option<String>,
+    /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
+    pub events: bool,
 }
 
 impl FlyOptions {
@@ -76,6 +78,7 @@ impl FlyOptions {
             transport: self.transport,
             zenoh_config: self.zenoh_config.clone(),
             controller_cmd: self.controller_cmd.clone(),
+            events: self.events,
         }
     }
 }
@@ -101,6 +104,8 @@ pub struct RunOptions {
     pub zenoh_config: Option<PathBuf>,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
     pub controller_cmd: Option<String>,
+    /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
+    pub events: bool,
 }
 
 /// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
@@ -1050,6 +1055,48 @@ fn start_refused(plant: &Proc, ctrl: &Proc, out: &Path) -> bool {
     refused && !plant.died_by_foreign_signal() && !ctrl.died_by_foreign_signal()
 }
 
+/// What the launcher says as it happens, from the truth stream it watches beside the loop (never
+/// from the tick): failsafe entered and left, and a second with more than 1 % of its ticks missed.
+#[derive(Debug, Default)]
+pub struct Events {
+    failsafe: bool,
+    window: Option<(Instant, u64, u64)>,
+}
+
+impl Events {
+    /// The lines to print for the newest truth message `t`, seen at `now`.
+    pub fn see(&mut self, t: &common::wire::Truth, now: Instant) -> Vec<String> {
+        let mut v = Vec::new();
+        let fs = t.header.flags & common::wire::FLAG_FAILSAFE != 0;
+        if fs != self.failsafe {
+            self.failsafe = fs;
+            v.push(if fs {
+                format!(
+                    "quadstep: tick {}: failsafe entered ({} deadline misses so far): the controller is late or gone",
+                    t.header.tick, t.deadline_misses
+                )
+            } else {
+                format!("quadstep: tick {}: failsafe left, a controller answers again", t.header.tick)
+            });
+        }
+        match self.window {
+            None => self.window = Some((now, t.header.tick, t.deadline_misses)),
+            Some((t0, k0, m0)) if now.duration_since(t0) >= Duration::from_secs(1) => {
+                let (ticks, misses) = (t.header.tick.saturating_sub(k0), t.deadline_misses.saturating_sub(m0));
+                if ticks > 0 && misses * 100 > ticks {
+                    v.push(format!(
+                        "quadstep: tick {}: {misses} of the last {ticks} ticks missed their deadline",
+                        t.header.tick
+                    ));
+                }
+                self.window = Some((now, t.header.tick, t.deadline_misses));
+            }
+            Some(_) => {}
+        }
+        v
+    }
+}
+
 /// How often the launcher says it still waits for your controller to join.
 const WAIT_LINE: Duration = Duration::from_secs(5);
 
@@ -1064,7 +1111,9 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     let bar = progress_bar(s.o.progress, s.ticks);
     // The monitor is a third iceoryx2 node reading the truth stream; it never touches the loop.
     let waiting_for_yours = s.o.controller_cmd.is_some();
-    let mut monitor = if bar.is_some() || s.o.report_every.is_some() || waiting_for_yours {
+    // Events as they happen (failsafe entered and left, bursts of misses) need the truth stream
+    // whenever anyone reads stderr: always but for --json.
+    let mut monitor = if bar.is_some() || s.o.report_every.is_some() || waiting_for_yours || s.o.events {
         common::transport::TruthMonitor::open(s.instance).ok()
     } else {
         None
@@ -1073,6 +1122,7 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     // soak of a minute or less says how it goes before it ends.
     let mut next_status = s.o.report_every.map(|d| start + d.min(FIRST_STATUS));
     let mut joined = !waiting_for_yours;
+    let mut events = Events::default();
     let mut next_wait_line = start + WAIT_LINE;
     if waiting_for_yours {
         eprintln!(
@@ -1089,6 +1139,16 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
             // Your controller may take minutes to start (a build): say what we wait for until
             // the first tick is on the truth stream.
             joined |= latest.is_some();
+            if s.o.events {
+                if let Some(t) = latest {
+                    for line in events.see(&t, Instant::now()) {
+                        match &bar {
+                            Some(b) => b.println(&line),
+                            None => eprintln!("{line}"),
+                        }
+                    }
+                }
+            }
             if !joined && !ctrl.running() && plant.running() && seen.yours_quit_early.is_none() {
                 // It will never join: stop the plant now rather than after its 600 s wait.
                 let how = ctrl.status.map_or("ended".to_string(), |st| match st.code() {
@@ -1298,6 +1358,7 @@ pub fn summary_text_of(command: &str, r: &RunReport) -> String {
         format!("quadstep {command}: {controller} | pace {} | wait {} | instance {}\n", r.pace, r.wait, r.instance);
     s.push_str(&flight_line(r));
     s.push_str(&ticks_line(r));
+    s.push_str(&miss_warning(r));
     match (&r.ctrl, &r.controller_cmd) {
         (None, Some(cmd)) => s.push_str(&format!(
             "controller: your command `{cmd}` (pid {}), {}; it writes no ctrl.json, so compute and one-way latencies \
@@ -1358,6 +1419,39 @@ fn flight_line(r: &RunReport) -> String {
             Some(d) => format!(", DIVERGED ({d}) at tick {}", m.diverged_at_tick.unwrap_or(0)),
             None => String::new(),
         }
+    )
+}
+
+/// A warning when more than 1 % of the ticks missed their deadline, with what the report knows
+/// of why; empty otherwise.
+pub fn miss_warning(r: &RunReport) -> String {
+    let Some(p) = &r.plant else { return String::new() };
+    if p.ticks == 0 || p.deadline_misses * 100 <= p.ticks {
+        return String::new();
+    }
+    let mut why = Vec::new();
+    for (side, g) in [("plant", &r.realtime.plant), ("controller", &r.realtime.ctrl)] {
+        if let Some(g) = g {
+            if !g.sched_fifo {
+                why.push(format!("the {side} ran without SCHED_FIFO"));
+            }
+            if g.core.is_some() && !g.pinned {
+                why.push(format!("the {side} was not pinned"));
+            }
+        }
+    }
+    if p.failsafe_entries > 0 {
+        why.push(format!("failsafe was entered {} time(s): the controller was late or gone", p.failsafe_entries));
+    }
+    if why.is_empty() {
+        why.push("nothing in the set-up explains it: this host's wake-ups (run `quadstep doctor`)".to_string());
+    }
+    format!(
+        "WARNING: {} of {} ticks ({:.1} %) missed their deadline; {}\n",
+        p.deadline_misses,
+        p.ticks,
+        p.deadline_misses as f64 * 100.0 / p.ticks as f64,
+        why.join("; ")
     )
 }
 
@@ -1456,6 +1550,30 @@ fn outputs_lines(o: &RunOutputs) -> String {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn events_say_when_failsafe_is_entered_and_left_and_when_a_second_misses_over_1_percent() {
+        let mut e = Events::default();
+        let t0 = Instant::now();
+        let truth = |tick, flags, misses| {
+            let mut t = common::wire::Truth::default();
+            t.header.tick = tick;
+            t.header.flags = flags;
+            t.deadline_misses = misses;
+            t
+        };
+        assert!(e.see(&truth(0, 0, 0), t0).is_empty());
+        let v = e.see(&truth(500, common::wire::FLAG_FAILSAFE, 20), t0 + Duration::from_millis(500));
+        assert_eq!(v.len(), 1, "{v:?}");
+        assert!(v[0].starts_with("quadstep: tick 500: failsafe entered (20 deadline misses so far)"), "{v:?}");
+        assert!(e.see(&truth(600, common::wire::FLAG_FAILSAFE, 30), t0 + Duration::from_millis(600)).is_empty());
+        // One second after the window opened: 40 of 1000 ticks missed, and failsafe left.
+        let v = e.see(&truth(1000, 0, 40), t0 + Duration::from_millis(1000));
+        assert_eq!(v.len(), 2, "{v:?}");
+        assert!(v[0].contains("failsafe left") && v[1].contains("40 of the last 1000 ticks missed"), "{v:?}");
+        // 10 of 1000 is 1 %: not more than 1 %, no line.
+        assert!(e.see(&truth(2000, 0, 50), t0 + Duration::from_millis(2000)).is_empty());
+    }
+
     use super::*;
 
     /// The config as the launcher once built it: a second load with `sim.duration` as one more `--set`.
@@ -1474,13 +1592,13 @@ mod tests {
 
     #[test]
     fn the_config_is_resolved_once_and_as_a_set_of_the_duration_would_be() {
-        for n in [1, 2, 1500, 2000, 10_001, 86_400_001] {
+        for n in [2, 1500, 2000, 10_001, 86_400_001] {
             let o = FlyOptions { ticks: Some(n), sets: vec!["sim.h=0.0005".into()], ..Default::default() };
             let c = resolve_config(&o).unwrap();
             assert_eq!(c, loaded_twice(&o, |c| (n - 1) as f64 * c.sim.h), "{n}");
             assert_eq!(c.sim.ticks(), n);
         }
-        for d in [0.0, 0.999, 3.0, 1e-3, 86_400.0] {
+        for d in [0.999, 3.0, 1e-3, 86_400.0] {
             let o = FlyOptions { duration: Some(d), pace: Some(Pace::Free), ..Default::default() };
             assert_eq!(resolve_config(&o).unwrap(), loaded_twice(&o, |_| d), "{d}");
         }
@@ -1502,7 +1620,15 @@ mod tests {
         let err = |o: FlyOptions| resolve_config(&o).unwrap_err();
         let e = err(FlyOptions { duration: Some(1e6), ..Default::default() });
         let c = e.downcast_ref::<common::ConfigError>().unwrap().to_string();
-        assert!(c.contains("`sim.duration`") && c.contains("[0, 86400]"), "{c}");
+        assert!(c.contains("`sim.duration`") && c.contains("[0.001, 86400]"), "{c}");
+        // A flight of no step: refused (it would report all-zero metrics as a pass).
+        for o in [
+            FlyOptions { duration: Some(0.0), ..Default::default() },
+            FlyOptions { ticks: Some(1), ..Default::default() },
+        ] {
+            let e = err(o).to_string();
+            assert!(e.contains("one step"), "{e}");
+        }
         let e = err(FlyOptions { duration: Some(f64::NAN), ..Default::default() });
         assert!(e.downcast_ref::<common::ConfigError>().unwrap().to_string().contains("`sim.duration`"));
         // More than 1e9 ticks of h = 1e-5 s.
@@ -1514,7 +1640,7 @@ mod tests {
         assert!(e.to_string().contains("at most 1e9 ticks"), "{e}");
         let e = err(FlyOptions { ticks: Some(0), ..Default::default() });
         assert_eq!(e.downcast_ref::<LaunchError>(), Some(&LaunchError::Ticks(0)));
-        assert_eq!(e.to_string(), "--ticks 0: allowed range is 1 to 1e9");
+        assert_eq!(e.to_string(), "--ticks 0: allowed range is 2 (one step) to 1e9");
         let e = err(FlyOptions { ticks: Some(5), duration: Some(1.0), ..Default::default() });
         assert_eq!(e.downcast_ref::<LaunchError>(), Some(&LaunchError::DurationAndTicks));
         // A bad config is reported before a bad flag, as the file is read first.
