@@ -161,8 +161,12 @@ fn compare_with_three_seeds_prints_the_three_controllers_and_the_paper() {
         assert!(out.join(f).metadata().unwrap().len() > 1000, "{f}");
     }
     for k in ["cpid", "ibc", "aibc"] {
-        for s in 0..3 {
-            assert!(out.join(format!("{k}-seed{s}")).join("report.json").exists());
+        // Folders are named after the seed inside them: 1, 2, 3 (sim.seed = 1).
+        for s in 1..=3 {
+            let dir = out.join(format!("{k}-seed{s}"));
+            assert!(dir.join("report.json").exists(), "{}", dir.display());
+            let cfg = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+            assert_eq!(common::config::Config::from_toml_str(&cfg).unwrap().sim.seed, s);
         }
     }
 }

@@ -107,9 +107,9 @@ enum Cmd {
     },
 }
 
-/// `--seeds` of `test`: N, A..B (B excluded) or A..=B.
+/// `--seeds` of `test`: N (a count, as in `sim`), A..B (B excluded) or A..=B.
 #[derive(Debug, Clone)]
-struct SeedList(Vec<u64>);
+struct SeedList(crate::scenario::Seeds);
 
 fn seed_list(s: &str) -> Result<SeedList, String> {
     crate::scenario::parse_seeds(s).map(SeedList)
@@ -123,7 +123,7 @@ struct TestArgs {
     /// Runs of each scenario per seed (at free pace they must be the same flight bit for bit).
     #[arg(long, default_value_t = 1)]
     repeat: u32,
-    /// Seeds: N, A..B (B excluded) or A..=B (default: each scenario's sim.seed).
+    /// Seeds: N (N seeds from each scenario's sim.seed, as `sim --seeds N`), A..B (B excluded) or A..=B (default: sim.seed alone).
     #[arg(long, value_parser = seed_list)]
     seeds: Option<SeedList>,
     /// Flights at once (free pace; real-time flights run one at a time).

@@ -61,7 +61,8 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
             cfg.lockstep.pace = o.pace;
             cfg.sim.seed = base.sim.seed + s as u64;
             let run = RunOptions {
-                out: Some(o.out.join(format!("{}-seed{}", kind.name(), s))),
+                // Named after the seed it flies (as `sim.seed` inside its config.toml says).
+                out: Some(o.out.join(format!("{}-seed{}", kind.name(), cfg.sim.seed))),
                 timeout_s: o.timeout_s,
                 ..Default::default()
             };

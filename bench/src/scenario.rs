@@ -382,7 +382,7 @@ pub struct TestOptions {
     /// Runs per scenario and seed.
     pub repeat: u32,
     /// Seeds (default: each scenario's own `sim.seed`).
-    pub seeds: Option<Vec<u64>>,
+    pub seeds: Option<Seeds>,
     /// Flights at once (free pace).
     pub jobs: usize,
     /// free: in-process, deterministic; realtime: two processes through the launcher.
@@ -629,8 +629,54 @@ pub fn scenario_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>, ScenarioError> 
     Ok(out)
 }
 
-/// Parses `--seeds`: `N`, `A..B` (B excluded) or `A..=B`; at most 100 000 seeds.
-pub fn parse_seeds(s: &str) -> Result<Vec<u64>, String> {
+/// `--seeds` of `test`: as in `sim` and `compare`, N is a count (N seeds from each scenario's
+/// `sim.seed`); `A..B` and `A..=B` name the seeds themselves.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Seeds {
+    /// N seeds, from each scenario's `sim.seed` on.
+    Count(u64),
+    /// These seeds, for every scenario.
+    List(Vec<u64>),
+}
+
+impl Seeds {
+    /// How many seeds each scenario flies.
+    pub fn len(&self) -> usize {
+        match self {
+            Seeds::Count(n) => *n as usize,
+            Seeds::List(v) => v.len(),
+        }
+    }
+
+    /// Whether there are none (never, once parsed).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The seeds of a scenario whose `sim.seed` is `first`.
+    pub fn of(&self, first: u64) -> Vec<u64> {
+        match self {
+            Seeds::Count(n) => (first..first.saturating_add(*n)).collect(),
+            Seeds::List(v) => v.clone(),
+        }
+    }
+}
+
+/// Parses `--seeds` of `test`: `N` (a count, as `sim --seeds N`), `A..B` (B excluded) or `A..=B`;
+/// 1 to 100 000 seeds.
+pub fn parse_seeds(s: &str) -> Result<Seeds, String> {
+    if !s.contains("..") {
+        let n: u64 = s.trim().parse().map_err(|_| format!("--seeds {s}: `{s}` is not a whole number"))?;
+        if !(1..=100_000).contains(&n) {
+            return Err(format!("--seeds {s}: allowed range is 1 to 100000 seeds"));
+        }
+        return Ok(Seeds::Count(n));
+    }
+    parse_seed_range(s).map(Seeds::List)
+}
+
+/// `A..B` (B excluded) or `A..=B`.
+fn parse_seed_range(s: &str) -> Result<Vec<u64>, String> {
     let num = |t: &str| t.trim().parse::<u64>().map_err(|_| format!("--seeds {s}: `{t}` is not a whole number ≥ 0"));
     let (a, b) = if let Some((a, b)) = s.split_once("..=") {
         (num(a)?, num(b)?.checked_add(1).ok_or_else(|| format!("--seeds {s}: too large"))?)
@@ -767,12 +813,12 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
             .into());
         }
     }
-    let seeds_each = o.seeds.as_ref().map_or(1, Vec::len) as u64;
+    let seeds_each = o.seeds.as_ref().map_or(1, Seeds::len) as u64;
     let total = seeds_each * u64::from(o.repeat) * scenarios.len() as u64;
     arg(total <= 1_000_000, format!("{total} runs (scenarios × seeds × --repeat): at most 1000000 in one command"))?;
     let mut work = Vec::new();
     for (i, s) in scenarios.iter().enumerate() {
-        let seeds = o.seeds.clone().unwrap_or_else(|| vec![s.config.sim.seed]);
+        let seeds = o.seeds.as_ref().map_or_else(|| vec![s.config.sim.seed], |x| x.of(s.config.sim.seed));
         for seed in seeds {
             for r in 0..o.repeat {
                 work.push((i, seed, r));
@@ -831,4 +877,22 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
         std::fs::write(j, report.junit()).with_context(|| format!("writing {}", j.display()))?;
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{parse_seeds, Seeds};
+
+    #[test]
+    fn seeds_mean_what_they_mean_in_sim_a_count_or_a_range() {
+        assert_eq!(parse_seeds("3"), Ok(Seeds::Count(3)));
+        assert_eq!(parse_seeds("3").unwrap().of(1), [1, 2, 3], "N seeds from the scenario's sim.seed");
+        assert_eq!(parse_seeds("2").unwrap().of(7), [7, 8]);
+        assert_eq!(parse_seeds("3..5").unwrap().of(1), [3, 4]);
+        assert_eq!(parse_seeds("3..=5").unwrap().of(1), [3, 4, 5]);
+        for bad in ["0", "x", "5..5", "100001"] {
+            let e = parse_seeds(bad).unwrap_err();
+            assert!(e.starts_with(&format!("--seeds {bad}:")), "{e}");
+        }
+    }
 }
