@@ -299,3 +299,41 @@ fn ls_lists_a_running_plant_and_a_plant_by_hand_writes_its_config_first() {
     let cfg = std::fs::read_to_string(out.join("config.toml")).expect("config.toml in the plant's folder");
     assert!(common::config::Config::from_toml_str(&cfg).is_ok());
 }
+
+/// Every command answers bad arguments with exit 2, as the README's table of exit codes says:
+/// an unknown flag, and a value out of its range or a file that is not there.
+#[test]
+fn every_command_exits_2_on_bad_arguments_as_documented() {
+    let cases: &[&[&str]] = &[
+        &["fly", "--ticks", "1"],
+        &["sim", "--seeds", "0"],
+        &["compare", "--seeds", "0"],
+        &["replay", "/nonexistent-run-folder"],
+        &["soak", "--duration", "0"],
+        &["bench", "--ticks", "0"],
+        &["merge", "/nonexistent-shard-folder"],
+        &["test", "/nonexistent-scenario.toml"],
+        &["conform"],
+        &["doctor", "--duration", "0"],
+        &["config", "--set", "plant.m=-1"],
+        &["ls", "--bogus"],
+        &["no-such-command"],
+    ];
+    for args in cases {
+        let mut c = quadstep!();
+        c.args(*args);
+        let o = run(c, LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(!e.trim().is_empty(), "{args:?} says why");
+    }
+    // And each visible command refuses a flag it does not have.
+    for cmd in
+        ["fly", "sim", "compare", "replay", "soak", "bench", "merge", "test", "conform", "doctor", "config", "ls"]
+    {
+        let mut c = quadstep!();
+        c.args([cmd, "--no-such-flag"]);
+        let o = run(c, LIMIT);
+        assert_eq!(o.status.code(), Some(2), "{cmd} --no-such-flag");
+    }
+}

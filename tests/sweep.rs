@@ -41,7 +41,7 @@ fn merged_shards_and_parallel_jobs_equal_the_single_run_exactly() {
     let mut c = quadstep!();
     c.args(["merge", &dirs[0], &dirs[2]]);
     let o = run(c, LIMIT);
-    assert!(!o.status.success());
+    assert_eq!(o.status.code(), Some(common::run::EXIT_CONFIG as i32), "a bad argument of merge");
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("missing 1/3"), "{e}");
 }

@@ -688,9 +688,21 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     }
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
+            // A shard file that is missing, not a shard, of another sweep, or one too few or many
+            // is a bad argument of `merge` as much as a bad `--shard` is.
             || matches!(
                 c.downcast_ref::<crate::sweep::SweepError>(),
-                Some(crate::sweep::SweepError::Jobs(_) | crate::sweep::SweepError::Shard(_))
+                Some(
+                    crate::sweep::SweepError::Jobs(_)
+                        | crate::sweep::SweepError::Shard(_)
+                        | crate::sweep::SweepError::NotAShard { .. }
+                        | crate::sweep::SweepError::Mismatch { .. }
+                        | crate::sweep::SweepError::Incomplete(_)
+                )
+            )
+            || matches!(
+                c.downcast_ref::<crate::sweep::SweepError>(),
+                Some(crate::sweep::SweepError::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound
             )
             || matches!(c.downcast_ref::<crate::launcher::LaunchError>(), Some(l) if !matches!(l, crate::launcher::LaunchError::Watchdog { .. }))
     };

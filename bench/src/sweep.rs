@@ -36,7 +36,7 @@ pub enum SweepError {
     #[error(transparent)]
     Config(#[from] common::ConfigError),
     /// A shard file cannot be read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The file.
         path: PathBuf,

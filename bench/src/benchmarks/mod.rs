@@ -248,7 +248,11 @@ fn ratio(a: u64, b: u64) -> Option<f64> {
 /// Runs every variant and writes `bench.json` and the `.hgrm` files into the output folder.
 pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     if !(1..=100_000_000).contains(&a.ticks) {
-        bail!("--ticks {}: allowed range is 1 to 100000000", a.ticks);
+        return Err(crate::launcher::ExitError {
+            code: common::run::EXIT_CONFIG,
+            message: format!("--ticks {}: allowed range is 1 to 100000000", a.ticks),
+        }
+        .into());
     }
     let ticks = a.ticks;
     let rt_ticks = ticks.min(REALTIME_TICKS_MAX);
