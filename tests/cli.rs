@@ -337,3 +337,24 @@ fn every_command_exits_2_on_bad_arguments_as_documented() {
         assert_eq!(o.status.code(), Some(2), "{cmd} --no-such-flag");
     }
 }
+
+/// A plant run by hand waits for its controller as long as it is told, saying every 5 s what it
+/// waits for; then it gives up with exit 4 (no peer). A bad value is refused by name.
+#[test]
+fn a_plant_by_hand_waits_as_told_and_says_what_for() {
+    let inst = integration::instance("wait-for");
+    let mut c = quadstep!();
+    c.args(["plant", "--instance", &inst, "--wait-for-controller", "5.5", "--out"])
+        .arg(integration::scratch("wait-for"))
+        .args(integration::gentle());
+    let o = run(c, LIMIT);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(common::run::EXIT_STARTUP as i32), "{e}");
+    assert!(e.contains(&format!("still waiting for a controller on instance `{inst}`")), "{e}");
+    assert!(e.contains("gives up after 6 s"), "{e}");
+    let mut c = quadstep!();
+    c.args(["plant", "--instance", &inst, "--wait-for-controller", "soon"]);
+    let o = run(c, LIMIT);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--wait-for-controller"));
+}

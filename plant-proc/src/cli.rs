@@ -26,6 +26,10 @@ pub struct PlantArgs {
     /// Folder for plant.json, trace.csv and config.toml (default: runs/<UTC time>-plant-<instance>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// How long to wait for a controller at start-up: seconds, or `forever` (until Ctrl-C); a line
+    /// every 5 s says what is waited for (default: lockstep.startup_timeout_ms, 10 s).
+    #[arg(long, value_name = "S|forever", value_parser = parse_wait)]
+    pub wait_for_controller: Option<WaitFor>,
     /// Protocol version to announce (for tests of the refusal; default: this build's).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
@@ -41,6 +45,20 @@ pub struct PlantArgs {
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
+/// `--wait-for-controller`: a duration (`forever` is a hundred years).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WaitFor(pub std::time::Duration);
+
+fn parse_wait(s: &str) -> Result<WaitFor, String> {
+    if s == "forever" {
+        return Ok(WaitFor(std::time::Duration::from_secs(100 * 365 * 86_400)));
+    }
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 1e9 => Ok(WaitFor(std::time::Duration::from_secs_f64(v))),
+        _ => Err(format!("`{s}`: give seconds (more than 0, at most 1e9) or `forever`")),
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum PlantProcError {
     /// The config is refused.
@@ -110,6 +128,7 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
         version: args.protocol_version,
         progress: !args.quiet,
         transport,
+        wait_for_controller: args.wait_for_controller.map(|w| w.0),
     };
     let r = run(&cfg, &opts, granted)?;
     write_outputs(&out, &r).map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;

@@ -34,7 +34,13 @@ pub struct PlantOptions {
     /// Say on stderr what is waited for and, on a terminal, show progress (a process run by
     /// hand; the launcher's roles are quiet).
     pub progress: bool,
+    /// How long to wait for the controller at start-up (`--wait-for-controller`); `None`: the
+    /// config's `lockstep.startup_timeout_ms`.
+    pub wait_for_controller: Option<Duration>,
 }
+
+/// How often a plant run by hand says it still waits for its controller.
+const WAIT_LINE: Duration = Duration::from_secs(5);
 
 /// Why the plant could not start (a run that started always ends with its results).
 #[derive(Debug, thiserror::Error)]
@@ -191,8 +197,29 @@ impl Vehicle for RecordedVehicle {
 
 /// Runs the plant for the config's ticks on `opts.instance` (iceoryx2).
 pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> Result<PlantRun, PlantError> {
-    let stop = || common::signals::received().is_some();
-    let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
+    let startup = opts.wait_for_controller.unwrap_or(Duration::from_millis(cfg.lockstep.startup_timeout_ms));
+    // Asked on every poll of the start-up wait (never on the tick): also says, every few seconds,
+    // what the plant still waits for.
+    let started = std::time::Instant::now();
+    let next_line = std::cell::Cell::new(started + WAIT_LINE);
+    let stop = || {
+        if opts.progress && std::time::Instant::now() >= next_line.get() {
+            next_line.set(next_line.get() + WAIT_LINE);
+            eprintln!(
+                "plant-proc: still waiting for a controller on instance `{}` ({:.0} s; start one with `ctrl-proc \
+                 --instance {}`{})",
+                opts.instance,
+                started.elapsed().as_secs_f64(),
+                opts.instance,
+                if startup > Duration::from_secs(86_400 * 365) {
+                    ", or stop with Ctrl-C".to_string()
+                } else {
+                    format!(", or it gives up after {:.0} s", startup.as_secs_f64())
+                }
+            );
+        }
+        common::signals::received().is_some()
+    };
     if opts.progress {
         eprintln!(
             "plant-proc: waiting for a controller on instance `{}` over {} (plant role, protocol v{}, {} pace, {} ticks)",
