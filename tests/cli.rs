@@ -241,6 +241,9 @@ fn what_a_person_reads_has_no_debug_format() {
         let o = run(c, LIMIT);
         let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
         assert!(!text.trim().is_empty(), "{args:?} said nothing");
+        if args[0] == "fly" && args.len() > 3 {
+            assert!(text.contains("a controller joined (pid "), "the event as it happened: {text}");
+        }
         for bad in ["Some(", "None", " { ", "::", "Error", "struct "] {
             assert!(!text.contains(bad), "{args:?}: debug format `{bad}` in:\n{text}");
         }

@@ -1061,9 +1061,23 @@ fn start_refused(plant: &Proc, ctrl: &Proc, out: &Path) -> bool {
 pub struct Events {
     failsafe: bool,
     window: Option<(Instant, u64, u64)>,
+    controller: Option<u32>,
 }
 
 impl Events {
+    /// The lines for a controller's greeting (its pid), seen at `tick`: joined, or replaced.
+    pub fn greeted(&mut self, pid: Option<u32>, tick: u64) -> Vec<String> {
+        let Some(pid) = pid else { return Vec::new() };
+        let line = match self.controller.replace(pid) {
+            None => format!("quadstep: tick {tick}: a controller joined (pid {pid})"),
+            Some(old) if old != pid => {
+                format!("quadstep: tick {tick}: a new controller (pid {pid}) replaced the one of pid {old}")
+            }
+            Some(_) => return Vec::new(),
+        };
+        vec![line]
+    }
+
     /// The lines to print for the newest truth message `t`, seen at `now`.
     pub fn see(&mut self, t: &common::wire::Truth, now: Instant) -> Vec<String> {
         let mut v = Vec::new();
@@ -1123,6 +1137,11 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     let mut next_status = s.o.report_every.map(|d| start + d.min(FIRST_STATUS));
     let mut joined = !waiting_for_yours;
     let mut events = Events::default();
+    let mut greetings = if s.o.events && s.o.transport == common::transport::TransportKind::Iceoryx2 {
+        common::transport::GreetingMonitor::open(s.instance, common::transport::Role::Ctrl).ok()
+    } else {
+        None
+    };
     let mut next_wait_line = start + WAIT_LINE;
     if waiting_for_yours {
         eprintln!(
@@ -1140,8 +1159,13 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
             // the first tick is on the truth stream.
             joined |= latest.is_some();
             if s.o.events {
+                let hello = greetings.as_mut().and_then(|g| g.next());
+                let mut lines = events.greeted(hello.map(|h| h.pid), latest.map_or(0, |t| t.header.tick));
                 if let Some(t) = latest {
-                    for line in events.see(&t, Instant::now()) {
+                    lines.extend(events.see(&t, Instant::now()));
+                }
+                {
+                    for line in lines {
                         match &bar {
                             Some(b) => b.println(&line),
                             None => eprintln!("{line}"),
@@ -1570,6 +1594,13 @@ mod tests {
         let v = e.see(&truth(1000, 0, 40), t0 + Duration::from_millis(1000));
         assert_eq!(v.len(), 2, "{v:?}");
         assert!(v[0].contains("failsafe left") && v[1].contains("40 of the last 1000 ticks missed"), "{v:?}");
+        assert_eq!(e.greeted(Some(41), 0), ["quadstep: tick 0: a controller joined (pid 41)"]);
+        assert!(e.greeted(Some(41), 5).is_empty(), "the same greeting again says nothing");
+        assert!(e.greeted(None, 6).is_empty());
+        assert_eq!(
+            e.greeted(Some(52), 900),
+            ["quadstep: tick 900: a new controller (pid 52) replaced the one of pid 41"]
+        );
         // 10 of 1000 is 1 %: not more than 1 %, no line.
         assert!(e.see(&truth(2000, 0, 50), t0 + Duration::from_millis(2000)).is_empty());
     }

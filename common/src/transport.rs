@@ -1095,6 +1095,36 @@ impl TruthMonitor {
     }
 }
 
+/// The greetings of one role on an instance, watched from a node of its own (tools: the
+/// launcher's events). Each controller that joins greets once; a new pid is a successor.
+pub struct GreetingMonitor {
+    _node: Node<Ipc>,
+    sub: Subscriber<Ipc, Hello, ()>,
+    name: String,
+}
+
+impl GreetingMonitor {
+    /// Subscribes to the greetings of `role` on `instance` (the newest one is in its history).
+    pub fn open(instance: &str, role: Role) -> Result<Self, TransportError> {
+        let node = create_named_node(&format!("quadstep-greetings-{}-{instance}", std::process::id()), instance)?;
+        let n = ServiceNames::new(instance);
+        let name = match role {
+            Role::Plant => n.hello_plant,
+            Role::Ctrl => n.hello_ctrl,
+        };
+        let sub = pubsub::<Hello>(&node, &name, PubSubQos::with_history(1))?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| iox("create subscriber", &name)(e))?;
+        Ok(Self { _node: node, sub, name })
+    }
+
+    /// The next greeting not seen yet, if any.
+    pub fn next(&mut self) -> Option<Hello> {
+        receive_greeting(&self.sub, &self.name).ok().flatten()
+    }
+}
+
 /// Waits until the process of `role` on `instance` has greeted (its `Hello` is in the greeting's
 /// history), from a node of our own; returns the greeting. For tools and tests that must know a
 /// side is up before they act, instead of sleeping.
