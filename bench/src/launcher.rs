@@ -1159,7 +1159,7 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
             // the first tick is on the truth stream.
             joined |= latest.is_some();
             if s.o.events {
-                let hello = greetings.as_mut().and_then(|g| g.next());
+                let hello = greetings.as_mut().and_then(|g| g.next_greeting());
                 let mut lines = events.greeted(hello.map(|h| h.pid), latest.map_or(0, |t| t.header.tick));
                 if let Some(t) = latest {
                     lines.extend(events.see(&t, Instant::now()));

@@ -1120,7 +1120,7 @@ impl GreetingMonitor {
     }
 
     /// The next greeting not seen yet, if any.
-    pub fn next(&mut self) -> Option<Hello> {
+    pub fn next_greeting(&mut self) -> Option<Hello> {
         receive_greeting(&self.sub, &self.name).ok().flatten()
     }
 }
