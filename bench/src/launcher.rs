@@ -1069,9 +1069,9 @@ impl Events {
     pub fn greeted(&mut self, pid: Option<u32>, tick: u64) -> Vec<String> {
         let Some(pid) = pid else { return Vec::new() };
         let line = match self.controller.replace(pid) {
-            None => format!("quadstep: tick {tick}: a controller joined (pid {pid})"),
+            None => format!("event: tick {tick}: a controller joined (pid {pid})"),
             Some(old) if old != pid => {
-                format!("quadstep: tick {tick}: a new controller (pid {pid}) replaced the one of pid {old}")
+                format!("event: tick {tick}: a new controller (pid {pid}) replaced the one of pid {old}")
             }
             Some(_) => return Vec::new(),
         };
@@ -1086,11 +1086,11 @@ impl Events {
             self.failsafe = fs;
             v.push(if fs {
                 format!(
-                    "quadstep: tick {}: failsafe entered ({} deadline misses so far): the controller is late or gone",
+                    "event: tick {}: failsafe entered ({} deadline misses so far): the controller is late or gone",
                     t.header.tick, t.deadline_misses
                 )
             } else {
-                format!("quadstep: tick {}: failsafe left, a controller answers again", t.header.tick)
+                format!("event: tick {}: failsafe left, a controller answers again", t.header.tick)
             });
         }
         match self.window {
@@ -1099,7 +1099,7 @@ impl Events {
                 let (ticks, misses) = (t.header.tick.saturating_sub(k0), t.deadline_misses.saturating_sub(m0));
                 if ticks > 0 && misses * 100 > ticks {
                     v.push(format!(
-                        "quadstep: tick {}: {misses} of the last {ticks} ticks missed their deadline",
+                        "event: tick {}: {misses} of the last {ticks} ticks missed their deadline",
                         t.header.tick
                     ));
                 }
@@ -1588,19 +1588,16 @@ mod tests {
         assert!(e.see(&truth(0, 0, 0), t0).is_empty());
         let v = e.see(&truth(500, common::wire::FLAG_FAILSAFE, 20), t0 + Duration::from_millis(500));
         assert_eq!(v.len(), 1, "{v:?}");
-        assert!(v[0].starts_with("quadstep: tick 500: failsafe entered (20 deadline misses so far)"), "{v:?}");
+        assert!(v[0].starts_with("event: tick 500: failsafe entered (20 deadline misses so far)"), "{v:?}");
         assert!(e.see(&truth(600, common::wire::FLAG_FAILSAFE, 30), t0 + Duration::from_millis(600)).is_empty());
         // One second after the window opened: 40 of 1000 ticks missed, and failsafe left.
         let v = e.see(&truth(1000, 0, 40), t0 + Duration::from_millis(1000));
         assert_eq!(v.len(), 2, "{v:?}");
         assert!(v[0].contains("failsafe left") && v[1].contains("40 of the last 1000 ticks missed"), "{v:?}");
-        assert_eq!(e.greeted(Some(41), 0), ["quadstep: tick 0: a controller joined (pid 41)"]);
+        assert_eq!(e.greeted(Some(41), 0), ["event: tick 0: a controller joined (pid 41)"]);
         assert!(e.greeted(Some(41), 5).is_empty(), "the same greeting again says nothing");
         assert!(e.greeted(None, 6).is_empty());
-        assert_eq!(
-            e.greeted(Some(52), 900),
-            ["quadstep: tick 900: a new controller (pid 52) replaced the one of pid 41"]
-        );
+        assert_eq!(e.greeted(Some(52), 900), ["event: tick 900: a new controller (pid 52) replaced the one of pid 41"]);
         // 10 of 1000 is 1 %: not more than 1 %, no line.
         assert!(e.see(&truth(2000, 0, 50), t0 + Duration::from_millis(2000)).is_empty());
     }
