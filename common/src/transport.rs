@@ -1106,7 +1106,13 @@ pub struct GreetingMonitor {
 impl GreetingMonitor {
     /// Subscribes to the greetings of `role` on `instance` (the newest one is in its history).
     pub fn open(instance: &str, role: Role) -> Result<Self, TransportError> {
-        let node = create_named_node(&format!("quadstep-greetings-{}-{instance}", std::process::id()), instance)?;
+        Self::open_in(&Domain::of_this_user(), instance, role)
+    }
+
+    /// [`GreetingMonitor::open`] in `domain`.
+    pub fn open_in(domain: &Domain, instance: &str, role: Role) -> Result<Self, TransportError> {
+        let node =
+            create_named_node_in(domain, &format!("quadstep-watch-{}-{instance}", std::process::id()), instance)?;
         let n = ServiceNames::new(instance);
         let name = match role {
             Role::Plant => n.hello_plant,
@@ -1139,18 +1145,9 @@ pub fn wait_for_greeting_in(
     role: Role,
     timeout: Duration,
 ) -> Result<Hello, TransportError> {
-    let node = create_named_node_in(domain, &format!("quadstep-watch-{}-{instance}", std::process::id()), instance)?;
-    let n = ServiceNames::new(instance);
-    let name = match role {
-        Role::Plant => n.hello_plant,
-        Role::Ctrl => n.hello_ctrl,
-    };
-    let sub = pubsub::<Hello>(&node, &name, PubSubQos::with_history(1))?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| iox("create subscriber", &name)(e))?;
+    let m = GreetingMonitor::open_in(domain, instance, role)?;
     let deadline = std::time::Instant::now() + timeout;
-    poll_until(deadline, &|| false, || receive_greeting(&sub, &name))?.ok_or(TransportError::PeerTimeout {
+    poll_until(deadline, &|| false, || receive_greeting(&m.sub, &m.name))?.ok_or(TransportError::PeerTimeout {
         peer: role.name(),
         instance: instance.to_string(),
         timeout_ms: timeout.as_millis() as u64,
