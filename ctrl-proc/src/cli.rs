@@ -99,10 +99,10 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("ctrl-{}", args.instance)));
-    // Before the loop: a run folder holds its config whatever dies later (replayable by hand too).
-    common::run::write_config_once(&out, &cfg).map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
     let transport = args.transport.choice(common::transport::Role::Ctrl)?;
+    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("ctrl-{}", args.instance)));
+    // Arguments known good, before the loop: the folder holds its config whatever dies later.
+    common::run::write_config_once(&out, &cfg).map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
     let opts = CtrlOptions {
         instance: args.instance.clone(),

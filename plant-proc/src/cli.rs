@@ -114,12 +114,12 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("plant-{}", args.instance)));
-    // Before the loop: a run folder holds its config whatever dies later (replayable by hand too).
-    common::run::write_config_once(&out, &cfg)
-        .map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
     let transport = args.transport.choice(common::transport::Role::Plant)?;
     common::transport::check_faults(&cfg, &transport)?;
+    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("plant-{}", args.instance)));
+    // Arguments known good, before the loop: the folder holds its config whatever dies later.
+    common::run::write_config_once(&out, &cfg)
+        .map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("plant-proc", &args.instance, &cfg)?;
     let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
