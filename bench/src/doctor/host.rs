@@ -629,11 +629,7 @@ fn cgroup(root: &Root) -> Cgroup {
     });
     let v2 = |f: &str| v2_dir.as_ref().and_then(|d| root.read(&format!("{d}/{f}")));
     // v1: "N:cpu,cpuacct:/path".
-    let v1_cpu_path = text.lines().find_map(|l| {
-        let mut it = l.splitn(3, ':');
-        let (_, ctrls, path) = (it.next()?, it.next()?, it.next()?);
-        ctrls.split(',').any(|c| c == "cpu").then(|| path.to_string())
-    });
+    let v1_cpu_path = v1_group(&text, "cpu");
     let v1 = |path: Option<&String>, bases: &[&str], file: &str| -> Option<String> {
         let p = path?;
         bases.iter().find_map(|base| root.read(&format!("{base}/{}/{file}", p.trim_start_matches('/'))))
@@ -648,11 +644,7 @@ fn cgroup(root: &Root) -> Cgroup {
         (Some(q), Some(p)) if q > 0 => Some(format!("{q} {p}")),
         _ => None,
     };
-    let v1_memory_path = text.lines().find_map(|l| {
-        let mut it = l.splitn(3, ':');
-        let (_, ctrls, path) = (it.next()?, it.next()?, it.next()?);
-        ctrls.split(',').any(|c| c == "memory").then(|| path.to_string())
-    });
+    let v1_memory_path = v1_group(&text, "memory");
     // v1 writes "no limit" as the largest page-aligned number.
     let v1_memory_max = v1(v1_memory_path.as_ref(), &["sys/fs/cgroup/memory"], "memory.limit_in_bytes")
         .filter(|s| s.parse::<u64>().is_ok_and(|b| b < 1 << 60));
@@ -664,6 +656,15 @@ fn cgroup(root: &Root) -> Cgroup {
         v1_rt_runtime_us,
         v1_cpu_path,
     }
+}
+
+/// The cgroup v1 group of `controller` in `/proc/self/cgroup` ("N:cpu,cpuacct:/path" → "/path").
+fn v1_group(cgroups: &str, controller: &str) -> Option<String> {
+    cgroups.lines().find_map(|l| {
+        let mut it = l.splitn(3, ':');
+        let (_, ctrls, path) = (it.next()?, it.next()?, it.next()?);
+        ctrls.split(',').any(|c| c == controller).then(|| path.to_string())
+    })
 }
 
 /// Per-core busy time from two `/proc/stat` snapshots: the share of each core's time that was
