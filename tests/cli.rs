@@ -270,6 +270,33 @@ fn config_prints_what_a_run_would_use_and_the_defaults_read_back() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("did you mean `duration`?"));
 }
 
+/// `plant-proc` run by hand waits for its controller until it is interrupted, and says so; the
+/// interrupt ends it with exit 5 (a signal), its run folder holding its config.
+#[test]
+fn plant_proc_by_hand_waits_until_interrupted() {
+    let inst = integration::instance("by-hand");
+    let out = integration::scratch("by-hand").join("plant");
+    let plant = std::process::Command::new(env!("CARGO_BIN_EXE_plant-proc-under-test"))
+        .args(["--instance", &inst, "--out"])
+        .arg(&out)
+        .args(integration::gentle())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let hello = common::transport::wait_for_greeting(&inst, common::transport::Role::Plant, LIMIT);
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(plant.id() as libc::pid_t, libc::SIGINT) };
+    let o = integration::wait_with_watchdog(plant, LIMIT);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(hello.is_ok(), "the plant greeted: {e}");
+    assert!(e.contains(&format!("waiting for a controller on instance `{inst}`")), "{e}");
+    assert!(e.contains("until interrupted (Ctrl-C)"), "{e}");
+    assert!(!e.contains("gives up"), "{e}");
+    assert_eq!(o.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{e}");
+    assert!(out.join("config.toml").is_file(), "the folder holds its config");
+}
+
 /// `quadstep ls` finds a plant run by hand, with its pid, before any controller joined; the
 /// plant's run folder holds its config before the run ends.
 #[test]

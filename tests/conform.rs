@@ -219,3 +219,67 @@ fn fly_starts_a_python_controller() {
     let r: serde_json::Value = serde_json::from_str(&so).unwrap();
     assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(300), Some(300)), "{r:#}");
 }
+
+/// `quadstep compare --controller-cmd`: your controller is flown after quadstep's three, its row
+/// `yours` (no paper value beside it, no compute time: it writes no telemetry we trust) built from
+/// what the plant measured, its run folder named as theirs.
+#[test]
+fn compare_flies_your_controller_beside_the_three() {
+    let pd = built_example();
+    let _g = serial();
+    let out = scratch("compare-yours");
+    let mut c = quadstep!();
+    c.args(["compare", "--pace", "free", "--quiet", "--out"])
+        .arg(&out)
+        .args(["--set", "sim.duration=0.3"])
+        .args(gentle())
+        .arg("--controller-cmd")
+        .arg(format!("exec '{}' {{instance}}", pd.display()));
+    let o = integration::run(c, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}");
+    let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+    let rows: Vec<&str> = md.lines().skip(2).collect();
+    let names: Vec<&str> = rows.iter().map(|l| l.split('|').nth(1).unwrap().trim()).collect();
+    assert_eq!(names, ["cpid", "ibc", "aibc", "yours"], "{md}");
+    let yours: Vec<&str> = rows[3].split('|').map(str::trim).collect();
+    assert_eq!((yours[2], yours[3], yours[10]), ("-", "-", "-"), "no paper values, no compute: {md}");
+    let table_row = so.lines().find(|l| l.starts_with("yours")).unwrap_or_else(|| panic!("{so}"));
+    assert!(table_row.contains(" - "), "{table_row}");
+    let r = integration::json(&out.join("yours-seed1/report.json"));
+    assert_eq!(r["ticks"], 301, "{r:#}");
+    assert!(r["controller_cmd"].as_str().unwrap().contains(pd.to_str().unwrap()), "{r:#}");
+    assert!(r["ctrl"].is_null(), "{r:#}");
+}
+
+/// `quadstep test --controller-cmd`: every scenario flies your controller, as two processes even
+/// at free pace, and is judged on the plant's record.
+#[test]
+fn test_flies_your_controller_through_the_scenarios() {
+    let pd = built_example();
+    let _g = serial();
+    let dir = scratch("test-yours");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("hover_yours.toml");
+    std::fs::write(&file, "name = \"hover_yours\"\n[config.sim]\nduration = 0.5\n[criteria]\nrmse_z_max = 1.0\n")
+        .unwrap();
+    let out = dir.join("out");
+    let mut c = quadstep!();
+    c.arg("test").arg(&file).args(["--json", "--out"]).arg(&out).args(gentle());
+    c.arg("--controller-cmd").arg(format!("exec '{}' {{instance}}", pd.display()));
+    let o = integration::run(c, LIMIT);
+    let (so, se) = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{so}\n{se}");
+    let v: serde_json::Value = serde_json::from_str(&so).unwrap();
+    let run = &v["runs"][0];
+    assert_eq!(run["ticks"], 501, "{run:#}");
+    let folder = PathBuf::from(run["dir"].as_str().unwrap());
+    let r = integration::json(&folder.join("report.json"));
+    assert!(r["controller_cmd"].as_str().unwrap().contains(pd.to_str().unwrap()), "flown through the launcher: {r:#}");
+    assert!(se.contains("pd: answered 501 samples"), "{se}");
+    let mut c = quadstep!();
+    c.arg("test").arg(&file).args(["--jobs", "2", "--controller-cmd", "true"]);
+    let o = integration::run(c, LIMIT);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o).1);
+    assert!(text(&o).1.contains("--jobs 2: your controller's runs fly one at a time"), "{}", text(&o).1);
+}

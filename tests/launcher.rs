@@ -150,6 +150,9 @@ fn fly_with_its_controller_killed_writes_the_report_the_trace_and_the_plants_out
     assert_eq!(o.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
     assert_dead_controller_report(&out, 4001);
     assert!(so.contains("ctrl: DIED (SIGKILL), no results"), "{so}");
+    // Said as it happened: the controller's greeting, then its loss (by its pid).
+    assert!(se.contains(&format!("a controller joined (pid {ctrl})")), "{se}");
+    assert!(se.contains(&format!("the controller (pid {ctrl}) is gone")), "{se}");
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     assert_eq!(trace.lines().count(), 4001 + 1, "one row per tick, after the header");
     let counts = mcap_counts(&out.join("trace.mcap"));

@@ -129,9 +129,14 @@ struct TestArgs {
     /// Flights at once (free pace; real-time flights run one at a time).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
-    /// free: in-process, deterministic; realtime: plant and controller as two processes.
+    /// free (the default for commands that fly many flights): in-process, deterministic;
+    /// realtime: plant and controller as two processes.
     #[arg(long, value_enum, default_value_t = Pace::Free)]
     pace: Pace,
+    /// Your controller instead of each scenario's: a shell command, as for `fly --controller-cmd`
+    /// (every run then flies as two processes, at either pace).
+    #[arg(long, value_name = "CMD")]
+    controller_cmd: Option<String>,
     /// Real-time pace: run the loop SPEED times faster (0.5: half speed); every deadline scaled.
     #[arg(long)]
     speed: Option<f64>,
@@ -160,6 +165,7 @@ fn test_cmd(a: TestArgs) -> Result<ExitCode> {
         sets: a.sets,
         out: a.out.unwrap_or_else(|| crate::launcher::stamped_dir("test")),
         junit: a.junit,
+        controller_cmd: a.controller_cmd,
     };
     let r = crate::scenario::run_tests(&o)?;
     if a.json {
@@ -293,7 +299,8 @@ impl FlyArgs {
 struct CompareArgs {
     #[command(flatten)]
     cfg: ConfigArgs,
-    /// Pace of every flight.
+    /// Pace of every flight: free (the default for commands that fly many flights: deterministic,
+    /// done in seconds) or realtime (the deadlines a companion computer meets).
     #[arg(long, value_enum, default_value_t = Pace::Free)]
     pace: Pace,
     /// Seeds per controller.
@@ -305,6 +312,9 @@ struct CompareArgs {
     /// No progress output.
     #[arg(long)]
     quiet: bool,
+    /// Your controller too, as the row `yours`: a shell command, as for `fly --controller-cmd`.
+    #[arg(long, value_name = "CMD")]
+    controller_cmd: Option<String>,
 }
 
 #[derive(Args)]
@@ -605,10 +615,11 @@ fn compare_cmd(a: CompareArgs) -> Result<ExitCode> {
     let o = crate::compare::CompareOptions {
         config: a.cfg.config,
         sets: a.cfg.sets,
-        pace: a.pace,
+        pace: Some(a.pace),
         seeds: a.seeds,
         out: out.clone(),
         timeout_s: None,
+        controller_cmd: a.controller_cmd,
     };
     use std::io::IsTerminal;
     let show = !a.quiet && std::io::stderr().is_terminal();

@@ -9,7 +9,7 @@ use common::config::{ControllerKind, Pace};
 use common::record::PlantRecord;
 use plotters::style::RGBColor;
 
-use crate::launcher::{fly_config, FlyOptions, FlyReport, RunOptions};
+use crate::launcher::{fly_config, launch_config, ExitError, FlyOptions, RunOptions};
 use crate::outputs::{render, LinePlot, Series};
 use crate::report::{table3_text, SeedSummary};
 
@@ -20,22 +20,38 @@ pub struct CompareOptions {
     pub config: Option<PathBuf>,
     /// Overrides.
     pub sets: Vec<String>,
-    /// Pace of every flight.
-    pub pace: Pace,
+    /// Pace of every flight (`None`: the config's `lockstep.pace`).
+    pub pace: Option<Pace>,
     /// Seeds per controller.
     pub seeds: u32,
     /// Output folder.
     pub out: PathBuf,
     /// Watchdog per flight (s).
     pub timeout_s: Option<f64>,
+    /// Your controller (`--controller-cmd`), flown after quadstep's three as the row `yours`.
+    pub controller_cmd: Option<String>,
+}
+
+/// The first seed's flight of one controller: what the latency table and Figure 10 show.
+pub struct FirstFlight {
+    /// The row's name: a controller's, or `yours`.
+    pub controller: &'static str,
+    /// Its run folder.
+    pub out: PathBuf,
+    /// Controller compute time; none for your controller (it writes no telemetry we trust).
+    pub compute: Option<common::rt::Percentiles>,
+    /// Round trip as the plant measured it.
+    pub round_trip: common::rt::Percentiles,
+    /// Deadline misses as the plant counted them.
+    pub deadline_misses: u64,
 }
 
 /// The result of a comparison.
 pub struct Comparison {
     /// One summary per controller.
     pub rows: Vec<SeedSummary>,
-    /// First-seed report per controller (latencies).
-    pub first: Vec<FlyReport>,
+    /// First-seed flight per controller (latencies).
+    pub first: Vec<FirstFlight>,
     /// The text printed.
     pub text: String,
 }
@@ -52,39 +68,100 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
         ..Default::default()
     })?;
     let h = base.sim.h;
-    for kind in ControllerKind::ALL {
+    // quadstep's three in Table 3 order, then yours.
+    let mut entries: Vec<Option<ControllerKind>> = ControllerKind::ALL.into_iter().map(Some).collect();
+    if o.controller_cmd.is_some() {
+        entries.push(None);
+    }
+    for kind in entries {
+        let name = kind.map_or("yours", |k| k.name());
         let mut metrics = Vec::new();
         for s in 0..o.seeds {
-            progress(&format!("{} seed {}/{}", kind.name(), s + 1, o.seeds));
+            progress(&format!("{name} seed {}/{}", s + 1, o.seeds));
             let mut cfg = base.clone();
-            cfg.controller.kind = kind;
-            cfg.lockstep.pace = o.pace;
+            if let Some(k) = kind {
+                cfg.controller.kind = k;
+            }
+            cfg.lockstep.pace = o.pace.unwrap_or(base.lockstep.pace);
             cfg.sim.seed = base.sim.seed + s as u64;
             let run = RunOptions {
                 // Named after the seed it flies (as `sim.seed` inside its config.toml says).
-                out: Some(o.out.join(format!("{}-seed{}", kind.name(), cfg.sim.seed))),
+                out: Some(o.out.join(format!("{name}-seed{}", cfg.sim.seed))),
                 timeout_s: o.timeout_s,
+                controller_cmd: if kind.is_none() { o.controller_cmd.clone() } else { None },
                 ..Default::default()
             };
-            let r = fly_config(&cfg, &run)?;
-            metrics.push(r.plant.metrics);
+            let f = match kind {
+                Some(_) => {
+                    let r = fly_config(&cfg, &run)?;
+                    let f = FirstFlight {
+                        controller: name,
+                        out: r.out.clone(),
+                        compute: Some(r.latency_ns.compute),
+                        round_trip: r.latency_ns.round_trip,
+                        deadline_misses: r.deadline_misses,
+                    };
+                    (r.plant.metrics, f)
+                }
+                None => {
+                    // Your controller writes no ctrl.json: the plant's result is the whole record.
+                    let r = launch_config(&cfg, &run)?;
+                    let code = r.exit_code();
+                    let Some(p) = r.plant else {
+                        return Err(ExitError {
+                            code: code.max(common::run::EXIT_OTHER),
+                            message: format!(
+                                "your controller's flight in {}: the plant left no results ({})",
+                                r.out.display(),
+                                r.processes.plant.state()
+                            ),
+                        }
+                        .into());
+                    };
+                    if code != 0 {
+                        return Err(ExitError {
+                            code,
+                            message: format!(
+                                "your controller's flight in {} ended with exit {code}: plant {}, your command {}",
+                                r.out.display(),
+                                r.processes.plant.state(),
+                                r.processes.ctrl.state()
+                            ),
+                        }
+                        .into());
+                    }
+                    let f = FirstFlight {
+                        controller: name,
+                        out: r.out.clone(),
+                        compute: None,
+                        round_trip: p.round_trip,
+                        deadline_misses: p.deadline_misses,
+                    };
+                    (p.metrics, f)
+                }
+            };
+            metrics.push(f.0);
             if s == 0 {
-                first.push(r);
+                first.push(f.1);
             }
         }
-        rows.push(SeedSummary::new(kind, &metrics));
+        rows.push(match kind {
+            Some(k) => SeedSummary::new(k, &metrics),
+            None => SeedSummary::yours(&metrics),
+        });
     }
     let mut text = table3_text(&rows, h);
     text.push_str("\nlatency per controller (first seed) [µs]   compute p50/p99    round trip p50/p99   misses\n");
     for r in &first {
-        let l = &r.latency_ns;
+        let compute = match &r.compute {
+            Some(c) => format!("{:>34.2}/{:<8.2}", c.p50 as f64 / 1e3, c.p99 as f64 / 1e3),
+            None => format!("{:>34}/{:<8}", "-", "-"),
+        };
         text.push_str(&format!(
-            "  {:<6} {:>34.2}/{:<8.2} {:>10.2}/{:<8.2} {:>8}\n",
+            "  {:<6} {compute} {:>10.2}/{:<8.2} {:>8}\n",
             r.controller,
-            l.compute.p50 as f64 / 1e3,
-            l.compute.p99 as f64 / 1e3,
-            l.round_trip.p50 as f64 / 1e3,
-            l.round_trip.p99 as f64 / 1e3,
+            r.round_trip.p50 as f64 / 1e3,
+            r.round_trip.p99 as f64 / 1e3,
             r.deadline_misses
         ));
     }
@@ -93,17 +170,20 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
     Ok(Comparison { rows, first, text })
 }
 
-fn markdown(rows: &[SeedSummary], first: &[FlyReport]) -> String {
+fn markdown(rows: &[SeedSummary], first: &[FirstFlight]) -> String {
     let mut s = String::from(
         "| controller | paper x | paper z | x-RMSE [m] | z-RMSE [m] | saturation share | torque roughness [N·m/s] | max \\|θ\\| [°] | diverged seeds | compute p50/p99 [µs] | round trip p50/p99 [µs] |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for (r, f) in rows.iter().zip(first) {
-        let l = &f.latency_ns;
+        let compute = f
+            .compute
+            .as_ref()
+            .map_or("-".to_string(), |c| format!("{:.2}/{:.2}", c.p50 as f64 / 1e3, c.p99 as f64 / 1e3));
         s.push_str(&format!(
-            "| {} | {} | {} | {:.5} ± {:.5} | {:.5} ± {:.5} | {:.4} | {:.1} | {:.2} | {}/{} | {:.2}/{:.2} | {:.2}/{:.2} |\n",
+            "| {} | {} | {} | {:.5} ± {:.5} | {:.5} ± {:.5} | {:.4} | {:.1} | {:.2} | {}/{} | {compute} | {:.2}/{:.2} |\n",
             r.controller,
-            r.paper_rmse_x,
-            r.paper_rmse_z,
+            r.paper_rmse_x.map_or("-".to_string(), |v| v.to_string()),
+            r.paper_rmse_z.map_or("-".to_string(), |v| v.to_string()),
             r.stats.rmse_x.mean,
             r.stats.rmse_x.std,
             r.stats.rmse_z.mean,
@@ -113,18 +193,16 @@ fn markdown(rows: &[SeedSummary], first: &[FlyReport]) -> String {
             r.max_abs_theta_deg,
             r.diverged_seeds,
             r.seeds,
-            l.compute.p50 as f64 / 1e3,
-            l.compute.p99 as f64 / 1e3,
-            l.round_trip.p50 as f64 / 1e3,
-            l.round_trip.p99 as f64 / 1e3,
+            f.round_trip.p50 as f64 / 1e3,
+            f.round_trip.p99 as f64 / 1e3,
         ));
     }
     s
 }
 
-/// Figure 10: computed F and M of the three controllers.
-fn figure10(dir: &Path, first: &[FlyReport], h: f64) -> Result<()> {
-    let colors = [RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(31, 119, 180)];
+/// Figure 10: the F and M the plant received from each controller (yours too).
+fn figure10(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
+    let colors = [RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(31, 119, 180), RGBColor(148, 103, 189)];
     let mut f_series = Vec::new();
     let mut m_series = Vec::new();
     for (r, c) in first.iter().zip(colors) {

@@ -1078,6 +1078,17 @@ impl Events {
         vec![line]
     }
 
+    /// The line for a controller that greeted and whose process is gone now (seen at `tick`);
+    /// the next greeting is then a controller joining.
+    pub fn lost(&mut self, tick: u64) -> Vec<String> {
+        let Some(pid) = self.controller else { return Vec::new() };
+        if process_alive(pid) {
+            return Vec::new();
+        }
+        self.controller = None;
+        vec![format!("event: tick {tick}: the controller (pid {pid}) is gone")]
+    }
+
     /// The lines to print for the newest truth message `t`, seen at `now`.
     pub fn see(&mut self, t: &common::wire::Truth, now: Instant) -> Vec<String> {
         let mut v = Vec::new();
@@ -1109,6 +1120,14 @@ impl Events {
         }
         v
     }
+}
+
+/// Whether a process of this pid exists (a zombie counts until it is reaped).
+fn process_alive(pid: u32) -> bool {
+    let Ok(pid) = libc::pid_t::try_from(pid) else { return false };
+    // SAFETY: signal 0 only checks that the process exists and may be signalled.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 /// How often the launcher says it still waits for your controller to join.
@@ -1160,7 +1179,9 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
             joined |= latest.is_some();
             if s.o.events {
                 let hello = greetings.as_mut().and_then(|g| g.next_greeting());
-                let mut lines = events.greeted(hello.map(|h| h.pid), latest.map_or(0, |t| t.header.tick));
+                let tick = latest.map_or(0, |t| t.header.tick);
+                let mut lines = events.greeted(hello.map(|h| h.pid), tick);
+                lines.extend(events.lost(tick));
                 if let Some(t) = latest {
                     lines.extend(events.see(&t, Instant::now()));
                 }
@@ -1600,6 +1621,24 @@ mod tests {
         assert_eq!(e.greeted(Some(52), 900), ["event: tick 900: a new controller (pid 52) replaced the one of pid 41"]);
         // 10 of 1000 is 1 %: not more than 1 %, no line.
         assert!(e.see(&truth(2000, 0, 50), t0 + Duration::from_millis(2000)).is_empty());
+    }
+
+    #[test]
+    fn events_say_when_a_controller_that_greeted_is_gone() {
+        let mut e = Events::default();
+        assert!(e.lost(3).is_empty(), "no controller yet, none lost");
+        e.greeted(Some(std::process::id()), 0);
+        assert!(e.lost(10).is_empty(), "this process lives");
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let pid = child.id();
+        child.wait().unwrap();
+        e.greeted(Some(pid), 20);
+        assert_eq!(e.lost(30), [format!("event: tick 30: the controller (pid {pid}) is gone")]);
+        assert!(e.lost(31).is_empty(), "said once");
+        assert_eq!(
+            e.greeted(Some(std::process::id()), 40),
+            [format!("event: tick 40: a controller joined (pid {})", std::process::id())]
+        );
     }
 
     use super::*;

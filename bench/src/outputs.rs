@@ -150,7 +150,10 @@ type McapWriter = mcap::Writer<std::io::BufWriter<std::fs::File>>;
 
 fn mcap_writer(path: &Path) -> Result<McapWriter> {
     let file = std::io::BufWriter::new(std::fs::File::create(path).with_context(|| path.display().to_string())?);
-    Ok(mcap::Writer::new(file)?)
+    // LZ4 chunks, which every MCAP reader takes (Foxglove, `mcap` CLI); zstd is left out of the
+    // build: its C library was 96 s of CI's compile, for a file 1.5 times smaller (the default 10 s
+    // flight: 6.2 MB with zstd, 9.1 MB with LZ4).
+    Ok(mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4)).create(file)?)
 }
 
 /// Adds the `/sample` and `/command` channels; returns their ids.

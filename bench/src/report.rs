@@ -30,10 +30,10 @@ pub struct SeedSummary {
     pub diverged: bool,
     /// How many seeds diverged.
     pub diverged_seeds: usize,
-    /// The paper's Table 3 x-RMSE of this controller (m).
-    pub paper_rmse_x: f64,
-    /// The paper's Table 3 z-RMSE (m).
-    pub paper_rmse_z: f64,
+    /// The paper's Table 3 x-RMSE of this controller (m); null for your controller (`--controller-cmd`).
+    pub paper_rmse_x: Option<f64>,
+    /// The paper's Table 3 z-RMSE (m); null for your controller.
+    pub paper_rmse_z: Option<f64>,
     /// Mean, std, min, max of each metric.
     pub stats: SummaryStats,
     /// Per-seed metrics, in seed order.
@@ -56,8 +56,19 @@ pub struct SummaryStats {
 }
 
 impl SeedSummary {
-    /// Summarises the flights of one controller.
+    /// Summarises the flights of one of quadstep's controllers, the paper's values beside them.
     pub fn new(kind: ControllerKind, flights: &[FlightMetrics]) -> Self {
+        let i = kind.table3_index();
+        Self::of(kind.name(), Some((TABLE3_RMSE_X[i], TABLE3_RMSE_Z[i])), flights)
+    }
+
+    /// Summarises the flights of your controller (`--controller-cmd`), row `yours`: no paper values.
+    pub fn yours(flights: &[FlightMetrics]) -> Self {
+        Self::of("yours", None, flights)
+    }
+
+    /// Summarises the flights of the controller `name`, with the paper's (x, z) RMSE if it has them.
+    fn of(name: &'static str, paper: Option<(f64, f64)>, flights: &[FlightMetrics]) -> Self {
         let col = |f: fn(&FlightMetrics) -> f64| Stats::of(&flights.iter().map(f).collect::<Vec<_>>());
         let stats = SummaryStats {
             rmse_x: col(|m| m.rmse_x),
@@ -67,9 +78,8 @@ impl SeedSummary {
             max_abs_theta_deg: col(|m| m.max_abs_theta_deg),
         };
         let diverged_seeds = flights.iter().filter(|m| m.diverged.is_some()).count();
-        let i = kind.table3_index();
         Self {
-            controller: kind.name(),
+            controller: name,
             variant: String::new(),
             seeds: flights.len(),
             rmse_x: stats.rmse_x.mean,
@@ -79,8 +89,8 @@ impl SeedSummary {
             max_abs_theta_deg: stats.max_abs_theta_deg.mean,
             diverged: diverged_seeds > 0,
             diverged_seeds,
-            paper_rmse_x: TABLE3_RMSE_X[i],
-            paper_rmse_z: TABLE3_RMSE_Z[i],
+            paper_rmse_x: paper.map(|p| p.0),
+            paper_rmse_z: paper.map(|p| p.1),
             stats,
             per_seed: flights.to_vec(),
         }
@@ -122,6 +132,11 @@ fn stat_cell(s: &Stats, n: usize, digits: usize) -> String {
     }
 }
 
+/// A paper value to 4 decimals, `-` where the paper has none (your controller).
+pub fn paper_cell(v: Option<f64>) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:.4}"))
+}
+
 /// The Table 3 analogue as a text table, the paper's numbers beside ours.
 pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
     let mut out = String::new();
@@ -154,10 +169,10 @@ pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
             format!("{}/{} seeds (first: {why} at t = {at:.3} s; metrics up to there)", r.diverged_seeds, r.seeds)
         };
         out.push_str(&format!(
-            "{:<w$} {:>10.4} {:>10.4}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
+            "{:<w$} {:>10} {:>10}  {:<34} {:<34} {:<26} {:<30} {:<24} {}\n",
             r.label(),
-            r.paper_rmse_x,
-            r.paper_rmse_z,
+            paper_cell(r.paper_rmse_x),
+            paper_cell(r.paper_rmse_z),
             stat_cell(&r.stats.rmse_x, n, 5),
             stat_cell(&r.stats.rmse_z, n, 5),
             stat_cell(&r.stats.saturation_share, n, 4),

@@ -395,6 +395,8 @@ pub struct TestOptions {
     pub out: PathBuf,
     /// JUnit XML to write.
     pub junit: Option<PathBuf>,
+    /// Your controller (`--controller-cmd`) instead of each scenario's; every run flies as two processes.
+    pub controller_cmd: Option<String>,
 }
 
 /// One run of one scenario.
@@ -722,7 +724,7 @@ fn run_one(s: &Scenario, seed: u64, repeat: u32, o: &TestOptions) -> RunOutcome 
         ending: None,
     };
     let flown = s.run_config(seed, o.pace, o.speed).map_err(anyhow::Error::from).and_then(|cfg| {
-        let r = fly_scenario(&cfg, &dir, repeat == 0);
+        let r = fly_scenario(&cfg, &dir, repeat == 0, o.controller_cmd.as_deref());
         r.map(|x| (cfg, x))
     });
     match flown {
@@ -759,9 +761,14 @@ fn write_checks(r: &mut RunOutcome) {
 /// Flies one run's config: free pace in-process (with `config.toml`, `plant.json`, and
 /// `trace.csv` when `keep_trace`), real-time pace as two processes through the launcher (its
 /// whole run folder). The plant's result and true trace.
-pub fn fly_scenario(cfg: &Config, dir: &Path, keep_trace: bool) -> Result<(PlantResult, Vec<TraceRow>)> {
+pub fn fly_scenario(
+    cfg: &Config,
+    dir: &Path,
+    keep_trace: bool,
+    controller_cmd: Option<&str>,
+) -> Result<(PlantResult, Vec<TraceRow>)> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    if cfg.lockstep.pace == Pace::Free {
+    if cfg.lockstep.pace == Pace::Free && controller_cmd.is_none() {
         std::fs::write(dir.join("config.toml"), cfg.to_toml())?;
         let (run, _) = crate::sim::fly_run(cfg, cfg.controller.kind, Keep::Trace)?;
         let rows = run.trace_rows();
@@ -774,7 +781,11 @@ pub fn fly_scenario(cfg: &Config, dir: &Path, keep_trace: bool) -> Result<(Plant
         }
         return Ok((result, rows));
     }
-    let o = crate::launcher::RunOptions { out: Some(dir.to_path_buf()), ..Default::default() };
+    let o = crate::launcher::RunOptions {
+        out: Some(dir.to_path_buf()),
+        controller_cmd: controller_cmd.map(str::to_string),
+        ..Default::default()
+    };
     let report = crate::launcher::launch_config(cfg, &o)?;
     let Some(result) = report.plant else {
         anyhow::bail!("the plant left no results: {}", report.processes.plant.state());
@@ -796,6 +807,10 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
             "--jobs {}: real-time flights run one at a time (each takes both pinned cores); use --jobs 1 or --pace free",
             o.jobs
         ),
+    )?;
+    arg(
+        o.jobs == 1 || o.controller_cmd.is_none(),
+        format!("--jobs {}: your controller's runs fly one at a time; use --jobs 1 with --controller-cmd", o.jobs),
     )?;
     if let Some(s) = o.speed {
         arg(o.pace == Pace::Realtime, format!("--speed {s}: a speed factor needs --pace realtime"))?;

@@ -27,7 +27,8 @@ pub struct PlantArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// How long to wait for a controller at start-up: seconds, or `forever` (until Ctrl-C); a line
-    /// every 5 s says what is waited for (default: lockstep.startup_timeout_ms, 10 s).
+    /// every 5 s says what is waited for (default: forever for `plant-proc`; the launcher's plant
+    /// role waits lockstep.startup_timeout_ms, 10 s).
     #[arg(long, value_name = "S|forever", value_parser = parse_wait)]
     pub wait_for_controller: Option<WaitFor>,
     /// Protocol version to announce (for tests of the refusal; default: this build's).
@@ -49,9 +50,14 @@ pub struct PlantArgs {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WaitFor(pub std::time::Duration);
 
+impl WaitFor {
+    /// Until interrupted (a hundred years).
+    pub const FOREVER: WaitFor = WaitFor(std::time::Duration::from_secs(100 * 365 * 86_400));
+}
+
 fn parse_wait(s: &str) -> Result<WaitFor, String> {
     if s == "forever" {
-        return Ok(WaitFor(std::time::Duration::from_secs(100 * 365 * 86_400)));
+        return Ok(WaitFor::FOREVER);
     }
     match s.parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 && v <= 1e9 => Ok(WaitFor(std::time::Duration::from_secs_f64(v))),
@@ -88,10 +94,14 @@ pub enum PlantProcError {
 }
 
 impl PlantProcError {
-    /// 2 for the config, 4 for a start-up refusal (real-time set-up, transport), else 1.
+    /// 2 for the config, 5 when interrupted while waiting for a controller, 4 for a start-up
+    /// refusal (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) => EXIT_CONFIG,
+            Self::Run(PlantError::Transport(common::transport::TransportError::Interrupted)) => {
+                common::run::EXIT_SIGNAL
+            }
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
         }

@@ -222,7 +222,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
     };
     if opts.progress {
         eprintln!(
-            "plant-proc: waiting for a controller on instance `{}` over {} (plant role, protocol v{}, {} pace, {} ticks)",
+            "plant-proc: waiting for a controller on instance `{}` over {} (plant role, protocol v{}, {} pace, {} ticks), {}",
             opts.instance,
             match &opts.transport {
                 Transport::Iceoryx2 => "iceoryx2".to_string(),
@@ -233,7 +233,12 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
             },
             opts.version,
             if cfg.lockstep.pace == common::config::Pace::Realtime { "real-time" } else { "free" },
-            cfg.sim.ticks()
+            cfg.sim.ticks(),
+            if startup > Duration::from_secs(86_400 * 365) {
+                "until interrupted (Ctrl-C)".to_string()
+            } else {
+                format!("up to {:.0} s", startup.as_secs_f64())
+            }
         );
     }
     let vehicle = VehicleInfo::from_config(cfg);

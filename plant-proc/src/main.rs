@@ -13,5 +13,9 @@ struct Cli {
 }
 
 fn main() -> std::process::ExitCode {
-    plant_proc::cli::main(Cli::parse().args)
+    let mut args = Cli::parse().args;
+    // Run by hand, the plant waits for its controller until it is interrupted (or as long as
+    // `--wait-for-controller` says); the launcher's plant role waits lockstep.startup_timeout_ms.
+    args.wait_for_controller.get_or_insert(plant_proc::cli::WaitFor::FOREVER);
+    plant_proc::cli::main(args)
 }
