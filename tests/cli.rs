@@ -388,3 +388,31 @@ fn a_plant_by_hand_waits_as_told_and_says_what_for() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--wait-for-controller"));
 }
+
+/// Installed (`cargo install --path bench`), `quadstep` needs no checkout: run from an empty folder
+/// outside it, `fly` re-executes itself for both roles and writes its run folder under that
+/// folder's `runs/`, and `config --defaults` prints the defaults.
+#[test]
+fn quadstep_flies_from_a_folder_outside_the_checkout() {
+    let _g = integration::serial();
+    let dir = std::env::temp_dir().join(format!("quadstep-outside-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let checkout = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+    assert!(!dir.starts_with(checkout), "{} is inside the checkout", dir.display());
+    let mut c = quadstep!();
+    c.current_dir(&dir).args(["fly", "--pace", "free", "--ticks", "200", "--quiet"]).args(integration::gentle());
+    let o = run(c, LIMIT);
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{so}\n{se}");
+    let runs: Vec<_> = std::fs::read_dir(dir.join("runs")).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(runs.len(), 1, "{runs:?}");
+    let r = integration::json(&runs[0].join("report.json"));
+    assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(200), Some(200)), "{r:#}");
+    assert!(runs[0].join("config.toml").is_file() && runs[0].join("trace.mcap").is_file());
+    let mut c = quadstep!();
+    c.current_dir(&dir).args(["config", "--defaults"]);
+    let o = run(c, LIMIT);
+    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("[lockstep]"));
+    let _ = std::fs::remove_dir_all(&dir);
+}

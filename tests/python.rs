@@ -121,3 +121,45 @@ fn python_sigterm_sends_one_stop_that_ends_the_run() {
         assert_eq!(r["rejected"][kind], 0, "rejected.{kind} (the STOP command is never applied): {r}");
     }
 }
+
+/// The handshake (PROTOCOL.md §4 step 5): the plant publishes sample 0 only once the controller's
+/// send side (command publisher and notifier) exists, so a controller that opens its ports slowly
+/// loses no first tick. Here the Python controller waits 500 ms between its receive side and its
+/// send side, at real-time pace, and finds no sample waiting when it opens its send side.
+#[test]
+fn the_plant_starts_tick_0_only_when_the_controllers_send_side_exists() {
+    let Some(py) = python() else { return };
+    let _g = serial();
+    let (inst, out) = (instance("python-slow-ports"), scratch("python-slow-ports"));
+    let mut p = plant(&inst, &out, &["--set", "lockstep.pace=realtime", "--set", "sim.duration=0.3"]);
+    // The package's own PD, with its session's port registry wrapped: after the sample listener
+    // (the last receive-side port) it sleeps, then looks for a sample that came before its send side.
+    let script = r#"
+import sys, time
+import quadstep.controller as qc
+from quadstep.examples import pd
+orig = qc._Session.port
+said = []
+def port(self, p):
+    orig(self, p)
+    if type(p).__name__ == "Listener" and not said:
+        time.sleep(0.5)
+        early = self.ports[-2].receive()
+        said.append(1)
+        print(f"slow: samples before our send side: {0 if early is None else 1}", file=sys.stderr)
+        if early is not None:
+            early.delete()
+    return p
+qc._Session.port = port
+sys.exit(pd.main(sys.argv[1:]))
+"#;
+    let mut c = Command::new(&py);
+    c.args(["-c", script, "--instance", &inst]).current_dir(&out);
+    let c = Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
+    let c = wait_with_watchdog(c, LIMIT);
+    let p = wait_with_watchdog(p.take(), LIMIT);
+    let (ce, pe) = (text(&c.stderr), text(&p.stderr));
+    assert!(ce.contains("slow: samples before our send side: 0"), "python: {ce}\nplant: {pe}");
+    assert_eq!(c.status.code(), Some(0), "python: {ce}\nplant: {pe}");
+    assert_eq!(p.status.code(), Some(0), "plant: {pe}\npython: {ce}");
+}

@@ -181,7 +181,8 @@ struct ConformArgs {
     /// The iceoryx2 instance your controller joins (services quadstep/<instance>/…).
     #[arg(long)]
     instance: String,
-    /// Free pace (every tick waited for) or real-time pace (the budget judged too).
+    /// Free pace (every tick waited for; the default, as for every command that judges) or
+    /// real-time pace (the budget judged too).
     #[arg(long, value_enum, default_value_t = Pace::Free)]
     pace: Pace,
     /// Ticks to fly.
@@ -224,10 +225,13 @@ struct FlyArgs {
     /// Controller (default: the config's controller.kind, aibc).
     #[arg(long)]
     controller: Option<ControllerKind>,
-    /// free (as fast as possible, deterministic) or realtime (1 tick per h).
+    /// free (as fast as possible, deterministic) or realtime (1 tick per h); default: the
+    /// config's lockstep.pace, realtime.
     #[arg(long)]
     pace: Option<Pace>,
-    /// spin (busy-poll) or block (iceoryx2 event + WaitSet), for both processes.
+    /// For both processes: spin (busy-poll), block (sleep on the iceoryx2 event) or deadline (sleep
+    /// until the message is due, spin a bounded window, then sleep on the event); default: the
+    /// config's lockstep.plant_wait/ctrl_wait, deadline.
     #[arg(long)]
     wait: Option<WaitStrategy>,
     /// Flight duration in seconds (default: the config's sim.duration, 10 s).

@@ -702,11 +702,15 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         } else {
             None
         };
-        // 3. The peer's receive ports on our send direction.
+        // 3. The peer's ports, both directions: its receive side on our send direction, and its
+        // send side (publisher and notifier) on our receive direction. The plant publishes sample 0
+        // only then, so a controller that opens its send side late loses no first tick to it.
         poll_until(deadline, stop, || {
             refresh(&hello_pub);
             let ready = tx_service.dynamic_config().number_of_subscribers() >= 1
-                && tx_event.dynamic_config().number_of_listeners() >= 1;
+                && tx_event.dynamic_config().number_of_listeners() >= 1
+                && rx_service.dynamic_config().number_of_publishers() >= 1
+                && rx_event.dynamic_config().number_of_notifiers() >= 1;
             Ok(ready.then_some(()))
         })?
         .ok_or_else(timed_out)?;

@@ -30,10 +30,8 @@ def _clamp(v: float, lo: float, hi: float) -> float:
 class PD(Controller):
     """Cascade PD: altitude and lateral position (outer), attitude (inner)."""
 
-    #: The sign of the lateral force: m*xddot = SIGN_X * F*sin(theta).
-    #: PROTOCOL.md ("Signs and units") says -1, but the plant of protocol v2 flies +1: a held
-    #: theta > 0 accelerates it towards +x (measured on the wire with noise off), and with -1 this
-    #: cascade diverges laterally. +1 until the contract and the plant agree.
+    #: The sign of the lateral force: m*xddot = SIGN_X * F*sin(theta). PROTOCOL.md ("Signs and
+    #: units") gives +1: a positive theta accelerates the vehicle towards +x.
     SIGN_X = +1.0
 
     def __init__(
