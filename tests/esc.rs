@@ -300,10 +300,13 @@ fn frames_on_a_pty_decode_to_the_calibrated_throttles_of_the_unchanged_controlle
     );
     let pty = Pty::open();
     let b = bridge(&inst, &out, &pty, &toml, &[&FREE[..], &["--set", "sim.duration=1.5"]].concat());
-    let (bo, co) = Flight::start(b, ctrl(&inst, &out, &[])).finish();
+    let (bo, co) = Flight::start(b, ctrl(&inst, &out.join("ctrl"), &[])).finish();
     let bytes = pty.bytes();
     assert!(bo.status.success(), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
+    // The bridge's folder holds the config it flew (the controller wrote its own elsewhere).
+    let flown = common::config::Config::from_toml_str(&std::fs::read_to_string(out.join("config.toml")).unwrap());
+    assert_eq!(flown.unwrap().sim.duration, 1.5);
 
     let r = json(&out.join("esc.json"));
     assert_eq!(r["ending"], "completed");
@@ -312,7 +315,7 @@ fn frames_on_a_pty_decode_to_the_calibrated_throttles_of_the_unchanged_controlle
     assert_eq!(r["bytes"].as_u64().unwrap() as usize, bytes.len());
     assert_eq!(r["disarm_reason"], "exit");
     assert_eq!(r["disarmed_at_tick"], 1501);
-    let c = json(&out.join("ctrl.json"));
+    let c = json(&out.join("ctrl/ctrl.json"));
     assert_eq!(c["ending"], "plant_stopped", "the controller saw the bridge as its plant: {c}");
     assert_eq!(c["answered"], 1501, "one answer per sample, none lost: {c}");
 

@@ -154,6 +154,15 @@ impl ThrowawayUser {
 
 impl Drop for ThrowawayUser {
     fn drop(&mut self) {
+        // Whatever it created in /dev/shm (a file under our prefix would make every later run
+        // refuse to start, rightly): removed with the user, pass or fail.
+        if let Ok(dir) = std::fs::read_dir("/dev/shm") {
+            for e in dir.flatten() {
+                if e.metadata().is_ok_and(|m| m.uid() == self.uid) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
         let _ = Command::new("userdel").arg(&self.name).output();
     }
 }
@@ -196,8 +205,10 @@ fn a_throwaway_user_can_neither_enter_an_instance_nor_stop_a_new_run() {
     //    issue), and listing the root: every attempt is refused by the kernel.
     let files: Vec<&PathBuf> = paths.iter().filter(|p| !p.is_dir()).collect();
     assert!(files.len() >= 10, "{files:?}");
+    // `dd conv=nocreat`: a file that ended meanwhile (a port closed) is not created anew under our
+    // prefix; anyone may create a file in /dev/shm, the attack is writing into ours.
     let script = r#"for f in "$@"; do
-        if printf '\377\377\377\377\377\377\377\377\377\377\377\377\377\377\377\377' 2>/dev/null >"$f"; then echo "WROTE $f"; fi
+        if printf '\377\377\377\377\377\377\377\377\377\377\377\377\377\377\377\377' | dd of="$f" conv=nocreat,notrunc 2>/dev/null; then echo "WROTE $f"; fi
       done
       ls "$ROOT" >/dev/null 2>&1 && echo "LISTED $ROOT"
       echo done"#;

@@ -52,9 +52,10 @@ pub struct EscArgs {
     /// Override one quadstep config field (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Folder for esc.json, esc.csv and esc_ack.hgrm (created if missing).
-    #[arg(long, default_value = ".")]
-    pub out: PathBuf,
+    /// Folder for esc.json, esc.csv, esc_ack.hgrm and config.toml (created if missing; default
+    /// runs/<UTC time>-esc-<instance>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Protocol version to announce (tests of the refusal).
     #[arg(long, hide = true, default_value_t = common::wire::PROTOCOL_VERSION)]
     pub protocol_version: u32,
@@ -199,8 +200,11 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let endpoint = Endpoint::parse(&args.serial).map_err(EscProcError::Serial)?;
     let enc = line_encoder(args, &endpoint, &esc, cfg.sim.h)?;
     let mut source = open_source(args, &cfg)?;
-    // The folder before the flight: a run is never lost to a missing --out.
-    std::fs::create_dir_all(&args.out).map_err(|source| EscProcError::OutDir { dir: args.out.clone(), source })?;
+    // The folder before the flight, with its config: a run is never lost to a missing --out, and
+    // the folder says what was flown.
+    let out_dir = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("esc-{}", args.instance)));
+    common::run::write_config_once(&out_dir, &cfg)
+        .map_err(|source| EscProcError::OutDir { dir: out_dir.clone(), source })?;
     // The line first: a bad device fails before anything else, and from here on every exit
     // path sends motor stop (the writer's Drop).
     let baud = if endpoint.is_tcp() { args.baud } else { Some(args.baud.unwrap_or(DEFAULT_BAUD)) };
@@ -224,9 +228,9 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let mut r = run(&cfg, &esc, &cal, &opts, &mut *source, out, granted)?;
     r.result.endpoint = endpoint.to_string();
     r.result.board = board;
-    r.write_outputs(&args.out).map_err(|source| EscProcError::Outputs { dir: args.out.clone(), source })?;
+    r.write_outputs(&out_dir).map_err(|source| EscProcError::Outputs { dir: out_dir.clone(), source })?;
     report_ending(args, &cfg, &r);
-    print_summary(args, &r);
+    print_summary(&r, &out_dir);
     Ok(r.result.ending)
 }
 
@@ -264,7 +268,7 @@ fn print_start(args: &EscArgs, cfg: &Config, esc: &EscConfig, endpoint: &Endpoin
 }
 
 /// The end-of-run summary on stderr: ticks, and what the device took.
-fn print_summary(args: &EscArgs, r: &BridgeRun) {
+fn print_summary(r: &BridgeRun, out: &std::path::Path) {
     let x = &r.result;
     let ms = |ns: u64| ns as f64 / 1e6;
     let mut s = format!(
@@ -304,7 +308,7 @@ fn print_summary(args: &EscArgs, r: &BridgeRun) {
             if m.stop_acknowledged { "acknowledged" } else { "NOT acknowledged" }
         );
     }
-    eprintln!("{s}\n  results in {}", args.out.display());
+    eprintln!("{s}\n  results in {}", out.display());
 }
 
 /// The quadstep config, loaded once, at the bridge's pace ([`pace`]).
