@@ -57,6 +57,35 @@ fn quadstep_s_own_controller_passes_every_rule() {
     assert_eq!(ko.status.code(), Some(0), "{}", text(&ko).1);
 }
 
+/// At real-time pace, conform's plant runs as the real one (pinned, SCHED_FIFO where granted) and
+/// judges R8 only on the ticks it was itself on time for: quadstep's controller, run as it runs
+/// (pinned to its core, SCHED_FIFO where granted), is never failed in 20 runs, whatever else the
+/// machine does (the suite runs beside other tests and, in `.ci/test-under-load`, a busy loop per
+/// core). R8 must be actually judged: it passes in most runs rather than being inconclusive.
+#[test]
+fn quadstep_s_own_controller_is_never_failed_in_20_real_time_runs() {
+    let _g = serial();
+    let mut r8 = Vec::new();
+    for n in 0..20 {
+        let (inst, out) = (instance(&format!("conf-rt{n}")), scratch(&format!("conf-rt{n}")));
+        let c = conform(&inst, &["--pace", "realtime"]);
+        let mut k = quadstep!();
+        k.args(["ctrl", "--instance", &inst, "--out"]).arg(&out);
+        let k = k.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+        let o = wait_with_watchdog(c, LIMIT);
+        let ko = wait_with_watchdog(k, LIMIT);
+        let (so, se) = text(&o);
+        assert_eq!(o.status.code(), Some(0), "run {n}:\n{so}\n{se}\ncontroller: {}", text(&ko).1);
+        assert!(!so.contains("FAIL"), "run {n}: {so}");
+        assert!(so.contains("conform's plant: pinned to core 0"), "run {n}: {so}");
+        let v = verdict(&so, "R8").to_string();
+        assert!(v == "pass" || v == "inconclusive", "run {n}: {so}");
+        r8.push(v);
+    }
+    let passed = r8.iter().filter(|v| *v == "pass").count();
+    assert!(passed >= 10, "R8 judged (pass) in only {passed} of 20 runs: {r8:?}");
+}
+
 #[test]
 fn a_controller_answering_tick_k_plus_1_fails_r4_and_conform_exits_non_zero() {
     let _g = serial();

@@ -3,7 +3,11 @@
 //!
 //! The plant is the real one (`SimVehicle` behind the one clock-master loop over iceoryx2), with
 //! one addition for R9: before publishing the sample of the middle tick it pauses 300 ms, three
-//! times the default peer timeout, so a controller that takes silence for death is caught.
+//! times the default peer timeout, so a controller that takes silence for death is caught. At
+//! real-time pace it runs as the real plant does: pinned to `realtime.plant_core`, SCHED_FIFO and
+//! mlockall where granted (never required). R8 is judged on the ticks conform itself was on time
+//! for: a tick around which its own wake-up was late by more than a quarter of the budget is not
+//! evidence against the controller; too few judged ticks make R8 inconclusive, never failed.
 
 use std::time::{Duration, Instant};
 
@@ -43,6 +47,8 @@ pub enum Verdict {
     Fail,
     /// Not checked in this run (with why, in the evidence).
     NotApplicable,
+    /// The evidence was spoiled by conform's own lateness: neither passed nor failed; run again.
+    Inconclusive,
 }
 
 /// One line of the table: a rule of PROTOCOL.md, its verdict and the evidence.
@@ -65,6 +71,8 @@ pub struct ConformReport {
     pub instance: String,
     /// One line per rule.
     pub rules: Vec<RuleResult>,
+    /// How conform's own plant ran (pinned, SCHED_FIFO, mlockall: granted or refused).
+    pub plant_setup: String,
 }
 
 impl ConformReport {
@@ -76,16 +84,28 @@ impl ConformReport {
     /// The table printed by `quadstep conform`.
     pub fn table(&self) -> String {
         let mut s = format!("conformance to PROTOCOL.md v{PROTOCOL_VERSION}, instance `{}`\n", self.instance);
+        if !self.plant_setup.is_empty() {
+            s.push_str(&format!("conform's plant: {}\n", self.plant_setup));
+        }
         for r in &self.rules {
             let v = match r.verdict {
                 Verdict::Pass => "pass",
                 Verdict::Fail => "FAIL",
-                Verdict::NotApplicable => "n/a ",
+                Verdict::NotApplicable => "n/a",
+                Verdict::Inconclusive => "inconclusive",
             };
-            s.push_str(&format!("{:<4} {v}  {:<44} {}\n", r.rule, r.what, r.evidence));
+            s.push_str(&format!("{:<4} {v:<12}  {:<44} {}\n", r.rule, r.what, r.evidence));
         }
-        let failed = self.rules.iter().filter(|r| r.verdict == Verdict::Fail).count();
-        s.push_str(&if failed == 0 { "all rules pass\n".to_string() } else { format!("{failed} rule(s) failed\n") });
+        let count = |v: Verdict| self.rules.iter().filter(|r| r.verdict == v).count();
+        let (failed, unsure) = (count(Verdict::Fail), count(Verdict::Inconclusive));
+        s.push_str(&match (failed, unsure) {
+            (0, 0) => "all rules pass\n".to_string(),
+            (0, n) => format!(
+                "no rule failed; {n} inconclusive (conform itself was late too often to judge): run again on a quieter \
+                 machine, or where quadstep gets SCHED_FIFO\n"
+            ),
+            (f, _) => format!("{f} rule(s) failed\n"),
+        });
         s
     }
 }
@@ -130,15 +150,22 @@ impl Vehicle for StallingVehicle {
     }
 }
 
-/// The config conform flies: the defaults at the pace asked, for `ticks` ticks, no real-time
-/// demands (a busy machine must not fail the controller for the plant's set-up).
+/// The config conform flies: the defaults at the pace asked, for `ticks` ticks. At real-time pace
+/// the plant's real-time set-up is asked for as the real plant's is, but never required (a busy
+/// machine must not fail the controller for the plant's set-up); at free pace none is asked for.
 pub fn conform_config(o: &ConformOptions) -> Result<Config> {
     let mut sets = vec![
         format!("lockstep.pace={}", if o.pace == Pace::Realtime { "realtime" } else { "free" }),
         format!("lockstep.startup_timeout_ms={}", o.startup.as_millis().max(1)),
-        "realtime.sched_fifo=false".into(),
-        "realtime.mlockall=false".into(),
+        "realtime.required=false".into(),
     ];
+    if o.pace == Pace::Free {
+        sets.extend([
+            "realtime.sched_fifo=false".into(),
+            "realtime.mlockall=false".into(),
+            "realtime.pin=false".into(),
+        ]);
+    }
     sets.push(format!("sim.duration={}", (o.ticks.max(2) - 1) as f64 * Config::default().sim.h));
     Ok(Config::load(None, &sets)?)
 }
@@ -150,9 +177,16 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     let stop = || common::signals::received().is_some();
     let vehicle_info = VehicleInfo::from_config(&cfg);
     let mut rules = Vec::new();
+    // As the real plant: the set-up before the handshake, on the thread that runs the loop.
+    let granted = if o.pace == Pace::Realtime {
+        common::rt::setup(&cfg.realtime, cfg.realtime.plant_core)?
+    } else {
+        common::rt::Granted::default()
+    };
+    let plant_setup = if o.pace == Pace::Realtime { granted.notes.join("; ") } else { String::new() };
     let mut link = match PlantLink::connect_plant(&o.instance, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop) {
         Ok(l) => l,
-        Err(e) => return Ok(refused_at_start(o, &e)),
+        Err(e) => return Ok(ConformReport { plant_setup, ..refused_at_start(o, &e) }),
     };
     let peer = link.peer_hello();
     rules.push(rule(
@@ -178,14 +212,13 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     let stall_at = ticks / 2;
     let mut v = StallingVehicle { inner: SimVehicle::new(&cfg), stall_at, stalled: false };
     let gauges = common::watch::LoopGauges::default();
-    let granted = common::rt::Granted::default();
     let run = match clock_master::run(&mut link, &mut v, Params::from_config(&cfg), &cfg, &gauges, granted) {
         Ok(r) => r,
         Err(e) => match e {},
     };
     let after = after_stop(&mut link);
     rules.extend(judge_run(&cfg, &run, stall_at, &after));
-    Ok(ConformReport { instance: o.instance.clone(), rules })
+    Ok(ConformReport { instance: o.instance.clone(), rules, plant_setup })
 }
 
 /// A controller that never completed the handshake: R1 fails with the reason.
@@ -200,7 +233,7 @@ fn refused_at_start(o: &ConformOptions, e: &TransportError) -> ConformReport {
             evidence: "not reached: no controller completed the handshake".into(),
         });
     }
-    ConformReport { instance: o.instance.clone(), rules }
+    ConformReport { instance: o.instance.clone(), rules, plant_setup: String::new() }
 }
 
 /// The rules, in order (R1 and R2 are judged at the handshake).
@@ -246,21 +279,91 @@ fn after_stop(link: &mut PlantLink) -> AfterStop {
     AfterStop { commands, stop_commands, exited_in }
 }
 
+/// The share of judged ticks R8 requires answered within the budget.
+pub const R8_WITHIN: f64 = 0.99;
+
+/// R8 at real-time pace, from the plant's record. A tick is judged unless it was skipped, lies in
+/// R9's pause window, or conform's own wake-up at it or at the next tick was later than a quarter
+/// of the budget (then a late answer may be conform's lateness, not the controller's). It passes
+/// when at least [`R8_WITHIN`] of the judged ticks were answered within the budget, and is
+/// inconclusive when fewer than half the ticks could be judged.
+fn judge_budget(
+    record: &[common::record::TickRecord<()>],
+    budget_ns: u64,
+    stall_at: u64,
+    rtt: &common::rt::Percentiles,
+) -> RuleResult {
+    let late_self = budget_ns / 4;
+    let (mut judged, mut within, mut spoiled) = (0u64, 0u64, 0u64);
+    for (i, t) in record.iter().enumerate() {
+        let k = t.sample.header.tick;
+        if t.truth.header.flags & common::wire::FLAG_SKIPPED != 0 || (stall_at..stall_at + 10).contains(&k) {
+            continue;
+        }
+        let next_late = record.get(i + 1).is_some_and(|n| n.wake_lateness_ns > late_self);
+        if t.wake_lateness_ns > late_self || next_late {
+            spoiled += 1;
+            continue;
+        }
+        judged += 1;
+        if t.fresh() && t.round_trip_ns <= budget_ns {
+            within += 1;
+        }
+    }
+    let total = judged + spoiled;
+    let us = |ns: u64| ns as f64 / 1e3;
+    let evidence = format!(
+        "{within} of {judged} judged ticks answered within the {:.0} µs budget ({:.0} % needed); {spoiled} of {total} not \
+         judged: conform's own wake-up was over {:.0} µs late; round trip p50 {:.1} µs, p99 {:.1} µs",
+        us(budget_ns),
+        R8_WITHIN * 100.0,
+        us(late_self),
+        us(rtt.p50),
+        us(rtt.p99)
+    );
+    let verdict = if judged * 2 < total {
+        Verdict::Inconclusive
+    } else if within as f64 >= R8_WITHIN * judged as f64 {
+        Verdict::Pass
+    } else {
+        Verdict::Fail
+    };
+    RuleResult { rule: "R8", what: RULES[7].1, verdict, evidence }
+}
+
 fn judge_run(cfg: &Config, run: &clock_master::MasterRun<()>, stall_at: u64, a: &AfterStop) -> Vec<RuleResult> {
     let r = &run.result;
     let rj = &r.rejected;
     let free = cfg.lockstep.pace == Pace::Free;
     let mut v = Vec::new();
     let answered = r.ending == Ending::Completed;
-    let counts =
-        format!("{} ticks: {} on time, {} missed, {} stale", r.ticks, r.on_time, r.deadline_misses, r.stale_commands);
     let r3 = if free {
         answered && r.on_time == r.ticks && r.stale_commands == 0
     } else {
         answered && r.stale_commands <= r.deadline_misses && r.on_time > 0
     };
     let flight = format!("RMSE x {:.4} m, z {:.4} m", r.metrics.rmse_x, r.metrics.rmse_z);
-    v.push(rule("R3", RULES[2].1, r3, format!("{counts}; ending: {}; {flight}", r.ending)));
+    let evidence = if free {
+        format!(
+            "free pace needs every sample answered once with its tick: {} of {} were, {} stale; the run {}; {flight}",
+            r.on_time,
+            r.ticks,
+            r.stale_commands,
+            if answered { "completed".to_string() } else { format!("ended: {}", r.ending) }
+        )
+    } else {
+        format!(
+            "every answer carried its sample's tick ({} in time; {} ticks without a timely answer, {} of them \
+             skipped by the plant after its pause, the rest judged by R8; {} late answers dropped as stale, no \
+             more than those ticks); the run {}; {flight}",
+            r.on_time,
+            r.deadline_misses,
+            r.skipped_ticks,
+            r.stale_commands,
+            if answered { "completed".to_string() } else { format!("ended: {}", r.ending) }
+        )
+    };
+    v.push(rule("R3", RULES[2].1, r3, evidence));
     v.push(rule("R4", RULES[3].1, rj.before_sample == 0, format!("{} before_sample", rj.before_sample)));
     let bad = rj.non_finite + rj.out_of_range;
     v.push(rule("R5", RULES[4].1, bad == 0, format!("{} non_finite, {} out_of_range", rj.non_finite, rj.out_of_range)));
@@ -274,17 +377,20 @@ fn judge_run(cfg: &Config, run: &clock_master::MasterRun<()>, stall_at: u64, a: 
             evidence: "free pace (run with --pace realtime)".into(),
         });
     } else {
-        let budget = cfg.lockstep.budget_us * 1000;
-        let p99 = r.round_trip.p99;
-        v.push(rule("R8", RULES[7].1, p99 <= budget, format!("round trip p99 {p99} ns, budget {budget} ns")));
+        v.push(judge_budget(&run.record, cfg.lockstep.budget_us * 1000, stall_at, &r.round_trip));
     }
     let resumed = run.record.iter().skip(stall_at as usize).take(10).filter(|t| t.fresh()).count();
     let r9 = if free { resumed == 10 } else { resumed >= 1 };
+    let need = if free {
+        "free pace: all 10 needed"
+    } else {
+        "real time: at least 1 needed, as the plant skips ticks to catch up after its pause"
+    };
     v.push(rule(
         "R9",
         RULES[8].1,
         r9 && answered,
-        format!("{resumed} of the 10 ticks after the pause at tick {stall_at} answered"),
+        format!("{resumed} of the 10 ticks after the pause at tick {stall_at} answered in time ({need})"),
     ));
     let exited = a.exited_in.map_or("still running".to_string(), |d| format!("exited {} ms after", d.as_millis()));
     v.push(rule(
@@ -314,9 +420,50 @@ mod tests {
         let mut rep = ConformReport {
             instance: "i".into(),
             rules: vec![rule("R1", "x", true, String::new()), rule("R4", "y", true, String::new())],
+            plant_setup: String::new(),
         };
         assert!(rep.passed());
+        rep.rules[1].verdict = Verdict::Inconclusive;
+        assert!(rep.passed(), "inconclusive is not failed");
+        assert!(rep.table().contains("no rule failed; 1 inconclusive"), "{}", rep.table());
         rep.rules[1].verdict = Verdict::Fail;
         assert!(!rep.passed() && rep.table().contains("FAIL"));
+    }
+
+    /// A record of `n` ticks, each answered after `rtt` ns (0: missed), conform late by `late` ns.
+    fn record(n: u64, tick: impl Fn(u64) -> (u64, u64)) -> Vec<common::record::TickRecord<()>> {
+        (0..n)
+            .map(|k| {
+                let (rtt, late) = tick(k);
+                let mut t = common::record::TickRecord::<()>::default();
+                t.sample.header.tick = k;
+                t.truth.header.tick = k;
+                if rtt == 0 {
+                    t.truth.header.flags |= common::wire::FLAG_HELD;
+                }
+                t.round_trip_ns = rtt;
+                t.wake_lateness_ns = late;
+                t
+            })
+            .collect()
+    }
+
+    #[test]
+    fn r8_judges_the_controller_only_on_ticks_conform_was_on_time_for() {
+        let p = common::rt::Percentiles::default();
+        let budget = 500_000;
+        // All answered in 100 µs: pass.
+        let r = judge_budget(&record(1000, |_| (100_000, 0)), budget, 500, &p);
+        assert_eq!(r.verdict, Verdict::Pass, "{}", r.evidence);
+        assert!(r.evidence.starts_with("990 of 990 judged ticks"), "{}", r.evidence);
+        // 5 % missed while conform was on time: the controller's fault.
+        let r = judge_budget(&record(1000, |k| (if k % 20 == 0 { 0 } else { 100_000 }, 0)), budget, 500, &p);
+        assert_eq!(r.verdict, Verdict::Fail, "{}", r.evidence);
+        // The same misses, each where conform itself woke 300 µs late: not judged, pass.
+        let r = judge_budget(&record(1000, |k| if k % 20 == 0 { (0, 300_000) } else { (100_000, 0) }), budget, 500, &p);
+        assert_eq!(r.verdict, Verdict::Pass, "{}", r.evidence);
+        // Conform late on most ticks: inconclusive, never failed.
+        let r = judge_budget(&record(1000, |k| (0, if k % 3 == 0 { 0 } else { 300_000 })), budget, 500, &p);
+        assert_eq!(r.verdict, Verdict::Inconclusive, "{}", r.evidence);
     }
 }

@@ -950,6 +950,14 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         }
         .into());
     }
+    // Subscribed to the controllers' greetings before either process starts: a greeting reaches a
+    // subscriber only while its sender waits in its handshake, which may be over before the
+    // launcher's supervision starts (on a loaded machine it was).
+    let greetings = if o.events && o.transport == common::transport::TransportKind::Iceoryx2 {
+        common::transport::GreetingMonitor::open(&instance, common::transport::Role::Ctrl).ok()
+    } else {
+        None
+    };
     let mut ctrl = match &o.controller_cmd {
         Some(cmd) => Proc::spawn_command(cmd, &instance, &cfg_path, &out, cfg)?,
         None => Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags)?,
@@ -962,7 +970,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         }
     };
     let watch = Supervisor { instance: &instance, out: &out, ticks: cfg.sim.ticks(), timeout, o };
-    let seen = supervise(&mut plant, &mut ctrl, &watch)?;
+    let seen = supervise(&mut plant, &mut ctrl, &watch, greetings)?;
     drop(live);
     let watchdog = seen.watchdog;
     if !seen.forwarded && !watchdog && start_refused(&plant, &ctrl, &out) {
@@ -1138,7 +1146,12 @@ pub const FIRST_STATUS: Duration = Duration::from_secs(10);
 
 /// Waits for both processes under the watchdog, forwarding SIGINT/SIGTERM, showing progress and
 /// status lines; stops waiting when both ended, one refused to start, or the watchdog fired.
-fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> {
+fn supervise(
+    plant: &mut Proc,
+    ctrl: &mut Proc,
+    s: &Supervisor,
+    mut greetings: Option<common::transport::GreetingMonitor>,
+) -> Result<Seen> {
     let start = Instant::now();
     let mut seen = Seen::default();
     let bar = progress_bar(s.o.progress, s.ticks);
@@ -1156,11 +1169,6 @@ fn supervise(plant: &mut Proc, ctrl: &mut Proc, s: &Supervisor) -> Result<Seen> 
     let mut next_status = s.o.report_every.map(|d| start + d.min(FIRST_STATUS));
     let mut joined = !waiting_for_yours;
     let mut events = Events::default();
-    let mut greetings = if s.o.events && s.o.transport == common::transport::TransportKind::Iceoryx2 {
-        common::transport::GreetingMonitor::open(s.instance, common::transport::Role::Ctrl).ok()
-    } else {
-        None
-    };
     let mut next_wait_line = start + WAIT_LINE;
     if waiting_for_yours {
         eprintln!(
