@@ -284,8 +284,12 @@ fn answers_with_a_bad_checksum_are_counted_never_taken_and_the_flow_goes_on() {
 
 #[test]
 fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written() {
-    // 4 start-up answers, 2 arming acknowledgements, then nothing.
-    let fc = FakeFc::start(Behaviour::StopAnsweringAfter(6));
+    // 4 start-up answers, 1 arming acknowledgement, then nothing. (With 2, whether the second
+    // arming frame was the last one the bridge sent before arming ended was a race: under load
+    // the board's second answer came after the last arming period, and the silence was found at
+    // tick 4612 instead. With 1, the frame after it is sent during arming or by its wait at the
+    // end, and is never answered.)
+    let fc = FakeFc::start(Behaviour::StopAnsweringAfter(5));
     let (out, bo, co) = fly(
         "bf-armsilent",
         &fc.endpoint(),
@@ -303,7 +307,7 @@ fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written(
     assert_eq!(n(&r, "ticks"), 0, "{r}");
     let e = r["serial_error"].as_str().unwrap();
     assert!(e.contains("while arming") && e.contains("no MSP answer for 200 ms"), "{e}");
-    assert!(rows(&out).iter().filter(|r| r.acked == Some(true)).count() == 2, "the two arming frames taken");
+    assert!(rows(&out).iter().filter(|r| r.acked == Some(true)).count() == 1, "the one arming frame taken");
     assert!(stderr(&bo).contains("stopped answering"), "{}", stderr(&bo));
 }
 
@@ -314,7 +318,10 @@ fn a_board_with_rpm_telemetry_reports_rotor_speeds_in_esc_csv() {
         "bf-rpm",
         &fc.endpoint(),
         "[esc]\narm_ms = 10\n[esc.msp]\nreadback_every = 2\n",
-        &["--set", "lockstep.pace=free", "--set", "sim.duration=1"],
+        // Real time: the board's answers land in ticks however slowly it runs beside other work
+        // (at free pace under load the whole flight took 4 ms and its one telemetry answer came
+        // after the last tick).
+        &["--set", "lockstep.pace=realtime", "--set", "sim.duration=0.5"],
     );
     assert!(bo.status.success(), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));

@@ -194,14 +194,20 @@ struct ConformArgs {
     /// Print JSON instead of the table.
     #[arg(long)]
     json: bool,
+    /// The transport your controller joins over (`--transport iceoryx2|zenoh`, `--listen`/`--connect
+    /// ENDPOINT`, `--scout`), as for `plant-proc`: over Zenoh conform listens on tcp/0.0.0.0:7447.
+    #[command(flatten)]
+    transport: common::transport::TransportArgs,
 }
 
 fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
+    let transport = a.transport.choice(common::transport::Role::Plant)?;
     let o = crate::conform::ConformOptions {
         instance: a.instance,
         pace: a.pace,
         ticks: a.ticks,
         startup: std::time::Duration::from_secs(a.wait),
+        transport,
     };
     eprintln!(
         "quadstep conform: playing the plant on instance `{}` ({} pace, {} ticks); start your controller on it",
@@ -703,6 +709,7 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     }
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
+            || c.is::<common::transport::TransportArgError>()
             // A shard file that is missing, not a shard, of another sweep, or one too few or many
             // is a bad argument of `merge` as much as a bad `--shard` is.
             || matches!(

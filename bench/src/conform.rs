@@ -14,8 +14,10 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use common::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
 use common::config::{Config, Pace};
+use common::link::zenoh_link::ZenohPlant;
+use common::link::PlantEnd;
 use common::run::Ending;
-use common::transport::{PeerLiveness, PlantLink, TransportError};
+use common::transport::{PeerLiveness, PlantLink, Transport, TransportError};
 use common::wire::{VehicleInfo, FLAG_STOP, PROTOCOL_VERSION};
 use common::State;
 use plant_proc::lockstep::SimVehicle;
@@ -36,6 +38,8 @@ pub struct ConformOptions {
     pub ticks: u64,
     /// How long to wait for a controller to join.
     pub startup: Duration,
+    /// The transport the controller joins over (iceoryx2 on this host, or Zenoh).
+    pub transport: Transport,
 }
 
 /// One rule's verdict.
@@ -176,7 +180,7 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     common::signals::install();
     let stop = || common::signals::received().is_some();
     let vehicle_info = VehicleInfo::from_config(&cfg);
-    let mut rules = Vec::new();
+    let rules = Vec::new();
     // As the real plant: the set-up before the handshake, on the thread that runs the loop.
     let granted = if o.pace == Pace::Realtime {
         common::rt::setup(&cfg.realtime, cfg.realtime.plant_core)?
@@ -184,11 +188,39 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
         common::rt::Granted::default()
     };
     let plant_setup = if o.pace == Pace::Realtime { granted.notes.join("; ") } else { String::new() };
-    let mut link = match PlantLink::connect_plant(&o.instance, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop) {
-        Ok(l) => l,
-        Err(e) => return Ok(ConformReport { plant_setup, ..refused_at_start(o, &e) }),
+    let connected = match &o.transport {
+        Transport::Iceoryx2 => PlantLink::connect_plant(&o.instance, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop)
+            .map(|l| {
+                let (peer, readers) = (l.peer_hello(), l.vehicle_readers());
+                let what =
+                    format!("{readers} reader(s) of quadstep/{}/vehicle when the data services opened", o.instance);
+                fly_and_judge(&cfg, l, peer, (readers >= 1, what), granted, rules)
+            }),
+        Transport::Zenoh(z) => {
+            ZenohPlant::connect_plant(&o.instance, z, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop).map(|l| {
+                let (peer, asked) = (l.peer_hello(), l.vehicle_queries());
+                let what =
+                    format!("{asked} quer(ies) of quadstep/{}/vehicle answered before the data flowed", o.instance);
+                fly_and_judge(&cfg, l, peer, (asked >= 1, what), granted, rules)
+            })
+        }
     };
-    let peer = link.peer_hello();
+    match connected {
+        Ok(rules) => Ok(ConformReport { instance: o.instance.clone(), rules, plant_setup }),
+        Err(e) => Ok(ConformReport { plant_setup, ..refused_at_start(o, &e) }),
+    }
+}
+
+/// The flight over a connected link and every rule judged from it: R1 from the greeting, R2 from
+/// `vehicle_read` (whether the controller read the vehicle, and the evidence), R3–R10 from the run.
+fn fly_and_judge<L: PlantEnd>(
+    cfg: &Config,
+    mut link: L,
+    peer: common::wire::Hello,
+    vehicle_read: (bool, String),
+    granted: common::rt::Granted,
+    mut rules: Vec<RuleResult>,
+) -> Vec<RuleResult> {
     rules.push(rule(
         "R1",
         "greeting: version and message sizes",
@@ -201,24 +233,18 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
             peer.pid
         ),
     ));
-    let readers = link.vehicle_readers();
-    rules.push(rule(
-        "R2",
-        "reads the vehicle description",
-        readers >= 1,
-        format!("{readers} reader(s) of quadstep/{}/vehicle when the data services opened", o.instance),
-    ));
+    rules.push(rule("R2", "reads the vehicle description", vehicle_read.0, vehicle_read.1));
     let ticks = cfg.sim.ticks();
     let stall_at = ticks / 2;
-    let mut v = StallingVehicle { inner: SimVehicle::new(&cfg), stall_at, stalled: false };
+    let mut v = StallingVehicle { inner: SimVehicle::new(cfg), stall_at, stalled: false };
     let gauges = common::watch::LoopGauges::default();
-    let run = match clock_master::run(&mut link, &mut v, Params::from_config(&cfg), &cfg, &gauges, granted) {
+    let run = match clock_master::run(&mut link, &mut v, Params::from_config(cfg), cfg, &gauges, granted) {
         Ok(r) => r,
         Err(e) => match e {},
     };
     let after = after_stop(&mut link);
-    rules.extend(judge_run(&cfg, &run, stall_at, &after));
-    Ok(ConformReport { instance: o.instance.clone(), rules, plant_setup })
+    rules.extend(judge_run(cfg, &run, stall_at, &after));
+    rules
 }
 
 /// A controller that never completed the handshake: R1 fails with the reason.
@@ -258,7 +284,7 @@ struct AfterStop {
 }
 
 /// Watches the command stream and the controller's process for [`EXIT_WITHIN`] after STOP.
-fn after_stop(link: &mut PlantLink) -> AfterStop {
+fn after_stop<L: PlantEnd>(link: &mut L) -> AfterStop {
     let start = Instant::now();
     let (mut commands, mut stop_commands) = (0, 0);
     let mut exited_in = None;
@@ -274,7 +300,7 @@ fn after_stop(link: &mut PlantLink) -> AfterStop {
             exited_in = Some(start.elapsed());
             break;
         }
-        link.wait_event(Duration::from_millis(5));
+        link.wait(Duration::from_millis(5));
     }
     AfterStop { commands, stop_commands, exited_in }
 }

@@ -206,6 +206,8 @@ pub struct ZenohLink<Out: Stamps, In: Stamps> {
     _alive_sub: Subscriber<()>,
     _hello_q: Queryable<()>,
     _vehicle_q: Option<Queryable<()>>,
+    /// Queries of the vehicle answered (the plant's end; what `quadstep conform` judges R2 by).
+    vehicle_asked: Arc<std::sync::atomic::AtomicU64>,
     /// New controllers' greetings (the plant's end), from a subscriber callback.
     hellos: Option<HelloWatch>,
     liveness: Arc<Liveness>,
@@ -263,11 +265,19 @@ fn warm_runtimes(session: &Session) {
     let _ = session.put(key.as_str(), Vec::<u8>::new()).wait();
 }
 
-fn queryable(session: &Session, key: &str, bytes: Vec<u8>) -> Result<Queryable<()>, TransportError> {
+/// Answers every query on `key` with `bytes`, counting the queries in `asked` (Zenoh's callback
+/// thread, never the loop's).
+fn queryable(
+    session: &Session,
+    key: &str,
+    bytes: Vec<u8>,
+    asked: Arc<std::sync::atomic::AtomicU64>,
+) -> Result<Queryable<()>, TransportError> {
     let own = key.to_string();
     session
         .declare_queryable(key.to_string())
         .callback(move |q| {
+            asked.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let _ = q.reply(own.clone(), bytes.clone()).wait();
         })
         .wait()
@@ -403,12 +413,13 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
             None
         };
         let ours = Hello::ours(version);
+        let vehicle_asked = Arc::new(AtomicU64::new(0));
         let vehicle_q = match vehicle {
-            Some(v) => Some(queryable(&session, &format!("{p}/vehicle"), as_bytes(v).to_vec())?),
+            Some(v) => Some(queryable(&session, &format!("{p}/vehicle"), as_bytes(v).to_vec(), vehicle_asked.clone())?),
             None => None,
         };
         let hello_key = format!("{p}/hello/{me}/{tag:016x}");
-        let hello_q = queryable(&session, &hello_key, as_bytes(&ours).to_vec())?;
+        let hello_q = queryable(&session, &hello_key, as_bytes(&ours).to_vec(), Arc::default())?;
         let timed_out = || TransportError::PeerTimeout {
             peer: peer_role,
             instance: instance.to_string(),
@@ -470,6 +481,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
             _alive_sub: alive_sub,
             _hello_q: hello_q,
             _vehicle_q: vehicle_q,
+            vehicle_asked,
             hellos,
             liveness,
             ours,
@@ -497,6 +509,11 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
     /// The instance.
     pub fn instance(&self) -> &str {
         &self.instance
+    }
+
+    /// How many queries of the vehicle the plant's end has answered (0 on the controller's end).
+    pub fn vehicle_queries(&self) -> u64 {
+        self.vehicle_asked.load(std::sync::atomic::Ordering::Relaxed)
     }
 }
 
