@@ -305,3 +305,96 @@ fn bad_transport_flags_name_the_flag_and_the_allowed_values() {
         assert!(says.iter().all(|s| e.contains(s)), "{args:?}: {e}");
     }
 }
+
+/// A Python with Zenoh's own package (`eclipse-zenoh`): `QUADSTEP_PYTHON` when it has it. With
+/// `QUADSTEP_PYTHON` set (as CI sets it) a missing package fails the test rather than skipping it.
+fn zenoh_python() -> Option<std::ffi::OsString> {
+    let py = std::env::var_os("QUADSTEP_PYTHON").filter(|p| !p.is_empty());
+    let Some(py) = py else {
+        eprintln!("skipped: QUADSTEP_PYTHON not set (a venv with eclipse-zenoh; .ci/run makes one)");
+        return None;
+    };
+    let ok = Command::new(&py).args(["-c", "import zenoh"]).output().is_ok_and(|o| o.status.success());
+    assert!(ok, "QUADSTEP_PYTHON has no `zenoh` package: pip install eclipse-zenoh (as .ci/run does)");
+    Some(py)
+}
+
+fn script(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
+}
+
+/// A controller written from PROTOCOL.md §11 alone with Zenoh's own Python API
+/// (`tests/zenoh_pd.py`, by someone who read no source) flies the plant over Zenoh, every tick
+/// answered, and passes `quadstep conform --transport zenoh`.
+#[test]
+fn a_zenoh_controller_written_from_the_spec_flies_and_passes_conform() {
+    let Some(py) = zenoh_python() else { return };
+    let _g = serial();
+    let (inst, out) = (instance("z-py"), scratch("z-py"));
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let free = ["--set", "lockstep.pace=free", "--set", "sim.duration=2"];
+    let mut plant = spawn_role("plant", &inst, &out, &zenoh_flags(&ep, "--listen"), &free);
+    let mut c = Command::new(&py);
+    c.arg(script("zenoh_pd.py")).args(["--instance", &inst, "--connect", &ep]);
+    let k = Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
+    let ko = wait_with_watchdog(k, LIMIT);
+    let po = wait_with_watchdog(plant.take(), LIMIT);
+    let (ke, pe) = (String::from_utf8_lossy(&ko.stderr), String::from_utf8_lossy(&po.stderr));
+    assert_eq!(ko.status.code(), Some(0), "python: {ke}\nplant: {pe}");
+    assert_eq!(po.status.code(), Some(0), "plant: {pe}\npython: {ke}");
+    let r = json(&out.join("plant.json"));
+    assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(2001), Some(2001)), "{r}");
+    for kind in ["non_finite", "out_of_range", "future_tick", "wrong_version", "before_sample"] {
+        assert_eq!(r["rejected"][kind], 0, "rejected.{kind}: {r}");
+    }
+    assert!(r["metrics"]["rmse_z"].as_f64().unwrap() < 0.1, "{r}");
+
+    let inst = instance("z-py-conform");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let mut q = quadstep!();
+    q.args(["conform", "--instance", &inst, "--ticks", "1001", "--transport", "zenoh", "--listen", &ep]);
+    let q = Reap(Some(q.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
+    let mut c = Command::new(&py);
+    c.arg(script("zenoh_pd.py")).args(["--instance", &inst, "--connect", &ep]);
+    let k = Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
+    let qo = wait_with_watchdog(q, LIMIT);
+    let ko = wait_with_watchdog(k, LIMIT);
+    let so = String::from_utf8_lossy(&qo.stdout);
+    assert_eq!(
+        qo.status.code(),
+        Some(0),
+        "{so}\n{}\npython: {}",
+        String::from_utf8_lossy(&qo.stderr),
+        String::from_utf8_lossy(&ko.stderr)
+    );
+    assert!(so.contains("all rules pass"), "{so}");
+    assert!(so.contains("quer(ies) of quadstep/"), "R2 judged from the vehicle queries: {so}");
+}
+
+/// The handshake over Zenoh (PROTOCOL.md §11 step 4): the plant publishes sample 0 only after the
+/// controller's Hello publication, which comes after its command publisher; a controller that
+/// declares its publisher 1 s late (`tests/zenoh_late_ports.py`) sees no sample before it, at
+/// real-time pace.
+#[test]
+fn over_zenoh_the_plant_publishes_no_sample_before_the_controllers_hello() {
+    let Some(py) = zenoh_python() else { return };
+    let _g = serial();
+    let (inst, out) = (instance("z-late"), scratch("z-late"));
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let mut plant = spawn_role("plant", &inst, &out, &zenoh_flags(&ep, "--listen"), &["--set", "sim.duration=0.5"]);
+    let mut c = Command::new(&py);
+    c.arg(script("zenoh_late_ports.py")).args([&inst, &ep]);
+    let k = Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
+    let ko = wait_with_watchdog(k, LIMIT);
+    let said = String::from_utf8_lossy(&ko.stdout);
+    let count = |what: &str| -> u64 {
+        let l = said.lines().find(|l| l.contains(what)).unwrap_or_else(|| panic!("no `{what}` in {said}"));
+        l.split_whitespace().last().unwrap().parse().unwrap()
+    };
+    assert_eq!(count("samples before publisher"), 0, "{said}");
+    assert_eq!(count("samples before hello put"), 0, "{said}");
+    assert!(count("samples after hello put") > 0, "{said}");
+    let mut p = plant.take();
+    signal(&p, libc::SIGTERM);
+    let _ = p.wait();
+}

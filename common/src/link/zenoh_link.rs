@@ -462,6 +462,22 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         if !matched {
             return Err(timed_out());
         }
+        if let (Role::Plant, Some((hrx, _))) = (role, &hellos) {
+            // 4. The controller's send side: it publishes its Hello once its command publisher has
+            // matched our subscriber (step 5), so sample 0 waits for that publication, and a
+            // controller that declares its publisher late loses no first tick.
+            let joined = until(deadline, stop, || {
+                while let Ok((t, _)) = hrx.try_recv() {
+                    if t == peer_tag {
+                        return true;
+                    }
+                }
+                false
+            })?;
+            if !joined {
+                return Err(timed_out());
+            }
+        }
         if role == Role::Ctrl {
             // The running plant learns of a (restarted) controller by this publication.
             let hp = publisher(&session, &hello_key)?;
