@@ -405,6 +405,9 @@ fn quadstep_flies_from_a_folder_outside_the_checkout() {
     let o = run(c, LIMIT);
     let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(o.status.success(), "{so}\n{se}");
+    // The events of a normal flight: the controller joined; it ended as told, so it was not lost.
+    assert!(se.contains("event: tick 0: a controller joined (pid "), "{se}");
+    assert!(!se.contains("is gone"), "{se}");
     let runs: Vec<_> = std::fs::read_dir(dir.join("runs")).unwrap().map(|e| e.unwrap().path()).collect();
     assert_eq!(runs.len(), 1, "{runs:?}");
     let r = integration::json(&runs[0].join("report.json"));

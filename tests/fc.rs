@@ -314,7 +314,13 @@ impl Sitl {
             }
             let log = self.log();
             if log.contains(&refused) {
-                self.fail(format!("another process holds TCP {SITL_MSP_PORT}:\n{}", who_listens()));
+                let listeners = who_listens();
+                // Only the header line: nothing listens, so the refusal was the previous firmware's
+                // socket still closing (seen once under load, right after a kill): boot again.
+                if listeners.lines().count() <= 1 {
+                    return Boot::Retry(format!("could not bind TCP {SITL_MSP_PORT} though nothing listens on it"));
+                }
+                self.fail(format!("another process holds TCP {SITL_MSP_PORT}:\n{listeners}"));
             }
             if log.contains(&bound) {
                 break;

@@ -307,6 +307,7 @@ fn killed_sitl_closes_the_connection_and_a_new_one_starts_fresh() {
         c.ask_v1(MSP_SET_MOTOR, &motors_payload([1300, 1300, 1300, 1300, 0, 0, 0, 0]));
         sitl.kill();
         assert!(c.sees_close(), "the client sees EOF or a reset after the kill");
+        drop(c); // our end of the old connection closed too, before the next firmware binds
         sitl.kill(); // idempotent
         let addr = SocketAddr::from((Ipv4Addr::LOCALHOST, sitl.port()));
         assert!(TcpStream::connect_timeout(&addr, Duration::from_secs(1)).is_err(), "nothing listens after the kill");

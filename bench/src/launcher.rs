@@ -1070,6 +1070,8 @@ pub struct Events {
     failsafe: bool,
     window: Option<(Instant, u64, u64)>,
     controller: Option<u32>,
+    /// A truth message flagged SKIPPED was seen in the current window.
+    skipped: bool,
 }
 
 impl Events {
@@ -1112,9 +1114,16 @@ impl Events {
                 format!("event: tick {}: failsafe left, a controller answers again", t.header.tick)
             });
         }
+        self.skipped |= t.header.flags & common::wire::FLAG_SKIPPED != 0;
         match self.window {
             None => self.window = Some((now, t.header.tick, t.deadline_misses)),
             Some((t0, k0, m0)) if now.duration_since(t0) >= Duration::from_secs(1) => {
+                if std::mem::take(&mut self.skipped) {
+                    v.push(format!(
+                        "event: tick {}: the plant fell behind wall time and skipped ticks (no sample for them)",
+                        t.header.tick
+                    ));
+                }
                 let (ticks, misses) = (t.header.tick.saturating_sub(k0), t.deadline_misses.saturating_sub(m0));
                 if ticks > 0 && misses * 100 > ticks {
                     v.push(format!(
@@ -1189,7 +1198,10 @@ fn supervise(
                 let hello = greetings.as_mut().and_then(|g| g.next_greeting());
                 let tick = latest.map_or(0, |t| t.header.tick);
                 let mut lines = events.greeted(hello.map(|h| h.pid), tick);
-                lines.extend(events.lost(tick));
+                // Our controller (or your command) that ended with exit 0 stopped as told: not lost.
+                if !ctrl.status.is_some_and(|st| st.success()) {
+                    lines.extend(events.lost(tick));
+                }
                 if let Some(t) = latest {
                     lines.extend(events.see(&t, Instant::now()));
                 }
@@ -1629,6 +1641,23 @@ mod tests {
         assert_eq!(e.greeted(Some(52), 900), ["event: tick 900: a new controller (pid 52) replaced the one of pid 41"]);
         // 10 of 1000 is 1 %: not more than 1 %, no line.
         assert!(e.see(&truth(2000, 0, 50), t0 + Duration::from_millis(2000)).is_empty());
+    }
+
+    #[test]
+    fn events_say_when_the_plant_fell_behind_wall_time() {
+        let mut e = Events::default();
+        let t0 = Instant::now();
+        let truth = |tick, flags| {
+            let mut t = common::wire::Truth::default();
+            t.header.tick = tick;
+            t.header.flags = flags;
+            t
+        };
+        assert!(e.see(&truth(0, 0), t0).is_empty());
+        assert!(e.see(&truth(400, common::wire::FLAG_SKIPPED), t0 + Duration::from_millis(400)).is_empty());
+        let v = e.see(&truth(1000, 0), t0 + Duration::from_millis(1000));
+        assert_eq!(v, ["event: tick 1000: the plant fell behind wall time and skipped ticks (no sample for them)"]);
+        assert!(e.see(&truth(2000, 0), t0 + Duration::from_millis(2000)).is_empty(), "once per window it was seen in");
     }
 
     #[test]

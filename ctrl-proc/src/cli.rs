@@ -72,10 +72,12 @@ pub enum CtrlProcError {
 }
 
 impl CtrlProcError {
-    /// 2 for the config, 4 for a start-up refusal (real-time set-up, transport), else 1.
+    /// 2 for the config, 5 when interrupted in the handshake, 4 for a start-up refusal
+    /// (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
+            Self::Run(CtrlError::Transport(common::transport::TransportError::Interrupted)) => common::run::EXIT_SIGNAL,
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
             Self::Outputs { .. } => EXIT_OTHER,

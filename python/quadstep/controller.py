@@ -394,8 +394,8 @@ class _Loop:
         self.deadline = deadline
 
     def open_data(self) -> None:
-        """Steps 4-5: the data services, then wait for the plant's receive side. The plant may
-        publish sample 0 as soon as our receive side exists; the loop follows at once."""
+        """Steps 4-5: the data services, then wait for the plant's receive side. The plant
+        publishes sample 0 only once our send side exists too (PROTOCOL.md §4 step 5)."""
         s = self.session
         iox2 = s.iox2
         hello_pub = self.hello_pub

@@ -481,10 +481,9 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         if role == Role::Ctrl {
             // The running plant learns of a (restarted) controller by this publication.
             let hp = publisher(&session, &hello_key)?;
-            let seen = until(deadline, stop, || hp.matching_status().wait().is_ok_and(|m| m.matching()))?;
-            if seen {
-                hp.put(as_bytes(&ours).to_vec()).wait().map_err(z("put hello", &hello_key))?;
-            }
+            // Put once it matched (or at the deadline regardless): the plant starts only on it.
+            let _ = until(deadline, stop, || hp.matching_status().wait().is_ok_and(|m| m.matching()))?;
+            hp.put(as_bytes(&ours).to_vec()).wait().map_err(z("put hello", &hello_key))?;
         }
         Ok(Self {
             instance: instance.to_string(),
