@@ -163,3 +163,37 @@ sys.exit(pd.main(sys.argv[1:]))
     assert_eq!(c.status.code(), Some(0), "python: {ce}\nplant: {pe}");
     assert_eq!(p.status.code(), Some(0), "plant: {pe}\npython: {ce}");
 }
+
+/// A controller that greets, then dies in the handshake (here after its receive side, before its
+/// send side) ends a plant's wait at once with exit 3, said by name, rather than leaving it to wait
+/// out its start-up deadline (for `plant-proc` run by hand: forever).
+#[test]
+fn a_controller_dying_in_the_handshake_ends_the_plants_wait_with_exit_3() {
+    let Some(py) = python() else { return };
+    let _g = serial();
+    let (inst, out) = (instance("python-dies"), scratch("python-dies"));
+    let mut p = plant(&inst, &out, &["--set", "lockstep.startup_timeout_ms=60000"]);
+    let script = r#"
+import os, sys
+import quadstep.controller as qc
+from quadstep.examples import pd
+orig = qc._Session.port
+def port(self, p):
+    orig(self, p)
+    if type(p).__name__ == "Listener":
+        os._exit(9)
+    return p
+qc._Session.port = port
+sys.exit(pd.main(sys.argv[1:]))
+"#;
+    let mut c = Command::new(&py);
+    c.args(["-c", script, "--instance", &inst]).current_dir(&out);
+    let c = Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
+    let c = wait_with_watchdog(c, LIMIT);
+    assert_eq!(c.status.code(), Some(9), "{}", text(&c.stderr));
+    // Exit 3 and the death named, not exit 4 at its 60 s start-up deadline ("no ctrl appeared").
+    let p = wait_with_watchdog(p.take(), LIMIT);
+    let pe = text(&p.stderr);
+    assert_eq!(p.status.code(), Some(common::run::EXIT_PEER_DEAD as i32), "{pe}");
+    assert!(pe.contains("exited during the handshake"), "{pe}");
+}

@@ -194,7 +194,9 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
                 let (peer, readers) = (l.peer_hello(), l.vehicle_readers());
                 let what =
                     format!("{readers} reader(s) of quadstep/{}/vehicle when the data services opened", o.instance);
-                fly_and_judge(&cfg, l, peer, (readers >= 1, what), granted, rules)
+                let mut rules = fly_and_judge(&cfg, l, peer, (readers >= 1, what), granted, rules);
+                explain_throttling(&mut rules, peer.pid);
+                rules
             }),
         Transport::Zenoh(z) => {
             ZenohPlant::connect_plant(&o.instance, z, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop).map(|l| {
@@ -245,6 +247,30 @@ fn fly_and_judge<L: PlantEnd>(
     let after = after_stop(&mut link);
     rules.extend(judge_run(cfg, &run, stall_at, &after));
     rules
+}
+
+/// When R8 or R9 failed for a controller on this host that runs SCHED_FIFO or SCHED_RR: the kernel
+/// throttles a real-time task that never sleeps (`kernel.sched_rt_runtime_us` of each
+/// `sched_rt_period_us`), which fails exactly these rules; said in their evidence.
+fn explain_throttling(rules: &mut [RuleResult], pid: u32) {
+    let Ok(pid) = libc::pid_t::try_from(pid) else { return };
+    // SAFETY: reads another process's scheduling policy; no memory is passed.
+    let policy = unsafe { libc::sched_getscheduler(pid) };
+    if policy != libc::SCHED_FIFO && policy != libc::SCHED_RR {
+        return;
+    }
+    let read = |f: &str| std::fs::read_to_string(format!("/proc/sys/kernel/{f}")).map(|s| s.trim().to_string());
+    let limit = match (read("sched_rt_runtime_us"), read("sched_rt_period_us")) {
+        (Ok(r), Ok(p)) if r != "-1" => format!("{r} µs of each {p} µs (kernel.sched_rt_runtime_us)"),
+        _ => return,
+    };
+    for r in rules.iter_mut().filter(|r| (r.rule == "R8" || r.rule == "R9") && r.verdict == Verdict::Fail) {
+        r.evidence.push_str(&format!(
+            "; the controller runs {}: if it busy-polls, the kernel throttles it to {limit}, which fails this rule; \
+             sleep on the `sample` listener instead (PROTOCOL.md §5, item 9)",
+            if policy == libc::SCHED_FIFO { "SCHED_FIFO" } else { "SCHED_RR" }
+        ));
+    }
 }
 
 /// A controller that never completed the handshake: R1 fails with the reason.
@@ -454,6 +480,46 @@ mod tests {
         assert!(rep.table().contains("no rule failed; 1 inconclusive"), "{}", rep.table());
         rep.rules[1].verdict = Verdict::Fail;
         assert!(!rep.passed() && rep.table().contains("FAIL"));
+    }
+
+    #[test]
+    fn a_failed_r9_of_a_sched_fifo_controller_names_rt_throttling() {
+        let failed = || vec![rule("R8", "x", true, "p".into()), rule("R9", "y", false, "0 of the 10".into())];
+        let mut rules = failed();
+        explain_throttling(&mut rules, std::process::id());
+        assert_eq!(rules[1].evidence, "0 of the 10", "a normal-policy controller: nothing to add");
+        // A thread of ours under SCHED_FIFO stands for the controller (a thread id is a pid to the
+        // kernel); it lives until the rules are explained.
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (done_tx, done_rx) = std::sync::mpsc::channel::<()>();
+        let t = std::thread::spawn(move || {
+            let p = libc::sched_param { sched_priority: 1 };
+            // SAFETY: plain syscalls on this thread with a valid parameter.
+            let granted = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 };
+            // SAFETY: gettid has no arguments.
+            tx.send((unsafe { libc::gettid() }, granted)).unwrap();
+            let _ = done_rx.recv();
+        });
+        let (tid, granted) = rx.recv().unwrap();
+        let mut rules = failed();
+        explain_throttling(&mut rules, tid as u32);
+        done_tx.send(()).unwrap();
+        t.join().unwrap();
+        if !granted {
+            eprintln!("skipped: SCHED_FIFO not granted here (needs CAP_SYS_NICE or RLIMIT_RTPRIO)");
+            return;
+        }
+        let runtime = std::fs::read_to_string("/proc/sys/kernel/sched_rt_runtime_us").unwrap_or_default();
+        if runtime.trim() == "-1" {
+            assert_eq!(rules[1].evidence, "0 of the 10", "no throttling configured: nothing to add");
+        } else {
+            assert!(
+                rules[1].evidence.contains("runs SCHED_FIFO: if it busy-polls, the kernel throttles"),
+                "{}",
+                rules[1].evidence
+            );
+            assert_eq!(rules[0].evidence, "p", "a passed rule is left as it is");
+        }
     }
 
     /// A record of `n` ticks, each answered after `rtt` ns (0: missed), conform late by `late` ns.

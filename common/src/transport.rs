@@ -116,6 +116,16 @@ pub enum TransportError {
         #[source]
         source: IoxError,
     },
+    /// The peer greeted, then its process exited before the handshake was done.
+    #[error("the {peer} (pid {pid}) on instance `{instance}` exited during the handshake")]
+    PeerDiedInHandshake {
+        /// The peer role.
+        peer: &'static str,
+        /// Its pid, from its greeting.
+        pid: u32,
+        /// The instance.
+        instance: String,
+    },
     /// The peer did not appear in time.
     #[error("no {peer} appeared on instance `{instance}` within {timeout_ms} ms")]
     PeerTimeout {
@@ -661,9 +671,12 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         let peer = poll_until(deadline, stop, || {
             // Delivers our history (the hello) to a peer that subscribed after we sent it.
             refresh(&hello_pub);
-            receive_greeting(&hello_sub, their_hello)
+            // A greeting left in the history by a process that has exited is no peer: wait on.
+            Ok(receive_greeting(&hello_sub, their_hello)?
+                .filter(|h| PeerIdentity::of(h.pid).liveness() == PeerLiveness::Alive))
         })?
         .ok_or_else(timed_out)?;
+        let identity = PeerIdentity::of(peer.pid);
         if let Err(e) = check_greeting(instance, role, &ours, &peer) {
             linger_until_gone(&hello_pub, peer.pid, stop);
             return Err(e);
@@ -707,6 +720,13 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
         // only then, so a controller that opens its send side late loses no first tick to it.
         poll_until(deadline, stop, || {
             refresh(&hello_pub);
+            if identity.liveness() == PeerLiveness::Dead {
+                return Err(TransportError::PeerDiedInHandshake {
+                    peer: role.peer().name(),
+                    pid: peer.pid,
+                    instance: instance.to_string(),
+                });
+            }
             let ready = tx_service.dynamic_config().number_of_subscribers() >= 1
                 && tx_event.dynamic_config().number_of_listeners() >= 1
                 && rx_service.dynamic_config().number_of_publishers() >= 1
@@ -730,7 +750,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             vehicle,
             _vehicle_sub: vehicle_sub,
             ours,
-            identity: PeerIdentity::of(peer.pid),
+            identity,
             peer,
         })
     }

@@ -78,6 +78,9 @@ impl CtrlProcError {
         match self {
             Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
             Self::Run(CtrlError::Transport(common::transport::TransportError::Interrupted)) => common::run::EXIT_SIGNAL,
+            Self::Run(CtrlError::Transport(common::transport::TransportError::PeerDiedInHandshake { .. })) => {
+                common::run::EXIT_PEER_DEAD
+            }
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
             Self::Outputs { .. } => EXIT_OTHER,

@@ -102,6 +102,9 @@ impl PlantProcError {
             Self::Run(PlantError::Transport(common::transport::TransportError::Interrupted)) => {
                 common::run::EXIT_SIGNAL
             }
+            Self::Run(PlantError::Transport(common::transport::TransportError::PeerDiedInHandshake { .. })) => {
+                common::run::EXIT_PEER_DEAD
+            }
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
         }
