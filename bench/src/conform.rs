@@ -244,7 +244,9 @@ fn fly_and_judge<L: PlantEnd>(
         Ok(r) => r,
         Err(e) => match e {},
     };
-    let after = after_stop(&mut link);
+    // A late answer to a tick that had none in time was in flight when STOP went out: allowed.
+    let unanswered = |k: u64| k < run.result.ticks && run.record.get(k as usize).is_some_and(|t| !t.fresh());
+    let after = after_stop(&mut link, unanswered);
     rules.extend(judge_run(cfg, &run, stall_at, &after));
     rules
 }
@@ -304,20 +306,26 @@ const RULES: [(&str, &str); 10] = [
 
 /// What came after the plant's STOP.
 struct AfterStop {
+    /// Commands after STOP that R10 forbids (not a first answer to a tick that had none in time).
     commands: u64,
+    /// Late answers to ticks before STOP that had no answer in time: in flight when STOP went out.
+    in_flight: u64,
     stop_commands: u64,
     exited_in: Option<Duration>,
 }
 
 /// Watches the command stream and the controller's process for [`EXIT_WITHIN`] after STOP.
-fn after_stop<L: PlantEnd>(link: &mut L) -> AfterStop {
+fn after_stop<L: PlantEnd>(link: &mut L, unanswered: impl Fn(u64) -> bool) -> AfterStop {
     let start = Instant::now();
-    let (mut commands, mut stop_commands) = (0, 0);
+    let (mut commands, mut stop_commands, mut in_flight) = (0, 0, 0);
+    let mut late_ticks = std::collections::HashSet::new();
     let mut exited_in = None;
     while start.elapsed() < EXIT_WITHIN {
         while let Ok(Some(c)) = link.try_receive() {
             if c.header.flags & FLAG_STOP != 0 {
                 stop_commands += 1;
+            } else if unanswered(c.header.tick) && late_ticks.insert(c.header.tick) {
+                in_flight += 1;
             } else {
                 commands += 1;
             }
@@ -328,7 +336,7 @@ fn after_stop<L: PlantEnd>(link: &mut L) -> AfterStop {
         }
         link.wait(Duration::from_millis(5));
     }
-    AfterStop { commands, stop_commands, exited_in }
+    AfterStop { commands, in_flight, stop_commands, exited_in }
 }
 
 /// The share of judged ticks R8 requires answered within the budget.
@@ -449,7 +457,11 @@ fn judge_run(cfg: &Config, run: &clock_master::MasterRun<()>, stall_at: u64, a: 
         "R10",
         RULES[9].1,
         a.commands == 0 && a.stop_commands == 0 && a.exited_in.is_some(),
-        format!("{} command(s), {} STOP command(s) after STOP; {exited}", a.commands, a.stop_commands),
+        format!(
+            "{} command(s), {} STOP command(s) after STOP (and {} late answer(s) to earlier ticks that had none in \
+             time, in flight when STOP went out: allowed); {exited}",
+            a.commands, a.stop_commands, a.in_flight
+        ),
     ));
     v
 }
