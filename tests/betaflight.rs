@@ -18,7 +18,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::Duration;
 
 use integration::fc::{Behaviour, FakeFc, Sitl};
-use integration::{gentle, instance, json, quadstep, scratch, wait_for_tick, wait_with_watchdog};
+use integration::{gentle, instance, json, quadstep, scratch, serial, wait_for_tick, wait_with_watchdog};
 
 const LIMIT: Duration = Duration::from_secs(120);
 
@@ -150,11 +150,17 @@ fn assert_msp_accounting(r: &serde_json::Value, out: &Path) -> serde_json::Value
 
 #[test]
 fn the_unchanged_controller_drives_betaflight_at_real_time_and_only_acknowledged_frames_count() {
+    // One process test at a time on this host, taken before the SITL lock (the order tests/fc.rs
+    // asks): once the firmware did not answer for 500 ms while this file's free-pace flights, which
+    // spin at full speed, ran beside it.
+    let _g = serial();
     let sitl = Sitl::start();
     let (out, bo, co) = fly(
         "bf-rt",
         &sitl.endpoint(),
-        "[esc]\narm_ms = 100\n[esc.msp]\nreadback_every = 5\n",
+        // A generous silence limit: these flights check accounting, not the firmware's speed, and
+        // on this shared VM the SITL has answered in 120-290 ms for minutes on end (10 ms usually).
+        "[esc]\narm_ms = 100\n[esc.msp]\nreadback_every = 5\ntimeout_ms = 3000\n",
         &["--set", "sim.duration=2"],
     );
     assert!(bo.status.success(), "bridge: {}\n{}", stderr(&bo), sitl.log());
@@ -182,11 +188,12 @@ fn the_unchanged_controller_drives_betaflight_at_real_time_and_only_acknowledged
 
 #[test]
 fn at_free_pace_against_betaflight_over_msp_v2_every_offer_is_accounted_for() {
+    let _g = serial();
     let sitl = Sitl::start();
     let (out, bo, co) = fly(
         "bf-free",
         &sitl.endpoint(),
-        "[esc]\narm_ms = 20\n[esc.msp]\nversion = 2\nreadback_every = 3\n",
+        "[esc]\narm_ms = 20\n[esc.msp]\nversion = 2\nreadback_every = 3\ntimeout_ms = 3000\n",
         &["--set", "lockstep.pace=free", "--set", "sim.duration=1"],
     );
     assert!(bo.status.success(), "bridge: {}\n{}", stderr(&bo), sitl.log());
@@ -209,6 +216,7 @@ fn at_free_pace_against_betaflight_over_msp_v2_every_offer_is_accounted_for() {
 
 #[test]
 fn a_killed_flight_controller_disarms_the_bridge_and_keeps_every_result() {
+    let _g = serial();
     let mut sitl = Sitl::start();
     let (inst, out) = (instance("bf-kill"), scratch("bf-kill"));
     let toml = esc_toml(&out, "[esc]\narm_ms = 50\n");
@@ -232,6 +240,7 @@ fn a_killed_flight_controller_disarms_the_bridge_and_keeps_every_result() {
 
 #[test]
 fn garbage_between_answers_is_skipped_and_counted_never_a_crash() {
+    let _g = serial();
     let fc = FakeFc::start(Behaviour::GarbageBetween { bytes_per_answer: 13 });
     let (out, bo, co) = fly(
         "bf-garbage",
@@ -256,6 +265,7 @@ fn garbage_between_answers_is_skipped_and_counted_never_a_crash() {
 
 #[test]
 fn answers_with_a_bad_checksum_are_counted_never_taken_and_the_flow_goes_on() {
+    let _g = serial();
     let fc = FakeFc::start(Behaviour::CorruptEvery(7));
     let (out, bo, co) = fly(
         "bf-corrupt",
@@ -284,6 +294,7 @@ fn answers_with_a_bad_checksum_are_counted_never_taken_and_the_flow_goes_on() {
 
 #[test]
 fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written() {
+    let _g = serial();
     // 4 start-up answers, 1 arming acknowledgement, then nothing. (With 2, whether the second
     // arming frame was the last one the bridge sent before arming ended was a race: under load
     // the board's second answer came after the last arming period, and the silence was found at
@@ -313,6 +324,7 @@ fn a_board_that_goes_silent_while_arming_ends_the_run_with_every_output_written(
 
 #[test]
 fn a_board_with_rpm_telemetry_reports_rotor_speeds_in_esc_csv() {
+    let _g = serial();
     let fc = FakeFc::start(Behaviour::Telemetry);
     let (out, bo, co) = fly(
         "bf-rpm",
@@ -351,6 +363,7 @@ fn a_board_with_rpm_telemetry_reports_rotor_speeds_in_esc_csv() {
 
 #[test]
 fn an_armed_or_silent_board_is_refused_at_start_up_by_name() {
+    let _g = serial();
     for (behaviour, code, needle) in [
         (Behaviour::Armed, 4, "the flight controller is armed: MSP_SET_MOTOR only acts disarmed"),
         (Behaviour::Silent, 4, "did not answer MSP_API_VERSION within 300 ms"),
@@ -375,6 +388,7 @@ fn an_armed_or_silent_board_is_refused_at_start_up_by_name() {
 
 #[test]
 fn a_board_that_stops_answering_mid_run_disarms_by_name_and_keeps_the_results() {
+    let _g = serial();
     let fc = FakeFc::start(Behaviour::StopAnsweringAfter(60));
     let (out, bo, co) = fly(
         "bf-silent",

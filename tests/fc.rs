@@ -226,7 +226,11 @@ impl Sitl {
             std::thread::sleep(Duration::from_millis(100));
         }
         static COUNTER: AtomicU64 = AtomicU64::new(0);
-        let dir = std::env::temp_dir().join(format!(
+        // In memory (tmpfs) where there is one: the firmware writes its eeprom.bin and its log there,
+        // and with the disk busy flushing other builds' output it answered MSP in 120–290 ms
+        // instead of about 10 ms and failed every flight (seen here; gone with the disk quiet).
+        let base = Some(std::path::PathBuf::from("/dev/shm")).filter(|p| p.is_dir()).unwrap_or_else(std::env::temp_dir);
+        let dir = base.join(format!(
             "quadstep-sitl-{}-{}-{:x}",
             std::process::id(),
             COUNTER.fetch_add(1, Ordering::Relaxed),
