@@ -57,6 +57,22 @@ fn pd(python: &OsString, inst: &str, out: &Path) -> Guard {
     Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
 }
 
+/// The package's own PD with its session's port registry wrapped: once, right after the sample
+/// listener (the last receive-side port, before any send-side port), it runs `hook` (Python, with
+/// `self` the session and `sys`, `os`, `time` imported).
+fn pd_with_hook_after_receive_side(python: &OsString, inst: &str, out: &Path, hook: &str) -> Guard {
+    let hook: String = hook.lines().map(|l| format!("        {l}\n")).collect();
+    let script = format!(
+        "import os, sys, time\nimport quadstep.controller as qc\nfrom quadstep.examples import pd\n\
+         orig = qc._Session.port\nsaid = []\ndef port(self, p):\n    orig(self, p)\n    \
+         if type(p).__name__ == \"Listener\" and not said:\n        said.append(1)\n{hook}    return p\n\
+         qc._Session.port = port\nsys.exit(pd.main(sys.argv[1:]))\n"
+    );
+    let mut c = Command::new(python);
+    c.args(["-c", &script, "--instance", inst]).current_dir(out);
+    Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
+}
+
 fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
@@ -132,31 +148,14 @@ fn the_plant_starts_tick_0_only_when_the_controllers_send_side_exists() {
     let _g = serial();
     let (inst, out) = (instance("python-slow-ports"), scratch("python-slow-ports"));
     let mut p = plant(&inst, &out, &["--set", "lockstep.pace=realtime", "--set", "sim.duration=0.3"]);
-    // The package's own PD, with its session's port registry wrapped: after the sample listener
-    // (the last receive-side port) it sleeps, then looks for a sample that came before its send side.
-    let script = r#"
-import sys, time
-import quadstep.controller as qc
-from quadstep.examples import pd
-orig = qc._Session.port
-said = []
-def port(self, p):
-    orig(self, p)
-    if type(p).__name__ == "Listener" and not said:
-        time.sleep(0.5)
-        early = self.ports[-2].receive()
-        said.append(1)
-        print(f"slow: samples before our send side: {0 if early is None else 1}", file=sys.stderr)
-        if early is not None:
-            early.delete()
-    return p
-qc._Session.port = port
-sys.exit(pd.main(sys.argv[1:]))
-"#;
-    let mut c = Command::new(&py);
-    c.args(["-c", script, "--instance", &inst]).current_dir(&out);
-    let c = Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
-    let c = wait_with_watchdog(c, LIMIT);
+    // The deliberate pause of a slow controller, then a look for a sample that came before its send side.
+    let hook = "time.sleep(0.5)
+early = self.ports[-2].receive()
+print(f\"slow: samples before our send side: {0 if early is None else 1}\", file=sys.stderr)
+if early is not None:
+    early.delete()";
+    let mut c = pd_with_hook_after_receive_side(&py, &inst, &out, hook);
+    let c = wait_with_watchdog(c.take(), LIMIT);
     let p = wait_with_watchdog(p.take(), LIMIT);
     let (ce, pe) = (text(&c.stderr), text(&p.stderr));
     assert!(ce.contains("slow: samples before our send side: 0"), "python: {ce}\nplant: {pe}");
@@ -173,23 +172,8 @@ fn a_controller_dying_in_the_handshake_ends_the_plants_wait_with_exit_3() {
     let _g = serial();
     let (inst, out) = (instance("python-dies"), scratch("python-dies"));
     let mut p = plant(&inst, &out, &["--set", "lockstep.startup_timeout_ms=60000"]);
-    let script = r#"
-import os, sys
-import quadstep.controller as qc
-from quadstep.examples import pd
-orig = qc._Session.port
-def port(self, p):
-    orig(self, p)
-    if type(p).__name__ == "Listener":
-        os._exit(9)
-    return p
-qc._Session.port = port
-sys.exit(pd.main(sys.argv[1:]))
-"#;
-    let mut c = Command::new(&py);
-    c.args(["-c", script, "--instance", &inst]).current_dir(&out);
-    let c = Guard(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
-    let c = wait_with_watchdog(c, LIMIT);
+    let mut c = pd_with_hook_after_receive_side(&py, &inst, &out, "os._exit(9)");
+    let c = wait_with_watchdog(c.take(), LIMIT);
     assert_eq!(c.status.code(), Some(9), "{}", text(&c.stderr));
     // Exit 3 and the death named, not exit 4 at its 60 s start-up deadline ("no ctrl appeared").
     let p = wait_with_watchdog(p.take(), LIMIT);

@@ -319,8 +319,11 @@ fn zenoh_python() -> Option<std::ffi::OsString> {
     Some(py)
 }
 
-fn script(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(name)
+/// `python tests/<name> args…`, piped, killed if the test ends first.
+fn python_script(py: &std::ffi::OsStr, name: &str, args: &[&str]) -> Reap {
+    let mut c = Command::new(py);
+    c.arg(Path::new(env!("CARGO_MANIFEST_DIR")).join(name)).args(args);
+    Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()))
 }
 
 /// A controller written from PROTOCOL.md §11 alone with Zenoh's own Python API
@@ -334,10 +337,8 @@ fn a_zenoh_controller_written_from_the_spec_flies_and_passes_conform() {
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let free = ["--set", "lockstep.pace=free", "--set", "sim.duration=2"];
     let mut plant = spawn_role("plant", &inst, &out, &zenoh_flags(&ep, "--listen"), &free);
-    let mut c = Command::new(&py);
-    c.arg(script("zenoh_pd.py")).args(["--instance", &inst, "--connect", &ep]);
-    let k = Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
-    let ko = wait_with_watchdog(k, LIMIT);
+    let mut k = python_script(&py, "zenoh_pd.py", &["--instance", &inst, "--connect", &ep]);
+    let ko = wait_with_watchdog(k.take(), LIMIT);
     let po = wait_with_watchdog(plant.take(), LIMIT);
     let (ke, pe) = (String::from_utf8_lossy(&ko.stderr), String::from_utf8_lossy(&po.stderr));
     assert_eq!(ko.status.code(), Some(0), "python: {ke}\nplant: {pe}");
@@ -353,12 +354,10 @@ fn a_zenoh_controller_written_from_the_spec_flies_and_passes_conform() {
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let mut q = quadstep!();
     q.args(["conform", "--instance", &inst, "--ticks", "1001", "--transport", "zenoh", "--listen", &ep]);
-    let q = Reap(Some(q.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
-    let mut c = Command::new(&py);
-    c.arg(script("zenoh_pd.py")).args(["--instance", &inst, "--connect", &ep]);
-    let k = Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
-    let qo = wait_with_watchdog(q, LIMIT);
-    let ko = wait_with_watchdog(k, LIMIT);
+    let mut q = Reap(Some(q.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()));
+    let mut k = python_script(&py, "zenoh_pd.py", &["--instance", &inst, "--connect", &ep]);
+    let qo = wait_with_watchdog(q.take(), LIMIT);
+    let ko = wait_with_watchdog(k.take(), LIMIT);
     let so = String::from_utf8_lossy(&qo.stdout);
     assert_eq!(
         qo.status.code(),
@@ -382,10 +381,8 @@ fn over_zenoh_the_plant_publishes_no_sample_before_the_controllers_hello() {
     let (inst, out) = (instance("z-late"), scratch("z-late"));
     let ep = format!("tcp/127.0.0.1:{}", free_port());
     let mut plant = spawn_role("plant", &inst, &out, &zenoh_flags(&ep, "--listen"), &["--set", "sim.duration=0.5"]);
-    let mut c = Command::new(&py);
-    c.arg(script("zenoh_late_ports.py")).args([&inst, &ep]);
-    let k = Reap(Some(c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap())).take();
-    let ko = wait_with_watchdog(k, LIMIT);
+    let mut k = python_script(&py, "zenoh_late_ports.py", &[&inst, &ep]);
+    let ko = wait_with_watchdog(k.take(), LIMIT);
     let said = String::from_utf8_lossy(&ko.stdout);
     let count = |what: &str| -> u64 {
         let l = said.lines().find(|l| l.contains(what)).unwrap_or_else(|| panic!("no `{what}` in {said}"));
