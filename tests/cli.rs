@@ -169,21 +169,21 @@ fn doctor_refuses_bad_flags_by_name() {
 #[test]
 fn doctor_finds_a_dead_node_and_clean_removes_it() {
     let base = integration::scratch("doctor-dead").join("iox");
-    let domain = common::domain::Domain::at(base.clone(), common::domain::euid());
-    let census = || common::transport::node_census(&domain, false).unwrap();
+    let domain = runtime::domain::Domain::at(base.clone(), runtime::domain::euid());
+    let census = || runtime::transport::node_census(&domain, false).unwrap();
     let inst = integration::instance("doctor-dead");
     let mut plant = quadstep!()
         .args(["plant", "--instance", &inst, "--quiet", "--out"])
         .arg(base.with_file_name("plant"))
         .args(integration::gentle())
-        .env(common::domain::ROOT_ENV, &base)
+        .env(runtime::domain::ROOT_ENV, &base)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
     // The plant has made all its services once it greets (the event). One killed half-way
     // through making a service cannot be cleaned by iceoryx2 at all, which is another case.
-    let greeting = common::transport::wait_for_greeting_in(&domain, &inst, common::transport::Role::Plant, LIMIT);
+    let greeting = runtime::transport::wait_for_greeting_in(&domain, &inst, runtime::transport::Role::Plant, LIMIT);
     if greeting.is_err() {
         let _ = plant.kill();
     }
@@ -194,7 +194,7 @@ fn doctor_finds_a_dead_node_and_clean_removes_it() {
 
     let doctor = |clean: bool| {
         let mut c = quadstep!();
-        c.args(["doctor", "--duration", "0.02", "--json"]).env(common::domain::ROOT_ENV, &base);
+        c.args(["doctor", "--duration", "0.02", "--json"]).env(runtime::domain::ROOT_ENV, &base);
         if clean {
             c.arg("--clean");
         }
@@ -284,7 +284,7 @@ fn plant_proc_by_hand_waits_until_interrupted() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let hello = common::transport::wait_for_greeting(&inst, common::transport::Role::Plant, LIMIT);
+    let hello = runtime::transport::wait_for_greeting(&inst, runtime::transport::Role::Plant, LIMIT);
     // SAFETY: signalling our own child.
     unsafe { libc::kill(plant.id() as libc::pid_t, libc::SIGINT) };
     let o = integration::wait_with_watchdog(plant, LIMIT);
@@ -293,7 +293,7 @@ fn plant_proc_by_hand_waits_until_interrupted() {
     assert!(e.contains(&format!("waiting for a controller on instance `{inst}`")), "{e}");
     assert!(e.contains("until interrupted (Ctrl-C)"), "{e}");
     assert!(!e.contains("gives up"), "{e}");
-    assert_eq!(o.status.code(), Some(common::run::EXIT_SIGNAL as i32), "{e}");
+    assert_eq!(o.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "{e}");
     assert!(out.join("config.toml").is_file(), "the folder holds its config");
 }
 
@@ -311,7 +311,7 @@ fn ls_lists_a_running_plant_and_a_plant_by_hand_writes_its_config_first() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let hello = common::transport::wait_for_greeting(&inst, common::transport::Role::Plant, LIMIT);
+    let hello = runtime::transport::wait_for_greeting(&inst, runtime::transport::Role::Plant, LIMIT);
     let listed = hello.is_ok().then(|| {
         let mut c = quadstep!();
         c.args(["ls", "--json"]);
@@ -379,7 +379,7 @@ fn a_plant_by_hand_waits_as_told_and_says_what_for() {
         .args(integration::gentle());
     let o = run(c, LIMIT);
     let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(common::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(o.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains(&format!("still waiting for a controller on instance `{inst}`")), "{e}");
     assert!(e.contains("gives up after 6 s"), "{e}");
     let mut c = quadstep!();

@@ -2,7 +2,7 @@
 //! its path from Cargo (`CARGO_BIN_EXE_quadstep-esc-under-test`).
 
 #[global_allocator]
-static ALLOC: common::alloc_count::Counting = common::alloc_count::Counting;
+static ALLOC: runtime::alloc_count::Counting = runtime::alloc_count::Counting;
 
 fn main() -> std::process::ExitCode {
     esc_bridge::cli::main_from_env()

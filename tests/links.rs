@@ -6,18 +6,18 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use bench::sim::{fly, Keep};
-use common::clock_master::{self, Params};
 use common::config::{Config, ControllerKind, WaitStrategy};
-use common::link::dgram::{Dgram, DgramLink};
-use common::link::{InProcess, Link, PlantEnd};
-use common::run::Ending;
-use common::transport::{PeerLiveness, TransportError};
-use common::watch::LoopGauges;
 use common::wire::{Command, Sample};
 use ctrl_proc::AnyController;
 use plant_proc::lockstep::SimVehicle;
+use runtime::clock_master::{self, Params};
+use runtime::link::dgram::{Dgram, DgramLink};
+use runtime::link::{InProcess, Link, PlantEnd};
+use runtime::run::Ending;
+use runtime::transport::{PeerLiveness, TransportError};
+use runtime::watch::LoopGauges;
 
-/// Counts (into `common::alloc_count`, which the loop reads) only the allocations of a thread
+/// Counts (into `runtime::alloc_count`, which the loop reads) only the allocations of a thread
 /// that measures: the test harness's own threads print and allocate while a loaded machine
 /// runs the tests, and must not be booked to the loop.
 struct MeasuredThreads;
@@ -34,7 +34,7 @@ fn measured() -> bool {
 unsafe impl std::alloc::GlobalAlloc for MeasuredThreads {
     unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
         if measured() {
-            common::alloc_count::Counting.alloc(l)
+            runtime::alloc_count::Counting.alloc(l)
         } else {
             std::alloc::System.alloc(l)
         }
@@ -44,14 +44,14 @@ unsafe impl std::alloc::GlobalAlloc for MeasuredThreads {
     }
     unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
         if measured() {
-            common::alloc_count::Counting.alloc_zeroed(l)
+            runtime::alloc_count::Counting.alloc_zeroed(l)
         } else {
             std::alloc::System.alloc_zeroed(l)
         }
     }
     unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, n: usize) -> *mut u8 {
         if measured() {
-            common::alloc_count::Counting.realloc(p, l, n)
+            runtime::alloc_count::Counting.realloc(p, l, n)
         } else {
             std::alloc::System.realloc(p, l, n)
         }
@@ -80,10 +80,10 @@ fn cfg(sets: &[&str]) -> Config {
 fn the_counter_sees_an_allocation_of_a_measuring_thread() {
     // The instrument itself must work, or the zero counts below prove nothing.
     let _g = counting();
-    let before = common::alloc_count::allocations();
+    let before = runtime::alloc_count::allocations();
     let v: Vec<u8> = Vec::with_capacity(16);
     std::hint::black_box(&v);
-    assert!(common::alloc_count::allocations() > before);
+    assert!(runtime::alloc_count::allocations() > before);
 }
 
 /// The in-process link with a controller that goes quiet (and whose process is gone) for the
@@ -234,7 +234,7 @@ fn fly_over<S: Dgram + Send + 'static>(plant: S, ctrl: S, cfg: &Config) -> Vec<c
     let t = std::thread::spawn(move || {
         let mut link = DgramLink::<S, Command, Sample>::new(ctrl, Duration::from_secs(20));
         let law = AnyController::from_config(&c2).unwrap();
-        common::controller_loop::run(&mut link, law, &c2, None, Default::default()).result
+        runtime::controller_loop::run(&mut link, law, &c2, None, Default::default()).result
     });
     let mut link = DgramLink::<S, Sample, Command>::new(plant, Duration::from_secs(20));
     let mut vehicle = SimVehicle::new(&cfg);
@@ -275,10 +275,10 @@ struct Stalling {
     stall: Duration,
 }
 
-impl common::clock_master::Vehicle for Stalling {
+impl runtime::clock_master::Vehicle for Stalling {
     type Frame = ();
     type Error = std::convert::Infallible;
-    fn policy(&self) -> common::clock_master::Policy {
+    fn policy(&self) -> runtime::clock_master::Policy {
         self.inner.policy()
     }
     fn start(&mut self, rt: bool, period: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error> {
@@ -287,7 +287,7 @@ impl common::clock_master::Vehicle for Stalling {
     fn sample(&mut self, k: u64, t: f64) -> common::State {
         self.inner.sample(k, t)
     }
-    fn failsafe(&mut self, k: u64, cause: common::clock_master::Cause) {
+    fn failsafe(&mut self, k: u64, cause: runtime::clock_master::Cause) {
         self.inner.failsafe(k, cause)
     }
     fn actuate(
@@ -295,8 +295,8 @@ impl common::clock_master::Vehicle for Stalling {
         k: u64,
         t: f64,
         h: f64,
-        a: &common::clock_master::Actuation,
-    ) -> Result<common::clock_master::Applied<()>, Self::Error> {
+        a: &runtime::clock_master::Actuation,
+    ) -> Result<runtime::clock_master::Applied<()>, Self::Error> {
         if k == self.at {
             std::thread::sleep(self.stall);
         }

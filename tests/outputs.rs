@@ -126,11 +126,11 @@ fn replay_reproduces_free_and_realtime_runs_and_reports_an_altered_sample() {
         assert!(answered > 1400, "{answered}");
         // Alter one recorded sample: replay must name the first divergent tick.
         let path = out.join("ctrl_record.bin");
-        let mut recs: Vec<common::record::CtrlRecord> = common::record::read(&path).unwrap();
+        let mut recs: Vec<runtime::record::CtrlRecord> = runtime::record::read(&path).unwrap();
         recs[700].sample.x += 1e-3;
         // Under load a real-time controller may lose samples: record 700 is not always tick 700.
         let altered_tick = recs[700].sample.header.tick;
-        common::record::write(&path, &recs).unwrap();
+        runtime::record::write(&path, &recs).unwrap();
         let mut c = quadstep!();
         c.args(["replay"]).arg(&out);
         let o = run(c, LIMIT);

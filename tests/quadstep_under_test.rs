@@ -2,7 +2,7 @@
 //! tests get its path from Cargo (`CARGO_BIN_EXE_quadstep-under-test`).
 
 #[global_allocator]
-static ALLOC: common::alloc_count::Counting = common::alloc_count::Counting;
+static ALLOC: runtime::alloc_count::Counting = runtime::alloc_count::Counting;
 
 fn main() -> std::process::ExitCode {
     bench::cli::main()

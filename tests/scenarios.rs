@@ -9,10 +9,10 @@ use std::time::Duration;
 use bench::sim::{fly_run, Keep};
 use common::config::Config;
 use common::faults::{FaultConfig, FaultKind, StateField};
-use common::record::PlantRecord;
-use common::run::PlantResult;
 use common::wire::{FLAG_FAULT, FLAG_HELD};
 use integration::{gentle, instance, json, quadstep, run, scratch, serial};
+use runtime::record::PlantRecord;
+use runtime::run::PlantResult;
 
 const LIMIT: Duration = Duration::from_secs(240);
 
@@ -278,7 +278,7 @@ fn a_scenario_flies_the_same_bit_for_bit_in_process_and_over_two_processes() {
     let (out, o) = fly_config("scen-det", &c);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (one, rec) = records(&c);
-    let two: Vec<PlantRecord> = common::record::read(&out.join("plant_record.bin")).unwrap();
+    let two: Vec<PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
     assert_eq!(two.len(), rec.len());
     for (a, b) in two.iter().zip(&rec) {
         let k = a.truth.header.tick;
@@ -311,7 +311,7 @@ fn a_controller_stall_at_real_time_pace_is_a_real_sigstop_and_the_controller_com
     let plant = json(&out.join("plant.json"));
     assert_eq!(plant["faults"]["signals_sent"], 2, "SIGSTOP at 0.5 s, SIGCONT at 0.6 s: {plant}");
     assert_eq!(plant["faults"]["samples_dropped"], 0, "a real stall needs no emulation");
-    let rec: Vec<PlantRecord> = common::record::read(&out.join("plant_record.bin")).unwrap();
+    let rec: Vec<PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
     // What holds whatever else the machine does: a stopped controller answers nothing (the
     // signal lands before its sample, bar a tick of race), so the window's ticks are held, the
     // failsafe starts within it, and the controller, let go, takes over again.
@@ -339,7 +339,7 @@ fn at_speed_two_the_flight_is_the_free_pace_flight_until_a_tick_is_missed() {
             .args(gentle());
         let o = run(cmd, LIMIT);
         assert!(o.status.success(), "speed {speed}: {}", String::from_utf8_lossy(&o.stderr));
-        let rec: Vec<PlantRecord> = common::record::read(&out.join("plant_record.bin")).unwrap();
+        let rec: Vec<PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
         assert_eq!(rec.len(), 1000);
         // Until the first tick without a fresh command, the very same flight, bit for bit.
         let first_miss = rec.iter().position(|t| t.truth.header.flags & FLAG_HELD != 0).unwrap_or(rec.len());

@@ -6,10 +6,10 @@
 //! the p99 of the per-call time.
 
 use common::config::{Config, ControllerKind};
-use common::rt::now_ns;
 use common::Trajectory;
 use ctrl_proc::{AnyController, Controller};
 use plant_proc::Plant;
+use runtime::rt::now_ns;
 
 const BATCH: usize = 64;
 const BATCHES: usize = 20_000;

@@ -17,7 +17,7 @@ use anyhow::{Context, Result};
 use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use common::config::{Config, ControllerKind, Pace, WaitStrategy};
-use common::run::{EXIT_CONFIG, EXIT_OTHER};
+use runtime::run::{EXIT_CONFIG, EXIT_OTHER};
 
 #[derive(Parser)]
 #[command(name = "quadstep", version, about = "Planar quadrotor plant and AIBC controller in lockstep")]
@@ -197,11 +197,11 @@ struct ConformArgs {
     /// The transport your controller joins over (`--transport iceoryx2|zenoh`, `--listen`/`--connect
     /// ENDPOINT`, `--scout`), as for `plant-proc`: over Zenoh conform listens on tcp/0.0.0.0:7447.
     #[command(flatten)]
-    transport: common::transport::TransportArgs,
+    transport: runtime::transport::TransportArgs,
 }
 
 fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
-    let transport = a.transport.choice(common::transport::Role::Plant)?;
+    let transport = a.transport.choice(runtime::transport::Role::Plant)?;
     let o = crate::conform::ConformOptions {
         instance: a.instance,
         pace: a.pace,
@@ -221,7 +221,7 @@ fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
     } else {
         print!("{}", r.table());
     }
-    Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(common::run::EXIT_OTHER) })
+    Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(runtime::run::EXIT_OTHER) })
 }
 
 #[derive(Args)]
@@ -266,7 +266,7 @@ struct FlyArgs {
     /// Transport of the two processes: iceoryx2 (shared memory) or zenoh (TCP over loopback,
     /// on a free port: the plant listens, the controller connects).
     #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_transport)]
-    transport: common::transport::TransportKind,
+    transport: runtime::transport::TransportKind,
     /// Zenoh: a Zenoh config file (JSON5) both processes start from, e.g. for transport.unicast.lowlatency.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
@@ -276,8 +276,8 @@ struct FlyArgs {
     controller_cmd: Option<String>,
 }
 
-fn parse_transport(s: &str) -> Result<common::transport::TransportKind, String> {
-    common::transport::parse_kind(s)
+fn parse_transport(s: &str) -> Result<runtime::transport::TransportKind, String> {
+    runtime::transport::parse_kind(s)
 }
 
 impl FlyArgs {
@@ -709,7 +709,7 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     }
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
-            || c.is::<common::transport::TransportArgError>()
+            || c.is::<runtime::transport::TransportArgError>()
             // A shard file that is missing, not a shard, of another sweep, or one too few or many
             // is a bad argument of `merge` as much as a bad `--shard` is.
             || matches!(
@@ -885,8 +885,8 @@ mod tests {
         let cfg = anyhow::Error::from(Config::from_toml_str("[plant]\nm = -1\n").unwrap_err());
         assert_eq!(exit_code_of(&cfg), EXIT_CONFIG);
         assert_eq!(exit_code_of(&cfg.context("loading")), EXIT_CONFIG);
-        let refused = anyhow::Error::from(ExitError { code: common::run::EXIT_STARTUP, message: "no".into() });
-        assert_eq!(exit_code_of(&refused), common::run::EXIT_STARTUP);
+        let refused = anyhow::Error::from(ExitError { code: runtime::run::EXIT_STARTUP, message: "no".into() });
+        assert_eq!(exit_code_of(&refused), runtime::run::EXIT_STARTUP);
         assert_eq!(exit_code_of(&ArgError::Seeds { seeds: 0, max: 100 }.into()), EXIT_CONFIG);
         assert_eq!(exit_code_of(&crate::launcher::LaunchError::Ticks(0).into()), EXIT_CONFIG);
         let dog = crate::launcher::LaunchError::Watchdog { timeout_s: 1.0, killed: vec!["ctrl".into()] };

@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use common::config::{ControllerKind, Pace};
-use common::record::PlantRecord;
 use plotters::style::RGBColor;
+use runtime::record::PlantRecord;
 
 use crate::launcher::{fly_config, launch_config, ExitError, FlyOptions, RunOptions};
 use crate::outputs::{render, LinePlot, Series};
@@ -39,9 +39,9 @@ pub struct FirstFlight {
     /// Its run folder.
     pub out: PathBuf,
     /// Controller compute time; none for your controller (it writes no telemetry we trust).
-    pub compute: Option<common::rt::Percentiles>,
+    pub compute: Option<runtime::rt::Percentiles>,
     /// Round trip as the plant measured it.
-    pub round_trip: common::rt::Percentiles,
+    pub round_trip: runtime::rt::Percentiles,
     /// Deadline misses as the plant counted them.
     pub deadline_misses: u64,
 }
@@ -109,7 +109,7 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
                     let code = r.exit_code();
                     let Some(p) = r.plant else {
                         return Err(ExitError {
-                            code: code.max(common::run::EXIT_OTHER),
+                            code: code.max(runtime::run::EXIT_OTHER),
                             message: format!(
                                 "your controller's flight in {}: the plant left no results ({})",
                                 r.out.display(),
@@ -206,7 +206,7 @@ fn figure10(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
     let mut f_series = Vec::new();
     let mut m_series = Vec::new();
     for (r, c) in first.iter().zip(colors) {
-        let recs: Vec<PlantRecord> = common::record::read(&r.out.join("plant_record.bin"))?;
+        let recs: Vec<PlantRecord> = runtime::record::read(&r.out.join("plant_record.bin"))?;
         let pts = |f: fn(&PlantRecord) -> f64| -> Vec<(f64, f64)> {
             recs.iter()
                 .filter(|x| x.command.header.version != 0)

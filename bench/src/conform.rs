@@ -12,15 +12,15 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use common::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
 use common::config::{Config, Pace};
-use common::link::zenoh_link::ZenohPlant;
-use common::link::PlantEnd;
-use common::run::Ending;
-use common::transport::{PeerLiveness, PlantLink, Transport, TransportError};
 use common::wire::{VehicleInfo, FLAG_STOP, PROTOCOL_VERSION};
 use common::State;
 use plant_proc::lockstep::SimVehicle;
+use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
+use runtime::link::zenoh_link::ZenohPlant;
+use runtime::link::PlantEnd;
+use runtime::run::Ending;
+use runtime::transport::{PeerLiveness, PlantLink, Transport, TransportError};
 
 /// How long the plant pauses before the middle sample (R9).
 pub const STALL: Duration = Duration::from_millis(300);
@@ -177,15 +177,15 @@ pub fn conform_config(o: &ConformOptions) -> Result<Config> {
 /// Runs the plant against the controller that joins `o.instance` and checks every rule.
 pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     let cfg = conform_config(o)?;
-    common::signals::install();
-    let stop = || common::signals::received().is_some();
+    runtime::signals::install();
+    let stop = || runtime::signals::received().is_some();
     let vehicle_info = VehicleInfo::from_config(&cfg);
     let rules = Vec::new();
     // As the real plant: the set-up before the handshake, on the thread that runs the loop.
     let granted = if o.pace == Pace::Realtime {
-        common::rt::setup(&cfg.realtime, cfg.realtime.plant_core)?
+        runtime::rt::setup(&cfg.realtime, cfg.realtime.plant_core)?
     } else {
-        common::rt::Granted::default()
+        runtime::rt::Granted::default()
     };
     let plant_setup = if o.pace == Pace::Realtime { granted.notes.join("; ") } else { String::new() };
     let connected = match &o.transport {
@@ -220,7 +220,7 @@ fn fly_and_judge<L: PlantEnd>(
     mut link: L,
     peer: common::wire::Hello,
     vehicle_read: (bool, String),
-    granted: common::rt::Granted,
+    granted: runtime::rt::Granted,
     mut rules: Vec<RuleResult>,
 ) -> Vec<RuleResult> {
     rules.push(rule(
@@ -239,7 +239,7 @@ fn fly_and_judge<L: PlantEnd>(
     let ticks = cfg.sim.ticks();
     let stall_at = ticks / 2;
     let mut v = StallingVehicle { inner: SimVehicle::new(cfg), stall_at, stalled: false };
-    let gauges = common::watch::LoopGauges::default();
+    let gauges = runtime::watch::LoopGauges::default();
     let run = match clock_master::run(&mut link, &mut v, Params::from_config(cfg), cfg, &gauges, granted) {
         Ok(r) => r,
         Err(e) => match e {},
@@ -277,7 +277,7 @@ fn explain_throttling(rules: &mut [RuleResult], pid: u32) {
 
 /// A controller that never completed the handshake: R1 fails with the reason.
 fn refused_at_start(o: &ConformOptions, e: &TransportError) -> ConformReport {
-    let why = common::run::error_chain(e);
+    let why = runtime::run::error_chain(e);
     let mut rules = vec![rule("R1", "greeting: version and message sizes", false, why)];
     for (r, what) in RULES.iter().skip(1) {
         rules.push(RuleResult {
@@ -350,10 +350,10 @@ pub const R8_WITHIN: f64 = 0.98;
 /// when at least [`R8_WITHIN`] of the judged ticks were answered within the budget, and is
 /// inconclusive when fewer than half the ticks could be judged.
 fn judge_budget(
-    record: &[common::record::TickRecord<()>],
+    record: &[runtime::record::TickRecord<()>],
     budget_ns: u64,
     stall_at: u64,
-    rtt: &common::rt::Percentiles,
+    rtt: &runtime::rt::Percentiles,
 ) -> RuleResult {
     let late_self = budget_ns / 4;
     let (mut judged, mut within, mut spoiled) = (0u64, 0u64, 0u64);
@@ -537,11 +537,11 @@ mod tests {
     }
 
     /// A record of `n` ticks, each answered after `rtt` ns (0: missed), conform late by `late` ns.
-    fn record(n: u64, tick: impl Fn(u64) -> (u64, u64)) -> Vec<common::record::TickRecord<()>> {
+    fn record(n: u64, tick: impl Fn(u64) -> (u64, u64)) -> Vec<runtime::record::TickRecord<()>> {
         (0..n)
             .map(|k| {
                 let (rtt, late) = tick(k);
-                let mut t = common::record::TickRecord::<()>::default();
+                let mut t = runtime::record::TickRecord::<()>::default();
                 t.sample.header.tick = k;
                 t.truth.header.tick = k;
                 if rtt == 0 {
@@ -556,7 +556,7 @@ mod tests {
 
     #[test]
     fn r8_judges_the_controller_only_on_ticks_conform_was_on_time_for() {
-        let p = common::rt::Percentiles::default();
+        let p = runtime::rt::Percentiles::default();
         let budget = 500_000;
         // All answered in 100 µs: pass.
         let r = judge_budget(&record(1000, |_| (100_000, 0)), budget, 500, &p);

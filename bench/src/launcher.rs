@@ -20,8 +20,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use common::config::{Config, ControllerKind, Pace, WaitStrategy};
-use common::rt::{Granted, Percentiles};
-use common::run::{CtrlResult, PlantResult, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_SIGNAL};
+use runtime::rt::{Granted, Percentiles};
+use runtime::run::{CtrlResult, PlantResult, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_SIGNAL};
 use serde::Serialize;
 
 use crate::outputs::RunOutputs;
@@ -56,7 +56,7 @@ pub struct FlyOptions {
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
     /// The transport of the two processes (Zenoh: over loopback on a free port).
-    pub transport: common::transport::TransportKind,
+    pub transport: runtime::transport::TransportKind,
     /// Zenoh: the config file both processes start from (`--zenoh-config`).
     pub zenoh_config: Option<PathBuf>,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
@@ -99,7 +99,7 @@ pub struct RunOptions {
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
     /// The transport of the two processes (Zenoh: over loopback on a free port).
-    pub transport: common::transport::TransportKind,
+    pub transport: runtime::transport::TransportKind,
     /// Zenoh: the config file both processes start from (`--zenoh-config`).
     pub zenoh_config: Option<PathBuf>,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
@@ -111,12 +111,12 @@ pub struct RunOptions {
 /// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
 /// launcher picked and the controller connects to it.
 fn transport_flags(
-    kind: common::transport::TransportKind,
+    kind: runtime::transport::TransportKind,
     zenoh_config: Option<&Path>,
 ) -> Result<(Vec<String>, Vec<String>)> {
     match kind {
-        common::transport::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
-        common::transport::TransportKind::Zenoh => {
+        runtime::transport::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
+        runtime::transport::TransportKind::Zenoh => {
             let port = std::net::TcpListener::bind("127.0.0.1:0")
                 .and_then(|l| l.local_addr())
                 .context("picking a free loopback port for zenoh")?
@@ -550,7 +550,7 @@ pub fn default_out_dir(kind: ControllerKind) -> PathBuf {
 
 /// `runs/<UTC timestamp>-<suffix>`.
 pub fn stamped_dir(suffix: &str) -> PathBuf {
-    common::run::stamped_dir(suffix)
+    runtime::run::stamped_dir(suffix)
 }
 
 /// Lines of each child's stderr kept for the report and for a refusal's reason.
@@ -770,7 +770,7 @@ impl Proc {
     /// Exited with 2 (config) or 4 (start-up refused) by itself, without its result: it refused to start.
     fn refused(&self, out: &Path) -> Option<u8> {
         let code = self.status?.code()?;
-        let startup = [common::run::EXIT_CONFIG, common::run::EXIT_STARTUP];
+        let startup = [runtime::run::EXIT_CONFIG, runtime::run::EXIT_STARTUP];
         let c = startup.into_iter().find(|&c| i32::from(c) == code)?;
         (self.sent.is_empty() && !out.join(self.result_file()).exists()).then_some(c)
     }
@@ -847,12 +847,12 @@ fn refusal(plant: &mut Proc, ctrl: &mut Proc, out: &Path) -> ExitError {
         }
     }
     let mut parts = Vec::new();
-    let mut code = common::run::EXIT_STARTUP;
+    let mut code = runtime::run::EXIT_STARTUP;
     for (p, refused) in [(plant, first[0]), (ctrl, first[1])] {
         match refused {
             Some(c) => {
                 code = code.min(c);
-                let what = if c == common::run::EXIT_CONFIG { "refused its config" } else { "refused to start" };
+                let what = if c == runtime::run::EXIT_CONFIG { "refused its config" } else { "refused to start" };
                 let (name, reason) = (p.name, p.reason());
                 parts.push(format!("{name} {what} (exit {c}): {reason}"));
             }
@@ -883,18 +883,18 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
 /// Refuses a free-pace flight over Zenoh where both loops spin on a host without a core to spare:
 /// the two spinning SCHED_FIFO loops then hold every core, Zenoh's receive threads (normal policy)
 /// get none, and the flight never ends (seen on this 2-core VM: the watchdog fired).
-fn check_zenoh_spin(cfg: &Config, transport: common::transport::TransportKind) -> Result<()> {
+fn check_zenoh_spin(cfg: &Config, transport: runtime::transport::TransportKind) -> Result<()> {
     use common::config::{Pace, WaitStrategy};
     let spin = cfg.lockstep.plant_wait == WaitStrategy::Spin && cfg.lockstep.ctrl_wait == WaitStrategy::Spin;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if transport == common::transport::TransportKind::Zenoh
+    if transport == runtime::transport::TransportKind::Zenoh
         && cfg.lockstep.pace == Pace::Free
         && spin
         && cfg.realtime.sched_fifo
         && cores < 3
     {
         return Err(ExitError {
-            code: common::run::EXIT_CONFIG,
+            code: runtime::run::EXIT_CONFIG,
             message: format!(
                 "--wait spin at free pace over --transport zenoh on a host of {cores} cores: both loops would spin \
                  SCHED_FIFO on their cores and Zenoh's receive threads would get none; use --wait block or deadline \
@@ -921,31 +921,31 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         cfg
     };
     let cfg_path = prepare_run_folder(&out, cfg)?;
-    let instance = o.instance.clone().unwrap_or_else(common::transport::fresh_instance);
+    let instance = o.instance.clone().unwrap_or_else(runtime::transport::fresh_instance);
     let timeout = watchdog_timeout(cfg, o.timeout_s)?;
-    common::signals::install();
+    runtime::signals::install();
     // The launcher serves the live view: it is not real-time, so the plant and the controller
     // run as they do without it. Subscribed before either starts (no connection set up mid-loop).
-    if o.transport == common::transport::TransportKind::Zenoh && o.live.live.is_some() {
+    if o.transport == runtime::transport::TransportKind::Zenoh && o.live.live.is_some() {
         return Err(ExitError {
-            code: common::run::EXIT_CONFIG,
+            code: runtime::run::EXIT_CONFIG,
             message: "--live reads the truth stream over iceoryx2: it needs --transport iceoryx2".into(),
         }
         .into());
     }
     check_zenoh_spin(cfg, o.transport)?;
     let live = o.live.start("quadstep", &instance, cfg)?;
-    if o.zenoh_config.is_some() && o.transport != common::transport::TransportKind::Zenoh {
+    if o.zenoh_config.is_some() && o.transport != runtime::transport::TransportKind::Zenoh {
         return Err(ExitError {
-            code: common::run::EXIT_CONFIG,
+            code: runtime::run::EXIT_CONFIG,
             message: "--zenoh-config needs --transport zenoh".into(),
         }
         .into());
     }
     let (plant_flags, ctrl_flags) = transport_flags(o.transport, o.zenoh_config.as_deref())?;
-    if o.controller_cmd.is_some() && o.transport != common::transport::TransportKind::Iceoryx2 {
+    if o.controller_cmd.is_some() && o.transport != runtime::transport::TransportKind::Iceoryx2 {
         return Err(ExitError {
-            code: common::run::EXIT_CONFIG,
+            code: runtime::run::EXIT_CONFIG,
             message: "--controller-cmd: your controller joins over iceoryx2; drop --transport zenoh".into(),
         }
         .into());
@@ -953,8 +953,8 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     // Subscribed to the controllers' greetings before either process starts: a greeting reaches a
     // subscriber only while its sender waits in its handshake, which may be over before the
     // launcher's supervision starts (on a loaded machine it was).
-    let greetings = if o.events && o.transport == common::transport::TransportKind::Iceoryx2 {
-        common::transport::GreetingMonitor::open(&instance, common::transport::Role::Ctrl).ok()
+    let greetings = if o.events && o.transport == runtime::transport::TransportKind::Iceoryx2 {
+        runtime::transport::GreetingMonitor::open(&instance, runtime::transport::Role::Ctrl).ok()
     } else {
         None
     };
@@ -986,7 +986,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     write_report(&mut report, cfg)?;
     if let Some(how) = quit_early {
         return Err(ExitError {
-            code: common::run::EXIT_STARTUP,
+            code: runtime::run::EXIT_STARTUP,
             message: format!(
                 "your controller ended ({how}) before it joined instance `{instance}`: its own messages are above; \
                  the plant was stopped and report.json written in {}",
@@ -1159,7 +1159,7 @@ fn supervise(
     plant: &mut Proc,
     ctrl: &mut Proc,
     s: &Supervisor,
-    mut greetings: Option<common::transport::GreetingMonitor>,
+    mut greetings: Option<runtime::transport::GreetingMonitor>,
 ) -> Result<Seen> {
     let start = Instant::now();
     let mut seen = Seen::default();
@@ -1169,7 +1169,7 @@ fn supervise(
     // Events as they happen (failsafe entered and left, bursts of misses) need the truth stream
     // whenever anyone reads stderr: always but for --json.
     let mut monitor = if bar.is_some() || s.o.report_every.is_some() || waiting_for_yours || s.o.events {
-        common::transport::TruthMonitor::open(s.instance).ok()
+        runtime::transport::TruthMonitor::open(s.instance).ok()
     } else {
         None
     };
@@ -1247,7 +1247,7 @@ fn supervise(
         }
         plant.poll()?;
         ctrl.poll()?;
-        if let (Some(_), false) = (common::signals::received(), seen.forwarded) {
+        if let (Some(_), false) = (runtime::signals::received(), seen.forwarded) {
             // Ask both to stop cleanly; they write what they recorded. (Checked before a refusal:
             // a Ctrl-C in a terminal also reaches both processes, which may end during start-up.)
             plant.signal(libc::SIGTERM);
@@ -1363,7 +1363,7 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
 /// tick path) and writes `report.json` again with what was drawn.
 fn write_report(report: &mut RunReport, cfg: &Config) -> Result<()> {
     let out = report.out.clone();
-    common::run::write_json(&out.join("report.json"), report)?;
+    runtime::run::write_json(&out.join("report.json"), report)?;
     for d in report.dead_sides() {
         eprintln!("quadstep: {d}; report.json marks it and holds what the other side wrote");
     }
@@ -1372,7 +1372,7 @@ fn write_report(report: &mut RunReport, cfg: &Config) -> Result<()> {
         eprintln!("quadstep: warning: {} not written: {}", f.what, f.reason);
     }
     report.outputs = Some(outputs);
-    common::run::write_json(&out.join("report.json"), report)?;
+    runtime::run::write_json(&out.join("report.json"), report)?;
     Ok(())
 }
 

@@ -9,9 +9,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use common::record::{CtrlRecord, PlantRecord};
 use common::wire::{Command, Sample};
 use plotters::prelude::*;
+use runtime::record::{CtrlRecord, PlantRecord};
 use serde::Serialize;
 use serde_json::json;
 
@@ -660,8 +660,8 @@ pub fn write_plots(
     Ok(files)
 }
 
-fn read_records<T: common::record::Pod>(dir: &Path, name: &str) -> Result<Vec<T>, String> {
-    common::record::read(&dir.join(name)).map_err(|e| match e.kind() {
+fn read_records<T: runtime::record::Pod>(dir: &Path, name: &str) -> Result<Vec<T>, String> {
+    runtime::record::read(&dir.join(name)).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => format!("{name} missing"),
         _ => format!("{name}: {e}"),
     })
@@ -746,7 +746,7 @@ mod tests {
 
     #[test]
     fn hgrm_points_parse_the_four_column_rows() {
-        let mut hist = common::rt::LatencyHistogram::new();
+        let mut hist = runtime::rt::LatencyHistogram::new();
         for v in 1..=100u64 {
             hist.record(v * 1000);
         }

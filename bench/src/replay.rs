@@ -6,10 +6,10 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use common::controller_loop::Responder;
-use common::record::CtrlRecord;
 use common::Config;
 use ctrl_proc::AnyController;
+use runtime::controller_loop::Responder;
+use runtime::record::CtrlRecord;
 use serde::Serialize;
 
 /// The first command that came out different.
@@ -43,7 +43,7 @@ pub struct ReplayReport {
 /// Replays a run folder (`config.toml` and `ctrl_record.bin`).
 pub fn replay(dir: &Path) -> Result<ReplayReport> {
     let cfg = Config::load(Some(&dir.join("config.toml")), &[])?;
-    let recs: Vec<CtrlRecord> = common::record::read(&dir.join("ctrl_record.bin"))
+    let recs: Vec<CtrlRecord> = runtime::record::read(&dir.join("ctrl_record.bin"))
         .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
     // The per-sample step of the controller loop itself, as the controller process ran it.
     let mut resp = Responder::new(AnyController::from_config(&cfg)?);

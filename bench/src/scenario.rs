@@ -19,7 +19,7 @@ use anyhow::{Context, Result};
 use common::config::{Config, ControllerKind, Pace};
 use common::faults::FaultConfig;
 use common::metrics::TraceRow;
-use common::run::{Ending, PlantResult};
+use runtime::run::{Ending, PlantResult};
 use serde::{Deserialize, Serialize};
 
 use crate::sim::Keep;
@@ -775,7 +775,7 @@ pub fn fly_scenario(
         let metrics = crate::sim::flight_metrics(&run);
         let mut result = run.result;
         result.metrics = metrics;
-        common::run::write_json(&dir.join("plant.json"), &result)?;
+        runtime::run::write_json(&dir.join("plant.json"), &result)?;
         if keep_trace {
             common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows)?;
         }
@@ -790,7 +790,7 @@ pub fn fly_scenario(
     let Some(result) = report.plant else {
         anyhow::bail!("the plant left no results: {}", report.processes.plant.state());
     };
-    let records: Vec<common::record::PlantRecord> = common::record::read(&dir.join("plant_record.bin"))
+    let records: Vec<runtime::record::PlantRecord> = runtime::record::read(&dir.join("plant_record.bin"))
         .with_context(|| format!("reading {}", dir.join("plant_record.bin").display()))?;
     let rows = records.iter().map(|r| r.trace_row(cfg.sim.h)).collect();
     Ok((result, rows))

@@ -5,15 +5,15 @@
 //! RK4), with the same library calls in the same order, so it is the
 //! reference the two-process loop is held to bit for bit.
 
-use common::clock_master::{self, MasterRun, Params};
 use common::config::{Config, ControllerKind};
-use common::link::InProcess;
 use common::metrics::{Divergence, FlightMetrics, TraceRow};
-use common::run::Ending;
-use common::watch::LoopGauges;
 use common::ConfigError;
 use ctrl_proc::{AnyController, Telemetry};
 use plant_proc::lockstep::SimVehicle;
+use runtime::clock_master::{self, MasterRun, Params};
+use runtime::link::InProcess;
+use runtime::run::Ending;
+use runtime::watch::LoopGauges;
 
 /// What to keep of a flight besides its metrics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -41,7 +41,7 @@ pub struct Flight {
 
 /// Flies the config's trajectory with controller `kind`; stops early on divergence.
 ///
-/// This is the clock master of the plant process (`common::clock_master::run`) with
+/// This is the clock master of the plant process (`runtime::clock_master::run`) with
 /// the simulated plant as its vehicle, at free pace, over the in-process link (the
 /// controller answers inside the link's `send`): the same loop, the same calls.
 pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, ConfigError> {

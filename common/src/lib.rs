@@ -8,26 +8,15 @@
 //! loaded), the per-run metrics, and the wire messages.
 
 pub mod actuator;
-pub mod alloc_count;
-pub mod clock_master;
 pub mod config;
 pub mod control;
-pub mod controller_loop;
-pub mod domain;
 pub mod faults;
 pub mod judge;
-pub mod link;
 pub mod lyapunov;
 pub mod metrics;
 pub mod paper;
 pub mod prefilter;
-pub mod record;
-pub mod rt;
-pub mod run;
-pub mod signals;
 pub mod state;
-pub mod transport;
-pub mod watch;
 pub mod wire;
 
 pub use actuator::{Actuator, Allocation, Clamp, ThrustFirst, Wrench};

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use common::rt::RealtimeRefused;
-use common::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use common::{Config, ConfigError};
+use runtime::rt::RealtimeRefused;
+use runtime::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 
 use crate::lockstep::{run, CtrlError, CtrlOptions, Inject};
 
@@ -41,7 +41,7 @@ pub struct CtrlArgs {
     pub quiet: bool,
     /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
     #[command(flatten)]
-    pub transport: common::transport::TransportArgs,
+    pub transport: runtime::transport::TransportArgs,
 }
 
 /// Why the controller process stops before or after its run; [`CtrlProcError::exit_code`] is its
@@ -53,7 +53,7 @@ pub enum CtrlProcError {
     Config(#[from] ConfigError),
     /// The transport flags are refused.
     #[error(transparent)]
-    Transport(#[from] common::transport::TransportArgError),
+    Transport(#[from] runtime::transport::TransportArgError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     RealtimeSetup(RealtimeRefused),
@@ -77,9 +77,11 @@ impl CtrlProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
-            Self::Run(CtrlError::Transport(common::transport::TransportError::Interrupted)) => common::run::EXIT_SIGNAL,
-            Self::Run(CtrlError::Transport(common::transport::TransportError::PeerDiedInHandshake { .. })) => {
-                common::run::EXIT_PEER_DEAD
+            Self::Run(CtrlError::Transport(runtime::transport::TransportError::Interrupted)) => {
+                runtime::run::EXIT_SIGNAL
+            }
+            Self::Run(CtrlError::Transport(runtime::transport::TransportError::PeerDiedInHandshake { .. })) => {
+                runtime::run::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
@@ -90,11 +92,11 @@ impl CtrlProcError {
 
 /// Runs the controller process; prints errors to stderr and returns the exit code.
 pub fn main(args: CtrlArgs) -> ExitCode {
-    common::signals::install();
+    runtime::signals::install();
     match run_process(&args) {
         Ok(ending) => ExitCode::from(ending.exit_code()),
         Err(e) => {
-            eprintln!("ctrl-proc: {}", common::run::error_chain(&e));
+            eprintln!("ctrl-proc: {}", runtime::run::error_chain(&e));
             ExitCode::from(e.exit_code())
         }
     }
@@ -104,11 +106,12 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    let transport = args.transport.choice(common::transport::Role::Ctrl)?;
-    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("ctrl-{}", args.instance)));
+    let transport = args.transport.choice(runtime::transport::Role::Ctrl)?;
+    let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("ctrl-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.
-    common::run::write_config_once(&out, &cfg).map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
-    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
+    runtime::run::write_config_once(&out, &cfg)
+        .map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
+    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
     let opts = CtrlOptions {
         instance: args.instance.clone(),
         version: args.protocol_version,

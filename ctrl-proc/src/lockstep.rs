@@ -1,14 +1,14 @@
 //! The controller process's run over iceoryx2: connect, then the one controller loop
-//! (`common::controller_loop::run`) with the config's control law.
+//! (`runtime::controller_loop::run`) with the config's control law.
 
 use std::time::Duration;
 
 use common::config::Config;
-use common::link::zenoh_link::ZenohCtrl;
-use common::transport::{CtrlLink, Transport, TransportError};
 use common::ConfigError;
+use runtime::link::zenoh_link::ZenohCtrl;
+use runtime::transport::{CtrlLink, Transport, TransportError};
 
-pub use common::controller_loop::{CtrlRun, Inject};
+pub use runtime::controller_loop::{CtrlRun, Inject};
 
 use common::control::Controller;
 use common::wire::{VehicleInfo, PROTOCOL_VERSION};
@@ -29,7 +29,7 @@ pub enum CtrlError {
     Vehicle(#[source] ConfigError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
-    Realtime(common::rt::RealtimeRefused),
+    Realtime(runtime::rt::RealtimeRefused),
 }
 
 /// Options of one controller run beyond the config.
@@ -51,7 +51,7 @@ pub struct CtrlOptions {
 /// Runs the config's law until the plant stops, dies, or a signal arrives. The vehicle, the
 /// step, the pace and the budget come from the plant's description on the wire (PROTOCOL.md §3),
 /// the gains and waits from `cfg`; the law is built once the description is in.
-pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Result<CtrlRun, CtrlError> {
+pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::rt::Granted) -> Result<CtrlRun, CtrlError> {
     // A config the law refuses is refused before anyone is waited for.
     AnyController::from_config(cfg)?;
     with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted })
@@ -60,21 +60,21 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: common::rt::Granted) -> Re
 /// What runs on a connected controller's link, whichever transport it is (generic, so the loop
 /// is monomorphised per link as before).
 trait OnLink {
-    fn go<L: common::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError>;
+    fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError>;
 }
 
 /// quadstep's own laws, from the config and the plant's vehicle.
 struct Fly<'a> {
     cfg: &'a Config,
     inject: Option<Inject>,
-    granted: common::rt::Granted,
+    granted: runtime::rt::Granted,
 }
 
 impl OnLink for Fly<'_> {
-    fn go<L: common::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
+    fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
         let flown = vehicle.apply_to(self.cfg).map_err(CtrlError::Vehicle)?;
         let ctrl = AnyController::from_config(&flown)?;
-        Ok(common::controller_loop::run(link, ctrl, &flown, self.inject, self.granted))
+        Ok(runtime::controller_loop::run(link, ctrl, &flown, self.inject, self.granted))
     }
 }
 
@@ -82,20 +82,20 @@ impl OnLink for Fly<'_> {
 struct Serve<'a, M> {
     cfg: &'a Config,
     make: M,
-    granted: common::rt::Granted,
+    granted: runtime::rt::Granted,
 }
 
 impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnLink for Serve<'_, M> {
-    fn go<L: common::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
+    fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
         let flown = vehicle.apply_to(self.cfg).map_err(CtrlError::Vehicle)?;
         let ctrl = (self.make)(&vehicle, &flown);
-        Ok(common::controller_loop::run(link, ctrl, &flown, None, self.granted))
+        Ok(runtime::controller_loop::run(link, ctrl, &flown, None, self.granted))
     }
 }
 
 /// Connects over the chosen transport and hands the link and the plant's vehicle to `f`.
 fn with_link(cfg: &Config, opts: &CtrlOptions, f: impl OnLink) -> Result<CtrlRun, CtrlError> {
-    let stop = || common::signals::received().is_some();
+    let stop = || runtime::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
     match &opts.transport {
         Transport::Iceoryx2 => {
@@ -144,9 +144,9 @@ pub fn serve<C: Controller>(
     opts: &ServeOptions,
     make: impl FnOnce(&VehicleInfo, &Config) -> C,
 ) -> Result<CtrlRun, CtrlError> {
-    common::signals::install();
+    runtime::signals::install();
     let cfg = &opts.config;
-    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
+    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
     let o = CtrlOptions {
         instance: opts.instance.clone(),
         version: PROTOCOL_VERSION,

@@ -3,7 +3,7 @@
 use clap::Parser;
 
 #[global_allocator]
-static ALLOC: common::alloc_count::Counting = common::alloc_count::Counting;
+static ALLOC: runtime::alloc_count::Counting = runtime::alloc_count::Counting;
 
 #[derive(Parser)]
 #[command(name = "ctrl-proc", version, about = "quadstep controller: answers samples with rotor commands")]

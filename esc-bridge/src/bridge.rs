@@ -1,7 +1,7 @@
 //! The ESC line as the clock master's vehicle: the plant's side of the lockstep
 //! contract, with two ESCs at the end of it.
 //!
-//! The loop is `common::clock_master::run`, the very loop of the simulated plant:
+//! The loop is `runtime::clock_master::run`, the very loop of the simulated plant:
 //! it takes the sample, publishes it, waits for `Command{k}` (real-time pace: until
 //! t_k + `lockstep.budget_us`; free pace: for as long as it takes), judges it
 //! (`common::judge::judge`), counts and records. What is the bridge's is the
@@ -22,14 +22,14 @@ use common::wire::VehicleInfo;
 use std::path::Path;
 use std::time::Duration;
 
-use common::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, Params, Policy, Vehicle};
 use common::config::{Config, Pace};
-use common::link::PlantEnd;
-use common::record::TickRecord;
-use common::rt::{sleep_until, Percentiles};
-use common::run::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
-use common::transport::{PlantLink, TransportError};
 use common::{Actuator, State};
+use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, Params, Policy, Vehicle};
+use runtime::link::PlantEnd;
+use runtime::record::TickRecord;
+use runtime::rt::{sleep_until, Percentiles};
+use runtime::run::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
+use runtime::transport::{PlantLink, TransportError};
 use serde::{Deserialize, Serialize};
 
 use crate::calibration::Calibration;
@@ -39,7 +39,7 @@ use crate::flight_controller::{LineEvents, MspCounts, MspFailure, MspLine, StopO
 use crate::safety::{DisarmReason, EscWriter, Phase, Safety};
 use crate::serial::ByteSink;
 use crate::source::SensorSource;
-use common::rt::{now_ns, LatencyHistogram};
+use runtime::rt::{now_ns, LatencyHistogram};
 
 /// How a bridge run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -123,7 +123,7 @@ pub struct BridgeOptions {
     /// Protocol version announced at start-up.
     pub version: u32,
     /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
-    pub transport: common::transport::Transport,
+    pub transport: runtime::transport::Transport,
 }
 
 /// One row of `esc.csv`: a tick, an arming period or a final motor stop, and the frame it wrote.
@@ -270,7 +270,7 @@ pub struct EscResult {
     /// Actual wake − t_k (ns); real-time pace only (count 0 at free pace).
     pub wake_lateness: Percentiles,
     /// Real-time set-up granted.
-    pub realtime: common::rt::Granted,
+    pub realtime: runtime::rt::Granted,
     /// Allocations inside the tick loop after the first 100 ticks.
     pub allocations_in_loop: u64,
     /// iceoryx2 loans in the same stretch (one allocation each in iceoryx2 0.10).
@@ -290,7 +290,7 @@ pub struct BridgeRun {
 impl BridgeRun {
     /// Writes `esc.json`, `esc.csv` and (MSP) `esc_ack.hgrm` into `dir`.
     pub fn write_outputs(&self, dir: &Path) -> std::io::Result<()> {
-        common::run::write_json(&dir.join("esc.json"), &self.result)?;
+        runtime::run::write_json(&dir.join("esc.json"), &self.result)?;
         if let Some(h) = &self.ack_rtt {
             h.write_hgrm(&dir.join("esc_ack.hgrm"))?;
         }
@@ -573,7 +573,7 @@ impl<S: ByteSink> EscVehicle<'_, S> {
     /// pace; MSP: then wait until the flight controller has answered them all (up to
     /// `esc.msp.timeout_ms`), so tick 0 starts on an acknowledged motor stop.
     fn arm(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, SerialFailed> {
-        let arm0 = common::rt::now_ns() + period_ns;
+        let arm0 = runtime::rt::now_ns() + period_ns;
         for i in 0..self.arm_frames {
             if stop() {
                 return Ok(false);
@@ -656,7 +656,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             Err(e) => {
                 self.serial_failed = true;
                 self.silent = matches!(e.source, MspFailure::Silent { .. });
-                self.line_error = Some(common::run::error_chain(&e));
+                self.line_error = Some(runtime::run::error_chain(&e));
                 Ok(false)
             }
         }
@@ -726,7 +726,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         match &mut self.out {
             EscOut::Framed(w) => {
                 let first = w.frames;
-                let s0 = common::rt::now_ns() + period_ns;
+                let s0 = runtime::rt::now_ns() + period_ns;
                 let res = w.stop(|i| {
                     if realtime {
                         sleep_until(s0 + i as u64 * period_ns)
@@ -763,7 +763,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
                 };
                 self.silent = matches!(failure, MspFailure::Silent { .. });
                 let e = SerialFailed { when: "at motor stop", source: failure };
-                self.line_error = Some(common::run::error_chain(&e));
+                self.line_error = Some(runtime::run::error_chain(&e));
                 self.serial_failed = true;
                 Ok(())
             }
@@ -779,18 +779,18 @@ pub fn run<S: ByteSink>(
     opts: &BridgeOptions,
     source: &mut dyn SensorSource,
     out: EscOut<S>,
-    granted: common::rt::Granted,
+    granted: runtime::rt::Granted,
 ) -> Result<BridgeRun, BridgeError> {
-    let stop = || common::signals::received().is_some();
+    let stop = || runtime::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
     let vehicle = VehicleInfo::from_config(cfg);
     match &opts.transport {
-        common::transport::Transport::Iceoryx2 => {
+        runtime::transport::Transport::Iceoryx2 => {
             let mut link = PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?;
             run_on(&mut link, cfg, esc, cal, source, out, granted)
         }
-        common::transport::Transport::Zenoh(z) => {
-            let mut link = common::link::zenoh_link::ZenohPlant::connect_plant(
+        runtime::transport::Transport::Zenoh(z) => {
+            let mut link = runtime::link::zenoh_link::ZenohPlant::connect_plant(
                 &opts.instance,
                 z,
                 opts.version,
@@ -812,14 +812,14 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     cal: &Calibration,
     source: &mut dyn SensorSource,
     out: EscOut<S>,
-    granted: common::rt::Granted,
+    granted: runtime::rt::Granted,
 ) -> Result<BridgeRun, BridgeError> {
     let source_name = source.name();
     let mut v = EscVehicle::new(cfg, esc, cal, source, out);
-    // No `common::watch::Watcher` here: its thread's start-up allocation (std's stack-overflow
+    // No `runtime::watch::Watcher` here: its thread's start-up allocation (std's stack-overflow
     // handler copies the thread name) can land inside the loop's allocation count when the
     // machine is loaded. The reasons of a rejected run are told on stderr at the end (`cli`).
-    let gauges = common::watch::LoopGauges::default();
+    let gauges = runtime::watch::LoopGauges::default();
     let run = clock_master::run(link, &mut v, Params::from_config(cfg), cfg, &gauges, granted)
         .map_err(BridgeError::Serial)?;
     let p = &run.result;
@@ -913,8 +913,8 @@ mod tests {
     use super::*;
     use crate::encoding::{decode_stream, Protocol};
     use crate::source::PlantSource;
-    use common::rt::now_ns;
     use common::wire::{Command, Header, Sample, Truth, FLAG_STOP};
+    use runtime::rt::now_ns;
     use std::cell::{Cell, RefCell};
     use std::collections::VecDeque;
     use std::rc::Rc;
@@ -947,7 +947,7 @@ mod tests {
         TransportError::Iceoryx { what, service: "quadstep/fake/command".into(), why: None, source }
     }
 
-    impl common::link::Link for FakeLink {
+    impl runtime::link::Link for FakeLink {
         type Out = Sample;
         type In = Command;
         fn send(&mut self, s: Sample) -> Result<(), TransportError> {

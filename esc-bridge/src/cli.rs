@@ -6,9 +6,9 @@ use std::process::ExitCode;
 
 use clap::{Args, ValueEnum};
 use common::config::Pace;
-use common::rt::RealtimeRefused;
-use common::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use common::{Config, ConfigError};
+use runtime::rt::RealtimeRefused;
+use runtime::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 
 use crate::board::{BoardError, BoardInfo};
 use crate::bridge::{run, BridgeError, BridgeOptions, BridgeRun, EscEnding, EscOut};
@@ -64,7 +64,7 @@ pub struct EscArgs {
     pub live: live::LiveArgs,
     /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
     #[command(flatten)]
-    pub transport: common::transport::TransportArgs,
+    pub transport: runtime::transport::TransportArgs,
 }
 
 /// Where the samples the controller sees come from (`--source`).
@@ -86,7 +86,7 @@ pub enum EscProcError {
     Config(#[from] ConfigError),
     /// The transport flags are refused.
     #[error(transparent)]
-    Transport(#[from] common::transport::TransportArgError),
+    Transport(#[from] runtime::transport::TransportArgError),
     /// `esc.toml` is refused.
     #[error(transparent)]
     EscConfig(#[from] EscConfigError),
@@ -180,11 +180,11 @@ impl EscProcError {
 
 /// Runs the bridge process; prints errors to stderr and returns the exit code.
 pub fn main(args: EscArgs) -> ExitCode {
-    common::signals::install();
+    runtime::signals::install();
     match run_process(&args) {
         Ok(end) => ExitCode::from(end.exit_code()),
         Err(e) => {
-            eprintln!("quadstep-esc: {}", common::run::error_chain(&e));
+            eprintln!("quadstep-esc: {}", runtime::run::error_chain(&e));
             ExitCode::from(e.exit_code())
         }
     }
@@ -194,16 +194,16 @@ pub fn main(args: EscArgs) -> ExitCode {
 /// rate, source), opens the line, sets up real time, runs the loop and writes the results.
 fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let cfg = load_config(args)?;
-    let transport = args.transport.choice(common::transport::Role::Plant)?;
-    common::transport::check_faults(&cfg, &transport).map_err(EscProcError::Config)?;
+    let transport = args.transport.choice(runtime::transport::Role::Plant)?;
+    runtime::transport::check_faults(&cfg, &transport).map_err(EscProcError::Config)?;
     let (esc, cal) = load_esc(args, &cfg)?;
     let endpoint = Endpoint::parse(&args.serial).map_err(EscProcError::Serial)?;
     let enc = line_encoder(args, &endpoint, &esc, cfg.sim.h)?;
     let mut source = open_source(args, &cfg)?;
     // The folder before the flight, with its config: a run is never lost to a missing --out, and
     // the folder says what was flown.
-    let out_dir = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("esc-{}", args.instance)));
-    common::run::write_config_once(&out_dir, &cfg)
+    let out_dir = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("esc-{}", args.instance)));
+    runtime::run::write_config_once(&out_dir, &cfg)
         .map_err(|source| EscProcError::OutDir { dir: out_dir.clone(), source })?;
     // The line first: a bad device fails before anything else, and from here on every exit
     // path sends motor stop (the writer's Drop).
@@ -223,7 +223,7 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     print_start(args, &cfg, &esc, &endpoint, board.as_ref());
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("quadstep-esc", &args.instance, &cfg)?;
-    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
+    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
     let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version, transport };
     let mut r = run(&cfg, &esc, &cal, &opts, &mut *source, out, granted)?;
     r.result.endpoint = endpoint.to_string();
@@ -418,7 +418,7 @@ fn report_ending(args: &EscArgs, cfg: &Config, r: &BridgeRun) {
         eprintln!(
             "quadstep-esc: no valid command for {} ms, every answer rejected ({}); motors stopped, results written",
             cfg.lockstep.startup_timeout_ms,
-            common::watch::reasons(&r.result.rejected)
+            runtime::watch::reasons(&r.result.rejected)
         );
     }
 }
@@ -508,15 +508,15 @@ mod tests {
         );
         let out = EscProcError::Outputs { dir: "/x".into(), source: std::io::Error::other("disk full") };
         assert_eq!(
-            (out.exit_code(), common::run::error_chain(&out).as_str()),
+            (out.exit_code(), runtime::run::error_chain(&out).as_str()),
             (EXIT_OTHER, "writing results into /x: disk full")
         );
         let cfg = EscProcError::from(Config::load(Some(std::path::Path::new("/nonexistent.toml")), &[]).unwrap_err());
         assert_eq!(cfg.exit_code(), EXIT_CONFIG);
         assert!(
-            common::run::error_chain(&cfg).starts_with("cannot read config file /nonexistent.toml: "),
+            runtime::run::error_chain(&cfg).starts_with("cannot read config file /nonexistent.toml: "),
             "{}",
-            common::run::error_chain(&cfg)
+            runtime::run::error_chain(&cfg)
         );
     }
 

@@ -9,8 +9,8 @@
 
 use std::path::{Path, PathBuf};
 
-use common::record::PlantRecord;
 use common::{Config, State};
+use runtime::record::PlantRecord;
 
 /// A source of measured states, asked once per tick.
 pub trait SensorSource {
@@ -197,7 +197,7 @@ impl ReplaySource {
 
     fn load_record(dir: &Path, bin: &Path) -> Result<Self, ReplayError> {
         let name = bin.display().to_string();
-        let recs: Vec<PlantRecord> = common::record::read(bin).map_err(|source| ReplayError::Io {
+        let recs: Vec<PlantRecord> = runtime::record::read(bin).map_err(|source| ReplayError::Io {
             dir: dir.display().to_string(),
             file: name.clone(),
             source,
@@ -299,13 +299,13 @@ mod tests {
             r.sample.x = k as f64;
             r.sample.thetadot = 0.1 * k as f64;
         }
-        common::record::write(&d.join("plant_record.bin"), &recs).unwrap();
+        runtime::record::write(&d.join("plant_record.bin"), &recs).unwrap();
         let r = ReplaySource::load(&d, 1e-3).unwrap();
         assert!(!r.differenced && r.file.ends_with("plant_record.bin"));
         assert_eq!(r.rows().len(), 3);
         assert_eq!(r.rows()[2], recs[2].sample.state());
         recs[1].sample.header.tick = 7;
-        common::record::write(&d.join("plant_record.bin"), &recs).unwrap();
+        runtime::record::write(&d.join("plant_record.bin"), &recs).unwrap();
         let e = ReplaySource::load(&d, 1e-3).unwrap_err().to_string();
         assert!(e.contains("record 1") && e.contains("tick 7"), "{e}");
         let _ = std::fs::remove_dir_all(&d);

@@ -16,7 +16,7 @@
 //!   subprotocol names `foxglove.sdk.v1`/`v1.1`, and the front lets a viewer that offers the
 //!   specification's `foxglove.websocket.v1` (Lichtblick, Foxglove Studio 1.x) in under that name.
 //! - It drops SCHED_FIFO if it inherited it, and its allocations are counted apart
-//!   (`common::alloc_count::exclude_this_thread`), so the loop's allocation count is the loop's.
+//!   (`runtime::alloc_count::exclude_this_thread`), so the loop's allocation count is the loop's.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -120,9 +120,9 @@ fn drop_realtime_priority() {
 }
 
 fn run(opts: LiveOptions, stop: &AtomicBool, ready: mpsc::SyncSender<Result<SocketAddr, LiveError>>) {
-    common::alloc_count::exclude_this_thread();
+    runtime::alloc_count::exclude_this_thread();
     drop_realtime_priority();
-    let monitor = match common::transport::TruthMonitor::open(&opts.instance) {
+    let monitor = match runtime::transport::TruthMonitor::open(&opts.instance) {
         Ok(m) => m,
         Err(e) => {
             let _ = ready.send(Err(LiveError::Truth(e)));
@@ -133,7 +133,7 @@ fn run(opts: LiveOptions, stop: &AtomicBool, ready: mpsc::SyncSender<Result<Sock
     // address lookup) is counted apart too.
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
-        .on_thread_start(common::alloc_count::exclude_this_thread)
+        .on_thread_start(runtime::alloc_count::exclude_this_thread)
         .build();
     let rt = match rt {
         Ok(rt) => rt,
@@ -164,7 +164,7 @@ fn channels(ctx: &Arc<foxglove::Context>) -> Result<Vec<Arc<RawChannel>>, LiveEr
 
 async fn serve(
     opts: LiveOptions,
-    mut monitor: common::transport::TruthMonitor,
+    mut monitor: runtime::transport::TruthMonitor,
     stop: &AtomicBool,
     ready: mpsc::SyncSender<Result<SocketAddr, LiveError>>,
 ) {

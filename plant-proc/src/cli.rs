@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use common::rt::RealtimeRefused;
-use common::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use common::{Config, ConfigError};
+use runtime::rt::RealtimeRefused;
+use runtime::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 
 use crate::lockstep::{run, write_outputs, PlantError, PlantOptions};
 
@@ -42,7 +42,7 @@ pub struct PlantArgs {
     pub live: live::LiveArgs,
     /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
     #[command(flatten)]
-    pub transport: common::transport::TransportArgs,
+    pub transport: runtime::transport::TransportArgs,
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
@@ -72,7 +72,7 @@ pub enum PlantProcError {
     Config(#[from] ConfigError),
     /// The transport flags are refused.
     #[error(transparent)]
-    Transport(#[from] common::transport::TransportArgError),
+    Transport(#[from] runtime::transport::TransportArgError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     RealtimeSetup(RealtimeRefused),
@@ -99,11 +99,11 @@ impl PlantProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) => EXIT_CONFIG,
-            Self::Run(PlantError::Transport(common::transport::TransportError::Interrupted)) => {
-                common::run::EXIT_SIGNAL
+            Self::Run(PlantError::Transport(runtime::transport::TransportError::Interrupted)) => {
+                runtime::run::EXIT_SIGNAL
             }
-            Self::Run(PlantError::Transport(common::transport::TransportError::PeerDiedInHandshake { .. })) => {
-                common::run::EXIT_PEER_DEAD
+            Self::Run(PlantError::Transport(runtime::transport::TransportError::PeerDiedInHandshake { .. })) => {
+                runtime::run::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
@@ -113,11 +113,11 @@ impl PlantProcError {
 
 /// Runs the plant process; prints errors to stderr and returns the exit code.
 pub fn main(args: PlantArgs) -> ExitCode {
-    common::signals::install();
+    runtime::signals::install();
     match run_process(&args) {
         Ok(ending) => ExitCode::from(ending.exit_code()),
         Err(e) => {
-            eprintln!("plant-proc: {}", common::run::error_chain(&e));
+            eprintln!("plant-proc: {}", runtime::run::error_chain(&e));
             ExitCode::from(e.exit_code())
         }
     }
@@ -127,15 +127,15 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    let transport = args.transport.choice(common::transport::Role::Plant)?;
-    common::transport::check_faults(&cfg, &transport)?;
-    let out = args.out.clone().unwrap_or_else(|| common::run::stamped_dir(&format!("plant-{}", args.instance)));
+    let transport = args.transport.choice(runtime::transport::Role::Plant)?;
+    runtime::transport::check_faults(&cfg, &transport)?;
+    let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("plant-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.
-    common::run::write_config_once(&out, &cfg)
+    runtime::run::write_config_once(&out, &cfg)
         .map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("plant-proc", &args.instance, &cfg)?;
-    let granted = common::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
+    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
     let opts = PlantOptions {
         instance: args.instance.clone(),
         version: args.protocol_version,
@@ -156,7 +156,7 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
 
 /// The one-screen summary of a plant run by hand: how it ended, every tick accounted for, the
 /// round trip, the flight's RMSE and where the files are.
-pub fn summary(r: &common::run::PlantResult, out: &std::path::Path) -> String {
+pub fn summary(r: &runtime::run::PlantResult, out: &std::path::Path) -> String {
     let us = |ns: u64| ns as f64 / 1000.0;
     let rj = &r.rejected;
     format!(

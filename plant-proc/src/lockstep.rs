@@ -1,8 +1,8 @@
-//! The simulated plant as a clock master: the [`SimVehicle`] that `common::clock_master`
+//! The simulated plant as a clock master: the [`SimVehicle`] that `runtime::clock_master`
 //! drives, and the plant process's run over iceoryx2.
 //!
 //! The loop itself (clock, deadlines, judging, accounting, records) is
-//! `common::clock_master::run`, the same for the ESC bridge, the in-process
+//! `runtime::clock_master::run`, the same for the ESC bridge, the in-process
 //! simulation and the socket baselines. What is the plant's is here: the sample
 //! (truth plus sensor noise), the RK4 step with the applied rotor speeds held over
 //! the tick, and the failsafe (descend and recover: a controller may take over).
@@ -12,12 +12,12 @@ use std::convert::Infallible;
 use std::path::Path;
 use std::time::Duration;
 
-use common::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, MasterRun, Params, Policy, Vehicle};
 use common::config::Config;
-use common::link::zenoh_link::ZenohPlant;
-use common::run::Ending;
-use common::transport::{PlantLink, Transport, TransportError};
 use common::{Actuator, State};
+use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, MasterRun, Params, Policy, Vehicle};
+use runtime::link::zenoh_link::ZenohPlant;
+use runtime::run::Ending;
+use runtime::transport::{PlantLink, Transport, TransportError};
 
 use crate::failsafe::Failsafe;
 use crate::Plant;
@@ -30,7 +30,7 @@ pub struct PlantOptions {
     /// Protocol version announced at start-up (tests of the refusal use another).
     pub version: u32,
     /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
-    pub transport: common::transport::Transport,
+    pub transport: runtime::transport::Transport,
     /// Say on stderr what is waited for and, on a terminal, show progress (a process run by
     /// hand; the launcher's roles are quiet).
     pub progress: bool,
@@ -138,12 +138,12 @@ impl Vehicle for SimVehicle {
 /// as in a live run, so a controller can be replayed against a run and compared command by
 /// command (the truth does not react: it is the record's).
 pub struct RecordedVehicle {
-    records: Vec<common::record::PlantRecord>,
+    records: Vec<runtime::record::PlantRecord>,
 }
 
 impl RecordedVehicle {
     /// Replays `records` (e.g. `plant_record.bin` of a run folder).
-    pub fn new(records: Vec<common::record::PlantRecord>) -> Self {
+    pub fn new(records: Vec<runtime::record::PlantRecord>) -> Self {
         Self { records }
     }
 }
@@ -196,7 +196,7 @@ impl Vehicle for RecordedVehicle {
 }
 
 /// Runs the plant for the config's ticks on `opts.instance` (iceoryx2).
-pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> Result<PlantRun, PlantError> {
+pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::rt::Granted) -> Result<PlantRun, PlantError> {
     let startup = opts.wait_for_controller.unwrap_or(Duration::from_millis(cfg.lockstep.startup_timeout_ms));
     // Asked on every poll of the start-up wait (never on the tick): also says, every few seconds,
     // what the plant still waits for.
@@ -218,7 +218,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
                 }
             );
         }
-        common::signals::received().is_some()
+        runtime::signals::received().is_some()
     };
     if opts.progress {
         eprintln!(
@@ -256,14 +256,14 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: common::rt::Granted) -> R
 }
 
 /// The plant's flight over a connected link.
-fn fly<L: common::link::PlantEnd>(
+fn fly<L: runtime::link::PlantEnd>(
     cfg: &Config,
     opts: &PlantOptions,
-    granted: common::rt::Granted,
+    granted: runtime::rt::Granted,
     mut link: L,
 ) -> Result<PlantRun, PlantError> {
-    let gauges = std::sync::Arc::new(common::watch::LoopGauges::default());
-    let _watcher = common::watch::Watcher::start_with_progress(
+    let gauges = std::sync::Arc::new(runtime::watch::LoopGauges::default());
+    let _watcher = runtime::watch::Watcher::start_with_progress(
         "plant-proc",
         gauges.clone(),
         cfg.lockstep.peer_timeout_ms,
@@ -277,9 +277,9 @@ fn fly<L: common::link::PlantEnd>(
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
-    common::run::write_json(&dir.join("plant.json"), &run.result)?;
+    runtime::run::write_json(&dir.join("plant.json"), &run.result)?;
     common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?;
-    common::record::write(&dir.join("plant_record.bin"), &run.record)?;
+    runtime::record::write(&dir.join("plant_record.bin"), &run.record)?;
     run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;
     run.wake_lateness.write_hgrm(&dir.join("wake_lateness.hgrm"))?;
     run.slack.write_hgrm(&dir.join("slack.hgrm"))

@@ -1,3 +1,3 @@
-//! The wire messages as bytes (`common::link::bytes`), for the raw-page baseline.
+//! The wire messages as bytes (`runtime::link::bytes`), for the raw-page baseline.
 
-pub use common::link::bytes::{as_bytes, from_bytes, WireBytes as Pod};
+pub use runtime::link::bytes::{as_bytes, from_bytes, WireBytes as Pod};

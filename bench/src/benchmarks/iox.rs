@@ -1,5 +1,5 @@
 //! `iceoryx2_pingpong`: the bare transport of the lockstep loop — `Sample` out, `Command`
-//! back over `common::transport` (publish + notify, busy-polled `try_receive`), against an
+//! back over `runtime::transport` (publish + notify, busy-polled `try_receive`), against an
 //! echo that answers every sample with a command of the same tick and does nothing else.
 
 use common::wire::VehicleInfo;
@@ -7,9 +7,9 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::Args;
-use common::rt::{now_ns, LatencyHistogram};
-use common::transport::{CtrlLink, PlantLink, VERSION};
 use common::wire::{Command, Header, Sample, FLAG_STOP};
+use runtime::rt::{now_ns, LatencyHistogram};
+use runtime::transport::{CtrlLink, PlantLink, VERSION};
 
 use super::child::{arg, Helper};
 
@@ -29,9 +29,9 @@ pub struct IoxEchoArgs {
 
 /// The echo side: answers each sample with `Command{tick}` until a stop sample.
 pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
-    common::signals::install();
-    let _ = common::rt::setup(&super::free_realtime(), a.core);
-    let link = CtrlLink::connect_ctrl(&a.instance, VERSION, HANDSHAKE, &|| common::signals::received().is_some())?;
+    runtime::signals::install();
+    let _ = runtime::rt::setup(&super::free_realtime(), a.core);
+    let link = CtrlLink::connect_ctrl(&a.instance, VERSION, HANDSHAKE, &|| runtime::signals::received().is_some())?;
     let mut since = now_ns();
     let mut idle = 0u32;
     loop {
@@ -57,22 +57,22 @@ pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
 /// Runs `ticks` ping-pongs against an `iox-echo` helper on core 1; returns the round trips
 /// and the allocations of this side's loop from tick 100 on (iceoryx2 0.10 makes one per loan).
 pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
-    let instance = format!("{}-iox", common::transport::fresh_instance());
+    let instance = format!("{}-iox", runtime::transport::fresh_instance());
     let mut helper = Helper::spawn("iox-echo", &[arg("--instance"), arg(&instance), arg("--core"), arg("1")])?;
     let link = PlantLink::connect_plant(
         &instance,
         VERSION,
         &VehicleInfo::from_config(&Default::default()),
         HANDSHAKE,
-        &|| common::signals::received().is_some(),
+        &|| runtime::signals::received().is_some(),
     )?;
     let mut rtt = LatencyHistogram::new();
     let state = common::State::default();
-    let mut mark = common::alloc_count::allocations();
+    let mut mark = runtime::alloc_count::allocations();
     for k in 0..ticks {
         // Counted from tick 100 on, as the lockstep plant does: the first sends set up connections.
         if k == 100.min(ticks - 1) {
-            mark = common::alloc_count::allocations();
+            mark = runtime::alloc_count::allocations();
         }
         let sent = now_ns();
         link.send(Sample::of(Header::new(k, 0, sent), &state))?;
@@ -93,7 +93,7 @@ pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
         }
         rtt.record(now_ns() - sent);
     }
-    let allocs = common::alloc_count::allocations() - mark;
+    let allocs = runtime::alloc_count::allocations() - mark;
     link.send(Sample::of(Header::new(ticks, FLAG_STOP, now_ns()), &state))?;
     helper.wait(Duration::from_secs(10))?;
     Ok((rtt, allocs))

@@ -2,10 +2,10 @@
 //! `benches/core.rs`), the in-process flight's throughput, and a cyclictest-style loop.
 
 use common::config::{Config, ControllerKind, RealtimeConfig};
-use common::rt::{now_ns, sleep_until, LatencyHistogram, Percentiles};
 use common::Trajectory;
 use ctrl_proc::{AnyController, Controller};
 use plant_proc::Plant;
+use runtime::rt::{now_ns, sleep_until, LatencyHistogram, Percentiles};
 
 /// Calls per timed batch (a clock read costs ~20 ns, too much to time one call alone).
 pub const BATCH: u64 = 64;
@@ -79,7 +79,7 @@ pub fn cyclic(
     ticks: u64,
     period_ns: u64,
     spin: bool,
-) -> (LatencyHistogram, u64, common::rt::Granted) {
+) -> (LatencyHistogram, u64, runtime::rt::Granted) {
     let l = common::config::LockstepConfig::default();
     let margins = spin.then_some((l.margin_min_us * 1000, l.margin_max_us * 1000));
     cyclic_on(rt, rt.plant_core, ticks, period_ns, margins)
@@ -93,14 +93,14 @@ pub fn cyclic_on(
     ticks: u64,
     period_ns: u64,
     margins: Option<(u64, u64)>,
-) -> (LatencyHistogram, u64, common::rt::Granted) {
-    let g = common::rt::setup(rt, core).unwrap_or_default();
+) -> (LatencyHistogram, u64, runtime::rt::Granted) {
+    let g = runtime::rt::setup(rt, core).unwrap_or_default();
     let spin = margins.is_some();
     let (lo, hi) = margins.unwrap_or((0, 0));
-    let mut margin = common::rt::WakeMargin::new(lo, hi);
+    let mut margin = runtime::rt::WakeMargin::new(lo, hi);
     let mut wake = LatencyHistogram::new();
     let t0 = now_ns() + 2 * period_ns;
-    let mark = common::alloc_count::allocations();
+    let mark = runtime::alloc_count::allocations();
     for k in 0..ticks {
         let t_k = t0 + k * period_ns;
         let woke = if spin {
@@ -111,7 +111,7 @@ pub fn cyclic_on(
         };
         wake.record(woke.saturating_sub(t_k));
     }
-    let allocs = common::alloc_count::allocations() - mark;
+    let allocs = runtime::alloc_count::allocations() - mark;
     if g.sched_fifo {
         let p = libc::sched_param { sched_priority: 0 };
         // SAFETY: plain syscall on this thread with a valid parameter.

@@ -22,7 +22,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use common::config::{ControllerKind, Pace, RealtimeConfig, WaitStrategy};
-use common::rt::{LatencyHistogram, Percentiles};
+use runtime::rt::{LatencyHistogram, Percentiles};
 use serde::Serialize;
 
 use crate::launcher::{fly, FlyOptions, FlyReport};
@@ -249,7 +249,7 @@ fn ratio(a: u64, b: u64) -> Option<f64> {
 pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     if !(1..=100_000_000).contains(&a.ticks) {
         return Err(crate::launcher::ExitError {
-            code: common::run::EXIT_CONFIG,
+            code: runtime::run::EXIT_CONFIG,
             message: format!("--ticks {}: allowed range is 1 to 100000000", a.ticks),
         }
         .into());
@@ -259,9 +259,9 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     let out = a.out.clone().unwrap_or_else(default_out_dir);
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let hg = |name: &str| out.join(format!("{name}.hgrm"));
-    common::signals::install();
+    runtime::signals::install();
     // This process is the plant side of the variants it runs itself: core 0, no SCHED_FIFO.
-    let _ = common::rt::setup(&free_realtime(), 0);
+    let _ = runtime::rt::setup(&free_realtime(), 0);
     let progress = |s: &str| {
         if !a.json {
             eprintln!("quadstep bench: {s}");
@@ -341,7 +341,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
             ticks: Some(ticks),
             out: Some(out.join(name)),
             sets: no_fifo(),
-            transport: common::transport::TransportKind::Zenoh,
+            transport: runtime::transport::TransportKind::Zenoh,
             zenoh_config: file,
             ..Default::default()
         };
@@ -484,7 +484,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         host: crate::doctor::host_profile(),
     };
     report.targets = targets(&report);
-    common::run::write_json(&out.join("bench.json"), &report)?;
+    runtime::run::write_json(&out.join("bench.json"), &report)?;
     Ok(report)
 }
 

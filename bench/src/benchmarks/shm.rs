@@ -8,8 +8,8 @@ use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::Args;
-use common::rt::{now_ns, LatencyHistogram};
 use common::wire::{Command, Header, Sample};
+use runtime::rt::{now_ns, LatencyHistogram};
 
 use super::bytes::{as_bytes, from_bytes, Pod};
 use super::child::{arg, unique, Helper};
@@ -107,7 +107,7 @@ pub struct ShmEchoArgs {
 
 /// The echo side: answers every sample with a command of the same tick until told to stop.
 pub fn echo_main(a: &ShmEchoArgs) -> Result<()> {
-    let _ = common::rt::setup(&super::free_realtime(), a.core);
+    let _ = runtime::rt::setup(&super::free_realtime(), a.core);
     let page = ShmPage::open(&a.name, false)?;
     let (ping, pong) = (page.word(PING), page.word(PONG));
     let mut last = pong.load(Ordering::Acquire);
@@ -144,7 +144,7 @@ pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
     let (ping, pong) = (page.word(PING), page.word(PONG));
     let mut rtt = LatencyHistogram::new();
     let mut sample = Sample::default();
-    let mark = common::alloc_count::allocations();
+    let mark = runtime::alloc_count::allocations();
     for k in 0..ticks {
         let seq = k + 1;
         let t0 = now_ns();
@@ -165,7 +165,7 @@ pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
             bail!("shm_limit: answer for tick {} to tick {k}", c.header.tick);
         }
     }
-    let allocs = common::alloc_count::allocations() - mark;
+    let allocs = runtime::alloc_count::allocations() - mark;
     ping.store(STOP, Ordering::Release);
     helper.wait(Duration::from_secs(10))?;
     Ok((rtt, allocs))

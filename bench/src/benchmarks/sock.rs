@@ -1,8 +1,8 @@
 //! `lockstep_uds` and `lockstep_udp`: the lockstep tick over a Unix datagram socket or
-//! UDP on 127.0.0.1: the very clock master of the plant process (`common::clock_master`
+//! UDP on 127.0.0.1: the very clock master of the plant process (`runtime::clock_master`
 //! with the simulated plant) in this process, the very controller loop
-//! (`common::controller_loop` with AIBC) in a `sock-ctrl` helper, both over
-//! `common::link::dgram` with blocking waits, the `Sample`/`Command` bytes as on iceoryx2.
+//! (`runtime::controller_loop` with AIBC) in a `sock-ctrl` helper, both over
+//! `runtime::link::dgram` with blocking waits, the `Sample`/`Command` bytes as on iceoryx2.
 
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
@@ -11,14 +11,14 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use common::clock_master::{self, Params};
 use common::config::{Config, WaitStrategy};
-use common::link::dgram::{Dgram, DgramLink};
-use common::rt::LatencyHistogram;
-use common::watch::LoopGauges;
 use common::wire::{Command, Sample};
 use ctrl_proc::AnyController;
 use plant_proc::lockstep::SimVehicle;
+use runtime::clock_master::{self, Params};
+use runtime::link::dgram::{Dgram, DgramLink};
+use runtime::rt::LatencyHistogram;
+use runtime::watch::LoopGauges;
 
 use super::child::{arg, unique, Helper};
 
@@ -72,7 +72,7 @@ pub struct SockRun {
 
 /// The controller helper: connect, greet, then answer samples until a stop sample.
 pub fn ctrl_main(a: &SockCtrlArgs) -> Result<()> {
-    let _ = common::rt::setup(&super::free_realtime(), a.core);
+    let _ = runtime::rt::setup(&super::free_realtime(), a.core);
     let cfg = Config::load(Some(&a.config), &[])?;
     match (&a.uds, &a.path, a.udp_port) {
         (Some(peer), Some(path), None) => {
@@ -110,9 +110,9 @@ fn ctrl_loop<S: Dgram>(s: S, cfg: &Config) -> Result<()> {
     let ctrl = AnyController::from_config(&cfg)?;
     s.send_one(HELLO)?;
     let mut link = DgramLink::<S, Command, Sample>::new(s, RECV_TIMEOUT);
-    let run = common::controller_loop::run(&mut link, ctrl, &cfg, None, Default::default());
+    let run = runtime::controller_loop::run(&mut link, ctrl, &cfg, None, Default::default());
     match run.result.ending {
-        common::run::Ending::PlantStopped => Ok(()),
+        runtime::run::Ending::PlantStopped => Ok(()),
         e => bail!("sock-ctrl: the loop ended: {e}: {}", run.result.transport_error.unwrap_or_default()),
     }
 }
@@ -176,7 +176,7 @@ fn plant_loop<S: Dgram>(s: S, cfg: &Config, helper: Helper) -> Result<SockRun> {
         clock_master::run(&mut link, &mut vehicle, p, &cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
     helper.wait(Duration::from_secs(10))?;
     let r = &run.result;
-    if !matches!(r.ending, common::run::Ending::Completed | common::run::Ending::Diverged) || r.rejected.total() > 0 {
+    if !matches!(r.ending, runtime::run::Ending::Completed | runtime::run::Ending::Diverged) || r.rejected.total() > 0 {
         bail!(
             "the socket flight ended ({}) after {} ticks ({} rejected): {}",
             r.ending,

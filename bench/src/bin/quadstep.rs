@@ -1,7 +1,7 @@
 //! `quadstep`: the front door (see `bench::cli`).
 
 #[global_allocator]
-static ALLOC: common::alloc_count::Counting = common::alloc_count::Counting;
+static ALLOC: runtime::alloc_count::Counting = runtime::alloc_count::Counting;
 
 fn main() -> std::process::ExitCode {
     bench::cli::main()

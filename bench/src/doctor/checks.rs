@@ -748,7 +748,7 @@ pub fn domain(d: &DomainFacts) -> Vec<Check> {
             why.clone(),
             Some(format!(
                 "make the path named above yours and owner-only (`chmod 700`), or point {} at a directory of your own",
-                common::domain::ROOT_ENV
+                runtime::domain::ROOT_ENV
             )),
         ),
         None if !d.exists => check(

@@ -87,7 +87,7 @@ fn user_name(p: &HostProfile) -> String {
 
 /// The iceoryx2 domain, read-only (with `clean`: dead nodes removed).
 fn domain_facts(clean: bool) -> DomainFacts {
-    let d = common::domain::Domain::of_this_user();
+    let d = runtime::domain::Domain::of_this_user();
     let mut f = DomainFacts {
         root: d.root.display().to_string(),
         prefix: d.prefix.clone(),
@@ -102,13 +102,13 @@ fn domain_facts(clean: bool) -> DomainFacts {
         segment_bytes: 0,
     };
     match d.inspect() {
-        Err(e) => f.problem = Some(common::run::error_chain(&e)),
+        Err(e) => f.problem = Some(runtime::run::error_chain(&e)),
         Ok(st) => {
             f.exists = st.exists;
             f.segments = st.segments;
             f.segment_bytes = st.segment_bytes;
             if st.exists {
-                match common::transport::node_census(&d, clean) {
+                match runtime::transport::node_census(&d, clean) {
                     Ok(c) => {
                         f.alive = c.alive;
                         f.dead = c.dead;
@@ -116,7 +116,7 @@ fn domain_facts(clean: bool) -> DomainFacts {
                         f.clean_failures = c.clean_failures;
                         f.unknown = c.unknown;
                     }
-                    Err(e) => f.problem = Some(format!("listing the nodes: {}", common::run::error_chain(&e))),
+                    Err(e) => f.problem = Some(format!("listing the nodes: {}", runtime::run::error_chain(&e))),
                 }
             }
         }
@@ -199,5 +199,5 @@ pub fn main(cfg: &Config, a: &DoctorArgs) -> anyhow::Result<ExitCode> {
     } else {
         print!("{}", render(&r));
     }
-    Ok(if r.verdict == Verdict::Fail { ExitCode::from(common::run::EXIT_OTHER) } else { ExitCode::SUCCESS })
+    Ok(if r.verdict == Verdict::Fail { ExitCode::from(runtime::run::EXIT_OTHER) } else { ExitCode::SUCCESS })
 }

@@ -15,7 +15,7 @@ use super::bytes::{as_bytes, from_bytes, WireBytes};
 use super::{Link, PlantEnd};
 use crate::rt::now_ns;
 use crate::transport::{PeerLiveness, TransportError};
-use crate::wire::{Command, Sample};
+use common::wire::{Command, Sample};
 
 /// A connected datagram socket.
 pub trait Dgram {

@@ -2,8 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::FlightMetrics;
 use crate::rt::{Granted, Percentiles};
+use common::metrics::FlightMetrics;
 
 /// How a process's run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -86,7 +86,7 @@ pub fn stamped_dir(suffix: &str) -> std::path::PathBuf {
 
 /// Writes the resolved config to `dir/config.toml` unless one is there (the launcher's own, or the
 /// other side's run by hand): a run folder can be replayed whoever made it. Start-up only.
-pub fn write_config_once(dir: &std::path::Path, cfg: &crate::config::Config) -> std::io::Result<()> {
+pub fn write_config_once(dir: &std::path::Path, cfg: &common::config::Config) -> std::io::Result<()> {
     use std::io::Write as _;
     std::fs::create_dir_all(dir)?;
     match std::fs::OpenOptions::new().write(true).create_new(true).open(dir.join("config.toml")) {
@@ -129,8 +129,8 @@ impl Rejections {
     /// Counts one rejected verdict; false for the verdicts that are not rejections
     /// (accept, stale, the peer's stop), which the caller handles.
     #[inline]
-    pub fn count(&mut self, v: crate::judge::Verdict) -> bool {
-        use crate::judge::Verdict as V;
+    pub fn count(&mut self, v: common::judge::Verdict) -> bool {
+        use common::judge::Verdict as V;
         match v {
             V::NonFinite => self.non_finite += 1,
             V::OutOfRange => self.out_of_range += 1,

@@ -8,7 +8,7 @@
 use std::io::{Read, Write};
 use std::path::Path;
 
-use crate::wire::{Command, Sample, Truth};
+use common::wire::{Command, Sample, Truth};
 
 const MAGIC: &[u8; 8] = b"QSREC1\0\0";
 
@@ -53,13 +53,13 @@ pub type PlantRecord = TickRecord<()>;
 impl<F> TickRecord<F> {
     /// Whether this tick's command arrived in time (a missed tick records a zeroed command).
     pub fn fresh(&self) -> bool {
-        self.truth.header.flags & crate::wire::FLAG_HELD == 0
+        self.truth.header.flags & common::wire::FLAG_HELD == 0
     }
 
     /// The trace row of this tick (`trace.csv`): true state at t, applied F, M and Ω held over [t, t+h).
-    pub fn trace_row(&self, h: f64) -> crate::metrics::TraceRow {
+    pub fn trace_row(&self, h: f64) -> common::metrics::TraceRow {
         let r = self;
-        crate::metrics::TraceRow {
+        common::metrics::TraceRow {
             tick: r.sample.header.tick,
             t: r.truth.header.tick as f64 * h,
             x: r.truth.x,
@@ -73,7 +73,7 @@ impl<F> TickRecord<F> {
             omega2: r.truth.omega2,
             // What the controller computed for this tick; none when its command missed.
             m_computed: if self.fresh() { r.command.m } else { f64::NAN },
-            saturated: r.truth.header.flags & crate::wire::FLAG_SATURATED != 0,
+            saturated: r.truth.header.flags & common::wire::FLAG_SATURATED != 0,
         }
     }
 }

@@ -112,7 +112,7 @@ pub struct Granted {
 pub struct RealtimeRefused(pub String);
 
 /// Applies the real-time set-up for `core`, reporting each step; fails only when `required`.
-pub fn setup(cfg: &crate::config::RealtimeConfig, core: usize) -> Result<Granted, RealtimeRefused> {
+pub fn setup(cfg: &common::config::RealtimeConfig, core: usize) -> Result<Granted, RealtimeRefused> {
     let mut g = Granted::default();
     let mut refused = Vec::new();
     if cfg.pin {

@@ -8,13 +8,13 @@
 
 use std::time::Duration;
 
-use crate::config::{Config, WaitStrategy};
-use crate::control::{ControlOutput, Controller};
 use crate::link::CtrlEnd;
 use crate::record::CtrlRecord;
 use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
 use crate::run::{CtrlResult, Ending};
-use crate::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
+use common::config::{Config, WaitStrategy};
+use common::control::{ControlOutput, Controller};
+use common::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
 
 /// The per-sample step of every controller end: the sample's state and reference in, control
 /// update, the wire command out.
@@ -22,13 +22,13 @@ use crate::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
 pub struct Responder<C> {
     ctrl: C,
     /// The last reading of each state component (a dropped-out one, NaN, is held from here).
-    last: crate::State,
+    last: common::State,
 }
 
 impl<C: Controller> Responder<C> {
     /// A controller answering samples (the reference comes with each one, PROTOCOL.md §3).
     pub fn new(ctrl: C) -> Self {
-        Self { ctrl, last: crate::State::default() }
+        Self { ctrl, last: common::State::default() }
     }
 
     /// The command answering `sample` (received at `received_ns`), stamped by `clock` after
@@ -237,7 +237,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
 ) -> CtrlRun {
     let mut resp = Responder::new(ctrl);
     let l = &cfg.lockstep;
-    let realtime = l.pace == crate::config::Pace::Realtime;
+    let realtime = l.pace == common::config::Pace::Realtime;
     let mut lp = Loop {
         wait: l.ctrl_wait,
         peer_timeout_ns: l.wall_ns(l.peer_timeout_ms * 1_000_000),
@@ -336,15 +336,15 @@ mod tests {
 #[cfg(test)]
 mod wait_tests {
     use super::*;
-    use crate::control::ControlOutput;
     use crate::link::Link;
     use crate::transport::TransportError;
+    use common::control::ControlOutput;
     use std::collections::VecDeque;
 
     /// A law that answers hover speeds.
     struct Hover;
     impl Controller for Hover {
-        fn update(&mut self, _y: &crate::State, _r: &crate::Reference) -> ControlOutput {
+        fn update(&mut self, _y: &common::State, _r: &common::Reference) -> ControlOutput {
             ControlOutput { omega1: 1500.0, omega2: 1500.0, ..Default::default() }
         }
     }
@@ -381,8 +381,8 @@ mod wait_tests {
 
     #[test]
     fn the_deadline_wait_falls_back_to_the_event_when_a_sample_is_late_and_answers_every_one() {
-        let cfg = crate::Config::from_toml_str_with("", &["lockstep.ctrl_wait=deadline".into()]).unwrap();
-        assert_eq!(cfg.lockstep.pace, crate::config::Pace::Realtime);
+        let cfg = common::Config::from_toml_str_with("", &["lockstep.ctrl_wait=deadline".into()]).unwrap();
+        assert_eq!(cfg.lockstep.pace, common::config::Pace::Realtime);
         let period = 1_000_000;
         let t0 = now_ns() + 2 * period;
         let mut pending = VecDeque::new();

@@ -9,10 +9,10 @@
 use std::time::Duration;
 
 use super::{Link, PlantEnd};
-use crate::control::{Controller, Telemetry};
 use crate::controller_loop::Responder;
 use crate::transport::TransportError;
-use crate::wire::{Command, Sample, FLAG_STOP};
+use common::control::{Controller, Telemetry};
+use common::wire::{Command, Sample, FLAG_STOP};
 
 /// The plant's end of an in-process loop, with the controller inside.
 pub struct InProcess<C> {

@@ -37,7 +37,7 @@ use zenoh::{Session, Wait};
 use super::bytes::{as_bytes, from_bytes, WireBytes};
 use super::{Link, PlantEnd};
 use crate::transport::{PeerLiveness, Role, TransportError};
-use crate::wire::{Command, Hello, Sample, Truth, VehicleInfo, PROTOCOL_VERSION};
+use common::wire::{Command, Hello, Sample, Truth, VehicleInfo, PROTOCOL_VERSION};
 
 // SAFETY: padding-free repr(C) structs of u32/u64/f64 (layout test in `wire`).
 unsafe impl WireBytes for Truth {}
@@ -323,7 +323,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         timeout: Duration,
         stop: &dyn Fn() -> bool,
     ) -> Result<Self, TransportError> {
-        if !crate::wire::valid_instance(instance) {
+        if !common::wire::valid_instance(instance) {
             return Err(TransportError::BadInstance(instance.to_string()));
         }
         let deadline = Instant::now() + timeout;
@@ -582,7 +582,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
         Out::on_send(&mut m, &self.seen);
         // A STOP message is the header's flag, at the same offset in Sample and Command.
         let flags = u32::from_ne_bytes([as_bytes(&m)[4], as_bytes(&m)[5], as_bytes(&m)[6], as_bytes(&m)[7]]);
-        self.sent_stop |= flags & crate::wire::FLAG_STOP != 0;
+        self.sent_stop |= flags & common::wire::FLAG_STOP != 0;
         self.tx.put(as_bytes(&m)).wait().map_err(|e| TransportError::Zenoh {
             what: "put",
             key: "data".into(),

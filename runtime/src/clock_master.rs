@@ -3,7 +3,7 @@
 //! For tick k: (real-time pace) sleep until t_k on an absolute CLOCK_MONOTONIC
 //! deadline; take the vehicle's sample and publish it; wait for `Command{k}` (free
 //! pace: for as long as it takes; real-time pace: until t_k + budget); judge it
-//! ([`crate::judge`]); hand the vehicle the command (or the held one, counted as a
+//! ([`common::judge`]); hand the vehicle the command (or the held one, counted as a
 //! miss) and let it act over [t, t+h); publish the truth; record the tick in one
 //! preallocated [`TickRecord`]. Files are written after the loop.
 //!
@@ -15,20 +15,20 @@
 
 use std::time::Duration;
 
-use crate::config::{Config, Pace, WaitStrategy};
 use crate::faults::{Effects, Faults};
-use crate::judge::{judge, Verdict};
 use crate::link::{Link, PlantEnd};
-use crate::metrics::{Divergence, MetricsAccumulator, TraceRow};
 use crate::record::TickRecord;
 use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
 use crate::run::{Ending, PlantResult, Rejections};
 use crate::transport::PeerLiveness;
 use crate::watch::LoopGauges;
-use crate::wire::{
+use common::config::{Config, Pace, WaitStrategy};
+use common::judge::{judge, Verdict};
+use common::metrics::{Divergence, MetricsAccumulator, TraceRow};
+use common::wire::{
     Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_FAULT, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP,
 };
-use crate::{Actuator, State, Trajectory, Wrench};
+use common::{Actuator, State, Trajectory, Wrench};
 
 /// Longest single wait on the command event before the loop looks at signals and liveness again.
 const WAIT_SLICE_NS: u64 = 10_000_000;

@@ -23,7 +23,14 @@ use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, P
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
 use crate::domain::Domain;
-use crate::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, VehicleInfo, PROTOCOL_VERSION};
+use common::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, VehicleInfo, PROTOCOL_VERSION};
+
+/// A wire message as iceoryx2 carries it: the same bytes (`repr(transparent)`), declared
+/// `ZeroCopySend` here because the messages are the contract's and know nothing of iceoryx2 (a
+/// trait of another crate cannot be implemented for a type of a third).
+#[derive(Debug, Clone, Copy)]
+#[repr(transparent)]
+pub struct Msg<T>(pub T);
 
 /// Declares the wire messages shareable through iceoryx2 under their explicit type names (the
 /// names are part of the contract: without them iceoryx2 derives one from the Rust path, and two
@@ -32,8 +39,8 @@ macro_rules! zero_copy_send {
     ($($t:ty => $name:literal),* $(,)?) => {$(
         // SAFETY: every wire message is `#[repr(C)]`, fixed-size, of integers and floats only
         // (no pointers, no padding: the layout test in `wire` pins the sizes), the same bytes in
-        // every process and language that maps the page.
-        unsafe impl ZeroCopySend for $t {
+        // every process and language that maps the page; `Msg` is transparent over it.
+        unsafe impl ZeroCopySend for Msg<$t> {
             unsafe fn type_name() -> &'static str {
                 $name
             }
@@ -141,8 +148,8 @@ pub enum TransportError {
         "protocol mismatch on instance `{instance}`: this {ours_role} speaks protocol v{ours} \
          (message sizes {}), the {peer} (pid {peer_pid}) speaks v{theirs} (message sizes {}); \
          rebuild both from the same version",
-        crate::wire::sizes_text(*our_sizes),
-        crate::wire::sizes_text(*their_sizes)
+        common::wire::sizes_text(*our_sizes),
+        common::wire::sizes_text(*their_sizes)
     )]
     VersionMismatch {
         /// The instance.
@@ -303,7 +310,7 @@ fn create_named_node(name: &str, instance: &str) -> Result<Node<Ipc>, TransportE
 
 /// [`create_named_node`] in `domain`.
 fn create_named_node_in(domain: &Domain, name: &str, instance: &str) -> Result<Node<Ipc>, TransportError> {
-    if !crate::wire::valid_instance(instance) {
+    if !common::wire::valid_instance(instance) {
         return Err(TransportError::BadInstance(instance.to_string()));
     }
     domain.prepare()?;
@@ -538,14 +545,17 @@ fn explain_pubsub(q: &PubSubQos, e: &PublishSubscribeOpenOrCreateError) -> Strin
 }
 
 /// A direction of the loop (or a greeting): a pub/sub service with the settings `q`.
-fn pubsub<T: Debug + ZeroCopySend>(
+fn pubsub<T: Debug + Copy + 'static>(
     node: &Node<Ipc>,
     name: &str,
     q: PubSubQos,
-) -> Result<PubSubFactory<Ipc, T, ()>, TransportError> {
+) -> Result<PubSubFactory<Ipc, Msg<T>, ()>, TransportError>
+where
+    Msg<T>: ZeroCopySend,
+{
     let sn = ServiceName::new(name).map_err(|e| iox("service name", name)(e))?;
     node.service_builder(&sn)
-        .publish_subscribe::<T>()
+        .publish_subscribe::<Msg<T>>()
         .history_size(q.history)
         .subscriber_max_buffer_size(q.buffer)
         .subscriber_max_borrowed_samples(q.borrowed)
@@ -575,25 +585,29 @@ fn event(
 }
 
 /// One process's end of the loop: sends `Tx`, receives `Rx`.
-pub struct IoxLink<Tx: Debug + ZeroCopySend + 'static, Rx: Debug + ZeroCopySend + 'static> {
+pub struct IoxLink<Tx: Debug + Copy + 'static, Rx: Debug + Copy + 'static>
+where
+    Msg<Tx>: ZeroCopySend,
+    Msg<Rx>: ZeroCopySend,
+{
     node: Node<Ipc>,
     /// The instance.
     pub instance: String,
     /// This side's role.
     pub role: Role,
-    publisher: Publisher<Ipc, Tx, ()>,
+    publisher: Publisher<Ipc, Msg<Tx>, ()>,
     notifier: Notifier<Ipc>,
-    subscriber: Subscriber<Ipc, Rx, ()>,
+    subscriber: Subscriber<Ipc, Msg<Rx>, ()>,
     listener: Listener<Ipc>,
-    hello_pub: Publisher<Ipc, Hello, ()>,
-    hello_sub: Subscriber<Ipc, Hello, ()>,
-    truth: Option<Publisher<Ipc, Truth, ()>>,
+    hello_pub: Publisher<Ipc, Msg<Hello>, ()>,
+    hello_sub: Subscriber<Ipc, Msg<Hello>, ()>,
+    truth: Option<Publisher<Ipc, Msg<Truth>, ()>>,
     /// The plant's publisher of its vehicle description (history 1); none on the controller.
-    vehicle_pub: Option<Publisher<Ipc, VehicleInfo, ()>>,
+    vehicle_pub: Option<Publisher<Ipc, Msg<VehicleInfo>, ()>>,
     /// The vehicle description: the plant's own, or what the controller received.
     vehicle: VehicleInfo,
     /// The controller's subscriber of the description, kept for the run (the plant counts it).
-    _vehicle_sub: Option<Subscriber<Ipc, VehicleInfo, ()>>,
+    _vehicle_sub: Option<Subscriber<Ipc, Msg<VehicleInfo>, ()>>,
     ours: Hello,
     peer: Hello,
     identity: PeerIdentity,
@@ -624,7 +638,11 @@ fn poll_until<T>(
     }
 }
 
-impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> IoxLink<Tx, Rx> {
+impl<Tx: Debug + Copy + 'static, Rx: Debug + Copy + 'static> IoxLink<Tx, Rx>
+where
+    Msg<Tx>: ZeroCopySend,
+    Msg<Rx>: ZeroCopySend,
+{
     /// Connects one side: greets the peer, compares its greeting (version and message sizes)
     /// before any data service is opened, then opens the data services and waits until the
     /// peer's receive ports are there.
@@ -650,7 +668,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
             Some(v) => Some(publish_vehicle(&node, instance, &names.vehicle, v)?),
             None => None,
         };
-        let refresh = |hello_pub: &Publisher<Ipc, Hello, ()>| {
+        let refresh = |hello_pub: &Publisher<Ipc, Msg<Hello>, ()>| {
             let _ = hello_pub.update_connections();
             if let Some(p) = &vehicle_pub {
                 let _ = p.update_connections();
@@ -788,7 +806,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     #[inline]
     pub fn send(&self, msg: Tx) -> Result<(), TransportError> {
         let s = self.publisher.loan_uninit().map_err(|e| iox("loan", "tx")(e))?;
-        s.write_payload(msg).send().map_err(|e| iox("send", "tx")(e))?;
+        s.write_payload(Msg(msg)).send().map_err(|e| iox("send", "tx")(e))?;
         self.notifier.notify().map_err(|e| iox("notify", "tx")(e))?;
         Ok(())
     }
@@ -797,7 +815,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     #[inline]
     pub fn try_receive(&self) -> Result<Option<Rx>, TransportError> {
         match self.subscriber.receive() {
-            Ok(Some(s)) => Ok(Some(*s)),
+            Ok(Some(s)) => Ok(Some(s.0)),
             Ok(None) => Ok(None),
             Err(e) => Err(iox("receive", "rx")(e)),
         }
@@ -819,7 +837,7 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
     #[inline]
     pub fn accept_new_peer(&mut self) -> Option<Hello> {
         let h = match self.hello_sub.receive() {
-            Ok(Some(h)) => *h,
+            Ok(Some(h)) => h.0,
             _ => return None,
         };
         if h.version != self.ours.version || h.sizes != self.ours.sizes || h.pid == self.peer.pid {
@@ -856,9 +874,9 @@ impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy 
 }
 
 /// Our greeting's publisher.
-type HelloPub = Publisher<Ipc, Hello, ()>;
+type HelloPub = Publisher<Ipc, Msg<Hello>, ()>;
 /// The peer's greeting's subscriber.
-type HelloSub = Subscriber<Ipc, Hello, ()>;
+type HelloSub = Subscriber<Ipc, Msg<Hello>, ()>;
 
 /// Opens the greeting services of `role` and publishes our greeting: (our publisher, the
 /// peer's subscriber, our greeting). A second process of the same role is refused here.
@@ -883,7 +901,7 @@ fn greet(
         }
     })?;
     let ours = Hello::ours(version);
-    hello_pub.send_copy(ours).map_err(iox("send hello", our_hello))?;
+    hello_pub.send_copy(Msg(ours)).map_err(iox("send hello", our_hello))?;
     Ok((hello_pub, hello_sub, ours))
 }
 
@@ -893,7 +911,7 @@ fn publish_vehicle(
     instance: &str,
     name: &str,
     v: &VehicleInfo,
-) -> Result<Publisher<Ipc, VehicleInfo, ()>, TransportError> {
+) -> Result<Publisher<Ipc, Msg<VehicleInfo>, ()>, TransportError> {
     // One publisher at most: a second plant on a live instance is refused here, first.
     let p =
         pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?.publisher_builder().create().map_err(|e| {
@@ -904,7 +922,7 @@ fn publish_vehicle(
                 source: in_words(&e),
             }
         })?;
-    p.send_copy(*v).map_err(iox("send vehicle", name))?;
+    p.send_copy(Msg(*v)).map_err(iox("send vehicle", name))?;
     Ok(p)
 }
 
@@ -916,13 +934,13 @@ fn receive_vehicle(
     name: &str,
     deadline: std::time::Instant,
     stop: &dyn Fn() -> bool,
-) -> Result<(VehicleInfo, Subscriber<Ipc, VehicleInfo, ()>), TransportError> {
+) -> Result<(VehicleInfo, Subscriber<Ipc, Msg<VehicleInfo>, ()>), TransportError> {
     let sub = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?
         .subscriber_builder()
         .create()
         .map_err(iox("create subscriber", name))?;
     let got = poll_until(deadline, stop, || match sub.receive() {
-        Ok(Some(v)) => Ok(Some(*v)),
+        Ok(Some(v)) => Ok(Some(v.0)),
         Ok(None) => Ok(None),
         Err(e) => Err(iox("receive vehicle", name)(e)),
     })?
@@ -936,7 +954,7 @@ fn receive_vehicle(
 /// Stays until a refused peer has read our greeting and left (at most 2 s): our greeting lives
 /// only as long as our publisher, and the peer must be able to refuse us by name too instead
 /// of waiting for its start-up timeout.
-fn linger_until_gone(hello_pub: &Publisher<Ipc, Hello, ()>, pid: u32, stop: &dyn Fn() -> bool) {
+fn linger_until_gone(hello_pub: &Publisher<Ipc, Msg<Hello>, ()>, pid: u32, stop: &dyn Fn() -> bool) {
     let peer_process = PeerIdentity::of(pid);
     let until = std::time::Instant::now() + Duration::from_secs(2);
     let _ = poll_until(until, stop, || {
@@ -946,9 +964,9 @@ fn linger_until_gone(hello_pub: &Publisher<Ipc, Hello, ()>, pid: u32, stop: &dyn
 }
 
 /// Takes one greeting from `sub` (service `name`), if one is there.
-fn receive_greeting(sub: &Subscriber<Ipc, Hello, ()>, name: &str) -> Result<Option<Hello>, TransportError> {
+fn receive_greeting(sub: &Subscriber<Ipc, Msg<Hello>, ()>, name: &str) -> Result<Option<Hello>, TransportError> {
     match sub.receive() {
-        Ok(Some(h)) => Ok(Some(*h)),
+        Ok(Some(h)) => Ok(Some(h.0)),
         Ok(None) => Ok(None),
         Err(e) => Err(iox("receive hello", name)(e)),
     }
@@ -998,7 +1016,7 @@ impl PlantLink {
     #[inline]
     pub fn send_truth(&self, t: Truth) {
         if let Some(p) = &self.truth {
-            let _ = p.send_copy(t);
+            let _ = p.send_copy(Msg(t));
         }
     }
 }
@@ -1038,8 +1056,10 @@ impl CtrlLink {
     }
 }
 
-impl<Tx: Debug + ZeroCopySend + Copy + 'static, Rx: Debug + ZeroCopySend + Copy + 'static> crate::link::Link
-    for IoxLink<Tx, Rx>
+impl<Tx: Debug + Copy + 'static, Rx: Debug + Copy + 'static> crate::link::Link for IoxLink<Tx, Rx>
+where
+    Msg<Tx>: ZeroCopySend,
+    Msg<Rx>: ZeroCopySend,
 {
     type Out = Tx;
     type In = Rx;
@@ -1086,7 +1106,7 @@ impl crate::link::PlantEnd for PlantLink {
 /// A read-only observer of an instance's truth stream (progress bars, soak reports).
 pub struct TruthMonitor {
     _node: Node<Ipc>,
-    sub: Subscriber<Ipc, Truth, ()>,
+    sub: Subscriber<Ipc, Msg<Truth>, ()>,
     latest: Option<Truth>,
 }
 
@@ -1105,7 +1125,7 @@ impl TruthMonitor {
     /// The newest truth message seen so far (drains what is pending).
     pub fn latest(&mut self) -> Option<Truth> {
         while let Ok(Some(s)) = self.sub.receive() {
-            self.latest = Some(*s);
+            self.latest = Some(s.0);
         }
         self.latest
     }
@@ -1113,7 +1133,7 @@ impl TruthMonitor {
     /// The oldest pending truth message, if any (a reader that wants every message it can get;
     /// the subscriber's buffer keeps 4, older ones were overwritten).
     pub fn next_pending(&mut self) -> Option<Truth> {
-        let t = *self.sub.receive().ok()??;
+        let t = self.sub.receive().ok()??.0;
         self.latest = Some(t);
         Some(t)
     }
@@ -1123,7 +1143,7 @@ impl TruthMonitor {
 /// launcher's events). Each controller that joins greets once; a new pid is a successor.
 pub struct GreetingMonitor {
     _node: Node<Ipc>,
-    sub: Subscriber<Ipc, Hello, ()>,
+    sub: Subscriber<Ipc, Msg<Hello>, ()>,
     name: String,
 }
 
@@ -1212,13 +1232,13 @@ pub enum TransportKind {
 /// controller may be on another host, so its greeting's pid is not a process the plant can signal,
 /// and a `controller_stall` or `controller_kill` would silently do nothing (PROTOCOL.md §10, §11).
 /// Use `drop_samples` there: the controller then sees the same gap in the ticks.
-pub fn check_faults(cfg: &crate::Config, transport: &Transport) -> Result<(), crate::ConfigError> {
+pub fn check_faults(cfg: &common::Config, transport: &Transport) -> Result<(), common::ConfigError> {
     use crate::faults::FaultKind as K;
-    if !matches!(transport, Transport::Zenoh(_)) || cfg.lockstep.pace != crate::config::Pace::Realtime {
+    if !matches!(transport, Transport::Zenoh(_)) || cfg.lockstep.pace != common::config::Pace::Realtime {
         return Ok(());
     }
     match cfg.faults.iter().enumerate().find(|(_, f)| matches!(f.kind, K::ControllerStall | K::ControllerKill)) {
-        Some((i, f)) => Err(crate::ConfigError::Field {
+        Some((i, f)) => Err(common::ConfigError::Field {
             field: format!("faults[{i}].kind"),
             message: format!(
                 "{} signals the controller's process, which over --transport zenoh may be on another host; \
@@ -1377,10 +1397,10 @@ mod tests {
     fn a_controller_stall_over_zenoh_at_real_time_is_refused_naming_the_fault() {
         let text = "[lockstep]\npace = \"realtime\"\n[[faults]]\nkind = \"sensor_bias\"\nstate = \"x\"\nvalue = 0.1\nat = 1.0\n\
                     [[faults]]\nkind = \"controller_stall\"\nat = 5.0\nduration = 0.05\n";
-        let cfg = crate::Config::from_toml_str(text).unwrap();
+        let cfg = common::Config::from_toml_str(text).unwrap();
         let zenoh = Transport::Zenoh(Default::default());
         match check_faults(&cfg, &zenoh) {
-            Err(crate::ConfigError::Field { field, message }) => {
+            Err(common::ConfigError::Field { field, message }) => {
                 assert_eq!(field, "faults[1].kind");
                 assert!(message.contains("controller_stall") && message.contains("drop_samples"), "{message}");
             }
@@ -1388,7 +1408,7 @@ mod tests {
         }
         // iceoryx2 signals the pid of the greeting on this host; free pace flies it as samples not sent.
         assert!(check_faults(&cfg, &Transport::Iceoryx2).is_ok());
-        let free = crate::Config::from_toml_str(&text.replace("realtime", "free")).unwrap();
+        let free = common::Config::from_toml_str(&text.replace("realtime", "free")).unwrap();
         assert!(check_faults(&free, &zenoh).is_ok());
     }
 
@@ -1413,12 +1433,12 @@ mod tests {
         // SAFETY: `type_name` only returns a static string.
         let names = unsafe {
             [
-                <Header as ZeroCopySend>::type_name(),
-                <Sample as ZeroCopySend>::type_name(),
-                <Command as ZeroCopySend>::type_name(),
-                <Truth as ZeroCopySend>::type_name(),
-                <Hello as ZeroCopySend>::type_name(),
-                <VehicleInfo as ZeroCopySend>::type_name(),
+                <Msg<Header> as ZeroCopySend>::type_name(),
+                <Msg<Sample> as ZeroCopySend>::type_name(),
+                <Msg<Command> as ZeroCopySend>::type_name(),
+                <Msg<Truth> as ZeroCopySend>::type_name(),
+                <Msg<Hello> as ZeroCopySend>::type_name(),
+                <Msg<VehicleInfo> as ZeroCopySend>::type_name(),
             ]
         };
         assert_eq!(

@@ -19,7 +19,7 @@ use std::time::Duration;
 pub use in_process::InProcess;
 
 use crate::transport::{PeerLiveness, TransportError};
-use crate::wire::{Command, Sample, Truth};
+use common::wire::{Command, Sample, Truth};
 
 /// One end of a loop: sends `Out`, receives `In`.
 pub trait Link {

@@ -4,7 +4,7 @@
 //! padding (the layout test in `common::wire` pins their sizes), so every byte pattern
 //! of the right length is a valid value and the bytes are exactly what iceoryx2 moves.
 
-use crate::wire::{Command, Sample};
+use common::wire::{Command, Sample};
 
 /// A wire message that is plain bytes.
 ///
@@ -40,7 +40,7 @@ pub fn from_bytes<T: WireBytes>(b: &[u8]) -> Option<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::wire::Header;
+    use common::wire::Header;
 
     #[test]
     fn round_trip_through_bytes() {

@@ -8,9 +8,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use crate::judge::Verdict;
 use crate::rt::now_ns;
 use crate::run::Rejections;
+use common::judge::Verdict;
 
 /// The counters a clock master shares with its watcher.
 #[derive(Debug, Default)]

@@ -1,0 +1,20 @@
+//! `runtime` runs the contract: the loops, the seams they run over, and what they record.
+//!
+//! One clock-master loop ([`clock_master`]) drives a vehicle over a [`link::Link`]; one controller
+//! loop ([`controller_loop`]) answers over the same kind of link. Around them: the records of a
+//! run ([`record`], [`run`]), fault injection ([`faults`]), the watcher ([`watch`]), the real-time
+//! set-up and the latency histograms ([`rt`]), signals ([`signals`]) and the counting allocator
+//! that proves the tick path allocates nothing ([`alloc_count`]).
+
+pub mod alloc_count;
+pub mod clock_master;
+pub mod controller_loop;
+pub mod domain;
+pub mod faults;
+pub mod link;
+pub mod record;
+pub mod rt;
+pub mod run;
+pub mod signals;
+pub mod transport;
+pub mod watch;
