@@ -169,21 +169,21 @@ fn doctor_refuses_bad_flags_by_name() {
 #[test]
 fn doctor_finds_a_dead_node_and_clean_removes_it() {
     let base = integration::scratch("doctor-dead").join("iox");
-    let domain = runtime::domain::Domain::at(base.clone(), runtime::domain::euid());
-    let census = || runtime::transport::node_census(&domain, false).unwrap();
+    let domain = transports::domain::Domain::at(base.clone(), transports::domain::euid());
+    let census = || transports::iox::node_census(&domain, false).unwrap();
     let inst = integration::instance("doctor-dead");
     let mut plant = quadstep!()
         .args(["plant", "--instance", &inst, "--quiet", "--out"])
         .arg(base.with_file_name("plant"))
         .args(integration::gentle())
-        .env(runtime::domain::ROOT_ENV, &base)
+        .env(transports::domain::ROOT_ENV, &base)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
     // The plant has made all its services once it greets (the event). One killed half-way
     // through making a service cannot be cleaned by iceoryx2 at all, which is another case.
-    let greeting = runtime::transport::wait_for_greeting_in(&domain, &inst, runtime::transport::Role::Plant, LIMIT);
+    let greeting = transports::iox::wait_for_greeting_in(&domain, &inst, runtime::link::Role::Plant, LIMIT);
     if greeting.is_err() {
         let _ = plant.kill();
     }
@@ -194,7 +194,7 @@ fn doctor_finds_a_dead_node_and_clean_removes_it() {
 
     let doctor = |clean: bool| {
         let mut c = quadstep!();
-        c.args(["doctor", "--duration", "0.02", "--json"]).env(runtime::domain::ROOT_ENV, &base);
+        c.args(["doctor", "--duration", "0.02", "--json"]).env(transports::domain::ROOT_ENV, &base);
         if clean {
             c.arg("--clean");
         }
@@ -284,7 +284,7 @@ fn plant_proc_by_hand_waits_until_interrupted() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let hello = runtime::transport::wait_for_greeting(&inst, runtime::transport::Role::Plant, LIMIT);
+    let hello = transports::iox::wait_for_greeting(&inst, runtime::link::Role::Plant, LIMIT);
     // SAFETY: signalling our own child.
     unsafe { libc::kill(plant.id() as libc::pid_t, libc::SIGINT) };
     let o = integration::wait_with_watchdog(plant, LIMIT);
@@ -311,7 +311,7 @@ fn ls_lists_a_running_plant_and_a_plant_by_hand_writes_its_config_first() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let hello = runtime::transport::wait_for_greeting(&inst, runtime::transport::Role::Plant, LIMIT);
+    let hello = transports::iox::wait_for_greeting(&inst, runtime::link::Role::Plant, LIMIT);
     let listed = hello.is_ok().then(|| {
         let mut c = quadstep!();
         c.args(["ls", "--json"]);
@@ -330,7 +330,7 @@ fn ls_lists_a_running_plant_and_a_plant_by_hand_writes_its_config_first() {
     assert!(common::config::Config::from_toml_str(&cfg).is_ok());
 }
 
-/// Every command answers bad arguments with exit 2, as the README's table of exit codes says:
+/// Every command answers bad arguments with exit 2, as docs/commands.md's table of exit codes says:
 /// an unknown flag, and a value out of its range or a file that is not there.
 #[test]
 fn every_command_exits_2_on_bad_arguments_as_documented() {

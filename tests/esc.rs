@@ -28,7 +28,7 @@ use integration::{
     gentle, instance, json, quadstep, run, scratch, serial, wait_for_tick, wait_for_truth, wait_with_watchdog,
 };
 use runtime::record::{CtrlRecord, PlantRecord};
-use runtime::transport::TruthMonitor;
+use transports::iox::TruthMonitor;
 
 const LIMIT: Duration = Duration::from_secs(120);
 

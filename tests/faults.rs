@@ -15,7 +15,7 @@ use integration::{
     assert_a_second_controller_took_over, gentle, instance, json, quadstep, run, scratch, serial, wait_for_greeting,
     wait_for_tick, wait_with_watchdog, TruthWatch,
 };
-use runtime::transport::Role;
+use runtime::link::Role;
 
 const LIMIT: Duration = Duration::from_secs(120);
 
@@ -451,15 +451,15 @@ mod foreign {
     }
 
     /// The greeting as iceoryx2 carries it (the wire's bytes, declared shareable by the transport).
-    pub type HelloMsg = runtime::transport::Msg<Hello>;
+    pub type HelloMsg = transports::iox::Msg<Hello>;
 
     pub fn node(inst: &str) -> Node<ipc::Service> {
         set_log_level(LogLevel::Error);
         // A foreign program in quadstep's domain (this user's root and prefix, as PROTOCOL.md says).
-        runtime::domain::Domain::of_this_user().prepare().unwrap();
+        transports::domain::Domain::of_this_user().prepare().unwrap();
         NodeBuilder::new()
             .name(&NodeName::new(&format!("foreign-{inst}")).unwrap())
-            .config(&runtime::transport::iceoryx_config().unwrap())
+            .config(&transports::iox::iceoryx_config().unwrap())
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
             .unwrap()
@@ -503,7 +503,7 @@ fn a_command_of_another_size_is_refused_by_the_greeting_naming_both_layouts() {
         .create()
         .unwrap();
     let wide = std::mem::size_of::<foreign::WideCommand>() as u32;
-    hello_pub.send_copy(runtime::transport::Msg(foreign::hello([72, wide, 120]))).unwrap();
+    hello_pub.send_copy(transports::iox::Msg(foreign::hello([72, wide, 120]))).unwrap();
     let _cmd = node
         .service_builder(&foreign::sn(&n.command))
         .publish_subscribe::<foreign::WideCommand>()

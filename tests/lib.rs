@@ -64,13 +64,13 @@ pub fn flock_exclusive(path: &Path, limit: Option<Duration>) -> std::fs::File {
 /// process tests: wait for a tick seen, never for a time.
 pub struct TruthWatch {
     instance: String,
-    monitor: runtime::transport::TruthMonitor,
+    monitor: transports::iox::TruthMonitor,
 }
 
 impl TruthWatch {
     /// Subscribes to `quadstep/<instance>/truth` (creating the service if no one has yet).
     pub fn open(instance: &str) -> Self {
-        let monitor = runtime::transport::TruthMonitor::open(instance)
+        let monitor = transports::iox::TruthMonitor::open(instance)
             .unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
         Self { instance: instance.to_string(), monitor }
     }
@@ -106,7 +106,7 @@ impl TruthWatch {
 pub fn wait_for_tick(instance: &str, tick: u64, limit: Duration) -> common::wire::Truth {
     let start = Instant::now();
     let mut m =
-        runtime::transport::TruthMonitor::open(instance).unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
+        transports::iox::TruthMonitor::open(instance).unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
     loop {
         if let Some(t) = m.latest() {
             if t.header.tick >= tick {
@@ -119,8 +119,8 @@ pub fn wait_for_tick(instance: &str, tick: u64, limit: Duration) -> common::wire
 }
 
 /// Waits until the `role` process on `instance` has greeted (it is up and holds its role).
-pub fn wait_for_greeting(instance: &str, role: runtime::transport::Role, limit: Duration) -> common::wire::Hello {
-    runtime::transport::wait_for_greeting(instance, role, limit)
+pub fn wait_for_greeting(instance: &str, role: runtime::link::Role, limit: Duration) -> common::wire::Hello {
+    transports::iox::wait_for_greeting(instance, role, limit)
         .unwrap_or_else(|e| panic!("no greeting of the {} on {instance}: {e}", role.name()))
 }
 
@@ -133,7 +133,7 @@ pub fn wait_for_truth(
 ) -> common::wire::Truth {
     let start = Instant::now();
     let mut m =
-        runtime::transport::TruthMonitor::open(instance).unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
+        transports::iox::TruthMonitor::open(instance).unwrap_or_else(|e| panic!("truth monitor on {instance}: {e}"));
     loop {
         if let Some(t) = m.latest() {
             if pred(&t) {

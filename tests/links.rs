@@ -13,8 +13,8 @@ use plant_proc::lockstep::SimVehicle;
 use runtime::clock_master::{self, Params};
 use runtime::link::dgram::{Dgram, DgramLink};
 use runtime::link::{InProcess, Link, PlantEnd};
+use runtime::link::{PeerLiveness, TransportError};
 use runtime::run::Ending;
-use runtime::transport::{PeerLiveness, TransportError};
 use runtime::watch::LoopGauges;
 
 /// Counts (into `runtime::alloc_count`, which the loop reads) only the allocations of a thread

@@ -38,7 +38,7 @@ fn free_pace_two_process_trace_equals_the_in_process_simulation_bit_for_bit() {
             assert!(o.status.success(), "{kind:?} {wait}: {}", String::from_utf8_lossy(&o.stderr));
             assert_trace_is_the_in_process_flight(&out, kind, 2000, &format!("{kind:?} {wait}"));
             // The tick loops allocate nothing of their own: every allocation in steady
-            // state is iceoryx2 0.10's one per loan (see runtime::transport::IoxLink::send).
+            // state is iceoryx2 0.10's one per loan (see transports::iox::IoxLink::send).
             let r = json(&out.join("report.json"));
             for side in ["plant", "ctrl"] {
                 let a = r[side]["allocations_in_loop"].as_u64().unwrap();

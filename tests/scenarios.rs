@@ -387,7 +387,7 @@ fn quadstep_test_runs_the_shipped_scenarios_and_only_the_papers_cpid_and_ibc_fai
     cmd.arg("test").arg(scenario_dir()).args(["--jobs", "2", "--out"]).arg(&out).arg("--junit").arg(out.join("j.xml"));
     let o = run(cmd, LIMIT);
     let stdout = String::from_utf8_lossy(&o.stdout);
-    // CPID and IBC lose altitude in the paper's noisy flight here (README, "Table 3 analogue"):
+    // CPID and IBC lose altitude in the paper's noisy flight here (docs/paper.md, "Table 3 analogue"):
     // their scenarios say so, and the command fails for them.
     assert_eq!(o.status.code(), Some(1), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     let shipped = std::fs::read_dir(scenario_dir())

@@ -15,7 +15,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use integration::{gentle, instance, json, quadstep, run, scratch, serial, wait_for_tick, wait_with_watchdog};
-use runtime::domain::{euid, Domain};
+use transports::domain::{euid, Domain};
 
 const LIMIT: Duration = Duration::from_secs(180);
 

@@ -13,7 +13,7 @@ use integration::{
     assert_a_second_controller_took_over, assert_trace_is_the_in_process_flight, gentle, in_process_csv, instance,
     json, quadstep, run, scratch, serial, wait_with_watchdog,
 };
-use runtime::link::zenoh_link::{ZenohOptions, ZenohTruthMonitor};
+use transports::zenoh_link::{ZenohOptions, ZenohTruthMonitor};
 
 const LIMIT: Duration = Duration::from_secs(120);
 

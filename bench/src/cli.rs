@@ -197,11 +197,11 @@ struct ConformArgs {
     /// The transport your controller joins over (`--transport iceoryx2|zenoh`, `--listen`/`--connect
     /// ENDPOINT`, `--scout`), as for `plant-proc`: over Zenoh conform listens on tcp/0.0.0.0:7447.
     #[command(flatten)]
-    transport: runtime::transport::TransportArgs,
+    transport: transports::TransportArgs,
 }
 
 fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
-    let transport = a.transport.choice(runtime::transport::Role::Plant)?;
+    let transport = a.transport.choice(runtime::link::Role::Plant)?;
     let o = crate::conform::ConformOptions {
         instance: a.instance,
         pace: a.pace,
@@ -266,7 +266,7 @@ struct FlyArgs {
     /// Transport of the two processes: iceoryx2 (shared memory) or zenoh (TCP over loopback,
     /// on a free port: the plant listens, the controller connects).
     #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_transport)]
-    transport: runtime::transport::TransportKind,
+    transport: transports::TransportKind,
     /// Zenoh: a Zenoh config file (JSON5) both processes start from, e.g. for transport.unicast.lowlatency.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
@@ -276,8 +276,8 @@ struct FlyArgs {
     controller_cmd: Option<String>,
 }
 
-fn parse_transport(s: &str) -> Result<runtime::transport::TransportKind, String> {
-    runtime::transport::parse_kind(s)
+fn parse_transport(s: &str) -> Result<transports::TransportKind, String> {
+    transports::parse_kind(s)
 }
 
 impl FlyArgs {
@@ -709,7 +709,7 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     }
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
-            || c.is::<runtime::transport::TransportArgError>()
+            || c.is::<transports::TransportArgError>()
             // A shard file that is missing, not a shard, of another sweep, or one too few or many
             // is a bad argument of `merge` as much as a bad `--shard` is.
             || matches!(

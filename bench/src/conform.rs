@@ -13,14 +13,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use common::config::{Config, Pace};
-use common::wire::{VehicleInfo, FLAG_STOP, PROTOCOL_VERSION};
+use common::wire::{FLAG_STOP, PROTOCOL_VERSION};
 use common::State;
 use plant_proc::lockstep::SimVehicle;
 use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
-use runtime::link::zenoh_link::ZenohPlant;
 use runtime::link::PlantEnd;
+use runtime::link::{PeerLiveness, TransportError};
 use runtime::run::Ending;
-use runtime::transport::{PeerLiveness, PlantLink, Transport, TransportError};
+use transports::iox::PlantLink;
+use transports::zenoh_link::ZenohPlant;
+use transports::Transport;
 
 /// How long the plant pauses before the middle sample (R9).
 pub const STALL: Duration = Duration::from_millis(300);
@@ -179,7 +181,7 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     let cfg = conform_config(o)?;
     runtime::signals::install();
     let stop = || runtime::signals::received().is_some();
-    let vehicle_info = VehicleInfo::from_config(&cfg);
+    let vehicle_info = cfg.vehicle_info();
     let rules = Vec::new();
     // As the real plant: the set-up before the handshake, on the thread that runs the loop.
     let granted = if o.pace == Pace::Realtime {

@@ -56,7 +56,7 @@ pub struct FlyOptions {
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
     /// The transport of the two processes (Zenoh: over loopback on a free port).
-    pub transport: runtime::transport::TransportKind,
+    pub transport: transports::TransportKind,
     /// Zenoh: the config file both processes start from (`--zenoh-config`).
     pub zenoh_config: Option<PathBuf>,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
@@ -99,7 +99,7 @@ pub struct RunOptions {
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
     /// The transport of the two processes (Zenoh: over loopback on a free port).
-    pub transport: runtime::transport::TransportKind,
+    pub transport: transports::TransportKind,
     /// Zenoh: the config file both processes start from (`--zenoh-config`).
     pub zenoh_config: Option<PathBuf>,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
@@ -110,13 +110,10 @@ pub struct RunOptions {
 
 /// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
 /// launcher picked and the controller connects to it.
-fn transport_flags(
-    kind: runtime::transport::TransportKind,
-    zenoh_config: Option<&Path>,
-) -> Result<(Vec<String>, Vec<String>)> {
+fn transport_flags(kind: transports::TransportKind, zenoh_config: Option<&Path>) -> Result<(Vec<String>, Vec<String>)> {
     match kind {
-        runtime::transport::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
-        runtime::transport::TransportKind::Zenoh => {
+        transports::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
+        transports::TransportKind::Zenoh => {
             let port = std::net::TcpListener::bind("127.0.0.1:0")
                 .and_then(|l| l.local_addr())
                 .context("picking a free loopback port for zenoh")?
@@ -883,11 +880,11 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
 /// Refuses a free-pace flight over Zenoh where both loops spin on a host without a core to spare:
 /// the two spinning SCHED_FIFO loops then hold every core, Zenoh's receive threads (normal policy)
 /// get none, and the flight never ends (seen on this 2-core VM: the watchdog fired).
-fn check_zenoh_spin(cfg: &Config, transport: runtime::transport::TransportKind) -> Result<()> {
+fn check_zenoh_spin(cfg: &Config, transport: transports::TransportKind) -> Result<()> {
     use common::config::{Pace, WaitStrategy};
     let spin = cfg.lockstep.plant_wait == WaitStrategy::Spin && cfg.lockstep.ctrl_wait == WaitStrategy::Spin;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if transport == runtime::transport::TransportKind::Zenoh
+    if transport == transports::TransportKind::Zenoh
         && cfg.lockstep.pace == Pace::Free
         && spin
         && cfg.realtime.sched_fifo
@@ -921,12 +918,12 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         cfg
     };
     let cfg_path = prepare_run_folder(&out, cfg)?;
-    let instance = o.instance.clone().unwrap_or_else(runtime::transport::fresh_instance);
+    let instance = o.instance.clone().unwrap_or_else(transports::iox::fresh_instance);
     let timeout = watchdog_timeout(cfg, o.timeout_s)?;
     runtime::signals::install();
     // The launcher serves the live view: it is not real-time, so the plant and the controller
     // run as they do without it. Subscribed before either starts (no connection set up mid-loop).
-    if o.transport == runtime::transport::TransportKind::Zenoh && o.live.live.is_some() {
+    if o.transport == transports::TransportKind::Zenoh && o.live.live.is_some() {
         return Err(ExitError {
             code: runtime::run::EXIT_CONFIG,
             message: "--live reads the truth stream over iceoryx2: it needs --transport iceoryx2".into(),
@@ -935,7 +932,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     }
     check_zenoh_spin(cfg, o.transport)?;
     let live = o.live.start("quadstep", &instance, cfg)?;
-    if o.zenoh_config.is_some() && o.transport != runtime::transport::TransportKind::Zenoh {
+    if o.zenoh_config.is_some() && o.transport != transports::TransportKind::Zenoh {
         return Err(ExitError {
             code: runtime::run::EXIT_CONFIG,
             message: "--zenoh-config needs --transport zenoh".into(),
@@ -943,7 +940,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         .into());
     }
     let (plant_flags, ctrl_flags) = transport_flags(o.transport, o.zenoh_config.as_deref())?;
-    if o.controller_cmd.is_some() && o.transport != runtime::transport::TransportKind::Iceoryx2 {
+    if o.controller_cmd.is_some() && o.transport != transports::TransportKind::Iceoryx2 {
         return Err(ExitError {
             code: runtime::run::EXIT_CONFIG,
             message: "--controller-cmd: your controller joins over iceoryx2; drop --transport zenoh".into(),
@@ -953,8 +950,8 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     // Subscribed to the controllers' greetings before either process starts: a greeting reaches a
     // subscriber only while its sender waits in its handshake, which may be over before the
     // launcher's supervision starts (on a loaded machine it was).
-    let greetings = if o.events && o.transport == runtime::transport::TransportKind::Iceoryx2 {
-        runtime::transport::GreetingMonitor::open(&instance, runtime::transport::Role::Ctrl).ok()
+    let greetings = if o.events && o.transport == transports::TransportKind::Iceoryx2 {
+        transports::iox::GreetingMonitor::open(&instance, runtime::link::Role::Ctrl).ok()
     } else {
         None
     };
@@ -1159,7 +1156,7 @@ fn supervise(
     plant: &mut Proc,
     ctrl: &mut Proc,
     s: &Supervisor,
-    mut greetings: Option<runtime::transport::GreetingMonitor>,
+    mut greetings: Option<transports::iox::GreetingMonitor>,
 ) -> Result<Seen> {
     let start = Instant::now();
     let mut seen = Seen::default();
@@ -1169,7 +1166,7 @@ fn supervise(
     // Events as they happen (failsafe entered and left, bursts of misses) need the truth stream
     // whenever anyone reads stderr: always but for --json.
     let mut monitor = if bar.is_some() || s.o.report_every.is_some() || waiting_for_yours || s.o.events {
-        runtime::transport::TruthMonitor::open(s.instance).ok()
+        transports::iox::TruthMonitor::open(s.instance).ok()
     } else {
         None
     };

@@ -3,7 +3,7 @@
 //! each process's start time from `/proc`, and for an instance with a plant watches its truth
 //! stream briefly for the tick it is at and its rate.
 
-use runtime::transport::Role;
+use runtime::link::Role;
 use serde::Serialize;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -56,11 +56,11 @@ fn age_s(pid: u32) -> Option<f64> {
 
 /// The running instances of this user's domain.
 pub fn instances() -> anyhow::Result<Vec<Instance>> {
-    let d = runtime::domain::Domain::of_this_user();
+    let d = transports::domain::Domain::of_this_user();
     if !d.root.exists() {
         return Ok(Vec::new());
     }
-    let census = runtime::transport::node_census(&d, false)?;
+    let census = transports::iox::node_census(&d, false)?;
     let mut v: Vec<Instance> = Vec::new();
     for (role, inst, pid) in census.alive.iter().filter_map(|n| parse_node(n)) {
         let i = match v.iter_mut().position(|x| x.instance == inst) {
@@ -89,7 +89,7 @@ pub fn instances() -> anyhow::Result<Vec<Instance>> {
         };
     }
     for x in v.iter_mut().filter(|x| x.plant.is_some()) {
-        let Ok(mut m) = runtime::transport::TruthMonitor::open(&x.instance) else { continue };
+        let Ok(mut m) = transports::iox::TruthMonitor::open(&x.instance) else { continue };
         let t0 = Instant::now();
         let mut first = None;
         while t0.elapsed() < WATCH {
@@ -144,7 +144,7 @@ pub fn main(json: bool) -> anyhow::Result<ExitCode> {
 mod tests {
     #[test]
     fn node_names_give_role_instance_and_pid() {
-        use runtime::transport::Role;
+        use runtime::link::Role;
         assert_eq!(super::parse_node("quadstep-plant-demo (pid 12)"), Some((Role::Plant, "demo".into(), 12)));
         assert_eq!(super::parse_node("quadstep-ctrl-a-b_c (pid 7)"), Some((Role::Ctrl, "a-b_c".into(), 7)));
         assert_eq!(super::parse_node("quadstep-monitor-demo (pid 7)"), None, "a monitor is not a side");

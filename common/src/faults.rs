@@ -35,7 +35,7 @@
 use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
-use crate::config::ConfigError;
+use crate::error::ConfigError;
 
 /// The most ticks a delay fault may delay by.
 pub const MAX_DELAY_TICKS: u64 = 1000;

@@ -10,16 +10,19 @@
 pub mod actuator;
 pub mod config;
 pub mod control;
+pub mod error;
 pub mod faults;
 pub mod judge;
 pub mod lyapunov;
 pub mod metrics;
 pub mod paper;
 pub mod prefilter;
-pub mod state;
-pub mod wire;
+pub mod vehicle;
+
+/// The wire contract (its own crate, the leaf of the workspace), re-exported.
+pub use wire;
 
 pub use actuator::{Actuator, Allocation, Clamp, ThrustFirst, Wrench};
 pub use config::{Config, ConfigError, ControllerKind};
 pub use prefilter::{Reference, Trajectory};
-pub use state::State;
+pub use wire::State;

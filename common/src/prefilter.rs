@@ -13,29 +13,7 @@
 /// Filter order; the reference has continuous derivatives up to order 4.
 const ORDER: usize = 5;
 
-/// A reference and its time derivatives up to the 4th, at one instant.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Reference1 {
-    /// Position (m).
-    pub p: f64,
-    /// Velocity (m/s).
-    pub d1: f64,
-    /// Acceleration (m/s²).
-    pub d2: f64,
-    /// Jerk (m/s³).
-    pub d3: f64,
-    /// Snap (m/s⁴).
-    pub d4: f64,
-}
-
-/// The desired x and z trajectories at one instant.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Reference {
-    /// x_d and its derivatives.
-    pub x: Reference1,
-    /// z_d and its derivatives.
-    pub z: Reference1,
-}
+pub use wire::{Reference, Reference1};
 
 /// Closed-form pre-filtered step from 0 to `target` with natural frequency `omega_n`.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -41,7 +41,7 @@ pub struct CtrlArgs {
     pub quiet: bool,
     /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
     #[command(flatten)]
-    pub transport: runtime::transport::TransportArgs,
+    pub transport: transports::TransportArgs,
 }
 
 /// Why the controller process stops before or after its run; [`CtrlProcError::exit_code`] is its
@@ -53,7 +53,7 @@ pub enum CtrlProcError {
     Config(#[from] ConfigError),
     /// The transport flags are refused.
     #[error(transparent)]
-    Transport(#[from] runtime::transport::TransportArgError),
+    Transport(#[from] transports::TransportArgError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     RealtimeSetup(RealtimeRefused),
@@ -77,10 +77,8 @@ impl CtrlProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
-            Self::Run(CtrlError::Transport(runtime::transport::TransportError::Interrupted)) => {
-                runtime::run::EXIT_SIGNAL
-            }
-            Self::Run(CtrlError::Transport(runtime::transport::TransportError::PeerDiedInHandshake { .. })) => {
+            Self::Run(CtrlError::Transport(runtime::link::TransportError::Interrupted)) => runtime::run::EXIT_SIGNAL,
+            Self::Run(CtrlError::Transport(runtime::link::TransportError::PeerDiedInHandshake { .. })) => {
                 runtime::run::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_)
@@ -106,7 +104,7 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    let transport = args.transport.choice(runtime::transport::Role::Ctrl)?;
+    let transport = args.transport.choice(runtime::link::Role::Ctrl)?;
     let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("ctrl-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.
     runtime::run::write_config_once(&out, &cfg)

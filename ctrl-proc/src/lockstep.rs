@@ -5,8 +5,10 @@ use std::time::Duration;
 
 use common::config::Config;
 use common::ConfigError;
-use runtime::link::zenoh_link::ZenohCtrl;
-use runtime::transport::{CtrlLink, Transport, TransportError};
+use runtime::link::TransportError;
+use transports::iox::CtrlLink;
+use transports::zenoh_link::ZenohCtrl;
+use transports::Transport;
 
 pub use runtime::controller_loop::{CtrlRun, Inject};
 
@@ -72,7 +74,7 @@ struct Fly<'a> {
 
 impl OnLink for Fly<'_> {
     fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
-        let flown = vehicle.apply_to(self.cfg).map_err(CtrlError::Vehicle)?;
+        let flown = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
         let ctrl = AnyController::from_config(&flown)?;
         Ok(runtime::controller_loop::run(link, ctrl, &flown, self.inject, self.granted))
     }
@@ -87,7 +89,7 @@ struct Serve<'a, M> {
 
 impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnLink for Serve<'_, M> {
     fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
-        let flown = vehicle.apply_to(self.cfg).map_err(CtrlError::Vehicle)?;
+        let flown = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
         let ctrl = (self.make)(&vehicle, &flown);
         Ok(runtime::controller_loop::run(link, ctrl, &flown, None, self.granted))
     }

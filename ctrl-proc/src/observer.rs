@@ -48,7 +48,7 @@
 //!   acceleration model takes the drift over one sample, T_q = h; for a disturbance that
 //!   drifts for seconds that model lags it and biases the estimate: measured over the ten
 //!   seeds with `f_max` set to max|ḟ|·h, i.e. T_q = h, the AIBC's x-RMSE is 0.0041 m, against
-//!   0.0019 m with the paper's bounds; the README has the sweep.)
+//!   0.0019 m with the paper's bounds; docs/paper.md has the sweep.)
 //! - **The filter is the full discrete Kalman filter** (time-varying P, Joseph form) from
 //!   P₀ = diag(σ², σ², (max|f|/m)²) at the first sample; P converges to the steady state of the
 //!   Riccati equation within a second. A non-finite sample is not used (the prediction stands).

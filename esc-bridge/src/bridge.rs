@@ -18,7 +18,6 @@
 //! deadline: the same frames, as fast as the controller answers; for tests and
 //! bench-top checks of the encoders). `cli` decides which one a process uses.
 
-use common::wire::VehicleInfo;
 use std::path::Path;
 use std::time::Duration;
 
@@ -26,11 +25,12 @@ use common::config::{Config, Pace};
 use common::{Actuator, State};
 use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, Params, Policy, Vehicle};
 use runtime::link::PlantEnd;
+use runtime::link::TransportError;
 use runtime::record::TickRecord;
 use runtime::rt::{sleep_until, Percentiles};
 use runtime::run::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
-use runtime::transport::{PlantLink, TransportError};
 use serde::{Deserialize, Serialize};
+use transports::iox::PlantLink;
 
 use crate::calibration::Calibration;
 use crate::config::EscConfig;
@@ -123,7 +123,7 @@ pub struct BridgeOptions {
     /// Protocol version announced at start-up.
     pub version: u32,
     /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
-    pub transport: runtime::transport::Transport,
+    pub transport: transports::Transport,
 }
 
 /// One row of `esc.csv`: a tick, an arming period or a final motor stop, and the frame it wrote.
@@ -783,14 +783,14 @@ pub fn run<S: ByteSink>(
 ) -> Result<BridgeRun, BridgeError> {
     let stop = || runtime::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    let vehicle = VehicleInfo::from_config(cfg);
+    let vehicle = cfg.vehicle_info();
     match &opts.transport {
-        runtime::transport::Transport::Iceoryx2 => {
+        transports::Transport::Iceoryx2 => {
             let mut link = PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?;
             run_on(&mut link, cfg, esc, cal, source, out, granted)
         }
-        runtime::transport::Transport::Zenoh(z) => {
-            let mut link = runtime::link::zenoh_link::ZenohPlant::connect_plant(
+        transports::Transport::Zenoh(z) => {
+            let mut link = transports::zenoh_link::ZenohPlant::connect_plant(
                 &opts.instance,
                 z,
                 opts.version,

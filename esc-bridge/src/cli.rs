@@ -64,7 +64,7 @@ pub struct EscArgs {
     pub live: live::LiveArgs,
     /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
     #[command(flatten)]
-    pub transport: runtime::transport::TransportArgs,
+    pub transport: transports::TransportArgs,
 }
 
 /// Where the samples the controller sees come from (`--source`).
@@ -86,7 +86,7 @@ pub enum EscProcError {
     Config(#[from] ConfigError),
     /// The transport flags are refused.
     #[error(transparent)]
-    Transport(#[from] runtime::transport::TransportArgError),
+    Transport(#[from] transports::TransportArgError),
     /// `esc.toml` is refused.
     #[error(transparent)]
     EscConfig(#[from] EscConfigError),
@@ -194,8 +194,8 @@ pub fn main(args: EscArgs) -> ExitCode {
 /// rate, source), opens the line, sets up real time, runs the loop and writes the results.
 fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let cfg = load_config(args)?;
-    let transport = args.transport.choice(runtime::transport::Role::Plant)?;
-    runtime::transport::check_faults(&cfg, &transport).map_err(EscProcError::Config)?;
+    let transport = args.transport.choice(runtime::link::Role::Plant)?;
+    transports::check_faults(&cfg, &transport).map_err(EscProcError::Config)?;
     let (esc, cal) = load_esc(args, &cfg)?;
     let endpoint = Endpoint::parse(&args.serial).map_err(EscProcError::Serial)?;
     let enc = line_encoder(args, &endpoint, &esc, cfg.sim.h)?;

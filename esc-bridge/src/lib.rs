@@ -2,7 +2,7 @@
 //! through a flight controller, without any change to the controller process.
 //!
 //! It speaks the plant's side of the contract (`common::wire` through
-//! `runtime::transport::PlantLink`), is the clock master at real-time pace (or,
+//! `transports::iox::PlantLink`), is the clock master at real-time pace (or,
 //! when its command line asks, at free pace: for tests and bench-top checks), and
 //! turns each accepted `Command` into motor values on the line:
 //! - [`flight_controller`]: MSP as request and answer with a flight controller (the default):

@@ -94,7 +94,7 @@ impl LiveArgs {
 pub enum LiveError {
     /// The truth stream could not be subscribed to.
     #[error("live view: subscribing to the truth stream")]
-    Truth(#[source] runtime::transport::TransportError),
+    Truth(#[source] runtime::link::TransportError),
     /// The thread could not be started.
     #[error("live view: starting its thread")]
     Thread(#[source] std::io::Error),

@@ -122,7 +122,7 @@ fn drop_realtime_priority() {
 fn run(opts: LiveOptions, stop: &AtomicBool, ready: mpsc::SyncSender<Result<SocketAddr, LiveError>>) {
     runtime::alloc_count::exclude_this_thread();
     drop_realtime_priority();
-    let monitor = match runtime::transport::TruthMonitor::open(&opts.instance) {
+    let monitor = match transports::iox::TruthMonitor::open(&opts.instance) {
         Ok(m) => m,
         Err(e) => {
             let _ = ready.send(Err(LiveError::Truth(e)));
@@ -164,7 +164,7 @@ fn channels(ctx: &Arc<foxglove::Context>) -> Result<Vec<Arc<RawChannel>>, LiveEr
 
 async fn serve(
     opts: LiveOptions,
-    mut monitor: runtime::transport::TruthMonitor,
+    mut monitor: transports::iox::TruthMonitor,
     stop: &AtomicBool,
     ready: mpsc::SyncSender<Result<SocketAddr, LiveError>>,
 ) {
@@ -373,7 +373,7 @@ mod tests {
 /// message set of the specification's `foxglove.websocket.v1`, and answers a viewer offering only
 /// the latter with 400. Lichtblick 1.10 (and Foxglove Studio 1.x, through `@foxglove/ws-protocol`
 /// 0.7) offer only `foxglove.websocket.v1`; with that offer renamed, Lichtblick took all eight
-/// channels with no complaint about a schema or a field (README, "Seen in a real viewer").
+/// channels with no complaint about a schema or a field (docs/live-view.md, "Seen in a real viewer").
 pub mod compat {
     use std::net::SocketAddr;
 

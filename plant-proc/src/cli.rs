@@ -42,7 +42,7 @@ pub struct PlantArgs {
     pub live: live::LiveArgs,
     /// The transport (`--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`).
     #[command(flatten)]
-    pub transport: runtime::transport::TransportArgs,
+    pub transport: transports::TransportArgs,
 }
 
 /// Why the plant process stops before or after its run; [`PlantProcError::exit_code`] is its exit code.
@@ -72,7 +72,7 @@ pub enum PlantProcError {
     Config(#[from] ConfigError),
     /// The transport flags are refused.
     #[error(transparent)]
-    Transport(#[from] runtime::transport::TransportArgError),
+    Transport(#[from] transports::TransportArgError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     RealtimeSetup(RealtimeRefused),
@@ -99,10 +99,8 @@ impl PlantProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) => EXIT_CONFIG,
-            Self::Run(PlantError::Transport(runtime::transport::TransportError::Interrupted)) => {
-                runtime::run::EXIT_SIGNAL
-            }
-            Self::Run(PlantError::Transport(runtime::transport::TransportError::PeerDiedInHandshake { .. })) => {
+            Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => runtime::run::EXIT_SIGNAL,
+            Self::Run(PlantError::Transport(runtime::link::TransportError::PeerDiedInHandshake { .. })) => {
                 runtime::run::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
@@ -127,8 +125,8 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = Config::load(args.config.as_deref(), &args.sets)?;
-    let transport = args.transport.choice(runtime::transport::Role::Plant)?;
-    runtime::transport::check_faults(&cfg, &transport)?;
+    let transport = args.transport.choice(runtime::link::Role::Plant)?;
+    transports::check_faults(&cfg, &transport)?;
     let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("plant-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.
     runtime::run::write_config_once(&out, &cfg)

@@ -7,7 +7,6 @@
 //! (truth plus sensor noise), the RK4 step with the applied rotor speeds held over
 //! the tick, and the failsafe (descend and recover: a controller may take over).
 
-use common::wire::VehicleInfo;
 use std::convert::Infallible;
 use std::path::Path;
 use std::time::Duration;
@@ -15,9 +14,11 @@ use std::time::Duration;
 use common::config::Config;
 use common::{Actuator, State};
 use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, MasterRun, Params, Policy, Vehicle};
-use runtime::link::zenoh_link::ZenohPlant;
+use runtime::link::TransportError;
 use runtime::run::Ending;
-use runtime::transport::{PlantLink, Transport, TransportError};
+use transports::iox::PlantLink;
+use transports::zenoh_link::ZenohPlant;
+use transports::Transport;
 
 use crate::failsafe::Failsafe;
 use crate::Plant;
@@ -30,7 +31,7 @@ pub struct PlantOptions {
     /// Protocol version announced at start-up (tests of the refusal use another).
     pub version: u32,
     /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
-    pub transport: runtime::transport::Transport,
+    pub transport: transports::Transport,
     /// Say on stderr what is waited for and, on a terminal, show progress (a process run by
     /// hand; the launcher's roles are quiet).
     pub progress: bool,
@@ -241,7 +242,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::rt::Granted) -> 
             }
         );
     }
-    let vehicle = VehicleInfo::from_config(cfg);
+    let vehicle = cfg.vehicle_info();
     match &opts.transport {
         Transport::Iceoryx2 => {
             fly(cfg, opts, granted, PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?)

@@ -29,7 +29,7 @@ from .messages import (
     own_hello,
 )
 
-# Exit codes (the README's table, as far as a controller has them).
+# Exit codes (docs/commands.md's table, as far as a controller has them).
 EXIT_OK = 0  # the plant said STOP
 EXIT_FAILURE = 1  # anything else, e.g. an exception in the controller
 EXIT_USAGE = 2  # bad arguments (instance name)

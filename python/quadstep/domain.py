@@ -1,4 +1,4 @@
-"""This user's iceoryx2 domain (PROTOCOL.md section 1; the README's security section).
+"""This user's iceoryx2 domain (PROTOCOL.md section 1; docs/security.md).
 
 The config differs from iceoryx2's defaults in two fields: ``global.root_path`` is
 ``/tmp/quadstep-<uid>/iceoryx2`` (or ``$QUADSTEP_IOX_ROOT/iceoryx2``) and ``global.prefix`` is

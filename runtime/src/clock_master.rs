@@ -16,11 +16,11 @@
 use std::time::Duration;
 
 use crate::faults::{Effects, Faults};
+use crate::link::PeerLiveness;
 use crate::link::{Link, PlantEnd};
 use crate::record::TickRecord;
 use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
 use crate::run::{Ending, PlantResult, Rejections};
-use crate::transport::PeerLiveness;
 use crate::watch::LoopGauges;
 use common::config::{Config, Pace, WaitStrategy};
 use common::judge::{judge, Verdict};

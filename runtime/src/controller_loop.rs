@@ -189,7 +189,7 @@ impl Loop {
             }
             let now = now_ns();
             if now - self.last_seen > self.peer_timeout_ns {
-                if link.peer_liveness() != crate::transport::PeerLiveness::Alive {
+                if link.peer_liveness() != crate::link::PeerLiveness::Alive {
                     return Waited::End(Ending::PeerDead);
                 }
                 self.last_seen = now;
@@ -210,7 +210,7 @@ fn send_injected<L: CtrlEnd>(
     inject: Option<Inject>,
     mut cmd: Command,
     answered: u64,
-) -> Result<Command, crate::transport::TransportError> {
+) -> Result<Command, crate::link::TransportError> {
     let k = cmd.header.tick;
     match inject {
         Some(i @ (Inject::Nan | Inject::Over | Inject::Future | Inject::Version)) if k % 10 == 5 => {
@@ -337,7 +337,7 @@ mod tests {
 mod wait_tests {
     use super::*;
     use crate::link::Link;
-    use crate::transport::TransportError;
+    use crate::link::TransportError;
     use common::control::ControlOutput;
     use std::collections::VecDeque;
 

@@ -9,12 +9,10 @@
 pub mod alloc_count;
 pub mod clock_master;
 pub mod controller_loop;
-pub mod domain;
 pub mod faults;
 pub mod link;
 pub mod record;
 pub mod rt;
 pub mod run;
 pub mod signals;
-pub mod transport;
 pub mod watch;

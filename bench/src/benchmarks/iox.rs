@@ -1,15 +1,14 @@
 //! `iceoryx2_pingpong`: the bare transport of the lockstep loop — `Sample` out, `Command`
-//! back over `runtime::transport` (publish + notify, busy-polled `try_receive`), against an
+//! back over `transports::iox` (publish + notify, busy-polled `try_receive`), against an
 //! echo that answers every sample with a command of the same tick and does nothing else.
 
-use common::wire::VehicleInfo;
 use std::time::Duration;
 
 use anyhow::{bail, Result};
 use clap::Args;
 use common::wire::{Command, Header, Sample, FLAG_STOP};
 use runtime::rt::{now_ns, LatencyHistogram};
-use runtime::transport::{CtrlLink, PlantLink, VERSION};
+use transports::iox::{CtrlLink, PlantLink, VERSION};
 
 use super::child::{arg, Helper};
 
@@ -57,15 +56,12 @@ pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
 /// Runs `ticks` ping-pongs against an `iox-echo` helper on core 1; returns the round trips
 /// and the allocations of this side's loop from tick 100 on (iceoryx2 0.10 makes one per loan).
 pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
-    let instance = format!("{}-iox", runtime::transport::fresh_instance());
+    let instance = format!("{}-iox", transports::iox::fresh_instance());
     let mut helper = Helper::spawn("iox-echo", &[arg("--instance"), arg(&instance), arg("--core"), arg("1")])?;
-    let link = PlantLink::connect_plant(
-        &instance,
-        VERSION,
-        &VehicleInfo::from_config(&Default::default()),
-        HANDSHAKE,
-        &|| runtime::signals::received().is_some(),
-    )?;
+    let link =
+        PlantLink::connect_plant(&instance, VERSION, &common::Config::default().vehicle_info(), HANDSHAKE, &|| {
+            runtime::signals::received().is_some()
+        })?;
     let mut rtt = LatencyHistogram::new();
     let state = common::State::default();
     let mut mark = runtime::alloc_count::allocations();

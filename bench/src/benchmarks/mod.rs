@@ -51,7 +51,7 @@ pub struct BenchArgs {
 }
 
 /// The real-time set-up of the free-running variants: pinned, mlockall, no SCHED_FIFO
-/// (busy-spinning at SCHED_FIFO is throttled by the kernel; see the README).
+/// (busy-spinning at SCHED_FIFO is throttled by the kernel; see docs/realtime.md).
 pub fn free_realtime() -> RealtimeConfig {
     RealtimeConfig { sched_fifo: false, ..RealtimeConfig::default() }
 }
@@ -341,7 +341,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
             ticks: Some(ticks),
             out: Some(out.join(name)),
             sets: no_fifo(),
-            transport: runtime::transport::TransportKind::Zenoh,
+            transport: transports::TransportKind::Zenoh,
             zenoh_config: file,
             ..Default::default()
         };

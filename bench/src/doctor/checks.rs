@@ -4,8 +4,9 @@
 //! tested against a fixture.
 
 use super::host::{busy_between, cpu_list_text, interrupts, HostProfile};
+use super::needs::LoopNeeds;
 use super::probe::ProbeResult;
-use common::config::{Config, WaitStrategy};
+use common::config::WaitStrategy;
 use serde::Serialize;
 
 /// Bytes of `/dev/shm` one instance needs free. Measured: a default `quadstep fly` holds 22
@@ -70,57 +71,12 @@ fn check(id: &'static str, verdict: Verdict, found: impl Into<String>, remedy: O
     Check { id, verdict, found: found.into(), remedy }
 }
 
-/// What the configured loop asks of the host.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LoopNeeds {
-    /// The plant's core and the controller's.
-    pub cores: [usize; 2],
-    /// Pin each side to its core.
-    pub pin: bool,
-    /// SCHED_FIFO asked for, and its priority.
-    pub sched_fifo: Option<i32>,
-    /// mlockall asked for.
-    pub mlockall: bool,
-    /// A refused real-time step is fatal (`realtime.required`).
-    pub required: bool,
-    /// The plant's and the controller's wait.
-    pub waits: [WaitStrategy; 2],
-    /// The deadline budget (µs).
-    pub budget_us: u64,
-    /// The tick period (ns).
-    pub period_ns: u64,
-}
-
-impl LoopNeeds {
-    /// The loop `cfg` configures, on `cores` when given.
-    pub fn of(cfg: &Config, cores: Option<[usize; 2]>) -> Self {
-        let r = &cfg.realtime;
-        Self {
-            cores: cores.unwrap_or([r.plant_core, r.ctrl_core]),
-            pin: r.pin,
-            sched_fifo: r.sched_fifo.then_some(r.priority),
-            mlockall: r.mlockall,
-            required: r.required,
-            waits: [cfg.lockstep.plant_wait, cfg.lockstep.ctrl_wait],
-            budget_us: cfg.lockstep.budget_us,
-            period_ns: cfg.lockstep.period_ns(cfg.sim.h),
-        }
-    }
-
-    /// The loop's distinct cores.
-    pub fn distinct_cores(&self) -> Vec<usize> {
-        let mut v = self.cores.to_vec();
-        v.dedup();
-        v
-    }
-
-    /// A refused real-time step: warn, or fail when `required`.
-    fn refused(&self) -> Verdict {
-        if self.required {
-            Verdict::Fail
-        } else {
-            Verdict::Warn
-        }
+/// A refused real-time step: warn, or fail when `realtime.required`.
+fn refused(need: &LoopNeeds) -> Verdict {
+    if need.required {
+        Verdict::Fail
+    } else {
+        Verdict::Warn
     }
 }
 
@@ -275,7 +231,7 @@ pub fn sched_fifo(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
             exe()
         )
     };
-    check("sched_fifo", if granted { Verdict::Ok } else { need.refused() }, found, Some(remedy))
+    check("sched_fifo", if granted { Verdict::Ok } else { refused(need) }, found, Some(remedy))
 }
 
 /// Whether mlockall of what a process maps would be granted.
@@ -309,7 +265,7 @@ pub fn mlockall(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
         f.user,
         exe()
     );
-    check("mlockall", if granted { Verdict::Ok } else { need.refused() }, found, Some(remedy))
+    check("mlockall", if granted { Verdict::Ok } else { refused(need) }, found, Some(remedy))
 }
 
 /// The kernel's real-time bandwidth limit, and what it does to a loop that never sleeps.
@@ -393,7 +349,7 @@ pub fn cores(p: &HostProfile, need: &LoopNeeds) -> Check {
             "choose cores from {}: `--set realtime.plant_core=A --set realtime.ctrl_core=B` (or `--cores A,B` here)",
             cpu_list_text(&allowed)
         );
-        return check("cores", need.refused(), found, Some(fix));
+        return check("cores", refused(need), found, Some(fix));
     }
     if pc == cc {
         found.push_str("; both sides share one core and take turns on it");
@@ -748,7 +704,7 @@ pub fn domain(d: &DomainFacts) -> Vec<Check> {
             why.clone(),
             Some(format!(
                 "make the path named above yours and owner-only (`chmod 700`), or point {} at a directory of your own",
-                runtime::domain::ROOT_ENV
+                transports::domain::ROOT_ENV
             )),
         ),
         None if !d.exists => check(
@@ -894,6 +850,7 @@ mod tests {
     use super::super::host::{HostProfile, Root};
     use super::super::probe::{CoreWake, ModeResult, ProbeResult};
     use super::*;
+    use common::config::Config;
     use std::io::Write;
     use std::path::PathBuf;
 

@@ -1,6 +1,6 @@
 //! `quadstep doctor`: will this computer meet the loop's deadline, and if not, why and what to
 //! change. It reads the host ([`host::HostProfile`], from `/proc` and `/sys` only), the loop the
-//! config asks for ([`checks::LoopNeeds`]), this user's iceoryx2 domain, and then measures: a
+//! config asks for ([`needs::LoopNeeds`]), this user's iceoryx2 domain, and then measures: a
 //! cyclictest-style [`probe`] on each of the loop's cores. Each [`checks::Check`] is one line
 //! with a verdict and, when it is not ok, the exact remedy. The exit code is 0 when no check
 //! fails, 1 when one does (the host cannot meet the configured budget, or the loop cannot start).
@@ -10,11 +10,13 @@
 
 pub mod checks;
 pub mod host;
+pub mod needs;
 pub mod probe;
 
-use checks::{Check, DomainFacts, Facts, LoopNeeds, Verdict};
+use checks::{Check, DomainFacts, Facts, Verdict};
 use common::config::Config;
 use host::{HostProfile, Root};
+use needs::LoopNeeds;
 use serde::Serialize;
 use std::process::ExitCode;
 
@@ -87,7 +89,7 @@ fn user_name(p: &HostProfile) -> String {
 
 /// The iceoryx2 domain, read-only (with `clean`: dead nodes removed).
 fn domain_facts(clean: bool) -> DomainFacts {
-    let d = runtime::domain::Domain::of_this_user();
+    let d = transports::domain::Domain::of_this_user();
     let mut f = DomainFacts {
         root: d.root.display().to_string(),
         prefix: d.prefix.clone(),
@@ -108,7 +110,7 @@ fn domain_facts(clean: bool) -> DomainFacts {
             f.segments = st.segments;
             f.segment_bytes = st.segment_bytes;
             if st.exists {
-                match runtime::transport::node_census(&d, clean) {
+                match transports::iox::node_census(&d, clean) {
                     Ok(c) => {
                         f.alive = c.alive;
                         f.dead = c.dead;

@@ -3,7 +3,7 @@
 //! with the `deadline` wait's sleep-then-spin. It records the wake-up lateness (how long after
 //! t_k = t0 + k·period the thread ran) and how many wakes came later than the budget.
 
-use super::checks::LoopNeeds;
+use super::needs::LoopNeeds;
 use common::config::{Config, RealtimeConfig};
 use runtime::rt::Percentiles;
 use serde::Serialize;

@@ -19,6 +19,12 @@ pub unsafe trait WireBytes: Copy {
 unsafe impl WireBytes for Sample {}
 // SAFETY: as above.
 unsafe impl WireBytes for Command {}
+// SAFETY: padding-free repr(C) structs of u32/u64/f64 (layout test in `wire`).
+unsafe impl WireBytes for common::wire::Truth {}
+// SAFETY: as above (u32 fields only).
+unsafe impl WireBytes for common::wire::Hello {}
+// SAFETY: as above.
+unsafe impl WireBytes for common::wire::VehicleInfo {}
 
 /// The bytes of a message.
 #[inline]

@@ -13,8 +13,8 @@ use std::time::Duration;
 
 use super::bytes::{as_bytes, from_bytes, WireBytes};
 use super::{Link, PlantEnd};
+use crate::link::{PeerLiveness, TransportError};
 use crate::rt::now_ns;
-use crate::transport::{PeerLiveness, TransportError};
 use common::wire::{Command, Sample};
 
 /// A connected datagram socket.

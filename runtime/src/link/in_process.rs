@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use super::{Link, PlantEnd};
 use crate::controller_loop::Responder;
-use crate::transport::TransportError;
+use crate::link::TransportError;
 use common::control::{Controller, Telemetry};
 use common::wire::{Command, Sample, FLAG_STOP};
 

@@ -1,9 +1,8 @@
 //! The seam between a loop and its transport: send, receive, wait with a deadline.
 //!
 //! One clock-master loop (`clock_master`) and one controller loop
-//! (`controller_loop`) run over any [`Link`]: iceoryx2 between processes
-//! (`transport`, the only module that knows iceoryx2), Zenoh between hosts ([`zenoh_link`],
-//! the only module that knows Zenoh), the in-process link of
+//! (`controller_loop`) run over any [`Link`]: iceoryx2 between processes and Zenoh between
+//! hosts (the `transports` crate, the only one that knows either), the in-process link of
 //! `quadstep sim` ([`InProcess`]: the controller answers inside `send`), and Unix
 //! datagram and UDP sockets ([`dgram`], the baselines of `quadstep bench`).
 //! Every method is called on the tick path: none may allocate, lock or log beyond
@@ -11,15 +10,15 @@
 
 pub mod bytes;
 pub mod dgram;
+mod error;
 mod in_process;
-pub mod zenoh_link;
 
 use std::time::Duration;
 
 pub use in_process::InProcess;
 
-use crate::transport::{PeerLiveness, TransportError};
 use common::wire::{Command, Sample, Truth};
+pub use error::{IoxError, PeerLiveness, Role, TransportError};
 
 /// One end of a loop: sends `Out`, receives `In`.
 pub trait Link {

@@ -20,7 +20,7 @@
 //! - every `/dev/shm` entry with this prefix must belong to this user (one planted by someone else
 //!   is refused by name, since only root can remove it from the sticky `/dev/shm`).
 //!
-//! Nothing here names iceoryx2: [`crate::transport`] builds its `Config` from [`Domain`].
+//! Nothing here names iceoryx2: [`crate::iox`] builds its `Config` from [`Domain`].
 
 use std::fs::{self, DirBuilder, OpenOptions};
 use std::io::Write;
@@ -324,6 +324,12 @@ fn check_private_dir(path: &Path, uid: u32) -> Result<(), DomainError> {
 
 fn show(p: &Path) -> String {
     p.display().to_string()
+}
+
+impl From<DomainError> for runtime::link::TransportError {
+    fn from(e: DomainError) -> Self {
+        runtime::link::TransportError::Domain(Box::new(e))
+    }
 }
 
 #[cfg(test)]

@@ -24,6 +24,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 
 use crate::domain::Domain;
 use common::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, VehicleInfo, PROTOCOL_VERSION};
+use runtime::link::{IoxError, PeerLiveness, Role, TransportError};
 
 /// A wire message as iceoryx2 carries it: the same bytes (`repr(transparent)`), declared
 /// `ZeroCopySend` here because the messages are the contract's and know nothing of iceoryx2 (a
@@ -59,176 +60,6 @@ zero_copy_send!(
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;
-
-/// Which side of the loop this process is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    /// The plant (or an ESC bridge): clock master, publishes samples.
-    Plant,
-    /// The controller: answers samples with commands.
-    Ctrl,
-}
-
-impl Role {
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Role::Plant => "plant",
-            Role::Ctrl => "ctrl",
-        }
-    }
-
-    fn peer(self) -> Role {
-        match self {
-            Role::Plant => Role::Ctrl,
-            Role::Ctrl => Role::Plant,
-        }
-    }
-
-    /// The iceoryx2 node name of this role on `instance`.
-    pub fn node_name(self, instance: &str) -> String {
-        format!("quadstep-{}-{instance}", self.name())
-    }
-}
-
-/// A transport failure, naming the service or peer involved.
-#[derive(Debug, thiserror::Error)]
-pub enum TransportError {
-    /// An iceoryx2 call failed.
-    #[error("iceoryx2: {what} on `{service}`{}", why.as_deref().map(|w| format!(": {w}")).unwrap_or_default())]
-    Iceoryx {
-        /// What was being done.
-        what: &'static str,
-        /// The service name.
-        service: String,
-        /// What it means for the loop, where we know.
-        why: Option<String>,
-        /// iceoryx2's error.
-        #[source]
-        source: IoxError,
-    },
-    /// The instance name is not allowed.
-    #[error("instance `{0}`: allowed are 1–64 characters of A–Z, a–z, 0–9, _ and -")]
-    BadInstance(String),
-    /// Another process of the same role is live on this instance.
-    #[error("another {role} is already running on instance `{instance}` (its {port} is taken); stop it or pick another --instance")]
-    RoleTaken {
-        /// The role.
-        role: &'static str,
-        /// The instance.
-        instance: String,
-        /// The port that could not be had.
-        port: String,
-        /// iceoryx2's error.
-        #[source]
-        source: IoxError,
-    },
-    /// The peer greeted, then its process exited before the handshake was done.
-    #[error("the {peer} (pid {pid}) on instance `{instance}` exited during the handshake")]
-    PeerDiedInHandshake {
-        /// The peer role.
-        peer: &'static str,
-        /// Its pid, from its greeting.
-        pid: u32,
-        /// The instance.
-        instance: String,
-    },
-    /// The peer did not appear in time.
-    #[error("no {peer} appeared on instance `{instance}` within {timeout_ms} ms")]
-    PeerTimeout {
-        /// The peer role.
-        peer: &'static str,
-        /// The instance.
-        instance: String,
-        /// The timeout.
-        timeout_ms: u64,
-    },
-    /// The peer speaks another protocol version or was built with other message layouts.
-    #[error(
-        "protocol mismatch on instance `{instance}`: this {ours_role} speaks protocol v{ours} \
-         (message sizes {}), the {peer} (pid {peer_pid}) speaks v{theirs} (message sizes {}); \
-         rebuild both from the same version",
-        common::wire::sizes_text(*our_sizes),
-        common::wire::sizes_text(*their_sizes)
-    )]
-    VersionMismatch {
-        /// The instance.
-        instance: String,
-        /// Our role.
-        ours_role: &'static str,
-        /// Our version.
-        ours: u32,
-        /// Our message sizes.
-        our_sizes: [u32; 3],
-        /// Peer role.
-        peer: &'static str,
-        /// Peer pid.
-        peer_pid: u32,
-        /// Peer version.
-        theirs: u32,
-        /// Peer message sizes.
-        their_sizes: [u32; 3],
-    },
-    /// This user's iceoryx2 domain is not safe to use (another user owns or can write part of it).
-    #[error(transparent)]
-    Domain(#[from] crate::domain::DomainError),
-    /// The plant greeted but published no vehicle description in time.
-    #[error(
-        "the plant on instance `{instance}` greeted but published no vehicle description (quadstep/{instance}/vehicle)"
-    )]
-    NoVehicle {
-        /// The instance.
-        instance: String,
-    },
-    /// The plant's vehicle description is of another protocol version.
-    #[error("the plant's vehicle description on instance `{instance}` is of protocol v{theirs}, this build speaks v2")]
-    VehicleVersion {
-        /// The instance.
-        instance: String,
-        /// Its version.
-        theirs: u32,
-    },
-    /// A socket call failed (the datagram links of the benchmarks).
-    #[error("socket {what} failed")]
-    Socket {
-        /// What was being done.
-        what: &'static str,
-        /// The system's error.
-        #[source]
-        source: std::io::Error,
-    },
-    /// A datagram too short for the message expected.
-    #[error("a datagram of {bytes} bytes, shorter than the message expected")]
-    ShortDatagram {
-        /// Its length.
-        bytes: usize,
-    },
-    /// A Zenoh call failed (the link between hosts).
-    #[error("zenoh: {what} on `{key}`")]
-    Zenoh {
-        /// What was being done.
-        what: &'static str,
-        /// The key expression (or setting) involved.
-        key: String,
-        /// Zenoh's error.
-        #[source]
-        source: IoxError,
-    },
-    /// Another plant's liveliness token is up on this instance (Zenoh).
-    #[error("another plant is already running on instance `{instance}` (its liveliness token `{key}` is up); stop it or pick another --instance")]
-    ZenohRoleTaken {
-        /// The instance.
-        instance: String,
-        /// The key expression of the tokens.
-        key: String,
-    },
-    /// A termination signal arrived while waiting.
-    #[error("interrupted by a signal")]
-    Interrupted,
-}
-
-/// An iceoryx2 error as the source of a [`TransportError`].
-pub type IoxError = Box<dyn std::error::Error + Send + Sync>;
 
 fn iox<'a, E: std::error::Error + Send + Sync + 'static>(
     what: &'static str,
@@ -398,15 +229,6 @@ pub fn node_census(d: &Domain, clean: bool) -> Result<NodeCensus, TransportError
     })
     .map_err(|e| iox("list nodes", &d.root.display().to_string())(e))?;
     Ok(c)
-}
-
-/// Whether the peer process is alive, judged by its identity from the handshake.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum PeerLiveness {
-    /// The peer's process exists.
-    Alive,
-    /// The peer's process has exited (or was killed).
-    Dead,
 }
 
 /// The peer process, known by the pid in its [`Hello`]: a pidfd when the kernel gives one
@@ -877,6 +699,8 @@ where
 type HelloPub = Publisher<Ipc, Msg<Hello>, ()>;
 /// The peer's greeting's subscriber.
 type HelloSub = Subscriber<Ipc, Msg<Hello>, ()>;
+/// The controller's subscriber to the plant's vehicle description.
+type VehicleSub = Subscriber<Ipc, Msg<VehicleInfo>, ()>;
 
 /// Opens the greeting services of `role` and publishes our greeting: (our publisher, the
 /// peer's subscriber, our greeting). A second process of the same role is refused here.
@@ -934,7 +758,7 @@ fn receive_vehicle(
     name: &str,
     deadline: std::time::Instant,
     stop: &dyn Fn() -> bool,
-) -> Result<(VehicleInfo, Subscriber<Ipc, Msg<VehicleInfo>, ()>), TransportError> {
+) -> Result<(VehicleInfo, VehicleSub), TransportError> {
     let sub = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?
         .subscriber_builder()
         .create()
@@ -1056,7 +880,7 @@ impl CtrlLink {
     }
 }
 
-impl<Tx: Debug + Copy + 'static, Rx: Debug + Copy + 'static> crate::link::Link for IoxLink<Tx, Rx>
+impl<Tx: Debug + Copy + 'static, Rx: Debug + Copy + 'static> runtime::link::Link for IoxLink<Tx, Rx>
 where
     Msg<Tx>: ZeroCopySend,
     Msg<Rx>: ZeroCopySend,
@@ -1087,7 +911,7 @@ where
     }
 }
 
-impl crate::link::PlantEnd for PlantLink {
+impl runtime::link::PlantEnd for PlantLink {
     #[inline]
     fn send_truth(&mut self, t: Truth) -> bool {
         PlantLink::send_truth(self, t);
@@ -1198,183 +1022,12 @@ pub fn wait_for_greeting_in(
     })
 }
 
-/// Which transport a process's loop runs over.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub enum Transport {
-    /// iceoryx2 shared memory on this host (the default).
-    #[default]
-    Iceoryx2,
-    /// Zenoh between hosts ([`crate::link::zenoh_link`]).
-    Zenoh(crate::link::zenoh_link::ZenohOptions),
-}
-
-impl Transport {
-    /// Its name as `--transport` takes it.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Transport::Iceoryx2 => "iceoryx2",
-            Transport::Zenoh(_) => "zenoh",
-        }
-    }
-}
-
-/// The name of a transport as `--transport` takes it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum TransportKind {
-    /// iceoryx2.
-    #[default]
-    Iceoryx2,
-    /// Zenoh.
-    Zenoh,
-}
-
-/// Refuses a scenario fault the transport cannot carry out: over Zenoh at real-time pace the
-/// controller may be on another host, so its greeting's pid is not a process the plant can signal,
-/// and a `controller_stall` or `controller_kill` would silently do nothing (PROTOCOL.md §10, §11).
-/// Use `drop_samples` there: the controller then sees the same gap in the ticks.
-pub fn check_faults(cfg: &common::Config, transport: &Transport) -> Result<(), common::ConfigError> {
-    use crate::faults::FaultKind as K;
-    if !matches!(transport, Transport::Zenoh(_)) || cfg.lockstep.pace != common::config::Pace::Realtime {
-        return Ok(());
-    }
-    match cfg.faults.iter().enumerate().find(|(_, f)| matches!(f.kind, K::ControllerStall | K::ControllerKill)) {
-        Some((i, f)) => Err(common::ConfigError::Field {
-            field: format!("faults[{i}].kind"),
-            message: format!(
-                "{} signals the controller's process, which over --transport zenoh may be on another host; \
-                 over Zenoh at real-time pace use drop_samples (the same gap in the ticks), or iceoryx2",
-                f.kind.name()
-            ),
-        }),
-        None => Ok(()),
-    }
-}
-
-/// A bad transport argument, naming the flag and what it allows.
-#[derive(Debug, thiserror::Error)]
-pub enum TransportArgError {
-    /// `--listen`, `--connect` or `--scout` without `--transport zenoh`.
-    #[error("{flag} needs --transport zenoh (iceoryx2 is shared memory on this host: it has no endpoints)")]
-    NeedsZenoh {
-        /// The flag.
-        flag: &'static str,
-    },
-    /// `--zenoh-config FILE` that Zenoh cannot read as its config.
-    #[error("--zenoh-config {}: not a Zenoh config file (JSON5): {why}", path.display())]
-    ZenohConfig {
-        /// The file.
-        path: std::path::PathBuf,
-        /// What Zenoh said.
-        why: String,
-    },
-}
-
-/// Parses `--transport`: iceoryx2 or zenoh, else an error listing both.
-pub fn parse_kind(s: &str) -> Result<TransportKind, String> {
-    match s {
-        "iceoryx2" => Ok(TransportKind::Iceoryx2),
-        "zenoh" => Ok(TransportKind::Zenoh),
-        _ => Err(format!("`{s}`: allowed are iceoryx2 (shared memory, one host) and zenoh (TCP, two hosts)")),
-    }
-}
-
-fn parse_endpoint(s: &str) -> Result<String, String> {
-    crate::link::zenoh_link::check_endpoint(s).map(|()| s.to_string())
-}
-
-/// The transport flags of every process that runs a loop (`plant-proc`, `ctrl-proc`, `quadstep-esc`,
-/// the launcher's roles): `--transport iceoryx2|zenoh`, `--listen`/`--connect ENDPOINT`, `--scout`.
-#[derive(Debug, Clone, Default, clap::Args)]
-pub struct TransportArgs {
-    /// The loop's transport: iceoryx2 (shared memory, one host) or zenoh (TCP, two hosts).
-    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_kind)]
-    pub transport: TransportKind,
-    /// Zenoh: an endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; plant default tcp/0.0.0.0:7447).
-    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
-    pub listen: Vec<String>,
-    /// Zenoh: an endpoint to connect to, e.g. tcp/10.0.0.2:7447 (repeatable; controller default tcp/127.0.0.1:7447).
-    #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
-    pub connect: Vec<String>,
-    /// Zenoh: find peers by multicast scouting too (off: only the endpoints given).
-    #[arg(long)]
-    pub scout: bool,
-    /// Zenoh: a Zenoh config file (JSON5) as the base, e.g. for TLS or `transport.unicast.lowlatency`
-    /// (default: the file of ZENOH_CONFIG, else Zenoh's defaults); the flags above are set over it.
-    #[arg(long, value_name = "FILE")]
-    pub zenoh_config: Option<std::path::PathBuf>,
-}
-
-impl TransportArgs {
-    /// The transport of a process of `role`: Zenoh's default endpoints are the plant listening on
-    /// port 7447 of every address and the controller connecting to it on this host.
-    pub fn choice(&self, role: Role) -> Result<Transport, TransportArgError> {
-        match self.transport {
-            TransportKind::Iceoryx2 => {
-                for (given, flag) in [
-                    (!self.listen.is_empty(), "--listen"),
-                    (!self.connect.is_empty(), "--connect"),
-                    (self.scout, "--scout"),
-                    (self.zenoh_config.is_some(), "--zenoh-config"),
-                ] {
-                    if given {
-                        return Err(TransportArgError::NeedsZenoh { flag });
-                    }
-                }
-                Ok(Transport::Iceoryx2)
-            }
-            TransportKind::Zenoh => {
-                let port = crate::link::zenoh_link::DEFAULT_PORT;
-                let mut o = crate::link::zenoh_link::ZenohOptions {
-                    listen: self.listen.clone(),
-                    connect: self.connect.clone(),
-                    scout: self.scout,
-                    config_file: self.zenoh_config.clone(),
-                };
-                if let Some(path) = &o.config_file {
-                    crate::link::zenoh_link::check_config_file(path)
-                        .map_err(|why| TransportArgError::ZenohConfig { path: path.clone(), why })?;
-                }
-                if o.listen.is_empty() && o.connect.is_empty() {
-                    match role {
-                        Role::Plant => o.listen.push(format!("tcp/0.0.0.0:{port}")),
-                        Role::Ctrl => o.connect.push(format!("tcp/127.0.0.1:{port}")),
-                    }
-                }
-                Ok(Transport::Zenoh(o))
-            }
-        }
-    }
-
-    /// The flags that give `t` back (the launcher passes them to its roles).
-    pub fn to_flags(t: &Transport) -> Vec<String> {
-        match t {
-            Transport::Iceoryx2 => vec![],
-            Transport::Zenoh(o) => {
-                let mut v = vec!["--transport".to_string(), "zenoh".to_string()];
-                for e in &o.listen {
-                    v.extend(["--listen".to_string(), e.clone()]);
-                }
-                for e in &o.connect {
-                    v.extend(["--connect".to_string(), e.clone()]);
-                }
-                if o.scout {
-                    v.push("--scout".to_string());
-                }
-                if let Some(f) = &o.config_file {
-                    v.extend(["--zenoh-config".to_string(), f.display().to_string()]);
-                }
-                v
-            }
-        }
-    }
-}
-
 /// This build's protocol version (re-exported for callers of `handshake`).
 pub const VERSION: u32 = PROTOCOL_VERSION;
 
 /// A fresh instance id: pid and clock, unique per run on this host.
 pub fn fresh_instance() -> String {
-    format!("run-{}-{:x}", std::process::id(), crate::rt::now_ns() & 0xffff_ffff)
+    format!("run-{}-{:x}", std::process::id(), runtime::rt::now_ns() & 0xffff_ffff)
 }
 
 #[cfg(test)]
@@ -1392,25 +1045,6 @@ mod tests {
     }
 
     use super::*;
-
-    #[test]
-    fn a_controller_stall_over_zenoh_at_real_time_is_refused_naming_the_fault() {
-        let text = "[lockstep]\npace = \"realtime\"\n[[faults]]\nkind = \"sensor_bias\"\nstate = \"x\"\nvalue = 0.1\nat = 1.0\n\
-                    [[faults]]\nkind = \"controller_stall\"\nat = 5.0\nduration = 0.05\n";
-        let cfg = common::Config::from_toml_str(text).unwrap();
-        let zenoh = Transport::Zenoh(Default::default());
-        match check_faults(&cfg, &zenoh) {
-            Err(common::ConfigError::Field { field, message }) => {
-                assert_eq!(field, "faults[1].kind");
-                assert!(message.contains("controller_stall") && message.contains("drop_samples"), "{message}");
-            }
-            other => panic!("expected the stall refused, got {other:?}"),
-        }
-        // iceoryx2 signals the pid of the greeting on this host; free pace flies it as samples not sent.
-        assert!(check_faults(&cfg, &Transport::Iceoryx2).is_ok());
-        let free = common::Config::from_toml_str(&text.replace("realtime", "free")).unwrap();
-        assert!(check_faults(&free, &zenoh).is_ok());
-    }
 
     #[test]
     fn iceoryx2_counts_nodes_in_the_management_segment_quadstep_made_owner_only() {

@@ -1,7 +1,7 @@
 //! The loop over Zenoh (crate `zenoh` 1.x, peer mode, TCP): plant and controller on two hosts.
 //!
 //! The only module that names Zenoh. It carries the same wire messages as iceoryx2, as their bytes
-//! ([`super::bytes`]), with the same handshake and the same rules (PROTOCOL.md §11):
+//! ([`runtime::link::bytes`]), with the same handshake and the same rules (PROTOCOL.md §11):
 //! - **Data**: `quadstep/<I>/sample`, `…/command` and `…/truth` are Zenoh publications of the
 //!   message's bytes (express, real-time priority, reliable, congestion control `Drop` so a
 //!   dead peer never blocks the tick).
@@ -34,17 +34,9 @@ use zenoh::query::Queryable;
 use zenoh::sample::{Sample as ZSample, SampleKind};
 use zenoh::{Session, Wait};
 
-use super::bytes::{as_bytes, from_bytes, WireBytes};
-use super::{Link, PlantEnd};
-use crate::transport::{PeerLiveness, Role, TransportError};
 use common::wire::{Command, Hello, Sample, Truth, VehicleInfo, PROTOCOL_VERSION};
-
-// SAFETY: padding-free repr(C) structs of u32/u64/f64 (layout test in `wire`).
-unsafe impl WireBytes for Truth {}
-// SAFETY: as above (u32 fields only).
-unsafe impl WireBytes for Hello {}
-// SAFETY: as above.
-unsafe impl WireBytes for VehicleInfo {}
+use runtime::link::bytes::{as_bytes, from_bytes, WireBytes};
+use runtime::link::{Link, PeerLiveness, PlantEnd, Role, TransportError};
 
 /// The default TCP port of a Zenoh endpoint (Zenoh's own default).
 pub const DEFAULT_PORT: u16 = 7447;
@@ -144,7 +136,7 @@ fn tag_of(key: &str) -> Option<u64> {
 
 /// A random 64-bit session tag (never 0).
 fn fresh_tag() -> u64 {
-    let mut x = crate::rt::now_ns() ^ ((std::process::id() as u64) << 40) ^ 0x9e37_79b9_7f4a_7c15;
+    let mut x = runtime::rt::now_ns() ^ ((std::process::id() as u64) << 40) ^ 0x9e37_79b9_7f4a_7c15;
     // splitmix64 finaliser
     x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -335,7 +327,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         let config = opts.config()?;
         let session = std::thread::scope(|sc| {
             sc.spawn(move || {
-                crate::rt::leave_real_time();
+                runtime::rt::leave_real_time();
                 let session = zenoh::open(config).wait()?;
                 warm_runtimes(&session);
                 Ok::<_, zenoh::Error>(session)
@@ -600,7 +592,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
             },
         };
         let m = got.map_err(|bytes| TransportError::ShortDatagram { bytes })?;
-        In::on_receive(&m, crate::rt::now_ns(), &mut self.seen);
+        In::on_receive(&m, runtime::rt::now_ns(), &mut self.seen);
         Ok(Some(m))
     }
 
@@ -626,7 +618,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
 
     #[inline]
     fn allocations() -> u64 {
-        crate::alloc_count::this_thread_allocations()
+        runtime::alloc_count::this_thread_allocations()
     }
 }
 

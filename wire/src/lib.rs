@@ -1,13 +1,89 @@
 //! Wire contract v2 (PROTOCOL.md): the messages both processes (and any ESC bridge) exchange.
 //!
-//! Every message is `#[repr(C)]`, fixed-size and pointer-free; `transport` (the one
-//! module that knows iceoryx2) declares each one `ZeroCopySend` under an explicit
+//! The leaf of the workspace: it depends on nothing of ours (a test checks it), so every crate,
+//! and a controller written elsewhere in Rust, can take the messages without the rest. Beside the
+//! messages, the two values they carry: the [`State`] of the 3-DoF model and the [`Reference`].
+//!
+//! Every message is `#[repr(C)]`, fixed-size and pointer-free; the runtime's iceoryx2
+//! transport declares each one `ZeroCopySend` under an explicit
 //! type name (`quadstep::Sample`, …), so two separately built binaries agree
 //! on the type (without the name, iceoryx2 derives it from the Rust path and two
 //! binaries fail with `IncompatibleTypes`). The type names carry no version: the
 //! version travels in the [`Header`] and in the start-up [`Hello`], so that a
 //! peer of another version is refused with a message naming both versions
 //! instead of an opaque type error.
+
+use serde::{Deserialize, Serialize};
+
+/// Position, attitude and their rates of the 3-DoF model (9)–(11).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct State {
+    /// x (m).
+    pub x: f64,
+    /// z (m), up.
+    pub z: f64,
+    /// θ (rad).
+    pub theta: f64,
+    /// ẋ (m/s).
+    pub xdot: f64,
+    /// ż (m/s).
+    pub zdot: f64,
+    /// θ̇ (rad/s).
+    pub thetadot: f64,
+}
+
+impl State {
+    /// True when every component is finite.
+    pub fn is_finite(&self) -> bool {
+        [self.x, self.z, self.theta, self.xdot, self.zdot, self.thetadot].iter().all(|v| v.is_finite())
+    }
+
+    /// This reading with each NaN component (a sensor dropout: no reading) taken from `last`, the
+    /// last reading that had it (0 before the first); `last` is updated with the rest.
+    #[inline]
+    pub fn or_last(self, last: &mut State) -> State {
+        let keep = |v: f64, l: &mut f64| {
+            if v.is_nan() {
+                *l
+            } else {
+                *l = v;
+                v
+            }
+        };
+        State {
+            x: keep(self.x, &mut last.x),
+            z: keep(self.z, &mut last.z),
+            theta: keep(self.theta, &mut last.theta),
+            xdot: keep(self.xdot, &mut last.xdot),
+            zdot: keep(self.zdot, &mut last.zdot),
+            thetadot: keep(self.thetadot, &mut last.thetadot),
+        }
+    }
+}
+
+/// A reference and its time derivatives up to the 4th, at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reference1 {
+    /// Position (m).
+    pub p: f64,
+    /// Velocity (m/s).
+    pub d1: f64,
+    /// Acceleration (m/s²).
+    pub d2: f64,
+    /// Jerk (m/s³).
+    pub d3: f64,
+    /// Snap (m/s⁴).
+    pub d4: f64,
+}
+
+/// The desired x and z trajectories at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Reference {
+    /// x_d and its derivatives.
+    pub x: Reference1,
+    /// z_d and its derivatives.
+    pub z: Reference1,
+}
 
 /// The protocol version of this build.
 pub const PROTOCOL_VERSION: u32 = 2;
@@ -23,7 +99,7 @@ pub const FLAG_HELD: u32 = 1 << 3;
 /// Header flag (truth): the tick was skipped: the plant ran more than `lockstep.max_lag_ticks`
 /// behind wall time and integrated it with the held command, publishing no sample.
 pub const FLAG_SKIPPED: u32 = 1 << 4;
-/// Header flag (truth): a scenario's fault was active this tick (`common::faults`).
+/// Header flag (truth): a scenario's fault was active this tick.
 pub const FLAG_FAULT: u32 = 1 << 5;
 
 /// Common header of every message.
@@ -73,26 +149,19 @@ pub struct Sample {
 
 impl Sample {
     /// The measured state.
-    pub fn state(&self) -> crate::State {
-        crate::State {
-            x: self.x,
-            z: self.z,
-            theta: self.theta,
-            xdot: self.xdot,
-            zdot: self.zdot,
-            thetadot: self.thetadot,
-        }
+    pub fn state(&self) -> State {
+        State { x: self.x, z: self.z, theta: self.theta, xdot: self.xdot, zdot: self.zdot, thetadot: self.thetadot }
     }
 
     /// A sample of a measured state without a reference (STOP samples, benchmarks).
-    pub fn of(header: Header, s: &crate::State) -> Self {
-        Self::new(header, s, &crate::Reference::default())
+    pub fn of(header: Header, s: &State) -> Self {
+        Self::new(header, s, &Reference::default())
     }
 
     /// A sample of a measured state and the reference the plant's harness flies.
     #[inline]
-    pub fn new(header: Header, s: &crate::State, r: &crate::Reference) -> Self {
-        let d = |a: &crate::prefilter::Reference1| [a.p, a.d1, a.d2, a.d3, a.d4];
+    pub fn new(header: Header, s: &State, r: &Reference) -> Self {
+        let d = |a: &Reference1| [a.p, a.d1, a.d2, a.d3, a.d4];
         Self {
             header,
             x: s.x,
@@ -108,9 +177,9 @@ impl Sample {
 
     /// The reference it carries.
     #[inline]
-    pub fn reference(&self) -> crate::Reference {
-        let d = |a: &[f64; 5]| crate::prefilter::Reference1 { p: a[0], d1: a[1], d2: a[2], d3: a[3], d4: a[4] };
-        crate::Reference { x: d(&self.x_ref), z: d(&self.z_ref) }
+    pub fn reference(&self) -> Reference {
+        let d = |a: &[f64; 5]| Reference1 { p: a[0], d1: a[1], d2: a[2], d3: a[3], d4: a[4] };
+        Reference { x: d(&self.x_ref), z: d(&self.z_ref) }
     }
 }
 
@@ -158,69 +227,6 @@ pub struct VehicleInfo {
     pub f_max: f64,
     /// Sensor noise variance of x, z, θ, ẋ, ż, θ̇ in each sample.
     pub noise_var: [f64; 6],
-}
-
-impl VehicleInfo {
-    /// The description of the vehicle a config flies.
-    pub fn from_config(cfg: &crate::Config) -> Self {
-        let p = &cfg.plant;
-        let act = crate::Actuator::new(p);
-        let realtime = cfg.lockstep.pace == crate::config::Pace::Realtime;
-        let n = &cfg.noise;
-        let (vt, va) = if n.enabled { (n.var_translation, n.var_attitude) } else { (0.0, 0.0) };
-        Self {
-            version: PROTOCOL_VERSION,
-            flags: if realtime { VEHICLE_REALTIME } else { 0 },
-            ticks: cfg.sim.ticks(),
-            budget_ns: if realtime { cfg.lockstep.budget_us * 1000 } else { 0 },
-            h: cfg.sim.h,
-            m: p.m,
-            l: p.l,
-            j: p.j,
-            c_t: p.c_t,
-            g: p.g,
-            c_dx: p.c_dx,
-            c_dz: p.c_dz,
-            c_dtheta: p.c_dtheta,
-            omega_min: act.omega_min,
-            omega_max: act.omega_max,
-            f_min: act.f_min,
-            f_max: act.f_max,
-            noise_var: [vt, vt, va, vt, vt, va],
-        }
-    }
-
-    /// `cfg` with what the wire says of the vehicle, the step, the pace and the budget (the
-    /// controller's own gains, waits and real-time set-up stay its own). Every value is then
-    /// checked as the plant's config would be, so garbage on the wire is refused by field.
-    pub fn apply_to(&self, cfg: &crate::Config) -> Result<crate::Config, crate::ConfigError> {
-        let mut c = cfg.clone();
-        c.plant.m = self.m;
-        c.plant.l = self.l;
-        c.plant.j = self.j;
-        c.plant.c_t = self.c_t;
-        c.plant.g = self.g;
-        c.plant.c_dx = self.c_dx;
-        c.plant.c_dz = self.c_dz;
-        c.plant.c_dtheta = self.c_dtheta;
-        c.plant.omega_idle = self.omega_min;
-        c.plant.omega_max = Some(self.omega_max);
-        c.sim.h = self.h;
-        if self.ticks > 0 {
-            c.sim.duration = (self.ticks - 1) as f64 * self.h;
-        }
-        c.noise.enabled = self.noise_var.iter().any(|&v| v != 0.0);
-        c.noise.var_translation = self.noise_var[0];
-        c.noise.var_attitude = self.noise_var[2];
-        if self.flags & VEHICLE_REALTIME != 0 {
-            c.lockstep.pace = crate::config::Pace::Realtime;
-            c.lockstep.budget_us = self.budget_ns / 1000;
-        } else {
-            c.lockstep.pace = crate::config::Pace::Free;
-        }
-        c.validate()?;
-        Ok(c)
-    }
 }
 
 /// Controller → plant: rotor speeds as sent to the ESCs, plus telemetry the plant does not act on.
@@ -378,35 +384,6 @@ mod tests {
         assert_eq!(std::mem::size_of::<Command>(), 24 + 10 * 8 + 8);
         assert_eq!(std::mem::size_of::<Truth>(), 24 + 10 * 8 + 2 * 8);
         assert_eq!(std::mem::align_of::<Command>(), 8);
-    }
-
-    #[test]
-    fn the_reference_travels_bit_for_bit() {
-        let traj = crate::Trajectory::from_config(&crate::Config::default().trajectory);
-        let r = traj.at(1.234);
-        let s = Sample::new(Header::new(7, 0, 1), &crate::State::default(), &r);
-        assert_eq!(s.reference(), r);
-        assert_eq!(s.x_ref[4], r.x.d4);
-    }
-
-    #[test]
-    fn the_vehicle_description_gives_back_the_plants_config() {
-        let mut cfg = crate::Config::default();
-        cfg.plant.m = 0.7;
-        cfg.lockstep.pace = crate::config::Pace::Free;
-        cfg.noise.var_attitude = 2e-5;
-        let v = VehicleInfo::from_config(&cfg);
-        // A controller with the defaults learns the plant's vehicle from the wire.
-        let got = v.apply_to(&crate::Config::default()).unwrap();
-        assert_eq!(got.plant.m, 0.7);
-        assert_eq!(got.noise, cfg.noise);
-        assert_eq!(got.lockstep.pace, crate::config::Pace::Free);
-        assert_eq!(got.sim.ticks(), cfg.sim.ticks());
-        assert_eq!(crate::Actuator::new(&got.plant), crate::Actuator::new(&cfg.plant));
-        // Garbage on the wire is refused by field, never flown.
-        let bad = VehicleInfo { m: f64::NAN, ..v };
-        let e = bad.apply_to(&crate::Config::default()).unwrap_err();
-        assert!(e.to_string().contains("plant.m"), "{e}");
     }
 
     #[test]

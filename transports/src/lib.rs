@@ -1,0 +1,13 @@
+//! `transports` carries the runtime's [`runtime::link::Link`] between processes and hosts.
+//!
+//! The only crate that names iceoryx2 or Zenoh: [`iox`] is iceoryx2 shared memory on one host
+//! (with [`domain`], where this user's iceoryx2 resources live and the checks that keep them
+//! private), [`zenoh_link`] is Zenoh between hosts, and [`choice`] is the one `--transport` choice
+//! every process that runs a loop takes.
+
+pub mod choice;
+pub mod domain;
+pub mod iox;
+pub mod zenoh_link;
+
+pub use choice::{check_faults, parse_kind, Transport, TransportArgError, TransportArgs, TransportKind};
