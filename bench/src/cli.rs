@@ -16,7 +16,7 @@ use crate::sim::Keep;
 use anyhow::{Context, Result};
 use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use common::config::{Config, ControllerKind, Pace, WaitStrategy};
+use common::config::{Config, ConfigArgs, ControllerKind, Pace, WaitStrategy};
 use runtime::run::{EXIT_CONFIG, EXIT_OTHER};
 
 #[derive(Parser)]
@@ -24,23 +24,6 @@ use runtime::run::{EXIT_CONFIG, EXIT_OTHER};
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
-}
-
-#[derive(Args, Clone)]
-struct ConfigArgs {
-    /// TOML config file (every field optional; defaults are the paper's).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override one config field, e.g. --set noise.enabled=false (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
-}
-
-impl ConfigArgs {
-    /// Loads the file and applies the overrides (once per command).
-    fn load(&self) -> Result<Config, common::ConfigError> {
-        Config::load(self.config.as_deref(), &self.sets)
-    }
 }
 
 #[derive(Subcommand)]

@@ -20,8 +20,6 @@ use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Veh
 use runtime::link::PlantEnd;
 use runtime::link::{PeerLiveness, TransportError};
 use runtime::run::Ending;
-use transports::iox::PlantLink;
-use transports::zenoh_link::ZenohPlant;
 use transports::Transport;
 
 /// How long the plant pauses before the middle sample (R9).
@@ -190,25 +188,8 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
         runtime::rt::Granted::default()
     };
     let plant_setup = if o.pace == Pace::Realtime { granted.notes.join("; ") } else { String::new() };
-    let connected = match &o.transport {
-        Transport::Iceoryx2 => PlantLink::connect_plant(&o.instance, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop)
-            .map(|l| {
-                let (peer, readers) = (l.peer_hello(), l.vehicle_readers());
-                let what =
-                    format!("{readers} reader(s) of quadstep/{}/vehicle when the data services opened", o.instance);
-                let mut rules = fly_and_judge(&cfg, l, peer, (readers >= 1, what), granted, rules);
-                explain_throttling(&mut rules, peer.pid);
-                rules
-            }),
-        Transport::Zenoh(z) => {
-            ZenohPlant::connect_plant(&o.instance, z, PROTOCOL_VERSION, &vehicle_info, o.startup, &stop).map(|l| {
-                let (peer, asked) = (l.peer_hello(), l.vehicle_queries());
-                let what =
-                    format!("{asked} quer(ies) of quadstep/{}/vehicle answered before the data flowed", o.instance);
-                fly_and_judge(&cfg, l, peer, (asked >= 1, what), granted, rules)
-            })
-        }
-    };
+    let j = transports::Joining { instance: &o.instance, version: PROTOCOL_VERSION, startup: o.startup, stop: &stop };
+    let connected = o.transport.connect_plant(&j, &vehicle_info, Judge { cfg: &cfg, granted, rules });
     match connected {
         Ok(rules) => Ok(ConformReport { instance: o.instance.clone(), rules, plant_setup }),
         Err(e) => Ok(ConformReport { plant_setup, ..refused_at_start(o, &e) }),
@@ -216,7 +197,29 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
 }
 
 /// The flight over a connected link and every rule judged from it: R1 from the greeting, R2 from
-/// `vehicle_read` (whether the controller read the vehicle, and the evidence), R3–R10 from the run.
+/// the handshake's evidence that the controller read the vehicle, R3–R10 from the run; on this
+/// host, R8 and R9 explained when the kernel throttled a real-time controller.
+struct Judge<'a> {
+    cfg: &'a Config,
+    granted: runtime::rt::Granted,
+    rules: Vec<RuleResult>,
+}
+
+impl transports::OnPlantLink for Judge<'_> {
+    type Output = Vec<RuleResult>;
+    fn go<L: PlantEnd + transports::PlantHandshake>(self, link: L) -> Vec<RuleResult> {
+        let (peer, vehicle_read) = (link.peer_hello(), link.vehicle_read());
+        // A pid the plant may read is a process on this host (iceoryx2; Zenoh's peer may be remote).
+        let local = link.peer_pid().is_some();
+        let mut rules = fly_and_judge(self.cfg, link, peer, vehicle_read, self.granted, self.rules);
+        if local {
+            explain_throttling(&mut rules, peer.pid);
+        }
+        rules
+    }
+}
+
+/// The flight over a connected link and every rule judged from it.
 fn fly_and_judge<L: PlantEnd>(
     cfg: &Config,
     mut link: L,

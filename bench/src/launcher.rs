@@ -119,14 +119,17 @@ fn transport_flags(kind: transports::TransportKind, zenoh_config: Option<&Path>)
                 .context("picking a free loopback port for zenoh")?
                 .port();
             let ep = format!("tcp/127.0.0.1:{port}");
-            let z = |flag: &str| {
-                let mut v = vec!["--transport".to_string(), "zenoh".to_string(), flag.to_string(), ep.clone()];
-                if let Some(f) = zenoh_config {
-                    v.extend(["--zenoh-config".to_string(), f.display().to_string()]);
-                }
-                v
+            let z = |listen: bool| {
+                transports::TransportArgs::to_flags(&transports::Transport::Zenoh(
+                    transports::zenoh_link::ZenohOptions {
+                        listen: if listen { vec![ep.clone()] } else { vec![] },
+                        connect: if listen { vec![] } else { vec![ep.clone()] },
+                        scout: false,
+                        config_file: zenoh_config.map(Path::to_path_buf),
+                    },
+                ))
             };
-            Ok((z("--listen"), z("--connect")))
+            Ok((z(true), z(false)))
         }
     }
 }

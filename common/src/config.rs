@@ -1112,6 +1112,31 @@ fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError>
     Ok(())
 }
 
+/// The config flags of every command that loads a config (`quadstep`'s commands, `plant-proc`,
+/// `ctrl-proc`, `quadstep-esc`), declared once and flattened into each CLI.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ConfigArgs {
+    /// TOML config file (every field optional; defaults are the paper's).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+    /// Override one config field, e.g. --set lockstep.pace=realtime (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+impl ConfigArgs {
+    /// Loads the file and applies the overrides ([`Config::load`]).
+    pub fn load(&self) -> Result<Config, ConfigError> {
+        Config::load(self.config.as_deref(), &self.sets)
+    }
+
+    /// Whether `--set` names `key` (a field such as `lockstep.pace`, or its table `lockstep`).
+    pub fn sets_key(&self, key: &str) -> bool {
+        let table = key.split_once('.').map_or(key, |(t, _)| t);
+        self.sets.iter().any(|s| s.split_once('=').is_some_and(|(k, _)| k.trim() == key || k.trim() == table))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

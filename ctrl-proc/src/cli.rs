@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use common::{Config, ConfigError};
+use common::ConfigError;
 use runtime::rt::RealtimeRefused;
 use runtime::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 
@@ -17,12 +17,9 @@ pub struct CtrlArgs {
     /// iceoryx2 instance shared with the plant (services quadstep/<instance>/…).
     #[arg(long)]
     pub instance: String,
-    /// TOML config file.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override one config field, e.g. --set controller.kind=ibc (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    /// `--config FILE`, `--set KEY=VALUE`.
+    #[command(flatten)]
+    pub cfg: common::config::ConfigArgs,
     /// Folder for ctrl.json and config.toml (default: runs/<UTC time>-ctrl-<instance>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -103,7 +100,7 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 /// Loads the config once, sets up real time, runs the loop and writes the results; returns how
 /// the run ended.
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
-    let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let cfg = args.cfg.load()?;
     let transport = args.transport.choice(runtime::link::Role::Ctrl)?;
     let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("ctrl-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.

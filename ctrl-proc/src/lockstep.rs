@@ -6,9 +6,7 @@ use std::time::Duration;
 use common::config::Config;
 use common::ConfigError;
 use runtime::link::TransportError;
-use transports::iox::CtrlLink;
-use transports::zenoh_link::ZenohCtrl;
-use transports::Transport;
+use transports::{Joining, OnCtrlLink, Transport};
 
 pub use runtime::controller_loop::{CtrlRun, Inject};
 
@@ -59,12 +57,6 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::rt::Granted) -> R
     with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted })
 }
 
-/// What runs on a connected controller's link, whichever transport it is (generic, so the loop
-/// is monomorphised per link as before).
-trait OnLink {
-    fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError>;
-}
-
 /// quadstep's own laws, from the config and the plant's vehicle.
 struct Fly<'a> {
     cfg: &'a Config,
@@ -72,11 +64,12 @@ struct Fly<'a> {
     granted: runtime::rt::Granted,
 }
 
-impl OnLink for Fly<'_> {
-    fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
+impl OnCtrlLink for Fly<'_> {
+    type Output = Result<CtrlRun, CtrlError>;
+    fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
         let flown = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
         let ctrl = AnyController::from_config(&flown)?;
-        Ok(runtime::controller_loop::run(link, ctrl, &flown, self.inject, self.granted))
+        Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, self.inject, self.granted))
     }
 }
 
@@ -87,33 +80,29 @@ struct Serve<'a, M> {
     granted: runtime::rt::Granted,
 }
 
-impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnLink for Serve<'_, M> {
-    fn go<L: runtime::link::CtrlEnd>(self, link: &mut L, vehicle: VehicleInfo) -> Result<CtrlRun, CtrlError> {
+impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnCtrlLink for Serve<'_, M> {
+    type Output = Result<CtrlRun, CtrlError>;
+    fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
         let flown = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
         let ctrl = (self.make)(&vehicle, &flown);
-        Ok(runtime::controller_loop::run(link, ctrl, &flown, None, self.granted))
+        Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, None, self.granted))
     }
 }
 
 /// Connects over the chosen transport and hands the link and the plant's vehicle to `f`.
-fn with_link(cfg: &Config, opts: &CtrlOptions, f: impl OnLink) -> Result<CtrlRun, CtrlError> {
+fn with_link(
+    cfg: &Config,
+    opts: &CtrlOptions,
+    f: impl OnCtrlLink<Output = Result<CtrlRun, CtrlError>>,
+) -> Result<CtrlRun, CtrlError> {
     let stop = || runtime::signals::received().is_some();
-    let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    match &opts.transport {
-        Transport::Iceoryx2 => {
-            let mut link = match &opts.node_name {
-                Some(n) => CtrlLink::connect_ctrl_as(&opts.instance, n, opts.version, startup, &stop)?,
-                None => CtrlLink::connect_ctrl(&opts.instance, opts.version, startup, &stop)?,
-            };
-            let v = link.vehicle();
-            f.go(&mut link, v)
-        }
-        Transport::Zenoh(z) => {
-            let mut link = ZenohCtrl::connect_ctrl(&opts.instance, z, opts.version, startup, &stop)?;
-            let v = link.vehicle();
-            f.go(&mut link, v)
-        }
-    }
+    let j = Joining {
+        instance: &opts.instance,
+        version: opts.version,
+        startup: Duration::from_millis(cfg.lockstep.startup_timeout_ms),
+        stop: &stop,
+    };
+    opts.transport.connect_ctrl(&j, opts.node_name.as_deref(), f)?
 }
 
 /// Options of [`serve`]: the instance to join and the controller side's own settings.

@@ -30,7 +30,7 @@ use runtime::record::TickRecord;
 use runtime::rt::{sleep_until, Percentiles};
 use runtime::run::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
 use serde::{Deserialize, Serialize};
-use transports::iox::PlantLink;
+use transports::Joining;
 
 use crate::calibration::Calibration;
 use crate::config::EscConfig;
@@ -783,23 +783,24 @@ pub fn run<S: ByteSink>(
 ) -> Result<BridgeRun, BridgeError> {
     let stop = || runtime::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-    let vehicle = cfg.vehicle_info();
-    match &opts.transport {
-        transports::Transport::Iceoryx2 => {
-            let mut link = PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?;
-            run_on(&mut link, cfg, esc, cal, source, out, granted)
-        }
-        transports::Transport::Zenoh(z) => {
-            let mut link = transports::zenoh_link::ZenohPlant::connect_plant(
-                &opts.instance,
-                z,
-                opts.version,
-                &vehicle,
-                startup,
-                &stop,
-            )?;
-            run_on(&mut link, cfg, esc, cal, source, out, granted)
-        }
+    let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
+    opts.transport.connect_plant(&j, &cfg.vehicle_info(), RunOn { cfg, esc, cal, source, out, granted })?
+}
+
+/// [`run_on`] as the loop of a connected link, whichever transport it is.
+struct RunOn<'a, S: ByteSink> {
+    cfg: &'a Config,
+    esc: &'a EscConfig,
+    cal: &'a Calibration,
+    source: &'a mut dyn SensorSource,
+    out: EscOut<S>,
+    granted: runtime::rt::Granted,
+}
+
+impl<S: ByteSink> transports::OnPlantLink for RunOn<'_, S> {
+    type Output = Result<BridgeRun, BridgeError>;
+    fn go<L: PlantEnd>(self, mut link: L) -> Self::Output {
+        run_on(&mut link, self.cfg, self.esc, self.cal, self.source, self.out, self.granted)
     }
 }
 

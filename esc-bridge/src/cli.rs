@@ -46,12 +46,9 @@ pub struct EscArgs {
     /// Recorded run folder for --source replay (samples.csv, else trace.csv).
     #[arg(long)]
     pub replay: Option<PathBuf>,
-    /// The quadstep TOML config (h, plant limits, failsafe, lockstep, realtime).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override one quadstep config field (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    /// The quadstep config (h, plant limits, failsafe, lockstep, realtime): `--config FILE`, `--set KEY=VALUE`.
+    #[command(flatten)]
+    pub cfg: common::config::ConfigArgs,
     /// Folder for esc.json, esc.csv, esc_ack.hgrm and config.toml (created if missing; default
     /// runs/<UTC time>-esc-<instance>).
     #[arg(long)]
@@ -313,7 +310,7 @@ fn print_summary(r: &BridgeRun, out: &std::path::Path) {
 
 /// The quadstep config, loaded once, at the bridge's pace ([`pace`]).
 fn load_config(args: &EscArgs) -> Result<Config, EscProcError> {
-    let mut cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let mut cfg = args.cfg.load()?;
     // A rotor fault or a gust acts on the simulated vehicle, and scaled noise needs its truth: here
     // they would be silently ignored.
     use common::faults::FaultKind as K;
@@ -428,15 +425,12 @@ fn report_ending(args: &EscArgs, cfg: &Config, r: &BridgeRun) {
 /// `config.toml` from `quadstep fly --pace free` says `pace = "free"`: given as `--config`, it
 /// keeps the real-time pace the bridge always had (with a note on stderr).
 pub fn pace(cfg: &Config, args: &EscArgs) -> Pace {
-    let asked = args
-        .sets
-        .iter()
-        .any(|s| s.split_once('=').is_some_and(|(k, _)| matches!(k.trim(), "lockstep.pace" | "lockstep")));
+    let asked = args.cfg.sets_key("lockstep.pace");
     if cfg.lockstep.pace == Pace::Free && !asked {
         eprintln!(
             "quadstep-esc: lockstep.pace = \"free\" of {} ignored: the bridge runs at real-time pace unless its \
              command line says --set lockstep.pace=free",
-            args.config.as_deref().map_or("the config".into(), |p| p.display().to_string())
+            args.cfg.config.as_deref().map_or("the config".into(), |p| p.display().to_string())
         );
         return Pace::Realtime;
     }
@@ -469,7 +463,7 @@ mod tests {
         let mut argv = vec!["quadstep-esc", "--instance", "i", "--serial", "/dev/null"];
         argv.extend(extra);
         let args = Cli::try_parse_from(argv).unwrap().args;
-        let cfg = Config::load(args.config.as_deref(), &args.sets).unwrap();
+        let cfg = args.cfg.load().unwrap();
         pace(&cfg, &args)
     }
 

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use common::{Config, ConfigError};
+use common::ConfigError;
 use runtime::rt::RealtimeRefused;
 use runtime::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 
@@ -17,12 +17,9 @@ pub struct PlantArgs {
     /// iceoryx2 instance shared with the controller (services quadstep/<instance>/…).
     #[arg(long)]
     pub instance: String,
-    /// TOML config file.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override one config field, e.g. --set lockstep.pace=realtime (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
+    /// `--config FILE`, `--set KEY=VALUE`.
+    #[command(flatten)]
+    pub cfg: common::config::ConfigArgs,
     /// Folder for plant.json, trace.csv and config.toml (default: runs/<UTC time>-plant-<instance>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -124,7 +121,7 @@ pub fn main(args: PlantArgs) -> ExitCode {
 /// Loads the config once, sets up real time, runs the loop and writes the results; returns how
 /// the run ended.
 fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
-    let cfg = Config::load(args.config.as_deref(), &args.sets)?;
+    let cfg = args.cfg.load()?;
     let transport = args.transport.choice(runtime::link::Role::Plant)?;
     transports::check_faults(&cfg, &transport)?;
     let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("plant-{}", args.instance)));

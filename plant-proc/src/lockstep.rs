@@ -16,9 +16,7 @@ use common::{Actuator, State};
 use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, MasterRun, Params, Policy, Vehicle};
 use runtime::link::TransportError;
 use runtime::run::Ending;
-use transports::iox::PlantLink;
-use transports::zenoh_link::ZenohPlant;
-use transports::Transport;
+use transports::{Joining, OnPlantLink, Transport};
 
 use crate::failsafe::Failsafe;
 use crate::Plant;
@@ -242,37 +240,32 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::rt::Granted) -> 
             }
         );
     }
-    let vehicle = cfg.vehicle_info();
-    match &opts.transport {
-        Transport::Iceoryx2 => {
-            fly(cfg, opts, granted, PlantLink::connect_plant(&opts.instance, opts.version, &vehicle, startup, &stop)?)
-        }
-        Transport::Zenoh(z) => fly(
-            cfg,
-            opts,
-            granted,
-            ZenohPlant::connect_plant(&opts.instance, z, opts.version, &vehicle, startup, &stop)?,
-        ),
-    }
+    let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
+    Ok(opts.transport.connect_plant(&j, &cfg.vehicle_info(), Fly { cfg, opts, granted })?)
 }
 
 /// The plant's flight over a connected link.
-fn fly<L: runtime::link::PlantEnd>(
-    cfg: &Config,
-    opts: &PlantOptions,
+struct Fly<'a> {
+    cfg: &'a Config,
+    opts: &'a PlantOptions,
     granted: runtime::rt::Granted,
-    mut link: L,
-) -> Result<PlantRun, PlantError> {
-    let gauges = std::sync::Arc::new(runtime::watch::LoopGauges::default());
-    let _watcher = runtime::watch::Watcher::start_with_progress(
-        "plant-proc",
-        gauges.clone(),
-        cfg.lockstep.peer_timeout_ms,
-        opts.progress.then(|| cfg.sim.ticks()),
-    );
-    let mut vehicle = SimVehicle::new(cfg);
-    let run = clock_master::run(&mut link, &mut vehicle, Params::from_config(cfg), cfg, &gauges, granted);
-    Ok(run.unwrap_or_else(|e| match e {}))
+}
+
+impl OnPlantLink for Fly<'_> {
+    type Output = PlantRun;
+    fn go<L: runtime::link::PlantEnd>(self, mut link: L) -> PlantRun {
+        let Fly { cfg, opts, granted } = self;
+        let gauges = std::sync::Arc::new(runtime::watch::LoopGauges::default());
+        let _watcher = runtime::watch::Watcher::start_with_progress(
+            "plant-proc",
+            gauges.clone(),
+            cfg.lockstep.peer_timeout_ms,
+            opts.progress.then(|| cfg.sim.ticks()),
+        );
+        let mut vehicle = SimVehicle::new(cfg);
+        let run = clock_master::run(&mut link, &mut vehicle, Params::from_config(cfg), cfg, &gauges, granted);
+        run.unwrap_or_else(|e| match e {})
+    }
 }
 
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.

@@ -402,18 +402,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.wake.record(woke_late);
         }
         let faults = !self.faults.is_empty();
-        let faulty = faults && self.faults.begin(k, self.link.peer_pid());
         let t = k as f64 * self.p.h;
         // The reference the harness flies travels in the sample (PROTOCOL.md §3): no controller
         // re-implements the pre-filter; the metrics use the very same numbers.
         let r = traj.at(t);
         let xz_d = (r.x.p, r.z.p);
-        let mut y = self.v.sample(k, t);
-        if faults {
-            // Sensor faults act on the reading; a delay keeps feeding its ring outside its window.
-            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
-            self.faults.measure(k, t, truth.as_ref(), &mut y);
-        }
+        let (y, faulty) = self.read(k, t);
         let sent = stamp::<L>();
         let sample = Sample::new(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y, &r);
         self.gauges.tick.store(k, std::sync::atomic::Ordering::Relaxed);
@@ -450,25 +444,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 self.missed(k)
             }
         };
-        if self.in_failsafe {
-            self.c.fs_ticks += 1;
-            flags |= FLAG_FAILSAFE;
-        }
         // The vehicle's own failsafe flies on the reading too: a dropped-out component (NaN) is
         // its last reading, as for the controller.
         let y = if faults { y.or_last(&mut self.last_reading) } else { y };
-        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(k) };
-        let applied = match self.v.actuate(k, t, self.p.h, &a) {
-            Ok(x) => x,
-            Err(e) => {
-                self.vehicle_error = Some(crate::run::error_chain(&e));
-                return Err((Ending::VehicleFailed, false));
-            }
-        };
-        let [w1, w2] = applied.omega;
-        if self.act.at_limit(w1) || self.act.at_limit(w2) {
-            flags |= FLAG_SATURATED;
-        }
+        let applied = self.apply(k, t, &y, &mut flags).map_err(|e| (e, false))?;
         let cmd = got.map(|(c, _)| c);
         let rtt = got.map_or(0, |(_, at)| at - sent);
         let diverged = self.publish(k, flags, sample, cmd, rtt, woke_late, xz_d, &applied);
@@ -599,14 +578,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// skipped, counted as a miss that is the plant's (an overrun).
     fn skip(&mut self, j: u64, traj: &Trajectory) -> Result<(), Ending> {
         let t = j as f64 * self.p.h;
-        let faults = !self.faults.is_empty();
-        let faulty = faults && self.faults.begin(j, self.link.peer_pid());
-        let mut y = self.v.sample(j, t);
-        if faults {
-            // No sample goes out, but the faults' clocks go on: the delay ring is fed, a command
-            // due now arrives, and the failsafe flies on the faulty reading as it would have.
-            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
-            self.faults.measure(j, t, truth.as_ref(), &mut y);
+        // No sample goes out, but the faults' clocks go on: the delay ring is fed, a command
+        // due now arrives, and the failsafe flies on the faulty reading as it would have.
+        let (y, faulty) = self.read(j, t);
+        if !self.faults.is_empty() {
             self.link_faults(j, None);
         }
         let y = y.or_last(&mut self.last_reading);
@@ -620,24 +595,48 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.enter_failsafe(j, Cause::Misses);
         }
         let mut flags = FLAG_HELD | FLAG_SKIPPED | if faulty { FLAG_FAULT } else { 0 };
-        if self.in_failsafe {
-            self.c.fs_ticks += 1;
-            flags |= FLAG_FAILSAFE;
-        }
-        let a = Actuation { y: &y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(j) };
-        let applied = self.v.actuate(j, t, self.p.h, &a).map_err(|e| {
-            self.vehicle_error = Some(crate::run::error_chain(&e));
-            Ending::VehicleFailed
-        })?;
-        if self.act.at_limit(applied.omega[0]) || self.act.at_limit(applied.omega[1]) {
-            flags |= FLAG_SATURATED;
-        }
+        let applied = self.apply(j, t, &y, &mut flags)?;
         let r = traj.at(t);
         let sample = Sample::new(Header::new(j, flags, 0), &y, &r);
         if self.publish(j, flags, sample, None, 0, 0, (r.x.p, r.z.p), &applied) {
             return Err(Ending::Diverged);
         }
         Ok(())
+    }
+
+    /// Tick k's reading at time t with its sensor faults (a delay keeps feeding its ring outside
+    /// its window), and whether a fault is active at k. The one reading of [`Self::tick`] and
+    /// [`Self::skip`].
+    #[inline]
+    fn read(&mut self, k: u64, t: f64) -> (State, bool) {
+        let faults = !self.faults.is_empty();
+        let faulty = faults && self.faults.begin(k, self.link.peer_pid());
+        let mut y = self.v.sample(k, t);
+        if faults {
+            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
+            self.faults.measure(k, t, truth.as_ref(), &mut y);
+        }
+        (y, faulty)
+    }
+
+    /// Tick k's actuation over [t, t+h) on reading `y`: the held command or the failsafe, with the
+    /// tick's effects; adds `FLAG_FAILSAFE` (counting the tick) and `FLAG_SATURATED` to `flags`.
+    /// The one actuation of [`Self::tick`] and [`Self::skip`].
+    #[inline]
+    fn apply(&mut self, k: u64, t: f64, y: &State, flags: &mut u32) -> Result<Applied<V::Frame>, Ending> {
+        if self.in_failsafe {
+            self.c.fs_ticks += 1;
+            *flags |= FLAG_FAILSAFE;
+        }
+        let a = Actuation { y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(k) };
+        let applied = self.v.actuate(k, t, self.p.h, &a).map_err(|e| {
+            self.vehicle_error = Some(crate::run::error_chain(&e));
+            Ending::VehicleFailed
+        })?;
+        if self.act.at_limit(applied.omega[0]) || self.act.at_limit(applied.omega[1]) {
+            *flags |= FLAG_SATURATED;
+        }
+        Ok(applied)
     }
 
     /// The link faults of tick k on the accepted command `got`; a command a `delay_commands`

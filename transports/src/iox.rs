@@ -616,6 +616,11 @@ where
         self.vehicle
     }
 
+    /// The instance.
+    pub fn instance(&self) -> &str {
+        &self.instance
+    }
+
     /// This process's iceoryx2 node.
     pub fn node(&self) -> &Node<Ipc> {
         &self.node
