@@ -27,6 +27,17 @@ fn closure(krate: &str) -> BTreeSet<String> {
         .collect()
 }
 
+/// The workspace's crates of ours (not this test crate), each in the folder of its name: the
+/// `members` of the root Cargo.toml, so a crate added there is checked here without an edit.
+fn ours() -> Vec<String> {
+    let toml = std::fs::read_to_string(root().join("Cargo.toml")).expect("Cargo.toml");
+    let line = toml.lines().find(|l| l.trim_start().starts_with("members")).expect("Cargo.toml lists members");
+    let members: Vec<String> =
+        line.split('"').skip(1).step_by(2).filter(|m| *m != "tests").map(str::to_string).collect();
+    assert!(members.len() >= 9, "members parsed from {line:?}: {members:?}");
+    members
+}
+
 /// The code map's rows: crate → the crates it knows nothing about.
 fn code_map() -> Vec<(String, Vec<String>)> {
     let text = std::fs::read_to_string(root().join("ARCHITECTURE.md")).expect("ARCHITECTURE.md");
@@ -48,8 +59,8 @@ fn code_map() -> Vec<(String, Vec<String>)> {
 fn no_crate_depends_on_what_architecture_md_says_it_knows_nothing_about() {
     let rows = code_map();
     let names: Vec<&str> = rows.iter().map(|(n, _)| n.as_str()).collect();
-    for c in ["wire", "common", "runtime", "transports", "plant-proc", "ctrl-proc", "esc-bridge", "live", "bench"] {
-        assert!(names.contains(&c), "ARCHITECTURE.md's code map has no row for `{c}`: {names:?}");
+    for c in &ours() {
+        assert!(names.contains(&c.as_str()), "ARCHITECTURE.md's code map has no row for `{c}`: {names:?}");
     }
     let mut wrong = Vec::new();
     for (name, unknown) in &rows {
@@ -71,9 +82,8 @@ fn no_crate_depends_on_what_architecture_md_says_it_knows_nothing_about() {
 
 #[test]
 fn the_wire_uses_nothing_of_ours() {
-    let ours = ["wire", "common", "runtime", "transports", "plant-proc", "ctrl-proc", "esc-bridge", "live", "bench"];
     let wire = closure("wire");
-    let of_ours: Vec<&&str> = ours.iter().filter(|c| wire.contains(**c)).collect();
+    let of_ours: Vec<String> = ours().into_iter().filter(|c| wire.contains(c)).collect();
     assert!(of_ours.is_empty(), "the wire depends on {of_ours:?}");
     // Inside the wire crate, no module of another crate is named either.
     let src = std::fs::read_to_string(root().join("wire/src/lib.rs")).expect("wire/src/lib.rs");
@@ -164,7 +174,8 @@ fn module_graph(krate: &str) -> BTreeMap<String, BTreeSet<String>> {
 #[test]
 fn no_module_of_ours_imports_a_circle() {
     let mut circles = Vec::new();
-    for krate in ["wire", "common", "runtime", "transports", "plant-proc", "ctrl-proc", "esc-bridge", "live", "bench"] {
+    for krate in &ours() {
+        let krate = krate.as_str();
         let g = module_graph(krate);
         assert!(!g.is_empty() || krate == "wire", "{krate}: no modules found");
         // A circle: a module that reaches itself.

@@ -1,6 +1,6 @@
 //! Where the samples the controller sees come from, behind one trait.
 //!
-//! - [`PlantSource`]: the simulated plant (`plant_proc::Plant`) flies on the rotor
+//! - [`PlantSource`]: the simulated plant (`vehicles::planar::Plant`) flies on the rotor
 //!   speeds the ESC frames stand for (the inverse calibration of the throttle
 //!   sent, 0 for a stopped motor): a bench test with the props off.
 //! - [`ReplaySource`]: the samples of a recorded run folder, one row per tick.
@@ -30,13 +30,13 @@ pub trait SensorSource {
 
 /// The simulated plant as the sensor: samples are its noisy measurements.
 pub struct PlantSource {
-    plant: plant_proc::Plant,
+    plant: vehicles::planar::Plant,
 }
 
 impl PlantSource {
     /// A plant at rest at the origin with the config's parameters, noise and disturbances.
     pub fn new(cfg: &Config) -> Self {
-        Self { plant: plant_proc::Plant::new(cfg) }
+        Self { plant: vehicles::planar::Plant::new(cfg) }
     }
 
     /// The true state.

@@ -1,0 +1,6 @@
+//! `vehicles` holds the simulated vehicles, the physics alone: no loop, no transport, no process.
+//! The clock master flies them through `plant-proc`'s `SimVehicle`; the ESC bridge uses one as its
+//! simulated sensor source.
+//! - [`planar`]: the paper's planar quadrotor, (8)–(11).
+
+pub mod planar;
