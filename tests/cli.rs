@@ -293,7 +293,7 @@ fn plant_proc_by_hand_waits_until_interrupted() {
     assert!(e.contains(&format!("waiting for a controller on instance `{inst}`")), "{e}");
     assert!(e.contains("until interrupted (Ctrl-C)"), "{e}");
     assert!(!e.contains("gives up"), "{e}");
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "{e}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_SIGNAL as i32), "{e}");
     assert!(out.join("config.toml").is_file(), "the folder holds its config");
 }
 
@@ -379,7 +379,7 @@ fn a_plant_by_hand_waits_as_told_and_says_what_for() {
         .args(integration::gentle());
     let o = run(c, LIMIT);
     let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains(&format!("still waiting for a controller on instance `{inst}`")), "{e}");
     assert!(e.contains("gives up after 6 s"), "{e}");
     let mut c = quadstep!();

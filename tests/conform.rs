@@ -95,7 +95,7 @@ fn a_controller_answering_tick_k_plus_1_fails_r4_and_conform_exits_non_zero() {
     let o = wait_with_watchdog(c, LIMIT);
     let _ = wait_with_watchdog(k, LIMIT);
     let (so, se) = text(&o);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_OTHER as i32), "{so}\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_OTHER as i32), "{so}\n{se}");
     assert_eq!(verdict(&so, "R4"), "FAIL", "{so}");
     let r4 = so.lines().find(|l| l.starts_with("R4")).unwrap();
     let n: u64 = r4.split_whitespace().rev().nth(1).unwrap().parse().unwrap();
@@ -116,11 +116,11 @@ fn a_controller_of_protocol_v1_fails_r1_with_both_versions_named() {
     let o = wait_with_watchdog(c, LIMIT);
     let ko = wait_with_watchdog(k, LIMIT);
     let (so, se) = text(&o);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_OTHER as i32), "{so}\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_OTHER as i32), "{so}\n{se}");
     assert_eq!(verdict(&so, "R1"), "FAIL", "{so}");
     let r1 = so.lines().find(|l| l.starts_with("R1")).unwrap();
     assert!(r1.contains("v2") && r1.contains("v1"), "{r1}");
-    assert_eq!(ko.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{}", text(&ko).1);
+    assert_eq!(ko.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{}", text(&ko).1);
 }
 
 /// Builds the SDK example the way its user would (`cargo build --example`).
@@ -220,7 +220,7 @@ fn fly_stops_when_your_controller_ends_before_joining() {
     c.args(["--controller-cmd", "echo my controller failed to build >&2; exit 3"]);
     let o = integration::run(c, LIMIT);
     let (_, se) = text(&o);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{se}");
     assert!(se.contains("my controller failed to build"), "its stderr is forwarded: {se}");
     assert!(se.contains("your controller ended (exit 3) before it joined instance"), "{se}");
     assert!(!se.contains("DIED"), "the plant was stopped, not dead: {se}");

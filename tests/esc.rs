@@ -400,7 +400,7 @@ fn sigterm_ends_with_motor_stop_frames_and_steps_respect_the_rate_limit() {
     signal(flight.bridge(), libc::SIGTERM);
     let (bo, co) = flight.finish();
     let bytes = pty.bytes();
-    assert_eq!(bo.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "{}", stderr(&bo));
+    assert_eq!(bo.status.code(), Some(runtime::outcome::EXIT_SIGNAL as i32), "{}", stderr(&bo));
     assert!(co.status.success(), "the controller ends cleanly: {}", stderr(&co));
     let c = json(&out.join("ctrl.json"));
     assert_eq!(c["ending"], "plant_stopped", "{c}");
@@ -451,7 +451,7 @@ fn a_killed_controller_leads_to_motor_stop_at_the_tick_it_was_waiting_for() {
     let bo = flight.finish_bridge();
     let bytes = pty.bytes();
     let e = stderr(&bo);
-    assert_eq!(bo.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "{e}");
+    assert_eq!(bo.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
     assert!(e.contains("controller") && e.contains("died"), "{e}");
     let r = json(&out.join("esc.json"));
     assert_eq!(r["ending"], "peer_dead");
@@ -500,7 +500,7 @@ fn a_stopped_controller_holds_a_free_pace_bridge_without_a_miss() {
     signal(flight.bridge(), libc::SIGTERM);
     let (bo, co) = flight.finish();
     let bytes = pty.bytes();
-    assert_eq!(bo.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "bridge: {}", stderr(&bo));
+    assert_eq!(bo.status.code(), Some(runtime::outcome::EXIT_SIGNAL as i32), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
     assert_eq!(r["ending"], "signal", "{r}");
@@ -523,7 +523,7 @@ fn a_controller_whose_every_answer_is_refused_ends_a_free_pace_run_with_motor_st
     let (bo, co) = Flight::start(b, ctrl(&inst, &out, &["--inject", "rpm"])).finish();
     let bytes = pty.bytes();
     let e = stderr(&bo);
-    assert_eq!(bo.status.code(), Some(runtime::run::EXIT_OTHER as i32), "{e}");
+    assert_eq!(bo.status.code(), Some(runtime::outcome::EXIT_OTHER as i32), "{e}");
     assert!(e.contains("no valid command") && e.contains("out_of_range"), "{e}");
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
@@ -561,7 +561,7 @@ fn consecutive_misses_disarm_for_good_even_when_the_controller_comes_back() {
     signal(flight.bridge(), libc::SIGTERM);
     let (bo, co) = flight.finish();
     let bytes = pty.bytes();
-    assert_eq!(bo.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "bridge: {}", stderr(&bo));
+    assert_eq!(bo.status.code(), Some(runtime::outcome::EXIT_SIGNAL as i32), "bridge: {}", stderr(&bo));
     assert!(co.status.success(), "controller: {}", stderr(&co));
     let r = json(&out.join("esc.json"));
     let n = |k: &str| r[k].as_u64().unwrap();
@@ -688,7 +688,7 @@ fn bad_esc_config_serial_and_baud_are_refused_by_name() {
     c.args(["--instance", &inst, "--serial", "/dev/null", "--esc-config"]).arg(&toml).args(gentle());
     let o = run(c, LIMIT);
     let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains("/dev/null") && e.contains("not a serial device"), "{e}");
     assert!(pty.bytes().is_empty(), "nothing reaches the line when the start-up is refused");
 }

@@ -89,7 +89,7 @@ fn killed_controller_without_a_successor_failsafe_to_the_end_allocates_nothing_o
     let _ = ctrl.wait();
     let p = wait_with_watchdog(plant, LIMIT);
     let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "{e}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
     assert!(e.contains("controller") && e.contains("died"), "{e}");
     let r = json(&out.join("plant.json"));
     let n = |k: &str| r[k].as_u64().unwrap();
@@ -146,7 +146,7 @@ fn killed_plant_makes_the_controller_exit_non_zero_with_its_outputs() {
     let _ = plant.wait();
     let c = wait_with_watchdog(ctrl, LIMIT);
     let e = String::from_utf8_lossy(&c.stderr);
-    assert_eq!(c.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "{e}");
+    assert_eq!(c.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
     assert!(e.contains("plant") && e.contains("died"), "{e}");
     let r = json(&out.join("ctrl.json"));
     assert_eq!(r["ending"], "peer_dead");
@@ -183,7 +183,7 @@ fn a_second_plant_on_a_live_instance_is_refused() {
     let second = spawn_role("plant", &inst, &scratch("two-plants-2"), &[]);
     let s = wait_with_watchdog(second, LIMIT);
     let e = String::from_utf8_lossy(&s.stderr);
-    assert_eq!(s.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(s.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains("another plant is already running"), "{e}");
     let _ = wait_with_watchdog(first, LIMIT);
 }
@@ -197,7 +197,7 @@ fn a_second_controller_on_a_live_instance_is_refused() {
     let second = spawn_role("ctrl", &inst, &scratch("two-ctrls-2"), &[]);
     let s = wait_with_watchdog(second, LIMIT);
     let e = String::from_utf8_lossy(&s.stderr);
-    assert_eq!(s.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(s.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains("another ctrl is already running"), "{e}");
     let _ = wait_with_watchdog(first, LIMIT);
 }
@@ -212,8 +212,13 @@ fn sigterm_to_the_controller_stops_both_with_their_outputs() {
     signal(&ctrl, libc::SIGTERM);
     let c = wait_with_watchdog(ctrl, LIMIT);
     let p = wait_with_watchdog(plant, LIMIT);
-    assert_eq!(c.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&c.stderr));
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_PEER_STOPPED as i32), "{}", String::from_utf8_lossy(&p.stderr));
+    assert_eq!(c.status.code(), Some(runtime::outcome::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&c.stderr));
+    assert_eq!(
+        p.status.code(),
+        Some(runtime::outcome::EXIT_PEER_STOPPED as i32),
+        "{}",
+        String::from_utf8_lossy(&p.stderr)
+    );
     let r = json(&out.join("plant.json"));
     assert_eq!(r["ending"], "peer_stopped");
     let ticks = r["ticks"].as_u64().unwrap();
@@ -276,7 +281,7 @@ fn sigint_to_the_launcher_stops_cleanly_with_complete_outputs() {
     wait_for_tick(&inst, 2000, LIMIT);
     signal(&child, libc::SIGINT);
     let o = wait_with_watchdog(child, LIMIT);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&o.stderr));
     let r = json(&out.join("report.json"));
     let ticks = r["ticks"].as_u64().unwrap();
     assert!(ticks > 0 && ticks < 8000, "stopped mid-run: {ticks}");
@@ -375,7 +380,7 @@ fn a_free_pace_plant_whose_every_command_is_rejected_says_so_and_ends_with_its_r
     let ctrl = spawn_role("ctrl", &inst, &out, &args);
     let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
     let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_OTHER as i32), "plant: {e}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_OTHER as i32), "plant: {e}");
     // Said on stderr while it happened (the watcher), naming the reason, and at the end.
     assert!(e.contains("no valid command") && e.contains("out_of_range"), "{e}");
     let r = json(&out.join("plant.json"));
@@ -525,7 +530,7 @@ fn a_command_of_another_size_is_refused_by_the_greeting_naming_both_layouts() {
         std::thread::sleep(Duration::from_millis(2));
     };
     let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains("protocol mismatch") && e.contains(&format!("{wide}")) && e.contains("112"), "{e}");
     assert!(!e.contains("IncompatibleTypes"), "the greeting decides, not an opaque type error: {e}");
 }
@@ -546,7 +551,7 @@ fn services_created_by_a_foreign_program_with_other_settings_are_named_with_the_
     let plant = spawn_role("plant", &inst, &out, &["--set", "lockstep.startup_timeout_ms=20000"]);
     let p = wait_with_watchdog(plant, LIMIT);
     let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{e}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
     assert!(e.contains(&n.hello_ctrl), "names the service: {e}");
     assert!(e.contains("history") && e.contains("we need"), "names the setting in words: {e}");
 }

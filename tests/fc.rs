@@ -234,7 +234,7 @@ impl Sitl {
             "quadstep-sitl-{}-{}-{:x}",
             std::process::id(),
             COUNTER.fetch_add(1, Ordering::Relaxed),
-            runtime::rt::now_ns() & 0xff_ffff
+            runtime::realtime::now_ns() & 0xff_ffff
         ));
         let log = dir.join("sitl.log");
         let stop = Arc::new(AtomicBool::new(false));

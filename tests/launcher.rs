@@ -147,7 +147,7 @@ fn fly_with_its_controller_killed_writes_the_report_the_trace_and_the_plants_out
     signal(ctrl, libc::SIGKILL);
     let o = wait_with_watchdog(fly.take(), LIMIT);
     let (so, se) = (text(&o.stdout), text(&o.stderr));
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
     assert_dead_controller_report(&out, 4001);
     assert!(so.contains("ctrl: DIED (SIGKILL), no results"), "{so}");
     // Said as it happened: the controller's greeting, then its loss (by its pid).
@@ -196,7 +196,7 @@ fn fly_with_its_plant_killed_writes_the_report_and_the_controllers_outputs_and_e
     signal(plant, libc::SIGKILL);
     let o = wait_with_watchdog(fly.take(), LIMIT);
     let (so, se) = (text(&o.stdout), text(&o.stderr));
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
     assert!(so.contains("plant: DIED (SIGKILL), no results"), "{so}");
     let r = json(&out.join("report.json"));
     let p = &r["processes"]["plant"];
@@ -250,7 +250,7 @@ fn fly_against_a_running_plant_exits_4_with_the_plants_reason() {
     let mut fly = spawn(&["fly", "--pace", "realtime", "--duration", "4", "--instance", &inst], &out, &[]);
     let o = wait_with_watchdog(fly.take(), LIMIT);
     let (so, se) = (text(&o.stdout), text(&o.stderr));
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "stdout:\n{so}\nstderr:\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "stdout:\n{so}\nstderr:\n{se}");
     // The launcher's own message carries the refusing plant's reason (not only its forwarded stderr).
     let own = se.lines().find(|l| l.starts_with("quadstep:")).unwrap_or_else(|| panic!("no launcher message: {se}"));
     assert!(own.contains("another plant is already running"), "{own}");
@@ -274,7 +274,7 @@ fn soak_with_its_controller_killed_writes_the_report_and_exits_3() {
     signal(ctrl, libc::SIGKILL);
     let o = wait_with_watchdog(soak.take(), LIMIT);
     let (so, se) = (text(&o.stdout), text(&o.stderr));
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
     let r = assert_dead_controller_report(&out, 4001);
     assert!(!r["status"].as_array().unwrap().is_empty(), "the soak's status lines are kept: {r:#}");
     assert!(so.contains("ctrl: DIED (SIGKILL), no results"), "{so}");
@@ -292,7 +292,7 @@ fn compare_with_a_controller_killed_stops_with_exit_3_naming_the_dead_side() {
     signal(ctrl, libc::SIGKILL);
     let o = wait_with_watchdog(cmp.take(), LIMIT);
     let (so, se) = (text(&o.stdout), text(&o.stderr));
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "stdout:\n{so}\nstderr:\n{se}");
     let own = se.lines().find(|l| l.starts_with("quadstep:")).unwrap_or_else(|| panic!("no launcher message: {se}"));
     assert!(own.contains("the controller DIED (SIGKILL)"), "{own}");
     // The flight that lost its controller left its report, with the dead side marked.

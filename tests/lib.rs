@@ -147,7 +147,7 @@ pub fn wait_for_truth(
 
 /// A unique iceoryx2 instance for one test.
 pub fn instance(test: &str) -> String {
-    format!("t-{test}-{}-{:x}", std::process::id(), runtime::rt::now_ns() & 0xffffff)
+    format!("t-{test}-{}-{:x}", std::process::id(), runtime::realtime::now_ns() & 0xffffff)
 }
 
 /// A fresh scratch folder.

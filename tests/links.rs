@@ -14,7 +14,7 @@ use runtime::clock_master::{self, Params};
 use runtime::link::dgram::{Dgram, DgramLink};
 use runtime::link::{InProcess, Link, PlantEnd};
 use runtime::link::{PeerLiveness, TransportError};
-use runtime::run::Ending;
+use runtime::outcome::Ending;
 use runtime::watch::LoopGauges;
 
 /// Counts (into `runtime::alloc_count`, which the loop reads) only the allocations of a thread

@@ -157,8 +157,8 @@ fn a_peer_of_another_protocol_version_is_refused_at_start_up_naming_both_version
     let ctrl = spawn("ctrl", "2");
     let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
     let (pe, ce) = (String::from_utf8_lossy(&p.stderr), String::from_utf8_lossy(&c.stderr));
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "plant: {pe}");
-    assert_eq!(c.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "ctrl: {ce}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "plant: {pe}");
+    assert_eq!(c.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "ctrl: {ce}");
     assert!(pe.contains("v1") && pe.contains("v2") && pe.contains("protocol"), "plant said: {pe}");
     assert!(ce.contains("v2") && ce.contains("v1"), "ctrl said: {ce}");
     assert!(!out.join("trace.csv").exists(), "no tick may run");

@@ -178,6 +178,6 @@ fn a_controller_dying_in_the_handshake_ends_the_plants_wait_with_exit_3() {
     // Exit 3 and the death named, not exit 4 at its 60 s start-up deadline ("no ctrl appeared").
     let p = wait_with_watchdog(p.take(), LIMIT);
     let pe = text(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "{pe}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{pe}");
     assert!(pe.contains("exited during the handshake"), "{pe}");
 }

@@ -11,8 +11,8 @@ use common::config::Config;
 use common::faults::{FaultConfig, FaultKind, StateField};
 use common::wire::{FLAG_FAULT, FLAG_HELD};
 use integration::{gentle, instance, json, quadstep, run, scratch, serial};
+use runtime::outcome::PlantResult;
 use runtime::record::PlantRecord;
-use runtime::run::PlantResult;
 
 const LIMIT: Duration = Duration::from_secs(240);
 

@@ -38,7 +38,12 @@ impl Flight {
         // SAFETY: signalling our own child.
         unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
         let o = wait_with_watchdog(c, LIMIT);
-        assert_eq!(o.status.code(), Some(runtime::run::EXIT_SIGNAL as i32), "{}", String::from_utf8_lossy(&o.stderr));
+        assert_eq!(
+            o.status.code(),
+            Some(runtime::outcome::EXIT_SIGNAL as i32),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         json(&out.join("report.json"))
     }
 }
@@ -233,7 +238,7 @@ fn a_throwaway_user_can_neither_enter_an_instance_nor_stop_a_new_run() {
     c.args(["ctrl", "--instance", &inst, "--out", "/tmp"]);
     let o = run(c, LIMIT);
     let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_STARTUP as i32), "{err}");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{err}");
     assert!(err.contains(&base) && err.contains("belongs to uid 0"), "{err}");
 
     // The flight went on through all of it, and ends with every tick accounted for.

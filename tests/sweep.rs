@@ -41,7 +41,7 @@ fn merged_shards_and_parallel_jobs_equal_the_single_run_exactly() {
     let mut c = quadstep!();
     c.args(["merge", &dirs[0], &dirs[2]]);
     let o = run(c, LIMIT);
-    assert_eq!(o.status.code(), Some(runtime::run::EXIT_CONFIG as i32), "a bad argument of merge");
+    assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_CONFIG as i32), "a bad argument of merge");
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("missing 1/3"), "{e}");
 }
@@ -56,7 +56,7 @@ fn bad_sweep_arguments_name_the_flag_and_the_range() {
         let mut c = quadstep!();
         c.args(args);
         let o = run(c, LIMIT);
-        assert_eq!(o.status.code(), Some(runtime::run::EXIT_CONFIG as i32), "{args:?}");
+        assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_CONFIG as i32), "{args:?}");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains(flag), "{args:?}: {e}");
     }

@@ -191,7 +191,7 @@ fn over_zenoh_a_killed_controller_without_a_successor_ends_the_plant_as_peer_dea
     let KilledController { out, mut plant, .. } = KilledController::fly("zalone");
     let p = wait_with_watchdog(plant.take(), LIMIT);
     let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::run::EXIT_PEER_DEAD as i32), "{e}");
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
     let r = json(&out.join("plant.json"));
     let n = |k: &str| r[k].as_u64().unwrap();
     assert_eq!(r["ending"], "peer_dead", "{r}");
@@ -244,7 +244,7 @@ impl Drop for Netns {
 #[test]
 fn a_flight_across_two_network_namespaces_over_a_veth_pair() {
     let _g = serial();
-    let tag = format!("{:x}", runtime::rt::now_ns() & 0xffffff);
+    let tag = format!("{:x}", runtime::realtime::now_ns() & 0xffffff);
     let ns = match Netns::create(&tag) {
         Ok(ns) => ns,
         Err(why) => {
@@ -301,7 +301,7 @@ fn bad_transport_flags_name_the_flag_and_the_allowed_values() {
         c.args(args);
         let o = run(c, LIMIT);
         let e = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(runtime::run::EXIT_CONFIG as i32), "{args:?}: {e}");
+        assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_CONFIG as i32), "{args:?}: {e}");
         assert!(says.iter().all(|s| e.contains(s)), "{args:?}: {e}");
     }
 }

@@ -9,7 +9,7 @@ use common::config::{Config, ControllerKind};
 use common::Trajectory;
 use ctrl_proc::{AnyController, Controller};
 use plant_proc::Plant;
-use runtime::rt::now_ns;
+use runtime::realtime::now_ns;
 
 const BATCH: usize = 64;
 const BATCHES: usize = 20_000;

@@ -17,7 +17,7 @@ use anyhow::{Context, Result};
 use clap::builder::PossibleValue;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use common::config::{Config, ConfigArgs, ControllerKind, Pace, WaitStrategy};
-use runtime::run::{EXIT_CONFIG, EXIT_OTHER};
+use runtime::outcome::{EXIT_CONFIG, EXIT_OTHER};
 
 #[derive(Parser)]
 #[command(name = "quadstep", version, about = "Planar quadrotor plant and AIBC controller in lockstep")]
@@ -204,7 +204,7 @@ fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
     } else {
         print!("{}", r.table());
     }
-    Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(runtime::run::EXIT_OTHER) })
+    Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(runtime::outcome::EXIT_OTHER) })
 }
 
 #[derive(Args)]
@@ -248,8 +248,8 @@ struct FlyArgs {
     live: live::LiveArgs,
     /// Transport of the two processes: iceoryx2 (shared memory) or zenoh (TCP over loopback,
     /// on a free port: the plant listens, the controller connects).
-    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_transport)]
-    transport: transports::TransportKind,
+    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = transports::parse_transport)]
+    transport: transports::Transport,
     /// Zenoh: a Zenoh config file (JSON5) both processes start from, e.g. for transport.unicast.lowlatency.
     #[arg(long, value_name = "FILE")]
     zenoh_config: Option<PathBuf>,
@@ -259,14 +259,24 @@ struct FlyArgs {
     controller_cmd: Option<String>,
 }
 
-fn parse_transport(s: &str) -> Result<transports::TransportKind, String> {
-    transports::parse_kind(s)
-}
-
 impl FlyArgs {
-    /// The typed options of the launcher, which resolves the config from them once.
-    fn options(self) -> FlyOptions {
-        FlyOptions {
+    /// The typed options of the launcher, which resolves the config from them once; refuses
+    /// `--zenoh-config` without `--transport zenoh`.
+    fn options(self) -> Result<FlyOptions> {
+        let transport = match (self.transport, self.zenoh_config) {
+            (transports::Transport::Zenoh(o), config_file) => {
+                transports::Transport::Zenoh(transports::zenoh_link::ZenohOptions { config_file, ..o })
+            }
+            (transports::Transport::Iceoryx2, Some(_)) => {
+                return Err(ExitError {
+                    code: runtime::outcome::EXIT_CONFIG,
+                    message: "--zenoh-config needs --transport zenoh".into(),
+                }
+                .into())
+            }
+            (t, None) => t,
+        };
+        Ok(FlyOptions {
             config: self.cfg.config,
             sets: self.cfg.sets,
             controller: self.controller,
@@ -280,11 +290,10 @@ impl FlyArgs {
             progress: !self.json && !self.quiet,
             report_every: None,
             live: self.live,
-            transport: self.transport,
-            zenoh_config: self.zenoh_config,
+            transport,
             controller_cmd: self.controller_cmd,
             events: !self.json,
-        }
+        })
     }
 }
 
@@ -573,7 +582,7 @@ fn print_run(r: &RunReport, json: bool) -> Result<()> {
 fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
     let json = a.json;
     // Whatever died, the report is written and printed; the exit code says what happened.
-    let r = launch(&a.options())?;
+    let r = launch(&a.options()?)?;
     print_run(&r, json)?;
     Ok(ExitCode::from(r.exit_code()))
 }
@@ -795,15 +804,31 @@ mod tests {
         else {
             panic!("not a fly");
         };
-        let o = a.options();
+        let o = a.options().unwrap();
         assert_eq!(
             (o.controller, o.pace, o.wait),
             (Some(ControllerKind::Ibc), Some(Pace::Free), Some(WaitStrategy::Block))
         );
         assert_eq!((o.ticks, o.progress), (Some(9), true));
         let Ok(Cmd::Fly(a)) = parse(&["fly", "--json"]) else { panic!("not a fly") };
-        let o = a.options();
+        let o = a.options().unwrap();
         assert_eq!((o.controller, o.pace, o.wait, o.progress), (None, None, None, false));
+    }
+
+    #[test]
+    fn fly_takes_one_transport_with_its_zenoh_config_file() {
+        let Ok(Cmd::Fly(a)) = parse(&["fly", "--transport", "zenoh", "--zenoh-config", "z.json5"]) else {
+            panic!("not a fly");
+        };
+        match a.options().unwrap().transport {
+            transports::Transport::Zenoh(o) => assert_eq!(o.config_file, Some(PathBuf::from("z.json5"))),
+            t => panic!("expected zenoh, got {}", t.name()),
+        }
+        let Ok(Cmd::Fly(a)) = parse(&["fly", "--zenoh-config", "z.json5"]) else { panic!("not a fly") };
+        let e = a.options().expect_err("refused over iceoryx2");
+        assert_eq!(format!("{e}"), "--zenoh-config needs --transport zenoh");
+        let Ok(Cmd::Fly(a)) = parse(&["fly"]) else { panic!("not a fly") };
+        assert_eq!(a.options().unwrap().transport, transports::Transport::Iceoryx2);
     }
 
     #[test]
@@ -868,8 +893,8 @@ mod tests {
         let cfg = anyhow::Error::from(Config::from_toml_str("[plant]\nm = -1\n").unwrap_err());
         assert_eq!(exit_code_of(&cfg), EXIT_CONFIG);
         assert_eq!(exit_code_of(&cfg.context("loading")), EXIT_CONFIG);
-        let refused = anyhow::Error::from(ExitError { code: runtime::run::EXIT_STARTUP, message: "no".into() });
-        assert_eq!(exit_code_of(&refused), runtime::run::EXIT_STARTUP);
+        let refused = anyhow::Error::from(ExitError { code: runtime::outcome::EXIT_STARTUP, message: "no".into() });
+        assert_eq!(exit_code_of(&refused), runtime::outcome::EXIT_STARTUP);
         assert_eq!(exit_code_of(&ArgError::Seeds { seeds: 0, max: 100 }.into()), EXIT_CONFIG);
         assert_eq!(exit_code_of(&crate::launcher::LaunchError::Ticks(0).into()), EXIT_CONFIG);
         let dog = crate::launcher::LaunchError::Watchdog { timeout_s: 1.0, killed: vec!["ctrl".into()] };

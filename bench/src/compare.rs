@@ -39,9 +39,9 @@ pub struct FirstFlight {
     /// Its run folder.
     pub out: PathBuf,
     /// Controller compute time; none for your controller (it writes no telemetry we trust).
-    pub compute: Option<runtime::rt::Percentiles>,
+    pub compute: Option<runtime::histogram::Percentiles>,
     /// Round trip as the plant measured it.
-    pub round_trip: runtime::rt::Percentiles,
+    pub round_trip: runtime::histogram::Percentiles,
     /// Deadline misses as the plant counted them.
     pub deadline_misses: u64,
 }
@@ -109,7 +109,7 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
                     let code = r.exit_code();
                     let Some(p) = r.plant else {
                         return Err(ExitError {
-                            code: code.max(runtime::run::EXIT_OTHER),
+                            code: code.max(runtime::outcome::EXIT_OTHER),
                             message: format!(
                                 "your controller's flight in {}: the plant left no results ({})",
                                 r.out.display(),

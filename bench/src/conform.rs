@@ -19,7 +19,7 @@ use plant_proc::lockstep::SimVehicle;
 use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
 use runtime::link::PlantEnd;
 use runtime::link::{PeerLiveness, TransportError};
-use runtime::run::Ending;
+use runtime::outcome::Ending;
 use transports::Transport;
 
 /// How long the plant pauses before the middle sample (R9).
@@ -183,9 +183,9 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     let rules = Vec::new();
     // As the real plant: the set-up before the handshake, on the thread that runs the loop.
     let granted = if o.pace == Pace::Realtime {
-        runtime::rt::setup(&cfg.realtime, cfg.realtime.plant_core)?
+        runtime::realtime::setup(&cfg.realtime, cfg.realtime.plant_core)?
     } else {
-        runtime::rt::Granted::default()
+        runtime::realtime::Granted::default()
     };
     let plant_setup = if o.pace == Pace::Realtime { granted.notes.join("; ") } else { String::new() };
     let j = transports::Joining { instance: &o.instance, version: PROTOCOL_VERSION, startup: o.startup, stop: &stop };
@@ -201,7 +201,7 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
 /// host, R8 and R9 explained when the kernel throttled a real-time controller.
 struct Judge<'a> {
     cfg: &'a Config,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
     rules: Vec<RuleResult>,
 }
 
@@ -225,7 +225,7 @@ fn fly_and_judge<L: PlantEnd>(
     mut link: L,
     peer: common::wire::Hello,
     vehicle_read: (bool, String),
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
     mut rules: Vec<RuleResult>,
 ) -> Vec<RuleResult> {
     rules.push(rule(
@@ -282,7 +282,7 @@ fn explain_throttling(rules: &mut [RuleResult], pid: u32) {
 
 /// A controller that never completed the handshake: R1 fails with the reason.
 fn refused_at_start(o: &ConformOptions, e: &TransportError) -> ConformReport {
-    let why = runtime::run::error_chain(e);
+    let why = runtime::outcome::error_chain(e);
     let mut rules = vec![rule("R1", "greeting: version and message sizes", false, why)];
     for (r, what) in RULES.iter().skip(1) {
         rules.push(RuleResult {
@@ -358,7 +358,7 @@ fn judge_budget(
     record: &[runtime::record::TickRecord<()>],
     budget_ns: u64,
     stall_at: u64,
-    rtt: &runtime::rt::Percentiles,
+    rtt: &runtime::histogram::Percentiles,
 ) -> RuleResult {
     let late_self = budget_ns / 4;
     let (mut judged, mut within, mut spoiled) = (0u64, 0u64, 0u64);
@@ -561,7 +561,7 @@ mod tests {
 
     #[test]
     fn r8_judges_the_controller_only_on_ticks_conform_was_on_time_for() {
-        let p = runtime::rt::Percentiles::default();
+        let p = runtime::histogram::Percentiles::default();
         let budget = 500_000;
         // All answered in 100 µs: pass.
         let r = judge_budget(&record(1000, |_| (100_000, 0)), budget, 500, &p);

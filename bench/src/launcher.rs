@@ -20,8 +20,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use common::config::{Config, ControllerKind, Pace, WaitStrategy};
-use runtime::rt::{Granted, Percentiles};
-use runtime::run::{CtrlResult, PlantResult, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_SIGNAL};
+use runtime::histogram::Percentiles;
+use runtime::outcome::{CtrlResult, PlantResult, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_SIGNAL};
+use runtime::realtime::Granted;
 use serde::Serialize;
 
 use crate::outputs::RunOutputs;
@@ -55,10 +56,9 @@ pub struct FlyOptions {
     pub report_every: Option<Duration>,
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
-    /// The transport of the two processes (Zenoh: over loopback on a free port).
-    pub transport: transports::TransportKind,
-    /// Zenoh: the config file both processes start from (`--zenoh-config`).
-    pub zenoh_config: Option<PathBuf>,
+    /// The transport of the two processes. Zenoh's endpoints are the launcher's (over loopback on a
+    /// free port); of its options only the config file both processes start from is taken.
+    pub transport: transports::Transport,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
     pub controller_cmd: Option<String>,
     /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
@@ -75,8 +75,7 @@ impl FlyOptions {
             progress: self.progress,
             report_every: self.report_every,
             live: self.live.clone(),
-            transport: self.transport,
-            zenoh_config: self.zenoh_config.clone(),
+            transport: self.transport.clone(),
             controller_cmd: self.controller_cmd.clone(),
             events: self.events,
         }
@@ -98,22 +97,21 @@ pub struct RunOptions {
     pub report_every: Option<Duration>,
     /// The live view (`--live`), served by the launcher (never by the real-time processes).
     pub live: live::LiveArgs,
-    /// The transport of the two processes (Zenoh: over loopback on a free port).
-    pub transport: transports::TransportKind,
-    /// Zenoh: the config file both processes start from (`--zenoh-config`).
-    pub zenoh_config: Option<PathBuf>,
+    /// The transport of the two processes. Zenoh's endpoints are the launcher's (over loopback on a
+    /// free port); of its options only the config file both processes start from is taken.
+    pub transport: transports::Transport,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
     pub controller_cmd: Option<String>,
     /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
     pub events: bool,
 }
 
-/// The flags of each role for `kind`: over Zenoh the plant listens on a free loopback port the
-/// launcher picked and the controller connects to it.
-fn transport_flags(kind: transports::TransportKind, zenoh_config: Option<&Path>) -> Result<(Vec<String>, Vec<String>)> {
-    match kind {
-        transports::TransportKind::Iceoryx2 => Ok((vec![], vec![])),
-        transports::TransportKind::Zenoh => {
+/// The flags of each role for `transport`: over Zenoh the plant listens on a free loopback port the
+/// launcher picked and the controller connects to it, both from the config file given, if any.
+fn transport_flags(transport: &transports::Transport) -> Result<(Vec<String>, Vec<String>)> {
+    match transport {
+        transports::Transport::Iceoryx2 => Ok((vec![], vec![])),
+        transports::Transport::Zenoh(given) => {
             let port = std::net::TcpListener::bind("127.0.0.1:0")
                 .and_then(|l| l.local_addr())
                 .context("picking a free loopback port for zenoh")?
@@ -125,7 +123,7 @@ fn transport_flags(kind: transports::TransportKind, zenoh_config: Option<&Path>)
                         listen: if listen { vec![ep.clone()] } else { vec![] },
                         connect: if listen { vec![] } else { vec![ep.clone()] },
                         scout: false,
-                        config_file: zenoh_config.map(Path::to_path_buf),
+                        config_file: given.config_file.clone(),
                     },
                 ))
             };
@@ -550,7 +548,7 @@ pub fn default_out_dir(kind: ControllerKind) -> PathBuf {
 
 /// `runs/<UTC timestamp>-<suffix>`.
 pub fn stamped_dir(suffix: &str) -> PathBuf {
-    runtime::run::stamped_dir(suffix)
+    runtime::outcome::stamped_dir(suffix)
 }
 
 /// Lines of each child's stderr kept for the report and for a refusal's reason.
@@ -770,7 +768,7 @@ impl Proc {
     /// Exited with 2 (config) or 4 (start-up refused) by itself, without its result: it refused to start.
     fn refused(&self, out: &Path) -> Option<u8> {
         let code = self.status?.code()?;
-        let startup = [runtime::run::EXIT_CONFIG, runtime::run::EXIT_STARTUP];
+        let startup = [runtime::outcome::EXIT_CONFIG, runtime::outcome::EXIT_STARTUP];
         let c = startup.into_iter().find(|&c| i32::from(c) == code)?;
         (self.sent.is_empty() && !out.join(self.result_file()).exists()).then_some(c)
     }
@@ -847,12 +845,12 @@ fn refusal(plant: &mut Proc, ctrl: &mut Proc, out: &Path) -> ExitError {
         }
     }
     let mut parts = Vec::new();
-    let mut code = runtime::run::EXIT_STARTUP;
+    let mut code = runtime::outcome::EXIT_STARTUP;
     for (p, refused) in [(plant, first[0]), (ctrl, first[1])] {
         match refused {
             Some(c) => {
                 code = code.min(c);
-                let what = if c == runtime::run::EXIT_CONFIG { "refused its config" } else { "refused to start" };
+                let what = if c == runtime::outcome::EXIT_CONFIG { "refused its config" } else { "refused to start" };
                 let (name, reason) = (p.name, p.reason());
                 parts.push(format!("{name} {what} (exit {c}): {reason}"));
             }
@@ -883,18 +881,13 @@ pub fn launch(o: &FlyOptions) -> Result<RunReport> {
 /// Refuses a free-pace flight over Zenoh where both loops spin on a host without a core to spare:
 /// the two spinning SCHED_FIFO loops then hold every core, Zenoh's receive threads (normal policy)
 /// get none, and the flight never ends (seen on this 2-core VM: the watchdog fired).
-fn check_zenoh_spin(cfg: &Config, transport: transports::TransportKind) -> Result<()> {
+fn check_zenoh_spin(cfg: &Config, transport: &transports::Transport) -> Result<()> {
     use common::config::{Pace, WaitStrategy};
     let spin = cfg.lockstep.plant_wait == WaitStrategy::Spin && cfg.lockstep.ctrl_wait == WaitStrategy::Spin;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    if transport == transports::TransportKind::Zenoh
-        && cfg.lockstep.pace == Pace::Free
-        && spin
-        && cfg.realtime.sched_fifo
-        && cores < 3
-    {
+    if transport.is_zenoh() && cfg.lockstep.pace == Pace::Free && spin && cfg.realtime.sched_fifo && cores < 3 {
         return Err(ExitError {
-            code: runtime::run::EXIT_CONFIG,
+            code: runtime::outcome::EXIT_CONFIG,
             message: format!(
                 "--wait spin at free pace over --transport zenoh on a host of {cores} cores: both loops would spin \
                  SCHED_FIFO on their cores and Zenoh's receive threads would get none; use --wait block or deadline \
@@ -926,26 +919,19 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     runtime::signals::install();
     // The launcher serves the live view: it is not real-time, so the plant and the controller
     // run as they do without it. Subscribed before either starts (no connection set up mid-loop).
-    if o.transport == transports::TransportKind::Zenoh && o.live.live.is_some() {
+    if o.transport.is_zenoh() && o.live.live.is_some() {
         return Err(ExitError {
-            code: runtime::run::EXIT_CONFIG,
+            code: runtime::outcome::EXIT_CONFIG,
             message: "--live reads the truth stream over iceoryx2: it needs --transport iceoryx2".into(),
         }
         .into());
     }
-    check_zenoh_spin(cfg, o.transport)?;
+    check_zenoh_spin(cfg, &o.transport)?;
     let live = o.live.start("quadstep", &instance, cfg)?;
-    if o.zenoh_config.is_some() && o.transport != transports::TransportKind::Zenoh {
+    let (plant_flags, ctrl_flags) = transport_flags(&o.transport)?;
+    if o.controller_cmd.is_some() && o.transport.is_zenoh() {
         return Err(ExitError {
-            code: runtime::run::EXIT_CONFIG,
-            message: "--zenoh-config needs --transport zenoh".into(),
-        }
-        .into());
-    }
-    let (plant_flags, ctrl_flags) = transport_flags(o.transport, o.zenoh_config.as_deref())?;
-    if o.controller_cmd.is_some() && o.transport != transports::TransportKind::Iceoryx2 {
-        return Err(ExitError {
-            code: runtime::run::EXIT_CONFIG,
+            code: runtime::outcome::EXIT_CONFIG,
             message: "--controller-cmd: your controller joins over iceoryx2; drop --transport zenoh".into(),
         }
         .into());
@@ -953,7 +939,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     // Subscribed to the controllers' greetings before either process starts: a greeting reaches a
     // subscriber only while its sender waits in its handshake, which may be over before the
     // launcher's supervision starts (on a loaded machine it was).
-    let greetings = if o.events && o.transport == transports::TransportKind::Iceoryx2 {
+    let greetings = if o.events && !o.transport.is_zenoh() {
         transports::iox::GreetingMonitor::open(&instance, runtime::link::Role::Ctrl).ok()
     } else {
         None
@@ -986,7 +972,7 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     write_report(&mut report, cfg)?;
     if let Some(how) = quit_early {
         return Err(ExitError {
-            code: runtime::run::EXIT_STARTUP,
+            code: runtime::outcome::EXIT_STARTUP,
             message: format!(
                 "your controller ended ({how}) before it joined instance `{instance}`: its own messages are above; \
                  the plant was stopped and report.json written in {}",
@@ -1363,7 +1349,7 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
 /// tick path) and writes `report.json` again with what was drawn.
 fn write_report(report: &mut RunReport, cfg: &Config) -> Result<()> {
     let out = report.out.clone();
-    runtime::run::write_json(&out.join("report.json"), report)?;
+    runtime::outcome::write_json(&out.join("report.json"), report)?;
     for d in report.dead_sides() {
         eprintln!("quadstep: {d}; report.json marks it and holds what the other side wrote");
     }
@@ -1372,7 +1358,7 @@ fn write_report(report: &mut RunReport, cfg: &Config) -> Result<()> {
         eprintln!("quadstep: warning: {} not written: {}", f.what, f.reason);
     }
     report.outputs = Some(outputs);
-    runtime::run::write_json(&out.join("report.json"), report)?;
+    runtime::outcome::write_json(&out.join("report.json"), report)?;
     Ok(())
 }
 

@@ -746,7 +746,7 @@ mod tests {
 
     #[test]
     fn hgrm_points_parse_the_four_column_rows() {
-        let mut hist = runtime::rt::LatencyHistogram::new();
+        let mut hist = runtime::histogram::LatencyHistogram::new();
         for v in 1..=100u64 {
             hist.record(v * 1000);
         }

@@ -19,7 +19,7 @@ use anyhow::{Context, Result};
 use common::config::{Config, ControllerKind, Pace};
 use common::faults::FaultConfig;
 use common::metrics::TraceRow;
-use runtime::run::{Ending, PlantResult};
+use runtime::outcome::{Ending, PlantResult};
 use serde::{Deserialize, Serialize};
 
 use crate::sim::Keep;
@@ -775,7 +775,7 @@ pub fn fly_scenario(
         let metrics = crate::sim::flight_metrics(&run);
         let mut result = run.result;
         result.metrics = metrics;
-        runtime::run::write_json(&dir.join("plant.json"), &result)?;
+        runtime::outcome::write_json(&dir.join("plant.json"), &result)?;
         if keep_trace {
             common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows)?;
         }

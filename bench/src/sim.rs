@@ -12,7 +12,7 @@ use ctrl_proc::{AnyController, Telemetry};
 use plant_proc::lockstep::SimVehicle;
 use runtime::clock_master::{self, MasterRun, Params};
 use runtime::link::InProcess;
-use runtime::run::Ending;
+use runtime::outcome::Ending;
 use runtime::watch::LoopGauges;
 
 /// What to keep of a flight besides its metrics.

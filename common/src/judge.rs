@@ -4,7 +4,7 @@
 //! baselines), so the rules cannot drift: a command is applied only when it answers the tick
 //! whose sample was published, was stamped no earlier than that sample, speaks our protocol
 //! version, and carries finite rotor speeds inside [Ω_idle, Ω_max]. Everything else is a
-//! [`Verdict`] that is counted by reason ([`crate::run::Rejections`]) and never applied.
+//! [`Verdict`] that is counted by reason (`runtime::outcome::Rejections`) and never applied.
 
 use crate::wire::{Command, FLAG_STOP, PROTOCOL_VERSION};
 use crate::Actuator;

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use clap::Args;
 use common::ConfigError;
-use runtime::rt::RealtimeRefused;
-use runtime::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use runtime::outcome::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use runtime::realtime::RealtimeRefused;
 
 use crate::lockstep::{run, CtrlError, CtrlOptions, Inject};
 
@@ -74,9 +74,11 @@ impl CtrlProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
-            Self::Run(CtrlError::Transport(runtime::link::TransportError::Interrupted)) => runtime::run::EXIT_SIGNAL,
+            Self::Run(CtrlError::Transport(runtime::link::TransportError::Interrupted)) => {
+                runtime::outcome::EXIT_SIGNAL
+            }
             Self::Run(CtrlError::Transport(runtime::link::TransportError::PeerDiedInHandshake { .. })) => {
-                runtime::run::EXIT_PEER_DEAD
+                runtime::outcome::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
@@ -91,7 +93,7 @@ pub fn main(args: CtrlArgs) -> ExitCode {
     match run_process(&args) {
         Ok(ending) => ExitCode::from(ending.exit_code()),
         Err(e) => {
-            eprintln!("ctrl-proc: {}", runtime::run::error_chain(&e));
+            eprintln!("ctrl-proc: {}", runtime::outcome::error_chain(&e));
             ExitCode::from(e.exit_code())
         }
     }
@@ -102,11 +104,12 @@ pub fn main(args: CtrlArgs) -> ExitCode {
 fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
     let cfg = args.cfg.load()?;
     let transport = args.transport.choice(runtime::link::Role::Ctrl)?;
-    let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("ctrl-{}", args.instance)));
+    let out = args.out.clone().unwrap_or_else(|| runtime::outcome::stamped_dir(&format!("ctrl-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.
-    runtime::run::write_config_once(&out, &cfg)
+    runtime::outcome::write_config_once(&out, &cfg)
         .map_err(|source| CtrlProcError::Outputs { dir: out.clone(), source })?;
-    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
+    let granted =
+        runtime::realtime::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlProcError::RealtimeSetup)?;
     let opts = CtrlOptions {
         instance: args.instance.clone(),
         version: args.protocol_version,

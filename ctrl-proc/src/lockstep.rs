@@ -29,7 +29,7 @@ pub enum CtrlError {
     Vehicle(#[source] ConfigError),
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
-    Realtime(runtime::rt::RealtimeRefused),
+    Realtime(runtime::realtime::RealtimeRefused),
 }
 
 /// Options of one controller run beyond the config.
@@ -51,7 +51,7 @@ pub struct CtrlOptions {
 /// Runs the config's law until the plant stops, dies, or a signal arrives. The vehicle, the
 /// step, the pace and the budget come from the plant's description on the wire (PROTOCOL.md §3),
 /// the gains and waits from `cfg`; the law is built once the description is in.
-pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::rt::Granted) -> Result<CtrlRun, CtrlError> {
+pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::realtime::Granted) -> Result<CtrlRun, CtrlError> {
     // A config the law refuses is refused before anyone is waited for.
     AnyController::from_config(cfg)?;
     with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted })
@@ -61,7 +61,7 @@ pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::rt::Granted) -> R
 struct Fly<'a> {
     cfg: &'a Config,
     inject: Option<Inject>,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
 }
 
 impl OnCtrlLink for Fly<'_> {
@@ -77,7 +77,7 @@ impl OnCtrlLink for Fly<'_> {
 struct Serve<'a, M> {
     cfg: &'a Config,
     make: M,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
 }
 
 impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnCtrlLink for Serve<'_, M> {
@@ -137,7 +137,7 @@ pub fn serve<C: Controller>(
 ) -> Result<CtrlRun, CtrlError> {
     runtime::signals::install();
     let cfg = &opts.config;
-    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
+    let granted = runtime::realtime::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
     let o = CtrlOptions {
         instance: opts.instance.clone(),
         version: PROTOCOL_VERSION,

@@ -24,11 +24,12 @@ use std::time::Duration;
 use common::config::{Config, Pace};
 use common::{Actuator, State};
 use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, Params, Policy, Vehicle};
+use runtime::histogram::Percentiles;
 use runtime::link::PlantEnd;
 use runtime::link::TransportError;
+use runtime::outcome::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
+use runtime::realtime::sleep_until;
 use runtime::record::TickRecord;
-use runtime::rt::{sleep_until, Percentiles};
-use runtime::run::{Ending, Rejections, EXIT_OTHER, EXIT_PEER_DEAD, EXIT_PEER_STOPPED, EXIT_SIGNAL};
 use serde::{Deserialize, Serialize};
 use transports::Joining;
 
@@ -39,7 +40,8 @@ use crate::flight_controller::{LineEvents, MspCounts, MspFailure, MspLine, StopO
 use crate::safety::{DisarmReason, EscWriter, Phase, Safety};
 use crate::serial::ByteSink;
 use crate::source::SensorSource;
-use runtime::rt::{now_ns, LatencyHistogram};
+use runtime::histogram::LatencyHistogram;
+use runtime::realtime::now_ns;
 
 /// How a bridge run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -270,7 +272,7 @@ pub struct EscResult {
     /// Actual wake − t_k (ns); real-time pace only (count 0 at free pace).
     pub wake_lateness: Percentiles,
     /// Real-time set-up granted.
-    pub realtime: runtime::rt::Granted,
+    pub realtime: runtime::realtime::Granted,
     /// Allocations inside the tick loop after the first 100 ticks.
     pub allocations_in_loop: u64,
     /// iceoryx2 loans in the same stretch (one allocation each in iceoryx2 0.10).
@@ -290,7 +292,7 @@ pub struct BridgeRun {
 impl BridgeRun {
     /// Writes `esc.json`, `esc.csv` and (MSP) `esc_ack.hgrm` into `dir`.
     pub fn write_outputs(&self, dir: &Path) -> std::io::Result<()> {
-        runtime::run::write_json(&dir.join("esc.json"), &self.result)?;
+        runtime::outcome::write_json(&dir.join("esc.json"), &self.result)?;
         if let Some(h) = &self.ack_rtt {
             h.write_hgrm(&dir.join("esc_ack.hgrm"))?;
         }
@@ -573,7 +575,7 @@ impl<S: ByteSink> EscVehicle<'_, S> {
     /// pace; MSP: then wait until the flight controller has answered them all (up to
     /// `esc.msp.timeout_ms`), so tick 0 starts on an acknowledged motor stop.
     fn arm(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, SerialFailed> {
-        let arm0 = runtime::rt::now_ns() + period_ns;
+        let arm0 = runtime::realtime::now_ns() + period_ns;
         for i in 0..self.arm_frames {
             if stop() {
                 return Ok(false);
@@ -656,7 +658,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             Err(e) => {
                 self.serial_failed = true;
                 self.silent = matches!(e.source, MspFailure::Silent { .. });
-                self.line_error = Some(runtime::run::error_chain(&e));
+                self.line_error = Some(runtime::outcome::error_chain(&e));
                 Ok(false)
             }
         }
@@ -726,7 +728,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         match &mut self.out {
             EscOut::Framed(w) => {
                 let first = w.frames;
-                let s0 = runtime::rt::now_ns() + period_ns;
+                let s0 = runtime::realtime::now_ns() + period_ns;
                 let res = w.stop(|i| {
                     if realtime {
                         sleep_until(s0 + i as u64 * period_ns)
@@ -763,7 +765,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
                 };
                 self.silent = matches!(failure, MspFailure::Silent { .. });
                 let e = SerialFailed { when: "at motor stop", source: failure };
-                self.line_error = Some(runtime::run::error_chain(&e));
+                self.line_error = Some(runtime::outcome::error_chain(&e));
                 self.serial_failed = true;
                 Ok(())
             }
@@ -779,7 +781,7 @@ pub fn run<S: ByteSink>(
     opts: &BridgeOptions,
     source: &mut dyn SensorSource,
     out: EscOut<S>,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
 ) -> Result<BridgeRun, BridgeError> {
     let stop = || runtime::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
@@ -794,7 +796,7 @@ struct RunOn<'a, S: ByteSink> {
     cal: &'a Calibration,
     source: &'a mut dyn SensorSource,
     out: EscOut<S>,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
 }
 
 impl<S: ByteSink> transports::OnPlantLink for RunOn<'_, S> {
@@ -813,7 +815,7 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     cal: &Calibration,
     source: &mut dyn SensorSource,
     out: EscOut<S>,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
 ) -> Result<BridgeRun, BridgeError> {
     let source_name = source.name();
     let mut v = EscVehicle::new(cfg, esc, cal, source, out);
@@ -915,7 +917,7 @@ mod tests {
     use crate::encoding::{decode_stream, Protocol};
     use crate::source::PlantSource;
     use common::wire::{Command, Header, Sample, Truth, FLAG_STOP};
-    use runtime::rt::now_ns;
+    use runtime::realtime::now_ns;
     use std::cell::{Cell, RefCell};
     use std::collections::VecDeque;
     use std::rc::Rc;
@@ -945,7 +947,7 @@ mod tests {
 
     fn injected(what: &'static str) -> TransportError {
         let source = Box::new(std::io::Error::other("injected failure"));
-        TransportError::Iceoryx { what, service: "quadstep/fake/command".into(), why: None, source }
+        transports::iox::IoxError::Call { what, service: "quadstep/fake/command".into(), why: None, source }.into()
     }
 
     impl runtime::link::Link for FakeLink {

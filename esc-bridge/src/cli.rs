@@ -7,8 +7,8 @@ use std::process::ExitCode;
 use clap::{Args, ValueEnum};
 use common::config::Pace;
 use common::{Config, ConfigError};
-use runtime::rt::RealtimeRefused;
-use runtime::run::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use runtime::outcome::{EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use runtime::realtime::RealtimeRefused;
 
 use crate::board::{BoardError, BoardInfo};
 use crate::bridge::{run, BridgeError, BridgeOptions, BridgeRun, EscEnding, EscOut};
@@ -181,7 +181,7 @@ pub fn main(args: EscArgs) -> ExitCode {
     match run_process(&args) {
         Ok(end) => ExitCode::from(end.exit_code()),
         Err(e) => {
-            eprintln!("quadstep-esc: {}", runtime::run::error_chain(&e));
+            eprintln!("quadstep-esc: {}", runtime::outcome::error_chain(&e));
             ExitCode::from(e.exit_code())
         }
     }
@@ -199,8 +199,8 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let mut source = open_source(args, &cfg)?;
     // The folder before the flight, with its config: a run is never lost to a missing --out, and
     // the folder says what was flown.
-    let out_dir = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("esc-{}", args.instance)));
-    runtime::run::write_config_once(&out_dir, &cfg)
+    let out_dir = args.out.clone().unwrap_or_else(|| runtime::outcome::stamped_dir(&format!("esc-{}", args.instance)));
+    runtime::outcome::write_config_once(&out_dir, &cfg)
         .map_err(|source| EscProcError::OutDir { dir: out_dir.clone(), source })?;
     // The line first: a bad device fails before anything else, and from here on every exit
     // path sends motor stop (the writer's Drop).
@@ -220,7 +220,8 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     print_start(args, &cfg, &esc, &endpoint, board.as_ref());
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("quadstep-esc", &args.instance, &cfg)?;
-    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
+    let granted =
+        runtime::realtime::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(EscProcError::RealtimeSetup)?;
     let opts = BridgeOptions { instance: args.instance.clone(), version: args.protocol_version, transport };
     let mut r = run(&cfg, &esc, &cal, &opts, &mut *source, out, granted)?;
     r.result.endpoint = endpoint.to_string();
@@ -502,15 +503,15 @@ mod tests {
         );
         let out = EscProcError::Outputs { dir: "/x".into(), source: std::io::Error::other("disk full") };
         assert_eq!(
-            (out.exit_code(), runtime::run::error_chain(&out).as_str()),
+            (out.exit_code(), runtime::outcome::error_chain(&out).as_str()),
             (EXIT_OTHER, "writing results into /x: disk full")
         );
         let cfg = EscProcError::from(Config::load(Some(std::path::Path::new("/nonexistent.toml")), &[]).unwrap_err());
         assert_eq!(cfg.exit_code(), EXIT_CONFIG);
         assert!(
-            runtime::run::error_chain(&cfg).starts_with("cannot read config file /nonexistent.toml: "),
+            runtime::outcome::error_chain(&cfg).starts_with("cannot read config file /nonexistent.toml: "),
             "{}",
-            runtime::run::error_chain(&cfg)
+            runtime::outcome::error_chain(&cfg)
         );
     }
 

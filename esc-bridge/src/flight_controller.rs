@@ -47,7 +47,7 @@ use serde::{Deserialize, Serialize};
 use crate::encoding::MOTORS;
 use crate::msp::{self, Direction, MspParser, MspVersion, MAX_REQUEST, MSP_MOTOR, MSP_MOTOR_TELEMETRY, MSP_SET_MOTOR};
 use crate::serial::ByteSink;
-use runtime::rt::{LatencyHistogram, Percentiles};
+use runtime::histogram::{LatencyHistogram, Percentiles};
 
 /// Most requests that may be outstanding at once.
 pub const MAX_WINDOW: usize = 8;

@@ -6,8 +6,8 @@ use std::process::ExitCode;
 
 use clap::Args;
 use common::ConfigError;
-use runtime::rt::RealtimeRefused;
-use runtime::run::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use runtime::outcome::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
+use runtime::realtime::RealtimeRefused;
 
 use crate::lockstep::{run, write_outputs, PlantError, PlantOptions};
 
@@ -96,9 +96,11 @@ impl PlantProcError {
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) => EXIT_CONFIG,
-            Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => runtime::run::EXIT_SIGNAL,
+            Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => {
+                runtime::outcome::EXIT_SIGNAL
+            }
             Self::Run(PlantError::Transport(runtime::link::TransportError::PeerDiedInHandshake { .. })) => {
-                runtime::run::EXIT_PEER_DEAD
+                runtime::outcome::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
@@ -112,7 +114,7 @@ pub fn main(args: PlantArgs) -> ExitCode {
     match run_process(&args) {
         Ok(ending) => ExitCode::from(ending.exit_code()),
         Err(e) => {
-            eprintln!("plant-proc: {}", runtime::run::error_chain(&e));
+            eprintln!("plant-proc: {}", runtime::outcome::error_chain(&e));
             ExitCode::from(e.exit_code())
         }
     }
@@ -124,13 +126,14 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     let cfg = args.cfg.load()?;
     let transport = args.transport.choice(runtime::link::Role::Plant)?;
     transports::check_faults(&cfg, &transport)?;
-    let out = args.out.clone().unwrap_or_else(|| runtime::run::stamped_dir(&format!("plant-{}", args.instance)));
+    let out = args.out.clone().unwrap_or_else(|| runtime::outcome::stamped_dir(&format!("plant-{}", args.instance)));
     // Arguments known good, before the loop: the folder holds its config whatever dies later.
-    runtime::run::write_config_once(&out, &cfg)
+    runtime::outcome::write_config_once(&out, &cfg)
         .map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
     // Before the real-time set-up: the live thread keeps the normal policy and the whole mask.
     let _live = args.live.start("plant-proc", &args.instance, &cfg)?;
-    let granted = runtime::rt::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
+    let granted =
+        runtime::realtime::setup(&cfg.realtime, cfg.realtime.plant_core).map_err(PlantProcError::RealtimeSetup)?;
     let opts = PlantOptions {
         instance: args.instance.clone(),
         version: args.protocol_version,
@@ -151,7 +154,7 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
 
 /// The one-screen summary of a plant run by hand: how it ended, every tick accounted for, the
 /// round trip, the flight's RMSE and where the files are.
-pub fn summary(r: &runtime::run::PlantResult, out: &std::path::Path) -> String {
+pub fn summary(r: &runtime::outcome::PlantResult, out: &std::path::Path) -> String {
     let us = |ns: u64| ns as f64 / 1000.0;
     let rj = &r.rejected;
     format!(

@@ -15,7 +15,7 @@ use common::config::Config;
 use common::{Actuator, State};
 use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, MasterRun, Params, Policy, Vehicle};
 use runtime::link::TransportError;
-use runtime::run::Ending;
+use runtime::outcome::Ending;
 use transports::{Joining, OnPlantLink, Transport};
 
 use crate::failsafe::Failsafe;
@@ -195,7 +195,7 @@ impl Vehicle for RecordedVehicle {
 }
 
 /// Runs the plant for the config's ticks on `opts.instance` (iceoryx2).
-pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::rt::Granted) -> Result<PlantRun, PlantError> {
+pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Granted) -> Result<PlantRun, PlantError> {
     let startup = opts.wait_for_controller.unwrap_or(Duration::from_millis(cfg.lockstep.startup_timeout_ms));
     // Asked on every poll of the start-up wait (never on the tick): also says, every few seconds,
     // what the plant still waits for.
@@ -248,7 +248,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::rt::Granted) -> 
 struct Fly<'a> {
     cfg: &'a Config,
     opts: &'a PlantOptions,
-    granted: runtime::rt::Granted,
+    granted: runtime::realtime::Granted,
 }
 
 impl OnPlantLink for Fly<'_> {
@@ -271,7 +271,7 @@ impl OnPlantLink for Fly<'_> {
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
-    runtime::run::write_json(&dir.join("plant.json"), &run.result)?;
+    runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
     common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?;
     runtime::record::write(&dir.join("plant_record.bin"), &run.record)?;
     run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;

@@ -16,11 +16,12 @@
 use std::time::Duration;
 
 use crate::faults::{Effects, Faults};
+use crate::histogram::LatencyHistogram;
 use crate::link::PeerLiveness;
 use crate::link::{Link, PlantEnd};
+use crate::outcome::{Ending, PlantResult, Rejections};
+use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
 use crate::record::TickRecord;
-use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
-use crate::run::{Ending, PlantResult, Rejections};
 use crate::watch::LoopGauges;
 use common::config::{Config, Pace, WaitStrategy};
 use common::judge::{judge, Verdict};
@@ -294,7 +295,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
 ) -> Result<MasterRun<V::Frame>, V::Error> {
     let ticks = vehicle.ticks().map_or(p.ticks, |n| n.min(p.ticks));
     let mut record = Vec::with_capacity(ticks.min(p.record_ticks) as usize);
-    crate::rt::prefault(&mut record);
+    crate::realtime::prefault(&mut record);
     let c = Counts {
         entered_at: Vec::with_capacity(EPISODES),
         left_at: Vec::with_capacity(EPISODES),
@@ -417,7 +418,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             None
         } else {
             if let Err(e) = self.link.send(sample) {
-                self.transport_error = Some(crate::run::error_chain(&e));
+                self.transport_error = Some(crate::outcome::error_chain(&e));
                 return Err((Ending::TransportFailed, false));
             }
             self.c.loans += L::ALLOCS_PER_SEND;
@@ -520,7 +521,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 Ok(Some(c)) => c,
                 Ok(None) => return Ok(None),
                 Err(e) => {
-                    self.transport_error = Some(crate::run::error_chain(&e));
+                    self.transport_error = Some(crate::outcome::error_chain(&e));
                     return Err(Ending::TransportFailed);
                 }
             };
@@ -630,7 +631,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         let a = Actuation { y, held: self.held, failsafe: self.in_failsafe, effects: self.faults.effects(k) };
         let applied = self.v.actuate(k, t, self.p.h, &a).map_err(|e| {
-            self.vehicle_error = Some(crate::run::error_chain(&e));
+            self.vehicle_error = Some(crate::outcome::error_chain(&e));
             Ending::VehicleFailed
         })?;
         if self.act.at_limit(applied.omega[0]) || self.act.at_limit(applied.omega[1]) {
@@ -785,7 +786,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let pid = self.link.peer_pid();
         self.faults.release(pid);
         if let Err(e) = self.v.finish(ticks_run, ending, self.p.realtime, self.p.period_ns()) {
-            self.vehicle_error.get_or_insert(crate::run::error_chain(&e));
+            self.vehicle_error.get_or_insert(crate::outcome::error_chain(&e));
             ending = Ending::VehicleFailed;
         }
         let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
@@ -812,7 +813,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             realtime: granted,
             allocations_in_loop: allocations,
             loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
-            peak_rss_kib: crate::rt::peak_rss_kib(),
+            peak_rss_kib: crate::realtime::peak_rss_kib(),
             loop_ns,
             cpu_share,
             plant_overruns: c.overruns,

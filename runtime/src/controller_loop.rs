@@ -8,10 +8,11 @@
 
 use std::time::Duration;
 
+use crate::histogram::LatencyHistogram;
 use crate::link::CtrlEnd;
+use crate::outcome::{CtrlResult, Ending};
+use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
 use crate::record::CtrlRecord;
-use crate::rt::{now_ns, sleep_until, thread_cpu_ns, Granted, LatencyHistogram, WakeMargin};
-use crate::run::{CtrlResult, Ending};
 use common::config::{Config, WaitStrategy};
 use common::control::{ControlOutput, Controller};
 use common::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
@@ -105,7 +106,7 @@ impl CtrlRun {
     /// Writes `ctrl.json`, `ctrl_record.bin`, `compute.hgrm` and `one_way.hgrm` into `dir`.
     pub fn write_outputs(&self, dir: &std::path::Path) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
-        crate::run::write_json(&dir.join("ctrl.json"), &self.result)?;
+        crate::outcome::write_json(&dir.join("ctrl.json"), &self.result)?;
         crate::record::write(&dir.join("ctrl_record.bin"), &self.record)?;
         self.compute.write_hgrm(&dir.join("compute.hgrm"))?;
         self.one_way.write_hgrm(&dir.join("one_way.hgrm"))
@@ -175,7 +176,7 @@ impl Loop {
                 Ok(Some(s)) => return Waited::Sample(s),
                 Ok(None) => {}
                 Err(e) => {
-                    self.transport_error = Some(crate::run::error_chain(&e));
+                    self.transport_error = Some(crate::outcome::error_chain(&e));
                     return Waited::End(Ending::TransportFailed);
                 }
             }
@@ -255,7 +256,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
     let mut ending = Ending::PlantStopped;
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
     let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
-    crate::rt::prefault(&mut record);
+    crate::realtime::prefault(&mut record);
     let mut alloc_mark = L::allocations();
     let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
     loop {
@@ -284,7 +285,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
         let cmd = match send_injected(link, inject, cmd, answered) {
             Ok(c) => c,
             Err(e) => {
-                lp.transport_error = Some(crate::run::error_chain(&e));
+                lp.transport_error = Some(crate::outcome::error_chain(&e));
                 ending = Ending::TransportFailed;
                 break;
             }
@@ -311,7 +312,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
         realtime: granted,
         allocations_in_loop: if answered > 100 { L::allocations() - alloc_mark } else { 0 },
         loans_in_loop: answered.saturating_sub(100) * L::ALLOCS_PER_SEND,
-        peak_rss_kib: crate::rt::peak_rss_kib(),
+        peak_rss_kib: crate::realtime::peak_rss_kib(),
         last_tick,
         transport_error: lp.transport_error,
         cpu_share,

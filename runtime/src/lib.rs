@@ -2,17 +2,19 @@
 //!
 //! One clock-master loop ([`clock_master`]) drives a vehicle over a [`link::Link`]; one controller
 //! loop ([`controller_loop`]) answers over the same kind of link. Around them: the records of a
-//! run ([`record`], [`run`]), fault injection ([`faults`]), the watcher ([`watch`]), the real-time
-//! set-up and the latency histograms ([`rt`]), signals ([`signals`]) and the counting allocator
+//! run and how it ended ([`record`], [`outcome`]), fault injection ([`faults`]), the watcher
+//! ([`watch`]), the real-time set-up and clocks ([`realtime`]), the latency histograms
+//! ([`histogram`]), signals ([`signals`]) and the counting allocator
 //! that proves the tick path allocates nothing ([`alloc_count`]).
 
 pub mod alloc_count;
 pub mod clock_master;
 pub mod controller_loop;
 pub mod faults;
+pub mod histogram;
 pub mod link;
+pub mod outcome;
+pub mod realtime;
 pub mod record;
-pub mod rt;
-pub mod run;
 pub mod signals;
 pub mod watch;

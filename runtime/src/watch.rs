@@ -8,8 +8,8 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use crate::rt::now_ns;
-use crate::run::Rejections;
+use crate::outcome::Rejections;
+use crate::realtime::now_ns;
 use common::judge::Verdict;
 
 /// The counters a clock master shares with its watcher.
@@ -92,7 +92,7 @@ impl Watcher {
             .stack_size(128 * 1024)
             .spawn(move || {
                 // Off the loop's core and policy: it watches the loop, it must not compete with it.
-                crate::rt::leave_real_time();
+                crate::realtime::leave_real_time();
                 let mut said_at = 0u64;
                 let mut said = Rejections::default();
                 let mut drawn_at = 0u64;

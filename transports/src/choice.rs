@@ -14,6 +14,11 @@ pub enum Transport {
 }
 
 impl Transport {
+    /// Whether it is Zenoh.
+    pub fn is_zenoh(&self) -> bool {
+        matches!(self, Transport::Zenoh(_))
+    }
+
     /// Its name as `--transport` takes it.
     pub fn name(&self) -> &'static str {
         match self {
@@ -21,16 +26,6 @@ impl Transport {
             Transport::Zenoh(_) => "zenoh",
         }
     }
-}
-
-/// The name of a transport as `--transport` takes it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum TransportKind {
-    /// iceoryx2.
-    #[default]
-    Iceoryx2,
-    /// Zenoh.
-    Zenoh,
 }
 
 /// Refuses a scenario fault the transport cannot carry out: over Zenoh at real-time pace the
@@ -74,11 +69,12 @@ pub enum TransportArgError {
     },
 }
 
-/// Parses `--transport`: iceoryx2 or zenoh, else an error listing both.
-pub fn parse_kind(s: &str) -> Result<TransportKind, String> {
+/// Parses `--transport`: iceoryx2, or zenoh with no options yet (the endpoint flags fill them in,
+/// [`TransportArgs::choice`]), else an error listing both.
+pub fn parse_transport(s: &str) -> Result<Transport, String> {
     match s {
-        "iceoryx2" => Ok(TransportKind::Iceoryx2),
-        "zenoh" => Ok(TransportKind::Zenoh),
+        "iceoryx2" => Ok(Transport::Iceoryx2),
+        "zenoh" => Ok(Transport::Zenoh(Default::default())),
         _ => Err(format!("`{s}`: allowed are iceoryx2 (shared memory, one host) and zenoh (TCP, two hosts)")),
     }
 }
@@ -92,8 +88,8 @@ fn parse_endpoint(s: &str) -> Result<String, String> {
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct TransportArgs {
     /// The loop's transport: iceoryx2 (shared memory, one host) or zenoh (TCP, two hosts).
-    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_kind)]
-    pub transport: TransportKind,
+    #[arg(long, value_name = "iceoryx2|zenoh", default_value = "iceoryx2", value_parser = parse_transport)]
+    pub transport: Transport,
     /// Zenoh: an endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; plant default tcp/0.0.0.0:7447).
     #[arg(long, value_name = "ENDPOINT", value_parser = parse_endpoint)]
     pub listen: Vec<String>,
@@ -114,7 +110,7 @@ impl TransportArgs {
     /// port 7447 of every address and the controller connecting to it on this host.
     pub fn choice(&self, role: Role) -> Result<Transport, TransportArgError> {
         match self.transport {
-            TransportKind::Iceoryx2 => {
+            Transport::Iceoryx2 => {
                 for (given, flag) in [
                     (!self.listen.is_empty(), "--listen"),
                     (!self.connect.is_empty(), "--connect"),
@@ -127,7 +123,7 @@ impl TransportArgs {
                 }
                 Ok(Transport::Iceoryx2)
             }
-            TransportKind::Zenoh => {
+            Transport::Zenoh(_) => {
                 let port = crate::zenoh_link::DEFAULT_PORT;
                 let mut o = crate::zenoh_link::ZenohOptions {
                     listen: self.listen.clone(),

@@ -328,7 +328,7 @@ fn show(p: &Path) -> String {
 
 impl From<DomainError> for runtime::link::TransportError {
     fn from(e: DomainError) -> Self {
-        runtime::link::TransportError::Domain(Box::new(e))
+        runtime::link::TransportError::Link(Box::new(e))
     }
 }
 

@@ -24,7 +24,7 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 
 use crate::domain::Domain;
 use common::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, VehicleInfo, PROTOCOL_VERSION};
-use runtime::link::{IoxError, PeerLiveness, Role, TransportError};
+use runtime::link::{Cause, PeerLiveness, Role, TransportError};
 
 /// A wire message as iceoryx2 carries it: the same bytes (`repr(transparent)`), declared
 /// `ZeroCopySend` here because the messages are the contract's and know nothing of iceoryx2 (a
@@ -61,11 +61,48 @@ zero_copy_send!(
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;
 
+/// What failed in iceoryx2, naming the service or the port; a [`TransportError::Link`].
+#[derive(Debug, thiserror::Error)]
+pub enum IoxError {
+    /// An iceoryx2 call failed.
+    #[error("iceoryx2: {what} on `{service}`{}", why.as_deref().map(|w| format!(": {w}")).unwrap_or_default())]
+    Call {
+        /// What was being done.
+        what: &'static str,
+        /// The service name.
+        service: String,
+        /// What it means for the loop, where we know.
+        why: Option<String>,
+        /// iceoryx2's error, in words.
+        #[source]
+        source: Cause,
+    },
+    /// Another process of the same role is live on this instance.
+    #[error("another {role} is already running on instance `{instance}` (its {port} is taken); stop it or pick another --instance")]
+    RoleTaken {
+        /// The role.
+        role: &'static str,
+        /// The instance.
+        instance: String,
+        /// The port that could not be had.
+        port: String,
+        /// iceoryx2's error, in words.
+        #[source]
+        source: Cause,
+    },
+}
+
+impl From<IoxError> for TransportError {
+    fn from(e: IoxError) -> Self {
+        TransportError::Link(Box::new(e))
+    }
+}
+
 fn iox<'a, E: std::error::Error + Send + Sync + 'static>(
     what: &'static str,
     service: &'a str,
 ) -> impl FnOnce(E) -> TransportError + 'a {
-    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: None, source: in_words(&e) }
+    move |e| IoxError::Call { what, service: service.to_string(), why: None, source: in_words(&e) }.into()
 }
 
 fn iox_why<'a, E: std::error::Error + Send + Sync + 'static>(
@@ -73,13 +110,13 @@ fn iox_why<'a, E: std::error::Error + Send + Sync + 'static>(
     service: &'a str,
     why: String,
 ) -> impl FnOnce(E) -> TransportError + 'a {
-    move |e| TransportError::Iceoryx { what, service: service.to_string(), why: Some(why), source: in_words(&e) }
+    move |e| IoxError::Call { what, service: service.to_string(), why: Some(why), source: in_words(&e) }.into()
 }
 
 /// An iceoryx2 error as a person reads it. iceoryx2 0.10 displays its errors as
 /// `TypeName::Variant` (`PublisherCreateError::ExceedsMaxSupportedPublishers`); that becomes the
 /// variant in words ("exceeds max supported publishers"). Any other text is kept as it is.
-fn in_words(e: &dyn std::error::Error) -> IoxError {
+fn in_words(e: &dyn std::error::Error) -> Cause {
     Box::new(IoxWords(iceoryx_words(&e.to_string())))
 }
 
@@ -538,7 +575,7 @@ where
         let rx_event = event(&node, rx_name)?;
         let listener = rx_event.listener_builder().create().map_err(iox("create listener", rx_name))?;
         let subscriber = rx_service.subscriber_builder().create().map_err(iox("create subscriber", rx_name))?;
-        let publisher = tx_service.publisher_builder().create().map_err(|e| TransportError::RoleTaken {
+        let publisher = tx_service.publisher_builder().create().map_err(|e| IoxError::RoleTaken {
             role: role.name(),
             instance: instance.to_string(),
             port: format!("publisher on `{tx_name}`"),
@@ -721,14 +758,13 @@ fn greet(
         .subscriber_builder()
         .create()
         .map_err(iox("create subscriber", their_hello))?;
-    let hello_pub = pubsub::<Hello>(node, our_hello, greeting)?.publisher_builder().create().map_err(|e| {
-        TransportError::RoleTaken {
+    let hello_pub =
+        pubsub::<Hello>(node, our_hello, greeting)?.publisher_builder().create().map_err(|e| IoxError::RoleTaken {
             role: role.name(),
             instance: instance.to_string(),
             port: format!("publisher on `{our_hello}`"),
             source: in_words(&e),
-        }
-    })?;
+        })?;
     let ours = Hello::ours(version);
     hello_pub.send_copy(Msg(ours)).map_err(iox("send hello", our_hello))?;
     Ok((hello_pub, hello_sub, ours))
@@ -744,7 +780,7 @@ fn publish_vehicle(
     // One publisher at most: a second plant on a live instance is refused here, first.
     let p =
         pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?.publisher_builder().create().map_err(|e| {
-            TransportError::RoleTaken {
+            IoxError::RoleTaken {
                 role: Role::Plant.name(),
                 instance: instance.to_string(),
                 port: format!("publisher on `{name}`"),
@@ -1032,7 +1068,7 @@ pub const VERSION: u32 = PROTOCOL_VERSION;
 
 /// A fresh instance id: pid and clock, unique per run on this host.
 pub fn fresh_instance() -> String {
-    format!("run-{}-{:x}", std::process::id(), runtime::rt::now_ns() & 0xffff_ffff)
+    format!("run-{}-{:x}", std::process::id(), runtime::realtime::now_ns() & 0xffff_ffff)
 }
 
 #[cfg(test)]

@@ -81,7 +81,7 @@ impl ZenohOptions {
             .clone()
             .or_else(|| std::env::var_os(zenoh::Config::DEFAULT_CONFIG_PATH_ENV).map(Into::into));
         let mut c = match file {
-            Some(path) => zenoh::Config::from_file(&path).map_err(|e| TransportError::Zenoh {
+            Some(path) => zenoh::Config::from_file(&path).map_err(|e| ZenohError::Call {
                 what: "read the Zenoh config file (--zenoh-config or ZENOH_CONFIG)",
                 key: path.display().to_string(),
                 source: e,
@@ -90,7 +90,7 @@ impl ZenohOptions {
         };
         let json = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","));
         let set = |c: &mut zenoh::Config, k: &'static str, v: String| {
-            c.insert_json5(k, &v).map_err(|e| TransportError::Zenoh { what: "config", key: k.to_string(), source: e })
+            c.insert_json5(k, &v).map_err(|e| ZenohError::Call { what: "config", key: k.to_string(), source: e })
         };
         set(&mut c, "mode", "\"peer\"".into())?;
         set(&mut c, "listen/endpoints", json(&self.listen))?;
@@ -108,8 +108,38 @@ impl ZenohOptions {
     }
 }
 
+/// What failed in Zenoh, naming the key expression or setting; a [`TransportError::Link`].
+#[derive(Debug, thiserror::Error)]
+pub enum ZenohError {
+    /// A Zenoh call failed.
+    #[error("zenoh: {what} on `{key}`")]
+    Call {
+        /// What was being done.
+        what: &'static str,
+        /// The key expression (or setting) involved.
+        key: String,
+        /// Zenoh's error.
+        #[source]
+        source: runtime::link::Cause,
+    },
+    /// Another plant's liveliness token is up on this instance.
+    #[error("another plant is already running on instance `{instance}` (its liveliness token `{key}` is up); stop it or pick another --instance")]
+    RoleTaken {
+        /// The instance.
+        instance: String,
+        /// The key expression of the tokens.
+        key: String,
+    },
+}
+
+impl From<ZenohError> for TransportError {
+    fn from(e: ZenohError) -> Self {
+        TransportError::Link(Box::new(e))
+    }
+}
+
 fn z<'a, E: Into<zenoh::Error>>(what: &'static str, key: &'a str) -> impl FnOnce(E) -> TransportError + 'a {
-    move |e| TransportError::Zenoh { what, key: key.to_string(), source: e.into() }
+    move |e| ZenohError::Call { what, key: key.to_string(), source: e.into() }.into()
 }
 
 /// What Zenoh's callbacks write and the loop reads: tokens that went away.
@@ -136,7 +166,7 @@ fn tag_of(key: &str) -> Option<u64> {
 
 /// A random 64-bit session tag (never 0).
 fn fresh_tag() -> u64 {
-    let mut x = runtime::rt::now_ns() ^ ((std::process::id() as u64) << 40) ^ 0x9e37_79b9_7f4a_7c15;
+    let mut x = runtime::realtime::now_ns() ^ ((std::process::id() as u64) << 40) ^ 0x9e37_79b9_7f4a_7c15;
     // splitmix64 finaliser
     x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -327,14 +357,14 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         let config = opts.config()?;
         let session = std::thread::scope(|sc| {
             sc.spawn(move || {
-                runtime::rt::leave_real_time();
+                runtime::realtime::leave_real_time();
                 let session = zenoh::open(config).wait()?;
                 warm_runtimes(&session);
                 Ok::<_, zenoh::Error>(session)
             })
             .join()
         })
-        .map_err(|_| TransportError::Zenoh {
+        .map_err(|_| ZenohError::Call {
             what: "open session",
             key: "-".into(),
             source: "the thread opening the session panicked".into(),
@@ -373,7 +403,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
                 .wait()
                 .map_err(z("liveliness query", &others))?;
             if replies.recv().is_ok_and(|r| r.result().is_ok()) {
-                return Err(TransportError::ZenohRoleTaken { instance: instance.to_string(), key: others });
+                return Err(ZenohError::RoleTaken { instance: instance.to_string(), key: others }.into());
             }
         }
         let token_key = format!("{p}/alive/{me}/{tag:016x}");
@@ -575,11 +605,10 @@ impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
         // A STOP message is the header's flag, at the same offset in Sample and Command.
         let flags = u32::from_ne_bytes([as_bytes(&m)[4], as_bytes(&m)[5], as_bytes(&m)[6], as_bytes(&m)[7]]);
         self.sent_stop |= flags & common::wire::FLAG_STOP != 0;
-        self.tx.put(as_bytes(&m)).wait().map_err(|e| TransportError::Zenoh {
-            what: "put",
-            key: "data".into(),
-            source: e,
-        })
+        self.tx
+            .put(as_bytes(&m))
+            .wait()
+            .map_err(|e| ZenohError::Call { what: "put", key: "data".into(), source: e }.into())
     }
 
     #[inline]
@@ -592,7 +621,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
             },
         };
         let m = got.map_err(|bytes| TransportError::ShortDatagram { bytes })?;
-        In::on_receive(&m, runtime::rt::now_ns(), &mut self.seen);
+        In::on_receive(&m, runtime::realtime::now_ns(), &mut self.seen);
         Ok(Some(m))
     }
 

@@ -74,12 +74,12 @@ pub fn arg(s: impl Into<OsString>) -> OsString {
 
 /// A unique name stem for this process's resources (shm objects, socket paths, instances).
 pub fn unique(tag: &str) -> String {
-    format!("qsb-{tag}-{}-{:x}", std::process::id(), runtime::rt::now_ns() & 0xffff_ffff)
+    format!("qsb-{tag}-{}-{:x}", std::process::id(), runtime::realtime::now_ns() & 0xffff_ffff)
 }
 
 /// Runs `f` with this thread allowed on every CPU, then restores its affinity.
 ///
-/// A child inherits its parent's affinity mask, and `runtime::rt::setup` only finds the
+/// A child inherits its parent's affinity mask, and `runtime::realtime::setup` only finds the
 /// cores of its current mask (`core_affinity::get_core_ids`): a child of a process pinned
 /// to core 0 could never pin itself to core 1. Processes spawned inside `f` can.
 pub fn with_all_cpus<T>(f: impl FnOnce() -> T) -> T {

@@ -7,7 +7,8 @@ use std::time::Duration;
 use anyhow::{bail, Result};
 use clap::Args;
 use common::wire::{Command, Header, Sample, FLAG_STOP};
-use runtime::rt::{now_ns, LatencyHistogram};
+use runtime::histogram::LatencyHistogram;
+use runtime::realtime::now_ns;
 use transports::iox::{CtrlLink, PlantLink, VERSION};
 
 use super::child::{arg, Helper};
@@ -29,7 +30,7 @@ pub struct IoxEchoArgs {
 /// The echo side: answers each sample with `Command{tick}` until a stop sample.
 pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
     runtime::signals::install();
-    let _ = runtime::rt::setup(&super::free_realtime(), a.core);
+    let _ = runtime::realtime::setup(&super::free_realtime(), a.core);
     let link = CtrlLink::connect_ctrl(&a.instance, VERSION, HANDSHAKE, &|| runtime::signals::received().is_some())?;
     let mut since = now_ns();
     let mut idle = 0u32;

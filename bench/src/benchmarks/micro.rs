@@ -5,7 +5,8 @@ use common::config::{Config, ControllerKind, RealtimeConfig};
 use common::Trajectory;
 use ctrl_proc::{AnyController, Controller};
 use plant_proc::Plant;
-use runtime::rt::{now_ns, sleep_until, LatencyHistogram, Percentiles};
+use runtime::histogram::{LatencyHistogram, Percentiles};
+use runtime::realtime::{now_ns, sleep_until};
 
 /// Calls per timed batch (a clock read costs ~20 ns, too much to time one call alone).
 pub const BATCH: u64 = 64;
@@ -79,7 +80,7 @@ pub fn cyclic(
     ticks: u64,
     period_ns: u64,
     spin: bool,
-) -> (LatencyHistogram, u64, runtime::rt::Granted) {
+) -> (LatencyHistogram, u64, runtime::realtime::Granted) {
     let l = common::config::LockstepConfig::default();
     let margins = spin.then_some((l.margin_min_us * 1000, l.margin_max_us * 1000));
     cyclic_on(rt, rt.plant_core, ticks, period_ns, margins)
@@ -93,11 +94,11 @@ pub fn cyclic_on(
     ticks: u64,
     period_ns: u64,
     margins: Option<(u64, u64)>,
-) -> (LatencyHistogram, u64, runtime::rt::Granted) {
-    let g = runtime::rt::setup(rt, core).unwrap_or_default();
+) -> (LatencyHistogram, u64, runtime::realtime::Granted) {
+    let g = runtime::realtime::setup(rt, core).unwrap_or_default();
     let spin = margins.is_some();
     let (lo, hi) = margins.unwrap_or((0, 0));
-    let mut margin = runtime::rt::WakeMargin::new(lo, hi);
+    let mut margin = runtime::realtime::WakeMargin::new(lo, hi);
     let mut wake = LatencyHistogram::new();
     let t0 = now_ns() + 2 * period_ns;
     let mark = runtime::alloc_count::allocations();

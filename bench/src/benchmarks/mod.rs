@@ -22,7 +22,7 @@ use std::process::ExitCode;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use common::config::{ControllerKind, Pace, RealtimeConfig, WaitStrategy};
-use runtime::rt::{LatencyHistogram, Percentiles};
+use runtime::histogram::{LatencyHistogram, Percentiles};
 use serde::Serialize;
 
 use crate::launcher::{fly, FlyOptions, FlyReport};
@@ -249,7 +249,7 @@ fn ratio(a: u64, b: u64) -> Option<f64> {
 pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     if !(1..=100_000_000).contains(&a.ticks) {
         return Err(crate::launcher::ExitError {
-            code: runtime::run::EXIT_CONFIG,
+            code: runtime::outcome::EXIT_CONFIG,
             message: format!("--ticks {}: allowed range is 1 to 100000000", a.ticks),
         }
         .into());
@@ -261,7 +261,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     let hg = |name: &str| out.join(format!("{name}.hgrm"));
     runtime::signals::install();
     // This process is the plant side of the variants it runs itself: core 0, no SCHED_FIFO.
-    let _ = runtime::rt::setup(&free_realtime(), 0);
+    let _ = runtime::realtime::setup(&free_realtime(), 0);
     let progress = |s: &str| {
         if !a.json {
             eprintln!("quadstep bench: {s}");
@@ -341,8 +341,10 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
             ticks: Some(ticks),
             out: Some(out.join(name)),
             sets: no_fifo(),
-            transport: transports::TransportKind::Zenoh,
-            zenoh_config: file,
+            transport: transports::Transport::Zenoh(transports::zenoh_link::ZenohOptions {
+                config_file: file,
+                ..Default::default()
+            }),
             ..Default::default()
         };
         let r = child::with_all_cpus(|| fly(&o)).with_context(|| format!("{name}: quadstep fly --transport zenoh"))?;
@@ -484,7 +486,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         host: crate::doctor::host_profile(),
     };
     report.targets = targets(&report);
-    runtime::run::write_json(&out.join("bench.json"), &report)?;
+    runtime::outcome::write_json(&out.join("bench.json"), &report)?;
     Ok(report)
 }
 

@@ -9,7 +9,8 @@ use std::time::Duration;
 use anyhow::{bail, Result};
 use clap::Args;
 use common::wire::{Command, Header, Sample};
-use runtime::rt::{now_ns, LatencyHistogram};
+use runtime::histogram::LatencyHistogram;
+use runtime::realtime::now_ns;
 
 use super::bytes::{as_bytes, from_bytes, Pod};
 use super::child::{arg, unique, Helper};
@@ -107,7 +108,7 @@ pub struct ShmEchoArgs {
 
 /// The echo side: answers every sample with a command of the same tick until told to stop.
 pub fn echo_main(a: &ShmEchoArgs) -> Result<()> {
-    let _ = runtime::rt::setup(&super::free_realtime(), a.core);
+    let _ = runtime::realtime::setup(&super::free_realtime(), a.core);
     let page = ShmPage::open(&a.name, false)?;
     let (ping, pong) = (page.word(PING), page.word(PONG));
     let mut last = pong.load(Ordering::Acquire);

@@ -16,8 +16,8 @@ use common::wire::{Command, Sample};
 use ctrl_proc::AnyController;
 use plant_proc::lockstep::SimVehicle;
 use runtime::clock_master::{self, Params};
+use runtime::histogram::LatencyHistogram;
 use runtime::link::dgram::{Dgram, DgramLink};
-use runtime::rt::LatencyHistogram;
 use runtime::watch::LoopGauges;
 
 use super::child::{arg, unique, Helper};
@@ -72,7 +72,7 @@ pub struct SockRun {
 
 /// The controller helper: connect, greet, then answer samples until a stop sample.
 pub fn ctrl_main(a: &SockCtrlArgs) -> Result<()> {
-    let _ = runtime::rt::setup(&super::free_realtime(), a.core);
+    let _ = runtime::realtime::setup(&super::free_realtime(), a.core);
     let cfg = Config::load(Some(&a.config), &[])?;
     match (&a.uds, &a.path, a.udp_port) {
         (Some(peer), Some(path), None) => {
@@ -112,7 +112,7 @@ fn ctrl_loop<S: Dgram>(s: S, cfg: &Config) -> Result<()> {
     let mut link = DgramLink::<S, Command, Sample>::new(s, RECV_TIMEOUT);
     let run = runtime::controller_loop::run(&mut link, ctrl, &cfg, None, Default::default());
     match run.result.ending {
-        runtime::run::Ending::PlantStopped => Ok(()),
+        runtime::outcome::Ending::PlantStopped => Ok(()),
         e => bail!("sock-ctrl: the loop ended: {e}: {}", run.result.transport_error.unwrap_or_default()),
     }
 }
@@ -176,7 +176,9 @@ fn plant_loop<S: Dgram>(s: S, cfg: &Config, helper: Helper) -> Result<SockRun> {
         clock_master::run(&mut link, &mut vehicle, p, &cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
     helper.wait(Duration::from_secs(10))?;
     let r = &run.result;
-    if !matches!(r.ending, runtime::run::Ending::Completed | runtime::run::Ending::Diverged) || r.rejected.total() > 0 {
+    if !matches!(r.ending, runtime::outcome::Ending::Completed | runtime::outcome::Ending::Diverged)
+        || r.rejected.total() > 0
+    {
         bail!(
             "the socket flight ended ({}) after {} ticks ({} rejected): {}",
             r.ending,

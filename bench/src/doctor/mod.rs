@@ -104,7 +104,7 @@ fn domain_facts(clean: bool) -> DomainFacts {
         segment_bytes: 0,
     };
     match d.inspect() {
-        Err(e) => f.problem = Some(runtime::run::error_chain(&e)),
+        Err(e) => f.problem = Some(runtime::outcome::error_chain(&e)),
         Ok(st) => {
             f.exists = st.exists;
             f.segments = st.segments;
@@ -118,7 +118,7 @@ fn domain_facts(clean: bool) -> DomainFacts {
                         f.clean_failures = c.clean_failures;
                         f.unknown = c.unknown;
                     }
-                    Err(e) => f.problem = Some(format!("listing the nodes: {}", runtime::run::error_chain(&e))),
+                    Err(e) => f.problem = Some(format!("listing the nodes: {}", runtime::outcome::error_chain(&e))),
                 }
             }
         }
@@ -201,5 +201,5 @@ pub fn main(cfg: &Config, a: &DoctorArgs) -> anyhow::Result<ExitCode> {
     } else {
         print!("{}", render(&r));
     }
-    Ok(if r.verdict == Verdict::Fail { ExitCode::from(runtime::run::EXIT_OTHER) } else { ExitCode::SUCCESS })
+    Ok(if r.verdict == Verdict::Fail { ExitCode::from(runtime::outcome::EXIT_OTHER) } else { ExitCode::SUCCESS })
 }

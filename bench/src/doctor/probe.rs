@@ -5,7 +5,7 @@
 
 use super::needs::LoopNeeds;
 use common::config::{Config, RealtimeConfig};
-use runtime::rt::Percentiles;
+use runtime::histogram::Percentiles;
 use serde::Serialize;
 
 /// What the probe measured.
@@ -47,7 +47,7 @@ pub struct CoreWake {
 
 /// Wakes later than `budget_ns` in `h` (the histogram's 3 significant digits: a wake within
 /// 0.1 % of the budget may land on either side).
-pub fn past(h: &runtime::rt::LatencyHistogram, budget_ns: u64) -> u64 {
+pub fn past(h: &runtime::histogram::LatencyHistogram, budget_ns: u64) -> u64 {
     h.inner().count_between(budget_ns.saturating_add(1), u64::MAX)
 }
 
@@ -67,7 +67,7 @@ pub fn run(cfg: &Config, need: &LoopNeeds, duration_s: f64) -> ProbeResult {
             std::thread::spawn(move || {
                 let (sleep, _, g) = crate::benchmarks::micro::cyclic_on(&rt, core, ticks, period_ns, None);
                 let (spin, _, _) = crate::benchmarks::micro::cyclic_on(&rt, core, ticks, period_ns, Some(margins));
-                let wake = |h: &runtime::rt::LatencyHistogram| {
+                let wake = |h: &runtime::histogram::LatencyHistogram| {
                     let p = h.percentiles();
                     CoreWake { core, pinned: g.pinned, wakes: p.count, past_budget: past(h, budget_ns), wake: p }
                 };
@@ -106,7 +106,7 @@ mod tests {
 
     #[test]
     fn wakes_past_the_budget_are_counted_from_the_histogram() {
-        let mut h = runtime::rt::LatencyHistogram::new();
+        let mut h = runtime::histogram::LatencyHistogram::new();
         for ns in [10, 1_000, 400_000, 499_000, 501_000, 600_000, 2_000_000, 30_000_000] {
             h.record(ns);
         }

@@ -13,8 +13,8 @@ use std::time::Duration;
 
 use super::bytes::{as_bytes, from_bytes, WireBytes};
 use super::{Link, PlantEnd};
-use crate::link::{PeerLiveness, TransportError};
-use crate::rt::now_ns;
+use crate::link::{PeerLiveness, SocketError, TransportError};
+use crate::realtime::now_ns;
 use common::wire::{Command, Sample};
 
 /// A connected datagram socket.
@@ -92,7 +92,7 @@ impl<S: Dgram, Out, In> DgramLink<S, Out, In> {
 }
 
 fn io(what: &'static str) -> impl FnOnce(std::io::Error) -> TransportError {
-    move |source| TransportError::Socket { what, source }
+    move |source| SocketError { what, source }.into()
 }
 
 impl<S: Dgram, Out: WireBytes, In: WireBytes> Link for DgramLink<S, Out, In> {

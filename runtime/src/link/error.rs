@@ -1,8 +1,10 @@
 //! What a link reports: which side a process is, whether its peer lives, and how a link failed.
 //!
-//! One error for every transport, so that a loop and a process's exit code treat a failure alike
-//! whatever carries the messages; each transport fills in its own variants (iceoryx2's and Zenoh's
-//! sources arrive boxed, in words, so nothing here names a transport's crate).
+//! One error for what every link shares (the handshake, the peer, the version, a signal), so that
+//! a loop and a process's exit code treat those alike whatever carries the messages; a failure of
+//! the transport itself is that transport's own error, carried boxed in [`TransportError::Link`]
+//! (iceoryx2's and Zenoh's in crate `transports`, a socket's [`SocketError`] here), so nothing here
+//! names a transport's crate.
 
 /// Which side of the loop this process is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,35 +41,9 @@ impl Role {
 /// A transport failure, naming the service or peer involved.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
-    /// An iceoryx2 call failed.
-    #[error("iceoryx2: {what} on `{service}`{}", why.as_deref().map(|w| format!(": {w}")).unwrap_or_default())]
-    Iceoryx {
-        /// What was being done.
-        what: &'static str,
-        /// The service name.
-        service: String,
-        /// What it means for the loop, where we know.
-        why: Option<String>,
-        /// iceoryx2's error.
-        #[source]
-        source: IoxError,
-    },
     /// The instance name is not allowed.
     #[error("instance `{0}`: allowed are 1–64 characters of A–Z, a–z, 0–9, _ and -")]
     BadInstance(String),
-    /// Another process of the same role is live on this instance.
-    #[error("another {role} is already running on instance `{instance}` (its {port} is taken); stop it or pick another --instance")]
-    RoleTaken {
-        /// The role.
-        role: &'static str,
-        /// The instance.
-        instance: String,
-        /// The port that could not be had.
-        port: String,
-        /// iceoryx2's error.
-        #[source]
-        source: IoxError,
-    },
     /// The peer greeted, then its process exited before the handshake was done.
     #[error("the {peer} (pid {pid}) on instance `{instance}` exited during the handshake")]
     PeerDiedInHandshake {
@@ -114,10 +90,6 @@ pub enum TransportError {
         /// Peer message sizes.
         their_sizes: [u32; 3],
     },
-    /// This user's iceoryx2 domain is not safe to use (another user owns or can write part of it);
-    /// the domain's own error, in words.
-    #[error("{0}")]
-    Domain(IoxError),
     /// The plant greeted but published no vehicle description in time.
     #[error(
         "the plant on instance `{instance}` greeted but published no vehicle description (quadstep/{instance}/vehicle)"
@@ -134,43 +106,35 @@ pub enum TransportError {
         /// Its version.
         theirs: u32,
     },
-    /// A socket call failed (the datagram links of the benchmarks).
-    #[error("socket {what} failed")]
-    Socket {
-        /// What was being done.
-        what: &'static str,
-        /// The system's error.
-        #[source]
-        source: std::io::Error,
-    },
     /// A datagram too short for the message expected.
     #[error("a datagram of {bytes} bytes, shorter than the message expected")]
     ShortDatagram {
         /// Its length.
         bytes: usize,
     },
-    /// A Zenoh call failed (the link between hosts).
-    #[error("zenoh: {what} on `{key}`")]
-    Zenoh {
-        /// What was being done.
-        what: &'static str,
-        /// The key expression (or setting) involved.
-        key: String,
-        /// Zenoh's error.
-        #[source]
-        source: IoxError,
-    },
-    /// Another plant's liveliness token is up on this instance (Zenoh).
-    #[error("another plant is already running on instance `{instance}` (its liveliness token `{key}` is up); stop it or pick another --instance")]
-    ZenohRoleTaken {
-        /// The instance.
-        instance: String,
-        /// The key expression of the tokens.
-        key: String,
-    },
     /// A termination signal arrived while waiting.
     #[error("interrupted by a signal")]
     Interrupted,
+    /// The transport itself failed, in its own error (iceoryx2's, Zenoh's, a socket's).
+    #[error(transparent)]
+    Link(Cause),
+}
+
+/// A socket call of the datagram links failed (the benchmarks' Unix-datagram and UDP ends).
+#[derive(Debug, thiserror::Error)]
+#[error("socket {what} failed")]
+pub struct SocketError {
+    /// What was being done.
+    pub what: &'static str,
+    /// The system's error.
+    #[source]
+    pub source: std::io::Error,
+}
+
+impl From<SocketError> for TransportError {
+    fn from(e: SocketError) -> Self {
+        TransportError::Link(Box::new(e))
+    }
 }
 
 /// Whether the peer process is alive, judged by its identity from the handshake.
@@ -182,5 +146,6 @@ pub enum PeerLiveness {
     Dead,
 }
 
-/// An iceoryx2 error as the source of a [`TransportError`].
-pub type IoxError = Box<dyn std::error::Error + Send + Sync>;
+/// An underlying error, boxed: a transport's own error in [`TransportError::Link`], or the
+/// source of one (iceoryx2's and Zenoh's errors, in words).
+pub type Cause = Box<dyn std::error::Error + Send + Sync>;

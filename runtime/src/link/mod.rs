@@ -18,7 +18,7 @@ use std::time::Duration;
 pub use in_process::InProcess;
 
 use common::wire::{Command, Sample, Truth};
-pub use error::{IoxError, PeerLiveness, Role, TransportError};
+pub use error::{Cause, PeerLiveness, Role, SocketError, TransportError};
 
 /// One end of a loop: sends `Out`, receives `In`.
 pub trait Link {

@@ -2,7 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::rt::{Granted, Percentiles};
+use crate::histogram::Percentiles;
+use crate::realtime::Granted;
 use common::metrics::FlightMetrics;
 
 /// How a process's run ended.

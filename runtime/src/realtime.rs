@@ -1,0 +1,295 @@
+//! Real-time set-up and clocks shared by both processes: CLOCK_MONOTONIC,
+//! absolute-deadline sleeping, core pinning, SCHED_FIFO, mlockall, timer
+//! slack, pre-faulting, peak RSS. The latency histograms are [`crate::histogram`].
+
+use serde::{Deserialize, Serialize};
+
+/// CLOCK_MONOTONIC in ns.
+#[inline]
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` (TIMER_ABSTIME: no drift).
+#[inline]
+pub fn sleep_until(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    loop {
+        // SAFETY: valid timespec; a null remainder is allowed with TIMER_ABSTIME.
+        let r = unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
+        if r != libc::EINTR {
+            return;
+        }
+    }
+}
+
+/// CPU time of the calling thread in ns (CLOCK_THREAD_CPUTIME_ID).
+#[inline]
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer; the thread CPU clock always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// The margin of a deadline-aware wait: a sleep ends this long before the due time and the
+/// rest is spun. It adapts to the measured wake-up lateness of the sleeps, inside
+/// [`min_ns`, `max_ns`]: up at once to twice a late wake, down by 1/256 a wake (halved in
+/// ~180 wakes: a VM whose wake-ups are late one tick in ten keeps its margin).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WakeMargin {
+    cur_ns: u64,
+    min_ns: u64,
+    max_ns: u64,
+}
+
+impl WakeMargin {
+    /// A margin between `min_ns` and `max_ns` (swapped if given the wrong way round), starting at the top.
+    pub fn new(min_ns: u64, max_ns: u64) -> Self {
+        let (min_ns, max_ns) = (min_ns.min(max_ns), min_ns.max(max_ns));
+        Self { cur_ns: max_ns, min_ns, max_ns }
+    }
+
+    /// The margin now (ns).
+    #[inline]
+    pub fn ns(&self) -> u64 {
+        self.cur_ns
+    }
+
+    /// Takes the lateness of one sleep's wake-up (ns past the time it asked for).
+    #[inline]
+    pub fn observe(&mut self, late_ns: u64) {
+        let up = late_ns.saturating_mul(2);
+        let down = self.cur_ns.saturating_sub((self.cur_ns / 256).max(1));
+        self.cur_ns = up.max(down).clamp(self.min_ns, self.max_ns);
+    }
+
+    /// Sleeps until `due` − margin, adapts, then spins to `due`; returns the time it returned
+    /// (never before `due`).
+    #[inline]
+    pub fn sleep_then_spin(&mut self, due: u64) -> u64 {
+        let wake_at = due.saturating_sub(self.cur_ns);
+        let mut now = now_ns();
+        if now < wake_at {
+            sleep_until(wake_at);
+            now = now_ns();
+            self.observe(now.saturating_sub(wake_at));
+        }
+        while now < due {
+            std::hint::spin_loop();
+            now = now_ns();
+        }
+        now
+    }
+}
+
+/// One step of the real-time set-up and whether it was granted.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct Granted {
+    /// Pinned to the requested core.
+    pub pinned: bool,
+    /// SCHED_FIFO granted.
+    pub sched_fifo: bool,
+    /// mlockall granted.
+    pub mlockall: bool,
+    /// Timer slack set to 1 ns.
+    pub timer_slack: bool,
+    /// The core asked for, if pinning was requested.
+    pub core: Option<usize>,
+    /// One line per step: what was asked and what happened.
+    pub notes: Vec<String>,
+}
+
+/// Error when a `required` real-time step is refused.
+#[derive(Debug, thiserror::Error)]
+#[error("real-time set-up refused and realtime.required = true: {0}")]
+pub struct RealtimeRefused(pub String);
+
+/// Applies the real-time set-up for `core`, reporting each step; fails only when `required`.
+pub fn setup(cfg: &common::config::RealtimeConfig, core: usize) -> Result<Granted, RealtimeRefused> {
+    let mut g = Granted::default();
+    let mut refused = Vec::new();
+    if cfg.pin {
+        g.core = Some(core);
+        // sched_setaffinity with just this core, not core_affinity's lookup: that one lists only
+        // the cores of the current mask, so a child of a pinned parent could never move.
+        let n = core_affinity::get_core_ids().map_or(0, |v| v.len()).max(num_cpus_online());
+        if core >= n.max(1) {
+            refused.push(format!("pin to core {core}: no such core (have {n})"));
+        } else {
+            // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays in bounds (core < CPU_SETSIZE checked by n).
+            let ok = unsafe {
+                let mut set: libc::cpu_set_t = std::mem::zeroed();
+                libc::CPU_SET(core, &mut set);
+                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+            };
+            if ok {
+                g.pinned = true;
+                g.notes.push(format!("pinned to core {core}: granted"));
+            } else {
+                refused.push(format!("pin to core {core}: refused ({})", std::io::Error::last_os_error()));
+            }
+        }
+    }
+    // SAFETY: plain syscalls on the current thread/process with valid arguments.
+    unsafe {
+        if libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 {
+            g.timer_slack = true;
+            g.notes.push("timer slack 1 ns: granted".into());
+        } else {
+            g.notes.push("timer slack 1 ns: refused".into());
+        }
+        if cfg.mlockall {
+            if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
+                g.mlockall = true;
+                g.notes.push("mlockall: granted".into());
+            } else {
+                refused.push(format!("mlockall: refused ({})", std::io::Error::last_os_error()));
+            }
+        }
+        if cfg.sched_fifo {
+            let p = libc::sched_param { sched_priority: cfg.priority };
+            if libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 {
+                g.sched_fifo = true;
+                g.notes.push(format!("SCHED_FIFO priority {}: granted", cfg.priority));
+            } else {
+                refused.push(format!(
+                    "SCHED_FIFO priority {}: refused ({})",
+                    cfg.priority,
+                    std::io::Error::last_os_error()
+                ));
+            }
+        }
+    }
+    prefault_stack();
+    g.notes.extend(refused.iter().cloned());
+    if cfg.required && !refused.is_empty() {
+        return Err(RealtimeRefused(refused.join("; ")));
+    }
+    Ok(g)
+}
+
+/// Puts the calling thread back on the normal policy (SCHED_OTHER) and every online core: for a
+/// thread beside the loop (the watcher, a transport's runtime) started after [`setup`], which would
+/// otherwise inherit the loop's SCHED_FIFO and its one core and compete with the tick there (or,
+/// under a spinning loop of equal priority, never run). Returns whether both calls were granted.
+pub fn leave_real_time() -> bool {
+    let n = num_cpus_online().clamp(1, libc::CPU_SETSIZE as usize);
+    // SAFETY: a zeroed cpu_set_t and sched_param are valid; CPU_SET stays below CPU_SETSIZE (clamped).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for c in 0..n {
+            libc::CPU_SET(c, &mut set);
+        }
+        let pinned = libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0;
+        let p = libc::sched_param { sched_priority: 0 };
+        pinned & (libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) == 0)
+    }
+}
+
+/// Touches every page of a vector's spare capacity so that filling it in the tick loop
+/// never page-faults (mlockall covers this too, but is not always granted).
+pub fn prefault<T: Copy + Default>(v: &mut Vec<T>) {
+    let cap = v.capacity();
+    v.resize(cap, T::default());
+    v.clear();
+}
+
+/// Number of online CPUs.
+fn num_cpus_online() -> usize {
+    // SAFETY: sysconf has no preconditions.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    if n > 0 {
+        (n as usize).min(libc::CPU_SETSIZE as usize)
+    } else {
+        1
+    }
+}
+
+/// Touches 256 KiB of stack so the tick never page-faults on it.
+#[inline(never)]
+pub fn prefault_stack() {
+    let mut buf = [0u8; 256 * 1024];
+    for i in (0..buf.len()).step_by(4096) {
+        // SAFETY: in-bounds volatile write to a local buffer.
+        unsafe { std::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
+    }
+    std::hint::black_box(&buf);
+}
+
+/// Peak resident set size of this process (VmHWM), KiB.
+pub fn peak_rss_kib() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_wake_margin_stays_in_its_bounds_grows_at_once_and_shrinks_slowly() {
+        let mut m = WakeMargin::new(30_000, 300_000);
+        assert_eq!(m.ns(), 300_000, "starts cautious");
+        for _ in 0..100_000 {
+            m.observe(0);
+        }
+        assert_eq!(m.ns(), 30_000, "on time for long: the floor");
+        m.observe(70_000);
+        assert_eq!(m.ns(), 140_000, "a late wake: twice it, at once");
+        m.observe(0);
+        assert_eq!(m.ns(), 140_000 - 140_000 / 256, "then down by 1/256 a wake");
+        m.observe(u64::MAX);
+        assert_eq!(m.ns(), 300_000, "never above the ceiling");
+        let mut r = WakeMargin::new(9, 3);
+        assert_eq!(r.ns(), 9, "bounds given the wrong way round: 3 to 9, starting at 9");
+        for _ in 0..100 {
+            r.observe(1);
+        }
+        assert_eq!(r.ns(), 3, "and down to 3, even in steps smaller than 1/256");
+    }
+
+    #[test]
+    fn sleep_then_spin_never_returns_before_the_due_time() {
+        let mut m = WakeMargin::new(20_000, 200_000);
+        for i in 0..50 {
+            let due = now_ns() + 300_000 + i * 1000;
+            let back = m.sleep_then_spin(due);
+            assert!(back >= due && now_ns() >= due, "returned {back} before {due}");
+        }
+        // A due time in the past returns at once, without sleeping.
+        let past = now_ns() - 1;
+        assert!(m.sleep_then_spin(past) >= past);
+        assert!((20_000..=200_000).contains(&m.ns()));
+    }
+
+    #[test]
+    fn thread_cpu_time_advances_with_work_and_not_with_sleep() {
+        let a = thread_cpu_ns();
+        let mut x = 0u64;
+        for i in 0..2_000_000u64 {
+            x = x.wrapping_add(std::hint::black_box(i));
+        }
+        std::hint::black_box(x);
+        let b = thread_cpu_ns();
+        assert!(b > a, "work costs CPU time");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        let c = thread_cpu_ns();
+        assert!(c - b < 20_000_000, "a sleep of 20 ms is not 20 ms of CPU: {} ns", c - b);
+    }
+
+    #[test]
+    fn clock_is_monotonic_and_sleep_reaches_the_deadline() {
+        let a = now_ns();
+        let d = a + 2_000_000;
+        sleep_until(d);
+        assert!(now_ns() >= d);
+    }
+}
