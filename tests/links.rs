@@ -9,7 +9,7 @@ use bench::sim::{fly, Keep};
 use common::config::{Config, ControllerKind, WaitStrategy};
 use common::wire::{Command, Sample};
 use ctrl_proc::AnyController;
-use plant_proc::lockstep::SimVehicle;
+use plant_proc::vehicle::SimVehicle;
 use runtime::clock_master::{self, Params};
 use runtime::link::dgram::{Dgram, DgramLink};
 use runtime::link::{InProcess, Link, PlantEnd};
@@ -363,7 +363,7 @@ fn a_recorded_run_is_a_vehicle_a_controller_replays_against_command_for_command(
     let replay = |kind| {
         fly_on(
             &mut |l| {
-                let mut v = plant_proc::lockstep::RecordedVehicle::new(live.record.clone());
+                let mut v = plant_proc::vehicle::RecordedVehicle::new(live.record.clone());
                 clock_master::run(l, &mut v, p, &cfg, &gauges, Default::default()).unwrap()
             },
             kind,

@@ -15,7 +15,7 @@ use anyhow::Result;
 use common::config::{Config, Pace};
 use common::wire::{FLAG_STOP, PROTOCOL_VERSION};
 use common::State;
-use plant_proc::lockstep::SimVehicle;
+use plant_proc::vehicle::SimVehicle;
 use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
 use runtime::link::PlantEnd;
 use runtime::link::{PeerLiveness, TransportError};

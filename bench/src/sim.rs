@@ -9,7 +9,7 @@ use common::config::{Config, ControllerKind};
 use common::metrics::{Divergence, FlightMetrics, TraceRow};
 use common::ConfigError;
 use ctrl_proc::{AnyController, Telemetry};
-use plant_proc::lockstep::SimVehicle;
+use plant_proc::vehicle::SimVehicle;
 use runtime::clock_master::{self, MasterRun, Params};
 use runtime::link::InProcess;
 use runtime::outcome::Ending;

@@ -9,7 +9,7 @@ use common::ConfigError;
 use runtime::outcome::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use runtime::realtime::RealtimeRefused;
 
-use crate::lockstep::{run, CtrlError, CtrlOptions, Inject};
+use crate::process::{run, CtrlError, CtrlOptions, Inject};
 
 /// Arguments of the controller process.
 #[derive(Debug, Clone, Args)]

@@ -49,8 +49,8 @@ pub mod apd;
 pub mod cli;
 pub mod cpid;
 pub mod ibc;
-pub mod lockstep;
 pub mod observer;
+pub mod process;
 
 use common::config::{AllocationPolicy, Config, ControllerKind, ObserverKind, P3xSource, Switching};
 use common::{Actuator, Clamp, ConfigError};
@@ -58,7 +58,7 @@ use common::{Actuator, Clamp, ConfigError};
 pub use common::control::{ControlOutput, Controller, Telemetry};
 pub use common::wire::{Sample, VehicleInfo};
 pub use common::{Reference, State};
-pub use lockstep::{serve, ServeOptions};
+pub use process::{serve, ServeOptions};
 
 /// The switching term of (54)/(94): sign with sign(0) = 0, or the boundary layer sat(z₂/Φ).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -9,7 +9,7 @@ use common::ConfigError;
 use runtime::outcome::{Ending, EXIT_CONFIG, EXIT_OTHER, EXIT_STARTUP};
 use runtime::realtime::RealtimeRefused;
 
-use crate::lockstep::{run, write_outputs, PlantError, PlantOptions};
+use crate::process::{run, write_outputs, PlantError, PlantOptions};
 
 /// Arguments of the plant process.
 #[derive(Debug, Clone, Args)]

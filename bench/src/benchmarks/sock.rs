@@ -14,7 +14,7 @@ use clap::Args;
 use common::config::{Config, WaitStrategy};
 use common::wire::{Command, Sample};
 use ctrl_proc::AnyController;
-use plant_proc::lockstep::SimVehicle;
+use plant_proc::vehicle::SimVehicle;
 use runtime::clock_master::{self, Params};
 use runtime::histogram::LatencyHistogram;
 use runtime::link::dgram::{Dgram, DgramLink};

@@ -1,0 +1,128 @@
+//! The plant process's run: connect over the chosen transport, then the one clock-master loop
+//! (`runtime::clock_master::run`) flying a [`SimVehicle`]; its outputs written whatever ended it.
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::config::Config;
+use runtime::clock_master::{self, MasterRun, Params};
+use runtime::link::TransportError;
+use transports::{Joining, OnPlantLink, Transport};
+
+use crate::vehicle::SimVehicle;
+
+/// Options of one plant run beyond the config.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// iceoryx2 instance.
+    pub instance: String,
+    /// Protocol version announced at start-up (tests of the refusal use another).
+    pub version: u32,
+    /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
+    pub transport: transports::Transport,
+    /// Say on stderr what is waited for and, on a terminal, show progress (a process run by
+    /// hand; the launcher's roles are quiet).
+    pub progress: bool,
+    /// How long to wait for the controller at start-up (`--wait-for-controller`); `None`: the
+    /// config's `lockstep.startup_timeout_ms`.
+    pub wait_for_controller: Option<Duration>,
+}
+
+/// How often a plant run by hand says it still waits for its controller.
+const WAIT_LINE: Duration = Duration::from_secs(5);
+
+/// Why the plant could not start (a run that started always ends with its results).
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// Transport or start-up failure.
+    #[error(transparent)]
+    Transport(#[from] TransportError),
+}
+
+/// Outputs of a plant run: the result, histograms and per-tick records (written by the caller).
+pub type PlantRun = MasterRun<()>;
+
+/// Runs the plant for the config's ticks on `opts.instance` (iceoryx2).
+pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Granted) -> Result<PlantRun, PlantError> {
+    let startup = opts.wait_for_controller.unwrap_or(Duration::from_millis(cfg.lockstep.startup_timeout_ms));
+    // Asked on every poll of the start-up wait (never on the tick): also says, every few seconds,
+    // what the plant still waits for.
+    let started = std::time::Instant::now();
+    let next_line = std::cell::Cell::new(started + WAIT_LINE);
+    let stop = || {
+        if opts.progress && std::time::Instant::now() >= next_line.get() {
+            next_line.set(next_line.get() + WAIT_LINE);
+            eprintln!(
+                "plant-proc: still waiting for a controller on instance `{}` ({:.0} s; start one with `ctrl-proc \
+                 --instance {}`{})",
+                opts.instance,
+                started.elapsed().as_secs_f64(),
+                opts.instance,
+                if startup > Duration::from_secs(86_400 * 365) {
+                    ", or stop with Ctrl-C".to_string()
+                } else {
+                    format!(", or it gives up after {:.0} s", startup.as_secs_f64())
+                }
+            );
+        }
+        runtime::signals::received().is_some()
+    };
+    if opts.progress {
+        eprintln!(
+            "plant-proc: waiting for a controller on instance `{}` over {} (plant role, protocol v{}, {} pace, {} ticks), {}",
+            opts.instance,
+            match &opts.transport {
+                Transport::Iceoryx2 => "iceoryx2".to_string(),
+                Transport::Zenoh(z) => {
+                    let list = |v: &[String]| if v.is_empty() { "none".to_string() } else { v.join(", ") };
+                    format!("zenoh (listen {}, connect {})", list(&z.listen), list(&z.connect))
+                }
+            },
+            opts.version,
+            if cfg.lockstep.pace == common::config::Pace::Realtime { "real-time" } else { "free" },
+            cfg.sim.ticks(),
+            if startup > Duration::from_secs(86_400 * 365) {
+                "until interrupted (Ctrl-C)".to_string()
+            } else {
+                format!("up to {:.0} s", startup.as_secs_f64())
+            }
+        );
+    }
+    let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
+    Ok(opts.transport.connect_plant(&j, &cfg.vehicle_info(), Fly { cfg, opts, granted })?)
+}
+
+/// The plant's flight over a connected link.
+struct Fly<'a> {
+    cfg: &'a Config,
+    opts: &'a PlantOptions,
+    granted: runtime::realtime::Granted,
+}
+
+impl OnPlantLink for Fly<'_> {
+    type Output = PlantRun;
+    fn go<L: runtime::link::PlantEnd>(self, mut link: L) -> PlantRun {
+        let Fly { cfg, opts, granted } = self;
+        let gauges = std::sync::Arc::new(runtime::watch::LoopGauges::default());
+        let _watcher = runtime::watch::Watcher::start_with_progress(
+            "plant-proc",
+            gauges.clone(),
+            cfg.lockstep.peer_timeout_ms,
+            opts.progress.then(|| cfg.sim.ticks()),
+        );
+        let mut vehicle = SimVehicle::new(cfg);
+        let run = clock_master::run(&mut link, &mut vehicle, Params::from_config(cfg), cfg, &gauges, granted);
+        run.unwrap_or_else(|e| match e {})
+    }
+}
+
+/// Writes `plant.json`, `trace.csv`, `plant_record.bin` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
+pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
+    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?;
+    runtime::record::write(&dir.join("plant_record.bin"), &run.record)?;
+    run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;
+    run.wake_lateness.write_hgrm(&dir.join("wake_lateness.hgrm"))?;
+    run.slack.write_hgrm(&dir.join("slack.hgrm"))
+}

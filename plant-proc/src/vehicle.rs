@@ -1,0 +1,158 @@
+//! The simulated plant as the clock master's vehicle: [`SimVehicle`], which `runtime::clock_master`
+//! drives, and [`RecordedVehicle`], a recorded run replayed tick by tick.
+//!
+//! The loop itself (clock, deadlines, judging, accounting, records) is
+//! `runtime::clock_master::run`, the same for the ESC bridge, the in-process
+//! simulation and the socket baselines. What is the plant's is here: the sample
+//! (truth plus sensor noise), the RK4 step with the applied rotor speeds held over
+//! the tick, and the failsafe (descend and recover: a controller may take over).
+
+use std::convert::Infallible;
+
+use common::config::Config;
+use common::{Actuator, State};
+use runtime::clock_master::{Actuation, Applied, Cause, FailsafeKind, Policy, Vehicle};
+use runtime::outcome::Ending;
+
+use crate::failsafe::Failsafe;
+use crate::Plant;
+
+/// The simulated quadrotor as the clock master's vehicle.
+pub struct SimVehicle {
+    plant: Plant,
+    act: Actuator,
+    fs: Failsafe,
+    params: common::config::PlantParams,
+}
+
+impl SimVehicle {
+    /// A plant at rest at the origin with the config's parameters, noise seed and failsafe.
+    pub fn new(cfg: &Config) -> Self {
+        let plant = Plant::new(cfg);
+        Self { act: *plant.actuator(), plant, fs: Failsafe::new(&cfg.failsafe), params: cfg.plant.clone() }
+    }
+
+    /// The plant inside.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+}
+
+impl Vehicle for SimVehicle {
+    type Frame = ();
+    type Error = Infallible;
+
+    fn policy(&self) -> Policy {
+        Policy {
+            failsafe: FailsafeKind::Recover,
+            dead_peer_ends_run: false,
+            stop_on_divergence: true,
+            skip_when_behind: true,
+        }
+    }
+
+    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
+        Ok(true)
+    }
+
+    #[inline]
+    fn sample(&mut self, _k: u64, _t: f64) -> State {
+        self.plant.sample()
+    }
+
+    fn truth_now(&self) -> Option<State> {
+        Some(*self.plant.state())
+    }
+
+    fn failsafe(&mut self, _k: u64, _cause: Cause) {
+        self.fs.enter();
+    }
+
+    #[inline]
+    fn actuate(&mut self, _k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<()>, Infallible> {
+        // Before the first valid command the rotors idle, the safe state of a real ESC.
+        let held = a.held.map_or((self.act.omega_min, self.act.omega_min), |w| (w[0], w[1]));
+        let applied = if a.failsafe { self.fs.rotors(a.y, held, &self.params, &self.act) } else { held };
+        let truth = *self.plant.state();
+        // A scenario's faults: a rotor giving less thrust than its speed would, a gust. The speeds
+        // recorded are the rotors' own; the wrench recorded is what they truly gave.
+        let e = &a.effects;
+        let wrench = if e.thrust == [1.0, 1.0] {
+            self.act.wrench(applied.0, applied.1)
+        } else {
+            self.act.wrench_with_thrust(applied.0, applied.1, e.thrust)
+        };
+        if e.gust == [0.0; 3] {
+            self.plant.step(t, h, wrench);
+        } else {
+            self.plant.step_with_gust(t, h, wrench, e.gust);
+        }
+        Ok(Applied { omega: [applied.0, applied.1], wrench, truth: Some(truth), frame: () })
+    }
+
+    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
+        Ok(())
+    }
+}
+
+/// A recorded run as the clock master's vehicle: the samples a plant published, tick by tick,
+/// with the truth it recorded. Whatever the controller answers is judged, counted and recorded
+/// as in a live run, so a controller can be replayed against a run and compared command by
+/// command (the truth does not react: it is the record's).
+pub struct RecordedVehicle {
+    records: Vec<runtime::record::PlantRecord>,
+}
+
+impl RecordedVehicle {
+    /// Replays `records` (e.g. `plant_record.bin` of a run folder).
+    pub fn new(records: Vec<runtime::record::PlantRecord>) -> Self {
+        Self { records }
+    }
+}
+
+impl Vehicle for RecordedVehicle {
+    type Frame = ();
+    type Error = Infallible;
+
+    fn policy(&self) -> Policy {
+        // The record flew its own failsafe; a replay never skips and never stops early.
+        Policy {
+            failsafe: FailsafeKind::Recover,
+            dead_peer_ends_run: false,
+            stop_on_divergence: false,
+            skip_when_behind: false,
+        }
+    }
+
+    fn ticks(&self) -> Option<u64> {
+        Some(self.records.len() as u64)
+    }
+
+    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
+        Ok(true)
+    }
+
+    fn sample(&mut self, k: u64, _t: f64) -> State {
+        self.records.get(k as usize).map_or_else(State::default, |r| r.sample.state())
+    }
+
+    fn failsafe(&mut self, _k: u64, _cause: Cause) {}
+
+    fn actuate(&mut self, k: u64, _t: f64, _h: f64, _a: &Actuation) -> Result<Applied<()>, Infallible> {
+        let Some(r) = self.records.get(k as usize) else {
+            return Ok(Applied { omega: [0.0; 2], wrench: common::Wrench { f: 0.0, m: 0.0 }, truth: None, frame: () });
+        };
+        let t = &r.truth;
+        let truth = State { x: t.x, z: t.z, theta: t.theta, xdot: t.xdot, zdot: t.zdot, thetadot: t.thetadot };
+        Ok(Applied {
+            omega: [t.omega1, t.omega2],
+            wrench: common::Wrench { f: t.f, m: t.m },
+            truth: Some(truth),
+            frame: (),
+        })
+    }
+
+    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
+        Ok(())
+    }
+}
