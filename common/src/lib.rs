@@ -17,6 +17,7 @@ pub mod lyapunov;
 pub mod metrics;
 pub mod paper;
 pub mod prefilter;
+pub mod quad;
 pub mod vehicle;
 
 /// The wire contract (its own crate, the leaf of the workspace), re-exported.

@@ -85,6 +85,49 @@ pub struct Reference {
     pub z: Reference1,
 }
 
+/// The rigid body of the 6-DoF quadrotor: position and velocity in the world (z up), attitude,
+/// body rates (x forward, y left, z up).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[repr(C)]
+pub struct QuadState {
+    /// Position (m).
+    pub p: [f64; 3],
+    /// Velocity (m/s).
+    pub v: [f64; 3],
+    /// Attitude, unit quaternion (w, x, y, z), body to world.
+    pub q: [f64; 4],
+    /// Body rates (rad/s).
+    pub w: [f64; 3],
+}
+
+impl Default for QuadState {
+    /// At rest at the origin, level, nose along world x.
+    fn default() -> Self {
+        Self { p: [0.0; 3], v: [0.0; 3], q: [1.0, 0.0, 0.0, 0.0], w: [0.0; 3] }
+    }
+}
+
+impl QuadState {
+    /// Roll, pitch, yaw (rad) of the attitude, Z-Y-X (yaw, then pitch, then roll).
+    pub fn euler(&self) -> [f64; 3] {
+        let [w, x, y, z] = self.q;
+        let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+        let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        [roll, pitch, yaw]
+    }
+}
+
+/// The desired x, y, z and yaw ψ of the 6-DoF quadrotor at one instant, each with its
+/// derivatives up to the 4th.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct QuadReference {
+    /// x_d, y_d, z_d (m) and their derivatives.
+    pub p: [Reference1; 3],
+    /// ψ_d (rad) and its derivatives.
+    pub psi: Reference1,
+}
+
 /// The protocol version of this build.
 pub const PROTOCOL_VERSION: u32 = 2;
 

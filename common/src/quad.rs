@@ -1,0 +1,253 @@
+//! The 6-DoF quadrotor as both sides know it: its physical parameters with their checks, and its
+//! rotors: where each sits, which way it spins, and the map between the rotors' squared speeds
+//! and the wrench (F, Mx, My, Mz) with its inverse, the mixer. The plant (`vehicles::quad`)
+//! integrates the body with them; a controller allocates its wrench with the same mixer.
+//!
+//! Frames: the world is z up, the body x forward, y left, z up (FLU). Rotor i at (x_i, y_i)
+//! pushes T_i = C_T·Ω_i² along body z and twists the body by −s_i·C_Q·Ω_i² about body z,
+//! s_i = +1 for a rotor spinning counter-clockwise seen from above: so
+//! (F, Mx, My, Mz) = Σ_i (1, y_i, −x_i, −s_i·C_Q/C_T)·C_T·Ω_i².
+
+use crate::ConfigError;
+
+/// The arrangement of the four rotors.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Layout {
+    /// X: the arms 45° off the nose (the default). Rotors in Betaflight's Quad X order:
+    /// 1 rear right (CW), 2 front right (CCW), 3 rear left (CCW), 4 front left (CW), props in.
+    #[default]
+    X,
+    /// +: an arm on the nose. Rotors 1 rear (CW), 2 right (CCW), 3 left (CCW), 4 front (CW):
+    /// opposite rotors spin alike, as on any quad.
+    Plus,
+}
+
+impl Layout {
+    /// Its name in a config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::X => "x",
+            Layout::Plus => "plus",
+        }
+    }
+}
+
+/// The quadrotor's physical parameters. Defaults: a 450 mm class quad, from Luukkonen,
+/// "Modelling and control of quadcopter" (Aalto University, 2011), Table 1 (after Bresciani
+/// 2008): m, l, C_T (k), C_Q (b), Jx, Jy, Jz, C_d (A); C_rot is the paper's Table 2 C_dθ on
+/// each axis; Ω_max is ours, √2.1 × the hover speed (thrust-to-weight 2.1, a common margin).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QuadParams {
+    /// Mass (kg).
+    pub m: f64,
+    /// Gravity (m/s²).
+    pub g: f64,
+    /// Arm length: rotor hub to centre (m).
+    pub l: f64,
+    /// Inertia about body x, y, z (kg·m²).
+    pub j: [f64; 3],
+    /// Thrust coefficient C_T: T = C_T·Ω² (N/(rad/s)²).
+    pub c_t: f64,
+    /// Drag-torque coefficient C_Q: |τ_z| = C_Q·Ω² (N·m/(rad/s)²).
+    pub c_q: f64,
+    /// Linear drag per world axis (N/(m/s)).
+    pub c_d: [f64; 3],
+    /// Rotational drag per body axis (N·m/(rad/s)).
+    pub c_rot: [f64; 3],
+    /// Lowest rotor speed (rad/s).
+    pub omega_min: f64,
+    /// Highest rotor speed (rad/s).
+    pub omega_max: f64,
+    /// Motor time constant (s); 0: a rotor takes its commanded speed at once.
+    pub tau_motor: f64,
+    /// Rotor arrangement.
+    pub layout: Layout,
+}
+
+impl Default for QuadParams {
+    fn default() -> Self {
+        Self {
+            m: 0.468,
+            g: 9.81,
+            l: 0.225,
+            j: [4.856e-3, 4.856e-3, 8.801e-3],
+            c_t: 2.980e-6,
+            c_q: 1.140e-7,
+            c_d: [0.25, 0.25, 0.25],
+            c_rot: [1.2e-4, 1.2e-4, 1.2e-4],
+            omega_min: 0.0,
+            omega_max: 900.0,
+            tau_motor: 0.0,
+            layout: Layout::X,
+        }
+    }
+}
+
+fn field(name: &str, message: String) -> ConfigError {
+    ConfigError::Field { field: format!("quad.{name}"), message }
+}
+
+fn within(name: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), ConfigError> {
+    let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+    if ok {
+        Ok(())
+    } else {
+        let open = if lo_open { "(" } else { "[" };
+        Err(field(name, format!("must be a finite number in {open}{lo}, {hi}], got {v}")))
+    }
+}
+
+impl QuadParams {
+    /// The rotor speed at which the four rotors together carry the weight (rad/s).
+    pub fn hover_speed(&self) -> f64 {
+        (self.m * self.g / (4.0 * self.c_t)).sqrt()
+    }
+
+    /// Checks every value against its allowed range and the body against physics: the inertia
+    /// of a rigid body obeys the triangle inequality, the rotors must make yaw torque (C_Q > 0)
+    /// and hover must be within Ω_max.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        within("m", self.m, 0.0, 100.0, true)?;
+        within("g", self.g, 0.0, 100.0, false)?;
+        within("l", self.l, 0.0, 10.0, true)?;
+        for (i, n) in ["jx", "jy", "jz"].iter().enumerate() {
+            within(n, self.j[i], 0.0, 100.0, true)?;
+        }
+        let [a, b, c] = self.j;
+        for (n, v, others) in [("jx", a, b + c), ("jy", b, a + c), ("jz", c, a + b)] {
+            if v > others * (1.0 + 1e-12) {
+                return Err(field(
+                    n,
+                    format!("{v} exceeds the sum of the other two ({others}): no rigid body has that inertia"),
+                ));
+            }
+        }
+        within("c_t", self.c_t, 0.0, 1.0, true)?;
+        within("c_q", self.c_q, 0.0, 1.0, false)?;
+        if self.c_q == 0.0 {
+            return Err(field(
+                "c_q",
+                "must be > 0: with no drag torque the rotors make no yaw, and (F, Mx, My, Mz) cannot be allocated"
+                    .into(),
+            ));
+        }
+        for (i, n) in ["c_dx", "c_dy", "c_dz"].iter().enumerate() {
+            within(n, self.c_d[i], 0.0, 100.0, false)?;
+        }
+        for (i, n) in ["c_rotx", "c_roty", "c_rotz"].iter().enumerate() {
+            within(n, self.c_rot[i], 0.0, 1.0, false)?;
+        }
+        within("omega_max", self.omega_max, 0.0, 1e5, true)?;
+        within("omega_min", self.omega_min, 0.0, self.omega_max, false)?;
+        if self.omega_min >= self.omega_max {
+            return Err(field(
+                "omega_min",
+                format!("must be below omega_max ({}), got {}", self.omega_max, self.omega_min),
+            ));
+        }
+        within("tau_motor", self.tau_motor, 0.0, 1.0, false)?;
+        let hover = self.hover_speed();
+        if hover >= self.omega_max {
+            return Err(field(
+                "omega_max",
+                format!("{} rad/s cannot hover: the weight needs {hover:.1} rad/s on each rotor", self.omega_max),
+            ));
+        }
+        Geometry::new(self).map(|_| ())
+    }
+}
+
+/// One rotor: where it sits in the body's plane and which way it spins.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rotor {
+    /// Hub position (x forward, y left) in the body frame (m).
+    pub pos: [f64; 2],
+    /// +1 counter-clockwise seen from above, −1 clockwise.
+    pub spin: f64,
+}
+
+/// The rotors and the map between their squared speeds and the wrench (F, Mx, My, Mz).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Geometry {
+    /// The four rotors in motor order (1–4).
+    pub rotors: [Rotor; 4],
+    /// (F, Mx, My, Mz) = `b`·Ω², row by row.
+    pub b: [[f64; 4]; 4],
+    /// Ω² = `mix`·(F, Mx, My, Mz): the inverse of `b`.
+    pub mix: [[f64; 4]; 4],
+}
+
+impl Geometry {
+    /// The rotors of `p.layout` at arm length `p.l`; refuses a geometry whose wrench map
+    /// cannot be inverted (it could not produce some axis, e.g. yaw).
+    pub fn new(p: &QuadParams) -> Result<Self, ConfigError> {
+        let (l, d) = (p.l, p.l * std::f64::consts::FRAC_1_SQRT_2);
+        let r = |x: f64, y: f64, spin: f64| Rotor { pos: [x, y], spin };
+        let rotors = match p.layout {
+            Layout::X => [r(-d, -d, -1.0), r(d, -d, 1.0), r(-d, d, 1.0), r(d, d, -1.0)],
+            Layout::Plus => [r(-l, 0.0, -1.0), r(0.0, -l, 1.0), r(0.0, l, 1.0), r(l, 0.0, -1.0)],
+        };
+        let mut b = [[0.0; 4]; 4];
+        for (i, ro) in rotors.iter().enumerate() {
+            b[0][i] = p.c_t;
+            b[1][i] = p.c_t * ro.pos[1];
+            b[2][i] = -p.c_t * ro.pos[0];
+            b[3][i] = -ro.spin * p.c_q;
+        }
+        let mix = invert4(&b).ok_or_else(|| {
+            field(
+                "layout",
+                format!(
+                    "the rotors of layout {} with l = {} cannot produce every axis of (F, Mx, My, Mz)",
+                    p.layout.name(),
+                    p.l
+                ),
+            )
+        })?;
+        Ok(Self { rotors, b, mix })
+    }
+
+    /// The wrench (F, Mx, My, Mz) of rotor speeds `omega`.
+    #[inline]
+    pub fn wrench(&self, omega: &[f64; 4]) -> [f64; 4] {
+        let w2 = omega.map(|w| w * w);
+        self.b.map(|row| row[0] * w2[0] + row[1] * w2[1] + row[2] * w2[2] + row[3] * w2[3])
+    }
+}
+
+/// The inverse of a 4×4 matrix by Gauss–Jordan elimination with partial pivoting; `None` when a
+/// pivot is negligible against the matrix's scale (singular).
+fn invert4(a: &[[f64; 4]; 4]) -> Option<[[f64; 4]; 4]> {
+    let scale = a.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+    let mut m = *a;
+    let mut inv = [[0.0; 4]; 4];
+    for (i, row) in inv.iter_mut().enumerate() {
+        row[i] = 1.0;
+    }
+    for c in 0..4 {
+        let p = (c..4).max_by(|&i, &j| m[i][c].abs().total_cmp(&m[j][c].abs()))?;
+        // Each row of `b` is scaled by its own unit (N, N·m): judge a pivot against its row.
+        let row_scale = m[p].iter().fold(0.0f64, |s, v| s.max(v.abs()));
+        let negligible = m[p][c].abs() <= 1e-9 * row_scale.max(f64::MIN_POSITIVE) || m[p][c].is_nan();
+        if negligible || scale == 0.0 {
+            return None;
+        }
+        m.swap(c, p);
+        inv.swap(c, p);
+        let d = m[c][c];
+        for k in 0..4 {
+            m[c][k] /= d;
+            inv[c][k] /= d;
+        }
+        for r in 0..4 {
+            if r != c {
+                let f = m[r][c];
+                for k in 0..4 {
+                    m[r][k] -= f * m[c][k];
+                    inv[r][k] -= f * inv[c][k];
+                }
+            }
+        }
+    }
+    Some(inv)
+}

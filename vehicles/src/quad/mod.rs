@@ -1,0 +1,160 @@
+//! The 6-DoF quadrotor: a rigid body with four rotors, the vehicle of the paper's Remark 2.
+//!
+//! The paper models only the planar (3-DoF) case, (9)–(11); this is the standard rigid-body
+//! model it points to, written out here (docs/VEHICLES.md has the derivation):
+//! - frames: the world is z up (as the planar model), the body is x forward, y left, z up
+//!   (FLU); the attitude is the unit quaternion q = (w, x, y, z) taking body to world vectors,
+//!   renormalised after every step;
+//! - rotor i at (x_i, y_i) in the body's plane pushes T_i = C_T·Ω_i² along body z and twists
+//!   the body by −s_i·C_Q·Ω_i² about body z, s_i = +1 for a rotor spinning counter-clockwise
+//!   seen from above, −1 clockwise (the air's drag on a rotor turns the body the other way);
+//! - translation: m·v̇ = R(q)·(0, 0, ΣT) − m·g·e_z − C_d ⊙ v + f(t), the drag and f(t) of (8)
+//!   per world axis;
+//! - rotation: J·ω̇ = τ − ω × (J·ω) − C_rot ⊙ ω + τ_f(t), body rates ω, J = diag(Jx, Jy, Jz),
+//!   τ = (Σ T_i·y_i, −Σ T_i·x_i, −Σ s_i·C_Q·Ω_i²);
+//! - q̇ = ½·q ⊗ (0, ω);
+//! - rotors: Ω_i held over the step as commanded (τ_motor = 0), or a first-order lag
+//!   Ω̇_i = (Ω_cmd,i − Ω_i)/τ_motor integrated with the body; commands outside
+//!   [Ω_min, Ω_max] are limited there, as a motor is, and reported as saturated.
+//!
+//! Named deviations from a full model: the rotors' own gyroscopic torque (J_r·Ω) and blade
+//! flapping are left out (J_r ≈ 3e-5 kg·m² against Jx ≈ 5e-3 for the defaults); thrust does not
+//! change with the inflow.
+//!
+//! [`Quad`] ties it together: `sample` (truth + noise) then `step_rotors`.
+
+pub mod dynamics;
+pub mod noise;
+
+use common::config::{NoiseConfig, Sinusoid};
+use common::ConfigError;
+
+pub use common::quad::{Geometry, Layout, QuadParams, Rotor};
+pub use common::wire::QuadState;
+
+/// Disturbances in the form of (8), per axis: f(t) as a sum of two sinusoids on the world forces
+/// (x, y, z) and the body torques (x, y, z), plus the drag of [`QuadParams`] when `drag` is on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QuadDisturbance {
+    /// The time-varying f(t) on or off.
+    pub enabled: bool,
+    /// The drag −C_d·v and −C_rot·ω on or off.
+    pub drag: bool,
+    /// f(t) on force x, y, z (N) and torque x, y, z (N·m).
+    pub f: [[Sinusoid; 2]; 6],
+}
+
+impl Default for QuadDisturbance {
+    /// The planar defaults of (8) carried over axis by axis: f_x on x and on y (phases shifted),
+    /// f_z on z, f_θ on roll and pitch, a quarter of f_θ on yaw.
+    fn default() -> Self {
+        let d = common::config::DisturbanceConfig::default();
+        let shift = |s: [Sinusoid; 2], dp: f64, k: f64| s.map(|x| Sinusoid { a: k * x.a, w: x.w, p: x.p + dp });
+        Self {
+            enabled: true,
+            drag: true,
+            f: [d.fx, shift(d.fx, 1.0, 1.0), d.fz, d.ftheta, shift(d.ftheta, 1.0, 1.0), shift(d.ftheta, 2.0, 0.25)],
+        }
+    }
+}
+
+/// What the rotors did over one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Applied {
+    /// The speeds the rotors were commanded, limited to [Ω_min, Ω_max] (rad/s).
+    pub omega_cmd: [f64; 4],
+    /// The wrench (F, Mx, My, Mz) at the start of the step.
+    pub wrench: [f64; 4],
+    /// Whether any command was outside [Ω_min, Ω_max].
+    pub saturated: bool,
+}
+
+/// The simulated quadrotor: truth state, rotor speeds, disturbances and its sensor.
+#[derive(Debug, Clone)]
+pub struct Quad {
+    params: QuadParams,
+    geometry: Geometry,
+    disturbance: QuadDisturbance,
+    state: QuadState,
+    omega: [f64; 4],
+    sensor: noise::QuadNoise,
+}
+
+impl Quad {
+    /// A quad at rest at the origin, rotors stopped; refuses parameters out of range.
+    pub fn new(
+        params: QuadParams,
+        disturbance: QuadDisturbance,
+        noise: &NoiseConfig,
+        seed: u64,
+    ) -> Result<Self, ConfigError> {
+        params.validate()?;
+        let geometry = Geometry::new(&params)?;
+        Ok(Self {
+            params,
+            geometry,
+            disturbance,
+            state: QuadState::default(),
+            omega: [0.0; 4],
+            sensor: noise::QuadNoise::new(noise, seed),
+        })
+    }
+
+    /// Its parameters.
+    pub fn params(&self) -> &QuadParams {
+        &self.params
+    }
+
+    /// Its rotors and wrench map.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// The true state.
+    pub fn state(&self) -> &QuadState {
+        &self.state
+    }
+
+    /// The rotors' speeds now (rad/s).
+    pub fn rotor_speeds(&self) -> [f64; 4] {
+        self.omega
+    }
+
+    /// Puts the body in `s` with the rotors at `omega` (a test's or a scenario's start).
+    pub fn set(&mut self, s: QuadState, omega: [f64; 4]) {
+        self.state = s;
+        self.omega = omega;
+    }
+
+    /// One measurement of the current state: truth plus a fresh noise draw.
+    pub fn sample(&mut self) -> QuadState {
+        self.sensor.measure(&self.state)
+    }
+
+    /// Integrates one RK4 step of `h` from time `t` with the rotors commanded to `cmd`.
+    pub fn step_rotors(&mut self, t: f64, h: f64, cmd: [f64; 4]) -> Applied {
+        let (lo, hi) = (self.params.omega_min, self.params.omega_max);
+        let saturated = cmd.iter().any(|&c| !(c >= lo && c <= hi));
+        let omega_cmd = cmd.map(|c| if c.is_nan() { lo } else { c.clamp(lo, hi) });
+        if self.params.tau_motor == 0.0 {
+            self.omega = omega_cmd;
+        }
+        let wrench = self.geometry.wrench(&self.omega);
+        let (s, w) = dynamics::rk4_step(
+            &self.params,
+            &self.geometry,
+            &self.disturbance,
+            t,
+            h,
+            &self.state,
+            &self.omega,
+            &omega_cmd,
+        );
+        self.state = s;
+        self.omega = w;
+        Applied { omega_cmd, wrench, saturated }
+    }
+}
+
+#[cfg(test)]
+mod tests;
