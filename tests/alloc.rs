@@ -79,3 +79,30 @@ fn one_tick_of_each_controller_and_of_the_plant_allocates_nothing() {
         }
     }
 }
+
+/// The 6-DoF quad's tick, law and plant: AIBC-6 and CPID-6 (their jets, allocation), the rigid
+/// body's RK4 and its sensor, over a disturbed, noisy helix.
+#[test]
+fn a_tick_of_the_quad_and_its_laws_allocates_nothing() {
+    use common::quad::QuadTrajectory;
+    use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
+    use ctrl_proc::quad::cpid::{Cpid6, Cpid6Config};
+    use ctrl_proc::quad::QuadController;
+    use vehicles::quad::{Quad, QuadDisturbance};
+    let tr = QuadTrajectory::Helix { start: [0.0, 0.0, 1.0], radius: 1.0, omega: 0.5, climb: 0.1, psi: 0.3 };
+    let mut laws: [Box<dyn QuadController>; 2] =
+        [Box::new(Aibc6::new(Aibc6Config::default()).unwrap()), Box::new(Cpid6::new(Cpid6Config::default()).unwrap())];
+    for law in laws.iter_mut() {
+        let p = vehicles::quad::QuadParams::default();
+        let mut quad = Quad::new(p, QuadDisturbance::default(), &common::config::NoiseConfig::default(), 4).unwrap();
+        quad.set(vehicles::quad::QuadState { p: [0.0, 0.0, 1.0], ..Default::default() }, [p.hover_speed(); 4]);
+        let before = allocs();
+        for k in 0..2000 {
+            let t = k as f64 * 1e-3;
+            let y = quad.sample();
+            let out = law.update(&y, &tr.at(t));
+            quad.step_rotors(t, 1e-3, out.omega);
+        }
+        assert_eq!(allocs() - before, 0, "{}: the quad's tick allocated", law.name());
+    }
+}

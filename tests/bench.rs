@@ -101,6 +101,12 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         assert_eq!(allocs(n), 0, "{n}: allocations in the loop");
     }
     assert!(allocs("iceoryx2_pingpong") <= TICKS, "one allocation per loan at most");
+    // The per-call figures of both vehicles' cores are there and ordered.
+    for k in ["aibc_update_ns", "rk4_step_ns", "aibc6_update_ns", "quad_rk4_step_ns"] {
+        let c = &r[k];
+        let p = |q: &str| c[q].as_u64().unwrap_or_else(|| panic!("{k}.{q}: {c}"));
+        assert!(p("p50") > 0 && p("p50") <= p("p99") && p("p99") <= p("p999"), "{k}: {c}");
+    }
     let rt_round_trip = variants.iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
     let misses = r["realtime_deadline_misses"].as_u64().unwrap();
     assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");

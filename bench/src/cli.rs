@@ -341,6 +341,10 @@ struct SoakArgs {
 struct SimArgs {
     #[command(flatten)]
     cfg: ConfigArgs,
+    /// The vehicle: planar (the paper's, the default) or quad (the 6-DoF quad with four rotors,
+    /// flown in-process by AIBC-6 and CPID-6 on a helix and a figure-8 for sim.duration).
+    #[arg(long, value_enum, default_value_t = Vehicle::Planar)]
+    vehicle: Vehicle,
     /// One controller or all three.
     #[arg(long, value_enum, default_value_t = Controllers::All)]
     controller: Controllers,
@@ -457,9 +461,49 @@ fn seeds_in(seeds: u32, max: u32) -> Result<(), ArgError> {
     }
 }
 
+/// The vehicle `sim` flies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Vehicle {
+    /// The paper's planar quadrotor.
+    Planar,
+    /// The 6-DoF quad with four rotors.
+    Quad,
+}
+
+/// `sim --vehicle quad`: the table of AIBC-6 and CPID-6 on the helix and the figure-8, disturbed,
+/// with the config's noise and sim.duration.
+fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
+    let given = [
+        (a.trace.is_some(), "--trace"),
+        (a.beyond, "--beyond"),
+        (a.shard.is_some(), "--shard"),
+        (a.jobs != 1, "--jobs"),
+        (a.controller != Controllers::All, "--controller"),
+    ];
+    if let Some((_, flag)) = given.iter().find(|(g, _)| *g) {
+        return Err(ExitError {
+            code: runtime::outcome::EXIT_CONFIG,
+            message: format!(
+                "{flag} is not yet for --vehicle quad, which flies AIBC-6 and CPID-6 in-process (issue 25)"
+            ),
+        }
+        .into());
+    }
+    let rows = crate::quad::table(a.seeds, base.sim.duration, &crate::quad::Conditions::disturbed(base.noise.clone()));
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        print!("{}", crate::quad::table_text(&rows));
+    }
+    Ok(())
+}
+
 fn sim(a: SimArgs) -> Result<()> {
     let base = a.cfg.load()?;
     seeds_in(a.seeds, 10_000)?;
+    if a.vehicle == Vehicle::Quad {
+        return sim_quad(&a, &base);
+    }
     let kinds = a.controller.kinds(&base);
     if a.trace.is_some() && kinds.len() != 1 {
         return Err(ArgError::TraceNeedsOne.into());

@@ -10,6 +10,7 @@ pub mod doctor;
 pub mod launcher;
 pub mod ls;
 pub mod outputs;
+pub mod quad;
 pub mod replay;
 pub mod report;
 pub mod scenario;

@@ -251,3 +251,113 @@ fn invert4(a: &[[f64; 4]; 4]) -> Option<[[f64; 4]; 4]> {
     }
     Some(inv)
 }
+
+/// A reference for the quad in 3-D, each axis with its derivatives to the 4th in closed form.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum QuadTrajectory {
+    /// Hold a point and a heading.
+    Hover {
+        /// Position (m).
+        p: [f64; 3],
+        /// Heading ψ (rad).
+        psi: f64,
+    },
+    /// A helix from `start`: x = x₀ + r·(1 − cos ωt), y = y₀ + r·sin ωt, z = z₀ + v_z·t, at a
+    /// constant heading ψ.
+    Helix {
+        /// Where it starts (m).
+        start: [f64; 3],
+        /// Radius (m).
+        radius: f64,
+        /// Angular rate (rad/s).
+        omega: f64,
+        /// Climb rate (m/s).
+        climb: f64,
+        /// Heading (rad).
+        psi: f64,
+    },
+    /// A figure-8 (Gerono's lemniscate) through `centre`: x = x₀ + a·sin ωt,
+    /// y = y₀ + (a/2)·sin 2ωt, z = z₀, at a constant heading ψ.
+    Figure8 {
+        /// Its centre (m), where it starts.
+        centre: [f64; 3],
+        /// Half its length (m).
+        a: f64,
+        /// Angular rate (rad/s).
+        omega: f64,
+        /// Heading (rad).
+        psi: f64,
+    },
+}
+
+/// k·sin(w·t + φ) and its four derivatives.
+fn sine(k: f64, w: f64, phase: f64, t: f64) -> [f64; 5] {
+    let (s, c) = (w * t + phase).sin_cos();
+    [k * s, k * w * c, -k * w * w * s, -k * w.powi(3) * c, k * w.powi(4) * s]
+}
+
+impl QuadTrajectory {
+    /// The reference at time t (s).
+    pub fn at(&self, t: f64) -> crate::wire::QuadReference {
+        use crate::wire::{QuadReference, Reference1};
+        let r = |d: [f64; 5]| Reference1 { p: d[0], d1: d[1], d2: d[2], d3: d[3], d4: d[4] };
+        let hold = |v: f64| r([v, 0.0, 0.0, 0.0, 0.0]);
+        match *self {
+            QuadTrajectory::Hover { p, psi } => QuadReference { p: p.map(hold), psi: hold(psi) },
+            QuadTrajectory::Helix { start, radius, omega, climb, psi } => {
+                // 1 − cos ωt = 1 + sin(ωt − π/2)
+                let mut x = sine(radius, omega, -std::f64::consts::FRAC_PI_2, t);
+                x[0] += start[0] + radius;
+                let mut y = sine(radius, omega, 0.0, t);
+                y[0] += start[1];
+                let z = [start[2] + climb * t, climb, 0.0, 0.0, 0.0];
+                QuadReference { p: [r(x), r(y), r(z)], psi: hold(psi) }
+            }
+            QuadTrajectory::Figure8 { centre, a, omega, psi } => {
+                let mut x = sine(a, omega, 0.0, t);
+                x[0] += centre[0];
+                let mut y = sine(0.5 * a, 2.0 * omega, 0.0, t);
+                y[0] += centre[1];
+                QuadReference { p: [r(x), r(y), hold(centre[2])], psi: hold(psi) }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each derivative the trajectories give against a central difference of the one below.
+    #[test]
+    fn the_trajectories_derivatives_are_their_rates() {
+        let trajectories = [
+            QuadTrajectory::Helix { start: [0.1, -0.2, 1.0], radius: 1.0, omega: 0.8, climb: 0.1, psi: 0.3 },
+            QuadTrajectory::Figure8 { centre: [0.0, 0.0, 1.0], a: 1.5, omega: 0.6, psi: 0.0 },
+        ];
+        let d = 1e-5;
+        for tr in trajectories {
+            for t in [0.0, 0.7, 3.1] {
+                let (lo, mid, hi) = (tr.at(t - d), tr.at(t), tr.at(t + d));
+                for a in 0..3 {
+                    let f = |x: &crate::wire::QuadReference| {
+                        let p = x.p[a];
+                        [p.p, p.d1, p.d2, p.d3, p.d4]
+                    };
+                    let (l, m, h) = (f(&lo), f(&mid), f(&hi));
+                    for k in 0..4 {
+                        let num = (h[k] - l[k]) / (2.0 * d);
+                        assert!(
+                            (num - m[k + 1]).abs() < 1e-6 * (1.0 + m[k + 1].abs()),
+                            "{tr:?} t {t} axis {a} d{}",
+                            k + 1
+                        );
+                    }
+                }
+            }
+        }
+        // Both start where they say, the helix at rest in x.
+        let h = trajectories[0].at(0.0);
+        assert!((h.p[0].p - 0.1).abs() < 1e-15 && h.p[0].d1.abs() < 1e-15 && (h.p[1].p + 0.2).abs() < 1e-15);
+    }
+}

@@ -51,6 +51,7 @@ pub mod cpid;
 pub mod ibc;
 pub mod observer;
 pub mod process;
+pub mod quad;
 
 use common::config::{AllocationPolicy, Config, ControllerKind, ObserverKind, P3xSource, Switching};
 use common::{Actuator, Clamp, ConfigError};

@@ -58,6 +58,58 @@ pub fn core_calls(batches: usize) -> anyhow::Result<(Percentiles, Percentiles)> 
     Ok((upd.percentiles(), rk4.percentiles()))
 }
 
+/// Per-call times of the 6-DoF quad's core beside the planar one: (AIBC-6 update, the quad's RK4
+/// step), over `batches` batches each, on the inputs of a disturbed, noisy helix flown first.
+pub fn quad_calls(batches: usize) -> anyhow::Result<(Percentiles, Percentiles)> {
+    use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
+    use ctrl_proc::quad::QuadController;
+    use vehicles::quad::{Quad, QuadDisturbance, QuadParams, QuadState};
+    let p = QuadParams::default();
+    let h = 1e-3;
+    let (_, tr) = crate::quad::TRAJECTORIES[0];
+    let noise = common::config::NoiseConfig::default();
+    let mut quad = Quad::new(p, QuadDisturbance::default(), &noise, 1)?;
+    let r0 = tr.at(0.0);
+    quad.set(QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..QuadState::default() }, [p.hover_speed(); 4]);
+    let mut law = Aibc6::new(Aibc6Config::default())?;
+    let n = 10_000;
+    let mut samples = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 * h;
+        let y = quad.sample();
+        let r = tr.at(t);
+        let out = law.update(&y, &r);
+        samples.push((t, y, r, *quad.state(), quad.rotor_speeds(), out.omega));
+        quad.step_rotors(t, h, out.omega);
+    }
+    let mut c = Aibc6::new(Aibc6Config::default())?;
+    let mut upd = LatencyHistogram::new();
+    let mut i = 0;
+    for _ in 0..batches {
+        let t0 = now_ns();
+        for _ in 0..BATCH {
+            let (_, y, r, _, _, _) = &samples[i % n];
+            std::hint::black_box(c.update(std::hint::black_box(y), r));
+            i += 1;
+        }
+        upd.record((now_ns() - t0 + BATCH / 2) / BATCH);
+    }
+    let mut q = Quad::new(p, QuadDisturbance::default(), &noise, 1)?;
+    let mut rk4 = LatencyHistogram::new();
+    let mut i = 0;
+    for _ in 0..batches {
+        let t0 = now_ns();
+        for _ in 0..BATCH {
+            let (t, _, _, s, w, cmd) = &samples[i % n];
+            q.set(*s, *w);
+            std::hint::black_box(q.step_rotors(*t, h, std::hint::black_box(*cmd)));
+            i += 1;
+        }
+        rk4.record((now_ns() - t0 + BATCH / 2) / BATCH);
+    }
+    Ok((upd.percentiles(), rk4.percentiles()))
+}
+
 /// The in-process flight of `cfg` (AIBC): (ticks flown, wall ns).
 pub fn in_process(cfg: &Config) -> anyhow::Result<(u64, u64)> {
     let t0 = now_ns();

@@ -159,6 +159,10 @@ pub struct BenchReport {
     pub aibc_update_ns: CallTimes,
     /// RK4 step, ns per call.
     pub rk4_step_ns: CallTimes,
+    /// The 6-DoF quad's AIBC-6 update, ns per call (measured beside the planar one).
+    pub aibc6_update_ns: CallTimes,
+    /// The 6-DoF quad's RK4 step, ns per call.
+    pub quad_rk4_step_ns: CallTimes,
     /// Peak RSS of the lockstep_spin processes.
     pub peak_rss_kib: PeakRss,
     /// Deadline misses of the real-time run.
@@ -357,6 +361,8 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     let (ip_ticks, ip_ns) = micro::in_process(&cfg)?;
     progress("aibc_update / rk4_step");
     let (aibc, rk4) = micro::core_calls(CORE_BATCHES)?;
+    progress("aibc6_update / quad_rk4_step");
+    let (aibc6, quad_rk4) = micro::quad_calls(CORE_BATCHES)?;
 
     // The 1 kHz real-time pace with the default real-time config (SCHED_FIFO asked for). Loops and
     // flights alternate (plain-sleep loop, blocking flight, sleep-then-spin loop, deadline flight)
@@ -466,6 +472,8 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         realtime_factor: rtf,
         aibc_update_ns: aibc.into(),
         rk4_step_ns: rk4.into(),
+        aibc6_update_ns: aibc6.into(),
+        quad_rk4_step_ns: quad_rk4.into(),
         peak_rss_kib: rss,
         realtime_deadline_misses: rtr.deadline_misses,
         realtime_block_deadline_misses: rtb.deadline_misses,
@@ -658,6 +666,11 @@ pub fn table_text(r: &BenchReport) -> String {
     let (a, k) = (r.aibc_update_ns, r.rk4_step_ns);
     s.push_str(&format!(
         "per call [ns] p50/p99/p99.9: aibc_update {}/{}/{}, rk4_step {}/{}/{}\n",
+        a.p50, a.p99, a.p999, k.p50, k.p99, k.p999
+    ));
+    let (a, k) = (r.aibc6_update_ns, r.quad_rk4_step_ns);
+    s.push_str(&format!(
+        "per call [ns] p50/p99/p99.9, the 6-DoF quad: aibc6_update {}/{}/{}, quad_rk4_step {}/{}/{}\n",
         a.p50, a.p99, a.p999, k.p50, k.p99, k.p999
     ));
     let kib = |v: Option<u64>| v.map_or("-".into(), |v| v.to_string());

@@ -1,0 +1,199 @@
+//! The 6-DoF quad flown in-process (`quadstep sim --vehicle quad`): AIBC-6 and CPID-6 from
+//! `ctrl-proc` against the rigid body of `vehicles`, at h = 1 ms with the rotor speeds held over
+//! each step, on the helix and the figure-8, with the paper's noise and (8)-style disturbances.
+//! Every figure is measured on the plant's truth. Not yet over the wire: protocol v3 is open.
+
+// Loops over the axes index several arrays at once, as the equations do.
+#![allow(clippy::needless_range_loop)]
+
+use common::config::NoiseConfig;
+use common::quad::QuadTrajectory;
+use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
+use ctrl_proc::quad::cpid::{Cpid6, Cpid6Config};
+use ctrl_proc::quad::QuadController;
+use serde::Serialize;
+use vehicles::quad::{Quad, QuadDisturbance, QuadParams, QuadState};
+
+/// The step (s).
+pub const H: f64 = 1e-3;
+
+/// A flight ends as diverged when a position error exceeds this (m).
+pub const DIVERGED_M: f64 = 1.0;
+
+/// What one flight measured, from the plant's truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct QuadFlight {
+    /// RMSE of x, y, z (m) and ψ (rad) over the ticks flown.
+    pub rmse: [f64; 4],
+    /// Share of ticks with a rotor at its limit.
+    pub saturated: f64,
+    /// The largest tilt of the body z from vertical (rad).
+    pub max_tilt: f64,
+    /// When a position error first exceeded [`DIVERGED_M`] (s), if it did; the flight stops there.
+    pub diverged_at: Option<f64>,
+}
+
+/// The two trajectories of the table: a climbing helix (r = 1 m, ω = 0.5 rad/s, 0.1 m/s, ψ =
+/// 0.3 rad) and a figure-8 (a = 1.5 m, ω = 0.4 rad/s, ψ = 0), both at z = 1 m.
+pub const TRAJECTORIES: [(&str, QuadTrajectory); 2] = [
+    ("helix", QuadTrajectory::Helix { start: [0.0, 0.0, 1.0], radius: 1.0, omega: 0.5, climb: 0.1, psi: 0.3 }),
+    ("figure-8", QuadTrajectory::Figure8 { centre: [0.0, 0.0, 1.0], a: 1.5, omega: 0.4, psi: 0.0 }),
+];
+
+/// The conditions of a flight: the sensor's noise and the disturbances.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Conditions {
+    /// Sensor noise (the planar config's variances, per component).
+    pub noise: NoiseConfig,
+    /// Disturbances and drag.
+    pub disturbance: QuadDisturbance,
+}
+
+impl Conditions {
+    /// No noise, no disturbance, no drag.
+    pub fn nominal() -> Self {
+        Self {
+            noise: NoiseConfig { enabled: false, ..NoiseConfig::default() },
+            disturbance: QuadDisturbance { enabled: false, drag: false, ..Default::default() },
+        }
+    }
+
+    /// `noise` on the sensor and the default disturbances with drag.
+    pub fn disturbed(noise: NoiseConfig) -> Self {
+        Self { noise, disturbance: QuadDisturbance::default() }
+    }
+}
+
+/// Flies `law` on `tr` for `seconds` under `on`: the quad starts on the trajectory (its position
+/// and velocity), level, ψ = 0, rotors at hover.
+pub fn fly(
+    law: &mut dyn QuadController,
+    quad: QuadParams,
+    tr: QuadTrajectory,
+    on: &Conditions,
+    seed: u64,
+    seconds: f64,
+) -> QuadFlight {
+    // Invariant: the caller's law was built from these parameters, which passed their checks.
+    let mut plant = Quad::new(quad, on.disturbance, &on.noise, seed).expect("validated quad parameters");
+    let r0 = tr.at(0.0);
+    plant.set(
+        QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..QuadState::default() },
+        [quad.hover_speed(); 4],
+    );
+    let n = (seconds / H).round() as usize;
+    let (mut sq, mut sat, mut tilt, mut flown, mut diverged_at) = ([0.0; 4], 0usize, 0.0f64, 0usize, None);
+    for k in 0..n {
+        let t = k as f64 * H;
+        let r = tr.at(t);
+        let truth = *plant.state();
+        let pi = std::f64::consts::PI;
+        let e_psi = (truth.euler()[2] - r.psi.p + pi).rem_euclid(2.0 * pi) - pi;
+        let e = [0, 1, 2].map(|a| truth.p[a] - r.p[a].p);
+        if e.iter().any(|x| x.abs() > DIVERGED_M || x.is_nan()) {
+            diverged_at = Some(t);
+            break;
+        }
+        for a in 0..3 {
+            sq[a] += e[a] * e[a];
+        }
+        sq[3] += e_psi * e_psi;
+        tilt = tilt.max((1.0 - 2.0 * (truth.q[1].powi(2) + truth.q[2].powi(2))).clamp(-1.0, 1.0).acos());
+        let y = plant.sample();
+        let out = law.update(&y, &r);
+        let applied = plant.step_rotors(t, H, out.omega);
+        sat += usize::from(applied.saturated || out.saturated);
+        flown += 1;
+    }
+    let n = flown.max(1) as f64;
+    QuadFlight { rmse: sq.map(|s| (s / n).sqrt()), saturated: sat as f64 / n, max_tilt: tilt, diverged_at }
+}
+
+/// A law of the table by name: `aibc` (AIBC-6) or `cpid` (CPID-6), with the default quad.
+pub fn law(name: &str) -> Box<dyn QuadController> {
+    // Invariant: the default configs pass their checks (tested in ctrl-proc and tests/quad.rs).
+    match name {
+        "cpid" => Box::new(Cpid6::new(Cpid6Config::default()).expect("default CPID-6")),
+        _ => Box::new(Aibc6::new(Aibc6Config::default()).expect("default AIBC-6")),
+    }
+}
+
+/// One row of the table: a law on a trajectory over the seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct QuadRow {
+    /// `aibc` or `cpid`.
+    pub controller: &'static str,
+    /// `helix` or `figure-8`.
+    pub trajectory: &'static str,
+    /// Mean RMSE of x, y, z (m) and ψ (rad) over the seeds; a diverged flight's RMSE is over
+    /// its ticks up to the divergence (as the planar table's).
+    pub rmse_mean: [f64; 4],
+    /// Their standard deviation.
+    pub rmse_std: [f64; 4],
+    /// Mean share of ticks with a rotor at its limit.
+    pub saturated: f64,
+    /// The largest tilt over the seeds (°).
+    pub max_tilt_deg: f64,
+    /// How many seeds diverged, of how many.
+    pub diverged: (usize, usize),
+    /// The earliest divergence (s), if any.
+    pub first_diverged_at: Option<f64>,
+    /// Every flight.
+    pub flights: Vec<QuadFlight>,
+}
+
+/// Flies both laws on both trajectories for seeds 1..=`seeds`, `seconds` each, under `on`.
+pub fn table(seeds: u32, seconds: f64, on: &Conditions) -> Vec<QuadRow> {
+    let quad = QuadParams::default();
+    let mut rows = Vec::new();
+    for controller in ["cpid", "aibc"] {
+        for (trajectory, tr) in TRAJECTORIES {
+            let flights: Vec<QuadFlight> =
+                (1..=u64::from(seeds)).map(|s| fly(law(controller).as_mut(), quad, tr, on, s, seconds)).collect();
+            let n = flights.len().max(1) as f64;
+            let mean = [0, 1, 2, 3].map(|a| flights.iter().map(|f| f.rmse[a]).sum::<f64>() / n);
+            let std =
+                [0, 1, 2, 3].map(|a| (flights.iter().map(|f| (f.rmse[a] - mean[a]).powi(2)).sum::<f64>() / n).sqrt());
+            let diverged: Vec<f64> = flights.iter().filter_map(|f| f.diverged_at).collect();
+            rows.push(QuadRow {
+                controller,
+                trajectory,
+                rmse_mean: mean,
+                rmse_std: std,
+                saturated: flights.iter().map(|f| f.saturated).sum::<f64>() / flights.len().max(1) as f64,
+                max_tilt_deg: flights.iter().map(|f| f.max_tilt).fold(0.0, f64::max).to_degrees(),
+                diverged: (diverged.len(), flights.len()),
+                first_diverged_at: diverged.iter().copied().reduce(f64::min),
+                flights,
+            });
+        }
+    }
+    rows
+}
+
+/// The table as Markdown.
+pub fn table_text(rows: &[QuadRow]) -> String {
+    let mut s = String::from(
+        "| controller | trajectory | x-RMSE [m] | y-RMSE [m] | z-RMSE [m] | ψ-RMSE [rad] | rotor saturation share | max tilt [°] | diverged |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        let name = if r.controller == "aibc" { "AIBC-6" } else { "CPID-6" };
+        let cell = |a: usize| format!("{:.4} ± {:.4}", r.rmse_mean[a], r.rmse_std[a]);
+        let diverged = match r.first_diverged_at {
+            None => "no".to_string(),
+            Some(t) => format!("{}/{} (first at t = {t:.1} s)", r.diverged.0, r.diverged.1),
+        };
+        s.push_str(&format!(
+            "| {name} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {diverged} |\n",
+            r.trajectory,
+            cell(0),
+            cell(1),
+            cell(2),
+            cell(3),
+            r.saturated,
+            r.max_tilt_deg,
+        ));
+    }
+    s
+}
