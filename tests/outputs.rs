@@ -48,13 +48,17 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
     for h in ["compute", "round_trip", "one_way", "wake_lateness", "slack"] {
         let t = std::fs::read_to_string(out.join(format!("{h}.hgrm"))).unwrap();
         let rows = bench::outputs::hgrm_points(&t);
-        assert!(rows.len() > 5, "{h}.hgrm has {} rows", rows.len());
+        let count = json(&out.join("report.json"))["latency_ns"][h]["count"].as_u64().unwrap();
+        // HdrHistogram writes a row per percentile step reached: a handful of ticks on time (a
+        // machine under load at real-time pace) gives only a few, so only a histogram of many
+        // values must have many rows (seen: 3 rows for `slack` under a benchmark on both cores).
+        assert!(!rows.is_empty() || count == 0, "{h}.hgrm has no rows for {count} values");
+        assert!(rows.len() > 5 || count < 500, "{h}.hgrm has {} rows for {count} values", rows.len());
         let total = t
             .lines()
             .rev()
             .filter(|l| !l.starts_with('#'))
             .find_map(|l| l.split_whitespace().nth(2)?.parse::<u64>().ok());
-        let count = json(&out.join("report.json"))["latency_ns"][h]["count"].as_u64().unwrap();
         assert_eq!(total, Some(count), "{h}: last TotalCount");
     }
     for stem in [

@@ -31,8 +31,8 @@ fn both_laws_track_the_helix_and_the_figure_8_without_disturbances() {
     // for ψ = 0.3 rad, so the yaw loop has a step to take.
     let q = QuadParams::default();
     for (name, tr) in TRAJECTORIES {
-        let a = fly(law("aibc").as_mut(), q, tr, &Conditions::nominal(), 1, 20.0);
-        let c = fly(law("cpid").as_mut(), q, tr, &Conditions::nominal(), 1, 20.0);
+        let a = fly(law("aibc", q).unwrap().as_mut(), q, tr, &Conditions::nominal(), 1, 20.0);
+        let c = fly(law("cpid", q).unwrap().as_mut(), q, tr, &Conditions::nominal(), 1, 20.0);
         for f in [&a, &c] {
             assert!(f.diverged_at.is_none() && f.saturated == 0.0 && f.max_tilt < 0.2, "{name}: {f:?}");
             assert!(f.rmse[3] < 0.05, "{name}: ψ {f:?}");
@@ -53,7 +53,7 @@ fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
     // their limits much of the time (the quad's thrust-to-weight is 2.1; the planar default's
     // rotors can each lift 3 mg). CPID-6 differentiates its noisy set-points twice (A4) and
     // diverges, as the planar CPID does under this noise (docs/paper.md).
-    let rows = table(3, 20.0, &Conditions::disturbed(NoiseConfig::default()));
+    let rows = table(3, 20.0, &Conditions::disturbed(NoiseConfig::default()), QuadParams::default()).unwrap();
     for r in &rows {
         match r.controller {
             "aibc" => {
@@ -71,9 +71,50 @@ fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
         noise: NoiseConfig { enabled: false, ..NoiseConfig::default() },
         ..Conditions::disturbed(NoiseConfig::default())
     };
-    let rows = table(1, 20.0, &calm);
+    let rows = table(1, 20.0, &calm, QuadParams::default()).unwrap();
     for (a, c) in rows.iter().filter(|r| r.controller == "aibc").zip(rows.iter().filter(|r| r.controller == "cpid")) {
         assert!(a.diverged.0 == 0 && c.diverged.0 == 0, "{a:?} {c:?}");
         assert!(a.rmse_mean[0] < c.rmse_mean[0] && a.rmse_mean[1] < c.rmse_mean[1], "{a:?} vs {c:?}");
     }
+}
+
+/// `quadstep sim --vehicle quad` as a user types it: the table, and bad input refused with exit 2
+/// naming the field and why.
+#[test]
+fn sim_vehicle_quad_prints_the_table_and_refuses_a_bad_quad_by_field() {
+    use integration::{quadstep, run};
+    let limit = std::time::Duration::from_secs(120);
+    let mut c = quadstep!();
+    c.args(["sim", "--vehicle", "quad", "--seeds", "2", "--set", "sim.duration=3", "--json"]);
+    let o = run(c, limit);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 4, "two laws on two trajectories");
+    for r in rows {
+        assert_eq!(r["flights"].as_array().unwrap().len(), 2, "{r}");
+        assert!(r["rmse_mean"].as_array().unwrap().iter().all(|x| x.as_f64().unwrap().is_finite()), "{r}");
+    }
+    for (set, field, why) in [
+        ("quad.j=[0.0, 0.005, 0.009]", "quad.j[0]", "(0, 100]"),
+        ("quad.j=[0.001, 0.001, 0.009]", "quad.j[2]", "no rigid body"),
+        ("quad.c_q=0.0", "quad.c_q", "yaw"),
+        ("quad.omega_max=500", "quad.omega_max", "cannot hover"),
+        ("quad.layout=\"h\"", "quad.layout", "x"),
+    ] {
+        let mut c = quadstep!();
+        c.args(["sim", "--vehicle", "quad", "--set", set]);
+        let o = run(c, limit);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{set}: {e}");
+        assert!(e.contains(field) && e.contains(why), "{set}: {e}");
+        assert!(!e.contains("Field {") && !e.contains("panicked"), "{set}: no debug format: {e}");
+    }
+    // Flags that do not apply to the quad yet are refused by name, not ignored.
+    let mut c = quadstep!();
+    c.args(["sim", "--vehicle", "quad", "--beyond"]);
+    let o = run(c, limit);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("--beyond") && e.contains("--vehicle quad"), "{e}");
 }

@@ -489,7 +489,12 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
         }
         .into());
     }
-    let rows = crate::quad::table(a.seeds, base.sim.duration, &crate::quad::Conditions::disturbed(base.noise.clone()));
+    let rows = crate::quad::table(
+        a.seeds,
+        base.sim.duration,
+        &crate::quad::Conditions::disturbed(base.noise.clone()),
+        base.quad,
+    )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {

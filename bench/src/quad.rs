@@ -109,13 +109,13 @@ pub fn fly(
     QuadFlight { rmse: sq.map(|s| (s / n).sqrt()), saturated: sat as f64 / n, max_tilt: tilt, diverged_at }
 }
 
-/// A law of the table by name: `aibc` (AIBC-6) or `cpid` (CPID-6), with the default quad.
-pub fn law(name: &str) -> Box<dyn QuadController> {
-    // Invariant: the default configs pass their checks (tested in ctrl-proc and tests/quad.rs).
-    match name {
-        "cpid" => Box::new(Cpid6::new(Cpid6Config::default()).expect("default CPID-6")),
-        _ => Box::new(Aibc6::new(Aibc6Config::default()).expect("default AIBC-6")),
-    }
+/// A law of the table by name: `aibc` (AIBC-6) or `cpid` (CPID-6), with the paper's gains, for
+/// the quad `quad`; refused, naming the field, when the gains fail their checks with it.
+pub fn law(name: &str, quad: QuadParams) -> Result<Box<dyn QuadController>, common::ConfigError> {
+    Ok(match name {
+        "cpid" => Box::new(Cpid6::new(Cpid6Config { quad, ..Cpid6Config::default() })?),
+        _ => Box::new(Aibc6::new(Aibc6Config { quad, ..Aibc6Config::default() })?),
+    })
 }
 
 /// One row of the table: a law on a trajectory over the seeds.
@@ -142,14 +142,16 @@ pub struct QuadRow {
     pub flights: Vec<QuadFlight>,
 }
 
-/// Flies both laws on both trajectories for seeds 1..=`seeds`, `seconds` each, under `on`.
-pub fn table(seeds: u32, seconds: f64, on: &Conditions) -> Vec<QuadRow> {
-    let quad = QuadParams::default();
+/// Flies both laws on both trajectories for seeds 1..=`seeds`, `seconds` each, under `on`, with
+/// the quad `quad`.
+pub fn table(seeds: u32, seconds: f64, on: &Conditions, quad: QuadParams) -> Result<Vec<QuadRow>, common::ConfigError> {
     let mut rows = Vec::new();
     for controller in ["cpid", "aibc"] {
         for (trajectory, tr) in TRAJECTORIES {
-            let flights: Vec<QuadFlight> =
-                (1..=u64::from(seeds)).map(|s| fly(law(controller).as_mut(), quad, tr, on, s, seconds)).collect();
+            let mut flights = Vec::new();
+            for s in 1..=u64::from(seeds) {
+                flights.push(fly(law(controller, quad)?.as_mut(), quad, tr, on, s, seconds));
+            }
             let n = flights.len().max(1) as f64;
             let mean = [0, 1, 2, 3].map(|a| flights.iter().map(|f| f.rmse[a]).sum::<f64>() / n);
             let std =
@@ -168,7 +170,7 @@ pub fn table(seeds: u32, seconds: f64, on: &Conditions) -> Vec<QuadRow> {
             });
         }
     }
-    rows
+    Ok(rows)
 }
 
 /// The table as Markdown.

@@ -8,10 +8,13 @@
 //! s_i = +1 for a rotor spinning counter-clockwise seen from above: so
 //! (F, Mx, My, Mz) = Σ_i (1, y_i, −x_i, −s_i·C_Q/C_T)·C_T·Ω_i².
 
+use serde::{Deserialize, Serialize};
+
 use crate::ConfigError;
 
 /// The arrangement of the four rotors.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Layout {
     /// X: the arms 45° off the nose (the default). Rotors in Betaflight's Quad X order:
     /// 1 rear right (CW), 2 front right (CCW), 3 rear left (CCW), 4 front left (CW), props in.
@@ -32,11 +35,13 @@ impl Layout {
     }
 }
 
-/// The quadrotor's physical parameters. Defaults: a 450 mm class quad, from Luukkonen,
+/// The quadrotor's physical parameters (`[quad]` in a config; a field named in an error as
+/// there, e.g. `quad.j[0]` for Jx). Defaults: a 450 mm class quad, from Luukkonen,
 /// "Modelling and control of quadcopter" (Aalto University, 2011), Table 1 (after Bresciani
 /// 2008): m, l, C_T (k), C_Q (b), Jx, Jy, Jz, C_d (A); C_rot is the paper's Table 2 C_dθ on
 /// each axis; Ω_max is ours, √2.1 × the hover speed (thrust-to-weight 2.1, a common margin).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct QuadParams {
     /// Mass (kg).
     pub m: f64,
@@ -110,11 +115,11 @@ impl QuadParams {
         within("m", self.m, 0.0, 100.0, true)?;
         within("g", self.g, 0.0, 100.0, false)?;
         within("l", self.l, 0.0, 10.0, true)?;
-        for (i, n) in ["jx", "jy", "jz"].iter().enumerate() {
+        for (i, n) in ["j[0]", "j[1]", "j[2]"].iter().enumerate() {
             within(n, self.j[i], 0.0, 100.0, true)?;
         }
         let [a, b, c] = self.j;
-        for (n, v, others) in [("jx", a, b + c), ("jy", b, a + c), ("jz", c, a + b)] {
+        for (n, v, others) in [("j[0]", a, b + c), ("j[1]", b, a + c), ("j[2]", c, a + b)] {
             if v > others * (1.0 + 1e-12) {
                 return Err(field(
                     n,
@@ -131,10 +136,10 @@ impl QuadParams {
                     .into(),
             ));
         }
-        for (i, n) in ["c_dx", "c_dy", "c_dz"].iter().enumerate() {
+        for (i, n) in ["c_d[0]", "c_d[1]", "c_d[2]"].iter().enumerate() {
             within(n, self.c_d[i], 0.0, 100.0, false)?;
         }
-        for (i, n) in ["c_rotx", "c_roty", "c_rotz"].iter().enumerate() {
+        for (i, n) in ["c_rot[0]", "c_rot[1]", "c_rot[2]"].iter().enumerate() {
             within(n, self.c_rot[i], 0.0, 1.0, false)?;
         }
         within("omega_max", self.omega_max, 0.0, 1e5, true)?;

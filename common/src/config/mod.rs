@@ -48,6 +48,8 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// What the plant does when commands stop coming.
     pub failsafe: FailsafeConfig,
+    /// The 6-DoF quad's parameters (`sim --vehicle quad`; the planar flights do not read them).
+    pub quad: crate::quad::QuadParams,
     /// Timed faults the clock master injects (`[[faults]]`, see `common::faults`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::faults::FaultConfig>,
@@ -104,6 +106,7 @@ impl Config {
         self.realtime.validate()?;
         self.failsafe.validate()?;
         crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks())?;
+        self.quad.validate()?;
         Ok(checks)
     }
 }

@@ -468,6 +468,6 @@ mod tests {
         }
         let mut c = Aibc6Config::default();
         c.quad.j[0] = -1.0;
-        assert!(matches!(Aibc6::new(c), Err(ConfigError::Field { field, .. }) if field == "quad.jx"));
+        assert!(matches!(Aibc6::new(c), Err(ConfigError::Field { field, .. }) if field == "quad.j[0]"));
     }
 }

@@ -311,11 +311,11 @@ fn bad_parameters_are_refused_naming_the_field_and_the_range() {
     };
     let d = QuadParams::default();
     let e = err(QuadParams { j: [0.0, 1e-3, 1e-3], ..d });
-    assert!(e.starts_with("quad.jx: must be a finite number in (0, 100]"), "{e}");
+    assert!(e.starts_with("quad.j[0]: must be a finite number in (0, 100]"), "{e}");
     let e = err(QuadParams { j: [-1e-3, 1e-3, 1e-3], ..d });
-    assert!(e.starts_with("quad.jx:"), "{e}");
+    assert!(e.starts_with("quad.j[0]:"), "{e}");
     let e = err(QuadParams { j: [1e-3, 1e-3, 3e-3], ..d });
-    assert!(e.starts_with("quad.jz:") && e.contains("no rigid body"), "{e}");
+    assert!(e.starts_with("quad.j[2]:") && e.contains("no rigid body"), "{e}");
     let e = err(QuadParams { c_q: 0.0, ..d });
     assert!(e.starts_with("quad.c_q:") && e.contains("yaw"), "{e}");
     let e = err(QuadParams { omega_max: 500.0, ..d });
