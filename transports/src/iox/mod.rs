@@ -26,6 +26,12 @@ use crate::domain::Domain;
 use common::wire::{Command, Header, Hello, Sample, ServiceNames, Truth, VehicleInfo, PROTOCOL_VERSION};
 use runtime::link::{Cause, PeerLiveness, Role, TransportError};
 
+mod handshake;
+mod monitor;
+
+use handshake::*;
+pub use monitor::*;
+
 /// A wire message as iceoryx2 carries it: the same bytes (`repr(transparent)`), declared
 /// `ZeroCopySend` here because the messages are the contract's and know nothing of iceoryx2 (a
 /// trait of another crate cannot be implemented for a type of a third).
@@ -737,123 +743,6 @@ where
     }
 }
 
-/// Our greeting's publisher.
-type HelloPub = Publisher<Ipc, Msg<Hello>, ()>;
-/// The peer's greeting's subscriber.
-type HelloSub = Subscriber<Ipc, Msg<Hello>, ()>;
-/// The controller's subscriber to the plant's vehicle description.
-type VehicleSub = Subscriber<Ipc, Msg<VehicleInfo>, ()>;
-
-/// Opens the greeting services of `role` and publishes our greeting: (our publisher, the
-/// peer's subscriber, our greeting). A second process of the same role is refused here.
-fn greet(
-    node: &Node<Ipc>,
-    role: Role,
-    instance: &str,
-    (our_hello, their_hello): (&str, &str),
-    version: u32,
-) -> Result<(HelloPub, HelloSub, Hello), TransportError> {
-    let greeting = PubSubQos::with_history(1);
-    let hello_sub = pubsub::<Hello>(node, their_hello, greeting)?
-        .subscriber_builder()
-        .create()
-        .map_err(iox("create subscriber", their_hello))?;
-    let hello_pub =
-        pubsub::<Hello>(node, our_hello, greeting)?.publisher_builder().create().map_err(|e| IoxError::RoleTaken {
-            role: role.name(),
-            instance: instance.to_string(),
-            port: format!("publisher on `{our_hello}`"),
-            source: in_words(&e),
-        })?;
-    let ours = Hello::ours(version);
-    hello_pub.send_copy(Msg(ours)).map_err(iox("send hello", our_hello))?;
-    Ok((hello_pub, hello_sub, ours))
-}
-
-/// The plant's vehicle description on `name` (history 1, the greeting's settings), sent once.
-fn publish_vehicle(
-    node: &Node<Ipc>,
-    instance: &str,
-    name: &str,
-    v: &VehicleInfo,
-) -> Result<Publisher<Ipc, Msg<VehicleInfo>, ()>, TransportError> {
-    // One publisher at most: a second plant on a live instance is refused here, first.
-    let p =
-        pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?.publisher_builder().create().map_err(|e| {
-            IoxError::RoleTaken {
-                role: Role::Plant.name(),
-                instance: instance.to_string(),
-                port: format!("publisher on `{name}`"),
-                source: in_words(&e),
-            }
-        })?;
-    p.send_copy(Msg(*v)).map_err(iox("send vehicle", name))?;
-    Ok(p)
-}
-
-/// Waits for the plant's vehicle description on `name`; refuses one of another version. Returns
-/// the subscriber too: it is kept for the run.
-fn receive_vehicle(
-    node: &Node<Ipc>,
-    instance: &str,
-    name: &str,
-    deadline: std::time::Instant,
-    stop: &dyn Fn() -> bool,
-) -> Result<(VehicleInfo, VehicleSub), TransportError> {
-    let sub = pubsub::<VehicleInfo>(node, name, PubSubQos::with_history(1))?
-        .subscriber_builder()
-        .create()
-        .map_err(iox("create subscriber", name))?;
-    let got = poll_until(deadline, stop, || match sub.receive() {
-        Ok(Some(v)) => Ok(Some(v.0)),
-        Ok(None) => Ok(None),
-        Err(e) => Err(iox("receive vehicle", name)(e)),
-    })?
-    .ok_or_else(|| TransportError::NoVehicle { instance: instance.to_string() })?;
-    if got.version != PROTOCOL_VERSION {
-        return Err(TransportError::VehicleVersion { instance: instance.to_string(), theirs: got.version });
-    }
-    Ok((got, sub))
-}
-
-/// Stays until a refused peer has read our greeting and left (at most 2 s): our greeting lives
-/// only as long as our publisher, and the peer must be able to refuse us by name too instead
-/// of waiting for its start-up timeout.
-fn linger_until_gone(hello_pub: &Publisher<Ipc, Msg<Hello>, ()>, pid: u32, stop: &dyn Fn() -> bool) {
-    let peer_process = PeerIdentity::of(pid);
-    let until = std::time::Instant::now() + Duration::from_secs(2);
-    let _ = poll_until(until, stop, || {
-        let _ = hello_pub.update_connections();
-        Ok((peer_process.liveness() == PeerLiveness::Dead).then_some(()))
-    });
-}
-
-/// Takes one greeting from `sub` (service `name`), if one is there.
-fn receive_greeting(sub: &Subscriber<Ipc, Msg<Hello>, ()>, name: &str) -> Result<Option<Hello>, TransportError> {
-    match sub.receive() {
-        Ok(Some(h)) => Ok(Some(h.0)),
-        Ok(None) => Ok(None),
-        Err(e) => Err(iox("receive hello", name)(e)),
-    }
-}
-
-/// Refuses a peer whose greeting has another version or other message sizes, naming both.
-fn check_greeting(instance: &str, role: Role, ours: &Hello, h: &Hello) -> Result<(), TransportError> {
-    if h.version != ours.version || h.sizes != ours.sizes || h.vehicle_size != ours.vehicle_size {
-        return Err(TransportError::VersionMismatch {
-            instance: instance.to_string(),
-            ours_role: role.name(),
-            ours: ours.version,
-            our_sizes: ours.sizes,
-            peer: role.peer().name(),
-            peer_pid: h.pid,
-            theirs: h.version,
-            their_sizes: h.sizes,
-        });
-    }
-    Ok(())
-}
-
 impl PlantLink {
     /// Connects the plant's end of `instance` (vehicle description, greeting, version check,
     /// data services).
@@ -966,101 +855,6 @@ impl runtime::link::PlantEnd for PlantLink {
     fn refresh_greeting(&mut self) {
         IoxLink::refresh_greeting(self)
     }
-}
-
-/// A read-only observer of an instance's truth stream (progress bars, soak reports).
-pub struct TruthMonitor {
-    _node: Node<Ipc>,
-    sub: Subscriber<Ipc, Msg<Truth>, ()>,
-    latest: Option<Truth>,
-}
-
-impl TruthMonitor {
-    /// Subscribes to `quadstep/<instance>/truth` from a node of its own.
-    pub fn open(instance: &str) -> Result<Self, TransportError> {
-        let node = create_named_node(&format!("quadstep-monitor-{instance}"), instance)?;
-        let name = ServiceNames::new(instance).truth;
-        let sub = pubsub::<Truth>(&node, &name, PubSubQos::with_history(0))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| iox("create subscriber", &name)(e))?;
-        Ok(Self { _node: node, sub, latest: None })
-    }
-
-    /// The newest truth message seen so far (drains what is pending).
-    pub fn latest(&mut self) -> Option<Truth> {
-        while let Ok(Some(s)) = self.sub.receive() {
-            self.latest = Some(s.0);
-        }
-        self.latest
-    }
-
-    /// The oldest pending truth message, if any (a reader that wants every message it can get;
-    /// the subscriber's buffer keeps 4, older ones were overwritten).
-    pub fn next_pending(&mut self) -> Option<Truth> {
-        let t = self.sub.receive().ok()??.0;
-        self.latest = Some(t);
-        Some(t)
-    }
-}
-
-/// The greetings of one role on an instance, watched from a node of its own (tools: the
-/// launcher's events). Each controller that joins greets once; a new pid is a successor.
-pub struct GreetingMonitor {
-    _node: Node<Ipc>,
-    sub: Subscriber<Ipc, Msg<Hello>, ()>,
-    name: String,
-}
-
-impl GreetingMonitor {
-    /// Subscribes to the greetings of `role` on `instance` (the newest one is in its history).
-    pub fn open(instance: &str, role: Role) -> Result<Self, TransportError> {
-        Self::open_in(&Domain::of_this_user(), instance, role)
-    }
-
-    /// [`GreetingMonitor::open`] in `domain`.
-    pub fn open_in(domain: &Domain, instance: &str, role: Role) -> Result<Self, TransportError> {
-        let node =
-            create_named_node_in(domain, &format!("quadstep-watch-{}-{instance}", std::process::id()), instance)?;
-        let n = ServiceNames::new(instance);
-        let name = match role {
-            Role::Plant => n.hello_plant,
-            Role::Ctrl => n.hello_ctrl,
-        };
-        let sub = pubsub::<Hello>(&node, &name, PubSubQos::with_history(1))?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| iox("create subscriber", &name)(e))?;
-        Ok(Self { _node: node, sub, name })
-    }
-
-    /// The next greeting not seen yet, if any.
-    pub fn next_greeting(&mut self) -> Option<Hello> {
-        receive_greeting(&self.sub, &self.name).ok().flatten()
-    }
-}
-
-/// Waits until the process of `role` on `instance` has greeted (its `Hello` is in the greeting's
-/// history), from a node of our own; returns the greeting. For tools and tests that must know a
-/// side is up before they act, instead of sleeping.
-pub fn wait_for_greeting(instance: &str, role: Role, timeout: Duration) -> Result<Hello, TransportError> {
-    wait_for_greeting_in(&Domain::of_this_user(), instance, role, timeout)
-}
-
-/// [`wait_for_greeting`] in `domain` (a test's own `QUADSTEP_IOX_ROOT`).
-pub fn wait_for_greeting_in(
-    domain: &Domain,
-    instance: &str,
-    role: Role,
-    timeout: Duration,
-) -> Result<Hello, TransportError> {
-    let m = GreetingMonitor::open_in(domain, instance, role)?;
-    let deadline = std::time::Instant::now() + timeout;
-    poll_until(deadline, &|| false, || receive_greeting(&m.sub, &m.name))?.ok_or(TransportError::PeerTimeout {
-        peer: role.name(),
-        instance: instance.to_string(),
-        timeout_ms: timeout.as_millis() as u64,
-    })
 }
 
 /// This build's protocol version (re-exported for callers of `handshake`).
