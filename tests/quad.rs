@@ -8,7 +8,7 @@ use common::config::NoiseConfig;
 use common::quad::QuadTrajectory;
 use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
 use ctrl_proc::quad::QuadController;
-use vehicles::quad::{QuadParams, QuadState};
+use vehicles::quad::QuadState;
 
 #[test]
 fn at_hover_aibc6_asks_for_the_weight_and_nothing_else() {
@@ -29,10 +29,11 @@ fn at_hover_aibc6_asks_for_the_weight_and_nothing_else() {
 fn both_laws_track_the_helix_and_the_figure_8_without_disturbances() {
     // Started on the trajectory (its position and velocity) but level with ψ = 0: the helix asks
     // for ψ = 0.3 rad, so the yaw loop has a step to take.
-    let q = QuadParams::default();
+    let cfg = common::Config::default();
+    let q = cfg.quad;
     for (name, tr) in TRAJECTORIES {
-        let a = fly(law("aibc", q).unwrap().as_mut(), q, tr, &Conditions::nominal(), 1, 20.0);
-        let c = fly(law("cpid", q).unwrap().as_mut(), q, tr, &Conditions::nominal(), 1, 20.0);
+        let a = fly(law("aibc", &cfg).unwrap().as_mut(), q, tr, &Conditions::nominal(), 1, 20.0, 1e-3);
+        let c = fly(law("cpid", &cfg).unwrap().as_mut(), q, tr, &Conditions::nominal(), 1, 20.0, 1e-3);
         for f in [&a, &c] {
             assert!(f.diverged_at.is_none() && f.saturated == 0.0 && f.max_tilt < 0.2, "{name}: {f:?}");
             assert!(f.rmse[3] < 0.05, "{name}: ψ {f:?}");
@@ -53,7 +54,8 @@ fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
     // their limits much of the time (the quad's thrust-to-weight is 2.1; the planar default's
     // rotors can each lift 3 mg). CPID-6 differentiates its noisy set-points twice (A4) and
     // diverges, as the planar CPID does under this noise (docs/paper.md).
-    let rows = table(3, 20.0, &Conditions::disturbed(NoiseConfig::default()), QuadParams::default()).unwrap();
+    let cfg = common::Config::from_toml_str("[sim]\nduration = 20.0\n").unwrap();
+    let rows = table(&cfg, 3, &Conditions::disturbed(NoiseConfig::default())).unwrap();
     for r in &rows {
         match r.controller {
             "aibc" => {
@@ -71,7 +73,7 @@ fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
         noise: NoiseConfig { enabled: false, ..NoiseConfig::default() },
         ..Conditions::disturbed(NoiseConfig::default())
     };
-    let rows = table(1, 20.0, &calm, QuadParams::default()).unwrap();
+    let rows = table(&cfg, 1, &calm).unwrap();
     for (a, c) in rows.iter().filter(|r| r.controller == "aibc").zip(rows.iter().filter(|r| r.controller == "cpid")) {
         assert!(a.diverged.0 == 0 && c.diverged.0 == 0, "{a:?} {c:?}");
         assert!(a.rmse_mean[0] < c.rmse_mean[0] && a.rmse_mean[1] < c.rmse_mean[1], "{a:?} vs {c:?}");

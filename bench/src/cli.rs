@@ -477,6 +477,7 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
         (a.trace.is_some(), "--trace"),
         (a.beyond, "--beyond"),
         (a.shard.is_some(), "--shard"),
+        (a.out.is_some(), "--out"),
         (a.jobs != 1, "--jobs"),
         (a.controller != Controllers::All, "--controller"),
     ];
@@ -489,12 +490,7 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
         }
         .into());
     }
-    let rows = crate::quad::table(
-        a.seeds,
-        base.sim.duration,
-        &crate::quad::Conditions::disturbed(base.noise.clone()),
-        base.quad,
-    )?;
+    let rows = crate::quad::table(base, a.seeds, &crate::quad::Conditions::disturbed(base.noise.clone()))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {

@@ -6,16 +6,13 @@
 // Loops over the axes index several arrays at once, as the equations do.
 #![allow(clippy::needless_range_loop)]
 
-use common::config::NoiseConfig;
+use common::config::{Config, NoiseConfig};
 use common::quad::QuadTrajectory;
 use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
 use ctrl_proc::quad::cpid::{Cpid6, Cpid6Config};
 use ctrl_proc::quad::QuadController;
 use serde::Serialize;
 use vehicles::quad::{Quad, QuadDisturbance, QuadParams, QuadState};
-
-/// The step (s).
-pub const H: f64 = 1e-3;
 
 /// A flight ends as diverged when a position error exceeds this (m).
 pub const DIVERGED_M: f64 = 1.0;
@@ -64,8 +61,8 @@ impl Conditions {
     }
 }
 
-/// Flies `law` on `tr` for `seconds` under `on`: the quad starts on the trajectory (its position
-/// and velocity), level, ψ = 0, rotors at hover.
+/// Flies `law` on `tr` for `seconds` at step `h` under `on`: the quad starts on the trajectory
+/// (its position and velocity), level, ψ = 0, rotors at hover.
 pub fn fly(
     law: &mut dyn QuadController,
     quad: QuadParams,
@@ -73,6 +70,7 @@ pub fn fly(
     on: &Conditions,
     seed: u64,
     seconds: f64,
+    h: f64,
 ) -> QuadFlight {
     // Invariant: the caller's law was built from these parameters, which passed their checks.
     let mut plant = Quad::new(quad, on.disturbance, &on.noise, seed).expect("validated quad parameters");
@@ -81,10 +79,10 @@ pub fn fly(
         QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..QuadState::default() },
         [quad.hover_speed(); 4],
     );
-    let n = (seconds / H).round() as usize;
+    let n = (seconds / h).round() as usize;
     let (mut sq, mut sat, mut tilt, mut flown, mut diverged_at) = ([0.0; 4], 0usize, 0.0f64, 0usize, None);
     for k in 0..n {
-        let t = k as f64 * H;
+        let t = k as f64 * h;
         let r = tr.at(t);
         let truth = *plant.state();
         let pi = std::f64::consts::PI;
@@ -101,7 +99,7 @@ pub fn fly(
         tilt = tilt.max((1.0 - 2.0 * (truth.q[1].powi(2) + truth.q[2].powi(2))).clamp(-1.0, 1.0).acos());
         let y = plant.sample();
         let out = law.update(&y, &r);
-        let applied = plant.step_rotors(t, H, out.omega);
+        let applied = plant.step_rotors(t, h, out.omega);
         sat += usize::from(applied.saturated || out.saturated);
         flown += 1;
     }
@@ -109,12 +107,48 @@ pub fn fly(
     QuadFlight { rmse: sq.map(|s| (s / n).sqrt()), saturated: sat as f64 / n, max_tilt: tilt, diverged_at }
 }
 
-/// A law of the table by name: `aibc` (AIBC-6) or `cpid` (CPID-6), with the paper's gains, for
-/// the quad `quad`; refused, naming the field, when the gains fail their checks with it.
-pub fn law(name: &str, quad: QuadParams) -> Result<Box<dyn QuadController>, common::ConfigError> {
+/// A law of the table by name, `aibc` (AIBC-6) or `cpid` (CPID-6), built from the config: its
+/// `[quad]`, the controller's gains, switching, P₃ₓ source and differentiator, and `sim.h`.
+/// Refused, naming the field, when the gains fail their checks with this quad. The yaw loop's
+/// gains are built in (24, 18, 9.5): the config has no key for them yet.
+pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::ConfigError> {
+    let c = &cfg.controller;
+    let quad = cfg.quad;
     Ok(match name {
-        "cpid" => Box::new(Cpid6::new(Cpid6Config { quad, ..Cpid6Config::default() })?),
-        _ => Box::new(Aibc6::new(Aibc6Config { quad, ..Aibc6Config::default() })?),
+        "cpid" => Box::new(Cpid6::new(Cpid6Config {
+            quad,
+            gains: c.cpid.clone(),
+            altitude: c.altitude.clone(),
+            apd_fc: c.apd_fc,
+            h: cfg.sim.h,
+            ..Cpid6Config::default()
+        })?),
+        _ => {
+            let gains = c.aibc.gains();
+            let p3 = match c.p3x {
+                common::config::P3xSource::Printed => common::paper::P3X_140,
+                common::config::P3xSource::Computed => {
+                    let f_max = 4.0 * quad.c_t * quad.omega_max * quad.omega_max;
+                    let q = common::lyapunov::mat3(&gains.q_x);
+                    common::lyapunov::check_gains(gains.kpx, gains.kix, gains.kdx, gains.kz1, &q, quad.m, f_max)
+                        .map_err(|e| common::ConfigError::Field {
+                            field: "controller.aibc".into(),
+                            message: format!("{e} (with the quad's m and F_max)"),
+                        })?
+                        .p3x()
+                }
+            };
+            Box::new(Aibc6::new(Aibc6Config {
+                quad,
+                gains,
+                p3,
+                altitude: c.altitude.clone(),
+                switching: c.switching,
+                boundary_layer: c.boundary_layer,
+                h: cfg.sim.h,
+                ..Aibc6Config::default()
+            })?)
+        }
     })
 }
 
@@ -142,15 +176,17 @@ pub struct QuadRow {
     pub flights: Vec<QuadFlight>,
 }
 
-/// Flies both laws on both trajectories for seeds 1..=`seeds`, `seconds` each, under `on`, with
-/// the quad `quad`.
-pub fn table(seeds: u32, seconds: f64, on: &Conditions, quad: QuadParams) -> Result<Vec<QuadRow>, common::ConfigError> {
+/// Flies both laws of `cfg` ([`law`]) on both trajectories for seeds `sim.seed` … `sim.seed` +
+/// `seeds` − 1, `sim.duration` each at `sim.h`, under `on`.
+pub fn table(cfg: &Config, seeds: u32, on: &Conditions) -> Result<Vec<QuadRow>, common::ConfigError> {
+    let (quad, seconds, h) = (cfg.quad, cfg.sim.duration, cfg.sim.h);
     let mut rows = Vec::new();
     for controller in ["cpid", "aibc"] {
         for (trajectory, tr) in TRAJECTORIES {
             let mut flights = Vec::new();
-            for s in 1..=u64::from(seeds) {
-                flights.push(fly(law(controller, quad)?.as_mut(), quad, tr, on, s, seconds));
+            for s in 0..u64::from(seeds) {
+                let seed = cfg.sim.seed.wrapping_add(s);
+                flights.push(fly(law(controller, cfg)?.as_mut(), quad, tr, on, seed, seconds, h));
             }
             let n = flights.len().max(1) as f64;
             let mean = [0, 1, 2, 3].map(|a| flights.iter().map(|f| f.rmse[a]).sum::<f64>() / n);

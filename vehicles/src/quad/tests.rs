@@ -124,7 +124,8 @@ fn a_torque_free_spin_off_every_axis_conserves_momentum_and_energy() {
 
 #[test]
 fn a_spin_about_the_intermediate_axis_tumbles() {
-    // Dzhanibekov: J = diag(1, 2, 3)·1e-3, a spin about y with a 1e-5 nudge flips over and back.
+    // Dzhanibekov: J = diag(1, 2, 3)·1e-3, a spin about y nudged by 1e-4 rad/s (1e-5 of the spin)
+    // flips over and back.
     let p = QuadParams { j: [1e-3, 2e-3, 3e-3], ..QuadParams::default() };
     let mut q = quad(p, quiet());
     let s0 = QuadState { w: [1e-4, 10.0, 1e-4], ..QuadState::default() };
