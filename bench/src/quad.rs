@@ -127,16 +127,7 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
             let gains = c.aibc.gains();
             let p3 = match c.p3x {
                 common::config::P3xSource::Printed => common::paper::P3X_140,
-                common::config::P3xSource::Computed => {
-                    let f_max = 4.0 * quad.c_t * quad.omega_max * quad.omega_max;
-                    let q = common::lyapunov::mat3(&gains.q_x);
-                    common::lyapunov::check_gains(gains.kpx, gains.kix, gains.kdx, gains.kz1, &q, quad.m, f_max)
-                        .map_err(|e| common::ConfigError::Field {
-                            field: "controller.aibc".into(),
-                            message: format!("{e} (with the quad's m and F_max)"),
-                        })?
-                        .p3x()
-                }
+                common::config::P3xSource::Computed => ctrl_proc::quad::aibc::computed_p3(&quad, &gains)?,
             };
             Box::new(Aibc6::new(Aibc6Config {
                 quad,

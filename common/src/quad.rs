@@ -103,6 +103,12 @@ fn within(name: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), Con
 }
 
 impl QuadParams {
+    /// The total thrust the rotors can give, [4·C_T·Ω_min², 4·C_T·Ω_max²] (N): (16) for four rotors.
+    pub fn thrust_range(&self) -> (f64, f64) {
+        let k = 4.0 * self.c_t;
+        (k * self.omega_min * self.omega_min, k * self.omega_max * self.omega_max)
+    }
+
     /// The rotor speed at which the four rotors together carry the weight (rad/s).
     pub fn hover_speed(&self) -> f64 {
         (self.m * self.g / (4.0 * self.c_t)).sqrt()

@@ -32,7 +32,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::jet::J2;
-use super::{QuadController, QuadOutput};
+use super::{wrap, QuadController, QuadOutput};
 use common::config::{AltitudeGains, BacksteppingGains, Switching};
 use common::quad::{Geometry, QuadParams};
 use common::wire::{QuadReference, QuadState};
@@ -99,15 +99,7 @@ impl Aibc6Config {
     /// and thrust range (the LMI (51) per lateral axis), naming the field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.quad.validate()?;
-        let f_max = 4.0 * self.quad.c_t * self.quad.omega_max * self.quad.omega_max;
-        let g = &self.gains;
-        let q = common::lyapunov::mat3(&g.q_x);
-        common::lyapunov::check_gains(g.kpx, g.kix, g.kdx, g.kz1, &q, self.quad.m, f_max).map_err(|e| {
-            ConfigError::Field {
-                field: "controller.aibc".into(),
-                message: format!("{e} (with the quad's m and F_max)"),
-            }
-        })?;
+        computed_p3(&self.quad, &self.gains)?;
         for (n, k) in [("kp", self.yaw.kp), ("ki", self.yaw.ki), ("kd", self.yaw.kd)] {
             if !(k.is_finite() && k > 0.0 && k <= 1e6) {
                 return Err(ConfigError::Field {
@@ -128,6 +120,18 @@ impl Aibc6Config {
         }
         Ok(())
     }
+}
+
+/// The P₃ₓ of (58) that the LMI (51) gives for `gains` with the quad's mass and F_max, per lateral
+/// axis; refused, naming `controller.aibc`, when the gains fail it.
+pub fn computed_p3(quad: &QuadParams, gains: &BacksteppingGains) -> Result<[[f64; 2]; 2], ConfigError> {
+    let (_, f_max) = quad.thrust_range();
+    let q = common::lyapunov::mat3(&gains.q_x);
+    let check = common::lyapunov::check_gains(gains.kpx, gains.kix, gains.kdx, gains.kz1, &q, quad.m, f_max);
+    check.map(|c| c.p3x()).map_err(|e| ConfigError::Field {
+        field: "controller.aibc".into(),
+        message: format!("{e} (with the quad's m and F_max)"),
+    })
 }
 
 /// What one evaluation of the law's chain gives (at one assumed ω̇_xy).
@@ -175,18 +179,6 @@ fn quat_jet(q: [f64; 4], w: [f64; 3], wdot: [f64; 3]) -> [J2; 4] {
     [0, 1, 2, 3].map(|i| J2::new(q[i], q1[i], 0.5 * (a[i] + b[i])))
 }
 
-/// Wraps an angle to (−π, π].
-#[inline]
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = a.rem_euclid(t);
-    if r > std::f64::consts::PI {
-        r - t
-    } else {
-        r
-    }
-}
-
 /// The AIBC-6 law, with its integrals.
 #[derive(Debug, Clone)]
 pub struct Aibc6 {
@@ -203,15 +195,8 @@ impl Aibc6 {
     pub fn new(c: Aibc6Config) -> Result<Self, ConfigError> {
         c.validate()?;
         let geometry = Geometry::new(&c.quad)?;
-        let k = 4.0 * c.quad.c_t;
-        Ok(Self {
-            f_min: k * c.quad.omega_min * c.quad.omega_min,
-            f_max: k * c.quad.omega_max * c.quad.omega_max,
-            c,
-            geometry,
-            ints: Integrals6::default(),
-            prev: None,
-        })
+        let (f_min, f_max) = c.quad.thrust_range();
+        Ok(Self { f_min, f_max, c, geometry, ints: Integrals6::default(), prev: None })
     }
 
     /// The integrals so far.

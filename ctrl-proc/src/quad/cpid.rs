@@ -15,7 +15,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use super::aibc::YawGains;
-use super::{QuadController, QuadOutput};
+use super::{wrap, QuadController, QuadOutput};
 use crate::apd::Apd;
 use common::config::{AltitudeGains, CpidGains};
 use common::quad::{Geometry, QuadParams};
@@ -53,17 +53,6 @@ impl Default for Cpid6Config {
     }
 }
 
-#[inline]
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = a.rem_euclid(t);
-    if r > std::f64::consts::PI {
-        r - t
-    } else {
-        r
-    }
-}
-
 /// CPID-6 state: integrals and differentiators.
 #[derive(Debug, Clone)]
 pub struct Cpid6 {
@@ -84,11 +73,11 @@ impl Cpid6 {
     pub fn new(c: Cpid6Config) -> Result<Self, ConfigError> {
         c.quad.validate()?;
         let geometry = Geometry::new(&c.quad)?;
-        let k = 4.0 * c.quad.c_t;
+        let (f_min, f_max) = c.quad.thrust_range();
         let apd = Apd::new(c.apd_fc, c.h);
         Ok(Self {
-            f_min: k * c.quad.omega_min * c.quad.omega_min,
-            f_max: k * c.quad.omega_max * c.quad.omega_max,
+            f_min,
+            f_max,
             sin_max: c.gains.theta_max_deg.to_radians().sin(),
             c,
             geometry,

@@ -9,6 +9,18 @@ pub mod jet;
 use common::quad::{Geometry, QuadParams};
 use common::wire::{QuadReference, QuadState};
 
+/// Wraps an angle to (−π, π] (the yaw error of both laws).
+#[inline]
+pub(crate) fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI {
+        r - t
+    } else {
+        r
+    }
+}
+
 /// What a law for the quad answers each tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct QuadOutput {

@@ -2,48 +2,33 @@
 
 use common::config::NoiseConfig;
 use common::State;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
+
+use crate::gaussian::Gaussian;
 
 /// Zero-mean white noise with per-channel standard deviation, a fresh draw every tick.
 #[derive(Debug, Clone)]
 pub struct SensorNoise {
-    rng: ChaCha8Rng,
-    enabled: bool,
-    std_translation: f64,
-    std_attitude: f64,
+    g: Gaussian,
 }
 
 impl SensorNoise {
     /// Noise with the config's variances, seeded by `seed`.
     pub fn new(c: &NoiseConfig, seed: u64) -> Self {
-        Self {
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            enabled: c.enabled,
-            std_translation: c.var_translation.sqrt(),
-            std_attitude: c.var_attitude.sqrt(),
-        }
-    }
-
-    #[inline]
-    fn draw(&mut self, std: f64) -> f64 {
-        let n: f64 = StandardNormal.sample(&mut self.rng);
-        n * std
+        Self { g: Gaussian::new(c, seed) }
     }
 
     /// The truth plus noise, drawn in the fixed order x, ẋ, z, ż, θ, θ̇.
     pub fn measure(&mut self, s: &State) -> State {
-        if !self.enabled {
+        if !self.g.enabled() {
             return *s;
         }
-        let (a, b) = (self.std_translation, self.std_attitude);
-        let x = s.x + self.draw(a);
-        let xdot = s.xdot + self.draw(a);
-        let z = s.z + self.draw(a);
-        let zdot = s.zdot + self.draw(a);
-        let theta = s.theta + self.draw(b);
-        let thetadot = s.thetadot + self.draw(b);
+        let g = &mut self.g;
+        let x = s.x + g.translation();
+        let xdot = s.xdot + g.translation();
+        let z = s.z + g.translation();
+        let zdot = s.zdot + g.translation();
+        let theta = s.theta + g.attitude();
+        let thetadot = s.thetadot + g.attitude();
         State { x, z, theta, xdot, zdot, thetadot }
     }
 }

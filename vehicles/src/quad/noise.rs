@@ -2,54 +2,38 @@
 //! the planar sensor (ChaCha8 + the ziggurat normal of `rand_distr`).
 
 use common::config::NoiseConfig;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 
 use super::QuadState;
+use crate::gaussian::Gaussian;
 
 /// Zero-mean white noise: the config's translation variance on each position and velocity
 /// component, its attitude variance on each body rate and on a small rotation of the attitude.
 #[derive(Debug, Clone)]
 pub struct QuadNoise {
-    rng: ChaCha8Rng,
-    enabled: bool,
-    std_translation: f64,
-    std_attitude: f64,
+    g: Gaussian,
 }
 
 impl QuadNoise {
     /// Noise with the config's variances, seeded by `seed`.
     pub fn new(c: &NoiseConfig, seed: u64) -> Self {
-        Self {
-            rng: ChaCha8Rng::seed_from_u64(seed),
-            enabled: c.enabled,
-            std_translation: c.var_translation.sqrt(),
-            std_attitude: c.var_attitude.sqrt(),
-        }
-    }
-
-    #[inline]
-    fn draw(&mut self, std: f64) -> f64 {
-        let n: f64 = StandardNormal.sample(&mut self.rng);
-        n * std
+        Self { g: Gaussian::new(c, seed) }
     }
 
     /// The truth plus noise, drawn in the fixed order p, v, attitude (a rotation vector δ in
     /// the body frame: q ⊗ (1, δ/2), renormalised), ω.
     pub fn measure(&mut self, s: &QuadState) -> QuadState {
-        if !self.enabled {
+        if !self.g.enabled() {
             return *s;
         }
-        let (a, b) = (self.std_translation, self.std_attitude);
+        let g = &mut self.g;
         let mut out = *s;
         for i in 0..3 {
-            out.p[i] += self.draw(a);
+            out.p[i] += g.translation();
         }
         for i in 0..3 {
-            out.v[i] += self.draw(a);
+            out.v[i] += g.translation();
         }
-        let d = [self.draw(b) * 0.5, self.draw(b) * 0.5, self.draw(b) * 0.5];
+        let d = [g.attitude() * 0.5, g.attitude() * 0.5, g.attitude() * 0.5];
         let [w, x, y, z] = s.q;
         let q = [
             w - x * d[0] - y * d[1] - z * d[2],
@@ -60,7 +44,7 @@ impl QuadNoise {
         let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
         out.q = q.map(|c| c / n);
         for i in 0..3 {
-            out.w[i] += self.draw(b);
+            out.w[i] += g.attitude();
         }
         out
     }

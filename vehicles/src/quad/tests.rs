@@ -77,22 +77,30 @@ fn rotors_off_it_falls_freely() {
     assert_eq!((s.q, s.w), ([1.0, 0.0, 0.0, 0.0], [0.0; 3]));
 }
 
+/// 10 s of a torque-free body (rotors off, no drag or disturbance) from `s0`, calling `each` after
+/// every step; returns the quad and the worst relative drift of the world momentum and the energy.
+fn spin_free(p: QuadParams, s0: QuadState, mut each: impl FnMut(&QuadState)) -> (Quad, f64) {
+    let mut q = quad(p, quiet());
+    q.set(s0, [0.0; 4]);
+    let (l0, e0) = momentum_energy(&p, &s0);
+    let mut worst: f64 = 0.0;
+    for k in 0..10_000 {
+        q.step_rotors(k as f64 * H, H, [0.0; 4]);
+        each(q.state());
+        let (l, e) = momentum_energy(&p, q.state());
+        let dl = norm(&[l[0] - l0[0], l[1] - l0[1], l[2] - l0[2]]) / norm(&l0);
+        worst = worst.max(dl).max((e - e0).abs() / e0);
+    }
+    (q, worst)
+}
+
 #[test]
 fn a_torque_free_spin_about_a_principal_axis_stays_there_and_conserves_momentum_and_energy() {
     let p = QuadParams { j: [1e-3, 2e-3, 3e-3], ..QuadParams::default() };
     for axis in 0..3 {
-        let mut q = quad(p, quiet());
         let mut s0 = QuadState::default();
         s0.w[axis] = 7.0;
-        q.set(s0, [0.0; 4]);
-        let (l0, e0) = momentum_energy(&p, &s0);
-        let mut worst: f64 = 0.0;
-        for k in 0..10_000 {
-            q.step_rotors(k as f64 * H, H, [0.0; 4]);
-            let (l, e) = momentum_energy(&p, q.state());
-            let dl = norm(&[l[0] - l0[0], l[1] - l0[1], l[2] - l0[2]]) / norm(&l0);
-            worst = worst.max(dl).max((e - e0).abs() / e0);
-        }
+        let (q, worst) = spin_free(p, s0, |_| {});
         assert!(worst < 1e-9, "axis {axis}: relative drift {worst:e}");
         let s = q.state();
         assert_eq!(s.w, s0.w, "axis {axis}: the spin left its axis");
@@ -107,17 +115,7 @@ fn a_torque_free_spin_about_a_principal_axis_stays_there_and_conserves_momentum_
 #[test]
 fn a_torque_free_spin_off_every_axis_conserves_momentum_and_energy() {
     let p = QuadParams { j: [1e-3, 2e-3, 3e-3], ..QuadParams::default() };
-    let mut q = quad(p, quiet());
-    let s0 = QuadState { w: [3.0, 1.0, 5.0], ..QuadState::default() };
-    q.set(s0, [0.0; 4]);
-    let (l0, e0) = momentum_energy(&p, &s0);
-    let mut worst: f64 = 0.0;
-    for k in 0..10_000 {
-        q.step_rotors(k as f64 * H, H, [0.0; 4]);
-        let (l, e) = momentum_energy(&p, q.state());
-        let dl = norm(&[l[0] - l0[0], l[1] - l0[1], l[2] - l0[2]]) / norm(&l0);
-        worst = worst.max(dl).max((e - e0).abs() / e0);
-    }
+    let (_, worst) = spin_free(p, QuadState { w: [3.0, 1.0, 5.0], ..QuadState::default() }, |_| {});
     // RK4's own error at h = 1 ms with |ω| ≈ 6 rad/s: (|ω|·h)⁵ per step is ~1e-11 over 10 s.
     assert!(worst < 1e-9, "relative drift {worst:e}");
 }
@@ -127,34 +125,22 @@ fn a_spin_about_the_intermediate_axis_tumbles() {
     // Dzhanibekov: J = diag(1, 2, 3)·1e-3, a spin about y nudged by 1e-4 rad/s (1e-5 of the spin)
     // flips over and back.
     let p = QuadParams { j: [1e-3, 2e-3, 3e-3], ..QuadParams::default() };
-    let mut q = quad(p, quiet());
-    let s0 = QuadState { w: [1e-4, 10.0, 1e-4], ..QuadState::default() };
-    q.set(s0, [0.0; 4]);
-    let (l0, e0) = momentum_energy(&p, &s0);
     let (mut lowest, mut flips, mut last_sign) = (f64::MAX, 0, 1.0);
-    let mut worst: f64 = 0.0;
-    for k in 0..10_000 {
-        q.step_rotors(k as f64 * H, H, [0.0; 4]);
-        let w = q.state().w[1];
+    let s0 = QuadState { w: [1e-4, 10.0, 1e-4], ..QuadState::default() };
+    let (_, worst) = spin_free(p, s0, |s| {
+        let w = s.w[1];
         lowest = lowest.min(w);
         if w.signum() != last_sign {
             flips += 1;
             last_sign = w.signum();
         }
-        let (l, e) = momentum_energy(&p, q.state());
-        let dl = norm(&[l[0] - l0[0], l[1] - l0[1], l[2] - l0[2]]) / norm(&l0);
-        worst = worst.max(dl).max((e - e0).abs() / e0);
-    }
+    });
     assert!(lowest < -9.0, "ω_y never reversed: lowest {lowest}");
     assert!(flips >= 2, "it flipped {flips} times in 10 s");
     assert!(worst < 1e-9, "while tumbling, relative drift {worst:e}");
     // The same nudge about the major and minor axes stays put (|ω| off-axis stays tiny).
     for (axis, w) in [(0, [10.0, 1e-4, 1e-4]), (2, [1e-4, 1e-4, 10.0])] {
-        let mut q = quad(p, quiet());
-        q.set(QuadState { w, ..QuadState::default() }, [0.0; 4]);
-        for k in 0..10_000 {
-            q.step_rotors(k as f64 * H, H, [0.0; 4]);
-        }
+        let (q, _) = spin_free(p, QuadState { w, ..QuadState::default() }, |_| {});
         let s = q.state();
         let off: f64 = (0..3).filter(|&i| i != axis).map(|i| s.w[i].abs()).fold(0.0, f64::max);
         assert!(off < 1e-3 && s.w[axis] > 9.99, "axis {axis}: {:?}", s.w);
