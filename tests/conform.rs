@@ -119,7 +119,7 @@ fn a_controller_of_protocol_v1_fails_r1_with_both_versions_named() {
     assert_eq!(o.status.code(), Some(runtime::outcome::EXIT_OTHER as i32), "{so}\n{se}");
     assert_eq!(verdict(&so, "R1"), "FAIL", "{so}");
     let r1 = so.lines().find(|l| l.starts_with("R1")).unwrap();
-    assert!(r1.contains("v2") && r1.contains("v1"), "{r1}");
+    assert!(r1.contains("v3") && r1.contains("v1"), "{r1}");
     assert_eq!(ko.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{}", text(&ko).1);
 }
 

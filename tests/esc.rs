@@ -637,7 +637,7 @@ fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
         assert_eq!(s.sample.header.tick, k as u64);
         assert_eq!(s.sample.state(), rec.sample.state(), "tick {k}: the controller got the recorded sample");
         let c = &rec.command;
-        assert_eq!([s.command.omega1, s.command.omega2], [c.omega1, c.omega2], "tick {k}: commanded otherwise");
+        assert_eq!(s.command.planar_omega(), c.planar_omega(), "tick {k}: commanded otherwise");
     }
     let rows = esc_rows(&out);
     let tick_rows: Vec<&Row> = rows.iter().filter(|r| r.tick.is_some()).collect();
@@ -646,7 +646,7 @@ fn replay_source_feeds_a_recorded_run_to_the_unchanged_controller() {
         let c = &recorded[k].command;
         assert_eq!(row.tick, Some(k as u64));
         assert!(row.fresh, "{row:?}");
-        assert_eq!(row.omega, [c.omega1, c.omega2], "tick {k}: the bridge got another command than recorded");
+        assert_eq!(row.omega, c.planar_omega(), "tick {k}: the bridge got another command than recorded");
     }
     let frames = frames_match_rows(&bytes, &rows, Protocol::Pwm);
     assert_eq!(bytes.len(), 11 * frames.len());

@@ -325,14 +325,14 @@ fn fuzzed_command_bytes_never_panic_and_never_reach_the_dynamics_unless_valid() 
         }
         // SAFETY: Command is repr(C) of integers and f64s; every bit pattern is a valid value.
         let c: Command = unsafe { std::ptr::read_unaligned(bytes.as_ptr() as *const Command) };
-        if common::judge::judge(&c, 5, 1000, &act) == common::judge::Verdict::Accept {
+        if common::judge::judge(&c, 5, 1000, &common::judge::Limits::planar(&act)) == common::judge::Verdict::Accept {
             accepted += 1;
-            assert!(act.speed_in_range(c.omega1) && act.speed_in_range(c.omega2));
+            assert!(act.speed_in_range(c.omega[0]) && act.speed_in_range(c.omega[1]));
             assert!(
                 c.header.tick == 5 && c.header.stamp_ns >= 1000 && c.header.version == common::wire::PROTOCOL_VERSION,
                 "{c:?}"
             );
-            plant.step_rotors(0.0, 1e-3, c.omega1, c.omega2);
+            plant.step_rotors(0.0, 1e-3, c.omega[0], c.omega[1]);
             plant.set_state(common::State::default());
         }
     }
@@ -459,7 +459,7 @@ mod foreign {
         pub flags: u32,
         pub tick: u64,
         pub stamp_ns: u64,
-        pub w: [f64; 12],
+        pub w: [f64; 24],
     }
 
     /// The greeting as iceoryx2 carries it (the wire's bytes, declared shareable by the transport).
@@ -515,7 +515,7 @@ fn a_command_of_another_size_is_refused_by_the_greeting_naming_both_layouts() {
         .create()
         .unwrap();
     let wide = std::mem::size_of::<foreign::WideCommand>() as u32;
-    hello_pub.send_copy(transports::iox::Msg(foreign::hello([72, wide, 120]))).unwrap();
+    hello_pub.send_copy(transports::iox::Msg(foreign::hello([288, wide, 240]))).unwrap();
     let _cmd = node
         .service_builder(&foreign::sn(&n.command))
         .publish_subscribe::<foreign::WideCommand>()
@@ -538,7 +538,7 @@ fn a_command_of_another_size_is_refused_by_the_greeting_naming_both_layouts() {
     };
     let e = String::from_utf8_lossy(&p.stderr);
     assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "{e}");
-    assert!(e.contains("protocol mismatch") && e.contains(&format!("{wide}")) && e.contains("112"), "{e}");
+    assert!(e.contains("protocol mismatch") && e.contains(&format!("{wide}")) && e.contains("184"), "{e}");
     assert!(!e.contains("IncompatibleTypes"), "the greeting decides, not an opaque type error: {e}");
 }
 

@@ -336,7 +336,7 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
     // are skipped from tick 301 on (the host may add skips anywhere, never remove these).
     let skipped = |k: usize| run.record[k].truth.header.flags & common::wire::FLAG_SKIPPED != 0;
     assert!((301..301 + 30).all(skipped), "the stall's ticks are skipped");
-    assert!(run.record.iter().all(|t| t.truth.x.is_finite()), "the held command flies on");
+    assert!(run.record.iter().all(|t| t.truth.state().x.is_finite()), "the held command flies on");
     // Not the controller's fault, but 20 ticks without a fresh command are 20 ticks: the failsafe
     // flies the stall, and the controller takes over again after it.
     assert!(run.record[330].truth.header.flags & common::wire::FLAG_FAILSAFE != 0, "failsafe in the stall");
@@ -371,11 +371,13 @@ fn a_recorded_run_is_a_vehicle_a_controller_replays_against_command_for_command(
     };
     let same = replay(ControllerKind::Aibc);
     assert_eq!(same.result.ticks, 2001);
-    let bits = |c: &Command| [c.omega1, c.omega2, c.f, c.m, c.phi1, c.phi2, c.z1, c.z2].map(f64::to_bits);
+    let bits = |c: &Command| {
+        [c.omega[0], c.omega[1], c.f, c.torque[1], c.aux[0], c.aux[1], c.aux[2], c.aux[3]].map(f64::to_bits)
+    };
     for (a, b) in live.record.iter().zip(&same.record) {
         assert_eq!(a.command.header.tick, b.command.header.tick);
         assert_eq!(bits(&a.command), bits(&b.command), "tick {}", a.command.header.tick);
-        assert_eq!(a.truth.x.to_bits(), b.truth.x.to_bits(), "the truth is the record's");
+        assert_eq!(a.truth.state().x.to_bits(), b.truth.state().x.to_bits(), "the truth is the record's");
     }
     assert_eq!(same.result.metrics, live.result.metrics, "and so are the metrics");
     // Another law against the same record answers otherwise, and the replay says where.

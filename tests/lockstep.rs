@@ -153,14 +153,15 @@ fn a_peer_of_another_protocol_version_is_refused_at_start_up_naming_both_version
         c.args(["--set", "lockstep.startup_timeout_ms=20000", "--protocol-version", version]);
         c.stdout(std::process::Stdio::piped()).stderr(std::process::Stdio::piped()).spawn().unwrap()
     };
-    let plant = spawn("plant", "1");
-    let ctrl = spawn("ctrl", "2");
+    // A plant of protocol v2 (the planar-only layout) against this build's v3 controller.
+    let plant = spawn("plant", "2");
+    let ctrl = spawn("ctrl", "3");
     let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
     let (pe, ce) = (String::from_utf8_lossy(&p.stderr), String::from_utf8_lossy(&c.stderr));
     assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "plant: {pe}");
     assert_eq!(c.status.code(), Some(runtime::outcome::EXIT_STARTUP as i32), "ctrl: {ce}");
-    assert!(pe.contains("v1") && pe.contains("v2") && pe.contains("protocol"), "plant said: {pe}");
-    assert!(ce.contains("v2") && ce.contains("v1"), "ctrl said: {ce}");
+    assert!(pe.contains("v2") && pe.contains("v3") && pe.contains("protocol"), "plant said: {pe}");
+    assert!(ce.contains("v3") && ce.contains("v2"), "ctrl said: {ce}");
     assert!(!out.join("trace.csv").exists(), "no tick may run");
 }
 

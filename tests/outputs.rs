@@ -131,7 +131,7 @@ fn replay_reproduces_free_and_realtime_runs_and_reports_an_altered_sample() {
         // Alter one recorded sample: replay must name the first divergent tick.
         let path = out.join("ctrl_record.bin");
         let mut recs: Vec<runtime::record::CtrlRecord> = runtime::record::read(&path).unwrap();
-        recs[700].sample.x += 1e-3;
+        recs[700].sample.state[common::wire::slot::POS] += 1e-3;
         // Under load a real-time controller may lose samples: record 700 is not always tick 700.
         let altered_tick = recs[700].sample.header.tick;
         runtime::record::write(&path, &recs).unwrap();

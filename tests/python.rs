@@ -90,7 +90,7 @@ fn python_pd_flies_the_default_trajectory_at_free_pace() {
     let (ce, pe) = (text(&c.stderr), text(&p.stderr));
     assert_eq!(c.status.code(), Some(0), "python pd: {ce}\nplant: {pe}");
     assert_eq!(p.status.code(), Some(0), "plant: {pe}\npython pd: {ce}");
-    assert!(ce.contains(&format!("instance {inst}, role ctrl, protocol 2")), "start line: {ce}");
+    assert!(ce.contains(&format!("instance {inst}, role ctrl, protocol 3")), "start line: {ce}");
     assert!(ce.contains("answered 2001 samples"), "summary line: {ce}");
 
     let r = json(&out.join("plant.json"));

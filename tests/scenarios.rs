@@ -61,16 +61,16 @@ fn sensor_faults_change_the_reading_and_only_the_reading_inside_their_windows() 
     let inside = |k: u64, a: u64| (a..a + 100).contains(&k);
     for t in &rec {
         let k = t.truth.header.tick;
-        let (y, x) = (t.sample.state(), &t.truth);
+        let (y, x) = (t.sample.state(), t.truth.state());
         let any = inside(k, 500) || inside(k, 800) || inside(k, 1100) || inside(k, 1400);
-        assert_eq!(x.header.flags & FLAG_FAULT != 0, any, "tick {k}: the truth flags the fault's ticks");
+        assert_eq!(t.truth.header.flags & FLAG_FAULT != 0, any, "tick {k}: the truth flags the fault's ticks");
         match k {
             _ if inside(k, 500) => assert!((y.z - x.z - 0.25).abs() < 1e-12, "tick {k}: bias {} vs {}", y.z, x.z),
             _ if inside(k, 1400) => assert!(y.z.is_nan() && y.x.is_nan(), "tick {k}: no position fix"),
             _ => assert_eq!(y.z, x.z, "tick {k}"),
         }
         if inside(k, 800) {
-            assert_eq!(y.x, rec[800].truth.x, "tick {k}: stuck at the onset's reading");
+            assert_eq!(y.x, rec[800].truth.state().x, "tick {k}: stuck at the onset's reading");
         } else if !inside(k, 1400) {
             assert_eq!(y.x, x.x, "tick {k}");
         }
@@ -82,8 +82,8 @@ fn sensor_faults_change_the_reading_and_only_the_reading_inside_their_windows() 
         }
     }
     // The stuck reading was a lie: the vehicle itself moved meanwhile.
-    assert!((rec[800].truth.x - rec[899].truth.x).abs() > 1e-6, "x moved under the stuck sensor");
-    assert!(rec.iter().all(|t| t.truth.x.is_finite() && t.truth.z.is_finite()), "the flight went on");
+    assert!((rec[800].truth.state().x - rec[899].truth.state().x).abs() > 1e-6, "x moved under the stuck sensor");
+    assert!(rec.iter().all(|t| t.truth.state().x.is_finite() && t.truth.state().z.is_finite()), "the flight went on");
     assert_eq!(r.faults.fault_ticks, 400);
 }
 
@@ -98,10 +98,10 @@ fn sensor_noise_is_scaled_around_the_truth() {
         ],
     );
     let ((_, b), (_, rec)) = (records(&base), records(&c));
-    let noise = |t: &PlantRecord| t.sample.state().z - t.truth.z;
+    let noise = |t: &PlantRecord| t.sample.state().z - t.truth.state().z;
     let mut scaled = 0;
     for (k, (t, t0)) in rec.iter().zip(&b).enumerate() {
-        let (y, x) = (t.sample.state(), &t.truth);
+        let (y, x) = (t.sample.state(), t.truth.state());
         if (300..400).contains(&k) {
             assert_eq!(
                 (y.x, y.z, y.theta, y.xdot, y.zdot, y.thetadot),
@@ -134,7 +134,7 @@ fn rotor_faults_take_thrust_and_a_gust_pushes_the_vehicle_as_the_truth_shows() {
     assert_eq!(r.on_time, 2001);
     for t in &rec {
         let k = t.truth.header.tick;
-        let (w1, w2) = (t.truth.omega1, t.truth.omega2);
+        let (w1, w2) = (t.truth.omega[0], t.truth.omega[1]);
         let share = match k {
             500..700 => [0.7, 1.0],
             1000..1010 => [1.0, 0.0],
@@ -145,14 +145,19 @@ fn rotor_faults_take_thrust_and_a_gust_pushes_the_vehicle_as_the_truth_shows() {
         let (c_t, l) = (base.plant.c_t, base.plant.l);
         let (t1, t2) = (c_t * w1 * w1 * share[0], c_t * w2 * w2 * share[1]);
         assert!((t.truth.f - (t1 + t2)).abs() <= 1e-12 * t.truth.f.abs().max(1.0), "tick {k}: F {}", t.truth.f);
-        assert!((t.truth.m - l * (t1 - t2)).abs() <= 1e-12 * t.truth.f.abs().max(1.0), "tick {k}: M {}", t.truth.m);
+        assert!(
+            (t.truth.torque[1] - l * (t1 - t2)).abs() <= 1e-12 * t.truth.f.abs().max(1.0),
+            "tick {k}: M {}",
+            t.truth.torque[1]
+        );
         if share != [1.0, 1.0] {
             assert!(t.truth.f < act.wrench(w1, w2).f, "tick {k}: less thrust than the speeds give");
         }
     }
     // The truth is the fault-free flight's up to the first fault and leaves it after one tick.
     let same = |a: &PlantRecord, z: &PlantRecord| {
-        (a.truth.x, a.truth.z, a.truth.theta) == (z.truth.x, z.truth.z, z.truth.theta)
+        (a.truth.state().x, a.truth.state().z, a.truth.state().theta)
+            == (z.truth.state().x, z.truth.state().z, z.truth.state().theta)
     };
     let first = rec.iter().zip(&b).position(|(a, z)| !same(a, z));
     assert_eq!(first, Some(501));
@@ -161,8 +166,17 @@ fn rotor_faults_take_thrust_and_a_gust_pushes_the_vehicle_as_the_truth_shows() {
     let (_, g) = records(&gust);
     let first = g.iter().zip(&b).position(|(a, z)| !same(a, z));
     assert_eq!(first, Some(1001), "a gust from t = 1 s acts over [1, 1.001)");
-    assert_eq!((g[1000].truth.f, g[1000].truth.m), (b[1000].truth.f, b[1000].truth.m), "the rotors gave the same");
-    assert!(g[1050].truth.x > b[1050].truth.x + 1e-5, "pushed towards +x: {} vs {}", g[1050].truth.x, b[1050].truth.x);
+    assert_eq!(
+        (g[1000].truth.f, g[1000].truth.torque[1]),
+        (b[1000].truth.f, b[1000].truth.torque[1]),
+        "the rotors gave the same"
+    );
+    assert!(
+        g[1050].truth.state().x > b[1050].truth.state().x + 1e-5,
+        "pushed towards +x: {} vs {}",
+        g[1050].truth.state().x,
+        b[1050].truth.state().x
+    );
 }
 
 #[test]
@@ -186,21 +200,21 @@ fn link_faults_cost_exactly_their_ticks_and_the_truth_says_which() {
     assert_eq!(r.failsafe_entries, 0, "10 misses in a row are fewer than failsafe.after_misses");
     // A delayed command is flown when it arrives: up to the delay the flight is the one without
     // it, so what the rotors turned at 2003 is what the controller answered at 2000 there.
-    assert_eq!(rec[1999].truth.x, b[1999].truth.x);
+    assert_eq!(rec[1999].truth.state().x, b[1999].truth.state().x);
     for k in 2000..2003usize {
         assert_eq!(
-            (rec[k].truth.omega1, rec[k].truth.omega2),
-            (rec[1999].truth.omega1, rec[1999].truth.omega2),
+            (rec[k].truth.omega[0], rec[k].truth.omega[1]),
+            (rec[1999].truth.omega[0], rec[1999].truth.omega[1]),
             "tick {k}: held"
         );
     }
-    assert_eq!((rec[2003].truth.omega1, rec[2003].truth.omega2), (b[2000].truth.omega1, b[2000].truth.omega2));
+    assert_eq!((rec[2003].truth.omega[0], rec[2003].truth.omega[1]), (b[2000].truth.omega[0], b[2000].truth.omega[1]));
     assert_eq!(r.stale_commands, 0, "a late command is applied, not dropped");
     for k in 1500..1600usize {
         assert_eq!(rec[k].sample.header.tick, k as u64);
-        assert_eq!(rec[k].sample.state().x, rec[k - 5].truth.x, "tick {k}: the reading of tick {}", k - 5);
+        assert_eq!(rec[k].sample.state().x, rec[k - 5].truth.state().x, "tick {k}: the reading of tick {}", k - 5);
     }
-    assert_eq!(rec[1600].sample.state().x, rec[1600].truth.x);
+    assert_eq!(rec[1600].sample.state().x, rec[1600].truth.state().x);
     let f = r.faults;
     assert_eq!((f.samples_dropped, f.commands_lost, f.commands_delayed, f.commands_applied_late), (10, 10, 10, 10));
 }
@@ -220,7 +234,7 @@ fn a_stalled_or_killed_controller_at_free_pace_misses_its_ticks_and_the_failsafe
     assert!(r.in_failsafe_at_end);
     assert_eq!(r.faults.signals_sent, 0, "at free pace a stall is flown as samples not sent, no signal");
     assert_eq!(r.faults.samples_dropped, 50 + 501);
-    assert!(rec.iter().all(|t| t.truth.z.is_finite()));
+    assert!(rec.iter().all(|t| t.truth.state().z.is_finite()));
 }
 
 #[test]
@@ -238,7 +252,7 @@ fn the_plants_own_failsafe_flies_on_the_last_reading_through_a_dropout() {
     assert_eq!(r.failsafe_entries, 1, "{r:?}");
     for t in &rec[3050..3250] {
         assert!(t.sample.state().theta.is_nan());
-        let idle = t.truth.omega1 <= act.omega_min + 1e-9 && t.truth.omega2 <= act.omega_min + 1e-9;
+        let idle = t.truth.omega[0] <= act.omega_min + 1e-9 && t.truth.omega[1] <= act.omega_min + 1e-9;
         assert!(!idle, "tick {}: the failsafe cut the rotors on a NaN reading", t.truth.header.tick);
         assert!(t.truth.f > 0.5 * c.plant.m * c.plant.g, "tick {}: F = {}", t.truth.header.tick, t.truth.f);
     }
@@ -285,8 +299,24 @@ fn a_scenario_flies_the_same_bit_for_bit_in_process_and_over_two_processes() {
         // Stamps are the wall clock's over two processes and 0 in-process; everything else agrees.
         assert_eq!(a.truth.header.flags, b.truth.header.flags, "tick {k}");
         assert_eq!(
-            (a.truth.x, a.truth.z, a.truth.theta, a.truth.f, a.truth.m, a.truth.omega1, a.truth.omega2),
-            (b.truth.x, b.truth.z, b.truth.theta, b.truth.f, b.truth.m, b.truth.omega1, b.truth.omega2),
+            (
+                a.truth.state().x,
+                a.truth.state().z,
+                a.truth.state().theta,
+                a.truth.f,
+                a.truth.torque[1],
+                a.truth.omega[0],
+                a.truth.omega[1]
+            ),
+            (
+                b.truth.state().x,
+                b.truth.state().z,
+                b.truth.state().theta,
+                b.truth.f,
+                b.truth.torque[1],
+                b.truth.omega[0],
+                b.truth.omega[1]
+            ),
             "tick {k}"
         );
         let (ya, yb) = (a.sample.state(), b.sample.state());
@@ -348,11 +378,7 @@ fn at_speed_two_the_flight_is_the_free_pace_flight_until_a_tick_is_missed() {
         }
         for k in 0..first_miss {
             let (a, b) = (&rec[k].truth, &want[k].truth);
-            assert_eq!(
-                (a.x, a.z, a.theta, a.omega1, a.omega2),
-                (b.x, b.z, b.theta, b.omega1, b.omega2),
-                "speed {speed} tick {k}"
-            );
+            assert_eq!((a.state, a.omega), (b.state, b.omega), "speed {speed} tick {k}");
         }
         // The samples are published on the scaled clock: their median spacing is h / speed, not h.
         // (A skipped tick publishes no sample: its stamp is 0.) Only that the speed was applied is

@@ -20,7 +20,7 @@ def on_s(x):
     cnt[0] += 1
     if not first: first.append(1); p = x.payload.to_bytes(); P("first sample", len(p), struct.unpack_from("<IIQQ", p), x.priority, x.express, x.congestion_control, x.encoding)
 s.declare_subscriber(f"{base}/sample", zenoh.handlers.Callback(on_s))
-hello = struct.pack("<II3II", 2, os.getpid(), 152, 112, 120, 176)
+hello = struct.pack("<II3II", 3, os.getpid(), 288, 184, 240, 512)  # protocol v3 sizes
 hk = f"{base}/hello/ctrl/{tag}"
 s.declare_queryable(hk, zenoh.handlers.Callback(lambda q: (P("queried", q.selector), q.reply(hk, hello))))
 P("my zid", s.zid(), "tag", tag)

@@ -9,21 +9,24 @@ import argparse, math, os, secrets, signal, struct, sys, threading, time
 
 import zenoh
 
-VERSION = 2
-SIZES = (152, 112, 120)                 # Sample, Command, Truth
-VEHICLE_SIZE = 176
+VERSION = 3
+SIZES = (288, 184, 240)                 # Sample, Command, Truth
+VEHICLE_SIZE = 512
 STOP = 1 << 2
 SATURATED = 1 << 1
 STARTUP_TIMEOUT = 10.0                  # lockstep.startup_timeout_ms default
 
 HELLO = struct.Struct("<II3II")                         # version, pid, sizes[3], vehicle_size: 24 B
 HEADER = struct.Struct("<IIQQ")                         # version, flags, tick, stamp_ns: 24 B
-SAMPLE = struct.Struct("<IIQQ6d5d5d")                   # 152 B
-COMMAND = struct.Struct("<IIQQ10dQ")                    # 112 B
-VEHICLE = struct.Struct("<IIQQ13d6d")                   # 176 B
-VEHICLE_FIELDS = ("version", "flags", "ticks", "budget_ns", "h", "m", "l", "j", "c_t", "g", "c_dx", "c_dz",
-                  "c_dtheta", "omega_min", "omega_max", "f_min", "f_max")
-assert (HELLO.size, HEADER.size, SAMPLE.size, COMMAND.size, VEHICLE.size) == (24, 24, 152, 112, 176)
+SAMPLE = struct.Struct("<IIQQ13d20d")                   # header, state[13], reference[4][5]: 288 B
+COMMAND = struct.Struct("<IIQQ8d1d3d4d3dQ")             # omega[8], f, torque[3], aux[4], p_d[3], compute_ns: 184 B
+VEHICLE = struct.Struct("<IIQQdIIQQQ3d3d2d3d3d5d16d8d13d")  # 512 B
+VEHICLE_FIELDS = (("version", "flags", "ticks", "budget_ns", "h", "kind", "rotors", "peer_timeout_ns",
+                   "after_misses", "max_lag_ticks", "m", "g", "l", "jx", "j", "jz", "c_t", "c_q",
+                   "c_dx", "c_dy", "c_dz", "c_drx", "c_dtheta", "c_drz", "omega_min", "omega_max", "f_min",
+                   "f_max", "tau_motor"))
+KIND_PLANAR = 1
+assert (HELLO.size, HEADER.size, SAMPLE.size, COMMAND.size, VEHICLE.size) == (24, 24, 288, 184, 512)
 
 
 def log(msg):
@@ -148,6 +151,8 @@ def main():
     veh = dict(zip(VEHICLE_FIELDS, VEHICLE.unpack(query(f"{base}/vehicle", VEHICLE.size, "vehicle"))))
     if veh["version"] != VERSION:
         finish(4, f"refused: vehicle of protocol {veh['version']}, ours {VERSION} (R2)")
+    if veh["kind"] != KIND_PLANAR or veh["rotors"] != 2:
+        finish(4, f"refused: vehicle kind {veh['kind']} with {veh['rotors']} rotors; this controller flies the planar one")
     law = PD(veh)
     # Step 4: the command publisher, matched to the plant's subscriber.
     pub = session.declare_publisher(f"{base}/command", express=True, priority=zenoh.Priority.REAL_TIME,
@@ -174,10 +179,13 @@ def main():
         elif version != VERSION:
             st.ending = (1, f"sample of protocol {version}, ours {VERSION}: broken plant")
         else:
-            w1, w2, force, torque, sat, x_d, z_d = law(f[4:10], f[10:15], f[15:20])
+            y = f[4:17]                         # planar slots: x 0, z 2, ẋ 3, ż 5, θ 6, θ̇ 11
+            ref = f[17:37]                      # rows x, y, z, ψ of 5
+            state = (y[0], y[2], y[6], y[3], y[5], y[11])
+            w1, w2, force, torque, sat, x_d, z_d = law(state, ref[0:5], ref[10:15])
             stamp_out = max(stamp, plant_now())  # R4: never before the sample
-            pub.put(COMMAND.pack(VERSION, SATURATED if sat else 0, tick, stamp_out, w1, w2, force, torque,
-                                 0.0, 0.0, 0.0, 0.0, x_d, z_d, time.monotonic_ns() - t0))
+            pub.put(COMMAND.pack(VERSION, SATURATED if sat else 0, tick, stamp_out, w1, w2, *([0.0] * 6), force,
+                                 0.0, torque, 0.0, 0.0, 0.0, 0.0, 0.0, x_d, 0.0, z_d, time.monotonic_ns() - t0))
             st.answered, st.last_tick = st.answered + 1, tick
 
     with mu:                                    # answer a sample that came during the handshake, if any
@@ -192,7 +200,7 @@ def main():
         with mu:
             if st.ending is None and stop_signal.is_set():
                 tick = 0 if st.last_tick is None else st.last_tick + 1
-                pub.put(COMMAND.pack(VERSION, STOP, tick, plant_now(), *([0.0] * 10), 0))
+                pub.put(COMMAND.pack(VERSION, STOP, tick, plant_now(), *([0.0] * 19), 0))
                 st.ending = (5, f"stopped by signal (sent STOP for tick {tick})")
             if st.ending is None and plant_dead.is_set():
                 st.ending = (3, "the plant died (its liveliness token is gone)")

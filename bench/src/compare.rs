@@ -214,7 +214,7 @@ fn figure10(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
                 .collect()
         };
         f_series.push(Series { label: r.controller, points: pts(|x| x.command.f), color: c });
-        m_series.push(Series { label: r.controller, points: pts(|x| x.command.m), color: c });
+        m_series.push(Series { label: r.controller, points: pts(|x| x.command.torque[1]), color: c });
     }
     render(
         &dir.join("fig10_force"),

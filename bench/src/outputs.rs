@@ -136,13 +136,13 @@ const COMMAND_PROPS: [(&str, &str); 13] = [
 ];
 
 fn sample_json(s: &Sample, t: f64) -> serde_json::Value {
-    json!({"tick": s.header.tick, "t": t, "flags": s.header.flags, "x": s.x, "z": s.z, "theta": s.theta,
-           "xdot": s.xdot, "zdot": s.zdot, "thetadot": s.thetadot})
+    json!({"tick": s.header.tick, "t": t, "flags": s.header.flags, "x": s.state().x, "z": s.state().z, "theta": s.state().theta,
+           "xdot": s.state().xdot, "zdot": s.state().zdot, "thetadot": s.state().thetadot})
 }
 
 fn command_json(c: &Command, t: f64) -> serde_json::Value {
-    json!({"tick": c.header.tick, "t": t, "omega1": c.omega1, "omega2": c.omega2, "f": c.f, "m": c.m,
-           "phi1": c.phi1, "phi2": c.phi2, "z1": c.z1, "z2": c.z2, "x_d": c.x_d, "z_d": c.z_d,
+    json!({"tick": c.header.tick, "t": t, "omega1": c.omega[0], "omega2": c.omega[1], "f": c.f, "m": c.torque[1],
+           "phi1": c.aux[0], "phi2": c.aux[1], "z1": c.aux[2], "z2": c.aux[3], "x_d": c.p_d[0], "z_d": c.p_d[2],
            "compute_ns": c.compute_ns})
 }
 
@@ -448,7 +448,7 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
     let mut files = Vec::new();
     let traj = common::Trajectory::from_config(&cfg.trajectory);
     for (name, title, axis) in [("fig5_x", "Figure 5: x-direction", 0), ("fig6_z", "Figure 6: z-direction", 1)] {
-        let pick = |r: &PlantRecord| if axis == 0 { r.truth.x } else { r.truth.z };
+        let pick = |r: &PlantRecord| if axis == 0 { r.truth.state().x } else { r.truth.state().z };
         let want = |tt: f64| if axis == 0 { traj.at(tt).x.p } else { traj.at(tt).z.p };
         let p = LinePlot {
             title,
@@ -493,10 +493,14 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
         series: vec![
             Series {
                 label: "computed M",
-                points: plant.iter().filter(got).map(|r| (t(r), r.command.m)).collect(),
+                points: plant.iter().filter(got).map(|r| (t(r), r.command.torque[1])).collect(),
                 color: green,
             },
-            Series { label: "allowed M", points: plant.iter().map(|r| (t(r), r.truth.m)).collect(), color: blue },
+            Series {
+                label: "allowed M",
+                points: plant.iter().map(|r| (t(r), r.truth.torque[1])).collect(),
+                color: blue,
+            },
         ],
         limits: vec![],
         log_x: false,
@@ -508,8 +512,8 @@ pub fn write_truth_plots(dir: &Path, plant: &[PlantRecord], cfg: &common::Config
         x_label: "t [s]",
         y_label: "Ω [rad/s]",
         series: vec![
-            Series { label: "Ω1", points: plant.iter().map(|r| (t(r), r.truth.omega1)).collect(), color: blue },
-            Series { label: "Ω2", points: plant.iter().map(|r| (t(r), r.truth.omega2)).collect(), color: orange },
+            Series { label: "Ω1", points: plant.iter().map(|r| (t(r), r.truth.omega[0])).collect(), color: blue },
+            Series { label: "Ω2", points: plant.iter().map(|r| (t(r), r.truth.omega[1])).collect(), color: orange },
         ],
         limits: vec![("Ω_idle", act.omega_min), ("Ω_max", act.omega_max)],
         log_x: false,
@@ -614,8 +618,8 @@ pub fn write_virtual_plot(dir: &Path, ctrl: &[CtrlRecord], h: f64) -> Result<Vec
         x_label: "t [s]",
         y_label: "φ1 [-], φ2 [rad/s]",
         series: vec![
-            Series { label: "φ1", points: ctrl.iter().map(|r| (tc(r), r.command.phi1)).collect(), color: blue },
-            Series { label: "φ2", points: ctrl.iter().map(|r| (tc(r), r.command.phi2)).collect(), color: orange },
+            Series { label: "φ1", points: ctrl.iter().map(|r| (tc(r), r.command.aux[0])).collect(), color: blue },
+            Series { label: "φ2", points: ctrl.iter().map(|r| (tc(r), r.command.aux[1])).collect(), color: orange },
         ],
         limits: vec![],
         log_x: false,

@@ -52,16 +52,16 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
         let (c, _) = resp.answer(&r.sample, 0, || 0);
         let sat = |c: &common::wire::Command| f64::from(c.header.flags & common::wire::FLAG_SATURATED);
         let pairs = [
-            ("omega1", r.command.omega1, c.omega1),
-            ("omega2", r.command.omega2, c.omega2),
+            ("omega1", r.command.omega[0], c.omega[0]),
+            ("omega2", r.command.omega[1], c.omega[1]),
             ("f", r.command.f, c.f),
-            ("m", r.command.m, c.m),
-            ("phi1", r.command.phi1, c.phi1),
-            ("phi2", r.command.phi2, c.phi2),
-            ("z1", r.command.z1, c.z1),
-            ("z2", r.command.z2, c.z2),
-            ("x_d", r.command.x_d, c.x_d),
-            ("z_d", r.command.z_d, c.z_d),
+            ("m", r.command.torque[1], c.torque[1]),
+            ("phi1", r.command.aux[0], c.aux[0]),
+            ("phi2", r.command.aux[1], c.aux[1]),
+            ("z1", r.command.aux[2], c.aux[2]),
+            ("z2", r.command.aux[3], c.aux[3]),
+            ("x_d", r.command.p_d[0], c.p_d[0]),
+            ("z_d", r.command.p_d[2], c.p_d[2]),
             ("saturated", sat(&r.command), sat(&c)),
         ];
         if r.command.header.tick != k {

@@ -56,16 +56,11 @@ impl ControlOutput {
         let flags = if self.rotor_saturated { FLAG_SATURATED } else { 0 };
         Command {
             header: Header::new(k, flags, stamp_ns),
-            omega1: self.omega1,
-            omega2: self.omega2,
+            omega: [self.omega1, self.omega2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             f: tel.f,
-            m: tel.m,
-            phi1: tel.phi1,
-            phi2: tel.phi2,
-            z1: tel.z1,
-            z2: tel.z2,
-            x_d: r.x.p,
-            z_d: r.z.p,
+            torque: [0.0, tel.m, 0.0],
+            aux: [tel.phi1, tel.phi2, tel.z1, tel.z2],
+            p_d: [r.x.p, 0.0, r.z.p],
             compute_ns,
         }
     }

@@ -6,8 +6,39 @@
 //! version, and carries finite rotor speeds inside [Ω_idle, Ω_max]. Everything else is a
 //! [`Verdict`] that is counted by reason (`runtime::outcome::Rejections`) and never applied.
 
-use crate::wire::{Command, FLAG_STOP, PROTOCOL_VERSION};
+use crate::wire::{Command, FLAG_STOP, MAX_ROTORS, PROTOCOL_VERSION};
 use crate::Actuator;
+
+/// What a command's rotor speeds are judged against: how many act and their range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Rotors that act (the first `rotors` speeds of a Command).
+    pub rotors: usize,
+    /// Lowest speed accepted (rad/s).
+    pub omega_min: f64,
+    /// Highest speed accepted (rad/s).
+    pub omega_max: f64,
+}
+
+impl Limits {
+    /// The planar vehicle's two rotors and their range.
+    pub fn planar(act: &Actuator) -> Self {
+        Self { rotors: 2, omega_min: act.omega_min, omega_max: act.omega_max }
+    }
+
+    /// The quad's four rotors and their range.
+    pub fn quad(p: &crate::quad::QuadParams) -> Self {
+        Self { rotors: 4, omega_min: p.omega_min, omega_max: p.omega_max }
+    }
+
+    /// Whether `omega` is finite and inside the range (a relative 1e-9 tolerance for the
+    /// rounding of a law that computes a limit, as the planar actuator allows).
+    #[inline]
+    pub fn speed_in_range(&self, omega: f64) -> bool {
+        let tol = 1e-9 * self.omega_max;
+        omega.is_finite() && omega >= self.omega_min - tol && omega <= self.omega_max + tol
+    }
+}
 
 /// How a command is judged.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,7 +65,8 @@ pub enum Verdict {
 /// Judges command `c` against tick `k`, whose sample was published at `sample_stamp_ns`
 /// (CLOCK_MONOTONIC, the clock both processes stamp with).
 #[inline]
-pub fn judge(c: &Command, k: u64, sample_stamp_ns: u64, act: &Actuator) -> Verdict {
+pub fn judge(c: &Command, k: u64, sample_stamp_ns: u64, lim: &Limits) -> Verdict {
+    let used = &c.omega[..lim.rotors.min(MAX_ROTORS)];
     if c.header.version != PROTOCOL_VERSION {
         Verdict::WrongVersion
     } else if c.header.flags & FLAG_STOP != 0 {
@@ -45,9 +77,9 @@ pub fn judge(c: &Command, k: u64, sample_stamp_ns: u64, act: &Actuator) -> Verdi
         Verdict::FutureTick
     } else if c.header.stamp_ns < sample_stamp_ns {
         Verdict::BeforeSample
-    } else if !c.omega1.is_finite() || !c.omega2.is_finite() {
+    } else if used.iter().any(|w| !w.is_finite()) {
         Verdict::NonFinite
-    } else if !act.speed_in_range(c.omega1) || !act.speed_in_range(c.omega2) {
+    } else if used.iter().any(|&w| !lim.speed_in_range(w)) {
         Verdict::OutOfRange
     } else {
         Verdict::Accept
@@ -60,12 +92,16 @@ mod tests {
     use crate::wire::Header;
 
     fn cmd(tick: u64, stamp: u64, w: f64) -> Command {
-        Command { header: Header::new(tick, 0, stamp), omega1: w, omega2: w, ..Default::default() }
+        Command {
+            header: Header::new(tick, 0, stamp),
+            omega: [w, w, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ..Default::default()
+        }
     }
 
     #[test]
     fn every_reason_is_told_apart() {
-        let act = Actuator::new(&crate::Config::default().plant);
+        let act = Limits::planar(&Actuator::new(&crate::Config::default().plant));
         let ok = 1500.0;
         assert_eq!(judge(&cmd(5, 100, ok), 5, 100, &act), Verdict::Accept);
         assert_eq!(judge(&cmd(4, 100, ok), 5, 100, &act), Verdict::Stale);
@@ -80,5 +116,19 @@ mod tests {
         let mut s = cmd(5, 100, ok);
         s.header.flags = FLAG_STOP;
         assert_eq!(judge(&s, 5, 100, &act), Verdict::PeerStop);
+        // Only the vehicle's rotors act: a planar command's unused slots are not judged, a quad's
+        // third rotor is.
+        let mut c = cmd(5, 100, ok);
+        c.omega[2] = f64::NAN;
+        assert_eq!(judge(&c, 5, 100, &act), Verdict::Accept);
+        let quad = Limits::quad(&crate::quad::QuadParams::default());
+        assert_eq!(judge(&c, 5, 100, &quad), Verdict::NonFinite);
+        c.omega[2] = 500.0;
+        c.omega[3] = 500.0;
+        c.omega[0] = 500.0;
+        c.omega[1] = 500.0;
+        assert_eq!(judge(&c, 5, 100, &quad), Verdict::Accept);
+        c.omega[3] = 1e4;
+        assert_eq!(judge(&c, 5, 100, &quad), Verdict::OutOfRange);
     }
 }

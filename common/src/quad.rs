@@ -26,6 +26,20 @@ pub enum Layout {
 }
 
 impl Layout {
+    /// The layout whose rotors (in motor order, arm length `l`) these are, to a relative 1e-9;
+    /// `None` for any other arrangement. How a controller reads the layout off the wire.
+    pub fn of_rotors(pos: &[[f64; 2]], spin: &[f64], l: f64) -> Option<Self> {
+        [Layout::X, Layout::Plus].into_iter().find(|&layout| {
+            let p = QuadParams { l, layout, ..QuadParams::default() };
+            let Ok(g) = Geometry::new(&p) else { return false };
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * l.abs().max(1.0);
+            g.rotors.iter().enumerate().all(|(i, r)| {
+                pos.get(i).is_some_and(|q| close(q[0], r.pos[0]) && close(q[1], r.pos[1]))
+                    && spin.get(i).is_some_and(|&s| s == r.spin)
+            }) && pos.get(4..).is_none_or(|rest| rest.iter().all(|q| q == &[0.0, 0.0]))
+        })
+    }
+
     /// Its name in a config.
     pub fn name(self) -> &'static str {
         match self {

@@ -12,7 +12,8 @@ impl Controller for Pd {
         let f = v.m * (v.g + az) / y.theta.cos().max(0.5);
         let ax = r.x.d2 + 4.0 * (r.x.p - y.x) + 4.0 * (r.x.d1 - y.xdot);
         let theta_d = (ax / v.g).clamp(-0.5, 0.5);
-        let m = v.j * (400.0 * (theta_d - y.theta) - 40.0 * y.thetadot);
+        // The planar vehicle keeps its inertia J about y, the axis normal to its plane.
+        let m = v.inertia[1] * (400.0 * (theta_d - y.theta) - 40.0 * y.thetadot);
         // Rotor speeds from (F, M): Ω₁² − Ω₂² = M/(L C_T), Ω₁² + Ω₂² = F/C_T, each inside the limits.
         let (lo, hi) = (v.omega_min * v.omega_min, v.omega_max * v.omega_max);
         let w = |s: f64| (0.5 * (f / v.c_t + s * m / (v.l * v.c_t))).clamp(lo, hi).sqrt();

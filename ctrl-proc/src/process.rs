@@ -67,7 +67,7 @@ struct Fly<'a> {
 impl OnCtrlLink for Fly<'_> {
     type Output = Result<CtrlRun, CtrlError>;
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
-        let flown = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
+        let flown = planar(self.cfg, &vehicle)?;
         let ctrl = AnyController::from_config(&flown)?;
         Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, self.inject, self.granted))
     }
@@ -83,9 +83,20 @@ struct Serve<'a, M> {
 impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnCtrlLink for Serve<'_, M> {
     type Output = Result<CtrlRun, CtrlError>;
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
-        let flown = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
+        let flown = planar(self.cfg, &vehicle)?;
         let ctrl = (self.make)(&vehicle, &flown);
         Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, None, self.granted))
+    }
+}
+
+/// The config that flies the plant's planar vehicle; a vehicle of another kind is refused by name.
+fn planar(cfg: &Config, vehicle: &VehicleInfo) -> Result<Config, CtrlError> {
+    match cfg.flying(vehicle).map_err(CtrlError::Vehicle)? {
+        (flown, common::vehicle::Kind::Planar) => Ok(flown),
+        (_, kind) => Err(CtrlError::Vehicle(common::ConfigError::Field {
+            field: "vehicle.kind".into(),
+            message: format!("the plant flies the {} vehicle; this controller flies the planar one", kind.name()),
+        })),
     }
 }
 

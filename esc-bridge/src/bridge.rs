@@ -965,8 +965,7 @@ mod tests {
             self.last_tick.set(Some(k));
             let c = Command {
                 header: Header::new(k, 0, now_ns()),
-                omega1: self.omega,
-                omega2: self.omega,
+                omega: [self.omega, self.omega, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                 ..Default::default()
             };
             self.pending.borrow_mut().push_back(c);

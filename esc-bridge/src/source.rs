@@ -296,8 +296,8 @@ mod tests {
         let mut recs = vec![PlantRecord::default(); 3];
         for (k, r) in recs.iter_mut().enumerate() {
             r.sample.header.tick = k as u64;
-            r.sample.x = k as f64;
-            r.sample.thetadot = 0.1 * k as f64;
+            r.sample.state[common::wire::slot::POS] = k as f64;
+            r.sample.state[common::wire::slot::THETADOT] = 0.1 * k as f64;
         }
         runtime::record::write(&d.join("plant_record.bin"), &recs).unwrap();
         let r = ReplaySource::load(&d, 1e-3).unwrap();

@@ -286,9 +286,9 @@ fn finite_or_null(x: f64) -> Value {
 pub fn truth_json(tr: &Truth, t: f64) -> Vec<u8> {
     to_json(&json!({
         "tick": tr.header.tick, "t": t, "flags": tr.header.flags,
-        "x": finite_or_null(tr.x), "z": finite_or_null(tr.z), "theta": finite_or_null(tr.theta),
-        "xdot": finite_or_null(tr.xdot), "zdot": finite_or_null(tr.zdot), "thetadot": finite_or_null(tr.thetadot),
-        "f": tr.f, "m": tr.m, "omega1": tr.omega1, "omega2": tr.omega2,
+        "x": finite_or_null(tr.state().x), "z": finite_or_null(tr.state().z), "theta": finite_or_null(tr.state().theta),
+        "xdot": finite_or_null(tr.state().xdot), "zdot": finite_or_null(tr.state().zdot), "thetadot": finite_or_null(tr.state().thetadot),
+        "f": tr.f, "m": tr.torque[1], "omega1": tr.omega[0], "omega2": tr.omega[1],
         "on_time": tr.on_time, "deadline_misses": tr.deadline_misses,
         "failsafe": tr.header.flags & FLAG_FAILSAFE != 0,
     }))
@@ -298,7 +298,7 @@ pub fn truth_json(tr: &Truth, t: f64) -> Vec<u8> {
 pub fn reference_json(tr: &Truth, t: f64, (x_d, z_d): (f64, f64)) -> Vec<u8> {
     to_json(&json!({
         "tick": tr.header.tick, "t": t, "x_d": x_d, "z_d": z_d,
-        "e_x": finite_or_null(tr.x - x_d), "e_z": finite_or_null(tr.z - z_d),
+        "e_x": finite_or_null(tr.state().x - x_d), "e_z": finite_or_null(tr.state().z - z_d),
     }))
 }
 
@@ -306,7 +306,7 @@ pub fn reference_json(tr: &Truth, t: f64, (x_d, z_d): (f64, f64)) -> Vec<u8> {
 pub fn applied_json(tr: &Truth, t: f64) -> Vec<u8> {
     let f = tr.header.flags;
     to_json(&json!({
-        "tick": tr.header.tick, "t": t, "f": tr.f, "m": tr.m, "omega1": tr.omega1, "omega2": tr.omega2,
+        "tick": tr.header.tick, "t": t, "f": tr.f, "m": tr.torque[1], "omega1": tr.omega[0], "omega2": tr.omega[1],
         "held": f & FLAG_HELD != 0, "saturated": f & FLAG_SATURATED != 0,
     }))
 }
@@ -348,7 +348,7 @@ pub fn transforms(tr: &Truth, t: f64, g: &Geometry) -> FrameTransforms {
     let level = about_y(0.0);
     FrameTransforms {
         transforms: vec![
-            frame("world", "body", vec3(tr.x, 0.0, tr.z), about_y(tr.theta)),
+            frame("world", "body", vec3(tr.state().x, 0.0, tr.state().z), about_y(tr.state().theta)),
             frame("body", "rotor1", vec3(-g.arm, 0.0, 0.0), level),
             frame("body", "rotor2", vec3(g.arm, 0.0, 0.0), level),
         ],
@@ -413,8 +413,8 @@ pub fn scene(tr: &Truth, t: f64, (x_d, z_d): (f64, f64), g: &Geometry) -> SceneU
         deletions: Vec::new(),
         entities: vec![
             body,
-            rotor("rotor1", "rotor1", tr.omega1, color(0.12, 0.47, 0.71, 1.0)),
-            rotor("rotor2", "rotor2", tr.omega2, color(1.0, 0.5, 0.05, 1.0)),
+            rotor("rotor1", "rotor1", tr.omega[0], color(0.12, 0.47, 0.71, 1.0)),
+            rotor("rotor2", "rotor2", tr.omega[1], color(1.0, 0.5, 0.05, 1.0)),
             reference,
         ],
     }
@@ -584,8 +584,9 @@ mod tests {
     #[test]
     fn the_body_frame_turns_thrust_as_the_dynamics_do_and_rotor1_sits_where_it_gives_plus_m() {
         let g = Geometry::of(&PlantParams::default());
-        let theta = 0.3;
-        let tr = Truth { x: 1.0, z: 2.0, theta, ..truth(5, 0, 0) };
+        let theta: f64 = 0.3;
+        let s = common::State { x: 1.0, z: 2.0, theta, ..Default::default() };
+        let tr = Truth { state: s.to_slots(), ..truth(5, 0, 0) };
         let tf = transforms(&tr, 0.005, &g);
         let q = tf.transforms[0].rotation.unwrap();
         // Rotate body z = (0, 0, 1) by q: (2(xz + wy), 2(yz − wx), 1 − 2(x² + y²)).

@@ -143,10 +143,10 @@ impl Vehicle for RecordedVehicle {
             return Ok(Applied { omega: [0.0; 2], wrench: common::Wrench { f: 0.0, m: 0.0 }, truth: None, frame: () });
         };
         let t = &r.truth;
-        let truth = State { x: t.x, z: t.z, theta: t.theta, xdot: t.xdot, zdot: t.zdot, thetadot: t.thetadot };
+        let truth = t.state();
         Ok(Applied {
-            omega: [t.omega1, t.omega2],
-            wrench: common::Wrench { f: t.f, m: t.m },
+            omega: [t.omega[0], t.omega[1]],
+            wrench: common::Wrench { f: t.f, m: t.torque[1] },
             truth: Some(truth),
             frame: (),
         })

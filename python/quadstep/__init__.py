@@ -1,6 +1,6 @@
-"""quadstep: write a controller for quadstep's planar quadrotor plant in Python.
+"""quadstep: write a controller for quadstep's plants (planar or 6-DoF quad) in Python.
 
-Implements the controller side of quadstep's wire protocol v2 (PROTOCOL.md) over iceoryx2 0.10::
+Implements the controller side of quadstep's wire protocol v3 (PROTOCOL.md) over iceoryx2 0.10::
 
     from quadstep import Controller, run
 
@@ -30,6 +30,8 @@ from .messages import (
     FLAG_SATURATED,
     FLAG_SKIPPED,
     FLAG_STOP,
+    KIND_PLANAR,
+    KIND_QUAD,
     PROTOCOL_VERSION,
     Command,
     Header,
@@ -39,7 +41,7 @@ from .messages import (
     Vehicle,
 )
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
     "Controller",
@@ -51,6 +53,8 @@ __all__ = [
     "Command",
     "Truth",
     "PROTOCOL_VERSION",
+    "KIND_PLANAR",
+    "KIND_QUAD",
     "FLAG_FAILSAFE",
     "FLAG_SATURATED",
     "FLAG_STOP",

@@ -19,6 +19,7 @@ from . import domain
 from .messages import (
     FLAG_SATURATED,
     FLAG_STOP,
+    MAX_ROTORS,
     PROTOCOL_VERSION,
     SIZES,
     VEHICLE_SIZE,
@@ -38,7 +39,7 @@ EXIT_REFUSED = 4  # start-up refused: protocol mismatch, no plant, role taken, f
 EXIT_SIGNAL = 5  # stopped by SIGINT/SIGTERM (a STOP command was sent)
 
 STARTUP_TIMEOUT_S = 10.0  # startup_timeout, section 4
-PEER_TIMEOUT_S = 0.1  # peer_timeout, section 6
+PEER_TIMEOUT_S = 0.1  # peer_timeout when the Vehicle gives none, section 6
 REFUSAL_LINGER_S = 2.0  # keep the greeting up this long after a refusal, section 4 (R1)
 
 _INSTANCE = re.compile(r"[A-Za-z0-9_-]{1,64}\Z")
@@ -54,12 +55,14 @@ class Controller:
     the plant's `Vehicle` (m, l, j, c_t, g, drag, omega_min/omega_max, f_min/f_max, h, ticks,
     budget_ns, noise_var). Build the law from these numbers, not from a copy of the plant's config.
 
-    ``update(sample)`` is called once per answered sample (the `Sample` struct: header.tick, x, z,
-    theta, xdot, zdot, thetadot, x_ref[5], z_ref[5]) and returns the rotor speeds in rad/s,
-    ``(omega1, omega2)``, or ``(omega1, omega2, telemetry)`` where telemetry is a mapping with any of
-    the Command's telemetry fields ``f, m, phi1, phi2, z1, z2, x_d, z_d``. Rotor 1 is the one that
-    gives +M. The speeds must be finite and within [omega_min, omega_max] or the plant rejects the
-    command; `run()` warns on stderr but sends them unchanged.
+    ``update(sample)`` is called once per answered sample (the `Sample` struct: header.tick, the
+    13-slot ``state`` and the ``reference`` rows; for the planar vehicle also the names x, z, theta,
+    xdot, zdot, thetadot, x_ref[5], z_ref[5]) and returns ``vehicle.rotors`` rotor speeds in rad/s,
+    in motor order, optionally followed by a telemetry mapping with any of the Command's telemetry
+    fields ``f, m, phi1, phi2, z1, z2, x_d, z_d``: ``(omega1, omega2)`` or ``(omega1, omega2,
+    telemetry)`` for the planar vehicle, whose rotor 1 gives +M; four speeds for the quad. The
+    speeds must be finite and within [omega_min, omega_max] or the plant rejects the command;
+    `run()` warns on stderr but sends them unchanged.
 
     ``on_stop()`` is called once when the run ends, however it ends.
     """
@@ -313,6 +316,9 @@ class _Loop:
     # -- start-up -------------------------------------------------------------------------------
 
     def handshake(self) -> None:
+        # One start-up deadline for the whole handshake, counted from just before the node is
+        # created (PROTOCOL.md section 4), not one per step.
+        deadline = time.monotonic() + self.startup_timeout
         s = self.session = _Session(self.instance, f"quadstep-ctrl-{self.instance}", self.log)
         iox2 = s.iox2
         hello_sub = s.port(s.pubsub("hello/plant", Hello, 1).subscriber_builder().create())
@@ -324,7 +330,6 @@ class _Loop:
                 f"another controller is already running on instance `{self.instance}` ({e})",
             ) from None
         ours = own_hello(os.getpid())
-        deadline = time.monotonic() + self.startup_timeout
 
         # 1-2: the plant's greeting. Ours goes out once the plant's is checked and our Vehicle
         # subscriber exists: the plant delivers its Vehicle history (update_connections) while it
@@ -366,7 +371,6 @@ class _Loop:
         # 3: the Vehicle (history 1), then our greeting.
         vehicle_sub = s.port(s.pubsub("vehicle", Vehicle, 1).subscriber_builder().create())
         _publish(hello_pub, ours)
-        deadline = time.monotonic() + self.startup_timeout
         vehicle = None
         while vehicle is None:
             self.stopper.check()
@@ -389,6 +393,9 @@ class _Loop:
                 f"refused: the plant's Vehicle has version {vehicle.version}, "
                 f"this controller speaks version {PROTOCOL_VERSION}",
             )
+        if self.peer_timeout is None:
+            # The plant's own peer timeout, from its Vehicle (protocol v3).
+            self.peer_timeout = vehicle.peer_timeout_ns / 1e9 if vehicle.peer_timeout_ns else PEER_TIMEOUT_S
         self.vehicle = vehicle
         self.hello_pub = hello_pub
         self.deadline = deadline
@@ -489,19 +496,26 @@ class _Loop:
         result = self.controller.update(sample)
         t1 = time.monotonic_ns()
         cmd = Command()
-        omega1 = float(result[0])
-        omega2 = float(result[1])
-        cmd.omega1 = omega1
-        cmd.omega2 = omega2
-        if len(result) > 2 and result[2]:
-            tele = result[2]
+        v = self.vehicle
+        n = min(int(v.rotors), MAX_ROTORS)
+        speeds = [float(w) for w in result[:n]]
+        for i, w in enumerate(speeds):
+            cmd.omega[i] = w
+        if len(result) > n and result[n]:
+            tele = result[n]
             for key in _TELEMETRY:
                 if key in tele:
                     setattr(cmd, key, float(tele[key]))
-        v = self.vehicle
         tol = 1e-9 * v.omega_max
         flags = 0
-        for w in (omega1, omega2):
+        if len(speeds) < n:
+            self.invalid += 1
+            self.warn_once(
+                "too_few",
+                f"tick {sample.header.tick}: {len(speeds)} rotor speeds for a vehicle of {n} rotors; "
+                "the missing ones go out as 0 and the plant rejects them (R5)",
+            )
+        for w in speeds:
             if not math.isfinite(w):
                 self.invalid += 1
                 self.warn_once(
@@ -572,7 +586,7 @@ def run(
     instance: str,
     *,
     startup_timeout: float = STARTUP_TIMEOUT_S,
-    peer_timeout: float = PEER_TIMEOUT_S,
+    peer_timeout: Optional[float] = None,
     disable_gc: bool = True,
     exit: bool = True,
     log: Optional[TextIO] = None,
@@ -583,8 +597,8 @@ def run(
     R2), one answer per sample (R3-R7, R9), STOP from the plant (R10, exit 0), SIGINT/SIGTERM
     (one STOP command, exit 5), a dead plant (exit 3). Start-up refusals exit 4.
 
-    `startup_timeout` (s) bounds each start-up wait; `peer_timeout` (s) is the silence after which
-    the plant's pid is checked. `disable_gc` keeps Python's cyclic garbage collector out of the loop
+    `startup_timeout` (s) bounds the whole start-up (PROTOCOL.md section 4); `peer_timeout` (s) is the silence after which
+    the plant's pid is checked (by default the plant's own, from its Vehicle). `disable_gc` keeps Python's cyclic garbage collector out of the loop
     (collections can take milliseconds). With `exit` (the default) the process exits with the code;
     otherwise the code is returned. Messages go to `log` (stderr by default).
     """

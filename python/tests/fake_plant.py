@@ -81,7 +81,7 @@ def main():
     p.add_argument("--instance", required=True)
     p.add_argument("--ticks", type=int, default=100)
     p.add_argument("--out", required=True)
-    p.add_argument("--version", type=int, default=2)
+    p.add_argument("--version", type=int, default=3)
     p.add_argument("--die-after", type=int, default=-1)
     p.add_argument("--pause-at", type=int, default=-1)
     p.add_argument("--pause-ms", type=int, default=0)
@@ -107,12 +107,14 @@ def main():
     v = Vehicle()
     v.version = a.version
     v.flags = 0
+    v.kind, v.rotors = 1, 2
+    v.peer_timeout_ns = 100_000_000
     v.ticks = a.ticks
     v.h = 0.001
     v.m, v.l, v.j, v.c_t, v.g = 1.0, 0.2, 0.02, 2.2335e-6, 9.81
     v.omega_min, v.omega_max = 400.0, 3629.6
     v.f_min, v.f_max = 4.905, 29.43
-    if a.version == 2:
+    if a.version >= 2:
         vehicle_pub = pubsub(node, base + "vehicle", Vehicle, 1).publisher_builder().create()
         send(vehicle_pub, v)
     ours = Hello(a.version, os.getpid(), (ctypes.c_uint32 * 3)(*SIZES), VEHICLE_SIZE)
@@ -168,7 +170,7 @@ def main():
         if k == a.pause_at:
             time.sleep(a.pause_ms / 1000)
         s = Sample()
-        s.header.version = 2
+        s.header.version = a.version
         s.header.tick = k
         t = k * v.h
         s.z = 0.0
@@ -194,7 +196,7 @@ def main():
                     result["exit"] = "controller stopped"
                     json.dump(result, open(a.out, "w"))
                     return 6
-                if c.header.version != 2:
+                if c.header.version != a.version:
                     reject("wrong_version")
                 elif c.header.tick > k:
                     reject("future_tick")
@@ -218,7 +220,7 @@ def main():
                     return 3
         k += 1
     s = Sample()
-    s.header.version = 2
+    s.header.version = a.version
     s.header.flags = FLAG_STOP
     s.header.tick = k
     s.header.stamp_ns = time.monotonic_ns()

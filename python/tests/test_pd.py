@@ -17,7 +17,8 @@ SIGN_X = PD.SIGN_X
 
 def vehicle(**kw) -> Vehicle:
     v = Vehicle()
-    v.version = 2
+    v.version = 3
+    v.kind, v.rotors = 1, 2
     # the plant's defaults as its Vehicle carries them
     v.h = 0.001
     v.m = 0.6
@@ -38,7 +39,7 @@ def vehicle(**kw) -> Vehicle:
 
 def sample(tick=0, state=(0.0,) * 6, x_ref=(0.0,) * 5, z_ref=(0.0,) * 5) -> Sample:
     s = Sample()
-    s.header.version = 2
+    s.header.version = 3
     s.header.tick = tick
     s.x, s.z, s.theta, s.xdot, s.zdot, s.thetadot = state
     s.x_ref[:] = list(x_ref)

@@ -82,9 +82,9 @@ class Run(unittest.TestCase):
         self.assertEqual(r["rejected"], {})
         self.assertEqual(r["stale"], 0)
         self.assertEqual(r["after_stop"], 0)  # R10: nothing after the plant's STOP
-        self.assertEqual(r["peer_hello"][2:], [[152, 112, 120], 176])
+        self.assertEqual(r["peer_hello"][2:], [[288, 184, 240], 512])
         lines = err.strip().splitlines()
-        self.assertIn("role ctrl, protocol 2", lines[0])
+        self.assertIn("role ctrl, protocol 3", lines[0])
         self.assertIn("answered 500 samples", lines[-1])
 
     def test_controller_first(self):
@@ -119,15 +119,17 @@ class Run(unittest.TestCase):
         self.assertIn("0755", err)
         self.assertIn("chmod 700", err)
 
-    def test_refuses_version_1_by_name(self):
-        inst = instance("v1")
-        plant, out = self.plant(inst, "--version", "1")
-        code, err = self.finish(self.ctrl(inst))
-        self.assertEqual(code, 4, err)
-        self.assertIn("version 1", err)
-        self.assertIn("version 2", err)
-        self.assertEqual(self.finish(plant)[0], 4)
-        self.assertEqual(load(out)["peer_hello"][0], 2)  # our greeting reached it
+    def test_refuses_older_versions_by_name(self):
+        for old in ("1", "2"):
+            with self.subTest(version=old):
+                inst = instance("v" + old)
+                plant, out = self.plant(inst, "--version", old)
+                code, err = self.finish(self.ctrl(inst))
+                self.assertEqual(code, 4, err)
+                self.assertIn("version " + old, err)
+                self.assertIn("version 3", err)
+                self.assertEqual(self.finish(plant)[0], 4)
+                self.assertEqual(load(out)["peer_hello"][0], 3)  # our greeting reached it
 
     def test_no_plant(self):
         t0 = time.monotonic()

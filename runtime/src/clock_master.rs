@@ -24,7 +24,7 @@ use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
 use crate::record::TickRecord;
 use crate::watch::LoopGauges;
 use common::config::{Config, Pace, WaitStrategy};
-use common::judge::{judge, Verdict};
+use common::judge::{judge, Limits, Verdict};
 use common::metrics::{Divergence, MetricsAccumulator, TraceRow};
 use common::wire::{
     Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_FAULT, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP,
@@ -255,6 +255,7 @@ struct Master<'a, L, V: Vehicle> {
     v: &'a mut V,
     policy: Policy,
     act: Actuator,
+    limits: Limits,
     gauges: &'a LoopGauges,
     c: Counts,
     acc: MetricsAccumulator,
@@ -307,6 +308,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         link,
         v: vehicle,
         act: Actuator::new(&cfg.plant),
+        limits: Limits::planar(&Actuator::new(&cfg.plant)),
         gauges,
         c,
         acc: MetricsAccumulator::new(p.h),
@@ -525,7 +527,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                     return Err(Ending::TransportFailed);
                 }
             };
-            let v = judge(&c, k, sent, &self.act);
+            let v = judge(&c, k, sent, &self.limits);
             match v {
                 Verdict::Accept => {
                     let at = stamp::<L>();
@@ -646,7 +648,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     fn link_faults(&mut self, k: u64, got: Option<(Command, u64)>) -> Option<(Command, u64)> {
         let (got, late) = self.faults.command(k, got);
         if let Some(c) = late {
-            self.held = Some([c.omega1, c.omega2]);
+            self.held = Some(c.planar_omega());
         }
         got
     }
@@ -661,7 +663,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 self.slack.record(deadline.saturating_sub(at));
             }
         }
-        self.held = Some([c.omega1, c.omega2]);
+        self.held = Some(c.planar_omega());
         self.consecutive = 0;
         if self.in_failsafe && self.policy.failsafe == FailsafeKind::Recover {
             self.in_failsafe = false;
@@ -727,16 +729,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let s = a.truth.unwrap_or(State { x: f64::NAN, z: f64::NAN, theta: f64::NAN, ..State::default() });
         let truth = Truth {
             header: Header::new(k, flags, stamp::<L>()),
-            x: s.x,
-            z: s.z,
-            theta: s.theta,
-            xdot: s.xdot,
-            zdot: s.zdot,
-            thetadot: s.thetadot,
+            state: s.to_slots(),
             f: w.f,
-            m: w.m,
-            omega1: a.omega[0],
-            omega2: a.omega[1],
+            torque: [0.0, w.m, 0.0],
+            omega: [a.omega[0], a.omega[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             on_time: self.c.on_time,
             deadline_misses: self.c.misses,
         };

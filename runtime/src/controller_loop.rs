@@ -74,14 +74,15 @@ impl Inject {
     /// The corrupted copy of a good command.
     pub fn corrupt(self, mut c: Command) -> Command {
         match self {
-            Self::Nan => c.omega1 = f64::NAN,
-            Self::Over => c.omega1 = 1e5,
+            Self::Nan => c.omega[0] = f64::NAN,
+            Self::Over => c.omega[0] = 1e5,
             Self::Future => c.header.tick += 1000,
             Self::Version => c.header.version += 1,
             Self::Ahead => c.header.tick += 1,
             Self::Rpm => {
-                c.omega1 *= 60.0 / std::f64::consts::TAU;
-                c.omega2 *= 60.0 / std::f64::consts::TAU;
+                for w in &mut c.omega {
+                    *w *= 60.0 / std::f64::consts::TAU;
+                }
             }
             Self::NoFlags => c.header.flags = 0,
             Self::SlowStart => {}
@@ -114,6 +115,8 @@ impl CtrlRun {
 }
 
 /// What ends the wait for a sample other than a sample.
+// The sample travels by value on purpose: boxing it would allocate on every tick.
+#[allow(clippy::large_enum_variant)]
 enum Waited {
     Sample(Sample),
     End(Ending),

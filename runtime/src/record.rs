@@ -47,6 +47,8 @@ pub struct TickRecord<F = ()> {
     pub vehicle: F,
 }
 
+use common::wire::slot as wire_slot;
+
 /// The simulated plant's record of a tick (`plant_record.bin`).
 pub type PlantRecord = TickRecord<()>;
 
@@ -62,17 +64,17 @@ impl<F> TickRecord<F> {
         common::metrics::TraceRow {
             tick: r.sample.header.tick,
             t: r.truth.header.tick as f64 * h,
-            x: r.truth.x,
-            z: r.truth.z,
-            theta: r.truth.theta,
+            x: r.truth.state[wire_slot::POS],
+            z: r.truth.state[wire_slot::POS + 2],
+            theta: r.truth.state[wire_slot::THETA],
             x_d: r.x_d,
             z_d: r.z_d,
             f: r.truth.f,
-            m: r.truth.m,
-            omega1: r.truth.omega1,
-            omega2: r.truth.omega2,
+            m: r.truth.torque[1],
+            omega1: r.truth.omega[0],
+            omega2: r.truth.omega[1],
             // What the controller computed for this tick; none when its command missed.
-            m_computed: if self.fresh() { r.command.m } else { f64::NAN },
+            m_computed: if self.fresh() { r.command.torque[1] } else { f64::NAN },
             saturated: r.truth.header.flags & common::wire::FLAG_SATURATED != 0,
         }
     }
@@ -138,7 +140,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("r.bin");
         let mut recs = vec![CtrlRecord::default(); 3];
-        recs[1].command.omega1 = 1234.5;
+        recs[1].command.omega[0] = 1234.5;
         recs[2].sample.header.tick = 7;
         write(&p, &recs).unwrap();
         assert_eq!(read::<CtrlRecord>(&p).unwrap(), recs);

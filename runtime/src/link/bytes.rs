@@ -50,9 +50,10 @@ mod tests {
 
     #[test]
     fn round_trip_through_bytes() {
-        let c = Command { header: Header::new(7, 1, 99), omega1: 1.5, compute_ns: 3, ..Default::default() };
+        let mut c = Command { header: Header::new(7, 1, 99), compute_ns: 3, ..Default::default() };
+        c.omega[0] = 1.5;
         let b = as_bytes(&c).to_vec();
-        assert_eq!(b.len(), 24 + 10 * 8 + 8);
+        assert_eq!(b.len(), 184);
         assert_eq!(from_bytes::<Command>(&b), Some(c));
         assert_eq!(from_bytes::<Sample>(&b[..10]), None);
     }

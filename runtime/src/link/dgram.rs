@@ -64,13 +64,16 @@ macro_rules! dgram {
 dgram!(UnixDatagram);
 dgram!(UdpSocket);
 
+/// Receive buffer of a datagram link: room for the largest message (the 512-byte Vehicle) and more.
+const DGRAM_BUF: usize = 1024;
+
 /// One end of a loop over a datagram socket: sends `Out`, receives `In`.
 pub struct DgramLink<S, Out, In> {
     sock: S,
     timeout: Option<Duration>,
     kept: Option<In>,
     short: Option<usize>,
-    buf: [u8; 256],
+    buf: [u8; DGRAM_BUF],
     /// Silence after which the peer counts as gone (a socket has no pid to watch).
     silence_ns: u64,
     last_rx: u64,
@@ -81,7 +84,7 @@ impl<S: Dgram, Out, In> DgramLink<S, Out, In> {
     /// A link over a connected socket whose peer counts as gone after `silence` without a message.
     pub fn new(sock: S, silence: Duration) -> Self {
         let silence_ns = silence.as_nanos() as u64;
-        let (timeout, kept, short, buf) = (None, None, None, [0; 256]);
+        let (timeout, kept, short, buf) = (None, None, None, [0; DGRAM_BUF]);
         Self { sock, timeout, kept, short, buf, silence_ns, last_rx: now_ns(), _out: PhantomData }
     }
 

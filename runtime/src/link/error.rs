@@ -99,7 +99,10 @@ pub enum TransportError {
         instance: String,
     },
     /// The plant's vehicle description is of another protocol version.
-    #[error("the plant's vehicle description on instance `{instance}` is of protocol v{theirs}, this build speaks v2")]
+    #[error(
+        "the plant's vehicle description on instance `{instance}` is of protocol v{theirs}, this build speaks v{}",
+        common::wire::PROTOCOL_VERSION
+    )]
     VehicleVersion {
         /// The instance.
         instance: String,
