@@ -284,8 +284,14 @@ impl runtime::clock_master::Vehicle for Stalling {
     fn start(&mut self, rt: bool, period: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error> {
         self.inner.start(rt, period, stop)
     }
-    fn sample(&mut self, k: u64, t: f64) -> common::State {
+    fn sample(&mut self, k: u64, t: f64) -> common::wire::Slots {
         self.inner.sample(k, t)
+    }
+    fn reference(&self, k: u64, t: f64) -> runtime::clock_master::Rows {
+        self.inner.reference(k, t)
+    }
+    fn limits(&self) -> common::judge::Limits {
+        self.inner.limits()
     }
     fn failsafe(&mut self, k: u64, cause: runtime::clock_master::Cause) {
         self.inner.failsafe(k, cause)
@@ -363,7 +369,7 @@ fn a_recorded_run_is_a_vehicle_a_controller_replays_against_command_for_command(
     let replay = |kind| {
         fly_on(
             &mut |l| {
-                let mut v = plant_proc::vehicle::RecordedVehicle::new(live.record.clone());
+                let mut v = plant_proc::vehicle::RecordedVehicle::new(live.record.clone(), &cfg);
                 clock_master::run(l, &mut v, p, &cfg, &gauges, Default::default()).unwrap()
             },
             kind,

@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use common::config::{Config, Pace};
 use common::wire::{FLAG_STOP, PROTOCOL_VERSION};
-use common::State;
 use plant_proc::vehicle::SimVehicle;
 use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
 use runtime::link::PlantEnd;
@@ -134,7 +133,7 @@ impl Vehicle for StallingVehicle {
     fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error> {
         self.inner.start(realtime, period_ns, stop)
     }
-    fn sample(&mut self, k: u64, t: f64) -> State {
+    fn sample(&mut self, k: u64, t: f64) -> common::wire::Slots {
         if k == self.stall_at && !self.stalled {
             // The one deliberate pause of the run (R9), outside any real-time budget: at free
             // pace nothing is due, and at real-time pace the ticks it costs are the plant's own.
@@ -142,6 +141,12 @@ impl Vehicle for StallingVehicle {
             std::thread::sleep(STALL);
         }
         self.inner.sample(k, t)
+    }
+    fn reference(&self, k: u64, t: f64) -> runtime::clock_master::Rows {
+        self.inner.reference(k, t)
+    }
+    fn limits(&self) -> common::judge::Limits {
+        self.inner.limits()
     }
     fn failsafe(&mut self, k: u64, cause: Cause) {
         self.inner.failsafe(k, cause)

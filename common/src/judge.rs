@@ -31,6 +31,14 @@ impl Limits {
         Self { rotors: 4, omega_min: p.omega_min, omega_max: p.omega_max }
     }
 
+    /// Whether `omega` sits at a limit, to a relative 1e-9 (what counts as saturated, as the
+    /// planar actuator's `at_limit`).
+    #[inline]
+    pub fn at_limit(&self, omega: f64) -> bool {
+        let tol = 1e-9 * self.omega_max;
+        (omega - self.omega_min).abs() <= tol || (omega - self.omega_max).abs() <= tol
+    }
+
     /// Whether `omega` is finite and inside the range (a relative 1e-9 tolerance for the
     /// rounding of a law that computes a limit, as the planar actuator allows).
     #[inline]

@@ -17,12 +17,16 @@ pub struct TraceRow {
     pub x: f64,
     /// True z (m).
     pub z: f64,
-    /// True θ (rad).
+    /// True θ (rad); the quad: its tilt, the angle between body z and world z.
     pub theta: f64,
     /// x_d (m).
     pub x_d: f64,
     /// z_d (m).
     pub z_d: f64,
+    /// The quad: true y (m); planar: 0.
+    pub y: f64,
+    /// The quad: y_d (m); planar: 0.
+    pub y_d: f64,
     /// Applied (truly allowed) force F (N).
     pub f: f64,
     /// Applied (truly allowed) torque M (N·m).
@@ -66,6 +70,8 @@ impl TraceRow {
             omega2: omega.1,
             m_computed,
             saturated,
+            y: 0.0,
+            y_d: 0.0,
         }
     }
 }
@@ -123,6 +129,8 @@ pub struct MetricsAccumulator {
     n: u64,
     sum_ex2: f64,
     sum_ez2: f64,
+    /// The quad's y error, when tracked.
+    sum_ey2: Option<f64>,
     saturated: u64,
     sum_dm2: f64,
     n_dm: u64,
@@ -142,6 +150,7 @@ impl MetricsAccumulator {
             n: 0,
             sum_ex2: 0.0,
             sum_ez2: 0.0,
+            sum_ey2: None,
             saturated: 0,
             sum_dm2: 0.0,
             n_dm: 0,
@@ -149,6 +158,11 @@ impl MetricsAccumulator {
             max_abs_theta: 0.0,
             diverged: None,
         }
+    }
+
+    /// A fresh accumulator that also tracks y (the quad), for tick period `h` (s).
+    pub fn with_y(h: f64) -> Self {
+        Self { sum_ey2: Some(0.0), ..Self::new(h) }
     }
 
     /// Adds one tick; returns the divergence if this tick diverged (the caller stops the run).
@@ -161,6 +175,9 @@ impl MetricsAccumulator {
         self.n += 1;
         self.sum_ex2 += (r.x - r.x_d).powi(2);
         self.sum_ez2 += (r.z - r.z_d).powi(2);
+        if let Some(e) = self.sum_ey2.as_mut() {
+            *e += (r.y - r.y_d).powi(2);
+        }
         self.saturated += r.saturated as u64;
         if r.m_computed.is_finite() {
             if let Some(p) = self.prev_m {
@@ -187,6 +204,7 @@ impl MetricsAccumulator {
             ticks: self.n,
             rmse_x: (self.sum_ex2 / n).sqrt(),
             rmse_z: (self.sum_ez2 / n).sqrt(),
+            rmse_y: self.sum_ey2.map(|e| (e / n).sqrt()),
             saturation_share: self.saturated as f64 / n,
             torque_roughness: if self.n_dm > 0 { (self.sum_dm2 / self.n_dm as f64).sqrt() } else { 0.0 },
             max_abs_theta_deg: self.max_abs_theta.to_degrees(),
@@ -205,11 +223,14 @@ pub struct FlightMetrics {
     pub rmse_x: f64,
     /// RMSE of z − z_d (m).
     pub rmse_z: f64,
+    /// The quad: RMSE of y − y_d (m); absent for the planar vehicle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rmse_y: Option<f64>,
     /// Share of ticks with a rotor at a speed limit.
     pub saturation_share: f64,
     /// RMS of the computed torque's tick-to-tick change over h (N·m/s).
     pub torque_roughness: f64,
-    /// max |θ| (degrees).
+    /// max |θ| (degrees); the quad: its largest tilt.
     pub max_abs_theta_deg: f64,
     /// Why the flight was stopped, if it was.
     pub diverged: Option<Divergence>,
@@ -267,6 +288,10 @@ mod tests {
         let mut b = MetricsAccumulator::new(0.001);
         assert_eq!(b.push(&r), Some(Divergence::NonFinite));
         assert!(b.finish().rmse_x.is_finite());
+        assert_eq!(b.finish().rmse_y, None, "the planar vehicle has no y");
+        let mut q = MetricsAccumulator::with_y(0.001);
+        q.push(&TraceRow { y: 0.3, y_d: 0.0, ..Default::default() });
+        assert!((q.finish().rmse_y.unwrap() - 0.3).abs() < 1e-15);
     }
 
     #[test]

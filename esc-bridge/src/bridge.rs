@@ -22,7 +22,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use common::config::{Config, Pace};
-use common::{Actuator, State};
+use common::Actuator;
 use runtime::clock_master::{self, Actuation, Applied, Cause, FailsafeKind, Params, Policy, Vehicle};
 use runtime::histogram::Percentiles;
 use runtime::link::PlantEnd;
@@ -413,6 +413,7 @@ pub struct EscVehicle<'a, S: ByteSink> {
     cal: &'a Calibration,
     safety: Safety,
     act: Actuator,
+    traj: common::Trajectory,
     arm_frames: u64,
     /// Arming and final motor-stop frames (the tick frames are in the tick records).
     arm_rows: Vec<EscRow>,
@@ -449,6 +450,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             cal,
             safety: Safety::new(arm_frames, esc.max_step),
             act: Actuator::new(&cfg.plant),
+            traj: common::Trajectory::from_config(&cfg.trajectory),
             arm_frames,
             arm_rows: Vec::with_capacity(arm_frames as usize),
             stop_rows: Vec::with_capacity(esc.stop_frames as usize),
@@ -665,8 +667,17 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
     }
 
     #[inline]
-    fn sample(&mut self, k: u64, t: f64) -> State {
-        self.source.sample(k, t)
+    fn sample(&mut self, k: u64, t: f64) -> common::wire::Slots {
+        self.source.sample(k, t).to_slots()
+    }
+
+    #[inline]
+    fn reference(&self, _k: u64, t: f64) -> runtime::clock_master::Rows {
+        self.traj.at(t).rows()
+    }
+
+    fn limits(&self) -> common::judge::Limits {
+        common::judge::Limits::planar(&self.act)
     }
 
     fn failsafe(&mut self, k: u64, cause: Cause) {
@@ -682,12 +693,12 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         let now = now_ns();
         self.first_tick_ns.get_or_insert(now);
         self.last_tick_ns = now;
-        let frame = self.write_tick(k, a.held.unwrap_or(NAN2))?;
+        let frame = self.write_tick(k, a.planar_held().unwrap_or(NAN2))?;
         let truth = self.source.truth();
         let applied = frame.applied;
         let wrench = self.act.wrench(applied[0], applied[1]);
         self.source.actuate(k, t, h, applied);
-        Ok(Applied { omega: applied, wrench, truth, frame })
+        Ok(Applied::planar(applied, wrench, truth, frame))
     }
 
     /// Disarm, then motor stop (the framings: `stop_frames`, paced at h at real-time pace;

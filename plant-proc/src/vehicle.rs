@@ -10,8 +10,10 @@
 use std::convert::Infallible;
 
 use common::config::Config;
-use common::{Actuator, State};
-use runtime::clock_master::{Actuation, Applied, Cause, FailsafeKind, Policy, Vehicle};
+use common::judge::Limits;
+use common::wire::{Slots, MAX_ROTORS};
+use common::{Actuator, Trajectory};
+use runtime::clock_master::{Actuation, Applied, Cause, FailsafeKind, Policy, Rows, Vehicle};
 use runtime::outcome::Ending;
 
 use crate::failsafe::Failsafe;
@@ -23,13 +25,20 @@ pub struct SimVehicle {
     act: Actuator,
     fs: Failsafe,
     params: common::config::PlantParams,
+    traj: Trajectory,
 }
 
 impl SimVehicle {
     /// A plant at rest at the origin with the config's parameters, noise seed and failsafe.
     pub fn new(cfg: &Config) -> Self {
         let plant = Plant::new(cfg);
-        Self { act: *plant.actuator(), plant, fs: Failsafe::new(&cfg.failsafe), params: cfg.plant.clone() }
+        Self {
+            act: *plant.actuator(),
+            plant,
+            fs: Failsafe::new(&cfg.failsafe),
+            params: cfg.plant.clone(),
+            traj: Trajectory::from_config(&cfg.trajectory),
+        }
     }
 
     /// The plant inside.
@@ -56,12 +65,21 @@ impl Vehicle for SimVehicle {
     }
 
     #[inline]
-    fn sample(&mut self, _k: u64, _t: f64) -> State {
-        self.plant.sample()
+    fn sample(&mut self, _k: u64, _t: f64) -> Slots {
+        self.plant.sample().to_slots()
     }
 
-    fn truth_now(&self) -> Option<State> {
-        Some(*self.plant.state())
+    fn truth_now(&self) -> Option<Slots> {
+        Some(self.plant.state().to_slots())
+    }
+
+    #[inline]
+    fn reference(&self, _k: u64, t: f64) -> Rows {
+        self.traj.at(t).rows()
+    }
+
+    fn limits(&self) -> Limits {
+        Limits::planar(&self.act)
     }
 
     fn failsafe(&mut self, _k: u64, _cause: Cause) {
@@ -71,8 +89,8 @@ impl Vehicle for SimVehicle {
     #[inline]
     fn actuate(&mut self, _k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<()>, Infallible> {
         // Before the first valid command the rotors idle, the safe state of a real ESC.
-        let held = a.held.map_or((self.act.omega_min, self.act.omega_min), |w| (w[0], w[1]));
-        let applied = if a.failsafe { self.fs.rotors(a.y, held, &self.params, &self.act) } else { held };
+        let held = a.planar_held().map_or((self.act.omega_min, self.act.omega_min), |w| (w[0], w[1]));
+        let applied = if a.failsafe { self.fs.rotors(&a.planar_y(), held, &self.params, &self.act) } else { held };
         let truth = *self.plant.state();
         // A scenario's faults: a rotor giving less thrust than its speed would, a gust. The speeds
         // recorded are the rotors' own; the wrench recorded is what they truly gave.
@@ -87,7 +105,7 @@ impl Vehicle for SimVehicle {
         } else {
             self.plant.step_with_gust(t, h, wrench, e.gust);
         }
-        Ok(Applied { omega: [applied.0, applied.1], wrench, truth: Some(truth), frame: () })
+        Ok(Applied::planar([applied.0, applied.1], wrench, Some(truth), ()))
     }
 
     fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
@@ -101,12 +119,14 @@ impl Vehicle for SimVehicle {
 /// command (the truth does not react: it is the record's).
 pub struct RecordedVehicle {
     records: Vec<runtime::record::PlantRecord>,
+    limits: Limits,
 }
 
 impl RecordedVehicle {
-    /// Replays `records` (e.g. `plant_record.bin` of a run folder).
-    pub fn new(records: Vec<runtime::record::PlantRecord>) -> Self {
-        Self { records }
+    /// Replays `records` (e.g. `plant_record.bin` of a run folder), judging commands against the
+    /// rotor limits of `cfg`'s planar vehicle.
+    pub fn new(records: Vec<runtime::record::PlantRecord>, cfg: &Config) -> Self {
+        Self { records, limits: Limits::planar(&Actuator::new(&cfg.plant)) }
     }
 }
 
@@ -132,24 +152,27 @@ impl Vehicle for RecordedVehicle {
         Ok(true)
     }
 
-    fn sample(&mut self, k: u64, _t: f64) -> State {
-        self.records.get(k as usize).map_or_else(State::default, |r| r.sample.state())
+    fn sample(&mut self, k: u64, _t: f64) -> Slots {
+        self.records.get(k as usize).map_or_else(Slots::default, |r| r.sample.state)
+    }
+
+    fn reference(&self, k: u64, _t: f64) -> Rows {
+        // The very rows the plant published: the record flew this reference.
+        self.records.get(k as usize).map_or_else(Rows::default, |r| r.sample.reference)
+    }
+
+    fn limits(&self) -> Limits {
+        self.limits
     }
 
     fn failsafe(&mut self, _k: u64, _cause: Cause) {}
 
     fn actuate(&mut self, k: u64, _t: f64, _h: f64, _a: &Actuation) -> Result<Applied<()>, Infallible> {
         let Some(r) = self.records.get(k as usize) else {
-            return Ok(Applied { omega: [0.0; 2], wrench: common::Wrench { f: 0.0, m: 0.0 }, truth: None, frame: () });
+            return Ok(Applied { omega: [0.0; MAX_ROTORS], f: 0.0, torque: [0.0; 3], truth: None, frame: () });
         };
         let t = &r.truth;
-        let truth = t.state();
-        Ok(Applied {
-            omega: [t.omega[0], t.omega[1]],
-            wrench: common::Wrench { f: t.f, m: t.torque[1] },
-            truth: Some(truth),
-            frame: (),
-        })
+        Ok(Applied { omega: t.omega, f: t.f, torque: t.torque, truth: Some(t.state), frame: () })
     }
 
     fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {

@@ -26,10 +26,12 @@ use crate::watch::LoopGauges;
 use common::config::{Config, Pace, WaitStrategy};
 use common::judge::{judge, Limits, Verdict};
 use common::metrics::{Divergence, MetricsAccumulator, TraceRow};
+use common::vehicle::Kind;
 use common::wire::{
-    Command, Header, Sample, Truth, FLAG_FAILSAFE, FLAG_FAULT, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED, FLAG_STOP,
+    or_last, Command, Header, Sample, Slots, Truth, FLAG_FAILSAFE, FLAG_FAULT, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED,
+    FLAG_STOP, MAX_ROTORS, REFERENCE_ROWS,
 };
-use common::{Actuator, State, Trajectory, Wrench};
+use common::{State, Wrench};
 
 /// Longest single wait on the command event before the loop looks at signals and liveness again.
 const WAIT_SLICE_NS: u64 = 10_000_000;
@@ -141,34 +143,65 @@ pub enum Cause {
     PeerDead,
 }
 
+/// The reference rows of one instant (x, y, z, ψ; PROTOCOL.md §3), as a Sample carries them.
+pub type Rows = [[f64; 5]; REFERENCE_ROWS];
+
 /// What the loop hands the vehicle for one tick.
 #[derive(Debug, Clone, Copy)]
 pub struct Actuation<'a> {
-    /// The sample published this tick.
-    pub y: &'a State,
+    /// The sample published this tick, in the wire's slots.
+    pub y: &'a Slots,
     /// The last valid command's rotor speeds (this tick's if it came in time); `None` before the first.
-    pub held: Option<[f64; 2]>,
+    pub held: Option<[f64; MAX_ROTORS]>,
     /// Whether the failsafe is on.
     pub failsafe: bool,
     /// What a scenario's faults do to the vehicle this tick (rotor thrust, gust).
     pub effects: Effects,
 }
 
+impl Actuation<'_> {
+    /// The planar vehicle's reading.
+    #[inline]
+    pub fn planar_y(&self) -> State {
+        State::from_slots(self.y)
+    }
+
+    /// The planar vehicle's two held rotor speeds.
+    #[inline]
+    pub fn planar_held(&self) -> Option<[f64; 2]> {
+        self.held.map(|w| [w[0], w[1]])
+    }
+}
+
 /// What a vehicle did over one tick.
 #[derive(Debug, Clone, Copy)]
 pub struct Applied<F> {
-    /// Rotor speeds applied over [t, t+h) (rad/s).
-    pub omega: [f64; 2],
-    /// The wrench they give (2).
-    pub wrench: Wrench,
-    /// The true state at t, before acting (None: the vehicle cannot know it).
-    pub truth: Option<State>,
+    /// Rotor speeds applied over [t, t+h) (rad/s), motor order.
+    pub omega: [f64; MAX_ROTORS],
+    /// The force they give (N).
+    pub f: f64,
+    /// The torques they give about body x, y, z (N·m); planar: M in y.
+    pub torque: [f64; 3],
+    /// The true state at t, before acting, in the wire's slots (None: the vehicle cannot know it).
+    pub truth: Option<Slots>,
     /// What the vehicle adds to the tick's record.
     pub frame: F,
 }
 
+impl<F> Applied<F> {
+    /// What the planar vehicle did: its two rotors, the wrench (2) they give, its true state.
+    #[inline]
+    pub fn planar(omega: [f64; 2], w: Wrench, truth: Option<State>, frame: F) -> Self {
+        let mut o = [0.0; MAX_ROTORS];
+        o[..2].copy_from_slice(&omega);
+        Self { omega: o, f: w.f, torque: [0.0, w.m, 0.0], truth: truth.map(|s| s.to_slots()), frame }
+    }
+}
+
 /// Whatever the clock master drives: the simulated plant, the ESC line, a recorded run.
 pub trait Vehicle {
+    /// Which vehicle it is: what its state slots mean, and so its trace and metrics.
+    const KIND: Kind = Kind::Planar;
     /// What the vehicle adds to each tick's record.
     type Frame: Copy + Default;
     /// Why it failed.
@@ -181,12 +214,16 @@ pub trait Vehicle {
     }
     /// Start (arming); false when `stop` said so before it was done.
     fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error>;
-    /// The measurement of tick k at t.
-    fn sample(&mut self, k: u64, t: f64) -> State;
+    /// The measurement of tick k at t, in the wire's slots.
+    fn sample(&mut self, k: u64, t: f64) -> Slots;
     /// The true state now, if the vehicle knows it (a scenario's `sensor_noise` fault needs it).
-    fn truth_now(&self) -> Option<State> {
+    fn truth_now(&self) -> Option<Slots> {
         None
     }
+    /// The reference the harness flies at tick k, t = k·h (the rows the Sample carries).
+    fn reference(&self, k: u64, t: f64) -> Rows;
+    /// What a command's rotor speeds are judged against.
+    fn limits(&self) -> Limits;
     /// The failsafe starts at tick k.
     fn failsafe(&mut self, k: u64, cause: Cause);
     /// Acts over [t, t+h) on what the loop hands it (actuators, ESC frame, RK4 step).
@@ -209,6 +246,8 @@ pub struct MasterRun<F = ()> {
     pub record: Vec<TickRecord<F>>,
     /// Tick period (s).
     pub h: f64,
+    /// Which vehicle flew.
+    pub kind: Kind,
     /// The vehicle's error that ended the run, if one did.
     pub vehicle_error: Option<String>,
 }
@@ -216,7 +255,7 @@ pub struct MasterRun<F = ()> {
 impl<F> MasterRun<F> {
     /// The trace rows (`trace.csv`), derived from the records.
     pub fn trace_rows(&self) -> Vec<TraceRow> {
-        self.record.iter().map(|r| r.trace_row(self.h)).collect()
+        self.record.iter().map(|r| r.row(self.kind, self.h)).collect()
     }
 }
 
@@ -254,7 +293,6 @@ struct Master<'a, L, V: Vehicle> {
     link: &'a mut L,
     v: &'a mut V,
     policy: Policy,
-    act: Actuator,
     limits: Limits,
     gauges: &'a LoopGauges,
     c: Counts,
@@ -265,7 +303,7 @@ struct Master<'a, L, V: Vehicle> {
     publish_late: LatencyHistogram,
     margin: WakeMargin,
     record: Vec<TickRecord<V::Frame>>,
-    held: Option<[f64; 2]>,
+    held: Option<[f64; MAX_ROTORS]>,
     in_failsafe: bool,
     consecutive: u64,
     /// Whether the death of the current controller has been counted (reset by a new one).
@@ -277,8 +315,8 @@ struct Master<'a, L, V: Vehicle> {
     vehicle_error: Option<String>,
     /// The scenario's faults (none in a plain flight).
     faults: Faults,
-    /// The last reading of each state component (what a dropped-out one is taken as).
-    last_reading: State,
+    /// The last reading of each state slot (what a dropped-out one is taken as).
+    last_reading: Slots,
 }
 
 fn stop_asked() -> bool {
@@ -302,16 +340,19 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         left_at: Vec::with_capacity(EPISODES),
         ..Default::default()
     };
+    let limits = vehicle.limits();
     let mut m = Master {
         p,
         policy: vehicle.policy(),
         link,
         v: vehicle,
-        act: Actuator::new(&cfg.plant),
-        limits: Limits::planar(&Actuator::new(&cfg.plant)),
+        limits,
         gauges,
         c,
-        acc: MetricsAccumulator::new(p.h),
+        acc: match V::KIND {
+            Kind::Planar => MetricsAccumulator::new(p.h),
+            Kind::Quad => MetricsAccumulator::with_y(p.h),
+        },
         rtt: LatencyHistogram::new(),
         wake: LatencyHistogram::new(),
         slack: LatencyHistogram::new(),
@@ -327,14 +368,13 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         transport_error: None,
         vehicle_error: None,
         faults: Faults::new(&cfg.faults, p.h, p.realtime),
-        last_reading: State::default(),
+        last_reading: Slots::default(),
     };
     let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
     // The free-pace rejection timer starts with the ticks, not before the arming.
     m.last_valid = stamp::<L>();
-    let traj = Trajectory::from_config(&cfg.trajectory);
     let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
-    let (ending, ticks_run, allocations) = if started { m.ticks(ticks, &traj) } else { (Ending::Signal, 0, 0) };
+    let (ending, ticks_run, allocations) = if started { m.ticks(ticks) } else { (Ending::Signal, 0, 0) };
     let loop_ns = now_ns() - loop_start;
     let cpu_share = (thread_cpu_ns() - cpu_start) as f64 / loop_ns.max(1) as f64;
     Ok(m.finish(ending, ticks_run, allocations, (loop_ns, cpu_share), granted))
@@ -342,7 +382,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
 
 impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// The ticks: returns how the run ended, the ticks run and the allocations after tick 100.
-    fn ticks(&mut self, ticks: u64, traj: &Trajectory) -> (Ending, u64, u64) {
+    fn ticks(&mut self, ticks: u64) -> (Ending, u64, u64) {
         let period_ns = self.p.period_ns();
         let mark_at = 100.min(ticks.saturating_sub(1));
         let mut alloc_mark = L::allocations();
@@ -364,7 +404,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             if behind > 0 {
                 // Simulated time keeps to wall time: the lost ticks, integrated with the held command.
                 for j in k..k + behind {
-                    if let Err(e) = self.skip(j, traj) {
+                    if let Err(e) = self.skip(j) {
                         ending = e;
                         break;
                     }
@@ -376,7 +416,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 }
                 continue;
             }
-            match self.tick(k, t_k, traj) {
+            match self.tick(k, t_k) {
                 Ok(()) => ticks_run += 1,
                 Err((e, ran)) => {
                     ticks_run += ran as u64;
@@ -392,7 +432,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
 
     /// Tick k, due at `t_k`. `Err((ending, ran))` ends the run; `ran` says whether the tick counts.
     #[inline]
-    fn tick(&mut self, k: u64, t_k: u64, traj: &Trajectory) -> Result<(), (Ending, bool)> {
+    fn tick(&mut self, k: u64, t_k: u64) -> Result<(), (Ending, bool)> {
         let mut woke_late = 0;
         if self.p.realtime {
             let woke = if self.p.wait == WaitStrategy::Deadline {
@@ -408,11 +448,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let t = k as f64 * self.p.h;
         // The reference the harness flies travels in the sample (PROTOCOL.md §3): no controller
         // re-implements the pre-filter; the metrics use the very same numbers.
-        let r = traj.at(t);
-        let xz_d = (r.x.p, r.z.p);
+        let r = self.v.reference(k, t);
+        let xz_d = (r[0][0], r[2][0]);
         let (y, faulty) = self.read(k, t);
         let sent = stamp::<L>();
-        let sample = Sample::new(Header::new(k, if self.in_failsafe { FLAG_FAILSAFE } else { 0 }, sent), &y, &r);
+        let flags = if self.in_failsafe { FLAG_FAILSAFE } else { 0 };
+        let sample = Sample { header: Header::new(k, flags, sent), state: y, reference: r };
         self.gauges.tick.store(k, std::sync::atomic::Ordering::Relaxed);
         let mut deadline = u64::MAX;
         let got = if faulty && self.faults.drop_sample(k) {
@@ -449,7 +490,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         };
         // The vehicle's own failsafe flies on the reading too: a dropped-out component (NaN) is
         // its last reading, as for the controller.
-        let y = if faults { y.or_last(&mut self.last_reading) } else { y };
+        let y = if faults { or_last(y, &mut self.last_reading) } else { y };
         let applied = self.apply(k, t, &y, &mut flags).map_err(|e| (e, false))?;
         let cmd = got.map(|(c, _)| c);
         let rtt = got.map_or(0, |(_, at)| at - sent);
@@ -579,7 +620,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// Skips tick j: no sample, the held command (or the failsafe, after `after_misses` ticks
     /// without a fresh command) integrated over it, the truth published and recorded as held and
     /// skipped, counted as a miss that is the plant's (an overrun).
-    fn skip(&mut self, j: u64, traj: &Trajectory) -> Result<(), Ending> {
+    fn skip(&mut self, j: u64) -> Result<(), Ending> {
         let t = j as f64 * self.p.h;
         // No sample goes out, but the faults' clocks go on: the delay ring is fed, a command
         // due now arrives, and the failsafe flies on the faulty reading as it would have.
@@ -587,7 +628,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         if !self.faults.is_empty() {
             self.link_faults(j, None);
         }
-        let y = y.or_last(&mut self.last_reading);
+        let y = or_last(y, &mut self.last_reading);
         self.c.misses += 1;
         self.c.skipped += 1;
         self.c.overruns += 1;
@@ -599,9 +640,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         let mut flags = FLAG_HELD | FLAG_SKIPPED | if faulty { FLAG_FAULT } else { 0 };
         let applied = self.apply(j, t, &y, &mut flags)?;
-        let r = traj.at(t);
-        let sample = Sample::new(Header::new(j, flags, 0), &y, &r);
-        if self.publish(j, flags, sample, None, 0, 0, (r.x.p, r.z.p), &applied) {
+        let r = self.v.reference(j, t);
+        let sample = Sample { header: Header::new(j, flags, 0), state: y, reference: r };
+        if self.publish(j, flags, sample, None, 0, 0, (r[0][0], r[2][0]), &applied) {
             return Err(Ending::Diverged);
         }
         Ok(())
@@ -611,13 +652,18 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// its window), and whether a fault is active at k. The one reading of [`Self::tick`] and
     /// [`Self::skip`].
     #[inline]
-    fn read(&mut self, k: u64, t: f64) -> (State, bool) {
+    fn read(&mut self, k: u64, t: f64) -> (Slots, bool) {
         let faults = !self.faults.is_empty();
         let faulty = faults && self.faults.begin(k, self.link.peer_pid());
         let mut y = self.v.sample(k, t);
         if faults {
-            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
-            self.faults.measure(k, t, truth.as_ref(), &mut y);
+            // The sensor faults name the planar state's components (a quad plant refuses them
+            // in its config); the slots are copies, so the planar reading is the same bit for bit.
+            let truth =
+                if self.faults.needs_truth() { self.v.truth_now().map(|s| State::from_slots(&s)) } else { None };
+            let mut planar = State::from_slots(&y);
+            self.faults.measure(k, t, truth.as_ref(), &mut planar);
+            y = planar.to_slots();
         }
         (y, faulty)
     }
@@ -626,7 +672,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// tick's effects; adds `FLAG_FAILSAFE` (counting the tick) and `FLAG_SATURATED` to `flags`.
     /// The one actuation of [`Self::tick`] and [`Self::skip`].
     #[inline]
-    fn apply(&mut self, k: u64, t: f64, y: &State, flags: &mut u32) -> Result<Applied<V::Frame>, Ending> {
+    fn apply(&mut self, k: u64, t: f64, y: &Slots, flags: &mut u32) -> Result<Applied<V::Frame>, Ending> {
         if self.in_failsafe {
             self.c.fs_ticks += 1;
             *flags |= FLAG_FAILSAFE;
@@ -636,7 +682,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.vehicle_error = Some(crate::outcome::error_chain(&e));
             Ending::VehicleFailed
         })?;
-        if self.act.at_limit(applied.omega[0]) || self.act.at_limit(applied.omega[1]) {
+        if applied.omega[..self.limits.rotors].iter().any(|&w| self.limits.at_limit(w)) {
             *flags |= FLAG_SATURATED;
         }
         Ok(applied)
@@ -648,7 +694,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     fn link_faults(&mut self, k: u64, got: Option<(Command, u64)>) -> Option<(Command, u64)> {
         let (got, late) = self.faults.command(k, got);
         if let Some(c) = late {
-            self.held = Some(c.planar_omega());
+            self.held = Some(c.omega);
         }
         got
     }
@@ -663,7 +709,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 self.slack.record(deadline.saturating_sub(at));
             }
         }
-        self.held = Some(c.planar_omega());
+        self.held = Some(c.omega);
         self.consecutive = 0;
         if self.in_failsafe && self.policy.failsafe == FailsafeKind::Recover {
             self.in_failsafe = false;
@@ -725,14 +771,14 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         (x_d, z_d): (f64, f64),
         a: &Applied<V::Frame>,
     ) -> bool {
-        let w = a.wrench;
-        let s = a.truth.unwrap_or(State { x: f64::NAN, z: f64::NAN, theta: f64::NAN, ..State::default() });
+        // A vehicle that cannot know its state (the ESC line) records no position or attitude.
+        let s = a.truth.unwrap_or(State { x: f64::NAN, z: f64::NAN, theta: f64::NAN, ..State::default() }.to_slots());
         let truth = Truth {
             header: Header::new(k, flags, stamp::<L>()),
-            state: s.to_slots(),
-            f: w.f,
-            torque: [0.0, w.m, 0.0],
-            omega: [a.omega[0], a.omega[1], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            state: s,
+            f: a.f,
+            torque: a.torque,
+            omega: a.omega,
             on_time: self.c.on_time,
             deadline_misses: self.c.misses,
         };
@@ -757,7 +803,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         // The metrics take the very row trace.csv is written from (saturation as applied and
         // measured here, never the controller's own flag).
-        let row = rec.trace_row(self.p.h);
+        let row = rec.row(V::KIND, self.p.h);
         match self.acc.push(&row) {
             // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
             Some(d) => self.policy.stop_on_divergence && (d == Divergence::NonFinite || self.c.fs_entries == 0),
@@ -825,6 +871,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             slack: self.slack,
             record: self.record,
             h: self.p.h,
+            kind: V::KIND,
             vehicle_error: self.vehicle_error,
         }
     }

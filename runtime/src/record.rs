@@ -58,6 +58,42 @@ impl<F> TickRecord<F> {
         self.truth.header.flags & common::wire::FLAG_HELD == 0
     }
 
+    /// The trace row of tick's record for a vehicle of `kind` (the metrics' input).
+    #[inline]
+    pub fn row(&self, kind: common::vehicle::Kind, h: f64) -> common::metrics::TraceRow {
+        match kind {
+            common::vehicle::Kind::Planar => self.trace_row(h),
+            common::vehicle::Kind::Quad => self.quad_row(h),
+        }
+    }
+
+    /// The quad's row: true position and its reference, the tilt as θ, F and the pitch torque
+    /// My as M, rotors 1 and 2 as Ω₁, Ω₂ (`trace.csv` of the quad has all four).
+    #[inline]
+    pub fn quad_row(&self, h: f64) -> common::metrics::TraceRow {
+        let (r, s) = (self, &self.truth.state);
+        let q = &s[wire_slot::QUAT..wire_slot::QUAT + 4];
+        let tilt = (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])).clamp(-1.0, 1.0).acos();
+        let rf = &r.sample.reference;
+        common::metrics::TraceRow {
+            tick: r.sample.header.tick,
+            t: r.truth.header.tick as f64 * h,
+            x: s[0],
+            y: s[1],
+            z: s[2],
+            theta: tilt,
+            x_d: rf[0][0],
+            y_d: rf[1][0],
+            z_d: rf[2][0],
+            f: r.truth.f,
+            m: r.truth.torque[1],
+            omega1: r.truth.omega[0],
+            omega2: r.truth.omega[1],
+            m_computed: if self.fresh() { r.command.torque[1] } else { f64::NAN },
+            saturated: r.truth.header.flags & common::wire::FLAG_SATURATED != 0,
+        }
+    }
+
     /// The trace row of this tick (`trace.csv`): true state at t, applied F, M and Ω held over [t, t+h).
     pub fn trace_row(&self, h: f64) -> common::metrics::TraceRow {
         let r = self;
@@ -76,6 +112,8 @@ impl<F> TickRecord<F> {
             // What the controller computed for this tick; none when its command missed.
             m_computed: if self.fresh() { r.command.torque[1] } else { f64::NAN },
             saturated: r.truth.header.flags & common::wire::FLAG_SATURATED != 0,
+            y: 0.0,
+            y_d: 0.0,
         }
     }
 }

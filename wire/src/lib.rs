@@ -133,6 +133,24 @@ pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Slots of the state vector every Sample and Truth carries, whatever the vehicle.
 pub const STATE_SLOTS: usize = 13;
+/// A state in the wire's slots ([`slot`]): what the loops carry for either vehicle.
+pub type Slots = [f64; STATE_SLOTS];
+
+/// This reading with each NaN slot (a sensor dropout: no reading) taken from `last`, the last
+/// reading that had it (0 before the first); `last` is updated with the rest.
+#[inline]
+pub fn or_last(y: Slots, last: &mut Slots) -> Slots {
+    let mut out = y;
+    for (v, l) in out.iter_mut().zip(last.iter_mut()) {
+        if v.is_nan() {
+            *v = *l;
+        } else {
+            *l = *v;
+        }
+    }
+    out
+}
+
 /// Rotor-speed slots of a Command and a Truth; the vehicle says how many are used.
 pub const MAX_ROTORS: usize = 8;
 /// Reference rows of a Sample: x, y, z, ψ.
@@ -237,6 +255,25 @@ impl Reference1 {
     }
 }
 
+impl Reference {
+    /// The wire's reference rows (x, y, z, ψ): x and z, the rest 0.
+    #[inline]
+    pub fn rows(&self) -> [[f64; 5]; REFERENCE_ROWS] {
+        let mut out = [[0.0; 5]; REFERENCE_ROWS];
+        out[row::X] = self.x.to_row();
+        out[row::Z] = self.z.to_row();
+        out
+    }
+}
+
+impl QuadReference {
+    /// The wire's reference rows (x, y, z, ψ).
+    #[inline]
+    pub fn rows(&self) -> [[f64; 5]; REFERENCE_ROWS] {
+        [self.p[0].to_row(), self.p[1].to_row(), self.p[2].to_row(), self.psi.to_row()]
+    }
+}
+
 /// Header flag: the plant is in failsafe (commands are not being applied).
 pub const FLAG_FAILSAFE: u32 = 1 << 0;
 /// Header flag: a rotor speed was clamped to its limit.
@@ -307,17 +344,13 @@ impl Sample {
     /// A sample of a measured planar state and the reference the plant's harness flies.
     #[inline]
     pub fn new(header: Header, s: &State, r: &Reference) -> Self {
-        let mut reference = [[0.0; 5]; REFERENCE_ROWS];
-        reference[row::X] = r.x.to_row();
-        reference[row::Z] = r.z.to_row();
-        Self { header, state: s.to_slots(), reference }
+        Self { header, state: s.to_slots(), reference: r.rows() }
     }
 
     /// A sample of a measured quad state and its reference.
     #[inline]
     pub fn of_quad(header: Header, s: &QuadState, r: &QuadReference) -> Self {
-        let reference = [r.p[0].to_row(), r.p[1].to_row(), r.p[2].to_row(), r.psi.to_row()];
-        Self { header, state: s.to_slots(), reference }
+        Self { header, state: s.to_slots(), reference: r.rows() }
     }
 
     /// The planar reference it carries (rows x and z).
