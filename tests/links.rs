@@ -89,7 +89,7 @@ fn the_counter_sees_an_allocation_of_a_measuring_thread() {
 /// The in-process link with a controller that goes quiet (and whose process is gone) for the
 /// ticks in `mute`: every command of those ticks is dropped.
 struct Muted<C> {
-    inner: InProcess<C>,
+    inner: InProcess<runtime::controller_loop::Responder<C>>,
     mute: std::ops::Range<u64>,
     tick: u64,
 }
@@ -354,7 +354,10 @@ fn a_stalled_real_time_plant_skips_what_it_lost_with_the_held_command_and_blames
 #[test]
 fn a_recorded_run_is_a_vehicle_a_controller_replays_against_command_for_command() {
     let cfg = cfg(&["sim.duration=2.0"]);
-    let fly_on = |vehicle: &mut dyn FnMut(&mut InProcess<AnyController>) -> clock_master::MasterRun, kind| {
+    let fly_on = |vehicle: &mut dyn FnMut(
+        &mut InProcess<runtime::controller_loop::Responder<AnyController>>,
+    ) -> clock_master::MasterRun,
+                  kind| {
         let mut link = InProcess::new(AnyController::of_kind(&cfg, kind).unwrap(), 0);
         vehicle(&mut link)
     };

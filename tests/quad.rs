@@ -120,3 +120,63 @@ fn sim_vehicle_quad_prints_the_table_and_refuses_a_bad_quad_by_field() {
     assert_eq!(o.status.code(), Some(2), "{e}");
     assert!(e.contains("--beyond") && e.contains("--vehicle quad"), "{e}");
 }
+
+/// The quad over two processes (protocol v3: plant-proc's `SimQuad`, ctrl-proc's
+/// `QuadResponder`, iceoryx2 between them) flies the very flight of the one clock-master loop
+/// in-process, bit for bit, tick by tick; every tick accounted, the quad's trace and metrics
+/// written, and neither loop allocates beyond iceoryx2's loans.
+#[test]
+fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
+    use bench::launcher::{resolve_config, FlyOptions};
+    use common::config::{ControllerKind, Pace};
+    use integration::{gentle, instance, json, quadstep, run, scratch, serial};
+    use runtime::clock_master::{self, Params};
+    use runtime::link::InProcess;
+    let _g = serial();
+    let ticks = 1500u64;
+    for kind in [ControllerKind::Aibc, ControllerKind::Cpid] {
+        let out = scratch(&format!("quad-wire-{}", kind.name()));
+        let mut c = quadstep!();
+        c.args(["fly", "--vehicle", "quad", "--instance", &instance("quad-wire"), "--out"]).arg(&out).args(gentle());
+        c.args(["--pace", "free", "--wait", "spin", "--ticks", &ticks.to_string(), "--controller", kind.name()]);
+        c.args(["--timeout", "150"]);
+        let o = run(c, std::time::Duration::from_secs(180));
+        assert!(o.status.success(), "{kind:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let r = json(&out.join("report.json"));
+        assert_eq!(r["on_time"], ticks, "free pace never misses");
+        assert_eq!(r["ctrl"]["answered"], ticks);
+        assert!(r["plant"]["metrics"]["rmse_y"].as_f64().is_some_and(f64::is_finite), "{}", r["plant"]["metrics"]);
+        for side in ["plant", "ctrl"] {
+            let (a, l) = (r[side]["allocations_in_loop"].as_u64().unwrap(), r[side]["loans_in_loop"].as_u64().unwrap());
+            assert!(l > 1000 && a == l, "{side}: {a} allocations for {l} iceoryx2 loans");
+        }
+        let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+        assert_eq!(trace.lines().next(), Some(runtime::record::QUAD_TRACE_HEADER));
+        assert_eq!(trace.lines().count() as u64, ticks + 1);
+
+        // The same flight in-process: the clock master with the law inside its link.
+        let opts = FlyOptions {
+            pace: Some(Pace::Free),
+            ticks: Some(ticks),
+            controller: Some(kind),
+            sets: vec!["sim.vehicle=quad".into()],
+            ..Default::default()
+        };
+        let cfg = resolve_config(&opts).unwrap();
+        let mut quad = plant_proc::vehicle::SimQuad::new(&cfg).unwrap();
+        let law = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::from_config(&cfg).unwrap());
+        let mut link = InProcess::with(law, 0);
+        let gauges = runtime::watch::LoopGauges::default();
+        let one = clock_master::run(&mut link, &mut quad, Params::from_config(&cfg), &cfg, &gauges, Default::default())
+            .unwrap_or_else(|e| match e {});
+        let two: Vec<runtime::record::PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
+        assert_eq!(two.len(), one.record.len());
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (k, (a, b)) in two.iter().zip(&one.record).enumerate() {
+            assert_eq!(bits(&a.truth.state), bits(&b.truth.state), "{kind:?} tick {k}: the truth differs");
+            assert_eq!(bits(&a.truth.omega), bits(&b.truth.omega), "{kind:?} tick {k}: the rotors differ");
+            assert_eq!(bits(&a.sample.state), bits(&b.sample.state), "{kind:?} tick {k}: the sample differs");
+        }
+        assert_eq!(r["plant"]["metrics"]["rmse_x"].as_f64(), Some(one.result.metrics.rmse_x));
+    }
+}

@@ -211,6 +211,10 @@ fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
 struct FlyArgs {
     #[command(flatten)]
     cfg: ConfigArgs,
+    /// The vehicle the plant flies: planar (the paper's) or quad (the 6-DoF quad of `[quad]` on
+    /// `[quad_trajectory]`); default: the config's sim.vehicle, planar.
+    #[arg(long, value_enum)]
+    vehicle: Option<common::vehicle::Kind>,
     /// Controller (default: the config's controller.kind, aibc).
     #[arg(long)]
     controller: Option<ControllerKind>,
@@ -276,9 +280,14 @@ impl FlyArgs {
             }
             (t, None) => t,
         };
+        let mut sets = self.cfg.sets;
+        if let Some(v) = self.vehicle {
+            // As if given with --set: the launcher's one config, checked once, reaches both sides.
+            sets.push(format!("sim.vehicle={}", v.name()));
+        }
         Ok(FlyOptions {
             config: self.cfg.config,
-            sets: self.cfg.sets,
+            sets,
             controller: self.controller,
             pace: self.pace,
             wait: self.wait,

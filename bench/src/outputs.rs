@@ -684,6 +684,17 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
     let mut out = RunOutputs::default();
     let plant = read_records::<PlantRecord>(dir, "plant_record.bin");
     let ctrl = read_records::<CtrlRecord>(dir, "ctrl_record.bin");
+    if cfg.sim.vehicle == common::vehicle::Kind::Quad {
+        // The MCAP schemas and the paper's figures are the planar vehicle's: the quad has its
+        // trace.csv, its position and rotor plots and the latency plots.
+        out.skip("trace.mcap", "not yet written for the quad (its trace.csv has every tick)".to_string());
+        match &plant {
+            Ok(p) => out.outcome(QUAD_FIGURE, write_quad_plots(dir, p, h)),
+            Err(pe) => out.skip(QUAD_FIGURE, format!("needs the true flight: {pe}")),
+        }
+        latency_plots(dir, &mut out);
+        return out;
+    }
     match (&plant, &ctrl) {
         (Ok(p), _) => {
             let path = dir.join("trace.mcap");
@@ -708,6 +719,12 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
         Ok(c) => out.outcome(CTRL_FIGURE, write_virtual_plot(dir, c, h)),
         Err(ce) => out.skip(CTRL_FIGURE, ce.clone()),
     }
+    latency_plots(dir, &mut out);
+    out
+}
+
+/// The latency plots of every `.hgrm` a run has, into `out`.
+fn latency_plots(dir: &Path, out: &mut RunOutputs) {
     for name in HISTOGRAMS {
         let stem = format!("latency_{name}");
         match std::fs::read_to_string(dir.join(format!("{name}.hgrm"))) {
@@ -716,7 +733,62 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
             Err(e) => out.skip(stem, format!("{name}.hgrm: {e}")),
         }
     }
-    out
+}
+
+/// The quad's figures.
+pub const QUAD_FIGURE: &str = "quad_position, quad_rotors";
+
+/// The quad's true x, y, z against the reference, and its four rotor speeds, from the plant's
+/// records.
+pub fn write_quad_plots(dir: &Path, plant: &[PlantRecord], h: f64) -> Result<Vec<PathBuf>> {
+    let colors = [RGBColor(31, 119, 180), RGBColor(255, 127, 14), RGBColor(44, 160, 44), RGBColor(214, 39, 40)];
+    let t = |r: &PlantRecord| r.truth.header.tick as f64 * h;
+    let known = |r: &&PlantRecord| r.truth.state[0].is_finite();
+    let mut series = Vec::new();
+    for (a, name) in ["x", "y", "z"].iter().enumerate() {
+        series.push(Series {
+            label: name,
+            points: plant.iter().filter(known).map(|r| (t(r), r.truth.state[a])).collect(),
+            color: colors[a],
+        });
+    }
+    for (a, name) in ["x_d", "y_d", "z_d"].iter().enumerate() {
+        series.push(Series {
+            label: name,
+            points: plant.iter().map(|r| (t(r), r.sample.reference[a][0])).collect(),
+            color: RGBColor(128, 128, 128),
+        });
+    }
+    let p = LinePlot {
+        title: "The quad: true position against the reference",
+        x_label: "t [s]",
+        y_label: "[m]",
+        series,
+        limits: vec![],
+        log_x: false,
+        markers: vec![],
+    };
+    let mut files = Vec::from(render(&dir.join("quad_position"), &p)?);
+    let series = ["Ω1", "Ω2", "Ω3", "Ω4"]
+        .iter()
+        .enumerate()
+        .map(|(i, label)| Series {
+            label,
+            points: plant.iter().map(|r| (t(r), r.truth.omega[i])).collect(),
+            color: colors[i],
+        })
+        .collect();
+    let p = LinePlot {
+        title: "The quad: rotor speeds applied",
+        x_label: "t [s]",
+        y_label: "Ω [rad/s]",
+        series,
+        limits: vec![],
+        log_x: false,
+        markers: vec![],
+    };
+    files.extend(render(&dir.join("quad_rotors"), &p)?);
+    Ok(files)
 }
 
 #[cfg(test)]

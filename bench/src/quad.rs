@@ -1,15 +1,14 @@
 //! The 6-DoF quad flown in-process (`quadstep sim --vehicle quad`): AIBC-6 and CPID-6 from
 //! `ctrl-proc` against the rigid body of `vehicles`, at h = 1 ms with the rotor speeds held over
 //! each step, on the helix and the figure-8, with the paper's noise and (8)-style disturbances.
-//! Every figure is measured on the plant's truth. Not yet over the wire: protocol v3 is open.
+//! Every figure is measured on the plant's truth. Over the wire the same laws fly the same quad:
+//! `quadstep fly --vehicle quad` (plant-proc's `SimQuad`, ctrl-proc's `QuadResponder`).
 
 // Loops over the axes index several arrays at once, as the equations do.
 #![allow(clippy::needless_range_loop)]
 
 use common::config::{Config, NoiseConfig};
 use common::quad::QuadTrajectory;
-use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
-use ctrl_proc::quad::cpid::{Cpid6, Cpid6Config};
 use ctrl_proc::quad::QuadController;
 use serde::Serialize;
 use vehicles::quad::{Quad, QuadDisturbance, QuadParams, QuadState};
@@ -107,41 +106,7 @@ pub fn fly(
     QuadFlight { rmse: sq.map(|s| (s / n).sqrt()), saturated: sat as f64 / n, max_tilt: tilt, diverged_at }
 }
 
-/// A law of the table by name, `aibc` (AIBC-6) or `cpid` (CPID-6), built from the config: its
-/// `[quad]`, the controller's gains, switching, P₃ₓ source and differentiator, and `sim.h`.
-/// Refused, naming the field, when the gains fail their checks with this quad. The yaw loop's
-/// gains are built in (24, 18, 9.5): the config has no key for them yet.
-pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::ConfigError> {
-    let c = &cfg.controller;
-    let quad = cfg.quad;
-    Ok(match name {
-        "cpid" => Box::new(Cpid6::new(Cpid6Config {
-            quad,
-            gains: c.cpid.clone(),
-            altitude: c.altitude.clone(),
-            apd_fc: c.apd_fc,
-            h: cfg.sim.h,
-            ..Cpid6Config::default()
-        })?),
-        _ => {
-            let gains = c.aibc.gains();
-            let p3 = match c.p3x {
-                common::config::P3xSource::Printed => common::paper::P3X_140,
-                common::config::P3xSource::Computed => ctrl_proc::quad::aibc::computed_p3(&quad, &gains)?,
-            };
-            Box::new(Aibc6::new(Aibc6Config {
-                quad,
-                gains,
-                p3,
-                altitude: c.altitude.clone(),
-                switching: c.switching,
-                boundary_layer: c.boundary_layer,
-                h: cfg.sim.h,
-                ..Aibc6Config::default()
-            })?)
-        }
-    })
-}
+pub use ctrl_proc::quad::law;
 
 /// One row of the table: a law on a trajectory over the seeds.
 #[derive(Debug, Clone, Serialize)]

@@ -315,6 +315,83 @@ pub enum QuadTrajectory {
     },
 }
 
+/// The shape of the quad's trajectory (`quad_trajectory.kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QuadShape {
+    /// Hold `at` and ψ.
+    Hover,
+    /// A climbing helix from `at`.
+    #[default]
+    Helix,
+    /// A figure-8 through `at`.
+    Figure8,
+}
+
+/// What the quad flies (`[quad_trajectory]` in a config): a shape and its sizes; each shape reads
+/// the fields it names and ignores the others. Defaults: the README table's helix.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QuadTrajectoryConfig {
+    /// `hover`, `helix` or `figure8`.
+    pub kind: QuadShape,
+    /// Hover: the point; helix: where it starts; figure-8: its centre (m).
+    pub at: [f64; 3],
+    /// Helix: its radius (m).
+    pub radius: f64,
+    /// Figure-8: half its length a (m).
+    pub a: f64,
+    /// Helix and figure-8: the angular rate ω (rad/s).
+    pub omega: f64,
+    /// Helix: the climb rate (m/s).
+    pub climb: f64,
+    /// The heading ψ (rad).
+    pub psi: f64,
+}
+
+impl Default for QuadTrajectoryConfig {
+    fn default() -> Self {
+        Self { kind: QuadShape::Helix, at: [0.0, 0.0, 1.0], radius: 1.0, a: 1.5, omega: 0.5, climb: 0.1, psi: 0.3 }
+    }
+}
+
+fn traj_within(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::Field {
+            field: format!("quad_trajectory.{name}"),
+            message: format!("must be a finite number in [{lo}, {hi}], got {v}"),
+        })
+    }
+}
+
+impl QuadTrajectoryConfig {
+    /// Checks every value against its range (positions within ±1 km, rates within ±100 rad/s).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (i, v) in self.at.iter().enumerate() {
+            traj_within(&format!("at[{i}]"), *v, -1000.0, 1000.0)?;
+        }
+        traj_within("radius", self.radius, 0.0, 1000.0)?;
+        traj_within("a", self.a, 0.0, 1000.0)?;
+        traj_within("omega", self.omega, -100.0, 100.0)?;
+        traj_within("climb", self.climb, -100.0, 100.0)?;
+        traj_within("psi", self.psi, -10.0, 10.0)
+    }
+
+    /// The trajectory it describes.
+    pub fn trajectory(&self) -> QuadTrajectory {
+        let c = *self;
+        match c.kind {
+            QuadShape::Hover => QuadTrajectory::Hover { p: c.at, psi: c.psi },
+            QuadShape::Helix => {
+                QuadTrajectory::Helix { start: c.at, radius: c.radius, omega: c.omega, climb: c.climb, psi: c.psi }
+            }
+            QuadShape::Figure8 => QuadTrajectory::Figure8 { centre: c.at, a: c.a, omega: c.omega, psi: c.psi },
+        }
+    }
+}
+
 /// k·sin(w·t + φ) and its four derivatives.
 fn sine(k: f64, w: f64, phase: f64, t: f64) -> [f64; 5] {
     let (s, c) = (w * t + phase).sin_cos();
@@ -322,6 +399,35 @@ fn sine(k: f64, w: f64, phase: f64, t: f64) -> [f64; 5] {
 }
 
 impl QuadTrajectory {
+    /// Refuses a trajectory that asks the rotors for more thrust than they have (or less than
+    /// their least) at some instant of a flight of `duration` s: the thrust it needs is
+    /// |m·a_d + m·g·ẑ + C_d∘v_d| (the body's drag on the reference velocity), checked every
+    /// 10 ms against [4·C_T·Ω_min², 4·C_T·Ω_max²].
+    pub fn check_feasible(&self, q: &QuadParams, duration: f64) -> Result<(), ConfigError> {
+        let (f_min, f_max) = q.thrust_range();
+        let n = (duration / 0.01).ceil().max(1.0) as u64;
+        for i in 0..=n {
+            let t = (i as f64 * 0.01).min(duration);
+            let r = self.at(t);
+            let need = [0, 1, 2].map(|a| {
+                let g = if a == 2 { q.g } else { 0.0 };
+                q.m * (r.p[a].d2 + g) + q.c_d[a] * r.p[a].d1
+            });
+            let f = (need[0] * need[0] + need[1] * need[1] + need[2] * need[2]).sqrt();
+            if f > f_max || f < f_min {
+                let (bound, limit) = if f > f_max { ("most", f_max) } else { ("least", f_min) };
+                return Err(ConfigError::Field {
+                    field: "quad_trajectory".into(),
+                    message: format!(
+                        "asks for {f:.2} N of thrust at t = {t:.2} s, but the rotors give at {bound} {limit:.2} N \
+                         (4·C_T·Ω² of quad.omega_min/omega_max): slow it down or shrink it"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// The reference at time t (s).
     pub fn at(&self, t: f64) -> crate::wire::QuadReference {
         use crate::wire::{QuadReference, Reference1};

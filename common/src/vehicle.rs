@@ -8,10 +8,13 @@ use crate::config::Pace;
 use crate::quad::Geometry;
 use crate::{Config, ConfigError};
 
-/// Which vehicle a description is of (the wire's `kind`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which vehicle: the wire's `kind`, and `sim.vehicle` in a config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+#[value(rename_all = "lower")]
 pub enum Kind {
     /// The paper's planar quadrotor, two rotors.
+    #[default]
     Planar,
     /// The 6-DoF quadrotor, four rotors.
     Quad,

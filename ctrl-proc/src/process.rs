@@ -1,5 +1,6 @@
 //! The controller process's run over iceoryx2: connect, then the one controller loop
-//! (`runtime::controller_loop::run`) with the config's control law.
+//! (`runtime::controller_loop::run`) with the config's control law: the planar law, or the quad's
+//! (`quad::QuadResponder`) when the plant's Vehicle is a quad.
 
 use std::time::Duration;
 
@@ -67,9 +68,17 @@ struct Fly<'a> {
 impl OnCtrlLink for Fly<'_> {
     type Output = Result<CtrlRun, CtrlError>;
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
-        let flown = planar(self.cfg, &vehicle)?;
-        let ctrl = AnyController::from_config(&flown)?;
-        Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, self.inject, self.granted))
+        match self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)? {
+            (flown, common::vehicle::Kind::Planar) => {
+                let ctrl = AnyController::from_config(&flown)?;
+                Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, self.inject, self.granted))
+            }
+            (flown, common::vehicle::Kind::Quad) => {
+                // The quad's law from the plant's quad (its `[quad]` off the wire) and our gains.
+                let law = crate::quad::QuadResponder::new(crate::quad::from_config(&flown)?);
+                Ok(runtime::controller_loop::run_with(&mut link, law, &flown, self.inject, self.granted))
+            }
+        }
     }
 }
 
@@ -89,7 +98,8 @@ impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnCtrlLink for Serve<
     }
 }
 
-/// The config that flies the plant's planar vehicle; a vehicle of another kind is refused by name.
+/// The config that flies the plant's planar vehicle (a law of the SDK's planar `Controller`); a
+/// vehicle of another kind is refused by name.
 fn planar(cfg: &Config, vehicle: &VehicleInfo) -> Result<Config, CtrlError> {
     match cfg.flying(vehicle).map_err(CtrlError::Vehicle)? {
         (flown, common::vehicle::Kind::Planar) => Ok(flown),

@@ -95,7 +95,7 @@ impl PlantProcError {
     /// refusal (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Config(_) | Self::Transport(_) => EXIT_CONFIG,
+            Self::Config(_) | Self::Transport(_) | Self::Run(PlantError::Config(_)) => EXIT_CONFIG,
             Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => {
                 runtime::outcome::EXIT_SIGNAL
             }
@@ -160,7 +160,7 @@ pub fn summary(r: &runtime::outcome::PlantResult, out: &std::path::Path) -> Stri
     format!(
         "plant-proc: {} after {} ticks: {} on time, {} missed ({} skipped), {} stale, {} rejected\n\
          \x20 round trip p50 {:.1} µs, p99 {:.1} µs, max {:.1} µs; wake-up lateness p99 {:.1} µs\n\
-         \x20 RMSE x {:.4} m, z {:.4} m (true states against the reference); failsafe entered {} time(s)\n\
+         \x20 RMSE x {:.4} m, {}z {:.4} m (true states against the reference); failsafe entered {} time(s)\n\
          \x20 results: {}/{{plant.json, trace.csv, plant_record.bin, round_trip.hgrm, wake_lateness.hgrm, slack.hgrm}}\n",
         r.ending,
         r.ticks,
@@ -174,6 +174,7 @@ pub fn summary(r: &runtime::outcome::PlantResult, out: &std::path::Path) -> Stri
         us(r.round_trip.max),
         us(r.wake_lateness.p99),
         r.metrics.rmse_x,
+        r.metrics.rmse_y.map_or(String::new(), |y| format!("y {y:.4} m, ")),
         r.metrics.rmse_z,
         r.failsafe_entries,
         out.display()

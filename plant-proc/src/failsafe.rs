@@ -51,6 +51,66 @@ impl Failsafe {
     }
 }
 
+/// The quad's failsafe: the same policies; `descend` levels the body (a PD on roll and pitch,
+/// yaw rate to 0) and sinks at `failsafe.descent_rate`, then idles on touchdown (z ≤ 0).
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuadFailsafe {
+    cfg: FailsafeConfig,
+    landed: bool,
+}
+
+impl QuadFailsafe {
+    /// A failsafe with the config's policy.
+    pub fn new(cfg: &FailsafeConfig) -> Self {
+        Self { cfg: cfg.clone(), landed: false }
+    }
+
+    /// The failsafe starts.
+    pub fn enter(&mut self) {
+        self.landed = false;
+    }
+
+    /// The rotor speeds for reading `y`, given the speeds held from the last valid command.
+    #[inline]
+    pub fn rotors(
+        &mut self,
+        y: &common::wire::QuadState,
+        held: [f64; 4],
+        p: &common::quad::QuadParams,
+        g: &common::quad::Geometry,
+    ) -> [f64; 4] {
+        let idle = [p.omega_min; 4];
+        match self.cfg.policy {
+            FailsafePolicy::Hold => held,
+            FailsafePolicy::Idle => idle,
+            FailsafePolicy::Descend => {
+                if self.landed || y.p[2] <= 0.0 {
+                    self.landed = true;
+                    return idle;
+                }
+                let [roll, pitch, _] = y.euler();
+                let tilt = (roll.cos() * pitch.cos()).max(0.5);
+                let f = p.m * (p.g + K_V * (-self.cfg.descent_rate - y.v[2])) / tilt;
+                let wrench = [
+                    f,
+                    p.j[0] * (-K_P * roll - K_D * y.w[0]),
+                    p.j[1] * (-K_P * pitch - K_D * y.w[1]),
+                    p.j[2] * (-K_D * y.w[2]),
+                ];
+                let (lo, hi) = (p.omega_min * p.omega_min, p.omega_max * p.omega_max);
+                g.mix.map(|row| {
+                    let w2 = row[0] * wrench[0] + row[1] * wrench[1] + row[2] * wrench[2] + row[3] * wrench[3];
+                    if w2.is_nan() {
+                        p.omega_min
+                    } else {
+                        w2.clamp(lo, hi).sqrt()
+                    }
+                })
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -84,5 +144,42 @@ mod tests {
             assert!(plant.state().is_finite());
         }
         assert!(touched.is_some_and(|k| k > 1500 && k < 4000), "touchdown at {touched:?}");
+    }
+
+    #[test]
+    fn the_quads_descend_levels_sinks_and_idles_on_touchdown() {
+        use common::quad::{Geometry, QuadParams};
+        use vehicles::quad::{Quad, QuadDisturbance, QuadState};
+        let cfg = Config::default();
+        let p = QuadParams::default();
+        let g = Geometry::new(&p).unwrap();
+        let noise = common::config::NoiseConfig { enabled: false, ..Default::default() };
+        let mut quad = Quad::new(p, QuadDisturbance { enabled: false, ..Default::default() }, &noise, 1).unwrap();
+        // Tilted 0.3 rad in roll, spinning, climbing at 1 m from the ground.
+        let (s, c) = (0.15f64.sin(), 0.15f64.cos());
+        quad.set(
+            QuadState { p: [0.0, 0.0, 1.0], v: [0.0, 0.0, 0.3], q: [c, s, 0.0, 0.0], w: [1.0, -0.5, 0.4] },
+            [0.0; 4],
+        );
+        let mut fs = QuadFailsafe::new(&cfg.failsafe);
+        fs.enter();
+        let mut touched = None;
+        for k in 0..8000 {
+            let y = quad.sample();
+            let w = fs.rotors(&y, [0.0; 4], &p, &g);
+            assert!(w.iter().all(|&w| w >= p.omega_min && w <= p.omega_max), "{w:?}");
+            quad.step_rotors(k as f64 * 1e-3, 1e-3, w);
+            if k == 1500 {
+                let st = quad.state();
+                let [roll, pitch, _] = st.euler();
+                assert!(roll.abs() < 0.05 && pitch.abs() < 0.05, "levelled: {st:?}");
+                assert!((st.v[2] + 0.5).abs() < 0.15, "sinking at the set rate: {st:?}");
+            }
+            if touched.is_none() && fs.landed {
+                touched = Some(k);
+            }
+        }
+        let k = touched.expect("touched down");
+        assert!((1500..4500).contains(&k), "touchdown at tick {k}");
     }
 }

@@ -1,5 +1,6 @@
 //! The plant process's run: connect over the chosen transport, then the one clock-master loop
-//! (`runtime::clock_master::run`) flying a [`SimVehicle`]; its outputs written whatever ended it.
+//! (`runtime::clock_master::run`) flying a [`SimVehicle`] or, with `sim.vehicle = "quad"`, a
+//! [`SimQuad`]; its outputs written whatever ended it.
 
 use std::path::Path;
 use std::time::Duration;
@@ -9,7 +10,8 @@ use runtime::clock_master::{self, MasterRun, Params};
 use runtime::link::TransportError;
 use transports::{Joining, OnPlantLink, Transport};
 
-use crate::vehicle::SimVehicle;
+use crate::vehicle::{SimQuad, SimVehicle};
+use common::vehicle::Kind;
 
 /// Options of one plant run beyond the config.
 #[derive(Debug, Clone)]
@@ -37,6 +39,9 @@ pub enum PlantError {
     /// Transport or start-up failure.
     #[error(transparent)]
     Transport(#[from] TransportError),
+    /// The vehicle's parameters were refused.
+    #[error(transparent)]
+    Config(#[from] common::ConfigError),
 }
 
 /// Outputs of a plant run: the result, histograms and per-tick records (written by the caller).
@@ -89,7 +94,16 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Grante
         );
     }
     let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
-    Ok(opts.transport.connect_plant(&j, &cfg.vehicle_info(), Fly { cfg, opts, granted })?)
+    let info = match cfg.sim.vehicle {
+        Kind::Planar => cfg.vehicle_info(),
+        Kind::Quad => cfg.quad_vehicle_info()?,
+    };
+    // The quad is built before anyone is waited for, so bad parameters are refused at once.
+    let quad = match cfg.sim.vehicle {
+        Kind::Quad => Some(SimQuad::new(cfg)?),
+        Kind::Planar => None,
+    };
+    Ok(opts.transport.connect_plant(&j, &info, Fly { cfg, opts, granted, quad })?)
 }
 
 /// The plant's flight over a connected link.
@@ -97,12 +111,13 @@ struct Fly<'a> {
     cfg: &'a Config,
     opts: &'a PlantOptions,
     granted: runtime::realtime::Granted,
+    quad: Option<SimQuad>,
 }
 
 impl OnPlantLink for Fly<'_> {
     type Output = PlantRun;
     fn go<L: runtime::link::PlantEnd>(self, mut link: L) -> PlantRun {
-        let Fly { cfg, opts, granted } = self;
+        let Fly { cfg, opts, granted, quad } = self;
         let gauges = std::sync::Arc::new(runtime::watch::LoopGauges::default());
         let _watcher = runtime::watch::Watcher::start_with_progress(
             "plant-proc",
@@ -110,8 +125,11 @@ impl OnPlantLink for Fly<'_> {
             cfg.lockstep.peer_timeout_ms,
             opts.progress.then(|| cfg.sim.ticks()),
         );
-        let mut vehicle = SimVehicle::new(cfg);
-        let run = clock_master::run(&mut link, &mut vehicle, Params::from_config(cfg), cfg, &gauges, granted);
+        let p = Params::from_config(cfg);
+        let run = match quad {
+            Some(mut q) => clock_master::run(&mut link, &mut q, p, cfg, &gauges, granted),
+            None => clock_master::run(&mut link, &mut SimVehicle::new(cfg), p, cfg, &gauges, granted),
+        };
         run.unwrap_or_else(|e| match e {})
     }
 }
@@ -120,7 +138,10 @@ impl OnPlantLink for Fly<'_> {
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
-    common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?;
+    match run.kind {
+        Kind::Planar => common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?,
+        Kind::Quad => runtime::record::write_quad_trace_csv(&dir.join("trace.csv"), &run.record, run.h)?,
+    }
     runtime::record::write(&dir.join("plant_record.bin"), &run.record)?;
     run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;
     run.wake_lateness.write_hgrm(&dir.join("wake_lateness.hgrm"))?;

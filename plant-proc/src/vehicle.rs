@@ -179,3 +179,101 @@ impl Vehicle for RecordedVehicle {
         Ok(())
     }
 }
+
+/// The simulated 6-DoF quad as the clock master's vehicle (`sim.vehicle = "quad"`): the rigid
+/// body of `vehicles::quad` with its sensor, flying `[quad_trajectory]`. It starts on the
+/// trajectory (its position and velocity), level, rotors at hover: the start of
+/// `quadstep sim --vehicle quad`. The disturbances are the (8)-style defaults of
+/// `vehicles::quad::QuadDisturbance`, switched by `disturbance.enabled` and `disturbance.drag`.
+pub struct SimQuad {
+    quad: vehicles::quad::Quad,
+    traj: common::quad::QuadTrajectory,
+    fs: crate::failsafe::QuadFailsafe,
+}
+
+impl SimQuad {
+    /// The quad of `cfg` at the start of its trajectory; refused when `[quad]` fails its checks.
+    pub fn new(cfg: &Config) -> Result<Self, common::ConfigError> {
+        let d = vehicles::quad::QuadDisturbance {
+            enabled: cfg.disturbance.enabled,
+            drag: cfg.disturbance.drag,
+            ..Default::default()
+        };
+        let mut quad = vehicles::quad::Quad::new(cfg.quad, d, &cfg.noise, cfg.sim.seed)?;
+        let traj = cfg.quad_trajectory.trajectory();
+        let r0 = traj.at(0.0);
+        let start = common::wire::QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..Default::default() };
+        quad.set(start, [cfg.quad.hover_speed(); 4]);
+        Ok(Self { quad, traj, fs: crate::failsafe::QuadFailsafe::new(&cfg.failsafe) })
+    }
+
+    /// The quad inside.
+    pub fn quad(&self) -> &vehicles::quad::Quad {
+        &self.quad
+    }
+}
+
+impl Vehicle for SimQuad {
+    const KIND: common::vehicle::Kind = common::vehicle::Kind::Quad;
+    type Frame = ();
+    type Error = Infallible;
+
+    fn policy(&self) -> Policy {
+        Policy {
+            failsafe: FailsafeKind::Recover,
+            dead_peer_ends_run: false,
+            stop_on_divergence: true,
+            skip_when_behind: true,
+        }
+    }
+
+    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
+        Ok(true)
+    }
+
+    #[inline]
+    fn sample(&mut self, _k: u64, _t: f64) -> Slots {
+        self.quad.sample().to_slots()
+    }
+
+    fn truth_now(&self) -> Option<Slots> {
+        Some(self.quad.state().to_slots())
+    }
+
+    #[inline]
+    fn reference(&self, _k: u64, t: f64) -> Rows {
+        self.traj.at(t).rows()
+    }
+
+    fn limits(&self) -> Limits {
+        Limits::quad(self.quad.params())
+    }
+
+    fn failsafe(&mut self, _k: u64, _cause: Cause) {
+        self.fs.enter();
+    }
+
+    #[inline]
+    fn actuate(&mut self, _k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<()>, Infallible> {
+        let p = *self.quad.params();
+        // Before the first valid command the rotors hold hover: the quad starts in flight on its
+        // trajectory, as `quadstep sim --vehicle quad` does (a planar plant idles on the ground).
+        let held = a.held.map_or([p.hover_speed(); 4], |w| [w[0], w[1], w[2], w[3]]);
+        let cmd = if a.failsafe {
+            let y = common::wire::QuadState::from_slots(a.y);
+            self.fs.rotors(&y, held, &p, self.quad.geometry())
+        } else {
+            held
+        };
+        let truth = self.quad.state().to_slots();
+        let applied = self.quad.step_rotors(t, h, cmd);
+        let mut omega = [0.0; MAX_ROTORS];
+        omega[..4].copy_from_slice(&applied.omega_cmd);
+        let w = applied.wrench;
+        Ok(Applied { omega, f: w[0], torque: [w[1], w[2], w[3]], truth: Some(truth), frame: () })
+    }
+
+    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
+        Ok(())
+    }
+}

@@ -14,7 +14,7 @@ use crate::outcome::{CtrlResult, Ending};
 use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
 use crate::record::CtrlRecord;
 use common::config::{Config, WaitStrategy};
-use common::control::{ControlOutput, Controller};
+use common::control::{ControlOutput, Controller, Telemetry};
 use common::wire::{Command, Header, Sample, FLAG_STOP, PROTOCOL_VERSION};
 
 /// The per-sample step of every controller end: the sample's state and reference in, control
@@ -43,6 +43,22 @@ impl<C: Controller> Responder<C> {
         let out = self.ctrl.update(&y, &r);
         let now = clock();
         (out.command(k, &r, now, now.saturating_sub(received_ns)), out)
+    }
+}
+
+/// What answers each sample in the controller loop: a planar law behind a [`Responder`], or a
+/// law of another vehicle (the quad's, in `ctrl-proc`).
+pub trait Respond {
+    /// The command answering `sample` (received at `received_ns`), stamped by `clock` after the
+    /// law's update, its compute time from `received_ns`, and the law's telemetry.
+    fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry);
+}
+
+impl<C: Controller> Respond for Responder<C> {
+    #[inline]
+    fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
+        let (c, out) = self.answer(sample, received_ns, clock);
+        (c, out.telemetry)
     }
 }
 
@@ -239,7 +255,17 @@ pub fn run<L: CtrlEnd, C: Controller>(
     inject: Option<Inject>,
     granted: Granted,
 ) -> CtrlRun {
-    let mut resp = Responder::new(ctrl);
+    run_with(link, Responder::new(ctrl), cfg, inject, granted)
+}
+
+/// [`run`] with any [`Respond`]er: the one controller loop for every vehicle's law.
+pub fn run_with<L: CtrlEnd, R: Respond>(
+    link: &mut L,
+    mut resp: R,
+    cfg: &Config,
+    inject: Option<Inject>,
+    granted: Granted,
+) -> CtrlRun {
     let l = &cfg.lockstep;
     let realtime = l.pace == common::config::Pace::Realtime;
     let mut lp = Loop {
@@ -284,7 +310,7 @@ pub fn run<L: CtrlEnd, C: Controller>(
         }
         one_way.record(received.saturating_sub(sample.header.stamp_ns));
         lp.seen(sample.header.tick, sample.header.stamp_ns);
-        let (cmd, _) = resp.answer(&sample, received, now_ns);
+        let (cmd, _) = resp.respond(&sample, received, now_ns);
         let cmd = match send_injected(link, inject, cmd, answered) {
             Ok(c) => c,
             Err(e) => {

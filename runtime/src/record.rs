@@ -118,6 +118,44 @@ impl<F> TickRecord<F> {
     }
 }
 
+/// The CSV header of the quad's `trace.csv`.
+pub const QUAD_TRACE_HEADER: &str = "t,x,y,z,roll,pitch,yaw,x_d,y_d,z_d,psi_d,F,Mx,My,Mz,omega1,omega2,omega3,omega4";
+
+/// Writes the quad's `trace.csv`: per tick the true position and attitude (roll, pitch, yaw,
+/// Z-Y-X, rad) at t, the reference, and the wrench and four rotor speeds applied over [t, t+h).
+pub fn write_quad_trace_csv<F>(path: &Path, records: &[TickRecord<F>], h: f64) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(w, "{QUAD_TRACE_HEADER}")?;
+    for r in records {
+        let (tr, rf) = (&r.truth, &r.sample.reference);
+        let s = common::wire::QuadState::from_slots(&tr.state);
+        let [roll, pitch, yaw] = s.euler();
+        let o = &tr.omega;
+        writeln!(
+            w,
+            "{},{},{},{},{roll},{pitch},{yaw},{},{},{},{},{},{},{},{},{},{},{},{}",
+            tr.header.tick as f64 * h,
+            s.p[0],
+            s.p[1],
+            s.p[2],
+            rf[0][0],
+            rf[1][0],
+            rf[2][0],
+            rf[3][0],
+            tr.f,
+            tr.torque[0],
+            tr.torque[1],
+            tr.torque[2],
+            o[0],
+            o[1],
+            o[2],
+            o[3]
+        )?;
+    }
+    w.flush()
+}
+
 /// Marker for the plain-old-data records this module writes.
 ///
 /// # Safety

@@ -88,12 +88,14 @@ fn flight_line(r: &RunReport) -> String {
     };
     let m = &p.metrics;
     format!(
-        "flight: {} ticks, rmse_x {:.5} m, rmse_z {:.5} m, saturation share {:.4}, torque roughness {:.1} N·m/s, max |θ| {:.2}°{}\n",
+        "flight: {} ticks, rmse_x {:.5} m, {}rmse_z {:.5} m, saturation share {:.4}, torque roughness {:.1} N·m/s, {} {:.2}°{}\n",
         p.ticks,
         m.rmse_x,
+        m.rmse_y.map_or(String::new(), |y| format!("rmse_y {y:.5} m, ")),
         m.rmse_z,
         m.saturation_share,
         m.torque_roughness,
+        if m.rmse_y.is_some() { "max tilt" } else { "max |θ|" },
         m.max_abs_theta_deg,
         match m.diverged {
             Some(d) => format!(", DIVERGED ({d}) at tick {}", m.diverged_at_tick.unwrap_or(0)),

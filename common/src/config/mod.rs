@@ -48,8 +48,10 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// What the plant does when commands stop coming.
     pub failsafe: FailsafeConfig,
-    /// The 6-DoF quad's parameters (`sim --vehicle quad`; the planar flights do not read them).
+    /// The 6-DoF quad's parameters (`sim.vehicle = "quad"`; the planar flights do not read them).
     pub quad: crate::quad::QuadParams,
+    /// What the quad flies (the planar vehicle flies `[trajectory]`).
+    pub quad_trajectory: crate::quad::QuadTrajectoryConfig,
     /// Timed faults the clock master injects (`[[faults]]`, see `common::faults`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::faults::FaultConfig>,
@@ -107,6 +109,16 @@ impl Config {
         self.failsafe.validate()?;
         crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks())?;
         self.quad.validate()?;
+        self.quad_trajectory.validate()?;
+        if self.sim.vehicle == crate::vehicle::Kind::Quad {
+            self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
+            if !self.faults.is_empty() {
+                return Err(field(
+                    "faults",
+                    "a scenario's faults name the planar state and rotors; the quad flies none yet (sim.vehicle = \"quad\")",
+                ));
+            }
+        }
         Ok(checks)
     }
 }
@@ -375,5 +387,32 @@ mod tests {
         assert!(e.contains("sim.h"), "{e}");
         let e = err("[plant]\nj = inf\n");
         assert!(e.contains("plant.j"), "{e}");
+    }
+
+    #[test]
+    fn the_quads_flight_is_a_config_and_an_impossible_one_is_refused_by_field() {
+        let cfg = Config::from_toml_str_with(
+            "[sim]\nvehicle = \"quad\"\n[quad_trajectory]\nkind = \"figure8\"\nat = [0.0, 0.0, 2.0]\na = 1.0\npsi = 0.0\n",
+            &[],
+        )
+        .unwrap();
+        assert_eq!(cfg.sim.vehicle, crate::vehicle::Kind::Quad);
+        assert_eq!(
+            cfg.quad_trajectory.trajectory(),
+            crate::quad::QuadTrajectory::Figure8 { centre: [0.0, 0.0, 2.0], a: 1.0, omega: 0.5, psi: 0.0 }
+        );
+        // The default helix flies; a helix of 3 m at 3 rad/s needs 27 m/s² sideways, more than
+        // 4·C_T·Ω_max² gives this quad.
+        let quad = ["sim.vehicle=quad".to_string()];
+        Config::load(None, &quad).unwrap();
+        let fast = [quad[0].clone(), "quad_trajectory.radius=3".into(), "quad_trajectory.omega=3".into()];
+        let e = Config::load(None, &fast).unwrap_err().to_string();
+        assert!(e.contains("quad_trajectory") && e.contains("N of thrust"), "{e}");
+        // The planar vehicle does not fly it, so does not refuse it.
+        Config::load(None, &fast[1..]).unwrap();
+        let e = Config::load(None, &[quad[0].clone(), "quad_trajectory.omega=nan".into()]).unwrap_err().to_string();
+        assert!(e.contains("quad_trajectory.omega"), "{e}");
+        let e = err("[sim]\nvehicle = \"tri\"\n");
+        assert!(e.contains("planar") && e.contains("quad"), "{e}");
     }
 }

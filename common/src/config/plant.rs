@@ -18,11 +18,14 @@ pub struct SimConfig {
     pub h: f64,
     /// Seed of the sensor-noise RNG.
     pub seed: u64,
+    /// Which vehicle the plant flies: `planar` (the paper's) or `quad` (the 6-DoF quad of
+    /// `[quad]` on `[quad_trajectory]`).
+    pub vehicle: crate::vehicle::Kind,
 }
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { duration: 10.0, h: 0.001, seed: 1 }
+        Self { duration: 10.0, h: 0.001, seed: 1, vehicle: crate::vehicle::Kind::Planar }
     }
 }
 

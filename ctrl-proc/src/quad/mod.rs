@@ -1,13 +1,19 @@
 //! The laws for the 6-DoF quad (the paper's Remark 2): AIBC-6 ([`aibc`]), built on Taylor jets
 //! ([`jet`]), behind [`QuadController`], and the allocation of a wrench to four rotor speeds.
-//! Not yet served by `ctrl-proc` over the wire (protocol v3, issue 25): flown in-process.
+//! Served over the wire by [`QuadResponder`] (protocol v3: the plant's Vehicle says `kind` 2), and
+//! flown in-process by `quadstep sim --vehicle quad`.
 
 pub mod aibc;
 pub mod cpid;
 pub mod jet;
 
+use common::config::Config;
+use common::control::Telemetry;
 use common::quad::{Geometry, QuadParams};
-use common::wire::{QuadReference, QuadState};
+use common::wire::{Command, Header, QuadReference, QuadState, Sample, Slots, FLAG_SATURATED, MAX_ROTORS};
+
+use aibc::{Aibc6, Aibc6Config};
+use cpid::{Cpid6, Cpid6Config};
 
 /// Wraps an angle to (−π, π] (the yaw error of both laws).
 #[inline]
@@ -57,4 +63,93 @@ pub fn allocate(g: &Geometry, p: &QuadParams, wrench: [f64; 4]) -> QuadOutput {
         }
     });
     QuadOutput { omega, wrench, saturated }
+}
+
+/// A law of the table by name, `aibc` (AIBC-6) or `cpid` (CPID-6), built from the config: its
+/// `[quad]`, the controller's gains, switching, P₃ₓ source and differentiator, and `sim.h`.
+/// Refused, naming the field, when the gains fail their checks with this quad. The yaw loop's
+/// gains are built in (24, 18, 9.5): the config has no key for them yet.
+pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::ConfigError> {
+    let c = &cfg.controller;
+    let quad = cfg.quad;
+    Ok(match name {
+        "cpid" => Box::new(Cpid6::new(Cpid6Config {
+            quad,
+            gains: c.cpid.clone(),
+            altitude: c.altitude.clone(),
+            apd_fc: c.apd_fc,
+            h: cfg.sim.h,
+            ..Cpid6Config::default()
+        })?),
+        _ => {
+            let gains = c.aibc.gains();
+            let p3 = match c.p3x {
+                common::config::P3xSource::Printed => common::paper::P3X_140,
+                common::config::P3xSource::Computed => aibc::computed_p3(&quad, &gains)?,
+            };
+            Box::new(Aibc6::new(Aibc6Config {
+                quad,
+                gains,
+                p3,
+                altitude: c.altitude.clone(),
+                switching: c.switching,
+                boundary_layer: c.boundary_layer,
+                h: cfg.sim.h,
+                ..Aibc6Config::default()
+            })?)
+        }
+    })
+}
+
+/// The quad's law of the config (`controller.kind`: `aibc` flies AIBC-6, `cpid` CPID-6), built
+/// from the config as [`law`] builds it; `ibc` has no 6-DoF form here and is refused by field.
+pub fn from_config(cfg: &Config) -> Result<Box<dyn QuadController>, common::ConfigError> {
+    match cfg.controller.kind {
+        common::config::ControllerKind::Aibc => law("aibc", cfg),
+        common::config::ControllerKind::Cpid => law("cpid", cfg),
+        common::config::ControllerKind::Ibc => Err(common::ConfigError::Field {
+            field: "controller.kind".into(),
+            message: "the quad flies aibc (AIBC-6) or cpid (CPID-6); ibc has no 6-DoF form".into(),
+        }),
+    }
+}
+
+/// A law for the quad answering the wire's samples in the one controller loop
+/// (`runtime::controller_loop::run_with`): a dropped-out slot (NaN) is its last reading, as for
+/// the planar laws; the command carries the four speeds, the wrench asked for and the reference
+/// position as telemetry.
+pub struct QuadResponder {
+    law: Box<dyn QuadController>,
+    last: Slots,
+}
+
+impl QuadResponder {
+    /// A responder for `law`.
+    pub fn new(law: Box<dyn QuadController>) -> Self {
+        Self { law, last: Slots::default() }
+    }
+}
+
+impl runtime::controller_loop::Respond for QuadResponder {
+    #[inline]
+    fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
+        let y = QuadState::from_slots(&common::wire::or_last(sample.state, &mut self.last));
+        let r = sample.quad_reference();
+        let out = self.law.update(&y, &r);
+        let now = clock();
+        let mut omega = [0.0; MAX_ROTORS];
+        omega[..4].copy_from_slice(&out.omega);
+        let w = out.wrench;
+        let cmd = Command {
+            header: Header::new(sample.header.tick, if out.saturated { FLAG_SATURATED } else { 0 }, now),
+            omega,
+            f: w[0],
+            torque: [w[1], w[2], w[3]],
+            aux: [0.0; 4],
+            p_d: [r.p[0].p, r.p[1].p, r.p[2].p],
+            compute_ns: now.saturating_sub(received_ns),
+        };
+        // The planar telemetry's two slots that mean the same: the force and the pitch torque.
+        (cmd, Telemetry { f: w[0], m: w[2], ..Telemetry::default() })
+    }
 }

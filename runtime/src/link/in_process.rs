@@ -9,22 +9,30 @@
 use std::time::Duration;
 
 use super::{Link, PlantEnd};
-use crate::controller_loop::Responder;
+use crate::controller_loop::{Respond, Responder};
 use crate::link::TransportError;
 use common::control::{Controller, Telemetry};
 use common::wire::{Command, Sample, FLAG_STOP};
 
-/// The plant's end of an in-process loop, with the controller inside.
-pub struct InProcess<C> {
-    resp: Responder<C>,
+/// The plant's end of an in-process loop, with the controller's per-sample step inside (a
+/// planar law's [`Responder`], or any [`Respond`]er, the quad's).
+pub struct InProcess<R> {
+    resp: R,
     pending: Option<Command>,
     telemetry: Vec<Telemetry>,
 }
 
-impl<C: Controller> InProcess<C> {
+impl<C: Controller> InProcess<Responder<C>> {
     /// A link whose far end is `ctrl`; keeps the telemetry of the first `keep_telemetry` ticks.
     pub fn new(ctrl: C, keep_telemetry: usize) -> Self {
-        Self { resp: Responder::new(ctrl), pending: None, telemetry: Vec::with_capacity(keep_telemetry) }
+        Self::with(Responder::new(ctrl), keep_telemetry)
+    }
+}
+
+impl<R: Respond> InProcess<R> {
+    /// A link whose far end is `resp`; keeps the telemetry of the first `keep_telemetry` ticks.
+    pub fn with(resp: R, keep_telemetry: usize) -> Self {
+        Self { resp, pending: None, telemetry: Vec::with_capacity(keep_telemetry) }
     }
 
     /// The telemetry kept, one per answered sample.
@@ -33,7 +41,7 @@ impl<C: Controller> InProcess<C> {
     }
 }
 
-impl<C: Controller> Link for InProcess<C> {
+impl<R: Respond> Link for InProcess<R> {
     type Out = Sample;
     type In = Command;
     const TIMED: bool = false;
@@ -43,9 +51,9 @@ impl<C: Controller> Link for InProcess<C> {
         if s.header.flags & FLAG_STOP != 0 {
             return Ok(());
         }
-        let (cmd, out) = self.resp.answer(&s, 0, || 0);
+        let (cmd, telemetry) = self.resp.respond(&s, 0, || 0);
         if self.telemetry.len() < self.telemetry.capacity() {
-            self.telemetry.push(out.telemetry);
+            self.telemetry.push(telemetry);
         }
         self.pending = Some(cmd);
         Ok(())
@@ -60,4 +68,4 @@ impl<C: Controller> Link for InProcess<C> {
     fn wait(&mut self, _timeout: Duration) {}
 }
 
-impl<C: Controller> PlantEnd for InProcess<C> {}
+impl<R: Respond> PlantEnd for InProcess<R> {}
