@@ -49,11 +49,12 @@ fn a_run_writes_every_file_and_the_mcap_reads_back() {
         let t = std::fs::read_to_string(out.join(format!("{h}.hgrm"))).unwrap();
         let rows = bench::outputs::hgrm_points(&t);
         let count = json(&out.join("report.json"))["latency_ns"][h]["count"].as_u64().unwrap();
-        // HdrHistogram writes a row per percentile step reached: a handful of ticks on time (a
-        // machine under load at real-time pace) gives only a few, so only a histogram of many
-        // values must have many rows (seen: 3 rows for `slack` under a benchmark on both cores).
+        // HdrHistogram writes a row per percentile step its values reach: a narrow distribution
+        // gives only a few (seen: 3 and 4 rows for `slack`, whose values sit in one bucket when
+        // the controller answers at once), so the count of rows proves nothing. What holds for
+        // any distribution: rows when there are values, both columns never decreasing.
         assert!(!rows.is_empty() || count == 0, "{h}.hgrm has no rows for {count} values");
-        assert!(rows.len() > 5 || count < 500, "{h}.hgrm has {} rows for {count} values", rows.len());
+        assert!(rows.windows(2).all(|w| w[1].0 >= w[0].0 && w[1].1 >= w[0].1), "{h}.hgrm rows are not monotonic");
         let total = t
             .lines()
             .rev()

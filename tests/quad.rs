@@ -178,5 +178,55 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
             assert_eq!(bits(&a.sample.state), bits(&b.sample.state), "{kind:?} tick {k}: the sample differs");
         }
         assert_eq!(r["plant"]["metrics"]["rmse_x"].as_f64(), Some(one.result.metrics.rmse_x));
+        // The controller's record replays through the quad's law, bit for bit.
+        let mut c = quadstep!();
+        c.args(["replay", "--json"]).arg(&out);
+        let o = run(c, std::time::Duration::from_secs(60));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!((v["identical"].as_bool(), v["commands"].as_u64()), (Some(true), Some(ticks)), "{v}");
     }
+}
+
+/// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the live
+/// view, `compare` (the planar laws side by side), the ESC bridge (two motors), a scenario's
+/// faults (they name the planar state), `ibc` (no 6-DoF form).
+#[test]
+fn what_the_quad_does_not_have_yet_is_refused_by_name() {
+    use integration::{quadstep, run, scratch};
+    let limit = std::time::Duration::from_secs(60);
+    let quad = ["--set", "sim.vehicle=quad"];
+    let dir = scratch("quad-refused");
+    std::fs::create_dir_all(&dir).unwrap();
+    let faulty = dir.join("faulty.toml");
+    std::fs::write(
+        &faulty,
+        "[sim]\nvehicle = \"quad\"\n[[faults]]\nkind = \"drop_commands\"\nat = 0.5\nduration = 0.05\n",
+    )
+    .unwrap();
+    let faulty = faulty.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["fly", "--vehicle", "quad", "--live", "127.0.0.1:0", "--ticks", "10"], "live view"),
+        (vec!["compare", "--seeds", "1", "--set", "sim.vehicle=quad"], "compare flies the planar"),
+        (vec!["config", "--config", faulty], "faults"),
+    ];
+    for (args, says) in cases {
+        let mut c = quadstep!();
+        c.args(&args);
+        let o = run(c, limit);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(says), "{args:?}: {e}");
+    }
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_quadstep-esc-under-test"));
+    c.args(["--instance", "quad-esc-refused", "--serial", "/nonexistent/ttyQS0", "--out"])
+        .arg(scratch("quad-esc"))
+        .args(quad);
+    let o = run(c, limit);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "quadstep-esc: {e}");
+    assert!(e.contains("sim.vehicle"), "quadstep-esc: {e}");
+    // ibc flies the planar vehicle only: the quad's controller refuses it once it knows the plant.
+    let ibc = common::Config::load(None, &["sim.vehicle=quad".into(), "controller.kind=ibc".into()]).unwrap();
+    let e = ctrl_proc::quad::from_config(&ibc).err().map(|e| e.to_string()).unwrap_or_default();
+    assert!(e.contains("controller.kind"), "{e}");
 }

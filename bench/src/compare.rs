@@ -67,6 +67,15 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
         sets: o.sets.clone(),
         ..Default::default()
     })?;
+    if base.sim.vehicle != common::vehicle::Kind::Planar {
+        return Err(crate::launcher::ExitError {
+            code: runtime::outcome::EXIT_CONFIG,
+            message: "compare flies the planar vehicle's three laws; for the quad, `quadstep sim --vehicle quad` \
+                      tables AIBC-6 against CPID-6 and `quadstep fly --vehicle quad` flies one over two processes"
+                .into(),
+        }
+        .into());
+    }
     let h = base.sim.h;
     // quadstep's three in Table 3 order, then yours.
     let mut entries: Vec<Option<ControllerKind>> = ControllerKind::ALL.into_iter().map(Some).collect();

@@ -1,14 +1,15 @@
 //! `quadstep replay DIR`: feeds the samples the controller recorded to the
 //! recorded controller in-process and checks that every command comes out bit
 //! for bit the same; reports the first divergent tick if not. This is how a
-//! user debugs a run that happened against a real ESC bridge.
+//! user debugs a run that happened against a real ESC bridge. A quad's run (`sim.vehicle =
+//! "quad"`) is replayed through the quad's law.
 
 use std::path::Path;
 
 use anyhow::{Context, Result};
 use common::Config;
 use ctrl_proc::AnyController;
-use runtime::controller_loop::Responder;
+use runtime::controller_loop::{Respond, Responder};
 use runtime::record::CtrlRecord;
 use serde::Serialize;
 
@@ -46,24 +47,49 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
     let recs: Vec<CtrlRecord> = runtime::record::read(&dir.join("ctrl_record.bin"))
         .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
     // The per-sample step of the controller loop itself, as the controller process ran it.
-    let mut resp = Responder::new(AnyController::from_config(&cfg)?);
+    let quad = cfg.sim.vehicle == common::vehicle::Kind::Quad;
+    let mut resp: Box<dyn FnMut(&common::wire::Sample) -> common::wire::Command> = if quad {
+        let mut q = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::from_config(&cfg)?);
+        Box::new(move |s| q.respond(s, 0, || 0).0)
+    } else {
+        let mut p = Responder::new(AnyController::from_config(&cfg)?);
+        Box::new(move |s| p.respond(s, 0, || 0).0)
+    };
     for (i, r) in recs.iter().enumerate() {
         let k = r.sample.header.tick;
-        let (c, _) = resp.answer(&r.sample, 0, || 0);
+        let c = resp(&r.sample);
         let sat = |c: &common::wire::Command| f64::from(c.header.flags & common::wire::FLAG_SATURATED);
-        let pairs = [
-            ("omega1", r.command.omega[0], c.omega[0]),
-            ("omega2", r.command.omega[1], c.omega[1]),
-            ("f", r.command.f, c.f),
-            ("m", r.command.torque[1], c.torque[1]),
-            ("phi1", r.command.aux[0], c.aux[0]),
-            ("phi2", r.command.aux[1], c.aux[1]),
-            ("z1", r.command.aux[2], c.aux[2]),
-            ("z2", r.command.aux[3], c.aux[3]),
-            ("x_d", r.command.p_d[0], c.p_d[0]),
-            ("z_d", r.command.p_d[2], c.p_d[2]),
-            ("saturated", sat(&r.command), sat(&c)),
-        ];
+        let (a, b) = (&r.command, &c);
+        let pairs: Vec<(&'static str, f64, f64)> = if quad {
+            vec![
+                ("omega1", a.omega[0], b.omega[0]),
+                ("omega2", a.omega[1], b.omega[1]),
+                ("omega3", a.omega[2], b.omega[2]),
+                ("omega4", a.omega[3], b.omega[3]),
+                ("f", a.f, b.f),
+                ("mx", a.torque[0], b.torque[0]),
+                ("my", a.torque[1], b.torque[1]),
+                ("mz", a.torque[2], b.torque[2]),
+                ("x_d", a.p_d[0], b.p_d[0]),
+                ("y_d", a.p_d[1], b.p_d[1]),
+                ("z_d", a.p_d[2], b.p_d[2]),
+                ("saturated", sat(a), sat(b)),
+            ]
+        } else {
+            vec![
+                ("omega1", a.omega[0], b.omega[0]),
+                ("omega2", a.omega[1], b.omega[1]),
+                ("f", a.f, b.f),
+                ("m", a.torque[1], b.torque[1]),
+                ("phi1", a.aux[0], b.aux[0]),
+                ("phi2", a.aux[1], b.aux[1]),
+                ("z1", a.aux[2], b.aux[2]),
+                ("z2", a.aux[3], b.aux[3]),
+                ("x_d", a.p_d[0], b.p_d[0]),
+                ("z_d", a.p_d[2], b.p_d[2]),
+                ("saturated", sat(a), sat(b)),
+            ]
+        };
         if r.command.header.tick != k {
             return Ok(ReplayReport {
                 controller: cfg.controller.kind.name(),

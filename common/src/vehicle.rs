@@ -8,17 +8,7 @@ use crate::config::Pace;
 use crate::quad::Geometry;
 use crate::{Config, ConfigError};
 
-/// Which vehicle: the wire's `kind`, and `sim.vehicle` in a config.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-#[value(rename_all = "lower")]
-pub enum Kind {
-    /// The paper's planar quadrotor, two rotors.
-    #[default]
-    Planar,
-    /// The 6-DoF quadrotor, four rotors.
-    Quad,
-}
+pub use crate::config::VehicleKind as Kind;
 
 impl Kind {
     /// The kind a description says, or an error naming the value (a plant of another build).

@@ -330,6 +330,13 @@ fn load_config(args: &EscArgs) -> Result<Config, EscProcError> {
             ),
         }));
     }
+    if cfg.sim.vehicle != common::vehicle::Kind::Planar {
+        return Err(EscProcError::Config(ConfigError::Field {
+            field: "sim.vehicle".into(),
+            message: "quadstep-esc drives the planar vehicle's two motors; four motors for the quad are not built yet"
+                .into(),
+        }));
+    }
     if cfg.lockstep.speed != 1.0 {
         return Err(EscProcError::Config(ConfigError::Field {
             field: "lockstep.speed".into(),

@@ -75,6 +75,9 @@ impl LiveArgs {
     /// says on stderr where it listens; `who` prefixes the line.
     pub fn start(&self, who: &str, instance: &str, config: &common::Config) -> Result<Option<LiveServer>, LiveError> {
         let Some(addr) = self.live.clone() else { return Ok(None) };
+        if config.sim.vehicle != common::vehicle::Kind::Planar {
+            return Err(LiveError::Vehicle);
+        }
         let s = LiveServer::start(LiveOptions {
             addr,
             rate_hz: self.live_rate,
@@ -92,6 +95,11 @@ impl LiveArgs {
 /// Why the live view did not start.
 #[derive(Debug, thiserror::Error)]
 pub enum LiveError {
+    /// The vehicle is one the live view does not draw yet.
+    #[error(
+        "--live draws the planar vehicle; the quad's live view is not built yet (its trace.csv and plots are written)"
+    )]
+    Vehicle,
     /// The truth stream could not be subscribed to.
     #[error("live view: subscribing to the truth stream")]
     Truth(#[source] runtime::link::TransportError),

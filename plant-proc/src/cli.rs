@@ -95,7 +95,10 @@ impl PlantProcError {
     /// refusal (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Config(_) | Self::Transport(_) | Self::Run(PlantError::Config(_)) => EXIT_CONFIG,
+            Self::Config(_)
+            | Self::Transport(_)
+            | Self::Run(PlantError::Config(_))
+            | Self::Live(live::LiveError::Vehicle) => EXIT_CONFIG,
             Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => {
                 runtime::outcome::EXIT_SIGNAL
             }

@@ -110,7 +110,7 @@ impl Config {
         crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks())?;
         self.quad.validate()?;
         self.quad_trajectory.validate()?;
-        if self.sim.vehicle == crate::vehicle::Kind::Quad {
+        if self.sim.vehicle == VehicleKind::Quad {
             self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
             if !self.faults.is_empty() {
                 return Err(field(
@@ -396,7 +396,7 @@ mod tests {
             &[],
         )
         .unwrap();
-        assert_eq!(cfg.sim.vehicle, crate::vehicle::Kind::Quad);
+        assert_eq!(cfg.sim.vehicle, VehicleKind::Quad);
         assert_eq!(
             cfg.quad_trajectory.trajectory(),
             crate::quad::QuadTrajectory::Figure8 { centre: [0.0, 0.0, 2.0], a: 1.0, omega: 0.5, psi: 0.0 }

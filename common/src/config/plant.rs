@@ -20,12 +20,24 @@ pub struct SimConfig {
     pub seed: u64,
     /// Which vehicle the plant flies: `planar` (the paper's) or `quad` (the 6-DoF quad of
     /// `[quad]` on `[quad_trajectory]`).
-    pub vehicle: crate::vehicle::Kind,
+    pub vehicle: VehicleKind,
+}
+
+/// Which vehicle: `sim.vehicle` in a config, and the wire's `kind` (`common::vehicle::Kind`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+#[value(rename_all = "lower")]
+pub enum VehicleKind {
+    /// The paper's planar quadrotor, two rotors.
+    #[default]
+    Planar,
+    /// The 6-DoF quadrotor, four rotors.
+    Quad,
 }
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { duration: 10.0, h: 0.001, seed: 1, vehicle: crate::vehicle::Kind::Planar }
+        Self { duration: 10.0, h: 0.001, seed: 1, vehicle: VehicleKind::Planar }
     }
 }
 
