@@ -9,10 +9,11 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 17] = [
+const VARIANTS: [&str; 18] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
+    "lockstep_spin_quad",
     "lockstep_block",
     "lockstep_uds",
     "lockstep_udp",

@@ -302,9 +302,14 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     };
     let no_fifo = || vec!["realtime.sched_fifo=false".to_string()];
     let spin = fly_run("lockstep_spin", Pace::Free, Some(WaitStrategy::Spin), ticks, no_fifo())?;
+    // The 6-DoF quad's tick (its RK4, AIBC-6 and the larger state) right beside the planar one.
+    let mut quad_sets = no_fifo();
+    quad_sets.push("sim.vehicle=quad".into());
+    let quad = fly_run("lockstep_spin_quad", Pace::Free, Some(WaitStrategy::Spin), ticks, quad_sets)?;
     let block = fly_run("lockstep_block", Pace::Free, Some(WaitStrategy::Block), ticks, no_fifo())?;
     for (name, what, r) in [
         ("lockstep_spin", "full tick over iceoryx2, spin", &spin),
+        ("lockstep_spin_quad", "the same, the 6-DoF quad flown by AIBC-6", &quad),
         ("lockstep_block", "full tick over iceoryx2, event wait", &block),
     ] {
         copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(name))?;
@@ -515,6 +520,12 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
         target: "lockstep spin p50 <= 4 x shm limit p50",
         measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(shm), spin / shm),
         met: spin <= 4.0 * shm,
+    });
+    let (quad, quad99) = (p50("lockstep_spin_quad"), p99("lockstep_spin_quad"));
+    t.push(Target {
+        target: "quad lockstep spin p99 <= 100 us (a tenth of the 1 ms tick)",
+        measured: format!("p50 {:.2} us ({:.2}x planar), p99 {:.2} us", us(quad), quad / spin, us(quad99)),
+        met: quad99 <= 100_000.0,
     });
     let udp = p50("lockstep_udp");
     t.push(Target {
