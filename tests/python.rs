@@ -181,3 +181,33 @@ fn a_controller_dying_in_the_handshake_ends_the_plants_wait_with_exit_3() {
     assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{pe}");
     assert!(pe.contains("exited during the handshake"), "{pe}");
 }
+
+/// The Python package flies the quad: a hover controller written from PROTOCOL.md §3
+/// (`tests/python_quad_hover.py`) builds its mixer from the rotors on the wire, answers every
+/// tick with four speeds in range, and holds the point (measured: 0.4, 0.3 and 1.1 mm RMSE in
+/// x, y, z with the sensor noise on).
+#[test]
+fn a_python_controller_flies_the_quad_from_the_vehicle_on_the_wire() {
+    let Some(py) = python() else { return };
+    let _g = serial();
+    let out = scratch("python-quad");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python_quad_hover.py");
+    let cmd = format!("exec {} {} --instance {{instance}}", py.to_string_lossy(), script.display());
+    let mut c = quadstep!();
+    c.args(["fly", "--vehicle", "quad", "--pace", "free", "--ticks", "2001", "--out"]).arg(&out).args(gentle());
+    // Without the time-varying disturbances a PD holds the point to millimetres; a wrong sign or
+    // slot in the mixer it built from the wire would not hold it at all.
+    c.args(["--set", "quad_trajectory.kind=hover", "--set", "disturbance.enabled=false"]);
+    c.args(["--controller-cmd", &cmd, "--timeout", "100"]);
+    let o = integration::run(c, LIMIT);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let r = json(&out.join("report.json"));
+    assert_eq!(r["on_time"], 2001, "every tick answered in time: {r}");
+    assert_eq!(r["plant"]["rejected"]["out_of_range"], 0);
+    assert_eq!(r["plant"]["rejected"]["non_finite"], 0);
+    let m = &r["plant"]["metrics"];
+    for k in ["rmse_x", "rmse_y", "rmse_z"] {
+        let e = m[k].as_f64().unwrap();
+        assert!(e < 0.01, "{k} {e}: the hover held");
+    }
+}

@@ -3,7 +3,8 @@
 //! one table, `bench.json` and one `.hgrm` per variant.
 //!
 //! Variants: `shm_limit` (a raw shared page, the physical limit), `iceoryx2_pingpong`
-//! (the bare transport), `lockstep_spin`/`lockstep_block` (the real launcher at free pace),
+//! (the bare transport), `lockstep_spin`/`lockstep_block` (the real launcher at free pace;
+//! `lockstep_spin_quad` the same with the 6-DoF quad),
 //! `lockstep_uds`/`lockstep_udp` (the same tick over sockets), `lockstep_zenoh` and
 //! `lockstep_zenoh_lowlatency` (the launcher over
 //! Zenoh on loopback), and at the 1 kHz real-time
