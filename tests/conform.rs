@@ -57,6 +57,28 @@ fn quadstep_s_own_controller_passes_every_rule() {
     assert_eq!(ko.status.code(), Some(0), "{}", text(&ko).1);
 }
 
+/// Against the quad (protocol v3's kind 2), quadstep's controller builds AIBC-6 from the Vehicle
+/// and passes every rule too; so does CPID-6.
+#[test]
+fn quadstep_s_own_controller_passes_every_rule_flying_the_quad() {
+    let _g = serial();
+    for law in ["aibc", "cpid"] {
+        let (inst, out) = (instance("conf-quad"), scratch(&format!("conf-quad-{law}")));
+        let c = conform(&inst, &["--vehicle", "quad"]);
+        let k = ctrl(&inst, &out, &["--set", &format!("controller.kind={law}")]);
+        let o = wait_with_watchdog(c, LIMIT);
+        let ko = wait_with_watchdog(k, LIMIT);
+        let (so, se) = text(&o);
+        assert_eq!(o.status.code(), Some(0), "{law}: {so}\n{se}");
+        for r in ["R1", "R2", "R3", "R4", "R5", "R6", "R7", "R9", "R10"] {
+            assert_eq!(verdict(&so, r), "pass", "{law} {r}: {so}");
+        }
+        assert_eq!(ko.status.code(), Some(0), "{law}: {}", text(&ko).1);
+        let said = text(&ko).1;
+        assert!(said.contains(law), "{law}: the controller names its law: {said}");
+    }
+}
+
 /// At real-time pace, conform's plant runs as the real one (pinned, SCHED_FIFO where granted) and
 /// judges R8 only on the ticks it was itself on time for: quadstep's controller, run as it runs
 /// (pinned to its core, SCHED_FIFO where granted), is never failed in 20 runs, whatever else the

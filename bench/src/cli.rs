@@ -171,6 +171,10 @@ struct ConformArgs {
     /// Ticks to fly.
     #[arg(long, default_value_t = 2001, value_parser = clap::value_parser!(u64).range(20..=10_000_000))]
     ticks: u64,
+    /// The vehicle your controller flies: planar (the paper's) or quad (the 6-DoF quad, protocol
+    /// v3's kind 2).
+    #[arg(long, value_enum, default_value_t = common::vehicle::Kind::Planar)]
+    vehicle: common::vehicle::Kind,
     /// Seconds to wait for a controller to join.
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=600))]
     wait: u64,
@@ -191,9 +195,11 @@ fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
         ticks: a.ticks,
         startup: std::time::Duration::from_secs(a.wait),
         transport,
+        vehicle: a.vehicle,
     };
     eprintln!(
-        "quadstep conform: playing the plant on instance `{}` ({} pace, {} ticks); start your controller on it",
+        "quadstep conform: playing the {} plant on instance `{}` ({} pace, {} ticks); start your controller on it",
+        o.vehicle.name(),
         o.instance,
         if o.pace == Pace::Free { "free" } else { "real-time" },
         o.ticks

@@ -1,7 +1,8 @@
 //! `quadstep conform`: plays the plant against whatever controller joins an instance and checks
 //! each rule of PROTOCOL.md from what the plant received, never from what the controller claims.
 //!
-//! The plant is the real one (`SimVehicle` behind the one clock-master loop over iceoryx2), with
+//! The plant is the real one (`SimVehicle`, or `SimQuad` with `--vehicle quad`, behind the one
+//! clock-master loop over iceoryx2 or Zenoh), with
 //! one addition for R9: before publishing the sample of the middle tick it pauses 300 ms, three
 //! times the default peer timeout, so a controller that takes silence for death is caught. At
 //! real-time pace it runs as the real plant does: pinned to `realtime.plant_core`, SCHED_FIFO and
@@ -14,7 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use common::config::{Config, Pace};
 use common::wire::{FLAG_STOP, PROTOCOL_VERSION};
-use plant_proc::vehicle::SimVehicle;
+use plant_proc::vehicle::{SimQuad, SimVehicle};
 use runtime::clock_master::{self, Actuation, Applied, Cause, Params, Policy, Vehicle};
 use runtime::link::PlantEnd;
 use runtime::link::{PeerLiveness, TransportError};
@@ -39,6 +40,8 @@ pub struct ConformOptions {
     pub startup: Duration,
     /// The transport the controller joins over (iceoryx2 on this host, or Zenoh).
     pub transport: Transport,
+    /// The vehicle the plant flies: the planar one, or the quad (protocol v3's kind 2).
+    pub vehicle: common::vehicle::Kind,
 }
 
 /// One rule's verdict.
@@ -117,14 +120,15 @@ fn rule(rule: &'static str, what: &'static str, ok: bool, evidence: String) -> R
     RuleResult { rule, what, verdict: if ok { Verdict::Pass } else { Verdict::Fail }, evidence }
 }
 
-/// The simulated plant, pausing once before the sample of `stall_at`.
-struct StallingVehicle {
-    inner: SimVehicle,
+/// The simulated plant (either vehicle), pausing once before the sample of `stall_at`.
+struct StallingVehicle<V> {
+    inner: V,
     stall_at: u64,
     stalled: bool,
 }
 
-impl Vehicle for StallingVehicle {
+impl<V: Vehicle<Frame = (), Error = std::convert::Infallible>> Vehicle for StallingVehicle<V> {
+    const KIND: common::vehicle::Kind = V::KIND;
     type Frame = ();
     type Error = std::convert::Infallible;
     fn policy(&self) -> Policy {
@@ -176,6 +180,7 @@ pub fn conform_config(o: &ConformOptions) -> Result<Config> {
         ]);
     }
     sets.push(format!("sim.duration={}", (o.ticks.max(2) - 1) as f64 * Config::default().sim.h));
+    sets.push(format!("sim.vehicle={}", o.vehicle.name()));
     Ok(Config::load(None, &sets)?)
 }
 
@@ -184,7 +189,10 @@ pub fn conform(o: &ConformOptions) -> Result<ConformReport> {
     let cfg = conform_config(o)?;
     runtime::signals::install();
     let stop = || runtime::signals::received().is_some();
-    let vehicle_info = cfg.vehicle_info();
+    let vehicle_info = match o.vehicle {
+        common::vehicle::Kind::Planar => cfg.vehicle_info(),
+        common::vehicle::Kind::Quad => cfg.quad_vehicle_info()?,
+    };
     let rules = Vec::new();
     // As the real plant: the set-up before the handshake, on the thread that runs the loop.
     let granted = if o.pace == Pace::Realtime {
@@ -248,12 +256,22 @@ fn fly_and_judge<L: PlantEnd>(
     rules.push(rule("R2", "reads the vehicle description", vehicle_read.0, vehicle_read.1));
     let ticks = cfg.sim.ticks();
     let stall_at = ticks / 2;
-    let mut v = StallingVehicle { inner: SimVehicle::new(cfg), stall_at, stalled: false };
     let gauges = runtime::watch::LoopGauges::default();
-    let run = match clock_master::run(&mut link, &mut v, Params::from_config(cfg), cfg, &gauges, granted) {
-        Ok(r) => r,
-        Err(e) => match e {},
+    let p = Params::from_config(cfg);
+    let run = match cfg.sim.vehicle {
+        common::vehicle::Kind::Planar => {
+            let mut v = StallingVehicle { inner: SimVehicle::new(cfg), stall_at, stalled: false };
+            clock_master::run(&mut link, &mut v, p, cfg, &gauges, granted)
+        }
+        common::vehicle::Kind::Quad => {
+            // Invariant: `conform` built this quad's Vehicle from the same config before the
+            // handshake, so its parameters passed the checks `SimQuad::new` makes.
+            let quad = SimQuad::new(cfg).expect("the quad's parameters were checked before the handshake");
+            let mut v = StallingVehicle { inner: quad, stall_at, stalled: false };
+            clock_master::run(&mut link, &mut v, p, cfg, &gauges, granted)
+        }
     };
+    let run = run.unwrap_or_else(|e| match e {});
     // A late answer to a tick that had none in time was in flight when STOP went out: allowed.
     let unanswered = |k: u64| k < run.result.ticks && run.record.get(k as usize).is_some_and(|t| !t.fresh());
     let after = after_stop(&mut link, unanswered);
