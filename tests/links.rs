@@ -276,6 +276,7 @@ struct Stalling {
 }
 
 impl runtime::clock_master::Vehicle for Stalling {
+    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
     type Frame = ();
     type Error = std::convert::Infallible;
     fn policy(&self) -> runtime::clock_master::Policy {

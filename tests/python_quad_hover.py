@@ -30,9 +30,9 @@ def solve(a, b):
 
 
 class Hover(Controller):
+    kinds = (KIND_QUAD,)  # a planar plant is refused at start-up (exit 4)
+
     def on_start(self, v):
-        if v.kind != KIND_QUAD or v.rotors != 4:
-            raise SystemExit(f"this controller flies the quad, not kind {v.kind} with {v.rotors} rotors")
         self.v = v
         k = v.c_q / v.c_t
         self.b = [[v.c_t * row[i] for i in range(4)] for row in (

@@ -1,7 +1,8 @@
 //! The 6-DoF quad flown in-process by AIBC-6 and CPID-6 (the paper's Remark 2): the laws of
 //! `ctrl-proc` against the rigid body of `vehicles` (`bench::quad`, what `quadstep sim
 //! --vehicle quad` flies), at h = 1 ms with the rotor speeds held over each step, judged on the
-//! plant's truth. Not yet over the wire: protocol v3 is open (issue 25).
+//! plant's truth; and the same quad over two processes (protocol v3), bit for bit the in-process
+//! loop, with what it does not have yet refused by name.
 
 use bench::quad::{fly, law, table, Conditions, TRAJECTORIES};
 use common::config::NoiseConfig;
@@ -188,8 +189,8 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
 }
 
 /// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the live
-/// view, `compare` (the planar laws side by side), the ESC bridge (two motors), a scenario's
-/// faults (they name the planar state), `ibc` (no 6-DoF form).
+/// view, `compare` (the planar laws side by side), the ESC bridge (two motors), a sensor fault
+/// (they name the planar state), `ibc` (no 6-DoF form); and a trajectory beyond its rotors.
 #[test]
 fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     use integration::{quadstep, run, scratch};
@@ -198,16 +199,25 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     let dir = scratch("quad-refused");
     std::fs::create_dir_all(&dir).unwrap();
     let faulty = dir.join("faulty.toml");
-    std::fs::write(
-        &faulty,
-        "[sim]\nvehicle = \"quad\"\n[[faults]]\nkind = \"drop_commands\"\nat = 0.5\nduration = 0.05\n",
-    )
-    .unwrap();
+    let sensor = "kind = \"sensor_bias\"\nat = 0.5\nduration = 0.05\nstate = \"z\"\nvalue = 0.1\n";
+    std::fs::write(&faulty, format!("[sim]\nvehicle = \"quad\"\n[[faults]]\n{sensor}")).unwrap();
     let faulty = faulty.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["fly", "--vehicle", "quad", "--live", "127.0.0.1:0", "--ticks", "10"], "live view"),
         (vec!["compare", "--seeds", "1", "--set", "sim.vehicle=quad"], "compare flies the planar"),
-        (vec!["config", "--config", faulty], "faults"),
+        (vec!["config", "--config", faulty], "faults[0].kind"),
+        (
+            vec![
+                "config",
+                "--set",
+                "sim.vehicle=quad",
+                "--set",
+                "quad_trajectory.radius=3",
+                "--set",
+                "quad_trajectory.omega=3",
+            ],
+            "N of thrust",
+        ),
     ];
     for (args, says) in cases {
         let mut c = quadstep!();
@@ -229,4 +239,42 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     let ibc = common::Config::load(None, &["sim.vehicle=quad".into(), "controller.kind=ibc".into()]).unwrap();
     let e = ctrl_proc::quad::from_config(&ibc).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("controller.kind"), "{e}");
+}
+
+/// A controller run by hand keeps its own config, not the plant's: it records the Vehicle it
+/// flew (`vehicle.bin`), and `replay` flies that vehicle's law, the quad's here, bit for bit.
+/// `quadstep sim` reads `sim.vehicle` from the config as `fly` does.
+#[test]
+fn a_controller_run_by_hand_against_the_quad_replays_from_the_vehicle_it_recorded() {
+    use integration::{gentle, instance, quadstep, run, scratch, serial, wait_with_watchdog};
+    let _g = serial();
+    let limit = std::time::Duration::from_secs(120);
+    let (inst, out) = (instance("quad-hand"), scratch("quad-hand"));
+    let (p_out, c_out) = (out.join("plant"), out.join("ctrl"));
+    let mut p = quadstep!();
+    p.args(["plant", "--instance", &inst, "--out"]).arg(&p_out).args(gentle());
+    p.args(["--set", "sim.vehicle=quad", "--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
+    let plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let mut c = quadstep!();
+    // The controller's own config says nothing of the quad: it learns it from the wire.
+    c.args(["ctrl", "--instance", &inst, "--out"]).arg(&c_out).args(gentle());
+    let ctrl = c.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+    let (po, co) = (wait_with_watchdog(plant, limit), wait_with_watchdog(ctrl, limit));
+    assert!(po.status.success(), "plant: {}", String::from_utf8_lossy(&po.stderr));
+    assert!(co.status.success(), "ctrl: {}", String::from_utf8_lossy(&co.stderr));
+    assert!(c_out.join("vehicle.bin").exists());
+    let own = common::Config::load(Some(&c_out.join("config.toml")), &[]).unwrap();
+    assert_eq!(own.sim.vehicle, common::vehicle::Kind::Planar, "the controller's own config is kept");
+    let mut r = quadstep!();
+    r.args(["replay", "--json"]).arg(&c_out);
+    let o = run(r, limit);
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!((v["identical"].as_bool(), v["commands"].as_u64()), (Some(true), Some(1001)), "{v}");
+
+    let mut s = quadstep!();
+    s.args(["sim", "--set", "sim.vehicle=quad", "--set", "sim.duration=1", "--json"]);
+    let o = run(s, limit);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rows: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(rows.as_array().map(Vec::len), Some(4), "AIBC-6 and CPID-6 on both trajectories: {rows}");
 }

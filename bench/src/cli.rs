@@ -356,10 +356,11 @@ struct SoakArgs {
 struct SimArgs {
     #[command(flatten)]
     cfg: ConfigArgs,
-    /// The vehicle: planar (the paper's, the default) or quad (the 6-DoF quad with four rotors,
-    /// flown in-process by AIBC-6 and CPID-6 on a helix and a figure-8 for sim.duration).
-    #[arg(long, value_enum, default_value_t = Vehicle::Planar)]
-    vehicle: Vehicle,
+    /// The vehicle: planar (the paper's) or quad (the 6-DoF quad with four rotors, flown
+    /// in-process by AIBC-6 and CPID-6 on a helix and a figure-8 for sim.duration); default: the
+    /// config's sim.vehicle, planar.
+    #[arg(long, value_enum)]
+    vehicle: Option<common::vehicle::Kind>,
     /// One controller or all three.
     #[arg(long, value_enum, default_value_t = Controllers::All)]
     controller: Controllers,
@@ -476,15 +477,6 @@ fn seeds_in(seeds: u32, max: u32) -> Result<(), ArgError> {
     }
 }
 
-/// The vehicle `sim` flies.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Vehicle {
-    /// The paper's planar quadrotor.
-    Planar,
-    /// The 6-DoF quad with four rotors.
-    Quad,
-}
-
 /// `sim --vehicle quad`: the table of AIBC-6 and CPID-6 on the helix and the figure-8, disturbed,
 /// with the config's noise and sim.duration.
 fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
@@ -517,7 +509,7 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
 fn sim(a: SimArgs) -> Result<()> {
     let base = a.cfg.load()?;
     seeds_in(a.seeds, 10_000)?;
-    if a.vehicle == Vehicle::Quad {
+    if a.vehicle.unwrap_or(base.sim.vehicle) == common::vehicle::Kind::Quad {
         return sim_quad(&a, &base);
     }
     let kinds = a.controller.kinds(&base);

@@ -687,7 +687,7 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
     if cfg.sim.vehicle == common::vehicle::Kind::Quad {
         // The MCAP schemas and the paper's figures are the planar vehicle's: the quad has its
         // trace.csv, its position and rotor plots and the latency plots.
-        out.skip("trace.mcap", "not yet written for the quad (its trace.csv has every tick)".to_string());
+        out.skip("trace.mcap", "not yet written for the quad; its trace.csv has every tick".to_string());
         match &plant {
             Ok(p) => out.outcome(QUAD_FIGURE, write_quad_plots(dir, p, h)),
             Err(pe) => out.skip(QUAD_FIGURE, format!("needs the true flight: {pe}")),

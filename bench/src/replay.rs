@@ -44,6 +44,12 @@ pub struct ReplayReport {
 /// Replays a run folder (`config.toml` and `ctrl_record.bin`).
 pub fn replay(dir: &Path) -> Result<ReplayReport> {
     let cfg = Config::load(Some(&dir.join("config.toml")), &[])?;
+    // The vehicle the controller flew, as the plant described it on the wire (a controller run by
+    // hand keeps its own config.toml, not the plant's); older folders have only the config.
+    let cfg = match runtime::record::read::<common::wire::VehicleInfo>(&dir.join("vehicle.bin")) {
+        Ok(v) if v.len() == 1 => cfg.flying(&v[0])?.0,
+        _ => cfg,
+    };
     let recs: Vec<CtrlRecord> = runtime::record::read(&dir.join("ctrl_record.bin"))
         .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
     // The per-sample step of the controller loop itself, as the controller process ran it.

@@ -80,7 +80,7 @@ pub struct Criteria {
     /// From this time on (s), …
     #[serde(default)]
     pub settle_time: Option<f64>,
-    /// … max(|x − x_d|, |z − z_d|) of the truth at most this (m).
+    /// … max(|x − x_d|, |y − y_d|, |z − z_d|) of the truth at most this (m; the planar y is 0).
     #[serde(default)]
     pub max_error_after_settle: Option<f64>,
     /// Deadline misses at most this many (every tick without a fresh command, faults' included).
@@ -350,9 +350,9 @@ impl Criteria {
     }
 }
 
-/// max(|x − x_d|, |z − z_d|) of a row of the truth.
+/// max(|x − x_d|, |y − y_d|, |z − z_d|) of a row of the truth (the planar vehicle's y is 0).
 fn error(w: &TraceRow) -> f64 {
-    let e = (w.x - w.x_d).abs().max((w.z - w.z_d).abs());
+    let e = (w.x - w.x_d).abs().max((w.y - w.y_d).abs()).max((w.z - w.z_d).abs());
     if e.is_nan() {
         f64::INFINITY
     } else {
@@ -733,7 +733,8 @@ fn run_one(s: &Scenario, seed: u64, repeat: u32, o: &TestOptions) -> RunOutcome 
             out.trace_hash = trace_hash(&rows);
             out.ticks = result.ticks;
             out.ending = Some(result.ending);
-            if !out.checks.iter().all(|c| c.pass) && cfg.lockstep.pace == Pace::Free {
+            let planar = cfg.sim.vehicle == common::vehicle::Kind::Planar;
+            if !out.checks.iter().all(|c| c.pass) && cfg.lockstep.pace == Pace::Free && planar {
                 // A failing run keeps its trace for a person to look at.
                 if let Err(e) = common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows) {
                     out.error = Some(format!("writing {}: {e}", dir.join("trace.csv").display()));
@@ -777,7 +778,12 @@ pub fn fly_scenario(
         result.metrics = metrics;
         runtime::outcome::write_json(&dir.join("plant.json"), &result)?;
         if keep_trace {
-            common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows)?;
+            match cfg.sim.vehicle {
+                common::vehicle::Kind::Planar => common::metrics::write_trace_csv(&dir.join("trace.csv"), &rows)?,
+                common::vehicle::Kind::Quad => {
+                    runtime::record::write_quad_trace_csv(&dir.join("trace.csv"), &run.record, run.h)?
+                }
+            }
         }
         return Ok((result, rows));
     }
@@ -792,7 +798,7 @@ pub fn fly_scenario(
     };
     let records: Vec<runtime::record::PlantRecord> = runtime::record::read(&dir.join("plant_record.bin"))
         .with_context(|| format!("reading {}", dir.join("plant_record.bin").display()))?;
-    let rows = records.iter().map(|r| r.trace_row(cfg.sim.h)).collect();
+    let rows = records.iter().map(|r| r.row(cfg.sim.vehicle, cfg.sim.h)).collect();
     Ok((result, rows))
 }
 

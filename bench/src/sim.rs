@@ -50,19 +50,31 @@ pub fn fly(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<Flight, Con
 }
 
 /// [`fly`]'s whole clock-master run (accounting, faults, per-tick records) and telemetry.
+/// With `sim.vehicle = "quad"` it flies the quad (`SimQuad`) with the quad's law of `kind`
+/// (`QuadResponder`), as `quadstep fly --vehicle quad` does over two processes.
 pub fn fly_run(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<(MasterRun, Vec<Telemetry>), ConfigError> {
-    let ctrl = AnyController::of_kind(cfg, kind)?;
     let ticks = cfg.sim.ticks() as usize;
     let keep_telemetry = if keep == Keep::TraceAndTelemetry { ticks } else { 0 };
-    let mut link = InProcess::new(ctrl, keep_telemetry);
-    let mut vehicle = SimVehicle::new(cfg);
     let mut p = Params::from_config(cfg);
     p.realtime = false;
     p.record_ticks = if keep == Keep::Nothing { 0 } else { p.ticks };
     let gauges = LoopGauges::default();
-    let run =
-        clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default()).unwrap_or_else(|e| match e {});
-    Ok((run, link.into_telemetry()))
+    let go = |e: std::convert::Infallible| match e {};
+    Ok(match cfg.sim.vehicle {
+        common::vehicle::Kind::Planar => {
+            let mut link = InProcess::new(AnyController::of_kind(cfg, kind)?, keep_telemetry);
+            let mut vehicle = SimVehicle::new(cfg);
+            let run = clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default());
+            (run.unwrap_or_else(go), link.into_telemetry())
+        }
+        common::vehicle::Kind::Quad => {
+            let law = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::of_kind(cfg, kind)?);
+            let mut link = InProcess::with(law, keep_telemetry);
+            let mut vehicle = plant_proc::vehicle::SimQuad::new(cfg)?;
+            let run = clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default());
+            (run.unwrap_or_else(go), link.into_telemetry())
+        }
+    })
 }
 
 /// The metrics of an in-process run: a law whose every answer is rejected ends it as diverged.

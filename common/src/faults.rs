@@ -18,7 +18,7 @@
 //! | `delay_commands` | the link | command k reaches the plant at tick k + `ticks` and is applied then (the ticks between are misses) |
 //! | `controller_stall` | the peer | real-time pace with a controller process: SIGSTOP, SIGCONT at the end; otherwise no sample reaches it for the duration |
 //! | `controller_kill` | the peer | real-time pace with a controller process: SIGKILL; otherwise no sample reaches it to the end |
-//! | `gust` | the vehicle | `force` = [f_x (N), f_z (N), f_θ (N·m)] is added to the disturbances (8) |
+//! | `gust` | the vehicle | `force` = [f_x (N), f_z (N), f_θ (N·m)] (the quad: [f_x, f_y, f_z] (N), world) is added to the disturbances (8) |
 //!
 //! At free pace a stall or a kill of the controller cannot be seen (the plant waits for every
 //! command), so it is flown as samples the controller never gets: like a stopped process, it
@@ -200,8 +200,13 @@ impl FaultConfig {
     }
 
     /// Checks fault `i` of a flight of `ticks` ticks of `h` seconds: onset, duration and exactly
-    /// the parameters its kind takes, each in its range.
+    /// the parameters its kind takes, each in its range (the planar vehicle's two rotors).
     pub fn validate(&self, i: usize, h: f64, ticks: u64) -> Result<(), ConfigError> {
+        self.validate_with(i, h, ticks, 2)
+    }
+
+    /// [`Self::validate`] for a vehicle of `rotors` rotors (2 planar, 4 quad).
+    pub fn validate_with(&self, i: usize, h: f64, ticks: u64, rotors: u8) -> Result<(), ConfigError> {
         let end = (ticks.saturating_sub(1)) as f64 * h;
         match (self.at, self.tick) {
             (Some(_), Some(_)) => return Err(err(i, "tick", "give either `at` (s) or `tick`, not both")),
@@ -252,9 +257,9 @@ impl FaultConfig {
         }
         match (self.rotor, matches!(k, K::RotorLoss | K::RotorStop)) {
             (Some(_), false) => return Err(unused("rotor")),
-            (None, true) => return Err(err(i, "rotor", format!("{} needs a `rotor`: 1 or 2", k.name()))),
-            (Some(r), true) if !(1..=2).contains(&r) => {
-                return Err(err(i, "rotor", format!("must be 1 or 2, got {r}")))
+            (None, true) => return Err(err(i, "rotor", format!("{} needs a `rotor`: 1 to {rotors}", k.name()))),
+            (Some(r), true) if !(1..=rotors).contains(&r) => {
+                return Err(err(i, "rotor", format!("must be 1 to {rotors} (the vehicle's rotors), got {r}")))
             }
             _ => {}
         }
@@ -268,7 +273,9 @@ impl FaultConfig {
         }
         match (self.force, k == K::Gust) {
             (Some(_), false) => return Err(unused("force")),
-            (None, true) => return Err(err(i, "force", "gust needs `force` = [f_x, f_z, f_theta]")),
+            (None, true) => {
+                return Err(err(i, "force", "gust needs `force`: [f_x, f_z, f_theta] planar, [f_x, f_y, f_z] quad"))
+            }
             (Some(f), true) => {
                 for (j, v) in f.iter().enumerate() {
                     in_range(i, &format!("force[{j}]"), *v, -100.0, 100.0)?;
@@ -287,29 +294,30 @@ impl FaultConfig {
     }
 }
 
-/// Checks every fault of a flight.
-pub fn validate_all(faults: &[FaultConfig], h: f64, ticks: u64) -> Result<(), ConfigError> {
+/// Checks every fault of a flight of a vehicle with `rotors` rotors.
+pub fn validate_all(faults: &[FaultConfig], h: f64, ticks: u64, rotors: u8) -> Result<(), ConfigError> {
     if faults.len() > 256 {
         return Err(ConfigError::Field {
             field: "faults".into(),
             message: format!("at most 256 faults, got {}", faults.len()),
         });
     }
-    faults.iter().enumerate().try_for_each(|(i, f)| f.validate(i, h, ticks))
+    faults.iter().enumerate().try_for_each(|(i, f)| f.validate_with(i, h, ticks, rotors))
 }
 
 /// What the faults of a tick do to the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Effects {
-    /// Share of each rotor's thrust that it gives (1: all).
-    pub thrust: [f64; 2],
-    /// Extra [f_x (N), f_z (N), f_θ (N·m)] added to the disturbances (8).
+    /// Share of each rotor's thrust that it gives (1: all), motor order (planar: the first two).
+    pub thrust: [f64; 4],
+    /// Extra force added to the disturbances (8): planar [f_x (N), f_z (N), f_θ (N·m)], quad
+    /// [f_x, f_y, f_z] (N, world).
     pub gust: [f64; 3],
 }
 
 impl Effects {
     /// No fault.
-    pub const NONE: Effects = Effects { thrust: [1.0, 1.0], gust: [0.0; 3] };
+    pub const NONE: Effects = Effects { thrust: [1.0; 4], gust: [0.0; 3] };
 
     /// Whether anything acts.
     #[inline]

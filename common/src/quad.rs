@@ -238,6 +238,13 @@ impl Geometry {
         let w2 = omega.map(|w| w * w);
         self.b.map(|row| row[0] * w2[0] + row[1] * w2[1] + row[2] * w2[2] + row[3] * w2[3])
     }
+
+    /// The wrench when rotor i gives only `share[i]` of its thrust and drag torque.
+    #[inline]
+    pub fn wrench_shared(&self, omega: &[f64; 4], share: &[f64; 4]) -> [f64; 4] {
+        let w2 = [0, 1, 2, 3].map(|i| share[i] * omega[i] * omega[i]);
+        self.b.map(|row| row[0] * w2[0] + row[1] * w2[1] + row[2] * w2[2] + row[3] * w2[3])
+    }
 }
 
 /// The inverse of a 4×4 matrix by Gauss–Jordan elimination with partial pivoting; `None` when a
@@ -402,12 +409,14 @@ impl QuadTrajectory {
     /// Refuses a trajectory that asks the rotors for more thrust than they have (or less than
     /// their least) at some instant of a flight of `duration` s: the thrust it needs is
     /// |m·a_d + m·g·ẑ + C_d∘v_d| (the body's drag on the reference velocity), checked every
-    /// 10 ms against [4·C_T·Ω_min², 4·C_T·Ω_max²].
+    /// 10 ms (at most 10⁵ instants: a longer flight is checked at a coarser step) against
+    /// [4·C_T·Ω_min², 4·C_T·Ω_max²].
     pub fn check_feasible(&self, q: &QuadParams, duration: f64) -> Result<(), ConfigError> {
         let (f_min, f_max) = q.thrust_range();
-        let n = (duration / 0.01).ceil().max(1.0) as u64;
+        let step = (duration / 1e5).max(0.01);
+        let n = (duration / step).ceil().max(1.0) as u64;
         for i in 0..=n {
-            let t = (i as f64 * 0.01).min(duration);
+            let t = (i as f64 * step).min(duration);
             let r = self.at(t);
             let need = [0, 1, 2].map(|a| {
                 let g = if a == 2 { q.g } else { 0.0 };

@@ -179,6 +179,7 @@ impl Config {
             }
         }
         c.noise.enabled = v.noise_var.iter().any(|&v| v != 0.0);
+        c.sim.vehicle = kind;
         c.sim.h = v.h;
         if v.ticks > 0 {
             c.sim.duration = (v.ticks - 1) as f64 * v.h;

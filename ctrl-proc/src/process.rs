@@ -71,12 +71,14 @@ impl OnCtrlLink for Fly<'_> {
         match self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)? {
             (flown, common::vehicle::Kind::Planar) => {
                 let ctrl = AnyController::from_config(&flown)?;
-                Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, self.inject, self.granted))
+                let run = runtime::controller_loop::run(&mut link, ctrl, &flown, self.inject, self.granted);
+                Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
             (flown, common::vehicle::Kind::Quad) => {
                 // The quad's law from the plant's quad (its `[quad]` off the wire) and our gains.
                 let law = crate::quad::QuadResponder::new(crate::quad::from_config(&flown)?);
-                Ok(runtime::controller_loop::run_with(&mut link, law, &flown, self.inject, self.granted))
+                let run = runtime::controller_loop::run_with(&mut link, law, &flown, self.inject, self.granted);
+                Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
         }
     }
@@ -94,7 +96,8 @@ impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnCtrlLink for Serve<
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
         let flown = planar(self.cfg, &vehicle)?;
         let ctrl = (self.make)(&vehicle, &flown);
-        Ok(runtime::controller_loop::run(&mut link, ctrl, &flown, None, self.granted))
+        let run = runtime::controller_loop::run(&mut link, ctrl, &flown, None, self.granted);
+        Ok(CtrlRun { vehicle: Some(vehicle), ..run })
     }
 }
 

@@ -633,6 +633,7 @@ fn rad_per_s(rpm: Option<[Option<u32>; MOTORS]>) -> [f64; MOTORS] {
 }
 
 impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
+    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
     type Frame = EscFrame;
     type Error = SerialFailed;
 

@@ -48,6 +48,7 @@ impl SimVehicle {
 }
 
 impl Vehicle for SimVehicle {
+    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
     type Frame = ();
     type Error = Infallible;
 
@@ -95,10 +96,10 @@ impl Vehicle for SimVehicle {
         // A scenario's faults: a rotor giving less thrust than its speed would, a gust. The speeds
         // recorded are the rotors' own; the wrench recorded is what they truly gave.
         let e = &a.effects;
-        let wrench = if e.thrust == [1.0, 1.0] {
+        let wrench = if e.thrust[..2] == [1.0, 1.0] {
             self.act.wrench(applied.0, applied.1)
         } else {
-            self.act.wrench_with_thrust(applied.0, applied.1, e.thrust)
+            self.act.wrench_with_thrust(applied.0, applied.1, [e.thrust[0], e.thrust[1]])
         };
         if e.gust == [0.0; 3] {
             self.plant.step(t, h, wrench);
@@ -131,6 +132,8 @@ impl RecordedVehicle {
 }
 
 impl Vehicle for RecordedVehicle {
+    // A planar plant's record: its rows and limits are the planar vehicle's.
+    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
     type Frame = ();
     type Error = Infallible;
 
@@ -184,7 +187,8 @@ impl Vehicle for RecordedVehicle {
 /// body of `vehicles::quad` with its sensor, flying `[quad_trajectory]`. It starts on the
 /// trajectory (its position and velocity), level, rotors at hover: the start of
 /// `quadstep sim --vehicle quad`. The disturbances are the (8)-style defaults of
-/// `vehicles::quad::QuadDisturbance`, switched by `disturbance.enabled` and `disturbance.drag`.
+/// `vehicles::quad::QuadDisturbance`, switched by `disturbance.enabled` and `disturbance.drag`;
+/// a scenario's rotor faults and gusts act on it.
 pub struct SimQuad {
     quad: vehicles::quad::Quad,
     traj: common::quad::QuadTrajectory,
@@ -266,9 +270,17 @@ impl Vehicle for SimQuad {
             held
         };
         let truth = self.quad.state().to_slots();
-        let applied = self.quad.step_rotors(t, h, cmd);
+        // A scenario's faults: a rotor giving less thrust than its speed would, a gust (world
+        // force). The speeds recorded are the rotors' own; the wrench is what they truly gave.
+        let e = &a.effects;
+        let applied = if e.any() {
+            self.quad.step_rotors_with(t, h, cmd, e.thrust, e.gust)
+        } else {
+            self.quad.step_rotors(t, h, cmd)
+        };
         let mut omega = [0.0; MAX_ROTORS];
-        omega[..4].copy_from_slice(&applied.omega_cmd);
+        // The rotors' own speeds, which gave the wrench (with a motor lag, not the commanded ones).
+        omega[..4].copy_from_slice(&applied.omega);
         let w = applied.wrench;
         Ok(Applied { omega, f: w[0], torque: [w[1], w[2], w[3]], truth: Some(truth), frame: () })
     }

@@ -19,6 +19,8 @@ from . import domain
 from .messages import (
     FLAG_SATURATED,
     FLAG_STOP,
+    KIND_PLANAR,
+    KIND_QUAD,
     MAX_ROTORS,
     PROTOCOL_VERSION,
     SIZES,
@@ -65,7 +67,13 @@ class Controller:
     `run()` warns on stderr but sends them unchanged.
 
     ``on_stop()`` is called once when the run ends, however it ends.
+
+    ``kinds`` lists the vehicle kinds the controller flies (``KIND_PLANAR``, ``KIND_QUAD``); a plant
+    of another kind is refused at start-up (exit 4), as PROTOCOL.md section 4 (R2) asks. The default
+    is the planar vehicle alone.
     """
+
+    kinds: Tuple[int, ...] = (KIND_PLANAR,)
 
     def on_start(self, vehicle: Vehicle) -> None:
         pass
@@ -284,6 +292,7 @@ def _publish(publisher, payload) -> None:
 
 
 _TELEMETRY = ("f", "m", "phi1", "phi2", "z1", "z2", "x_d", "z_d")
+_KIND_NAMES = {KIND_PLANAR: "planar", KIND_QUAD: "quad"}
 
 
 class _Loop:
@@ -392,6 +401,13 @@ class _Loop:
                 EXIT_REFUSED,
                 f"refused: the plant's Vehicle has version {vehicle.version}, "
                 f"this controller speaks version {PROTOCOL_VERSION}",
+            )
+        if vehicle.kind not in tuple(self.controller.kinds):  # R2: a kind this controller does not fly
+            raise _End(
+                EXIT_REFUSED,
+                f"refused: the plant flies the {_KIND_NAMES.get(vehicle.kind, f'unknown kind {vehicle.kind}')} "
+                f"vehicle ({vehicle.rotors} rotors); this controller flies "
+                + ", ".join(_KIND_NAMES.get(k, str(k)) for k in self.controller.kinds),
             )
         if self.peer_timeout is None:
             # The plant's own peer timeout, from its Vehicle (protocol v3).

@@ -1,7 +1,7 @@
 """A minimal free-pace plant written from PROTOCOL.md, to test run() without quadstep's binaries.
 
     python fake_plant.py --instance I --ticks N --out result.json [--version V] [--die-after K]
-                         [--pause-at K --pause-ms MS] [--stop-after K]
+                         [--pause-at K --pause-ms MS] [--stop-after K] [--kind 1|2]
 
 It plays the plant's side of sections 4-6 at free pace: greeting, Vehicle, data services, one
 Sample per tick (the reference a slow wave), waits for each answer and checks R3-R7, then STOP.
@@ -86,6 +86,7 @@ def main():
     p.add_argument("--pause-at", type=int, default=-1)
     p.add_argument("--pause-ms", type=int, default=0)
     p.add_argument("--stop-after", type=int, default=-1)
+    p.add_argument("--kind", type=int, default=1)
     a = p.parse_args()
     result = {"answered": 0, "rejected": {}, "stale": 0, "stop_command": None, "exit": None}
 
@@ -107,7 +108,7 @@ def main():
     v = Vehicle()
     v.version = a.version
     v.flags = 0
-    v.kind, v.rotors = 1, 2
+    v.kind, v.rotors = a.kind, (2 if a.kind == 1 else 4)
     v.peer_timeout_ns = 100_000_000
     v.ticks = a.ticks
     v.h = 0.001

@@ -131,6 +131,14 @@ class Run(unittest.TestCase):
                 self.assertEqual(self.finish(plant)[0], 4)
                 self.assertEqual(load(out)["peer_hello"][0], 3)  # our greeting reached it
 
+    def test_a_planar_controller_refuses_a_quad_plant_by_name(self):
+        inst = instance("kind")
+        self.plant(inst, "--kind", "2")
+        code, err = self.finish(self.ctrl(inst))
+        self.assertEqual(code, 4, err)
+        self.assertIn("quad", err)
+        self.assertIn("planar", err)
+
     def test_no_plant(self):
         t0 = time.monotonic()
         code, err = self.finish(self.ctrl(instance("none"), "--timeout", "0.5"))

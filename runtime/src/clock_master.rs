@@ -200,8 +200,9 @@ impl<F> Applied<F> {
 
 /// Whatever the clock master drives: the simulated plant, the ESC line, a recorded run.
 pub trait Vehicle {
-    /// Which vehicle it is: what its state slots mean, and so its trace and metrics.
-    const KIND: Kind = Kind::Planar;
+    /// Which vehicle it is: what its state slots mean, and so its trace and metrics (no default:
+    /// a vehicle that forgot would be judged as another).
+    const KIND: Kind;
     /// What the vehicle adds to each tick's record.
     type Frame: Copy + Default;
     /// Why it failed.
@@ -657,13 +658,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let faulty = faults && self.faults.begin(k, self.link.peer_pid());
         let mut y = self.v.sample(k, t);
         if faults {
-            // The sensor faults name the planar state's components (a quad plant refuses them
-            // in its config); the slots are copies, so the planar reading is the same bit for bit.
-            let truth =
-                if self.faults.needs_truth() { self.v.truth_now().map(|s| State::from_slots(&s)) } else { None };
-            let mut planar = State::from_slots(&y);
-            self.faults.measure(k, t, truth.as_ref(), &mut planar);
-            y = planar.to_slots();
+            // On the slots themselves: a delayed sample is the whole reading of its tick (the
+            // quad's too); the sensor faults name planar components (the quad's config refuses them).
+            let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
+            self.faults.measure(k, t, truth.as_ref(), &mut y);
         }
         (y, faulty)
     }

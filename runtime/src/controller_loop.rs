@@ -117,14 +117,21 @@ pub struct CtrlRun {
     pub one_way: LatencyHistogram,
     /// Every sample processed and the command answered (up to the preallocated capacity).
     pub record: Vec<CtrlRecord>,
+    /// The plant's vehicle description this run flew (`vehicle.bin`, for `quadstep replay`),
+    /// when the caller knows it.
+    pub vehicle: Option<common::wire::VehicleInfo>,
 }
 
 impl CtrlRun {
-    /// Writes `ctrl.json`, `ctrl_record.bin`, `compute.hgrm` and `one_way.hgrm` into `dir`.
+    /// Writes `ctrl.json`, `ctrl_record.bin`, `compute.hgrm`, `one_way.hgrm` and, when known,
+    /// `vehicle.bin` (the Vehicle flown) into `dir`.
     pub fn write_outputs(&self, dir: &std::path::Path) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
         crate::outcome::write_json(&dir.join("ctrl.json"), &self.result)?;
         crate::record::write(&dir.join("ctrl_record.bin"), &self.record)?;
+        if let Some(v) = self.vehicle {
+            crate::record::write(&dir.join("vehicle.bin"), &[v])?;
+        }
         self.compute.write_hgrm(&dir.join("compute.hgrm"))?;
         self.one_way.write_hgrm(&dir.join("one_way.hgrm"))
     }
@@ -347,7 +354,7 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         cpu_share,
         wake_margin_ns: if lp.wait == WaitStrategy::Deadline { lp.margin.ns() } else { 0 },
     };
-    CtrlRun { result, compute, one_way, record }
+    CtrlRun { result, compute, one_way, record, vehicle: None }
 }
 
 #[cfg(test)]

@@ -7,8 +7,7 @@
 //! [`Faults::new`].
 
 pub use common::faults::*;
-use common::wire::Command;
-use common::State;
+use common::wire::{slot, Command, Slots};
 
 #[derive(Debug, Clone, Copy)]
 struct Active {
@@ -42,25 +41,24 @@ pub struct Faults {
     realtime: bool,
     h: f64,
     /// `delay_samples`: the last readings, by tick modulo the length.
-    readings: Vec<State>,
+    readings: Vec<Slots>,
     /// `delay_commands`: the withheld commands, by tick modulo the length.
     withheld: Vec<Option<Command>>,
     counts: FaultCounts,
 }
 
-fn get(s: &State, i: usize) -> f64 {
-    [s.x, s.z, s.theta, s.xdot, s.zdot, s.thetadot][i]
+/// The wire slot of each planar state component a sensor fault names (x, z, θ, ẋ, ż, θ̇, the
+/// order of `StateField`); the quad takes no sensor faults (its config refuses them).
+const PLANAR_SLOT: [usize; 6] = [slot::POS, slot::POS + 2, slot::THETA, slot::VEL, slot::VEL + 2, slot::THETADOT];
+
+#[inline]
+fn get(s: &Slots, i: usize) -> f64 {
+    s[PLANAR_SLOT[i]]
 }
 
-fn set(s: &mut State, i: usize, v: f64) {
-    match i {
-        0 => s.x = v,
-        1 => s.z = v,
-        2 => s.theta = v,
-        3 => s.xdot = v,
-        4 => s.zdot = v,
-        _ => s.thetadot = v,
-    }
+#[inline]
+fn set(s: &mut Slots, i: usize, v: f64) {
+    s[PLANAR_SLOT[i]] = v;
 }
 
 impl Faults {
@@ -91,7 +89,7 @@ impl Faults {
         Self {
             realtime,
             h,
-            readings: vec![State::default(); if ds > 0 { ds as usize + 1 } else { 0 }],
+            readings: vec![Slots::default(); if ds > 0 { ds as usize + 1 } else { 0 }],
             withheld: vec![None; if dc > 0 { dc as usize + 1 } else { 0 }],
             items,
             counts: FaultCounts::default(),
@@ -176,7 +174,7 @@ impl Faults {
     /// The sensor faults and `delay_samples` of tick k at t on the reading `y`; `truth` is the
     /// true state at t when the vehicle knows it (`sensor_noise` needs it).
     #[inline]
-    pub fn measure(&mut self, k: u64, t: f64, truth: Option<&State>, y: &mut State) {
+    pub fn measure(&mut self, k: u64, t: f64, truth: Option<&Slots>, y: &mut Slots) {
         for a in self.items.iter_mut() {
             if !a.kind.is_sensor() {
                 continue;
@@ -189,7 +187,7 @@ impl Faults {
             }
             let Some(field) = a.state else { continue };
             if a.kind == FaultKind::SensorStuck && a.value.is_none() && a.stuck.is_none() {
-                a.stuck = Some([y.x, y.z, y.theta, y.xdot, y.zdot, y.thetadot]);
+                a.stuck = Some([0, 1, 2, 3, 4, 5].map(|i| get(y, i)));
             }
             for i in (0..6).filter(|&i| field.covers(i)) {
                 let v = get(y, i);
@@ -304,6 +302,7 @@ impl Faults {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use common::State;
 
     #[test]
     fn windows_are_by_tick_and_sensor_faults_do_what_they_say() {
@@ -323,12 +322,13 @@ mod tests {
             h,
             false,
         );
-        let truth = State { xdot: 7.0, ..State::default() };
+        let truth = State { xdot: 7.0, ..State::default() }.to_slots();
         let mut stuck_at = None;
         for k in 0..30u64 {
-            let mut y = State { x: k as f64, z: 1.0, theta: 0.1, xdot: 7.5, ..State::default() };
+            let mut slots = State { x: k as f64, z: 1.0, theta: 0.1, xdot: 7.5, ..State::default() }.to_slots();
             let on = fs.begin(k, None);
-            fs.measure(k, k as f64 * h, Some(&truth), &mut y);
+            fs.measure(k, k as f64 * h, Some(&truth), &mut slots);
+            let y = State::from_slots(&slots);
             assert_eq!(on, (10..15).contains(&k), "tick {k}");
             if on {
                 let s = *stuck_at.get_or_insert(y.x);
@@ -355,9 +355,10 @@ mod tests {
         );
         let mut released = Vec::new();
         for k in 0..40u64 {
-            let mut y = State { x: k as f64, ..State::default() };
+            let mut slots = State { x: k as f64, ..State::default() }.to_slots();
             fs.begin(k, None);
-            fs.measure(k, k as f64 * h, None, &mut y);
+            fs.measure(k, k as f64 * h, None, &mut slots);
+            let y = State::from_slots(&slots);
             let want = if (5..15).contains(&k) { k - 3 } else { k };
             assert_eq!(y.x, want as f64, "tick {k}");
             let c = Command { header: common::wire::Header::new(k, 0, 0), ..Command::default() };
@@ -381,8 +382,8 @@ mod tests {
             1e-3,
             false,
         );
-        assert_eq!(fs.effects(0), Effects { thrust: [1.0, 0.7], gust: [0.0; 3] });
-        assert_eq!(fs.effects(2), Effects { thrust: [1.0, 0.7], gust: [1.0, -2.0, 0.1] });
+        assert_eq!(fs.effects(0), Effects { thrust: [1.0, 0.7, 1.0, 1.0], gust: [0.0; 3] });
+        assert_eq!(fs.effects(2), Effects { thrust: [1.0, 0.7, 1.0, 1.0], gust: [1.0, -2.0, 0.1] });
         assert_eq!(fs.effects(3).gust, [0.0; 3]);
         // A stall at free pace is flown as samples the controller never gets.
         let mut st = Faults::new(&[FaultConfig::new(FaultKind::ControllerStall, 0.001, Some(0.002))], 1e-3, false);

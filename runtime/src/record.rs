@@ -168,6 +168,8 @@ unsafe impl Pod for CtrlRecord {}
 unsafe impl<F: Pod> Pod for TickRecord<F> {}
 // SAFETY: a zero-sized type has no bytes at all.
 unsafe impl Pod for () {}
+// SAFETY: repr(C) of u32/u64/f64 fields and arrays, laid out without padding (wire's layout test).
+unsafe impl Pod for common::wire::VehicleInfo {}
 
 /// Writes records to `path`.
 pub fn write<T: Pod>(path: &Path, records: &[T]) -> std::io::Result<()> {

@@ -595,7 +595,7 @@ impl<Out: Stamps, In: Stamps> Drop for ZenohLink<Out, In> {
 impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
     type Out = Out;
     type In = In;
-    /// Zenoh 1.10's `put` of a 112–152-byte payload allocates on the caller's thread (counted with
+    /// Zenoh 1.10's `put` of a 184–288-byte payload allocates on the caller's thread (counted with
     /// the counting allocator: the payload's buffer and its shared handle, the network message).
     const ALLOCS_PER_SEND: u64 = ZENOH_ALLOCS_PER_PUT;
 

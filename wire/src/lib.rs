@@ -562,7 +562,7 @@ pub fn valid_instance(s: &str) -> bool {
     !s.is_empty() && s.len() <= 64 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
-/// Message sizes of a greeting in words: "Sample 120 B, Command 64 B, Truth 96 B".
+/// Message sizes of a greeting in words: "Sample 288 B, Command 184 B, Truth 240 B".
 pub fn sizes_text(sizes: [u32; 3]) -> String {
     format!("Sample {} B, Command {} B, Truth {} B", sizes[0], sizes[1], sizes[2])
 }

@@ -667,12 +667,14 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
     let per_s = |x: f64| secs.map(|s| if s > 0.0 { x / s } else { 0.0 });
     RunReport {
         controller: cfg.controller.kind.name(),
+        vehicle: cfg.sim.vehicle.name(),
         pace: cfg.lockstep.pace.name(),
         wait: if pw == cw { pw.to_string() } else { format!("plant {pw}, ctrl {cw}") },
         instance,
         host: crate::doctor::host_profile(),
         ticks: p.as_ref().map(|p| p.ticks),
         rmse_x: p.as_ref().map(|p| p.metrics.rmse_x),
+        rmse_y: p.as_ref().and_then(|p| p.metrics.rmse_y),
         rmse_z: p.as_ref().map(|p| p.metrics.rmse_z),
         on_time: p.as_ref().map(|p| p.on_time),
         deadline_misses: p.as_ref().map(|p| p.deadline_misses),

@@ -62,6 +62,8 @@ pub struct RealtimeReport<B = bool, G = Granted> {
 pub struct FlyReport {
     /// Controller name.
     pub controller: &'static str,
+    /// The vehicle flown: `planar` or `quad`.
+    pub vehicle: &'static str,
     /// free or realtime.
     pub pace: &'static str,
     /// Wait strategy (plant/ctrl when they differ, else one word).
@@ -72,6 +74,9 @@ pub struct FlyReport {
     pub ticks: u64,
     /// x-RMSE of the true flight (m).
     pub rmse_x: f64,
+    /// y-RMSE (m), the quad's only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rmse_y: Option<f64>,
     /// z-RMSE (m).
     pub rmse_z: f64,
     /// Commands that arrived in time.
@@ -162,6 +167,8 @@ pub struct Processes {
 pub struct RunReport {
     /// Controller name.
     pub controller: &'static str,
+    /// The vehicle flown: `planar` or `quad`.
+    pub vehicle: &'static str,
     /// free or realtime.
     pub pace: &'static str,
     /// Wait strategy (plant/ctrl when they differ, else one word).
@@ -174,6 +181,9 @@ pub struct RunReport {
     pub ticks: Option<u64>,
     /// x-RMSE of the true flight (m) (plant).
     pub rmse_x: Option<f64>,
+    /// y-RMSE (m) (plant), the quad's only.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rmse_y: Option<f64>,
     /// z-RMSE (m) (plant).
     pub rmse_z: Option<f64>,
     /// Commands that arrived in time (plant).
@@ -269,6 +279,7 @@ impl RunReport {
         let dead = self.dead_sides();
         let RunReport {
             controller,
+            vehicle,
             pace,
             wait,
             instance,
@@ -295,11 +306,13 @@ impl RunReport {
         };
         Ok(FlyReport {
             controller,
+            vehicle,
             pace,
             wait,
             instance,
             ticks: p.ticks,
             rmse_x: p.metrics.rmse_x,
+            rmse_y: p.metrics.rmse_y,
             rmse_z: p.metrics.rmse_z,
             on_time: p.on_time,
             deadline_misses: p.deadline_misses,

@@ -68,10 +68,12 @@ pub fn summary_text_of(command: &str, r: &RunReport) -> String {
         rss(r.plant.as_ref().map(|p| p.peak_rss_kib)),
         rss(r.ctrl.as_ref().map(|c| c.peak_rss_kib))
     ));
-    s.push_str(&format!(
-        "outputs: {}/{{report.json, config.toml, trace.csv, trace.mcap, *.hgrm, fig*.png|svg, latency_*.png|svg}}\n",
-        r.out.display()
-    ));
+    let figures = if r.vehicle == "quad" {
+        "*.hgrm, quad_*.png|svg, latency_*.png|svg"
+    } else {
+        "trace.mcap, *.hgrm, fig*.png|svg, latency_*.png|svg"
+    };
+    s.push_str(&format!("outputs: {}/{{report.json, config.toml, trace.csv, {figures}}}\n", r.out.display()));
     if let Some(o) = &r.outputs {
         s.push_str(&outputs_lines(o));
     }

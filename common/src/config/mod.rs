@@ -107,15 +107,20 @@ impl Config {
         self.lockstep.validate(self.sim.h)?;
         self.realtime.validate()?;
         self.failsafe.validate()?;
-        crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks())?;
+        let rotors = if self.sim.vehicle == VehicleKind::Quad { 4 } else { 2 };
+        crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks(), rotors)?;
         self.quad.validate()?;
         self.quad_trajectory.validate()?;
         if self.sim.vehicle == VehicleKind::Quad {
             self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
-            if !self.faults.is_empty() {
+            if let Some((i, f)) = self.faults.iter().enumerate().find(|(_, f)| f.kind.is_sensor()) {
                 return Err(field(
-                    "faults",
-                    "a scenario's faults name the planar state and rotors; the quad flies none yet (sim.vehicle = \"quad\")",
+                    &format!("faults[{i}].kind"),
+                    format!(
+                        "{} names the planar state; the quad (sim.vehicle = \"quad\") takes rotor_loss, rotor_stop, \
+                         gust and the link and controller faults",
+                        f.kind.name()
+                    ),
                 ));
             }
         }

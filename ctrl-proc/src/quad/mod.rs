@@ -104,7 +104,15 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
 /// The quad's law of the config (`controller.kind`: `aibc` flies AIBC-6, `cpid` CPID-6), built
 /// from the config as [`law`] builds it; `ibc` has no 6-DoF form here and is refused by field.
 pub fn from_config(cfg: &Config) -> Result<Box<dyn QuadController>, common::ConfigError> {
-    match cfg.controller.kind {
+    of_kind(cfg, cfg.controller.kind)
+}
+
+/// The quad's law of `kind` with the config's gains ([`from_config`] for another kind).
+pub fn of_kind(
+    cfg: &Config,
+    kind: common::config::ControllerKind,
+) -> Result<Box<dyn QuadController>, common::ConfigError> {
+    match kind {
         common::config::ControllerKind::Aibc => law("aibc", cfg),
         common::config::ControllerKind::Cpid => law("cpid", cfg),
         common::config::ControllerKind::Ibc => Err(common::ConfigError::Field {

@@ -371,7 +371,12 @@ fn explain_pubsub(q: &PubSubQos, e: &PublishSubscribeOpenOrCreateError) -> Strin
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => match o {
             O::IncompatibleTypes => format!(
                 "the existing service carries another payload type or size than this build's (type names \
-                 quadstep::Sample/Command/Truth/Hello/Vehicle of 152/112/120/24/176 bytes); {other}"
+                 quadstep::Sample/Command/Truth/Hello/Vehicle of {}/{}/{}/{}/{} bytes); {other}",
+                std::mem::size_of::<common::wire::Sample>(),
+                std::mem::size_of::<common::wire::Command>(),
+                std::mem::size_of::<common::wire::Truth>(),
+                std::mem::size_of::<common::wire::Hello>(),
+                std::mem::size_of::<common::wire::VehicleInfo>(),
             ),
             O::DoesNotSupportRequestedMinBufferSize => {
                 format!("its subscriber buffer is smaller than the {} samples we need; {other}", q.buffer)

@@ -50,7 +50,25 @@ pub fn derivative(
     s: &QuadState,
     omega: &[f64; 4],
 ) -> QuadState {
-    let [ft, mx, my, mz] = g.wrench(omega);
+    derivative_with(p, g, drag, f, s, omega, None)
+}
+
+/// [`derivative`] with each rotor giving only `share[i]` of its thrust and of its drag torque (a
+/// damaged or stopped rotor: a scenario's `rotor_loss`, `rotor_stop`); `None`: every rotor whole.
+#[inline]
+pub fn derivative_with(
+    p: &QuadParams,
+    g: &Geometry,
+    drag: bool,
+    f: &[f64; 6],
+    s: &QuadState,
+    omega: &[f64; 4],
+    share: Option<&[f64; 4]>,
+) -> QuadState {
+    let [ft, mx, my, mz] = match share {
+        None => g.wrench(omega),
+        Some(k) => g.wrench_shared(omega, k),
+    };
     let b3 = body_z(&s.q);
     let cd = if drag { p.c_d } else { [0.0; 3] };
     let cr = if drag { p.c_rot } else { [0.0; 3] };
@@ -71,9 +89,27 @@ pub fn derivative(
     QuadState { p: s.v, v: dv, q: quat_rate(&s.q, &s.w), w: dw }
 }
 
+/// What a scenario adds to a step: each rotor's share of its thrust, and a world force (N).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Effects {
+    /// Share of each rotor's thrust and drag torque (1: all).
+    pub share: [f64; 4],
+    /// Extra world force (N), held over the step.
+    pub gust: [f64; 3],
+}
+
 #[inline]
-fn rates(p: &QuadParams, g: &Geometry, drag: bool, f: &[f64; 6], x: &X, cmd: &[f64; 4]) -> X {
-    let s = derivative(p, g, drag, f, &x.s, &x.omega);
+fn rates(p: &QuadParams, g: &Geometry, drag: bool, f: &[f64; 6], x: &X, cmd: &[f64; 4], e: Option<&Effects>) -> X {
+    let s = match e {
+        None => derivative(p, g, drag, f, &x.s, &x.omega),
+        Some(e) => {
+            let mut f = *f;
+            for (fi, g) in f.iter_mut().zip(e.gust) {
+                *fi += g;
+            }
+            derivative_with(p, g, drag, &f, &x.s, &x.omega, Some(&e.share))
+        }
+    };
     let omega = if p.tau_motor > 0.0 { [0, 1, 2, 3].map(|i| (cmd[i] - x.omega[i]) / p.tau_motor) } else { [0.0; 4] };
     X { s, omega }
 }
@@ -103,12 +139,29 @@ pub fn rk4_step(
     omega: &[f64; 4],
     cmd: &[f64; 4],
 ) -> (QuadState, [f64; 4]) {
+    rk4_step_with(p, g, d, t, h, s, omega, cmd, None)
+}
+
+/// [`rk4_step`] with a scenario's [`Effects`] over the step (`None`: none).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn rk4_step_with(
+    p: &QuadParams,
+    g: &Geometry,
+    d: &QuadDisturbance,
+    t: f64,
+    h: f64,
+    s: &QuadState,
+    omega: &[f64; 4],
+    cmd: &[f64; 4],
+    e: Option<&Effects>,
+) -> (QuadState, [f64; 4]) {
     let (f0, fm, f1) = (forcing(d, t), forcing(d, t + 0.5 * h), forcing(d, t + h));
     let x = X { s: *s, omega: *omega };
-    let k1 = rates(p, g, d.drag, &f0, &x, cmd);
-    let k2 = rates(p, g, d.drag, &fm, &axpy(&x, &k1, 0.5 * h), cmd);
-    let k3 = rates(p, g, d.drag, &fm, &axpy(&x, &k2, 0.5 * h), cmd);
-    let k4 = rates(p, g, d.drag, &f1, &axpy(&x, &k3, h), cmd);
+    let k1 = rates(p, g, d.drag, &f0, &x, cmd, e);
+    let k2 = rates(p, g, d.drag, &fm, &axpy(&x, &k1, 0.5 * h), cmd, e);
+    let k3 = rates(p, g, d.drag, &fm, &axpy(&x, &k2, 0.5 * h), cmd, e);
+    let k4 = rates(p, g, d.drag, &f1, &axpy(&x, &k3, h), cmd, e);
     let mut out = axpy(&x, &k1, h / 6.0);
     out = axpy(&out, &k2, h / 3.0);
     out = axpy(&out, &k3, h / 3.0);

@@ -63,6 +63,9 @@ impl Default for QuadDisturbance {
 pub struct Applied {
     /// The speeds the rotors were commanded, limited to [Ω_min, Ω_max] (rad/s).
     pub omega_cmd: [f64; 4],
+    /// The rotors' own speeds at the start of the step, which give `wrench` (the commanded ones
+    /// without a motor lag).
+    pub omega: [f64; 4],
     /// The wrench (F, Mx, My, Mz) at the start of the step.
     pub wrench: [f64; 4],
     /// Whether any command was outside [Ω_min, Ω_max].
@@ -133,14 +136,29 @@ impl Quad {
 
     /// Integrates one RK4 step of `h` from time `t` with the rotors commanded to `cmd`.
     pub fn step_rotors(&mut self, t: f64, h: f64, cmd: [f64; 4]) -> Applied {
+        self.step(t, h, cmd, None)
+    }
+
+    /// [`Self::step_rotors`] with a scenario's faults over the step: rotor i gives only
+    /// `share[i]` of its thrust and drag torque, and `gust` (N, world) pushes the body.
+    pub fn step_rotors_with(&mut self, t: f64, h: f64, cmd: [f64; 4], share: [f64; 4], gust: [f64; 3]) -> Applied {
+        self.step(t, h, cmd, Some(&dynamics::Effects { share, gust }))
+    }
+
+    #[inline]
+    fn step(&mut self, t: f64, h: f64, cmd: [f64; 4], e: Option<&dynamics::Effects>) -> Applied {
         let (lo, hi) = (self.params.omega_min, self.params.omega_max);
         let saturated = cmd.iter().any(|&c| !(c >= lo && c <= hi));
         let omega_cmd = cmd.map(|c| if c.is_nan() { lo } else { c.clamp(lo, hi) });
         if self.params.tau_motor == 0.0 {
             self.omega = omega_cmd;
         }
-        let wrench = self.geometry.wrench(&self.omega);
-        let (s, w) = dynamics::rk4_step(
+        let omega_start = self.omega;
+        let wrench = match e {
+            None => self.geometry.wrench(&self.omega),
+            Some(e) => self.geometry.wrench_shared(&self.omega, &e.share),
+        };
+        let (s, w) = dynamics::rk4_step_with(
             &self.params,
             &self.geometry,
             &self.disturbance,
@@ -149,10 +167,11 @@ impl Quad {
             &self.state,
             &self.omega,
             &omega_cmd,
+            e,
         );
         self.state = s;
         self.omega = w;
-        Applied { omega_cmd, wrench, saturated }
+        Applied { omega_cmd, omega: omega_start, wrench, saturated }
     }
 }
 

@@ -350,3 +350,40 @@ fn the_sensor_is_seeded_and_keeps_the_quaternion_unit() {
     let off = NoiseConfig { enabled: false, ..c };
     assert_eq!(noise::QuadNoise::new(&off, 7).measure(&s), s);
 }
+
+#[test]
+fn a_rotor_fault_gives_the_share_of_its_thrust_and_drag_and_a_gust_pushes_the_body() {
+    let p = QuadParams::default();
+    let g = Geometry::new(&p).unwrap();
+    let w = [600.0, 610.0, 620.0, 630.0];
+    // Rotor 2 at 30 % of its thrust (and of its drag torque): exactly its column of the wrench
+    // map scaled, the others untouched.
+    let share = [1.0, 0.3, 1.0, 1.0];
+    let got = g.wrench_shared(&w, &share);
+    for (a, (got, row)) in got.iter().zip(&g.b).enumerate() {
+        let want: f64 = (0..4).map(|i| row[i] * share[i] * w[i] * w[i]).sum();
+        assert!((got - want).abs() <= 1e-12 * want.abs().max(1.0), "axis {a}");
+    }
+    // A whole rotor set is the plain wrench, bit for bit; so is the step.
+    assert_eq!(g.wrench_shared(&w, &[1.0; 4]), g.wrench(&w));
+    let (mut a, mut b) = (quad(p, quiet()), quad(p, quiet()));
+    a.set(QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() }, w);
+    b.set(QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() }, w);
+    assert_eq!(a.step_rotors(0.0, 1e-3, w), b.step_rotors_with(0.0, 1e-3, w, [1.0; 4], [0.0; 3]));
+    assert_eq!(a.state(), b.state());
+    // A stopped rotor (1, rear right, CW): the applied wrench is the other three's, and the body
+    // starts turning about each axis the way that wrench's torques say.
+    let mut c = quad(p, quiet());
+    c.set(QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() }, [p.hover_speed(); 4]);
+    let applied = c.step_rotors_with(0.0, 1e-3, [p.hover_speed(); 4], [0.0, 1.0, 1.0, 1.0], [0.0; 3]);
+    let want = g.wrench_shared(&[p.hover_speed(); 4], &[0.0, 1.0, 1.0, 1.0]);
+    assert_eq!(applied.wrench, want);
+    for (a, (m, j)) in want[1..].iter().zip(p.j).enumerate() {
+        assert_eq!(c.state().w[a].signum(), (m / j).signum(), "axis {a} turns with the missing rotor's torque");
+    }
+    // A gust of 1 N in +y for one step of 1 ms moves v_y by 1/m·h (to first order).
+    let mut d = quad(p, quiet());
+    d.set(QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() }, [p.hover_speed(); 4]);
+    d.step_rotors_with(0.0, 1e-3, [p.hover_speed(); 4], [1.0; 4], [0.0, 1.0, 0.0]);
+    assert!((d.state().v[1] - 1e-3 / p.m).abs() < 1e-9, "{:?}", d.state().v);
+}
