@@ -185,16 +185,14 @@ impl Actuator {
     /// rotor as applied, whatever the controller claims.
     #[inline]
     pub fn at_limit(&self, omega: f64) -> bool {
-        let tol = 1e-9 * self.omega_max;
-        (omega - self.omega_min).abs() <= tol || (omega - self.omega_max).abs() <= tol
+        at_limit(omega, self.omega_min, self.omega_max)
     }
 
     /// True when a rotor speed lies in [Ω_min, Ω_max] (17), with a relative tolerance
     /// for the rounding of a square root.
     #[inline]
     pub fn speed_in_range(&self, omega: f64) -> bool {
-        let tol = 1e-9 * self.omega_max;
-        omega.is_finite() && omega >= self.omega_min - tol && omega <= self.omega_max + tol
+        speed_in_range(omega, self.omega_min, self.omega_max)
     }
 
     /// The torque limits (13)–(14) at force F: (M⁻_max, M⁺_max), both as magnitudes.
@@ -207,6 +205,22 @@ impl Actuator {
         let m_plus = (2.0 * self.c_t * self.omega_max * self.omega_max - f) * self.l; // (14)
         (m_minus, m_plus)
     }
+}
+
+/// True when `omega` sits at `lo` or `hi`, to a relative 1e-9 of `hi`: a rotor at its limit, for
+/// any vehicle's rotors (the planar [`Actuator`], the judge's `Limits`).
+#[inline]
+pub fn at_limit(omega: f64, lo: f64, hi: f64) -> bool {
+    let tol = 1e-9 * hi;
+    (omega - lo).abs() <= tol || (omega - hi).abs() <= tol
+}
+
+/// True when `omega` is finite and lies in [`lo`, `hi`], to a relative 1e-9 of `hi` (the
+/// rounding of a square root in a law that computes a limit).
+#[inline]
+pub fn speed_in_range(omega: f64, lo: f64, hi: f64) -> bool {
+    let tol = 1e-9 * hi;
+    omega.is_finite() && omega >= lo - tol && omega <= hi + tol
 }
 
 #[cfg(test)]

@@ -366,7 +366,13 @@ mod tests {
         let e = check(&FaultConfig { value: Some(0.1), ..fault(FaultKind::SensorBias) }).unwrap_err();
         assert!(e.contains("faults[3].state") && e.contains("position"), "{e}");
         let e = check(&FaultConfig { rotor: Some(3), value: Some(0.3), ..fault(FaultKind::RotorLoss) }).unwrap_err();
-        assert!(e.contains("faults[3].rotor") && e.contains("1 or 2"), "{e}");
+        assert!(e.contains("faults[3].rotor") && e.contains("1 to 2"), "{e}");
+        // The quad's four rotors: rotor 3 is one, rotor 5 is not.
+        let r3 = FaultConfig { rotor: Some(3), value: Some(0.3), ..fault(FaultKind::RotorLoss) };
+        assert!(r3.validate_with(3, 1e-3, 10_001, 4).is_ok());
+        let r5 = FaultConfig { rotor: Some(5), ..r3 };
+        let e = r5.validate_with(3, 1e-3, 10_001, 4).unwrap_err().to_string();
+        assert!(e.contains("faults[3].rotor") && e.contains("1 to 4"), "{e}");
         let e = check(&FaultConfig { rotor: Some(1), value: Some(1.5), ..fault(FaultKind::RotorLoss) }).unwrap_err();
         assert!(e.contains("faults[3].value") && e.contains("(0, 1]"), "{e}");
         let e = check(&FaultConfig { ticks: Some(0), ..fault(FaultKind::DelaySamples) }).unwrap_err();

@@ -31,20 +31,16 @@ impl Limits {
         Self { rotors: 4, omega_min: p.omega_min, omega_max: p.omega_max }
     }
 
-    /// Whether `omega` sits at a limit, to a relative 1e-9 (what counts as saturated, as the
-    /// planar actuator's `at_limit`).
+    /// Whether `omega` sits at a limit (what counts as saturated): `actuator::at_limit`.
     #[inline]
     pub fn at_limit(&self, omega: f64) -> bool {
-        let tol = 1e-9 * self.omega_max;
-        (omega - self.omega_min).abs() <= tol || (omega - self.omega_max).abs() <= tol
+        crate::actuator::at_limit(omega, self.omega_min, self.omega_max)
     }
 
-    /// Whether `omega` is finite and inside the range (a relative 1e-9 tolerance for the
-    /// rounding of a law that computes a limit, as the planar actuator allows).
+    /// Whether `omega` is finite and inside the range: `actuator::speed_in_range`.
     #[inline]
     pub fn speed_in_range(&self, omega: f64) -> bool {
-        let tol = 1e-9 * self.omega_max;
-        omega.is_finite() && omega >= self.omega_min - tol && omega <= self.omega_max + tol
+        crate::actuator::speed_in_range(omega, self.omega_min, self.omega_max)
     }
 }
 

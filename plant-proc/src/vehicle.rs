@@ -19,6 +19,16 @@ use runtime::outcome::Ending;
 use crate::failsafe::Failsafe;
 use crate::Plant;
 
+/// The policy of a simulated vehicle, planar or quad: its failsafe flies and gives control back,
+/// a dead controller does not end the run (a new one may take over), a diverged flight does, and
+/// ticks lost behind wall time are integrated with the held command.
+const SIMULATED: Policy = Policy {
+    failsafe: FailsafeKind::Recover,
+    dead_peer_ends_run: false,
+    stop_on_divergence: true,
+    skip_when_behind: true,
+};
+
 /// The simulated quadrotor as the clock master's vehicle.
 pub struct SimVehicle {
     plant: Plant,
@@ -53,12 +63,7 @@ impl Vehicle for SimVehicle {
     type Error = Infallible;
 
     fn policy(&self) -> Policy {
-        Policy {
-            failsafe: FailsafeKind::Recover,
-            dead_peer_ends_run: false,
-            stop_on_divergence: true,
-            skip_when_behind: true,
-        }
+        SIMULATED
     }
 
     fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
@@ -223,12 +228,7 @@ impl Vehicle for SimQuad {
     type Error = Infallible;
 
     fn policy(&self) -> Policy {
-        Policy {
-            failsafe: FailsafeKind::Recover,
-            dead_peer_ends_run: false,
-            stop_on_divergence: true,
-            skip_when_behind: true,
-        }
+        SIMULATED
     }
 
     fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
