@@ -278,3 +278,49 @@ fn a_controller_run_by_hand_against_the_quad_replays_from_the_vehicle_it_recorde
     let rows: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(rows.as_array().map(Vec::len), Some(4), "AIBC-6 and CPID-6 on both trajectories: {rows}");
 }
+
+/// The Rust SDK flies a law of your own for the quad (`ctrl_proc::serve_quad`): here AIBC-6 built
+/// by the closure from the config it is handed (the plant's `[quad]` off the wire), against the
+/// plant process, every tick answered; against a planar plant it refuses by name.
+#[test]
+fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
+    use integration::{gentle, instance, quadstep, scratch, serial, wait_with_watchdog};
+    let _g = serial();
+    let limit = std::time::Duration::from_secs(120);
+    let quiet = common::Config::load(
+        None,
+        &["realtime.pin=false".into(), "realtime.sched_fifo=false".into(), "realtime.mlockall=false".into()],
+    )
+    .unwrap();
+    for (vehicle, ok) in [("quad", true), ("planar", false)] {
+        let (inst, out) = (instance("quad-sdk"), scratch(&format!("quad-sdk-{vehicle}")));
+        let mut p = quadstep!();
+        p.args(["plant", "--instance", &inst, "--out"]).arg(&out).args(gentle());
+        p.args(["--set", &format!("sim.vehicle={vehicle}"), "--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
+        if !ok {
+            // The refusing controller is this test's own process, which lives on: the plant
+            // gives up waiting for its ports after this.
+            p.args(["--set", "lockstep.startup_timeout_ms=2000"]);
+        }
+        let plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+        let opts = ctrl_proc::ServeOptions { config: quiet.clone(), ..ctrl_proc::ServeOptions::new(&inst) };
+        let mut built_for = None;
+        let got = ctrl_proc::serve_quad(&opts, |v, cfg| {
+            built_for = Some((v.kind, cfg.quad.m));
+            ctrl_proc::quad::law("aibc", cfg).unwrap()
+        });
+        let po = wait_with_watchdog(plant, limit);
+        if ok {
+            let run = got.unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(run.result.answered, 1001);
+            assert_eq!(built_for, Some((common::wire::KIND_QUAD, common::quad::QuadParams::default().m)));
+            assert!(po.status.success(), "plant: {}", String::from_utf8_lossy(&po.stderr));
+            let r = integration::json(&out.join("plant.json"));
+            assert_eq!(r["on_time"], 1001);
+        } else {
+            let e = got.err().map(|e| runtime::outcome::error_chain(&e)).unwrap_or_default();
+            assert!(e.contains("vehicle.kind") && e.contains("planar"), "{e}");
+            assert!(built_for.is_none(), "no law is built for a vehicle it does not fly");
+        }
+    }
+}

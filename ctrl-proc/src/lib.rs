@@ -59,7 +59,7 @@ use common::{Actuator, Clamp, ConfigError};
 pub use common::control::{ControlOutput, Controller, Telemetry};
 pub use common::wire::{Sample, VehicleInfo};
 pub use common::{Reference, State};
-pub use process::{serve, ServeOptions};
+pub use process::{serve, serve_quad, ServeOptions};
 
 /// The switching term of (54)/(94): sign with sign(0) = 0, or the boundary layer sat(z₂/Φ).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -94,21 +94,25 @@ struct Serve<'a, M> {
 impl<C: Controller, M: FnOnce(&VehicleInfo, &Config) -> C> OnCtrlLink for Serve<'_, M> {
     type Output = Result<CtrlRun, CtrlError>;
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
-        let flown = planar(self.cfg, &vehicle)?;
+        let flown = of_kind(self.cfg, &vehicle, common::vehicle::Kind::Planar)?;
         let ctrl = (self.make)(&vehicle, &flown);
         let run = runtime::controller_loop::run(&mut link, ctrl, &flown, None, self.granted);
         Ok(CtrlRun { vehicle: Some(vehicle), ..run })
     }
 }
 
-/// The config that flies the plant's planar vehicle (a law of the SDK's planar `Controller`); a
-/// vehicle of another kind is refused by name.
-fn planar(cfg: &Config, vehicle: &VehicleInfo) -> Result<Config, CtrlError> {
+/// The config that flies the plant's vehicle when it is of kind `want` (a law of the SDK's
+/// `Controller` flies the planar one, `serve_quad`'s the quad); another kind is refused by name.
+fn of_kind(cfg: &Config, vehicle: &VehicleInfo, want: common::vehicle::Kind) -> Result<Config, CtrlError> {
     match cfg.flying(vehicle).map_err(CtrlError::Vehicle)? {
-        (flown, common::vehicle::Kind::Planar) => Ok(flown),
+        (flown, kind) if kind == want => Ok(flown),
         (_, kind) => Err(CtrlError::Vehicle(common::ConfigError::Field {
             field: "vehicle.kind".into(),
-            message: format!("the plant flies the {} vehicle; this controller flies the planar one", kind.name()),
+            message: format!(
+                "the plant flies the {} vehicle; this controller flies the {} one",
+                kind.name(),
+                want.name()
+            ),
         })),
     }
 }
@@ -170,4 +174,41 @@ pub fn serve<C: Controller>(
         transport: opts.transport.clone(),
     };
     with_link(cfg, &o, Serve { cfg, make, granted })
+}
+
+/// The Rust SDK for the 6-DoF quad: as [`serve`], with a law for the quad
+/// ([`crate::quad::QuadController`]) that `make` builds from the plant's Vehicle and the config
+/// it flies (its `[quad]` from the wire). A planar plant is refused by name at start-up.
+pub fn serve_quad(
+    opts: &ServeOptions,
+    make: impl FnOnce(&VehicleInfo, &Config) -> Box<dyn crate::quad::QuadController>,
+) -> Result<CtrlRun, CtrlError> {
+    runtime::signals::install();
+    let cfg = &opts.config;
+    let granted = runtime::realtime::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
+    let o = CtrlOptions {
+        instance: opts.instance.clone(),
+        version: PROTOCOL_VERSION,
+        inject: None,
+        node_name: None,
+        transport: opts.transport.clone(),
+    };
+    with_link(cfg, &o, ServeQuad { cfg, make, granted })
+}
+
+/// A user's law for the quad, built by `make` from the plant's vehicle (the SDK).
+struct ServeQuad<'a, M> {
+    cfg: &'a Config,
+    make: M,
+    granted: runtime::realtime::Granted,
+}
+
+impl<M: FnOnce(&VehicleInfo, &Config) -> Box<dyn crate::quad::QuadController>> OnCtrlLink for ServeQuad<'_, M> {
+    type Output = Result<CtrlRun, CtrlError>;
+    fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
+        let flown = of_kind(self.cfg, &vehicle, common::vehicle::Kind::Quad)?;
+        let law = crate::quad::QuadResponder::new((self.make)(&vehicle, &flown));
+        let run = runtime::controller_loop::run_with(&mut link, law, &flown, None, self.granted);
+        Ok(CtrlRun { vehicle: Some(vehicle), ..run })
+    }
 }
