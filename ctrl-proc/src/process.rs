@@ -163,25 +163,14 @@ pub fn serve<C: Controller>(
     opts: &ServeOptions,
     make: impl FnOnce(&VehicleInfo, &Config) -> C,
 ) -> Result<CtrlRun, CtrlError> {
-    runtime::signals::install();
-    let cfg = &opts.config;
-    let granted = runtime::realtime::setup(&cfg.realtime, cfg.realtime.ctrl_core).map_err(CtrlError::Realtime)?;
-    let o = CtrlOptions {
-        instance: opts.instance.clone(),
-        version: PROTOCOL_VERSION,
-        inject: None,
-        node_name: None,
-        transport: opts.transport.clone(),
-    };
-    with_link(cfg, &o, Serve { cfg, make, granted })
+    serve_on(opts, |cfg, granted| Serve { cfg, make, granted })
 }
 
-/// The Rust SDK for the 6-DoF quad: as [`serve`], with a law for the quad
-/// ([`crate::quad::QuadController`]) that `make` builds from the plant's Vehicle and the config
-/// it flies (its `[quad]` from the wire). A planar plant is refused by name at start-up.
-pub fn serve_quad(
-    opts: &ServeOptions,
-    make: impl FnOnce(&VehicleInfo, &Config) -> Box<dyn crate::quad::QuadController>,
+/// What both SDK entries do around their law: signals, the real-time set-up, the options of the
+/// link; then the flight `f` builds from the config and what real time granted.
+fn serve_on<'a, F: OnCtrlLink<Output = Result<CtrlRun, CtrlError>>>(
+    opts: &'a ServeOptions,
+    f: impl FnOnce(&'a Config, runtime::realtime::Granted) -> F,
 ) -> Result<CtrlRun, CtrlError> {
     runtime::signals::install();
     let cfg = &opts.config;
@@ -193,7 +182,17 @@ pub fn serve_quad(
         node_name: None,
         transport: opts.transport.clone(),
     };
-    with_link(cfg, &o, ServeQuad { cfg, make, granted })
+    with_link(cfg, &o, f(cfg, granted))
+}
+
+/// The Rust SDK for the 6-DoF quad: as [`serve`], with a law for the quad
+/// ([`crate::quad::QuadController`]) that `make` builds from the plant's Vehicle and the config
+/// it flies (its `[quad]` from the wire). A planar plant is refused by name at start-up.
+pub fn serve_quad(
+    opts: &ServeOptions,
+    make: impl FnOnce(&VehicleInfo, &Config) -> Box<dyn crate::quad::QuadController>,
+) -> Result<CtrlRun, CtrlError> {
+    serve_on(opts, |cfg, granted| ServeQuad { cfg, make, granted })
 }
 
 /// A user's law for the quad, built by `make` from the plant's vehicle (the SDK).
