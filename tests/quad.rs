@@ -165,7 +165,7 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
         };
         let cfg = resolve_config(&opts).unwrap();
         let mut quad = plant_proc::vehicle::SimQuad::new(&cfg).unwrap();
-        let law = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::from_config(&cfg).unwrap());
+        let law = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::from_config(&cfg).unwrap(), cfg.sim.h);
         let mut link = InProcess::with(law, 0);
         let gauges = runtime::watch::LoopGauges::default();
         let one = clock_master::run(&mut link, &mut quad, Params::from_config(&cfg), &cfg, &gauges, Default::default())
@@ -189,8 +189,8 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
 }
 
 /// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the live
-/// view, `compare` (the planar laws side by side), the ESC bridge (two motors), a sensor fault
-/// (they name the planar state), `ibc` (no 6-DoF form); and a trajectory beyond its rotors.
+/// view, `compare` (the planar laws side by side), the ESC bridge (two motors), `ibc` (no 6-DoF
+/// form); and a planar sensor component or a trajectory beyond its rotors.
 #[test]
 fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     use integration::{quadstep, run, scratch};
@@ -199,13 +199,14 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     let dir = scratch("quad-refused");
     std::fs::create_dir_all(&dir).unwrap();
     let faulty = dir.join("faulty.toml");
-    let sensor = "kind = \"sensor_bias\"\nat = 0.5\nduration = 0.05\nstate = \"z\"\nvalue = 0.1\n";
+    // The quad's sensor faults name its own components: θ is the planar vehicle's.
+    let sensor = "kind = \"sensor_bias\"\nat = 0.5\nduration = 0.05\nstate = \"theta\"\nvalue = 0.1\n";
     std::fs::write(&faulty, format!("[sim]\nvehicle = \"quad\"\n[[faults]]\n{sensor}")).unwrap();
     let faulty = faulty.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["fly", "--vehicle", "quad", "--live", "127.0.0.1:0", "--ticks", "10"], "live view"),
         (vec!["compare", "--seeds", "1", "--set", "sim.vehicle=quad"], "compare flies the planar"),
-        (vec!["config", "--config", faulty], "faults[0].kind"),
+        (vec!["config", "--config", faulty], "faults[0].state"),
         (
             vec![
                 "config",

@@ -55,7 +55,7 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
     // The per-sample step of the controller loop itself, as the controller process ran it.
     let quad = cfg.sim.vehicle == common::vehicle::Kind::Quad;
     let mut resp: Box<dyn FnMut(&common::wire::Sample) -> common::wire::Command> = if quad {
-        let mut q = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::from_config(&cfg)?);
+        let mut q = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::from_config(&cfg)?, cfg.sim.h);
         Box::new(move |s| q.respond(s, 0, || 0).0)
     } else {
         let mut p = Responder::new(AnyController::from_config(&cfg)?);

@@ -68,7 +68,7 @@ pub fn fly_run(cfg: &Config, kind: ControllerKind, keep: Keep) -> Result<(Master
             (run.unwrap_or_else(go), link.into_telemetry())
         }
         common::vehicle::Kind::Quad => {
-            let law = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::of_kind(cfg, kind)?);
+            let law = ctrl_proc::quad::QuadResponder::new(ctrl_proc::quad::of_kind(cfg, kind)?, cfg.sim.h);
             let mut link = InProcess::with(law, keep_telemetry);
             let mut vehicle = plant_proc::vehicle::SimQuad::new(cfg)?;
             let run = clock_master::run(&mut link, &mut vehicle, p, cfg, &gauges, Default::default());

@@ -104,7 +104,9 @@ impl FaultKind {
     }
 }
 
-/// Which component of the measured state a sensor fault acts on.
+/// Which component of the measured state a sensor fault acts on. The planar vehicle has x, z,
+/// θ, ẋ, ż, θ̇ (and `position`, `velocity`, `all`); the quad has x, y, z, ẋ, ẏ, ż, its attitude
+/// quaternion and its body rates p, q, r (and `position`, `velocity`, `rates`, `all`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "lowercase")]
 #[value(rename_all = "lowercase")]
@@ -113,28 +115,83 @@ pub enum StateField {
     X,
     /// z (m).
     Z,
-    /// θ (rad).
+    /// θ (rad), planar.
     Theta,
     /// ẋ (m/s).
     Xdot,
     /// ż (m/s).
     Zdot,
-    /// θ̇ (rad/s).
+    /// θ̇ (rad/s), planar.
     Thetadot,
-    /// x and z (the position fix).
+    /// x and z, and the quad's y (the position fix).
     Position,
     /// Every component.
     All,
+    /// y (m), quad.
+    Y,
+    /// ẏ (m/s), quad.
+    Ydot,
+    /// The velocity: ẋ, ż, and the quad's ẏ.
+    Velocity,
+    /// The quad's attitude quaternion (w, x, y, z): stuck or dropped out as a whole.
+    Attitude,
+    /// The quad's body rate p about its x axis (rad/s).
+    P,
+    /// The quad's body rate q about its y axis (rad/s).
+    Q,
+    /// The quad's body rate r about its z axis (rad/s).
+    R,
+    /// The quad's body rates p, q, r.
+    Rates,
 }
 
+use crate::config::VehicleKind;
+use crate::wire::slot;
+
+/// The planar vehicle's six components in the wire's slots (x, z, θ, ẋ, ż, θ̇).
+const PLANAR: [usize; 6] = [slot::POS, slot::POS + 2, slot::THETA, slot::VEL, slot::VEL + 2, slot::THETADOT];
+/// The quad's thirteen slots in order.
+const QUAD: [usize; 13] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12];
+
 impl StateField {
-    /// Whether component `i` (x, z, θ, ẋ, ż, θ̇) is one of this field's.
-    #[inline]
-    pub fn covers(self, i: usize) -> bool {
-        match self {
-            Self::All => true,
-            Self::Position => i < 2,
-            f => f as usize == i,
+    /// The wire slots (`common::wire::slot`) this field names on a vehicle of `kind`; `None`
+    /// when that vehicle has no such component (θ on the quad, y on the planar vehicle).
+    pub fn slots(self, kind: VehicleKind) -> Option<&'static [usize]> {
+        use StateField as F;
+        Some(match (kind, self) {
+            (_, F::X) => &QUAD[slot::POS..slot::POS + 1],
+            (_, F::Z) => &QUAD[slot::POS + 2..slot::POS + 3],
+            (_, F::Xdot) => &QUAD[slot::VEL..slot::VEL + 1],
+            (_, F::Zdot) => &QUAD[slot::VEL + 2..slot::VEL + 3],
+            (VehicleKind::Planar, F::Theta) => &PLANAR[2..3],
+            (VehicleKind::Planar, F::Thetadot) => &PLANAR[5..6],
+            (VehicleKind::Planar, F::Position) => &PLANAR[0..2],
+            (VehicleKind::Planar, F::Velocity) => &PLANAR[3..5],
+            (VehicleKind::Planar, F::All) => &PLANAR,
+            (VehicleKind::Quad, F::Y) => &QUAD[slot::POS + 1..slot::POS + 2],
+            (VehicleKind::Quad, F::Ydot) => &QUAD[slot::VEL + 1..slot::VEL + 2],
+            (VehicleKind::Quad, F::Position) => &QUAD[slot::POS..slot::POS + 3],
+            (VehicleKind::Quad, F::Velocity) => &QUAD[slot::VEL..slot::VEL + 3],
+            (VehicleKind::Quad, F::Attitude) => &QUAD[slot::QUAT..slot::QUAT + 4],
+            (VehicleKind::Quad, F::P) => &QUAD[slot::RATE..slot::RATE + 1],
+            (VehicleKind::Quad, F::Q) => &QUAD[slot::RATE + 1..slot::RATE + 2],
+            (VehicleKind::Quad, F::R) => &QUAD[slot::RATE + 2..slot::RATE + 3],
+            (VehicleKind::Quad, F::Rates) => &QUAD[slot::RATE..slot::RATE + 3],
+            (VehicleKind::Quad, F::All) => &QUAD,
+            _ => return None,
+        })
+    }
+
+    /// Whether the field includes the quad's attitude quaternion, which no value is added to.
+    fn has_quaternion(self, kind: VehicleKind) -> bool {
+        kind == VehicleKind::Quad && matches!(self, StateField::Attitude | StateField::All)
+    }
+
+    /// The names a vehicle of `kind` takes, for a message.
+    pub fn names(kind: VehicleKind) -> &'static str {
+        match kind {
+            VehicleKind::Planar => "x, z, theta, xdot, zdot, thetadot, position, velocity or all",
+            VehicleKind::Quad => "x, y, z, xdot, ydot, zdot, attitude, p, q, r, position, velocity, rates or all",
         }
     }
 }
@@ -202,11 +259,13 @@ impl FaultConfig {
     /// Checks fault `i` of a flight of `ticks` ticks of `h` seconds: onset, duration and exactly
     /// the parameters its kind takes, each in its range (the planar vehicle's two rotors).
     pub fn validate(&self, i: usize, h: f64, ticks: u64) -> Result<(), ConfigError> {
-        self.validate_with(i, h, ticks, 2)
+        self.validate_with(i, h, ticks, VehicleKind::Planar)
     }
 
-    /// [`Self::validate`] for a vehicle of `rotors` rotors (2 planar, 4 quad).
-    pub fn validate_with(&self, i: usize, h: f64, ticks: u64, rotors: u8) -> Result<(), ConfigError> {
+    /// [`Self::validate`] for a vehicle of `kind`: its rotors (2 planar, 4 quad) and the state
+    /// components it has.
+    pub fn validate_with(&self, i: usize, h: f64, ticks: u64, kind: VehicleKind) -> Result<(), ConfigError> {
+        let rotors: u8 = if kind == VehicleKind::Quad { 4 } else { 2 };
         let end = (ticks.saturating_sub(1)) as f64 * h;
         match (self.at, self.tick) {
             (Some(_), Some(_)) => return Err(err(i, "tick", "give either `at` (s) or `tick`, not both")),
@@ -247,11 +306,35 @@ impl FaultConfig {
         match (self.state, k.is_sensor()) {
             (Some(_), false) => return Err(unused("state")),
             (None, true) => {
+                return Err(err(i, "state", format!("{} needs a `state`: {}", k.name(), StateField::names(kind))))
+            }
+            (Some(f), true) if f.slots(kind).is_none() => {
+                let v =
+                    if kind == VehicleKind::Quad { "the quad (sim.vehicle = \"quad\")" } else { "the planar vehicle" };
                 return Err(err(
                     i,
                     "state",
-                    format!("{} needs a `state`: x, z, theta, xdot, zdot, thetadot, position or all", k.name()),
-                ))
+                    format!("{v} has no such component; it takes {}", StateField::names(kind)),
+                ));
+            }
+            (Some(f), true) if f.has_quaternion(kind) && !matches!(k, K::SensorDropout | K::SensorStuck) => {
+                return Err(err(
+                    i,
+                    "state",
+                    format!(
+                        "the quad's attitude is a unit quaternion: {} cannot act on it; name position, velocity, \
+                         rates or one component, or use sensor_stuck or sensor_dropout",
+                        k.name()
+                    ),
+                ));
+            }
+            (Some(f), true) if f.has_quaternion(kind) && self.value.is_some() => {
+                return Err(err(
+                    i,
+                    "value",
+                    "the quad's attitude is a unit quaternion: sensor_stuck holds it at its onset reading, \
+                     give no `value`",
+                ));
             }
             _ => {}
         }
@@ -294,15 +377,15 @@ impl FaultConfig {
     }
 }
 
-/// Checks every fault of a flight of a vehicle with `rotors` rotors.
-pub fn validate_all(faults: &[FaultConfig], h: f64, ticks: u64, rotors: u8) -> Result<(), ConfigError> {
+/// Checks every fault of a flight of a vehicle of `kind`.
+pub fn validate_all(faults: &[FaultConfig], h: f64, ticks: u64, kind: VehicleKind) -> Result<(), ConfigError> {
     if faults.len() > 256 {
         return Err(ConfigError::Field {
             field: "faults".into(),
             message: format!("at most 256 faults, got {}", faults.len()),
         });
     }
-    faults.iter().enumerate().try_for_each(|(i, f)| f.validate_with(i, h, ticks, rotors))
+    faults.iter().enumerate().try_for_each(|(i, f)| f.validate_with(i, h, ticks, kind))
 }
 
 /// What the faults of a tick do to the vehicle.
@@ -369,10 +452,28 @@ mod tests {
         assert!(e.contains("faults[3].rotor") && e.contains("1 to 2"), "{e}");
         // The quad's four rotors: rotor 3 is one, rotor 5 is not.
         let r3 = FaultConfig { rotor: Some(3), value: Some(0.3), ..fault(FaultKind::RotorLoss) };
-        assert!(r3.validate_with(3, 1e-3, 10_001, 4).is_ok());
-        let r5 = FaultConfig { rotor: Some(5), ..r3 };
-        let e = r5.validate_with(3, 1e-3, 10_001, 4).unwrap_err().to_string();
+        let quad = |f: &FaultConfig| f.validate_with(3, 1e-3, 10_001, VehicleKind::Quad).map_err(|e| e.to_string());
+        assert!(quad(&r3).is_ok());
+        let r5 = FaultConfig { rotor: Some(5), ..r3.clone() };
+        let e = quad(&r5).unwrap_err();
         assert!(e.contains("faults[3].rotor") && e.contains("1 to 4"), "{e}");
+        // The quad's sensor: its own components; θ is planar, y is the quad's.
+        let on = |kind, state, value| FaultConfig { state: Some(state), value, ..fault(kind) };
+        assert!(quad(&on(FaultKind::SensorBias, StateField::Y, Some(0.1))).is_ok());
+        assert!(quad(&on(FaultKind::SensorDrift, StateField::Rates, Some(0.1))).is_ok());
+        assert!(quad(&on(FaultKind::SensorDropout, StateField::Attitude, None)).is_ok());
+        assert!(quad(&on(FaultKind::SensorStuck, StateField::All, None)).is_ok());
+        let e = quad(&on(FaultKind::SensorBias, StateField::Theta, Some(0.1))).unwrap_err();
+        assert!(e.contains("faults[3].state") && e.contains("attitude, p, q, r"), "{e}");
+        let e = check(&on(FaultKind::SensorBias, StateField::Y, Some(0.1))).unwrap_err();
+        assert!(e.contains("faults[3].state") && e.contains("planar") && e.contains("thetadot"), "{e}");
+        // Nothing is added to a unit quaternion, nor is it held at a number.
+        for (kind, value) in [(FaultKind::SensorBias, Some(0.1)), (FaultKind::SensorNoise, Some(2.0))] {
+            let e = quad(&on(kind, StateField::All, value)).unwrap_err();
+            assert!(e.contains("faults[3].state") && e.contains("unit quaternion"), "{e}");
+        }
+        let e = quad(&on(FaultKind::SensorStuck, StateField::Attitude, Some(1.0))).unwrap_err();
+        assert!(e.contains("faults[3].value") && e.contains("onset"), "{e}");
         let e = check(&FaultConfig { rotor: Some(1), value: Some(1.5), ..fault(FaultKind::RotorLoss) }).unwrap_err();
         assert!(e.contains("faults[3].value") && e.contains("(0, 1]"), "{e}");
         let e = check(&FaultConfig { ticks: Some(0), ..fault(FaultKind::DelaySamples) }).unwrap_err();

@@ -76,7 +76,7 @@ impl OnCtrlLink for Fly<'_> {
             }
             (flown, common::vehicle::Kind::Quad) => {
                 // The quad's law from the plant's quad (its `[quad]` off the wire) and our gains.
-                let law = crate::quad::QuadResponder::new(crate::quad::from_config(&flown)?);
+                let law = crate::quad::QuadResponder::new(crate::quad::from_config(&flown)?, flown.sim.h);
                 let run = runtime::controller_loop::run_with(&mut link, law, &flown, self.inject, self.granted);
                 Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
@@ -206,7 +206,7 @@ impl<M: FnOnce(&VehicleInfo, &Config) -> Box<dyn crate::quad::QuadController>> O
     type Output = Result<CtrlRun, CtrlError>;
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
         let flown = of_kind(self.cfg, &vehicle, common::vehicle::Kind::Quad)?;
-        let law = crate::quad::QuadResponder::new((self.make)(&vehicle, &flown));
+        let law = crate::quad::QuadResponder::new((self.make)(&vehicle, &flown), flown.sim.h);
         let run = runtime::controller_loop::run_with(&mut link, law, &flown, None, self.granted);
         Ok(CtrlRun { vehicle: Some(vehicle), ..run })
     }

@@ -368,7 +368,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         rejected_since_valid: 0,
         transport_error: None,
         vehicle_error: None,
-        faults: Faults::new(&cfg.faults, p.h, p.realtime),
+        faults: Faults::for_vehicle(&cfg.faults, p.h, p.realtime, V::KIND),
         last_reading: Slots::default(),
     };
     let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
@@ -659,7 +659,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let mut y = self.v.sample(k, t);
         if faults {
             // On the slots themselves: a delayed sample is the whole reading of its tick (the
-            // quad's too); the sensor faults name planar components (the quad's config refuses them).
+            // quad's too); a sensor fault acts on the slots its field names on this vehicle.
             let truth = if self.faults.needs_truth() { self.v.truth_now() } else { None };
             self.faults.measure(k, t, truth.as_ref(), &mut y);
         }

@@ -6,8 +6,9 @@
 //! The tick path ([`Faults`]'s methods) allocates nothing: windows and rings are made in
 //! [`Faults::new`].
 
+use common::config::VehicleKind;
 pub use common::faults::*;
-use common::wire::{slot, Command, Slots};
+use common::wire::{Command, Slots};
 
 #[derive(Debug, Clone, Copy)]
 struct Active {
@@ -15,13 +16,14 @@ struct Active {
     k0: u64,
     k1: u64,
     t0: f64,
-    state: Option<StateField>,
+    /// The wire slots a sensor fault acts on (empty for the rest).
+    slots: &'static [usize],
     value: Option<f64>,
     rotor: usize,
     ticks: u64,
     force: [f64; 3],
-    /// `sensor_stuck` without a value: the reading at onset, per component.
-    stuck: Option<[f64; 6]>,
+    /// `sensor_stuck` without a value: the reading at onset, per slot.
+    stuck: Option<Slots>,
     /// A real signal was sent at onset (SIGCONT is owed at the end of a stall).
     signalled: bool,
 }
@@ -47,23 +49,16 @@ pub struct Faults {
     counts: FaultCounts,
 }
 
-/// The wire slot of each planar state component a sensor fault names (x, z, θ, ẋ, ż, θ̇, the
-/// order of `StateField`); the quad takes no sensor faults (its config refuses them).
-const PLANAR_SLOT: [usize; 6] = [slot::POS, slot::POS + 2, slot::THETA, slot::VEL, slot::VEL + 2, slot::THETADOT];
-
-#[inline]
-fn get(s: &Slots, i: usize) -> f64 {
-    s[PLANAR_SLOT[i]]
-}
-
-#[inline]
-fn set(s: &mut Slots, i: usize, v: f64) {
-    s[PLANAR_SLOT[i]] = v;
-}
-
 impl Faults {
-    /// The faults of `faults` (validated) for steps of `h`; `realtime`: real-time pace.
+    /// The faults of `faults` (validated) for the planar vehicle, steps of `h`; `realtime`:
+    /// real-time pace.
     pub fn new(faults: &[FaultConfig], h: f64, realtime: bool) -> Self {
+        Self::for_vehicle(faults, h, realtime, VehicleKind::Planar)
+    }
+
+    /// [`Faults::new`] for a vehicle of `kind`: a sensor fault acts on the wire slots its
+    /// `state` names on that vehicle (`StateField::slots`).
+    pub fn for_vehicle(faults: &[FaultConfig], h: f64, realtime: bool, kind: VehicleKind) -> Self {
         let items: Vec<Active> = faults
             .iter()
             .map(|f| {
@@ -73,10 +68,12 @@ impl Faults {
                     k0,
                     k1,
                     t0: k0 as f64 * h,
-                    state: f.state,
+                    // Validated (`FaultConfig::validate_with`): the field is one of this vehicle's.
+                    slots: f.state.and_then(|s| s.slots(kind)).unwrap_or(&[]),
                     value: f.value,
-                    // Validated (`FaultConfig::validate`): 1 or 2 for the rotor faults, absent for the rest.
-                    rotor: usize::from(f.rotor == Some(2)),
+                    // Validated (`FaultConfig::validate_with`): 1 to the vehicle's rotor count for the
+                    // rotor faults (numbered from 1, as the config and Betaflight number motors).
+                    rotor: f.rotor.map_or(0, |r| usize::from(r.max(1)) - 1).min(3),
                     ticks: f.ticks.unwrap_or(0),
                     force: f.force.unwrap_or([0.0; 3]),
                     stuck: None,
@@ -185,21 +182,20 @@ impl Faults {
                 }
                 continue;
             }
-            let Some(field) = a.state else { continue };
             if a.kind == FaultKind::SensorStuck && a.value.is_none() && a.stuck.is_none() {
-                a.stuck = Some([0, 1, 2, 3, 4, 5].map(|i| get(y, i)));
+                a.stuck = Some(*y);
             }
-            for i in (0..6).filter(|&i| field.covers(i)) {
-                let v = get(y, i);
+            for &i in a.slots {
+                let v = y[i];
                 let w = match a.kind {
                     FaultKind::SensorStuck => a.value.unwrap_or_else(|| a.stuck.map_or(v, |s| s[i])),
                     FaultKind::SensorDrift => v + a.value.unwrap_or(0.0) * (t - a.t0),
                     FaultKind::SensorBias => v + a.value.unwrap_or(0.0),
                     FaultKind::SensorDropout => f64::NAN,
                     // Without the truth (a vehicle that cannot know it) the reading is left as it is.
-                    _ => truth.map_or(v, |x| get(x, i) + a.value.unwrap_or(1.0) * (v - get(x, i))),
+                    _ => truth.map_or(v, |x| x[i] + a.value.unwrap_or(1.0) * (v - x[i])),
                 };
-                set(y, i, w);
+                y[i] = w;
             }
         }
         if !self.readings.is_empty() {
@@ -343,6 +339,53 @@ mod tests {
     }
 
     #[test]
+    fn the_quads_sensor_faults_act_on_its_own_slots() {
+        let h = 1e-3;
+        let f = |kind, state, value| FaultConfig {
+            state: Some(state),
+            value,
+            ..FaultConfig::new(kind, 0.002, Some(0.002))
+        };
+        let quad = VehicleKind::Quad;
+        let mut fs = Faults::for_vehicle(
+            &[
+                f(FaultKind::SensorBias, StateField::Y, Some(0.25)),
+                f(FaultKind::SensorDropout, StateField::Attitude, None),
+                f(FaultKind::SensorDrift, StateField::R, Some(10.0)),
+                f(FaultKind::SensorStuck, StateField::Velocity, None),
+            ],
+            h,
+            false,
+            quad,
+        );
+        for k in 0..6u64 {
+            let mut y: Slots = std::array::from_fn(|i| i as f64 + k as f64 * 100.0);
+            fs.begin(k, None);
+            fs.measure(k, k as f64 * h, None, &mut y);
+            let base: Slots = std::array::from_fn(|i| i as f64 + k as f64 * 100.0);
+            if (2..4).contains(&k) {
+                assert_eq!(y[1], base[1] + 0.25, "y biased, tick {k}");
+                assert!(y[6..10].iter().all(|q| q.is_nan()), "the quaternion dropped out whole, tick {k}");
+                assert_eq!(y[3..6], [203.0, 204.0, 205.0], "the velocity held at its onset reading, tick {k}");
+                let drift = 10.0 * (k as f64 - 2.0) * h;
+                assert!((y[12] - (base[12] + drift)).abs() < 1e-12, "r drifts, tick {k}");
+                // The rest reads as it is: x, z, p, q.
+                for i in [0, 2, 10, 11] {
+                    assert_eq!(y[i], base[i], "slot {i}, tick {k}");
+                }
+            } else {
+                assert_eq!(y, base, "tick {k}");
+            }
+        }
+        // A planar name on the quad acts on nothing (its config refuses it by field first).
+        let mut none = Faults::for_vehicle(&[f(FaultKind::SensorBias, StateField::Theta, Some(1.0))], h, false, quad);
+        let mut y = Slots::default();
+        none.begin(2, None);
+        none.measure(2, 0.002, None, &mut y);
+        assert_eq!(y, Slots::default());
+    }
+
+    #[test]
     fn delayed_samples_carry_old_readings_and_delayed_commands_come_back_stale() {
         let h = 1e-3;
         let mut fs = Faults::new(
@@ -385,6 +428,14 @@ mod tests {
         assert_eq!(fs.effects(0), Effects { thrust: [1.0, 0.7, 1.0, 1.0], gust: [0.0; 3] });
         assert_eq!(fs.effects(2), Effects { thrust: [1.0, 0.7, 1.0, 1.0], gust: [1.0, -2.0, 0.1] });
         assert_eq!(fs.effects(3).gust, [0.0; 3]);
+        // Each of the quad's four rotors is its own: rotor 3 and rotor 4 are not rotor 1.
+        for (n, want) in [(1u8, [0.5, 1.0, 1.0, 1.0]), (3, [1.0, 1.0, 0.5, 1.0]), (4, [1.0, 1.0, 1.0, 0.5])] {
+            let r =
+                FaultConfig { rotor: Some(n), value: Some(0.5), ..FaultConfig::new(FaultKind::RotorLoss, 0.0, None) };
+            assert_eq!(Faults::new(&[r], 1e-3, false).effects(0).thrust, want, "rotor {n}");
+        }
+        let stop = FaultConfig { rotor: Some(4), ..FaultConfig::new(FaultKind::RotorStop, 0.0, None) };
+        assert_eq!(Faults::new(&[stop], 1e-3, false).effects(0).thrust, [1.0, 1.0, 1.0, 0.0]);
         // A stall at free pace is flown as samples the controller never gets.
         let mut st = Faults::new(&[FaultConfig::new(FaultKind::ControllerStall, 0.001, Some(0.002))], 1e-3, false);
         let lost: Vec<u64> = (0..5)

@@ -107,22 +107,11 @@ impl Config {
         self.lockstep.validate(self.sim.h)?;
         self.realtime.validate()?;
         self.failsafe.validate()?;
-        let rotors = if self.sim.vehicle == VehicleKind::Quad { 4 } else { 2 };
-        crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks(), rotors)?;
+        crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks(), self.sim.vehicle)?;
         self.quad.validate()?;
         self.quad_trajectory.validate()?;
         if self.sim.vehicle == VehicleKind::Quad {
             self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
-            if let Some((i, f)) = self.faults.iter().enumerate().find(|(_, f)| f.kind.is_sensor()) {
-                return Err(field(
-                    &format!("faults[{i}].kind"),
-                    format!(
-                        "{} names the planar state; the quad (sim.vehicle = \"quad\") takes rotor_loss, rotor_stop, \
-                         gust and the link and controller faults",
-                        f.kind.name()
-                    ),
-                ));
-            }
         }
         Ok(checks)
     }

@@ -124,24 +124,49 @@ pub fn of_kind(
 
 /// A law for the quad answering the wire's samples in the one controller loop
 /// (`runtime::controller_loop::run_with`): a dropped-out slot (NaN) is its last reading, as for
-/// the planar laws; the command carries the four speeds, the wrench asked for and the reference
-/// position as telemetry.
+/// the planar laws, except a position component whose velocity still reads, which is dead-reckoned
+/// from it (trapezoid over the ticks since the last sample); the command carries the four speeds,
+/// the wrench asked for and the reference position as telemetry.
 pub struct QuadResponder {
     law: Box<dyn QuadController>,
     last: Slots,
+    last_tick: Option<u64>,
+    h: f64,
 }
 
 impl QuadResponder {
-    /// A responder for `law`.
-    pub fn new(law: Box<dyn QuadController>) -> Self {
-        Self { law, last: Slots::default() }
+    /// A responder for `law`, whose samples come every `h` seconds (the Vehicle's step).
+    pub fn new(law: Box<dyn QuadController>, h: f64) -> Self {
+        Self { law, last: Slots::default(), last_tick: None, h }
+    }
+
+    /// The reading the law flies on: the sample, each dropped-out slot its last value, and a
+    /// dropped-out position with a live velocity predicted from it. Deviation from the planar
+    /// laws' hold: on a moving reference a held position is an error growing at the speed flown
+    /// (0.5 m/s on the helix: 10 cm in 200 ms), which drives AIBC-6 into its rotor limits; a real
+    /// flight controller's estimator flies on its velocity the same way.
+    #[inline]
+    fn reading(&mut self, sample: &Sample) -> QuadState {
+        use common::wire::slot::{POS, VEL};
+        let tick = sample.header.tick;
+        let dt = self.last_tick.map_or(self.h, |k| tick.saturating_sub(k).max(1) as f64 * self.h);
+        self.last_tick = Some(tick);
+        let prev = self.last;
+        let mut y = common::wire::or_last(sample.state, &mut self.last);
+        for a in 0..3 {
+            if sample.state[POS + a].is_nan() && !sample.state[VEL + a].is_nan() {
+                y[POS + a] = prev[POS + a] + 0.5 * (prev[VEL + a] + y[VEL + a]) * dt;
+                self.last[POS + a] = y[POS + a];
+            }
+        }
+        QuadState::from_slots(&y)
     }
 }
 
 impl runtime::controller_loop::Respond for QuadResponder {
     #[inline]
     fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
-        let y = QuadState::from_slots(&common::wire::or_last(sample.state, &mut self.last));
+        let y = self.reading(sample);
         let r = sample.quad_reference();
         let out = self.law.update(&y, &r);
         let now = clock();
@@ -159,5 +184,55 @@ impl runtime::controller_loop::Respond for QuadResponder {
         };
         // The planar telemetry's two slots that mean the same: the force and the pitch torque.
         (cmd, Telemetry { f: w[0], m: w[2], ..Telemetry::default() })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::wire::slot::{POS, VEL};
+
+    /// A law that flies nothing and keeps what it was handed (the responder's reading is tested).
+    struct Seen(std::rc::Rc<std::cell::Cell<QuadState>>);
+    impl QuadController for Seen {
+        fn update(&mut self, y: &QuadState, _r: &QuadReference) -> QuadOutput {
+            self.0.set(*y);
+            QuadOutput::default()
+        }
+        fn name(&self) -> &'static str {
+            "seen"
+        }
+    }
+
+    #[test]
+    fn a_dropped_out_position_is_dead_reckoned_from_its_velocity_and_the_rest_is_held() {
+        use runtime::controller_loop::Respond;
+        let seen = std::rc::Rc::new(std::cell::Cell::new(QuadState::default()));
+        let mut r = QuadResponder::new(Box::new(Seen(seen.clone())), 1e-3);
+        let state = QuadState { p: [1.0, 2.0, 3.0], v: [0.5, -1.0, 0.0], ..QuadState::default() };
+        let sample = |tick, f: &dyn Fn(&mut Slots)| {
+            let mut s = Sample::of_quad(Header::new(tick, 0, 0), &state, &QuadReference::default());
+            f(&mut s.state);
+            s
+        };
+        r.respond(&sample(0, &|_| {}), 0, || 0);
+        // Tick 1: x and y lost with their velocities reading; z lost with its velocity too.
+        let lost = |s: &mut Slots| {
+            s[POS] = f64::NAN;
+            s[POS + 1] = f64::NAN;
+            s[POS + 2] = f64::NAN;
+            s[VEL + 2] = f64::NAN;
+        };
+        r.respond(&sample(1, &lost), 0, || 0);
+        let y = seen.get();
+        assert_eq!(y.p, [1.0 + 0.5e-3, 2.0 - 1e-3, 3.0], "x, y predicted; z held (no velocity)");
+        assert_eq!(y.v[2], 0.0, "a lost velocity is held");
+        // Tick 4 after a gap of three ticks (two samples never came): three steps of prediction.
+        r.respond(&sample(4, &lost), 0, || 0);
+        let y = seen.get();
+        assert!((y.p[0] - (1.0 + 4.0 * 0.5e-3)).abs() < 1e-12 && (y.p[1] - (2.0 - 4e-3)).abs() < 1e-12, "{:?}", y.p);
+        // The fix comes back: the reading is the sample's own again.
+        r.respond(&sample(5, &|_| {}), 0, || 0);
+        assert_eq!(seen.get().p, state.p);
     }
 }
