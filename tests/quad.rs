@@ -141,6 +141,11 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
         c.args(["fly", "--vehicle", "quad", "--instance", &instance("quad-wire"), "--out"]).arg(&out).args(gentle());
         c.args(["--pace", "free", "--wait", "spin", "--ticks", &ticks.to_string(), "--controller", kind.name()]);
         c.args(["--timeout", "150"]);
+        // CPID-6 is lost under the paper's noise within a second (docs/aibc6.md): it flies without.
+        let quiet = if kind == ControllerKind::Cpid { vec!["noise.enabled=false".to_string()] } else { vec![] };
+        for q in &quiet {
+            c.args(["--set", q]);
+        }
         let o = run(c, std::time::Duration::from_secs(180));
         assert!(o.status.success(), "{kind:?}: {}", String::from_utf8_lossy(&o.stderr));
         let r = json(&out.join("report.json"));
@@ -160,7 +165,7 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
             pace: Some(Pace::Free),
             ticks: Some(ticks),
             controller: Some(kind),
-            sets: vec!["sim.vehicle=quad".into()],
+            sets: [vec!["sim.vehicle=quad".to_string()], quiet].concat(),
             ..Default::default()
         };
         let cfg = resolve_config(&opts).unwrap();
@@ -189,8 +194,8 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
 }
 
 /// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the live
-/// view, `compare` (the planar laws side by side), the ESC bridge (two motors), `ibc` (no 6-DoF
-/// form); and a planar sensor component or a trajectory beyond its rotors.
+/// view, the ESC bridge (two motors), `ibc` (no 6-DoF form); and a planar sensor component or a
+/// trajectory beyond its rotors.
 #[test]
 fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     use integration::{quadstep, run, scratch};
@@ -205,7 +210,6 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     let faulty = faulty.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["fly", "--vehicle", "quad", "--live", "127.0.0.1:0", "--ticks", "10"], "live view"),
-        (vec!["compare", "--seeds", "1", "--set", "sim.vehicle=quad"], "compare flies the planar"),
         (vec!["config", "--config", faulty], "faults[0].state"),
         (
             vec![
@@ -240,6 +244,49 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     let ibc = common::Config::load(None, &["sim.vehicle=quad".into(), "controller.kind=ibc".into()]).unwrap();
     let e = ctrl_proc::quad::from_config(&ibc).err().map(|e| e.to_string()).unwrap_or_default();
     assert!(e.contains("controller.kind"), "{e}");
+}
+
+/// `quadstep compare --vehicle quad` flies AIBC-6 and CPID-6 over two processes per seed and tables
+/// them per axis: each row is its flights' plant reports (the truth), each flight the in-process
+/// clock-master flight of its seed bit for bit, with the path and thrust figures drawn.
+#[test]
+fn compare_flies_the_quads_two_laws_over_two_processes_and_tables_them_per_axis() {
+    use bench::sim::{fly_run, Keep};
+    use common::config::ControllerKind;
+    use integration::{json, quadstep, run, scratch, serial};
+    let _g = serial();
+    let out = scratch("quad-compare");
+    let mut c = quadstep!();
+    c.args(["compare", "--vehicle", "quad", "--seeds", "2", "--quiet", "--set", "sim.duration=1", "--out"]).arg(&out);
+    let o = run(c, std::time::Duration::from_secs(240));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    assert!(text.contains("rmse_y [m]") && text.contains("AIBC-6") && text.contains("CPID-6"), "{text}");
+    let md = std::fs::read_to_string(out.join("compare.md")).unwrap();
+    let rows: Vec<&str> = md.lines().skip(2).collect();
+    assert_eq!(rows.len(), 2, "{md}");
+    for f in ["quad_path.png", "quad_path.svg", "quad_force.png", "quad_force.svg"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let mut cfg = common::Config::load(None, &["sim.vehicle=quad".into(), "sim.duration=1".into()]).unwrap();
+    for (kind, label, row) in [(ControllerKind::Aibc, "AIBC-6", rows[0]), (ControllerKind::Cpid, "CPID-6", rows[1])] {
+        assert!(row.starts_with(&format!("| {label} |")), "{row}");
+        let mut xs = Vec::new();
+        for seed in [1u64, 2] {
+            let r = json(&out.join(format!("{}-seed{seed}/report.json", kind.name())));
+            let m = &r["plant"]["metrics"];
+            cfg.sim.seed = seed;
+            let (one, _) = fly_run(&cfg, kind, Keep::Nothing).unwrap();
+            let inproc = one.result.metrics;
+            assert_eq!(m["rmse_x"].as_f64(), Some(inproc.rmse_x), "{label} seed {seed}");
+            assert_eq!(m["rmse_y"].as_f64(), inproc.rmse_y, "{label} seed {seed}");
+            assert_eq!(m["rmse_z"].as_f64(), Some(inproc.rmse_z), "{label} seed {seed}");
+            xs.push(inproc.rmse_x);
+        }
+        // The row's x-RMSE is the mean of its seeds' as the plant measured them.
+        let mean = format!("{:.5}", (xs[0] + xs[1]) / 2.0);
+        assert!(row.split('|').nth(2).is_some_and(|c| c.trim().starts_with(&mean)), "{row} vs {mean}");
+    }
 }
 
 /// A controller run by hand keeps its own config, not the plant's: it records the Vehicle it

@@ -332,6 +332,10 @@ struct CompareArgs {
     /// Your controller too, as the row `yours`: a shell command, as for `fly --controller-cmd`.
     #[arg(long, value_name = "CMD")]
     controller_cmd: Option<String>,
+    /// The vehicle: planar (the paper's three laws, Table 3) or quad (AIBC-6 and CPID-6 on
+    /// `[quad_trajectory]`); default: the config's sim.vehicle, planar.
+    #[arg(long, value_enum)]
+    vehicle: Option<common::vehicle::Kind>,
 }
 
 #[derive(Args)]
@@ -666,9 +670,13 @@ fn compare_cmd(a: CompareArgs) -> Result<ExitCode> {
         let d = crate::launcher::default_out_dir(ControllerKind::Aibc);
         PathBuf::from(d.to_string_lossy().replace("-aibc", "-compare"))
     });
+    let mut sets = a.cfg.sets;
+    if let Some(v) = a.vehicle {
+        sets.push(format!("sim.vehicle={}", v.name()));
+    }
     let o = crate::compare::CompareOptions {
         config: a.cfg.config,
-        sets: a.cfg.sets,
+        sets,
         pace: Some(a.pace),
         seeds: a.seeds,
         out: out.clone(),
@@ -686,10 +694,9 @@ fn compare_cmd(a: CompareArgs) -> Result<ExitCode> {
         eprintln!();
     }
     print!("{}", c.text);
-    println!(
-        "outputs: {}/{{compare.md, fig10_force.png|svg, fig10_torque.png|svg, <controller>-seed<N>/}}",
-        out.display()
-    );
+    let figures =
+        if c.quad { "quad_path.png|svg, quad_force.png|svg" } else { "fig10_force.png|svg, fig10_torque.png|svg" };
+    println!("outputs: {}/{{compare.md, {figures}, <controller>-seed<N>/}}", out.display());
     Ok(ExitCode::SUCCESS)
 }
 

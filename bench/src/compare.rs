@@ -1,6 +1,8 @@
 //! `quadstep compare`: all three controllers as two processes each, over
 //! seeds; the Table 3 analogue beside the paper's values, the latency summary
-//! per controller, the combined Figure 10 and a markdown table.
+//! per controller, the combined Figure 10 and a markdown table. With the quad
+//! (`--vehicle quad`): AIBC-6 and CPID-6 on `[quad_trajectory]`, RMSE per axis,
+//! the path flown and the thrust.
 
 use std::path::{Path, PathBuf};
 
@@ -54,9 +56,12 @@ pub struct Comparison {
     pub first: Vec<FirstFlight>,
     /// The text printed.
     pub text: String,
+    /// Whether the quad flew (its table and figures).
+    pub quad: bool,
 }
 
-/// Runs the comparison.
+/// Runs the comparison: the planar vehicle's three laws (Table 3), or with `sim.vehicle =
+/// "quad"` the quad's AIBC-6 and CPID-6 on `[quad_trajectory]`; yours after them.
 pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Comparison> {
     std::fs::create_dir_all(&o.out)?;
     let mut rows = Vec::new();
@@ -67,23 +72,21 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
         sets: o.sets.clone(),
         ..Default::default()
     })?;
-    if base.sim.vehicle != common::vehicle::Kind::Planar {
-        return Err(crate::launcher::ExitError {
-            code: runtime::outcome::EXIT_CONFIG,
-            message: "compare flies the planar vehicle's three laws; for the quad, `quadstep sim --vehicle quad` \
-                      tables AIBC-6 against CPID-6 and `quadstep fly --vehicle quad` flies one over two processes"
-                .into(),
-        }
-        .into());
-    }
+    let quad = base.sim.vehicle == common::vehicle::Kind::Quad;
     let h = base.sim.h;
-    // quadstep's three in Table 3 order, then yours.
-    let mut entries: Vec<Option<ControllerKind>> = ControllerKind::ALL.into_iter().map(Some).collect();
+    // quadstep's laws in Table 3 order (the quad's: AIBC-6, CPID-6), then yours.
+    let laws: &[ControllerKind] =
+        if quad { &[ControllerKind::Aibc, ControllerKind::Cpid] } else { &ControllerKind::ALL };
+    let mut entries: Vec<Option<ControllerKind>> = laws.iter().copied().map(Some).collect();
     if o.controller_cmd.is_some() {
         entries.push(None);
     }
     for kind in entries {
-        let name = kind.map_or("yours", |k| k.name());
+        let name = match kind {
+            Some(k) if quad => quad_label(k),
+            Some(k) => k.name(),
+            None => "yours",
+        };
         let mut metrics = Vec::new();
         for s in 0..o.seeds {
             progress(&format!("{name} seed {}/{}", s + 1, o.seeds));
@@ -93,73 +96,19 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
             }
             cfg.lockstep.pace = o.pace.unwrap_or(base.lockstep.pace);
             cfg.sim.seed = base.sim.seed + s as u64;
-            let run = RunOptions {
-                // Named after the seed it flies (as `sim.seed` inside its config.toml says).
-                out: Some(o.out.join(format!("{name}-seed{}", cfg.sim.seed))),
-                timeout_s: o.timeout_s,
-                controller_cmd: if kind.is_none() { o.controller_cmd.clone() } else { None },
-                ..Default::default()
-            };
-            let f = match kind {
-                Some(_) => {
-                    let r = fly_config(&cfg, &run)?;
-                    let f = FirstFlight {
-                        controller: name,
-                        out: r.out.clone(),
-                        compute: Some(r.latency_ns.compute),
-                        round_trip: r.latency_ns.round_trip,
-                        deadline_misses: r.deadline_misses,
-                    };
-                    (r.plant.metrics, f)
-                }
-                None => {
-                    // Your controller writes no ctrl.json: the plant's result is the whole record.
-                    let r = launch_config(&cfg, &run)?;
-                    let code = r.exit_code();
-                    let Some(p) = r.plant else {
-                        return Err(ExitError {
-                            code: code.max(runtime::outcome::EXIT_OTHER),
-                            message: format!(
-                                "your controller's flight in {}: the plant left no results ({})",
-                                r.out.display(),
-                                r.processes.plant.state()
-                            ),
-                        }
-                        .into());
-                    };
-                    if code != 0 {
-                        return Err(ExitError {
-                            code,
-                            message: format!(
-                                "your controller's flight in {} ended with exit {code}: plant {}, your command {}",
-                                r.out.display(),
-                                r.processes.plant.state(),
-                                r.processes.ctrl.state()
-                            ),
-                        }
-                        .into());
-                    }
-                    let f = FirstFlight {
-                        controller: name,
-                        out: r.out.clone(),
-                        compute: None,
-                        round_trip: p.round_trip,
-                        deadline_misses: p.deadline_misses,
-                    };
-                    (p.metrics, f)
-                }
-            };
-            metrics.push(f.0);
+            let (m, f) = fly_one(o, &cfg, kind, name)?;
+            metrics.push(m);
             if s == 0 {
-                first.push(f.1);
+                first.push(f);
             }
         }
         rows.push(match kind {
+            Some(_) if quad => SeedSummary::quad(name, &metrics),
             Some(k) => SeedSummary::new(k, &metrics),
             None => SeedSummary::yours(&metrics),
         });
     }
-    let mut text = table3_text(&rows, h);
+    let mut text = if quad { quad_text(&rows, &base) } else { table3_text(&rows, h) };
     text.push_str("\nlatency per controller (first seed) [µs]   compute p50/p99    round trip p50/p99   misses\n");
     for r in &first {
         let compute = match &r.compute {
@@ -174,9 +123,183 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
             r.deadline_misses
         ));
     }
-    std::fs::write(o.out.join("compare.md"), markdown(&rows, &first))?;
-    figure10(&o.out, &first, h)?;
-    Ok(Comparison { rows, first, text })
+    if quad {
+        std::fs::write(o.out.join("compare.md"), quad_markdown(&rows, &first))?;
+        quad_figures(&o.out, &first, h)?;
+    } else {
+        std::fs::write(o.out.join("compare.md"), markdown(&rows, &first))?;
+        figure10(&o.out, &first, h)?;
+    }
+    Ok(Comparison { rows, first, text, quad })
+}
+
+/// The figures `compare` draws for the quad (first seed of each controller).
+pub const QUAD_FIGURES: [&str; 2] = ["quad_path", "quad_force"];
+
+/// The quad's row label of a law: AIBC-6, CPID-6.
+fn quad_label(k: ControllerKind) -> &'static str {
+    match k {
+        ControllerKind::Cpid => "CPID-6",
+        _ => "AIBC-6",
+    }
+}
+
+/// One flight of `compare`: quadstep's law `kind`, or your command (`None`), with `cfg`.
+fn fly_one(
+    o: &CompareOptions,
+    cfg: &common::Config,
+    kind: Option<ControllerKind>,
+    name: &'static str,
+) -> Result<(common::metrics::FlightMetrics, FirstFlight)> {
+    let run = RunOptions {
+        // Named after the seed it flies (as `sim.seed` inside its config.toml says).
+        out: Some(o.out.join(format!("{}-seed{}", kind.map_or(name, |k| k.name()), cfg.sim.seed))),
+        timeout_s: o.timeout_s,
+        controller_cmd: if kind.is_none() { o.controller_cmd.clone() } else { None },
+        ..Default::default()
+    };
+    if kind.is_some() {
+        let r = fly_config(cfg, &run)?;
+        let f = FirstFlight {
+            controller: name,
+            out: r.out.clone(),
+            compute: Some(r.latency_ns.compute),
+            round_trip: r.latency_ns.round_trip,
+            deadline_misses: r.deadline_misses,
+        };
+        return Ok((r.plant.metrics, f));
+    }
+    // Your controller writes no ctrl.json: the plant's result is the whole record.
+    let r = launch_config(cfg, &run)?;
+    let code = r.exit_code();
+    let Some(p) = r.plant else {
+        return Err(ExitError {
+            code: code.max(runtime::outcome::EXIT_OTHER),
+            message: format!(
+                "your controller's flight in {}: the plant left no results ({})",
+                r.out.display(),
+                r.processes.plant.state()
+            ),
+        }
+        .into());
+    };
+    if code != 0 {
+        return Err(ExitError {
+            code,
+            message: format!(
+                "your controller's flight in {} ended with exit {code}: plant {}, your command {}",
+                r.out.display(),
+                r.processes.plant.state(),
+                r.processes.ctrl.state()
+            ),
+        }
+        .into());
+    }
+    let f = FirstFlight {
+        controller: name,
+        out: r.out.clone(),
+        compute: None,
+        round_trip: p.round_trip,
+        deadline_misses: p.deadline_misses,
+    };
+    Ok((p.metrics, f))
+}
+
+/// The mean ± std of the y-RMSE over a row's seeds (every quad flight has one).
+fn rmse_y(r: &SeedSummary) -> common::metrics::Stats {
+    common::metrics::Stats::of(&r.per_seed.iter().map(|m| m.rmse_y.unwrap_or(f64::NAN)).collect::<Vec<_>>())
+}
+
+/// The quad's table as printed: RMSE per axis, saturation, tilt and divergence, per law.
+fn quad_text(rows: &[SeedSummary], cfg: &common::Config) -> String {
+    let n = rows.first().map_or(0, |r| r.seeds);
+    let mut out = format!(
+        "quad ({} trajectory, {} s, {n} seed{} per controller, two processes each)\n",
+        cfg.quad_trajectory.kind.name(),
+        cfg.sim.duration,
+        if n == 1 { "" } else { "s" }
+    );
+    out.push_str(&format!(
+        "{:<7} {:<24} {:<24} {:<24} {:<23} {:<15} {}\n",
+        "ctrl", "rmse_x [m]", "rmse_y [m]", "rmse_z [m]", "rotor saturation share", "max tilt [deg]", "diverged"
+    ));
+    for r in rows {
+        let y = rmse_y(r);
+        out.push_str(&format!(
+            "{:<7} {:<24} {:<24} {:<24} {:<23.4} {:<15.2} {}\n",
+            r.controller,
+            format!("{:.5} ± {:.5}", r.stats.rmse_x.mean, r.stats.rmse_x.std),
+            format!("{:.5} ± {:.5}", y.mean, y.std),
+            format!("{:.5} ± {:.5}", r.stats.rmse_z.mean, r.stats.rmse_z.std),
+            r.saturation_share,
+            r.max_abs_theta_deg,
+            if r.diverged_seeds == 0 { "no".to_string() } else { format!("{}/{} seeds", r.diverged_seeds, r.seeds) },
+        ));
+    }
+    out
+}
+
+/// The quad's `compare.md`.
+fn quad_markdown(rows: &[SeedSummary], first: &[FirstFlight]) -> String {
+    let mut s = String::from(
+        "| controller | x-RMSE [m] | y-RMSE [m] | z-RMSE [m] | rotor saturation share | max tilt [°] | diverged seeds | compute p50/p99 [µs] | round trip p50/p99 [µs] |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (r, f) in rows.iter().zip(first) {
+        let compute = f
+            .compute
+            .as_ref()
+            .map_or("-".to_string(), |c| format!("{:.2}/{:.2}", c.p50 as f64 / 1e3, c.p99 as f64 / 1e3));
+        let y = rmse_y(r);
+        s.push_str(&format!(
+            "| {} | {:.5} ± {:.5} | {:.5} ± {:.5} | {:.5} ± {:.5} | {:.4} | {:.2} | {}/{} | {compute} | {:.2}/{:.2} |\n",
+            r.controller,
+            r.stats.rmse_x.mean,
+            r.stats.rmse_x.std,
+            y.mean,
+            y.std,
+            r.stats.rmse_z.mean,
+            r.stats.rmse_z.std,
+            r.saturation_share,
+            r.max_abs_theta_deg,
+            r.diverged_seeds,
+            r.seeds,
+            f.round_trip.p50 as f64 / 1e3,
+            f.round_trip.p99 as f64 / 1e3,
+        ));
+    }
+    s
+}
+
+/// The quad's figures from the plant's records of each first flight: the path flown in the
+/// x–y plane against the reference, and the thrust F the plant received.
+fn quad_figures(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
+    use common::wire::{row, slot};
+    let colors = [RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(31, 119, 180), RGBColor(148, 103, 189)];
+    let mut path = Vec::new();
+    let mut force = Vec::new();
+    for (i, (r, c)) in first.iter().zip(colors).enumerate() {
+        let recs: Vec<PlantRecord> = runtime::record::read(&r.out.join("plant_record.bin"))?;
+        if i == 0 {
+            let reference = recs.iter().map(|x| (x.sample.reference[row::X][0], x.sample.reference[row::Y][0]));
+            path.push(Series { label: "reference", points: reference.collect(), color: RGBColor(0, 0, 0) });
+        }
+        let flown = recs.iter().map(|x| (x.truth.state[slot::POS], x.truth.state[slot::POS + 1]));
+        path.push(Series { label: r.controller, points: flown.collect(), color: c });
+        let f = recs.iter().filter(|x| x.fresh()).map(|x| (x.sample.header.tick as f64 * h, x.command.f));
+        force.push(Series { label: r.controller, points: f.collect(), color: c });
+    }
+    let plot = |title, x_label, y_label, series| LinePlot {
+        title,
+        x_label,
+        y_label,
+        series,
+        limits: vec![],
+        log_x: false,
+        markers: vec![],
+    };
+    render(&dir.join(QUAD_FIGURES[0]), &plot("The path flown (x–y, truth)", "x [m]", "y [m]", path))?;
+    render(&dir.join(QUAD_FIGURES[1]), &plot("Thrust F the plant received", "t [s]", "F [N]", force))?;
+    Ok(())
 }
 
 fn markdown(rows: &[SeedSummary], first: &[FirstFlight]) -> String {

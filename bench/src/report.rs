@@ -67,6 +67,11 @@ impl SeedSummary {
         Self::of("yours", None, flights)
     }
 
+    /// Summarises the quad's flights of law `name` (AIBC-6, CPID-6): the paper has no values.
+    pub fn quad(name: &'static str, flights: &[FlightMetrics]) -> Self {
+        Self::of(name, None, flights)
+    }
+
     /// Summarises the flights of the controller `name`, with the paper's (x, z) RMSE if it has them.
     fn of(name: &'static str, paper: Option<(f64, f64)>, flights: &[FlightMetrics]) -> Self {
         let col = |f: fn(&FlightMetrics) -> f64| Stats::of(&flights.iter().map(f).collect::<Vec<_>>());
@@ -163,6 +168,7 @@ pub fn table3_text(rows: &[SeedSummary], h: f64) -> String {
             let why = match first.and_then(|m| m.diverged) {
                 Some(Divergence::AltitudeError) => "|z − z_d| > 1 m",
                 Some(Divergence::NonFinite) => "non-finite state",
+                Some(Divergence::PositionError) => "|x − x_d| or |y − y_d| > 1 m",
                 None => "",
             };
             let at = first.and_then(|m| m.diverged_at_tick).map_or(0.0, |k| k as f64 * h);

@@ -110,6 +110,8 @@ pub enum Divergence {
     AltitudeError,
     /// A state became NaN or infinite.
     NonFinite,
+    /// The quad's |x − x_d| or |y − y_d| exceeded 1 m.
+    PositionError,
 }
 
 impl std::fmt::Display for Divergence {
@@ -118,6 +120,7 @@ impl std::fmt::Display for Divergence {
         f.write_str(match self {
             Divergence::AltitudeError => "altitude error over 1 m",
             Divergence::NonFinite => "a state became non-finite",
+            Divergence::PositionError => "horizontal position error over 1 m",
         })
     }
 }
@@ -139,7 +142,7 @@ pub struct MetricsAccumulator {
     diverged: Option<(u64, Divergence)>,
 }
 
-/// |z − z_d| beyond which a flight counts as diverged (m).
+/// |z − z_d| (and the quad's |x − x_d|, |y − y_d|) beyond which a flight counts as diverged (m).
 pub const DIVERGENCE_Z_ERROR: f64 = 1.0;
 
 impl MetricsAccumulator {
@@ -167,7 +170,7 @@ impl MetricsAccumulator {
 
     /// Adds one tick; returns the divergence if this tick diverged (the caller stops the run).
     pub fn push(&mut self, r: &TraceRow) -> Option<Divergence> {
-        let finite = [r.x, r.z, r.theta, r.f, r.m].iter().all(|v| v.is_finite());
+        let finite = [r.x, r.y, r.z, r.theta, r.f, r.m].iter().all(|v| v.is_finite());
         if !finite {
             self.diverged = Some((r.tick, Divergence::NonFinite));
             return Some(Divergence::NonFinite);
@@ -193,6 +196,13 @@ impl MetricsAccumulator {
         if (r.z - r.z_d).abs() > DIVERGENCE_Z_ERROR {
             self.diverged = Some((r.tick, Divergence::AltitudeError));
             return Some(Divergence::AltitudeError);
+        }
+        // The quad (y tracked) is lost as well when it is 1 m off its path in x or y, as the
+        // in-process table (`quadstep sim --vehicle quad`) judges it.
+        let off = |e: f64| e.abs() > DIVERGENCE_Z_ERROR;
+        if self.sum_ey2.is_some() && (off(r.x - r.x_d) || off(r.y - r.y_d)) {
+            self.diverged = Some((r.tick, Divergence::PositionError));
+            return Some(Divergence::PositionError);
         }
         None
     }
@@ -284,6 +294,10 @@ mod tests {
         assert_eq!(m.saturation_share, 0.5);
         r.z = 5.0;
         assert_eq!(a.push(&r), Some(Divergence::AltitudeError));
+        // The quad is lost 1 m off its path in y too; the planar vehicle has no y to lose.
+        let off_y = TraceRow { y: 1.5, ..Default::default() };
+        assert_eq!(MetricsAccumulator::with_y(0.001).push(&off_y), Some(Divergence::PositionError));
+        assert_eq!(MetricsAccumulator::new(0.001).push(&TraceRow { x: 1.5, ..Default::default() }), None);
         r.x = f64::NAN;
         let mut b = MetricsAccumulator::new(0.001);
         assert_eq!(b.push(&r), Some(Divergence::NonFinite));

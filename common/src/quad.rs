@@ -335,6 +335,17 @@ pub enum QuadShape {
     Figure8,
 }
 
+impl QuadShape {
+    /// Its name in a config.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Hover => "hover",
+            Self::Helix => "helix",
+            Self::Figure8 => "figure8",
+        }
+    }
+}
+
 /// What the quad flies (`[quad_trajectory]` in a config): a shape and its sizes; each shape reads
 /// the fields it names and ignores the others. Defaults: the README table's helix.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
