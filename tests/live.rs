@@ -279,3 +279,69 @@ fn a_viewer_that_connects_and_stalls_changes_nothing_in_the_flight() {
     assert!(ta.len() > 100_000);
     assert!(ta == tb, "the trace changed with a stalled viewer");
 }
+
+/// The quad's live view (`fly --vehicle quad --live`): a Foxglove client written against the
+/// protocol sees the quad's own schemas, its truth and its five frames (world → body → rotor1…4);
+/// the flight's `trace.mcap` declares the same and its `/truth` carries the quad's pose.
+#[test]
+fn a_foxglove_client_sees_the_quad_its_four_rotors_and_the_recording_says_the_same() {
+    let py = match python() {
+        Ok(p) => p,
+        Err(why) => return eprintln!("skipped: {why}"),
+    };
+    let _g = serial();
+    let (inst, out) = (instance("live-quad"), scratch("live-quad"));
+    let mut c = quadstep!();
+    c.args(["fly", "--vehicle", "quad", "--quiet", "--live", "127.0.0.1:0", "--pace", "realtime"])
+        .args(["--duration", "120", "--instance", &inst, "--out"])
+        .arg(&out)
+        .args(gentle())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut fly = Guard(Some(c.spawn().unwrap()));
+    let stderr = lines(fly.0.as_mut().unwrap().stderr.take().unwrap());
+    let url = wait_line(&stderr, "the launcher's live view", live_url);
+    let mut client = Command::new(&py);
+    client.arg(client_script()).args(["--url", &url, "--subscribe", "/truth,/tf", "--count", "25"]);
+    let o = integration::run(client, LIMIT);
+    let said = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "client: {said}\n{}", String::from_utf8_lossy(&o.stderr));
+    let quad_schemas = [
+        ("/truth", "quadstep.QuadTruth"),
+        ("/reference", "quadstep.QuadReference"),
+        ("/command/applied", "quadstep.QuadAppliedCommand"),
+        ("/tf", "foxglove.FrameTransforms"),
+        ("/scene", "foxglove.SceneUpdate"),
+    ];
+    let adv = said.lines().find_map(|l| event(l, "advertised")).expect(&said);
+    let channels = adv["channels"].as_array().unwrap();
+    for (topic, schema) in quad_schemas {
+        let c = channels.iter().find(|c| c["topic"] == topic).unwrap_or_else(|| panic!("{topic}: {adv}"));
+        assert_eq!(c["schemaName"].as_str(), Some(schema), "{c}");
+    }
+    let done = said.lines().find_map(|l| event(l, "done")).expect(&said);
+    assert!(done["received"]["/truth"].as_u64().unwrap() >= 25, "{done}");
+    assert_eq!(done["truth"]["increasing"], true, "{done}");
+    let frames = serde_json::json!(["body", "rotor1", "rotor2", "rotor3", "rotor4", "world"]);
+    assert_eq!(done["tf_frames"], frames, "{done}");
+
+    // SAFETY: signalling the launcher this test started.
+    unsafe { libc::kill(fly.pid() as libc::pid_t, libc::SIGINT) };
+    let o = wait_with_watchdog(fly.take(), LIMIT);
+    assert_eq!(o.status.code(), Some(5), "{}", String::from_utf8_lossy(&o.stdout));
+    let bytes = std::fs::read(out.join("trace.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("an MCAP summary");
+    for (topic, schema) in quad_schemas.into_iter().chain([("/sample", "quadstep.QuadSample")]) {
+        let c = summary.channels.values().find(|c| c.topic == topic).unwrap_or_else(|| panic!("{topic}"));
+        assert_eq!(c.schema.as_ref().unwrap().name, schema);
+    }
+    // The recorded /truth is the plant's truth: its first message is tick 0 on the helix's start,
+    // level (the quad starts on its trajectory at hover).
+    let first =
+        mcap::MessageStream::new(&bytes).unwrap().map(Result::unwrap).find(|m| m.channel.topic == "/truth").unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&first.data).unwrap();
+    assert_eq!((v["tick"].as_u64(), v["qw"].as_f64(), v["omega4"].is_number()), (Some(0), Some(1.0), true), "{v}");
+    let cfg = common::Config::load(Some(&out.join("config.toml")), &[]).unwrap();
+    let start = cfg.quad_trajectory.trajectory().at(0.0);
+    assert_eq!([v["x"].as_f64(), v["y"].as_f64(), v["z"].as_f64()], start.p.map(|a| Some(a.p)), "{v}");
+}

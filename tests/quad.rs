@@ -193,9 +193,9 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
     }
 }
 
-/// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the live
-/// view, the ESC bridge (two motors), `ibc` (no 6-DoF form); and a planar sensor component or a
-/// trajectory beyond its rotors.
+/// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the ESC
+/// bridge (two motors), `ibc` (no 6-DoF form); and a planar sensor component or a trajectory
+/// beyond its rotors.
 #[test]
 fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     use integration::{quadstep, run, scratch};
@@ -209,7 +209,6 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
     std::fs::write(&faulty, format!("[sim]\nvehicle = \"quad\"\n[[faults]]\n{sensor}")).unwrap();
     let faulty = faulty.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (vec!["fly", "--vehicle", "quad", "--live", "127.0.0.1:0", "--ticks", "10"], "live view"),
         (vec!["config", "--config", faulty], "faults[0].state"),
         (
             vec![

@@ -761,7 +761,7 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
             || c.is::<transports::TransportArgError>()
-            || matches!(c.downcast_ref::<live::LiveError>(), Some(live::LiveError::Vehicle))
+            || matches!(c.downcast_ref::<live::LiveError>(), Some(live::LiveError::Vehicle(_)))
             // A shard file that is missing, not a shard, of another sweep, or one too few or many
             // is a bad argument of `merge` as much as a bad `--shard` is.
             || matches!(

@@ -135,12 +135,68 @@ const COMMAND_PROPS: [(&str, &str); 13] = [
     ("compute_ns", "integer"),
 ];
 
-fn sample_json(s: &Sample, t: f64) -> serde_json::Value {
+const QUAD_STATE_PROPS: [(&str, &str); 16] = [
+    ("tick", "integer"),
+    ("t", "number"),
+    ("flags", "integer"),
+    ("x", "number"),
+    ("y", "number"),
+    ("z", "number"),
+    ("xdot", "number"),
+    ("ydot", "number"),
+    ("zdot", "number"),
+    ("qw", "number"),
+    ("qx", "number"),
+    ("qy", "number"),
+    ("qz", "number"),
+    ("p", "number"),
+    ("q", "number"),
+    ("r", "number"),
+];
+
+const QUAD_COMMAND_PROPS: [(&str, &str); 14] = [
+    ("tick", "integer"),
+    ("t", "number"),
+    ("omega1", "number"),
+    ("omega2", "number"),
+    ("omega3", "number"),
+    ("omega4", "number"),
+    ("f", "number"),
+    ("mx", "number"),
+    ("my", "number"),
+    ("mz", "number"),
+    ("x_d", "number"),
+    ("y_d", "number"),
+    ("z_d", "number"),
+    ("compute_ns", "integer"),
+];
+
+/// A JSON number, or null for NaN (a dropped-out slot) and infinities, which JSON cannot carry.
+fn num(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+fn sample_json(s: &Sample, t: f64, kind: common::vehicle::Kind) -> serde_json::Value {
+    if kind == common::vehicle::Kind::Quad {
+        let v = s.state.map(num);
+        return json!({"tick": s.header.tick, "t": t, "flags": s.header.flags,
+            "x": v[0], "y": v[1], "z": v[2], "xdot": v[3], "ydot": v[4], "zdot": v[5],
+            "qw": v[6], "qx": v[7], "qy": v[8], "qz": v[9], "p": v[10], "q": v[11], "r": v[12]});
+    }
     json!({"tick": s.header.tick, "t": t, "flags": s.header.flags, "x": s.state().x, "z": s.state().z, "theta": s.state().theta,
            "xdot": s.state().xdot, "zdot": s.state().zdot, "thetadot": s.state().thetadot})
 }
 
-fn command_json(c: &Command, t: f64) -> serde_json::Value {
+fn command_json(c: &Command, t: f64, kind: common::vehicle::Kind) -> serde_json::Value {
+    if kind == common::vehicle::Kind::Quad {
+        return json!({"tick": c.header.tick, "t": t, "omega1": c.omega[0], "omega2": c.omega[1],
+            "omega3": c.omega[2], "omega4": c.omega[3], "f": c.f, "mx": c.torque[0], "my": c.torque[1],
+            "mz": c.torque[2], "x_d": c.p_d[0], "y_d": c.p_d[1], "z_d": c.p_d[2], "compute_ns": c.compute_ns});
+    }
     json!({"tick": c.header.tick, "t": t, "omega1": c.omega[0], "omega2": c.omega[1], "f": c.f, "m": c.torque[1],
            "phi1": c.aux[0], "phi2": c.aux[1], "z1": c.aux[2], "z2": c.aux[3], "x_d": c.p_d[0], "z_d": c.p_d[2],
            "compute_ns": c.compute_ns})
@@ -156,10 +212,19 @@ fn mcap_writer(path: &Path) -> Result<McapWriter> {
     Ok(mcap::WriteOptions::new().compression(Some(mcap::Compression::Lz4)).create(file)?)
 }
 
-/// Adds the `/sample` and `/command` channels; returns their ids.
-fn sample_command_channels(w: &mut McapWriter) -> Result<[u16; 2]> {
-    let s_sample = w.add_schema("quadstep.Sample", "jsonschema", &schema(&STATE_PROPS))?;
-    let s_cmd = w.add_schema("quadstep.Command", "jsonschema", &schema(&COMMAND_PROPS))?;
+/// Adds the `/sample` and `/command` channels of a vehicle of `kind`; returns their ids.
+fn sample_command_channels(w: &mut McapWriter, kind: common::vehicle::Kind) -> Result<[u16; 2]> {
+    let (s_sample, s_cmd) = if kind == common::vehicle::Kind::Quad {
+        (
+            w.add_schema("quadstep.QuadSample", "jsonschema", &schema(&QUAD_STATE_PROPS))?,
+            w.add_schema("quadstep.QuadCommand", "jsonschema", &schema(&QUAD_COMMAND_PROPS))?,
+        )
+    } else {
+        (
+            w.add_schema("quadstep.Sample", "jsonschema", &schema(&STATE_PROPS))?,
+            w.add_schema("quadstep.Command", "jsonschema", &schema(&COMMAND_PROPS))?,
+        )
+    };
     let meta = BTreeMap::new();
     Ok([w.add_channel(s_sample, MCAP_TOPICS[0], "json", &meta)?, w.add_channel(s_cmd, MCAP_TOPICS[1], "json", &meta)?])
 }
@@ -209,12 +274,13 @@ fn period_ns(cfg: &common::Config) -> u64 {
 pub fn write_mcap(path: &Path, records: &[PlantRecord], cfg: &common::Config) -> Result<()> {
     use live::topics::{state_messages, EventTracker, Geometry, Topic};
     let h = cfg.sim.h;
+    let kind = cfg.sim.vehicle;
     let mut w = mcap_writer(path)?;
-    let [sample_id, cmd_id] = sample_command_channels(&mut w)?;
+    let [sample_id, cmd_id] = sample_command_channels(&mut w, kind)?;
     let meta = BTreeMap::new();
     let mut ids = Vec::with_capacity(Topic::ALL.len());
     for t in Topic::ALL {
-        let s = t.schema();
+        let s = t.schema_for(kind);
         let schema = w.add_schema(&s.schema_name, &s.schema_encoding, &s.schema)?;
         ids.push(w.add_channel(schema, s.topic, s.message_encoding, &meta)?);
     }
@@ -237,7 +303,8 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], cfg: &common::Config) ->
         .filter(|_| realtime)
         .map(|r| live::topics::grid_offset_ns(r.truth.header.stamp_ns, r.truth.header.tick, period_ns(cfg)))
         .min();
-    let geometry = Geometry::of(&cfg.plant);
+    let geometry = Geometry::of_config(cfg)?;
+    let quad = kind == common::vehicle::Kind::Quad;
     let mut events = EventTracker::new();
     let mut out = Vec::new();
     for (seq, r) in records.iter().enumerate() {
@@ -250,13 +317,20 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], cfg: &common::Config) ->
         // skip the empty record rather than log zeros.
         let skipped = r.truth.header.flags & common::wire::FLAG_SKIPPED != 0;
         if !skipped {
-            write_message(&mut w, sample_id, seq, log_time, s.header.stamp_ns, &sample_json(s, t))?;
+            write_message(&mut w, sample_id, seq, log_time, s.header.stamp_ns, &sample_json(s, t, kind))?;
             if c.header.version != 0 {
-                write_message(&mut w, cmd_id, seq, log_time, c.header.stamp_ns, &command_json(c, t))?;
+                write_message(&mut w, cmd_id, seq, log_time, c.header.stamp_ns, &command_json(c, t, kind))?;
             }
         }
         events.observe(&r.truth, t, &mut out);
-        state_messages(&r.truth, t, (r.x_d, r.z_d), &recorded_timing(r, grid_min, cfg), &geometry, &mut out);
+        // The reference the metrics used: the planar clock master's x_d, z_d; the quad's rows.
+        let reference = if quad {
+            let rf = &r.sample.reference;
+            [rf[0][0], rf[1][0], rf[2][0], rf[3][0]]
+        } else {
+            [r.x_d, 0.0, r.z_d, 0.0]
+        };
+        state_messages(&r.truth, t, reference, &recorded_timing(r, grid_min, cfg), &geometry, &mut out);
         for m in out.drain(..) {
             write(&mut w, &m, r.truth.header.stamp_ns)?;
         }
@@ -273,14 +347,15 @@ pub fn write_mcap(path: &Path, records: &[PlantRecord], cfg: &common::Config) ->
 /// Writes the controller's view of a run as MCAP: `/sample` as the controller received it and
 /// `/command` as it sent it, from its own records, for a run whose plant died. There is no
 /// `/truth` and no `/latency`: those only the plant knows. A metadata record `quadstep` says so.
-pub fn write_ctrl_mcap(path: &Path, records: &[CtrlRecord], h: f64) -> Result<()> {
+pub fn write_ctrl_mcap(path: &Path, records: &[CtrlRecord], h: f64, kind: common::vehicle::Kind) -> Result<()> {
     let mut w = mcap_writer(path)?;
-    let [sample_id, cmd_id] = sample_command_channels(&mut w)?;
+    let [sample_id, cmd_id] = sample_command_channels(&mut w, kind)?;
     for (seq, r) in records.iter().enumerate() {
         let t = r.sample.header.tick as f64 * h;
         let log_time = (t * 1e9).round() as u64;
-        write_message(&mut w, sample_id, seq, log_time, r.sample.header.stamp_ns, &sample_json(&r.sample, t))?;
-        write_message(&mut w, cmd_id, seq, log_time, r.command.header.stamp_ns, &command_json(&r.command, t))?;
+        let (s, c) = (sample_json(&r.sample, t, kind), command_json(&r.command, t, kind));
+        write_message(&mut w, sample_id, seq, log_time, r.sample.header.stamp_ns, &s)?;
+        write_message(&mut w, cmd_id, seq, log_time, r.command.header.stamp_ns, &c)?;
     }
     let metadata = BTreeMap::from([
         ("source".to_string(), "ctrl_record.bin (the controller's records)".to_string()),
@@ -684,17 +759,7 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
     let mut out = RunOutputs::default();
     let plant = read_records::<PlantRecord>(dir, "plant_record.bin");
     let ctrl = read_records::<CtrlRecord>(dir, "ctrl_record.bin");
-    if cfg.sim.vehicle == common::vehicle::Kind::Quad {
-        // The MCAP schemas and the paper's figures are the planar vehicle's: the quad has its
-        // trace.csv, its position and rotor plots and the latency plots.
-        out.skip("trace.mcap", "not yet written for the quad; its trace.csv has every tick".to_string());
-        match &plant {
-            Ok(p) => out.outcome(QUAD_FIGURE, write_quad_plots(dir, p, h)),
-            Err(pe) => out.skip(QUAD_FIGURE, format!("needs the true flight: {pe}")),
-        }
-        latency_plots(dir, &mut out);
-        return out;
-    }
+    let quad = cfg.sim.vehicle == common::vehicle::Kind::Quad;
     match (&plant, &ctrl) {
         (Ok(p), _) => {
             let path = dir.join("trace.mcap");
@@ -703,9 +768,19 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
         (Err(pe), Ok(c)) => {
             out.skip("trace.mcap", format!("{pe}: no /truth or /latency; {CTRL_VIEW_MCAP} has the controller's view"));
             let path = dir.join(CTRL_VIEW_MCAP);
-            out.outcome(CTRL_VIEW_MCAP, write_ctrl_mcap(&path, c, h).map(|_| vec![path]));
+            out.outcome(CTRL_VIEW_MCAP, write_ctrl_mcap(&path, c, h, cfg.sim.vehicle).map(|_| vec![path]));
         }
         (Err(pe), Err(ce)) => out.skip("trace.mcap", format!("{pe}, {ce}")),
+    }
+    if quad {
+        // The paper's figures are the planar vehicle's: the quad has its position and rotor
+        // plots, and the latency plots.
+        match &plant {
+            Ok(p) => out.outcome(QUAD_FIGURE, write_quad_plots(dir, p, h)),
+            Err(pe) => out.skip(QUAD_FIGURE, format!("needs the true flight: {pe}")),
+        }
+        latency_plots(dir, &mut out);
+        return out;
     }
     match &plant {
         Ok(p) => out.outcome(&TRUTH_FIGURES.join(", "), write_truth_plots(dir, p, cfg)),

@@ -75,19 +75,17 @@ impl LiveArgs {
     /// says on stderr where it listens; `who` prefixes the line.
     pub fn start(&self, who: &str, instance: &str, config: &common::Config) -> Result<Option<LiveServer>, LiveError> {
         let Some(addr) = self.live.clone() else { return Ok(None) };
-        if config.sim.vehicle != common::vehicle::Kind::Planar {
-            return Err(LiveError::Vehicle);
-        }
+        let layout = match config.sim.vehicle {
+            common::vehicle::Kind::Planar => "docs/foxglove-layout.json",
+            common::vehicle::Kind::Quad => "docs/foxglove-layout-quad.json",
+        };
         let s = LiveServer::start(LiveOptions {
             addr,
             rate_hz: self.live_rate,
             instance: instance.to_string(),
             config: config.clone(),
         })?;
-        eprintln!(
-            "{who}: live view on {} (Foxglove: Open connection → Foxglove WebSocket; layout docs/foxglove-layout.json)",
-            s.url()
-        );
+        eprintln!("{who}: live view on {} (Foxglove: Open connection → Foxglove WebSocket; layout {layout})", s.url());
         Ok(Some(s))
     }
 }
@@ -95,11 +93,9 @@ impl LiveArgs {
 /// Why the live view did not start.
 #[derive(Debug, thiserror::Error)]
 pub enum LiveError {
-    /// The vehicle is one the live view does not draw yet.
-    #[error(
-        "--live draws the planar vehicle; the quad's live view is not built yet (its trace.csv and plots are written)"
-    )]
-    Vehicle,
+    /// The vehicle cannot be drawn (a quad whose rotors cannot be laid out).
+    #[error("live view: {0}")]
+    Vehicle(#[source] common::ConfigError),
     /// The truth stream could not be subscribed to.
     #[error("live view: subscribing to the truth stream")]
     Truth(#[source] runtime::link::TransportError),
@@ -165,7 +161,15 @@ mod tests {
     /// config, and every message path a plot reads names a topic and a field that we publish.
     #[test]
     fn the_foxglove_layout_shows_only_what_the_topics_carry() {
-        let text = include_str!("../../docs/foxglove-layout.json");
+        let planar = include_str!("../../docs/foxglove-layout.json");
+        let quad = include_str!("../../docs/foxglove-layout-quad.json");
+        for (text, kind) in [(planar, common::vehicle::Kind::Planar), (quad, common::vehicle::Kind::Quad)] {
+            layout_shows_only_what_the_topics_carry(text, kind);
+        }
+    }
+
+    /// [`the_foxglove_layout_shows_only_what_the_topics_carry`] for one vehicle's layout.
+    fn layout_shows_only_what_the_topics_carry(text: &str, kind: common::vehicle::Kind) {
         let v: serde_json::Value = serde_json::from_str(text).unwrap();
         for k in ["configById", "layout", "globalVariables", "userNodes", "playbackConfig"] {
             assert!(v.get(k).is_some(), "layout without {k}");
@@ -193,7 +197,7 @@ mod tests {
                     .into_iter()
                     .find(|t| t.name() == topic)
                     .unwrap_or_else(|| panic!("{id}: {path}: no topic {topic}"));
-                let schema: serde_json::Value = serde_json::from_slice(&t.schema().schema).unwrap();
+                let schema: serde_json::Value = serde_json::from_slice(&t.schema_for(kind).schema).unwrap();
                 assert!(schema["properties"].get(field).is_some(), "{id}: {path}: {topic} has no field {field}");
                 plotted += 1;
             }

@@ -66,6 +66,8 @@ impl LiveServer {
     /// Starts the live thread: subscribes to the truth stream and starts listening before it
     /// returns (so a viewer may connect at once, and no subscriber joins mid-flight).
     pub fn start(opts: LiveOptions) -> Result<Self, LiveError> {
+        // The vehicle drawn is the config's: a quad whose rotors cannot be laid out is refused here.
+        Geometry::of_config(&opts.config).map_err(LiveError::Vehicle)?;
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = mpsc::sync_channel::<Result<SocketAddr, LiveError>>(1);
         let s = stop.clone();
@@ -148,11 +150,11 @@ fn run(opts: LiveOptions, stop: &AtomicBool, ready: mpsc::SyncSender<Result<Sock
 }
 
 /// The channels of one context, one per topic, in [`Topic::ALL`] order.
-fn channels(ctx: &Arc<foxglove::Context>) -> Result<Vec<Arc<RawChannel>>, LiveError> {
+fn channels(ctx: &Arc<foxglove::Context>, kind: common::vehicle::Kind) -> Result<Vec<Arc<RawChannel>>, LiveError> {
     Topic::ALL
         .iter()
         .map(|t| {
-            let s = t.schema();
+            let s = t.schema_for(kind);
             ctx.channel_builder(s.topic)
                 .message_encoding(s.message_encoding)
                 .schema(Schema::new(s.schema_name, s.schema_encoding, s.schema))
@@ -169,7 +171,7 @@ async fn serve(
     ready: mpsc::SyncSender<Result<SocketAddr, LiveError>>,
 ) {
     let ctx = foxglove::Context::new();
-    let chans = match channels(&ctx) {
+    let chans = match channels(&ctx, opts.config.sim.vehicle) {
         Ok(c) => c,
         Err(e) => {
             let _ = ready.send(Err(e));
@@ -248,13 +250,35 @@ pub struct Feed {
     realtime: bool,
     budget_us: f64,
     geometry: Geometry,
-    trajectory: Trajectory,
+    trajectory: Path,
     events: EventTracker,
     grid_min: Option<i128>,
     window_worst_jitter_ns: Option<i128>,
     window_misses_from: Option<u64>,
     window_ticks: u64,
     last_misses: u64,
+}
+
+/// The reference the vehicle flies, computed from the config as the plant computes it.
+enum Path {
+    Planar(Box<Trajectory>),
+    Quad(common::quad::QuadTrajectory),
+}
+
+impl Path {
+    /// [x_d, y_d, z_d, ψ_d] at t.
+    fn at(&self, t: f64) -> [f64; 4] {
+        match self {
+            Path::Planar(tr) => {
+                let (x, z) = tr.position_at(t);
+                [x, 0.0, z, 0.0]
+            }
+            Path::Quad(tr) => {
+                let r = tr.at(t);
+                [r.p[0].p, r.p[1].p, r.p[2].p, r.psi.p]
+            }
+        }
+    }
 }
 
 impl Feed {
@@ -268,8 +292,12 @@ impl Feed {
             period_ns: (c.sim.h * 1e9).round() as u64,
             realtime: c.lockstep.pace == Pace::Realtime,
             budget_us: c.lockstep.budget_us as f64,
-            geometry: Geometry::of(&c.plant),
-            trajectory: Trajectory::from_config(&c.trajectory),
+            // Checked by `LiveServer::start`; the planar vehicle's geometry cannot fail.
+            geometry: Geometry::of_config(c).unwrap_or_else(|_| Geometry::of(&c.plant)),
+            trajectory: match c.sim.vehicle {
+                common::vehicle::Kind::Planar => Path::Planar(Box::new(Trajectory::from_config(&c.trajectory))),
+                common::vehicle::Kind::Quad => Path::Quad(c.quad_trajectory.trajectory()),
+            },
             events: EventTracker::new(),
             grid_min: None,
             window_worst_jitter_ns: None,
@@ -306,7 +334,7 @@ impl Feed {
             misses: self.last_misses - self.window_misses_from.unwrap_or(self.last_misses),
             window_ticks: self.window_ticks,
         };
-        topics::state_messages(tr, t, self.trajectory.position_at(t), &timing, &self.geometry, out);
+        topics::state_messages(tr, t, self.trajectory.at(t), &timing, &self.geometry, out);
         self.window_worst_jitter_ns = None;
         self.window_misses_from = None;
         self.window_ticks = 0;

@@ -11,13 +11,21 @@
 //! | `/latency` | `quadstep.Latency` (JSON) | per tick (live: worst of a window): publication jitter, budget, misses; recording: round trip and wake-up too |
 //! | `/tf` | `foxglove.FrameTransforms` | world → body (x, z in the plane, θ about y), body → rotor1, rotor2 |
 //! | `/scene` | `foxglove.SceneUpdate` | the vehicle: arm, rotors, thrust arrows; the reference point |
+//!
+//! The quad (`sim.vehicle = "quad"`) has the same topics; its JSON ones have the quad's own
+//! schemas (`quadstep.QuadTruth`: x, y, z, their velocities, the quaternion, roll, pitch, yaw,
+//! the body rates p, q, r, F, Mx, My, Mz, Ω₁…Ω₄; `quadstep.QuadReference`: x_d, y_d, z_d, ψ_d
+//! and the errors; `quadstep.QuadAppliedCommand`), `/tf` is world → body (its position and
+//! quaternion) and body → rotor1…rotor4 where the Vehicle puts them, and `/scene` draws its arms,
+//! four rotors with their thrust arrows, and the reference point in 3-D.
 //! | `/log` | `foxglove.Log` | deadline misses and failsafe, as they start and end |
 //! | `/events` | `foxglove.Event` | each run of deadline misses and each failsafe period, as a time span |
 //!
 //! Log time is simulated time (t = k·h), as in the rest of `trace.mcap`.
 
 use common::config::PlantParams;
-use common::wire::{Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED};
+use common::vehicle::Kind;
+use common::wire::{slot, Truth, FLAG_FAILSAFE, FLAG_HELD, FLAG_SATURATED, FLAG_SKIPPED};
 use foxglove::messages::{
     ArrowPrimitive, Color, CubePrimitive, CylinderPrimitive, Event, FrameTransform, FrameTransforms, KeyValuePair, Log,
     Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
@@ -98,6 +106,69 @@ const APPLIED_FIELDS: [(&str, &str); 8] = [
     ("saturated", BOOLEAN),
 ];
 
+const QUAD_TRUTH_FIELDS: [(&str, &str); 32] = [
+    ("tick", INTEGER),
+    ("t", NUMBER),
+    ("flags", INTEGER),
+    ("x", NUMBER),
+    ("y", NUMBER),
+    ("z", NUMBER),
+    ("xdot", NUMBER),
+    ("ydot", NUMBER),
+    ("zdot", NUMBER),
+    ("qw", NUMBER),
+    ("qx", NUMBER),
+    ("qy", NUMBER),
+    ("qz", NUMBER),
+    ("roll", NUMBER),
+    ("pitch", NUMBER),
+    ("yaw", NUMBER),
+    ("p", NUMBER),
+    ("q", NUMBER),
+    ("r", NUMBER),
+    ("f", NUMBER),
+    ("mx", NUMBER),
+    ("my", NUMBER),
+    ("mz", NUMBER),
+    ("omega1", NUMBER),
+    ("omega2", NUMBER),
+    ("omega3", NUMBER),
+    ("omega4", NUMBER),
+    ("on_time", INTEGER),
+    ("deadline_misses", INTEGER),
+    ("failsafe", BOOLEAN),
+    ("tilt", NUMBER),
+    ("speed", NUMBER),
+];
+
+const QUAD_REFERENCE_FIELDS: [(&str, &str); 10] = [
+    ("tick", INTEGER),
+    ("t", NUMBER),
+    ("x_d", NUMBER),
+    ("y_d", NUMBER),
+    ("z_d", NUMBER),
+    ("psi_d", NUMBER),
+    ("e_x", NUMBER),
+    ("e_y", NUMBER),
+    ("e_z", NUMBER),
+    ("e_psi", NUMBER),
+];
+
+const QUAD_APPLIED_FIELDS: [(&str, &str); 12] = [
+    ("tick", INTEGER),
+    ("t", NUMBER),
+    ("f", NUMBER),
+    ("mx", NUMBER),
+    ("my", NUMBER),
+    ("mz", NUMBER),
+    ("omega1", NUMBER),
+    ("omega2", NUMBER),
+    ("omega3", NUMBER),
+    ("omega4", NUMBER),
+    ("held", BOOLEAN),
+    ("saturated", BOOLEAN),
+];
+
 const LATENCY_FIELDS: [(&str, &str); 10] = [
     ("tick", INTEGER),
     ("t", NUMBER),
@@ -155,8 +226,13 @@ impl Topic {
         Topic::ALL.iter().position(|t| *t == self).unwrap_or(0)
     }
 
-    /// The topic's schema and encodings.
+    /// The topic's schema and encodings for the planar vehicle.
     pub fn schema(self) -> TopicSchema {
+        self.schema_for(Kind::Planar)
+    }
+
+    /// The topic's schema and encodings for a vehicle of `kind`.
+    pub fn schema_for(self, kind: Kind) -> TopicSchema {
         let json = |name: &str, fields: &[(&str, &str)]| TopicSchema {
             topic: self.name(),
             message_encoding: "json",
@@ -164,7 +240,11 @@ impl Topic {
             schema_encoding: "jsonschema".to_string(),
             schema: json_schema(name, fields),
         };
+        let quad = kind == Kind::Quad;
         match self {
+            Topic::Truth if quad => json("quadstep.QuadTruth", &QUAD_TRUTH_FIELDS),
+            Topic::Reference if quad => json("quadstep.QuadReference", &QUAD_REFERENCE_FIELDS),
+            Topic::Applied if quad => json("quadstep.QuadAppliedCommand", &QUAD_APPLIED_FIELDS),
             Topic::Truth => json("quadstep.Truth", &TRUTH_FIELDS),
             Topic::Reference => json("quadstep.Reference", &REFERENCE_FIELDS),
             Topic::Applied => json("quadstep.AppliedCommand", &APPLIED_FIELDS),
@@ -217,11 +297,18 @@ pub fn grid_offset_ns(stamp_ns: u64, tick: u64, period_ns: u64) -> i128 {
 /// The vehicle's geometry for the 3D view, from the plant's parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Geometry {
-    /// Arm length L (m): rotor 1 (the one that gives +M) at −L on the body x axis, rotor 2 at +L.
+    /// Which vehicle: what the topics carry and how it is drawn.
+    pub kind: Kind,
+    /// Arm length L (m). Planar: rotor 1 (the one that gives +M) at −L on the body x axis, rotor 2
+    /// at +L.
     pub arm: f64,
+    /// How many rotors act.
+    pub rotors: usize,
+    /// Each rotor's position in the body frame (x forward, y left; m), motor order.
+    pub rotor_pos: [[f64; 2]; 4],
     /// Thrust coefficient C_T (N/(rad/s)²).
     pub c_t: f64,
-    /// Hover thrust of one rotor, m·g/2 (N): an arrow of [`THRUST_ARROW_AT_HOVER`] m.
+    /// Hover thrust of one rotor, m·g/rotors (N): an arrow of [`THRUST_ARROW_AT_HOVER`] m.
     pub hover_thrust: f64,
 }
 
@@ -231,8 +318,51 @@ pub const THRUST_ARROW_AT_HOVER: f64 = 0.15;
 impl Geometry {
     /// The geometry of a plant.
     pub fn of(p: &PlantParams) -> Self {
-        Self { arm: p.l, c_t: p.c_t, hover_thrust: 0.5 * p.m * p.g }
+        Self {
+            kind: Kind::Planar,
+            arm: p.l,
+            rotors: 2,
+            rotor_pos: [[-p.l, 0.0], [p.l, 0.0], [0.0; 2], [0.0; 2]],
+            c_t: p.c_t,
+            hover_thrust: 0.5 * p.m * p.g,
+        }
     }
+
+    /// The geometry of a quad: its rotors where its layout puts them (Betaflight's order).
+    pub fn of_quad(q: &common::quad::QuadParams) -> Result<Self, common::ConfigError> {
+        let g = common::quad::Geometry::new(q)?;
+        Ok(Self {
+            kind: Kind::Quad,
+            arm: q.l,
+            rotors: 4,
+            rotor_pos: g.rotors.map(|r| r.pos),
+            c_t: q.c_t,
+            hover_thrust: 0.25 * q.m * q.g,
+        })
+    }
+
+    /// The geometry of the vehicle a config flies (`sim.vehicle`).
+    pub fn of_config(c: &common::Config) -> Result<Self, common::ConfigError> {
+        match c.sim.vehicle {
+            Kind::Planar => Ok(Self::of(&c.plant)),
+            Kind::Quad => Self::of_quad(&c.quad),
+        }
+    }
+}
+
+/// Roll, pitch, yaw (rad; Z-Y-X Euler angles) of a unit quaternion w, x, y, z (body to world).
+pub fn euler(q: [f64; 4]) -> [f64; 3] {
+    let [w, x, y, z] = q;
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    [roll, pitch, yaw]
+}
+
+/// The quaternion slots of a truth.
+fn quat(tr: &Truth) -> [f64; 4] {
+    let s = &tr.state;
+    [s[slot::QUAT], s[slot::QUAT + 1], s[slot::QUAT + 2], s[slot::QUAT + 3]]
 }
 
 fn timestamp(ns: u64) -> Timestamp {
@@ -282,6 +412,28 @@ fn finite_or_null(x: f64) -> Value {
     }
 }
 
+/// `/truth` of one tick of the quad.
+pub fn quad_truth_json(tr: &Truth, t: f64) -> Vec<u8> {
+    let s = &tr.state;
+    let n = finite_or_null;
+    let q = quat(tr);
+    let [roll, pitch, yaw] = euler(q);
+    let tilt = (1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2])).clamp(-1.0, 1.0).acos();
+    let speed = (s[slot::VEL].powi(2) + s[slot::VEL + 1].powi(2) + s[slot::VEL + 2].powi(2)).sqrt();
+    to_json(&json!({
+        "tick": tr.header.tick, "t": t, "flags": tr.header.flags,
+        "x": n(s[0]), "y": n(s[1]), "z": n(s[2]), "xdot": n(s[3]), "ydot": n(s[4]), "zdot": n(s[5]),
+        "qw": n(q[0]), "qx": n(q[1]), "qy": n(q[2]), "qz": n(q[3]),
+        "roll": n(roll), "pitch": n(pitch), "yaw": n(yaw),
+        "p": n(s[slot::RATE]), "q": n(s[slot::RATE + 1]), "r": n(s[slot::RATE + 2]),
+        "f": tr.f, "mx": tr.torque[0], "my": tr.torque[1], "mz": tr.torque[2],
+        "omega1": tr.omega[0], "omega2": tr.omega[1], "omega3": tr.omega[2], "omega4": tr.omega[3],
+        "on_time": tr.on_time, "deadline_misses": tr.deadline_misses,
+        "failsafe": tr.header.flags & FLAG_FAILSAFE != 0,
+        "tilt": n(tilt), "speed": n(speed),
+    }))
+}
+
 /// `/truth` of one tick.
 pub fn truth_json(tr: &Truth, t: f64) -> Vec<u8> {
     to_json(&json!({
@@ -291,6 +443,29 @@ pub fn truth_json(tr: &Truth, t: f64) -> Vec<u8> {
         "f": tr.f, "m": tr.torque[1], "omega1": tr.omega[0], "omega2": tr.omega[1],
         "on_time": tr.on_time, "deadline_misses": tr.deadline_misses,
         "failsafe": tr.header.flags & FLAG_FAILSAFE != 0,
+    }))
+}
+
+/// `/reference` of one tick of the quad: x_d, y_d, z_d, ψ_d and the true tracking errors (the
+/// yaw error wrapped to (−π, π]).
+pub fn quad_reference_json(tr: &Truth, t: f64, r: [f64; 4]) -> Vec<u8> {
+    let s = &tr.state;
+    let pi = std::f64::consts::PI;
+    let e_psi = (euler(quat(tr))[2] - r[3] + pi).rem_euclid(2.0 * pi) - pi;
+    to_json(&json!({
+        "tick": tr.header.tick, "t": t, "x_d": r[0], "y_d": r[1], "z_d": r[2], "psi_d": r[3],
+        "e_x": finite_or_null(s[0] - r[0]), "e_y": finite_or_null(s[1] - r[1]), "e_z": finite_or_null(s[2] - r[2]),
+        "e_psi": finite_or_null(e_psi),
+    }))
+}
+
+/// `/command/applied` of one tick of the quad: what the plant applied over [t, t + h).
+pub fn quad_applied_json(tr: &Truth, t: f64) -> Vec<u8> {
+    let f = tr.header.flags;
+    to_json(&json!({
+        "tick": tr.header.tick, "t": t, "f": tr.f, "mx": tr.torque[0], "my": tr.torque[1], "mz": tr.torque[2],
+        "omega1": tr.omega[0], "omega2": tr.omega[1], "omega3": tr.omega[2], "omega4": tr.omega[3],
+        "held": f & FLAG_HELD != 0, "saturated": f & FLAG_SATURATED != 0,
     }))
 }
 
@@ -335,7 +510,8 @@ pub fn latency_json(tr: &Truth, t: f64, timing: &TickTiming) -> Vec<u8> {
     to_json(&Value::Object(m))
 }
 
-/// `/tf` of one tick: world → body, body → rotor1, body → rotor2.
+/// `/tf` of one tick: world → body, body → rotor1, body → rotor2 (the quad: its pose, and body →
+/// rotor1…rotor4 where its geometry puts them).
 pub fn transforms(tr: &Truth, t: f64, g: &Geometry) -> FrameTransforms {
     let ts = Some(timestamp(log_time_ns(t)));
     let frame = |parent: &str, child: &str, translation, rotation| FrameTransform {
@@ -346,6 +522,15 @@ pub fn transforms(tr: &Truth, t: f64, g: &Geometry) -> FrameTransforms {
         rotation,
     };
     let level = about_y(0.0);
+    if g.kind == Kind::Quad {
+        let [w, x, y, z] = quat(tr);
+        let s = &tr.state;
+        let mut transforms = vec![frame("world", "body", vec3(s[0], s[1], s[2]), Some(Quaternion { x, y, z, w }))];
+        for (i, p) in g.rotor_pos.iter().take(g.rotors).enumerate() {
+            transforms.push(frame("body", ROTOR_FRAMES[i], vec3(p[0], p[1], 0.0), level));
+        }
+        return FrameTransforms { transforms };
+    }
     FrameTransforms {
         transforms: vec![
             frame("world", "body", vec3(tr.state().x, 0.0, tr.state().z), about_y(tr.state().theta)),
@@ -354,6 +539,13 @@ pub fn transforms(tr: &Truth, t: f64, g: &Geometry) -> FrameTransforms {
         ],
     }
 }
+
+/// The frames of the rotors, motor order.
+const ROTOR_FRAMES: [&str; 4] = ["rotor1", "rotor2", "rotor3", "rotor4"];
+
+/// The colours of the rotors, motor order (the planar two as they were).
+const ROTOR_COLORS: [(f64, f64, f64); 4] =
+    [(0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.58, 0.4, 0.74)];
 
 fn entity(id: &str, frame: &str, ts: Option<Timestamp>) -> SceneEntity {
     SceneEntity {
@@ -365,23 +557,41 @@ fn entity(id: &str, frame: &str, ts: Option<Timestamp>) -> SceneEntity {
     }
 }
 
-/// `/scene` of one tick: the arm in the body frame, each rotor's disc and thrust arrow (length
-/// [`THRUST_ARROW_AT_HOVER`] at hover thrust) in its frame, the reference point in the world.
-pub fn scene(tr: &Truth, t: f64, (x_d, z_d): (f64, f64), g: &Geometry) -> SceneUpdate {
+/// `/scene` of one tick: the arm in the body frame (the quad: an arm to each rotor and a hub),
+/// each rotor's disc and thrust arrow (length [`THRUST_ARROW_AT_HOVER`] at hover thrust) in its
+/// frame, the reference point [x_d, y_d, z_d] in the world.
+pub fn scene(tr: &Truth, t: f64, r_d: [f64; 4], g: &Geometry) -> SceneUpdate {
     let ts = Some(timestamp(log_time_ns(t)));
     let mut body = entity("vehicle", "body", ts);
-    body.cubes.push(CubePrimitive {
-        pose: pose(0.0, 0.0, 0.0, None),
-        size: vec3(2.0 * g.arm, 0.04, 0.02),
-        color: color(0.35, 0.35, 0.4, 1.0),
-    });
+    let quad = g.kind == Kind::Quad;
+    let grey = color(0.35, 0.35, 0.4, 1.0);
+    if quad {
+        for p in g.rotor_pos.iter().take(g.rotors) {
+            let len = p[0].hypot(p[1]);
+            let (s, c) = (0.5 * p[1].atan2(p[0])).sin_cos();
+            body.cubes.push(CubePrimitive {
+                pose: pose(0.5 * p[0], 0.5 * p[1], 0.0, Some(Quaternion { x: 0.0, y: 0.0, z: s, w: c })),
+                size: vec3(len, 0.02, 0.015),
+                color: grey,
+            });
+        }
+        body.cubes.push(CubePrimitive { pose: pose(0.0, 0.0, 0.0, None), size: vec3(0.08, 0.06, 0.03), color: grey });
+    } else {
+        body.cubes.push(CubePrimitive {
+            pose: pose(0.0, 0.0, 0.0, None),
+            size: vec3(2.0 * g.arm, 0.04, 0.02),
+            color: grey,
+        });
+    }
+    // A quad's props fit between its arms; the planar vehicle's as they were drawn.
+    let disc = if quad { (1.2 * g.arm).min(0.3) } else { 0.16 };
     // Thrust points up the body z axis: the arrow's +x turned by −90° about y.
     let up = about_y(-std::f64::consts::FRAC_PI_2);
     let rotor = |id: &str, frame: &str, omega: f64, c: Option<Color>| {
         let mut e = entity(id, frame, ts);
         e.cylinders.push(CylinderPrimitive {
             pose: pose(0.0, 0.0, 0.02, None),
-            size: vec3(0.16, 0.16, 0.01),
+            size: vec3(disc, disc, 0.01),
             bottom_scale: 1.0,
             top_scale: 1.0,
             color: c,
@@ -405,36 +615,40 @@ pub fn scene(tr: &Truth, t: f64, (x_d, z_d): (f64, f64), g: &Geometry) -> SceneU
     let mut reference = entity("reference", "world", ts);
     reference.frame_locked = false;
     reference.spheres.push(SpherePrimitive {
-        pose: pose(x_d, 0.0, z_d, None),
+        pose: pose(r_d[0], r_d[1], r_d[2], None),
         size: vec3(0.05, 0.05, 0.05),
         color: color(0.17, 0.63, 0.17, 0.8),
     });
-    SceneUpdate {
-        deletions: Vec::new(),
-        entities: vec![
-            body,
-            rotor("rotor1", "rotor1", tr.omega[0], color(0.12, 0.47, 0.71, 1.0)),
-            rotor("rotor2", "rotor2", tr.omega[1], color(1.0, 0.5, 0.05, 1.0)),
-            reference,
-        ],
+    let mut entities = vec![body];
+    for (i, (f, c)) in ROTOR_FRAMES.iter().zip(ROTOR_COLORS).take(g.rotors).enumerate() {
+        entities.push(rotor(f, f, tr.omega[i], color(c.0, c.1, c.2, 1.0)));
     }
+    entities.push(reference);
+    SceneUpdate { deletions: Vec::new(), entities }
 }
 
 /// The state topics of one tick (everything but the events): `/truth`, `/reference`,
-/// `/command/applied`, `/latency`, `/tf`, `/scene`.
+/// `/command/applied`, `/latency`, `/tf`, `/scene`, for the vehicle of `g`; `reference` is
+/// [x_d, y_d, z_d, ψ_d] (the planar vehicle: y_d = ψ_d = 0).
 pub fn state_messages(
     tr: &Truth,
     t: f64,
-    reference: (f64, f64),
+    reference: [f64; 4],
     timing: &TickTiming,
     g: &Geometry,
     out: &mut Vec<Message>,
 ) {
     let log_time_ns = log_time_ns(t);
     let mut push = |topic, data| out.push(Message { topic, log_time_ns, data });
-    push(Topic::Truth, truth_json(tr, t));
-    push(Topic::Reference, reference_json(tr, t, reference));
-    push(Topic::Applied, applied_json(tr, t));
+    if g.kind == Kind::Quad {
+        push(Topic::Truth, quad_truth_json(tr, t));
+        push(Topic::Reference, quad_reference_json(tr, t, reference));
+        push(Topic::Applied, quad_applied_json(tr, t));
+    } else {
+        push(Topic::Truth, truth_json(tr, t));
+        push(Topic::Reference, reference_json(tr, t, (reference[0], reference[2])));
+        push(Topic::Applied, applied_json(tr, t));
+    }
     push(Topic::Latency, latency_json(tr, t, timing));
     push(Topic::Tf, encode(&transforms(tr, t, g)));
     push(Topic::Scene, encode(&scene(tr, t, reference, g)));
@@ -598,6 +812,65 @@ mod tests {
         assert!(tf.transforms[1].translation.unwrap().x < 0.0);
         let t = tf.transforms[0].translation.unwrap();
         assert_eq!((t.x, t.y, t.z), (1.0, 0.0, 2.0));
+    }
+
+    /// The quad's `/tf` is its true pose, and its rotor frames sit where the physics puts the
+    /// rotors: thrust T up a rotor frame's z at its place gives the torque of the wrench map.
+    #[test]
+    fn the_quads_frames_are_its_pose_and_its_rotors_where_the_wrench_map_puts_them() {
+        let q = common::quad::QuadParams::default();
+        let g = Geometry::of_quad(&q).unwrap();
+        let map = common::quad::Geometry::new(&q).unwrap();
+        // A pose turned about an oblique axis.
+        let (a, axis) = (0.7f64, [0.3f64, -0.5, 0.8]);
+        let n = (axis[0].powi(2) + axis[1].powi(2) + axis[2].powi(2)).sqrt();
+        let (sa, ca) = (0.5 * a).sin_cos();
+        let qt = [ca, sa * axis[0] / n, sa * axis[1] / n, sa * axis[2] / n];
+        let mut state = [0.0; common::wire::STATE_SLOTS];
+        state[..3].copy_from_slice(&[1.0, -2.0, 3.0]);
+        state[slot::QUAT..slot::QUAT + 4].copy_from_slice(&qt);
+        let tr = Truth { state, omega: [400.0, 500.0, 600.0, 700.0, 0.0, 0.0, 0.0, 0.0], ..truth(9, 0, 0) };
+        let tf = transforms(&tr, 0.009, &g);
+        assert_eq!(tf.transforms.len(), 5);
+        let body = &tf.transforms[0];
+        let (t, r) = (body.translation.unwrap(), body.rotation.unwrap());
+        assert_eq!(([t.x, t.y, t.z]), [1.0, -2.0, 3.0]);
+        assert_eq!([r.w, r.x, r.y, r.z], qt);
+        for (i, f) in tf.transforms[1..].iter().enumerate() {
+            assert_eq!((f.parent_frame_id.as_str(), f.child_frame_id.as_str()), ("body", ROTOR_FRAMES[i]));
+            let p = f.translation.unwrap();
+            // Torque of thrust (0, 0, 1) at (x, y, 0): (y, −x, 0), per unit C_T·Ω².
+            assert!((p.y - map.b[1][i] / q.c_t).abs() < 1e-15 && (-p.x - map.b[2][i] / q.c_t).abs() < 1e-15, "{i}");
+        }
+        // Every JSON message of the quad carries exactly the fields its schema declares.
+        let check = |topic: Topic, data: Vec<u8>| {
+            let v: Value = serde_json::from_slice(&data).unwrap();
+            let schema: Value = serde_json::from_slice(&topic.schema_for(Kind::Quad).schema).unwrap();
+            let mut got: Vec<&String> = v.as_object().unwrap().keys().collect();
+            let mut want: Vec<&String> = schema["properties"].as_object().unwrap().keys().collect();
+            got.sort();
+            want.sort();
+            assert_eq!(got, want, "{}", topic.name());
+            v
+        };
+        let v = check(Topic::Truth, quad_truth_json(&tr, 0.009));
+        let [roll, pitch, yaw] = euler(qt);
+        assert_eq!((v["roll"].as_f64(), v["pitch"].as_f64(), v["yaw"].as_f64()), (Some(roll), Some(pitch), Some(yaw)));
+        assert_eq!(v["omega4"], 700.0);
+        check(Topic::Applied, quad_applied_json(&tr, 0.009));
+        let v = check(Topic::Reference, quad_reference_json(&tr, 0.009, [1.5, -2.0, 2.0, yaw + 0.1]));
+        assert!((v["e_x"].as_f64().unwrap() + 0.5).abs() < 1e-12 && (v["e_z"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+        assert!((v["e_psi"].as_f64().unwrap() + 0.1).abs() < 1e-12, "{v}");
+        // The scene: a hub and four arms, four rotors, the reference where it is asked.
+        let sc = scene(&tr, 0.009, [1.5, -2.0, 2.0, 0.0], &g);
+        assert_eq!(sc.entities.len(), 6);
+        assert_eq!(sc.entities[0].cubes.len(), 5);
+        let rp = sc.entities[5].spheres[0].pose.unwrap().position.unwrap();
+        assert_eq!([rp.x, rp.y, rp.z], [1.5, -2.0, 2.0]);
+        // Euler angles of a known attitude: 30° of yaw alone.
+        let y30 = 30f64.to_radians();
+        let e = euler([(0.5 * y30).cos(), 0.0, 0.0, (0.5 * y30).sin()]);
+        assert!(e[0].abs() < 1e-15 && e[1].abs() < 1e-15 && (e[2] - y30).abs() < 1e-15, "{e:?}");
     }
 
     #[test]

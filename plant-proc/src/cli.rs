@@ -98,7 +98,7 @@ impl PlantProcError {
             Self::Config(_)
             | Self::Transport(_)
             | Self::Run(PlantError::Config(_))
-            | Self::Live(live::LiveError::Vehicle) => EXIT_CONFIG,
+            | Self::Live(live::LiveError::Vehicle(_)) => EXIT_CONFIG,
             Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => {
                 runtime::outcome::EXIT_SIGNAL
             }

@@ -69,7 +69,7 @@ pub fn summary_text_of(command: &str, r: &RunReport) -> String {
         rss(r.ctrl.as_ref().map(|c| c.peak_rss_kib))
     ));
     let figures = if r.vehicle == "quad" {
-        "*.hgrm, quad_*.png|svg, latency_*.png|svg"
+        "trace.mcap, *.hgrm, quad_*.png|svg, latency_*.png|svg"
     } else {
         "trace.mcap, *.hgrm, fig*.png|svg, latency_*.png|svg"
     };
