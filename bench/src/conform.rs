@@ -132,7 +132,9 @@ impl<V: Vehicle<Frame = (), Error = std::convert::Infallible>> Vehicle for Stall
     type Frame = ();
     type Error = std::convert::Infallible;
     fn policy(&self) -> Policy {
-        self.inner.policy()
+        // Conform judges the protocol, not the flight: a law that loses the vehicle (CPID-6 under
+        // the paper's noise) still answers, and every rule is judged over every tick.
+        Policy { stop_on_divergence: false, ..self.inner.policy() }
     }
     fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error> {
         self.inner.start(realtime, period_ns, stop)

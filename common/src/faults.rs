@@ -36,6 +36,8 @@ use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
+use crate::kind::VehicleKind;
+use crate::wire::slot;
 
 /// The most ticks a delay fault may delay by.
 pub const MAX_DELAY_TICKS: u64 = 1000;
@@ -144,9 +146,6 @@ pub enum StateField {
     /// The quad's body rates p, q, r.
     Rates,
 }
-
-use crate::config::VehicleKind;
-use crate::wire::slot;
 
 /// The planar vehicle's six components in the wire's slots (x, z, θ, ẋ, ż, θ̇).
 const PLANAR: [usize; 6] = [slot::POS, slot::POS + 2, slot::THETA, slot::VEL, slot::VEL + 2, slot::THETADOT];

@@ -13,6 +13,7 @@ pub mod control;
 pub mod error;
 pub mod faults;
 pub mod judge;
+pub mod kind;
 pub mod lyapunov;
 pub mod metrics;
 pub mod paper;

@@ -23,17 +23,7 @@ pub struct SimConfig {
     pub vehicle: VehicleKind,
 }
 
-/// Which vehicle: `sim.vehicle` in a config, and the wire's `kind` (`common::vehicle::Kind`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "lowercase")]
-#[value(rename_all = "lower")]
-pub enum VehicleKind {
-    /// The paper's planar quadrotor, two rotors.
-    #[default]
-    Planar,
-    /// The 6-DoF quadrotor, four rotors.
-    Quad,
-}
+pub use crate::kind::VehicleKind;
 
 impl Default for SimConfig {
     fn default() -> Self {
