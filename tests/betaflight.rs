@@ -409,3 +409,59 @@ fn a_board_that_stops_answering_mid_run_disarms_by_name_and_keeps_the_results() 
     assert!(n(m, "unanswered") >= 1 && n(m, "acknowledged") > 0, "{m}");
     assert!(stderr(&bo).contains("stopped answering"), "{}", stderr(&bo));
 }
+
+/// The quad's four motors through Betaflight (`sim.vehicle = "quad"`): the unchanged controller
+/// learns the quad from the bridge's Vehicle and flies AIBC-6; the bridge offers motors 1–4 in
+/// Betaflight's quad X order, the firmware acknowledges them and reads back all four, and the
+/// simulated quad (`--source plant`) flies on what the board says it drives. At real-time pace:
+/// at free pace the whole flight is over before the firmware answers a handful of frames.
+#[test]
+fn the_quads_four_motors_go_through_betaflight_and_come_back_as_the_firmware_drives_them() {
+    let _g = serial();
+    let sitl = Sitl::start();
+    let (out, bo, co) = fly(
+        "bf-quad",
+        &sitl.endpoint(),
+        "[esc]\narm_ms = 50\n[esc.msp]\nreadback_every = 3\ntimeout_ms = 3000\n",
+        &["--set", "sim.vehicle=quad", "--set", "sim.duration=2"],
+    );
+    assert!(bo.status.success(), "bridge: {}\n{}", stderr(&bo), sitl.log());
+    assert!(co.status.success(), "controller: {}", stderr(&co));
+    let r = json(&out.join("esc.json"));
+    assert_eq!(
+        (r["ending"].as_str(), r["vehicle"].as_str(), r["rotors"].as_u64()),
+        (Some("completed"), Some("quad"), Some(4))
+    );
+    assert_eq!(n(&r, "ticks"), 2001, "{r}");
+    assert_eq!(n(&r, "on_time") + n(&r, "deadline_misses"), 2001, "{r}");
+    let m = r["msp"].clone();
+    let sent = n(&m, "set_motor_sent");
+    assert_eq!(sent, n(&m, "acknowledged") + n(&m, "refused") + n(&m, "unanswered"), "{m}");
+    assert_eq!((n(&m, "refused"), n(&m, "readback_differs"), n(&m, "bad_checksums")), (0, 0, 0), "{m}");
+    assert!(n(&m, "acknowledged") > 10 && n(&m, "readbacks") > 0, "{m}");
+    assert!(m["stop_acknowledged"].as_bool().unwrap(), "{m}");
+    assert_eq!(n(&r, "allocations_in_loop"), n(&r, "loans_in_loop"), "{r}");
+    // esc.csv has four motors; every read-back of the four is a frame Betaflight acknowledged.
+    let text = std::fs::read_to_string(out.join("esc.csv")).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert_eq!(header, esc_bridge::bridge::esc_csv_header(4));
+    let col = |name: &str| header.split(',').position(|c| c == name).unwrap();
+    let (v1, a, rb1) = (col("value1"), col("acked"), col("readback1"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let four = |c: &[&str], at: usize| -> Option<[u32; 4]> {
+        (!c[at].is_empty()).then(|| std::array::from_fn(|i| c[at + i].parse().unwrap()))
+    };
+    let acked: std::collections::HashSet<[u32; 4]> =
+        rows.iter().filter(|c| c[a] == "1").filter_map(|c| four(c, v1)).collect();
+    assert_eq!(rows.iter().filter(|c| c[a] == "1").count() as u64, n(&m, "acknowledged"));
+    let readbacks: Vec<[u32; 4]> = rows.iter().filter_map(|c| four(c, rb1)).filter(|r| !r.contains(&0)).collect();
+    assert!(!readbacks.is_empty());
+    for rb in &readbacks {
+        assert!(acked.contains(rb), "read-back {rb:?} is a frame Betaflight acknowledged");
+    }
+    // The four motors are four commands: AIBC-6 asks them apart, and the board drove them apart.
+    assert!(acked.iter().any(|v| v.iter().any(|&x| x != v[0])), "{acked:?}");
+    assert!(readbacks.iter().any(|v| v.iter().any(|&x| x != v[0])), "{readbacks:?}");
+    assert!(stderr(&bo).contains("4 motors") || stderr(&bo).contains("motors"), "{}", stderr(&bo));
+}

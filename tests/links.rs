@@ -276,7 +276,9 @@ struct Stalling {
 }
 
 impl runtime::clock_master::Vehicle for Stalling {
-    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
+    fn kind(&self) -> common::vehicle::Kind {
+        common::vehicle::Kind::Planar
+    }
     type Frame = ();
     type Error = std::convert::Infallible;
     fn policy(&self) -> runtime::clock_master::Policy {

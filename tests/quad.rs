@@ -193,11 +193,11 @@ fn the_quad_over_two_processes_is_the_in_process_flight_bit_for_bit() {
     }
 }
 
-/// What is not built for the quad yet is refused by name with exit 2, never flown wrong: the ESC
-/// bridge (two motors), `ibc` (no 6-DoF form); and a planar sensor component or a trajectory
-/// beyond its rotors.
+/// What the quad cannot fly is refused by name with exit 2, never flown wrong: the ESC bridge's
+/// two-motor framings and planar replay, `ibc` (no 6-DoF form), a planar sensor component and a
+/// trajectory beyond its rotors.
 #[test]
-fn what_the_quad_does_not_have_yet_is_refused_by_name() {
+fn what_the_quad_cannot_fly_is_refused_by_name() {
     use integration::{quadstep, run, scratch};
     let limit = std::time::Duration::from_secs(60);
     let quad = ["--set", "sim.vehicle=quad"];
@@ -231,14 +231,21 @@ fn what_the_quad_does_not_have_yet_is_refused_by_name() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
         assert!(e.contains(says), "{args:?}: {e}");
     }
-    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_quadstep-esc-under-test"));
-    c.args(["--instance", "quad-esc-refused", "--serial", "/nonexistent/ttyQS0", "--out"])
-        .arg(scratch("quad-esc"))
-        .args(quad);
-    let o = run(c, limit);
-    let e = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "quadstep-esc: {e}");
-    assert!(e.contains("sim.vehicle"), "quadstep-esc: {e}");
+    // The ESC bridge drives the quad's four motors over MSP only (the 'D' and 'P' framings carry
+    // two), and flies it on its simulated quad, not on a planar recording.
+    let esc_cases: [(&[&str], &str); 2] =
+        [(&["--protocol", "dshot600"], "esc.protocol"), (&["--source", "replay", "--replay", "/tmp"], "sim.vehicle")];
+    for (extra, says) in esc_cases {
+        let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_quadstep-esc-under-test"));
+        c.args(["--instance", "quad-esc-refused", "--serial", "/nonexistent/ttyQS0", "--out"])
+            .arg(scratch("quad-esc"))
+            .args(quad)
+            .args(extra);
+        let o = run(c, limit);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "quadstep-esc {extra:?}: {e}");
+        assert!(e.contains(says), "quadstep-esc {extra:?}: {e}");
+    }
     // ibc flies the planar vehicle only: the quad's controller refuses it once it knows the plant.
     let ibc = common::Config::load(None, &["sim.vehicle=quad".into(), "controller.kind=ibc".into()]).unwrap();
     let e = ctrl_proc::quad::from_config(&ibc).err().map(|e| e.to_string()).unwrap_or_default();

@@ -128,7 +128,9 @@ struct StallingVehicle<V> {
 }
 
 impl<V: Vehicle<Frame = (), Error = std::convert::Infallible>> Vehicle for StallingVehicle<V> {
-    const KIND: common::vehicle::Kind = V::KIND;
+    fn kind(&self) -> common::vehicle::Kind {
+        self.inner.kind()
+    }
     type Frame = ();
     type Error = std::convert::Infallible;
     fn policy(&self) -> Policy {

@@ -1,12 +1,13 @@
 //! The ESC line as the clock master's vehicle: the plant's side of the lockstep
-//! contract, with two ESCs at the end of it.
+//! contract, with the vehicle's ESCs at the end of it (the planar vehicle's two, the
+//! quad's four: `sim.vehicle`).
 //!
 //! The loop is `runtime::clock_master::run`, the very loop of the simulated plant:
 //! it takes the sample, publishes it, waits for `Command{k}` (real-time pace: until
 //! t_k + `lockstep.budget_us`; free pace: for as long as it takes), judges it
 //! (`common::judge::judge`), counts and records. What is the bridge's is the
 //! [`EscVehicle`]: start = arming (`esc.arm_ms` of motor-stop frames before tick 0);
-//! each tick maps Ω₁, Ω₂ through the calibration, the rate limit and the arming state
+//! each tick maps Ω₁, Ω₂ (the quad: Ω₁…Ω₄) through the calibration, the rate limit and the arming state
 //! into one frame and writes it, and lets the source act on the speeds the frame
 //! stands for; its failsafe is a latched disarm (after `failsafe.after_misses`
 //! consecutive misses, or a dead controller, which also ends the run); stop = the
@@ -115,6 +116,9 @@ pub enum BridgeError {
     /// The serial line failed before the loop (while arming).
     #[error(transparent)]
     Serial(SerialFailed),
+    /// The vehicle's parameters are refused.
+    #[error(transparent)]
+    Config(common::ConfigError),
 }
 
 /// Options of one bridge run beyond the configs.
@@ -140,7 +144,8 @@ pub struct EscRow {
     pub phase: Option<Phase>,
     /// Whether command k arrived in time (false: held or none).
     pub fresh: bool,
-    /// Commanded (or held) Ω₁, Ω₂ (rad/s); NaN before the first command.
+    /// Commanded (or held) Ω₁…Ω₄ (rad/s; the planar vehicle's two first); NaN before the first
+    /// command and for a motor the vehicle does not have.
     pub omega: [f64; MOTORS],
     /// Throttle fraction sent (NaN: motor stop).
     pub throttle: [f64; MOTORS],
@@ -157,33 +162,50 @@ pub struct EscRow {
     pub speed: [f64; MOTORS],
 }
 
-/// The CSV header of `esc.csv`.
+/// The CSV header of the planar vehicle's `esc.csv` ([`esc_csv_header`] of 2 motors).
 pub const ESC_CSV_HEADER: &str =
     "frame,tick,phase,fresh,omega1,omega2,throttle1,throttle2,value1,value2,acked,readback1,readback2,applied1,applied2,speed1,speed2";
 
+/// The CSV header of `esc.csv` for a vehicle of `rotors` motors: each per-motor column once per
+/// motor, in motor order.
+pub fn esc_csv_header(rotors: usize) -> String {
+    let each = |name: &str| (1..=rotors).map(|i| format!("{name}{i}")).collect::<Vec<_>>().join(",");
+    format!(
+        "frame,tick,phase,fresh,{},{},{},acked,{},{},{}",
+        each("omega"),
+        each("throttle"),
+        each("value"),
+        each("readback"),
+        each("applied"),
+        each("speed")
+    )
+}
+
 impl EscRow {
-    /// One CSV line (empty tick for arming and final frames, empty frame when none was written).
-    pub fn write_csv(&self, out: &mut impl std::io::Write) -> std::io::Result<()> {
+    /// One CSV line of a vehicle of `rotors` motors (empty tick for arming and final frames,
+    /// empty frame when none was written).
+    pub fn write_csv(&self, out: &mut impl std::io::Write, rotors: usize) -> std::io::Result<()> {
         let opt = |v: Option<u64>| v.map_or(String::new(), |k| k.to_string());
         let phase = self.phase.map_or("stop", Phase::name);
         let acked = self.acked.map_or("", |a| if a { "1" } else { "0" });
-        let (r1, r2) = self.readback.map_or((String::new(), String::new()), |r| (r[0].to_string(), r[1].to_string()));
+        let n = rotors.min(MOTORS);
+        let join = |v: &[String]| v[..n].join(",");
+        let readback: Vec<String> = match self.readback {
+            Some(r) => r.iter().map(u16::to_string).collect(),
+            None => vec![String::new(); MOTORS],
+        };
         writeln!(
             out,
-            "{},{},{phase},{},{},{},{},{},{},{},{acked},{r1},{r2},{},{},{},{}",
+            "{},{},{phase},{},{},{},{},{acked},{},{},{}",
             opt(self.frame),
             opt(self.tick),
             self.fresh as u8,
-            self.omega[0],
-            self.omega[1],
-            self.throttle[0],
-            self.throttle[1],
-            self.value[0],
-            self.value[1],
-            self.applied[0],
-            self.applied[1],
-            self.speed[0],
-            self.speed[1]
+            join(&self.omega.map(|v| v.to_string())),
+            join(&self.throttle.map(|v| v.to_string())),
+            join(&self.value.map(|v| v.to_string())),
+            join(&readback),
+            join(&self.applied.map(|v| v.to_string())),
+            join(&self.speed.map(|v| v.to_string())),
         )
     }
 }
@@ -218,6 +240,12 @@ pub struct MspReport {
 pub struct EscResult {
     /// How the run ended.
     pub ending: EscEnding,
+    /// The vehicle the motors are (`planar` or `quad`).
+    #[serde(default)]
+    pub vehicle: String,
+    /// How many motors it drove (motor order, 1 first).
+    #[serde(default)]
+    pub rotors: usize,
     /// The pace the loop ran at (`realtime` or `free`).
     pub pace: Pace,
     /// Protocol name.
@@ -287,6 +315,8 @@ pub struct BridgeRun {
     pub rows: Vec<EscRow>,
     /// MSP: the acknowledgement round trips.
     pub ack_rtt: Option<LatencyHistogram>,
+    /// Motors of the vehicle (the columns of `esc.csv`).
+    pub rotors: usize,
 }
 
 impl BridgeRun {
@@ -298,9 +328,9 @@ impl BridgeRun {
         }
         let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join("esc.csv"))?);
         use std::io::Write;
-        writeln!(w, "{ESC_CSV_HEADER}")?;
+        writeln!(w, "{}", esc_csv_header(self.rotors))?;
         for r in &self.rows {
-            r.write_csv(&mut w)?;
+            r.write_csv(&mut w, self.rotors)?;
         }
         w.flush()
     }
@@ -406,6 +436,12 @@ impl<S: ByteSink> EscOut<S> {
     }
 }
 
+/// The reference a vehicle flies, computed from the config as the plant computes it.
+enum Flown {
+    Planar(Box<common::Trajectory>),
+    Quad(common::quad::QuadTrajectory),
+}
+
 /// The ESC line as a vehicle: the source of samples, the calibration, the safety state and the writer.
 pub struct EscVehicle<'a, S: ByteSink> {
     source: &'a mut dyn SensorSource,
@@ -413,7 +449,13 @@ pub struct EscVehicle<'a, S: ByteSink> {
     cal: &'a Calibration,
     safety: Safety,
     act: Actuator,
-    traj: common::Trajectory,
+    /// Which vehicle the motors are (`sim.vehicle`), its motors, reference and limits.
+    kind: common::vehicle::Kind,
+    rotors: usize,
+    path: Flown,
+    limits: common::judge::Limits,
+    /// The quad's wrench map (the wrench its four applied speeds give).
+    quad: Option<common::quad::Geometry>,
     arm_frames: u64,
     /// Arming and final motor-stop frames (the tick frames are in the tick records).
     arm_rows: Vec<EscRow>,
@@ -432,25 +474,46 @@ pub struct EscVehicle<'a, S: ByteSink> {
     stop_acked: bool,
 }
 
-const NAN2: [f64; MOTORS] = [f64::NAN; MOTORS];
+const NANS: [f64; MOTORS] = [f64::NAN; MOTORS];
 
 impl<'a, S: ByteSink> EscVehicle<'a, S> {
-    /// A vehicle writing to `writer`, `esc.arm_ms` of arming first.
+    /// A vehicle writing to `writer`, `esc.arm_ms` of arming first, for the vehicle of
+    /// `sim.vehicle`; refused when the quad's `[quad]` fails its checks.
     pub fn new(
         cfg: &Config,
         esc: &EscConfig,
         cal: &'a Calibration,
         source: &'a mut dyn SensorSource,
         out: EscOut<S>,
-    ) -> Self {
+    ) -> Result<Self, common::ConfigError> {
         let arm_frames = esc.arm_frames(cfg.sim.h);
-        Self {
+        let act = Actuator::new(&cfg.plant);
+        let kind = cfg.sim.vehicle;
+        let (rotors, path, limits, quad) = match kind {
+            common::vehicle::Kind::Planar => (
+                2,
+                Flown::Planar(Box::new(common::Trajectory::from_config(&cfg.trajectory))),
+                common::judge::Limits::planar(&act),
+                None,
+            ),
+            common::vehicle::Kind::Quad => (
+                4,
+                Flown::Quad(cfg.quad_trajectory.trajectory()),
+                common::judge::Limits::quad(&cfg.quad),
+                Some(common::quad::Geometry::new(&cfg.quad)?),
+            ),
+        };
+        Ok(Self {
             source,
             out,
             cal,
-            safety: Safety::new(arm_frames, esc.max_step),
-            act: Actuator::new(&cfg.plant),
-            traj: common::Trajectory::from_config(&cfg.trajectory),
+            safety: Safety::new(arm_frames, esc.max_step, rotors),
+            act,
+            kind,
+            rotors,
+            path,
+            limits,
+            quad,
             arm_frames,
             arm_rows: Vec::with_capacity(arm_frames as usize),
             stop_rows: Vec::with_capacity(esc.stop_frames as usize),
@@ -464,7 +527,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             first_tick_ns: None,
             last_tick_ns: 0,
             stop_acked: false,
-        }
+        })
     }
 
     fn line_failed(&mut self, when: &'static str, e: MspFailure) -> SerialFailed {
@@ -483,7 +546,8 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
         }
     }
 
-    /// MSP: looks at the line and offers `value` (when `offer`); what the device drives now.
+    /// MSP: looks at the line and offers `value` (when `offer`); what the device drives now on
+    /// the vehicle's motors (0 for the others).
     #[inline]
     fn msp_step(&mut self, value: [u32; MOTORS], offer: bool) -> Result<(LineEvents, [f64; MOTORS]), MspFailure> {
         let EscOut::Msp { line, .. } = &mut self.out else {
@@ -491,10 +555,13 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
         };
         let now = now_ns();
         let mut ev = line.poll(now)?;
-        ev = ev.merge(if offer { line.offer([value[0] as u16, value[1] as u16], now)? } else { line.flush(now)? });
+        // Protocol values of MSP are 1000–2000: they fit a u16 (`Msp::value`).
+        ev = ev.merge(if offer { line.offer(value.map(|v| v as u16), now)? } else { line.flush(now)? });
         let device = line.device();
-        let applied =
-            device.map_or([0.0; MOTORS], |d| [self.omega_of_value(d[0] as u32), self.omega_of_value(d[1] as u32)]);
+        let n = self.rotors;
+        let applied = device.map_or([0.0; MOTORS], |d| {
+            std::array::from_fn(|i| if i < n { self.omega_of_value(d[i] as u32) } else { 0.0 })
+        });
         Ok((ev, applied))
     }
 
@@ -509,7 +576,8 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
     #[inline]
     fn write_tick(&mut self, k: u64, held: [f64; MOTORS]) -> Result<EscFrame, SerialFailed> {
         let phase = self.safety.phase();
-        let target = [self.cal.throttle(held[0]), self.cal.throttle(held[1])];
+        let n = self.rotors;
+        let target: [f64; MOTORS] = std::array::from_fn(|i| if i < n { self.cal.throttle(held[i]) } else { f64::NAN });
         // No throttle before the first valid command, armed or not.
         let m = if held[0].is_nan() { [Motor::Stop; MOTORS] } else { self.safety.output(target) };
         let throttle = m.map(|x| match x {
@@ -517,7 +585,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             Motor::Stop => f64::NAN,
         });
         let is_throttle = matches!(m[0], Motor::Throttle(_));
-        let mut f = EscFrame { phase: Some(phase), omega: held, throttle, speed: NAN2, ..Default::default() };
+        let mut f = EscFrame { phase: Some(phase), omega: held, throttle, speed: NANS, ..Default::default() };
         match &mut self.out {
             EscOut::Framed(w) => {
                 f.value = w.send(m).map_err(|e| {
@@ -531,7 +599,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
                 });
             }
             EscOut::Msp { enc, send_every, .. } => {
-                f.value = [enc.value(m[0]), enc.value(m[1])];
+                f.value = m.map(|x| enc.value(x));
                 let offer = k.is_multiple_of(*send_every as u64);
                 self.offered += offer as u64;
                 let (ev, applied) = self.msp_step(f.value, offer).map_err(|e| self.line_failed("mid-run", e))?;
@@ -558,7 +626,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
                 row.frame = Some(i);
             }
             EscOut::Msp { enc, .. } => {
-                row.value = [enc.value(m[0]), enc.value(m[1])];
+                row.value = m.map(|x| enc.value(x));
                 let (ev, applied) = self.msp_step(row.value, true).map_err(|e| self.line_failed("while arming", e))?;
                 row.frame = ev.wrote;
                 row.readback = ev.readback;
@@ -615,13 +683,13 @@ fn arming_row(value: [u32; MOTORS]) -> EscRow {
         tick: None,
         phase: Some(Phase::Arming),
         fresh: false,
-        omega: NAN2,
-        throttle: NAN2,
+        omega: NANS,
+        throttle: NANS,
         value,
         acked: None,
         readback: None,
         applied: [0.0; MOTORS],
-        speed: NAN2,
+        speed: NANS,
     }
 }
 
@@ -629,11 +697,13 @@ fn arming_row(value: [u32; MOTORS]) -> EscRow {
 #[inline]
 fn rad_per_s(rpm: Option<[Option<u32>; MOTORS]>) -> [f64; MOTORS] {
     let w = |r: Option<u32>| r.map_or(f64::NAN, |r| r as f64 * std::f64::consts::PI / 30.0);
-    rpm.map_or(NAN2, |r| [w(r[0]), w(r[1])])
+    rpm.map_or(NANS, |r| r.map(w))
 }
 
 impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
-    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
+    fn kind(&self) -> common::vehicle::Kind {
+        self.kind
+    }
     type Frame = EscFrame;
     type Error = SerialFailed;
 
@@ -669,16 +739,19 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
 
     #[inline]
     fn sample(&mut self, k: u64, t: f64) -> common::wire::Slots {
-        self.source.sample(k, t).to_slots()
+        self.source.sample(k, t)
     }
 
     #[inline]
     fn reference(&self, _k: u64, t: f64) -> runtime::clock_master::Rows {
-        self.traj.at(t).rows()
+        match &self.path {
+            Flown::Planar(tr) => tr.at(t).rows(),
+            Flown::Quad(tr) => tr.at(t).rows(),
+        }
     }
 
     fn limits(&self) -> common::judge::Limits {
-        common::judge::Limits::planar(&self.act)
+        self.limits
     }
 
     fn failsafe(&mut self, k: u64, cause: Cause) {
@@ -694,12 +767,25 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
         let now = now_ns();
         self.first_tick_ns.get_or_insert(now);
         self.last_tick_ns = now;
-        let frame = self.write_tick(k, a.planar_held().unwrap_or(NAN2))?;
+        let held = a.held.map_or(NANS, |w| std::array::from_fn(|i| if i < self.rotors { w[i] } else { f64::NAN }));
+        let frame = self.write_tick(k, held)?;
         let truth = self.source.truth();
         let applied = frame.applied;
-        let wrench = self.act.wrench(applied[0], applied[1]);
+        // The wrench of the speeds the board drives, as the vehicle's own map gives it.
+        let (f, torque) = match &self.quad {
+            Some(g) => {
+                let w = g.wrench(&applied);
+                (w[0], [w[1], w[2], w[3]])
+            }
+            None => {
+                let w = self.act.wrench(applied[0], applied[1]);
+                (w.f, [0.0, w.m, 0.0])
+            }
+        };
         self.source.actuate(k, t, h, applied);
-        Ok(Applied::planar(applied, wrench, truth, frame))
+        let mut omega = [0.0; common::wire::MAX_ROTORS];
+        omega[..MOTORS].copy_from_slice(&applied);
+        Ok(Applied { omega, f, torque, truth, frame })
     }
 
     /// Disarm, then motor stop (the framings: `stop_frames`, paced at h at real-time pace;
@@ -729,13 +815,13 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             tick: None,
             phase: None,
             fresh: false,
-            omega: NAN2,
-            throttle: NAN2,
+            omega: NANS,
+            throttle: NANS,
             value: stop_value,
             acked,
             readback: None,
             applied: [0.0; MOTORS],
-            speed: NAN2,
+            speed: NANS,
         };
         match &mut self.out {
             EscOut::Framed(w) => {
@@ -798,7 +884,11 @@ pub fn run<S: ByteSink>(
     let stop = || runtime::signals::received().is_some();
     let startup = Duration::from_millis(cfg.lockstep.startup_timeout_ms);
     let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
-    opts.transport.connect_plant(&j, &cfg.vehicle_info(), RunOn { cfg, esc, cal, source, out, granted })?
+    let vehicle = match cfg.sim.vehicle {
+        common::vehicle::Kind::Planar => cfg.vehicle_info(),
+        common::vehicle::Kind::Quad => cfg.quad_vehicle_info().map_err(BridgeError::Config)?,
+    };
+    opts.transport.connect_plant(&j, &vehicle, RunOn { cfg, esc, cal, source, out, granted })?
 }
 
 /// [`run_on`] as the loop of a connected link, whichever transport it is.
@@ -830,7 +920,7 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     granted: runtime::realtime::Granted,
 ) -> Result<BridgeRun, BridgeError> {
     let source_name = source.name();
-    let mut v = EscVehicle::new(cfg, esc, cal, source, out);
+    let mut v = EscVehicle::new(cfg, esc, cal, source, out).map_err(BridgeError::Config)?;
     // No `runtime::watch::Watcher` here: its thread's start-up allocation (std's stack-overflow
     // handler copies the thread name) can land inside the loop's allocation count when the
     // machine is loaded. The reasons of a rejected run are told on stderr at the end (`cli`).
@@ -851,6 +941,8 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
     };
     let result = EscResult {
         ending,
+        vehicle: v.kind.name().to_string(),
+        rotors: v.rotors,
         pace: cfg.lockstep.pace,
         protocol: protocol.name().to_string(),
         endpoint: String::new(),
@@ -883,7 +975,7 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
         EscOut::Msp { line, .. } => Some(line.ack_rtt.clone()),
         EscOut::Framed(_) => None,
     };
-    Ok(BridgeRun { result, rows, ack_rtt })
+    Ok(BridgeRun { result, rows, ack_rtt, rotors: v.rotors })
 }
 
 /// MSP: marks every row whose frame was acknowledged, and sums up what the flight controller took.
@@ -1010,7 +1102,7 @@ mod tests {
 
     /// One bridge loop on `link`: the result and the bytes on the line.
     fn fly(link: &mut FakeLink, cfg: &Config, esc: &EscConfig) -> (BridgeRun, Vec<u8>) {
-        let cal = esc.calibration(&cfg.plant).unwrap();
+        let cal = esc.calibration(cfg).unwrap();
         let bytes = Rc::new(RefCell::new(Vec::new()));
         let writer = EscWriter::new(esc.protocol.encoder(false), Line(bytes.clone()), esc.stop_frames);
         let mut source = PlantSource::new(cfg);
@@ -1039,7 +1131,8 @@ mod tests {
         assert_eq!((link.stop_samples.get(), link.truths.get()), (1, 501));
         let f = frames(&bytes);
         assert_eq!(f.len() as u64, r.frames);
-        assert_eq!(f, run.rows.iter().map(|row| row.value).collect::<Vec<_>>());
+        assert_eq!(f, run.rows.iter().map(|row| [row.value[0], row.value[1]]).collect::<Vec<_>>());
+        assert!(run.rows.iter().all(|row| row.value[2..] == [0, 0]), "motors 3 and 4 of the planar vehicle: stop");
         let want = Protocol::Dshot600.encoder(false).value(Motor::Throttle(run.rows[100].throttle[0]));
         assert!(f[..100].iter().chain(&f[601..]).all(|v| *v == [0, 0]), "arming and final frames are motor stop");
         assert!(f[100..601].iter().all(|v| *v == [want, want]), "every tick the one command, calibrated");

@@ -57,7 +57,12 @@ pub struct Calibration {
 impl Calibration {
     /// The default: linear from (Ω_idle, 0) to (Ω_max, 1) of the plant parameters.
     pub fn linear(p: &PlantParams) -> Self {
-        Self { omega: vec![p.omega_idle, p.omega_max()], throttle: vec![0.0, 1.0] }
+        Self::linear_between(p.omega_idle, p.omega_max())
+    }
+
+    /// Linear from (`lo`, 0) to (`hi`, 1): the quad's default, over [Ω_min, Ω_max] of `[quad]`.
+    pub fn linear_between(lo: f64, hi: f64) -> Self {
+        Self { omega: vec![lo, hi], throttle: vec![0.0, 1.0] }
     }
 
     /// A table of `[omega (rad/s), throttle (0–1)]` points; refuses one that is not strictly monotonic.

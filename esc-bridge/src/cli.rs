@@ -18,7 +18,7 @@ use crate::encoding::{Encoder, Msp, Protocol, MOTORS};
 use crate::flight_controller::MspLine;
 use crate::safety::EscWriter;
 use crate::serial::{fits, Endpoint, Port, SerialError, DEFAULT_BAUD};
-use crate::source::{PlantSource, ReplayError, ReplaySource, SensorSource};
+use crate::source::{PlantSource, QuadSource, ReplayError, ReplaySource, SensorSource};
 
 /// Arguments of the bridge process.
 #[derive(Debug, Clone, Args)]
@@ -167,6 +167,7 @@ impl EscProcError {
             | Self::Replay(_)
             | Self::ReplayNeedsDir
             | Self::ReplayNeedsSource => EXIT_CONFIG,
+            Self::Run(BridgeError::Config(_)) => EXIT_CONFIG,
             Self::Serial(_) | Self::Board(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => {
                 EXIT_STARTUP
             }
@@ -209,10 +210,11 @@ fn run_process(args: &EscArgs) -> Result<EscEnding, EscProcError> {
     let (out, board) = if esc.protocol == Protocol::Msp {
         let mut set = esc.msp.settings();
         let timeout = std::time::Duration::from_millis(cfg.lockstep.startup_timeout_ms);
-        let board = crate::board::probe(&mut port, set.version, timeout, &endpoint.to_string(), MOTORS, esc.msp.range)?;
+        let rotors = rotors_of(&cfg);
+        let board = crate::board::probe(&mut port, set.version, timeout, &endpoint.to_string(), rotors, esc.msp.range)?;
         set.telemetry = board.dshot_telemetry == Some(true);
         let enc = Msp { lo: board.range[0], hi: board.range[1] };
-        let line = MspLine::new(port, set, enc.lo);
+        let line = MspLine::new(port, set, enc.lo, rotors);
         (EscOut::Msp { line: Box::new(line), enc, send_every: esc.msp.send_every }, Some(board))
     } else {
         (EscOut::Framed(EscWriter::new(enc, port, esc.stop_frames)), None)
@@ -254,8 +256,12 @@ fn print_start(args: &EscArgs, cfg: &Config, esc: &EscConfig, endpoint: &Endpoin
         ),
         None => format!("{endpoint} {} (a framing for your own MCU: nothing acknowledges it)", esc.protocol.name()),
     };
+    let vehicle = match cfg.sim.vehicle {
+        common::vehicle::Kind::Planar => "the planar vehicle on motors 1-2",
+        common::vehicle::Kind::Quad => "the quad on motors 1-4 (Betaflight's quad X order)",
+    };
     eprintln!(
-        "quadstep-esc: instance {}, line {line}; {pace}, h = {} s, source {}; waiting for the controller",
+        "quadstep-esc: instance {}, line {line}; {vehicle}; {pace}, h = {} s, source {}; waiting for the controller",
         args.instance,
         cfg.sim.h,
         match args.source {
@@ -330,13 +336,6 @@ fn load_config(args: &EscArgs) -> Result<Config, EscProcError> {
             ),
         }));
     }
-    if cfg.sim.vehicle != common::vehicle::Kind::Planar {
-        return Err(EscProcError::Config(ConfigError::Field {
-            field: "sim.vehicle".into(),
-            message: "quadstep-esc drives the planar vehicle's two motors; four motors for the quad are not built yet"
-                .into(),
-        }));
-    }
     if cfg.lockstep.speed != 1.0 {
         return Err(EscProcError::Config(ConfigError::Field {
             field: "lockstep.speed".into(),
@@ -361,7 +360,16 @@ fn load_esc(args: &EscArgs, cfg: &Config) -> Result<(EscConfig, Calibration), Es
         esc.protocol = p;
         esc.validate()?;
     }
-    let cal = esc.calibration(&cfg.plant)?;
+    if cfg.sim.vehicle == common::vehicle::Kind::Quad && !esc.protocol.answers() {
+        return Err(EscProcError::Config(ConfigError::Field {
+            field: "esc.protocol".into(),
+            message: format!(
+                "{}: the 'D' and 'P' framings carry two motors; the quad's four go to a flight controller over msp",
+                esc.protocol.name()
+            ),
+        }));
+    }
+    let cal = esc.calibration(cfg)?;
     Ok((esc, cal))
 }
 
@@ -390,9 +398,24 @@ fn line_encoder(
     Ok(enc)
 }
 
-/// The samples the controller sees: the simulated plant, or a recorded run.
+/// The motors of the config's vehicle: the planar vehicle's two, the quad's four.
+fn rotors_of(cfg: &Config) -> usize {
+    match cfg.sim.vehicle {
+        common::vehicle::Kind::Planar => 2,
+        common::vehicle::Kind::Quad => MOTORS,
+    }
+}
+
+/// The samples the controller sees: the simulated plant (the config's vehicle), or a recorded run.
 fn open_source(args: &EscArgs, cfg: &Config) -> Result<Box<dyn SensorSource>, EscProcError> {
+    let quad = cfg.sim.vehicle == common::vehicle::Kind::Quad;
     match (args.source, &args.replay) {
+        (SourceKind::Plant, None) if quad => Ok(Box::new(QuadSource::new(cfg)?)),
+        (SourceKind::Replay, _) if quad => Err(EscProcError::Config(ConfigError::Field {
+            field: "sim.vehicle".into(),
+            message: "--source replay reads the planar vehicle's recorded states; the quad flies on --source plant"
+                .into(),
+        })),
         (SourceKind::Plant, None) => Ok(Box::new(PlantSource::new(cfg))),
         (SourceKind::Replay, Some(dir)) => {
             Ok(Box::new(ReplaySource::load(dir, cfg.sim.h).map_err(EscProcError::Replay)?))

@@ -242,10 +242,13 @@ impl EscConfig {
     }
 
     /// The calibration table: the configured one, or linear from Ω_idle to Ω_max of `plant`.
-    pub fn calibration(&self, plant: &common::config::PlantParams) -> Result<Calibration, CalibrationError> {
-        match &self.calibration.points {
-            Some(p) => Calibration::new(p),
-            None => Ok(Calibration::linear(plant)),
+    pub fn calibration(&self, cfg: &common::Config) -> Result<Calibration, CalibrationError> {
+        match (&self.calibration.points, cfg.sim.vehicle) {
+            (Some(p), _) => Calibration::new(p),
+            (None, common::vehicle::Kind::Planar) => Ok(Calibration::linear(&cfg.plant)),
+            (None, common::vehicle::Kind::Quad) => {
+                Ok(Calibration::linear_between(cfg.quad.omega_min, cfg.quad.omega_max))
+            }
         }
     }
 

@@ -19,8 +19,11 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Number of motors the bridge drives (Ω₁, Ω₂ in that order).
-pub const MOTORS: usize = 2;
+/// Motors the framings for your own MCU carry ('D', 'P': Ω₁, Ω₂, the planar vehicle's).
+pub const FRAMED_MOTORS: usize = 2;
+/// Motors the bridge drives at most (Ω₁…Ω₄ in motor order: the quad's four over MSP; the planar
+/// vehicle's two, motors 3 and 4 at motor stop).
+pub const MOTORS: usize = 4;
 /// Largest frame of any encoding (MSP: 22 bytes).
 pub const MAX_FRAME: usize = 22;
 
@@ -137,9 +140,9 @@ pub trait Encoder: Send {
     /// Whether a protocol value is the motor-stop value.
     fn is_stop(&self, v: u32) -> bool;
     /// Encodes one frame of protocol values into `out`; returns its length.
-    fn encode(&self, values: [u32; MOTORS], out: &mut [u8; MAX_FRAME]) -> usize;
+    fn encode(&self, values: [u32; FRAMED_MOTORS], out: &mut [u8; MAX_FRAME]) -> usize;
     /// Decodes the frame at the start of `bytes` into its protocol values.
-    fn decode(&self, bytes: &[u8]) -> Result<[u32; MOTORS], FrameError>;
+    fn decode(&self, bytes: &[u8]) -> Result<[u32; FRAMED_MOTORS], FrameError>;
 }
 
 /// Rounds a throttle fraction onto `lo..=hi` (NaN → `lo`).
@@ -222,7 +225,7 @@ impl Encoder for Dshot {
     fn is_stop(&self, v: u32) -> bool {
         v == DSHOT_STOP as u32
     }
-    fn encode(&self, values: [u32; MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
+    fn encode(&self, values: [u32; FRAMED_MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
         out[0] = b'D';
         out[1] = self.flags();
         for (i, v) in values.iter().enumerate() {
@@ -233,7 +236,7 @@ impl Encoder for Dshot {
         out[6] = out[1..6].iter().fold(0, |a, b| a ^ b);
         7
     }
-    fn decode(&self, b: &[u8]) -> Result<[u32; MOTORS], FrameError> {
+    fn decode(&self, b: &[u8]) -> Result<[u32; FRAMED_MOTORS], FrameError> {
         if b.len() < 7 {
             return Err(FrameError::Short { have: b.len(), need: 7 });
         }
@@ -244,7 +247,7 @@ impl Encoder for Dshot {
         if x != b[6] {
             return Err(FrameError::Checksum { computed: x, found: b[6] });
         }
-        let mut v = [0u32; MOTORS];
+        let mut v = [0u32; FRAMED_MOTORS];
         for (i, slot) in v.iter_mut().enumerate() {
             let (value, _telemetry) =
                 dshot_parse(u16::from_be_bytes([b[2 + 2 * i], b[3 + 2 * i]]), self.bidirectional)?;
@@ -331,7 +334,7 @@ impl Encoder for Msp {
     fn is_stop(&self, v: u32) -> bool {
         v == self.lo as u32
     }
-    fn encode(&self, values: [u32; MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
+    fn encode(&self, values: [u32; FRAMED_MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
         let mut all = [self.lo; MSP_MOTORS];
         for (slot, v) in all.iter_mut().zip(values) {
             *slot = v.clamp(self.lo as u32, self.hi as u32) as u16;
@@ -339,7 +342,7 @@ impl Encoder for Msp {
         msp_set_motor(&all, out);
         22
     }
-    fn decode(&self, b: &[u8]) -> Result<[u32; MOTORS], FrameError> {
+    fn decode(&self, b: &[u8]) -> Result<[u32; FRAMED_MOTORS], FrameError> {
         let v = msp_parse_set_motor(b)?;
         if let Some(bad) = v.iter().find(|&&x| !(self.lo..=self.hi).contains(&x)) {
             return Err(FrameError::Range(*bad as u32));
@@ -395,7 +398,7 @@ impl Encoder for Pulse {
     fn is_stop(&self, v: u32) -> bool {
         v == self.range_ns().0
     }
-    fn encode(&self, values: [u32; MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
+    fn encode(&self, values: [u32; FRAMED_MOTORS], out: &mut [u8; MAX_FRAME]) -> usize {
         let (lo, hi) = self.range_ns();
         out[0] = b'P';
         out[1] = self.kind();
@@ -405,7 +408,7 @@ impl Encoder for Pulse {
         out[10] = out[1..10].iter().fold(0, |a, b| a ^ b);
         11
     }
-    fn decode(&self, b: &[u8]) -> Result<[u32; MOTORS], FrameError> {
+    fn decode(&self, b: &[u8]) -> Result<[u32; FRAMED_MOTORS], FrameError> {
         if b.len() < 11 {
             return Err(FrameError::Short { have: b.len(), need: 11 });
         }
@@ -417,7 +420,7 @@ impl Encoder for Pulse {
             return Err(FrameError::Checksum { computed: x, found: b[10] });
         }
         let (lo, hi) = self.range_ns();
-        let mut v = [0u32; MOTORS];
+        let mut v = [0u32; FRAMED_MOTORS];
         for (i, slot) in v.iter_mut().enumerate() {
             let w = u32::from_be_bytes([b[2 + 4 * i], b[3 + 4 * i], b[4 + 4 * i], b[5 + 4 * i]]);
             if !(lo..=hi).contains(&w) {
@@ -430,7 +433,7 @@ impl Encoder for Pulse {
 }
 
 /// Splits a byte stream into frames of `enc` (stops at the first bad or incomplete frame).
-pub fn decode_stream(enc: &dyn Encoder, bytes: &[u8]) -> Result<Vec<[u32; MOTORS]>, (usize, FrameError)> {
+pub fn decode_stream(enc: &dyn Encoder, bytes: &[u8]) -> Result<Vec<[u32; FRAMED_MOTORS]>, (usize, FrameError)> {
     let n = enc.frame_len();
     let mut out = Vec::with_capacity(bytes.len() / n);
     let mut at = 0;

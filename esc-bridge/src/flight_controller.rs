@@ -285,6 +285,8 @@ pub struct MspLine<S: ByteSink> {
     set: MspSettings,
     /// The value of a stopped (or unused) motor: the bottom of the throttle range.
     stop_value: u16,
+    /// Motors the vehicle has (2 planar, 4 quad): the others are written and read as motor stop.
+    rotors: usize,
     tx: [u8; MAX_REQUEST],
     rx: [u8; RX_CHUNK],
     ring: [InFlight; RING],
@@ -319,13 +321,15 @@ pub struct MspLine<S: ByteSink> {
 }
 
 impl<S: ByteSink> MspLine<S> {
-    /// A line over `sink`; `stop_value` is motor stop (and the value of motors 3–8).
-    pub fn new(sink: S, set: MspSettings, stop_value: u16) -> Self {
+    /// A line over `sink` for a vehicle of `rotors` motors; `stop_value` is motor stop (and the
+    /// value of the motors beyond them, up to 8).
+    pub fn new(sink: S, set: MspSettings, stop_value: u16, rotors: usize) -> Self {
         Self {
             sink,
             parser: MspParser::new(),
             set,
             stop_value,
+            rotors: rotors.min(MOTORS),
             tx: [0; MAX_REQUEST],
             rx: [0; RX_CHUNK],
             ring: [InFlight::default(); RING],
@@ -353,7 +357,8 @@ impl<S: ByteSink> MspLine<S> {
         &self.set
     }
 
-    /// What the firmware drives on motors 1 and 2, as far as it has said: the latest
+    /// What the firmware drives on the vehicle's motors (the others: motor stop), as far as it
+    /// has said: the latest
     /// acknowledged or read-back values; `None` before its first answer.
     pub fn device(&self) -> Option<[u16; MOTORS]> {
         self.device
@@ -408,10 +413,13 @@ impl<S: ByteSink> MspLine<S> {
                 let got = self.parser.push(b).map(|f| {
                     let answer = f.direction == Direction::Answer;
                     let motors = if f.cmd == MSP_MOTOR && answer { msp::parse_motor(f.payload) } else { None };
+                    let rotors = self.rotors;
                     let rpm = if f.cmd == MSP_MOTOR_TELEMETRY && answer {
                         msp::parse_motor_telemetry(f.payload).map(|t| {
                             // 10000 (100.00 %) invalid: no telemetry from that motor.
-                            [0, 1].map(|i| (i < t.count as usize && t.invalid_pct[i] < 10_000).then_some(t.rpm[i]))
+                            std::array::from_fn(|i| {
+                                (i < rotors && i < t.count as usize && t.invalid_pct[i] < 10_000).then_some(t.rpm[i])
+                            })
                         })
                     } else {
                         None
@@ -589,8 +597,10 @@ impl<S: ByteSink> MspLine<S> {
                     return;
                 };
                 self.counts.readbacks += 1;
-                let got = [m[0], m[1]];
-                if got.contains(&0) {
+                // The vehicle's motors as read; the ones beyond them are ours to keep at motor
+                // stop, whatever a board without them reads there (0 on a two-motor mixer).
+                let got: [u16; MOTORS] = std::array::from_fn(|i| if i < self.rotors { m[i] } else { self.stop_value });
+                if got[..self.rotors].contains(&0) {
                     self.counts.readback_off += 1;
                 } else if Some(got) == self.acked_values {
                     self.counts.readback_equal += 1;
@@ -846,7 +856,7 @@ mod tests {
         let offered0 = line.counts.offered;
         for k in 0..ticks {
             clock.set(clock.get() + MS);
-            let v = [1000 + (k % 1000) as u16, 2000 - (k % 1000) as u16];
+            let v = [1000 + (k % 1000) as u16, 2000 - (k % 1000) as u16, 1000, 1000];
             let ev = line.poll(clock.get()).unwrap().merge(line.offer(v, clock.get()).unwrap());
             evs.push(ev);
             let c = &line.counts;
@@ -865,7 +875,7 @@ mod tests {
         let clock = Rc::new(Cell::new(0));
         let fc = Fc::new(&clock, 10 * MS, MspVersion::V1);
         let taken = fc.taken.clone();
-        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000, 2);
         let evs = fly(&mut line, &clock, 200);
         let c = line.counts;
         // One request every 10 ms answered at once by the next tick: 200 ticks → 20 writes.
@@ -881,7 +891,7 @@ mod tests {
         }
         // What the device drives is the last acknowledged frame, as the flight controller took it.
         let last = taken.borrow()[18];
-        assert_eq!(line.device(), Some([last[0], last[1]]));
+        assert_eq!(line.device(), Some([last[0], last[1], 1000, 1000]));
         let rtt = line.ack_percentiles();
         assert_eq!((rtt.count, rtt.p50 / MS, rtt.max / MS), (19, 10, 10), "tick resolution: 10 ms exactly here");
     }
@@ -889,7 +899,7 @@ mod tests {
     #[test]
     fn a_window_of_two_doubles_the_rate() {
         let clock = Rc::new(Cell::new(0));
-        let mut line = MspLine::new(Fc::new(&clock, 10 * MS, MspVersion::V2), settings(2, 0), 1000);
+        let mut line = MspLine::new(Fc::new(&clock, 10 * MS, MspVersion::V2), settings(2, 0), 1000, 2);
         fly(&mut line, &clock, 200);
         assert_eq!((line.counts.set_motor_sent, line.counts.acknowledged), (40, 38));
     }
@@ -900,7 +910,7 @@ mod tests {
         let fc = Fc::new(&clock, 2 * MS, MspVersion::V1);
         let script = fc.script.clone();
         script.borrow_mut().extend([Reply::Refuse, Reply::Drop, Reply::Answer]);
-        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000, 2);
         fly(&mut line, &clock, 100);
         let c = line.counts;
         assert_eq!((c.refused, c.unanswered), (1, 1), "one refusal, one request given up after retry_ms");
@@ -910,7 +920,7 @@ mod tests {
         let mut err = None;
         for _ in 0..400 {
             clock.set(clock.get() + MS);
-            match line.poll(clock.get()).and_then(|_| line.offer([1500, 1500], clock.get())) {
+            match line.poll(clock.get()).and_then(|_| line.offer([1500, 1500, 1000, 1000], clock.get())) {
                 Ok(_) => {}
                 Err(e) => {
                     err = Some(e);
@@ -927,7 +937,7 @@ mod tests {
         // A board whose motors show an earlier acknowledged frame (its mixer not yet run), a frame
         // whose acknowledgement was lost, zero, or something never sent (armed: its mixer drives).
         let clock = Rc::new(Cell::new(0));
-        let mut line = MspLine::new(Fc::new(&clock, 2 * MS, MspVersion::V1), settings(1, 2), 1000);
+        let mut line = MspLine::new(Fc::new(&clock, 2 * MS, MspVersion::V1), settings(1, 2), 1000, 2);
         fly(&mut line, &clock, 40);
         let first = line.sink().taken.borrow()[3];
         line.sink.drives = Some(first);
@@ -941,7 +951,7 @@ mod tests {
             line.flush(clock.get()).unwrap();
         }
         line.sink.script.borrow_mut().push_back(Reply::Drop);
-        assert!(line.offer([1777, 1222], clock.get()).unwrap().wrote.is_some());
+        assert!(line.offer([1777, 1222, 1000, 1000], clock.get()).unwrap().wrote.is_some());
         line.set.readback_every = 2;
         line.sink.drives = Some([1777, 1222, 1000, 1000, 1000, 1000, 1000, 1000]);
         fly(&mut line, &clock, 120);
@@ -953,7 +963,7 @@ mod tests {
         fly(&mut line, &clock, 20);
         let c = line.counts;
         assert!(c.readback_differs > 0, "{c:?}");
-        assert_eq!(c.first_difference.map(|d| d.0), Some([1234, 1567]), "{c:?}");
+        assert_eq!(c.first_difference.map(|d| d.0), Some([1234, 1567, 1000, 1000]), "{c:?}");
         assert_eq!(
             c.readbacks,
             c.readback_equal + c.readback_lagging + c.readback_unacknowledged + c.readback_off + c.readback_differs
@@ -967,7 +977,7 @@ mod tests {
         let (script, taken) = (fc.script.clone(), fc.taken.clone());
         // The third request is answered after 80 ms, past retry_ms = 50.
         script.borrow_mut().extend([Reply::Answer, Reply::Answer, Reply::Late(80 * MS)]);
-        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000, 2);
         fly(&mut line, &clock, 200);
         let c = line.counts;
         assert_eq!((c.late, c.unanswered, c.unexpected_answers, c.refused), (1, 0, 0, 0), "{c:?}");
@@ -983,7 +993,7 @@ mod tests {
         let clock = Rc::new(Cell::new(0));
         let mut fc = Fc::new(&clock, 3 * MS, MspVersion::V1);
         fc.garbage = b"$M\x00junk$"; // 8 bytes: `$M` and a bad direction byte, "junk", a lone `$`
-        let mut line = MspLine::new(fc, settings(1, 2), 1000);
+        let mut line = MspLine::new(fc, settings(1, 2), 1000, 2);
         let evs = fly(&mut line, &clock, 300);
         let c = line.counts;
         assert!(c.readbacks_sent > 10 && c.readbacks + 1 >= c.readbacks_sent, "{c:?}");
@@ -1002,7 +1012,7 @@ mod tests {
         let clock = Rc::new(Cell::new(0));
         let fc = Fc::new(&clock, 0, MspVersion::V1);
         let (script, taken) = (fc.script.clone(), fc.taken.clone());
-        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000, 2);
         fly(&mut line, &clock, 20);
         // From now on it takes what it is sent but answers nothing.
         script.borrow_mut().extend(std::iter::repeat_n(Reply::Drop, 100));
@@ -1028,7 +1038,7 @@ mod tests {
         let clock = Rc::new(Cell::new(0));
         let fc = Fc::new(&clock, 0, MspVersion::V1);
         let taken = fc.taken.clone();
-        let mut line = MspLine::new(fc, settings(1, 0), 1000);
+        let mut line = MspLine::new(fc, settings(1, 0), 1000, 2);
         fly(&mut line, &clock, 20);
         let (mut acked, mut wrote) = (Vec::new(), Vec::new());
         let outcome = line
@@ -1044,6 +1054,54 @@ mod tests {
         assert_eq!(wrote, [line.frames - 1], "one stop frame, the last written");
         assert_eq!(acked, [line.frames - 2, line.frames - 1], "the last tick's frame, then the stop frame");
         assert_eq!(taken.borrow().last().unwrap()[..2], [1000, 1000]);
-        assert_eq!(line.device(), Some([1000, 1000]));
+        assert_eq!(line.device(), Some([1000; 4]));
+    }
+
+    #[test]
+    fn the_quads_four_motors_go_out_and_come_back_and_a_two_motor_board_reads_its_own() {
+        let clock = Rc::new(Cell::new(0));
+        let fc = Fc::new(&clock, 2 * MS, MspVersion::V1);
+        let taken = fc.taken.clone();
+        let mut line = MspLine::new(fc, settings(1, 2), 1000, 4);
+        for k in 0..100u16 {
+            clock.set(clock.get() + MS);
+            let v = [1100 + k, 1200 + k, 1300 + k, 1400 + k];
+            line.poll(clock.get()).unwrap();
+            line.offer(v, clock.get()).unwrap();
+        }
+        let c = line.counts;
+        assert!(c.acknowledged > 10 && c.readbacks > 0, "{c:?}");
+        // Each frame carried the four motors in order, 5–8 at motor stop; the read-back is four.
+        for m in taken.borrow().iter() {
+            assert_eq!((m[1] - m[0], m[2] - m[0], m[3] - m[0]), (100, 200, 300), "{m:?}");
+            assert_eq!(&m[4..], &[1000; 4]);
+        }
+        assert_eq!(c.readback_differs + c.readback_off, 0, "{c:?}");
+        let d = line.device().unwrap();
+        assert_eq!((d[1] - d[0], d[3] - d[0]), (100, 300), "{d:?}");
+        // A two-motor vehicle on a board whose motors 3 and 4 read 0 (a two-motor mixer): the
+        // read-back is of its own two, equal to what was acknowledged, never "off".
+        let mut two = MspLine::new(Fc::new(&clock, 2 * MS, MspVersion::V1), settings(1, 2), 1000, 2);
+        two.sink.drives = None;
+        fly(&mut two, &clock, 20);
+        two.set.readback_every = 0;
+        while two.outstanding() > 0 || two.has_pending() {
+            clock.set(clock.get() + MS);
+            two.poll(clock.get()).unwrap();
+            two.flush(clock.get()).unwrap();
+        }
+        let acked = two.device().unwrap();
+        two.sink.drives = Some([acked[0], acked[1], 0, 0, 0, 0, 0, 0]);
+        two.set.readback_every = 1;
+        let before = two.counts;
+        for _ in 0..20 {
+            clock.set(clock.get() + MS);
+            two.poll(clock.get()).unwrap();
+            two.flush(clock.get()).unwrap();
+        }
+        let c = two.counts;
+        assert!(c.readbacks > before.readbacks, "{c:?}");
+        assert_eq!((c.readback_off, c.readback_differs), (before.readback_off, before.readback_differs), "{c:?}");
+        assert_eq!(two.device(), Some([acked[0], acked[1], 1000, 1000]));
     }
 }

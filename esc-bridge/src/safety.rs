@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::encoding::{Encoder, Motor, MAX_FRAME, MOTORS};
+use crate::encoding::{Encoder, Motor, FRAMED_MOTORS, MAX_FRAME, MOTORS};
 use crate::serial::ByteSink;
 
 /// Where the safety state machine is.
@@ -63,13 +63,16 @@ pub struct Safety {
     arm_left: u64,
     max_step: f64,
     last: [f64; MOTORS],
+    /// Motors the vehicle has (2 planar, 4 quad); the others are always at motor stop.
+    rotors: usize,
 }
 
 impl Safety {
-    /// Arms after `arm_frames` motor-stop frames; throttle moves at most `max_step` per frame.
-    pub fn new(arm_frames: u64, max_step: f64) -> Self {
+    /// Arms after `arm_frames` motor-stop frames; throttle moves at most `max_step` per frame;
+    /// motors `rotors` + 1 … [`MOTORS`] are never given throttle.
+    pub fn new(arm_frames: u64, max_step: f64, rotors: usize) -> Self {
         let phase = if arm_frames == 0 { Phase::Armed } else { Phase::Arming };
-        Self { phase, arm_left: arm_frames, max_step, last: [0.0; MOTORS] }
+        Self { phase, arm_left: arm_frames, max_step, last: [0.0; MOTORS], rotors: rotors.min(MOTORS) }
     }
 
     /// The phase.
@@ -96,7 +99,7 @@ impl Safety {
             return [Motor::Stop; MOTORS];
         }
         let mut out = [Motor::Stop; MOTORS];
-        for i in 0..MOTORS {
+        for i in 0..self.rotors {
             let t = if target[i].is_nan() { 0.0 } else { target[i].clamp(0.0, 1.0) };
             // The step starts from 0 (motor stop) at the first armed frame: a soft start.
             let v = t.clamp(self.last[i] - self.max_step, self.last[i] + self.max_step);
@@ -139,14 +142,18 @@ impl<S: ByteSink> EscWriter<S> {
         &*self.enc
     }
 
-    /// Encodes and writes one frame; returns the protocol values sent. Allocation-free.
+    /// Encodes and writes one frame of motors 1 and 2 (the framings carry [`FRAMED_MOTORS`]);
+    /// returns the protocol values sent, motors 3 and 4 at motor stop. Allocation-free.
     #[inline]
     pub fn send(&mut self, m: [Motor; MOTORS]) -> std::io::Result<[u32; MOTORS]> {
-        let values = [self.enc.value(m[0]), self.enc.value(m[1])];
-        let n = self.enc.encode(values, &mut self.buf);
+        let framed = [self.enc.value(m[0]), self.enc.value(m[1])];
+        let n = self.enc.encode(framed, &mut self.buf);
         self.sink.write_frame(&self.buf[..n])?;
         self.frames += 1;
         self.bytes += n as u64;
+        let stop = self.enc.value(Motor::Stop);
+        let mut values = [stop; MOTORS];
+        values[..FRAMED_MOTORS].copy_from_slice(&framed);
         Ok(values)
     }
 
@@ -181,30 +188,34 @@ mod tests {
 
     #[test]
     fn arming_precedes_throttle_and_the_rate_limit_holds() {
-        let mut s = Safety::new(3, 0.1);
-        assert_eq!(s.output([0.5, 0.5]), [Motor::Stop; 2], "no throttle before arming");
+        let mut s = Safety::new(3, 0.1, 2);
+        let nan = f64::NAN;
+        assert_eq!(s.output([0.5, 0.5, nan, nan]), [Motor::Stop; 4], "no throttle before arming");
         for _ in 0..3 {
             assert_eq!(s.phase(), Phase::Arming);
-            assert_eq!(s.arming_frame(), [Motor::Stop; 2]);
+            assert_eq!(s.arming_frame(), [Motor::Stop; 4]);
         }
         assert_eq!(s.phase(), Phase::Armed);
-        let a = s.output([0.5, 0.05]);
-        assert_eq!(a, [Motor::Throttle(0.1), Motor::Throttle(0.05)]);
-        let b = s.output([0.5, 0.0]);
+        let a = s.output([0.5, 0.05, 1.0, 1.0]);
+        assert_eq!(a, [Motor::Throttle(0.1), Motor::Throttle(0.05), Motor::Stop, Motor::Stop], "two rotors: 3, 4 stop");
+        let b = s.output([0.5, 0.0, nan, nan]);
         assert!(matches!(b[0], Motor::Throttle(v) if (v - 0.2).abs() < 1e-12));
         let mut last = 0.2;
         for _ in 0..10 {
-            if let [Motor::Throttle(v), _] = s.output([0.0, 1.0]) {
+            if let [Motor::Throttle(v), ..] = s.output([0.0, 1.0, nan, nan]) {
                 assert!((last - v) <= 0.1 + 1e-12);
                 last = v;
             }
         }
         assert_eq!(last, 0.0);
         s.disarm();
-        assert_eq!(s.output([1.0, 1.0]), [Motor::Stop; 2]);
-        assert_eq!(s.arming_frame(), [Motor::Stop; 2]);
+        assert_eq!(s.output([1.0; 4]), [Motor::Stop; 4]);
+        assert_eq!(s.arming_frame(), [Motor::Stop; 4]);
         assert_eq!(s.phase(), Phase::Disarmed, "disarm is latched");
-        assert_eq!(Safety::new(2, 1.0).output([f64::NAN, 2.0]), [Motor::Stop; 2]);
+        assert_eq!(Safety::new(2, 1.0, 2).output([nan, 2.0, nan, nan]), [Motor::Stop; 4]);
+        // The quad's four motors each get their own rate-limited throttle.
+        let mut q = Safety::new(0, 0.1, 4);
+        assert_eq!(q.output([0.05, 0.5, 0.0, 1.0]), [0.05, 0.1, 0.0, 0.1].map(Motor::Throttle));
     }
 
     struct Shared(std::rc::Rc<std::cell::RefCell<Vec<u8>>>);
@@ -220,7 +231,8 @@ mod tests {
         let dec = Protocol::Dshot300.encoder(false);
         let buf = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
         let mut w = EscWriter::new(Protocol::Dshot300.encoder(false), Shared(buf.clone()), 4);
-        w.send([Motor::Throttle(1.0), Motor::Throttle(0.0)]).unwrap();
+        let values = w.send([Motor::Throttle(1.0), Motor::Throttle(0.0), Motor::Stop, Motor::Stop]).unwrap();
+        assert_eq!(values, [2047, 48, 0, 0]);
         drop(w);
         let frames = decode_stream(&*dec, &buf.borrow()).unwrap();
         assert_eq!(frames, vec![[2047, 48], [0, 0], [0, 0], [0, 0], [0, 0]]);

@@ -3,14 +3,18 @@
 //! - [`PlantSource`]: the simulated plant (`vehicles::planar::Plant`) flies on the rotor
 //!   speeds the ESC frames stand for (the inverse calibration of the throttle
 //!   sent, 0 for a stopped motor): a bench test with the props off.
+//! - [`QuadSource`]: the same with the 6-DoF quad (`vehicles::quad::Quad`) on its four rotors.
 //! - [`ReplaySource`]: the samples of a recorded run folder, one row per tick.
 //!
 //! A real IMU/mocap source implements [`SensorSource`] (see `esc-bridge/README.md`).
 
 use std::path::{Path, PathBuf};
 
+use common::wire::Slots;
 use common::{Config, State};
 use runtime::record::PlantRecord;
+
+use crate::encoding::MOTORS;
 
 /// A source of measured states, asked once per tick.
 pub trait SensorSource {
@@ -18,12 +22,14 @@ pub trait SensorSource {
     fn name(&self) -> &'static str;
     /// Ticks this source can give (`None`: as many as asked).
     fn ticks(&self) -> Option<u64>;
-    /// The measurement of tick `k` at t = k·h. Called once per tick, before the command; must not allocate.
-    fn sample(&mut self, k: u64, t: f64) -> State;
-    /// The rotor speeds the ESCs were told over [t, t + h) (rad/s; 0 = stopped). Must not allocate.
-    fn actuate(&mut self, k: u64, t: f64, h: f64, omega: [f64; 2]);
+    /// The measurement of tick `k` at t = k·h, in the wire's slots. Called once per tick, before
+    /// the command; must not allocate.
+    fn sample(&mut self, k: u64, t: f64) -> Slots;
+    /// The rotor speeds the ESCs were told over [t, t + h) (rad/s; 0 = stopped), motor order (the
+    /// planar vehicle's two first). Must not allocate.
+    fn actuate(&mut self, k: u64, t: f64, h: f64, omega: [f64; MOTORS]);
     /// The true state at the current tick, if the source knows it (published on the truth stream).
-    fn truth(&self) -> Option<State> {
+    fn truth(&self) -> Option<Slots> {
         None
     }
 }
@@ -52,14 +58,47 @@ impl SensorSource for PlantSource {
     fn ticks(&self) -> Option<u64> {
         None
     }
-    fn sample(&mut self, _k: u64, _t: f64) -> State {
-        self.plant.sample()
+    fn sample(&mut self, _k: u64, _t: f64) -> Slots {
+        self.plant.sample().to_slots()
     }
-    fn actuate(&mut self, _k: u64, t: f64, h: f64, omega: [f64; 2]) {
+    fn actuate(&mut self, _k: u64, t: f64, h: f64, omega: [f64; MOTORS]) {
         self.plant.step_rotors(t, h, omega[0], omega[1]);
     }
-    fn truth(&self) -> Option<State> {
-        Some(*self.plant.state())
+    fn truth(&self) -> Option<Slots> {
+        Some(self.plant.state().to_slots())
+    }
+}
+
+/// The simulated 6-DoF quad as the sensor: it starts where `quadstep fly --vehicle quad` starts
+/// (on its trajectory, level), and flies on the four rotor speeds the board says it drives.
+pub struct QuadSource {
+    quad: vehicles::quad::Quad,
+}
+
+impl QuadSource {
+    /// The quad of `cfg` at the start of `[quad_trajectory]`, with the config's noise and
+    /// disturbances; refused when `[quad]` fails its checks.
+    pub fn new(cfg: &Config) -> Result<Self, common::ConfigError> {
+        // Its rotors turn at hover until the first step: from then on, what the board drives.
+        Ok(Self { quad: vehicles::quad::Quad::of_config(cfg)? })
+    }
+}
+
+impl SensorSource for QuadSource {
+    fn name(&self) -> &'static str {
+        "plant"
+    }
+    fn ticks(&self) -> Option<u64> {
+        None
+    }
+    fn sample(&mut self, _k: u64, _t: f64) -> Slots {
+        self.quad.sample().to_slots()
+    }
+    fn actuate(&mut self, _k: u64, t: f64, h: f64, omega: [f64; MOTORS]) {
+        self.quad.step_rotors(t, h, omega);
+    }
+    fn truth(&self) -> Option<Slots> {
+        Some(self.quad.state().to_slots())
     }
 }
 
@@ -247,10 +286,10 @@ impl SensorSource for ReplaySource {
     fn ticks(&self) -> Option<u64> {
         Some(self.rows.len() as u64)
     }
-    fn sample(&mut self, k: u64, _t: f64) -> State {
-        self.rows[(k as usize).min(self.rows.len() - 1)]
+    fn sample(&mut self, k: u64, _t: f64) -> Slots {
+        self.rows[(k as usize).min(self.rows.len() - 1)].to_slots()
     }
-    fn actuate(&mut self, _k: u64, _t: f64, _h: f64, _omega: [f64; 2]) {}
+    fn actuate(&mut self, _k: u64, _t: f64, _h: f64, _omega: [f64; MOTORS]) {}
 }
 
 #[cfg(test)]
@@ -277,7 +316,7 @@ mod tests {
         assert!((r.rows()[2].thetadot - 2.0).abs() < 1e-9);
         let mut src = r.clone();
         assert_eq!(src.ticks(), Some(5));
-        assert_eq!(src.sample(9, 0.0), r.rows()[4]);
+        assert_eq!(src.sample(9, 0.0), r.rows()[4].to_slots());
 
         // A richer file wins, velocities taken as recorded.
         std::fs::write(d.join("samples.csv"), "t,x,z,theta,xdot,zdot,thetadot\n0,1,2,3,4,5,6\n0.001,1,2,3,4,5,6\n")

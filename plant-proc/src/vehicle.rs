@@ -58,7 +58,9 @@ impl SimVehicle {
 }
 
 impl Vehicle for SimVehicle {
-    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
+    fn kind(&self) -> common::vehicle::Kind {
+        common::vehicle::Kind::Planar
+    }
     type Frame = ();
     type Error = Infallible;
 
@@ -138,7 +140,9 @@ impl RecordedVehicle {
 
 impl Vehicle for RecordedVehicle {
     // A planar plant's record: its rows and limits are the planar vehicle's.
-    const KIND: common::vehicle::Kind = common::vehicle::Kind::Planar;
+    fn kind(&self) -> common::vehicle::Kind {
+        common::vehicle::Kind::Planar
+    }
     type Frame = ();
     type Error = Infallible;
 
@@ -203,16 +207,8 @@ pub struct SimQuad {
 impl SimQuad {
     /// The quad of `cfg` at the start of its trajectory; refused when `[quad]` fails its checks.
     pub fn new(cfg: &Config) -> Result<Self, common::ConfigError> {
-        let d = vehicles::quad::QuadDisturbance {
-            enabled: cfg.disturbance.enabled,
-            drag: cfg.disturbance.drag,
-            ..Default::default()
-        };
-        let mut quad = vehicles::quad::Quad::new(cfg.quad, d, &cfg.noise, cfg.sim.seed)?;
+        let quad = vehicles::quad::Quad::of_config(cfg)?;
         let traj = cfg.quad_trajectory.trajectory();
-        let r0 = traj.at(0.0);
-        let start = common::wire::QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..Default::default() };
-        quad.set(start, [cfg.quad.hover_speed(); 4]);
         Ok(Self { quad, traj, fs: crate::failsafe::QuadFailsafe::new(&cfg.failsafe) })
     }
 
@@ -223,7 +219,9 @@ impl SimQuad {
 }
 
 impl Vehicle for SimQuad {
-    const KIND: common::vehicle::Kind = common::vehicle::Kind::Quad;
+    fn kind(&self) -> common::vehicle::Kind {
+        common::vehicle::Kind::Quad
+    }
     type Frame = ();
     type Error = Infallible;
 

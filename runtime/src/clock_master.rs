@@ -201,8 +201,8 @@ impl<F> Applied<F> {
 /// Whatever the clock master drives: the simulated plant, the ESC line, a recorded run.
 pub trait Vehicle {
     /// Which vehicle it is: what its state slots mean, and so its trace and metrics (no default:
-    /// a vehicle that forgot would be judged as another).
-    const KIND: Kind;
+    /// a vehicle that forgot would be judged as another). Asked once, before the first tick.
+    fn kind(&self) -> Kind;
     /// What the vehicle adds to each tick's record.
     type Frame: Copy + Default;
     /// Why it failed.
@@ -298,6 +298,8 @@ struct Master<'a, L, V: Vehicle> {
     gauges: &'a LoopGauges,
     c: Counts,
     acc: MetricsAccumulator,
+    /// The vehicle's kind, asked once.
+    kind: Kind,
     rtt: LatencyHistogram,
     wake: LatencyHistogram,
     slack: LatencyHistogram,
@@ -342,6 +344,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         ..Default::default()
     };
     let limits = vehicle.limits();
+    let kind = vehicle.kind();
     let mut m = Master {
         p,
         policy: vehicle.policy(),
@@ -350,7 +353,8 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         limits,
         gauges,
         c,
-        acc: match V::KIND {
+        kind,
+        acc: match kind {
             Kind::Planar => MetricsAccumulator::new(p.h),
             Kind::Quad => MetricsAccumulator::with_y(p.h),
         },
@@ -368,7 +372,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         rejected_since_valid: 0,
         transport_error: None,
         vehicle_error: None,
-        faults: Faults::for_vehicle(&cfg.faults, p.h, p.realtime, V::KIND),
+        faults: Faults::for_vehicle(&cfg.faults, p.h, p.realtime, kind),
         last_reading: Slots::default(),
     };
     let started = m.v.start(p.realtime, p.period_ns(), &stop_asked)?;
@@ -801,7 +805,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         // The metrics take the very row trace.csv is written from (saturation as applied and
         // measured here, never the controller's own flag).
-        let row = rec.row(V::KIND, self.p.h);
+        let row = rec.row(self.kind, self.p.h);
         match self.acc.push(&row) {
             // A failsafe descent leaves z_d by design: only a non-finite state stops it then.
             Some(d) => self.policy.stop_on_divergence && (d == Divergence::NonFinite || self.c.fs_entries == 0),
@@ -869,7 +873,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             slack: self.slack,
             record: self.record,
             h: self.p.h,
-            kind: V::KIND,
+            kind: self.kind,
             vehicle_error: self.vehicle_error,
         }
     }

@@ -103,6 +103,19 @@ impl Quad {
         })
     }
 
+    /// The quad a config flies: its `[quad]`, the (8)-style disturbances switched by
+    /// `disturbance.enabled` and `disturbance.drag`, its noise and seed; on `[quad_trajectory]`
+    /// at t = 0 (its position and velocity), level, ψ = 0, rotors at hover. The start of
+    /// `quadstep fly --vehicle quad` and of the ESC bridge's simulated quad.
+    pub fn of_config(cfg: &common::Config) -> Result<Self, ConfigError> {
+        let d = QuadDisturbance { enabled: cfg.disturbance.enabled, drag: cfg.disturbance.drag, ..Default::default() };
+        let mut quad = Self::new(cfg.quad, d, &cfg.noise, cfg.sim.seed)?;
+        let r0 = cfg.quad_trajectory.trajectory().at(0.0);
+        let start = QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..QuadState::default() };
+        quad.set(start, [cfg.quad.hover_speed(); 4]);
+        Ok(quad)
+    }
+
     /// Its parameters.
     pub fn params(&self) -> &QuadParams {
         &self.params
