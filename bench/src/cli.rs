@@ -481,8 +481,9 @@ fn seeds_in(seeds: u32, max: u32) -> Result<(), ArgError> {
     }
 }
 
-/// `sim --vehicle quad`: the table of AIBC-6 and CPID-6 on the helix and the figure-8, disturbed,
-/// with the config's noise and sim.duration.
+/// `sim --vehicle quad`: the table of AIBC-6 and CPID-6 on the helix and the figure-8, with the
+/// config's noise (`[noise]`, `[quad_sensor]`), disturbances (`[quad_disturbance]`, switched by
+/// `[disturbance]`) and sim.duration.
 fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
     let given = [
         (a.trace.is_some(), "--trace"),
@@ -501,7 +502,7 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
         }
         .into());
     }
-    let rows = crate::quad::table(base, a.seeds, &crate::quad::Conditions::disturbed(base.noise.clone()))?;
+    let rows = crate::quad::table(base, a.seeds, &crate::quad::Conditions::of_config(base))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {

@@ -39,8 +39,10 @@ pub const TRAJECTORIES: [(&str, QuadTrajectory); 2] = [
 /// The conditions of a flight: the sensor's noise and the disturbances.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Conditions {
-    /// Sensor noise (the planar config's variances, per component).
+    /// Sensor noise: `[noise]`'s switch and variances.
     pub noise: NoiseConfig,
+    /// The variance per component where `[quad_sensor]` gives one.
+    pub sensor: common::quad::QuadSensorConfig,
     /// Disturbances and drag.
     pub disturbance: QuadDisturbance,
 }
@@ -50,13 +52,19 @@ impl Conditions {
     pub fn nominal() -> Self {
         Self {
             noise: NoiseConfig { enabled: false, ..NoiseConfig::default() },
+            sensor: Default::default(),
             disturbance: QuadDisturbance { enabled: false, drag: false, ..Default::default() },
         }
     }
 
     /// `noise` on the sensor and the default disturbances with drag.
     pub fn disturbed(noise: NoiseConfig) -> Self {
-        Self { noise, disturbance: QuadDisturbance::default() }
+        Self { noise, sensor: Default::default(), disturbance: QuadDisturbance::default() }
+    }
+
+    /// The config's: `[noise]` with `[quad_sensor]`, `[quad_disturbance]` switched by `[disturbance]`.
+    pub fn of_config(cfg: &Config) -> Self {
+        Self { noise: cfg.noise.clone(), sensor: cfg.quad_sensor, disturbance: QuadDisturbance::of_config(cfg) }
     }
 }
 
@@ -72,7 +80,8 @@ pub fn fly(
     h: f64,
 ) -> QuadFlight {
     // Invariant: the caller's law was built from these parameters, which passed their checks.
-    let mut plant = Quad::new(quad, on.disturbance, &on.noise, seed).expect("validated quad parameters");
+    let mut plant =
+        Quad::with_sensor(quad, on.disturbance, &on.noise, &on.sensor, seed).expect("validated quad parameters");
     let r0 = tr.at(0.0);
     plant.set(
         QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..QuadState::default() },

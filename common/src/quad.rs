@@ -512,3 +512,129 @@ mod tests {
         assert!((h.p[0].p - 0.1).abs() < 1e-15 && h.p[0].d1.abs() < 1e-15 && (h.p[1].p + 0.2).abs() < 1e-15);
     }
 }
+
+/// A finite number in [lo, hi], or the error naming `name` in full.
+fn in_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::Field {
+            field: name.to_string(),
+            message: format!("must be a finite number in [{lo}, {hi}], got {v}"),
+        })
+    }
+}
+
+/// The quad's time-varying disturbances in the form of (8), `[quad_disturbance]`: on each axis a
+/// sum of two sinusoids a·sin(w·t + p). Forces in the world frame (N), torques about the body
+/// axes (N·m). `disturbance.enabled` and `disturbance.drag` switch them and the drag, as for
+/// the planar vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QuadDisturbanceConfig {
+    /// f_x(t) (N).
+    pub fx: [crate::config::Sinusoid; 2],
+    /// f_y(t) (N).
+    pub fy: [crate::config::Sinusoid; 2],
+    /// f_z(t) (N).
+    pub fz: [crate::config::Sinusoid; 2],
+    /// Roll torque (N·m).
+    pub mx: [crate::config::Sinusoid; 2],
+    /// Pitch torque (N·m).
+    pub my: [crate::config::Sinusoid; 2],
+    /// Yaw torque (N·m).
+    pub mz: [crate::config::Sinusoid; 2],
+}
+
+impl Default for QuadDisturbanceConfig {
+    /// The planar defaults of (8) carried over axis by axis: f_x on x and on y (phases shifted by
+    /// 1 rad), f_z on z, f_θ on roll and pitch (shifted by 1 rad), a quarter of f_θ on yaw
+    /// (shifted by 2 rad).
+    fn default() -> Self {
+        let d = crate::config::DisturbanceConfig::default();
+        let shift = |s: [crate::config::Sinusoid; 2], dp: f64, k: f64| {
+            s.map(|x| crate::config::Sinusoid { a: k * x.a, w: x.w, p: x.p + dp })
+        };
+        Self {
+            fx: d.fx,
+            fy: shift(d.fx, 1.0, 1.0),
+            fz: d.fz,
+            mx: d.ftheta,
+            my: shift(d.ftheta, 1.0, 1.0),
+            mz: shift(d.ftheta, 2.0, 0.25),
+        }
+    }
+}
+
+impl QuadDisturbanceConfig {
+    /// The six axes in the order force x, y, z, torque x, y, z.
+    pub fn axes(&self) -> [[crate::config::Sinusoid; 2]; 6] {
+        [self.fx, self.fy, self.fz, self.mx, self.my, self.mz]
+    }
+
+    /// Checks amplitude (±100 N or N·m), frequency ([0, 1e4] rad/s) and phase of each sinusoid.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (name, pair) in ["fx", "fy", "fz", "mx", "my", "mz"].iter().zip(self.axes()) {
+            for (i, s) in pair.iter().enumerate() {
+                in_range(&format!("quad_disturbance.{name}[{i}].a"), s.a, -100.0, 100.0)?;
+                in_range(&format!("quad_disturbance.{name}[{i}].w"), s.w, 0.0, 1e4)?;
+                in_range(&format!("quad_disturbance.{name}[{i}].p"), s.p, -1e3, 1e3)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The quad's sensor noise per component, `[quad_sensor]`: each absent entry is `[noise]`'s
+/// variance (`var_translation` for position and velocity, `var_attitude` for the attitude and the
+/// body rates), and `noise.enabled` switches them all.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QuadSensorConfig {
+    /// Variance of x, y, z (m²).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub var_position: Option<[f64; 3]>,
+    /// Variance of ẋ, ẏ, ż ((m/s)²).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub var_velocity: Option<[f64; 3]>,
+    /// Variance of each component of the attitude error's rotation vector, body x, y, z (rad²).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub var_attitude: Option<[f64; 3]>,
+    /// Variance of the body rates p, q, r ((rad/s)²).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub var_rates: Option<[f64; 3]>,
+}
+
+impl QuadSensorConfig {
+    /// Checks every variance given, in [0, 1].
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let groups = [
+            ("var_position", self.var_position),
+            ("var_velocity", self.var_velocity),
+            ("var_attitude", self.var_attitude),
+            ("var_rates", self.var_rates),
+        ];
+        for (name, v) in groups {
+            for (i, x) in v.iter().flatten().enumerate() {
+                in_range(&format!("quad_sensor.{name}[{i}]"), *x, 0.0, 1.0)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The twelve variances in draw order (position, velocity, attitude, rates), each group its
+    /// own or `[noise]`'s; all 0 with the noise off.
+    pub fn variances(&self, n: &crate::config::NoiseConfig) -> [f64; 12] {
+        if !n.enabled {
+            return [0.0; 12];
+        }
+        let (t, a) = ([n.var_translation; 3], [n.var_attitude; 3]);
+        let g = [
+            self.var_position.unwrap_or(t),
+            self.var_velocity.unwrap_or(t),
+            self.var_attitude.unwrap_or(a),
+            self.var_rates.unwrap_or(a),
+        ];
+        std::array::from_fn(|i| g[i / 3][i % 3])
+    }
+}

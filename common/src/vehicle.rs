@@ -93,18 +93,12 @@ impl Config {
     pub fn quad_vehicle_info(&self) -> Result<VehicleInfo, ConfigError> {
         let q = &self.quad;
         let geo = Geometry::new(q)?;
-        let n = &self.noise;
-        let (vt, va) = if n.enabled { (n.var_translation, n.var_attitude) } else { (0.0, 0.0) };
+        // Position and velocity per component; the attitude as a rotation vector per body axis
+        // (slots 7–9; the w slot 0); the body rates (`[quad_sensor]`, else `[noise]`'s).
+        let var = self.quad_sensor.variances(&self.noise);
         let mut noise_var = [0.0; STATE_SLOTS];
-        for (i, v) in noise_var.iter_mut().enumerate() {
-            // Position and velocity: vt per component. Attitude: a rotation vector of variance va
-            // per body axis (slots 7–9; the w slot 0). Body rates: va.
-            *v = match i {
-                0..=5 => vt,
-                6 => 0.0,
-                _ => va,
-            };
-        }
+        noise_var[..6].copy_from_slice(&var[..6]);
+        noise_var[7..].copy_from_slice(&var[6..]);
         let (f_min, f_max) = q.thrust_range();
         let mut rotor_pos = [[0.0; 2]; MAX_ROTORS];
         let mut rotor_spin = [0.0; MAX_ROTORS];
@@ -176,6 +170,14 @@ impl Config {
                 })?;
                 c.noise.var_translation = v.noise_var[0];
                 c.noise.var_attitude = v.noise_var[wire::slot::RATE];
+                // Every component's own variance, as the plant's sensor draws it.
+                let three = |i: usize| Some([v.noise_var[i], v.noise_var[i + 1], v.noise_var[i + 2]]);
+                c.quad_sensor = crate::quad::QuadSensorConfig {
+                    var_position: three(wire::slot::POS),
+                    var_velocity: three(wire::slot::VEL),
+                    var_attitude: three(wire::slot::QUAT + 1),
+                    var_rates: three(wire::slot::RATE),
+                };
             }
         }
         c.noise.enabled = v.noise_var.iter().any(|&v| v != 0.0);
@@ -261,5 +263,21 @@ mod tests {
         // Garbage in the quad's values is refused by the quad's own field names.
         let e = Config::default().flying(&VehicleInfo { inertia: [1.0, 0.001, 0.001], ..v }).unwrap_err();
         assert!(e.to_string().contains("quad.j[0]"), "{e}");
+    }
+
+    #[test]
+    fn the_quads_sensor_variances_travel_per_component() {
+        let mut cfg = Config::load(None, &["sim.vehicle=quad".into()]).unwrap();
+        cfg.quad_sensor.var_position = Some([0.01, 0.02, 0.03]);
+        cfg.quad_sensor.var_rates = Some([1e-4, 2e-4, 3e-4]);
+        let v = cfg.quad_vehicle_info().unwrap();
+        assert_eq!(v.noise_var[..3], [0.01, 0.02, 0.03]);
+        assert_eq!(v.noise_var[3..6], [cfg.noise.var_translation; 3]);
+        assert_eq!(v.noise_var[6], 0.0, "the quaternion's w slot");
+        assert_eq!(v.noise_var[7..10], [cfg.noise.var_attitude; 3]);
+        assert_eq!(v.noise_var[10..], [1e-4, 2e-4, 3e-4]);
+        let (flown, kind) = Config::default().flying(&v).unwrap();
+        assert_eq!(kind, Kind::Quad);
+        assert_eq!(flown.quad_sensor.variances(&flown.noise), cfg.quad_sensor.variances(&cfg.noise));
     }
 }

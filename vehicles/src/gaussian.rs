@@ -33,8 +33,9 @@ impl Gaussian {
         self.enabled
     }
 
+    /// One draw of standard deviation `std`.
     #[inline]
-    fn draw(&mut self, std: f64) -> f64 {
+    pub fn draw(&mut self, std: f64) -> f64 {
         let n: f64 = StandardNormal.sample(&mut self.rng);
         n * std
     }

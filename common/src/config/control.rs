@@ -100,6 +100,33 @@ impl AltitudeGains {
     }
 }
 
+/// The quad's yaw PID gains (k_pψ, k_iψ, k_dψ), `[controller.yaw]`: the form of (37)–(38) for the
+/// fully actuated ψ, used by AIBC-6 and CPID-6 (the planar vehicle has no yaw).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct YawGains {
+    /// k_pψ.
+    pub kp: f64,
+    /// k_iψ.
+    pub ki: f64,
+    /// k_dψ.
+    pub kd: f64,
+}
+
+impl Default for YawGains {
+    /// The altitude loop's gains of Section 4 (24, 18, 9.5): ψ is fully actuated, as z is.
+    fn default() -> Self {
+        Self { kp: 24.0, ki: 18.0, kd: 9.5 }
+    }
+}
+
+impl YawGains {
+    /// Each gain in (0, 1e6] and the loop Hurwitz, as the altitude loop's.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        pid3("controller.yaw", self.kp, self.ki, self.kd, ("kp", "ki", "kd"))
+    }
+}
+
 /// CPID gains (Appendix A, Section 4).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -244,6 +271,8 @@ pub struct ControllerConfig {
     pub observer: ObserverKind,
     /// Tuning of the Kalman observer (used when `observer = "kalman"`).
     pub kalman: KalmanConfig,
+    /// The quad's yaw loop (AIBC-6 and CPID-6).
+    pub yaw: YawGains,
 }
 
 impl Default for ControllerConfig {
@@ -260,6 +289,7 @@ impl Default for ControllerConfig {
             aibc: AibcGains::default(),
             observer: ObserverKind::None,
             kalman: KalmanConfig::default(),
+            yaw: YawGains::default(),
         }
     }
 }
@@ -277,6 +307,7 @@ impl ControllerConfig {
             ));
         }
         self.altitude.validate()?;
+        self.yaw.validate()?;
         self.cpid.validate()?;
         let ibc = self.ibc.validate(plant)?;
         let aibc = self.aibc.validate(plant)?;

@@ -52,6 +52,10 @@ pub struct Config {
     pub quad: crate::quad::QuadParams,
     /// What the quad flies (the planar vehicle flies `[trajectory]`).
     pub quad_trajectory: crate::quad::QuadTrajectoryConfig,
+    /// The quad's disturbances (8) per axis.
+    pub quad_disturbance: crate::quad::QuadDisturbanceConfig,
+    /// The quad's sensor noise per component (absent: `[noise]`'s).
+    pub quad_sensor: crate::quad::QuadSensorConfig,
     /// Timed faults the clock master injects (`[[faults]]`, see `common::faults`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::faults::FaultConfig>,
@@ -110,6 +114,8 @@ impl Config {
         crate::faults::validate_all(&self.faults, self.sim.h, self.sim.ticks(), self.sim.vehicle)?;
         self.quad.validate()?;
         self.quad_trajectory.validate()?;
+        self.quad_disturbance.validate()?;
+        self.quad_sensor.validate()?;
         if self.sim.vehicle == VehicleKind::Quad {
             self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
         }
@@ -408,5 +414,33 @@ mod tests {
         assert!(e.contains("quad_trajectory.omega"), "{e}");
         let e = err("[sim]\nvehicle = \"tri\"\n");
         assert!(e.contains("planar") && e.contains("quad"), "{e}");
+    }
+
+    #[test]
+    fn the_quads_disturbances_sensor_and_yaw_gains_are_config_and_bad_ones_are_refused_by_field() {
+        let text = "[sim]\nvehicle = \"quad\"\n[quad_sensor]\nvar_position = [0.01, 0.0, 0.0]\n\
+                    [quad_disturbance]\nmz = [{ a = 0.5, w = 1.0, p = 0.0 }, { a = 0.0, w = 0.0, p = 0.0 }]\n\
+                    [controller.yaw]\nkp = 30.0\nki = 10.0\nkd = 8.0\n";
+        let cfg = Config::from_toml_str(text).unwrap();
+        assert_eq!(cfg.quad_sensor.var_position, Some([0.01, 0.0, 0.0]));
+        // Absent groups are [noise]'s: translation on velocity, attitude on attitude and rates.
+        let v = cfg.quad_sensor.variances(&cfg.noise);
+        assert_eq!(v[..3], [0.01, 0.0, 0.0]);
+        assert_eq!(v[3..6], [cfg.noise.var_translation; 3]);
+        assert_eq!(v[6..], [cfg.noise.var_attitude; 6]);
+        let off = NoiseConfig { enabled: false, ..cfg.noise.clone() };
+        assert_eq!(cfg.quad_sensor.variances(&off), [0.0; 12], "noise.enabled switches them all");
+        assert_eq!(cfg.quad_disturbance.mz[0].a, 0.5);
+        assert_eq!(cfg.quad_disturbance.fx, crate::quad::QuadDisturbanceConfig::default().fx, "the rest default");
+        assert_eq!((cfg.controller.yaw.kp, cfg.controller.yaw.ki, cfg.controller.yaw.kd), (30.0, 10.0, 8.0));
+        let bad =
+            |set: &str| Config::load(None, &["sim.vehicle=quad".to_string(), set.to_string()]).unwrap_err().to_string();
+        let e = bad("quad_sensor.var_rates=[0.0, 2.0, 0.0]");
+        assert!(e.contains("quad_sensor.var_rates[1]") && e.contains("[0, 1]"), "{e}");
+        let e = bad("quad_disturbance.fy=[{ a = 1000.0, w = 1.0, p = 0.0 }, { a = 0.0, w = 0.0, p = 0.0 }]");
+        assert!(e.contains("quad_disturbance.fy[0].a") && e.contains("[-100, 100]"), "{e}");
+        // A yaw loop that is not Hurwitz (k_p·k_d ≤ k_i) is refused naming the gain.
+        let e = bad("controller.yaw.ki=500");
+        assert!(e.contains("controller.yaw.ki") && e.contains("Hurwitz"), "{e}");
     }
 }

@@ -38,23 +38,8 @@ use common::quad::{Geometry, QuadParams};
 use common::wire::{QuadReference, QuadState};
 use common::ConfigError;
 
-/// The yaw loop's PID gains (k_pψ, k_iψ, k_dψ): the form of (37)–(38) for the fully actuated ψ.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct YawGains {
-    /// k_pψ.
-    pub kp: f64,
-    /// k_iψ.
-    pub ki: f64,
-    /// k_dψ.
-    pub kd: f64,
-}
-
-impl Default for YawGains {
-    /// The altitude loop's gains of Section 4 (24, 18, 9.5): ψ is fully actuated, as z is.
-    fn default() -> Self {
-        Self { kp: 24.0, ki: 18.0, kd: 9.5 }
-    }
-}
+/// The yaw loop's PID gains (k_pψ, k_iψ, k_dψ), `[controller.yaw]` of the config.
+pub use common::config::YawGains;
 
 /// Everything AIBC-6 is built from.
 #[derive(Debug, Clone, PartialEq)]

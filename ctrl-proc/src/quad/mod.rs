@@ -68,7 +68,7 @@ pub fn allocate(g: &Geometry, p: &QuadParams, wrench: [f64; 4]) -> QuadOutput {
 /// A law of the table by name, `aibc` (AIBC-6) or `cpid` (CPID-6), built from the config: its
 /// `[quad]`, the controller's gains, switching, P₃ₓ source and differentiator, and `sim.h`.
 /// Refused, naming the field, when the gains fail their checks with this quad. The yaw loop's
-/// gains are built in (24, 18, 9.5): the config has no key for them yet.
+/// gains are `[controller.yaw]` (24, 18, 9.5 by default: the altitude loop's).
 pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::ConfigError> {
     let c = &cfg.controller;
     let quad = cfg.quad;
@@ -77,9 +77,9 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
             quad,
             gains: c.cpid.clone(),
             altitude: c.altitude.clone(),
+            yaw: c.yaw,
             apd_fc: c.apd_fc,
             h: cfg.sim.h,
-            ..Cpid6Config::default()
         })?),
         _ => {
             let gains = c.aibc.gains();
@@ -92,10 +92,10 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
                 gains,
                 p3,
                 altitude: c.altitude.clone(),
+                yaw: c.yaw,
                 switching: c.switching,
                 boundary_layer: c.boundary_layer,
                 h: cfg.sim.h,
-                ..Aibc6Config::default()
             })?)
         }
     })
@@ -234,5 +234,24 @@ mod tests {
         // The fix comes back: the reading is the sample's own again.
         r.respond(&sample(5, &|_| {}), 0, || 0);
         assert_eq!(seen.get().p, state.p);
+    }
+
+    #[test]
+    fn the_yaw_gains_of_the_config_are_the_laws() {
+        let hover = common::quad::QuadTrajectory::Hover { p: [0.0, 0.0, 1.0], psi: 0.2 };
+        let y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        let mz = |kind: &str, kp: f64| {
+            let cfg = common::Config::load(
+                None,
+                &["sim.vehicle=quad".into(), "noise.enabled=false".into(), format!("controller.yaw.kp={kp}")],
+            )
+            .unwrap();
+            law(kind, &cfg).unwrap().update(&y, &hover.at(0.0)).wrench[3]
+        };
+        for kind in ["aibc", "cpid"] {
+            let (a, b) = (mz(kind, 24.0), mz(kind, 48.0));
+            // ψ below ψ_d: a positive yaw torque, twice the proportional part with twice k_pψ.
+            assert!(a > 0.0 && b > a * 1.5, "{kind}: {a} then {b}");
+        }
     }
 }

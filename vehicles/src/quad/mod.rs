@@ -45,16 +45,16 @@ pub struct QuadDisturbance {
 }
 
 impl Default for QuadDisturbance {
-    /// The planar defaults of (8) carried over axis by axis: f_x on x and on y (phases shifted),
-    /// f_z on z, f_θ on roll and pitch, a quarter of f_θ on yaw.
+    /// The defaults of `[quad_disturbance]` (the planar (8) carried over axis by axis), on.
     fn default() -> Self {
-        let d = common::config::DisturbanceConfig::default();
-        let shift = |s: [Sinusoid; 2], dp: f64, k: f64| s.map(|x| Sinusoid { a: k * x.a, w: x.w, p: x.p + dp });
-        Self {
-            enabled: true,
-            drag: true,
-            f: [d.fx, shift(d.fx, 1.0, 1.0), d.fz, d.ftheta, shift(d.ftheta, 1.0, 1.0), shift(d.ftheta, 2.0, 0.25)],
-        }
+        Self { enabled: true, drag: true, f: common::quad::QuadDisturbanceConfig::default().axes() }
+    }
+}
+
+impl QuadDisturbance {
+    /// The config's: `[quad_disturbance]`, switched by `disturbance.enabled` and `disturbance.drag`.
+    pub fn of_config(cfg: &common::Config) -> Self {
+        Self { enabled: cfg.disturbance.enabled, drag: cfg.disturbance.drag, f: cfg.quad_disturbance.axes() }
     }
 }
 
@@ -91,6 +91,17 @@ impl Quad {
         noise: &NoiseConfig,
         seed: u64,
     ) -> Result<Self, ConfigError> {
+        Self::with_sensor(params, disturbance, noise, &common::quad::QuadSensorConfig::default(), seed)
+    }
+
+    /// [`Quad::new`] with `[quad_sensor]`'s variance per component (absent: `[noise]`'s).
+    pub fn with_sensor(
+        params: QuadParams,
+        disturbance: QuadDisturbance,
+        noise: &NoiseConfig,
+        sensor: &common::quad::QuadSensorConfig,
+        seed: u64,
+    ) -> Result<Self, ConfigError> {
         params.validate()?;
         let geometry = Geometry::new(&params)?;
         Ok(Self {
@@ -99,17 +110,18 @@ impl Quad {
             disturbance,
             state: QuadState::default(),
             omega: [0.0; 4],
-            sensor: noise::QuadNoise::new(noise, seed),
+            sensor: noise::QuadNoise::per_component(noise, sensor, seed),
         })
     }
 
-    /// The quad a config flies: its `[quad]`, the (8)-style disturbances switched by
-    /// `disturbance.enabled` and `disturbance.drag`, its noise and seed; on `[quad_trajectory]`
+    /// The quad a config flies: its `[quad]`, `[quad_disturbance]` switched by
+    /// `disturbance.enabled` and `disturbance.drag`, `[quad_sensor]` (with `[noise]`) and
+    /// `sim.seed`; on `[quad_trajectory]`
     /// at t = 0 (its position and velocity), level, ψ = 0, rotors at hover. The start of
     /// `quadstep fly --vehicle quad` and of the ESC bridge's simulated quad.
     pub fn of_config(cfg: &common::Config) -> Result<Self, ConfigError> {
-        let d = QuadDisturbance { enabled: cfg.disturbance.enabled, drag: cfg.disturbance.drag, ..Default::default() };
-        let mut quad = Self::new(cfg.quad, d, &cfg.noise, cfg.sim.seed)?;
+        let d = QuadDisturbance::of_config(cfg);
+        let mut quad = Self::with_sensor(cfg.quad, d, &cfg.noise, &cfg.quad_sensor, cfg.sim.seed)?;
         let r0 = cfg.quad_trajectory.trajectory().at(0.0);
         let start = QuadState { p: r0.p.map(|a| a.p), v: r0.p.map(|a| a.d1), ..QuadState::default() };
         quad.set(start, [cfg.quad.hover_speed(); 4]);

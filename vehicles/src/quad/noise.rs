@@ -6,17 +6,25 @@ use common::config::NoiseConfig;
 use super::QuadState;
 use crate::gaussian::Gaussian;
 
-/// Zero-mean white noise: the config's translation variance on each position and velocity
-/// component, its attitude variance on each body rate and on a small rotation of the attitude.
+/// Zero-mean white noise of its own standard deviation on each component: position, velocity,
+/// a small rotation of the attitude (per body axis) and the body rates (`[quad_sensor]`; by
+/// default `[noise]`'s translation and attitude variances).
 #[derive(Debug, Clone)]
 pub struct QuadNoise {
     g: Gaussian,
+    /// Standard deviations in draw order: position, velocity, attitude, rates.
+    std: [f64; 12],
 }
 
 impl QuadNoise {
-    /// Noise with the config's variances, seeded by `seed`.
+    /// Noise with `[noise]`'s two variances on every component, seeded by `seed`.
     pub fn new(c: &NoiseConfig, seed: u64) -> Self {
-        Self { g: Gaussian::new(c, seed) }
+        Self::per_component(c, &common::quad::QuadSensorConfig::default(), seed)
+    }
+
+    /// Noise with `[quad_sensor]`'s variance per component (absent: `[noise]`'s), seeded by `seed`.
+    pub fn per_component(c: &NoiseConfig, s: &common::quad::QuadSensorConfig, seed: u64) -> Self {
+        Self { g: Gaussian::new(c, seed), std: s.variances(c).map(f64::sqrt) }
     }
 
     /// The truth plus noise, drawn in the fixed order p, v, attitude (a rotation vector δ in
@@ -25,15 +33,15 @@ impl QuadNoise {
         if !self.g.enabled() {
             return *s;
         }
-        let g = &mut self.g;
+        let (g, sd) = (&mut self.g, &self.std);
         let mut out = *s;
-        for i in 0..3 {
-            out.p[i] += g.translation();
+        for (p, &sd) in out.p.iter_mut().zip(&sd[..3]) {
+            *p += g.draw(sd);
         }
-        for i in 0..3 {
-            out.v[i] += g.translation();
+        for (v, &sd) in out.v.iter_mut().zip(&sd[3..6]) {
+            *v += g.draw(sd);
         }
-        let d = [g.attitude() * 0.5, g.attitude() * 0.5, g.attitude() * 0.5];
+        let d = [g.draw(sd[6]) * 0.5, g.draw(sd[7]) * 0.5, g.draw(sd[8]) * 0.5];
         let [w, x, y, z] = s.q;
         let q = [
             w - x * d[0] - y * d[1] - z * d[2],
@@ -43,8 +51,8 @@ impl QuadNoise {
         ];
         let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
         out.q = q.map(|c| c / n);
-        for i in 0..3 {
-            out.w[i] += g.attitude();
+        for (w, &sd) in out.w.iter_mut().zip(&sd[9..]) {
+            *w += g.draw(sd);
         }
         out
     }

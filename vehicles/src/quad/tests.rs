@@ -352,6 +352,36 @@ fn the_sensor_is_seeded_and_keeps_the_quaternion_unit() {
 }
 
 #[test]
+fn each_component_of_the_sensor_has_its_own_variance_and_the_default_is_the_two_of_noise() {
+    let c = NoiseConfig::default();
+    let s = QuadState { p: [1.0, 2.0, 3.0], ..QuadState::default() };
+    // The default per component is [noise]'s two variances, draw for draw.
+    let given = common::quad::QuadSensorConfig {
+        var_position: Some([c.var_translation; 3]),
+        var_velocity: Some([c.var_translation; 3]),
+        var_attitude: Some([c.var_attitude; 3]),
+        var_rates: Some([c.var_attitude; 3]),
+    };
+    let (mut a, mut b) = (noise::QuadNoise::new(&c, 3), noise::QuadNoise::per_component(&c, &given, 3));
+    for _ in 0..100 {
+        assert_eq!(a.measure(&s), b.measure(&s));
+    }
+    // Only x noisy, with 0.01 m²; y and z read true; the rates carry [noise]'s attitude variance.
+    let x_only = common::quad::QuadSensorConfig { var_position: Some([0.01, 0.0, 0.0]), ..Default::default() };
+    let mut n = noise::QuadNoise::per_component(&c, &x_only, 5);
+    let (mut sx, mut sr) = (0.0, 0.0);
+    for _ in 0..4000 {
+        let y = n.measure(&s);
+        assert_eq!((y.p[1], y.p[2]), (2.0, 3.0));
+        sx += (y.p[0] - 1.0).powi(2);
+        sr += y.w[2].powi(2);
+    }
+    let (vx, vr) = (sx / 4000.0, sr / 4000.0);
+    assert!((vx - 0.01).abs() < 0.1 * 0.01, "x variance {vx}");
+    assert!((vr - c.var_attitude).abs() < 0.1 * c.var_attitude, "r variance {vr}");
+}
+
+#[test]
 fn a_rotor_fault_gives_the_share_of_its_thrust_and_drag_and_a_gust_pushes_the_body() {
     let p = QuadParams::default();
     let g = Geometry::new(&p).unwrap();
