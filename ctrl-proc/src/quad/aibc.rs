@@ -60,6 +60,9 @@ pub struct Aibc6Config {
     pub boundary_layer: f64,
     /// Sample period (s): the integrals' step.
     pub h: f64,
+    /// The allocation: per rotor (the paper's) or thrust first with conditional integration
+    /// (`anti_windup`).
+    pub allocation: common::config::AllocationPolicy,
 }
 
 impl Default for Aibc6Config {
@@ -75,6 +78,7 @@ impl Default for Aibc6Config {
             switching: c.switching,
             boundary_layer: c.boundary_layer,
             h: 1e-3,
+            allocation: Default::default(),
         }
     }
 }
@@ -173,6 +177,9 @@ pub struct Aibc6 {
     f_max: f64,
     ints: Integrals6,
     prev: Option<([f64; 3], f64)>,
+    /// Under anti_windup: what the last allocation kept, and whether its F was clamped (and to
+    /// which end: +1 at F_max, −1 at F_min).
+    last: (super::Kept, f64),
 }
 
 impl Aibc6 {
@@ -181,7 +188,7 @@ impl Aibc6 {
         c.validate()?;
         let geometry = Geometry::new(&c.quad)?;
         let (f_min, f_max) = c.quad.thrust_range();
-        Ok(Self { f_min, f_max, c, geometry, ints: Integrals6::default(), prev: None })
+        Ok(Self { f_min, f_max, c, geometry, ints: Integrals6::default(), prev: None, last: Default::default() })
     }
 
     /// The integrals so far.
@@ -271,6 +278,11 @@ impl Aibc6 {
 
     /// The wrench (F, Mx, My, Mz) of the law at `y`, `r` with the integrals as they are.
     pub fn wrench(&self, y: &QuadState, r: &QuadReference) -> [f64; 4] {
+        self.wrench_and_thrust(y, r).0
+    }
+
+    /// [`Aibc6::wrench`] and the thrust the law asked before the (16) clamp.
+    fn wrench_and_thrust(&self, y: &QuadState, r: &QuadReference) -> ([f64; 4], f64) {
         let c = &self.c;
         let k = &c.gains;
         let i = &self.ints;
@@ -317,7 +329,7 @@ impl Aibc6 {
         let jw = [jj[0] * w[0], jj[1] * w[1], jj[2] * w[2]];
         let gyro = [w[1] * jw[2] - w[2] * jw[1], w[2] * jw[0] - w[0] * jw[2], w[0] * jw[1] - w[1] * jw[0]];
         let fc = ch0.f.v.clamp(self.f_min, self.f_max);
-        [fc, jj[0] * wdot[0] + gyro[0], jj[1] * wdot[1] + gyro[1], jj[2] * wdot[2] + gyro[2]]
+        ([fc, jj[0] * wdot[0] + gyro[0], jj[1] * wdot[1] + gyro[1], jj[2] * wdot[2] + gyro[2]], ch0.f.v)
     }
 }
 
@@ -327,15 +339,46 @@ impl QuadController for Aibc6 {
         let e = [y.p[0] - r.p[0].p, y.p[1] - r.p[1].p, y.p[2] - r.p[2].p];
         let e_psi = wrap(y.euler()[2] - r.psi.p);
         let h = self.c.h;
+        let aw = self.c.allocation == common::config::AllocationPolicy::AntiWindup;
         if let Some((pe, ppsi)) = self.prev {
+            // Conditional integration (anti_windup): an integral is held while the last
+            // allocation clamped what it drives and this step would grow its magnitude; z against
+            // the (16) clamp of F (F falls as ∫e_z1 grows: held at F_max for e_z < 0, at F_min
+            // for e_z > 0), x and y against a roll–pitch torque given up, ψ against a yaw torque
+            // given up.
+            let (kept, f_clamp) = self.last;
+            let step = |prev: f64, now: f64| 0.5 * h * (prev + now);
+            let grows = |int: f64, d: f64| int * d > 0.0 || int == 0.0;
             for a in 0..3 {
-                self.ints.p[a] += 0.5 * h * (pe[a] + e[a]);
+                let d = step(pe[a], e[a]);
+                let held = aw
+                    && match a {
+                        2 => f_clamp * d < 0.0,
+                        _ => kept.roll_pitch < 1.0 && grows(self.ints.p[a], d),
+                    };
+                if !held {
+                    self.ints.p[a] += d;
+                }
             }
-            self.ints.psi += 0.5 * h * (ppsi + e_psi);
+            let d = step(ppsi, e_psi);
+            if !(aw && kept.yaw < 1.0 && grows(self.ints.psi, d)) {
+                self.ints.psi += d;
+            }
         }
         self.prev = Some((e, e_psi));
-        let wrench = self.wrench(y, r);
-        super::allocate(&self.geometry, &self.c.quad, wrench)
+        let (wrench, f) = self.wrench_and_thrust(y, r);
+        let out = super::allocate_with(self.c.allocation, &self.geometry, &self.c.quad, wrench);
+        if aw {
+            let f_clamp = if f > self.f_max {
+                1.0
+            } else if f < self.f_min {
+                -1.0
+            } else {
+                0.0
+            };
+            self.last = (out.kept, f_clamp);
+        }
+        out
     }
 
     fn name(&self) -> &'static str {

@@ -37,6 +37,8 @@ pub struct Cpid6Config {
     pub apd_fc: f64,
     /// Sample period (s).
     pub h: f64,
+    /// The allocation: per rotor (the paper's) or thrust first (`anti_windup`, allocation only).
+    pub allocation: common::config::AllocationPolicy,
 }
 
 impl Default for Cpid6Config {
@@ -49,6 +51,7 @@ impl Default for Cpid6Config {
             yaw: YawGains::default(),
             apd_fc: c.apd_fc,
             h: 1e-3,
+            allocation: Default::default(),
         }
     }
 }
@@ -138,7 +141,7 @@ impl QuadController for Cpid6 {
             j[1] * (acc_d[1] - ki * self.ints[4] - kp * e[4] - kd * (y.w[1] - rate_d[1])), // (A7)
             j[2] * (r.psi.d2 - yg.ki * self.ints[5] - yg.kp * e[5] - yg.kd * (y.w[2] - r.psi.d1)),
         ];
-        super::allocate(&self.geometry, &c.quad, [f, torque[0], torque[1], torque[2]])
+        super::allocate_with(c.allocation, &self.geometry, &c.quad, [f, torque[0], torque[1], torque[2]])
     }
 
     fn name(&self) -> &'static str {

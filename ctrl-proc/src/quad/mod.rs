@@ -7,7 +7,7 @@ pub mod aibc;
 pub mod cpid;
 pub mod jet;
 
-use common::config::Config;
+use common::config::{AllocationPolicy, Config};
 use common::control::Telemetry;
 use common::quad::{Geometry, QuadParams};
 use common::wire::{Command, Header, QuadReference, QuadState, Sample, Slots, FLAG_SATURATED, MAX_ROTORS};
@@ -36,6 +36,79 @@ pub struct QuadOutput {
     pub wrench: [f64; 4],
     /// Whether a rotor's speed had to be clamped to its limit.
     pub saturated: bool,
+    /// What the anti-windup allocation gave up ([`allocate_prioritised`]); all 1 otherwise.
+    pub kept: Kept,
+}
+
+/// The share of the roll–pitch torque and of the yaw torque an allocation kept (1: all of it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kept {
+    /// Share of (Mx, My) kept.
+    pub roll_pitch: f64,
+    /// Share of Mz kept.
+    pub yaw: f64,
+}
+
+impl Default for Kept {
+    fn default() -> Self {
+        Self { roll_pitch: 1.0, yaw: 1.0 }
+    }
+}
+
+/// The largest s in [0, 1] with lo ≤ a_i + s·b_i ≤ hi for every rotor, given that s = 0 fits.
+#[inline]
+fn largest_share(a: [f64; 4], b: [f64; 4], lo: f64, hi: f64) -> f64 {
+    let mut s: f64 = 1.0;
+    for i in 0..4 {
+        let end = a[i] + b[i];
+        if end > hi && b[i] > 0.0 {
+            s = s.min((hi - a[i]) / b[i]);
+        } else if end < lo && b[i] < 0.0 {
+            s = s.min((lo - a[i]) / b[i]);
+        }
+    }
+    s.clamp(0.0, 1.0)
+}
+
+/// The anti-windup allocation (`actuator.allocation = "anti_windup"`), thrust first: F as the law
+/// clamped it to (16); then as much of the yaw torque as the rotors give beside (F, Mx, My); if
+/// even none fits, Mz = 0 and as much of (Mx, My), along its direction, as fits beside F. Every
+/// speed is then inside [Ω_min, Ω_max] with no clamp of its own, so the wrench flown is the one
+/// allocated: the attitude keeps its axis and the yaw gives way first, as on a flight
+/// controller's mixer. Beyond the paper, which clamps each rotor (the per-rotor [`allocate`]).
+pub fn allocate_prioritised(g: &Geometry, p: &QuadParams, wrench: [f64; 4]) -> QuadOutput {
+    let (lo, hi) = (p.omega_min * p.omega_min, p.omega_max * p.omega_max);
+    let m = &g.mix;
+    let col = |j: usize, v: f64| [0, 1, 2, 3].map(|i| m[i][j] * v);
+    let add = |a: [f64; 4], b: [f64; 4]| [0, 1, 2, 3].map(|i| a[i] + b[i]);
+    if wrench.iter().any(|w| !w.is_finite()) {
+        // A law gone wrong: the per-rotor allocation takes NaN as the lowest speed, and counts it.
+        return allocate(g, p, wrench);
+    }
+    let thrust = col(0, wrench[0]);
+    let roll_pitch = add(col(1, wrench[1]), col(2, wrench[2]));
+    let yaw = col(3, wrench[3]);
+    let base = add(thrust, roll_pitch);
+    let fits = |w2: [f64; 4]| w2.iter().all(|&x| x >= lo * (1.0 - 1e-12) && x <= hi * (1.0 + 1e-12));
+    let (w2, kept) = if fits(base) {
+        let s = largest_share(base, yaw, lo, hi);
+        (add(base, yaw.map(|x| s * x)), Kept { roll_pitch: 1.0, yaw: s })
+    } else {
+        let t = largest_share(thrust, roll_pitch, lo, hi);
+        (add(thrust, roll_pitch.map(|x| t * x)), Kept { roll_pitch: t, yaw: 0.0 })
+    };
+    let omega = w2.map(|x| x.clamp(lo, hi).sqrt());
+    let saturated = kept.roll_pitch < 1.0 || kept.yaw < 1.0;
+    QuadOutput { omega, wrench, saturated, kept }
+}
+
+/// The allocation of a policy: the paper's per-rotor clamp, or thrust first (anti-windup).
+#[inline]
+pub fn allocate_with(policy: AllocationPolicy, g: &Geometry, p: &QuadParams, wrench: [f64; 4]) -> QuadOutput {
+    match policy {
+        AllocationPolicy::PerRotor => allocate(g, p, wrench),
+        AllocationPolicy::AntiWindup => allocate_prioritised(g, p, wrench),
+    }
 }
 
 /// A law for the quad: one measured state and reference in, rotor speeds out.
@@ -62,7 +135,7 @@ pub fn allocate(g: &Geometry, p: &QuadParams, wrench: [f64; 4]) -> QuadOutput {
             w2.clamp(lo, hi).sqrt()
         }
     });
-    QuadOutput { omega, wrench, saturated }
+    QuadOutput { omega, wrench, saturated, kept: Kept::default() }
 }
 
 /// A law of the table by name, `aibc` (AIBC-6) or `cpid` (CPID-6), built from the config: its
@@ -80,6 +153,7 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
             yaw: c.yaw,
             apd_fc: c.apd_fc,
             h: cfg.sim.h,
+            allocation: cfg.actuator.allocation,
         })?),
         _ => {
             let gains = c.aibc.gains();
@@ -96,6 +170,7 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
                 switching: c.switching,
                 boundary_layer: c.boundary_layer,
                 h: cfg.sim.h,
+                allocation: cfg.actuator.allocation,
             })?)
         }
     })
@@ -253,5 +328,64 @@ mod tests {
             // ψ below ψ_d: a positive yaw torque, twice the proportional part with twice k_pψ.
             assert!(a > 0.0 && b > a * 1.5, "{kind}: {a} then {b}");
         }
+    }
+
+    #[test]
+    fn the_thrust_first_allocation_gives_up_yaw_first_then_keeps_the_tilt_axis() {
+        let p = QuadParams::default();
+        let g = Geometry::new(&p).unwrap();
+        let (lo, hi) = (p.omega_min, p.omega_max);
+        let hover = p.m * p.g;
+        let flown = |o: &QuadOutput| g.wrench(&o.omega);
+        let close = |a: [f64; 4], b: [f64; 4]| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-9 * (1.0 + y.abs()));
+        // A wrench the rotors give is flown as it is, by both allocations.
+        let w = [hover, 0.01, -0.02, 0.001];
+        let (a, b) = (allocate(&g, &p, w), allocate_prioritised(&g, &p, w));
+        assert!(close(flown(&b), w) && a.omega == b.omega && !b.saturated, "{b:?}");
+        // Too much yaw: the yaw gives way, F, Mx, My flown exactly, a rotor at its limit.
+        let w = [hover, 0.05, 0.0, 0.2];
+        let o = allocate_prioritised(&g, &p, w);
+        let f = flown(&o);
+        assert!(o.kept.roll_pitch == 1.0 && o.kept.yaw > 0.0 && o.kept.yaw < 1.0, "{:?}", o.kept);
+        assert!(close(f, [w[0], w[1], w[2], o.kept.yaw * w[3]]), "{f:?}");
+        assert!(
+            o.omega.iter().all(|&x| x >= lo && x <= hi)
+                && o.omega.iter().any(|&x| (x - hi).abs() < 1e-6 || (x - lo).abs() < 1e-6)
+        );
+        // The per-rotor clamp of the same wrench flies another F and tilts another way.
+        let pr = flown(&allocate(&g, &p, w));
+        assert!((pr[0] - w[0]).abs() > 1e-3 || (pr[1] - w[1]).abs() > 1e-3, "{pr:?}");
+        // Too much tilt: no yaw, the tilt scaled along its own direction, F exact.
+        let w = [hover, 2.0, -1.0, 0.05];
+        let o = allocate_prioritised(&g, &p, w);
+        let f = flown(&o);
+        let t = o.kept.roll_pitch;
+        assert!(o.kept.yaw == 0.0 && t > 0.0 && t < 1.0, "{:?}", o.kept);
+        assert!(close(f, [w[0], t * w[1], t * w[2], 0.0]), "{f:?} vs t = {t}");
+        // NaN is taken as the per-rotor allocation takes it: the lowest speed, counted.
+        let o = allocate_prioritised(&g, &p, [f64::NAN, 0.0, 0.0, 0.0]);
+        assert!(o.saturated && o.omega.iter().all(|&x| x == lo));
+    }
+
+    #[test]
+    fn under_anti_windup_aibc6_holds_its_altitude_integral_against_the_thrust_clamp() {
+        let mk = |policy| {
+            let mut c = aibc::Aibc6Config { allocation: policy, ..aibc::Aibc6Config::default() };
+            c.quad.omega_max = 700.0; // a thrust-to-weight of 1.27: the climb below saturates
+            aibc::Aibc6::new(c).unwrap()
+        };
+        // Far below a hover point: F wants more than F_max, tick after tick.
+        let r = common::quad::QuadTrajectory::Hover { p: [0.0, 0.0, 1.0], psi: 0.0 }.at(0.0);
+        let y = QuadState { p: [0.0, 0.0, 0.5], ..QuadState::default() };
+        let (mut paper, mut aw) = (mk(AllocationPolicy::PerRotor), mk(AllocationPolicy::AntiWindup));
+        for _ in 0..200 {
+            paper.update(&y, &r);
+            aw.update(&y, &r);
+        }
+        let (ip, ia) = (paper.integrals().p[2], aw.integrals().p[2]);
+        // The paper's integral winds up over the 0.2 s (−0.5 m × 0.2 s ≈ −0.1 m·s); the held one
+        // never moves: tick 0 only records its error, and from tick 1 on the clamp is known.
+        assert!(ip < -0.09, "{ip}");
+        assert_eq!(ia, 0.0);
     }
 }
