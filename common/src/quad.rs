@@ -287,6 +287,16 @@ fn invert4(a: &[[f64; 4]; 4]) -> Option<[[f64; 4]; 4]> {
 /// A reference for the quad in 3-D, each axis with its derivatives to the 4th in closed form.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum QuadTrajectory {
+    /// The paper's reference (Section 4) on each axis: a step from `from` to `to` through the
+    /// 5th-order pre-filter ω_n⁵/(s + ω_n)⁵ (`crate::prefilter`), at a constant heading ψ.
+    Step {
+        /// Where it starts (m).
+        from: [f64; 3],
+        /// The pre-filtered step of each axis, `to − from` (m).
+        axes: [crate::prefilter::StepPrefilter; 3],
+        /// Heading (rad).
+        psi: f64,
+    },
     /// Hold a point and a heading.
     Hover {
         /// Position (m).
@@ -333,6 +343,8 @@ pub enum QuadShape {
     Helix,
     /// A figure-8 through `at`.
     Figure8,
+    /// The paper's pre-filtered step on each axis, from `at` to `to`, at `omega_n`.
+    Step,
 }
 
 impl QuadShape {
@@ -342,6 +354,7 @@ impl QuadShape {
             Self::Hover => "hover",
             Self::Helix => "helix",
             Self::Figure8 => "figure8",
+            Self::Step => "step",
         }
     }
 }
@@ -351,10 +364,14 @@ impl QuadShape {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct QuadTrajectoryConfig {
-    /// `hover`, `helix` or `figure8`.
+    /// `hover`, `helix`, `figure8` or `step`.
     pub kind: QuadShape,
-    /// Hover: the point; helix: where it starts; figure-8: its centre (m).
+    /// Hover: the point; helix and step: where it starts; figure-8: its centre (m).
     pub at: [f64; 3],
+    /// Step: where it ends (m).
+    pub to: [f64; 3],
+    /// Step: the pre-filter's natural frequency ω_n (rad/s), as `trajectory.omega_n`.
+    pub omega_n: f64,
     /// Helix: its radius (m).
     pub radius: f64,
     /// Figure-8: half its length a (m).
@@ -369,7 +386,17 @@ pub struct QuadTrajectoryConfig {
 
 impl Default for QuadTrajectoryConfig {
     fn default() -> Self {
-        Self { kind: QuadShape::Helix, at: [0.0, 0.0, 1.0], radius: 1.0, a: 1.5, omega: 0.5, climb: 0.1, psi: 0.3 }
+        Self {
+            kind: QuadShape::Helix,
+            at: [0.0, 0.0, 1.0],
+            to: [1.0, 1.0, 2.0],
+            omega_n: 2.0,
+            radius: 1.0,
+            a: 1.5,
+            omega: 0.5,
+            climb: 0.1,
+            psi: 0.3,
+        }
     }
 }
 
@@ -390,6 +417,10 @@ impl QuadTrajectoryConfig {
         for (i, v) in self.at.iter().enumerate() {
             traj_within(&format!("at[{i}]"), *v, -1000.0, 1000.0)?;
         }
+        for (i, v) in self.to.iter().enumerate() {
+            traj_within(&format!("to[{i}]"), *v, -1000.0, 1000.0)?;
+        }
+        traj_within("omega_n", self.omega_n, 1e-3, 100.0)?;
         traj_within("radius", self.radius, 0.0, 1000.0)?;
         traj_within("a", self.a, 0.0, 1000.0)?;
         traj_within("omega", self.omega, -100.0, 100.0)?;
@@ -406,6 +437,7 @@ impl QuadTrajectoryConfig {
                 QuadTrajectory::Helix { start: c.at, radius: c.radius, omega: c.omega, climb: c.climb, psi: c.psi }
             }
             QuadShape::Figure8 => QuadTrajectory::Figure8 { centre: c.at, a: c.a, omega: c.omega, psi: c.psi },
+            QuadShape::Step => QuadTrajectory::step(c.at, c.to, c.omega_n, c.psi),
         }
     }
 }
@@ -417,6 +449,12 @@ fn sine(k: f64, w: f64, phase: f64, t: f64) -> [f64; 5] {
 }
 
 impl QuadTrajectory {
+    /// The paper's pre-filtered step on each axis from `from` to `to` at `omega_n`, heading `psi`.
+    pub fn step(from: [f64; 3], to: [f64; 3], omega_n: f64, psi: f64) -> Self {
+        let axes = [0, 1, 2].map(|a| crate::prefilter::StepPrefilter::new(to[a] - from[a], omega_n));
+        QuadTrajectory::Step { from, axes, psi }
+    }
+
     /// Refuses a trajectory that asks the rotors for more thrust than they have (or less than
     /// their least) at some instant of a flight of `duration` s: the thrust it needs is
     /// |m·a_d + m·g·ẑ + C_d∘v_d| (the body's drag on the reference velocity), checked every
@@ -454,6 +492,13 @@ impl QuadTrajectory {
         let r = |d: [f64; 5]| Reference1 { p: d[0], d1: d[1], d2: d[2], d3: d[3], d4: d[4] };
         let hold = |v: f64| r([v, 0.0, 0.0, 0.0, 0.0]);
         match *self {
+            QuadTrajectory::Step { from, axes, psi } => {
+                let axis = |a: usize| {
+                    let s = axes[a].at(t);
+                    Reference1 { p: from[a] + s.p, ..s }
+                };
+                QuadReference { p: [axis(0), axis(1), axis(2)], psi: hold(psi) }
+            }
             QuadTrajectory::Hover { p, psi } => QuadReference { p: p.map(hold), psi: hold(psi) },
             QuadTrajectory::Helix { start, radius, omega, climb, psi } => {
                 // 1 − cos ωt = 1 + sin(ωt − π/2)
@@ -485,10 +530,15 @@ mod tests {
         let trajectories = [
             QuadTrajectory::Helix { start: [0.1, -0.2, 1.0], radius: 1.0, omega: 0.8, climb: 0.1, psi: 0.3 },
             QuadTrajectory::Figure8 { centre: [0.0, 0.0, 1.0], a: 1.5, omega: 0.6, psi: 0.0 },
+            QuadTrajectory::step([0.0, 0.5, 1.0], [1.0, -0.5, 2.0], 2.0, 0.0),
         ];
         let d = 1e-5;
         for tr in trajectories {
-            for t in [0.0, 0.7, 3.1] {
+            // The step starts at t = 0, where its 5th derivative jumps (from 0 to ω_n⁵·Δ): a
+            // central difference across it is off by O(d); it is checked after the start.
+            let times: &[f64] =
+                if matches!(tr, QuadTrajectory::Step { .. }) { &[0.01, 0.7, 3.1] } else { &[0.0, 0.7, 3.1] };
+            for &t in times {
                 let (lo, mid, hi) = (tr.at(t - d), tr.at(t), tr.at(t + d));
                 for a in 0..3 {
                     let f = |x: &crate::wire::QuadReference| {
@@ -507,9 +557,17 @@ mod tests {
                 }
             }
         }
-        // Both start where they say, the helix at rest in x.
+        // All start where they say, the helix at rest in x.
         let h = trajectories[0].at(0.0);
         assert!((h.p[0].p - 0.1).abs() < 1e-15 && h.p[0].d1.abs() < 1e-15 && (h.p[1].p + 0.2).abs() < 1e-15);
+        // The step is the planar pre-filter's on each axis, from `from`, and ends at `to`.
+        let s = trajectories[2];
+        assert_eq!(s.at(0.0).p.map(|a| a.p), [0.0, 0.5, 1.0]);
+        let plane = crate::prefilter::StepPrefilter::new(1.0, 2.0).at(1.3);
+        assert_eq!(s.at(1.3).p[0], plane);
+        assert_eq!(s.at(1.3).p[1].d2, -plane.d2);
+        let end = s.at(60.0).p.map(|a| a.p);
+        assert!((end[0] - 1.0).abs() < 1e-12 && (end[1] + 0.5).abs() < 1e-12 && (end[2] - 2.0).abs() < 1e-12);
     }
 }
 
