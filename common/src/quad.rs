@@ -292,8 +292,10 @@ pub enum QuadTrajectory {
     Step {
         /// Where it starts (m).
         from: [f64; 3],
-        /// The pre-filtered step of each axis, `to − from` (m).
-        axes: [crate::prefilter::StepPrefilter; 3],
+        /// The step of each axis, `to − from` (m).
+        delta: [f64; 3],
+        /// The pre-filtered unit step: every axis is its `delta` times this (the filter is linear).
+        unit: crate::prefilter::StepPrefilter,
         /// Heading (rad).
         psi: f64,
     },
@@ -451,8 +453,8 @@ fn sine(k: f64, w: f64, phase: f64, t: f64) -> [f64; 5] {
 impl QuadTrajectory {
     /// The paper's pre-filtered step on each axis from `from` to `to` at `omega_n`, heading `psi`.
     pub fn step(from: [f64; 3], to: [f64; 3], omega_n: f64, psi: f64) -> Self {
-        let axes = [0, 1, 2].map(|a| crate::prefilter::StepPrefilter::new(to[a] - from[a], omega_n));
-        QuadTrajectory::Step { from, axes, psi }
+        let delta = [0, 1, 2].map(|a| to[a] - from[a]);
+        QuadTrajectory::Step { from, delta, unit: crate::prefilter::StepPrefilter::new(1.0, omega_n), psi }
     }
 
     /// Refuses a trajectory that asks the rotors for more thrust than they have (or less than
@@ -492,10 +494,11 @@ impl QuadTrajectory {
         let r = |d: [f64; 5]| Reference1 { p: d[0], d1: d[1], d2: d[2], d3: d[3], d4: d[4] };
         let hold = |v: f64| r([v, 0.0, 0.0, 0.0, 0.0]);
         match *self {
-            QuadTrajectory::Step { from, axes, psi } => {
+            QuadTrajectory::Step { from, delta, unit, psi } => {
+                let u = unit.at(t);
                 let axis = |a: usize| {
-                    let s = axes[a].at(t);
-                    Reference1 { p: from[a] + s.p, ..s }
+                    let k = delta[a];
+                    Reference1 { p: from[a] + k * u.p, d1: k * u.d1, d2: k * u.d2, d3: k * u.d3, d4: k * u.d4 }
                 };
                 QuadReference { p: [axis(0), axis(1), axis(2)], psi: hold(psi) }
             }

@@ -439,7 +439,7 @@ impl<S: ByteSink> EscOut<S> {
 /// The reference a vehicle flies, computed from the config as the plant computes it.
 enum Flown {
     Planar(Box<common::Trajectory>),
-    Quad(common::quad::QuadTrajectory),
+    Quad(Box<common::quad::QuadTrajectory>),
 }
 
 /// The ESC line as a vehicle: the source of samples, the calibration, the safety state and the writer.
@@ -498,7 +498,7 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
             ),
             common::vehicle::Kind::Quad => (
                 4,
-                Flown::Quad(cfg.quad_trajectory.trajectory()),
+                Flown::Quad(Box::new(cfg.quad_trajectory.trajectory())),
                 common::judge::Limits::quad(&cfg.quad),
                 Some(common::quad::Geometry::new(&cfg.quad)?),
             ),

@@ -262,7 +262,7 @@ pub struct Feed {
 /// The reference the vehicle flies, computed from the config as the plant computes it.
 enum Path {
     Planar(Box<Trajectory>),
-    Quad(common::quad::QuadTrajectory),
+    Quad(Box<common::quad::QuadTrajectory>),
 }
 
 impl Path {
@@ -296,7 +296,7 @@ impl Feed {
             geometry: Geometry::of_config(c).unwrap_or_else(|_| Geometry::of(&c.plant)),
             trajectory: match c.sim.vehicle {
                 common::vehicle::Kind::Planar => Path::Planar(Box::new(Trajectory::from_config(&c.trajectory))),
-                common::vehicle::Kind::Quad => Path::Quad(c.quad_trajectory.trajectory()),
+                common::vehicle::Kind::Quad => Path::Quad(Box::new(c.quad_trajectory.trajectory())),
             },
             events: EventTracker::new(),
             grid_min: None,
