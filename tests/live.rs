@@ -129,17 +129,14 @@ const TOPICS: [(&str, &str, &str, &str); 8] = [
     ("/events", "protobuf", "foxglove.Event", "protobuf"),
 ];
 
-#[test]
-fn a_foxglove_client_sees_the_channels_and_receives_the_truth_and_the_transforms_during_a_flight() {
-    let py = match python() {
-        Ok(p) => p,
-        Err(why) => return eprintln!("skipped: {why}"),
-    };
-    let _g = serial();
-    let (inst, out) = (instance("live-fly"), scratch("live-fly"));
-    // Long enough never to end by itself before the client is done: the test interrupts it.
+/// `quadstep fly --live` at real-time pace with `extra`, long enough never to end by itself before
+/// the client is done (the test interrupts it): the launcher, its live view's URL, its run folder,
+/// and its stderr's lines, to be kept while it runs (a closed pipe would end it with EPIPE).
+fn live_flight(test: &str, extra: &[&str]) -> (Guard, String, PathBuf, mpsc::Receiver<String>) {
+    let (inst, out) = (instance(test), scratch(test));
     let mut c = quadstep!();
     c.args(["fly", "--quiet", "--live", "127.0.0.1:0", "--pace", "realtime", "--duration", "120", "--instance", &inst])
+        .args(extra)
         .arg("--out")
         .arg(&out)
         .args(gentle())
@@ -148,12 +145,28 @@ fn a_foxglove_client_sees_the_channels_and_receives_the_truth_and_the_transforms
     let mut fly = Guard(Some(c.spawn().unwrap()));
     let stderr = lines(fly.0.as_mut().unwrap().stderr.take().unwrap());
     let url = wait_line(&stderr, "the launcher's live view", live_url);
+    (fly, url, out, stderr)
+}
 
-    let mut client = Command::new(&py);
-    client.arg(client_script()).args(["--url", &url, "--subscribe", "/truth,/tf", "--count", "25"]);
+/// The client subscribed to `/truth` and `/tf` until `count` of each came: what it said.
+fn watch(py: &Path, url: &str, count: u32) -> String {
+    let mut client = Command::new(py);
+    client.arg(client_script()).args(["--url", url, "--subscribe", "/truth,/tf", "--count", &count.to_string()]);
     let o = integration::run(client, LIMIT);
     let said = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "client: {said}\n{}", String::from_utf8_lossy(&o.stderr));
+    said
+}
+
+#[test]
+fn a_foxglove_client_sees_the_channels_and_receives_the_truth_and_the_transforms_during_a_flight() {
+    let py = match python() {
+        Ok(p) => p,
+        Err(why) => return eprintln!("skipped: {why}"),
+    };
+    let _g = serial();
+    let (mut fly, url, out, _stderr) = live_flight("live-fly", &[]);
+    let said = watch(&py, &url, 25);
     let connected = said.lines().find_map(|l| event(l, "connected")).expect(&said);
     assert_eq!(connected["subprotocol"], "foxglove.sdk.v1");
     let adv = said.lines().find_map(|l| event(l, "advertised")).expect(&said);
@@ -290,22 +303,8 @@ fn a_foxglove_client_sees_the_quad_its_four_rotors_and_the_recording_says_the_sa
         Err(why) => return eprintln!("skipped: {why}"),
     };
     let _g = serial();
-    let (inst, out) = (instance("live-quad"), scratch("live-quad"));
-    let mut c = quadstep!();
-    c.args(["fly", "--vehicle", "quad", "--quiet", "--live", "127.0.0.1:0", "--pace", "realtime"])
-        .args(["--duration", "120", "--instance", &inst, "--out"])
-        .arg(&out)
-        .args(gentle())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    let mut fly = Guard(Some(c.spawn().unwrap()));
-    let stderr = lines(fly.0.as_mut().unwrap().stderr.take().unwrap());
-    let url = wait_line(&stderr, "the launcher's live view", live_url);
-    let mut client = Command::new(&py);
-    client.arg(client_script()).args(["--url", &url, "--subscribe", "/truth,/tf", "--count", "25"]);
-    let o = integration::run(client, LIMIT);
-    let said = String::from_utf8_lossy(&o.stdout).to_string();
-    assert!(o.status.success(), "client: {said}\n{}", String::from_utf8_lossy(&o.stderr));
+    let (mut fly, url, out, _stderr) = live_flight("live-quad", &["--vehicle", "quad"]);
+    let said = watch(&py, &url, 25);
     let quad_schemas = [
         ("/truth", "quadstep.QuadTruth"),
         ("/reference", "quadstep.QuadReference"),
