@@ -14,7 +14,6 @@ use common::judge::Limits;
 use common::wire::{Slots, MAX_ROTORS};
 use common::{Actuator, Trajectory};
 use runtime::clock_master::{Actuation, Applied, Cause, FailsafeKind, Policy, Rows, Vehicle};
-use runtime::outcome::Ending;
 
 use crate::failsafe::Failsafe;
 use crate::Plant;
@@ -68,10 +67,6 @@ impl Vehicle for SimVehicle {
         SIMULATED
     }
 
-    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
-        Ok(true)
-    }
-
     #[inline]
     fn sample(&mut self, _k: u64, _t: f64) -> Slots {
         self.plant.sample().to_slots()
@@ -115,10 +110,6 @@ impl Vehicle for SimVehicle {
         }
         Ok(Applied::planar([applied.0, applied.1], wrench, Some(truth), ()))
     }
-
-    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
-        Ok(())
-    }
 }
 
 /// A recorded run as the clock master's vehicle: the samples a plant published, tick by tick,
@@ -160,10 +151,6 @@ impl Vehicle for RecordedVehicle {
         Some(self.records.len() as u64)
     }
 
-    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
-        Ok(true)
-    }
-
     fn sample(&mut self, k: u64, _t: f64) -> Slots {
         self.records.get(k as usize).map_or_else(Slots::default, |r| r.sample.state)
     }
@@ -185,10 +172,6 @@ impl Vehicle for RecordedVehicle {
         };
         let t = &r.truth;
         Ok(Applied { omega: t.omega, f: t.f, torque: t.torque, truth: Some(t.state), frame: () })
-    }
-
-    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
-        Ok(())
     }
 }
 
@@ -227,10 +210,6 @@ impl Vehicle for SimQuad {
 
     fn policy(&self) -> Policy {
         SIMULATED
-    }
-
-    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Infallible> {
-        Ok(true)
     }
 
     #[inline]
@@ -281,9 +260,5 @@ impl Vehicle for SimQuad {
         omega[..4].copy_from_slice(&applied.omega);
         let w = applied.wrench;
         Ok(Applied { omega, f: w[0], torque: [w[1], w[2], w[3]], truth: Some(truth), frame: () })
-    }
-
-    fn finish(&mut self, _ticks: u64, _ending: Ending, _realtime: bool, _period_ns: u64) -> Result<(), Infallible> {
-        Ok(())
     }
 }

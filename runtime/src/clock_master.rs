@@ -213,8 +213,11 @@ pub trait Vehicle {
     fn ticks(&self) -> Option<u64> {
         None
     }
-    /// Start (arming); false when `stop` said so before it was done.
-    fn start(&mut self, realtime: bool, period_ns: u64, stop: &dyn Fn() -> bool) -> Result<bool, Self::Error>;
+    /// Start (arming); false when `stop` said so before it was done. By default there is nothing
+    /// to arm (a simulated vehicle, a recording).
+    fn start(&mut self, _realtime: bool, _period_ns: u64, _stop: &dyn Fn() -> bool) -> Result<bool, Self::Error> {
+        Ok(true)
+    }
     /// The measurement of tick k at t, in the wire's slots.
     fn sample(&mut self, k: u64, t: f64) -> Slots;
     /// The true state now, if the vehicle knows it (a scenario's `sensor_noise` fault needs it).
@@ -229,8 +232,17 @@ pub trait Vehicle {
     fn failsafe(&mut self, k: u64, cause: Cause);
     /// Acts over [t, t+h) on what the loop hands it (actuators, ESC frame, RK4 step).
     fn actuate(&mut self, k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<Self::Frame>, Self::Error>;
-    /// Stop (motor stop) after `ticks_run` ticks, the run ending `ending`.
-    fn finish(&mut self, ticks_run: u64, ending: Ending, realtime: bool, period_ns: u64) -> Result<(), Self::Error>;
+    /// Stop (motor stop) after `ticks_run` ticks, the run ending `ending`. By default there is
+    /// nothing to stop (a simulated vehicle, a recording).
+    fn finish(
+        &mut self,
+        _ticks_run: u64,
+        _ending: Ending,
+        _realtime: bool,
+        _period_ns: u64,
+    ) -> Result<(), Self::Error> {
+        Ok(())
+    }
 }
 
 /// Outputs of one clock-master run: the result, histograms and the tick records (written by the caller).

@@ -125,27 +125,12 @@ fn axpy(x: &X, k: &X, a: f64) -> X {
 }
 
 /// One classical RK4 step of `h` from (t, s) with the rotors at `omega` and commanded to `cmd`
-/// (held, or followed through the motor lag), f(t) at t, t + h/2, t + h; the quaternion is
-/// renormalised after the step. Returns the state and the rotor speeds at t + h.
+/// (held, or followed through the motor lag), f(t) at t, t + h/2, t + h, and a scenario's
+/// [`Effects`] over the step (`None`: none); the quaternion is renormalised after the step.
+/// Returns the state and the rotor speeds at t + h.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn rk4_step(
-    p: &QuadParams,
-    g: &Geometry,
-    d: &QuadDisturbance,
-    t: f64,
-    h: f64,
-    s: &QuadState,
-    omega: &[f64; 4],
-    cmd: &[f64; 4],
-) -> (QuadState, [f64; 4]) {
-    rk4_step_with(p, g, d, t, h, s, omega, cmd, None)
-}
-
-/// [`rk4_step`] with a scenario's [`Effects`] over the step (`None`: none).
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub fn rk4_step_with(
     p: &QuadParams,
     g: &Geometry,
     d: &QuadDisturbance,

@@ -183,7 +183,7 @@ impl Quad {
             None => self.geometry.wrench(&self.omega),
             Some(e) => self.geometry.wrench_shared(&self.omega, &e.share),
         };
-        let (s, w) = dynamics::rk4_step_with(
+        let (s, w) = dynamics::rk4_step(
             &self.params,
             &self.geometry,
             &self.disturbance,
