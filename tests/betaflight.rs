@@ -463,5 +463,5 @@ fn the_quads_four_motors_go_through_betaflight_and_come_back_as_the_firmware_dri
     // The four motors are four commands: AIBC-6 asks them apart, and the board drove them apart.
     assert!(acked.iter().any(|v| v.iter().any(|&x| x != v[0])), "{acked:?}");
     assert!(readbacks.iter().any(|v| v.iter().any(|&x| x != v[0])), "{readbacks:?}");
-    assert!(stderr(&bo).contains("4 motors") || stderr(&bo).contains("motors"), "{}", stderr(&bo));
+    assert!(stderr(&bo).contains("the quad on motors 1-4"), "{}", stderr(&bo));
 }

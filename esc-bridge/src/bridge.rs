@@ -343,7 +343,8 @@ pub struct EscFrame {
     pub frame: Option<u64>,
     /// Safety phase when the frame was made.
     pub phase: Option<Phase>,
-    /// Commanded (or held) Ω₁, Ω₂ (rad/s); NaN before the first command.
+    /// Commanded (or held) Ω₁…Ω₄ (rad/s; the planar vehicle's two first); NaN before the first
+    /// command and for a motor the vehicle does not have.
     pub omega: [f64; MOTORS],
     /// Throttle fraction sent (NaN: motor stop).
     pub throttle: [f64; MOTORS],

@@ -165,10 +165,10 @@ pub struct LineEvents {
     pub wrote: Option<u64>,
     /// The `MSP_SET_MOTOR` acknowledged (their frame indices).
     pub acked: Acked,
-    /// The motor values read back (motors 1 and 2).
+    /// The motor values read back (the vehicle's motors; the others at motor stop).
     pub readback: Option<[u16; MOTORS]>,
-    /// Rotor speeds the board reported (motors 1 and 2, rpm; `None` for a motor whose
-    /// telemetry is invalid).
+    /// Rotor speeds the board reported (the vehicle's motors, rpm; `None` for a motor whose
+    /// telemetry is invalid, or that the vehicle does not have).
     pub rpm: Option<[Option<u32>; MOTORS]>,
 }
 

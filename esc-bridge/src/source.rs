@@ -70,17 +70,19 @@ impl SensorSource for PlantSource {
 }
 
 /// The simulated 6-DoF quad as the sensor: it starts where `quadstep fly --vehicle quad` starts
-/// (on its trajectory, level), and flies on the four rotor speeds the board says it drives.
+/// (on its trajectory, level, rotors at hover), holds hover until the board first drives a motor
+/// (as the plant holds it until the first command), then flies on the four rotor speeds the
+/// board says it drives.
 pub struct QuadSource {
     quad: vehicles::quad::Quad,
+    driven: bool,
 }
 
 impl QuadSource {
     /// The quad of `cfg` at the start of `[quad_trajectory]`, with the config's noise and
     /// disturbances; refused when `[quad]` fails its checks.
     pub fn new(cfg: &Config) -> Result<Self, common::ConfigError> {
-        // Its rotors turn at hover until the first step: from then on, what the board drives.
-        Ok(Self { quad: vehicles::quad::Quad::of_config(cfg)? })
+        Ok(Self { quad: vehicles::quad::Quad::of_config(cfg)?, driven: false })
     }
 }
 
@@ -95,7 +97,11 @@ impl SensorSource for QuadSource {
         self.quad.sample().to_slots()
     }
     fn actuate(&mut self, _k: u64, t: f64, h: f64, omega: [f64; MOTORS]) {
-        self.quad.step_rotors(t, h, omega);
+        // Before the board says it drives anything (arming, its first answers, the soft start's
+        // first frames), the quad is held at hover rather than dropped.
+        self.driven |= omega.iter().any(|&w| w > 0.0);
+        let cmd = if self.driven { omega } else { [self.quad.params().hover_speed(); 4] };
+        self.quad.step_rotors(t, h, cmd);
     }
     fn truth(&self) -> Option<Slots> {
         Some(self.quad.state().to_slots())

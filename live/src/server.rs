@@ -292,8 +292,9 @@ impl Feed {
             period_ns: (c.sim.h * 1e9).round() as u64,
             realtime: c.lockstep.pace == Pace::Realtime,
             budget_us: c.lockstep.budget_us as f64,
-            // Checked by `LiveServer::start`; the planar vehicle's geometry cannot fail.
-            geometry: Geometry::of_config(c).unwrap_or_else(|_| Geometry::of(&c.plant)),
+            // Invariant: `LiveServer::start` refused a config whose geometry fails (and the
+            // planar vehicle's cannot), before any feed was made.
+            geometry: Geometry::of_config(c).expect("the vehicle's geometry was checked by LiveServer::start"),
             trajectory: match c.sim.vehicle {
                 common::vehicle::Kind::Planar => Path::Planar(Box::new(Trajectory::from_config(&c.trajectory))),
                 common::vehicle::Kind::Quad => Path::Quad(Box::new(c.quad_trajectory.trajectory())),

@@ -11,6 +11,8 @@
 //! | `/latency` | `quadstep.Latency` (JSON) | per tick (live: worst of a window): publication jitter, budget, misses; recording: round trip and wake-up too |
 //! | `/tf` | `foxglove.FrameTransforms` | world → body (x, z in the plane, θ about y), body → rotor1, rotor2 |
 //! | `/scene` | `foxglove.SceneUpdate` | the vehicle: arm, rotors, thrust arrows; the reference point |
+//! | `/log` | `foxglove.Log` | deadline misses and failsafe, as they start and end |
+//! | `/events` | `foxglove.Event` | each run of deadline misses and each failsafe period, as a time span |
 //!
 //! The quad (`sim.vehicle = "quad"`) has the same topics; its JSON ones have the quad's own
 //! schemas (`quadstep.QuadTruth`: x, y, z, their velocities, the quaternion, roll, pitch, yaw,
@@ -18,8 +20,6 @@
 //! and the errors; `quadstep.QuadAppliedCommand`), `/tf` is world → body (its position and
 //! quaternion) and body → rotor1…rotor4 where the Vehicle puts them, and `/scene` draws its arms,
 //! four rotors with their thrust arrows, and the reference point in 3-D.
-//! | `/log` | `foxglove.Log` | deadline misses and failsafe, as they start and end |
-//! | `/events` | `foxglove.Event` | each run of deadline misses and each failsafe period, as a time span |
 //!
 //! Log time is simulated time (t = k·h), as in the rest of `trace.mcap`.
 

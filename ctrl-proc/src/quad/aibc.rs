@@ -177,8 +177,8 @@ pub struct Aibc6 {
     f_max: f64,
     ints: Integrals6,
     prev: Option<([f64; 3], f64)>,
-    /// Under anti_windup: what the last allocation kept, and whether its F was clamped (and to
-    /// which end: +1 at F_max, −1 at F_min).
+    /// Under anti_windup: what the last allocation kept, and whether its F was held (+1 from
+    /// above: at F_max or lowered to make room for the attitude; −1 from below).
     last: (super::Kept, f64),
 }
 
@@ -369,9 +369,12 @@ impl QuadController for Aibc6 {
         let (wrench, f) = self.wrench_and_thrust(y, r);
         let out = super::allocate_with(self.c.allocation, &self.geometry, &self.c.quad, wrench);
         if aw {
-            let f_clamp = if f > self.f_max {
+            // F held from above (the (16) clamp at F_max, or lowered by the allocation to make
+            // room for the attitude): +1; from below: −1.
+            let moved = out.kept.thrust_moved;
+            let f_clamp = if f > self.f_max || moved < -1e-9 {
                 1.0
-            } else if f < self.f_min {
+            } else if f < self.f_min || moved > 1e-9 {
                 -1.0
             } else {
                 0.0

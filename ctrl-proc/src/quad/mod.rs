@@ -40,65 +40,85 @@ pub struct QuadOutput {
     pub kept: Kept,
 }
 
-/// The share of the roll–pitch torque and of the yaw torque an allocation kept (1: all of it).
+/// What an allocation gave up: the shares of the roll–pitch and of the yaw torque it kept (1: all),
+/// and how far it moved the collective thrust from the law's (N; + raised, − lowered).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kept {
     /// Share of (Mx, My) kept.
     pub roll_pitch: f64,
     /// Share of Mz kept.
     pub yaw: f64,
+    /// The thrust flown minus the thrust asked (N).
+    pub thrust_moved: f64,
 }
 
 impl Default for Kept {
     fn default() -> Self {
-        Self { roll_pitch: 1.0, yaw: 1.0 }
+        Self { roll_pitch: 1.0, yaw: 1.0, thrust_moved: 0.0 }
     }
 }
 
-/// The largest s in [0, 1] with lo ≤ a_i + s·b_i ≤ hi for every rotor, given that s = 0 fits.
+/// The largest s in [0, 1] for which `fits(s)`, given `fits(0)` and that the s that fit form an
+/// interval from 0 (bisection to 2⁻⁴⁰: no allocation, a fixed count).
 #[inline]
-fn largest_share(a: [f64; 4], b: [f64; 4], lo: f64, hi: f64) -> f64 {
-    let mut s: f64 = 1.0;
-    for i in 0..4 {
-        let end = a[i] + b[i];
-        if end > hi && b[i] > 0.0 {
-            s = s.min((hi - a[i]) / b[i]);
-        } else if end < lo && b[i] < 0.0 {
-            s = s.min((lo - a[i]) / b[i]);
+fn largest_fitting(fits: impl Fn(f64) -> bool) -> f64 {
+    if fits(1.0) {
+        return 1.0;
+    }
+    let (mut ok, mut bad) = (0.0, 1.0);
+    for _ in 0..40 {
+        let mid = 0.5 * (ok + bad);
+        if fits(mid) {
+            ok = mid;
+        } else {
+            bad = mid;
         }
     }
-    s.clamp(0.0, 1.0)
+    ok
 }
 
+/// The share of the thrust range the anti-windup allocation keeps free at each end for the
+/// attitude: the collective flown stays within [F_min + δ, F_max − δ], δ = 10 % of the range.
+pub const THRUST_MARGIN: f64 = 0.1;
+
 /// The anti-windup allocation (`actuator.allocation = "anti_windup"`), thrust first: F as the law
-/// clamped it to (16); then as much of the yaw torque as the rotors give beside (F, Mx, My); if
-/// even none fits, Mz = 0 and as much of (Mx, My), along its direction, as fits beside F. Every
-/// speed is then inside [Ω_min, Ω_max] with no clamp of its own, so the wrench flown is the one
-/// allocated: the attitude keeps its axis and the yaw gives way first, as on a flight
-/// controller's mixer. Beyond the paper, which clamps each rotor (the per-rotor [`allocate`]).
+/// asked it, kept within [F_min + δ, F_max − δ] ([`THRUST_MARGIN`]) so that some torque is always
+/// left at the ends of the range; then as much of the yaw torque as the rotors give beside
+/// (F, Mx, My); if even none fits, no yaw and as much of (Mx, My), along its own direction, as fits
+/// beside F. Every speed lies inside its range with no clamp of its own, so the wrench flown is
+/// the one allocated: the tilt keeps its axis and the yaw gives way first. Beyond the paper,
+/// which clamps each rotor (the per-rotor [`allocate`]).
+///
+/// Why thrust before attitude, unlike a flight controller's air mode: under the paper's noise
+/// AIBC-6's torque demands are mostly noise (no rotor reaches a limit without it). Given the
+/// priority, they took the thrust and 18 of 20 seeded flights diverged (`sim --vehicle quad
+/// --seeds 10`, measured); thrust first, none did.
 pub fn allocate_prioritised(g: &Geometry, p: &QuadParams, wrench: [f64; 4]) -> QuadOutput {
     let (lo, hi) = (p.omega_min * p.omega_min, p.omega_max * p.omega_max);
-    let m = &g.mix;
-    let col = |j: usize, v: f64| [0, 1, 2, 3].map(|i| m[i][j] * v);
-    let add = |a: [f64; 4], b: [f64; 4]| [0, 1, 2, 3].map(|i| a[i] + b[i]);
     if wrench.iter().any(|w| !w.is_finite()) {
-        // A law gone wrong: the per-rotor allocation takes NaN as the lowest speed, and counts it.
-        return allocate(g, p, wrench);
+        // A law gone wrong: the per-rotor allocation takes NaN as the lowest speed, and counts it;
+        // nothing of the wrench was kept.
+        return QuadOutput { kept: Kept { roll_pitch: 0.0, yaw: 0.0, thrust_moved: 0.0 }, ..allocate(g, p, wrench) };
     }
-    let thrust = col(0, wrench[0]);
-    let roll_pitch = add(col(1, wrench[1]), col(2, wrench[2]));
-    let yaw = col(3, wrench[3]);
-    let base = add(thrust, roll_pitch);
+    let m = &g.mix;
+    let (f_min, f_max) = p.thrust_range();
+    let margin = THRUST_MARGIN * (f_max - f_min);
+    let f = wrench[0].clamp(f_min + margin, f_max - margin);
+    let thrust = [0, 1, 2, 3].map(|i| m[i][0] * f);
+    let rp = [0, 1, 2, 3].map(|i| m[i][1] * wrench[1] + m[i][2] * wrench[2]);
+    let yaw = [0, 1, 2, 3].map(|i| m[i][3] * wrench[3]);
+    let with = |k_rp: f64, k_yaw: f64| [0, 1, 2, 3].map(|i| thrust[i] + k_rp * rp[i] + k_yaw * yaw[i]);
     let fits = |w2: [f64; 4]| w2.iter().all(|&x| x >= lo * (1.0 - 1e-12) && x <= hi * (1.0 + 1e-12));
-    let (w2, kept) = if fits(base) {
-        let s = largest_share(base, yaw, lo, hi);
-        (add(base, yaw.map(|x| s * x)), Kept { roll_pitch: 1.0, yaw: s })
+    let (k_rp, k_yaw) = if fits(with(1.0, 1.0)) {
+        (1.0, 1.0)
+    } else if fits(with(1.0, 0.0)) {
+        (1.0, largest_fitting(|s| fits(with(1.0, s))))
     } else {
-        let t = largest_share(thrust, roll_pitch, lo, hi);
-        (add(thrust, roll_pitch.map(|x| t * x)), Kept { roll_pitch: t, yaw: 0.0 })
+        (largest_fitting(|t| fits(with(t, 0.0))), 0.0)
     };
-    let omega = w2.map(|x| x.clamp(lo, hi).sqrt());
-    let saturated = kept.roll_pitch < 1.0 || kept.yaw < 1.0;
+    let omega = with(k_rp, k_yaw).map(|x| x.clamp(lo, hi).sqrt());
+    let kept = Kept { roll_pitch: k_rp, yaw: k_yaw, thrust_moved: f - wrench[0] };
+    let saturated = k_rp < 1.0 || k_yaw < 1.0 || (f - wrench[0]).abs() > 1e-9 * (1.0 + wrench[0].abs());
     QuadOutput { omega, wrench, saturated, kept }
 }
 
@@ -348,10 +368,9 @@ mod tests {
         let f = flown(&o);
         assert!(o.kept.roll_pitch == 1.0 && o.kept.yaw > 0.0 && o.kept.yaw < 1.0, "{:?}", o.kept);
         assert!(close(f, [w[0], w[1], w[2], o.kept.yaw * w[3]]), "{f:?}");
-        assert!(
-            o.omega.iter().all(|&x| x >= lo && x <= hi)
-                && o.omega.iter().any(|&x| (x - hi).abs() < 1e-6 || (x - lo).abs() < 1e-6)
-        );
+        // A rotor at a limit (in Ω², where the allocation works: to its bisection's 2⁻⁴⁰).
+        let at_limit = |x: f64| (x * x - hi * hi).abs() < 1e-6 * hi * hi || (x * x - lo * lo).abs() < 1e-6 * hi * hi;
+        assert!(o.omega.iter().all(|&x| x >= lo && x <= hi) && o.omega.iter().any(|&x| at_limit(x)), "{:?}", o.omega);
         // The per-rotor clamp of the same wrench flies another F and tilts another way.
         let pr = flown(&allocate(&g, &p, w));
         assert!((pr[0] - w[0]).abs() > 1e-3 || (pr[1] - w[1]).abs() > 1e-3, "{pr:?}");
@@ -362,9 +381,33 @@ mod tests {
         let t = o.kept.roll_pitch;
         assert!(o.kept.yaw == 0.0 && t > 0.0 && t < 1.0, "{:?}", o.kept);
         assert!(close(f, [w[0], t * w[1], t * w[2], 0.0]), "{f:?} vs t = {t}");
+        // At the top of the thrust range the collective gives way by the margin, so the tilt
+        // keeps some authority; the move is reported for the conditional integration.
+        let (_, f_max) = p.thrust_range();
+        let o = allocate_prioritised(&g, &p, [f_max, 0.5, 0.0, 0.0]);
+        assert!(o.kept.thrust_moved < -0.09 * f_max && o.kept.roll_pitch > 0.0 && o.saturated, "{:?}", o.kept);
+        assert!(flown(&o)[1] > 0.0, "{:?}", flown(&o));
         // NaN is taken as the per-rotor allocation takes it: the lowest speed, counted.
         let o = allocate_prioritised(&g, &p, [f64::NAN, 0.0, 0.0, 0.0]);
-        assert!(o.saturated && o.omega.iter().all(|&x| x == lo));
+        assert!(o.saturated && o.omega.iter().all(|&x| x == lo) && o.kept.roll_pitch == 0.0);
+    }
+
+    #[test]
+    fn under_anti_windup_aibc6_holds_its_yaw_integral_while_the_yaw_gives_way() {
+        let mk = |policy| aibc::Aibc6::new(aibc::Aibc6Config { allocation: policy, ..aibc::Aibc6Config::default() });
+        // A yaw error of 3 rad at hover: more yaw torque than the rotors give beside the thrust.
+        let r = common::quad::QuadTrajectory::Hover { p: [0.0, 0.0, 1.0], psi: 3.0 }.at(0.0);
+        let y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        let (mut paper, mut aw) = (mk(AllocationPolicy::PerRotor).unwrap(), mk(AllocationPolicy::AntiWindup).unwrap());
+        let mut gave_way = 0;
+        for _ in 0..100 {
+            paper.update(&y, &r);
+            gave_way += usize::from(aw.update(&y, &r).kept.yaw < 1.0);
+        }
+        assert!(gave_way > 90, "{gave_way}");
+        let (ip, ia) = (paper.integrals().psi, aw.integrals().psi);
+        assert!(ip < -0.25, "the paper's ∫e_ψ winds up: {ip}");
+        assert_eq!(ia, 0.0, "held from its first step");
     }
 
     #[test]

@@ -363,8 +363,17 @@ fn each_component_of_the_sensor_has_its_own_variance_and_the_default_is_the_two_
         var_rates: Some([c.var_attitude; 3]),
     };
     let (mut a, mut b) = (noise::QuadNoise::new(&c, 3), noise::QuadNoise::per_component(&c, &given, 3));
+    // And both are the draws of the sensor before per-component variances: the shared Gaussian's
+    // translation draws on p and v, its attitude draws on the rotation and on ω, in that order.
+    let mut g = crate::gaussian::Gaussian::new(&c, 3);
     for _ in 0..100 {
-        assert_eq!(a.measure(&s), b.measure(&s));
+        let y = a.measure(&s);
+        assert_eq!(y, b.measure(&s));
+        let want_p = s.p.map(|x| x + g.translation());
+        let want_v = s.v.map(|x| x + g.translation());
+        let _rotation = [g.attitude(), g.attitude(), g.attitude()];
+        let want_w = s.w.map(|x| x + g.attitude());
+        assert_eq!((y.p, y.v, y.w), (want_p, want_v, want_w));
     }
     // Only x noisy, with 0.01 m²; y and z read true; the rates carry [noise]'s attitude variance.
     let x_only = common::quad::QuadSensorConfig { var_position: Some([0.01, 0.0, 0.0]), ..Default::default() };
