@@ -378,3 +378,19 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
         }
     }
 }
+
+/// `sim --vehicle quad` tables `[quad_trajectory]` too when the config sets one of its own: the
+/// paper's pre-filtered step here, flown by both laws.
+#[test]
+fn the_quads_table_flies_the_configs_own_trajectory_too() {
+    let cfg = common::Config::load(None, &["sim.vehicle=quad".into(), "quad_trajectory.kind=step".into()]).unwrap();
+    let names: Vec<&str> = bench::quad::trajectories(&cfg).iter().map(|t| t.0).collect();
+    assert_eq!(names, ["helix", "figure-8", "config: step"]);
+    let default = common::Config::load(None, &["sim.vehicle=quad".into()]).unwrap();
+    assert_eq!(bench::quad::trajectories(&default).len(), 2, "the default is the table's own helix");
+    let short = common::Config { sim: common::config::SimConfig { duration: 0.5, ..cfg.sim.clone() }, ..cfg };
+    let rows = table(&short, 1, &Conditions::of_config(&short)).unwrap();
+    let step: Vec<_> = rows.iter().filter(|r| r.trajectory == "config: step").collect();
+    assert_eq!(step.len(), 2, "AIBC-6 and CPID-6");
+    assert!(step.iter().all(|r| r.rmse_mean.iter().all(|x| x.is_finite())));
+}

@@ -141,13 +141,29 @@ pub struct QuadRow {
     pub flights: Vec<QuadFlight>,
 }
 
-/// Flies both laws of `cfg` ([`law`]) on both trajectories for seeds `sim.seed` … `sim.seed` +
+/// The trajectories `cfg` tables: the helix and the figure-8 of [`TRAJECTORIES`], then
+/// `[quad_trajectory]` when the config sets one of its own (row `config: <kind>`).
+pub fn trajectories(cfg: &Config) -> Vec<(&'static str, QuadTrajectory)> {
+    let mut v = TRAJECTORIES.to_vec();
+    if cfg.quad_trajectory != common::quad::QuadTrajectoryConfig::default() {
+        let name = match cfg.quad_trajectory.kind {
+            common::quad::QuadShape::Hover => "config: hover",
+            common::quad::QuadShape::Helix => "config: helix",
+            common::quad::QuadShape::Figure8 => "config: figure8",
+            common::quad::QuadShape::Step => "config: step",
+        };
+        v.push((name, cfg.quad_trajectory.trajectory()));
+    }
+    v
+}
+
+/// Flies both laws of `cfg` ([`law`]) on its [`trajectories`] for seeds `sim.seed` … `sim.seed` +
 /// `seeds` − 1, `sim.duration` each at `sim.h`, under `on`.
 pub fn table(cfg: &Config, seeds: u32, on: &Conditions) -> Result<Vec<QuadRow>, common::ConfigError> {
     let (quad, seconds, h) = (cfg.quad, cfg.sim.duration, cfg.sim.h);
     let mut rows = Vec::new();
     for controller in ["cpid", "aibc"] {
-        for (trajectory, tr) in TRAJECTORIES {
+        for (trajectory, tr) in trajectories(cfg) {
             let mut flights = Vec::new();
             for s in 0..u64::from(seeds) {
                 let seed = cfg.sim.seed.wrapping_add(s);
