@@ -152,9 +152,9 @@ fn test_cmd(a: TestArgs) -> Result<ExitCode> {
     };
     let r = crate::scenario::run_tests(&o)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        crate::tell!("{}", serde_json::to_string_pretty(&r)?);
     } else {
-        print!("{}", r.table());
+        crate::tell_raw!("{}", r.table());
     }
     Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(EXIT_OTHER) })
 }
@@ -197,7 +197,7 @@ fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
         transport,
         vehicle: a.vehicle,
     };
-    eprintln!(
+    crate::say!(
         "quadstep conform: playing the {} plant on instance `{}` ({} pace, {} ticks); start your controller on it",
         o.vehicle.name(),
         o.instance,
@@ -206,9 +206,9 @@ fn conform_cmd(a: ConformArgs) -> Result<ExitCode> {
     );
     let r = crate::conform::conform(&o)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        crate::tell!("{}", serde_json::to_string_pretty(&r)?);
     } else {
-        print!("{}", r.table());
+        crate::tell_raw!("{}", r.table());
     }
     Ok(if r.passed() { ExitCode::SUCCESS } else { ExitCode::from(runtime::outcome::EXIT_OTHER) })
 }
@@ -504,9 +504,9 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
     }
     let rows = crate::quad::table(base, a.seeds, &crate::quad::Conditions::of_config(base))?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        crate::tell!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        print!("{}", crate::quad::table_text(&rows));
+        crate::tell_raw!("{}", crate::quad::table_text(&rows));
     }
     Ok(())
 }
@@ -543,7 +543,7 @@ fn sim(a: SimArgs) -> Result<()> {
                 flights,
             };
             let path = file.write(&dir)?;
-            eprintln!(
+            crate::say!(
                 "quadstep sim: shard {}/{}: {n} of {} flights written to {}",
                 shard.index,
                 shard.count,
@@ -594,9 +594,9 @@ fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
 fn print_sim(rows: &[SeedSummary], base: &Config, seeds: u32, beyond: bool, json: bool) -> Result<()> {
     if json {
         let v = if rows.len() == 1 { serde_json::to_value(&rows[0])? } else { serde_json::to_value(rows)? };
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        crate::tell!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        println!(
+        crate::tell!(
             "quadstep sim: {} s at h = {} s, seeds {}..{}, noise {}, disturbance {}, drag {}, switching {}",
             base.sim.duration,
             base.sim.h,
@@ -608,12 +608,12 @@ fn print_sim(rows: &[SeedSummary], base: &Config, seeds: u32, beyond: bool, json
             base.controller.switching.name()
         );
         if beyond {
-            println!(
+            crate::tell!(
                 "beyond the paper: +aw actuator.allocation = anti_windup; +kf controller.observer = kalman; \
                  +kf+ff and controller.kalman.compensate = true"
             );
         }
-        print!("{}", table3_text(rows, base.sim.h));
+        crate::tell_raw!("{}", table3_text(rows, base.sim.h));
     }
     Ok(())
 }
@@ -629,9 +629,9 @@ fn on(b: bool) -> &'static str {
 /// Prints a run: `report.json` as JSON, or the summary.
 fn print_run(r: &RunReport, json: bool) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(r)?);
+        crate::tell!("{}", serde_json::to_string_pretty(r)?);
     } else {
-        print!("{}", summary_text(r));
+        crate::tell_raw!("{}", summary_text(r));
     }
     Ok(())
 }
@@ -647,9 +647,9 @@ fn fly_cmd(a: FlyArgs) -> Result<ExitCode> {
 fn replay_cmd(dir: &std::path::Path, json: bool) -> Result<ExitCode> {
     let r = crate::replay::replay(dir)?;
     if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        crate::tell!("{}", serde_json::to_string_pretty(&r)?);
     } else if let Some(d) = &r.first_divergence {
-        println!(
+        crate::tell!(
             "replay {}: DIVERGED at tick {} (record {}): {} recorded {:e}, replayed {:e}; {} commands matched before it",
             dir.display(),
             d.tick,
@@ -660,7 +660,12 @@ fn replay_cmd(dir: &std::path::Path, json: bool) -> Result<ExitCode> {
             r.commands
         );
     } else {
-        println!("replay {}: all {} commands of {} reproduced bit for bit", dir.display(), r.commands, r.controller);
+        crate::tell!(
+            "replay {}: all {} commands of {} reproduced bit for bit",
+            dir.display(),
+            r.commands,
+            r.controller
+        );
     }
     Ok(if r.identical { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
@@ -688,16 +693,16 @@ fn compare_cmd(a: CompareArgs) -> Result<ExitCode> {
     let show = !a.quiet && std::io::stderr().is_terminal();
     let c = crate::compare::compare(&o, &mut |m| {
         if show {
-            eprint!("\rcompare: {m}        ");
+            crate::say_raw!("\rcompare: {m}        ");
         }
     })?;
     if show {
-        eprintln!();
+        crate::say!();
     }
-    print!("{}", c.text);
+    crate::tell_raw!("{}", c.text);
     let figures =
         if c.quad { "quad_path.png|svg, quad_force.png|svg" } else { "fig10_force.png|svg, fig10_torque.png|svg" };
-    println!("outputs: {}/{{compare.md, {figures}, <controller>-seed<N>/}}", out.display());
+    crate::tell!("outputs: {}/{{compare.md, {figures}, <controller>-seed<N>/}}", out.display());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -723,7 +728,7 @@ fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
         ..Default::default()
     };
     if !a.json {
-        println!(
+        crate::tell!(
             "quadstep soak: {duration} s at real-time pace; a status line after {:.0} s, then every {every} s",
             every.min(crate::launcher::FIRST_STATUS.as_secs_f64())
         );
@@ -732,7 +737,7 @@ fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
     if a.json {
         print_run(&r, true)?;
     } else {
-        print!("{}", crate::launcher::summary_text_of("soak", &r));
+        crate::tell_raw!("{}", crate::launcher::summary_text_of("soak", &r));
     }
     if !a.json {
         if let (Some(first), Some(last)) = (r.status.first(), r.status.last()) {
@@ -741,7 +746,7 @@ fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
                 (Some(x), Some(y)) => format!("{:+}", y as i64 - x as i64),
                 _ => "unknown".to_string(),
             };
-            println!(
+            crate::tell!(
                 "soak: RSS change from the first to the last status line: plant {} KiB, ctrl {} KiB",
                 d(first.rss_plant_kib, last.rss_plant_kib),
                 d(first.rss_ctrl_kib, last.rss_ctrl_kib)
@@ -809,7 +814,7 @@ fn unknown_command(e: &clap::Error) -> String {
 /// `quadstep config`: the resolved config (or the defaults) as TOML on stdout.
 fn config_cmd(a: &ConfigArgs, defaults: bool) -> Result<ExitCode> {
     let cfg = if defaults { Config::default() } else { a.load()? };
-    print!("{}", cfg.to_toml());
+    crate::tell_raw!("{}", cfg.to_toml());
     Ok(ExitCode::SUCCESS)
 }
 
@@ -818,7 +823,7 @@ pub fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) if e.kind() == clap::error::ErrorKind::InvalidSubcommand => {
-            eprintln!("{}", unknown_command(&e));
+            crate::say!("{}", unknown_command(&e));
             return ExitCode::from(EXIT_CONFIG);
         }
         Err(e) => e.exit(),
@@ -845,7 +850,7 @@ pub fn main() -> ExitCode {
         Cmd::Ctrl(a) => return ctrl_proc::cli::main(a),
     };
     r.unwrap_or_else(|e| {
-        eprintln!("quadstep: {e:#}");
+        crate::say!("quadstep: {e:#}");
         ExitCode::from(exit_code_of(&e))
     })
 }

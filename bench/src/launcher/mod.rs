@@ -527,7 +527,7 @@ fn supervise(
     let mut events = Events::default();
     let mut next_wait_line = start + WAIT_LINE;
     if waiting_for_yours {
-        eprintln!(
+        crate::say!(
             "quadstep fly: started your controller (pid {}); waiting for it to join instance `{}` (the plant waits up \
              to {:.0} s)",
             ctrl.pid(),
@@ -556,7 +556,7 @@ fn supervise(
                     for line in lines {
                         match &bar {
                             Some(b) => b.println(&line),
-                            None => eprintln!("{line}"),
+                            None => crate::say!("{line}"),
                         }
                     }
                 }
@@ -572,7 +572,7 @@ fn supervise(
             }
             if !joined && ctrl.running() && Instant::now() >= next_wait_line {
                 next_wait_line += WAIT_LINE;
-                eprintln!(
+                crate::say!(
                     "quadstep fly: still waiting for your controller (pid {}) to join instance `{}`: {:.0} s so far, \
                      the plant waits up to {:.0} s",
                     ctrl.pid(),
@@ -645,7 +645,7 @@ fn status_line(start: Instant, latest: Option<common::wire::Truth>, plant: &Proc
         rss_ctrl_kib: ctrl.running().then(|| rss_kib(ctrl.pid())).flatten(),
     };
     let kib = |k: Option<u64>| k.map_or("-".to_string(), |k| k.to_string());
-    println!(
+    crate::tell!(
         "[{:>7.0} s] ticks {:>10}  misses {:>6}  RSS plant {:>7} KiB  ctrl {:>7} KiB",
         line.t_s,
         line.ticks,
@@ -714,11 +714,11 @@ fn write_report(report: &mut RunReport, cfg: &Config) -> Result<()> {
     let out = report.out.clone();
     runtime::outcome::write_json(&out.join("report.json"), report)?;
     for d in report.dead_sides() {
-        eprintln!("quadstep: {d}; report.json marks it and holds what the other side wrote");
+        crate::say!("quadstep: {d}; report.json marks it and holds what the other side wrote");
     }
     let outputs = crate::outputs::write_run_outputs(&out, cfg);
     for f in &outputs.failed {
-        eprintln!("quadstep: warning: {} not written: {}", f.what, f.reason);
+        crate::say!("quadstep: warning: {} not written: {}", f.what, f.reason);
     }
     report.outputs = Some(outputs);
     runtime::outcome::write_json(&out.join("report.json"), report)?;
