@@ -100,11 +100,6 @@ impl Trajectory {
         Self { x: StepPrefilter::new(x_final, omega_n), z: StepPrefilter::new(z_final, omega_n) }
     }
 
-    /// The trajectory of a config.
-    pub fn from_config(c: &crate::config::TrajectoryConfig) -> Self {
-        Self::new(c.x_final, c.z_final, c.omega_n)
-    }
-
     /// The desired position (x_d, z_d) at `t` (s), bit for bit `at(t).x.p`, `at(t).z.p`, with one
     /// `exp` when both axes share ω_n (what the clock master needs for the metrics).
     #[inline]

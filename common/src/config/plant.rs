@@ -169,6 +169,14 @@ pub struct TrajectoryConfig {
     pub omega_n: f64,
 }
 
+impl crate::prefilter::Trajectory {
+    /// The trajectory of a config (here, beside `[trajectory]`, so the pre-filter, a leaf the
+    /// quad's step uses too, imports nothing of the config).
+    pub fn from_config(c: &TrajectoryConfig) -> Self {
+        Self::new(c.x_final, c.z_final, c.omega_n)
+    }
+}
+
 impl Default for TrajectoryConfig {
     fn default() -> Self {
         Self { x_final: 1.0, z_final: 1.0, omega_n: 2.0 }
