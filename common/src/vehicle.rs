@@ -200,6 +200,49 @@ impl Config {
     }
 }
 
+/// The reference a config's vehicle flies (`sim.vehicle`): the planar `[trajectory]` or the
+/// quad's `[quad_trajectory]`, computed as the plant computes it (a live view, an ESC bridge).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Path {
+    /// The planar vehicle's pre-filtered step.
+    Planar(Box<crate::prefilter::Trajectory>),
+    /// The quad's trajectory.
+    Quad(Box<crate::quad::QuadTrajectory>),
+}
+
+impl Path {
+    /// The path of the vehicle `cfg` flies.
+    pub fn of_config(cfg: &Config) -> Self {
+        match cfg.sim.vehicle {
+            Kind::Planar => Path::Planar(Box::new(crate::prefilter::Trajectory::from_config(&cfg.trajectory))),
+            Kind::Quad => Path::Quad(Box::new(cfg.quad_trajectory.trajectory())),
+        }
+    }
+
+    /// The reference rows x, y, z, ψ of a Sample at t, each with four derivatives.
+    #[inline]
+    pub fn rows(&self, t: f64) -> [[f64; 5]; wire::REFERENCE_ROWS] {
+        match self {
+            Path::Planar(tr) => tr.at(t).rows(),
+            Path::Quad(tr) => tr.at(t).rows(),
+        }
+    }
+
+    /// [x_d, y_d, z_d, ψ_d] at t (the planar vehicle's y_d = ψ_d = 0).
+    pub fn position(&self, t: f64) -> [f64; 4] {
+        match self {
+            Path::Planar(tr) => {
+                let (x, z) = tr.position_at(t);
+                [x, 0.0, z, 0.0]
+            }
+            Path::Quad(tr) => {
+                let r = tr.at(t);
+                [r.p[0].p, r.p[1].p, r.p[2].p, r.psi.p]
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

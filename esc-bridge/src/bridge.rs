@@ -437,12 +437,6 @@ impl<S: ByteSink> EscOut<S> {
     }
 }
 
-/// The reference a vehicle flies, computed from the config as the plant computes it.
-enum Flown {
-    Planar(Box<common::Trajectory>),
-    Quad(Box<common::quad::QuadTrajectory>),
-}
-
 /// The ESC line as a vehicle: the source of samples, the calibration, the safety state and the writer.
 pub struct EscVehicle<'a, S: ByteSink> {
     source: &'a mut dyn SensorSource,
@@ -453,7 +447,7 @@ pub struct EscVehicle<'a, S: ByteSink> {
     /// Which vehicle the motors are (`sim.vehicle`), its motors, reference and limits.
     kind: common::vehicle::Kind,
     rotors: usize,
-    path: Flown,
+    path: common::vehicle::Path,
     limits: common::judge::Limits,
     /// The quad's wrench map (the wrench its four applied speeds give).
     quad: Option<common::quad::Geometry>,
@@ -490,20 +484,13 @@ impl<'a, S: ByteSink> EscVehicle<'a, S> {
         let arm_frames = esc.arm_frames(cfg.sim.h);
         let act = Actuator::new(&cfg.plant);
         let kind = cfg.sim.vehicle;
-        let (rotors, path, limits, quad) = match kind {
-            common::vehicle::Kind::Planar => (
-                2,
-                Flown::Planar(Box::new(common::Trajectory::from_config(&cfg.trajectory))),
-                common::judge::Limits::planar(&act),
-                None,
-            ),
-            common::vehicle::Kind::Quad => (
-                4,
-                Flown::Quad(Box::new(cfg.quad_trajectory.trajectory())),
-                common::judge::Limits::quad(&cfg.quad),
-                Some(common::quad::Geometry::new(&cfg.quad)?),
-            ),
+        let (rotors, limits, quad) = match kind {
+            common::vehicle::Kind::Planar => (2, common::judge::Limits::planar(&act), None),
+            common::vehicle::Kind::Quad => {
+                (4, common::judge::Limits::quad(&cfg.quad), Some(common::quad::Geometry::new(&cfg.quad)?))
+            }
         };
+        let path = common::vehicle::Path::of_config(cfg);
         Ok(Self {
             source,
             out,
@@ -745,10 +732,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
 
     #[inline]
     fn reference(&self, _k: u64, t: f64) -> runtime::clock_master::Rows {
-        match &self.path {
-            Flown::Planar(tr) => tr.at(t).rows(),
-            Flown::Quad(tr) => tr.at(t).rows(),
-        }
+        self.path.rows(t)
     }
 
     fn limits(&self) -> common::judge::Limits {

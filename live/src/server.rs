@@ -25,8 +25,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use common::config::Pace;
+use common::vehicle::Path;
 use common::wire::Truth;
-use common::{Config, Trajectory};
+use common::Config;
 use foxglove::{PartialMetadata, RawChannel, Schema};
 
 use crate::topics::{self, EventTracker, Geometry, Message, TickTiming, Topic};
@@ -259,28 +260,6 @@ pub struct Feed {
     last_misses: u64,
 }
 
-/// The reference the vehicle flies, computed from the config as the plant computes it.
-enum Path {
-    Planar(Box<Trajectory>),
-    Quad(Box<common::quad::QuadTrajectory>),
-}
-
-impl Path {
-    /// [x_d, y_d, z_d, ψ_d] at t.
-    fn at(&self, t: f64) -> [f64; 4] {
-        match self {
-            Path::Planar(tr) => {
-                let (x, z) = tr.position_at(t);
-                [x, 0.0, z, 0.0]
-            }
-            Path::Quad(tr) => {
-                let r = tr.at(t);
-                [r.p[0].p, r.p[1].p, r.p[2].p, r.psi.p]
-            }
-        }
-    }
-}
-
 impl Feed {
     /// A feed for a flight of `opts.config`.
     pub fn new(opts: &LiveOptions) -> Self {
@@ -295,10 +274,7 @@ impl Feed {
             // Invariant: `LiveServer::start` refused a config whose geometry fails (and the
             // planar vehicle's cannot), before any feed was made.
             geometry: Geometry::of_config(c).expect("the vehicle's geometry was checked by LiveServer::start"),
-            trajectory: match c.sim.vehicle {
-                common::vehicle::Kind::Planar => Path::Planar(Box::new(Trajectory::from_config(&c.trajectory))),
-                common::vehicle::Kind::Quad => Path::Quad(Box::new(c.quad_trajectory.trajectory())),
-            },
+            trajectory: Path::of_config(c),
             events: EventTracker::new(),
             grid_min: None,
             window_worst_jitter_ns: None,
@@ -335,7 +311,7 @@ impl Feed {
             misses: self.last_misses - self.window_misses_from.unwrap_or(self.last_misses),
             window_ticks: self.window_ticks,
         };
-        topics::state_messages(tr, t, self.trajectory.at(t), &timing, &self.geometry, out);
+        topics::state_messages(tr, t, self.trajectory.position(t), &timing, &self.geometry, out);
         self.window_worst_jitter_ns = None;
         self.window_misses_from = None;
         self.window_ticks = 0;

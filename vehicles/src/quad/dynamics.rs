@@ -39,24 +39,12 @@ pub fn quat_rate(q: &[f64; 4], w: &[f64; 3]) -> [f64; 4] {
     ]
 }
 
-/// The time derivative of the body's state with rotor speeds `omega`, f(t) = `f` and the drag
-/// when `drag`; returns ṡ (ṗ, v̇, q̇, ω̇).
+/// The time derivative of the body's state with rotor speeds `omega`, f(t) = `f`, the drag when
+/// `drag`, and each rotor giving only `share[i]` of its thrust and of its drag torque (a damaged
+/// or stopped rotor: a scenario's `rotor_loss`, `rotor_stop`; `None`: every rotor whole); returns
+/// ṡ (ṗ, v̇, q̇, ω̇).
 #[inline]
 pub fn derivative(
-    p: &QuadParams,
-    g: &Geometry,
-    drag: bool,
-    f: &[f64; 6],
-    s: &QuadState,
-    omega: &[f64; 4],
-) -> QuadState {
-    derivative_with(p, g, drag, f, s, omega, None)
-}
-
-/// [`derivative`] with each rotor giving only `share[i]` of its thrust and of its drag torque (a
-/// damaged or stopped rotor: a scenario's `rotor_loss`, `rotor_stop`); `None`: every rotor whole.
-#[inline]
-pub fn derivative_with(
     p: &QuadParams,
     g: &Geometry,
     drag: bool,
@@ -101,13 +89,13 @@ pub struct Effects {
 #[inline]
 fn rates(p: &QuadParams, g: &Geometry, drag: bool, f: &[f64; 6], x: &X, cmd: &[f64; 4], e: Option<&Effects>) -> X {
     let s = match e {
-        None => derivative(p, g, drag, f, &x.s, &x.omega),
+        None => derivative(p, g, drag, f, &x.s, &x.omega, None),
         Some(e) => {
             let mut f = *f;
             for (fi, g) in f.iter_mut().zip(e.gust) {
                 *fi += g;
             }
-            derivative_with(p, g, drag, &f, &x.s, &x.omega, Some(&e.share))
+            derivative(p, g, drag, &f, &x.s, &x.omega, Some(&e.share))
         }
     };
     let omega = if p.tau_motor > 0.0 { [0, 1, 2, 3].map(|i| (cmd[i] - x.omega[i]) / p.tau_motor) } else { [0.0; 4] };

@@ -167,7 +167,7 @@ fn one_rotors_thrust_gives_the_torque_and_yaw_the_geometry_predicts() {
         assert!((g.rotors[i].pos[0] - x).abs() < 1e-15 && (g.rotors[i].pos[1] - y).abs() < 1e-15, "{name}");
         let mut omega = [0.0; 4];
         omega[i] = w;
-        let ds = derivative(&p, &g, false, &[0.0; 6], &QuadState::default(), &omega);
+        let ds = derivative(&p, &g, false, &[0.0; 6], &QuadState::default(), &omega, None);
         for (a, (tau, j)) in tau.iter().zip(p.j).enumerate() {
             let want = tau / j;
             assert!((ds.w[a] - want).abs() <= 1e-12 * want.abs().max(1.0), "{name}: ω̇[{a}] {} vs {want}", ds.w[a]);
@@ -216,7 +216,7 @@ fn the_x_z_slice_is_the_planar_model_9_to_11() {
     let omega = [640.0, 600.0, 640.0, 600.0];
     let [f, mx, my, mz] = g.wrench(&omega);
     assert!(mx.abs() < 1e-15 && mz.abs() < 1e-15, "{mx} {mz}");
-    let ds = derivative(&p, &g, true, &[0.0; 6], &s, &omega);
+    let ds = derivative(&p, &g, true, &[0.0; 6], &s, &omega, None);
     let planar = common::State { x: 0.4, z: 1.2, theta, xdot: 0.7, zdot: -0.2, thetadot: 0.9 };
     let dp = crate::planar::dynamics::derivative(&pp, &pd, 0.0, &planar, common::Wrench { f, m: my });
     for (got, want, name) in [(ds.v[0], dp.xdot, "ẍ"), (ds.v[2], dp.zdot, "z̈"), (ds.w[1], dp.thetadot, "θ̈")] {
