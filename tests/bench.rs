@@ -55,7 +55,8 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
     let _g = serial();
     let out = scratch("bench");
     let mut c = quadstep!();
-    c.args(["bench", "--ticks", &TICKS.to_string(), "--json", "--out"]).arg(&out);
+    // Two rounds: the median of an even count (the mean of the middle two) and the round files.
+    c.args(["bench", "--ticks", &TICKS.to_string(), "--rounds", "2", "--json", "--out"]).arg(&out);
     let o = run(c, LIMIT);
     assert!(o.status.success(), "stderr: {}", String::from_utf8_lossy(&o.stderr));
     let printed: serde_json::Value = serde_json::from_slice(&o.stdout).expect("--json prints bench.json");
@@ -91,7 +92,28 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         } else {
             assert!(count <= rt_ticks, "{name}: {count} > {rt_ticks}");
         }
-        assert_eq!(hgrm_total(&out.join(format!("{name}.hgrm"))), count, "{name}.hgrm: last TotalCount");
+        // The histogram beside the medians is one round's: its count is that round's.
+        let rounds = r["each_round"].as_array().unwrap();
+        let of_rounds: Vec<u64> = rounds
+            .iter()
+            .map(|round| {
+                round["variants"].as_array().unwrap().iter().find(|x| x["name"] == name).unwrap()["count"]
+                    .as_u64()
+                    .unwrap()
+            })
+            .collect();
+        assert!(of_rounds.contains(&hgrm_total(&out.join(format!("{name}.hgrm")))), "{name}.hgrm: {of_rounds:?}");
+        for (k, n) in of_rounds.iter().enumerate() {
+            let file = out.join(format!("round-{}", k + 1)).join(format!("{name}.hgrm"));
+            assert_eq!(hgrm_total(&file), *n, "{}: last TotalCount", file.display());
+        }
+        // Each median lies within its rounds' min–max.
+        let i = names.iter().position(|n| *n == name).unwrap();
+        for k in ["p50_ns", "p99_ns", "count"] {
+            let spread = &r["min_max"]["variants"][i][k];
+            let (lo, hi) = (spread[0].as_u64().unwrap(), spread[1].as_u64().unwrap());
+            assert!(lo <= v[k].as_u64().unwrap() && v[k].as_u64().unwrap() <= hi, "{name}.{k}: {spread}");
+        }
         for k in ["p50_vs_shm_limit", "p99_vs_shm_limit", "p50_vs_lockstep_spin", "p99_vs_lockstep_spin"] {
             assert!(v[k].is_number(), "{name}.{k}");
         }
@@ -108,9 +130,17 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         let p = |q: &str| c[q].as_u64().unwrap_or_else(|| panic!("{k}.{q}: {c}"));
         assert!(p("p50") > 0 && p("p50") <= p("p99") && p("p99") <= p("p999"), "{k}: {c}");
     }
-    let rt_round_trip = variants.iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
-    let misses = r["realtime_deadline_misses"].as_u64().unwrap();
-    assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");
+    assert_eq!(r["rounds"], 2);
+    let rounds = r["each_round"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2);
+    for round in rounds {
+        // Accounting holds within a round (medians of two sums need not add up).
+        let rt_round_trip =
+            round["variants"].as_array().unwrap().iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
+        let misses = round["realtime_deadline_misses"].as_u64().unwrap();
+        assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");
+        assert_eq!(round["host"], r["host"], "one host");
+    }
     for (flight, shares) in r["cpu_share"].as_object().unwrap() {
         let s: Vec<f64> = shares.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
         assert!(s.len() == 2 && s.iter().all(|x| (0.0..=1.05).contains(x)), "cpu_share.{flight}: {s:?}");
@@ -129,6 +159,8 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
     }
     for side in ["plant", "ctrl"] {
         assert!(r["peak_rss_kib"][side].as_u64().unwrap() > 0, "peak_rss_kib.{side}");
+        assert!(r["peak_rss_lock_all_kib"][side].as_u64().unwrap() > 0, "peak_rss_lock_all_kib.{side}");
+        assert!(r["page_faults_in_loop"][side].is_u64(), "page_faults_in_loop.{side}");
     }
     assert!(!r["targets"].as_array().unwrap().is_empty());
 }
@@ -140,4 +172,10 @@ fn bench_refuses_zero_ticks() {
     let o = run(c, Duration::from_secs(30));
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("--ticks 0"));
+    let mut c = quadstep!();
+    c.args(["bench", "--rounds", "0", "--out"]).arg(scratch("bench0"));
+    let o = run(c, Duration::from_secs(30));
+    assert_eq!(o.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("--rounds 0") && e.contains("1 to 50"), "{e}");
 }

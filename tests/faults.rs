@@ -12,8 +12,8 @@ use common::config::ControllerKind;
 use common::metrics::TRACE_HEADER;
 use common::wire::FLAG_FAILSAFE;
 use integration::{
-    assert_a_second_controller_took_over, gentle, instance, json, quadstep, run, scratch, serial, wait_for_greeting,
-    wait_for_tick, wait_with_watchdog, TruthWatch,
+    assert_a_second_controller_took_over, assert_no_page_faults, gentle, instance, json, quadstep, run, scratch,
+    serial, wait_for_greeting, wait_for_tick, wait_with_watchdog, TruthWatch,
 };
 use runtime::link::Role;
 
@@ -133,6 +133,7 @@ fn stopped_controller_misses_are_counted_stale_commands_dropped_and_tracking_rec
     assert!(n("failsafe_exits") >= 1, "and the plant left failsafe again: {r}");
     assert_eq!(n("controller_seen_dead"), 0, "a stopped controller is alive: {r}");
     assert_eq!(n("allocations_in_loop"), n("loans_in_loop"), "misses and failsafe allocate nothing: {r}");
+    assert_no_page_faults(&r, "the plant through misses and failsafe");
     let rows = trace_rows(&out);
     assert_finite(&rows);
     // Columns: t,x,z,theta,x_d,z_d,…; the last 0.5 s track again.
@@ -159,6 +160,7 @@ fn killed_plant_makes_the_controller_exit_non_zero_with_its_outputs() {
     assert_eq!(r["ending"], "peer_dead");
     assert!(r["answered"].as_u64().unwrap() > 0);
     assert_eq!(r["allocations_in_loop"], r["loans_in_loop"], "a dead plant costs no allocation: {r}");
+    assert_no_page_faults(&r, "the controller of a killed plant");
     assert!(out.join("compute.hgrm").exists() && out.join("one_way.hgrm").exists());
 }
 

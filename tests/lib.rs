@@ -165,25 +165,48 @@ pub fn gentle() -> Vec<String> {
         .collect()
 }
 
-/// Waits for a child under a watchdog; kills it (and fails) when the time is up.
+/// Waits for a child under a watchdog; kills it (and fails) when the time is up. Its piped
+/// stdout and stderr are read while it runs: a child that writes more than a pipe holds (64 KiB)
+/// would otherwise block on the write and never exit.
 pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
+    fn drain<R: std::io::Read + Send + 'static>(pipe: Option<R>) -> std::sync::mpsc::Receiver<Vec<u8>> {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut buf);
+            }
+            let _ = tx.send(buf);
+        });
+        rx
+    }
+    let (stdout, stderr) = (drain(child.stdout.take()), drain(child.stderr.take()));
     let start = Instant::now();
-    loop {
+    let (status, killed) = loop {
         match child.try_wait() {
-            Ok(Some(_)) => return child.wait_with_output().unwrap(),
+            Ok(Some(status)) => break (status, false),
             Ok(None) if start.elapsed() > limit => {
                 let _ = child.kill();
-                let out = child.wait_with_output().unwrap();
-                panic!(
-                    "watchdog: child killed after {limit:?}\nstdout: {}\nstderr: {}",
-                    String::from_utf8_lossy(&out.stdout),
-                    String::from_utf8_lossy(&out.stderr)
-                );
+                break (child.wait().unwrap(), true);
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(10)),
             Err(e) => panic!("waiting for child: {e}"),
         }
+    };
+    // A killed child's own children may hold its pipes open: what they wrote within 5 s, then.
+    let take = |rx: std::sync::mpsc::Receiver<Vec<u8>>| match killed {
+        true => rx.recv_timeout(Duration::from_secs(5)).unwrap_or_default(),
+        false => rx.recv().unwrap_or_default(),
+    };
+    let out = Output { status, stdout: take(stdout), stderr: take(stderr) };
+    if killed {
+        panic!(
+            "watchdog: child killed after {limit:?}\nstdout: {}\nstderr: {}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
+    out
 }
 
 /// Runs a command with captured output under a watchdog.
@@ -196,6 +219,17 @@ pub fn run(mut cmd: Command, limit: Duration) -> Output {
 pub fn json(path: &Path) -> serde_json::Value {
     let t = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&t).unwrap()
+}
+
+/// Asserts that one side's loop (a plant.json, ctrl.json or a report's `plant`/`ctrl`) took no
+/// page fault after its first 100 ticks: everything the tick touches was resident before it. Only
+/// where mlockall was granted (as root here and on CI): without it the kernel may drop a page of
+/// the binary's text at any time, and a fault then is the kernel's, not the loop's.
+pub fn assert_no_page_faults(side: &serde_json::Value, what: &str) {
+    let faults = side["page_faults_in_loop"].as_u64().unwrap_or_else(|| panic!("{what}: no page_faults_in_loop"));
+    if side["realtime"]["mlockall"] == true {
+        assert_eq!(faults, 0, "{what}: the tick loop page-faulted {faults} times");
+    }
 }
 
 /// Pids whose parent is `parent` (from /proc/<pid>/stat: the ppid follows the `)` of the name).

@@ -8,8 +8,8 @@ use bench::launcher::{resolve_config, FlyOptions};
 use common::config::ControllerKind;
 use common::metrics::TRACE_HEADER;
 use integration::{
-    assert_trace_is_the_in_process_flight, gentle, in_process_csv, instance, json, quadstep, run, scratch, serial,
-    wait_with_watchdog,
+    assert_no_page_faults, assert_trace_is_the_in_process_flight, gentle, in_process_csv, instance, json, quadstep,
+    run, scratch, serial, wait_with_watchdog,
 };
 
 const LIMIT: Duration = Duration::from_secs(180);
@@ -45,6 +45,7 @@ fn free_pace_two_process_trace_equals_the_in_process_simulation_bit_for_bit() {
                 let l = r[side]["loans_in_loop"].as_u64().unwrap();
                 assert!(l > 1000, "{side}: {l}");
                 assert_eq!(a, l, "{side}: {a} allocations for {l} iceoryx2 loans");
+                assert_no_page_faults(&r[side], &format!("{kind:?} {wait} {side}"));
             }
         }
     }
@@ -100,6 +101,9 @@ fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
         (r["ticks"].as_u64().unwrap(), r["on_time"].as_u64().unwrap(), r["deadline_misses"].as_u64().unwrap());
     assert_eq!(ticks, 1000);
     assert_eq!(on_time + missed, ticks, "every tick on time or missed");
+    for side in ["plant", "ctrl"] {
+        assert_no_page_faults(&file[side], &format!("real time, {side}"));
+    }
     for h in ["compute", "round_trip", "one_way", "wake_lateness", "slack"] {
         let c = r["latency_ns"][h]["count"].as_u64().unwrap();
         assert!(c > 0, "{h} is empty");

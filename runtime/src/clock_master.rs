@@ -391,18 +391,20 @@ pub fn run<L: PlantEnd, V: Vehicle>(
     // The free-pace rejection timer starts with the ticks, not before the arming.
     m.last_valid = stamp::<L>();
     let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
-    let (ending, ticks_run, allocations) = if started { m.ticks(ticks) } else { (Ending::Signal, 0, 0) };
+    let (ending, ticks_run, allocations) = if started { m.ticks(ticks) } else { (Ending::Signal, 0, [0, 0]) };
     let loop_ns = now_ns() - loop_start;
     let cpu_share = (thread_cpu_ns() - cpu_start) as f64 / loop_ns.max(1) as f64;
     Ok(m.finish(ending, ticks_run, allocations, (loop_ns, cpu_share), granted))
 }
 
 impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
-    /// The ticks: returns how the run ended, the ticks run and the allocations after tick 100.
-    fn ticks(&mut self, ticks: u64) -> (Ending, u64, u64) {
+    /// The ticks: returns how the run ended, the ticks run, and the allocations and the loop
+    /// thread's page faults after tick 100.
+    fn ticks(&mut self, ticks: u64) -> (Ending, u64, [u64; 2]) {
         let period_ns = self.p.period_ns();
         let mark_at = 100.min(ticks.saturating_sub(1));
         let mut alloc_mark = L::allocations();
+        let mut fault_mark = crate::realtime::thread_page_faults();
         let t0 = now_ns() + if self.p.realtime { 2 * period_ns } else { 0 };
         let mut ending = Ending::Completed;
         let mut ticks_run = 0;
@@ -410,6 +412,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         while k < ticks {
             if k == mark_at {
                 alloc_mark = L::allocations();
+                fault_mark = crate::realtime::thread_page_faults();
                 self.c.loans = 0;
             }
             if stop_asked() {
@@ -443,8 +446,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             }
             k += 1;
         }
-        let allocations = if ticks_run > 100 { L::allocations() - alloc_mark } else { 0 };
-        (ending, ticks_run, allocations)
+        let counted = |now: u64, mark: u64| if ticks_run > 100 { now.saturating_sub(mark) } else { 0 };
+        let allocations = counted(L::allocations(), alloc_mark);
+        (ending, ticks_run, [allocations, counted(crate::realtime::thread_page_faults(), fault_mark)])
     }
 
     /// Tick k, due at `t_k`. `Err((ending, ran))` ends the run; `ran` says whether the tick counts.
@@ -830,7 +834,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         mut self,
         mut ending: Ending,
         ticks_run: u64,
-        allocations: u64,
+        [allocations, page_faults]: [u64; 2],
         (loop_ns, cpu_share): (u64, f64),
         granted: Granted,
     ) -> MasterRun<V::Frame> {
@@ -847,6 +851,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
         let c = self.c;
+        let memory = crate::realtime::memory();
         let result = PlantResult {
             ending,
             ticks: ticks_run,
@@ -869,7 +874,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             realtime: granted,
             allocations_in_loop: allocations,
             loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
-            peak_rss_kib: crate::realtime::peak_rss_kib(),
+            peak_rss_kib: memory.peak_rss_kib,
+            rss_kib: memory.rss_kib,
+            locked_kib: memory.locked_kib,
+            page_faults_in_loop: page_faults,
             loop_ns,
             cpu_share,
             plant_overruns: c.overruns,

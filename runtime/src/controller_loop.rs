@@ -294,10 +294,12 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
     let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
     crate::realtime::prefault(&mut record);
     let mut alloc_mark = L::allocations();
+    let mut fault_mark = crate::realtime::thread_page_faults();
     let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
     loop {
         if answered == 100 {
             alloc_mark = L::allocations();
+            fault_mark = crate::realtime::thread_page_faults();
         }
         let sample = match lp.next_sample(link) {
             Waited::Sample(s) => s,
@@ -334,11 +336,15 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         last_tick = Some(sample.header.tick);
     }
     let cpu_share = (thread_cpu_ns() - cpu_start) as f64 / (now_ns() - loop_start).max(1) as f64;
+    // Counted before anything below allocates (the memory figures read /proc).
+    let page_faults = if answered > 100 { crate::realtime::thread_page_faults().saturating_sub(fault_mark) } else { 0 };
+    let allocations_in_loop = if answered > 100 { L::allocations() - alloc_mark } else { 0 };
     if ending == Ending::Signal {
         // Tell the plant we stop, so it ends its run instead of flying on in failsafe.
         let next = last_tick.map_or(0, |k| k + 1);
         let _ = link.send(Command { header: Header::new(next, FLAG_STOP, now_ns()), ..Default::default() });
     }
+    let memory = crate::realtime::memory();
     let result = CtrlResult {
         ending,
         answered,
@@ -346,9 +352,12 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         compute: compute.percentiles(),
         one_way: one_way.percentiles(),
         realtime: granted,
-        allocations_in_loop: if answered > 100 { L::allocations() - alloc_mark } else { 0 },
+        allocations_in_loop,
         loans_in_loop: answered.saturating_sub(100) * L::ALLOCS_PER_SEND,
-        peak_rss_kib: crate::realtime::peak_rss_kib(),
+        peak_rss_kib: memory.peak_rss_kib,
+        rss_kib: memory.rss_kib,
+        locked_kib: memory.locked_kib,
+        page_faults_in_loop: page_faults,
         last_tick,
         transport_error: lp.transport_error,
         cpu_share,

@@ -49,10 +49,13 @@ struct HgrmRow {
 }
 
 impl LatencyHistogram {
-    /// A preallocated histogram; recording never allocates.
+    /// A preallocated histogram, its pages touched: recording never allocates or page-faults.
     pub fn new() -> Self {
         // Invariant: these bounds (1 ≤ low, high ≥ 2·low, sigfig 3) are always valid.
-        let h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
+        let mut h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
+        // The counts (224 KiB) come zeroed from the allocator, untouched: a first value in a new
+        // range (a late tick) would fault its page in the tick. `clear` writes every count.
+        h.clear();
         Self { h }
     }
 

@@ -218,6 +218,16 @@ pub struct PlantResult {
     pub loans_in_loop: u64,
     /// Peak RSS (VmHWM) at exit, KiB.
     pub peak_rss_kib: Option<u64>,
+    /// Resident (VmRSS) at exit, KiB.
+    #[serde(default)]
+    pub rss_kib: Option<u64>,
+    /// Resident and locked by mlockall at exit, KiB.
+    #[serde(default)]
+    pub locked_kib: Option<u64>,
+    /// Page faults of the loop's thread after the first 100 ticks: 0 when the tick touched only
+    /// pages already resident.
+    #[serde(default)]
+    pub page_faults_in_loop: u64,
     /// Wall time of the tick loop (ns).
     pub loop_ns: u64,
     /// CPU time of the loop's thread over the loop's wall time (1.0: a core busy all the time).
@@ -264,6 +274,16 @@ pub struct CtrlResult {
     pub loans_in_loop: u64,
     /// Peak RSS (VmHWM) at exit, KiB.
     pub peak_rss_kib: Option<u64>,
+    /// Resident (VmRSS) at exit, KiB.
+    #[serde(default)]
+    pub rss_kib: Option<u64>,
+    /// Resident and locked by mlockall at exit, KiB.
+    #[serde(default)]
+    pub locked_kib: Option<u64>,
+    /// Page faults of the loop's thread after the first 100 ticks: 0 when the tick touched only
+    /// pages already resident.
+    #[serde(default)]
+    pub page_faults_in_loop: u64,
     /// Last tick answered.
     pub last_tick: Option<u64>,
     /// The transport error that ended the run, if one did.

@@ -146,9 +146,19 @@ pub fn setup(cfg: &common::config::RealtimeConfig, core: usize) -> Result<Grante
             g.notes.push("timer slack 1 ns: refused".into());
         }
         if cfg.mlockall {
-            if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
+            // MCL_ONFAULT (Linux 4.4): a page is locked when first touched, not every page mapped.
+            // Without it the whole binary (15 MB of text, Zenoh's included, mostly never run) and
+            // every mapping made later were made resident and locked: 30 MiB a process. What the
+            // loop touches is touched before it (prefault, the warm-up ticks), and the loop's own
+            // page faults are counted (`page_faults_in_loop`). An older kernel, or
+            // `lock_on_fault = false`: every mapped page, as before.
+            if cfg.lock_on_fault && libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) == 0 {
                 g.mlockall = true;
-                g.notes.push("mlockall: granted".into());
+                g.notes.push("mlockall (pages locked as touched, MCL_ONFAULT): granted".into());
+            } else if libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) == 0 {
+                g.mlockall = true;
+                let how = if cfg.lock_on_fault { "MCL_ONFAULT refused: " } else { "" };
+                g.notes.push(format!("mlockall: granted ({how}every mapped page locked)"));
             } else {
                 refused.push(format!("mlockall: refused ({})", std::io::Error::last_os_error()));
             }
@@ -225,14 +235,86 @@ pub fn prefault_stack() {
 
 /// Peak resident set size of this process (VmHWM), KiB.
 pub fn peak_rss_kib() -> Option<u64> {
-    let s = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    line.split_whitespace().nth(1)?.parse().ok()
+    memory().peak_rss_kib
+}
+
+/// This process's memory as the kernel counts it (`/proc/self/status`), KiB each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct Memory {
+    /// Peak resident set size (VmHWM).
+    pub peak_rss_kib: Option<u64>,
+    /// Resident set size now (VmRSS).
+    pub rss_kib: Option<u64>,
+    /// Resident and locked now: the `Rss` of the mappings /proc/self/smaps flags `lo` (locked),
+    /// the pages mlockall holds. (VmLck counts the address space under the lock, touched or not,
+    /// and smaps' `Locked:` splits shared pages among their sharers.)
+    pub locked_kib: Option<u64>,
+}
+
+/// The resident KiB of the locked mappings of an smaps text (each mapping's `Rss:` line comes
+/// before its `VmFlags:` line).
+fn locked_resident_kib(smaps: &str) -> Option<u64> {
+    let (mut total, mut rss, mut seen) = (0u64, 0u64, false);
+    for line in smaps.lines() {
+        if let Some(v) = line.strip_prefix("Rss:") {
+            rss = v.split_whitespace().next()?.parse().ok()?;
+        } else if let Some(flags) = line.strip_prefix("VmFlags:") {
+            seen = true;
+            if flags.split_whitespace().any(|f| f == "lo") {
+                total += rss;
+            }
+            rss = 0;
+        }
+    }
+    seen.then_some(total)
+}
+
+/// Reads [`Memory`] now (each field `None` where /proc does not say).
+pub fn memory() -> Memory {
+    let field = |file: &str, name: &str| -> Option<u64> {
+        let s = std::fs::read_to_string(file).ok()?;
+        let line = s.lines().find(|l| l.starts_with(name))?;
+        line.split_whitespace().nth(1)?.parse().ok()
+    };
+    let status = "/proc/self/status";
+    Memory {
+        peak_rss_kib: field(status, "VmHWM:"),
+        rss_kib: field(status, "VmRSS:"),
+        locked_kib: std::fs::read_to_string("/proc/self/smaps").ok().and_then(|s| locked_resident_kib(&s)),
+    }
+}
+
+/// Page faults (minor and major) of the calling thread so far (getrusage RUSAGE_THREAD; 0 if refused).
+pub fn thread_page_faults() -> u64 {
+    // SAFETY: a zeroed rusage is valid and getrusage only writes it.
+    unsafe {
+        let mut u: libc::rusage = std::mem::zeroed();
+        if libc::getrusage(libc::RUSAGE_THREAD, &mut u) == 0 {
+            (u.ru_minflt as u64).saturating_add(u.ru_majflt as u64)
+        } else {
+            0
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn locked_memory_is_the_resident_part_of_the_locked_mappings_only() {
+        let smaps =
+            "00400000-00500000 r-xp 00000000 08:01 1 /bin/x\nSize: 1024 kB\nRss: 300 kB\nVmFlags: rd ex mr mw me lo\n\
+                     00600000-00700000 rw-p 00000000 00:00 0\nSize: 1024 kB\nRss: 40 kB\nVmFlags: rd wr mr mw me ac\n\
+                     7f000000-7f100000 rw-s 00000000 00:05 2 /dev/shm/iox\nRss: 12 kB\nVmFlags: rd wr sh lo\n";
+        assert_eq!(locked_resident_kib(smaps), Some(312));
+        assert_eq!(locked_resident_kib("garbage"), None, "no mapping at all is not 0 KiB locked");
+        // This process: whatever it is, the locked resident part is at most the resident set.
+        let m = memory();
+        if let (Some(l), Some(r)) = (m.locked_kib, m.rss_kib) {
+            assert!(l <= r, "{m:?}");
+        }
+    }
 
     #[test]
     fn the_wake_margin_stays_in_its_bounds_grows_at_once_and_shrinks_slowly() {

@@ -24,7 +24,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use common::config::{ControllerKind, Pace, RealtimeConfig, WaitStrategy};
 use runtime::histogram::{LatencyHistogram, Percentiles};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
 
 use crate::launcher::{fly, FlyOptions, FlyReport};
 
@@ -49,6 +50,10 @@ pub struct BenchArgs {
     /// Print bench.json instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Rounds: every variant once a round, in the same order, so that the VM's moods fall on all
+    /// alike; each figure is the median of the rounds (1 to 50).
+    #[arg(long, default_value_t = 3)]
+    pub rounds: u32,
 }
 
 /// The real-time set-up of the free-running variants: pinned, mlockall, no SCHED_FIFO
@@ -58,12 +63,12 @@ pub fn free_realtime() -> RealtimeConfig {
 }
 
 /// One variant's latency distribution.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Variant {
     /// Variant name.
-    pub name: &'static str,
+    pub name: String,
     /// What is measured.
-    pub what: &'static str,
+    pub what: String,
     /// Values recorded.
     pub count: u64,
     /// Median (ns).
@@ -84,7 +89,7 @@ pub struct Variant {
     pub p50_vs_lockstep_spin: Option<f64>,
     /// p99 / lockstep_spin's p99.
     pub p99_vs_lockstep_spin: Option<f64>,
-    /// The histogram file (in the output folder).
+    /// The histogram file (in the output folder): of the round whose p50 is the median.
     pub hgrm: String,
     /// Allocations in the measuring side's loop (iceoryx2 0.10 makes one per loan; the
     /// lockstep plants count from tick 100 on).
@@ -92,7 +97,7 @@ pub struct Variant {
 }
 
 /// Ticks per second of the free-running loops.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Throughput {
     /// `bench::sim::fly`, one process.
     pub in_process: f64,
@@ -107,7 +112,7 @@ pub struct Throughput {
 }
 
 /// p50, p99, p99.9 of a per-call time (ns).
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct CallTimes {
     /// Median.
     pub p50: u64,
@@ -123,8 +128,8 @@ impl From<Percentiles> for CallTimes {
     }
 }
 
-/// Peak RSS of the two lockstep processes (KiB).
-#[derive(Debug, Clone, Copy, Serialize)]
+/// A figure of each of the two lockstep processes (peak RSS in KiB, page faults).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct PeakRss {
     /// The plant.
     pub plant: Option<u64>,
@@ -144,7 +149,7 @@ pub struct Target {
 }
 
 /// `bench.json`.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BenchReport {
     /// Ticks per free-running variant.
     pub ticks: u64,
@@ -166,6 +171,11 @@ pub struct BenchReport {
     pub quad_rk4_step_ns: CallTimes,
     /// Peak RSS of the lockstep_spin processes.
     pub peak_rss_kib: PeakRss,
+    /// The same flight with every mapped page locked (`realtime.lock_on_fault = false`, as before
+    /// MCL_ONFAULT): the baseline of `peak_rss_kib`.
+    pub peak_rss_lock_all_kib: PeakRss,
+    /// Page faults in the loops of the lockstep_spin processes after their first 100 ticks.
+    pub page_faults_in_loop: PeakRss,
     /// Deadline misses of the real-time run.
     pub realtime_deadline_misses: u64,
     /// Deadline misses of the blocking real-time flight (plant spin, controller block).
@@ -178,7 +188,8 @@ pub struct BenchReport {
     pub realtime_sched_fifo: RtGrants,
     /// x-RMSE of the socket flights (m), to show the controller really flew.
     pub socket_rmse_x: [f64; 2],
-    /// The targets.
+    /// The targets (judged again on the medians, never read back).
+    #[serde(skip_deserializing)]
     pub targets: Vec<Target>,
     /// The output folder.
     pub out: PathBuf,
@@ -187,7 +198,7 @@ pub struct BenchReport {
 }
 
 /// The real-time flight under load, accounted.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct LoadRun {
     /// Ticks run.
     pub ticks: u64,
@@ -200,7 +211,7 @@ pub struct LoadRun {
 }
 
 /// CPU shares `[plant, ctrl]` of the real-time flights.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CpuShares {
     /// The deadline-wait flight (the default).
     pub deadline: [f64; 2],
@@ -211,7 +222,7 @@ pub struct CpuShares {
 }
 
 /// SCHED_FIFO grants of the real-time variants.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct RtGrants {
     /// The plant of the real-time run.
     pub plant: bool,
@@ -250,26 +261,155 @@ fn ratio(a: u64, b: u64) -> Option<f64> {
     (b > 0).then(|| a as f64 / b as f64)
 }
 
-/// Runs every variant and writes `bench.json` and the `.hgrm` files into the output folder.
-pub fn run(a: &BenchArgs) -> Result<BenchReport> {
-    if !(1..=100_000_000).contains(&a.ticks) {
-        return Err(crate::launcher::ExitError {
-            code: runtime::outcome::EXIT_CONFIG,
-            message: format!("--ticks {}: allowed range is 1 to 100000000", a.ticks),
-        }
-        .into());
+/// The rounds of a bench and their medians: `bench.json`.
+#[derive(Debug, Clone)]
+pub struct BenchRun {
+    /// Each figure the median of the rounds, the targets judged on it.
+    pub median: BenchReport,
+    /// `[min, max]` of each figure over the rounds, in the shape of the report.
+    pub min_max: Value,
+    /// Every round as it was measured (in `round-<k>/` with its histograms).
+    pub rounds: Vec<BenchReport>,
+}
+
+impl BenchRun {
+    /// `bench.json`: the median report, with `rounds`, `min_max` and `each_round` beside it.
+    pub fn json(&self) -> Result<Value> {
+        let mut v = serde_json::to_value(&self.median)?;
+        v["rounds"] = Value::from(self.rounds.len());
+        v["min_max"] = self.min_max.clone();
+        v["each_round"] = serde_json::to_value(&self.rounds)?;
+        Ok(v)
     }
-    let ticks = a.ticks;
-    let rt_ticks = ticks.min(REALTIME_TICKS_MAX);
+}
+
+/// Runs every variant `--rounds` times, round by round, and writes `bench.json` (the medians,
+/// each round kept) and per variant the `.hgrm` of its median round into the output folder.
+pub fn run(a: &BenchArgs) -> Result<BenchRun> {
+    let config_error = |message: String| crate::launcher::ExitError { code: runtime::outcome::EXIT_CONFIG, message };
+    if !(1..=100_000_000).contains(&a.ticks) {
+        return Err(config_error(format!("--ticks {}: allowed range is 1 to 100000000", a.ticks)).into());
+    }
+    if !(1..=50).contains(&a.rounds) {
+        return Err(config_error(format!("--rounds {}: allowed range is 1 to 50", a.rounds)).into());
+    }
     let out = a.out.clone().unwrap_or_else(default_out_dir);
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-    let hg = |name: &str| out.join(format!("{name}.hgrm"));
     runtime::signals::install();
     // This process is the plant side of the variants it runs itself: core 0, no SCHED_FIFO.
     let _ = runtime::realtime::setup(&free_realtime(), 0);
+    let mut rounds = Vec::new();
+    for k in 1..=a.rounds {
+        rounds.push(run_round(a, k, &out.join(format!("round-{k}")))?);
+        if runtime::signals::received().is_some() {
+            bail!("stopped by a signal after round {k} of {}", a.rounds);
+        }
+    }
+    let values = rounds.iter().map(serde_json::to_value).collect::<Result<Vec<_>, _>>()?;
+    let mut figures: Vec<Value> = values.clone();
+    for f in &mut figures {
+        if let Some(o) = f.as_object_mut() {
+            o.remove("host");
+        }
+    }
+    let refs: Vec<&Value> = figures.iter().collect();
+    let mut median_v = median_of(&refs);
+    median_v["host"] = values[0]["host"].clone();
+    let mut median: BenchReport = serde_json::from_value(median_v).context("the median report")?;
+    median.out = out.clone();
+    // Each variant's histogram: the round whose p50 is nearest the median p50.
+    for (i, v) in median.variants.iter_mut().enumerate() {
+        let nearest = (0..rounds.len())
+            .min_by_key(|&r| rounds[r].variants.get(i).map_or(u64::MAX, |x| x.p50_ns.abs_diff(v.p50_ns)))
+            .unwrap_or(0);
+        copy_hgrm(&rounds[nearest].out.join(&rounds[nearest].variants[i].hgrm), &out.join(&v.hgrm))?;
+    }
+    median.targets = targets(&median);
+    let run = BenchRun { median, min_max: min_max_of(&refs), rounds };
+    let text = serde_json::to_string_pretty(&run.json()?)?;
+    std::fs::write(out.join("bench.json"), text)
+        .with_context(|| format!("writing {}", out.join("bench.json").display()))?;
+    Ok(run)
+}
+
+/// The median of each number over `vs` (objects key by key, arrays index by index; integers stay
+/// integers, the mean of the two middle ones when the count is even); anything else the first's.
+pub fn median_of(vs: &[&Value]) -> Value {
+    let Some(first) = vs.first() else { return Value::Null };
+    match first {
+        Value::Number(_) if vs.iter().all(|v| v.is_u64()) => {
+            let mut x: Vec<u64> = vs.iter().filter_map(|v| v.as_u64()).collect();
+            x.sort_unstable();
+            let n = x.len();
+            Value::from(if n % 2 == 1 {
+                x[n / 2]
+            } else {
+                x[n / 2 - 1] / 2 + x[n / 2] / 2 + (x[n / 2 - 1] % 2 + x[n / 2] % 2) / 2
+            })
+        }
+        Value::Number(_) if vs.iter().all(|v| v.is_number()) => {
+            let mut x: Vec<f64> = vs.iter().filter_map(|v| v.as_f64()).collect();
+            x.sort_by(f64::total_cmp);
+            let n = x.len();
+            Value::from(if n % 2 == 1 { x[n / 2] } else { (x[n / 2 - 1] + x[n / 2]) / 2.0 })
+        }
+        Value::Object(o) => Value::Object(
+            o.keys()
+                .map(|k| {
+                    let each: Vec<&Value> = vs.iter().filter_map(|v| v.get(k)).collect();
+                    let m = if each.len() == vs.len() { median_of(&each) } else { o[k].clone() };
+                    (k.clone(), m)
+                })
+                .collect(),
+        ),
+        Value::Array(a) if vs.iter().all(|v| v.as_array().is_some_and(|b| b.len() == a.len())) => Value::Array(
+            (0..a.len()).map(|i| median_of(&vs.iter().filter_map(|v| v.get(i)).collect::<Vec<_>>())).collect(),
+        ),
+        _ => (*first).clone(),
+    }
+}
+
+/// `[min, max]` of each number over `vs`, in the shape of the first (other leaves left out).
+pub fn min_max_of(vs: &[&Value]) -> Value {
+    let Some(first) = vs.first() else { return Value::Null };
+    match first {
+        Value::Number(_) if vs.iter().all(|v| v.is_u64()) => {
+            let x = vs.iter().filter_map(|v| v.as_u64());
+            Value::from(vec![x.clone().min().unwrap_or(0), x.max().unwrap_or(0)])
+        }
+        Value::Number(_) => {
+            let x: Vec<f64> = vs.iter().filter_map(|v| v.as_f64()).collect();
+            Value::from(vec![
+                x.iter().copied().fold(f64::INFINITY, f64::min),
+                x.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            ])
+        }
+        Value::Object(o) => Value::Object(
+            o.keys()
+                .filter_map(|k| {
+                    let each: Vec<&Value> = vs.iter().filter_map(|v| v.get(k)).collect();
+                    let m = min_max_of(&each);
+                    (each.len() == vs.len() && !m.is_null()).then(|| (k.clone(), m))
+                })
+                .collect(),
+        ),
+        Value::Array(a) if vs.iter().all(|v| v.as_array().is_some_and(|b| b.len() == a.len())) => Value::Array(
+            (0..a.len()).map(|i| min_max_of(&vs.iter().filter_map(|v| v.get(i)).collect::<Vec<_>>())).collect(),
+        ),
+        _ => Value::Null,
+    }
+}
+
+/// One round: every variant once, into `out` (its own `bench.json`-shaped report and histograms).
+fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
+    let ticks = a.ticks;
+    let rt_ticks = ticks.min(REALTIME_TICKS_MAX);
+    let out = out.to_path_buf();
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let hg = |name: &str| out.join(format!("{name}.hgrm"));
     let progress = |s: &str| {
         if !a.json {
-            eprintln!("quadstep bench: {s}");
+            eprintln!("quadstep bench: round {round} of {}: {s}", a.rounds);
         }
     };
     let mut m: Vec<Measured> = Vec::new();
@@ -303,6 +443,10 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     };
     let no_fifo = || vec!["realtime.sched_fifo=false".to_string()];
     let spin = fly_run("lockstep_spin", Pace::Free, Some(WaitStrategy::Spin), ticks, no_fifo())?;
+    // Its memory's baseline: the same flight with every mapped page locked, as before MCL_ONFAULT.
+    let mut lock_all = no_fifo();
+    lock_all.push("realtime.lock_on_fault=false".into());
+    let lock_all = fly_run("memory_lock_all", Pace::Free, Some(WaitStrategy::Spin), ticks, lock_all)?;
     // The 6-DoF quad's tick (its RK4, AIBC-6 and the larger state) right beside the planar one.
     let mut quad_sets = no_fifo();
     quad_sets.push("sim.vehicle=quad".into());
@@ -436,8 +580,8 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
     let variants: Vec<Variant> = m
         .iter()
         .map(|v| Variant {
-            name: v.name,
-            what: v.what,
+            name: v.name.to_string(),
+            what: v.what.to_string(),
             count: v.p.count,
             p50_ns: v.p.p50,
             p90_ns: v.p.p90,
@@ -469,6 +613,8 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         udp: thr.udp * h,
     };
     let rss = PeakRss { plant: spin.plant.peak_rss_kib, ctrl: spin.ctrl.peak_rss_kib };
+    let rss_lock_all = PeakRss { plant: lock_all.plant.peak_rss_kib, ctrl: lock_all.ctrl.peak_rss_kib };
+    let faults = PeakRss { plant: Some(spin.plant.page_faults_in_loop), ctrl: Some(spin.ctrl.page_faults_in_loop) };
     let mut report = BenchReport {
         ticks,
         realtime_ticks: rt_ticks,
@@ -481,6 +627,8 @@ pub fn run(a: &BenchArgs) -> Result<BenchReport> {
         aibc6_update_ns: aibc6.into(),
         quad_rk4_step_ns: quad_rk4.into(),
         peak_rss_kib: rss,
+        peak_rss_lock_all_kib: rss_lock_all,
+        page_faults_in_loop: faults,
         realtime_deadline_misses: rtr.deadline_misses,
         realtime_block_deadline_misses: rtb.deadline_misses,
         realtime_load: LoadRun {
@@ -600,12 +748,12 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
     });
     let [cp, cc] = r.cpu_share.deadline;
     t.push(Target {
-        target: "CPU share of each process <= 0.25 at 1 kHz (deadline wait)",
+        target: "CPU share of each process <= 0.15 at 1 kHz (deadline wait)",
         measured: format!(
             "plant {cp:.3}, ctrl {cc:.3} (blocking flight: {:.3}, {:.3})",
             r.cpu_share.block[0], r.cpu_share.block[1]
         ),
-        met: cp <= 0.25 && cc <= 0.25,
+        met: cp <= 0.15 && cc <= 0.15,
     });
     let l = &r.realtime_load;
     let own_misses = l.deadline_misses.saturating_sub(l.skipped_ticks);
@@ -636,24 +784,42 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
     t
 }
 
-/// The human table of a report.
-pub fn table_text(r: &BenchReport) -> String {
+/// The human table of a bench: the medians of its rounds, the p50's min–max beside them.
+pub fn table_text(run: &BenchRun) -> String {
+    let r = &run.median;
     let us = |v: u64| v as f64 / 1000.0;
     let x = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     let mut s = format!(
-        "quadstep bench: {} ticks per variant ({} at real-time pace); plant side core 0, peer core 1\n",
-        r.ticks, r.realtime_ticks
+        "quadstep bench: {} ticks per variant ({} at real-time pace); plant side core 0, peer core 1\n\
+         {} rounds, every variant once a round; each figure the median of the rounds\n",
+        r.ticks,
+        r.realtime_ticks,
+        run.rounds.len()
     );
     s.push_str(&format!(
-        "{:<22} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} | {:>8} {:>8} {:>8} {:>8}\n",
-        "latency [us]", "count", "p50", "p90", "p99", "p99.9", "max", "p50/shm", "p99/shm", "p50/spin", "p99/spin"
+        "{:<25} {:>8} {:>9} {:>17} {:>9} {:>9} {:>9} {:>10} | {:>8} {:>8} {:>8} {:>8}\n",
+        "latency [us]",
+        "count",
+        "p50",
+        "p50 min–max",
+        "p90",
+        "p99",
+        "p99.9",
+        "max",
+        "p50/shm",
+        "p99/shm",
+        "p50/spin",
+        "p99/spin"
     ));
-    for v in &r.variants {
+    for (i, v) in r.variants.iter().enumerate() {
+        let spread = &run.min_max["variants"][i]["p50_ns"];
+        let (lo, hi) = (spread[0].as_u64().unwrap_or(v.p50_ns), spread[1].as_u64().unwrap_or(v.p50_ns));
         s.push_str(&format!(
-            "{:<22} {:>8} {:>9.2} {:>9.2} {:>9.2} {:>9.2} {:>10.2} | {:>8} {:>8} {:>8} {:>8}\n",
+            "{:<25} {:>8} {:>9.2} {:>17} {:>9.2} {:>9.2} {:>9.2} {:>10.2} | {:>8} {:>8} {:>8} {:>8}\n",
             v.name,
             v.count,
             us(v.p50_ns),
+            format!("{:.2}–{:.2}", us(lo), us(hi)),
             us(v.p90_ns),
             us(v.p99_ns),
             us(v.p999_ns),
@@ -687,12 +853,18 @@ pub fn table_text(r: &BenchReport) -> String {
     ));
     let kib = |v: Option<u64>| v.map_or("-".into(), |v| v.to_string());
     s.push_str(&format!(
-        "peak RSS (lockstep_spin): plant {} KiB, ctrl {} KiB; real-time run: {} deadline misses, SCHED_FIFO plant {}, cyclic {}\n",
+        "peak RSS (lockstep_spin): plant {} KiB, ctrl {} KiB (every mapped page locked: {} KiB, {} KiB); \
+         page faults in the loops: {}, {}\n",
         kib(r.peak_rss_kib.plant),
         kib(r.peak_rss_kib.ctrl),
-        r.realtime_deadline_misses,
-        r.realtime_sched_fifo.plant,
-        r.realtime_sched_fifo.cyclic
+        kib(r.peak_rss_lock_all_kib.plant),
+        kib(r.peak_rss_lock_all_kib.ctrl),
+        kib(r.page_faults_in_loop.plant),
+        kib(r.page_faults_in_loop.ctrl),
+    ));
+    s.push_str(&format!(
+        "real-time run: {} deadline misses, SCHED_FIFO plant {}, cyclic {}\n",
+        r.realtime_deadline_misses, r.realtime_sched_fifo.plant, r.realtime_sched_fifo.cyclic
     ));
     let allocs: Vec<String> = r
         .variants
@@ -705,7 +877,7 @@ pub fn table_text(r: &BenchReport) -> String {
         s.push_str(&format!("  [{}] {} — {}\n", if t.met { "met " } else { "MISS" }, t.target, t.measured));
     }
     s.push_str(&format!("host: {}\n", r.host.summary()));
-    s.push_str(&format!("outputs: {}/{{bench.json,<variant>.hgrm}}\n", r.out.display()));
+    s.push_str(&format!("outputs: {}/{{bench.json,<variant>.hgrm,round-<k>/}}\n", r.out.display()));
     s
 }
 
@@ -713,9 +885,42 @@ pub fn table_text(r: &BenchReport) -> String {
 pub fn main(a: &BenchArgs) -> Result<ExitCode> {
     let r = run(a)?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        crate::tell!("{}", serde_json::to_string_pretty(&r.json()?)?);
     } else {
-        print!("{}", table_text(&r));
+        crate::tell_raw!("{}", table_text(&r));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn the_median_report_takes_each_number_over_the_rounds_and_keeps_the_rest() {
+        let rounds = [
+            json!({"a": 5, "f": 0.5, "v": [{"name": "x", "p50": 10}], "s": "one", "only": 1}),
+            json!({"a": 1, "f": 2.5, "v": [{"name": "x", "p50": 30}], "s": "two"}),
+            json!({"a": 3, "f": 1.0, "v": [{"name": "x", "p50": 20}], "s": "three"}),
+        ];
+        let refs: Vec<&Value> = rounds.iter().collect();
+        let m = median_of(&refs);
+        assert_eq!(m["a"], 3);
+        assert!(m["a"].is_u64(), "integers stay integers");
+        assert_eq!(m["f"], 1.0);
+        assert_eq!(m["v"][0]["p50"], 20);
+        assert_eq!(m["v"][0]["name"], "x");
+        assert_eq!(m["s"], "one", "not a number: the first round's");
+        assert_eq!(m["only"], 1, "in one round only: that round's");
+        let mm = min_max_of(&refs);
+        assert_eq!(mm["a"], json!([1, 5]));
+        assert_eq!(mm["f"], json!([0.5, 2.5]));
+        assert_eq!(mm["v"][0]["p50"], json!([10, 30]));
+        assert!(mm.get("s").is_none() && mm.get("only").is_none(), "{mm}");
+        // An even count: the mean of the middle two (integers rounded down).
+        let two = [json!({"a": 3, "f": 1.0}), json!({"a": 6, "f": 2.0})];
+        let m = median_of(&two.iter().collect::<Vec<_>>());
+        assert_eq!((m["a"].clone(), m["f"].clone()), (json!(4), json!(1.5)));
+    }
 }

@@ -5,7 +5,7 @@
 //! container without `/sys/kernel/debug`) leaves its field `None` or empty, and the checks
 //! ([`super::checks`]) say "not exposed" for it.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
@@ -41,7 +41,7 @@ impl Root {
 }
 
 /// The host, as a report carries it (`report.json`, `bench.json`, `quadstep doctor --json`).
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct HostProfile {
     /// The host's name.
     pub hostname: Option<String>,
@@ -62,7 +62,7 @@ pub struct HostProfile {
 }
 
 /// What the machine is.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Model {
     /// The board (`/sys/firmware/devicetree/base/model`, e.g. "Raspberry Pi 5 Model B Rev 1.0")
     /// or the DMI vendor and product; `None` when neither is exposed (many VMs).
@@ -72,7 +72,7 @@ pub struct Model {
 }
 
 /// The kernel and its preemption model.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Kernel {
     /// `uname -r`.
     pub release: Option<String>,
@@ -89,7 +89,7 @@ pub struct Kernel {
 }
 
 /// The kernel's preemption model, and for `PREEMPT_DYNAMIC` the mode it runs in now.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Preemption {
     /// `rt` (PREEMPT_RT), `dynamic` (PREEMPT_DYNAMIC), `full`, `voluntary`, `none` or `unknown`.
     pub model: String,
@@ -100,7 +100,7 @@ pub struct Preemption {
 }
 
 /// The CPU cores.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Cores {
     /// Online cores.
     pub online: Vec<usize>,
@@ -117,7 +117,7 @@ pub struct Cores {
 }
 
 /// One core.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Core {
     /// Its number.
     pub core: usize,
@@ -130,7 +130,7 @@ pub struct Core {
 }
 
 /// One idle state (C-state) of a core.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct IdleState {
     /// Its name (POLL, C1, C6, WFI …).
     pub name: String,
@@ -141,7 +141,7 @@ pub struct IdleState {
 }
 
 /// `/proc/sys/kernel/sched_rt_runtime_us` of `sched_rt_period_us`, and the fair server.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct RtThrottling {
     /// Real-time tasks may run this long in each period (µs); −1: no limit.
     pub runtime_us: Option<i64>,
@@ -165,7 +165,7 @@ impl RtThrottling {
 }
 
 /// What this user's processes may do.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Rights {
     /// The effective uid.
     pub euid: Option<u32>,
@@ -180,7 +180,7 @@ pub struct Rights {
 }
 
 /// A resource limit: a number or unlimited.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "lowercase")]
 pub enum Limit {
     /// No limit.
@@ -225,7 +225,7 @@ impl Rights {
 }
 
 /// The process's control group.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Cgroup {
     /// The cgroup v2 path (`0::/…` of `/proc/self/cgroup`), when there is one.
     pub v2_path: Option<String>,
@@ -254,7 +254,7 @@ impl Cgroup {
 }
 
 /// Memory settings.
-#[derive(Debug, Clone, Serialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Memory {
     /// `SwapTotal` of `/proc/meminfo` (KiB).
     pub swap_kib: Option<u64>,

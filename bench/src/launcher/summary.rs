@@ -59,14 +59,12 @@ pub fn summary_text_of(command: &str, r: &RunReport) -> String {
     }
     s.push_str(&latency_table(r));
     s.push_str(&realtime_lines(r));
-    let rss = |v: Option<Option<u64>>| match v {
-        Some(k) => k.unwrap_or(0).to_string(),
-        None => "-".to_string(),
-    };
+    let kib = |v: Option<u64>| v.map_or("-".to_string(), |k| k.to_string());
+    let memory = |peak: Option<u64>, locked: Option<u64>| format!("{} KiB, locked {} KiB", kib(peak), kib(locked));
     s.push_str(&format!(
-        "peak RSS: plant {} KiB, ctrl {} KiB\n",
-        rss(r.plant.as_ref().map(|p| p.peak_rss_kib)),
-        rss(r.ctrl.as_ref().map(|c| c.peak_rss_kib))
+        "peak RSS: plant {}, ctrl {}\n",
+        r.plant.as_ref().map_or("-".to_string(), |p| memory(p.peak_rss_kib, p.locked_kib)),
+        r.ctrl.as_ref().map_or("-".to_string(), |c| memory(c.peak_rss_kib, c.locked_kib)),
     ));
     let figures = if r.vehicle == "quad" {
         "trace.mcap, *.hgrm, quad_*.png|svg, latency_*.png|svg"

@@ -214,13 +214,25 @@ pub struct RealtimeConfig {
     pub priority: i32,
     /// Lock all memory (mlockall).
     pub mlockall: bool,
+    /// With mlockall, lock pages as they are first touched (MCL_ONFAULT), not every page mapped:
+    /// the binary's untouched text and the transports' unused mappings stay out of memory.
+    pub lock_on_fault: bool,
     /// Fail the start-up when a requested step is refused.
     pub required: bool,
 }
 
 impl Default for RealtimeConfig {
     fn default() -> Self {
-        Self { pin: true, plant_core: 0, ctrl_core: 1, sched_fifo: true, priority: 80, mlockall: true, required: false }
+        Self {
+            pin: true,
+            plant_core: 0,
+            ctrl_core: 1,
+            sched_fifo: true,
+            priority: 80,
+            mlockall: true,
+            lock_on_fault: true,
+            required: false,
+        }
     }
 }
 
