@@ -69,6 +69,8 @@ pub struct Params {
     pub record_ticks: u64,
     /// `deadline` wait: the margin's bounds (ns).
     pub margin_ns: (u64, u64),
+    /// How the margin follows the wake-up lateness.
+    pub margin_rule: common::config::MarginRule,
     /// `deadline` wait: spin this long after publication before sleeping on the event (ns).
     pub spin_ns: u64,
     /// Real-time pace: the most ticks the plant may run behind wall time before it skips.
@@ -97,6 +99,7 @@ impl Params {
             rejected_timeout_ns: l.startup_timeout_ms * 1_000_000,
             record_ticks: l.record_ticks,
             margin_ns: (l.margin_min_us * 1000, l.margin_max_us * 1000),
+            margin_rule: l.margin_rule,
             spin_ns: l.spin_us * 1000,
             max_lag_ticks: l.max_lag_ticks,
             publish_slack_ns: l.publish_slack_us * 1000,
@@ -374,7 +377,7 @@ pub fn run<L: PlantEnd, V: Vehicle>(
         wake: LatencyHistogram::new(),
         slack: LatencyHistogram::new(),
         publish_late: LatencyHistogram::new(),
-        margin: WakeMargin::new(p.margin_ns.0, p.margin_ns.1),
+        margin: WakeMargin::with_rule(p.margin_ns.0, p.margin_ns.1, p.margin_rule),
         record,
         held: None,
         in_failsafe: false,

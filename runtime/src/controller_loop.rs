@@ -283,7 +283,7 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         period_ns: if realtime { l.period_ns(cfg.sim.h) } else { 0 },
         phase: None,
         next_tick: 0,
-        margin: WakeMargin::new(l.margin_min_us * 1000, l.margin_max_us * 1000),
+        margin: WakeMargin::with_rule(l.margin_min_us * 1000, l.margin_max_us * 1000, l.margin_rule),
         spin_ns: l.spin_us * 1000,
     };
     let (mut compute, mut one_way) = (LatencyHistogram::new(), LatencyHistogram::new());

@@ -2,6 +2,7 @@
 //! absolute-deadline sleeping, core pinning, SCHED_FIFO, mlockall, timer
 //! slack, pre-faulting, peak RSS. The latency histograms are [`crate::histogram`].
 
+use common::config::MarginRule;
 use serde::{Deserialize, Serialize};
 
 /// CLOCK_MONOTONIC in ns.
@@ -38,22 +39,54 @@ pub fn thread_cpu_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// Wakes the `quantile` margin rule looks back on.
+const MARGIN_WINDOW: usize = 1024;
+/// Width of one lateness bucket of the `quantile` rule (ns); the last bucket takes all later.
+const MARGIN_BUCKET_NS: u64 = 2_000;
+/// Lateness buckets of the `quantile` rule (2 µs each: up to 512 µs).
+const MARGIN_BUCKETS: usize = 256;
+/// Wakes seen before the `quantile` rule leaves its starting margin (the top).
+const MARGIN_WARMUP: usize = 64;
+
 /// The margin of a deadline-aware wait: a sleep ends this long before the due time and the
 /// rest is spun. It adapts to the measured wake-up lateness of the sleeps, inside
-/// [`min_ns`, `max_ns`]: up at once to twice a late wake, down by 1/256 a wake (halved in
-/// ~180 wakes: a VM whose wake-ups are late one tick in ten keeps its margin).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// [`min_ns`, `max_ns`], by its [`MarginRule`]:
+/// - `peak`: up at once to twice a late wake, down by 1/256 a wake (halved in ~180 wakes);
+/// - `quantile`: 1.25 × the 99.5th percentile of the last 1024 wakes (a histogram of 2 µs
+///   buckets and a ring of the wakes in it: fixed arrays, no allocation, one pass of 256
+///   buckets a wake).
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WakeMargin {
     cur_ns: u64,
     min_ns: u64,
     max_ns: u64,
+    rule: MarginRule,
+    counts: [u16; MARGIN_BUCKETS],
+    ring: [u8; MARGIN_WINDOW],
+    at: usize,
+    seen: usize,
 }
 
 impl WakeMargin {
-    /// A margin between `min_ns` and `max_ns` (swapped if given the wrong way round), starting at the top.
+    /// A `peak`-rule margin between `min_ns` and `max_ns` (swapped if given the wrong way
+    /// round), starting at the top.
     pub fn new(min_ns: u64, max_ns: u64) -> Self {
+        Self::with_rule(min_ns, max_ns, MarginRule::Peak)
+    }
+
+    /// A margin by `rule` between `min_ns` and `max_ns`, starting at the top.
+    pub fn with_rule(min_ns: u64, max_ns: u64, rule: MarginRule) -> Self {
         let (min_ns, max_ns) = (min_ns.min(max_ns), min_ns.max(max_ns));
-        Self { cur_ns: max_ns, min_ns, max_ns }
+        Self {
+            cur_ns: max_ns,
+            min_ns,
+            max_ns,
+            rule,
+            counts: [0; MARGIN_BUCKETS],
+            ring: [0; MARGIN_WINDOW],
+            at: 0,
+            seen: 0,
+        }
     }
 
     /// The margin now (ns).
@@ -65,9 +98,47 @@ impl WakeMargin {
     /// Takes the lateness of one sleep's wake-up (ns past the time it asked for).
     #[inline]
     pub fn observe(&mut self, late_ns: u64) {
-        let up = late_ns.saturating_mul(2);
-        let down = self.cur_ns.saturating_sub((self.cur_ns / 256).max(1));
-        self.cur_ns = up.max(down).clamp(self.min_ns, self.max_ns);
+        match self.rule {
+            MarginRule::Peak => {
+                let up = late_ns.saturating_mul(2);
+                let down = self.cur_ns.saturating_sub((self.cur_ns / 256).max(1));
+                self.cur_ns = up.max(down).clamp(self.min_ns, self.max_ns);
+            }
+            MarginRule::Quantile => self.observe_quantile(late_ns),
+        }
+    }
+
+    /// The `quantile` rule's step.
+    #[inline]
+    fn observe_quantile(&mut self, late_ns: u64) {
+        // Invariant: the bucket index is below MARGIN_BUCKETS = 256, so it fits a u8.
+        let b = (late_ns / MARGIN_BUCKET_NS).min(MARGIN_BUCKETS as u64 - 1) as u8;
+        if self.seen == MARGIN_WINDOW {
+            let old = self.ring[self.at] as usize;
+            self.counts[old] = self.counts[old].saturating_sub(1);
+        } else {
+            self.seen += 1;
+        }
+        self.ring[self.at] = b;
+        self.counts[b as usize] += 1;
+        self.at = (self.at + 1) % MARGIN_WINDOW;
+        if self.seen < MARGIN_WARMUP {
+            return;
+        }
+        // The bucket holding the 99.5th percentile: from the top, the first bucket at which more
+        // than 0.5 % of the wakes are counted.
+        let allowed = self.seen / 200;
+        let mut above = 0usize;
+        let mut q = 0usize;
+        for i in (0..MARGIN_BUCKETS).rev() {
+            above += self.counts[i] as usize;
+            if above > allowed {
+                q = i;
+                break;
+            }
+        }
+        let q_ns = (q as u64 + 1) * MARGIN_BUCKET_NS;
+        self.cur_ns = (q_ns + q_ns / 4).clamp(self.min_ns, self.max_ns);
     }
 
     /// Sleeps until `due` − margin, adapts, then spins to `due`; returns the time it returned
@@ -336,6 +407,43 @@ mod tests {
             r.observe(1);
         }
         assert_eq!(r.ns(), 3, "and down to 3, even in steps smaller than 1/256");
+    }
+
+    #[test]
+    fn the_quantile_margin_covers_all_but_the_rarest_wakes_and_forgets_them() {
+        let mut m = WakeMargin::with_rule(30_000, 300_000, MarginRule::Quantile);
+        for _ in 0..63 {
+            m.observe(0);
+        }
+        assert_eq!(m.ns(), 300_000, "starts cautious, until 64 wakes are seen");
+        m.observe(0);
+        assert_eq!(m.ns(), 30_000, "on time: the floor");
+        // Wakes 10–12 µs late, one in 400 (0.25 %) 200 µs late: the 99.5th percentile is 12 µs.
+        let rare = |i: u64| if i % 400 == 0 { 200_000 } else { 10_000 + i % 3 * 1000 };
+        for i in 0..1024u64 {
+            m.observe(rare(i));
+        }
+        assert_eq!(m.ns(), 30_000, "0.25 % of wakes 200 µs late do not lift a margin whose floor covers the rest");
+        let mut m = WakeMargin::with_rule(1_000, 300_000, MarginRule::Quantile);
+        for i in 0..1024u64 {
+            m.observe(rare(i));
+        }
+        // The 12 µs bucket is [12, 14) µs: its top, 14 µs, × 1.25.
+        assert_eq!(m.ns(), 17_500, "1.25 × the top of the 99.5th percentile's bucket");
+        // 2 % of the wakes late is more than 0.5 %: covered.
+        for i in 0..1024u64 {
+            m.observe(if i % 50 == 0 { 100_000 } else { 10_000 });
+        }
+        assert_eq!(m.ns(), 127_500, "2 % late: covered ((100 + 2) µs × 1.25)");
+        // And after 1024 on-time wakes the late ones have left the window.
+        for _ in 0..1024 {
+            m.observe(0);
+        }
+        assert_eq!(m.ns(), 2_500, "forgotten");
+        for _ in 0..1024 {
+            m.observe(u64::MAX);
+        }
+        assert_eq!(m.ns(), 300_000, "never above the ceiling");
     }
 
     #[test]

@@ -118,6 +118,8 @@ pub struct LockstepConfig {
     pub margin_min_us: u64,
     /// `deadline` wait: the most margin; the margin adapts to the wake-up lateness between them (µs).
     pub margin_max_us: u64,
+    /// `deadline` wait: how the margin follows the wake-up lateness of the sleeps.
+    pub margin_rule: MarginRule,
     /// `deadline` wait: how long past the due time a side spins before it sleeps on the event (µs).
     pub spin_us: u64,
     /// Real-time pace: the plant never runs more than this many ticks behind wall time; past it,
@@ -146,6 +148,7 @@ impl Default for LockstepConfig {
             record_ticks: 1_000_000,
             margin_min_us: 30,
             margin_max_us: 300,
+            margin_rule: MarginRule::Quantile,
             spin_us: 100,
             max_lag_ticks: 5,
             publish_slack_us: 100,
@@ -196,6 +199,19 @@ impl LockstepConfig {
     pub fn period_ns(&self, h: f64) -> u64 {
         (h * 1e9 / self.speed).round() as u64
     }
+}
+
+/// How the `deadline` wait's margin (sleep ends this long before the due time) follows the
+/// measured wake-up lateness, inside [`margin_min_us`, `margin_max_us`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MarginRule {
+    /// 1.25 × the 99.5th percentile of the last 1024 wakes' lateness: a rare late wake is let be
+    /// late rather than paid for by spinning through the next few hundred ticks.
+    #[default]
+    Quantile,
+    /// Up at once to twice a late wake, down by 1/256 a wake (the rule before `quantile`).
+    Peak,
 }
 
 /// Real-time set-up; each step is tried and reported, fatal only when `required`.
