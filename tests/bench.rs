@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 18] = [
+const VARIANTS: [&str; 19] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -28,6 +28,7 @@ const VARIANTS: [&str; 18] = [
     "realtime_load_cyclic_wake",
     "realtime_load_plant_wake",
     "realtime_load_round_trip",
+    "realtime_zenoh_round_trip",
 ];
 
 /// Rows of numbers of an .hgrm file; returns the last row's TotalCount.
@@ -139,6 +140,10 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
             round["variants"].as_array().unwrap().iter().find(|v| v["name"] == "realtime_round_trip").unwrap();
         let misses = round["realtime_deadline_misses"].as_u64().unwrap();
         assert_eq!(rt_round_trip["count"].as_u64().unwrap() + misses, rt_ticks, "on time + missed = real-time ticks");
+        let zenoh =
+            round["variants"].as_array().unwrap().iter().find(|v| v["name"] == "realtime_zenoh_round_trip").unwrap();
+        let misses = round["realtime_zenoh_deadline_misses"].as_u64().unwrap();
+        assert_eq!(zenoh["count"].as_u64().unwrap() + misses, rt_ticks, "over Zenoh too");
         assert_eq!(round["host"], r["host"], "one host");
     }
     for (flight, shares) in r["cpu_share"].as_object().unwrap() {

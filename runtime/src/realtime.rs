@@ -274,6 +274,25 @@ pub fn leave_real_time() -> bool {
     }
 }
 
+/// The calling thread's SCHED_FIFO priority, if it runs under SCHED_FIFO.
+pub fn fifo_priority() -> Option<i32> {
+    // SAFETY: plain queries of the calling thread (pid 0) into a valid sched_param.
+    unsafe {
+        if libc::sched_getscheduler(0) != libc::SCHED_FIFO {
+            return None;
+        }
+        let mut p = libc::sched_param { sched_priority: 0 };
+        (libc::sched_getparam(0, &mut p) == 0).then_some(p.sched_priority)
+    }
+}
+
+/// Puts the calling thread on SCHED_FIFO at `priority` (1–99); returns whether it was granted.
+pub fn set_fifo(priority: i32) -> bool {
+    let p = libc::sched_param { sched_priority: priority.clamp(1, 99) };
+    // SAFETY: a valid sched_param for the calling thread.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
+}
+
 /// Touches every page of a vector's spare capacity so that filling it in the tick loop
 /// never page-faults (mlockall covers this too, but is not always granted).
 pub fn prefault<T: Copy + Default>(v: &mut Vec<T>) {

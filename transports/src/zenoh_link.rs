@@ -355,9 +355,13 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         // handshake then times out). So the session opens and every runtime starts on a thread of
         // the normal policy and every core; the loop's thread only calls into them.
         let config = opts.config()?;
+        let loop_priority = runtime::realtime::fifo_priority();
         let session = std::thread::scope(|sc| {
             sc.spawn(move || {
                 runtime::realtime::leave_real_time();
+                if let Some(p) = loop_priority {
+                    runtime::realtime::set_fifo(p + 1);
+                }
                 let session = zenoh::open(config).wait()?;
                 warm_runtimes(&session);
                 Ok::<_, zenoh::Error>(session)

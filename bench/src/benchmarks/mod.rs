@@ -180,6 +180,8 @@ pub struct BenchReport {
     pub realtime_deadline_misses: u64,
     /// Deadline misses of the blocking real-time flight (plant spin, controller block).
     pub realtime_block_deadline_misses: u64,
+    /// Deadline misses of the real-time flight over Zenoh on one host.
+    pub realtime_zenoh_deadline_misses: u64,
     /// The deadline flight with a busy loop on each core.
     pub realtime_load: LoadRun,
     /// Thread CPU time / wall time of the loops, `[plant, ctrl]`, per real-time flight.
@@ -533,6 +535,20 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         let (c, a, _) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, true);
         (c, a, fly_run("realtime_load", Pace::Realtime, None, rt_ticks, Vec::new())?)
     };
+    // The 1 kHz pace over Zenoh on loopback (its runtime threads one priority above the loops).
+    progress("realtime_zenoh");
+    let rtz = {
+        let o = FlyOptions {
+            pace: Some(Pace::Realtime),
+            ticks: Some(rt_ticks),
+            out: Some(out.join("realtime_zenoh")),
+            transport: transports::Transport::Zenoh(Default::default()),
+            ..Default::default()
+        };
+        let r = child::with_all_cpus(|| fly(&o)).context("realtime_zenoh: quadstep fly --transport zenoh")?;
+        check_exit("realtime_zenoh", &r)?;
+        r
+    };
     let flight = |m: &mut Vec<Measured>, names: [&'static str; 2], whats: [&'static str; 2], r: &FlyReport| {
         copy_hgrm(&r.out.join("wake_lateness.hgrm"), &hg(names[0]))?;
         copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(names[1]))?;
@@ -574,6 +590,13 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         ["plant wake-up lateness, busy loop on each core", "round trip, deadline wait, busy loop on each core"],
         &load_rtr,
     )?;
+    copy_hgrm(&rtz.out.join("round_trip.hgrm"), &hg("realtime_zenoh_round_trip"))?;
+    m.push(Measured {
+        name: "realtime_zenoh_round_trip",
+        what: "round trip at 1 kHz over Zenoh (TCP 127.0.0.1), deadline wait",
+        p: rtz.latency_ns.round_trip,
+        allocs: Some(rtz.plant.allocations_in_loop),
+    });
 
     let find = |n: &str| m.iter().find(|v| v.name == n).map(|v| v.p).unwrap_or_default();
     let (shm_p, spin_p) = (find("shm_limit"), find("lockstep_spin"));
@@ -631,6 +654,7 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         page_faults_in_loop: faults,
         realtime_deadline_misses: rtr.deadline_misses,
         realtime_block_deadline_misses: rtb.deadline_misses,
+        realtime_zenoh_deadline_misses: rtz.deadline_misses,
         realtime_load: LoadRun {
             ticks: load_rtr.ticks,
             deadline_misses: load_rtr.deadline_misses,
@@ -773,6 +797,17 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
             us(budget_ns as f64)
         ),
         met: !judged || own_misses as f64 <= 0.001 * l.ticks as f64,
+    });
+    let zm = r.realtime_zenoh_deadline_misses;
+    t.push(Target {
+        target: "real-time Zenoh on one host: deadline misses <= 0.1 % of ticks",
+        measured: format!(
+            "{zm} of {} ({:.2} %), round trip p50 {:.1} us",
+            r.realtime_ticks,
+            100.0 * zm as f64 / r.realtime_ticks.max(1) as f64,
+            us(p50("realtime_zenoh_round_trip"))
+        ),
+        met: zm as f64 <= 0.001 * r.realtime_ticks as f64,
     });
     for (side, kib) in [("plant", r.peak_rss_kib.plant), ("ctrl", r.peak_rss_kib.ctrl)] {
         t.push(Target {
