@@ -150,7 +150,8 @@ pub fn cyclic_on(
     let g = runtime::realtime::setup(rt, core).unwrap_or_default();
     let spin = margins.is_some();
     let (lo, hi) = margins.unwrap_or((0, 0));
-    let mut margin = runtime::realtime::WakeMargin::new(lo, hi);
+    let mut margin =
+        runtime::realtime::WakeMargin::with_rule(lo, hi, common::config::LockstepConfig::default().margin_rule);
     let mut wake = LatencyHistogram::new();
     let t0 = now_ns() + 2 * period_ns;
     let mark = runtime::alloc_count::allocations();
