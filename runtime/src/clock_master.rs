@@ -854,7 +854,6 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
         let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
         let c = self.c;
-        let memory = crate::realtime::memory();
         let result = PlantResult {
             ending,
             ticks: ticks_run,
@@ -877,9 +876,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             realtime: granted,
             allocations_in_loop: allocations,
             loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
-            peak_rss_kib: memory.peak_rss_kib,
-            rss_kib: memory.rss_kib,
-            locked_kib: memory.locked_kib,
+            memory: crate::realtime::memory(),
             page_faults_in_loop: page_faults,
             loop_ns,
             cpu_share,

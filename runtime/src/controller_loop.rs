@@ -344,7 +344,6 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         let next = last_tick.map_or(0, |k| k + 1);
         let _ = link.send(Command { header: Header::new(next, FLAG_STOP, now_ns()), ..Default::default() });
     }
-    let memory = crate::realtime::memory();
     let result = CtrlResult {
         ending,
         answered,
@@ -354,9 +353,7 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         realtime: granted,
         allocations_in_loop,
         loans_in_loop: answered.saturating_sub(100) * L::ALLOCS_PER_SEND,
-        peak_rss_kib: memory.peak_rss_kib,
-        rss_kib: memory.rss_kib,
-        locked_kib: memory.locked_kib,
+        memory: crate::realtime::memory(),
         page_faults_in_loop: page_faults,
         last_tick,
         transport_error: lp.transport_error,

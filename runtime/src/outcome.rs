@@ -216,14 +216,10 @@ pub struct PlantResult {
     pub allocations_in_loop: u64,
     /// iceoryx2 loans (sample and truth sends) in the same stretch of the loop.
     pub loans_in_loop: u64,
-    /// Peak RSS (VmHWM) at exit, KiB.
-    pub peak_rss_kib: Option<u64>,
-    /// Resident (VmRSS) at exit, KiB.
-    #[serde(default)]
-    pub rss_kib: Option<u64>,
-    /// Resident and locked by mlockall at exit, KiB.
-    #[serde(default)]
-    pub locked_kib: Option<u64>,
+    /// Peak, resident and locked memory when the loop ended (`peak_rss_kib`, `rss_kib`,
+    /// `locked_kib` in the JSON).
+    #[serde(flatten)]
+    pub memory: crate::realtime::Memory,
     /// Page faults of the loop's thread after the first 100 ticks: 0 when the tick touched only
     /// pages already resident.
     #[serde(default)]
@@ -272,14 +268,10 @@ pub struct CtrlResult {
     pub allocations_in_loop: u64,
     /// iceoryx2 loans (command sends) in the same stretch.
     pub loans_in_loop: u64,
-    /// Peak RSS (VmHWM) at exit, KiB.
-    pub peak_rss_kib: Option<u64>,
-    /// Resident (VmRSS) at exit, KiB.
-    #[serde(default)]
-    pub rss_kib: Option<u64>,
-    /// Resident and locked by mlockall at exit, KiB.
-    #[serde(default)]
-    pub locked_kib: Option<u64>,
+    /// Peak, resident and locked memory when the loop ended (`peak_rss_kib`, `rss_kib`,
+    /// `locked_kib` in the JSON).
+    #[serde(flatten)]
+    pub memory: crate::realtime::Memory,
     /// Page faults of the loop's thread after the first 100 ticks: 0 when the tick touched only
     /// pages already resident.
     #[serde(default)]

@@ -635,8 +635,8 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         uds: thr.uds * h,
         udp: thr.udp * h,
     };
-    let rss = PeakRss { plant: spin.plant.peak_rss_kib, ctrl: spin.ctrl.peak_rss_kib };
-    let rss_lock_all = PeakRss { plant: lock_all.plant.peak_rss_kib, ctrl: lock_all.ctrl.peak_rss_kib };
+    let rss = PeakRss { plant: spin.plant.memory.peak_rss_kib, ctrl: spin.ctrl.memory.peak_rss_kib };
+    let rss_lock_all = PeakRss { plant: lock_all.plant.memory.peak_rss_kib, ctrl: lock_all.ctrl.memory.peak_rss_kib };
     let faults = PeakRss { plant: Some(spin.plant.page_faults_in_loop), ctrl: Some(spin.ctrl.page_faults_in_loop) };
     let mut report = BenchReport {
         ticks,

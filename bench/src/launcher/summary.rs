@@ -63,8 +63,8 @@ pub fn summary_text_of(command: &str, r: &RunReport) -> String {
     let memory = |peak: Option<u64>, locked: Option<u64>| format!("{} KiB, locked {} KiB", kib(peak), kib(locked));
     s.push_str(&format!(
         "peak RSS: plant {}, ctrl {}\n",
-        r.plant.as_ref().map_or("-".to_string(), |p| memory(p.peak_rss_kib, p.locked_kib)),
-        r.ctrl.as_ref().map_or("-".to_string(), |c| memory(c.peak_rss_kib, c.locked_kib)),
+        r.plant.as_ref().map_or("-".to_string(), |p| memory(p.memory.peak_rss_kib, p.memory.locked_kib)),
+        r.ctrl.as_ref().map_or("-".to_string(), |c| memory(c.memory.peak_rss_kib, c.memory.locked_kib)),
     ));
     let figures = if r.vehicle == "quad" {
         "trace.mcap, *.hgrm, quad_*.png|svg, latency_*.png|svg"
