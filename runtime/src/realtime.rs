@@ -438,7 +438,7 @@ mod tests {
         m.observe(0);
         assert_eq!(m.ns(), 30_000, "on time: the floor");
         // Wakes 10–12 µs late, one in 400 (0.25 %) 200 µs late: the 99.5th percentile is 12 µs.
-        let rare = |i: u64| if i % 400 == 0 { 200_000 } else { 10_000 + i % 3 * 1000 };
+        let rare = |i: u64| if i.is_multiple_of(400) { 200_000 } else { 10_000 + i % 3 * 1000 };
         for i in 0..1024u64 {
             m.observe(rare(i));
         }
@@ -451,7 +451,7 @@ mod tests {
         assert_eq!(m.ns(), 17_500, "1.25 × the top of the 99.5th percentile's bucket");
         // 2 % of the wakes late is more than 0.5 %: covered.
         for i in 0..1024u64 {
-            m.observe(if i % 50 == 0 { 100_000 } else { 10_000 });
+            m.observe(if i.is_multiple_of(50) { 100_000 } else { 10_000 });
         }
         assert_eq!(m.ns(), 127_500, "2 % late: covered ((100 + 2) µs × 1.25)");
         // And after 1024 on-time wakes the late ones have left the window.
