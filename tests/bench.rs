@@ -144,7 +144,11 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
             round["variants"].as_array().unwrap().iter().find(|v| v["name"] == "realtime_zenoh_round_trip").unwrap();
         let misses = round["realtime_zenoh_deadline_misses"].as_u64().unwrap();
         assert_eq!(zenoh["count"].as_u64().unwrap() + misses, rt_ticks, "over Zenoh too");
-        assert_eq!(round["host"], r["host"], "one host");
+        assert_eq!(round["host"]["kernel"], r["host"]["kernel"], "one host");
+        for side in ["plant", "ctrl"] {
+            // The real set-up (mlockall with MCL_ONFAULT): the spinning loops took no page fault.
+            assert_eq!(round["page_faults_in_loop"][side], 0, "page_faults_in_loop.{side}");
+        }
     }
     for (flight, shares) in r["cpu_share"].as_object().unwrap() {
         let s: Vec<f64> = shares.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();

@@ -222,14 +222,12 @@ pub fn json(path: &Path) -> serde_json::Value {
 }
 
 /// Asserts that one side's loop (a plant.json, ctrl.json or a report's `plant`/`ctrl`) took no
-/// page fault after its first 100 ticks: everything the tick touches was resident before it. Only
-/// where mlockall was granted (as root here and on CI): without it the kernel may drop a page of
-/// the binary's text at any time, and a fault then is the kernel's, not the loop's.
+/// page fault after its first 100 ticks: everything the tick touches was resident before it. With
+/// or without mlockall: without it (the tests' `gentle` set-up) a fault is still a first touch,
+/// since nothing presses this machine's memory enough for the kernel to take a page back.
 pub fn assert_no_page_faults(side: &serde_json::Value, what: &str) {
     let faults = side["page_faults_in_loop"].as_u64().unwrap_or_else(|| panic!("{what}: no page_faults_in_loop"));
-    if side["realtime"]["mlockall"] == true {
-        assert_eq!(faults, 0, "{what}: the tick loop page-faulted {faults} times");
-    }
+    assert_eq!(faults, 0, "{what}: the tick loop page-faulted {faults} times");
 }
 
 /// Pids whose parent is `parent` (from /proc/<pid>/stat: the ppid follows the `)` of the name).

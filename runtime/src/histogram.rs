@@ -53,8 +53,10 @@ impl LatencyHistogram {
     pub fn new() -> Self {
         // Invariant: these bounds (1 ≤ low, high ≥ 2·low, sigfig 3) are always valid.
         let mut h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
-        // The counts (224 KiB) come zeroed from the allocator, untouched: a first value in a new
-        // range (a late tick) would fault its page in the tick. `clear` writes every count.
+        // Every page of the counts (224 KiB) must be touched before a loop records: under
+        // mlockall(MCL_ONFAULT) a first value in a new range (a late tick) would otherwise fault
+        // its page in the tick. hdrhistogram 7.6 writes the counts as it makes them (a resize);
+        // `clear` writes each again, so that this holds whatever a later version allocates with.
         h.clear();
         Self { h }
     }

@@ -353,9 +353,14 @@ impl<Out: Stamps, In: Stamps + Send + 'static> ZenohLink<Out, In> {
         // first use; they would inherit this thread's real-time set-up (SCHED_FIFO on the loop's one
         // core), compete with the tick there, and under `--wait spin` never run at all (the
         // handshake then times out). So the session opens and every runtime starts on a thread of
-        // the normal policy and every core; the loop's thread only calls into them.
+        // every core, at SCHED_FIFO one above the loop's priority when the loop has SCHED_FIFO: a
+        // message wakes its thread, which takes a core from a spinning loop at once, hands the
+        // message over and sleeps again (at the normal policy it waited until a loop slept: 17 % of
+        // real-time ticks missed on 2 cores). Refused (an rtprio limit at the loop's own priority),
+        // or the loop at 99 already, the threads stay at the normal policy / the loop's priority,
+        // which only costs latency. The loop's thread only calls into them.
         let config = opts.config()?;
-        let loop_priority = runtime::realtime::fifo_priority();
+        let loop_priority = runtime::realtime::fifo_priority().filter(|&p| p < 99);
         let session = std::thread::scope(|sc| {
             sc.spawn(move || {
                 runtime::realtime::leave_real_time();

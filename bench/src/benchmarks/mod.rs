@@ -326,7 +326,7 @@ pub fn run(a: &BenchArgs) -> Result<BenchRun> {
             .unwrap_or(0);
         copy_hgrm(&rounds[nearest].out.join(&rounds[nearest].variants[i].hgrm), &out.join(&v.hgrm))?;
     }
-    median.targets = targets(&median);
+    median.targets = targets(&median, &rounds);
     let run = BenchRun { median, min_max: min_max_of(&refs), rounds };
     let text = serde_json::to_string_pretty(&run.json()?)?;
     std::fs::write(out.join("bench.json"), text)
@@ -337,6 +337,11 @@ pub fn run(a: &BenchArgs) -> Result<BenchRun> {
 /// The median of each number over `vs` (objects key by key, arrays index by index; integers stay
 /// integers, the mean of the two middle ones when the count is even); anything else the first's.
 pub fn median_of(vs: &[&Value]) -> Value {
+    // A non-finite f64 is written as null: the median of the rounds that have a number.
+    let numbers: Vec<&Value> = vs.iter().copied().filter(|v| v.is_number()).collect();
+    if !numbers.is_empty() && numbers.len() < vs.len() && vs.iter().all(|v| v.is_number() || v.is_null()) {
+        return median_of(&numbers);
+    }
     let Some(first) = vs.first() else { return Value::Null };
     match first {
         Value::Number(_) if vs.iter().all(|v| v.is_u64()) => {
@@ -671,40 +676,63 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         out: out.clone(),
         host: crate::doctor::host_profile(),
     };
-    report.targets = targets(&report);
+    report.targets = targets(&report, &[]);
     runtime::outcome::write_json(&out.join("bench.json"), &report)?;
     Ok(report)
 }
 
-/// The targets of issue 4, judged on a report.
-pub fn targets(r: &BenchReport) -> Vec<Target> {
+/// The targets, judged on a report (the medians of `rounds`, or one round with `rounds` empty).
+/// A ratio target takes each round's own ratio and their median, never a ratio of medians: two
+/// variants' medians may come from different rounds, in different moods of the machine.
+pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
     let v = |n: &str| r.variants.iter().find(|v| v.name == n);
     let p50 = |n: &str| v(n).map_or(0, |v| v.p50_ns) as f64;
     let p99 = |n: &str| v(n).map_or(0, |v| v.p99_ns) as f64;
     let us = |ns: f64| ns / 1000.0;
+    let per_round = |a: &str, b: &str, pick: fn(&Variant) -> u64| -> f64 {
+        let one = |x: &BenchReport| {
+            let f = |n: &str| x.variants.iter().find(|v| v.name == n).map_or(0, pick) as f64;
+            f(a) / f(b)
+        };
+        let mut q: Vec<f64> = if rounds.is_empty() { vec![one(r)] } else { rounds.iter().map(one).collect() };
+        q.sort_by(f64::total_cmp);
+        let n = q.len();
+        if n % 2 == 1 {
+            q[n / 2]
+        } else {
+            (q[n / 2 - 1] + q[n / 2]) / 2.0
+        }
+    };
+    let r50 = |a: &str, b: &str| per_round(a, b, |v| v.p50_ns);
+    let r99 = |a: &str, b: &str| per_round(a, b, |v| v.p99_ns);
     let mut t = Vec::new();
     let (spin, iox, shm) = (p50("lockstep_spin"), p50("iceoryx2_pingpong"), p50("shm_limit"));
     t.push(Target {
         target: "lockstep spin p50 <= 1.2 x iceoryx2 ping-pong p50",
-        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(iox), spin / iox),
-        met: spin <= 1.2 * iox,
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(iox), r50("lockstep_spin", "iceoryx2_pingpong")),
+        met: r50("lockstep_spin", "iceoryx2_pingpong") <= 1.2,
     });
     t.push(Target {
         target: "lockstep spin p50 <= 4 x shm limit p50",
-        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(shm), spin / shm),
-        met: spin <= 4.0 * shm,
+        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(spin), us(shm), r50("lockstep_spin", "shm_limit")),
+        met: r50("lockstep_spin", "shm_limit") <= 4.0,
     });
     let (quad, quad99) = (p50("lockstep_spin_quad"), p99("lockstep_spin_quad"));
     t.push(Target {
         target: "quad lockstep spin p99 <= 100 us (a tenth of the 1 ms tick)",
-        measured: format!("p50 {:.2} us ({:.2}x planar), p99 {:.2} us", us(quad), quad / spin, us(quad99)),
+        measured: format!(
+            "p50 {:.2} us ({:.2}x planar), p99 {:.2} us",
+            us(quad),
+            r50("lockstep_spin_quad", "lockstep_spin"),
+            us(quad99)
+        ),
         met: quad99 <= 100_000.0,
     });
     let udp = p50("lockstep_udp");
     t.push(Target {
         target: "lockstep spin p50 >= 30x lower than UDP p50",
-        measured: format!("UDP {:.2} us = {:.1}x spin", us(udp), udp / spin),
-        met: udp >= 30.0 * spin,
+        measured: format!("UDP {:.2} us = {:.1}x spin", us(udp), r50("lockstep_udp", "lockstep_spin")),
+        met: r50("lockstep_udp", "lockstep_spin") >= 30.0,
     });
     for (name, target) in [
         ("lockstep_zenoh", "lockstep zenoh p50 <= 1.5 x UDP lockstep p50"),
@@ -713,8 +741,8 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
         let zen = p50(name);
         t.push(Target {
             target,
-            measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(zen), us(udp), zen / udp),
-            met: zen <= 1.5 * udp,
+            measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(zen), us(udp), r50(name, "lockstep_udp")),
+            met: r50(name, "lockstep_udp") <= 1.5,
         });
     }
     let (b50, u50, b99, u99) = (p50("lockstep_block"), p50("lockstep_uds"), p99("lockstep_block"), p99("lockstep_uds"));
@@ -727,7 +755,7 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
             us(u50),
             us(u99)
         ),
-        met: b50 <= u50 && b99 <= u99,
+        met: r50("lockstep_block", "lockstep_uds") <= 1.0 && r99("lockstep_block", "lockstep_uds") <= 1.0,
     });
     let th = &r.throughput_ticks_per_s;
     t.push(Target {
@@ -746,8 +774,13 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
     let (pw, cw) = (p99("realtime_plant_wake"), p99("realtime_cyclic_wake"));
     t.push(Target {
         target: "realtime plant wake p99 <= 1.2 x cyclic loop p99",
-        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(pw), us(cw), pw / cw),
-        met: pw <= 1.2 * cw,
+        measured: format!(
+            "{:.2} vs {:.2} us ({:.2}x)",
+            us(pw),
+            us(cw),
+            r99("realtime_plant_wake", "realtime_cyclic_wake")
+        ),
+        met: r99("realtime_plant_wake", "realtime_cyclic_wake") <= 1.2,
     });
     let (rt50, rt99, sp50, sp99) =
         (p50("realtime_round_trip"), p99("realtime_round_trip"), p50("lockstep_spin"), p99("lockstep_spin"));
@@ -757,18 +790,23 @@ pub fn targets(r: &BenchReport) -> Vec<Target> {
             "p50 {:.2} vs {:.2} us ({:.2}x), p99 {:.2} vs {:.2} us ({:.2}x)",
             us(rt50),
             us(sp50),
-            rt50 / sp50,
+            r50("realtime_round_trip", "lockstep_spin"),
             us(rt99),
             us(sp99),
-            rt99 / sp99
+            r99("realtime_round_trip", "lockstep_spin")
         ),
-        met: rt50 <= 1.5 * sp50 && rt99 <= 3.0 * sp99,
+        met: r50("realtime_round_trip", "lockstep_spin") <= 1.5 && r99("realtime_round_trip", "lockstep_spin") <= 3.0,
     });
     let (dw, sw) = (p99("realtime_plant_wake"), p99("realtime_cyclic_wake"));
     t.push(Target {
         target: "deadline-wait plant wake p99 <= 0.5 x plain-sleep cyclic loop p99",
-        measured: format!("{:.2} vs {:.2} us ({:.2}x)", us(dw), us(sw), dw / sw),
-        met: dw <= 0.5 * sw,
+        measured: format!(
+            "{:.2} vs {:.2} us ({:.2}x)",
+            us(dw),
+            us(sw),
+            r99("realtime_plant_wake", "realtime_cyclic_wake")
+        ),
+        met: r99("realtime_plant_wake", "realtime_cyclic_wake") <= 0.5,
     });
     let [cp, cc] = r.cpu_share.deadline;
     t.push(Target {
@@ -953,6 +991,9 @@ mod tests {
         assert_eq!(mm["f"], json!([0.5, 2.5]));
         assert_eq!(mm["v"][0]["p50"], json!([10, 30]));
         assert!(mm.get("s").is_none() && mm.get("only").is_none(), "{mm}");
+        // A non-finite figure (null in JSON) in one round: the median of the others.
+        let gap = [json!({"f": null}), json!({"f": 2.0}), json!({"f": 4.0})];
+        assert_eq!(median_of(&gap.iter().collect::<Vec<_>>())["f"], 3.0);
         // An even count: the mean of the middle two (integers rounded down).
         let two = [json!({"a": 3, "f": 1.0}), json!({"a": 6, "f": 2.0})];
         let m = median_of(&two.iter().collect::<Vec<_>>());
