@@ -4,9 +4,13 @@
 use serde::{Deserialize, Serialize};
 
 /// A latency histogram: ns resolution, 3 significant digits, 1 ns – 100 s, preallocated.
+///
+/// Its counts are u32 (a bucket saturates at 4.29e9 values: 50 days of one latency at 1 kHz; the
+/// total count is u64 all the same). With u64 counts each histogram held 224 KiB, locked in memory:
+/// 1.1 MiB of the plant's five, 448 KiB of the controller's two.
 #[derive(Debug, Clone)]
 pub struct LatencyHistogram {
-    h: hdrhistogram::Histogram<u64>,
+    h: hdrhistogram::Histogram<u32>,
 }
 
 /// Percentiles of one histogram (ns).
@@ -52,8 +56,9 @@ impl LatencyHistogram {
     /// A preallocated histogram, its pages touched: recording never allocates or page-faults.
     pub fn new() -> Self {
         // Invariant: these bounds (1 ≤ low, high ≥ 2·low, sigfig 3) are always valid.
-        let mut h = hdrhistogram::Histogram::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
-        // Every page of the counts (224 KiB) must be touched before a loop records: under
+        let mut h =
+            hdrhistogram::Histogram::<u32>::new_with_bounds(1, 100_000_000_000, 3).expect("valid histogram bounds");
+        // Every page of the counts (112 KiB) must be touched before a loop records: under
         // mlockall(MCL_ONFAULT) a first value in a new range (a late tick) would otherwise fault
         // its page in the tick. hdrhistogram 7.6 writes the counts as it makes them (a resize);
         // `clear` writes each again, so that this holds whatever a later version allocates with.
@@ -94,7 +99,7 @@ impl LatencyHistogram {
         let target = ((requested * n as f64 / 100.0).ceil() as u64).max(1);
         let mut total = 0u64;
         for v in self.h.iter_recorded() {
-            total += v.count_at_value();
+            total += u64::from(v.count_at_value());
             if total >= target {
                 let value = v.value_iterated_to();
                 return if percentile == 0.0 { self.h.lowest_equivalent(value) } else { value };
@@ -118,7 +123,7 @@ impl LatencyHistogram {
         if n == 0 {
             return (0.0, 0.0);
         }
-        let median = |v: &hdrhistogram::iterators::IterationValue<u64>| self.h.median_equivalent(v.value_iterated_to());
+        let median = |v: &hdrhistogram::iterators::IterationValue<u32>| self.h.median_equivalent(v.value_iterated_to());
         let mut total = 0.0f64;
         for v in self.h.iter_recorded() {
             total += median(&v) as f64 * v.count_at_value() as f64;
@@ -166,7 +171,7 @@ impl LatencyHistogram {
             return rows;
         }
         let buckets: Vec<(u64, u64)> =
-            self.h.iter_recorded().map(|v| (v.value_iterated_to(), v.count_at_value())).collect();
+            self.h.iter_recorded().map(|v| (v.value_iterated_to(), u64::from(v.count_at_value()))).collect();
         let (mut i, mut fresh, mut total) = (0usize, true, 0u64);
         let (mut level, mut reached_last) = (0.0f64, false);
         loop {
@@ -234,7 +239,7 @@ impl LatencyHistogram {
     }
 
     /// The underlying histogram.
-    pub fn inner(&self) -> &hdrhistogram::Histogram<u64> {
+    pub fn inner(&self) -> &hdrhistogram::Histogram<u32> {
         &self.h
     }
 }
