@@ -1,6 +1,6 @@
 //! Real-time set-up and clocks shared by both processes: CLOCK_MONOTONIC,
 //! absolute-deadline sleeping, core pinning, SCHED_FIFO, mlockall, timer
-//! slack, pre-faulting, peak RSS. The latency histograms are [`crate::histogram`].
+//! slack, pre-faulting, memory and page faults. The latency histograms are [`crate::histogram`].
 
 use common::config::MarginRule;
 use serde::{Deserialize, Serialize};
@@ -321,11 +321,6 @@ pub fn prefault_stack() {
         unsafe { std::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
     }
     std::hint::black_box(&buf);
-}
-
-/// Peak resident set size of this process (VmHWM), KiB.
-pub fn peak_rss_kib() -> Option<u64> {
-    memory().peak_rss_kib
 }
 
 /// This process's memory as the kernel counts it (`/proc/self/status`), KiB each.

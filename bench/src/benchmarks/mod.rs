@@ -128,9 +128,9 @@ impl From<Percentiles> for CallTimes {
     }
 }
 
-/// A figure of each of the two lockstep processes (peak RSS in KiB, page faults).
+/// One figure of each of the two lockstep processes (a peak RSS in KiB, a count of page faults).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
-pub struct PeakRss {
+pub struct Sides {
     /// The plant.
     pub plant: Option<u64>,
     /// The controller.
@@ -170,12 +170,12 @@ pub struct BenchReport {
     /// The 6-DoF quad's RK4 step, ns per call.
     pub quad_rk4_step_ns: CallTimes,
     /// Peak RSS of the lockstep_spin processes.
-    pub peak_rss_kib: PeakRss,
+    pub peak_rss_kib: Sides,
     /// The same flight with every mapped page locked (`realtime.lock_on_fault = false`, as before
     /// MCL_ONFAULT): the baseline of `peak_rss_kib`.
-    pub peak_rss_lock_all_kib: PeakRss,
+    pub peak_rss_lock_all_kib: Sides,
     /// Page faults in the loops of the lockstep_spin processes after their first 100 ticks.
-    pub page_faults_in_loop: PeakRss,
+    pub page_faults_in_loop: Sides,
     /// Deadline misses of the real-time run.
     pub realtime_deadline_misses: u64,
     /// Deadline misses of the blocking real-time flight (plant spin, controller block).
@@ -640,9 +640,9 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         uds: thr.uds * h,
         udp: thr.udp * h,
     };
-    let rss = PeakRss { plant: spin.plant.memory.peak_rss_kib, ctrl: spin.ctrl.memory.peak_rss_kib };
-    let rss_lock_all = PeakRss { plant: lock_all.plant.memory.peak_rss_kib, ctrl: lock_all.ctrl.memory.peak_rss_kib };
-    let faults = PeakRss { plant: Some(spin.plant.page_faults_in_loop), ctrl: Some(spin.ctrl.page_faults_in_loop) };
+    let rss = Sides { plant: spin.plant.memory.peak_rss_kib, ctrl: spin.ctrl.memory.peak_rss_kib };
+    let rss_lock_all = Sides { plant: lock_all.plant.memory.peak_rss_kib, ctrl: lock_all.ctrl.memory.peak_rss_kib };
+    let faults = Sides { plant: Some(spin.plant.page_faults_in_loop), ctrl: Some(spin.ctrl.page_faults_in_loop) };
     let mut report = BenchReport {
         ticks,
         realtime_ticks: rt_ticks,
