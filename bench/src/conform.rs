@@ -473,7 +473,13 @@ fn judge_run(cfg: &Config, run: &clock_master::MasterRun<()>, stall_at: u64, a: 
     } else {
         v.push(judge_budget(&run.record, cfg.lockstep.budget_us * 1000, stall_at, &r.round_trip));
     }
-    let resumed = run.record.iter().skip(stall_at as usize).take(10).filter(|t| t.fresh()).count();
+    // The 10 ticks the plant published from the pause on: at real time it skips what the pause
+    // cost (no sample, nothing to answer), so a fixed window of ticks would judge little but the
+    // one late sample at the pause, and with it one wake-up of the controller from its longest
+    // sleep, which this VM sometimes makes over the budget.
+    let skipped = |t: &&runtime::record::PlantRecord| t.truth.header.flags & common::wire::FLAG_SKIPPED != 0;
+    let resumed =
+        run.record.iter().skip(stall_at as usize).filter(|t| !skipped(t)).take(10).filter(|t| t.fresh()).count();
     let r9 = if free { resumed == 10 } else { resumed >= 1 };
     let need = if free {
         "free pace: all 10 needed"
@@ -484,7 +490,7 @@ fn judge_run(cfg: &Config, run: &clock_master::MasterRun<()>, stall_at: u64, a: 
         "R9",
         RULES[8].1,
         r9 && answered,
-        format!("{resumed} of the 10 ticks after the pause at tick {stall_at} answered in time ({need})"),
+        format!("{resumed} of the 10 ticks published from the pause at tick {stall_at} on answered in time ({need})"),
     ));
     let exited = a.exited_in.map_or("still running".to_string(), |d| format!("exited {} ms after", d.as_millis()));
     v.push(rule(
