@@ -4,7 +4,7 @@
 //! plant's truth; and the same quad over two processes (protocol v3), bit for bit the in-process
 //! loop, with what it does not have yet refused by name.
 
-use bench::quad::{fly, law, table, Conditions, TRAJECTORIES};
+use bench::quad::{fly, law, table, Conditions, LAWS, TRAJECTORIES};
 use common::config::NoiseConfig;
 use common::quad::QuadTrajectory;
 use ctrl_proc::quad::aibc::{Aibc6, Aibc6Config};
@@ -56,7 +56,7 @@ fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
     // rotors can each lift 3 mg). CPID-6 differentiates its noisy set-points twice (A4) and
     // diverges, as the planar CPID does under this noise (docs/paper.md).
     let cfg = common::Config::from_toml_str("[sim]\nduration = 20.0\n").unwrap();
-    let rows = table(&cfg, 3, &Conditions::disturbed(NoiseConfig::default())).unwrap();
+    let rows = table(&cfg, 3, &Conditions::disturbed(NoiseConfig::default()), &LAWS, 1).unwrap();
     for r in &rows {
         match r.controller {
             "aibc" => {
@@ -74,7 +74,7 @@ fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
         noise: NoiseConfig { enabled: false, ..NoiseConfig::default() },
         ..Conditions::disturbed(NoiseConfig::default())
     };
-    let rows = table(&cfg, 1, &calm).unwrap();
+    let rows = table(&cfg, 1, &calm, &LAWS, 1).unwrap();
     for (a, c) in rows.iter().filter(|r| r.controller == "aibc").zip(rows.iter().filter(|r| r.controller == "cpid")) {
         assert!(a.diverged.0 == 0 && c.diverged.0 == 0, "{a:?} {c:?}");
         assert!(a.rmse_mean[0] < c.rmse_mean[0] && a.rmse_mean[1] < c.rmse_mean[1], "{a:?} vs {c:?}");
@@ -113,13 +113,75 @@ fn sim_vehicle_quad_prints_the_table_and_refuses_a_bad_quad_by_field() {
         assert!(e.contains(field) && e.contains(why), "{set}: {e}");
         assert!(!e.contains("Field {") && !e.contains("panicked"), "{set}: no debug format: {e}");
     }
-    // Flags that do not apply to the quad yet are refused by name, not ignored.
+    // Flags of the planar sweep alone are refused by name, not ignored.
     let mut c = quadstep!();
     c.args(["sim", "--vehicle", "quad", "--beyond"]);
     let o = run(c, limit);
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{e}");
     assert!(e.contains("--beyond") && e.contains("--vehicle quad"), "{e}");
+}
+
+/// `sim --vehicle quad` takes the flags the planar sim takes: `--controller` one law (ibc refused
+/// by name), `--jobs` flies the same table on threads, `--trace` writes the first seed's flight on
+/// `[quad_trajectory]` (the helix by default), whose rows give the table's own RMSE; `test
+/// --vehicle quad` runs only the quad's scenarios and refuses a set with none.
+#[test]
+fn sim_vehicle_quad_takes_controller_jobs_and_trace_and_test_filters_by_vehicle() {
+    use integration::{quadstep, run, scratch};
+    let limit = std::time::Duration::from_secs(120);
+    let sim = |extra: &[&str]| {
+        let mut c = quadstep!();
+        c.args(["sim", "--vehicle", "quad", "--set", "sim.duration=1", "--json"]).args(extra);
+        run(c, limit)
+    };
+    let one = sim(&["--seeds", "3"]);
+    let two = sim(&["--seeds", "3", "--jobs", "2"]);
+    assert!(one.status.success() && two.status.success(), "{}", String::from_utf8_lossy(&two.stderr));
+    assert_eq!(one.stdout, two.stdout, "--jobs 2 flies the very table of --jobs 1");
+    let cpid: serde_json::Value = serde_json::from_slice(&sim(&["--controller", "cpid"]).stdout).unwrap();
+    let names: Vec<_> = cpid.as_array().unwrap().iter().map(|r| r["controller"].as_str().unwrap()).collect();
+    assert_eq!(names, ["cpid", "cpid"], "one law, both trajectories");
+    let o = sim(&["--controller", "ibc"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("--controller ibc") && e.contains("no 6-DoF form"), "{e}");
+
+    let dir = scratch("sim_quad_trace");
+    let csv = dir.join("trace.csv");
+    let o = sim(&["--controller", "aibc", "--trace", csv.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let table: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let helix = table.as_array().unwrap().iter().find(|r| r["trajectory"] == "helix").unwrap();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(runtime::record::QUAD_TRACE_HEADER));
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 1000, "1 s at h = 1 ms");
+    for (axis, (col, col_d)) in [(1, 7), (2, 8), (3, 9)].into_iter().enumerate() {
+        let rmse = (rows.iter().map(|r| (r[col] - r[col_d]).powi(2)).sum::<f64>() / rows.len() as f64).sqrt();
+        let want = helix["rmse_mean"][axis].as_f64().unwrap();
+        assert!((rmse - want).abs() <= 1e-12 * want.max(1e-3), "axis {axis}: trace {rmse} vs table {want}");
+    }
+
+    let set = dir.join("scenarios");
+    std::fs::create_dir_all(&set).unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios");
+    for f in ["table3_aibc.toml", "quad_gust_3d.toml"] {
+        std::fs::copy(root.join(f), set.join(f)).unwrap();
+    }
+    let mut c = quadstep!();
+    c.args(["test", "--vehicle", "quad", "--json", "--out"]).arg(dir.join("runs")).arg(&set);
+    let o = run(c, limit);
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let ran: Vec<_> = report["runs"].as_array().unwrap().iter().map(|r| r["scenario"].as_str().unwrap()).collect();
+    assert_eq!(ran, ["quad_gust_3d"], "{}", String::from_utf8_lossy(&o.stderr));
+    let mut c = quadstep!();
+    c.args(["test", "--vehicle", "quad", "--out"]).arg(dir.join("runs2")).arg(set.join("table3_aibc.toml"));
+    let o = run(c, limit);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("--vehicle quad") && e.contains("sim.vehicle"), "{e}");
 }
 
 /// The quad over two processes (protocol v3: plant-proc's `SimQuad`, ctrl-proc's
@@ -389,7 +451,7 @@ fn the_quads_table_flies_the_configs_own_trajectory_too() {
     let default = common::Config::load(None, &["sim.vehicle=quad".into()]).unwrap();
     assert_eq!(bench::quad::trajectories(&default).len(), 2, "the default is the table's own helix");
     let short = common::Config { sim: common::config::SimConfig { duration: 0.5, ..cfg.sim.clone() }, ..cfg };
-    let rows = table(&short, 1, &Conditions::of_config(&short)).unwrap();
+    let rows = table(&short, 1, &Conditions::of_config(&short), &LAWS, 1).unwrap();
     let step: Vec<_> = rows.iter().filter(|r| r.trajectory == "config: step").collect();
     assert_eq!(step.len(), 2, "AIBC-6 and CPID-6");
     assert!(step.iter().all(|r| r.rmse_mean.iter().all(|x| x.is_finite())));

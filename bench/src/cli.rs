@@ -135,6 +135,10 @@ struct TestArgs {
     /// Print the report as JSON instead of the table.
     #[arg(long)]
     json: bool,
+    /// Only the scenarios that fly this vehicle (planar or quad, each file's sim.vehicle); to fly
+    /// a scenario on another vehicle than its own, --set sim.vehicle=quad.
+    #[arg(long, value_enum)]
+    vehicle: Option<common::vehicle::Kind>,
 }
 
 fn test_cmd(a: TestArgs) -> Result<ExitCode> {
@@ -149,6 +153,7 @@ fn test_cmd(a: TestArgs) -> Result<ExitCode> {
         out: a.out.unwrap_or_else(|| crate::launcher::stamped_dir("test")),
         junit: a.junit,
         controller_cmd: a.controller_cmd,
+        vehicle: a.vehicle,
     };
     let r = crate::scenario::run_tests(&o)?;
     if a.json {
@@ -365,7 +370,7 @@ struct SimArgs {
     /// config's sim.vehicle, planar.
     #[arg(long, value_enum)]
     vehicle: Option<common::vehicle::Kind>,
-    /// One controller or all three.
+    /// One controller or all three (the quad: aibc, cpid or both).
     #[arg(long, value_enum, default_value_t = Controllers::All)]
     controller: Controllers,
     /// Fly seeds seed, seed+1, … and report mean, std, min, max.
@@ -374,7 +379,8 @@ struct SimArgs {
     /// Print JSON instead of the table.
     #[arg(long)]
     json: bool,
-    /// Write the per-tick trace as CSV (one controller, first seed).
+    /// Write the per-tick trace as CSV (one controller, first seed; the quad's on the config's
+    /// [quad_trajectory], the flight `fly --vehicle quad` flies).
     #[arg(long, value_name = "FILE.csv")]
     trace: Option<PathBuf>,
     /// Beside each controller's row, also fly it beyond the paper: +aw (actuator.allocation =
@@ -390,7 +396,7 @@ struct SimArgs {
     #[arg(long, value_name = "i/n", requires = "out", conflicts_with = "trace")]
     shard: Option<String>,
     /// Folder of a shard's shard.json (with --shard).
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", requires = "shard")]
     out: Option<PathBuf>,
 }
 
@@ -485,24 +491,50 @@ fn seeds_in(seeds: u32, max: u32) -> Result<(), ArgError> {
 /// config's noise (`[noise]`, `[quad_sensor]`), disturbances (`[quad_disturbance]`, switched by
 /// `[disturbance]`) and sim.duration.
 fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
-    let given = [
-        (a.trace.is_some(), "--trace"),
-        (a.beyond, "--beyond"),
-        (a.shard.is_some(), "--shard"),
-        (a.out.is_some(), "--out"),
-        (a.jobs != 1, "--jobs"),
-        (a.controller != Controllers::All, "--controller"),
+    let refused = [
+        (a.beyond, "--beyond flies the planar paper's options (+aw, +kf, +kf+ff); for the quad, compare --set actuator.allocation=anti_windup"),
+        (a.shard.is_some(), "--shard splits the planar sweep for `quadstep merge`; the quad's table flies in-process in seconds (use --jobs)"),
     ];
-    if let Some((_, flag)) = given.iter().find(|(g, _)| *g) {
-        return Err(ExitError {
-            code: runtime::outcome::EXIT_CONFIG,
-            message: format!(
-                "{flag} is not yet for --vehicle quad, which flies AIBC-6 and CPID-6 in-process (issue 25)"
-            ),
-        }
-        .into());
+    if let Some((_, why)) = refused.iter().find(|(g, _)| *g) {
+        return Err(ExitError { code: runtime::outcome::EXIT_CONFIG, message: format!("--vehicle quad: {why}") }.into());
     }
-    let rows = crate::quad::table(base, a.seeds, &crate::quad::Conditions::of_config(base))?;
+    let laws: Vec<&'static str> = match a.controller {
+        Controllers::All => crate::quad::LAWS.to_vec(),
+        c => match c.kinds(base)[0] {
+            ControllerKind::Cpid => vec!["cpid"],
+            ControllerKind::Aibc => vec!["aibc"],
+            ControllerKind::Ibc => {
+                return Err(ExitError {
+                    code: runtime::outcome::EXIT_CONFIG,
+                    message: "--controller ibc: the quad flies aibc (AIBC-6) or cpid (CPID-6); ibc has no 6-DoF form"
+                        .into(),
+                }
+                .into())
+            }
+        },
+    };
+    if a.trace.is_some() && laws.len() != 1 {
+        return Err(ArgError::TraceNeedsOne.into());
+    }
+    let jobs = crate::sweep::check_jobs(a.jobs)?;
+    let on = crate::quad::Conditions::of_config(base);
+    if let Some(path) = &a.trace {
+        // The first seed on the config's [quad_trajectory], the flight `fly --vehicle quad` flies.
+        let mut rows = Vec::with_capacity((base.sim.duration / base.sim.h).round() as usize + 1);
+        crate::quad::fly_traced(
+            crate::quad::law(laws[0], base)?.as_mut(),
+            base.quad,
+            base.quad_trajectory.trajectory(),
+            &on,
+            base.sim.seed,
+            base.sim.duration,
+            base.sim.h,
+            Some(&mut rows),
+        );
+        runtime::record::write_quad_trace_rows(path, rows)
+            .with_context(|| format!("writing trace {}", path.display()))?;
+    }
+    let rows = crate::quad::table(base, a.seeds, &on, &laws, jobs)?;
     if a.json {
         crate::tell!("{}", serde_json::to_string_pretty(&rows)?);
     } else {

@@ -79,6 +79,21 @@ pub fn fly(
     seconds: f64,
     h: f64,
 ) -> QuadFlight {
+    fly_traced(law, quad, tr, on, seed, seconds, h, None)
+}
+
+/// [`fly`], each tick's row pushed onto `trace` when one is given (`sim --vehicle quad --trace`).
+#[allow(clippy::too_many_arguments)]
+pub fn fly_traced(
+    law: &mut dyn QuadController,
+    quad: QuadParams,
+    tr: QuadTrajectory,
+    on: &Conditions,
+    seed: u64,
+    seconds: f64,
+    h: f64,
+    mut trace: Option<&mut Vec<runtime::record::QuadTraceRow>>,
+) -> QuadFlight {
     // Invariant: the caller's law was built from these parameters, which passed their checks.
     let mut plant =
         Quad::with_sensor(quad, on.disturbance, &on.noise, &on.sensor, seed).expect("validated quad parameters");
@@ -108,6 +123,16 @@ pub fn fly(
         let y = plant.sample();
         let out = law.update(&y, &r);
         let applied = plant.step_rotors(t, h, out.omega);
+        if let Some(rows) = trace.as_deref_mut() {
+            rows.push(runtime::record::QuadTraceRow {
+                t,
+                p: truth.p,
+                euler: truth.euler(),
+                reference: [r.p[0].p, r.p[1].p, r.p[2].p, r.psi.p],
+                wrench: applied.wrench,
+                omega: applied.omega,
+            });
+        }
         sat += usize::from(applied.saturated || out.saturated);
         flown += 1;
     }
@@ -157,18 +182,65 @@ pub fn trajectories(cfg: &Config) -> Vec<(&'static str, QuadTrajectory)> {
     v
 }
 
-/// Flies both laws of `cfg` ([`law`]) on its [`trajectories`] for seeds `sim.seed` … `sim.seed` +
-/// `seeds` − 1, `sim.duration` each at `sim.h`, under `on`.
-pub fn table(cfg: &Config, seeds: u32, on: &Conditions) -> Result<Vec<QuadRow>, common::ConfigError> {
+/// The laws of the table, in its order: CPID-6 (`cpid`), then AIBC-6 (`aibc`).
+pub const LAWS: [&str; 2] = ["cpid", "aibc"];
+
+/// Flies `laws` ([`law`], of [`LAWS`]) of `cfg` on its [`trajectories`] for seeds `sim.seed` …
+/// `sim.seed` + `seeds` − 1, `sim.duration` each at `sim.h`, under `on`, `jobs` flights at once
+/// (one thread each; every flight is its own seed's, so the rows do not depend on `jobs`).
+pub fn table(
+    cfg: &Config,
+    seeds: u32,
+    on: &Conditions,
+    laws: &[&'static str],
+    jobs: usize,
+) -> Result<Vec<QuadRow>, common::ConfigError> {
     let (quad, seconds, h) = (cfg.quad, cfg.sim.duration, cfg.sim.h);
-    let mut rows = Vec::new();
-    for controller in ["cpid", "aibc"] {
-        for (trajectory, tr) in trajectories(cfg) {
-            let mut flights = Vec::new();
+    let trajectories = trajectories(cfg);
+    let mut plan = Vec::new();
+    for &controller in laws {
+        law(controller, cfg)?;
+        for &(trajectory, tr) in &trajectories {
             for s in 0..u64::from(seeds) {
-                let seed = cfg.sim.seed.wrapping_add(s);
-                flights.push(fly(law(controller, cfg)?.as_mut(), quad, tr, on, seed, seconds, h));
+                plan.push((controller, trajectory, tr, cfg.sim.seed.wrapping_add(s)));
             }
+        }
+    }
+    let jobs = jobs.clamp(1, plan.len().max(1));
+    let (plan, n_flights) = (&plan, plan.len());
+    let fly_one = |i: usize| -> Result<QuadFlight, common::ConfigError> {
+        let (controller, _, tr, seed) = plan[i];
+        Ok(fly(law(controller, cfg)?.as_mut(), quad, tr, on, seed, seconds, h))
+    };
+    let mut flown: Vec<Option<QuadFlight>> = vec![None; n_flights];
+    if jobs == 1 {
+        for (i, f) in flown.iter_mut().enumerate() {
+            *f = Some(fly_one(i)?);
+        }
+    } else {
+        let parts = std::thread::scope(|sc| {
+            let handles: Vec<_> = (0..jobs)
+                .map(|j| {
+                    let fly_one = &fly_one;
+                    sc.spawn(move || {
+                        (j..n_flights).step_by(jobs).map(|i| fly_one(i).map(|f| (i, f))).collect::<Result<Vec<_>, _>>()
+                    })
+                })
+                .collect();
+            // A flight's panic (a bug) goes on as the caller's own.
+            handles.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))).collect::<Vec<_>>()
+        });
+        for part in parts {
+            for (i, f) in part? {
+                flown[i] = Some(f);
+            }
+        }
+    }
+    let mut rows = Vec::new();
+    let mut flown = flown.into_iter().flatten();
+    for &controller in laws {
+        for &(trajectory, _) in &trajectories {
+            let flights: Vec<QuadFlight> = flown.by_ref().take(seeds as usize).collect();
             let n = flights.len().max(1) as f64;
             let mean = [0, 1, 2, 3].map(|a| flights.iter().map(|f| f.rmse[a]).sum::<f64>() / n);
             let std =
@@ -179,7 +251,7 @@ pub fn table(cfg: &Config, seeds: u32, on: &Conditions) -> Result<Vec<QuadRow>, 
                 trajectory,
                 rmse_mean: mean,
                 rmse_std: std,
-                saturated: flights.iter().map(|f| f.saturated).sum::<f64>() / flights.len().max(1) as f64,
+                saturated: flights.iter().map(|f| f.saturated).sum::<f64>() / n,
                 max_tilt_deg: flights.iter().map(|f| f.max_tilt).fold(0.0, f64::max).to_degrees(),
                 diverged: (diverged.len(), flights.len()),
                 first_diverged_at: diverged.iter().copied().reduce(f64::min),

@@ -397,6 +397,8 @@ pub struct TestOptions {
     pub junit: Option<PathBuf>,
     /// Your controller (`--controller-cmd`) instead of each scenario's; every run flies as two processes.
     pub controller_cmd: Option<String>,
+    /// Only the scenarios that fly this vehicle (their `sim.vehicle`, after `sets`); `None`: all.
+    pub vehicle: Option<common::vehicle::Kind>,
 }
 
 /// One run of one scenario.
@@ -822,7 +824,20 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
         arg(o.pace == Pace::Realtime, format!("--speed {s}: a speed factor needs --pace realtime"))?;
     }
     let files = scenario_files(&o.paths)?;
-    let scenarios: Vec<Scenario> = files.iter().map(|f| Scenario::load(f, &o.sets)).collect::<Result<_, _>>()?;
+    let mut scenarios: Vec<Scenario> = files.iter().map(|f| Scenario::load(f, &o.sets)).collect::<Result<_, _>>()?;
+    if let Some(v) = o.vehicle {
+        scenarios.retain(|s| s.config.sim.vehicle == v);
+        arg(
+            !scenarios.is_empty(),
+            format!(
+                "--vehicle {}: none of the {} scenario file(s) given flies the {} (their sim.vehicle); to fly a scenario on it, --set sim.vehicle={}",
+                v.name(),
+                files.len(),
+                v.name(),
+                v.name()
+            ),
+        )?;
+    }
     let mut names = std::collections::HashSet::new();
     for s in &scenarios {
         if !names.insert(s.name.clone()) {

@@ -121,39 +121,59 @@ impl<F> TickRecord<F> {
 /// The CSV header of the quad's `trace.csv`.
 pub const QUAD_TRACE_HEADER: &str = "t,x,y,z,roll,pitch,yaw,x_d,y_d,z_d,psi_d,F,Mx,My,Mz,omega1,omega2,omega3,omega4";
 
-/// Writes the quad's `trace.csv`: per tick the true position and attitude (roll, pitch, yaw,
-/// Z-Y-X, rad) at t, the reference, and the wrench and four rotor speeds applied over [t, t+h).
-pub fn write_quad_trace_csv<F>(path: &Path, records: &[TickRecord<F>], h: f64) -> std::io::Result<()> {
+/// One row of the quad's `trace.csv`: the true position and attitude (roll, pitch, yaw, Z-Y-X,
+/// rad) at t, the reference (x, y, z, ψ), and the wrench (F, Mx, My, Mz) and four rotor speeds
+/// applied over [t, t+h).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct QuadTraceRow {
+    /// Time (s).
+    pub t: f64,
+    /// Position (m, world, z up).
+    pub p: [f64; 3],
+    /// Roll, pitch, yaw (rad).
+    pub euler: [f64; 3],
+    /// Reference x, y, z (m) and ψ (rad).
+    pub reference: [f64; 4],
+    /// The wrench applied: F (N), Mx, My, Mz (N·m).
+    pub wrench: [f64; 4],
+    /// The rotor speeds applied (rad/s).
+    pub omega: [f64; 4],
+}
+
+/// Writes the quad's `trace.csv` ([`QUAD_TRACE_HEADER`], a [`QuadTraceRow`] a line).
+pub fn write_quad_trace_rows(path: &Path, rows: impl IntoIterator<Item = QuadTraceRow>) -> std::io::Result<()> {
     use std::io::Write;
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(w, "{QUAD_TRACE_HEADER}")?;
-    for r in records {
-        let (tr, rf) = (&r.truth, &r.sample.reference);
-        let s = common::wire::QuadState::from_slots(&tr.state);
-        let [roll, pitch, yaw] = s.euler();
-        let o = &tr.omega;
+    for r in rows {
+        let ([x, y, z], [roll, pitch, yaw], [xd, yd, zd, psid]) = (r.p, r.euler, r.reference);
+        let ([f, mx, my, mz], [o1, o2, o3, o4]) = (r.wrench, r.omega);
         writeln!(
             w,
-            "{},{},{},{},{roll},{pitch},{yaw},{},{},{},{},{},{},{},{},{},{},{},{}",
-            tr.header.tick as f64 * h,
-            s.p[0],
-            s.p[1],
-            s.p[2],
-            rf[0][0],
-            rf[1][0],
-            rf[2][0],
-            rf[3][0],
-            tr.f,
-            tr.torque[0],
-            tr.torque[1],
-            tr.torque[2],
-            o[0],
-            o[1],
-            o[2],
-            o[3]
+            "{},{x},{y},{z},{roll},{pitch},{yaw},{xd},{yd},{zd},{psid},{f},{mx},{my},{mz},{o1},{o2},{o3},{o4}",
+            r.t
         )?;
     }
     w.flush()
+}
+
+/// Writes the quad's `trace.csv` from a flight's records ([`write_quad_trace_rows`]).
+pub fn write_quad_trace_csv<F>(path: &Path, records: &[TickRecord<F>], h: f64) -> std::io::Result<()> {
+    write_quad_trace_rows(
+        path,
+        records.iter().map(|r| {
+            let (tr, rf) = (&r.truth, &r.sample.reference);
+            let s = common::wire::QuadState::from_slots(&tr.state);
+            QuadTraceRow {
+                t: tr.header.tick as f64 * h,
+                p: s.p,
+                euler: s.euler(),
+                reference: [rf[0][0], rf[1][0], rf[2][0], rf[3][0]],
+                wrench: [tr.f, tr.torque[0], tr.torque[1], tr.torque[2]],
+                omega: [tr.omega[0], tr.omega[1], tr.omega[2], tr.omega[3]],
+            }
+        }),
+    )
 }
 
 /// Marker for the plain-old-data records this module writes.
