@@ -9,13 +9,19 @@
 # effective motor update rate. The SITL's scheduler gets simulator state packets at 1 kHz on
 # UDP 9003 (a level, resting vehicle), so it runs its tasks as on a board.
 #
-#   bash bench/esc-sitl.sh            # DUR=5 seconds per rate
+# With --source plant (the default) the simulated vehicle flies on what the firmware drives: the
+# table's last columns are that flight's RMSE and whether it diverged, beside the same flight
+# against plant-proc (no line, 1 kHz).
+#
+#   bash bench/esc-sitl.sh            # DUR=5 seconds per rate, the planar vehicle
 #   DUR=10 RATES="1000 100" WINDOWS=1 bash bench/esc-sitl.sh
+#   VEHICLE=quad WINDOWS=1 bash bench/esc-sitl.sh   # the quad's four motors
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DUR=${DUR:-5}
 RATES=${RATES:-"1000 500 250 100"}
 WINDOWS=${WINDOWS:-"1 2"}
+VEHICLE=${VEHICLE:-planar}
 
 cargo build --release --quiet -p esc-bridge -p bench -p plant-proc --bins
 sitl=$(.ci/betaflight-sitl)
@@ -105,7 +111,7 @@ for window in $WINDOWS; do for rate in $RATES; do
   printf '[esc]\narm_ms = 200\n[esc.msp]\nsend_every = %d\nwindow = %d\nreadback_every = 10\n' "$every" "$window" >"$out/esc.toml"
   inst="escsitl$window$rate$$"
   target/release/quadstep-esc --instance "$inst" --serial tcp:127.0.0.1:5761 --esc-config "$out/esc.toml" \
-    --set sim.duration="$DUR" --out "$out" 2>"$out/bridge.log" &
+    --set sim.duration="$DUR" --set sim.vehicle="$VEHICLE" --out "$out" 2>"$out/bridge.log" &
   b=$!
   target/release/quadstep ctrl --instance "$inst" --out "$out" 2>"$out/ctrl.log" || true
   wait "$b" || { echo "esc-sitl: the bridge failed at $rate Hz, window $window:" >&2; cat "$out/bridge.log" >&2; exit 1; }
@@ -115,7 +121,7 @@ wait_gone
 # The loop's own misses, side by side: the same flight against the simulated plant (no line),
 # with the SITL and its feeder still running beside it.
 out="$work/plant"; mkdir -p "$out"
-target/release/plant-proc --instance "escsitlplant$$" --set sim.duration="$DUR" --quiet --out "$out" &
+target/release/plant-proc --instance "escsitlplant$$" --set sim.duration="$DUR" --set sim.vehicle="$VEHICLE" --quiet --out "$out" &
 b=$!
 target/release/quadstep ctrl --instance "escsitlplant$$" --out "$out" 2>"$out/ctrl.log" || true
 wait "$b" || { echo "esc-sitl: the plant failed" >&2; exit 1; }
@@ -152,8 +158,13 @@ touch "$work/feed.stop"
 python3 - "$work" "${runs[@]}" <<'PY'
 import json, sys
 work, runs = sys.argv[1], sys.argv[2:]
-print("| window | sending rate | offered | sent | acknowledged | superseded | unanswered | refused | ack p50 | ack p99 | ack max | motor updates | read-back equal / lagging / unacknowledged / off / differing | deadline misses |")
-print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+def flown(m):
+    if not m:
+        return "—"
+    e = f"x {m['rmse_x'] * 1e3:.1f}" + (f", y {m['rmse_y'] * 1e3:.1f}" if m.get("rmse_y") is not None else "") + f", z {m['rmse_z'] * 1e3:.1f} mm"
+    return e + (f"; diverged at tick {m['diverged_at_tick']}" if m.get("diverged") else "")
+print("| window | sending rate | offered | sent | acknowledged | superseded | unanswered | refused | ack p50 | ack p99 | ack max | motor updates | read-back equal / lagging / unacknowledged / off / differing | deadline misses | flight RMSE |")
+print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 for run in runs:
     w, r = run[1:].split("-")
     j = json.load(open(f"{work}/{run}/esc.json")); m = j["msp"]; a = m["ack_round_trip"]
@@ -161,12 +172,12 @@ for run in runs:
     print(f"| {w} | {r} Hz | {m['offered_in_ticks']} | {m['set_motor_sent']} | {m['acknowledged']} | {m['superseded']} | {m['unanswered']} | "
           f"{m['refused']} | {ms(a['p50'])} | {ms(a['p99'])} | {ms(a['max'])} | {m['effective_rate_hz']:.1f} Hz | "
           f"{m['readback_equal']} / {m['readback_lagging']} / {m['readback_unacknowledged']} / {m['readback_off']} / "
-          f"{m['readback_differs']} | {j['deadline_misses']} of {j['ticks']} |")
+          f"{m['readback_differs']} | {j['deadline_misses']} of {j['ticks']} | {flown(j.get('flight'))} |")
 base = json.load(open(f"{work}/baseline.json"))
 print(f"| none (baseline) | 1000 Hz | {base['sent']} | {base['sent']} | {base['acknowledged']} | — | "
-      f"{base['sent'] - base['acknowledged']} lost | — | — | — | — | {base['acknowledged'] / base['wall_s']:.1f} Hz | — | — |")
+      f"{base['sent'] - base['acknowledged']} lost | — | — | — | — | {base['acknowledged'] / base['wall_s']:.1f} Hz | — | — | — |")
 p = json.load(open(f"{work}/plant/plant.json"))
-print(f"| plant-proc (no line) | — | — | — | — | — | — | — | — | — | — | — | — | {p['deadline_misses']} of {p['ticks']} |")
+print(f"| plant-proc (no line) | — | — | — | — | — | — | — | — | — | — | — | — | {p['deadline_misses']} of {p['ticks']} | {flown(p['metrics'])} |")
 b = json.load(open(f"{work}/{runs[0]}/esc.json"))["board"]
 print(f"\nboard: {b['variant']} MSP API {b['api_version']}, {b['motor_count']} motors, range {b['range'][0]}–{b['range'][1]}; "
       f"runs in {work}")

@@ -441,6 +441,11 @@ fn the_quads_four_motors_go_through_betaflight_and_come_back_as_the_firmware_dri
     assert!(n(&m, "acknowledged") > 10 && n(&m, "readbacks") > 0, "{m}");
     assert!(m["stop_acknowledged"].as_bool().unwrap(), "{m}");
     assert_eq!(n(&r, "allocations_in_loop"), n(&r, "loans_in_loop"), "{r}");
+    // The simulated quad's flight on what the board drove, measured on its truth: every tick, the
+    // quad's y axis among them (how well it flew: bench/esc-sitl.sh, docs).
+    let f = &r["flight"];
+    assert_eq!(n(f, "ticks"), 2001, "{r}");
+    assert!(["rmse_x", "rmse_y", "rmse_z"].iter().all(|k| f[k].as_f64().unwrap().is_finite()), "{f}");
     // esc.csv has four motors; every read-back of the four is a frame Betaflight acknowledged.
     let text = std::fs::read_to_string(out.join("esc.csv")).unwrap();
     let mut lines = text.lines();

@@ -49,25 +49,35 @@ fn both_laws_track_the_helix_and_the_figure_8_without_disturbances() {
 }
 
 #[test]
-fn through_the_papers_noise_and_disturbances_aibc6_holds_and_cpid6_does_not() {
+fn through_the_papers_noise_and_disturbances_both_hold_and_cpid6_only_with_its_slow_differentiator() {
     // The paper's noise (σ = 3.2 cm on position) and (8)-style disturbances on every axis, 3
     // seeds. AIBC-6 with the paper's AIBC gains holds within centimetres, though its rotors sit at
     // their limits much of the time (the quad's thrust-to-weight is 2.1; the planar default's
-    // rotors can each lift 3 mg). CPID-6 differentiates its noisy set-points twice (A4) and
+    // rotors can each lift 3 mg). CPID-6 differentiates its noisy set-points twice (A4): with its
+    // own f_c of 2 Hz it holds, never at a limit, AIBC-6 the closer; at the plane's 10 Hz it
     // diverges, as the planar CPID does under this noise (docs/paper.md).
     let cfg = common::Config::from_toml_str("[sim]\nduration = 20.0\n").unwrap();
+    assert_eq!(cfg.controller.quad_apd_fc, 2.0);
     let rows = table(&cfg, 3, &Conditions::disturbed(NoiseConfig::default()), &LAWS, 1).unwrap();
     for r in &rows {
-        match r.controller {
-            "aibc" => {
-                assert_eq!(r.diverged.0, 0, "{r:?}");
-                for ax in 0..3 {
-                    assert!(r.rmse_mean[ax] < 0.03, "{} axis {ax}: {r:?}", r.trajectory);
-                }
-                assert!(r.max_tilt_deg < 20.0, "{r:?}");
-            }
-            _ => assert!(r.diverged.0 > 0, "CPID-6 held under this noise: {r:?}"),
+        assert_eq!(r.diverged.0, 0, "{r:?}");
+        let bound = if r.controller == "aibc" { 0.03 } else { 0.08 };
+        for ax in 0..3 {
+            assert!(r.rmse_mean[ax] < bound, "{} {} axis {ax}: {r:?}", r.controller, r.trajectory);
         }
+        assert!(r.max_tilt_deg < 20.0, "{r:?}");
+        if r.controller == "cpid" {
+            assert!(r.saturated < 0.05, "CPID-6 at 2 Hz sits at a limit: {r:?}");
+        }
+    }
+    for (a, c) in rows.iter().filter(|r| r.controller == "aibc").zip(rows.iter().filter(|r| r.controller == "cpid")) {
+        assert!(a.rmse_mean[0] < c.rmse_mean[0] && a.rmse_mean[1] < c.rmse_mean[1], "{a:?} vs {c:?}");
+    }
+    let mut fast = cfg.clone();
+    fast.controller.quad_apd_fc = 10.0;
+    let rows = table(&fast, 3, &Conditions::disturbed(NoiseConfig::default()), &["cpid"], 1).unwrap();
+    for r in &rows {
+        assert!(r.diverged.0 > 0, "CPID-6 at 10 Hz held under this noise: {r:?}");
     }
     // Without the noise both hold, AIBC-6 the closer.
     let calm = Conditions {

@@ -172,7 +172,7 @@ impl MetricsAccumulator {
     pub fn push(&mut self, r: &TraceRow) -> Option<Divergence> {
         let finite = [r.x, r.y, r.z, r.theta, r.f, r.m].iter().all(|v| v.is_finite());
         if !finite {
-            self.diverged = Some((r.tick, Divergence::NonFinite));
+            self.diverged.get_or_insert((r.tick, Divergence::NonFinite));
             return Some(Divergence::NonFinite);
         }
         self.n += 1;
@@ -193,15 +193,17 @@ impl MetricsAccumulator {
             self.prev_m = None;
         }
         self.max_abs_theta = self.max_abs_theta.max(r.theta.abs());
+        // A flight that flies on past its divergence (in failsafe, or the ESC bridge's) keeps
+        // the first one.
         if (r.z - r.z_d).abs() > DIVERGENCE_Z_ERROR {
-            self.diverged = Some((r.tick, Divergence::AltitudeError));
+            self.diverged.get_or_insert((r.tick, Divergence::AltitudeError));
             return Some(Divergence::AltitudeError);
         }
         // The quad (y tracked) is lost as well when it is 1 m off its path in x or y, as the
         // in-process table (`quadstep sim --vehicle quad`) judges it.
         let off = |e: f64| e.abs() > DIVERGENCE_Z_ERROR;
         if self.sum_ey2.is_some() && (off(r.x - r.x_d) || off(r.y - r.y_d)) {
-            self.diverged = Some((r.tick, Divergence::PositionError));
+            self.diverged.get_or_insert((r.tick, Divergence::PositionError));
             return Some(Divergence::PositionError);
         }
         None
@@ -294,6 +296,11 @@ mod tests {
         assert_eq!(m.saturation_share, 0.5);
         r.z = 5.0;
         assert_eq!(a.push(&r), Some(Divergence::AltitudeError));
+        // Flown on past it (failsafe, the ESC bridge), the first divergence is the one kept.
+        let first = a.finish().diverged_at_tick;
+        r.tick += 7;
+        assert_eq!(a.push(&r), Some(Divergence::AltitudeError));
+        assert_eq!(a.finish().diverged_at_tick, first);
         // The quad is lost 1 m off its path in y too; the planar vehicle has no y to lose.
         let off_y = TraceRow { y: 1.5, ..Default::default() };
         assert_eq!(MetricsAccumulator::with_y(0.001).push(&off_y), Some(Divergence::PositionError));

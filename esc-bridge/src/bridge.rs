@@ -264,6 +264,11 @@ pub struct EscResult {
     pub msp: Option<MspReport>,
     /// Sensor source name.
     pub source: String,
+    /// `--source plant`: the simulated vehicle's flight on what the board drives, measured on its
+    /// truth as the plant measures a flight (Table 3 metrics; a flight more than 1 m off its path
+    /// is stopped as diverged); none for a replayed source, which flies nothing.
+    #[serde(default)]
+    pub flight: Option<common::metrics::FlightMetrics>,
     /// Ticks run.
     pub ticks: u64,
     /// Ticks whose command arrived in time.
@@ -935,6 +940,7 @@ pub fn run_on<L: PlantEnd, S: ByteSink>(
         board: None,
         msp,
         source: source_name.to_string(),
+        flight: (source_name == "plant").then_some(p.metrics),
         ticks: p.ticks,
         on_time: p.on_time,
         deadline_misses: p.deadline_misses,

@@ -257,6 +257,10 @@ pub struct ControllerConfig {
     pub boundary_layer: f64,
     /// Cut-off f_c of the approximated differentiator (A4) (Hz).
     pub apd_fc: f64,
+    /// Cut-off f_c of CPID-6's approximated differentiator (A4) (Hz), the quad's cascade. Not the
+    /// paper's 10 Hz: under the paper's noise CPID-6 diverges with it (10 of 10 seeds, within
+    /// about a second) and holds at 2 Hz (docs/aibc6.md).
+    pub quad_apd_fc: f64,
     /// Printed or computed P_3x.
     pub p3x: P3xSource,
     /// Altitude PID gains.
@@ -282,6 +286,7 @@ impl Default for ControllerConfig {
             switching: Switching::Sign,
             boundary_layer: 0.5,
             apd_fc: 10.0,
+            quad_apd_fc: 2.0,
             p3x: P3xSource::Printed,
             altitude: AltitudeGains::default(),
             cpid: CpidGains::default(),
@@ -300,11 +305,13 @@ impl ControllerConfig {
     pub fn validate(&self, h: f64, plant: &PlantParams) -> Result<GainChecks, ConfigError> {
         range("controller.boundary_layer", self.boundary_layer, 1e-6, 1e3)?;
         let nyquist = 0.5 / h;
-        if !(self.apd_fc > 0.0 && self.apd_fc < nyquist) {
-            return Err(field(
-                "controller.apd_fc",
-                format!("must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {}", self.apd_fc),
-            ));
+        for (name, fc) in [("controller.apd_fc", self.apd_fc), ("controller.quad_apd_fc", self.quad_apd_fc)] {
+            if !(fc > 0.0 && fc < nyquist) {
+                return Err(field(
+                    name,
+                    format!("must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {fc}"),
+                ));
+            }
         }
         self.altitude.validate()?;
         self.yaw.validate()?;

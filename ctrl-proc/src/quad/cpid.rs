@@ -49,7 +49,7 @@ impl Default for Cpid6Config {
             gains: c.cpid,
             altitude: c.altitude,
             yaw: YawGains::default(),
-            apd_fc: c.apd_fc,
+            apd_fc: c.quad_apd_fc,
             h: 1e-3,
             allocation: Default::default(),
         }

@@ -171,7 +171,7 @@ pub fn law(name: &str, cfg: &Config) -> Result<Box<dyn QuadController>, common::
             gains: c.cpid.clone(),
             altitude: c.altitude.clone(),
             yaw: c.yaw,
-            apd_fc: c.apd_fc,
+            apd_fc: c.quad_apd_fc,
             h: cfg.sim.h,
             allocation: cfg.actuator.allocation,
         })?),
