@@ -850,8 +850,32 @@ fn config_cmd(a: &ConfigArgs, defaults: bool) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `quadstep plant …` alone: the role's own arguments, parsed without building the whole command
+/// tree, so its process's start-up touches less code (its resident set is smaller).
+#[derive(Parser)]
+#[command(name = "quadstep plant", bin_name = "quadstep plant", about = "The plant role (what plant-proc runs); used by fly", long_about = None)]
+struct PlantRole {
+    #[command(flatten)]
+    a: plant_proc::cli::PlantArgs,
+}
+
+/// `quadstep ctrl …` alone, as [`PlantRole`].
+#[derive(Parser)]
+#[command(name = "quadstep ctrl", bin_name = "quadstep ctrl", about = "The controller role (what ctrl-proc runs); used by fly", long_about = None)]
+struct CtrlRole {
+    #[command(flatten)]
+    a: ctrl_proc::cli::CtrlArgs,
+}
+
 /// Parses the command line and runs it; returns the process exit code.
 pub fn main() -> ExitCode {
+    // The two roles `fly` starts go straight to their own parser (the argument after the
+    // program's name names the role; the rest is the role's).
+    match std::env::args_os().nth(1).as_ref().and_then(|a| a.to_str()) {
+        Some("plant") => return plant_proc::cli::main(PlantRole::parse_from(std::env::args_os().skip(1)).a),
+        Some("ctrl") => return ctrl_proc::cli::main(CtrlRole::parse_from(std::env::args_os().skip(1)).a),
+        _ => {}
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) if e.kind() == clap::error::ErrorKind::InvalidSubcommand => {
