@@ -59,6 +59,9 @@ enum Cmd {
     /// The controller role (what `ctrl-proc` runs); used by `fly`.
     #[command(hide = true)]
     Ctrl(ctrl_proc::cli::CtrlArgs),
+    /// Betaflight SITL as the flight stack: a controller process that boots and arms the
+    /// firmware, hands it each Sample and answers with its motors, a position loop above it.
+    Betaflight(flight_stack::cli::BetaflightArgs),
     /// Fly in-process and print the Table 3 analogue beside the paper's numbers.
     Sim(SimArgs),
     /// Play the plant against the controller that joins INSTANCE and check every rule of PROTOCOL.md.
@@ -226,9 +229,15 @@ struct FlyArgs {
     /// `[quad_trajectory]`); default: the config's sim.vehicle, planar.
     #[arg(long, value_enum)]
     vehicle: Option<common::vehicle::Kind>,
-    /// Controller (default: the config's controller.kind, aibc).
-    #[arg(long)]
-    controller: Option<ControllerKind>,
+    /// Controller: aibc, ibc, cpid (default: the config's controller.kind, aibc), or betaflight
+    /// (Betaflight SITL as the flight stack under a companion computer's position loop; the quad,
+    /// real time; docs/betaflight.md).
+    #[arg(long, value_parser = fly_controller, value_name = "aibc|ibc|cpid|betaflight")]
+    controller: Option<FlyController>,
+    /// With --controller betaflight: the Betaflight 4.6.0 SITL binary (default: $QUADSTEP_SITL,
+    /// else target/betaflight-sitl/betaflight_4.6.0_SITL, where `bash .ci/betaflight-sitl` builds it).
+    #[arg(long, value_name = "PATH")]
+    sitl: Option<PathBuf>,
     /// free (as fast as possible, deterministic) or realtime (1 tick per h); default: the
     /// config's lockstep.pace, realtime.
     #[arg(long)]
@@ -292,6 +301,54 @@ impl FlyArgs {
             (t, None) => t,
         };
         let mut sets = self.cfg.sets;
+        let (controller, controller_cmd) = match self.controller {
+            Some(FlyController::Betaflight) => {
+                let refuse = |message: String| -> Result<FlyOptions> {
+                    Err(ExitError { code: runtime::outcome::EXIT_CONFIG, message }.into())
+                };
+                if self.controller_cmd.is_some() {
+                    return refuse(
+                        "--controller betaflight runs its own controller command; drop --controller-cmd".into(),
+                    );
+                }
+                if self.vehicle == Some(common::vehicle::Kind::Planar) {
+                    return refuse(
+                        "--controller betaflight flies the quad (Betaflight's quad X); use --vehicle quad".into(),
+                    );
+                }
+                if self.pace == Some(Pace::Free) {
+                    return refuse(
+                        "--controller betaflight: Betaflight runs on the wall clock; fly at --pace realtime".into(),
+                    );
+                }
+                if transport.is_zenoh() {
+                    return refuse("--controller betaflight joins over iceoryx2; drop --transport zenoh".into());
+                }
+                // Before the user's own --set, which may override them: the flight stack gets 900 µs
+                // of the 1 ms tick, and the quad.
+                sets.insert(0, "lockstep.budget_us=900".into());
+                sets.insert(0, "sim.vehicle=quad".into());
+                let exe = std::env::current_exe().context("finding this binary for --controller betaflight")?;
+                let q = |v: &str| format!("'{}'", v.replace('\'', "'\\''"));
+                let mut cmd = format!(
+                    "{} betaflight --instance {{instance}} --out {{out}} --config {{config}}",
+                    q(&exe.display().to_string())
+                );
+                if let Some(p) = &self.sitl {
+                    cmd.push_str(&format!(" --sitl {}", q(&p.display().to_string())));
+                }
+                (None, Some(cmd))
+            }
+            Some(FlyController::Law(k)) => (Some(k), self.controller_cmd),
+            None => (None, self.controller_cmd),
+        };
+        if self.sitl.is_some() && controller_cmd.is_none() {
+            return Err(ExitError {
+                code: runtime::outcome::EXIT_CONFIG,
+                message: "--sitl needs --controller betaflight".into(),
+            }
+            .into());
+        }
         if let Some(v) = self.vehicle {
             // As if given with --set: the launcher's one config, checked once, reaches both sides.
             sets.push(format!("sim.vehicle={}", v.name()));
@@ -299,7 +356,7 @@ impl FlyArgs {
         Ok(FlyOptions {
             config: self.cfg.config,
             sets,
-            controller: self.controller,
+            controller,
             pace: self.pace,
             wait: self.wait,
             duration: self.duration,
@@ -311,10 +368,26 @@ impl FlyArgs {
             report_every: None,
             live: self.live,
             transport,
-            controller_cmd: self.controller_cmd,
+            controller_cmd,
             events: !self.json,
         })
     }
+}
+
+/// `fly --controller`: one of quadstep's laws, or Betaflight SITL as the flight stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FlyController {
+    Law(ControllerKind),
+    Betaflight,
+}
+
+fn fly_controller(v: &str) -> Result<FlyController, String> {
+    if v == "betaflight" {
+        return Ok(FlyController::Betaflight);
+    }
+    ControllerKind::from_str(v, false)
+        .map(FlyController::Law)
+        .map_err(|_| format!("`{v}`: allowed values are aibc, ibc, cpid and betaflight"))
 }
 
 #[derive(Args)]
@@ -904,6 +977,7 @@ pub fn main() -> ExitCode {
         Cmd::SockCtrl(a) => crate::benchmarks::sock::ctrl_main(&a).map(|_| ExitCode::SUCCESS),
         Cmd::Plant(a) => return plant_proc::cli::main(a),
         Cmd::Ctrl(a) => return ctrl_proc::cli::main(a),
+        Cmd::Betaflight(a) => return flight_stack::cli::main(a),
     };
     r.unwrap_or_else(|e| {
         crate::say!("quadstep: {e:#}");

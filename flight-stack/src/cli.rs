@@ -1,0 +1,256 @@
+//! `quadstep betaflight`: the adapter as a controller process.
+
+use std::net::{SocketAddr, UdpSocket};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicU16, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use common::wire::QuadState;
+use runtime::outcome::{EXIT_CONFIG, EXIT_OTHER};
+use serde::Serialize;
+
+use crate::adapter::{feeder, idle_sticks, receiver, BetaflightLaw, Counters, Link};
+use crate::position::{PositionGains, PositionLoop, StickMap};
+use crate::sitl::{Sitl, SitlError, SitlLock, FDM_PORT, MSP_STATUS, RC_PORT, SERVO_PORT};
+
+/// The Betaflight set-up the adapter loads over the non-interactive CLI at every boot.
+pub const BETAFLIGHT_CLI: &str = include_str!("../betaflight.cli");
+
+/// How long a tick waits for Betaflight's motor packet before it keeps the last motors.
+pub const REPLY_WAIT: Duration = Duration::from_millis(5);
+
+/// How long Betaflight has to arm (its boot grace time is 5 s).
+pub const ARM_LIMIT: Duration = Duration::from_secs(30);
+
+/// Arguments of `quadstep betaflight`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BetaflightArgs {
+    /// iceoryx2 instance shared with the plant.
+    #[arg(long)]
+    pub instance: String,
+    /// `--config FILE`, `--set KEY=VALUE`.
+    #[command(flatten)]
+    pub cfg: common::config::ConfigArgs,
+    /// Folder for ctrl.json, betaflight.json and the SITL's folder `betaflight/` (its log, its
+    /// eeprom.bin).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The Betaflight 4.6.0 SITL binary (default: $QUADSTEP_SITL, else `.ci/betaflight-sitl`'s
+    /// cache beside this binary, target/betaflight-sitl/betaflight_4.6.0_SITL).
+    #[arg(long)]
+    pub sitl: Option<PathBuf>,
+    /// Betaflight CLI lines to load instead of the built-in set-up (flight-stack/betaflight.cli).
+    #[arg(long, value_name = "FILE")]
+    pub bf_config: Option<PathBuf>,
+}
+
+/// What `betaflight.json` holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct BetaflightReport {
+    /// The SITL binary flown.
+    pub sitl: String,
+    /// Seconds from the firmware's first MSP answer (and its set-up) to armed.
+    pub armed_after_s: f64,
+    /// State packets sent in the flight.
+    pub states: u64,
+    /// Motor packets answering a state packet within the wait.
+    pub replies: u64,
+    /// State packets left unanswered within the wait (the last motors kept).
+    pub no_reply: u64,
+    /// Motor packets that came after their wait.
+    pub late: u64,
+    /// Stick frames (MSP_SET_RAW_RC) written whole.
+    pub stick_frames_sent: u64,
+    /// Stick frames the line could not take at once (dropped).
+    pub stick_frames_dropped: u64,
+    /// Stick frames not sent while the last one was unanswered (the next carried newer sticks).
+    pub stick_frames_superseded: u64,
+    /// RC packets the receiver sent.
+    pub rc_packets: u64,
+    /// Whether the SITL was still running when the flight ended.
+    pub sitl_alive_at_end: bool,
+}
+
+/// Why the adapter stopped before or after its flight.
+#[derive(Debug, thiserror::Error)]
+pub enum FlightStackError {
+    /// The config is refused.
+    #[error(transparent)]
+    Config(#[from] common::ConfigError),
+    /// The SITL could not be used.
+    #[error(transparent)]
+    Sitl(#[from] SitlError),
+    /// Betaflight did not arm.
+    #[error("Betaflight did not arm within {secs} s (arming-disable flags 0x{flags:08x}, see Betaflight's runtime_config.h; its log: {log})")]
+    NotArmed {
+        /// Seconds waited.
+        secs: f64,
+        /// The last arming-disable flags.
+        flags: u32,
+        /// The SITL's log.
+        log: String,
+    },
+    /// The controller loop failed to start.
+    #[error(transparent)]
+    Run(#[from] ctrl_proc::process::CtrlError),
+    /// Writing the outputs failed.
+    #[error("writing the outputs in {dir}: {source}")]
+    Outputs {
+        /// The folder.
+        dir: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+impl FlightStackError {
+    /// 2 for a refused config, else 1.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Self::Config(_) => EXIT_CONFIG,
+            _ => EXIT_OTHER,
+        }
+    }
+}
+
+/// The default SITL binary.
+pub fn default_sitl() -> PathBuf {
+    if let Some(p) = std::env::var_os("QUADSTEP_SITL") {
+        return PathBuf::from(p);
+    }
+    let exe = std::env::current_exe().unwrap_or_default();
+    let target = exe.parent().and_then(|d| d.parent()).map(PathBuf::from).unwrap_or_default();
+    target.join("betaflight-sitl/betaflight_4.6.0_SITL")
+}
+
+/// Runs the adapter; the exit code is the controller loop's ending's (0 when the plant ended the
+/// flight), 1 or 2 for a failure before it.
+pub fn main(a: BetaflightArgs) -> ExitCode {
+    runtime::signals::install();
+    match fly(&a) {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("quadstep betaflight: {}", runtime::outcome::error_chain(&e));
+            ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
+    let mut cfg = a.cfg.load()?;
+    // The adapter sleeps on the sample's event between ticks: the firmware beside it needs the
+    // core (its 8 kHz loop runs at the normal policy).
+    cfg.lockstep.ctrl_wait = common::config::WaitStrategy::Block;
+    runtime::outcome::write_config_once(&a.out, &cfg)
+        .map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
+    let script = match &a.bf_config {
+        Some(p) => std::fs::read_to_string(p)
+            .map_err(|source| SitlError::Io { what: format!("reading {}", p.display()), source })?,
+        None => BETAFLIGHT_CLI.to_string(),
+    };
+    let binary = a.sitl.clone().unwrap_or_else(default_sitl);
+    let _lock = SitlLock::take()?;
+    let (mut sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3)?;
+    msp.cli(&script, Duration::from_secs(5))?;
+    let t0 = Instant::now();
+    let local = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
+    let io = |what: &str| {
+        let what = what.to_string();
+        move |source| SitlError::Io { what, source }
+    };
+    let udp = UdpSocket::bind(local(SERVO_PORT)).map_err(io("binding the motor port 9002"))?;
+    udp.set_read_timeout(Some(REPLY_WAIT)).map_err(io("motor port: read time-out"))?;
+    let (arm, stop_rc) = (Arc::new(AtomicU16::new(1000)), Arc::new(AtomicBool::new(false)));
+    let rc = receiver(udp.try_clone().map_err(io("RC socket"))?, local(RC_PORT), arm.clone(), stop_rc.clone());
+    // On the ground, level, at rest, until armed (the plant's quad does not exist yet).
+    let ground = QuadState::default();
+    let level = crate::frames::fdm_packet(&ground, cfg.quad.g);
+    let (mut last_status, mut flags, mut armed) = (Instant::now() - Duration::from_secs(1), u32::MAX, false);
+    let mut tick = 0u64;
+    while !armed {
+        if t0.elapsed() > ARM_LIMIT {
+            stop_rc.store(true, Ordering::Release);
+            let _ = rc.join();
+            return Err(FlightStackError::NotArmed {
+                secs: ARM_LIMIT.as_secs_f64(),
+                flags,
+                log: sitl.log().display().to_string(),
+            });
+        }
+        let _ = udp.send_to(&level, local(FDM_PORT));
+        let mut buf = [0u8; 64];
+        // SAFETY: a valid descriptor and a buffer of its length (drains the answers, never blocks).
+        while unsafe {
+            libc::recv(std::os::fd::AsRawFd::as_raw_fd(&udp), buf.as_mut_ptr().cast(), 64, libc::MSG_DONTWAIT)
+        } > 0
+        {}
+        if tick.is_multiple_of(20) {
+            idle_sticks(&mut msp);
+        }
+        if last_status.elapsed() >= Duration::from_millis(100) {
+            last_status = Instant::now();
+            if let Ok(p) = msp.request(MSP_STATUS, &[], Duration::from_millis(300)) {
+                if let Some(s) = esc_bridge::msp::parse_status(&p) {
+                    armed = s.armed;
+                    flags = s.arming_disable_flags.unwrap_or(u32::MAX);
+                    if !armed && flags == 0 {
+                        arm.store(2000, Ordering::Release);
+                    }
+                }
+            }
+        }
+        tick += 1;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let armed_after_s = t0.elapsed().as_secs_f64();
+    eprintln!(
+        "quadstep betaflight: Betaflight armed after {armed_after_s:.1} s; waiting for the plant on instance `{}`",
+        a.instance
+    );
+    let started = Arc::new(AtomicBool::new(false));
+    let feed =
+        feeder(udp.try_clone().map_err(io("feeder socket"))?, local(FDM_PORT), ground, cfg.quad.g, started.clone());
+    let counters = Arc::new(Counters::default());
+    let link = Link { udp, fdm_to: local(FDM_PORT) };
+    let opts =
+        ctrl_proc::ServeOptions { instance: a.instance.clone(), config: cfg.clone(), transport: Default::default() };
+    let (law_started, law_counters) = (started.clone(), counters.clone());
+    let run = ctrl_proc::serve_quad(&opts, move |_vehicle, flown| {
+        let position = PositionLoop::new(flown.quad, PositionGains::default(), StickMap::default());
+        // Invariant: the plant checked its quad's geometry before it described it.
+        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, law_started, law_counters)
+            .expect("the plant's quad passed its checks");
+        Box::new(law)
+    });
+    started.store(true, Ordering::Release);
+    let _ = feed.join();
+    // Disarm through the receiver, as a pilot would, then stop the firmware.
+    arm.store(1000, Ordering::Release);
+    std::thread::sleep(Duration::from_millis(200));
+    stop_rc.store(true, Ordering::Release);
+    let rc_packets = rc.join().unwrap_or(0);
+    let sitl_alive_at_end = sitl.alive();
+    drop(sitl);
+    let run = run?;
+    run.write_outputs(&a.out).map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
+    let c = &counters;
+    let report = BetaflightReport {
+        sitl: binary.display().to_string(),
+        armed_after_s,
+        states: c.states.load(Ordering::Relaxed),
+        replies: c.replies.load(Ordering::Relaxed),
+        no_reply: c.no_reply.load(Ordering::Relaxed),
+        late: c.late.load(Ordering::Relaxed),
+        stick_frames_sent: c.sticks_sent.load(Ordering::Relaxed),
+        stick_frames_dropped: c.sticks_dropped.load(Ordering::Relaxed),
+        stick_frames_superseded: c.sticks_superseded.load(Ordering::Relaxed),
+        rc_packets,
+        sitl_alive_at_end,
+    };
+    let text = serde_json::to_string_pretty(&report).unwrap_or_default();
+    std::fs::write(a.out.join("betaflight.json"), text)
+        .map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
+    Ok(run.result.ending.exit_code())
+}

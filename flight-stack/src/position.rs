@@ -1,0 +1,165 @@
+//! The companion computer's position loop: from the reference in each Sample to the sticks of
+//! Betaflight's ANGLE mode (roll and pitch angles, throttle, yaw rate), as a companion computer
+//! sends them over MSP (`MSP_SET_RAW_RC` with MSP OVERRIDE on those four channels).
+//!
+//! Per axis, the wanted acceleration is the reference's plus a PD (and on z a PI as well) on the
+//! position error: a = r̈ + k_p·e + k_d·ė (+ k_i·∫e on z). The thrust is m·(g + a_z) over the
+//! tilt's cosine; the roll and pitch angles tilt the thrust toward (a_x, a_y) in the heading
+//! frame; yaw is a rate, ψ̇_d + k_ψ·e_ψ. Betaflight's ANGLE mode turns a stick deflection d into
+//! an angle d·`angle_limit` (60° by default); its yaw stick is a rate (ACTUAL rates: 70 °/s per
+//! unit deflection near the centre by default); its throttle stick maps linearly onto the motor
+//! range above idle: motor = 1055 + 945·(rc − 1050)/950 µs (PWM, `motor_idle` 5.5 %).
+
+use common::quad::QuadParams;
+use common::wire::{QuadReference, QuadState};
+
+/// Gains of the position loop (1/s², 1/s, 1/s³, 1/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PositionGains {
+    /// x and y: proportional, derivative.
+    pub kp_xy: f64,
+    /// x and y derivative.
+    pub kd_xy: f64,
+    /// z: proportional.
+    pub kp_z: f64,
+    /// z: derivative.
+    pub kd_z: f64,
+    /// z: integral.
+    pub ki_z: f64,
+    /// ψ: proportional (1/s).
+    pub kp_psi: f64,
+}
+
+impl Default for PositionGains {
+    fn default() -> Self {
+        Self { kp_xy: 3.0, kd_xy: 2.8, kp_z: 6.0, kd_z: 4.0, ki_z: 2.0, kp_psi: 1.5 }
+    }
+}
+
+/// Betaflight's stick maps (its defaults).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StickMap {
+    /// ANGLE mode's `angle_limit` (rad): a full deflection.
+    pub angle_limit: f64,
+    /// Yaw rate per unit deflection near the centre (rad/s).
+    pub yaw_rate: f64,
+    /// The largest tilt the loop asks (rad).
+    pub max_tilt: f64,
+}
+
+impl Default for StickMap {
+    fn default() -> Self {
+        Self { angle_limit: 60f64.to_radians(), yaw_rate: 70f64.to_radians(), max_tilt: 30f64.to_radians() }
+    }
+}
+
+/// The four sticks (µs), in Betaflight's raw order AETR: roll, pitch, throttle, yaw.
+pub type Sticks = [u16; 4];
+
+/// The sticks of a level quad at zero throttle.
+pub const IDLE_STICKS: Sticks = [1500, 1500, 1000, 1500];
+
+/// The position loop's state.
+#[derive(Debug, Clone)]
+pub struct PositionLoop {
+    gains: PositionGains,
+    map: StickMap,
+    quad: QuadParams,
+    z_integral: f64,
+}
+
+impl PositionLoop {
+    /// A loop for `quad` with `gains` and Betaflight's `map`.
+    pub fn new(quad: QuadParams, gains: PositionGains, map: StickMap) -> Self {
+        Self { gains, map, quad, z_integral: 0.0 }
+    }
+
+    /// The throttle stick (µs) that makes the four rotors give `thrust` (N) together, through
+    /// the calibration `Ω = Ω_min + v·(Ω_max − Ω_min)` of a motor output v in [0, 1].
+    pub fn throttle_for(&self, thrust: f64) -> f64 {
+        let q = &self.quad;
+        let omega = (thrust.max(0.0) / (4.0 * q.c_t)).sqrt();
+        let v = ((omega - q.omega_min) / (q.omega_max - q.omega_min)).clamp(0.0, 1.0);
+        let motor_us = 1000.0 + 1000.0 * v;
+        1050.0 + (motor_us - 1055.0) * 950.0 / 945.0
+    }
+
+    /// One step of `dt` seconds on the reading `y` against the reference `r`.
+    pub fn update(&mut self, y: &QuadState, r: &QuadReference, dt: f64) -> Sticks {
+        let (g, m) = (self.quad.g, self.quad.m);
+        let k = self.gains;
+        let e = [0, 1, 2].map(|a| r.p[a].p - y.p[a]);
+        let de = [0, 1, 2].map(|a| r.p[a].d1 - y.v[a]);
+        self.z_integral = (self.z_integral + e[2] * dt).clamp(-2.0, 2.0);
+        let ax = r.p[0].d2 + k.kp_xy * e[0] + k.kd_xy * de[0];
+        let ay = r.p[1].d2 + k.kp_xy * e[1] + k.kd_xy * de[1];
+        let az = r.p[2].d2 + k.kp_z * e[2] + k.kd_z * de[2] + k.ki_z * self.z_integral;
+        let [_, _, psi] = y.euler();
+        let (s, c) = psi.sin_cos();
+        let (a_fwd, a_left) = (c * ax + s * ay, -s * ax + c * ay);
+        let up = (g + az).max(0.2 * g);
+        let lim = self.map.max_tilt;
+        // Pitch nose down (Betaflight's positive) to speed up forward; roll right (positive) to
+        // speed up to the right, i.e. against a_left.
+        let pitch = a_fwd.atan2(up).clamp(-lim, lim);
+        let roll = (-a_left * pitch.cos()).atan2(up).clamp(-lim, lim);
+        let tilt_cos = (1.0 - 2.0 * (y.q[1] * y.q[1] + y.q[2] * y.q[2])).max(0.5);
+        let thrust = m * up / tilt_cos;
+        let pi = std::f64::consts::PI;
+        let e_psi = (r.psi.p - psi + pi).rem_euclid(2.0 * pi) - pi;
+        // quadstep's ψ turns counter-clockwise seen from above; Betaflight's yaw stick right turns clockwise.
+        let yaw = -(r.psi.d1 + k.kp_psi * e_psi) / self.map.yaw_rate;
+        let stick = |d: f64| (1500.0 + 500.0 * d.clamp(-1.0, 1.0)).round() as u16;
+        [
+            stick(roll / self.map.angle_limit),
+            stick(pitch / self.map.angle_limit),
+            self.throttle_for(thrust).clamp(1000.0, 2000.0).round() as u16,
+            stick(yaw.clamp(-0.5, 0.5)),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use common::wire::Reference1;
+
+    fn at(p: [f64; 3]) -> QuadReference {
+        let r = |v: f64| Reference1 { p: v, ..Default::default() };
+        QuadReference { p: [r(p[0]), r(p[1]), r(p[2])], psi: r(0.0) }
+    }
+
+    #[test]
+    fn on_the_point_it_asks_level_sticks_and_the_hover_throttle() {
+        let q = QuadParams::default();
+        let mut l = PositionLoop::new(q, PositionGains::default(), StickMap::default());
+        let y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        let s = l.update(&y, &at([0.0, 0.0, 1.0]), 0.01);
+        assert_eq!([s[0], s[1], s[3]], [1500, 1500, 1500]);
+        // The hover throttle gives m·g through the calibration: Ω_hover = sqrt(m g / 4 C_T).
+        let omega = (q.m * q.g / (4.0 * q.c_t)).sqrt();
+        let v = (omega - q.omega_min) / (q.omega_max - q.omega_min);
+        let rc = 1050.0 + (1000.0 * v - 55.0) * 950.0 / 945.0;
+        assert_eq!(s[2], rc.round() as u16);
+    }
+
+    #[test]
+    fn a_point_ahead_pitches_nose_down_one_to_the_left_rolls_left_and_one_above_adds_throttle() {
+        let mut l = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        let y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        let hover = l.clone().update(&y, &at([0.0, 0.0, 1.0]), 0.01);
+        let ahead = l.clone().update(&y, &at([1.0, 0.0, 1.0]), 0.01);
+        assert!(ahead[1] > 1500 && ahead[0] == 1500, "{ahead:?}");
+        let left = l.clone().update(&y, &at([0.0, 1.0, 1.0]), 0.01);
+        assert!(left[0] < 1500 && left[1] == 1500, "{left:?}");
+        let above = l.update(&y, &at([0.0, 0.0, 1.5]), 0.01);
+        assert!(above[2] > hover[2], "{above:?} vs {hover:?}");
+        // Yawed by 90° (nose along world y), a point along world x lies to the right: roll right.
+        let yawed = QuadState { q: [0.5f64.sqrt(), 0.0, 0.0, 0.5f64.sqrt()], ..y };
+        let mut l = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        let s = l.update(&yawed, &at([1.0, 0.0, 1.0]), 0.01);
+        assert!(s[0] > 1500, "{s:?}");
+        // ψ short of its reference (the nose must turn counter-clockwise): yaw stick left.
+        assert!(s[3] > 1500, "ψ = 90° over ψ_d = 0: turn clockwise, stick right: {s:?}");
+    }
+}
