@@ -48,3 +48,41 @@ fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
     // The SITL's own folder: its log and the eeprom.bin the set-up saved.
     assert!(out.join("betaflight/betaflight.log").is_file() && out.join("betaflight/eeprom.bin").is_file());
 }
+
+/// The firmware killed mid-flight: the adapter finds its process gone and answers NaN from then on,
+/// the plant refuses those, enters its failsafe and flies the rest of the flight in it; every file
+/// is written and `fly` exits 3 (the flight stack died).
+#[test]
+fn a_killed_sitl_puts_the_plant_in_failsafe_and_fly_exits_3_with_every_file() {
+    use integration::{instance, wait_for_tick, wait_with_watchdog};
+    let sitl = sitl_binary();
+    let (inst, out) = (instance("bf-kill"), scratch("flight-stack-kill"));
+    let mut c = quadstep!();
+    c.args(["fly", "--vehicle", "quad", "--controller", "betaflight", "--duration", "6", "--json", "--quiet"])
+        .args(["--sitl", sitl.to_str().unwrap(), "--instance", &inst])
+        .args(["--set", "quad_trajectory.kind=hover", "--set", "quad_trajectory.psi=0", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    let child = c.spawn().unwrap();
+    // The flight runs (the plant published tick 1000): this SITL is ours, the one its pid file names.
+    wait_for_tick(&inst, 1000, LIMIT);
+    let pid: i32 = std::fs::read_to_string(out.join("betaflight/sitl.pid")).unwrap().trim().parse().unwrap();
+    // SAFETY: a signal to the SITL process this flight started.
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGKILL) }, 0);
+    let o = wait_with_watchdog(child, LIMIT);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{err}");
+    let plant = json(&out.join("plant.json"));
+    let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"));
+    assert_eq!(n(&plant, "ticks"), 6001, "the plant flew the whole flight: {plant}");
+    assert_eq!(n(&plant, "on_time") + n(&plant, "deadline_misses"), 6001, "{plant}");
+    assert!(n(&plant, "failsafe_entries") >= 1, "{plant}");
+    assert!(n(&plant, "deadline_misses") > 1000, "every tick after the death missed: {plant}");
+    let bf = json(&out.join("betaflight.json"));
+    assert!(bf["sitl_died_after_s"].as_f64().is_some_and(|t| t >= 1.0), "{bf}");
+    assert!(!bf["sitl_alive_at_end"].as_bool().unwrap(), "{bf}");
+    for f in ["ctrl.json", "trace.csv", "report.json", "compute.hgrm"] {
+        assert!(out.join(f).is_file(), "{f} written");
+    }
+}

@@ -98,6 +98,8 @@ pub struct BetaflightLaw {
     h: f64,
     started: Arc<AtomicBool>,
     counters: Arc<Counters>,
+    /// Set when the firmware's process is gone: from then on no command is valid.
+    dead: Arc<AtomicBool>,
     /// Stick frames sent and not answered yet (0 or 1).
     in_flight: u64,
     /// The tick the last stick frame went at.
@@ -115,6 +117,7 @@ impl BetaflightLaw {
         h: f64,
         started: Arc<AtomicBool>,
         counters: Arc<Counters>,
+        dead: Arc<AtomicBool>,
     ) -> Result<Self, common::ConfigError> {
         Ok(Self {
             link,
@@ -127,6 +130,7 @@ impl BetaflightLaw {
             h,
             started,
             counters,
+            dead,
             in_flight: 0,
             sent_at: 0,
         })
@@ -140,6 +144,12 @@ impl BetaflightLaw {
 impl QuadController for BetaflightLaw {
     fn update(&mut self, y: &QuadState, r: &QuadReference) -> QuadOutput {
         let c = &self.counters;
+        if self.dead.load(Ordering::Acquire) {
+            // No flight stack, no motor command: NaN speeds, which the plant refuses, so it
+            // counts misses and enters its failsafe as for any controller that stops answering.
+            let nan = [f64::NAN; 4];
+            return QuadOutput { omega: nan, wrench: nan, saturated: false, kept: Kept::default() };
+        }
         if self.tick == 0 {
             self.started.store(true, Ordering::Release);
             // What the pre-flight feeder's packets were answered with.

@@ -71,6 +71,10 @@ pub struct BetaflightReport {
     pub rc_packets: u64,
     /// Whether the SITL was still running when the flight ended.
     pub sitl_alive_at_end: bool,
+    /// Seconds into the flight at which the SITL's process was found gone, if it was: the
+    /// adapter then answered every sample with NaN (refused by the plant, which entered its
+    /// failsafe and flew on in it to the end), and exits 3.
+    pub sitl_died_after_s: Option<f64>,
 }
 
 /// Why the adapter stopped before or after its flight.
@@ -152,7 +156,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     };
     let binary = a.sitl.clone().unwrap_or_else(default_sitl);
     let _lock = SitlLock::take()?;
-    let (mut sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3)?;
+    let (sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3)?;
     msp.cli(&script, Duration::from_secs(5))?;
     let t0 = Instant::now();
     let local = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
@@ -210,17 +214,19 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         a.instance
     );
     let started = Arc::new(AtomicBool::new(false));
+    let (dead, end) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
+    let watch = watcher(sitl, dead.clone(), end.clone(), started.clone());
     let feed =
         feeder(udp.try_clone().map_err(io("feeder socket"))?, local(FDM_PORT), ground, cfg.quad.g, started.clone());
     let counters = Arc::new(Counters::default());
     let link = Link { udp, fdm_to: local(FDM_PORT) };
     let opts =
         ctrl_proc::ServeOptions { instance: a.instance.clone(), config: cfg.clone(), transport: Default::default() };
-    let (law_started, law_counters) = (started.clone(), counters.clone());
+    let (law_started, law_counters, law_dead) = (started.clone(), counters.clone(), dead.clone());
     let run = ctrl_proc::serve_quad(&opts, move |_vehicle, flown| {
         let position = PositionLoop::new(flown.quad, PositionGains::default(), StickMap::default());
         // Invariant: the plant checked its quad's geometry before it described it.
-        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, law_started, law_counters)
+        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, law_started, law_counters, law_dead)
             .expect("the plant's quad passed its checks");
         Box::new(law)
     });
@@ -231,8 +237,8 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     std::thread::sleep(Duration::from_millis(200));
     stop_rc.store(true, Ordering::Release);
     let rc_packets = rc.join().unwrap_or(0);
-    let sitl_alive_at_end = sitl.alive();
-    drop(sitl);
+    end.store(true, Ordering::Release);
+    let (sitl_alive_at_end, sitl_died_after_s) = watch.join().unwrap_or((false, None));
     let run = run?;
     run.write_outputs(&a.out).map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
     let c = &counters;
@@ -248,9 +254,44 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         stick_frames_superseded: c.sticks_superseded.load(Ordering::Relaxed),
         rc_packets,
         sitl_alive_at_end,
+        sitl_died_after_s,
     };
     let text = serde_json::to_string_pretty(&report).unwrap_or_default();
     std::fs::write(a.out.join("betaflight.json"), text)
         .map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
+    if let Some(t) = sitl_died_after_s {
+        eprintln!(
+            "quadstep betaflight: Betaflight SITL died {t:.2} s into the flight (its log: {}); outputs written",
+            a.out.join("betaflight/betaflight.log").display()
+        );
+        return Ok(runtime::outcome::EXIT_PEER_DEAD);
+    }
     Ok(run.result.ending.exit_code())
+}
+
+/// Watches the SITL's process every 20 ms until `end`: when it is gone, sets `dead` (the law
+/// answers NaN from then on, which the plant refuses: it enters its failsafe and flies the rest of
+/// the flight in it, as with any controller that stops answering). Returns whether it was alive at
+/// the end, and when it died (seconds after the flight started). Kills the SITL when done.
+fn watcher(
+    mut sitl: Sitl,
+    dead: Arc<AtomicBool>,
+    end: Arc<AtomicBool>,
+    started: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<(bool, Option<f64>)> {
+    std::thread::spawn(move || {
+        let mut flight_start = None;
+        while !end.load(Ordering::Acquire) {
+            if flight_start.is_none() && started.load(Ordering::Acquire) {
+                flight_start = Some(Instant::now());
+            }
+            if !sitl.alive() {
+                let died = flight_start.map_or(0.0, |t| t.elapsed().as_secs_f64());
+                dead.store(true, Ordering::Release);
+                return (false, Some(died));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        (sitl.alive(), None)
+    })
 }

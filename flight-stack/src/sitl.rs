@@ -148,6 +148,8 @@ impl Sitl {
             });
         }
         let child = c.spawn().map_err(io(format!("starting {}", binary.display())))?;
+        // For whoever must find this very firmware process (a test that kills it mid-flight).
+        std::fs::write(dir.join("sitl.pid"), format!("{}\n", child.id())).map_err(io("writing sitl.pid"))?;
         let sitl = Self { child, dir: dir.to_path_buf() };
         let start = Instant::now();
         let addr = SocketAddr::from(([127, 0, 0, 1], MSP_PORT));
