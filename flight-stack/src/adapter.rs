@@ -46,6 +46,17 @@ pub struct Counters {
     pub sticks_superseded: AtomicU64,
 }
 
+/// What the law shares with its process.
+#[derive(Debug, Clone, Default)]
+pub struct Shared {
+    /// Set at the first tick: the pre-flight feeder stops.
+    pub started: Arc<AtomicBool>,
+    /// What the law counts.
+    pub counters: Arc<Counters>,
+    /// Set when the firmware's process is gone.
+    pub dead: Arc<AtomicBool>,
+}
+
 /// The motor packets' socket and where state packets go.
 pub struct Link {
     /// Bound to the SITL's motor port; state packets leave from it.
@@ -107,18 +118,16 @@ pub struct BetaflightLaw {
 }
 
 impl BetaflightLaw {
-    /// The law over `link` and `msp` for `quad` at step `h`; `started` tells the pre-flight feeder
-    /// to stop at the first tick.
+    /// The law over `link` and `msp` for `quad` at step `h`, sharing `shared` with its process.
     pub fn new(
         link: Link,
         msp: Msp,
         position: PositionLoop,
         quad: QuadParams,
         h: f64,
-        started: Arc<AtomicBool>,
-        counters: Arc<Counters>,
-        dead: Arc<AtomicBool>,
+        shared: Shared,
     ) -> Result<Self, common::ConfigError> {
+        let Shared { started, counters, dead } = shared;
         Ok(Self {
             link,
             msp,

@@ -222,11 +222,11 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     let link = Link { udp, fdm_to: local(FDM_PORT) };
     let opts =
         ctrl_proc::ServeOptions { instance: a.instance.clone(), config: cfg.clone(), transport: Default::default() };
-    let (law_started, law_counters, law_dead) = (started.clone(), counters.clone(), dead.clone());
+    let shared = crate::adapter::Shared { started: started.clone(), counters: counters.clone(), dead: dead.clone() };
     let run = ctrl_proc::serve_quad(&opts, move |_vehicle, flown| {
         let position = PositionLoop::new(flown.quad, PositionGains::default(), StickMap::default());
         // Invariant: the plant checked its quad's geometry before it described it.
-        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, law_started, law_counters, law_dead)
+        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, shared)
             .expect("the plant's quad passed its checks");
         Box::new(law)
     });
