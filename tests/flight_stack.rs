@@ -45,6 +45,10 @@ fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
         let v = m[k].as_f64().unwrap();
         assert!(v < 0.2, "{k} = {v} m: {m}");
     }
+    // The adapter's tick path allocated nothing but iceoryx2's loans and faulted no page.
+    let ctrl = json(&out.join("ctrl.json"));
+    assert_eq!(n(&ctrl, "allocations_in_loop"), n(&ctrl, "loans_in_loop"), "{ctrl}");
+    integration::assert_no_page_faults(&ctrl, "the Betaflight adapter");
     // The SITL's own folder: its log and the eeprom.bin the set-up saved.
     assert!(out.join("betaflight/betaflight.log").is_file() && out.join("betaflight/eeprom.bin").is_file());
 }
@@ -82,6 +86,10 @@ fn a_killed_sitl_puts_the_plant_in_failsafe_and_fly_exits_3_with_every_file() {
     let bf = json(&out.join("betaflight.json"));
     assert!(bf["sitl_died_after_s"].as_f64().is_some_and(|t| t >= 1.0), "{bf}");
     assert!(!bf["sitl_alive_at_end"].as_bool().unwrap(), "{bf}");
+    // With the firmware gone too, the adapter's tick allocated nothing but iceoryx2's loans.
+    let ctrl = json(&out.join("ctrl.json"));
+    assert_eq!(n(&ctrl, "allocations_in_loop"), n(&ctrl, "loans_in_loop"), "{ctrl}");
+    integration::assert_no_page_faults(&ctrl, "the Betaflight adapter with its SITL dead");
     for f in ["ctrl.json", "trace.csv", "report.json", "compute.hgrm"] {
         assert!(out.join(f).is_file(), "{f} written");
     }

@@ -75,6 +75,9 @@ pub struct BetaflightReport {
     /// adapter then answered every sample with NaN (refused by the plant, which entered its
     /// failsafe and flew on in it to the end), and exits 3.
     pub sitl_died_after_s: Option<f64>,
+    /// The firmware's CPU share over the flight (CPU seconds of its process over wall seconds,
+    /// every thread: its 8 kHz loop, its UDP and TCP threads), if it lived to the end.
+    pub sitl_cpu_share: Option<f64>,
 }
 
 /// Why the adapter stopped before or after its flight.
@@ -238,7 +241,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     stop_rc.store(true, Ordering::Release);
     let rc_packets = rc.join().unwrap_or(0);
     end.store(true, Ordering::Release);
-    let (sitl_alive_at_end, sitl_died_after_s) = watch.join().unwrap_or((false, None));
+    let (sitl_alive_at_end, sitl_died_after_s, sitl_cpu_share) = watch.join().unwrap_or((false, None, None));
     let run = run?;
     run.write_outputs(&a.out).map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
     let c = &counters;
@@ -255,6 +258,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         rc_packets,
         sitl_alive_at_end,
         sitl_died_after_s,
+        sitl_cpu_share,
     };
     let text = serde_json::to_string_pretty(&report).unwrap_or_default();
     std::fs::write(a.out.join("betaflight.json"), text)
@@ -278,20 +282,26 @@ fn watcher(
     dead: Arc<AtomicBool>,
     end: Arc<AtomicBool>,
     started: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<(bool, Option<f64>)> {
+) -> std::thread::JoinHandle<(bool, Option<f64>, Option<f64>)> {
     std::thread::spawn(move || {
         let mut flight_start = None;
+        let mut cpu_at_start = None;
         while !end.load(Ordering::Acquire) {
             if flight_start.is_none() && started.load(Ordering::Acquire) {
                 flight_start = Some(Instant::now());
+                cpu_at_start = sitl.cpu_seconds();
             }
             if !sitl.alive() {
                 let died = flight_start.map_or(0.0, |t| t.elapsed().as_secs_f64());
                 dead.store(true, Ordering::Release);
-                return (false, Some(died));
+                return (false, Some(died), None);
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        (sitl.alive(), None)
+        let share = match (flight_start, cpu_at_start, sitl.cpu_seconds()) {
+            (Some(t), Some(a), Some(b)) => Some((b - a) / t.elapsed().as_secs_f64().max(1e-9)),
+            _ => None,
+        };
+        (sitl.alive(), None, share)
     })
 }
