@@ -14,19 +14,47 @@ use integration::{json, quadstep, run, scratch};
 /// time), 6 s of flight and the outputs, with the SITL lock possibly held by another test first.
 const LIMIT: Duration = Duration::from_secs(300);
 
-#[test]
-fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
+/// The flight of `fly --controller betaflight` on `trajectory` for `seconds` with the paper's noise,
+/// the disturbances off; returns its folder once `fly` exited 0.
+fn fly_betaflight(name: &str, trajectory: &str, seconds: u32) -> std::path::PathBuf {
     let sitl = sitl_binary();
-    let out = scratch("flight-stack-hover");
+    let out = scratch(name);
     let mut c = quadstep!();
-    c.args(["fly", "--vehicle", "quad", "--controller", "betaflight", "--duration", "6", "--json", "--quiet"])
-        .args(["--sitl", sitl.to_str().unwrap()])
-        .args(["--set", "quad_trajectory.kind=hover", "--set", "quad_trajectory.psi=0"])
+    c.args(["fly", "--vehicle", "quad", "--controller", "betaflight", "--json", "--quiet"])
+        .args(["--duration", &seconds.to_string(), "--sitl", sitl.to_str().unwrap()])
+        .args(["--set", &format!("quad_trajectory.kind={trajectory}")])
         .args(["--set", "disturbance.enabled=false", "--out"])
         .arg(&out);
     let o = run(c, LIMIT);
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+/// The true position (x, y, z) of each of the last `n` rows of a quad's trace.csv.
+fn last_positions(out: &std::path::Path, n: usize) -> Vec<[f64; 3]> {
+    let text = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    rows[rows.len().saturating_sub(n)..].iter().map(|r| [r[1], r[2], r[3]]).collect()
+}
+
+/// The 5th-order step of `[quad_trajectory]` from (0, 0, 1) to (1, 1, 2) m: Betaflight flies it and,
+/// once it has settled, holds the new point within 0.1 m on every axis for the last 2 s.
+#[test]
+fn betaflight_tracks_a_step_in_x_y_and_z_and_holds_the_new_point() {
+    let out = fly_betaflight("flight-stack-step", "step", 7);
+    let plant = json(&out.join("plant.json"));
+    assert!(plant["metrics"]["diverged"].is_null(), "{plant}");
+    for p in last_positions(&out, 2000) {
+        let e = [p[0] - 1.0, p[1] - 1.0, p[2] - 2.0];
+        assert!(e.iter().all(|e| e.abs() < 0.1), "at {p:?}: {e:?}");
+    }
+}
+
+#[test]
+fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
+    // The hover's ψ_d is 0.3 rad: the heading turns to it through Betaflight's yaw rate loop.
+    let out = fly_betaflight("flight-stack-hover", "hover", 6);
     let plant = json(&out.join("plant.json"));
     let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"));
     // Every tick accounted for, on time or missed, by the plant.
@@ -49,6 +77,11 @@ fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
     let ctrl = json(&out.join("ctrl.json"));
     assert_eq!(n(&ctrl, "allocations_in_loop"), n(&ctrl, "loans_in_loop"), "{ctrl}");
     integration::assert_no_page_faults(&ctrl, "the Betaflight adapter");
+    // Within 0.1 m of the point on every axis over the last 3 s.
+    for p in last_positions(&out, 3000) {
+        let e = [p[0], p[1], p[2] - 1.0];
+        assert!(e.iter().all(|e| e.abs() < 0.1), "at {p:?}: {e:?}");
+    }
     // The SITL's own folder: its log and the eeprom.bin the set-up saved.
     assert!(out.join("betaflight/betaflight.log").is_file() && out.join("betaflight/eeprom.bin").is_file());
 }

@@ -5,10 +5,12 @@
 //! Per axis, the wanted acceleration is the reference's plus a PD (and on z a PI as well) on the
 //! position error: a = r̈ + k_p·e + k_d·ė (+ k_i·∫e on z). The thrust is m·(g + a_z) over the
 //! tilt's cosine; the roll and pitch angles tilt the thrust toward (a_x, a_y) in the heading
-//! frame; yaw is a rate, ψ̇_d + k_ψ·e_ψ. Betaflight's ANGLE mode turns a stick deflection d into
-//! an angle d·`angle_limit` (60° by default); its yaw stick is a rate (ACTUAL rates: 70 °/s per
-//! unit deflection near the centre by default); its throttle stick maps linearly onto the motor
-//! range above idle: motor = 1055 + 945·(rc − 1050)/950 µs (PWM, `motor_idle` 5.5 %).
+//! frame; yaw is a rate, ψ̇_d + k_ψ·e_ψ. Betaflight turns a stick deflection x into a rate by its
+//! ACTUAL rates (`rc.c`, `applyActualRates`, expo 0 by default): r(x) = c·x + (m − c)·|x|·x °/s with
+//! the centre sensitivity c = 70 °/s and the top rate m = 670 °/s; the yaw stick is that rate, and
+//! ANGLE mode's angle target is `angle_limit`·r(x)/m (`pid.c`), 60° at full deflection. So the sticks
+//! are the inverse of r. The throttle stick maps linearly onto the motor range above idle:
+//! motor = 1055 + 945·(rc − 1050)/950 µs (PWM, `motor_idle` 5.5 %).
 
 use common::quad::QuadParams;
 use common::wire::{QuadReference, QuadState};
@@ -41,15 +43,46 @@ impl Default for PositionGains {
 pub struct StickMap {
     /// ANGLE mode's `angle_limit` (rad): a full deflection.
     pub angle_limit: f64,
-    /// Yaw rate per unit deflection near the centre (rad/s).
-    pub yaw_rate: f64,
+    /// ACTUAL rates' centre sensitivity c (rad/s per unit deflection at the centre).
+    pub center_rate: f64,
+    /// ACTUAL rates' top rate m (rad/s at full deflection).
+    pub max_rate: f64,
     /// The largest tilt the loop asks (rad).
     pub max_tilt: f64,
+    /// The largest yaw rate the loop asks (rad/s).
+    pub max_yaw_rate: f64,
 }
 
 impl Default for StickMap {
     fn default() -> Self {
-        Self { angle_limit: 60f64.to_radians(), yaw_rate: 70f64.to_radians(), max_tilt: 30f64.to_radians() }
+        Self {
+            angle_limit: 60f64.to_radians(),
+            center_rate: 70f64.to_radians(),
+            max_rate: 670f64.to_radians(),
+            max_tilt: 30f64.to_radians(),
+            max_yaw_rate: 90f64.to_radians(),
+        }
+    }
+}
+
+impl StickMap {
+    /// Betaflight's rate for a deflection x in [−1, 1]: c·x + (m − c)·|x|·x.
+    pub fn rate(&self, x: f64) -> f64 {
+        let k = (self.max_rate - self.center_rate).max(0.0);
+        self.center_rate * x + k * x.abs() * x
+    }
+
+    /// The deflection whose rate is `r` (the inverse of [`Self::rate`], within [−1, 1]).
+    pub fn deflection_for_rate(&self, r: f64) -> f64 {
+        let (c, k) = (self.center_rate, (self.max_rate - self.center_rate).max(0.0));
+        let a = r.abs().min(self.max_rate);
+        let x = if k == 0.0 { a / c } else { (-c + (c * c + 4.0 * k * a).sqrt()) / (2.0 * k) };
+        x.min(1.0).copysign(r)
+    }
+
+    /// The deflection of ANGLE mode's angle target `angle` (rad).
+    pub fn deflection_for_angle(&self, angle: f64) -> f64 {
+        self.deflection_for_rate(angle / self.angle_limit * self.max_rate)
     }
 }
 
@@ -108,13 +141,14 @@ impl PositionLoop {
         let pi = std::f64::consts::PI;
         let e_psi = (r.psi.p - psi + pi).rem_euclid(2.0 * pi) - pi;
         // quadstep's ψ turns counter-clockwise seen from above; Betaflight's yaw stick right turns clockwise.
-        let yaw = -(r.psi.d1 + k.kp_psi * e_psi) / self.map.yaw_rate;
+        let yaw_rate = -(r.psi.d1 + k.kp_psi * e_psi);
+        let lim_yaw = self.map.max_yaw_rate;
         let stick = |d: f64| (1500.0 + 500.0 * d.clamp(-1.0, 1.0)).round() as u16;
         [
-            stick(roll / self.map.angle_limit),
-            stick(pitch / self.map.angle_limit),
+            stick(self.map.deflection_for_angle(roll)),
+            stick(self.map.deflection_for_angle(pitch)),
             self.throttle_for(thrust).clamp(1000.0, 2000.0).round() as u16,
-            stick(yaw.clamp(-0.5, 0.5)),
+            stick(self.map.deflection_for_rate(yaw_rate.clamp(-lim_yaw, lim_yaw))),
         ]
     }
 }
@@ -127,6 +161,22 @@ mod tests {
     fn at(p: [f64; 3]) -> QuadReference {
         let r = |v: f64| Reference1 { p: v, ..Default::default() };
         QuadReference { p: [r(p[0]), r(p[1]), r(p[2])], psi: r(0.0) }
+    }
+
+    #[test]
+    fn the_sticks_invert_betaflights_actual_rates() {
+        let m = StickMap::default();
+        // rc.c's applyActualRates at expo 0: 70·x + 600·|x|·x °/s; half a stick is 185 °/s.
+        assert!((m.rate(0.5).to_degrees() - 185.0).abs() < 1e-9);
+        assert!((m.rate(-1.0).to_degrees() + 670.0).abs() < 1e-9);
+        for r in [-600.0_f64, -90.0, -3.0, 0.0, 0.5, 26.0, 185.0, 669.0] {
+            let x = m.deflection_for_rate(r.to_radians());
+            assert!((m.rate(x).to_degrees() - r).abs() < 1e-9, "{r} °/s: x = {x}");
+        }
+        // ANGLE mode's target for that deflection: angle_limit · r(x) / m.
+        let x = m.deflection_for_angle(3f64.to_radians());
+        let target = 60.0 * m.rate(x) / m.max_rate;
+        assert!((target - 3.0).abs() < 1e-9, "{target}");
     }
 
     #[test]
