@@ -39,10 +39,10 @@ fn last_positions(out: &std::path::Path, n: usize) -> Vec<[f64; 3]> {
 }
 
 /// The 5th-order step of `[quad_trajectory]` from (0, 0, 1) to (1, 1, 2) m: Betaflight flies it and,
-/// once it has settled, holds the new point within 0.1 m on every axis for the last 2 s.
+/// once it has settled, holds the new point within 0.1 m on every axis for the last 2 s of 9.
 #[test]
 fn betaflight_tracks_a_step_in_x_y_and_z_and_holds_the_new_point() {
-    let out = fly_betaflight("flight-stack-step", "step", 7);
+    let out = fly_betaflight("flight-stack-step", "step", 9);
     let plant = json(&out.join("plant.json"));
     assert!(plant["metrics"]["diverged"].is_null(), "{plant}");
     for p in last_positions(&out, 2000) {

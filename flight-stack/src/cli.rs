@@ -21,8 +21,49 @@ pub const BETAFLIGHT_CLI: &str = include_str!("../betaflight.cli");
 /// How long a tick waits for Betaflight's motor packet before it keeps the last motors.
 pub const REPLY_WAIT: Duration = Duration::from_millis(5);
 
-/// How long Betaflight has to arm (its boot grace time is 5 s).
-pub const ARM_LIMIT: Duration = Duration::from_secs(30);
+/// How long Betaflight has to arm after a boot (its boot grace time is 5 s).
+pub const ARM_LIMIT: Duration = Duration::from_secs(15);
+
+/// Boots before the adapter gives up arming.
+pub const BOOTS: u32 = 3;
+
+/// Feeds a level quad at rest and idle sticks until Betaflight's arming-disable flags clear, raises
+/// the arming switch and waits until it says armed, for [`ARM_LIMIT`]; the last flags if it did not.
+fn arm_it(msp: &mut crate::sitl::Msp, udp: &UdpSocket, level: &[u8], arm: &AtomicU16) -> Result<(), u32> {
+    let to = SocketAddr::from(([127, 0, 0, 1], FDM_PORT));
+    let t0 = Instant::now();
+    let (mut last_status, mut flags) = (Instant::now() - Duration::from_secs(1), u32::MAX);
+    let mut tick = 0u64;
+    while t0.elapsed() < ARM_LIMIT {
+        let _ = udp.send_to(level, to);
+        let mut buf = [0u8; 64];
+        // SAFETY: a valid descriptor and a buffer of its length (drains the answers, never blocks).
+        while unsafe {
+            libc::recv(std::os::fd::AsRawFd::as_raw_fd(udp), buf.as_mut_ptr().cast(), 64, libc::MSG_DONTWAIT)
+        } > 0
+        {}
+        if tick.is_multiple_of(20) {
+            idle_sticks(msp);
+        }
+        if last_status.elapsed() >= Duration::from_millis(100) {
+            last_status = Instant::now();
+            if let Ok(p) = msp.request(MSP_STATUS, &[], Duration::from_millis(300)) {
+                if let Some(s) = esc_bridge::msp::parse_status(&p) {
+                    if s.armed {
+                        return Ok(());
+                    }
+                    flags = s.arming_disable_flags.unwrap_or(u32::MAX);
+                    if flags == 0 {
+                        arm.store(2000, Ordering::Release);
+                    }
+                }
+            }
+        }
+        tick += 1;
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Err(flags)
+}
 
 /// Arguments of `quadstep betaflight`.
 #[derive(Debug, Clone, clap::Args)]
@@ -159,9 +200,6 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     };
     let binary = a.sitl.clone().unwrap_or_else(default_sitl);
     let _lock = SitlLock::take()?;
-    let (sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3)?;
-    msp.cli(&script, Duration::from_secs(5))?;
-    let t0 = Instant::now();
     let local = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
     let io = |what: &str| {
         let what = what.to_string();
@@ -169,48 +207,43 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     };
     let udp = UdpSocket::bind(local(SERVO_PORT)).map_err(io("binding the motor port 9002"))?;
     udp.set_read_timeout(Some(REPLY_WAIT)).map_err(io("motor port: read time-out"))?;
-    let (arm, stop_rc) = (Arc::new(AtomicU16::new(1000)), Arc::new(AtomicBool::new(false)));
-    let rc = receiver(udp.try_clone().map_err(io("RC socket"))?, local(RC_PORT), arm.clone(), stop_rc.clone());
+    let arm = Arc::new(AtomicU16::new(1000));
     // On the ground, level, at rest, until armed (the plant's quad does not exist yet).
     let ground = QuadState::default();
     let level = crate::frames::fdm_packet(&ground, cfg.quad.g);
-    let (mut last_status, mut flags, mut armed) = (Instant::now() - Duration::from_secs(1), u32::MAX, false);
-    let mut tick = 0u64;
-    while !armed {
-        if t0.elapsed() > ARM_LIMIT {
-            stop_rc.store(true, Ordering::Release);
-            let _ = rc.join();
+    // A boot that does not arm in time (seen once under load: its boot grace flag never cleared) is
+    // booted again, up to three boots.
+    let mut attempt = 0;
+    let (sitl, msp, t0, rc, stop_rc) = loop {
+        attempt += 1;
+        let (sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3)?;
+        msp.cli(&script, Duration::from_secs(5))?;
+        // The receiver starts once the firmware answers MSP: its first RC packet switches the
+        // firmware's receiver to the RC port, and one that came before its receiver was set up
+        // is undone by that set-up (the firmware then never sees the arming switch).
+        arm.store(1000, Ordering::Release);
+        let stop_rc = Arc::new(AtomicBool::new(false));
+        let rc = receiver(udp.try_clone().map_err(io("RC socket"))?, local(RC_PORT), arm.clone(), stop_rc.clone());
+        let t0 = Instant::now();
+        let flags = match arm_it(&mut msp, &udp, &level, &arm) {
+            Ok(()) => break (sitl, msp, t0, rc, stop_rc),
+            Err(flags) => flags,
+        };
+        stop_rc.store(true, Ordering::Release);
+        let _ = rc.join();
+        if attempt < BOOTS {
+            eprintln!(
+                "quadstep betaflight: Betaflight did not arm within {} s (arming-disable flags 0x{flags:08x}); booting it again",
+                ARM_LIMIT.as_secs()
+            );
+        } else {
             return Err(FlightStackError::NotArmed {
                 secs: ARM_LIMIT.as_secs_f64(),
                 flags,
                 log: sitl.log().display().to_string(),
             });
         }
-        let _ = udp.send_to(&level, local(FDM_PORT));
-        let mut buf = [0u8; 64];
-        // SAFETY: a valid descriptor and a buffer of its length (drains the answers, never blocks).
-        while unsafe {
-            libc::recv(std::os::fd::AsRawFd::as_raw_fd(&udp), buf.as_mut_ptr().cast(), 64, libc::MSG_DONTWAIT)
-        } > 0
-        {}
-        if tick.is_multiple_of(20) {
-            idle_sticks(&mut msp);
-        }
-        if last_status.elapsed() >= Duration::from_millis(100) {
-            last_status = Instant::now();
-            if let Ok(p) = msp.request(MSP_STATUS, &[], Duration::from_millis(300)) {
-                if let Some(s) = esc_bridge::msp::parse_status(&p) {
-                    armed = s.armed;
-                    flags = s.arming_disable_flags.unwrap_or(u32::MAX);
-                    if !armed && flags == 0 {
-                        arm.store(2000, Ordering::Release);
-                    }
-                }
-            }
-        }
-        tick += 1;
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    };
     let armed_after_s = t0.elapsed().as_secs_f64();
     eprintln!(
         "quadstep betaflight: Betaflight armed after {armed_after_s:.1} s; waiting for the plant on instance `{}`",
