@@ -342,7 +342,7 @@ impl FlyArgs {
             Some(FlyController::Law(k)) => (Some(k), self.controller_cmd),
             None => (None, self.controller_cmd),
         };
-        if self.sitl.is_some() && controller_cmd.is_none() {
+        if self.sitl.is_some() && self.controller != Some(FlyController::Betaflight) {
             return Err(ExitError {
                 code: runtime::outcome::EXIT_CONFIG,
                 message: "--sitl needs --controller betaflight".into(),

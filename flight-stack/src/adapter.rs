@@ -115,6 +115,8 @@ pub struct BetaflightLaw {
     in_flight: u64,
     /// The tick the last stick frame went at.
     sent_at: u64,
+    /// The line's sent and dropped counts before the flight (the arming's idle sticks).
+    msp_before: (u64, u64),
 }
 
 impl BetaflightLaw {
@@ -128,6 +130,7 @@ impl BetaflightLaw {
         shared: Shared,
     ) -> Result<Self, common::ConfigError> {
         let Shared { started, counters, dead } = shared;
+        let (msp_sent, msp_dropped) = (msp.sent, msp.dropped);
         Ok(Self {
             link,
             msp,
@@ -142,6 +145,7 @@ impl BetaflightLaw {
             dead,
             in_flight: 0,
             sent_at: 0,
+            msp_before: (msp_sent, msp_dropped),
         })
     }
 
@@ -175,12 +179,11 @@ impl QuadController for BetaflightLaw {
             // up in its serial task.
             if self.in_flight > 0 && self.tick < self.sent_at + 100 {
                 c.sticks_superseded.fetch_add(1, Ordering::Relaxed);
-            } else {
-                self.msp.send(MSP_SET_RAW_RC, &sticks_payload(&s));
+            } else if self.msp.send(MSP_SET_RAW_RC, &sticks_payload(&s)) {
                 (self.in_flight, self.sent_at) = (1, self.tick);
             }
-            c.sticks_sent.store(self.msp.sent, Ordering::Relaxed);
-            c.sticks_dropped.store(self.msp.dropped, Ordering::Relaxed);
+            c.sticks_sent.store(self.msp.sent - self.msp_before.0, Ordering::Relaxed);
+            c.sticks_dropped.store(self.msp.dropped - self.msp_before.1, Ordering::Relaxed);
         }
         self.tick += 1;
         while let Some(p) = self.link.try_motors() {
@@ -274,6 +277,6 @@ pub fn feeder(
 /// Sends idle sticks over MSP (so that MSP OVERRIDE holds level sticks and a low throttle while
 /// arming).
 pub fn idle_sticks(msp: &mut Msp) {
-    msp.send(MSP_SET_RAW_RC, &sticks_payload(&IDLE_STICKS));
+    let _ = msp.send(MSP_SET_RAW_RC, &sticks_payload(&IDLE_STICKS));
     let _ = msp.drain();
 }

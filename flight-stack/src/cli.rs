@@ -191,6 +191,20 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     // The adapter sleeps on the sample's event between ticks: the firmware beside it needs the
     // core (its 8 kHz loop runs at the normal policy).
     cfg.lockstep.ctrl_wait = common::config::WaitStrategy::Block;
+    // What the firmware can fly: the quad X (its mixer's), at real time (its clock is the wall clock).
+    let refuse =
+        |field: &str, message: &str| common::ConfigError::Field { field: field.into(), message: message.into() };
+    if cfg.sim.vehicle != common::vehicle::Kind::Quad {
+        return Err(refuse("sim.vehicle", "Betaflight flies the quad: set sim.vehicle = \"quad\"").into());
+    }
+    if cfg.quad.layout != common::quad::Layout::X {
+        return Err(refuse("quad.layout", "Betaflight's mixer here is quad X: set quad.layout = \"x\"").into());
+    }
+    if cfg.lockstep.pace != common::config::Pace::Realtime {
+        return Err(
+            refuse("lockstep.pace", "Betaflight runs on the wall clock: set lockstep.pace = \"realtime\"").into()
+        );
+    }
     runtime::outcome::write_config_once(&a.out, &cfg)
         .map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
     let script = match &a.bf_config {

@@ -139,8 +139,9 @@ mod tests {
         assert_eq!([f64_at(&p, 14), f64_at(&p, 15), f64_at(&p, 16)], [1.0, -2.0, -3.0], "NED position");
         assert!((f64_at(&p, 17) - (SEA_LEVEL_PA - 36.0)).abs() < 1e-9);
         // Nose up by 10° in quadstep (a rotation about body y, which points left, by −10°: z-up
-        // frames pitch nose up for a negative rotation about a left-pointing y). Betaflight reads
-        // pitch positive nose down, so its pitch is −10° (what the SITL showed for this input).
+        // frames pitch nose up for a negative rotation about a left-pointing y). In the NED/FRD
+        // quaternion sent, nose up is a pitch of +10° (aerospace convention); Betaflight itself then
+        // reports −10°, positive nose down (what the SITL showed for a NED pitch of +10°).
         let th = (-10.0_f64).to_radians();
         let q = [(th / 2.0).cos(), 0.0, (th / 2.0).sin(), 0.0];
         let ned = quat_ned(q);

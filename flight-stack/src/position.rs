@@ -209,7 +209,7 @@ mod tests {
         let mut l = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
         let s = l.update(&yawed, &at([1.0, 0.0, 1.0]), 0.01);
         assert!(s[0] > 1500, "{s:?}");
-        // ψ short of its reference (the nose must turn counter-clockwise): yaw stick left.
+        // ψ past its reference (90° against 0: the nose must turn clockwise): yaw stick right.
         assert!(s[3] > 1500, "ψ = 90° over ψ_d = 0: turn clockwise, stick right: {s:?}");
     }
 }

@@ -137,6 +137,9 @@ impl Sitl {
         unsafe {
             c.pre_exec(|| {
                 libc::prctl(libc::PR_SET_TIMERSLACK, 1000u64, 0u64, 0u64, 0u64);
+                // The firmware dies with the adapter, however the adapter ends (a SIGKILL from the
+                // launcher's watchdog included): no orphan keeps its fixed ports.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0u64, 0u64, 0u64);
                 let p = libc::sched_param { sched_priority: 0 };
                 libc::sched_setscheduler(0, libc::SCHED_OTHER, &p);
                 let mut set: libc::cpu_set_t = std::mem::zeroed();
@@ -148,9 +151,10 @@ impl Sitl {
             });
         }
         let child = c.spawn().map_err(io(format!("starting {}", binary.display())))?;
-        // For whoever must find this very firmware process (a test that kills it mid-flight).
-        std::fs::write(dir.join("sitl.pid"), format!("{}\n", child.id())).map_err(io("writing sitl.pid"))?;
+        // Owned before anything else can fail: dropped, it is killed.
         let sitl = Self { child, dir: dir.to_path_buf() };
+        // For whoever must find this very firmware process (a test that kills it mid-flight).
+        std::fs::write(dir.join("sitl.pid"), format!("{}\n", sitl.child.id())).map_err(io("writing sitl.pid"))?;
         let start = Instant::now();
         let addr = SocketAddr::from(([127, 0, 0, 1], MSP_PORT));
         // One connection, asked again until the firmware's scheduler runs and answers: the port
@@ -279,12 +283,12 @@ impl Msp {
     }
 
     /// Writes one request without waiting and without blocking (the loop's path: no allocation);
-    /// a frame the line cannot take whole now is dropped and counted.
-    pub fn send(&mut self, cmd: u16, payload: &[u8]) {
+    /// a frame the line cannot take whole now is dropped and counted. Whether it went whole.
+    pub fn send(&mut self, cmd: u16, payload: &[u8]) -> bool {
         let mut out = [0u8; MAX_REQUEST];
         let Ok(n) = encode_request(MspVersion::V1, cmd, payload, &mut out) else {
             self.dropped += 1;
-            return;
+            return false;
         };
         // MSG_DONTWAIT: this write alone never blocks, whatever the socket's mode.
         // SAFETY: a valid descriptor and a buffer of n bytes.
@@ -298,8 +302,10 @@ impl Msp {
         };
         if w == n as isize {
             self.sent += 1;
+            true
         } else {
             self.dropped += 1;
+            false
         }
     }
 
