@@ -232,7 +232,7 @@ struct FlyArgs {
     /// Controller: aibc, ibc, cpid (default: the config's controller.kind, aibc), or betaflight
     /// (Betaflight SITL as the flight stack under a companion computer's position loop; the quad,
     /// real time; docs/betaflight.md).
-    #[arg(long, value_parser = fly_controller, value_name = "aibc|ibc|cpid|betaflight")]
+    #[arg(long, value_enum)]
     controller: Option<FlyController>,
     /// With --controller betaflight: the Betaflight 4.6.0 SITL binary (default: $QUADSTEP_SITL,
     /// else target/betaflight-sitl/betaflight_4.6.0_SITL, where `bash .ci/betaflight-sitl` builds it).
@@ -381,13 +381,26 @@ enum FlyController {
     Betaflight,
 }
 
-fn fly_controller(v: &str) -> Result<FlyController, String> {
-    if v == "betaflight" {
-        return Ok(FlyController::Betaflight);
+impl FlyController {
+    const CHOICES: [FlyController; 4] = {
+        let [a, b, c] = ControllerKind::ALL;
+        [Self::Law(a), Self::Law(b), Self::Law(c), Self::Betaflight]
+    };
+}
+
+impl ValueEnum for FlyController {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::CHOICES
     }
-    ControllerKind::from_str(v, false)
-        .map(FlyController::Law)
-        .map_err(|_| format!("`{v}`: allowed values are aibc, ibc, cpid and betaflight"))
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        match self {
+            Self::Law(k) => k.to_possible_value(),
+            Self::Betaflight => {
+                Some(PossibleValue::new("betaflight").help("Betaflight SITL as the flight stack (the quad, real time)"))
+            }
+        }
+    }
 }
 
 #[derive(Args)]
