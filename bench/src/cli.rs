@@ -238,6 +238,10 @@ struct FlyArgs {
     /// else target/betaflight-sitl/betaflight_4.6.0_SITL, where `bash .ci/betaflight-sitl` builds it).
     #[arg(long, value_name = "PATH")]
     sitl: Option<PathBuf>,
+    /// With --controller betaflight: the receiver loses its link this many seconds into the
+    /// flight (its failsafe flag), and Betaflight's own failsafe runs (docs/betaflight.md).
+    #[arg(long, value_name = "SECONDS")]
+    rc_lost_at: Option<f64>,
     /// free (as fast as possible, deterministic) or realtime (1 tick per h); default: the
     /// config's lockstep.pace, realtime.
     #[arg(long)]
@@ -283,6 +287,25 @@ struct FlyArgs {
     controller_cmd: Option<String>,
 }
 
+/// What `fly --controller betaflight` sets unless the user's `--config` file says (and before
+/// the user's `--set`): the quad, 900 µs of the tick for the flight stack, and the mission on
+/// the ground (take-off, the step, the landing: `3 × hold + 2` s with the default 8 s hold).
+const BETAFLIGHT_DEFAULTS: [(&str, &str, &str); 5] = [
+    ("sim", "vehicle", "quad"),
+    ("lockstep", "budget_us", "900"),
+    ("quad", "ground", "true"),
+    ("quad_trajectory", "kind", "mission"),
+    ("sim", "duration", "26"),
+];
+
+/// Whether the config file at `path` sets `[section] key` (a file that cannot be read or parsed
+/// sets nothing here: loading it refuses it with its own error).
+fn file_sets(path: Option<&std::path::Path>, section: &str, key: &str) -> bool {
+    let Some(text) = path.and_then(|p| std::fs::read_to_string(p).ok()) else { return false };
+    let Ok(table) = text.parse::<toml::Table>() else { return false };
+    table.get(section).and_then(|s| s.as_table()).is_some_and(|s| s.contains_key(key))
+}
+
 impl FlyArgs {
     /// The typed options of the launcher, which resolves the config from them once; refuses
     /// `--zenoh-config` without `--transport zenoh`.
@@ -301,6 +324,7 @@ impl FlyArgs {
             (t, None) => t,
         };
         let mut sets = self.cfg.sets;
+        let betaflight = self.controller == Some(FlyController::Betaflight);
         let (controller, controller_cmd) = match self.controller {
             Some(FlyController::Betaflight) => {
                 let refuse = |message: String| -> Result<FlyOptions> {
@@ -324,10 +348,15 @@ impl FlyArgs {
                 if transport.is_zenoh() {
                     return refuse("--controller betaflight joins over iceoryx2; drop --transport zenoh".into());
                 }
-                // Before the user's own --set, which may override them: the flight stack gets 900 µs
-                // of the 1 ms tick, and the quad.
-                sets.insert(0, "lockstep.budget_us=900".into());
-                sets.insert(0, "sim.vehicle=quad".into());
+                // Before the user's own --set, which may override them, and only where the user's
+                // --config file does not say: the quad, the flight stack gets 900 µs of the 1 ms
+                // tick, and the flight is the mission (take-off, a step, the landing) on the ground.
+                let file = self.cfg.config.as_deref();
+                for (section, key, value) in BETAFLIGHT_DEFAULTS.iter().rev() {
+                    if !file_sets(file, section, key) {
+                        sets.insert(0, format!("{section}.{key}={value}"));
+                    }
+                }
                 let exe = std::env::current_exe().context("finding this binary for --controller betaflight")?;
                 let q = |v: &str| format!("'{}'", v.replace('\'', "'\\''"));
                 let mut cmd = format!(
@@ -337,17 +366,23 @@ impl FlyArgs {
                 if let Some(p) = &self.sitl {
                     cmd.push_str(&format!(" --sitl {}", q(&p.display().to_string())));
                 }
+                if let Some(t) = self.rc_lost_at {
+                    cmd.push_str(&format!(" --rc-lost-at {t}"));
+                }
                 (None, Some(cmd))
             }
             Some(FlyController::Law(k)) => (Some(k), self.controller_cmd),
             None => (None, self.controller_cmd),
         };
-        if self.sitl.is_some() && self.controller != Some(FlyController::Betaflight) {
-            return Err(ExitError {
-                code: runtime::outcome::EXIT_CONFIG,
-                message: "--sitl needs --controller betaflight".into(),
+        if self.controller != Some(FlyController::Betaflight) {
+            let flag = if self.sitl.is_some() { Some("--sitl") } else { self.rc_lost_at.map(|_| "--rc-lost-at") };
+            if let Some(flag) = flag {
+                return Err(ExitError {
+                    code: runtime::outcome::EXIT_CONFIG,
+                    message: format!("{flag} needs --controller betaflight"),
+                }
+                .into());
             }
-            .into());
         }
         if let Some(v) = self.vehicle {
             // As if given with --set: the launcher's one config, checked once, reaches both sides.
@@ -369,6 +404,7 @@ impl FlyArgs {
             live: self.live,
             transport,
             controller_cmd,
+            controller_name: betaflight.then_some("betaflight"),
             events: !self.json,
         })
     }

@@ -780,6 +780,17 @@ pub fn write_run_outputs(dir: &Path, cfg: &common::Config) -> RunOutputs {
             Err(pe) => out.skip(QUAD_FIGURE, format!("needs the true flight: {pe}")),
         }
         latency_plots(dir, &mut out);
+        // With Betaflight as the flight stack (its adapter wrote these): its latency, and the
+        // attitude it was asked against the attitude the plant flew.
+        if let Ok(text) = std::fs::read_to_string(dir.join("flight_stack.hgrm")) {
+            out.outcome("latency_flight_stack", write_latency_plot(dir, "flight_stack", &text));
+        }
+        if let Ok(text) = std::fs::read_to_string(dir.join("setpoints.csv")) {
+            match &plant {
+                Ok(p) => out.outcome(ATTITUDE_FIGURE, write_attitude_plot(dir, p, &text, h)),
+                Err(pe) => out.skip(ATTITUDE_FIGURE, format!("needs the true flight: {pe}")),
+            }
+        }
         return out;
     }
     match &plant {
@@ -812,6 +823,47 @@ fn latency_plots(dir: &Path, out: &mut RunOutputs) {
 
 /// The quad's figures.
 pub const QUAD_FIGURE: &str = "quad_position, quad_rotors";
+
+/// The flight stack's figure: the attitude asked against the attitude flown.
+pub const ATTITUDE_FIGURE: &str = "betaflight_attitude";
+
+/// `betaflight_attitude`: the roll and pitch the position loop asked (`setpoints.csv`, 100 Hz)
+/// against the roll and pitch the plant's quad flew (its truth), in degrees.
+pub fn write_attitude_plot(dir: &Path, plant: &[PlantRecord], setpoints: &str, h: f64) -> Result<Vec<PathBuf>> {
+    let mut asked = [Vec::new(), Vec::new()];
+    for line in setpoints.lines().skip(1) {
+        let cols: Vec<&str> = line.split(',').collect();
+        let num = |i: usize| cols.get(i).and_then(|c| c.parse::<f64>().ok());
+        if let (Some(t), Some(roll), Some(pitch)) = (num(1), num(2), num(3)) {
+            asked[0].push((t, roll));
+            asked[1].push((t, pitch));
+        }
+    }
+    let t = |r: &PlantRecord| r.truth.header.tick as f64 * h;
+    let flown = |i: usize| {
+        plant
+            .iter()
+            .filter(|r| r.truth.state[0].is_finite())
+            .map(|r| (t(r), common::wire::QuadState::from_slots(&r.truth.state).euler()[i].to_degrees()))
+            .collect::<Vec<_>>()
+    };
+    let [roll_asked, pitch_asked] = asked;
+    let p = LinePlot {
+        title: "Betaflight: the attitude asked against the attitude flown",
+        x_label: "t [s]",
+        y_label: "[°]",
+        series: vec![
+            Series { label: "roll asked", points: roll_asked, color: RGBColor(31, 119, 180) },
+            Series { label: "roll flown", points: flown(0), color: RGBColor(174, 199, 232) },
+            Series { label: "pitch asked", points: pitch_asked, color: RGBColor(214, 39, 40) },
+            Series { label: "pitch flown", points: flown(1), color: RGBColor(255, 152, 150) },
+        ],
+        limits: vec![],
+        log_x: false,
+        markers: vec![],
+    };
+    Ok(render(&dir.join(ATTITUDE_FIGURE), &p)?.to_vec())
+}
 
 /// The quad's true x, y, z against the reference, and its four rotor speeds, from the plant's
 /// records.

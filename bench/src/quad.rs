@@ -176,6 +176,7 @@ pub fn trajectories(cfg: &Config) -> Vec<(&'static str, QuadTrajectory)> {
             common::quad::QuadShape::Helix => "config: helix",
             common::quad::QuadShape::Figure8 => "config: figure8",
             common::quad::QuadShape::Step => "config: step",
+            common::quad::QuadShape::Mission => "config: mission",
         };
         v.push((name, cfg.quad_trajectory.trajectory()));
     }

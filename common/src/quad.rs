@@ -81,6 +81,10 @@ pub struct QuadParams {
     pub tau_motor: f64,
     /// Rotor arrangement.
     pub layout: Layout,
+    /// A ground at z = 0 (the plant's world, not the airframe): the body cannot go below it and
+    /// rests on it, level and still, while its thrust does not lift it. Off: the paper's flights,
+    /// which start and stay in the air.
+    pub ground: bool,
 }
 
 impl Default for QuadParams {
@@ -98,6 +102,7 @@ impl Default for QuadParams {
             omega_max: 900.0,
             tau_motor: 0.0,
             layout: Layout::X,
+            ground: false,
         }
     }
 }
@@ -320,6 +325,22 @@ pub enum QuadTrajectory {
         /// Heading (rad).
         psi: f64,
     },
+    /// A mission from the ground and back: take off from `start` (on the ground) at t = 0, then
+    /// at t = `hold` and t = 2·`hold` the next leg; each leg is the pre-filtered step of
+    /// [`QuadTrajectory::Step`] by its `legs` row, so the reference is `start` plus the sum of the
+    /// legs begun, each with its derivatives (the filter is linear), at a constant heading ψ.
+    Mission {
+        /// Where it starts, on the ground (m).
+        start: [f64; 3],
+        /// Each leg's step (m): take-off, the step, the landing.
+        legs: [[f64; 3]; 3],
+        /// Seconds from one leg's start to the next's.
+        hold: f64,
+        /// The pre-filtered unit step.
+        unit: crate::prefilter::StepPrefilter,
+        /// Heading (rad).
+        psi: f64,
+    },
     /// A figure-8 (Gerono's lemniscate) through `centre`: x = x₀ + a·sin ωt,
     /// y = y₀ + (a/2)·sin 2ωt, z = z₀, at a constant heading ψ.
     Figure8 {
@@ -347,6 +368,9 @@ pub enum QuadShape {
     Figure8,
     /// The paper's pre-filtered step on each axis, from `at` to `to`, at `omega_n`.
     Step,
+    /// Take off from the ground below `at` to `at`, step to `to`, land below `to`: three
+    /// pre-filtered steps at `omega_n`, `hold` seconds apart (needs `quad.ground = true`).
+    Mission,
 }
 
 impl QuadShape {
@@ -357,6 +381,7 @@ impl QuadShape {
             Self::Helix => "helix",
             Self::Figure8 => "figure8",
             Self::Step => "step",
+            Self::Mission => "mission",
         }
     }
 }
@@ -366,14 +391,18 @@ impl QuadShape {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct QuadTrajectoryConfig {
-    /// `hover`, `helix`, `figure8` or `step`.
+    /// `hover`, `helix`, `figure8`, `step` or `mission`.
     pub kind: QuadShape,
-    /// Hover: the point; helix and step: where it starts; figure-8: its centre (m).
+    /// Hover: the point; helix and step: where it starts; figure-8: its centre; mission: the
+    /// point it takes off to, from the ground below it (m).
     pub at: [f64; 3],
-    /// Step: where it ends (m).
+    /// Step: where it ends; mission: where its step goes, before it lands below it (m).
     pub to: [f64; 3],
-    /// Step: the pre-filter's natural frequency ω_n (rad/s), as `trajectory.omega_n`.
+    /// Step and mission: the pre-filter's natural frequency ω_n (rad/s), as `trajectory.omega_n`.
     pub omega_n: f64,
+    /// Mission: seconds from one leg's start to the next's (take-off at 0, the step at `hold`,
+    /// the landing at 2·`hold`).
+    pub hold: f64,
     /// Helix: its radius (m).
     pub radius: f64,
     /// Figure-8: half its length a (m).
@@ -393,6 +422,7 @@ impl Default for QuadTrajectoryConfig {
             at: [0.0, 0.0, 1.0],
             to: [1.0, 1.0, 2.0],
             omega_n: 2.0,
+            hold: 8.0,
             radius: 1.0,
             a: 1.5,
             omega: 0.5,
@@ -423,6 +453,18 @@ impl QuadTrajectoryConfig {
             traj_within(&format!("to[{i}]"), *v, -1000.0, 1000.0)?;
         }
         traj_within("omega_n", self.omega_n, 1e-3, 100.0)?;
+        traj_within("hold", self.hold, 0.1, 3600.0)?;
+        if self.kind == QuadShape::Mission {
+            for (i, v) in [self.at[2], self.to[2]].into_iter().enumerate() {
+                if v <= 0.0 {
+                    let name = if i == 0 { "at[2]" } else { "to[2]" };
+                    return Err(ConfigError::Field {
+                        field: format!("quad_trajectory.{name}"),
+                        message: format!("a mission flies above the ground: must be above 0 m, got {v}"),
+                    });
+                }
+            }
+        }
         traj_within("radius", self.radius, 0.0, 1000.0)?;
         traj_within("a", self.a, 0.0, 1000.0)?;
         traj_within("omega", self.omega, -100.0, 100.0)?;
@@ -440,6 +482,7 @@ impl QuadTrajectoryConfig {
             }
             QuadShape::Figure8 => QuadTrajectory::Figure8 { centre: c.at, a: c.a, omega: c.omega, psi: c.psi },
             QuadShape::Step => QuadTrajectory::step(c.at, c.to, c.omega_n, c.psi),
+            QuadShape::Mission => QuadTrajectory::mission(c.at, c.to, c.omega_n, c.hold, c.psi),
         }
     }
 }
@@ -455,6 +498,20 @@ impl QuadTrajectory {
     pub fn step(from: [f64; 3], to: [f64; 3], omega_n: f64, psi: f64) -> Self {
         let delta = [0, 1, 2].map(|a| to[a] - from[a]);
         QuadTrajectory::Step { from, delta, unit: crate::prefilter::StepPrefilter::new(1.0, omega_n), psi }
+    }
+
+    /// The mission: take off from the ground below `at` to `at`, at `hold` s step to `to`, at
+    /// 2·`hold` s land on the ground below `to`; each leg pre-filtered at `omega_n`, heading `psi`.
+    pub fn mission(at: [f64; 3], to: [f64; 3], omega_n: f64, hold: f64, psi: f64) -> Self {
+        let start = [at[0], at[1], 0.0];
+        let legs = [[0.0, 0.0, at[2]], [to[0] - at[0], to[1] - at[1], to[2] - at[2]], [0.0, 0.0, -to[2]]];
+        let unit = crate::prefilter::StepPrefilter::new(1.0, omega_n);
+        QuadTrajectory::Mission { start, legs, hold, unit, psi }
+    }
+
+    /// Whether it starts on the ground (z = 0): the mission.
+    pub fn starts_on_ground(&self) -> bool {
+        matches!(self, QuadTrajectory::Mission { .. })
     }
 
     /// Refuses a trajectory that asks the rotors for more thrust than they have (or less than
@@ -502,6 +559,22 @@ impl QuadTrajectory {
                 };
                 QuadReference { p: [axis(0), axis(1), axis(2)], psi: hold(psi) }
             }
+            QuadTrajectory::Mission { start, legs, hold: every, unit, psi } => {
+                let u = [0, 1, 2].map(|k| unit.at(t - k as f64 * every));
+                let axis = |a: usize| {
+                    let mut r = Reference1 { p: start[a], ..Reference1::default() };
+                    for (leg, u) in legs.iter().zip(&u) {
+                        let k = leg[a];
+                        r.p += k * u.p;
+                        r.d1 += k * u.d1;
+                        r.d2 += k * u.d2;
+                        r.d3 += k * u.d3;
+                        r.d4 += k * u.d4;
+                    }
+                    r
+                };
+                QuadReference { p: [axis(0), axis(1), axis(2)], psi: hold(psi) }
+            }
             QuadTrajectory::Hover { p, psi } => QuadReference { p: p.map(hold), psi: hold(psi) },
             QuadTrajectory::Helix { start, radius, omega, climb, psi } => {
                 // 1 − cos ωt = 1 + sin(ωt − π/2)
@@ -534,13 +607,18 @@ mod tests {
             QuadTrajectory::Helix { start: [0.1, -0.2, 1.0], radius: 1.0, omega: 0.8, climb: 0.1, psi: 0.3 },
             QuadTrajectory::Figure8 { centre: [0.0, 0.0, 1.0], a: 1.5, omega: 0.6, psi: 0.0 },
             QuadTrajectory::step([0.0, 0.5, 1.0], [1.0, -0.5, 2.0], 2.0, 0.0),
+            QuadTrajectory::mission([0.5, 0.0, 1.0], [1.5, -0.5, 1.2], 3.0, 4.0, 0.2),
         ];
         let d = 1e-5;
         for tr in trajectories {
             // The step starts at t = 0, where its 5th derivative jumps (from 0 to ω_n⁵·Δ): a
             // central difference across it is off by O(d); it is checked after the start.
-            let times: &[f64] =
-                if matches!(tr, QuadTrajectory::Step { .. }) { &[0.01, 0.7, 3.1] } else { &[0.0, 0.7, 3.1] };
+            let times: &[f64] = match tr {
+                QuadTrajectory::Step { .. } => &[0.01, 0.7, 3.1],
+                // Each leg, its start excepted (t = 0, 4, 8), while another is still moving.
+                QuadTrajectory::Mission { .. } => &[0.01, 0.7, 3.1, 4.6, 5.2, 8.3, 9.9],
+                _ => &[0.0, 0.7, 3.1],
+            };
             for &t in times {
                 let (lo, mid, hi) = (tr.at(t - d), tr.at(t), tr.at(t + d));
                 for a in 0..3 {
@@ -571,6 +649,33 @@ mod tests {
         assert_eq!(s.at(1.3).p[1].d2, -plane.d2);
         let end = s.at(60.0).p.map(|a| a.p);
         assert!((end[0] - 1.0).abs() < 1e-12 && (end[1] + 0.5).abs() < 1e-12 && (end[2] - 2.0).abs() < 1e-12);
+        // The mission: on the ground below `at` at t = 0, at `at` before the step (t → 4 s), at
+        // `to` before the landing (t → 8 s), on the ground below `to` at the end.
+        let m = trajectories[3];
+        let p = |t: f64| m.at(t).p.map(|a| a.p);
+        assert_eq!(p(0.0), [0.5, 0.0, 0.0]);
+        let close = |a: [f64; 3], b: [f64; 3], tol: f64| (0..3).all(|i| (a[i] - b[i]).abs() < tol);
+        // (ω_n = 3 rad/s over 4 s leaves 0.8 % of a leg: 1 − e^{−12}·Σ_{k<5} 12ᵏ/k!.)
+        assert!(close(p(3.999), [0.5, 0.0, 1.0], 1e-2), "{:?}", p(3.999));
+        assert!(close(p(7.999), [1.5, -0.5, 1.2], 1e-2), "{:?}", p(7.999));
+        assert!(close(p(60.0), [1.5, -0.5, 0.0], 1e-12), "{:?}", p(60.0));
+        assert!(m.starts_on_ground() && !s.starts_on_ground());
+        // Each leg is the step's pre-filter shifted to its start.
+        let unit = crate::prefilter::StepPrefilter::new(1.0, 3.0).at(1.3);
+        assert!((m.at(1.3).p[2].p - unit.p).abs() < 1e-15);
+    }
+
+    #[test]
+    fn a_mission_is_refused_below_the_ground_by_field() {
+        let c = QuadTrajectoryConfig { kind: QuadShape::Mission, at: [0.0, 0.0, 0.0], ..Default::default() };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("quad_trajectory.at[2]") && e.contains("above 0"), "{e}");
+        let c = QuadTrajectoryConfig { kind: QuadShape::Mission, to: [1.0, 0.0, -1.0], ..Default::default() };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("quad_trajectory.to[2]"), "{e}");
+        let c = QuadTrajectoryConfig { hold: 0.0, ..Default::default() };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("quad_trajectory.hold") && e.contains("[0.1, 3600]"), "{e}");
     }
 }
 

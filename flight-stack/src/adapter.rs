@@ -19,12 +19,98 @@ use common::quad::{Geometry, QuadParams};
 use common::wire::{QuadReference, QuadState};
 use ctrl_proc::quad::{Kept, QuadController, QuadOutput};
 
+use runtime::histogram::LatencyHistogram;
+
 use crate::frames::{fdm_packet, rc_packet, servo_motors, FDM_LEN, SERVO_LEN};
-use crate::position::{PositionLoop, Sticks, IDLE_STICKS};
-use crate::sitl::{Msp, MSP_SET_RAW_RC};
+use crate::position::{PositionLoop, Setpoint, Sticks, IDLE_STICKS};
+use crate::sitl::{Msp, MSP_SET_RAW_RC, MSP_STATUS};
 
 /// Ticks between two stick frames (100 Hz at h = 1 ms).
 pub const RC_EVERY: u64 = 10;
+
+/// Ticks between two MSP_STATUS requests in flight (10 Hz), half-way between two stick frames.
+pub const STATUS_EVERY: u64 = 100;
+
+/// A switch channel's value with the switch off and on (µs).
+pub const SWITCH_OFF: u16 = 1000;
+/// See [`SWITCH_OFF`].
+pub const SWITCH_ON: u16 = 2000;
+
+/// The landing: the reference on the ground (below this height, m, and slower than
+/// [`LAND_SPEED`]) and the reading's average below [`TOUCHDOWN_Z`] for [`SETTLE_TICKS`] ticks
+/// with the throttle low, then the arming switch goes off.
+pub const LAND_Z: f64 = 0.02;
+/// See [`LAND_Z`] (m/s).
+pub const LAND_SPEED: f64 = 0.05;
+/// See [`LAND_Z`]: the averaged height reading (m) taken as on the ground.
+pub const TOUCHDOWN_Z: f64 = 0.05;
+/// See [`LAND_Z`].
+pub const SETTLE_TICKS: u64 = 500;
+/// The averaged height (m) above which the quad counts as having flown (the landing logic waits
+/// for it, so a mission's start on the ground is no landing).
+pub const AIRBORNE_Z: f64 = 0.3;
+/// Time constant of the averaged height reading (s): the paper's noise on z (σ ≈ 3 cm) averaged
+/// to a few millimetres.
+pub const Z_AVERAGE_S: f64 = 0.1;
+
+/// A flight event's tick; `u64::MAX` until it happens.
+#[derive(Debug)]
+pub struct EventTick(AtomicU64);
+
+impl Default for EventTick {
+    fn default() -> Self {
+        Self(AtomicU64::new(u64::MAX))
+    }
+}
+
+impl EventTick {
+    /// Keeps the first tick it is set to.
+    pub fn set(&self, tick: u64) {
+        let _ = self.0.compare_exchange(u64::MAX, tick, Ordering::AcqRel, Ordering::Acquire);
+    }
+
+    /// The tick, if it happened.
+    pub fn get(&self) -> Option<u64> {
+        Some(self.0.load(Ordering::Acquire)).filter(|&t| t != u64::MAX)
+    }
+}
+
+/// The flight's events, as the adapter did or Betaflight said them (its MSP_STATUS answers).
+#[derive(Debug, Default)]
+pub struct Events {
+    /// The landing began: the reference on the ground and the quad down on it; throttle low.
+    pub touchdown: EventTick,
+    /// The adapter turned the arming switch off after the landing.
+    pub disarm_switched: EventTick,
+    /// The receiver's link was lost (the FAILSAFE switch, the receiver's failsafe flag).
+    pub rc_lost: EventTick,
+    /// Betaflight's MSP_STATUS first said its failsafe runs.
+    pub bf_failsafe: EventTick,
+    /// Betaflight's MSP_STATUS first said it is disarmed, in flight.
+    pub bf_disarmed: EventTick,
+}
+
+/// One row of `setpoints.csv`: what the position loop asked at a tick (100 Hz).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SetpointRow {
+    /// The tick.
+    pub tick: u64,
+    /// What was asked.
+    pub sp: Setpoint,
+    /// The sticks sent for it (µs: roll, pitch, throttle, yaw), or not sent (superseded).
+    pub sticks: Sticks,
+    /// Whether the frame went out.
+    pub sent: bool,
+}
+
+/// What the law hands back when it is dropped (after the flight, off the tick path): the flight
+/// stack's latency and the set-points.
+pub struct LawReport {
+    /// Sample published (the plant's stamp) → Betaflight's motor packet received, per answered tick.
+    pub flight_stack: LatencyHistogram,
+    /// Every set-point row.
+    pub setpoints: Vec<SetpointRow>,
+}
 
 /// What the adapter counted, shared with the process that reports it (atomics: the tick path
 /// only adds).
@@ -44,6 +130,8 @@ pub struct Counters {
     pub sticks_dropped: AtomicU64,
     /// Stick frames not sent because the last one was not answered yet.
     pub sticks_superseded: AtomicU64,
+    /// MSP_STATUS answers read in flight.
+    pub statuses: AtomicU64,
 }
 
 /// What the law shares with its process.
@@ -55,6 +143,12 @@ pub struct Shared {
     pub counters: Arc<Counters>,
     /// Set when the firmware's process is gone.
     pub dead: Arc<AtomicBool>,
+    /// The receiver's arming switch (µs).
+    pub arm: Arc<AtomicU16>,
+    /// The receiver's FAILSAFE switch (µs): on, the receiver says its link is lost.
+    pub failsafe_switch: Arc<AtomicU16>,
+    /// The flight's events.
+    pub events: Arc<Events>,
 }
 
 /// The motor packets' socket and where state packets go.
@@ -117,6 +211,38 @@ pub struct BetaflightLaw {
     sent_at: u64,
     /// The line's sent and dropped counts before the flight (the arming's idle sticks).
     msp_before: (u64, u64),
+    arm: Arc<AtomicU16>,
+    failsafe_switch: Arc<AtomicU16>,
+    events: Arc<Events>,
+    /// The tick at which the receiver's link is lost, if the flight asks it.
+    rc_lost_at: Option<u64>,
+    /// MSP_STATUS's FAILSAFE bit (from MSP_BOXIDS), if the mode is active.
+    failsafe_bit: Option<u32>,
+    /// The last MSP_STATUS answer seen (its count).
+    statuses_seen: u64,
+    /// The averaged height reading (m), whether the quad has flown, since when it is down.
+    z_avg: f64,
+    airborne: bool,
+    down_since: Option<u64>,
+    /// The plant's stamp of the sample being answered (ns).
+    stamp: u64,
+    flight_stack: LatencyHistogram,
+    setpoints: Vec<SetpointRow>,
+    /// Where the report goes when the law is dropped.
+    report: Option<std::sync::mpsc::SyncSender<LawReport>>,
+}
+
+/// What the law is told beyond its links: the flight's ticks, when to lose the receiver's link,
+/// MSP_STATUS's FAILSAFE bit, and where its report goes.
+pub struct LawOptions {
+    /// Ticks of the flight (room for the set-points).
+    pub ticks: u64,
+    /// The tick at which the receiver's link is lost (`--rc-lost-at`), if any.
+    pub rc_lost_at: Option<u64>,
+    /// MSP_STATUS's FAILSAFE bit.
+    pub failsafe_bit: Option<u32>,
+    /// Where the report goes when the law is dropped.
+    pub report: std::sync::mpsc::SyncSender<LawReport>,
 }
 
 impl BetaflightLaw {
@@ -128,9 +254,12 @@ impl BetaflightLaw {
         quad: QuadParams,
         h: f64,
         shared: Shared,
+        opts: LawOptions,
     ) -> Result<Self, common::ConfigError> {
-        let Shared { started, counters, dead } = shared;
+        let Shared { started, counters, dead, arm, failsafe_switch, events } = shared;
         let (msp_sent, msp_dropped) = (msp.sent, msp.dropped);
+        let mut setpoints = Vec::with_capacity((opts.ticks / RC_EVERY + 16) as usize);
+        runtime::realtime::prefault(&mut setpoints);
         Ok(Self {
             link,
             msp,
@@ -146,7 +275,62 @@ impl BetaflightLaw {
             in_flight: 0,
             sent_at: 0,
             msp_before: (msp_sent, msp_dropped),
+            arm,
+            failsafe_switch,
+            events,
+            rc_lost_at: opts.rc_lost_at,
+            failsafe_bit: opts.failsafe_bit,
+            statuses_seen: 0,
+            z_avg: 0.0,
+            airborne: false,
+            down_since: None,
+            stamp: 0,
+            flight_stack: LatencyHistogram::new(),
+            setpoints,
+            report: Some(opts.report),
         })
+    }
+
+    /// The landing and the receiver's faults at this tick; whether the throttle is held low.
+    fn mission(&mut self, y: &QuadState, r: &QuadReference) -> bool {
+        let k = self.h / Z_AVERAGE_S;
+        self.z_avg = if self.tick == 0 { y.p[2] } else { self.z_avg + k * (y.p[2] - self.z_avg) };
+        self.airborne |= self.z_avg > AIRBORNE_Z;
+        if self.rc_lost_at == Some(self.tick) {
+            self.failsafe_switch.store(SWITCH_ON, Ordering::Release);
+            self.events.rc_lost.set(self.tick);
+        }
+        let landing = self.airborne && r.p[2].p < LAND_Z && r.p[2].d1.abs() < LAND_SPEED && self.z_avg < TOUCHDOWN_Z;
+        match (landing, self.down_since) {
+            (true, None) => {
+                self.down_since = Some(self.tick);
+                self.events.touchdown.set(self.tick);
+            }
+            (true, Some(t)) if self.tick >= t + SETTLE_TICKS => {
+                if self.arm.swap(SWITCH_OFF, Ordering::AcqRel) != SWITCH_OFF {
+                    self.events.disarm_switched.set(self.tick);
+                }
+            }
+            _ => {}
+        }
+        self.down_since.is_some()
+    }
+
+    /// What the last MSP_STATUS answer says: Betaflight's failsafe, its disarming.
+    fn status(&mut self) {
+        if self.msp.statuses == self.statuses_seen {
+            return;
+        }
+        self.statuses_seen = self.msp.statuses;
+        self.counters.statuses.store(self.msp.statuses, Ordering::Relaxed);
+        if let Some(st) = self.msp.status {
+            if self.failsafe_bit.is_some_and(|b| st.mode_flags & b != 0) {
+                self.events.bf_failsafe.set(self.tick);
+            }
+            if !st.armed {
+                self.events.bf_disarmed.set(self.tick);
+            }
+        }
     }
 
     fn omega(&self, v: f64) -> f64 {
@@ -156,7 +340,6 @@ impl BetaflightLaw {
 
 impl QuadController for BetaflightLaw {
     fn update(&mut self, y: &QuadState, r: &QuadReference) -> QuadOutput {
-        let c = &self.counters;
         if self.dead.load(Ordering::Acquire) {
             // No flight stack, no motor command: NaN speeds, which the plant refuses, so it
             // counts misses and enters its failsafe as for any controller that stops answering.
@@ -170,38 +353,53 @@ impl QuadController for BetaflightLaw {
                 self.motors = servo_motors(&p);
             }
         }
+        let low = self.mission(y, r);
+        if self.tick % STATUS_EVERY == RC_EVERY / 2 {
+            let _ = self.msp.drain();
+            let _ = self.msp.send(MSP_STATUS, &[]);
+        }
         if self.tick.is_multiple_of(RC_EVERY) {
-            let s = self.position.update(y, r, self.h * RC_EVERY as f64);
+            let mut s = self.position.update(y, r, self.h * RC_EVERY as f64);
+            if low {
+                // Down on the ground: level sticks, the throttle low, until the arming switch goes off.
+                s = IDLE_STICKS;
+            }
             let answered = self.msp.drain();
+            self.status();
             self.in_flight = self.in_flight.saturating_sub(answered);
             // One frame in flight at most: while Betaflight has not answered the last one (for up
             // to 100 ms), no other is sent (the next one carries newer sticks), so no queue builds
             // up in its serial task.
+            let mut sent = false;
             if self.in_flight > 0 && self.tick < self.sent_at + 100 {
-                c.sticks_superseded.fetch_add(1, Ordering::Relaxed);
+                self.counters.sticks_superseded.fetch_add(1, Ordering::Relaxed);
             } else if self.msp.send(MSP_SET_RAW_RC, &sticks_payload(&s)) {
-                (self.in_flight, self.sent_at) = (1, self.tick);
+                (self.in_flight, self.sent_at, sent) = (1, self.tick, true);
             }
-            c.sticks_sent.store(self.msp.sent - self.msp_before.0, Ordering::Relaxed);
-            c.sticks_dropped.store(self.msp.dropped - self.msp_before.1, Ordering::Relaxed);
+            if self.setpoints.len() < self.setpoints.capacity() {
+                self.setpoints.push(SetpointRow { tick: self.tick, sp: self.position.last(), sticks: s, sent });
+            }
+            self.counters.sticks_sent.store(self.msp.sent - self.msp_before.0, Ordering::Relaxed);
+            self.counters.sticks_dropped.store(self.msp.dropped - self.msp_before.1, Ordering::Relaxed);
         }
         self.tick += 1;
         while let Some(p) = self.link.try_motors() {
             self.motors = servo_motors(&p);
-            c.late.fetch_add(1, Ordering::Relaxed);
+            self.counters.late.fetch_add(1, Ordering::Relaxed);
         }
         let omega = self.motors.map(|v| self.omega(v));
         let thrust: f64 = omega.iter().map(|w| self.quad.c_t * w * w).sum();
         if self.link.send_state(&fdm_packet(y, thrust / self.quad.m)) {
-            c.states.fetch_add(1, Ordering::Relaxed);
+            self.counters.states.fetch_add(1, Ordering::Relaxed);
         }
         match self.link.wait_motors() {
             Some(p) => {
+                self.flight_stack.record(runtime::realtime::now_ns().saturating_sub(self.stamp));
                 self.motors = servo_motors(&p);
-                c.replies.fetch_add(1, Ordering::Relaxed);
+                self.counters.replies.fetch_add(1, Ordering::Relaxed);
             }
             None => {
-                c.no_reply.fetch_add(1, Ordering::Relaxed);
+                self.counters.no_reply.fetch_add(1, Ordering::Relaxed);
             }
         }
         let omega = self.motors.map(|v| self.omega(v));
@@ -213,6 +411,23 @@ impl QuadController for BetaflightLaw {
 
     fn name(&self) -> &'static str {
         "betaflight"
+    }
+
+    #[inline]
+    fn published(&mut self, stamp_ns: u64) {
+        self.stamp = stamp_ns;
+    }
+}
+
+impl Drop for BetaflightLaw {
+    /// Hands the latency and the set-points to the process (after the flight).
+    fn drop(&mut self) {
+        if let Some(tx) = self.report.take() {
+            let _ = tx.send(LawReport {
+                flight_stack: std::mem::take(&mut self.flight_stack),
+                setpoints: std::mem::take(&mut self.setpoints),
+            });
+        }
     }
 }
 
@@ -226,12 +441,14 @@ pub fn sticks_payload(s: &Sticks) -> [u8; 8] {
 }
 
 /// The receiver: RC packets at 50 Hz to the SITL's RC port until `stop`, the arming switch on
-/// AUX1 from `arm` (µs), ANGLE on AUX2 and MSP OVERRIDE on AUX3 always on, the sticks centred and
-/// the throttle low (MSP OVERRIDE replaces those four).
+/// AUX1 from `arm` (µs), ANGLE on AUX2 and MSP OVERRIDE on AUX3 always on, FAILSAFE on AUX4 from
+/// `failsafe` (the receiver's link-lost flag, as an SBUS receiver's failsafe bit), the sticks
+/// centred and the throttle low (MSP OVERRIDE replaces those four).
 pub fn receiver(
     udp: UdpSocket,
     to: SocketAddr,
     arm: Arc<AtomicU16>,
+    failsafe: Arc<AtomicU16>,
     stop: Arc<AtomicBool>,
 ) -> std::thread::JoinHandle<u64> {
     std::thread::spawn(move || {
@@ -242,6 +459,7 @@ pub fn receiver(
             ch[4] = arm.load(Ordering::Acquire);
             ch[5] = 2000;
             ch[6] = 2000;
+            ch[7] = failsafe.load(Ordering::Acquire);
             if udp.send_to(&rc_packet(&ch), to).is_ok() {
                 sent += 1;
             }

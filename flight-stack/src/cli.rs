@@ -11,9 +11,12 @@ use common::wire::QuadState;
 use runtime::outcome::{EXIT_CONFIG, EXIT_OTHER};
 use serde::Serialize;
 
-use crate::adapter::{feeder, idle_sticks, receiver, BetaflightLaw, Counters, Link};
+use crate::adapter::{
+    feeder, idle_sticks, receiver, BetaflightLaw, Counters, Events, LawOptions, LawReport, Link, SetpointRow,
+    SWITCH_OFF, SWITCH_ON,
+};
 use crate::position::{PositionGains, PositionLoop, StickMap};
-use crate::sitl::{Sitl, SitlError, SitlLock, FDM_PORT, MSP_STATUS, RC_PORT, SERVO_PORT};
+use crate::sitl::{Sitl, SitlError, SitlLock, BOX_FAILSAFE, FDM_PORT, MSP_STATUS, RC_PORT, SERVO_PORT};
 
 /// The Betaflight set-up the adapter loads over the non-interactive CLI at every boot.
 pub const BETAFLIGHT_CLI: &str = include_str!("../betaflight.cli");
@@ -54,7 +57,7 @@ fn arm_it(msp: &mut crate::sitl::Msp, udp: &UdpSocket, level: &[u8], arm: &Atomi
                     }
                     flags = s.arming_disable_flags.unwrap_or(u32::MAX);
                     if flags == 0 {
-                        arm.store(2000, Ordering::Release);
+                        arm.store(SWITCH_ON, Ordering::Release);
                     }
                 }
             }
@@ -85,6 +88,10 @@ pub struct BetaflightArgs {
     /// Betaflight CLI lines to load instead of the built-in set-up (flight-stack/betaflight.cli).
     #[arg(long, value_name = "FILE")]
     pub bf_config: Option<PathBuf>,
+    /// Loses the receiver's link this many seconds into the flight (its failsafe flag, the
+    /// FAILSAFE switch on AUX4): Betaflight's own failsafe then runs.
+    #[arg(long, value_name = "SECONDS")]
+    pub rc_lost_at: Option<f64>,
 }
 
 /// What `betaflight.json` holds.
@@ -119,6 +126,32 @@ pub struct BetaflightReport {
     /// The firmware's CPU share over the flight (CPU seconds of its process over wall seconds,
     /// every thread: its 8 kHz loop, its UDP and TCP threads), if it lived to the end.
     pub sitl_cpu_share: Option<f64>,
+    /// The flight stack's latency: the plant's Sample published → Betaflight's motor packet
+    /// received by the adapter, over the ticks answered within the wait (ns, as report.json's
+    /// `latency_ns`; `flight_stack.hgrm`).
+    pub flight_stack_ns: runtime::histogram::Percentiles,
+    /// MSP_STATUS answers read in flight (asked at 10 Hz).
+    pub status_answers: u64,
+    /// The flight's events, seconds into it: what the adapter did and what Betaflight said.
+    pub events: EventTimes,
+    /// Whether Betaflight said it was armed when the plant's flight ended (MSP_STATUS asked then,
+    /// before the adapter disarms it); `None` if it did not answer.
+    pub armed_when_flight_ended: Option<bool>,
+}
+
+/// When each event of [`Events`] happened (s into the flight), if it did.
+#[derive(Debug, Clone, Copy, Serialize, Default)]
+pub struct EventTimes {
+    /// The landing began: the reference on the ground, the quad down on it, the throttle low.
+    pub touchdown_s: Option<f64>,
+    /// The adapter turned the arming switch off, 0.5 s after the touchdown.
+    pub disarm_switched_s: Option<f64>,
+    /// The receiver's link was lost (`--rc-lost-at`).
+    pub rc_lost_s: Option<f64>,
+    /// Betaflight first said its failsafe runs.
+    pub betaflight_failsafe_s: Option<f64>,
+    /// Betaflight first said it is disarmed, in flight.
+    pub betaflight_disarmed_s: Option<f64>,
 }
 
 /// Why the adapter stopped before or after its flight.
@@ -205,6 +238,15 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
             refuse("lockstep.pace", "Betaflight runs on the wall clock: set lockstep.pace = \"realtime\"").into()
         );
     }
+    if let Some(t) = a.rc_lost_at {
+        if !(t.is_finite() && t >= 0.0 && t < cfg.sim.duration) {
+            return Err(refuse(
+                "--rc-lost-at",
+                &format!("must be a time in the flight, in [0, {}) s (sim.duration), got {t}", cfg.sim.duration),
+            )
+            .into());
+        }
+    }
     runtime::outcome::write_config_once(&a.out, &cfg)
         .map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
     let script = match &a.bf_config {
@@ -221,7 +263,8 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     };
     let udp = UdpSocket::bind(local(SERVO_PORT)).map_err(io("binding the motor port 9002"))?;
     udp.set_read_timeout(Some(REPLY_WAIT)).map_err(io("motor port: read time-out"))?;
-    let arm = Arc::new(AtomicU16::new(1000));
+    let arm = Arc::new(AtomicU16::new(SWITCH_OFF));
+    let failsafe_switch = Arc::new(AtomicU16::new(SWITCH_OFF));
     // On the ground, level, at rest, until armed (the plant's quad does not exist yet).
     let ground = QuadState::default();
     let level = crate::frames::fdm_packet(&ground, cfg.quad.g);
@@ -235,9 +278,15 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         // The receiver starts once the firmware answers MSP: its first RC packet switches the
         // firmware's receiver to the RC port, and one that came before its receiver was set up
         // is undone by that set-up (the firmware then never sees the arming switch).
-        arm.store(1000, Ordering::Release);
+        arm.store(SWITCH_OFF, Ordering::Release);
         let stop_rc = Arc::new(AtomicBool::new(false));
-        let rc = receiver(udp.try_clone().map_err(io("RC socket"))?, local(RC_PORT), arm.clone(), stop_rc.clone());
+        let rc = receiver(
+            udp.try_clone().map_err(io("RC socket"))?,
+            local(RC_PORT),
+            arm.clone(),
+            failsafe_switch.clone(),
+            stop_rc.clone(),
+        );
         let t0 = Instant::now();
         let flags = match arm_it(&mut msp, &udp, &level, &arm) {
             Ok(()) => break (sitl, msp, t0, rc, stop_rc),
@@ -259,6 +308,9 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         }
     };
     let armed_after_s = t0.elapsed().as_secs_f64();
+    let mut msp = msp;
+    let failsafe_bit = msp.mode_bit(BOX_FAILSAFE, Duration::from_secs(2))?;
+    let mut msp_after = msp.try_clone()?;
     eprintln!(
         "quadstep betaflight: Betaflight armed after {armed_after_s:.1} s; waiting for the plant on instance `{}`",
         a.instance
@@ -272,25 +324,71 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     let link = Link { udp, fdm_to: local(FDM_PORT) };
     let opts =
         ctrl_proc::ServeOptions { instance: a.instance.clone(), config: cfg.clone(), transport: Default::default() };
-    let shared = crate::adapter::Shared { started: started.clone(), counters: counters.clone(), dead: dead.clone() };
+    let events = Arc::new(Events::default());
+    let shared = crate::adapter::Shared {
+        started: started.clone(),
+        counters: counters.clone(),
+        dead: dead.clone(),
+        arm: arm.clone(),
+        failsafe_switch: failsafe_switch.clone(),
+        events: events.clone(),
+    };
+    let (tx, rx) = std::sync::mpsc::sync_channel::<LawReport>(1);
+    let (h, rc_lost_at) = (cfg.sim.h, a.rc_lost_at);
     let run = ctrl_proc::serve_quad(&opts, move |_vehicle, flown| {
         let position = PositionLoop::new(flown.quad, PositionGains::default(), StickMap::default());
+        let law_opts = LawOptions {
+            ticks: flown.sim.ticks(),
+            rc_lost_at: rc_lost_at.map(|t| (t / h).round() as u64),
+            failsafe_bit,
+            report: tx,
+        };
         // Invariant: the plant checked its quad's geometry before it described it.
-        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, shared)
+        let law = BetaflightLaw::new(link, msp, position, flown.quad, flown.sim.h, shared, law_opts)
             .expect("the plant's quad passed its checks");
         Box::new(law)
     });
     started.store(true, Ordering::Release);
     let _ = feed.join();
+    // What Betaflight says at the flight's end (armed or not: after a landing it must not be).
+    let armed_when_flight_ended = if dead.load(Ordering::Acquire) {
+        None
+    } else {
+        msp_after
+            .request(MSP_STATUS, &[], Duration::from_millis(500))
+            .ok()
+            .and_then(|p| esc_bridge::msp::parse_status(&p))
+            .map(|s| s.armed)
+    };
+    let law = rx.try_recv().ok();
     // Disarm through the receiver, as a pilot would, then stop the firmware.
-    arm.store(1000, Ordering::Release);
+    arm.store(SWITCH_OFF, Ordering::Release);
+    failsafe_switch.store(SWITCH_OFF, Ordering::Release);
     std::thread::sleep(Duration::from_millis(200));
     stop_rc.store(true, Ordering::Release);
     let rc_packets = rc.join().unwrap_or(0);
     end.store(true, Ordering::Release);
     let (sitl_alive_at_end, sitl_died_after_s, sitl_cpu_share) = watch.join().unwrap_or((false, None, None));
     let run = run?;
-    run.write_outputs(&a.out).map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
+    let outputs = |source| FlightStackError::Outputs { dir: a.out.clone(), source };
+    run.write_outputs(&a.out).map_err(outputs)?;
+    let (flight_stack_ns, status_answers) = match &law {
+        Some(l) => {
+            l.flight_stack.write_hgrm(&a.out.join("flight_stack.hgrm")).map_err(outputs)?;
+            write_setpoints(&a.out.join("setpoints.csv"), &l.setpoints, h).map_err(outputs)?;
+            (l.flight_stack.percentiles(), counters.statuses.load(Ordering::Relaxed))
+        }
+        None => (Default::default(), 0),
+    };
+    let secs = |e: &crate::adapter::EventTick| e.get().map(|t| t as f64 * h);
+    let ev = &events;
+    let event_times = EventTimes {
+        touchdown_s: secs(&ev.touchdown),
+        disarm_switched_s: secs(&ev.disarm_switched),
+        rc_lost_s: secs(&ev.rc_lost),
+        betaflight_failsafe_s: secs(&ev.bf_failsafe),
+        betaflight_disarmed_s: secs(&ev.bf_disarmed),
+    };
     let c = &counters;
     let report = BetaflightReport {
         sitl: binary.display().to_string(),
@@ -306,6 +404,10 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         sitl_alive_at_end,
         sitl_died_after_s,
         sitl_cpu_share,
+        flight_stack_ns,
+        status_answers,
+        events: event_times,
+        armed_when_flight_ended,
     };
     let text = serde_json::to_string_pretty(&report).unwrap_or_default();
     std::fs::write(a.out.join("betaflight.json"), text)
@@ -318,6 +420,30 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         return Ok(runtime::outcome::EXIT_PEER_DEAD);
     }
     Ok(run.result.ending.exit_code())
+}
+
+/// Writes `setpoints.csv`: per stick frame (100 Hz) the tick, its time, what the position loop
+/// asked (roll and pitch in degrees, Betaflight's signs; the yaw rate in °/s, quadstep's sign;
+/// the thrust in N), the four sticks (µs) and whether the frame went out.
+fn write_setpoints(path: &std::path::Path, rows: &[SetpointRow], h: f64) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(w, "tick,t,roll_sp_deg,pitch_sp_deg,yaw_rate_sp_dps,thrust_sp_n,stick_roll,stick_pitch,stick_throttle,stick_yaw,sent")?;
+    for r in rows {
+        let [a, e, t, y] = r.sticks;
+        writeln!(
+            w,
+            "{},{:.3},{:.4},{:.4},{:.3},{:.4},{a},{e},{t},{y},{}",
+            r.tick,
+            r.tick as f64 * h,
+            r.sp.roll.to_degrees(),
+            r.sp.pitch.to_degrees(),
+            r.sp.yaw_rate.to_degrees(),
+            r.sp.thrust,
+            u8::from(r.sent)
+        )?;
+    }
+    w.flush()
 }
 
 /// Watches the SITL's process every 20 ms until `end`: when it is gone, sets `dead` (the law

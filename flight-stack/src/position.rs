@@ -92,6 +92,21 @@ pub type Sticks = [u16; 4];
 /// The sticks of a level quad at zero throttle.
 pub const IDLE_STICKS: Sticks = [1500, 1500, 1000, 1500];
 
+/// What the loop last asked of Betaflight, in quadstep's terms (before the stick maps).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Setpoint {
+    /// Roll angle (rad, right wing down positive, as Betaflight's; about quadstep's body x the
+    /// same sign: FRD and FLU share x).
+    pub roll: f64,
+    /// Pitch angle (rad, nose down positive, as Betaflight's; quadstep's pitch about its body y
+    /// (left) has the same sign: nose down is positive about a left-pointing axis).
+    pub pitch: f64,
+    /// Yaw rate (rad/s, quadstep's: counter-clockwise seen from above).
+    pub yaw_rate: f64,
+    /// Thrust (N).
+    pub thrust: f64,
+}
+
 /// The position loop's state.
 #[derive(Debug, Clone)]
 pub struct PositionLoop {
@@ -99,12 +114,18 @@ pub struct PositionLoop {
     map: StickMap,
     quad: QuadParams,
     z_integral: f64,
+    last: Setpoint,
 }
 
 impl PositionLoop {
     /// A loop for `quad` with `gains` and Betaflight's `map`.
     pub fn new(quad: QuadParams, gains: PositionGains, map: StickMap) -> Self {
-        Self { gains, map, quad, z_integral: 0.0 }
+        Self { gains, map, quad, z_integral: 0.0, last: Setpoint::default() }
+    }
+
+    /// What the last [`Self::update`] asked.
+    pub fn last(&self) -> Setpoint {
+        self.last
     }
 
     /// The throttle stick (µs) that makes the four rotors give `thrust` (N) together, through
@@ -143,6 +164,7 @@ impl PositionLoop {
         // quadstep's ψ turns counter-clockwise seen from above; Betaflight's yaw stick right turns clockwise.
         let yaw_rate = -(r.psi.d1 + k.kp_psi * e_psi);
         let lim_yaw = self.map.max_yaw_rate;
+        self.last = Setpoint { roll, pitch, yaw_rate: -yaw_rate.clamp(-lim_yaw, lim_yaw), thrust };
         let stick = |d: f64| (1500.0 + 500.0 * d.clamp(-1.0, 1.0)).round() as u16;
         [
             stick(self.map.deflection_for_angle(roll)),

@@ -34,8 +34,13 @@ pub const SERVO_PORT: u16 = 9002;
 pub const MSP_API_VERSION: u16 = 1;
 /// MSP_STATUS.
 pub const MSP_STATUS: u16 = 101;
+/// MSP_BOXIDS: the permanent ids of the active modes, in the order of MSP_STATUS's mode bits.
+pub const MSP_BOXIDS: u16 = 119;
 /// MSP_SET_RAW_RC.
 pub const MSP_SET_RAW_RC: u16 = 200;
+/// The permanent id of Betaflight's FAILSAFE mode (`msp_box.c`): its MSP_STATUS bit is set while
+/// the firmware's failsafe (`FAILSAFE_MODE`) runs.
+pub const BOX_FAILSAFE: u8 = 27;
 /// MSP_EEPROM_WRITE: saves and re-activates the settings (the PID gains among them) without a reboot.
 pub const MSP_EEPROM_WRITE: u16 = 250;
 
@@ -219,13 +224,23 @@ pub struct Msp {
     pub dropped: u64,
     /// Answers read.
     pub answers: u64,
+    /// The last MSP_STATUS answer [`Msp::drain`] read, and how many it read.
+    pub status: Option<esc_bridge::msp::Status>,
+    /// MSP_STATUS answers read by [`Msp::drain`].
+    pub statuses: u64,
 }
 
 impl Msp {
     /// Over a connected stream (no delay on small writes).
     pub fn new(stream: TcpStream) -> Result<Self, SitlError> {
         stream.set_nodelay(true).map_err(io("MSP: TCP_NODELAY"))?;
-        Ok(Self { stream, parser: MspParser::new(), sent: 0, dropped: 0, answers: 0 })
+        Ok(Self { stream, parser: MspParser::new(), sent: 0, dropped: 0, answers: 0, status: None, statuses: 0 })
+    }
+
+    /// A second handle on the same line with its own parser (for the process, once the law that
+    /// used the first is done).
+    pub fn try_clone(&self) -> Result<Self, SitlError> {
+        Self::new(self.stream.try_clone().map_err(io("MSP: cloning the line"))?)
     }
 
     /// Sends a request and waits up to `limit` for its answer's payload (set-up only: allocates).
@@ -309,8 +324,8 @@ impl Msp {
         }
     }
 
-    /// Reads what has arrived without waiting (answers counted, their payloads discarded);
-    /// returns how many answers it read.
+    /// Reads what has arrived without waiting: an MSP_STATUS answer is kept in [`Msp::status`],
+    /// every other answer counted and discarded; returns how many of those others it read.
     pub fn drain(&mut self) -> u64 {
         let mut buf = [0u8; 256];
         let before = self.answers;
@@ -328,10 +343,24 @@ impl Msp {
                 return self.answers - before;
             }
             for &b in &buf[..n as usize] {
-                if self.parser.push(b).is_some() {
-                    self.answers += 1;
+                match self.parser.push(b) {
+                    Some(f) if f.cmd == MSP_STATUS => {
+                        if let Some(st) = esc_bridge::msp::parse_status(f.payload) {
+                            self.status = Some(st);
+                            self.statuses += 1;
+                        }
+                    }
+                    Some(_) => self.answers += 1,
+                    None => {}
                 }
             }
         }
+    }
+
+    /// The bit of `box_id` (a permanent id) in MSP_STATUS's mode flags, from MSP_BOXIDS (set-up
+    /// only: allocates); `None` when the mode is not active or past the first 32.
+    pub fn mode_bit(&mut self, box_id: u8, limit: Duration) -> Result<Option<u32>, SitlError> {
+        let ids = self.request(MSP_BOXIDS, &[], limit)?;
+        Ok(ids.iter().position(|&id| id == box_id).filter(|&i| i < 32).map(|i| 1u32 << i))
     }
 }

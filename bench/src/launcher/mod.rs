@@ -69,6 +69,10 @@ pub struct FlyOptions {
     pub transport: transports::Transport,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
     pub controller_cmd: Option<String>,
+    /// The controller's name in the report when `controller_cmd` runs one of quadstep's own
+    /// (`betaflight`: the flight stack's adapter); `None`: the config's `controller.kind`, or
+    /// "your controller" for a command of yours.
+    pub controller_name: Option<&'static str>,
     /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
     pub events: bool,
 }
@@ -85,6 +89,7 @@ impl FlyOptions {
             live: self.live.clone(),
             transport: self.transport.clone(),
             controller_cmd: self.controller_cmd.clone(),
+            controller_name: self.controller_name,
             events: self.events,
         }
     }
@@ -110,6 +115,8 @@ pub struct RunOptions {
     pub transport: transports::Transport,
     /// Your controller: a shell command started in place of quadstep's own (`--controller-cmd`).
     pub controller_cmd: Option<String>,
+    /// The controller's name in the report for a `controller_cmd` of quadstep's own ([`FlyOptions`]).
+    pub controller_name: Option<&'static str>,
     /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
     pub events: bool,
 }
@@ -325,6 +332,10 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     }
     let quit_early = seen.yours_quit_early.clone();
     let mut report = run_report(cfg, instance.clone(), &out, &mut plant, &mut ctrl, seen);
+    if let Some(name) = o.controller_name {
+        report.controller = name;
+        report.controller_named = true;
+    }
     report.controller_cmd = o.controller_cmd.as_ref().map(|c| expand_controller_cmd(c, &instance, &out, &cfg_path));
     if quit_early.is_some() {
         // The launcher stopped the plant in its start-up: it did not die.
@@ -667,6 +678,7 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
     let per_s = |x: f64| secs.map(|s| if s > 0.0 { x / s } else { 0.0 });
     RunReport {
         controller: cfg.controller.kind.name(),
+        controller_named: false,
         vehicle: cfg.sim.vehicle.name(),
         pace: cfg.lockstep.pace.name(),
         wait: if pw == cw { pw.to_string() } else { format!("plant {pw}, ctrl {cw}") },
@@ -679,6 +691,10 @@ fn run_report(cfg: &Config, instance: String, out: &Path, plant: &mut Proc, ctrl
         on_time: p.as_ref().map(|p| p.on_time),
         deadline_misses: p.as_ref().map(|p| p.deadline_misses),
         stale_commands: p.as_ref().map(|p| p.stale_commands),
+        flight_stack_ns: std::fs::read_to_string(out.join("betaflight.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| serde_json::from_value(v.get("flight_stack_ns")?.clone()).ok()),
         latency_ns: Latencies {
             compute: c.as_ref().map(|c| c.compute),
             round_trip: p.as_ref().map(|p| p.round_trip),

@@ -167,6 +167,9 @@ pub struct Processes {
 pub struct RunReport {
     /// Controller name.
     pub controller: &'static str,
+    /// Whether `controller` names what `controller_cmd` ran (quadstep's own flight stack).
+    #[serde(skip)]
+    pub controller_named: bool,
     /// The vehicle flown: `planar` or `quad`.
     pub vehicle: &'static str,
     /// free or realtime.
@@ -194,6 +197,10 @@ pub struct RunReport {
     pub stale_commands: Option<u64>,
     /// Latency percentiles (ns), each from the process that measured it.
     pub latency_ns: Latencies<Option<Percentiles>>,
+    /// With Betaflight as the flight stack: its latency, the plant's Sample published → the
+    /// firmware's motor packet received by the adapter (ns; from `betaflight.json`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub flight_stack_ns: Option<Percentiles>,
     /// Real-time set-up (`pinned` etc. are null when unknown).
     pub realtime: RealtimeReport<Option<bool>, Option<Granted>>,
     /// Ticks per second of the loop (plant).

@@ -33,7 +33,7 @@ pub fn summary_text(r: &RunReport) -> String {
 
 /// [`summary_text`] headed by the command that flew it (`fly`, `soak`).
 pub fn summary_text_of(command: &str, r: &RunReport) -> String {
-    let controller = if r.controller_cmd.is_some() { "your controller" } else { r.controller };
+    let controller = if r.controller_cmd.is_some() && !r.controller_named { "your controller" } else { r.controller };
     let mut s =
         format!("quadstep {command}: {controller} | pace {} | wait {} | instance {}\n", r.pace, r.wait, r.instance);
     s.push_str(&flight_line(r));
@@ -175,6 +175,10 @@ fn latency_table(r: &RunReport) -> String {
     s.push_str(&pct_row_of("one_way", &l.one_way, cp, "ctrl"));
     s.push_str(&pct_row_of("wake_lateness", &l.wake_lateness, pp, "plant"));
     s.push_str(&pct_row_of("slack", &l.slack, pp, "plant"));
+    if r.flight_stack_ns.is_some() {
+        // Betaflight's: the plant's Sample published → the firmware's motor packet at the adapter.
+        s.push_str(&pct_row_of("flight_stack", &r.flight_stack_ns, cp, "ctrl"));
+    }
     s
 }
 

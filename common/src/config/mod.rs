@@ -119,6 +119,13 @@ impl Config {
         if self.sim.vehicle == VehicleKind::Quad {
             self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
         }
+        // Whichever vehicle this file names: `sim --vehicle quad` flies it too.
+        if self.quad_trajectory.kind == crate::quad::QuadShape::Mission && !self.quad.ground {
+            return Err(ConfigError::Field {
+                field: "quad.ground".into(),
+                message: "quad_trajectory.kind = \"mission\" takes off from the ground and lands on it: set quad.ground = true".into(),
+            });
+        }
         Ok(checks)
     }
 }
@@ -412,6 +419,15 @@ mod tests {
         Config::load(None, &fast[1..]).unwrap();
         let e = Config::load(None, &[quad[0].clone(), "quad_trajectory.omega=nan".into()]).unwrap_err().to_string();
         assert!(e.contains("quad_trajectory.omega"), "{e}");
+        // A mission needs the ground it takes off from, whichever vehicle the file names.
+        for v in ["quad", "planar"] {
+            let e = Config::load(None, &[format!("sim.vehicle={v}"), "quad_trajectory.kind=mission".into()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("quad.ground") && e.contains("set quad.ground = true"), "{e}");
+        }
+        let ok = ["sim.vehicle=quad", "quad_trajectory.kind=mission", "quad.ground=true", "sim.duration=26"];
+        assert!(Config::load(None, &ok.map(String::from)).is_ok());
         let e = err("[sim]\nvehicle = \"tri\"\n");
         assert!(e.contains("planar") && e.contains("quad"), "{e}");
     }

@@ -137,6 +137,11 @@ pub trait QuadController {
     fn update(&mut self, y: &QuadState, r: &QuadReference) -> QuadOutput;
     /// Its name.
     fn name(&self) -> &'static str;
+    /// When the plant published the sample the next [`Self::update`] answers (ns on the host's
+    /// monotonic clock, `runtime::realtime::now_ns`'s): for a law that measures its own latency
+    /// from it. Called just before each update; nothing by default.
+    #[inline]
+    fn published(&mut self, _stamp_ns: u64) {}
 }
 
 /// Allocates (F, Mx, My, Mz) to rotor speeds by the mixer, each squared speed clamped to
@@ -263,6 +268,7 @@ impl runtime::controller_loop::Respond for QuadResponder {
     fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
         let y = self.reading(sample);
         let r = sample.quad_reference();
+        self.law.published(sample.header.stamp_ns);
         let out = self.law.update(&y, &r);
         let now = clock();
         let mut omega = [0.0; MAX_ROTORS];

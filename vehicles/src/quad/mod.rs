@@ -21,6 +21,13 @@
 //! flapping are left out (J_r ≈ 3e-5 kg·m² against Jx ≈ 5e-3 for the defaults); thrust does not
 //! change with the inflow.
 //!
+//! - the ground (`quad.ground`, off by default): a plane at z = 0 the body cannot pass. A step
+//!   that ends below it puts the body on it at rest: z = 0, the horizontal position it had before
+//!   the step (its feet hold), v = ω = 0, level with its heading kept. It leaves the ground by
+//!   itself when its thrust lifts it, since the next step then ends above z = 0. A named
+//!   simplification: no bounce, no tipping over, no friction model; the speed at which it came
+//!   down is kept ([`Quad::touchdowns`]), so a crash is seen as one.
+//!
 //! [`Quad`] ties it together: `sample` (truth + noise) then `step_rotors`.
 
 pub mod dynamics;
@@ -81,6 +88,20 @@ pub struct Quad {
     state: QuadState,
     omega: [f64; 4],
     sensor: noise::QuadNoise,
+    touchdowns: Touchdowns,
+}
+
+/// What the ground saw: how often the body came down on it from the air, and how fast.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Touchdowns {
+    /// Times it came down from the air (the start on the ground is none).
+    pub count: u64,
+    /// The fastest of them: its downward speed just before it (m/s).
+    pub fastest: f64,
+    /// The last one's downward speed (m/s).
+    pub last: f64,
+    /// Whether it rests on the ground now.
+    pub on_ground: bool,
 }
 
 impl Quad {
@@ -111,6 +132,7 @@ impl Quad {
             state: QuadState::default(),
             omega: [0.0; 4],
             sensor: noise::QuadNoise::per_component(noise, sensor, seed),
+            touchdowns: Touchdowns::default(),
         })
     }
 
@@ -152,6 +174,12 @@ impl Quad {
     pub fn set(&mut self, s: QuadState, omega: [f64; 4]) {
         self.state = s;
         self.omega = omega;
+        self.touchdowns.on_ground = self.params.ground && s.p[2] <= 0.0;
+    }
+
+    /// What the ground saw so far (all zero without `quad.ground`).
+    pub fn touchdowns(&self) -> Touchdowns {
+        self.touchdowns
     }
 
     /// One measurement of the current state: truth plus a fresh noise draw.
@@ -179,6 +207,7 @@ impl Quad {
             self.omega = omega_cmd;
         }
         let omega_start = self.omega;
+        let before = self.state;
         let wrench = match e {
             None => self.geometry.wrench(&self.omega),
             Some(e) => self.geometry.wrench_shared(&self.omega, &e.share),
@@ -196,7 +225,29 @@ impl Quad {
         );
         self.state = s;
         self.omega = w;
+        if self.params.ground {
+            self.ground(before);
+        }
         Applied { omega_cmd, omega: omega_start, wrench, saturated }
+    }
+
+    /// The ground's contact after a step from `before` (see the module's account).
+    #[inline]
+    fn ground(&mut self, before: QuadState) {
+        let s = &mut self.state;
+        if s.p[2] >= 0.0 {
+            self.touchdowns.on_ground = false;
+            return;
+        }
+        if !self.touchdowns.on_ground {
+            let down = (-s.v[2]).max(0.0);
+            let t = &mut self.touchdowns;
+            (t.count, t.last, t.fastest, t.on_ground) = (t.count + 1, down, t.fastest.max(down), true);
+        }
+        let [w, x, y, z] = s.q;
+        let psi = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        let (sh, ch) = (0.5 * psi).sin_cos();
+        *s = QuadState { p: [before.p[0], before.p[1], 0.0], v: [0.0; 3], q: [ch, 0.0, 0.0, sh], w: [0.0; 3] };
     }
 }
 

@@ -426,3 +426,61 @@ fn a_rotor_fault_gives_the_share_of_its_thrust_and_drag_and_a_gust_pushes_the_bo
     d.step_rotors_with(0.0, 1e-3, [p.hover_speed(); 4], [1.0; 4], [0.0, 1.0, 0.0]);
     assert!((d.state().v[1] - 1e-3 / p.m).abs() < 1e-9, "{:?}", d.state().v);
 }
+
+#[test]
+fn the_ground_holds_a_falling_quad_level_and_still_and_lets_it_take_off() {
+    let p = QuadParams { ground: true, ..QuadParams::default() };
+    let mut q = quad(p, quiet());
+    // 1 m up, tilted and turning, with its rotors off: it falls, lands, rests.
+    let tilt = 0.1f64;
+    let (s, c) = (0.5 * tilt).sin_cos();
+    q.set(QuadState { p: [0.3, -0.2, 1.0], v: [0.5, 0.0, 0.0], q: [c, s, 0.0, 0.0], w: [0.0, 0.0, 0.4] }, [0.0; 4]);
+    assert!(!q.touchdowns().on_ground);
+    let mut fell = 0;
+    for k in 0..1500 {
+        q.step_rotors(k as f64 * H, H, [0.0; 4]);
+        if !q.touchdowns().on_ground {
+            fell = k + 1;
+        }
+        assert!(q.state().p[2] >= 0.0, "below the ground at step {k}");
+    }
+    // Free fall from 1 m: √(2·g·h) = 4.43 m/s after √(2h/g) = 0.4515 s.
+    let t = q.touchdowns();
+    assert_eq!(t.count, 1);
+    assert!((t.fastest - (2.0 * p.g).sqrt()).abs() < 0.02, "came down at {} m/s", t.fastest);
+    assert!((fell as f64 * H - (2.0 / p.g).sqrt()).abs() < 2e-3, "in the air for {fell} steps");
+    let s = *q.state();
+    assert_eq!((s.p[2], s.v, s.w), (0.0, [0.0; 3], [0.0; 3]));
+    // Level, its heading (0.4 rad/s for 0.45 s) kept, a unit quaternion.
+    assert_eq!((s.q[1], s.q[2]), (0.0, 0.0));
+    let psi = 2.0 * s.q[3].atan2(s.q[0]);
+    assert!((psi - 0.4 * fell as f64 * H).abs() < 1e-2, "heading {psi}");
+    assert!((norm(&s.q) - 1.0).abs() < 1e-15);
+    // Its feet hold: with the rotors at hover on the ground it does not move at all.
+    let rest = s.p;
+    for k in 0..1000 {
+        q.step_rotors(k as f64 * H, H, [0.999 * p.hover_speed(); 4]);
+    }
+    assert_eq!(q.state().p, rest);
+    assert!(q.touchdowns().on_ground);
+    // More thrust than weight lifts it; cut it and it comes down again, slowly.
+    for k in 0..300 {
+        q.step_rotors(k as f64 * H, H, [1.05 * p.hover_speed(); 4]);
+    }
+    assert!(q.state().p[2] > 0.01 && !q.touchdowns().on_ground, "did not lift: {:?}", q.state().p);
+    for k in 0..2000 {
+        q.step_rotors(k as f64 * H, H, [0.95 * p.hover_speed(); 4]);
+    }
+    let t = q.touchdowns();
+    assert!(t.on_ground && t.count == 2 && t.last < 1.0 && t.fastest > 4.0, "{t:?}");
+}
+
+#[test]
+fn without_the_ground_a_quad_falls_through_z_zero() {
+    let mut q = quad(QuadParams::default(), quiet());
+    q.set(QuadState { p: [0.0, 0.0, 0.1], ..QuadState::default() }, [0.0; 4]);
+    for k in 0..1000 {
+        q.step_rotors(k as f64 * H, H, [0.0; 4]);
+    }
+    assert!(q.state().p[2] < -4.0 && q.touchdowns() == Touchdowns::default());
+}
