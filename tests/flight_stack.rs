@@ -38,22 +38,109 @@ fn last_positions(out: &std::path::Path, n: usize) -> Vec<[f64; 3]> {
     rows[rows.len().saturating_sub(n)..].iter().map(|r| [r[1], r[2], r[3]]).collect()
 }
 
-/// The 5th-order step of `[quad_trajectory]` from (0, 0, 1) to (1, 1, 2) m: Betaflight flies it and,
-/// once it has settled, holds the new point within 0.1 m in x and y (0.15 m in z, whose integral is
-/// slower) for the last 2 s of 9.
+/// The rows of a quad's trace.csv whose t is in [from, to): (t, x, y, z).
+fn rows_between(out: &std::path::Path, from: f64, to: f64) -> Vec<[f64; 4]> {
+    let text = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect::<Vec<f64>>())
+        .filter(|r| r[0] >= from && r[0] < to)
+        .map(|r| [r[0], r[1], r[2], r[3]])
+        .collect()
+}
+
+/// The flight: armed on the ground, a take-off to 1 m, a hover held within 0.1 m for 5 s,
+/// a 1 m step in x tracked and held, a landing, Betaflight disarmed (as it says itself). The
+/// mission at ω_n = 3 rad/s, its legs 9 s apart: take-off at 0 s (settled to 8 mm by 4 s), the
+/// step at 9 s, the landing at 18 s, 24 s in all.
 #[test]
-fn betaflight_tracks_a_step_in_x_y_and_z_and_holds_the_new_point() {
-    let out = fly_betaflight("flight-stack-step", "step", 9);
+fn betaflight_takes_off_hovers_steps_in_x_and_lands_and_disarms() {
+    let sitl = sitl_binary();
+    let out = scratch("flight-stack-mission");
+    let mut c = quadstep!();
+    c.args(["fly", "--controller", "betaflight", "--json", "--quiet", "--duration", "24"])
+        .args(["--sitl", sitl.to_str().unwrap()])
+        .args(["--set", "quad_trajectory.kind=mission", "--set", "quad_trajectory.to=[1.0, 0.0, 1.0]"])
+        .args(["--set", "quad_trajectory.omega_n=3", "--set", "quad_trajectory.hold=9"])
+        .args(["--set", "quad_trajectory.psi=0", "--set", "disturbance.enabled=false", "--out"])
+        .arg(&out);
+    let o = run(c, LIMIT);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
     let plant = json(&out.join("plant.json"));
-    // As in the hover: a failsafe (a starved flight stack) descends, and is what a loaded machine shows.
-    if plant["failsafe_entries"].as_u64() > Some(0) {
+    let n = |v: &serde_json::Value, k: &str| v[k].as_u64().unwrap_or_else(|| panic!("{k} in {v}"));
+    assert_eq!(n(&plant, "ticks"), 24001, "{plant}");
+    assert_eq!(n(&plant, "on_time") + n(&plant, "deadline_misses"), 24001, "{plant}");
+    // The flight stack's own latency, measured by the adapter and in the report beside the others.
+    let bf = json(&out.join("betaflight.json"));
+    assert_eq!(bf["flight_stack_ns"]["count"].as_u64(), Some(n(&bf, "replies")), "{bf}");
+    let report = json(&out.join("report.json"));
+    assert_eq!(report["controller"], "betaflight", "{report}");
+    assert_eq!(report["flight_stack_ns"], bf["flight_stack_ns"], "{report}");
+    for f in ["flight_stack.hgrm", "setpoints.csv", "betaflight_attitude.png", "latency_flight_stack.png"] {
+        assert!(out.join(f).is_file(), "{f} written");
+    }
+    // It started on the ground.
+    assert_eq!(rows_between(&out, 0.0, 0.001)[0][3], 0.0);
+    if n(&plant, "failsafe_entries") > 0 {
         eprintln!("flight_stack: the plant entered its failsafe (the machine starved the flight stack): {plant}");
         return;
     }
     assert!(plant["metrics"]["diverged"].is_null(), "{plant}");
-    for p in last_positions(&out, 2000) {
-        let e = [p[0] - 1.0, p[1] - 1.0, p[2] - 2.0];
-        assert!(e[0].abs() < 0.1 && e[1].abs() < 0.1 && e[2].abs() < 0.15, "at {p:?}: {e:?}");
+    // The hover at (0, 0, 1) for 5 s, then the point 1 m ahead in x for the last 4 s of its leg.
+    for (from, to, at) in [(4.0, 9.0, [0.0, 0.0, 1.0]), (14.0, 18.0, [1.0, 0.0, 1.0])] {
+        for r in rows_between(&out, from, to) {
+            let e = [r[1] - at[0], r[2] - at[1], r[3] - at[2]];
+            assert!(e.iter().all(|e| e.abs() < 0.1), "t = {} s at {:?}: {e:?} off {at:?}", r[0], &r[1..]);
+        }
+    }
+    // It landed below the step's end, gently, and rests there: the plant's own account.
+    let g = &plant["ground"];
+    assert!(n(g, "touchdowns") >= 1 && g["on_ground_at_end"] == true, "{g}");
+    assert!(g["last_touchdown_mps"].as_f64().unwrap() < 1.0, "{g}");
+    let end = rows_between(&out, 23.9, 24.1);
+    assert!(end.iter().all(|r| r[3] == 0.0 && (r[1] - 1.0).abs() < 0.1 && r[2].abs() < 0.1), "{:?}", end[0]);
+    // The adapter saw it down and turned the arming switch off; Betaflight said it disarmed.
+    let ev = &bf["events"];
+    let t = |k: &str| ev[k].as_f64().unwrap_or_else(|| panic!("{k} in {ev}"));
+    assert!(t("touchdown_s") > 18.0 && t("disarm_switched_s") >= t("touchdown_s") + 0.5, "{ev}");
+    assert!(t("betaflight_disarmed_s") >= t("disarm_switched_s"), "{ev}");
+    assert!(ev["betaflight_failsafe_s"].is_null(), "{ev}");
+    assert_eq!(bf["armed_when_flight_ended"], false, "{bf}");
+}
+
+/// The receiver's link lost mid-hover (its failsafe flag: the FAILSAFE switch, STAGE1): Betaflight's
+/// own failsafe runs, as the firmware says over MSP, and its DROP procedure disarms it; the quad
+/// falls to the ground, which the plant counts.
+#[test]
+fn the_receivers_link_lost_runs_betaflights_failsafe_and_the_plant_sees_the_drop() {
+    let sitl = sitl_binary();
+    let out = scratch("flight-stack-rc-lost");
+    let mut c = quadstep!();
+    c.args(["fly", "--controller", "betaflight", "--json", "--quiet", "--duration", "7", "--rc-lost-at", "3"])
+        .args(["--sitl", sitl.to_str().unwrap()])
+        .args(["--set", "quad_trajectory.kind=hover", "--set", "quad_trajectory.psi=0"])
+        .args(["--set", "disturbance.enabled=false", "--out"])
+        .arg(&out);
+    let o = run(c, LIMIT);
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stderr));
+    let bf = json(&out.join("betaflight.json"));
+    let ev = &bf["events"];
+    let t = |k: &str| ev[k].as_f64().unwrap_or_else(|| panic!("{k} in {ev}"));
+    assert!((t("rc_lost_s") - 3.0).abs() < 1e-9, "{ev}");
+    // Its failsafe comes after failsafe_delay (1.5 s, stage 1), then DROP disarms it.
+    assert!(t("betaflight_failsafe_s") > t("rc_lost_s") + 1.0, "{ev}");
+    assert!(t("betaflight_disarmed_s") >= t("betaflight_failsafe_s") - 0.2, "{ev}");
+    assert_eq!(bf["armed_when_flight_ended"], false, "{bf}");
+    assert!(ev["touchdown_s"].is_null() && ev["disarm_switched_s"].is_null(), "no landing of the adapter's: {ev}");
+    let plant = json(&out.join("plant.json"));
+    let g = &plant["ground"];
+    assert!(g["on_ground_at_end"] == true && g["touchdowns"].as_u64() >= Some(1), "{g}");
+    // Stage 1 takes the throttle low: the quad falls from 1 m (4.4 m/s if it falls freely), unless
+    // the plant's own failsafe, on a machine that starved the flight stack, flew it down.
+    if plant["failsafe_entries"].as_u64() == Some(0) {
+        assert!(g["fastest_touchdown_mps"].as_f64().unwrap() > 2.0, "{g}");
+        let before = rows_between(&out, 2.0, 3.0);
+        assert!(before.iter().all(|r| (r[3] - 1.0).abs() < 0.1), "held 1 m before the link was lost");
     }
 }
 

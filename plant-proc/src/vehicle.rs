@@ -234,6 +234,16 @@ impl Vehicle for SimQuad {
         self.fs.enter();
     }
 
+    fn ground(&self) -> Option<runtime::outcome::Ground> {
+        let t = self.quad.touchdowns();
+        self.quad.params().ground.then_some(runtime::outcome::Ground {
+            touchdowns: t.count,
+            fastest_touchdown_mps: t.fastest,
+            last_touchdown_mps: t.last,
+            on_ground_at_end: t.on_ground,
+        })
+    }
+
     #[inline]
     fn actuate(&mut self, _k: u64, t: f64, h: f64, a: &Actuation) -> Result<Applied<()>, Infallible> {
         let p = *self.quad.params();

@@ -246,6 +246,10 @@ pub trait Vehicle {
     ) -> Result<(), Self::Error> {
         Ok(())
     }
+    /// The ground's account after the flight, for a vehicle with a ground (none by default).
+    fn ground(&self) -> Option<crate::outcome::Ground> {
+        None
+    }
 }
 
 /// Outputs of one clock-master run: the result, histograms and the tick records (written by the caller).
@@ -880,6 +884,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             page_faults_in_loop: page_faults,
             loop_ns,
             cpu_share,
+            ground: self.v.ground(),
             plant_overruns: c.overruns,
             skipped_ticks: c.skipped,
             publish_lateness: self.publish_late.percentiles(),

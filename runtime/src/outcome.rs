@@ -171,6 +171,19 @@ impl std::fmt::Display for Rejections {
     }
 }
 
+/// What the ground saw of a flight: how often the vehicle came down on it from the air, how fast.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct Ground {
+    /// Times it came down from the air (a start on the ground is none).
+    pub touchdowns: u64,
+    /// The fastest touchdown: the downward speed just before it (m/s).
+    pub fastest_touchdown_mps: f64,
+    /// The last touchdown's downward speed (m/s).
+    pub last_touchdown_mps: f64,
+    /// Whether it rested on the ground when the flight ended.
+    pub on_ground_at_end: bool,
+}
+
 /// The plant's results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PlantResult {
@@ -229,6 +242,9 @@ pub struct PlantResult {
     /// CPU time of the loop's thread over the loop's wall time (1.0: a core busy all the time).
     #[serde(default)]
     pub cpu_share: f64,
+    /// The ground's account (a vehicle with a ground: `quad.ground`), from the plant's truth.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ground: Option<Ground>,
     /// Ticks the plant itself was late for: skipped ticks plus samples published more than
     /// `lockstep.publish_slack_us` after t_k (real-time pace).
     #[serde(default)]

@@ -37,6 +37,15 @@ pub fn summary_text_of(command: &str, r: &RunReport) -> String {
     let mut s =
         format!("quadstep {command}: {controller} | pace {} | wait {} | instance {}\n", r.pace, r.wait, r.instance);
     s.push_str(&flight_line(r));
+    if let Some(g) = r.plant.as_ref().and_then(|p| p.ground) {
+        s.push_str(&format!(
+            "ground: {} touchdown(s), the fastest at {:.2} m/s, the last at {:.2} m/s; {} at the end\n",
+            g.touchdowns,
+            g.fastest_touchdown_mps,
+            g.last_touchdown_mps,
+            if g.on_ground_at_end { "on the ground" } else { "in the air" }
+        ));
+    }
     s.push_str(&ticks_line(r));
     s.push_str(&miss_warning(r));
     match (&r.ctrl, &r.controller_cmd) {
