@@ -364,6 +364,8 @@ impl FlyArgs {
                     q(&exe.display().to_string())
                 );
                 if let Some(p) = &self.sitl {
+                    // The adapter runs in the run folder: a relative path is made whole here.
+                    let p = std::path::absolute(p).with_context(|| format!("--sitl {}", p.display()))?;
                     cmd.push_str(&format!(" --sitl {}", q(&p.display().to_string())));
                 }
                 if let Some(t) = self.rc_lost_at {

@@ -28,8 +28,11 @@ use crate::sitl::{Msp, MSP_SET_RAW_RC, MSP_STATUS};
 /// Ticks between two stick frames (100 Hz at h = 1 ms).
 pub const RC_EVERY: u64 = 10;
 
-/// Ticks between two MSP_STATUS requests in flight (10 Hz), half-way between two stick frames.
-pub const STATUS_EVERY: u64 = 100;
+/// Ticks between two MSP_STATUS requests in flight (2 Hz), half-way between two stick frames: each
+/// takes one of the 100 Hz serial task's turns from the sticks (`msp_serial.c` serves "one command
+/// at a time"). Three 10 s hovers each, interleaved: at 10 Hz z RMSE 10.0-10.7 mm against 8.3-8.5 mm
+/// without; at 2 Hz 4.2-13.2 mm (median 8.8) against 7.3-8.8 mm (median 7.7).
+pub const STATUS_EVERY: u64 = 500;
 
 /// A switch channel's value with the switch off and on (µs).
 pub const SWITCH_OFF: u16 = 1000;
