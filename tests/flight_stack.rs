@@ -251,3 +251,52 @@ fn the_adapter_refuses_what_betaflight_cannot_fly_by_field() {
         assert!(e.contains(field) && !e.contains("Field {"), "{set}: {e}");
     }
 }
+
+/// A scenario with Betaflight flying it (`quadstep test --controller betaflight`): the scenario's
+/// fault acts on the plant as for any controller, the flight is Betaflight's (its report and its
+/// own files say so), and it is judged by the scenario's criteria like any other.
+#[test]
+fn a_scenario_runs_with_betaflight_flying_and_is_judged() {
+    let sitl = sitl_binary();
+    let out = scratch("flight-stack-scenario");
+    let scenario = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/quad_rotor_loss_20.toml");
+    let mut c = quadstep!();
+    c.args(["test", "--controller", "betaflight", "--pace", "realtime", "--json", "--sitl", sitl.to_str().unwrap()])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(&out);
+    let o = run(c, LIMIT);
+    // Judged: passed (0) or failed its criteria (1), never refused or unjudged.
+    assert!(matches!(o.status.code(), Some(0 | 1)), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let run0 = &r["runs"][0];
+    assert!(run0["error"].is_null(), "{run0}");
+    let names: Vec<&str> = run0["checks"].as_array().unwrap().iter().filter_map(|c| c["name"].as_str()).collect();
+    assert!(names.contains(&"error_after_settle") && names.contains(&"failsafe_entries"), "{run0}");
+    let dir = std::path::PathBuf::from(run0["dir"].as_str().unwrap());
+    assert_eq!(json(&dir.join("report.json"))["controller"], "betaflight");
+    let bf = json(&dir.join("betaflight.json"));
+    assert!(bf["replies"].as_u64() > Some(1000), "{bf}");
+    // The fault acted on the plant (rotor 2 at 80 % from 5 s of 10).
+    let plant = json(&dir.join("plant.json"));
+    assert_eq!(plant["faults"]["fault_ticks"].as_u64(), Some(5001), "{plant}");
+}
+
+/// `test --controller betaflight` refuses by name what it cannot fly, exit 2, before any SITL starts.
+#[test]
+fn test_with_betaflight_refuses_free_pace_the_planar_vehicle_and_a_second_controller() {
+    let scenario = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/quad_rotor_loss_20.toml");
+    for (args, says) in [
+        (vec!["--controller", "betaflight"], "--pace realtime"),
+        (vec!["--controller", "betaflight", "--pace", "realtime", "--vehicle", "planar"], "--vehicle planar"),
+        (vec!["--controller", "betaflight", "--pace", "realtime", "--controller-cmd", "true"], "--controller-cmd"),
+        (vec!["--sitl", "/nowhere"], "--sitl needs --controller betaflight"),
+    ] {
+        let mut c = quadstep!();
+        c.arg("test").arg(&scenario).args(&args).arg("--out").arg(scratch("flight-stack-test-refused"));
+        let o = run(c, Duration::from_secs(60));
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(says), "{args:?}: {e}");
+    }
+}

@@ -123,6 +123,13 @@ struct TestArgs {
     /// (every run then flies as two processes, at either pace).
     #[arg(long, value_name = "CMD")]
     controller_cmd: Option<String>,
+    /// betaflight: Betaflight SITL as every scenario's flight stack instead of its own law (real
+    /// time, the quad's scenarios only; docs/betaflight.md).
+    #[arg(long, value_enum, value_name = "betaflight")]
+    controller: Option<TestController>,
+    /// With --controller betaflight: the SITL binary (as for `fly --sitl`).
+    #[arg(long, value_name = "PATH")]
+    sitl: Option<PathBuf>,
     /// Real-time pace: run the loop SPEED times faster (0.5: half speed); every deadline scaled.
     #[arg(long)]
     speed: Option<f64>,
@@ -144,7 +151,37 @@ struct TestArgs {
     vehicle: Option<common::vehicle::Kind>,
 }
 
-fn test_cmd(a: TestArgs) -> Result<ExitCode> {
+/// `test --controller`: a flight stack in place of each scenario's law.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum TestController {
+    /// Betaflight 4.6.0 SITL under the companion computer's position loop.
+    Betaflight,
+}
+
+fn test_cmd(mut a: TestArgs) -> Result<ExitCode> {
+    let refuse = |message: &str| -> Result<ExitCode> {
+        Err(ExitError { code: runtime::outcome::EXIT_CONFIG, message: message.into() }.into())
+    };
+    match a.controller {
+        Some(TestController::Betaflight) => {
+            if a.controller_cmd.is_some() {
+                return refuse("--controller betaflight runs its own controller command; drop --controller-cmd");
+            }
+            if a.pace != Pace::Realtime {
+                return refuse("--controller betaflight: Betaflight runs on the wall clock; add --pace realtime");
+            }
+            if a.vehicle == Some(common::vehicle::Kind::Planar) {
+                return refuse("--controller betaflight flies the quad (Betaflight's quad X): drop --vehicle planar");
+            }
+            // Betaflight flies the quad: its scenarios only, and 900 µs of the tick for the flight
+            // stack, before the user's own --set.
+            a.vehicle = Some(common::vehicle::Kind::Quad);
+            a.sets.insert(0, "lockstep.budget_us=900".into());
+            a.controller_cmd = Some(betaflight_cmd(a.sitl.as_deref(), None)?);
+        }
+        None if a.sitl.is_some() => return refuse("--sitl needs --controller betaflight"),
+        None => {}
+    }
     let o = crate::scenario::TestOptions {
         paths: a.paths,
         repeat: a.repeat,
@@ -156,6 +193,7 @@ fn test_cmd(a: TestArgs) -> Result<ExitCode> {
         out: a.out.unwrap_or_else(|| crate::launcher::stamped_dir("test")),
         junit: a.junit,
         controller_cmd: a.controller_cmd,
+        controller_name: a.controller.map(|_| "betaflight"),
         vehicle: a.vehicle,
     };
     let r = crate::scenario::run_tests(&o)?;
@@ -287,6 +325,26 @@ struct FlyArgs {
     controller_cmd: Option<String>,
 }
 
+/// The command that runs the Betaflight adapter as a flight's controller (`{instance}`, `{out}`,
+/// `{config}` filled in by the launcher), with `--sitl` made whole (the adapter runs in the run
+/// folder) and `--rc-lost-at`.
+fn betaflight_cmd(sitl: Option<&std::path::Path>, rc_lost_at: Option<f64>) -> Result<String> {
+    let exe = std::env::current_exe().context("finding this binary for --controller betaflight")?;
+    let q = |v: &str| format!("'{}'", v.replace('\'', "'\\''"));
+    let mut cmd = format!(
+        "{} betaflight --instance {{instance}} --out {{out}} --config {{config}}",
+        q(&exe.display().to_string())
+    );
+    if let Some(p) = sitl {
+        let p = std::path::absolute(p).with_context(|| format!("--sitl {}", p.display()))?;
+        cmd.push_str(&format!(" --sitl {}", q(&p.display().to_string())));
+    }
+    if let Some(t) = rc_lost_at {
+        cmd.push_str(&format!(" --rc-lost-at {t}"));
+    }
+    Ok(cmd)
+}
+
 /// What `fly --controller betaflight` sets unless the user's `--config` file says (and before
 /// the user's `--set`): the quad, 900 µs of the tick for the flight stack, and the mission on
 /// the ground (take-off, the step, the landing: `3 × hold + 2` s with the default 8 s hold).
@@ -357,20 +415,7 @@ impl FlyArgs {
                         sets.insert(0, format!("{section}.{key}={value}"));
                     }
                 }
-                let exe = std::env::current_exe().context("finding this binary for --controller betaflight")?;
-                let q = |v: &str| format!("'{}'", v.replace('\'', "'\\''"));
-                let mut cmd = format!(
-                    "{} betaflight --instance {{instance}} --out {{out}} --config {{config}}",
-                    q(&exe.display().to_string())
-                );
-                if let Some(p) = &self.sitl {
-                    // The adapter runs in the run folder: a relative path is made whole here.
-                    let p = std::path::absolute(p).with_context(|| format!("--sitl {}", p.display()))?;
-                    cmd.push_str(&format!(" --sitl {}", q(&p.display().to_string())));
-                }
-                if let Some(t) = self.rc_lost_at {
-                    cmd.push_str(&format!(" --rc-lost-at {t}"));
-                }
+                let cmd = betaflight_cmd(self.sitl.as_deref(), self.rc_lost_at)?;
                 (None, Some(cmd))
             }
             Some(FlyController::Law(k)) => (Some(k), self.controller_cmd),

@@ -397,6 +397,8 @@ pub struct TestOptions {
     pub junit: Option<PathBuf>,
     /// Your controller (`--controller-cmd`) instead of each scenario's; every run flies as two processes.
     pub controller_cmd: Option<String>,
+    /// The name `controller_cmd`'s runs report when it is quadstep's own (`betaflight`).
+    pub controller_name: Option<&'static str>,
     /// Only the scenarios that fly this vehicle (their `sim.vehicle`, after `sets`); `None`: all.
     pub vehicle: Option<common::vehicle::Kind>,
 }
@@ -726,7 +728,7 @@ fn run_one(s: &Scenario, seed: u64, repeat: u32, o: &TestOptions) -> RunOutcome 
         ending: None,
     };
     let flown = s.run_config(seed, o.pace, o.speed).map_err(anyhow::Error::from).and_then(|cfg| {
-        let r = fly_scenario(&cfg, &dir, repeat == 0, o.controller_cmd.as_deref());
+        let r = fly_scenario(&cfg, &dir, repeat == 0, o.controller_cmd.as_deref(), o.controller_name);
         r.map(|x| (cfg, x))
     });
     match flown {
@@ -769,6 +771,7 @@ pub fn fly_scenario(
     dir: &Path,
     keep_trace: bool,
     controller_cmd: Option<&str>,
+    controller_name: Option<&'static str>,
 ) -> Result<(PlantResult, Vec<TraceRow>)> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     if cfg.lockstep.pace == Pace::Free && controller_cmd.is_none() {
@@ -792,6 +795,7 @@ pub fn fly_scenario(
     let o = crate::launcher::RunOptions {
         out: Some(dir.to_path_buf()),
         controller_cmd: controller_cmd.map(str::to_string),
+        controller_name,
         ..Default::default()
     };
     let report = crate::launcher::launch_config(cfg, &o)?;

@@ -304,17 +304,12 @@ impl BetaflightLaw {
             self.events.rc_lost.set(self.tick);
         }
         let landing = self.airborne && r.p[2].p < LAND_Z && r.p[2].d1.abs() < LAND_SPEED && self.z_avg < TOUCHDOWN_Z;
-        match (landing, self.down_since) {
-            (true, None) => {
-                self.down_since = Some(self.tick);
-                self.events.touchdown.set(self.tick);
-            }
-            (true, Some(t)) if self.tick >= t + SETTLE_TICKS => {
-                if self.arm.swap(SWITCH_OFF, Ordering::AcqRel) != SWITCH_OFF {
-                    self.events.disarm_switched.set(self.tick);
-                }
-            }
-            _ => {}
+        let settled = matches!(self.down_since, Some(t) if landing && self.tick >= t + SETTLE_TICKS);
+        if landing && self.down_since.is_none() {
+            self.down_since = Some(self.tick);
+            self.events.touchdown.set(self.tick);
+        } else if settled && self.arm.swap(SWITCH_OFF, Ordering::AcqRel) != SWITCH_OFF {
+            self.events.disarm_switched.set(self.tick);
         }
         self.down_since.is_some()
     }

@@ -255,6 +255,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         None => BETAFLIGHT_CLI.to_string(),
     };
     let binary = a.sitl.clone().unwrap_or_else(default_sitl);
+    let place = placement(&cfg.realtime);
     let _lock = SitlLock::take()?;
     let local = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
     let io = |what: &str| {
@@ -273,7 +274,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     let mut attempt = 0;
     let (sitl, msp, t0, rc, stop_rc) = loop {
         attempt += 1;
-        let (sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3)?;
+        let (sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3, place)?;
         msp.cli(&script, Duration::from_secs(5))?;
         // The receiver starts once the firmware answers MSP: its first RC packet switches the
         // firmware's receiver to the RC port, and one that came before its receiver was set up
@@ -420,6 +421,18 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         return Ok(runtime::outcome::EXIT_PEER_DEAD);
     }
     Ok(run.result.ending.exit_code())
+}
+
+/// Where the SITL runs: with the real-time set-up on (`realtime.pin` and `realtime.sched_fifo`),
+/// on the adapter's core (`realtime.ctrl_core`) at SCHED_FIFO one below the adapter's priority, so
+/// the adapter preempts it and it runs whenever the adapter waits for its answer, ahead of anything
+/// at the normal policy; else at the normal policy on every core.
+pub fn placement(rt: &common::config::RealtimeConfig) -> crate::sitl::Placement {
+    if rt.pin && rt.sched_fifo {
+        crate::sitl::Placement { core: Some(rt.ctrl_core), fifo: Some((rt.priority - 1).max(1)) }
+    } else {
+        crate::sitl::Placement::default()
+    }
 }
 
 /// Writes `setpoints.csv`: per stick frame (100 Hz) the tick, its time, what the position loop

@@ -97,6 +97,15 @@ impl SitlLock {
     }
 }
 
+/// Where and how the SITL's threads run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Placement {
+    /// The one core its threads run on (`None`: every core).
+    pub core: Option<usize>,
+    /// SCHED_FIFO at this priority (`None`: the normal policy).
+    pub fifo: Option<i32>,
+}
+
 /// A running SITL, killed on drop.
 pub struct Sitl {
     child: Child,
@@ -112,10 +121,16 @@ impl Sitl {
 
     /// [`Self::boot_once`] up to `tries` times: a boot that never answers MSP (about one in
     /// twenty here, with nothing sent to it but MSP requests) is killed and booted again.
-    pub fn boot(binary: &Path, dir: &Path, limit: Duration, tries: u32) -> Result<(Self, Msp), SitlError> {
+    pub fn boot(
+        binary: &Path,
+        dir: &Path,
+        limit: Duration,
+        tries: u32,
+        place: Placement,
+    ) -> Result<(Self, Msp), SitlError> {
         let mut last = None;
         for _ in 0..tries.max(1) {
-            match Self::boot_once(binary, dir, limit) {
+            match Self::boot_once(binary, dir, limit, place) {
                 Ok(ok) => return Ok(ok),
                 Err(e @ SitlError::Silent { .. }) => last = Some(e),
                 Err(e) => return Err(e),
@@ -124,10 +139,10 @@ impl Sitl {
         Err(last.unwrap_or(SitlError::Missing(binary.to_path_buf())))
     }
 
-    /// Starts `binary` in `dir` (created; a fresh eeprom.bin each boot) at the normal policy on
-    /// every core with a 1 µs timer slack, and waits until it answers MSP_API_VERSION: then its
-    /// sensors exist and state packets may come. Returns it and its MSP line.
-    pub fn boot_once(binary: &Path, dir: &Path, limit: Duration) -> Result<(Self, Msp), SitlError> {
+    /// Starts `binary` in `dir` (created; a fresh eeprom.bin each boot) placed by `place` (its
+    /// threads inherit it) with a 1 µs timer slack, and waits until it answers MSP_API_VERSION:
+    /// then its sensors exist and state packets may come. Returns it and its MSP line.
+    pub fn boot_once(binary: &Path, dir: &Path, limit: Duration, place: Placement) -> Result<(Self, Msp), SitlError> {
         if !binary.is_file() {
             return Err(SitlError::Missing(binary.to_path_buf()));
         }
@@ -140,16 +155,25 @@ impl Sitl {
         // SAFETY: between fork and exec only async-signal-safe system calls on this process, with
         // valid arguments; failures are ignored (the firmware then runs as it inherits).
         unsafe {
-            c.pre_exec(|| {
+            c.pre_exec(move || {
                 libc::prctl(libc::PR_SET_TIMERSLACK, 1000u64, 0u64, 0u64, 0u64);
                 // The firmware dies with the adapter, however the adapter ends (a SIGKILL from the
                 // launcher's watchdog included): no orphan keeps its fixed ports.
                 libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong, 0u64, 0u64, 0u64);
-                let p = libc::sched_param { sched_priority: 0 };
-                libc::sched_setscheduler(0, libc::SCHED_OTHER, &p);
+                let (policy, prio) = match place.fifo {
+                    Some(p) => (libc::SCHED_FIFO, p),
+                    None => (libc::SCHED_OTHER, 0),
+                };
+                let p = libc::sched_param { sched_priority: prio };
+                libc::sched_setscheduler(0, policy, &p);
                 let mut set: libc::cpu_set_t = std::mem::zeroed();
-                for cpu in 0..libc::CPU_SETSIZE as usize {
-                    libc::CPU_SET(cpu, &mut set);
+                match place.core {
+                    Some(c) => libc::CPU_SET(c, &mut set),
+                    None => {
+                        for cpu in 0..libc::CPU_SETSIZE as usize {
+                            libc::CPU_SET(cpu, &mut set);
+                        }
+                    }
                 }
                 libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
                 Ok(())
