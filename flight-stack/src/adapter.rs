@@ -131,6 +131,8 @@ pub struct Counters {
     pub sticks_sent: AtomicU64,
     /// Stick frames the line could not take at once (dropped, never queued).
     pub sticks_dropped: AtomicU64,
+    /// Stick frames the line took only in part at first (their rest went before any other byte).
+    pub sticks_partial: AtomicU64,
     /// Stick frames not sent because the last one was not answered yet.
     pub sticks_superseded: AtomicU64,
     /// MSP_STATUS answers read in flight.
@@ -212,8 +214,8 @@ pub struct BetaflightLaw {
     in_flight: u64,
     /// The tick the last stick frame went at.
     sent_at: u64,
-    /// The line's sent and dropped counts before the flight (the arming's idle sticks).
-    msp_before: (u64, u64),
+    /// The line's sent, dropped and partial counts before the flight (the arming's idle sticks).
+    msp_before: (u64, u64, u64),
     arm: Arc<AtomicU16>,
     failsafe_switch: Arc<AtomicU16>,
     events: Arc<Events>,
@@ -260,7 +262,7 @@ impl BetaflightLaw {
         opts: LawOptions,
     ) -> Result<Self, common::ConfigError> {
         let Shared { started, counters, dead, arm, failsafe_switch, events } = shared;
-        let (msp_sent, msp_dropped) = (msp.sent, msp.dropped);
+        let msp_before = (msp.sent, msp.dropped, msp.partial);
         let mut setpoints = Vec::with_capacity((opts.ticks / RC_EVERY + 16) as usize);
         runtime::realtime::prefault(&mut setpoints);
         Ok(Self {
@@ -277,7 +279,7 @@ impl BetaflightLaw {
             dead,
             in_flight: 0,
             sent_at: 0,
-            msp_before: (msp_sent, msp_dropped),
+            msp_before,
             arm,
             failsafe_switch,
             events,
@@ -351,6 +353,8 @@ impl QuadController for BetaflightLaw {
                 self.motors = servo_motors(&p);
             }
         }
+        // The rest of a frame the line took in part goes out first, not 10 ms later.
+        self.msp.flush();
         let low = self.mission(y, r);
         if self.tick % STATUS_EVERY == RC_EVERY / 2 {
             let _ = self.msp.drain();
@@ -379,6 +383,7 @@ impl QuadController for BetaflightLaw {
             }
             self.counters.sticks_sent.store(self.msp.sent - self.msp_before.0, Ordering::Relaxed);
             self.counters.sticks_dropped.store(self.msp.dropped - self.msp_before.1, Ordering::Relaxed);
+            self.counters.sticks_partial.store(self.msp.partial - self.msp_before.2, Ordering::Relaxed);
         }
         self.tick += 1;
         while let Some(p) = self.link.try_motors() {

@@ -15,7 +15,7 @@ use crate::adapter::{
     feeder, idle_sticks, receiver, BetaflightLaw, Counters, Events, LawOptions, LawReport, Link, SetpointRow,
     SWITCH_OFF, SWITCH_ON,
 };
-use crate::position::{PositionGains, PositionLoop, StickMap};
+use crate::position::{PositionLoop, StickMap};
 use crate::sitl::{Sitl, SitlError, SitlLock, BOX_FAILSAFE, FDM_PORT, MSP_STATUS, RC_PORT, SERVO_PORT};
 
 /// The Betaflight set-up the adapter loads over the non-interactive CLI at every boot.
@@ -92,6 +92,10 @@ pub struct BetaflightArgs {
     /// FAILSAFE switch on AUX4): Betaflight's own failsafe then runs.
     #[arg(long, value_name = "SECONDS")]
     pub rc_lost_at: Option<f64>,
+    /// How long to wait for another run's SITL to end (the firmware's ports are fixed: one SITL
+    /// at a time per host) before giving up, naming it.
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+    pub lock_wait: f64,
 }
 
 /// What `betaflight.json` holds.
@@ -113,6 +117,8 @@ pub struct BetaflightReport {
     pub stick_frames_sent: u64,
     /// Stick frames the line could not take at once (dropped).
     pub stick_frames_dropped: u64,
+    /// Stick frames the line took only in part at first, finished before any other frame.
+    pub stick_frames_partial: u64,
     /// Stick frames not sent while the last one was unanswered (the next carried newer sticks).
     pub stick_frames_superseded: u64,
     /// RC packets the receiver sent.
@@ -130,7 +136,7 @@ pub struct BetaflightReport {
     /// received by the adapter, over the ticks answered within the wait (ns, as report.json's
     /// `latency_ns`; `flight_stack.hgrm`).
     pub flight_stack_ns: runtime::histogram::Percentiles,
-    /// MSP_STATUS answers read in flight (asked at 10 Hz).
+    /// MSP_STATUS answers read in flight (asked at 2 Hz).
     pub status_answers: u64,
     /// The flight's events, seconds into it: what the adapter did and what Betaflight said.
     pub events: EventTimes,
@@ -247,6 +253,9 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
             .into());
         }
     }
+    if !(a.lock_wait.is_finite() && a.lock_wait > 0.0 && a.lock_wait <= 86_400.0) {
+        return Err(refuse("--lock-wait", &format!("must be in (0, 86400] s, got {}", a.lock_wait)).into());
+    }
     runtime::outcome::write_config_once(&a.out, &cfg)
         .map_err(|source| FlightStackError::Outputs { dir: a.out.clone(), source })?;
     let script = match &a.bf_config {
@@ -256,7 +265,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     };
     let binary = a.sitl.clone().unwrap_or_else(default_sitl);
     let place = placement(&cfg.realtime);
-    let _lock = SitlLock::take()?;
+    let _lock = SitlLock::take(Duration::from_secs_f64(a.lock_wait))?;
     let local = |port: u16| SocketAddr::from(([127, 0, 0, 1], port));
     let io = |what: &str| {
         let what = what.to_string();
@@ -337,7 +346,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<LawReport>(1);
     let (h, rc_lost_at) = (cfg.sim.h, a.rc_lost_at);
     let run = ctrl_proc::serve_quad(&opts, move |_vehicle, flown| {
-        let position = PositionLoop::new(flown.quad, PositionGains::default(), StickMap::default());
+        let position = PositionLoop::new(flown.quad, flown.position_loop.clone(), StickMap::default());
         let law_opts = LawOptions {
             ticks: flown.sim.ticks(),
             rc_lost_at: rc_lost_at.map(|t| (t / h).round() as u64),
@@ -400,6 +409,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         late: c.late.load(Ordering::Relaxed),
         stick_frames_sent: c.sticks_sent.load(Ordering::Relaxed),
         stick_frames_dropped: c.sticks_dropped.load(Ordering::Relaxed),
+        stick_frames_partial: c.sticks_partial.load(Ordering::Relaxed),
         stick_frames_superseded: c.sticks_superseded.load(Ordering::Relaxed),
         rc_packets,
         sitl_alive_at_end,

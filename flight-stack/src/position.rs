@@ -2,8 +2,10 @@
 //! Betaflight's ANGLE mode (roll and pitch angles, throttle, yaw rate), as a companion computer
 //! sends them over MSP (`MSP_SET_RAW_RC` with MSP OVERRIDE on those four channels).
 //!
-//! Per axis, the wanted acceleration is the reference's plus a PD (and on z a PI as well) on the
-//! position error: a = r̈ + k_p·e + k_d·ė (+ k_i·∫e on z). The thrust is m·(g + a_z) over the
+//! Per axis, the wanted acceleration is the reference's plus a PID on the position error:
+//! a = r̈ + k_p·e + k_d·ė + k_i·∫e (`[position_loop]`). The integral takes out a steady force (a
+//! wind, a weak rotor) that a PD leaves as an offset; it is bounded by `integral_limit` and not
+//! run while the tilt or the thrust is at its limit, nor near the ground (anti-windup). The thrust is m·(g + a_z) over the
 //! tilt's cosine; the roll and pitch angles tilt the thrust toward (a_x, a_y) in the heading
 //! frame; yaw is a rate, ψ̇_d + k_ψ·e_ψ. Betaflight turns a stick deflection x into a rate by its
 //! ACTUAL rates (`rc.c`, `applyActualRates`, expo 0 by default): r(x) = c·x + (m − c)·|x|·x °/s with
@@ -15,28 +17,8 @@
 use common::quad::QuadParams;
 use common::wire::{QuadReference, QuadState};
 
-/// Gains of the position loop (1/s², 1/s, 1/s³, 1/s).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PositionGains {
-    /// x and y: proportional, derivative.
-    pub kp_xy: f64,
-    /// x and y derivative.
-    pub kd_xy: f64,
-    /// z: proportional.
-    pub kp_z: f64,
-    /// z: derivative.
-    pub kd_z: f64,
-    /// z: integral.
-    pub ki_z: f64,
-    /// ψ: proportional (1/s).
-    pub kp_psi: f64,
-}
-
-impl Default for PositionGains {
-    fn default() -> Self {
-        Self { kp_xy: 3.0, kd_xy: 2.8, kp_z: 6.0, kd_z: 4.0, ki_z: 2.0, kp_psi: 1.5 }
-    }
-}
+/// Gains of the position loop: `[position_loop]` of the config.
+pub type PositionGains = common::config::PositionLoopConfig;
 
 /// Betaflight's stick maps (its defaults).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -89,6 +71,9 @@ impl StickMap {
 /// The four sticks (µs), in Betaflight's raw order AETR: roll, pitch, throttle, yaw.
 pub type Sticks = [u16; 4];
 
+/// Below this reading of z (m) the quad is on the ground or nearly: the integrals hold.
+pub const GROUND_BAND: f64 = 0.1;
+
 /// The sticks of a level quad at zero throttle.
 pub const IDLE_STICKS: Sticks = [1500, 1500, 1000, 1500];
 
@@ -113,14 +98,22 @@ pub struct PositionLoop {
     gains: PositionGains,
     map: StickMap,
     quad: QuadParams,
-    z_integral: f64,
+    integral: [f64; 3],
+    /// The last update hit the tilt limit (x, y) or the thrust floor (z): no integration.
+    limited: [bool; 3],
     last: Setpoint,
 }
 
 impl PositionLoop {
     /// A loop for `quad` with `gains` and Betaflight's `map`.
     pub fn new(quad: QuadParams, gains: PositionGains, map: StickMap) -> Self {
-        Self { gains, map, quad, z_integral: 0.0, last: Setpoint::default() }
+        let map = StickMap { max_tilt: gains.max_tilt_deg.to_radians(), ..map };
+        Self { gains, map, quad, integral: [0.0; 3], limited: [false; 3], last: Setpoint::default() }
+    }
+
+    /// The integral of the position error per axis (m·s).
+    pub fn integral(&self) -> [f64; 3] {
+        self.integral
     }
 
     /// What the last [`Self::update`] asked.
@@ -141,22 +134,35 @@ impl PositionLoop {
     /// One step of `dt` seconds on the reading `y` against the reference `r`.
     pub fn update(&mut self, y: &QuadState, r: &QuadReference, dt: f64) -> Sticks {
         let (g, m) = (self.quad.g, self.quad.m);
-        let k = self.gains;
+        let k = &self.gains;
         let e = [0, 1, 2].map(|a| r.p[a].p - y.p[a]);
         let de = [0, 1, 2].map(|a| r.p[a].d1 - y.v[a]);
-        self.z_integral = (self.z_integral + e[2] * dt).clamp(-2.0, 2.0);
-        let ax = r.p[0].d2 + k.kp_xy * e[0] + k.kd_xy * de[0];
-        let ay = r.p[1].d2 + k.kp_xy * e[1] + k.kd_xy * de[1];
-        let az = r.p[2].d2 + k.kp_z * e[2] + k.kd_z * de[2] + k.ki_z * self.z_integral;
+        // Near the ground the quad rests on it (or is about to): nothing to integrate.
+        let airborne = y.p[2] > GROUND_BAND;
+        for a in 0..3 {
+            if airborne && !self.limited[a] {
+                self.integral[a] = (self.integral[a] + e[a] * dt).clamp(-k.integral_limit, k.integral_limit);
+            }
+        }
+        let ki = [k.ki_xy, k.ki_xy, k.ki_z];
+        let kp = [k.kp_xy, k.kp_xy, k.kp_z];
+        let kd = [k.kd_xy, k.kd_xy, k.kd_z];
+        let [ax, ay, az] = [0, 1, 2].map(|a| r.p[a].d2 + kp[a] * e[a] + kd[a] * de[a] + ki[a] * self.integral[a]);
         let [_, _, psi] = y.euler();
         let (s, c) = psi.sin_cos();
         let (a_fwd, a_left) = (c * ax + s * ay, -s * ax + c * ay);
-        let up = (g + az).max(0.2 * g);
+        let floor = 0.2 * g;
+        let up = (g + az).max(floor);
         let lim = self.map.max_tilt;
         // Pitch nose down (Betaflight's positive) to speed up forward; roll right (positive) to
         // speed up to the right, i.e. against a_left.
-        let pitch = a_fwd.atan2(up).clamp(-lim, lim);
-        let roll = (-a_left * pitch.cos()).atan2(up).clamp(-lim, lim);
+        let pitch_free = a_fwd.atan2(up);
+        let pitch = pitch_free.clamp(-lim, lim);
+        let roll_free = (-a_left * pitch.cos()).atan2(up);
+        let roll = roll_free.clamp(-lim, lim);
+        // Either tilt at its limit stops both horizontal integrals: the heading frame mixes them.
+        let tilted = pitch_free.abs() > lim || roll_free.abs() > lim;
+        self.limited = [tilted, tilted, g + az < floor];
         let tilt_cos = (1.0 - 2.0 * (y.q[1] * y.q[1] + y.q[2] * y.q[2])).max(0.5);
         let thrust = m * up / tilt_cos;
         let pi = std::f64::consts::PI;
@@ -233,5 +239,61 @@ mod tests {
         assert!(s[0] > 1500, "{s:?}");
         // ψ past its reference (90° against 0: the nose must turn clockwise): yaw stick right.
         assert!(s[3] > 1500, "ψ = 90° over ψ_d = 0: turn clockwise, stick right: {s:?}");
+    }
+
+    /// A point mass flown by the loop's own set-points (attitude and thrust as asked, level
+    /// attitude read back), under a steady force `d` (m/s²): the position error after 40 s.
+    fn offset_under(gains: PositionGains, d: [f64; 3]) -> [f64; 3] {
+        let q = QuadParams::default();
+        let mut l = PositionLoop::new(q, gains, StickMap::default());
+        let target = [0.5, -0.5, 1.0];
+        let mut y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        let dt = 0.01;
+        for _ in 0..4000 {
+            l.update(&y, &at(target), dt);
+            let sp = l.last();
+            let f = sp.thrust / q.m;
+            // Yaw 0: pitch nose down speeds up along x, roll right along −y.
+            let acc = [
+                f * sp.pitch.sin() + d[0],
+                -f * sp.roll.sin() * sp.pitch.cos() + d[1],
+                f * sp.roll.cos() * sp.pitch.cos() - q.g + d[2],
+            ];
+            for a in 0..3 {
+                y.v[a] += acc[a] * dt;
+                y.p[a] += y.v[a] * dt;
+            }
+        }
+        [0, 1, 2].map(|a| target[a] - y.p[a])
+    }
+
+    #[test]
+    fn the_integral_takes_out_a_steady_force_that_the_pd_leaves_as_an_offset() {
+        let d = [0.6, -0.4, -0.5];
+        let pd = PositionGains { ki_xy: 0.0, ki_z: 0.0, ..PositionGains::default() };
+        let e = offset_under(pd.clone(), d);
+        // The PD's offset is the force over k_p: 0.6 / 3 = 0.2 m in x, 0.4 / 3 in y, 0.5 / 6 in z.
+        for (a, kp) in [(0, pd.kp_xy), (1, pd.kp_xy), (2, pd.kp_z)] {
+            assert!((e[a] + d[a] / kp).abs() < 0.01, "axis {a}: {e:?}");
+        }
+        let e = offset_under(PositionGains::default(), d);
+        assert!(e.iter().all(|v| v.abs() < 0.005), "the PID leaves {e:?}");
+    }
+
+    #[test]
+    fn the_integral_holds_on_the_ground_and_at_the_tilt_limit() {
+        let mut l = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        let ground = QuadState::default();
+        for _ in 0..100 {
+            l.update(&ground, &at([0.5, 0.0, 0.05]), 0.01);
+        }
+        assert_eq!(l.integral(), [0.0; 3], "on the ground");
+        // 10 m off: the tilt is at its 30° limit, and x stops integrating after the first step.
+        let y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        for _ in 0..100 {
+            l.update(&y, &at([10.0, 0.0, 1.0]), 0.01);
+        }
+        assert!((l.last().pitch.to_degrees() - 30.0).abs() < 1e-9, "{:?}", l.last());
+        assert!((l.integral()[0] - 0.1).abs() < 1e-12, "{:?}", l.integral());
     }
 }

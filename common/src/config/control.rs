@@ -449,3 +449,77 @@ pub struct GainChecks {
     /// AIBC's check with its gains.
     pub aibc: GainCheck,
 }
+
+/// The companion computer's position loop above a flight stack (`[position_loop]`, read by
+/// `quadstep betaflight`): per axis a = r̈ + k_p·e + k_d·ė + k_i·∫e, turned into attitude and
+/// thrust set-points. Not the paper's: the paper's laws fly the rotors themselves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PositionLoopConfig {
+    /// x and y: proportional (1/s²).
+    pub kp_xy: f64,
+    /// x and y: derivative (1/s).
+    pub kd_xy: f64,
+    /// x and y: integral (1/s³); 0 turns it off.
+    pub ki_xy: f64,
+    /// z: proportional (1/s²).
+    pub kp_z: f64,
+    /// z: derivative (1/s).
+    pub kd_z: f64,
+    /// z: integral (1/s³); 0 turns it off.
+    pub ki_z: f64,
+    /// ψ: proportional (1/s).
+    pub kp_psi: f64,
+    /// The largest integral of the position error per axis (m·s), its anti-windup bound.
+    pub integral_limit: f64,
+    /// The largest tilt the loop asks (degrees).
+    pub max_tilt_deg: f64,
+}
+
+impl Default for PositionLoopConfig {
+    fn default() -> Self {
+        Self {
+            kp_xy: 3.0,
+            kd_xy: 2.8,
+            ki_xy: 1.0,
+            kp_z: 6.0,
+            kd_z: 4.0,
+            ki_z: 2.0,
+            kp_psi: 1.5,
+            integral_limit: 2.0,
+            max_tilt_deg: 30.0,
+        }
+    }
+}
+
+impl PositionLoopConfig {
+    /// Checks each gain's range and that each axis's loop s³ + k_d·s² + k_p·s + k_i is stable
+    /// (Routh: k_p·k_d > k_i).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let p = "position_loop";
+        for (n, v) in [("kp_xy", self.kp_xy), ("kd_xy", self.kd_xy), ("kp_z", self.kp_z), ("kd_z", self.kd_z)] {
+            if !(v.is_finite() && v > 0.0 && v <= 1e3) {
+                return Err(field(&format!("{p}.{n}"), format!("must be in (0, 1000], got {v}")));
+            }
+        }
+        range(&format!("{p}.ki_xy"), self.ki_xy, 0.0, 1e3)?;
+        range(&format!("{p}.ki_z"), self.ki_z, 0.0, 1e3)?;
+        range(&format!("{p}.kp_psi"), self.kp_psi, 0.0, 100.0)?;
+        range(&format!("{p}.integral_limit"), self.integral_limit, 0.0, 100.0)?;
+        range(&format!("{p}.max_tilt_deg"), self.max_tilt_deg, 1.0, 60.0)?;
+        for (axis, kp, kd, ki) in [("xy", self.kp_xy, self.kd_xy, self.ki_xy), ("z", self.kp_z, self.kd_z, self.ki_z)] {
+            // Rounded for the message only (3·2.8 prints as 8.399999999999999 otherwise).
+            let pd = (kp * kd * 1e9).round() / 1e9;
+            if ki >= kp * kd {
+                return Err(field(
+                    &format!("{p}.ki_{axis}"),
+                    format!(
+                        "the loop s³ + kd_{axis}·s² + kp_{axis}·s + ki_{axis} is not stable: \
+                         needs kp_{axis}·kd_{axis} > ki_{axis} (here {kp}·{kd} = {pd} ≤ {ki}); allowed: 0 ≤ ki_{axis} < {pd}"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}

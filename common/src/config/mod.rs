@@ -56,6 +56,8 @@ pub struct Config {
     pub quad_disturbance: crate::quad::QuadDisturbanceConfig,
     /// The quad's sensor noise per component (absent: `[noise]`'s).
     pub quad_sensor: crate::quad::QuadSensorConfig,
+    /// The companion computer's position loop above Betaflight (`quadstep betaflight`).
+    pub position_loop: PositionLoopConfig,
     /// Timed faults the clock master injects (`[[faults]]`, see `common::faults`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub faults: Vec<crate::faults::FaultConfig>,
@@ -116,6 +118,7 @@ impl Config {
         self.quad_trajectory.validate()?;
         self.quad_disturbance.validate()?;
         self.quad_sensor.validate()?;
+        self.position_loop.validate()?;
         if self.sim.vehicle == VehicleKind::Quad {
             self.quad_trajectory.trajectory().check_feasible(&self.quad, self.sim.duration)?;
         }
@@ -458,5 +461,24 @@ mod tests {
         // A yaw loop that is not Hurwitz (k_p·k_d ≤ k_i) is refused naming the gain.
         let e = bad("controller.yaw.ki=500");
         assert!(e.contains("controller.yaw.ki") && e.contains("Hurwitz"), "{e}");
+    }
+
+    #[test]
+    fn the_position_loops_gains_are_config_and_an_unstable_or_out_of_range_one_is_refused_by_field() {
+        let cfg = Config::load(None, &["position_loop.ki_xy=0.5".to_string()]).unwrap();
+        assert_eq!(cfg.position_loop.ki_xy, 0.5);
+        assert_eq!(cfg.position_loop.kp_xy, PositionLoopConfig::default().kp_xy, "the rest default");
+        let bad = |set: &str| Config::load(None, &[set.to_string()]).unwrap_err().to_string();
+        // s³ + 2.8·s² + 3·s + 9: 3·2.8 = 8.4 ≤ 9, a pair of roots in the right half-plane.
+        let e = bad("position_loop.ki_xy=9");
+        assert!(e.contains("position_loop.ki_xy") && e.contains("0 ≤ ki_xy < 8.4"), "{e}");
+        let e = bad("position_loop.ki_z=24");
+        assert!(e.contains("position_loop.ki_z") && e.contains("< 24"), "{e}");
+        let e = bad("position_loop.kp_xy=-1");
+        assert!(e.contains("position_loop.kp_xy") && e.contains("(0, 1000]"), "{e}");
+        let e = bad("position_loop.max_tilt_deg=80");
+        assert!(e.contains("position_loop.max_tilt_deg") && e.contains("[1, 60]"), "{e}");
+        let e = bad("position_loop.kp_psi=nan");
+        assert!(e.contains("position_loop.kp_psi"), "{e}");
     }
 }
