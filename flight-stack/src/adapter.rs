@@ -127,7 +127,7 @@ pub struct Counters {
     pub no_reply: AtomicU64,
     /// Motor packets that came late, found waiting at the next tick (taken as the newest).
     pub late: AtomicU64,
-    /// Stick frames (MSP_SET_RAW_RC) written whole.
+    /// Stick frames (MSP_SET_RAW_RC) written (whole, or begun with the rest sent next).
     pub sticks_sent: AtomicU64,
     /// Stick frames the line could not take at once (dropped, never queued).
     pub sticks_dropped: AtomicU64,

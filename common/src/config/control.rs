@@ -479,12 +479,12 @@ pub struct PositionLoopConfig {
 impl Default for PositionLoopConfig {
     fn default() -> Self {
         Self {
-            kp_xy: 3.0,
-            kd_xy: 2.8,
-            ki_xy: 1.0,
-            kp_z: 6.0,
-            kd_z: 4.0,
-            ki_z: 2.0,
+            kp_xy: 10.0,
+            kd_xy: 5.0,
+            ki_xy: 3.0,
+            kp_z: 10.0,
+            kd_z: 5.0,
+            ki_z: 3.0,
             kp_psi: 1.5,
             integral_limit: 2.0,
             max_tilt_deg: 30.0,

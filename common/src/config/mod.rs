@@ -470,10 +470,12 @@ mod tests {
         assert_eq!(cfg.position_loop.kp_xy, PositionLoopConfig::default().kp_xy, "the rest default");
         let bad = |set: &str| Config::load(None, &[set.to_string()]).unwrap_err().to_string();
         // s³ + 2.8·s² + 3·s + 9: 3·2.8 = 8.4 ≤ 9, a pair of roots in the right half-plane.
-        let e = bad("position_loop.ki_xy=9");
+        let sets = ["position_loop.ki_xy=9", "position_loop.kp_xy=3", "position_loop.kd_xy=2.8"].map(String::from);
+        let e = Config::load(None, &sets).unwrap_err().to_string();
         assert!(e.contains("position_loop.ki_xy") && e.contains("0 ≤ ki_xy < 8.4"), "{e}");
-        let e = bad("position_loop.ki_z=24");
-        assert!(e.contains("position_loop.ki_z") && e.contains("< 24"), "{e}");
+        // The defaults: 10·5 = 50.
+        let e = bad("position_loop.ki_z=50");
+        assert!(e.contains("position_loop.ki_z") && e.contains("< 50"), "{e}");
         let e = bad("position_loop.kp_xy=-1");
         assert!(e.contains("position_loop.kp_xy") && e.contains("(0, 1000]"), "{e}");
         let e = bad("position_loop.max_tilt_deg=80");
