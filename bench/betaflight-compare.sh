@@ -3,8 +3,8 @@
 # computer alone, and the companion computer's position loop above Betaflight 4.6.0 SITL
 # (`quadstep fly --controller betaflight`). Real-time flights, the paper's noise on, the
 # disturbances off, psi_d = 0: a 10 s hover at 1 m, the 10 s 5th-order step [0,0,1] -> [1,1,2],
-# and the 26 s mission on the ground (take off to [0,0,1], step to [1,1,2], land; quad.ground on
-# for both controllers).
+# 10 s of the default helix, and the 26 s mission on the ground (take off to [0,0,1], step to
+# [1,1,2], land; quad.ground on for both controllers).
 # Prints one Markdown row per flight: RMSE per axis (the plant's truth), the largest tilt, the
 # plant's deadline misses, the controller's compute (for Betaflight: a state packet out to its
 # motor packet back), the flight stack's latency (Sample published -> motor packet, Betaflight's
@@ -19,7 +19,7 @@ cargo build --release --quiet -p bench --bin quadstep
 work=$(mktemp -d /tmp/quadstep-bf-compare.XXXXXX)
 echo "| trajectory | controller | x-RMSE [m] | y-RMSE [m] | z-RMSE [m] | max tilt [°] | deadline misses | compute p50/p99 [µs] | flight stack p50/p99 [µs] | round trip p50/p99 [µs] | CPU plant/ctrl | firmware CPU | touchdown [m/s] |"
 echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
-for traj in hover step mission; do for c in aibc betaflight; do
+for traj in hover step helix mission; do for c in aibc betaflight; do
   d="$work/$traj-$c"
   secs=10; [[ $traj == mission ]] && secs=26
   target/release/quadstep fly --vehicle quad --controller "$c" --duration "$secs" --set quad_trajectory.kind="$traj" \

@@ -9,9 +9,12 @@
 #
 #   bash bench/betaflight-gains.sh [ROUNDS [VARIANT...]]
 #   bash bench/betaflight-gains.sh 3 ki_xy=0 ki_xy=1 kp_xy=6,kd_xy=4,ki_xy=0
+#   DISTURBANCE=false bash bench/betaflight-gains.sh ...   (the paper's noise alone)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rounds=${1:-3}
+disturbance=${DISTURBANCE:-true}
+[[ $disturbance == true || $disturbance == false ]] || { echo "DISTURBANCE must be true or false, got $disturbance" >&2; exit 2; }
 shift || true
 variants=("$@")
 [[ ${#variants[@]} -gt 0 ]] || variants=(ki_xy=0 ki_xy=1)
@@ -24,7 +27,7 @@ for r in $(seq 1 "$rounds"); do for v in $(seq 0 $((${#variants[@]} - 1))); do
   for kv in "${kvs[@]}"; do sets+=(--set "position_loop.$kv"); done
   d="$work/v$v-r$r"
   target/release/quadstep fly --vehicle quad --controller betaflight --duration 10 --set quad_trajectory.kind=hover \
-    --set quad_trajectory.psi=0 --set disturbance.enabled=true "${sets[@]}" --out "$d" --quiet --json \
+    --set quad_trajectory.psi=0 --set disturbance.enabled="$disturbance" "${sets[@]}" --out "$d" --quiet --json \
     >/dev/null 2>"$d.err" || true
 done; done
 python3 - "$work" "$rounds" "${variants[@]}" <<'PY'

@@ -360,7 +360,9 @@ impl QuadController for BetaflightLaw {
             let _ = self.msp.drain();
             let _ = self.msp.send(MSP_STATUS, &[]);
         }
-        if self.tick.is_multiple_of(RC_EVERY) {
+        if !self.tick.is_multiple_of(RC_EVERY) {
+            self.position.observe(y);
+        } else {
             let mut s = self.position.update(y, r, self.h * RC_EVERY as f64);
             if low {
                 // Down on the ground: level sticks, the throttle low, until the arming switch goes off.

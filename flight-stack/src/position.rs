@@ -101,6 +101,10 @@ pub struct PositionLoop {
     integral: [f64; 3],
     /// The last update hit the tilt limit (x, y) or the thrust floor (z): no integration.
     limited: [bool; 3],
+    /// Sums of the finite position and velocity readings since the last update, and their count.
+    sum_p: [f64; 3],
+    sum_v: [f64; 3],
+    readings: u32,
     last: Setpoint,
 }
 
@@ -108,7 +112,44 @@ impl PositionLoop {
     /// A loop for `quad` with `gains` and Betaflight's `map`.
     pub fn new(quad: QuadParams, gains: PositionGains, map: StickMap) -> Self {
         let map = StickMap { max_tilt: gains.max_tilt_deg.to_radians(), ..map };
-        Self { gains, map, quad, integral: [0.0; 3], limited: [false; 3], last: Setpoint::default() }
+        Self {
+            gains,
+            map,
+            quad,
+            integral: [0.0; 3],
+            limited: [false; 3],
+            sum_p: [0.0; 3],
+            sum_v: [0.0; 3],
+            readings: 0,
+            last: Setpoint::default(),
+        }
+    }
+
+    /// Takes a reading between updates into the mean the next [`Self::update`] uses
+    /// (`average_readings`; a reading with a non-finite position or velocity is left out).
+    pub fn observe(&mut self, y: &QuadState) {
+        if self.gains.average_readings && y.p.iter().chain(&y.v).all(|v| v.is_finite()) {
+            for a in 0..3 {
+                self.sum_p[a] += y.p[a];
+                self.sum_v[a] += y.v[a];
+            }
+            self.readings += 1;
+        }
+    }
+
+    /// The position and velocity the update flies on: the mean of the readings since the last
+    /// update with `y` among them, or `y` alone (averaging off, or no finite reading); then
+    /// starts the next mean.
+    fn reading(&mut self, y: &QuadState) -> ([f64; 3], [f64; 3]) {
+        self.observe(y);
+        let out = if self.readings == 0 {
+            (y.p, y.v)
+        } else {
+            let n = f64::from(self.readings);
+            (self.sum_p.map(|s| s / n), self.sum_v.map(|s| s / n))
+        };
+        (self.sum_p, self.sum_v, self.readings) = ([0.0; 3], [0.0; 3], 0);
+        out
     }
 
     /// The integral of the position error per axis (m·s).
@@ -131,14 +172,16 @@ impl PositionLoop {
         1050.0 + (motor_us - 1055.0) * 950.0 / 945.0
     }
 
-    /// One step of `dt` seconds on the reading `y` against the reference `r`.
+    /// One step of `dt` seconds on the reading `y` (with those [`Self::observe`] took since the
+    /// last step, when averaging) against the reference `r`.
     pub fn update(&mut self, y: &QuadState, r: &QuadReference, dt: f64) -> Sticks {
         let (g, m) = (self.quad.g, self.quad.m);
+        let (p, v) = self.reading(y);
         let k = &self.gains;
-        let e = [0, 1, 2].map(|a| r.p[a].p - y.p[a]);
-        let de = [0, 1, 2].map(|a| r.p[a].d1 - y.v[a]);
+        let e = [0, 1, 2].map(|a| r.p[a].p - p[a]);
+        let de = [0, 1, 2].map(|a| r.p[a].d1 - v[a]);
         // Near the ground the quad rests on it (or is about to): nothing to integrate.
-        let airborne = y.p[2] > GROUND_BAND;
+        let airborne = p[2] > GROUND_BAND;
         for a in 0..3 {
             if airborne && !self.limited[a] {
                 self.integral[a] = (self.integral[a] + e[a] * dt).clamp(-k.integral_limit, k.integral_limit);
@@ -295,5 +338,36 @@ mod tests {
         }
         assert!((l.last().pitch.to_degrees() - 30.0).abs() < 1e-9, "{:?}", l.last());
         assert!((l.integral()[0] - 0.1).abs() < 1e-12, "{:?}", l.integral());
+    }
+
+    /// The mean of the readings since the last update is what the update flies on; a reading
+    /// with a NaN position (a dropout) is left out of it.
+    #[test]
+    fn an_update_flies_on_the_mean_of_the_readings_since_the_last() {
+        let reading = |x: f64, vx: f64| QuadState { p: [x, 0.0, 1.0], v: [vx, 0.0, 0.0], ..QuadState::default() };
+        let r = at([0.0, 0.0, 1.0]);
+        let mut avg = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        for i in 0..9 {
+            avg.observe(&reading(0.01 * f64::from(i), -0.02 * f64::from(i)));
+        }
+        avg.observe(&QuadState { p: [f64::NAN, 0.0, 1.0], ..QuadState::default() });
+        let s_avg = avg.update(&reading(0.09, -0.18), &r, 0.01);
+        // The mean of x = 0, 0.01, ..., 0.09 and vx = 0, -0.02, ..., -0.18; the NaN left out.
+        let off = PositionGains { average_readings: false, ..PositionGains::default() };
+        let mut one = PositionLoop::new(QuadParams::default(), off.clone(), StickMap::default());
+        let s_one = one.update(&reading(0.045, -0.09), &r, 0.01);
+        assert_eq!(s_avg, s_one);
+        assert!((avg.last().pitch - one.last().pitch).abs() < 1e-12, "{:?} {:?}", avg.last(), one.last());
+        assert!(avg.last().pitch < 0.0, "x ahead of the reference: pitch back");
+        // The next mean starts afresh: one reading, the update's own.
+        let s_avg = avg.update(&reading(0.02, 0.0), &r, 0.01);
+        let mut one = PositionLoop::new(QuadParams::default(), off.clone(), StickMap::default());
+        one.update(&reading(0.045, -0.09), &r, 0.01);
+        assert_eq!(s_avg, one.update(&reading(0.02, 0.0), &r, 0.01));
+        // Averaging off: observe takes nothing.
+        let mut off_loop = PositionLoop::new(QuadParams::default(), off, StickMap::default());
+        off_loop.observe(&reading(5.0, 5.0));
+        let mut fresh = PositionLoop::new(QuadParams::default(), off_loop.gains.clone(), StickMap::default());
+        assert_eq!(off_loop.update(&reading(0.0, 0.0), &r, 0.01), fresh.update(&reading(0.0, 0.0), &r, 0.01));
     }
 }

@@ -474,6 +474,10 @@ pub struct PositionLoopConfig {
     pub integral_limit: f64,
     /// The largest tilt the loop asks (degrees).
     pub max_tilt_deg: f64,
+    /// Whether each update uses the mean of the position and velocity readings since the last
+    /// one (the loop runs every 10th tick; the mean of 10 readings has a tenth of the noise's
+    /// variance, 4.5 ms older), rather than the last reading alone.
+    pub average_readings: bool,
 }
 
 impl Default for PositionLoopConfig {
@@ -488,6 +492,7 @@ impl Default for PositionLoopConfig {
             kp_psi: 1.5,
             integral_limit: 2.0,
             max_tilt_deg: 30.0,
+            average_readings: true,
         }
     }
 }
