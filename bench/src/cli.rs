@@ -177,7 +177,7 @@ fn test_cmd(mut a: TestArgs) -> Result<ExitCode> {
             // stack, before the user's own --set.
             a.vehicle = Some(common::vehicle::Kind::Quad);
             a.sets.insert(0, "lockstep.budget_us=900".into());
-            a.controller_cmd = Some(betaflight_cmd(a.sitl.as_deref(), None)?);
+            a.controller_cmd = Some(betaflight_cmd(a.sitl.as_deref(), None, None)?);
         }
         None if a.sitl.is_some() => return refuse("--sitl needs --controller betaflight"),
         None => {}
@@ -280,6 +280,10 @@ struct FlyArgs {
     /// flight (its failsafe flag), and Betaflight's own failsafe runs (docs/betaflight.md).
     #[arg(long, value_name = "SECONDS")]
     rc_lost_at: Option<f64>,
+    /// With --controller betaflight: how long to wait for another run's SITL to end (one SITL per
+    /// host: its ports are fixed) before giving up, naming it (default 60 s).
+    #[arg(long, value_name = "SECONDS")]
+    lock_wait: Option<f64>,
     /// free (as fast as possible, deterministic) or realtime (1 tick per h); default: the
     /// config's lockstep.pace, realtime.
     #[arg(long)]
@@ -327,8 +331,8 @@ struct FlyArgs {
 
 /// The command that runs the Betaflight adapter as a flight's controller (`{instance}`, `{out}`,
 /// `{config}` filled in by the launcher), with `--sitl` made whole (the adapter runs in the run
-/// folder) and `--rc-lost-at`.
-fn betaflight_cmd(sitl: Option<&std::path::Path>, rc_lost_at: Option<f64>) -> Result<String> {
+/// folder), `--rc-lost-at` and `--lock-wait`.
+fn betaflight_cmd(sitl: Option<&std::path::Path>, rc_lost_at: Option<f64>, lock_wait: Option<f64>) -> Result<String> {
     let exe = std::env::current_exe().context("finding this binary for --controller betaflight")?;
     let q = |v: &str| format!("'{}'", v.replace('\'', "'\\''"));
     let mut cmd = format!(
@@ -341,6 +345,9 @@ fn betaflight_cmd(sitl: Option<&std::path::Path>, rc_lost_at: Option<f64>) -> Re
     }
     if let Some(t) = rc_lost_at {
         cmd.push_str(&format!(" --rc-lost-at {t}"));
+    }
+    if let Some(t) = lock_wait {
+        cmd.push_str(&format!(" --lock-wait {t}"));
     }
     Ok(cmd)
 }
@@ -415,14 +422,21 @@ impl FlyArgs {
                         sets.insert(0, format!("{section}.{key}={value}"));
                     }
                 }
-                let cmd = betaflight_cmd(self.sitl.as_deref(), self.rc_lost_at)?;
+                let cmd = betaflight_cmd(self.sitl.as_deref(), self.rc_lost_at, self.lock_wait)?;
                 (None, Some(cmd))
             }
             Some(FlyController::Law(k)) => (Some(k), self.controller_cmd),
             None => (None, self.controller_cmd),
         };
         if self.controller != Some(FlyController::Betaflight) {
-            let flag = if self.sitl.is_some() { Some("--sitl") } else { self.rc_lost_at.map(|_| "--rc-lost-at") };
+            let flag = [
+                self.sitl.as_ref().map(|_| "--sitl"),
+                self.rc_lost_at.map(|_| "--rc-lost-at"),
+                self.lock_wait.map(|_| "--lock-wait"),
+            ]
+            .into_iter()
+            .flatten()
+            .next();
             if let Some(flag) = flag {
                 return Err(ExitError {
                     code: runtime::outcome::EXIT_CONFIG,
