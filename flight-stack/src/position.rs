@@ -129,9 +129,11 @@ impl PositionLoop {
     /// (`average_readings`; a reading with a non-finite position or velocity is left out).
     pub fn observe(&mut self, y: &QuadState) {
         if self.gains.average_readings && y.p.iter().chain(&y.v).all(|v| v.is_finite()) {
-            for a in 0..3 {
-                self.sum_p[a] += y.p[a];
-                self.sum_v[a] += y.v[a];
+            for (s, p) in self.sum_p.iter_mut().zip(&y.p) {
+                *s += p;
+            }
+            for (s, v) in self.sum_v.iter_mut().zip(&y.v) {
+                *s += v;
             }
             self.readings += 1;
         }
@@ -182,9 +184,9 @@ impl PositionLoop {
         let de = [0, 1, 2].map(|a| r.p[a].d1 - v[a]);
         // Near the ground the quad rests on it (or is about to): nothing to integrate.
         let airborne = p[2] > GROUND_BAND;
-        for a in 0..3 {
-            if airborne && !self.limited[a] {
-                self.integral[a] = (self.integral[a] + e[a] * dt).clamp(-k.integral_limit, k.integral_limit);
+        for ((i, &limited), e) in self.integral.iter_mut().zip(&self.limited).zip(&e) {
+            if airborne && !limited {
+                *i = (*i + e * dt).clamp(-k.integral_limit, k.integral_limit);
             }
         }
         let ki = [k.ki_xy, k.ki_xy, k.ki_z];
@@ -302,9 +304,9 @@ mod tests {
                 -f * sp.roll.sin() * sp.pitch.cos() + d[1],
                 f * sp.roll.cos() * sp.pitch.cos() - q.g + d[2],
             ];
-            for a in 0..3 {
-                y.v[a] += acc[a] * dt;
-                y.p[a] += y.v[a] * dt;
+            for ((v, p), acc) in y.v.iter_mut().zip(y.p.iter_mut()).zip(acc) {
+                *v += acc * dt;
+                *p += *v * dt;
             }
         }
         [0, 1, 2].map(|a| target[a] - y.p[a])

@@ -575,8 +575,11 @@ mod tests {
         assert_eq!(r, 0, "setsockopt: {}", std::io::Error::last_os_error());
     }
 
+    /// What a scripted line has taken.
+    type Taken = std::rc::Rc<std::cell::RefCell<Vec<u8>>>;
+
     /// A line that takes `budget[k]` bytes at its k-th write (then everything), in `got`.
-    fn scripted(budget: &[usize]) -> (impl FnMut(&[u8]) -> usize + '_, std::rc::Rc<std::cell::RefCell<Vec<u8>>>) {
+    fn scripted(budget: &[usize]) -> (impl FnMut(&[u8]) -> usize + '_, Taken) {
         let got = std::rc::Rc::new(std::cell::RefCell::new(Vec::new()));
         let sink = got.clone();
         let mut k = 0;
