@@ -5,7 +5,10 @@
 //! Per axis, the wanted acceleration is the reference's plus a PID on the position error:
 //! a = r̈ + k_p·e + k_d·ė + k_i·∫e (`[position_loop]`). The integral takes out a steady force (a
 //! wind, a weak rotor) that a PD leaves as an offset; it is bounded by `integral_limit` and not
-//! run while the tilt or the thrust is at its limit, nor near the ground (anti-windup). The thrust is m·(g + a_z) over the
+//! run while the tilt or the thrust is at its limit, nor near the ground (anti-windup). The errors
+//! are taken on the mean of the readings since the last update (`average_readings`: the loop runs
+//! every 10th tick, and the mean of 10 readings has a tenth of the noise's variance). Not the
+//! paper's law: the paper flies the rotors itself. The thrust is m·(g + a_z) over the
 //! tilt's cosine; the roll and pitch angles tilt the thrust toward (a_x, a_y) in the heading
 //! frame; yaw is a rate, ψ̇_d + k_ψ·e_ψ. Betaflight turns a stick deflection x into a rate by its
 //! ACTUAL rates (`rc.c`, `applyActualRates`, expo 0 by default): r(x) = c·x + (m − c)·|x|·x °/s with
