@@ -28,6 +28,9 @@ for traj in hover step helix mission; do for c in aibc betaflight; do
   python3 - "$d" "$traj" "$c" <<'PY'
 import json, os, sys
 d, traj, c = sys.argv[1:]
+if not os.path.exists(d + "/plant.json"):
+    print(f"| {traj} | {c} | (no plant.json: see {d}.err) | | | | | | | | | | |")
+    sys.exit(0)
 p = json.load(open(d + "/plant.json")); k = json.load(open(d + "/ctrl.json")); m = p["metrics"]
 bf = json.load(open(d + "/betaflight.json")) if os.path.exists(d + "/betaflight.json") else {}
 fw = bf.get("sitl_cpu_share")

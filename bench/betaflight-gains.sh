@@ -2,13 +2,15 @@
 # The companion computer's position-loop gains compared under the paper's disturbances: 10 s
 # real-time hovers at 1 m with position loop + Betaflight 4.6.0 SITL, one flight per variant per
 # round, interleaved round by round in one run (this machine is shared and noisy). A variant is a
-# comma-separated list of `[position_loop]` settings; the default compares the integral on x and y
-# off (a PD) and on (the default ki_xy = 1). Prints one row per flight and the medians per variant:
+# comma-separated list of `[position_loop]` settings, or `default` (none). Without variants it
+# flies the four sets of docs/betaflight.md's table: the first version's PD on the last reading
+# (old,last), the same on the mean of the readings (old), the default gains on the last reading
+# (average_readings=false), and the default. Prints one row per flight and the medians per variant:
 # RMSE per axis (the plant's truth), the largest tilt, the plant's deadline misses and failsafe
 # entries; and each variant's median RMSE over the first variant's.
 #
 #   bash bench/betaflight-gains.sh [ROUNDS [VARIANT...]]
-#   bash bench/betaflight-gains.sh 3 ki_xy=0 ki_xy=1 kp_xy=6,kd_xy=4,ki_xy=0
+#   bash bench/betaflight-gains.sh 3 default ki_xy=0 kp_xy=6,kd_xy=4,ki_xy=2
 #   DISTURBANCE=false bash bench/betaflight-gains.sh ...   (the paper's noise alone)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,14 +19,15 @@ disturbance=${DISTURBANCE:-true}
 [[ $disturbance == true || $disturbance == false ]] || { echo "DISTURBANCE must be true or false, got $disturbance" >&2; exit 2; }
 shift || true
 variants=("$@")
-[[ ${#variants[@]} -gt 0 ]] || variants=(ki_xy=0 ki_xy=1)
+old=kp_xy=3,kd_xy=2.8,ki_xy=0,kp_z=6,kd_z=4,ki_z=2
+[[ ${#variants[@]} -gt 0 ]] || variants=("$old,average_readings=false" "$old" average_readings=false default)
 cargo build --release --quiet -p bench --bin quadstep
 .ci/betaflight-sitl >/dev/null
 work=$(mktemp -d /tmp/quadstep-bf-gains.XXXXXX)
 for r in $(seq 1 "$rounds"); do for v in $(seq 0 $((${#variants[@]} - 1))); do
   sets=()
   IFS=, read -ra kvs <<<"${variants[$v]}"
-  for kv in "${kvs[@]}"; do sets+=(--set "position_loop.$kv"); done
+  for kv in "${kvs[@]}"; do [[ $kv == default ]] || sets+=(--set "position_loop.$kv"); done
   d="$work/v$v-r$r"
   target/release/quadstep fly --vehicle quad --controller betaflight --duration 10 --set quad_trajectory.kind=hover \
     --set quad_trajectory.psi=0 --set disturbance.enabled="$disturbance" "${sets[@]}" --out "$d" --quiet --json \

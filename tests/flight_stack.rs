@@ -79,8 +79,10 @@ fn betaflight_takes_off_hovers_steps_in_x_and_lands_and_disarms() {
     for f in ["flight_stack.hgrm", "setpoints.csv", "betaflight_attitude.png", "latency_flight_stack.png"] {
         assert!(out.join(f).is_file(), "{f} written");
     }
-    // It started on the ground.
+    // It started on the ground, and the receiver's link was never lost: Betaflight's own
+    // failsafe never ran, whatever the machine did to the flight.
     assert_eq!(rows_between(&out, 0.0, 0.001)[0][3], 0.0);
+    assert!(bf["events"]["betaflight_failsafe_s"].is_null(), "{bf}");
     if n(&plant, "failsafe_entries") > 0 {
         eprintln!("flight_stack: the plant entered its failsafe (the machine starved the flight stack): {plant}");
         return;
@@ -153,8 +155,7 @@ fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
     // Every tick accounted for, on time or missed, by the plant.
     assert_eq!(n(&plant, "ticks"), 6001, "{plant}");
     assert_eq!(n(&plant, "on_time") + n(&plant, "deadline_misses"), 6001, "{plant}");
-    // The firmware answered: every state packet counted as answered within the wait or not, nine in
-    // ten in time; stick frames went out in the flight itself.
+    // The firmware answered; stick frames went out in the flight itself.
     let bf = json(&out.join("betaflight.json"));
     // One state packet per sample the adapter answered; each counted as answered within the wait
     // or not (how many in time depends on the machine's load: more than half, however loaded).
@@ -164,6 +165,10 @@ fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
     assert!(n(&bf, "replies") * 2 > n(&bf, "states"), "{bf}");
     assert!(n(&bf, "stick_frames_sent") > 10, "stick frames in the flight itself: {bf}");
     assert!(bf["sitl_alive_at_end"].as_bool().unwrap(), "{bf}");
+    // The adapter's tick path allocated nothing but iceoryx2's loans and faulted no page, the
+    // plant's failsafe or not.
+    assert_eq!(n(&ctrl, "allocations_in_loop"), n(&ctrl, "loans_in_loop"), "{ctrl}");
+    integration::assert_no_page_faults(&ctrl, "the Betaflight adapter");
     // A flight stack starved long enough on a loaded machine (20 ticks without an answer) is met by
     // the plant's failsafe, which descends: the flight's quality is then the failsafe's, and what is
     // asserted is that it was counted. Otherwise Betaflight held the hover (a quad it did not fly
@@ -178,9 +183,6 @@ fn betaflight_arms_and_holds_the_quad_in_a_hover_with_the_papers_noise() {
         let v = m[k].as_f64().unwrap();
         assert!(v < 0.2, "{k} = {v} m: {m}");
     }
-    // The adapter's tick path allocated nothing but iceoryx2's loans and faulted no page.
-    assert_eq!(n(&ctrl, "allocations_in_loop"), n(&ctrl, "loans_in_loop"), "{ctrl}");
-    integration::assert_no_page_faults(&ctrl, "the Betaflight adapter");
     // Within 0.1 m of the point on every axis over the last 3 s.
     for p in last_positions(&out, 3000) {
         let e = [p[0], p[1], p[2] - 1.0];
@@ -250,6 +252,41 @@ fn the_adapter_refuses_what_betaflight_cannot_fly_by_field() {
         assert_eq!(o.status.code(), Some(2), "{set}: {e}");
         assert!(e.contains(field) && !e.contains("Field {"), "{set}: {e}");
     }
+}
+
+/// A set-up file with a line Betaflight's own CLI refuses: the adapter stops with exit 2 naming
+/// the line as the firmware said it, and keeps the CLI's whole reply.
+#[test]
+fn a_set_up_line_betaflight_refuses_is_named_with_exit_2() {
+    let sitl = sitl_binary();
+    let out = scratch("flight-stack-cli-refused");
+    let file = out.join("bad.cli");
+    let good = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../flight-stack/betaflight.cli")).unwrap();
+    std::fs::write(&file, format!("{good}\nset no_such_setting = 3\n")).unwrap();
+    let mut c = quadstep!();
+    c.args([
+        "betaflight",
+        "--instance",
+        "bf-cli-refused",
+        "--set",
+        "sim.vehicle=quad",
+        "--sitl",
+        sitl.to_str().unwrap(),
+    ])
+    .arg("--bf-config")
+    .arg(&file)
+    .arg("--out")
+    .arg(&out);
+    let o = run(c, LIMIT);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("refused 1 line") && e.contains("INVALID NAME: no_such_setting"), "{e}");
+    let reply = std::fs::read_to_string(out.join("betaflight/cli-reply.txt")).unwrap();
+    // The good lines were taken: Betaflight said so for each `set` of the built-in file.
+    assert!(
+        reply.contains("msp_override_channels_mask set to 15") && reply.contains("pid_process_denom set to 1"),
+        "{reply}"
+    );
 }
 
 /// A scenario with Betaflight flying it (`quadstep test --controller betaflight`): the scenario's

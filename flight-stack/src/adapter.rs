@@ -137,6 +137,13 @@ pub struct Counters {
     pub sticks_superseded: AtomicU64,
     /// MSP_STATUS answers read in flight.
     pub statuses: AtomicU64,
+    /// Betaflight's PID loop period as its MSP_STATUS answers in flight said it (µs): the
+    /// smallest, the largest and the last (0 before the first answer).
+    pub pid_cycle_us_min: AtomicU64,
+    /// See [`Counters::pid_cycle_us_min`].
+    pub pid_cycle_us_max: AtomicU64,
+    /// See [`Counters::pid_cycle_us_min`].
+    pub pid_cycle_us_last: AtomicU64,
 }
 
 /// What the law shares with its process.
@@ -214,8 +221,8 @@ pub struct BetaflightLaw {
     in_flight: u64,
     /// The tick the last stick frame went at.
     sent_at: u64,
-    /// The line's sent, dropped and partial counts before the flight (the arming's idle sticks).
-    msp_before: (u64, u64, u64),
+    /// Stick frames this law sent (whole or begun), dropped, and begun only in part.
+    sticks: (u64, u64, u64),
     arm: Arc<AtomicU16>,
     failsafe_switch: Arc<AtomicU16>,
     events: Arc<Events>,
@@ -262,7 +269,6 @@ impl BetaflightLaw {
         opts: LawOptions,
     ) -> Result<Self, common::ConfigError> {
         let Shared { started, counters, dead, arm, failsafe_switch, events } = shared;
-        let msp_before = (msp.sent, msp.dropped, msp.partial);
         let mut setpoints = Vec::with_capacity((opts.ticks / RC_EVERY + 16) as usize);
         runtime::realtime::prefault(&mut setpoints);
         Ok(Self {
@@ -279,7 +285,7 @@ impl BetaflightLaw {
             dead,
             in_flight: 0,
             sent_at: 0,
-            msp_before,
+            sticks: (0, 0, 0),
             arm,
             failsafe_switch,
             events,
@@ -324,6 +330,13 @@ impl BetaflightLaw {
         self.statuses_seen = self.msp.statuses;
         self.counters.statuses.store(self.msp.statuses, Ordering::Relaxed);
         if let Some(st) = self.msp.status {
+            let cycle = u64::from(st.cycle_time_us);
+            let c = &self.counters;
+            if c.pid_cycle_us_last.swap(cycle, Ordering::Relaxed) == 0 {
+                c.pid_cycle_us_min.store(cycle, Ordering::Relaxed);
+            }
+            c.pid_cycle_us_min.fetch_min(cycle, Ordering::Relaxed);
+            c.pid_cycle_us_max.fetch_max(cycle, Ordering::Relaxed);
             if self.failsafe_bit.is_some_and(|b| st.mode_flags & b != 0) {
                 self.events.bf_failsafe.set(self.tick);
             }
@@ -357,7 +370,9 @@ impl QuadController for BetaflightLaw {
         self.msp.flush();
         let low = self.mission(y, r);
         if self.tick % STATUS_EVERY == RC_EVERY / 2 {
-            let _ = self.msp.drain();
+            // A stick frame's answer read here counts as read: the next frame may go.
+            self.in_flight = self.in_flight.saturating_sub(self.msp.drain());
+            self.status();
             let _ = self.msp.send(MSP_STATUS, &[]);
         }
         if !self.tick.is_multiple_of(RC_EVERY) {
@@ -377,15 +392,22 @@ impl QuadController for BetaflightLaw {
             let mut sent = false;
             if self.in_flight > 0 && self.tick < self.sent_at + 100 {
                 self.counters.sticks_superseded.fetch_add(1, Ordering::Relaxed);
-            } else if self.msp.send(MSP_SET_RAW_RC, &sticks_payload(&s)) {
-                (self.in_flight, self.sent_at, sent) = (1, self.tick, true);
+            } else {
+                let partial = self.msp.partial;
+                if self.msp.send(MSP_SET_RAW_RC, &sticks_payload(&s)) {
+                    (self.in_flight, self.sent_at, sent) = (1, self.tick, true);
+                    self.sticks.0 += 1;
+                    self.sticks.2 += self.msp.partial - partial;
+                } else {
+                    self.sticks.1 += 1;
+                }
             }
             if self.setpoints.len() < self.setpoints.capacity() {
                 self.setpoints.push(SetpointRow { tick: self.tick, sp: self.position.last(), sticks: s, sent });
             }
-            self.counters.sticks_sent.store(self.msp.sent - self.msp_before.0, Ordering::Relaxed);
-            self.counters.sticks_dropped.store(self.msp.dropped - self.msp_before.1, Ordering::Relaxed);
-            self.counters.sticks_partial.store(self.msp.partial - self.msp_before.2, Ordering::Relaxed);
+            self.counters.sticks_sent.store(self.sticks.0, Ordering::Relaxed);
+            self.counters.sticks_dropped.store(self.sticks.1, Ordering::Relaxed);
+            self.counters.sticks_partial.store(self.sticks.2, Ordering::Relaxed);
         }
         self.tick += 1;
         while let Some(p) = self.link.try_motors() {

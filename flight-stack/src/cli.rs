@@ -113,7 +113,8 @@ pub struct BetaflightReport {
     pub no_reply: u64,
     /// Motor packets that came after their wait.
     pub late: u64,
-    /// Stick frames (MSP_SET_RAW_RC) written whole.
+    /// Stick frames (MSP_SET_RAW_RC) the position loop wrote in flight (whole, or begun with the
+    /// rest sent next); the MSP_STATUS requests are not among them.
     pub stick_frames_sent: u64,
     /// Stick frames the line could not take at once (dropped).
     pub stick_frames_dropped: u64,
@@ -138,11 +139,25 @@ pub struct BetaflightReport {
     pub flight_stack_ns: runtime::histogram::Percentiles,
     /// MSP_STATUS answers read in flight (asked at 2 Hz).
     pub status_answers: u64,
+    /// Betaflight's PID loop period as those answers said it (its `cycleTime`, µs): the smallest,
+    /// the largest and the last; absent without an answer. 125 µs is its 8 kHz.
+    pub pid_cycle_us: Option<CycleTimes>,
     /// The flight's events, seconds into it: what the adapter did and what Betaflight said.
     pub events: EventTimes,
     /// Whether Betaflight said it was armed when the plant's flight ended (MSP_STATUS asked then,
     /// before the adapter disarms it); `None` if it did not answer.
     pub armed_when_flight_ended: Option<bool>,
+}
+
+/// Betaflight's PID loop period over the flight (µs).
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct CycleTimes {
+    /// The smallest said.
+    pub min: u64,
+    /// The largest said.
+    pub max: u64,
+    /// The last said.
+    pub last: u64,
 }
 
 /// When each event of [`Events`] happened (s into the flight), if it did.
@@ -193,10 +208,10 @@ pub enum FlightStackError {
 }
 
 impl FlightStackError {
-    /// 2 for a refused config, else 1.
+    /// 2 for a refused config (quadstep's, or a line of Betaflight's set-up file), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Self::Config(_) => EXIT_CONFIG,
+            Self::Config(_) | Self::Sitl(SitlError::CliRefused { .. }) => EXIT_CONFIG,
             _ => EXIT_OTHER,
         }
     }
@@ -284,7 +299,7 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
     let (sitl, msp, t0, rc, stop_rc) = loop {
         attempt += 1;
         let (sitl, mut msp) = Sitl::boot(&binary, &a.out.join("betaflight"), Duration::from_secs(10), 3, place)?;
-        msp.cli(&script, Duration::from_secs(5))?;
+        msp.cli(&script, Duration::from_secs(5), &a.out.join("betaflight/cli-reply.txt"))?;
         // The receiver starts once the firmware answers MSP: its first RC packet switches the
         // firmware's receiver to the RC port, and one that came before its receiver was set up
         // is undone by that set-up (the firmware then never sees the arming switch).
@@ -417,6 +432,11 @@ fn fly(a: &BetaflightArgs) -> Result<u8, FlightStackError> {
         sitl_cpu_share,
         flight_stack_ns,
         status_answers,
+        pid_cycle_us: (c.pid_cycle_us_last.load(Ordering::Relaxed) > 0).then(|| CycleTimes {
+            min: c.pid_cycle_us_min.load(Ordering::Relaxed),
+            max: c.pid_cycle_us_max.load(Ordering::Relaxed),
+            last: c.pid_cycle_us_last.load(Ordering::Relaxed),
+        }),
         events: event_times,
         armed_when_flight_ended,
     };

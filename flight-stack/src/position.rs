@@ -109,6 +109,8 @@ pub struct PositionLoop {
     sum_v: [f64; 3],
     readings: u32,
     last: Setpoint,
+    /// The sticks of the last update, kept when a reading is not finite.
+    last_sticks: Sticks,
 }
 
 impl PositionLoop {
@@ -125,6 +127,7 @@ impl PositionLoop {
             sum_v: [0.0; 3],
             readings: 0,
             last: Setpoint::default(),
+            last_sticks: IDLE_STICKS,
         }
     }
 
@@ -182,6 +185,11 @@ impl PositionLoop {
     pub fn update(&mut self, y: &QuadState, r: &QuadReference, dt: f64) -> Sticks {
         let (g, m) = (self.quad.g, self.quad.m);
         let (p, v) = self.reading(y);
+        if !p.iter().chain(&v).chain(&y.q).all(|x| x.is_finite()) {
+            // No reading to fly on (no finite one since the last update): the last sticks again,
+            // the integrals untouched.
+            return self.last_sticks;
+        }
         let k = &self.gains;
         let e = [0, 1, 2].map(|a| r.p[a].p - p[a]);
         let de = [0, 1, 2].map(|a| r.p[a].d1 - v[a]);
@@ -210,9 +218,12 @@ impl PositionLoop {
         let roll = roll_free.clamp(-lim, lim);
         // Either tilt at its limit stops both horizontal integrals: the heading frame mixes them.
         let tilted = pitch_free.abs() > lim || roll_free.abs() > lim;
-        self.limited = [tilted, tilted, g + az < floor];
         let tilt_cos = (1.0 - 2.0 * (y.q[1] * y.q[1] + y.q[2] * y.q[2])).max(0.5);
         let thrust = m * up / tilt_cos;
+        // z stops integrating at the thrust floor and at the rotors' top speed (the throttle stick
+        // at its end).
+        let top = 4.0 * self.quad.c_t * self.quad.omega_max * self.quad.omega_max;
+        self.limited = [tilted, tilted, g + az < floor || thrust >= top];
         let pi = std::f64::consts::PI;
         let e_psi = (r.psi.p - psi + pi).rem_euclid(2.0 * pi) - pi;
         // quadstep's ψ turns counter-clockwise seen from above; Betaflight's yaw stick right turns clockwise.
@@ -220,12 +231,13 @@ impl PositionLoop {
         let lim_yaw = self.map.max_yaw_rate;
         self.last = Setpoint { roll, pitch, yaw_rate: -yaw_rate.clamp(-lim_yaw, lim_yaw), thrust };
         let stick = |d: f64| (1500.0 + 500.0 * d.clamp(-1.0, 1.0)).round() as u16;
-        [
+        self.last_sticks = [
             stick(self.map.deflection_for_angle(roll)),
             stick(self.map.deflection_for_angle(pitch)),
             self.throttle_for(thrust).clamp(1000.0, 2000.0).round() as u16,
             stick(self.map.deflection_for_rate(yaw_rate.clamp(-lim_yaw, lim_yaw))),
-        ]
+        ];
+        self.last_sticks
     }
 }
 
@@ -320,7 +332,7 @@ mod tests {
         let d = [0.6, -0.4, -0.5];
         let pd = PositionGains { ki_xy: 0.0, ki_z: 0.0, ..PositionGains::default() };
         let e = offset_under(pd.clone(), d);
-        // The PD's offset is the force over k_p: 0.6 / 3 = 0.2 m in x, 0.4 / 3 in y, 0.5 / 6 in z.
+        // The PD's offset is the force over k_p (10 by default): 0.06 m in x, 0.04 in y, 0.05 in z.
         for (a, kp) in [(0, pd.kp_xy), (1, pd.kp_xy), (2, pd.kp_z)] {
             assert!((e[a] + d[a] / kp).abs() < 0.01, "axis {a}: {e:?}");
         }
@@ -343,6 +355,34 @@ mod tests {
         }
         assert!((l.last().pitch.to_degrees() - 30.0).abs() < 1e-9, "{:?}", l.last());
         assert!((l.integral()[0] - 0.1).abs() < 1e-12, "{:?}", l.integral());
+        // 4 m below the point: the thrust asked is past the rotors' top, the throttle stick at its
+        // end, and z stops integrating after the first step.
+        let mut l = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        for _ in 0..100 {
+            l.update(&y, &at([0.0, 0.0, 5.0]), 0.01);
+        }
+        assert_eq!(l.update(&y, &at([0.0, 0.0, 5.0]), 0.01)[2], 2000, "{:?}", l.last());
+        assert!((l.integral()[2] - 0.04).abs() < 1e-12, "{:?}", l.integral());
+    }
+
+    /// A reading that is not finite (no finite one since the last update) is not flown on: the
+    /// last sticks go again and the integrals stay.
+    #[test]
+    fn a_reading_that_is_not_finite_keeps_the_last_sticks_and_the_integrals() {
+        let mut l = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        let y = QuadState { p: [0.0, 0.0, 1.0], ..QuadState::default() };
+        let r = at([0.2, -0.1, 1.1]);
+        let s = l.update(&y, &r, 0.01);
+        let held = l.integral();
+        let nan = QuadState { p: [f64::NAN, 0.0, 1.0], ..QuadState::default() };
+        assert_eq!(l.update(&nan, &r, 0.01), s);
+        assert_eq!(l.integral(), held);
+        let bad_q = QuadState { q: [f64::NAN, 0.0, 0.0, 0.0], ..y };
+        assert_eq!(l.update(&bad_q, &r, 0.01), s);
+        assert_eq!(l.integral(), held);
+        // Before any update: idle sticks, not a full deflection.
+        let mut fresh = PositionLoop::new(QuadParams::default(), PositionGains::default(), StickMap::default());
+        assert_eq!(fresh.update(&nan, &r, 0.01), IDLE_STICKS);
     }
 
     /// The mean of the readings since the last update is what the update flies on; a reading

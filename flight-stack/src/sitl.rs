@@ -78,6 +78,16 @@ pub enum SitlError {
         /// The log file.
         log: String,
     },
+    /// Betaflight's CLI refused lines of the set-up file.
+    #[error("Betaflight's CLI refused {count} line(s) of the set-up file (its whole reply: {reply}): {lines}")]
+    CliRefused {
+        /// How many lines it refused.
+        count: usize,
+        /// Its error lines, joined by " | ".
+        lines: String,
+        /// Where its whole reply was written.
+        reply: String,
+    },
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> SitlError {
@@ -340,6 +350,18 @@ impl Msp {
 
     /// Sends a request and waits up to `limit` for its answer's payload (set-up only: allocates).
     pub fn request(&mut self, cmd: u16, payload: &[u8], limit: Duration) -> Result<Vec<u8>, SitlError> {
+        self.request_seen(cmd, payload, limit, None)
+    }
+
+    /// [`Self::request`], keeping every byte read before the answer's end in `seen` (the CLI's
+    /// text reply comes so).
+    fn request_seen(
+        &mut self,
+        cmd: u16,
+        payload: &[u8],
+        limit: Duration,
+        mut seen: Option<&mut Vec<u8>>,
+    ) -> Result<Vec<u8>, SitlError> {
         self.finish_tail()?;
         self.stream.set_nonblocking(false).map_err(io("MSP: blocking mode"))?;
         let mut out = [0u8; MAX_REQUEST];
@@ -364,6 +386,9 @@ impl Msp {
                 Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => continue,
                 Err(e) => return Err(SitlError::Io { what: "MSP: reading".into(), source: e }),
             };
+            if let Some(seen) = seen.as_deref_mut() {
+                seen.extend_from_slice(&buf[..got]);
+            }
             for &b in &buf[..got] {
                 if let Some(f) = self.parser.push(b) {
                     if f.cmd == cmd {
@@ -378,8 +403,9 @@ impl Msp {
 
     /// Runs `script`'s lines in Betaflight's non-interactive CLI (STX, the lines, ETX: no reboot, no
     /// arming lock-out; `#` comments and blank lines skipped), then waits for an MSP answer, which
-    /// comes after the CLI's own output.
-    pub fn cli(&mut self, script: &str, limit: Duration) -> Result<(), SitlError> {
+    /// comes after the CLI's own output. That reply is written to `reply`; a line the CLI refused
+    /// (its `###ERROR` lines) is an error naming it.
+    pub fn cli(&mut self, script: &str, limit: Duration, reply: &std::path::Path) -> Result<(), SitlError> {
         self.finish_tail()?;
         self.stream.set_nonblocking(false).map_err(io("MSP: blocking mode"))?;
         let mut text = vec![0x02u8];
@@ -389,7 +415,20 @@ impl Msp {
         }
         text.push(0x03);
         self.stream.write_all(&text).map_err(io("MSP: writing the CLI script"))?;
-        self.request(MSP_API_VERSION, &[], limit)?;
+        let mut seen = Vec::new();
+        self.request_seen(MSP_API_VERSION, &[], limit, Some(&mut seen))?;
+        // The text before the answer's frame; MSP's own bytes ('$M>') are not text.
+        let end = seen.windows(3).rposition(|w| w == b"$M>").unwrap_or(seen.len());
+        let said = String::from_utf8_lossy(&seen[..end]).into_owned();
+        std::fs::write(reply, &said).map_err(io(format!("writing {}", reply.display())))?;
+        let refused: Vec<&str> = said.lines().map(str::trim).filter(|l| l.contains("###ERROR")).collect();
+        if !refused.is_empty() {
+            return Err(SitlError::CliRefused {
+                count: refused.len(),
+                lines: refused.join(" | "),
+                reply: reply.display().to_string(),
+            });
+        }
         // The settings read once at start-up (PID gains, rates) take effect when saved.
         self.request(MSP_EEPROM_WRITE, &[], limit).map(|_| ())
     }
