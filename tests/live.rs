@@ -344,3 +344,37 @@ fn a_foxglove_client_sees_the_quad_its_four_rotors_and_the_recording_says_the_sa
     let start = cfg.quad_trajectory.trajectory().at(0.0);
     assert_eq!([v["x"].as_f64(), v["y"].as_f64(), v["z"].as_f64()], start.p.map(|a| Some(a.p)), "{v}");
 }
+
+/// The live view with Betaflight flying (`fly --vehicle quad --controller betaflight --live`): it
+/// is the plant's, whoever flies, so a Foxglove client sees the quad's truth advancing while the
+/// firmware flies it; interrupted, the flight's files are written, `report.json` names
+/// `betaflight` and the recording holds the quad's truth.
+#[test]
+fn a_foxglove_client_sees_the_quad_that_betaflight_flies() {
+    let py = match python() {
+        Ok(p) => p,
+        Err(why) => return eprintln!("skipped: {why}"),
+    };
+    let _g = serial();
+    let sitl = integration::fc::sitl_binary();
+    let args = ["--vehicle", "quad", "--controller", "betaflight", "--sitl", sitl.to_str().unwrap()];
+    let (mut fly, url, out, _stderr) = live_flight("live-betaflight", &args);
+    let said = watch(&py, &url, 25);
+    let adv = said.lines().find_map(|l| event(l, "advertised")).expect(&said);
+    let truth = adv["channels"].as_array().unwrap().iter().find(|c| c["topic"] == "/truth").expect(&said);
+    assert_eq!(truth["schemaName"].as_str(), Some("quadstep.QuadTruth"), "{truth}");
+    let done = said.lines().find_map(|l| event(l, "done")).expect(&said);
+    assert!(done["received"]["/truth"].as_u64().unwrap() >= 25, "{done}");
+    assert_eq!(done["truth"]["increasing"], true, "{done}");
+
+    // SAFETY: signalling the launcher this test started.
+    unsafe { libc::kill(fly.pid() as libc::pid_t, libc::SIGINT) };
+    let o = wait_with_watchdog(fly.take(), LIMIT);
+    assert_eq!(o.status.code(), Some(5), "{}", String::from_utf8_lossy(&o.stdout));
+    assert_eq!(json(&out.join("report.json"))["controller"], "betaflight");
+    assert!(out.join("betaflight.json").is_file(), "the adapter's account, written after the interrupt");
+    let bytes = std::fs::read(out.join("trace.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("an MCAP summary");
+    let c = summary.channels.values().find(|c| c.topic == "/truth").expect("/truth recorded");
+    assert_eq!(c.schema.as_ref().unwrap().name, "quadstep.QuadTruth");
+}
