@@ -269,7 +269,11 @@ fn check_zenoh_spin(cfg: &Config, transport: &transports::Transport) -> Result<(
 
 /// [`launch`] with the config already resolved (see [`resolve_config`]).
 pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
-    let out = o.out.clone().unwrap_or_else(|| default_out_dir(cfg.controller.kind));
+    // A named controller (`betaflight`) names the folder, not the config's law it does not fly.
+    let out = o.out.clone().unwrap_or_else(|| match o.controller_name {
+        Some(name) => stamped_dir(name),
+        None => default_out_dir(cfg.controller.kind),
+    });
     // Your controller may build before it joins (a `cargo run`): the plant waits as long as the
     // config allows, 600 s, and the launcher says every few seconds what it waits for.
     let own;
