@@ -221,8 +221,6 @@ pub struct BetaflightLaw {
     in_flight: u64,
     /// The tick the last stick frame went at.
     sent_at: u64,
-    /// Stick frames this law sent (whole or begun), dropped, and begun only in part.
-    sticks: (u64, u64, u64),
     arm: Arc<AtomicU16>,
     failsafe_switch: Arc<AtomicU16>,
     events: Arc<Events>,
@@ -285,7 +283,6 @@ impl BetaflightLaw {
             dead,
             in_flight: 0,
             sent_at: 0,
-            sticks: (0, 0, 0),
             arm,
             failsafe_switch,
             events,
@@ -396,18 +393,15 @@ impl QuadController for BetaflightLaw {
                 let partial = self.msp.partial;
                 if self.msp.send(MSP_SET_RAW_RC, &sticks_payload(&s)) {
                     (self.in_flight, self.sent_at, sent) = (1, self.tick, true);
-                    self.sticks.0 += 1;
-                    self.sticks.2 += self.msp.partial - partial;
+                    self.counters.sticks_sent.fetch_add(1, Ordering::Relaxed);
+                    self.counters.sticks_partial.fetch_add(self.msp.partial - partial, Ordering::Relaxed);
                 } else {
-                    self.sticks.1 += 1;
+                    self.counters.sticks_dropped.fetch_add(1, Ordering::Relaxed);
                 }
             }
             if self.setpoints.len() < self.setpoints.capacity() {
                 self.setpoints.push(SetpointRow { tick: self.tick, sp: self.position.last(), sticks: s, sent });
             }
-            self.counters.sticks_sent.store(self.sticks.0, Ordering::Relaxed);
-            self.counters.sticks_dropped.store(self.sticks.1, Ordering::Relaxed);
-            self.counters.sticks_partial.store(self.sticks.2, Ordering::Relaxed);
         }
         self.tick += 1;
         while let Some(p) = self.link.try_motors() {
