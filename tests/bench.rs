@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 19] = [
+const VARIANTS: [&str; 20] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -19,6 +19,7 @@ const VARIANTS: [&str; 19] = [
     "lockstep_udp",
     "lockstep_zenoh",
     "lockstep_zenoh_lowlatency",
+    "lockstep_zenoh_spin",
     "realtime_plant_wake",
     "realtime_round_trip",
     "realtime_cyclic_wake",
@@ -130,6 +131,19 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         let c = &r[k];
         let p = |q: &str| c[q].as_u64().unwrap_or_else(|| panic!("{k}.{q}: {c}"));
         assert!(p("p50") > 0 && p("p50") <= p("p99") && p("p99") <= p("p999"), "{k}: {c}");
+    }
+    // The AIBC update one call at a time at each pace, and the controller's compute of two flights.
+    for pace in ["back_to_back", "paced_spin", "paced_sleep", "paced_warm"] {
+        let c = &r["aibc_update_paced_ns"][pace];
+        let p = |q: &str| c[q].as_u64().unwrap_or_else(|| panic!("{pace}.{q}: {c}"));
+        assert!(p("p50") > 0 && p("p50") <= p("p99") && p("p99") <= p("p999"), "{pace}: {c}");
+    }
+    for flight in ["free_spin", "realtime"] {
+        assert!(
+            r["ctrl_compute_p50_ns"][flight].as_u64().is_some_and(|v| v > 0),
+            "{flight}: {}",
+            r["ctrl_compute_p50_ns"]
+        );
     }
     assert_eq!(r["rounds"], 2);
     let rounds = r["each_round"].as_array().unwrap();

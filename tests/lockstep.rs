@@ -103,6 +103,12 @@ fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
     assert_eq!(on_time + missed, ticks, "every tick on time or missed");
     for side in ["plant", "ctrl"] {
         assert_no_page_faults(&file[side], &format!("real time, {side}"));
+        // The deadline wait's spin runs the law's scratch copy (lockstep.warm_us) and each side
+        // loans its next message ahead: still one allocation per iceoryx2 loan and none else.
+        let (a, l) =
+            (file[side]["allocations_in_loop"].as_u64().unwrap(), file[side]["loans_in_loop"].as_u64().unwrap());
+        assert!(l > 500, "{side}: {l}");
+        assert_eq!(a, l, "real time, {side}: {a} allocations for {l} iceoryx2 loans");
     }
     for h in ["compute", "round_trip", "one_way", "wake_lateness", "slack"] {
         let c = r["latency_ns"][h]["count"].as_u64().unwrap();

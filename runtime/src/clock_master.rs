@@ -523,6 +523,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let cmd = got.map(|(c, _)| c);
         let rtt = got.map_or(0, |(_, at)| at - sent);
         let diverged = self.publish(k, flags, sample, cmd, rtt, woke_late, xz_d, &applied);
+        // The next sample's loan, off the path from its time stamp to the controller.
+        self.link.prepare();
         if diverged {
             return Err((Ending::Diverged, true));
         }

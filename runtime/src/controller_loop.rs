@@ -24,12 +24,24 @@ pub struct Responder<C> {
     ctrl: C,
     /// The last reading of each state component (a dropped-out one, NaN, is held from here).
     last: common::State,
+    /// A scratch copy of the law and how to copy the law into it ([`Respond::warm`]).
+    scratch: Option<(C, fn(&mut C, &C))>,
 }
 
 impl<C: Controller> Responder<C> {
     /// A controller answering samples (the reference comes with each one, PROTOCOL.md §3).
     pub fn new(ctrl: C) -> Self {
-        Self { ctrl, last: common::State::default() }
+        Self { ctrl, last: common::State::default(), scratch: None }
+    }
+
+    /// The same, able to keep its law hot while the loop waits ([`Respond::warm`]): the law is
+    /// copied into a scratch copy, so the copy must not allocate (quadstep's laws are plain data).
+    pub fn warmed(ctrl: C) -> Self
+    where
+        C: Clone,
+    {
+        let scratch = Some((ctrl.clone(), (|to: &mut C, from: &C| to.clone_from(from)) as fn(&mut C, &C)));
+        Self { ctrl, last: common::State::default(), scratch }
     }
 
     /// The command answering `sample` (received at `received_ns`), stamped by `clock` after
@@ -52,6 +64,12 @@ pub trait Respond {
     /// The command answering `sample` (received at `received_ns`), stamped by `clock` after the
     /// law's update, its compute time from `received_ns`, and the law's telemetry.
     fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry);
+
+    /// Runs the law on `sample` in a scratch copy of itself, this one left as it was: called while
+    /// the loop spins for a due sample, so that the law's code and data are in the caches when the
+    /// sample comes (`lockstep.warm_us`). The default does nothing.
+    #[inline]
+    fn warm(&mut self, _sample: &Sample) {}
 }
 
 impl<C: Controller> Respond for Responder<C> {
@@ -59,6 +77,16 @@ impl<C: Controller> Respond for Responder<C> {
     fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
         let (c, out) = self.answer(sample, received_ns, clock);
         (c, out.telemetry)
+    }
+
+    #[inline]
+    fn warm(&mut self, sample: &Sample) {
+        if let Some((scratch, copy)) = &mut self.scratch {
+            copy(scratch, &self.ctrl);
+            let mut last = self.last;
+            let y = sample.state().or_last(&mut last);
+            std::hint::black_box(scratch.update(std::hint::black_box(&y), &sample.reference()));
+        }
     }
 }
 
@@ -159,6 +187,9 @@ struct Loop {
     next_tick: u64,
     margin: WakeMargin,
     spin_ns: u64,
+    /// Real-time pace: run the law's scratch copy on the last sample every this many ns of a
+    /// spin for the next one (0: never).
+    warm_ns: u64,
 }
 
 impl Loop {
@@ -189,7 +220,7 @@ impl Loop {
 
     /// Waits for the next sample: a signal, a dead plant or a transport failure end the wait.
     #[inline]
-    fn next_sample<L: CtrlEnd>(&mut self, link: &mut L) -> Waited {
+    fn next_sample<L: CtrlEnd, R: Respond>(&mut self, link: &mut L, resp: &mut R, last: Option<&Sample>) -> Waited {
         let mut spin_until = match self.wait {
             WaitStrategy::Spin => u64::MAX,
             WaitStrategy::Block => 0,
@@ -197,6 +228,8 @@ impl Loop {
             WaitStrategy::Deadline => u64::MAX,
         };
         let mut first = true;
+        let warm = if self.period_ns > 0 && self.warm_ns > 0 { last } else { None };
+        let mut next_warm = 0;
         loop {
             match link.try_receive() {
                 Ok(Some(s)) => return Waited::Sample(s),
@@ -223,6 +256,9 @@ impl Loop {
             }
             if now >= spin_until {
                 link.wait(Duration::from_nanos(self.peer_timeout_ns));
+            } else if let Some(s) = warm.filter(|_| now >= next_warm) {
+                resp.warm(s);
+                next_warm = now + self.warm_ns;
             } else {
                 std::hint::spin_loop();
             }
@@ -285,10 +321,12 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         next_tick: 0,
         margin: WakeMargin::with_rule(l.margin_min_us * 1000, l.margin_max_us * 1000, l.margin_rule),
         spin_ns: l.spin_us * 1000,
+        warm_ns: l.warm_us * 1000,
     };
     let (mut compute, mut one_way) = (LatencyHistogram::new(), LatencyHistogram::new());
     let (mut answered, mut rejected) = (0u64, 0u64);
     let mut last_tick = None;
+    let mut last_sample: Option<Sample> = None;
     let mut ending = Ending::PlantStopped;
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
     let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
@@ -301,7 +339,7 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
             alloc_mark = L::allocations();
             fault_mark = crate::realtime::thread_page_faults();
         }
-        let sample = match lp.next_sample(link) {
+        let sample = match lp.next_sample(link, &mut resp, last_sample.as_ref()) {
             Waited::Sample(s) => s,
             Waited::End(e) => {
                 ending = e;
@@ -332,8 +370,11 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
             record.push(CtrlRecord { sample, command: cmd });
         }
         compute.record(now_ns() - received);
+        // The next command's loan, off the path from the next sample to its answer.
+        link.prepare();
         answered += 1;
         last_tick = Some(sample.header.tick);
+        last_sample = Some(sample);
     }
     let cpu_share = (thread_cpu_ns() - cpu_start) as f64 / (now_ns() - loop_start).max(1) as f64;
     // Counted before anything below allocates (the memory figures read /proc).
@@ -367,6 +408,34 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
 mod tests {
     use super::*;
     use clap::ValueEnum;
+
+    /// A law whose every answer depends on all it has seen (a running sum).
+    #[derive(Debug, Clone, Default)]
+    struct Summing(f64);
+    impl Controller for Summing {
+        fn update(&mut self, y: &common::State, _r: &common::Reference) -> ControlOutput {
+            self.0 += y.x + 1.0;
+            ControlOutput { omega1: self.0, omega2: -self.0, ..Default::default() }
+        }
+    }
+
+    #[test]
+    fn warming_runs_a_copy_and_leaves_the_law_s_answers_as_they_were() {
+        let (mut warmed, mut cold) = (Responder::warmed(Summing::default()), Responder::new(Summing::default()));
+        for k in 0..20u64 {
+            let st = common::State { x: k as f64 * 0.25, ..Default::default() };
+            let s = Sample::of(Header::new(k, 0, 1000 * k), &st);
+            for _ in 0..3 {
+                warmed.warm(&s);
+            }
+            let (a, b) = (warmed.answer(&s, 1000 * k, || 7).0, cold.answer(&s, 1000 * k, || 7).0);
+            assert_eq!(a, b, "tick {k}: warming changed the answer");
+        }
+        // The copy really ran the law: it holds the last state plus one more update.
+        let (ctrl, scratch) = (&warmed.ctrl, &warmed.scratch.as_ref().unwrap().0);
+        assert_eq!(ctrl.0, (0..20).map(|k| k as f64 * 0.25 + 1.0).sum::<f64>());
+        assert_eq!(scratch.0, ctrl.0, "a copy of the law before tick 19, then tick 19 in the copy");
+    }
 
     #[test]
     fn inject_names_are_the_ones_the_tests_pass() {

@@ -31,7 +31,7 @@ pub struct IoxEchoArgs {
 pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
     runtime::signals::install();
     let _ = runtime::realtime::setup(&super::free_realtime(), a.core);
-    let link = CtrlLink::connect_ctrl(&a.instance, VERSION, HANDSHAKE, &|| runtime::signals::received().is_some())?;
+    let mut link = CtrlLink::connect_ctrl(&a.instance, VERSION, HANDSHAKE, &|| runtime::signals::received().is_some())?;
     let mut since = now_ns();
     let mut idle = 0u32;
     loop {
@@ -59,7 +59,7 @@ pub fn echo_main(a: &IoxEchoArgs) -> Result<()> {
 pub fn run(ticks: u64) -> Result<(LatencyHistogram, u64)> {
     let instance = format!("{}-iox", transports::iox::fresh_instance());
     let mut helper = Helper::spawn("iox-echo", &[arg("--instance"), arg(&instance), arg("--core"), arg("1")])?;
-    let link =
+    let mut link =
         PlantLink::connect_plant(&instance, VERSION, &common::Config::default().vehicle_info(), HANDSHAKE, &|| {
             runtime::signals::received().is_some()
         })?;

@@ -6,6 +6,8 @@ use common::Trajectory;
 use ctrl_proc::{AnyController, Controller};
 use plant_proc::Plant;
 use runtime::histogram::{LatencyHistogram, Percentiles};
+
+use super::CallTimes;
 use runtime::realtime::{now_ns, sleep_until};
 
 /// Calls per timed batch (a clock read costs ~20 ns, too much to time one call alone).
@@ -226,4 +228,102 @@ fn pin_to(core: usize) {
     unsafe { libc::CPU_SET(core, &mut set) };
     // SAFETY: valid pointer and size for this thread.
     let _ = unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) };
+}
+
+/// The AIBC update timed one call at a time (two clock reads around each) at four paces.
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+pub struct PacedCalls {
+    /// Back to back, as fast as the loop goes: the baseline of the three below.
+    pub back_to_back: CallTimes,
+    /// One call a period, spinning on the clock between (the core never sleeps).
+    pub paced_spin: CallTimes,
+    /// One call a period, the deadline wait's sleep to t_k − margin and spin between.
+    pub paced_sleep: CallTimes,
+    /// As `paced_sleep`, and during the spin the law runs on a copy of itself (its state and the
+    /// last inputs) every 10 µs, to keep its code and data hot.
+    pub paced_warm: CallTimes,
+}
+
+/// How often `paced_warm` runs the copy of the law during its spin.
+pub const WARM_EVERY_NS: u64 = 10_000;
+
+/// The AIBC update on a recorded flight's inputs, `ticks` calls at each pace of [`PacedCalls`],
+/// one a `period_ns` for the paced ones, on this thread as it is set up (the bench: core 0).
+pub fn paced_calls(ticks: u64, period_ns: u64) -> anyhow::Result<PacedCalls> {
+    let cfg = Config::default();
+    let traj = Trajectory::from_config(&cfg.trajectory);
+    let mut plant = Plant::new(&cfg);
+    let mut law = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
+    let n = cfg.sim.ticks() as usize;
+    let mut inputs = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 * cfg.sim.h;
+        let (y, r) = (plant.sample(), traj.at(t));
+        let out = law.update(&y, &r);
+        inputs.push((y, r));
+        plant.step(t, cfg.sim.h, plant.actuator().wrench(out.omega1, out.omega2));
+    }
+    #[derive(Clone, Copy, PartialEq)]
+    enum Pace {
+        BackToBack,
+        Spin,
+        Sleep,
+        Warm,
+    }
+    let l = common::config::LockstepConfig::default();
+    let run = |pace: Pace| -> anyhow::Result<CallTimes> {
+        let mut c = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
+        let mut scratch = c.clone();
+        let mut margin =
+            runtime::realtime::WakeMargin::with_rule(l.margin_min_us * 1000, l.margin_max_us * 1000, l.margin_rule);
+        let mut times = LatencyHistogram::new();
+        let t0 = now_ns() + 2 * period_ns;
+        for k in 0..ticks {
+            let i = k as usize % n;
+            let due = t0 + k * period_ns;
+            match pace {
+                Pace::BackToBack => {}
+                Pace::Spin => {
+                    while now_ns() < due {
+                        std::hint::spin_loop();
+                    }
+                }
+                Pace::Sleep => {
+                    margin.sleep_then_spin(due);
+                }
+                Pace::Warm => {
+                    let wake_at = due.saturating_sub(margin.ns());
+                    if now_ns() < wake_at {
+                        sleep_until(wake_at);
+                        margin.observe(now_ns().saturating_sub(wake_at));
+                    }
+                    let (y, r) = &inputs[(i + n - 1) % n];
+                    let mut next_warm = 0;
+                    loop {
+                        let now = now_ns();
+                        if now >= due {
+                            break;
+                        }
+                        if now >= next_warm {
+                            scratch.clone_from(&c);
+                            std::hint::black_box(scratch.update(std::hint::black_box(y), r));
+                            next_warm = now + WARM_EVERY_NS;
+                        }
+                        std::hint::spin_loop();
+                    }
+                }
+            }
+            let (y, r) = &inputs[i];
+            let s = now_ns();
+            std::hint::black_box(c.update(std::hint::black_box(y), r));
+            times.record(now_ns() - s);
+        }
+        Ok(times.percentiles().into())
+    };
+    Ok(PacedCalls {
+        back_to_back: run(Pace::BackToBack)?,
+        paced_spin: run(Pace::Spin)?,
+        paced_sleep: run(Pace::Sleep)?,
+        paced_warm: run(Pace::Warm)?,
+    })
 }

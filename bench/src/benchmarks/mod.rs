@@ -169,6 +169,11 @@ pub struct BenchReport {
     pub aibc6_update_ns: CallTimes,
     /// The 6-DoF quad's RK4 step, ns per call.
     pub quad_rk4_step_ns: CallTimes,
+    /// The AIBC update timed one call at a time, back to back and once a real-time period at
+    /// three waits (what the law costs at 1 kHz, and what keeping it hot buys).
+    pub aibc_update_paced_ns: micro::PacedCalls,
+    /// The controller's compute (sample received → command published) of the flights, p50 (ns).
+    pub ctrl_compute_p50_ns: ComputeP50,
     /// Peak RSS of the lockstep_spin processes.
     pub peak_rss_kib: Sides,
     /// The same flight with every mapped page locked (`realtime.lock_on_fault = false`, as before
@@ -210,6 +215,15 @@ pub struct LoadRun {
     pub skipped_ticks: u64,
     /// Ticks the plant was late for.
     pub plant_overruns: u64,
+}
+
+/// The controller's compute p50 (ns) at free pace and at real time.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct ComputeP50 {
+    /// `lockstep_spin` (free pace, both sides spinning).
+    pub free_spin: u64,
+    /// `realtime` (1 kHz, the deadline wait).
+    pub realtime: u64,
 }
 
 /// CPU shares `[plant, ctrl]` of the real-time flights.
@@ -487,18 +501,27 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     let lowlatency = out.join("zenoh-lowlatency.json5");
     std::fs::write(&lowlatency, "{ transport: { unicast: { lowlatency: true, qos: { enabled: false } } } }\n")
         .with_context(|| format!("writing {}", lowlatency.display()))?;
-    for (name, what, file) in [
-        ("lockstep_zenoh", "full tick over Zenoh (TCP 127.0.0.1), blocking", None),
+    // And the loops spinning on that channel (`--wait spin`): no wake-up of the loop's thread, so
+    // what is left is Zenoh's own (its receiving thread, the socket): the floor of the tick over Zenoh.
+    for (name, what, file, wait) in [
+        ("lockstep_zenoh", "full tick over Zenoh (TCP 127.0.0.1), blocking", None, WaitStrategy::Block),
         (
             "lockstep_zenoh_lowlatency",
             "the same, Zenoh's transport.unicast.lowlatency (--zenoh-config)",
             Some(lowlatency.clone()),
+            WaitStrategy::Block,
+        ),
+        (
+            "lockstep_zenoh_spin",
+            "the same, lowlatency, both loops spinning on the channel",
+            Some(lowlatency.clone()),
+            WaitStrategy::Spin,
         ),
     ] {
         progress(name);
         let o = FlyOptions {
             pace: Some(Pace::Free),
-            wait: Some(WaitStrategy::Block),
+            wait: Some(wait),
             ticks: Some(ticks),
             out: Some(out.join(name)),
             sets: no_fifo(),
@@ -527,6 +550,8 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     // normal-priority busy loop on each core.
     let rt_cfg = crate::launcher::resolve_config(&FlyOptions { ticks: Some(rt_ticks), ..Default::default() })?;
     let period_ns = (rt_cfg.sim.h * 1e9).round() as u64;
+    progress("aibc_update_paced");
+    let paced = micro::paced_calls(rt_ticks, period_ns)?;
     progress("realtime_cyclic_wake");
     let (cyc, cyc_allocs, cyc_g) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, false);
     let blocking = vec!["lockstep.plant_wait=spin".to_string(), "lockstep.ctrl_wait=block".to_string()];
@@ -654,6 +679,11 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         rk4_step_ns: rk4.into(),
         aibc6_update_ns: aibc6.into(),
         quad_rk4_step_ns: quad_rk4.into(),
+        aibc_update_paced_ns: paced,
+        ctrl_compute_p50_ns: ComputeP50 {
+            free_spin: spin.latency_ns.compute.p50,
+            realtime: rtr.latency_ns.compute.p50,
+        },
         peak_rss_kib: rss,
         peak_rss_lock_all_kib: rss_lock_all,
         page_faults_in_loop: faults,
@@ -737,6 +767,7 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
     for (name, target) in [
         ("lockstep_zenoh", "lockstep zenoh p50 <= 1.5 x UDP lockstep p50"),
         ("lockstep_zenoh_lowlatency", "lockstep zenoh (lowlatency) p50 <= 1.5 x UDP lockstep p50"),
+        ("lockstep_zenoh_spin", "lockstep zenoh (lowlatency, loops spinning) p50 <= 1.5 x UDP lockstep (blocking) p50"),
     ] {
         let zen = p50(name);
         t.push(Target {
@@ -796,6 +827,43 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
             r99("realtime_round_trip", "lockstep_spin")
         ),
         met: r50("realtime_round_trip", "lockstep_spin") <= 1.5 && r99("realtime_round_trip", "lockstep_spin") <= 3.0,
+    });
+    let per_round_of = |f: fn(&BenchReport) -> f64| -> f64 {
+        let mut q: Vec<f64> = if rounds.is_empty() { vec![f(r)] } else { rounds.iter().map(f).collect() };
+        q.sort_by(f64::total_cmp);
+        let n = q.len();
+        if n % 2 == 1 {
+            q[n / 2]
+        } else {
+            (q[n / 2 - 1] + q[n / 2]) / 2.0
+        }
+    };
+    let c = r.ctrl_compute_p50_ns;
+    let compute_ratio =
+        per_round_of(|x| x.ctrl_compute_p50_ns.realtime as f64 / x.ctrl_compute_p50_ns.free_spin.max(1) as f64);
+    t.push(Target {
+        target: "controller compute at real time p50 <= 1.5 x at free pace",
+        measured: format!("{:.2} vs {:.2} us ({compute_ratio:.2}x)", us(c.realtime as f64), us(c.free_spin as f64)),
+        met: compute_ratio <= 1.5,
+    });
+    let pc = r.aibc_update_paced_ns;
+    let paced_ratio = |f: fn(&micro::PacedCalls) -> u64| -> f64 {
+        let g =
+            |x: &BenchReport| f(&x.aibc_update_paced_ns) as f64 / x.aibc_update_paced_ns.back_to_back.p50.max(1) as f64;
+        let mut q: Vec<f64> = if rounds.is_empty() { vec![g(r)] } else { rounds.iter().map(g).collect() };
+        q.sort_by(f64::total_cmp);
+        q[q.len() / 2]
+    };
+    let (ps, pl, pw) =
+        (paced_ratio(|p| p.paced_spin.p50), paced_ratio(|p| p.paced_sleep.p50), paced_ratio(|p| p.paced_warm.p50));
+    t.push(Target {
+        target: "AIBC update once a 1 ms period (sleep, spin) p50 <= 1.5 x back to back",
+        measured: format!(
+            "back to back {} ns; once a period: spinning {} ns ({ps:.2}x), sleep then spin {} ns ({pl:.2}x), \
+             the same kept warm {} ns ({pw:.2}x)",
+            pc.back_to_back.p50, pc.paced_spin.p50, pc.paced_sleep.p50, pc.paced_warm.p50
+        ),
+        met: pl <= 1.5,
     });
     let (dw, sw) = (p99("realtime_plant_wake"), p99("realtime_cyclic_wake"));
     t.push(Target {
@@ -923,6 +991,23 @@ pub fn table_text(run: &BenchRun) -> String {
     s.push_str(&format!(
         "per call [ns] p50/p99/p99.9, the 6-DoF quad: aibc6_update {}/{}/{}, quad_rk4_step {}/{}/{}\n",
         a.p50, a.p99, a.p999, k.p50, k.p99, k.p999
+    ));
+    let p = r.aibc_update_paced_ns;
+    s.push_str(&format!(
+        "aibc_update one call at a time [ns] p50/p99: back to back {}/{}; once a period: spinning {}/{}, \
+         sleep then spin {}/{}, kept warm {}/{}\n",
+        p.back_to_back.p50,
+        p.back_to_back.p99,
+        p.paced_spin.p50,
+        p.paced_spin.p99,
+        p.paced_sleep.p50,
+        p.paced_sleep.p99,
+        p.paced_warm.p50,
+        p.paced_warm.p99
+    ));
+    s.push_str(&format!(
+        "controller compute p50 [ns]: free pace (lockstep_spin) {}, real time (realtime) {}\n",
+        r.ctrl_compute_p50_ns.free_spin, r.ctrl_compute_p50_ns.realtime
     ));
     let kib = |v: Option<u64>| v.map_or("-".into(), |v| v.to_string());
     s.push_str(&format!(

@@ -122,6 +122,10 @@ pub struct LockstepConfig {
     pub margin_rule: MarginRule,
     /// `deadline` wait: how long past the due time a side spins before it sleeps on the event (µs).
     pub spin_us: u64,
+    /// Real-time pace: while the controller spins for a due sample, it runs a scratch copy of its
+    /// law on the last sample every this many µs, so that the law is hot when the sample comes
+    /// (0: never). quadstep's own planar laws; a user's law through the SDK is not copied.
+    pub warm_us: u64,
     /// Real-time pace: the plant never runs more than this many ticks behind wall time; past it,
     /// the lost interval is integrated with the held command and its ticks counted as skipped.
     pub max_lag_ticks: u64,
@@ -150,6 +154,7 @@ impl Default for LockstepConfig {
             margin_max_us: 300,
             margin_rule: MarginRule::Quantile,
             spin_us: 100,
+            warm_us: 10,
             max_lag_ticks: 5,
             publish_slack_us: 100,
             speed: 1.0,
@@ -175,6 +180,7 @@ impl LockstepConfig {
         urange("lockstep.margin_min_us", self.margin_min_us, 0, 1_000_000)?;
         urange("lockstep.margin_max_us", self.margin_max_us, self.margin_min_us, 1_000_000)?;
         urange("lockstep.spin_us", self.spin_us, 0, 1_000_000)?;
+        urange("lockstep.warm_us", self.warm_us, 0, 1_000_000)?;
         urange("lockstep.max_lag_ticks", self.max_lag_ticks, 1, 1_000_000)?;
         urange("lockstep.publish_slack_us", self.publish_slack_us, 1, 1_000_000)?;
         range("lockstep.speed", self.speed, 0.05, 20.0)?;

@@ -35,6 +35,10 @@ pub trait Link {
 
     /// Sends one message (and wakes a blocked peer).
     fn send(&mut self, m: Self::Out) -> Result<(), TransportError>;
+    /// Readies the next `send` ahead of it, off the path from a received message to the answer
+    /// (iceoryx2: the loan). The default does nothing.
+    #[inline]
+    fn prepare(&mut self) {}
     /// The next received message, if one is pending; never blocks.
     fn try_receive(&mut self) -> Result<Option<Self::In>, TransportError>;
     /// Sleeps until a message may be pending or `timeout` has passed (a spurious wake-up is allowed).

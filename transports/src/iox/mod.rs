@@ -460,6 +460,9 @@ where
     Msg<Tx>: ZeroCopySend,
     Msg<Rx>: ZeroCopySend,
 {
+    /// The loan of the next message, taken ahead of it ([`IoxLink::prepare`]); first, so that it
+    /// is given back before the publisher it came from is dropped.
+    ready: Option<Loan<Tx>>,
     node: Node<Ipc>,
     /// The instance.
     pub instance: String,
@@ -482,6 +485,9 @@ where
     peer: Hello,
     identity: PeerIdentity,
 }
+
+/// A loaned, unwritten message of the publisher.
+type Loan<Tx> = iceoryx2::sample_mut_uninit::SampleMutUninit<Ipc, std::mem::MaybeUninit<Msg<Tx>>, ()>;
 
 /// The plant's end: sends samples, receives commands.
 pub type PlantLink = IoxLink<Sample, Command>;
@@ -624,6 +630,7 @@ where
         .ok_or_else(timed_out)?;
         let _ = publisher.update_connections();
         Ok(Self {
+            ready: None,
             node,
             instance: instance.to_string(),
             role,
@@ -678,12 +685,26 @@ where
     ///
     /// iceoryx2 0.10's `loan_uninit` allocates one 48-byte shared state per sample
     /// (`ChunkMutSharedState::new` → `SingleThreaded::new`); nothing else here allocates.
+    /// A message loaned ahead by [`IoxLink::prepare`] is written and sent instead of a new loan.
     #[inline]
-    pub fn send(&self, msg: Tx) -> Result<(), TransportError> {
-        let s = self.publisher.loan_uninit().map_err(|e| iox("loan", "tx")(e))?;
+    pub fn send(&mut self, msg: Tx) -> Result<(), TransportError> {
+        let s = match self.ready.take() {
+            Some(s) => s,
+            None => self.publisher.loan_uninit().map_err(|e| iox("loan", "tx")(e))?,
+        };
         s.write_payload(Msg(msg)).send().map_err(|e| iox("send", "tx")(e))?;
         self.notifier.notify().map_err(|e| iox("notify", "tx")(e))?;
         Ok(())
+    }
+
+    /// Loans the next message's memory now, off the path from a received message to the answer
+    /// (the loan is the costliest step of a send, and its one allocation). A failed loan is left
+    /// to `send`, which reports it.
+    #[inline]
+    pub fn prepare(&mut self) {
+        if self.ready.is_none() {
+            self.ready = self.publisher.loan_uninit().ok();
+        }
     }
 
     /// Takes the next received message, if any (copied out: messages are small and `Copy`).
@@ -827,6 +848,10 @@ where
     #[inline]
     fn send(&mut self, m: Tx) -> Result<(), TransportError> {
         IoxLink::send(self, m)
+    }
+    #[inline]
+    fn prepare(&mut self) {
+        IoxLink::prepare(self)
     }
     #[inline]
     fn try_receive(&mut self) -> Result<Option<Rx>, TransportError> {
