@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 20] = [
+const VARIANTS: [&str; 22] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -22,6 +22,8 @@ const VARIANTS: [&str; 20] = [
     "lockstep_zenoh_spin",
     "realtime_plant_wake",
     "realtime_round_trip",
+    "realtime_halt_plant_wake",
+    "realtime_halt_round_trip",
     "realtime_cyclic_wake",
     "realtime_cyclic_spin_wake",
     "realtime_block_plant_wake",
@@ -138,7 +140,7 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         let p = |q: &str| c[q].as_u64().unwrap_or_else(|| panic!("{pace}.{q}: {c}"));
         assert!(p("p50") > 0 && p("p50") <= p("p99") && p("p99") <= p("p999"), "{pace}: {c}");
     }
-    for flight in ["free_spin", "realtime"] {
+    for flight in ["free_spin", "realtime", "realtime_halt"] {
         assert!(
             r["ctrl_compute_p50_ns"][flight].as_u64().is_some_and(|v| v > 0),
             "{flight}: {}",

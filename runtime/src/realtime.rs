@@ -171,6 +171,9 @@ pub struct Granted {
     pub mlockall: bool,
     /// Timer slack set to 1 ns.
     pub timer_slack: bool,
+    /// `/dev/cpu_dma_latency` held at 0 µs (idle cores poll).
+    #[serde(default)]
+    pub cpu_dma_latency: bool,
     /// The core asked for, if pinning was requested.
     pub core: Option<usize>,
     /// One line per step: what was asked and what happened.
@@ -248,12 +251,46 @@ pub fn setup(cfg: &common::config::RealtimeConfig, core: usize) -> Result<Grante
             }
         }
     }
+    if cfg.cpu_dma_latency {
+        match hold_cpu_dma_latency() {
+            Ok(()) => {
+                g.cpu_dma_latency = true;
+                g.notes.push("cpu_dma_latency 0 µs (idle cores poll, not halt): granted".into());
+            }
+            // Best effort, outside `required`: the device is root's alone on most systems, and a
+            // loop without it still runs (its wake-ups are later on a host whose idle cores halt).
+            Err(e) => g.notes.push(format!("cpu_dma_latency 0 µs: refused ({e})")),
+        }
+    }
     prefault_stack();
     g.notes.extend(refused.iter().cloned());
     if cfg.required && !refused.is_empty() {
         return Err(RealtimeRefused(refused.join("; ")));
     }
     Ok(g)
+}
+
+/// This process's PM QoS request: the open `/dev/cpu_dma_latency`, for as long as it is held.
+static CPU_DMA_LATENCY: std::sync::Mutex<Option<std::fs::File>> = std::sync::Mutex::new(None);
+
+/// Asks the kernel for an idle exit latency of 0 µs on every core (PM QoS): the request lasts while
+/// the file stays open, here until [`release_cpu_dma_latency`] or the process ends. Held already:
+/// nothing to do. Called at set-up, never on the tick path.
+fn hold_cpu_dma_latency() -> std::io::Result<()> {
+    use std::io::Write;
+    let mut held = CPU_DMA_LATENCY.lock().unwrap_or_else(|p| p.into_inner());
+    if held.is_none() {
+        let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency")?;
+        // The kernel reads a native-endian i32 of microseconds.
+        f.write_all(&0i32.to_ne_bytes())?;
+        *held = Some(f);
+    }
+    Ok(())
+}
+
+/// Gives back the PM QoS request of [`setup`] (idle cores halt again); true if one was held.
+pub fn release_cpu_dma_latency() -> bool {
+    CPU_DMA_LATENCY.lock().unwrap_or_else(|p| p.into_inner()).take().is_some()
 }
 
 /// Puts the calling thread back on the normal policy (SCHED_OTHER) and every online core: for a

@@ -58,8 +58,10 @@ pub struct BenchArgs {
 
 /// The real-time set-up of the free-running variants: pinned, mlockall, no SCHED_FIFO
 /// (busy-spinning at SCHED_FIFO is throttled by the kernel; see docs/realtime.md).
+/// The PM QoS request is left to each flight's processes and to the cyclic loops, which hold it
+/// while they run, so that this process does not hold it through the variants after them.
 pub fn free_realtime() -> RealtimeConfig {
-    RealtimeConfig { sched_fifo: false, ..RealtimeConfig::default() }
+    RealtimeConfig { sched_fifo: false, cpu_dma_latency: false, ..RealtimeConfig::default() }
 }
 
 /// One variant's latency distribution.
@@ -224,6 +226,8 @@ pub struct ComputeP50 {
     pub free_spin: u64,
     /// `realtime` (1 kHz, the deadline wait).
     pub realtime: u64,
+    /// `realtime_halt` (the same, idle cores halting).
+    pub realtime_halt: u64,
 }
 
 /// CPU shares `[plant, ctrl]` of the real-time flights.
@@ -231,6 +235,8 @@ pub struct ComputeP50 {
 pub struct CpuShares {
     /// The deadline-wait flight (the default).
     pub deadline: [f64; 2],
+    /// The same, idle cores halting (`realtime.cpu_dma_latency = false`).
+    pub halt: [f64; 2],
     /// The blocking flight (plant spin, controller block).
     pub block: [f64; 2],
     /// The deadline flight under load.
@@ -559,6 +565,8 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     progress("realtime_cyclic_spin_wake");
     let (cyc_spin, cyc_spin_allocs, _) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, true);
     let rtr = fly_run("realtime", Pace::Realtime, None, rt_ticks, Vec::new())?;
+    // Its baseline: the same flight with idle cores that halt (no PM QoS request).
+    let rth = fly_run("realtime_halt", Pace::Realtime, None, rt_ticks, vec!["realtime.cpu_dma_latency=false".into()])?;
     let (load_cyc, load_cyc_allocs, load_rtr) = {
         let _load = micro::BusyLoops::start();
         progress("realtime_load_cyclic_wake");
@@ -592,6 +600,12 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         ["realtime_plant_wake", "realtime_round_trip"],
         ["plant wake-up lateness at 1 kHz (deadline wait)", "round trip at 1 kHz (deadline wait, both sides)"],
         &rtr,
+    )?;
+    flight(
+        &mut m,
+        ["realtime_halt_plant_wake", "realtime_halt_round_trip"],
+        ["the same, idle cores halting (realtime.cpu_dma_latency = false)", "round trip at 1 kHz, idle cores halting"],
+        &rth,
     )?;
     own(&mut m, "realtime_cyclic_wake", "cyclictest-style loop, plain sleep, core 0, same priority", &cyc, cyc_allocs)?;
     own(
@@ -683,6 +697,7 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         ctrl_compute_p50_ns: ComputeP50 {
             free_spin: spin.latency_ns.compute.p50,
             realtime: rtr.latency_ns.compute.p50,
+            realtime_halt: rth.latency_ns.compute.p50,
         },
         peak_rss_kib: rss,
         peak_rss_lock_all_kib: rss_lock_all,
@@ -698,6 +713,7 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         },
         cpu_share: CpuShares {
             deadline: [rtr.plant.cpu_share, rtr.ctrl.cpu_share],
+            halt: [rth.plant.cpu_share, rth.ctrl.cpu_share],
             block: [rtb.plant.cpu_share, rtb.ctrl.cpu_share],
             load: [load_rtr.plant.cpu_share, load_rtr.ctrl.cpu_share],
         },
@@ -880,8 +896,8 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
     t.push(Target {
         target: "CPU share of each process <= 0.15 at 1 kHz (deadline wait)",
         measured: format!(
-            "plant {cp:.3}, ctrl {cc:.3} (blocking flight: {:.3}, {:.3})",
-            r.cpu_share.block[0], r.cpu_share.block[1]
+            "plant {cp:.3}, ctrl {cc:.3} (idle cores halting: {:.3}, {:.3}; blocking flight: {:.3}, {:.3})",
+            r.cpu_share.halt[0], r.cpu_share.halt[1], r.cpu_share.block[0], r.cpu_share.block[1]
         ),
         met: cp <= 0.15 && cc <= 0.15,
     });
@@ -1006,8 +1022,9 @@ pub fn table_text(run: &BenchRun) -> String {
         p.paced_warm.p99
     ));
     s.push_str(&format!(
-        "controller compute p50 [ns]: free pace (lockstep_spin) {}, real time (realtime) {}\n",
-        r.ctrl_compute_p50_ns.free_spin, r.ctrl_compute_p50_ns.realtime
+        "controller compute p50 [ns]: free pace (lockstep_spin) {}, real time (realtime) {}, idle cores halting \
+         (realtime_halt) {}\n",
+        r.ctrl_compute_p50_ns.free_spin, r.ctrl_compute_p50_ns.realtime, r.ctrl_compute_p50_ns.realtime_halt
     ));
     let kib = |v: Option<u64>| v.map_or("-".into(), |v| v.to_string());
     s.push_str(&format!(

@@ -197,7 +197,7 @@ fn realtime_lines(r: &RunReport) -> String {
         Some(x) => {
             let yes = |b: bool| if b { "granted" } else { "refused" };
             format!(
-                "{}, SCHED_FIFO {}, mlockall {}, timer slack {}",
+                "{}, SCHED_FIFO {}, mlockall {}, timer slack {}, {}",
                 match (x.core, x.pinned) {
                     (Some(c), true) => format!("pinned to core {c}"),
                     (Some(c), false) => format!("pinning to core {c} refused"),
@@ -205,7 +205,9 @@ fn realtime_lines(r: &RunReport) -> String {
                 },
                 yes(x.sched_fifo),
                 yes(x.mlockall),
-                yes(x.timer_slack)
+                yes(x.timer_slack),
+                // A fact either way (asked and refused, or not asked: `realtime.cpu_dma_latency`).
+                if x.cpu_dma_latency { "idle cores poll (cpu_dma_latency 0)" } else { "idle cores may halt" }
             )
         }
         None => format!("unknown ({}, no results)", side.state()),

@@ -239,7 +239,12 @@ pub struct RealtimeConfig {
     /// With mlockall, lock pages as they are first touched (MCL_ONFAULT), not every page mapped:
     /// the binary's untouched text and the transports' unused mappings stay out of memory.
     pub lock_on_fault: bool,
-    /// Fail the start-up when a requested step is refused.
+    /// Hold the kernel's PM QoS request `/dev/cpu_dma_latency` at 0 µs while the process runs,
+    /// as cyclictest does: an idle core polls instead of halting, so a sleeping loop wakes on a
+    /// core that never left (on a VM: a vCPU the hypervisor did not take away). Best effort: a
+    /// refusal is reported, never fatal, whatever `required` says.
+    pub cpu_dma_latency: bool,
+    /// Fail the start-up when a requested step (pinning, SCHED_FIFO, mlockall) is refused.
     pub required: bool,
 }
 
@@ -253,6 +258,7 @@ impl Default for RealtimeConfig {
             priority: 80,
             mlockall: true,
             lock_on_fault: true,
+            cpu_dma_latency: true,
             required: false,
         }
     }
