@@ -275,8 +275,8 @@ static CPU_DMA_LATENCY: std::sync::Mutex<Option<std::fs::File>> = std::sync::Mut
 
 /// Asks the kernel for an idle exit latency of 0 µs on every core (PM QoS): the request lasts while
 /// the file stays open, here until [`release_cpu_dma_latency`] or the process ends. Held already:
-/// nothing to do. Called at set-up, never on the tick path.
-fn hold_cpu_dma_latency() -> std::io::Result<()> {
+/// nothing to do. Called at set-up (by [`setup`]), never on the tick path.
+pub fn hold_cpu_dma_latency() -> std::io::Result<()> {
     use std::io::Write;
     let mut held = CPU_DMA_LATENCY.lock().unwrap_or_else(|p| p.into_inner());
     if held.is_none() {

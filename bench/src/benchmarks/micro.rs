@@ -168,8 +168,6 @@ pub fn cyclic_on(
         wake.record(woke.saturating_sub(t_k));
     }
     let allocs = runtime::alloc_count::allocations() - mark;
-    // Idle cores halt again for the variants after this loop (`setup` held the PM QoS request).
-    runtime::realtime::release_cpu_dma_latency();
     if g.sched_fifo {
         let p = libc::sched_param { sched_priority: 0 };
         // SAFETY: plain syscall on this thread with a valid parameter.

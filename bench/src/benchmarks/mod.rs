@@ -58,10 +58,11 @@ pub struct BenchArgs {
 
 /// The real-time set-up of the free-running variants: pinned, mlockall, no SCHED_FIFO
 /// (busy-spinning at SCHED_FIFO is throttled by the kernel; see docs/realtime.md).
-/// The PM QoS request is left to each flight's processes and to the cyclic loops, which hold it
-/// while they run, so that this process does not hold it through the variants after them.
+/// The PM QoS request (`cpu_dma_latency`) is the default's: this process holds it through every
+/// variant but `realtime_halt`, so that all run with idle cores polling, as the flights' own
+/// processes ask (the request is the whole machine's: one holder sets it for all).
 pub fn free_realtime() -> RealtimeConfig {
-    RealtimeConfig { sched_fifo: false, cpu_dma_latency: false, ..RealtimeConfig::default() }
+    RealtimeConfig { sched_fifo: false, ..RealtimeConfig::default() }
 }
 
 /// One variant's latency distribution.
@@ -565,8 +566,14 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     progress("realtime_cyclic_spin_wake");
     let (cyc_spin, cyc_spin_allocs, _) = micro::cyclic(&rt_cfg.realtime, rt_ticks, period_ns, true);
     let rtr = fly_run("realtime", Pace::Realtime, None, rt_ticks, Vec::new())?;
-    // Its baseline: the same flight with idle cores that halt (no PM QoS request).
-    let rth = fly_run("realtime_halt", Pace::Realtime, None, rt_ticks, vec!["realtime.cpu_dma_latency=false".into()])?;
+    // Its baseline: the same flight with idle cores that halt. The request is the machine's, so this
+    // process lets go of its own for the flight (no other of ours holds one then).
+    let held = runtime::realtime::release_cpu_dma_latency();
+    let rth = fly_run("realtime_halt", Pace::Realtime, None, rt_ticks, vec!["realtime.cpu_dma_latency=false".into()]);
+    if held {
+        let _ = runtime::realtime::hold_cpu_dma_latency();
+    }
+    let rth = rth?;
     let (load_cyc, load_cyc_allocs, load_rtr) = {
         let _load = micro::BusyLoops::start();
         progress("realtime_load_cyclic_wake");
