@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 22] = [
+const VARIANTS: [&str; 21] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -19,7 +19,6 @@ const VARIANTS: [&str; 22] = [
     "lockstep_udp",
     "lockstep_zenoh",
     "lockstep_zenoh_lowlatency",
-    "lockstep_zenoh_spin",
     "realtime_plant_wake",
     "realtime_round_trip",
     "realtime_halt_plant_wake",

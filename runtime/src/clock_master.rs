@@ -461,6 +461,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     /// Tick k, due at `t_k`. `Err((ending, ran))` ends the run; `ran` says whether the tick counts.
     #[inline]
     fn tick(&mut self, k: u64, t_k: u64) -> Result<(), (Ending, bool)> {
+        // This tick's sample loan, taken before the wait: off the path from its time stamp to the
+        // controller. Here at the top, so that a tick that sends has its loan's allocation in the
+        // same tick, whatever ends the run after it (a dead controller ends it inside the wait).
+        self.link.prepare();
         let mut woke_late = 0;
         if self.p.realtime {
             let woke = if self.p.wait == WaitStrategy::Deadline {
@@ -523,8 +527,6 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let cmd = got.map(|(c, _)| c);
         let rtt = got.map_or(0, |(_, at)| at - sent);
         let diverged = self.publish(k, flags, sample, cmd, rtt, woke_late, xz_d, &applied);
-        // The next sample's loan, off the path from its time stamp to the controller.
-        self.link.prepare();
         if diverged {
             return Err((Ending::Diverged, true));
         }

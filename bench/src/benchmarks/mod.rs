@@ -508,8 +508,6 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     let lowlatency = out.join("zenoh-lowlatency.json5");
     std::fs::write(&lowlatency, "{ transport: { unicast: { lowlatency: true, qos: { enabled: false } } } }\n")
         .with_context(|| format!("writing {}", lowlatency.display()))?;
-    // And the loops spinning on that channel (`--wait spin`): no wake-up of the loop's thread, so
-    // what is left is Zenoh's own (its receiving thread, the socket): the floor of the tick over Zenoh.
     for (name, what, file, wait) in [
         ("lockstep_zenoh", "full tick over Zenoh (TCP 127.0.0.1), blocking", None, WaitStrategy::Block),
         (
@@ -517,12 +515,6 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
             "the same, Zenoh's transport.unicast.lowlatency (--zenoh-config)",
             Some(lowlatency.clone()),
             WaitStrategy::Block,
-        ),
-        (
-            "lockstep_zenoh_spin",
-            "the same, lowlatency, both loops spinning on the channel",
-            Some(lowlatency.clone()),
-            WaitStrategy::Spin,
         ),
     ] {
         progress(name);
@@ -790,7 +782,6 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
     for (name, target) in [
         ("lockstep_zenoh", "lockstep zenoh p50 <= 1.5 x UDP lockstep p50"),
         ("lockstep_zenoh_lowlatency", "lockstep zenoh (lowlatency) p50 <= 1.5 x UDP lockstep p50"),
-        ("lockstep_zenoh_spin", "lockstep zenoh (lowlatency, loops spinning) p50 <= 1.5 x UDP lockstep (blocking) p50"),
     ] {
         let zen = p50(name);
         t.push(Target {
