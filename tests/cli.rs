@@ -77,7 +77,7 @@ fn bad_input_is_refused_with_the_field_and_range_and_exit_code_2() {
 }
 
 /// Every check `quadstep doctor` prints, in order (the probe's three come last).
-const DOCTOR_CHECKS: [&str; 19] = [
+const DOCTOR_CHECKS: [&str; 20] = [
     "kernel",
     "sched_fifo",
     "mlockall",
@@ -87,6 +87,7 @@ const DOCTOR_CHECKS: [&str; 19] = [
     "isolation",
     "governor",
     "idle_states",
+    "cpu_dma_latency",
     "interrupts",
     "cgroup",
     "swap",

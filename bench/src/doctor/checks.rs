@@ -110,6 +110,8 @@ pub struct DomainFacts {
 /// Everything the checks read besides the profile.
 #[derive(Debug, Clone, Default)]
 pub struct Facts {
+    /// `/dev/cpu_dma_latency`: `None` when the kernel has none, else whether this user may write it.
+    pub cpu_dma_latency: Option<bool>,
     /// `/proc/interrupts`.
     pub interrupts: Option<String>,
     /// `/proc/irq/<n>/smp_affinity_list` by irq.
@@ -137,7 +139,8 @@ pub fn all(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Vec<Check> {
         smt(p, need, f),
         isolation(p, need),
         governor(p, need),
-        idle_states(p, need),
+        idle_states(p, need, f),
+        cpu_dma_latency(need, f),
         irqs(need, f),
         cgroup(p, need),
         swap(p, need, f),
@@ -493,8 +496,40 @@ pub fn governor(p: &HostProfile, need: &LoopNeeds) -> Check {
     )
 }
 
+/// Whether the loop's processes can hold `/dev/cpu_dma_latency` at 0 µs (`realtime.cpu_dma_latency`),
+/// so that idle cores poll instead of halting.
+pub fn cpu_dma_latency(need: &LoopNeeds, f: &Facts) -> Check {
+    const ID: &str = "cpu_dma_latency";
+    if !need.cpu_dma_latency {
+        return check(ID, Verdict::Ok, "not asked for (realtime.cpu_dma_latency = false): idle cores may halt", None);
+    }
+    match f.cpu_dma_latency {
+        None => check(ID, Verdict::Ok, "no /dev/cpu_dma_latency on this kernel: nothing to hold", None),
+        Some(true) => check(
+            ID,
+            Verdict::Ok,
+            "/dev/cpu_dma_latency writable: each process holds it at 0 µs while it runs, so idle cores poll",
+            None,
+        ),
+        Some(false) => check(
+            ID,
+            Verdict::Warn,
+            format!(
+                "/dev/cpu_dma_latency not writable by {}: idle cores may halt, so wake-ups are later and the \
+                 adaptive margin (the loops' CPU share) larger",
+                f.user
+            ),
+            Some(format!(
+                "run the loop as root, or give {} the device: `sudo setfacl -m u:{}:w /dev/cpu_dma_latency` \
+                 (until reboot), or a udev rule `KERNEL==\"cpu_dma_latency\", OWNER=\"{}\"`",
+                f.user, f.user, f.user
+            )),
+        ),
+    }
+}
+
 /// Idle states of the loop's cores whose exit latency is a sizeable share of the budget.
-pub fn idle_states(p: &HostProfile, need: &LoopNeeds) -> Check {
+pub fn idle_states(p: &HostProfile, need: &LoopNeeds, f: &Facts) -> Check {
     let limit_us = (need.budget_us as f64 * DEEP_IDLE_SHARE).max(1.0) as u64;
     let mut states = Vec::new();
     let mut deep = Vec::new();
@@ -521,6 +556,11 @@ pub fn idle_states(p: &HostProfile, need: &LoopNeeds) -> Check {
         "; enabled and slower to leave than {limit_us} µs (a tenth of the budget): {}",
         deep.iter().map(|d| format!("{} on core {} ({} µs)", d.2, d.0, d.3)).collect::<Vec<_>>().join(", ")
     ));
+    if need.cpu_dma_latency && f.cpu_dma_latency == Some(true) {
+        // The loop's processes hold the PM QoS request at 0 µs: no state slower than that is entered.
+        found.push_str("; not entered while the loop runs: it holds cpu_dma_latency at 0 µs (see cpu_dma_latency)");
+        return check("idle_states", Verdict::Ok, found, None);
+    }
     let fix = format!(
         "`sudo cpupower -c {} idle-set -D {}`, or per state {}; at boot: `processor.max_cstate=1 \
          intel_idle.max_cstate=1` (x86) or `cpuidle.off=1` (Arm)",
@@ -906,6 +946,24 @@ mod tests {
         Facts { user: "pilot".into(), ..Facts::default() }
     }
 
+    #[test]
+    fn cpu_dma_latency_warns_with_a_remedy_only_when_asked_for_and_not_writable() {
+        let asked = need([0, 1]);
+        assert!(asked.cpu_dma_latency, "asked for by default");
+        let c = cpu_dma_latency(&asked, &Facts { cpu_dma_latency: Some(false), ..facts() });
+        assert_eq!(c.verdict, Verdict::Warn, "{c:?}");
+        assert!(c.found.contains("not writable by pilot"), "{}", c.found);
+        assert!(c.remedy.unwrap().contains("setfacl -m u:pilot:w /dev/cpu_dma_latency"));
+        let c = cpu_dma_latency(&asked, &Facts { cpu_dma_latency: Some(true), ..facts() });
+        assert_eq!((c.verdict, c.remedy.is_none()), (Verdict::Ok, true), "{c:?}");
+        assert!(c.found.contains("idle cores poll"), "{}", c.found);
+        assert_eq!(cpu_dma_latency(&asked, &facts()).verdict, Verdict::Ok, "no device: nothing to hold");
+        let off = LoopNeeds { cpu_dma_latency: false, ..asked };
+        let c = cpu_dma_latency(&off, &Facts { cpu_dma_latency: Some(false), ..facts() });
+        assert_eq!(c.verdict, Verdict::Ok, "not asked for: {c:?}");
+        assert!(c.found.contains("realtime.cpu_dma_latency = false"), "{}", c.found);
+    }
+
     fn find<'a>(checks: &'a [Check], id: &str) -> &'a Check {
         checks.iter().find(|c| c.id == id).unwrap_or_else(|| panic!("no check {id}"))
     }
@@ -1141,10 +1199,15 @@ mod tests {
             .file("sys/kernel/mm/transparent_hugepage/enabled", "[always] madvise never\n")
             .file("proc/meminfo", "MemTotal:  8000000 kB\nSwapTotal:  2097152 kB\n");
         let p = t.profile();
-        let c = idle_states(&p, &need([0, 1]));
+        let c = idle_states(&p, &need([0, 1]), &facts());
         assert_eq!(c.verdict, Verdict::Warn, "{c:?}");
         assert!(c.found.contains("C6 on core 0 (133 µs)"), "{}", c.found);
         assert!(c.remedy.unwrap().contains("/sys/devices/system/cpu/cpu0/cpuidle/state1/disable"));
+        // A loop that can hold cpu_dma_latency at 0 never enters them: no warning.
+        let polls = Facts { cpu_dma_latency: Some(true), ..facts() };
+        let c = idle_states(&p, &need([0, 1]), &polls);
+        assert_eq!(c.verdict, Verdict::Ok, "{c:?}");
+        assert!(c.found.contains("C6 on core 0 (133 µs)") && c.found.contains("not entered"), "{}", c.found);
         assert_eq!(thp(&p).verdict, Verdict::Warn);
         let c = swap(&p, &need([0, 1]), &facts());
         assert_eq!(c.verdict, Verdict::Warn, "swap and no memlock right: {c:?}");

@@ -143,6 +143,16 @@ fn irq_facts(root: &Root) -> (Option<String>, Vec<(String, Vec<usize>)>) {
     (text, aff)
 }
 
+/// `/dev/cpu_dma_latency`: `None` when there is none, else whether this process may write it (asked
+/// with `access`, which registers no PM QoS request, unlike an `open`).
+fn cpu_dma_latency_writable() -> Option<bool> {
+    let path = c"/dev/cpu_dma_latency";
+    // SAFETY: a NUL-terminated path and plain mode flags; `access` writes nothing.
+    let (exists, writable) =
+        unsafe { (libc::access(path.as_ptr(), libc::F_OK) == 0, libc::access(path.as_ptr(), libc::W_OK) == 0) };
+    exists.then_some(writable)
+}
+
 /// Runs every check and the probe.
 pub fn doctor(cfg: &Config, a: &DoctorArgs) -> DoctorReport {
     let root = Root::host();
@@ -154,6 +164,7 @@ pub fn doctor(cfg: &Config, a: &DoctorArgs) -> DoctorReport {
     let host = HostProfile::read(&root);
     let (interrupts, irq_affinity) = irq_facts(&root);
     let facts = Facts {
+        cpu_dma_latency: cpu_dma_latency_writable(),
         interrupts,
         irq_affinity,
         uptime_s: root.read("proc/uptime").and_then(|s| s.split_whitespace().next()?.parse().ok()),

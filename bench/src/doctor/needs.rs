@@ -14,6 +14,8 @@ pub struct LoopNeeds {
     pub sched_fifo: Option<i32>,
     /// mlockall asked for.
     pub mlockall: bool,
+    /// The PM QoS request asked for (`realtime.cpu_dma_latency`: idle cores poll).
+    pub cpu_dma_latency: bool,
     /// A refused real-time step is fatal (`realtime.required`).
     pub required: bool,
     /// The plant's and the controller's wait.
@@ -33,6 +35,7 @@ impl LoopNeeds {
             pin: r.pin,
             sched_fifo: r.sched_fifo.then_some(r.priority),
             mlockall: r.mlockall,
+            cpu_dma_latency: r.cpu_dma_latency,
             required: r.required,
             waits: [cfg.lockstep.plant_wait, cfg.lockstep.ctrl_wait],
             budget_us: cfg.lockstep.budget_us,
