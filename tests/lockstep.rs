@@ -127,6 +127,14 @@ fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
     for k in ["pinned", "sched_fifo", "mlockall"] {
         assert!(r["realtime"][k].is_boolean(), "realtime.{k}");
     }
+    // Each side says whether it held the PM QoS request (idle cores poll), granted or not.
+    for side in ["plant", "ctrl"] {
+        let g = &file["realtime"][side];
+        assert!(g["cpu_dma_latency"].is_boolean(), "{side}: {g}");
+        let said =
+            g["notes"].as_array().unwrap().iter().any(|n| n.as_str().unwrap().starts_with("cpu_dma_latency 0 µs"));
+        assert!(said, "{side}: the request's outcome is in the notes: {g}");
+    }
     assert_eq!(r["pace"], "realtime");
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     assert_eq!(trace.lines().next().unwrap(), TRACE_HEADER);

@@ -25,8 +25,11 @@ pub struct Responder<C> {
     /// The last reading of each state component (a dropped-out one, NaN, is held from here).
     last: common::State,
     /// A scratch copy of the law and how to copy the law into it ([`Respond::warm`]).
-    scratch: Option<(C, fn(&mut C, &C))>,
+    scratch: Option<(C, CopyInto<C>)>,
 }
+
+/// Copies a law into a scratch copy of it (`clone_from`, for a law that is `Clone`).
+type CopyInto<C> = fn(&mut C, &C);
 
 impl<C: Controller> Responder<C> {
     /// A controller answering samples (the reference comes with each one, PROTOCOL.md §3).
@@ -40,7 +43,7 @@ impl<C: Controller> Responder<C> {
     where
         C: Clone,
     {
-        let scratch = Some((ctrl.clone(), (|to: &mut C, from: &C| to.clone_from(from)) as fn(&mut C, &C)));
+        let scratch = Some((ctrl.clone(), (|to: &mut C, from: &C| to.clone_from(from)) as CopyInto<C>));
         Self { ctrl, last: common::State::default(), scratch }
     }
 

@@ -424,6 +424,40 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_pm_qos_request_stays_open_until_released() {
+        // The only test of this binary that touches the request (setup holds it too): no race.
+        let open = || {
+            std::fs::read_dir("/proc/self/fd")
+                .unwrap()
+                .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+                .any(|p| p == std::path::Path::new("/dev/cpu_dma_latency"))
+        };
+        match hold_cpu_dma_latency() {
+            Ok(()) => {
+                assert!(open(), "held: the device stays open");
+                assert!(hold_cpu_dma_latency().is_ok(), "held twice: nothing more to do");
+                assert_eq!(
+                    std::fs::read_dir("/proc/self/fd")
+                        .unwrap()
+                        .filter_map(|e| std::fs::read_link(e.ok()?.path()).ok())
+                        .filter(|p| p == std::path::Path::new("/dev/cpu_dma_latency"))
+                        .count(),
+                    1,
+                    "one request"
+                );
+                assert!(release_cpu_dma_latency());
+                assert!(!open(), "released: closed, idle cores may halt again");
+                assert!(!release_cpu_dma_latency(), "nothing left to release");
+            }
+            // Not root (or no PM QoS): refused by the kernel, reported, never held.
+            Err(e) => {
+                assert!(matches!(e.kind(), std::io::ErrorKind::PermissionDenied | std::io::ErrorKind::NotFound), "{e}");
+                assert!(!open() && !release_cpu_dma_latency());
+            }
+        }
+    }
+
+    #[test]
     fn locked_memory_is_the_resident_part_of_the_locked_mappings_only() {
         let smaps =
             "00400000-00500000 r-xp 00000000 08:01 1 /bin/x\nSize: 1024 kB\nRss: 300 kB\nVmFlags: rd ex mr mw me lo\n\
