@@ -463,7 +463,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     fn tick(&mut self, k: u64, t_k: u64) -> Result<(), (Ending, bool)> {
         // This tick's sample loan, taken before the wait: off the path from its time stamp to the
         // controller. Here at the top, so that a tick that sends has its loan's allocation in the
-        // same tick, whatever ends the run after it (a dead controller ends it inside the wait).
+        // same tick, whatever ends the run after it (a dead controller ends it inside the wait). A
+        // dropped sample (a fault) keeps its loan for the next tick's send: over a run the counts
+        // still match, off by one only if the drop is the tick before the count starts or the last.
         self.link.prepare();
         let mut woke_late = 0;
         if self.p.realtime {

@@ -207,18 +207,19 @@ impl Loop {
     }
 
     /// The `deadline` wait before the spin: sleep until the next sample is due − the margin
-    /// (at most one period); returns until when to spin before sleeping on the event.
+    /// (at most one period); returns when it is due (0 when not known yet) and until when to spin
+    /// before sleeping on the event.
     #[inline]
-    fn sleep_to_due(&mut self) -> u64 {
+    fn sleep_to_due(&mut self) -> (u64, u64) {
         let now = now_ns();
-        let Some(phase) = self.phase else { return now + self.spin_ns };
+        let Some(phase) = self.phase else { return (0, now + self.spin_ns) };
         let due = phase.saturating_add(self.next_tick.saturating_mul(self.period_ns));
         let wake = due.saturating_sub(self.margin.ns()).min(now + self.period_ns);
         if now < wake {
             sleep_until(wake);
             self.margin.observe(now_ns().saturating_sub(wake));
         }
-        due.max(now) + self.spin_ns
+        (due, due.max(now) + self.spin_ns)
     }
 
     /// Waits for the next sample: a signal, a dead plant or a transport failure end the wait.
@@ -232,7 +233,9 @@ impl Loop {
         };
         let mut first = true;
         let warm = if self.period_ns > 0 && self.warm_ns > 0 { last } else { None };
-        let mut next_warm = 0;
+        // The law is warmed only before the sample is due, never when it may be landing (a warm
+        // call in progress would delay its detection by the call's length).
+        let (mut next_warm, mut warm_until) = (0, 0);
         loop {
             match link.try_receive() {
                 Ok(Some(s)) => return Waited::Sample(s),
@@ -244,7 +247,7 @@ impl Loop {
             }
             if first && self.wait == WaitStrategy::Deadline {
                 first = false;
-                spin_until = self.sleep_to_due();
+                (warm_until, spin_until) = self.sleep_to_due();
                 continue;
             }
             if crate::signals::received().is_some() {
@@ -259,7 +262,7 @@ impl Loop {
             }
             if now >= spin_until {
                 link.wait(Duration::from_nanos(self.peer_timeout_ns));
-            } else if let Some(s) = warm.filter(|_| now >= next_warm) {
+            } else if let Some(s) = warm.filter(|_| now >= next_warm && now < warm_until) {
                 resp.warm(s);
                 next_warm = now + self.warm_ns;
             } else {
@@ -492,6 +495,52 @@ mod wait_tests {
             let next = self.pending.front().map_or(u64::MAX, |&(at, _)| at);
             sleep_until(next.min(now_ns() + timeout.as_nanos() as u64));
         }
+    }
+
+    /// A responder that answers as `Hover` and counts the warm calls.
+    struct CountWarms(Responder<Hover>, std::rc::Rc<std::cell::Cell<u64>>);
+    impl Respond for CountWarms {
+        fn respond(&mut self, s: &Sample, at: u64, clock: fn() -> u64) -> (Command, Telemetry) {
+            self.0.respond(s, at, clock)
+        }
+        fn warm(&mut self, _s: &Sample) {
+            self.1.set(self.1.get() + 1);
+        }
+    }
+
+    /// 30 samples a period apart, released at their times, and the STOP.
+    fn thirty_samples() -> Schedule {
+        let period = 1_000_000;
+        let t0 = now_ns() + 2 * period;
+        let mut pending: VecDeque<(u64, Sample)> = (0..30u64)
+            .map(|k| (t0 + k * period, Sample::of(Header::new(k, 0, t0 + k * period), &Default::default())))
+            .collect();
+        let end = t0 + 31 * period;
+        pending.push_back((end, Sample::of(Header::new(30, FLAG_STOP, end), &Default::default())));
+        Schedule { pending, waits: 0, answers: 0 }
+    }
+
+    #[test]
+    fn the_deadline_wait_warms_the_law_before_a_due_sample_and_only_when_asked() {
+        for (warm_us, warms) in [(10, true), (0, false)] {
+            let sets = ["lockstep.ctrl_wait=deadline".to_string(), format!("lockstep.warm_us={warm_us}")];
+            let cfg = common::Config::from_toml_str_with("", &sets).unwrap();
+            let mut link = thirty_samples();
+            let count = std::rc::Rc::new(std::cell::Cell::new(0));
+            let run =
+                run_with(&mut link, CountWarms(Responder::new(Hover), count.clone()), &cfg, None, Default::default());
+            assert_eq!((run.result.answered, link.answers), (30, 30), "warm_us {warm_us}");
+            // The margin (30 µs at least) before each due sample leaves room for warm calls 10 µs apart.
+            assert_eq!(count.get() > 0, warms, "warm_us {warm_us}: {} warm calls", count.get());
+        }
+        // Free pace: no due time, no warming.
+        let cfg =
+            common::Config::from_toml_str_with("", &["lockstep.pace=free".into(), "lockstep.ctrl_wait=spin".into()])
+                .unwrap();
+        let mut link = thirty_samples();
+        let count = std::rc::Rc::new(std::cell::Cell::new(0));
+        let run = run_with(&mut link, CountWarms(Responder::new(Hover), count.clone()), &cfg, None, Default::default());
+        assert_eq!((run.result.answered, count.get()), (30, 0));
     }
 
     #[test]

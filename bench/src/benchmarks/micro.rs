@@ -240,12 +240,9 @@ pub struct PacedCalls {
     /// One call a period, the deadline wait's sleep to t_k − margin and spin between.
     pub paced_sleep: CallTimes,
     /// As `paced_sleep`, and during the spin the law runs on a copy of itself (its state and the
-    /// last inputs) every 10 µs, to keep its code and data hot.
+    /// last inputs) every `lockstep.warm_us` (its default), to keep its code and data hot.
     pub paced_warm: CallTimes,
 }
-
-/// How often `paced_warm` runs the copy of the law during its spin.
-pub const WARM_EVERY_NS: u64 = 10_000;
 
 /// The AIBC update on a recorded flight's inputs, `ticks` calls at each pace of [`PacedCalls`],
 /// one a `period_ns` for the paced ones, on this thread as it is set up (the bench: core 0).
@@ -307,7 +304,7 @@ pub fn paced_calls(ticks: u64, period_ns: u64) -> anyhow::Result<PacedCalls> {
                         if now >= next_warm {
                             scratch.clone_from(&c);
                             std::hint::black_box(scratch.update(std::hint::black_box(y), r));
-                            next_warm = now + WARM_EVERY_NS;
+                            next_warm = now + l.warm_us * 1000;
                         }
                         std::hint::spin_loop();
                     }

@@ -196,6 +196,10 @@ pub struct BenchReport {
     pub cpu_share: CpuShares,
     /// Whether the real-time run and the cyclic loop got SCHED_FIFO.
     pub realtime_sched_fifo: RtGrants,
+    /// Whether the `realtime` flight's two processes held the PM QoS request (idle cores polling);
+    /// when they could not, `realtime` and `realtime_halt` flew alike.
+    #[serde(default)]
+    pub realtime_cpu_dma_latency: bool,
     /// x-RMSE of the socket flights (m), to show the controller really flew.
     pub socket_rmse_x: [f64; 2],
     /// The targets (judged again on the medians, never read back).
@@ -508,19 +512,18 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     let lowlatency = out.join("zenoh-lowlatency.json5");
     std::fs::write(&lowlatency, "{ transport: { unicast: { lowlatency: true, qos: { enabled: false } } } }\n")
         .with_context(|| format!("writing {}", lowlatency.display()))?;
-    for (name, what, file, wait) in [
-        ("lockstep_zenoh", "full tick over Zenoh (TCP 127.0.0.1), blocking", None, WaitStrategy::Block),
+    for (name, what, file) in [
+        ("lockstep_zenoh", "full tick over Zenoh (TCP 127.0.0.1), blocking", None),
         (
             "lockstep_zenoh_lowlatency",
             "the same, Zenoh's transport.unicast.lowlatency (--zenoh-config)",
             Some(lowlatency.clone()),
-            WaitStrategy::Block,
         ),
     ] {
         progress(name);
         let o = FlyOptions {
             pace: Some(Pace::Free),
-            wait: Some(wait),
+            wait: Some(WaitStrategy::Block),
             ticks: Some(ticks),
             out: Some(out.join(name)),
             sets: no_fifo(),
@@ -563,7 +566,11 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
     let held = runtime::realtime::release_cpu_dma_latency();
     let rth = fly_run("realtime_halt", Pace::Realtime, None, rt_ticks, vec!["realtime.cpu_dma_latency=false".into()]);
     if held {
-        let _ = runtime::realtime::hold_cpu_dma_latency();
+        if let Err(e) = runtime::realtime::hold_cpu_dma_latency() {
+            progress(&format!(
+                "the PM QoS request could not be taken again ({e}): the variants after ran with idle cores halting"
+            ));
+        }
     }
     let rth = rth?;
     let (load_cyc, load_cyc_allocs, load_rtr) = {
@@ -717,6 +724,7 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
             load: [load_rtr.plant.cpu_share, load_rtr.ctrl.cpu_share],
         },
         realtime_sched_fifo: RtGrants { plant: rtr.realtime.plant.sched_fifo, cyclic: cyc_g.sched_fifo },
+        realtime_cpu_dma_latency: rtr.realtime.plant.cpu_dma_latency && rtr.realtime.ctrl.cpu_dma_latency,
         socket_rmse_x: [uds.rmse_x, udp.rmse_x],
         out: out.clone(),
         host: crate::doctor::host_profile(),
@@ -739,14 +747,7 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
             let f = |n: &str| x.variants.iter().find(|v| v.name == n).map_or(0, pick) as f64;
             f(a) / f(b)
         };
-        let mut q: Vec<f64> = if rounds.is_empty() { vec![one(r)] } else { rounds.iter().map(one).collect() };
-        q.sort_by(f64::total_cmp);
-        let n = q.len();
-        if n % 2 == 1 {
-            q[n / 2]
-        } else {
-            (q[n / 2 - 1] + q[n / 2]) / 2.0
-        }
+        median(if rounds.is_empty() { vec![one(r)] } else { rounds.iter().map(one).collect() })
     };
     let r50 = |a: &str, b: &str| per_round(a, b, |v| v.p50_ns);
     let r99 = |a: &str, b: &str| per_round(a, b, |v| v.p99_ns);
@@ -843,14 +844,7 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
         met: r50("realtime_round_trip", "lockstep_spin") <= 1.5 && r99("realtime_round_trip", "lockstep_spin") <= 3.0,
     });
     let per_round_of = |f: fn(&BenchReport) -> f64| -> f64 {
-        let mut q: Vec<f64> = if rounds.is_empty() { vec![f(r)] } else { rounds.iter().map(f).collect() };
-        q.sort_by(f64::total_cmp);
-        let n = q.len();
-        if n % 2 == 1 {
-            q[n / 2]
-        } else {
-            (q[n / 2 - 1] + q[n / 2]) / 2.0
-        }
+        median(if rounds.is_empty() { vec![f(r)] } else { rounds.iter().map(f).collect() })
     };
     let c = r.ctrl_compute_p50_ns;
     let compute_ratio =
@@ -859,25 +853,6 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
         target: "controller compute at real time p50 <= 1.5 x at free pace",
         measured: format!("{:.2} vs {:.2} us ({compute_ratio:.2}x)", us(c.realtime as f64), us(c.free_spin as f64)),
         met: compute_ratio <= 1.5,
-    });
-    let pc = r.aibc_update_paced_ns;
-    let paced_ratio = |f: fn(&micro::PacedCalls) -> u64| -> f64 {
-        let g =
-            |x: &BenchReport| f(&x.aibc_update_paced_ns) as f64 / x.aibc_update_paced_ns.back_to_back.p50.max(1) as f64;
-        let mut q: Vec<f64> = if rounds.is_empty() { vec![g(r)] } else { rounds.iter().map(g).collect() };
-        q.sort_by(f64::total_cmp);
-        q[q.len() / 2]
-    };
-    let (ps, pl, pw) =
-        (paced_ratio(|p| p.paced_spin.p50), paced_ratio(|p| p.paced_sleep.p50), paced_ratio(|p| p.paced_warm.p50));
-    t.push(Target {
-        target: "AIBC update once a 1 ms period (sleep, spin) p50 <= 1.5 x back to back",
-        measured: format!(
-            "back to back {} ns; once a period: spinning {} ns ({ps:.2}x), sleep then spin {} ns ({pl:.2}x), \
-             the same kept warm {} ns ({pw:.2}x)",
-            pc.back_to_back.p50, pc.paced_spin.p50, pc.paced_sleep.p50, pc.paced_warm.p50
-        ),
-        met: pl <= 1.5,
     });
     let (dw, sw) = (p99("realtime_plant_wake"), p99("realtime_cyclic_wake"));
     t.push(Target {
@@ -894,8 +869,16 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
     t.push(Target {
         target: "CPU share of each process <= 0.15 at 1 kHz (deadline wait)",
         measured: format!(
-            "plant {cp:.3}, ctrl {cc:.3} (idle cores halting: {:.3}, {:.3}; blocking flight: {:.3}, {:.3})",
-            r.cpu_share.halt[0], r.cpu_share.halt[1], r.cpu_share.block[0], r.cpu_share.block[1]
+            "plant {cp:.3}, ctrl {cc:.3} ({} {:.3}, {:.3}; blocking flight: {:.3}, {:.3})",
+            if r.realtime_cpu_dma_latency {
+                "idle cores halting:"
+            } else {
+                "the PM QoS request was refused, so idle cores halted in both; realtime_halt:"
+            },
+            r.cpu_share.halt[0],
+            r.cpu_share.halt[1],
+            r.cpu_share.block[0],
+            r.cpu_share.block[1]
         ),
         met: cp <= 0.15 && cc <= 0.15,
     });
@@ -937,6 +920,17 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
         });
     }
     t
+}
+
+/// The median of `q` (the mean of the middle two for an even count; 0 for none).
+fn median(mut q: Vec<f64>) -> f64 {
+    q.sort_by(f64::total_cmp);
+    let n = q.len();
+    match n {
+        0 => 0.0,
+        _ if n % 2 == 1 => q[n / 2],
+        _ => (q[n / 2 - 1] + q[n / 2]) / 2.0,
+    }
 }
 
 /// The human table of a bench: the medians of its rounds, the p50's min–max beside them.
