@@ -13,14 +13,15 @@ use runtime::realtime::{now_ns, sleep_until};
 /// Calls per timed batch (a clock read costs ~20 ns, too much to time one call alone).
 pub const BATCH: u64 = 64;
 
-/// Per-call times of the core: (AIBC update, RK4 step), over `batches` batches each.
-pub fn core_calls(batches: usize) -> anyhow::Result<(Percentiles, Percentiles)> {
-    let cfg = Config::default();
+/// One tick of a recorded flight: t, the reading, the reference, the plant's state, the wrench.
+type Recorded = (f64, common::State, common::Reference, common::State, common::Wrench);
+
+/// A real flight's inputs (the default config flown by AIBC), recorded before anything is timed.
+fn recorded_flight(cfg: &Config) -> anyhow::Result<Vec<Recorded>> {
     let traj = Trajectory::from_config(&cfg.trajectory);
-    let mut plant = Plant::new(&cfg);
-    let mut aibc = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
+    let mut plant = Plant::new(cfg);
+    let mut aibc = AnyController::of_kind(cfg, ControllerKind::Aibc)?;
     let n = cfg.sim.ticks() as usize;
-    // A real flight's inputs, recorded before anything is timed.
     let mut samples = Vec::with_capacity(n);
     for k in 0..n {
         let t = k as f64 * cfg.sim.h;
@@ -31,6 +32,14 @@ pub fn core_calls(batches: usize) -> anyhow::Result<(Percentiles, Percentiles)> 
         samples.push((t, y, r, *plant.state(), w));
         plant.step(t, cfg.sim.h, w);
     }
+    Ok(samples)
+}
+
+/// Per-call times of the core: (AIBC update, RK4 step), over `batches` batches each.
+pub fn core_calls(batches: usize) -> anyhow::Result<(Percentiles, Percentiles)> {
+    let cfg = Config::default();
+    let samples = recorded_flight(&cfg)?;
+    let n = samples.len();
     let mut c = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
     let mut upd = LatencyHistogram::new();
     let mut i = 0;
@@ -248,18 +257,8 @@ pub struct PacedCalls {
 /// one a `period_ns` for the paced ones, on this thread as it is set up (the bench: core 0).
 pub fn paced_calls(ticks: u64, period_ns: u64) -> anyhow::Result<PacedCalls> {
     let cfg = Config::default();
-    let traj = Trajectory::from_config(&cfg.trajectory);
-    let mut plant = Plant::new(&cfg);
-    let mut law = AnyController::of_kind(&cfg, ControllerKind::Aibc)?;
-    let n = cfg.sim.ticks() as usize;
-    let mut inputs = Vec::with_capacity(n);
-    for k in 0..n {
-        let t = k as f64 * cfg.sim.h;
-        let (y, r) = (plant.sample(), traj.at(t));
-        let out = law.update(&y, &r);
-        inputs.push((y, r));
-        plant.step(t, cfg.sim.h, plant.actuator().wrench(out.omega1, out.omega2));
-    }
+    let inputs: Vec<_> = recorded_flight(&cfg)?.into_iter().map(|(_, y, r, _, _)| (y, r)).collect();
+    let n = inputs.len();
     #[derive(Clone, Copy, PartialEq)]
     enum Pace {
         BackToBack,
