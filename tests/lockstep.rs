@@ -141,6 +141,25 @@ fn realtime_run_accounts_for_every_tick_and_reports_five_histograms() {
     assert_eq!(trace.lines().count() as u64, ticks + 1);
 }
 
+/// At real time the controller's deadline wait warms a scratch copy of its law (`lockstep.warm_us`):
+/// for every planar law, and with the Kalman observer, the copy allocates nothing either.
+#[test]
+fn every_planar_law_warmed_at_real_time_allocates_nothing_but_the_loans() {
+    let _g = serial();
+    for (kind, observer) in [("cpid", "none"), ("ibc", "none"), ("aibc", "kalman")] {
+        let out = scratch(&format!("warm-{kind}-{observer}"));
+        let obs = format!("controller.observer={observer}");
+        let args = ["--pace", "realtime", "--ticks", "800", "--controller", kind, "--set", &obs, "--json"];
+        let o = run(fly_cmd("warm", &out, &args), LIMIT);
+        assert!(o.status.success(), "{kind} {observer}: {}", String::from_utf8_lossy(&o.stderr));
+        let c = json(&out.join("ctrl.json"));
+        let (a, l) = (c["allocations_in_loop"].as_u64().unwrap(), c["loans_in_loop"].as_u64().unwrap());
+        assert!(l > 400, "{kind} {observer}: {l} loans");
+        assert_eq!(a, l, "{kind} {observer}: {a} allocations for {l} iceoryx2 loans");
+        assert_no_page_faults(&c, &format!("{kind} {observer} ctrl"));
+    }
+}
+
 #[test]
 fn both_wait_strategies_complete_a_free_run() {
     let _g = serial();
