@@ -70,7 +70,7 @@ impl OnCtrlLink for Fly<'_> {
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
         match self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)? {
             (flown, common::vehicle::Kind::Planar) => {
-                let ctrl = runtime::controller_loop::Responder::warmed(AnyController::from_config(&flown)?);
+                let ctrl = runtime::controller_loop::Warmed::new(AnyController::from_config(&flown)?);
                 let run = runtime::controller_loop::run_with(&mut link, ctrl, &flown, self.inject, self.granted);
                 Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }

@@ -24,27 +24,42 @@ pub struct Responder<C> {
     ctrl: C,
     /// The last reading of each state component (a dropped-out one, NaN, is held from here).
     last: common::State,
-    /// A scratch copy of the law and how to copy the law into it ([`Respond::warm`]).
-    scratch: Option<(C, CopyInto<C>)>,
 }
 
-/// Copies a law into a scratch copy of it (`clone_from`, for a law that is `Clone`).
-type CopyInto<C> = fn(&mut C, &C);
+/// A [`Responder`] that keeps its law hot while the loop waits ([`Respond::warm`]): the law is
+/// copied into a scratch copy, so the copy must not allocate (quadstep's laws are plain data).
+#[derive(Debug, Clone)]
+pub struct Warmed<C> {
+    resp: Responder<C>,
+    scratch: C,
+}
+
+impl<C: Controller + Clone> Warmed<C> {
+    /// A controller answering samples, warmed while the loop waits for them.
+    pub fn new(ctrl: C) -> Self {
+        Self { scratch: ctrl.clone(), resp: Responder::new(ctrl) }
+    }
+}
+
+impl<C: Controller + Clone> Respond for Warmed<C> {
+    #[inline]
+    fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
+        self.resp.respond(sample, received_ns, clock)
+    }
+
+    #[inline]
+    fn warm(&mut self, sample: &Sample) {
+        self.scratch.clone_from(&self.resp.ctrl);
+        let mut last = self.resp.last;
+        let y = sample.state().or_last(&mut last);
+        std::hint::black_box(self.scratch.update(std::hint::black_box(&y), &sample.reference()));
+    }
+}
 
 impl<C: Controller> Responder<C> {
     /// A controller answering samples (the reference comes with each one, PROTOCOL.md §3).
     pub fn new(ctrl: C) -> Self {
-        Self { ctrl, last: common::State::default(), scratch: None }
-    }
-
-    /// The same, able to keep its law hot while the loop waits ([`Respond::warm`]): the law is
-    /// copied into a scratch copy, so the copy must not allocate (quadstep's laws are plain data).
-    pub fn warmed(ctrl: C) -> Self
-    where
-        C: Clone,
-    {
-        let scratch = Some((ctrl.clone(), (|to: &mut C, from: &C| to.clone_from(from)) as CopyInto<C>));
-        Self { ctrl, last: common::State::default(), scratch }
+        Self { ctrl, last: common::State::default() }
     }
 
     /// The command answering `sample` (received at `received_ns`), stamped by `clock` after
@@ -80,16 +95,6 @@ impl<C: Controller> Respond for Responder<C> {
     fn respond(&mut self, sample: &Sample, received_ns: u64, clock: fn() -> u64) -> (Command, Telemetry) {
         let (c, out) = self.answer(sample, received_ns, clock);
         (c, out.telemetry)
-    }
-
-    #[inline]
-    fn warm(&mut self, sample: &Sample) {
-        if let Some((scratch, copy)) = &mut self.scratch {
-            copy(scratch, &self.ctrl);
-            let mut last = self.last;
-            let y = sample.state().or_last(&mut last);
-            std::hint::black_box(scratch.update(std::hint::black_box(&y), &sample.reference()));
-        }
     }
 }
 
@@ -427,18 +432,18 @@ mod tests {
 
     #[test]
     fn warming_runs_a_copy_and_leaves_the_law_s_answers_as_they_were() {
-        let (mut warmed, mut cold) = (Responder::warmed(Summing::default()), Responder::new(Summing::default()));
+        let (mut warmed, mut cold) = (Warmed::new(Summing::default()), Responder::new(Summing::default()));
         for k in 0..20u64 {
             let st = common::State { x: k as f64 * 0.25, ..Default::default() };
             let s = Sample::of(Header::new(k, 0, 1000 * k), &st);
             for _ in 0..3 {
                 warmed.warm(&s);
             }
-            let (a, b) = (warmed.answer(&s, 1000 * k, || 7).0, cold.answer(&s, 1000 * k, || 7).0);
+            let (a, b) = (warmed.resp.answer(&s, 1000 * k, || 7).0, cold.answer(&s, 1000 * k, || 7).0);
             assert_eq!(a, b, "tick {k}: warming changed the answer");
         }
         // The copy really ran the law: it holds the last state plus one more update.
-        let (ctrl, scratch) = (&warmed.ctrl, &warmed.scratch.as_ref().unwrap().0);
+        let (ctrl, scratch) = (&warmed.resp.ctrl, &warmed.scratch);
         assert_eq!(ctrl.0, (0..20).map(|k| k as f64 * 0.25 + 1.0).sum::<f64>());
         assert_eq!(scratch.0, ctrl.0, "a copy of the law before tick 19, then tick 19 in the copy");
     }
