@@ -176,14 +176,22 @@ fn fly_with_its_controller_killed_writes_the_report_the_trace_and_the_plants_out
             assert!(exists(&out, &format!("{stem}.{ext}")), "{stem}.{ext} missing");
         }
     }
-    // What needs the controller's records is skipped, and said so; nothing of it is drawn.
+    // What needs the dead controller's histograms is skipped, and said so; nothing of it is drawn.
     let r = json(&out.join("report.json"));
     let skipped: Vec<&str> =
         r["outputs"]["skipped"].as_array().unwrap().iter().map(|s| s["what"].as_str().unwrap()).collect();
-    for stem in ["fig11_virtual", "latency_compute", "latency_one_way"] {
+    for stem in ["latency_compute", "latency_one_way"] {
         assert!(skipped.contains(&stem), "{stem} not reported as skipped: {skipped:?}");
         assert!(!out.join(format!("{stem}.png")).exists(), "{stem}.png drawn without its input");
     }
+    // Its records it had written as it flew: the file of a process that never finished it, read
+    // as the records it holds, each a tick it answered before it died (the kill came after tick
+    // 1500 was seen, the flight has 4001).
+    let recs: Vec<runtime::record::CtrlRecord> = runtime::record::read(&out.join("ctrl_record.bin")).unwrap();
+    assert!(!recs.is_empty(), "the killed controller's records are gone");
+    assert!(recs.windows(2).all(|w| w[0].sample.header.tick < w[1].sample.header.tick), "in tick order");
+    assert!(recs.iter().all(|c| c.command.header.tick == c.sample.header.tick && c.sample.header.tick < 4001));
+    assert!(exists(&out, "fig11_virtual.png") && exists(&out, "fig11_virtual.svg"), "figure 11 from those records");
 }
 
 #[test]
@@ -224,13 +232,19 @@ fn fly_with_its_plant_killed_writes_the_report_and_the_controllers_outputs_and_e
     for stem in ["latency_compute", "latency_one_way", "fig11_virtual"] {
         assert!(exists(&out, &format!("{stem}.png")) && exists(&out, &format!("{stem}.svg")), "{stem} missing");
     }
-    // The controller's view as MCAP: what it received and sent, one of each per answer, no truth.
-    let counts = mcap_counts(&out.join("ctrl_view.mcap"));
-    assert_eq!(counts.get("/sample"), Some(&answered), "{counts:?}");
-    assert_eq!(counts.get("/command"), Some(&answered), "{counts:?}");
-    assert!(!counts.contains_key("/truth") && !counts.contains_key("/latency"), "{counts:?}");
-    for f in ["trace.mcap", "trace.csv", "fig5_x.png", "latency_round_trip.png"] {
-        assert!(!out.join(f).exists(), "{f} cannot exist without the plant's records");
+    // The plant's records it had written as it flew, up to its death: the MCAP and the figures of
+    // the true flight are drawn from them (what the plant applied and measured), one /truth per
+    // record; what needs its results or histograms is not.
+    let recs: Vec<runtime::record::PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
+    assert!(!recs.is_empty(), "the killed plant's records are gone");
+    assert!(recs.iter().enumerate().all(|(i, t)| t.truth.header.tick == i as u64), "every tick from 0, in order");
+    assert!((recs.len() as u64) < 4001, "the plant died before the end: {} records", recs.len());
+    let counts = mcap_counts(&out.join("trace.mcap"));
+    assert_eq!(counts.get("/truth"), Some(&(recs.len() as u64)), "{counts:?}");
+    assert!(exists(&out, "fig5_x.png"), "the true flight up to the plant's death");
+    assert!(!out.join("ctrl_view.mcap").exists(), "the plant's records are the trace");
+    for f in ["trace.csv", "latency_round_trip.png", "round_trip.hgrm"] {
+        assert!(!out.join(f).exists(), "{f} cannot exist without the plant's results");
     }
 }
 

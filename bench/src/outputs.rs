@@ -739,18 +739,23 @@ pub fn write_plots(
     Ok(files)
 }
 
+/// The records of `name` in `dir`; a file without one (a process killed before its first
+/// records were written) counts as missing.
 fn read_records<T: runtime::record::Pod>(dir: &Path, name: &str) -> Result<Vec<T>, String> {
-    runtime::record::read(&dir.join(name)).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => format!("{name} missing"),
-        _ => format!("{name}: {e}"),
-    })
+    match runtime::record::read(&dir.join(name)) {
+        Ok(v) if v.is_empty() => Err(format!("{name} holds no record")),
+        Ok(v) => Ok(v),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(format!("{name} missing")),
+        Err(e) => Err(format!("{name}: {e}")),
+    }
 }
 
 /// Makes `trace.mcap` and the plots of a finished run folder from whatever records exist, and
 /// says what it wrote, what it skipped (its input is missing: a process died without its records)
 /// and what failed. Never fails as a whole.
 ///
-/// With the plant's records: `trace.mcap` (all four topics) and the figures of the true flight.
+/// With the plant's records (a killed plant's too: those it wrote up to its death): `trace.mcap`
+/// (all four topics) and the figures of the true flight.
 /// Without them but with the controller's: [`CTRL_VIEW_MCAP`] (`/sample` and `/command` as the
 /// controller saw and sent them) instead, and no figure that needs the truth. Figure 11 needs the
 /// controller's records; each latency plot its `.hgrm`.
@@ -945,6 +950,32 @@ mod tests {
         let title_band = &buf[..(w * 30 * 3) as usize];
         let dark = title_band.chunks(3).filter(|px| px.iter().all(|&c| c < 128)).count();
         assert!(dark > 30, "no text pixels in the title band ({dark})");
+    }
+
+    #[test]
+    fn without_a_plant_record_the_controllers_view_is_written_and_the_truth_skipped() {
+        let dir = std::env::temp_dir().join(format!("qsout-ctrl-view-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // What a plant killed before its first drain leaves: the open header, no record.
+        let spool = runtime::spool::Spool::<PlantRecord>::create(&dir.join("plant_record.bin"), 10).unwrap();
+        drop(spool);
+        let ctrl: Vec<CtrlRecord> = (0..50u64)
+            .map(|k| {
+                let mut r = CtrlRecord::default();
+                r.sample.header.tick = k;
+                r.command.header.tick = k;
+                r
+            })
+            .collect();
+        runtime::record::write(&dir.join("ctrl_record.bin"), &ctrl).unwrap();
+        let out = write_run_outputs(&dir, &common::Config::default());
+        assert!(out.written.iter().any(|w| w == CTRL_VIEW_MCAP), "{:?}", out.written);
+        assert!(!dir.join("trace.mcap").exists());
+        let why = out.skipped.iter().find(|s| s.what == "trace.mcap").map(|s| s.reason.clone());
+        assert!(why.as_deref().is_some_and(|w| w.contains("plant_record.bin holds no record")), "{why:?}");
+        assert!(out.skipped.iter().any(|s| s.what == "fig5_x"), "{:?}", out.skipped);
+        assert!(out.written.iter().any(|w| w.starts_with("fig11_virtual")), "{:?}", out.written);
     }
 
     #[test]

@@ -91,11 +91,14 @@ impl TraceRow {
 }
 
 /// Writes a whole trace as CSV with its header.
-pub fn write_trace_csv(path: &std::path::Path, rows: &[TraceRow]) -> std::io::Result<()> {
+pub fn write_trace_csv(
+    path: &std::path::Path,
+    rows: impl IntoIterator<Item = impl std::borrow::Borrow<TraceRow>>,
+) -> std::io::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
     writeln!(w, "{TRACE_HEADER}")?;
     for r in rows {
-        r.write_csv(&mut w)?;
+        r.borrow().write_csv(&mut w)?;
     }
     std::io::Write::flush(&mut w)
 }

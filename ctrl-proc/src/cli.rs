@@ -82,7 +82,7 @@ impl CtrlProcError {
             }
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
-            Self::Outputs { .. } => EXIT_OTHER,
+            Self::Outputs { .. } | Self::Run(CtrlError::Records { .. }) => EXIT_OTHER,
         }
     }
 }
@@ -116,6 +116,7 @@ fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
         inject: args.inject,
         node_name: args.node_name.clone(),
         transport,
+        record_to: Some(out.join("ctrl_record.bin")),
     };
     if !args.quiet {
         eprintln!(

@@ -31,6 +31,14 @@ pub enum CtrlError {
     /// The real-time set-up was refused while `realtime.required`.
     #[error(transparent)]
     Realtime(runtime::realtime::RealtimeRefused),
+    /// The record file could not be created.
+    #[error("cannot write the controller's records to {}: {source}", path.display())]
+    Records {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
 }
 
 /// Options of one controller run beyond the config.
@@ -47,6 +55,9 @@ pub struct CtrlOptions {
     pub node_name: Option<String>,
     /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
     pub transport: Transport,
+    /// Stream quadstep's own law's records to this file as the loop runs (`ctrl_record.bin` of
+    /// the outputs); `None`: keep them in memory.
+    pub record_to: Option<std::path::PathBuf>,
 }
 
 /// Runs the config's law until the plant stops, dies, or a signal arrives. The vehicle, the
@@ -55,7 +66,15 @@ pub struct CtrlOptions {
 pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::realtime::Granted) -> Result<CtrlRun, CtrlError> {
     // A config the law refuses is refused before anyone is waited for.
     AnyController::from_config(cfg)?;
-    with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted })
+    // Before anyone is waited for too: a folder that cannot take the records is said at once.
+    let spool = match &opts.record_to {
+        Some(path) => Some(
+            runtime::spool::Spool::create(path, cfg.lockstep.record_ticks)
+                .map_err(|source| CtrlError::Records { path: path.clone(), source })?,
+        ),
+        None => None,
+    };
+    with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted, spool })
 }
 
 /// quadstep's own laws, from the config and the plant's vehicle.
@@ -63,6 +82,7 @@ struct Fly<'a> {
     cfg: &'a Config,
     inject: Option<Inject>,
     granted: runtime::realtime::Granted,
+    spool: Option<runtime::spool::Spool<runtime::record::CtrlRecord>>,
 }
 
 impl OnCtrlLink for Fly<'_> {
@@ -71,13 +91,27 @@ impl OnCtrlLink for Fly<'_> {
         match self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)? {
             (flown, common::vehicle::Kind::Planar) => {
                 let ctrl = runtime::controller_loop::Warmed::new(AnyController::from_config(&flown)?);
-                let run = runtime::controller_loop::run_with(&mut link, ctrl, &flown, self.inject, self.granted);
+                let run = runtime::controller_loop::run_recording(
+                    &mut link,
+                    ctrl,
+                    &flown,
+                    self.inject,
+                    self.granted,
+                    self.spool,
+                );
                 Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
             (flown, common::vehicle::Kind::Quad) => {
                 // The quad's law from the plant's quad (its `[quad]` off the wire) and our gains.
                 let law = crate::quad::QuadResponder::new(crate::quad::from_config(&flown)?, flown.sim.h);
-                let run = runtime::controller_loop::run_with(&mut link, law, &flown, self.inject, self.granted);
+                let run = runtime::controller_loop::run_recording(
+                    &mut link,
+                    law,
+                    &flown,
+                    self.inject,
+                    self.granted,
+                    self.spool,
+                );
                 Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
         }
@@ -181,6 +215,7 @@ fn serve_on<'a, F: OnCtrlLink<Output = Result<CtrlRun, CtrlError>>>(
         inject: None,
         node_name: None,
         transport: opts.transport.clone(),
+        record_to: None,
     };
     with_link(cfg, &o, f(cfg, granted))
 }

@@ -106,7 +106,7 @@ impl PlantProcError {
                 runtime::outcome::EXIT_PEER_DEAD
             }
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
-            Self::Outputs { .. } | Self::Live(_) => EXIT_OTHER,
+            Self::Outputs { .. } | Self::Run(PlantError::Records { .. }) | Self::Live(_) => EXIT_OTHER,
         }
     }
 }
@@ -143,6 +143,7 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
         progress: !args.quiet,
         transport,
         wait_for_controller: args.wait_for_controller.map(|w| w.0),
+        record_to: Some(out.join("plant_record.bin")),
     };
     let r = run(&cfg, &opts, granted)?;
     write_outputs(&out, &r).map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;
@@ -181,5 +182,9 @@ pub fn summary(r: &runtime::outcome::PlantResult, out: &std::path::Path) -> Stri
         r.metrics.rmse_z,
         r.failsafe_entries,
         out.display()
-    )
+    ) + &if r.records_dropped > 0 {
+        format!("  records: {} ticks flown but not recorded (the record writer fell a ring behind)\n", r.records_dropped)
+    } else {
+        String::new()
+    }
 }

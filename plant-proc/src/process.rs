@@ -28,6 +28,9 @@ pub struct PlantOptions {
     /// How long to wait for the controller at start-up (`--wait-for-controller`); `None`: the
     /// config's `lockstep.startup_timeout_ms`.
     pub wait_for_controller: Option<Duration>,
+    /// Stream the records to this file as the loop runs (`plant_record.bin` of the outputs);
+    /// `None`: keep them in memory.
+    pub record_to: Option<std::path::PathBuf>,
 }
 
 /// How often a plant run by hand says it still waits for its controller.
@@ -42,6 +45,14 @@ pub enum PlantError {
     /// The vehicle's parameters were refused.
     #[error(transparent)]
     Config(#[from] common::ConfigError),
+    /// The record file could not be created.
+    #[error("cannot write the tick records to {}: {source}", path.display())]
+    Records {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
 }
 
 /// Outputs of a plant run: the result, histograms and per-tick records (written by the caller).
@@ -93,6 +104,14 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Grante
             }
         );
     }
+    // Before anyone is waited for too: a folder that cannot take the records is said at once.
+    let spool = match &opts.record_to {
+        Some(path) => Some(
+            runtime::spool::Spool::create(path, cfg.lockstep.record_ticks)
+                .map_err(|source| PlantError::Records { path: path.clone(), source })?,
+        ),
+        None => None,
+    };
     let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
     let info = match cfg.sim.vehicle {
         Kind::Planar => cfg.vehicle_info(),
@@ -103,7 +122,7 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Grante
         Kind::Quad => Some(SimQuad::new(cfg)?),
         Kind::Planar => None,
     };
-    Ok(opts.transport.connect_plant(&j, &info, Fly { cfg, opts, granted, quad })?)
+    Ok(opts.transport.connect_plant(&j, &info, Fly { cfg, opts, granted, quad, spool })?)
 }
 
 /// The plant's flight over a connected link.
@@ -112,12 +131,13 @@ struct Fly<'a> {
     opts: &'a PlantOptions,
     granted: runtime::realtime::Granted,
     quad: Option<SimQuad>,
+    spool: Option<runtime::spool::Spool<runtime::record::PlantRecord>>,
 }
 
 impl OnPlantLink for Fly<'_> {
     type Output = PlantRun;
     fn go<L: runtime::link::PlantEnd>(self, mut link: L) -> PlantRun {
-        let Fly { cfg, opts, granted, quad } = self;
+        let Fly { cfg, opts, granted, quad, spool } = self;
         let gauges = std::sync::Arc::new(runtime::watch::LoopGauges::default());
         let _watcher = runtime::watch::Watcher::start_with_progress(
             "plant-proc",
@@ -127,23 +147,41 @@ impl OnPlantLink for Fly<'_> {
         );
         let p = Params::from_config(cfg);
         let run = match quad {
-            Some(mut q) => clock_master::run(&mut link, &mut q, p, cfg, &gauges, granted),
-            None => clock_master::run(&mut link, &mut SimVehicle::new(cfg), p, cfg, &gauges, granted),
+            Some(mut q) => clock_master::run_recording(&mut link, &mut q, p, cfg, &gauges, granted, spool),
+            None => clock_master::run_recording(&mut link, &mut SimVehicle::new(cfg), p, cfg, &gauges, granted, spool),
         };
         run.unwrap_or_else(|e| match e {})
     }
 }
 
-/// Writes `plant.json`, `trace.csv`, `plant_record.bin` and `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`.
+/// Writes `plant.json`, `trace.csv`, `plant_record.bin` (unless the loop spooled it there) and
+/// `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`. A spool that could not be finished is
+/// told after everything else is written.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
-    match run.kind {
-        Kind::Planar => common::metrics::write_trace_csv(&dir.join("trace.csv"), &run.trace_rows())?,
-        Kind::Quad => runtime::record::write_quad_trace_csv(&dir.join("trace.csv"), &run.record, run.h)?,
-    }
-    runtime::record::write(&dir.join("plant_record.bin"), &run.record)?;
     run.round_trip.write_hgrm(&dir.join("round_trip.hgrm"))?;
     run.wake_lateness.write_hgrm(&dir.join("wake_lateness.hgrm"))?;
-    run.slack.write_hgrm(&dir.join("slack.hgrm"))
+    run.slack.write_hgrm(&dir.join("slack.hgrm"))?;
+    let trace = dir.join("trace.csv");
+    match &run.spooled {
+        None => {
+            match run.kind {
+                Kind::Planar => common::metrics::write_trace_csv(&trace, run.trace_rows())?,
+                Kind::Quad => runtime::record::write_quad_trace_csv(&trace, &run.record, run.h)?,
+            }
+            runtime::record::write(&dir.join("plant_record.bin"), &run.record)
+        }
+        // trace.csv streamed from the file, a record at a time: the records never come back
+        // into memory together.
+        Some(Ok(s)) => {
+            let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(&s.path)?;
+            match run.kind {
+                Kind::Planar => common::metrics::write_trace_csv(&trace, records.by_ref().map(|r| r.trace_row(run.h)))?,
+                Kind::Quad => runtime::record::write_quad_trace_csv(&trace, records.by_ref(), run.h)?,
+            }
+            records.finish()
+        }
+        Some(Err(e)) => Err(std::io::Error::new(e.kind(), format!("the tick records: {e}"))),
+    }
 }

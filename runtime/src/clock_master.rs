@@ -22,6 +22,7 @@ use crate::link::{Link, PlantEnd};
 use crate::outcome::{Ending, PlantResult, Rejections};
 use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
 use crate::record::TickRecord;
+use crate::spool::{Spool, Spooled};
 use crate::watch::LoopGauges;
 use common::config::{Config, Pace, WaitStrategy};
 use common::judge::{judge, Limits, Verdict};
@@ -207,7 +208,7 @@ pub trait Vehicle {
     /// a vehicle that forgot would be judged as another). Asked once, before the first tick.
     fn kind(&self) -> Kind;
     /// What the vehicle adds to each tick's record.
-    type Frame: Copy + Default;
+    type Frame: Copy + Default + Send + 'static;
     /// Why it failed.
     type Error: std::error::Error + 'static;
     /// Its policy.
@@ -262,8 +263,11 @@ pub struct MasterRun<F = ()> {
     pub wake_lateness: LatencyHistogram,
     /// Slack histogram.
     pub slack: LatencyHistogram,
-    /// One record per tick (up to `lockstep.record_ticks`).
+    /// One record per tick (up to `lockstep.record_ticks`); empty when they were spooled.
     pub record: Vec<TickRecord<F>>,
+    /// The file the records were spooled to while the loop ran, or why it could not be finished
+    /// (None: they are in `record`).
+    pub spooled: Option<std::io::Result<Spooled>>,
     /// Tick period (s).
     pub h: f64,
     /// Which vehicle flew.
@@ -324,7 +328,7 @@ struct Master<'a, L, V: Vehicle> {
     slack: LatencyHistogram,
     publish_late: LatencyHistogram,
     margin: WakeMargin,
-    record: Vec<TickRecord<V::Frame>>,
+    record: Records<TickRecord<V::Frame>>,
     held: Option<[f64; MAX_ROTORS]>,
     in_failsafe: bool,
     consecutive: u64,
@@ -345,7 +349,16 @@ fn stop_asked() -> bool {
     crate::signals::received().is_some()
 }
 
-/// Runs the clock master for `p.ticks` ticks of `vehicle` over `link`; fails only if the vehicle cannot start.
+/// Where a run's records go while the loop runs.
+enum Records<T: Copy + Default + Send + 'static> {
+    /// Kept in preallocated memory, handed to the caller in [`MasterRun::record`].
+    Memory(Vec<T>),
+    /// Streamed to a file ([`crate::spool`]).
+    Spool(Spool<T>),
+}
+
+/// Runs the clock master for `p.ticks` ticks of `vehicle` over `link`, its records kept in
+/// memory; fails only if the vehicle cannot start.
 pub fn run<L: PlantEnd, V: Vehicle>(
     link: &mut L,
     vehicle: &mut V,
@@ -354,9 +367,29 @@ pub fn run<L: PlantEnd, V: Vehicle>(
     gauges: &LoopGauges,
     granted: Granted,
 ) -> Result<MasterRun<V::Frame>, V::Error> {
+    run_recording(link, vehicle, p, cfg, gauges, granted, None)
+}
+
+/// [`run`], its records streamed into `spool` as the loop runs when one is given (a process's
+/// flight: its memory does not grow with the flight, and a killed plant leaves its records).
+pub fn run_recording<L: PlantEnd, V: Vehicle>(
+    link: &mut L,
+    vehicle: &mut V,
+    p: Params,
+    cfg: &Config,
+    gauges: &LoopGauges,
+    granted: Granted,
+    spool: Option<Spool<TickRecord<V::Frame>>>,
+) -> Result<MasterRun<V::Frame>, V::Error> {
     let ticks = vehicle.ticks().map_or(p.ticks, |n| n.min(p.ticks));
-    let mut record = Vec::with_capacity(ticks.min(p.record_ticks) as usize);
-    crate::realtime::prefault(&mut record);
+    let record = match spool {
+        Some(s) => Records::Spool(s),
+        None => {
+            let mut v = Vec::with_capacity(ticks.min(p.record_ticks) as usize);
+            crate::realtime::prefault(&mut v);
+            Records::Memory(v)
+        }
+    };
     let c = Counts {
         entered_at: Vec::with_capacity(EPISODES),
         left_at: Vec::with_capacity(EPISODES),
@@ -826,8 +859,11 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             z_d,
             vehicle: a.frame,
         };
-        if self.record.len() < self.record.capacity() {
-            self.record.push(rec);
+        match &mut self.record {
+            Records::Memory(v) if v.len() < v.capacity() => v.push(rec),
+            Records::Memory(_) => {}
+            // Free pace has no deadline: it waits for the writer rather than lose a record.
+            Records::Spool(s) => s.push(rec, !self.p.realtime),
         }
         if a.truth.is_none() {
             return false;
@@ -863,6 +899,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             ending = Ending::VehicleFailed;
         }
         let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
+        // The memory as the loop left it, before the spool's writer is stopped.
+        let memory = crate::realtime::memory();
+        let (record, spooled) = match self.record {
+            Records::Memory(v) => (v, None),
+            Records::Spool(s) => (Vec::new(), Some(s.finish())),
+        };
         let c = self.c;
         let result = PlantResult {
             ending,
@@ -886,7 +928,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             realtime: granted,
             allocations_in_loop: allocations,
             loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
-            memory: crate::realtime::memory(),
+            memory,
+            records_dropped: spooled.as_ref().and_then(|s| s.as_ref().ok()).map_or(0, |s| s.dropped),
             page_faults_in_loop: page_faults,
             loop_ns,
             cpu_share,
@@ -902,7 +945,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             round_trip: self.rtt,
             wake_lateness: self.wake,
             slack: self.slack,
-            record: self.record,
+            record,
+            spooled,
             h: self.p.h,
             kind: self.kind,
             vehicle_error: self.vehicle_error,

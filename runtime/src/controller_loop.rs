@@ -151,25 +151,34 @@ pub struct CtrlRun {
     pub compute: LatencyHistogram,
     /// One-way sample latency histogram.
     pub one_way: LatencyHistogram,
-    /// Every sample processed and the command answered (up to the preallocated capacity).
+    /// Every sample processed and the command answered (up to the preallocated capacity); empty
+    /// when they were spooled.
     pub record: Vec<CtrlRecord>,
+    /// The file the records were spooled to while the loop ran, or why it could not be finished
+    /// (None: they are in `record`).
+    pub spooled: Option<std::io::Result<crate::spool::Spooled>>,
     /// The plant's vehicle description this run flew (`vehicle.bin`, for `quadstep replay`),
     /// when the caller knows it.
     pub vehicle: Option<common::wire::VehicleInfo>,
 }
 
 impl CtrlRun {
-    /// Writes `ctrl.json`, `ctrl_record.bin`, `compute.hgrm`, `one_way.hgrm` and, when known,
-    /// `vehicle.bin` (the Vehicle flown) into `dir`.
+    /// Writes `ctrl.json`, `ctrl_record.bin` (unless the loop spooled it there), `compute.hgrm`,
+    /// `one_way.hgrm` and, when known, `vehicle.bin` (the Vehicle flown) into `dir`. A spool that
+    /// could not be finished is told after everything else is written.
     pub fn write_outputs(&self, dir: &std::path::Path) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
         crate::outcome::write_json(&dir.join("ctrl.json"), &self.result)?;
-        crate::record::write(&dir.join("ctrl_record.bin"), &self.record)?;
         if let Some(v) = self.vehicle {
             crate::record::write(&dir.join("vehicle.bin"), &[v])?;
         }
         self.compute.write_hgrm(&dir.join("compute.hgrm"))?;
-        self.one_way.write_hgrm(&dir.join("one_way.hgrm"))
+        self.one_way.write_hgrm(&dir.join("one_way.hgrm"))?;
+        match &self.spooled {
+            None => crate::record::write(&dir.join("ctrl_record.bin"), &self.record),
+            Some(Ok(_)) => Ok(()),
+            Some(Err(e)) => Err(std::io::Error::new(e.kind(), format!("the controller's records: {e}"))),
+        }
     }
 }
 
@@ -315,10 +324,23 @@ pub fn run<L: CtrlEnd, C: Controller>(
 /// [`run`] with any [`Respond`]er: the one controller loop for every vehicle's law.
 pub fn run_with<L: CtrlEnd, R: Respond>(
     link: &mut L,
+    resp: R,
+    cfg: &Config,
+    inject: Option<Inject>,
+    granted: Granted,
+) -> CtrlRun {
+    run_recording(link, resp, cfg, inject, granted, None)
+}
+
+/// [`run_with`], its records streamed into `spool` as the loop runs when one is given (a
+/// process's flight: its memory does not grow with the flight).
+pub fn run_recording<L: CtrlEnd, R: Respond>(
+    link: &mut L,
     mut resp: R,
     cfg: &Config,
     inject: Option<Inject>,
     granted: Granted,
+    mut spool: Option<crate::spool::Spool<CtrlRecord>>,
 ) -> CtrlRun {
     let l = &cfg.lockstep;
     let realtime = l.pace == common::config::Pace::Realtime;
@@ -340,7 +362,10 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
     let mut last_sample: Option<Sample> = None;
     let mut ending = Ending::PlantStopped;
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
-    let mut record: Vec<CtrlRecord> = Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
+    let mut record: Vec<CtrlRecord> = match spool {
+        Some(_) => Vec::new(),
+        None => Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16),
+    };
     crate::realtime::prefault(&mut record);
     let mut alloc_mark = L::allocations();
     let mut fault_mark = crate::realtime::thread_page_faults();
@@ -377,8 +402,11 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
                 break;
             }
         };
-        if record.len() < record.capacity() {
-            record.push(CtrlRecord { sample, command: cmd });
+        match &mut spool {
+            // Free pace has no deadline: it waits for the writer rather than lose a record.
+            Some(s) => s.push(CtrlRecord { sample, command: cmd }, !realtime),
+            None if record.len() < record.capacity() => record.push(CtrlRecord { sample, command: cmd }),
+            None => {}
         }
         compute.record(now_ns() - received);
         // The next command's loan, off the path from the next sample to its answer.
@@ -396,8 +424,12 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         let next = last_tick.map_or(0, |k| k + 1);
         let _ = link.send(Command { header: Header::new(next, FLAG_STOP, now_ns()), ..Default::default() });
     }
+    // The memory as the loop left it, before the spool's writer is stopped.
+    let memory = crate::realtime::memory();
+    let spooled = spool.map(|s| s.finish());
     let result = CtrlResult {
         ending,
+        records_dropped: spooled.as_ref().and_then(|s| s.as_ref().ok()).map_or(0, |s| s.dropped),
         answered,
         rejected_samples: rejected,
         compute: compute.percentiles(),
@@ -405,14 +437,14 @@ pub fn run_with<L: CtrlEnd, R: Respond>(
         realtime: granted,
         allocations_in_loop,
         loans_in_loop: answered.saturating_sub(100) * L::ALLOCS_PER_SEND,
-        memory: crate::realtime::memory(),
+        memory,
         page_faults_in_loop: page_faults,
         last_tick,
         transport_error: lp.transport_error,
         cpu_share,
         wake_margin_ns: if lp.wait == WaitStrategy::Deadline { lp.margin.ns() } else { 0 },
     };
-    CtrlRun { result, compute, one_way, record, vehicle: None }
+    CtrlRun { result, compute, one_way, record, spooled, vehicle: None }
 }
 
 #[cfg(test)]

@@ -263,6 +263,10 @@ pub struct PlantResult {
     /// What a scenario's faults did, counted where they acted (all 0 without faults).
     #[serde(default)]
     pub faults: crate::faults::FaultCounts,
+    /// Ticks flown but not recorded because the record writer fell a whole ring behind at real
+    /// time (the loop never waits for it; see `runtime::spool`).
+    #[serde(default)]
+    pub records_dropped: u64,
 }
 
 /// The controller's results.
@@ -302,6 +306,10 @@ pub struct CtrlResult {
     /// The deadline wait's margin at the end (ns; 0 for the other waits).
     #[serde(default)]
     pub wake_margin_ns: u64,
+    /// Samples answered but not recorded because the record writer fell a whole ring behind at
+    /// real time (the loop never waits for it; see `runtime::spool`).
+    #[serde(default)]
+    pub records_dropped: u64,
 }
 
 /// Writes a result as pretty JSON to `path` (via a temporary file, so a reader never sees half).

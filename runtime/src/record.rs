@@ -3,14 +3,19 @@
 //! reproduce every command bit for bit.
 //!
 //! File layout: 8-byte magic `QSREC1\0\0`, u64 record size, u64 count (native
-//! endian), then `count` records.
+//! endian), then `count` records. A file still being written ([`crate::spool`]) has the count
+//! [`OPEN_COUNT`]: it holds as many whole records as its length says (a killed writer's file).
 
 use std::io::{Read, Write};
 use std::path::Path;
 
 use common::wire::{Command, Sample, Truth};
 
-const MAGIC: &[u8; 8] = b"QSREC1\0\0";
+/// The file's first 8 bytes.
+pub(crate) const MAGIC: &[u8; 8] = b"QSREC1\0\0";
+
+/// The count of a file whose writer has not finished (or was killed): read its whole records.
+pub const OPEN_COUNT: u64 = u64::MAX;
 
 /// What the controller saw and answered, one per sample it processed.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -158,10 +163,15 @@ pub fn write_quad_trace_rows(path: &Path, rows: impl IntoIterator<Item = QuadTra
 }
 
 /// Writes the quad's `trace.csv` from a flight's records ([`write_quad_trace_rows`]).
-pub fn write_quad_trace_csv<F>(path: &Path, records: &[TickRecord<F>], h: f64) -> std::io::Result<()> {
+pub fn write_quad_trace_csv<F>(
+    path: &Path,
+    records: impl IntoIterator<Item = impl std::borrow::Borrow<TickRecord<F>>>,
+    h: f64,
+) -> std::io::Result<()> {
     write_quad_trace_rows(
         path,
-        records.iter().map(|r| {
+        records.into_iter().map(|r| {
+            let r = r.borrow();
             let (tr, rf) = (&r.truth, &r.sample.reference);
             let s = common::wire::QuadState::from_slots(&tr.state);
             QuadTraceRow {
@@ -203,7 +213,8 @@ pub fn write<T: Pod>(path: &Path, records: &[T]) -> std::io::Result<()> {
     w.flush()
 }
 
-/// Reads records written by [`write`]; refuses a file of another record type or a truncated one.
+/// Reads records written by [`write`] or a spool; refuses a file of another record type or a
+/// truncated one (an open file, [`OPEN_COUNT`], reads as its whole records).
 pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
     let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
     let mut f = std::io::BufReader::new(std::fs::File::open(path)?);
@@ -219,6 +230,14 @@ pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
     }
     let mut bytes = Vec::new();
     f.read_to_end(&mut bytes)?;
+    // An open file: its whole records (a write cut short leaves part of one at the end).
+    let count = if count == OPEN_COUNT && size > 0 {
+        let whole = bytes.len() as u64 / size;
+        bytes.truncate((whole * size) as usize);
+        whole
+    } else {
+        count
+    };
     if size.checked_mul(count) != Some(bytes.len() as u64) {
         return Err(bad(format!("{} bytes for {count} records of {size}", bytes.len())));
     }
@@ -226,6 +245,76 @@ pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
     // SAFETY: T is Pod; the destination has exactly size·count bytes.
     unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), out.as_mut_ptr() as *mut u8, bytes.len()) };
     Ok(out)
+}
+
+/// Reads the records of a file written by [`write`] or a spool one at a time, so a long
+/// flight's records never need to be in memory together; an iterator of the records, which
+/// stops at the first failure [`Reader::finish`] then tells.
+pub struct Reader<T: Pod> {
+    file: std::io::BufReader<std::fs::File>,
+    path: std::path::PathBuf,
+    /// Records still to read (None: an open file, as many whole records as it holds).
+    left: Option<u64>,
+    error: Option<std::io::Error>,
+    _t: std::marker::PhantomData<T>,
+}
+
+impl<T: Pod> Reader<T> {
+    /// Opens `path`; refuses a file of another record type.
+    pub fn open(path: &Path) -> std::io::Result<Self> {
+        let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
+        let mut file = std::io::BufReader::new(std::fs::File::open(path)?);
+        let mut head = [0u8; 24];
+        file.read_exact(&mut head)?;
+        if &head[..8] != MAGIC {
+            return Err(bad("not a quadstep record file".into()));
+        }
+        let size = u64::from_ne_bytes(head[8..16].try_into().expect("8 bytes"));
+        let count = u64::from_ne_bytes(head[16..24].try_into().expect("8 bytes"));
+        if size != std::mem::size_of::<T>() as u64 {
+            return Err(bad(format!("record size {size}, expected {}", std::mem::size_of::<T>())));
+        }
+        let left = (count != OPEN_COUNT).then_some(count);
+        Ok(Self { file, path: path.to_path_buf(), left, error: None, _t: std::marker::PhantomData })
+    }
+
+    /// Whether every record the header counts was read, or why not.
+    pub fn finish(self) -> std::io::Result<()> {
+        match (self.error, self.left) {
+            (Some(e), _) => Err(e),
+            (None, Some(n)) if n > 0 => Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{}: {n} records short of its count", self.path.display()),
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl<T: Pod> Iterator for Reader<T> {
+    type Item = T;
+    fn next(&mut self) -> Option<T> {
+        if self.error.is_some() || self.left == Some(0) {
+            return None;
+        }
+        let mut out = T::default();
+        // SAFETY: T is Pod: any bytes make a valid T, and the slice covers exactly its bytes.
+        let bytes = unsafe { std::slice::from_raw_parts_mut(&mut out as *mut T as *mut u8, std::mem::size_of::<T>()) };
+        match self.file.read_exact(bytes) {
+            Ok(()) => {
+                if let Some(n) = &mut self.left {
+                    *n -= 1;
+                }
+                Some(out)
+            }
+            // An open file ends at its last whole record.
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof && self.left.is_none() => None,
+            Err(e) => {
+                self.error = Some(e);
+                None
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -246,5 +335,30 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 1]).unwrap();
         assert!(read::<CtrlRecord>(&p).is_err(), "truncated");
+    }
+
+    #[test]
+    fn the_reader_gives_what_read_gives_and_tells_a_short_file() {
+        let dir = std::env::temp_dir().join(format!("qsrec-reader-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("r.bin");
+        let recs: Vec<CtrlRecord> = (0..5)
+            .map(|i| {
+                let mut r = CtrlRecord::default();
+                r.sample.header.tick = i;
+                r
+            })
+            .collect();
+        write(&p, &recs).unwrap();
+        let mut r = Reader::<CtrlRecord>::open(&p).unwrap();
+        assert_eq!(r.by_ref().collect::<Vec<_>>(), recs);
+        r.finish().unwrap();
+        assert!(Reader::<PlantRecord>::open(&p).is_err(), "other record type");
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 1]).unwrap();
+        let mut r = Reader::<CtrlRecord>::open(&p).unwrap();
+        assert_eq!(r.by_ref().count(), 4);
+        let e = r.finish().unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::UnexpectedEof, "a closed file cut short is an error: {e}");
     }
 }

@@ -169,9 +169,20 @@ fn ticks_line(r: &RunReport) -> String {
             p.ending,
             exit_words(r.plant_exit),
             ctrl_end
-        ),
+        ) + &dropped_line(p.records_dropped),
         None => format!("ticks: unknown (the plant left no results)\nending: controller: {ctrl_end}\n"),
     }
+}
+
+/// "records: …" when the plant's record writer fell so far behind at real time that ticks were
+/// flown unrecorded (nothing otherwise).
+fn dropped_line(n: u64) -> String {
+    if n == 0 {
+        return String::new();
+    }
+    format!(
+        "records: {n} ticks flown but not in plant_record.bin or trace.csv (the record writer fell a ring behind)\n"
+    )
 }
 
 /// The latency table, each row from the process that measured it.
