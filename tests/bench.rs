@@ -9,7 +9,7 @@ use integration::{json, quadstep, run, scratch, serial};
 const LIMIT: Duration = Duration::from_secs(240);
 const TICKS: u64 = 300;
 
-const VARIANTS: [&str; 21] = [
+const VARIANTS: [&str; 22] = [
     "shm_limit",
     "iceoryx2_pingpong",
     "lockstep_spin",
@@ -31,6 +31,7 @@ const VARIANTS: [&str; 21] = [
     "realtime_load_plant_wake",
     "realtime_load_round_trip",
     "realtime_zenoh_round_trip",
+    "realtime_zenoh_netns_round_trip",
 ];
 
 /// Rows of numbers of an .hgrm file; returns the last row's TotalCount.
@@ -73,7 +74,18 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
     assert_eq!(rt_ticks, TICKS.min(5000));
     let variants = r["variants"].as_array().unwrap();
     let names: Vec<&str> = variants.iter().map(|v| v["name"].as_str().unwrap()).collect();
-    assert_eq!(names, VARIANTS);
+    // The two-namespace flight needs CAP_NET_ADMIN and `ip`: where they are missing it is skipped
+    // with the reason kept, never silently.
+    let netns_skipped = r["realtime_zenoh_netns_skipped"].as_str();
+    let want: Vec<&str> = VARIANTS
+        .iter()
+        .copied()
+        .filter(|v| netns_skipped.is_none() || *v != "realtime_zenoh_netns_round_trip")
+        .collect();
+    assert_eq!(names, want, "skipped: {netns_skipped:?}");
+    if let Some(why) = netns_skipped {
+        assert!(why.starts_with("ip "), "the reason is ip's own words: {why}");
+    }
     for v in variants {
         let name = v["name"].as_str().unwrap();
         let count = v["count"].as_u64().unwrap();
@@ -159,6 +171,20 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
             round["variants"].as_array().unwrap().iter().find(|v| v["name"] == "realtime_zenoh_round_trip").unwrap();
         let misses = round["realtime_zenoh_deadline_misses"].as_u64().unwrap();
         assert_eq!(zenoh["count"].as_u64().unwrap() + misses, rt_ticks, "over Zenoh too");
+        if netns_skipped.is_none() {
+            let netns = round["variants"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|v| v["name"] == "realtime_zenoh_netns_round_trip")
+                .unwrap();
+            let misses = round["realtime_zenoh_netns_deadline_misses"].as_u64().unwrap();
+            assert_eq!(netns["count"].as_u64().unwrap() + misses, rt_ticks, "over two namespaces too");
+        }
+        for side in ["plant", "ctrl"] {
+            let kib = round["peak_rss_realtime_kib"][side].as_u64();
+            assert!(kib.is_some_and(|k| k > 0), "peak_rss_realtime_kib.{side}: {kib:?}");
+        }
         assert_eq!(round["host"]["kernel"], r["host"]["kernel"], "one host");
         for side in ["plant", "ctrl"] {
             // The real set-up (mlockall with MCL_ONFAULT): the spinning loops took no page fault.

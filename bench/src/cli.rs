@@ -467,6 +467,7 @@ impl FlyArgs {
             controller_cmd,
             controller_name: betaflight.then_some("betaflight"),
             events: !self.json,
+            ctrl_netns: None,
         })
     }
 }

@@ -55,8 +55,8 @@ pub struct CtrlOptions {
     pub node_name: Option<String>,
     /// The loop's transport (iceoryx2 on this host, or Zenoh to another).
     pub transport: Transport,
-    /// Stream quadstep's own law's records to this file as the loop runs (`ctrl_record.bin` of
-    /// the outputs); `None`: keep them in memory.
+    /// At real time, stream quadstep's own law's records to this file as the loop runs
+    /// (`ctrl_record.bin` of the outputs); `None`, or free pace: keep them in memory.
     pub record_to: Option<std::path::PathBuf>,
 }
 
@@ -66,15 +66,7 @@ pub struct CtrlOptions {
 pub fn run(cfg: &Config, opts: &CtrlOptions, granted: runtime::realtime::Granted) -> Result<CtrlRun, CtrlError> {
     // A config the law refuses is refused before anyone is waited for.
     AnyController::from_config(cfg)?;
-    // Before anyone is waited for too: a folder that cannot take the records is said at once.
-    let spool = match &opts.record_to {
-        Some(path) => Some(
-            runtime::spool::Spool::create(path, cfg.lockstep.record_ticks)
-                .map_err(|source| CtrlError::Records { path: path.clone(), source })?,
-        ),
-        None => None,
-    };
-    with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted, spool })
+    with_link(cfg, opts, Fly { cfg, inject: opts.inject, granted, record_to: opts.record_to.as_deref() })
 }
 
 /// quadstep's own laws, from the config and the plant's vehicle.
@@ -82,36 +74,34 @@ struct Fly<'a> {
     cfg: &'a Config,
     inject: Option<Inject>,
     granted: runtime::realtime::Granted,
-    spool: Option<runtime::spool::Spool<runtime::record::CtrlRecord>>,
+    record_to: Option<&'a std::path::Path>,
 }
 
 impl OnCtrlLink for Fly<'_> {
     type Output = Result<CtrlRun, CtrlError>;
     fn go<L: runtime::link::CtrlEnd>(self, mut link: L, vehicle: VehicleInfo) -> Self::Output {
-        match self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)? {
+        let (flown, kind) = self.cfg.flying(&vehicle).map_err(CtrlError::Vehicle)?;
+        // The pace is the plant's (its description): the records stream at real time only. At
+        // free pace the writer would compete with two spinning loops for the cores.
+        let spool = match self.record_to {
+            Some(path) if flown.lockstep.pace == common::config::Pace::Realtime => Some(
+                runtime::spool::Spool::create(path, flown.lockstep.record_ticks)
+                    .map_err(|source| CtrlError::Records { path: path.to_path_buf(), source })?,
+            ),
+            _ => None,
+        };
+        match (flown, kind) {
             (flown, common::vehicle::Kind::Planar) => {
                 let ctrl = runtime::controller_loop::Warmed::new(AnyController::from_config(&flown)?);
-                let run = runtime::controller_loop::run_recording(
-                    &mut link,
-                    ctrl,
-                    &flown,
-                    self.inject,
-                    self.granted,
-                    self.spool,
-                );
+                let run =
+                    runtime::controller_loop::run_recording(&mut link, ctrl, &flown, self.inject, self.granted, spool);
                 Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
             (flown, common::vehicle::Kind::Quad) => {
                 // The quad's law from the plant's quad (its `[quad]` off the wire) and our gains.
                 let law = crate::quad::QuadResponder::new(crate::quad::from_config(&flown)?, flown.sim.h);
-                let run = runtime::controller_loop::run_recording(
-                    &mut link,
-                    law,
-                    &flown,
-                    self.inject,
-                    self.granted,
-                    self.spool,
-                );
+                let run =
+                    runtime::controller_loop::run_recording(&mut link, law, &flown, self.inject, self.granted, spool);
                 Ok(CtrlRun { vehicle: Some(vehicle), ..run })
             }
         }

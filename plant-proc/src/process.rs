@@ -28,8 +28,8 @@ pub struct PlantOptions {
     /// How long to wait for the controller at start-up (`--wait-for-controller`); `None`: the
     /// config's `lockstep.startup_timeout_ms`.
     pub wait_for_controller: Option<Duration>,
-    /// Stream the records to this file as the loop runs (`plant_record.bin` of the outputs);
-    /// `None`: keep them in memory.
+    /// At real time, stream the records to this file as the loop runs (`plant_record.bin` of the
+    /// outputs); `None`, or free pace: keep them in memory, written after the loop.
     pub record_to: Option<std::path::PathBuf>,
 }
 
@@ -104,13 +104,15 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Grante
             }
         );
     }
-    // Before anyone is waited for too: a folder that cannot take the records is said at once.
+    // Before anyone is waited for too: a folder that cannot take the records is said at once. At
+    // free pace the writer would compete with two spinning loops for the cores (a free-pace flight
+    // flew at 0.65x its ticks/s spooled), so the records stay in memory there.
     let spool = match &opts.record_to {
-        Some(path) => Some(
+        Some(path) if cfg.lockstep.pace == common::config::Pace::Realtime => Some(
             runtime::spool::Spool::create(path, cfg.lockstep.record_ticks)
                 .map_err(|source| PlantError::Records { path: path.clone(), source })?,
         ),
-        None => None,
+        _ => None,
     };
     let j = Joining { instance: &opts.instance, version: opts.version, startup, stop: &stop };
     let info = match cfg.sim.vehicle {

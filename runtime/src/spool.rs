@@ -4,13 +4,15 @@
 //! The loop pushes each record into a preallocated ring: a copy and one atomic store, no lock,
 //! no allocation, no system call. A thread of its own (`quadstep-spool`, off the loop's core and
 //! out of its real-time policy, as the watcher is) appends what the ring holds to the file every
-//! [`DRAIN`], in one or two `write` calls. The file is the format of [`crate::record::write`]; its
+//! [`DRAIN`], in one or two `write` calls, and at once again while the ring was half full or more. The file is the format of [`crate::record::write`]; its
 //! count says [`OPEN_COUNT`] until the run ends and the count is written, so the file of a process
 //! that was killed still reads, as the whole records it holds.
 //!
 //! When the ring is full (the writer was kept off the CPU for [`RING`] ticks' worth), a real-time
 //! loop does not wait: the record is not kept and counted (`records_dropped`). A free-pace loop,
-//! which has no deadline, waits for room instead.
+//! which has no deadline, wakes the writer once the ring is half full (`unpark`: a futex wake, on
+//! that path alone) and waits for room when it is full; a real-time loop never makes a system call
+//! for its records.
 
 use std::fs::File;
 use std::io::{Seek, SeekFrom, Write};
@@ -25,8 +27,9 @@ use crate::record::{Pod, MAGIC, OPEN_COUNT};
 /// Records the ring holds: about a second of a 1 kHz flight.
 pub const RING: usize = 1024;
 
-/// How often the writer drains the ring.
-pub const DRAIN: Duration = Duration::from_millis(10);
+/// How often the writer drains the ring at least (at 1 kHz, 50 records a time; a killed process
+/// loses at most this much of its flight).
+pub const DRAIN: Duration = Duration::from_millis(50);
 
 /// What the loop and the writer share.
 struct Shared<T> {
@@ -124,6 +127,13 @@ impl<T: Copy + Default + Send + 'static> Spool<T> {
         if self.head >= self.limit {
             return;
         }
+        if wait && self.head - self.tail >= RING as u64 / 2 {
+            // Free pace fills the ring faster than a drain comes round: the writer is woken.
+            self.tail = self.shared.tail.load(Ordering::Acquire);
+            if let (true, Some(w)) = (self.head - self.tail >= RING as u64 / 2, &self.writer) {
+                w.thread().unpark();
+            }
+        }
         while self.head - self.tail >= RING as u64 {
             self.tail = self.shared.tail.load(Ordering::Acquire);
             if self.head - self.tail < RING as u64 {
@@ -158,6 +168,9 @@ impl<T: Copy + Default + Send + 'static> Spool<T> {
     /// Ends the spool: the writer drains the ring and stops, the count is written into the header.
     pub fn finish(mut self) -> std::io::Result<Spooled> {
         self.shared.done.store(true, Ordering::Release);
+        if let Some(w) = &self.writer {
+            w.thread().unpark();
+        }
         let written = match self.writer.take().map(|w| w.join()) {
             Some(Ok(r)) => r,
             Some(Err(_)) => Err(std::io::Error::other("the record writer panicked")),
@@ -177,12 +190,14 @@ impl<T: Copy + Default + Send + 'static> Drop for Spool<T> {
         // A spool dropped without finish (a panic on the way out) still stops its writer.
         self.shared.done.store(true, Ordering::Release);
         if let Some(w) = self.writer.take() {
+            w.thread().unpark();
             let _ = w.join();
         }
     }
 }
 
-/// The writer: appends the ring's new records to `file` every [`DRAIN`] until the loop is done.
+/// The writer: appends the ring's new records to `file` every [`DRAIN`] (at once again after a
+/// drain of half a ring or more, or when the loop wakes it) until the loop is done.
 fn drain<T: Pod>(s: &Shared<T>, file: &mut File) -> std::io::Result<()> {
     let size = std::mem::size_of::<T>();
     let mut tail = 0u64;
@@ -190,6 +205,7 @@ fn drain<T: Pod>(s: &Shared<T>, file: &mut File) -> std::io::Result<()> {
         // Done first: records pushed before it was set are all visible in the head loaded next.
         let done = s.done.load(Ordering::Acquire);
         let head = s.head.load(Ordering::Acquire);
+        let busy = head - tail >= RING as u64 / 2;
         while tail < head {
             let from = (tail % RING as u64) as usize;
             let n = ((head - tail) as usize).min(RING - from);
@@ -204,7 +220,9 @@ fn drain<T: Pod>(s: &Shared<T>, file: &mut File) -> std::io::Result<()> {
         if done {
             return file.flush();
         }
-        std::thread::sleep(DRAIN);
+        if !busy {
+            std::thread::park_timeout(DRAIN);
+        }
     }
 }
 

@@ -14,6 +14,7 @@ pub mod bytes;
 pub mod child;
 pub mod iox;
 pub mod micro;
+pub mod netns;
 pub mod shm;
 pub mod sock;
 
@@ -132,7 +133,7 @@ impl From<Percentiles> for CallTimes {
 }
 
 /// One figure of each of the two lockstep processes (a peak RSS in KiB, a count of page faults).
-#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 pub struct Sides {
     /// The plant.
     pub plant: Option<u64>,
@@ -182,6 +183,10 @@ pub struct BenchReport {
     /// The same flight with every mapped page locked (`realtime.lock_on_fault = false`, as before
     /// MCL_ONFAULT): the baseline of `peak_rss_kib`.
     pub peak_rss_lock_all_kib: Sides,
+    /// Peak RSS of the `realtime` flight's processes (the default flight: real time, deadline
+    /// wait; its records stream to disk, so its memory does not grow with its ticks).
+    #[serde(default)]
+    pub peak_rss_realtime_kib: Sides,
     /// Page faults in the loops of the lockstep_spin processes after their first 100 ticks.
     pub page_faults_in_loop: Sides,
     /// Deadline misses of the real-time run.
@@ -190,6 +195,13 @@ pub struct BenchReport {
     pub realtime_block_deadline_misses: u64,
     /// Deadline misses of the real-time flight over Zenoh on one host.
     pub realtime_zenoh_deadline_misses: u64,
+    /// Deadline misses of the same flight with the controller in a network namespace of its own
+    /// (a veth pair); `None` when the namespaces could not be made.
+    #[serde(default)]
+    pub realtime_zenoh_netns_deadline_misses: Option<u64>,
+    /// Why the two-namespace flight was not flown (no CAP_NET_ADMIN, no `ip`), when it was not.
+    #[serde(default)]
+    pub realtime_zenoh_netns_skipped: Option<String>,
     /// The deadline flight with a busy loop on each core.
     pub realtime_load: LoadRun,
     /// Thread CPU time / wall time of the loops, `[plant, ctrl]`, per real-time flight.
@@ -593,6 +605,29 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         check_exit("realtime_zenoh", &r)?;
         r
     };
+    // The same with the controller in a network namespace of its own, over a veth pair: its
+    // packets cross a network device, as to a companion computer on a second host.
+    progress("realtime_zenoh_netns");
+    let rtzn = match netns::Pair::create() {
+        Ok(pair) => {
+            let o = FlyOptions {
+                pace: Some(Pace::Realtime),
+                ticks: Some(rt_ticks),
+                out: Some(out.join("realtime_zenoh_netns")),
+                transport: transports::Transport::Zenoh(Default::default()),
+                ctrl_netns: Some(pair.netns.clone()),
+                ..Default::default()
+            };
+            let r = child::with_all_cpus(|| fly(&o)).context("realtime_zenoh_netns: quadstep fly --transport zenoh")?;
+            drop(pair);
+            check_exit("realtime_zenoh_netns", &r)?;
+            Ok(r)
+        }
+        Err(why) => {
+            progress(&format!("realtime_zenoh_netns skipped: {why}"));
+            Err(why)
+        }
+    };
     let flight = |m: &mut Vec<Measured>, names: [&'static str; 2], whats: [&'static str; 2], r: &FlyReport| {
         copy_hgrm(&r.out.join("wake_lateness.hgrm"), &hg(names[0]))?;
         copy_hgrm(&r.out.join("round_trip.hgrm"), &hg(names[1]))?;
@@ -647,6 +682,15 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
         p: rtz.latency_ns.round_trip,
         allocs: Some(rtz.plant.allocations_in_loop),
     });
+    if let Ok(r) = &rtzn {
+        copy_hgrm(&r.out.join("round_trip.hgrm"), &hg("realtime_zenoh_netns_round_trip"))?;
+        m.push(Measured {
+            name: "realtime_zenoh_netns_round_trip",
+            what: "the same, the controller in a network namespace of its own (veth pair)",
+            p: r.latency_ns.round_trip,
+            allocs: Some(r.plant.allocations_in_loop),
+        });
+    }
 
     let find = |n: &str| m.iter().find(|v| v.name == n).map(|v| v.p).unwrap_or_default();
     let (shm_p, spin_p) = (find("shm_limit"), find("lockstep_spin"));
@@ -706,11 +750,14 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
             realtime_halt: rth.latency_ns.compute.p50,
         },
         peak_rss_kib: rss,
+        peak_rss_realtime_kib: Sides { plant: rtr.plant.memory.peak_rss_kib, ctrl: rtr.ctrl.memory.peak_rss_kib },
         peak_rss_lock_all_kib: rss_lock_all,
         page_faults_in_loop: faults,
         realtime_deadline_misses: rtr.deadline_misses,
         realtime_block_deadline_misses: rtb.deadline_misses,
         realtime_zenoh_deadline_misses: rtz.deadline_misses,
+        realtime_zenoh_netns_deadline_misses: rtzn.as_ref().ok().map(|r| r.deadline_misses),
+        realtime_zenoh_netns_skipped: rtzn.as_ref().err().cloned(),
         realtime_load: LoadRun {
             ticks: load_rtr.ticks,
             deadline_misses: load_rtr.deadline_misses,
@@ -912,9 +959,30 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
         ),
         met: zm as f64 <= 0.001 * r.realtime_ticks as f64,
     });
-    for (side, kib) in [("plant", r.peak_rss_kib.plant), ("ctrl", r.peak_rss_kib.ctrl)] {
+    let target = "real-time Zenoh over two network namespaces (veth): deadline misses <= 0.1 % of ticks";
+    t.push(match (r.realtime_zenoh_netns_deadline_misses, &r.realtime_zenoh_netns_skipped) {
+        (Some(zm), _) => Target {
+            target,
+            measured: format!(
+                "{zm} of {} ({:.2} %), round trip p50 {:.1} us",
+                r.realtime_ticks,
+                100.0 * zm as f64 / r.realtime_ticks.max(1) as f64,
+                us(p50("realtime_zenoh_netns_round_trip"))
+            ),
+            met: zm as f64 <= 0.001 * r.realtime_ticks as f64,
+        },
+        (None, why) => {
+            Target { target, measured: format!("not measured: {}", why.as_deref().unwrap_or("no flight")), met: false }
+        }
+    });
+    // The figure is the default flight's: real time, the deadline wait (`realtime`).
+    for (side, kib) in [("plant", r.peak_rss_realtime_kib.plant), ("ctrl", r.peak_rss_realtime_kib.ctrl)] {
         t.push(Target {
-            target: if side == "plant" { "peak RSS plant <= 16 MiB" } else { "peak RSS ctrl <= 16 MiB" },
+            target: if side == "plant" {
+                "peak RSS plant <= 16 MiB (the default flight: realtime)"
+            } else {
+                "peak RSS ctrl <= 16 MiB (the default flight: realtime)"
+            },
             measured: kib.map_or("not reported".into(), |k| format!("{:.1} MiB", k as f64 / 1024.0)),
             met: kib.is_some_and(|k| k <= 16 * 1024),
         });
@@ -1028,6 +1096,11 @@ pub fn table_text(run: &BenchRun) -> String {
         kib(r.peak_rss_lock_all_kib.ctrl),
         kib(r.page_faults_in_loop.plant),
         kib(r.page_faults_in_loop.ctrl),
+    ));
+    s.push_str(&format!(
+        "peak RSS (realtime, the default flight, its records streamed to disk): plant {} KiB, ctrl {} KiB\n",
+        kib(r.peak_rss_realtime_kib.plant),
+        kib(r.peak_rss_realtime_kib.ctrl),
     ));
     s.push_str(&format!(
         "real-time run: {} deadline misses, SCHED_FIFO plant {}, cyclic {}\n",

@@ -133,9 +133,32 @@ impl Proc {
         config: &Path,
         out: &Path,
         extra: &[String],
+        netns: Option<&Path>,
     ) -> Result<Self> {
+        use std::os::fd::AsRawFd;
+        use std::os::unix::process::CommandExt;
         let exe = std::env::current_exe().context("locating the quadstep binary")?;
-        let child = Command::new(exe)
+        let mut c = Command::new(exe);
+        let ns = match netns {
+            Some(p) => {
+                Some(std::fs::File::open(p).with_context(|| format!("opening the network namespace {}", p.display()))?)
+            }
+            None => None,
+        };
+        if let Some(fd) = ns.as_ref().map(|f| f.as_raw_fd()) {
+            // SAFETY: between fork and exec one system call (setns, async-signal-safe) on an fd this
+            // process holds open until after the spawn.
+            unsafe {
+                c.pre_exec(move || {
+                    if libc::setns(fd, libc::CLONE_NEWNET) == 0 {
+                        Ok(())
+                    } else {
+                        Err(std::io::Error::last_os_error())
+                    }
+                });
+            }
+        }
+        let child = c
             .arg(role)
             .args(["--instance", instance])
             .args(extra)
@@ -147,6 +170,7 @@ impl Proc {
             .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting the {role} process"))?;
+        drop(ns);
         Self::with_child(role, child, false)
     }
 

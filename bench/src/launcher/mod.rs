@@ -75,6 +75,19 @@ pub struct FlyOptions {
     pub controller_name: Option<&'static str>,
     /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
     pub events: bool,
+    /// Over Zenoh: the controller runs in this network namespace, the plant in the launcher's
+    /// (the bench's stand-in for a companion computer on a second host).
+    pub ctrl_netns: Option<CtrlNetns>,
+}
+
+/// A network namespace for the controller and the plant's address the controller reaches it at
+/// (one end of a veth pair whose other end is in the namespace).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CtrlNetns {
+    /// The namespace's file (`/run/netns/NAME`, as `ip netns add` makes it).
+    pub path: PathBuf,
+    /// The plant's address on the veth pair, which it listens on.
+    pub plant_addr: std::net::Ipv4Addr,
 }
 
 impl FlyOptions {
@@ -91,6 +104,7 @@ impl FlyOptions {
             controller_cmd: self.controller_cmd.clone(),
             controller_name: self.controller_name,
             events: self.events,
+            ctrl_netns: self.ctrl_netns.clone(),
         }
     }
 }
@@ -119,19 +133,26 @@ pub struct RunOptions {
     pub controller_name: Option<&'static str>,
     /// Print events as they happen on stderr (failsafe entered/left, bursts of misses).
     pub events: bool,
+    /// Over Zenoh: the controller's network namespace ([`FlyOptions::ctrl_netns`]).
+    pub ctrl_netns: Option<CtrlNetns>,
 }
 
 /// The flags of each role for `transport`: over Zenoh the plant listens on a free loopback port the
 /// launcher picked and the controller connects to it, both from the config file given, if any.
-fn transport_flags(transport: &transports::Transport) -> Result<(Vec<String>, Vec<String>)> {
+/// With `at`, the plant listens on that address instead (the controller in another namespace).
+fn transport_flags(
+    transport: &transports::Transport,
+    at: Option<std::net::Ipv4Addr>,
+) -> Result<(Vec<String>, Vec<String>)> {
     match transport {
         transports::Transport::Iceoryx2 => Ok((vec![], vec![])),
         transports::Transport::Zenoh(given) => {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")
+            let addr = at.unwrap_or(std::net::Ipv4Addr::LOCALHOST);
+            let port = std::net::TcpListener::bind((addr, 0))
                 .and_then(|l| l.local_addr())
-                .context("picking a free loopback port for zenoh")?
+                .with_context(|| format!("picking a free port on {addr} for zenoh"))?
                 .port();
-            let ep = format!("tcp/127.0.0.1:{port}");
+            let ep = format!("tcp/{addr}:{port}");
             let z = |listen: bool| {
                 transports::TransportArgs::to_flags(&transports::Transport::Zenoh(
                     transports::zenoh_link::ZenohOptions {
@@ -300,7 +321,14 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     }
     check_zenoh_spin(cfg, &o.transport)?;
     let live = o.live.start("quadstep", &instance, cfg)?;
-    let (plant_flags, ctrl_flags) = transport_flags(&o.transport)?;
+    if o.ctrl_netns.is_some() && (!o.transport.is_zenoh() || o.controller_cmd.is_some()) {
+        return Err(ExitError {
+            code: runtime::outcome::EXIT_CONFIG,
+            message: "a controller in a network namespace of its own is quadstep's, over Zenoh".into(),
+        }
+        .into());
+    }
+    let (plant_flags, ctrl_flags) = transport_flags(&o.transport, o.ctrl_netns.as_ref().map(|n| n.plant_addr))?;
     if o.controller_cmd.is_some() && o.transport.is_zenoh() {
         return Err(ExitError {
             code: runtime::outcome::EXIT_CONFIG,
@@ -318,9 +346,9 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     };
     let mut ctrl = match &o.controller_cmd {
         Some(cmd) => Proc::spawn_command(cmd, &instance, &cfg_path, &out, cfg)?,
-        None => Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags)?,
+        None => Proc::spawn("ctrl", &instance, &cfg_path, &out, &ctrl_flags, o.ctrl_netns.as_ref().map(|n| &*n.path))?,
     };
-    let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out, &plant_flags) {
+    let mut plant = match Proc::spawn("plant", &instance, &cfg_path, &out, &plant_flags, None) {
         Ok(p) => p,
         Err(e) => {
             ctrl.kill();
