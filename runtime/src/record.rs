@@ -213,9 +213,9 @@ pub fn write<T: Pod>(path: &Path, records: &[T]) -> std::io::Result<()> {
     w.flush()
 }
 
-/// Reads records written by [`write`] or a spool; refuses a file of another record type or a
-/// truncated one (an open file, [`OPEN_COUNT`], reads as its whole records).
-pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
+/// Opens a record file of `T` at `path` and reads its header: the reader at the first record, and
+/// the count the header says ([`OPEN_COUNT`] for an open file). Refuses another file or record type.
+fn open<T: Pod>(path: &Path) -> std::io::Result<(std::io::BufReader<std::fs::File>, u64)> {
     let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
     let mut f = std::io::BufReader::new(std::fs::File::open(path)?);
     let mut head = [0u8; 24];
@@ -228,6 +228,15 @@ pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
     if size != std::mem::size_of::<T>() as u64 {
         return Err(bad(format!("record size {size}, expected {}", std::mem::size_of::<T>())));
     }
+    Ok((f, count))
+}
+
+/// Reads records written by [`write`] or a spool; refuses a file of another record type or a
+/// truncated one (an open file, [`OPEN_COUNT`], reads as its whole records).
+pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
+    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
+    let (mut f, count) = open::<T>(path)?;
+    let size = std::mem::size_of::<T>() as u64;
     let mut bytes = Vec::new();
     f.read_to_end(&mut bytes)?;
     // An open file: its whole records (a write cut short leaves part of one at the end).
@@ -262,18 +271,7 @@ pub struct Reader<T: Pod> {
 impl<T: Pod> Reader<T> {
     /// Opens `path`; refuses a file of another record type.
     pub fn open(path: &Path) -> std::io::Result<Self> {
-        let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
-        let mut file = std::io::BufReader::new(std::fs::File::open(path)?);
-        let mut head = [0u8; 24];
-        file.read_exact(&mut head)?;
-        if &head[..8] != MAGIC {
-            return Err(bad("not a quadstep record file".into()));
-        }
-        let size = u64::from_ne_bytes(head[8..16].try_into().expect("8 bytes"));
-        let count = u64::from_ne_bytes(head[16..24].try_into().expect("8 bytes"));
-        if size != std::mem::size_of::<T>() as u64 {
-            return Err(bad(format!("record size {size}, expected {}", std::mem::size_of::<T>())));
-        }
+        let (file, count) = open::<T>(path)?;
         let left = (count != OPEN_COUNT).then_some(count);
         Ok(Self { file, path: path.to_path_buf(), left, error: None, _t: std::marker::PhantomData })
     }

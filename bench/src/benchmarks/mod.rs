@@ -948,29 +948,24 @@ pub fn targets(r: &BenchReport, rounds: &[BenchReport]) -> Vec<Target> {
         ),
         met: !judged || own_misses as f64 <= 0.001 * l.ticks as f64,
     });
-    let zm = r.realtime_zenoh_deadline_misses;
-    t.push(Target {
-        target: "real-time Zenoh on one host: deadline misses <= 0.1 % of ticks",
+    let zenoh = |target: &'static str, zm: u64, variant: &str| Target {
+        target,
         measured: format!(
             "{zm} of {} ({:.2} %), round trip p50 {:.1} us",
             r.realtime_ticks,
             100.0 * zm as f64 / r.realtime_ticks.max(1) as f64,
-            us(p50("realtime_zenoh_round_trip"))
+            us(p50(variant))
         ),
         met: zm as f64 <= 0.001 * r.realtime_ticks as f64,
-    });
+    };
+    t.push(zenoh(
+        "real-time Zenoh on one host: deadline misses <= 0.1 % of ticks",
+        r.realtime_zenoh_deadline_misses,
+        "realtime_zenoh_round_trip",
+    ));
     let target = "real-time Zenoh over two network namespaces (veth): deadline misses <= 0.1 % of ticks";
     t.push(match (r.realtime_zenoh_netns_deadline_misses, &r.realtime_zenoh_netns_skipped) {
-        (Some(zm), _) => Target {
-            target,
-            measured: format!(
-                "{zm} of {} ({:.2} %), round trip p50 {:.1} us",
-                r.realtime_ticks,
-                100.0 * zm as f64 / r.realtime_ticks.max(1) as f64,
-                us(p50("realtime_zenoh_netns_round_trip"))
-            ),
-            met: zm as f64 <= 0.001 * r.realtime_ticks as f64,
-        },
+        (Some(zm), _) => zenoh(target, zm, "realtime_zenoh_netns_round_trip"),
         (None, why) => {
             Target { target, measured: format!("not measured: {}", why.as_deref().unwrap_or("no flight")), met: false }
         }
