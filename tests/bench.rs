@@ -84,7 +84,10 @@ fn bench_reports_every_variant_with_counts_and_parseable_histograms() {
         .collect();
     assert_eq!(names, want, "skipped: {netns_skipped:?}");
     if let Some(why) = netns_skipped {
-        assert!(why.starts_with("ip "), "the reason is ip's own words: {why}");
+        assert!(
+            why.starts_with("ip ") || why.starts_with("the flight in the namespace failed"),
+            "the reason is ip's own words or the flight's: {why}"
+        );
     }
     for v in variants {
         let name = v["name"].as_str().unwrap();

@@ -154,9 +154,11 @@ fn fly_with_its_controller_killed_writes_the_report_the_trace_and_the_plants_out
     assert!(se.contains(&format!("a controller joined (pid {ctrl})")), "{se}");
     assert!(se.contains(&format!("the controller (pid {ctrl}) is gone")), "{se}");
     let trace = std::fs::read_to_string(out.join("trace.csv")).unwrap();
-    assert_eq!(trace.lines().count(), 4001 + 1, "one row per tick, after the header");
+    // One row per tick recorded (a record the writer could not take in time is counted instead).
+    let dropped = json(&out.join("report.json"))["plant"]["records_dropped"].as_u64().unwrap();
+    assert_eq!(trace.lines().count() as u64, 4001 - dropped + 1, "one row per tick, after the header");
     let counts = mcap_counts(&out.join("trace.mcap"));
-    assert_eq!(counts.get("/truth"), Some(&4001), "{counts:?}");
+    assert_eq!(counts.get("/truth"), Some(&(4001 - dropped)), "{counts:?}");
     // A tick the plant skipped (its own stall, bounded lag) published no sample.
     let skipped = json(&out.join("report.json"))["plant"]["skipped_ticks"].as_u64().unwrap();
     assert_eq!(counts.get("/sample"), Some(&(4001 - skipped)), "{counts:?}");
@@ -237,7 +239,10 @@ fn fly_with_its_plant_killed_writes_the_report_and_the_controllers_outputs_and_e
     // record; what needs its results or histograms is not.
     let recs: Vec<runtime::record::PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
     assert!(!recs.is_empty(), "the killed plant's records are gone");
-    assert!(recs.iter().enumerate().all(|(i, t)| t.truth.header.tick == i as u64), "every tick from 0, in order");
+    // Every tick from 0 in order, but for a record the writer could not take in time at real time
+    // (counted in plant.json, which a killed plant never wrote): so in order from 0, gaps allowed.
+    assert_eq!(recs[0].truth.header.tick, 0);
+    assert!(recs.windows(2).all(|w| w[0].truth.header.tick < w[1].truth.header.tick), "in tick order");
     assert!((recs.len() as u64) < 4001, "the plant died before the end: {} records", recs.len());
     let counts = mcap_counts(&out.join("trace.mcap"));
     assert_eq!(counts.get("/truth"), Some(&(recs.len() as u64)), "{counts:?}");

@@ -971,6 +971,15 @@ mod tests {
         runtime::record::write(&dir.join("ctrl_record.bin"), &ctrl).unwrap();
         let out = write_run_outputs(&dir, &common::Config::default());
         assert!(out.written.iter().any(|w| w == CTRL_VIEW_MCAP), "{:?}", out.written);
+        // One /sample and one /command per record, and no truth.
+        let bytes = std::fs::read(dir.join(CTRL_VIEW_MCAP)).unwrap();
+        let mut counts = std::collections::BTreeMap::<String, u64>::new();
+        for m in mcap::MessageStream::new(&bytes).unwrap() {
+            *counts.entry(m.unwrap().channel.topic.clone()).or_default() += 1;
+        }
+        assert_eq!(counts.get("/sample"), Some(&50), "{counts:?}");
+        assert_eq!(counts.get("/command"), Some(&50), "{counts:?}");
+        assert!(!counts.contains_key("/truth"), "{counts:?}");
         assert!(!dir.join("trace.mcap").exists());
         let why = out.skipped.iter().find(|s| s.what == "trace.mcap").map(|s| s.reason.clone());
         assert!(why.as_deref().is_some_and(|w| w.contains("plant_record.bin holds no record")), "{why:?}");

@@ -104,6 +104,11 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Grante
             }
         );
     }
+    // The quad is built before anyone is waited for, so bad parameters are refused at once.
+    let quad = match cfg.sim.vehicle {
+        Kind::Quad => Some(SimQuad::new(cfg)?),
+        Kind::Planar => None,
+    };
     // Before anyone is waited for too: a folder that cannot take the records is said at once. At
     // free pace the writer would compete with two spinning loops for the cores (a free-pace flight
     // flew at 0.65x its ticks/s spooled), so the records stay in memory there.
@@ -118,11 +123,6 @@ pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Grante
     let info = match cfg.sim.vehicle {
         Kind::Planar => cfg.vehicle_info(),
         Kind::Quad => cfg.quad_vehicle_info()?,
-    };
-    // The quad is built before anyone is waited for, so bad parameters are refused at once.
-    let quad = match cfg.sim.vehicle {
-        Kind::Quad => Some(SimQuad::new(cfg)?),
-        Kind::Planar => None,
     };
     Ok(opts.transport.connect_plant(&j, &info, Fly { cfg, opts, granted, quad, spool })?)
 }

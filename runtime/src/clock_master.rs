@@ -901,9 +901,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
         // The memory as the loop left it, before the spool's writer is stopped.
         let memory = crate::realtime::memory();
-        let (record, spooled) = match self.record {
-            Records::Memory(v) => (v, None),
-            Records::Spool(s) => (Vec::new(), Some(s.finish())),
+        let (record, spooled, dropped) = match self.record {
+            Records::Memory(v) => (v, None, 0),
+            Records::Spool(s) => {
+                let dropped = s.dropped();
+                (Vec::new(), Some(s.finish()), dropped)
+            }
         };
         let c = self.c;
         let result = PlantResult {
@@ -929,7 +932,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             allocations_in_loop: allocations,
             loans_in_loop: if ticks_run > 100 { c.loans } else { 0 },
             memory,
-            records_dropped: spooled.as_ref().and_then(|s| s.as_ref().ok()).map_or(0, |s| s.dropped),
+            records_dropped: dropped,
             page_faults_in_loop: page_faults,
             loop_ns,
             cpu_share,

@@ -426,10 +426,11 @@ pub fn run_recording<L: CtrlEnd, R: Respond>(
     }
     // The memory as the loop left it, before the spool's writer is stopped.
     let memory = crate::realtime::memory();
+    let dropped = spool.as_ref().map_or(0, |s| s.dropped());
     let spooled = spool.map(|s| s.finish());
     let result = CtrlResult {
         ending,
-        records_dropped: spooled.as_ref().and_then(|s| s.as_ref().ok()).map_or(0, |s| s.dropped),
+        records_dropped: dropped,
         answered,
         rejected_samples: rejected,
         compute: compute.percentiles(),

@@ -2,8 +2,8 @@
 //! its length and a killed process leaves its records behind.
 //!
 //! The loop pushes each record into a preallocated ring: a copy and one atomic store, no lock,
-//! no allocation, no system call. A thread of its own (`quadstep-spool`, off the loop's core and
-//! out of its real-time policy, as the watcher is) appends what the ring holds to the file every
+//! no allocation, no system call. A thread of its own (`quadstep-spool`, unpinned and out of the
+//! loop's real-time policy, as the watcher is) appends what the ring holds to the file every
 //! [`DRAIN`], in one or two `write` calls, and at once again while the ring was half full or more. The file is the format of [`crate::record::write`]; its
 //! count says [`OPEN_COUNT`] until the run ends and the count is written, so the file of a process
 //! that was killed still reads, as the whole records it holds.
@@ -28,7 +28,7 @@ use crate::record::{Pod, MAGIC, OPEN_COUNT};
 pub const RING: usize = 1024;
 
 /// How often the writer drains the ring at least (at 1 kHz, 50 records a time; a killed process
-/// loses at most this much of its flight).
+/// loses this much of its flight, or up to a ring's worth if its writer was behind).
 pub const DRAIN: Duration = Duration::from_millis(50);
 
 /// What the loop and the writer share.
@@ -89,9 +89,16 @@ impl<T: Pod + Send + 'static> Spool<T> {
         file.write_all(MAGIC)?;
         file.write_all(&(std::mem::size_of::<T>() as u64).to_ne_bytes())?;
         file.write_all(&OPEN_COUNT.to_ne_bytes())?;
-        // Every slot written once here, so the loop's first lap faults no page.
         let ring: Box<[std::cell::UnsafeCell<T>]> =
             (0..RING).map(|_| std::cell::UnsafeCell::new(T::default())).collect();
+        // Every page of the ring touched here, so the loop's first lap faults none (a zeroed
+        // allocation may come as untouched pages).
+        let base = ring.as_ptr() as *mut u8;
+        for off in (0..RING * std::mem::size_of::<T>()).step_by(4096) {
+            // SAFETY: in bounds of the ring's RING·size bytes; nothing else sees it yet; a byte is
+            // written back as it was read (T is Pod: its bytes are plain data).
+            unsafe { std::ptr::write_volatile(base.add(off), std::ptr::read_volatile(base.add(off))) };
+        }
         let shared = Arc::new(Shared {
             ring,
             head: AtomicU64::new(0),
@@ -105,7 +112,7 @@ impl<T: Pod + Send + 'static> Spool<T> {
             // Small: under mlockall(MCL_FUTURE) a thread's whole stack is locked and resident.
             .stack_size(128 * 1024)
             .spawn(move || {
-                // Off the loop's core and policy: it must never compete with the loop.
+                // Unpinned and out of the loop's policy: it must never compete with the loop.
                 crate::realtime::leave_real_time();
                 s.ready.store(true, Ordering::Release);
                 drain(&s, &mut file)
@@ -153,6 +160,11 @@ impl<T: Copy + Default + Send + 'static> Spool<T> {
         unsafe { *slot.get() = rec };
         self.head += 1;
         self.shared.head.store(self.head, Ordering::Release);
+    }
+
+    /// Records not kept so far (the ring full at real time).
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 
     /// Records pushed so far (kept in the ring or written).
@@ -211,8 +223,12 @@ fn drain<T: Pod>(s: &Shared<T>, file: &mut File) -> std::io::Result<()> {
             let n = ((head - tail) as usize).min(RING - from);
             // SAFETY: records tail..tail+n are published (head, Acquire) and not written again until
             // tail passes them (Release below); T is Pod, so its bytes are plain data; UnsafeCell<T>
-            // has T's layout, so the n slots are n·size contiguous bytes.
-            let bytes = unsafe { std::slice::from_raw_parts(s.ring[from].get() as *const u8, n * size) };
+            // has T's layout, so the n slots are n·size contiguous bytes, reached from the ring's
+            // own pointer (not one slot's reference).
+            let bytes = unsafe {
+                let first = std::cell::UnsafeCell::raw_get(s.ring.as_ptr().add(from));
+                std::slice::from_raw_parts(first as *const u8, n * size)
+            };
             file.write_all(bytes)?;
             tail += n as u64;
             s.tail.store(tail, Ordering::Release);

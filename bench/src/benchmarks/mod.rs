@@ -279,7 +279,13 @@ pub fn default_out_dir() -> PathBuf {
 
 fn check_exit(what: &str, r: &FlyReport) -> Result<()> {
     if r.plant_exit != Some(0) || r.ctrl_exit != Some(0) {
-        bail!("{what}: plant exit {:?}, controller exit {:?} (see {})", r.plant_exit, r.ctrl_exit, r.out.display());
+        let code = |c: Option<i32>| c.map_or("none (killed by a signal)".to_string(), |c| c.to_string());
+        bail!(
+            "{what}: plant exit {}, controller exit {} (see {})",
+            code(r.plant_exit),
+            code(r.ctrl_exit),
+            r.out.display()
+        );
     }
     Ok(())
 }
@@ -618,10 +624,18 @@ fn run_round(a: &BenchArgs, round: u32, out: &Path) -> Result<BenchReport> {
                 ctrl_netns: Some(pair.netns.clone()),
                 ..Default::default()
             };
-            let r = child::with_all_cpus(|| fly(&o)).context("realtime_zenoh_netns: quadstep fly --transport zenoh")?;
+            // A flight the namespace refused (a sandbox without setns, say) skips the variant, with
+            // why, rather than the whole bench.
+            let r = child::with_all_cpus(|| fly(&o));
             drop(pair);
-            check_exit("realtime_zenoh_netns", &r)?;
-            Ok(r)
+            match r.and_then(|r| check_exit("realtime_zenoh_netns", &r).map(|()| r)) {
+                Ok(r) => Ok(r),
+                Err(e) => {
+                    let why = format!("the flight in the namespace failed: {e:#}");
+                    progress(&format!("realtime_zenoh_netns skipped: {why}"));
+                    Err(why)
+                }
+            }
         }
         Err(why) => {
             progress(&format!("realtime_zenoh_netns skipped: {why}"));

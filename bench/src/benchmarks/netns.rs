@@ -33,6 +33,7 @@ impl Pair {
     /// Makes `quadstep-bench-<pid>` and a veth pair into it, 10.213.x.y/30 on both ends (x, y from
     /// the pid, so that two benches at once do not share a subnet).
     pub fn create() -> Result<Self, String> {
+        remove_stale();
         let pid = std::process::id();
         let name = format!("quadstep-bench-{pid}");
         let (link, peer) = (format!("qsb{pid}p"), format!("qsb{pid}c"));
@@ -53,6 +54,20 @@ impl Pair {
         ip(&["-n", &name, "link", "set", &peer, "up"])?;
         ip(&["-n", &name, "link", "set", "lo", "up"])?;
         Ok(pair)
+    }
+}
+
+/// Removes the namespaces (and so their veth pairs) of earlier benches that died without their
+/// drop (killed): `quadstep-bench-<pid>` whose pid no longer runs.
+fn remove_stale() {
+    let Ok(names) = std::fs::read_dir("/run/netns") else { return };
+    for e in names.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name.strip_prefix("quadstep-bench-").and_then(|p| p.parse::<u32>().ok()) else { continue };
+        if !std::path::Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = ip(&["link", "del", &format!("qsb{pid}p")]);
+            let _ = ip(&["netns", "del", &name]);
+        }
     }
 }
 

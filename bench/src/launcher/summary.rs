@@ -169,20 +169,25 @@ fn ticks_line(r: &RunReport) -> String {
             p.ending,
             exit_words(r.plant_exit),
             ctrl_end
-        ) + &dropped_line(p.records_dropped),
+        ) + &dropped_line(p.records_dropped, r.ctrl.as_ref().map_or(0, |c| c.records_dropped)),
         None => format!("ticks: unknown (the plant left no results)\nending: controller: {ctrl_end}\n"),
     }
 }
 
-/// "records: …" when the plant's record writer fell so far behind at real time that ticks were
-/// flown unrecorded (nothing otherwise).
-fn dropped_line(n: u64) -> String {
-    if n == 0 {
+/// "records: …" when a record writer fell so far behind at real time that ticks were flown
+/// unrecorded, naming each side's count (nothing otherwise).
+fn dropped_line(plant: u64, ctrl: u64) -> String {
+    let mut said = Vec::new();
+    if plant > 0 {
+        said.push(format!("{plant} ticks flown but not in plant_record.bin or trace.csv"));
+    }
+    if ctrl > 0 {
+        said.push(format!("{ctrl} answers not in ctrl_record.bin (so `quadstep replay` diverges there)"));
+    }
+    if said.is_empty() {
         return String::new();
     }
-    format!(
-        "records: {n} ticks flown but not in plant_record.bin or trace.csv (the record writer fell a ring behind)\n"
-    )
+    format!("records: {} (the record writer fell a ring behind)\n", said.join("; "))
 }
 
 /// The latency table, each row from the process that measured it.
