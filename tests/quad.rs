@@ -425,18 +425,18 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
         p.args(["--set", &format!("sim.vehicle={vehicle}"), "--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
         if !ok {
             // The refusing controller is this test's own process, which lives on: the plant
-            // gives up waiting for its ports after this.
+            // gives up waiting for its ports after this, unless it saw them before the refusal.
             p.args(["--set", "lockstep.startup_timeout_ms=2000"]);
         }
-        let plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+        let mut plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
         let opts = ctrl_proc::ServeOptions { config: quiet.clone(), ..ctrl_proc::ServeOptions::new(&inst) };
         let mut built_for = None;
         let got = ctrl_proc::serve_quad(&opts, |v, cfg| {
             built_for = Some((v.kind, cfg.quad.m));
             ctrl_proc::quad::law("aibc", cfg).unwrap()
         });
-        let po = wait_with_watchdog(plant, limit);
         if ok {
+            let po = wait_with_watchdog(plant, limit);
             let run = got.unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(run.result.answered, 1001);
             assert_eq!(built_for, Some((common::wire::KIND_QUAD, common::quad::QuadParams::default().m)));
@@ -444,6 +444,12 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
             let r = integration::json(&out.join("plant.json"));
             assert_eq!(r["on_time"], 1001);
         } else {
+            // What is judged is the controller's refusal. The plant may have seen the refusing
+            // controller's ports before it refused (they open before the vehicle is read); its
+            // process, this test's, lives on, so a free-pace plant then waits for it for ever (a
+            // free-pace run never times out a live controller). It is stopped here either way.
+            let _ = plant.kill();
+            let _ = plant.wait();
             let e = got.err().map(|e| runtime::outcome::error_chain(&e)).unwrap_or_default();
             assert!(e.contains("vehicle.kind") && e.contains("planar"), "{e}");
             assert!(built_for.is_none(), "no law is built for a vehicle it does not fly");
