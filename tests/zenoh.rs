@@ -208,12 +208,7 @@ struct Netns {
 
 impl Netns {
     fn ip(args: &[&str]) -> Result<(), String> {
-        let o = Command::new("ip").args(args).output().map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
-        if o.status.success() {
-            Ok(())
-        } else {
-            Err(format!("ip {}: {}", args.join(" "), String::from_utf8_lossy(&o.stderr).trim()))
-        }
+        bench::benchmarks::netns::ip(args)
     }
 
     /// Creates `qs-a-<tag>` (10.77.0.1/30) and `qs-b-<tag>` (10.77.0.2/30), linked by a veth pair.

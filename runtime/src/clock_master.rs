@@ -22,7 +22,7 @@ use crate::link::{Link, PlantEnd};
 use crate::outcome::{Ending, PlantResult, Rejections};
 use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
 use crate::record::TickRecord;
-use crate::spool::{Spool, Spooled};
+use crate::spool::{Records, Spool, Spooled};
 use crate::watch::LoopGauges;
 use common::config::{Config, Pace, WaitStrategy};
 use common::judge::{judge, Limits, Verdict};
@@ -349,14 +349,6 @@ fn stop_asked() -> bool {
     crate::signals::received().is_some()
 }
 
-/// Where a run's records go while the loop runs.
-enum Records<T: Copy + Default + Send + 'static> {
-    /// Kept in preallocated memory, handed to the caller in [`MasterRun::record`].
-    Memory(Vec<T>),
-    /// Streamed to a file ([`crate::spool`]).
-    Spool(Spool<T>),
-}
-
 /// Runs the clock master for `p.ticks` ticks of `vehicle` over `link`, its records kept in
 /// memory; fails only if the vehicle cannot start.
 pub fn run<L: PlantEnd, V: Vehicle>(
@@ -382,14 +374,7 @@ pub fn run_recording<L: PlantEnd, V: Vehicle>(
     spool: Option<Spool<TickRecord<V::Frame>>>,
 ) -> Result<MasterRun<V::Frame>, V::Error> {
     let ticks = vehicle.ticks().map_or(p.ticks, |n| n.min(p.ticks));
-    let record = match spool {
-        Some(s) => Records::Spool(s),
-        None => {
-            let mut v = Vec::with_capacity(ticks.min(p.record_ticks) as usize);
-            crate::realtime::prefault(&mut v);
-            Records::Memory(v)
-        }
-    };
+    let record = Records::new(spool, ticks.min(p.record_ticks) as usize);
     let c = Counts {
         entered_at: Vec::with_capacity(EPISODES),
         left_at: Vec::with_capacity(EPISODES),
@@ -859,12 +844,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             z_d,
             vehicle: a.frame,
         };
-        match &mut self.record {
-            Records::Memory(v) if v.len() < v.capacity() => v.push(rec),
-            Records::Memory(_) => {}
-            // Free pace has no deadline: it waits for the writer rather than lose a record.
-            Records::Spool(s) => s.push(rec, !self.p.realtime),
-        }
+        // Free pace has no deadline: a spool waits for its writer rather than lose a record.
+        self.record.push(rec, !self.p.realtime);
         if a.truth.is_none() {
             return false;
         }
@@ -901,13 +882,7 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         let _ = self.link.send(Sample::of(Header::new(ticks_run, FLAG_STOP, now_ns()), &Default::default()));
         // The memory as the loop left it, before the spool's writer is stopped.
         let memory = crate::realtime::memory();
-        let (record, spooled, dropped) = match self.record {
-            Records::Memory(v) => (v, None, 0),
-            Records::Spool(s) => {
-                let dropped = s.dropped();
-                (Vec::new(), Some(s.finish()), dropped)
-            }
-        };
+        let (record, spooled, dropped) = self.record.finish();
         let c = self.c;
         let result = PlantResult {
             ending,

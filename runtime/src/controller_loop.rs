@@ -340,7 +340,7 @@ pub fn run_recording<L: CtrlEnd, R: Respond>(
     cfg: &Config,
     inject: Option<Inject>,
     granted: Granted,
-    mut spool: Option<crate::spool::Spool<CtrlRecord>>,
+    spool: Option<crate::spool::Spool<CtrlRecord>>,
 ) -> CtrlRun {
     let l = &cfg.lockstep;
     let realtime = l.pace == common::config::Pace::Realtime;
@@ -362,11 +362,7 @@ pub fn run_recording<L: CtrlEnd, R: Respond>(
     let mut last_sample: Option<Sample> = None;
     let mut ending = Ending::PlantStopped;
     // Room for the configured flight; a longer run (a soak) stops recording, never the loop.
-    let mut record: Vec<CtrlRecord> = match spool {
-        Some(_) => Vec::new(),
-        None => Vec::with_capacity(cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16),
-    };
-    crate::realtime::prefault(&mut record);
+    let mut record = crate::spool::Records::new(spool, cfg.sim.ticks().min(cfg.lockstep.record_ticks) as usize + 16);
     let mut alloc_mark = L::allocations();
     let mut fault_mark = crate::realtime::thread_page_faults();
     let (loop_start, cpu_start) = (now_ns(), thread_cpu_ns());
@@ -402,12 +398,8 @@ pub fn run_recording<L: CtrlEnd, R: Respond>(
                 break;
             }
         };
-        match &mut spool {
-            // Free pace has no deadline: it waits for the writer rather than lose a record.
-            Some(s) => s.push(CtrlRecord { sample, command: cmd }, !realtime),
-            None if record.len() < record.capacity() => record.push(CtrlRecord { sample, command: cmd }),
-            None => {}
-        }
+        // Free pace has no deadline: a spool waits for its writer rather than lose a record.
+        record.push(CtrlRecord { sample, command: cmd }, !realtime);
         compute.record(now_ns() - received);
         // The next command's loan, off the path from the next sample to its answer.
         link.prepare();
@@ -426,8 +418,7 @@ pub fn run_recording<L: CtrlEnd, R: Respond>(
     }
     // The memory as the loop left it, before the spool's writer is stopped.
     let memory = crate::realtime::memory();
-    let dropped = spool.as_ref().map_or(0, |s| s.dropped());
-    let spooled = spool.map(|s| s.finish());
+    let (record, spooled, dropped) = record.finish();
     let result = CtrlResult {
         ending,
         records_dropped: dropped,

@@ -58,8 +58,6 @@ pub struct Spooled {
     pub path: PathBuf,
     /// Records written to it.
     pub count: u64,
-    /// Records not kept because the ring was full at real time.
-    pub dropped: u64,
 }
 
 /// The loop's end of a spool (see the module's account); made by [`Spool::create`] alone, for a
@@ -193,7 +191,55 @@ impl<T: Copy + Default + Send + 'static> Spool<T> {
         let mut f = std::fs::OpenOptions::new().write(true).open(&self.path)?;
         f.seek(SeekFrom::Start(16))?;
         f.write_all(&count.to_ne_bytes())?;
-        Ok(Spooled { path: self.path.clone(), count, dropped: self.dropped })
+        Ok(Spooled { path: self.path.clone(), count })
+    }
+}
+
+/// Where a loop's records go while it runs: preallocated memory handed back after the loop, or a
+/// spool (the one choice both loops make).
+pub enum Records<T: Copy + Default + Send + 'static> {
+    /// Kept in preallocated, prefaulted memory, up to its capacity.
+    Memory(Vec<T>),
+    /// Streamed to a file.
+    Spool(Spool<T>),
+}
+
+/// How a loop's records ended: those kept in memory (none when spooled), the spooled file or why
+/// it could not be finished (None: in memory), and the records the spool could not keep.
+pub type Recorded<T> = (Vec<T>, Option<std::io::Result<Spooled>>, u64);
+
+impl<T: Copy + Default + Send + 'static> Records<T> {
+    /// Into `spool` when one is given, else into memory for `capacity` records, prefaulted.
+    pub fn new(spool: Option<Spool<T>>, capacity: usize) -> Self {
+        match spool {
+            Some(s) => Self::Spool(s),
+            None => {
+                let mut v = Vec::with_capacity(capacity);
+                crate::realtime::prefault(&mut v);
+                Self::Memory(v)
+            }
+        }
+    }
+
+    /// Keeps one record (see [`Spool::push`] for `wait`); memory past its capacity keeps nothing.
+    #[inline]
+    pub fn push(&mut self, rec: T, wait: bool) {
+        match self {
+            Self::Memory(v) if v.len() < v.capacity() => v.push(rec),
+            Self::Memory(_) => {}
+            Self::Spool(s) => s.push(rec, wait),
+        }
+    }
+
+    /// Ends the records: a spool's writer drains and stops ([`Spool::finish`]).
+    pub fn finish(self) -> Recorded<T> {
+        match self {
+            Self::Memory(v) => (v, None, 0),
+            Self::Spool(s) => {
+                let dropped = s.dropped();
+                (Vec::new(), Some(s.finish()), dropped)
+            }
+        }
     }
 }
 
@@ -266,8 +312,9 @@ mod tests {
         for i in 0..n {
             s.push(rec(i), true);
         }
+        assert_eq!(s.dropped(), 0);
         let done = s.finish().unwrap();
-        assert_eq!(done, Spooled { path: p.clone(), count: n, dropped: 0 });
+        assert_eq!(done, Spooled { path: p.clone(), count: n });
         let back: Vec<CtrlRecord> = crate::record::read(&p).unwrap();
         assert_eq!(back.len() as u64, n);
         assert!(back.iter().enumerate().all(|(i, r)| *r == rec(i as u64)), "each record where it was pushed");
@@ -296,8 +343,9 @@ mod tests {
         for i in 0..n {
             s.push(rec(i), false);
         }
+        let dropped = s.dropped();
         let done = s.finish().unwrap();
-        assert_eq!(done.count + done.dropped, n, "every push is either in the file or counted");
+        assert_eq!(done.count + dropped, n, "every push is either in the file or counted");
         let back: Vec<CtrlRecord> = crate::record::read(&p).unwrap();
         assert_eq!(back.len() as u64, done.count);
         assert!(back.windows(2).all(|w| w[0].sample.header.tick < w[1].sample.header.tick), "kept in order");

@@ -19,8 +19,8 @@ pub struct Pair {
     pub netns: CtrlNetns,
 }
 
-/// Runs `ip ARGS`; the error is `ip`'s own words.
-fn ip(args: &[&str]) -> Result<(), String> {
+/// Runs `ip ARGS`; the error is `ip`'s own words (tests/zenoh.rs's namespaces use it too).
+pub fn ip(args: &[&str]) -> Result<(), String> {
     let o = Command::new("ip").args(args).output().map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
     if o.status.success() {
         Ok(())
