@@ -564,3 +564,57 @@ fn services_created_by_a_foreign_program_with_other_settings_are_named_with_the_
     assert!(e.contains(&n.hello_ctrl), "names the service: {e}");
     assert!(e.contains("history") && e.contains("we need"), "names the setting in words: {e}");
 }
+
+/// A controller that connects, takes the first sample and then closes its ports while its
+/// process lives on (this test's process: an SDK controller that refused, say), at `pace`.
+/// Returns the plant's output once it ended by itself, under the watchdog.
+fn a_controller_leaves(test: &str, plant_args: &[&str]) -> (std::process::Output, serde_json::Value) {
+    let (inst, out) = (instance(test), scratch(test));
+    let plant = spawn_role("plant", &inst, &out, plant_args);
+    let link = transports::iox::CtrlLink::connect_ctrl(&inst, transports::iox::VERSION, LIMIT, &|| false)
+        .unwrap_or_else(|e| panic!("{e}"));
+    // Sample 0 is published only once the plant has seen our ports (the handshake's last step).
+    let start = std::time::Instant::now();
+    while link.try_receive().unwrap().is_none() {
+        assert!(start.elapsed() < LIMIT, "no sample from the plant");
+        link.wait_event(Duration::from_millis(100));
+    }
+    drop(link);
+    let p = wait_with_watchdog(plant, LIMIT);
+    (p, json(&out.join("plant.json")))
+}
+
+/// A free-pace plant waits for every answer however long, but not for a controller that has
+/// closed its ports: it ends the run, exit 3, naming it. (It used to wait for ever, since the
+/// process it judged by its pid lives.)
+#[test]
+fn a_free_pace_plant_ends_when_its_controller_closes_its_ports_while_its_process_lives() {
+    let _g = serial();
+    let (p, r) = a_controller_leaves("left-free", &FREE_1S);
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
+    assert!(e.contains("closed its ports") && !e.contains("died"), "{e}");
+    assert_eq!(r["ending"], "peer_left", "{r}");
+    assert_eq!(r["ticks"], 0, "tick 0 was never answered: {r}");
+    assert_eq!(r["controller_seen_dead"], 1, "{r}");
+}
+
+/// At real-time pace the plant flies on in failsafe to the end, as for a dead controller, and
+/// says the controller left; asking after its ports on every miss allocates nothing.
+#[test]
+fn a_real_time_plant_flies_on_in_failsafe_when_its_controller_closes_its_ports() {
+    let _g = serial();
+    let (p, r) = a_controller_leaves("left-rt", &RT_3S);
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
+    assert!(e.contains("closed its ports"), "{e}");
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} in {r}"));
+    assert_eq!(r["ending"], "peer_left", "{r}");
+    assert_eq!(n("ticks"), 3001);
+    assert_eq!(n("on_time"), 0, "{r}");
+    assert_eq!(n("deadline_misses"), 3001, "every tick accounted for: {r}");
+    assert_eq!(r["in_failsafe_at_end"], true);
+    assert_eq!(n("controller_seen_dead"), 1, "{r}");
+    let extra = n("allocations_in_loop").saturating_sub(n("loans_in_loop"));
+    assert!(extra <= 4, "misses, failsafe and a port check per miss: {extra} allocations beyond the loans: {r}");
+}

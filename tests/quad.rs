@@ -425,10 +425,10 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
         p.args(["--set", &format!("sim.vehicle={vehicle}"), "--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
         if !ok {
             // The refusing controller is this test's own process, which lives on: the plant
-            // gives up waiting for its ports after this, unless it saw them before the refusal.
+            // gives up waiting for its ports after this, or finds them closed after the refusal.
             p.args(["--set", "lockstep.startup_timeout_ms=2000"]);
         }
-        let mut plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
+        let plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
         let opts = ctrl_proc::ServeOptions { config: quiet.clone(), ..ctrl_proc::ServeOptions::new(&inst) };
         let mut built_for = None;
         let got = ctrl_proc::serve_quad(&opts, |v, cfg| {
@@ -444,15 +444,21 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
             let r = integration::json(&out.join("plant.json"));
             assert_eq!(r["on_time"], 1001);
         } else {
-            // What is judged is the controller's refusal. The plant may have seen the refusing
-            // controller's ports before it refused (they open before the vehicle is read); its
-            // process, this test's, lives on, so a free-pace plant then waits for it for ever (a
-            // free-pace run never times out a live controller). It is stopped here either way.
-            let _ = plant.kill();
-            let _ = plant.wait();
             let e = got.err().map(|e| runtime::outcome::error_chain(&e)).unwrap_or_default();
             assert!(e.contains("vehicle.kind") && e.contains("planar"), "{e}");
             assert!(built_for.is_none(), "no law is built for a vehicle it does not fly");
+            // The plant ends by itself: the refusing controller's ports open before the vehicle is
+            // read, and its process (this test's) lives on. A plant that saw them finds them
+            // closed (exit 3, the controller left); one that did not gives up at the start-up
+            // time-out (exit 4).
+            let po = wait_with_watchdog(plant, limit);
+            let pe = String::from_utf8_lossy(&po.stderr);
+            let code = po.status.code();
+            assert!(
+                code == Some(runtime::outcome::EXIT_PEER_DEAD as i32) && pe.contains("closed its ports")
+                    || code == Some(runtime::outcome::EXIT_STARTUP as i32),
+                "plant: {code:?} {pe}"
+            );
         }
     }
 }

@@ -152,5 +152,11 @@ fn run_process(args: &CtrlArgs) -> Result<Ending, CtrlProcError> {
             args.instance, cfg.lockstep.peer_timeout_ms
         );
     }
+    if r.ending == Ending::PeerLeft {
+        eprintln!(
+            "ctrl-proc: the plant on instance `{}` closed its ports (its process lives on); results written",
+            args.instance
+        );
+    }
     Ok(r.ending)
 }

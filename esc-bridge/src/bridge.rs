@@ -54,6 +54,8 @@ pub enum EscEnding {
     Signal,
     /// The controller died.
     PeerDead,
+    /// The controller's process lives but closed its ports: it left the run.
+    PeerLeft,
     /// The controller said it stops.
     PeerStopped,
     /// Writing to or reading from the line failed, or the flight controller closed it.
@@ -74,6 +76,7 @@ impl EscEnding {
             Ending::Completed | Ending::Diverged | Ending::PlantStopped => Self::Completed,
             Ending::Signal => Self::Signal,
             Ending::PeerDead => Self::PeerDead,
+            Ending::PeerLeft => Self::PeerLeft,
             Ending::PeerStopped => Self::PeerStopped,
             Ending::TransportFailed => Self::TransportFailed,
             Ending::CommandsRejected => Self::CommandsRejected,
@@ -87,6 +90,7 @@ impl EscEnding {
             Self::Completed => "completed",
             Self::Signal => "stopped by a signal",
             Self::PeerDead => "the controller died",
+            Self::PeerLeft => "the controller left (its process lives, its ports closed)",
             Self::PeerStopped => "the controller stopped",
             Self::SerialError => "the line failed",
             Self::DeviceSilent => "the flight controller stopped answering",
@@ -100,7 +104,7 @@ impl EscEnding {
         match self {
             Self::Completed => 0,
             Self::Signal => EXIT_SIGNAL,
-            Self::PeerDead => EXIT_PEER_DEAD,
+            Self::PeerDead | Self::PeerLeft => EXIT_PEER_DEAD,
             Self::PeerStopped => EXIT_PEER_STOPPED,
             Self::SerialError | Self::DeviceSilent | Self::TransportFailed | Self::CommandsRejected => EXIT_OTHER,
         }
@@ -788,7 +792,7 @@ impl<S: ByteSink> Vehicle for EscVehicle<'_, S> {
             Ending::TransportFailed => DisarmReason::TransportFailed,
             Ending::CommandsRejected => DisarmReason::CommandsRejected,
             Ending::PeerStopped => DisarmReason::ControllerStopped,
-            Ending::PeerDead => DisarmReason::DeadController,
+            Ending::PeerDead | Ending::PeerLeft => DisarmReason::DeadController,
             Ending::VehicleFailed if self.silent => DisarmReason::DeviceSilent,
             Ending::VehicleFailed => DisarmReason::LineFailed,
             _ => DisarmReason::Exit,

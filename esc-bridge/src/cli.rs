@@ -431,6 +431,13 @@ fn report_ending(args: &EscArgs, cfg: &Config, r: &BridgeRun) {
     if end == EscEnding::PeerDead {
         eprintln!("quadstep-esc: the controller on instance `{}` died; motors stopped, results written", args.instance);
     }
+    if end == EscEnding::PeerLeft {
+        eprintln!(
+            "quadstep-esc: the controller on instance `{}` closed its ports (its process lives on); motors stopped, \
+             results written",
+            args.instance
+        );
+    }
     if end == EscEnding::SerialError {
         let why = r.result.serial_error.as_deref().unwrap_or("the line failed");
         eprintln!("quadstep-esc: {}: {why}; motors stopped where the line still took it, results written", args.serial);

@@ -153,6 +153,12 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
     if r.result.ending == Ending::PeerDead {
         eprintln!("plant-proc: the controller on instance `{}` died; results written", args.instance);
     }
+    if r.result.ending == Ending::PeerLeft {
+        eprintln!(
+            "plant-proc: the controller on instance `{}` closed its ports (its process lives on); results written",
+            args.instance
+        );
+    }
     Ok(r.result.ending)
 }
 

@@ -17,7 +17,6 @@ use std::time::Duration;
 
 use crate::faults::{Effects, Faults};
 use crate::histogram::LatencyHistogram;
-use crate::link::PeerLiveness;
 use crate::link::{Link, PlantEnd};
 use crate::outcome::{Ending, PlantResult, Rejections};
 use crate::realtime::{now_ns, sleep_until, thread_cpu_ns, Granted, WakeMargin};
@@ -332,8 +331,9 @@ struct Master<'a, L, V: Vehicle> {
     held: Option<[f64; MAX_ROTORS]>,
     in_failsafe: bool,
     consecutive: u64,
-    /// Whether the death of the current controller has been counted (reset by a new one).
-    peer_dead_noted: bool,
+    /// How the current controller went, once counted (its death, or its leaving: its ports
+    /// closed while its process lives); reset by a new one.
+    peer_gone: Option<Ending>,
     /// Free pace: the last accepted command and the rejections since.
     last_valid: u64,
     rejected_since_valid: u64,
@@ -404,7 +404,7 @@ pub fn run_recording<L: PlantEnd, V: Vehicle>(
         held: None,
         in_failsafe: false,
         consecutive: 0,
-        peer_dead_noted: false,
+        peer_gone: None,
         last_valid: stamp::<L>(),
         rejected_since_valid: 0,
         transport_error: None,
@@ -530,10 +530,10 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             }
         };
         let mut flags = if faulty { FLAG_FAULT } else { 0 };
-        let peer_dead = match got {
+        let peer_gone = match got {
             Some((c, at)) => {
                 self.fresh(k, &c, sent, at, deadline);
-                false
+                None
             }
             None => {
                 flags |= FLAG_HELD;
@@ -550,8 +550,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         if diverged {
             return Err((Ending::Diverged, true));
         }
-        if peer_dead && self.policy.dead_peer_ends_run {
-            return Err((Ending::PeerDead, true));
+        if let Some(gone) = peer_gone.filter(|_| self.policy.dead_peer_ends_run) {
+            return Err((gone, true));
         }
         Ok(())
     }
@@ -583,9 +583,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 // whose every answer is rejected for the start-up timeout (the watcher said so).
                 if now - last_check > self.p.peer_timeout_ns {
                     last_check = now;
-                    if self.link.peer_liveness() != PeerLiveness::Alive {
+                    if let Some(gone) = Ending::of_gone_peer(self.link.peer_liveness()) {
                         self.c.seen_dead += 1;
-                        return Err(Ending::PeerDead);
+                        return Err(gone);
                     }
                 }
                 if self.rejected_since_valid > 0 && now.saturating_sub(self.last_valid) > self.p.rejected_timeout_ns {
@@ -769,32 +769,34 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         }
     }
 
-    /// Command k missed its deadline; true when the controller's process is found dead.
+    /// Command k missed its deadline; how the controller went when it is found gone (dead, or
+    /// left: its ports closed).
     #[inline]
-    fn missed(&mut self, k: u64) -> bool {
+    fn missed(&mut self, k: u64) -> Option<Ending> {
         self.c.misses += 1;
         self.consecutive += 1;
         if self.consecutive >= self.p.after_misses && !self.in_failsafe {
             self.enter_failsafe(k, Cause::Misses);
         }
         // A quiet controller: is its process still there (one system call by the pid of its
-        // greeting, no allocation)? A controller started again on this instance greets us;
-        // take it as the new peer, and keep our greeting deliverable for it.
+        // greeting), and its send port (one atomic read; no allocation)? A controller started
+        // again on this instance greets us; take it as the new peer, and keep our greeting
+        // deliverable for it.
         if self.link.accept_new_peer() {
-            self.peer_dead_noted = false;
+            self.peer_gone = None;
         }
-        let dead = self.link.peer_liveness() != PeerLiveness::Alive;
-        if dead && !self.peer_dead_noted {
-            self.peer_dead_noted = true;
+        let gone = Ending::of_gone_peer(self.link.peer_liveness());
+        if gone.is_some() && self.peer_gone.is_none() {
+            self.peer_gone = gone;
             self.c.seen_dead += 1;
         }
-        if dead && self.policy.dead_peer_ends_run && !self.in_failsafe {
+        if gone.is_some() && self.policy.dead_peer_ends_run && !self.in_failsafe {
             self.enter_failsafe(k, Cause::PeerDead);
         }
         if self.in_failsafe {
             self.link.refresh_greeting();
         }
-        dead
+        gone
     }
 
     fn enter_failsafe(&mut self, k: u64, cause: Cause) {
@@ -868,9 +870,9 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
         (loop_ns, cpu_share): (u64, f64),
         granted: Granted,
     ) -> MasterRun<V::Frame> {
-        if ending == Ending::Completed && self.in_failsafe && self.peer_dead_noted {
-            // The run flew to its end, but without a controller since the current one died.
-            ending = Ending::PeerDead;
+        if let (Ending::Completed, true, Some(gone)) = (ending, self.in_failsafe, self.peer_gone) {
+            // The run flew to its end, but without a controller since the current one went.
+            ending = gone;
         }
         // A controller a stall stopped is let go before anything else.
         let pid = self.link.peer_pid();

@@ -269,8 +269,8 @@ impl Loop {
             }
             let now = now_ns();
             if now - self.last_seen > self.peer_timeout_ns {
-                if link.peer_liveness() != crate::link::PeerLiveness::Alive {
-                    return Waited::End(Ending::PeerDead);
+                if let Some(gone) = Ending::of_gone_peer(link.peer_liveness()) {
+                    return Waited::End(gone);
                 }
                 self.last_seen = now;
             }

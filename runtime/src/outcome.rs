@@ -18,6 +18,8 @@ pub enum Ending {
     Signal,
     /// The peer process died.
     PeerDead,
+    /// The peer's process lives but closed its ports on the instance: it left the run.
+    PeerLeft,
     /// The plant said the run is over (controller side).
     PlantStopped,
     /// The controller said it stops (plant side), e.g. on its SIGTERM.
@@ -33,13 +35,23 @@ pub enum Ending {
 }
 
 impl Ending {
+    /// How a peer that is not alive went, as a run's ending (`None` while it is alive).
+    #[inline]
+    pub fn of_gone_peer(l: crate::link::PeerLiveness) -> Option<Ending> {
+        match l {
+            crate::link::PeerLiveness::Alive => None,
+            crate::link::PeerLiveness::Dead => Some(Ending::PeerDead),
+            crate::link::PeerLiveness::Left => Some(Ending::PeerLeft),
+        }
+    }
+
     /// The process exit code of this ending.
     pub fn exit_code(self) -> u8 {
         match self {
             Ending::Completed | Ending::Diverged | Ending::PlantStopped => 0,
             Ending::PeerStopped => EXIT_PEER_STOPPED,
             Ending::TransportFailed | Ending::CommandsRejected | Ending::VehicleFailed => EXIT_OTHER,
-            Ending::PeerDead => EXIT_PEER_DEAD,
+            Ending::PeerDead | Ending::PeerLeft => EXIT_PEER_DEAD,
             Ending::Signal => EXIT_SIGNAL,
         }
     }
@@ -53,6 +65,7 @@ impl std::fmt::Display for Ending {
             Ending::Diverged => "diverged",
             Ending::Signal => "stopped by a signal",
             Ending::PeerDead => "the peer died",
+            Ending::PeerLeft => "the peer left (its process lives, its ports closed)",
             Ending::PlantStopped => "the plant ended the run",
             Ending::PeerStopped => "the controller stopped the run",
             Ending::TransportFailed => "the transport failed",

@@ -140,13 +140,17 @@ impl From<SocketError> for TransportError {
     }
 }
 
-/// Whether the peer process is alive, judged by its identity from the handshake.
+/// Whether the peer is there, judged by its identity from the handshake and by its ports.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PeerLiveness {
-    /// The peer's process exists.
+    /// The peer's process exists and holds its send port.
     Alive,
     /// The peer's process has exited (or was killed).
     Dead,
+    /// The peer's process lives, but it closed its send port on the instance (it left the run:
+    /// an SDK controller that refused the vehicle inside a process that goes on, say). Nothing
+    /// will come from it, as from a dead one.
+    Left,
 }
 
 /// An underlying error, boxed: a transport's own error in [`TransportError::Link`], or the

@@ -471,6 +471,11 @@ where
     publisher: Publisher<Ipc, Msg<Tx>, ()>,
     notifier: Notifier<Ipc>,
     subscriber: Subscriber<Ipc, Msg<Rx>, ()>,
+    /// The receive direction's service: its count of publishers tells whether the peer's end is open.
+    rx_service: PubSubFactory<Ipc, Msg<Rx>, ()>,
+    /// Whether the current peer's publisher has been seen (by the handshake, or since a new peer
+    /// was accepted): only then does its absence mean the peer left.
+    peer_ported: bool,
     listener: Listener<Ipc>,
     hello_pub: Publisher<Ipc, Msg<Hello>, ()>,
     hello_sub: Subscriber<Ipc, Msg<Hello>, ()>,
@@ -637,6 +642,8 @@ where
             publisher,
             notifier,
             subscriber,
+            rx_service,
+            peer_ported: true,
             listener,
             hello_pub,
             hello_sub,
@@ -742,6 +749,8 @@ where
         }
         self.identity = PeerIdentity::of(h.pid);
         self.peer = h;
+        // It greets before it opens its data ports.
+        self.peer_ported = false;
         Some(h)
     }
 
@@ -761,11 +770,26 @@ where
         let _ = self.listener.try_wait(|_| {});
     }
 
-    /// Whether the peer process (by the pid of its greeting) is alive: one system call, no
-    /// allocation, safe on the tick path.
+    /// Whether the peer is there: its process (by the pid of its greeting; one system call), and
+    /// then its publisher on our receive direction (one atomic read of the service's shared
+    /// counts). No allocation, no lock: safe on the tick path.
     #[inline]
-    pub fn peer_liveness(&self) -> PeerLiveness {
-        self.identity.liveness()
+    pub fn peer_liveness(&mut self) -> PeerLiveness {
+        match self.identity.liveness() {
+            PeerLiveness::Alive => {
+                // The direction allows one publisher. Once the peer's was there (the handshake
+                // waited for it; a peer accepted later is seen opening it), none while its
+                // process lives means it closed its end. A peer still opening its ports is alive.
+                let open = self.rx_service.dynamic_config().number_of_publishers() >= 1;
+                self.peer_ported |= open;
+                if open || !self.peer_ported {
+                    PeerLiveness::Alive
+                } else {
+                    PeerLiveness::Left
+                }
+            }
+            l => l,
+        }
     }
 }
 
