@@ -618,3 +618,31 @@ fn a_real_time_plant_flies_on_in_failsafe_when_its_controller_closes_its_ports()
     let extra = n("allocations_in_loop").saturating_sub(n("loans_in_loop"));
     assert!(extra <= 4, "misses, failsafe and a port check per miss: {extra} allocations beyond the loans: {r}");
 }
+
+/// A controller that sends its STOP and closes its ports at once (as ours do) has stopped, not
+/// left: what it sent before it went is taken first (exit 6, `peer_stopped`).
+#[test]
+fn a_controller_that_stops_and_closes_its_ports_at_once_has_stopped() {
+    let _g = serial();
+    let (inst, out) = (instance("stop-close"), scratch("stop-close"));
+    let plant = spawn_role("plant", &inst, &out, &FREE_1S);
+    let mut link = transports::iox::CtrlLink::connect_ctrl(&inst, transports::iox::VERSION, LIMIT, &|| false)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let start = std::time::Instant::now();
+    while link.try_receive().unwrap().is_none() {
+        assert!(start.elapsed() < LIMIT, "no sample from the plant");
+        link.wait_event(Duration::from_millis(100));
+    }
+    let stop = common::wire::Command {
+        header: common::wire::Header::new(0, common::wire::FLAG_STOP, runtime::realtime::now_ns()),
+        ..Default::default()
+    };
+    link.send(stop).unwrap();
+    drop(link);
+    let p = wait_with_watchdog(plant, LIMIT);
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_STOPPED as i32), "{e}");
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ending"], "peer_stopped", "{r}");
+    assert_eq!(r["controller_seen_dead"], 0, "{r}");
+}

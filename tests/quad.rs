@@ -423,11 +423,6 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
         let mut p = quadstep!();
         p.args(["plant", "--instance", &inst, "--out"]).arg(&out).args(gentle());
         p.args(["--set", &format!("sim.vehicle={vehicle}"), "--set", "lockstep.pace=free", "--set", "sim.duration=1"]);
-        if !ok {
-            // The refusing controller is this test's own process, which lives on: the plant
-            // gives up waiting for its ports after this, or finds them closed after the refusal.
-            p.args(["--set", "lockstep.startup_timeout_ms=2000"]);
-        }
         let plant = p.stdout(std::process::Stdio::null()).stderr(std::process::Stdio::piped()).spawn().unwrap();
         let opts = ctrl_proc::ServeOptions { config: quiet.clone(), ..ctrl_proc::ServeOptions::new(&inst) };
         let mut built_for = None;
@@ -447,18 +442,14 @@ fn the_rust_sdk_serves_a_quad_law_and_refuses_a_planar_plant() {
             let e = got.err().map(|e| runtime::outcome::error_chain(&e)).unwrap_or_default();
             assert!(e.contains("vehicle.kind") && e.contains("planar"), "{e}");
             assert!(built_for.is_none(), "no law is built for a vehicle it does not fly");
-            // The plant ends by itself: the refusing controller's ports open before the vehicle is
-            // read, and its process (this test's) lives on. A plant that saw them finds them
-            // closed (exit 3, the controller left); one that did not gives up at the start-up
-            // time-out (exit 4).
+            // The plant ends by itself, though the refusing controller's process (this test's)
+            // lives on: its ports closed, it has left. Its handshake completes only once the
+            // plant has read its greeting, so the plant is past that step: it finds the ports
+            // gone either in the handshake or in the run, exit 3 both ways.
             let po = wait_with_watchdog(plant, limit);
             let pe = String::from_utf8_lossy(&po.stderr);
-            let code = po.status.code();
-            assert!(
-                code == Some(runtime::outcome::EXIT_PEER_DEAD as i32) && pe.contains("closed its ports")
-                    || code == Some(runtime::outcome::EXIT_STARTUP as i32),
-                "plant: {code:?} {pe}"
-            );
+            assert_eq!(po.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "plant: {pe}");
+            assert!(pe.contains("left during the handshake") || pe.contains("closed its ports"), "plant: {pe}");
         }
     }
 }

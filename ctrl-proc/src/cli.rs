@@ -77,9 +77,10 @@ impl CtrlProcError {
             Self::Run(CtrlError::Transport(runtime::link::TransportError::Interrupted)) => {
                 runtime::outcome::EXIT_SIGNAL
             }
-            Self::Run(CtrlError::Transport(runtime::link::TransportError::PeerDiedInHandshake { .. })) => {
-                runtime::outcome::EXIT_PEER_DEAD
-            }
+            Self::Run(CtrlError::Transport(
+                runtime::link::TransportError::PeerDiedInHandshake { .. }
+                | runtime::link::TransportError::PeerLeftInHandshake { .. },
+            )) => runtime::outcome::EXIT_PEER_DEAD,
             Self::RealtimeSetup(_)
             | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Run(CtrlError::Records { .. }) => EXIT_OTHER,

@@ -102,9 +102,10 @@ impl PlantProcError {
             Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => {
                 runtime::outcome::EXIT_SIGNAL
             }
-            Self::Run(PlantError::Transport(runtime::link::TransportError::PeerDiedInHandshake { .. })) => {
-                runtime::outcome::EXIT_PEER_DEAD
-            }
+            Self::Run(PlantError::Transport(
+                runtime::link::TransportError::PeerDiedInHandshake { .. }
+                | runtime::link::TransportError::PeerLeftInHandshake { .. },
+            )) => runtime::outcome::EXIT_PEER_DEAD,
             Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Run(PlantError::Records { .. }) | Self::Live(_) => EXIT_OTHER,
         }

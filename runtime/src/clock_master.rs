@@ -551,6 +551,11 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             return Err((Ending::Diverged, true));
         }
         if let Some(gone) = peer_gone.filter(|_| self.policy.dead_peer_ends_run) {
+            // A STOP it sent before it went (still there to take) ends the run as a stop. A late
+            // answer to this tick is stale now, as the next tick would count it.
+            if let Err(e @ (Ending::PeerStopped | Ending::Signal | Ending::TransportFailed)) = self.drain(k + 1, sent) {
+                return Err((e, true));
+            }
             return Err((gone, true));
         }
         Ok(())
@@ -584,6 +589,12 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
                 if now - last_check > self.p.peer_timeout_ns {
                     last_check = now;
                     if let Some(gone) = Ending::of_gone_peer(self.link.peer_liveness()) {
+                        // What it sent before it went is still there to take (a STOP, a last
+                        // answer): taken first, so a controller that stops and closes its ports
+                        // at once ends the run as stopped.
+                        if let Some(got) = self.drain(k, sent)? {
+                            return Ok(Some(got));
+                        }
                         self.c.seen_dead += 1;
                         return Err(gone);
                     }

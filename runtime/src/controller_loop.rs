@@ -270,6 +270,10 @@ impl Loop {
             let now = now_ns();
             if now - self.last_seen > self.peer_timeout_ns {
                 if let Some(gone) = Ending::of_gone_peer(link.peer_liveness()) {
+                    // What it sent before it went is still there to take (its STOP).
+                    if let Ok(Some(s)) = link.try_receive() {
+                        return Waited::Sample(s);
+                    }
                     return Waited::End(gone);
                 }
                 self.last_seen = now;

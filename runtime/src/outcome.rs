@@ -112,7 +112,7 @@ pub fn write_config_once(dir: &std::path::Path, cfg: &common::config::Config) ->
 
 /// Exit code: bad config or arguments.
 pub const EXIT_CONFIG: u8 = 2;
-/// Exit code: the peer died.
+/// Exit code: the peer died, or left (its process lives, its ports closed).
 pub const EXIT_PEER_DEAD: u8 = 3;
 /// Exit code: start-up refused (protocol mismatch, peer never came, role taken).
 pub const EXIT_STARTUP: u8 = 4;

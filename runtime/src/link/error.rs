@@ -54,6 +54,18 @@ pub enum TransportError {
         /// The instance.
         instance: String,
     },
+    /// The peer greeted, then closed its greeting port before the handshake was done while its
+    /// process lives on (a controller that refused what it was offered, inside a process that
+    /// goes on).
+    #[error("the {peer} (pid {pid}) on instance `{instance}` left during the handshake: it closed its ports, its process lives on")]
+    PeerLeftInHandshake {
+        /// The peer role.
+        peer: &'static str,
+        /// Its pid, from its greeting.
+        pid: u32,
+        /// The instance.
+        instance: String,
+    },
     /// The peer did not appear in time.
     #[error("no {peer} appeared on instance `{instance}` within {timeout_ms} ms")]
     PeerTimeout {

@@ -8,23 +8,23 @@ use super::*;
 pub(super) type HelloPub = Publisher<Ipc, Msg<Hello>, ()>;
 /// The peer's greeting's subscriber.
 pub(super) type HelloSub = Subscriber<Ipc, Msg<Hello>, ()>;
+/// The peer's greeting service: its publisher count says whether the peer's greeting port is open.
+pub(super) type HelloService = PubSubFactory<Ipc, Msg<Hello>, ()>;
 /// The controller's subscriber to the plant's vehicle description.
 pub(super) type VehicleSub = Subscriber<Ipc, Msg<VehicleInfo>, ()>;
 
 /// Opens the greeting services of `role` and publishes our greeting: (our publisher, the
-/// peer's subscriber, our greeting). A second process of the same role is refused here.
+/// peer's subscriber, the peer's service, our greeting). A second process of the same role is refused here.
 pub(super) fn greet(
     node: &Node<Ipc>,
     role: Role,
     instance: &str,
     (our_hello, their_hello): (&str, &str),
     version: u32,
-) -> Result<(HelloPub, HelloSub, Hello), TransportError> {
+) -> Result<(HelloPub, HelloSub, HelloService, Hello), TransportError> {
     let greeting = PubSubQos::with_history(1);
-    let hello_sub = pubsub::<Hello>(node, their_hello, greeting)?
-        .subscriber_builder()
-        .create()
-        .map_err(iox("create subscriber", their_hello))?;
+    let theirs = pubsub::<Hello>(node, their_hello, greeting)?;
+    let hello_sub = theirs.subscriber_builder().create().map_err(iox("create subscriber", their_hello))?;
     let hello_pub =
         pubsub::<Hello>(node, our_hello, greeting)?.publisher_builder().create().map_err(|e| IoxError::RoleTaken {
             role: role.name(),
@@ -34,7 +34,7 @@ pub(super) fn greet(
         })?;
     let ours = Hello::ours(version);
     hello_pub.send_copy(Msg(ours)).map_err(iox("send hello", our_hello))?;
-    Ok((hello_pub, hello_sub, ours))
+    Ok((hello_pub, hello_sub, theirs, ours))
 }
 
 /// The plant's vehicle description on `name` (history 1, the greeting's settings), sent once.

@@ -473,6 +473,8 @@ where
     subscriber: Subscriber<Ipc, Msg<Rx>, ()>,
     /// The receive direction's service: its count of publishers tells whether the peer's end is open.
     rx_service: PubSubFactory<Ipc, Msg<Rx>, ()>,
+    /// The peer's greeting service: likewise for its greeting port.
+    peer_hello: handshake::HelloService,
     /// Whether the current peer's publisher has been seen (by the handshake, or since a new peer
     /// was accepted): only then does its absence mean the peer left.
     peer_ported: bool,
@@ -559,7 +561,7 @@ where
             Role::Plant => (&names.hello_plant, &names.hello_ctrl),
             Role::Ctrl => (&names.hello_ctrl, &names.hello_plant),
         };
-        let (hello_pub, hello_sub, ours) = greet(&node, role, instance, (our_hello, their_hello), version)?;
+        let (hello_pub, hello_sub, peer_hello, ours) = greet(&node, role, instance, (our_hello, their_hello), version)?;
         let timed_out = || TransportError::PeerTimeout {
             peer: role.peer().name(),
             instance: instance.to_string(),
@@ -626,6 +628,15 @@ where
                     instance: instance.to_string(),
                 });
             }
+            // A peer keeps its greeting port for the whole run (PROTOCOL.md §4): one that closed
+            // it while its process lives has left (an SDK controller that refused the vehicle).
+            if peer_hello.dynamic_config().number_of_publishers() == 0 {
+                return Err(TransportError::PeerLeftInHandshake {
+                    peer: role.peer().name(),
+                    pid: peer.pid,
+                    instance: instance.to_string(),
+                });
+            }
             let ready = tx_service.dynamic_config().number_of_subscribers() >= 1
                 && tx_event.dynamic_config().number_of_listeners() >= 1
                 && rx_service.dynamic_config().number_of_publishers() >= 1
@@ -643,6 +654,7 @@ where
             notifier,
             subscriber,
             rx_service,
+            peer_hello,
             peer_ported: true,
             listener,
             hello_pub,
@@ -771,18 +783,21 @@ where
     }
 
     /// Whether the peer is there: its process (by the pid of its greeting; one system call), and
-    /// then its publisher on our receive direction (one atomic read of the service's shared
-    /// counts). No allocation, no lock: safe on the tick path.
+    /// then its greeting's publisher and its publisher on our receive direction (a few atomic
+    /// operations each on the services' shared counts). No allocation, no lock, no system call
+    /// beyond the first: safe on the tick path.
     #[inline]
     pub fn peer_liveness(&mut self) -> PeerLiveness {
         match self.identity.liveness() {
             PeerLiveness::Alive => {
-                // The direction allows one publisher. Once the peer's was there (the handshake
-                // waited for it; a peer accepted later is seen opening it), none while its
-                // process lives means it closed its end. A peer still opening its ports is alive.
+                // A peer keeps its greeting port for the whole run, and it is open before its
+                // greeting can be read. The data direction allows one publisher: once the peer's
+                // was there (the handshake waited for it; a peer accepted later is seen opening
+                // it), none while its process lives means it closed its end too.
+                let greeted = self.peer_hello.dynamic_config().number_of_publishers() >= 1;
                 let open = self.rx_service.dynamic_config().number_of_publishers() >= 1;
                 self.peer_ported |= open;
-                if open || !self.peer_ported {
+                if greeted && (open || !self.peer_ported) {
                     PeerLiveness::Alive
                 } else {
                     PeerLiveness::Left
