@@ -646,3 +646,48 @@ fn a_controller_that_stops_and_closes_its_ports_at_once_has_stopped() {
     assert_eq!(r["ending"], "peer_stopped", "{r}");
     assert_eq!(r["controller_seen_dead"], 0, "{r}");
 }
+
+/// A record file that cannot take every record (here a file size limit, as a full disk would):
+/// the plant flies on, writes plant.json and draws trace.csv from the whole records the file
+/// holds, then says what failed (exit 1).
+#[test]
+fn a_record_file_that_fills_up_still_gives_the_trace_of_what_it_holds() {
+    use std::os::unix::process::CommandExt;
+    let _g = serial();
+    let (inst, out) = (instance("fsize"), scratch("fsize"));
+    // 1 MB: about 1 300 records of 744 bytes; their trace.csv rows (~180 bytes each) fit.
+    const LIMIT_BYTES: libc::rlim_t = 1 << 20;
+    let mut c = quadstep!();
+    c.args(["plant", "--instance", &inst, "--out"]).arg(&out).args(gentle()).args(RT_3S);
+    // SAFETY: async-signal-safe calls only (setrlimit, signal) between fork and exec.
+    unsafe {
+        c.pre_exec(|| {
+            let lim = libc::rlimit { rlim_cur: LIMIT_BYTES, rlim_max: LIMIT_BYTES };
+            // Past the limit a write fails (EFBIG) instead of the signal killing the process.
+            libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &lim) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let plant = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let ctrl = spawn_role("ctrl", &inst, &scratch("fsize-ctrl"), &RT_3S);
+    let (p, c) = (wait_with_watchdog(plant, LIMIT), wait_with_watchdog(ctrl, LIMIT));
+    let e = String::from_utf8_lossy(&p.stderr);
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_OTHER as i32), "{e}");
+    assert!(e.contains("tick records") && e.contains("trace.csv holds the"), "{e}");
+    assert!(c.status.success(), "controller: {}", String::from_utf8_lossy(&c.stderr));
+    let r = json(&out.join("plant.json"));
+    assert_eq!(r["ticks"], 3001, "the loop flew on: {r}");
+    let held: Vec<runtime::record::PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
+    assert!(held.len() > 1000 && held.len() < 3001, "{} whole records before the limit", held.len());
+    assert_eq!(trace_rows(&out).len(), held.len(), "one trace row per whole record");
+    assert!(e.contains(&format!("the {} records", held.len())), "{e}");
+    let mut want = format!("{TRACE_HEADER}\n").into_bytes();
+    for rec in &held {
+        rec.trace_row(1e-3).write_csv(&mut want).unwrap();
+    }
+    let got = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    assert!(got.as_bytes() == want.as_slice(), "each row is its record's");
+}

@@ -144,7 +144,7 @@ fn run_process(args: &PlantArgs) -> Result<Ending, PlantProcError> {
         progress: !args.quiet,
         transport,
         wait_for_controller: args.wait_for_controller.map(|w| w.0),
-        record_to: Some(out.join("plant_record.bin")),
+        record_to: Some(out.join(crate::process::RECORD_FILE)),
     };
     let r = run(&cfg, &opts, granted)?;
     write_outputs(&out, &r).map_err(|source| PlantProcError::Outputs { dir: out.clone(), source })?;

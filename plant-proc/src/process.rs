@@ -58,6 +58,10 @@ pub enum PlantError {
 /// Outputs of a plant run: the result, histograms and per-tick records (written by the caller).
 pub type PlantRun = MasterRun<()>;
 
+/// The tick records' file in a plant's output folder (`--out`), spooled there as a real-time loop
+/// runs.
+pub const RECORD_FILE: &str = "plant_record.bin";
+
 /// Runs the plant for the config's ticks on `opts.instance` (iceoryx2).
 pub fn run(cfg: &Config, opts: &PlantOptions, granted: runtime::realtime::Granted) -> Result<PlantRun, PlantError> {
     let startup = opts.wait_for_controller.unwrap_or(Duration::from_millis(cfg.lockstep.startup_timeout_ms));
@@ -158,7 +162,7 @@ impl OnPlantLink for Fly<'_> {
 
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` (unless the loop spooled it there) and
 /// `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`. A spool that could not be finished is
-/// told after everything else is written.
+/// told after everything else is written, trace.csv drawn from the records its file holds.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
@@ -172,7 +176,7 @@ pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
                 Kind::Planar => common::metrics::write_trace_csv(&trace, run.trace_rows())?,
                 Kind::Quad => runtime::record::write_quad_trace_csv(&trace, &run.record, run.h)?,
             }
-            runtime::record::write(&dir.join("plant_record.bin"), &run.record)
+            runtime::record::write(&dir.join(RECORD_FILE), &run.record)
         }
         // trace.csv streamed from the file, a record at a time: the records never come back
         // into memory together.
@@ -184,6 +188,26 @@ pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
             }
             records.finish()
         }
-        Some(Err(e)) => Err(std::io::Error::new(e.kind(), format!("the tick records: {e}"))),
+        Some(Err(e)) => {
+            // A write failed as the loop ran (a full disk, a file size limit): the file still
+            // holds the whole records written before it, and trace.csv is drawn from those.
+            let drawn = match runtime::record::Reader::<runtime::record::PlantRecord>::open(&dir.join(RECORD_FILE)) {
+                Ok(records) => {
+                    let mut n = 0u64;
+                    let rows = records.inspect(|_| n += 1);
+                    match run.kind {
+                        Kind::Planar => common::metrics::write_trace_csv(&trace, rows.map(|r| r.trace_row(run.h))),
+                        Kind::Quad => runtime::record::write_quad_trace_csv(&trace, rows, run.h),
+                    }
+                    .map(|()| n)
+                }
+                Err(e) => Err(e),
+            };
+            let also = match drawn {
+                Ok(n) => format!("; trace.csv holds the {n} records written before it"),
+                Err(t) => format!("; trace.csv could not be drawn from the file either: {t}"),
+            };
+            Err(std::io::Error::new(e.kind(), format!("the tick records: {e}{also}")))
+        }
     }
 }
