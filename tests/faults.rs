@@ -691,3 +691,38 @@ fn a_record_file_that_fills_up_still_gives_the_trace_of_what_it_holds() {
     let got = std::fs::read_to_string(out.join("trace.csv")).unwrap();
     assert!(got.as_bytes() == want.as_slice(), "each row is its record's");
 }
+
+/// The controller's side of a peer that leaves: a plant (this test's process) that answers
+/// nothing more and closes its ports while it lives on. The controller ends, exit 3, naming it,
+/// with its outputs.
+#[test]
+fn a_controller_ends_when_its_plant_closes_its_ports_while_its_process_lives() {
+    let _g = serial();
+    let (inst, out) = (instance("plant-left"), scratch("plant-left"));
+    let ctrl = spawn_role("ctrl", &inst, &out, &[]);
+    let cfg = common::Config::default();
+    let mut link =
+        transports::iox::PlantLink::connect_plant(&inst, transports::iox::VERSION, &cfg.vehicle_info(), LIMIT, &|| {
+            false
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+    let sample = common::wire::Sample {
+        header: common::wire::Header::new(0, 0, runtime::realtime::now_ns()),
+        ..Default::default()
+    };
+    link.send(sample).unwrap();
+    // Its answer: the controller is in its loop.
+    let start = std::time::Instant::now();
+    while link.try_receive().unwrap().is_none() {
+        assert!(start.elapsed() < LIMIT, "no answer from the controller");
+        link.wait_event(Duration::from_millis(100));
+    }
+    drop(link);
+    let c = wait_with_watchdog(ctrl, LIMIT);
+    let e = String::from_utf8_lossy(&c.stderr);
+    assert_eq!(c.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
+    assert!(e.contains("plant") && e.contains("closed its ports"), "{e}");
+    let r = json(&out.join("ctrl.json"));
+    assert_eq!(r["ending"], "peer_left", "{r}");
+    assert_eq!(r["answered"], 1, "{r}");
+}
