@@ -565,23 +565,39 @@ fn services_created_by_a_foreign_program_with_other_settings_are_named_with_the_
     assert!(e.contains("history") && e.contains("we need"), "names the setting in words: {e}");
 }
 
+/// How long a test's link waits on its event between two looks.
+const EVENT_WAIT: Duration = Duration::from_millis(100);
+
+/// The first message `receive` gives, waiting on the link's event (`wait`) between two looks;
+/// panics with `what` after [`LIMIT`].
+fn first_message<T>(what: &str, mut receive: impl FnMut() -> Option<T>, wait: impl Fn()) -> T {
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(m) = receive() {
+            return m;
+        }
+        assert!(start.elapsed() < LIMIT, "{what}");
+        wait();
+    }
+}
+
 /// A controller that connects, takes the first sample and then closes its ports while its
 /// process lives on (this test's process: an SDK controller that refused, say), at `pace`.
-/// Returns the plant's output once it ended by itself, under the watchdog.
-fn a_controller_leaves(test: &str, plant_args: &[&str]) -> (std::process::Output, serde_json::Value) {
+/// The plant ends by itself (under the watchdog), exit 3, saying the controller closed its
+/// ports; returns its stderr and plant.json.
+fn a_controller_leaves(test: &str, plant_args: &[&str]) -> (String, serde_json::Value) {
     let (inst, out) = (instance(test), scratch(test));
     let plant = spawn_role("plant", &inst, &out, plant_args);
     let link = transports::iox::CtrlLink::connect_ctrl(&inst, transports::iox::VERSION, LIMIT, &|| false)
         .unwrap_or_else(|e| panic!("{e}"));
     // Sample 0 is published only once the plant has seen our ports (the handshake's last step).
-    let start = std::time::Instant::now();
-    while link.try_receive().unwrap().is_none() {
-        assert!(start.elapsed() < LIMIT, "no sample from the plant");
-        link.wait_event(Duration::from_millis(100));
-    }
+    first_message("no sample from the plant", || link.try_receive().unwrap(), || link.wait_event(EVENT_WAIT));
     drop(link);
     let p = wait_with_watchdog(plant, LIMIT);
-    (p, json(&out.join("plant.json")))
+    let e = String::from_utf8_lossy(&p.stderr).into_owned();
+    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
+    assert!(e.contains("closed its ports"), "{e}");
+    (e, json(&out.join("plant.json")))
 }
 
 /// A free-pace plant waits for every answer however long, but not for a controller that has
@@ -590,10 +606,8 @@ fn a_controller_leaves(test: &str, plant_args: &[&str]) -> (std::process::Output
 #[test]
 fn a_free_pace_plant_ends_when_its_controller_closes_its_ports_while_its_process_lives() {
     let _g = serial();
-    let (p, r) = a_controller_leaves("left-free", &FREE_1S);
-    let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
-    assert!(e.contains("closed its ports") && !e.contains("died"), "{e}");
+    let (e, r) = a_controller_leaves("left-free", &FREE_1S);
+    assert!(!e.contains("died"), "{e}");
     assert_eq!(r["ending"], "peer_left", "{r}");
     assert_eq!(r["ticks"], 0, "tick 0 was never answered: {r}");
     assert_eq!(r["controller_seen_dead"], 1, "{r}");
@@ -604,10 +618,7 @@ fn a_free_pace_plant_ends_when_its_controller_closes_its_ports_while_its_process
 #[test]
 fn a_real_time_plant_flies_on_in_failsafe_when_its_controller_closes_its_ports() {
     let _g = serial();
-    let (p, r) = a_controller_leaves("left-rt", &RT_3S);
-    let e = String::from_utf8_lossy(&p.stderr);
-    assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_DEAD as i32), "{e}");
-    assert!(e.contains("closed its ports"), "{e}");
+    let (_, r) = a_controller_leaves("left-rt", &RT_3S);
     let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k} in {r}"));
     assert_eq!(r["ending"], "peer_left", "{r}");
     assert_eq!(n("ticks"), 3001);
@@ -628,13 +639,20 @@ fn a_controller_that_stops_and_closes_its_ports_at_once_has_stopped() {
     let plant = spawn_role("plant", &inst, &out, &FREE_1S);
     let mut link = transports::iox::CtrlLink::connect_ctrl(&inst, transports::iox::VERSION, LIMIT, &|| false)
         .unwrap_or_else(|e| panic!("{e}"));
-    let start = std::time::Instant::now();
-    while link.try_receive().unwrap().is_none() {
-        assert!(start.elapsed() < LIMIT, "no sample from the plant");
-        link.wait_event(Duration::from_millis(100));
+    // Ticks 0 and 1 answered by AIBC, as our controller does (the plant has then mapped our
+    // messages' memory); then the STOP and the ports closed at once.
+    let cfg = common::Config::default();
+    let mut law = runtime::controller_loop::Responder::new(
+        ctrl_proc::AnyController::of_kind(&cfg, ControllerKind::Aibc).unwrap(),
+    );
+    for _ in 0..2 {
+        let s =
+            first_message("no sample from the plant", || link.try_receive().unwrap(), || link.wait_event(EVENT_WAIT));
+        use runtime::controller_loop::Respond;
+        link.send(law.respond(&s, runtime::realtime::now_ns(), runtime::realtime::now_ns).0).unwrap();
     }
     let stop = common::wire::Command {
-        header: common::wire::Header::new(0, common::wire::FLAG_STOP, runtime::realtime::now_ns()),
+        header: common::wire::Header::new(2, common::wire::FLAG_STOP, runtime::realtime::now_ns()),
         ..Default::default()
     };
     link.send(stop).unwrap();
@@ -644,6 +662,7 @@ fn a_controller_that_stops_and_closes_its_ports_at_once_has_stopped() {
     assert_eq!(p.status.code(), Some(runtime::outcome::EXIT_PEER_STOPPED as i32), "{e}");
     let r = json(&out.join("plant.json"));
     assert_eq!(r["ending"], "peer_stopped", "{r}");
+    assert_eq!((r["ticks"].as_u64(), r["on_time"].as_u64()), (Some(2), Some(2)), "{r}");
     assert_eq!(r["controller_seen_dead"], 0, "{r}");
 }
 
@@ -712,11 +731,7 @@ fn a_controller_ends_when_its_plant_closes_its_ports_while_its_process_lives() {
     };
     link.send(sample).unwrap();
     // Its answer: the controller is in its loop.
-    let start = std::time::Instant::now();
-    while link.try_receive().unwrap().is_none() {
-        assert!(start.elapsed() < LIMIT, "no answer from the controller");
-        link.wait_event(Duration::from_millis(100));
-    }
+    first_message("no answer from the controller", || link.try_receive().unwrap(), || link.wait_event(EVENT_WAIT));
     drop(link);
     let c = wait_with_watchdog(ctrl, LIMIT);
     let e = String::from_utf8_lossy(&c.stderr);
