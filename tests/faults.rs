@@ -674,7 +674,7 @@ fn a_record_file_that_fills_up_still_gives_the_trace_of_what_it_holds() {
     use std::os::unix::process::CommandExt;
     let _g = serial();
     let (inst, out) = (instance("fsize"), scratch("fsize"));
-    // 1 MB: about 1 300 records of 744 bytes; their trace.csv rows (~180 bytes each) fit.
+    // 1 MiB: about 1 400 records of 744 bytes; their trace.csv rows (~180 bytes each) fit.
     const LIMIT_BYTES: libc::rlim_t = 1 << 20;
     let mut c = quadstep!();
     c.args(["plant", "--instance", &inst, "--out"]).arg(&out).args(gentle()).args(RT_3S);
@@ -701,8 +701,9 @@ fn a_record_file_that_fills_up_still_gives_the_trace_of_what_it_holds() {
     assert_eq!(r["ticks"], 3001, "the loop flew on: {r}");
     let held: Vec<runtime::record::PlantRecord> = runtime::record::read(&out.join("plant_record.bin")).unwrap();
     assert!(held.len() > 1000 && held.len() < 3001, "{} whole records before the limit", held.len());
+    assert_eq!(r["ticks"], 3001);
     assert_eq!(trace_rows(&out).len(), held.len(), "one trace row per whole record");
-    assert!(e.contains(&format!("the {} records", held.len())), "{e}");
+    assert!(e.contains(&format!("the {} whole records", held.len())) && e.contains("plant_record.bin"), "{e}");
     let mut want = format!("{TRACE_HEADER}\n").into_bytes();
     for rec in &held {
         rec.trace_row(1e-3).write_csv(&mut want).unwrap();

@@ -162,7 +162,8 @@ impl OnPlantLink for Fly<'_> {
 
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` (unless the loop spooled it there) and
 /// `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`. A spool that could not be finished is
-/// told after everything else is written, trace.csv drawn from the records its file holds.
+/// told after everything else is written, trace.csv drawn from the records its file holds (the
+/// spool's file is `dir`/[`RECORD_FILE`], as `quadstep plant` makes it).
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
@@ -191,23 +192,25 @@ pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
         Some(Err(e)) => {
             // A write failed as the loop ran (a full disk, a file size limit): the file still
             // holds the whole records written before it, and trace.csv is drawn from those.
-            let drawn = match runtime::record::Reader::<runtime::record::PlantRecord>::open(&dir.join(RECORD_FILE)) {
-                Ok(records) => {
-                    let mut n = 0u64;
-                    let rows = records.inspect(|_| n += 1);
-                    match run.kind {
-                        Kind::Planar => common::metrics::write_trace_csv(&trace, rows.map(|r| r.trace_row(run.h))),
-                        Kind::Quad => runtime::record::write_quad_trace_csv(&trace, rows, run.h),
-                    }
-                    .map(|()| n)
+            let file = dir.join(RECORD_FILE);
+            let drawn = runtime::record::Reader::<runtime::record::PlantRecord>::open(&file).and_then(|mut records| {
+                let mut n = 0u64;
+                let rows = records.by_ref().inspect(|_| n += 1);
+                match run.kind {
+                    Kind::Planar => common::metrics::write_trace_csv(&trace, rows.map(|r| r.trace_row(run.h)))?,
+                    Kind::Quad => runtime::record::write_quad_trace_csv(&trace, rows, run.h)?,
                 }
-                Err(e) => Err(e),
-            };
+                // A read error mid-file is told; the file's "open" count asks for no more.
+                records.finish().map(|()| n)
+            });
             let also = match drawn {
-                Ok(n) => format!("; trace.csv holds the {n} records written before it"),
-                Err(t) => format!("; trace.csv could not be drawn from the file either: {t}"),
+                Ok(n) => format!("; trace.csv holds the {n} whole records written before it"),
+                Err(t) => format!("; trace.csv could not be drawn from it either: {t}"),
             };
-            Err(std::io::Error::new(e.kind(), format!("the tick records: {e}{also}")))
+            Err(std::io::Error::new(
+                e.kind(),
+                format!("{} took only some of the tick records ({e}){also}", file.display()),
+            ))
         }
     }
 }

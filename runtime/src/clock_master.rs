@@ -551,11 +551,6 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             return Err((Ending::Diverged, true));
         }
         if let Some(gone) = peer_gone.filter(|_| self.policy.dead_peer_ends_run) {
-            // A STOP it sent before it went (still there to take) ends the run as a stop. A late
-            // answer to this tick is stale now, as the next tick would count it.
-            if let Err(e @ (Ending::PeerStopped | Ending::Signal | Ending::TransportFailed)) = self.drain(k + 1, sent) {
-                return Err((e, true));
-            }
             return Err((gone, true));
         }
         Ok(())
@@ -781,7 +776,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
     }
 
     /// Command k missed its deadline; how the controller went when it is found gone (dead, or
-    /// left: its ports closed).
+    /// left: its ports closed), or how the run ends instead when a vehicle whose dead peer ends the
+    /// run finds its STOP still waiting.
     #[inline]
     fn missed(&mut self, k: u64) -> Option<Ending> {
         self.c.misses += 1;
@@ -797,6 +793,16 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.peer_gone = None;
         }
         let gone = Ending::of_gone_peer(self.link.peer_liveness());
+        if gone.is_some() && self.policy.dead_peer_ends_run {
+            // A STOP it sent before it went (still there to take) ends the run as a stop, before
+            // anything counts it gone. Read as for tick k+1, whose sample never went out: a late
+            // answer to k is stale, one labelled k+1 came before its sample.
+            if let Err(e @ (Ending::PeerStopped | Ending::Signal | Ending::TransportFailed)) =
+                self.drain(k + 1, u64::MAX)
+            {
+                return Some(e);
+            }
+        }
         if gone.is_some() && self.peer_gone.is_none() {
             self.peer_gone = gone;
             self.c.seen_dead += 1;
