@@ -160,6 +160,20 @@ impl OnPlantLink for Fly<'_> {
     }
 }
 
+/// Writes `trace` from the record file at `path`, a record at a time (the records never come back
+/// into memory together); returns how many it drew. A read error is told; a file left open by its
+/// run (its count "open") gives its whole records.
+fn trace_from_file(path: &Path, run: &PlantRun, trace: &Path) -> std::io::Result<u64> {
+    let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(path)?;
+    let mut n = 0u64;
+    let rows = records.by_ref().inspect(|_| n += 1);
+    match run.kind {
+        Kind::Planar => common::metrics::write_trace_csv(trace, rows.map(|r| r.trace_row(run.h)))?,
+        Kind::Quad => runtime::record::write_quad_trace_csv(trace, rows, run.h)?,
+    }
+    records.finish().map(|()| n)
+}
+
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` (unless the loop spooled it there) and
 /// `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`. A spool that could not be finished is
 /// told after everything else is written, trace.csv drawn from the records its file holds (the
@@ -179,30 +193,12 @@ pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
             }
             runtime::record::write(&dir.join(RECORD_FILE), &run.record)
         }
-        // trace.csv streamed from the file, a record at a time: the records never come back
-        // into memory together.
-        Some(Ok(s)) => {
-            let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(&s.path)?;
-            match run.kind {
-                Kind::Planar => common::metrics::write_trace_csv(&trace, records.by_ref().map(|r| r.trace_row(run.h)))?,
-                Kind::Quad => runtime::record::write_quad_trace_csv(&trace, records.by_ref(), run.h)?,
-            }
-            records.finish()
-        }
+        Some(Ok(s)) => trace_from_file(&s.path, run, &trace).map(|_| ()),
         Some(Err(e)) => {
             // A write failed as the loop ran (a full disk, a file size limit): the file still
             // holds the whole records written before it, and trace.csv is drawn from those.
             let file = dir.join(RECORD_FILE);
-            let drawn = runtime::record::Reader::<runtime::record::PlantRecord>::open(&file).and_then(|mut records| {
-                let mut n = 0u64;
-                let rows = records.by_ref().inspect(|_| n += 1);
-                match run.kind {
-                    Kind::Planar => common::metrics::write_trace_csv(&trace, rows.map(|r| r.trace_row(run.h)))?,
-                    Kind::Quad => runtime::record::write_quad_trace_csv(&trace, rows, run.h)?,
-                }
-                // A read error mid-file is told; the file's "open" count asks for no more.
-                records.finish().map(|()| n)
-            });
+            let drawn = trace_from_file(&file, run, &trace);
             let also = match drawn {
                 Ok(n) => format!("; trace.csv holds the {n} whole records written before it"),
                 Err(t) => format!("; trace.csv could not be drawn from it either: {t}"),
