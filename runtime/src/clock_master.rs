@@ -786,7 +786,8 @@ impl<L: PlantEnd, V: Vehicle> Master<'_, L, V> {
             self.enter_failsafe(k, Cause::Misses);
         }
         // A quiet controller: is its process still there (one system call by the pid of its
-        // greeting), and its send port (one atomic read; no allocation)? A controller started
+        // greeting), and its ports (a few atomic operations on their shared counts; no
+        // allocation)? A controller started
         // again on this instance greets us; take it as the new peer, and keep our greeting
         // deliverable for it.
         if self.link.accept_new_peer() {
