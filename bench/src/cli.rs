@@ -208,7 +208,7 @@ fn test_cmd(mut a: TestArgs) -> Result<ExitCode> {
 #[derive(Args)]
 struct ConformArgs {
     /// The iceoryx2 instance your controller joins (services quadstep/<instance>/…).
-    #[arg(long)]
+    #[arg(long, value_parser = common::wire::parse_instance)]
     instance: String,
     /// Free pace (every tick waited for; the default, as for every command that judges) or
     /// real-time pace (the budget judged too).
@@ -303,7 +303,7 @@ struct FlyArgs {
     #[arg(long)]
     out: Option<PathBuf>,
     /// iceoryx2 instance (default: a fresh one per run).
-    #[arg(long)]
+    #[arg(long, value_parser = common::wire::parse_instance)]
     instance: Option<String>,
     /// Watchdog in seconds: kill both processes after this long.
     #[arg(long)]
@@ -661,6 +661,9 @@ enum ArgError {
     /// `--every` of `soak`.
     #[error("--every {0}: allowed range is at least 1 s")]
     Every(f64),
+    /// `soak` asked to fly at free pace.
+    #[error("lockstep.pace = free: soak flies at real time only (it measures misses and memory against the wall clock); use `fly --pace free` for a free-pace flight")]
+    SoakPace,
 }
 
 fn seeds_in(seeds: u32, max: u32) -> Result<(), ArgError> {
@@ -730,6 +733,7 @@ fn sim_quad(a: &SimArgs, base: &Config) -> Result<()> {
 fn sim(a: SimArgs) -> Result<()> {
     let base = a.cfg.load()?;
     seeds_in(a.seeds, 10_000)?;
+    common::config::check_seeds(base.sim.seed, a.seeds.into())?;
     if a.vehicle.unwrap_or(base.sim.vehicle) == common::vehicle::Kind::Quad {
         return sim_quad(&a, &base);
     }
@@ -802,6 +806,21 @@ fn merge_cmd(a: MergeArgs) -> Result<ExitCode> {
     let m = crate::sweep::merge(&a.dirs)?;
     let variants = if m.beyond { beyond_variants(&m.base) } else { vec![m.base.clone()] };
     let plan = crate::sweep::Plan { kinds: m.kinds, variants, seeds: m.seeds };
+    if plan.len() != m.metrics.len() {
+        // Hand-made or mixed shard files: their flights are not this sweep's.
+        return Err(ExitError {
+            code: runtime::outcome::EXIT_CONFIG,
+            message: format!(
+                "the shards hold {} flights, but {} controller(s) × {} variant(s) × {} seed(s) make {}: not the shards of one `sim --shard` sweep",
+                m.metrics.len(),
+                plan.kinds.len(),
+                plan.variants.len(),
+                plan.seeds,
+                plan.len()
+            ),
+        }
+        .into());
+    }
     print_sim(&plan.rows(&m.metrics), &m.base, m.seeds, m.beyond, a.json)?;
     Ok(ExitCode::SUCCESS)
 }
@@ -929,6 +948,10 @@ fn soak_cmd(a: SoakArgs) -> Result<ExitCode> {
     }
     if !(every.is_finite() && every >= 1.0) {
         return Err(ArgError::Every(every).into());
+    }
+    // A free pace asked for (a file or a --set) is refused rather than overridden in silence.
+    if common::Config::load(a.cfg.config.as_deref(), &a.cfg.sets)?.lockstep.pace == Pace::Free {
+        return Err(ArgError::SoakPace.into());
     }
     let mut sets = a.cfg.sets;
     // Records cover the first 10 s (3.4 MB, inside the RSS budget); the rest is accounted, not recorded.

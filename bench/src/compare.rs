@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use common::config::{ControllerKind, Pace};
 use plotters::style::RGBColor;
 use runtime::record::PlantRecord;
@@ -63,7 +63,7 @@ pub struct Comparison {
 /// Runs the comparison: the planar vehicle's three laws (Table 3), or with `sim.vehicle =
 /// "quad"` the quad's AIBC-6 and CPID-6 on `[quad_trajectory]`; yours after them.
 pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Comparison> {
-    std::fs::create_dir_all(&o.out)?;
+    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let mut rows = Vec::new();
     let mut first = Vec::new();
     // The config is resolved once; each flight is that config with its controller, pace and seed.
@@ -72,6 +72,7 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
         sets: o.sets.clone(),
         ..Default::default()
     })?;
+    common::config::check_seeds(base.sim.seed, o.seeds.into())?;
     let quad = base.sim.vehicle == common::vehicle::Kind::Quad;
     let h = base.sim.h;
     // quadstep's laws in Table 3 order (the quad's: AIBC-6, CPID-6), then yours.
@@ -124,10 +125,12 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
         ));
     }
     if quad {
-        std::fs::write(o.out.join("compare.md"), quad_markdown(&rows, &first))?;
+        let md = o.out.join("compare.md");
+        std::fs::write(&md, quad_markdown(&rows, &first)).with_context(|| format!("writing {}", md.display()))?;
         quad_figures(&o.out, &first, h)?;
     } else {
-        std::fs::write(o.out.join("compare.md"), markdown(&rows, &first))?;
+        let md = o.out.join("compare.md");
+        std::fs::write(&md, markdown(&rows, &first)).with_context(|| format!("writing {}", md.display()))?;
         figure10(&o.out, &first, h)?;
     }
     Ok(Comparison { rows, first, text, quad })

@@ -45,6 +45,7 @@ pub fn run_files() -> Vec<String> {
         CTRL_VIEW_MCAP,
         "plant_record.bin",
         "ctrl_record.bin",
+        "vehicle.bin",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -53,7 +54,7 @@ pub fn run_files() -> Vec<String> {
     let stems = TRUTH_FIGURES
         .iter()
         .map(|s| s.to_string())
-        .chain([CTRL_FIGURE.to_string()])
+        .chain([CTRL_FIGURE.to_string(), "quad_position".to_string(), "quad_rotors".to_string()])
         .chain(HISTOGRAMS.iter().map(|h| format!("latency_{h}")));
     for stem in stems {
         v.push(format!("{stem}.png"));
@@ -432,7 +433,7 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, p: &L
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
     let (x0, x1, y0, y1) = bounds(p);
     let mut b = ChartBuilder::on(&root);
     b.caption(p.title, ("sans-serif", 22)).margin(12).x_label_area_size(40).y_label_area_size(70);
@@ -445,12 +446,12 @@ where
                 .y_desc(p.y_label)
                 .label_style(("sans-serif", 14))
                 .draw()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             for s in &p.series {
                 let c = s.color;
                 chart
                     .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
                     .label(s.label)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
             }
@@ -458,14 +459,14 @@ where
                 let c = s.color;
                 chart
                     .draw_series(s.points.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
                     .label(s.label)
                     .legend(move |(x, y)| Circle::new((x + 9, y), 3, c.filled()));
             }
             for &(label, y) in &p.limits {
                 chart
                     .draw_series(LineSeries::new(vec![(x0, y), (x1, y)], BLACK.mix(0.6).stroke_width(1)))
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
                     .label(label)
                     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.6)));
             }
@@ -475,17 +476,17 @@ where
                 .border_style(BLACK)
                 .label_font(("sans-serif", 14))
                 .draw()
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
         }};
     }
     if p.log_x {
         body!(b
             .build_cartesian_2d((x0.max(1.0)..x1.max(10.0)).log_scale(), y0.max(0.0)..y1)
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?);
+            .map_err(|e| anyhow::anyhow!("{e}"))?);
     } else {
-        body!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| anyhow::anyhow!("{e:?}"))?);
+        body!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| anyhow::anyhow!("{e}"))?);
     }
-    root.present().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
 }
 
@@ -494,6 +495,11 @@ pub fn render(stem: &Path, p: &LinePlot) -> Result<[PathBuf; 2]> {
     register_font();
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
+    // Each file opened first, so that a file that cannot be written is said in words with its path
+    // (plotters' own I/O errors read as Rust's debug format).
+    for f in [&png, &svg] {
+        std::fs::File::create(f).with_context(|| format!("writing {}", f.display()))?;
+    }
     draw(BitMapBackend::new(&png, (1000, 600)).into_drawing_area(), p)?;
     draw(SVGBackend::new(&svg, (1000, 600)).into_drawing_area(), p)?;
     Ok([png, svg])

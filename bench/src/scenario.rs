@@ -826,6 +826,8 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
     )?;
     if let Some(s) = o.speed {
         arg(o.pace == Pace::Realtime, format!("--speed {s}: a speed factor needs --pace realtime"))?;
+        // As `lockstep.speed` is checked: before any run, not as each run's failure.
+        arg((0.05..=20.0).contains(&s), format!("--speed {s}: allowed range is 0.05 to 20"))?;
     }
     let files = scenario_files(&o.paths)?;
     let mut scenarios: Vec<Scenario> = files.iter().map(|f| Scenario::load(f, &o.sets)).collect::<Result<_, _>>()?;
@@ -859,6 +861,11 @@ pub fn run_tests(o: &TestOptions) -> Result<TestReport> {
     let mut work = Vec::new();
     for (i, s) in scenarios.iter().enumerate() {
         let seeds = o.seeds.as_ref().map_or_else(|| vec![s.config.sim.seed], |x| x.of(s.config.sim.seed));
+        if let Some(&max) = seeds.iter().max() {
+            // Each run's config.toml keeps its seed: none past what a config holds.
+            common::config::check_seeds(max, 1)
+                .map_err(|e| ScenarioError::Argument(format!("--seeds for {}: {e}", s.name)))?;
+        }
         for seed in seeds {
             for r in 0..o.repeat {
                 work.push((i, seed, r));

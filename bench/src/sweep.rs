@@ -247,6 +247,17 @@ pub fn merge(paths: &[PathBuf]) -> Result<Merged, SweepError> {
         return Err(SweepError::Incomplete("no shard given".into()));
     };
     let n = first.shard.count;
+    if n == 0 || first.seeds == 0 || first.controllers.is_empty() || first.flights_total > 100_000_000 {
+        return Err(SweepError::NotAShard {
+            path: first_path.clone(),
+            why: format!(
+                "a sweep of {} controller(s), {} seed(s), {} flight(s) in {n} shard(s): each must be at least 1 (flights at most 100000000)",
+                first.controllers.len(),
+                first.seeds,
+                first.flights_total
+            ),
+        });
+    }
     let mut seen = vec![false; n as usize];
     let mut metrics: Vec<Option<FlightMetrics>> = vec![None; first.flights_total];
     for (path, s) in shards.drain(..) {
@@ -264,7 +275,13 @@ pub fn merge(paths: &[PathBuf]) -> Result<Merged, SweepError> {
             return Err(differs("the shard count"));
         }
         let i = s.shard.index as usize;
-        if i >= seen.len() || std::mem::replace(&mut seen[i], true) {
+        if i >= seen.len() {
+            return Err(SweepError::NotAShard {
+                path: path.clone(),
+                why: format!("shard {i}/{n}: its index is not below its count"),
+            });
+        }
+        if std::mem::replace(&mut seen[i], true) {
             return Err(SweepError::Incomplete(format!("shard {}/{n} given twice ({})", i, path.display())));
         }
         for (j, m) in s.flights {

@@ -15,7 +15,7 @@ use crate::process::{run, CtrlError, CtrlOptions, Inject};
 #[derive(Debug, Clone, Args)]
 pub struct CtrlArgs {
     /// iceoryx2 instance shared with the plant (services quadstep/<instance>/…).
-    #[arg(long)]
+    #[arg(long, value_parser = common::wire::parse_instance)]
     pub instance: String,
     /// `--config FILE`, `--set KEY=VALUE`.
     #[command(flatten)]

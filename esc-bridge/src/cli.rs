@@ -24,7 +24,7 @@ use crate::source::{PlantSource, QuadSource, ReplayError, ReplaySource, SensorSo
 #[derive(Debug, Clone, Args)]
 pub struct EscArgs {
     /// iceoryx2 instance shared with the controller (the plant's side of quadstep/<instance>/…).
-    #[arg(long)]
+    #[arg(long, value_parser = common::wire::parse_instance)]
     pub instance: String,
     /// The line: a serial device (/dev/ttyACM0, a pseudo-terminal's slave) or tcp:HOST:PORT
     /// (Betaflight SITL's UART1 is tcp:127.0.0.1:5761; ser2net; a Wi-Fi serial bridge).
@@ -168,6 +168,14 @@ impl EscProcError {
             | Self::ReplayNeedsDir
             | Self::ReplayNeedsSource => EXIT_CONFIG,
             Self::Run(BridgeError::Config(_)) => EXIT_CONFIG,
+            // The handshake's endings as the plant's (PROTOCOL.md §5): a signal, a controller gone.
+            Self::Run(BridgeError::Transport(runtime::link::TransportError::Interrupted)) => {
+                runtime::outcome::EXIT_SIGNAL
+            }
+            Self::Run(BridgeError::Transport(
+                runtime::link::TransportError::PeerDiedInHandshake { .. }
+                | runtime::link::TransportError::PeerLeftInHandshake { .. },
+            )) => runtime::outcome::EXIT_PEER_DEAD,
             Self::Serial(_) | Self::Board(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => {
                 EXIT_STARTUP
             }
@@ -537,6 +545,18 @@ mod tests {
         assert_eq!(
             slow.to_string(),
             "--baud 115200: carries 11520 bytes/s (8N1), but msp needs 22 bytes × 1000 Hz = 22000 bytes/s; raise --baud"
+        );
+        // The handshake ends as the plant's does: a signal 5, a controller gone 3, else 4.
+        use runtime::link::TransportError as T;
+        let hs = |e: T| EscProcError::Run(BridgeError::Transport(e)).exit_code();
+        assert_eq!(hs(T::Interrupted), runtime::outcome::EXIT_SIGNAL);
+        assert_eq!(
+            hs(T::PeerDiedInHandshake { peer: "controller", pid: 7, instance: "i".into() }),
+            runtime::outcome::EXIT_PEER_DEAD
+        );
+        assert_eq!(
+            hs(T::PeerLeftInHandshake { peer: "controller", pid: 7, instance: "i".into() }),
+            runtime::outcome::EXIT_PEER_DEAD
         );
         let out = EscProcError::Outputs { dir: "/x".into(), source: std::io::Error::other("disk full") };
         assert_eq!(

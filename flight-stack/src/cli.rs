@@ -72,7 +72,7 @@ fn arm_it(msp: &mut crate::sitl::Msp, udp: &UdpSocket, level: &[u8], arm: &Atomi
 #[derive(Debug, Clone, clap::Args)]
 pub struct BetaflightArgs {
     /// iceoryx2 instance shared with the plant.
-    #[arg(long)]
+    #[arg(long, value_parser = common::wire::parse_instance)]
     pub instance: String,
     /// `--config FILE`, `--set KEY=VALUE`.
     #[command(flatten)]

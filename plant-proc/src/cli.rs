@@ -15,7 +15,7 @@ use crate::process::{run, write_outputs, PlantError, PlantOptions};
 #[derive(Debug, Clone, Args)]
 pub struct PlantArgs {
     /// iceoryx2 instance shared with the controller (services quadstep/<instance>/…).
-    #[arg(long)]
+    #[arg(long, value_parser = common::wire::parse_instance)]
     pub instance: String,
     /// `--config FILE`, `--set KEY=VALUE`.
     #[command(flatten)]

@@ -176,8 +176,7 @@ fn trace_from_file(path: &Path, run: &PlantRun, trace: &Path) -> std::io::Result
 
 /// Writes `plant.json`, `trace.csv`, `plant_record.bin` (unless the loop spooled it there) and
 /// `round_trip`/`wake_lateness`/`slack.hgrm` into `dir`. A spool that could not be finished is
-/// told after everything else is written, trace.csv drawn from the records its file holds (the
-/// spool's file is `dir`/[`RECORD_FILE`], as `quadstep plant` makes it).
+/// told after everything else is written, trace.csv drawn from the whole records its file holds.
 pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     runtime::outcome::write_json(&dir.join("plant.json"), &run.result)?;
@@ -194,11 +193,11 @@ pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
             runtime::record::write(&dir.join(RECORD_FILE), &run.record)
         }
         Some(Ok(s)) => trace_from_file(&s.path, run, &trace).map(|_| ()),
-        Some(Err(e)) => {
+        Some(Err(f)) => {
             // A write failed as the loop ran (a full disk, a file size limit): the file still
             // holds the whole records written before it, and trace.csv is drawn from those.
-            let file = dir.join(RECORD_FILE);
-            let drawn = trace_from_file(&file, run, &trace);
+            let (file, e) = (&f.path, &f.error);
+            let drawn = trace_from_file(file, run, &trace);
             let also = match drawn {
                 Ok(n) => format!("; trace.csv holds the {n} whole records written before it"),
                 Err(t) => format!("; trace.csv could not be drawn from it either: {t}"),

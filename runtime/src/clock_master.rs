@@ -266,7 +266,7 @@ pub struct MasterRun<F = ()> {
     pub record: Vec<TickRecord<F>>,
     /// The file the records were spooled to while the loop ran, or why it could not be finished
     /// (None: they are in `record`).
-    pub spooled: Option<std::io::Result<Spooled>>,
+    pub spooled: Option<Result<Spooled, crate::spool::SpoolFailed>>,
     /// Tick period (s).
     pub h: f64,
     /// Which vehicle flew.

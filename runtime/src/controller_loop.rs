@@ -156,7 +156,7 @@ pub struct CtrlRun {
     pub record: Vec<CtrlRecord>,
     /// The file the records were spooled to while the loop ran, or why it could not be finished
     /// (None: they are in `record`).
-    pub spooled: Option<std::io::Result<crate::spool::Spooled>>,
+    pub spooled: Option<Result<crate::spool::Spooled, crate::spool::SpoolFailed>>,
     /// The plant's vehicle description this run flew (`vehicle.bin`, for `quadstep replay`),
     /// when the caller knows it.
     pub vehicle: Option<common::wire::VehicleInfo>,
@@ -177,7 +177,7 @@ impl CtrlRun {
         match &self.spooled {
             None => crate::record::write(&dir.join("ctrl_record.bin"), &self.record),
             Some(Ok(_)) => Ok(()),
-            Some(Err(e)) => Err(std::io::Error::new(e.kind(), format!("the controller's records: {e}"))),
+            Some(Err(e)) => Err(std::io::Error::new(e.error.kind(), format!("the controller's records: {e}"))),
         }
     }
 }

@@ -60,6 +60,17 @@ pub struct Spooled {
     pub count: u64,
 }
 
+/// A spool whose file did not take every record (a full disk, a file size limit): which file,
+/// and what failed. The file still holds the whole records written before it.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {error}", path.display())]
+pub struct SpoolFailed {
+    /// The file.
+    pub path: PathBuf,
+    /// What failed.
+    pub error: std::io::Error,
+}
+
 /// The loop's end of a spool (see the module's account); made by [`Spool::create`] alone, for a
 /// [`Pod`] record.
 pub struct Spool<T: Copy + Default + Send + 'static> {
@@ -176,7 +187,12 @@ impl<T: Copy + Default + Send + 'static> Spool<T> {
     }
 
     /// Ends the spool: the writer drains the ring and stops, the count is written into the header.
-    pub fn finish(mut self) -> std::io::Result<Spooled> {
+    pub fn finish(mut self) -> Result<Spooled, SpoolFailed> {
+        let path = self.path.clone();
+        self.finish_io().map_err(|error| SpoolFailed { path, error })
+    }
+
+    fn finish_io(&mut self) -> std::io::Result<Spooled> {
         self.shared.done.store(true, Ordering::Release);
         if let Some(w) = &self.writer {
             w.thread().unpark();
@@ -206,7 +222,7 @@ pub enum Records<T: Copy + Default + Send + 'static> {
 
 /// How a loop's records ended: those kept in memory (none when spooled), the spooled file or why
 /// it could not be finished (None: in memory), and the records the spool could not keep.
-pub type Recorded<T> = (Vec<T>, Option<std::io::Result<Spooled>>, u64);
+pub type Recorded<T> = (Vec<T>, Option<Result<Spooled, SpoolFailed>>, u64);
 
 impl<T: Copy + Default + Send + 'static> Records<T> {
     /// Into `spool` when one is given, else into memory for `capacity` records, prefaulted.

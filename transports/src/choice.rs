@@ -59,9 +59,11 @@ pub enum TransportArgError {
         /// The flag.
         flag: &'static str,
     },
-    /// `--zenoh-config FILE` that Zenoh cannot read as its config.
-    #[error("--zenoh-config {}: not a Zenoh config file (JSON5): {why}", path.display())]
+    /// `--zenoh-config FILE` (or `ZENOH_CONFIG`) that Zenoh cannot read as its config.
+    #[error("{from}{}: not a Zenoh config file (JSON5): {why}", path.display())]
     ZenohConfig {
+        /// Where the file was named: `--zenoh-config ` or `ZENOH_CONFIG=`.
+        from: &'static str,
         /// The file.
         path: std::path::PathBuf,
         /// What Zenoh said.
@@ -131,10 +133,7 @@ impl TransportArgs {
                     scout: self.scout,
                     config_file: self.zenoh_config.clone(),
                 };
-                if let Some(path) = &o.config_file {
-                    crate::zenoh_link::check_config_file(path)
-                        .map_err(|why| TransportArgError::ZenohConfig { path: path.clone(), why })?;
-                }
+                check_zenoh_config(o.config_file.as_deref())?;
                 if o.listen.is_empty() && o.connect.is_empty() {
                     match role {
                         Role::Plant => o.listen.push(format!("tcp/0.0.0.0:{port}")),
@@ -167,6 +166,22 @@ impl TransportArgs {
                 v
             }
         }
+    }
+}
+
+/// Checks the Zenoh config file a process would read, before anything waits: `given`
+/// (`--zenoh-config`), else the file of `ZENOH_CONFIG`, if either is set.
+pub fn check_zenoh_config(given: Option<&std::path::Path>) -> Result<(), TransportArgError> {
+    let env = std::env::var_os(zenoh::Config::DEFAULT_CONFIG_PATH_ENV).map(std::path::PathBuf::from);
+    let named = match (given, env) {
+        (Some(p), _) => Some(("--zenoh-config ", p.to_path_buf())),
+        (None, Some(p)) => Some(("ZENOH_CONFIG=", p)),
+        (None, None) => None,
+    };
+    match named {
+        Some((from, path)) => crate::zenoh_link::check_config_file(&path)
+            .map_err(|why| TransportArgError::ZenohConfig { from, path, why }),
+        None => Ok(()),
     }
 }
 

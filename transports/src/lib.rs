@@ -11,5 +11,5 @@ pub mod domain;
 pub mod iox;
 pub mod zenoh_link;
 
-pub use choice::{check_faults, parse_transport, Transport, TransportArgError, TransportArgs};
+pub use choice::{check_faults, check_zenoh_config, parse_transport, Transport, TransportArgError, TransportArgs};
 pub use connect::{Joining, OnCtrlLink, OnPlantLink, PlantHandshake};

@@ -54,19 +54,64 @@ pub struct ZenohOptions {
     pub config_file: Option<std::path::PathBuf>,
 }
 
-/// Checks one endpoint as Zenoh parses it (`tcp/HOST:PORT`); the error says what is wrong.
+/// Checks one endpoint as Zenoh parses it (`tcp/HOST:PORT`, a port 1–65535); the error says what
+/// is wrong.
 pub fn check_endpoint(s: &str) -> Result<(), String> {
-    let e: zenoh::config::EndPoint = s.parse().map_err(|e| format!("{e}"))?;
+    let e: zenoh::config::EndPoint = s.parse().map_err(|e| zenoh_words(&e))?;
     let proto = e.protocol();
     if proto.as_str() != "tcp" {
         return Err(format!("protocol `{}`: this build speaks tcp only (e.g. tcp/10.0.0.2:7447)", proto.as_str()));
     }
+    let address = e.address();
+    let port = address.as_str().rsplit_once(':').map(|(_, p)| p);
+    if !port.is_some_and(|p| p.parse::<u16>().is_ok_and(|p| p > 0)) {
+        return Err(format!("address `{}`: wants HOST:PORT with a port from 1 to 65535", address.as_str()));
+    }
     Ok(())
 }
 
-/// Checks that Zenoh reads `path` as its config file (JSON5); the error is Zenoh's.
+/// Checks that Zenoh reads `path` as its config file (JSON5); the error is Zenoh's, in words.
 pub fn check_config_file(path: &std::path::Path) -> Result<(), String> {
-    zenoh::Config::from_file(path).map(drop).map_err(|e| e.to_string())
+    zenoh::Config::from_file(path).map(drop).map_err(|e| zenoh_words(&e))
+}
+
+/// Zenoh's error as a user reads it: without the ` at <its source file>:<line>.` it ends with, and a
+/// JSON5 parser's `Message { msg: "…", location: Some(Location { line, column }) }` as `… (line L,
+/// column C)`.
+pub fn zenoh_words(e: &dyn std::fmt::Display) -> String {
+    let mut s = e.to_string();
+    if let Some(i) = s.rfind(" at ") {
+        let tail = s[i + 4..].trim_end_matches('.');
+        let is_source = tail.rsplit_once(':').is_some_and(|(file, line)| {
+            file.ends_with(".rs") && !line.is_empty() && line.bytes().all(|b| b.is_ascii_digit())
+        });
+        if is_source {
+            s.truncate(i);
+        }
+    }
+    const MSG: &str = "Message { msg: \"";
+    const LOC: &str = "\", location: ";
+    let Some(start) = s.find(MSG) else { return s };
+    let rest = &s[start + MSG.len()..];
+    let Some(end) = rest.find(LOC) else { return s };
+    let msg = rest[..end].replace("\\\"", "\"");
+    let after = &rest[end + LOC.len()..];
+    let (at, tail) = if let Some(a) = after.strip_prefix("Some(Location { line: ") {
+        let Some((line, c)) = a.split_once(", column: ") else { return s };
+        let Some((col, tail)) = c.split_once(" }) }") else { return s };
+        (format!(" (line {line}, column {col})"), tail)
+    } else if let Some(tail) = after.strip_prefix("None }") {
+        (String::new(), tail)
+    } else {
+        return s;
+    };
+    s = format!("{}{msg}{at}{tail}", &s[..start]);
+    s
+}
+
+/// A Zenoh error as the cause of one of ours, in words ([`zenoh_words`]).
+fn cause(e: impl Into<zenoh::Error>) -> runtime::link::Cause {
+    zenoh_words(&e.into()).into()
 }
 
 impl ZenohOptions {
@@ -84,13 +129,13 @@ impl ZenohOptions {
             Some(path) => zenoh::Config::from_file(&path).map_err(|e| ZenohError::Call {
                 what: "read the Zenoh config file (--zenoh-config or ZENOH_CONFIG)",
                 key: path.display().to_string(),
-                source: e,
+                source: cause(e),
             })?,
             None => zenoh::Config::default(),
         };
         let json = |v: &[String]| format!("[{}]", v.iter().map(|e| format!("\"{e}\"")).collect::<Vec<_>>().join(","));
         let set = |c: &mut zenoh::Config, k: &'static str, v: String| {
-            c.insert_json5(k, &v).map_err(|e| ZenohError::Call { what: "config", key: k.to_string(), source: e })
+            c.insert_json5(k, &v).map_err(|e| ZenohError::Call { what: "config", key: k.to_string(), source: cause(e) })
         };
         set(&mut c, "mode", "\"peer\"".into())?;
         set(&mut c, "listen/endpoints", json(&self.listen))?;
@@ -139,7 +184,7 @@ impl From<ZenohError> for TransportError {
 }
 
 fn z<'a, E: Into<zenoh::Error>>(what: &'static str, key: &'a str) -> impl FnOnce(E) -> TransportError + 'a {
-    move |e| ZenohError::Call { what, key: key.to_string(), source: e.into() }.into()
+    move |e| ZenohError::Call { what, key: key.to_string(), source: cause(e) }.into()
 }
 
 /// What Zenoh's callbacks write and the loop reads: tokens that went away.
@@ -617,7 +662,7 @@ impl<Out: Stamps, In: Stamps + Send + 'static> Link for ZenohLink<Out, In> {
         self.tx
             .put(as_bytes(&m))
             .wait()
-            .map_err(|e| ZenohError::Call { what: "put", key: "data".into(), source: e }.into())
+            .map_err(|e| ZenohError::Call { what: "put", key: "data".into(), source: cause(e) }.into())
     }
 
     #[inline]
@@ -715,5 +760,45 @@ impl ZenohTruthMonitor {
     /// The newest truth message seen so far.
     pub fn latest(&self) -> Option<Truth> {
         self.latest.lock().ok().and_then(|g| *g)
+    }
+}
+
+#[cfg(test)]
+mod words {
+    use super::*;
+
+    #[test]
+    fn zenoh_errors_read_without_its_source_paths_or_debug_format() {
+        let dir = std::env::temp_dir().join(format!("quadstep-zwords-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let unknown = dir.join("unknown.json5");
+        std::fs::write(&unknown, "{ bogus_key: 1 }").unwrap();
+        for (path, wants) in [
+            (unknown.as_path(), "unknown field `bogus_key`"),
+            (dir.join("missing.json5").as_path(), ""),
+            (dir.as_path(), ""),
+        ] {
+            let e = check_config_file(path).unwrap_err();
+            assert!(e.contains(wants), "{e}");
+            assert!(!e.contains(".rs:") && !e.contains("Message {") && !e.contains("Some("), "{e}");
+        }
+        let e = check_config_file(&unknown).unwrap_err();
+        assert!(e.contains("(line 1, column"), "where in the file: {e}");
+        for bad in ["garbage", "tcp/0.0.0.0:99999", "tcp/0.0.0.0:0", "tcp/0.0.0.0"] {
+            let e = check_endpoint(bad).unwrap_err();
+            assert!(!e.contains(".rs:"), "{bad}: {e}");
+        }
+        assert!(check_endpoint("tcp/0.0.0.0:99999").unwrap_err().contains("1 to 65535"));
+        check_endpoint("tcp/10.0.0.2:7447").unwrap();
+        check_endpoint("tcp/[::1]:7447").unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn words_keep_what_is_not_a_source_path() {
+        assert_eq!(zenoh_words(&"connected at 10.0.0.2:7447"), "connected at 10.0.0.2:7447");
+        assert_eq!(zenoh_words(&"bad thing at /x/src/lib.rs:62."), "bad thing");
+        let json = r#"JSON error: Message { msg: "a \"b\"", location: None } at /r/lib.rs:1."#;
+        assert_eq!(zenoh_words(&json), r#"JSON error: a "b""#);
     }
 }

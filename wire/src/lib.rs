@@ -562,6 +562,14 @@ pub fn valid_instance(s: &str) -> bool {
     !s.is_empty() && s.len() <= 64 && s.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
+/// `--instance` as the command lines take it: the name if it is valid, else what is allowed.
+pub fn parse_instance(s: &str) -> Result<String, String> {
+    match valid_instance(s) {
+        true => Ok(s.to_string()),
+        false => Err("allowed are 1–64 characters of A–Z, a–z, 0–9, _ and -".into()),
+    }
+}
+
 /// Message sizes of a greeting in words: "Sample 288 B, Command 184 B, Truth 240 B".
 pub fn sizes_text(sizes: [u32; 3]) -> String {
     format!("Sample {} B, Command {} B, Truth {} B", sizes[0], sizes[1], sizes[2])

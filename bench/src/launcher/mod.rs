@@ -306,8 +306,22 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
     } else {
         cfg
     };
-    let cfg_path = prepare_run_folder(&out, cfg)?;
+    // Everything that can be refused is, before the run folder is touched: a typo in a flag must
+    // never cost the results of the run already in it.
     let instance = o.instance.clone().unwrap_or_else(transports::iox::fresh_instance);
+    if !common::wire::valid_instance(&instance) {
+        let why = runtime::link::TransportError::BadInstance(instance.clone());
+        return Err(ExitError { code: runtime::outcome::EXIT_CONFIG, message: format!("--{why}") }.into());
+    }
+    if o.controller_cmd.is_none() && o.controller_name.is_none() && cfg.sim.vehicle == common::vehicle::Kind::Quad {
+        // quadstep's own controller for the quad: a law it has no 6-DoF form of is refused here,
+        // not by the controller in the handshake.
+        ctrl_proc::quad::of_kind(cfg, cfg.controller.kind)?;
+    }
+    if let transports::Transport::Zenoh(z) = &o.transport {
+        // The Zenoh config file both processes would read, refused here rather than by both.
+        transports::check_zenoh_config(z.config_file.as_deref())?;
+    }
     let timeout = watchdog_timeout(cfg, o.timeout_s)?;
     runtime::signals::install();
     // The launcher serves the live view: it is not real-time, so the plant and the controller
@@ -320,7 +334,6 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         .into());
     }
     check_zenoh_spin(cfg, &o.transport)?;
-    let live = o.live.start("quadstep", &instance, cfg)?;
     if o.ctrl_netns.is_some() && (!o.transport.is_zenoh() || o.controller_cmd.is_some()) {
         return Err(ExitError {
             code: runtime::outcome::EXIT_CONFIG,
@@ -336,6 +349,8 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         }
         .into());
     }
+    let live = o.live.start("quadstep", &instance, cfg)?;
+    let cfg_path = prepare_run_folder(&out, cfg)?;
     // Subscribed to the controllers' greetings before either process starts: a greeting reaches a
     // subscriber only while its sender waits in its handshake, which may be over before the
     // launcher's supervision starts (on a loaded machine it was).

@@ -143,6 +143,33 @@ fn plain_message(msg: &str) -> String {
         out.truncate(i);
         out.push_str("expected a table of settings (`[section]` in a file, or `--set section.field=value`)");
     }
+    // "invalid type: string \"18446744073709551615\", expected u64": digits TOML could not hold.
+    if let Some(rest) = out.strip_prefix("invalid type: string \"") {
+        if let Some((given, _)) = rest.split_once('"') {
+            if !given.is_empty() && given.bytes().all(|b| b.is_ascii_digit()) {
+                return format!("{given} is too large: whole numbers go up to {}", i64::MAX);
+            }
+        }
+    }
+    // Rust's type names, in words: "expected u64" → "expected a whole number ≥ 0".
+    for (rust, words) in [
+        ("expected u64", "expected a whole number ≥ 0"),
+        ("expected u32", "expected a whole number ≥ 0"),
+        ("expected u16", "expected a whole number ≥ 0"),
+        ("expected u8", "expected a whole number ≥ 0"),
+        ("expected usize", "expected a whole number ≥ 0"),
+        ("expected i64", "expected a whole number"),
+        ("expected i32", "expected a whole number"),
+        ("expected f64", "expected a number"),
+        ("expected f32", "expected a number"),
+        ("expected a boolean", "expected true or false"),
+    ] {
+        if out.ends_with(rust) {
+            out.truncate(out.len() - rust.len());
+            out.push_str(words);
+            break;
+        }
+    }
     // "unknown field `enabeld`, expected one of `enabled`, …" and "unknown variant `fast`, expected …"
     for lead in ["unknown field `", "unknown variant `"] {
         if let Some(rest) = out.strip_prefix(lead) {
@@ -297,6 +324,29 @@ mod tests {
         assert!(!e.contains("did you mean"), "nothing is near `mass`: {e}");
         let e = Config::from_toml_str_with("", &["sim.duration=0".into()]).unwrap_err().to_string();
         assert!(e.contains("sim.duration") && e.contains("at least one step"), "{e}");
+    }
+
+    #[test]
+    fn a_value_of_the_wrong_kind_is_told_in_words_not_rust_type_names() {
+        let cases = [
+            ("sim.seed=-1", "expected a whole number ≥ 0"),
+            ("realtime.plant_core=-1", "expected a whole number ≥ 0"),
+            ("sim.h=abc", "expected a number"),
+            ("realtime.pin=yes", "expected true or false"),
+            ("sim.seed=18446744073709551615", "too large: whole numbers go up to 9223372036854775807"),
+        ];
+        for (set, wants) in cases {
+            let e = Config::from_toml_str_with("", &[set.into()]).unwrap_err().to_string();
+            assert!(e.contains(wants), "{set}: {e}");
+            for rust in ["u64", "usize", "f64", "boolean"] {
+                assert!(!e.contains(rust), "{set}: {e}");
+            }
+        }
+        let mut c = Config::default();
+        c.sim.seed = SEED_MAX + 1;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("sim.seed") && e.contains("0 to 9223372036854775807"), "{e}");
+        assert!(check_seeds(SEED_MAX - 1, 2).is_ok() && check_seeds(SEED_MAX, 2).is_err());
     }
 
     #[test]

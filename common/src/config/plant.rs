@@ -37,9 +37,10 @@ impl SimConfig {
         (self.duration / self.h).round() as u64 + 1
     }
 
-    /// Checks duration and h, and that the flight is at most 1e9 ticks.
+    /// Checks duration, h and the seed, and that the flight is at most 1e9 ticks.
     pub fn validate(&self) -> Result<(), ConfigError> {
         range("sim.h", self.h, 1e-5, 0.1)?;
+        check_seeds(self.seed, 1)?;
         // A flight of no step flies nothing and would report all-zero metrics as a pass.
         if !(self.duration.is_finite() && self.duration >= self.h && self.duration <= 86_400.0) {
             return Err(field(
@@ -215,6 +216,25 @@ impl NoiseConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         range("noise.var_translation", self.var_translation, 0.0, 1.0)?;
         range("noise.var_attitude", self.var_attitude, 0.0, 1.0)
+    }
+}
+
+/// The largest seed a config holds: TOML's integers are i64 (config.toml of every run keeps it).
+pub const SEED_MAX: u64 = i64::MAX as u64;
+
+/// Checks that `n` seeds from `first` on (`--seeds N` over a config's `sim.seed`) are all at most
+/// [`SEED_MAX`].
+pub fn check_seeds(first: u64, n: u64) -> Result<(), ConfigError> {
+    let last = first.checked_add(n.saturating_sub(1));
+    match last {
+        Some(last) if last <= SEED_MAX => Ok(()),
+        _ if n <= 1 => Err(field("sim.seed", format!("allowed range is 0 to {SEED_MAX}, got {first}"))),
+        _ => Err(field(
+            "sim.seed",
+            format!(
+                "{n} seeds from {first} on pass {SEED_MAX}, the largest seed a config holds (allowed: 0 to {SEED_MAX})"
+            ),
+        )),
     }
 }
 
