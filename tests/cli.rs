@@ -420,3 +420,80 @@ fn quadstep_flies_from_a_folder_outside_the_checkout() {
     assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("[lockstep]"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A `fly` refused for a bad flag or value leaves the run already in its `--out` folder as it was
+/// (every check comes before the folder is touched), and says why with exit 2.
+#[test]
+fn a_refused_fly_keeps_the_earlier_run_in_its_folder() {
+    let out = integration::scratch("refused-keeps");
+    let earlier = ["report.json", "plant.json", "trace.csv", "vehicle.bin", "config.toml"];
+    for f in earlier {
+        std::fs::write(out.join(f), "the earlier run's").unwrap();
+    }
+    let zenoh_bad = out.join("zenoh.json5");
+    std::fs::write(&zenoh_bad, "{ bogus_key: 1 }").unwrap();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (vec!["--timeout".into(), "0".into()], "--timeout"),
+        (vec!["--instance".into(), "bad name".into()], "--instance"),
+        (vec!["--vehicle".into(), "quad".into(), "--controller".into(), "ibc".into()], "controller.kind"),
+        (
+            vec!["--transport".into(), "zenoh".into(), "--zenoh-config".into(), zenoh_bad.display().to_string()],
+            "unknown field `bogus_key`",
+        ),
+    ];
+    for (args, needle) in cases {
+        let mut c = quadstep!();
+        c.args(["fly", "--pace", "free", "--ticks", "100", "--out"]).arg(&out).args(&args);
+        let o = run(c, LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(needle), "{args:?}: {e}");
+        assert!(!e.contains(".rs:") && !e.contains("Message {"), "{args:?}: Zenoh's source paths or debug format: {e}");
+        for f in earlier {
+            let kept = std::fs::read_to_string(out.join(f)).unwrap_or_default();
+            assert_eq!(kept, "the earlier run's", "{args:?} touched {f}");
+        }
+    }
+}
+
+/// Seeds past what a config file holds (TOML's integers are i64) and merged shards whose flights
+/// do not make one sweep are refused by name, exit 2, never a panic.
+#[test]
+fn seeds_past_a_config_and_mismatched_shards_are_refused_not_a_panic() {
+    let max = i64::MAX.to_string();
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/table3_aibc.toml");
+    let cases: Vec<Vec<String>> = vec![
+        vec!["compare".into(), "--seeds".into(), "2".into(), "--set".into(), format!("sim.seed={max}")],
+        vec!["sim".into(), "--seeds".into(), "2".into(), "--set".into(), format!("sim.seed={max}")],
+        vec!["test".into(), scenario.into(), "--seeds".into(), format!("{max}..=9223372036854775808")],
+    ];
+    for args in cases {
+        let mut c = quadstep!();
+        c.args(&args).args(["--set", "sim.duration=0.1"]);
+        let o = run(c, LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains("sim.seed") && e.contains(&max), "{args:?}: {e}");
+        assert!(!e.contains("panicked"), "{e}");
+    }
+    // The one shard of a real sweep of 2 seeds, its seeds made 3: its 2 flights are not 3 seeds'.
+    let dir = integration::scratch("merge-mismatch");
+    let mut c = quadstep!();
+    c.args(["sim", "--controller", "aibc", "--seeds", "2", "--shard", "0/1", "--out"]).arg(&dir);
+    c.args(["--set", "sim.duration=0.1"]);
+    let o = run(c, LIMIT);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let shard = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).find(|p| p.join("shard.json").exists());
+    let shard = shard.unwrap_or_else(|| dir.clone());
+    let file = shard.join("shard.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    v["seeds"] = 3.into();
+    std::fs::write(&file, v.to_string()).unwrap();
+    let mut c = quadstep!();
+    c.args(["merge"]).arg(&shard);
+    let o = run(c, LIMIT);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(e.contains("not the shards of one"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+}

@@ -343,11 +343,20 @@ fn betaflight_cmd(sitl: Option<&std::path::Path>, rc_lost_at: Option<f64>, lock_
         let p = std::path::absolute(p).with_context(|| format!("--sitl {}", p.display()))?;
         cmd.push_str(&format!(" --sitl {}", q(&p.display().to_string())));
     }
+    // Refused here, by the front door, rather than by the adapter as "your controller" (the
+    // flight's end of --rc-lost-at, sim.duration, is the adapter's check: the config is its).
+    let refuse = |message: String| ExitError { code: runtime::outcome::EXIT_CONFIG, message };
     if let Some(t) = rc_lost_at {
-        cmd.push_str(&format!(" --rc-lost-at {t}"));
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(refuse(format!("--rc-lost-at {t}: must be a time in the flight, at least 0 s")).into());
+        }
+        cmd.push_str(&format!(" --rc-lost-at={t}"));
     }
     if let Some(t) = lock_wait {
-        cmd.push_str(&format!(" --lock-wait {t}"));
+        if !(t.is_finite() && t > 0.0 && t <= 86_400.0) {
+            return Err(refuse(format!("--lock-wait {t}: allowed range is (0, 86400] s")).into());
+        }
+        cmd.push_str(&format!(" --lock-wait={t}"));
     }
     Ok(cmd)
 }
@@ -1006,6 +1015,7 @@ fn exit_code_of(e: &anyhow::Error) -> u8 {
     let bad_argument = |c: &(dyn std::error::Error + 'static)| {
         c.is::<ArgError>()
             || c.is::<transports::TransportArgError>()
+            || c.is::<crate::replay::ReplayError>()
             || matches!(c.downcast_ref::<live::LiveError>(), Some(live::LiveError::Vehicle(_)))
             // A shard file that is missing, not a shard, of another sweep, or one too few or many
             // is a bad argument of `merge` as much as a bad `--shard` is.

@@ -6,7 +6,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use common::Config;
 use ctrl_proc::AnyController;
 use runtime::controller_loop::{Respond, Responder};
@@ -41,17 +41,43 @@ pub struct ReplayReport {
     pub first_divergence: Option<Divergence>,
 }
 
+/// A run folder that cannot be replayed: a file of it missing or not what it should be (exit 2,
+/// as a bad argument).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// A file of the folder could not be read as what it should hold.
+    #[error("{}: {why}", path.display())]
+    File {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong with it.
+        why: String,
+    },
+}
+
 /// Replays a run folder (`config.toml` and `ctrl_record.bin`).
 pub fn replay(dir: &Path) -> Result<ReplayReport> {
     let cfg = Config::load(Some(&dir.join("config.toml")), &[])?;
+    let bad = |path: std::path::PathBuf, why: String| ReplayError::File { path, why };
     // The vehicle the controller flew, as the plant described it on the wire (a controller run by
     // hand keeps its own config.toml, not the plant's); older folders have only the config.
-    let cfg = match runtime::record::read::<common::wire::VehicleInfo>(&dir.join("vehicle.bin")) {
+    let vehicle = dir.join("vehicle.bin");
+    let cfg = match runtime::record::read::<common::wire::VehicleInfo>(&vehicle) {
         Ok(v) if v.len() == 1 => cfg.flying(&v[0])?.0,
-        _ => cfg,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => cfg,
+        Ok(v) => return Err(bad(vehicle, format!("holds {} vehicle descriptions, not one", v.len())).into()),
+        Err(e) => return Err(bad(vehicle, format!("not the vehicle description of a run ({e})")).into()),
     };
-    let recs: Vec<CtrlRecord> = runtime::record::read(&dir.join("ctrl_record.bin"))
-        .with_context(|| format!("reading {}", dir.join("ctrl_record.bin").display()))?;
+    let file = dir.join("ctrl_record.bin");
+    let recs: Vec<CtrlRecord> = runtime::record::read(&file).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => {
+            bad(file.clone(), "missing: replay takes the folder of a run whose controller kept its records".into())
+        }
+        _ => bad(file.clone(), format!("not the controller's records of a run ({e})")),
+    })?;
+    if recs.is_empty() {
+        return Err(bad(file, "holds no record: nothing to replay".into()).into());
+    }
     // The per-sample step of the controller loop itself, as the controller process ran it.
     let quad = cfg.sim.vehicle == common::vehicle::Kind::Quad;
     let mut resp: Box<dyn FnMut(&common::wire::Sample) -> common::wire::Command> = if quad {
@@ -125,4 +151,36 @@ pub fn replay(dir: &Path) -> Result<ReplayReport> {
         identical: true,
         first_divergence: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A folder that cannot be replayed says which file and what is wrong with it, as a bad
+    /// argument (never a pass with nothing checked).
+    #[test]
+    fn a_folder_that_cannot_be_replayed_names_the_file_and_why() {
+        let dir = std::env::temp_dir().join(format!("quadstep-replay-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("config.toml"), Config::default().to_toml()).unwrap();
+        let why = |dir: &Path| {
+            let e = replay(dir).unwrap_err();
+            assert!(e.downcast_ref::<ReplayError>().is_some(), "{e}");
+            e.to_string()
+        };
+        let e = why(&dir);
+        assert!(e.contains("ctrl_record.bin") && e.contains("missing"), "{e}");
+        runtime::record::write::<CtrlRecord>(&dir.join("ctrl_record.bin"), &[]).unwrap();
+        let e = why(&dir);
+        assert!(e.contains("holds no record"), "{e}");
+        std::fs::write(dir.join("ctrl_record.bin"), b"QSREC1").unwrap();
+        let e = why(&dir);
+        assert!(e.contains("shorter than a record file's 24-byte header"), "{e}");
+        assert_eq!(e.matches("ctrl_record.bin").count(), 1, "the file named once: {e}");
+        std::fs::write(dir.join("vehicle.bin"), b"not a vehicle").unwrap();
+        let e = why(&dir);
+        assert!(e.contains("vehicle.bin") && e.contains("not the vehicle description"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -164,7 +164,8 @@ impl OnPlantLink for Fly<'_> {
 /// into memory together); returns how many it drew. A read error is told; a file left open by its
 /// run (its count "open") gives its whole records.
 fn trace_from_file(path: &Path, run: &PlantRun, trace: &Path) -> std::io::Result<u64> {
-    let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(path)?;
+    let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(path)
+        .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
     let mut n = 0u64;
     let rows = records.by_ref().inspect(|_| n += 1);
     match run.kind {

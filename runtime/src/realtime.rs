@@ -176,6 +176,12 @@ pub struct Granted {
     pub cpu_dma_latency: bool,
     /// The core asked for, if pinning was requested.
     pub core: Option<usize>,
+    /// SCHED_FIFO was asked for (`realtime.sched_fifo`); not asked, it is off, not refused.
+    #[serde(default)]
+    pub sched_fifo_asked: bool,
+    /// mlockall was asked for (`realtime.mlockall`).
+    #[serde(default)]
+    pub mlockall_asked: bool,
     /// One line per step: what was asked and what happened.
     pub notes: Vec<String>,
 }
@@ -187,7 +193,7 @@ pub struct RealtimeRefused(pub String);
 
 /// Applies the real-time set-up for `core`, reporting each step; fails only when `required`.
 pub fn setup(cfg: &common::config::RealtimeConfig, core: usize) -> Result<Granted, RealtimeRefused> {
-    let mut g = Granted::default();
+    let mut g = Granted { sched_fifo_asked: cfg.sched_fifo, mlockall_asked: cfg.mlockall, ..Granted::default() };
     let mut refused = Vec::new();
     if cfg.pin {
         g.core = Some(core);

@@ -216,10 +216,14 @@ pub fn write<T: Pod>(path: &Path, records: &[T]) -> std::io::Result<()> {
 /// Opens a record file of `T` at `path` and reads its header: the reader at the first record, and
 /// the count the header says ([`OPEN_COUNT`] for an open file). Refuses another file or record type.
 fn open<T: Pod>(path: &Path) -> std::io::Result<(std::io::BufReader<std::fs::File>, u64)> {
-    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
+    // The caller names the file: these say what is wrong with it.
+    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, m);
     let mut f = std::io::BufReader::new(std::fs::File::open(path)?);
     let mut head = [0u8; 24];
-    f.read_exact(&mut head)?;
+    f.read_exact(&mut head).map_err(|e| match e.kind() {
+        std::io::ErrorKind::UnexpectedEof => bad("shorter than a record file's 24-byte header".into()),
+        _ => e,
+    })?;
     if &head[..8] != MAGIC {
         return Err(bad("not a quadstep record file".into()));
     }
@@ -234,7 +238,7 @@ fn open<T: Pod>(path: &Path) -> std::io::Result<(std::io::BufReader<std::fs::Fil
 /// Reads records written by [`write`] or a spool; refuses a file of another record type or a
 /// truncated one (an open file, [`OPEN_COUNT`], reads as its whole records).
 pub fn read<T: Pod>(path: &Path) -> std::io::Result<Vec<T>> {
-    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, format!("{}: {m}", path.display()));
+    let bad = |m: String| std::io::Error::new(std::io::ErrorKind::InvalidData, m);
     let (mut f, count) = open::<T>(path)?;
     let size = std::mem::size_of::<T>() as u64;
     let mut bytes = Vec::new();

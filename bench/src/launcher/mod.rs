@@ -350,6 +350,15 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         .into());
     }
     let live = o.live.start("quadstep", &instance, cfg)?;
+    let rt = &cfg.realtime;
+    if o.events && rt.pin && rt.plant_core == rt.ctrl_core && o.controller_cmd.is_none() {
+        // Allowed (a one-core host), but rarely meant: said, as `quadstep doctor` says it.
+        eprintln!(
+            "quadstep: both loops are pinned to core {} (realtime.plant_core = realtime.ctrl_core): they take \
+             turns on one core, each waiting while the other runs; give each a core of its own",
+            rt.plant_core
+        );
+    }
     let cfg_path = prepare_run_folder(&out, cfg)?;
     // Subscribed to the controllers' greetings before either process starts: a greeting reaches a
     // subscriber only while its sender waits in its handshake, which may be over before the

@@ -211,7 +211,11 @@ fn latency_table(r: &RunReport) -> String {
 fn realtime_lines(r: &RunReport) -> String {
     let g = |x: &Option<Granted>, side: &ProcessReport| match x {
         Some(x) => {
-            let yes = |b: bool| if b { "granted" } else { "refused" };
+            let yes = |asked: bool, b: bool| match (asked, b) {
+                (_, true) => "granted",
+                (true, false) => "refused",
+                (false, false) => "off",
+            };
             format!(
                 "{}, SCHED_FIFO {}, mlockall {}, timer slack {}, {}",
                 match (x.core, x.pinned) {
@@ -219,9 +223,9 @@ fn realtime_lines(r: &RunReport) -> String {
                     (Some(c), false) => format!("pinning to core {c} refused"),
                     (None, _) => "not pinned".to_string(),
                 },
-                yes(x.sched_fifo),
-                yes(x.mlockall),
-                yes(x.timer_slack),
+                yes(x.sched_fifo_asked, x.sched_fifo),
+                yes(x.mlockall_asked, x.mlockall),
+                yes(true, x.timer_slack),
                 // A fact either way (asked and refused, or not asked: `realtime.cpu_dma_latency`).
                 if x.cpu_dma_latency { "idle cores poll (cpu_dma_latency 0)" } else { "idle cores may halt" }
             )
