@@ -471,7 +471,9 @@ impl TestReport {
             self.runs.len(),
             self.pace
         );
-        s.push_str(&format!("{:<22} {:>5} {:>5} {:>5}  worst of each criterion\n", "scenario", "runs", "pass", "fail"));
+        // The name column as wide as the longest name (22 at least), so the columns line up.
+        let w = self.scenarios.iter().map(|(n, _)| n.chars().count()).max().unwrap_or(0).max(22);
+        s.push_str(&format!("{:<w$} {:>5} {:>5} {:>5}  worst of each criterion\n", "scenario", "runs", "pass", "fail"));
         for (name, _) in &self.scenarios {
             let runs: Vec<&RunOutcome> = self.runs.iter().filter(|r| &r.scenario == name).collect();
             let pass = runs.iter().filter(|r| r.passed()).count();
@@ -484,19 +486,19 @@ impl TestReport {
                     *e = c;
                 }
             }
-            let w: Vec<String> =
+            let lines: Vec<String> =
                 worst.values().map(|c| format!("{}{}", if c.pass { "" } else { "FAIL " }, c.line())).collect();
             s.push_str(&format!(
-                "{:<22} {:>5} {:>5} {:>5}  {}\n",
+                "{:<w$} {:>5} {:>5} {:>5}  {}\n",
                 name,
                 runs.len(),
                 pass,
                 runs.len() - pass,
-                if w.is_empty() { "(no criteria)".into() } else { w.join(", ") }
+                if lines.is_empty() { "(no criteria)".into() } else { lines.join(", ") }
             ));
             for r in runs.iter().filter(|r| r.error.is_some()) {
                 s.push_str(&format!(
-                    "{:<22} seed {} run {}: {}\n",
+                    "{:<w$} seed {} run {}: {}\n",
                     "",
                     r.seed,
                     r.repeat,

@@ -309,7 +309,10 @@ impl ControllerConfig {
             if !(fc > 0.0 && fc < nyquist) {
                 return Err(field(
                     name,
-                    format!("must be in (0, {nyquist}) Hz (below the Nyquist frequency 1/(2h)), got {fc}"),
+                    format!(
+                        "must be in (0, {}) Hz (below the Nyquist frequency 1/(2h) of sim.h = {h} s; a longer step lowers it), got {fc}",
+                        super::check::bound(nyquist)
+                    ),
                 ));
             }
         }

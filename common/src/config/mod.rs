@@ -438,7 +438,7 @@ mod tests {
         // … but only with the filter on.
         assert!(Config::from_toml_str("[noise]\nvar_attitude = 0.0\n").is_ok());
         let e = err("[controller.kalman]\nf_rate_max = [0.3, -1.0, 0.05]\n");
-        assert!(e.contains("controller.kalman.f_rate_max[1]") && e.contains("[0.000000001, 10000]"), "{e}");
+        assert!(e.contains("controller.kalman.f_rate_max[1]") && e.contains("[1e-9, 10000]"), "{e}");
     }
 
     #[test]
