@@ -94,6 +94,15 @@ enum Cmd {
 }
 
 /// `--seeds` of `test`: N (a count, as in `sim`), A..B (B excluded) or A..=B.
+/// `--controller-cmd`: a shell command, not an empty one (which would run nothing and leave the
+/// plant waiting).
+fn a_command(s: &str) -> Result<String, String> {
+    match s.trim().is_empty() {
+        true => Err("an empty command: give the shell command that starts your controller".into()),
+        false => Ok(s.to_string()),
+    }
+}
+
 #[derive(Debug, Clone)]
 struct SeedList(crate::scenario::Seeds);
 
@@ -121,7 +130,7 @@ struct TestArgs {
     pace: Pace,
     /// Your controller instead of each scenario's: a shell command, as for `fly --controller-cmd`
     /// (every run then flies as two processes, at either pace).
-    #[arg(long, value_name = "CMD")]
+    #[arg(long, value_name = "CMD", value_parser = a_command)]
     controller_cmd: Option<String>,
     /// betaflight: Betaflight SITL as every scenario's flight stack instead of its own law (real
     /// time, the quad's scenarios only; docs/betaflight.md).
@@ -325,7 +334,7 @@ struct FlyArgs {
     zenoh_config: Option<PathBuf>,
     /// Your controller instead of quadstep's: a shell command; `{instance}` (and `{out}`, `{config}`)
     /// are replaced, QUADSTEP_INSTANCE is set; the plant waits up to 600 s for it to join.
-    #[arg(long, value_name = "CMD")]
+    #[arg(long, value_name = "CMD", value_parser = a_command)]
     controller_cmd: Option<String>,
 }
 
@@ -528,7 +537,7 @@ struct CompareArgs {
     #[arg(long)]
     quiet: bool,
     /// Your controller too, as the row `yours`: a shell command, as for `fly --controller-cmd`.
-    #[arg(long, value_name = "CMD")]
+    #[arg(long, value_name = "CMD", value_parser = a_command)]
     controller_cmd: Option<String>,
     /// The vehicle: planar (the paper's three laws, Table 3) or quad (AIBC-6 and CPID-6 on
     /// `[quad_trajectory]`); default: the config's sim.vehicle, planar.

@@ -197,15 +197,17 @@ impl Scenario {
         let stem = path.file_stem().map_or_else(|| "scenario".into(), |s| s.to_string_lossy().into_owned());
         let name = string(&top, "name")?.unwrap_or(stem);
         if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c)) {
-            return Err(bad("name", format!("must be letters, digits, `_`, `-` or `.`, got {name:?}")));
+            return Err(bad(
+                "name",
+                format!("must be letters, digits, `_`, `-` or `.`, got `{}`", name.escape_debug()),
+            ));
         }
         let description = string(&top, "description")?.unwrap_or_default();
         let controller = match string(&top, "controller")? {
             None => None,
-            Some(c) => Some(
-                <ControllerKind as clap::ValueEnum>::from_str(&c, false)
-                    .map_err(|_| bad("controller", format!("must be one of cpid, ibc, aibc, got {c:?}")))?,
-            ),
+            Some(c) => Some(<ControllerKind as clap::ValueEnum>::from_str(&c, false).map_err(|_| {
+                bad("controller", format!("must be one of cpid, ibc, aibc, got `{}`", c.escape_debug()))
+            })?),
         };
         let mut all_sets: Vec<String> = match top.remove("sets") {
             None => Vec::new(),

@@ -192,11 +192,13 @@ pub enum LaunchError {
 }
 
 fn watchdog_message(timeout: f64, killed: &[String]) -> String {
+    // Whole seconds, but a timeout under 10 s as given (0.001 s is not "0 s").
+    let timeout = if timeout >= 10.0 { format!("{timeout:.0}") } else { format!("{timeout}") };
     if killed.len() == 2 {
-        return format!("watchdog: the run took longer than {timeout:.0} s; both processes were killed");
+        return format!("watchdog: the run took longer than {timeout} s; both processes were killed");
     }
     format!(
-        "watchdog: the run took longer than {timeout:.0} s; the {} process was killed; report.json written",
+        "watchdog: the run took longer than {timeout} s; the {} process was killed; report.json written",
         killed.join(", ")
     )
 }

@@ -175,7 +175,9 @@ fn plain_message(msg: &str) -> String {
         if let Some(rest) = out.strip_prefix(lead) {
             let Some((given, tail)) = rest.split_once('`') else { continue };
             let allowed: Vec<&str> = tail.split('`').skip(1).step_by(2).collect();
-            if let Some(best) = closest(given, &allowed) {
+            // The same word in another case first (`AIBC` for `aibc`), then the nearest by edit distance.
+            let same = allowed.iter().copied().find(|a| a.eq_ignore_ascii_case(given));
+            if let Some(best) = same.or_else(|| closest(given, &allowed)) {
                 out.push_str(&format!("; did you mean `{best}`?"));
             }
         }
