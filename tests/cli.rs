@@ -463,7 +463,15 @@ fn seeds_past_a_config_and_mismatched_shards_are_refused_not_a_panic() {
     let max = i64::MAX.to_string();
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/table3_aibc.toml");
     let cases: Vec<Vec<String>> = vec![
-        vec!["compare".into(), "--seeds".into(), "2".into(), "--set".into(), format!("sim.seed={max}")],
+        vec![
+            "compare".into(),
+            "--seeds".into(),
+            "2".into(),
+            "--set".into(),
+            format!("sim.seed={max}"),
+            "--out".into(),
+            integration::scratch("seeds-compare").display().to_string(),
+        ],
         vec!["sim".into(), "--seeds".into(), "2".into(), "--set".into(), format!("sim.seed={max}")],
         vec!["test".into(), scenario.into(), "--seeds".into(), format!("{max}..=9223372036854775808")],
     ];
@@ -494,6 +502,32 @@ fn seeds_past_a_config_and_mismatched_shards_are_refused_not_a_panic() {
     let o = run(c, LIMIT);
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{e}");
-    assert!(e.contains("not the shards of one"), "{e}");
+    assert!(e.contains("2 flight(s) of 1 controller(s) × 3 seed(s)") && e.contains("not a sweep"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
+}
+
+/// Refused by the front door before anything flies, naming the flag (not as a run's failure, nor by a
+/// child process as "your controller").
+#[test]
+fn values_a_run_cannot_take_are_refused_before_it_flies() {
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/table3_aibc.toml");
+    let cases: &[(&[&str], &str)] = &[
+        (&["soak", "--set", "lockstep.pace=free"], "soak flies at real time only"),
+        (&["fly", "--controller-cmd", " "], "an empty command"),
+        (&["test", scenario, "--pace", "realtime", "--speed", "100"], "--speed 100: allowed range is 0.05 to 20"),
+        (&["fly", "--controller", "betaflight", "--vehicle", "quad", "--lock-wait=-1"], "--lock-wait -1"),
+        (&["fly", "--controller", "betaflight", "--vehicle", "quad", "--rc-lost-at=nan"], "--rc-lost-at NaN"),
+        (&["conform", "--instance", "bad name"], "allowed are 1–64 characters"),
+        (&["config", "--set", "controller.kind=AIBC"], "did you mean `aibc`?"),
+        (&["config", "--set", "sim.seed=18446744073709551615"], "whole numbers go up to 9223372036854775807"),
+    ];
+    for (args, needle) in cases {
+        let mut c = quadstep!();
+        c.args(*args);
+        let o = run(c, LIMIT);
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {e}");
+        assert!(e.contains(needle), "{args:?}: wants `{needle}` in: {e}");
+        assert!(!e.contains("your controller refused"), "{args:?}: blamed on the controller: {e}");
+    }
 }

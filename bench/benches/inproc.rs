@@ -8,7 +8,7 @@ use common::config::Config;
 use runtime::realtime::now_ns;
 
 fn main() {
-    let flights: usize = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(40);
+    let flights: usize = std::env::args().skip(1).find_map(|a| a.parse().ok()).unwrap_or(40).max(1);
     let mut cfg = Config::default();
     if let Some(d) = std::env::var("QS_DURATION").ok().and_then(|v| v.parse().ok()) {
         cfg.sim.duration = d;

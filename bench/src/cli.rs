@@ -93,7 +93,6 @@ enum Cmd {
     },
 }
 
-/// `--seeds` of `test`: N (a count, as in `sim`), A..B (B excluded) or A..=B.
 /// `--controller-cmd`: a shell command, not an empty one (which would run nothing and leave the
 /// plant waiting).
 fn a_command(s: &str) -> Result<String, String> {
@@ -103,6 +102,7 @@ fn a_command(s: &str) -> Result<String, String> {
     }
 }
 
+/// `--seeds` of `test`: N (a count, as in `sim`), A..B (B excluded) or A..=B.
 #[derive(Debug, Clone)]
 struct SeedList(crate::scenario::Seeds);
 

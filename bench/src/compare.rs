@@ -63,7 +63,6 @@ pub struct Comparison {
 /// Runs the comparison: the planar vehicle's three laws (Table 3), or with `sim.vehicle =
 /// "quad"` the quad's AIBC-6 and CPID-6 on `[quad_trajectory]`; yours after them.
 pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Comparison> {
-    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let mut rows = Vec::new();
     let mut first = Vec::new();
     // The config is resolved once; each flight is that config with its controller, pace and seed.
@@ -73,6 +72,8 @@ pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Com
         ..Default::default()
     })?;
     common::config::check_seeds(base.sim.seed, o.seeds.into())?;
+    // Refusals first: the folder is made only for a comparison that will fly.
+    std::fs::create_dir_all(&o.out).with_context(|| format!("creating {}", o.out.display()))?;
     let quad = base.sim.vehicle == common::vehicle::Kind::Quad;
     let h = base.sim.h;
     // quadstep's laws in Table 3 order (the quad's: AIBC-6, CPID-6), then yours.
@@ -281,7 +282,9 @@ fn quad_figures(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
     let mut path = Vec::new();
     let mut force = Vec::new();
     for (i, (r, c)) in first.iter().zip(colors).enumerate() {
-        let recs: Vec<PlantRecord> = runtime::record::read(&r.out.join("plant_record.bin"))?;
+        let file = r.out.join("plant_record.bin");
+        let recs: Vec<PlantRecord> =
+            runtime::record::read(&file).with_context(|| format!("reading {}", file.display()))?;
         if i == 0 {
             let reference = recs.iter().map(|x| (x.sample.reference[row::X][0], x.sample.reference[row::Y][0]));
             path.push(Series { label: "reference", points: reference.collect(), color: RGBColor(0, 0, 0) });
@@ -341,7 +344,9 @@ fn figure10(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
     let mut f_series = Vec::new();
     let mut m_series = Vec::new();
     for (r, c) in first.iter().zip(colors) {
-        let recs: Vec<PlantRecord> = runtime::record::read(&r.out.join("plant_record.bin"))?;
+        let file = r.out.join("plant_record.bin");
+        let recs: Vec<PlantRecord> =
+            runtime::record::read(&file).with_context(|| format!("reading {}", file.display()))?;
         let pts = |f: fn(&PlantRecord) -> f64| -> Vec<(f64, f64)> {
             recs.iter()
                 .filter(|x| x.command.header.version != 0)

@@ -46,6 +46,9 @@ pub fn run_files() -> Vec<String> {
         "plant_record.bin",
         "ctrl_record.bin",
         "vehicle.bin",
+        // The Betaflight adapter's (`fly --controller betaflight`).
+        "betaflight.json",
+        "setpoints.csv",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -433,7 +436,7 @@ fn draw<DB: DrawingBackend>(root: DrawingArea<DB, plotters::coord::Shift>, p: &L
 where
     DB::ErrorType: 'static,
 {
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    root.fill(&WHITE).map_err(plot_error)?;
     let (x0, x1, y0, y1) = bounds(p);
     let mut b = ChartBuilder::on(&root);
     b.caption(p.title, ("sans-serif", 22)).margin(12).x_label_area_size(40).y_label_area_size(70);
@@ -446,12 +449,12 @@ where
                 .y_desc(p.y_label)
                 .label_style(("sans-serif", 14))
                 .draw()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(plot_error)?;
             for s in &p.series {
                 let c = s.color;
                 chart
                     .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
-                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .map_err(plot_error)?
                     .label(s.label)
                     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
             }
@@ -459,14 +462,14 @@ where
                 let c = s.color;
                 chart
                     .draw_series(s.points.iter().map(|&(x, y)| Circle::new((x, y), 3, c.filled())))
-                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .map_err(plot_error)?
                     .label(s.label)
                     .legend(move |(x, y)| Circle::new((x + 9, y), 3, c.filled()));
             }
             for &(label, y) in &p.limits {
                 chart
                     .draw_series(LineSeries::new(vec![(x0, y), (x1, y)], BLACK.mix(0.6).stroke_width(1)))
-                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .map_err(plot_error)?
                     .label(label)
                     .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], BLACK.mix(0.6)));
             }
@@ -476,32 +479,55 @@ where
                 .border_style(BLACK)
                 .label_font(("sans-serif", 14))
                 .draw()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(plot_error)?;
         }};
     }
     if p.log_x {
-        body!(b
-            .build_cartesian_2d((x0.max(1.0)..x1.max(10.0)).log_scale(), y0.max(0.0)..y1)
-            .map_err(|e| anyhow::anyhow!("{e}"))?);
+        body!(b.build_cartesian_2d((x0.max(1.0)..x1.max(10.0)).log_scale(), y0.max(0.0)..y1).map_err(plot_error)?);
     } else {
-        body!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| anyhow::anyhow!("{e}"))?);
+        body!(b.build_cartesian_2d(x0..x1, y0..y1).map_err(plot_error)?);
     }
-    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    root.present().map_err(plot_error)?;
     Ok(())
 }
 
-/// Renders a plot to `stem.png` (1000×600) and `stem.svg`; returns both paths.
+/// A plotters error in words. Its bitmap backend says its I/O errors in Rust's debug format
+/// (`IOError(Os { code: 28, kind: StorageFull, message: "No space left on device" })`): the
+/// message is taken out of it, with the code.
+fn plot_error(e: impl std::fmt::Display) -> anyhow::Error {
+    let text = e.to_string();
+    let os = text.split_once("Os { code: ").and_then(|(_, rest)| {
+        let (code, rest) = rest.split_once(',')?;
+        let (_, msg) = rest.split_once("message: \"")?;
+        Some(format!("{} (os error {code})", msg.split_once('"')?.0))
+    });
+    anyhow::anyhow!("{}", os.unwrap_or(text))
+}
+
+/// Renders a plot to `stem.png` (1000×600) and `stem.svg`; returns both paths. A figure that could
+/// not be drawn leaves no file of it.
 pub fn render(stem: &Path, p: &LinePlot) -> Result<[PathBuf; 2]> {
     register_font();
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
     // Each file opened first, so that a file that cannot be written is said in words with its path
     // (plotters' own I/O errors read as Rust's debug format).
-    for f in [&png, &svg] {
-        std::fs::File::create(f).with_context(|| format!("writing {}", f.display()))?;
+    let opened = [&png, &svg]
+        .into_iter()
+        .try_for_each(|f| std::fs::File::create(f).map(drop).with_context(|| format!("writing {}", f.display())));
+    let drawn = opened
+        .and_then(|()| {
+            draw(BitMapBackend::new(&png, (1000, 600)).into_drawing_area(), p)
+                .with_context(|| format!("drawing {}", png.display()))
+        })
+        .and_then(|()| {
+            draw(SVGBackend::new(&svg, (1000, 600)).into_drawing_area(), p)
+                .with_context(|| format!("drawing {}", svg.display()))
+        });
+    if let Err(e) = drawn {
+        let _ = (std::fs::remove_file(&png), std::fs::remove_file(&svg));
+        return Err(e);
     }
-    draw(BitMapBackend::new(&png, (1000, 600)).into_drawing_area(), p)?;
-    draw(SVGBackend::new(&svg, (1000, 600)).into_drawing_area(), p)?;
     Ok([png, svg])
 }
 
@@ -932,6 +958,29 @@ pub fn write_quad_plots(dir: &Path, plant: &[PlantRecord], h: f64) -> Result<Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_figure_that_cannot_be_drawn_is_said_in_words_and_leaves_no_file() {
+        let debug =
+            r#"Drawing backend error: IOError(Os { code: 28, kind: StorageFull, message: "No space left on device" })"#;
+        assert_eq!(plot_error(debug).to_string(), "No space left on device (os error 28)");
+        assert_eq!(plot_error("something else").to_string(), "something else");
+        let dir = std::env::temp_dir().join(format!("quadstep-plot-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("busy.svg")).unwrap();
+        let p = LinePlot {
+            title: "t",
+            x_label: "x",
+            y_label: "y",
+            series: vec![],
+            limits: vec![],
+            log_x: false,
+            markers: vec![],
+        };
+        let e = format!("{:#}", render(&dir.join("busy"), &p).unwrap_err());
+        assert!(e.contains("busy.svg") && !e.contains("Os {"), "{e}");
+        assert!(!dir.join("busy.png").exists(), "no half-made figure is left");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// The title is drawn with the bundled font: pixels in the title band turn dark.
     /// (plotters is built without its `ttf` feature, so no system font is ever looked up.)

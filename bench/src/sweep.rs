@@ -247,14 +247,23 @@ pub fn merge(paths: &[PathBuf]) -> Result<Merged, SweepError> {
         return Err(SweepError::Incomplete("no shard given".into()));
     };
     let n = first.shard.count;
-    if n == 0 || first.seeds == 0 || first.controllers.is_empty() || first.flights_total > 100_000_000 {
+    // Each controller flies each seed once per variant (1, or the beyond-the-paper set): a total that
+    // is no whole multiple, or more shards than flights, is not a sweep (and is refused before
+    // anything is allocated for it).
+    let per_variant = first.controllers.len() * first.seeds as usize;
+    let whole = per_variant > 0
+        && first.flights_total % per_variant == 0
+        && (first.beyond || first.flights_total == per_variant)
+        && first.flights_total / per_variant <= 64
+        && n as usize <= first.flights_total.max(1);
+    if n == 0 || first.seeds == 0 || first.controllers.is_empty() || !whole {
         return Err(SweepError::NotAShard {
             path: first_path.clone(),
             why: format!(
-                "a sweep of {} controller(s), {} seed(s), {} flight(s) in {n} shard(s): each must be at least 1 (flights at most 100000000)",
+                "{} flight(s) of {} controller(s) × {} seed(s) in {n} shard(s): not a sweep (each at least 1, the flights a whole number of variants of controllers × seeds, no more shards than flights)",
+                first.flights_total,
                 first.controllers.len(),
-                first.seeds,
-                first.flights_total
+                first.seeds
             ),
         });
     }

@@ -69,20 +69,13 @@ pub enum CtrlProcError {
 }
 
 impl CtrlProcError {
-    /// 2 for the config, 5 when interrupted in the handshake, 4 for a start-up refusal
-    /// (real-time set-up, transport), else 1.
+    /// 2 for the config, 5 when interrupted in the handshake, 3 for a plant gone in it, 4 for a
+    /// start-up refusal (real-time set-up, transport), else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_) | Self::Transport(_) | Self::Run(CtrlError::Config(_)) => EXIT_CONFIG,
-            Self::Run(CtrlError::Transport(runtime::link::TransportError::Interrupted)) => {
-                runtime::outcome::EXIT_SIGNAL
-            }
-            Self::Run(CtrlError::Transport(
-                runtime::link::TransportError::PeerDiedInHandshake { .. }
-                | runtime::link::TransportError::PeerLeftInHandshake { .. },
-            )) => runtime::outcome::EXIT_PEER_DEAD,
-            Self::RealtimeSetup(_)
-            | Self::Run(CtrlError::Transport(_) | CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
+            Self::Run(CtrlError::Transport(t)) => t.startup_exit(),
+            Self::RealtimeSetup(_) | Self::Run(CtrlError::Vehicle(_) | CtrlError::Realtime(_)) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Run(CtrlError::Records { .. }) => EXIT_OTHER,
         }
     }

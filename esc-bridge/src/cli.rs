@@ -155,7 +155,8 @@ pub enum EscProcError {
 
 impl EscProcError {
     /// 2 for a bad config, esc.toml, calibration or argument; 4 for a start-up refusal (the
-    /// serial device, the real-time set-up, the transport); else 1.
+    /// serial device, the real-time set-up, the transport); in the handshake, 5 for a signal and 3
+    /// for a controller gone, as the plant's; else 1.
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Config(_)
@@ -169,16 +170,8 @@ impl EscProcError {
             | Self::ReplayNeedsSource => EXIT_CONFIG,
             Self::Run(BridgeError::Config(_)) => EXIT_CONFIG,
             // The handshake's endings as the plant's (PROTOCOL.md §5): a signal, a controller gone.
-            Self::Run(BridgeError::Transport(runtime::link::TransportError::Interrupted)) => {
-                runtime::outcome::EXIT_SIGNAL
-            }
-            Self::Run(BridgeError::Transport(
-                runtime::link::TransportError::PeerDiedInHandshake { .. }
-                | runtime::link::TransportError::PeerLeftInHandshake { .. },
-            )) => runtime::outcome::EXIT_PEER_DEAD,
-            Self::Serial(_) | Self::Board(_) | Self::RealtimeSetup(_) | Self::Run(BridgeError::Transport(_)) => {
-                EXIT_STARTUP
-            }
+            Self::Run(BridgeError::Transport(t)) => t.startup_exit(),
+            Self::Serial(_) | Self::Board(_) | Self::RealtimeSetup(_) => EXIT_STARTUP,
             Self::Run(_) | Self::Outputs { .. } | Self::OutDir { .. } | Self::Live(_) => EXIT_OTHER,
         }
     }

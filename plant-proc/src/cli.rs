@@ -99,14 +99,8 @@ impl PlantProcError {
             | Self::Transport(_)
             | Self::Run(PlantError::Config(_))
             | Self::Live(live::LiveError::Vehicle(_)) => EXIT_CONFIG,
-            Self::Run(PlantError::Transport(runtime::link::TransportError::Interrupted)) => {
-                runtime::outcome::EXIT_SIGNAL
-            }
-            Self::Run(PlantError::Transport(
-                runtime::link::TransportError::PeerDiedInHandshake { .. }
-                | runtime::link::TransportError::PeerLeftInHandshake { .. },
-            )) => runtime::outcome::EXIT_PEER_DEAD,
-            Self::RealtimeSetup(_) | Self::Run(PlantError::Transport(_)) => EXIT_STARTUP,
+            Self::Run(PlantError::Transport(t)) => t.startup_exit(),
+            Self::RealtimeSetup(_) => EXIT_STARTUP,
             Self::Outputs { .. } | Self::Run(PlantError::Records { .. }) | Self::Live(_) => EXIT_OTHER,
         }
     }

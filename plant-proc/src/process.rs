@@ -164,8 +164,7 @@ impl OnPlantLink for Fly<'_> {
 /// into memory together); returns how many it drew. A read error is told; a file left open by its
 /// run (its count "open") gives its whole records.
 fn trace_from_file(path: &Path, run: &PlantRun, trace: &Path) -> std::io::Result<u64> {
-    let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(path)
-        .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+    let mut records = runtime::record::Reader::<runtime::record::PlantRecord>::open(path)?;
     let mut n = 0u64;
     let rows = records.by_ref().inspect(|_| n += 1);
     match run.kind {
@@ -193,7 +192,9 @@ pub fn write_outputs(dir: &Path, run: &PlantRun) -> std::io::Result<()> {
             }
             runtime::record::write(&dir.join(RECORD_FILE), &run.record)
         }
-        Some(Ok(s)) => trace_from_file(&s.path, run, &trace).map(|_| ()),
+        Some(Ok(s)) => trace_from_file(&s.path, run, &trace)
+            .map(|_| ())
+            .map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", s.path.display()))),
         Some(Err(f)) => {
             // A write failed as the loop ran (a full disk, a file size limit): the file still
             // holds the whole records written before it, and trace.csv is drawn from those.

@@ -177,13 +177,19 @@ pub struct Granted {
     /// The core asked for, if pinning was requested.
     pub core: Option<usize>,
     /// SCHED_FIFO was asked for (`realtime.sched_fifo`); not asked, it is off, not refused.
-    #[serde(default)]
+    /// A result file without it (an older build's, a foreign process's) reads as asked.
+    #[serde(default = "asked")]
     pub sched_fifo_asked: bool,
-    /// mlockall was asked for (`realtime.mlockall`).
-    #[serde(default)]
+    /// mlockall was asked for (`realtime.mlockall`); read as [`Granted::sched_fifo_asked`].
+    #[serde(default = "asked")]
     pub mlockall_asked: bool,
     /// One line per step: what was asked and what happened.
     pub notes: Vec<String>,
+}
+
+/// What a result file that does not say whether a step was asked is read as: asked.
+fn asked() -> bool {
+    true
 }
 
 /// Error when a `required` real-time step is refused.
@@ -428,6 +434,25 @@ pub fn thread_page_faults() -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_step_not_asked_is_off_and_an_older_result_file_reads_as_asked() {
+        let cfg = common::config::RealtimeConfig {
+            sched_fifo: false,
+            mlockall: false,
+            pin: false,
+            cpu_dma_latency: false,
+            ..Default::default()
+        };
+        let g = setup(&cfg, 0).unwrap();
+        assert!(!g.sched_fifo_asked && !g.mlockall_asked && !g.sched_fifo && !g.mlockall);
+        let mut old = serde_json::to_value(&g).unwrap();
+        let o = old.as_object_mut().unwrap();
+        o.remove("sched_fifo_asked");
+        o.remove("mlockall_asked");
+        let back: Granted = serde_json::from_value(old).unwrap();
+        assert!(back.sched_fifo_asked && back.mlockall_asked, "without the fields: asked, so refused if not granted");
+    }
 
     #[test]
     fn the_pm_qos_request_stays_open_until_released() {

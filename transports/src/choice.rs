@@ -60,7 +60,7 @@ pub enum TransportArgError {
         flag: &'static str,
     },
     /// `--zenoh-config FILE` (or `ZENOH_CONFIG`) that Zenoh cannot read as its config.
-    #[error("{from}{}: not a Zenoh config file (JSON5): {why}", path.display())]
+    #[error("{from}{}: not a config file Zenoh can read (JSON5, or YAML by its extension): {why}", path.display())]
     ZenohConfig {
         /// Where the file was named: `--zenoh-config ` or `ZENOH_CONFIG=`.
         from: &'static str,

@@ -54,8 +54,8 @@ pub struct ZenohOptions {
     pub config_file: Option<std::path::PathBuf>,
 }
 
-/// Checks one endpoint as Zenoh parses it (`tcp/HOST:PORT`, a port 1–65535); the error says what
-/// is wrong.
+/// Checks one endpoint as Zenoh parses it (`tcp/HOST:PORT`, a port 0–65535: 0 to listen on any);
+/// the error says what is wrong.
 pub fn check_endpoint(s: &str) -> Result<(), String> {
     let e: zenoh::config::EndPoint = s.parse().map_err(|e| zenoh_words(&e))?;
     let proto = e.protocol();
@@ -64,8 +64,8 @@ pub fn check_endpoint(s: &str) -> Result<(), String> {
     }
     let address = e.address();
     let port = address.as_str().rsplit_once(':').map(|(_, p)| p);
-    if !port.is_some_and(|p| p.parse::<u16>().is_ok_and(|p| p > 0)) {
-        return Err(format!("address `{}`: wants HOST:PORT with a port from 1 to 65535", address.as_str()));
+    if !port.is_some_and(|p| p.parse::<u16>().is_ok()) {
+        return Err(format!("address `{}`: wants HOST:PORT with a port from 0 to 65535", address.as_str()));
     }
     Ok(())
 }
@@ -79,14 +79,19 @@ pub fn check_config_file(path: &std::path::Path) -> Result<(), String> {
 /// JSON5 parser's `Message { msg: "…", location: Some(Location { line, column }) }` as `… (line L,
 /// column C)`.
 pub fn zenoh_words(e: &dyn std::fmt::Display) -> String {
+    // Every " at <file>.rs:<line>." (an error and each of its "- Caused by" causes carry one).
     let mut s = e.to_string();
-    if let Some(i) = s.rfind(" at ") {
-        let tail = s[i + 4..].trim_end_matches('.');
-        let is_source = tail.rsplit_once(':').is_some_and(|(file, line)| {
+    let mut from = 0;
+    while let Some(i) = s[from..].find(" at ").map(|i| from + i) {
+        let token_end = s[i + 4..].find(char::is_whitespace).map_or(s.len(), |j| i + 4 + j);
+        let token = s[i + 4..token_end].trim_end_matches('.');
+        let is_source = token.rsplit_once(':').is_some_and(|(file, line)| {
             file.ends_with(".rs") && !line.is_empty() && line.bytes().all(|b| b.is_ascii_digit())
         });
         if is_source {
-            s.truncate(i);
+            s.replace_range(i..token_end, "");
+        } else {
+            from = i + 4;
         }
     }
     const MSG: &str = "Message { msg: \"";
@@ -784,11 +789,12 @@ mod words {
         }
         let e = check_config_file(&unknown).unwrap_err();
         assert!(e.contains("(line 1, column"), "where in the file: {e}");
-        for bad in ["garbage", "tcp/0.0.0.0:99999", "tcp/0.0.0.0:0", "tcp/0.0.0.0"] {
+        for bad in ["garbage", "tcp/0.0.0.0:99999", "tcp/0.0.0.0:-1", "tcp/0.0.0.0"] {
             let e = check_endpoint(bad).unwrap_err();
             assert!(!e.contains(".rs:"), "{bad}: {e}");
         }
-        assert!(check_endpoint("tcp/0.0.0.0:99999").unwrap_err().contains("1 to 65535"));
+        assert!(check_endpoint("tcp/0.0.0.0:99999").unwrap_err().contains("0 to 65535"));
+        check_endpoint("tcp/0.0.0.0:0").unwrap();
         check_endpoint("tcp/10.0.0.2:7447").unwrap();
         check_endpoint("tcp/[::1]:7447").unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
@@ -798,6 +804,10 @@ mod words {
     fn words_keep_what_is_not_a_source_path() {
         assert_eq!(zenoh_words(&"connected at 10.0.0.2:7447"), "connected at 10.0.0.2:7447");
         assert_eq!(zenoh_words(&"bad thing at /x/src/lib.rs:62."), "bad thing");
+        assert_eq!(
+            zenoh_words(&"cannot bind at /r/orchestrator.rs:689. - Caused by Address in use at /r/net.rs:7."),
+            "cannot bind - Caused by Address in use"
+        );
         let json = r#"JSON error: Message { msg: "a \"b\"", location: None } at /r/lib.rs:1."#;
         assert_eq!(zenoh_words(&json), r#"JSON error: a "b""#);
     }

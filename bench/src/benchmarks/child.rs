@@ -51,7 +51,7 @@ impl Helper {
             if start.elapsed() > limit {
                 let _ = child.kill();
                 let _ = child.wait();
-                bail!("watchdog: the {} helper took longer than {limit:?} and was killed", self.what);
+                bail!("watchdog: the {} helper took longer than {} s and was killed", self.what, limit.as_secs_f64());
             }
             std::thread::sleep(Duration::from_millis(2));
         }

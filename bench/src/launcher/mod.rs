@@ -324,6 +324,8 @@ pub fn launch_config(cfg: &Config, o: &RunOptions) -> Result<RunReport> {
         // The Zenoh config file both processes would read, refused here rather than by both.
         transports::check_zenoh_config(z.config_file.as_deref())?;
     }
+    // Faults this transport cannot fly (a stall over Zenoh at real time), as the plant refuses them.
+    transports::check_faults(cfg, &o.transport)?;
     let timeout = watchdog_timeout(cfg, o.timeout_s)?;
     runtime::signals::install();
     // The launcher serves the live view: it is not real-time, so the plant and the controller

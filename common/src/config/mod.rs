@@ -143,11 +143,18 @@ fn plain_message(msg: &str) -> String {
         out.truncate(i);
         out.push_str("expected a table of settings (`[section]` in a file, or `--set section.field=value`)");
     }
-    // "invalid type: string \"18446744073709551615\", expected u64": digits TOML could not hold.
+    // "invalid type: string \"18446744073709551615\", expected u64": `--set` took digits TOML could
+    // not hold as an integer (past i64) for a word; a quoted "5" is a string, said as it is.
     if let Some(rest) = out.strip_prefix("invalid type: string \"") {
-        if let Some((given, _)) = rest.split_once('"') {
-            if !given.is_empty() && given.bytes().all(|b| b.is_ascii_digit()) {
-                return format!("{given} is too large: whole numbers go up to {}", i64::MAX);
+        if let Some((given, tail)) = rest.split_once('"') {
+            let past_i64 = given.bytes().all(|b| b.is_ascii_digit())
+                && given.parse::<i128>().map_or(true, |v| v > i64::MAX.into());
+            if !given.is_empty() && past_i64 {
+                let float = tail.ends_with("expected f64") || tail.ends_with("expected f32");
+                return match float {
+                    true => format!("{given} has too many digits for a whole number: write it as a number with an exponent (e.g. 1e20)"),
+                    false => format!("{given} is too large: whole numbers go up to {}", i64::MAX),
+                };
             }
         }
     }

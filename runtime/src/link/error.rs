@@ -38,6 +38,18 @@ impl Role {
     }
 }
 
+impl TransportError {
+    /// The exit code of every process whose handshake ended this way (PROTOCOL.md §5): 5 for a
+    /// signal, 3 for a peer that died or left in it; 4 for any other start-up failure.
+    pub fn startup_exit(&self) -> u8 {
+        match self {
+            Self::Interrupted => crate::outcome::EXIT_SIGNAL,
+            Self::PeerDiedInHandshake { .. } | Self::PeerLeftInHandshake { .. } => crate::outcome::EXIT_PEER_DEAD,
+            _ => crate::outcome::EXIT_STARTUP,
+        }
+    }
+}
+
 /// A transport failure, naming the service or peer involved.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
