@@ -64,7 +64,7 @@ pub fn check_endpoint(s: &str) -> Result<(), String> {
     }
     let address = e.address();
     let port = address.as_str().rsplit_once(':').map(|(_, p)| p);
-    if !port.is_some_and(|p| p.parse::<u16>().is_ok()) {
+    if port.is_none_or(|p| p.parse::<u16>().is_err()) {
         return Err(format!("address `{}`: wants HOST:PORT with a port from 0 to 65535", address.as_str()));
     }
     Ok(())
