@@ -101,9 +101,12 @@ impl<T: Pod + Send + 'static> Spool<T> {
         let ring: Box<[std::cell::UnsafeCell<T>]> =
             (0..RING).map(|_| std::cell::UnsafeCell::new(T::default())).collect();
         // Every page of the ring touched here, so the loop's first lap faults none (a zeroed
-        // allocation may come as untouched pages).
+        // allocation may come as untouched pages). The last byte too: the ring need not start on
+        // a page, and then its tail lies on one page more than its length spans (seen: a fresh
+        // mmap'd ring 16 bytes into its page, its last 16 bytes faulting at record 1023).
         let base = ring.as_ptr() as *mut u8;
-        for off in (0..RING * std::mem::size_of::<T>()).step_by(4096) {
+        let len = RING * std::mem::size_of::<T>();
+        for off in (0..len).step_by(4096).chain(len.checked_sub(1)) {
             // SAFETY: in bounds of the ring's RING·size bytes; nothing else sees it yet; a byte is
             // written back as it was read (T is Pod: its bytes are plain data).
             unsafe { std::ptr::write_volatile(base.add(off), std::ptr::read_volatile(base.add(off))) };
