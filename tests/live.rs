@@ -148,13 +148,17 @@ fn live_flight(test: &str, extra: &[&str]) -> (Guard, String, PathBuf, mpsc::Rec
     (fly, url, out, stderr)
 }
 
-/// The client subscribed to `/truth` and `/tf` until `count` of each came: what it said.
-fn watch(py: &Path, url: &str, count: u32) -> String {
+/// The client subscribed to `/truth` and `/tf` until `count` of each came: what it said. On a
+/// failure, what the launcher wrote on stderr by then (`launcher`) is told too.
+fn watch(py: &Path, url: &str, count: u32, launcher: &mpsc::Receiver<String>) -> String {
     let mut client = Command::new(py);
     client.arg(client_script()).args(["--url", url, "--subscribe", "/truth,/tf", "--count", &count.to_string()]);
     let o = integration::run(client, LIMIT);
     let said = String::from_utf8_lossy(&o.stdout).to_string();
-    assert!(o.status.success(), "client: {said}\n{}", String::from_utf8_lossy(&o.stderr));
+    if !o.status.success() {
+        let told: Vec<String> = launcher.try_iter().collect();
+        panic!("client: {said}\n{}\nthe launcher's stderr:\n{}", String::from_utf8_lossy(&o.stderr), told.join("\n"));
+    }
     said
 }
 
@@ -165,8 +169,8 @@ fn a_foxglove_client_sees_the_channels_and_receives_the_truth_and_the_transforms
         Err(why) => return eprintln!("skipped: {why}"),
     };
     let _g = serial();
-    let (mut fly, url, out, _stderr) = live_flight("live-fly", &[]);
-    let said = watch(&py, &url, 25);
+    let (mut fly, url, out, stderr) = live_flight("live-fly", &[]);
+    let said = watch(&py, &url, 25, &stderr);
     let connected = said.lines().find_map(|l| event(l, "connected")).expect(&said);
     assert_eq!(connected["subprotocol"], "foxglove.sdk.v1");
     let adv = said.lines().find_map(|l| event(l, "advertised")).expect(&said);
@@ -303,8 +307,8 @@ fn a_foxglove_client_sees_the_quad_its_four_rotors_and_the_recording_says_the_sa
         Err(why) => return eprintln!("skipped: {why}"),
     };
     let _g = serial();
-    let (mut fly, url, out, _stderr) = live_flight("live-quad", &["--vehicle", "quad"]);
-    let said = watch(&py, &url, 25);
+    let (mut fly, url, out, stderr) = live_flight("live-quad", &["--vehicle", "quad"]);
+    let said = watch(&py, &url, 25, &stderr);
     let quad_schemas = [
         ("/truth", "quadstep.QuadTruth"),
         ("/reference", "quadstep.QuadReference"),
@@ -358,8 +362,8 @@ fn a_foxglove_client_sees_the_quad_that_betaflight_flies() {
     let _g = serial();
     let sitl = integration::fc::sitl_binary();
     let args = ["--vehicle", "quad", "--controller", "betaflight", "--sitl", sitl.to_str().unwrap()];
-    let (mut fly, url, out, _stderr) = live_flight("live-betaflight", &args);
-    let said = watch(&py, &url, 25);
+    let (mut fly, url, out, stderr) = live_flight("live-betaflight", &args);
+    let said = watch(&py, &url, 25, &stderr);
     let adv = said.lines().find_map(|l| event(l, "advertised")).expect(&said);
     let truth = adv["channels"].as_array().unwrap().iter().find(|c| c["topic"] == "/truth").expect(&said);
     assert_eq!(truth["schemaName"].as_str(), Some("quadstep.QuadTruth"), "{truth}");
