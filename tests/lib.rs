@@ -182,6 +182,10 @@ pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
     }
     let (stdout, stderr) = (drain(child.stdout.take()), drain(child.stderr.take()));
     let start = Instant::now();
+    // The child's exit is the event: its pidfd turns readable (a kernel without pidfd_open, before
+    // 5.3, is looked at every 10 ms instead).
+    // SAFETY: pidfd_open of our own child's pid; the descriptor is closed below.
+    let pidfd = unsafe { libc::syscall(libc::SYS_pidfd_open, child.id() as libc::pid_t, 0) } as libc::c_int;
     let (status, killed) = loop {
         match child.try_wait() {
             Ok(Some(status)) => break (status, false),
@@ -189,10 +193,20 @@ pub fn wait_with_watchdog(mut child: Child, limit: Duration) -> Output {
                 let _ = child.kill();
                 break (child.wait().unwrap(), true);
             }
+            Ok(None) if pidfd >= 0 => {
+                let left = limit.saturating_sub(start.elapsed()).as_millis().clamp(1, i32::MAX as u128) as i32;
+                let mut p = libc::pollfd { fd: pidfd, events: libc::POLLIN, revents: 0 };
+                // SAFETY: one valid pollfd; an interrupted poll is looked at again.
+                unsafe { libc::poll(&mut p, 1, left) };
+            }
             Ok(None) => std::thread::sleep(Duration::from_millis(10)),
             Err(e) => panic!("waiting for child: {e}"),
         }
     };
+    if pidfd >= 0 {
+        // SAFETY: our own descriptor, closed once.
+        unsafe { libc::close(pidfd) };
+    }
     // A killed child's own children may hold its pipes open: what they wrote within 5 s, then.
     let take = |rx: std::sync::mpsc::Receiver<Vec<u8>>| match killed {
         true => rx.recv_timeout(Duration::from_secs(5)).unwrap_or_default(),

@@ -60,6 +60,12 @@ pub struct Comparison {
     pub quad: bool,
 }
 
+/// The plant's records of a run folder, the file named in an error.
+fn plant_records(dir: &std::path::Path) -> Result<Vec<PlantRecord>> {
+    let file = dir.join("plant_record.bin");
+    runtime::record::read(&file).with_context(|| format!("reading {}", file.display()))
+}
+
 /// Runs the comparison: the planar vehicle's three laws (Table 3), or with `sim.vehicle =
 /// "quad"` the quad's AIBC-6 and CPID-6 on `[quad_trajectory]`; yours after them.
 pub fn compare(o: &CompareOptions, progress: &mut dyn FnMut(&str)) -> Result<Comparison> {
@@ -282,9 +288,7 @@ fn quad_figures(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
     let mut path = Vec::new();
     let mut force = Vec::new();
     for (i, (r, c)) in first.iter().zip(colors).enumerate() {
-        let file = r.out.join("plant_record.bin");
-        let recs: Vec<PlantRecord> =
-            runtime::record::read(&file).with_context(|| format!("reading {}", file.display()))?;
+        let recs = plant_records(&r.out)?;
         if i == 0 {
             let reference = recs.iter().map(|x| (x.sample.reference[row::X][0], x.sample.reference[row::Y][0]));
             path.push(Series { label: "reference", points: reference.collect(), color: RGBColor(0, 0, 0) });
@@ -344,9 +348,7 @@ fn figure10(dir: &Path, first: &[FirstFlight], h: f64) -> Result<()> {
     let mut f_series = Vec::new();
     let mut m_series = Vec::new();
     for (r, c) in first.iter().zip(colors) {
-        let file = r.out.join("plant_record.bin");
-        let recs: Vec<PlantRecord> =
-            runtime::record::read(&file).with_context(|| format!("reading {}", file.display()))?;
+        let recs = plant_records(&r.out)?;
         let pts = |f: fn(&PlantRecord) -> f64| -> Vec<(f64, f64)> {
             recs.iter()
                 .filter(|x| x.command.header.version != 0)
